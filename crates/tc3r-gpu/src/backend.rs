@@ -1,0 +1,150 @@
+//! The op set of the runtime as one trait, implemented by the wgpu backend ([`crate::gpu`])
+//! and by the naive CPU reference ([`crate::cpu`]). The model is written once against this
+//! trait; the op registry test runs every op on both and compares.
+//!
+//! Conventions shared by every implementation:
+//! - tensors are dense, row-major (last axis fastest), f32 unless stated;
+//! - weights may be stored as f16 or bf16 ([`Backend::upload_raw`]); only [`Backend::linear`],
+//!   [`Backend::conv2d`] and [`Backend::lora_merge`] (its `w`) accept them, every other op takes f32;
+//! - every op validates shapes and dtypes and returns [`crate::Error`] naming the op and shapes;
+//! - ops are recorded, not executed one by one: a GPU backend encodes dispatches until
+//!   [`Backend::flush`] or a download, so a stage is one submission.
+
+use crate::Result;
+
+/// Storage type of a tensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum DType {
+    F32,
+    F16,
+    BF16,
+}
+
+impl DType {
+    /// Bytes per element.
+    pub fn size(self) -> usize {
+        match self {
+            DType::F32 => 4,
+            DType::F16 | DType::BF16 => 2,
+        }
+    }
+}
+
+/// Activation fused into the epilogue of [`Backend::linear`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Act {
+    None,
+    /// GELU, tanh approximation.
+    Gelu,
+    Silu,
+}
+
+/// Elementwise unary ops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Unary {
+    /// GELU, tanh approximation: `0.5 x (1 + tanh(sqrt(2/pi) (x + 0.044715 x^3)))`.
+    Gelu,
+    /// `x * sigmoid(x)`.
+    Silu,
+    Sigmoid,
+}
+
+/// Elementwise binary ops over two tensors of identical shape.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Binary {
+    Add,
+    Mul,
+}
+
+/// What every backend tensor exposes.
+pub trait TensorLike: Clone + std::fmt::Debug {
+    fn shape(&self) -> &[usize];
+    fn dtype(&self) -> DType;
+    /// Number of elements.
+    fn numel(&self) -> usize {
+        self.shape().iter().product()
+    }
+    /// Same storage, new shape with the same element count (no copy).
+    fn reshape(&self, shape: &[usize]) -> Result<Self>;
+}
+
+/// The op set. See the module docs for conventions.
+pub trait Backend {
+    type Tensor: TensorLike;
+
+    /// Human-readable backend / adapter name.
+    fn name(&self) -> String;
+
+    /// Upload f32 data.
+    fn upload(&self, shape: &[usize], data: &[f32]) -> Result<Self::Tensor>;
+    /// Upload raw little-endian bytes of `dtype` (weights: f32, f16 or bf16).
+    fn upload_raw(&self, shape: &[usize], dtype: DType, bytes: &[u8]) -> Result<Self::Tensor>;
+    /// Read back as f32 (converting f16/bf16). Flushes pending work first.
+    fn download(&self, t: &Self::Tensor) -> Result<Vec<f32>>;
+    /// Submit everything recorded so far (no wait).
+    fn flush(&self) -> Result<()>;
+    /// Bytes currently allocated for tensors, and the peak since creation (or the last reset).
+    fn memory(&self) -> (u64, u64);
+
+    /// `y[M,N] = act(x[M,K] * w[N,K]^T + b[N])`; `w` f32/f16/bf16; `x` may have any leading dims
+    /// (flattened to M), the output keeps them with the last replaced by N.
+    fn linear(&self, x: &Self::Tensor, w: &Self::Tensor, b: Option<&Self::Tensor>, act: Act) -> Result<Self::Tensor>;
+    /// LoRA merge: `w[N,K] + scale * bm[N,r] * am[r,K]`, returned as a new f32 tensor.
+    fn lora_merge(&self, w: &Self::Tensor, bm: &Self::Tensor, am: &Self::Tensor, scale: f32) -> Result<Self::Tensor>;
+
+    /// LayerNorm over the last axis (biased variance), optional affine `weight`, `bias` ([D]).
+    fn layer_norm(&self, x: &Self::Tensor, weight: Option<&Self::Tensor>, bias: Option<&Self::Tensor>, eps: f32) -> Result<Self::Tensor>;
+    /// RMSNorm over the full last axis: `x * rsqrt(mean(x^2) + eps) * weight`.
+    fn rms_norm(&self, x: &Self::Tensor, weight: &Self::Tensor, eps: f32) -> Result<Self::Tensor>;
+    /// Fused `LayerNorm(x, no affine) * (1 + scale) + shift` with `shift`, `scale` of shape [D]
+    /// broadcast over the rows of `x` [.., D].
+    fn layer_norm_modulate(&self, x: &Self::Tensor, shift: &Self::Tensor, scale: &Self::Tensor, eps: f32) -> Result<Self::Tensor>;
+    /// `x * (1 + scale) + shift`, `shift`/`scale` [D] broadcast over rows of `x` [.., D].
+    fn modulate(&self, x: &Self::Tensor, shift: &Self::Tensor, scale: &Self::Tensor) -> Result<Self::Tensor>;
+    /// Gated residual `x + gate * y`, `gate` [D] broadcast over rows; `x`, `y` same shape [.., D].
+    fn gated_residual(&self, x: &Self::Tensor, gate: &Self::Tensor, y: &Self::Tensor) -> Result<Self::Tensor>;
+
+    fn unary(&self, x: &Self::Tensor, op: Unary) -> Result<Self::Tensor>;
+    fn binary(&self, a: &Self::Tensor, b: &Self::Tensor, op: Binary) -> Result<Self::Tensor>;
+    /// Mean over the channel axis: `x` [B, C, P] -> [B, P].
+    fn channel_mean(&self, x: &Self::Tensor) -> Result<Self::Tensor>;
+
+    /// 3D RoPE on `x` [N, H, d] (N tokens, H heads). `pos` [N, 3] f32 holds each token's
+    /// (frame, row, column) position. The head dim splits into consecutive parts of sizes
+    /// `d - 2*(d/3)`, `d/3`, `d/3` (each must be even); within a part of size m, pair
+    /// (2i, 2i+1) rotates by `pos * theta^(-2i/m)`: `(a, b) -> (a cos - b sin, a sin + b cos)`.
+    fn rope3d(&self, x: &Self::Tensor, pos: &Self::Tensor, theta: f32) -> Result<Self::Tensor>;
+
+    /// Attention `softmax(q k^T * scale) v` per batch and head, computed flash-style (no
+    /// Nq x Nk buffer). `q` [B, Nq, H, d], `k` [B, Nk, H, d], `v` [B, Nk, H, dv] -> [B, Nq, H, dv].
+    fn attention(&self, q: &Self::Tensor, k: &Self::Tensor, v: &Self::Tensor, scale: f32) -> Result<Self::Tensor>;
+
+    /// Patchify for a Conv3d with kernel = stride = (1, 2, 2): `x` [C, F, h, w] (h, w even) ->
+    /// [F * h/2 * w/2, C * 4], tokens ordered (frame, row, col), features ordered (c, ph, pw)
+    /// (the flattening of a Conv3d weight [D, C, 1, 2, 2]).
+    fn patchify(&self, x: &Self::Tensor, frames: usize, h: usize, w: usize) -> Result<Self::Tensor>;
+    /// Inverse layout of the DiT head: `x` [F * hp * wp, 4 * C] with features ordered
+    /// (ph, pw, c), c fastest -> [C, F, 2 hp, 2 wp].
+    fn unpatchify(&self, x: &Self::Tensor, frames: usize, hp: usize, wp: usize) -> Result<Self::Tensor>;
+
+    /// 2D convolution, zero padding `pad = [top, bottom, left, right]`, square stride.
+    /// `x` [B, C, H, W], `w` [O, C, kh, kw] (f32/f16/bf16), `b` [O] -> [B, O, Ho, Wo] with
+    /// `Ho = (H + top + bottom - kh) / stride + 1` (likewise Wo).
+    fn conv2d(&self, x: &Self::Tensor, w: &Self::Tensor, b: Option<&Self::Tensor>, stride: usize, pad: [usize; 4]) -> Result<Self::Tensor>;
+    /// Channel RMS norm of `x` [B, C, H, W]: `x / max(||x||_C, 1e-12) * sqrt(C) * gamma[C]`,
+    /// optionally followed by SiLU.
+    fn channel_rms_norm(&self, x: &Self::Tensor, gamma: &Self::Tensor, silu: bool) -> Result<Self::Tensor>;
+    /// Nearest-neighbour x2 upsampling of `x` [B, C, H, W] -> [B, C, 2H, 2W].
+    fn upsample_nearest2(&self, x: &Self::Tensor) -> Result<Self::Tensor>;
+
+    /// Axis permutation (up to 6 axes): output axis i is input axis `perm[i]`.
+    fn permute(&self, x: &Self::Tensor, perm: &[usize]) -> Result<Self::Tensor>;
+    /// `x` restricted to `start..end` along `axis` (a copy).
+    fn slice(&self, x: &Self::Tensor, axis: usize, start: usize, end: usize) -> Result<Self::Tensor>;
+    /// Concatenation along `axis`; every other axis must agree.
+    fn concat(&self, parts: &[&Self::Tensor], axis: usize) -> Result<Self::Tensor>;
+
+    /// Sinusoidal timestep embedding of size `dim` (even): `[cos(t f_i), sin(t f_i)]`,
+    /// `f_i = 10000^(-i / (dim/2))`, i < dim/2.
+    fn timestep_embedding(&self, t: f32, dim: usize) -> Result<Self::Tensor>;
+}

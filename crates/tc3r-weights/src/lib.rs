@@ -1,0 +1,1 @@
+//! Checkpoint files: memory-mapped safetensors, torch .pth zips, key mapping, LoRA plan and config inference.

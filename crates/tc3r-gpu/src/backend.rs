@@ -85,6 +85,10 @@ pub trait Backend {
     fn flush(&self) -> Result<()>;
     /// Bytes currently allocated for tensors, and the peak since creation (or the last reset).
     fn memory(&self) -> (u64, u64);
+    /// The largest tensor one op may bind, in bytes (the device's storage-buffer binding limit).
+    fn max_binding_bytes(&self) -> u64 {
+        u64::MAX
+    }
 
     /// `y[M,N] = act(x[M,K] * w[N,K]^T + b[N])`; `w` f32/f16/bf16; `x` may have any leading dims
     /// (flattened to M), the output keeps them with the last replaced by N.

@@ -1,0 +1,269 @@
+//! The Wan2.1 DiT as TrackCraft3R runs it: one regression step at a fixed timestep, a null
+//! text context, dual latents (geometry then track frames) and temporal RoPE alignment
+//! (SPEC sections 4-6). Everything that does not depend on the clip is folded at load.
+
+use tc3r_gpu::{Act, Backend, Binary, TensorLike};
+
+use crate::source::{expect, HostTensor, WeightSource};
+use crate::{ModelError, Result};
+
+/// DiT sizes (the released model: dim 1536, 12 heads, ffn 8960, 30 layers, text 4096, freq 256).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DitConfig {
+    pub dim: usize,
+    pub num_heads: usize,
+    pub ffn_dim: usize,
+    pub num_layers: usize,
+    pub text_dim: usize,
+    pub freq_dim: usize,
+    /// Input channels of the patch embedding (32: RGB and pointmap latents).
+    pub in_dim: usize,
+    /// Output channels of the head (32: residual and visibility latents).
+    pub out_dim: usize,
+    pub eps: f32,
+}
+
+impl Default for DitConfig {
+    fn default() -> Self {
+        DitConfig {
+            dim: 1536,
+            num_heads: 12,
+            ffn_dim: 8960,
+            num_layers: 30,
+            text_dim: 4096,
+            freq_dim: 256,
+            in_dim: 32,
+            out_dim: 32,
+            eps: 1e-6,
+        }
+    }
+}
+
+impl DitConfig {
+    pub fn head_dim(&self) -> usize {
+        self.dim / self.num_heads
+    }
+}
+
+struct Linear<B: Backend> {
+    w: B::Tensor,
+    b: B::Tensor,
+}
+
+impl<B: Backend> Linear<B> {
+    /// Load `key.weight` [out, in] and `key.bias` [out], merging a LoRA pair when the source has one.
+    fn load(be: &B, src: &dyn WeightSource, key: &str, din: usize, dout: usize) -> Result<Self> {
+        let wk = format!("{key}.weight");
+        let w = expect(src, &wk, &[dout, din])?;
+        let w = match src.lora(&wk)? {
+            None => w.upload(be)?,
+            Some(pair) => {
+                let r = pair.a.shape.first().copied().unwrap_or(0);
+                if pair.a.shape != [r, din] || pair.b.shape != [dout, r] {
+                    return Err(ModelError::WeightShape {
+                        key: format!("{key} LoRA A {:?} / B {:?}", pair.a.shape, pair.b.shape),
+                        expected: vec![r, din, dout, r],
+                        found: [pair.a.shape.clone(), pair.b.shape.clone()].concat(),
+                    });
+                }
+                let wt = w.upload(be)?;
+                be.lora_merge(&wt, &pair.b.upload(be)?, &pair.a.upload(be)?, pair.scale)?
+            }
+        };
+        Ok(Linear { w, b: expect(src, &format!("{key}.bias"), &[dout])?.upload_f32(be)? })
+    }
+
+    fn run(&self, be: &B, x: &B::Tensor, act: Act) -> Result<B::Tensor> {
+        Ok(be.linear(x, &self.w, Some(&self.b), act)?)
+    }
+}
+
+fn vector<B: Backend>(be: &B, src: &dyn WeightSource, key: &str, d: usize) -> Result<B::Tensor> {
+    expect(src, key, &[d])?.upload_f32(be)
+}
+
+struct Block<B: Backend> {
+    /// shift1, scale1, gate1, shift2, scale2, gate2 (modulation + t_mod), each [D].
+    modv: Vec<B::Tensor>,
+    q: Linear<B>,
+    k: Linear<B>,
+    v: Linear<B>,
+    o: Linear<B>,
+    norm_q: B::Tensor,
+    norm_k: B::Tensor,
+    norm3_w: B::Tensor,
+    norm3_b: B::Tensor,
+    cq: Linear<B>,
+    cnorm_q: B::Tensor,
+    co: Linear<B>,
+    /// Cross-attention keys and values of the constant context, [1, L, H, d].
+    ck: B::Tensor,
+    cv: B::Tensor,
+    ffn0: Linear<B>,
+    ffn2: Linear<B>,
+}
+
+/// The loaded DiT with its folded constants.
+pub struct Dit<B: Backend> {
+    pub cfg: DitConfig,
+    patch: Linear<B>,
+    blocks: Vec<Block<B>>,
+    head: Linear<B>,
+    head_shift: B::Tensor,
+    head_scale: B::Tensor,
+    /// Folded constants, kept for inspection and tests.
+    pub time_embedding: B::Tensor,
+    pub t_mod: B::Tensor,
+    pub context: B::Tensor,
+}
+
+/// What [`Dit::forward`] can report besides its output.
+pub struct DitTrace<T> {
+    pub patch_tokens: Option<T>,
+    pub block0_output: Option<T>,
+}
+
+impl<T> Default for DitTrace<T> {
+    fn default() -> Self {
+        DitTrace { patch_tokens: None, block0_output: None }
+    }
+}
+
+impl<B: Backend> Dit<B> {
+    /// Load the DiT (Wan key layout, LoRA merged by the source) and fold its constants for
+    /// `timestep` and the null text context `null_context` [L, text_dim].
+    pub fn load(be: &B, src: &dyn WeightSource, cfg: &DitConfig, timestep: f32, null_context: &HostTensor<'_>) -> Result<Self> {
+        let d = cfg.dim;
+        let hd = cfg.head_dim();
+        if cfg.num_heads == 0 || d % cfg.num_heads != 0 {
+            return Err(ModelError::Config(format!("dim {d} is not divisible by {} heads", cfg.num_heads)));
+        }
+        if (hd / 3) % 2 != 0 || (hd - 2 * (hd / 3)) % 2 != 0 {
+            return Err(ModelError::Config(format!("head dim {hd} does not split into even frame/row/column RoPE parts")));
+        }
+        if null_context.shape.len() != 2 || null_context.shape[1] != cfg.text_dim {
+            return Err(ModelError::WeightShape { key: "null_context".into(), expected: vec![0, cfg.text_dim], found: null_context.shape.clone() });
+        }
+        let l = null_context.shape[0];
+        let pw = expect(src, "patch_embedding.weight", &[d, cfg.in_dim, 1, 2, 2])?;
+        let pw = HostTensor { shape: vec![d, cfg.in_dim * 4], ..pw };
+        let patch = Linear { w: pw.upload(be)?, b: vector(be, src, "patch_embedding.bias", d)? };
+
+        // Constants: time embedding, t_mod, embedded context.
+        let sinus = be.timestep_embedding(timestep, cfg.freq_dim)?.reshape(&[1, cfg.freq_dim])?;
+        let te0 = Linear::load(be, src, "time_embedding.0", cfg.freq_dim, d)?;
+        let te2 = Linear::load(be, src, "time_embedding.2", d, d)?;
+        let t_emb = te2.run(be, &te0.run(be, &sinus, Act::Silu)?, Act::None)?;
+        let tp = Linear::load(be, src, "time_projection.1", d, 6 * d)?;
+        let t_mod = tp.run(be, &be.unary(&t_emb, tc3r_gpu::Unary::Silu)?, Act::None)?.reshape(&[6, d])?;
+        let t_emb = t_emb.reshape(&[d])?;
+        let ctx_in = null_context.upload_f32(be)?;
+        let tx0 = Linear::load(be, src, "text_embedding.0", cfg.text_dim, d)?;
+        let tx2 = Linear::load(be, src, "text_embedding.2", d, d)?;
+        let context = tx2.run(be, &tx0.run(be, &ctx_in, Act::Gelu)?, Act::None)?;
+
+        let mut blocks = Vec::with_capacity(cfg.num_layers);
+        for i in 0..cfg.num_layers {
+            let p = |s: &str| format!("blocks.{i}.{s}");
+            let m = expect(src, &p("modulation"), &[1, 6, d])?.upload_f32(be)?.reshape(&[6, d])?;
+            let m = be.binary(&m, &t_mod, Binary::Add)?;
+            let modv = (0..6).map(|j| Ok(be.slice(&m, 0, j, j + 1)?.reshape(&[d])?)).collect::<Result<Vec<_>>>()?;
+            let ck = Linear::load(be, src, &p("cross_attn.k"), d, d)?;
+            let cv = Linear::load(be, src, &p("cross_attn.v"), d, d)?;
+            let cnorm_k = vector(be, src, &p("cross_attn.norm_k.weight"), d)?;
+            let kc = be.rms_norm(&ck.run(be, &context, Act::None)?, &cnorm_k, cfg.eps)?.reshape(&[1, l, cfg.num_heads, hd])?;
+            let vc = cv.run(be, &context, Act::None)?.reshape(&[1, l, cfg.num_heads, hd])?;
+            blocks.push(Block {
+                modv,
+                q: Linear::load(be, src, &p("self_attn.q"), d, d)?,
+                k: Linear::load(be, src, &p("self_attn.k"), d, d)?,
+                v: Linear::load(be, src, &p("self_attn.v"), d, d)?,
+                o: Linear::load(be, src, &p("self_attn.o"), d, d)?,
+                norm_q: vector(be, src, &p("self_attn.norm_q.weight"), d)?,
+                norm_k: vector(be, src, &p("self_attn.norm_k.weight"), d)?,
+                norm3_w: vector(be, src, &p("norm3.weight"), d)?,
+                norm3_b: vector(be, src, &p("norm3.bias"), d)?,
+                cq: Linear::load(be, src, &p("cross_attn.q"), d, d)?,
+                cnorm_q: vector(be, src, &p("cross_attn.norm_q.weight"), d)?,
+                co: Linear::load(be, src, &p("cross_attn.o"), d, d)?,
+                ck: kc,
+                cv: vc,
+                ffn0: Linear::load(be, src, &p("ffn.0"), d, cfg.ffn_dim)?,
+                ffn2: Linear::load(be, src, &p("ffn.2"), cfg.ffn_dim, d)?,
+            });
+            be.flush()?;
+        }
+        let hm = expect(src, "head.modulation", &[1, 2, d])?.upload_f32(be)?.reshape(&[2, d])?;
+        let head_shift = be.binary(&be.slice(&hm, 0, 0, 1)?.reshape(&[d])?, &t_emb, Binary::Add)?;
+        let head_scale = be.binary(&be.slice(&hm, 0, 1, 2)?.reshape(&[d])?, &t_emb, Binary::Add)?;
+        let head = Linear::load(be, src, "head.head", d, cfg.out_dim * 4)?;
+        be.flush()?;
+        Ok(Dit { cfg: cfg.clone(), patch, blocks, head, head_shift, head_scale, time_embedding: t_emb, t_mod, context })
+    }
+
+    /// Run on the geometry latents `geo` [in_dim, T, h, w] (RGB latent channels then pointmap
+    /// latent channels). Builds the dual input `g_0..g_{T-1}, r_0..r_{T-1}` with `r_j = g_0`,
+    /// and returns the track half of the output, [out_dim, T, h, w].
+    pub fn forward(&self, be: &B, geo: &B::Tensor, trace: Option<&mut DitTrace<B::Tensor>>) -> Result<B::Tensor> {
+        let s = geo.shape().to_vec();
+        if s.len() != 4 || s[0] != self.cfg.in_dim || s[2] % 2 != 0 || s[3] % 2 != 0 {
+            return Err(ModelError::Input(format!("DiT input must be [{}, T, h, w] with even h and w, got {s:?}", self.cfg.in_dim)));
+        }
+        let (t, h, w) = (s[1], s[2], s[3]);
+        let (hp, wp) = (h / 2, w / 2);
+        let d = self.cfg.dim;
+        let heads = self.cfg.num_heads;
+        let hd = self.cfg.head_dim();
+        let g0 = be.slice(geo, 1, 0, 1)?;
+        let mut parts = vec![geo];
+        let reps: Vec<&B::Tensor> = std::iter::repeat_n(&g0, t).collect();
+        let r = be.concat(&reps, 1)?;
+        parts.push(&r);
+        let x5 = be.concat(&parts, 1)?;
+        let patches = be.patchify(&x5, 2 * t, h, w)?;
+        let n = 2 * t * hp * wp;
+        let mut x = self.patch.run(be, &patches, Act::None)?;
+        let mut trace = trace;
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.patch_tokens = Some(x.clone());
+        }
+        // RoPE positions: (frame mod T, row, col) per token.
+        let mut pos = Vec::with_capacity(n * 3);
+        for f in 0..2 * t {
+            for rr in 0..hp {
+                for cc in 0..wp {
+                    pos.extend_from_slice(&[(f % t) as f32, rr as f32, cc as f32]);
+                }
+            }
+        }
+        let pos = be.upload(&[n, 3], &pos)?;
+        let eps = self.cfg.eps;
+        let scale = 1.0 / (hd as f32).sqrt();
+        for (i, b) in self.blocks.iter().enumerate() {
+            let y = be.layer_norm_modulate(&x, &b.modv[0], &b.modv[1], eps)?;
+            let q = be.rms_norm(&b.q.run(be, &y, Act::None)?, &b.norm_q, eps)?.reshape(&[n, heads, hd])?;
+            let k = be.rms_norm(&b.k.run(be, &y, Act::None)?, &b.norm_k, eps)?.reshape(&[n, heads, hd])?;
+            let v = b.v.run(be, &y, Act::None)?.reshape(&[1, n, heads, hd])?;
+            let q = be.rope3d(&q, &pos, 10000.0)?.reshape(&[1, n, heads, hd])?;
+            let k = be.rope3d(&k, &pos, 10000.0)?.reshape(&[1, n, heads, hd])?;
+            let a = be.attention(&q, &k, &v, scale)?.reshape(&[n, d])?;
+            x = be.gated_residual(&x, &b.modv[2], &b.o.run(be, &a, Act::None)?)?;
+            let y = be.layer_norm(&x, Some(&b.norm3_w), Some(&b.norm3_b), eps)?;
+            let q = be.rms_norm(&b.cq.run(be, &y, Act::None)?, &b.cnorm_q, eps)?.reshape(&[1, n, heads, hd])?;
+            let a = be.attention(&q, &b.ck, &b.cv, scale)?.reshape(&[n, d])?;
+            x = be.binary(&x, &b.co.run(be, &a, Act::None)?, Binary::Add)?;
+            let y = be.layer_norm_modulate(&x, &b.modv[3], &b.modv[4], eps)?;
+            let f = b.ffn2.run(be, &b.ffn0.run(be, &y, Act::Gelu)?, Act::None)?;
+            x = be.gated_residual(&x, &b.modv[5], &f)?;
+            if i == 0 {
+                if let Some(tr) = trace.as_deref_mut() {
+                    tr.block0_output = Some(x.clone());
+                }
+            }
+        }
+        let y = be.layer_norm_modulate(&x, &self.head_shift, &self.head_scale, eps)?;
+        let out = self.head.run(be, &y, Act::None)?;
+        let out = be.unpatchify(&out, 2 * t, hp, wp)?;
+        Ok(be.slice(&out, 1, t, 2 * t)?)
+    }
+}

@@ -1,0 +1,113 @@
+//! One clip through the model: preprocessing, the networks, and the track map in frame-0
+//! camera space (SPEC sections 1-7).
+
+use std::collections::BTreeMap;
+
+use tc3r_gpu::{Backend, TensorLike};
+use tc3r_model::{Trace, TrackModel};
+
+use crate::preprocess::{hwc_to_chw, pointmap, rgb_to_model, Clip, PreprocessConfig};
+use crate::Result;
+
+/// A named host tensor (shape, values).
+pub type Stage = (Vec<usize>, Vec<f32>);
+
+/// Tracks of every frame-0 pixel for one clip.
+#[derive(Clone, Debug)]
+pub struct ClipTracks {
+    /// (T, H, W, 3), frame-0 camera coordinates.
+    pub track_map: Vec<f32>,
+    /// (T, H, W) probability.
+    pub visibility: Vec<f32>,
+    /// (T, H, W, 3) reconstruction pointmap (the input depth back-projected), frame-0 camera.
+    pub recon_map: Vec<f32>,
+    pub frames: usize,
+    pub height: usize,
+    pub width: usize,
+    /// Intermediate stages by their golden names, when asked for.
+    pub stages: BTreeMap<String, Stage>,
+}
+
+/// Options of a clip run.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    pub preprocess: PreprocessConfig,
+    /// Frames per VAE pass (0: derived from the device's buffer limit).
+    pub frame_batch: usize,
+    /// Keep every intermediate stage (slow: each is read back).
+    pub capture_stages: bool,
+}
+
+/// Frames per VAE pass such that the largest activation (2c channels at full resolution,
+/// before the last upsampling convolution) fits in `limit` bytes.
+pub fn vae_frame_batch(limit: u64, vae_dim: usize, h: usize, w: usize) -> usize {
+    let per_frame = (2 * vae_dim * h * w * 4) as u64;
+    (limit / per_frame.max(1)).max(1) as usize
+}
+
+fn grab<B: Backend>(be: &B, stages: &mut BTreeMap<String, Stage>, name: &str, t: &B::Tensor) -> Result<()> {
+    stages.insert(name.to_string(), (t.shape().to_vec(), be.download(t)?));
+    Ok(())
+}
+
+/// Track one clip at model resolution.
+pub fn track_clip<B: Backend>(be: &B, model: &TrackModel<B>, clip: &Clip, opts: &RunOptions) -> Result<ClipTracks> {
+    clip.validate()?;
+    let (t, h, w) = (clip.frames, clip.height, clip.width);
+    let pm = pointmap(clip, &opts.preprocess)?;
+    let rgb = be.upload(&[t, 3, h, w], &rgb_to_model(&clip.rgb, t, h, w))?;
+    let pts = be.upload(&[t, 3, h, w], &hwc_to_chw(&pm.normalized, t, h, w))?;
+    let batch = if opts.frame_batch > 0 {
+        opts.frame_batch
+    } else {
+        vae_frame_batch(be.max_binding_bytes(), model.vae_cfg.dim, h, w)
+    };
+    let mut trace = Trace::default();
+    let fwd = model.forward(be, &rgb, &pts, batch, opts.capture_stages.then_some(&mut trace))?;
+    let delta = be.download(&fwd.delta)?;
+    let visibility = be.download(&fwd.visibility)?;
+    let denom = pm.scale + 1e-6;
+    let hw = h * w;
+    let mut track_map = vec![0f32; t * hw * 3];
+    for j in 0..t {
+        for p in 0..hw {
+            for c in 0..3 {
+                let d = delta[(j * 3 + c) * hw + p] as f64;
+                let n0 = pm.normalized[p * 3 + c] as f64;
+                track_map[(j * hw + p) * 3 + c] = ((d + n0) * denom + pm.mean[c]) as f32;
+            }
+        }
+    }
+    let mut stages = BTreeMap::new();
+    if opts.capture_stages {
+        stages.insert("recon_map".into(), (vec![t, h, w, 3], pm.recon.clone()));
+        stages.insert("pointmap_normalized".into(), (vec![t, h, w, 3], pm.normalized.clone()));
+        stages.insert("pointmap_mean".into(), (vec![3], pm.mean.iter().map(|&m| m as f32).collect()));
+        stages.insert("pointmap_scale".into(), (vec![1], vec![pm.scale as f32]));
+        let to_cfirst = |x: &B::Tensor| be.permute(x, &[1, 0, 2, 3]);
+        grab(be, &mut stages, "rgb_normalized", &to_cfirst(&rgb)?)?;
+        let dit = &model.dit;
+        grab(be, &mut stages, "time_embedding", &dit.time_embedding)?;
+        grab(be, &mut stages, "t_mod", &dit.t_mod)?;
+        grab(be, &mut stages, "context_embedded", &dit.context)?;
+        let named = [
+            ("rgb_latents", trace.rgb_latents.as_ref(), true),
+            ("pj_latents", trace.pj_latents.as_ref(), true),
+            ("patch_tokens", trace.dit.patch_tokens.as_ref(), false),
+            ("block0_output", trace.dit.block0_output.as_ref(), false),
+            ("dit_output", trace.dit_output.as_ref(), false),
+            ("delta_decoded", trace.delta_decoded.as_ref(), true),
+            ("vis_decoded", trace.vis_decoded.as_ref(), true),
+        ];
+        for (name, tensor, channel_first) in named {
+            if let Some(x) = tensor {
+                if channel_first {
+                    grab(be, &mut stages, name, &to_cfirst(x)?)?;
+                } else {
+                    grab(be, &mut stages, name, x)?;
+                }
+            }
+        }
+    }
+    Ok(ClipTracks { track_map, visibility, recon_map: pm.recon, frames: t, height: h, width: w, stages })
+}

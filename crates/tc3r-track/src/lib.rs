@@ -1,9 +1,11 @@
 //! Tracking around the networks: preprocessing, pointmap normalization, the long-video
 //! driver and metrics.
 
+pub mod driver;
 pub mod pipeline;
 pub mod preprocess;
 
+pub use driver::{auto_stride, interleaved_runs, track_video};
 pub use pipeline::{track_clip, ClipTracks, RunOptions};
 pub use preprocess::{Clip, Pointmap, PreprocessConfig};
 

@@ -5,11 +5,13 @@ pub mod dit;
 pub mod model;
 pub mod source;
 pub mod vae;
+pub mod weights;
 
 pub use dit::{Dit, DitConfig, DitTrace};
 pub use model::{Forward, ModelSources, Trace, TrackModel};
 pub use source::{HostTensor, LoraPair, Prefixed, WeightSource};
 pub use vae::{Decoder, Encoder, Vae, VaeConfig};
+pub use weights::{network_configs, read_null_context};
 
 /// Errors of model loading and running.
 #[derive(Debug, thiserror::Error)]
@@ -18,6 +20,8 @@ pub enum ModelError {
     Backend(#[from] tc3r_gpu::Error),
     #[error("weight {key}: expected shape {expected:?}, found {found:?}")]
     WeightShape { key: String, expected: Vec<usize>, found: Vec<usize> },
+    #[error(transparent)]
+    Files(#[from] tc3r_weights::WeightsError),
     #[error("missing weight {key}")]
     MissingWeight { key: String },
     #[error("weights: {0}")]

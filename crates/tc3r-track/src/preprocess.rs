@@ -1,7 +1,7 @@
 //! Clip preprocessing on the host: RGB to model range and the reconstruction pointmap with
 //! its percentile-inlier normalization (SPEC sections 1-2). Computed in f64.
 
-use glam::{DMat4, DVec4};
+pub use glam::{DMat4, DVec4};
 
 use crate::{Result, TrackError};
 

@@ -1,0 +1,87 @@
+//! The released files as weight sources: `tc3r-weights`' validated plan seen through the
+//! [`WeightSource`] trait, and the model built from it.
+
+use std::borrow::Cow;
+
+use tc3r_gpu::{Backend, DType};
+use tc3r_weights::{VaeRole, VarBuilder, Weights};
+
+use crate::dit::DitConfig;
+use crate::model::{ModelSources, TrackModel};
+use crate::source::{HostTensor, LoraPair, WeightSource};
+use crate::vae::VaeConfig;
+use crate::{ModelError, Result};
+
+fn host(t: tc3r_weights::RawTensor<'_>) -> Result<HostTensor<'_>> {
+    let dtype = match t.dtype {
+        tc3r_weights::DType::F32 => DType::F32,
+        tc3r_weights::DType::F16 => DType::F16,
+        tc3r_weights::DType::BF16 => DType::BF16,
+        tc3r_weights::DType::F64 => {
+            let v = t.to_f32_vec()?;
+            return Ok(HostTensor::from_f32(t.shape, &v));
+        }
+        other => {
+            return Err(ModelError::Weights(format!("tensor `{}` has dtype {other:?}; weights must be floating point", t.key)))
+        }
+    };
+    Ok(HostTensor { dtype, shape: t.shape, bytes: t.bytes })
+}
+
+impl WeightSource for VarBuilder<'_> {
+    fn tensor(&self, key: &str) -> Result<HostTensor<'_>> {
+        host(self.get_unchecked(key)?)
+    }
+    fn contains(&self, key: &str) -> bool {
+        VarBuilder::contains(self, key)
+    }
+    fn lora(&self, key: &str) -> Result<Option<LoraPair<'_>>> {
+        Ok(match VarBuilder::lora(self, key)? {
+            None => None,
+            Some(l) => Some(LoraPair { a: host(l.a)?, b: host(l.b)?, scale: l.scale }),
+        })
+    }
+}
+
+/// The model's sizes as the networks see them.
+pub fn network_configs(cfg: &tc3r_weights::ModelConfig) -> (DitConfig, VaeConfig) {
+    let d = &cfg.dit;
+    let v = &cfg.vae;
+    (
+        DitConfig {
+            dim: d.dim,
+            num_heads: d.num_heads,
+            ffn_dim: d.ffn_dim,
+            num_layers: d.num_layers,
+            text_dim: d.text_dim,
+            freq_dim: d.freq_dim,
+            in_dim: d.in_dim,
+            out_dim: d.out_dim,
+            eps: d.eps as f32,
+        },
+        VaeConfig { dim: v.dim, z_dim: v.z_dim, dim_mult: v.dim_mult.clone(), num_res_blocks: v.num_res_blocks },
+    )
+}
+
+impl<B: Backend> TrackModel<B> {
+    /// Build the model from planned checkpoint files and the null text context [L, text_dim].
+    pub fn from_weights(be: &B, w: &Weights, null_context: &HostTensor<'_>) -> Result<Self> {
+        let (dc, vc) = network_configs(w.config());
+        let (dit, vae, pj, vis) = (w.dit(), w.vae(VaeRole::Rgb), w.vae(VaeRole::Pointmap), w.vae(VaeRole::Visibility));
+        let src = ModelSources { dit: &dit, vae: &vae, vae_pj: &pj, vae_vis: &vis };
+        TrackModel::load(be, &src, &dc, &vc, w.config().timestep as f32, null_context)
+    }
+}
+
+/// Read the null text context (`null_context` tensor, [L, text_dim]) from a safetensors file.
+pub fn read_null_context(path: &std::path::Path) -> Result<HostTensor<'static>> {
+    let f = tc3r_weights::TensorFile::open(path)?;
+    let t = f.tensor("null_context").map_err(|e| {
+        ModelError::Weights(format!("{}: {e}; expected a `null_context` tensor (make one with `trackcraft3r null-context`)", path.display()))
+    })?;
+    let t = host(t)?;
+    if t.shape.len() != 2 {
+        return Err(ModelError::WeightShape { key: "null_context".into(), expected: vec![512, 4096], found: t.shape });
+    }
+    Ok(HostTensor { dtype: t.dtype, shape: t.shape, bytes: Cow::Owned(t.bytes.into_owned()) })
+}

@@ -1,1 +1,467 @@
-//! wgpu backend.
+//! wgpu backend: every op of [`crate::Backend`] as a WGSL compute kernel (`shaders/`).
+//!
+//! Ops are recorded into one pending command encoder and submitted by [`Backend::flush`] or a
+//! download. Tensor buffers come from a size-class pool and return to it when the last
+//! [`GpuTensor`] sharing them is dropped.
+
+mod context;
+mod ops;
+mod pipeline;
+mod pool;
+mod tensor;
+
+use std::sync::{Arc, Mutex};
+
+pub use context::{GpuFeatures, GpuOptions, ADAPTER_ENV};
+pub use pipeline::{validate_wgsl, Bind, Shader, ALL_SHADERS};
+pub use pool::PooledBuffer;
+pub use tensor::GpuTensor;
+
+use context::Context;
+use pipeline::{Kernel, PipelineCache};
+use pool::{size_class, Pool, TENSOR_USAGE};
+use wgpu::util::DeviceExt;
+
+use crate::{Act, Backend, Binary, DType, Error, Result, TensorLike, Unary};
+
+/// Dispatches recorded before an automatic submit (bounds the per-dispatch uniforms alive).
+const MAX_PENDING_DISPATCHES: usize = 2048;
+
+#[derive(Default)]
+struct Pending {
+    encoder: Option<wgpu::CommandEncoder>,
+    /// Per-dispatch uniform buffers, alive until their submission.
+    uniforms: Vec<wgpu::Buffer>,
+    dispatches: usize,
+}
+
+/// The wgpu implementation of [`Backend`].
+pub struct GpuBackend {
+    ctx: Context,
+    pool: Arc<Pool>,
+    cache: PipelineCache,
+    pending: Mutex<Pending>,
+    /// Bound to unused binding slots.
+    dummy: wgpu::Buffer,
+}
+
+fn lock_err<T>(_: T) -> Error {
+    Error::Device("backend state poisoned by an earlier panic".into())
+}
+
+impl GpuBackend {
+    /// Pick an adapter (see [`GpuOptions`], [`ADAPTER_ENV`]) and open a device.
+    pub fn new(options: GpuOptions) -> Result<Self> {
+        Ok(Self::with_context(Context::new(&options)?))
+    }
+
+    /// Use a device owned by the host application. Fails with [`Error::Device`] listing the
+    /// limits the device lacks.
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, adapter_info: wgpu::AdapterInfo) -> Result<Self> {
+        Ok(Self::with_context(Context::from_device(device, queue, adapter_info)?))
+    }
+
+    /// Limits the kernels need; request at least these when creating a device for
+    /// [`GpuBackend::from_device`].
+    pub fn required_limits() -> wgpu::Limits {
+        context::required_limits()
+    }
+
+    fn with_context(ctx: Context) -> Self {
+        let dummy = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("dummy"),
+            size: 256,
+            usage: TENSOR_USAGE | wgpu::BufferUsages::UNIFORM,
+            mapped_at_creation: false,
+        });
+        Self { ctx, pool: Arc::new(Pool::default()), cache: PipelineCache::default(), pending: Mutex::default(), dummy }
+    }
+
+    pub fn device(&self) -> &wgpu::Device {
+        &self.ctx.device
+    }
+    pub fn queue(&self) -> &wgpu::Queue {
+        &self.ctx.queue
+    }
+    pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
+        &self.ctx.info
+    }
+    pub fn limits(&self) -> &wgpu::Limits {
+        &self.ctx.limits
+    }
+    /// Optional features enabled on the device.
+    pub fn features(&self) -> GpuFeatures {
+        self.ctx.features
+    }
+    /// Largest tensor buffer in bytes (the storage-buffer binding limit).
+    pub fn max_tensor_bytes(&self) -> u64 {
+        self.ctx.limits.max_storage_buffer_binding_size.min(self.ctx.limits.max_buffer_size)
+    }
+    /// Reset the peak reported by [`Backend::memory`] to the current usage.
+    pub fn reset_peak_memory(&self) {
+        self.pool.reset_peak();
+    }
+    /// Release the pool's free buffers to the driver.
+    pub fn trim_pool(&self) {
+        self.pool.trim();
+    }
+
+    fn check_size(&self, op: &'static str, shape: &[usize], dtype: DType) -> Result<u64> {
+        let numel = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+        let bytes = numel.and_then(|n| n.checked_mul(dtype.size())).map(|b| (b as u64).div_ceil(4) * 4);
+        let limit = self.max_tensor_bytes();
+        match bytes {
+            Some(b) if b <= limit => Ok(b),
+            _ => Err(Error::TooLarge { op, shape: shape.to_vec(), bytes: bytes.unwrap_or(u64::MAX), limit }),
+        }
+    }
+
+    fn class_for(&self, bytes: u64) -> u64 {
+        let c = size_class(bytes);
+        if c <= self.max_tensor_bytes() {
+            c
+        } else {
+            bytes.max(16).div_ceil(16) * 16
+        }
+    }
+
+    /// New uninitialized tensor (from the pool when possible).
+    pub(crate) fn alloc(&self, op: &'static str, shape: &[usize], dtype: DType) -> Result<GpuTensor> {
+        let bytes = self.check_size(op, shape, dtype)?;
+        let class = self.class_for(bytes);
+        let buffer = match self.pool.take(class) {
+            Some(b) => b,
+            None => {
+                let b = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some(op),
+                    size: class,
+                    usage: TENSOR_USAGE,
+                    mapped_at_creation: false,
+                });
+                self.ctx.take_error()?;
+                self.pool.add_live(class);
+                b
+            }
+        };
+        Ok(GpuTensor { buffer: Arc::new(PooledBuffer::new(buffer, class, self.pool.clone())), shape: shape.to_vec(), dtype })
+    }
+
+    fn upload_bytes(&self, op: &'static str, shape: &[usize], dtype: DType, bytes: &[u8]) -> Result<GpuTensor> {
+        let len = self.check_size(op, shape, dtype)?;
+        let want = shape.iter().product::<usize>() * dtype.size();
+        if bytes.len() != want {
+            return Err(Error::Invalid {
+                op,
+                detail: format!("{} bytes given for shape {shape:?} of {dtype:?} ({want} bytes expected)", bytes.len()),
+            });
+        }
+        let class = self.class_for(len);
+        if let Some(buf) = self.pool.take(class) {
+            // A recycled buffer may still be read by recorded work: copy in order, through the encoder.
+            let t = GpuTensor { buffer: Arc::new(PooledBuffer::new(buf, class, self.pool.clone())), shape: shape.to_vec(), dtype };
+            if len > 0 {
+                let mut padded = bytes.to_vec();
+                padded.resize(len as usize, 0);
+                let staging = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("upload staging"),
+                    contents: &padded,
+                    usage: wgpu::BufferUsages::COPY_SRC,
+                });
+                let mut p = self.pending.lock().map_err(lock_err)?;
+                let enc = Self::encoder(&self.ctx.device, &mut p);
+                enc.copy_buffer_to_buffer(&staging, 0, t.raw(), 0, len);
+                p.uniforms.push(staging);
+            }
+            self.ctx.take_error()?;
+            return Ok(t);
+        }
+        let buf = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(op),
+            size: class,
+            usage: TENSOR_USAGE,
+            mapped_at_creation: true,
+        });
+        {
+            let mut view = buf.slice(..).get_mapped_range_mut().map_err(|e| Error::Device(format!("{op}: map: {e}")))?;
+            view.slice(..bytes.len()).copy_from_slice(bytes);
+        }
+        buf.unmap();
+        self.ctx.take_error()?;
+        self.pool.add_live(class);
+        Ok(GpuTensor { buffer: Arc::new(PooledBuffer::new(buf, class, self.pool.clone())), shape: shape.to_vec(), dtype })
+    }
+
+    fn encoder<'a>(device: &wgpu::Device, p: &'a mut Pending) -> &'a mut wgpu::CommandEncoder {
+        p.encoder.get_or_insert_with(|| device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("tc3r") }))
+    }
+
+    /// Kernel from the pipeline cache.
+    pub(crate) fn kernel(
+        &self,
+        shader: Shader,
+        entry: &'static str,
+        binds: &[Bind],
+        constants: &[(&'static str, f64)],
+    ) -> Result<Arc<Kernel>> {
+        self.cache.get(&self.ctx, shader, entry, binds, constants)
+    }
+
+    /// Record one dispatch. `buffers` fill the kernel's storage bindings in order (`None` binds
+    /// a dummy); `uniform` (if the kernel has a uniform binding, last) is copied into a fresh
+    /// uniform buffer kept alive until submission.
+    pub(crate) fn dispatch(
+        &self,
+        op: &'static str,
+        kernel: &Kernel,
+        buffers: &[Option<&GpuTensor>],
+        uniform: &[u8],
+        groups: [u32; 3],
+    ) -> Result<()> {
+        let maxg = self.ctx.limits.max_compute_workgroups_per_dimension;
+        if groups.iter().any(|&g| g > maxg) {
+            return Err(Error::Invalid { op, detail: format!("dispatch of {groups:?} workgroups exceeds the device limit {maxg}") });
+        }
+        if groups.contains(&0) {
+            return Ok(());
+        }
+        let mut ubuf = None;
+        if kernel.binds.contains(&Bind::Uniform) {
+            let mut data = uniform.to_vec();
+            data.resize(uniform.len().max(16).div_ceil(16) * 16, 0);
+            ubuf = Some(self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(op),
+                contents: &data,
+                usage: wgpu::BufferUsages::UNIFORM,
+            }));
+        }
+        let mut storage = buffers.iter();
+        let mut entries = Vec::with_capacity(kernel.binds.len());
+        for (i, b) in kernel.binds.iter().enumerate() {
+            let res = match b {
+                Bind::Uniform => match &ubuf {
+                    Some(u) => u.as_entire_binding(),
+                    None => self.dummy.as_entire_binding(),
+                },
+                Bind::Ro | Bind::Rw => match storage.next().copied().flatten() {
+                    Some(t) => t.raw().as_entire_binding(),
+                    None => self.dummy.as_entire_binding(),
+                },
+            };
+            entries.push(wgpu::BindGroupEntry { binding: i as u32, resource: res });
+        }
+        let bind_group =
+            self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(op), layout: &kernel.layout, entries: &entries });
+        let submit = {
+            let mut p = self.pending.lock().map_err(lock_err)?;
+            let enc = Self::encoder(&self.ctx.device, &mut p);
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(op), timestamp_writes: None });
+                pass.set_pipeline(&kernel.pipeline);
+                pass.set_bind_group(0, &bind_group, &[]);
+                pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+            }
+            if let Some(u) = ubuf {
+                p.uniforms.push(u);
+            }
+            p.dispatches += 1;
+            p.dispatches >= MAX_PENDING_DISPATCHES
+        };
+        self.ctx.take_error().map_err(|e| match e {
+            Error::Device(m) => Error::Device(format!("{op}: {m}")),
+            e => e,
+        })?;
+        if submit {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn submit(&self) -> Result<Option<wgpu::SubmissionIndex>> {
+        let (enc, uniforms) = {
+            let mut p = self.pending.lock().map_err(lock_err)?;
+            p.dispatches = 0;
+            (p.encoder.take(), std::mem::take(&mut p.uniforms))
+        };
+        let idx = enc.map(|e| self.ctx.queue.submit([e.finish()]));
+        drop(uniforms);
+        self.ctx.take_error()?;
+        Ok(idx)
+    }
+
+    fn wait(&self) -> Result<()> {
+        self.ctx
+            .device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| Error::Device(format!("poll: {e}")))?;
+        self.ctx.take_error()
+    }
+
+    /// Submit and wait for all recorded work.
+    pub fn sync(&self) -> Result<()> {
+        self.submit()?;
+        self.wait()
+    }
+
+    fn download_bytes(&self, t: &GpuTensor) -> Result<Vec<u8>> {
+        let len = t.byte_len();
+        if len == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("download staging"),
+            size: len,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        {
+            let mut p = self.pending.lock().map_err(lock_err)?;
+            let enc = Self::encoder(&self.ctx.device, &mut p);
+            enc.copy_buffer_to_buffer(t.raw(), 0, &staging, 0, len);
+        }
+        self.submit()?;
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait()?;
+        match rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(Error::Device(format!("download: map failed: {e}"))),
+            Err(_) => return Err(Error::Device("download: map callback never ran".into())),
+        }
+        let out = {
+            let view = staging.slice(..).get_mapped_range().map_err(|e| Error::Device(format!("download: {e}")))?;
+            view.to_vec()
+        };
+        staging.unmap();
+        Ok(out)
+    }
+}
+
+impl Backend for GpuBackend {
+    type Tensor = GpuTensor;
+
+    fn name(&self) -> String {
+        format!("wgpu {} ({:?})", self.ctx.info.name, self.ctx.info.backend)
+    }
+
+    fn upload(&self, shape: &[usize], data: &[f32]) -> Result<GpuTensor> {
+        self.upload_bytes("upload", shape, DType::F32, bytemuck::cast_slice(data))
+    }
+
+    fn upload_raw(&self, shape: &[usize], dtype: DType, bytes: &[u8]) -> Result<GpuTensor> {
+        self.upload_bytes("upload_raw", shape, dtype, bytes)
+    }
+
+    fn download(&self, t: &GpuTensor) -> Result<Vec<f32>> {
+        let bytes = self.download_bytes(t)?;
+        let n = t.numel();
+        Ok(match t.dtype {
+            DType::F32 => bytes.chunks_exact(4).take(n).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+            DType::F16 => bytes.chunks_exact(2).take(n).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+            DType::BF16 => bytes.chunks_exact(2).take(n).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+        })
+    }
+
+    fn flush(&self) -> Result<()> {
+        self.submit()?;
+        // Let the driver retire finished work without blocking.
+        let _ = self.ctx.device.poll(wgpu::PollType::Poll);
+        self.ctx.take_error()
+    }
+
+    fn memory(&self) -> (u64, u64) {
+        self.pool.memory()
+    }
+
+    fn linear(&self, x: &GpuTensor, w: &GpuTensor, b: Option<&GpuTensor>, act: Act) -> Result<GpuTensor> {
+        ops::gemm::Linear::run(self, x, w, b, act)
+    }
+
+    fn lora_merge(&self, w: &GpuTensor, bm: &GpuTensor, am: &GpuTensor, scale: f32) -> Result<GpuTensor> {
+        ops::gemm::LoraMerge::run(self, w, bm, am, scale)
+    }
+
+    fn layer_norm(&self, x: &GpuTensor, weight: Option<&GpuTensor>, bias: Option<&GpuTensor>, eps: f32) -> Result<GpuTensor> {
+        ops::norm::Norm::layer_norm(self, x, weight, bias, eps)
+    }
+
+    fn rms_norm(&self, x: &GpuTensor, weight: &GpuTensor, eps: f32) -> Result<GpuTensor> {
+        ops::norm::Norm::rms_norm(self, x, weight, eps)
+    }
+
+    fn layer_norm_modulate(&self, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor, eps: f32) -> Result<GpuTensor> {
+        ops::norm::Norm::layer_norm_modulate(self, x, shift, scale, eps)
+    }
+
+    fn modulate(&self, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor) -> Result<GpuTensor> {
+        ops::elementwise::Elementwise::modulate(self, x, shift, scale)
+    }
+
+    fn gated_residual(&self, x: &GpuTensor, gate: &GpuTensor, y: &GpuTensor) -> Result<GpuTensor> {
+        ops::elementwise::Elementwise::gated_residual(self, x, gate, y)
+    }
+
+    fn unary(&self, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
+        ops::elementwise::Elementwise::unary(self, x, op)
+    }
+
+    fn binary(&self, a: &GpuTensor, b: &GpuTensor, op: Binary) -> Result<GpuTensor> {
+        ops::elementwise::Elementwise::binary(self, a, b, op)
+    }
+
+    fn channel_mean(&self, x: &GpuTensor) -> Result<GpuTensor> {
+        ops::channel::Channel::mean(self, x)
+    }
+
+    fn rope3d(&self, x: &GpuTensor, pos: &GpuTensor, theta: f32) -> Result<GpuTensor> {
+        ops::rope::Rope3d::run(self, x, pos, theta)
+    }
+
+    fn attention(&self, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32) -> Result<GpuTensor> {
+        ops::attention::Attention::run(self, q, k, v, scale)
+    }
+
+    fn patchify(&self, x: &GpuTensor, frames: usize, h: usize, w: usize) -> Result<GpuTensor> {
+        ops::copy::StridedCopy::patchify(self, x, frames, h, w)
+    }
+
+    fn unpatchify(&self, x: &GpuTensor, frames: usize, hp: usize, wp: usize) -> Result<GpuTensor> {
+        ops::copy::StridedCopy::unpatchify(self, x, frames, hp, wp)
+    }
+
+    fn conv2d(&self, x: &GpuTensor, w: &GpuTensor, b: Option<&GpuTensor>, stride: usize, pad: [usize; 4]) -> Result<GpuTensor> {
+        ops::conv::Conv2d::run(self, x, w, b, stride, pad)
+    }
+
+    fn channel_rms_norm(&self, x: &GpuTensor, gamma: &GpuTensor, silu: bool) -> Result<GpuTensor> {
+        ops::channel::Channel::rms_norm(self, x, gamma, silu)
+    }
+
+    fn upsample_nearest2(&self, x: &GpuTensor) -> Result<GpuTensor> {
+        ops::copy::StridedCopy::upsample_nearest2(self, x)
+    }
+
+    fn permute(&self, x: &GpuTensor, perm: &[usize]) -> Result<GpuTensor> {
+        ops::copy::StridedCopy::permute(self, x, perm)
+    }
+
+    fn slice(&self, x: &GpuTensor, axis: usize, start: usize, end: usize) -> Result<GpuTensor> {
+        ops::copy::StridedCopy::slice(self, x, axis, start, end)
+    }
+
+    fn concat(&self, parts: &[&GpuTensor], axis: usize) -> Result<GpuTensor> {
+        ops::copy::StridedCopy::concat(self, parts, axis)
+    }
+
+    fn timestep_embedding(&self, t: f32, dim: usize) -> Result<GpuTensor> {
+        ops::elementwise::Elementwise::timestep_embedding(self, t, dim)
+    }
+}
+
+impl Drop for GpuBackend {
+    fn drop(&mut self) {
+        let _ = self.sync();
+    }
+}

@@ -1,0 +1,38 @@
+//! `shaders/attention.wgsl`: flash attention (online softmax, K/V tiles in workgroup memory).
+
+use super::{shape_err, want_f32, Uniform};
+use crate::gpu::pipeline::{Bind, ATTENTION};
+use crate::gpu::{GpuBackend, GpuTensor};
+use crate::{DType, Result};
+
+const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
+const BQ: usize = 16;
+/// Output columns per workgroup (`DVC` in the shader); larger dv runs several chunks.
+const DVC: usize = 128;
+
+/// Op struct of the attention shader. Uniform: `nq, nk, h, d, dv, scale, _, _`.
+pub(crate) struct Attention;
+
+impl Attention {
+    pub(crate) fn run(be: &GpuBackend, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32) -> Result<GpuTensor> {
+        const OP: &str = "attention";
+        want_f32(OP, "q", q)?;
+        want_f32(OP, "k", k)?;
+        want_f32(OP, "v", v)?;
+        let (&[b, nq, h, d], &[bk, nk, hk, dk], &[bv, nv, hv, dv]) = (&q.shape[..], &k.shape[..], &v.shape[..]) else {
+            return shape_err(OP, format!("q {:?}, k {:?}, v {:?} must be [B, N, H, d]", q.shape, k.shape, v.shape));
+        };
+        if bk != b || bv != b || hk != h || hv != h || dk != d || nv != nk {
+            return shape_err(OP, format!("q {:?}, k {:?}, v {:?} disagree (B, H, d of q and k; N of k and v)", q.shape, k.shape, v.shape));
+        }
+        if nk == 0 {
+            return shape_err(OP, format!("k {:?} has no keys", k.shape));
+        }
+        let out = be.alloc(OP, &[b, nq, h, dv], DType::F32)?;
+        let kernel = be.kernel(ATTENTION, "attention", BINDS, &[("BQ", BQ as f64), ("BKV", 16.0), ("DC", 32.0), ("WG", (BQ * 8) as f64)])?;
+        let u = Uniform::new().u(nq).u(nk).u(h).u(d).u(dv).f(scale).u(0).u(0);
+        let groups = [nq.div_ceil(BQ) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
+        be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], u.bytes(), groups)?;
+        Ok(out)
+    }
+}

@@ -1,0 +1,96 @@
+//! `shaders/elementwise.wgsl`: unary, binary, modulate, gated residual, timestep embedding.
+
+use super::{grid1d, rows_of, shape_err, want_f32, want_vec, Uniform, WG1D};
+use crate::gpu::pipeline::{Bind, ELEMENTWISE};
+use crate::gpu::{GpuBackend, GpuTensor};
+use crate::{Binary, DType, Result, TensorLike, Unary};
+
+const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
+
+/// Op struct of the elementwise shader. Uniform: `n, d, _, _, t, _, _, _`.
+pub(crate) struct Elementwise;
+
+impl Elementwise {
+    fn params(n: usize, d: usize, t: f32) -> Uniform {
+        Uniform::new().u(n).u(d).u(0).u(0).f(t).u(0).u(0).u(0)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn launch(
+        be: &GpuBackend,
+        op: &'static str,
+        entry: &'static str,
+        code: u32,
+        inputs: [Option<&GpuTensor>; 3],
+        out: &GpuTensor,
+        u: Uniform,
+        threads: usize,
+    ) -> Result<()> {
+        let k = be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", code as f64)])?;
+        be.dispatch(op, &k, &[inputs[0], inputs[1], inputs[2], Some(out)], u.bytes(), grid1d(threads, WG1D))
+    }
+
+    pub(crate) fn unary(be: &GpuBackend, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
+        const OP: &str = "unary";
+        want_f32(OP, "x", x)?;
+        let code = match op {
+            Unary::Gelu => 0,
+            Unary::Silu => 1,
+            Unary::Sigmoid => 2,
+        };
+        let out = be.alloc(OP, &x.shape, DType::F32)?;
+        Self::launch(be, OP, "unary", code, [Some(x), None, None], &out, Self::params(x.numel(), 1, 0.0), x.numel())?;
+        Ok(out)
+    }
+
+    pub(crate) fn binary(be: &GpuBackend, a: &GpuTensor, b: &GpuTensor, op: Binary) -> Result<GpuTensor> {
+        const OP: &str = "binary";
+        want_f32(OP, "a", a)?;
+        want_f32(OP, "b", b)?;
+        if a.shape != b.shape {
+            return shape_err(OP, format!("{op:?} needs identical shapes, got a {:?} and b {:?}", a.shape, b.shape));
+        }
+        let code = match op {
+            Binary::Add => 0,
+            Binary::Mul => 1,
+        };
+        let out = be.alloc(OP, &a.shape, DType::F32)?;
+        Self::launch(be, OP, "binary", code, [Some(a), Some(b), None], &out, Self::params(a.numel(), 1, 0.0), a.numel())?;
+        Ok(out)
+    }
+
+    pub(crate) fn modulate(be: &GpuBackend, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor) -> Result<GpuTensor> {
+        const OP: &str = "modulate";
+        want_f32(OP, "x", x)?;
+        let (_, d) = rows_of(OP, x)?;
+        want_vec(OP, "shift", shift, d, x)?;
+        want_vec(OP, "scale", scale, d, x)?;
+        let out = be.alloc(OP, &x.shape, DType::F32)?;
+        Self::launch(be, OP, "modulate", 0, [Some(x), Some(shift), Some(scale)], &out, Self::params(x.numel(), d, 0.0), x.numel())?;
+        Ok(out)
+    }
+
+    pub(crate) fn gated_residual(be: &GpuBackend, x: &GpuTensor, gate: &GpuTensor, y: &GpuTensor) -> Result<GpuTensor> {
+        const OP: &str = "gated_residual";
+        want_f32(OP, "x", x)?;
+        want_f32(OP, "y", y)?;
+        if x.shape != y.shape {
+            return shape_err(OP, format!("x {:?} and y {:?} must have the same shape", x.shape, y.shape));
+        }
+        let (_, d) = rows_of(OP, x)?;
+        want_vec(OP, "gate", gate, d, x)?;
+        let out = be.alloc(OP, &x.shape, DType::F32)?;
+        Self::launch(be, OP, "gated_residual", 0, [Some(x), Some(gate), Some(y)], &out, Self::params(x.numel(), d, 0.0), x.numel())?;
+        Ok(out)
+    }
+
+    pub(crate) fn timestep_embedding(be: &GpuBackend, t: f32, dim: usize) -> Result<GpuTensor> {
+        const OP: &str = "timestep_embedding";
+        if dim == 0 || dim % 2 != 0 {
+            return shape_err(OP, format!("dim {dim} must be even and positive"));
+        }
+        let out = be.alloc(OP, &[dim], DType::F32)?;
+        Self::launch(be, OP, "timestep_embedding", 0, [None, None, None], &out, Self::params(dim, dim / 2, t), dim / 2)?;
+        Ok(out)
+    }
+}

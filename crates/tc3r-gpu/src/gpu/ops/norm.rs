@@ -1,0 +1,73 @@
+//! `shaders/norm.wgsl`: LayerNorm, RMSNorm and fused LayerNorm + modulate, one workgroup per row.
+
+use super::{grid_rows, rows_of, want_f32, want_vec, Uniform};
+use crate::gpu::pipeline::{Bind, NORM};
+use crate::gpu::{GpuBackend, GpuTensor};
+use crate::{DType, Result};
+
+const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
+
+/// Op struct of the norm shader. Uniform: `rows, d, has_w, has_b, eps, _, _, _`.
+pub(crate) struct Norm;
+
+impl Norm {
+    fn wg(d: usize) -> u32 {
+        if d >= 1024 {
+            256
+        } else if d >= 256 {
+            128
+        } else {
+            64
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn launch(
+        be: &GpuBackend,
+        op: &'static str,
+        entry: &'static str,
+        mode: u32,
+        x: &GpuTensor,
+        a: Option<&GpuTensor>,
+        b: Option<&GpuTensor>,
+        eps: f32,
+    ) -> Result<GpuTensor> {
+        let (rows, d) = rows_of(op, x)?;
+        let out = be.alloc(op, &x.shape, DType::F32)?;
+        let k = be.kernel(NORM, entry, BINDS, &[("WG", Self::wg(d) as f64), ("MODE", mode as f64)])?;
+        let u = Uniform::new().u(rows).u(d).u(a.is_some() as usize).u(b.is_some() as usize).f(eps).u(0).u(0).u(0);
+        be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], u.bytes(), grid_rows(rows))?;
+        Ok(out)
+    }
+
+    pub(crate) fn layer_norm(be: &GpuBackend, x: &GpuTensor, w: Option<&GpuTensor>, b: Option<&GpuTensor>, eps: f32) -> Result<GpuTensor> {
+        const OP: &str = "layer_norm";
+        want_f32(OP, "x", x)?;
+        let (_, d) = rows_of(OP, x)?;
+        if let Some(w) = w {
+            want_vec(OP, "weight", w, d, x)?;
+        }
+        if let Some(b) = b {
+            want_vec(OP, "bias", b, d, x)?;
+        }
+        let mode = if w.is_some() || b.is_some() { 1 } else { 0 };
+        Self::launch(be, OP, "layer_norm", mode, x, w, b, eps)
+    }
+
+    pub(crate) fn rms_norm(be: &GpuBackend, x: &GpuTensor, w: &GpuTensor, eps: f32) -> Result<GpuTensor> {
+        const OP: &str = "rms_norm";
+        want_f32(OP, "x", x)?;
+        let (_, d) = rows_of(OP, x)?;
+        want_vec(OP, "weight", w, d, x)?;
+        Self::launch(be, OP, "rms_norm", 0, x, Some(w), None, eps)
+    }
+
+    pub(crate) fn layer_norm_modulate(be: &GpuBackend, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor, eps: f32) -> Result<GpuTensor> {
+        const OP: &str = "layer_norm_modulate";
+        want_f32(OP, "x", x)?;
+        let (_, d) = rows_of(OP, x)?;
+        want_vec(OP, "shift", shift, d, x)?;
+        want_vec(OP, "scale", scale, d, x)?;
+        Self::launch(be, OP, "layer_norm", 2, x, Some(shift), Some(scale), eps)
+    }
+}

@@ -1,0 +1,148 @@
+//! Shader sources and the compute-pipeline cache keyed by (shader, entry point, overrides).
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use crate::{Error, Result};
+
+/// A WGSL source file of `shaders/`.
+#[derive(Clone, Copy, Debug)]
+pub struct Shader {
+    pub name: &'static str,
+    pub source: &'static str,
+}
+
+macro_rules! shader {
+    ($ident:ident, $file:literal) => {
+        pub const $ident: Shader = Shader { name: $file, source: include_str!(concat!("../../../../shaders/", $file)) };
+    };
+}
+
+shader!(GEMM, "gemm.wgsl");
+shader!(CONV2D, "conv2d.wgsl");
+shader!(ATTENTION, "attention.wgsl");
+shader!(NORM, "norm.wgsl");
+shader!(ELEMENTWISE, "elementwise.wgsl");
+shader!(CHANNEL, "channel.wgsl");
+shader!(COPY, "copy.wgsl");
+shader!(ROPE, "rope.wgsl");
+
+/// Every shader, for validation tests.
+pub const ALL_SHADERS: &[Shader] = &[GEMM, CONV2D, ATTENTION, NORM, ELEMENTWISE, CHANNEL, COPY, ROPE];
+
+/// Kind of each binding of a kernel's single bind group, in binding order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Bind {
+    /// `var<storage, read>`
+    Ro,
+    /// `var<storage, read_write>`
+    Rw,
+    /// `var<uniform>`
+    Uniform,
+}
+
+/// Parse and validate a WGSL source with naga (overrides left pending).
+pub fn validate_wgsl(shader: &Shader) -> Result<naga::Module> {
+    let module = naga::front::wgsl::parse_str(shader.source)
+        .map_err(|e| Error::Shader { shader: shader.name.into(), detail: e.emit_to_string(shader.source) })?;
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+        .validate(&module)
+        .map_err(|e| Error::Shader { shader: shader.name.into(), detail: e.emit_to_string(shader.source) })?;
+    Ok(module)
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+struct Key {
+    shader: &'static str,
+    entry: &'static str,
+    constants: Vec<(&'static str, u64)>,
+}
+
+/// A compiled kernel and its bind-group layout.
+pub struct Kernel {
+    pub pipeline: wgpu::ComputePipeline,
+    pub layout: wgpu::BindGroupLayout,
+    pub binds: Vec<Bind>,
+}
+
+fn lock_err<T>(_: T) -> Error {
+    Error::Device("pipeline cache poisoned".into())
+}
+
+#[derive(Default)]
+pub(crate) struct PipelineCache {
+    modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
+    kernels: Mutex<HashMap<Key, Arc<Kernel>>>,
+}
+
+impl PipelineCache {
+    /// Get or build the pipeline of `shader`'s `entry` with these override constants.
+    pub(crate) fn get(
+        &self,
+        ctx: &super::context::Context,
+        shader: Shader,
+        entry: &'static str,
+        binds: &[Bind],
+        constants: &[(&'static str, f64)],
+    ) -> Result<Arc<Kernel>> {
+        let key = Key { shader: shader.name, entry, constants: constants.iter().map(|(k, v)| (*k, v.to_bits())).collect() };
+        if let Some(k) = self.kernels.lock().map_err(lock_err)?.get(&key) {
+            return Ok(k.clone());
+        }
+        let device = &ctx.device;
+        let module = {
+            let mut mods = self.modules.lock().map_err(lock_err)?;
+            match mods.get(shader.name) {
+                Some(m) => m.clone(),
+                None => {
+                    validate_wgsl(&shader)?;
+                    let m = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                        label: Some(shader.name),
+                        source: wgpu::ShaderSource::Wgsl(shader.source.into()),
+                    });
+                    mods.insert(shader.name, m.clone());
+                    m
+                }
+            }
+        };
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = binds
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupLayoutEntry {
+                binding: i as u32,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: match b {
+                        Bind::Ro => wgpu::BufferBindingType::Storage { read_only: true },
+                        Bind::Rw => wgpu::BufferBindingType::Storage { read_only: false },
+                        Bind::Uniform => wgpu::BufferBindingType::Uniform,
+                    },
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            })
+            .collect();
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(entry), entries: &entries });
+        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(entry),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry),
+            layout: Some(&pl),
+            module: &module,
+            entry_point: Some(entry),
+            compilation_options: wgpu::PipelineCompilationOptions { constants, zero_initialize_workgroup_memory: false },
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::Shader { shader: format!("{}:{entry} {constants:?}", shader.name), detail: e.to_string() });
+        }
+        let k = Arc::new(Kernel { pipeline, layout, binds: binds.to_vec() });
+        self.kernels.lock().map_err(lock_err)?.insert(key, k.clone());
+        Ok(k)
+    }
+}

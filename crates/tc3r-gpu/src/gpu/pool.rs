@@ -1,0 +1,126 @@
+//! Storage-buffer pool: buffers of dropped tensors are kept by size class and reused.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+/// Usage of every tensor buffer.
+pub(crate) const TENSOR_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
+    .union(wgpu::BufferUsages::COPY_SRC)
+    .union(wgpu::BufferUsages::COPY_DST);
+
+/// Size class of a request: multiples of 16 bytes up to 4 KiB, then powers of two split in four
+/// steps (at most 25 % slack).
+pub(crate) fn size_class(bytes: u64) -> u64 {
+    let b = bytes.max(16).div_ceil(16) * 16;
+    if b <= 4096 {
+        return b;
+    }
+    let p = 63 - b.leading_zeros(); // 2^p <= b < 2^(p+1)
+    let step = 1u64 << (p - 2);
+    b.div_ceil(step) * step
+}
+
+#[derive(Default)]
+struct PoolState {
+    free: HashMap<u64, Vec<wgpu::Buffer>>,
+    free_bytes: u64,
+    /// Bytes held by live tensors.
+    live: u64,
+    peak: u64,
+}
+
+/// Shared between the backend and every live tensor buffer.
+#[derive(Default)]
+pub(crate) struct Pool {
+    state: Mutex<PoolState>,
+}
+
+/// Free buffers kept beyond this many bytes are released to the driver.
+const MAX_FREE_BYTES: u64 = 1 << 30;
+
+impl Pool {
+    /// Take a free buffer of this class, if any, accounting it as live.
+    pub(crate) fn take(&self, class: u64) -> Option<wgpu::Buffer> {
+        let mut s = self.state.lock().ok()?;
+        let b = s.free.get_mut(&class).and_then(|v| v.pop())?;
+        s.free_bytes -= class;
+        s.live += class;
+        s.peak = s.peak.max(s.live);
+        Some(b)
+    }
+
+    /// Account a freshly created buffer as live.
+    pub(crate) fn add_live(&self, class: u64) {
+        if let Ok(mut s) = self.state.lock() {
+            s.live += class;
+            s.peak = s.peak.max(s.live);
+        }
+    }
+
+    fn give_back(&self, class: u64, buffer: wgpu::Buffer) {
+        if let Ok(mut s) = self.state.lock() {
+            s.live = s.live.saturating_sub(class);
+            if s.free_bytes + class <= MAX_FREE_BYTES {
+                s.free_bytes += class;
+                s.free.entry(class).or_default().push(buffer);
+            }
+        }
+    }
+
+    /// (live bytes, peak live bytes).
+    pub(crate) fn memory(&self) -> (u64, u64) {
+        self.state.lock().map(|s| (s.live, s.peak)).unwrap_or((0, 0))
+    }
+
+    pub(crate) fn reset_peak(&self) {
+        if let Ok(mut s) = self.state.lock() {
+            s.peak = s.live;
+        }
+    }
+
+    /// Release every free buffer.
+    pub(crate) fn trim(&self) {
+        if let Ok(mut s) = self.state.lock() {
+            s.free.clear();
+            s.free_bytes = 0;
+        }
+    }
+}
+
+/// A tensor's storage; returns itself to the pool when the last tensor using it is dropped.
+pub struct PooledBuffer {
+    buffer: Option<wgpu::Buffer>,
+    class: u64,
+    pool: Arc<Pool>,
+}
+
+impl PooledBuffer {
+    pub(crate) fn new(buffer: wgpu::Buffer, class: u64, pool: Arc<Pool>) -> Self {
+        Self { buffer: Some(buffer), class, pool }
+    }
+
+    /// The wgpu buffer (size = its size class, a multiple of 16 bytes).
+    pub fn buffer(&self) -> &wgpu::Buffer {
+        // Only `Drop` takes the buffer out.
+        self.buffer.as_ref().expect("pooled buffer present until drop")
+    }
+
+    /// Allocated bytes.
+    pub fn size(&self) -> u64 {
+        self.class
+    }
+}
+
+impl Drop for PooledBuffer {
+    fn drop(&mut self) {
+        if let Some(b) = self.buffer.take() {
+            self.pool.give_back(self.class, b);
+        }
+    }
+}
+
+impl std::fmt::Debug for PooledBuffer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "PooledBuffer({} bytes)", self.class)
+    }
+}

@@ -1,0 +1,105 @@
+// Elementwise kernels: unary activations, binary ops, row-broadcast modulate / gated residual,
+// and the sinusoidal timestep embedding. One thread per output element; the grid spills into
+// y past 65535 workgroups: index = gid.x + gid.y * num_workgroups.x * WG.
+
+override WG: u32 = 256u;
+// unary: 0 GELU (tanh), 1 SiLU, 2 sigmoid. binary: 0 add, 1 mul.
+override OP: u32 = 0u;
+
+struct Params {
+    n: u32,      // output elements
+    d: u32,      // broadcast row length (modulate, gated_residual) / half dim (timestep)
+    _p0: u32,
+    _p1: u32,
+    t: f32,      // timestep
+    _p2: u32,
+    _p3: u32,
+    _p4: u32,
+}
+
+@group(0) @binding(0) var<storage, read> in0: array<f32>;
+@group(0) @binding(1) var<storage, read> in1: array<f32>;
+@group(0) @binding(2) var<storage, read> in2: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+@group(0) @binding(4) var<uniform> p: Params;
+
+fn tanh_safe(x: f32) -> f32 {
+    return tanh(clamp(x, -15.0, 15.0));
+}
+
+fn gelu(x: f32) -> f32 {
+    return 0.5 * x * (1.0 + tanh_safe(0.7978845608028654 * (x + 0.044715 * x * x * x)));
+}
+
+fn sigmoid(x: f32) -> f32 {
+    return 1.0 / (1.0 + exp(-x));
+}
+
+fn index(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return gid.x + gid.y * nwg.x * WG;
+}
+
+@compute @workgroup_size(WG)
+fn unary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = index(gid, nwg);
+    if (i >= p.n) {
+        return;
+    }
+    let x = in0[i];
+    var y: f32;
+    if (OP == 0u) {
+        y = gelu(x);
+    } else if (OP == 1u) {
+        y = x * sigmoid(x);
+    } else {
+        y = sigmoid(x);
+    }
+    out[i] = y;
+}
+
+@compute @workgroup_size(WG)
+fn binary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = index(gid, nwg);
+    if (i >= p.n) {
+        return;
+    }
+    if (OP == 0u) {
+        out[i] = in0[i] + in1[i];
+    } else {
+        out[i] = in0[i] * in1[i];
+    }
+}
+
+// out = x * (1 + scale[c]) + shift[c]; in0 = x, in1 = shift, in2 = scale.
+@compute @workgroup_size(WG)
+fn modulate(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = index(gid, nwg);
+    if (i >= p.n) {
+        return;
+    }
+    let c = i % p.d;
+    out[i] = in0[i] * (1.0 + in2[c]) + in1[c];
+}
+
+// out = x + gate[c] * y; in0 = x, in1 = gate, in2 = y.
+@compute @workgroup_size(WG)
+fn gated_residual(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = index(gid, nwg);
+    if (i >= p.n) {
+        return;
+    }
+    out[i] = in0[i] + in1[i % p.d] * in2[i];
+}
+
+// out[i] = cos(t f_i), out[i + half] = sin(t f_i), f_i = 10000^(-i / half).
+@compute @workgroup_size(WG)
+fn timestep_embedding(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = index(gid, nwg);
+    if (i >= p.d) {
+        return;
+    }
+    let f = exp(-log(10000.0) * f32(i) / f32(p.d));
+    let a = p.t * f;
+    out[i] = cos(a);
+    out[i + p.d] = sin(a);
+}

@@ -1,0 +1,102 @@
+// Row normalizations, one workgroup per row of length d (rows spill into y past 65535).
+// layer_norm: two-pass mean / biased variance; MODE 0 = plain, 1 = affine (in1 weight and/or
+// in2 bias, flags in the uniform), 2 = modulate: y * (1 + in2) + in1 (in1 = shift, in2 = scale).
+// rms_norm: x * rsqrt(mean(x^2) + eps) * in1.
+
+override WG: u32 = 256u; // power of two
+override MODE: u32 = 0u;
+
+struct Params {
+    rows: u32,
+    d: u32,
+    has_w: u32,
+    has_b: u32,
+    eps: f32,
+    _p0: u32,
+    _p1: u32,
+    _p2: u32,
+}
+
+@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read> in1: array<f32>;
+@group(0) @binding(2) var<storage, read> in2: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+@group(0) @binding(4) var<uniform> p: Params;
+
+var<workgroup> red: array<f32, WG>;
+
+fn reduce_sum(v: f32, lid: u32) -> f32 {
+    red[lid] = v;
+    workgroupBarrier();
+    for (var s = WG / 2u; s > 0u; s = s / 2u) {
+        if (lid < s) {
+            red[lid] = red[lid] + red[lid + s];
+        }
+        workgroupBarrier();
+    }
+    let r = red[0];
+    workgroupBarrier();
+    return r;
+}
+
+@compute @workgroup_size(WG)
+fn layer_norm(
+    @builtin(local_invocation_index) lid: u32,
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let row = wid.x + wid.y * nwg.x;
+    if (row >= p.rows) {
+        return;
+    }
+    let d = p.d;
+    let base = row * d;
+    var s = 0.0;
+    for (var i = lid; i < d; i += WG) {
+        s += x[base + i];
+    }
+    let mean = reduce_sum(s, lid) / f32(d);
+    var q = 0.0;
+    for (var i = lid; i < d; i += WG) {
+        let c = x[base + i] - mean;
+        q += c * c;
+    }
+    let inv = inverseSqrt(reduce_sum(q, lid) / f32(d) + p.eps);
+    for (var i = lid; i < d; i += WG) {
+        var y = (x[base + i] - mean) * inv;
+        if (MODE == 1u) {
+            if (p.has_w != 0u) {
+                y = y * in1[i];
+            }
+            if (p.has_b != 0u) {
+                y = y + in2[i];
+            }
+        } else if (MODE == 2u) {
+            y = y * (1.0 + in2[i]) + in1[i];
+        }
+        out[base + i] = y;
+    }
+}
+
+@compute @workgroup_size(WG)
+fn rms_norm(
+    @builtin(local_invocation_index) lid: u32,
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let row = wid.x + wid.y * nwg.x;
+    if (row >= p.rows) {
+        return;
+    }
+    let d = p.d;
+    let base = row * d;
+    var s = 0.0;
+    for (var i = lid; i < d; i += WG) {
+        let v = x[base + i];
+        s += v * v;
+    }
+    let inv = inverseSqrt(reduce_sum(s, lid) / f32(d) + p.eps);
+    for (var i = lid; i < d; i += WG) {
+        out[base + i] = x[base + i] * inv * in1[i];
+    }
+}

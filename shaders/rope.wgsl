@@ -1,0 +1,55 @@
+// 3D rotary embedding of x [N, H, d] with positions pos [N, 3] (frame, row, column).
+// The head dim splits into parts of m0 = d - 2 (d / 3), m1 = m2 = d / 3; pair (2i, 2i+1) of a
+// part of size m rotates by pos * theta^(-2i / m). One thread per pair.
+
+override WG: u32 = 256u;
+
+struct Params {
+    n: u32,
+    h: u32,
+    d: u32,
+    _p0: u32,
+    log2_theta: f32,
+    _p1: u32,
+    _p2: u32,
+    _p3: u32,
+}
+
+@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read> pos: array<f32>;
+@group(0) @binding(2) var<storage, read_write> out: array<f32>;
+@group(0) @binding(3) var<uniform> p: Params;
+
+@compute @workgroup_size(WG)
+fn rope3d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let idx = gid.x + gid.y * nwg.x * WG;
+    let half = p.d / 2u;
+    if (idx >= p.n * p.h * half) {
+        return;
+    }
+    let pair = idx % half;
+    let token = idx / (half * p.h);
+    let m1 = p.d / 3u;
+    let m0 = p.d - 2u * m1;
+    var part = 0u;
+    var i = pair;
+    var m = m0;
+    if (2u * pair >= m0 + m1) {
+        part = 2u;
+        i = pair - (m0 + m1) / 2u;
+        m = m1;
+    } else if (2u * pair >= m0) {
+        part = 1u;
+        i = pair - m0 / 2u;
+        m = m1;
+    }
+    let freq = exp2(-f32(2u * i) / f32(m) * p.log2_theta);
+    let ang = pos[token * 3u + part] * freq;
+    let c = cos(ang);
+    let s = sin(ang);
+    let base = (idx / half) * p.d + 2u * pair;
+    let a = x[base];
+    let b = x[base + 1u];
+    out[base] = a * c - b * s;
+    out[base + 1u] = a * s + b * c;
+}

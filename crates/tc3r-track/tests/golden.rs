@@ -1,0 +1,160 @@
+//! Golden parity: every stage of `golden/tiny` and the merged `golden/tiny_long` output,
+//! loading the golden files exactly as a user loads the released ones, on the wgpu backend
+//! (lavapipe in CI) and on the CPU reference.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use tc3r_gpu::cpu::CpuBackend;
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
+use tc3r_gpu::Backend;
+use tc3r_io::npy::{Array, ArrayData};
+use tc3r_model::{read_null_context, TrackModel};
+use tc3r_track::{track_clip, track_video, Clip, RunOptions};
+use tc3r_weights::{Config, TensorFile, Weights};
+
+fn golden(case: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden").join(case)
+}
+
+fn clip_from(npz: &BTreeMap<String, Array>) -> Clip {
+    let rgb = &npz["rgb"];
+    let (t, h, w) = (rgb.shape[0], rgb.shape[1], rgb.shape[2]);
+    let k = npz["fx_fy_cx_cy"].to_f64().unwrap();
+    let e = npz["extrinsics_w2c"].to_f64().unwrap();
+    let w2c = (0..t)
+        .map(|i| {
+            let mut m = [[0.0; 4]; 4];
+            for (r, row) in m.iter_mut().enumerate() {
+                for (c, x) in row.iter_mut().enumerate() {
+                    *x = e[i * 16 + r * 4 + c];
+                }
+            }
+            m
+        })
+        .collect();
+    let ArrayData::U8(px) = &rgb.data else { panic!("rgb must be uint8") };
+    Clip {
+        rgb: px.clone(),
+        depth: npz["depth_map"].to_f32().unwrap(),
+        intrinsics: [k[0], k[1], k[2], k[3]],
+        w2c,
+        frames: t,
+        height: h,
+        width: w,
+    }
+}
+
+fn expected(case: &str) -> BTreeMap<String, Vec<f32>> {
+    let f = TensorFile::open(golden(case).join("expected.safetensors")).unwrap();
+    let names: Vec<String> = f.names().map(String::from).collect();
+    names.into_iter().filter_map(|n| Some((n.clone(), f.tensor(&n).unwrap().to_f32_vec().ok()?))).collect()
+}
+
+/// max|a-b| / max|b| (tracks, latents), or max|a-b| for visibility (README tolerances).
+fn check(name: &str, got: &[f32], want: &[f32]) -> Result<f32, String> {
+    if got.len() != want.len() {
+        return Err(format!("{name}: {} values, expected {}", got.len(), want.len()));
+    }
+    let diff = got.iter().zip(want).fold(0f32, |a, (x, y)| a.max((x - y).abs()));
+    let absolute = name == "visibility";
+    let err = if absolute { diff } else { diff / want.iter().fold(0f32, |a, b| a.max(b.abs())).max(1e-12) };
+    if err.is_nan() || err > 1e-3 {
+        return Err(format!("{name}: error {err:.3e} above 1e-3"));
+    }
+    Ok(err)
+}
+
+fn load<B: Backend>(be: &B, case: &str) -> (TrackModel<B>, Config) {
+    let cfg = Config::from_file(golden(case).join("config.json")).unwrap();
+    let w = Weights::open(golden(case).join("base_dit.safetensors"), golden(case).join("trackcraft3r.safetensors"), Some(&cfg)).unwrap();
+    let nc = read_null_context(&golden(case).join("null_context.safetensors")).unwrap();
+    (TrackModel::from_weights(be, &w, &nc).unwrap(), cfg)
+}
+
+fn tiny_all_stages<B: Backend>(be: &B) {
+    let (model, _) = load(be, "tiny");
+    let clip = clip_from(&tc3r_io::npz::read_npz(golden("tiny").join("input.npz")).unwrap());
+    let out = track_clip(be, &model, &clip, &RunOptions { capture_stages: true, ..Default::default() }).unwrap();
+    let exp = expected("tiny");
+    let mut got = out.stages.clone();
+    got.insert("track_map".into(), (vec![], out.track_map.clone()));
+    got.insert("visibility".into(), (vec![], out.visibility.clone()));
+    // Sparse queries: integer pixel (u, v) of frame 0 -> track_map[:, v, u].
+    let uv = &exp["query_uv"];
+    let (t, h, w) = (clip.frames, clip.height, clip.width);
+    let m = uv.len() / 2;
+    let mut q = vec![0f32; t * m * 3];
+    for j in 0..t {
+        for i in 0..m {
+            let (u, v) = (uv[2 * i] as usize, uv[2 * i + 1] as usize);
+            for c in 0..3 {
+                q[(j * m + i) * 3 + c] = out.track_map[((j * h + v) * w + u) * 3 + c];
+            }
+        }
+    }
+    got.insert("query_tracks".into(), (vec![], q));
+    let mut failures = vec![];
+    for name in exp.keys().filter(|n| n.as_str() != "query_uv") {
+        let Some((_, g)) = got.get(name) else {
+            failures.push(format!("{name}: stage not produced"));
+            continue;
+        };
+        match check(name, g, &exp[name]) {
+            Ok(e) => println!("{:>14} {name:22} {e:.2e}", be.name()),
+            Err(e) => failures.push(e),
+        }
+    }
+    assert!(failures.is_empty(), "{}: {failures:#?}", be.name());
+}
+
+fn tiny_long<B: Backend>(be: &B) {
+    let (model, cfg) = load(be, "tiny_long");
+    let clip = clip_from(&tc3r_io::npz::read_npz(golden("tiny_long").join("input.npz")).unwrap());
+    let runs = tc3r_track::interleaved_runs(clip.frames, 2);
+    assert_eq!(Some(&runs), cfg.runs.as_ref(), "interleaved frame lists differ from the golden runs");
+    let out = track_video(be, &model, &clip, &runs, &RunOptions::default(), None).unwrap();
+    let exp = expected("tiny_long");
+    for (name, g) in [("track_map", &out.track_map), ("visibility", &out.visibility)] {
+        let e = check(name, g, &exp[name]).unwrap();
+        println!("{:>14} tiny_long {name:12} {e:.2e}", be.name());
+    }
+}
+
+fn gpu() -> GpuBackend {
+    GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)")
+}
+
+#[test]
+fn tiny_every_stage_gpu() {
+    tiny_all_stages(&gpu());
+}
+
+#[test]
+fn tiny_every_stage_cpu_reference() {
+    tiny_all_stages(&CpuBackend::new());
+}
+
+#[test]
+fn tiny_long_interleaved_gpu() {
+    tiny_long(&gpu());
+}
+
+#[test]
+fn tiny_long_interleaved_cpu_reference() {
+    tiny_long(&CpuBackend::new());
+}
+
+#[test]
+fn diffusers_layout_gives_the_same_output() {
+    let be = gpu();
+    let cfg = Config::from_file(golden("tiny").join("config.json")).unwrap();
+    let w = Weights::open(golden("tiny").join("base_dit_diffusers.safetensors"), golden("tiny").join("trackcraft3r.safetensors"), Some(&cfg)).unwrap();
+    let nc = read_null_context(&golden("tiny").join("null_context.safetensors")).unwrap();
+    let model = TrackModel::from_weights(&be, &w, &nc).unwrap();
+    let clip = clip_from(&tc3r_io::npz::read_npz(golden("tiny").join("input.npz")).unwrap());
+    let out = track_clip(&be, &model, &clip, &RunOptions::default()).unwrap();
+    let exp = expected("tiny");
+    check("track_map", &out.track_map, &exp["track_map"]).unwrap();
+    check("visibility", &out.visibility, &exp["visibility"]).unwrap();
+}

@@ -21,8 +21,10 @@ pub mod file;
 pub mod keys;
 pub mod loader;
 pub mod plan;
+pub mod pth;
 pub mod raw;
 pub mod vae_layout;
+pub mod zip;
 
 pub use config::{Config, DitConfig, LoraConfig, ModelConfig, ResizeMode, VaeConfig};
 pub use dtype::DType;
@@ -37,5 +39,7 @@ pub use plan::{
     dit_expected, plan, DitLayout, DitTensorPlan, FileRole, IgnoredTensor, LoraPlan, ModelPlan,
     PlanIssue, SourceRef, VaePlan, VaeTensorPlan, WeightBytes,
 };
+pub use pth::{PthFile, PTH_ALLOWED_GLOBALS};
 pub use raw::{merge_lora_f32, RawTensor};
+pub use serde_json;
 pub use vae_layout::{vae_expected, VaeTensorKind};

@@ -422,3 +422,33 @@ fn manifest_index_errors() {
     .unwrap();
     assert_eq!(i.get("x").unwrap().dtype, DType::F16);
 }
+
+#[test]
+fn checkpoint_dit_keys_without_prefix_are_accepted() {
+    let cfg = Config::from_file(golden("tiny/config.json")).unwrap();
+    let base = TensorFile::open(golden("tiny/base_dit.safetensors")).unwrap();
+    let ckpt = TensorFile::open(golden("tiny/trackcraft3r.safetensors")).unwrap();
+    let mut idx = Index::new("renamed");
+    for (k, t) in &ckpt.index().tensors {
+        idx.insert(
+            k.strip_prefix("pipe.dit.").unwrap_or(k),
+            t.dtype,
+            t.shape.clone(),
+        );
+    }
+    let p = plan(base.index(), &idx, Some(&cfg)).unwrap();
+    assert_eq!(p.ckpt_dit_prefix, "");
+    assert_eq!(p.lora_count(), 20);
+    assert_eq!(
+        p.dit["blocks.0.ffn.0.weight"].lora.as_ref().unwrap().a.key,
+        "blocks.0.ffn.0.lora_A.default.weight"
+    );
+    let full = plan(base.index(), ckpt.index(), Some(&cfg)).unwrap();
+    assert_eq!(p.config, full.config);
+    // an unknown `pipe.*` component is reported, not skipped
+    idx.insert("pipe.text_encoder.w", DType::F32, vec![1]);
+    let e = plan(base.index(), &idx, Some(&cfg))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unexpected tensor `pipe.text_encoder.w`"), "{e}");
+}

@@ -25,6 +25,10 @@
 //! `PERSID`, sets, out-of-band buffers, ...) gives
 //! [`PickleError::UnsupportedOpcode`] naming it.
 //!
+//! `SETITEM(S)` on `collections.OrderedDict()` (torch's top-level state
+//! dict) turns that object into a [`Value::Dict`] (insertion order kept); an
+//! `OrderedDict()` that is never filled stays a `Reduce` node.
+//!
 //! # Shared references
 //! Python's memo shares objects: a dict can be memoized and filled later
 //! (`EMPTY_DICT BINPUT 0 MARK ... SETITEMS`), and `BUILD` mutates its object in
@@ -46,6 +50,7 @@
 //! //     args: Tuple[PersId(Tuple[Str("storage"), Global(torch.BFloat16Storage), Str(key), ...]), ...]}
 //! ```
 
+use std::collections::HashMap;
 use std::fmt;
 
 /// A parsed pickle value. Calls are recorded, not made.
@@ -363,7 +368,9 @@ struct Parser<'a> {
     arena: Vec<Node>,
     stack: Vec<usize>,
     marks: Vec<usize>,
-    memo: Vec<Option<usize>>,
+    memo: HashMap<usize, usize>,
+    /// Per dict node: key -> position, so SETITEMS stays linear.
+    dict_index: HashMap<usize, HashMap<KeyRepr, usize>>,
     /// Offset of the opcode being executed.
     op_at: usize,
 }
@@ -377,7 +384,8 @@ impl<'a> Parser<'a> {
             arena: Vec::new(),
             stack: Vec::new(),
             marks: Vec::new(),
-            memo: Vec::new(),
+            memo: HashMap::new(),
+            dict_index: HashMap::new(),
             op_at: 0,
         }
     }
@@ -482,22 +490,14 @@ impl<'a> Parser<'a> {
     }
     fn memo_put(&mut self, idx: usize) -> Result<(), PickleError> {
         let v = self.top()?;
-        // Memo indices come from the file; refuse absurd ones instead of allocating.
-        if idx > self.data.len() + 16 {
-            return Err(self.malformed(format!("memo index {idx} is out of range")));
-        }
-        if self.memo.len() <= idx {
-            self.memo.resize(idx + 1, None);
-        }
-        self.memo[idx] = Some(v);
+        self.memo.insert(idx, v);
         Ok(())
     }
     fn memo_get(&mut self, idx: usize) -> Result<(), PickleError> {
         let v = self
             .memo
-            .get(idx)
+            .get(&idx)
             .copied()
-            .flatten()
             .ok_or_else(|| self.malformed(format!("memo index {idx} was never set")))?;
         self.stack.push(v);
         Ok(())
@@ -534,30 +534,34 @@ impl<'a> Parser<'a> {
         if kv.len() % 2 == 1 {
             return Err(self.malformed("SETITEMS with an odd number of values"));
         }
-        // Equal keys replace (compare materialized simple keys: str / int / bytes).
-        let keys: Vec<Option<Node>> = kv
-            .chunks(2)
-            .map(|p| simple_key(&self.arena[p[0]]))
-            .collect();
-        let existing: Vec<Option<Node>> = match &self.arena[dict] {
-            Node::Dict(v) => v.iter().map(|(k, _)| simple_key(&self.arena[*k])).collect(),
-            _ => return Err(self.malformed("SETITEM(S) target is not a dict")),
-        };
-        let mut existing = existing;
-        let Node::Dict(entries) = &mut self.arena[dict] else {
-            unreachable!("checked above")
-        };
-        for (pair, key) in kv.chunks(2).zip(keys) {
-            let found = key.as_ref().and_then(|k| {
-                existing
-                    .iter()
-                    .position(|e| e.as_ref().is_some_and(|e| same_key(e, k)))
-            });
+        // `collections.OrderedDict()` (how torch pickles state dicts) filled by
+        // SETITEMS becomes a plain, ordered Dict.
+        if let Node::Reduce { func, args } = &self.arena[dict] {
+            let is_od = matches!(&self.arena[*func],
+                Node::Global { module, name } if module == "collections" && name == "OrderedDict");
+            let no_args = matches!(&self.arena[*args], Node::Tuple(a) if a.is_empty());
+            if is_od && no_args {
+                self.arena[dict] = Node::Dict(Vec::new());
+            }
+        }
+        if !matches!(self.arena[dict], Node::Dict(_)) {
+            return Err(self.malformed("SETITEM(S) target is not a dict"));
+        }
+        for pair in kv.chunks(2) {
+            // Equal simple keys (str / int / bool / bytes / None) replace, as in Python.
+            let key = simple_key(&self.arena[pair[0]]);
+            let index = self.dict_index.entry(dict).or_default();
+            let found = key.as_ref().and_then(|k| index.get(k).copied());
+            let Node::Dict(entries) = &mut self.arena[dict] else {
+                unreachable!("checked above")
+            };
             match found {
                 Some(i) => entries[i] = (pair[0], pair[1]),
                 None => {
+                    if let Some(k) = key {
+                        index.insert(k, entries.len());
+                    }
                     entries.push((pair[0], pair[1]));
-                    existing.push(key);
                 }
             }
         }
@@ -850,25 +854,23 @@ impl<'a> Parser<'a> {
     }
 }
 
-/// Keys compared for dict replacement: only simple hashable scalars.
-fn simple_key(n: &Node) -> Option<Node> {
-    match n {
-        Node::Str(_) | Node::Int(_) | Node::Bytes(_) | Node::Bool(_) | Node::None => {
-            Some(n.clone())
-        }
-        _ => None,
-    }
+/// Hashable form of the dict keys that replace each other on equality.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+enum KeyRepr {
+    Str(String),
+    Int(i64),
+    Bytes(Vec<u8>),
+    None,
 }
 
-fn same_key(a: &Node, b: &Node) -> bool {
-    match (a, b) {
-        (Node::Str(x), Node::Str(y)) => x == y,
-        (Node::Bytes(x), Node::Bytes(y)) => x == y,
-        (Node::Int(x), Node::Int(y)) => x == y,
-        (Node::Bool(x), Node::Bool(y)) => x == y,
-        (Node::Int(x), Node::Bool(y)) | (Node::Bool(y), Node::Int(x)) => *x == *y as i64,
-        (Node::None, Node::None) => true,
-        _ => false,
+fn simple_key(n: &Node) -> Option<KeyRepr> {
+    match n {
+        Node::Str(s) => Some(KeyRepr::Str(s.clone())),
+        Node::Int(i) => Some(KeyRepr::Int(*i)),
+        Node::Bool(b) => Some(KeyRepr::Int(*b as i64)),
+        Node::Bytes(b) => Some(KeyRepr::Bytes(b.clone())),
+        Node::None => Some(KeyRepr::None),
+        _ => None,
     }
 }
 
@@ -964,5 +966,41 @@ mod tests {
         assert_eq!(t[0].as_str(), Some("storage"));
         assert!(t[1].is_global("torch", "FloatStorage"));
         assert_eq!(t[4].as_int(), Some(4));
+    }
+
+    #[test]
+    fn dict_key_replacement_and_large_dicts() {
+        // {'a': 1, 'a': 2} via SETITEMS -> one entry
+        let p = b"\x80\x02}(X\x01\x00\x00\x00aK\x01X\x01\x00\x00\x00aK\x02u.";
+        let v = parse(p, &[]).unwrap();
+        assert_eq!(v.as_dict().unwrap().len(), 1);
+        assert_eq!(v.get("a"), Some(&Value::Int(2)));
+        // 100k entries in batches, like a big state dict
+        let mut p = vec![0x80, 2, b'}'];
+        for batch in 0..100 {
+            p.push(b'(');
+            for i in 0..1000u32 {
+                p.push(b'J');
+                p.extend_from_slice(&(batch * 1000 + i).to_le_bytes());
+                p.push(b'N');
+            }
+            p.push(b'u');
+        }
+        p.push(b'.');
+        assert_eq!(parse(&p, &[]).unwrap().as_dict().unwrap().len(), 100_000);
+    }
+
+    #[test]
+    fn ordered_dict_filled_by_setitems_is_a_dict() {
+        // OrderedDict() ; memo ; {'w': 1} via SETITEMS
+        let p = b"\x80\x02ccollections\nOrderedDict\nq\x00)Rq\x01(X\x01\x00\x00\x00wK\x01u.";
+        let v = parse(p, &[("collections", "OrderedDict")]).unwrap();
+        assert_eq!(v.get("w"), Some(&Value::Int(1)));
+        let p = b"\x80\x02ccollections\nOrderedDict\n)R.";
+        let v = parse(p, &[("collections", "OrderedDict")]).unwrap();
+        assert!(matches!(v, Value::Reduce { .. }));
+        // SETITEMS on any other object is refused, not executed
+        let p = b"\x80\x02cm\nf\n)R(K\x01K\x02u.";
+        assert!(parse(p, &[("m", "f")]).is_err());
     }
 }

@@ -252,3 +252,64 @@ fn corrupt_inputs_never_panic() {
     let e = parse_npy(&golden_obj[..golden_obj.len() - 1]).unwrap_err();
     assert!(matches!(e, IoError::Pickle(_)), "{e}");
 }
+
+/// The torch `.pth` pickle (protocol 2) parses with the torch allow list, and
+/// refuses when a needed global is missing from it.
+#[test]
+fn torch_data_pkl_parses() {
+    use std::io::Read;
+    use tc3r_io::pickle::{parse, Value};
+    let f = std::fs::File::open(golden("t5/t5_tiny_bf16.pth")).unwrap();
+    let mut z = zip::ZipArchive::new(f).unwrap();
+    let mut pkl = Vec::new();
+    z.by_name("t5_tiny_bf16/data.pkl")
+        .unwrap()
+        .read_to_end(&mut pkl)
+        .unwrap();
+    let allow = [
+        ("collections", "OrderedDict"),
+        ("torch._utils", "_rebuild_tensor_v2"),
+        ("torch", "BFloat16Storage"),
+    ];
+    let v = parse(&pkl, &allow).unwrap();
+    // OrderedDict() REDUCE, then SETITEMS; Python records that as the dict
+    // being filled after the Reduce: the top value is Reduce{OrderedDict, ()}
+    // with the entries set on it, or a Build. Find tensors anywhere.
+    fn count_tensors(v: &Value, n: &mut usize, storages: &mut Vec<String>) {
+        match v {
+            Value::Reduce { func, args } => {
+                if func.is_global("torch._utils", "_rebuild_tensor_v2") {
+                    *n += 1;
+                    let a = args.as_seq().unwrap();
+                    let Value::PersId(id) = &a[0] else {
+                        panic!("storage is not a persistent id: {}", a[0])
+                    };
+                    let id = id.as_seq().unwrap();
+                    assert_eq!(id[0].as_str(), Some("storage"));
+                    assert!(id[1].is_global("torch", "BFloat16Storage"));
+                    storages.push(id[2].as_str().unwrap().to_string());
+                }
+                count_tensors(func, n, storages);
+                count_tensors(args, n, storages);
+            }
+            Value::Build { obj, state } => {
+                count_tensors(obj, n, storages);
+                count_tensors(state, n, storages);
+            }
+            Value::Tuple(x) | Value::List(x) => {
+                x.iter().for_each(|x| count_tensors(x, n, storages))
+            }
+            Value::Dict(x) => x.iter().for_each(|(k, x)| {
+                count_tensors(k, n, storages);
+                count_tensors(x, n, storages)
+            }),
+            _ => {}
+        }
+    }
+    let (mut n, mut storages) = (0, Vec::new());
+    count_tensors(&v, &mut n, &mut storages);
+    assert!(n > 0, "no tensors found in {v}");
+    eprintln!("data.pkl: {n} tensors, top value kind {}", v.kind());
+    let e = parse(&pkl, &allow[..2]).unwrap_err().to_string();
+    assert!(e.contains("torch.BFloat16Storage"), "{e}");
+}

@@ -4,6 +4,7 @@
 pub mod dit;
 pub mod model;
 pub mod source;
+pub mod t5;
 pub mod vae;
 pub mod weights;
 

@@ -2,6 +2,7 @@
 //! driver and metrics.
 
 pub mod driver;
+pub mod metrics;
 pub mod pipeline;
 pub mod preprocess;
 

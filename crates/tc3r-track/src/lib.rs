@@ -5,6 +5,7 @@ pub mod driver;
 pub mod metrics;
 pub mod pipeline;
 pub mod preprocess;
+pub mod resize;
 
 pub use driver::{auto_stride, interleaved_runs, track_video};
 pub use pipeline::{track_clip, ClipTracks, RunOptions};

@@ -1,0 +1,116 @@
+//! The non-tracking subcommands: inspect and metrics.
+
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use trackcraft3r::internals::{io, track, weights};
+
+use crate::AlignArg;
+
+fn mib(b: u64) -> String {
+    format!("{:.1} MiB", b as f64 / (1u64 << 20) as f64)
+}
+
+/// What each file holds; with a base and a checkpoint, the plan, config and memory.
+pub fn inspect(files: &[std::path::PathBuf], config: Option<&Path>, height: usize, width: usize, frames: usize) -> Result<()> {
+    if files.is_empty() {
+        bail!("give one or more .safetensors files");
+    }
+    let mut base = None;
+    let mut ckpt = None;
+    for f in files {
+        let tf = weights::TensorFile::open(f)?;
+        let idx = tf.index();
+        let mut by_dtype = std::collections::BTreeMap::<String, (usize, u64)>::new();
+        for k in idx.keys() {
+            let i = idx.get(k).expect("listed key");
+            let e = by_dtype.entry(format!("{:?}", i.dtype)).or_default();
+            e.0 += 1;
+            e.1 += i.nbytes() as u64;
+        }
+        let is_ckpt = idx.keys().any(|k| k.starts_with("pipe."));
+        let role = if is_ckpt { "TrackCraft3R checkpoint (pipe.* keys)" } else { "base DiT" };
+        println!("{}: {} tensors, {role}", f.display(), idx.len());
+        for (dt, (n, b)) in &by_dtype {
+            println!("  {dt:>5}: {n:5} tensors, {}", mib(*b));
+        }
+        let prefixes: std::collections::BTreeSet<&str> = idx.keys().map(|k| k.split('.').take(if is_ckpt { 2 } else { 1 }).last().unwrap_or("")).collect();
+        println!("  top-level groups: {}", prefixes.into_iter().collect::<Vec<_>>().join(", "));
+        if is_ckpt {
+            ckpt = Some(f.clone());
+        } else {
+            base = Some(f.clone());
+        }
+    }
+    let (Some(b), Some(c)) = (base, ckpt) else {
+        println!("(give a base DiT and a TrackCraft3R checkpoint together to see the model plan)");
+        return Ok(());
+    };
+    let cfg = config.map(weights::Config::from_file).transpose()?;
+    let w = weights::Weights::open(&b, &c, cfg.as_ref())?;
+    let mc = w.config();
+    println!("model config:\n{}", weights::serde_json::to_string_pretty(mc)?);
+    let plan = w.plan();
+    println!("LoRA merges: {}", plan.lora_count());
+    for (name, dt) in [("bf16", weights::DType::BF16), ("f32", weights::DType::F32)] {
+        let wb = plan.weight_bytes(dt);
+        println!("weights on the GPU as {name}: {} (DiT {}, VAEs {})", mib(wb.total), mib(wb.dit), mib(wb.vae));
+    }
+    let est = activation_estimate(mc, height, width, frames);
+    println!("activations for {frames} frames at {height}x{width} (estimate): {}", mib(est));
+    Ok(())
+}
+
+/// Rough peak of live activations: the DiT's widest layer (the FFN hidden state plus the
+/// residual stream and q/k/v) or one VAE frame batch at full resolution, whichever is larger.
+fn activation_estimate(c: &weights::ModelConfig, h: usize, w: usize, t: usize) -> u64 {
+    let tokens = (2 * t * (h / 16) * (w / 16)) as u64;
+    let d = c.dit.dim as u64;
+    let dit = tokens * (6 * d + c.dit.ffn_dim as u64) * 4;
+    let vae = 3 * (2 * c.vae.dim * h * w * 4) as u64;
+    dit.max(vae)
+}
+
+/// The TAPVid-3D metric sweep of an NPZ of predictions and ground truth, as JSON.
+pub fn metrics(input: &Path, output: &Path, align: AlignArg, seed: u64) -> Result<()> {
+    let a = io::npz::read_npz(input).with_context(|| format!("reading {}", input.display()))?;
+    let get = |k: &str| a.get(k).with_context(|| format!("{}: missing array `{k}`", input.display()));
+    let gt = get("gt_tracks")?;
+    let pred = get("pred_tracks")?;
+    if gt.shape.len() != 3 || gt.shape[2] != 3 || pred.shape != gt.shape {
+        bail!("gt_tracks {:?} and pred_tracks {:?} must both be (T, N, 3)", gt.shape, pred.shape);
+    }
+    let (t, n) = (gt.shape[0], gt.shape[1]);
+    let vis = get("gt_visible")?;
+    let pv = get("pred_visibility")?;
+    if vis.shape != [t, n] || pv.shape != [t, n] {
+        bail!("gt_visible {:?} and pred_visibility {:?} must be ({t}, {n})", vis.shape, pv.shape);
+    }
+    let (g, p, v, q) = (gt.to_f64()?, pred.to_f64()?, vis.to_bool()?, pv.to_f64()?);
+    let set = track::metrics::TrackSet { num_frames: t, num_points: n, gt_tracks: &g, pred_tracks: &p, gt_visible: &v, pred_visibility: &q };
+    let mut opts = track::metrics::MetricOptions::default();
+    opts.alignment = match align {
+        AlignArg::Sim3 => track::metrics::Alignment::Sim3,
+        AlignArg::None => track::metrics::Alignment::None,
+        AlignArg::Ransac => match track::metrics::Alignment::ransac() {
+            track::metrics::Alignment::Sim3Ransac { iterations, inlier_threshold, .. } => {
+                track::metrics::Alignment::Sim3Ransac { iterations, inlier_threshold, seed }
+            }
+            other => other,
+        },
+    };
+    let report = track::metrics::compute_metrics(&set, &opts)?;
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    let json = track::metrics::metrics_to_json(&report.metrics);
+    io::atomic_write(output, |f| f.write_all(json.as_bytes())).with_context(|| format!("writing {}", output.display()))?;
+    for k in ["average_jaccard_th05", "average_pts_within_thresh_th05", "occlusion_accuracy_th05"] {
+        if let Some(v) = report.metrics.get(k) {
+            eprintln!("{k}: {v:.4}");
+        }
+    }
+    eprintln!("wrote {} metrics -> {}", report.metrics.len(), output.display());
+    Ok(())
+}

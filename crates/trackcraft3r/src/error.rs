@@ -1,0 +1,25 @@
+/// Every error of the public API.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// Checkpoint files: missing, truncated, mis-shaped or unexpected tensors.
+    #[error(transparent)]
+    Weights(#[from] tc3r_weights::WeightsError),
+    /// Building or running the networks.
+    #[error(transparent)]
+    Model(#[from] tc3r_model::ModelError),
+    /// Preprocessing or the clip driver.
+    #[error(transparent)]
+    Track(#[from] tc3r_track::TrackError),
+    /// Reading or writing arrays and images.
+    #[error(transparent)]
+    Io(#[from] tc3r_io::IoError),
+    /// The compute backend (adapter, device, buffer limits).
+    #[error(transparent)]
+    Backend(#[from] tc3r_gpu::Error),
+    /// Invalid input, with what is wrong and how to fix it.
+    #[error("{0}")]
+    Input(String),
+    /// The run was cancelled through its cancel token.
+    #[error("cancelled")]
+    Cancelled,
+}

@@ -11,9 +11,17 @@ use tc3r_gpu::{Act, Backend, Binary, DType, Unary};
 
 #[derive(Clone, Debug)]
 enum Op {
-    Linear { bias: bool, act: Act },
-    LoraMerge { scale: f32 },
-    LayerNorm { weight: bool, bias: bool },
+    Linear {
+        bias: bool,
+        act: Act,
+    },
+    LoraMerge {
+        scale: f32,
+    },
+    LayerNorm {
+        weight: bool,
+        bias: bool,
+    },
     RmsNorm,
     LayerNormModulate,
     Modulate,
@@ -21,17 +29,44 @@ enum Op {
     Unary(Unary),
     Binary(Binary),
     ChannelMean,
-    Rope { theta: f32 },
-    Attention { scale: f32 },
-    Patchify { frames: usize, h: usize, w: usize },
-    Unpatchify { frames: usize, hp: usize, wp: usize },
-    Conv2d { bias: bool, stride: usize, pad: [usize; 4] },
-    ChannelRmsNorm { silu: bool },
+    Rope {
+        theta: f32,
+    },
+    Attention {
+        scale: f32,
+    },
+    Patchify {
+        frames: usize,
+        h: usize,
+        w: usize,
+    },
+    Unpatchify {
+        frames: usize,
+        hp: usize,
+        wp: usize,
+    },
+    Conv2d {
+        bias: bool,
+        stride: usize,
+        pad: [usize; 4],
+    },
+    ChannelRmsNorm {
+        silu: bool,
+    },
     Upsample,
     Permute(Vec<usize>),
-    Slice { axis: usize, start: usize, end: usize },
-    Concat { axis: usize },
-    Timestep { t: f32, dim: usize },
+    Slice {
+        axis: usize,
+        start: usize,
+        end: usize,
+    },
+    Concat {
+        axis: usize,
+    },
+    Timestep {
+        t: f32,
+        dim: usize,
+    },
 }
 
 impl Op {
@@ -103,11 +138,19 @@ struct Input {
 }
 
 fn inp(shape: &[usize]) -> Input {
-    Input { shape: shape.to_vec(), dtype: DType::F32, fill: Fill::Uniform(1.0) }
+    Input {
+        shape: shape.to_vec(),
+        dtype: DType::F32,
+        fill: Fill::Uniform(1.0),
+    }
 }
 
 fn winp(shape: &[usize], dtype: DType) -> Input {
-    Input { shape: shape.to_vec(), dtype, fill: Fill::Uniform(0.5) }
+    Input {
+        shape: shape.to_vec(),
+        dtype,
+        fill: Fill::Uniform(0.5),
+    }
 }
 
 struct Case {
@@ -118,14 +161,25 @@ struct Case {
 }
 
 fn case(op: Op, inputs: Vec<Input>, tol: f32) -> Case {
-    Case { op, inputs, tol, label: String::new() }
+    Case {
+        op,
+        inputs,
+        tol,
+        label: String::new(),
+    }
 }
 
 fn encode(dtype: DType, vals: &[f32]) -> Vec<u8> {
     match dtype {
         DType::F32 => vals.iter().flat_map(|v| v.to_le_bytes()).collect(),
-        DType::F16 => vals.iter().flat_map(|v| half::f16::from_f32(*v).to_le_bytes()).collect(),
-        DType::BF16 => vals.iter().flat_map(|v| half::bf16::from_f32(*v).to_le_bytes()).collect(),
+        DType::F16 => vals
+            .iter()
+            .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
+            .collect(),
+        DType::BF16 => vals
+            .iter()
+            .flat_map(|v| half::bf16::from_f32(*v).to_le_bytes())
+            .collect(),
     }
 }
 
@@ -141,14 +195,24 @@ fn gen(rng: &mut ChaCha8Rng, i: &Input) -> Vec<u8> {
 }
 
 fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f32>> {
-    let t: Vec<B::Tensor> =
-        c.inputs.iter().zip(data).map(|(i, d)| be.upload_raw(&i.shape, i.dtype, d)).collect::<tc3r_gpu::Result<_>>()?;
+    let t: Vec<B::Tensor> = c
+        .inputs
+        .iter()
+        .zip(data)
+        .map(|(i, d)| be.upload_raw(&i.shape, i.dtype, d))
+        .collect::<tc3r_gpu::Result<_>>()?;
     let out = match &c.op {
-        Op::Linear { bias, act } => be.linear(&t[0], &t[1], if *bias { Some(&t[2]) } else { None }, *act)?,
+        Op::Linear { bias, act } => {
+            be.linear(&t[0], &t[1], if *bias { Some(&t[2]) } else { None }, *act)?
+        }
         Op::LoraMerge { scale } => be.lora_merge(&t[0], &t[1], &t[2], *scale)?,
         Op::LayerNorm { weight, bias } => {
             let w = if *weight { Some(&t[1]) } else { None };
-            let b = if *bias { Some(&t[1 + *weight as usize]) } else { None };
+            let b = if *bias {
+                Some(&t[1 + *weight as usize])
+            } else {
+                None
+            };
             be.layer_norm(&t[0], w, b, 1e-6)?
         }
         Op::RmsNorm => be.rms_norm(&t[0], &t[1], 1e-6)?,
@@ -162,7 +226,13 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
         Op::Attention { scale } => be.attention(&t[0], &t[1], &t[2], *scale)?,
         Op::Patchify { frames, h, w } => be.patchify(&t[0], *frames, *h, *w)?,
         Op::Unpatchify { frames, hp, wp } => be.unpatchify(&t[0], *frames, *hp, *wp)?,
-        Op::Conv2d { bias, stride, pad } => be.conv2d(&t[0], &t[1], if *bias { Some(&t[2]) } else { None }, *stride, *pad)?,
+        Op::Conv2d { bias, stride, pad } => be.conv2d(
+            &t[0],
+            &t[1],
+            if *bias { Some(&t[2]) } else { None },
+            *stride,
+            *pad,
+        )?,
         Op::ChannelRmsNorm { silu } => be.channel_rms_norm(&t[0], &t[1], *silu)?,
         Op::Upsample => be.upsample_nearest2(&t[0])?,
         Op::Permute(p) => be.permute(&t[0], p)?,
@@ -200,7 +270,18 @@ fn linear(m: &[usize], k: usize, n: usize, dt: DType, bias: bool, act: Act) -> C
     case(Op::Linear { bias, act }, ins, 1e-4)
 }
 
-fn conv(b: usize, c: usize, hw: (usize, usize), o: usize, k: usize, stride: usize, pad: [usize; 4], dt: DType, bias: bool) -> Case {
+#[allow(clippy::too_many_arguments)]
+fn conv(
+    b: usize,
+    c: usize,
+    hw: (usize, usize),
+    o: usize,
+    k: usize,
+    stride: usize,
+    pad: [usize; 4],
+    dt: DType,
+    bias: bool,
+) -> Case {
     let mut ins = vec![inp(&[b, c, hw.0, hw.1]), winp(&[o, c, k, k], dt)];
     if bias {
         ins.push(inp(&[o]));
@@ -210,15 +291,29 @@ fn conv(b: usize, c: usize, hw: (usize, usize), o: usize, k: usize, stride: usiz
 
 fn attn(b: usize, nq: usize, nk: usize, h: usize, d: usize, dv: usize) -> Case {
     case(
-        Op::Attention { scale: 1.0 / (d as f32).sqrt() },
-        vec![inp(&[b, nq, h, d]), inp(&[b, nk, h, d]), inp(&[b, nk, h, dv])],
+        Op::Attention {
+            scale: 1.0 / (d as f32).sqrt(),
+        },
+        vec![
+            inp(&[b, nq, h, d]),
+            inp(&[b, nk, h, d]),
+            inp(&[b, nk, h, dv]),
+        ],
         1e-4,
     )
 }
 
 fn rope(n: usize, h: usize, d: usize) -> Case {
-    let pos = Input { shape: vec![n, 3], dtype: DType::F32, fill: Fill::Int(24) };
-    case(Op::Rope { theta: 10000.0 }, vec![inp(&[n, h, d]), pos], 1e-4)
+    let pos = Input {
+        shape: vec![n, 3],
+        dtype: DType::F32,
+        fill: Fill::Int(24),
+    };
+    case(
+        Op::Rope { theta: 10000.0 },
+        vec![inp(&[n, h, d]), pos],
+        1e-4,
+    )
 }
 
 fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
@@ -238,26 +333,118 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         linear(&[33], 64, 70, BF16, true, Act::Silu),
         linear(&[3], 7, 5, F16, true, Act::None),
         // lora merge, w in every dtype
-        case(Op::LoraMerge { scale: 0.5 }, vec![inp(&[29, 45]), inp(&[29, 4]), inp(&[4, 45])], 1e-4),
-        case(Op::LoraMerge { scale: 1.0 }, vec![winp(&[64, 96], BF16), inp(&[64, 8]), inp(&[8, 96])], 1e-4),
-        case(Op::LoraMerge { scale: 2.0 }, vec![winp(&[40, 33], F16), inp(&[40, 3]), inp(&[3, 33])], 1e-4),
+        case(
+            Op::LoraMerge { scale: 0.5 },
+            vec![inp(&[29, 45]), inp(&[29, 4]), inp(&[4, 45])],
+            1e-4,
+        ),
+        case(
+            Op::LoraMerge { scale: 1.0 },
+            vec![winp(&[64, 96], BF16), inp(&[64, 8]), inp(&[8, 96])],
+            1e-4,
+        ),
+        case(
+            Op::LoraMerge { scale: 2.0 },
+            vec![winp(&[40, 33], F16), inp(&[40, 3]), inp(&[3, 33])],
+            1e-4,
+        ),
         // norms: width-1536 rows as in the DiT, odd widths
-        case(Op::LayerNorm { weight: true, bias: true }, vec![inp(&[7, 1536]), inp(&[1536]), inp(&[1536])], 1e-4),
-        case(Op::LayerNorm { weight: false, bias: false }, vec![inp(&[7, 1536])], 1e-4),
-        case(Op::LayerNorm { weight: true, bias: false }, vec![inp(&[3, 37]), inp(&[37])], 1e-4),
-        case(Op::LayerNorm { weight: false, bias: true }, vec![inp(&[2, 2, 45]), inp(&[45])], 1e-4),
+        case(
+            Op::LayerNorm {
+                weight: true,
+                bias: true,
+            },
+            vec![inp(&[7, 1536]), inp(&[1536]), inp(&[1536])],
+            1e-4,
+        ),
+        case(
+            Op::LayerNorm {
+                weight: false,
+                bias: false,
+            },
+            vec![inp(&[7, 1536])],
+            1e-4,
+        ),
+        case(
+            Op::LayerNorm {
+                weight: true,
+                bias: false,
+            },
+            vec![inp(&[3, 37]), inp(&[37])],
+            1e-4,
+        ),
+        case(
+            Op::LayerNorm {
+                weight: false,
+                bias: true,
+            },
+            vec![inp(&[2, 2, 45]), inp(&[45])],
+            1e-4,
+        ),
         case(Op::RmsNorm, vec![inp(&[5, 1536]), inp(&[1536])], 1e-4),
         case(Op::RmsNorm, vec![inp(&[3, 45]), inp(&[45])], 1e-4),
-        case(Op::LayerNormModulate, vec![inp(&[6, 1536]), inp(&[1536]), inp(&[1536])], 1e-4),
-        case(Op::LayerNormModulate, vec![inp(&[4, 37]), inp(&[37]), inp(&[37])], 1e-4),
-        case(Op::Modulate, vec![inp(&[5, 37]), inp(&[37]), inp(&[37])], 1e-5),
-        case(Op::GatedResidual, vec![inp(&[5, 37]), inp(&[37]), inp(&[5, 37])], 1e-5),
-        case(Op::GatedResidual, vec![inp(&[2, 3, 64]), inp(&[64]), inp(&[2, 3, 64])], 1e-5),
-        case(Op::Unary(Unary::Gelu), vec![Input { shape: vec![1001], dtype: F32, fill: Fill::Uniform(8.0) }], 1e-5),
-        case(Op::Unary(Unary::Silu), vec![Input { shape: vec![1001], dtype: F32, fill: Fill::Uniform(8.0) }], 1e-5),
-        case(Op::Unary(Unary::Sigmoid), vec![Input { shape: vec![1001], dtype: F32, fill: Fill::Uniform(8.0) }], 1e-5),
-        case(Op::Binary(Binary::Add), vec![inp(&[3, 77]), inp(&[3, 77])], 1e-6),
-        case(Op::Binary(Binary::Mul), vec![inp(&[3, 77]), inp(&[3, 77])], 1e-6),
+        case(
+            Op::LayerNormModulate,
+            vec![inp(&[6, 1536]), inp(&[1536]), inp(&[1536])],
+            1e-4,
+        ),
+        case(
+            Op::LayerNormModulate,
+            vec![inp(&[4, 37]), inp(&[37]), inp(&[37])],
+            1e-4,
+        ),
+        case(
+            Op::Modulate,
+            vec![inp(&[5, 37]), inp(&[37]), inp(&[37])],
+            1e-5,
+        ),
+        case(
+            Op::GatedResidual,
+            vec![inp(&[5, 37]), inp(&[37]), inp(&[5, 37])],
+            1e-5,
+        ),
+        case(
+            Op::GatedResidual,
+            vec![inp(&[2, 3, 64]), inp(&[64]), inp(&[2, 3, 64])],
+            1e-5,
+        ),
+        case(
+            Op::Unary(Unary::Gelu),
+            vec![Input {
+                shape: vec![1001],
+                dtype: F32,
+                fill: Fill::Uniform(8.0),
+            }],
+            1e-5,
+        ),
+        case(
+            Op::Unary(Unary::Silu),
+            vec![Input {
+                shape: vec![1001],
+                dtype: F32,
+                fill: Fill::Uniform(8.0),
+            }],
+            1e-5,
+        ),
+        case(
+            Op::Unary(Unary::Sigmoid),
+            vec![Input {
+                shape: vec![1001],
+                dtype: F32,
+                fill: Fill::Uniform(8.0),
+            }],
+            1e-5,
+        ),
+        case(
+            Op::Binary(Binary::Add),
+            vec![inp(&[3, 77]), inp(&[3, 77])],
+            1e-6,
+        ),
+        case(
+            Op::Binary(Binary::Mul),
+            vec![inp(&[3, 77]), inp(&[3, 77])],
+            1e-6,
+        ),
         case(Op::ChannelMean, vec![inp(&[2, 5, 37])], 1e-5),
         case(Op::ChannelMean, vec![inp(&[1, 3, 60])], 1e-5),
         // rope: head dim 128 (44/42/42), 48, 24
@@ -271,10 +458,42 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         attn(1, 20, 33, 3, 45, 48),
         attn(1, 17, 5, 1, 32, 200),
         // patchify / unpatchify
-        case(Op::Patchify { frames: 3, h: 6, w: 10 }, vec![inp(&[4, 3, 6, 10])], 1e-6),
-        case(Op::Patchify { frames: 1, h: 2, w: 4 }, vec![inp(&[32, 1, 2, 4])], 1e-6),
-        case(Op::Unpatchify { frames: 3, hp: 3, wp: 5 }, vec![inp(&[45, 20])], 1e-6),
-        case(Op::Unpatchify { frames: 2, hp: 1, wp: 2 }, vec![inp(&[4, 128])], 1e-6),
+        case(
+            Op::Patchify {
+                frames: 3,
+                h: 6,
+                w: 10,
+            },
+            vec![inp(&[4, 3, 6, 10])],
+            1e-6,
+        ),
+        case(
+            Op::Patchify {
+                frames: 1,
+                h: 2,
+                w: 4,
+            },
+            vec![inp(&[32, 1, 2, 4])],
+            1e-6,
+        ),
+        case(
+            Op::Unpatchify {
+                frames: 3,
+                hp: 3,
+                wp: 5,
+            },
+            vec![inp(&[45, 20])],
+            1e-6,
+        ),
+        case(
+            Op::Unpatchify {
+                frames: 2,
+                hp: 1,
+                wp: 2,
+            },
+            vec![inp(&[4, 128])],
+            1e-6,
+        ),
         // conv2d: VAE shapes at 6x10, 1x1, stride-2 downsample with [0,1,0,1], odd channels, dtypes
         conv(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], F32, true),
         conv(1, 192, (6, 10), 192, 3, 1, [1, 1, 1, 1], F32, true),
@@ -290,26 +509,93 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         conv(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], BF16, true),
         conv(1, 9, (5, 6), 11, 1, 1, [0; 4], BF16, false),
         // channel rms norm (+silu)
-        case(Op::ChannelRmsNorm { silu: false }, vec![inp(&[1, 96, 6, 10]), inp(&[96])], 1e-5),
-        case(Op::ChannelRmsNorm { silu: true }, vec![inp(&[1, 384, 6, 10]), inp(&[384])], 1e-5),
-        case(Op::ChannelRmsNorm { silu: true }, vec![inp(&[2, 5, 3, 7]), inp(&[5])], 1e-5),
+        case(
+            Op::ChannelRmsNorm { silu: false },
+            vec![inp(&[1, 96, 6, 10]), inp(&[96])],
+            1e-5,
+        ),
+        case(
+            Op::ChannelRmsNorm { silu: true },
+            vec![inp(&[1, 384, 6, 10]), inp(&[384])],
+            1e-5,
+        ),
+        case(
+            Op::ChannelRmsNorm { silu: true },
+            vec![inp(&[2, 5, 3, 7]), inp(&[5])],
+            1e-5,
+        ),
         case(Op::Upsample, vec![inp(&[1, 3, 5, 7])], 1e-6),
         case(Op::Upsample, vec![inp(&[2, 4, 6, 10])], 1e-6),
-        case(Op::Permute(vec![3, 1, 0, 2]), vec![inp(&[2, 3, 4, 5])], 1e-6),
-        case(Op::Permute(vec![5, 4, 3, 2, 1, 0]), vec![inp(&[2, 3, 2, 2, 3, 2])], 1e-6),
+        case(
+            Op::Permute(vec![3, 1, 0, 2]),
+            vec![inp(&[2, 3, 4, 5])],
+            1e-6,
+        ),
+        case(
+            Op::Permute(vec![5, 4, 3, 2, 1, 0]),
+            vec![inp(&[2, 3, 2, 2, 3, 2])],
+            1e-6,
+        ),
         case(Op::Permute(vec![1, 0]), vec![inp(&[37, 45])], 1e-6),
-        case(Op::Slice { axis: 1, start: 5, end: 30 }, vec![inp(&[4, 37])], 1e-6),
-        case(Op::Slice { axis: 0, start: 1, end: 3 }, vec![inp(&[3, 5, 7])], 1e-6),
-        case(Op::Slice { axis: 2, start: 0, end: 16 }, vec![inp(&[2, 3, 32])], 1e-6),
-        case(Op::Concat { axis: 1 }, vec![inp(&[2, 3, 4]), inp(&[2, 5, 4]), inp(&[2, 1, 4])], 1e-6),
-        case(Op::Concat { axis: 0 }, vec![inp(&[3, 7]), inp(&[2, 7])], 1e-6),
-        case(Op::Concat { axis: 2 }, vec![inp(&[2, 3, 4]), inp(&[2, 3, 5])], 1e-6),
-        case(Op::Timestep { t: 4.96875, dim: 256 }, vec![], 1e-5),
+        case(
+            Op::Slice {
+                axis: 1,
+                start: 5,
+                end: 30,
+            },
+            vec![inp(&[4, 37])],
+            1e-6,
+        ),
+        case(
+            Op::Slice {
+                axis: 0,
+                start: 1,
+                end: 3,
+            },
+            vec![inp(&[3, 5, 7])],
+            1e-6,
+        ),
+        case(
+            Op::Slice {
+                axis: 2,
+                start: 0,
+                end: 16,
+            },
+            vec![inp(&[2, 3, 32])],
+            1e-6,
+        ),
+        case(
+            Op::Concat { axis: 1 },
+            vec![inp(&[2, 3, 4]), inp(&[2, 5, 4]), inp(&[2, 1, 4])],
+            1e-6,
+        ),
+        case(
+            Op::Concat { axis: 0 },
+            vec![inp(&[3, 7]), inp(&[2, 7])],
+            1e-6,
+        ),
+        case(
+            Op::Concat { axis: 2 },
+            vec![inp(&[2, 3, 4]), inp(&[2, 3, 5])],
+            1e-6,
+        ),
+        case(
+            Op::Timestep {
+                t: 4.96875,
+                dim: 256,
+            },
+            vec![],
+            1e-5,
+        ),
         case(Op::Timestep { t: 50.0, dim: 32 }, vec![], 1e-4),
     ];
     // a few random shapes per run, from the seeded generator
     for _ in 0..3 {
-        let (m, k, n) = (rng.gen_range(1..80), rng.gen_range(1..90), rng.gen_range(1..80));
+        let (m, k, n) = (
+            rng.gen_range(1..80),
+            rng.gen_range(1..90),
+            rng.gen_range(1..80),
+        );
         let dt = [F32, F16, BF16][rng.gen_range(0..3)];
         let mut c = linear(&[m], k, n, dt, rng.gen_bool(0.5), Act::None);
         c.label = "random".into();
@@ -319,13 +605,23 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         let (cin, o) = (rng.gen_range(1..20), rng.gen_range(1..24));
         let (h, w) = (rng.gen_range(3..12), rng.gen_range(3..12));
         let (k, stride) = [(1, 1), (3, 1), (3, 2)][rng.gen_range(0..3)];
-        let pad = if k == 1 { [0; 4] } else if stride == 2 { [0, 1, 0, 1] } else { [1; 4] };
+        let pad = if k == 1 {
+            [0; 4]
+        } else if stride == 2 {
+            [0, 1, 0, 1]
+        } else {
+            [1; 4]
+        };
         let mut c = conv(1, cin, (h, w), o, k, stride, pad, F32, true);
         c.label = "random".into();
         v.push(c);
     }
     for _ in 0..2 {
-        let (nq, nk, h) = (rng.gen_range(1..70), rng.gen_range(1..70), rng.gen_range(1..3));
+        let (nq, nk, h) = (
+            rng.gen_range(1..70),
+            rng.gen_range(1..70),
+            rng.gen_range(1..3),
+        );
         let d = rng.gen_range(1..140);
         let mut c = attn(1, nq, nk, h, d, d);
         c.label = "random".into();
@@ -333,7 +629,14 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
     }
     for _ in 0..2 {
         let (r, d) = (rng.gen_range(1..9), rng.gen_range(1..300));
-        let mut c = case(Op::LayerNorm { weight: true, bias: true }, vec![inp(&[r, d]), inp(&[d]), inp(&[d])], 1e-4);
+        let mut c = case(
+            Op::LayerNorm {
+                weight: true,
+                bias: true,
+            },
+            vec![inp(&[r, d]), inp(&[d]), inp(&[d])],
+            1e-4,
+        );
         c.label = "random".into();
         v.push(c);
     }
@@ -341,7 +644,8 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
 }
 
 fn gpu() -> GpuBackend {
-    GpuBackend::new(GpuOptions::default()).expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)")
+    GpuBackend::new(GpuOptions::default())
+        .expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)")
 }
 
 #[test]
@@ -350,16 +654,36 @@ fn ops_registry() {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let cases = cases(&mut rng);
     for name in ALL_OPS {
-        assert!(cases.iter().any(|c| c.op.name() == *name), "op {name} has no registry case");
+        assert!(
+            cases.iter().any(|c| c.op.name() == *name),
+            "op {name} has no registry case"
+        );
     }
     let cpu = CpuBackend::new();
     let gpu = gpu();
-    println!("registry: {} cases on {} vs cpu (seed {seed:#x})", cases.len(), gpu.name());
+    println!(
+        "registry: {} cases on {} vs cpu (seed {seed:#x})",
+        cases.len(),
+        gpu.name()
+    );
     let mut failed = Vec::new();
     for (i, c) in cases.iter().enumerate() {
         let data: Vec<Vec<u8>> = c.inputs.iter().map(|inp| gen(&mut rng, inp)).collect();
-        let shapes: Vec<String> =
-            c.inputs.iter().map(|i| format!("{:?}{}", i.shape, if i.dtype == DType::F32 { String::new() } else { format!(":{:?}", i.dtype) })).collect();
+        let shapes: Vec<String> = c
+            .inputs
+            .iter()
+            .map(|i| {
+                format!(
+                    "{:?}{}",
+                    i.shape,
+                    if i.dtype == DType::F32 {
+                        String::new()
+                    } else {
+                        format!(":{:?}", i.dtype)
+                    }
+                )
+            })
+            .collect();
         let t0 = std::time::Instant::now();
         let g = run(&gpu, c, &data);
         let tg = t0.elapsed();

@@ -81,13 +81,24 @@ fn missing_limits(have: &wgpu::Limits) -> Vec<String> {
         have.max_compute_workgroup_size_y.into(),
         need.max_compute_workgroup_size_y.into(),
     );
-    chk("max_compute_workgroups_per_dimension", have.max_compute_workgroups_per_dimension.into(), 65535);
-    chk("max_uniform_buffer_binding_size", have.max_uniform_buffer_binding_size, 256);
+    chk(
+        "max_compute_workgroups_per_dimension",
+        have.max_compute_workgroups_per_dimension.into(),
+        65535,
+    );
+    chk(
+        "max_uniform_buffer_binding_size",
+        have.max_uniform_buffer_binding_size,
+        256,
+    );
     out
 }
 
 fn describe(info: &wgpu::AdapterInfo) -> String {
-    format!("{} ({:?}, {:?}, {})", info.name, info.backend, info.device_type, info.driver)
+    format!(
+        "{} ({:?}, {:?}, {})",
+        info.name, info.backend, info.device_type, info.driver
+    )
 }
 
 fn rank(info: &wgpu::AdapterInfo) -> u32 {
@@ -98,7 +109,11 @@ fn rank(info: &wgpu::AdapterInfo) -> u32 {
         wgpu::DeviceType::Other => 3,
         wgpu::DeviceType::Cpu => 4,
     };
-    let be = if info.backend == wgpu::Backend::Vulkan { 0 } else { 1 };
+    let be = if info.backend == wgpu::Backend::Vulkan {
+        0
+    } else {
+        1
+    };
     ty * 2 + be
 }
 
@@ -108,7 +123,11 @@ impl Context {
         let filter = opts
             .adapter
             .clone()
-            .or_else(|| std::env::var(ADAPTER_ENV).ok().filter(|s| !s.trim().is_empty()))
+            .or_else(|| {
+                std::env::var(ADAPTER_ENV)
+                    .ok()
+                    .filter(|s| !s.trim().is_empty())
+            })
             .map(|s| s.to_lowercase());
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
             backends: wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12,
@@ -125,7 +144,11 @@ impl Context {
                     None => true,
                 }
             })
-            .filter(|a| a.get_downlevel_capabilities().flags.contains(wgpu::DownlevelFlags::COMPUTE_SHADERS))
+            .filter(|a| {
+                a.get_downlevel_capabilities()
+                    .flags
+                    .contains(wgpu::DownlevelFlags::COMPUTE_SHADERS)
+            })
             .collect();
         candidates.sort_by_key(|a| rank(&a.get_info()));
         let Some(adapter) = candidates.first() else {
@@ -133,8 +156,14 @@ impl Context {
                 Some(f) => format!(" matching {f:?}"),
                 None => String::new(),
             };
-            let list = if found.is_empty() { "none".to_string() } else { found.join("; ") };
-            return Err(Error::NoAdapter { detail: format!("{what}; adapters present: {list}") });
+            let list = if found.is_empty() {
+                "none".to_string()
+            } else {
+                found.join("; ")
+            };
+            return Err(Error::NoAdapter {
+                detail: format!("{what}; adapters present: {list}"),
+            });
         };
         let info = adapter.get_info();
         let have = adapter.limits();
@@ -149,7 +178,11 @@ impl Context {
         let avail = adapter.features();
         let mut want = wgpu::Features::empty();
         if !opts.no_optional_features {
-            for f in [wgpu::Features::SHADER_F16, wgpu::Features::SUBGROUP, wgpu::Features::TIMESTAMP_QUERY] {
+            for f in [
+                wgpu::Features::SHADER_F16,
+                wgpu::Features::SUBGROUP,
+                wgpu::Features::TIMESTAMP_QUERY,
+            ] {
                 if avail.contains(f) {
                     want |= f;
                 }
@@ -168,7 +201,11 @@ impl Context {
     }
 
     /// Wrap a device created by the host application, checking what the kernels need.
-    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo) -> Result<Self> {
+    pub fn from_device(
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        info: wgpu::AdapterInfo,
+    ) -> Result<Self> {
         let missing = missing_limits(&device.limits());
         if !missing.is_empty() {
             return Err(Error::Device(format!(
@@ -205,12 +242,23 @@ impl Context {
             timestamp_query: f.contains(wgpu::Features::TIMESTAMP_QUERY),
         };
         let limits = device.limits();
-        Self { device, queue, info, limits, features, errors }
+        Self {
+            device,
+            queue,
+            info,
+            limits,
+            features,
+            errors,
+        }
     }
 
     /// Return (and clear) the first wgpu error recorded since the last check.
     pub fn take_error(&self) -> Result<()> {
-        let e = self.errors.lock().map_err(|_| Error::Device("error slot poisoned".into()))?.take();
+        let e = self
+            .errors
+            .lock()
+            .map_err(|_| Error::Device("error slot poisoned".into()))?
+            .take();
         match e {
             Some(msg) => Err(Error::Device(msg)),
             None => Ok(()),

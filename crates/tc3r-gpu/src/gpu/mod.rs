@@ -57,8 +57,16 @@ impl GpuBackend {
 
     /// Use a device owned by the host application. Fails with [`Error::Device`] listing the
     /// limits the device lacks.
-    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, adapter_info: wgpu::AdapterInfo) -> Result<Self> {
-        Ok(Self::with_context(Context::from_device(device, queue, adapter_info)?))
+    pub fn from_device(
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        adapter_info: wgpu::AdapterInfo,
+    ) -> Result<Self> {
+        Ok(Self::with_context(Context::from_device(
+            device,
+            queue,
+            adapter_info,
+        )?))
     }
 
     /// Limits the kernels need; request at least these when creating a device for
@@ -74,7 +82,13 @@ impl GpuBackend {
             usage: TENSOR_USAGE | wgpu::BufferUsages::UNIFORM,
             mapped_at_creation: false,
         });
-        Self { ctx, pool: Arc::new(Pool::default()), cache: PipelineCache::default(), pending: Mutex::default(), dummy }
+        Self {
+            ctx,
+            pool: Arc::new(Pool::default()),
+            cache: PipelineCache::default(),
+            pending: Mutex::default(),
+            dummy,
+        }
     }
 
     pub fn device(&self) -> &wgpu::Device {
@@ -95,7 +109,10 @@ impl GpuBackend {
     }
     /// Largest tensor buffer in bytes (the storage-buffer binding limit).
     pub fn max_tensor_bytes(&self) -> u64 {
-        self.ctx.limits.max_storage_buffer_binding_size.min(self.ctx.limits.max_buffer_size)
+        self.ctx
+            .limits
+            .max_storage_buffer_binding_size
+            .min(self.ctx.limits.max_buffer_size)
     }
     /// Reset the peak reported by [`Backend::memory`] to the current usage.
     pub fn reset_peak_memory(&self) {
@@ -108,11 +125,18 @@ impl GpuBackend {
 
     fn check_size(&self, op: &'static str, shape: &[usize], dtype: DType) -> Result<u64> {
         let numel = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
-        let bytes = numel.and_then(|n| n.checked_mul(dtype.size())).map(|b| (b as u64).div_ceil(4) * 4);
+        let bytes = numel
+            .and_then(|n| n.checked_mul(dtype.size()))
+            .map(|b| (b as u64).div_ceil(4) * 4);
         let limit = self.max_tensor_bytes();
         match bytes {
             Some(b) if b <= limit => Ok(b),
-            _ => Err(Error::TooLarge { op, shape: shape.to_vec(), bytes: bytes.unwrap_or(u64::MAX), limit }),
+            _ => Err(Error::TooLarge {
+                op,
+                shape: shape.to_vec(),
+                bytes: bytes.unwrap_or(u64::MAX),
+                limit,
+            }),
         }
     }
 
@@ -126,7 +150,12 @@ impl GpuBackend {
     }
 
     /// New uninitialized tensor (from the pool when possible).
-    pub(crate) fn alloc(&self, op: &'static str, shape: &[usize], dtype: DType) -> Result<GpuTensor> {
+    pub(crate) fn alloc(
+        &self,
+        op: &'static str,
+        shape: &[usize],
+        dtype: DType,
+    ) -> Result<GpuTensor> {
         let bytes = self.check_size(op, shape, dtype)?;
         let class = self.class_for(bytes);
         let buffer = match self.pool.take(class) {
@@ -143,30 +172,50 @@ impl GpuBackend {
                 b
             }
         };
-        Ok(GpuTensor { buffer: Arc::new(PooledBuffer::new(buffer, class, self.pool.clone())), shape: shape.to_vec(), dtype })
+        Ok(GpuTensor {
+            buffer: Arc::new(PooledBuffer::new(buffer, class, self.pool.clone())),
+            shape: shape.to_vec(),
+            dtype,
+        })
     }
 
-    fn upload_bytes(&self, op: &'static str, shape: &[usize], dtype: DType, bytes: &[u8]) -> Result<GpuTensor> {
+    fn upload_bytes(
+        &self,
+        op: &'static str,
+        shape: &[usize],
+        dtype: DType,
+        bytes: &[u8],
+    ) -> Result<GpuTensor> {
         let len = self.check_size(op, shape, dtype)?;
         let want = shape.iter().product::<usize>() * dtype.size();
         if bytes.len() != want {
             return Err(Error::Invalid {
                 op,
-                detail: format!("{} bytes given for shape {shape:?} of {dtype:?} ({want} bytes expected)", bytes.len()),
+                detail: format!(
+                    "{} bytes given for shape {shape:?} of {dtype:?} ({want} bytes expected)",
+                    bytes.len()
+                ),
             });
         }
         let class = self.class_for(len);
         if let Some(buf) = self.pool.take(class) {
             // A recycled buffer may still be read by recorded work: copy in order, through the encoder.
-            let t = GpuTensor { buffer: Arc::new(PooledBuffer::new(buf, class, self.pool.clone())), shape: shape.to_vec(), dtype };
+            let t = GpuTensor {
+                buffer: Arc::new(PooledBuffer::new(buf, class, self.pool.clone())),
+                shape: shape.to_vec(),
+                dtype,
+            };
             if len > 0 {
                 let mut padded = bytes.to_vec();
                 padded.resize(len as usize, 0);
-                let staging = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some("upload staging"),
-                    contents: &padded,
-                    usage: wgpu::BufferUsages::COPY_SRC,
-                });
+                let staging =
+                    self.ctx
+                        .device
+                        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                            label: Some("upload staging"),
+                            contents: &padded,
+                            usage: wgpu::BufferUsages::COPY_SRC,
+                        });
                 let mut p = self.pending.lock().map_err(lock_err)?;
                 let enc = Self::encoder(&self.ctx.device, &mut p);
                 enc.copy_buffer_to_buffer(&staging, 0, t.raw(), 0, len);
@@ -182,17 +231,28 @@ impl GpuBackend {
             mapped_at_creation: true,
         });
         {
-            let mut view = buf.slice(..).get_mapped_range_mut().map_err(|e| Error::Device(format!("{op}: map: {e}")))?;
+            let mut view = buf
+                .slice(..)
+                .get_mapped_range_mut()
+                .map_err(|e| Error::Device(format!("{op}: map: {e}")))?;
             view.slice(..bytes.len()).copy_from_slice(bytes);
         }
         buf.unmap();
         self.ctx.take_error()?;
         self.pool.add_live(class);
-        Ok(GpuTensor { buffer: Arc::new(PooledBuffer::new(buf, class, self.pool.clone())), shape: shape.to_vec(), dtype })
+        Ok(GpuTensor {
+            buffer: Arc::new(PooledBuffer::new(buf, class, self.pool.clone())),
+            shape: shape.to_vec(),
+            dtype,
+        })
     }
 
     fn encoder<'a>(device: &wgpu::Device, p: &'a mut Pending) -> &'a mut wgpu::CommandEncoder {
-        p.encoder.get_or_insert_with(|| device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("tc3r") }))
+        p.encoder.get_or_insert_with(|| {
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("tc3r"),
+            })
+        })
     }
 
     /// Kernel from the pipeline cache.
@@ -219,7 +279,12 @@ impl GpuBackend {
     ) -> Result<()> {
         let maxg = self.ctx.limits.max_compute_workgroups_per_dimension;
         if groups.iter().any(|&g| g > maxg) {
-            return Err(Error::Invalid { op, detail: format!("dispatch of {groups:?} workgroups exceeds the device limit {maxg}") });
+            return Err(Error::Invalid {
+                op,
+                detail: format!(
+                    "dispatch of {groups:?} workgroups exceeds the device limit {maxg}"
+                ),
+            });
         }
         if groups.contains(&0) {
             return Ok(());
@@ -228,11 +293,15 @@ impl GpuBackend {
         if kernel.binds.contains(&Bind::Uniform) {
             let mut data = uniform.to_vec();
             data.resize(uniform.len().max(16).div_ceil(16) * 16, 0);
-            ubuf = Some(self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(op),
-                contents: &data,
-                usage: wgpu::BufferUsages::UNIFORM,
-            }));
+            ubuf = Some(
+                self.ctx
+                    .device
+                    .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                        label: Some(op),
+                        contents: &data,
+                        usage: wgpu::BufferUsages::UNIFORM,
+                    }),
+            );
         }
         let mut storage = buffers.iter();
         let mut entries = Vec::with_capacity(kernel.binds.len());
@@ -247,15 +316,27 @@ impl GpuBackend {
                     None => self.dummy.as_entire_binding(),
                 },
             };
-            entries.push(wgpu::BindGroupEntry { binding: i as u32, resource: res });
+            entries.push(wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: res,
+            });
         }
-        let bind_group =
-            self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(op), layout: &kernel.layout, entries: &entries });
+        let bind_group = self
+            .ctx
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(op),
+                layout: &kernel.layout,
+                entries: &entries,
+            });
         let submit = {
             let mut p = self.pending.lock().map_err(lock_err)?;
             let enc = Self::encoder(&self.ctx.device, &mut p);
             {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(op), timestamp_writes: None });
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some(op),
+                    timestamp_writes: None,
+                });
                 pass.set_pipeline(&kernel.pipeline);
                 pass.set_bind_group(0, &bind_group, &[]);
                 pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
@@ -331,7 +412,10 @@ impl GpuBackend {
             Err(_) => return Err(Error::Device("download: map callback never ran".into())),
         }
         let out = {
-            let view = staging.slice(..).get_mapped_range().map_err(|e| Error::Device(format!("download: {e}")))?;
+            let view = staging
+                .slice(..)
+                .get_mapped_range()
+                .map_err(|e| Error::Device(format!("download: {e}")))?;
             view.to_vec()
         };
         staging.unmap();
@@ -358,9 +442,21 @@ impl Backend for GpuBackend {
         let bytes = self.download_bytes(t)?;
         let n = t.numel();
         Ok(match t.dtype {
-            DType::F32 => bytes.chunks_exact(4).take(n).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-            DType::F16 => bytes.chunks_exact(2).take(n).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-            DType::BF16 => bytes.chunks_exact(2).take(n).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+            DType::F32 => bytes
+                .chunks_exact(4)
+                .take(n)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            DType::F16 => bytes
+                .chunks_exact(2)
+                .take(n)
+                .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
+                .collect(),
+            DType::BF16 => bytes
+                .chunks_exact(2)
+                .take(n)
+                .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
+                .collect(),
         })
     }
 
@@ -375,15 +471,37 @@ impl Backend for GpuBackend {
         self.pool.memory()
     }
 
-    fn linear(&self, x: &GpuTensor, w: &GpuTensor, b: Option<&GpuTensor>, act: Act) -> Result<GpuTensor> {
+    fn max_binding_bytes(&self) -> u64 {
+        self.max_tensor_bytes()
+    }
+
+    fn linear(
+        &self,
+        x: &GpuTensor,
+        w: &GpuTensor,
+        b: Option<&GpuTensor>,
+        act: Act,
+    ) -> Result<GpuTensor> {
         ops::gemm::Linear::run(self, x, w, b, act)
     }
 
-    fn lora_merge(&self, w: &GpuTensor, bm: &GpuTensor, am: &GpuTensor, scale: f32) -> Result<GpuTensor> {
+    fn lora_merge(
+        &self,
+        w: &GpuTensor,
+        bm: &GpuTensor,
+        am: &GpuTensor,
+        scale: f32,
+    ) -> Result<GpuTensor> {
         ops::gemm::LoraMerge::run(self, w, bm, am, scale)
     }
 
-    fn layer_norm(&self, x: &GpuTensor, weight: Option<&GpuTensor>, bias: Option<&GpuTensor>, eps: f32) -> Result<GpuTensor> {
+    fn layer_norm(
+        &self,
+        x: &GpuTensor,
+        weight: Option<&GpuTensor>,
+        bias: Option<&GpuTensor>,
+        eps: f32,
+    ) -> Result<GpuTensor> {
         ops::norm::Norm::layer_norm(self, x, weight, bias, eps)
     }
 
@@ -391,7 +509,13 @@ impl Backend for GpuBackend {
         ops::norm::Norm::rms_norm(self, x, weight, eps)
     }
 
-    fn layer_norm_modulate(&self, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor, eps: f32) -> Result<GpuTensor> {
+    fn layer_norm_modulate(
+        &self,
+        x: &GpuTensor,
+        shift: &GpuTensor,
+        scale: &GpuTensor,
+        eps: f32,
+    ) -> Result<GpuTensor> {
         ops::norm::Norm::layer_norm_modulate(self, x, shift, scale, eps)
     }
 
@@ -419,7 +543,13 @@ impl Backend for GpuBackend {
         ops::rope::Rope3d::run(self, x, pos, theta)
     }
 
-    fn attention(&self, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32) -> Result<GpuTensor> {
+    fn attention(
+        &self,
+        q: &GpuTensor,
+        k: &GpuTensor,
+        v: &GpuTensor,
+        scale: f32,
+    ) -> Result<GpuTensor> {
         ops::attention::Attention::run(self, q, k, v, scale)
     }
 
@@ -431,7 +561,14 @@ impl Backend for GpuBackend {
         ops::copy::StridedCopy::unpatchify(self, x, frames, hp, wp)
     }
 
-    fn conv2d(&self, x: &GpuTensor, w: &GpuTensor, b: Option<&GpuTensor>, stride: usize, pad: [usize; 4]) -> Result<GpuTensor> {
+    fn conv2d(
+        &self,
+        x: &GpuTensor,
+        w: &GpuTensor,
+        b: Option<&GpuTensor>,
+        stride: usize,
+        pad: [usize; 4],
+    ) -> Result<GpuTensor> {
         ops::conv::Conv2d::run(self, x, w, b, stride, pad)
     }
 

@@ -14,7 +14,10 @@ pub struct Shader {
 
 macro_rules! shader {
     ($ident:ident, $file:literal) => {
-        pub const $ident: Shader = Shader { name: $file, source: include_str!(concat!("../../../../shaders/", $file)) };
+        pub const $ident: Shader = Shader {
+            name: $file,
+            source: include_str!(concat!("../../../../shaders/", $file)),
+        };
     };
 }
 
@@ -28,7 +31,16 @@ shader!(COPY, "copy.wgsl");
 shader!(ROPE, "rope.wgsl");
 
 /// Every shader, for validation tests.
-pub const ALL_SHADERS: &[Shader] = &[GEMM, CONV2D, ATTENTION, NORM, ELEMENTWISE, CHANNEL, COPY, ROPE];
+pub const ALL_SHADERS: &[Shader] = &[
+    GEMM,
+    CONV2D,
+    ATTENTION,
+    NORM,
+    ELEMENTWISE,
+    CHANNEL,
+    COPY,
+    ROPE,
+];
 
 /// Kind of each binding of a kernel's single bind group, in binding order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -43,11 +55,19 @@ pub enum Bind {
 
 /// Parse and validate a WGSL source with naga (overrides left pending).
 pub fn validate_wgsl(shader: &Shader) -> Result<naga::Module> {
-    let module = naga::front::wgsl::parse_str(shader.source)
-        .map_err(|e| Error::Shader { shader: shader.name.into(), detail: e.emit_to_string(shader.source) })?;
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
-        .validate(&module)
-        .map_err(|e| Error::Shader { shader: shader.name.into(), detail: e.emit_to_string(shader.source) })?;
+    let module = naga::front::wgsl::parse_str(shader.source).map_err(|e| Error::Shader {
+        shader: shader.name.into(),
+        detail: e.emit_to_string(shader.source),
+    })?;
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::all(),
+    )
+    .validate(&module)
+    .map_err(|e| Error::Shader {
+        shader: shader.name.into(),
+        detail: e.emit_to_string(shader.source),
+    })?;
     Ok(module)
 }
 
@@ -85,7 +105,11 @@ impl PipelineCache {
         binds: &[Bind],
         constants: &[(&'static str, f64)],
     ) -> Result<Arc<Kernel>> {
-        let key = Key { shader: shader.name, entry, constants: constants.iter().map(|(k, v)| (*k, v.to_bits())).collect() };
+        let key = Key {
+            shader: shader.name,
+            entry,
+            constants: constants.iter().map(|(k, v)| (*k, v.to_bits())).collect(),
+        };
         if let Some(k) = self.kernels.lock().map_err(lock_err)?.get(&key) {
             return Ok(k.clone());
         }
@@ -124,7 +148,10 @@ impl PipelineCache {
             })
             .collect();
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(entry), entries: &entries });
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some(entry),
+            entries: &entries,
+        });
         let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some(entry),
             bind_group_layouts: &[Some(&layout)],
@@ -135,14 +162,27 @@ impl PipelineCache {
             layout: Some(&pl),
             module: &module,
             entry_point: Some(entry),
-            compilation_options: wgpu::PipelineCompilationOptions { constants, zero_initialize_workgroup_memory: false },
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                zero_initialize_workgroup_memory: false,
+            },
             cache: None,
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::Shader { shader: format!("{}:{entry} {constants:?}", shader.name), detail: e.to_string() });
+            return Err(Error::Shader {
+                shader: format!("{}:{entry} {constants:?}", shader.name),
+                detail: e.to_string(),
+            });
         }
-        let k = Arc::new(Kernel { pipeline, layout, binds: binds.to_vec() });
-        self.kernels.lock().map_err(lock_err)?.insert(key, k.clone());
+        let k = Arc::new(Kernel {
+            pipeline,
+            layout,
+            binds: binds.to_vec(),
+        });
+        self.kernels
+            .lock()
+            .map_err(lock_err)?
+            .insert(key, k.clone());
         Ok(k)
     }
 }

@@ -69,7 +69,10 @@ impl Pool {
 
     /// (live bytes, peak live bytes).
     pub(crate) fn memory(&self) -> (u64, u64) {
-        self.state.lock().map(|s| (s.live, s.peak)).unwrap_or((0, 0))
+        self.state
+            .lock()
+            .map(|s| (s.live, s.peak))
+            .unwrap_or((0, 0))
     }
 
     pub(crate) fn reset_peak(&self) {
@@ -96,13 +99,19 @@ pub struct PooledBuffer {
 
 impl PooledBuffer {
     pub(crate) fn new(buffer: wgpu::Buffer, class: u64, pool: Arc<Pool>) -> Self {
-        Self { buffer: Some(buffer), class, pool }
+        Self {
+            buffer: Some(buffer),
+            class,
+            pool,
+        }
     }
 
     /// The wgpu buffer (size = its size class, a multiple of 16 bytes).
     pub fn buffer(&self) -> &wgpu::Buffer {
         // Only `Drop` takes the buffer out.
-        self.buffer.as_ref().expect("pooled buffer present until drop")
+        self.buffer
+            .as_ref()
+            .expect("pooled buffer present until drop")
     }
 
     /// Allocated bytes.

@@ -40,9 +40,19 @@ impl TensorLike for GpuTensor {
         if n != self.numel() {
             return Err(Error::Shape {
                 op: "reshape",
-                detail: format!("cannot reshape {:?} ({} elements) to {:?} ({} elements)", self.shape, self.numel(), shape, n),
+                detail: format!(
+                    "cannot reshape {:?} ({} elements) to {:?} ({} elements)",
+                    self.shape,
+                    self.numel(),
+                    shape,
+                    n
+                ),
             });
         }
-        Ok(Self { buffer: self.buffer.clone(), shape: shape.to_vec(), dtype: self.dtype })
+        Ok(Self {
+            buffer: self.buffer.clone(),
+            shape: shape.to_vec(),
+            dtype: self.dtype,
+        })
     }
 }

@@ -28,13 +28,25 @@ pub(crate) struct StridedCopy<'a> {
 }
 
 impl StridedCopy<'_> {
-    fn record(&self, be: &GpuBackend, op: &'static str, src: &GpuTensor, dst: &GpuTensor) -> Result<()> {
+    fn record(
+        &self,
+        be: &GpuBackend,
+        op: &'static str,
+        src: &GpuTensor,
+        dst: &GpuTensor,
+    ) -> Result<()> {
         let numel: usize = self.shape.iter().product();
         if numel == 0 {
             return Ok(());
         }
         if self.shape.len() > MAX_AXES {
-            return Err(Error::Invalid { op, detail: format!("{} axes exceed the copy kernel's {MAX_AXES}", self.shape.len()) });
+            return Err(Error::Invalid {
+                op,
+                detail: format!(
+                    "{} axes exceed the copy kernel's {MAX_AXES}",
+                    self.shape.len()
+                ),
+            });
         }
         let k = be.kernel(COPY, "strided_copy", BINDS, &[("WG", WG1D as f64)])?;
         let u = Uniform::new()
@@ -45,17 +57,38 @@ impl StridedCopy<'_> {
             .vecs(self.shape, 2)
             .vecs(self.in_stride, 2)
             .vecs(self.out_stride, 2);
-        be.dispatch(op, &k, &[Some(src), Some(dst)], u.bytes(), grid1d(numel, WG1D))
+        be.dispatch(
+            op,
+            &k,
+            &[Some(src), Some(dst)],
+            u.bytes(),
+            grid1d(numel, WG1D),
+        )
     }
 
     /// Copy `x` viewed with `in_shape` (same element count) permuted by `perm` into a new tensor
     /// of shape `out_shape`.
-    fn permuted(be: &GpuBackend, op: &'static str, x: &GpuTensor, view: &[usize], in_stride: &[usize], perm: &[usize], out_shape: &[usize]) -> Result<GpuTensor> {
+    fn permuted(
+        be: &GpuBackend,
+        op: &'static str,
+        x: &GpuTensor,
+        view: &[usize],
+        in_stride: &[usize],
+        perm: &[usize],
+        out_shape: &[usize],
+    ) -> Result<GpuTensor> {
         let shape: Vec<usize> = perm.iter().map(|&p| view[p]).collect();
         let strides: Vec<usize> = perm.iter().map(|&p| in_stride[p]).collect();
         let out = be.alloc(op, out_shape, DType::F32)?;
         let out_stride = contiguous_strides(&shape);
-        StridedCopy { shape: &shape, in_stride: &strides, in_off: 0, out_stride: &out_stride, out_off: 0 }.record(be, op, x, &out)?;
+        StridedCopy {
+            shape: &shape,
+            in_stride: &strides,
+            in_off: 0,
+            out_stride: &out_stride,
+            out_off: 0,
+        }
+        .record(be, op, x, &out)?;
         Ok(out)
     }
 
@@ -64,27 +97,63 @@ impl StridedCopy<'_> {
         want_f32(OP, "x", x)?;
         let n = x.shape.len();
         let mut seen = vec![false; n];
-        let ok = perm.len() == n && n <= 6 && perm.iter().all(|&p| p < n && !std::mem::replace(&mut seen[p], true));
+        let ok = perm.len() == n
+            && n <= 6
+            && perm
+                .iter()
+                .all(|&p| p < n && !std::mem::replace(&mut seen[p], true));
         if !ok {
-            return shape_err(OP, format!("perm {perm:?} is not a permutation of the {n} axes of x {:?} (at most 6)", x.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "perm {perm:?} is not a permutation of the {n} axes of x {:?} (at most 6)",
+                    x.shape
+                ),
+            );
         }
         let out_shape: Vec<usize> = perm.iter().map(|&p| x.shape[p]).collect();
-        Self::permuted(be, OP, x, &x.shape, &contiguous_strides(&x.shape), perm, &out_shape)
+        Self::permuted(
+            be,
+            OP,
+            x,
+            &x.shape,
+            &contiguous_strides(&x.shape),
+            perm,
+            &out_shape,
+        )
     }
 
-    pub(crate) fn slice(be: &GpuBackend, x: &GpuTensor, axis: usize, start: usize, end: usize) -> Result<GpuTensor> {
+    pub(crate) fn slice(
+        be: &GpuBackend,
+        x: &GpuTensor,
+        axis: usize,
+        start: usize,
+        end: usize,
+    ) -> Result<GpuTensor> {
         const OP: &str = "slice";
         want_f32(OP, "x", x)?;
         if axis >= x.shape.len() || start > end || end > x.shape[axis] {
-            return shape_err(OP, format!("range {start}..{end} on axis {axis} does not fit x {:?}", x.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "range {start}..{end} on axis {axis} does not fit x {:?}",
+                    x.shape
+                ),
+            );
         }
         let mut shape = x.shape.clone();
         shape[axis] = end - start;
         let in_stride = contiguous_strides(&x.shape);
         let out = be.alloc(OP, &shape, DType::F32)?;
         let out_stride = contiguous_strides(&shape);
-        StridedCopy { shape: &shape, in_stride: &in_stride, in_off: start * in_stride[axis], out_stride: &out_stride, out_off: 0 }
-            .record(be, OP, x, &out)?;
+        StridedCopy {
+            shape: &shape,
+            in_stride: &in_stride,
+            in_off: start * in_stride[axis],
+            out_stride: &out_stride,
+            out_off: 0,
+        }
+        .record(be, OP, x, &out)?;
         Ok(out)
     }
 
@@ -100,7 +169,11 @@ impl StridedCopy<'_> {
         for p in parts {
             want_f32(OP, "part", p)?;
             let agree = p.shape.len() == first.shape.len()
-                && p.shape.iter().zip(&first.shape).enumerate().all(|(i, (a, b))| i == axis || a == b);
+                && p.shape
+                    .iter()
+                    .zip(&first.shape)
+                    .enumerate()
+                    .all(|(i, (a, b))| i == axis || a == b);
             if !agree {
                 return shape_err(OP, format!("parts {shapes:?} disagree off axis {axis}"));
             }
@@ -112,41 +185,84 @@ impl StridedCopy<'_> {
         let mut at = 0;
         for p in parts {
             let in_stride = contiguous_strides(&p.shape);
-            StridedCopy { shape: &p.shape, in_stride: &in_stride, in_off: 0, out_stride: &out_stride, out_off: at * out_stride[axis] }
-                .record(be, OP, p, &out)?;
+            StridedCopy {
+                shape: &p.shape,
+                in_stride: &in_stride,
+                in_off: 0,
+                out_stride: &out_stride,
+                out_off: at * out_stride[axis],
+            }
+            .record(be, OP, p, &out)?;
             at += p.shape[axis];
         }
         Ok(out)
     }
 
-    pub(crate) fn patchify(be: &GpuBackend, x: &GpuTensor, frames: usize, h: usize, w: usize) -> Result<GpuTensor> {
+    pub(crate) fn patchify(
+        be: &GpuBackend,
+        x: &GpuTensor,
+        frames: usize,
+        h: usize,
+        w: usize,
+    ) -> Result<GpuTensor> {
         const OP: &str = "patchify";
         want_f32(OP, "x", x)?;
         let [c, f, hh, ww] = x.shape[..] else {
             return shape_err(OP, format!("x {:?} must be [C, F, h, w]", x.shape));
         };
-        if f != frames || hh != h || ww != w || h % 2 != 0 || w % 2 != 0 {
-            return shape_err(OP, format!("x {:?} must be [C, {frames}, {h}, {w}] with h and w even", x.shape));
+        if f != frames || hh != h || ww != w || !h.is_multiple_of(2) || !w.is_multiple_of(2) {
+            return shape_err(
+                OP,
+                format!(
+                    "x {:?} must be [C, {frames}, {h}, {w}] with h and w even",
+                    x.shape
+                ),
+            );
         }
         let (hp, wp) = (h / 2, w / 2);
         // view [C, F, hp, 2, wp, 2] -> [F, hp, wp, C, 2, 2]
         let view = [c, f, hp, 2, wp, 2];
-        Self::permuted(be, OP, x, &view, &contiguous_strides(&view), &[1, 2, 4, 0, 3, 5], &[f * hp * wp, c * 4])
+        Self::permuted(
+            be,
+            OP,
+            x,
+            &view,
+            &contiguous_strides(&view),
+            &[1, 2, 4, 0, 3, 5],
+            &[f * hp * wp, c * 4],
+        )
     }
 
-    pub(crate) fn unpatchify(be: &GpuBackend, x: &GpuTensor, frames: usize, hp: usize, wp: usize) -> Result<GpuTensor> {
+    pub(crate) fn unpatchify(
+        be: &GpuBackend,
+        x: &GpuTensor,
+        frames: usize,
+        hp: usize,
+        wp: usize,
+    ) -> Result<GpuTensor> {
         const OP: &str = "unpatchify";
         want_f32(OP, "x", x)?;
         let [n, feat] = x.shape[..] else {
             return shape_err(OP, format!("x {:?} must be [F * hp * wp, 4 C]", x.shape));
         };
         if n != frames * hp * wp || feat % 4 != 0 {
-            return shape_err(OP, format!("x {:?} must be [{frames} * {hp} * {wp}, 4 C]", x.shape));
+            return shape_err(
+                OP,
+                format!("x {:?} must be [{frames} * {hp} * {wp}, 4 C]", x.shape),
+            );
         }
         let c = feat / 4;
         // view [F, hp, wp, 2, 2, C] -> [C, F, hp, ph, wp, pw]
         let view = [frames, hp, wp, 2, 2, c];
-        Self::permuted(be, OP, x, &view, &contiguous_strides(&view), &[5, 0, 1, 3, 2, 4], &[c, frames, 2 * hp, 2 * wp])
+        Self::permuted(
+            be,
+            OP,
+            x,
+            &view,
+            &contiguous_strides(&view),
+            &[5, 0, 1, 3, 2, 4],
+            &[c, frames, 2 * hp, 2 * wp],
+        )
     }
 
     pub(crate) fn upsample_nearest2(be: &GpuBackend, x: &GpuTensor) -> Result<GpuTensor> {
@@ -160,7 +276,14 @@ impl StridedCopy<'_> {
         let shape = [b * c, h, 2, w, 2];
         let in_stride = [h * w, w, 0, 1, 0];
         let out_stride = contiguous_strides(&shape);
-        StridedCopy { shape: &shape, in_stride: &in_stride, in_off: 0, out_stride: &out_stride, out_off: 0 }.record(be, OP, x, &out)?;
+        StridedCopy {
+            shape: &shape,
+            in_stride: &in_stride,
+            in_off: 0,
+            out_stride: &out_stride,
+            out_off: 0,
+        }
+        .record(be, OP, x, &out)?;
         Ok(out)
     }
 }

@@ -26,8 +26,19 @@ impl Elementwise {
         u: Uniform,
         threads: usize,
     ) -> Result<()> {
-        let k = be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", code as f64)])?;
-        be.dispatch(op, &k, &[inputs[0], inputs[1], inputs[2], Some(out)], u.bytes(), grid1d(threads, WG1D))
+        let k = be.kernel(
+            ELEMENTWISE,
+            entry,
+            BINDS,
+            &[("WG", WG1D as f64), ("OP", code as f64)],
+        )?;
+        be.dispatch(
+            op,
+            &k,
+            &[inputs[0], inputs[1], inputs[2], Some(out)],
+            u.bytes(),
+            grid1d(threads, WG1D),
+        )
     }
 
     pub(crate) fn unary(be: &GpuBackend, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
@@ -39,58 +50,130 @@ impl Elementwise {
             Unary::Sigmoid => 2,
         };
         let out = be.alloc(OP, &x.shape, DType::F32)?;
-        Self::launch(be, OP, "unary", code, [Some(x), None, None], &out, Self::params(x.numel(), 1, 0.0), x.numel())?;
+        Self::launch(
+            be,
+            OP,
+            "unary",
+            code,
+            [Some(x), None, None],
+            &out,
+            Self::params(x.numel(), 1, 0.0),
+            x.numel(),
+        )?;
         Ok(out)
     }
 
-    pub(crate) fn binary(be: &GpuBackend, a: &GpuTensor, b: &GpuTensor, op: Binary) -> Result<GpuTensor> {
+    pub(crate) fn binary(
+        be: &GpuBackend,
+        a: &GpuTensor,
+        b: &GpuTensor,
+        op: Binary,
+    ) -> Result<GpuTensor> {
         const OP: &str = "binary";
         want_f32(OP, "a", a)?;
         want_f32(OP, "b", b)?;
         if a.shape != b.shape {
-            return shape_err(OP, format!("{op:?} needs identical shapes, got a {:?} and b {:?}", a.shape, b.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "{op:?} needs identical shapes, got a {:?} and b {:?}",
+                    a.shape, b.shape
+                ),
+            );
         }
         let code = match op {
             Binary::Add => 0,
             Binary::Mul => 1,
         };
         let out = be.alloc(OP, &a.shape, DType::F32)?;
-        Self::launch(be, OP, "binary", code, [Some(a), Some(b), None], &out, Self::params(a.numel(), 1, 0.0), a.numel())?;
+        Self::launch(
+            be,
+            OP,
+            "binary",
+            code,
+            [Some(a), Some(b), None],
+            &out,
+            Self::params(a.numel(), 1, 0.0),
+            a.numel(),
+        )?;
         Ok(out)
     }
 
-    pub(crate) fn modulate(be: &GpuBackend, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor) -> Result<GpuTensor> {
+    pub(crate) fn modulate(
+        be: &GpuBackend,
+        x: &GpuTensor,
+        shift: &GpuTensor,
+        scale: &GpuTensor,
+    ) -> Result<GpuTensor> {
         const OP: &str = "modulate";
         want_f32(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;
         want_vec(OP, "shift", shift, d, x)?;
         want_vec(OP, "scale", scale, d, x)?;
         let out = be.alloc(OP, &x.shape, DType::F32)?;
-        Self::launch(be, OP, "modulate", 0, [Some(x), Some(shift), Some(scale)], &out, Self::params(x.numel(), d, 0.0), x.numel())?;
+        Self::launch(
+            be,
+            OP,
+            "modulate",
+            0,
+            [Some(x), Some(shift), Some(scale)],
+            &out,
+            Self::params(x.numel(), d, 0.0),
+            x.numel(),
+        )?;
         Ok(out)
     }
 
-    pub(crate) fn gated_residual(be: &GpuBackend, x: &GpuTensor, gate: &GpuTensor, y: &GpuTensor) -> Result<GpuTensor> {
+    pub(crate) fn gated_residual(
+        be: &GpuBackend,
+        x: &GpuTensor,
+        gate: &GpuTensor,
+        y: &GpuTensor,
+    ) -> Result<GpuTensor> {
         const OP: &str = "gated_residual";
         want_f32(OP, "x", x)?;
         want_f32(OP, "y", y)?;
         if x.shape != y.shape {
-            return shape_err(OP, format!("x {:?} and y {:?} must have the same shape", x.shape, y.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "x {:?} and y {:?} must have the same shape",
+                    x.shape, y.shape
+                ),
+            );
         }
         let (_, d) = rows_of(OP, x)?;
         want_vec(OP, "gate", gate, d, x)?;
         let out = be.alloc(OP, &x.shape, DType::F32)?;
-        Self::launch(be, OP, "gated_residual", 0, [Some(x), Some(gate), Some(y)], &out, Self::params(x.numel(), d, 0.0), x.numel())?;
+        Self::launch(
+            be,
+            OP,
+            "gated_residual",
+            0,
+            [Some(x), Some(gate), Some(y)],
+            &out,
+            Self::params(x.numel(), d, 0.0),
+            x.numel(),
+        )?;
         Ok(out)
     }
 
     pub(crate) fn timestep_embedding(be: &GpuBackend, t: f32, dim: usize) -> Result<GpuTensor> {
         const OP: &str = "timestep_embedding";
-        if dim == 0 || dim % 2 != 0 {
+        if dim == 0 || !dim.is_multiple_of(2) {
             return shape_err(OP, format!("dim {dim} must be even and positive"));
         }
         let out = be.alloc(OP, &[dim], DType::F32)?;
-        Self::launch(be, OP, "timestep_embedding", 0, [None, None, None], &out, Self::params(dim, dim / 2, t), dim / 2)?;
+        Self::launch(
+            be,
+            OP,
+            "timestep_embedding",
+            0,
+            [None, None, None],
+            &out,
+            Self::params(dim, dim / 2, t),
+            dim / 2,
+        )?;
         Ok(out)
     }
 }

@@ -6,7 +6,14 @@ use crate::gpu::pipeline::{Bind, GEMM};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Act, DType, Result};
 
-const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
+const BINDS: &[Bind] = &[
+    Bind::Ro,
+    Bind::Ro,
+    Bind::Ro,
+    Bind::Ro,
+    Bind::Rw,
+    Bind::Uniform,
+];
 const TM: usize = 4;
 const TN: usize = 4;
 const BK: usize = 16;
@@ -27,7 +34,12 @@ pub(crate) struct Gemm<'a> {
 
 impl Gemm<'_> {
     /// Record into a new [m, n] tensor of `out_shape`.
-    pub(crate) fn record(&self, be: &GpuBackend, op: &'static str, out_shape: &[usize]) -> Result<GpuTensor> {
+    pub(crate) fn record(
+        &self,
+        be: &GpuBackend,
+        op: &'static str,
+        out_shape: &[usize],
+    ) -> Result<GpuTensor> {
         let out = be.alloc(op, out_shape, DType::F32)?;
         let wg_x = 16usize;
         let wg_y = if self.m <= 16 { 4usize } else { 16 };
@@ -46,12 +58,30 @@ impl Gemm<'_> {
             ("HAS_BIAS", self.bias.is_some() as u32 as f64),
             ("HAS_C", self.c.is_some() as u32 as f64),
             ("ACT", act),
-            ("VEC4", (self.k % 4 == 0) as u32 as f64),
+            ("VEC4", self.k.is_multiple_of(4) as u32 as f64),
         ];
         let kernel = be.kernel(GEMM, "gemm", BINDS, &consts)?;
-        let u = Uniform::new().u(self.m).u(self.n).u(self.k).u(0).f(self.alpha).u(0).u(0).u(0);
-        let groups = [self.n.div_ceil(wg_x * TN) as u32, self.m.div_ceil(wg_y * TM) as u32, 1];
-        be.dispatch(op, &kernel, &[Some(self.a), Some(self.b), self.bias, self.c, Some(&out)], u.bytes(), groups)?;
+        let u = Uniform::new()
+            .u(self.m)
+            .u(self.n)
+            .u(self.k)
+            .u(0)
+            .f(self.alpha)
+            .u(0)
+            .u(0)
+            .u(0);
+        let groups = [
+            self.n.div_ceil(wg_x * TN) as u32,
+            self.m.div_ceil(wg_y * TM) as u32,
+            1,
+        ];
+        be.dispatch(
+            op,
+            &kernel,
+            &[Some(self.a), Some(self.b), self.bias, self.c, Some(&out)],
+            u.bytes(),
+            groups,
+        )?;
         Ok(out)
     }
 }
@@ -60,7 +90,13 @@ impl Gemm<'_> {
 pub(crate) struct Linear;
 
 impl Linear {
-    pub(crate) fn run(be: &GpuBackend, x: &GpuTensor, w: &GpuTensor, b: Option<&GpuTensor>, act: Act) -> Result<GpuTensor> {
+    pub(crate) fn run(
+        be: &GpuBackend,
+        x: &GpuTensor,
+        w: &GpuTensor,
+        b: Option<&GpuTensor>,
+        act: Act,
+    ) -> Result<GpuTensor> {
         const OP: &str = "linear";
         want_f32(OP, "x", x)?;
         check_u32(OP, w)?;
@@ -71,18 +107,42 @@ impl Linear {
             return shape_err(OP, format!("x {:?} needs at least one axis", x.shape));
         };
         if k != kw {
-            return shape_err(OP, format!("x {:?} has K = {k} but weight {:?} has K = {kw}", x.shape, w.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "x {:?} has K = {k} but weight {:?} has K = {kw}",
+                    x.shape, w.shape
+                ),
+            );
         }
         if let Some(b) = b {
             want_f32(OP, "bias", b)?;
             if b.shape != [n] {
-                return shape_err(OP, format!("bias {:?} must be [{n}] for weight {:?}", b.shape, w.shape));
+                return shape_err(
+                    OP,
+                    format!("bias {:?} must be [{n}] for weight {:?}", b.shape, w.shape),
+                );
             }
         }
-        let m = if k == 0 { x.shape[..x.shape.len() - 1].iter().product() } else { x.shape.iter().product::<usize>() / k };
+        let m = match x.shape.iter().product::<usize>().checked_div(k) {
+            Some(m) => m,
+            None => x.shape[..x.shape.len() - 1].iter().product(),
+        };
         let mut out_shape = x.shape.clone();
         *out_shape.last_mut().unwrap_or(&mut 0) = n;
-        Gemm { a: x, b: w, b_trans: true, bias: b, c: None, alpha: 1.0, act, m, n, k }.record(be, OP, &out_shape)
+        Gemm {
+            a: x,
+            b: w,
+            b_trans: true,
+            bias: b,
+            c: None,
+            alpha: 1.0,
+            act,
+            m,
+            n,
+            k,
+        }
+        .record(be, OP, &out_shape)
     }
 }
 
@@ -90,17 +150,47 @@ impl Linear {
 pub(crate) struct LoraMerge;
 
 impl LoraMerge {
-    pub(crate) fn run(be: &GpuBackend, w: &GpuTensor, bm: &GpuTensor, am: &GpuTensor, scale: f32) -> Result<GpuTensor> {
+    pub(crate) fn run(
+        be: &GpuBackend,
+        w: &GpuTensor,
+        bm: &GpuTensor,
+        am: &GpuTensor,
+        scale: f32,
+    ) -> Result<GpuTensor> {
         const OP: &str = "lora_merge";
         check_u32(OP, w)?;
         want_f32(OP, "lora_B", bm)?;
         want_f32(OP, "lora_A", am)?;
         let (&[n, k], &[nb, r], &[ra, ka]) = (&w.shape[..], &bm.shape[..], &am.shape[..]) else {
-            return shape_err(OP, format!("w {:?}, B {:?}, A {:?} must be [N, K], [N, r], [r, K]", w.shape, bm.shape, am.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "w {:?}, B {:?}, A {:?} must be [N, K], [N, r], [r, K]",
+                    w.shape, bm.shape, am.shape
+                ),
+            );
         };
         if nb != n || ra != r || ka != k {
-            return shape_err(OP, format!("w {:?}, B {:?}, A {:?} must be [N, K], [N, r], [r, K]", w.shape, bm.shape, am.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "w {:?}, B {:?}, A {:?} must be [N, K], [N, r], [r, K]",
+                    w.shape, bm.shape, am.shape
+                ),
+            );
         }
-        Gemm { a: bm, b: am, b_trans: false, bias: None, c: Some(w), alpha: scale, act: Act::None, m: n, n: k, k: r }.record(be, OP, &[n, k])
+        Gemm {
+            a: bm,
+            b: am,
+            b_trans: false,
+            bias: None,
+            c: Some(w),
+            alpha: scale,
+            act: Act::None,
+            m: n,
+            n: k,
+            k: r,
+        }
+        .record(be, OP, &[n, k])
     }
 }

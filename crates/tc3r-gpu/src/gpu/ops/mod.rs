@@ -33,7 +33,7 @@ impl Uniform {
     }
     /// Pad to the next 16-byte boundary (WGSL vec4 alignment).
     pub(crate) fn align4(mut self) -> Self {
-        while self.0.len() % 4 != 0 {
+        while !self.0.len().is_multiple_of(4) {
             self.0.push(0);
         }
         self
@@ -68,14 +68,23 @@ pub(crate) fn grid_rows(n: usize) -> [u32; 3] {
 /// Index values must fit the kernels' u32 arithmetic.
 pub(crate) fn check_u32(op: &'static str, t: &GpuTensor) -> Result<()> {
     if t.numel() > u32::MAX as usize {
-        return Err(Error::TooLarge { op, shape: t.shape.clone(), bytes: (t.numel() * t.dtype.size()) as u64, limit: u32::MAX as u64 });
+        return Err(Error::TooLarge {
+            op,
+            shape: t.shape.clone(),
+            bytes: (t.numel() * t.dtype.size()) as u64,
+            limit: u32::MAX as u64,
+        });
     }
     Ok(())
 }
 
 pub(crate) fn want_f32(op: &'static str, name: &str, t: &GpuTensor) -> Result<()> {
     if t.dtype != DType::F32 {
-        return Err(Error::DType { op, dtype: t.dtype, detail: format!("{name} {:?} must be f32", t.shape) });
+        return Err(Error::DType {
+            op,
+            dtype: t.dtype,
+            detail: format!("{name} {:?} must be f32", t.shape),
+        });
     }
     check_u32(op, t)
 }
@@ -101,10 +110,22 @@ pub(crate) fn rows_of(op: &'static str, x: &GpuTensor) -> Result<(usize, usize)>
 }
 
 /// `v` must be [D].
-pub(crate) fn want_vec(op: &'static str, name: &str, v: &GpuTensor, d: usize, x: &GpuTensor) -> Result<()> {
+pub(crate) fn want_vec(
+    op: &'static str,
+    name: &str,
+    v: &GpuTensor,
+    d: usize,
+    x: &GpuTensor,
+) -> Result<()> {
     want_f32(op, name, v)?;
     if v.shape != [d] {
-        return shape_err(op, format!("{name} {:?} must be [{d}] to broadcast over x {:?}", v.shape, x.shape));
+        return shape_err(
+            op,
+            format!(
+                "{name} {:?} must be [{d}] to broadcast over x {:?}",
+                v.shape, x.shape
+            ),
+        );
     }
     Ok(())
 }

@@ -34,13 +34,38 @@ impl Norm {
     ) -> Result<GpuTensor> {
         let (rows, d) = rows_of(op, x)?;
         let out = be.alloc(op, &x.shape, DType::F32)?;
-        let k = be.kernel(NORM, entry, BINDS, &[("WG", Self::wg(d) as f64), ("MODE", mode as f64)])?;
-        let u = Uniform::new().u(rows).u(d).u(a.is_some() as usize).u(b.is_some() as usize).f(eps).u(0).u(0).u(0);
-        be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], u.bytes(), grid_rows(rows))?;
+        let k = be.kernel(
+            NORM,
+            entry,
+            BINDS,
+            &[("WG", Self::wg(d) as f64), ("MODE", mode as f64)],
+        )?;
+        let u = Uniform::new()
+            .u(rows)
+            .u(d)
+            .u(a.is_some() as usize)
+            .u(b.is_some() as usize)
+            .f(eps)
+            .u(0)
+            .u(0)
+            .u(0);
+        be.dispatch(
+            op,
+            &k,
+            &[Some(x), a, b, Some(&out)],
+            u.bytes(),
+            grid_rows(rows),
+        )?;
         Ok(out)
     }
 
-    pub(crate) fn layer_norm(be: &GpuBackend, x: &GpuTensor, w: Option<&GpuTensor>, b: Option<&GpuTensor>, eps: f32) -> Result<GpuTensor> {
+    pub(crate) fn layer_norm(
+        be: &GpuBackend,
+        x: &GpuTensor,
+        w: Option<&GpuTensor>,
+        b: Option<&GpuTensor>,
+        eps: f32,
+    ) -> Result<GpuTensor> {
         const OP: &str = "layer_norm";
         want_f32(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;
@@ -54,7 +79,12 @@ impl Norm {
         Self::launch(be, OP, "layer_norm", mode, x, w, b, eps)
     }
 
-    pub(crate) fn rms_norm(be: &GpuBackend, x: &GpuTensor, w: &GpuTensor, eps: f32) -> Result<GpuTensor> {
+    pub(crate) fn rms_norm(
+        be: &GpuBackend,
+        x: &GpuTensor,
+        w: &GpuTensor,
+        eps: f32,
+    ) -> Result<GpuTensor> {
         const OP: &str = "rms_norm";
         want_f32(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;
@@ -62,7 +92,13 @@ impl Norm {
         Self::launch(be, OP, "rms_norm", 0, x, Some(w), None, eps)
     }
 
-    pub(crate) fn layer_norm_modulate(be: &GpuBackend, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor, eps: f32) -> Result<GpuTensor> {
+    pub(crate) fn layer_norm_modulate(
+        be: &GpuBackend,
+        x: &GpuTensor,
+        shift: &GpuTensor,
+        scale: &GpuTensor,
+        eps: f32,
+    ) -> Result<GpuTensor> {
         const OP: &str = "layer_norm_modulate";
         want_f32(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;

@@ -1,0 +1,210 @@
+//! Error paths and memory behaviour of the wgpu backend.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tc3r_gpu::cpu::CpuBackend;
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
+use tc3r_gpu::{Act, Backend, DType, Error, TensorLike};
+
+fn gpu() -> GpuBackend {
+    GpuBackend::new(GpuOptions::default())
+        .expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)")
+}
+
+fn rand_vec(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| rng.gen_range(-1.0f32..=1.0)).collect()
+}
+
+#[test]
+fn unknown_adapter_name_is_no_adapter() {
+    let opts = GpuOptions {
+        adapter: Some("no-such-adapter-xyz".into()),
+        ..Default::default()
+    };
+    match GpuBackend::new(opts) {
+        Err(Error::NoAdapter { detail }) => {
+            println!("NoAdapter: {detail}");
+            assert!(detail.contains("no-such-adapter-xyz"), "{detail}");
+            assert!(detail.contains("adapters present"), "{detail}");
+        }
+        Err(e) => panic!("expected NoAdapter, got {e}"),
+        Ok(_) => panic!("expected NoAdapter, got a backend"),
+    }
+}
+
+#[test]
+fn shape_mismatch_names_op_and_shapes() {
+    let be = gpu();
+    let x = be.upload(&[3, 5], &[0.0; 15]).unwrap();
+    let w = be.upload(&[4, 6], &[0.0; 24]).unwrap();
+    let e = be.linear(&x, &w, None, Act::None).unwrap_err();
+    let msg = e.to_string();
+    println!("{msg}");
+    assert!(matches!(e, Error::Shape { op: "linear", .. }), "{msg}");
+    assert!(msg.contains("[3, 5]") && msg.contains("[4, 6]"), "{msg}");
+
+    let a = be.upload(&[2, 3], &[0.0; 6]).unwrap();
+    let b = be.upload(&[3, 2], &[0.0; 6]).unwrap();
+    let e = be.binary(&a, &b, tc3r_gpu::Binary::Add).unwrap_err();
+    assert!(matches!(e, Error::Shape { op: "binary", .. }), "{e}");
+    assert!(
+        e.to_string().contains("[2, 3]") && e.to_string().contains("[3, 2]"),
+        "{e}"
+    );
+
+    let q = be.upload(&[1, 4, 1, 8], &[0.0; 32]).unwrap();
+    let k = be.upload(&[1, 4, 1, 6], &[0.0; 24]).unwrap();
+    let e = be.attention(&q, &k, &k, 1.0).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::Shape {
+                op: "attention",
+                ..
+            }
+        ),
+        "{e}"
+    );
+
+    let e = be.permute(&a, &[0, 0]).unwrap_err();
+    assert!(matches!(e, Error::Shape { op: "permute", .. }), "{e}");
+    let e = be.slice(&a, 1, 2, 5).unwrap_err();
+    assert!(matches!(e, Error::Shape { op: "slice", .. }), "{e}");
+    let e = be.reshape_check(&a);
+    assert!(e.is_err());
+
+    // f16 operands are refused where only f32 is accepted
+    let h = be.upload_raw(&[2, 3], DType::F16, &[0u8; 12]).unwrap();
+    let e = be.unary(&h, tc3r_gpu::Unary::Silu).unwrap_err();
+    assert!(matches!(e, Error::DType { op: "unary", .. }), "{e}");
+    // byte count must match the shape
+    assert!(be.upload_raw(&[2, 3], DType::BF16, &[0u8; 10]).is_err());
+}
+
+trait ReshapeCheck {
+    fn reshape_check(&self, t: &tc3r_gpu::gpu::GpuTensor) -> tc3r_gpu::Result<()>;
+}
+
+impl ReshapeCheck for GpuBackend {
+    fn reshape_check(&self, t: &tc3r_gpu::gpu::GpuTensor) -> tc3r_gpu::Result<()> {
+        t.reshape(&[7]).map(|_| ())
+    }
+}
+
+#[test]
+fn oversized_buffer_is_too_large() {
+    let be = gpu();
+    let limit = be.max_binding_bytes();
+    println!("binding limit {limit} bytes");
+    let n = (limit / 4 + 1) as usize;
+    match be.upload(&[n], &[]) {
+        Err(Error::TooLarge {
+            op,
+            bytes,
+            limit: l,
+            ..
+        }) => {
+            assert_eq!(op, "upload");
+            assert!(bytes > l);
+        }
+        other => panic!("expected TooLarge, got {other:?}"),
+    }
+    match be.timestep_embedding(0.0, 2 * n.div_ceil(2)) {
+        Err(Error::TooLarge {
+            op: "timestep_embedding",
+            ..
+        }) => {}
+        other => panic!("expected TooLarge, got {other:?}"),
+    }
+    // an op whose output alone exceeds the limit: [n/16 + 1, 16] = x [.., 1] * w [16, 1]
+    let x = be
+        .upload(&[4, 1], &[1.0; 4])
+        .unwrap()
+        .reshape(&[4, 1])
+        .unwrap();
+    let w = be.upload(&[16, 1], &[1.0; 16]).unwrap();
+    assert!(be.linear(&x, &w, None, Act::None).is_ok());
+    assert!(be.memory().0 < limit);
+}
+
+#[test]
+fn pool_reuses_freed_buffers() {
+    let be = gpu();
+    let x = be.upload(&[1000], &[1.0; 1000]).unwrap();
+    let (cur0, _) = be.memory();
+    for _ in 0..10 {
+        let y = be.unary(&x, tc3r_gpu::Unary::Silu).unwrap();
+        drop(y);
+    }
+    let y = be.unary(&x, tc3r_gpu::Unary::Sigmoid).unwrap();
+    let (cur, peak) = be.memory();
+    assert!(
+        cur <= 2 * cur0 && peak <= 2 * cur0 + 64,
+        "current {cur} peak {peak} base {cur0}"
+    );
+    let v = be.download(&y).unwrap();
+    assert!((v[0] - 1.0 / (1.0 + (-1.0f32).exp())).abs() < 1e-6);
+    // upload into a recycled buffer must not overtake recorded reads of its previous tenant
+    let a = be.upload(&[256], &[2.0; 256]).unwrap();
+    let b = be.unary(&a, tc3r_gpu::Unary::Sigmoid).unwrap();
+    drop(a);
+    let c = be.upload(&[256], &[-5.0; 256]).unwrap();
+    let vb = be.download(&b).unwrap();
+    let vc = be.download(&c).unwrap();
+    assert!(
+        (vb[0] - 1.0 / (1.0 + (-2.0f32).exp())).abs() < 1e-6,
+        "{}",
+        vb[0]
+    );
+    assert_eq!(vc[0], -5.0);
+}
+
+#[test]
+fn attention_4096_tokens_head_dim_128() {
+    let (n, d) = (4096usize, 128usize);
+    let mut rng = ChaCha8Rng::seed_from_u64(4096);
+    let q = rand_vec(&mut rng, n * d);
+    let k = rand_vec(&mut rng, n * d);
+    let v = rand_vec(&mut rng, n * d);
+    let shape = [1, n, 1, d];
+    let scale = 1.0 / (d as f32).sqrt();
+
+    let be = gpu();
+    let t0 = std::time::Instant::now();
+    let (qg, kg, vg) = (
+        be.upload(&shape, &q).unwrap(),
+        be.upload(&shape, &k).unwrap(),
+        be.upload(&shape, &v).unwrap(),
+    );
+    let og = be.attention(&qg, &kg, &vg, scale).unwrap();
+    let g = be.download(&og).unwrap();
+    let tg = t0.elapsed();
+    let (_, peak) = be.memory();
+
+    let cpu = CpuBackend::new();
+    let t1 = std::time::Instant::now();
+    let (qc, kc, vc) = (
+        cpu.upload(&shape, &q).unwrap(),
+        cpu.upload(&shape, &k).unwrap(),
+        cpu.upload(&shape, &v).unwrap(),
+    );
+    let r = cpu
+        .download(&cpu.attention(&qc, &kc, &vc, scale).unwrap())
+        .unwrap();
+    let tc = t1.elapsed();
+
+    let maxb = r.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+    let err = g
+        .iter()
+        .zip(&r)
+        .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()))
+        / maxb.max(1e-6);
+    let scores = (n * n * 4) as u64;
+    println!("attention N={n} d={d}: err {err:.2e}, gpu {tg:?}, cpu {tc:?}, gpu peak {peak} bytes (an N x N buffer is {scores})");
+    assert!(err < 1e-4, "normalized error {err}");
+    // q, k, v and the output (2 MiB each) and nothing of the N x N scores
+    assert!(
+        peak <= 5 * (n * d * 4) as u64 && peak < scores / 4,
+        "peak {peak} bytes is not far below {scores}"
+    );
+}

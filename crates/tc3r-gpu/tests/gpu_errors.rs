@@ -208,3 +208,44 @@ fn attention_4096_tokens_head_dim_128() {
         "peak {peak} bytes is not far below {scores}"
     );
 }
+
+fn host_device(limits: wgpu::Limits) -> Option<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo)> {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+        backends: wgpu::Backends::VULKAN,
+        ..wgpu::InstanceDescriptor::new_without_display_handle()
+    });
+    let adapter =
+        pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
+            .ok()?;
+    let info = adapter.get_info();
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        required_limits: limits,
+        ..Default::default()
+    }))
+    .ok()?;
+    Some((device, queue, info))
+}
+
+#[test]
+fn from_device_checks_limits_and_shares_the_device() {
+    // a device with WebGPU-downlevel limits lacks what the kernels need
+    let (device, queue, info) =
+        host_device(wgpu::Limits::downlevel_defaults()).expect("host device");
+    match GpuBackend::from_device(device, queue, info) {
+        Err(Error::Device(msg)) => {
+            println!("{msg}");
+            assert!(
+                msg.contains("max_storage_buffers_per_shader_stage"),
+                "{msg}"
+            );
+        }
+        Err(e) => panic!("expected Error::Device, got {e}"),
+        Ok(_) => panic!("expected Error::Device for a downlevel device"),
+    }
+    // with the advertised requirements it works
+    let (device, queue, info) = host_device(GpuBackend::required_limits()).expect("host device");
+    let be = GpuBackend::from_device(device, queue, info).expect("shared device");
+    let x = be.upload(&[2, 2], &[1.0, 2.0, 3.0, 4.0]).unwrap();
+    let y = be.binary(&x, &x, tc3r_gpu::Binary::Mul).unwrap();
+    assert_eq!(be.download(&y).unwrap(), vec![1.0, 4.0, 9.0, 16.0]);
+}

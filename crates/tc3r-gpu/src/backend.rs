@@ -97,12 +97,24 @@ pub trait Backend {
     fn lora_merge(&self, w: &Self::Tensor, bm: &Self::Tensor, am: &Self::Tensor, scale: f32) -> Result<Self::Tensor>;
 
     /// LayerNorm over the last axis (biased variance), optional affine `weight`, `bias` ([D]).
-    fn layer_norm(&self, x: &Self::Tensor, weight: Option<&Self::Tensor>, bias: Option<&Self::Tensor>, eps: f32) -> Result<Self::Tensor>;
+    fn layer_norm(
+        &self,
+        x: &Self::Tensor,
+        weight: Option<&Self::Tensor>,
+        bias: Option<&Self::Tensor>,
+        eps: f32,
+    ) -> Result<Self::Tensor>;
     /// RMSNorm over the full last axis: `x * rsqrt(mean(x^2) + eps) * weight`.
     fn rms_norm(&self, x: &Self::Tensor, weight: &Self::Tensor, eps: f32) -> Result<Self::Tensor>;
     /// Fused `LayerNorm(x, no affine) * (1 + scale) + shift` with `shift`, `scale` of shape [D]
     /// broadcast over the rows of `x` [.., D].
-    fn layer_norm_modulate(&self, x: &Self::Tensor, shift: &Self::Tensor, scale: &Self::Tensor, eps: f32) -> Result<Self::Tensor>;
+    fn layer_norm_modulate(
+        &self,
+        x: &Self::Tensor,
+        shift: &Self::Tensor,
+        scale: &Self::Tensor,
+        eps: f32,
+    ) -> Result<Self::Tensor>;
     /// `x * (1 + scale) + shift`, `shift`/`scale` [D] broadcast over rows of `x` [.., D].
     fn modulate(&self, x: &Self::Tensor, shift: &Self::Tensor, scale: &Self::Tensor) -> Result<Self::Tensor>;
     /// Gated residual `x + gate * y`, `gate` [D] broadcast over rows; `x`, `y` same shape [.., D].
@@ -134,7 +146,14 @@ pub trait Backend {
     /// 2D convolution, zero padding `pad = [top, bottom, left, right]`, square stride.
     /// `x` [B, C, H, W], `w` [O, C, kh, kw] (f32/f16/bf16), `b` [O] -> [B, O, Ho, Wo] with
     /// `Ho = (H + top + bottom - kh) / stride + 1` (likewise Wo).
-    fn conv2d(&self, x: &Self::Tensor, w: &Self::Tensor, b: Option<&Self::Tensor>, stride: usize, pad: [usize; 4]) -> Result<Self::Tensor>;
+    fn conv2d(
+        &self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        b: Option<&Self::Tensor>,
+        stride: usize,
+        pad: [usize; 4],
+    ) -> Result<Self::Tensor>;
     /// Channel RMS norm of `x` [B, C, H, W]: `x / max(||x||_C, 1e-12) * sqrt(C) * gamma[C]`,
     /// optionally followed by SiLU.
     fn channel_rms_norm(&self, x: &Self::Tensor, gamma: &Self::Tensor, silu: bool) -> Result<Self::Tensor>;

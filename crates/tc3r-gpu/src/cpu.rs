@@ -28,7 +28,9 @@ struct Storage {
 
 impl Drop for Storage {
     fn drop(&mut self) {
-        self.counter.current.fetch_sub(self.data.len() as u64 * 4, Ordering::Relaxed);
+        self.counter
+            .current
+            .fetch_sub(self.data.len() as u64 * 4, Ordering::Relaxed);
     }
 }
 
@@ -56,9 +58,16 @@ impl TensorLike for CpuTensor {
     }
     fn reshape(&self, shape: &[usize]) -> Result<Self> {
         if shape.iter().product::<usize>() != self.numel() {
-            return shape_err("reshape", format!("{:?} -> {:?}: element counts differ", self.shape, shape));
+            return shape_err(
+                "reshape",
+                format!("{:?} -> {:?}: element counts differ", self.shape, shape),
+            );
         }
-        Ok(CpuTensor { storage: self.storage.clone(), shape: shape.to_vec(), dtype: self.dtype })
+        Ok(CpuTensor {
+            storage: self.storage.clone(),
+            shape: shape.to_vec(),
+            dtype: self.dtype,
+        })
     }
 }
 
@@ -77,7 +86,10 @@ impl CpuBackend {
         debug_assert_eq!(shape.iter().product::<usize>(), data.len());
         self.counter.alloc(data.len() as u64 * 4);
         CpuTensor {
-            storage: Arc::new(Storage { data, counter: self.counter.clone() }),
+            storage: Arc::new(Storage {
+                data,
+                counter: self.counter.clone(),
+            }),
             shape: shape.to_vec(),
             dtype: DType::F32,
         }
@@ -86,7 +98,11 @@ impl CpuBackend {
 
 fn need_f32(op: &'static str, t: &CpuTensor) -> Result<()> {
     if t.dtype != DType::F32 {
-        return Err(Error::DType { op, dtype: t.dtype, detail: format!("operand of shape {:?} must be f32", t.shape) });
+        return Err(Error::DType {
+            op,
+            dtype: t.dtype,
+            detail: format!("operand of shape {:?} must be f32", t.shape),
+        });
     }
     Ok(())
 }
@@ -132,9 +148,18 @@ fn strides(shape: &[usize]) -> Vec<usize> {
 /// Decode little-endian bytes of `dtype` into f32.
 pub fn decode_bytes(dtype: DType, bytes: &[u8]) -> Vec<f32> {
     match dtype {
-        DType::F32 => bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-        DType::F16 => bytes.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-        DType::BF16 => bytes.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+        DType::F32 => bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect(),
+        DType::F16 => bytes
+            .chunks_exact(2)
+            .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
+            .collect(),
+        DType::BF16 => bytes
+            .chunks_exact(2)
+            .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
+            .collect(),
     }
 }
 
@@ -147,7 +172,14 @@ impl Backend for CpuBackend {
 
     fn upload(&self, shape: &[usize], data: &[f32]) -> Result<CpuTensor> {
         if shape.iter().product::<usize>() != data.len() {
-            return shape_err("upload", format!("shape {shape:?} needs {} values, got {}", shape.iter().product::<usize>(), data.len()));
+            return shape_err(
+                "upload",
+                format!(
+                    "shape {shape:?} needs {} values, got {}",
+                    shape.iter().product::<usize>(),
+                    data.len()
+                ),
+            );
         }
         Ok(self.make(shape, data.to_vec()))
     }
@@ -155,7 +187,14 @@ impl Backend for CpuBackend {
     fn upload_raw(&self, shape: &[usize], dtype: DType, bytes: &[u8]) -> Result<CpuTensor> {
         let n: usize = shape.iter().product();
         if bytes.len() != n * dtype.size() {
-            return shape_err("upload_raw", format!("shape {shape:?} of {dtype:?} needs {} bytes, got {}", n * dtype.size(), bytes.len()));
+            return shape_err(
+                "upload_raw",
+                format!(
+                    "shape {shape:?} of {dtype:?} needs {} bytes, got {}",
+                    n * dtype.size(),
+                    bytes.len()
+                ),
+            );
         }
         let mut t = self.make(shape, decode_bytes(dtype, bytes));
         t.dtype = dtype;
@@ -171,7 +210,10 @@ impl Backend for CpuBackend {
     }
 
     fn memory(&self) -> (u64, u64) {
-        (self.counter.current.load(Ordering::Relaxed), self.counter.peak.load(Ordering::Relaxed))
+        (
+            self.counter.current.load(Ordering::Relaxed),
+            self.counter.peak.load(Ordering::Relaxed),
+        )
     }
 
     fn linear(&self, x: &CpuTensor, w: &CpuTensor, b: Option<&CpuTensor>, act: Act) -> Result<CpuTensor> {
@@ -181,7 +223,10 @@ impl Backend for CpuBackend {
         let (m, k) = rows_of(OP, x)?;
         let (n, kw) = (w.shape[0], w.shape[1]);
         if k != kw {
-            return shape_err(OP, format!("x {:?} and w {:?}: inner dims {k} != {kw}", x.shape, w.shape));
+            return shape_err(
+                OP,
+                format!("x {:?} and w {:?}: inner dims {k} != {kw}", x.shape, w.shape),
+            );
         }
         if let Some(b) = b {
             need_f32(OP, b)?;
@@ -217,7 +262,13 @@ impl Backend for CpuBackend {
         let (n, k) = (w.shape[0], w.shape[1]);
         let r = bm.shape[1];
         if bm.shape[0] != n || am.shape[0] != r || am.shape[1] != k {
-            return shape_err(OP, format!("W {:?} + B {:?} x A {:?}: expected B [{n}, r] and A [r, {k}]", w.shape, bm.shape, am.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "W {:?} + B {:?} x A {:?}: expected B [{n}, r] and A [r, {k}]",
+                    w.shape, bm.shape, am.shape
+                ),
+            );
         }
         let (wd, bd, ad) = (w.data(), bm.data(), am.data());
         let mut out = vec![0f32; n * k];
@@ -230,7 +281,13 @@ impl Backend for CpuBackend {
         Ok(self.make(&w.shape, out))
     }
 
-    fn layer_norm(&self, x: &CpuTensor, weight: Option<&CpuTensor>, bias: Option<&CpuTensor>, eps: f32) -> Result<CpuTensor> {
+    fn layer_norm(
+        &self,
+        x: &CpuTensor,
+        weight: Option<&CpuTensor>,
+        bias: Option<&CpuTensor>,
+        eps: f32,
+    ) -> Result<CpuTensor> {
         const OP: &str = "layer_norm";
         need_f32(OP, x)?;
         let (m, d) = rows_of(OP, x)?;
@@ -281,7 +338,10 @@ impl Backend for CpuBackend {
     fn layer_norm_modulate(&self, x: &CpuTensor, shift: &CpuTensor, scale: &CpuTensor, eps: f32) -> Result<CpuTensor> {
         let y = self.layer_norm(x, None, None, eps)?;
         self.modulate(&y, shift, scale).map_err(|e| match e {
-            Error::Shape { detail, .. } => Error::Shape { op: "layer_norm_modulate", detail },
+            Error::Shape { detail, .. } => Error::Shape {
+                op: "layer_norm_modulate",
+                detail,
+            },
             e => e,
         })
     }
@@ -373,11 +433,17 @@ impl Backend for CpuBackend {
         need_rank(OP, "x", x, 3)?;
         let (n, h, d) = (x.shape[0], x.shape[1], x.shape[2]);
         if pos.shape != [n, 3] {
-            return shape_err(OP, format!("pos must be [{n}, 3] for x {:?}, got {:?}", x.shape, pos.shape));
+            return shape_err(
+                OP,
+                format!("pos must be [{n}, 3] for x {:?}, got {:?}", x.shape, pos.shape),
+            );
         }
         let parts = [d - 2 * (d / 3), d / 3, d / 3];
         if parts.iter().any(|m| m % 2 != 0) {
-            return shape_err(OP, format!("head dim {d} splits into {parts:?}; every part must be even"));
+            return shape_err(
+                OP,
+                format!("head dim {d} splits into {parts:?}; every part must be even"),
+            );
         }
         let mut out = x.data().to_vec();
         for t in 0..n {
@@ -410,7 +476,13 @@ impl Backend for CpuBackend {
         let nk = k.shape[1];
         let dv = v.shape[3];
         if k.shape != [b, nk, h, d] || v.shape[..3] != [b, nk, h] || nk == 0 {
-            return shape_err(OP, format!("q {:?}, k {:?}, v {:?}: need k [B, Nk, H, d] and v [B, Nk, H, dv] with Nk > 0", q.shape, k.shape, v.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "q {:?}, k {:?}, v {:?}: need k [B, Nk, H, d] and v [B, Nk, H, dv] with Nk > 0",
+                    q.shape, k.shape, v.shape
+                ),
+            );
         }
         let (qd, kd, vd) = (q.data(), k.data(), v.data());
         let mut out = vec![0f32; b * nq * h * dv];
@@ -433,7 +505,9 @@ impl Backend for CpuBackend {
                     }
                     let oo = ((bi * nq + i) * h + hh) * dv;
                     for c in 0..dv {
-                        let acc: f64 = (0..nk).map(|j| scores[j] * vd[((bi * nk + j) * h + hh) * dv + c] as f64).sum();
+                        let acc: f64 = (0..nk)
+                            .map(|j| scores[j] * vd[((bi * nk + j) * h + hh) * dv + c] as f64)
+                            .sum();
                         out[oo + c] = (acc / den) as f32;
                     }
                 }
@@ -445,8 +519,11 @@ impl Backend for CpuBackend {
     fn patchify(&self, x: &CpuTensor, frames: usize, h: usize, w: usize) -> Result<CpuTensor> {
         const OP: &str = "patchify";
         need_f32(OP, x)?;
-        if x.shape.len() != 4 || x.shape[1..] != [frames, h, w] || h % 2 != 0 || w % 2 != 0 {
-            return shape_err(OP, format!("x must be [C, {frames}, {h}, {w}] with even h, w, got {:?}", x.shape));
+        if x.shape.len() != 4 || x.shape[1..] != [frames, h, w] || !h.is_multiple_of(2) || !w.is_multiple_of(2) {
+            return shape_err(
+                OP,
+                format!("x must be [C, {frames}, {h}, {w}] with even h, w, got {:?}", x.shape),
+            );
         }
         let c = x.shape[0];
         let (hp, wp) = (h / 2, w / 2);
@@ -472,8 +549,15 @@ impl Backend for CpuBackend {
     fn unpatchify(&self, x: &CpuTensor, frames: usize, hp: usize, wp: usize) -> Result<CpuTensor> {
         const OP: &str = "unpatchify";
         need_f32(OP, x)?;
-        if x.shape.len() != 2 || x.shape[0] != frames * hp * wp || x.shape[1] % 4 != 0 {
-            return shape_err(OP, format!("x must be [{}, 4*C] for {frames} frames of {hp}x{wp} patches, got {:?}", frames * hp * wp, x.shape));
+        if x.shape.len() != 2 || x.shape[0] != frames * hp * wp || !x.shape[1].is_multiple_of(4) {
+            return shape_err(
+                OP,
+                format!(
+                    "x must be [{}, 4*C] for {frames} frames of {hp}x{wp} patches, got {:?}",
+                    frames * hp * wp,
+                    x.shape
+                ),
+            );
         }
         let c = x.shape[1] / 4;
         let (h, w) = (2 * hp, 2 * wp);
@@ -496,7 +580,14 @@ impl Backend for CpuBackend {
         Ok(self.make(&[c, frames, h, w], out))
     }
 
-    fn conv2d(&self, x: &CpuTensor, w: &CpuTensor, b: Option<&CpuTensor>, stride: usize, pad: [usize; 4]) -> Result<CpuTensor> {
+    fn conv2d(
+        &self,
+        x: &CpuTensor,
+        w: &CpuTensor,
+        b: Option<&CpuTensor>,
+        stride: usize,
+        pad: [usize; 4],
+    ) -> Result<CpuTensor> {
         const OP: &str = "conv2d";
         need_f32(OP, x)?;
         need_rank(OP, "x", x, 4)?;
@@ -504,10 +595,19 @@ impl Backend for CpuBackend {
         let (bn, c, hi, wi) = (x.shape[0], x.shape[1], x.shape[2], x.shape[3]);
         let (o, cw, kh, kw) = (w.shape[0], w.shape[1], w.shape[2], w.shape[3]);
         if c != cw {
-            return shape_err(OP, format!("x {:?} has {c} channels, w {:?} expects {cw}", x.shape, w.shape));
+            return shape_err(
+                OP,
+                format!("x {:?} has {c} channels, w {:?} expects {cw}", x.shape, w.shape),
+            );
         }
         if stride == 0 || hi + pad[0] + pad[1] < kh || wi + pad[2] + pad[3] < kw {
-            return shape_err(OP, format!("x {:?}, w {:?}, stride {stride}, pad {pad:?}: kernel larger than padded input or zero stride", x.shape, w.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "x {:?}, w {:?}, stride {stride}, pad {pad:?}: kernel larger than padded input or zero stride",
+                    x.shape, w.shape
+                ),
+            );
         }
         if let Some(b) = b {
             need_vec(OP, "bias", b, o)?;
@@ -555,7 +655,11 @@ impl Backend for CpuBackend {
         for bi in 0..b {
             for pi in 0..p {
                 let idx = |ci: usize| (bi * c + ci) * p + pi;
-                let norm = (0..c).map(|ci| (x.data()[idx(ci)] as f64).powi(2)).sum::<f64>().sqrt().max(1e-12);
+                let norm = (0..c)
+                    .map(|ci| (x.data()[idx(ci)] as f64).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+                    .max(1e-12);
                 for ci in 0..c {
                     let y = x.data()[idx(ci)] as f64 / norm * (c as f64).sqrt() * gamma.data()[ci] as f64;
                     out[idx(ci)] = if silu_after { silu(y) } else { y } as f32;
@@ -587,7 +691,13 @@ impl Backend for CpuBackend {
         let r = x.shape.len();
         let mut seen = vec![false; r];
         if perm.len() != r || r > 6 || perm.iter().any(|&p| p >= r || std::mem::replace(&mut seen[p], true)) {
-            return shape_err(OP, format!("perm {perm:?} is not a permutation of the {r} axes of {:?} (at most 6)", x.shape));
+            return shape_err(
+                OP,
+                format!(
+                    "perm {perm:?} is not a permutation of the {r} axes of {:?} (at most 6)",
+                    x.shape
+                ),
+            );
         }
         let shape: Vec<usize> = perm.iter().map(|&p| x.shape[p]).collect();
         let in_st = strides(&x.shape);
@@ -629,7 +739,9 @@ impl Backend for CpuBackend {
         let r = first.shape.len();
         let shapes: Vec<_> = parts.iter().map(|p| p.shape.clone()).collect();
         if axis >= r
-            || parts.iter().any(|p| p.shape.len() != r || (0..r).any(|a| a != axis && p.shape[a] != first.shape[a]))
+            || parts
+                .iter()
+                .any(|p| p.shape.len() != r || (0..r).any(|a| a != axis && p.shape[a] != first.shape[a]))
         {
             return shape_err(OP, format!("shapes {shapes:?} do not agree outside axis {axis}"));
         }
@@ -651,8 +763,11 @@ impl Backend for CpuBackend {
     }
 
     fn timestep_embedding(&self, t: f32, dim: usize) -> Result<CpuTensor> {
-        if dim == 0 || dim % 2 != 0 {
-            return Err(Error::Invalid { op: "timestep_embedding", detail: format!("dim {dim} must be even and positive") });
+        if dim == 0 || !dim.is_multiple_of(2) {
+            return Err(Error::Invalid {
+                op: "timestep_embedding",
+                detail: format!("dim {dim} must be even and positive"),
+            });
         }
         let half = dim / 2;
         let mut out = vec![0f32; dim];

@@ -8,10 +8,19 @@ pub enum Error {
     Shape { op: &'static str, detail: String },
     /// An operand has a dtype the op does not accept.
     #[error("{op}: unsupported dtype {dtype:?}: {detail}")]
-    DType { op: &'static str, dtype: crate::DType, detail: String },
+    DType {
+        op: &'static str,
+        dtype: crate::DType,
+        detail: String,
+    },
     /// A buffer would exceed the device's storage-buffer binding limit.
     #[error("{op}: buffer of {bytes} bytes for shape {shape:?} exceeds the device's storage-buffer binding limit of {limit} bytes")]
-    TooLarge { op: &'static str, shape: Vec<usize>, bytes: u64, limit: u64 },
+    TooLarge {
+        op: &'static str,
+        shape: Vec<usize>,
+        bytes: u64,
+        limit: u64,
+    },
     /// No suitable adapter was found.
     #[error("no GPU adapter found{detail}")]
     NoAdapter { detail: String },
@@ -30,5 +39,8 @@ pub enum Error {
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 pub(crate) fn shape_err<T>(op: &'static str, detail: impl Into<String>) -> Result<T> {
-    Err(Error::Shape { op, detail: detail.into() })
+    Err(Error::Shape {
+        op,
+        detail: detail.into(),
+    })
 }

@@ -7,8 +7,7 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::{Act, Backend, DType, Error, TensorLike};
 
 fn gpu() -> GpuBackend {
-    GpuBackend::new(GpuOptions::default())
-        .expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)")
+    GpuBackend::new(GpuOptions::default()).expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)")
 }
 
 fn rand_vec(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
@@ -55,16 +54,7 @@ fn shape_mismatch_names_op_and_shapes() {
     let q = be.upload(&[1, 4, 1, 8], &[0.0; 32]).unwrap();
     let k = be.upload(&[1, 4, 1, 6], &[0.0; 24]).unwrap();
     let e = be.attention(&q, &k, &k, 1.0).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            Error::Shape {
-                op: "attention",
-                ..
-            }
-        ),
-        "{e}"
-    );
+    assert!(matches!(e, Error::Shape { op: "attention", .. }), "{e}");
 
     let e = be.permute(&a, &[0, 0]).unwrap_err();
     assert!(matches!(e, Error::Shape { op: "permute", .. }), "{e}");
@@ -99,10 +89,7 @@ fn oversized_buffer_is_too_large() {
     let n = (limit / 4 + 1) as usize;
     match be.upload(&[n], &[]) {
         Err(Error::TooLarge {
-            op,
-            bytes,
-            limit: l,
-            ..
+            op, bytes, limit: l, ..
         }) => {
             assert_eq!(op, "upload");
             assert!(bytes > l);
@@ -117,11 +104,7 @@ fn oversized_buffer_is_too_large() {
         other => panic!("expected TooLarge, got {other:?}"),
     }
     // an op whose output alone exceeds the limit: [n/16 + 1, 16] = x [.., 1] * w [16, 1]
-    let x = be
-        .upload(&[4, 1], &[1.0; 4])
-        .unwrap()
-        .reshape(&[4, 1])
-        .unwrap();
+    let x = be.upload(&[4, 1], &[1.0; 4]).unwrap().reshape(&[4, 1]).unwrap();
     let w = be.upload(&[16, 1], &[1.0; 16]).unwrap();
     assert!(be.linear(&x, &w, None, Act::None).is_ok());
     assert!(be.memory().0 < limit);
@@ -151,11 +134,7 @@ fn pool_reuses_freed_buffers() {
     let c = be.upload(&[256], &[-5.0; 256]).unwrap();
     let vb = be.download(&b).unwrap();
     let vc = be.download(&c).unwrap();
-    assert!(
-        (vb[0] - 1.0 / (1.0 + (-2.0f32).exp())).abs() < 1e-6,
-        "{}",
-        vb[0]
-    );
+    assert!((vb[0] - 1.0 / (1.0 + (-2.0f32).exp())).abs() < 1e-6, "{}", vb[0]);
     assert_eq!(vc[0], -5.0);
 }
 
@@ -188,17 +167,11 @@ fn attention_4096_tokens_head_dim_128() {
         cpu.upload(&shape, &k).unwrap(),
         cpu.upload(&shape, &v).unwrap(),
     );
-    let r = cpu
-        .download(&cpu.attention(&qc, &kc, &vc, scale).unwrap())
-        .unwrap();
+    let r = cpu.download(&cpu.attention(&qc, &kc, &vc, scale).unwrap()).unwrap();
     let tc = t1.elapsed();
 
     let maxb = r.iter().fold(0.0f32, |m, x| m.max(x.abs()));
-    let err = g
-        .iter()
-        .zip(&r)
-        .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()))
-        / maxb.max(1e-6);
+    let err = g.iter().zip(&r).fold(0.0f32, |m, (a, b)| m.max((a - b).abs())) / maxb.max(1e-6);
     let scores = (n * n * 4) as u64;
     println!("attention N={n} d={d}: err {err:.2e}, gpu {tg:?}, cpu {tc:?}, gpu peak {peak} bytes (an N x N buffer is {scores})");
     assert!(err < 1e-4, "normalized error {err}");
@@ -214,9 +187,7 @@ fn host_device(limits: wgpu::Limits) -> Option<(wgpu::Device, wgpu::Queue, wgpu:
         backends: wgpu::Backends::VULKAN,
         ..wgpu::InstanceDescriptor::new_without_display_handle()
     });
-    let adapter =
-        pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
-            .ok()?;
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default())).ok()?;
     let info = adapter.get_info();
     let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
         required_limits: limits,
@@ -229,15 +200,11 @@ fn host_device(limits: wgpu::Limits) -> Option<(wgpu::Device, wgpu::Queue, wgpu:
 #[test]
 fn from_device_checks_limits_and_shares_the_device() {
     // a device with WebGPU-downlevel limits lacks what the kernels need
-    let (device, queue, info) =
-        host_device(wgpu::Limits::downlevel_defaults()).expect("host device");
+    let (device, queue, info) = host_device(wgpu::Limits::downlevel_defaults()).expect("host device");
     match GpuBackend::from_device(device, queue, info) {
         Err(Error::Device(msg)) => {
             println!("{msg}");
-            assert!(
-                msg.contains("max_storage_buffers_per_shader_stage"),
-                "{msg}"
-            );
+            assert!(msg.contains("max_storage_buffers_per_shader_stage"), "{msg}");
         }
         Err(e) => panic!("expected Error::Device, got {e}"),
         Ok(_) => panic!("expected Error::Device for a downlevel device"),

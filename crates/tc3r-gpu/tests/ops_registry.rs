@@ -11,17 +11,9 @@ use tc3r_gpu::{Act, Backend, Binary, DType, Unary};
 
 #[derive(Clone, Debug)]
 enum Op {
-    Linear {
-        bias: bool,
-        act: Act,
-    },
-    LoraMerge {
-        scale: f32,
-    },
-    LayerNorm {
-        weight: bool,
-        bias: bool,
-    },
+    Linear { bias: bool, act: Act },
+    LoraMerge { scale: f32 },
+    LayerNorm { weight: bool, bias: bool },
     RmsNorm,
     LayerNormModulate,
     Modulate,
@@ -29,44 +21,17 @@ enum Op {
     Unary(Unary),
     Binary(Binary),
     ChannelMean,
-    Rope {
-        theta: f32,
-    },
-    Attention {
-        scale: f32,
-    },
-    Patchify {
-        frames: usize,
-        h: usize,
-        w: usize,
-    },
-    Unpatchify {
-        frames: usize,
-        hp: usize,
-        wp: usize,
-    },
-    Conv2d {
-        bias: bool,
-        stride: usize,
-        pad: [usize; 4],
-    },
-    ChannelRmsNorm {
-        silu: bool,
-    },
+    Rope { theta: f32 },
+    Attention { scale: f32 },
+    Patchify { frames: usize, h: usize, w: usize },
+    Unpatchify { frames: usize, hp: usize, wp: usize },
+    Conv2d { bias: bool, stride: usize, pad: [usize; 4] },
+    ChannelRmsNorm { silu: bool },
     Upsample,
     Permute(Vec<usize>),
-    Slice {
-        axis: usize,
-        start: usize,
-        end: usize,
-    },
-    Concat {
-        axis: usize,
-    },
-    Timestep {
-        t: f32,
-        dim: usize,
-    },
+    Slice { axis: usize, start: usize, end: usize },
+    Concat { axis: usize },
+    Timestep { t: f32, dim: usize },
 }
 
 impl Op {
@@ -202,17 +167,11 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
         .map(|(i, d)| be.upload_raw(&i.shape, i.dtype, d))
         .collect::<tc3r_gpu::Result<_>>()?;
     let out = match &c.op {
-        Op::Linear { bias, act } => {
-            be.linear(&t[0], &t[1], if *bias { Some(&t[2]) } else { None }, *act)?
-        }
+        Op::Linear { bias, act } => be.linear(&t[0], &t[1], if *bias { Some(&t[2]) } else { None }, *act)?,
         Op::LoraMerge { scale } => be.lora_merge(&t[0], &t[1], &t[2], *scale)?,
         Op::LayerNorm { weight, bias } => {
             let w = if *weight { Some(&t[1]) } else { None };
-            let b = if *bias {
-                Some(&t[1 + *weight as usize])
-            } else {
-                None
-            };
+            let b = if *bias { Some(&t[1 + *weight as usize]) } else { None };
             be.layer_norm(&t[0], w, b, 1e-6)?
         }
         Op::RmsNorm => be.rms_norm(&t[0], &t[1], 1e-6)?,
@@ -226,13 +185,9 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
         Op::Attention { scale } => be.attention(&t[0], &t[1], &t[2], *scale)?,
         Op::Patchify { frames, h, w } => be.patchify(&t[0], *frames, *h, *w)?,
         Op::Unpatchify { frames, hp, wp } => be.unpatchify(&t[0], *frames, *hp, *wp)?,
-        Op::Conv2d { bias, stride, pad } => be.conv2d(
-            &t[0],
-            &t[1],
-            if *bias { Some(&t[2]) } else { None },
-            *stride,
-            *pad,
-        )?,
+        Op::Conv2d { bias, stride, pad } => {
+            be.conv2d(&t[0], &t[1], if *bias { Some(&t[2]) } else { None }, *stride, *pad)?
+        }
         Op::ChannelRmsNorm { silu } => be.channel_rms_norm(&t[0], &t[1], *silu)?,
         Op::Upsample => be.upsample_nearest2(&t[0])?,
         Op::Permute(p) => be.permute(&t[0], p)?,
@@ -294,11 +249,7 @@ fn attn(b: usize, nq: usize, nk: usize, h: usize, d: usize, dv: usize) -> Case {
         Op::Attention {
             scale: 1.0 / (d as f32).sqrt(),
         },
-        vec![
-            inp(&[b, nq, h, d]),
-            inp(&[b, nk, h, d]),
-            inp(&[b, nk, h, dv]),
-        ],
+        vec![inp(&[b, nq, h, d]), inp(&[b, nk, h, d]), inp(&[b, nk, h, dv])],
         1e-4,
     )
 }
@@ -309,11 +260,7 @@ fn rope(n: usize, h: usize, d: usize) -> Case {
         dtype: DType::F32,
         fill: Fill::Int(24),
     };
-    case(
-        Op::Rope { theta: 10000.0 },
-        vec![inp(&[n, h, d]), pos],
-        1e-4,
-    )
+    case(Op::Rope { theta: 10000.0 }, vec![inp(&[n, h, d]), pos], 1e-4)
 }
 
 fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
@@ -388,21 +335,9 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
             vec![inp(&[6, 1536]), inp(&[1536]), inp(&[1536])],
             1e-4,
         ),
-        case(
-            Op::LayerNormModulate,
-            vec![inp(&[4, 37]), inp(&[37]), inp(&[37])],
-            1e-4,
-        ),
-        case(
-            Op::Modulate,
-            vec![inp(&[5, 37]), inp(&[37]), inp(&[37])],
-            1e-5,
-        ),
-        case(
-            Op::GatedResidual,
-            vec![inp(&[5, 37]), inp(&[37]), inp(&[5, 37])],
-            1e-5,
-        ),
+        case(Op::LayerNormModulate, vec![inp(&[4, 37]), inp(&[37]), inp(&[37])], 1e-4),
+        case(Op::Modulate, vec![inp(&[5, 37]), inp(&[37]), inp(&[37])], 1e-5),
+        case(Op::GatedResidual, vec![inp(&[5, 37]), inp(&[37]), inp(&[5, 37])], 1e-5),
         case(
             Op::GatedResidual,
             vec![inp(&[2, 3, 64]), inp(&[64]), inp(&[2, 3, 64])],
@@ -435,16 +370,8 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
             }],
             1e-5,
         ),
-        case(
-            Op::Binary(Binary::Add),
-            vec![inp(&[3, 77]), inp(&[3, 77])],
-            1e-6,
-        ),
-        case(
-            Op::Binary(Binary::Mul),
-            vec![inp(&[3, 77]), inp(&[3, 77])],
-            1e-6,
-        ),
+        case(Op::Binary(Binary::Add), vec![inp(&[3, 77]), inp(&[3, 77])], 1e-6),
+        case(Op::Binary(Binary::Mul), vec![inp(&[3, 77]), inp(&[3, 77])], 1e-6),
         case(Op::ChannelMean, vec![inp(&[2, 5, 37])], 1e-5),
         case(Op::ChannelMean, vec![inp(&[1, 3, 60])], 1e-5),
         // rope: head dim 128 (44/42/42), 48, 24
@@ -458,24 +385,8 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         attn(1, 20, 33, 3, 45, 48),
         attn(1, 17, 5, 1, 32, 200),
         // patchify / unpatchify
-        case(
-            Op::Patchify {
-                frames: 3,
-                h: 6,
-                w: 10,
-            },
-            vec![inp(&[4, 3, 6, 10])],
-            1e-6,
-        ),
-        case(
-            Op::Patchify {
-                frames: 1,
-                h: 2,
-                w: 4,
-            },
-            vec![inp(&[32, 1, 2, 4])],
-            1e-6,
-        ),
+        case(Op::Patchify { frames: 3, h: 6, w: 10 }, vec![inp(&[4, 3, 6, 10])], 1e-6),
+        case(Op::Patchify { frames: 1, h: 2, w: 4 }, vec![inp(&[32, 1, 2, 4])], 1e-6),
         case(
             Op::Unpatchify {
                 frames: 3,
@@ -526,11 +437,7 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         ),
         case(Op::Upsample, vec![inp(&[1, 3, 5, 7])], 1e-6),
         case(Op::Upsample, vec![inp(&[2, 4, 6, 10])], 1e-6),
-        case(
-            Op::Permute(vec![3, 1, 0, 2]),
-            vec![inp(&[2, 3, 4, 5])],
-            1e-6,
-        ),
+        case(Op::Permute(vec![3, 1, 0, 2]), vec![inp(&[2, 3, 4, 5])], 1e-6),
         case(
             Op::Permute(vec![5, 4, 3, 2, 1, 0]),
             vec![inp(&[2, 3, 2, 2, 3, 2])],
@@ -569,33 +476,14 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
             vec![inp(&[2, 3, 4]), inp(&[2, 5, 4]), inp(&[2, 1, 4])],
             1e-6,
         ),
-        case(
-            Op::Concat { axis: 0 },
-            vec![inp(&[3, 7]), inp(&[2, 7])],
-            1e-6,
-        ),
-        case(
-            Op::Concat { axis: 2 },
-            vec![inp(&[2, 3, 4]), inp(&[2, 3, 5])],
-            1e-6,
-        ),
-        case(
-            Op::Timestep {
-                t: 4.96875,
-                dim: 256,
-            },
-            vec![],
-            1e-5,
-        ),
+        case(Op::Concat { axis: 0 }, vec![inp(&[3, 7]), inp(&[2, 7])], 1e-6),
+        case(Op::Concat { axis: 2 }, vec![inp(&[2, 3, 4]), inp(&[2, 3, 5])], 1e-6),
+        case(Op::Timestep { t: 4.96875, dim: 256 }, vec![], 1e-5),
         case(Op::Timestep { t: 50.0, dim: 32 }, vec![], 1e-4),
     ];
     // a few random shapes per run, from the seeded generator
     for _ in 0..3 {
-        let (m, k, n) = (
-            rng.gen_range(1..80),
-            rng.gen_range(1..90),
-            rng.gen_range(1..80),
-        );
+        let (m, k, n) = (rng.gen_range(1..80), rng.gen_range(1..90), rng.gen_range(1..80));
         let dt = [F32, F16, BF16][rng.gen_range(0..3)];
         let mut c = linear(&[m], k, n, dt, rng.gen_bool(0.5), Act::None);
         c.label = "random".into();
@@ -617,11 +505,7 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         v.push(c);
     }
     for _ in 0..2 {
-        let (nq, nk, h) = (
-            rng.gen_range(1..70),
-            rng.gen_range(1..70),
-            rng.gen_range(1..3),
-        );
+        let (nq, nk, h) = (rng.gen_range(1..70), rng.gen_range(1..70), rng.gen_range(1..3));
         let d = rng.gen_range(1..140);
         let mut c = attn(1, nq, nk, h, d, d);
         c.label = "random".into();
@@ -644,8 +528,7 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
 }
 
 fn gpu() -> GpuBackend {
-    GpuBackend::new(GpuOptions::default())
-        .expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)")
+    GpuBackend::new(GpuOptions::default()).expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)")
 }
 
 #[test]

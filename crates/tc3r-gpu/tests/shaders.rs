@@ -8,19 +8,11 @@ use tc3r_gpu::gpu::{validate_wgsl, Shader, ALL_SHADERS};
 fn every_shader_validates() {
     for s in ALL_SHADERS {
         let module = validate_wgsl(s).unwrap_or_else(|e| panic!("{e}"));
-        assert!(
-            !module.entry_points.is_empty(),
-            "{} has no entry point",
-            s.name
-        );
+        assert!(!module.entry_points.is_empty(), "{} has no entry point", s.name);
         println!(
             "{}: ok, entry points {:?}",
             s.name,
-            module
-                .entry_points
-                .iter()
-                .map(|e| e.name.as_str())
-                .collect::<Vec<_>>()
+            module.entry_points.iter().map(|e| e.name.as_str()).collect::<Vec<_>>()
         );
     }
 }

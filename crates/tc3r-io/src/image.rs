@@ -18,8 +18,7 @@ pub struct RgbImage {
 /// Decode JPEG / PNG / GIF bytes (format sniffed from the content) to RGB u8.
 /// Gray and RGBA images are converted (alpha is dropped).
 pub fn decode_rgb8(bytes: &[u8]) -> Result<RgbImage, IoError> {
-    let img =
-        image::load_from_memory(bytes).map_err(|e| IoError::Image(format!("decoding: {e}")))?;
+    let img = image::load_from_memory(bytes).map_err(|e| IoError::Image(format!("decoding: {e}")))?;
     let rgb = img.to_rgb8();
     Ok(RgbImage {
         width: rgb.width(),
@@ -42,11 +41,7 @@ pub fn encode_png(width: u32, height: u32, channels: u8, data: &[u8]) -> Result<
         2 => image::ExtendedColorType::La8,
         3 => image::ExtendedColorType::Rgb8,
         4 => image::ExtendedColorType::Rgba8,
-        c => {
-            return Err(IoError::Image(format!(
-                "PNG with {c} channels (expected 1 to 4)"
-            )))
-        }
+        c => return Err(IoError::Image(format!("PNG with {c} channels (expected 1 to 4)"))),
     };
     let need = width as usize * height as usize * channels as usize;
     if data.len() != need {
@@ -68,13 +63,7 @@ pub fn encode_png_rgb8(img: &RgbImage) -> Result<Vec<u8>, IoError> {
 }
 
 /// Write a PNG file atomically.
-pub fn write_png(
-    path: impl AsRef<Path>,
-    width: u32,
-    height: u32,
-    channels: u8,
-    data: &[u8],
-) -> Result<(), IoError> {
+pub fn write_png(path: impl AsRef<Path>, width: u32, height: u32, channels: u8, data: &[u8]) -> Result<(), IoError> {
     let path = path.as_ref();
     let bytes = encode_png(width, height, channels, data).map_err(|e| e.in_file(path))?;
     atomic_write(path, |w| {
@@ -95,10 +84,7 @@ mod tests {
         assert_eq!((img.width, img.height), (4, 3));
         assert_eq!(img.data, data);
         let gray = encode_png(2, 1, 1, &[10, 200]).unwrap();
-        assert_eq!(
-            decode_rgb8(&gray).unwrap().data,
-            vec![10, 10, 10, 200, 200, 200]
-        );
+        assert_eq!(decode_rgb8(&gray).unwrap().data, vec![10, 10, 10, 200, 200, 200]);
     }
 
     #[test]

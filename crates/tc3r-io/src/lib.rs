@@ -63,17 +63,11 @@ pub enum IoError {
     #[error("expected shape {expected}, found {found:?}")]
     UnexpectedShape { expected: String, found: Vec<usize> },
     #[error("expected {expected}, found dtype {found}")]
-    WrongDtype {
-        expected: &'static str,
-        found: DType,
-    },
+    WrongDtype { expected: &'static str, found: DType },
     #[error("zip archive: {0}")]
     Zip(String),
     #[error("no array `{name}` (the archive holds: {})", available.join(", "))]
-    MissingEntry {
-        name: String,
-        available: Vec<String>,
-    },
+    MissingEntry { name: String, available: Vec<String> },
     #[error("image: {0}")]
     Image(String),
 }
@@ -130,9 +124,7 @@ where
         fill(&mut w)?;
         use std::io::Write;
         w.flush()?;
-        w.into_inner()
-            .map_err(|e| e.into_error())
-            .and_then(|f| f.sync_all())?;
+        w.into_inner().map_err(|e| e.into_error()).and_then(|f| f.sync_all())?;
         Ok(())
     })
     .map_err(|e| match e {
@@ -182,11 +174,7 @@ where
     let (file, tmp) = loop {
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
         let tmp = dir.join(format!(".{name}.tmp-{}-{n}", std::process::id()));
-        match std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&tmp)
-        {
+        match std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp) {
             Ok(f) => break (f, tmp),
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
             Err(e) => return Err(AtomicErr::Io(e)),

@@ -245,12 +245,8 @@ impl Array {
 
     /// Refuse the array unless it has exactly `shape` (`None` = any size on that axis).
     pub fn expect_shape(&self, shape: &[Option<usize>]) -> Result<(), IoError> {
-        let ok = self.shape.len() == shape.len()
-            && self
-                .shape
-                .iter()
-                .zip(shape)
-                .all(|(&a, b)| b.is_none() || *b == Some(a));
+        let ok =
+            self.shape.len() == shape.len() && self.shape.iter().zip(shape).all(|(&a, b)| b.is_none() || *b == Some(a));
         if ok {
             Ok(())
         } else {
@@ -321,10 +317,7 @@ impl<'a> Lit<'a> {
     }
     fn string(&mut self) -> Result<String, IoError> {
         self.ws();
-        let q = *self
-            .s
-            .get(self.i)
-            .ok_or_else(|| self.err("expected a string"))?;
+        let q = *self.s.get(self.i).ok_or_else(|| self.err("expected a string"))?;
         if q != b'\'' && q != b'"' {
             return Err(self.err("expected a string"));
         }
@@ -418,11 +411,7 @@ fn parse_header(text: &[u8]) -> Result<Header, IoError> {
         let v = p.value()?;
         match (key.as_str(), v) {
             ("descr", LitVal::Str(s)) => descr = Some(s),
-            ("descr", _) => {
-                return Err(IoError::UnsupportedDtype(
-                    "structured dtype (record array)".into(),
-                ))
-            }
+            ("descr", _) => return Err(IoError::UnsupportedDtype("structured dtype (record array)".into())),
             ("fortran_order", LitVal::Bool(b)) => fortran = Some(b),
             ("shape", LitVal::Tuple(t)) => shape = Some(t),
             (k, _) => return Err(p.err(&format!("unexpected key or value for '{k}'"))),
@@ -436,8 +425,7 @@ fn parse_header(text: &[u8]) -> Result<Header, IoError> {
     }
     Ok(Header {
         descr: descr.ok_or_else(|| IoError::BadHeader("header has no 'descr'".into()))?,
-        fortran_order: fortran
-            .ok_or_else(|| IoError::BadHeader("header has no 'fortran_order'".into()))?,
+        fortran_order: fortran.ok_or_else(|| IoError::BadHeader("header has no 'fortran_order'".into()))?,
         shape: shape.ok_or_else(|| IoError::BadHeader("header has no 'shape'".into()))?,
     })
 }
@@ -487,11 +475,7 @@ pub fn parse_npy(bytes: &[u8]) -> Result<Array, IoError> {
                 12,
             )
         }
-        v => {
-            return Err(IoError::BadHeader(format!(
-                "unsupported NPY format version {v}"
-            )))
-        }
+        v => return Err(IoError::BadHeader(format!("unsupported NPY format version {v}"))),
     };
     let end = start
         .checked_add(hlen)
@@ -638,13 +622,8 @@ fn pickled_bytes(v: &Value) -> Result<Vec<u8>, IoError> {
         Value::Bytes(b) => Ok(b.clone()),
         Value::Reduce { func, args } if func.is_global("_codecs", "encode") => {
             let a = args.as_seq().unwrap_or(&[]);
-            let (Some(s), enc) = (
-                a.first().and_then(Value::as_str),
-                a.get(1).and_then(Value::as_str),
-            ) else {
-                return Err(obj_err(format!(
-                    "unexpected _codecs.encode arguments {args}"
-                )));
+            let (Some(s), enc) = (a.first().and_then(Value::as_str), a.get(1).and_then(Value::as_str)) else {
+                return Err(obj_err(format!("unexpected _codecs.encode arguments {args}")));
             };
             match enc {
                 Some("latin1") | Some("latin-1") | Some("iso-8859-1") => {}
@@ -655,10 +634,7 @@ fn pickled_bytes(v: &Value) -> Result<Vec<u8>, IoError> {
                 }
             }
             s.chars()
-                .map(|c| {
-                    u8::try_from(c as u32)
-                        .map_err(|_| obj_err("latin1 string holds a character above U+00FF"))
-                })
+                .map(|c| u8::try_from(c as u32).map_err(|_| obj_err("latin1 string holds a character above U+00FF")))
                 .collect()
         }
         Value::Reduce { func, args }
@@ -679,10 +655,7 @@ fn parse_object_array(body: &[u8], header_shape: &[usize]) -> Result<Vec<Vec<u8>
     let v = pickle::parse(body, OBJECT_ARRAY_GLOBALS)?;
     // Build{ obj: Reduce{_reconstruct, (ndarray, (0,), b'b')}, state: (1, shape, dtype, fortran, list) }
     let Value::Build { obj, state } = &v else {
-        return Err(obj_err(format!(
-            "expected a pickled ndarray, found {}",
-            v.kind()
-        )));
+        return Err(obj_err(format!("expected a pickled ndarray, found {}", v.kind())));
     };
     match &**obj {
         Value::Reduce { func, args }
@@ -699,15 +672,9 @@ fn parse_object_array(body: &[u8], header_shape: &[usize]) -> Result<Vec<Vec<u8>
                 )));
             }
         }
-        other => {
-            return Err(obj_err(format!(
-                "expected numpy _reconstruct, found {other}"
-            )))
-        }
+        other => return Err(obj_err(format!("expected numpy _reconstruct, found {other}"))),
     }
-    let st = state
-        .as_seq()
-        .ok_or_else(|| obj_err("ndarray state is not a tuple"))?;
+    let st = state.as_seq().ok_or_else(|| obj_err("ndarray state is not a tuple"))?;
     // version 1: (1, shape, dtype, fortran, data); version 0: (shape, dtype, fortran, data)
     let st = match st.len() {
         5 => &st[1..],
@@ -744,15 +711,10 @@ fn parse_object_array(body: &[u8], header_shape: &[usize]) -> Result<Vec<Vec<u8>
     }
     // numpy lists object elements in C order whatever the fortran flag says
     // (its pickle support iterates the array in C order both ways).
-    st[2]
-        .as_bool()
-        .ok_or_else(|| obj_err("fortran flag is not a bool"))?;
-    let items = st[3].as_seq().ok_or_else(|| {
-        obj_err(format!(
-            "object array data is a {}, expected a list",
-            st[3].kind()
-        ))
-    })?;
+    st[2].as_bool().ok_or_else(|| obj_err("fortran flag is not a bool"))?;
+    let items = st[3]
+        .as_seq()
+        .ok_or_else(|| obj_err(format!("object array data is a {}, expected a list", st[3].kind())))?;
     let n = checked_numel(&shape)?;
     if items.len() != n {
         return Err(obj_err(format!(
@@ -782,11 +744,7 @@ fn header_bytes(descr: &str, shape: &[usize]) -> Vec<u8> {
         1 => format!("({},)", shape[0]),
         _ => format!(
             "({})",
-            shape
-                .iter()
-                .map(|d| d.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
+            shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")
         ),
     };
     let dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_s}, }}");
@@ -916,33 +874,15 @@ pub fn to_npy_bytes(a: &Array) -> Result<Vec<u8>, IoError> {
         ArrayData::U8(v) => out.extend_from_slice(v),
         ArrayData::I8(v) => out.extend(v.iter().map(|&x| x as u8)),
         ArrayData::Bool(v) => out.extend(v.iter().map(|&x| x as u8)),
-        ArrayData::U16(v) => v
-            .iter()
-            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-        ArrayData::I16(v) => v
-            .iter()
-            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-        ArrayData::F16(v) => v
-            .iter()
-            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-        ArrayData::U32(v) => v
-            .iter()
-            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-        ArrayData::I32(v) => v
-            .iter()
-            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-        ArrayData::F32(v) => v
-            .iter()
-            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-        ArrayData::U64(v) => v
-            .iter()
-            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-        ArrayData::I64(v) => v
-            .iter()
-            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-        ArrayData::F64(v) => v
-            .iter()
-            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        ArrayData::U16(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        ArrayData::I16(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        ArrayData::F16(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        ArrayData::U32(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        ArrayData::I32(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        ArrayData::F32(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        ArrayData::U64(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        ArrayData::I64(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        ArrayData::F64(v) => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
         ArrayData::Bytes(v) => out.extend_from_slice(&pickle_object_array(&a.shape, v)),
     }
     Ok(out)
@@ -987,19 +927,11 @@ mod tests {
             Array::new(vec![3], ArrayData::Bool(vec![true, false, true])).unwrap(),
             Array::new(vec![2], ArrayData::I32(vec![-5, i32::MAX])).unwrap(),
             Array::new(vec![2], ArrayData::I64(vec![-5, i64::MIN])).unwrap(),
-            Array::new(
-                vec![2],
-                ArrayData::F16(vec![f16::from_f32(1.5), f16::from_f32(-2.0)]),
-            )
-            .unwrap(),
+            Array::new(vec![2], ArrayData::F16(vec![f16::from_f32(1.5), f16::from_f32(-2.0)])).unwrap(),
             Array::new(vec![1, 2], ArrayData::F32(vec![1.25, f32::NAN])).unwrap(),
             Array::new(vec![0, 4], ArrayData::F64(vec![])).unwrap(),
             Array::new(vec![], ArrayData::F64(vec![3.5])).unwrap(),
-            Array::new(
-                vec![3],
-                ArrayData::Bytes(vec![b"ab".to_vec(), vec![], vec![0xff; 300]]),
-            )
-            .unwrap(),
+            Array::new(vec![3], ArrayData::Bytes(vec![b"ab".to_vec(), vec![], vec![0xff; 300]])).unwrap(),
         ];
         for a in arrays {
             let b = to_npy_bytes(&a).unwrap();

@@ -23,8 +23,7 @@ impl NpzReader<std::io::BufReader<std::fs::File>> {
     pub fn open(path: impl AsRef<Path>) -> Result<Self, IoError> {
         let path = path.as_ref();
         let f = std::fs::File::open(path).map_err(|e| IoError::io(path, e))?;
-        let zip = zip::ZipArchive::new(std::io::BufReader::new(f))
-            .map_err(|e| zip_err(e).in_file(path))?;
+        let zip = zip::ZipArchive::new(std::io::BufReader::new(f)).map_err(|e| zip_err(e).in_file(path))?;
         Ok(NpzReader {
             zip,
             path: Some(path.to_path_buf()),

@@ -237,9 +237,7 @@ pub enum PickleError {
         name: &'static str,
         offset: usize,
     },
-    #[error(
-        "pickle global `{module}.{name}` is not allowed (at byte {offset}); refusing to load it"
-    )]
+    #[error("pickle global `{module}.{name}` is not allowed (at byte {offset}); refusing to load it")]
     ForbiddenGlobal {
         module: String,
         name: String,
@@ -402,10 +400,7 @@ impl<'a> Parser<'a> {
             .pos
             .checked_add(n)
             .filter(|&e| e <= self.data.len())
-            .ok_or(PickleError::Truncated {
-                offset: self.pos,
-                what,
-            })?;
+            .ok_or(PickleError::Truncated { offset: self.pos, what })?;
         let s = &self.data[self.pos..end];
         self.pos = end;
         Ok(s)
@@ -429,10 +424,7 @@ impl<'a> Parser<'a> {
     }
     fn len64(&mut self, what: &'static str) -> Result<usize, PickleError> {
         let n = self.u64(what)?;
-        usize::try_from(n).map_err(|_| PickleError::Truncated {
-            offset: self.pos,
-            what,
-        })
+        usize::try_from(n).map_err(|_| PickleError::Truncated { offset: self.pos, what })
     }
     /// A newline-terminated ASCII line (for `GLOBAL`).
     fn line(&mut self, what: &'static str) -> Result<String, PickleError> {
@@ -440,10 +432,7 @@ impl<'a> Parser<'a> {
         let nl = rest
             .iter()
             .position(|&b| b == b'\n')
-            .ok_or(PickleError::Truncated {
-                offset: self.pos,
-                what,
-            })?;
+            .ok_or(PickleError::Truncated { offset: self.pos, what })?;
         let s = std::str::from_utf8(&rest[..nl])
             .map_err(|_| self.malformed(format!("{what} is not valid UTF-8")))?
             .to_string();
@@ -480,12 +469,10 @@ impl<'a> Parser<'a> {
     }
     /// Pop everything above the topmost mark, and the mark.
     fn pop_mark(&mut self) -> Result<Vec<usize>, PickleError> {
-        let m = self.marks.pop().ok_or_else(|| {
-            self.malformed(format!(
-                "{} without a MARK",
-                opcode_name(self.data[self.op_at])
-            ))
-        })?;
+        let m = self
+            .marks
+            .pop()
+            .ok_or_else(|| self.malformed(format!("{} without a MARK", opcode_name(self.data[self.op_at]))))?;
         Ok(self.stack.split_off(m))
     }
     fn memo_put(&mut self, idx: usize) -> Result<(), PickleError> {
@@ -591,9 +578,7 @@ impl<'a> Parser<'a> {
                 }
                 b'.' => {
                     let root = self.pop()?;
-                    let mut budget = 64usize
-                        .saturating_mul(self.arena.len())
-                        .saturating_add(1 << 16);
+                    let mut budget = 64usize.saturating_mul(self.arena.len()).saturating_add(1 << 16);
                     return self.materialize(root, 0, &mut budget);
                 }
                 b'(' => self.marks.push(self.stack.len()),
@@ -737,8 +722,7 @@ impl<'a> Parser<'a> {
                 0x93 => {
                     let name = self.pop()?;
                     let module = self.pop()?;
-                    let (Node::Str(m), Node::Str(n)) = (&self.arena[module], &self.arena[name])
-                    else {
+                    let (Node::Str(m), Node::Str(n)) = (&self.arena[module], &self.arena[name]) else {
                         return Err(self.malformed("STACK_GLOBAL needs two strings"));
                     };
                     let (m, n) = (m.clone(), n.clone());
@@ -748,8 +732,7 @@ impl<'a> Parser<'a> {
                     let args = self.pop()?;
                     let func = self.pop()?;
                     if !matches!(self.arena[args], Node::Tuple(_)) {
-                        return Err(self
-                            .malformed(format!("{} arguments are not a tuple", opcode_name(op))));
+                        return Err(self.malformed(format!("{} arguments are not a tuple", opcode_name(op))));
                     }
                     self.push_node(Node::Reduce { func, args });
                 }
@@ -798,20 +781,14 @@ impl<'a> Parser<'a> {
         }
     }
 
-    fn materialize(
-        &self,
-        i: usize,
-        depth: usize,
-        budget: &mut usize,
-    ) -> Result<Value, PickleError> {
+    fn materialize(&self, i: usize, depth: usize, budget: &mut usize) -> Result<Value, PickleError> {
         if depth > MAX_DEPTH {
             return Err(self.malformed(format!(
                 "value nested deeper than {MAX_DEPTH} levels (or self-referencing)"
             )));
         }
         if *budget == 0 {
-            return Err(self
-                .malformed("shared references expand to too many values (refusing a memo bomb)"));
+            return Err(self.malformed("shared references expand to too many values (refusing a memo bomb)"));
         }
         *budget -= 1;
         let m = |j: usize, b: &mut usize| self.materialize(j, depth + 1, b);
@@ -826,12 +803,8 @@ impl<'a> Parser<'a> {
                 *budget = budget.saturating_sub(b.len() / 1024);
                 Value::Bytes(b.clone())
             }
-            Node::Tuple(v) => {
-                Value::Tuple(v.iter().map(|&j| m(j, budget)).collect::<Result<_, _>>()?)
-            }
-            Node::List(v) => {
-                Value::List(v.iter().map(|&j| m(j, budget)).collect::<Result<_, _>>()?)
-            }
+            Node::Tuple(v) => Value::Tuple(v.iter().map(|&j| m(j, budget)).collect::<Result<_, _>>()?),
+            Node::List(v) => Value::List(v.iter().map(|&j| m(j, budget)).collect::<Result<_, _>>()?),
             Node::Dict(v) => Value::Dict(
                 v.iter()
                     .map(|&(k, x)| Ok((m(k, budget)?, m(x, budget)?)))
@@ -908,7 +881,8 @@ mod tests {
 
     #[test]
     fn truncated_inputs_error() {
-        let full: &[u8] = b"\x80\x02}q\x00(X\x01\x00\x00\x00aq\x01K\x01X\x01\x00\x00\x00bq\x02G?\xf0\x00\x00\x00\x00\x00\x00u.";
+        let full: &[u8] =
+            b"\x80\x02}q\x00(X\x01\x00\x00\x00aq\x01K\x01X\x01\x00\x00\x00bq\x02G?\xf0\x00\x00\x00\x00\x00\x00u.";
         let v = parse(full, &[]).unwrap();
         assert_eq!(v.get("a"), Some(&Value::Int(1)));
         assert_eq!(v.get("b"), Some(&Value::Float(1.0)));

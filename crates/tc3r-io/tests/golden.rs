@@ -11,9 +11,7 @@ fn golden(rel: &str) -> PathBuf {
         .join(rel)
 }
 fn data(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(rel)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(rel)
 }
 fn tmpdir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("tc3r-io-test-{tag}-{}", std::process::id()));
@@ -49,15 +47,7 @@ fn metric_input_npz() {
         assert_eq!(m["gt_tracks"].shape, vec![6, 40, 3]);
         assert_eq!(m["pred_tracks"].dtype(), DType::F64);
         assert_eq!(m["gt_visible"].dtype(), DType::Bool);
-        assert_eq!(
-            m["gt_visible"]
-                .as_bool()
-                .unwrap()
-                .iter()
-                .filter(|&&v| v)
-                .count(),
-            185
-        );
+        assert_eq!(m["gt_visible"].as_bool().unwrap().iter().filter(|&&v| v).count(), 185);
         assert_eq!(m["pred_visibility"].shape, vec![6, 40]);
         let g = m["gt_tracks"].as_f64().unwrap();
         if case == "tiny" {
@@ -72,15 +62,11 @@ fn user_input_jpeg_bytes_decode_close_to_opencv() {
     for case in ["tiny", "tiny_long"] {
         let mut z = NpzReader::open(golden(&format!("{case}/user_input.npz"))).unwrap();
         let names = z.names();
-        assert!(
-            names.contains(&"images_jpeg_bytes".to_string()),
-            "{names:?}"
-        );
+        assert!(names.contains(&"images_jpeg_bytes".to_string()), "{names:?}");
         let jpegs = z.read("images_jpeg_bytes").unwrap();
         assert_eq!(jpegs.dtype(), DType::Bytes);
         let frames = jpegs.as_bytes_list().unwrap();
-        let st_bytes =
-            std::fs::read(golden(&format!("{case}/user_input_decoded.safetensors"))).unwrap();
+        let st_bytes = std::fs::read(golden(&format!("{case}/user_input_decoded.safetensors"))).unwrap();
         let st = safetensors::SafeTensors::deserialize(&st_bytes).unwrap();
         let rgb = st.tensor("rgb").unwrap();
         let shape = rgb.shape().to_vec();
@@ -118,9 +104,7 @@ fn missing_entry_names_file_and_available() {
         e.contains("input.npz") && e.contains("nope") && e.contains("depth_map"),
         "{e}"
     );
-    let e = read_npz(golden("tiny/does_not_exist.npz"))
-        .unwrap_err()
-        .to_string();
+    let e = read_npz(golden("tiny/does_not_exist.npz")).unwrap_err().to_string();
     assert!(e.contains("does_not_exist.npz"), "{e}");
 }
 
@@ -128,11 +112,7 @@ fn missing_entry_names_file_and_available() {
 fn npz_roundtrip_stored_and_deflated() {
     let dir = tmpdir("roundtrip");
     let src = read_npz(golden("tiny/input.npz")).unwrap();
-    let obj = Array::new(
-        vec![2],
-        ArrayData::Bytes(vec![b"xy".to_vec(), vec![7; 1000]]),
-    )
-    .unwrap();
+    let obj = Array::new(vec![2], ArrayData::Bytes(vec![b"xy".to_vec(), vec![7; 1000]])).unwrap();
     for comp in [NpzCompression::Stored, NpzCompression::Deflated] {
         let path = dir.join(format!("out_{comp:?}.npz"));
         let mut list: Vec<(&str, &Array)> = src.iter().map(|(k, v)| (k.as_str(), v)).collect();
@@ -165,11 +145,7 @@ fn failed_write_leaves_no_file() {
     let msg = e.to_string();
     assert!(msg.contains("bad"), "{msg}");
     assert!(!path.exists());
-    assert_eq!(
-        std::fs::read_dir(&dir).unwrap().count(),
-        0,
-        "temp file left behind"
-    );
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "temp file left behind");
     // an existing file is left untouched by a failed overwrite
     write_npz(&path, &[("ok", &ok)], NpzCompression::Stored).unwrap();
     let before = std::fs::read(&path).unwrap();
@@ -177,13 +153,9 @@ fn failed_write_leaves_no_file() {
     assert_eq!(std::fs::read(&path).unwrap(), before);
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
     // missing folder: an error naming the path
-    let e = write_npz(
-        dir.join("no/such/dir/x.npz"),
-        &[("ok", &ok)],
-        NpzCompression::Stored,
-    )
-    .unwrap_err()
-    .to_string();
+    let e = write_npz(dir.join("no/such/dir/x.npz"), &[("ok", &ok)], NpzCompression::Stored)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("x.npz"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -198,12 +170,7 @@ fn numpy_made_fixtures() {
     }
     let a = read_npy(data("obj_2d_fortran.npy")).unwrap();
     assert_eq!(a.shape, vec![2, 3]);
-    let got: Vec<&[u8]> = a
-        .as_bytes_list()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_slice())
-        .collect();
+    let got: Vec<&[u8]> = a.as_bytes_list().unwrap().iter().map(|v| v.as_slice()).collect();
     assert_eq!(got, vec![&b"a"[..], b"bb", b"ccc", b"d", b"ee", b"fff"]);
 
     let a = read_npy(data("fortran_i4.npy")).unwrap();
@@ -296,9 +263,7 @@ fn torch_data_pkl_parses() {
                 count_tensors(obj, n, storages);
                 count_tensors(state, n, storages);
             }
-            Value::Tuple(x) | Value::List(x) => {
-                x.iter().for_each(|x| count_tensors(x, n, storages))
-            }
+            Value::Tuple(x) | Value::List(x) => x.iter().for_each(|x| count_tensors(x, n, storages)),
             Value::Dict(x) => x.iter().for_each(|(k, x)| {
                 count_tensors(k, n, storages);
                 count_tensors(x, n, storages)

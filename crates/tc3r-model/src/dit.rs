@@ -70,7 +70,10 @@ impl<B: Backend> Linear<B> {
                 be.lora_merge(&wt, &pair.b.upload(be)?, &pair.a.upload(be)?, pair.scale)?
             }
         };
-        Ok(Linear { w, b: expect(src, &format!("{key}.bias"), &[dout])?.upload_f32(be)? })
+        Ok(Linear {
+            w,
+            b: expect(src, &format!("{key}.bias"), &[dout])?.upload_f32(be)?,
+        })
     }
 
     fn run(&self, be: &B, x: &B::Tensor, act: Act) -> Result<B::Tensor> {
@@ -125,37 +128,65 @@ pub struct DitTrace<T> {
 
 impl<T> Default for DitTrace<T> {
     fn default() -> Self {
-        DitTrace { patch_tokens: None, block0_output: None }
+        DitTrace {
+            patch_tokens: None,
+            block0_output: None,
+        }
     }
 }
 
 impl<B: Backend> Dit<B> {
     /// Load the DiT (Wan key layout, LoRA merged by the source) and fold its constants for
     /// `timestep` and the null text context `null_context` [L, text_dim].
-    pub fn load(be: &B, src: &dyn WeightSource, cfg: &DitConfig, timestep: f32, null_context: &HostTensor<'_>) -> Result<Self> {
+    pub fn load(
+        be: &B,
+        src: &dyn WeightSource,
+        cfg: &DitConfig,
+        timestep: f32,
+        null_context: &HostTensor<'_>,
+    ) -> Result<Self> {
         let d = cfg.dim;
         let hd = cfg.head_dim();
-        if cfg.num_heads == 0 || d % cfg.num_heads != 0 {
-            return Err(ModelError::Config(format!("dim {d} is not divisible by {} heads", cfg.num_heads)));
+        if cfg.num_heads == 0 || !d.is_multiple_of(cfg.num_heads) {
+            return Err(ModelError::Config(format!(
+                "dim {d} is not divisible by {} heads",
+                cfg.num_heads
+            )));
         }
-        if (hd / 3) % 2 != 0 || (hd - 2 * (hd / 3)) % 2 != 0 {
-            return Err(ModelError::Config(format!("head dim {hd} does not split into even frame/row/column RoPE parts")));
+        if !(hd / 3).is_multiple_of(2) || !(hd - 2 * (hd / 3)).is_multiple_of(2) {
+            return Err(ModelError::Config(format!(
+                "head dim {hd} does not split into even frame/row/column RoPE parts"
+            )));
         }
         if null_context.shape.len() != 2 || null_context.shape[1] != cfg.text_dim {
-            return Err(ModelError::WeightShape { key: "null_context".into(), expected: vec![0, cfg.text_dim], found: null_context.shape.clone() });
+            return Err(ModelError::WeightShape {
+                key: "null_context".into(),
+                expected: vec![0, cfg.text_dim],
+                found: null_context.shape.clone(),
+            });
         }
         let l = null_context.shape[0];
         let pw = expect(src, "patch_embedding.weight", &[d, cfg.in_dim, 1, 2, 2])?;
-        let pw = HostTensor { shape: vec![d, cfg.in_dim * 4], ..pw };
-        let patch = Linear { w: pw.upload(be)?, b: vector(be, src, "patch_embedding.bias", d)? };
+        let pw = HostTensor {
+            shape: vec![d, cfg.in_dim * 4],
+            ..pw
+        };
+        let patch = Linear {
+            w: pw.upload(be)?,
+            b: vector(be, src, "patch_embedding.bias", d)?,
+        };
 
         // Constants: time embedding, t_mod, embedded context.
-        let sinus = be.timestep_embedding(timestep, cfg.freq_dim)?.reshape(&[1, cfg.freq_dim])?;
+        let sinus = be
+            .timestep_embedding(timestep, cfg.freq_dim)?
+            .reshape(&[1, cfg.freq_dim])?;
         let te0 = Linear::load(be, src, "time_embedding.0", cfg.freq_dim, d)?;
         let te2 = Linear::load(be, src, "time_embedding.2", d, d)?;
         let t_emb = te2.run(be, &te0.run(be, &sinus, Act::Silu)?, Act::None)?;
         let tp = Linear::load(be, src, "time_projection.1", d, 6 * d)?;
-        let t_mod = tp.run(be, &be.unary(&t_emb, tc3r_gpu::Unary::Silu)?, Act::None)?.reshape(&[6, d])?;
+        let t_mod = tp
+            .run(be, &be.unary(&t_emb, tc3r_gpu::Unary::Silu)?, Act::None)?
+            .reshape(&[6, d])?;
         let t_emb = t_emb.reshape(&[d])?;
         let ctx_in = null_context.upload_f32(be)?;
         let tx0 = Linear::load(be, src, "text_embedding.0", cfg.text_dim, d)?;
@@ -165,13 +196,19 @@ impl<B: Backend> Dit<B> {
         let mut blocks = Vec::with_capacity(cfg.num_layers);
         for i in 0..cfg.num_layers {
             let p = |s: &str| format!("blocks.{i}.{s}");
-            let m = expect(src, &p("modulation"), &[1, 6, d])?.upload_f32(be)?.reshape(&[6, d])?;
+            let m = expect(src, &p("modulation"), &[1, 6, d])?
+                .upload_f32(be)?
+                .reshape(&[6, d])?;
             let m = be.binary(&m, &t_mod, Binary::Add)?;
-            let modv = (0..6).map(|j| Ok(be.slice(&m, 0, j, j + 1)?.reshape(&[d])?)).collect::<Result<Vec<_>>>()?;
+            let modv = (0..6)
+                .map(|j| Ok(be.slice(&m, 0, j, j + 1)?.reshape(&[d])?))
+                .collect::<Result<Vec<_>>>()?;
             let ck = Linear::load(be, src, &p("cross_attn.k"), d, d)?;
             let cv = Linear::load(be, src, &p("cross_attn.v"), d, d)?;
             let cnorm_k = vector(be, src, &p("cross_attn.norm_k.weight"), d)?;
-            let kc = be.rms_norm(&ck.run(be, &context, Act::None)?, &cnorm_k, cfg.eps)?.reshape(&[1, l, cfg.num_heads, hd])?;
+            let kc = be
+                .rms_norm(&ck.run(be, &context, Act::None)?, &cnorm_k, cfg.eps)?
+                .reshape(&[1, l, cfg.num_heads, hd])?;
             let vc = cv.run(be, &context, Act::None)?.reshape(&[1, l, cfg.num_heads, hd])?;
             blocks.push(Block {
                 modv,
@@ -193,12 +230,24 @@ impl<B: Backend> Dit<B> {
             });
             be.flush()?;
         }
-        let hm = expect(src, "head.modulation", &[1, 2, d])?.upload_f32(be)?.reshape(&[2, d])?;
+        let hm = expect(src, "head.modulation", &[1, 2, d])?
+            .upload_f32(be)?
+            .reshape(&[2, d])?;
         let head_shift = be.binary(&be.slice(&hm, 0, 0, 1)?.reshape(&[d])?, &t_emb, Binary::Add)?;
         let head_scale = be.binary(&be.slice(&hm, 0, 1, 2)?.reshape(&[d])?, &t_emb, Binary::Add)?;
         let head = Linear::load(be, src, "head.head", d, cfg.out_dim * 4)?;
         be.flush()?;
-        Ok(Dit { cfg: cfg.clone(), patch, blocks, head, head_shift, head_scale, time_embedding: t_emb, t_mod, context })
+        Ok(Dit {
+            cfg: cfg.clone(),
+            patch,
+            blocks,
+            head,
+            head_shift,
+            head_scale,
+            time_embedding: t_emb,
+            t_mod,
+            context,
+        })
     }
 
     /// Run on the geometry latents `geo` [in_dim, T, h, w] (RGB latent channels then pointmap
@@ -207,7 +256,10 @@ impl<B: Backend> Dit<B> {
     pub fn forward(&self, be: &B, geo: &B::Tensor, trace: Option<&mut DitTrace<B::Tensor>>) -> Result<B::Tensor> {
         let s = geo.shape().to_vec();
         if s.len() != 4 || s[0] != self.cfg.in_dim || s[2] % 2 != 0 || s[3] % 2 != 0 {
-            return Err(ModelError::Input(format!("DiT input must be [{}, T, h, w] with even h and w, got {s:?}", self.cfg.in_dim)));
+            return Err(ModelError::Input(format!(
+                "DiT input must be [{}, T, h, w] with even h and w, got {s:?}",
+                self.cfg.in_dim
+            )));
         }
         let (t, h, w) = (s[1], s[2], s[3]);
         let (hp, wp) = (h / 2, w / 2);
@@ -241,15 +293,21 @@ impl<B: Backend> Dit<B> {
         let scale = 1.0 / (hd as f32).sqrt();
         for (i, b) in self.blocks.iter().enumerate() {
             let y = be.layer_norm_modulate(&x, &b.modv[0], &b.modv[1], eps)?;
-            let q = be.rms_norm(&b.q.run(be, &y, Act::None)?, &b.norm_q, eps)?.reshape(&[n, heads, hd])?;
-            let k = be.rms_norm(&b.k.run(be, &y, Act::None)?, &b.norm_k, eps)?.reshape(&[n, heads, hd])?;
+            let q = be
+                .rms_norm(&b.q.run(be, &y, Act::None)?, &b.norm_q, eps)?
+                .reshape(&[n, heads, hd])?;
+            let k = be
+                .rms_norm(&b.k.run(be, &y, Act::None)?, &b.norm_k, eps)?
+                .reshape(&[n, heads, hd])?;
             let v = b.v.run(be, &y, Act::None)?.reshape(&[1, n, heads, hd])?;
             let q = be.rope3d(&q, &pos, 10000.0)?.reshape(&[1, n, heads, hd])?;
             let k = be.rope3d(&k, &pos, 10000.0)?.reshape(&[1, n, heads, hd])?;
             let a = be.attention(&q, &k, &v, scale)?.reshape(&[n, d])?;
             x = be.gated_residual(&x, &b.modv[2], &b.o.run(be, &a, Act::None)?)?;
             let y = be.layer_norm(&x, Some(&b.norm3_w), Some(&b.norm3_b), eps)?;
-            let q = be.rms_norm(&b.cq.run(be, &y, Act::None)?, &b.cnorm_q, eps)?.reshape(&[1, n, heads, hd])?;
+            let q = be
+                .rms_norm(&b.cq.run(be, &y, Act::None)?, &b.cnorm_q, eps)?
+                .reshape(&[1, n, heads, hd])?;
             let a = be.attention(&q, &b.ck, &b.cv, scale)?.reshape(&[n, d])?;
             x = be.binary(&x, &b.co.run(be, &a, Act::None)?, Binary::Add)?;
             let y = be.layer_norm_modulate(&x, &b.modv[3], &b.modv[4], eps)?;

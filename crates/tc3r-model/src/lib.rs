@@ -20,7 +20,11 @@ pub enum ModelError {
     #[error(transparent)]
     Backend(#[from] tc3r_gpu::Error),
     #[error("weight {key}: expected shape {expected:?}, found {found:?}")]
-    WeightShape { key: String, expected: Vec<usize>, found: Vec<usize> },
+    WeightShape {
+        key: String,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
     #[error(transparent)]
     Files(#[from] tc3r_weights::WeightsError),
     #[error("missing weight {key}")]

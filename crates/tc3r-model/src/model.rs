@@ -118,7 +118,9 @@ impl<B: Backend> TrackModel<B> {
         be.flush()?;
         let lat = be.permute(&out, &[1, 0, 2, 3])?;
         let delta = self.delta_decoder.decode(be, &be.slice(&lat, 1, 0, z)?, frame_batch)?;
-        let vis = self.vis_decoder.decode(be, &be.slice(&lat, 1, z, 2 * z)?, frame_batch)?;
+        let vis = self
+            .vis_decoder
+            .decode(be, &be.slice(&lat, 1, z, 2 * z)?, frame_batch)?;
         let prob = be.unary(&be.channel_mean(&vis.reshape(&[t, 3, h * w])?)?, Unary::Sigmoid)?;
         be.flush()?;
         if let Some(tr) = trace {
@@ -126,6 +128,9 @@ impl<B: Backend> TrackModel<B> {
             tr.delta_decoded = Some(delta.clone());
             tr.vis_decoded = Some(vis);
         }
-        Ok(Forward { delta, visibility: prob })
+        Ok(Forward {
+            delta,
+            visibility: prob,
+        })
     }
 }

@@ -24,7 +24,11 @@ impl HostTensor<'_> {
 
     /// An owned f32 tensor.
     pub fn from_f32(shape: Vec<usize>, data: &[f32]) -> HostTensor<'static> {
-        HostTensor { dtype: DType::F32, shape, bytes: Cow::Owned(bytemuck::cast_slice(data).to_vec()) }
+        HostTensor {
+            dtype: DType::F32,
+            shape,
+            bytes: Cow::Owned(bytemuck::cast_slice(data).to_vec()),
+        }
     }
 
     /// Upload as is (keeping f16/bf16 storage).
@@ -41,9 +45,19 @@ impl HostTensor<'_> {
     /// (what a single frame with zero causal padding sees). 4D kernels pass through.
     pub fn last_temporal_slice(&self) -> HostTensor<'static> {
         if self.shape.len() != 5 {
-            return HostTensor { dtype: self.dtype, shape: self.shape.clone(), bytes: Cow::Owned(self.bytes.to_vec()) };
+            return HostTensor {
+                dtype: self.dtype,
+                shape: self.shape.clone(),
+                bytes: Cow::Owned(self.bytes.to_vec()),
+            };
         }
-        let (o, c, kt, kh, kw) = (self.shape[0], self.shape[1], self.shape[2], self.shape[3], self.shape[4]);
+        let (o, c, kt, kh, kw) = (
+            self.shape[0],
+            self.shape[1],
+            self.shape[2],
+            self.shape[3],
+            self.shape[4],
+        );
         let es = self.dtype.size();
         let plane = kh * kw * es;
         let mut out = Vec::with_capacity(o * c * plane);
@@ -51,7 +65,11 @@ impl HostTensor<'_> {
             let start = (oc * kt + kt - 1) * plane;
             out.extend_from_slice(&self.bytes[start..start + plane]);
         }
-        HostTensor { dtype: self.dtype, shape: vec![o, c, kh, kw], bytes: Cow::Owned(out) }
+        HostTensor {
+            dtype: self.dtype,
+            shape: vec![o, c, kh, kw],
+            bytes: Cow::Owned(out),
+        }
     }
 }
 
@@ -81,7 +99,11 @@ pub trait WeightSource {
 pub fn expect<'a, S: WeightSource + ?Sized>(src: &'a S, key: &str, shape: &[usize]) -> Result<HostTensor<'a>> {
     let t = src.tensor(key)?;
     if t.shape != shape {
-        return Err(ModelError::WeightShape { key: key.to_string(), expected: shape.to_vec(), found: t.shape.clone() });
+        return Err(ModelError::WeightShape {
+            key: key.to_string(),
+            expected: shape.to_vec(),
+            found: t.shape.clone(),
+        });
     }
     Ok(t)
 }
@@ -91,7 +113,11 @@ pub fn expect_numel<'a, S: WeightSource + ?Sized>(src: &'a S, key: &str, shape: 
     let mut t = src.tensor(key)?;
     let want: usize = shape.iter().product();
     if t.shape.iter().product::<usize>() != want {
-        return Err(ModelError::WeightShape { key: key.to_string(), expected: shape.to_vec(), found: t.shape.clone() });
+        return Err(ModelError::WeightShape {
+            key: key.to_string(),
+            expected: shape.to_vec(),
+            found: t.shape.clone(),
+        });
     }
     t.shape = shape.to_vec();
     Ok(t)

@@ -15,8 +15,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use tc3r_weights::{
-    write_safetensors_f32, DType, MemorySource, PthFile, RawTensor, TensorFile, TensorSource,
-    WeightsError,
+    write_safetensors_f32, DType, MemorySource, PthFile, RawTensor, TensorFile, TensorSource, WeightsError,
 };
 
 /// Token id of EOS in the umT5 vocabulary.
@@ -83,9 +82,8 @@ impl T5Weights for HashMap<String, (Vec<usize>, Vec<f32>)> {
 }
 
 fn need<'a>(w: &'a impl T5Weights, key: &str) -> Result<RawTensor<'a>> {
-    w.t5_tensor(key)?.ok_or_else(|| T5Error::Missing {
-        key: key.to_string(),
-    })
+    w.t5_tensor(key)?
+        .ok_or_else(|| T5Error::Missing { key: key.to_string() })
 }
 
 fn need_shape<'a>(w: &'a impl T5Weights, key: &str, shape: &[usize]) -> Result<RawTensor<'a>> {
@@ -103,9 +101,7 @@ fn need_shape<'a>(w: &'a impl T5Weights, key: &str, shape: &[usize]) -> Result<R
 /// Decoder of one element type into f64.
 fn decoder(t: &RawTensor<'_>) -> Result<fn(&[u8]) -> f64> {
     fn bf16(b: &[u8]) -> f64 {
-        f64::from(f32::from_bits(
-            u32::from(u16::from_le_bytes([b[0], b[1]])) << 16,
-        ))
+        f64::from(f32::from_bits(u32::from(u16::from_le_bytes([b[0], b[1]])) << 16))
     }
     fn f16(b: &[u8]) -> f64 {
         f64::from(half_to_f32(u16::from_le_bytes([b[0], b[1]])))
@@ -240,11 +236,7 @@ pub fn null_context(w: &impl T5Weights, text_len: usize) -> Result<(Vec<f32>, [u
 }
 
 /// [`null_context`] with another first token id.
-pub fn null_context_for_token(
-    w: &impl T5Weights,
-    text_len: usize,
-    token: usize,
-) -> Result<(Vec<f32>, [usize; 2])> {
+pub fn null_context_for_token(w: &impl T5Weights, text_len: usize, token: usize) -> Result<(Vec<f32>, [usize; 2])> {
     if text_len == 0 {
         return Err(T5Error::Invalid("text_len must be at least 1".into()));
     }
@@ -296,10 +288,7 @@ pub fn null_context_from_pth(path: &Path, text_len: usize) -> Result<(Vec<f32>, 
 /// Write the null context as a safetensors file with one f32 tensor `null_context`.
 pub fn write_null_context(path: &Path, data: &[f32], shape: [usize; 2]) -> Result<()> {
     if data.len() != shape[0] * shape[1] {
-        return Err(T5Error::Invalid(format!(
-            "{} values for shape {shape:?}",
-            data.len()
-        )));
+        return Err(T5Error::Invalid(format!("{} values for shape {shape:?}", data.len())));
     }
     write_safetensors_f32(path, &[(NULL_CONTEXT_KEY, &shape, data)])?;
     Ok(())

@@ -28,7 +28,12 @@ pub struct VaeConfig {
 
 impl Default for VaeConfig {
     fn default() -> Self {
-        VaeConfig { dim: 96, z_dim: 16, dim_mult: vec![1, 2, 4, 4], num_res_blocks: 2 }
+        VaeConfig {
+            dim: 96,
+            z_dim: 16,
+            dim_mult: vec![1, 2, 4, 4],
+            num_res_blocks: 2,
+        }
     }
 }
 
@@ -45,7 +50,15 @@ struct Conv<B: Backend> {
 }
 
 impl<B: Backend> Conv<B> {
-    fn load(be: &B, src: &dyn WeightSource, key: &str, cin: usize, cout: usize, k: usize, causal: bool) -> Result<Self> {
+    fn load(
+        be: &B,
+        src: &dyn WeightSource,
+        key: &str,
+        cin: usize,
+        cout: usize,
+        k: usize,
+        causal: bool,
+    ) -> Result<Self> {
         let w = src.tensor(&format!("{key}.weight"))?;
         let w = if causal {
             let kt = if k == 1 { 1 } else { 3 };
@@ -60,7 +73,10 @@ impl<B: Backend> Conv<B> {
     }
 
     fn from_host(be: &B, w: &HostTensor<'_>, b: &HostTensor<'_>) -> Result<Self> {
-        Ok(Conv { w: w.upload(be)?, b: b.upload_f32(be)? })
+        Ok(Conv {
+            w: w.upload(be)?,
+            b: b.upload_f32(be)?,
+        })
     }
 
     fn run(&self, be: &B, x: &B::Tensor, stride: usize, pad: [usize; 4]) -> Result<B::Tensor> {
@@ -70,7 +86,11 @@ impl<B: Backend> Conv<B> {
 
 fn check(key: &str, t: &HostTensor<'_>, shape: &[usize]) -> Result<()> {
     if t.shape != shape {
-        return Err(ModelError::WeightShape { key: key.to_string(), expected: shape.to_vec(), found: t.shape.clone() });
+        return Err(ModelError::WeightShape {
+            key: key.to_string(),
+            expected: shape.to_vec(),
+            found: t.shape.clone(),
+        });
     }
     Ok(())
 }
@@ -88,7 +108,11 @@ struct Res<B: Backend> {
 
 impl<B: Backend> Res<B> {
     fn load(be: &B, src: &dyn WeightSource, key: &str, a: usize, b: usize) -> Result<Self> {
-        let shortcut = if a != b { Some(Conv::load(be, src, &format!("{key}.shortcut"), a, b, 1, true)?) } else { None };
+        let shortcut = if a != b {
+            Some(Conv::load(be, src, &format!("{key}.shortcut"), a, b, 1, true)?)
+        } else {
+            None
+        };
         Ok(Res {
             norm0: expect_numel(src, &format!("{key}.residual.0.gamma"), &[a])?.upload_f32(be)?,
             conv0: Conv::load(be, src, &format!("{key}.residual.2"), a, b, 3, true)?,
@@ -231,7 +255,10 @@ impl<B: Backend> Encoder<B> {
     /// Load from a source whose keys start at `encoder.` / `conv1.` (the VAE's `model.` scope).
     pub fn load(be: &B, src: &dyn WeightSource, cfg: &VaeConfig) -> Result<Self> {
         let c = cfg.dim;
-        let e = Prefixed { inner: src, prefix: "encoder.".into() };
+        let e = Prefixed {
+            inner: src,
+            prefix: "encoder.".into(),
+        };
         let mut dims = vec![c];
         dims.extend(cfg.dim_mult.iter().map(|m| m * c));
         let mut layers = Vec::new();
@@ -244,7 +271,15 @@ impl<B: Backend> Encoder<B> {
                 idx += 1;
             }
             if i + 1 != cfg.dim_mult.len() {
-                layers.push(Layer::Down(Conv::load(be, &e, &format!("downsamples.{idx}.resample.1"), b, b, 3, false)?));
+                layers.push(Layer::Down(Conv::load(
+                    be,
+                    &e,
+                    &format!("downsamples.{idx}.resample.1"),
+                    b,
+                    b,
+                    3,
+                    false,
+                )?));
                 idx += 1;
             }
         }
@@ -293,7 +328,9 @@ impl<B: Backend> Encoder<B> {
 
 fn latent_stats(z: usize) -> Result<(&'static [f32], &'static [f32])> {
     if z != 16 {
-        return Err(ModelError::Config(format!("VAE z_dim {z}: only the Wan latent statistics (z_dim 16) are known")));
+        return Err(ModelError::Config(format!(
+            "VAE z_dim {z}: only the Wan latent statistics (z_dim 16) are known"
+        )));
     }
     Ok((&LATENTS_MEAN, &LATENTS_STD))
 }
@@ -303,7 +340,10 @@ impl<B: Backend> Decoder<B> {
     pub fn load(be: &B, src: &dyn WeightSource, cfg: &VaeConfig) -> Result<Self> {
         let c = cfg.dim;
         let z = cfg.z_dim;
-        let d = Prefixed { inner: src, prefix: "decoder.".into() };
+        let d = Prefixed {
+            inner: src,
+            prefix: "decoder.".into(),
+        };
         let n = cfg.dim_mult.len();
         let mut dims = vec![cfg.dim_mult[n - 1] * c];
         dims.extend(cfg.dim_mult.iter().rev().map(|m| m * c));
@@ -321,7 +361,15 @@ impl<B: Backend> Decoder<B> {
                 idx += 1;
             }
             if i + 1 != n {
-                layers.push(Layer::Up(Conv::load(be, &d, &format!("upsamples.{idx}.resample.1"), b, b / 2, 3, false)?));
+                layers.push(Layer::Up(Conv::load(
+                    be,
+                    &d,
+                    &format!("upsamples.{idx}.resample.1"),
+                    b,
+                    b / 2,
+                    3,
+                    false,
+                )?));
                 idx += 1;
             }
         }
@@ -341,7 +389,11 @@ impl<B: Backend> Decoder<B> {
         }
         let last = *dims.last().unwrap();
         Ok(Decoder {
-            post_quant: Conv::from_host(be, &HostTensor::from_f32(vec![z, z, 1, 1], &pw), &HostTensor::from_f32(vec![z], &pb))?,
+            post_quant: Conv::from_host(
+                be,
+                &HostTensor::from_f32(vec![z, z, 1, 1], &pw),
+                &HostTensor::from_f32(vec![z], &pb),
+            )?,
             conv_in: Conv::load(be, &d, "conv1", z, dims[0], 3, true)?,
             middle: Middle::load(be, &d, "middle", dims[0])?,
             layers,
@@ -373,6 +425,9 @@ pub struct Vae<B: Backend> {
 
 impl<B: Backend> Vae<B> {
     pub fn load(be: &B, src: &dyn WeightSource, cfg: &VaeConfig) -> Result<Self> {
-        Ok(Vae { encoder: Encoder::load(be, src, cfg)?, decoder: Decoder::load(be, src, cfg)? })
+        Ok(Vae {
+            encoder: Encoder::load(be, src, cfg)?,
+            decoder: Decoder::load(be, src, cfg)?,
+        })
     }
 }

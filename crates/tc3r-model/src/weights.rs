@@ -22,10 +22,17 @@ fn host(t: tc3r_weights::RawTensor<'_>) -> Result<HostTensor<'_>> {
             return Ok(HostTensor::from_f32(t.shape, &v));
         }
         other => {
-            return Err(ModelError::Weights(format!("tensor `{}` has dtype {other:?}; weights must be floating point", t.key)))
+            return Err(ModelError::Weights(format!(
+                "tensor `{}` has dtype {other:?}; weights must be floating point",
+                t.key
+            )))
         }
     };
-    Ok(HostTensor { dtype, shape: t.shape, bytes: t.bytes })
+    Ok(HostTensor {
+        dtype,
+        shape: t.shape,
+        bytes: t.bytes,
+    })
 }
 
 impl WeightSource for VarBuilder<'_> {
@@ -38,7 +45,11 @@ impl WeightSource for VarBuilder<'_> {
     fn lora(&self, key: &str) -> Result<Option<LoraPair<'_>>> {
         Ok(match VarBuilder::lora(self, key)? {
             None => None,
-            Some(l) => Some(LoraPair { a: host(l.a)?, b: host(l.b)?, scale: l.scale }),
+            Some(l) => Some(LoraPair {
+                a: host(l.a)?,
+                b: host(l.b)?,
+                scale: l.scale,
+            }),
         })
     }
 }
@@ -59,7 +70,12 @@ pub fn network_configs(cfg: &tc3r_weights::ModelConfig) -> (DitConfig, VaeConfig
             out_dim: d.out_dim,
             eps: d.eps as f32,
         },
-        VaeConfig { dim: v.dim, z_dim: v.z_dim, dim_mult: v.dim_mult.clone(), num_res_blocks: v.num_res_blocks },
+        VaeConfig {
+            dim: v.dim,
+            z_dim: v.z_dim,
+            dim_mult: v.dim_mult.clone(),
+            num_res_blocks: v.num_res_blocks,
+        },
     )
 }
 
@@ -67,8 +83,18 @@ impl<B: Backend> TrackModel<B> {
     /// Build the model from planned checkpoint files and the null text context [L, text_dim].
     pub fn from_weights(be: &B, w: &Weights, null_context: &HostTensor<'_>) -> Result<Self> {
         let (dc, vc) = network_configs(w.config());
-        let (dit, vae, pj, vis) = (w.dit(), w.vae(VaeRole::Rgb), w.vae(VaeRole::Pointmap), w.vae(VaeRole::Visibility));
-        let src = ModelSources { dit: &dit, vae: &vae, vae_pj: &pj, vae_vis: &vis };
+        let (dit, vae, pj, vis) = (
+            w.dit(),
+            w.vae(VaeRole::Rgb),
+            w.vae(VaeRole::Pointmap),
+            w.vae(VaeRole::Visibility),
+        );
+        let src = ModelSources {
+            dit: &dit,
+            vae: &vae,
+            vae_pj: &pj,
+            vae_vis: &vis,
+        };
         TrackModel::load(be, &src, &dc, &vc, w.config().timestep as f32, null_context)
     }
 }
@@ -77,11 +103,22 @@ impl<B: Backend> TrackModel<B> {
 pub fn read_null_context(path: &std::path::Path) -> Result<HostTensor<'static>> {
     let f = tc3r_weights::TensorFile::open(path)?;
     let t = f.tensor("null_context").map_err(|e| {
-        ModelError::Weights(format!("{}: {e}; expected a `null_context` tensor (make one with `trackcraft3r null-context`)", path.display()))
+        ModelError::Weights(format!(
+            "{}: {e}; expected a `null_context` tensor (make one with `trackcraft3r null-context`)",
+            path.display()
+        ))
     })?;
     let t = host(t)?;
     if t.shape.len() != 2 {
-        return Err(ModelError::WeightShape { key: "null_context".into(), expected: vec![512, 4096], found: t.shape });
+        return Err(ModelError::WeightShape {
+            key: "null_context".into(),
+            expected: vec![512, 4096],
+            found: t.shape,
+        });
     }
-    Ok(HostTensor { dtype: t.dtype, shape: t.shape, bytes: Cow::Owned(t.bytes.into_owned()) })
+    Ok(HostTensor {
+        dtype: t.dtype,
+        shape: t.shape,
+        bytes: Cow::Owned(t.bytes.into_owned()),
+    })
 }

@@ -10,8 +10,7 @@ fn golden(rel: &str) -> PathBuf {
 
 fn text_len() -> usize {
     let cfg: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(golden("t5/t5_tiny_config.json")).unwrap())
-            .unwrap();
+        serde_json::from_str(&std::fs::read_to_string(golden("t5/t5_tiny_config.json")).unwrap()).unwrap();
     assert_eq!(cfg["eos_id"].as_u64(), Some(1));
     cfg["text_len"].as_u64().unwrap() as usize
 }

@@ -51,7 +51,9 @@ pub fn track_video<B: Backend>(
     let mut seen = vec![0u32; t];
     for r in runs {
         if r.first() != Some(&0) || r.iter().any(|&f| f >= t) {
-            return Err(TrackError::Input(format!("clip frames {r:?} must start with 0 and stay below {t}")));
+            return Err(TrackError::Input(format!(
+                "clip frames {r:?} must start with 0 and stay below {t}"
+            )));
         }
         for &f in r {
             seen[f] += 1;
@@ -79,10 +81,18 @@ pub fn track_video<B: Backend>(
             recon[f * hw * 3..(f + 1) * hw * 3].copy_from_slice(&out.recon_map[j * hw * 3..(j + 1) * hw * 3]);
         }
     }
-    if let Some(p) = progress.as_deref_mut() {
+    if let Some(p) = progress {
         p(runs.len(), runs.len());
     }
-    Ok(ClipTracks { track_map: track, visibility: vis, recon_map: recon, frames: t, height: h, width: w, stages: Default::default() })
+    Ok(ClipTracks {
+        track_map: track,
+        visibility: vis,
+        recon_map: recon,
+        frames: t,
+        height: h,
+        width: w,
+        stages: Default::default(),
+    })
 }
 
 #[cfg(test)]

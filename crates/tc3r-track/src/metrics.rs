@@ -187,8 +187,7 @@ impl Sim3 {
         let r = &self.rotation;
         let mut o = [0.0; 3];
         for (i, oi) in o.iter_mut().enumerate() {
-            *oi = self.scale * (r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2])
-                + self.translation[i];
+            *oi = self.scale * (r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2]) + self.translation[i];
         }
         o
     }
@@ -219,11 +218,7 @@ pub fn metrics_to_json(m: &BTreeMap<String, f64>) -> String {
                 c => vec![c],
             })
             .collect();
-        let val = if v.is_finite() {
-            format!("{v:?}")
-        } else {
-            "null".into()
-        };
+        let val = if v.is_finite() { format!("{v:?}") } else { "null".into() };
         s.push_str(&format!("  \"{key}\": {val}"));
         s.push_str(if i + 1 < m.len() { ",\n" } else { "\n" });
     }
@@ -245,10 +240,7 @@ fn th_suffix(th: f64) -> String {
 
 /// Compute the metric sweep. Errors only for inconsistent input lengths or
 /// unusable options; degenerate data gives defined values plus warnings.
-pub fn compute_metrics(
-    input: &TrackSet<'_>,
-    opts: &MetricOptions,
-) -> Result<MetricReport, MetricsError> {
+pub fn compute_metrics(input: &TrackSet<'_>, opts: &MetricOptions) -> Result<MetricReport, MetricsError> {
     let (t, n) = (input.num_frames, input.num_points);
     let tn = t
         .checked_mul(n)
@@ -268,12 +260,7 @@ pub fn compute_metrics(
         }
     };
     check("gt_tracks", input.gt_tracks.len(), tn * 3, ", 3 per point")?;
-    check(
-        "pred_tracks",
-        input.pred_tracks.len(),
-        tn * 3,
-        ", 3 per point",
-    )?;
+    check("pred_tracks", input.pred_tracks.len(), tn * 3, ", 3 per point")?;
     check("gt_visible", input.gt_visible.len(), tn, "")?;
     check("pred_visibility", input.pred_visibility.len(), tn, "")?;
     validate_options(opts)?;
@@ -282,9 +269,7 @@ pub fn compute_metrics(
     let pt = |a: &[f64], i: usize| [a[3 * i], a[3 * i + 1], a[3 * i + 2]];
     let finite3 = |p: [f64; 3]| p.iter().all(|x| x.is_finite());
 
-    let nonfinite_pred = (0..tn)
-        .filter(|&i| !finite3(pt(input.pred_tracks, i)))
-        .count();
+    let nonfinite_pred = (0..tn).filter(|&i| !finite3(pt(input.pred_tracks, i))).count();
     if nonfinite_pred > 0 {
         warnings.push(format!(
             "{nonfinite_pred} predicted positions are NaN or infinite: left out of the alignment and never within a threshold"
@@ -298,11 +283,7 @@ pub fn compute_metrics(
             "{nonfinite_gt} GT-visible ground-truth positions are NaN or infinite: left out of the alignment and never within a threshold"
         ));
     }
-    let nonfinite_vis = input
-        .pred_visibility
-        .iter()
-        .filter(|v| !v.is_finite())
-        .count();
+    let nonfinite_vis = input.pred_visibility.iter().filter(|v| !v.is_finite()).count();
     if nonfinite_vis > 0 {
         warnings.push(format!(
             "{nonfinite_vis} predicted visibilities are NaN or infinite: NaN counts as occluded"
@@ -312,19 +293,12 @@ pub fn compute_metrics(
     if tn == 0 {
         warnings.push("no points (T*N = 0): every metric is reported as 0".into());
     } else if num_gt_visible == 0 {
-        warnings.push(
-            "no point is visible in the ground truth: pts_within and jaccard are reported as 0"
-                .into(),
-        );
+        warnings.push("no point is visible in the ground truth: pts_within and jaccard are reported as 0".into());
     }
 
     // Fit set for global alignments: GT-visible points with finite gt and prediction.
     let fit_idx: Vec<usize> = (0..tn)
-        .filter(|&i| {
-            input.gt_visible[i]
-                && finite3(pt(input.pred_tracks, i))
-                && finite3(pt(input.gt_tracks, i))
-        })
+        .filter(|&i| input.gt_visible[i] && finite3(pt(input.pred_tracks, i)) && finite3(pt(input.gt_tracks, i)))
         .collect();
     let src: Vec<[f64; 3]> = fit_idx.iter().map(|&i| pt(input.pred_tracks, i)).collect();
     let dst: Vec<[f64; 3]> = fit_idx.iter().map(|&i| pt(input.gt_tracks, i)).collect();
@@ -396,9 +370,7 @@ pub fn compute_metrics(
             *d = if v.is_nan() { f64::INFINITY } else { v };
         }
 
-        let occ_correct = (0..tn)
-            .filter(|&i| pred_visible[i] == input.gt_visible[i])
-            .count();
+        let occ_correct = (0..tn).filter(|&i| pred_visible[i] == input.gt_visible[i]).count();
         metrics.insert(
             format!("occlusion_accuracy{suffix}"),
             ratio(occ_correct as f64, tn as f64),
@@ -418,9 +390,7 @@ pub fn compute_metrics(
             let frac = ratio(correct as f64, num_gt_visible as f64);
             let den = (num_gt_visible + fp) as f64;
             if den == 0.0 && tn > 0 && !jaccard_zero_den_warned {
-                warnings.push(
-                    "jaccard has nothing visible in GT or prediction (0/0): reported as 0".into(),
-                );
+                warnings.push("jaccard has nothing visible in GT or prediction (0/0): reported as 0".into());
                 jaccard_zero_den_warned = true;
             }
             let jac = ratio(tp as f64, den);
@@ -473,21 +443,14 @@ fn validate_options(opts: &MetricOptions) -> Result<(), MetricsError> {
             return bad("RANSAC with 0 iterations".into());
         }
         if !(inlier_threshold.is_finite() && *inlier_threshold > 0.0) {
-            return bad(format!(
-                "RANSAC inlier threshold {inlier_threshold} must be positive"
-            ));
+            return bad(format!("RANSAC inlier threshold {inlier_threshold} must be positive"));
         }
     }
     Ok(())
 }
 
 /// TAPVid-3D median scaling over points visible in both GT and prediction.
-fn median_scale(
-    input: &TrackSet<'_>,
-    pred_visible: &[bool],
-    suffix: &str,
-    warnings: &mut Vec<String>,
-) -> Sim3 {
+fn median_scale(input: &TrackSet<'_>, pred_visible: &[bool], suffix: &str, warnings: &mut Vec<String>) -> Sim3 {
     let norm = |a: &[f64], i: usize| {
         (a[3 * i] * a[3 * i] + a[3 * i + 1] * a[3 * i + 1] + a[3 * i + 2] * a[3 * i + 2])
             .max(1e-12)
@@ -541,8 +504,7 @@ fn median(v: &mut [f64]) -> Option<f64> {
 type M3 = [[f64; 3]; 3];
 
 fn det3(m: &M3) -> f64 {
-    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
 }
 
@@ -660,9 +622,7 @@ pub fn svd3(a: &M3) -> (M3, [f64; 3], M3) {
 pub fn fit_sim3(src: &[[f64; 3]], dst: &[[f64; 3]], warnings: &mut Vec<String>) -> Sim3 {
     let n = src.len().min(dst.len());
     if n == 0 {
-        warnings.push(
-            "alignment: no usable point (GT-visible with finite values); identity used".into(),
-        );
+        warnings.push("alignment: no usable point (GT-visible with finite values); identity used".into());
         return Sim3::IDENTITY;
     }
     let mean = |p: &[[f64; 3]]| {
@@ -823,9 +783,7 @@ pub fn fit_sim3_ransac(
     }
     match best {
         None => {
-            warnings.push(
-                "RANSAC: every sample was degenerate; closed-form fit on all points used".into(),
-            );
+            warnings.push("RANSAC: every sample was degenerate; closed-form fit on all points used".into());
             fit_sim3(src, dst, warnings)
         }
         Some((count, m, mask)) => {
@@ -839,9 +797,7 @@ pub fn fit_sim3_ransac(
                     .unzip();
                 fit_sim3(&s, &d, warnings)
             } else {
-                warnings.push(format!(
-                    "RANSAC: best model has only {count} inlier(s); not refitted"
-                ));
+                warnings.push(format!("RANSAC: best model has only {count} inlier(s); not refitted"));
                 m
             }
         }

@@ -82,7 +82,10 @@ pub fn track_clip<B: Backend>(be: &B, model: &TrackModel<B>, clip: &Clip, opts: 
     if opts.capture_stages {
         stages.insert("recon_map".into(), (vec![t, h, w, 3], pm.recon.clone()));
         stages.insert("pointmap_normalized".into(), (vec![t, h, w, 3], pm.normalized.clone()));
-        stages.insert("pointmap_mean".into(), (vec![3], pm.mean.iter().map(|&m| m as f32).collect()));
+        stages.insert(
+            "pointmap_mean".into(),
+            (vec![3], pm.mean.iter().map(|&m| m as f32).collect()),
+        );
         stages.insert("pointmap_scale".into(), (vec![1], vec![pm.scale as f32]));
         let to_cfirst = |x: &B::Tensor| be.permute(x, &[1, 0, 2, 3]);
         grab(be, &mut stages, "rgb_normalized", &to_cfirst(&rgb)?)?;
@@ -109,5 +112,13 @@ pub fn track_clip<B: Backend>(be: &B, model: &TrackModel<B>, clip: &Clip, opts: 
             }
         }
     }
-    Ok(ClipTracks { track_map, visibility, recon_map: pm.recon, frames: t, height: h, width: w, stages })
+    Ok(ClipTracks {
+        track_map,
+        visibility,
+        recon_map: pm.recon,
+        frames: t,
+        height: h,
+        width: w,
+        stages,
+    })
 }

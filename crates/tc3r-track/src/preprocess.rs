@@ -72,7 +72,11 @@ pub struct PreprocessConfig {
 
 impl Default for PreprocessConfig {
     fn default() -> Self {
-        PreprocessConfig { max_depth: 80.0, percentile_lo: 2.0, percentile_hi: 98.0 }
+        PreprocessConfig {
+            max_depth: 80.0,
+            percentile_lo: 2.0,
+            percentile_hi: 98.0,
+        }
     }
 }
 
@@ -142,7 +146,9 @@ pub fn pointmap(clip: &Clip, cfg: &PreprocessConfig) -> Result<Pointmap> {
     let (t, h, w) = (clip.frames, clip.height, clip.width);
     let [fx, fy, cx, cy] = clip.intrinsics;
     if !(fx.is_finite() && fy.is_finite() && fx != 0.0 && fy != 0.0) {
-        return Err(TrackError::Input(format!("intrinsics fx={fx}, fy={fy} must be finite and non-zero")));
+        return Err(TrackError::Input(format!(
+            "intrinsics fx={fx}, fy={fy} must be finite and non-zero"
+        )));
     }
     let w0 = mat4(&clip.w2c[0]);
     let mut pts = vec![0f64; t * h * w * 3];
@@ -165,7 +171,9 @@ pub fn pointmap(clip: &Clip, cfg: &PreprocessConfig) -> Result<Pointmap> {
     }
     let mut zs: Vec<f64> = pts.chunks_exact(3).map(|p| p[2]).collect();
     if zs.iter().any(|z| !z.is_finite()) {
-        return Err(TrackError::Input("pointmap has non-finite values: check depth and extrinsics for NaN/inf".into()));
+        return Err(TrackError::Input(
+            "pointmap has non-finite values: check depth and extrinsics for NaN/inf".into(),
+        ));
     }
     let zlo = percentile(&mut zs, cfg.percentile_lo);
     let zhi = percentile(&mut zs, cfg.percentile_hi);
@@ -185,6 +193,15 @@ pub fn pointmap(clip: &Clip, cfg: &PreprocessConfig) -> Result<Pointmap> {
         .map(|p| ((p[0] - mean[0]).powi(2) + (p[1] - mean[1]).powi(2) + (p[2] - mean[2]).powi(2)).sqrt())
         .fold(0.0, f64::max);
     let denom = scale + 1e-6;
-    let normalized = pts.iter().enumerate().map(|(i, &p)| ((p - mean[i % 3]) / denom) as f32).collect();
-    Ok(Pointmap { recon: pts.iter().map(|&p| p as f32).collect(), normalized, mean, scale })
+    let normalized = pts
+        .iter()
+        .enumerate()
+        .map(|(i, &p)| ((p - mean[i % 3]) / denom) as f32)
+        .collect();
+    Ok(Pointmap {
+        recon: pts.iter().map(|&p| p as f32).collect(),
+        normalized,
+        mean,
+        scale,
+    })
 }

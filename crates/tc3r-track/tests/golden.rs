@@ -14,7 +14,9 @@ use tc3r_track::{track_clip, track_video, Clip, RunOptions};
 use tc3r_weights::{Config, TensorFile, Weights};
 
 fn golden(case: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden").join(case)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/golden")
+        .join(case)
 }
 
 fn clip_from(npz: &BTreeMap<String, Array>) -> Clip {
@@ -33,7 +35,9 @@ fn clip_from(npz: &BTreeMap<String, Array>) -> Clip {
             m
         })
         .collect();
-    let ArrayData::U8(px) = &rgb.data else { panic!("rgb must be uint8") };
+    let ArrayData::U8(px) = &rgb.data else {
+        panic!("rgb must be uint8")
+    };
     Clip {
         rgb: px.clone(),
         depth: npz["depth_map"].to_f32().unwrap(),
@@ -48,7 +52,10 @@ fn clip_from(npz: &BTreeMap<String, Array>) -> Clip {
 fn expected(case: &str) -> BTreeMap<String, Vec<f32>> {
     let f = TensorFile::open(golden(case).join("expected.safetensors")).unwrap();
     let names: Vec<String> = f.names().map(String::from).collect();
-    names.into_iter().filter_map(|n| Some((n.clone(), f.tensor(&n).unwrap().to_f32_vec().ok()?))).collect()
+    names
+        .into_iter()
+        .filter_map(|n| Some((n.clone(), f.tensor(&n).unwrap().to_f32_vec().ok()?)))
+        .collect()
 }
 
 /// max|a-b| / max|b| (tracks, latents), or max|a-b| for visibility (README tolerances).
@@ -58,7 +65,11 @@ fn check(name: &str, got: &[f32], want: &[f32]) -> Result<f32, String> {
     }
     let diff = got.iter().zip(want).fold(0f32, |a, (x, y)| a.max((x - y).abs()));
     let absolute = name == "visibility";
-    let err = if absolute { diff } else { diff / want.iter().fold(0f32, |a, b| a.max(b.abs())).max(1e-12) };
+    let err = if absolute {
+        diff
+    } else {
+        diff / want.iter().fold(0f32, |a, b| a.max(b.abs())).max(1e-12)
+    };
     if err.is_nan() || err > 1e-3 {
         return Err(format!("{name}: error {err:.3e} above 1e-3"));
     }
@@ -67,7 +78,12 @@ fn check(name: &str, got: &[f32], want: &[f32]) -> Result<f32, String> {
 
 fn load<B: Backend>(be: &B, case: &str) -> (TrackModel<B>, Config) {
     let cfg = Config::from_file(golden(case).join("config.json")).unwrap();
-    let w = Weights::open(golden(case).join("base_dit.safetensors"), golden(case).join("trackcraft3r.safetensors"), Some(&cfg)).unwrap();
+    let w = Weights::open(
+        golden(case).join("base_dit.safetensors"),
+        golden(case).join("trackcraft3r.safetensors"),
+        Some(&cfg),
+    )
+    .unwrap();
     let nc = read_null_context(&golden(case).join("null_context.safetensors")).unwrap();
     (TrackModel::from_weights(be, &w, &nc).unwrap(), cfg)
 }
@@ -75,7 +91,16 @@ fn load<B: Backend>(be: &B, case: &str) -> (TrackModel<B>, Config) {
 fn tiny_all_stages<B: Backend>(be: &B) {
     let (model, _) = load(be, "tiny");
     let clip = clip_from(&tc3r_io::npz::read_npz(golden("tiny").join("input.npz")).unwrap());
-    let out = track_clip(be, &model, &clip, &RunOptions { capture_stages: true, ..Default::default() }).unwrap();
+    let out = track_clip(
+        be,
+        &model,
+        &clip,
+        &RunOptions {
+            capture_stages: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let exp = expected("tiny");
     let mut got = out.stages.clone();
     got.insert("track_map".into(), (vec![], out.track_map.clone()));
@@ -112,7 +137,11 @@ fn tiny_long<B: Backend>(be: &B) {
     let (model, cfg) = load(be, "tiny_long");
     let clip = clip_from(&tc3r_io::npz::read_npz(golden("tiny_long").join("input.npz")).unwrap());
     let runs = tc3r_track::interleaved_runs(clip.frames, 2);
-    assert_eq!(Some(&runs), cfg.runs.as_ref(), "interleaved frame lists differ from the golden runs");
+    assert_eq!(
+        Some(&runs),
+        cfg.runs.as_ref(),
+        "interleaved frame lists differ from the golden runs"
+    );
     let out = track_video(be, &model, &clip, &runs, &RunOptions::default(), None).unwrap();
     let exp = expected("tiny_long");
     for (name, g) in [("track_map", &out.track_map), ("visibility", &out.visibility)] {
@@ -149,7 +178,12 @@ fn tiny_long_interleaved_cpu_reference() {
 fn diffusers_layout_gives_the_same_output() {
     let be = gpu();
     let cfg = Config::from_file(golden("tiny").join("config.json")).unwrap();
-    let w = Weights::open(golden("tiny").join("base_dit_diffusers.safetensors"), golden("tiny").join("trackcraft3r.safetensors"), Some(&cfg)).unwrap();
+    let w = Weights::open(
+        golden("tiny").join("base_dit_diffusers.safetensors"),
+        golden("tiny").join("trackcraft3r.safetensors"),
+        Some(&cfg),
+    )
+    .unwrap();
     let nc = read_null_context(&golden("tiny").join("null_context.safetensors")).unwrap();
     let model = TrackModel::from_weights(&be, &w, &nc).unwrap();
     let clip = clip_from(&tc3r_io::npz::read_npz(golden("tiny").join("input.npz")).unwrap());

@@ -9,9 +9,7 @@ mod metrics;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use metrics::{
-    compute_metrics, metrics_to_json, Alignment, DistanceThresholds, MetricOptions, TrackSet,
-};
+use metrics::{compute_metrics, metrics_to_json, Alignment, DistanceThresholds, MetricOptions, TrackSet};
 
 fn golden(rel: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -80,19 +78,14 @@ fn official_sweep_matches_golden() {
             rep.alignments[0].scale
         );
         // JSON output parses back to the same map
-        let back: BTreeMap<String, f64> =
-            serde_json::from_str(&metrics_to_json(&rep.metrics)).unwrap();
+        let back: BTreeMap<String, f64> = serde_json::from_str(&metrics_to_json(&rep.metrics)).unwrap();
         // (serde_json's default float parser may be 1 ulp off, so compare loosely)
         assert_eq!(back.len(), rep.metrics.len());
         for (k, v) in &back {
             assert!((v - rep.metrics[k]).abs() <= 1e-15, "{k}");
         }
         assert_eq!(
-            serde_json::to_value(&rep.metrics)
-                .unwrap()
-                .as_object()
-                .unwrap()
-                .len(),
+            serde_json::to_value(&rep.metrics).unwrap().as_object().unwrap().len(),
             99
         );
     }
@@ -108,10 +101,7 @@ fn alignment_conventions_that_do_not_match() {
         ..Default::default()
     };
     let rep = compute_metrics(&c.set(), &opts).unwrap();
-    let worst = want
-        .iter()
-        .map(|(k, w)| (rep.metrics[k] - w).abs())
-        .fold(0.0, f64::max);
+    let worst = want.iter().map(|(k, w)| (rep.metrics[k] - w).abs()).fold(0.0, f64::max);
     assert!(worst > 0.1, "{worst}");
 }
 
@@ -142,11 +132,7 @@ fn tapvid3d_paper_variant() {
     let rep = compute_metrics(&c.set(), &opts).unwrap();
     // 9 thresholds x (occ + 5 pts + 5 jaccard + 2 averages)
     assert_eq!(rep.metrics.len(), 9 * 13);
-    for key in [
-        "pts_within_1_th05",
-        "jaccard_16_th05",
-        "average_jaccard_th09",
-    ] {
+    for key in ["pts_within_1_th05", "jaccard_16_th05", "average_jaccard_th09"] {
         assert!(rep.metrics.contains_key(key), "{key}");
     }
     // occlusion accuracy does not depend on the alignment
@@ -157,10 +143,7 @@ fn tapvid3d_paper_variant() {
     );
     // median scale changes with the visibility threshold's visible set
     assert_eq!(rep.alignments.len(), 9);
-    assert!(rep
-        .alignments
-        .iter()
-        .all(|a| a.scale.is_finite() && a.scale > 0.0));
+    assert!(rep.alignments.iter().all(|a| a.scale.is_finite() && a.scale > 0.0));
     // monotone in the pixel threshold
     for th in 1..=9 {
         let p: Vec<f64> = [1, 2, 4, 8, 16]
@@ -198,9 +181,7 @@ fn no_visible_points() {
     assert_eq!(rep.metrics["pts_within_0.5_th05"], 0.0);
     assert_eq!(rep.metrics["jaccard_0.5_th05"], 0.0);
     assert!(
-        rep.warnings
-            .iter()
-            .any(|w| w.contains("no point is visible")),
+        rep.warnings.iter().any(|w| w.contains("no point is visible")),
         "{:?}",
         rep.warnings
     );
@@ -265,11 +246,7 @@ fn nan_predictions() {
     };
     let rep = compute_metrics(&set, &MetricOptions::default()).unwrap();
     all_finite(&rep.metrics);
-    assert!(
-        rep.warnings.iter().any(|w| w.contains("NaN")),
-        "{:?}",
-        rep.warnings
-    );
+    assert!(rep.warnings.iter().any(|w| w.contains("NaN")), "{:?}", rep.warnings);
     let base = compute_metrics(&c.set(), &MetricOptions::default()).unwrap();
     assert!(rep.metrics["pts_within_1.0_th05"] < base.metrics["pts_within_1.0_th05"]);
     // all predictions NaN

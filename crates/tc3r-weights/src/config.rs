@@ -11,13 +11,13 @@ use crate::error::{Result, WeightsError};
 pub const OFFICIAL_TIMESTEP: f64 = 4.96875;
 /// The 16 per-channel Wan VAE latent means.
 pub const WAN_LATENTS_MEAN: [f32; 16] = [
-    -0.7571, -0.7089, -0.9113, 0.1075, -0.1745, 0.9653, -0.1517, 1.5508, 0.4134, -0.0715, 0.5517,
-    -0.3632, -0.1922, -0.9497, 0.2503, -0.2921,
+    -0.7571, -0.7089, -0.9113, 0.1075, -0.1745, 0.9653, -0.1517, 1.5508, 0.4134, -0.0715, 0.5517, -0.3632, -0.1922,
+    -0.9497, 0.2503, -0.2921,
 ];
 /// The 16 per-channel Wan VAE latent standard deviations.
 pub const WAN_LATENTS_STD: [f32; 16] = [
-    2.8184, 1.4541, 2.3275, 2.6558, 1.2196, 1.7708, 2.6052, 2.0743, 3.2687, 2.1526, 2.8652, 1.5579,
-    1.6382, 1.1253, 2.8251, 1.9160,
+    2.8184, 1.4541, 2.3275, 2.6558, 1.2196, 1.7708, 2.6052, 2.0743, 3.2687, 2.1526, 2.8652, 1.5579, 1.6382, 1.1253,
+    2.8251, 1.9160,
 ];
 /// Default LoRA target modules (per block; q/k/v/o of both attentions, both FFN linears).
 pub const DEFAULT_LORA_TARGETS: [&str; 6] = ["q", "k", "v", "o", "ffn.0", "ffn.2"];

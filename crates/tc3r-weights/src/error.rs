@@ -20,16 +20,10 @@ pub enum WeightsError {
         source: std::io::Error,
     },
     /// The safetensors header or layout is invalid (truncated file, bad offsets, bad JSON).
-    #[error(
-        "{path}: not a valid safetensors file ({reason}); the file may be truncated or corrupt"
-    )]
+    #[error("{path}: not a valid safetensors file ({reason}); the file may be truncated or corrupt")]
     InvalidSafetensors { path: PathBuf, reason: String },
     #[error("{path}: tensor `{key}` has unsupported dtype {dtype}")]
-    UnsupportedDtype {
-        path: PathBuf,
-        key: String,
-        dtype: String,
-    },
+    UnsupportedDtype { path: PathBuf, key: String, dtype: String },
     #[error("{path}: no tensor named `{key}`")]
     MissingTensor { path: PathBuf, key: String },
     #[error("tensor `{key}`: expected shape {}, found {}", fmt_shape(.expected), fmt_shape(.found))]

@@ -70,29 +70,18 @@ impl Index {
     /// (other top-level values, e.g. a `notes` string, are ignored). `entry` selects the file:
     /// an exact key, or the unique key ending with `/entry` or containing `entry`.
     /// `default_dtype` is used where the manifest gives only a shape.
-    pub fn from_manifest_str(
-        text: &str,
-        origin_path: &Path,
-        entry: &str,
-        default_dtype: DType,
-    ) -> Result<Index> {
+    pub fn from_manifest_str(text: &str, origin_path: &Path, entry: &str, default_dtype: DType) -> Result<Index> {
         let err = |reason: String| WeightsError::Manifest {
             path: origin_path.to_path_buf(),
             reason,
         };
-        let v: serde_json::Value =
-            serde_json::from_str(text).map_err(|e| err(format!("bad JSON: {e}")))?;
-        let obj = v
-            .as_object()
-            .ok_or_else(|| err("top level is not an object".into()))?;
+        let v: serde_json::Value = serde_json::from_str(text).map_err(|e| err(format!("bad JSON: {e}")))?;
+        let obj = v.as_object().ok_or_else(|| err("top level is not an object".into()))?;
         let files: Vec<&String> = obj.keys().filter(|k| obj[*k].is_object()).collect();
         let chosen: Vec<&&String> = if files.iter().any(|k| k.as_str() == entry) {
             files.iter().filter(|k| k.as_str() == entry).collect()
         } else {
-            let by_suffix: Vec<&&String> = files
-                .iter()
-                .filter(|k| k.ends_with(&format!("/{entry}")))
-                .collect();
+            let by_suffix: Vec<&&String> = files.iter().filter(|k| k.ends_with(&format!("/{entry}"))).collect();
             if by_suffix.len() == 1 {
                 by_suffix
             } else {
@@ -101,11 +90,7 @@ impl Index {
         };
         let key = match chosen.as_slice() {
             [one] => (**one).clone(),
-            [] => {
-                return Err(err(format!(
-                    "no file entry matching `{entry}` (have {files:?})"
-                )))
-            }
+            [] => return Err(err(format!("no file entry matching `{entry}` (have {files:?})"))),
             many => return Err(err(format!("`{entry}` is ambiguous: {many:?}"))),
         };
         let mut idx = Index::new(format!("{}:{key}", origin_path.display()));
@@ -114,8 +99,9 @@ impl Index {
                 serde_json::Value::Array(_) => (default_dtype, val),
                 serde_json::Value::Object(o) => {
                     let dt = match o.get("dtype").and_then(|d| d.as_str()) {
-                        Some(s) => DType::parse(s)
-                            .ok_or_else(|| err(format!("tensor `{name}`: unknown dtype `{s}`")))?,
+                        Some(s) => {
+                            DType::parse(s).ok_or_else(|| err(format!("tensor `{name}`: unknown dtype `{s}`")))?
+                        }
                         None => default_dtype,
                     };
                     let sh = o
@@ -193,22 +179,19 @@ impl TensorFile {
             path: path.clone(),
             source,
         })?;
-        let (header_len, meta) = safetensors::SafeTensors::read_metadata(&mmap).map_err(|e| {
-            WeightsError::InvalidSafetensors {
+        let (header_len, meta) =
+            safetensors::SafeTensors::read_metadata(&mmap).map_err(|e| WeightsError::InvalidSafetensors {
                 path: path.clone(),
                 reason: format!("{e:?}"),
-            }
-        })?;
+            })?;
         let data_start = 8 + header_len;
         let mut index = Index::new(path.display().to_string());
         let mut ranges = BTreeMap::new();
         for (name, info) in meta.tensors() {
-            let dtype = DType::from_safetensors(info.dtype).ok_or_else(|| {
-                WeightsError::UnsupportedDtype {
-                    path: path.clone(),
-                    key: name.clone(),
-                    dtype: format!("{:?}", info.dtype),
-                }
+            let dtype = DType::from_safetensors(info.dtype).ok_or_else(|| WeightsError::UnsupportedDtype {
+                path: path.clone(),
+                key: name.clone(),
+                dtype: format!("{:?}", info.dtype),
             })?;
             let (s, e) = info.data_offsets;
             if data_start + e > mmap.len() || s > e {
@@ -260,24 +243,18 @@ impl TensorFile {
 
     /// Borrowed bytes of one tensor.
     pub fn bytes(&self, key: &str) -> Result<&[u8]> {
-        let r = self
-            .ranges
-            .get(key)
-            .ok_or_else(|| WeightsError::MissingTensor {
-                path: self.path.clone(),
-                key: key.to_string(),
-            })?;
+        let r = self.ranges.get(key).ok_or_else(|| WeightsError::MissingTensor {
+            path: self.path.clone(),
+            key: key.to_string(),
+        })?;
         Ok(&self.mmap[r.clone()])
     }
 
     pub fn tensor(&self, key: &str) -> Result<RawTensor<'_>> {
-        let info = self
-            .index
-            .get(key)
-            .ok_or_else(|| WeightsError::MissingTensor {
-                path: self.path.clone(),
-                key: key.to_string(),
-            })?;
+        let info = self.index.get(key).ok_or_else(|| WeightsError::MissingTensor {
+            path: self.path.clone(),
+            key: key.to_string(),
+        })?;
         Ok(RawTensor {
             key: key.to_string(),
             dtype: info.dtype,
@@ -335,13 +312,10 @@ impl TensorSource for MemorySource {
         &self.index
     }
     fn raw(&self, key: &str) -> Result<RawTensor<'_>> {
-        let info = self
-            .index
-            .get(key)
-            .ok_or_else(|| WeightsError::MissingTensor {
-                path: self.path.clone(),
-                key: key.to_string(),
-            })?;
+        let info = self.index.get(key).ok_or_else(|| WeightsError::MissingTensor {
+            path: self.path.clone(),
+            key: key.to_string(),
+        })?;
         Ok(RawTensor {
             key: key.to_string(),
             dtype: info.dtype,
@@ -376,7 +350,7 @@ pub fn write_safetensors(path: &Path, tensors: &[RawTensor<'_>]) -> Result<()> {
         offset += n;
     }
     let mut h = serde_json::Value::Object(header).to_string().into_bytes();
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     let io = |source| WeightsError::Io {

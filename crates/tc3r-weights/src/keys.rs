@@ -41,22 +41,10 @@ pub const DIT_PREFIX: &str = "pipe.dit.";
 /// (checked against golden/tiny: `scale_shift_table` is `[1, 6, D]` like `modulation`).
 pub fn diffusers_to_wan(key: &str) -> Option<String> {
     const TOP: &[(&str, &str)] = &[
-        (
-            "condition_embedder.text_embedder.linear_1.",
-            "text_embedding.0.",
-        ),
-        (
-            "condition_embedder.text_embedder.linear_2.",
-            "text_embedding.2.",
-        ),
-        (
-            "condition_embedder.time_embedder.linear_1.",
-            "time_embedding.0.",
-        ),
-        (
-            "condition_embedder.time_embedder.linear_2.",
-            "time_embedding.2.",
-        ),
+        ("condition_embedder.text_embedder.linear_1.", "text_embedding.0."),
+        ("condition_embedder.text_embedder.linear_2.", "text_embedding.2."),
+        ("condition_embedder.time_embedder.linear_1.", "time_embedding.0."),
+        ("condition_embedder.time_embedder.linear_2.", "time_embedding.2."),
         ("condition_embedder.time_proj.", "time_projection.1."),
         ("proj_out.", "head.head."),
     ];

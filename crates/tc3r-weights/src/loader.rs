@@ -29,11 +29,7 @@ impl std::fmt::Debug for Weights {
 
 impl Weights {
     /// Memory-map both safetensors files and plan (validates everything; reads no weights).
-    pub fn open(
-        base: impl AsRef<Path>,
-        ckpt: impl AsRef<Path>,
-        config: Option<&Config>,
-    ) -> Result<Weights> {
+    pub fn open(base: impl AsRef<Path>, ckpt: impl AsRef<Path>, config: Option<&Config>) -> Result<Weights> {
         let b = TensorFile::open(base)?;
         let c = TensorFile::open(ckpt)?;
         Self::from_sources(Box::new(b), Box::new(c), config)
@@ -162,11 +158,7 @@ impl<'a> VarBuilder<'a> {
         let plan = &self.w.plan;
         match self.scope {
             Scope::Dit => plan.dit.get(key).map(|t| (&t.source, None)),
-            Scope::Vae(r) => plan
-                .vae(r)
-                .tensors
-                .get(key)
-                .map(|t| (&t.source, Some(t.kind))),
+            Scope::Vae(r) => plan.vae(r).tensors.get(key).map(|t| (&t.source, Some(t.kind))),
         }
     }
 
@@ -184,8 +176,7 @@ impl<'a> VarBuilder<'a> {
 
     /// Stored shape of `name`, if planned.
     pub fn shape(&self, name: &str) -> Option<&'a [usize]> {
-        self.lookup(&self.full_key(name))
-            .map(|(s, _)| s.shape.as_slice())
+        self.lookup(&self.full_key(name)).map(|(s, _)| s.shape.as_slice())
     }
 
     /// Where `name` comes from.
@@ -249,12 +240,7 @@ impl<'a> VarBuilder<'a> {
         if !key.ends_with(".weight") {
             key.push_str(".weight");
         }
-        let t = self
-            .w
-            .plan
-            .dit
-            .get(&key)
-            .ok_or_else(|| self.not_in_plan(&key))?;
+        let t = self.w.plan.dit.get(&key).ok_or_else(|| self.not_in_plan(&key))?;
         match &t.lora {
             None => Ok(None),
             Some(l) => Ok(Some(Lora {

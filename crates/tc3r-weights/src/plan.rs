@@ -7,15 +7,13 @@ use std::fmt;
 use serde::Serialize;
 
 use crate::config::{
-    Config, DitConfig, LoraConfig, ModelConfig, VaeConfig, DEFAULT_LORA_TARGETS, WAN_LATENTS_MEAN,
-    WAN_LATENTS_STD,
+    Config, DitConfig, LoraConfig, ModelConfig, VaeConfig, DEFAULT_LORA_TARGETS, WAN_LATENTS_MEAN, WAN_LATENTS_STD,
 };
 use crate::dtype::DType;
 use crate::error::{fmt_shape, Result, WeightsError};
 use crate::file::{Index, TensorInfo};
 use crate::keys::{
-    canonical_dit_key, canonical_dit_module, diffusers_to_wan, parse_lora_key, LoraHalf, VaeRole,
-    DIT_PREFIX,
+    canonical_dit_key, canonical_dit_module, diffusers_to_wan, parse_lora_key, LoraHalf, VaeRole, DIT_PREFIX,
 };
 use crate::vae_layout::{vae_expected, VaeTensorKind};
 
@@ -136,17 +134,16 @@ pub enum PlanIssue {
         canonical: String,
     },
     /// A config value disagrees with the tensors, or cannot be inferred.
-    Config { field: String, reason: String },
+    Config {
+        field: String,
+        reason: String,
+    },
 }
 
 impl fmt::Display for PlanIssue {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            PlanIssue::Missing {
-                file,
-                key,
-                expected,
-            } => write!(
+            PlanIssue::Missing { file, key, expected } => write!(
                 f,
                 "missing tensor `{key}` (expected shape {}) in {file}",
                 fmt_shape(expected)
@@ -168,20 +165,14 @@ impl fmt::Display for PlanIssue {
                 fmt_shape(found)
             ),
             PlanIssue::Dtype { file, key, dtype } => {
-                write!(
-                    f,
-                    "tensor `{key}` in {file}: dtype {dtype} is not a float type"
-                )
+                write!(f, "tensor `{key}` in {file}: dtype {dtype} is not a float type")
             }
             PlanIssue::Duplicate {
                 file,
                 key,
                 other,
                 canonical,
-            } => write!(
-                f,
-                "tensors `{key}` and `{other}` in {file} both map to `{canonical}`"
-            ),
+            } => write!(f, "tensors `{key}` and `{other}` in {file} both map to `{canonical}`"),
             PlanIssue::Config { field, reason } => write!(f, "config `{field}`: {reason}"),
         }
     }
@@ -228,11 +219,7 @@ impl ModelPlan {
     /// (F32, F16 or BF16 storage; every tensor uses that element size).
     pub fn weight_bytes(&self, dtype_on_gpu: DType) -> WeightBytes {
         let es = dtype_on_gpu.size() as u64;
-        let dit: u64 = self
-            .dit
-            .values()
-            .map(|t| t.source.numel() as u64 * es)
-            .sum();
+        let dit: u64 = self.dit.values().map(|t| t.source.numel() as u64 * es).sum();
         let mut vae = 0u64;
         for v in &self.vaes {
             for t in v.tensors.values() {
@@ -273,10 +260,7 @@ pub fn dit_expected(c: &DitConfig) -> BTreeMap<String, Vec<usize>> {
     let mut put = |k: String, s: Vec<usize>| {
         m.insert(k, s);
     };
-    put(
-        "patch_embedding.weight".into(),
-        vec![d, c.in_dim, pt, ph, pw],
-    );
+    put("patch_embedding.weight".into(), vec![d, c.in_dim, pt, ph, pw]);
     put("patch_embedding.bias".into(), vec![d]);
     put("text_embedding.0.weight".into(), vec![d, c.text_dim]);
     put("text_embedding.0.bias".into(), vec![d]);
@@ -474,12 +458,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
 
     // ---- resolve the configuration
     let shape_base = |k: &str| base_dit.get(k).map(|e| e.info.shape.clone());
-    let shape_any = |k: &str| {
-        ck_dit
-            .get(k)
-            .or_else(|| base_dit.get(k))
-            .map(|e| e.info.shape.clone())
-    };
+    let shape_any = |k: &str| ck_dit.get(k).or_else(|| base_dit.get(k)).map(|e| e.info.shape.clone());
     let dc = &cfg.dit;
     let dim = need(
         &mut issues,
@@ -497,21 +476,10 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     );
     let inferred_layers = base_dit
         .keys()
-        .filter_map(|k| {
-            k.strip_prefix("blocks.")?
-                .split('.')
-                .next()?
-                .parse::<usize>()
-                .ok()
-        })
+        .filter_map(|k| k.strip_prefix("blocks.")?.split('.').next()?.parse::<usize>().ok())
         .max()
         .map(|m| m + 1);
-    let num_layers = need(
-        &mut issues,
-        "dit.num_layers",
-        dc.num_layers,
-        inferred_layers,
-    );
+    let num_layers = need(&mut issues, "dit.num_layers", dc.num_layers, inferred_layers);
     let text_dim = need(
         &mut issues,
         "dit.text_dim",
@@ -536,9 +504,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         .get("patch_embedding.weight")
         .and_then(|e| e.info.shape.get(1).copied());
     let base_out = shape_base("head.head.weight").map(|s| s[0] / pvol);
-    let ck_out = ck_dit
-        .get("head.head.weight")
-        .map(|e| e.info.shape[0] / pvol);
+    let ck_out = ck_dit.get("head.head.weight").map(|e| e.info.shape[0] / pvol);
     let in_dim = need(&mut issues, "dit.in_dim", ck_in.or(dc.in_dim), base_in);
     let out_dim = need(&mut issues, "dit.out_dim", ck_out.or(dc.out_dim), base_out);
     for (field, given, cands) in [
@@ -550,16 +516,14 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             if !known.is_empty() && !known.contains(&g) {
                 issues.push(PlanIssue::Config {
                     field: field.into(),
-                    reason: format!(
-                        "config says {g}, the tensors say {known:?} (base, checkpoint)"
-                    ),
+                    reason: format!("config says {g}, the tensors say {known:?} (base, checkpoint)"),
                 });
             }
         }
     }
     let num_heads = match dc.num_heads {
         Some(h) => h,
-        None if dim > 0 && dim % 128 == 0 => dim / 128,
+        None if dim > 0 && dim.is_multiple_of(128) => dim / 128,
         None => {
             issues.push(PlanIssue::Config {
                 field: "dit.num_heads".into(),
@@ -570,7 +534,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             1
         }
     };
-    if num_heads == 0 || dim % num_heads != 0 {
+    if num_heads == 0 || !dim.is_multiple_of(num_heads) {
         issues.push(PlanIssue::Config {
             field: "dit.num_heads".into(),
             reason: format!("{num_heads} heads do not divide dim {dim}"),
@@ -595,20 +559,13 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     // VAE config (shared by the three VAEs); inferred from the first VAE present.
     let vc = &cfg.vae;
     let first_vae = VaeRole::ALL.iter().find_map(|r| ck_vae.get(r));
-    let vshape = |k: &str| {
-        first_vae
-            .and_then(|m| m.get(k))
-            .map(|e| e.info.shape.clone())
-    };
+    let vshape = |k: &str| first_vae.and_then(|m| m.get(k)).map(|e| e.info.shape.clone());
     let vdim = vc
         .dim
         .or_else(|| vshape("encoder.conv1.weight").map(|s| s[0]))
         .or_else(|| vshape("decoder.head.2.weight").and_then(|s| s.get(1).copied()));
     let vdim = need(&mut issues, "vae.dim", vdim, None);
-    let z_dim = vc
-        .z_dim
-        .or_else(|| vshape("conv2.weight").map(|s| s[0]))
-        .unwrap_or(16);
+    let z_dim = vc.z_dim.or_else(|| vshape("conv2.weight").map(|s| s[0])).unwrap_or(16);
     let vae_cfg = VaeConfig {
         dim: vdim,
         z_dim,
@@ -630,9 +587,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             ),
         });
     }
-    if vae_cfg.dim_mult.is_empty()
-        || vae_cfg.temperal_downsample.len() + 1 != vae_cfg.dim_mult.len()
-    {
+    if vae_cfg.dim_mult.is_empty() || vae_cfg.temperal_downsample.len() + 1 != vae_cfg.dim_mult.len() {
         issues.push(PlanIssue::Config {
             field: "vae.temperal_downsample".into(),
             reason: format!(
@@ -645,17 +600,14 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     }
 
     // LoRA config
-    let first_a_rank = ck_lora
-        .values()
-        .find_map(|p| p.a.as_ref().map(|e| e.info.shape[0]));
+    let first_a_rank = ck_lora.values().find_map(|p| p.a.as_ref().map(|e| e.info.shape[0]));
     let lora_cfg = match (cfg.lora.as_ref(), first_a_rank) {
         (None, None) => None,
         (lc, rank_found) => {
-            let rank = lc.and_then(|l| l.rank).or(rank_found).or_else(|| {
-                ck_lora
-                    .values()
-                    .find_map(|p| p.b.as_ref().map(|e| e.info.shape[1]))
-            });
+            let rank = lc
+                .and_then(|l| l.rank)
+                .or(rank_found)
+                .or_else(|| ck_lora.values().find_map(|p| p.b.as_ref().map(|e| e.info.shape[1])));
             let rank = need(&mut issues, "lora.rank", rank, None);
             let alpha = lc.and_then(|l| l.alpha).unwrap_or(rank as f64);
             let targets = lc
@@ -664,11 +616,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             Some(LoraConfig {
                 rank,
                 alpha,
-                scale: if rank > 0 {
-                    (alpha / rank as f64) as f32
-                } else {
-                    0.0
-                },
+                scale: if rank > 0 { (alpha / rank as f64) as f32 } else { 0.0 },
                 targets,
             })
         }
@@ -886,11 +834,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
                 });
             }
         }
-        vaes.push(VaePlan {
-            role,
-            prefix,
-            tensors,
-        });
+        vaes.push(VaePlan { role, prefix, tensors });
     }
 
     if !issues.is_empty() {
@@ -906,12 +850,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     })
 }
 
-fn need(
-    issues: &mut Vec<PlanIssue>,
-    field: &str,
-    given: Option<usize>,
-    inferred: Option<usize>,
-) -> usize {
+fn need(issues: &mut Vec<PlanIssue>, field: &str, given: Option<usize>, inferred: Option<usize>) -> usize {
     match given.or(inferred) {
         Some(v) => v,
         None => {

@@ -104,13 +104,10 @@ impl PthFile {
 
     /// One tensor: borrowed from the map when contiguous, else copied into row-major order.
     pub fn tensor(&self, key: &str) -> Result<RawTensor<'_>> {
-        let t = self
-            .tensors
-            .get(key)
-            .ok_or_else(|| WeightsError::MissingTensor {
-                path: self.path.clone(),
-                key: key.to_string(),
-            })?;
+        let t = self.tensors.get(key).ok_or_else(|| WeightsError::MissingTensor {
+            path: self.path.clone(),
+            key: key.to_string(),
+        })?;
         let es = t.dtype.size();
         let storage = &self.mmap[t.storage.clone()];
         let numel: usize = t.shape.iter().product();
@@ -220,13 +217,11 @@ fn state_dict_items(v: &Value) -> Option<&[(Value, Value)]> {
     match v {
         Value::Dict(items) => Some(items),
         Value::Build { obj, .. } => state_dict_items(obj),
-        Value::Reduce { func, args } if func.is_global("collections", "OrderedDict") => {
-            match args.as_seq()? {
-                [] => Some(&[]),
-                [Value::Dict(items)] => Some(items),
-                _ => None,
-            }
-        }
+        Value::Reduce { func, args } if func.is_global("collections", "OrderedDict") => match args.as_seq()? {
+            [] => Some(&[]),
+            [Value::Dict(items)] => Some(items),
+            _ => None,
+        },
         _ => None,
     }
 }
@@ -252,22 +247,16 @@ fn rebuild_tensor(
     if !func.is_global("torch._utils", "_rebuild_tensor_v2") {
         return Err(bad("not a _rebuild_tensor_v2 call"));
     }
-    let args = args
-        .as_seq()
-        .ok_or_else(|| bad("arguments are not a tuple"))?;
+    let args = args.as_seq().ok_or_else(|| bad("arguments are not a tuple"))?;
     if args.len() < 4 {
         return Err(bad("too few arguments"));
     }
     let Value::PersId(pid) = &args[0] else {
         return Err(bad("storage is not a persistent id"));
     };
-    let pid = pid
-        .as_seq()
-        .ok_or_else(|| bad("persistent id is not a tuple"))?;
+    let pid = pid.as_seq().ok_or_else(|| bad("persistent id is not a tuple"))?;
     if pid.len() < 5 || pid[0].as_str() != Some("storage") {
-        return Err(bad(
-            "persistent id is not ('storage', type, key, location, numel)",
-        ));
+        return Err(bad("persistent id is not ('storage', type, key, location, numel)"));
     }
     let dtype = match pid[1].as_global() {
         Some(("torch", "BFloat16Storage")) => DType::BF16,
@@ -275,9 +264,7 @@ fn rebuild_tensor(
         Some(("torch", "FloatStorage")) => DType::F32,
         _ => return Err(bad("unsupported storage type")),
     };
-    let key = pid[2]
-        .as_str()
-        .ok_or_else(|| bad("storage key is not a string"))?;
+    let key = pid[2].as_str().ok_or_else(|| bad("storage key is not a string"))?;
     let storage_numel = pid[4]
         .as_int()
         .and_then(|n| usize::try_from(n).ok())
@@ -292,11 +279,10 @@ fn rebuild_tensor(
         return Err(bad("size and stride differ in length"));
     }
     let entry_name = format!("{archive}data/{key}");
-    let entry = zip.entries.get(&entry_name).ok_or_else(|| {
-        perr(format!(
-            "tensor `{name}`: storage entry `{entry_name}` is missing"
-        ))
-    })?;
+    let entry = zip
+        .entries
+        .get(&entry_name)
+        .ok_or_else(|| perr(format!("tensor `{name}`: storage entry `{entry_name}` is missing")))?;
     if entry.method != 0 {
         return Err(perr(format!(
             "tensor `{name}`: storage entry `{entry_name}` is compressed (method {})",
@@ -313,12 +299,7 @@ fn rebuild_tensor(
     }
     let numel: usize = shape.iter().product();
     if numel > 0 {
-        let last = offset
-            + shape
-                .iter()
-                .zip(&stride)
-                .map(|(d, s)| (d - 1) * s)
-                .sum::<usize>();
+        let last = offset + shape.iter().zip(&stride).map(|(d, s)| (d - 1) * s).sum::<usize>();
         if last >= storage_numel {
             return Err(perr(format!(
                 "tensor `{name}`: size {} stride {} offset {offset} reaches past its storage of {storage_numel} elements",

@@ -116,9 +116,7 @@ impl<'a> RawTensor<'a> {
         let v = self.to_f32_vec()?;
         let mut out = Vec::with_capacity(v.len() * dtype.size());
         match dtype {
-            DType::F32 => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+            DType::F32 => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
             DType::F16 => v
                 .iter()
                 .for_each(|x| out.extend_from_slice(&half::f16::from_f32(*x).to_le_bytes())),
@@ -144,11 +142,7 @@ impl<'a> RawTensor<'a> {
         if n != self.numel() {
             return Err(WeightsError::BadTensor {
                 key: self.key.clone(),
-                reason: format!(
-                    "cannot reshape {} to {}",
-                    fmt_shape(&self.shape),
-                    fmt_shape(&shape)
-                ),
+                reason: format!("cannot reshape {} to {}", fmt_shape(&self.shape), fmt_shape(&shape)),
             });
         }
         Ok(RawTensor { shape, ..self })
@@ -214,12 +208,7 @@ impl<'a> RawTensor<'a> {
 
 /// `W + scale * B @ A` in f32 with f64 accumulation, for a 2-D `W` `[out, in]`,
 /// `A` `[r, in]`, `B` `[out, r]`. Meant for small models and tests; the runtime merges on the GPU.
-pub fn merge_lora_f32(
-    w: &RawTensor<'_>,
-    a: &RawTensor<'_>,
-    b: &RawTensor<'_>,
-    scale: f32,
-) -> Result<Vec<f32>> {
+pub fn merge_lora_f32(w: &RawTensor<'_>, a: &RawTensor<'_>, b: &RawTensor<'_>, scale: f32) -> Result<Vec<f32>> {
     if w.shape.len() != 2 || a.shape.len() != 2 || b.shape.len() != 2 {
         return Err(WeightsError::BadTensor {
             key: w.key.clone(),
@@ -253,8 +242,7 @@ pub fn merge_lora_f32(
             }
         }
         for col in 0..i {
-            out[row * i + col] =
-                (f64::from(wv[row * i + col]) + f64::from(scale) * acc[col]) as f32;
+            out[row * i + col] = (f64::from(wv[row * i + col]) + f64::from(scale) * acc[col]) as f32;
         }
     }
     Ok(out)

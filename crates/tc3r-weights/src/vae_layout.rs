@@ -42,35 +42,19 @@ impl B {
         );
     }
     fn causal(&mut self, p: &str, o: usize, c: usize, k: usize) {
-        self.put(
-            format!("{p}.weight"),
-            vec![o, c, k, k, k],
-            VaeTensorKind::CausalConv3d,
-        );
+        self.put(format!("{p}.weight"), vec![o, c, k, k, k], VaeTensorKind::CausalConv3d);
         self.put(format!("{p}.bias"), vec![o], VaeTensorKind::Bias);
     }
     fn conv2d(&mut self, p: &str, o: usize, c: usize, k: usize) {
-        self.put(
-            format!("{p}.weight"),
-            vec![o, c, k, k],
-            VaeTensorKind::Conv2d,
-        );
+        self.put(format!("{p}.weight"), vec![o, c, k, k], VaeTensorKind::Conv2d);
         self.put(format!("{p}.bias"), vec![o], VaeTensorKind::Bias);
     }
     fn time_conv(&mut self, p: &str, o: usize, c: usize) {
-        self.put(
-            format!("{p}.weight"),
-            vec![o, c, 3, 1, 1],
-            VaeTensorKind::Unused,
-        );
+        self.put(format!("{p}.weight"), vec![o, c, 3, 1, 1], VaeTensorKind::Unused);
         self.put(format!("{p}.bias"), vec![o], VaeTensorKind::Unused);
     }
     fn gamma(&mut self, p: &str, c: usize, images: bool) {
-        let shape = if images {
-            vec![c, 1, 1]
-        } else {
-            vec![c, 1, 1, 1]
-        };
+        let shape = if images { vec![c, 1, 1] } else { vec![c, 1, 1, 1] };
         self.put(format!("{p}.gamma"), shape, VaeTensorKind::Gamma);
     }
     fn res(&mut self, p: &str, a: usize, b: usize) {

@@ -1,8 +1,8 @@
 use std::path::PathBuf;
 
 use tc3r_weights::{
-    plan, Config, DType, DitLayout, FileRole, Index, RawTensor, TensorFile, VaeRole, VaeTensorKind,
-    Weights, WeightsError,
+    plan, Config, DType, DitLayout, FileRole, Index, RawTensor, TensorFile, VaeRole, VaeTensorKind, Weights,
+    WeightsError,
 };
 
 fn golden(rel: &str) -> PathBuf {
@@ -47,10 +47,7 @@ fn check_tiny(case: &str) {
     assert_eq!(p.dit_layout, DitLayout::Wan);
     assert_eq!(p.dit.len(), 15 + 27 * 2);
     assert_eq!(p.lora_count(), 20);
-    assert_eq!(
-        p.dit["patch_embedding.weight"].source.file,
-        FileRole::Checkpoint
-    );
+    assert_eq!(p.dit["patch_embedding.weight"].source.file, FileRole::Checkpoint);
     assert_eq!(
         p.dit["patch_embedding.weight"].source.key,
         "pipe.dit.patch_embedding.weight"
@@ -124,17 +121,11 @@ fn tiny_long_plans_and_loads() {
 fn lora_merge_matches_manual() {
     let w = load_case("tiny");
     let blk = w.dit().pp("blocks").pp(1);
-    let base = blk
-        .get("cross_attn.o.weight", &[48, 48])
-        .unwrap()
-        .to_f32_vec()
-        .unwrap();
+    let base = blk.get("cross_attn.o.weight", &[48, 48]).unwrap().to_f32_vec().unwrap();
     let l = blk.lora("cross_attn.o").unwrap().unwrap();
     let a = l.a.to_f32_vec().unwrap();
     let b = l.b.to_f32_vec().unwrap();
-    let merged = blk
-        .get_merged_f32("cross_attn.o.weight", &[48, 48])
-        .unwrap();
+    let merged = blk.get_merged_f32("cross_attn.o.weight", &[48, 48]).unwrap();
     for i in 0..48 {
         for j in 0..48 {
             let mut acc = 0f64;
@@ -186,10 +177,7 @@ fn diffusers_layout_maps_to_same_tensors() {
         dif.plan().dit["blocks.0.norm3.weight"].source.key,
         "blocks.0.norm2.weight"
     );
-    assert_eq!(
-        dif.plan().dit["head.modulation"].source.file,
-        FileRole::Checkpoint
-    );
+    assert_eq!(dif.plan().dit["head.modulation"].source.file, FileRole::Checkpoint);
     assert_eq!(
         dif.plan().dit["time_projection.1.weight"].source.key,
         "condition_embedder.time_proj.weight"
@@ -213,10 +201,8 @@ fn mib(b: u64) -> f64 {
 #[test]
 fn real_manifest_plans_completely() {
     let m = golden("real_checkpoint_manifest.json");
-    let base =
-        Index::from_manifest_file(&m, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
-    let ckpt =
-        Index::from_manifest_file(&m, "trackcraft3r/model.safetensors", DType::BF16).unwrap();
+    let base = Index::from_manifest_file(&m, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
+    let ckpt = Index::from_manifest_file(&m, "trackcraft3r/model.safetensors", DType::BF16).unwrap();
     assert_eq!(base.len(), 825);
     assert_eq!(ckpt.len(), 1187);
     let p = plan(&base, &ckpt, None).unwrap_or_else(|e| panic!("{e}"));
@@ -257,21 +243,13 @@ fn real_manifest_plans_completely() {
     );
     assert_eq!(f32b.total, 2 * bf16.total);
     // ~1.42 G DiT parameters
-    assert!(
-        bf16.dit > 2_700_000_000 && bf16.dit < 3_000_000_000,
-        "{}",
-        bf16.dit
-    );
+    assert!(bf16.dit > 2_700_000_000 && bf16.dit < 3_000_000_000, "{}", bf16.dit);
 }
 
 // ---------------------------------------------------------------- failure cases
 
 /// Copy the tiny checkpoint with some tensors dropped / replaced.
-fn write_variant(
-    dir: &std::path::Path,
-    drop: &[&str],
-    replace: Vec<RawTensor<'static>>,
-) -> PathBuf {
+fn write_variant(dir: &std::path::Path, drop: &[&str], replace: Vec<RawTensor<'static>>) -> PathBuf {
     let src = TensorFile::open(golden("tiny/trackcraft3r.safetensors")).unwrap();
     let mut out: Vec<RawTensor> = Vec::new();
     for name in src.names() {
@@ -307,8 +285,14 @@ fn missing_tensors_are_all_reported() {
     let msg = open_err(&p);
     println!("{msg}");
     assert!(msg.contains("3 problem(s)"), "{msg}");
-    assert!(msg.contains("missing tensor `pipe.dit.blocks.1.self_attn.q.lora_B.default.weight` (expected shape [48, 4])"), "{msg}");
-    assert!(msg.contains("missing tensor `pipe.vae_vis.model.decoder.head.2.weight` (expected shape [3, 8, 3, 3, 3])"), "{msg}");
+    assert!(
+        msg.contains("missing tensor `pipe.dit.blocks.1.self_attn.q.lora_B.default.weight` (expected shape [48, 4])"),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("missing tensor `pipe.vae_vis.model.decoder.head.2.weight` (expected shape [3, 8, 3, 3, 3])"),
+        "{msg}"
+    );
     assert!(
         msg.contains("missing tensor `pipe.dit.head.modulation` (expected shape [1, 2, 48])"),
         "{msg}"
@@ -328,11 +312,7 @@ fn wrong_shapes_and_extras_are_reported() {
                 vec![4, 47],
                 &[0.0; 4 * 47],
             ),
-            RawTensor::from_f32(
-                "pipe.vae.model.encoder.conv1.weight",
-                vec![8, 3, 3, 3],
-                &[0.0; 8 * 27],
-            ),
+            RawTensor::from_f32("pipe.vae.model.encoder.conv1.weight", vec![8, 3, 3, 3], &[0.0; 8 * 27]),
             RawTensor::from_f32("pipe.dit.blocks.0.extra.weight", vec![2], &[0.0; 2]),
         ],
     );
@@ -342,10 +322,7 @@ fn wrong_shapes_and_extras_are_reported() {
         msg.contains("tensor `pipe.dit.blocks.0.ffn.0.lora_A.default.weight`"),
         "{msg}"
     );
-    assert!(
-        msg.contains("expected shape [4, 48], found [4, 47]"),
-        "{msg}"
-    );
+    assert!(msg.contains("expected shape [4, 48], found [4, 47]"), "{msg}");
     assert!(
         msg.contains("expected shape [8, 3, 3, 3, 3], found [8, 3, 3, 3]"),
         "{msg}"
@@ -385,16 +362,10 @@ fn truncated_file_fails_naming_it() {
 #[test]
 fn loader_errors_name_key_and_shapes() {
     let w = load_case("tiny");
-    let e = w
-        .dit()
-        .pp("blocks.0")
-        .get("self_attn.q.weight", &[48, 49])
-        .unwrap_err();
+    let e = w.dit().pp("blocks.0").get("self_attn.q.weight", &[48, 49]).unwrap_err();
     let msg = e.to_string();
     assert!(
-        msg.contains("blocks.0.self_attn.q.weight")
-            && msg.contains("[48, 49]")
-            && msg.contains("[48, 48]"),
+        msg.contains("blocks.0.self_attn.q.weight") && msg.contains("[48, 49]") && msg.contains("[48, 48]"),
         "{msg}"
     );
     let e = w.dit().get("nope.weight", &[1]).unwrap_err().to_string();
@@ -430,11 +401,7 @@ fn checkpoint_dit_keys_without_prefix_are_accepted() {
     let ckpt = TensorFile::open(golden("tiny/trackcraft3r.safetensors")).unwrap();
     let mut idx = Index::new("renamed");
     for (k, t) in &ckpt.index().tensors {
-        idx.insert(
-            k.strip_prefix("pipe.dit.").unwrap_or(k),
-            t.dtype,
-            t.shape.clone(),
-        );
+        idx.insert(k.strip_prefix("pipe.dit.").unwrap_or(k), t.dtype, t.shape.clone());
     }
     let p = plan(base.index(), &idx, Some(&cfg)).unwrap();
     assert_eq!(p.ckpt_dit_prefix, "");
@@ -447,8 +414,6 @@ fn checkpoint_dit_keys_without_prefix_are_accepted() {
     assert_eq!(p.config, full.config);
     // an unknown `pipe.*` component is reported, not skipped
     idx.insert("pipe.text_encoder.w", DType::F32, vec![1]);
-    let e = plan(base.index(), &idx, Some(&cfg))
-        .unwrap_err()
-        .to_string();
+    let e = plan(base.index(), &idx, Some(&cfg)).unwrap_err().to_string();
     assert!(e.contains("unexpected tensor `pipe.text_encoder.w`"), "{e}");
 }

@@ -20,23 +20,18 @@ fn t5_tiny_loads() {
     let emb = f.tensor("token_embedding.weight").unwrap();
     assert_eq!(emb.dtype, DType::BF16);
     assert_eq!(emb.shape, vec![64, 32]);
-    assert!(
-        matches!(emb.bytes, std::borrow::Cow::Borrowed(_)),
-        "read in place"
-    );
+    assert!(matches!(emb.bytes, std::borrow::Cow::Borrowed(_)), "read in place");
     let v = emb.to_f32_vec().unwrap();
     assert!(v.iter().all(|x| x.is_finite()) && v.iter().any(|x| *x != 0.0));
-    assert_eq!(
-        f.tensor("blocks.1.ffn.fc2.weight").unwrap().shape,
-        vec![32, 48]
-    );
+    assert_eq!(f.tensor("blocks.1.ffn.fc2.weight").unwrap().shape, vec![32, 48]);
     assert_eq!(f.raw("norm.weight").unwrap().shape, vec![32]);
     assert!(f.tensor("nope").unwrap_err().to_string().contains("nope"));
 }
 
 /// data.pkl of one tensor `w` = storage "0" (6 bf16 values) viewed with the given size/stride.
 fn tensor_pickle(global: &[u8], size: &[u8], stride: &[u8], offset: u8) -> Vec<u8> {
-    let mut p = b"\x80\x02}q\x00X\x01\x00\x00\x00wctorch._utils\n_rebuild_tensor_v2\n((X\x07\x00\x00\x00storagec".to_vec();
+    let mut p =
+        b"\x80\x02}q\x00X\x01\x00\x00\x00wctorch._utils\n_rebuild_tensor_v2\n((X\x07\x00\x00\x00storagec".to_vec();
     p.extend_from_slice(global);
     p.extend_from_slice(b"X\x01\x00\x00\x000X\x03\x00\x00\x00cpuK\x06tQK");
     p.push(offset);
@@ -47,21 +42,14 @@ fn tensor_pickle(global: &[u8], size: &[u8], stride: &[u8], offset: u8) -> Vec<u
 }
 
 fn bf16_bytes(v: &[f32]) -> Vec<u8> {
-    v.iter()
-        .flat_map(|x| half::bf16::from_f32(*x).to_le_bytes())
-        .collect()
+    v.iter().flat_map(|x| half::bf16::from_f32(*x).to_le_bytes()).collect()
 }
 
 #[test]
 fn crafted_contiguous_and_strided() {
     let data = bf16_bytes(&[0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
     // contiguous (2, 3), stride (3, 1)
-    let pkl = tensor_pickle(
-        b"torch\nBFloat16Storage\n",
-        b"K\x02K\x03\x86",
-        b"K\x03K\x01\x86",
-        0,
-    );
+    let pkl = tensor_pickle(b"torch\nBFloat16Storage\n", b"K\x02K\x03\x86", b"K\x03K\x01\x86", 0);
     let p = tmp("contig.pth");
     std::fs::write(
         &p,
@@ -77,38 +65,21 @@ fn crafted_contiguous_and_strided() {
     assert_eq!(t.shape, vec![2, 3]);
     assert_eq!(t.to_f32_vec().unwrap(), vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
     // transposed view (3, 2), stride (1, 3): copied in row-major order
-    let pkl = tensor_pickle(
-        b"torch\nBFloat16Storage\n",
-        b"K\x03K\x02\x86",
-        b"K\x01K\x03\x86",
-        0,
-    );
+    let pkl = tensor_pickle(b"torch\nBFloat16Storage\n", b"K\x03K\x02\x86", b"K\x01K\x03\x86", 0);
     let p = tmp("strided.pth");
-    std::fs::write(
-        &p,
-        write_stored_zip(&[("arch/data.pkl", &pkl), ("arch/data/0", &data)]),
-    )
-    .unwrap();
+    std::fs::write(&p, write_stored_zip(&[("arch/data.pkl", &pkl), ("arch/data/0", &data)])).unwrap();
     let t = PthFile::open(&p).unwrap().tensor("w").unwrap().into_owned();
     assert_eq!(t.to_f32_vec().unwrap(), vec![0.0, 3.0, 1.0, 4.0, 2.0, 5.0]);
     // offset 1, size (5,): elements 1..6
     let pkl = tensor_pickle(b"torch\nBFloat16Storage\n", b"K\x05\x85", b"K\x01\x85", 1);
     let p = tmp("offset.pth");
-    std::fs::write(
-        &p,
-        write_stored_zip(&[("arch/data.pkl", &pkl), ("arch/data/0", &data)]),
-    )
-    .unwrap();
+    std::fs::write(&p, write_stored_zip(&[("arch/data.pkl", &pkl), ("arch/data/0", &data)])).unwrap();
     let t = PthFile::open(&p).unwrap().tensor("w").unwrap().into_owned();
     assert_eq!(t.to_f32_vec().unwrap(), vec![1.0, 2.0, 3.0, 4.0, 5.0]);
     // out of bounds view
     let pkl = tensor_pickle(b"torch\nBFloat16Storage\n", b"K\x07\x85", b"K\x01\x85", 0);
     let p = tmp("oob.pth");
-    std::fs::write(
-        &p,
-        write_stored_zip(&[("arch/data.pkl", &pkl), ("arch/data/0", &data)]),
-    )
-    .unwrap();
+    std::fs::write(&p, write_stored_zip(&[("arch/data.pkl", &pkl), ("arch/data/0", &data)])).unwrap();
     let e = PthFile::open(&p).unwrap_err().to_string();
     assert!(
         e.contains("oob.pth") && e.contains("`w`") && e.contains("past its storage"),
@@ -131,11 +102,7 @@ fn unknown_global_is_refused() {
     let data = bf16_bytes(&[0.0; 6]);
     let pkl = tensor_pickle(b"torch\nDoubleStorage\n", b"K\x06\x85", b"K\x01\x85", 0);
     let p = tmp("double.pth");
-    std::fs::write(
-        &p,
-        write_stored_zip(&[("arch/data.pkl", &pkl), ("arch/data/0", &data)]),
-    )
-    .unwrap();
+    std::fs::write(&p, write_stored_zip(&[("arch/data.pkl", &pkl), ("arch/data/0", &data)])).unwrap();
     let e = PthFile::open(&p).unwrap_err();
     assert!(matches!(e, WeightsError::Pickle { .. }), "{e}");
     let msg = e.to_string();
@@ -162,11 +129,7 @@ fn ordered_dict_top_level() {
     // bytes as Python's pickle writes them (protocol 2, torch-style persistent id)
     let pkl = b"\x80\x02ccollections\nOrderedDict\nq\x00)Rq\x01X\x01\x00\x00\x00wq\x02ctorch._utils\n_rebuild_tensor_v2\nq\x03((X\x07\x00\x00\x00storageq\x04ctorch\nBFloat16Storage\nq\x05X\x01\x00\x00\x000q\x06X\x03\x00\x00\x00cpuq\x07K\x02tq\x08QK\x00K\x02\x85q\tK\x01\x85q\n\x89h\x00)Rq\x0btq\x0cRq\rs.";
     let p = tmp("od.pth");
-    std::fs::write(
-        &p,
-        write_stored_zip(&[("od/data.pkl", pkl), ("od/data/0", &data)]),
-    )
-    .unwrap();
+    std::fs::write(&p, write_stored_zip(&[("od/data.pkl", pkl), ("od/data/0", &data)])).unwrap();
     match PthFile::open(&p) {
         Ok(f) => assert_eq!(f.tensor("w").unwrap().to_f32_vec().unwrap(), vec![1.0, 2.0]),
         Err(e) => panic!("OrderedDict state dict refused: {e}"),
@@ -181,10 +144,7 @@ fn corrupt_zip_fails_naming_file() {
     let msg = PthFile::open(&p).unwrap_err().to_string();
     assert!(msg.contains("cut.pth"), "{msg}");
     std::fs::write(&p, b"PK\x03\x04 nonsense").unwrap();
-    assert!(PthFile::open(&p)
-        .unwrap_err()
-        .to_string()
-        .contains("cut.pth"));
+    assert!(PthFile::open(&p).unwrap_err().to_string().contains("cut.pth"));
 }
 
 /// A zip64 archive (all 32-bit sizes/offsets set to 0xFFFFFFFF, real values in zip64 extras).
@@ -262,10 +222,6 @@ fn zip64_archive_reads_the_same() {
     let b = PthFile::open(&p).unwrap();
     assert_eq!(a.index().tensors, b.index().tensors);
     for k in a.names() {
-        assert_eq!(
-            a.tensor(k).unwrap().bytes,
-            b.tensor(k).unwrap().bytes,
-            "{k}"
-        );
+        assert_eq!(a.tensor(k).unwrap().bytes, b.tensor(k).unwrap().bytes, "{k}");
     }
 }

@@ -13,7 +13,13 @@ fn mib(b: u64) -> String {
 }
 
 /// What each file holds; with a base and a checkpoint, the plan, config and memory.
-pub fn inspect(files: &[std::path::PathBuf], config: Option<&Path>, height: usize, width: usize, frames: usize) -> Result<()> {
+pub fn inspect(
+    files: &[std::path::PathBuf],
+    config: Option<&Path>,
+    height: usize,
+    width: usize,
+    frames: usize,
+) -> Result<()> {
     if files.is_empty() {
         bail!("give one or more .safetensors files");
     }
@@ -30,13 +36,23 @@ pub fn inspect(files: &[std::path::PathBuf], config: Option<&Path>, height: usiz
             e.1 += i.nbytes() as u64;
         }
         let is_ckpt = idx.keys().any(|k| k.starts_with("pipe."));
-        let role = if is_ckpt { "TrackCraft3R checkpoint (pipe.* keys)" } else { "base DiT" };
+        let role = if is_ckpt {
+            "TrackCraft3R checkpoint (pipe.* keys)"
+        } else {
+            "base DiT"
+        };
         println!("{}: {} tensors, {role}", f.display(), idx.len());
         for (dt, (n, b)) in &by_dtype {
             println!("  {dt:>5}: {n:5} tensors, {}", mib(*b));
         }
-        let prefixes: std::collections::BTreeSet<&str> = idx.keys().map(|k| k.split('.').take(if is_ckpt { 2 } else { 1 }).last().unwrap_or("")).collect();
-        println!("  top-level groups: {}", prefixes.into_iter().collect::<Vec<_>>().join(", "));
+        let prefixes: std::collections::BTreeSet<&str> = idx
+            .keys()
+            .map(|k| k.split('.').take(if is_ckpt { 2 } else { 1 }).last().unwrap_or(""))
+            .collect();
+        println!(
+            "  top-level groups: {}",
+            prefixes.into_iter().collect::<Vec<_>>().join(", ")
+        );
         if is_ckpt {
             ckpt = Some(f.clone());
         } else {
@@ -55,10 +71,18 @@ pub fn inspect(files: &[std::path::PathBuf], config: Option<&Path>, height: usiz
     println!("LoRA merges: {}", plan.lora_count());
     for (name, dt) in [("bf16", weights::DType::BF16), ("f32", weights::DType::F32)] {
         let wb = plan.weight_bytes(dt);
-        println!("weights on the GPU as {name}: {} (DiT {}, VAEs {})", mib(wb.total), mib(wb.dit), mib(wb.vae));
+        println!(
+            "weights on the GPU as {name}: {} (DiT {}, VAEs {})",
+            mib(wb.total),
+            mib(wb.dit),
+            mib(wb.vae)
+        );
     }
     let est = activation_estimate(mc, height, width, frames);
-    println!("activations for {frames} frames at {height}x{width} (estimate): {}", mib(est));
+    println!(
+        "activations for {frames} frames at {height}x{width} (estimate): {}",
+        mib(est)
+    );
     Ok(())
 }
 
@@ -75,38 +99,70 @@ fn activation_estimate(c: &weights::ModelConfig, h: usize, w: usize, t: usize) -
 /// The TAPVid-3D metric sweep of an NPZ of predictions and ground truth, as JSON.
 pub fn metrics(input: &Path, output: &Path, align: AlignArg, seed: u64) -> Result<()> {
     let a = io::npz::read_npz(input).with_context(|| format!("reading {}", input.display()))?;
-    let get = |k: &str| a.get(k).with_context(|| format!("{}: missing array `{k}`", input.display()));
+    let get = |k: &str| {
+        a.get(k)
+            .with_context(|| format!("{}: missing array `{k}`", input.display()))
+    };
     let gt = get("gt_tracks")?;
     let pred = get("pred_tracks")?;
     if gt.shape.len() != 3 || gt.shape[2] != 3 || pred.shape != gt.shape {
-        bail!("gt_tracks {:?} and pred_tracks {:?} must both be (T, N, 3)", gt.shape, pred.shape);
+        bail!(
+            "gt_tracks {:?} and pred_tracks {:?} must both be (T, N, 3)",
+            gt.shape,
+            pred.shape
+        );
     }
     let (t, n) = (gt.shape[0], gt.shape[1]);
     let vis = get("gt_visible")?;
     let pv = get("pred_visibility")?;
     if vis.shape != [t, n] || pv.shape != [t, n] {
-        bail!("gt_visible {:?} and pred_visibility {:?} must be ({t}, {n})", vis.shape, pv.shape);
+        bail!(
+            "gt_visible {:?} and pred_visibility {:?} must be ({t}, {n})",
+            vis.shape,
+            pv.shape
+        );
     }
     let (g, p, v, q) = (gt.to_f64()?, pred.to_f64()?, vis.to_bool()?, pv.to_f64()?);
-    let set = track::metrics::TrackSet { num_frames: t, num_points: n, gt_tracks: &g, pred_tracks: &p, gt_visible: &v, pred_visibility: &q };
-    let mut opts = track::metrics::MetricOptions::default();
-    opts.alignment = match align {
+    let set = track::metrics::TrackSet {
+        num_frames: t,
+        num_points: n,
+        gt_tracks: &g,
+        pred_tracks: &p,
+        gt_visible: &v,
+        pred_visibility: &q,
+    };
+    let alignment = match align {
         AlignArg::Sim3 => track::metrics::Alignment::Sim3,
         AlignArg::None => track::metrics::Alignment::None,
         AlignArg::Ransac => match track::metrics::Alignment::ransac() {
-            track::metrics::Alignment::Sim3Ransac { iterations, inlier_threshold, .. } => {
-                track::metrics::Alignment::Sim3Ransac { iterations, inlier_threshold, seed }
-            }
+            track::metrics::Alignment::Sim3Ransac {
+                iterations,
+                inlier_threshold,
+                ..
+            } => track::metrics::Alignment::Sim3Ransac {
+                iterations,
+                inlier_threshold,
+                seed,
+            },
             other => other,
         },
+    };
+    let opts = track::metrics::MetricOptions {
+        alignment,
+        ..Default::default()
     };
     let report = track::metrics::compute_metrics(&set, &opts)?;
     for w in &report.warnings {
         eprintln!("warning: {w}");
     }
     let json = track::metrics::metrics_to_json(&report.metrics);
-    io::atomic_write(output, |f| f.write_all(json.as_bytes())).with_context(|| format!("writing {}", output.display()))?;
-    for k in ["average_jaccard_th05", "average_pts_within_thresh_th05", "occlusion_accuracy_th05"] {
+    io::atomic_write(output, |f| f.write_all(json.as_bytes()))
+        .with_context(|| format!("writing {}", output.display()))?;
+    for k in [
+        "average_jaccard_th05",
+        "average_pts_within_thresh_th05",
+        "occlusion_accuracy_th05",
+    ] {
         if let Some(v) = report.metrics.get(k) {
             eprintln!("{k}: {v:.4}");
         }

@@ -12,7 +12,11 @@ use trackcraft3r::{Clip, Device, Extrinsics, TrackOptions, Tracker, Tracks};
 mod commands;
 
 #[derive(Parser)]
-#[command(name = "trackcraft3r", version, about = "Dense 3D tracking with TrackCraft3R on any Vulkan GPU")]
+#[command(
+    name = "trackcraft3r",
+    version,
+    about = "Dense 3D tracking with TrackCraft3R on any Vulkan GPU"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -21,7 +25,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     /// Track every frame-0 pixel of a clip through all its frames.
-    Track(TrackArgs),
+    Track(Box<TrackArgs>),
     /// Make the null text context from the released umT5 encoder (.pth), once.
     NullContext {
         /// models_t5_umt5-xxl-enc-bf16.pth
@@ -148,10 +152,21 @@ struct TrackArgs {
 fn main() {
     let cli = Cli::parse();
     let res = match cli.cmd {
-        Cmd::Track(a) => track_cmd(a),
+        Cmd::Track(a) => track_cmd(*a),
         Cmd::NullContext { t5, output, text_len } => null_context_cmd(&t5, &output, text_len),
-        Cmd::Inspect { files, config, height, width, frames } => commands::inspect(&files, config.as_deref(), height, width, frames),
-        Cmd::Metrics { input, output, align, seed } => commands::metrics(&input, &output, align, seed),
+        Cmd::Inspect {
+            files,
+            config,
+            height,
+            width,
+            frames,
+        } => commands::inspect(&files, config.as_deref(), height, width, frames),
+        Cmd::Metrics {
+            input,
+            output,
+            align,
+            seed,
+        } => commands::metrics(&input, &output, align, seed),
     };
     if let Err(e) = res {
         eprintln!("error: {e:#}");
@@ -162,9 +177,16 @@ fn main() {
 pub(crate) fn build_tracker(m: &ModelArgs) -> Result<Tracker> {
     let device = match m.device {
         DeviceArg::Cpu => Device::Cpu,
-        DeviceArg::Gpu => Device::Gpu(gpu::gpu::GpuOptions { adapter: m.adapter.clone(), ..Default::default() }),
+        DeviceArg::Gpu => Device::Gpu(gpu::gpu::GpuOptions {
+            adapter: m.adapter.clone(),
+            ..Default::default()
+        }),
     };
-    let mut b = Tracker::builder().base(&m.base).checkpoint(&m.checkpoint).null_context(&m.null_context).device(device);
+    let mut b = Tracker::builder()
+        .base(&m.base)
+        .checkpoint(&m.checkpoint)
+        .null_context(&m.null_context)
+        .device(device);
     if let Some(c) = &m.config {
         b = b.config(c);
     }
@@ -187,15 +209,33 @@ fn select_frames(clip: Clip, frames: Option<usize>, stride: usize) -> Result<Cli
     }
     let (h, w) = (clip.height, clip.width);
     let hw = h * w;
-    let rgb = idx.iter().flat_map(|&f| clip.rgb[f * hw * 3..(f + 1) * hw * 3].iter().copied()).collect();
-    let depth = idx.iter().flat_map(|&f| clip.depth[f * hw..(f + 1) * hw].iter().copied()).collect();
+    let rgb = idx
+        .iter()
+        .flat_map(|&f| clip.rgb[f * hw * 3..(f + 1) * hw * 3].iter().copied())
+        .collect();
+    let depth = idx
+        .iter()
+        .flat_map(|&f| clip.depth[f * hw..(f + 1) * hw].iter().copied())
+        .collect();
     let ext = idx.iter().map(|&f| clip.w2c[f]).collect();
-    Ok(Clip::new(rgb, idx.len(), h, w, depth, clip.intrinsics, ext, Extrinsics::WorldToCamera)?)
+    Ok(Clip::new(
+        rgb,
+        [idx.len(), h, w],
+        depth,
+        clip.intrinsics,
+        ext,
+        Extrinsics::WorldToCamera,
+    )?)
 }
 
 fn track_cmd(a: TrackArgs) -> Result<()> {
     let convention: Extrinsics = a.extrinsics.parse()?;
-    let resize = a.resize.as_deref().map(str::parse::<track::resize::ResizeMode>).transpose().map_err(|e| anyhow::anyhow!("--resize: {e:?}"))?;
+    let resize = a
+        .resize
+        .as_deref()
+        .map(str::parse::<track::resize::ResizeMode>)
+        .transpose()
+        .map_err(|e| anyhow::anyhow!("--resize: {e:?}"))?;
     let arrays = io::npz::read_npz(&a.input).with_context(|| format!("reading {}", a.input.display()))?;
     let clip = Clip::from_arrays(&arrays, convention).with_context(|| format!("input {}", a.input.display()))?;
     let clip = select_frames(clip, a.frames, a.stride)?;
@@ -248,7 +288,10 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
 }
 
 fn f32_array(shape: Vec<usize>, v: &[f32]) -> io::npy::Array {
-    io::npy::Array { shape, data: io::npy::ArrayData::F32(v.to_vec()) }
+    io::npy::Array {
+        shape,
+        data: io::npy::ArrayData::F32(v.to_vec()),
+    }
 }
 
 /// The official output keys plus visibility, the cameras and the frame indices.
@@ -259,13 +302,38 @@ pub(crate) fn write_tracks_npz(path: &Path, t: &Tracks) -> Result<()> {
         ("track_map", f32_array(vec![n, h, w, 3], &t.track_map)),
         ("visibility", f32_array(vec![n, h, w], &t.visibility)),
         ("recon_map", f32_array(vec![n, h, w, 3], &t.recon_map)),
-        ("rgb", io::npy::Array { shape: vec![n, h, w, 3], data: io::npy::ArrayData::U8(t.rgb.clone()) }),
-        ("fx_fy_cx_cy", io::npy::Array { shape: vec![4], data: io::npy::ArrayData::F64(t.intrinsics.to_vec()) }),
-        ("extrinsics_w2c", io::npy::Array { shape: vec![n, 4, 4], data: io::npy::ArrayData::F64(ext) }),
-        ("frame_indices", io::npy::Array { shape: vec![n], data: io::npy::ArrayData::I64((0..n as i64).collect()) }),
+        (
+            "rgb",
+            io::npy::Array {
+                shape: vec![n, h, w, 3],
+                data: io::npy::ArrayData::U8(t.rgb.clone()),
+            },
+        ),
+        (
+            "fx_fy_cx_cy",
+            io::npy::Array {
+                shape: vec![4],
+                data: io::npy::ArrayData::F64(t.intrinsics.to_vec()),
+            },
+        ),
+        (
+            "extrinsics_w2c",
+            io::npy::Array {
+                shape: vec![n, 4, 4],
+                data: io::npy::ArrayData::F64(ext),
+            },
+        ),
+        (
+            "frame_indices",
+            io::npy::Array {
+                shape: vec![n],
+                data: io::npy::ArrayData::I64((0..n as i64).collect()),
+            },
+        ),
     ];
     let refs: Vec<(&str, &io::npy::Array)> = arrays.iter().map(|(k, a)| (*k, a)).collect();
-    io::npz::write_npz(path, &refs, io::npz::NpzCompression::Stored).with_context(|| format!("writing {}", path.display()))?;
+    io::npz::write_npz(path, &refs, io::npz::NpzCompression::Stored)
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -273,8 +341,14 @@ fn null_context_cmd(t5: &Path, output: &Path, text_len: usize) -> Result<()> {
     if text_len == 0 {
         bail!("--text-len must be at least 1");
     }
-    let (data, shape) = model::t5::null_context_from_pth(t5, text_len).with_context(|| format!("running the umT5 encoder from {}", t5.display()))?;
+    let (data, shape) = model::t5::null_context_from_pth(t5, text_len)
+        .with_context(|| format!("running the umT5 encoder from {}", t5.display()))?;
     model::t5::write_null_context(output, &data, shape).with_context(|| format!("writing {}", output.display()))?;
-    eprintln!("wrote null_context [{}, {}] -> {}", shape[0], shape[1], output.display());
+    eprintln!(
+        "wrote null_context [{}, {}] -> {}",
+        shape[0],
+        shape[1],
+        output.display()
+    );
     Ok(())
 }

@@ -65,7 +65,9 @@ fn rigid_error(m: &[[f64; 4]; 4]) -> Option<String> {
     let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
     if worst > 1e-3 || det < 0.0 {
-        return Some(format!("rotation is not orthonormal (R R^T deviates by {worst:.2e}, det {det:.3})"));
+        return Some(format!(
+            "rotation is not orthonormal (R R^T deviates by {worst:.2e}, det {det:.3})"
+        ));
     }
     None
 }
@@ -105,7 +107,9 @@ fn reprojection_error(depth: &[f32], m: &[[f64; 4]; 4], j: usize, k: [f64; 4], h
                 continue;
             }
             let p = [(u as f64 - cx) / fx * z, (v as f64 - cy) / fy * z, z];
-            let q: Vec<f64> = (0..3).map(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3]).collect();
+            let q: Vec<f64> = (0..3)
+                .map(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3])
+                .collect();
             if q[2] <= 1e-6 {
                 continue;
             }
@@ -135,7 +139,10 @@ fn convention_check(depth: &[f32], w2c: &[[[f64; 4]; 4]], k: [f64; 4], t: usize,
     let j = (t / 2).max(1);
     let as_given = mul(&w2c[0], &invert_rigid(&w2c[j]));
     let flipped = mul(&invert_rigid(&w2c[0]), &w2c[j]);
-    let (a, b) = (reprojection_error(depth, &as_given, j, k, h, w)?, reprojection_error(depth, &flipped, j, k, h, w)?);
+    let (a, b) = (
+        reprojection_error(depth, &as_given, j, k, h, w)?,
+        reprojection_error(depth, &flipped, j, k, h, w)?,
+    );
     (b < 0.5 * a && a > 0.02).then(|| {
         format!(
             "frame {j}'s depth agrees with frame 0 far better with the extrinsics inverted (median depth error {:.1}% vs {:.1}%): they are probably camera-to-world; pass the c2w convention",
@@ -147,16 +154,16 @@ fn convention_check(depth: &[f32], w2c: &[[[f64; 4]; 4]], k: [f64; 4], t: usize,
 
 impl Clip {
     /// Build and validate a clip. `intrinsics` holds fx, fy, cx, cy at this resolution.
+    /// `shape` is (frames, height, width) of `rgb` (T, H, W, 3); `depth` is (T, H, W).
     pub fn new(
         rgb: Vec<u8>,
-        frames: usize,
-        height: usize,
-        width: usize,
+        shape: [usize; 3],
         depth: Vec<f32>,
         intrinsics: [f64; 4],
         extrinsics: Vec<[[f64; 4]; 4]>,
         convention: Extrinsics,
     ) -> Result<Clip, Error> {
+        let [frames, height, width] = shape;
         let bad = |m: String| Err(Error::Input(m));
         if frames == 0 || height == 0 || width == 0 {
             return bad(format!("empty clip: {frames} frames of {height}x{width}"));
@@ -167,18 +174,23 @@ impl Clip {
                 rgb.len()
             ));
         }
-        if depth.len() % frames != 0 || depth.len() / frames != height * width {
+        if !depth.len().is_multiple_of(frames) || depth.len() / frames != height * width {
             return bad(format!(
                 "depth holds {} values, expected {frames} frames of {height}x{width} like the images; resize depth to the image resolution first",
                 depth.len()
             ));
         }
         if extrinsics.len() != frames {
-            return bad(format!("{} extrinsics for {frames} frames: give one 4x4 matrix per frame", extrinsics.len()));
+            return bad(format!(
+                "{} extrinsics for {frames} frames: give one 4x4 matrix per frame",
+                extrinsics.len()
+            ));
         }
         let [fx, fy, cx, cy] = intrinsics;
         if !(fx > 0.0 && fy > 0.0 && fx.is_finite() && fy.is_finite()) {
-            return bad(format!("intrinsics fx={fx}, fy={fy} must be positive focal lengths in pixels"));
+            return bad(format!(
+                "intrinsics fx={fx}, fy={fy} must be positive focal lengths in pixels"
+            ));
         }
         if !(cx >= 0.0 && cx <= width as f64 && cy >= 0.0 && cy <= height as f64) {
             return bad(format!(
@@ -187,7 +199,9 @@ impl Clip {
         }
         let mut warnings = Vec::new();
         if fx > 20.0 * width as f64 || fx < 0.05 * width as f64 {
-            warnings.push(format!("focal length fx={fx} is implausible for a {width}-pixel-wide image"));
+            warnings.push(format!(
+                "focal length fx={fx} is implausible for a {width}-pixel-wide image"
+            ));
         }
         for (i, m) in extrinsics.iter().enumerate() {
             if let Some(e) = rigid_error(m) {
@@ -213,15 +227,28 @@ impl Clip {
             }
         }
         if nan > 0 {
-            warnings.push(format!("{nan} depth pixels are NaN or infinite; masked (treated as invalid)"));
+            warnings.push(format!(
+                "{nan} depth pixels are NaN or infinite; masked (treated as invalid)"
+            ));
         }
         if nonpos > 0 {
-            warnings.push(format!("{nonpos} depth pixels are zero or negative; treated as invalid"));
+            warnings.push(format!(
+                "{nonpos} depth pixels are zero or negative; treated as invalid"
+            ));
         }
         if nan + nonpos == depth.len() {
             return bad("no valid depth pixel in the clip".into());
         }
-        Ok(Clip { rgb, depth, intrinsics, w2c, frames, height, width, warnings })
+        Ok(Clip {
+            rgb,
+            depth,
+            intrinsics,
+            w2c,
+            frames,
+            height,
+            width,
+            warnings,
+        })
     }
 
     /// Read the official input NPZ layouts: `rgb` (T,H,W,3) uint8 or `images_jpeg_bytes`
@@ -238,17 +265,29 @@ impl Clip {
 
     /// Build from named arrays (the NPZ layouts of [`Clip::from_npz`]).
     pub fn from_arrays(a: &BTreeMap<String, Array>, convention: Extrinsics) -> Result<Clip, Error> {
-        let need = |k: &str| a.get(k).ok_or_else(|| Error::Input(format!("missing array `{k}` (found: {:?})", a.keys().collect::<Vec<_>>())));
+        let need = |k: &str| {
+            a.get(k).ok_or_else(|| {
+                Error::Input(format!(
+                    "missing array `{k}` (found: {:?})",
+                    a.keys().collect::<Vec<_>>()
+                ))
+            })
+        };
         let (rgb, t, h, w) = if let Some(r) = a.get("rgb") {
             frames_from_rgb(r)?
         } else if let Some(j) = a.get("images_jpeg_bytes") {
             frames_from_jpegs(j)?
         } else {
-            return Err(Error::Input("needs `rgb` (T,H,W,3) uint8 or `images_jpeg_bytes`".into()));
+            return Err(Error::Input(
+                "needs `rgb` (T,H,W,3) uint8 or `images_jpeg_bytes`".into(),
+            ));
         };
         let depth = need("depth_map")?;
         if depth.shape.len() != 3 || depth.shape[0] != t {
-            return Err(Error::Input(format!("depth_map has shape {:?}, expected ({t}, H, W)", depth.shape)));
+            return Err(Error::Input(format!(
+                "depth_map has shape {:?}, expected ({t}, H, W)",
+                depth.shape
+            )));
         }
         let k = if let Some(k) = a.get("fx_fy_cx_cy") {
             intrinsics_from(k, t)?
@@ -257,13 +296,16 @@ impl Clip {
         };
         let e = need("extrinsics_w2c")?;
         let ext = matrices(e, t)?;
-        Clip::new(rgb, t, h, w, depth.to_f32()?, k, ext, convention)
+        Clip::new(rgb, [t, h, w], depth.to_f32()?, k, ext, convention)
     }
 }
 
 fn frames_from_rgb(r: &Array) -> Result<(Vec<u8>, usize, usize, usize), Error> {
     if r.shape.len() != 4 || r.shape[3] != 3 {
-        return Err(Error::Input(format!("rgb has shape {:?}, expected (T, H, W, 3)", r.shape)));
+        return Err(Error::Input(format!(
+            "rgb has shape {:?}, expected (T, H, W, 3)",
+            r.shape
+        )));
     }
     let data = match &r.data {
         ArrayData::U8(v) => v.clone(),
@@ -279,7 +321,9 @@ fn frames_from_rgb(r: &Array) -> Result<(Vec<u8>, usize, usize, usize), Error> {
 
 fn frames_from_jpegs(j: &Array) -> Result<(Vec<u8>, usize, usize, usize), Error> {
     let ArrayData::Bytes(imgs) = &j.data else {
-        return Err(Error::Input("images_jpeg_bytes must be an object array of JPEG bytes".into()));
+        return Err(Error::Input(
+            "images_jpeg_bytes must be an object array of JPEG bytes".into(),
+        ));
     };
     let mut out = Vec::new();
     let (mut h, mut w) = (0, 0);
@@ -288,7 +332,10 @@ fn frames_from_jpegs(j: &Array) -> Result<(Vec<u8>, usize, usize, usize), Error>
         if i == 0 {
             (h, w) = (img.height as usize, img.width as usize);
         } else if (img.height as usize, img.width as usize) != (h, w) {
-            return Err(Error::Input(format!("frame {i} is {}x{}, frame 0 is {w}x{h}", img.width, img.height)));
+            return Err(Error::Input(format!(
+                "frame {i} is {}x{}, frame 0 is {w}x{h}",
+                img.width, img.height
+            )));
         }
         out.extend_from_slice(&img.data);
     }
@@ -305,7 +352,11 @@ fn intrinsics_from(k: &Array, t: usize) -> Result<[f64; 4], Error> {
             let first = one(&v[..9]);
             for f in 1..t {
                 let kf = one(&v[f * 9..f * 9 + 9]);
-                if kf.iter().zip(first).any(|(a, b)| (a - b).abs() > 1e-6 * b.abs().max(1.0)) {
+                if kf
+                    .iter()
+                    .zip(first)
+                    .any(|(a, b)| (a - b).abs() > 1e-6 * b.abs().max(1.0))
+                {
                     return Err(Error::Input(format!(
                         "intrinsics change at frame {f} ({kf:?} vs {first:?}); per-frame intrinsics that vary are not supported"
                     )));
@@ -313,14 +364,21 @@ fn intrinsics_from(k: &Array, t: usize) -> Result<[f64; 4], Error> {
             }
             first
         }
-        s => return Err(Error::Input(format!("intrinsics have shape {s:?}, expected (4,) fx fy cx cy, (3,3) or ({t},3,3)"))),
+        s => {
+            return Err(Error::Input(format!(
+                "intrinsics have shape {s:?}, expected (4,) fx fy cx cy, (3,3) or ({t},3,3)"
+            )))
+        }
     };
     Ok(res)
 }
 
 fn matrices(e: &Array, t: usize) -> Result<Vec<[[f64; 4]; 4]>, Error> {
     if e.shape != [t, 4, 4] {
-        return Err(Error::Input(format!("extrinsics have shape {:?}, expected ({t}, 4, 4)", e.shape)));
+        return Err(Error::Input(format!(
+            "extrinsics have shape {:?}, expected ({t}, 4, 4)",
+            e.shape
+        )));
     }
     let v = e.to_f64()?;
     Ok((0..t)

@@ -26,7 +26,7 @@ mod tracker;
 
 pub use error::Error;
 pub use input::{Clip, Extrinsics};
-pub use tracker::{Device, ProgressFn, TrackOptions, Tracker, TrackerBuilder, Tracks};
+pub use tracker::{Device, ProgressFn, SharedDevice, TrackOptions, Tracker, TrackerBuilder, Tracks};
 
 /// Re-exported building blocks for advanced use.
 pub mod internals {

@@ -20,7 +20,7 @@ pub enum Device {
     /// A wgpu device the tracker creates (adapter chosen by the options or `TRACKCRAFT3R_ADAPTER`).
     Gpu(GpuOptions),
     /// A device owned by the host application.
-    Shared { device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo },
+    Shared(Box<SharedDevice>),
     /// The naive CPU reference (slow; for checking and for machines without Vulkan).
     Cpu,
 }
@@ -29,6 +29,13 @@ impl Default for Device {
     fn default() -> Self {
         Device::Gpu(GpuOptions::default())
     }
+}
+
+/// A wgpu device and queue owned by the host application.
+pub struct SharedDevice {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
 }
 
 /// Builder of a [`Tracker`].
@@ -72,8 +79,12 @@ impl TrackerBuilder {
     pub fn build(self) -> Result<Tracker, Error> {
         let missing = |what: &str, flag: &str| Error::Input(format!("no {what} given ({flag})"));
         let base = self.base.ok_or_else(|| missing("base DiT", "base"))?;
-        let ckpt = self.checkpoint.ok_or_else(|| missing("TrackCraft3R checkpoint", "checkpoint"))?;
-        let nc = self.null_context.ok_or_else(|| missing("null context", "null_context"))?;
+        let ckpt = self
+            .checkpoint
+            .ok_or_else(|| missing("TrackCraft3R checkpoint", "checkpoint"))?;
+        let nc = self
+            .null_context
+            .ok_or_else(|| missing("null context", "null_context"))?;
         let start = Instant::now();
         let cfg = self.config.as_deref().map(Config::from_file).transpose()?;
         let weights = Weights::open(&base, &ckpt, cfg.as_ref())?;
@@ -82,26 +93,31 @@ impl TrackerBuilder {
             Device::Cpu => {
                 let be = CpuBackend::new();
                 let m = TrackModel::from_weights(&be, &weights, &null_context)?;
-                Engine::Cpu(be, m)
+                Engine::Cpu(be, Box::new(m))
             }
             Device::Gpu(o) => {
                 let be = GpuBackend::new(o)?;
                 let m = TrackModel::from_weights(&be, &weights, &null_context)?;
-                Engine::Gpu(be, m)
+                Engine::Gpu(Box::new(be), Box::new(m))
             }
-            Device::Shared { device, queue, info } => {
+            Device::Shared(s) => {
+                let SharedDevice { device, queue, info } = *s;
                 let be = GpuBackend::from_device(device, queue, info)?;
                 let m = TrackModel::from_weights(&be, &weights, &null_context)?;
-                Engine::Gpu(be, m)
+                Engine::Gpu(Box::new(be), Box::new(m))
             }
         };
-        Ok(Tracker { engine: Mutex::new(engine), config: weights.config().clone(), load_time: start.elapsed() })
+        Ok(Tracker {
+            engine: Mutex::new(engine),
+            config: weights.config().clone(),
+            load_time: start.elapsed(),
+        })
     }
 }
 
 enum Engine {
-    Gpu(GpuBackend, TrackModel<GpuBackend>),
-    Cpu(CpuBackend, TrackModel<CpuBackend>),
+    Gpu(Box<GpuBackend>, Box<TrackModel<GpuBackend>>),
+    Cpu(CpuBackend, Box<TrackModel<CpuBackend>>),
 }
 
 /// Observes a long run: called with (clips done, clip count).
@@ -221,8 +237,10 @@ impl Tracker {
         let start = Instant::now();
         let h = opts.height.unwrap_or(self.config.height);
         let w = opts.width.unwrap_or(self.config.width);
-        if h == 0 || w == 0 || h % 16 != 0 || w % 16 != 0 {
-            return Err(Error::Input(format!("model resolution {h}x{w}: height and width must be positive multiples of 16")));
+        if h == 0 || w == 0 || !h.is_multiple_of(16) || !w.is_multiple_of(16) {
+            return Err(Error::Input(format!(
+                "model resolution {h}x{w}: height and width must be positive multiples of 16"
+            )));
         }
         let mode = opts.resize.unwrap_or(match self.config.resize_mode {
             tc3r_weights::ResizeMode::Pad => ResizeMode::Pad,
@@ -233,7 +251,9 @@ impl Tracker {
             Some(r) => r.clone(),
             None => {
                 let clip_frames = if opts.clip_frames == 0 { 12 } else { opts.clip_frames };
-                let s = opts.interleave_stride.unwrap_or_else(|| auto_stride(clip.frames, clip_frames));
+                let s = opts
+                    .interleave_stride
+                    .unwrap_or_else(|| auto_stride(clip.frames, clip_frames));
                 interleaved_runs(clip.frames, s)
             }
         };
@@ -255,10 +275,19 @@ impl Tracker {
                 cancelled = true;
             }
         };
-        let engine = self.engine.lock().map_err(|_| Error::Input("a previous track call panicked; rebuild the tracker".into()))?;
+        let engine = self
+            .engine
+            .lock()
+            .map_err(|_| Error::Input("a previous track call panicked; rebuild the tracker".into()))?;
         let (out, peak) = match &*engine {
-            Engine::Gpu(be, m) => (track_video(be, m, &model_clip, &runs, &ropts, Some(&mut progress))?, be.memory().1),
-            Engine::Cpu(be, m) => (track_video(be, m, &model_clip, &runs, &ropts, Some(&mut progress))?, be.memory().1),
+            Engine::Gpu(be, m) => (
+                track_video(&**be, m, &model_clip, &runs, &ropts, Some(&mut progress))?,
+                be.memory().1,
+            ),
+            Engine::Cpu(be, m) => (
+                track_video(be, m, &model_clip, &runs, &ropts, Some(&mut progress))?,
+                be.memory().1,
+            ),
         };
         if cancelled {
             return Err(Error::Cancelled);
@@ -286,7 +315,19 @@ fn to_model_resolution(c: &Clip, h: usize, w: usize, mode: ResizeMode) -> tc3r_t
         (c.rgb.clone(), c.depth.clone(), c.intrinsics)
     } else {
         let p = resize::plan(c.height, c.width, h, w, mode);
-        (resize::resize_rgb(&c.rgb, c.frames, &p), resize::resize_depth(&c.depth, c.frames, &p), resize::resize_intrinsics(c.intrinsics, &p))
+        (
+            resize::resize_rgb(&c.rgb, c.frames, &p),
+            resize::resize_depth(&c.depth, c.frames, &p),
+            resize::resize_intrinsics(c.intrinsics, &p),
+        )
     };
-    tc3r_track::Clip { rgb, depth, intrinsics: k, w2c: c.w2c.clone(), frames: c.frames, height: h, width: w }
+    tc3r_track::Clip {
+        rgb,
+        depth,
+        intrinsics: k,
+        w2c: c.w2c.clone(),
+        frames: c.frames,
+        height: h,
+        width: w,
+    }
 }

@@ -109,11 +109,7 @@ fn rank(info: &wgpu::AdapterInfo) -> u32 {
         wgpu::DeviceType::Other => 3,
         wgpu::DeviceType::Cpu => 4,
     };
-    let be = if info.backend == wgpu::Backend::Vulkan {
-        0
-    } else {
-        1
-    };
+    let be = if info.backend == wgpu::Backend::Vulkan { 0 } else { 1 };
     ty * 2 + be
 }
 
@@ -123,11 +119,7 @@ impl Context {
         let filter = opts
             .adapter
             .clone()
-            .or_else(|| {
-                std::env::var(ADAPTER_ENV)
-                    .ok()
-                    .filter(|s| !s.trim().is_empty())
-            })
+            .or_else(|| std::env::var(ADAPTER_ENV).ok().filter(|s| !s.trim().is_empty()))
             .map(|s| s.to_lowercase());
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
             backends: wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12,
@@ -201,11 +193,7 @@ impl Context {
     }
 
     /// Wrap a device created by the host application, checking what the kernels need.
-    pub fn from_device(
-        device: wgpu::Device,
-        queue: wgpu::Queue,
-        info: wgpu::AdapterInfo,
-    ) -> Result<Self> {
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo) -> Result<Self> {
         let missing = missing_limits(&device.limits());
         if !missing.is_empty() {
             return Err(Error::Device(format!(

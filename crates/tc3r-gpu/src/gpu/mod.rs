@@ -57,16 +57,8 @@ impl GpuBackend {
 
     /// Use a device owned by the host application. Fails with [`Error::Device`] listing the
     /// limits the device lacks.
-    pub fn from_device(
-        device: wgpu::Device,
-        queue: wgpu::Queue,
-        adapter_info: wgpu::AdapterInfo,
-    ) -> Result<Self> {
-        Ok(Self::with_context(Context::from_device(
-            device,
-            queue,
-            adapter_info,
-        )?))
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, adapter_info: wgpu::AdapterInfo) -> Result<Self> {
+        Ok(Self::with_context(Context::from_device(device, queue, adapter_info)?))
     }
 
     /// Limits the kernels need; request at least these when creating a device for
@@ -150,12 +142,7 @@ impl GpuBackend {
     }
 
     /// New uninitialized tensor (from the pool when possible).
-    pub(crate) fn alloc(
-        &self,
-        op: &'static str,
-        shape: &[usize],
-        dtype: DType,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn alloc(&self, op: &'static str, shape: &[usize], dtype: DType) -> Result<GpuTensor> {
         let bytes = self.check_size(op, shape, dtype)?;
         let class = self.class_for(bytes);
         let buffer = match self.pool.take(class) {
@@ -179,13 +166,7 @@ impl GpuBackend {
         })
     }
 
-    fn upload_bytes(
-        &self,
-        op: &'static str,
-        shape: &[usize],
-        dtype: DType,
-        bytes: &[u8],
-    ) -> Result<GpuTensor> {
+    fn upload_bytes(&self, op: &'static str, shape: &[usize], dtype: DType, bytes: &[u8]) -> Result<GpuTensor> {
         let len = self.check_size(op, shape, dtype)?;
         let want = shape.iter().product::<usize>() * dtype.size();
         if bytes.len() != want {
@@ -208,14 +189,11 @@ impl GpuBackend {
             if len > 0 {
                 let mut padded = bytes.to_vec();
                 padded.resize(len as usize, 0);
-                let staging =
-                    self.ctx
-                        .device
-                        .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                            label: Some("upload staging"),
-                            contents: &padded,
-                            usage: wgpu::BufferUsages::COPY_SRC,
-                        });
+                let staging = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("upload staging"),
+                    contents: &padded,
+                    usage: wgpu::BufferUsages::COPY_SRC,
+                });
                 let mut p = self.pending.lock().map_err(lock_err)?;
                 let enc = Self::encoder(&self.ctx.device, &mut p);
                 enc.copy_buffer_to_buffer(&staging, 0, t.raw(), 0, len);
@@ -249,9 +227,7 @@ impl GpuBackend {
 
     fn encoder<'a>(device: &wgpu::Device, p: &'a mut Pending) -> &'a mut wgpu::CommandEncoder {
         p.encoder.get_or_insert_with(|| {
-            device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("tc3r"),
-            })
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("tc3r") })
         })
     }
 
@@ -281,9 +257,7 @@ impl GpuBackend {
         if groups.iter().any(|&g| g > maxg) {
             return Err(Error::Invalid {
                 op,
-                detail: format!(
-                    "dispatch of {groups:?} workgroups exceeds the device limit {maxg}"
-                ),
+                detail: format!("dispatch of {groups:?} workgroups exceeds the device limit {maxg}"),
             });
         }
         if groups.contains(&0) {
@@ -293,15 +267,11 @@ impl GpuBackend {
         if kernel.binds.contains(&Bind::Uniform) {
             let mut data = uniform.to_vec();
             data.resize(uniform.len().max(16).div_ceil(16) * 16, 0);
-            ubuf = Some(
-                self.ctx
-                    .device
-                    .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                        label: Some(op),
-                        contents: &data,
-                        usage: wgpu::BufferUsages::UNIFORM,
-                    }),
-            );
+            ubuf = Some(self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(op),
+                contents: &data,
+                usage: wgpu::BufferUsages::UNIFORM,
+            }));
         }
         let mut storage = buffers.iter();
         let mut entries = Vec::with_capacity(kernel.binds.len());
@@ -321,14 +291,11 @@ impl GpuBackend {
                 resource: res,
             });
         }
-        let bind_group = self
-            .ctx
-            .device
-            .create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some(op),
-                layout: &kernel.layout,
-                entries: &entries,
-            });
+        let bind_group = self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(op),
+            layout: &kernel.layout,
+            entries: &entries,
+        });
         let submit = {
             let mut p = self.pending.lock().map_err(lock_err)?;
             let enc = Self::encoder(&self.ctx.device, &mut p);
@@ -475,23 +442,11 @@ impl Backend for GpuBackend {
         self.max_tensor_bytes()
     }
 
-    fn linear(
-        &self,
-        x: &GpuTensor,
-        w: &GpuTensor,
-        b: Option<&GpuTensor>,
-        act: Act,
-    ) -> Result<GpuTensor> {
+    fn linear(&self, x: &GpuTensor, w: &GpuTensor, b: Option<&GpuTensor>, act: Act) -> Result<GpuTensor> {
         ops::gemm::Linear::run(self, x, w, b, act)
     }
 
-    fn lora_merge(
-        &self,
-        w: &GpuTensor,
-        bm: &GpuTensor,
-        am: &GpuTensor,
-        scale: f32,
-    ) -> Result<GpuTensor> {
+    fn lora_merge(&self, w: &GpuTensor, bm: &GpuTensor, am: &GpuTensor, scale: f32) -> Result<GpuTensor> {
         ops::gemm::LoraMerge::run(self, w, bm, am, scale)
     }
 
@@ -509,13 +464,7 @@ impl Backend for GpuBackend {
         ops::norm::Norm::rms_norm(self, x, weight, eps)
     }
 
-    fn layer_norm_modulate(
-        &self,
-        x: &GpuTensor,
-        shift: &GpuTensor,
-        scale: &GpuTensor,
-        eps: f32,
-    ) -> Result<GpuTensor> {
+    fn layer_norm_modulate(&self, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor, eps: f32) -> Result<GpuTensor> {
         ops::norm::Norm::layer_norm_modulate(self, x, shift, scale, eps)
     }
 
@@ -543,13 +492,7 @@ impl Backend for GpuBackend {
         ops::rope::Rope3d::run(self, x, pos, theta)
     }
 
-    fn attention(
-        &self,
-        q: &GpuTensor,
-        k: &GpuTensor,
-        v: &GpuTensor,
-        scale: f32,
-    ) -> Result<GpuTensor> {
+    fn attention(&self, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32) -> Result<GpuTensor> {
         ops::attention::Attention::run(self, q, k, v, scale)
     }
 

@@ -31,16 +31,7 @@ shader!(COPY, "copy.wgsl");
 shader!(ROPE, "rope.wgsl");
 
 /// Every shader, for validation tests.
-pub const ALL_SHADERS: &[Shader] = &[
-    GEMM,
-    CONV2D,
-    ATTENTION,
-    NORM,
-    ELEMENTWISE,
-    CHANNEL,
-    COPY,
-    ROPE,
-];
+pub const ALL_SHADERS: &[Shader] = &[GEMM, CONV2D, ATTENTION, NORM, ELEMENTWISE, CHANNEL, COPY, ROPE];
 
 /// Kind of each binding of a kernel's single bind group, in binding order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -59,15 +50,12 @@ pub fn validate_wgsl(shader: &Shader) -> Result<naga::Module> {
         shader: shader.name.into(),
         detail: e.emit_to_string(shader.source),
     })?;
-    naga::valid::Validator::new(
-        naga::valid::ValidationFlags::all(),
-        naga::valid::Capabilities::all(),
-    )
-    .validate(&module)
-    .map_err(|e| Error::Shader {
-        shader: shader.name.into(),
-        detail: e.emit_to_string(shader.source),
-    })?;
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+        .validate(&module)
+        .map_err(|e| Error::Shader {
+            shader: shader.name.into(),
+            detail: e.emit_to_string(shader.source),
+        })?;
     Ok(module)
 }
 
@@ -179,10 +167,7 @@ impl PipelineCache {
             layout,
             binds: binds.to_vec(),
         });
-        self.kernels
-            .lock()
-            .map_err(lock_err)?
-            .insert(key, k.clone());
+        self.kernels.lock().map_err(lock_err)?.insert(key, k.clone());
         Ok(k)
     }
 }

@@ -69,10 +69,7 @@ impl Pool {
 
     /// (live bytes, peak live bytes).
     pub(crate) fn memory(&self) -> (u64, u64) {
-        self.state
-            .lock()
-            .map(|s| (s.live, s.peak))
-            .unwrap_or((0, 0))
+        self.state.lock().map(|s| (s.live, s.peak)).unwrap_or((0, 0))
     }
 
     pub(crate) fn reset_peak(&self) {
@@ -109,9 +106,7 @@ impl PooledBuffer {
     /// The wgpu buffer (size = its size class, a multiple of 16 bytes).
     pub fn buffer(&self) -> &wgpu::Buffer {
         // Only `Drop` takes the buffer out.
-        self.buffer
-            .as_ref()
-            .expect("pooled buffer present until drop")
+        self.buffer.as_ref().expect("pooled buffer present until drop")
     }
 
     /// Allocated bytes.

@@ -29,26 +29,15 @@ impl Attention {
         (16, dc)
     }
 
-    pub(crate) fn run(
-        be: &GpuBackend,
-        q: &GpuTensor,
-        k: &GpuTensor,
-        v: &GpuTensor,
-        scale: f32,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn run(be: &GpuBackend, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32) -> Result<GpuTensor> {
         const OP: &str = "attention";
         want_f32(OP, "q", q)?;
         want_f32(OP, "k", k)?;
         want_f32(OP, "v", v)?;
-        let (&[b, nq, h, d], &[bk, nk, hk, dk], &[bv, nv, hv, dv]) =
-            (&q.shape[..], &k.shape[..], &v.shape[..])
-        else {
+        let (&[b, nq, h, d], &[bk, nk, hk, dk], &[bv, nv, hv, dv]) = (&q.shape[..], &k.shape[..], &v.shape[..]) else {
             return shape_err(
                 OP,
-                format!(
-                    "q {:?}, k {:?}, v {:?} must be [B, N, H, d]",
-                    q.shape, k.shape, v.shape
-                ),
+                format!("q {:?}, k {:?}, v {:?} must be [B, N, H, d]", q.shape, k.shape, v.shape),
             );
         };
         if bk != b || bv != b || hk != h || hv != h || dk != d || nv != nk {
@@ -72,27 +61,9 @@ impl Attention {
             ("WG", (BQ * 8) as f64),
         ];
         let kernel = be.kernel(ATTENTION, "attention", BINDS, &consts)?;
-        let u = Uniform::new()
-            .u(nq)
-            .u(nk)
-            .u(h)
-            .u(d)
-            .u(dv)
-            .f(scale)
-            .u(0)
-            .u(0);
-        let groups = [
-            nq.div_ceil(BQ) as u32,
-            (b * h) as u32,
-            dv.div_ceil(DVC) as u32,
-        ];
-        be.dispatch(
-            OP,
-            &kernel,
-            &[Some(q), Some(k), Some(v), Some(&out)],
-            u.bytes(),
-            groups,
-        )?;
+        let u = Uniform::new().u(nq).u(nk).u(h).u(d).u(dv).f(scale).u(0).u(0);
+        let groups = [nq.div_ceil(BQ) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
+        be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], u.bytes(), groups)?;
         Ok(out)
     }
 }

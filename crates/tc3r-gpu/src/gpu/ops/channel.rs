@@ -11,12 +11,7 @@ const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 pub(crate) struct Channel;
 
 impl Channel {
-    pub(crate) fn rms_norm(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        gamma: &GpuTensor,
-        silu: bool,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn rms_norm(be: &GpuBackend, x: &GpuTensor, gamma: &GpuTensor, silu: bool) -> Result<GpuTensor> {
         const OP: &str = "channel_rms_norm";
         want_f32(OP, "x", x)?;
         want_f32(OP, "gamma", gamma)?;
@@ -24,10 +19,7 @@ impl Channel {
             return shape_err(OP, format!("x {:?} must be [B, C, H, W]", x.shape));
         };
         if gamma.shape != [c] {
-            return shape_err(
-                OP,
-                format!("gamma {:?} must be [{c}] for x {:?}", gamma.shape, x.shape),
-            );
+            return shape_err(OP, format!("gamma {:?} must be [{c}] for x {:?}", gamma.shape, x.shape));
         }
         let out = be.alloc(OP, &x.shape, DType::F32)?;
         let k = be.kernel(
@@ -59,13 +51,7 @@ impl Channel {
         let out = be.alloc(OP, &[b, p], DType::F32)?;
         let k = be.kernel(CHANNEL, "channel_mean", BINDS, &[("WG", WG1D as f64)])?;
         let u = Uniform::new().u(b).u(c).u(p).u(0);
-        be.dispatch(
-            OP,
-            &k,
-            &[Some(x), None, Some(&out)],
-            u.bytes(),
-            grid1d(b * p, WG1D),
-        )?;
+        be.dispatch(OP, &k, &[Some(x), None, Some(&out)], u.bytes(), grid1d(b * p, WG1D))?;
         Ok(out)
     }
 }

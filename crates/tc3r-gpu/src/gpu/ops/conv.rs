@@ -37,10 +37,7 @@ impl Conv2d {
         if c != cw {
             return shape_err(
                 OP,
-                format!(
-                    "x {:?} has {c} channels but weight {:?} expects {cw}",
-                    x.shape, w.shape
-                ),
+                format!("x {:?} has {c} channels but weight {:?} expects {cw}", x.shape, w.shape),
             );
         }
         if stride == 0 {
@@ -63,10 +60,7 @@ impl Conv2d {
         if let Some(b) = b {
             want_f32(OP, "bias", b)?;
             if b.shape != [o] {
-                return shape_err(
-                    OP,
-                    format!("bias {:?} must be [{o}] for weight {:?}", b.shape, w.shape),
-                );
+                return shape_err(OP, format!("bias {:?} must be [{o}] for weight {:?}", b.shape, w.shape));
             }
         }
         let ho = (hp - kh) / stride + 1;
@@ -96,18 +90,8 @@ impl Conv2d {
             .u(pt)
             .u(pl);
         let n = bn * ho * wo;
-        let groups = [
-            n.div_ceil(wg_x * TN) as u32,
-            o.div_ceil(wg_y * TM) as u32,
-            1,
-        ];
-        be.dispatch(
-            OP,
-            &kernel,
-            &[Some(x), Some(w), b, Some(&out)],
-            u.bytes(),
-            groups,
-        )?;
+        let groups = [n.div_ceil(wg_x * TN) as u32, o.div_ceil(wg_y * TM) as u32, 1];
+        be.dispatch(OP, &kernel, &[Some(x), Some(w), b, Some(&out)], u.bytes(), groups)?;
         Ok(out)
     }
 }

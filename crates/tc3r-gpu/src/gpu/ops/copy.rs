@@ -28,13 +28,7 @@ pub(crate) struct StridedCopy<'a> {
 }
 
 impl StridedCopy<'_> {
-    fn record(
-        &self,
-        be: &GpuBackend,
-        op: &'static str,
-        src: &GpuTensor,
-        dst: &GpuTensor,
-    ) -> Result<()> {
+    fn record(&self, be: &GpuBackend, op: &'static str, src: &GpuTensor, dst: &GpuTensor) -> Result<()> {
         let numel: usize = self.shape.iter().product();
         if numel == 0 {
             return Ok(());
@@ -42,10 +36,7 @@ impl StridedCopy<'_> {
         if self.shape.len() > MAX_AXES {
             return Err(Error::Invalid {
                 op,
-                detail: format!(
-                    "{} axes exceed the copy kernel's {MAX_AXES}",
-                    self.shape.len()
-                ),
+                detail: format!("{} axes exceed the copy kernel's {MAX_AXES}", self.shape.len()),
             });
         }
         let k = be.kernel(COPY, "strided_copy", BINDS, &[("WG", WG1D as f64)])?;
@@ -57,13 +48,7 @@ impl StridedCopy<'_> {
             .vecs(self.shape, 2)
             .vecs(self.in_stride, 2)
             .vecs(self.out_stride, 2);
-        be.dispatch(
-            op,
-            &k,
-            &[Some(src), Some(dst)],
-            u.bytes(),
-            grid1d(numel, WG1D),
-        )
+        be.dispatch(op, &k, &[Some(src), Some(dst)], u.bytes(), grid1d(numel, WG1D))
     }
 
     /// Copy `x` viewed with `in_shape` (same element count) permuted by `perm` into a new tensor
@@ -97,11 +82,7 @@ impl StridedCopy<'_> {
         want_f32(OP, "x", x)?;
         let n = x.shape.len();
         let mut seen = vec![false; n];
-        let ok = perm.len() == n
-            && n <= 6
-            && perm
-                .iter()
-                .all(|&p| p < n && !std::mem::replace(&mut seen[p], true));
+        let ok = perm.len() == n && n <= 6 && perm.iter().all(|&p| p < n && !std::mem::replace(&mut seen[p], true));
         if !ok {
             return shape_err(
                 OP,
@@ -112,33 +93,16 @@ impl StridedCopy<'_> {
             );
         }
         let out_shape: Vec<usize> = perm.iter().map(|&p| x.shape[p]).collect();
-        Self::permuted(
-            be,
-            OP,
-            x,
-            &x.shape,
-            &contiguous_strides(&x.shape),
-            perm,
-            &out_shape,
-        )
+        Self::permuted(be, OP, x, &x.shape, &contiguous_strides(&x.shape), perm, &out_shape)
     }
 
-    pub(crate) fn slice(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        axis: usize,
-        start: usize,
-        end: usize,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn slice(be: &GpuBackend, x: &GpuTensor, axis: usize, start: usize, end: usize) -> Result<GpuTensor> {
         const OP: &str = "slice";
         want_f32(OP, "x", x)?;
         if axis >= x.shape.len() || start > end || end > x.shape[axis] {
             return shape_err(
                 OP,
-                format!(
-                    "range {start}..{end} on axis {axis} does not fit x {:?}",
-                    x.shape
-                ),
+                format!("range {start}..{end} on axis {axis} does not fit x {:?}", x.shape),
             );
         }
         let mut shape = x.shape.clone();
@@ -198,13 +162,7 @@ impl StridedCopy<'_> {
         Ok(out)
     }
 
-    pub(crate) fn patchify(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        frames: usize,
-        h: usize,
-        w: usize,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn patchify(be: &GpuBackend, x: &GpuTensor, frames: usize, h: usize, w: usize) -> Result<GpuTensor> {
         const OP: &str = "patchify";
         want_f32(OP, "x", x)?;
         let [c, f, hh, ww] = x.shape[..] else {
@@ -213,10 +171,7 @@ impl StridedCopy<'_> {
         if f != frames || hh != h || ww != w || !h.is_multiple_of(2) || !w.is_multiple_of(2) {
             return shape_err(
                 OP,
-                format!(
-                    "x {:?} must be [C, {frames}, {h}, {w}] with h and w even",
-                    x.shape
-                ),
+                format!("x {:?} must be [C, {frames}, {h}, {w}] with h and w even", x.shape),
             );
         }
         let (hp, wp) = (h / 2, w / 2);
@@ -233,23 +188,14 @@ impl StridedCopy<'_> {
         )
     }
 
-    pub(crate) fn unpatchify(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        frames: usize,
-        hp: usize,
-        wp: usize,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn unpatchify(be: &GpuBackend, x: &GpuTensor, frames: usize, hp: usize, wp: usize) -> Result<GpuTensor> {
         const OP: &str = "unpatchify";
         want_f32(OP, "x", x)?;
         let [n, feat] = x.shape[..] else {
             return shape_err(OP, format!("x {:?} must be [F * hp * wp, 4 C]", x.shape));
         };
         if n != frames * hp * wp || feat % 4 != 0 {
-            return shape_err(
-                OP,
-                format!("x {:?} must be [{frames} * {hp} * {wp}, 4 C]", x.shape),
-            );
+            return shape_err(OP, format!("x {:?} must be [{frames} * {hp} * {wp}, 4 C]", x.shape));
         }
         let c = feat / 4;
         // view [F, hp, wp, 2, 2, C] -> [C, F, hp, ph, wp, pw]

@@ -26,12 +26,7 @@ impl Elementwise {
         u: Uniform,
         threads: usize,
     ) -> Result<()> {
-        let k = be.kernel(
-            ELEMENTWISE,
-            entry,
-            BINDS,
-            &[("WG", WG1D as f64), ("OP", code as f64)],
-        )?;
+        let k = be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", code as f64)])?;
         be.dispatch(
             op,
             &k,
@@ -63,22 +58,14 @@ impl Elementwise {
         Ok(out)
     }
 
-    pub(crate) fn binary(
-        be: &GpuBackend,
-        a: &GpuTensor,
-        b: &GpuTensor,
-        op: Binary,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn binary(be: &GpuBackend, a: &GpuTensor, b: &GpuTensor, op: Binary) -> Result<GpuTensor> {
         const OP: &str = "binary";
         want_f32(OP, "a", a)?;
         want_f32(OP, "b", b)?;
         if a.shape != b.shape {
             return shape_err(
                 OP,
-                format!(
-                    "{op:?} needs identical shapes, got a {:?} and b {:?}",
-                    a.shape, b.shape
-                ),
+                format!("{op:?} needs identical shapes, got a {:?} and b {:?}", a.shape, b.shape),
             );
         }
         let code = match op {
@@ -99,12 +86,7 @@ impl Elementwise {
         Ok(out)
     }
 
-    pub(crate) fn modulate(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        shift: &GpuTensor,
-        scale: &GpuTensor,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn modulate(be: &GpuBackend, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor) -> Result<GpuTensor> {
         const OP: &str = "modulate";
         want_f32(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;
@@ -124,22 +106,14 @@ impl Elementwise {
         Ok(out)
     }
 
-    pub(crate) fn gated_residual(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        gate: &GpuTensor,
-        y: &GpuTensor,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn gated_residual(be: &GpuBackend, x: &GpuTensor, gate: &GpuTensor, y: &GpuTensor) -> Result<GpuTensor> {
         const OP: &str = "gated_residual";
         want_f32(OP, "x", x)?;
         want_f32(OP, "y", y)?;
         if x.shape != y.shape {
             return shape_err(
                 OP,
-                format!(
-                    "x {:?} and y {:?} must have the same shape",
-                    x.shape, y.shape
-                ),
+                format!("x {:?} and y {:?} must have the same shape", x.shape, y.shape),
             );
         }
         let (_, d) = rows_of(OP, x)?;

@@ -6,14 +6,7 @@ use crate::gpu::pipeline::{Bind, GEMM};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Act, DType, Result};
 
-const BINDS: &[Bind] = &[
-    Bind::Ro,
-    Bind::Ro,
-    Bind::Ro,
-    Bind::Ro,
-    Bind::Rw,
-    Bind::Uniform,
-];
+const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 const TM: usize = 4;
 const TN: usize = 4;
 const BK: usize = 16;
@@ -34,12 +27,7 @@ pub(crate) struct Gemm<'a> {
 
 impl Gemm<'_> {
     /// Record into a new [m, n] tensor of `out_shape`.
-    pub(crate) fn record(
-        &self,
-        be: &GpuBackend,
-        op: &'static str,
-        out_shape: &[usize],
-    ) -> Result<GpuTensor> {
+    pub(crate) fn record(&self, be: &GpuBackend, op: &'static str, out_shape: &[usize]) -> Result<GpuTensor> {
         let out = be.alloc(op, out_shape, DType::F32)?;
         let wg_x = 16usize;
         let wg_y = if self.m <= 16 { 4usize } else { 16 };
@@ -70,11 +58,7 @@ impl Gemm<'_> {
             .u(0)
             .u(0)
             .u(0);
-        let groups = [
-            self.n.div_ceil(wg_x * TN) as u32,
-            self.m.div_ceil(wg_y * TM) as u32,
-            1,
-        ];
+        let groups = [self.n.div_ceil(wg_x * TN) as u32, self.m.div_ceil(wg_y * TM) as u32, 1];
         be.dispatch(
             op,
             &kernel,
@@ -109,19 +93,13 @@ impl Linear {
         if k != kw {
             return shape_err(
                 OP,
-                format!(
-                    "x {:?} has K = {k} but weight {:?} has K = {kw}",
-                    x.shape, w.shape
-                ),
+                format!("x {:?} has K = {k} but weight {:?} has K = {kw}", x.shape, w.shape),
             );
         }
         if let Some(b) = b {
             want_f32(OP, "bias", b)?;
             if b.shape != [n] {
-                return shape_err(
-                    OP,
-                    format!("bias {:?} must be [{n}] for weight {:?}", b.shape, w.shape),
-                );
+                return shape_err(OP, format!("bias {:?} must be [{n}] for weight {:?}", b.shape, w.shape));
             }
         }
         let m = match x.shape.iter().product::<usize>().checked_div(k) {
@@ -150,13 +128,7 @@ impl Linear {
 pub(crate) struct LoraMerge;
 
 impl LoraMerge {
-    pub(crate) fn run(
-        be: &GpuBackend,
-        w: &GpuTensor,
-        bm: &GpuTensor,
-        am: &GpuTensor,
-        scale: f32,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn run(be: &GpuBackend, w: &GpuTensor, bm: &GpuTensor, am: &GpuTensor, scale: f32) -> Result<GpuTensor> {
         const OP: &str = "lora_merge";
         check_u32(OP, w)?;
         want_f32(OP, "lora_B", bm)?;

@@ -110,21 +110,12 @@ pub(crate) fn rows_of(op: &'static str, x: &GpuTensor) -> Result<(usize, usize)>
 }
 
 /// `v` must be [D].
-pub(crate) fn want_vec(
-    op: &'static str,
-    name: &str,
-    v: &GpuTensor,
-    d: usize,
-    x: &GpuTensor,
-) -> Result<()> {
+pub(crate) fn want_vec(op: &'static str, name: &str, v: &GpuTensor, d: usize, x: &GpuTensor) -> Result<()> {
     want_f32(op, name, v)?;
     if v.shape != [d] {
         return shape_err(
             op,
-            format!(
-                "{name} {:?} must be [{d}] to broadcast over x {:?}",
-                v.shape, x.shape
-            ),
+            format!("{name} {:?} must be [{d}] to broadcast over x {:?}", v.shape, x.shape),
         );
     }
     Ok(())

@@ -34,12 +34,7 @@ impl Norm {
     ) -> Result<GpuTensor> {
         let (rows, d) = rows_of(op, x)?;
         let out = be.alloc(op, &x.shape, DType::F32)?;
-        let k = be.kernel(
-            NORM,
-            entry,
-            BINDS,
-            &[("WG", Self::wg(d) as f64), ("MODE", mode as f64)],
-        )?;
+        let k = be.kernel(NORM, entry, BINDS, &[("WG", Self::wg(d) as f64), ("MODE", mode as f64)])?;
         let u = Uniform::new()
             .u(rows)
             .u(d)
@@ -49,13 +44,7 @@ impl Norm {
             .u(0)
             .u(0)
             .u(0);
-        be.dispatch(
-            op,
-            &k,
-            &[Some(x), a, b, Some(&out)],
-            u.bytes(),
-            grid_rows(rows),
-        )?;
+        be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], u.bytes(), grid_rows(rows))?;
         Ok(out)
     }
 
@@ -79,12 +68,7 @@ impl Norm {
         Self::launch(be, OP, "layer_norm", mode, x, w, b, eps)
     }
 
-    pub(crate) fn rms_norm(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        w: &GpuTensor,
-        eps: f32,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn rms_norm(be: &GpuBackend, x: &GpuTensor, w: &GpuTensor, eps: f32) -> Result<GpuTensor> {
         const OP: &str = "rms_norm";
         want_f32(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;

@@ -11,12 +11,7 @@ const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 pub(crate) struct Rope3d;
 
 impl Rope3d {
-    pub(crate) fn run(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        pos: &GpuTensor,
-        theta: f32,
-    ) -> Result<GpuTensor> {
+    pub(crate) fn run(be: &GpuBackend, x: &GpuTensor, pos: &GpuTensor, theta: f32) -> Result<GpuTensor> {
         const OP: &str = "rope3d";
         want_f32(OP, "x", x)?;
         want_f32(OP, "pos", pos)?;
@@ -24,10 +19,7 @@ impl Rope3d {
             return shape_err(OP, format!("x {:?} must be [N, H, d]", x.shape));
         };
         if pos.shape != [n, 3] {
-            return shape_err(
-                OP,
-                format!("pos {:?} must be [{n}, 3] for x {:?}", pos.shape, x.shape),
-            );
+            return shape_err(OP, format!("pos {:?} must be [{n}, 3] for x {:?}", pos.shape, x.shape));
         }
         let m1 = d / 3;
         let m0 = d - 2 * m1;
@@ -48,15 +40,7 @@ impl Rope3d {
         }
         let out = be.alloc(OP, &x.shape, DType::F32)?;
         let k = be.kernel(ROPE, "rope3d", BINDS, &[("WG", WG1D as f64)])?;
-        let u = Uniform::new()
-            .u(n)
-            .u(h)
-            .u(d)
-            .u(0)
-            .f(theta.log2())
-            .u(0)
-            .u(0)
-            .u(0);
+        let u = Uniform::new().u(n).u(h).u(d).u(0).f(theta.log2()).u(0).u(0).u(0);
         be.dispatch(
             OP,
             &k,

@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# The test command (README): formatting, lints, then every Rust test on the Vulkan device.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
+
+echo "--- cargo fmt --check"
+cargo fmt --all -- --check
+echo "--- cargo clippy"
+cargo clippy --workspace --all-targets -- -D warnings
+echo "--- cargo test"
+cargo test --workspace

@@ -1,0 +1,207 @@
+//! The binary as a user runs it: golden reproduction through `track`, `metrics` and
+//! `null-context`, and clean failures (non-zero exit, a message, no panic) on bad files.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use tc3r_io::npy::ArrayData;
+use tc3r_weights::{write_safetensors, RawTensor, TensorFile};
+
+fn golden(p: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden").join(p)
+}
+
+fn run(args: &[&str]) -> Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_trackcraft3r")).args(args).output().expect("run trackcraft3r");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "the binary panicked: {err}");
+    out
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn track_args<'a>(case: &'a Path, base: &'a Path, ckpt: &'a Path, input: &'a Path, out: &'a Path) -> Vec<String> {
+    [
+        "track",
+        "--base",
+        s(base),
+        "--checkpoint",
+        s(ckpt),
+        "--null-context",
+        s(&case.join("null_context.safetensors")),
+        "--config",
+        s(&case.join("config.json")),
+        "--input",
+        s(input),
+        "--output",
+        s(out),
+    ]
+    .iter()
+    .map(|x| x.to_string())
+    .collect()
+}
+
+fn expected(case: &str, name: &str) -> Vec<f32> {
+    TensorFile::open(golden(case).join("expected.safetensors")).unwrap().tensor(name).unwrap().to_f32_vec().unwrap()
+}
+
+fn output_array(path: &Path, name: &str) -> Vec<f32> {
+    let a = tc3r_io::npz::read_npz(path).unwrap();
+    a[name].to_f32().unwrap()
+}
+
+fn rel_err(got: &[f32], want: &[f32]) -> f32 {
+    assert_eq!(got.len(), want.len());
+    got.iter().zip(want).fold(0f32, |a, (x, y)| a.max((x - y).abs())) / want.iter().fold(0f32, |a, b| a.max(b.abs()))
+}
+
+fn abs_err(got: &[f32], want: &[f32]) -> f32 {
+    got.iter().zip(want).fold(0f32, |a, (x, y)| a.max((x - y).abs()))
+}
+
+#[test]
+fn track_reproduces_golden_tiny() {
+    let dir = tempfile::tempdir().unwrap();
+    let case = golden("tiny");
+    let out = dir.path().join("out.npz");
+    let args = track_args(&case, &case.join("base_dit.safetensors"), &case.join("trackcraft3r.safetensors"), &case.join("input.npz"), &out);
+    let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(rel_err(&output_array(&out, "track_map"), &expected("tiny", "track_map")) <= 1e-3);
+    assert!(abs_err(&output_array(&out, "visibility"), &expected("tiny", "visibility")) <= 1e-3);
+    let a = tc3r_io::npz::read_npz(&out).unwrap();
+    for k in ["recon_map", "rgb", "fx_fy_cx_cy", "extrinsics_w2c", "frame_indices"] {
+        assert!(a.contains_key(k), "output lacks {k}");
+    }
+    assert!(matches!(a["rgb"].data, ArrayData::U8(_)));
+}
+
+#[test]
+fn track_reproduces_golden_tiny_long_interleaved() {
+    let dir = tempfile::tempdir().unwrap();
+    let case = golden("tiny_long");
+    let out = dir.path().join("out.npz");
+    let mut args = track_args(&case, &case.join("base_dit.safetensors"), &case.join("trackcraft3r.safetensors"), &case.join("input.npz"), &out);
+    args.extend(["--interleave-stride".to_string(), "2".to_string()]);
+    let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(rel_err(&output_array(&out, "track_map"), &expected("tiny_long", "track_map")) <= 1e-3);
+    assert!(abs_err(&output_array(&out, "visibility"), &expected("tiny_long", "visibility")) <= 1e-3);
+}
+
+#[test]
+fn track_runs_from_the_official_user_npz_with_jpeg_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let case = golden("tiny");
+    let out = dir.path().join("out.npz");
+    let args = track_args(&case, &case.join("base_dit.safetensors"), &case.join("trackcraft3r.safetensors"), &case.join("user_input.npz"), &out);
+    let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    // Our JPEG decoder differs from OpenCV's by a few levels, so the tracks differ a little.
+    assert!(rel_err(&output_array(&out, "track_map"), &expected("tiny", "track_map")) <= 0.05);
+}
+
+fn metrics_case(case: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.json");
+    let r = run(&["metrics", "--input", s(&golden(case).join("metric_input.npz")), "--output", s(&out)]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let got: std::collections::BTreeMap<String, f64> = tc3r_weights::serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let want: std::collections::BTreeMap<String, f64> =
+        tc3r_weights::serde_json::from_str(&std::fs::read_to_string(golden(case).join("metric_expected.json")).unwrap()).unwrap();
+    assert_eq!(got.keys().collect::<Vec<_>>(), want.keys().collect::<Vec<_>>());
+    for (k, v) in &want {
+        assert!((got[k] - v).abs() <= 1e-6, "{k}: {} vs {v}", got[k]);
+    }
+}
+
+#[test]
+fn metrics_reproduce_golden() {
+    metrics_case("tiny");
+    metrics_case("tiny_long");
+}
+
+#[test]
+fn null_context_reproduces_t5_golden() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("nc.safetensors");
+    let r = run(&["null-context", "--t5", s(&golden("t5/t5_tiny_bf16.pth")), "--output", s(&out), "--text-len", "8"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let got = TensorFile::open(&out).unwrap().tensor("null_context").unwrap().to_f32_vec().unwrap();
+    let want = TensorFile::open(golden("t5/t5_tiny_null_context.safetensors"))
+        .unwrap()
+        .tensor("null_context")
+        .unwrap()
+        .to_f32_vec()
+        .unwrap();
+    assert!(rel_err(&got, &want) <= 1e-5);
+}
+
+/// Run `track` on a modified checkpoint and return stderr, asserting a clean failure.
+fn track_fails_with(ckpt: &Path) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let case = golden("tiny");
+    let out = dir.path().join("out.npz");
+    let args = track_args(&case, &case.join("base_dit.safetensors"), ckpt, &case.join("input.npz"), &out);
+    let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!r.status.success());
+    assert!(!out.exists(), "a failed run left an output behind");
+    String::from_utf8_lossy(&r.stderr).into_owned()
+}
+
+fn rewrite_checkpoint(dir: &Path, edit: impl Fn(&mut Vec<RawTensor<'static>>)) -> PathBuf {
+    let f = TensorFile::open(golden("tiny/trackcraft3r.safetensors")).unwrap();
+    let names: Vec<String> = f.names().map(String::from).collect();
+    let mut ts: Vec<RawTensor<'static>> = names.iter().map(|n| f.tensor(n).unwrap().into_owned()).collect();
+    edit(&mut ts);
+    let p = dir.join("ckpt.safetensors");
+    write_safetensors(&p, &ts).unwrap();
+    p
+}
+
+#[test]
+fn missing_tensor_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = rewrite_checkpoint(dir.path(), |ts| ts.retain(|t| t.key != "pipe.dit.head.modulation"));
+    let err = track_fails_with(&p);
+    assert!(err.contains("head.modulation") && err.contains("missing"), "{err}");
+}
+
+#[test]
+fn wrong_shape_is_named_with_both_shapes() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = rewrite_checkpoint(dir.path(), |ts| {
+        let t = ts.iter_mut().find(|t| t.key == "pipe.vae.model.encoder.conv1.bias").unwrap();
+        t.shape = vec![4];
+        t.bytes = std::borrow::Cow::Owned(t.bytes[..16].to_vec());
+    });
+    let err = track_fails_with(&p);
+    assert!(err.contains("encoder.conv1.bias") && err.contains("[8]") && err.contains("[4]"), "{err}");
+}
+
+#[test]
+fn truncated_checkpoint_fails_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(golden("tiny/trackcraft3r.safetensors")).unwrap();
+    let p = dir.path().join("truncated.safetensors");
+    std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
+    let err = track_fails_with(&p);
+    assert!(err.contains("truncated") || err.contains("invalid"), "{err}");
+}
+
+#[test]
+fn pickle_with_unknown_global_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    // data.pkl: GLOBAL os.system, then REDUCE ("echo",): a classic pickle exploit.
+    let pkl = b"\x80\x02cos\nsystem\nq\x00X\x04\x00\x00\x00echoq\x01\x85q\x02Rq\x03.";
+    let zip = tc3r_weights::zip::write_stored_zip(&[("evil/data.pkl", pkl), ("evil/version", b"3\n")]);
+    let p = dir.path().join("evil.pth");
+    std::fs::write(&p, zip).unwrap();
+    let r = run(&["null-context", "--t5", s(&p), "--output", s(&dir.path().join("nc.safetensors"))]);
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("os.system"), "{err}");
+    assert!(!dir.path().join("nc.safetensors").exists());
+}

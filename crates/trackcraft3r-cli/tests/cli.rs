@@ -8,11 +8,16 @@ use tc3r_io::npy::ArrayData;
 use tc3r_weights::{write_safetensors, RawTensor, TensorFile};
 
 fn golden(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden").join(p)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/golden")
+        .join(p)
 }
 
 fn run(args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_trackcraft3r")).args(args).output().expect("run trackcraft3r");
+    let out = Command::new(env!("CARGO_BIN_EXE_trackcraft3r"))
+        .args(args)
+        .output()
+        .expect("run trackcraft3r");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!err.contains("panicked"), "the binary panicked: {err}");
     out
@@ -44,7 +49,12 @@ fn track_args<'a>(case: &'a Path, base: &'a Path, ckpt: &'a Path, input: &'a Pat
 }
 
 fn expected(case: &str, name: &str) -> Vec<f32> {
-    TensorFile::open(golden(case).join("expected.safetensors")).unwrap().tensor(name).unwrap().to_f32_vec().unwrap()
+    TensorFile::open(golden(case).join("expected.safetensors"))
+        .unwrap()
+        .tensor(name)
+        .unwrap()
+        .to_f32_vec()
+        .unwrap()
 }
 
 fn output_array(path: &Path, name: &str) -> Vec<f32> {
@@ -66,7 +76,13 @@ fn track_reproduces_golden_tiny() {
     let dir = tempfile::tempdir().unwrap();
     let case = golden("tiny");
     let out = dir.path().join("out.npz");
-    let args = track_args(&case, &case.join("base_dit.safetensors"), &case.join("trackcraft3r.safetensors"), &case.join("input.npz"), &out);
+    let args = track_args(
+        &case,
+        &case.join("base_dit.safetensors"),
+        &case.join("trackcraft3r.safetensors"),
+        &case.join("input.npz"),
+        &out,
+    );
     let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(rel_err(&output_array(&out, "track_map"), &expected("tiny", "track_map")) <= 1e-3);
@@ -83,7 +99,13 @@ fn track_reproduces_golden_tiny_long_interleaved() {
     let dir = tempfile::tempdir().unwrap();
     let case = golden("tiny_long");
     let out = dir.path().join("out.npz");
-    let mut args = track_args(&case, &case.join("base_dit.safetensors"), &case.join("trackcraft3r.safetensors"), &case.join("input.npz"), &out);
+    let mut args = track_args(
+        &case,
+        &case.join("base_dit.safetensors"),
+        &case.join("trackcraft3r.safetensors"),
+        &case.join("input.npz"),
+        &out,
+    );
     args.extend(["--interleave-stride".to_string(), "2".to_string()]);
     let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
@@ -96,7 +118,13 @@ fn track_runs_from_the_official_user_npz_with_jpeg_frames() {
     let dir = tempfile::tempdir().unwrap();
     let case = golden("tiny");
     let out = dir.path().join("out.npz");
-    let args = track_args(&case, &case.join("base_dit.safetensors"), &case.join("trackcraft3r.safetensors"), &case.join("user_input.npz"), &out);
+    let args = track_args(
+        &case,
+        &case.join("base_dit.safetensors"),
+        &case.join("trackcraft3r.safetensors"),
+        &case.join("user_input.npz"),
+        &out,
+    );
     let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     // Our JPEG decoder differs from OpenCV's by a few levels, so the tracks differ a little.
@@ -106,11 +134,20 @@ fn track_runs_from_the_official_user_npz_with_jpeg_frames() {
 fn metrics_case(case: &str) {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("m.json");
-    let r = run(&["metrics", "--input", s(&golden(case).join("metric_input.npz")), "--output", s(&out)]);
+    let r = run(&[
+        "metrics",
+        "--input",
+        s(&golden(case).join("metric_input.npz")),
+        "--output",
+        s(&out),
+    ]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    let got: std::collections::BTreeMap<String, f64> = tc3r_weights::serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
-    let want: std::collections::BTreeMap<String, f64> =
-        tc3r_weights::serde_json::from_str(&std::fs::read_to_string(golden(case).join("metric_expected.json")).unwrap()).unwrap();
+    let got: std::collections::BTreeMap<String, f64> =
+        tc3r_weights::serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let want: std::collections::BTreeMap<String, f64> = tc3r_weights::serde_json::from_str(
+        &std::fs::read_to_string(golden(case).join("metric_expected.json")).unwrap(),
+    )
+    .unwrap();
     assert_eq!(got.keys().collect::<Vec<_>>(), want.keys().collect::<Vec<_>>());
     for (k, v) in &want {
         assert!((got[k] - v).abs() <= 1e-6, "{k}: {} vs {v}", got[k]);
@@ -127,9 +164,22 @@ fn metrics_reproduce_golden() {
 fn null_context_reproduces_t5_golden() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("nc.safetensors");
-    let r = run(&["null-context", "--t5", s(&golden("t5/t5_tiny_bf16.pth")), "--output", s(&out), "--text-len", "8"]);
+    let r = run(&[
+        "null-context",
+        "--t5",
+        s(&golden("t5/t5_tiny_bf16.pth")),
+        "--output",
+        s(&out),
+        "--text-len",
+        "8",
+    ]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    let got = TensorFile::open(&out).unwrap().tensor("null_context").unwrap().to_f32_vec().unwrap();
+    let got = TensorFile::open(&out)
+        .unwrap()
+        .tensor("null_context")
+        .unwrap()
+        .to_f32_vec()
+        .unwrap();
     let want = TensorFile::open(golden("t5/t5_tiny_null_context.safetensors"))
         .unwrap()
         .tensor("null_context")
@@ -144,7 +194,13 @@ fn track_fails_with(ckpt: &Path) -> String {
     let dir = tempfile::tempdir().unwrap();
     let case = golden("tiny");
     let out = dir.path().join("out.npz");
-    let args = track_args(&case, &case.join("base_dit.safetensors"), ckpt, &case.join("input.npz"), &out);
+    let args = track_args(
+        &case,
+        &case.join("base_dit.safetensors"),
+        ckpt,
+        &case.join("input.npz"),
+        &out,
+    );
     let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(!r.status.success());
     assert!(!out.exists(), "a failed run left an output behind");
@@ -173,12 +229,18 @@ fn missing_tensor_is_named() {
 fn wrong_shape_is_named_with_both_shapes() {
     let dir = tempfile::tempdir().unwrap();
     let p = rewrite_checkpoint(dir.path(), |ts| {
-        let t = ts.iter_mut().find(|t| t.key == "pipe.vae.model.encoder.conv1.bias").unwrap();
+        let t = ts
+            .iter_mut()
+            .find(|t| t.key == "pipe.vae.model.encoder.conv1.bias")
+            .unwrap();
         t.shape = vec![4];
         t.bytes = std::borrow::Cow::Owned(t.bytes[..16].to_vec());
     });
     let err = track_fails_with(&p);
-    assert!(err.contains("encoder.conv1.bias") && err.contains("[8]") && err.contains("[4]"), "{err}");
+    assert!(
+        err.contains("encoder.conv1.bias") && err.contains("[8]") && err.contains("[4]"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -199,7 +261,13 @@ fn pickle_with_unknown_global_is_refused() {
     let zip = tc3r_weights::zip::write_stored_zip(&[("evil/data.pkl", pkl), ("evil/version", b"3\n")]);
     let p = dir.path().join("evil.pth");
     std::fs::write(&p, zip).unwrap();
-    let r = run(&["null-context", "--t5", s(&p), "--output", s(&dir.path().join("nc.safetensors"))]);
+    let r = run(&[
+        "null-context",
+        "--t5",
+        s(&p),
+        "--output",
+        s(&dir.path().join("nc.safetensors")),
+    ]);
     assert!(!r.status.success());
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(err.contains("os.system"), "{err}");

@@ -10,3 +10,5 @@ echo "--- cargo clippy"
 cargo clippy --workspace --all-targets -- -D warnings
 echo "--- cargo test"
 cargo test --workspace
+echo "--- Python: the wheel in a fresh virtual environment, pytest py/tests"
+bash py/tests/run.sh

@@ -1,0 +1,102 @@
+"""Type stubs of the trackcraft3r extension module."""
+
+from os import PathLike
+from typing import Any, Dict, List, Literal, Optional, Union
+
+import numpy as np
+import numpy.typing as npt
+
+_Path = Union[str, "PathLike[str]"]
+
+__version__: str
+
+class TrackCraft3RError(RuntimeError):
+    """A runtime failure: a corrupt or mismatched checkpoint, a GPU/backend error, an unreadable file."""
+
+class Tracker:
+    """A loaded TrackCraft3R model. Create one with :func:`load`.
+
+    Thread-safe: :meth:`track` releases the GIL while it runs; concurrent calls on one
+    tracker run one after another.
+    """
+
+    def track(
+        self,
+        rgb: npt.ArrayLike,
+        depth: npt.ArrayLike,
+        intrinsics: npt.ArrayLike,
+        extrinsics_w2c: npt.ArrayLike,
+        *,
+        interleave_stride: Optional[int] = None,
+        resize: Literal["stretch", "pad"] = "stretch",
+        height: Optional[int] = None,
+        width: Optional[int] = None,
+        extrinsics: Literal["w2c", "c2w"] = "w2c",
+        clip_frames: int = 12,
+        frame_batch: int = 0,
+    ) -> Dict[str, Any]:
+        """Track every frame-0 pixel of a clip through all its frames.
+
+        Args:
+            rgb: (T, H, W, 3) uint8 frames.
+            depth: (T, H, W) z-depth in metres (float32, or float64/float16, converted);
+                NaN, inf and non-positive pixels are masked.
+            intrinsics: fx, fy, cx, cy at the frames' resolution, as (4,), (3, 3) or (T, 3, 3).
+            extrinsics_w2c: (T, 4, 4) rigid camera matrices, world-to-camera unless
+                ``extrinsics="c2w"``.
+            interleave_stride: long videos: the interleave stride (clip o takes 0, o, o+s, ...);
+                default derived from ``clip_frames``.
+            resize: ``"stretch"`` or ``"pad"`` (aspect-preserving on a black canvas).
+            height, width: model resolution (multiples of 16); default from the config.
+            extrinsics: ``"w2c"`` (DA3) or ``"c2w"`` (ViPE) convention of ``extrinsics_w2c``.
+            clip_frames: longest clip the model sees, frame 0 included (default 12).
+            frame_batch: frames per VAE pass (0: as many as the device allows).
+
+        Returns:
+            ``track_map`` (T, H, W, 3) float32 in frame-0 camera coordinates (the track of the
+            frame-0 pixel (u, v) is ``track_map[:, v, u]``), ``visibility`` (T, H, W) float32,
+            ``recon_map`` (T, H, W, 3) float32, ``rgb`` (T, H, W, 3) uint8, ``intrinsics`` (4,)
+            float64 and ``extrinsics_w2c`` (T, 4, 4) float64, all at model resolution, plus
+            ``frame_indices``, ``runs``, ``warnings``, ``elapsed_s`` and ``peak_memory``.
+
+        Raises:
+            ValueError: bad dtype, shape or values (e.g. a non-rigid extrinsic).
+            TrackCraft3RError: the backend failed.
+        """
+        ...
+    def info(self) -> Dict[str, Any]:
+        """``config`` (dict), ``device`` ("gpu"/"cpu"), ``adapter`` (backend name),
+        ``memory_current``/``memory_peak`` (bytes) and ``load_time_s``."""
+        ...
+
+def load(
+    base: _Path,
+    checkpoint: _Path,
+    null_context: _Path,
+    config: Optional[_Path] = None,
+    adapter: Optional[str] = None,
+    device: Literal["gpu", "cpu"] = "gpu",
+) -> Tracker:
+    """Load a TrackCraft3R model (base DiT, TrackCraft3R checkpoint, null context).
+
+    Raises:
+        FileNotFoundError: a file does not exist.
+        ValueError: a bad argument.
+        TrackCraft3RError: a corrupt or mismatched checkpoint, no usable GPU, ...
+    """
+    ...
+
+def read_npz(path: _Path) -> Dict[str, np.ndarray]:
+    """Read an NPZ file; ``images_jpeg_bytes`` frames are decoded into ``rgb`` (T, H, W, 3) uint8."""
+    ...
+
+def metrics(
+    gt_tracks: npt.ArrayLike,
+    pred_tracks: npt.ArrayLike,
+    gt_visible: npt.ArrayLike,
+    pred_visibility: npt.ArrayLike,
+    align: Literal["sim3", "ransac", "none"] = "sim3",
+    seed: int = 0,
+) -> Dict[str, float]:
+    """TAPVid-3D metrics (the official sweep), the numbers of ``trackcraft3r metrics``."""
+    ...

@@ -1,0 +1,620 @@
+//! Python bindings of the trackcraft3r runtime: numpy arrays in and out, no PyTorch.
+//!
+//! The extension module is `trackcraft3r._trackcraft3r`; the `trackcraft3r` package
+//! (python/trackcraft3r/__init__.py) re-exports it. Errors become Python exceptions with the
+//! runtime's message: `FileNotFoundError` for missing files, `ValueError` for bad input and
+//! `trackcraft3r.TrackCraft3RError` (a `RuntimeError`) for everything else. The GIL is
+//! released while weights are uploaded and while a clip is tracked.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use numpy::ndarray::{ArrayD, IxDyn};
+use numpy::prelude::*;
+use numpy::{Element, PyArrayDyn, PyUntypedArray};
+use pyo3::exceptions::{PyFileNotFoundError, PyKeyboardInterrupt, PyRuntimeError, PyUserWarning, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict, PyList};
+use trackcraft3r::internals::gpu::gpu::GpuOptions;
+use trackcraft3r::internals::io::npy::{Array, ArrayData};
+use trackcraft3r::internals::model::ModelError;
+use trackcraft3r::internals::track::metrics as tm;
+use trackcraft3r::internals::track::resize::ResizeMode;
+use trackcraft3r::internals::track::TrackError;
+use trackcraft3r::internals::{io, weights};
+use trackcraft3r::{CancelToken, Clip, Device, Error, Extrinsics, TrackOptions, Tracker};
+
+pyo3::create_exception!(
+    trackcraft3r,
+    TrackCraft3RError,
+    PyRuntimeError,
+    "A runtime failure: a corrupt or mismatched checkpoint, a GPU/backend error, an unreadable file."
+);
+
+/// Whether a missing file is somewhere in the error's source chain.
+fn is_not_found(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(err) = cur {
+        if let Some(io) = err.downcast_ref::<std::io::Error>() {
+            if io.kind() == std::io::ErrorKind::NotFound {
+                return true;
+            }
+        }
+        cur = err.source();
+    }
+    false
+}
+
+/// The Python exception for a runtime error, carrying its message.
+fn to_py(e: Error) -> PyErr {
+    let msg = e.to_string();
+    if is_not_found(&e) {
+        return PyFileNotFoundError::new_err(msg);
+    }
+    match e {
+        Error::Input(_)
+        | Error::Model(ModelError::Input(_))
+        | Error::Track(TrackError::Input(_))
+        | Error::Track(TrackError::Model(ModelError::Input(_))) => PyValueError::new_err(msg),
+        Error::Cancelled => PyKeyboardInterrupt::new_err("tracking was interrupted"),
+        _ => TrackCraft3RError::new_err(msg),
+    }
+}
+
+fn io_to_py(e: io::IoError) -> PyErr {
+    let msg = e.to_string();
+    if is_not_found(&e) {
+        PyFileNotFoundError::new_err(msg)
+    } else {
+        TrackCraft3RError::new_err(msg)
+    }
+}
+
+fn value_err(msg: impl Into<String>) -> PyErr {
+    PyValueError::new_err(msg.into())
+}
+
+fn shape_str(s: &[usize]) -> String {
+    match s {
+        [one] => format!("({one},)"),
+        _ => format!("({})", s.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")),
+    }
+}
+
+/// An input converted to a C-contiguous array of `T`: its values and shape.
+struct Input<T> {
+    data: Vec<T>,
+    shape: Vec<usize>,
+}
+
+/// Convert `obj` (a numpy array or anything `numpy.asarray` accepts) to a contiguous array of
+/// `T`, refusing dtypes whose numpy kind is not in `kinds` (`b` bool, `u`/`i` integers, `f`
+/// floats; `U` alone: uint8 only) with a message built from `expect`.
+fn input<'py, T: Element + Copy>(
+    py: Python<'py>,
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+    kinds: &[u8],
+    expect: &str,
+) -> PyResult<Input<T>> {
+    let np = py.import("numpy")?;
+    let arr: Bound<'py, PyUntypedArray> = match obj.cast::<PyUntypedArray>() {
+        Ok(a) => a.clone(),
+        Err(_) => np
+            .call_method1("asarray", (obj,))
+            .and_then(|a| a.cast_into::<PyUntypedArray>().map_err(PyErr::from))
+            .map_err(|e| {
+                value_err(format!(
+                    "{name}: cannot be read as a numpy array ({e}); expected {expect}"
+                ))
+            })?,
+    };
+    let dtype = arr.dtype();
+    let ok = if kinds == b"U" {
+        dtype.kind() == b'u' && dtype.itemsize() == 1
+    } else {
+        kinds.contains(&dtype.kind())
+    };
+    if !ok {
+        return Err(value_err(format!(
+            "{name} has dtype {}, expected {expect}",
+            dtype.str()?.to_string_lossy()
+        )));
+    }
+    let shape = arr.shape().to_vec();
+    let target = T::get_dtype(py);
+    let conv = np.call_method1("ascontiguousarray", (&arr, &target)).map_err(|e| {
+        value_err(format!(
+            "{name}: cannot convert to {}: {e}",
+            target.str().map(|s| s.to_string()).unwrap_or_default()
+        ))
+    })?;
+    let conv = conv.cast_into::<PyArrayDyn<T>>().map_err(PyErr::from)?;
+    let ro = conv.readonly();
+    let data = ro.as_slice().map_err(|e| value_err(format!("{name}: {e}")))?.to_vec();
+    Ok(Input { data, shape })
+}
+
+/// fx, fy, cx, cy from (4,), (3, 3) or (T, 3, 3) intrinsics.
+fn intrinsics(k: &Input<f64>, frames: usize) -> PyResult<[f64; 4]> {
+    let one = |m: &[f64]| [m[0], m[4], m[2], m[5]];
+    match k.shape.as_slice() {
+        [4] => Ok([k.data[0], k.data[1], k.data[2], k.data[3]]),
+        [3, 3] => Ok(one(&k.data)),
+        [n, 3, 3] if *n == frames => {
+            let first = one(&k.data[..9]);
+            for f in 1..frames {
+                let kf = one(&k.data[f * 9..f * 9 + 9]);
+                if kf
+                    .iter()
+                    .zip(first)
+                    .any(|(a, b)| (a - b).abs() > 1e-6 * b.abs().max(1.0))
+                {
+                    return Err(value_err(format!(
+                        "intrinsics change at frame {f} ({kf:?} vs {first:?}); per-frame intrinsics that vary are not supported"
+                    )));
+                }
+            }
+            Ok(first)
+        }
+        s => Err(value_err(format!(
+            "intrinsics have shape {}, expected (4,) fx fy cx cy, (3, 3) or ({frames}, 3, 3)",
+            shape_str(s)
+        ))),
+    }
+}
+
+fn numpy_array<'py, T: Element>(py: Python<'py>, shape: &[usize], data: Vec<T>) -> PyResult<Bound<'py, PyAny>> {
+    let a = ArrayD::from_shape_vec(IxDyn(shape), data)
+        .map_err(|e| TrackCraft3RError::new_err(format!("internal shape error {shape:?}: {e}")))?;
+    Ok(a.into_pyarray(py).into_any())
+}
+
+fn warn(py: Python<'_>, msg: &str) -> PyResult<()> {
+    let cat = py.get_type::<PyUserWarning>();
+    let msg = std::ffi::CString::new(msg.replace('\0', " ")).expect("no NUL left");
+    PyErr::warn(py, &cat, &msg, 1)
+}
+
+/// A loaded TrackCraft3R model. Create one with `trackcraft3r.load`.
+///
+/// Thread-safe: `track` releases the GIL while it runs; concurrent calls on one tracker run
+/// one after another.
+#[pyclass(frozen, name = "Tracker", module = "trackcraft3r")]
+struct PyTracker {
+    inner: Arc<Tracker>,
+    device: &'static str,
+}
+
+#[pymethods]
+impl PyTracker {
+    /// Track every frame-0 pixel of a clip through all its frames.
+    ///
+    /// Args:
+    ///     rgb: (T, H, W, 3) uint8 frames.
+    ///     depth: (T, H, W) z-depth in metres (float32, or float64/float16, converted);
+    ///         NaN, inf and non-positive pixels are masked.
+    ///     intrinsics: fx, fy, cx, cy at the frames' resolution, as (4,), (3, 3) or (T, 3, 3).
+    ///     extrinsics_w2c: (T, 4, 4) rigid camera matrices, world-to-camera unless
+    ///         ``extrinsics="c2w"``.
+    ///     interleave_stride: long videos: the interleave stride (clip o takes 0, o, o+s, ...);
+    ///         default derived from ``clip_frames``.
+    ///     resize: ``"stretch"`` or ``"pad"`` (aspect-preserving on a black canvas); default
+    ///         from the config (stretch).
+    ///     height, width: model resolution (multiples of 16); default from the config.
+    ///     extrinsics: ``"w2c"`` (DA3) or ``"c2w"`` (ViPE) convention of ``extrinsics_w2c``.
+    ///     clip_frames: longest clip the model sees, frame 0 included (default 12).
+    ///     frame_batch: frames per VAE pass (0: as many as the device allows).
+    ///
+    /// Returns:
+    ///     dict with ``track_map`` (T, H, W, 3) float32 (frame-0 camera coordinates; the track
+    ///     of the frame-0 pixel (u, v) is ``track_map[:, v, u]``), ``visibility`` (T, H, W)
+    ///     float32, ``recon_map`` (T, H, W, 3) float32, ``rgb`` (T, H, W, 3) uint8 (what the
+    ///     model saw), ``intrinsics`` (4,) float64 fx fy cx cy and ``extrinsics_w2c``
+    ///     (T, 4, 4) float64, all at model resolution, plus ``frame_indices``, ``runs``
+    ///     (the clip frame lists), ``warnings``, ``elapsed_s`` and ``peak_memory`` (bytes).
+    ///
+    /// Raises:
+    ///     ValueError: bad dtype, shape or values (e.g. a non-rigid extrinsic).
+    ///     TrackCraft3RError: the backend failed.
+    ///     KeyboardInterrupt: Ctrl-C between clips of a long video.
+    #[pyo3(signature = (rgb, depth, intrinsics, extrinsics_w2c, *, interleave_stride=None, resize="stretch", height=None, width=None, extrinsics="w2c", clip_frames=12, frame_batch=0))]
+    #[allow(clippy::too_many_arguments)]
+    fn track<'py>(
+        &self,
+        py: Python<'py>,
+        rgb: &Bound<'py, PyAny>,
+        depth: &Bound<'py, PyAny>,
+        intrinsics: &Bound<'py, PyAny>,
+        extrinsics_w2c: &Bound<'py, PyAny>,
+        interleave_stride: Option<usize>,
+        resize: &str,
+        height: Option<usize>,
+        width: Option<usize>,
+        extrinsics: &str,
+        clip_frames: usize,
+        frame_batch: usize,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let convention: Extrinsics = extrinsics.parse().map_err(to_py)?;
+        let mode: ResizeMode = resize
+            .parse()
+            .map_err(|_| value_err(format!("resize `{resize}`: use \"stretch\" or \"pad\"")))?;
+        if interleave_stride == Some(0) {
+            return Err(value_err("interleave_stride must be at least 1"));
+        }
+        let rgb = input::<u8>(
+            py,
+            rgb,
+            "rgb",
+            b"U",
+            "(T, H, W, 3) uint8 (scale float frames with (x * 255).round().astype(numpy.uint8))",
+        )?;
+        if rgb.data.is_empty() && rgb.shape.len() == 4 {
+            return Err(value_err(format!(
+                "rgb has shape {}: the clip is empty",
+                shape_str(&rgb.shape)
+            )));
+        }
+        let Ok::<[usize; 4], _>([t, h, w, c]) = rgb.shape.as_slice().try_into() else {
+            return Err(value_err(format!(
+                "rgb has shape {}, expected (T, H, W, 3) uint8",
+                shape_str(&rgb.shape)
+            )));
+        };
+        if c != 3 {
+            return Err(value_err(format!(
+                "rgb has shape {}, expected (T, H, W, 3) uint8",
+                shape_str(&rgb.shape)
+            )));
+        }
+        let depth = input::<f32>(py, depth, "depth", b"f", "(T, H, W) float z-depth in metres")?;
+        if depth.shape != [t, h, w] {
+            return Err(value_err(format!(
+                "depth has shape {}, expected ({t}, {h}, {w}) like rgb; resize depth to the image resolution first",
+                shape_str(&depth.shape)
+            )));
+        }
+        let k = input::<f64>(
+            py,
+            intrinsics,
+            "intrinsics",
+            b"fiu",
+            "(4,), (3, 3) or (T, 3, 3) numbers",
+        )?;
+        let k = self::intrinsics(&k, t)?;
+        let e = input::<f64>(py, extrinsics_w2c, "extrinsics_w2c", b"fiu", "(T, 4, 4) numbers")?;
+        if e.shape != [t, 4, 4] {
+            return Err(value_err(format!(
+                "extrinsics_w2c has shape {}, expected ({t}, 4, 4): one 4x4 matrix per frame",
+                shape_str(&e.shape)
+            )));
+        }
+        let mats = e
+            .data
+            .chunks_exact(16)
+            .map(|m| {
+                let mut o = [[0.0; 4]; 4];
+                for (r, row) in o.iter_mut().enumerate() {
+                    row.copy_from_slice(&m[r * 4..r * 4 + 4]);
+                }
+                o
+            })
+            .collect();
+        let clip = Clip::new(rgb.data, [t, h, w], depth.data, k, mats, convention).map_err(to_py)?;
+        for msg in &clip.warnings {
+            warn(py, msg)?;
+        }
+        let interrupted = CancelToken::new();
+        let flag = interrupted.clone();
+        let opts = TrackOptions {
+            height,
+            width,
+            resize: Some(mode),
+            interleave_stride,
+            clip_frames,
+            frame_batch,
+            // Between clips: look for Ctrl-C (the GIL is released meanwhile) and stop if set.
+            progress: Some(Arc::new(move |_, _| {
+                if Python::attach(|py| py.check_signals()).is_err() {
+                    flag.cancel();
+                }
+            })),
+            cancel: Some(interrupted),
+            ..Default::default()
+        };
+        let tracker = self.inner.clone();
+        let tracks = py
+            .detach(move || tracker.track(&clip, &opts).map(|tr| (tr, clip.warnings)))
+            .map_err(to_py)?;
+        let (tr, warnings) = tracks;
+        let (n, h, w) = (tr.frames, tr.height, tr.width);
+        let d = PyDict::new(py);
+        d.set_item("track_map", numpy_array(py, &[n, h, w, 3], tr.track_map)?)?;
+        d.set_item("visibility", numpy_array(py, &[n, h, w], tr.visibility)?)?;
+        d.set_item("recon_map", numpy_array(py, &[n, h, w, 3], tr.recon_map)?)?;
+        d.set_item("rgb", numpy_array(py, &[n, h, w, 3], tr.rgb)?)?;
+        d.set_item("intrinsics", numpy_array(py, &[4], tr.intrinsics.to_vec())?)?;
+        let ext: Vec<f64> = tr.w2c.iter().flat_map(|m| m.iter().flatten().copied()).collect();
+        d.set_item("extrinsics_w2c", numpy_array(py, &[n, 4, 4], ext)?)?;
+        d.set_item("frame_indices", numpy_array(py, &[n], (0..n as i64).collect())?)?;
+        d.set_item("runs", PyList::new(py, tr.runs)?)?;
+        d.set_item("warnings", PyList::new(py, warnings)?)?;
+        d.set_item("elapsed_s", tr.elapsed.as_secs_f64())?;
+        d.set_item("peak_memory", tr.peak_memory)?;
+        Ok(d)
+    }
+
+    /// The model and where it runs.
+    ///
+    /// Returns:
+    ///     dict with ``config`` (the resolved model configuration as a dict), ``device``
+    ///     (``"gpu"`` or ``"cpu"``), ``adapter`` (the backend / adapter name),
+    ///     ``memory_current`` and ``memory_peak`` (tensor bytes on the device) and
+    ///     ``load_time_s``.
+    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let json = weights::serde_json::to_string(self.inner.config())
+            .map_err(|e| TrackCraft3RError::new_err(format!("serializing the config: {e}")))?;
+        let config = py.import("json")?.call_method1("loads", (json,))?;
+        let (name, cur, peak) = self.inner.device_info();
+        let d = PyDict::new(py);
+        d.set_item("config", config)?;
+        d.set_item("device", self.device)?;
+        d.set_item("adapter", name)?;
+        d.set_item("memory_current", cur)?;
+        d.set_item("memory_peak", peak)?;
+        d.set_item("load_time_s", self.inner.load_time().as_secs_f64())?;
+        Ok(d)
+    }
+
+    fn __repr__(&self) -> String {
+        let c = self.inner.config();
+        let (name, _, _) = self.inner.device_info();
+        format!(
+            "Tracker(dim={}, layers={}, resolution={}x{}, device={:?}, adapter={name:?})",
+            c.dit.dim, c.dit.num_layers, c.height, c.width, self.device
+        )
+    }
+}
+
+/// Load a TrackCraft3R model.
+///
+/// Args:
+///     base: the base DiT, ``Wan2.1-T2V-1.3B/diffusion_pytorch_model.safetensors`` (Wan or
+///         diffusers key layout).
+///     checkpoint: the TrackCraft3R checkpoint (``model.safetensors`` with ``pipe.*`` keys).
+///     null_context: the null text context (made once by ``trackcraft3r null-context``).
+///     config: optional ``config.json``; without one, sizes are inferred from the tensors.
+///     adapter: pick the GPU adapter whose name contains this (also ``TRACKCRAFT3R_ADAPTER``).
+///     device: ``"gpu"`` (wgpu: Vulkan, Metal, DX12) or ``"cpu"`` (the slow reference).
+///
+/// Raises:
+///     FileNotFoundError: a file does not exist.
+///     ValueError: a bad argument.
+///     TrackCraft3RError: a corrupt or mismatched checkpoint, no usable GPU, ...
+#[pyfunction]
+#[pyo3(signature = (base, checkpoint, null_context, config=None, adapter=None, device="gpu"))]
+fn load(
+    py: Python<'_>,
+    base: PathBuf,
+    checkpoint: PathBuf,
+    null_context: PathBuf,
+    config: Option<PathBuf>,
+    adapter: Option<String>,
+    device: &str,
+) -> PyResult<PyTracker> {
+    let (dev, kind) = match device.to_ascii_lowercase().as_str() {
+        "gpu" => (
+            Device::Gpu(GpuOptions {
+                adapter,
+                ..Default::default()
+            }),
+            "gpu",
+        ),
+        "cpu" => {
+            if adapter.is_some() {
+                return Err(value_err(
+                    "adapter selects a GPU adapter; it has no meaning with device=\"cpu\"",
+                ));
+            }
+            (Device::Cpu, "cpu")
+        }
+        _ => return Err(value_err(format!("device `{device}`: use \"gpu\" or \"cpu\""))),
+    };
+    let mut b = Tracker::builder()
+        .base(base)
+        .checkpoint(checkpoint)
+        .null_context(null_context)
+        .device(dev);
+    if let Some(c) = config {
+        b = b.config(c);
+    }
+    let tracker = py.detach(move || b.build()).map_err(to_py)?;
+    Ok(PyTracker {
+        inner: Arc::new(tracker),
+        device: kind,
+    })
+}
+
+fn array_to_py<'py>(py: Python<'py>, a: Array) -> PyResult<Bound<'py, PyAny>> {
+    let s = a.shape;
+    match a.data {
+        ArrayData::U8(v) => numpy_array(py, &s, v),
+        ArrayData::I8(v) => numpy_array(py, &s, v),
+        ArrayData::U16(v) => numpy_array(py, &s, v),
+        ArrayData::I16(v) => numpy_array(py, &s, v),
+        ArrayData::U32(v) => numpy_array(py, &s, v),
+        ArrayData::I32(v) => numpy_array(py, &s, v),
+        ArrayData::U64(v) => numpy_array(py, &s, v),
+        ArrayData::I64(v) => numpy_array(py, &s, v),
+        ArrayData::Bool(v) => numpy_array(py, &s, v),
+        ArrayData::F16(v) => numpy_array(py, &s, v),
+        ArrayData::F32(v) => numpy_array(py, &s, v),
+        ArrayData::F64(v) => numpy_array(py, &s, v),
+        ArrayData::Bytes(items) => {
+            // A numpy object array of `bytes`, like numpy itself returns.
+            let np = py.import("numpy")?;
+            let flat = np.call_method1("empty", (items.len(), "O"))?;
+            for (i, b) in items.iter().enumerate() {
+                flat.set_item(i, PyBytes::new(py, b))?;
+            }
+            flat.call_method1("reshape", (s,))
+        }
+    }
+}
+
+/// Decode an object array of JPEG (or PNG) bytes to (T, H, W, 3) uint8.
+fn decode_frames(items: &[Vec<u8>]) -> Result<(Vec<u8>, [usize; 4]), String> {
+    let mut out = Vec::new();
+    let (mut h, mut w) = (0, 0);
+    for (i, b) in items.iter().enumerate() {
+        let img = io::image::decode_rgb8(b).map_err(|e| format!("images_jpeg_bytes frame {i}: {e}"))?;
+        let (ih, iw) = (img.height as usize, img.width as usize);
+        if i == 0 {
+            (h, w) = (ih, iw);
+        } else if (ih, iw) != (h, w) {
+            return Err(format!("images_jpeg_bytes frame {i} is {iw}x{ih}, frame 0 is {w}x{h}"));
+        }
+        out.extend_from_slice(&img.data);
+    }
+    Ok((out, [items.len(), h, w, 3]))
+}
+
+/// Read an NPZ file (the official input layouts, or any NPZ of plain arrays).
+///
+/// Object arrays are read by a restricted unpickler that only accepts arrays of ``bytes``
+/// (nothing is executed). When ``images_jpeg_bytes`` is present (the official user layout)
+/// and ``rgb`` is not, its frames are decoded into ``rgb`` (T, H, W, 3) uint8; the bytes are
+/// kept as an object array under ``images_jpeg_bytes``.
+///
+/// Raises:
+///     FileNotFoundError: the file does not exist.
+///     ValueError: the JPEG frames cannot be decoded or differ in size.
+///     TrackCraft3RError: the file is not a valid NPZ.
+#[pyfunction]
+fn read_npz<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyDict>> {
+    let arrays = py.detach(|| io::npz::read_npz(&path)).map_err(io_to_py)?;
+    let decoded = match (arrays.get("rgb"), arrays.get("images_jpeg_bytes")) {
+        (
+            None,
+            Some(Array {
+                data: ArrayData::Bytes(items),
+                ..
+            }),
+        ) => {
+            let items = items.clone();
+            Some(
+                py.detach(move || decode_frames(&items))
+                    .map_err(|e| value_err(format!("{}: {e}", path.display())))?,
+            )
+        }
+        _ => None,
+    };
+    let d = PyDict::new(py);
+    for (k, a) in arrays {
+        d.set_item(k, array_to_py(py, a)?)?;
+    }
+    if let Some((rgb, shape)) = decoded {
+        d.set_item("rgb", numpy_array(py, &shape, rgb)?)?;
+    }
+    Ok(d)
+}
+
+/// TAPVid-3D metrics of predicted tracks against ground truth (the official sweep over
+/// visibility thresholds 0.1..0.9), the numbers of ``trackcraft3r metrics``.
+///
+/// Args:
+///     gt_tracks, pred_tracks: (T, N, 3) points.
+///     gt_visible: (T, N) ground-truth visibility (bool, or numbers: non-zero is visible).
+///     pred_visibility: (T, N) predicted visibility probabilities.
+///     align: ``"sim3"`` (closed-form Sim(3) on visible points, official), ``"ransac"``
+///         (1000 iterations, 0.05 inlier threshold, refit on inliers) or ``"none"``.
+///     seed: seed of the RANSAC alignment.
+///
+/// Returns:
+///     dict of metric name (``average_jaccard_th05``, ``occlusion_accuracy_th05``, ...) to float.
+#[pyfunction]
+#[pyo3(signature = (gt_tracks, pred_tracks, gt_visible, pred_visibility, align="sim3", seed=0))]
+fn metrics<'py>(
+    py: Python<'py>,
+    gt_tracks: &Bound<'py, PyAny>,
+    pred_tracks: &Bound<'py, PyAny>,
+    gt_visible: &Bound<'py, PyAny>,
+    pred_visibility: &Bound<'py, PyAny>,
+    align: &str,
+    seed: u64,
+) -> PyResult<BTreeMap<String, f64>> {
+    let alignment = match align.to_ascii_lowercase().as_str() {
+        "sim3" => tm::Alignment::Sim3,
+        "none" => tm::Alignment::None,
+        "ransac" => match tm::Alignment::ransac() {
+            tm::Alignment::Sim3Ransac {
+                iterations,
+                inlier_threshold,
+                ..
+            } => tm::Alignment::Sim3Ransac {
+                iterations,
+                inlier_threshold,
+                seed,
+            },
+            other => other,
+        },
+        _ => {
+            return Err(value_err(format!(
+                "align `{align}`: use \"sim3\", \"ransac\" or \"none\""
+            )))
+        }
+    };
+    let num = b"fiub";
+    let g = input::<f64>(py, gt_tracks, "gt_tracks", num, "(T, N, 3) numbers")?;
+    let p = input::<f64>(py, pred_tracks, "pred_tracks", num, "(T, N, 3) numbers")?;
+    if g.shape.len() != 3 || g.shape[2] != 3 || p.shape != g.shape {
+        return Err(value_err(format!(
+            "gt_tracks {} and pred_tracks {} must both be (T, N, 3)",
+            shape_str(&g.shape),
+            shape_str(&p.shape)
+        )));
+    }
+    let (t, n) = (g.shape[0], g.shape[1]);
+    let v = input::<f64>(py, gt_visible, "gt_visible", num, "(T, N) bool")?;
+    let q = input::<f64>(py, pred_visibility, "pred_visibility", num, "(T, N) probabilities")?;
+    if v.shape != [t, n] || q.shape != [t, n] {
+        return Err(value_err(format!(
+            "gt_visible {} and pred_visibility {} must be ({t}, {n})",
+            shape_str(&v.shape),
+            shape_str(&q.shape)
+        )));
+    }
+    let vis: Vec<bool> = v.data.iter().map(|&x| x != 0.0).collect();
+    let set = tm::TrackSet {
+        num_frames: t,
+        num_points: n,
+        gt_tracks: &g.data,
+        pred_tracks: &p.data,
+        gt_visible: &vis,
+        pred_visibility: &q.data,
+    };
+    let opts = tm::MetricOptions {
+        alignment,
+        ..Default::default()
+    };
+    let report = py
+        .detach(|| tm::compute_metrics(&set, &opts))
+        .map_err(|e| value_err(e.to_string()))?;
+    for w in &report.warnings {
+        warn(py, w)?;
+    }
+    Ok(report.metrics)
+}
+
+/// Dense 3D tracking with TrackCraft3R on any Vulkan GPU (or the CPU reference).
+#[pymodule]
+fn _trackcraft3r(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(load, m)?)?;
+    m.add_function(wrap_pyfunction!(read_npz, m)?)?;
+    m.add_function(wrap_pyfunction!(metrics, m)?)?;
+    m.add_class::<PyTracker>()?;
+    m.add("TrackCraft3RError", m.py().get_type::<TrackCraft3RError>())?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# The Python tests: lint the bindings, build the wheel, install it into a fresh virtual
+# environment (with numpy and pytest only) and run py/tests there against the golden files.
+#
+#   bash py/tests/run.sh            # debug wheel (the test profile: fast to build)
+#   TC3R_PY_RELEASE=1 bash py/tests/run.sh
+#
+# Needs python3 with the venv module; maturin is taken from PATH, else installed into the venv.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+repo="$(pwd)"
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
+
+echo "--- py: cargo fmt --check / clippy"
+cargo fmt --manifest-path py/Cargo.toml -- --check
+cargo clippy --manifest-path py/Cargo.toml --all-targets -- -D warnings
+
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+
+echo "--- py: fresh virtual environment"
+python3 -m venv "$work/venv"
+py="$work/venv/bin/python"
+"$py" -m pip install --quiet --disable-pip-version-check numpy pytest
+maturin_bin="$(command -v maturin || true)"
+if [ -z "$maturin_bin" ]; then
+    "$py" -m pip install --quiet --disable-pip-version-check "maturin>=1.5,<2"
+    maturin_bin="$work/venv/bin/maturin"
+fi
+
+echo "--- py: maturin build"
+profile=()
+if [ "${TC3R_PY_RELEASE:-0}" = 1 ]; then profile=(--release); fi
+"$maturin_bin" build "${profile[@]}" -m py/Cargo.toml -i "$py" -o "$work/wheels"
+wheels=("$work"/wheels/trackcraft3r-*.whl)
+if [ "${#wheels[@]}" -ne 1 ] || [ ! -f "${wheels[0]}" ]; then
+    echo "expected exactly one wheel, found: ${wheels[*]}" >&2
+    exit 1
+fi
+case "${wheels[0]}" in
+    *-cp39-abi3-*) ;;
+    *) echo "not an abi3 (cp39) wheel: ${wheels[0]}" >&2; exit 1 ;;
+esac
+"$py" -m pip install --quiet --disable-pip-version-check --no-index "${wheels[0]}"
+
+echo "--- py: pytest"
+# Run from the temp dir so that only the installed wheel can be imported.
+cd "$work"
+set +e
+TC3R_GOLDEN="$repo/tests/golden" "$py" -m pytest -p no:cacheprovider -q -rs "$repo/py/tests"
+rc=$?
+set -e
+if [ "$rc" -eq 5 ]; then
+    echo "pytest collected no tests" >&2
+    exit 1
+fi
+exit "$rc"

@@ -1,0 +1,297 @@
+"""The installed wheel as a Python user runs it: golden reproduction, metrics, NPZ reading,
+input conversions and clean Python exceptions on bad input.
+
+Run by py/tests/run.sh in a fresh virtual environment where only the built wheel (plus numpy
+and pytest) is installed; the golden files are read from the repository (TC3R_GOLDEN).
+"""
+
+import json
+import os
+import shutil
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import trackcraft3r
+
+REPO = Path(__file__).resolve().parents[2]
+GOLDEN = Path(os.environ.get("TC3R_GOLDEN", REPO / "tests" / "golden"))
+
+_DTYPES = {"F32": np.float32, "F64": np.float64, "U8": np.uint8, "F16": np.float16, "I64": np.int64}
+
+
+def read_safetensors(path):
+    """A tiny safetensors reader: 8-byte little-endian header length, JSON header, raw data."""
+    raw = Path(path).read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8 : 8 + n])
+    data = raw[8 + n :]
+    out = {}
+    for name, info in header.items():
+        if name == "__metadata__":
+            continue
+        a, b = info["data_offsets"]
+        out[name] = np.frombuffer(data[a:b], dtype=_DTYPES[info["dtype"]]).reshape(info["shape"])
+    return out
+
+
+def case_files(case):
+    d = GOLDEN / case
+    return dict(
+        base=d / "base_dit.safetensors",
+        checkpoint=d / "trackcraft3r.safetensors",
+        null_context=d / "null_context.safetensors",
+        config=d / "config.json",
+    )
+
+
+def rel_err(got, want):
+    assert got.shape == want.shape, (got.shape, want.shape)
+    return float(np.max(np.abs(got.astype(np.float64) - want)) / np.max(np.abs(want)))
+
+
+def abs_err(got, want):
+    assert got.shape == want.shape, (got.shape, want.shape)
+    return float(np.max(np.abs(got.astype(np.float64) - want)))
+
+
+def track_npz(tracker, case, **kw):
+    clip = trackcraft3r.read_npz(GOLDEN / case / "input.npz")
+    return tracker.track(clip["rgb"], clip["depth_map"], clip["fx_fy_cx_cy"], clip["extrinsics_w2c"], **kw)
+
+
+@pytest.fixture(scope="module")
+def tiny_inputs():
+    return dict(np.load(GOLDEN / "tiny" / "input.npz"))
+
+
+@pytest.fixture(scope="module")
+def cpu_tracker():
+    return trackcraft3r.load(**case_files("tiny"), device="cpu")
+
+
+@pytest.fixture(scope="module")
+def cpu_baseline(cpu_tracker, tiny_inputs):
+    i = tiny_inputs
+    return cpu_tracker.track(i["rgb"], i["depth_map"], i["fx_fy_cx_cy"], i["extrinsics_w2c"])
+
+
+def test_imported_from_the_installed_wheel():
+    here = Path(trackcraft3r.__file__).resolve()
+    assert REPO / "py" / "python" not in here.parents, f"imported the source tree, not the wheel: {here}"
+    assert "site-packages" in here.parts, here
+    assert trackcraft3r.__version__
+    assert issubclass(trackcraft3r.TrackCraft3RError, RuntimeError)
+    pkg = here.parent
+    assert (pkg / "py.typed").exists() and (pkg / "_trackcraft3r.pyi").exists()
+    assert "Track every frame-0 pixel" in trackcraft3r.Tracker.track.__doc__
+    assert "null_context" in trackcraft3r.load.__doc__
+
+
+# --- golden reproduction -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("device", ["gpu", "cpu"])
+def test_golden_tiny(device):
+    tracker = trackcraft3r.load(**case_files("tiny"), device=device)
+    out = track_npz(tracker, "tiny")
+    want = read_safetensors(GOLDEN / "tiny" / "expected.safetensors")
+    assert out["track_map"].dtype == np.float32 and out["visibility"].dtype == np.float32
+    assert out["track_map"].shape == (5, 64, 96, 3) and out["visibility"].shape == (5, 64, 96)
+    assert rel_err(out["track_map"], want["track_map"]) <= 1e-3
+    assert abs_err(out["visibility"], want["visibility"]) <= 1e-3
+    assert rel_err(out["recon_map"], want["recon_map"]) <= 1e-3
+    assert out["rgb"].dtype == np.uint8 and out["rgb"].shape == (5, 64, 96, 3)
+    assert out["intrinsics"].shape == (4,) and out["extrinsics_w2c"].shape == (5, 4, 4)
+    assert out["runs"] == [[0, 1, 2, 3, 4]]
+    info = tracker.info()
+    assert info["device"] == device
+    assert info["config"]["dit"]["dim"] == 48 and info["config"]["height"] == 64
+    assert info["memory_peak"] >= info["memory_current"] > 0
+    assert isinstance(info["adapter"], str) and info["adapter"]
+
+
+def test_golden_tiny_long_interleaved():
+    tracker = trackcraft3r.load(**case_files("tiny_long"), device="gpu")
+    out = track_npz(tracker, "tiny_long", interleave_stride=2)
+    want = read_safetensors(GOLDEN / "tiny_long" / "expected.safetensors")
+    assert out["runs"] == json.loads((GOLDEN / "tiny_long" / "config.json").read_text())["runs"]
+    assert rel_err(out["track_map"], want["track_map"]) <= 1e-3
+    assert abs_err(out["visibility"], want["visibility"]) <= 1e-3
+
+
+@pytest.mark.parametrize("case", ["tiny", "tiny_long"])
+@pytest.mark.parametrize("as_bool", [True, False])
+def test_metrics_reproduce_golden(case, as_bool):
+    m = dict(np.load(GOLDEN / case / "metric_input.npz"))
+    vis = m["gt_visible"] if as_bool else m["gt_visible"].astype(np.float32)
+    got = trackcraft3r.metrics(m["gt_tracks"], m["pred_tracks"], vis, m["pred_visibility"])
+    want = json.loads((GOLDEN / case / "metric_expected.json").read_text())
+    assert set(want) <= set(got), sorted(set(want) - set(got))
+    for k, v in want.items():
+        assert abs(got[k] - v) <= 1e-6, (k, got[k], v)
+
+
+def test_metrics_alignments_and_errors():
+    m = dict(np.load(GOLDEN / "tiny" / "metric_input.npz"))
+    args = (m["gt_tracks"], m["pred_tracks"], m["gt_visible"], m["pred_visibility"])
+    a = trackcraft3r.metrics(*args, align="ransac", seed=3)
+    assert a == trackcraft3r.metrics(*args, align="ransac", seed=3)
+    assert 0.0 <= a["average_jaccard_th05"] <= 1.0
+    trackcraft3r.metrics(*args, align="none")
+    with pytest.raises(ValueError, match="align"):
+        trackcraft3r.metrics(*args, align="icp")
+    with pytest.raises(ValueError, match=r"\(T, N, 3\)"):
+        trackcraft3r.metrics(m["gt_tracks"][:, :, :2], *args[1:])
+    with pytest.raises(ValueError, match="gt_visible"):
+        trackcraft3r.metrics(args[0], args[1], m["gt_visible"][:, :5], args[3])
+
+
+# --- NPZ reading ---------------------------------------------------------------------------
+
+
+def test_read_npz_matches_numpy():
+    got = trackcraft3r.read_npz(GOLDEN / "tiny" / "input.npz")
+    with np.load(GOLDEN / "tiny" / "input.npz") as want:
+        assert set(got) == set(want.files)
+        for k in want.files:
+            assert got[k].dtype == want[k].dtype and got[k].shape == want[k].shape, k
+            np.testing.assert_array_equal(got[k], want[k])
+
+
+def test_read_npz_decodes_user_jpegs():
+    got = trackcraft3r.read_npz(GOLDEN / "tiny" / "user_input.npz")
+    want = read_safetensors(GOLDEN / "tiny" / "user_input_decoded.safetensors")["rgb"]
+    assert got["rgb"].dtype == np.uint8 and got["rgb"].shape == want.shape
+    diff = np.abs(got["rgb"].astype(np.int32) - want.astype(np.int32))
+    # Another JPEG decoder than OpenCV's may differ by a few levels.
+    assert diff.max() <= 8 and diff.mean() < 1.0, (diff.max(), diff.mean())
+    jpegs = got["images_jpeg_bytes"]
+    assert jpegs.dtype == object and len(jpegs) == want.shape[0]
+    assert all(isinstance(b, bytes) and b[:2] == b"\xff\xd8" for b in jpegs)
+    assert got["depth_map"].shape == want.shape[:3]
+
+
+def test_read_npz_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.npz"):
+        trackcraft3r.read_npz(tmp_path / "nope.npz")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"this is not a zip archive at all" * 4)
+    with pytest.raises(trackcraft3r.TrackCraft3RError):
+        trackcraft3r.read_npz(bad)
+
+
+# --- input conversions ---------------------------------------------------------------------
+
+
+def test_conversions_give_the_same_tracks(cpu_tracker, cpu_baseline, tiny_inputs):
+    i = tiny_inputs
+    # float64 depth, a non-contiguous rgb view, a (3, 3) K, float32 extrinsics as nested lists
+    rgb_nc = np.ascontiguousarray(i["rgb"][:, :, ::-1, :])[:, :, ::-1, :]
+    assert not rgb_nc.flags["C_CONTIGUOUS"]
+    fx, fy, cx, cy = i["fx_fy_cx_cy"]
+    k = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
+    out = cpu_tracker.track(rgb_nc, i["depth_map"].astype(np.float64), k, i["extrinsics_w2c"].tolist())
+    np.testing.assert_array_equal(out["track_map"], cpu_baseline["track_map"])
+    np.testing.assert_array_equal(out["visibility"], cpu_baseline["visibility"])
+    # (T, 3, 3) intrinsics and camera-to-world extrinsics with the c2w convention
+    c2w = np.linalg.inv(i["extrinsics_w2c"])
+    out = cpu_tracker.track(i["rgb"], i["depth_map"], np.stack([k] * 5), c2w, extrinsics="c2w")
+    assert rel_err(out["track_map"], cpu_baseline["track_map"].astype(np.float64)) <= 1e-5
+    assert abs_err(out["visibility"], cpu_baseline["visibility"].astype(np.float64)) <= 1e-5
+
+
+# --- bad input: Python exceptions with useful messages --------------------------------------
+
+
+def test_wrong_dtype(cpu_tracker, tiny_inputs):
+    i = tiny_inputs
+    with pytest.raises(ValueError, match=r"rgb has dtype .*uint8"):
+        cpu_tracker.track(i["rgb"].astype(np.float32), i["depth_map"], i["fx_fy_cx_cy"], i["extrinsics_w2c"])
+    with pytest.raises(ValueError, match=r"rgb has dtype .*uint8"):
+        cpu_tracker.track(i["rgb"].astype(np.uint16), i["depth_map"], i["fx_fy_cx_cy"], i["extrinsics_w2c"])
+    with pytest.raises(ValueError, match=r"depth has dtype .*metres"):
+        cpu_tracker.track(i["rgb"], (i["depth_map"] * 1000).astype(np.int32), i["fx_fy_cx_cy"], i["extrinsics_w2c"])
+    with pytest.raises(ValueError, match="intrinsics"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], np.array(["a", "b", "c", "d"]), i["extrinsics_w2c"])
+
+
+def test_wrong_shape(cpu_tracker, tiny_inputs):
+    i = tiny_inputs
+    with pytest.raises(ValueError, match=r"rgb has shape \(5, 64, 96\), expected \(T, H, W, 3\)"):
+        cpu_tracker.track(i["rgb"][..., 0], i["depth_map"], i["fx_fy_cx_cy"], i["extrinsics_w2c"])
+    with pytest.raises(ValueError, match=r"depth has shape \(5, 32, 96\), expected \(5, 64, 96\)"):
+        cpu_tracker.track(i["rgb"], i["depth_map"][:, ::2], i["fx_fy_cx_cy"], i["extrinsics_w2c"])
+    with pytest.raises(ValueError, match=r"intrinsics have shape \(3,\)"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], i["fx_fy_cx_cy"][:3], i["extrinsics_w2c"])
+    with pytest.raises(ValueError, match=r"extrinsics_w2c has shape \(4, 4, 4\), expected \(5, 4, 4\)"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], i["fx_fy_cx_cy"], i["extrinsics_w2c"][:4])
+    with pytest.raises(ValueError, match="multiples of 16"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], i["fx_fy_cx_cy"], i["extrinsics_w2c"], height=50)
+    with pytest.raises(ValueError, match="resize"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], i["fx_fy_cx_cy"], i["extrinsics_w2c"], resize="crop")
+    with pytest.raises(ValueError, match="w2c or c2w"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], i["fx_fy_cx_cy"], i["extrinsics_w2c"], extrinsics="cam")
+
+
+def test_non_rigid_extrinsic(cpu_tracker, tiny_inputs):
+    i = tiny_inputs
+    e = i["extrinsics_w2c"].copy()
+    e[2, :3, :3] *= 1.5
+    with pytest.raises(ValueError, match="extrinsics of frame 2 are not a rigid transform"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], i["fx_fy_cx_cy"], e)
+    e = i["extrinsics_w2c"].copy()
+    e[1, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="frame 1 .*non-finite"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], i["fx_fy_cx_cy"], e)
+
+
+def test_bad_values(cpu_tracker, tiny_inputs):
+    i = tiny_inputs
+    with pytest.raises(ValueError, match="principal point"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], [50.0, 50.0, 500.0, 30.0], i["extrinsics_w2c"])
+    with pytest.raises(ValueError, match="no valid depth"):
+        cpu_tracker.track(i["rgb"], np.zeros_like(i["depth_map"]), i["fx_fy_cx_cy"], i["extrinsics_w2c"])
+
+
+def test_masked_depth_warns(cpu_tracker, cpu_baseline, tiny_inputs):
+    i = tiny_inputs
+    d = i["depth_map"].copy()
+    d[0, 0, 0] = np.nan
+    with pytest.warns(UserWarning, match="NaN or infinite"):
+        out = cpu_tracker.track(i["rgb"], d, i["fx_fy_cx_cy"], i["extrinsics_w2c"])
+    assert any("NaN" in w for w in out["warnings"])
+
+
+def test_missing_files(tmp_path):
+    files = case_files("tiny")
+    for key in ["base", "checkpoint", "null_context", "config"]:
+        args = dict(files, **{key: tmp_path / f"missing_{key}.safetensors"})
+        with pytest.raises(FileNotFoundError, match=f"missing_{key}"):
+            trackcraft3r.load(**args, device="cpu")
+
+
+def test_corrupt_checkpoint(tmp_path):
+    files = case_files("tiny")
+    src = files["checkpoint"].read_bytes()
+    cut = tmp_path / "truncated.safetensors"
+    cut.write_bytes(src[: len(src) // 2])
+    with pytest.raises(trackcraft3r.TrackCraft3RError, match="truncated.safetensors") as e:
+        trackcraft3r.load(**dict(files, checkpoint=cut), device="cpu")
+    assert isinstance(e.value, RuntimeError)
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(b"\xff" * 64)
+    with pytest.raises(trackcraft3r.TrackCraft3RError, match="garbage.safetensors"):
+        trackcraft3r.load(**dict(files, base=garbage), device="cpu")
+    # the checkpoint given as the base: keys the plan does not expect
+    with pytest.raises(trackcraft3r.TrackCraft3RError):
+        trackcraft3r.load(**dict(files, base=files["checkpoint"]), device="cpu")
+
+
+def test_bad_load_arguments():
+    with pytest.raises(ValueError, match="device"):
+        trackcraft3r.load(**case_files("tiny"), device="tpu")
+    with pytest.raises(ValueError, match="adapter"):
+        trackcraft3r.load(**case_files("tiny"), device="cpu", adapter="llvmpipe")

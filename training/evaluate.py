@@ -1,0 +1,102 @@
+"""Held-out evaluation of the shipped demo model against the two trivial baselines.
+
+For each of N held-out generated clips (seeds 0..N-1; training used seeds 1e6..), the clip
+is written in the runtime input layout, tracked by the `trackcraft3r` binary with the
+shipped files (assets/demo), and scored by `trackcraft3r metrics` (the runtime's TAPVid-3D
+metrics: Sim(3) alignment, official thresholds 0.1/0.3/0.5/1.0, visibility threshold 0.5)
+on the frame-0 pixels of a 4-pixel grid, against:
+  * "nothing moves": every point stays at its frame-0 position, visibility 1;
+  * "copy recon": recon_map[t, v, u] (frame t's back-projected depth at the same pixel), visibility 1.
+Per-clip metrics are averaged over clips.
+
+    cargo build --release -p trackcraft3r-cli
+    python training/evaluate.py --bin target/release/trackcraft3r --clips 50
+"""
+import argparse
+import json
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+import scene
+
+ROOT = Path(__file__).resolve().parent.parent
+KEYS = ("average_jaccard_th05", "average_pts_within_thresh_th05", "occlusion_accuracy_th05")
+
+
+def score(binary, tmp, gt, gt_vis, pred, pred_vis):
+    f = tmp / "metric_input.npz"
+    np.savez(f, gt_tracks=gt.astype(np.float64), pred_tracks=pred.astype(np.float64),
+             gt_visible=gt_vis.astype(bool), pred_visibility=pred_vis.astype(np.float64))
+    out = tmp / "metrics.json"
+    subprocess.run([binary, "metrics", "--input", str(f), "--output", str(out)], check=True)
+    return json.loads(out.read_text())
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--bin", default=str(ROOT / "target/release/trackcraft3r"))
+    ap.add_argument("--model", default=str(ROOT / "assets/demo"))
+    ap.add_argument("--clips", type=int, default=50)
+    ap.add_argument("--seed0", type=int, default=0)
+    ap.add_argument("--grid", type=int, default=4)
+    ap.add_argument("--device", default="gpu")
+    ap.add_argument("--json", help="write the per-clip and mean results here")
+    ap.add_argument("--forward", choices=("runtime", "torch"), default="runtime",
+                    help="track with the runtime binary (default) or with training/model.py's PyTorch forward "
+                         "(the same function: see the parity test); metrics always come from the binary")
+    a = ap.parse_args()
+    m = Path(a.model)
+    rows = {"TrackCraft3R (shipped)": [], "nothing moves": [], "copy recon_map[t, v, u]": []}
+    net = None
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        for s in range(a.seed0, a.seed0 + a.clips):
+            clip = scene.generate(s)
+            inp = tmp / "clip.npz"
+            np.savez(inp, **{k: clip[k] for k in ("rgb", "depth_map", "fx_fy_cx_cy", "extrinsics_w2c")})
+            out = tmp / "tracks.npz"
+            if a.forward == "torch":
+                if net is None:
+                    import model as M
+                    net = M.load_released(m)
+                track, vis, recon = net.track(clip)
+                np.savez(out, track_map=track, visibility=vis, recon_map=recon)
+            else:
+                subprocess.run([a.bin, "track", "--base", str(m / "base_dit.safetensors"),
+                                "--checkpoint", str(m / "trackcraft3r.safetensors"),
+                                "--null-context", str(m / "null_context.safetensors"),
+                                "--config", str(m / "config.json"), "--device", a.device,
+                                "--input", str(inp), "--output", str(out), "--quiet"], check=True)
+            tr = np.load(out)
+            T, H, W = tr["visibility"].shape
+            v, u = np.meshgrid(np.arange(0, H, a.grid), np.arange(0, W, a.grid), indexing="ij")
+            v, u = v.reshape(-1), u.reshape(-1)
+            keep = clip["gt_visibility"][0, v, u]
+            v, u = v[keep], u[keep]
+            gt = clip["gt_track_map"][:, v, u]
+            gt_vis = clip["gt_visibility"][:, v, u]
+            ones = np.ones(gt_vis.shape)
+            recon = tr["recon_map"]
+            preds = {"TrackCraft3R (shipped)": (tr["track_map"][:, v, u], tr["visibility"][:, v, u]),
+                     "nothing moves": (np.broadcast_to(recon[0, v, u], gt.shape), ones),
+                     "copy recon_map[t, v, u]": (recon[:, v, u], ones)}
+            for name, (p, pv) in preds.items():
+                rows[name].append(score(a.bin, tmp, gt, gt_vis, p, pv))
+            print(f"clip {s}: " + "  ".join(f"{n[:12]} AJ {rows[n][-1][KEYS[0]]:.3f} APD {rows[n][-1][KEYS[1]]:.3f}"
+                                            for n in rows), flush=True)
+    print(f"\n{a.clips} held-out clips (seeds {a.seed0}..{a.seed0 + a.clips - 1}), grid {a.grid}, mean over clips:")
+    print(f"| method | AJ (average_jaccard_th05) | APD3D (average_pts_within_thresh_th05) | OA (occlusion_accuracy_th05) |")
+    print("| --- | --- | --- | --- |")
+    means = {}
+    for name, rs in rows.items():
+        means[name] = {k: float(np.mean([r[k] for r in rs])) for k in KEYS}
+        print(f"| {name} | " + " | ".join(f"{means[name][k]:.4f}" for k in KEYS) + " |")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"mean": means, "per_clip": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,223 @@
+"""Train the demo TrackCraft3R on procedural scenes (CPU, PyTorch), in two stages:
+
+1. base: the whole model end to end (DiT full weights, the three VAEs) on the tracking loss;
+2. LoRA: the base DiT frozen, LoRA (alpha = rank) on q,k,v,o of both attentions and ffn.0/2,
+   with the patch embedding, head and VAEs trained, as the released checkpoint is laid out.
+
+Loss (the paper's): MSE on the residual in normalized pointmap space, target
+normalized(gt_track) - normalized_0 with the clip's own mean/scale (SPEC 2), plus
+0.1 x BCE on visibility (decoder output averaged over channels, then sigmoid).
+
+    python training/train.py --data /tmp/tc3r_train --clips 800 --base-min 18 --lora-min 8 --out assets/demo
+"""
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+import model as M
+import scene
+
+CONFIG = {
+    "dit": {"dim": 96, "num_heads": 4, "ffn_dim": 256, "num_layers": 4, "text_dim": 32, "freq_dim": 32},
+    "vae": {"dim": 4, "z_dim": 16, "dim_mult": [1, 2, 4, 4], "num_res_blocks": 2,
+            "temperal_downsample": [False, True, True]},
+    "timestep": 4.96875,
+    "diag_max_depth": 80.0,
+    "percentile_lo": 2.0,
+    "percentile_hi": 98.0,
+    "resize_mode": "stretch",
+    "height": scene.H,
+    "width": scene.W,
+    "interleave_stride": 0,
+}
+DELTA_GAIN = 10.0  # the residual VAE sees 10 x the residual (it is small next to RGB)
+TRAIN_SEED0 = 1_000_000  # training clips use seeds 1e6.. ; evaluation uses 0..999
+
+
+def prepare(clip, cfg):
+    _, normed, mean, scale = M.pointmap(clip["depth_map"], clip["fx_fy_cx_cy"], clip["extrinsics_w2c"],
+                                        cfg["diag_max_depth"], cfg["percentile_lo"], cfg["percentile_hi"])
+    target = (clip["gt_track_map"].astype(np.float64) - mean) / (scale + 1e-6) - normed[0]
+    return {"rgb": clip["rgb"], "normed": normed.astype(np.float32), "target": target.astype(np.float32),
+            "vis": clip["gt_visibility"]}
+
+
+def dataset(data_dir, n, cfg):
+    d = Path(data_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    items = []
+    for i in range(n):
+        f = d / f"clip_{TRAIN_SEED0 + i}.npz"
+        if not f.exists():
+            np.savez(f, **prepare(scene.generate(TRAIN_SEED0 + i), cfg))
+        z = np.load(f)
+        items.append({k: z[k] for k in z.files})
+    return items
+
+
+def batch(items, idx):
+    rgb = torch.from_numpy(np.stack([items[i]["rgb"] for i in idx])).float() * (2 / 255) - 1
+    nrm = torch.from_numpy(np.stack([items[i]["normed"] for i in idx]))
+    tgt = torch.from_numpy(np.stack([items[i]["target"] for i in idx]))
+    vis = torch.from_numpy(np.stack([items[i]["vis"] for i in idx])).float()
+    c = lambda x: x.permute(0, 1, 4, 2, 3).contiguous()  # (B,T,H,W,3) -> (B,T,3,H,W)
+    if torch.rand(()) < 0.5:  # horizontal flip augmentation (x of the points flips with it)
+        flip = torch.tensor([-1.0, 1.0, 1.0])
+        rgb, nrm, tgt, vis = rgb.flip(3), nrm.flip(3) * flip, tgt.flip(3) * flip, vis.flip(3)
+    return c(rgb), c(nrm), c(tgt), vis
+
+
+def crops(items, rng, n, ch=32, cw=32):
+    out = {"rgb": [], "normed": [], "target": [], "vis": []}
+    for _ in range(n):
+        it = items[rng.integers(len(items))]
+        f = rng.integers(it["rgb"].shape[0])
+        y, x = rng.integers(0, scene.H - ch + 1), rng.integers(0, scene.W - cw + 1)
+        for k in out:
+            out[k].append(it[k][f, y:y + ch, x:x + cw])
+    rgb = torch.from_numpy(np.stack(out["rgb"])).float().permute(0, 3, 1, 2) * (2 / 255) - 1
+    nrm = torch.from_numpy(np.stack(out["normed"])).permute(0, 3, 1, 2)
+    tgt = torch.from_numpy(np.stack(out["target"])).permute(0, 3, 1, 2)
+    vis = torch.from_numpy(np.stack(out["vis"])).float()
+    return rgb.contiguous(), nrm.contiguous(), tgt.contiguous(), vis
+
+
+def vis_image(vis):
+    """Visibility (N,H,W) in {0,1} -> the 3-channel image the visibility VAE encodes."""
+    return (vis * 2 - 1).unsqueeze(1).expand(-1, 3, -1, -1).contiguous() * 3.0
+
+
+def log_line(log, msg):
+    print(msg, flush=True)
+    log.write(msg + "\n")
+    log.flush()
+
+
+def lr_at(lr, step, frac):
+    return lr * min(1.0, (step + 1) / 20) * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
+
+
+def stage_vae(net, items, minutes, lr, n, log):
+    """Autoencoders on random crops: `vae` on RGB and on residual fields (it encodes RGB and
+    decodes the residual), `vae_pj` on normalized pointmaps, `vae_vis` on visibility."""
+    params = [p for m in (net.vae, net.vae_pj, net.vae_vis) for p in m.parameters()]
+    opt = torch.optim.AdamW(params, lr=lr, weight_decay=0)
+    rng = np.random.default_rng(1)
+    t0, step = time.time(), 0
+    while (time.time() - t0) < minutes * 60:
+        for g in opt.param_groups:
+            g["lr"] = lr_at(lr, step, (time.time() - t0) / (minutes * 60))
+        rgb, nrm, tgt, vis = crops(items, rng, n)
+        l_rgb = F.mse_loss(net.vae.decode(net.vae.encode(rgb)), rgb)
+        l_del = F.mse_loss(net.vae.decode(net.vae.encode(tgt * DELTA_GAIN)), tgt * DELTA_GAIN)
+        l_pj = F.mse_loss(net.vae_pj.decode(net.vae_pj.encode(nrm)), nrm)
+        l_vis = F.binary_cross_entropy_with_logits(net.vae_vis.decode(net.vae_vis.encode(vis_image(vis))).mean(1), vis)
+        loss = l_rgb + l_del + 10 * l_pj + 0.1 * l_vis
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        if step % 10 == 0:
+            log_line(log, f"vae step {step} t={time.time() - t0:.0f}s rgb={l_rgb.item():.4f} "
+                          f"delta={l_del.item():.5f} (zero {tgt.pow(2).mean().item() * DELTA_GAIN ** 2:.5f}) "
+                          f"pj={l_pj.item():.5f} vis_bce={l_vis.item():.4f}")
+        step += 1
+    return step
+
+
+@torch.no_grad()
+def cache_latents(net, items):
+    """Per clip: geometry latents (32,T,h,w) and the target track latents (32,T,h,w)."""
+    out = []
+    for it in items:
+        rgb = torch.from_numpy(it["rgb"]).float().permute(0, 3, 1, 2) * (2 / 255) - 1
+        nrm = torch.from_numpy(it["normed"]).permute(0, 3, 1, 2).contiguous()
+        tgt = torch.from_numpy(it["target"]).permute(0, 3, 1, 2).contiguous()
+        vis = torch.from_numpy(it["vis"]).float()
+        geo = torch.cat([net.vae.encode(rgb), net.vae_pj.encode(nrm)], 1).permute(1, 0, 2, 3)
+        trk = torch.cat([net.vae.encode(tgt * DELTA_GAIN), net.vae_vis.encode(vis_image(vis))], 1).permute(1, 0, 2, 3)
+        out.append((geo, trk))
+    return out
+
+
+def stage_dit(net, lat, params, minutes, lr, bs, log, tag):
+    """The DiT on cached latents: MSE between its track-latent half and the target latents."""
+    opt = torch.optim.AdamW(params, lr=lr, weight_decay=1e-4)
+    rng = np.random.default_rng(2)
+    t0, step = time.time(), 0
+    ema = None
+    while (time.time() - t0) < minutes * 60:
+        for g in opt.param_groups:
+            g["lr"] = lr_at(lr, step, (time.time() - t0) / (minutes * 60))
+        idx = rng.integers(0, len(lat), bs)
+        geo = torch.stack([lat[i][0] for i in idx])
+        trk = torch.stack([lat[i][1] for i in idx])
+        out = net.dit(geo, net.null_context, net.cfg["timestep"])
+        l_d = F.mse_loss(out[:, :16], trk[:, :16])
+        l_v = F.mse_loss(out[:, 16:], trk[:, 16:])
+        loss = l_d + l_v
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        v = [l_d.item(), l_v.item()]
+        ema = v if ema is None else [0.9 * e + 0.1 * x for e, x in zip(ema, v)]
+        if step % 50 == 0:
+            log_line(log, f"{tag} step {step} t={time.time() - t0:.0f}s delta_lat={ema[0]:.4f} vis_lat={ema[1]:.4f}")
+        step += 1
+    return step
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default="/tmp/tc3r_train")
+    ap.add_argument("--clips", type=int, default=300, help="clips for the VAE stage")
+    ap.add_argument("--latent-clips", type=int, default=100, help="clips whose latents train the DiT")
+    ap.add_argument("--vae-min", type=float, default=4)
+    ap.add_argument("--base-min", type=float, default=6)
+    ap.add_argument("--lora-min", type=float, default=2)
+    ap.add_argument("--lora-rank", type=int, default=8)
+    ap.add_argument("--out", default="assets/demo")
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(0)
+    t = time.time()
+    items = dataset(a.data, a.clips, CONFIG)
+    print(f"{len(items)} clips in {time.time() - t:.0f}s", flush=True)
+    net = M.TrackCraft3R(CONFIG)
+    g = torch.Generator().manual_seed(1)
+    net.null_context = torch.cat([torch.randn(1, CONFIG["dit"]["text_dim"], generator=g),
+                                  torch.zeros(7, CONFIG["dit"]["text_dim"])])
+    log = open(Path(a.data) / "train_log.txt", "w")
+    n0 = stage_vae(net, items, a.vae_min, 3e-3, 4, log)
+    t = time.time()
+    lat = cache_latents(net, items[: a.latent_clips])
+    log_line(log, f"cached latents of {len(lat)} clips in {time.time() - t:.0f}s")
+    n1 = stage_dit(net, lat, list(net.dit.parameters()), a.base_min, 1e-3, 8, log, "base")
+    net.dit.requires_grad_(False)
+    net.dit.add_lora(a.lora_rank)
+    heads = [net.dit.w(k) for k in ("patch_embedding.weight", "patch_embedding.bias", "head.head.weight",
+                                     "head.head.bias", "head.modulation")]
+    for p in heads:
+        p.requires_grad_(True)
+    n2 = stage_dit(net, lat, list(net.dit.lora.parameters()) + heads, a.lora_min, 5e-4, 8, log, "lora")
+    # the residual VAE was trained on DELTA_GAIN x residual: fold the gain out of its decoder head
+    with torch.no_grad():
+        net.vae.w("decoder.head.2.weight").div_(DELTA_GAIN)
+        net.vae.w("decoder.head.2.bias").div_(DELTA_GAIN)
+    out = Path(a.out)
+    net.save(out, a.lora_rank)
+    (Path(a.data) / "train_summary.json").write_text(json.dumps(
+        {"vae_steps": n0, "base_steps": n1, "lora_steps": n2, "clips": len(items), "latent_clips": len(lat)}))
+    print("saved", out, n0, n1, n2)
+
+
+if __name__ == "__main__":
+    main()

@@ -12,3 +12,5 @@ echo "--- cargo test"
 cargo test --workspace
 echo "--- Python: the wheel in a fresh virtual environment, pytest py/tests"
 bash py/tests/run.sh
+echo "--- pytest benches/test_torch_ref.py (PyTorch reference vs golden/tiny)"
+python3 -m pytest -q benches/test_torch_ref.py

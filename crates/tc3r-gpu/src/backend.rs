@@ -93,7 +93,9 @@ pub trait Backend {
     /// `y[M,N] = act(x[M,K] * w[N,K]^T + b[N])`; `w` f32/f16/bf16; `x` may have any leading dims
     /// (flattened to M), the output keeps them with the last replaced by N.
     fn linear(&self, x: &Self::Tensor, w: &Self::Tensor, b: Option<&Self::Tensor>, act: Act) -> Result<Self::Tensor>;
-    /// LoRA merge: `w[N,K] + scale * bm[N,r] * am[r,K]`, returned as a new f32 tensor.
+    /// LoRA merge: `w[N,K] + scale * bm[N,r] * am[r,K]`, computed in f32 and returned as a new
+    /// tensor of `w`'s dtype (f16/bf16 rounded to nearest even), so merged weights keep their
+    /// stored size.
     fn lora_merge(&self, w: &Self::Tensor, bm: &Self::Tensor, am: &Self::Tensor, scale: f32) -> Result<Self::Tensor>;
 
     /// LayerNorm over the last axis (biased variance), optional affine `weight`, `bias` ([D]).

@@ -278,7 +278,15 @@ impl Backend for CpuBackend {
                 out[i * k + j] = (wd[i * k + j] as f64 + scale as f64 * acc) as f32;
             }
         }
-        Ok(self.make(&w.shape, out))
+        // Stored in w's dtype, like the GPU backend.
+        match w.dtype {
+            DType::F32 => {}
+            DType::F16 => out.iter_mut().for_each(|x| *x = half::f16::from_f32(*x).to_f32()),
+            DType::BF16 => out.iter_mut().for_each(|x| *x = half::bf16::from_f32(*x).to_f32()),
+        }
+        let mut t = self.make(&w.shape, out);
+        t.dtype = w.dtype;
+        Ok(t)
     }
 
     fn layer_norm(

@@ -288,12 +288,14 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         case(
             Op::LoraMerge { scale: 1.0 },
             vec![winp(&[64, 96], BF16), inp(&[64, 8]), inp(&[8, 96])],
-            1e-4,
+            // stored as bf16: one rounding step apart at most (2^-7 of the largest value)
+            8e-3,
         ),
         case(
             Op::LoraMerge { scale: 2.0 },
             vec![winp(&[40, 33], F16), inp(&[40, 3]), inp(&[3, 33])],
-            1e-4,
+            // stored as f16: one rounding step apart at most (2^-10 of the largest value)
+            1e-3,
         ),
         // norms: width-1536 rows as in the DiT, odd widths
         case(

@@ -38,11 +38,74 @@ pub struct RunOptions {
     pub capture_stages: bool,
 }
 
-/// Frames per VAE pass such that the largest activation (2c channels at full resolution,
-/// before the last upsampling convolution) fits in `limit` bytes.
+/// Bytes the VAE's per-frame working set may take in one pass (see [`vae_frame_batch`]).
+pub const VAE_WORKING_SET_BUDGET: u64 = 1 << 30;
+
+/// Frames per VAE pass: the largest single activation (2c channels at full resolution, before
+/// the last upsampling convolution) must fit the binding limit `limit`, and the working set of
+/// a full-resolution residual block (6 tensors of c channels per frame, see [`memory_estimate`])
+/// must stay within [`VAE_WORKING_SET_BUDGET`]. At least one frame.
 pub fn vae_frame_batch(limit: u64, vae_dim: usize, h: usize, w: usize) -> usize {
-    let per_frame = (2 * vae_dim * h * w * 4) as u64;
-    (limit / per_frame.max(1)).max(1) as usize
+    let largest = (2 * vae_dim * h * w * 4) as u64;
+    let working = (6 * vae_dim * h * w * 4) as u64;
+    (limit / largest.max(1))
+        .min(VAE_WORKING_SET_BUDGET / working.max(1))
+        .max(1) as usize
+}
+
+/// Predicted peak GPU tensor memory of one clip, in bytes (f32 activations, pool size classes).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct MemoryEstimate {
+    /// The weights as given (the caller's number: storage dtype, merged LoRA).
+    pub weights: u64,
+    /// DiT stage: residual stream, q/k/v (before and after RoPE), attention outputs, the FFN
+    /// hidden state, the held latents and patches (the tensors live at the FFN of a block).
+    pub dit: u64,
+    /// VAE stage: the held inputs/outputs plus `frame_batch` frames of a full-resolution
+    /// residual block (its input, two norms, two convolutions and the sum, c channels each).
+    pub vae: u64,
+    pub frame_batch: usize,
+    /// `weights + max(dit, vae)`.
+    pub peak: u64,
+}
+
+/// The memory plan of [`track_clip`] for `t` frames at `h` x `w` with `frame_batch` frames per
+/// VAE pass (0: all). Every tensor is counted at its buffer-pool size class.
+pub fn memory_estimate(
+    dit: &tc3r_model::DitConfig,
+    vae: &tc3r_model::VaeConfig,
+    weights: u64,
+    t: usize,
+    h: usize,
+    w: usize,
+    frame_batch: usize,
+) -> MemoryEstimate {
+    let class = |elems: usize| tc3r_gpu::gpu::size_class((elems * 4) as u64);
+    let fb = if frame_batch == 0 { t } else { frame_batch.min(t) }.max(1);
+    let (lh, lw) = (h / 8, w / 8);
+    let z = vae.z_dim;
+    let latent = class(t * z * lh * lw);
+    let n = 2 * t * (lh / 2) * (lw / 2);
+    let nd = class(n * dit.dim);
+    // Held through the DiT: rgb/pointmap inputs, both latents, their concat, the dual input
+    // (x5, the repeated frame 0, patches), RoPE positions.
+    let frames = class(t * 3 * h * w);
+    let held = 2 * frames + 4 * latent + 2 * class(2 * t * 2 * z * lh * lw) + class(t * 2 * z * lh * lw) + class(n * 3);
+    // At a block's FFN: x, y1, q and k before and after RoPE, v, the self-attention output,
+    // y2, q2, the cross-attention output, y3, the FFN hidden state and its projection.
+    let dit_act = held + 13 * nd + class(n * dit.ffn_dim);
+    // VAE: inputs, latents, the DiT output and its permute, the delta decode kept while the
+    // visibility decoder runs (chunks plus their concat), and the batch's working set.
+    let c = vae.dim;
+    let vae_held = 2 * frames + 6 * latent + 3 * frames;
+    let vae_act = vae_held + 6 * fb as u64 * class(c * h * w);
+    MemoryEstimate {
+        weights,
+        dit: dit_act,
+        vae: vae_act,
+        frame_batch: fb,
+        peak: weights + dit_act.max(vae_act),
+    }
 }
 
 fn grab<B: Backend>(be: &B, stages: &mut BTreeMap<String, Stage>, name: &str, t: &B::Tensor) -> Result<()> {

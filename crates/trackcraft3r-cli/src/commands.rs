@@ -4,7 +4,7 @@ use std::io::Write;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use trackcraft3r::internals::{io, track, weights};
+use trackcraft3r::internals::{io, model, track, weights};
 
 use crate::AlignArg;
 
@@ -78,22 +78,31 @@ pub fn inspect(
             mib(wb.vae)
         );
     }
-    let est = activation_estimate(mc, height, width, frames);
-    println!(
-        "activations for {frames} frames at {height}x{width} (estimate): {}",
-        mib(est)
-    );
+    print_memory_plan(mc, plan.weight_bytes(weights::DType::BF16).total, height, width, frames);
     Ok(())
 }
 
-/// Rough peak of live activations: the DiT's widest layer (the FFN hidden state plus the
-/// residual stream and q/k/v) or one VAE frame batch at full resolution, whichever is larger.
-fn activation_estimate(c: &weights::ModelConfig, h: usize, w: usize, t: usize) -> u64 {
-    let tokens = (2 * t * (h / 16) * (w / 16)) as u64;
-    let d = c.dit.dim as u64;
-    let dit = tokens * (6 * d + c.dit.ffn_dim as u64) * 4;
-    let vae = 3 * (2 * c.vae.dim * h * w * 4) as u64;
-    dit.max(vae)
+/// The planner's predicted peak GPU memory for one clip (`track::pipeline::memory_estimate`):
+/// weights (bf16 storage, LoRA merged) plus the larger of the DiT and VAE stages.
+fn print_memory_plan(mc: &weights::ModelConfig, weight_bytes: u64, height: usize, width: usize, frames: usize) {
+    let (dc, vc) = model::network_configs(mc);
+    // The VAE pass size on a device whose binding limit is not the constraint.
+    let fb = track::pipeline::vae_frame_batch(u32::MAX as u64, vc.dim, height, width);
+    let e = track::pipeline::memory_estimate(&dc, &vc, weight_bytes, frames, height, width, fb);
+    let gb = |b: u64| format!("{:.2} GB", b as f64 / 1e9);
+    println!("predicted peak GPU memory for {frames} frames at {height}x{width}:");
+    println!("  weights (bf16):          {}", gb(e.weights));
+    println!(
+        "  DiT activations:         {} ({} tokens: residual stream, q/k/v, attention outputs, FFN hidden)",
+        gb(e.dit),
+        2 * frames * (height / 16) * (width / 16)
+    );
+    println!(
+        "  VAE activations:         {} ({} frames per pass at full resolution)",
+        gb(e.vae),
+        e.frame_batch
+    );
+    println!("  peak:                    {}", gb(e.peak));
 }
 
 /// The TAPVid-3D metric sweep of an NPZ of predictions and ground truth, as JSON.

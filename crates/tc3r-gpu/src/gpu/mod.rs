@@ -14,12 +14,12 @@ use std::sync::{Arc, Mutex};
 
 pub use context::{GpuFeatures, GpuOptions, ADAPTER_ENV};
 pub use pipeline::{validate_wgsl, Bind, Shader, ALL_SHADERS};
-pub use pool::PooledBuffer;
+pub use pool::{size_class, PooledBuffer};
 pub use tensor::GpuTensor;
 
 use context::Context;
 use pipeline::{Kernel, PipelineCache};
-use pool::{size_class, Pool, TENSOR_USAGE};
+use pool::{Pool, TENSOR_USAGE};
 use wgpu::util::DeviceExt;
 
 use crate::{Act, Backend, Binary, DType, Error, Result, TensorLike, Unary};

@@ -29,9 +29,10 @@ shader!(ELEMENTWISE, "elementwise.wgsl");
 shader!(CHANNEL, "channel.wgsl");
 shader!(COPY, "copy.wgsl");
 shader!(ROPE, "rope.wgsl");
+shader!(CAST, "cast.wgsl");
 
 /// Every shader, for validation tests.
-pub const ALL_SHADERS: &[Shader] = &[GEMM, CONV2D, ATTENTION, NORM, ELEMENTWISE, CHANNEL, COPY, ROPE];
+pub const ALL_SHADERS: &[Shader] = &[GEMM, CONV2D, ATTENTION, NORM, ELEMENTWISE, CHANNEL, COPY, ROPE, CAST];
 
 /// Kind of each binding of a kernel's single bind group, in binding order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]

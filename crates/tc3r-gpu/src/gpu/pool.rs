@@ -8,9 +8,9 @@ pub(crate) const TENSOR_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
     .union(wgpu::BufferUsages::COPY_SRC)
     .union(wgpu::BufferUsages::COPY_DST);
 
-/// Size class of a request: multiples of 16 bytes up to 4 KiB, then powers of two split in four
+/// Size class of a request (the bytes a tensor buffer of `bytes` really takes): multiples of 16 bytes up to 4 KiB, then powers of two split in four
 /// steps (at most 25 % slack).
-pub(crate) fn size_class(bytes: u64) -> u64 {
+pub fn size_class(bytes: u64) -> u64 {
     let b = bytes.max(16).div_ceil(16) * 16;
     if b <= 4096 {
         return b;

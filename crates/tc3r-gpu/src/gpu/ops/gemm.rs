@@ -1,8 +1,9 @@
 //! `shaders/gemm.wgsl`: linear layers (weights f32/f16/bf16, bias + activation epilogue) and
-//! the LoRA merge `w + scale * B A` as a GEMM with a residual input.
+//! the LoRA merge `w + scale * B A` as a GEMM with a residual input (stored in `w`'s dtype,
+//! through `shaders/cast.wgsl` for f16/bf16).
 
-use super::{check_u32, dtype_code, shape_err, want_f32, Uniform};
-use crate::gpu::pipeline::{Bind, GEMM};
+use super::{check_u32, dtype_code, grid1d, shape_err, want_f32, Uniform, WG1D};
+use crate::gpu::pipeline::{Bind, CAST, GEMM};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Act, DType, Result};
 
@@ -151,7 +152,7 @@ impl LoraMerge {
                 ),
             );
         }
-        Gemm {
+        let merged = Gemm {
             a: bm,
             b: am,
             b_trans: false,
@@ -163,6 +164,28 @@ impl LoraMerge {
             n: k,
             k: r,
         }
-        .record(be, OP, &[n, k])
+        .record(be, OP, &[n, k])?;
+        if w.dtype == DType::F32 {
+            return Ok(merged);
+        }
+        // Merged in f32, stored in the base weight's dtype (rounded to nearest even).
+        let out = be.alloc(OP, &[n, k], w.dtype)?;
+        let kernel = be.kernel(
+            CAST,
+            "cast_half",
+            CAST_BINDS,
+            &[("WG", WG1D as f64), ("DTYPE", dtype_code(w.dtype))],
+        )?;
+        let u = Uniform::new().u(n * k).u(0).u(0).u(0);
+        be.dispatch(
+            OP,
+            &kernel,
+            &[Some(&merged), Some(&out)],
+            u.bytes(),
+            grid1d((n * k).div_ceil(2), WG1D),
+        )?;
+        Ok(out)
     }
 }
+
+const CAST_BINDS: &[Bind] = &[Bind::Ro, Bind::Rw, Bind::Uniform];

@@ -1,0 +1,356 @@
+//! `tc3r-bench`: op throughput against the device's measured FMA peak, end-to-end stage times
+//! and peak memory (with the planner's prediction) side by side with the PyTorch reference,
+//! long-video scaling, and the memory plan of the released model. Writes
+//! `<out>/latest.json` and `<out>/latest.md`.
+//!
+//! ```text
+//! cargo run --release -p tc3r-bench -- --out benches/results
+//! ```
+
+mod e2e;
+mod ops;
+mod synth;
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use serde_json::{json, Value};
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
+use tc3r_gpu::Backend;
+use tc3r_model::{network_configs, read_null_context, HostTensor};
+use tc3r_track::pipeline::{memory_estimate, vae_frame_batch};
+use tc3r_weights::{Config, DType, Index, Weights};
+
+#[derive(Parser)]
+#[command(about = "trackcraft3r benchmarks (ops, end to end, memory) beside the PyTorch reference")]
+struct Args {
+    /// Folder for latest.json and latest.md.
+    #[arg(long, default_value = "benches/results")]
+    out: PathBuf,
+    /// Fewer shapes and repetitions (a smoke run).
+    #[arg(long)]
+    quick: bool,
+    /// Do not run the PyTorch reference.
+    #[arg(long)]
+    no_torch: bool,
+    /// Adapter name filter (else TRACKCRAFT3R_ADAPTER, else the best adapter).
+    #[arg(long)]
+    adapter: Option<String>,
+    /// Frames of the small-model clip.
+    #[arg(long, default_value_t = 12)]
+    small_frames: usize,
+    /// Resolution of the small-model clip (multiples of 16).
+    #[arg(long, default_value_t = 128)]
+    small_height: usize,
+    #[arg(long, default_value_t = 224)]
+    small_width: usize,
+    /// Video lengths of the scaling run (tiny model, interleaved clips of 12 frames).
+    #[arg(long, value_delimiter = ',', default_values_t = [12, 24, 36, 48])]
+    lengths: Vec<usize>,
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let be = GpuBackend::new(GpuOptions {
+        adapter: args.adapter.clone(),
+        ..Default::default()
+    })?;
+    let info = be.adapter_info().clone();
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let machine = json!({
+        "adapter": info.name, "backend": format!("{:?}", info.backend),
+        "device_type": format!("{:?}", info.device_type), "driver": info.driver, "driver_info": info.driver_info,
+        "cpu": cpu_model(), "cores": cores, "shader_f16": be.features().shader_f16,
+        "max_binding_bytes": be.max_binding_bytes(),
+    });
+    eprintln!(
+        "adapter: {} ({:?}, {}), {} cores",
+        info.name, info.backend, info.driver, cores
+    );
+
+    eprintln!("FMA peak");
+    let peak_f32 = ops::fma_peak(&be, "f32", args.quick)?;
+    let peak_f16 = if be.features().shader_f16 {
+        Some(ops::fma_peak(&be, "f16", args.quick)?)
+    } else {
+        None
+    };
+    eprintln!("  f32 {peak_f32:.2} GFLOP/s, f16 {peak_f16:?}");
+
+    eprintln!("ops");
+    let op_results = ops::op_cases(&be, peak_f32, args.quick)?;
+
+    eprintln!("end to end");
+    let script = root().join("benches/torch_ref.py");
+    let tiny_dir = root().join("tests/golden/tiny");
+    let tiny_cfg = Config::from_file(tiny_dir.join("config.json"))?;
+    let tiny_w = Weights::open(
+        tiny_dir.join("base_dit.safetensors"),
+        tiny_dir.join("trackcraft3r.safetensors"),
+        Some(&tiny_cfg),
+    )?;
+    let tiny_null = read_null_context(&tiny_dir.join("null_context.safetensors"))?;
+    let tiny_clip = synth::clip_from_npz(&tiny_dir.join("input.npz"))?;
+    let mut cases = Vec::new();
+    let mut tiny = e2e::run_case(&be, "tiny (golden)", &tiny_w, &tiny_null, &tiny_clip)?;
+    if !args.no_torch {
+        tiny["torch"] = e2e::torch_reference(&script, &tiny_dir)?;
+    }
+    cases.push(tiny);
+
+    let mut sc = synth::SynthConfig::small();
+    sc.height = args.small_height;
+    sc.width = args.small_width;
+    let small = synth::build_model(&sc, 7);
+    let small_clip = synth::clip(args.small_frames, sc.height, sc.width);
+    let small_cfg = Config::from_json_str(&small.config_json, Path::new("small/config.json"))?;
+    let small_dir = std::env::temp_dir().join(format!("tc3r-bench-small-{}", std::process::id()));
+    if !args.no_torch {
+        synth::write_case(&small_dir, &small, &small_clip)?;
+    }
+    let null = HostTensor::from_f32(vec![small.text_len, small.text_dim], &small.null_context);
+    let small_w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&small_cfg))?;
+    let mut sres = e2e::run_case(&be, "small (random weights)", &small_w, &null, &small_clip)?;
+    if !args.no_torch {
+        let r = e2e::torch_reference(&script, &small_dir);
+        let _ = std::fs::remove_dir_all(&small_dir);
+        sres["torch"] = r?;
+    }
+    cases.push(sres);
+    drop(small_w);
+
+    eprintln!("scaling (tiny model, interleaved clips of 12 frames)");
+    let scale = e2e::scaling(&be, &tiny_w, &tiny_null, &args.lengths)?;
+
+    eprintln!("memory plan of the released model");
+    let manifest = root().join("tests/golden/real_checkpoint_manifest.json");
+    let base_idx = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16)?;
+    let ckpt_idx = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16)?;
+    let plan = tc3r_weights::plan(&base_idx, &ckpt_idx, None)?;
+    let (dc, vc) = network_configs(&plan.config);
+    let (t, h, w) = (12, 448, 448);
+    let wb = plan.weight_bytes(DType::BF16);
+    let fb = vae_frame_batch(u32::MAX as u64, vc.dim, h, w);
+    let real = memory_estimate(&dc, &vc, wb.total, t, h, w, fb);
+    let real_json = json!({"frames": t, "height": h, "width": w, "weights_dit_bytes": wb.dit,
+                           "weights_vae_bytes": wb.vae, "weights_f32_bytes": plan.weight_bytes(DType::F32).total,
+                           "plan": e2e::plan_json(&real), "paper_peak_gb": 7.63});
+    eprintln!(
+        "  12 x 448 x 448: predicted peak {:.2} GB (weights {:.2} GB bf16)",
+        real.peak as f64 / 1e9,
+        wb.total as f64 / 1e9
+    );
+
+    let report = json!({
+        "machine": machine,
+        "fma_peak_gflops": {"f32": peak_f32, "f16": peak_f16},
+        "ops": op_results, "end_to_end": cases, "scaling": scale, "released_model_plan": real_json,
+        "quick": args.quick,
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+    });
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let js = serde_json::to_string_pretty(&report)?;
+    tc3r_io::atomic_write(&args.out.join("latest.json"), |f| {
+        std::io::Write::write_all(f, js.as_bytes())
+    })?;
+    let md = markdown(&report);
+    tc3r_io::atomic_write(&args.out.join("latest.md"), |f| {
+        std::io::Write::write_all(f, md.as_bytes())
+    })?;
+    eprintln!("wrote {}/latest.json and latest.md", args.out.display());
+    print!("{md}");
+    Ok(())
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+fn mb(v: &Value) -> String {
+    format!("{:.1}", f(v) / (1u64 << 20) as f64)
+}
+
+fn markdown(r: &Value) -> String {
+    let mut s = String::new();
+    let m = &r["machine"];
+    let _ = writeln!(
+        s,
+        "Machine: {} ({}, {}, driver {} {}), CPU {} x {} cores; shader f16: {}.\n",
+        m["adapter"].as_str().unwrap_or(""),
+        m["backend"].as_str().unwrap_or(""),
+        m["device_type"].as_str().unwrap_or(""),
+        m["driver"].as_str().unwrap_or(""),
+        m["driver_info"].as_str().unwrap_or(""),
+        m["cpu"].as_str().unwrap_or(""),
+        m["cores"],
+        m["shader_f16"]
+    );
+    let pk = &r["fma_peak_gflops"];
+    let f16 = if pk["f16"].is_null() {
+        "n/a (no SHADER_F16)".to_string()
+    } else {
+        format!("{:.1} GFLOP/s", f(&pk["f16"]))
+    };
+    let _ = writeln!(s, "Command: `{}`.\n", r["command"].as_str().unwrap_or(""));
+    let _ = writeln!(
+        s,
+        "Measured FMA peak (benches/shaders/peak_fma.wgsl): f32 {:.1} GFLOP/s, f16 {f16}.\n",
+        f(&pk["f32"])
+    );
+    let _ = writeln!(
+        s,
+        "| op | shape | dtype | ms | GFLOP/s | % of f32 peak |\n| --- | --- | --- | ---: | ---: | ---: |"
+    );
+    for o in r["ops"].as_array().into_iter().flatten() {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.1} | {:.2} | {:.1} |",
+            o["op"].as_str().unwrap_or(""),
+            o["shape"].as_str().unwrap_or(""),
+            o["dtype"].as_str().unwrap_or(""),
+            1e3 * f(&o["seconds"]),
+            f(&o["gflops"]),
+            100.0 * f(&o["fraction_of_peak"])
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nEnd to end, one clip (seconds; ours / PyTorch float32 reference on the same machine):\n"
+    );
+    let _ = writeln!(
+        s,
+        "| case | frames x H x W | load+merge | preprocess | encode | DiT | decode | total | torch total | ours/torch |\n| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    );
+    for c in r["end_to_end"].as_array().into_iter().flatten() {
+        let sec = &c["seconds"];
+        let tt = &c["torch"]["seconds"]["total"];
+        let _ = writeln!(
+            s,
+            "| {} | {} x {} x {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} |",
+            c["case"].as_str().unwrap_or(""),
+            c["frames"],
+            c["height"],
+            c["width"],
+            f(&sec["load_merge"]),
+            f(&sec["preprocess"]),
+            f(&sec["encode"]),
+            f(&sec["dit"]),
+            f(&sec["decode"]),
+            f(&sec["total"]),
+            if tt.is_null() {
+                "-".into()
+            } else {
+                format!("{:.2}", f(tt))
+            },
+            if tt.is_null() {
+                "-".into()
+            } else {
+                format!("{:.2}", f(&sec["total"]) / f(tt))
+            },
+        );
+    }
+    let _ = writeln!(s, "\nTorch stages (seconds): ");
+    for c in r["end_to_end"].as_array().into_iter().flatten() {
+        let t = &c["torch"];
+        if t.is_null() {
+            continue;
+        }
+        let ts = &t["seconds"];
+        let _ = writeln!(
+            s,
+            "- {}: load+merge {:.2}, preprocess {:.2}, encode {:.2}, DiT {:.2}, decode {:.2} (torch {}, {} threads, {})",
+            c["case"].as_str().unwrap_or(""),
+            f(&ts["load_merge"]),
+            f(&ts["preprocess"]),
+            f(&ts["encode"]),
+            f(&ts["dit"]),
+            f(&ts["decode"]),
+            t["torch_version"].as_str().unwrap_or(""),
+            t["threads"],
+            t["device"].as_str().unwrap_or("")
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nMemory (MiB): our peak GPU tensor memory (`Backend::memory()`), the planner's prediction, and the reference's peak (CPU: max RSS, and its growth over the RSS after importing torch):\n"
+    );
+    let _ = writeln!(
+        s,
+        "| case | weights | our peak | predicted | torch peak RSS | torch RSS growth | ours/torch growth |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: |"
+    );
+    for c in r["end_to_end"].as_array().into_iter().flatten() {
+        let mem = &c["memory"];
+        let t = &c["torch"];
+        let (tp, tg, ratio) = if t.is_null() {
+            ("-".into(), "-".into(), "-".into())
+        } else {
+            (
+                mb(&t["peak_bytes"]),
+                mb(&t["peak_growth_bytes"]),
+                format!("{:.2}", f(&mem["peak_bytes"]) / f(&t["peak_growth_bytes"])),
+            )
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {tp} | {tg} | {ratio} |",
+            c["case"].as_str().unwrap_or(""),
+            mb(&mem["weights_bytes"]),
+            mb(&mem["peak_bytes"]),
+            mb(&c["predicted"]["peak_bytes"]),
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nLong videos (tiny model, interleaved clips of at most 12 frames):\n\n| frames | clips | seconds | s/frame | peak MiB |\n| ---: | ---: | ---: | ---: | ---: |"
+    );
+    for v in r["scaling"].as_array().into_iter().flatten() {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.2} | {:.3} | {} |",
+            v["frames"],
+            v["clips"],
+            f(&v["seconds"]),
+            f(&v["seconds_per_frame"]),
+            mb(&v["peak_bytes"])
+        );
+    }
+    let p = &r["released_model_plan"];
+    let pl = &p["plan"];
+    let _ = writeln!(
+        s,
+        "\nReleased model, {} frames at {} x {} (planner, from tests/golden/real_checkpoint_manifest.json): \
+         weights {:.2} GB (bf16; DiT {:.2} GB, VAEs {:.2} GB; f32 would be {:.2} GB), DiT activations {:.2} GB, \
+         VAE activations {:.2} GB ({} frames per pass), predicted peak {:.2} GB (paper: {} GB).",
+        p["frames"],
+        p["height"],
+        p["width"],
+        f(&pl["weights_bytes"]) / 1e9,
+        f(&p["weights_dit_bytes"]) / 1e9,
+        f(&p["weights_vae_bytes"]) / 1e9,
+        f(&p["weights_f32_bytes"]) / 1e9,
+        f(&pl["dit_activation_bytes"]) / 1e9,
+        f(&pl["vae_activation_bytes"]) / 1e9,
+        pl["frame_batch"],
+        f(&pl["peak_bytes"]) / 1e9,
+        p["paper_peak_gb"]
+    );
+    s
+}

@@ -1,0 +1,209 @@
+//! Op throughput: the device's FMA peak, GEMM at the DiT's shapes, attention at head dim 128
+//! and the VAE's 3x3 convolutions, as GFLOP/s and as a fraction of the measured peak.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use rand::{Rng, SeedableRng};
+use serde_json::{json, Value};
+use tc3r_gpu::gpu::GpuBackend;
+use tc3r_gpu::{Act, Backend, DType};
+use wgpu::util::DeviceExt;
+
+const PEAK_WGSL: &str = include_str!("../shaders/peak_fma.wgsl");
+
+/// Measured FMA peak in GFLOP/s for `scalar` ("f32" or "f16").
+pub fn fma_peak(be: &GpuBackend, scalar: &str, quick: bool) -> Result<f64> {
+    let dev = be.device();
+    let mut src = PEAK_WGSL.replace("SCALAR", scalar);
+    if scalar == "f16" {
+        src = format!("enable f16;\n{src}");
+    }
+    let module = dev.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("peak_fma"),
+        source: wgpu::ShaderSource::Wgsl(src.into()),
+    });
+    let pipeline = dev.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some("peak_fma"),
+        layout: None,
+        module: &module,
+        entry_point: Some("peak"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let wg = 256u32;
+    let groups = 256u32;
+    let threads = (wg * groups) as u64;
+    let out = dev.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("peak out"),
+        size: threads * 16,
+        usage: wgpu::BufferUsages::STORAGE,
+        mapped_at_creation: false,
+    });
+    let run = |iters: u32| -> Result<f64> {
+        let u = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("peak params"),
+            contents: bytemuck::cast_slice(&[iters, 0, 0, 0]),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let bg = dev.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("peak"),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: out.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: u.as_entire_binding(),
+                },
+            ],
+        });
+        let mut enc = dev.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bg, &[]);
+            pass.dispatch_workgroups(groups, 1, 1);
+        }
+        let t0 = Instant::now();
+        be.queue().submit([enc.finish()]);
+        dev.poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| anyhow::anyhow!("poll: {e}"))?;
+        Ok(t0.elapsed().as_secs_f64())
+    };
+    // Calibrate: double the loop until one dispatch takes long enough to time.
+    let target = if quick { 0.2 } else { 0.5 };
+    let mut iters = 16u32;
+    let mut t = run(iters)?;
+    while t < target && iters < (1 << 24) {
+        iters *= 2;
+        t = run(iters)?;
+    }
+    let best = (0..2).map(|_| run(iters)).collect::<Result<Vec<_>>>()?;
+    let t = best.into_iter().fold(t, f64::min);
+    let flops = threads as f64 * iters as f64 * 8.0 * 4.0 * 4.0 * 2.0;
+    Ok(flops / t / 1e9)
+}
+
+/// Best wall time of `reps` runs of `f` (after one warm-up run that compiles the kernels).
+pub fn time_op(be: &GpuBackend, reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    f()?;
+    be.sync()?;
+    let mut best = f64::INFINITY;
+    for _ in 0..reps.max(1) {
+        let t0 = Instant::now();
+        f()?;
+        be.sync()?;
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    Ok(best)
+}
+
+fn rand_vec(n: usize, seed: u64) -> Vec<f32> {
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n).map(|_| r.gen_range(-1.0f32..1.0)).collect()
+}
+
+fn f16_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| half::f16::from_f32(*x).to_le_bytes()).collect()
+}
+
+fn entry(op: &str, shape: String, dtype: &str, secs: f64, flops: f64, peak: f64) -> Value {
+    let gflops = flops / secs / 1e9;
+    json!({
+        "op": op, "shape": shape, "dtype": dtype, "seconds": secs,
+        "gflop": flops / 1e9, "gflops": gflops, "fraction_of_peak": gflops / peak,
+    })
+}
+
+/// Every op case. `peak_f32` is the measured f32 FMA peak (GFLOP/s).
+pub fn op_cases(be: &GpuBackend, peak_f32: f64, quick: bool) -> Result<Vec<Value>> {
+    let reps = if quick { 1 } else { 2 };
+    let mut out = Vec::new();
+    let tokens: &[usize] = if quick { &[256] } else { &[256, 1024] };
+    let shapes = [(1536usize, 1536usize), (8960, 1536), (1536, 8960)];
+    for &m in tokens {
+        for &(n, k) in &shapes {
+            let x = be.upload(&[m, k], &rand_vec(m * k, 1))?;
+            let wv = rand_vec(n * k, 2);
+            for dt in ["f32", "f16"] {
+                let w = match dt {
+                    "f32" => be.upload(&[n, k], &wv)?,
+                    _ => be.upload_raw(&[n, k], DType::F16, &f16_bytes(&wv))?,
+                };
+                let secs = time_op(be, reps, || {
+                    be.linear(&x, &w, None, Act::None)?;
+                    Ok(())
+                })
+                .with_context(|| format!("gemm {m}x{k} by {k}x{n}"))?;
+                let label = if dt == "f32" { "f32" } else { "f16 weights, f32 math" };
+                out.push(entry(
+                    "gemm",
+                    format!("{m}x{k} * {k}x{n}"),
+                    label,
+                    secs,
+                    2.0 * (m * n * k) as f64,
+                    peak_f32,
+                ));
+                eprintln!("  {}", out.last().map(short).unwrap_or_default());
+            }
+        }
+    }
+    let lens: &[usize] = if quick { &[1024] } else { &[1024, 2048, 4096] };
+    let (heads, d) = (1usize, 128usize);
+    for &n in lens {
+        let q = be.upload(&[1, n, heads, d], &rand_vec(n * heads * d, 3))?;
+        let k = be.upload(&[1, n, heads, d], &rand_vec(n * heads * d, 4))?;
+        let v = be.upload(&[1, n, heads, d], &rand_vec(n * heads * d, 5))?;
+        let scale = 1.0 / (d as f32).sqrt();
+        let secs = time_op(be, reps, || {
+            be.attention(&q, &k, &v, scale)?;
+            Ok(())
+        })?;
+        out.push(entry(
+            "attention",
+            format!("{n} tokens, {heads} head, d {d}"),
+            "f32",
+            secs,
+            4.0 * (n * n * d * heads) as f64,
+            peak_f32,
+        ));
+        eprintln!("  {}", out.last().map(short).unwrap_or_default());
+    }
+    let convs: &[(usize, usize)] = if quick {
+        &[(96, 32)]
+    } else {
+        &[(96, 64), (192, 32), (384, 16)]
+    };
+    for &(c, s) in convs {
+        let x = be.upload(&[1, c, s, s], &rand_vec(c * s * s, 6))?;
+        let w = be.upload(&[c, c, 3, 3], &rand_vec(c * c * 9, 7))?;
+        let secs = time_op(be, reps, || {
+            be.conv2d(&x, &w, None, 1, [1, 1, 1, 1])?;
+            Ok(())
+        })?;
+        out.push(entry(
+            "conv3x3",
+            format!("{c}->{c} ch, {s}x{s}"),
+            "f32",
+            secs,
+            2.0 * (c * c * 9 * s * s) as f64,
+            peak_f32,
+        ));
+        eprintln!("  {}", out.last().map(short).unwrap_or_default());
+    }
+    Ok(out)
+}
+
+pub fn short(v: &Value) -> String {
+    format!(
+        "{} {} {}: {:.2} GFLOP/s ({:.1}% of peak)",
+        v["op"].as_str().unwrap_or(""),
+        v["shape"].as_str().unwrap_or(""),
+        v["dtype"].as_str().unwrap_or(""),
+        v["gflops"].as_f64().unwrap_or(0.0),
+        100.0 * v["fraction_of_peak"].as_f64().unwrap_or(0.0)
+    )
+}

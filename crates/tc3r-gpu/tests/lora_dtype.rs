@@ -1,0 +1,71 @@
+//! Merged LoRA weights keep the base weight's storage dtype on both backends, with the value
+//! of the f32 merge rounded once to that dtype.
+
+use tc3r_gpu::cpu::CpuBackend;
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
+use tc3r_gpu::{Backend, DType, TensorLike};
+
+fn half_bytes(dt: DType, v: &[f32]) -> Vec<u8> {
+    match dt {
+        DType::F16 => v.iter().flat_map(|x| half::f16::from_f32(*x).to_le_bytes()).collect(),
+        DType::BF16 => v.iter().flat_map(|x| half::bf16::from_f32(*x).to_le_bytes()).collect(),
+        DType::F32 => bytemuck::cast_slice(v).to_vec(),
+    }
+}
+
+fn round(dt: DType, x: f32) -> f32 {
+    match dt {
+        DType::F16 => half::f16::from_f32(x).to_f32(),
+        DType::BF16 => half::bf16::from_f32(x).to_f32(),
+        DType::F32 => x,
+    }
+}
+
+fn check<B: Backend>(be: &B) {
+    let (n, k, r) = (37, 29, 5); // odd element count: the last packed word is half used
+    let w: Vec<f32> = (0..n * k).map(|i| ((i * 7919) % 113) as f32 / 37.0 - 1.5).collect();
+    let bm: Vec<f32> = (0..n * r).map(|i| ((i * 31) % 17) as f32 / 17.0 - 0.5).collect();
+    let am: Vec<f32> = (0..r * k).map(|i| ((i * 13) % 11) as f32 / 11.0 - 0.5).collect();
+    let b = be.upload(&[n, r], &bm).unwrap();
+    let a = be.upload(&[r, k], &am).unwrap();
+    for dt in [DType::F32, DType::F16, DType::BF16] {
+        let wt = be.upload_raw(&[n, k], dt, &half_bytes(dt, &w)).unwrap();
+        let m = be.lora_merge(&wt, &b, &a, 0.75).unwrap();
+        assert_eq!(m.dtype(), dt, "{}: merged dtype", be.name());
+        assert_eq!(m.shape(), &[n, k]);
+        let got = be.download(&m).unwrap();
+        let mut worst = 0f32;
+        for i in 0..n {
+            for j in 0..k {
+                let base = round(dt, w[i * k + j]);
+                let acc: f32 = (0..r).map(|t| bm[i * r + t] * am[t * k + j]).sum();
+                let want = base + 0.75 * acc;
+                let g = got[i * k + j];
+                assert_eq!(g, round(dt, g), "{}: {dt:?} value {g} is not representable", be.name());
+                // at most one rounding step of the stored dtype away from the exact merge
+                let rel = match dt {
+                    DType::BF16 => 2f32.powi(-7),
+                    DType::F16 => 2f32.powi(-10),
+                    DType::F32 => 1e-6,
+                };
+                worst = worst.max((g - want).abs() - (want.abs() * rel + 1e-5));
+            }
+        }
+        assert!(
+            worst <= 0.0,
+            "{} {dt:?}: merge off by {worst} beyond one rounding step",
+            be.name()
+        );
+    }
+}
+
+#[test]
+fn lora_merge_keeps_the_weight_dtype_cpu() {
+    check(&CpuBackend::new());
+}
+
+#[test]
+fn lora_merge_keeps_the_weight_dtype_gpu() {
+    let be = GpuBackend::new(GpuOptions::default()).expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)");
+    check(&be);
+}

@@ -10,6 +10,7 @@ use trackcraft3r::internals::{gpu, io, model, track};
 use trackcraft3r::{Clip, Device, Extrinsics, TrackOptions, Tracker, Tracks};
 
 mod commands;
+mod demo;
 
 #[derive(Parser)]
 #[command(
@@ -51,6 +52,16 @@ enum Cmd {
         /// Frames per clip for the activation estimate.
         #[arg(long, default_value_t = 12)]
         frames: usize,
+    },
+    /// Track the embedded demo clip with the embedded trained model; write tracks.npz and
+    /// preview.gif and print the clip's metrics next to two trivial baselines.
+    Demo {
+        /// Output folder.
+        #[arg(long, default_value = "trackcraft3r-demo")]
+        output: PathBuf,
+        /// Where to run: a GPU through wgpu, or the (slow) CPU reference.
+        #[arg(long, value_enum, default_value_t = DeviceArg::Gpu)]
+        device: DeviceArg,
     },
     /// Score predicted tracks against ground truth (TAPVid-3D metrics, official sweep).
     Metrics {
@@ -167,6 +178,13 @@ fn main() {
             align,
             seed,
         } => commands::metrics(&input, &output, align, seed),
+        Cmd::Demo { output, device } => demo::demo_cmd(
+            &output,
+            match device {
+                DeviceArg::Cpu => Device::Cpu,
+                DeviceArg::Gpu => Device::default(),
+            },
+        ),
     };
     if let Err(e) = res {
         eprintln!("error: {e:#}");

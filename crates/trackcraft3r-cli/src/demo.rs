@@ -55,7 +55,7 @@ pub fn build_demo_tracker(device: Device) -> Result<Tracker> {
 /// The embedded clip's arrays (input layout plus `gt_track_map`, `gt_visibility`).
 pub fn demo_arrays() -> Result<BTreeMap<String, io::npy::Array>> {
     let mut r = io::npz::NpzReader::new(std::io::Cursor::new(CLIP)).context("reading the embedded demo clip")?;
-    Ok(r.read_all().context("reading the embedded demo clip")?)
+    r.read_all().context("reading the embedded demo clip")
 }
 
 /// One row of the metric table.

@@ -11,6 +11,7 @@ use trackcraft3r::{Clip, Device, Extrinsics, TrackOptions, Tracker, Tracks};
 
 mod commands;
 mod demo;
+mod eval;
 
 #[derive(Parser)]
 #[command(
@@ -63,6 +64,8 @@ enum Cmd {
         #[arg(long, value_enum, default_value_t = DeviceArg::Gpu)]
         device: DeviceArg,
     },
+    /// Track and score every WorldTrack / TAPVid-3D clip NPZ of a folder (official protocol).
+    Eval(Box<eval::EvalArgs>),
     /// Score predicted tracks against ground truth (TAPVid-3D metrics, official sweep).
     Metrics {
         /// NPZ with gt_tracks, pred_tracks (T,N,3), gt_visible (T,N), pred_visibility (T,N).
@@ -178,6 +181,7 @@ fn main() {
             align,
             seed,
         } => commands::metrics(&input, &output, align, seed),
+        Cmd::Eval(a) => eval::run(*a),
         Cmd::Demo { output, device } => demo::demo_cmd(
             &output,
             match device {

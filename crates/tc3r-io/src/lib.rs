@@ -4,14 +4,20 @@
 //! - [`npy`]: NPY read/write ([`npy::Array`], [`npy::ArrayData`]), object arrays of bytes.
 //! - [`npz`]: NPZ read (stored and deflated entries) and atomic write.
 //! - [`image`]: decode JPEG/PNG to RGB u8, encode PNG.
+//! - [`depth`]: per-frame depth images (EXR, 16-bit PNG); [`exr`]: float EXR read/write.
+//! - [`ply`]: colored point clouds; [`preview`]: headless drawing and animated GIFs.
 //!
 //! All fallible functions return [`IoError`], whose messages name the file,
 //! the NPZ entry, the dtype or shape at fault.
 
+pub mod depth;
+pub mod exr;
 pub mod image;
 pub mod npy;
 pub mod npz;
 pub mod pickle;
+pub mod ply;
+pub mod preview;
 
 use std::path::{Path, PathBuf};
 

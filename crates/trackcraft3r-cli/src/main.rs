@@ -3,11 +3,12 @@
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use trackcraft3r::internals::{gpu, io, model, track};
-use trackcraft3r::{Clip, Device, Extrinsics, TrackOptions, Tracker, Tracks};
+use trackcraft3r::{Clip, Device, TrackOptions, Tracker, Tracks};
 
 mod commands;
 mod demo;
@@ -124,13 +125,64 @@ pub(crate) struct ModelArgs {
 struct TrackArgs {
     #[command(flatten)]
     model: ModelArgs,
-    /// Input NPZ: `rgb` (T,H,W,3) uint8 or `images_jpeg_bytes`, plus `depth_map`,
-    /// `fx_fy_cx_cy`, `extrinsics_w2c`.
+    /// Input: an NPZ (`rgb` (T,H,W,3) uint8 or `images_jpeg_bytes`, plus `depth_map`,
+    /// `fx_fy_cx_cy`, `extrinsics_w2c`) or a folder of frames (like --frames-dir).
     #[arg(long)]
-    input: PathBuf,
+    input: Option<PathBuf>,
+    /// A folder of PNG/JPEG frames, sorted by name (numbers compared as numbers).
+    #[arg(long, conflicts_with = "input")]
+    frames_dir: Option<PathBuf>,
+    /// Depth: (T,H,W) .npy/.npz, or a folder of per-frame .exr (channel Z, else Y, else the
+    /// first) or 16-bit .png (see --depth-scale). Replaces an NPZ's depth_map.
+    #[arg(long)]
+    depth: Option<PathBuf>,
+    /// Metres per unit of 16-bit PNG depth.
+    #[arg(long, default_value_t = 0.001)]
+    depth_scale: f64,
+    /// z (distance along the optical axis) or euclidean (distance along the ray).
+    #[arg(long, default_value = "z")]
+    depth_convention: String,
+    /// Intrinsics: .json ({"fx","fy","cx","cy"} or a 3x3 list, optional "width"/"height"
+    /// they refer to) or .npy (4,), (T,4), (3,3), (T,3,3).
+    #[arg(long)]
+    intrinsics: Option<PathBuf>,
+    /// Extrinsics: (T,4,4) or (T,3,4) .npy/.npz, in the --extrinsics convention.
+    #[arg(long)]
+    extrinsics_file: Option<PathBuf>,
     /// Output NPZ (track_map, visibility, recon_map, rgb, intrinsics, extrinsics_w2c, frame_indices).
     #[arg(long)]
-    output: PathBuf,
+    output: Option<PathBuf>,
+    /// Also write the TAPIP3D / SpatialTrackerV2 result NPZ (coords, visibs, extrinsics
+    /// w2c, intrinsics, depths, video) for a grid of frame-0 points (--grid, default W/32).
+    #[arg(long)]
+    tapip3d: Option<PathBuf>,
+    /// Also write one float EXR per frame: R,G,B = track x,y,z, A = visibility.
+    #[arg(long)]
+    exr_dir: Option<PathBuf>,
+    /// Also write one PLY point cloud per frame: the visible frame-0 points, colored.
+    #[arg(long)]
+    ply_dir: Option<PathBuf>,
+    /// Write the PLY files as ASCII instead of binary little-endian.
+    #[arg(long)]
+    ply_ascii: bool,
+    /// Also write sparse query tracks as CSV (query,u,v,frame,x,y,z,visibility).
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Query points for --csv: a text file with one `u v` frame-0 pixel of the input per line.
+    #[arg(long)]
+    queries: Option<PathBuf>,
+    /// Grid step for --csv without --queries (input pixels) and for --tapip3d (model pixels).
+    #[arg(long)]
+    grid: Option<usize>,
+    /// Also draw track trails over the video: an animated .gif, or a folder of PNG frames.
+    #[arg(long)]
+    preview: Option<PathBuf>,
+    /// Preview: grid step between points in model pixels (default: a 16th of the width).
+    #[arg(long, default_value_t = 0)]
+    preview_step: usize,
+    /// Preview: enlargement of the frames (default: about 640 pixels across).
+    #[arg(long, default_value_t = 0)]
+    preview_scale: u32,
     /// The convention of the input extrinsics (DA3 writes w2c, ViPE c2w).
     #[arg(long, default_value = "w2c")]
     extrinsics: String,
@@ -158,7 +210,7 @@ struct TrackArgs {
     /// Frames per VAE pass (0: as many as the device allows).
     #[arg(long, default_value_t = 0)]
     frame_batch: usize,
-    /// No progress bar or summary.
+    /// No progress bar, warnings or summary.
     #[arg(long)]
     quiet: bool,
 }
@@ -229,43 +281,149 @@ fn select_frames(clip: Clip, frames: Option<usize>, stride: usize) -> Result<Cli
     if idx.len() == clip.frames {
         return Ok(clip);
     }
-    let (h, w) = (clip.height, clip.width);
-    let hw = h * w;
-    let rgb = idx
+    // A subset of a validated clip's frames is valid: no second validation (which would
+    // report the already masked depth pixels again).
+    let hw = clip.height * clip.width;
+    let mut out = clip.clone();
+    out.rgb = idx
         .iter()
         .flat_map(|&f| clip.rgb[f * hw * 3..(f + 1) * hw * 3].iter().copied())
         .collect();
-    let depth = idx
+    out.depth = idx
         .iter()
         .flat_map(|&f| clip.depth[f * hw..(f + 1) * hw].iter().copied())
         .collect();
-    let ext = idx.iter().map(|&f| clip.w2c[f]).collect();
-    Ok(Clip::new(
-        rgb,
-        [idx.len(), h, w],
-        depth,
-        clip.intrinsics,
-        ext,
-        Extrinsics::WorldToCamera,
-    )?)
+    out.w2c = idx.iter().map(|&f| clip.w2c[f]).collect();
+    out.frames = idx.len();
+    Ok(out)
+}
+
+/// Fail before any GPU work when an output cannot be written where it was asked for.
+fn check_output(p: &Path, what: &str, folder: bool) -> Result<()> {
+    let parent = match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if !parent.is_dir() {
+        bail!(
+            "{what} {}: the folder {} does not exist; create it first",
+            p.display(),
+            parent.display()
+        );
+    }
+    if folder && p.is_file() {
+        bail!("{what} {} is a file; give a folder path", p.display());
+    }
+    if !folder && p.is_dir() {
+        bail!("{what} {} is a folder; give a file path", p.display());
+    }
+    Ok(())
+}
+
+fn load_clip(a: &TrackArgs) -> Result<Clip> {
+    let files = trackcraft3r::ClipFiles {
+        depth: a.depth.clone(),
+        intrinsics: a.intrinsics.clone(),
+        extrinsics: a.extrinsics_file.clone(),
+        convention: a.extrinsics.parse()?,
+        depth_convention: a.depth_convention.parse()?,
+        depth_scale: a.depth_scale,
+    };
+    if !(files.depth_scale.is_finite() && files.depth_scale > 0.0) {
+        bail!("--depth-scale must be a positive number of metres per unit");
+    }
+    let (path, dir) = match (&a.input, &a.frames_dir) {
+        (_, Some(d)) => (d, true),
+        (Some(p), None) => (p, p.is_dir()),
+        (None, None) => bail!("no input: give --input clip.npz, or --frames-dir DIR with --depth and --intrinsics"),
+    };
+    if !path.exists() {
+        bail!("input {} does not exist", path.display());
+    }
+    Ok(if dir {
+        Clip::from_frames_dir(path, &files).with_context(|| format!("input frames {}", path.display()))?
+    } else {
+        Clip::from_npz_with(path, &files).with_context(|| format!("input {}", path.display()))?
+    })
 }
 
 fn track_cmd(a: TrackArgs) -> Result<()> {
-    let convention: Extrinsics = a.extrinsics.parse()?;
+    let t_start = Instant::now();
     let resize = a
         .resize
         .as_deref()
         .map(str::parse::<track::resize::ResizeMode>)
         .transpose()
         .map_err(|e| anyhow::anyhow!("--resize: {e:?}"))?;
-    let arrays = io::npz::read_npz(&a.input).with_context(|| format!("reading {}", a.input.display()))?;
-    let clip = Clip::from_arrays(&arrays, convention).with_context(|| format!("input {}", a.input.display()))?;
-    let clip = select_frames(clip, a.frames, a.stride)?;
-    let show = !a.quiet && std::io::stderr().is_terminal();
-    for w in &clip.warnings {
-        eprintln!("warning: {w}");
+    let outputs = [
+        (&a.output, "--output", false),
+        (&a.tapip3d, "--tapip3d", false),
+        (&a.exr_dir, "--exr-dir", true),
+        (&a.ply_dir, "--ply-dir", true),
+        (&a.csv, "--csv", false),
+    ];
+    if outputs.iter().all(|(p, ..)| p.is_none()) && a.preview.is_none() {
+        bail!("nothing to write: give --output tracks.npz and/or --tapip3d, --exr-dir, --ply-dir, --csv, --preview");
     }
+    for (p, what, folder) in outputs {
+        if let Some(p) = p {
+            check_output(p, what, folder)?;
+        }
+    }
+    if let Some(p) = &a.preview {
+        let gif = p.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif"));
+        check_output(p, "--preview", !gif)?;
+    }
+    if a.csv.is_some() && a.queries.is_none() && a.grid.is_none() {
+        bail!("--csv needs query points: --queries FILE (one `u v` per line) or --grid STEP");
+    }
+    if a.grid == Some(0) {
+        bail!("--grid must be at least 1 pixel");
+    }
+    let queries = a
+        .queries
+        .as_deref()
+        .map(trackcraft3r::export::read_queries)
+        .transpose()?;
+
+    let clip = load_clip(&a)?;
+    let clip = select_frames(clip, a.frames, a.stride)?;
+    let query_uv: Option<Vec<(f64, f64)>> = match (queries, a.grid) {
+        (Some(q), _) => Some(q),
+        (None, Some(s)) if a.csv.is_some() => Some(
+            trackcraft3r::export::grid_pixels(clip.width, clip.height, s)
+                .into_iter()
+                .map(|(u, v)| (u as f64, v as f64))
+                .collect(),
+        ),
+        _ => None,
+    };
+    if let Some(q) = &query_uv {
+        let (w, h) = (clip.width as f64, clip.height as f64);
+        if let Some((i, (u, v))) = q
+            .iter()
+            .enumerate()
+            .find(|(_, &(u, v))| !(u > -0.5 && v > -0.5 && u < w - 0.5 && v < h - 0.5))
+        {
+            bail!(
+                "query {i} (u {u}, v {v}) lies outside the {}x{} input frames",
+                clip.width,
+                clip.height
+            );
+        }
+    }
+    let show = !a.quiet && std::io::stderr().is_terminal();
+    if !a.quiet {
+        for w in &clip.warnings {
+            eprintln!("warning: {w}");
+        }
+    }
+    let t_input = t_start.elapsed();
     let tracker = build_tracker(&a.model)?;
+    let mode = resize.unwrap_or(match tracker.config().resize_mode {
+        trackcraft3r::internals::weights::ResizeMode::Pad => track::resize::ResizeMode::Pad,
+        _ => track::resize::ResizeMode::Stretch,
+    });
     let bar = show.then(|| {
         let b = indicatif::ProgressBar::new(1);
         b.set_style(indicatif::ProgressStyle::with_template("{spinner} clips {pos}/{len} [{elapsed}] {msg}").unwrap());
@@ -280,7 +438,7 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
     let opts = TrackOptions {
         height: a.height,
         width: a.width,
-        resize,
+        resize: Some(mode),
         interleave_stride: a.interleave_stride,
         clip_frames: a.clip_frames,
         frame_batch: a.frame_batch,
@@ -291,19 +449,68 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    write_tracks_npz(&a.output, &tracks)?;
+
+    let t_write = Instant::now();
+    let mut written: Vec<String> = Vec::new();
+    if let Some(p) = &a.output {
+        write_tracks_npz(p, &tracks)?;
+        written.push(p.display().to_string());
+    }
+    if let Some(p) = &a.tapip3d {
+        let step = a.grid.unwrap_or((tracks.width / 32).max(1));
+        let uv = trackcraft3r::export::grid_pixels(tracks.width, tracks.height, step);
+        let depth = trackcraft3r::export::model_depth(&clip, &tracks, mode);
+        trackcraft3r::export::write_tapip3d(p, &tracks, &depth, &uv)
+            .with_context(|| format!("writing {}", p.display()))?;
+        written.push(p.display().to_string());
+    }
+    if let Some(p) = &a.exr_dir {
+        trackcraft3r::export::write_exr_dir(p, &tracks).with_context(|| format!("writing {}", p.display()))?;
+        written.push(format!("{}/", p.display()));
+    }
+    if let Some(p) = &a.ply_dir {
+        let f = if a.ply_ascii {
+            io::ply::PlyFormat::Ascii
+        } else {
+            io::ply::PlyFormat::BinaryLittleEndian
+        };
+        trackcraft3r::export::write_ply_dir(p, &tracks, f, 0.5).with_context(|| format!("writing {}", p.display()))?;
+        written.push(format!("{}/", p.display()));
+    }
+    if let (Some(p), Some(q)) = (&a.csv, &query_uv) {
+        let q = trackcraft3r::export::map_queries(q, (clip.height, clip.width), &tracks, mode)?;
+        trackcraft3r::export::write_csv(p, &tracks, &q).with_context(|| format!("writing {}", p.display()))?;
+        written.push(p.display().to_string());
+    }
+    if let Some(p) = &a.preview {
+        let frames = trackcraft3r::export::render_preview(
+            &tracks,
+            &trackcraft3r::export::PreviewOptions {
+                step: a.preview_step,
+                scale: a.preview_scale,
+                ..Default::default()
+            },
+        );
+        trackcraft3r::export::write_preview(p, &frames, 100).with_context(|| format!("writing {}", p.display()))?;
+        written.push(p.display().to_string());
+    }
+    let t_write = t_write.elapsed();
     if !a.quiet {
         let (dev, _, _) = tracker.device_info();
         eprintln!(
-            "tracked {} frames of {}x{} in {} clip(s) on {dev}: load {:.2}s, track {:.2}s, peak tensor memory {:.1} MiB -> {}",
+            "tracked {} frames ({}x{} -> model {}x{}) in {} clip(s) on {dev}\n  load: input {:.2}s, model {:.2}s | preprocess+track {:.2}s | write {:.2}s | peak device memory {:.1} MiB\n  wrote {}",
             tracks.frames,
-            tracks.height,
+            clip.width,
+            clip.height,
             tracks.width,
+            tracks.height,
             tracks.runs.len(),
+            t_input.as_secs_f64(),
             tracker.load_time().as_secs_f64(),
             tracks.elapsed.as_secs_f64(),
+            t_write.as_secs_f64(),
             tracks.peak_memory as f64 / (1 << 20) as f64,
-            a.output.display()
+            written.join(", ")
         );
     }
     Ok(())

@@ -2,7 +2,7 @@
 //! construction so that nothing reaches the GPU before its inputs make sense.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use tc3r_io::npy::{Array, ArrayData};
 
@@ -40,8 +40,11 @@ pub struct Clip {
     pub intrinsics: [f64; 4],
     /// World-to-camera, row-major, one per frame.
     pub w2c: Vec<[[f64; 4]; 4]>,
+    /// Number of frames T.
     pub frames: usize,
+    /// Image height H in pixels.
     pub height: usize,
+    /// Image width W in pixels.
     pub width: usize,
     /// What validation noticed but could repair (e.g. masked depth pixels).
     pub warnings: Vec<String>,
@@ -348,6 +351,21 @@ fn intrinsics_from(k: &Array, t: usize) -> Result<[f64; 4], Error> {
     let res = match k.shape.as_slice() {
         [4] => [v[0], v[1], v[2], v[3]],
         [3, 3] => one(&v),
+        [n, 4] if *n == t => {
+            let first = [v[0], v[1], v[2], v[3]];
+            if let Some(f) = (1..t).find(|f| {
+                v[f * 4..f * 4 + 4]
+                    .iter()
+                    .zip(first)
+                    .any(|(a, b)| (a - b).abs() > 1e-6 * b.abs().max(1.0))
+            }) {
+                return Err(Error::Input(format!(
+                    "intrinsics change at frame {f} ({:?} vs {first:?}); per-frame intrinsics that vary are not supported",
+                    &v[f * 4..f * 4 + 4]
+                )));
+            }
+            first
+        }
         [n, 3, 3] if *n == t => {
             let first = one(&v[..9]);
             for f in 1..t {
@@ -366,7 +384,7 @@ fn intrinsics_from(k: &Array, t: usize) -> Result<[f64; 4], Error> {
         }
         s => {
             return Err(Error::Input(format!(
-                "intrinsics have shape {s:?}, expected (4,) fx fy cx cy, (3,3) or ({t},3,3)"
+                "intrinsics have shape {s:?}, expected (4,) fx fy cx cy, ({t},4), (3,3) or ({t},3,3)"
             )))
         }
     };
@@ -374,22 +392,612 @@ fn intrinsics_from(k: &Array, t: usize) -> Result<[f64; 4], Error> {
 }
 
 fn matrices(e: &Array, t: usize) -> Result<Vec<[[f64; 4]; 4]>, Error> {
-    if e.shape != [t, 4, 4] {
-        return Err(Error::Input(format!(
-            "extrinsics have shape {:?}, expected ({t}, 4, 4)",
-            e.shape
-        )));
-    }
+    // (T, 3, 4) [R | t] rows (what DA3 writes) get the [0, 0, 0, 1] row appended.
+    let rows = match e.shape.as_slice() {
+        [n, 4, 4] if *n == t => 4,
+        [n, 3, 4] if *n == t => 3,
+        s => {
+            return Err(Error::Input(format!(
+                "extrinsics have shape {s:?}, expected ({t}, 4, 4) or ({t}, 3, 4): one matrix per frame"
+            )))
+        }
+    };
     let v = e.to_f64()?;
     Ok((0..t)
         .map(|i| {
-            let mut m = [[0.0; 4]; 4];
-            for (r, row) in m.iter_mut().enumerate() {
+            let mut m = [[0.0, 0.0, 0.0, 0.0], [0.0; 4], [0.0; 4], [0.0, 0.0, 0.0, 1.0]];
+            for (r, row) in m.iter_mut().enumerate().take(rows) {
                 for (c, x) in row.iter_mut().enumerate() {
-                    *x = v[i * 16 + r * 4 + c];
+                    *x = v[(i * rows + r) * 4 + c];
                 }
             }
             m
         })
         .collect())
+}
+
+/// What the depth values measure.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum DepthConvention {
+    /// Distance along the optical axis (z-depth; what the model expects, DA3 and ViPE write).
+    #[default]
+    Z,
+    /// Distance from the camera centre along each pixel's ray; converted to z with the
+    /// intrinsics: `z = d / sqrt(((u-cx)/fx)^2 + ((v-cy)/fy)^2 + 1)`.
+    Euclidean,
+}
+
+impl std::str::FromStr for DepthConvention {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self, Error> {
+        match s.to_ascii_lowercase().as_str() {
+            "z" | "z-depth" | "zdepth" | "planar" => Ok(DepthConvention::Z),
+            "euclidean" | "ray" | "distance" | "range" => Ok(DepthConvention::Euclidean),
+            _ => Err(Error::Input(format!("depth convention `{s}`: use z or euclidean"))),
+        }
+    }
+}
+
+/// Where a clip's depth and cameras come from when they are not in an NPZ, and how to read
+/// them (see [`Clip::from_frames_dir`], [`Clip::from_npz_with`]).
+#[derive(Clone, Debug)]
+pub struct ClipFiles {
+    /// Depth: `.npy`/`.npz` (T, H, W), or a folder of per-frame `.exr` (channel `Z`, else
+    /// `Y`, else the first) or 16-bit `.png` (times [`ClipFiles::depth_scale`]), sorted by name.
+    pub depth: Option<PathBuf>,
+    /// Intrinsics: `.npy`/`.npz` (4,) fx fy cx cy, (T, 4), (3, 3) or (T, 3, 3); or `.json`
+    /// `{"fx", "fy", "cx", "cy"}` or a 3x3 list (also under `"K"`), optionally with the
+    /// `"width"`/`"height"` they refer to (then scaled to the images).
+    pub intrinsics: Option<PathBuf>,
+    /// Extrinsics: `.npy`/`.npz` (T, 4, 4) or (T, 3, 4), in [`ClipFiles::convention`].
+    /// Without them the camera is taken as static (identity), with a warning.
+    pub extrinsics: Option<PathBuf>,
+    /// Which way the extrinsics map (DA3: w2c, ViPE: c2w).
+    pub convention: Extrinsics,
+    /// z-depth or distance along the ray.
+    pub depth_convention: DepthConvention,
+    /// Metres per unit of 16-bit PNG depth (default 0.001: millimetres).
+    pub depth_scale: f64,
+}
+
+impl Default for ClipFiles {
+    fn default() -> Self {
+        ClipFiles {
+            depth: None,
+            intrinsics: None,
+            extrinsics: None,
+            convention: Extrinsics::WorldToCamera,
+            depth_convention: DepthConvention::Z,
+            depth_scale: 0.001,
+        }
+    }
+}
+
+/// Intrinsics with the resolution they refer to, when known.
+struct Intrinsics {
+    k: [f64; 4],
+    res: Option<(usize, usize)>,
+    source: String,
+}
+
+/// Depth with its own resolution (before any resize to the images).
+struct Depth {
+    data: Vec<f32>,
+    frames: usize,
+    height: usize,
+    width: usize,
+    source: String,
+}
+
+const IMAGE_EXTS: [&str; 3] = ["png", "jpg", "jpeg"];
+
+/// Compare file names with digit runs as numbers (`f2` before `f10`), then as text.
+fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
+    fn chunks(s: &str) -> Vec<(bool, &str)> {
+        let mut out = Vec::new();
+        let mut start = 0;
+        let b = s.as_bytes();
+        for i in 1..=b.len() {
+            if i == b.len() || b[i].is_ascii_digit() != b[start].is_ascii_digit() {
+                out.push((b[start].is_ascii_digit(), &s[start..i]));
+                start = i;
+            }
+        }
+        out
+    }
+    let (ca, cb) = (chunks(a), chunks(b));
+    for (x, y) in ca.iter().zip(&cb) {
+        let o = match (x, y) {
+            ((true, p), (true, q)) => {
+                let (p, q) = (p.trim_start_matches('0'), q.trim_start_matches('0'));
+                p.len().cmp(&q.len()).then_with(|| p.cmp(q))
+            }
+            ((_, p), (_, q)) => p.cmp(q),
+        };
+        if o.is_ne() {
+            return o;
+        }
+    }
+    ca.len().cmp(&cb.len()).then_with(|| a.cmp(b))
+}
+
+/// The files of `dir` with one of `exts` (case-insensitive), sorted by name (numbers
+/// compared as numbers).
+fn list_files(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>, Error> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::Input(format!("cannot read folder {}: {e}", dir.display())))?;
+    let mut files: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension()
+                    .is_some_and(|x| exts.contains(&x.to_string_lossy().to_ascii_lowercase().as_str()))
+        })
+        .collect();
+    files.sort_by(|a, b| {
+        natural_cmp(
+            &a.file_name().unwrap_or_default().to_string_lossy(),
+            &b.file_name().unwrap_or_default().to_string_lossy(),
+        )
+    });
+    Ok(files)
+}
+
+fn check_exists(p: &Path, what: &str) -> Result<(), Error> {
+    if p.exists() {
+        Ok(())
+    } else {
+        Err(Error::Input(format!("{what} {} does not exist", p.display())))
+    }
+}
+
+/// Read a frame folder: PNG/JPEG files sorted by name, all the same size.
+fn frames_from_dir(dir: &Path) -> Result<(Vec<u8>, usize, usize, usize), Error> {
+    check_exists(dir, "frame folder")?;
+    let files = list_files(dir, &IMAGE_EXTS)?;
+    if files.is_empty() {
+        return Err(Error::Input(format!(
+            "no PNG or JPEG frames in {}: put the video's frames there as images (e.g. ffmpeg -i video.mp4 {}/%05d.png)",
+            dir.display(),
+            dir.display()
+        )));
+    }
+    let mut rgb = Vec::new();
+    let (mut h, mut w) = (0, 0);
+    for (i, f) in files.iter().enumerate() {
+        let img = tc3r_io::image::read_rgb8(f)?;
+        let (ih, iw) = (img.height as usize, img.width as usize);
+        if i == 0 {
+            (h, w) = (ih, iw);
+            rgb.reserve(files.len() * h * w * 3);
+        } else if (ih, iw) != (h, w) {
+            return Err(Error::Input(format!(
+                "frame {} is {iw}x{ih} but {} is {w}x{h}: all frames must have the same size",
+                f.display(),
+                files[0].display()
+            )));
+        }
+        rgb.extend_from_slice(&img.data);
+    }
+    Ok((rgb, files.len(), h, w))
+}
+
+/// Read an array from `.npy`, or from `.npz` (the first of `keys` present, else its only array).
+fn read_array(path: &Path, keys: &[&str], what: &str) -> Result<Array, Error> {
+    check_exists(path, what)?;
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    match ext.as_str() {
+        "npy" => Ok(tc3r_io::read_npy(path)?),
+        "npz" => {
+            let mut a = tc3r_io::read_npz(path)?;
+            if let Some(k) = keys.iter().find(|k| a.contains_key(**k)) {
+                return Ok(a.remove(*k).expect("key present"));
+            }
+            if a.len() == 1 {
+                return Ok(a.into_values().next().expect("one array"));
+            }
+            Err(Error::Input(format!(
+                "{}: no array named {keys:?} for the {what} (found: {:?})",
+                path.display(),
+                a.keys().collect::<Vec<_>>()
+            )))
+        }
+        _ => Err(Error::Input(format!(
+            "{what} {}: expected a .npy or .npz file",
+            path.display()
+        ))),
+    }
+}
+
+fn depth_from_file(path: &Path, scale: f64) -> Result<Depth, Error> {
+    check_exists(path, "depth")?;
+    let source = path.display().to_string();
+    if path.is_dir() {
+        let files = list_files(path, &["exr", "png"])?;
+        if files.is_empty() {
+            return Err(Error::Input(format!(
+                "no .exr or .png depth maps in {}: give one depth image per frame, or a (T, H, W) .npy",
+                path.display()
+            )));
+        }
+        let mut data = Vec::new();
+        let (mut h, mut w) = (0, 0);
+        for (i, f) in files.iter().enumerate() {
+            let d = tc3r_io::depth::read_depth_image(f, scale)?;
+            if i == 0 {
+                (h, w) = (d.height, d.width);
+            } else if (d.height, d.width) != (h, w) {
+                return Err(Error::Input(format!(
+                    "depth map {} is {}x{} but {} is {w}x{h}: all depth maps must have the same size",
+                    f.display(),
+                    d.width,
+                    d.height,
+                    files[0].display()
+                )));
+            }
+            data.extend_from_slice(&d.data);
+        }
+        return Ok(Depth {
+            data,
+            frames: files.len(),
+            height: h,
+            width: w,
+            source,
+        });
+    }
+    let a = read_array(path, &["depth_map", "depth", "depths", "data"], "depth")?;
+    depth_from_array(&a, source)
+}
+
+fn depth_from_array(a: &Array, source: String) -> Result<Depth, Error> {
+    let (frames, height, width) = match a.shape.as_slice() {
+        [t, h, w] | [t, h, w, 1] | [t, 1, h, w] => (*t, *h, *w),
+        s => {
+            return Err(Error::Input(format!(
+                "depth {source} has shape {s:?}, expected (T, H, W): one depth map per frame"
+            )))
+        }
+    };
+    Ok(Depth {
+        data: a.to_f32()?,
+        frames,
+        height,
+        width,
+        source,
+    })
+}
+
+fn intrinsics_from_json(path: &Path, t: usize) -> Result<Intrinsics, Error> {
+    use tc3r_weights::serde_json::Value;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| Error::Input(format!("cannot read intrinsics {}: {e}", path.display())))?;
+    let bad = |m: String| Error::Input(format!("intrinsics {}: {m}", path.display()));
+    let v: Value = tc3r_weights::serde_json::from_str(&text).map_err(|e| bad(format!("not valid JSON: {e}")))?;
+    let num = |x: &Value| x.as_f64();
+    let matrix = |m: &Value| -> Option<[f64; 4]> {
+        let rows = m.as_array()?;
+        let r: Vec<Vec<f64>> = rows
+            .iter()
+            .map(|r| r.as_array().map(|r| r.iter().filter_map(num).collect()))
+            .collect::<Option<_>>()?;
+        (r.len() == 3 && r.iter().all(|r| r.len() == 3)).then(|| [r[0][0], r[1][1], r[0][2], r[1][2]])
+    };
+    let k = if let Some(k) = matrix(&v) {
+        k
+    } else if let Some(k) = ["K", "intrinsics", "camera_matrix"]
+        .iter()
+        .find_map(|key| v.get(key).and_then(matrix))
+    {
+        k
+    } else {
+        let f = |key: &str| v.get(key).and_then(num);
+        match (f("fx"), f("fy"), f("cx"), f("cy")) {
+            (Some(fx), Some(fy), Some(cx), Some(cy)) => [fx, fy, cx, cy],
+            _ => {
+                return Err(bad(
+                    "expected {\"fx\", \"fy\", \"cx\", \"cy\"} (numbers, pixels) or a 3x3 matrix (also under \"K\"), optionally with \"width\" and \"height\"".into(),
+                ))
+            }
+        }
+    };
+    let dim = |key: &str| v.get(key).and_then(Value::as_u64).map(|x| x as usize);
+    let res = match (dim("width"), dim("height")) {
+        (Some(w), Some(h)) if w > 0 && h > 0 => Some((h, w)),
+        (None, None) => None,
+        _ => {
+            return Err(bad(
+                "give both \"width\" and \"height\" (positive integers), or neither".into(),
+            ))
+        }
+    };
+    let _ = t;
+    Ok(Intrinsics {
+        k,
+        res,
+        source: path.display().to_string(),
+    })
+}
+
+fn intrinsics_from_file(path: &Path, t: usize) -> Result<Intrinsics, Error> {
+    check_exists(path, "intrinsics")?;
+    let is_json = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    if is_json {
+        return intrinsics_from_json(path, t);
+    }
+    let a = read_array(path, &["fx_fy_cx_cy", "intrinsics", "K", "data"], "intrinsics")?;
+    Ok(Intrinsics {
+        k: intrinsics_from(&a, t).map_err(|e| Error::Input(format!("{}: {e}", path.display())))?,
+        res: None,
+        source: path.display().to_string(),
+    })
+}
+
+/// Extrinsics matrices and where they came from.
+type Cameras = (Vec<[[f64; 4]; 4]>, String);
+
+/// Extrinsics from a file, as many as it holds (the count is checked against the frames
+/// after the depth, so that a missing frame is reported as such).
+fn extrinsics_from_file(path: &Path) -> Result<Cameras, Error> {
+    let a = read_array(
+        path,
+        &["extrinsics_w2c", "extrinsics", "extrinsics_c2w", "poses", "data"],
+        "extrinsics",
+    )?;
+    let n = a.shape.first().copied().unwrap_or(0);
+    let m = matrices(&a, n).map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
+    Ok((m, path.display().to_string()))
+}
+
+/// Relative difference of two aspect ratios (width / height).
+fn aspect_mismatch(a: (usize, usize), b: (usize, usize)) -> f64 {
+    let (ra, rb) = (a.1 as f64 / a.0 as f64, b.1 as f64 / b.0 as f64);
+    (ra - rb).abs() / rb
+}
+
+/// z-depth from distance along the ray, in place (invalid values stay invalid).
+fn euclidean_to_z(depth: &mut [f32], frames: usize, h: usize, w: usize, k: [f64; 4]) {
+    let [fx, fy, cx, cy] = k;
+    for f in 0..frames {
+        for v in 0..h {
+            let y = (v as f64 - cy) / fy;
+            for u in 0..w {
+                let x = (u as f64 - cx) / fx;
+                let d = &mut depth[(f * h + v) * w + u];
+                *d = (*d as f64 / (x * x + y * y + 1.0).sqrt()) as f32;
+            }
+        }
+    }
+}
+
+/// Bring depth and intrinsics to the images' resolution, convert the depth convention and
+/// validate everything with [`Clip::new`].
+fn assemble(
+    rgb: (Vec<u8>, usize, usize, usize),
+    depth: Option<Depth>,
+    k: Option<Intrinsics>,
+    ext: Option<Cameras>,
+    files: &ClipFiles,
+) -> Result<Clip, Error> {
+    let (rgb, t, h, w) = rgb;
+    let mut warnings = Vec::new();
+    let depth = depth.ok_or_else(|| {
+        Error::Input(
+            "no depth given: pass a depth file (--depth: a (T,H,W) .npy, or a folder of per-frame .exr / 16-bit .png)"
+                .into(),
+        )
+    })?;
+    if depth.frames != t {
+        return Err(Error::Input(format!(
+            "{} images but {} depth maps in {}: give one depth map per frame (same order)",
+            t, depth.frames, depth.source
+        )));
+    }
+    let (dh, dw) = (depth.height, depth.width);
+    let mut data = depth.data;
+    if (dh, dw) != (h, w) {
+        if dh == 0 || dw == 0 || aspect_mismatch((dh, dw), (h, w)) > 0.01 {
+            return Err(Error::Input(format!(
+                "depth {} is {dw}x{dh} but the images are {w}x{h}: the aspect ratios differ ({:.3} vs {:.3}), so depth cannot be resized onto the images; give depth for the same view (same crop) as the frames",
+                depth.source,
+                dw as f64 / dh.max(1) as f64,
+                w as f64 / h as f64
+            )));
+        }
+        let plan = tc3r_track::resize::plan(dh, dw, h, w, tc3r_track::resize::ResizeMode::Stretch);
+        data = tc3r_track::resize::resize_depth(&data, t, &plan);
+        warnings.push(format!(
+            "depth resized from {dw}x{dh} to the images' {w}x{h} (nearest neighbour)"
+        ));
+    }
+    let k = k.ok_or_else(|| {
+        Error::Input("no intrinsics given: pass --intrinsics (a .json with fx, fy, cx, cy, or a .npy)".into())
+    })?;
+    let mut kk = k.k;
+    // Intrinsics stated for another resolution get scaled; without a stated resolution,
+    // intrinsics whose principal point sits at the centre of the depth map (not of the
+    // images) are taken as the depth's, as DA3 writes them.
+    let res = k.res.or_else(|| {
+        let off = |r: (usize, usize)| (kk[2] / r.1 as f64 - 0.5).abs() + (kk[3] / r.0 as f64 - 0.5).abs();
+        ((dh, dw) != (h, w) && off((dh, dw)) < 0.1 && off((dh, dw)) < off((h, w))).then(|| {
+            warnings.push(format!(
+                "intrinsics from {} taken as being for the depth's {dw}x{dh} (their principal point is at its centre); give \"width\"/\"height\" in an intrinsics .json to state the resolution",
+                k.source
+            ));
+            (dh, dw)
+        })
+    });
+    if let Some((rh, rw)) = res {
+        if (rh, rw) != (h, w) {
+            if aspect_mismatch((rh, rw), (h, w)) > 0.01 {
+                return Err(Error::Input(format!(
+                    "intrinsics {} are for {rw}x{rh} but the images are {w}x{h}: the aspect ratios differ, so they cannot be scaled; give intrinsics for the frames' view",
+                    k.source
+                )));
+            }
+            let (sx, sy) = (w as f64 / rw as f64, h as f64 / rh as f64);
+            kk = [kk[0] * sx, kk[1] * sy, kk[2] * sx, kk[3] * sy];
+            warnings.push(format!(
+                "intrinsics scaled from {rw}x{rh} to {w}x{h}: fx fy cx cy = {:.3} {:.3} {:.3} {:.3}",
+                kk[0], kk[1], kk[2], kk[3]
+            ));
+        }
+    }
+    let ext = match ext {
+        Some((e, src)) if e.len() != t => {
+            return Err(Error::Input(format!(
+                "{t} images but {} extrinsics matrices in {src}: give one camera per frame (same order)",
+                e.len()
+            )))
+        }
+        Some((e, _)) => e,
+        None => {
+            warnings.push(
+                "no extrinsics given: assuming a static camera (identity for every frame); pass --extrinsics-file for a moving camera".into(),
+            );
+            vec![
+                [
+                    [1.0, 0.0, 0.0, 0.0],
+                    [0.0, 1.0, 0.0, 0.0],
+                    [0.0, 0.0, 1.0, 0.0],
+                    [0.0, 0.0, 0.0, 1.0]
+                ];
+                t
+            ]
+        }
+    };
+    if files.depth_convention == DepthConvention::Euclidean {
+        let [fx, fy, ..] = kk;
+        if fx > 0.0 && fy > 0.0 && fx.is_finite() && fy.is_finite() {
+            euclidean_to_z(&mut data, t, h, w, kk);
+        }
+    }
+    let mut clip = Clip::new(rgb, [t, h, w], data, kk, ext, files.convention)?;
+    warnings.append(&mut clip.warnings);
+    clip.warnings = warnings;
+    Ok(clip)
+}
+
+impl Clip {
+    /// A clip from a folder of frames (PNG/JPEG, sorted by name with numbers compared as
+    /// numbers) with depth, intrinsics and extrinsics from files ([`ClipFiles`]).
+    ///
+    /// Depth at another resolution than the frames is resized to them (nearest neighbour)
+    /// when the aspect ratios agree within 1%, else refused; intrinsics that state their
+    /// resolution are scaled. Everything is validated as in [`Clip::new`].
+    pub fn from_frames_dir(dir: impl AsRef<Path>, files: &ClipFiles) -> Result<Clip, Error> {
+        let dir = dir.as_ref();
+        let rgb = frames_from_dir(dir)?;
+        let t = rgb.1;
+        let depth = files
+            .depth
+            .as_deref()
+            .map(|p| depth_from_file(p, files.depth_scale))
+            .transpose()?;
+        let k = files
+            .intrinsics
+            .as_deref()
+            .map(|p| intrinsics_from_file(p, t))
+            .transpose()?;
+        let ext = files.extrinsics.as_deref().map(extrinsics_from_file).transpose()?;
+        assemble(rgb, depth, k, ext, files)
+    }
+
+    /// An NPZ clip (the layouts of [`Clip::from_npz`]) whose depth, intrinsics or
+    /// extrinsics may come from the files of `files` instead (those replace the NPZ's
+    /// arrays), read with its conventions.
+    pub fn from_npz_with(path: impl AsRef<Path>, files: &ClipFiles) -> Result<Clip, Error> {
+        let path = path.as_ref();
+        check_exists(path, "input")?;
+        let a = tc3r_io::npz::read_npz(path)?;
+        let ctx = |e: Error| match e {
+            Error::Input(m) if !m.contains(&path.display().to_string()) => {
+                Error::Input(format!("{}: {m}", path.display()))
+            }
+            e => e,
+        };
+        let rgb = if let Some(r) = a.get("rgb") {
+            frames_from_rgb(r)
+        } else if let Some(j) = a.get("images_jpeg_bytes") {
+            frames_from_jpegs(j)
+        } else {
+            Err(Error::Input(
+                "needs `rgb` (T,H,W,3) uint8 or `images_jpeg_bytes`".into(),
+            ))
+        }
+        .map_err(ctx)?;
+        let t = rgb.1;
+        let depth = match &files.depth {
+            Some(p) => Some(depth_from_file(p, files.depth_scale)?),
+            None => a
+                .get("depth_map")
+                .map(|d| depth_from_array(d, format!("{} depth_map", path.display())))
+                .transpose()?,
+        };
+        let k = match &files.intrinsics {
+            Some(p) => Some(intrinsics_from_file(p, t)?),
+            None => a
+                .get("fx_fy_cx_cy")
+                .or_else(|| a.get("intrinsics"))
+                .map(|k| {
+                    intrinsics_from(k, t).map(|k| Intrinsics {
+                        k,
+                        res: None,
+                        source: path.display().to_string(),
+                    })
+                })
+                .transpose()
+                .map_err(ctx)?,
+        };
+        let ext = match &files.extrinsics {
+            Some(p) => Some(extrinsics_from_file(p)?),
+            None => a
+                .get("extrinsics_w2c")
+                .map(|e| matrices(e, t).map(|m| (m, format!("{} extrinsics_w2c", path.display()))))
+                .transpose()
+                .map_err(ctx)?,
+        };
+        assemble(rgb, depth, k, ext, files).map_err(ctx)
+    }
+}
+
+#[cfg(test)]
+mod file_tests {
+    use super::*;
+
+    #[test]
+    fn natural_order() {
+        let mut v = vec!["f10.png", "f2.png", "f1.png", "f02b.png", "a.png"];
+        v.sort_by(|a, b| natural_cmp(a, b));
+        assert_eq!(v, ["a.png", "f1.png", "f2.png", "f02b.png", "f10.png"]);
+        assert!(natural_cmp("00010.png", "00009.png").is_gt());
+    }
+
+    #[test]
+    fn euclidean_depth_becomes_z() {
+        // A fronto-parallel plane at z = 2: its ray distance grows off-centre.
+        let (h, w, k) = (3, 4, [2.0, 2.0, 1.5, 1.0]);
+        let mut d: Vec<f32> = (0..h * w)
+            .map(|i| {
+                let (u, v) = ((i % w) as f64, (i / w) as f64);
+                let (x, y) = ((u - k[2]) / k[0], (v - k[3]) / k[1]);
+                (2.0 * (x * x + y * y + 1.0).sqrt()) as f32
+            })
+            .collect();
+        euclidean_to_z(&mut d, 1, h, w, k);
+        assert!(d.iter().all(|z| (z - 2.0).abs() < 1e-6), "{d:?}");
+    }
+
+    #[test]
+    fn extrinsics_3x4_get_the_last_row() {
+        let a = Array {
+            shape: vec![1, 3, 4],
+            data: ArrayData::F64(vec![1.0, 0.0, 0.0, 5.0, 0.0, 1.0, 0.0, 6.0, 0.0, 0.0, 1.0, 7.0]),
+        };
+        let m = matrices(&a, 1).unwrap();
+        assert_eq!(m[0][3], [0.0, 0.0, 0.0, 1.0]);
+        assert_eq!(m[0][1][3], 6.0);
+        assert!(matrices(&a, 2).is_err());
+    }
 }

@@ -21,11 +21,12 @@
 //! ```
 
 mod error;
+pub mod export;
 mod input;
 mod tracker;
 
 pub use error::Error;
-pub use input::{Clip, Extrinsics};
+pub use input::{Clip, ClipFiles, DepthConvention, Extrinsics};
 pub use tracker::{Device, ProgressFn, SharedDevice, TrackOptions, Tracker, TrackerBuilder, Tracks};
 
 /// Re-exported building blocks for advanced use.

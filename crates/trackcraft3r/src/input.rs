@@ -990,6 +990,49 @@ mod file_tests {
     }
 
     #[test]
+    fn png16_depth_folder_at_depth_resolution_intrinsics() {
+        // DA3-like output: depth and intrinsics at a lower resolution than the frames.
+        let dir = std::env::temp_dir().join(format!("tc3r-clipfiles-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        for d in ["frames", "depth"] {
+            std::fs::create_dir_all(dir.join(d)).unwrap();
+        }
+        for f in 0..2u8 {
+            let px: Vec<u8> = (0..8 * 6 * 3)
+                .map(|i| (i as u8).wrapping_mul(7).wrapping_add(f))
+                .collect();
+            tc3r_io::image::write_png(dir.join(format!("frames/{f}.png")), 8, 6, 3, &px).unwrap();
+            let mm: Vec<u16> = (0..4 * 3).map(|i| 1000 + 100 * i as u16 + f as u16).collect();
+            std::fs::write(
+                dir.join(format!("depth/{f}.png")),
+                tc3r_io::depth::encode_png16(4, 3, &mm).unwrap(),
+            )
+            .unwrap();
+        }
+        let k = Array::new(vec![4], ArrayData::F64(vec![4.0, 4.0, 2.0, 1.5])).unwrap();
+        tc3r_io::write_npy(dir.join("k.npy"), &k).unwrap();
+        let files = ClipFiles {
+            depth: Some(dir.join("depth")),
+            intrinsics: Some(dir.join("k.npy")),
+            ..Default::default()
+        };
+        let c = Clip::from_frames_dir(dir.join("frames"), &files).unwrap();
+        assert_eq!((c.frames, c.height, c.width), (2, 6, 8));
+        assert_eq!(c.intrinsics, [8.0, 8.0, 4.0, 3.0]);
+        // Nearest neighbour: model pixel (x, y) takes depth pixel (x / 2, y / 2).
+        assert!((c.depth[8 * 6 + 5 * 8 + 7] - (1000.0 + 100.0 * 11.0 + 1.0) * 0.001).abs() < 1e-6);
+        let w = c.warnings.join("\n");
+        for want in [
+            "depth resized from 4x3",
+            "taken as being for the depth's 4x3",
+            "assuming a static camera",
+        ] {
+            assert!(w.contains(want), "{want} not in {w}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn extrinsics_3x4_get_the_last_row() {
         let a = Array {
             shape: vec![1, 3, 4],

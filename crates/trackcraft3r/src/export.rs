@@ -132,7 +132,7 @@ fn arr(shape: Vec<usize>, data: ArrayData) -> Array {
 /// `coords` (T,N,3) world positions (the world of the input extrinsics), `visibs` (T,N)
 /// bool (visibility > 0.5), `confs` (T,N) the visibility probabilities, `extrinsics`
 /// (T,4,4) **world-to-camera** (as TAPIP3D saves them: the inverse of its camera-to-world
-/// trajectory), `intrinsics` (T,3,3), `depths` (T,H,W), `video` (T,3,H,W) float in [0,1],
+/// trajectory), `intrinsics` (T,3,3), `depths` (T,H,W), `video` (T,3,H,W) float in `[0, 1]`,
 /// plus `query_uv` (N,2). Everything at the model resolution; `depth` is
 /// [`model_depth`].
 pub fn write_tapip3d(path: &Path, tracks: &Tracks, depth: &[f32], uv: &[(usize, usize)]) -> Result<(), Error> {

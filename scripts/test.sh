@@ -10,6 +10,9 @@ echo "--- cargo clippy"
 cargo clippy --workspace --all-targets -- -D warnings
 echo "--- cargo test"
 cargo test --workspace
+echo "--- embedding: host_device example, rustdoc -D warnings"
+cargo run -q -p trackcraft3r --example host_device
+RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r
 echo "--- Python: the wheel in a fresh virtual environment, pytest py/tests"
 bash py/tests/run.sh
 echo "--- pytest benches/test_torch_ref.py (PyTorch reference vs golden/tiny)"

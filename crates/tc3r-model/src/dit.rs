@@ -254,6 +254,18 @@ impl<B: Backend> Dit<B> {
     /// latent channels). Builds the dual input `g_0..g_{T-1}, r_0..r_{T-1}` with `r_j = g_0`,
     /// and returns the track half of the output, [out_dim, T, h, w].
     pub fn forward(&self, be: &B, geo: &B::Tensor, trace: Option<&mut DitTrace<B::Tensor>>) -> Result<B::Tensor> {
+        self.forward_cancellable(be, geo, trace, &|| false)
+    }
+
+    /// [`Dit::forward`], calling `cancelled` before each block and returning
+    /// [`ModelError::Cancelled`] as soon as it says true.
+    pub fn forward_cancellable(
+        &self,
+        be: &B,
+        geo: &B::Tensor,
+        trace: Option<&mut DitTrace<B::Tensor>>,
+        cancelled: &dyn Fn() -> bool,
+    ) -> Result<B::Tensor> {
         let s = geo.shape().to_vec();
         if s.len() != 4 || s[0] != self.cfg.in_dim || s[2] % 2 != 0 || s[3] % 2 != 0 {
             return Err(ModelError::Input(format!(
@@ -292,6 +304,9 @@ impl<B: Backend> Dit<B> {
         let eps = self.cfg.eps;
         let scale = 1.0 / (hd as f32).sqrt();
         for (i, b) in self.blocks.iter().enumerate() {
+            if cancelled() {
+                return Err(ModelError::Cancelled);
+            }
             let y = be.layer_norm_modulate(&x, &b.modv[0], &b.modv[1], eps)?;
             let q = be
                 .rms_norm(&b.q.run(be, &y, Act::None)?, &b.norm_q, eps)?

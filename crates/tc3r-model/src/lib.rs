@@ -35,6 +35,9 @@ pub enum ModelError {
     Config(String),
     #[error("input: {0}")]
     Input(String),
+    /// The caller's cancel check returned true between two stages or DiT blocks.
+    #[error("cancelled")]
+    Cancelled,
 }
 
 /// Result alias of the model crate.

@@ -94,8 +94,29 @@ impl<B: Backend> TrackModel<B> {
         rgb: &B::Tensor,
         pointmap: &B::Tensor,
         frame_batch: usize,
-        mut trace: Option<&mut Trace<B::Tensor>>,
+        trace: Option<&mut Trace<B::Tensor>>,
     ) -> Result<Forward<B::Tensor>> {
+        self.forward_cancellable(be, rgb, pointmap, frame_batch, trace, &|| false)
+    }
+
+    /// [`TrackModel::forward`], calling `cancelled` between the stages (encoders, each DiT
+    /// block, each decoder) and returning [`ModelError::Cancelled`] as soon as it says true.
+    pub fn forward_cancellable(
+        &self,
+        be: &B,
+        rgb: &B::Tensor,
+        pointmap: &B::Tensor,
+        frame_batch: usize,
+        mut trace: Option<&mut Trace<B::Tensor>>,
+        cancelled: &dyn Fn() -> bool,
+    ) -> Result<Forward<B::Tensor>> {
+        let check = || {
+            if cancelled() {
+                Err(ModelError::Cancelled)
+            } else {
+                Ok(())
+            }
+        };
         let s = rgb.shape().to_vec();
         let f = self.vae_cfg.factor() * 2;
         if s.len() != 4 || s[1] != 3 || s[2] % f != 0 || s[3] % f != 0 || pointmap.shape() != s.as_slice() {
@@ -106,7 +127,9 @@ impl<B: Backend> TrackModel<B> {
         }
         let (t, h, w) = (s[0], s[2], s[3]);
         let z = self.vae_cfg.z_dim;
+        check()?;
         let rl = self.rgb_encoder.encode(be, rgb, frame_batch)?;
+        check()?;
         let pl = self.pointmap_encoder.encode(be, pointmap, frame_batch)?;
         be.flush()?;
         let geo = be.permute(&be.concat(&[&rl, &pl], 1)?, &[1, 0, 2, 3])?;
@@ -114,10 +137,14 @@ impl<B: Backend> TrackModel<B> {
             tr.rgb_latents = Some(rl);
             tr.pj_latents = Some(pl);
         }
-        let out = self.dit.forward(be, &geo, trace.as_deref_mut().map(|t| &mut t.dit))?;
+        let out = self
+            .dit
+            .forward_cancellable(be, &geo, trace.as_deref_mut().map(|t| &mut t.dit), cancelled)?;
         be.flush()?;
+        check()?;
         let lat = be.permute(&out, &[1, 0, 2, 3])?;
         let delta = self.delta_decoder.decode(be, &be.slice(&lat, 1, 0, z)?, frame_batch)?;
+        check()?;
         let vis = self
             .vis_decoder
             .decode(be, &be.slice(&lat, 1, z, 2 * z)?, frame_batch)?;

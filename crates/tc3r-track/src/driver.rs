@@ -69,6 +69,9 @@ pub fn track_video<B: Backend>(
         if let Some(p) = progress.as_deref_mut() {
             p(i, runs.len());
         }
+        if opts.is_cancelled() {
+            return Err(TrackError::Cancelled);
+        }
         let out = track_clip(be, model, &video.select(r), opts)?;
         for (j, &f) in r.iter().enumerate() {
             let inv = 1.0 / seen[f] as f32;

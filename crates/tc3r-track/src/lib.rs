@@ -20,6 +20,19 @@ pub enum TrackError {
     Backend(#[from] tc3r_gpu::Error),
     #[error("input: {0}")]
     Input(String),
+    /// [`RunOptions::cancel`] was set (checked between clips, stages and DiT blocks).
+    #[error("cancelled")]
+    Cancelled,
+}
+
+impl TrackError {
+    /// Whether this is a cancellation (here or inside the model).
+    pub fn is_cancelled(&self) -> bool {
+        matches!(
+            self,
+            TrackError::Cancelled | TrackError::Model(tc3r_model::ModelError::Cancelled)
+        )
+    }
 }
 
 /// Result alias of the tracking crate.

@@ -2,6 +2,8 @@
 //! camera space (SPEC sections 1-7).
 
 use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use tc3r_gpu::{Backend, TensorLike};
 use tc3r_model::{Trace, TrackModel};
@@ -36,6 +38,29 @@ pub struct RunOptions {
     pub frame_batch: usize,
     /// Keep every intermediate stage (slow: each is read back).
     pub capture_stages: bool,
+    /// Set it to stop with [`crate::TrackError::Cancelled`] (or the model's `Cancelled`):
+    /// checked between clips, before each network stage and before each DiT block.
+    pub cancel: Option<Arc<AtomicBool>>,
+}
+
+impl RunOptions {
+    /// Whether the cancel flag is set.
+    pub fn is_cancelled(&self) -> bool {
+        self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed))
+    }
+}
+
+/// The check handed to the model when a cancel flag is given. A GPU backend records work far
+/// ahead of its execution, so each check first waits for the recorded work (a one-element
+/// round trip through the queue): cancelling then takes effect within one stage or DiT block
+/// of device time instead of after the whole clip. Errors of the round trip are left to the
+/// next real op to report.
+fn cancel_check<B: Backend>(be: &B, flag: &AtomicBool) -> bool {
+    if flag.load(Ordering::Relaxed) {
+        return true;
+    }
+    let _ = be.upload(&[1], &[0.0]).and_then(|t| be.download(&t));
+    flag.load(Ordering::Relaxed)
 }
 
 /// Bytes the VAE's per-frame working set may take in one pass (see [`vae_frame_batch`]).
@@ -116,6 +141,9 @@ fn grab<B: Backend>(be: &B, stages: &mut BTreeMap<String, Stage>, name: &str, t:
 /// Track one clip at model resolution.
 pub fn track_clip<B: Backend>(be: &B, model: &TrackModel<B>, clip: &Clip, opts: &RunOptions) -> Result<ClipTracks> {
     clip.validate()?;
+    if opts.is_cancelled() {
+        return Err(crate::TrackError::Cancelled);
+    }
     let (t, h, w) = (clip.frames, clip.height, clip.width);
     let pm = pointmap(clip, &opts.preprocess)?;
     let rgb = be.upload(&[t, 3, h, w], &rgb_to_model(&clip.rgb, t, h, w))?;
@@ -126,7 +154,11 @@ pub fn track_clip<B: Backend>(be: &B, model: &TrackModel<B>, clip: &Clip, opts: 
         vae_frame_batch(be.max_binding_bytes(), model.vae_cfg.dim, h, w)
     };
     let mut trace = Trace::default();
-    let fwd = model.forward(be, &rgb, &pts, batch, opts.capture_stages.then_some(&mut trace))?;
+    let traced = opts.capture_stages.then_some(&mut trace);
+    let fwd = match opts.cancel.as_deref() {
+        Some(flag) => model.forward_cancellable(be, &rgb, &pts, batch, traced, &|| cancel_check(be, flag))?,
+        None => model.forward(be, &rgb, &pts, batch, traced)?,
+    };
     let delta = be.download(&fwd.delta)?;
     let visibility = be.download(&fwd.visibility)?;
     let denom = pm.scale + 1e-6;

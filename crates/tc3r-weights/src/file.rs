@@ -146,11 +146,27 @@ pub trait TensorSource {
     fn raw(&self, key: &str) -> Result<RawTensor<'_>>;
 }
 
-/// A memory-mapped safetensors file. Opening validates the header and that every
+/// The bytes behind a [`TensorFile`]: a read-only map of the file, or owned bytes.
+enum Bytes {
+    Mapped(Mmap),
+    Owned(Vec<u8>),
+}
+
+impl std::ops::Deref for Bytes {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        match self {
+            Bytes::Mapped(m) => m,
+            Bytes::Owned(v) => v,
+        }
+    }
+}
+
+/// A memory-mapped (or in-memory) safetensors file. Opening validates the header and that every
 /// tensor's bytes lie inside the file; reading a tensor borrows the map (no copy).
 pub struct TensorFile {
     path: PathBuf,
-    mmap: Mmap,
+    mmap: Bytes,
     data_start: usize,
     index: Index,
     ranges: BTreeMap<String, Range<usize>>,
@@ -179,6 +195,16 @@ impl TensorFile {
             path: path.clone(),
             source,
         })?;
+        Self::parse(path, Bytes::Mapped(mmap))
+    }
+
+    /// A safetensors file held in memory (e.g. embedded with `include_bytes!` or downloaded
+    /// by the host application). `label` names it in messages. Validated like [`TensorFile::open`].
+    pub fn from_bytes(bytes: Vec<u8>, label: impl Into<PathBuf>) -> Result<TensorFile> {
+        Self::parse(label.into(), Bytes::Owned(bytes))
+    }
+
+    fn parse(path: PathBuf, mmap: Bytes) -> Result<TensorFile> {
         let (header_len, meta) =
             safetensors::SafeTensors::read_metadata(&mmap).map_err(|e| WeightsError::InvalidSafetensors {
                 path: path.clone(),
@@ -365,4 +391,33 @@ pub fn write_safetensors(path: &Path, tensors: &[RawTensor<'_>]) -> Result<()> {
     }
     f.flush().map_err(io)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn from_bytes_matches_open_and_rejects_truncation() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden/tiny/null_context.safetensors");
+        let bytes = std::fs::read(&p).unwrap();
+        let mapped = TensorFile::open(&p).unwrap();
+        let owned = TensorFile::from_bytes(bytes.clone(), "in-memory").unwrap();
+        assert_eq!(owned.path(), Path::new("in-memory"));
+        assert_eq!(
+            owned.index().keys().collect::<Vec<_>>(),
+            mapped.index().keys().collect::<Vec<_>>()
+        );
+        assert_eq!(
+            owned.bytes("null_context").unwrap(),
+            mapped.bytes("null_context").unwrap()
+        );
+        let cut = TensorFile::from_bytes(bytes[..bytes.len() - 4].to_vec(), "cut");
+        assert!(matches!(cut, Err(WeightsError::InvalidSafetensors { .. })), "{cut:?}");
+        let garbage = TensorFile::from_bytes(vec![1, 2, 3], "garbage");
+        assert!(
+            matches!(garbage, Err(WeightsError::InvalidSafetensors { .. })),
+            "{garbage:?}"
+        );
+    }
 }

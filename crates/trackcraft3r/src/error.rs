@@ -19,7 +19,10 @@ pub enum Error {
     /// Invalid input, with what is wrong and how to fix it.
     #[error("{0}")]
     Input(String),
-    /// The run was cancelled through its cancel token.
+    /// The run was stopped through its [`crate::CancelToken`].
     #[error("cancelled")]
     Cancelled,
+    /// An earlier call panicked while holding the tracker; build a new one.
+    #[error("the tracker is unusable: an earlier track call panicked; build a new tracker")]
+    Poisoned,
 }

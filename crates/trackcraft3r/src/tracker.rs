@@ -1,5 +1,6 @@
 //! Loading a model and tracking clips with it.
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -8,18 +9,19 @@ use std::time::{Duration, Instant};
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
-use tc3r_model::{read_null_context, TrackModel};
+use tc3r_model::{HostTensor, TrackModel};
 use tc3r_track::resize::{self, ResizeMode};
-use tc3r_track::{auto_stride, interleaved_runs, track_video, PreprocessConfig, RunOptions};
-use tc3r_weights::{Config, ModelConfig, Weights};
+use tc3r_track::{auto_stride, interleaved_runs, track_video, PreprocessConfig, RunOptions, TrackError};
+use tc3r_weights::{Config, ModelConfig, TensorFile, TensorSource, Weights};
 
 use crate::{Clip, Error};
 
 /// Where the networks run.
 pub enum Device {
-    /// A wgpu device the tracker creates (adapter chosen by the options or `TRACKCRAFT3R_ADAPTER`).
+    /// A wgpu device the tracker creates (adapter chosen by the options or the
+    /// `TRACKCRAFT3R_ADAPTER` environment variable).
     Gpu(GpuOptions),
-    /// A device owned by the host application.
+    /// A device owned by the host application (see [`Device::shared`]).
     Shared(Box<SharedDevice>),
     /// The naive CPU reference (slow; for checking and for machines without Vulkan).
     Cpu,
@@ -31,53 +33,137 @@ impl Default for Device {
     }
 }
 
+impl Device {
+    /// Run on the host application's device. It must have been requested with at least
+    /// [`Tracker::required_limits`]; building the tracker fails with [`Error::Backend`]
+    /// naming each missing limit otherwise. The handles are cloned by wgpu, so the host keeps
+    /// using its own copies; work of the tracker and of the host interleaves on the queue.
+    pub fn shared(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo) -> Device {
+        Device::Shared(Box::new(SharedDevice { device, queue, info }))
+    }
+}
+
 /// A wgpu device and queue owned by the host application.
 pub struct SharedDevice {
+    /// The device (request it with [`Tracker::required_limits`]).
     pub device: wgpu::Device,
+    /// Its queue; the tracker submits its work here.
     pub queue: wgpu::Queue,
+    /// The adapter's description (`adapter.get_info()`), used in messages and device info.
     pub info: wgpu::AdapterInfo,
 }
 
-/// Builder of a [`Tracker`].
+/// Where a weight file comes from.
+enum Source {
+    Path(PathBuf),
+    Bytes(Vec<u8>, String),
+    Tensors(Box<dyn TensorSource + Send + Sync>),
+}
+
+impl Source {
+    fn open(self) -> Result<Box<dyn TensorSource + Send + Sync>, Error> {
+        Ok(match self {
+            Source::Path(p) => Box::new(TensorFile::open(p)?),
+            Source::Bytes(b, label) => Box::new(TensorFile::from_bytes(b, label)?),
+            Source::Tensors(t) => t,
+        })
+    }
+}
+
+enum ConfigSource {
+    Path(PathBuf),
+    Json(String),
+    Value(Box<Config>),
+}
+
+/// Builder of a [`Tracker`]: three weight sources (each a path or in-memory bytes), an
+/// optional config, and the device.
 #[derive(Default)]
 pub struct TrackerBuilder {
-    base: Option<PathBuf>,
-    checkpoint: Option<PathBuf>,
-    null_context: Option<PathBuf>,
-    config: Option<PathBuf>,
+    base: Option<Source>,
+    checkpoint: Option<Source>,
+    null_context: Option<Source>,
+    config: Option<ConfigSource>,
     device: Device,
 }
 
 impl TrackerBuilder {
-    /// The base DiT (`diffusion_pytorch_model.safetensors`, Wan or diffusers layout).
+    /// The base DiT file (`diffusion_pytorch_model.safetensors`, Wan or diffusers layout).
+    /// Memory-mapped; only the tensors the model uses are read.
     pub fn base(mut self, p: impl AsRef<Path>) -> Self {
-        self.base = Some(p.as_ref().into());
+        self.base = Some(Source::Path(p.as_ref().into()));
+        self
+    }
+    /// The base DiT as the bytes of a safetensors file.
+    pub fn base_bytes(mut self, bytes: impl Into<Vec<u8>>) -> Self {
+        self.base = Some(Source::Bytes(bytes.into(), "<base bytes>".into()));
+        self
+    }
+    /// The base DiT from any tensor source (e.g. a [`tc3r_weights::MemorySource`] of
+    /// converted tensors, or a torch `.pth` through [`tc3r_weights::PthFile`]).
+    pub fn base_source(mut self, s: impl TensorSource + Send + Sync + 'static) -> Self {
+        self.base = Some(Source::Tensors(Box::new(s)));
         self
     }
     /// The TrackCraft3R checkpoint (`model.safetensors` with `pipe.*` keys).
     pub fn checkpoint(mut self, p: impl AsRef<Path>) -> Self {
-        self.checkpoint = Some(p.as_ref().into());
+        self.checkpoint = Some(Source::Path(p.as_ref().into()));
         self
     }
-    /// The null text context (`null_context` tensor), made once by `trackcraft3r null-context`.
+    /// The TrackCraft3R checkpoint as the bytes of a safetensors file.
+    pub fn checkpoint_bytes(mut self, bytes: impl Into<Vec<u8>>) -> Self {
+        self.checkpoint = Some(Source::Bytes(bytes.into(), "<checkpoint bytes>".into()));
+        self
+    }
+    /// The TrackCraft3R checkpoint from any tensor source.
+    pub fn checkpoint_source(mut self, s: impl TensorSource + Send + Sync + 'static) -> Self {
+        self.checkpoint = Some(Source::Tensors(Box::new(s)));
+        self
+    }
+    /// The null text context file (a `null_context` tensor of shape (text_len, text_dim)),
+    /// made once by `trackcraft3r null-context`.
     pub fn null_context(mut self, p: impl AsRef<Path>) -> Self {
-        self.null_context = Some(p.as_ref().into());
+        self.null_context = Some(Source::Path(p.as_ref().into()));
         self
     }
-    /// An optional `config.json`; without one, sizes are inferred from the tensors.
+    /// The null text context as the bytes of a safetensors file.
+    pub fn null_context_bytes(mut self, bytes: impl Into<Vec<u8>>) -> Self {
+        self.null_context = Some(Source::Bytes(bytes.into(), "<null context bytes>".into()));
+        self
+    }
+    /// An optional `config.json`; without one, sizes are inferred from the tensors and the
+    /// official inference constants are used.
     pub fn config(mut self, p: impl AsRef<Path>) -> Self {
-        self.config = Some(p.as_ref().into());
+        self.config = Some(ConfigSource::Path(p.as_ref().into()));
         self
     }
-    /// Where to run (default: a GPU through wgpu).
+    /// The text of a `config.json`.
+    pub fn config_json(mut self, json: impl Into<String>) -> Self {
+        self.config = Some(ConfigSource::Json(json.into()));
+        self
+    }
+    /// A parsed config.
+    pub fn config_value(mut self, c: Config) -> Self {
+        self.config = Some(ConfigSource::Value(Box::new(c)));
+        self
+    }
+    /// Where to run (default: a GPU the tracker opens through wgpu).
     pub fn device(mut self, d: Device) -> Self {
         self.device = d;
         self
     }
 
-    /// Open, validate and upload the weights (LoRA merged on the device).
+    /// Open and validate the weights, then upload them to the device (LoRA merged there).
+    ///
+    /// Errors: [`Error::Input`] when a source is missing or the null context does not fit
+    /// the model, [`Error::Weights`] for unreadable, truncated or mis-shaped files,
+    /// [`Error::Backend`] when no adapter is found or a shared device lacks limits.
     pub fn build(self) -> Result<Tracker, Error> {
-        let missing = |what: &str, flag: &str| Error::Input(format!("no {what} given ({flag})"));
+        let missing = |what: &str, method: &str| {
+            Error::Input(format!(
+                "no {what} given: call TrackerBuilder::{method} (a path) or {method}_bytes"
+            ))
+        };
         let base = self.base.ok_or_else(|| missing("base DiT", "base"))?;
         let ckpt = self
             .checkpoint
@@ -86,9 +172,14 @@ impl TrackerBuilder {
             .null_context
             .ok_or_else(|| missing("null context", "null_context"))?;
         let start = Instant::now();
-        let cfg = self.config.as_deref().map(Config::from_file).transpose()?;
-        let weights = Weights::open(&base, &ckpt, cfg.as_ref())?;
-        let null_context = read_null_context(&nc)?;
+        let cfg = match self.config {
+            None => None,
+            Some(ConfigSource::Path(p)) => Some(Config::from_file(p)?),
+            Some(ConfigSource::Json(s)) => Some(Config::from_json_str(&s, Path::new("<config json>"))?),
+            Some(ConfigSource::Value(c)) => Some(*c),
+        };
+        let weights = Weights::from_sources(base.open()?, ckpt.open()?, cfg.as_ref())?;
+        let null_context = null_context_from(nc, weights.config().dit.text_dim)?;
         let engine = match self.device {
             Device::Cpu => {
                 let be = CpuBackend::new();
@@ -115,19 +206,79 @@ impl TrackerBuilder {
     }
 }
 
+/// Read the `null_context` tensor and check it against the model's text width.
+fn null_context_from(src: Source, text_dim: usize) -> Result<HostTensor<'static>, Error> {
+    let file = src.open()?;
+    let label = file.path().display().to_string();
+    let Some(info) = file.index().get("null_context") else {
+        return Err(Error::Input(format!(
+            "{label}: no `null_context` tensor (found {:?}); make one with `trackcraft3r null-context`",
+            file.index().keys().take(8).collect::<Vec<_>>()
+        )));
+    };
+    if info.shape.len() != 2 || info.shape[1] != text_dim || info.shape[0] == 0 {
+        return Err(Error::Input(format!(
+            "{label}: null_context has shape {:?}, expected (text_len, {text_dim}) for this model",
+            info.shape
+        )));
+    }
+    let t = file.raw("null_context")?;
+    let dtype = match t.dtype {
+        tc3r_weights::DType::F32 => tc3r_gpu::DType::F32,
+        tc3r_weights::DType::F16 => tc3r_gpu::DType::F16,
+        tc3r_weights::DType::BF16 => tc3r_gpu::DType::BF16,
+        _ => return Ok(HostTensor::from_f32(t.shape.clone(), &t.to_f32_vec()?)),
+    };
+    Ok(HostTensor {
+        dtype,
+        shape: t.shape,
+        bytes: Cow::Owned(t.bytes.into_owned()),
+    })
+}
+
 enum Engine {
     Gpu(Box<GpuBackend>, Box<TrackModel<GpuBackend>>),
     Cpu(CpuBackend, Box<TrackModel<CpuBackend>>),
 }
 
-/// Observes a long run: called with (clips done, clip count).
+/// Observes a long run: called with (clips done, clip count) before each clip and once at
+/// the end (done == count). Called on the thread that runs [`Tracker::track`].
 pub type ProgressFn = Arc<dyn Fn(usize, usize) + Send + Sync>;
+
+/// Stops a running [`Tracker::track`] from another thread.
+///
+/// Clones share one flag. The run checks it between clips, before each network stage (the
+/// two encoders, the decoders) and before each DiT block, and returns [`Error::Cancelled`].
+/// On a GPU each check waits for the work recorded so far, so a cancel takes effect within
+/// about one stage or block of device time. A token stays cancelled until [`CancelToken::reset`].
+#[derive(Clone, Debug, Default)]
+pub struct CancelToken(Arc<AtomicBool>);
+
+impl CancelToken {
+    /// A token that is not cancelled.
+    pub fn new() -> Self {
+        Self::default()
+    }
+    /// Ask every run holding this token to stop.
+    pub fn cancel(&self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+    /// Whether [`CancelToken::cancel`] was called (and not reset since).
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+    /// Clear the flag so that the token can be used for another run.
+    pub fn reset(&self) {
+        self.0.store(false, Ordering::Relaxed);
+    }
+}
 
 /// How to track a clip. The defaults follow the official inference.
 #[derive(Clone, Default)]
 pub struct TrackOptions {
-    /// Model resolution (multiples of 16); default from the config (480 x 832 without one).
+    /// Model height (a positive multiple of 16); default from the config (480 without one).
     pub height: Option<usize>,
+    /// Model width (a positive multiple of 16); default from the config (832 without one).
     pub width: Option<usize>,
     /// How to fit the clip to the model resolution; default from the config (stretch).
     pub resize: Option<ResizeMode>,
@@ -135,73 +286,142 @@ pub struct TrackOptions {
     pub interleave_stride: Option<usize>,
     /// Longest clip the model sees, frame 0 included (12 in training); 0 means 12.
     pub clip_frames: usize,
-    /// Explicit clip frame lists (each starting with 0); overrides the stride.
+    /// Explicit clip frame lists (each starting with 0, covering every frame); overrides the stride.
     pub runs: Option<Vec<Vec<usize>>>,
     /// Frames per VAE pass (0: as many as the device's buffer limit allows).
     pub frame_batch: usize,
-    /// Called after each clip.
+    /// Called before each clip and at the end.
     pub progress: Option<ProgressFn>,
-    /// Set to stop between clips with [`Error::Cancelled`].
-    pub cancel: Option<Arc<AtomicBool>>,
+    /// Cancels the run from another thread.
+    pub cancel: Option<CancelToken>,
 }
 
-/// Tracks of every frame-0 pixel (at model resolution).
+/// Tracks of every frame-0 pixel, at model resolution.
+///
+/// All 3D points are in frame 0's camera coordinates (x right, y down, z forward, z-depth
+/// in the clip's depth units). Arrays are row-major: frame, row (v), column (u), channel.
 #[derive(Clone, Debug)]
 pub struct Tracks {
-    /// (T, H, W, 3) position of each frame-0 pixel in every frame, frame-0 camera coordinates.
+    /// (T, H, W, 3) position of each frame-0 pixel in every frame.
     pub track_map: Vec<f32>,
-    /// (T, H, W) visibility probability.
+    /// (T, H, W) visibility probability of each frame-0 pixel in every frame.
     pub visibility: Vec<f32>,
-    /// (T, H, W, 3) the input depth back-projected into frame-0 camera coordinates.
+    /// (T, H, W, 3) each frame's depth back-projected into frame-0 camera coordinates
+    /// (indexed by that frame's own pixels, not by frame-0 pixels).
     pub recon_map: Vec<f32>,
-    /// (T, H, W, 3) the frames the model saw.
+    /// (T, H, W, 3) the frames the model saw (resized to the model resolution).
     pub rgb: Vec<u8>,
+    /// Number of frames T (the clip's).
     pub frames: usize,
+    /// Model height H in pixels.
     pub height: usize,
+    /// Model width W in pixels.
     pub width: usize,
+    /// Index in the input clip of each output frame (0..T: every frame is tracked).
+    pub frame_indices: Vec<usize>,
     /// fx, fy, cx, cy at model resolution.
     pub intrinsics: [f64; 4],
-    /// World-to-camera per frame.
+    /// World-to-camera per frame (the clip's, after any c2w inversion).
     pub w2c: Vec<[[f64; 4]; 4]>,
     /// The clip frame lists that were run.
     pub runs: Vec<Vec<usize>>,
     /// Wall time of the run.
     pub elapsed: Duration,
-    /// Peak bytes of tensor memory on the device during the run.
+    /// Peak bytes of tensor memory on the device since the tracker was built.
     pub peak_memory: u64,
 }
 
+/// Tracks of a set of frame-0 pixels (see [`Tracks::queries`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct QueryTracks {
+    /// The queried frame-0 pixels (u = column, v = row).
+    pub uv: Vec<(usize, usize)>,
+    /// (T, N, 3) positions, frame-0 camera coordinates.
+    pub points: Vec<[f32; 3]>,
+    /// (T, N) visibility probabilities.
+    pub visibility: Vec<f32>,
+    /// Number of frames T.
+    pub frames: usize,
+}
+
+impl QueryTracks {
+    /// Position of query `i` in frame `t`.
+    pub fn point(&self, t: usize, i: usize) -> Option<[f32; 3]> {
+        (t < self.frames && i < self.uv.len()).then(|| self.points[t * self.uv.len() + i])
+    }
+}
+
 impl Tracks {
-    /// Track of the frame-0 pixel (u, v): T positions.
+    /// Track of the frame-0 pixel (u, v): T positions; `None` outside the image.
     pub fn query(&self, u: usize, v: usize) -> Option<Vec<[f32; 3]>> {
         if u >= self.width || v >= self.height {
             return None;
         }
-        let hw = self.height * self.width;
-        Some(
-            (0..self.frames)
-                .map(|t| {
-                    let i = (t * hw + v * self.width + u) * 3;
-                    [self.track_map[i], self.track_map[i + 1], self.track_map[i + 2]]
-                })
-                .collect(),
-        )
+        Some((0..self.frames).map(|t| self.point(t, u, v)).collect())
     }
 
-    /// Project a frame-0-camera point into frame `t`'s image: (u, v, depth).
+    fn point(&self, t: usize, u: usize, v: usize) -> [f32; 3] {
+        let i = ((t * self.height + v) * self.width + u) * 3;
+        [self.track_map[i], self.track_map[i + 1], self.track_map[i + 2]]
+    }
+
+    /// Tracks and visibility of the frame-0 pixels `uv` (u = column, v = row).
+    /// [`Error::Input`] names the first pixel outside the image.
+    pub fn queries(&self, uv: &[(usize, usize)]) -> Result<QueryTracks, Error> {
+        if let Some(&(u, v)) = uv.iter().find(|&&(u, v)| u >= self.width || v >= self.height) {
+            return Err(Error::Input(format!(
+                "query pixel (u {u}, v {v}) lies outside the {}x{} model image",
+                self.width, self.height
+            )));
+        }
+        let hw = self.height * self.width;
+        let mut points = Vec::with_capacity(self.frames * uv.len());
+        let mut visibility = Vec::with_capacity(self.frames * uv.len());
+        for t in 0..self.frames {
+            for &(u, v) in uv {
+                points.push(self.point(t, u, v));
+                visibility.push(self.visibility[t * hw + v * self.width + u]);
+            }
+        }
+        Ok(QueryTracks {
+            uv: uv.to_vec(),
+            points,
+            visibility,
+            frames: self.frames,
+        })
+    }
+
+    /// Queries on a regular grid of frame-0 pixels, `step` apart from (0, 0), row by row
+    /// (the official evaluation's sparse queries use `step` 4).
+    pub fn sample_grid(&self, step: usize) -> Result<QueryTracks, Error> {
+        if step == 0 {
+            return Err(Error::Input("grid step must be at least 1 pixel".into()));
+        }
+        let uv: Vec<(usize, usize)> = (0..self.height)
+            .step_by(step)
+            .flat_map(|v| (0..self.width).step_by(step).map(move |u| (u, v)))
+            .collect();
+        self.queries(&uv)
+    }
+
+    /// Project a point in frame-0 camera coordinates into frame `t`'s image: (u, v, depth).
+    /// `None` behind the camera or for a frame that does not exist.
     pub fn project(&self, p: [f32; 3], t: usize) -> Option<[f64; 3]> {
-        let m = tc3r_track::preprocess::mat4(&self.w2c[t]) * tc3r_track::preprocess::mat4(&self.w2c[0]).inverse();
-        let q = m * glam_vec(p);
+        use tc3r_track::preprocess::mat4;
+        let (w2c_t, w2c_0) = (self.w2c.get(t)?, self.w2c.first()?);
+        let m = mat4(w2c_t) * mat4(w2c_0).inverse();
+        let q = m * tc3r_track::preprocess::DVec4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
         let [fx, fy, cx, cy] = self.intrinsics;
         (q.z > 1e-9).then(|| [fx * q.x / q.z + cx, fy * q.y / q.z + cy, q.z])
     }
 }
 
-fn glam_vec(p: [f32; 3]) -> tc3r_track::preprocess::DVec4 {
-    tc3r_track::preprocess::DVec4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0)
-}
-
-/// A loaded model. `Send + Sync`; concurrent [`Tracker::track`] calls are serialized.
+/// A loaded model.
+///
+/// `Tracker` is `Send + Sync`: share it between threads with an `Arc`. Its device state sits
+/// behind a mutex, so concurrent [`Tracker::track`] calls run one after another (each gets
+/// the whole device and its memory budget); they never interleave on the device. A call that
+/// panics (only a bug can) poisons the tracker: later calls return [`Error::Poisoned`].
 pub struct Tracker {
     engine: Mutex<Engine>,
     config: ModelConfig,
@@ -209,8 +429,14 @@ pub struct Tracker {
 }
 
 impl Tracker {
+    /// Start building a tracker.
     pub fn builder() -> TrackerBuilder {
         TrackerBuilder::default()
+    }
+
+    /// The wgpu limits a host device must be created with for [`Device::shared`].
+    pub fn required_limits() -> wgpu::Limits {
+        GpuBackend::required_limits()
     }
 
     /// The resolved model configuration.
@@ -232,7 +458,21 @@ impl Tracker {
         }
     }
 
+    /// The wgpu device and queue the tracker runs on (cloned handles), so that a renderer
+    /// can share a device the tracker created; `None` on the CPU reference.
+    pub fn wgpu_device(&self) -> Option<(wgpu::Device, wgpu::Queue)> {
+        let e = self.engine.lock().unwrap_or_else(|p| p.into_inner());
+        match &*e {
+            Engine::Gpu(b, _) => Some((b.device().clone(), b.queue().clone())),
+            Engine::Cpu(..) => None,
+        }
+    }
+
     /// Track every frame-0 pixel of `clip` through all its frames.
+    ///
+    /// The clip is resized to the model resolution, split into interleaved clips when it is
+    /// longer than `opts.clip_frames`, and merged. Blocks the calling thread; see
+    /// [`TrackOptions::progress`] and [`TrackOptions::cancel`].
     pub fn track(&self, clip: &Clip, opts: &TrackOptions) -> Result<Tracks, Error> {
         let start = Instant::now();
         let h = opts.height.unwrap_or(self.config.height);
@@ -246,7 +486,6 @@ impl Tracker {
             tc3r_weights::ResizeMode::Pad => ResizeMode::Pad,
             _ => ResizeMode::Stretch,
         });
-        let model_clip = to_model_resolution(clip, h, w, mode);
         let runs = match &opts.runs {
             Some(r) => r.clone(),
             None => {
@@ -254,9 +493,13 @@ impl Tracker {
                 let s = opts
                     .interleave_stride
                     .unwrap_or_else(|| auto_stride(clip.frames, clip_frames));
+                if s == 0 {
+                    return Err(Error::Input("interleave stride must be at least 1".into()));
+                }
                 interleaved_runs(clip.frames, s)
             }
         };
+        let model_clip = to_model_resolution(clip, h, w, mode);
         let ropts = RunOptions {
             preprocess: PreprocessConfig {
                 max_depth: self.config.diag_max_depth,
@@ -265,33 +508,24 @@ impl Tracker {
             },
             frame_batch: opts.frame_batch,
             capture_stages: false,
+            cancel: opts.cancel.as_ref().map(|c| c.0.clone()),
         };
-        let mut cancelled = false;
         let mut progress = |done: usize, total: usize| {
             if let Some(p) = &opts.progress {
                 p(done, total);
             }
-            if opts.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed)) {
-                cancelled = true;
-            }
         };
-        let engine = self
-            .engine
-            .lock()
-            .map_err(|_| Error::Input("a previous track call panicked; rebuild the tracker".into()))?;
+        let engine = self.engine.lock().map_err(|_| Error::Poisoned)?;
         let (out, peak) = match &*engine {
             Engine::Gpu(be, m) => (
-                track_video(&**be, m, &model_clip, &runs, &ropts, Some(&mut progress))?,
+                track_video(&**be, m, &model_clip, &runs, &ropts, Some(&mut progress)).map_err(track_err)?,
                 be.memory().1,
             ),
             Engine::Cpu(be, m) => (
-                track_video(be, m, &model_clip, &runs, &ropts, Some(&mut progress))?,
+                track_video(be, m, &model_clip, &runs, &ropts, Some(&mut progress)).map_err(track_err)?,
                 be.memory().1,
             ),
         };
-        if cancelled {
-            return Err(Error::Cancelled);
-        }
         Ok(Tracks {
             track_map: out.track_map,
             visibility: out.visibility,
@@ -300,12 +534,21 @@ impl Tracker {
             frames: out.frames,
             height: h,
             width: w,
+            frame_indices: (0..out.frames).collect(),
             intrinsics: model_clip.intrinsics,
             w2c: model_clip.w2c,
             runs,
             elapsed: start.elapsed(),
             peak_memory: peak,
         })
+    }
+}
+
+fn track_err(e: TrackError) -> Error {
+    match e {
+        e if e.is_cancelled() => Error::Cancelled,
+        TrackError::Input(m) => Error::Input(m),
+        e => Error::Track(e),
     }
 }
 

@@ -13,7 +13,7 @@ cargo test --workspace
 echo "--- embedding: host_device example, rustdoc -D warnings"
 cargo run -q -p trackcraft3r --example host_device
 RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r
-echo "--- Python: the wheel in a fresh virtual environment, pytest py/tests"
-bash py/tests/run.sh
 echo "--- pytest benches/test_torch_ref.py (PyTorch reference vs golden/tiny)"
 python3 -m pytest -q benches/test_torch_ref.py
+echo "--- Python: the wheel in a fresh virtual environment, pytest py/tests"
+bash py/tests/run.sh

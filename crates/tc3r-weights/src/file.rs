@@ -182,19 +182,22 @@ impl std::fmt::Debug for TensorFile {
     }
 }
 
+/// Memory-map a file read-only, with errors naming the path.
+pub(crate) fn map_file(path: &Path) -> Result<Mmap> {
+    let io = |source| WeightsError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = File::open(path).map_err(io)?;
+    // SAFETY: the map is read-only; the file must not be truncated while it is open
+    // (the usual contract of memory-mapped model files).
+    unsafe { Mmap::map(&file) }.map_err(io)
+}
+
 impl TensorFile {
     pub fn open(path: impl AsRef<Path>) -> Result<TensorFile> {
         let path = path.as_ref().to_path_buf();
-        let file = File::open(&path).map_err(|source| WeightsError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        // SAFETY: the map is read-only; the file must not be truncated while it is open
-        // (the usual contract of memory-mapped model files).
-        let mmap = unsafe { Mmap::map(&file) }.map_err(|source| WeightsError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        let mmap = map_file(&path)?;
         Self::parse(path, Bytes::Mapped(mmap))
     }
 

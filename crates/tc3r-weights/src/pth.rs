@@ -6,7 +6,6 @@
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
-use std::fs::File;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
@@ -72,15 +71,7 @@ impl std::fmt::Debug for PthFile {
 impl PthFile {
     pub fn open(path: impl AsRef<Path>) -> Result<PthFile> {
         let path = path.as_ref().to_path_buf();
-        let file = File::open(&path).map_err(|source| WeightsError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        // SAFETY: read-only map; the file must not change while open.
-        let mmap = unsafe { Mmap::map(&file) }.map_err(|source| WeightsError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        let mmap = crate::file::map_file(&path)?;
         let (index, tensors) = parse_pth(&mmap, &path)?;
         Ok(PthFile {
             path,

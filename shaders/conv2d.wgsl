@@ -1,18 +1,26 @@
 // 2D convolution as an implicit GEMM:
 //   out[b, o, oy, ox] = bias[o] + sum_{c, ky, kx} w[o, c, ky, kx] * x[b, c, oy*S + ky - pt, ox*S + kx - pl]
 // GEMM rows are output channels (M = O), columns are output pixels of all images
-// (N = B * Ho * Wo), depth is K = C * kh * kw (the weight's own row layout). The input tile
-// is gathered on the fly with zero padding; the weight is f32, f16 or bf16 (W_DTYPE, packed
-// u32 words, unpacked in-shader). Tiles as in gemm.wgsl; all edges bounds-checked.
+// (N = B * Ho * Wo), depth is K = C * kh * kw (the weight's own row layout); the weight is
+// f32, f16 or bf16 (W_DTYPE, packed u32 words, unpacked in-shader).
+//
+// Tuned for CPU Vulkan (llvmpipe) like gemm.wgsl: no workgroup memory or barriers, every
+// invocation reads weights and inputs straight from storage into an 8 x 8 register tile
+// (8 output channels x 8 pixels, named variables), edges clamped for loading and masked with
+// select (zero padding) or at the store, so the loops have no branches.
+// ROW3 (3x3 kernel, stride 1): the 8 pixels are consecutive in one output row, so per input
+// channel and kernel row the 10 input values they need are loaded once and shared by the
+// three kernel columns (10 input + 24 weight loads per 192 FMAs). Otherwise the 8 pixels are
+// consecutive in N (any kernel, stride, batch; 16 loads per 64 FMAs).
 
-override WG_X: u32 = 16u;
-override WG_Y: u32 = 16u;
-override BK: u32 = 16u;
+override WG_X: u32 = 8u;
+override WG_Y: u32 = 8u;
 override W_DTYPE: u32 = 0u;
 override HAS_BIAS: bool = false;
+override ROW3: bool = false;
 
-const TM: u32 = 4u;
-const TN: u32 = 4u;
+const TM: u32 = 8u;
+const TN: u32 = 8u;
 
 struct Params {
     batch: u32,
@@ -35,9 +43,6 @@ struct Params {
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
 @group(0) @binding(4) var<uniform> p: Params;
 
-var<workgroup> As: array<f32, BK * WG_Y * TM>; // weights [k][o]
-var<workgroup> Bs: array<f32, BK * WG_X * TN>; // gathered input [k][pixel]
-
 fn load_w(i: u32) -> f32 {
     if (W_DTYPE == 0u) {
         return bitcast<f32>(wt[i]);
@@ -50,95 +55,315 @@ fn load_w(i: u32) -> f32 {
     return bitcast<f32>(h << 16u);
 }
 
+// Input value at (plane base, iy, ix), zero outside the image.
+fn load_x(base: u32, iy: i32, ix: i32) -> f32 {
+    let ok = iy >= 0 && iy < i32(p.h) && ix >= 0 && ix < i32(p.w);
+    let v = x[base + u32(clamp(iy, 0, i32(p.h) - 1)) * p.w + u32(clamp(ix, 0, i32(p.w) - 1))];
+    return select(0.0, v, ok);
+}
+
+// Output (channel o, flat pixel index pix of image bi), masked to the real ones.
+fn store(o: u32, bi: u32, pix: u32, ok: bool, v: f32) {
+    if (ok && o < p.o) {
+        var r = v;
+        if (HAS_BIAS) {
+            r += bias[o];
+        }
+        out[(bi * p.o + o) * p.ho * p.wo + pix] = r;
+    }
+}
+
 @compute @workgroup_size(WG_X, WG_Y)
 fn conv2d(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
-    let BM = WG_Y * TM;
-    let BN = WG_X * TN;
     let M = p.o;
+    let C = p.c;
+    let KK = p.kh * p.kw;
+    let K = C * KK;
+    let HW = p.h * p.w;
+    let m0 = (wid.y * WG_Y + lid.y) * TM;
+    let t = wid.x * WG_X + lid.x;
+    let wr0 = min(m0 + 0u, M - 1u) * K;
+    let wr1 = min(m0 + 1u, M - 1u) * K;
+    let wr2 = min(m0 + 2u, M - 1u) * K;
+    let wr3 = min(m0 + 3u, M - 1u) * K;
+    let wr4 = min(m0 + 4u, M - 1u) * K;
+    let wr5 = min(m0 + 5u, M - 1u) * K;
+    let wr6 = min(m0 + 6u, M - 1u) * K;
+    let wr7 = min(m0 + 7u, M - 1u) * K;
+    var c0a = vec4<f32>(0.0);
+    var c0b = vec4<f32>(0.0);
+    var c1a = vec4<f32>(0.0);
+    var c1b = vec4<f32>(0.0);
+    var c2a = vec4<f32>(0.0);
+    var c2b = vec4<f32>(0.0);
+    var c3a = vec4<f32>(0.0);
+    var c3b = vec4<f32>(0.0);
+    var c4a = vec4<f32>(0.0);
+    var c4b = vec4<f32>(0.0);
+    var c5a = vec4<f32>(0.0);
+    var c5b = vec4<f32>(0.0);
+    var c6a = vec4<f32>(0.0);
+    var c6b = vec4<f32>(0.0);
+    var c7a = vec4<f32>(0.0);
+    var c7b = vec4<f32>(0.0);
+    if (ROW3) {
+        // Tile t: output row `row` (over batch * Ho), columns ox0 .. ox0 + 7.
+        let tpr = (p.wo + TN - 1u) / TN;
+        let row = t / tpr;
+        let ox0 = (t % tpr) * TN;
+        let bi = min(row / p.ho, p.batch - 1u);
+        let oy = row % p.ho;
+        let ix0 = i32(ox0) - i32(p.pad_left);
+        for (var ci = 0u; ci < C; ci++) {
+            let base = (bi * C + ci) * HW;
+            let wc = ci * 9u;
+            for (var ky = 0u; ky < 3u; ky++) {
+                let iy = i32(oy + ky) - i32(p.pad_top);
+                let x0 = load_x(base, iy, ix0 + 0);
+                let x1 = load_x(base, iy, ix0 + 1);
+                let x2 = load_x(base, iy, ix0 + 2);
+                let x3 = load_x(base, iy, ix0 + 3);
+                let x4 = load_x(base, iy, ix0 + 4);
+                let x5 = load_x(base, iy, ix0 + 5);
+                let x6 = load_x(base, iy, ix0 + 6);
+                let x7 = load_x(base, iy, ix0 + 7);
+                let x8 = load_x(base, iy, ix0 + 8);
+                let x9 = load_x(base, iy, ix0 + 9);
+                let wk = wc + ky * 3u;
+                let w0_0 = load_w(wr0 + wk + 0u);
+                let w1_0 = load_w(wr1 + wk + 0u);
+                let w2_0 = load_w(wr2 + wk + 0u);
+                let w3_0 = load_w(wr3 + wk + 0u);
+                let w4_0 = load_w(wr4 + wk + 0u);
+                let w5_0 = load_w(wr5 + wk + 0u);
+                let w6_0 = load_w(wr6 + wk + 0u);
+                let w7_0 = load_w(wr7 + wk + 0u);
+                let w0_1 = load_w(wr0 + wk + 1u);
+                let w1_1 = load_w(wr1 + wk + 1u);
+                let w2_1 = load_w(wr2 + wk + 1u);
+                let w3_1 = load_w(wr3 + wk + 1u);
+                let w4_1 = load_w(wr4 + wk + 1u);
+                let w5_1 = load_w(wr5 + wk + 1u);
+                let w6_1 = load_w(wr6 + wk + 1u);
+                let w7_1 = load_w(wr7 + wk + 1u);
+                let w0_2 = load_w(wr0 + wk + 2u);
+                let w1_2 = load_w(wr1 + wk + 2u);
+                let w2_2 = load_w(wr2 + wk + 2u);
+                let w3_2 = load_w(wr3 + wk + 2u);
+                let w4_2 = load_w(wr4 + wk + 2u);
+                let w5_2 = load_w(wr5 + wk + 2u);
+                let w6_2 = load_w(wr6 + wk + 2u);
+                let w7_2 = load_w(wr7 + wk + 2u);
+                let xl0 = vec4<f32>(x0, x1, x2, x3);
+                let xh0 = vec4<f32>(x4, x5, x6, x7);
+                let xl1 = vec4<f32>(x1, x2, x3, x4);
+                let xh1 = vec4<f32>(x5, x6, x7, x8);
+                let xl2 = vec4<f32>(x2, x3, x4, x5);
+                let xh2 = vec4<f32>(x6, x7, x8, x9);
+                c0a = fma(vec4<f32>(w0_0), xl0, c0a);
+                c0b = fma(vec4<f32>(w0_0), xh0, c0b);
+                c1a = fma(vec4<f32>(w1_0), xl0, c1a);
+                c1b = fma(vec4<f32>(w1_0), xh0, c1b);
+                c2a = fma(vec4<f32>(w2_0), xl0, c2a);
+                c2b = fma(vec4<f32>(w2_0), xh0, c2b);
+                c3a = fma(vec4<f32>(w3_0), xl0, c3a);
+                c3b = fma(vec4<f32>(w3_0), xh0, c3b);
+                c4a = fma(vec4<f32>(w4_0), xl0, c4a);
+                c4b = fma(vec4<f32>(w4_0), xh0, c4b);
+                c5a = fma(vec4<f32>(w5_0), xl0, c5a);
+                c5b = fma(vec4<f32>(w5_0), xh0, c5b);
+                c6a = fma(vec4<f32>(w6_0), xl0, c6a);
+                c6b = fma(vec4<f32>(w6_0), xh0, c6b);
+                c7a = fma(vec4<f32>(w7_0), xl0, c7a);
+                c7b = fma(vec4<f32>(w7_0), xh0, c7b);
+                c0a = fma(vec4<f32>(w0_1), xl1, c0a);
+                c0b = fma(vec4<f32>(w0_1), xh1, c0b);
+                c1a = fma(vec4<f32>(w1_1), xl1, c1a);
+                c1b = fma(vec4<f32>(w1_1), xh1, c1b);
+                c2a = fma(vec4<f32>(w2_1), xl1, c2a);
+                c2b = fma(vec4<f32>(w2_1), xh1, c2b);
+                c3a = fma(vec4<f32>(w3_1), xl1, c3a);
+                c3b = fma(vec4<f32>(w3_1), xh1, c3b);
+                c4a = fma(vec4<f32>(w4_1), xl1, c4a);
+                c4b = fma(vec4<f32>(w4_1), xh1, c4b);
+                c5a = fma(vec4<f32>(w5_1), xl1, c5a);
+                c5b = fma(vec4<f32>(w5_1), xh1, c5b);
+                c6a = fma(vec4<f32>(w6_1), xl1, c6a);
+                c6b = fma(vec4<f32>(w6_1), xh1, c6b);
+                c7a = fma(vec4<f32>(w7_1), xl1, c7a);
+                c7b = fma(vec4<f32>(w7_1), xh1, c7b);
+                c0a = fma(vec4<f32>(w0_2), xl2, c0a);
+                c0b = fma(vec4<f32>(w0_2), xh2, c0b);
+                c1a = fma(vec4<f32>(w1_2), xl2, c1a);
+                c1b = fma(vec4<f32>(w1_2), xh2, c1b);
+                c2a = fma(vec4<f32>(w2_2), xl2, c2a);
+                c2b = fma(vec4<f32>(w2_2), xh2, c2b);
+                c3a = fma(vec4<f32>(w3_2), xl2, c3a);
+                c3b = fma(vec4<f32>(w3_2), xh2, c3b);
+                c4a = fma(vec4<f32>(w4_2), xl2, c4a);
+                c4b = fma(vec4<f32>(w4_2), xh2, c4b);
+                c5a = fma(vec4<f32>(w5_2), xl2, c5a);
+                c5b = fma(vec4<f32>(w5_2), xh2, c5b);
+                c6a = fma(vec4<f32>(w6_2), xl2, c6a);
+                c6b = fma(vec4<f32>(w6_2), xh2, c6b);
+                c7a = fma(vec4<f32>(w7_2), xl2, c7a);
+                c7b = fma(vec4<f32>(w7_2), xh2, c7b);
+            }
+        }
+        let ok = row < p.batch * p.ho;
+        let pix = oy * p.wo + ox0;
+        for (var j = 0u; j < 4u; j++) {
+            store(m0 + 0u, bi, pix + j, ok && ox0 + j < p.wo, c0a[j]);
+            store(m0 + 0u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c0b[j]);
+        }
+        for (var j = 0u; j < 4u; j++) {
+            store(m0 + 1u, bi, pix + j, ok && ox0 + j < p.wo, c1a[j]);
+            store(m0 + 1u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c1b[j]);
+        }
+        for (var j = 0u; j < 4u; j++) {
+            store(m0 + 2u, bi, pix + j, ok && ox0 + j < p.wo, c2a[j]);
+            store(m0 + 2u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c2b[j]);
+        }
+        for (var j = 0u; j < 4u; j++) {
+            store(m0 + 3u, bi, pix + j, ok && ox0 + j < p.wo, c3a[j]);
+            store(m0 + 3u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c3b[j]);
+        }
+        for (var j = 0u; j < 4u; j++) {
+            store(m0 + 4u, bi, pix + j, ok && ox0 + j < p.wo, c4a[j]);
+            store(m0 + 4u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c4b[j]);
+        }
+        for (var j = 0u; j < 4u; j++) {
+            store(m0 + 5u, bi, pix + j, ok && ox0 + j < p.wo, c5a[j]);
+            store(m0 + 5u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c5b[j]);
+        }
+        for (var j = 0u; j < 4u; j++) {
+            store(m0 + 6u, bi, pix + j, ok && ox0 + j < p.wo, c6a[j]);
+            store(m0 + 6u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c6b[j]);
+        }
+        for (var j = 0u; j < 4u; j++) {
+            store(m0 + 7u, bi, pix + j, ok && ox0 + j < p.wo, c7a[j]);
+            store(m0 + 7u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c7b[j]);
+        }
+        return;
+    }
+    // Pixels n0 .. n0 + 7 of N = B * Ho * Wo (clamped for loading).
     let HWo = p.ho * p.wo;
     let N = p.batch * HWo;
-    let KK = p.kh * p.kw;
-    let K = p.c * KK;
-    let m0 = wid.y * BM;
-    let n0 = wid.x * BN;
-    let tid = lid.y * WG_X + lid.x;
-    let nt = WG_X * WG_Y;
-
-    var acc: array<f32, 16>;
-    for (var i = 0u; i < TM * TN; i++) {
-        acc[i] = 0.0;
+    let n0 = t * TN;
+    let g0 = min(n0 + 0u, N - 1u);
+    let b0 = (g0 / HWo) * C * HW;
+    let y0 = i32(((g0 % HWo) / p.wo) * p.stride) - i32(p.pad_top);
+    let z0 = i32(((g0 % HWo) % p.wo) * p.stride) - i32(p.pad_left);
+    let g1 = min(n0 + 1u, N - 1u);
+    let b1 = (g1 / HWo) * C * HW;
+    let y1 = i32(((g1 % HWo) / p.wo) * p.stride) - i32(p.pad_top);
+    let z1 = i32(((g1 % HWo) % p.wo) * p.stride) - i32(p.pad_left);
+    let g2 = min(n0 + 2u, N - 1u);
+    let b2 = (g2 / HWo) * C * HW;
+    let y2 = i32(((g2 % HWo) / p.wo) * p.stride) - i32(p.pad_top);
+    let z2 = i32(((g2 % HWo) % p.wo) * p.stride) - i32(p.pad_left);
+    let g3 = min(n0 + 3u, N - 1u);
+    let b3 = (g3 / HWo) * C * HW;
+    let y3 = i32(((g3 % HWo) / p.wo) * p.stride) - i32(p.pad_top);
+    let z3 = i32(((g3 % HWo) % p.wo) * p.stride) - i32(p.pad_left);
+    let g4 = min(n0 + 4u, N - 1u);
+    let b4 = (g4 / HWo) * C * HW;
+    let y4 = i32(((g4 % HWo) / p.wo) * p.stride) - i32(p.pad_top);
+    let z4 = i32(((g4 % HWo) % p.wo) * p.stride) - i32(p.pad_left);
+    let g5 = min(n0 + 5u, N - 1u);
+    let b5 = (g5 / HWo) * C * HW;
+    let y5 = i32(((g5 % HWo) / p.wo) * p.stride) - i32(p.pad_top);
+    let z5 = i32(((g5 % HWo) % p.wo) * p.stride) - i32(p.pad_left);
+    let g6 = min(n0 + 6u, N - 1u);
+    let b6 = (g6 / HWo) * C * HW;
+    let y6 = i32(((g6 % HWo) / p.wo) * p.stride) - i32(p.pad_top);
+    let z6 = i32(((g6 % HWo) % p.wo) * p.stride) - i32(p.pad_left);
+    let g7 = min(n0 + 7u, N - 1u);
+    let b7 = (g7 / HWo) * C * HW;
+    let y7 = i32(((g7 % HWo) / p.wo) * p.stride) - i32(p.pad_top);
+    let z7 = i32(((g7 % HWo) % p.wo) * p.stride) - i32(p.pad_left);
+    for (var ci = 0u; ci < C; ci++) {
+        let plane = ci * HW;
+        for (var ky = 0u; ky < p.kh; ky++) {
+            for (var kx = 0u; kx < p.kw; kx++) {
+                let k = (ci * p.kh + ky) * p.kw + kx;
+                let dy = i32(ky);
+                let dx = i32(kx);
+                let a0 = vec4<f32>(load_w(wr0 + k));
+                let a1 = vec4<f32>(load_w(wr1 + k));
+                let a2 = vec4<f32>(load_w(wr2 + k));
+                let a3 = vec4<f32>(load_w(wr3 + k));
+                let a4 = vec4<f32>(load_w(wr4 + k));
+                let a5 = vec4<f32>(load_w(wr5 + k));
+                let a6 = vec4<f32>(load_w(wr6 + k));
+                let a7 = vec4<f32>(load_w(wr7 + k));
+                let xl = vec4<f32>(load_x(b0 + plane, y0 + dy, z0 + dx), load_x(b1 + plane, y1 + dy, z1 + dx), load_x(b2 + plane, y2 + dy, z2 + dx), load_x(b3 + plane, y3 + dy, z3 + dx));
+                let xh = vec4<f32>(load_x(b4 + plane, y4 + dy, z4 + dx), load_x(b5 + plane, y5 + dy, z5 + dx), load_x(b6 + plane, y6 + dy, z6 + dx), load_x(b7 + plane, y7 + dy, z7 + dx));
+                c0a = fma(a0, xl, c0a);
+                c0b = fma(a0, xh, c0b);
+                c1a = fma(a1, xl, c1a);
+                c1b = fma(a1, xh, c1b);
+                c2a = fma(a2, xl, c2a);
+                c2b = fma(a2, xh, c2b);
+                c3a = fma(a3, xl, c3a);
+                c3b = fma(a3, xh, c3b);
+                c4a = fma(a4, xl, c4a);
+                c4b = fma(a4, xh, c4b);
+                c5a = fma(a5, xl, c5a);
+                c5b = fma(a5, xh, c5b);
+                c6a = fma(a6, xl, c6a);
+                c6b = fma(a6, xh, c6b);
+                c7a = fma(a7, xl, c7a);
+                c7b = fma(a7, xh, c7b);
+            }
+        }
     }
-
-    for (var k0 = 0u; k0 < K; k0 += BK) {
-        for (var e = tid; e < BM * BK; e += nt) {
-            let mm = e / BK;
-            let kk = e % BK;
-            let gm = m0 + mm;
-            let gk = k0 + kk;
-            var v = 0.0;
-            if (gm < M && gk < K) {
-                v = load_w(gm * K + gk);
-            }
-            As[kk * BM + mm] = v;
-        }
-        for (var e = tid; e < BN * BK; e += nt) {
-            let kk = e / BN;
-            let nn = e % BN;
-            let gn = n0 + nn;
-            let gk = k0 + kk;
-            var v = 0.0;
-            if (gn < N && gk < K) {
-                let bi = gn / HWo;
-                let pix = gn % HWo;
-                let oy = pix / p.wo;
-                let ox = pix % p.wo;
-                let ci = gk / KK;
-                let r = gk % KK;
-                let ky = r / p.kw;
-                let kx = r % p.kw;
-                let iy = i32(oy * p.stride + ky) - i32(p.pad_top);
-                let ix = i32(ox * p.stride + kx) - i32(p.pad_left);
-                if (iy >= 0 && iy < i32(p.h) && ix >= 0 && ix < i32(p.w)) {
-                    v = x[((bi * p.c + ci) * p.h + u32(iy)) * p.w + u32(ix)];
-                }
-            }
-            Bs[kk * BN + nn] = v;
-        }
-        workgroupBarrier();
-        for (var kk = 0u; kk < BK; kk++) {
-            var ar: array<f32, 4>;
-            var br: array<f32, 4>;
-            for (var i = 0u; i < TM; i++) {
-                ar[i] = As[kk * BM + lid.y + i * WG_Y];
-            }
-            for (var j = 0u; j < TN; j++) {
-                br[j] = Bs[kk * BN + lid.x + j * WG_X];
-            }
-            for (var i = 0u; i < TM; i++) {
-                for (var j = 0u; j < TN; j++) {
-                    acc[i * TN + j] = fma(ar[i], br[j], acc[i * TN + j]);
-                }
-            }
-        }
-        workgroupBarrier();
+    for (var j = 0u; j < 4u; j++) {
+        let ga = n0 + j;
+        let gb = n0 + 4u + j;
+        store(m0 + 0u, ga / HWo, ga % HWo, ga < N, c0a[j]);
+        store(m0 + 0u, gb / HWo, gb % HWo, gb < N, c0b[j]);
     }
-
-    for (var j = 0u; j < TN; j++) {
-        let gn = n0 + lid.x + j * WG_X;
-        if (gn >= N) {
-            continue;
-        }
-        let bi = gn / HWo;
-        let pix = gn % HWo;
-        for (var i = 0u; i < TM; i++) {
-            let gm = m0 + lid.y + i * WG_Y;
-            if (gm < M) {
-                var v = acc[i * TN + j];
-                if (HAS_BIAS) {
-                    v += bias[gm];
-                }
-                out[(bi * M + gm) * HWo + pix] = v;
-            }
-        }
+    for (var j = 0u; j < 4u; j++) {
+        let ga = n0 + j;
+        let gb = n0 + 4u + j;
+        store(m0 + 1u, ga / HWo, ga % HWo, ga < N, c1a[j]);
+        store(m0 + 1u, gb / HWo, gb % HWo, gb < N, c1b[j]);
+    }
+    for (var j = 0u; j < 4u; j++) {
+        let ga = n0 + j;
+        let gb = n0 + 4u + j;
+        store(m0 + 2u, ga / HWo, ga % HWo, ga < N, c2a[j]);
+        store(m0 + 2u, gb / HWo, gb % HWo, gb < N, c2b[j]);
+    }
+    for (var j = 0u; j < 4u; j++) {
+        let ga = n0 + j;
+        let gb = n0 + 4u + j;
+        store(m0 + 3u, ga / HWo, ga % HWo, ga < N, c3a[j]);
+        store(m0 + 3u, gb / HWo, gb % HWo, gb < N, c3b[j]);
+    }
+    for (var j = 0u; j < 4u; j++) {
+        let ga = n0 + j;
+        let gb = n0 + 4u + j;
+        store(m0 + 4u, ga / HWo, ga % HWo, ga < N, c4a[j]);
+        store(m0 + 4u, gb / HWo, gb % HWo, gb < N, c4b[j]);
+    }
+    for (var j = 0u; j < 4u; j++) {
+        let ga = n0 + j;
+        let gb = n0 + 4u + j;
+        store(m0 + 5u, ga / HWo, ga % HWo, ga < N, c5a[j]);
+        store(m0 + 5u, gb / HWo, gb % HWo, gb < N, c5b[j]);
+    }
+    for (var j = 0u; j < 4u; j++) {
+        let ga = n0 + j;
+        let gb = n0 + 4u + j;
+        store(m0 + 6u, ga / HWo, ga % HWo, ga < N, c6a[j]);
+        store(m0 + 6u, gb / HWo, gb % HWo, gb < N, c6b[j]);
+    }
+    for (var j = 0u; j < 4u; j++) {
+        let ga = n0 + j;
+        let gb = n0 + 4u + j;
+        store(m0 + 7u, ga / HWo, ga % HWo, ga < N, c7a[j]);
+        store(m0 + 7u, gb / HWo, gb % HWo, gb < N, c7b[j]);
     }
 }

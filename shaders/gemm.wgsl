@@ -1,15 +1,22 @@
-// Tiled GEMM with a fused epilogue:
+// GEMM with a fused epilogue:
 //   out[M, N] = act(alpha * A[M, K] * op(B) + bias[N] + C[M, N])
 // op(B) = B^T with B stored [N, K] (a linear weight) when B_TRANS, else B stored [K, N].
 // A is f32; B and C are f32, f16 or bf16 (W_DTYPE / C_DTYPE), read as packed u32 words
 // (element 2i in the low half of word i) and unpacked in-shader, so no f16 feature is needed.
-// A workgroup of WG_X x WG_Y threads computes a (WG_Y*TM) x (WG_X*TN) tile, staging BK-deep
-// slices of A and B through workgroup memory; every edge is bounds-checked, so M, N, K need not
-// divide the tile sizes. With VEC4 (K % 4 == 0) A is loaded as vec4.
+//
+// Tuned for CPU Vulkan (llvmpipe): there every invocation is one SIMD lane and every
+// storage or workgroup-memory load is a per-lane scalar loop, so the cost is the number of
+// loads per FMA, and barriers (coroutine switches) are expensive. Each invocation therefore
+// reads A and B straight from storage (no workgroup memory, no barriers; the CPU caches do
+// the tiling) into an 8 x 8 register tile written out as named variables (private arrays
+// indexed by loop variables would become per-lane memory): 16 loads per 64 FMAs in the
+// scalar path, 16 vec4 loads per 256 FMAs in the vector path. Rows and columns past the edge
+// are clamped into range for loading and masked at the store, so the loop has no branches.
+// VEC4 (B_TRANS, K % 4 == 0 for f32 weights, K % 8 == 0 for f16/bf16): A and B rows are read
+// as vec4 (4 f32 or 8 packed halves per load); otherwise a scalar loop handles any shape.
 
-override WG_X: u32 = 16u;
-override WG_Y: u32 = 16u;
-override BK: u32 = 16u;
+override WG_X: u32 = 8u;
+override WG_Y: u32 = 8u;
 override W_DTYPE: u32 = 0u; // 0 f32, 1 f16, 2 bf16
 override C_DTYPE: u32 = 0u;
 override B_TRANS: bool = true;
@@ -18,8 +25,8 @@ override HAS_C: bool = false;
 override ACT: u32 = 0u; // 0 none, 1 GELU (tanh), 2 SiLU
 override VEC4: bool = false;
 
-const TM: u32 = 4u;
-const TN: u32 = 4u;
+const TM: u32 = 8u;
+const TN: u32 = 8u;
 
 struct Params {
     m: u32,
@@ -33,14 +40,11 @@ struct Params {
 }
 
 @group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
-@group(0) @binding(1) var<storage, read> b: array<u32>;
+@group(0) @binding(1) var<storage, read> b: array<vec4<u32>>;
 @group(0) @binding(2) var<storage, read> bias: array<f32>;
 @group(0) @binding(3) var<storage, read> c: array<u32>;
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
 @group(0) @binding(5) var<uniform> p: Params;
-
-var<workgroup> As: array<f32, BK * WG_Y * TM>; // [k][m]
-var<workgroup> Bs: array<f32, BK * WG_X * TN>; // [k][n]
 
 fn load_a(i: u32) -> f32 {
     return a[i >> 2u][i & 3u];
@@ -56,9 +60,9 @@ fn unpack_elem(word: u32, odd: bool, dt: u32) -> f32 {
 
 fn load_b(i: u32) -> f32 {
     if (W_DTYPE == 0u) {
-        return bitcast<f32>(b[i]);
+        return bitcast<f32>(b[i >> 2u][i & 3u]);
     }
-    return unpack_elem(b[i >> 1u], (i & 1u) == 1u, W_DTYPE);
+    return unpack_elem(b[i >> 3u][(i >> 1u) & 3u], (i & 1u) == 1u, W_DTYPE);
 }
 
 fn load_c(i: u32) -> f32 {
@@ -66,6 +70,33 @@ fn load_c(i: u32) -> f32 {
         return bitcast<f32>(c[i]);
     }
     return unpack_elem(c[i >> 1u], (i & 1u) == 1u, C_DTYPE);
+}
+
+// Eight consecutive weights from four packed words: elements 0..3 in lo, 4..7 in hi.
+struct Half8 {
+    lo: vec4<f32>,
+    hi: vec4<f32>,
+}
+
+fn unpack8(w: vec4<u32>) -> Half8 {
+    if (W_DTYPE == 1u) {
+        let e0 = unpack2x16float(w.x);
+        let e1 = unpack2x16float(w.y);
+        let e2 = unpack2x16float(w.z);
+        let e3 = unpack2x16float(w.w);
+        return Half8(vec4<f32>(e0, e1), vec4<f32>(e2, e3));
+    }
+    let lo = bitcast<vec4<f32>>(w << vec4<u32>(16u));
+    let hi = bitcast<vec4<f32>>(w & vec4<u32>(0xffff0000u));
+    return Half8(vec4<f32>(lo.x, hi.x, lo.y, hi.y), vec4<f32>(lo.z, hi.z, lo.w, hi.w));
+}
+
+// acc[j] += dot(av, bj) for four columns, as FMA chains over the four k.
+fn dot4(acc: vec4<f32>, av: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>, b3: vec4<f32>) -> vec4<f32> {
+    var r = fma(vec4<f32>(av.x), vec4<f32>(b0.x, b1.x, b2.x, b3.x), acc);
+    r = fma(vec4<f32>(av.y), vec4<f32>(b0.y, b1.y, b2.y, b3.y), r);
+    r = fma(vec4<f32>(av.z), vec4<f32>(b0.z, b1.z, b2.z, b3.z), r);
+    return fma(vec4<f32>(av.w), vec4<f32>(b0.w, b1.w, b2.w, b3.w), r);
 }
 
 fn tanh_safe(x: f32) -> f32 {
@@ -82,109 +113,254 @@ fn activate(x: f32) -> f32 {
     return x;
 }
 
+fn store(gm: u32, n0: u32, v: vec4<f32>) {
+    if (gm >= p.m) {
+        return;
+    }
+    for (var j = 0u; j < 4u; j++) {
+        let gn = n0 + j;
+        if (gn < p.n) {
+            var x = p.alpha * v[j];
+            if (HAS_BIAS) {
+                x += bias[gn];
+            }
+            if (HAS_C) {
+                x += load_c(gm * p.n + gn);
+            }
+            out[gm * p.n + gn] = activate(x);
+        }
+    }
+}
+
 @compute @workgroup_size(WG_X, WG_Y)
 fn gemm(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
-    let BM = WG_Y * TM;
-    let BN = WG_X * TN;
     let M = p.m;
     let N = p.n;
     let K = p.k;
-    let m0 = wid.y * BM;
-    let n0 = wid.x * BN;
-    let tid = lid.y * WG_X + lid.x;
-    let nt = WG_X * WG_Y;
-
-    var acc: array<f32, 16>; // TM * TN
-    for (var i = 0u; i < TM * TN; i++) {
-        acc[i] = 0.0;
-    }
-
-    for (var k0 = 0u; k0 < K; k0 += BK) {
-        // A tile: BM rows x BK columns, stored transposed [k][m].
-        if (VEC4) {
-            for (var e = tid; e < BM * BK / 4u; e += nt) {
-                let mm = e / (BK / 4u);
-                let kk = (e % (BK / 4u)) * 4u;
-                let gm = m0 + mm;
-                let gk = k0 + kk;
-                var v = vec4<f32>(0.0);
-                if (gm < M && gk < K) {
-                    v = a[(gm * K + gk) >> 2u];
-                }
-                As[kk * BM + mm] = v.x;
-                As[(kk + 1u) * BM + mm] = v.y;
-                As[(kk + 2u) * BM + mm] = v.z;
-                As[(kk + 3u) * BM + mm] = v.w;
+    // This invocation's rows m0 .. m0 + 7 and columns n0 .. n0 + 7 (clamped for loading).
+    let m0 = (wid.y * WG_Y + lid.y) * TM;
+    let n0 = (wid.x * WG_X + lid.x) * TN;
+    let r0 = min(m0 + 0u, M - 1u);
+    let r1 = min(m0 + 1u, M - 1u);
+    let r2 = min(m0 + 2u, M - 1u);
+    let r3 = min(m0 + 3u, M - 1u);
+    let r4 = min(m0 + 4u, M - 1u);
+    let r5 = min(m0 + 5u, M - 1u);
+    let r6 = min(m0 + 6u, M - 1u);
+    let r7 = min(m0 + 7u, M - 1u);
+    let s0 = min(n0 + 0u, N - 1u);
+    let s1 = min(n0 + 1u, N - 1u);
+    let s2 = min(n0 + 2u, N - 1u);
+    let s3 = min(n0 + 3u, N - 1u);
+    let s4 = min(n0 + 4u, N - 1u);
+    let s5 = min(n0 + 5u, N - 1u);
+    let s6 = min(n0 + 6u, N - 1u);
+    let s7 = min(n0 + 7u, N - 1u);
+    var c0a = vec4<f32>(0.0);
+    var c0b = vec4<f32>(0.0);
+    var c1a = vec4<f32>(0.0);
+    var c1b = vec4<f32>(0.0);
+    var c2a = vec4<f32>(0.0);
+    var c2b = vec4<f32>(0.0);
+    var c3a = vec4<f32>(0.0);
+    var c3b = vec4<f32>(0.0);
+    var c4a = vec4<f32>(0.0);
+    var c4b = vec4<f32>(0.0);
+    var c5a = vec4<f32>(0.0);
+    var c5b = vec4<f32>(0.0);
+    var c6a = vec4<f32>(0.0);
+    var c6b = vec4<f32>(0.0);
+    var c7a = vec4<f32>(0.0);
+    var c7b = vec4<f32>(0.0);
+    if (VEC4 && W_DTYPE == 0u) {
+        // 4 k per step: 8 + 8 vec4 loads, 256 FMAs.
+        let K4 = K / 4u;
+        let ra0 = r0 * K4;
+        let ra1 = r1 * K4;
+        let ra2 = r2 * K4;
+        let ra3 = r3 * K4;
+        let ra4 = r4 * K4;
+        let ra5 = r5 * K4;
+        let ra6 = r6 * K4;
+        let ra7 = r7 * K4;
+        let rb0 = s0 * K4;
+        let rb1 = s1 * K4;
+        let rb2 = s2 * K4;
+        let rb3 = s3 * K4;
+        let rb4 = s4 * K4;
+        let rb5 = s5 * K4;
+        let rb6 = s6 * K4;
+        let rb7 = s7 * K4;
+        for (var kq = 0u; kq < K4; kq++) {
+            let a0 = a[ra0 + kq];
+            let a1 = a[ra1 + kq];
+            let a2 = a[ra2 + kq];
+            let a3 = a[ra3 + kq];
+            let a4 = a[ra4 + kq];
+            let a5 = a[ra5 + kq];
+            let a6 = a[ra6 + kq];
+            let a7 = a[ra7 + kq];
+            let b0 = bitcast<vec4<f32>>(b[rb0 + kq]);
+            let b1 = bitcast<vec4<f32>>(b[rb1 + kq]);
+            let b2 = bitcast<vec4<f32>>(b[rb2 + kq]);
+            let b3 = bitcast<vec4<f32>>(b[rb3 + kq]);
+            let b4 = bitcast<vec4<f32>>(b[rb4 + kq]);
+            let b5 = bitcast<vec4<f32>>(b[rb5 + kq]);
+            let b6 = bitcast<vec4<f32>>(b[rb6 + kq]);
+            let b7 = bitcast<vec4<f32>>(b[rb7 + kq]);
+            c0a = dot4(c0a, a0, b0, b1, b2, b3);
+            c0b = dot4(c0b, a0, b4, b5, b6, b7);
+            c1a = dot4(c1a, a1, b0, b1, b2, b3);
+            c1b = dot4(c1b, a1, b4, b5, b6, b7);
+            c2a = dot4(c2a, a2, b0, b1, b2, b3);
+            c2b = dot4(c2b, a2, b4, b5, b6, b7);
+            c3a = dot4(c3a, a3, b0, b1, b2, b3);
+            c3b = dot4(c3b, a3, b4, b5, b6, b7);
+            c4a = dot4(c4a, a4, b0, b1, b2, b3);
+            c4b = dot4(c4b, a4, b4, b5, b6, b7);
+            c5a = dot4(c5a, a5, b0, b1, b2, b3);
+            c5b = dot4(c5b, a5, b4, b5, b6, b7);
+            c6a = dot4(c6a, a6, b0, b1, b2, b3);
+            c6b = dot4(c6b, a6, b4, b5, b6, b7);
+            c7a = dot4(c7a, a7, b0, b1, b2, b3);
+            c7b = dot4(c7b, a7, b4, b5, b6, b7);
+        }
+    } else if (VEC4) {
+        // 8 k per step: 16 vec4 loads of A and 8 of packed B, 512 FMAs.
+        let K4 = K / 4u;
+        let K8 = K / 8u;
+        let ra0 = r0 * K4;
+        let ra1 = r1 * K4;
+        let ra2 = r2 * K4;
+        let ra3 = r3 * K4;
+        let ra4 = r4 * K4;
+        let ra5 = r5 * K4;
+        let ra6 = r6 * K4;
+        let ra7 = r7 * K4;
+        let rb0 = s0 * K8;
+        let rb1 = s1 * K8;
+        let rb2 = s2 * K8;
+        let rb3 = s3 * K8;
+        let rb4 = s4 * K8;
+        let rb5 = s5 * K8;
+        let rb6 = s6 * K8;
+        let rb7 = s7 * K8;
+        for (var ko = 0u; ko < K8; ko++) {
+            let b0 = unpack8(b[rb0 + ko]);
+            let b1 = unpack8(b[rb1 + ko]);
+            let b2 = unpack8(b[rb2 + ko]);
+            let b3 = unpack8(b[rb3 + ko]);
+            let b4 = unpack8(b[rb4 + ko]);
+            let b5 = unpack8(b[rb5 + ko]);
+            let b6 = unpack8(b[rb6 + ko]);
+            let b7 = unpack8(b[rb7 + ko]);
+            {
+                let a0 = a[ra0 + 2u * ko];
+                let a1 = a[ra1 + 2u * ko];
+                let a2 = a[ra2 + 2u * ko];
+                let a3 = a[ra3 + 2u * ko];
+                let a4 = a[ra4 + 2u * ko];
+                let a5 = a[ra5 + 2u * ko];
+                let a6 = a[ra6 + 2u * ko];
+                let a7 = a[ra7 + 2u * ko];
+                c0a = dot4(c0a, a0, b0.lo, b1.lo, b2.lo, b3.lo);
+                c0b = dot4(c0b, a0, b4.lo, b5.lo, b6.lo, b7.lo);
+                c1a = dot4(c1a, a1, b0.lo, b1.lo, b2.lo, b3.lo);
+                c1b = dot4(c1b, a1, b4.lo, b5.lo, b6.lo, b7.lo);
+                c2a = dot4(c2a, a2, b0.lo, b1.lo, b2.lo, b3.lo);
+                c2b = dot4(c2b, a2, b4.lo, b5.lo, b6.lo, b7.lo);
+                c3a = dot4(c3a, a3, b0.lo, b1.lo, b2.lo, b3.lo);
+                c3b = dot4(c3b, a3, b4.lo, b5.lo, b6.lo, b7.lo);
+                c4a = dot4(c4a, a4, b0.lo, b1.lo, b2.lo, b3.lo);
+                c4b = dot4(c4b, a4, b4.lo, b5.lo, b6.lo, b7.lo);
+                c5a = dot4(c5a, a5, b0.lo, b1.lo, b2.lo, b3.lo);
+                c5b = dot4(c5b, a5, b4.lo, b5.lo, b6.lo, b7.lo);
+                c6a = dot4(c6a, a6, b0.lo, b1.lo, b2.lo, b3.lo);
+                c6b = dot4(c6b, a6, b4.lo, b5.lo, b6.lo, b7.lo);
+                c7a = dot4(c7a, a7, b0.lo, b1.lo, b2.lo, b3.lo);
+                c7b = dot4(c7b, a7, b4.lo, b5.lo, b6.lo, b7.lo);
             }
-        } else {
-            for (var e = tid; e < BM * BK; e += nt) {
-                let mm = e / BK;
-                let kk = e % BK;
-                let gm = m0 + mm;
-                let gk = k0 + kk;
-                var v = 0.0;
-                if (gm < M && gk < K) {
-                    v = load_a(gm * K + gk);
-                }
-                As[kk * BM + mm] = v;
+            {
+                let a0 = a[ra0 + 2u * ko + 1u];
+                let a1 = a[ra1 + 2u * ko + 1u];
+                let a2 = a[ra2 + 2u * ko + 1u];
+                let a3 = a[ra3 + 2u * ko + 1u];
+                let a4 = a[ra4 + 2u * ko + 1u];
+                let a5 = a[ra5 + 2u * ko + 1u];
+                let a6 = a[ra6 + 2u * ko + 1u];
+                let a7 = a[ra7 + 2u * ko + 1u];
+                c0a = dot4(c0a, a0, b0.hi, b1.hi, b2.hi, b3.hi);
+                c0b = dot4(c0b, a0, b4.hi, b5.hi, b6.hi, b7.hi);
+                c1a = dot4(c1a, a1, b0.hi, b1.hi, b2.hi, b3.hi);
+                c1b = dot4(c1b, a1, b4.hi, b5.hi, b6.hi, b7.hi);
+                c2a = dot4(c2a, a2, b0.hi, b1.hi, b2.hi, b3.hi);
+                c2b = dot4(c2b, a2, b4.hi, b5.hi, b6.hi, b7.hi);
+                c3a = dot4(c3a, a3, b0.hi, b1.hi, b2.hi, b3.hi);
+                c3b = dot4(c3b, a3, b4.hi, b5.hi, b6.hi, b7.hi);
+                c4a = dot4(c4a, a4, b0.hi, b1.hi, b2.hi, b3.hi);
+                c4b = dot4(c4b, a4, b4.hi, b5.hi, b6.hi, b7.hi);
+                c5a = dot4(c5a, a5, b0.hi, b1.hi, b2.hi, b3.hi);
+                c5b = dot4(c5b, a5, b4.hi, b5.hi, b6.hi, b7.hi);
+                c6a = dot4(c6a, a6, b0.hi, b1.hi, b2.hi, b3.hi);
+                c6b = dot4(c6b, a6, b4.hi, b5.hi, b6.hi, b7.hi);
+                c7a = dot4(c7a, a7, b0.hi, b1.hi, b2.hi, b3.hi);
+                c7b = dot4(c7b, a7, b4.hi, b5.hi, b6.hi, b7.hi);
             }
         }
-        // B tile: BK x BN, stored [k][n].
-        for (var e = tid; e < BN * BK; e += nt) {
-            var nn: u32;
-            var kk: u32;
+    } else {
+        // Any shape and layout: one k per step, 16 scalar loads, 64 FMAs.
+        for (var kk = 0u; kk < K; kk++) {
+            let a0 = vec4<f32>(load_a(r0 * K + kk));
+            let a1 = vec4<f32>(load_a(r1 * K + kk));
+            let a2 = vec4<f32>(load_a(r2 * K + kk));
+            let a3 = vec4<f32>(load_a(r3 * K + kk));
+            let a4 = vec4<f32>(load_a(r4 * K + kk));
+            let a5 = vec4<f32>(load_a(r5 * K + kk));
+            let a6 = vec4<f32>(load_a(r6 * K + kk));
+            let a7 = vec4<f32>(load_a(r7 * K + kk));
+            var bl: vec4<f32>;
+            var bh: vec4<f32>;
             if (B_TRANS) {
-                nn = e / BK;
-                kk = e % BK;
+                bl = vec4<f32>(load_b(s0 * K + kk), load_b(s1 * K + kk), load_b(s2 * K + kk), load_b(s3 * K + kk));
+                bh = vec4<f32>(load_b(s4 * K + kk), load_b(s5 * K + kk), load_b(s6 * K + kk), load_b(s7 * K + kk));
             } else {
-                kk = e / BN;
-                nn = e % BN;
+                let row = kk * N;
+                bl = vec4<f32>(load_b(row + s0), load_b(row + s1), load_b(row + s2), load_b(row + s3));
+                bh = vec4<f32>(load_b(row + s4), load_b(row + s5), load_b(row + s6), load_b(row + s7));
             }
-            let gn = n0 + nn;
-            let gk = k0 + kk;
-            var v = 0.0;
-            if (gn < N && gk < K) {
-                if (B_TRANS) {
-                    v = load_b(gn * K + gk);
-                } else {
-                    v = load_b(gk * N + gn);
-                }
-            }
-            Bs[kk * BN + nn] = v;
+            c0a = fma(a0, bl, c0a);
+            c0b = fma(a0, bh, c0b);
+            c1a = fma(a1, bl, c1a);
+            c1b = fma(a1, bh, c1b);
+            c2a = fma(a2, bl, c2a);
+            c2b = fma(a2, bh, c2b);
+            c3a = fma(a3, bl, c3a);
+            c3b = fma(a3, bh, c3b);
+            c4a = fma(a4, bl, c4a);
+            c4b = fma(a4, bh, c4b);
+            c5a = fma(a5, bl, c5a);
+            c5b = fma(a5, bh, c5b);
+            c6a = fma(a6, bl, c6a);
+            c6b = fma(a6, bh, c6b);
+            c7a = fma(a7, bl, c7a);
+            c7b = fma(a7, bh, c7b);
         }
-        workgroupBarrier();
-        for (var kk = 0u; kk < BK; kk++) {
-            var ar: array<f32, 4>;
-            var br: array<f32, 4>;
-            for (var i = 0u; i < TM; i++) {
-                ar[i] = As[kk * BM + lid.y + i * WG_Y];
-            }
-            for (var j = 0u; j < TN; j++) {
-                br[j] = Bs[kk * BN + lid.x + j * WG_X];
-            }
-            for (var i = 0u; i < TM; i++) {
-                for (var j = 0u; j < TN; j++) {
-                    acc[i * TN + j] = fma(ar[i], br[j], acc[i * TN + j]);
-                }
-            }
-        }
-        workgroupBarrier();
     }
 
-    for (var i = 0u; i < TM; i++) {
-        let gm = m0 + lid.y + i * WG_Y;
-        for (var j = 0u; j < TN; j++) {
-            let gn = n0 + lid.x + j * WG_X;
-            if (gm < M && gn < N) {
-                var v = p.alpha * acc[i * TN + j];
-                if (HAS_BIAS) {
-                    v += bias[gn];
-                }
-                if (HAS_C) {
-                    v += load_c(gm * N + gn);
-                }
-                out[gm * N + gn] = activate(v);
-            }
-        }
-    }
+    store(m0 + 0u, n0, c0a);
+    store(m0 + 0u, n0 + 4u, c0b);
+    store(m0 + 1u, n0, c1a);
+    store(m0 + 1u, n0 + 4u, c1b);
+    store(m0 + 2u, n0, c2a);
+    store(m0 + 2u, n0 + 4u, c2b);
+    store(m0 + 3u, n0, c3a);
+    store(m0 + 3u, n0 + 4u, c3b);
+    store(m0 + 4u, n0, c4a);
+    store(m0 + 4u, n0 + 4u, c4b);
+    store(m0 + 5u, n0, c5a);
+    store(m0 + 5u, n0 + 4u, c5b);
+    store(m0 + 6u, n0, c6a);
+    store(m0 + 6u, n0 + 4u, c6b);
+    store(m0 + 7u, n0, c7a);
+    store(m0 + 7u, n0 + 4u, c7b);
 }

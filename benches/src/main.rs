@@ -32,6 +32,9 @@ struct Args {
     /// Fewer shapes and repetitions (a smoke run).
     #[arg(long)]
     quick: bool,
+    /// Run only the op-throughput section and print its table (writes no results files).
+    #[arg(long)]
+    ops_only: bool,
     /// Do not run the PyTorch reference.
     #[arg(long)]
     no_torch: bool,
@@ -97,6 +100,10 @@ fn main() -> Result<()> {
 
     eprintln!("ops");
     let op_results = ops::op_cases(&be, peak_f32, args.quick)?;
+    if args.ops_only {
+        print!("{}", ops_markdown(&op_results, peak_f32, peak_f16));
+        return Ok(());
+    }
 
     eprintln!("end to end");
     let script = root().join("benches/torch_ref.py");
@@ -188,6 +195,35 @@ fn mb(v: &Value) -> String {
     format!("{:.1}", f(v) / (1u64 << 20) as f64)
 }
 
+/// The op-throughput table (markdown rows).
+fn ops_table(s: &mut String, ops: &[Value]) {
+    let _ = writeln!(
+        s,
+        "| op | shape | dtype | ms | GFLOP/s | % of f32 peak |\n| --- | --- | --- | ---: | ---: | ---: |"
+    );
+    for o in ops {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.1} | {:.2} | {:.1} |",
+            o["op"].as_str().unwrap_or(""),
+            o["shape"].as_str().unwrap_or(""),
+            o["dtype"].as_str().unwrap_or(""),
+            1e3 * f(&o["seconds"]),
+            f(&o["gflops"]),
+            100.0 * f(&o["fraction_of_peak"])
+        );
+    }
+}
+
+/// `--ops-only` output: the measured peak and the op table.
+fn ops_markdown(ops: &[Value], peak_f32: f64, peak_f16: Option<f64>) -> String {
+    let mut s = String::new();
+    let f16 = peak_f16.map_or("n/a".to_string(), |p| format!("{p:.1} GFLOP/s"));
+    let _ = writeln!(s, "Measured FMA peak: f32 {peak_f32:.1} GFLOP/s, f16 {f16}.\n");
+    ops_table(&mut s, ops);
+    s
+}
+
 fn markdown(r: &Value) -> String {
     let mut s = String::new();
     let m = &r["machine"];
@@ -215,22 +251,7 @@ fn markdown(r: &Value) -> String {
         "Measured FMA peak (benches/shaders/peak_fma.wgsl): f32 {:.1} GFLOP/s, f16 {f16}.\n",
         f(&pk["f32"])
     );
-    let _ = writeln!(
-        s,
-        "| op | shape | dtype | ms | GFLOP/s | % of f32 peak |\n| --- | --- | --- | ---: | ---: | ---: |"
-    );
-    for o in r["ops"].as_array().into_iter().flatten() {
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {:.1} | {:.2} | {:.1} |",
-            o["op"].as_str().unwrap_or(""),
-            o["shape"].as_str().unwrap_or(""),
-            o["dtype"].as_str().unwrap_or(""),
-            1e3 * f(&o["seconds"]),
-            f(&o["gflops"]),
-            100.0 * f(&o["fraction_of_peak"])
-        );
-    }
+    ops_table(&mut s, r["ops"].as_array().map(Vec::as_slice).unwrap_or_default());
     let _ = writeln!(
         s,
         "\nEnd to end, one clip (seconds; ours / PyTorch float32 reference on the same machine):\n"

@@ -6,8 +6,9 @@ use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Error, Result};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
-const TM: usize = 4;
-const TN: usize = 4;
+/// Output channels x pixels per invocation (`TM` x `TN` in the shader).
+const TM: usize = 8;
+const TN: usize = 8;
 
 /// Op struct of the conv2d shader. Uniform: `batch, c, h, w, o, ho, wo, kh, kw, stride,
 /// pad_top, pad_left`.
@@ -66,14 +67,17 @@ impl Conv2d {
         let ho = (hp - kh) / stride + 1;
         let wo = (wp - kw) / stride + 1;
         let out = be.alloc(OP, &[bn, o, ho, wo], DType::F32)?;
-        let wg_x = 16usize;
-        let wg_y = if o <= 16 { 4usize } else { 16 };
+        // 8 x 8 invocations of 8 channels x 8 pixels; fewer rows of invocations for few channels.
+        let wg_x = 8usize;
+        let wg_y = o.div_ceil(TM).next_power_of_two().min(8);
+        // 3x3 stride 1: tiles of 8 consecutive pixels of one output row (shared input loads).
+        let row3 = kh == 3 && kw == 3 && stride == 1;
         let consts = [
             ("WG_X", wg_x as f64),
             ("WG_Y", wg_y as f64),
-            ("BK", 16.0),
             ("W_DTYPE", dtype_code(w.dtype)),
             ("HAS_BIAS", b.is_some() as u32 as f64),
+            ("ROW3", row3 as u32 as f64),
         ];
         let kernel = be.kernel(CONV2D, "conv2d", BINDS, &consts)?;
         let u = Uniform::new()
@@ -89,8 +93,12 @@ impl Conv2d {
             .u(stride)
             .u(pt)
             .u(pl);
-        let n = bn * ho * wo;
-        let groups = [n.div_ceil(wg_x * TN) as u32, o.div_ceil(wg_y * TM) as u32, 1];
+        let tiles = if row3 {
+            bn * ho * wo.div_ceil(TN)
+        } else {
+            (bn * ho * wo).div_ceil(TN)
+        };
+        let groups = [tiles.div_ceil(wg_x) as u32, o.div_ceil(wg_y * TM) as u32, 1];
         be.dispatch(OP, &kernel, &[Some(x), Some(w), b, Some(&out)], u.bytes(), groups)?;
         Ok(out)
     }

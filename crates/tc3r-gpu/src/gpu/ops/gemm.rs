@@ -8,9 +8,9 @@ use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Act, DType, Result};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
-const TM: usize = 4;
-const TN: usize = 4;
-const BK: usize = 16;
+/// Outputs per invocation (`TM` x `TN` in the shader).
+const TM: usize = 8;
+const TN: usize = 8;
 
 /// Op struct of the GEMM shader. Uniform: `m, n, k, _, alpha, _, _, _`.
 pub(crate) struct Gemm<'a> {
@@ -30,8 +30,12 @@ impl Gemm<'_> {
     /// Record into a new [m, n] tensor of `out_shape`.
     pub(crate) fn record(&self, be: &GpuBackend, op: &'static str, out_shape: &[usize]) -> Result<GpuTensor> {
         let out = be.alloc(op, out_shape, DType::F32)?;
-        let wg_x = 16usize;
-        let wg_y = if self.m <= 16 { 4usize } else { 16 };
+        // 8 x 8 invocations of 8 x 8 outputs (64 x 64 per workgroup); fewer rows of invocations
+        // for short A so that clamped, discarded rows stay few.
+        let wg_x = 8usize;
+        let wg_y = self.m.div_ceil(TM).next_power_of_two().min(8);
+        // Vector loads along K: 4 f32 or 8 packed halves per load, rows aligned to whole loads.
+        let vec4 = self.b_trans && self.k.is_multiple_of(if self.b.dtype == DType::F32 { 4 } else { 8 });
         let act = match self.act {
             Act::None => 0.0,
             Act::Gelu => 1.0,
@@ -40,14 +44,13 @@ impl Gemm<'_> {
         let consts = [
             ("WG_X", wg_x as f64),
             ("WG_Y", wg_y as f64),
-            ("BK", BK as f64),
             ("W_DTYPE", dtype_code(self.b.dtype)),
             ("C_DTYPE", self.c.map_or(0.0, |c| dtype_code(c.dtype))),
             ("B_TRANS", self.b_trans as u32 as f64),
             ("HAS_BIAS", self.bias.is_some() as u32 as f64),
             ("HAS_C", self.c.is_some() as u32 as f64),
             ("ACT", act),
-            ("VEC4", self.k.is_multiple_of(4) as u32 as f64),
+            ("VEC4", vec4 as u32 as f64),
         ];
         let kernel = be.kernel(GEMM, "gemm", BINDS, &consts)?;
         let u = Uniform::new()

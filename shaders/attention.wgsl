@@ -1,32 +1,32 @@
 // Flash attention: out = softmax(q k^T * scale) v per (batch, head), never forming Nq x Nk.
 // q [B, Nq, H, d], k [B, Nk, H, d], v [B, Nk, H, dv] -> out [B, Nq, H, dv].
-// A workgroup of 64 owns BQ = 32 query rows of one (b, h) and one chunk of DVC = 128 output
+// A workgroup of 8 owns BQ = 16 query rows of one (b, h) and one chunk of DVC = 128 output
 // columns (workgroup_id.z; wider dv runs several chunks). It walks the keys in tiles of
 // BKV = 64:
-//  1. scores: each invocation computes an 8 row x 4 key block of S = q k^T * scale, reading q
+//  1. scores: each invocation computes a 16 row x 8 key block of S = q k^T * scale, reading q
 //     and k straight from storage (vec4 along d when d % 4 == 0) into named registers, and
 //     stores it transposed (key-major, rows contiguous) in workgroup memory;
-//  2. online softmax in registers: the 16 invocations sharing rows exchange partial row maxima
+//  2. online softmax in registers: the 8 invocations sharing rows exchange partial row maxima
 //     through workgroup memory, so all of them hold the same running max m; each turns its
 //     scores into P = exp(S - m), keeps its own partial row sum l (rescaled like the output),
 //     rescales its output block by alpha = exp(m_old - m) and stores P for step 3; the partial
 //     sums are added up once at the end;
-//  3. P v: each invocation owns an 8 row x 8 column block of the output in registers, reading
-//     P (vec4 over rows) from workgroup memory and v (vec4 along dv when dv % 4 == 0) from
-//     storage.
+//  3. P v: each invocation owns a 16 row x 16 column block of the output (the same rows) in
+//     registers, reading P (vec4 over rows) from workgroup memory and v (vec4 along dv when
+//     dv % 4 == 0) from storage.
 // Tuned for CPU Vulkan (llvmpipe), where loads are per-lane scalar loops and barriers are
-// coroutine switches: few, wide loads per FMA and two barriers per 64 keys (the score and
-// maximum buffers are rewritten only after the next barrier, so no third one is needed). Rows and keys
-// past the edges are clamped for loading; their scores are masked to P = 0 and their outputs
-// are not stored.
+// coroutine switches (a workgroup of 8 is one 8-wide SIMD batch): few, wide loads per FMA (24 loads per 512 FMAs for the scores,
+// 8 per 256 for P v) and two barriers per 64 keys (the score and maximum buffers are
+// rewritten only after the next barrier, so no third one is needed). Rows and keys past the
+// edges are clamped for loading; their scores are masked to P = 0 and their outputs are not
+// stored.
 
 override D4: bool = false; // d % 4 == 0
 override V4: bool = false; // dv % 4 == 0
 
-const BQ: u32 = 32u;
+const BQ: u32 = 16u;
 const BKV: u32 = 64u;
 const DVC: u32 = 128u;
-const WG: u32 = 64u;
 
 struct Params {
     nq: u32,
@@ -46,10 +46,10 @@ struct Params {
 @group(0) @binding(4) var<uniform> p: Params;
 
 // Scores, then probabilities, of one key tile: St[(key * BQ + row) / 4][row % 4].
-var<workgroup> St: array<vec4<f32>, 512>; // BKV * BQ / 4
+var<workgroup> St: array<vec4<f32>, 256>; // BKV * BQ / 4
 // Per-invocation partial row maxima of the tile (then, at the end, partial row sums):
-// Pm[(g * BQ + row) / 4][row % 4] for the 16 key groups g.
-var<workgroup> Pm: array<vec4<f32>, 128>; // 16 * BQ / 4
+// Pm[(g * BQ + row) / 4][row % 4] for the 8 key groups g.
+var<workgroup> Pm: array<vec4<f32>, 32>; // 8 * BQ / 4
 
 fn qs(i: u32) -> f32 {
     return q[i >> 2u][i & 3u];
@@ -71,21 +71,13 @@ fn dot4(acc: vec4<f32>, av: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f3
     return fma(vec4<f32>(av.w), vec4<f32>(b0.w, b1.w, b2.w, b3.w), r);
 }
 
-// Eight output columns c .. c + 7 of key row `kr` (element offset of v), clamped into range.
-struct V8 {
-    lo: vec4<f32>,
-    hi: vec4<f32>,
-}
-
-fn load_v8(kr: u32, c: u32) -> V8 {
+// Four output columns c .. c + 3 of key row `kr` (element offset of v), clamped into range.
+fn load_v4(kr: u32, c: u32) -> vec4<f32> {
     let dv = p.dv;
     if (V4) {
-        return V8(v[(kr + min(c, dv - 4u)) >> 2u], v[(kr + min(c + 4u, dv - 4u)) >> 2u]);
+        return v[(kr + min(c, dv - 4u)) >> 2u];
     }
-    return V8(
-        vec4<f32>(vs(kr + min(c, dv - 1u)), vs(kr + min(c + 1u, dv - 1u)), vs(kr + min(c + 2u, dv - 1u)), vs(kr + min(c + 3u, dv - 1u))),
-        vec4<f32>(vs(kr + min(c + 4u, dv - 1u)), vs(kr + min(c + 5u, dv - 1u)), vs(kr + min(c + 6u, dv - 1u)), vs(kr + min(c + 7u, dv - 1u))),
-    );
+    return vec4<f32>(vs(kr + min(c, dv - 1u)), vs(kr + min(c + 1u, dv - 1u)), vs(kr + min(c + 2u, dv - 1u)), vs(kr + min(c + 3u, dv - 1u)));
 }
 
 fn store(gq: u32, rowbase: u32, c: u32, o: vec4<f32>, inv: f32) {
@@ -99,7 +91,7 @@ fn store(gq: u32, rowbase: u32, c: u32, o: vec4<f32>, inv: f32) {
     }
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(8)
 fn attention(@builtin(local_invocation_index) tid: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     let H = p.h;
     let d = p.d;
@@ -111,11 +103,10 @@ fn attention(@builtin(local_invocation_index) tid: u32, @builtin(workgroup_id) w
     let bi = bh / H;
     let hi = bh % H;
     let c0 = wid.z * DVC;
-    // scores block: rows r0 .. r0 + 7, keys kq0 .. kq0 + 3 of the tile
-    let r0 = (tid / 16u) * 8u;
-    let kq0 = (tid % 16u) * 4u;
-    // output block: rows r0 .. r0 + 7, columns cc .. cc + 7
-    let cc = c0 + (tid % 16u) * 8u;
+    // rows r0 .. r0 + 15; score keys kq0 .. kq0 + 7 of the tile; output columns cc .. cc + 15
+    let r0 = (tid / 8u) * 16u;
+    let kq0 = (tid % 8u) * 8u;
+    let cc = c0 + (tid % 8u) * 16u;
     let qr0 = ((bi * nq + min(q0 + r0 + 0u, nq - 1u)) * H + hi) * d;
     let qr1 = ((bi * nq + min(q0 + r0 + 1u, nq - 1u)) * H + hi) * d;
     let qr2 = ((bi * nq + min(q0 + r0 + 2u, nq - 1u)) * H + hi) * d;
@@ -124,215 +115,687 @@ fn attention(@builtin(local_invocation_index) tid: u32, @builtin(workgroup_id) w
     let qr5 = ((bi * nq + min(q0 + r0 + 5u, nq - 1u)) * H + hi) * d;
     let qr6 = ((bi * nq + min(q0 + r0 + 6u, nq - 1u)) * H + hi) * d;
     let qr7 = ((bi * nq + min(q0 + r0 + 7u, nq - 1u)) * H + hi) * d;
+    let qr8 = ((bi * nq + min(q0 + r0 + 8u, nq - 1u)) * H + hi) * d;
+    let qr9 = ((bi * nq + min(q0 + r0 + 9u, nq - 1u)) * H + hi) * d;
+    let qr10 = ((bi * nq + min(q0 + r0 + 10u, nq - 1u)) * H + hi) * d;
+    let qr11 = ((bi * nq + min(q0 + r0 + 11u, nq - 1u)) * H + hi) * d;
+    let qr12 = ((bi * nq + min(q0 + r0 + 12u, nq - 1u)) * H + hi) * d;
+    let qr13 = ((bi * nq + min(q0 + r0 + 13u, nq - 1u)) * H + hi) * d;
+    let qr14 = ((bi * nq + min(q0 + r0 + 14u, nq - 1u)) * H + hi) * d;
+    let qr15 = ((bi * nq + min(q0 + r0 + 15u, nq - 1u)) * H + hi) * d;
     var o0a = vec4<f32>(0.0);
     var o0b = vec4<f32>(0.0);
+    var o0c = vec4<f32>(0.0);
+    var o0d = vec4<f32>(0.0);
     var o1a = vec4<f32>(0.0);
     var o1b = vec4<f32>(0.0);
+    var o1c = vec4<f32>(0.0);
+    var o1d = vec4<f32>(0.0);
     var o2a = vec4<f32>(0.0);
     var o2b = vec4<f32>(0.0);
+    var o2c = vec4<f32>(0.0);
+    var o2d = vec4<f32>(0.0);
     var o3a = vec4<f32>(0.0);
     var o3b = vec4<f32>(0.0);
+    var o3c = vec4<f32>(0.0);
+    var o3d = vec4<f32>(0.0);
     var o4a = vec4<f32>(0.0);
     var o4b = vec4<f32>(0.0);
+    var o4c = vec4<f32>(0.0);
+    var o4d = vec4<f32>(0.0);
     var o5a = vec4<f32>(0.0);
     var o5b = vec4<f32>(0.0);
+    var o5c = vec4<f32>(0.0);
+    var o5d = vec4<f32>(0.0);
     var o6a = vec4<f32>(0.0);
     var o6b = vec4<f32>(0.0);
+    var o6c = vec4<f32>(0.0);
+    var o6d = vec4<f32>(0.0);
     var o7a = vec4<f32>(0.0);
     var o7b = vec4<f32>(0.0);
-    let pm0 = ((tid % 16u) * BQ + r0) >> 2u;
-    var m_lo = vec4<f32>(-1.0e30);
-    var m_hi = vec4<f32>(-1.0e30);
-    var l_lo = vec4<f32>(0.0);
-    var l_hi = vec4<f32>(0.0);
+    var o7c = vec4<f32>(0.0);
+    var o7d = vec4<f32>(0.0);
+    var o8a = vec4<f32>(0.0);
+    var o8b = vec4<f32>(0.0);
+    var o8c = vec4<f32>(0.0);
+    var o8d = vec4<f32>(0.0);
+    var o9a = vec4<f32>(0.0);
+    var o9b = vec4<f32>(0.0);
+    var o9c = vec4<f32>(0.0);
+    var o9d = vec4<f32>(0.0);
+    var o10a = vec4<f32>(0.0);
+    var o10b = vec4<f32>(0.0);
+    var o10c = vec4<f32>(0.0);
+    var o10d = vec4<f32>(0.0);
+    var o11a = vec4<f32>(0.0);
+    var o11b = vec4<f32>(0.0);
+    var o11c = vec4<f32>(0.0);
+    var o11d = vec4<f32>(0.0);
+    var o12a = vec4<f32>(0.0);
+    var o12b = vec4<f32>(0.0);
+    var o12c = vec4<f32>(0.0);
+    var o12d = vec4<f32>(0.0);
+    var o13a = vec4<f32>(0.0);
+    var o13b = vec4<f32>(0.0);
+    var o13c = vec4<f32>(0.0);
+    var o13d = vec4<f32>(0.0);
+    var o14a = vec4<f32>(0.0);
+    var o14b = vec4<f32>(0.0);
+    var o14c = vec4<f32>(0.0);
+    var o14d = vec4<f32>(0.0);
+    var o15a = vec4<f32>(0.0);
+    var o15b = vec4<f32>(0.0);
+    var o15c = vec4<f32>(0.0);
+    var o15d = vec4<f32>(0.0);
+    let pm0 = ((tid % 8u) * BQ + r0) >> 2u;
+    var m0 = vec4<f32>(-1.0e30);
+    var l0 = vec4<f32>(0.0);
+    var m1 = vec4<f32>(-1.0e30);
+    var l1 = vec4<f32>(0.0);
+    var m2 = vec4<f32>(-1.0e30);
+    var l2 = vec4<f32>(0.0);
+    var m3 = vec4<f32>(-1.0e30);
+    var l3 = vec4<f32>(0.0);
     for (var j0 = 0u; j0 < nk; j0 += BKV) {
         let kr0 = ((bi * nk + min(j0 + kq0 + 0u, nk - 1u)) * H + hi) * d;
         let kr1 = ((bi * nk + min(j0 + kq0 + 1u, nk - 1u)) * H + hi) * d;
         let kr2 = ((bi * nk + min(j0 + kq0 + 2u, nk - 1u)) * H + hi) * d;
         let kr3 = ((bi * nk + min(j0 + kq0 + 3u, nk - 1u)) * H + hi) * d;
-        var s0 = vec4<f32>(0.0);
-        var s1 = vec4<f32>(0.0);
-        var s2 = vec4<f32>(0.0);
-        var s3 = vec4<f32>(0.0);
-        var s4 = vec4<f32>(0.0);
-        var s5 = vec4<f32>(0.0);
-        var s6 = vec4<f32>(0.0);
-        var s7 = vec4<f32>(0.0);
+        let kr4 = ((bi * nk + min(j0 + kq0 + 4u, nk - 1u)) * H + hi) * d;
+        let kr5 = ((bi * nk + min(j0 + kq0 + 5u, nk - 1u)) * H + hi) * d;
+        let kr6 = ((bi * nk + min(j0 + kq0 + 6u, nk - 1u)) * H + hi) * d;
+        let kr7 = ((bi * nk + min(j0 + kq0 + 7u, nk - 1u)) * H + hi) * d;
+        var s0a = vec4<f32>(0.0);
+        var s0b = vec4<f32>(0.0);
+        var s1a = vec4<f32>(0.0);
+        var s1b = vec4<f32>(0.0);
+        var s2a = vec4<f32>(0.0);
+        var s2b = vec4<f32>(0.0);
+        var s3a = vec4<f32>(0.0);
+        var s3b = vec4<f32>(0.0);
+        var s4a = vec4<f32>(0.0);
+        var s4b = vec4<f32>(0.0);
+        var s5a = vec4<f32>(0.0);
+        var s5b = vec4<f32>(0.0);
+        var s6a = vec4<f32>(0.0);
+        var s6b = vec4<f32>(0.0);
+        var s7a = vec4<f32>(0.0);
+        var s7b = vec4<f32>(0.0);
+        var s8a = vec4<f32>(0.0);
+        var s8b = vec4<f32>(0.0);
+        var s9a = vec4<f32>(0.0);
+        var s9b = vec4<f32>(0.0);
+        var s10a = vec4<f32>(0.0);
+        var s10b = vec4<f32>(0.0);
+        var s11a = vec4<f32>(0.0);
+        var s11b = vec4<f32>(0.0);
+        var s12a = vec4<f32>(0.0);
+        var s12b = vec4<f32>(0.0);
+        var s13a = vec4<f32>(0.0);
+        var s13b = vec4<f32>(0.0);
+        var s14a = vec4<f32>(0.0);
+        var s14b = vec4<f32>(0.0);
+        var s15a = vec4<f32>(0.0);
+        var s15b = vec4<f32>(0.0);
         if (D4) {
             for (var dd = 0u; dd < d; dd += 4u) {
                 let kb0 = k[(kr0 + dd) >> 2u];
                 let kb1 = k[(kr1 + dd) >> 2u];
                 let kb2 = k[(kr2 + dd) >> 2u];
                 let kb3 = k[(kr3 + dd) >> 2u];
-                s0 = dot4(s0, q[(qr0 + dd) >> 2u], kb0, kb1, kb2, kb3);
-                s1 = dot4(s1, q[(qr1 + dd) >> 2u], kb0, kb1, kb2, kb3);
-                s2 = dot4(s2, q[(qr2 + dd) >> 2u], kb0, kb1, kb2, kb3);
-                s3 = dot4(s3, q[(qr3 + dd) >> 2u], kb0, kb1, kb2, kb3);
-                s4 = dot4(s4, q[(qr4 + dd) >> 2u], kb0, kb1, kb2, kb3);
-                s5 = dot4(s5, q[(qr5 + dd) >> 2u], kb0, kb1, kb2, kb3);
-                s6 = dot4(s6, q[(qr6 + dd) >> 2u], kb0, kb1, kb2, kb3);
-                s7 = dot4(s7, q[(qr7 + dd) >> 2u], kb0, kb1, kb2, kb3);
+                let kb4 = k[(kr4 + dd) >> 2u];
+                let kb5 = k[(kr5 + dd) >> 2u];
+                let kb6 = k[(kr6 + dd) >> 2u];
+                let kb7 = k[(kr7 + dd) >> 2u];
+                let qa0 = q[(qr0 + dd) >> 2u];
+                s0a = dot4(s0a, qa0, kb0, kb1, kb2, kb3);
+                s0b = dot4(s0b, qa0, kb4, kb5, kb6, kb7);
+                let qa1 = q[(qr1 + dd) >> 2u];
+                s1a = dot4(s1a, qa1, kb0, kb1, kb2, kb3);
+                s1b = dot4(s1b, qa1, kb4, kb5, kb6, kb7);
+                let qa2 = q[(qr2 + dd) >> 2u];
+                s2a = dot4(s2a, qa2, kb0, kb1, kb2, kb3);
+                s2b = dot4(s2b, qa2, kb4, kb5, kb6, kb7);
+                let qa3 = q[(qr3 + dd) >> 2u];
+                s3a = dot4(s3a, qa3, kb0, kb1, kb2, kb3);
+                s3b = dot4(s3b, qa3, kb4, kb5, kb6, kb7);
+                let qa4 = q[(qr4 + dd) >> 2u];
+                s4a = dot4(s4a, qa4, kb0, kb1, kb2, kb3);
+                s4b = dot4(s4b, qa4, kb4, kb5, kb6, kb7);
+                let qa5 = q[(qr5 + dd) >> 2u];
+                s5a = dot4(s5a, qa5, kb0, kb1, kb2, kb3);
+                s5b = dot4(s5b, qa5, kb4, kb5, kb6, kb7);
+                let qa6 = q[(qr6 + dd) >> 2u];
+                s6a = dot4(s6a, qa6, kb0, kb1, kb2, kb3);
+                s6b = dot4(s6b, qa6, kb4, kb5, kb6, kb7);
+                let qa7 = q[(qr7 + dd) >> 2u];
+                s7a = dot4(s7a, qa7, kb0, kb1, kb2, kb3);
+                s7b = dot4(s7b, qa7, kb4, kb5, kb6, kb7);
+                let qa8 = q[(qr8 + dd) >> 2u];
+                s8a = dot4(s8a, qa8, kb0, kb1, kb2, kb3);
+                s8b = dot4(s8b, qa8, kb4, kb5, kb6, kb7);
+                let qa9 = q[(qr9 + dd) >> 2u];
+                s9a = dot4(s9a, qa9, kb0, kb1, kb2, kb3);
+                s9b = dot4(s9b, qa9, kb4, kb5, kb6, kb7);
+                let qa10 = q[(qr10 + dd) >> 2u];
+                s10a = dot4(s10a, qa10, kb0, kb1, kb2, kb3);
+                s10b = dot4(s10b, qa10, kb4, kb5, kb6, kb7);
+                let qa11 = q[(qr11 + dd) >> 2u];
+                s11a = dot4(s11a, qa11, kb0, kb1, kb2, kb3);
+                s11b = dot4(s11b, qa11, kb4, kb5, kb6, kb7);
+                let qa12 = q[(qr12 + dd) >> 2u];
+                s12a = dot4(s12a, qa12, kb0, kb1, kb2, kb3);
+                s12b = dot4(s12b, qa12, kb4, kb5, kb6, kb7);
+                let qa13 = q[(qr13 + dd) >> 2u];
+                s13a = dot4(s13a, qa13, kb0, kb1, kb2, kb3);
+                s13b = dot4(s13b, qa13, kb4, kb5, kb6, kb7);
+                let qa14 = q[(qr14 + dd) >> 2u];
+                s14a = dot4(s14a, qa14, kb0, kb1, kb2, kb3);
+                s14b = dot4(s14b, qa14, kb4, kb5, kb6, kb7);
+                let qa15 = q[(qr15 + dd) >> 2u];
+                s15a = dot4(s15a, qa15, kb0, kb1, kb2, kb3);
+                s15b = dot4(s15b, qa15, kb4, kb5, kb6, kb7);
             }
         } else {
             for (var dd = 0u; dd < d; dd++) {
-                let kb = vec4<f32>(ks(kr0 + dd), ks(kr1 + dd), ks(kr2 + dd), ks(kr3 + dd));
-                s0 = fma(vec4<f32>(qs(qr0 + dd)), kb, s0);
-                s1 = fma(vec4<f32>(qs(qr1 + dd)), kb, s1);
-                s2 = fma(vec4<f32>(qs(qr2 + dd)), kb, s2);
-                s3 = fma(vec4<f32>(qs(qr3 + dd)), kb, s3);
-                s4 = fma(vec4<f32>(qs(qr4 + dd)), kb, s4);
-                s5 = fma(vec4<f32>(qs(qr5 + dd)), kb, s5);
-                s6 = fma(vec4<f32>(qs(qr6 + dd)), kb, s6);
-                s7 = fma(vec4<f32>(qs(qr7 + dd)), kb, s7);
+                let kba = vec4<f32>(ks(kr0 + dd), ks(kr1 + dd), ks(kr2 + dd), ks(kr3 + dd));
+                let kbb = vec4<f32>(ks(kr4 + dd), ks(kr5 + dd), ks(kr6 + dd), ks(kr7 + dd));
+                let qa0 = vec4<f32>(qs(qr0 + dd));
+                s0a = fma(qa0, kba, s0a);
+                s0b = fma(qa0, kbb, s0b);
+                let qa1 = vec4<f32>(qs(qr1 + dd));
+                s1a = fma(qa1, kba, s1a);
+                s1b = fma(qa1, kbb, s1b);
+                let qa2 = vec4<f32>(qs(qr2 + dd));
+                s2a = fma(qa2, kba, s2a);
+                s2b = fma(qa2, kbb, s2b);
+                let qa3 = vec4<f32>(qs(qr3 + dd));
+                s3a = fma(qa3, kba, s3a);
+                s3b = fma(qa3, kbb, s3b);
+                let qa4 = vec4<f32>(qs(qr4 + dd));
+                s4a = fma(qa4, kba, s4a);
+                s4b = fma(qa4, kbb, s4b);
+                let qa5 = vec4<f32>(qs(qr5 + dd));
+                s5a = fma(qa5, kba, s5a);
+                s5b = fma(qa5, kbb, s5b);
+                let qa6 = vec4<f32>(qs(qr6 + dd));
+                s6a = fma(qa6, kba, s6a);
+                s6b = fma(qa6, kbb, s6b);
+                let qa7 = vec4<f32>(qs(qr7 + dd));
+                s7a = fma(qa7, kba, s7a);
+                s7b = fma(qa7, kbb, s7b);
+                let qa8 = vec4<f32>(qs(qr8 + dd));
+                s8a = fma(qa8, kba, s8a);
+                s8b = fma(qa8, kbb, s8b);
+                let qa9 = vec4<f32>(qs(qr9 + dd));
+                s9a = fma(qa9, kba, s9a);
+                s9b = fma(qa9, kbb, s9b);
+                let qa10 = vec4<f32>(qs(qr10 + dd));
+                s10a = fma(qa10, kba, s10a);
+                s10b = fma(qa10, kbb, s10b);
+                let qa11 = vec4<f32>(qs(qr11 + dd));
+                s11a = fma(qa11, kba, s11a);
+                s11b = fma(qa11, kbb, s11b);
+                let qa12 = vec4<f32>(qs(qr12 + dd));
+                s12a = fma(qa12, kba, s12a);
+                s12b = fma(qa12, kbb, s12b);
+                let qa13 = vec4<f32>(qs(qr13 + dd));
+                s13a = fma(qa13, kba, s13a);
+                s13b = fma(qa13, kbb, s13b);
+                let qa14 = vec4<f32>(qs(qr14 + dd));
+                s14a = fma(qa14, kba, s14a);
+                s14b = fma(qa14, kbb, s14b);
+                let qa15 = vec4<f32>(qs(qr15 + dd));
+                s15a = fma(qa15, kba, s15a);
+                s15b = fma(qa15, kbb, s15b);
             }
         }
         let nvalid = min(BKV, nk - j0);
-        let kvalid = vec4<u32>(kq0) + vec4<u32>(0u, 1u, 2u, 3u) < vec4<u32>(nvalid);
-        s0 = select(vec4<f32>(-1.0e30), s0 * p.scale, kvalid);
-        s1 = select(vec4<f32>(-1.0e30), s1 * p.scale, kvalid);
-        s2 = select(vec4<f32>(-1.0e30), s2 * p.scale, kvalid);
-        s3 = select(vec4<f32>(-1.0e30), s3 * p.scale, kvalid);
-        s4 = select(vec4<f32>(-1.0e30), s4 * p.scale, kvalid);
-        s5 = select(vec4<f32>(-1.0e30), s5 * p.scale, kvalid);
-        s6 = select(vec4<f32>(-1.0e30), s6 * p.scale, kvalid);
-        s7 = select(vec4<f32>(-1.0e30), s7 * p.scale, kvalid);
-        Pm[pm0] = vec4<f32>(max(max(s0.x, s0.y), max(s0.z, s0.w)), max(max(s1.x, s1.y), max(s1.z, s1.w)), max(max(s2.x, s2.y), max(s2.z, s2.w)), max(max(s3.x, s3.y), max(s3.z, s3.w)));
-        Pm[pm0 + 1u] = vec4<f32>(max(max(s4.x, s4.y), max(s4.z, s4.w)), max(max(s5.x, s5.y), max(s5.z, s5.w)), max(max(s6.x, s6.y), max(s6.z, s6.w)), max(max(s7.x, s7.y), max(s7.z, s7.w)));
+        let kva = vec4<u32>(kq0) + vec4<u32>(0u, 1u, 2u, 3u) < vec4<u32>(nvalid);
+        let kvb = vec4<u32>(kq0) + vec4<u32>(4u, 5u, 6u, 7u) < vec4<u32>(nvalid);
+        s0a = select(vec4<f32>(-1.0e30), s0a * p.scale, kva);
+        s0b = select(vec4<f32>(-1.0e30), s0b * p.scale, kvb);
+        s1a = select(vec4<f32>(-1.0e30), s1a * p.scale, kva);
+        s1b = select(vec4<f32>(-1.0e30), s1b * p.scale, kvb);
+        s2a = select(vec4<f32>(-1.0e30), s2a * p.scale, kva);
+        s2b = select(vec4<f32>(-1.0e30), s2b * p.scale, kvb);
+        s3a = select(vec4<f32>(-1.0e30), s3a * p.scale, kva);
+        s3b = select(vec4<f32>(-1.0e30), s3b * p.scale, kvb);
+        s4a = select(vec4<f32>(-1.0e30), s4a * p.scale, kva);
+        s4b = select(vec4<f32>(-1.0e30), s4b * p.scale, kvb);
+        s5a = select(vec4<f32>(-1.0e30), s5a * p.scale, kva);
+        s5b = select(vec4<f32>(-1.0e30), s5b * p.scale, kvb);
+        s6a = select(vec4<f32>(-1.0e30), s6a * p.scale, kva);
+        s6b = select(vec4<f32>(-1.0e30), s6b * p.scale, kvb);
+        s7a = select(vec4<f32>(-1.0e30), s7a * p.scale, kva);
+        s7b = select(vec4<f32>(-1.0e30), s7b * p.scale, kvb);
+        s8a = select(vec4<f32>(-1.0e30), s8a * p.scale, kva);
+        s8b = select(vec4<f32>(-1.0e30), s8b * p.scale, kvb);
+        s9a = select(vec4<f32>(-1.0e30), s9a * p.scale, kva);
+        s9b = select(vec4<f32>(-1.0e30), s9b * p.scale, kvb);
+        s10a = select(vec4<f32>(-1.0e30), s10a * p.scale, kva);
+        s10b = select(vec4<f32>(-1.0e30), s10b * p.scale, kvb);
+        s11a = select(vec4<f32>(-1.0e30), s11a * p.scale, kva);
+        s11b = select(vec4<f32>(-1.0e30), s11b * p.scale, kvb);
+        s12a = select(vec4<f32>(-1.0e30), s12a * p.scale, kva);
+        s12b = select(vec4<f32>(-1.0e30), s12b * p.scale, kvb);
+        s13a = select(vec4<f32>(-1.0e30), s13a * p.scale, kva);
+        s13b = select(vec4<f32>(-1.0e30), s13b * p.scale, kvb);
+        s14a = select(vec4<f32>(-1.0e30), s14a * p.scale, kva);
+        s14b = select(vec4<f32>(-1.0e30), s14b * p.scale, kvb);
+        s15a = select(vec4<f32>(-1.0e30), s15a * p.scale, kva);
+        s15b = select(vec4<f32>(-1.0e30), s15b * p.scale, kvb);
+        Pm[pm0 + 0u] = vec4<f32>(max(max(max(s0a.x, s0a.y), max(s0a.z, s0a.w)), max(max(s0b.x, s0b.y), max(s0b.z, s0b.w))), max(max(max(s1a.x, s1a.y), max(s1a.z, s1a.w)), max(max(s1b.x, s1b.y), max(s1b.z, s1b.w))), max(max(max(s2a.x, s2a.y), max(s2a.z, s2a.w)), max(max(s2b.x, s2b.y), max(s2b.z, s2b.w))), max(max(max(s3a.x, s3a.y), max(s3a.z, s3a.w)), max(max(s3b.x, s3b.y), max(s3b.z, s3b.w))));
+        Pm[pm0 + 1u] = vec4<f32>(max(max(max(s4a.x, s4a.y), max(s4a.z, s4a.w)), max(max(s4b.x, s4b.y), max(s4b.z, s4b.w))), max(max(max(s5a.x, s5a.y), max(s5a.z, s5a.w)), max(max(s5b.x, s5b.y), max(s5b.z, s5b.w))), max(max(max(s6a.x, s6a.y), max(s6a.z, s6a.w)), max(max(s6b.x, s6b.y), max(s6b.z, s6b.w))), max(max(max(s7a.x, s7a.y), max(s7a.z, s7a.w)), max(max(s7b.x, s7b.y), max(s7b.z, s7b.w))));
+        Pm[pm0 + 2u] = vec4<f32>(max(max(max(s8a.x, s8a.y), max(s8a.z, s8a.w)), max(max(s8b.x, s8b.y), max(s8b.z, s8b.w))), max(max(max(s9a.x, s9a.y), max(s9a.z, s9a.w)), max(max(s9b.x, s9b.y), max(s9b.z, s9b.w))), max(max(max(s10a.x, s10a.y), max(s10a.z, s10a.w)), max(max(s10b.x, s10b.y), max(s10b.z, s10b.w))), max(max(max(s11a.x, s11a.y), max(s11a.z, s11a.w)), max(max(s11b.x, s11b.y), max(s11b.z, s11b.w))));
+        Pm[pm0 + 3u] = vec4<f32>(max(max(max(s12a.x, s12a.y), max(s12a.z, s12a.w)), max(max(s12b.x, s12b.y), max(s12b.z, s12b.w))), max(max(max(s13a.x, s13a.y), max(s13a.z, s13a.w)), max(max(s13b.x, s13b.y), max(s13b.z, s13b.w))), max(max(max(s14a.x, s14a.y), max(s14a.z, s14a.w)), max(max(s14b.x, s14b.y), max(s14b.z, s14b.w))), max(max(max(s15a.x, s15a.y), max(s15a.z, s15a.w)), max(max(s15b.x, s15b.y), max(s15b.z, s15b.w))));
         workgroupBarrier();
-        var n_lo = m_lo;
-        var n_hi = m_hi;
-        for (var g = 0u; g < 16u; g++) {
-            n_lo = max(n_lo, Pm[(g * BQ + r0) >> 2u]);
-            n_hi = max(n_hi, Pm[((g * BQ + r0) >> 2u) + 1u]);
+        var n0 = m0;
+        var n1 = m1;
+        var n2 = m2;
+        var n3 = m3;
+        for (var g = 0u; g < 8u; g++) {
+            n0 = max(n0, Pm[((g * BQ + r0) >> 2u) + 0u]);
+            n1 = max(n1, Pm[((g * BQ + r0) >> 2u) + 1u]);
+            n2 = max(n2, Pm[((g * BQ + r0) >> 2u) + 2u]);
+            n3 = max(n3, Pm[((g * BQ + r0) >> 2u) + 3u]);
         }
-        let al = exp(m_lo - n_lo);
-        let ah = exp(m_hi - n_hi);
-        m_lo = n_lo;
-        m_hi = n_hi;
-        s0 = exp(s0 - vec4<f32>(n_lo.x));
-        s1 = exp(s1 - vec4<f32>(n_lo.y));
-        s2 = exp(s2 - vec4<f32>(n_lo.z));
-        s3 = exp(s3 - vec4<f32>(n_lo.w));
-        s4 = exp(s4 - vec4<f32>(n_hi.x));
-        s5 = exp(s5 - vec4<f32>(n_hi.y));
-        s6 = exp(s6 - vec4<f32>(n_hi.z));
-        s7 = exp(s7 - vec4<f32>(n_hi.w));
-        l_lo = fma(l_lo, al, vec4<f32>(dot(s0, vec4<f32>(1.0)), dot(s1, vec4<f32>(1.0)), dot(s2, vec4<f32>(1.0)), dot(s3, vec4<f32>(1.0))));
-        l_hi = fma(l_hi, ah, vec4<f32>(dot(s4, vec4<f32>(1.0)), dot(s5, vec4<f32>(1.0)), dot(s6, vec4<f32>(1.0)), dot(s7, vec4<f32>(1.0))));
-        St[((kq0 + 0u) * BQ + r0) >> 2u] = vec4<f32>(s0.x, s1.x, s2.x, s3.x);
-        St[((kq0 + 0u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4.x, s5.x, s6.x, s7.x);
-        St[((kq0 + 1u) * BQ + r0) >> 2u] = vec4<f32>(s0.y, s1.y, s2.y, s3.y);
-        St[((kq0 + 1u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4.y, s5.y, s6.y, s7.y);
-        St[((kq0 + 2u) * BQ + r0) >> 2u] = vec4<f32>(s0.z, s1.z, s2.z, s3.z);
-        St[((kq0 + 2u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4.z, s5.z, s6.z, s7.z);
-        St[((kq0 + 3u) * BQ + r0) >> 2u] = vec4<f32>(s0.w, s1.w, s2.w, s3.w);
-        St[((kq0 + 3u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4.w, s5.w, s6.w, s7.w);
-        o0a *= al.x;
-        o0b *= al.x;
-        o1a *= al.y;
-        o1b *= al.y;
-        o2a *= al.z;
-        o2b *= al.z;
-        o3a *= al.w;
-        o3b *= al.w;
-        o4a *= ah.x;
-        o4b *= ah.x;
-        o5a *= ah.y;
-        o5b *= ah.y;
-        o6a *= ah.z;
-        o6b *= ah.z;
-        o7a *= ah.w;
-        o7b *= ah.w;
+        let al0 = exp(m0 - n0);
+        m0 = n0;
+        let al1 = exp(m1 - n1);
+        m1 = n1;
+        let al2 = exp(m2 - n2);
+        m2 = n2;
+        let al3 = exp(m3 - n3);
+        m3 = n3;
+        s0a = exp(s0a - vec4<f32>(n0.x));
+        s0b = exp(s0b - vec4<f32>(n0.x));
+        s1a = exp(s1a - vec4<f32>(n0.y));
+        s1b = exp(s1b - vec4<f32>(n0.y));
+        s2a = exp(s2a - vec4<f32>(n0.z));
+        s2b = exp(s2b - vec4<f32>(n0.z));
+        s3a = exp(s3a - vec4<f32>(n0.w));
+        s3b = exp(s3b - vec4<f32>(n0.w));
+        s4a = exp(s4a - vec4<f32>(n1.x));
+        s4b = exp(s4b - vec4<f32>(n1.x));
+        s5a = exp(s5a - vec4<f32>(n1.y));
+        s5b = exp(s5b - vec4<f32>(n1.y));
+        s6a = exp(s6a - vec4<f32>(n1.z));
+        s6b = exp(s6b - vec4<f32>(n1.z));
+        s7a = exp(s7a - vec4<f32>(n1.w));
+        s7b = exp(s7b - vec4<f32>(n1.w));
+        s8a = exp(s8a - vec4<f32>(n2.x));
+        s8b = exp(s8b - vec4<f32>(n2.x));
+        s9a = exp(s9a - vec4<f32>(n2.y));
+        s9b = exp(s9b - vec4<f32>(n2.y));
+        s10a = exp(s10a - vec4<f32>(n2.z));
+        s10b = exp(s10b - vec4<f32>(n2.z));
+        s11a = exp(s11a - vec4<f32>(n2.w));
+        s11b = exp(s11b - vec4<f32>(n2.w));
+        s12a = exp(s12a - vec4<f32>(n3.x));
+        s12b = exp(s12b - vec4<f32>(n3.x));
+        s13a = exp(s13a - vec4<f32>(n3.y));
+        s13b = exp(s13b - vec4<f32>(n3.y));
+        s14a = exp(s14a - vec4<f32>(n3.z));
+        s14b = exp(s14b - vec4<f32>(n3.z));
+        s15a = exp(s15a - vec4<f32>(n3.w));
+        s15b = exp(s15b - vec4<f32>(n3.w));
+        l0 = fma(l0, al0, vec4<f32>(dot(s0a + s0b, vec4<f32>(1.0)), dot(s1a + s1b, vec4<f32>(1.0)), dot(s2a + s2b, vec4<f32>(1.0)), dot(s3a + s3b, vec4<f32>(1.0))));
+        l1 = fma(l1, al1, vec4<f32>(dot(s4a + s4b, vec4<f32>(1.0)), dot(s5a + s5b, vec4<f32>(1.0)), dot(s6a + s6b, vec4<f32>(1.0)), dot(s7a + s7b, vec4<f32>(1.0))));
+        l2 = fma(l2, al2, vec4<f32>(dot(s8a + s8b, vec4<f32>(1.0)), dot(s9a + s9b, vec4<f32>(1.0)), dot(s10a + s10b, vec4<f32>(1.0)), dot(s11a + s11b, vec4<f32>(1.0))));
+        l3 = fma(l3, al3, vec4<f32>(dot(s12a + s12b, vec4<f32>(1.0)), dot(s13a + s13b, vec4<f32>(1.0)), dot(s14a + s14b, vec4<f32>(1.0)), dot(s15a + s15b, vec4<f32>(1.0))));
+        St[((kq0 + 0u) * BQ + r0 + 0u) >> 2u] = vec4<f32>(s0a.x, s1a.x, s2a.x, s3a.x);
+        St[((kq0 + 0u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4a.x, s5a.x, s6a.x, s7a.x);
+        St[((kq0 + 0u) * BQ + r0 + 8u) >> 2u] = vec4<f32>(s8a.x, s9a.x, s10a.x, s11a.x);
+        St[((kq0 + 0u) * BQ + r0 + 12u) >> 2u] = vec4<f32>(s12a.x, s13a.x, s14a.x, s15a.x);
+        St[((kq0 + 1u) * BQ + r0 + 0u) >> 2u] = vec4<f32>(s0a.y, s1a.y, s2a.y, s3a.y);
+        St[((kq0 + 1u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4a.y, s5a.y, s6a.y, s7a.y);
+        St[((kq0 + 1u) * BQ + r0 + 8u) >> 2u] = vec4<f32>(s8a.y, s9a.y, s10a.y, s11a.y);
+        St[((kq0 + 1u) * BQ + r0 + 12u) >> 2u] = vec4<f32>(s12a.y, s13a.y, s14a.y, s15a.y);
+        St[((kq0 + 2u) * BQ + r0 + 0u) >> 2u] = vec4<f32>(s0a.z, s1a.z, s2a.z, s3a.z);
+        St[((kq0 + 2u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4a.z, s5a.z, s6a.z, s7a.z);
+        St[((kq0 + 2u) * BQ + r0 + 8u) >> 2u] = vec4<f32>(s8a.z, s9a.z, s10a.z, s11a.z);
+        St[((kq0 + 2u) * BQ + r0 + 12u) >> 2u] = vec4<f32>(s12a.z, s13a.z, s14a.z, s15a.z);
+        St[((kq0 + 3u) * BQ + r0 + 0u) >> 2u] = vec4<f32>(s0a.w, s1a.w, s2a.w, s3a.w);
+        St[((kq0 + 3u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4a.w, s5a.w, s6a.w, s7a.w);
+        St[((kq0 + 3u) * BQ + r0 + 8u) >> 2u] = vec4<f32>(s8a.w, s9a.w, s10a.w, s11a.w);
+        St[((kq0 + 3u) * BQ + r0 + 12u) >> 2u] = vec4<f32>(s12a.w, s13a.w, s14a.w, s15a.w);
+        St[((kq0 + 4u) * BQ + r0 + 0u) >> 2u] = vec4<f32>(s0b.x, s1b.x, s2b.x, s3b.x);
+        St[((kq0 + 4u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4b.x, s5b.x, s6b.x, s7b.x);
+        St[((kq0 + 4u) * BQ + r0 + 8u) >> 2u] = vec4<f32>(s8b.x, s9b.x, s10b.x, s11b.x);
+        St[((kq0 + 4u) * BQ + r0 + 12u) >> 2u] = vec4<f32>(s12b.x, s13b.x, s14b.x, s15b.x);
+        St[((kq0 + 5u) * BQ + r0 + 0u) >> 2u] = vec4<f32>(s0b.y, s1b.y, s2b.y, s3b.y);
+        St[((kq0 + 5u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4b.y, s5b.y, s6b.y, s7b.y);
+        St[((kq0 + 5u) * BQ + r0 + 8u) >> 2u] = vec4<f32>(s8b.y, s9b.y, s10b.y, s11b.y);
+        St[((kq0 + 5u) * BQ + r0 + 12u) >> 2u] = vec4<f32>(s12b.y, s13b.y, s14b.y, s15b.y);
+        St[((kq0 + 6u) * BQ + r0 + 0u) >> 2u] = vec4<f32>(s0b.z, s1b.z, s2b.z, s3b.z);
+        St[((kq0 + 6u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4b.z, s5b.z, s6b.z, s7b.z);
+        St[((kq0 + 6u) * BQ + r0 + 8u) >> 2u] = vec4<f32>(s8b.z, s9b.z, s10b.z, s11b.z);
+        St[((kq0 + 6u) * BQ + r0 + 12u) >> 2u] = vec4<f32>(s12b.z, s13b.z, s14b.z, s15b.z);
+        St[((kq0 + 7u) * BQ + r0 + 0u) >> 2u] = vec4<f32>(s0b.w, s1b.w, s2b.w, s3b.w);
+        St[((kq0 + 7u) * BQ + r0 + 4u) >> 2u] = vec4<f32>(s4b.w, s5b.w, s6b.w, s7b.w);
+        St[((kq0 + 7u) * BQ + r0 + 8u) >> 2u] = vec4<f32>(s8b.w, s9b.w, s10b.w, s11b.w);
+        St[((kq0 + 7u) * BQ + r0 + 12u) >> 2u] = vec4<f32>(s12b.w, s13b.w, s14b.w, s15b.w);
+        o0a *= al0.x;
+        o0b *= al0.x;
+        o0c *= al0.x;
+        o0d *= al0.x;
+        o1a *= al0.y;
+        o1b *= al0.y;
+        o1c *= al0.y;
+        o1d *= al0.y;
+        o2a *= al0.z;
+        o2b *= al0.z;
+        o2c *= al0.z;
+        o2d *= al0.z;
+        o3a *= al0.w;
+        o3b *= al0.w;
+        o3c *= al0.w;
+        o3d *= al0.w;
+        o4a *= al1.x;
+        o4b *= al1.x;
+        o4c *= al1.x;
+        o4d *= al1.x;
+        o5a *= al1.y;
+        o5b *= al1.y;
+        o5c *= al1.y;
+        o5d *= al1.y;
+        o6a *= al1.z;
+        o6b *= al1.z;
+        o6c *= al1.z;
+        o6d *= al1.z;
+        o7a *= al1.w;
+        o7b *= al1.w;
+        o7c *= al1.w;
+        o7d *= al1.w;
+        o8a *= al2.x;
+        o8b *= al2.x;
+        o8c *= al2.x;
+        o8d *= al2.x;
+        o9a *= al2.y;
+        o9b *= al2.y;
+        o9c *= al2.y;
+        o9d *= al2.y;
+        o10a *= al2.z;
+        o10b *= al2.z;
+        o10c *= al2.z;
+        o10d *= al2.z;
+        o11a *= al2.w;
+        o11b *= al2.w;
+        o11c *= al2.w;
+        o11d *= al2.w;
+        o12a *= al3.x;
+        o12b *= al3.x;
+        o12c *= al3.x;
+        o12d *= al3.x;
+        o13a *= al3.y;
+        o13b *= al3.y;
+        o13c *= al3.y;
+        o13d *= al3.y;
+        o14a *= al3.z;
+        o14b *= al3.z;
+        o14c *= al3.z;
+        o14d *= al3.z;
+        o15a *= al3.w;
+        o15b *= al3.w;
+        o15c *= al3.w;
+        o15d *= al3.w;
         workgroupBarrier();
         for (var jj = 0u; jj < nvalid; jj++) {
-            let pl = St[(jj * BQ + r0) >> 2u];
-            let ph = St[((jj * BQ + r0) >> 2u) + 1u];
-            let vv = load_v8(((bi * nk + j0 + jj) * H + hi) * dv, cc);
-            o0a = fma(vec4<f32>(pl.x), vv.lo, o0a);
-            o0b = fma(vec4<f32>(pl.x), vv.hi, o0b);
-            o1a = fma(vec4<f32>(pl.y), vv.lo, o1a);
-            o1b = fma(vec4<f32>(pl.y), vv.hi, o1b);
-            o2a = fma(vec4<f32>(pl.z), vv.lo, o2a);
-            o2b = fma(vec4<f32>(pl.z), vv.hi, o2b);
-            o3a = fma(vec4<f32>(pl.w), vv.lo, o3a);
-            o3b = fma(vec4<f32>(pl.w), vv.hi, o3b);
-            o4a = fma(vec4<f32>(ph.x), vv.lo, o4a);
-            o4b = fma(vec4<f32>(ph.x), vv.hi, o4b);
-            o5a = fma(vec4<f32>(ph.y), vv.lo, o5a);
-            o5b = fma(vec4<f32>(ph.y), vv.hi, o5b);
-            o6a = fma(vec4<f32>(ph.z), vv.lo, o6a);
-            o6b = fma(vec4<f32>(ph.z), vv.hi, o6b);
-            o7a = fma(vec4<f32>(ph.w), vv.lo, o7a);
-            o7b = fma(vec4<f32>(ph.w), vv.hi, o7b);
+            let pp0 = St[((jj * BQ + r0) >> 2u) + 0u];
+            let pp1 = St[((jj * BQ + r0) >> 2u) + 1u];
+            let pp2 = St[((jj * BQ + r0) >> 2u) + 2u];
+            let pp3 = St[((jj * BQ + r0) >> 2u) + 3u];
+            let vr = ((bi * nk + j0 + jj) * H + hi) * dv;
+            let va = load_v4(vr, cc + 0u);
+            let vb = load_v4(vr, cc + 4u);
+            let vc = load_v4(vr, cc + 8u);
+            let vd = load_v4(vr, cc + 12u);
+            let p0 = vec4<f32>(pp0.x);
+            o0a = fma(p0, va, o0a);
+            o0b = fma(p0, vb, o0b);
+            o0c = fma(p0, vc, o0c);
+            o0d = fma(p0, vd, o0d);
+            let p1 = vec4<f32>(pp0.y);
+            o1a = fma(p1, va, o1a);
+            o1b = fma(p1, vb, o1b);
+            o1c = fma(p1, vc, o1c);
+            o1d = fma(p1, vd, o1d);
+            let p2 = vec4<f32>(pp0.z);
+            o2a = fma(p2, va, o2a);
+            o2b = fma(p2, vb, o2b);
+            o2c = fma(p2, vc, o2c);
+            o2d = fma(p2, vd, o2d);
+            let p3 = vec4<f32>(pp0.w);
+            o3a = fma(p3, va, o3a);
+            o3b = fma(p3, vb, o3b);
+            o3c = fma(p3, vc, o3c);
+            o3d = fma(p3, vd, o3d);
+            let p4 = vec4<f32>(pp1.x);
+            o4a = fma(p4, va, o4a);
+            o4b = fma(p4, vb, o4b);
+            o4c = fma(p4, vc, o4c);
+            o4d = fma(p4, vd, o4d);
+            let p5 = vec4<f32>(pp1.y);
+            o5a = fma(p5, va, o5a);
+            o5b = fma(p5, vb, o5b);
+            o5c = fma(p5, vc, o5c);
+            o5d = fma(p5, vd, o5d);
+            let p6 = vec4<f32>(pp1.z);
+            o6a = fma(p6, va, o6a);
+            o6b = fma(p6, vb, o6b);
+            o6c = fma(p6, vc, o6c);
+            o6d = fma(p6, vd, o6d);
+            let p7 = vec4<f32>(pp1.w);
+            o7a = fma(p7, va, o7a);
+            o7b = fma(p7, vb, o7b);
+            o7c = fma(p7, vc, o7c);
+            o7d = fma(p7, vd, o7d);
+            let p8 = vec4<f32>(pp2.x);
+            o8a = fma(p8, va, o8a);
+            o8b = fma(p8, vb, o8b);
+            o8c = fma(p8, vc, o8c);
+            o8d = fma(p8, vd, o8d);
+            let p9 = vec4<f32>(pp2.y);
+            o9a = fma(p9, va, o9a);
+            o9b = fma(p9, vb, o9b);
+            o9c = fma(p9, vc, o9c);
+            o9d = fma(p9, vd, o9d);
+            let p10 = vec4<f32>(pp2.z);
+            o10a = fma(p10, va, o10a);
+            o10b = fma(p10, vb, o10b);
+            o10c = fma(p10, vc, o10c);
+            o10d = fma(p10, vd, o10d);
+            let p11 = vec4<f32>(pp2.w);
+            o11a = fma(p11, va, o11a);
+            o11b = fma(p11, vb, o11b);
+            o11c = fma(p11, vc, o11c);
+            o11d = fma(p11, vd, o11d);
+            let p12 = vec4<f32>(pp3.x);
+            o12a = fma(p12, va, o12a);
+            o12b = fma(p12, vb, o12b);
+            o12c = fma(p12, vc, o12c);
+            o12d = fma(p12, vd, o12d);
+            let p13 = vec4<f32>(pp3.y);
+            o13a = fma(p13, va, o13a);
+            o13b = fma(p13, vb, o13b);
+            o13c = fma(p13, vc, o13c);
+            o13d = fma(p13, vd, o13d);
+            let p14 = vec4<f32>(pp3.z);
+            o14a = fma(p14, va, o14a);
+            o14b = fma(p14, vb, o14b);
+            o14c = fma(p14, vc, o14c);
+            o14d = fma(p14, vd, o14d);
+            let p15 = vec4<f32>(pp3.w);
+            o15a = fma(p15, va, o15a);
+            o15b = fma(p15, vb, o15b);
+            o15c = fma(p15, vc, o15c);
+            o15d = fma(p15, vd, o15d);
         }
     }
-    // row sums: add up the 16 partial sums of each row
+    // row sums: add up the 8 partial sums of each row
     workgroupBarrier();
-    Pm[pm0] = l_lo;
-    Pm[pm0 + 1u] = l_hi;
+    Pm[pm0 + 0u] = l0;
+    Pm[pm0 + 1u] = l1;
+    Pm[pm0 + 2u] = l2;
+    Pm[pm0 + 3u] = l3;
     workgroupBarrier();
-    var t_lo = vec4<f32>(0.0);
-    var t_hi = vec4<f32>(0.0);
-    for (var g = 0u; g < 16u; g++) {
-        t_lo += Pm[(g * BQ + r0) >> 2u];
-        t_hi += Pm[((g * BQ + r0) >> 2u) + 1u];
+    var t0 = vec4<f32>(0.0);
+    var t1 = vec4<f32>(0.0);
+    var t2 = vec4<f32>(0.0);
+    var t3 = vec4<f32>(0.0);
+    for (var g = 0u; g < 8u; g++) {
+        t0 += Pm[((g * BQ + r0) >> 2u) + 0u];
+        t1 += Pm[((g * BQ + r0) >> 2u) + 1u];
+        t2 += Pm[((g * BQ + r0) >> 2u) + 2u];
+        t3 += Pm[((g * BQ + r0) >> 2u) + 3u];
     }
-    let inv_lo = 1.0 / t_lo;
-    let inv_hi = 1.0 / t_hi;
+    let inv0 = 1.0 / t0;
+    let inv1 = 1.0 / t1;
+    let inv2 = 1.0 / t2;
+    let inv3 = 1.0 / t3;
     {
         let gq = q0 + r0 + 0u;
-        let inv = inv_lo.x;
+        let inv = inv0.x;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc, o0a, inv);
+        store(gq, rowbase, cc + 0u, o0a, inv);
         store(gq, rowbase, cc + 4u, o0b, inv);
+        store(gq, rowbase, cc + 8u, o0c, inv);
+        store(gq, rowbase, cc + 12u, o0d, inv);
     }
     {
         let gq = q0 + r0 + 1u;
-        let inv = inv_lo.y;
+        let inv = inv0.y;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc, o1a, inv);
+        store(gq, rowbase, cc + 0u, o1a, inv);
         store(gq, rowbase, cc + 4u, o1b, inv);
+        store(gq, rowbase, cc + 8u, o1c, inv);
+        store(gq, rowbase, cc + 12u, o1d, inv);
     }
     {
         let gq = q0 + r0 + 2u;
-        let inv = inv_lo.z;
+        let inv = inv0.z;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc, o2a, inv);
+        store(gq, rowbase, cc + 0u, o2a, inv);
         store(gq, rowbase, cc + 4u, o2b, inv);
+        store(gq, rowbase, cc + 8u, o2c, inv);
+        store(gq, rowbase, cc + 12u, o2d, inv);
     }
     {
         let gq = q0 + r0 + 3u;
-        let inv = inv_lo.w;
+        let inv = inv0.w;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc, o3a, inv);
+        store(gq, rowbase, cc + 0u, o3a, inv);
         store(gq, rowbase, cc + 4u, o3b, inv);
+        store(gq, rowbase, cc + 8u, o3c, inv);
+        store(gq, rowbase, cc + 12u, o3d, inv);
     }
     {
         let gq = q0 + r0 + 4u;
-        let inv = inv_hi.x;
+        let inv = inv1.x;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc, o4a, inv);
+        store(gq, rowbase, cc + 0u, o4a, inv);
         store(gq, rowbase, cc + 4u, o4b, inv);
+        store(gq, rowbase, cc + 8u, o4c, inv);
+        store(gq, rowbase, cc + 12u, o4d, inv);
     }
     {
         let gq = q0 + r0 + 5u;
-        let inv = inv_hi.y;
+        let inv = inv1.y;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc, o5a, inv);
+        store(gq, rowbase, cc + 0u, o5a, inv);
         store(gq, rowbase, cc + 4u, o5b, inv);
+        store(gq, rowbase, cc + 8u, o5c, inv);
+        store(gq, rowbase, cc + 12u, o5d, inv);
     }
     {
         let gq = q0 + r0 + 6u;
-        let inv = inv_hi.z;
+        let inv = inv1.z;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc, o6a, inv);
+        store(gq, rowbase, cc + 0u, o6a, inv);
         store(gq, rowbase, cc + 4u, o6b, inv);
+        store(gq, rowbase, cc + 8u, o6c, inv);
+        store(gq, rowbase, cc + 12u, o6d, inv);
     }
     {
         let gq = q0 + r0 + 7u;
-        let inv = inv_hi.w;
+        let inv = inv1.w;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc, o7a, inv);
+        store(gq, rowbase, cc + 0u, o7a, inv);
         store(gq, rowbase, cc + 4u, o7b, inv);
+        store(gq, rowbase, cc + 8u, o7c, inv);
+        store(gq, rowbase, cc + 12u, o7d, inv);
+    }
+    {
+        let gq = q0 + r0 + 8u;
+        let inv = inv2.x;
+        let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
+        store(gq, rowbase, cc + 0u, o8a, inv);
+        store(gq, rowbase, cc + 4u, o8b, inv);
+        store(gq, rowbase, cc + 8u, o8c, inv);
+        store(gq, rowbase, cc + 12u, o8d, inv);
+    }
+    {
+        let gq = q0 + r0 + 9u;
+        let inv = inv2.y;
+        let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
+        store(gq, rowbase, cc + 0u, o9a, inv);
+        store(gq, rowbase, cc + 4u, o9b, inv);
+        store(gq, rowbase, cc + 8u, o9c, inv);
+        store(gq, rowbase, cc + 12u, o9d, inv);
+    }
+    {
+        let gq = q0 + r0 + 10u;
+        let inv = inv2.z;
+        let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
+        store(gq, rowbase, cc + 0u, o10a, inv);
+        store(gq, rowbase, cc + 4u, o10b, inv);
+        store(gq, rowbase, cc + 8u, o10c, inv);
+        store(gq, rowbase, cc + 12u, o10d, inv);
+    }
+    {
+        let gq = q0 + r0 + 11u;
+        let inv = inv2.w;
+        let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
+        store(gq, rowbase, cc + 0u, o11a, inv);
+        store(gq, rowbase, cc + 4u, o11b, inv);
+        store(gq, rowbase, cc + 8u, o11c, inv);
+        store(gq, rowbase, cc + 12u, o11d, inv);
+    }
+    {
+        let gq = q0 + r0 + 12u;
+        let inv = inv3.x;
+        let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
+        store(gq, rowbase, cc + 0u, o12a, inv);
+        store(gq, rowbase, cc + 4u, o12b, inv);
+        store(gq, rowbase, cc + 8u, o12c, inv);
+        store(gq, rowbase, cc + 12u, o12d, inv);
+    }
+    {
+        let gq = q0 + r0 + 13u;
+        let inv = inv3.y;
+        let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
+        store(gq, rowbase, cc + 0u, o13a, inv);
+        store(gq, rowbase, cc + 4u, o13b, inv);
+        store(gq, rowbase, cc + 8u, o13c, inv);
+        store(gq, rowbase, cc + 12u, o13d, inv);
+    }
+    {
+        let gq = q0 + r0 + 14u;
+        let inv = inv3.z;
+        let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
+        store(gq, rowbase, cc + 0u, o14a, inv);
+        store(gq, rowbase, cc + 4u, o14b, inv);
+        store(gq, rowbase, cc + 8u, o14c, inv);
+        store(gq, rowbase, cc + 12u, o14d, inv);
+    }
+    {
+        let gq = q0 + r0 + 15u;
+        let inv = inv3.w;
+        let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
+        store(gq, rowbase, cc + 0u, o15a, inv);
+        store(gq, rowbase, cc + 4u, o15b, inv);
+        store(gq, rowbase, cc + 8u, o15c, inv);
+        store(gq, rowbase, cc + 12u, o15d, inv);
     }
 }

@@ -10,14 +10,23 @@
 // select (zero padding) or at the store, so the loops have no branches.
 // ROW3 (3x3 kernel, stride 1): the 8 pixels are consecutive in one output row, so per input
 // channel and kernel row the 10 input values they need are loaded once and shared by the
-// three kernel columns (10 input + 24 weight loads per 192 FMAs). Otherwise the 8 pixels are
-// consecutive in N (any kernel, stride, batch; 16 loads per 64 FMAs).
+// three kernel columns. Its weights come blocked (out-channel blocks of 8 innermost:
+// wp[((ob * C + c) * 9 + k) * 8 + r] = w[8 ob + r, c, k], O padded to a multiple of 8), either
+// once at upload in the weight's dtype (WP_DTYPE; `Backend::upload_conv2d_weight`) or per call
+// as f32 by `pack_w3`, so the 8 channels' weights of one tap are two vec4 loads (f32) or one
+// (f16 / bf16, unpacked in-shader); with X4 (W % 4 == 0, left padding 1) the 10 inputs
+// are two aligned vec4 loads plus two scalars (per channel and kernel row: 4 input + 6
+// weight loads per 192 FMAs). Otherwise the 8 pixels are consecutive in N (any kernel,
+// stride, batch; 16 loads per 64 FMAs).
 
 override WG_X: u32 = 8u;
 override WG_Y: u32 = 8u;
 override W_DTYPE: u32 = 0u;
 override HAS_BIAS: bool = false;
 override ROW3: bool = false;
+override X4: bool = false;
+// dtype of the blocked ROW3 weight wp (0 f32, 1 f16, 2 bf16).
+override WP_DTYPE: u32 = 0u;
 
 const TM: u32 = 8u;
 const TN: u32 = 8u;
@@ -42,6 +51,33 @@ struct Params {
 @group(0) @binding(2) var<storage, read> bias: array<f32>;
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
 @group(0) @binding(4) var<uniform> p: Params;
+// The same buffer as x, for aligned vec4 loads (X4).
+@group(0) @binding(5) var<storage, read> x4: array<vec4<f32>>;
+// ROW3: the blocked weights (f32 as bits, or f16 / bf16 pairs).
+@group(0) @binding(6) var<storage, read> wp: array<vec4<u32>>;
+
+// The 8 output channels' weights of one tap (channels 0-3 in a, 4-7 in b).
+struct Tap {
+    a: vec4<f32>,
+    b: vec4<f32>,
+}
+
+// Tap `t` (= (ob * C + c) * 9 + k) of the blocked weights.
+fn load_tap(t: u32) -> Tap {
+    if (WP_DTYPE == 0u) {
+        return Tap(bitcast<vec4<f32>>(wp[2u * t]), bitcast<vec4<f32>>(wp[2u * t + 1u]));
+    }
+    let q = wp[t];
+    if (WP_DTYPE == 1u) {
+        return Tap(
+            vec4<f32>(unpack2x16float(q.x), unpack2x16float(q.y)),
+            vec4<f32>(unpack2x16float(q.z), unpack2x16float(q.w)),
+        );
+    }
+    let lo = bitcast<vec4<f32>>(q << vec4<u32>(16u));
+    let hi = bitcast<vec4<f32>>(q & vec4<u32>(0xffff0000u));
+    return Tap(vec4<f32>(lo.x, hi.x, lo.y, hi.y), vec4<f32>(lo.z, hi.z, lo.w, hi.w));
+}
 
 fn load_w(i: u32) -> f32 {
     if (W_DTYPE == 0u) {
@@ -71,6 +107,17 @@ fn store(o: u32, bi: u32, pix: u32, ok: bool, v: f32) {
         }
         out[(bi * p.o + o) * p.ho * p.wo + pix] = r;
     }
+}
+
+// Packs the weight for ROW3 into `out` (see above; rows past O are clamped copies). One
+// invocation per (r, k) of a (c, ob) pair: workgroup (1, c, ob), no index divisions.
+@compute @workgroup_size(72)
+fn pack_w3(@builtin(local_invocation_index) i: u32, @builtin(workgroup_id) wid: vec3<u32>) {
+    let r = i % 8u;
+    let k = i / 8u;
+    let ci = wid.y;
+    let ob = wid.z;
+    out[(ob * p.c + ci) * 72u + i] = load_w((min(ob * 8u + r, p.o - 1u) * p.c + ci) * 9u + k);
 }
 
 @compute @workgroup_size(WG_X, WG_Y)
@@ -114,100 +161,331 @@ fn conv2d(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) w
         let bi = min(row / p.ho, p.batch - 1u);
         let oy = row % p.ho;
         let ix0 = i32(ox0) - i32(p.pad_left);
+        let tb = (wid.y * WG_Y + lid.y) * C * 9u;
+        let W = p.w;
+        // X4: inputs ox0 - 1 (l), ox0 .. ox0 + 7 (two vec4 m, h), ox0 + 8 (r)
+        let okm = ox0 < W;
+        let okh = ox0 + 4u < W;
+        let okl = ox0 >= 1u && ox0 - 1u < W;
+        let okr = ox0 + 8u < W;
+        let om = min(ox0, W - 4u);
+        let oh = min(ox0 + 4u, W - 4u);
+        let ol = min(max(ox0, 1u) - 1u, W - 1u);
+        let orr = min(ox0 + 8u, W - 1u);
+        let iy0 = i32(oy + 0u) - i32(p.pad_top);
+        let ok0 = iy0 >= 0 && iy0 < i32(p.h);
+        let ry0 = u32(clamp(iy0, 0, i32(p.h) - 1)) * W;
+        let iy1 = i32(oy + 1u) - i32(p.pad_top);
+        let ok1 = iy1 >= 0 && iy1 < i32(p.h);
+        let ry1 = u32(clamp(iy1, 0, i32(p.h) - 1)) * W;
+        let iy2 = i32(oy + 2u) - i32(p.pad_top);
+        let ok2 = iy2 >= 0 && iy2 < i32(p.h);
+        let ry2 = u32(clamp(iy2, 0, i32(p.h) - 1)) * W;
         for (var ci = 0u; ci < C; ci++) {
             let base = (bi * C + ci) * HW;
-            let wc = ci * 9u;
-            for (var ky = 0u; ky < 3u; ky++) {
-                let iy = i32(oy + ky) - i32(p.pad_top);
-                let x0 = load_x(base, iy, ix0 + 0);
-                let x1 = load_x(base, iy, ix0 + 1);
-                let x2 = load_x(base, iy, ix0 + 2);
-                let x3 = load_x(base, iy, ix0 + 3);
-                let x4 = load_x(base, iy, ix0 + 4);
-                let x5 = load_x(base, iy, ix0 + 5);
-                let x6 = load_x(base, iy, ix0 + 6);
-                let x7 = load_x(base, iy, ix0 + 7);
-                let x8 = load_x(base, iy, ix0 + 8);
-                let x9 = load_x(base, iy, ix0 + 9);
-                let wk = wc + ky * 3u;
-                let w0_0 = load_w(wr0 + wk + 0u);
-                let w1_0 = load_w(wr1 + wk + 0u);
-                let w2_0 = load_w(wr2 + wk + 0u);
-                let w3_0 = load_w(wr3 + wk + 0u);
-                let w4_0 = load_w(wr4 + wk + 0u);
-                let w5_0 = load_w(wr5 + wk + 0u);
-                let w6_0 = load_w(wr6 + wk + 0u);
-                let w7_0 = load_w(wr7 + wk + 0u);
-                let w0_1 = load_w(wr0 + wk + 1u);
-                let w1_1 = load_w(wr1 + wk + 1u);
-                let w2_1 = load_w(wr2 + wk + 1u);
-                let w3_1 = load_w(wr3 + wk + 1u);
-                let w4_1 = load_w(wr4 + wk + 1u);
-                let w5_1 = load_w(wr5 + wk + 1u);
-                let w6_1 = load_w(wr6 + wk + 1u);
-                let w7_1 = load_w(wr7 + wk + 1u);
-                let w0_2 = load_w(wr0 + wk + 2u);
-                let w1_2 = load_w(wr1 + wk + 2u);
-                let w2_2 = load_w(wr2 + wk + 2u);
-                let w3_2 = load_w(wr3 + wk + 2u);
-                let w4_2 = load_w(wr4 + wk + 2u);
-                let w5_2 = load_w(wr5 + wk + 2u);
-                let w6_2 = load_w(wr6 + wk + 2u);
-                let w7_2 = load_w(wr7 + wk + 2u);
+            let tc = tb + ci * 9u;
+            {
+                var x0 = 0.0;
+                var x1 = 0.0;
+                var x2 = 0.0;
+                var x3 = 0.0;
+                var x4v = 0.0;
+                var x5 = 0.0;
+                var x6 = 0.0;
+                var x7 = 0.0;
+                var x8 = 0.0;
+                var x9 = 0.0;
+                if (X4) {
+                    let rb = base + ry0;
+                    let m = select(vec4<f32>(0.0), x4[(rb + om) >> 2u], ok0 && okm);
+                    let h = select(vec4<f32>(0.0), x4[(rb + oh) >> 2u], ok0 && okh);
+                    x0 = select(0.0, x[rb + ol], ok0 && okl);
+                    x9 = select(0.0, x[rb + orr], ok0 && okr);
+                    x1 = m.x;
+                    x2 = m.y;
+                    x3 = m.z;
+                    x4v = m.w;
+                    x5 = h.x;
+                    x6 = h.y;
+                    x7 = h.z;
+                    x8 = h.w;
+                } else {
+                    x0 = load_x(base, iy0, ix0 + 0);
+                    x1 = load_x(base, iy0, ix0 + 1);
+                    x2 = load_x(base, iy0, ix0 + 2);
+                    x3 = load_x(base, iy0, ix0 + 3);
+                    x4v = load_x(base, iy0, ix0 + 4);
+                    x5 = load_x(base, iy0, ix0 + 5);
+                    x6 = load_x(base, iy0, ix0 + 6);
+                    x7 = load_x(base, iy0, ix0 + 7);
+                    x8 = load_x(base, iy0, ix0 + 8);
+                    x9 = load_x(base, iy0, ix0 + 9);
+                }
+                let t0 = load_tap(tc + 0u);
+                let wa0 = t0.a;
+                let wb0 = t0.b;
+                let t1 = load_tap(tc + 1u);
+                let wa1 = t1.a;
+                let wb1 = t1.b;
+                let t2 = load_tap(tc + 2u);
+                let wa2 = t2.a;
+                let wb2 = t2.b;
                 let xl0 = vec4<f32>(x0, x1, x2, x3);
-                let xh0 = vec4<f32>(x4, x5, x6, x7);
-                let xl1 = vec4<f32>(x1, x2, x3, x4);
+                let xh0 = vec4<f32>(x4v, x5, x6, x7);
+                let xl1 = vec4<f32>(x1, x2, x3, x4v);
                 let xh1 = vec4<f32>(x5, x6, x7, x8);
-                let xl2 = vec4<f32>(x2, x3, x4, x5);
+                let xl2 = vec4<f32>(x2, x3, x4v, x5);
                 let xh2 = vec4<f32>(x6, x7, x8, x9);
-                c0a = fma(vec4<f32>(w0_0), xl0, c0a);
-                c0b = fma(vec4<f32>(w0_0), xh0, c0b);
-                c1a = fma(vec4<f32>(w1_0), xl0, c1a);
-                c1b = fma(vec4<f32>(w1_0), xh0, c1b);
-                c2a = fma(vec4<f32>(w2_0), xl0, c2a);
-                c2b = fma(vec4<f32>(w2_0), xh0, c2b);
-                c3a = fma(vec4<f32>(w3_0), xl0, c3a);
-                c3b = fma(vec4<f32>(w3_0), xh0, c3b);
-                c4a = fma(vec4<f32>(w4_0), xl0, c4a);
-                c4b = fma(vec4<f32>(w4_0), xh0, c4b);
-                c5a = fma(vec4<f32>(w5_0), xl0, c5a);
-                c5b = fma(vec4<f32>(w5_0), xh0, c5b);
-                c6a = fma(vec4<f32>(w6_0), xl0, c6a);
-                c6b = fma(vec4<f32>(w6_0), xh0, c6b);
-                c7a = fma(vec4<f32>(w7_0), xl0, c7a);
-                c7b = fma(vec4<f32>(w7_0), xh0, c7b);
-                c0a = fma(vec4<f32>(w0_1), xl1, c0a);
-                c0b = fma(vec4<f32>(w0_1), xh1, c0b);
-                c1a = fma(vec4<f32>(w1_1), xl1, c1a);
-                c1b = fma(vec4<f32>(w1_1), xh1, c1b);
-                c2a = fma(vec4<f32>(w2_1), xl1, c2a);
-                c2b = fma(vec4<f32>(w2_1), xh1, c2b);
-                c3a = fma(vec4<f32>(w3_1), xl1, c3a);
-                c3b = fma(vec4<f32>(w3_1), xh1, c3b);
-                c4a = fma(vec4<f32>(w4_1), xl1, c4a);
-                c4b = fma(vec4<f32>(w4_1), xh1, c4b);
-                c5a = fma(vec4<f32>(w5_1), xl1, c5a);
-                c5b = fma(vec4<f32>(w5_1), xh1, c5b);
-                c6a = fma(vec4<f32>(w6_1), xl1, c6a);
-                c6b = fma(vec4<f32>(w6_1), xh1, c6b);
-                c7a = fma(vec4<f32>(w7_1), xl1, c7a);
-                c7b = fma(vec4<f32>(w7_1), xh1, c7b);
-                c0a = fma(vec4<f32>(w0_2), xl2, c0a);
-                c0b = fma(vec4<f32>(w0_2), xh2, c0b);
-                c1a = fma(vec4<f32>(w1_2), xl2, c1a);
-                c1b = fma(vec4<f32>(w1_2), xh2, c1b);
-                c2a = fma(vec4<f32>(w2_2), xl2, c2a);
-                c2b = fma(vec4<f32>(w2_2), xh2, c2b);
-                c3a = fma(vec4<f32>(w3_2), xl2, c3a);
-                c3b = fma(vec4<f32>(w3_2), xh2, c3b);
-                c4a = fma(vec4<f32>(w4_2), xl2, c4a);
-                c4b = fma(vec4<f32>(w4_2), xh2, c4b);
-                c5a = fma(vec4<f32>(w5_2), xl2, c5a);
-                c5b = fma(vec4<f32>(w5_2), xh2, c5b);
-                c6a = fma(vec4<f32>(w6_2), xl2, c6a);
-                c6b = fma(vec4<f32>(w6_2), xh2, c6b);
-                c7a = fma(vec4<f32>(w7_2), xl2, c7a);
-                c7b = fma(vec4<f32>(w7_2), xh2, c7b);
+                c0a = fma(vec4<f32>(wa0.x), xl0, c0a);
+                c0b = fma(vec4<f32>(wa0.x), xh0, c0b);
+                c1a = fma(vec4<f32>(wa0.y), xl0, c1a);
+                c1b = fma(vec4<f32>(wa0.y), xh0, c1b);
+                c2a = fma(vec4<f32>(wa0.z), xl0, c2a);
+                c2b = fma(vec4<f32>(wa0.z), xh0, c2b);
+                c3a = fma(vec4<f32>(wa0.w), xl0, c3a);
+                c3b = fma(vec4<f32>(wa0.w), xh0, c3b);
+                c4a = fma(vec4<f32>(wb0.x), xl0, c4a);
+                c4b = fma(vec4<f32>(wb0.x), xh0, c4b);
+                c5a = fma(vec4<f32>(wb0.y), xl0, c5a);
+                c5b = fma(vec4<f32>(wb0.y), xh0, c5b);
+                c6a = fma(vec4<f32>(wb0.z), xl0, c6a);
+                c6b = fma(vec4<f32>(wb0.z), xh0, c6b);
+                c7a = fma(vec4<f32>(wb0.w), xl0, c7a);
+                c7b = fma(vec4<f32>(wb0.w), xh0, c7b);
+                c0a = fma(vec4<f32>(wa1.x), xl1, c0a);
+                c0b = fma(vec4<f32>(wa1.x), xh1, c0b);
+                c1a = fma(vec4<f32>(wa1.y), xl1, c1a);
+                c1b = fma(vec4<f32>(wa1.y), xh1, c1b);
+                c2a = fma(vec4<f32>(wa1.z), xl1, c2a);
+                c2b = fma(vec4<f32>(wa1.z), xh1, c2b);
+                c3a = fma(vec4<f32>(wa1.w), xl1, c3a);
+                c3b = fma(vec4<f32>(wa1.w), xh1, c3b);
+                c4a = fma(vec4<f32>(wb1.x), xl1, c4a);
+                c4b = fma(vec4<f32>(wb1.x), xh1, c4b);
+                c5a = fma(vec4<f32>(wb1.y), xl1, c5a);
+                c5b = fma(vec4<f32>(wb1.y), xh1, c5b);
+                c6a = fma(vec4<f32>(wb1.z), xl1, c6a);
+                c6b = fma(vec4<f32>(wb1.z), xh1, c6b);
+                c7a = fma(vec4<f32>(wb1.w), xl1, c7a);
+                c7b = fma(vec4<f32>(wb1.w), xh1, c7b);
+                c0a = fma(vec4<f32>(wa2.x), xl2, c0a);
+                c0b = fma(vec4<f32>(wa2.x), xh2, c0b);
+                c1a = fma(vec4<f32>(wa2.y), xl2, c1a);
+                c1b = fma(vec4<f32>(wa2.y), xh2, c1b);
+                c2a = fma(vec4<f32>(wa2.z), xl2, c2a);
+                c2b = fma(vec4<f32>(wa2.z), xh2, c2b);
+                c3a = fma(vec4<f32>(wa2.w), xl2, c3a);
+                c3b = fma(vec4<f32>(wa2.w), xh2, c3b);
+                c4a = fma(vec4<f32>(wb2.x), xl2, c4a);
+                c4b = fma(vec4<f32>(wb2.x), xh2, c4b);
+                c5a = fma(vec4<f32>(wb2.y), xl2, c5a);
+                c5b = fma(vec4<f32>(wb2.y), xh2, c5b);
+                c6a = fma(vec4<f32>(wb2.z), xl2, c6a);
+                c6b = fma(vec4<f32>(wb2.z), xh2, c6b);
+                c7a = fma(vec4<f32>(wb2.w), xl2, c7a);
+                c7b = fma(vec4<f32>(wb2.w), xh2, c7b);
+            }
+            {
+                var x0 = 0.0;
+                var x1 = 0.0;
+                var x2 = 0.0;
+                var x3 = 0.0;
+                var x4v = 0.0;
+                var x5 = 0.0;
+                var x6 = 0.0;
+                var x7 = 0.0;
+                var x8 = 0.0;
+                var x9 = 0.0;
+                if (X4) {
+                    let rb = base + ry1;
+                    let m = select(vec4<f32>(0.0), x4[(rb + om) >> 2u], ok1 && okm);
+                    let h = select(vec4<f32>(0.0), x4[(rb + oh) >> 2u], ok1 && okh);
+                    x0 = select(0.0, x[rb + ol], ok1 && okl);
+                    x9 = select(0.0, x[rb + orr], ok1 && okr);
+                    x1 = m.x;
+                    x2 = m.y;
+                    x3 = m.z;
+                    x4v = m.w;
+                    x5 = h.x;
+                    x6 = h.y;
+                    x7 = h.z;
+                    x8 = h.w;
+                } else {
+                    x0 = load_x(base, iy1, ix0 + 0);
+                    x1 = load_x(base, iy1, ix0 + 1);
+                    x2 = load_x(base, iy1, ix0 + 2);
+                    x3 = load_x(base, iy1, ix0 + 3);
+                    x4v = load_x(base, iy1, ix0 + 4);
+                    x5 = load_x(base, iy1, ix0 + 5);
+                    x6 = load_x(base, iy1, ix0 + 6);
+                    x7 = load_x(base, iy1, ix0 + 7);
+                    x8 = load_x(base, iy1, ix0 + 8);
+                    x9 = load_x(base, iy1, ix0 + 9);
+                }
+                let t0 = load_tap(tc + 3u);
+                let wa0 = t0.a;
+                let wb0 = t0.b;
+                let t1 = load_tap(tc + 4u);
+                let wa1 = t1.a;
+                let wb1 = t1.b;
+                let t2 = load_tap(tc + 5u);
+                let wa2 = t2.a;
+                let wb2 = t2.b;
+                let xl0 = vec4<f32>(x0, x1, x2, x3);
+                let xh0 = vec4<f32>(x4v, x5, x6, x7);
+                let xl1 = vec4<f32>(x1, x2, x3, x4v);
+                let xh1 = vec4<f32>(x5, x6, x7, x8);
+                let xl2 = vec4<f32>(x2, x3, x4v, x5);
+                let xh2 = vec4<f32>(x6, x7, x8, x9);
+                c0a = fma(vec4<f32>(wa0.x), xl0, c0a);
+                c0b = fma(vec4<f32>(wa0.x), xh0, c0b);
+                c1a = fma(vec4<f32>(wa0.y), xl0, c1a);
+                c1b = fma(vec4<f32>(wa0.y), xh0, c1b);
+                c2a = fma(vec4<f32>(wa0.z), xl0, c2a);
+                c2b = fma(vec4<f32>(wa0.z), xh0, c2b);
+                c3a = fma(vec4<f32>(wa0.w), xl0, c3a);
+                c3b = fma(vec4<f32>(wa0.w), xh0, c3b);
+                c4a = fma(vec4<f32>(wb0.x), xl0, c4a);
+                c4b = fma(vec4<f32>(wb0.x), xh0, c4b);
+                c5a = fma(vec4<f32>(wb0.y), xl0, c5a);
+                c5b = fma(vec4<f32>(wb0.y), xh0, c5b);
+                c6a = fma(vec4<f32>(wb0.z), xl0, c6a);
+                c6b = fma(vec4<f32>(wb0.z), xh0, c6b);
+                c7a = fma(vec4<f32>(wb0.w), xl0, c7a);
+                c7b = fma(vec4<f32>(wb0.w), xh0, c7b);
+                c0a = fma(vec4<f32>(wa1.x), xl1, c0a);
+                c0b = fma(vec4<f32>(wa1.x), xh1, c0b);
+                c1a = fma(vec4<f32>(wa1.y), xl1, c1a);
+                c1b = fma(vec4<f32>(wa1.y), xh1, c1b);
+                c2a = fma(vec4<f32>(wa1.z), xl1, c2a);
+                c2b = fma(vec4<f32>(wa1.z), xh1, c2b);
+                c3a = fma(vec4<f32>(wa1.w), xl1, c3a);
+                c3b = fma(vec4<f32>(wa1.w), xh1, c3b);
+                c4a = fma(vec4<f32>(wb1.x), xl1, c4a);
+                c4b = fma(vec4<f32>(wb1.x), xh1, c4b);
+                c5a = fma(vec4<f32>(wb1.y), xl1, c5a);
+                c5b = fma(vec4<f32>(wb1.y), xh1, c5b);
+                c6a = fma(vec4<f32>(wb1.z), xl1, c6a);
+                c6b = fma(vec4<f32>(wb1.z), xh1, c6b);
+                c7a = fma(vec4<f32>(wb1.w), xl1, c7a);
+                c7b = fma(vec4<f32>(wb1.w), xh1, c7b);
+                c0a = fma(vec4<f32>(wa2.x), xl2, c0a);
+                c0b = fma(vec4<f32>(wa2.x), xh2, c0b);
+                c1a = fma(vec4<f32>(wa2.y), xl2, c1a);
+                c1b = fma(vec4<f32>(wa2.y), xh2, c1b);
+                c2a = fma(vec4<f32>(wa2.z), xl2, c2a);
+                c2b = fma(vec4<f32>(wa2.z), xh2, c2b);
+                c3a = fma(vec4<f32>(wa2.w), xl2, c3a);
+                c3b = fma(vec4<f32>(wa2.w), xh2, c3b);
+                c4a = fma(vec4<f32>(wb2.x), xl2, c4a);
+                c4b = fma(vec4<f32>(wb2.x), xh2, c4b);
+                c5a = fma(vec4<f32>(wb2.y), xl2, c5a);
+                c5b = fma(vec4<f32>(wb2.y), xh2, c5b);
+                c6a = fma(vec4<f32>(wb2.z), xl2, c6a);
+                c6b = fma(vec4<f32>(wb2.z), xh2, c6b);
+                c7a = fma(vec4<f32>(wb2.w), xl2, c7a);
+                c7b = fma(vec4<f32>(wb2.w), xh2, c7b);
+            }
+            {
+                var x0 = 0.0;
+                var x1 = 0.0;
+                var x2 = 0.0;
+                var x3 = 0.0;
+                var x4v = 0.0;
+                var x5 = 0.0;
+                var x6 = 0.0;
+                var x7 = 0.0;
+                var x8 = 0.0;
+                var x9 = 0.0;
+                if (X4) {
+                    let rb = base + ry2;
+                    let m = select(vec4<f32>(0.0), x4[(rb + om) >> 2u], ok2 && okm);
+                    let h = select(vec4<f32>(0.0), x4[(rb + oh) >> 2u], ok2 && okh);
+                    x0 = select(0.0, x[rb + ol], ok2 && okl);
+                    x9 = select(0.0, x[rb + orr], ok2 && okr);
+                    x1 = m.x;
+                    x2 = m.y;
+                    x3 = m.z;
+                    x4v = m.w;
+                    x5 = h.x;
+                    x6 = h.y;
+                    x7 = h.z;
+                    x8 = h.w;
+                } else {
+                    x0 = load_x(base, iy2, ix0 + 0);
+                    x1 = load_x(base, iy2, ix0 + 1);
+                    x2 = load_x(base, iy2, ix0 + 2);
+                    x3 = load_x(base, iy2, ix0 + 3);
+                    x4v = load_x(base, iy2, ix0 + 4);
+                    x5 = load_x(base, iy2, ix0 + 5);
+                    x6 = load_x(base, iy2, ix0 + 6);
+                    x7 = load_x(base, iy2, ix0 + 7);
+                    x8 = load_x(base, iy2, ix0 + 8);
+                    x9 = load_x(base, iy2, ix0 + 9);
+                }
+                let t0 = load_tap(tc + 6u);
+                let wa0 = t0.a;
+                let wb0 = t0.b;
+                let t1 = load_tap(tc + 7u);
+                let wa1 = t1.a;
+                let wb1 = t1.b;
+                let t2 = load_tap(tc + 8u);
+                let wa2 = t2.a;
+                let wb2 = t2.b;
+                let xl0 = vec4<f32>(x0, x1, x2, x3);
+                let xh0 = vec4<f32>(x4v, x5, x6, x7);
+                let xl1 = vec4<f32>(x1, x2, x3, x4v);
+                let xh1 = vec4<f32>(x5, x6, x7, x8);
+                let xl2 = vec4<f32>(x2, x3, x4v, x5);
+                let xh2 = vec4<f32>(x6, x7, x8, x9);
+                c0a = fma(vec4<f32>(wa0.x), xl0, c0a);
+                c0b = fma(vec4<f32>(wa0.x), xh0, c0b);
+                c1a = fma(vec4<f32>(wa0.y), xl0, c1a);
+                c1b = fma(vec4<f32>(wa0.y), xh0, c1b);
+                c2a = fma(vec4<f32>(wa0.z), xl0, c2a);
+                c2b = fma(vec4<f32>(wa0.z), xh0, c2b);
+                c3a = fma(vec4<f32>(wa0.w), xl0, c3a);
+                c3b = fma(vec4<f32>(wa0.w), xh0, c3b);
+                c4a = fma(vec4<f32>(wb0.x), xl0, c4a);
+                c4b = fma(vec4<f32>(wb0.x), xh0, c4b);
+                c5a = fma(vec4<f32>(wb0.y), xl0, c5a);
+                c5b = fma(vec4<f32>(wb0.y), xh0, c5b);
+                c6a = fma(vec4<f32>(wb0.z), xl0, c6a);
+                c6b = fma(vec4<f32>(wb0.z), xh0, c6b);
+                c7a = fma(vec4<f32>(wb0.w), xl0, c7a);
+                c7b = fma(vec4<f32>(wb0.w), xh0, c7b);
+                c0a = fma(vec4<f32>(wa1.x), xl1, c0a);
+                c0b = fma(vec4<f32>(wa1.x), xh1, c0b);
+                c1a = fma(vec4<f32>(wa1.y), xl1, c1a);
+                c1b = fma(vec4<f32>(wa1.y), xh1, c1b);
+                c2a = fma(vec4<f32>(wa1.z), xl1, c2a);
+                c2b = fma(vec4<f32>(wa1.z), xh1, c2b);
+                c3a = fma(vec4<f32>(wa1.w), xl1, c3a);
+                c3b = fma(vec4<f32>(wa1.w), xh1, c3b);
+                c4a = fma(vec4<f32>(wb1.x), xl1, c4a);
+                c4b = fma(vec4<f32>(wb1.x), xh1, c4b);
+                c5a = fma(vec4<f32>(wb1.y), xl1, c5a);
+                c5b = fma(vec4<f32>(wb1.y), xh1, c5b);
+                c6a = fma(vec4<f32>(wb1.z), xl1, c6a);
+                c6b = fma(vec4<f32>(wb1.z), xh1, c6b);
+                c7a = fma(vec4<f32>(wb1.w), xl1, c7a);
+                c7b = fma(vec4<f32>(wb1.w), xh1, c7b);
+                c0a = fma(vec4<f32>(wa2.x), xl2, c0a);
+                c0b = fma(vec4<f32>(wa2.x), xh2, c0b);
+                c1a = fma(vec4<f32>(wa2.y), xl2, c1a);
+                c1b = fma(vec4<f32>(wa2.y), xh2, c1b);
+                c2a = fma(vec4<f32>(wa2.z), xl2, c2a);
+                c2b = fma(vec4<f32>(wa2.z), xh2, c2b);
+                c3a = fma(vec4<f32>(wa2.w), xl2, c3a);
+                c3b = fma(vec4<f32>(wa2.w), xh2, c3b);
+                c4a = fma(vec4<f32>(wb2.x), xl2, c4a);
+                c4b = fma(vec4<f32>(wb2.x), xh2, c4b);
+                c5a = fma(vec4<f32>(wb2.y), xl2, c5a);
+                c5b = fma(vec4<f32>(wb2.y), xh2, c5b);
+                c6a = fma(vec4<f32>(wb2.z), xl2, c6a);
+                c6b = fma(vec4<f32>(wb2.z), xh2, c6b);
+                c7a = fma(vec4<f32>(wb2.w), xl2, c7a);
+                c7b = fma(vec4<f32>(wb2.w), xh2, c7b);
             }
         }
         let ok = row < p.batch * p.ho;

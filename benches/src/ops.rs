@@ -173,26 +173,35 @@ pub fn op_cases(be: &GpuBackend, peak_f32: f64, quick: bool) -> Result<Vec<Value
         eprintln!("  {}", out.last().map(short).unwrap_or_default());
     }
     let convs: &[(usize, usize)] = if quick {
-        &[(96, 32)]
+        &[(96, 32), (192, 16), (384, 8)]
     } else {
         &[(96, 64), (192, 32), (384, 16)]
     };
     for &(c, s) in convs {
         let x = be.upload(&[1, c, s, s], &rand_vec(c * s * s, 6))?;
-        let w = be.upload(&[c, c, 3, 3], &rand_vec(c * c * 9, 7))?;
-        let secs = time_op(be, reps, || {
-            be.conv2d(&x, &w, None, 1, [1, 1, 1, 1])?;
-            Ok(())
-        })?;
-        out.push(entry(
-            "conv3x3",
-            format!("{c}->{c} ch, {s}x{s}"),
-            "f32",
-            secs,
-            2.0 * (c * c * 9 * s * s) as f64,
-            peak_f32,
-        ));
-        eprintln!("  {}", out.last().map(short).unwrap_or_default());
+        let wv = rand_vec(c * c * 9, 7);
+        // Weights uploaded as the VAE loads them: 3x3 stride-1 kernels laid out for the shader.
+        for dt in ["f32", "f16"] {
+            let (dtype, bytes) = match dt {
+                "f32" => (DType::F32, wv.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()),
+                _ => (DType::F16, f16_bytes(&wv)),
+            };
+            let w = be.upload_conv2d_weight(&[c, c, 3, 3], dtype, &bytes, 1)?;
+            let secs = time_op(be, reps, || {
+                be.conv2d(&x, &w, None, 1, [1, 1, 1, 1])?;
+                Ok(())
+            })?;
+            let label = if dt == "f32" { "f32" } else { "f16 weights, f32 math" };
+            out.push(entry(
+                "conv3x3",
+                format!("{c}->{c} ch, {s}x{s}"),
+                label,
+                secs,
+                2.0 * (c * c * 9 * s * s) as f64,
+                peak_f32,
+            ));
+            eprintln!("  {}", out.last().map(short).unwrap_or_default());
+        }
     }
     Ok(out)
 }

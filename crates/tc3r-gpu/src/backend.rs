@@ -79,12 +79,25 @@ pub trait Backend {
     fn upload(&self, shape: &[usize], data: &[f32]) -> Result<Self::Tensor>;
     /// Upload raw little-endian bytes of `dtype` (weights: f32, f16 or bf16).
     fn upload_raw(&self, shape: &[usize], dtype: DType, bytes: &[u8]) -> Result<Self::Tensor>;
+    /// Upload a [`Backend::conv2d`] weight `[O, C, kh, kw]` (raw bytes of `dtype`, as
+    /// [`Backend::upload_raw`]) that will only be used with `stride`. A backend may store it in
+    /// a layout its convolution reads faster, once at load instead of on every call; the
+    /// result is then only valid as the `w` of [`Backend::conv2d`] with that stride (and for
+    /// [`Backend::download`]). The default stores it as given.
+    fn upload_conv2d_weight(&self, shape: &[usize], dtype: DType, bytes: &[u8], stride: usize) -> Result<Self::Tensor> {
+        let _ = stride;
+        self.upload_raw(shape, dtype, bytes)
+    }
     /// Read back as f32 (converting f16/bf16). Flushes pending work first.
     fn download(&self, t: &Self::Tensor) -> Result<Vec<f32>>;
     /// Submit everything recorded so far (no wait).
     fn flush(&self) -> Result<()>;
     /// Bytes currently allocated for tensors, and the peak since creation (or the last reset).
     fn memory(&self) -> (u64, u64);
+    /// Give buffers kept for reuse back to the driver. Called between stages whose tensor
+    /// sizes differ (VAE encoders, DiT, decoders), so one stage's freed buffers do not sit
+    /// beside the next stage's working set. A no-op where nothing is cached.
+    fn release_cached(&self) {}
     /// The largest tensor one op may bind, in bytes (the device's storage-buffer binding limit).
     fn max_binding_bytes(&self) -> u64 {
         u64::MAX

@@ -123,6 +123,9 @@ struct Case {
     inputs: Vec<Input>,
     tol: f32,
     label: String,
+    /// conv2d: the weight (input 1) comes from `upload_conv2d_weight` (laid out once for its
+    /// stride, blocked for 3x3 stride 1 on the GPU) instead of `upload_raw`.
+    prepared: bool,
 }
 
 fn case(op: Op, inputs: Vec<Input>, tol: f32) -> Case {
@@ -131,6 +134,7 @@ fn case(op: Op, inputs: Vec<Input>, tol: f32) -> Case {
         inputs,
         tol,
         label: String::new(),
+        prepared: false,
     }
 }
 
@@ -164,7 +168,11 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
         .inputs
         .iter()
         .zip(data)
-        .map(|(i, d)| be.upload_raw(&i.shape, i.dtype, d))
+        .enumerate()
+        .map(|(k, (i, d))| match c.op {
+            Op::Conv2d { stride, .. } if c.prepared && k == 1 => be.upload_conv2d_weight(&i.shape, i.dtype, d, stride),
+            _ => be.upload_raw(&i.shape, i.dtype, d),
+        })
         .collect::<tc3r_gpu::Result<_>>()?;
     let out = match &c.op {
         Op::Linear { bias, act } => be.linear(&t[0], &t[1], if *bias { Some(&t[2]) } else { None }, *act)?,
@@ -242,6 +250,25 @@ fn conv(
         ins.push(inp(&[o]));
     }
     case(Op::Conv2d { bias, stride, pad }, ins, 1e-4)
+}
+
+/// [`conv`] with the weight from `upload_conv2d_weight` (see [`Case::prepared`]).
+#[allow(clippy::too_many_arguments)]
+fn conv_prepared(
+    b: usize,
+    c: usize,
+    hw: (usize, usize),
+    o: usize,
+    k: usize,
+    stride: usize,
+    pad: [usize; 4],
+    dt: DType,
+    bias: bool,
+) -> Case {
+    let mut cs = conv(b, c, hw, o, k, stride, pad, dt, bias);
+    cs.prepared = true;
+    cs.label = "prepared".into();
+    cs
 }
 
 fn attn(b: usize, nq: usize, nk: usize, h: usize, d: usize, dv: usize) -> Case {
@@ -421,6 +448,21 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         conv(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], F16, true),
         conv(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], BF16, true),
         conv(1, 9, (5, 6), 11, 1, 1, [0; 4], BF16, false),
+        // 3x3 stride 1 with aligned vec4 input rows (X4: W % 4 == 0, left padding 1), the weight
+        // blocked per call and once at upload (its dtype kept, O padded to 8)
+        conv(1, 8, (6, 8), 8, 3, 1, [1, 1, 1, 1], F16, true),
+        conv_prepared(1, 8, (6, 8), 8, 3, 1, [1, 1, 1, 1], F16, true),
+        conv(1, 7, (5, 12), 13, 3, 1, [1, 1, 1, 1], F32, false),
+        conv_prepared(1, 7, (5, 12), 13, 3, 1, [1, 1, 1, 1], F32, false),
+        conv(2, 16, (4, 16), 24, 3, 1, [1, 1, 1, 1], BF16, true),
+        conv_prepared(2, 16, (4, 16), 24, 3, 1, [1, 1, 1, 1], BF16, true),
+        // prepared weights on the other paths: no X4 (W 10, 9), odd O, bf16, stride 2 and 1x1
+        // (stored as given)
+        conv_prepared(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], F16, true),
+        conv_prepared(1, 96, (6, 10), 3, 3, 1, [1, 1, 1, 1], F32, true),
+        conv_prepared(2, 5, (7, 9), 7, 3, 1, [1, 1, 1, 1], BF16, false),
+        conv_prepared(1, 96, (6, 10), 96, 3, 2, [0, 1, 0, 1], F16, true),
+        conv_prepared(1, 9, (5, 6), 11, 1, 1, [0; 4], BF16, false),
         // channel rms norm (+silu)
         case(
             Op::ChannelRmsNorm { silu: false },
@@ -600,4 +642,49 @@ fn ops_registry() {
         }
     }
     assert!(failed.is_empty(), "failing cases: {failed:?}");
+}
+
+/// A weight blocked at upload reads back as given, and is refused where its layout does not fit
+/// (another stride, a reshape, any other op) with a typed error.
+#[test]
+fn blocked_conv_weight_round_trip_and_misuse() {
+    let be = gpu();
+    let (o, c) = (11, 5);
+    let vals: Vec<f32> = (0..o * c * 9).map(|i| i as f32 * 0.25 - 7.0).collect();
+    for dt in [DType::F32, DType::F16, DType::BF16] {
+        let bytes = encode(dt, &vals);
+        let w = be.upload_conv2d_weight(&[o, c, 3, 3], dt, &bytes, 1).unwrap();
+        assert!(w.is_conv3x3_blocked());
+        assert_eq!(
+            be.download(&w).unwrap(),
+            tc3r_gpu::cpu::decode_bytes(dt, &bytes),
+            "{dt:?}"
+        );
+        let x = be.upload(&[1, c, 4, 4], &vec![1.0; c * 16]).unwrap();
+        assert!(matches!(
+            be.conv2d(&x, &w, None, 2, [0, 1, 0, 1]),
+            Err(tc3r_gpu::Error::Invalid { op: "conv2d", .. })
+        ));
+        assert!(matches!(
+            tc3r_gpu::TensorLike::reshape(&w, &[o, c * 9]),
+            Err(tc3r_gpu::Error::Invalid { .. })
+        ));
+        let w2 = be
+            .upload_conv2d_weight(&[9, 1, 3, 3], DType::F32, &encode(DType::F32, &[0.5; 81]), 1)
+            .unwrap();
+        assert!(matches!(
+            be.unary(&w2, Unary::Silu),
+            Err(tc3r_gpu::Error::Invalid { .. })
+        ));
+    }
+    // Other strides and kernels are stored as given.
+    let w = be
+        .upload_conv2d_weight(&[4, 2, 3, 3], DType::F32, &encode(DType::F32, &[0.5; 72]), 2)
+        .unwrap();
+    assert!(!w.is_conv3x3_blocked());
+    let cpu = CpuBackend::new();
+    let w = cpu
+        .upload_conv2d_weight(&[4, 2, 3, 3], DType::F32, &encode(DType::F32, &[0.5; 72]), 1)
+        .unwrap();
+    assert_eq!(cpu.download(&w).unwrap(), vec![0.5; 72]);
 }

@@ -15,7 +15,7 @@ use std::sync::{Arc, Mutex};
 pub use context::{GpuFeatures, GpuOptions, ADAPTER_ENV};
 pub use pipeline::{validate_wgsl, Bind, Shader, ALL_SHADERS};
 pub use pool::{size_class, PooledBuffer};
-pub use tensor::GpuTensor;
+pub use tensor::{conv2d_weight_numel, GpuTensor};
 
 use context::Context;
 use pipeline::{Kernel, PipelineCache};
@@ -114,6 +114,12 @@ impl GpuBackend {
     pub fn trim_pool(&self) {
         self.pool.trim();
     }
+    /// Bytes the device holds for tensors (live plus kept in the pool for reuse) and their
+    /// peak since creation or [`GpuBackend::reset_peak_memory`]: the real footprint, which
+    /// [`Backend::memory`] (live tensors only) does not show.
+    pub fn memory_held(&self) -> (u64, u64) {
+        self.pool.held()
+    }
 
     fn check_size(&self, op: &'static str, shape: &[usize], dtype: DType) -> Result<u64> {
         let numel = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
@@ -163,6 +169,7 @@ impl GpuBackend {
             buffer: Arc::new(PooledBuffer::new(buffer, class, self.pool.clone())),
             shape: shape.to_vec(),
             dtype,
+            conv3x3_blocked: false,
         })
     }
 
@@ -185,6 +192,7 @@ impl GpuBackend {
                 buffer: Arc::new(PooledBuffer::new(buf, class, self.pool.clone())),
                 shape: shape.to_vec(),
                 dtype,
+                conv3x3_blocked: false,
             };
             if len > 0 {
                 let mut padded = bytes.to_vec();
@@ -222,6 +230,7 @@ impl GpuBackend {
             buffer: Arc::new(PooledBuffer::new(buf, class, self.pool.clone())),
             shape: shape.to_vec(),
             dtype,
+            conv3x3_blocked: false,
         })
     }
 
@@ -262,6 +271,17 @@ impl GpuBackend {
         }
         if groups.contains(&0) {
             return Ok(());
+        }
+        if op != "conv2d" {
+            if let Some(t) = buffers.iter().flatten().find(|t| t.conv3x3_blocked) {
+                return Err(Error::Invalid {
+                    op,
+                    detail: format!(
+                        "weight {:?} is in the blocked conv layout; only conv2d reads it",
+                        t.shape
+                    ),
+                });
+            }
         }
         let mut ubuf = None;
         if kernel.binds.contains(&Bind::Uniform) {
@@ -405,8 +425,59 @@ impl Backend for GpuBackend {
         self.upload_bytes("upload_raw", shape, dtype, bytes)
     }
 
+    fn upload_conv2d_weight(&self, shape: &[usize], dtype: DType, bytes: &[u8], stride: usize) -> Result<GpuTensor> {
+        const OP: &str = "upload_conv2d_weight";
+        let &[o, c, 3, 3] = shape else {
+            return self.upload_bytes(OP, shape, dtype, bytes);
+        };
+        if stride != 1 {
+            return self.upload_bytes(OP, shape, dtype, bytes);
+        }
+        let es = dtype.size();
+        let want = o * c * 9 * es;
+        if bytes.len() != want {
+            return Err(Error::Invalid {
+                op: OP,
+                detail: format!(
+                    "{} bytes given for shape {shape:?} of {dtype:?} ({want} bytes expected)",
+                    bytes.len()
+                ),
+            });
+        }
+        let n = conv2d_weight_numel(shape, 1);
+        let mut packed = vec![0u8; n * es];
+        for oi in 0..o {
+            let (ob, r) = (oi / tensor::CONV_BLOCK, oi % tensor::CONV_BLOCK);
+            for ci in 0..c {
+                for k in 0..9 {
+                    let src = ((oi * c + ci) * 9 + k) * es;
+                    let dst = (((ob * c + ci) * 9 + k) * tensor::CONV_BLOCK + r) * es;
+                    packed[dst..dst + es].copy_from_slice(&bytes[src..src + es]);
+                }
+            }
+        }
+        let mut t = self.upload_bytes(OP, &[n], dtype, &packed)?;
+        t.shape = shape.to_vec();
+        t.conv3x3_blocked = true;
+        Ok(t)
+    }
+
     fn download(&self, t: &GpuTensor) -> Result<Vec<f32>> {
         let bytes = self.download_bytes(t)?;
+        if t.conv3x3_blocked {
+            let stored = crate::cpu::decode_bytes(t.dtype, &bytes[..t.stored_numel() * t.dtype.size()]);
+            let (o, c) = (t.shape[0], t.shape[1]);
+            let mut out = vec![0f32; t.numel()];
+            for oi in 0..o {
+                let (ob, r) = (oi / tensor::CONV_BLOCK, oi % tensor::CONV_BLOCK);
+                for ci in 0..c {
+                    for k in 0..9 {
+                        out[(oi * c + ci) * 9 + k] = stored[((ob * c + ci) * 9 + k) * tensor::CONV_BLOCK + r];
+                    }
+                }
+            }
+            return Ok(out);
+        }
         let n = t.numel();
         Ok(match t.dtype {
             DType::F32 => bytes
@@ -440,6 +511,10 @@ impl Backend for GpuBackend {
 
     fn max_binding_bytes(&self) -> u64 {
         self.max_tensor_bytes()
+    }
+
+    fn release_cached(&self) {
+        self.pool.trim();
     }
 
     fn linear(&self, x: &GpuTensor, w: &GpuTensor, b: Option<&GpuTensor>, act: Act) -> Result<GpuTensor> {

@@ -27,6 +27,14 @@ struct PoolState {
     /// Bytes held by live tensors.
     live: u64,
     peak: u64,
+    /// Peak of live + free bytes: what the device really holds for tensors.
+    peak_held: u64,
+}
+
+impl PoolState {
+    fn note_held(&mut self) {
+        self.peak_held = self.peak_held.max(self.live + self.free_bytes);
+    }
 }
 
 /// Shared between the backend and every live tensor buffer.
@@ -46,6 +54,7 @@ impl Pool {
         s.free_bytes -= class;
         s.live += class;
         s.peak = s.peak.max(s.live);
+        s.note_held();
         Some(b)
     }
 
@@ -54,6 +63,7 @@ impl Pool {
         if let Ok(mut s) = self.state.lock() {
             s.live += class;
             s.peak = s.peak.max(s.live);
+            s.note_held();
         }
     }
 
@@ -64,6 +74,7 @@ impl Pool {
                 s.free_bytes += class;
                 s.free.entry(class).or_default().push(buffer);
             }
+            s.note_held();
         }
     }
 
@@ -72,9 +83,18 @@ impl Pool {
         self.state.lock().map(|s| (s.live, s.peak)).unwrap_or((0, 0))
     }
 
+    /// (bytes held for tensors, live plus kept for reuse; their peak).
+    pub(crate) fn held(&self) -> (u64, u64) {
+        self.state
+            .lock()
+            .map(|s| (s.live + s.free_bytes, s.peak_held))
+            .unwrap_or((0, 0))
+    }
+
     pub(crate) fn reset_peak(&self) {
         if let Ok(mut s) = self.state.lock() {
             s.peak = s.live;
+            s.peak_held = s.live + s.free_bytes;
         }
     }
 

@@ -7,8 +7,8 @@ use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Result};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
-/// Query rows per workgroup (`BQ` in the shader).
-const BQ: usize = 32;
+/// Query rows per workgroup (`BQ` in the shader: 8 invocations of 16 rows x 8 keys / 16 columns).
+const BQ: usize = 16;
 /// Output columns per workgroup (`DVC` in the shader); larger dv runs several chunks.
 const DVC: usize = 128;
 

@@ -5,7 +5,16 @@ use crate::gpu::pipeline::{Bind, CONV2D};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Error, Result};
 
-const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
+/// x, weight, bias, out, uniform, x again (vec4 view), the blocked weight for ROW3.
+const BINDS: &[Bind] = &[
+    Bind::Ro,
+    Bind::Ro,
+    Bind::Ro,
+    Bind::Rw,
+    Bind::Uniform,
+    Bind::Ro,
+    Bind::Ro,
+];
 /// Output channels x pixels per invocation (`TM` x `TN` in the shader).
 const TM: usize = 8;
 const TN: usize = 8;
@@ -64,20 +73,34 @@ impl Conv2d {
                 return shape_err(OP, format!("bias {:?} must be [{o}] for weight {:?}", b.shape, w.shape));
             }
         }
+        // 3x3 stride 1: tiles of 8 consecutive pixels of one output row (shared input loads).
+        let row3 = kh == 3 && kw == 3 && stride == 1;
+        if w.conv3x3_blocked && !row3 {
+            return Err(Error::Invalid {
+                op: OP,
+                detail: format!(
+                    "weight {:?} was uploaded blocked for 3x3 stride 1, not stride {stride}",
+                    w.shape
+                ),
+            });
+        }
         let ho = (hp - kh) / stride + 1;
         let wo = (wp - kw) / stride + 1;
         let out = be.alloc(OP, &[bn, o, ho, wo], DType::F32)?;
         // 8 x 8 invocations of 8 channels x 8 pixels; fewer rows of invocations for few channels.
         let wg_x = 8usize;
         let wg_y = o.div_ceil(TM).next_power_of_two().min(8);
-        // 3x3 stride 1: tiles of 8 consecutive pixels of one output row (shared input loads).
-        let row3 = kh == 3 && kw == 3 && stride == 1;
+        // Aligned vec4 input loads: rows of whole vec4s, output column 0 reads input column -1.
+        let x4 = row3 && wd.is_multiple_of(4) && pl == 1;
         let consts = [
             ("WG_X", wg_x as f64),
             ("WG_Y", wg_y as f64),
             ("W_DTYPE", dtype_code(w.dtype)),
             ("HAS_BIAS", b.is_some() as u32 as f64),
             ("ROW3", row3 as u32 as f64),
+            ("X4", x4 as u32 as f64),
+            // The blocked weight keeps its dtype; one blocked per call is f32.
+            ("WP_DTYPE", if w.conv3x3_blocked { dtype_code(w.dtype) } else { 0.0 }),
         ];
         let kernel = be.kernel(CONV2D, "conv2d", BINDS, &consts)?;
         let u = Uniform::new()
@@ -99,7 +122,23 @@ impl Conv2d {
             (bn * ho * wo).div_ceil(TN)
         };
         let groups = [tiles.div_ceil(wg_x) as u32, o.div_ceil(wg_y * TM) as u32, 1];
-        be.dispatch(OP, &kernel, &[Some(x), Some(w), b, Some(&out)], u.bytes(), groups)?;
+        if row3 && w.conv3x3_blocked {
+            // Blocked once at upload (`Backend::upload_conv2d_weight`): nothing to prepare.
+            let bufs = [Some(x), None, b, Some(&out), Some(x), Some(w)];
+            be.dispatch(OP, &kernel, &bufs, u.bytes(), groups)?;
+        } else if row3 {
+            // A weight uploaded as given: one pass blocks it into a temporary of f32 (see
+            // pack_w3), alive from after `out` to the end of the call.
+            let n = o.div_ceil(TM) * TM * c * 9;
+            let packed = be.alloc(OP, &[n], DType::F32)?;
+            let pack = be.kernel(CONV2D, "pack_w3", BINDS, &[("W_DTYPE", dtype_code(w.dtype))])?;
+            let pack_groups = [1, c as u32, o.div_ceil(TM) as u32];
+            be.dispatch(OP, &pack, &[None, Some(w), None, Some(&packed)], u.bytes(), pack_groups)?;
+            let bufs = [Some(x), None, b, Some(&out), Some(x), Some(&packed)];
+            be.dispatch(OP, &kernel, &bufs, u.bytes(), groups)?;
+        } else {
+            be.dispatch(OP, &kernel, &[Some(x), Some(w), b, Some(&out)], u.bytes(), groups)?;
+        }
         Ok(out)
     }
 }

@@ -9,9 +9,12 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
 use tc3r_gpu::gpu::GpuBackend;
-use tc3r_gpu::{Backend, TensorLike, Unary};
+use tc3r_gpu::Backend;
+use tc3r_model::model::resident_weight_bytes;
 use tc3r_model::{network_configs, HostTensor, TrackModel};
-use tc3r_track::pipeline::{memory_estimate, vae_frame_batch, MemoryEstimate, RunOptions};
+use tc3r_track::pipeline::{
+    memory_estimate_for, vae_frame_batch, vae_frame_batch_for, MemoryEstimate, RunOptions, VAE_WORKING_SET_BUDGET,
+};
 use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model, Clip, PreprocessConfig};
 use tc3r_track::{auto_stride, interleaved_runs, track_video};
 use tc3r_weights::{DType, Weights};
@@ -30,11 +33,64 @@ pub fn plan_json(e: &MemoryEstimate) -> Value {
            "frame_batch": e.frame_batch, "peak_bytes": e.peak})
 }
 
+#[allow(dead_code)]
+/// The peak the released model must stay under at 12 x 448 x 448 (the paper reports 7.63 GB).
+pub const RELEASED_TARGET_BYTES: u64 = 4_000_000_000;
+
+/// The released model's memory plan from the checkpoint manifest (bf16 weights, the 512-token
+/// null context) for `t` frames at `h` x `w`, on a device whose binding limit is not the
+/// constraint: the JSON of the report's `released_model_plan` and its one-line summary
+/// (weights, DiT and VAE activations, frame batch, predicted peak against the 4 GB target).
+pub fn released_model_plan(manifest: &Path, t: usize, h: usize, w: usize) -> Result<(Value, String)> {
+    use tc3r_weights::Index;
+    let base = Index::from_manifest_file(manifest, "diffusion_pytorch_model.safetensors", DType::BF16)?;
+    let ckpt = Index::from_manifest_file(manifest, "model.safetensors", DType::BF16)?;
+    let plan = tc3r_weights::plan(&base, &ckpt, None)?;
+    let (dc, vc) = network_configs(&plan.config);
+    let stored = plan.weight_bytes(DType::BF16);
+    let resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::BF16, RELEASED_CONTEXT_LEN);
+    let limit = u32::MAX as u64;
+    let fb = vae_frame_batch(limit, vc.dim, h, w);
+    let e = memory_estimate_for(&dc, &vc, resident, t, h, w, fb, limit);
+    let gb = |b: u64| b as f64 / 1e9;
+    let verdict = if e.peak < RELEASED_TARGET_BYTES {
+        "under"
+    } else {
+        "OVER"
+    };
+    let line = format!(
+        "Released model, {t} frames at {h} x {w} (planner, from tests/golden/real_checkpoint_manifest.json): \
+         weights {:.2} GB (bf16 on the device; stored DiT {:.2} GB, VAEs {:.2} GB), DiT activations {:.2} GB, \
+         VAE activations {:.2} GB ({} frames per pass), predicted peak {:.2} GB: {verdict} the {:.0} GB target \
+         (paper: 7.63 GB).",
+        gb(e.weights),
+        gb(stored.dit),
+        gb(stored.vae),
+        gb(e.dit),
+        gb(e.vae),
+        e.frame_batch,
+        gb(e.peak),
+        gb(RELEASED_TARGET_BYTES)
+    );
+    let js = json!({"frames": t, "height": h, "width": w, "weights_dit_bytes": stored.dit,
+                    "weights_vae_bytes": stored.vae, "weights_stored_bytes": stored.total,
+                    "weights_f32_bytes": plan.weight_bytes(DType::F32).total,
+                    "plan": plan_json(&e), "target_peak_bytes": RELEASED_TARGET_BYTES,
+                    "under_target": e.peak < RELEASED_TARGET_BYTES, "paper_peak_gb": 7.63, "summary": line});
+    Ok((js, line))
+}
+
+/// Tokens of the released null text context (T5 length).
+pub const RELEASED_CONTEXT_LEN: usize = 512;
+
 fn secs_since(t: Instant) -> f64 {
     t.elapsed().as_secs_f64()
 }
 
-/// One clip through the model, stage by stage (each stage synced before its clock stops).
+/// One clip through the model, stage by stage (each stage synced before its clock stops), the
+/// stages holding and freeing exactly what `track_clip` does, so the measured peak is the
+/// pipeline's. The planner's prediction (resident weights + `memory_estimate_for`) must bound
+/// the measured peak: `memory.within_plan` says whether it did.
 pub fn run_case(be: &GpuBackend, name: &str, w: &Weights, null: &HostTensor<'_>, clip: &Clip) -> Result<Value> {
     be.sync()?;
     be.trim_pool();
@@ -48,7 +104,8 @@ pub fn run_case(be: &GpuBackend, name: &str, w: &Weights, null: &HostTensor<'_>,
     let weights = be.memory().0 - live0;
     be.reset_peak_memory();
     let (f, h, wd) = (clip.frames, clip.height, clip.width);
-    let fb = vae_frame_batch(be.max_binding_bytes(), model.vae_cfg.dim, h, wd);
+    let fb = vae_frame_batch_for(&model.vae_cfg, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, wd);
+    let never = || false;
 
     let t = Instant::now();
     let pm = pointmap(clip, &preprocess_config(w))?;
@@ -58,51 +115,78 @@ pub fn run_case(be: &GpuBackend, name: &str, w: &Weights, null: &HostTensor<'_>,
     let pre = secs_since(t);
 
     let t = Instant::now();
-    let rl = model.rgb_encoder.encode(be, &rgb, fb)?;
-    let pl = model.pointmap_encoder.encode(be, &pts, fb)?;
+    let geo = model.encode(be, rgb, pts, fb, None, &never)?;
     be.sync()?;
+    be.release_cached();
     let enc = secs_since(t);
 
     let t = Instant::now();
-    let geo = be.permute(&be.concat(&[&rl, &pl], 1)?, &[1, 0, 2, 3])?;
     let out = model.dit.forward(be, &geo, None)?;
+    drop(geo);
     be.sync()?;
+    be.release_cached();
     let dit = secs_since(t);
 
     let t = Instant::now();
-    let z = model.vae_cfg.z_dim;
-    let lat = be.permute(&out, &[1, 0, 2, 3])?;
-    let delta = model.delta_decoder.decode(be, &be.slice(&lat, 1, 0, z)?, fb)?;
-    let vis = model.vis_decoder.decode(be, &be.slice(&lat, 1, z, 2 * z)?, fb)?;
-    let prob = be.unary(&be.channel_mean(&vis.reshape(&[f, 3, h * wd])?)?, Unary::Sigmoid)?;
-    let dv = be.download(&delta)?;
-    let pv = be.download(&prob)?;
+    let fwd = model.decode(be, out, fb, None, &never)?;
+    let dv = be.download(&fwd.delta)?;
+    let pv = be.download(&fwd.visibility)?;
     let dec = secs_since(t);
     if dv.iter().chain(&pv).any(|x| !x.is_finite()) {
         bail!("{name}: non-finite outputs");
     }
     let run_peak = be.memory().1 - live0;
-    drop((rgb, pts, rl, pl, geo, out, lat, delta, vis, prob));
+    // What the device held for tensors, pool included (the pool was empty at the start).
+    let held_peak = be.memory_held().1 - live0;
+    drop(fwd);
 
     let (dc, vc) = network_configs(w.config());
-    let predicted = memory_estimate(&dc, &vc, w.plan().weight_bytes(DType::F32).total, f, h, wd, fb);
+    let wdtype = weight_dtype(w);
+    let planned_weights = resident_weight_bytes(&dc, &vc, wdtype, null.shape[0]);
+    let predicted = memory_estimate_for(&dc, &vc, planned_weights, f, h, wd, fb, be.max_binding_bytes());
+    let within = run_peak <= predicted.peak && weights <= planned_weights;
     let total = load + pre + enc + dit + dec;
     eprintln!(
         "  {name}: load {load:.2}s, preprocess {pre:.2}s, encode {enc:.2}s, DiT {dit:.2}s, decode {dec:.2}s; \
-         peak {:.1} MiB (predicted {:.1} MiB)",
-        mib(run_peak.max(load_peak)),
-        mib(predicted.peak)
+         peak {:.2} MiB (load {:.2} MiB), predicted {:.2} MiB (weights {:.2} MiB measured, {:.2} MiB planned; \
+         DiT {:.2} MiB, VAE {:.2} MiB, {} frames per pass); held with the pool {:.2} MiB{}",
+        mib(run_peak),
+        mib(load_peak),
+        mib(predicted.peak),
+        mib(weights),
+        mib(planned_weights),
+        mib(predicted.dit),
+        mib(predicted.vae),
+        predicted.frame_batch,
+        mib(held_peak),
+        if within { "" } else { " -- MEASURED ABOVE THE PLAN" }
     );
     Ok(json!({
-        "case": name, "frames": f, "height": h, "width": wd, "frame_batch": fb,
+        "case": name, "frames": f, "height": h, "width": wd, "frame_batch": predicted.frame_batch,
         "dit": {"dim": dc.dim, "heads": dc.num_heads, "layers": dc.num_layers, "ffn": dc.ffn_dim,
                 "tokens": 2 * f * (h / 16) * (wd / 16)},
         "vae_dim": vc.dim,
         "seconds": {"load_merge": load, "preprocess": pre, "encode": enc, "dit": dit, "decode": dec, "total": total},
         "memory": {"weights_bytes": weights, "load_peak_bytes": load_peak, "run_peak_bytes": run_peak,
-                   "peak_bytes": run_peak.max(load_peak)},
+                   "held_peak_bytes": held_peak, "peak_bytes": run_peak.max(load_peak), "within_plan": within},
         "predicted": plan_json(&predicted),
     }))
+}
+
+/// The storage dtype of the DiT's matrices (the planner assumes one dtype for all weights).
+fn weight_dtype(w: &Weights) -> tc3r_gpu::DType {
+    let dt = w
+        .plan()
+        .dit
+        .values()
+        .map(|t| t.source.dtype)
+        .find(|d| *d != DType::F32)
+        .unwrap_or(DType::F32);
+    match dt {
+        DType::F16 => tc3r_gpu::DType::F16,
+        DType::BF16 => tc3r_gpu::DType::BF16,
+        _ => tc3r_gpu::DType::F32,
+    }
 }
 
 pub fn mib(b: u64) -> f64 {

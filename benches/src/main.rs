@@ -19,9 +19,8 @@ use clap::Parser;
 use serde_json::{json, Value};
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
-use tc3r_model::{network_configs, read_null_context, HostTensor};
-use tc3r_track::pipeline::{memory_estimate, vae_frame_batch};
-use tc3r_weights::{Config, DType, Index, Weights};
+use tc3r_model::{read_null_context, HostTensor};
+use tc3r_weights::{Config, Weights};
 
 #[derive(Parser)]
 #[command(about = "trackcraft3r benchmarks (ops, end to end, memory) beside the PyTorch reference")]
@@ -149,22 +148,10 @@ fn main() -> Result<()> {
 
     eprintln!("memory plan of the released model");
     let manifest = root().join("tests/golden/real_checkpoint_manifest.json");
-    let base_idx = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16)?;
-    let ckpt_idx = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16)?;
-    let plan = tc3r_weights::plan(&base_idx, &ckpt_idx, None)?;
-    let (dc, vc) = network_configs(&plan.config);
-    let (t, h, w) = (12, 448, 448);
-    let wb = plan.weight_bytes(DType::BF16);
-    let fb = vae_frame_batch(u32::MAX as u64, vc.dim, h, w);
-    let real = memory_estimate(&dc, &vc, wb.total, t, h, w, fb);
-    let real_json = json!({"frames": t, "height": h, "width": w, "weights_dit_bytes": wb.dit,
-                           "weights_vae_bytes": wb.vae, "weights_f32_bytes": plan.weight_bytes(DType::F32).total,
-                           "plan": e2e::plan_json(&real), "paper_peak_gb": 7.63});
-    eprintln!(
-        "  12 x 448 x 448: predicted peak {:.2} GB (weights {:.2} GB bf16)",
-        real.peak as f64 / 1e9,
-        wb.total as f64 / 1e9
-    );
+    let (real_json, line) = e2e::released_model_plan(&manifest, 12, 448, 448)?;
+    let (real_832, line_832) = e2e::released_model_plan(&manifest, 12, 480, 832)?;
+    eprintln!("  {line}\n  {line_832}");
+    let real_json = json!({"448x448": real_json, "480x832": real_832});
 
     let report = json!({
         "machine": machine,
@@ -311,11 +298,11 @@ fn markdown(r: &Value) -> String {
     }
     let _ = writeln!(
         s,
-        "\nMemory (MiB): our peak GPU tensor memory (`Backend::memory()`), the planner's prediction, and the reference's peak (CPU: max RSS, and its growth over the RSS after importing torch):\n"
+        "\nMemory (MiB): our peak GPU tensor memory (`Backend::memory()`, live tensors), the planner's prediction, what the device held for tensors with the buffer pool's cached buffers (released between stages), and the reference's peak (CPU: max RSS, and its growth over the RSS after importing torch):\n"
     );
     let _ = writeln!(
         s,
-        "| case | weights | our peak | predicted | torch peak RSS | torch RSS growth | ours/torch growth |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: |"
+        "| case | weights | our peak | predicted | held with pool | torch peak RSS | torch RSS growth | ours/torch growth |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
     );
     for c in r["end_to_end"].as_array().into_iter().flatten() {
         let mem = &c["memory"];
@@ -331,11 +318,12 @@ fn markdown(r: &Value) -> String {
         };
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {tp} | {tg} | {ratio} |",
+            "| {} | {} | {} | {} | {} | {tp} | {tg} | {ratio} |",
             c["case"].as_str().unwrap_or(""),
             mb(&mem["weights_bytes"]),
             mb(&mem["peak_bytes"]),
             mb(&c["predicted"]["peak_bytes"]),
+            mb(&mem["held_peak_bytes"]),
         );
     }
     let _ = writeln!(
@@ -353,25 +341,10 @@ fn markdown(r: &Value) -> String {
             mb(&v["peak_bytes"])
         );
     }
-    let p = &r["released_model_plan"];
-    let pl = &p["plan"];
-    let _ = writeln!(
-        s,
-        "\nReleased model, {} frames at {} x {} (planner, from tests/golden/real_checkpoint_manifest.json): \
-         weights {:.2} GB (bf16; DiT {:.2} GB, VAEs {:.2} GB; f32 would be {:.2} GB), DiT activations {:.2} GB, \
-         VAE activations {:.2} GB ({} frames per pass), predicted peak {:.2} GB (paper: {} GB).",
-        p["frames"],
-        p["height"],
-        p["width"],
-        f(&pl["weights_bytes"]) / 1e9,
-        f(&p["weights_dit_bytes"]) / 1e9,
-        f(&p["weights_vae_bytes"]) / 1e9,
-        f(&p["weights_f32_bytes"]) / 1e9,
-        f(&pl["dit_activation_bytes"]) / 1e9,
-        f(&pl["vae_activation_bytes"]) / 1e9,
-        pl["frame_batch"],
-        f(&pl["peak_bytes"]) / 1e9,
-        p["paper_peak_gb"]
-    );
+    for key in ["448x448", "480x832"] {
+        if let Some(line) = r["released_model_plan"][key]["summary"].as_str() {
+            let _ = writeln!(s, "\n{line}");
+        }
+    }
     s
 }

@@ -205,7 +205,11 @@ impl PyTracker {
     ///     height, width: model resolution (multiples of 16); default from the config.
     ///     extrinsics: ``"w2c"`` (DA3) or ``"c2w"`` (ViPE) convention of ``extrinsics_w2c``.
     ///     clip_frames: longest clip the model sees, frame 0 included (default 12).
-    ///     frame_batch: frames per VAE pass (0: as many as the device allows).
+    ///     frame_batch: frames per VAE pass (0: planned from ``max_memory``, else as many as the
+    ///         device allows).
+    ///     max_memory: peak GPU memory budget in bytes, weights included: the VAE runs in the
+    ///         largest frame batch that fits; a clip that cannot fit raises TrackCraft3RError
+    ///         before any GPU work.
     ///
     /// Returns:
     ///     dict with ``track_map`` (T, H, W, 3) float32 (frame-0 camera coordinates; the track
@@ -219,7 +223,7 @@ impl PyTracker {
     ///     ValueError: bad dtype, shape or values (e.g. a non-rigid extrinsic).
     ///     TrackCraft3RError: the backend failed.
     ///     KeyboardInterrupt: Ctrl-C between clips of a long video.
-    #[pyo3(signature = (rgb, depth, intrinsics, extrinsics_w2c, *, interleave_stride=None, resize="stretch", height=None, width=None, extrinsics="w2c", clip_frames=12, frame_batch=0))]
+    #[pyo3(signature = (rgb, depth, intrinsics, extrinsics_w2c, *, interleave_stride=None, resize="stretch", height=None, width=None, extrinsics="w2c", clip_frames=12, frame_batch=0, max_memory=None))]
     #[allow(clippy::too_many_arguments)]
     fn track<'py>(
         &self,
@@ -235,7 +239,11 @@ impl PyTracker {
         extrinsics: &str,
         clip_frames: usize,
         frame_batch: usize,
+        max_memory: Option<u64>,
     ) -> PyResult<Bound<'py, PyDict>> {
+        if max_memory == Some(0) {
+            return Err(value_err("max_memory must be a positive number of bytes (or None)"));
+        }
         let convention: Extrinsics = extrinsics.parse().map_err(to_py)?;
         let mode: ResizeMode = resize
             .parse()
@@ -314,6 +322,7 @@ impl PyTracker {
             interleave_stride,
             clip_frames,
             frame_batch,
+            max_memory,
             // Between clips: look for Ctrl-C (the GIL is released meanwhile) and stop if set.
             progress: Some(Arc::new(move |_, _| {
                 if Python::attach(|py| py.check_signals()).is_err() {

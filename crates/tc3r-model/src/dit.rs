@@ -2,8 +2,10 @@
 //! text context, dual latents (geometry then track frames) and temporal RoPE alignment
 //! (SPEC sections 4-6). Everything that does not depend on the clip is folded at load.
 
-use tc3r_gpu::{Act, Backend, Binary, TensorLike};
+use tc3r_gpu::gpu::size_class;
+use tc3r_gpu::{Act, Backend, Binary, DType, TensorLike};
 
+use crate::model::Tally;
 use crate::source::{expect, HostTensor, WeightSource};
 use crate::{ModelError, Result};
 
@@ -253,6 +255,11 @@ impl<B: Backend> Dit<B> {
     /// Run on the geometry latents `geo` [in_dim, T, h, w] (RGB latent channels then pointmap
     /// latent channels). Builds the dual input `g_0..g_{T-1}, r_0..r_{T-1}` with `r_j = g_0`,
     /// and returns the track half of the output, [out_dim, T, h, w].
+    ///
+    /// Memory: each intermediate is dropped after its last use, so a block holds at most five
+    /// token tensors [n, dim] at once (self-attention: the stream, q, k, v and its output), and
+    /// the FFN runs in row chunks of [`ffn_chunk_rows`] so its hidden state [n, ffn_dim] is
+    /// never whole. [`plan_forward`] replays the allocations.
     pub fn forward(&self, be: &B, geo: &B::Tensor, trace: Option<&mut DitTrace<B::Tensor>>) -> Result<B::Tensor> {
         self.forward_cancellable(be, geo, trace, &|| false)
     }
@@ -275,18 +282,17 @@ impl<B: Backend> Dit<B> {
         }
         let (t, h, w) = (s[1], s[2], s[3]);
         let (hp, wp) = (h / 2, w / 2);
-        let d = self.cfg.dim;
-        let heads = self.cfg.num_heads;
-        let hd = self.cfg.head_dim();
-        let g0 = be.slice(geo, 1, 0, 1)?;
-        let mut parts = vec![geo];
-        let reps: Vec<&B::Tensor> = std::iter::repeat_n(&g0, t).collect();
-        let r = be.concat(&reps, 1)?;
-        parts.push(&r);
-        let x5 = be.concat(&parts, 1)?;
-        let patches = be.patchify(&x5, 2 * t, h, w)?;
         let n = 2 * t * hp * wp;
+        let x5 = {
+            let g0 = be.slice(geo, 1, 0, 1)?;
+            let mut parts = vec![geo];
+            parts.extend(std::iter::repeat_n(&g0, t));
+            be.concat(&parts, 1)?
+        };
+        let patches = be.patchify(&x5, 2 * t, h, w)?;
+        drop(x5);
         let mut x = self.patch.run(be, &patches, Act::None)?;
+        drop(patches);
         let mut trace = trace;
         if let Some(tr) = trace.as_deref_mut() {
             tr.patch_tokens = Some(x.clone());
@@ -301,42 +307,214 @@ impl<B: Backend> Dit<B> {
             }
         }
         let pos = be.upload(&[n, 3], &pos)?;
-        let eps = self.cfg.eps;
-        let scale = 1.0 / (hd as f32).sqrt();
+        let rows = ffn_chunk_rows(&self.cfg, n, be.max_binding_bytes());
         for (i, b) in self.blocks.iter().enumerate() {
             if cancelled() {
                 return Err(ModelError::Cancelled);
             }
-            let y = be.layer_norm_modulate(&x, &b.modv[0], &b.modv[1], eps)?;
-            let q = be
-                .rms_norm(&b.q.run(be, &y, Act::None)?, &b.norm_q, eps)?
-                .reshape(&[n, heads, hd])?;
-            let k = be
-                .rms_norm(&b.k.run(be, &y, Act::None)?, &b.norm_k, eps)?
-                .reshape(&[n, heads, hd])?;
-            let v = b.v.run(be, &y, Act::None)?.reshape(&[1, n, heads, hd])?;
-            let q = be.rope3d(&q, &pos, 10000.0)?.reshape(&[1, n, heads, hd])?;
-            let k = be.rope3d(&k, &pos, 10000.0)?.reshape(&[1, n, heads, hd])?;
-            let a = be.attention(&q, &k, &v, scale)?.reshape(&[n, d])?;
-            x = be.gated_residual(&x, &b.modv[2], &b.o.run(be, &a, Act::None)?)?;
-            let y = be.layer_norm(&x, Some(&b.norm3_w), Some(&b.norm3_b), eps)?;
-            let q = be
-                .rms_norm(&b.cq.run(be, &y, Act::None)?, &b.cnorm_q, eps)?
-                .reshape(&[1, n, heads, hd])?;
-            let a = be.attention(&q, &b.ck, &b.cv, scale)?.reshape(&[n, d])?;
-            x = be.binary(&x, &b.co.run(be, &a, Act::None)?, Binary::Add)?;
-            let y = be.layer_norm_modulate(&x, &b.modv[3], &b.modv[4], eps)?;
-            let f = b.ffn2.run(be, &b.ffn0.run(be, &y, Act::Gelu)?, Act::None)?;
-            x = be.gated_residual(&x, &b.modv[5], &f)?;
+            x = self.block(be, b, x, &pos, rows)?;
             if i == 0 {
                 if let Some(tr) = trace.as_deref_mut() {
                     tr.block0_output = Some(x.clone());
                 }
             }
         }
+        drop(pos);
+        let eps = self.cfg.eps;
         let y = be.layer_norm_modulate(&x, &self.head_shift, &self.head_scale, eps)?;
+        drop(x);
         let out = self.head.run(be, &y, Act::None)?;
-        let out = be.unpatchify(&out, 2 * t, hp, wp)?;
-        Ok(be.slice(&out, 1, t, 2 * t)?)
+        drop(y);
+        let un = be.unpatchify(&out, 2 * t, hp, wp)?;
+        drop(out);
+        Ok(be.slice(&un, 1, t, 2 * t)?)
     }
+
+    /// One block on the stream `x` [n, dim] (consumed), FFN chunks of `rows` tokens.
+    fn block(&self, be: &B, b: &Block<B>, x: B::Tensor, pos: &B::Tensor, rows: usize) -> Result<B::Tensor> {
+        let n = x.shape()[0];
+        let (d, heads, hd) = (self.cfg.dim, self.cfg.num_heads, self.cfg.head_dim());
+        let eps = self.cfg.eps;
+        let scale = 1.0 / (hd as f32).sqrt();
+        // Self-attention: q and k go linear -> RMS norm -> RoPE, each step dropping its input.
+        let y = be.layer_norm_modulate(&x, &b.modv[0], &b.modv[1], eps)?;
+        let qk = |lin: &Linear<B>, norm: &B::Tensor| -> Result<B::Tensor> {
+            let l = lin.run(be, &y, Act::None)?;
+            let r = be.rms_norm(&l, norm, eps)?.reshape(&[n, heads, hd])?;
+            drop(l);
+            Ok(be.rope3d(&r, pos, 10000.0)?.reshape(&[1, n, heads, hd])?)
+        };
+        let q = qk(&b.q, &b.norm_q)?;
+        let k = qk(&b.k, &b.norm_k)?;
+        let v = b.v.run(be, &y, Act::None)?.reshape(&[1, n, heads, hd])?;
+        drop(y);
+        let a = be.attention(&q, &k, &v, scale)?.reshape(&[n, d])?;
+        drop((q, k, v));
+        let o = b.o.run(be, &a, Act::None)?;
+        drop(a);
+        let x2 = be.gated_residual(&x, &b.modv[2], &o)?;
+        drop((x, o));
+        // Cross-attention on the folded context keys and values.
+        let y = be.layer_norm(&x2, Some(&b.norm3_w), Some(&b.norm3_b), eps)?;
+        let ql = b.cq.run(be, &y, Act::None)?;
+        drop(y);
+        let q = be.rms_norm(&ql, &b.cnorm_q, eps)?.reshape(&[1, n, heads, hd])?;
+        drop(ql);
+        let a = be.attention(&q, &b.ck, &b.cv, scale)?.reshape(&[n, d])?;
+        drop(q);
+        let c = b.co.run(be, &a, Act::None)?;
+        drop(a);
+        let x3 = be.binary(&x2, &c, Binary::Add)?;
+        drop((x2, c));
+        // FFN in row chunks.
+        let y = be.layer_norm_modulate(&x3, &b.modv[3], &b.modv[4], eps)?;
+        let f = Self::ffn(be, b, y, rows)?;
+        Ok(be.gated_residual(&x3, &b.modv[5], &f)?)
+    }
+
+    /// `ffn2(gelu(ffn0(y)))` over chunks of `rows` rows of `y` (consumed), concatenated.
+    fn ffn(be: &B, b: &Block<B>, y: B::Tensor, rows: usize) -> Result<B::Tensor> {
+        let n = y.shape()[0];
+        if rows >= n {
+            let hid = b.ffn0.run(be, &y, Act::Gelu)?;
+            drop(y);
+            return b.ffn2.run(be, &hid, Act::None);
+        }
+        let mut parts = Vec::with_capacity(n.div_ceil(rows));
+        let mut s = 0;
+        while s < n {
+            let e = (s + rows).min(n);
+            let yc = be.slice(&y, 0, s, e)?;
+            let hid = b.ffn0.run(be, &yc, Act::Gelu)?;
+            drop(yc);
+            parts.push(b.ffn2.run(be, &hid, Act::None)?);
+            s = e;
+        }
+        drop(y);
+        let refs: Vec<&B::Tensor> = parts.iter().collect();
+        Ok(be.concat(&refs, 0)?)
+    }
+}
+
+/// Token rows per FFN chunk for `n` tokens: the hidden chunk [rows, ffn_dim] f32 takes at most
+/// the bytes of one token tensor [n, dim] (so the FFN holds less than self-attention does) and
+/// at most `max_binding` bytes; the chunks are balanced. `n` when one chunk suffices.
+pub fn ffn_chunk_rows(cfg: &DitConfig, n: usize, max_binding: u64) -> usize {
+    let n = n.max(1);
+    let budget = ((n * cfg.dim * 4) as u64).min(max_binding);
+    let max_rows = (budget / (cfg.ffn_dim.max(1) as u64 * 4)).clamp(1, n as u64) as usize;
+    n.div_ceil(n.div_ceil(max_rows))
+}
+
+/// Replay [`Dit::forward`]'s allocations on `t` for `frames` latent frames of `lh` x `lw` (the
+/// input, owned by the caller, already counted); returns the output's bytes (left alive).
+pub fn plan_forward(t: &mut Tally, cfg: &DitConfig, frames: usize, lh: usize, lw: usize, max_binding: u64) -> u64 {
+    let c = cfg.in_dim;
+    let n = 2 * frames * (lh / 2) * (lw / 2);
+    let d = cfg.dim;
+    let nd = n * d;
+    let g0 = t.alloc(c * lh * lw);
+    let x5 = t.alloc(c * 2 * frames * lh * lw);
+    t.free(g0);
+    let patches = t.alloc(n * c * 4);
+    t.free(x5);
+    let mut x = t.alloc(nd);
+    t.free(patches);
+    let pos = t.alloc(n * 3);
+    let rows = ffn_chunk_rows(cfg, n, max_binding);
+    for _ in 0..cfg.num_layers {
+        // Self-attention.
+        let y = t.alloc(nd);
+        let mut qk = [0u64; 2];
+        for q in qk.iter_mut() {
+            let l = t.alloc(nd);
+            let r = t.alloc(nd);
+            t.free(l);
+            *q = t.alloc(nd);
+            t.free(r);
+        }
+        let v = t.alloc(nd);
+        t.free(y);
+        let a = t.alloc(nd);
+        t.free(qk[0]);
+        t.free(qk[1]);
+        t.free(v);
+        let o = t.alloc(nd);
+        t.free(a);
+        let x2 = t.alloc(nd);
+        t.free(x);
+        t.free(o);
+        // Cross-attention.
+        let y = t.alloc(nd);
+        let ql = t.alloc(nd);
+        t.free(y);
+        let q = t.alloc(nd);
+        t.free(ql);
+        let a = t.alloc(nd);
+        t.free(q);
+        let cc = t.alloc(nd);
+        t.free(a);
+        let x3 = t.alloc(nd);
+        t.free(x2);
+        t.free(cc);
+        // FFN.
+        let y = t.alloc(nd);
+        let f = if rows >= n {
+            let hid = t.alloc(n * cfg.ffn_dim);
+            t.free(y);
+            let f = t.alloc(nd);
+            t.free(hid);
+            f
+        } else {
+            let mut parts = Vec::new();
+            let mut s = 0;
+            while s < n {
+                let e = (s + rows).min(n);
+                let yc = t.alloc((e - s) * d);
+                let hid = t.alloc((e - s) * cfg.ffn_dim);
+                t.free(yc);
+                parts.push(t.alloc((e - s) * d));
+                t.free(hid);
+                s = e;
+            }
+            t.free(y);
+            let f = t.alloc(nd);
+            for p in parts {
+                t.free(p);
+            }
+            f
+        };
+        x = t.alloc(nd);
+        t.free(f);
+        t.free(x3);
+    }
+    t.free(pos);
+    let y = t.alloc(nd);
+    t.free(x);
+    let out = t.alloc(n * cfg.out_dim * 4);
+    t.free(y);
+    let un = t.alloc(n * cfg.out_dim * 4);
+    t.free(out);
+    let res = t.alloc(cfg.out_dim * frames * lh * lw);
+    t.free(un);
+    res
+}
+
+/// Bytes the loaded DiT keeps on the device (pool size classes): matrices in the storage
+/// `dtype` (LoRA merged in place), vectors and the folded constants (time embedding, t_mod,
+/// the embedded context [context_len, dim] and each block's cross-attention keys and values)
+/// in f32. The embedding MLPs and the cross-attention k/v projections are dropped after folding.
+pub fn resident_bytes(cfg: &DitConfig, dtype: DType, context_len: usize) -> u64 {
+    let cls = |n: usize, dt: DType| size_class(((n * dt.size()) as u64).div_ceil(4) * 4);
+    let v = |n: usize| cls(n, DType::F32);
+    let (d, f) = (cfg.dim, cfg.ffn_dim);
+    let lin = |din: usize, dout: usize| cls(din * dout, dtype) + v(dout);
+    let block = 6 * v(d) + 6 * lin(d, d) + 5 * v(d) + 2 * v(context_len * d) + lin(d, f) + lin(f, d);
+    lin(cfg.in_dim * 4, d)
+        + v(d)
+        + v(6 * d)
+        + v(context_len * d)
+        + cfg.num_layers as u64 * block
+        + 2 * v(d)
+        + lin(d, cfg.out_dim * 4)
 }

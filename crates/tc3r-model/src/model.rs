@@ -1,10 +1,11 @@
 //! The whole TrackCraft3R network set: two encoders, the DiT, two decoders.
 
-use tc3r_gpu::{Backend, TensorLike, Unary};
+use tc3r_gpu::gpu::size_class;
+use tc3r_gpu::{Backend, DType, TensorLike, Unary};
 
 use crate::dit::{Dit, DitConfig, DitTrace};
 use crate::source::{HostTensor, WeightSource};
-use crate::vae::{Decoder, Encoder, VaeConfig};
+use crate::vae::{plan_vae, Decoder, Encoder, VaeConfig, VaeHalf};
 use crate::{ModelError, Result};
 
 /// Where each network's weights come from (VAE sources scoped at their `model.` prefix).
@@ -87,7 +88,8 @@ impl<B: Backend> TrackModel<B> {
     }
 
     /// Run the networks on `rgb` and `pointmap`, both [T, 3, H, W] (model range / normalized).
-    /// `frame_batch` bounds how many frames a VAE pass holds at once (0: all).
+    /// `frame_batch` bounds how many frames a VAE pass holds at once (0: all). The inputs stay
+    /// alive (they are the caller's); [`TrackModel::run`] takes them and frees them early.
     pub fn forward(
         &self,
         be: &B,
@@ -107,16 +109,47 @@ impl<B: Backend> TrackModel<B> {
         rgb: &B::Tensor,
         pointmap: &B::Tensor,
         frame_batch: usize,
+        trace: Option<&mut Trace<B::Tensor>>,
+        cancelled: &dyn Fn() -> bool,
+    ) -> Result<Forward<B::Tensor>> {
+        self.run(be, rgb.clone(), pointmap.clone(), frame_batch, trace, cancelled)
+    }
+
+    /// [`TrackModel::forward_cancellable`] taking the inputs: each is freed once encoded (if
+    /// the caller holds no other share of it), and every stage keeps only what the next needs.
+    /// [`plan_forward`] replays its allocations.
+    pub fn run(
+        &self,
+        be: &B,
+        rgb: B::Tensor,
+        pointmap: B::Tensor,
+        frame_batch: usize,
         mut trace: Option<&mut Trace<B::Tensor>>,
         cancelled: &dyn Fn() -> bool,
     ) -> Result<Forward<B::Tensor>> {
-        let check = || {
-            if cancelled() {
-                Err(ModelError::Cancelled)
-            } else {
-                Ok(())
-            }
-        };
+        let geo = self.encode(be, rgb, pointmap, frame_batch, trace.as_deref_mut(), cancelled)?;
+        // The encoders' freed buffers are of other sizes than the DiT's: hand them back.
+        be.release_cached();
+        let out = self
+            .dit
+            .forward_cancellable(be, &geo, trace.as_deref_mut().map(|t| &mut t.dit), cancelled)?;
+        drop(geo);
+        be.flush()?;
+        be.release_cached();
+        self.decode(be, out, frame_batch, trace, cancelled)
+    }
+
+    /// The encoder stage of [`TrackModel::run`]: both encoders, then the DiT input
+    /// [2z, T, h, w] (RGB latents then pointmap latents). Validates the inputs.
+    pub fn encode(
+        &self,
+        be: &B,
+        rgb: B::Tensor,
+        pointmap: B::Tensor,
+        frame_batch: usize,
+        trace: Option<&mut Trace<B::Tensor>>,
+        cancelled: &dyn Fn() -> bool,
+    ) -> Result<B::Tensor> {
         let s = rgb.shape().to_vec();
         let f = self.vae_cfg.factor() * 2;
         if s.len() != 4 || s[1] != 3 || s[2] % f != 0 || s[3] % f != 0 || pointmap.shape() != s.as_slice() {
@@ -125,33 +158,65 @@ impl<B: Backend> TrackModel<B> {
                 pointmap.shape()
             )));
         }
-        let (t, h, w) = (s[0], s[2], s[3]);
-        let z = self.vae_cfg.z_dim;
-        check()?;
-        let rl = self.rgb_encoder.encode(be, rgb, frame_batch)?;
-        check()?;
-        let pl = self.pointmap_encoder.encode(be, pointmap, frame_batch)?;
+        check(cancelled)?;
+        let rl = self.rgb_encoder.encode(be, &rgb, frame_batch)?;
+        drop(rgb);
+        check(cancelled)?;
+        let pl = self.pointmap_encoder.encode(be, &pointmap, frame_batch)?;
+        drop(pointmap);
         be.flush()?;
-        let geo = be.permute(&be.concat(&[&rl, &pl], 1)?, &[1, 0, 2, 3])?;
-        if let Some(tr) = trace.as_deref_mut() {
-            tr.rgb_latents = Some(rl);
-            tr.pj_latents = Some(pl);
+        let cat = be.concat(&[&rl, &pl], 1)?;
+        match trace {
+            Some(tr) => {
+                tr.rgb_latents = Some(rl);
+                tr.pj_latents = Some(pl);
+            }
+            None => drop((rl, pl)),
         }
-        let out = self
-            .dit
-            .forward_cancellable(be, &geo, trace.as_deref_mut().map(|t| &mut t.dit), cancelled)?;
-        be.flush()?;
-        check()?;
+        Ok(be.permute(&cat, &[1, 0, 2, 3])?)
+    }
+
+    /// The decoder stage of [`TrackModel::run`] on the DiT output `out` [2z, T, h, w].
+    pub fn decode(
+        &self,
+        be: &B,
+        out: B::Tensor,
+        frame_batch: usize,
+        trace: Option<&mut Trace<B::Tensor>>,
+        cancelled: &dyn Fn() -> bool,
+    ) -> Result<Forward<B::Tensor>> {
+        let s = out.shape().to_vec();
+        let z = self.vae_cfg.z_dim;
+        if s.len() != 4 || s[0] != 2 * z {
+            return Err(ModelError::Input(format!(
+                "DiT output must be [{}, T, h, w], got {s:?}",
+                2 * z
+            )));
+        }
+        check(cancelled)?;
+        let f = self.vae_cfg.factor();
+        let (t, h, w) = (s[1], s[2] * f, s[3] * f);
         let lat = be.permute(&out, &[1, 0, 2, 3])?;
-        let delta = self.delta_decoder.decode(be, &be.slice(&lat, 1, 0, z)?, frame_batch)?;
-        check()?;
-        let vis = self
-            .vis_decoder
-            .decode(be, &be.slice(&lat, 1, z, 2 * z)?, frame_batch)?;
-        let prob = be.unary(&be.channel_mean(&vis.reshape(&[t, 3, h * w])?)?, Unary::Sigmoid)?;
+        let kept_out = if trace.is_some() {
+            Some(out)
+        } else {
+            drop(out);
+            None
+        };
+        let zd = be.slice(&lat, 1, 0, z)?;
+        let delta = self.delta_decoder.decode(be, &zd, frame_batch)?;
+        drop(zd);
+        check(cancelled)?;
+        let zv = be.slice(&lat, 1, z, 2 * z)?;
+        drop(lat);
+        let vis = self.vis_decoder.decode(be, &zv, frame_batch)?;
+        drop(zv);
+        let mean = be.channel_mean(&vis.reshape(&[t, 3, h * w])?)?;
+        let prob = be.unary(&mean, Unary::Sigmoid)?;
+        drop(mean);
         be.flush()?;
         if let Some(tr) = trace {
-            tr.dit_output = Some(out);
+            tr.dit_output = kept_out;
             tr.delta_decoded = Some(delta.clone());
             tr.vis_decoded = Some(vis);
         }
@@ -160,4 +225,131 @@ impl<B: Backend> TrackModel<B> {
             visibility: prob,
         })
     }
+}
+
+fn check(cancelled: &dyn Fn() -> bool) -> Result<()> {
+    if cancelled() {
+        Err(ModelError::Cancelled)
+    } else {
+        Ok(())
+    }
+}
+
+/// A tally of live tensor bytes for memory planning: each f32 tensor counted at its pool size
+/// class ([`size_class`]), allocated and freed in the order the code does.
+#[derive(Clone, Debug, Default)]
+pub struct Tally {
+    live: u64,
+    peak: u64,
+    largest: u64,
+}
+
+impl Tally {
+    /// Count a new f32 tensor of `elems` elements; returns its bytes (for [`Tally::free`]).
+    pub fn alloc(&mut self, elems: usize) -> u64 {
+        let raw = elems as u64 * 4;
+        self.largest = self.largest.max(raw);
+        let c = size_class(raw);
+        self.live += c;
+        self.peak = self.peak.max(self.live);
+        c
+    }
+    /// Drop a tensor of `bytes` (a value [`Tally::alloc`] returned).
+    pub fn free(&mut self, bytes: u64) {
+        self.live = self.live.saturating_sub(bytes);
+    }
+    /// Bytes alive now.
+    pub fn live(&self) -> u64 {
+        self.live
+    }
+    /// The most bytes alive at once since the start or the last [`Tally::reset_peak`].
+    pub fn peak(&self) -> u64 {
+        self.peak
+    }
+    /// The largest single tensor counted, unrounded bytes.
+    pub fn largest(&self) -> u64 {
+        self.largest
+    }
+    /// Restart the peak at the live bytes.
+    pub fn reset_peak(&mut self) {
+        self.peak = self.live;
+    }
+}
+
+/// Peak live activation bytes of each stage of [`TrackModel::run`] (weights excluded).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StagePeaks {
+    /// Both encoders and the DiT input, with the two input clips alive at the start.
+    pub encode: u64,
+    /// The DiT, its input held.
+    pub dit: u64,
+    /// Both decoders and the visibility probability.
+    pub decode: u64,
+    /// The largest single activation, unrounded bytes.
+    pub largest: u64,
+}
+
+/// Replay [`TrackModel::run`] on `frames` frames at model resolution `h` x `w` (the two input
+/// clips [T, 3, H, W] counted as alive and handed over), `frame_batch` frames per VAE pass (0:
+/// all), FFN chunks chosen for a device binding limit of `max_binding` bytes.
+pub fn plan_forward(
+    dit: &DitConfig,
+    vae: &VaeConfig,
+    frames: usize,
+    h: usize,
+    w: usize,
+    frame_batch: usize,
+    max_binding: u64,
+) -> StagePeaks {
+    let mut t = Tally::default();
+    let f = vae.factor();
+    let (lh, lw) = (h / f, w / f);
+    let z = vae.z_dim;
+    let rgb = t.alloc(frames * 3 * h * w);
+    let pts = t.alloc(frames * 3 * h * w);
+    let rl = plan_vae(&mut t, vae, VaeHalf::Encoder, frames, frame_batch, h, w);
+    t.free(rgb);
+    let pl = plan_vae(&mut t, vae, VaeHalf::Encoder, frames, frame_batch, h, w);
+    t.free(pts);
+    let cat = t.alloc(frames * 2 * z * lh * lw);
+    t.free(rl);
+    t.free(pl);
+    let geo = t.alloc(frames * 2 * z * lh * lw);
+    t.free(cat);
+    let encode = t.peak();
+    t.reset_peak();
+    let out = crate::dit::plan_forward(&mut t, dit, frames, lh, lw, max_binding);
+    t.free(geo);
+    let dit_peak = t.peak();
+    t.reset_peak();
+    let lat = t.alloc(frames * 2 * z * lh * lw);
+    t.free(out);
+    let zd = t.alloc(frames * z * lh * lw);
+    let _delta = plan_vae(&mut t, vae, VaeHalf::Decoder, frames, frame_batch, h, w);
+    t.free(zd);
+    let zv = t.alloc(frames * z * lh * lw);
+    t.free(lat);
+    let vis = plan_vae(&mut t, vae, VaeHalf::Decoder, frames, frame_batch, h, w);
+    t.free(zv);
+    let mean = t.alloc(frames * h * w);
+    let _prob = t.alloc(frames * h * w);
+    t.free(mean);
+    t.free(vis);
+    StagePeaks {
+        encode,
+        dit: dit_peak,
+        decode: t.peak(),
+        largest: t.largest(),
+    }
+}
+
+/// Bytes the loaded model keeps on the device (pool size classes): the DiT and the four VAE
+/// halves with their matrices stored as `dtype` (3x3 stride-1 convolutions blocked as the wgpu
+/// backend stores them, see [`crate::vae::resident_bytes`]), and the folded constants for a null context
+/// of `context_len` tokens. The load itself briefly holds a few more (embedding MLPs, LoRA
+/// factors); see [`crate::dit::resident_bytes`].
+pub fn resident_weight_bytes(dit: &DitConfig, vae: &VaeConfig, dtype: DType, context_len: usize) -> u64 {
+    crate::dit::resident_bytes(dit, dtype, context_len)
+        + 2 * crate::vae::resident_bytes(vae, VaeHalf::Encoder, dtype)
+        + 2 * crate::vae::resident_bytes(vae, VaeHalf::Decoder, dtype)
 }

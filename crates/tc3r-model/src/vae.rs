@@ -1,8 +1,10 @@
 //! The Wan VAE run per frame (frames as the batch axis): every causal 3D convolution reduces
 //! to its last temporal slice, so the whole network is 2D (SPEC section 3).
 
-use tc3r_gpu::{Backend, Binary, TensorLike};
+use tc3r_gpu::gpu::{conv2d_weight_numel, size_class};
+use tc3r_gpu::{Backend, Binary, DType, TensorLike};
 
+use crate::model::Tally;
 use crate::source::{expect, expect_numel, HostTensor, Prefixed, WeightSource};
 use crate::{ModelError, Result};
 
@@ -50,6 +52,8 @@ struct Conv<B: Backend> {
 }
 
 impl<B: Backend> Conv<B> {
+    /// `stride`: the one stride the layer runs at (the backend may lay the weight out for it).
+    #[allow(clippy::too_many_arguments)]
     fn load(
         be: &B,
         src: &dyn WeightSource,
@@ -57,6 +61,7 @@ impl<B: Backend> Conv<B> {
         cin: usize,
         cout: usize,
         k: usize,
+        stride: usize,
         causal: bool,
     ) -> Result<Self> {
         let w = src.tensor(&format!("{key}.weight"))?;
@@ -69,12 +74,12 @@ impl<B: Backend> Conv<B> {
             w
         };
         let b = expect(src, &format!("{key}.bias"), &[cout])?;
-        Self::from_host(be, &w, &b)
+        Self::from_host(be, &w, &b, stride)
     }
 
-    fn from_host(be: &B, w: &HostTensor<'_>, b: &HostTensor<'_>) -> Result<Self> {
+    fn from_host(be: &B, w: &HostTensor<'_>, b: &HostTensor<'_>, stride: usize) -> Result<Self> {
         Ok(Conv {
-            w: w.upload(be)?,
+            w: be.upload_conv2d_weight(&w.shape, w.dtype, &w.bytes, stride)?,
             b: b.upload_f32(be)?,
         })
     }
@@ -109,30 +114,61 @@ struct Res<B: Backend> {
 impl<B: Backend> Res<B> {
     fn load(be: &B, src: &dyn WeightSource, key: &str, a: usize, b: usize) -> Result<Self> {
         let shortcut = if a != b {
-            Some(Conv::load(be, src, &format!("{key}.shortcut"), a, b, 1, true)?)
+            Some(Conv::load(be, src, &format!("{key}.shortcut"), a, b, 1, 1, true)?)
         } else {
             None
         };
         Ok(Res {
             norm0: expect_numel(src, &format!("{key}.residual.0.gamma"), &[a])?.upload_f32(be)?,
-            conv0: Conv::load(be, src, &format!("{key}.residual.2"), a, b, 3, true)?,
+            conv0: Conv::load(be, src, &format!("{key}.residual.2"), a, b, 3, 1, true)?,
             norm1: expect_numel(src, &format!("{key}.residual.3.gamma"), &[b])?.upload_f32(be)?,
-            conv1: Conv::load(be, src, &format!("{key}.residual.6"), b, b, 3, true)?,
+            conv1: Conv::load(be, src, &format!("{key}.residual.6"), b, b, 3, 1, true)?,
             shortcut,
         })
     }
 
-    fn run(&self, be: &B, x: &B::Tensor) -> Result<B::Tensor> {
-        let h = be.channel_rms_norm(x, &self.norm0, true)?;
-        let h = self.conv0.run(be, &h, 1, PAD1)?;
-        let h = be.channel_rms_norm(&h, &self.norm1, true)?;
-        let h = self.conv1.run(be, &h, 1, PAD1)?;
+    /// Consumes `x`; at most three activations are alive at once (see [`plan_res`]).
+    fn run(&self, be: &B, x: B::Tensor) -> Result<B::Tensor> {
+        let n0 = be.channel_rms_norm(&x, &self.norm0, true)?;
         let s = match &self.shortcut {
-            Some(c) => c.run(be, x, 1, PAD0)?,
-            None => x.clone(),
+            Some(c) => {
+                let s = c.run(be, &x, 1, PAD0)?;
+                drop(x);
+                s
+            }
+            None => x,
         };
-        Ok(be.binary(&h, &s, Binary::Add)?)
+        let c0 = self.conv0.run(be, &n0, 1, PAD1)?;
+        drop(n0);
+        let n1 = be.channel_rms_norm(&c0, &self.norm1, true)?;
+        drop(c0);
+        let c1 = self.conv1.run(be, &n1, 1, PAD1)?;
+        drop(n1);
+        Ok(be.binary(&c1, &s, Binary::Add)?)
     }
+}
+
+/// [`Res::run`]'s allocations on `x` (`x_bytes`, `a` channels, consumed) for `fb` frames of `p`
+/// pixels; returns the output's bytes.
+fn plan_res(t: &mut Tally, x_bytes: u64, fb: usize, a: usize, b: usize, p: usize) -> u64 {
+    let n0 = t.alloc(fb * a * p);
+    let s = if a != b {
+        let s = t.alloc(fb * b * p);
+        t.free(x_bytes);
+        s
+    } else {
+        x_bytes
+    };
+    let c0 = t.alloc(fb * b * p);
+    t.free(n0);
+    let n1 = t.alloc(fb * b * p);
+    t.free(c0);
+    let c1 = t.alloc(fb * b * p);
+    t.free(n1);
+    let out = t.alloc(fb * b * p);
+    t.free(c1);
+    t.free(s);
+    out
 }
 
 struct Attn<B: Backend> {
@@ -146,27 +182,60 @@ impl<B: Backend> Attn<B> {
     fn load(be: &B, src: &dyn WeightSource, key: &str, c: usize) -> Result<Self> {
         Ok(Attn {
             norm: expect_numel(src, &format!("{key}.norm.gamma"), &[c])?.upload_f32(be)?,
-            qkv: Conv::load(be, src, &format!("{key}.to_qkv"), c, 3 * c, 1, false)?,
-            proj: Conv::load(be, src, &format!("{key}.proj"), c, c, 1, false)?,
+            qkv: Conv::load(be, src, &format!("{key}.to_qkv"), c, 3 * c, 1, 1, false)?,
+            proj: Conv::load(be, src, &format!("{key}.proj"), c, c, 1, 1, false)?,
             c,
         })
     }
 
-    fn run(&self, be: &B, x: &B::Tensor) -> Result<B::Tensor> {
+    /// Consumes `x` (see [`plan_attn`]).
+    fn run(&self, be: &B, x: B::Tensor) -> Result<B::Tensor> {
         let s = x.shape().to_vec();
         let (b, c, p) = (s[0], self.c, s[2] * s[3]);
-        let n = be.channel_rms_norm(x, &self.norm, false)?;
+        let n = be.channel_rms_norm(&x, &self.norm, false)?;
         let qkv = self.qkv.run(be, &n, 1, PAD0)?.reshape(&[b, 3 * c, p])?;
+        drop(n);
         let part = |i: usize| -> Result<B::Tensor> {
             let t = be.slice(&qkv, 1, i * c, (i + 1) * c)?;
             Ok(be.permute(&t, &[0, 2, 1])?.reshape(&[b, p, 1, c])?)
         };
         let (q, k, v) = (part(0)?, part(1)?, part(2)?);
+        drop(qkv);
         let a = be.attention(&q, &k, &v, 1.0 / (c as f32).sqrt())?.reshape(&[b, p, c])?;
-        let a = be.permute(&a, &[0, 2, 1])?.reshape(&s)?;
-        let o = self.proj.run(be, &a, 1, PAD0)?;
-        Ok(be.binary(&o, x, Binary::Add)?)
+        drop((q, k, v));
+        let ap = be.permute(&a, &[0, 2, 1])?.reshape(&s)?;
+        drop(a);
+        let o = self.proj.run(be, &ap, 1, PAD0)?;
+        drop(ap);
+        Ok(be.binary(&o, &x, Binary::Add)?)
     }
+}
+
+/// [`Attn::run`]'s allocations on `x` (`x_bytes`, consumed).
+fn plan_attn(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize) -> u64 {
+    let e = fb * c * p;
+    let n = t.alloc(e);
+    let qkv = t.alloc(3 * e);
+    t.free(n);
+    let mut qkv_parts = [0u64; 3];
+    for q in qkv_parts.iter_mut() {
+        let s = t.alloc(e);
+        *q = t.alloc(e);
+        t.free(s);
+    }
+    t.free(qkv);
+    let a = t.alloc(e);
+    for q in qkv_parts {
+        t.free(q);
+    }
+    let ap = t.alloc(e);
+    t.free(a);
+    let o = t.alloc(e);
+    t.free(ap);
+    let out = t.alloc(e);
+    t.free(o);
+    t.free(x_bytes);
+    out
 }
 
 enum Layer<B: Backend> {
@@ -176,16 +245,103 @@ enum Layer<B: Backend> {
 }
 
 impl<B: Backend> Layer<B> {
-    fn run(&self, be: &B, x: &B::Tensor) -> Result<B::Tensor> {
+    /// Consumes `x`.
+    fn run(&self, be: &B, x: B::Tensor) -> Result<B::Tensor> {
         match self {
             Layer::Res(r) => r.run(be, x),
-            Layer::Down(c) => c.run(be, x, 2, [0, 1, 0, 1]),
+            Layer::Down(c) => c.run(be, &x, 2, [0, 1, 0, 1]),
             Layer::Up(c) => {
-                let u = be.upsample_nearest2(x)?;
+                let u = be.upsample_nearest2(&x)?;
+                drop(x);
                 c.run(be, &u, 1, PAD1)
             }
         }
     }
+}
+
+/// The layer sequence of a VAE half, shared by loading and memory planning.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Spec {
+    /// Residual block from `a` to `b` channels.
+    Res(usize, usize),
+    /// Stride-2 3x3 convolution keeping `c` channels (halves the size).
+    Down(usize),
+    /// Nearest x2 upsampling of `c` channels, then a 3x3 convolution to `c / 2`.
+    Up(usize),
+}
+
+/// Channel widths of the encoder stages: `c, c*m0, c*m1, ...`.
+fn encoder_specs(cfg: &VaeConfig) -> Vec<Spec> {
+    let c = cfg.dim;
+    let mut dims = vec![c];
+    dims.extend(cfg.dim_mult.iter().map(|m| m * c));
+    let mut specs = Vec::new();
+    for i in 0..cfg.dim_mult.len() {
+        let (mut a, b) = (dims[i], dims[i + 1]);
+        for _ in 0..cfg.num_res_blocks {
+            specs.push(Spec::Res(a, b));
+            a = b;
+        }
+        if i + 1 != cfg.dim_mult.len() {
+            specs.push(Spec::Down(b));
+        }
+    }
+    specs
+}
+
+fn decoder_dims(cfg: &VaeConfig) -> Vec<usize> {
+    let n = cfg.dim_mult.len();
+    let mut dims = vec![cfg.dim_mult[n - 1] * cfg.dim];
+    dims.extend(cfg.dim_mult.iter().rev().map(|m| m * cfg.dim));
+    dims
+}
+
+fn decoder_specs(cfg: &VaeConfig) -> Vec<Spec> {
+    let n = cfg.dim_mult.len();
+    let dims = decoder_dims(cfg);
+    let mut specs = Vec::new();
+    for i in 0..n {
+        let mut a = dims[i];
+        let b = dims[i + 1];
+        if i > 0 {
+            a /= 2;
+        }
+        for _ in 0..=cfg.num_res_blocks {
+            specs.push(Spec::Res(a, b));
+            a = b;
+        }
+        if i + 1 != n {
+            specs.push(Spec::Up(b));
+        }
+    }
+    specs
+}
+
+/// A layer's allocations on `x` (`x_bytes`, consumed) for `fb` frames at `h` x `w`; returns the
+/// output's bytes and size.
+fn plan_layer(t: &mut Tally, spec: Spec, x_bytes: u64, fb: usize, h: usize, w: usize) -> (u64, usize, usize) {
+    match spec {
+        Spec::Res(a, b) => (plan_res(t, x_bytes, fb, a, b, h * w), h, w),
+        Spec::Down(c) => {
+            let (ho, wo) = (h.saturating_sub(2) / 2 + 1, w.saturating_sub(2) / 2 + 1);
+            let out = t.alloc(fb * c * ho * wo);
+            t.free(x_bytes);
+            (out, ho, wo)
+        }
+        Spec::Up(c) => {
+            let u = t.alloc(fb * c * 4 * h * w);
+            t.free(x_bytes);
+            let out = t.alloc(fb * (c / 2) * 4 * h * w);
+            t.free(u);
+            (out, 2 * h, 2 * w)
+        }
+    }
+}
+
+fn plan_middle(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize) -> u64 {
+    let x = plan_res(t, x_bytes, fb, c, c, p);
+    let x = plan_attn(t, x, fb, c, p);
+    plan_res(t, x, fb, c, c, p)
 }
 
 struct Middle<B: Backend> {
@@ -202,10 +358,10 @@ impl<B: Backend> Middle<B> {
             res1: Res::load(be, src, &format!("{key}.2"), c, c)?,
         })
     }
-    fn run(&self, be: &B, x: &B::Tensor) -> Result<B::Tensor> {
+    fn run(&self, be: &B, x: B::Tensor) -> Result<B::Tensor> {
         let x = self.res0.run(be, x)?;
-        let x = self.attn.run(be, &x)?;
-        self.res1.run(be, &x)
+        let x = self.attn.run(be, x)?;
+        self.res1.run(be, x)
     }
 }
 
@@ -230,25 +386,149 @@ pub struct Decoder<B: Backend> {
     head_conv: Conv<B>,
 }
 
+/// Run `f` on at most `batch` frames of `x` at a time (0: all) and concatenate. `f` gets its
+/// input by value: a copied chunk it may drop early, or (one pass) a share of `x`.
 fn chunk_frames<B: Backend>(
     be: &B,
     x: &B::Tensor,
     batch: usize,
-    f: impl Fn(&B::Tensor) -> Result<B::Tensor>,
+    f: impl Fn(B::Tensor) -> Result<B::Tensor>,
 ) -> Result<B::Tensor> {
     let n = x.shape()[0];
     if batch == 0 || batch >= n {
-        return f(x);
+        return f(x.clone());
     }
     let mut outs = Vec::new();
     let mut s = 0;
     while s < n {
         let e = (s + batch).min(n);
-        outs.push(f(&be.slice(x, 0, s, e)?)?);
+        outs.push(f(be.slice(x, 0, s, e)?)?);
         s = e;
     }
     let refs: Vec<&B::Tensor> = outs.iter().collect();
     Ok(be.concat(&refs, 0)?)
+}
+
+/// Which half of the VAE a plan is for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VaeHalf {
+    /// Frames [B, 3, H, W] -> latents [B, z, H/8, W/8].
+    Encoder,
+    /// Latents -> frames.
+    Decoder,
+}
+
+/// The allocations of one pass of `fb` frames at full resolution `h` x `w` (model pixels):
+/// an `owned_input` (its bytes, already counted) is dropped after the first convolution; the
+/// caller's input otherwise stays. Returns the output's bytes (left alive).
+fn plan_pass(
+    t: &mut Tally,
+    cfg: &VaeConfig,
+    half: VaeHalf,
+    owned_input: Option<u64>,
+    fb: usize,
+    h: usize,
+    w: usize,
+) -> u64 {
+    let drop_input = |t: &mut Tally| {
+        if let Some(b) = owned_input {
+            t.free(b)
+        }
+    };
+    let f = cfg.factor();
+    let z = cfg.z_dim;
+    match half {
+        VaeHalf::Encoder => {
+            let mut x = t.alloc(fb * cfg.dim * h * w);
+            drop_input(t);
+            let (mut hh, mut ww) = (h, w);
+            for spec in encoder_specs(cfg) {
+                (x, hh, ww) = plan_layer(t, spec, x, fb, hh, ww);
+            }
+            let top = cfg.dim * cfg.dim_mult.last().copied().unwrap_or(1);
+            let p = hh * ww;
+            x = plan_middle(t, x, fb, top, p);
+            let n = t.alloc(fb * top * p);
+            t.free(x);
+            let c = t.alloc(fb * 2 * z * p);
+            t.free(n);
+            let q = t.alloc(fb * z * p);
+            t.free(c);
+            q
+        }
+        VaeHalf::Decoder => {
+            let (lh, lw) = (h / f, w / f);
+            let dims = decoder_dims(cfg);
+            let pq = t.alloc(fb * z * lh * lw);
+            drop_input(t);
+            let mut x = t.alloc(fb * dims[0] * lh * lw);
+            t.free(pq);
+            x = plan_middle(t, x, fb, dims[0], lh * lw);
+            let (mut hh, mut ww) = (lh, lw);
+            for spec in decoder_specs(cfg) {
+                (x, hh, ww) = plan_layer(t, spec, x, fb, hh, ww);
+            }
+            let last = dims.last().copied().unwrap_or(cfg.dim);
+            let n = t.alloc(fb * last * hh * ww);
+            t.free(x);
+            let out = t.alloc(fb * 3 * hh * ww);
+            t.free(n);
+            out
+        }
+    }
+}
+
+/// The allocations of [`Encoder::encode`] / [`Decoder::decode`] on `frames` frames at model
+/// resolution `h` x `w`, `frame_batch` at a time (0: all), the input being counted and kept by
+/// the caller. Returns the output's bytes (left alive).
+pub fn plan_vae(
+    t: &mut Tally,
+    cfg: &VaeConfig,
+    half: VaeHalf,
+    frames: usize,
+    frame_batch: usize,
+    h: usize,
+    w: usize,
+) -> u64 {
+    if frame_batch == 0 || frame_batch >= frames {
+        return plan_pass(t, cfg, half, None, frames, h, w);
+    }
+    let f = cfg.factor();
+    let per_frame_in = match half {
+        VaeHalf::Encoder => 3 * h * w,
+        VaeHalf::Decoder => cfg.z_dim * (h / f) * (w / f),
+    };
+    let per_frame_out = match half {
+        VaeHalf::Encoder => cfg.z_dim * (h / f) * (w / f),
+        VaeHalf::Decoder => 3 * h * w,
+    };
+    let mut outs = Vec::new();
+    let mut s = 0;
+    while s < frames {
+        let e = (s + frame_batch).min(frames);
+        let chunk = t.alloc((e - s) * per_frame_in);
+        outs.push(plan_pass(t, cfg, half, Some(chunk), e - s, h, w));
+        s = e;
+    }
+    let out = t.alloc(frames * per_frame_out);
+    for o in outs {
+        t.free(o);
+    }
+    out
+}
+
+/// Peak bytes and the largest single tensor (unrounded bytes) of one pass of `fb` frames of
+/// either half from nothing alive (its input chunk included): the working set a frame batch
+/// adds on top of what the caller holds.
+pub fn pass_working_set(cfg: &VaeConfig, half: VaeHalf, fb: usize, h: usize, w: usize) -> (u64, u64) {
+    let mut t = Tally::default();
+    let f = cfg.factor();
+    let input = match half {
+        VaeHalf::Encoder => t.alloc(fb * 3 * h * w),
+        VaeHalf::Decoder => t.alloc(fb * cfg.z_dim * (h / f) * (w / f)),
+    };
+    plan_pass(&mut t, cfg, half, Some(input), fb, h, w);
+    (t.peak(), t.largest())
 }
 
 impl<B: Backend> Encoder<B> {
@@ -259,31 +539,23 @@ impl<B: Backend> Encoder<B> {
             inner: src,
             prefix: "encoder.".into(),
         };
-        let mut dims = vec![c];
-        dims.extend(cfg.dim_mult.iter().map(|m| m * c));
         let mut layers = Vec::new();
-        let mut idx = 0;
-        for i in 0..cfg.dim_mult.len() {
-            let (mut a, b) = (dims[i], dims[i + 1]);
-            for _ in 0..cfg.num_res_blocks {
-                layers.push(Layer::Res(Res::load(be, &e, &format!("downsamples.{idx}"), a, b)?));
-                a = b;
-                idx += 1;
-            }
-            if i + 1 != cfg.dim_mult.len() {
-                layers.push(Layer::Down(Conv::load(
+        for (idx, spec) in encoder_specs(cfg).into_iter().enumerate() {
+            layers.push(match spec {
+                Spec::Res(a, b) => Layer::Res(Res::load(be, &e, &format!("downsamples.{idx}"), a, b)?),
+                Spec::Down(b) | Spec::Up(b) => Layer::Down(Conv::load(
                     be,
                     &e,
                     &format!("downsamples.{idx}.resample.1"),
                     b,
                     b,
                     3,
+                    2,
                     false,
-                )?));
-                idx += 1;
-            }
+                )?),
+            });
         }
-        let top = *dims.last().unwrap();
+        let top = c * cfg.dim_mult.last().copied().unwrap_or(1);
         let z2 = 2 * cfg.z_dim;
         // conv1 (1x1, 2z -> 2z): keep the mean half and fold (mu - mean) / std into it.
         let w = expect(src, "conv1.weight", &[z2, z2, 1, 1, 1])?.to_f32();
@@ -298,27 +570,30 @@ impl<B: Backend> Encoder<B> {
             qb[o] = (b[o] - mean[o]) / std[o];
         }
         Ok(Encoder {
-            conv_in: Conv::load(be, &e, "conv1", 3, c, 3, true)?,
+            conv_in: Conv::load(be, &e, "conv1", 3, c, 3, 1, true)?,
             layers,
             middle: Middle::load(be, &e, "middle", top)?,
             head_norm: expect_numel(&e, "head.0.gamma", &[top])?.upload_f32(be)?,
-            head_conv: Conv::load(be, &e, "head.2", top, z2, 3, true)?,
+            head_conv: Conv::load(be, &e, "head.2", top, z2, 3, 1, true)?,
             quant: Conv::from_host(
                 be,
                 &HostTensor::from_f32(vec![cfg.z_dim, z2, 1, 1], &qw),
                 &HostTensor::from_f32(vec![cfg.z_dim], &qb),
+                1,
             )?,
         })
     }
 
     /// Encode `x` [B, 3, H, W], at most `frame_batch` frames at a time (0: all at once).
+    /// Memory: see [`plan_vae`].
     pub fn encode(&self, be: &B, x: &B::Tensor, frame_batch: usize) -> Result<B::Tensor> {
         chunk_frames(be, x, frame_batch, |x| {
-            let mut h = self.conv_in.run(be, x, 1, PAD1)?;
+            let mut h = self.conv_in.run(be, &x, 1, PAD1)?;
+            drop(x);
             for l in &self.layers {
-                h = l.run(be, &h)?;
+                h = l.run(be, h)?;
             }
-            h = self.middle.run(be, &h)?;
+            h = self.middle.run(be, h)?;
             h = be.channel_rms_norm(&h, &self.head_norm, true)?;
             h = self.head_conv.run(be, &h, 1, PAD1)?;
             self.quant.run(be, &h, 1, PAD0)
@@ -338,40 +613,27 @@ fn latent_stats(z: usize) -> Result<(&'static [f32], &'static [f32])> {
 impl<B: Backend> Decoder<B> {
     /// Load from a source whose keys start at `decoder.` / `conv2.`.
     pub fn load(be: &B, src: &dyn WeightSource, cfg: &VaeConfig) -> Result<Self> {
-        let c = cfg.dim;
         let z = cfg.z_dim;
         let d = Prefixed {
             inner: src,
             prefix: "decoder.".into(),
         };
-        let n = cfg.dim_mult.len();
-        let mut dims = vec![cfg.dim_mult[n - 1] * c];
-        dims.extend(cfg.dim_mult.iter().rev().map(|m| m * c));
+        let dims = decoder_dims(cfg);
         let mut layers = Vec::new();
-        let mut idx = 0;
-        for i in 0..n {
-            let mut a = dims[i];
-            let b = dims[i + 1];
-            if i > 0 {
-                a /= 2;
-            }
-            for _ in 0..=cfg.num_res_blocks {
-                layers.push(Layer::Res(Res::load(be, &d, &format!("upsamples.{idx}"), a, b)?));
-                a = b;
-                idx += 1;
-            }
-            if i + 1 != n {
-                layers.push(Layer::Up(Conv::load(
+        for (idx, spec) in decoder_specs(cfg).into_iter().enumerate() {
+            layers.push(match spec {
+                Spec::Res(a, b) => Layer::Res(Res::load(be, &d, &format!("upsamples.{idx}"), a, b)?),
+                Spec::Up(b) | Spec::Down(b) => Layer::Up(Conv::load(
                     be,
                     &d,
                     &format!("upsamples.{idx}.resample.1"),
                     b,
                     b / 2,
                     3,
+                    1,
                     false,
-                )?));
-                idx += 1;
-            }
+                )?),
+            });
         }
         // conv2 (1x1, z -> z) with z * std + mean folded in.
         let w = expect(src, "conv2.weight", &[z, z, 1, 1, 1])?.to_f32();
@@ -393,27 +655,98 @@ impl<B: Backend> Decoder<B> {
                 be,
                 &HostTensor::from_f32(vec![z, z, 1, 1], &pw),
                 &HostTensor::from_f32(vec![z], &pb),
+                1,
             )?,
-            conv_in: Conv::load(be, &d, "conv1", z, dims[0], 3, true)?,
+            conv_in: Conv::load(be, &d, "conv1", z, dims[0], 3, 1, true)?,
             middle: Middle::load(be, &d, "middle", dims[0])?,
             layers,
             head_norm: expect_numel(&d, "head.0.gamma", &[last])?.upload_f32(be)?,
-            head_conv: Conv::load(be, &d, "head.2", last, 3, 3, true)?,
+            head_conv: Conv::load(be, &d, "head.2", last, 3, 3, 1, true)?,
         })
     }
 
     /// Decode `z` [B, z_dim, h, w], at most `frame_batch` frames at a time (0: all at once).
+    /// Memory: see [`plan_vae`].
     pub fn decode(&self, be: &B, z: &B::Tensor, frame_batch: usize) -> Result<B::Tensor> {
         chunk_frames(be, z, frame_batch, |z| {
-            let mut h = self.post_quant.run(be, z, 1, PAD0)?;
+            let mut h = self.post_quant.run(be, &z, 1, PAD0)?;
+            drop(z);
             h = self.conv_in.run(be, &h, 1, PAD1)?;
-            h = self.middle.run(be, &h)?;
+            h = self.middle.run(be, h)?;
             for l in &self.layers {
-                h = l.run(be, &h)?;
+                h = l.run(be, h)?;
             }
             h = be.channel_rms_norm(&h, &self.head_norm, true)?;
             self.head_conv.run(be, &h, 1, PAD1)
         })
+    }
+}
+
+fn weight_class(numel: usize, dtype: DType) -> u64 {
+    size_class(((numel * dtype.size()) as u64).div_ceil(4) * 4)
+}
+
+/// Bytes a loaded conv run at stride 1 keeps: its weight `[cout, cin, k, k]` in the storage
+/// dtype as the wgpu backend lays it out ([`conv2d_weight_numel`]: a 3x3 weight blocked, its
+/// `cout` padded to a multiple of 8), its bias f32.
+fn conv_bytes(cin: usize, cout: usize, k: usize, dtype: DType) -> u64 {
+    conv_bytes_at(cin, cout, k, 1, dtype)
+}
+
+fn conv_bytes_at(cin: usize, cout: usize, k: usize, stride: usize, dtype: DType) -> u64 {
+    weight_class(conv2d_weight_numel(&[cout, cin, k, k], stride), dtype) + weight_class(cout, DType::F32)
+}
+
+fn res_bytes(a: usize, b: usize, dtype: DType) -> u64 {
+    let shortcut = if a != b { conv_bytes(a, b, 1, dtype) } else { 0 };
+    weight_class(a, DType::F32)
+        + conv_bytes(a, b, 3, dtype)
+        + weight_class(b, DType::F32)
+        + conv_bytes(b, b, 3, dtype)
+        + shortcut
+}
+
+fn middle_bytes(c: usize, dtype: DType) -> u64 {
+    2 * res_bytes(c, c, dtype)
+        + weight_class(c, DType::F32)
+        + conv_bytes(c, 3 * c, 1, dtype)
+        + conv_bytes(c, c, 1, dtype)
+}
+
+/// Bytes one loaded VAE half keeps on the device (pool size classes), its weights stored as
+/// `dtype` (the folded 1x1 latent convolutions are f32), the 3x3 stride-1 ones in the wgpu
+/// backend's blocked layout (output channels padded to a multiple of 8).
+pub fn resident_bytes(cfg: &VaeConfig, half: VaeHalf, dtype: DType) -> u64 {
+    let c = cfg.dim;
+    let z = cfg.z_dim;
+    let f32 = |n: usize| weight_class(n, DType::F32);
+    let layer = |s: Spec| match s {
+        Spec::Res(a, b) => res_bytes(a, b, dtype),
+        Spec::Down(b) => conv_bytes_at(b, b, 3, 2, dtype),
+        Spec::Up(b) => conv_bytes(b, b / 2, 3, dtype),
+    };
+    match half {
+        VaeHalf::Encoder => {
+            let top = c * cfg.dim_mult.last().copied().unwrap_or(1);
+            conv_bytes(3, c, 3, dtype)
+                + encoder_specs(cfg).into_iter().map(layer).sum::<u64>()
+                + middle_bytes(top, dtype)
+                + f32(top)
+                + conv_bytes(top, 2 * z, 3, dtype)
+                + f32(z * 2 * z)
+                + f32(z)
+        }
+        VaeHalf::Decoder => {
+            let dims = decoder_dims(cfg);
+            let last = dims.last().copied().unwrap_or(c);
+            f32(z * z)
+                + f32(z)
+                + conv_bytes(z, dims[0], 3, dtype)
+                + middle_bytes(dims[0], dtype)
+                + decoder_specs(cfg).into_iter().map(layer).sum::<u64>()
+                + f32(last)
+                + conv_bytes(last, 3, 3, dtype)
+        }
     }
 }
 

@@ -20,6 +20,10 @@ pub enum TrackError {
     Backend(#[from] tc3r_gpu::Error),
     #[error("input: {0}")]
     Input(String),
+    /// The clip does not fit [`crate::pipeline::RunOptions::max_memory`] even at one frame per
+    /// VAE pass.
+    #[error("memory: {detail} needs a predicted peak of {} MiB, over the budget of {} MiB", needed >> 20, budget >> 20)]
+    Memory { needed: u64, budget: u64, detail: String },
     /// [`RunOptions::cancel`] was set (checked between clips, stages and DiT blocks).
     #[error("cancelled")]
     Cancelled,

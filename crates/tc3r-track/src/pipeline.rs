@@ -34,8 +34,14 @@ pub struct ClipTracks {
 #[derive(Clone, Debug, Default)]
 pub struct RunOptions {
     pub preprocess: PreprocessConfig,
-    /// Frames per VAE pass (0: derived from the device's buffer limit).
+    /// Frames per VAE pass (0: [`vae_frame_batch_for`] with the device's binding limit and
+    /// [`VAE_WORKING_SET_BUDGET`]).
     pub frame_batch: usize,
+    /// Peak GPU tensor memory to stay under, in bytes (0: none). With `frame_batch` 0 the VAE
+    /// pass is the largest whose planned peak (the device's live bytes before the clip plus
+    /// [`memory_estimate_for`]) fits; a clip that does not fit even one frame per pass fails with
+    /// [`crate::TrackError::Memory`] before any GPU work. See [`frame_batch_for_budget`].
+    pub max_memory: u64,
     /// Keep every intermediate stage (slow: each is read back).
     pub capture_stages: bool,
     /// Set it to stop with [`crate::TrackError::Cancelled`] (or the model's `Cancelled`):
@@ -63,31 +69,57 @@ fn cancel_check<B: Backend>(be: &B, flag: &AtomicBool) -> bool {
     flag.load(Ordering::Relaxed)
 }
 
-/// Bytes the VAE's per-frame working set may take in one pass (see [`vae_frame_batch`]).
-pub const VAE_WORKING_SET_BUDGET: u64 = 1 << 30;
+/// Bytes one VAE pass may take (its input chunk, every activation it holds at once and its
+/// output; see [`tc3r_model::vae::pass_working_set`]): the budget [`vae_frame_batch`] fills.
+/// For the released model at 448 x 448 it admits 2 frames per pass, about as much as the DiT
+/// stage holds, so the VAE does not raise the clip's peak.
+pub const VAE_WORKING_SET_BUDGET: u64 = 512 << 20;
 
-/// Frames per VAE pass: the largest single activation (2c channels at full resolution, before
-/// the last upsampling convolution) must fit the binding limit `limit`, and the working set of
-/// a full-resolution residual block (6 tensors of c channels per frame, see [`memory_estimate`])
-/// must stay within [`VAE_WORKING_SET_BUDGET`]. At least one frame.
+/// The most frames per VAE pass [`vae_frame_batch_for`] considers.
+pub const MAX_FRAME_BATCH: usize = 256;
+
+/// Frames per VAE pass for the released VAE layout of width `vae_dim` (see
+/// [`vae_frame_batch_for`]) at model resolution `h` x `w`, with [`VAE_WORKING_SET_BUDGET`]
+/// and a binding limit of `limit` bytes.
 pub fn vae_frame_batch(limit: u64, vae_dim: usize, h: usize, w: usize) -> usize {
-    let largest = (2 * vae_dim * h * w * 4) as u64;
-    let working = (6 * vae_dim * h * w * 4) as u64;
-    (limit / largest.max(1))
-        .min(VAE_WORKING_SET_BUDGET / working.max(1))
-        .max(1) as usize
+    let cfg = tc3r_model::VaeConfig {
+        dim: vae_dim,
+        ..Default::default()
+    };
+    vae_frame_batch_for(&cfg, limit, VAE_WORKING_SET_BUDGET, h, w)
 }
 
-/// Predicted peak GPU tensor memory of one clip, in bytes (f32 activations, pool size classes).
+/// The largest frame batch (at least 1, at most [`MAX_FRAME_BATCH`]) whose encoder and decoder
+/// passes each stay within `budget` bytes of working set and whose largest single activation
+/// fits the binding limit `limit`.
+pub fn vae_frame_batch_for(vae: &tc3r_model::VaeConfig, limit: u64, budget: u64, h: usize, w: usize) -> usize {
+    use tc3r_model::vae::{pass_working_set, VaeHalf};
+    let fits = |fb: usize| {
+        [VaeHalf::Encoder, VaeHalf::Decoder].into_iter().all(|half| {
+            let (peak, largest) = pass_working_set(vae, half, fb, h, w);
+            peak <= budget && largest <= limit
+        })
+    };
+    let mut fb = 1;
+    while fb < MAX_FRAME_BATCH && fits(fb + 1) {
+        fb += 1;
+    }
+    fb
+}
+
+/// Predicted peak GPU tensor memory of one clip, in bytes (what `Backend::memory()` reports:
+/// live tensors at their pool size classes, not the pool's free buffers).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct MemoryEstimate {
-    /// The weights as given (the caller's number: storage dtype, merged LoRA).
+    /// The weights as given (the caller's number; [`tc3r_model::model::resident_weight_bytes`]
+    /// gives what the loaded model keeps).
     pub weights: u64,
-    /// DiT stage: residual stream, q/k/v (before and after RoPE), attention outputs, the FFN
-    /// hidden state, the held latents and patches (the tensors live at the FFN of a block).
+    /// DiT stage: its peak live activations (self-attention of a block: the residual stream,
+    /// q, k, v and the attention output, plus the held input, positions and small tensors).
     pub dit: u64,
-    /// VAE stage: the held inputs/outputs plus `frame_batch` frames of a full-resolution
-    /// residual block (its input, two norms, two convolutions and the sum, c channels each).
+    /// VAE stages: the larger peak of the encoders (both input clips, then one) and the
+    /// decoders (the residual output kept while the visibility decoder runs), each with one
+    /// pass of `frame_batch` frames.
     pub vae: u64,
     pub frame_batch: usize,
     /// `weights + max(dit, vae)`.
@@ -95,7 +127,9 @@ pub struct MemoryEstimate {
 }
 
 /// The memory plan of [`track_clip`] for `t` frames at `h` x `w` with `frame_batch` frames per
-/// VAE pass (0: all). Every tensor is counted at its buffer-pool size class.
+/// VAE pass (0: all), on a device without a binding limit below the DiT's FFN chunk budget (see
+/// [`memory_estimate_for`]). An upper bound of the measured peak (`weights` being at least the
+/// loaded model's resident bytes).
 pub fn memory_estimate(
     dit: &tc3r_model::DitConfig,
     vae: &tc3r_model::VaeConfig,
@@ -105,32 +139,69 @@ pub fn memory_estimate(
     w: usize,
     frame_batch: usize,
 ) -> MemoryEstimate {
-    let class = |elems: usize| tc3r_gpu::gpu::size_class((elems * 4) as u64);
+    memory_estimate_for(dit, vae, weights, t, h, w, frame_batch, u64::MAX)
+}
+
+/// [`memory_estimate`] for a device whose binding limit is `max_binding` bytes (it bounds the
+/// DiT's FFN chunks). Replays the allocations of [`track_clip`] ([`tc3r_model::model::plan_forward`]).
+#[allow(clippy::too_many_arguments)]
+pub fn memory_estimate_for(
+    dit: &tc3r_model::DitConfig,
+    vae: &tc3r_model::VaeConfig,
+    weights: u64,
+    t: usize,
+    h: usize,
+    w: usize,
+    frame_batch: usize,
+    max_binding: u64,
+) -> MemoryEstimate {
     let fb = if frame_batch == 0 { t } else { frame_batch.min(t) }.max(1);
-    let (lh, lw) = (h / 8, w / 8);
-    let z = vae.z_dim;
-    let latent = class(t * z * lh * lw);
-    let n = 2 * t * (lh / 2) * (lw / 2);
-    let nd = class(n * dit.dim);
-    // Held through the DiT: rgb/pointmap inputs, both latents, their concat, the dual input
-    // (x5, the repeated frame 0, patches), RoPE positions.
-    let frames = class(t * 3 * h * w);
-    let held = 2 * frames + 4 * latent + 2 * class(2 * t * 2 * z * lh * lw) + class(t * 2 * z * lh * lw) + class(n * 3);
-    // At a block's FFN: x, y1, q and k before and after RoPE, v, the self-attention output,
-    // y2, q2, the cross-attention output, y3, the FFN hidden state and its projection.
-    let dit_act = held + 13 * nd + class(n * dit.ffn_dim);
-    // VAE: inputs, latents, the DiT output and its permute, the delta decode kept while the
-    // visibility decoder runs (chunks plus their concat), and the batch's working set.
-    let c = vae.dim;
-    let vae_held = 2 * frames + 6 * latent + 3 * frames;
-    let vae_act = vae_held + 6 * fb as u64 * class(c * h * w);
+    let p = tc3r_model::model::plan_forward(dit, vae, t, h, w, fb, max_binding);
+    let vae_act = p.encode.max(p.decode);
     MemoryEstimate {
         weights,
-        dit: dit_act,
+        dit: p.dit,
         vae: vae_act,
         frame_batch: fb,
-        peak: weights + dit_act.max(vae_act),
+        peak: weights + p.dit.max(vae_act),
     }
+}
+
+/// The memory plan with the largest VAE frame batch (at most `t`, and within the binding limit
+/// `max_binding`) whose predicted peak — `resident` bytes already on the device plus the
+/// clip's activations — stays within `budget`. [`crate::TrackError::Memory`] names the smallest
+/// possible peak when even one frame per pass does not fit.
+#[allow(clippy::too_many_arguments)]
+pub fn frame_batch_for_budget(
+    dit: &tc3r_model::DitConfig,
+    vae: &tc3r_model::VaeConfig,
+    resident: u64,
+    t: usize,
+    h: usize,
+    w: usize,
+    max_binding: u64,
+    budget: u64,
+) -> Result<MemoryEstimate> {
+    let top = vae_frame_batch_for(vae, max_binding, u64::MAX, h, w).min(t.max(1));
+    let mut smallest = None;
+    for fb in (1..=top).rev() {
+        let e = memory_estimate_for(dit, vae, resident, t, h, w, fb, max_binding);
+        if e.peak <= budget {
+            return Ok(e);
+        }
+        smallest = Some(e);
+    }
+    let e = smallest.unwrap_or_else(|| memory_estimate_for(dit, vae, resident, t, h, w, 1, max_binding));
+    Err(crate::TrackError::Memory {
+        needed: e.peak,
+        budget,
+        detail: format!(
+            "{t} frames at {h}x{w}: resident {} MiB + DiT {} MiB or VAE {} MiB at 1 frame per pass",
+            e.weights >> 20,
+            e.dit >> 20,
+            e.vae >> 20
+        ),
+    })
 }
 
 fn grab<B: Backend>(be: &B, stages: &mut BTreeMap<String, Stage>, name: &str, t: &B::Tensor) -> Result<()> {
@@ -145,19 +216,25 @@ pub fn track_clip<B: Backend>(be: &B, model: &TrackModel<B>, clip: &Clip, opts: 
         return Err(crate::TrackError::Cancelled);
     }
     let (t, h, w) = (clip.frames, clip.height, clip.width);
+    let batch = if opts.frame_batch > 0 {
+        opts.frame_batch
+    } else if opts.max_memory > 0 {
+        let resident = be.memory().0;
+        let (dc, vc) = (&model.dit.cfg, &model.vae_cfg);
+        frame_batch_for_budget(dc, vc, resident, t, h, w, be.max_binding_bytes(), opts.max_memory)?.frame_batch
+    } else {
+        vae_frame_batch_for(&model.vae_cfg, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, w)
+    };
     let pm = pointmap(clip, &opts.preprocess)?;
     let rgb = be.upload(&[t, 3, h, w], &rgb_to_model(&clip.rgb, t, h, w))?;
     let pts = be.upload(&[t, 3, h, w], &hwc_to_chw(&pm.normalized, t, h, w))?;
-    let batch = if opts.frame_batch > 0 {
-        opts.frame_batch
-    } else {
-        vae_frame_batch(be.max_binding_bytes(), model.vae_cfg.dim, h, w)
-    };
     let mut trace = Trace::default();
+    // The model frees the inputs once encoded; stage capture keeps a share of the RGB input.
+    let rgb_kept = opts.capture_stages.then(|| rgb.clone());
     let traced = opts.capture_stages.then_some(&mut trace);
     let fwd = match opts.cancel.as_deref() {
-        Some(flag) => model.forward_cancellable(be, &rgb, &pts, batch, traced, &|| cancel_check(be, flag))?,
-        None => model.forward(be, &rgb, &pts, batch, traced)?,
+        Some(flag) => model.run(be, rgb, pts, batch, traced, &|| cancel_check(be, flag))?,
+        None => model.run(be, rgb, pts, batch, traced, &|| false)?,
     };
     let delta = be.download(&fwd.delta)?;
     let visibility = be.download(&fwd.visibility)?;
@@ -183,7 +260,9 @@ pub fn track_clip<B: Backend>(be: &B, model: &TrackModel<B>, clip: &Clip, opts: 
         );
         stages.insert("pointmap_scale".into(), (vec![1], vec![pm.scale as f32]));
         let to_cfirst = |x: &B::Tensor| be.permute(x, &[1, 0, 2, 3]);
-        grab(be, &mut stages, "rgb_normalized", &to_cfirst(&rgb)?)?;
+        if let Some(rgb) = &rgb_kept {
+            grab(be, &mut stages, "rgb_normalized", &to_cfirst(rgb)?)?;
+        }
         let dit = &model.dit;
         grab(be, &mut stages, "time_embedding", &dit.time_embedding)?;
         grab(be, &mut stages, "t_mod", &dit.t_mod)?;

@@ -4,7 +4,7 @@ use std::io::Write;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use trackcraft3r::internals::{io, model, track, weights};
+use trackcraft3r::internals::{gpu, io, model, track, weights};
 
 use crate::AlignArg;
 
@@ -19,6 +19,7 @@ pub fn inspect(
     height: usize,
     width: usize,
     frames: usize,
+    max_memory: Option<u64>,
 ) -> Result<()> {
     if files.is_empty() {
         bail!("give one or more .safetensors files");
@@ -78,22 +79,37 @@ pub fn inspect(
             mib(wb.vae)
         );
     }
-    print_memory_plan(mc, plan.weight_bytes(weights::DType::BF16).total, height, width, frames);
+    print_memory_plan(mc, height, width, frames, max_memory);
     Ok(())
 }
 
 /// The planner's predicted peak GPU memory for one clip (`track::pipeline::memory_estimate`):
-/// weights (bf16 storage, LoRA merged) plus the larger of the DiT and VAE stages.
-fn print_memory_plan(mc: &weights::ModelConfig, weight_bytes: u64, height: usize, width: usize, frames: usize) {
+/// the weights as the loaded model keeps them (bf16 storage, LoRA merged, constants folded,
+/// a 512-token null context) plus the larger of the DiT and VAE stages; with a budget, the VAE
+/// frame batch that fits it.
+fn print_memory_plan(mc: &weights::ModelConfig, height: usize, width: usize, frames: usize, budget: Option<u64>) {
     let (dc, vc) = model::network_configs(mc);
+    let resident = model::model::resident_weight_bytes(&dc, &vc, gpu::DType::BF16, 512);
     // The VAE pass size on a device whose binding limit is not the constraint.
-    let fb = track::pipeline::vae_frame_batch(u32::MAX as u64, vc.dim, height, width);
-    let e = track::pipeline::memory_estimate(&dc, &vc, weight_bytes, frames, height, width, fb);
+    let limit = u32::MAX as u64;
+    let e = match budget {
+        Some(b) => match track::pipeline::frame_batch_for_budget(&dc, &vc, resident, frames, height, width, limit, b) {
+            Ok(e) => e,
+            Err(err) => {
+                println!("{err}");
+                return;
+            }
+        },
+        None => {
+            let fb = track::pipeline::vae_frame_batch(limit, vc.dim, height, width);
+            track::pipeline::memory_estimate_for(&dc, &vc, resident, frames, height, width, fb, limit)
+        }
+    };
     let gb = |b: u64| format!("{:.2} GB", b as f64 / 1e9);
     println!("predicted peak GPU memory for {frames} frames at {height}x{width}:");
     println!("  weights (bf16):          {}", gb(e.weights));
     println!(
-        "  DiT activations:         {} ({} tokens: residual stream, q/k/v, attention outputs, FFN hidden)",
+        "  DiT activations:         {} ({} tokens: residual stream, q/k/v, attention output; FFN in token chunks)",
         gb(e.dit),
         2 * frames * (height / 16) * (width / 16)
     );
@@ -102,7 +118,10 @@ fn print_memory_plan(mc: &weights::ModelConfig, weight_bytes: u64, height: usize
         gb(e.vae),
         e.frame_batch
     );
-    println!("  peak:                    {}", gb(e.peak));
+    match budget {
+        Some(b) => println!("  peak:                    {} (budget {})", gb(e.peak), gb(b)),
+        None => println!("  peak:                    {}", gb(e.peak)),
+    }
 }
 
 /// The TAPVid-3D metric sweep of an NPZ of predictions and ground truth, as JSON.

@@ -54,6 +54,9 @@ enum Cmd {
         /// Frames per clip for the activation estimate.
         #[arg(long, default_value_t = 12)]
         frames: usize,
+        /// A peak GPU memory budget (e.g. 4G): print the VAE frame batch that fits it.
+        #[arg(long, value_parser = parse_size)]
+        max_memory: Option<u64>,
     },
     /// Track the embedded demo clip with the embedded trained model; write tracks.npz and
     /// preview.gif and print the clip's metrics next to two trivial baselines.
@@ -207,9 +210,13 @@ struct TrackArgs {
     /// Long videos: the longest clip, frame 0 included (sets the stride automatically).
     #[arg(long, default_value_t = 12)]
     clip_frames: usize,
-    /// Frames per VAE pass (0: as many as the device allows).
+    /// Frames per VAE pass (0: planned from --max-memory, else as many as the device allows).
     #[arg(long, default_value_t = 0)]
     frame_batch: usize,
+    /// Peak GPU memory budget, weights included (e.g. 4G, 3.5GB, 512M, or bytes): the VAE
+    /// runs in the largest frame batch that fits; a clip that cannot fit fails before any GPU work.
+    #[arg(long, value_parser = parse_size)]
+    max_memory: Option<u64>,
     /// No progress bar, warnings or summary.
     #[arg(long)]
     quiet: bool,
@@ -226,7 +233,8 @@ fn main() {
             height,
             width,
             frames,
-        } => commands::inspect(&files, config.as_deref(), height, width, frames),
+            max_memory,
+        } => commands::inspect(&files, config.as_deref(), height, width, frames, max_memory),
         Cmd::Metrics {
             input,
             output,
@@ -442,6 +450,7 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
         interleave_stride: a.interleave_stride,
         clip_frames: a.clip_frames,
         frame_batch: a.frame_batch,
+        max_memory: a.max_memory,
         progress,
         ..Default::default()
     };
@@ -580,4 +589,53 @@ fn null_context_cmd(t5: &Path, output: &Path, text_len: usize) -> Result<()> {
         output.display()
     );
     Ok(())
+}
+
+/// A byte count: a number with an optional K/M/G/T suffix (powers of 1000, or of 1024 with
+/// `Ki`/`Mi`/`Gi`/`Ti`), an optional trailing `B`.
+fn parse_size(s: &str) -> Result<u64, String> {
+    let t = s.trim();
+    let t = t.strip_suffix(['B', 'b']).unwrap_or(t);
+    let (num, mult) = match t.char_indices().find(|(_, c)| c.is_ascii_alphabetic()) {
+        None => (t, 1f64),
+        Some((i, _)) => {
+            let unit = t[i..].to_ascii_lowercase();
+            let m = match unit.as_str() {
+                "k" => 1e3,
+                "m" => 1e6,
+                "g" => 1e9,
+                "t" => 1e12,
+                "ki" => 1024f64,
+                "mi" => 1024f64.powi(2),
+                "gi" => 1024f64.powi(3),
+                "ti" => 1024f64.powi(4),
+                _ => return Err(format!("`{s}`: unknown unit (use K, M, G, T, or Ki, Mi, Gi, Ti)")),
+            };
+            (&t[..i], m)
+        }
+    };
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a size (e.g. 4G, 3.5GB, 512M, 1000000)"))?;
+    if !v.is_finite() || v <= 0.0 {
+        return Err(format!("`{s}`: the size must be positive"));
+    }
+    Ok((v * mult).round() as u64)
+}
+
+#[cfg(test)]
+mod size_tests {
+    use super::parse_size;
+
+    #[test]
+    fn sizes() {
+        assert_eq!(parse_size("4G"), Ok(4_000_000_000));
+        assert_eq!(parse_size("3.5GB"), Ok(3_500_000_000));
+        assert_eq!(parse_size("512Mi"), Ok(512 << 20));
+        assert_eq!(parse_size("1000"), Ok(1000));
+        assert!(parse_size("4X").is_err());
+        assert!(parse_size("-1G").is_err());
+        assert!(parse_size("G").is_err());
+    }
 }

@@ -288,8 +288,13 @@ pub struct TrackOptions {
     pub clip_frames: usize,
     /// Explicit clip frame lists (each starting with 0, covering every frame); overrides the stride.
     pub runs: Option<Vec<Vec<usize>>>,
-    /// Frames per VAE pass (0: as many as the device's buffer limit allows).
+    /// Frames per VAE pass (0: planned from `max_memory`, else as many as the device's buffer
+    /// limit and the default VAE working set allow).
     pub frame_batch: usize,
+    /// Peak GPU tensor memory to stay under, in bytes, weights included: the VAE runs in the
+    /// largest frame batch whose planned peak fits, and a clip that cannot fit fails with a
+    /// memory error before any GPU work. `None`: no budget.
+    pub max_memory: Option<u64>,
     /// Called before each clip and at the end.
     pub progress: Option<ProgressFn>,
     /// Cancels the run from another thread.
@@ -507,6 +512,7 @@ impl Tracker {
                 percentile_hi: self.config.percentile_hi,
             },
             frame_batch: opts.frame_batch,
+            max_memory: opts.max_memory.unwrap_or(0),
             capture_stages: false,
             cancel: opts.cancel.as_ref().map(|c| c.0.clone()),
         };

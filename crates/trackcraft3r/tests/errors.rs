@@ -251,6 +251,23 @@ fn odd_model_resolution_and_bad_runs() {
 }
 
 #[test]
+fn memory_budget_too_small_fails_before_tracking() {
+    let tracker = tiny(Device::Cpu).build().unwrap();
+    let clip = Clip::from_npz(golden().join("input.npz")).unwrap();
+    let opts = TrackOptions {
+        max_memory: Some(1 << 10),
+        ..Default::default()
+    };
+    match tracker.track(&clip, &opts) {
+        Err(Error::Track(e @ tc3r_track::TrackError::Memory { .. })) => {
+            let m = e.to_string();
+            assert!(m.contains("budget of 0 MiB") && m.contains("1 frame per pass"), "{m}");
+        }
+        r => panic!("expected a memory error, got {:?}", r.err()),
+    }
+}
+
+#[test]
 fn bad_queries_and_projections() {
     let tracker = tiny(Device::Cpu).build().unwrap();
     let clip = Clip::from_npz(golden().join("input.npz")).unwrap();

@@ -34,6 +34,7 @@ class Tracker:
         extrinsics: Literal["w2c", "c2w"] = "w2c",
         clip_frames: int = 12,
         frame_batch: int = 0,
+        max_memory: Optional[int] = None,
     ) -> Dict[str, Any]:
         """Track every frame-0 pixel of a clip through all its frames.
 
@@ -50,7 +51,11 @@ class Tracker:
             height, width: model resolution (multiples of 16); default from the config.
             extrinsics: ``"w2c"`` (DA3) or ``"c2w"`` (ViPE) convention of ``extrinsics_w2c``.
             clip_frames: longest clip the model sees, frame 0 included (default 12).
-            frame_batch: frames per VAE pass (0: as many as the device allows).
+            frame_batch: frames per VAE pass (0: planned from ``max_memory``, else as many as
+                the device allows).
+            max_memory: peak GPU memory budget in bytes, weights included: the VAE runs in the
+                largest frame batch that fits; a clip that cannot fit raises TrackCraft3RError
+                before any GPU work.
 
         Returns:
             ``track_map`` (T, H, W, 3) float32 in frame-0 camera coordinates (the track of the

@@ -1,0 +1,408 @@
+//! The memory planner against the wgpu backend (lavapipe in CI): the predicted peak of a clip
+//! (`pipeline::memory_estimate_for` plus `model::resident_weight_bytes`) bounds the peak that
+//! `Backend::memory()` measures, and is close to it, for the golden tiny model and a small
+//! random-weight model with chunked FFN and VAE passes; and the released model's plan at
+//! 12 x 448 x 448 (bf16) stays under 4 GB.
+
+use std::borrow::Cow;
+use std::path::{Path, PathBuf};
+
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
+use tc3r_gpu::Backend;
+use tc3r_model::model::{plan_forward, resident_weight_bytes};
+use tc3r_model::{network_configs, read_null_context, HostTensor, TrackModel};
+use tc3r_track::pipeline::{
+    frame_batch_for_budget, memory_estimate_for, vae_frame_batch, vae_frame_batch_for, VAE_WORKING_SET_BUDGET,
+};
+use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model};
+use tc3r_track::{track_clip, Clip, RunOptions};
+use tc3r_weights::{dit_expected, vae_expected, Config, DType, Index, MemorySource, RawTensor, VaeTensorKind, Weights};
+
+fn golden(case: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/golden")
+        .join(case)
+}
+
+fn gpu() -> GpuBackend {
+    GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)")
+}
+
+/// A deterministic uniform generator in [-1, 1) (xorshift64*).
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> f32 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        let v = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 40;
+        v as f32 / (1u64 << 23) as f32 - 1.0
+    }
+}
+
+fn raw(key: &str, shape: &[usize], v: &[f32]) -> RawTensor<'static> {
+    RawTensor {
+        key: key.to_string(),
+        dtype: DType::F32,
+        shape: shape.to_vec(),
+        bytes: Cow::Owned(v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+    }
+}
+
+/// Norms/gammas 1, vectors small, matrices uniform with 1/sqrt(fan_in) (LoRA B smaller).
+fn values(key: &str, shape: &[usize], rng: &mut Rng) -> Vec<f32> {
+    let n: usize = shape.iter().product();
+    let last = key.rsplit('.').next().unwrap_or("");
+    if last == "gamma" || (key.contains("norm") && last == "weight" && shape.len() == 1) {
+        return vec![1.0; n];
+    }
+    let a = if last == "bias" || shape.len() == 1 {
+        0.02
+    } else if key.contains("modulation") {
+        0.1
+    } else {
+        let fan_in = (n / shape[0].max(1)).max(1) as f32;
+        if key.contains("lora_B") {
+            0.1 / fan_in.sqrt()
+        } else {
+            1.0 / fan_in.sqrt()
+        }
+    };
+    (0..n).map(|_| a * rng.next()).collect()
+}
+
+struct Small {
+    dim: usize,
+    heads: usize,
+    ffn: usize,
+    layers: usize,
+    text_dim: usize,
+    text_len: usize,
+    vae_dim: usize,
+    rank: usize,
+}
+
+/// A random-weight model in the released layout (base DiT + checkpoint with LoRA and three VAEs).
+fn small_model(c: &Small, seed: u64) -> (Weights, HostTensor<'static>) {
+    let mut rng = Rng(seed | 1);
+    let dc = tc3r_weights::DitConfig {
+        dim: c.dim,
+        num_heads: c.heads,
+        head_dim: c.dim / c.heads,
+        ffn_dim: c.ffn,
+        num_layers: c.layers,
+        text_dim: c.text_dim,
+        freq_dim: 32,
+        in_dim: 16,
+        out_dim: 16,
+        base_in_dim: 16,
+        base_out_dim: 16,
+        patch_size: [1, 2, 2],
+        eps: 1e-6,
+    };
+    let mut base = MemorySource::new("memory test base_dit.safetensors");
+    for (k, s) in dit_expected(&dc) {
+        let v = values(&k, &s, &mut rng);
+        base.insert(raw(&k, &s, &v));
+    }
+    let mut ckpt = MemorySource::new("memory test trackcraft3r.safetensors");
+    let mut put = |k: String, s: Vec<usize>, rng: &mut Rng| {
+        let v = values(&k, &s, rng);
+        ckpt.insert(raw(&k, &s, &v));
+    };
+    let d = c.dim;
+    put("pipe.dit.patch_embedding.weight".into(), vec![d, 32, 1, 2, 2], &mut rng);
+    put("pipe.dit.patch_embedding.bias".into(), vec![d], &mut rng);
+    put("pipe.dit.head.head.weight".into(), vec![32 * 4, d], &mut rng);
+    put("pipe.dit.head.head.bias".into(), vec![32 * 4], &mut rng);
+    put("pipe.dit.head.modulation".into(), vec![1, 2, d], &mut rng);
+    for i in 0..c.layers {
+        let mut targets: Vec<(String, usize, usize)> = Vec::new();
+        for a in ["self_attn", "cross_attn"] {
+            for p in ["q", "k", "v", "o"] {
+                targets.push((format!("{a}.{p}"), d, d));
+            }
+        }
+        targets.push(("ffn.0".into(), d, c.ffn));
+        targets.push(("ffn.2".into(), c.ffn, d));
+        for (m, din, dout) in targets {
+            let p = format!("pipe.dit.blocks.{i}.{m}");
+            put(format!("{p}.lora_A.default.weight"), vec![c.rank, din], &mut rng);
+            put(format!("{p}.lora_B.default.weight"), vec![dout, c.rank], &mut rng);
+        }
+    }
+    let vc = tc3r_weights::VaeConfig {
+        dim: c.vae_dim,
+        z_dim: 16,
+        dim_mult: vec![1, 2, 4, 4],
+        num_res_blocks: 2,
+        temperal_downsample: vec![false, true, true],
+        latents_mean: vec![0.0; 16],
+        latents_std: vec![1.0; 16],
+    };
+    for prefix in ["pipe.vae.model.", "pipe.vae_pj.model.", "pipe.vae_vis.model."] {
+        for (k, e) in vae_expected(&vc) {
+            if e.optional && e.kind == VaeTensorKind::Unused {
+                continue;
+            }
+            put(format!("{prefix}{k}"), e.shape.clone(), &mut rng);
+        }
+    }
+    let config = serde_json::json!({
+        "dit": {"dim": c.dim, "num_heads": c.heads, "ffn_dim": c.ffn, "num_layers": c.layers,
+                "text_dim": c.text_dim, "freq_dim": 32, "in_dim": 16, "out_dim": 16,
+                "patch_size": [1, 2, 2], "eps": 1e-6},
+        "vae": {"dim": c.vae_dim, "z_dim": 16, "dim_mult": [1, 2, 4, 4], "num_res_blocks": 2,
+                "temperal_downsample": [false, true, true]},
+        "lora": {"rank": c.rank, "alpha": c.rank, "targets": ["q", "k", "v", "o", "ffn.0", "ffn.2"]},
+        "timestep": 4.96875, "diag_max_depth": 80.0, "percentile_lo": 2.0, "percentile_hi": 98.0,
+        "resize_mode": "stretch", "height": 64, "width": 128, "interleave_stride": 0
+    })
+    .to_string();
+    let cfg = Config::from_json_str(&config, Path::new("memory-test/config.json")).unwrap();
+    let w = Weights::from_sources(Box::new(base), Box::new(ckpt), Some(&cfg)).unwrap();
+    let mut null = vec![0f32; c.text_len * c.text_dim];
+    for x in null.iter_mut().take(c.text_dim) {
+        *x = rng.next();
+    }
+    (w, HostTensor::from_f32(vec![c.text_len, c.text_dim], &null))
+}
+
+/// A smooth clip: drifting RGB gradients, depth 2..4 m, a camera moving sideways.
+fn clip(frames: usize, h: usize, w: usize) -> Clip {
+    let mut rgb = Vec::with_capacity(frames * h * w * 3);
+    let mut depth = Vec::with_capacity(frames * h * w);
+    for t in 0..frames {
+        for y in 0..h {
+            for x in 0..w {
+                let (fx, fy, ft) = (x as f32 / w as f32, y as f32 / h as f32, t as f32 * 0.05);
+                rgb.push((127.5 * (1.0 + (6.0 * fx + ft).sin())) as u8);
+                rgb.push((127.5 * (1.0 + (5.0 * fy - ft).cos())) as u8);
+                rgb.push((127.5 * (1.0 + (4.0 * (fx + fy) + 2.0 * ft).sin())) as u8);
+                depth.push(3.0 + (3.0 * fx + ft).sin() * (2.0 * fy).cos());
+            }
+        }
+    }
+    let w2c = (0..frames)
+        .map(|t| {
+            let mut m = [[0.0; 4]; 4];
+            for (i, row) in m.iter_mut().enumerate() {
+                row[i] = 1.0;
+            }
+            m[0][3] = -0.02 * t as f64;
+            m
+        })
+        .collect();
+    Clip {
+        rgb,
+        depth,
+        intrinsics: [0.8 * w as f64, 0.8 * w as f64, w as f64 / 2.0, h as f64 / 2.0],
+        w2c,
+        frames,
+        height: h,
+        width: w,
+    }
+}
+
+/// Load `w` on a fresh backend, run `clip` with `frame_batch` (0: planned), and compare the
+/// measured resident weights and run peak with the plan. Returns (measured, predicted) peaks.
+fn measure(name: &str, w: &Weights, null: &HostTensor<'_>, clip: &Clip, frame_batch: usize) -> (u64, u64) {
+    let be = gpu();
+    let live0 = be.memory().0;
+    let model = TrackModel::from_weights(&be, w, null).unwrap();
+    let resident = be.memory().0 - live0;
+    let (dc, vc) = network_configs(w.config());
+    let planned_resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::F32, null.shape[0]);
+    assert_eq!(
+        resident, planned_resident,
+        "{name}: the loaded model keeps {resident} bytes, planned {planned_resident}"
+    );
+    let (t, h, wd) = (clip.frames, clip.height, clip.width);
+    let fb = if frame_batch > 0 {
+        frame_batch
+    } else {
+        vae_frame_batch_for(&vc, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, wd)
+    };
+    be.reset_peak_memory();
+    let opts = RunOptions {
+        frame_batch,
+        ..Default::default()
+    };
+    let out = track_clip(&be, &model, clip, &opts).unwrap();
+    assert!(out.track_map.iter().all(|x| x.is_finite()), "{name}: non-finite tracks");
+    let measured = be.memory().1 - live0;
+    let plan = memory_estimate_for(&dc, &vc, resident, t, h, wd, fb, be.max_binding_bytes());
+    println!(
+        "{name}: {t} x {h} x {wd}, frame batch {}: measured peak {measured} bytes, predicted {} \
+         (weights {resident}, DiT {}, VAE {})",
+        plan.frame_batch, plan.peak, plan.dit, plan.vae
+    );
+    assert!(
+        measured <= plan.peak,
+        "{name}: measured peak {measured} above the predicted {}",
+        plan.peak
+    );
+    // Stage by stage (encoders, DiT, decoders), each against its planned peak.
+    let pm = pointmap(clip, &opts.preprocess).unwrap();
+    let never = || false;
+    be.reset_peak_memory();
+    let rgb = be.upload(&[t, 3, h, wd], &rgb_to_model(&clip.rgb, t, h, wd)).unwrap();
+    let pts = be
+        .upload(&[t, 3, h, wd], &hwc_to_chw(&pm.normalized, t, h, wd))
+        .unwrap();
+    let geo = model.encode(&be, rgb, pts, fb, None, &never).unwrap();
+    let encode = be.memory().1 - live0 - resident;
+    be.reset_peak_memory();
+    let dit_out = model.dit.forward(&be, &geo, None).unwrap();
+    drop(geo);
+    let dit = be.memory().1 - live0 - resident;
+    be.reset_peak_memory();
+    let fwd = model.decode(&be, dit_out, fb, None, &never).unwrap();
+    let decode = be.memory().1 - live0 - resident;
+    assert!(be.download(&fwd.visibility).unwrap().iter().all(|x| x.is_finite()));
+    let stages = plan_forward(&dc, &vc, t, h, wd, fb, be.max_binding_bytes());
+    for (stage, m, p) in [
+        ("encode", encode, stages.encode),
+        ("DiT", dit, stages.dit),
+        ("decode", decode, stages.decode),
+    ] {
+        println!("  {stage}: measured {m} bytes, planned {p}");
+        assert!(m <= p, "{name}, {stage}: measured {m} bytes above the planned {p}");
+        assert_close(&format!("{name}, {stage}"), m, p, 0);
+    }
+    (measured, plan.peak)
+}
+
+/// The plan is also close: it over-counts the activations by at most 5 % (the planner replays
+/// the same allocations; the slack is what it cannot see, e.g. the order the pool reuses).
+fn assert_close(name: &str, measured: u64, predicted: u64, weights: u64) {
+    let act_measured = measured.saturating_sub(weights);
+    let act_predicted = predicted.saturating_sub(weights);
+    assert!(
+        act_predicted as f64 <= act_measured as f64 * 1.05 + 4096.0,
+        "{name}: predicted activations {act_predicted} bytes, measured {act_measured}"
+    );
+}
+
+#[test]
+fn tiny_measured_peak_within_the_plan() {
+    let cfg = Config::from_file(golden("tiny").join("config.json")).unwrap();
+    let w = Weights::open(
+        golden("tiny").join("base_dit.safetensors"),
+        golden("tiny").join("trackcraft3r.safetensors"),
+        Some(&cfg),
+    )
+    .unwrap();
+    let nc = read_null_context(&golden("tiny").join("null_context.safetensors")).unwrap();
+    let (dc, vc) = network_configs(w.config());
+    let c = clip(4, 64, 96);
+    let resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::F32, nc.shape[0]);
+    for fb in [0, 1] {
+        let (m, p) = measure(&format!("tiny, frame batch {fb}"), &w, &nc, &c, fb);
+        assert_close("tiny", m, p, resident);
+    }
+}
+
+#[test]
+fn small_random_model_measured_peak_within_the_plan() {
+    // ffn 2.7x dim: the FFN runs in 3 row chunks; 2 frames per VAE pass over 5 frames.
+    let s = Small {
+        dim: 96,
+        heads: 2,
+        ffn: 256,
+        layers: 2,
+        text_dim: 32,
+        text_len: 16,
+        vae_dim: 16,
+        rank: 4,
+    };
+    let (w, null) = small_model(&s, 11);
+    let (dc, vc) = network_configs(w.config());
+    let n = 2 * 5 * (64 / 16) * (128 / 16);
+    assert!(tc3r_model::dit::ffn_chunk_rows(&dc, n, u64::MAX) < n, "FFN not chunked");
+    let c = clip(5, 64, 128);
+    let resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::F32, s.text_len);
+    for fb in [2, 0] {
+        let (m, p) = measure(&format!("small, frame batch {fb}"), &w, &null, &c, fb);
+        assert_close("small", m, p, resident);
+    }
+}
+
+#[test]
+fn released_model_plan_under_4_gb_at_448() {
+    let manifest = golden("real_checkpoint_manifest.json");
+    let base = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
+    let ckpt = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16).unwrap();
+    let plan = tc3r_weights::plan(&base, &ckpt, None).unwrap();
+    let (dc, vc) = network_configs(&plan.config);
+    assert_eq!(
+        (dc.dim, dc.num_heads, dc.num_layers, dc.ffn_dim, vc.dim),
+        (1536, 12, 30, 8960, 96)
+    );
+    let weights = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::BF16, 512);
+    let stored = plan.weight_bytes(DType::BF16).total;
+    assert!(
+        weights >= stored * 9 / 10 && weights <= stored * 11 / 10,
+        "{weights} vs {stored}"
+    );
+    let (t, h, w) = (12, 448, 448);
+    // The frame batch a device without a binding constraint gets, and lavapipe's 128 MiB.
+    for limit in [u32::MAX as u64, 128 << 20] {
+        let fb = vae_frame_batch(limit, vc.dim, h, w);
+        let e = memory_estimate_for(&dc, &vc, weights, t, h, w, fb, limit);
+        println!(
+            "released, 12 x 448 x 448, binding limit {limit}: weights {:.3} GB, DiT {:.3} GB, VAE {:.3} GB \
+             ({} frames per pass), peak {:.3} GB",
+            e.weights as f64 / 1e9,
+            e.dit as f64 / 1e9,
+            e.vae as f64 / 1e9,
+            e.frame_batch,
+            e.peak as f64 / 1e9
+        );
+        assert!(e.peak < 4_000_000_000, "predicted peak {} bytes, target 4 GB", e.peak);
+    }
+    // The paper's other resolution, for the record (no target).
+    let fb = vae_frame_batch(u32::MAX as u64, vc.dim, 480, 832);
+    let e = memory_estimate_for(&dc, &vc, weights, t, 480, 832, fb, u32::MAX as u64);
+    println!(
+        "released, 12 x 480 x 832: DiT {:.3} GB, VAE {:.3} GB ({} frames per pass), peak {:.3} GB",
+        e.dit as f64 / 1e9,
+        e.vae as f64 / 1e9,
+        e.frame_batch,
+        e.peak as f64 / 1e9
+    );
+    assert!(e.peak > weights && e.dit > e.vae);
+}
+
+#[test]
+fn memory_budget_picks_the_largest_frame_batch_that_fits() {
+    let manifest = golden("real_checkpoint_manifest.json");
+    let base = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
+    let ckpt = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16).unwrap();
+    let plan = tc3r_weights::plan(&base, &ckpt, None).unwrap();
+    let (dc, vc) = network_configs(&plan.config);
+    let weights = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::BF16, 512);
+    let (t, h, w, limit) = (12, 480, 832, u32::MAX as u64);
+    let one = memory_estimate_for(&dc, &vc, weights, t, h, w, 1, limit);
+    let all = memory_estimate_for(&dc, &vc, weights, t, h, w, t, limit);
+    // A generous budget: every frame in one pass (the binding limit permitting).
+    let e = frame_batch_for_budget(&dc, &vc, weights, t, h, w, limit, all.peak).unwrap();
+    assert_eq!((e.frame_batch, e.peak), (t, all.peak));
+    // Every budget between: the largest batch that fits, and the next one would not.
+    for budget in [one.peak, (one.peak + all.peak) / 2, all.peak - 1] {
+        let e = frame_batch_for_budget(&dc, &vc, weights, t, h, w, limit, budget).unwrap();
+        assert!(e.peak <= budget, "{budget}: {e:?}");
+        if e.frame_batch < t {
+            let next = memory_estimate_for(&dc, &vc, weights, t, h, w, e.frame_batch + 1, limit);
+            assert!(next.peak > budget, "{budget}: batch {} would fit", e.frame_batch + 1);
+        }
+    }
+    // Below one frame per pass: a typed error naming what is needed.
+    match frame_batch_for_budget(&dc, &vc, weights, t, h, w, limit, one.peak - 1) {
+        Err(tc3r_track::TrackError::Memory { needed, budget, .. }) => {
+            assert_eq!((needed, budget), (one.peak, one.peak - 1))
+        }
+        r => panic!("expected a memory error, got {r:?}"),
+    }
+}

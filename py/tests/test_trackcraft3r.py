@@ -256,6 +256,14 @@ def test_bad_values(cpu_tracker, tiny_inputs):
         cpu_tracker.track(i["rgb"], np.zeros_like(i["depth_map"]), i["fx_fy_cx_cy"], i["extrinsics_w2c"])
 
 
+def test_memory_budget(cpu_tracker, tiny_inputs):
+    args = [tiny_inputs[k] for k in ("rgb", "depth_map", "fx_fy_cx_cy", "extrinsics_w2c")]
+    with pytest.raises(trackcraft3r.TrackCraft3RError, match="over the budget"):
+        cpu_tracker.track(*args, max_memory=1024)
+    with pytest.raises(ValueError, match="max_memory"):
+        cpu_tracker.track(*args, max_memory=0)
+
+
 def test_masked_depth_warns(cpu_tracker, cpu_baseline, tiny_inputs):
     i = tiny_inputs
     d = i["depth_map"].copy()

@@ -83,6 +83,9 @@ fn track_reproduces_golden_tiny() {
         &case.join("input.npz"),
         &out,
     );
+    // A generous memory budget plans the VAE passes and must not change the result.
+    let mut args = args;
+    args.extend(["--max-memory".to_string(), "1G".to_string()]);
     let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(rel_err(&output_array(&out, "track_map"), &expected("tiny", "track_map")) <= 1e-3);
@@ -92,6 +95,33 @@ fn track_reproduces_golden_tiny() {
         assert!(a.contains_key(k), "output lacks {k}");
     }
     assert!(matches!(a["rgb"].data, ArrayData::U8(_)));
+}
+
+#[test]
+fn memory_budget_too_small_fails_without_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let case = golden("tiny");
+    let out = dir.path().join("out.npz");
+    let mut args = track_args(
+        &case,
+        &case.join("base_dit.safetensors"),
+        &case.join("trackcraft3r.safetensors"),
+        &case.join("input.npz"),
+        &out,
+    );
+    args.extend(["--max-memory".to_string(), "2K".to_string()]);
+    let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success());
+    assert!(
+        err.contains("over the budget") && err.contains("1 frame per pass"),
+        "{err}"
+    );
+    assert!(!out.exists(), "no output may be written");
+    let r = run(&["track", "--max-memory", "lots"]);
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("--max-memory") && err.contains("unknown unit"), "{err}");
 }
 
 #[test]

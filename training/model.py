@@ -8,6 +8,7 @@ tensors), so saving writes files the runtime's weight plan accepts unchanged. Gr
 reach only the tensor slices the forward uses; the rest stay at their (zero) init.
 
     python training/model.py --check tests/golden/tiny     # stage errors vs the golden tensors
+    python training/model.py --write-expected assets/demo  # the demo parity test's reference
 """
 import argparse
 import json
@@ -442,9 +443,21 @@ def load_released(case):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--check", required=True, help="a case directory with expected.safetensors (golden/tiny)")
+    ap.add_argument("--check", help="a case directory with expected.safetensors (golden/tiny)")
+    ap.add_argument("--write-expected", metavar="DIR",
+                    help="a model directory with clip.npz (assets/demo): write this forward's float32 "
+                         "track_map and visibility on the clip to DIR/expected.safetensors")
     a = ap.parse_args()
-    from safetensors.numpy import load_file
+    from safetensors.numpy import load_file, save_file
+    if a.write_expected:
+        d = Path(a.write_expected)
+        track, vis, _ = load_released(d).track(dict(np.load(d / "clip.npz")))
+        save_file({"track_map": np.ascontiguousarray(track, np.float32),
+                   "visibility": np.ascontiguousarray(vis, np.float32)}, str(d / "expected.safetensors"))
+        print("wrote", d / "expected.safetensors")
+        return
+    if not a.check:
+        ap.error("one of --check or --write-expected is required")
     m = load_released(a.check)
     # layouts match the files exactly
     ck = load_file(str(Path(a.check) / "trackcraft3r.safetensors"))

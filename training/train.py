@@ -1,14 +1,22 @@
-"""Train the demo TrackCraft3R on procedural scenes (CPU, PyTorch), in two stages:
+"""Train the demo TrackCraft3R on procedural scenes (CPU, PyTorch), in stages:
 
-1. base: the whole model end to end (DiT full weights, the three VAEs) on the tracking loss;
-2. LoRA: the base DiT frozen, LoRA (alpha = rank) on q,k,v,o of both attentions and ffn.0/2,
-   with the patch embedding, head and VAEs trained, as the released checkpoint is laid out.
+1. the three autoencoders on random crops (RGB and residual fields, pointmaps, visibility);
+2. base: the full DiT on cached latents (its track-latent half against the encoded targets);
+3. LoRA (alpha = rank) on q,k,v,o of both attentions and ffn.0/2 with the base frozen, plus the
+   patch embedding and head, on latents;
+4. end to end on whole clips: LoRA, heads and all three VAEs through the decoders with the
+   paper's loss — the released layout (base + `pipe.*` checkpoint with LoRA pairs) is saved.
+   `--resume DIR` continues this stage from saved files.
 
 Loss (the paper's): MSE on the residual in normalized pointmap space, target
 normalized(gt_track) - normalized_0 with the clip's own mean/scale (SPEC 2), plus
 0.1 x BCE on visibility (decoder output averaged over channels, then sigmoid).
 
-    python training/train.py --data /tmp/tc3r_train --clips 800 --base-min 18 --lora-min 8 --out assets/demo
+The shipped assets/demo model (about 70 min single-threaded on 2 shared cores):
+
+    python training/train.py --clips 1500 --latent-clips 600 --vae-min 8 --base-min 12 --lora-min 2 \
+        --e2e-min 20 --out /tmp/demo_v2
+    python training/train.py --clips 1500 --resume /tmp/demo_v2 --e2e-min 25 --out assets/demo
 """
 import argparse
 import json
@@ -174,6 +182,57 @@ def stage_dit(net, lat, params, minutes, lr, bs, log, tag):
     return step
 
 
+def stage_e2e(net, items, params, minutes, lr, bs, log):
+    """End to end on whole clips with the paper's loss, through the VAEs: MSE on the residual
+    (in normalized pointmap space, x DELTA_GAIN as the residual decoder sees it) + 0.1 x BCE on
+    visibility. The "zero" column is the same MSE for a zero residual (the nothing-moves answer)."""
+    opt = torch.optim.AdamW(params, lr=lr, weight_decay=0)
+    rng = np.random.default_rng(3)
+    t0, step, ema = time.time(), 0, None
+    while (time.time() - t0) < minutes * 60:
+        for g in opt.param_groups:
+            g["lr"] = lr_at(lr, step, (time.time() - t0) / (minutes * 60))
+        rgb, nrm, tgt, vis = batch(items, rng.integers(0, len(items), bs))
+        delta, logits = net(rgb, nrm)
+        l_d = F.mse_loss(delta, tgt * DELTA_GAIN)
+        l_v = F.binary_cross_entropy_with_logits(logits, vis)
+        loss = l_d + 0.1 * l_v
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        v = [l_d.item(), tgt.pow(2).mean().item() * DELTA_GAIN ** 2, l_v.item()]
+        ema = v if ema is None else [0.95 * e + 0.05 * x for e, x in zip(ema, v)]
+        if step % 25 == 0:
+            log_line(log, f"e2e step {step} t={time.time() - t0:.0f}s delta={ema[0]:.5f} (zero {ema[1]:.5f}) "
+                          f"vis_bce={ema[2]:.4f}")
+        step += 1
+    return step
+
+
+def resume(net, d):
+    """Load files this script saved (base + unmerged LoRA + heads + VAEs) to train further."""
+    from safetensors.torch import load_file
+    d = Path(d)
+    rank = json.loads((d / "config.json").read_text())["lora"]["rank"]
+    base = load_file(str(d / "base_dit.safetensors"))
+    ck = load_file(str(d / "trackcraft3r.safetensors"))
+    net.dit.add_lora(rank)
+    with torch.no_grad():
+        for k in net.dit.layout:
+            net.dit.w(k).copy_(ck.get("pipe.dit." + k, base.get(k)))
+        for k, p in net.dit.lora.items():
+            p.copy_(ck["pipe.dit." + k.replace("__", ".") + ".default.weight"])
+        for name, prefix in M.VAES:
+            v = getattr(net, name)
+            for k in v.layout:
+                v.w(k).copy_(ck[prefix + k])
+        net.vae.w("decoder.head.2.weight").mul_(DELTA_GAIN)  # undo the fold done at save
+        net.vae.w("decoder.head.2.bias").mul_(DELTA_GAIN)
+    net.null_context = load_file(str(d / "null_context.safetensors"))["null_context"]
+    return rank
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default="/tmp/tc3r_train")
@@ -182,9 +241,13 @@ def main():
     ap.add_argument("--vae-min", type=float, default=4)
     ap.add_argument("--base-min", type=float, default=6)
     ap.add_argument("--lora-min", type=float, default=2)
+    ap.add_argument("--e2e-min", type=float, default=20, help="LoRA + heads + VAEs end to end on whole clips")
+    ap.add_argument("--e2e-batch", type=int, default=2)
     ap.add_argument("--lora-rank", type=int, default=8)
     ap.add_argument("--out", default="assets/demo")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--resume", metavar="DIR", help="continue from files this script saved: only the end-to-end "
+                                                       "stage runs (for --e2e-min minutes), then DIR's layout is saved to --out")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -195,28 +258,48 @@ def main():
     g = torch.Generator().manual_seed(1)
     net.null_context = torch.cat([torch.randn(1, CONFIG["dit"]["text_dim"], generator=g),
                                   torch.zeros(7, CONFIG["dit"]["text_dim"])])
-    log = open(Path(a.data) / "train_log.txt", "w")
-    n0 = stage_vae(net, items, a.vae_min, 3e-3, 4, log)
-    t = time.time()
-    lat = cache_latents(net, items[: a.latent_clips])
-    log_line(log, f"cached latents of {len(lat)} clips in {time.time() - t:.0f}s")
-    n1 = stage_dit(net, lat, list(net.dit.parameters()), a.base_min, 1e-3, 8, log, "base")
-    net.dit.requires_grad_(False)
-    net.dit.add_lora(a.lora_rank)
+    log = open(Path(a.data) / "train_log.txt", "a" if a.resume else "w")
     heads = [net.dit.w(k) for k in ("patch_embedding.weight", "patch_embedding.bias", "head.head.weight",
                                      "head.head.bias", "head.modulation")]
+    if a.resume:
+        a.lora_rank = resume(net, a.resume)
+        prev = json.loads((Path(a.resume) / "train_summary.json").read_text()) \
+            if (Path(a.resume) / "train_summary.json").exists() else {}
+        n0, n1, n2, n_prev, nlat = (prev.get(k, 0) for k in ("vae_steps", "base_steps", "lora_steps", "e2e_steps",
+                                                               "latent_clips"))
+        net.dit.requires_grad_(False)
+    else:
+        n_prev = 0
+        n0 = stage_vae(net, items, a.vae_min, 3e-3, 8, log)
+        t = time.time()
+        lat = cache_latents(net, items[: a.latent_clips])
+        nlat = len(lat)
+        log_line(log, f"cached latents of {len(lat)} clips in {time.time() - t:.0f}s")
+        n1 = stage_dit(net, lat, list(net.dit.parameters()), a.base_min, 1e-3, 8, log, "base")
+        net.dit.requires_grad_(False)
+        net.dit.add_lora(a.lora_rank)
+        for p in heads:
+            p.requires_grad_(True)
+        n2 = stage_dit(net, lat, list(net.dit.lora.parameters()) + heads, a.lora_min, 5e-4, 8, log, "lora")
     for p in heads:
         p.requires_grad_(True)
-    n2 = stage_dit(net, lat, list(net.dit.lora.parameters()) + heads, a.lora_min, 5e-4, 8, log, "lora")
+    vae_params = [p for m in (net.vae, net.vae_pj, net.vae_vis) for p in m.parameters()]
+    n3 = stage_e2e(net, items, list(net.dit.lora.parameters()) + heads + vae_params, a.e2e_min, 3e-4,
+                   a.e2e_batch, log)
     # the residual VAE was trained on DELTA_GAIN x residual: fold the gain out of its decoder head
     with torch.no_grad():
         net.vae.w("decoder.head.2.weight").div_(DELTA_GAIN)
         net.vae.w("decoder.head.2.bias").div_(DELTA_GAIN)
     out = Path(a.out)
     net.save(out, a.lora_rank)
-    (Path(a.data) / "train_summary.json").write_text(json.dumps(
-        {"vae_steps": n0, "base_steps": n1, "lora_steps": n2, "clips": len(items), "latent_clips": len(lat)}))
-    print("saved", out, n0, n1, n2)
+    summary = json.dumps({"vae_steps": n0, "base_steps": n1, "lora_steps": n2, "e2e_steps": n_prev + n3,
+                          "clips": len(items), "latent_clips": nlat})
+    log.close()
+    for d in (Path(a.data), out):
+        (d / "train_summary.json").write_text(summary)
+    if out.resolve() != Path(a.data).resolve():
+        (out / "train_log.txt").write_text((Path(a.data) / "train_log.txt").read_text())
+    print("saved", out, n0, n1, n2, n3)
 
 
 if __name__ == "__main__":

@@ -53,6 +53,21 @@ struct Args {
     lengths: Vec<usize>,
 }
 
+/// [`e2e::run_case`] twice: the first run compiles the case's shader pipelines (kept in
+/// `seconds.first_run_total`), the second is the measurement.
+fn warm_case(
+    be: &GpuBackend,
+    name: &str,
+    w: &Weights,
+    null: &HostTensor<'_>,
+    clip: &tc3r_track::Clip,
+) -> Result<Value> {
+    let cold = e2e::run_case(be, name, w, null, clip)?;
+    let mut warm = e2e::run_case(be, name, w, null, clip)?;
+    warm["seconds"]["first_run_total"] = cold["seconds"]["total"].clone();
+    Ok(warm)
+}
+
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
@@ -116,7 +131,7 @@ fn main() -> Result<()> {
     let tiny_null = read_null_context(&tiny_dir.join("null_context.safetensors"))?;
     let tiny_clip = synth::clip_from_npz(&tiny_dir.join("input.npz"))?;
     let mut cases = Vec::new();
-    let mut tiny = e2e::run_case(&be, "tiny (golden)", &tiny_w, &tiny_null, &tiny_clip)?;
+    let mut tiny = warm_case(&be, "tiny (golden)", &tiny_w, &tiny_null, &tiny_clip)?;
     if !args.no_torch {
         tiny["torch"] = e2e::torch_reference(&script, &tiny_dir)?;
     }
@@ -134,7 +149,7 @@ fn main() -> Result<()> {
     }
     let null = HostTensor::from_f32(vec![small.text_len, small.text_dim], &small.null_context);
     let small_w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&small_cfg))?;
-    let mut sres = e2e::run_case(&be, "small (random weights)", &small_w, &null, &small_clip)?;
+    let mut sres = warm_case(&be, "small (random weights)", &small_w, &null, &small_clip)?;
     if !args.no_torch {
         let r = e2e::torch_reference(&script, &small_dir);
         let _ = std::fs::remove_dir_all(&small_dir);
@@ -241,18 +256,18 @@ fn markdown(r: &Value) -> String {
     ops_table(&mut s, r["ops"].as_array().map(Vec::as_slice).unwrap_or_default());
     let _ = writeln!(
         s,
-        "\nEnd to end, one clip (seconds; ours / PyTorch float32 reference on the same machine):\n"
+        "\nEnd to end, one clip (seconds; the second of two runs, the first compiling the shader pipelines; ours / PyTorch float32 reference on the same machine):\n"
     );
     let _ = writeln!(
         s,
-        "| case | frames x H x W | load+merge | preprocess | encode | DiT | decode | total | torch total | ours/torch |\n| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+        "| case | frames x H x W | load+merge | preprocess | encode | DiT | decode | total | first run | torch total | ours/torch |\n| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
     );
     for c in r["end_to_end"].as_array().into_iter().flatten() {
         let sec = &c["seconds"];
         let tt = &c["torch"]["seconds"]["total"];
         let _ = writeln!(
             s,
-            "| {} | {} x {} x {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} |",
+            "| {} | {} x {} x {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} |",
             c["case"].as_str().unwrap_or(""),
             c["frames"],
             c["height"],
@@ -263,6 +278,7 @@ fn markdown(r: &Value) -> String {
             f(&sec["dit"]),
             f(&sec["decode"]),
             f(&sec["total"]),
+            f(&sec["first_run_total"]),
             if tt.is_null() {
                 "-".into()
             } else {

@@ -224,6 +224,7 @@ fn measure(name: &str, w: &Weights, null: &HostTensor<'_>, clip: &Clip, frame_ba
     } else {
         vae_frame_batch_for(&vc, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, wd)
     };
+    let load_peak = be.memory().1;
     be.reset_peak_memory();
     let opts = RunOptions {
         frame_batch,
@@ -232,6 +233,13 @@ fn measure(name: &str, w: &Weights, null: &HostTensor<'_>, clip: &Clip, frame_ba
     let out = track_clip(&be, &model, clip, &opts).unwrap();
     assert!(out.track_map.iter().all(|x| x.is_finite()), "{name}: non-finite tracks");
     let measured = be.memory().1 - live0;
+    // The pool's cached buffers never raise what the device holds above the live high-water mark.
+    let held = be.memory_held().1;
+    assert!(
+        held <= load_peak.max(be.memory().1),
+        "{name}: the pool held {held} bytes, above the live peak {}",
+        load_peak.max(be.memory().1)
+    );
     let plan = memory_estimate_for(&dc, &vc, resident, t, h, wd, fb, be.max_binding_bytes());
     println!(
         "{name}: {t} x {h} x {wd}, frame batch {}: measured peak {measured} bytes, predicted {} \

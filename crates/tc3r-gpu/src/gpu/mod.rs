@@ -154,6 +154,7 @@ impl GpuBackend {
         let buffer = match self.pool.take(class) {
             Some(b) => b,
             None => {
+                self.pool.make_room(class);
                 let b = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some(op),
                     size: class,
@@ -210,6 +211,7 @@ impl GpuBackend {
             self.ctx.take_error()?;
             return Ok(t);
         }
+        self.pool.make_room(class);
         let buf = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(op),
             size: class,

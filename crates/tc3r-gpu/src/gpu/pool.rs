@@ -29,6 +29,9 @@ struct PoolState {
     peak: u64,
     /// Peak of live + free bytes: what the device really holds for tensors.
     peak_held: u64,
+    /// The highest live total ever (not reset): cached buffers are evicted so that live + free
+    /// never exceeds it, so the pool adds nothing to the footprint the planner predicts.
+    high_water: u64,
 }
 
 impl PoolState {
@@ -53,15 +56,46 @@ impl Pool {
         let b = s.free.get_mut(&class).and_then(|v| v.pop())?;
         s.free_bytes -= class;
         s.live += class;
+        s.high_water = s.high_water.max(s.live);
         s.peak = s.peak.max(s.live);
         s.note_held();
         Some(b)
+    }
+
+    /// Make room for a buffer of `class` that the free lists could not serve: release cached
+    /// buffers (largest first) until live + free + `class` stays within the live high-water
+    /// mark that allocation reaches. Call before creating the buffer.
+    pub(crate) fn make_room(&self, class: u64) {
+        let Ok(mut s) = self.state.lock() else { return };
+        let s = &mut *s;
+        let allowed = s.high_water.max(s.live + class);
+        if s.live + s.free_bytes + class <= allowed {
+            return;
+        }
+        let mut classes: Vec<u64> = s.free.keys().copied().collect();
+        classes.sort_unstable_by(|a, b| b.cmp(a));
+        for c in classes {
+            let Some(list) = s.free.get_mut(&c) else { continue };
+            while s.live + s.free_bytes + class > allowed {
+                if list.pop().is_none() {
+                    break;
+                }
+                s.free_bytes -= c;
+            }
+            if list.is_empty() {
+                s.free.remove(&c);
+            }
+            if s.live + s.free_bytes + class <= allowed {
+                break;
+            }
+        }
     }
 
     /// Account a freshly created buffer as live.
     pub(crate) fn add_live(&self, class: u64) {
         if let Ok(mut s) = self.state.lock() {
             s.live += class;
+            s.high_water = s.high_water.max(s.live);
             s.peak = s.peak.max(s.live);
             s.note_held();
         }

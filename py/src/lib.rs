@@ -386,6 +386,28 @@ impl PyTracker {
     }
 }
 
+/// The device a `device="gpu"` / `"cpu"` argument names (and its canonical name).
+fn parse_device(device: &str, adapter: Option<String>) -> PyResult<(Device, &'static str)> {
+    match device.to_ascii_lowercase().as_str() {
+        "gpu" => Ok((
+            Device::Gpu(GpuOptions {
+                adapter,
+                ..Default::default()
+            }),
+            "gpu",
+        )),
+        "cpu" => {
+            if adapter.is_some() {
+                return Err(value_err(
+                    "adapter selects a GPU adapter; it has no meaning with device=\"cpu\"",
+                ));
+            }
+            Ok((Device::Cpu, "cpu"))
+        }
+        _ => Err(value_err(format!("device `{device}`: use \"gpu\" or \"cpu\""))),
+    }
+}
+
 /// Load a TrackCraft3R model.
 ///
 /// Args:
@@ -412,24 +434,7 @@ fn load(
     adapter: Option<String>,
     device: &str,
 ) -> PyResult<PyTracker> {
-    let (dev, kind) = match device.to_ascii_lowercase().as_str() {
-        "gpu" => (
-            Device::Gpu(GpuOptions {
-                adapter,
-                ..Default::default()
-            }),
-            "gpu",
-        ),
-        "cpu" => {
-            if adapter.is_some() {
-                return Err(value_err(
-                    "adapter selects a GPU adapter; it has no meaning with device=\"cpu\"",
-                ));
-            }
-            (Device::Cpu, "cpu")
-        }
-        _ => return Err(value_err(format!("device `{device}`: use \"gpu\" or \"cpu\""))),
-    };
+    let (dev, kind) = parse_device(device, adapter)?;
     let mut b = Tracker::builder()
         .base(base)
         .checkpoint(checkpoint)
@@ -616,12 +621,58 @@ fn metrics<'py>(
     Ok(report.metrics)
 }
 
+/// Track the built-in demo clip with the built-in trained model, as ``trackcraft3r demo``.
+///
+/// A small TrackCraft3R trained on procedural scenes and one held-out clip of such a scene
+/// (8 frames, 64 x 96) with exact ground truth are embedded in the module. The tracks are
+/// scored on the frame-0 pixels of a 4-pixel grid (Sim(3)-aligned, visibility threshold
+/// 0.5) next to two trivial baselines. The GIL is released while the model loads and tracks.
+///
+/// Args:
+///     output: folder for ``tracks.npz`` (the layout of ``trackcraft3r track --output``) and
+///         ``preview.gif``; created if needed, each file written atomically.
+///     device: ``"gpu"`` (wgpu: Vulkan, Metal, DX12) or ``"cpu"`` (the slow reference).
+///
+/// Returns:
+///     dict with ``tracks`` and ``preview`` (the paths written, as str), ``metrics``
+///     (``"TrackCraft3R (shipped)"``, ``"nothing moves"`` and ``"copy recon_map[t, v, u]"``,
+///     each a dict of ``average_jaccard``, ``average_pts_within_thresh`` and
+///     ``occlusion_accuracy``) and ``device`` (the backend / adapter name).
+///
+/// Raises:
+///     ValueError: a bad argument (e.g. ``output`` is a file).
+///     TrackCraft3RError: no usable GPU, an unwritable folder, ...
+#[pyfunction]
+#[pyo3(signature = (output=PathBuf::from("trackcraft3r-demo"), device="gpu"))]
+fn demo<'py>(py: Python<'py>, output: PathBuf, device: &str) -> PyResult<Bound<'py, PyDict>> {
+    let (dev, _) = parse_device(device, None)?;
+    let (run, files) = py
+        .detach(move || trackcraft3r::demo::run_into(&output, dev))
+        .map_err(to_py)?;
+    let metrics = PyDict::new(py);
+    for row in &run.rows {
+        let m = PyDict::new(py);
+        for key in ["average_jaccard", "average_pts_within_thresh", "occlusion_accuracy"] {
+            let v = row.metrics.get(&format!("{key}_th05")).copied().unwrap_or(f64::NAN);
+            m.set_item(key, v)?;
+        }
+        metrics.set_item(row.name, m)?;
+    }
+    let d = PyDict::new(py);
+    d.set_item("tracks", files.tracks.to_string_lossy())?;
+    d.set_item("preview", files.preview.to_string_lossy())?;
+    d.set_item("metrics", metrics)?;
+    d.set_item("device", run.device)?;
+    Ok(d)
+}
+
 /// Dense 3D tracking with TrackCraft3R on any Vulkan GPU (or the CPU reference).
 #[pymodule]
 fn _trackcraft3r(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(load, m)?)?;
     m.add_function(wrap_pyfunction!(read_npz, m)?)?;
     m.add_function(wrap_pyfunction!(metrics, m)?)?;
+    m.add_function(wrap_pyfunction!(demo, m)?)?;
     m.add_class::<PyTracker>()?;
     m.add("TrackCraft3RError", m.py().get_type::<TrackCraft3RError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -303,3 +303,35 @@ def test_bad_load_arguments():
         trackcraft3r.load(**case_files("tiny"), device="tpu")
     with pytest.raises(ValueError, match="adapter"):
         trackcraft3r.load(**case_files("tiny"), device="cpu", adapter="llvmpipe")
+
+
+# --- the built-in demo ---------------------------------------------------------------------
+
+
+def test_demo_tracks_the_built_in_clip(tmp_path):
+    out = trackcraft3r.demo(tmp_path / "d")  # device="gpu": lavapipe in CI
+    tracks, preview = Path(out["tracks"]), Path(out["preview"])
+    assert tracks == tmp_path / "d" / "tracks.npz" and preview == tmp_path / "d" / "preview.gif"
+    assert preview.read_bytes()[:6] == b"GIF89a"
+    npz = trackcraft3r.read_npz(tracks)
+    assert npz["track_map"].shape == (8, 64, 96, 3) and npz["visibility"].shape == (8, 64, 96)
+    assert np.isfinite(npz["track_map"]).all()
+    assert isinstance(out["device"], str) and out["device"]
+    rows = out["metrics"]
+    assert set(rows) == {"TrackCraft3R (shipped)", "nothing moves", "copy recon_map[t, v, u]"}
+    for m in rows.values():
+        assert set(m) == {"average_jaccard", "average_pts_within_thresh", "occlusion_accuracy"}
+        assert all(0.0 <= v <= 1.0 for v in m.values()), m
+    model, still = rows["TrackCraft3R (shipped)"], rows["nothing moves"]
+    assert model["average_pts_within_thresh"] > still["average_pts_within_thresh"]
+    assert model["average_jaccard"] > still["average_jaccard"]
+
+
+def test_demo_errors(tmp_path):
+    with pytest.raises(ValueError, match="device"):
+        trackcraft3r.demo(tmp_path / "d", device="tpu")
+    f = tmp_path / "file"
+    f.write_bytes(b"")
+    with pytest.raises(ValueError, match="is a file"):
+        trackcraft3r.demo(f)
+    assert not (tmp_path / "d").exists()

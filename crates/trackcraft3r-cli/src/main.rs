@@ -525,54 +525,9 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
     Ok(())
 }
 
-fn f32_array(shape: Vec<usize>, v: &[f32]) -> io::npy::Array {
-    io::npy::Array {
-        shape,
-        data: io::npy::ArrayData::F32(v.to_vec()),
-    }
-}
-
 /// The official output keys plus visibility, the cameras and the frame indices.
 pub(crate) fn write_tracks_npz(path: &Path, t: &Tracks) -> Result<()> {
-    let (n, h, w) = (t.frames, t.height, t.width);
-    let ext: Vec<f64> = t.w2c.iter().flat_map(|m| m.iter().flatten().copied()).collect();
-    let arrays = [
-        ("track_map", f32_array(vec![n, h, w, 3], &t.track_map)),
-        ("visibility", f32_array(vec![n, h, w], &t.visibility)),
-        ("recon_map", f32_array(vec![n, h, w, 3], &t.recon_map)),
-        (
-            "rgb",
-            io::npy::Array {
-                shape: vec![n, h, w, 3],
-                data: io::npy::ArrayData::U8(t.rgb.clone()),
-            },
-        ),
-        (
-            "fx_fy_cx_cy",
-            io::npy::Array {
-                shape: vec![4],
-                data: io::npy::ArrayData::F64(t.intrinsics.to_vec()),
-            },
-        ),
-        (
-            "extrinsics_w2c",
-            io::npy::Array {
-                shape: vec![n, 4, 4],
-                data: io::npy::ArrayData::F64(ext),
-            },
-        ),
-        (
-            "frame_indices",
-            io::npy::Array {
-                shape: vec![n],
-                data: io::npy::ArrayData::I64((0..n as i64).collect()),
-            },
-        ),
-    ];
-    let refs: Vec<(&str, &io::npy::Array)> = arrays.iter().map(|(k, a)| (*k, a)).collect();
-    io::npz::write_npz(path, &refs, io::npz::NpzCompression::Stored)
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    trackcraft3r::export::write_tracks_npz(path, t).with_context(|| format!("writing {}", path.display()))
 }
 
 fn null_context_cmd(t5: &Path, output: &Path, text_len: usize) -> Result<()> {

@@ -445,6 +445,58 @@ pub fn write_preview(path: &Path, frames: &[RgbImage], delay_ms: u32) -> Result<
     })
 }
 
+fn f32_array(shape: Vec<usize>, v: &[f32]) -> Array {
+    Array {
+        shape,
+        data: ArrayData::F32(v.to_vec()),
+    }
+}
+
+/// Write tracks as the NPZ `trackcraft3r track --output` writes (atomically, uncompressed):
+/// the official output keys `track_map` (T, H, W, 3), `visibility` (T, H, W), `recon_map`
+/// (T, H, W, 3) float32 and `rgb` (T, H, W, 3) uint8, plus the cameras `fx_fy_cx_cy` (4,)
+/// and `extrinsics_w2c` (T, 4, 4) float64 and `frame_indices` (T,) int64.
+pub fn write_tracks_npz(path: &Path, t: &Tracks) -> Result<(), Error> {
+    let (n, h, w) = (t.frames, t.height, t.width);
+    let ext: Vec<f64> = t.w2c.iter().flat_map(|m| m.iter().flatten().copied()).collect();
+    let arrays = [
+        ("track_map", f32_array(vec![n, h, w, 3], &t.track_map)),
+        ("visibility", f32_array(vec![n, h, w], &t.visibility)),
+        ("recon_map", f32_array(vec![n, h, w, 3], &t.recon_map)),
+        (
+            "rgb",
+            Array {
+                shape: vec![n, h, w, 3],
+                data: ArrayData::U8(t.rgb.clone()),
+            },
+        ),
+        (
+            "fx_fy_cx_cy",
+            Array {
+                shape: vec![4],
+                data: ArrayData::F64(t.intrinsics.to_vec()),
+            },
+        ),
+        (
+            "extrinsics_w2c",
+            Array {
+                shape: vec![n, 4, 4],
+                data: ArrayData::F64(ext),
+            },
+        ),
+        (
+            "frame_indices",
+            Array {
+                shape: vec![n],
+                data: ArrayData::I64((0..n as i64).collect()),
+            },
+        ),
+    ];
+    let refs: Vec<(&str, &Array)> = arrays.iter().map(|(k, a)| (*k, a)).collect();
+    tc3r_io::npz::write_npz(path, &refs, tc3r_io::npz::NpzCompression::Stored)?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -146,13 +146,22 @@
 //!
 //! ## Features
 //!
-//! The crate has no optional features. The networks and both backends are generic over
-//! the `Backend` trait of `tc3r-gpu`, which depends on wgpu unconditionally, so a `gpu`
-//! feature here could hide [`Device::Gpu`] but would not remove a single dependency. The
-//! command-line tool (clap, progress bars) and the Python bindings live in their own crates.
+//! One optional feature, off by default:
+//!
+//! - `demo`: the `demo` module, a small trained model and a clip with ground truth
+//!   embedded in the library (about 7 MB), as run by `trackcraft3r demo` and
+//!   `trackcraft3r.demo()` in Python: track the clip, score it against two trivial
+//!   baselines, write the tracks NPZ and a preview GIF.
+//!
+//! There is no `gpu` feature: the networks and both backends are generic over the `Backend`
+//! trait of `tc3r-gpu`, which depends on wgpu unconditionally, so such a feature could hide
+//! [`Device::Gpu`] but would not remove a single dependency. The command-line tool (clap,
+//! progress bars) and the Python bindings live in their own crates.
 
 #![warn(missing_docs)]
 
+#[cfg(feature = "demo")]
+pub mod demo;
 mod error;
 pub mod export;
 mod input;

@@ -105,3 +105,21 @@ def metrics(
 ) -> Dict[str, float]:
     """TAPVid-3D metrics (the official sweep), the numbers of ``trackcraft3r metrics``."""
     ...
+
+def demo(output: _Path = "trackcraft3r-demo", device: Literal["gpu", "cpu"] = "gpu") -> Dict[str, Any]:
+    """Track the built-in demo clip with the built-in trained model, as ``trackcraft3r demo``.
+
+    Writes ``tracks.npz`` and ``preview.gif`` into ``output`` (created if needed, each file
+    atomically) and scores the tracks on the clip's ground truth next to two baselines.
+
+    Returns:
+        ``tracks`` and ``preview`` (paths, str), ``metrics``: ``{"TrackCraft3R (shipped)" |
+        "nothing moves" | "copy recon_map[t, v, u]": {"average_jaccard": float,
+        "average_pts_within_thresh": float, "occlusion_accuracy": float}}`` and ``device``
+        (the backend / adapter name).
+
+    Raises:
+        ValueError: a bad argument (e.g. ``output`` is a file).
+        TrackCraft3RError: no usable GPU, an unwritable folder, ...
+    """
+    ...

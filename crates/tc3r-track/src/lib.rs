@@ -6,6 +6,7 @@ pub mod metrics;
 pub mod pipeline;
 pub mod preprocess;
 pub mod resize;
+pub mod synth;
 
 pub use driver::{auto_stride, interleaved_runs, track_video};
 pub use pipeline::{track_clip, ClipTracks, RunOptions};

@@ -4,7 +4,6 @@
 //! random-weight model with chunked FFN and VAE passes; and the released model's plan at
 //! 12 x 448 x 448 (bf16) stays under 4 GB.
 
-use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
@@ -15,8 +14,9 @@ use tc3r_track::pipeline::{
     frame_batch_for_budget, memory_estimate_for, vae_frame_batch, vae_frame_batch_for, VAE_WORKING_SET_BUDGET,
 };
 use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model};
+use tc3r_track::synth::{build_model, clip, SynthConfig};
 use tc3r_track::{track_clip, Clip, RunOptions};
-use tc3r_weights::{dit_expected, vae_expected, Config, DType, Index, MemorySource, RawTensor, VaeTensorKind, Weights};
+use tc3r_weights::{Config, DType, Index, Weights};
 
 fn golden(case: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -28,181 +28,13 @@ fn gpu() -> GpuBackend {
     GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)")
 }
 
-/// A deterministic uniform generator in [-1, 1) (xorshift64*).
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> f32 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        let v = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 40;
-        v as f32 / (1u64 << 23) as f32 - 1.0
-    }
-}
-
-fn raw(key: &str, shape: &[usize], v: &[f32]) -> RawTensor<'static> {
-    RawTensor {
-        key: key.to_string(),
-        dtype: DType::F32,
-        shape: shape.to_vec(),
-        bytes: Cow::Owned(v.iter().flat_map(|x| x.to_le_bytes()).collect()),
-    }
-}
-
-/// Norms/gammas 1, vectors small, matrices uniform with 1/sqrt(fan_in) (LoRA B smaller).
-fn values(key: &str, shape: &[usize], rng: &mut Rng) -> Vec<f32> {
-    let n: usize = shape.iter().product();
-    let last = key.rsplit('.').next().unwrap_or("");
-    if last == "gamma" || (key.contains("norm") && last == "weight" && shape.len() == 1) {
-        return vec![1.0; n];
-    }
-    let a = if last == "bias" || shape.len() == 1 {
-        0.02
-    } else if key.contains("modulation") {
-        0.1
-    } else {
-        let fan_in = (n / shape[0].max(1)).max(1) as f32;
-        if key.contains("lora_B") {
-            0.1 / fan_in.sqrt()
-        } else {
-            1.0 / fan_in.sqrt()
-        }
-    };
-    (0..n).map(|_| a * rng.next()).collect()
-}
-
-struct Small {
-    dim: usize,
-    heads: usize,
-    ffn: usize,
-    layers: usize,
-    text_dim: usize,
-    text_len: usize,
-    vae_dim: usize,
-    rank: usize,
-}
-
-/// A random-weight model in the released layout (base DiT + checkpoint with LoRA and three VAEs).
-fn small_model(c: &Small, seed: u64) -> (Weights, HostTensor<'static>) {
-    let mut rng = Rng(seed | 1);
-    let dc = tc3r_weights::DitConfig {
-        dim: c.dim,
-        num_heads: c.heads,
-        head_dim: c.dim / c.heads,
-        ffn_dim: c.ffn,
-        num_layers: c.layers,
-        text_dim: c.text_dim,
-        freq_dim: 32,
-        in_dim: 16,
-        out_dim: 16,
-        base_in_dim: 16,
-        base_out_dim: 16,
-        patch_size: [1, 2, 2],
-        eps: 1e-6,
-    };
-    let mut base = MemorySource::new("memory test base_dit.safetensors");
-    for (k, s) in dit_expected(&dc) {
-        let v = values(&k, &s, &mut rng);
-        base.insert(raw(&k, &s, &v));
-    }
-    let mut ckpt = MemorySource::new("memory test trackcraft3r.safetensors");
-    let mut put = |k: String, s: Vec<usize>, rng: &mut Rng| {
-        let v = values(&k, &s, rng);
-        ckpt.insert(raw(&k, &s, &v));
-    };
-    let d = c.dim;
-    put("pipe.dit.patch_embedding.weight".into(), vec![d, 32, 1, 2, 2], &mut rng);
-    put("pipe.dit.patch_embedding.bias".into(), vec![d], &mut rng);
-    put("pipe.dit.head.head.weight".into(), vec![32 * 4, d], &mut rng);
-    put("pipe.dit.head.head.bias".into(), vec![32 * 4], &mut rng);
-    put("pipe.dit.head.modulation".into(), vec![1, 2, d], &mut rng);
-    for i in 0..c.layers {
-        let mut targets: Vec<(String, usize, usize)> = Vec::new();
-        for a in ["self_attn", "cross_attn"] {
-            for p in ["q", "k", "v", "o"] {
-                targets.push((format!("{a}.{p}"), d, d));
-            }
-        }
-        targets.push(("ffn.0".into(), d, c.ffn));
-        targets.push(("ffn.2".into(), c.ffn, d));
-        for (m, din, dout) in targets {
-            let p = format!("pipe.dit.blocks.{i}.{m}");
-            put(format!("{p}.lora_A.default.weight"), vec![c.rank, din], &mut rng);
-            put(format!("{p}.lora_B.default.weight"), vec![dout, c.rank], &mut rng);
-        }
-    }
-    let vc = tc3r_weights::VaeConfig {
-        dim: c.vae_dim,
-        z_dim: 16,
-        dim_mult: vec![1, 2, 4, 4],
-        num_res_blocks: 2,
-        temperal_downsample: vec![false, true, true],
-        latents_mean: vec![0.0; 16],
-        latents_std: vec![1.0; 16],
-    };
-    for prefix in ["pipe.vae.model.", "pipe.vae_pj.model.", "pipe.vae_vis.model."] {
-        for (k, e) in vae_expected(&vc) {
-            if e.optional && e.kind == VaeTensorKind::Unused {
-                continue;
-            }
-            put(format!("{prefix}{k}"), e.shape.clone(), &mut rng);
-        }
-    }
-    let config = serde_json::json!({
-        "dit": {"dim": c.dim, "num_heads": c.heads, "ffn_dim": c.ffn, "num_layers": c.layers,
-                "text_dim": c.text_dim, "freq_dim": 32, "in_dim": 16, "out_dim": 16,
-                "patch_size": [1, 2, 2], "eps": 1e-6},
-        "vae": {"dim": c.vae_dim, "z_dim": 16, "dim_mult": [1, 2, 4, 4], "num_res_blocks": 2,
-                "temperal_downsample": [false, true, true]},
-        "lora": {"rank": c.rank, "alpha": c.rank, "targets": ["q", "k", "v", "o", "ffn.0", "ffn.2"]},
-        "timestep": 4.96875, "diag_max_depth": 80.0, "percentile_lo": 2.0, "percentile_hi": 98.0,
-        "resize_mode": "stretch", "height": 64, "width": 128, "interleave_stride": 0
-    })
-    .to_string();
-    let cfg = Config::from_json_str(&config, Path::new("memory-test/config.json")).unwrap();
-    let w = Weights::from_sources(Box::new(base), Box::new(ckpt), Some(&cfg)).unwrap();
-    let mut null = vec![0f32; c.text_len * c.text_dim];
-    for x in null.iter_mut().take(c.text_dim) {
-        *x = rng.next();
-    }
-    (w, HostTensor::from_f32(vec![c.text_len, c.text_dim], &null))
-}
-
-/// A smooth clip: drifting RGB gradients, depth 2..4 m, a camera moving sideways.
-fn clip(frames: usize, h: usize, w: usize) -> Clip {
-    let mut rgb = Vec::with_capacity(frames * h * w * 3);
-    let mut depth = Vec::with_capacity(frames * h * w);
-    for t in 0..frames {
-        for y in 0..h {
-            for x in 0..w {
-                let (fx, fy, ft) = (x as f32 / w as f32, y as f32 / h as f32, t as f32 * 0.05);
-                rgb.push((127.5 * (1.0 + (6.0 * fx + ft).sin())) as u8);
-                rgb.push((127.5 * (1.0 + (5.0 * fy - ft).cos())) as u8);
-                rgb.push((127.5 * (1.0 + (4.0 * (fx + fy) + 2.0 * ft).sin())) as u8);
-                depth.push(3.0 + (3.0 * fx + ft).sin() * (2.0 * fy).cos());
-            }
-        }
-    }
-    let w2c = (0..frames)
-        .map(|t| {
-            let mut m = [[0.0; 4]; 4];
-            for (i, row) in m.iter_mut().enumerate() {
-                row[i] = 1.0;
-            }
-            m[0][3] = -0.02 * t as f64;
-            m
-        })
-        .collect();
-    Clip {
-        rgb,
-        depth,
-        intrinsics: [0.8 * w as f64, 0.8 * w as f64, w as f64 / 2.0, h as f64 / 2.0],
-        w2c,
-        frames,
-        height: h,
-        width: w,
-    }
+/// A random-weight model in the released layout (base DiT + checkpoint with LoRA and three
+/// VAEs) as loaded weights and its null context.
+fn small_model(c: &SynthConfig, seed: u64) -> (Weights, HostTensor<'static>) {
+    let m = build_model(c, seed);
+    let cfg = Config::from_json_str(&m.config_json, Path::new("memory-test/config.json")).unwrap();
+    let w = Weights::from_sources(Box::new(m.base), Box::new(m.ckpt), Some(&cfg)).unwrap();
+    (w, HostTensor::from_f32(vec![m.text_len, m.text_dim], &m.null_context))
 }
 
 /// Load `w` on a fresh backend, run `clip` with `frame_batch` (0: planned), and compare the
@@ -315,15 +147,18 @@ fn tiny_measured_peak_within_the_plan() {
 #[test]
 fn small_random_model_measured_peak_within_the_plan() {
     // ffn 2.7x dim: the FFN runs in 3 row chunks; 2 frames per VAE pass over 5 frames.
-    let s = Small {
+    let s = SynthConfig {
         dim: 96,
         heads: 2,
         ffn: 256,
         layers: 2,
         text_dim: 32,
         text_len: 16,
+        freq_dim: 32,
         vae_dim: 16,
-        rank: 4,
+        lora_rank: 4,
+        height: 64,
+        width: 128,
     };
     let (w, null) = small_model(&s, 11);
     let (dc, vc) = network_configs(w.config());

@@ -181,6 +181,8 @@ fn conv2d(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) w
         let iy2 = i32(oy + 2u) - i32(p.pad_top);
         let ok2 = iy2 >= 0 && iy2 < i32(p.h);
         let ry2 = u32(clamp(iy2, 0, i32(p.h) - 1)) * W;
+        // The three kernel rows are written out on purpose: as a `for ky` loop llvmpipe keeps the
+        // loop, and the 3x3 convs measured 10-30% slower (tc3r-bench --ops-only --quick).
         for (var ci = 0u; ci < C; ci++) {
             let base = (bi * C + ci) * HW;
             let tc = tb + ci * 9u;

@@ -183,15 +183,13 @@ pub fn frame_batch_for_budget(
     budget: u64,
 ) -> Result<MemoryEstimate> {
     let top = vae_frame_batch_for(vae, max_binding, u64::MAX, h, w).min(t.max(1));
-    let mut smallest = None;
     for fb in (1..=top).rev() {
         let e = memory_estimate_for(dit, vae, resident, t, h, w, fb, max_binding);
         if e.peak <= budget {
             return Ok(e);
         }
-        smallest = Some(e);
     }
-    let e = smallest.unwrap_or_else(|| memory_estimate_for(dit, vae, resident, t, h, w, 1, max_binding));
+    let e = memory_estimate_for(dit, vae, resident, t, h, w, 1, max_binding);
     Err(crate::TrackError::Memory {
         needed: e.peak,
         budget,

@@ -48,6 +48,17 @@ fn track_args<'a>(case: &'a Path, base: &'a Path, ckpt: &'a Path, input: &'a Pat
     .collect()
 }
 
+/// [`track_args`] with the golden case's own model files and its input `input`.
+fn case_track_args(case: &Path, input: &str, out: &Path) -> Vec<String> {
+    track_args(
+        case,
+        &case.join("base_dit.safetensors"),
+        &case.join("trackcraft3r.safetensors"),
+        &case.join(input),
+        out,
+    )
+}
+
 fn expected(case: &str, name: &str) -> Vec<f32> {
     TensorFile::open(golden(case).join("expected.safetensors"))
         .unwrap()
@@ -76,13 +87,7 @@ fn track_reproduces_golden_tiny() {
     let dir = tempfile::tempdir().unwrap();
     let case = golden("tiny");
     let out = dir.path().join("out.npz");
-    let args = track_args(
-        &case,
-        &case.join("base_dit.safetensors"),
-        &case.join("trackcraft3r.safetensors"),
-        &case.join("input.npz"),
-        &out,
-    );
+    let args = case_track_args(&case, "input.npz", &out);
     // A generous memory budget plans the VAE passes and must not change the result.
     let mut args = args;
     args.extend(["--max-memory".to_string(), "1G".to_string()]);
@@ -102,13 +107,7 @@ fn memory_budget_too_small_fails_without_output() {
     let dir = tempfile::tempdir().unwrap();
     let case = golden("tiny");
     let out = dir.path().join("out.npz");
-    let mut args = track_args(
-        &case,
-        &case.join("base_dit.safetensors"),
-        &case.join("trackcraft3r.safetensors"),
-        &case.join("input.npz"),
-        &out,
-    );
+    let mut args = case_track_args(&case, "input.npz", &out);
     args.extend(["--max-memory".to_string(), "2K".to_string()]);
     let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let err = String::from_utf8_lossy(&r.stderr);
@@ -129,13 +128,7 @@ fn track_reproduces_golden_tiny_long_interleaved() {
     let dir = tempfile::tempdir().unwrap();
     let case = golden("tiny_long");
     let out = dir.path().join("out.npz");
-    let mut args = track_args(
-        &case,
-        &case.join("base_dit.safetensors"),
-        &case.join("trackcraft3r.safetensors"),
-        &case.join("input.npz"),
-        &out,
-    );
+    let mut args = case_track_args(&case, "input.npz", &out);
     args.extend(["--interleave-stride".to_string(), "2".to_string()]);
     let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
@@ -148,13 +141,7 @@ fn track_runs_from_the_official_user_npz_with_jpeg_frames() {
     let dir = tempfile::tempdir().unwrap();
     let case = golden("tiny");
     let out = dir.path().join("out.npz");
-    let args = track_args(
-        &case,
-        &case.join("base_dit.safetensors"),
-        &case.join("trackcraft3r.safetensors"),
-        &case.join("user_input.npz"),
-        &out,
-    );
+    let args = case_track_args(&case, "user_input.npz", &out);
     let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     // Our JPEG decoder differs from OpenCV's by a few levels, so the tracks differ a little.

@@ -10,6 +10,9 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 repo="$(pwd)"
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
+# Build into the workspace's target folder: the dependencies the wheel shares with the
+# workspace (wgpu, naga, ...) are then compiled once, not twice.
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$repo/target}"
 
 echo "--- py: cargo fmt --check / clippy"
 cargo fmt --manifest-path py/Cargo.toml -- --check

@@ -20,6 +20,12 @@
 // rewritten only after the next barrier, so no third one is needed). Rows and keys past the
 // edges are clamped for loading; their scores are masked to P = 0 and their outputs are not
 // stored.
+//
+// The attention entry point is in one of two small files appended to this one (see
+// pipeline.rs): attention_entry.wgsl runs anywhere; attention_subgroup.wgsl, for devices whose
+// subgroups are exactly 8 wide (the workgroup is then one subgroup), has lanes j and j + 8 of
+// the 16 query rows loaded by lane j and broadcast (2 q loads per d4 step instead of 16). Both
+// define `q16`, the 16 query rows at one vec4 position along d.
 
 override D4: bool = false; // d % 4 == 0
 override V4: bool = false; // dv % 4 == 0
@@ -50,6 +56,48 @@ var<workgroup> St: array<vec4<f32>, 256>; // BKV * BQ / 4
 // Per-invocation partial row maxima of the tile (then, at the end, partial row sums):
 // Pm[(g * BQ + row) / 4][row % 4] for the 8 key groups g.
 var<workgroup> Pm: array<vec4<f32>, 32>; // 8 * BQ / 4
+
+// The 16 query rows of a workgroup at one vec4 position along d: q16(rows, qm0, qm1, dd) in the
+// entry files reads them at the row offsets `rows`, or (subgroups) has each lane read its rows
+// qm0 and qm1 and broadcast them.
+struct Q16 {
+    r0: vec4<f32>,
+    r1: vec4<f32>,
+    r2: vec4<f32>,
+    r3: vec4<f32>,
+    r4: vec4<f32>,
+    r5: vec4<f32>,
+    r6: vec4<f32>,
+    r7: vec4<f32>,
+    r8: vec4<f32>,
+    r9: vec4<f32>,
+    r10: vec4<f32>,
+    r11: vec4<f32>,
+    r12: vec4<f32>,
+    r13: vec4<f32>,
+    r14: vec4<f32>,
+    r15: vec4<f32>,
+}
+
+// Element offsets of the 16 query rows (clamped to the last row).
+struct QRows {
+    r0: u32,
+    r1: u32,
+    r2: u32,
+    r3: u32,
+    r4: u32,
+    r5: u32,
+    r6: u32,
+    r7: u32,
+    r8: u32,
+    r9: u32,
+    r10: u32,
+    r11: u32,
+    r12: u32,
+    r13: u32,
+    r14: u32,
+    r15: u32,
+}
 
 fn qs(i: u32) -> f32 {
     return q[i >> 2u][i & 3u];
@@ -91,8 +139,8 @@ fn store(gq: u32, rowbase: u32, c: u32, o: vec4<f32>, inv: f32) {
     }
 }
 
-@compute @workgroup_size(8)
-fn attention(@builtin(local_invocation_index) tid: u32, @builtin(workgroup_id) wid: vec3<u32>) {
+// Invocation tid of workgroup wid; `lane` is passed on to q16.
+fn attention_main(tid: u32, wid: vec3<u32>, lane: u32) {
     let H = p.h;
     let d = p.d;
     let dv = p.dv;
@@ -123,6 +171,10 @@ fn attention(@builtin(local_invocation_index) tid: u32, @builtin(workgroup_id) w
     let qr13 = ((bi * nq + min(q0 + r0 + 13u, nq - 1u)) * H + hi) * d;
     let qr14 = ((bi * nq + min(q0 + r0 + 14u, nq - 1u)) * H + hi) * d;
     let qr15 = ((bi * nq + min(q0 + r0 + 15u, nq - 1u)) * H + hi) * d;
+    let qrs = QRows(qr0, qr1, qr2, qr3, qr4, qr5, qr6, qr7, qr8, qr9, qr10, qr11, qr12, qr13, qr14, qr15);
+    // The rows a subgroup lane loads for the others (attention_subgroup.wgsl).
+    let qm0 = ((bi * nq + min(q0 + (lane & 7u), nq - 1u)) * H + hi) * d;
+    let qm1 = ((bi * nq + min(q0 + (lane & 7u) + 8u, nq - 1u)) * H + hi) * d;
     var o0a = vec4<f32>(0.0);
     var o0b = vec4<f32>(0.0);
     var o0c = vec4<f32>(0.0);
@@ -247,52 +299,53 @@ fn attention(@builtin(local_invocation_index) tid: u32, @builtin(workgroup_id) w
                 let kb5 = k[(kr5 + dd) >> 2u];
                 let kb6 = k[(kr6 + dd) >> 2u];
                 let kb7 = k[(kr7 + dd) >> 2u];
-                let qa0 = q[(qr0 + dd) >> 2u];
+                let qq = q16(qrs, qm0, qm1, dd);
+                let qa0 = qq.r0;
                 s0a = dot4(s0a, qa0, kb0, kb1, kb2, kb3);
                 s0b = dot4(s0b, qa0, kb4, kb5, kb6, kb7);
-                let qa1 = q[(qr1 + dd) >> 2u];
+                let qa1 = qq.r1;
                 s1a = dot4(s1a, qa1, kb0, kb1, kb2, kb3);
                 s1b = dot4(s1b, qa1, kb4, kb5, kb6, kb7);
-                let qa2 = q[(qr2 + dd) >> 2u];
+                let qa2 = qq.r2;
                 s2a = dot4(s2a, qa2, kb0, kb1, kb2, kb3);
                 s2b = dot4(s2b, qa2, kb4, kb5, kb6, kb7);
-                let qa3 = q[(qr3 + dd) >> 2u];
+                let qa3 = qq.r3;
                 s3a = dot4(s3a, qa3, kb0, kb1, kb2, kb3);
                 s3b = dot4(s3b, qa3, kb4, kb5, kb6, kb7);
-                let qa4 = q[(qr4 + dd) >> 2u];
+                let qa4 = qq.r4;
                 s4a = dot4(s4a, qa4, kb0, kb1, kb2, kb3);
                 s4b = dot4(s4b, qa4, kb4, kb5, kb6, kb7);
-                let qa5 = q[(qr5 + dd) >> 2u];
+                let qa5 = qq.r5;
                 s5a = dot4(s5a, qa5, kb0, kb1, kb2, kb3);
                 s5b = dot4(s5b, qa5, kb4, kb5, kb6, kb7);
-                let qa6 = q[(qr6 + dd) >> 2u];
+                let qa6 = qq.r6;
                 s6a = dot4(s6a, qa6, kb0, kb1, kb2, kb3);
                 s6b = dot4(s6b, qa6, kb4, kb5, kb6, kb7);
-                let qa7 = q[(qr7 + dd) >> 2u];
+                let qa7 = qq.r7;
                 s7a = dot4(s7a, qa7, kb0, kb1, kb2, kb3);
                 s7b = dot4(s7b, qa7, kb4, kb5, kb6, kb7);
-                let qa8 = q[(qr8 + dd) >> 2u];
+                let qa8 = qq.r8;
                 s8a = dot4(s8a, qa8, kb0, kb1, kb2, kb3);
                 s8b = dot4(s8b, qa8, kb4, kb5, kb6, kb7);
-                let qa9 = q[(qr9 + dd) >> 2u];
+                let qa9 = qq.r9;
                 s9a = dot4(s9a, qa9, kb0, kb1, kb2, kb3);
                 s9b = dot4(s9b, qa9, kb4, kb5, kb6, kb7);
-                let qa10 = q[(qr10 + dd) >> 2u];
+                let qa10 = qq.r10;
                 s10a = dot4(s10a, qa10, kb0, kb1, kb2, kb3);
                 s10b = dot4(s10b, qa10, kb4, kb5, kb6, kb7);
-                let qa11 = q[(qr11 + dd) >> 2u];
+                let qa11 = qq.r11;
                 s11a = dot4(s11a, qa11, kb0, kb1, kb2, kb3);
                 s11b = dot4(s11b, qa11, kb4, kb5, kb6, kb7);
-                let qa12 = q[(qr12 + dd) >> 2u];
+                let qa12 = qq.r12;
                 s12a = dot4(s12a, qa12, kb0, kb1, kb2, kb3);
                 s12b = dot4(s12b, qa12, kb4, kb5, kb6, kb7);
-                let qa13 = q[(qr13 + dd) >> 2u];
+                let qa13 = qq.r13;
                 s13a = dot4(s13a, qa13, kb0, kb1, kb2, kb3);
                 s13b = dot4(s13b, qa13, kb4, kb5, kb6, kb7);
-                let qa14 = q[(qr14 + dd) >> 2u];
+                let qa14 = qq.r14;
                 s14a = dot4(s14a, qa14, kb0, kb1, kb2, kb3);
                 s14b = dot4(s14b, qa14, kb4, kb5, kb6, kb7);
-                let qa15 = q[(qr15 + dd) >> 2u];
+                let qa15 = qq.r15;
                 s15a = dot4(s15a, qa15, kb0, kb1, kb2, kb3);
                 s15b = dot4(s15b, qa15, kb4, kb5, kb6, kb7);
             }

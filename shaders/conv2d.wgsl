@@ -18,6 +18,12 @@
 // are two aligned vec4 loads plus two scalars (per channel and kernel row: 4 input + 6
 // weight loads per 192 FMAs). Otherwise the 8 pixels are consecutive in N (any kernel,
 // stride, batch; 16 loads per 64 FMAs).
+//
+// The conv2d entry point is in one of two small files appended to this one (see pipeline.rs):
+// conv2d_entry.wgsl runs anywhere; conv2d_subgroup.wgsl, for devices with subgroups of one
+// fixed size S >= 8, makes each subgroup one row of S invocations (the same 8 output channels,
+// S pixel tiles), whose lanes load one ROW3 channel's 18 weight vec4s between them (3 loads
+// each instead of 18) and broadcast them. Both define `taps9`, the 9 taps of one input channel.
 
 override WG_X: u32 = 8u;
 override WG_Y: u32 = 8u;
@@ -62,12 +68,29 @@ struct Tap {
     b: vec4<f32>,
 }
 
+// The 9 taps of one input channel (k = ky * 3 + kx), see taps9 in the entry files.
+struct Taps9 {
+    t0: Tap,
+    t1: Tap,
+    t2: Tap,
+    t3: Tap,
+    t4: Tap,
+    t5: Tap,
+    t6: Tap,
+    t7: Tap,
+    t8: Tap,
+}
+
 // Tap `t` (= (ob * C + c) * 9 + k) of the blocked weights.
 fn load_tap(t: u32) -> Tap {
     if (WP_DTYPE == 0u) {
         return Tap(bitcast<vec4<f32>>(wp[2u * t]), bitcast<vec4<f32>>(wp[2u * t + 1u]));
     }
-    let q = wp[t];
+    return unpack_tap(wp[t]);
+}
+
+// One tap of f16 / bf16 weights (WP_DTYPE 1 / 2) from its packed word quad.
+fn unpack_tap(q: vec4<u32>) -> Tap {
     if (WP_DTYPE == 1u) {
         return Tap(
             vec4<f32>(unpack2x16float(q.x), unpack2x16float(q.y)),
@@ -120,15 +143,15 @@ fn pack_w3(@builtin(local_invocation_index) i: u32, @builtin(workgroup_id) wid: 
     out[(ob * p.c + ci) * 72u + i] = load_w((min(ob * 8u + r, p.o - 1u) * p.c + ci) * 9u + k);
 }
 
-@compute @workgroup_size(WG_X, WG_Y)
-fn conv2d(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+// The tile of invocation (lx, ly) of workgroup wid; `lane` is passed on to taps9.
+fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     let M = p.o;
     let C = p.c;
     let KK = p.kh * p.kw;
     let K = C * KK;
     let HW = p.h * p.w;
-    let m0 = (wid.y * WG_Y + lid.y) * TM;
-    let t = wid.x * WG_X + lid.x;
+    let m0 = (wid.y * WG_Y + ly) * TM;
+    let t = wid.x * WG_X + lx;
     let wr0 = min(m0 + 0u, M - 1u) * K;
     let wr1 = min(m0 + 1u, M - 1u) * K;
     let wr2 = min(m0 + 2u, M - 1u) * K;
@@ -161,7 +184,7 @@ fn conv2d(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) w
         let bi = min(row / p.ho, p.batch - 1u);
         let oy = row % p.ho;
         let ix0 = i32(ox0) - i32(p.pad_left);
-        let tb = (wid.y * WG_Y + lid.y) * C * 9u;
+        let tb = (wid.y * WG_Y + ly) * C * 9u;
         let W = p.w;
         // X4: inputs ox0 - 1 (l), ox0 .. ox0 + 7 (two vec4 m, h), ox0 + 8 (r)
         let okm = ox0 < W;
@@ -185,7 +208,7 @@ fn conv2d(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) w
         // loop, and the 3x3 convs measured 10-30% slower (tc3r-bench --ops-only --quick).
         for (var ci = 0u; ci < C; ci++) {
             let base = (bi * C + ci) * HW;
-            let tc = tb + ci * 9u;
+            let w9 = taps9(tb + ci * 9u, lane);
             {
                 var x0 = 0.0;
                 var x1 = 0.0;
@@ -223,13 +246,13 @@ fn conv2d(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) w
                     x8 = load_x(base, iy0, ix0 + 8);
                     x9 = load_x(base, iy0, ix0 + 9);
                 }
-                let t0 = load_tap(tc + 0u);
+                let t0 = w9.t0;
                 let wa0 = t0.a;
                 let wb0 = t0.b;
-                let t1 = load_tap(tc + 1u);
+                let t1 = w9.t1;
                 let wa1 = t1.a;
                 let wb1 = t1.b;
-                let t2 = load_tap(tc + 2u);
+                let t2 = w9.t2;
                 let wa2 = t2.a;
                 let wb2 = t2.b;
                 let xl0 = vec4<f32>(x0, x1, x2, x3);
@@ -324,13 +347,13 @@ fn conv2d(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) w
                     x8 = load_x(base, iy1, ix0 + 8);
                     x9 = load_x(base, iy1, ix0 + 9);
                 }
-                let t0 = load_tap(tc + 3u);
+                let t0 = w9.t3;
                 let wa0 = t0.a;
                 let wb0 = t0.b;
-                let t1 = load_tap(tc + 4u);
+                let t1 = w9.t4;
                 let wa1 = t1.a;
                 let wb1 = t1.b;
-                let t2 = load_tap(tc + 5u);
+                let t2 = w9.t5;
                 let wa2 = t2.a;
                 let wb2 = t2.b;
                 let xl0 = vec4<f32>(x0, x1, x2, x3);
@@ -425,13 +448,13 @@ fn conv2d(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) w
                     x8 = load_x(base, iy2, ix0 + 8);
                     x9 = load_x(base, iy2, ix0 + 9);
                 }
-                let t0 = load_tap(tc + 6u);
+                let t0 = w9.t6;
                 let wa0 = t0.a;
                 let wb0 = t0.b;
-                let t1 = load_tap(tc + 7u);
+                let t1 = w9.t7;
                 let wa1 = t1.a;
                 let wb1 = t1.b;
-                let t2 = load_tap(tc + 8u);
+                let t2 = w9.t8;
                 let wa2 = t2.a;
                 let wb2 = t2.b;
                 let xl0 = vec4<f32>(x0, x1, x2, x3);

@@ -14,6 +14,12 @@
 // are clamped into range for loading and masked at the store, so the loop has no branches.
 // VEC4 (B_TRANS, K % 4 == 0 for f32 weights, K % 8 == 0 for f16/bf16): A and B rows are read
 // as vec4 (4 f32 or 8 packed halves per load); otherwise a scalar loop handles any shape.
+//
+// This file has no entry point: one of two small files is appended to it (see pipeline.rs).
+// gemm_entry.wgsl runs anywhere; gemm_subgroup.wgsl, for devices with subgroups of one fixed
+// size S >= 8, makes each subgroup one row of S invocations sharing the same 8 rows of A, so
+// lanes 0..7 load one row each and broadcast it (1 A load instead of 8 per step). Both define
+// `a_rows`, the 8 A vec4s at one K position, and call `gemm_main`.
 
 override WG_X: u32 = 8u;
 override WG_Y: u32 = 8u;
@@ -70,6 +76,18 @@ fn load_c(i: u32) -> f32 {
         return bitcast<f32>(c[i]);
     }
     return unpack_elem(c[i >> 1u], (i & 1u) == 1u, C_DTYPE);
+}
+
+// Eight rows of A at one vec4 position along K (see a_rows in the entry files).
+struct Rows8 {
+    r0: vec4<f32>,
+    r1: vec4<f32>,
+    r2: vec4<f32>,
+    r3: vec4<f32>,
+    r4: vec4<f32>,
+    r5: vec4<f32>,
+    r6: vec4<f32>,
+    r7: vec4<f32>,
 }
 
 // Eight consecutive weights from four packed words: elements 0..3 in lo, 4..7 in hi.
@@ -132,14 +150,14 @@ fn store(gm: u32, n0: u32, v: vec4<f32>) {
     }
 }
 
-@compute @workgroup_size(WG_X, WG_Y)
-fn gemm(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+// The tile of invocation (lx, ly) of workgroup wid; `lane` is passed on to a_rows.
+fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     let M = p.m;
     let N = p.n;
     let K = p.k;
     // This invocation's rows m0 .. m0 + 7 and columns n0 .. n0 + 7 (clamped for loading).
-    let m0 = (wid.y * WG_Y + lid.y) * TM;
-    let n0 = (wid.x * WG_X + lid.x) * TN;
+    let m0 = (wid.y * WG_Y + ly) * TM;
+    let n0 = (wid.x * WG_X + lx) * TN;
     let r0 = min(m0 + 0u, M - 1u);
     let r1 = min(m0 + 1u, M - 1u);
     let r2 = min(m0 + 2u, M - 1u);
@@ -175,14 +193,6 @@ fn gemm(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
     if (VEC4 && W_DTYPE == 0u) {
         // 4 k per step: 8 + 8 vec4 loads, 256 FMAs.
         let K4 = K / 4u;
-        let ra0 = r0 * K4;
-        let ra1 = r1 * K4;
-        let ra2 = r2 * K4;
-        let ra3 = r3 * K4;
-        let ra4 = r4 * K4;
-        let ra5 = r5 * K4;
-        let ra6 = r6 * K4;
-        let ra7 = r7 * K4;
         let rb0 = s0 * K4;
         let rb1 = s1 * K4;
         let rb2 = s2 * K4;
@@ -192,14 +202,15 @@ fn gemm(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
         let rb6 = s6 * K4;
         let rb7 = s7 * K4;
         for (var kq = 0u; kq < K4; kq++) {
-            let a0 = a[ra0 + kq];
-            let a1 = a[ra1 + kq];
-            let a2 = a[ra2 + kq];
-            let a3 = a[ra3 + kq];
-            let a4 = a[ra4 + kq];
-            let a5 = a[ra5 + kq];
-            let a6 = a[ra6 + kq];
-            let a7 = a[ra7 + kq];
+            let ar = a_rows(m0, kq, lane);
+            let a0 = ar.r0;
+            let a1 = ar.r1;
+            let a2 = ar.r2;
+            let a3 = ar.r3;
+            let a4 = ar.r4;
+            let a5 = ar.r5;
+            let a6 = ar.r6;
+            let a7 = ar.r7;
             let b0 = bitcast<vec4<f32>>(b[rb0 + kq]);
             let b1 = bitcast<vec4<f32>>(b[rb1 + kq]);
             let b2 = bitcast<vec4<f32>>(b[rb2 + kq]);
@@ -229,14 +240,6 @@ fn gemm(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
         // 8 k per step: 16 vec4 loads of A and 8 of packed B, 512 FMAs.
         let K4 = K / 4u;
         let K8 = K / 8u;
-        let ra0 = r0 * K4;
-        let ra1 = r1 * K4;
-        let ra2 = r2 * K4;
-        let ra3 = r3 * K4;
-        let ra4 = r4 * K4;
-        let ra5 = r5 * K4;
-        let ra6 = r6 * K4;
-        let ra7 = r7 * K4;
         let rb0 = s0 * K8;
         let rb1 = s1 * K8;
         let rb2 = s2 * K8;
@@ -255,14 +258,15 @@ fn gemm(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
             let b6 = unpack8(b[rb6 + ko]);
             let b7 = unpack8(b[rb7 + ko]);
             {
-                let a0 = a[ra0 + 2u * ko];
-                let a1 = a[ra1 + 2u * ko];
-                let a2 = a[ra2 + 2u * ko];
-                let a3 = a[ra3 + 2u * ko];
-                let a4 = a[ra4 + 2u * ko];
-                let a5 = a[ra5 + 2u * ko];
-                let a6 = a[ra6 + 2u * ko];
-                let a7 = a[ra7 + 2u * ko];
+                let ar = a_rows(m0, 2u * ko, lane);
+                let a0 = ar.r0;
+                let a1 = ar.r1;
+                let a2 = ar.r2;
+                let a3 = ar.r3;
+                let a4 = ar.r4;
+                let a5 = ar.r5;
+                let a6 = ar.r6;
+                let a7 = ar.r7;
                 c0a = dot4(c0a, a0, b0.lo, b1.lo, b2.lo, b3.lo);
                 c0b = dot4(c0b, a0, b4.lo, b5.lo, b6.lo, b7.lo);
                 c1a = dot4(c1a, a1, b0.lo, b1.lo, b2.lo, b3.lo);
@@ -281,14 +285,15 @@ fn gemm(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid
                 c7b = dot4(c7b, a7, b4.lo, b5.lo, b6.lo, b7.lo);
             }
             {
-                let a0 = a[ra0 + 2u * ko + 1u];
-                let a1 = a[ra1 + 2u * ko + 1u];
-                let a2 = a[ra2 + 2u * ko + 1u];
-                let a3 = a[ra3 + 2u * ko + 1u];
-                let a4 = a[ra4 + 2u * ko + 1u];
-                let a5 = a[ra5 + 2u * ko + 1u];
-                let a6 = a[ra6 + 2u * ko + 1u];
-                let a7 = a[ra7 + 2u * ko + 1u];
+                let ar = a_rows(m0, 2u * ko + 1u, lane);
+                let a0 = ar.r0;
+                let a1 = ar.r1;
+                let a2 = ar.r2;
+                let a3 = ar.r3;
+                let a4 = ar.r4;
+                let a5 = ar.r5;
+                let a6 = ar.r6;
+                let a7 = ar.r7;
                 c0a = dot4(c0a, a0, b0.hi, b1.hi, b2.hi, b3.hi);
                 c0b = dot4(c0b, a0, b4.hi, b5.hi, b6.hi, b7.hi);
                 c1a = dot4(c1a, a1, b0.hi, b1.hi, b2.hi, b3.hi);

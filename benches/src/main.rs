@@ -34,9 +34,16 @@ struct Args {
     /// Run only the op-throughput section and print its table (writes no results files).
     #[arg(long)]
     ops_only: bool,
+    /// Run only the small model, once to compile and once under the per-kernel profiler
+    /// (every dispatch timed alone), and print where its time goes (writes no results files).
+    #[arg(long)]
+    profile: bool,
     /// Do not run the PyTorch reference.
     #[arg(long)]
     no_torch: bool,
+    /// Request no optional device features (subgroups, f16, timestamps): the portable kernels.
+    #[arg(long)]
+    portable: bool,
     /// Adapter name filter (else TRACKCRAFT3R_ADAPTER, else the best adapter).
     #[arg(long)]
     adapter: Option<String>,
@@ -68,6 +75,52 @@ fn warm_case(
     Ok(warm)
 }
 
+/// `--profile`: the small model's per-kernel time split.
+fn profile_small(be: &GpuBackend, args: &Args) -> Result<()> {
+    let mut sc = synth::SynthConfig::small();
+    sc.height = args.small_height;
+    sc.width = args.small_width;
+    let small = synth::build_model(&sc, 7);
+    let clip = synth::clip(args.small_frames, sc.height, sc.width);
+    let cfg = Config::from_json_str(&small.config_json, Path::new("small/config.json"))?;
+    let null = HostTensor::from_f32(vec![small.text_len, small.text_dim], &small.null_context);
+    let w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&cfg))?;
+    let name = "small (random weights)";
+    eprintln!("{name}: a first run compiles the pipelines");
+    e2e::run_case(be, name, &w, &null, &clip)?;
+    eprintln!("{name}: the profiled run");
+    be.start_profile()?;
+    let run = e2e::run_case(be, name, &w, &null, &clip)?;
+    let times = be.take_profile()?;
+    print!("{}", profile_markdown(&run, &times));
+    Ok(())
+}
+
+fn profile_markdown(run: &Value, times: &[tc3r_gpu::gpu::KernelTime]) -> String {
+    let total: f64 = times.iter().map(|k| k.seconds).sum();
+    let mut s = format!(
+        "{}, {} x {} x {}: {:.2} s in kernels, {:.2} s for the profiled run (every dispatch waited for alone)\n\n",
+        run["case"].as_str().unwrap_or("?"),
+        run["frames"],
+        run["height"],
+        run["width"],
+        total,
+        f(&run["seconds"]["total"])
+    );
+    s += "| op | kernel | calls | seconds | % of kernel time |\n| --- | --- | ---: | ---: | ---: |\n";
+    for k in times {
+        s += &format!(
+            "| {} | {} | {} | {:.3} | {:.1} |\n",
+            k.op,
+            k.kernel,
+            k.calls,
+            k.seconds,
+            100.0 * k.seconds / total.max(1e-12)
+        );
+    }
+    s
+}
+
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
@@ -88,7 +141,7 @@ fn main() -> Result<()> {
     let args = Args::parse();
     let be = GpuBackend::new(GpuOptions {
         adapter: args.adapter.clone(),
-        ..Default::default()
+        no_optional_features: args.portable,
     })?;
     let info = be.adapter_info().clone();
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
@@ -96,12 +149,24 @@ fn main() -> Result<()> {
         "adapter": info.name, "backend": format!("{:?}", info.backend),
         "device_type": format!("{:?}", info.device_type), "driver": info.driver, "driver_info": info.driver_info,
         "cpu": cpu_model(), "cores": cores, "shader_f16": be.features().shader_f16,
+        "subgroup": be.features().subgroup, "subgroup_sizes": [info.subgroup_min_size, info.subgroup_max_size],
         "max_binding_bytes": be.max_binding_bytes(),
     });
     eprintln!(
-        "adapter: {} ({:?}, {}), {} cores",
-        info.name, info.backend, info.driver, cores
+        "adapter: {} ({:?}, {}), {} cores; shader f16 {}, subgroups {} (size {}..{})",
+        info.name,
+        info.backend,
+        info.driver,
+        cores,
+        be.features().shader_f16,
+        be.features().subgroup,
+        info.subgroup_min_size,
+        info.subgroup_max_size
     );
+
+    if args.profile {
+        return profile_small(&be, &args);
+    }
 
     eprintln!("FMA peak");
     let peak_f32 = ops::fma_peak(&be, "f32", args.quick)?;

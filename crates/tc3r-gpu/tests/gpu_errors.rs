@@ -110,6 +110,41 @@ fn oversized_buffer_is_too_large() {
     assert!(be.memory().0 < limit);
 }
 
+/// The profiler counts every dispatch under its op and kernel, changes no result, and stops
+/// when its times are taken.
+#[test]
+fn profile_counts_dispatches_per_kernel() {
+    let be = gpu();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let x = be.upload(&[37, 48], &rand_vec(&mut rng, 37 * 48)).unwrap();
+    let w = be.upload(&[29, 48], &rand_vec(&mut rng, 29 * 48)).unwrap();
+    let q = be.upload(&[1, 20, 2, 8], &rand_vec(&mut rng, 320)).unwrap();
+    let plain = be.download(&be.linear(&x, &w, None, Act::Gelu).unwrap()).unwrap();
+    assert!(be.take_profile().unwrap().is_empty(), "no profile before start_profile");
+
+    be.start_profile().unwrap();
+    let y1 = be.linear(&x, &w, None, Act::Gelu).unwrap();
+    let _y2 = be.linear(&x, &w, None, Act::None).unwrap();
+    let _a = be.attention(&q, &q, &q, 0.35).unwrap();
+    let profiled = be.download(&y1).unwrap();
+    let times = be.take_profile().unwrap();
+    println!("{times:#?}");
+    assert_eq!(plain, profiled, "profiling changed a result");
+    let linear = times.iter().find(|k| k.op == "linear").expect("a linear entry");
+    assert_eq!(linear.calls, 2);
+    assert!(linear.kernel.starts_with("gemm.wgsl+"), "{}", linear.kernel);
+    let attn = times.iter().find(|k| k.op == "attention").expect("an attention entry");
+    assert_eq!(attn.calls, 1);
+    assert_eq!(times.len(), 2, "only the dispatched kernels: {times:?}");
+    assert!(times.iter().all(|k| k.seconds > 0.0));
+    assert!(times.windows(2).all(|p| p[0].seconds >= p[1].seconds), "longest first");
+
+    // Stopped: later dispatches are not recorded.
+    let _y3 = be.linear(&x, &w, None, Act::None).unwrap();
+    be.sync().unwrap();
+    assert!(be.take_profile().unwrap().is_empty());
+}
+
 #[test]
 fn pool_reuses_freed_buffers() {
     let be = gpu();

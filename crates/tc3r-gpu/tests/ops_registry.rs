@@ -575,8 +575,29 @@ fn gpu() -> GpuBackend {
     GpuBackend::new(GpuOptions::default()).expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)")
 }
 
+/// Every case on the device with its optional features (so the subgroup kernels where the
+/// adapter has a fixed subgroup size, as lavapipe's 8).
 #[test]
 fn ops_registry() {
+    let gpu = gpu();
+    println!("features: {:?}", gpu.features());
+    registry(&gpu, |_| true);
+}
+
+/// The kernels that have a subgroup variant, again with no optional features: the portable
+/// entry points, which are what a device without subgroups runs.
+#[test]
+fn ops_registry_portable() {
+    let gpu = GpuBackend::new(GpuOptions {
+        no_optional_features: true,
+        ..Default::default()
+    })
+    .expect("a wgpu adapter");
+    assert_eq!(gpu.features().subgroup_size, None);
+    registry(&gpu, |c| matches!(c.op.name(), "linear" | "lora_merge" | "conv2d"));
+}
+
+fn registry(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool) {
     let seed = 0x7c3a_2025u64;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let cases = cases(&mut rng);
@@ -587,7 +608,6 @@ fn ops_registry() {
         );
     }
     let cpu = CpuBackend::new();
-    let gpu = gpu();
     println!(
         "registry: {} cases on {} vs cpu (seed {seed:#x})",
         cases.len(),
@@ -595,7 +615,11 @@ fn ops_registry() {
     );
     let mut failed = Vec::new();
     for (i, c) in cases.iter().enumerate() {
+        // Inputs are drawn for every case, so a case's data does not depend on the filter.
         let data: Vec<Vec<u8>> = c.inputs.iter().map(|inp| gen(&mut rng, inp)).collect();
+        if !keep(c) {
+            continue;
+        }
         let shapes: Vec<String> = c
             .inputs
             .iter()
@@ -612,7 +636,7 @@ fn ops_registry() {
             })
             .collect();
         let t0 = std::time::Instant::now();
-        let g = run(&gpu, c, &data);
+        let g = run(gpu, c, &data);
         let tg = t0.elapsed();
         let r = run(&cpu, c, &data);
         let (status, err) = match (&g, &r) {

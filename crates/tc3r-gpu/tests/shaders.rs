@@ -20,7 +20,7 @@ fn every_shader_validates() {
 #[test]
 fn every_file_in_shaders_dir_validates_and_is_registered() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shaders");
-    let mut n = 0;
+    let mut files = Vec::new();
     for entry in std::fs::read_dir(&dir).expect("shaders dir") {
         let path = entry.expect("dir entry").path();
         if path.extension().and_then(|e| e.to_str()) != Some("wgsl") {
@@ -31,19 +31,34 @@ fn every_file_in_shaders_dir_validates_and_is_registered() {
             .and_then(|n| n.to_str())
             .expect("utf-8 name")
             .to_string();
-        let source = std::fs::read_to_string(&path).expect("read shader");
-        let leaked: &'static str = Box::leak(source.into_boxed_str());
-        let lname: &'static str = Box::leak(name.clone().into_boxed_str());
-        validate_wgsl(&Shader {
-            name: lname,
-            source: leaked,
-        })
-        .unwrap_or_else(|e| panic!("{e}"));
-        assert!(
-            ALL_SHADERS.iter().any(|s| s.name == name),
-            "{name} is not in ALL_SHADERS"
-        );
-        n += 1;
+        let users: Vec<&Shader> = ALL_SHADERS
+            .iter()
+            .filter(|s| s.parts.contains(&name.as_str()))
+            .collect();
+        assert!(!users.is_empty(), "{name} is not part of any shader in ALL_SHADERS");
+        // A file that is a whole shader must validate alone; parts validate as their shaders
+        // (every_shader_validates).
+        if users.iter().any(|s| s.parts.len() == 1) {
+            let source = std::fs::read_to_string(&path).expect("read shader");
+            let leaked: &'static str = Box::leak(source.into_boxed_str());
+            let lname: &'static str = Box::leak(name.clone().into_boxed_str());
+            validate_wgsl(&Shader {
+                name: lname,
+                source: leaked,
+                parts: &[],
+            })
+            .unwrap_or_else(|e| panic!("{e}"));
+        }
+        files.push(name);
     }
-    assert_eq!(n, ALL_SHADERS.len());
+    // Nothing registered that is not on disk.
+    for s in ALL_SHADERS {
+        for p in s.parts {
+            assert!(
+                files.iter().any(|f| f == p),
+                "{} names {p}, which is not in shaders/",
+                s.name
+            );
+        }
+    }
 }

@@ -23,6 +23,10 @@ pub struct GpuFeatures {
     pub shader_f16: bool,
     pub subgroup: bool,
     pub timestamp_query: bool,
+    /// The subgroup size when subgroups are enabled and the adapter has a single one
+    /// (its minimum and maximum agree, as on lavapipe's 8 or NVIDIA's 32); kernels with a
+    /// subgroup path use it only then and take their portable path otherwise.
+    pub subgroup_size: Option<u32>,
 }
 
 /// The device, its queue and what it can do.
@@ -224,10 +228,13 @@ impl Context {
             }
         });
         let f = device.features();
+        let subgroup = f.contains(wgpu::Features::SUBGROUP);
+        let fixed = info.subgroup_min_size == info.subgroup_max_size && info.subgroup_min_size > 0;
         let features = GpuFeatures {
             shader_f16: f.contains(wgpu::Features::SHADER_F16),
-            subgroup: f.contains(wgpu::Features::SUBGROUP),
+            subgroup,
             timestamp_query: f.contains(wgpu::Features::TIMESTAMP_QUERY),
+            subgroup_size: (subgroup && fixed).then_some(info.subgroup_min_size),
         };
         let limits = device.limits();
         Self {

@@ -10,7 +10,9 @@ mod pipeline;
 mod pool;
 mod tensor;
 
+use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 
 pub use context::{GpuFeatures, GpuOptions, ADAPTER_ENV};
 pub use pipeline::{validate_wgsl, Bind, Shader, ALL_SHADERS};
@@ -35,12 +37,29 @@ struct Pending {
     dispatches: usize,
 }
 
+/// Time spent in one kernel while profiling ([`GpuBackend::start_profile`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct KernelTime {
+    /// The op that dispatched it (`linear`, `attention`, ...).
+    pub op: &'static str,
+    /// `shader.wgsl:entry`.
+    pub kernel: String,
+    pub calls: u64,
+    /// Wall time from submit to completion, summed over the calls.
+    pub seconds: f64,
+}
+
+/// Calls and seconds per (op, kernel) while profiling.
+type ProfileMap = HashMap<(&'static str, String), (u64, f64)>;
+
 /// The wgpu implementation of [`Backend`].
 pub struct GpuBackend {
     ctx: Context,
     pool: Arc<Pool>,
     cache: PipelineCache,
     pending: Mutex<Pending>,
+    /// Per-kernel times while profiling, keyed by (op, kernel).
+    profile: Mutex<Option<ProfileMap>>,
     /// Bound to unused binding slots.
     dummy: wgpu::Buffer,
 }
@@ -79,8 +98,37 @@ impl GpuBackend {
             pool: Arc::new(Pool::default()),
             cache: PipelineCache::default(),
             pending: Mutex::default(),
+            profile: Mutex::default(),
             dummy,
         }
+    }
+
+    /// Start timing every dispatch: from now on each one is submitted alone and waited for, and
+    /// its wall time is added to its kernel's total. That serializes the GPU (no overlap between
+    /// dispatches), so a profiled run is slower than a plain one; the split is what it is for.
+    /// A driver that compiles a pipeline at its first dispatch puts that time in it too: warm
+    /// the work up once before profiling it.
+    pub fn start_profile(&self) -> Result<()> {
+        self.sync()?;
+        *self.profile.lock().map_err(lock_err)? = Some(HashMap::new());
+        Ok(())
+    }
+
+    /// Stop profiling and return the per-kernel times, longest first (empty if
+    /// [`GpuBackend::start_profile`] was not called).
+    pub fn take_profile(&self) -> Result<Vec<KernelTime>> {
+        let map = self.profile.lock().map_err(lock_err)?.take().unwrap_or_default();
+        let mut v: Vec<KernelTime> = map
+            .into_iter()
+            .map(|((op, kernel), (calls, seconds))| KernelTime {
+                op,
+                kernel,
+                calls,
+                seconds,
+            })
+            .collect();
+        v.sort_by(|a, b| b.seconds.total_cmp(&a.seconds).then_with(|| a.kernel.cmp(&b.kernel)));
+        Ok(v)
     }
 
     pub fn device(&self) -> &wgpu::Device {
@@ -340,7 +388,17 @@ impl GpuBackend {
             Error::Device(m) => Error::Device(format!("{op}: {m}")),
             e => e,
         })?;
-        if submit {
+        let profiling = self.profile.lock().map_err(lock_err)?.is_some();
+        if profiling {
+            let t0 = Instant::now();
+            self.sync()?;
+            let dt = t0.elapsed().as_secs_f64();
+            if let Some(map) = self.profile.lock().map_err(lock_err)?.as_mut() {
+                let e = map.entry((op, kernel.name.clone())).or_insert((0, 0.0));
+                e.0 += 1;
+                e.1 += dt;
+            }
+        } else if submit {
             self.flush()?;
         }
         Ok(())

@@ -5,11 +5,14 @@ use std::sync::{Arc, Mutex};
 
 use crate::{Error, Result};
 
-/// A WGSL source file of `shaders/`.
+/// A WGSL shader: one file of `shaders/`, or a body file with an entry-point file appended.
 #[derive(Clone, Copy, Debug)]
 pub struct Shader {
+    /// The file name, or `body.wgsl+entry.wgsl`.
     pub name: &'static str,
     pub source: &'static str,
+    /// The files of `shaders/` it is made of, in order.
+    pub parts: &'static [&'static str],
 }
 
 macro_rules! shader {
@@ -17,13 +20,30 @@ macro_rules! shader {
         pub const $ident: Shader = Shader {
             name: $file,
             source: include_str!(concat!("../../../../shaders/", $file)),
+            parts: &[$file],
+        };
+    };
+    ($ident:ident, $body:literal + $entry:literal) => {
+        pub const $ident: Shader = Shader {
+            name: concat!($body, "+", $entry),
+            source: concat!(
+                include_str!(concat!("../../../../shaders/", $body)),
+                include_str!(concat!("../../../../shaders/", $entry))
+            ),
+            parts: &[$body, $entry],
         };
     };
 }
 
-shader!(GEMM, "gemm.wgsl");
-shader!(CONV2D, "conv2d.wgsl");
-shader!(ATTENTION, "attention.wgsl");
+shader!(GEMM, "gemm.wgsl" + "gemm_entry.wgsl");
+// GEMM for devices with subgroups of one fixed size (see `shaders/gemm_subgroup.wgsl`).
+shader!(GEMM_SUBGROUP, "gemm.wgsl" + "gemm_subgroup.wgsl");
+shader!(CONV2D, "conv2d.wgsl" + "conv2d_entry.wgsl");
+// conv2d for devices with subgroups of one fixed size (see `shaders/conv2d_subgroup.wgsl`).
+shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "conv2d_subgroup.wgsl");
+shader!(ATTENTION, "attention.wgsl" + "attention_entry.wgsl");
+// Attention for devices with subgroups of exactly 8 (see `shaders/attention_subgroup.wgsl`).
+shader!(ATTENTION_SUBGROUP, "attention.wgsl" + "attention_subgroup.wgsl");
 shader!(NORM, "norm.wgsl");
 shader!(ELEMENTWISE, "elementwise.wgsl");
 shader!(CHANNEL, "channel.wgsl");
@@ -32,7 +52,20 @@ shader!(ROPE, "rope.wgsl");
 shader!(CAST, "cast.wgsl");
 
 /// Every shader, for validation tests.
-pub const ALL_SHADERS: &[Shader] = &[GEMM, CONV2D, ATTENTION, NORM, ELEMENTWISE, CHANNEL, COPY, ROPE, CAST];
+pub const ALL_SHADERS: &[Shader] = &[
+    GEMM,
+    GEMM_SUBGROUP,
+    CONV2D,
+    CONV2D_SUBGROUP,
+    ATTENTION,
+    ATTENTION_SUBGROUP,
+    NORM,
+    ELEMENTWISE,
+    CHANNEL,
+    COPY,
+    ROPE,
+    CAST,
+];
 
 /// Kind of each binding of a kernel's single bind group, in binding order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -69,6 +102,8 @@ struct Key {
 
 /// A compiled kernel and its bind-group layout.
 pub struct Kernel {
+    /// `shader.wgsl:entry`, for the profiler and error messages.
+    pub name: String,
     pub pipeline: wgpu::ComputePipeline,
     pub layout: wgpu::BindGroupLayout,
     pub binds: Vec<Bind>,
@@ -164,6 +199,7 @@ impl PipelineCache {
             });
         }
         let k = Arc::new(Kernel {
+            name: format!("{}:{entry}", shader.name),
             pipeline,
             layout,
             binds: binds.to_vec(),

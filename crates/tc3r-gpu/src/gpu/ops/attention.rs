@@ -1,8 +1,10 @@
 //! `shaders/attention.wgsl`: flash attention (online softmax over key tiles of 64, the score
-//! tile in workgroup memory, q/k/v read straight from storage into register blocks).
+//! tile in workgroup memory, q/k/v read straight from storage into register blocks). The entry
+//! point is `shaders/attention_subgroup.wgsl` on devices whose subgroups are exactly 8 wide (the
+//! workgroup's size), else `shaders/attention_entry.wgsl`.
 
 use super::{shape_err, want_f32, Uniform};
-use crate::gpu::pipeline::{Bind, ATTENTION};
+use crate::gpu::pipeline::{Bind, ATTENTION, ATTENTION_SUBGROUP};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Result};
 
@@ -45,7 +47,12 @@ impl Attention {
             ("D4", d.is_multiple_of(4) as u32 as f64),
             ("V4", dv.is_multiple_of(4) as u32 as f64),
         ];
-        let kernel = be.kernel(ATTENTION, "attention", BINDS, &consts)?;
+        let shader = if be.features().subgroup_size == Some(8) {
+            ATTENTION_SUBGROUP
+        } else {
+            ATTENTION
+        };
+        let kernel = be.kernel(shader, "attention", BINDS, &consts)?;
         let u = Uniform::new().u(nq).u(nk).u(h).u(d).u(dv).f(scale).u(0).u(0);
         let groups = [nq.div_ceil(BQ) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
         be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], u.bytes(), groups)?;

@@ -61,7 +61,7 @@ pub fn released_model_plan(manifest: &Path, t: usize, h: usize, w: usize) -> Res
     let line = format!(
         "Released model, {t} frames at {h} x {w} (planner, from tests/golden/real_checkpoint_manifest.json): \
          weights {:.2} GB (bf16 on the device; stored DiT {:.2} GB, VAEs {:.2} GB), DiT activations {:.2} GB, \
-         VAE activations {:.2} GB ({} frames per pass), predicted peak {:.2} GB: {verdict} the {:.0} GB target \
+         VAE activations {:.2} GB ({} frame{} per pass), predicted peak {:.2} GB: {verdict} the {:.0} GB target \
          (paper: 7.63 GB).",
         gb(e.weights),
         gb(stored.dit),
@@ -69,6 +69,7 @@ pub fn released_model_plan(manifest: &Path, t: usize, h: usize, w: usize) -> Res
         gb(e.dit),
         gb(e.vae),
         e.frame_batch,
+        if e.frame_batch == 1 { "" } else { "s" },
         gb(e.peak),
         gb(RELEASED_TARGET_BYTES)
     );

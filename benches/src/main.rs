@@ -178,7 +178,22 @@ fn main() -> Result<()> {
     eprintln!("  f32 {peak_f32:.2} GFLOP/s, f16 {peak_f16:?}");
 
     eprintln!("ops");
-    let op_results = ops::op_cases(&be, peak_f32, args.quick)?;
+    let mut op_results = ops::op_cases(&be, peak_f32, args.quick)?;
+    if be.features().subgroup_size.is_some() {
+        // The same cases through the portable entry points, on a second device without
+        // optional features: the subgroup kernels' gain, measured side by side.
+        eprintln!("ops, portable entry points (a device without optional features)");
+        let portable = GpuBackend::new(GpuOptions {
+            adapter: args.adapter.clone(),
+            no_optional_features: true,
+        })?;
+        let other = ops::op_cases(&portable, peak_f32, args.quick)?;
+        for (o, p) in op_results.iter_mut().zip(&other) {
+            o["kernels"] = json!("subgroup");
+            o["portable_seconds"] = p["seconds"].clone();
+            o["portable_fraction_of_peak"] = p["fraction_of_peak"].clone();
+        }
+    }
     if args.ops_only {
         print!("{}", ops_markdown(&op_results, peak_f32, peak_f16));
         return Ok(());
@@ -264,12 +279,19 @@ fn mb(v: &Value) -> String {
 
 /// The op-throughput table (markdown rows).
 fn ops_table(s: &mut String, ops: &[Value]) {
-    let _ = writeln!(
-        s,
-        "| op | shape | dtype | ms | GFLOP/s | % of f32 peak |\n| --- | --- | --- | ---: | ---: | ---: |"
-    );
+    // With subgroup kernels, the portable entry points' times beside them (same cases).
+    let both = ops.iter().any(|o| !o["portable_seconds"].is_null());
+    let _ = write!(s, "| op | shape | dtype | ms | GFLOP/s | % of f32 peak |");
+    if both {
+        let _ = write!(s, " portable ms | portable % of peak | portable / subgroup time |");
+    }
+    let _ = write!(s, "\n| --- | --- | --- | ---: | ---: | ---: |");
+    if both {
+        let _ = write!(s, " ---: | ---: | ---: |");
+    }
+    let _ = writeln!(s);
     for o in ops {
-        let _ = writeln!(
+        let _ = write!(
             s,
             "| {} | {} | {} | {:.1} | {:.2} | {:.1} |",
             o["op"].as_str().unwrap_or(""),
@@ -279,6 +301,16 @@ fn ops_table(s: &mut String, ops: &[Value]) {
             f(&o["gflops"]),
             100.0 * f(&o["fraction_of_peak"])
         );
+        if both {
+            let _ = write!(
+                s,
+                " {:.1} | {:.1} | {:.2} |",
+                1e3 * f(&o["portable_seconds"]),
+                100.0 * f(&o["portable_fraction_of_peak"]),
+                f(&o["portable_seconds"]) / f(&o["seconds"]).max(1e-12)
+            );
+        }
+        let _ = writeln!(s);
     }
 }
 
@@ -296,7 +328,7 @@ fn markdown(r: &Value) -> String {
     let m = &r["machine"];
     let _ = writeln!(
         s,
-        "Machine: {} ({}, {}, driver {} {}), CPU {} x {} cores; shader f16: {}.\n",
+        "Machine: {} ({}, {}, driver {} {}), CPU {} x {} cores; shader f16: {}; subgroups: {} (size {}).\n",
         m["adapter"].as_str().unwrap_or(""),
         m["backend"].as_str().unwrap_or(""),
         m["device_type"].as_str().unwrap_or(""),
@@ -304,7 +336,9 @@ fn markdown(r: &Value) -> String {
         m["driver_info"].as_str().unwrap_or(""),
         m["cpu"].as_str().unwrap_or(""),
         m["cores"],
-        m["shader_f16"]
+        m["shader_f16"],
+        m["subgroup"],
+        m["subgroup_sizes"][0]
     );
     let pk = &r["fma_peak_gflops"];
     let f16 = if pk["f16"].is_null() {

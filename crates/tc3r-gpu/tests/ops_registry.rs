@@ -594,7 +594,9 @@ fn ops_registry_portable() {
     })
     .expect("a wgpu adapter");
     assert_eq!(gpu.features().subgroup_size, None);
-    registry(&gpu, |c| matches!(c.op.name(), "linear" | "lora_merge" | "conv2d"));
+    registry(&gpu, |c| {
+        matches!(c.op.name(), "linear" | "lora_merge" | "conv2d" | "attention")
+    });
 }
 
 fn registry(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool) {

@@ -114,9 +114,10 @@ fn print_memory_plan(mc: &weights::ModelConfig, height: usize, width: usize, fra
         2 * frames * (height / 16) * (width / 16)
     );
     println!(
-        "  VAE activations:         {} ({} frames per pass at full resolution)",
+        "  VAE activations:         {} ({} frame{} per pass at full resolution)",
         gb(e.vae),
-        e.frame_batch
+        e.frame_batch,
+        if e.frame_batch == 1 { "" } else { "s" }
     );
     match budget {
         Some(b) => println!("  peak:                    {} (budget {})", gb(e.peak), gb(b)),

@@ -1,10 +1,13 @@
 // Reductions over the channel axis of x [B, C, P] (P = H * W), one thread per (b, p):
-// adjacent threads read adjacent pixels of the same channel.
+// adjacent threads read adjacent pixels of the same channel. With V4 (P % 4 == 0) a
+// channel_rms_norm thread takes 4 adjacent pixels as one vec4 (llvmpipe runs each load as a
+// loop over its SIMD lanes, so a vec4 load costs about what a scalar one does).
 // channel_rms_norm: x / max(||x||_C, 1e-12) * sqrt(C) * gamma[c], then SiLU when SILU.
 // channel_mean: mean over C -> [B, P].
 
 override WG: u32 = 256u;
 override SILU: bool = false;
+override V4: bool = false;
 
 struct Params {
     b: u32,
@@ -13,14 +16,43 @@ struct Params {
     _p0: u32,
 }
 
-@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(0) var<storage, read> x: array<vec4<f32>>;
 @group(0) @binding(1) var<storage, read> gamma: array<f32>;
-@group(0) @binding(2) var<storage, read_write> out: array<f32>;
+@group(0) @binding(2) var<storage, read_write> out: array<vec4<f32>>;
+
+fn xs(i: u32) -> f32 {
+    return x[i >> 2u][i & 3u];
+}
+
+fn silu4(y: vec4<f32>) -> vec4<f32> {
+    if (SILU) {
+        return y / (1.0 + exp(-y));
+    }
+    return y;
+}
 @group(0) @binding(3) var<uniform> p: Params;
 
 @compute @workgroup_size(WG)
 fn channel_rms_norm(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = gid.x + gid.y * nwg.x * WG;
+    if (V4) {
+        // Pixels 4i .. 4i + 3 of one image (P % 4 == 0), in vec4 units.
+        let p4 = p.p / 4u;
+        if (i >= p.b * p4) {
+            return;
+        }
+        let base = (i / p4) * p.c * p4 + i % p4;
+        var s = vec4<f32>(0.0);
+        for (var c = 0u; c < p.c; c++) {
+            let v = x[base + c * p4];
+            s = fma(v, v, s);
+        }
+        let inv = sqrt(f32(p.c)) / max(sqrt(s), vec4<f32>(1e-12));
+        for (var c = 0u; c < p.c; c++) {
+            out[base + c * p4] = silu4(x[base + c * p4] * inv * gamma[c]);
+        }
+        return;
+    }
     if (i >= p.b * p.p) {
         return;
     }
@@ -29,16 +61,17 @@ fn channel_rms_norm(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     let base = bi * p.c * p.p + pi;
     var s = 0.0;
     for (var c = 0u; c < p.c; c++) {
-        let v = x[base + c * p.p];
+        let v = xs(base + c * p.p);
         s += v * v;
     }
     let inv = sqrt(f32(p.c)) / max(sqrt(s), 1e-12);
     for (var c = 0u; c < p.c; c++) {
-        var y = x[base + c * p.p] * inv * gamma[c];
+        var y = xs(base + c * p.p) * inv * gamma[c];
         if (SILU) {
             y = y / (1.0 + exp(-y));
         }
-        out[base + c * p.p] = y;
+        let j = base + c * p.p;
+        out[j >> 2u][j & 3u] = y;
     }
 }
 
@@ -53,7 +86,7 @@ fn channel_mean(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
     let base = bi * p.c * p.p + pi;
     var s = 0.0;
     for (var c = 0u; c < p.c; c++) {
-        s += x[base + c * p.p];
+        s += xs(base + c * p.p);
     }
-    out[i] = s / f32(p.c);
+    out[i >> 2u][i & 3u] = s / f32(p.c);
 }

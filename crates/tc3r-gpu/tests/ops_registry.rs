@@ -479,6 +479,12 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
             vec![inp(&[2, 5, 3, 7]), inp(&[5])],
             1e-5,
         ),
+        // several images, pixels in whole vec4s (the V4 path), odd channels
+        case(
+            Op::ChannelRmsNorm { silu: false },
+            vec![inp(&[3, 7, 4, 6]), inp(&[7])],
+            1e-5,
+        ),
         case(Op::Upsample, vec![inp(&[1, 3, 5, 7])], 1e-6),
         case(Op::Upsample, vec![inp(&[2, 4, 6, 10])], 1e-6),
         case(Op::Permute(vec![3, 1, 0, 2]), vec![inp(&[2, 3, 4, 5])], 1e-6),

@@ -22,19 +22,26 @@ impl Channel {
             return shape_err(OP, format!("gamma {:?} must be [{c}] for x {:?}", gamma.shape, x.shape));
         }
         let out = be.alloc(OP, &x.shape, DType::F32)?;
+        // Four pixels per thread as one vec4 when rows of pixels are whole vec4s.
+        let v4 = (h * w).is_multiple_of(4);
         let k = be.kernel(
             CHANNEL,
             "channel_rms_norm",
             BINDS,
-            &[("WG", WG1D as f64), ("SILU", silu as u32 as f64)],
+            &[
+                ("WG", WG1D as f64),
+                ("SILU", silu as u32 as f64),
+                ("V4", v4 as u32 as f64),
+            ],
         )?;
         let u = Uniform::new().u(b).u(c).u(h * w).u(0);
+        let threads = if v4 { b * h * w / 4 } else { b * h * w };
         be.dispatch(
             OP,
             &k,
             &[Some(x), Some(gamma), Some(&out)],
             u.bytes(),
-            grid1d(b * h * w, WG1D),
+            grid1d(threads, WG1D),
         )?;
         Ok(out)
     }

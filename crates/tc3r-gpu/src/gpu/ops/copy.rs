@@ -1,5 +1,5 @@
-//! `shaders/copy.wgsl`: the generic strided copy behind permute, slice, concat, patchify,
-//! unpatchify and nearest x2 upsampling.
+//! `shaders/copy.wgsl`: the generic strided copy behind permute, slice, concat, patchify and
+//! unpatchify, and nearest x2 upsampling.
 
 use super::{grid1d, shape_err, want_f32, Uniform, WG1D};
 use crate::gpu::pipeline::{Bind, COPY};
@@ -218,18 +218,21 @@ impl StridedCopy<'_> {
             return shape_err(OP, format!("x {:?} must be [B, C, H, W]", x.shape));
         };
         let out = be.alloc(OP, &[b, c, 2 * h, 2 * w], DType::F32)?;
-        // out viewed as [B*C, H, 2, W, 2] reads x [B*C, H, W] with stride 0 on the copies.
-        let shape = [b * c, h, 2, w, 2];
-        let in_stride = [h * w, w, 0, 1, 0];
-        let out_stride = contiguous_strides(&shape);
-        StridedCopy {
-            shape: &shape,
-            in_stride: &in_stride,
-            in_off: 0,
-            out_stride: &out_stride,
-            out_off: 0,
+        let numel = b * c * h * w;
+        if numel == 0 {
+            return Ok(out);
         }
-        .record(be, OP, x, &out)?;
+        let k = be.kernel(COPY, "upsample2", BINDS, &[("WG", WG1D as f64)])?;
+        // The copy kernel's uniform: numel, ndim, offsets, then shape[0] = W.
+        let u = Uniform::new()
+            .u(numel)
+            .u(2)
+            .u(0)
+            .u(0)
+            .vecs(&[w], 2)
+            .vecs(&[], 2)
+            .vecs(&[], 2);
+        be.dispatch(OP, &k, &[Some(x), Some(&out)], u.bytes(), grid1d(numel, WG1D))?;
         Ok(out)
     }
 }

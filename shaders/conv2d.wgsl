@@ -23,7 +23,8 @@
 // conv2d_entry.wgsl runs anywhere; conv2d_subgroup.wgsl, for devices with subgroups of one
 // fixed size S >= 8, makes each subgroup one row of S invocations (the same 8 output channels,
 // S pixel tiles), whose lanes load one ROW3 channel's 18 weight vec4s between them (3 loads
-// each instead of 18) and broadcast them. Both define `taps9`, the 9 taps of one input channel.
+// each instead of 18), or in the generic path the 8 channels' weights of one k (1 instead of
+// 8), and broadcast them. Both define `taps9` and `w8`.
 
 override WG_X: u32 = 8u;
 override WG_Y: u32 = 8u;
@@ -64,6 +65,25 @@ struct Params {
 
 // The 8 output channels' weights of one tap (channels 0-3 in a, 4-7 in b).
 struct Tap {
+    a: vec4<f32>,
+    b: vec4<f32>,
+}
+
+// Weight row offsets of the 8 output channels (generic path), and the 8 channels' weights at
+// one k: w8(rows, wm, k) in the entry files reads them at `rows`, or (subgroups) has lane j
+// read its row wm and broadcast it.
+struct WRows {
+    r0: u32,
+    r1: u32,
+    r2: u32,
+    r3: u32,
+    r4: u32,
+    r5: u32,
+    r6: u32,
+    r7: u32,
+}
+
+struct W8 {
     a: vec4<f32>,
     b: vec4<f32>,
 }
@@ -160,6 +180,9 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     let wr5 = min(m0 + 5u, M - 1u) * K;
     let wr6 = min(m0 + 6u, M - 1u) * K;
     let wr7 = min(m0 + 7u, M - 1u) * K;
+    let wrs = WRows(wr0, wr1, wr2, wr3, wr4, wr5, wr6, wr7);
+    // The weight row a subgroup lane loads for the others (conv2d_subgroup.wgsl).
+    let wm = min(m0 + (lane & 7u), M - 1u) * K;
     var c0a = vec4<f32>(0.0);
     var c0b = vec4<f32>(0.0);
     var c1a = vec4<f32>(0.0);
@@ -592,14 +615,15 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
                 let k = (ci * p.kh + ky) * p.kw + kx;
                 let dy = i32(ky);
                 let dx = i32(kx);
-                let a0 = vec4<f32>(load_w(wr0 + k));
-                let a1 = vec4<f32>(load_w(wr1 + k));
-                let a2 = vec4<f32>(load_w(wr2 + k));
-                let a3 = vec4<f32>(load_w(wr3 + k));
-                let a4 = vec4<f32>(load_w(wr4 + k));
-                let a5 = vec4<f32>(load_w(wr5 + k));
-                let a6 = vec4<f32>(load_w(wr6 + k));
-                let a7 = vec4<f32>(load_w(wr7 + k));
+                let wq = w8(wrs, wm, k);
+                let a0 = vec4<f32>(wq.a.x);
+                let a1 = vec4<f32>(wq.a.y);
+                let a2 = vec4<f32>(wq.a.z);
+                let a3 = vec4<f32>(wq.a.w);
+                let a4 = vec4<f32>(wq.b.x);
+                let a5 = vec4<f32>(wq.b.y);
+                let a6 = vec4<f32>(wq.b.z);
+                let a7 = vec4<f32>(wq.b.w);
                 let xl = vec4<f32>(load_x(b0 + plane, y0 + dy, z0 + dx), load_x(b1 + plane, y1 + dy, z1 + dx), load_x(b2 + plane, y2 + dy, z2 + dx), load_x(b3 + plane, y3 + dy, z3 + dx));
                 let xh = vec4<f32>(load_x(b4 + plane, y4 + dy, z4 + dx), load_x(b5 + plane, y5 + dy, z5 + dx), load_x(b6 + plane, y6 + dy, z6 + dx), load_x(b7 + plane, y7 + dy, z7 + dx));
                 c0a = fma(a0, xl, c0a);

@@ -17,6 +17,13 @@ fn taps9(t: u32, lane: u32) -> Taps9 {
     );
 }
 
+fn w8(r: WRows, wm: u32, k: u32) -> W8 {
+    return W8(
+        vec4<f32>(load_w(r.r0 + k), load_w(r.r1 + k), load_w(r.r2 + k), load_w(r.r3 + k)),
+        vec4<f32>(load_w(r.r4 + k), load_w(r.r5 + k), load_w(r.r6 + k), load_w(r.r7 + k)),
+    );
+}
+
 @compute @workgroup_size(WG_X * WG_Y)
 fn conv2d(@builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     conv2d_main(li % WG_X, li / WG_X, wid, 0u);

@@ -4,7 +4,8 @@
 // tile row ly = sg (one block of 8 output channels) and its lane is the pixel tile lx, so all
 // S lanes use the same weights. The 9 taps of one input channel are 18 vec4s in f32 (lanes
 // 0..7 load 0..7 and 8..15, lanes 0 and 1 load 16 and 17) or 9 packed quads in f16 / bf16
-// (lanes 0..7 load 0..7, every lane loads 8), and everyone takes them by broadcast.
+// (lanes 0..7 load 0..7, every lane loads 8), and everyone takes them by broadcast; in the
+// generic path lane j loads channel j's weight at each k.
 
 fn taps9(t: u32, lane: u32) -> Taps9 {
     let l = lane & 7u;
@@ -35,6 +36,14 @@ fn taps9(t: u32, lane: u32) -> Taps9 {
         unpack_tap(subgroupBroadcast(q, 6u)),
         unpack_tap(subgroupBroadcast(q, 7u)),
         unpack_tap(wp[t + 8u]),
+    );
+}
+
+fn w8(r: WRows, wm: u32, k: u32) -> W8 {
+    let v = load_w(wm + k);
+    return W8(
+        vec4<f32>(subgroupBroadcast(v, 0u), subgroupBroadcast(v, 1u), subgroupBroadcast(v, 2u), subgroupBroadcast(v, 3u)),
+        vec4<f32>(subgroupBroadcast(v, 4u), subgroupBroadcast(v, 5u), subgroupBroadcast(v, 6u), subgroupBroadcast(v, 7u)),
     );
 }
 

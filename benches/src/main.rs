@@ -75,14 +75,20 @@ fn warm_case(
     Ok(warm)
 }
 
-/// `--profile`: the small model's per-kernel time split.
-fn profile_small(be: &GpuBackend, args: &Args) -> Result<()> {
+/// The random-weight small model (seed 7) at the clip size asked for, its clip and config.
+fn small_model(args: &Args) -> Result<(synth::SynthModel, tc3r_track::Clip, Config)> {
     let mut sc = synth::SynthConfig::small();
     sc.height = args.small_height;
     sc.width = args.small_width;
     let small = synth::build_model(&sc, 7);
     let clip = synth::clip(args.small_frames, sc.height, sc.width);
     let cfg = Config::from_json_str(&small.config_json, Path::new("small/config.json"))?;
+    Ok((small, clip, cfg))
+}
+
+/// `--profile`: the small model's per-kernel time split.
+fn profile_small(be: &GpuBackend, args: &Args) -> Result<()> {
+    let (small, clip, cfg) = small_model(args)?;
     let null = HostTensor::from_f32(vec![small.text_len, small.text_dim], &small.null_context);
     let w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&cfg))?;
     let name = "small (random weights)";
@@ -217,12 +223,7 @@ fn main() -> Result<()> {
     }
     cases.push(tiny);
 
-    let mut sc = synth::SynthConfig::small();
-    sc.height = args.small_height;
-    sc.width = args.small_width;
-    let small = synth::build_model(&sc, 7);
-    let small_clip = synth::clip(args.small_frames, sc.height, sc.width);
-    let small_cfg = Config::from_json_str(&small.config_json, Path::new("small/config.json"))?;
+    let (small, small_clip, small_cfg) = small_model(&args)?;
     let small_dir = std::env::temp_dir().join(format!("tc3r-bench-small-{}", std::process::id()));
     if !args.no_torch {
         synth::write_case(&small_dir, &small, &small_clip)?;

@@ -2,7 +2,7 @@
 //! The entry point is `shaders/conv2d_subgroup.wgsl` on devices with one fixed subgroup size of
 //! at least 8, else `shaders/conv2d_entry.wgsl`.
 
-use super::{check_u32, dtype_code, shape_err, want_f32, Uniform};
+use super::{check_u32, dtype_code, shape_err, tile_workgroup, want_f32, Uniform};
 use crate::gpu::pipeline::{Bind, CONV2D, CONV2D_SUBGROUP};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Error, Result};
@@ -89,17 +89,8 @@ impl Conv2d {
         let ho = (hp - kh) / stride + 1;
         let wo = (wp - kw) / stride + 1;
         let out = be.alloc(OP, &[bn, o, ho, wo], DType::F32)?;
-        // 8 x 8 invocations of 8 channels x 8 pixels; fewer rows of invocations for few channels.
-        // With subgroups of a fixed size S >= 8, a row of invocations is one subgroup (WG_X = S)
-        // sharing its channels' weights.
-        let max_inv = be.limits().max_compute_invocations_per_workgroup as usize;
-        let subgroup = be
-            .features()
-            .subgroup_size
-            .map(|s| s as usize)
-            .filter(|&s| s >= 8 && s <= max_inv);
-        let wg_x = subgroup.unwrap_or(8);
-        let wg_y = o.div_ceil(TM).next_power_of_two().min(8).min(max_inv / wg_x);
+        // 8 x 8 invocations of 8 channels x 8 pixels; see tile_workgroup.
+        let (wg_x, wg_y, subgroup) = tile_workgroup(be, o);
         // Aligned vec4 input loads: rows of whole vec4s, output column 0 reads input column -1.
         let x4 = row3 && wd.is_multiple_of(4) && pl == 1;
         let consts = [
@@ -112,7 +103,7 @@ impl Conv2d {
             // The blocked weight keeps its dtype; one blocked per call is f32.
             ("WP_DTYPE", if w.conv3x3_blocked { dtype_code(w.dtype) } else { 0.0 }),
         ];
-        let shader = if subgroup.is_some() { CONV2D_SUBGROUP } else { CONV2D };
+        let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
         let kernel = be.kernel(shader, "conv2d", BINDS, &consts)?;
         let u = Uniform::new()
             .u(bn)

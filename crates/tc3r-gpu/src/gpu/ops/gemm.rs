@@ -3,7 +3,7 @@
 //! through `shaders/cast.wgsl` for f16/bf16). The entry point is `shaders/gemm_subgroup.wgsl`
 //! on devices with one fixed subgroup size of at least 8, else `shaders/gemm_entry.wgsl`.
 
-use super::{check_u32, dtype_code, grid1d, shape_err, want_f32, Uniform, WG1D};
+use super::{check_u32, dtype_code, grid1d, shape_err, tile_workgroup, want_f32, Uniform, WG1D};
 use crate::gpu::pipeline::{Bind, CAST, GEMM, GEMM_SUBGROUP};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Act, DType, Result};
@@ -31,17 +31,8 @@ impl Gemm<'_> {
     /// Record into a new [m, n] tensor of `out_shape`.
     pub(crate) fn record(&self, be: &GpuBackend, op: &'static str, out_shape: &[usize]) -> Result<GpuTensor> {
         let out = be.alloc(op, out_shape, DType::F32)?;
-        // 8 x 8 invocations of 8 x 8 outputs (64 x 64 per workgroup); fewer rows of invocations
-        // for short A so that clamped, discarded rows stay few. With subgroups of a fixed size
-        // S >= 8, a row of invocations is one subgroup (WG_X = S), sharing its A rows.
-        let max_inv = be.limits().max_compute_invocations_per_workgroup as usize;
-        let subgroup = be
-            .features()
-            .subgroup_size
-            .map(|s| s as usize)
-            .filter(|&s| s >= 8 && s <= max_inv);
-        let wg_x = subgroup.unwrap_or(8);
-        let wg_y = self.m.div_ceil(TM).next_power_of_two().min(8).min(max_inv / wg_x);
+        // 8 x 8 invocations of 8 x 8 outputs (64 x 64 per workgroup); see tile_workgroup.
+        let (wg_x, wg_y, subgroup) = tile_workgroup(be, self.m);
         // Vector loads along K: 4 f32 or 8 packed halves per load, rows aligned to whole loads.
         let vec4 = self.b_trans && self.k.is_multiple_of(if self.b.dtype == DType::F32 { 4 } else { 8 });
         let act = match self.act {
@@ -60,7 +51,7 @@ impl Gemm<'_> {
             ("ACT", act),
             ("VEC4", vec4 as u32 as f64),
         ];
-        let shader = if subgroup.is_some() { GEMM_SUBGROUP } else { GEMM };
+        let shader = if subgroup { GEMM_SUBGROUP } else { GEMM };
         let kernel = be.kernel(shader, "gemm", BINDS, &consts)?;
         let u = Uniform::new()
             .u(self.m)

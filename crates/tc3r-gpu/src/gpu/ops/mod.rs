@@ -9,7 +9,7 @@ pub(crate) mod gemm;
 pub(crate) mod norm;
 pub(crate) mod rope;
 
-use super::GpuTensor;
+use super::{GpuBackend, GpuTensor};
 use crate::{DType, Error, Result, TensorLike};
 
 /// Workgroup size of the 1-D elementwise kernels.
@@ -49,6 +49,23 @@ impl Uniform {
     pub(crate) fn bytes(&self) -> &[u8] {
         bytemuck::cast_slice(&self.0)
     }
+}
+
+/// Workgroup shape of the register-tiled kernels (GEMM, conv2d): `(WG_X, WG_Y, subgroup)`, a
+/// grid of tiles of 8 rows each. Normally 8 x 8 tiles, fewer tile rows when there are few
+/// `rows` (so that clamped, discarded rows stay few). With subgroups of one fixed size S >= 8
+/// (that fits a workgroup), a row of tiles is one subgroup (WG_X = S) for the `*_subgroup.wgsl`
+/// entry point, whose lanes share that row's operands.
+pub(crate) fn tile_workgroup(be: &GpuBackend, rows: usize) -> (usize, usize, bool) {
+    let max_inv = be.limits().max_compute_invocations_per_workgroup as usize;
+    let subgroup = be
+        .features()
+        .subgroup_size
+        .map(|s| s as usize)
+        .filter(|&s| s >= 8 && s <= max_inv);
+    let wg_x = subgroup.unwrap_or(8);
+    let wg_y = rows.div_ceil(8).next_power_of_two().min(8).min(max_inv / wg_x);
+    (wg_x, wg_y, subgroup.is_some())
 }
 
 /// Workgroup grid covering `n` threads in workgroups of `wg`, spilling into y past 65535.

@@ -35,6 +35,9 @@ struct Pending {
     /// Per-dispatch uniform buffers, alive until their submission.
     uniforms: Vec<wgpu::Buffer>,
     dispatches: usize,
+    /// Per-kernel times while profiling ([`GpuBackend::start_profile`]); kept here so that a
+    /// dispatch learns whether to time itself under the lock it already takes.
+    profile: Option<ProfileMap>,
 }
 
 /// Time spent in one kernel while profiling ([`GpuBackend::start_profile`]).
@@ -58,8 +61,6 @@ pub struct GpuBackend {
     pool: Arc<Pool>,
     cache: PipelineCache,
     pending: Mutex<Pending>,
-    /// Per-kernel times while profiling, keyed by (op, kernel).
-    profile: Mutex<Option<ProfileMap>>,
     /// Bound to unused binding slots.
     dummy: wgpu::Buffer,
 }
@@ -98,7 +99,6 @@ impl GpuBackend {
             pool: Arc::new(Pool::default()),
             cache: PipelineCache::default(),
             pending: Mutex::default(),
-            profile: Mutex::default(),
             dummy,
         }
     }
@@ -110,14 +110,20 @@ impl GpuBackend {
     /// the work up once before profiling it.
     pub fn start_profile(&self) -> Result<()> {
         self.sync()?;
-        *self.profile.lock().map_err(lock_err)? = Some(HashMap::new());
+        self.pending.lock().map_err(lock_err)?.profile = Some(HashMap::new());
         Ok(())
     }
 
     /// Stop profiling and return the per-kernel times, longest first (empty if
     /// [`GpuBackend::start_profile`] was not called).
     pub fn take_profile(&self) -> Result<Vec<KernelTime>> {
-        let map = self.profile.lock().map_err(lock_err)?.take().unwrap_or_default();
+        let map = self
+            .pending
+            .lock()
+            .map_err(lock_err)?
+            .profile
+            .take()
+            .unwrap_or_default();
         let mut v: Vec<KernelTime> = map
             .into_iter()
             .map(|((op, kernel), (calls, seconds))| KernelTime {
@@ -366,7 +372,7 @@ impl GpuBackend {
             layout: &kernel.layout,
             entries: &entries,
         });
-        let submit = {
+        let (submit, profiling) = {
             let mut p = self.pending.lock().map_err(lock_err)?;
             let enc = Self::encoder(&self.ctx.device, &mut p);
             {
@@ -382,18 +388,17 @@ impl GpuBackend {
                 p.uniforms.push(u);
             }
             p.dispatches += 1;
-            p.dispatches >= MAX_PENDING_DISPATCHES
+            (p.dispatches >= MAX_PENDING_DISPATCHES, p.profile.is_some())
         };
         self.ctx.take_error().map_err(|e| match e {
             Error::Device(m) => Error::Device(format!("{op}: {m}")),
             e => e,
         })?;
-        let profiling = self.profile.lock().map_err(lock_err)?.is_some();
         if profiling {
             let t0 = Instant::now();
             self.sync()?;
             let dt = t0.elapsed().as_secs_f64();
-            if let Some(map) = self.profile.lock().map_err(lock_err)?.as_mut() {
+            if let Some(map) = self.pending.lock().map_err(lock_err)?.profile.as_mut() {
                 let e = map.entry((op, kernel.name.clone())).or_insert((0, 0.0));
                 e.0 += 1;
                 e.1 += dt;

@@ -1,19 +1,25 @@
-// f32 -> packed half (f16 or bf16, round to nearest even): word i of `out` holds elements 2i
-// (low half) and 2i+1 (high half), the layout of every f16/bf16 tensor. One thread per word.
-// Used to store merged LoRA weights in the base weight's dtype.
+// Conversions between f32 and packed halves. Word i of an f16/bf16 tensor holds elements 2i
+// (low half) and 2i+1 (high half).
+// - cast_half: f32 -> packed half (f16 or bf16, round to nearest even), one thread per word.
+//   Stores merged LoRA weights in the base weight's dtype.
+// - unpack_f32: f32, f16 or bf16 [rows, cols] -> f32, transposed to [cols, rows] when
+//   TRANSPOSE, one thread per output element. Widens LoRA pairs on the device (the released
+//   ones are bf16) into the layout the tiled GEMM reads fastest.
 
 override WG: u32 = 256u;
-override DTYPE: u32 = 2u; // 1 f16, 2 bf16
+override DTYPE: u32 = 2u; // 0 f32 (unpack_f32 only), 1 f16, 2 bf16
+override TRANSPOSE: bool = false;
 
 struct Params {
     n: u32, // elements
+    rows: u32, // unpack_f32: input [rows, cols]
+    cols: u32,
     _p0: u32,
-    _p1: u32,
-    _p2: u32,
 }
 
-@group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read_write> out: array<u32>;
+// f32 bits (cast_half) or packed halves (unpack_f32).
+@group(0) @binding(0) var<storage, read> x: array<u32>;
+@group(0) @binding(1) var<storage, read_write> out: array<u32>; // packed halves or f32 bits
 @group(0) @binding(2) var<uniform> p: Params;
 
 fn to_bf16(v: f32) -> u32 {
@@ -40,7 +46,35 @@ fn cast_half(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     }
     var hi = 0u;
     if (e + 1u < p.n) {
-        hi = to_half(x[e + 1u]);
+        hi = to_half(bitcast<f32>(x[e + 1u]));
     }
-    out[i] = to_half(x[e]) | (hi << 16u);
+    out[i] = to_half(bitcast<f32>(x[e])) | (hi << 16u);
+}
+
+fn load_elem(i: u32) -> f32 {
+    if (DTYPE == 0u) {
+        return bitcast<f32>(x[i]);
+    }
+    let word = x[i >> 1u];
+    let h = select(word & 0xffffu, word >> 16u, (i & 1u) == 1u);
+    if (DTYPE == 1u) {
+        return unpack2x16float(h).x;
+    }
+    return bitcast<f32>(h << 16u);
+}
+
+@compute @workgroup_size(WG)
+fn unpack_f32(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let o = gid.x + gid.y * nwg.x * WG;
+    if (o >= p.n) {
+        return;
+    }
+    var src = o;
+    if (TRANSPOSE) {
+        // Output [cols, rows]: element (c, r) comes from input (r, c).
+        let c = o / p.rows;
+        let r = o % p.rows;
+        src = r * p.cols + c;
+    }
+    out[o] = bitcast<u32>(load_elem(src)); // f32 bits
 }

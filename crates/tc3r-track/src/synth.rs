@@ -22,6 +22,8 @@ pub struct SynthConfig {
     pub lora_rank: usize,
     pub height: usize,
     pub width: usize,
+    /// Storage dtype of every tensor of both files (the released files: bf16).
+    pub dtype: DType,
 }
 
 impl SynthConfig {
@@ -39,6 +41,27 @@ impl SynthConfig {
             lora_rank: 16,
             height: 128,
             width: 224,
+            dtype: DType::F32,
+        }
+    }
+
+    /// The released model's dimensions and dtype (dim 1536, 12 heads of 128, ffn 8960, text
+    /// dim 4096 with 512 rows, LoRA rank 1024 on every released target, VAE dim 96, every
+    /// tensor bf16) with `layers` DiT blocks (30 released), at `height` x `width`.
+    pub fn released(layers: usize, height: usize, width: usize) -> Self {
+        SynthConfig {
+            dim: 1536,
+            heads: 12,
+            ffn: 8960,
+            layers,
+            text_dim: 4096,
+            text_len: 512,
+            freq_dim: 256,
+            vae_dim: 96,
+            lora_rank: 1024,
+            height,
+            width,
+            dtype: DType::BF16,
         }
     }
 
@@ -71,11 +94,26 @@ pub struct SynthModel {
 
 /// An f32 tensor named `key`.
 pub fn raw(key: &str, shape: &[usize], v: &[f32]) -> RawTensor<'static> {
+    raw_as(key, shape, v, DType::F32)
+}
+
+/// A tensor named `key` stored as `dtype` (f32, f16 or bf16; halves rounded to nearest even).
+pub fn raw_as(key: &str, shape: &[usize], v: &[f32], dtype: DType) -> RawTensor<'static> {
+    let bytes = match dtype {
+        DType::F16 => v.iter().flat_map(|x| half::f16::from_f32(*x).to_le_bytes()).collect(),
+        DType::BF16 => v.iter().flat_map(|x| half::bf16::from_f32(*x).to_le_bytes()).collect(),
+        _ => v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+    };
+    let dtype = if matches!(dtype, DType::F16 | DType::BF16) {
+        dtype
+    } else {
+        DType::F32
+    };
     RawTensor {
         key: key.to_string(),
-        dtype: DType::F32,
+        dtype,
         shape: shape.to_vec(),
-        bytes: Cow::Owned(v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+        bytes: Cow::Owned(bytes),
     }
 }
 
@@ -124,7 +162,7 @@ fn values(key: &str, shape: &[usize], rng: &mut Rng) -> Vec<f32> {
     (0..n).map(|_| rng.range(a)).collect()
 }
 
-/// Build the model's files in memory (f32, seeded).
+/// Build the model's files in memory (in `c.dtype`, seeded).
 pub fn build_model(c: &SynthConfig, seed: u64) -> SynthModel {
     let mut rng = Rng::new(seed);
     let dc = tc3r_weights::DitConfig {
@@ -145,13 +183,13 @@ pub fn build_model(c: &SynthConfig, seed: u64) -> SynthModel {
     let mut base = MemorySource::new("synthetic base_dit.safetensors");
     for (k, s) in dit_expected(&dc) {
         let v = values(&k, &s, &mut rng);
-        base.insert(raw(&k, &s, &v));
+        base.insert(raw_as(&k, &s, &v, c.dtype));
     }
     let mut ckpt = MemorySource::new("synthetic trackcraft3r.safetensors");
     let d = c.dim;
     let mut put = |k: String, s: Vec<usize>, rng: &mut Rng| {
         let v = values(&k, &s, rng);
-        ckpt.insert(raw(&k, &s, &v));
+        ckpt.insert(raw_as(&k, &s, &v, c.dtype));
     };
     put("pipe.dit.patch_embedding.weight".into(), vec![d, 32, 1, 2, 2], &mut rng);
     put("pipe.dit.patch_embedding.bias".into(), vec![d], &mut rng);

@@ -11,7 +11,7 @@ use tc3r_gpu::Backend;
 use tc3r_io::npy::{Array, ArrayData};
 use tc3r_model::{read_null_context, TrackModel};
 use tc3r_track::{track_clip, track_video, Clip, RunOptions};
-use tc3r_weights::{Config, TensorFile, Weights};
+use tc3r_weights::{Config, DType, TensorFile, Weights};
 
 fn golden(case: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -49,14 +49,32 @@ fn clip_from(npz: &BTreeMap<String, Array>) -> Clip {
     }
 }
 
+/// Every floating-point tensor of a case's `expected.safetensors` (integer tensors, such as
+/// tiny_long's `runs`, are metadata, not stages); one that cannot be read fails the test.
 fn expected(case: &str) -> BTreeMap<String, Vec<f32>> {
     let f = TensorFile::open(golden(case).join("expected.safetensors")).unwrap();
     let names: Vec<String> = f.names().map(String::from).collect();
-    names
-        .into_iter()
-        .filter_map(|n| Some((n.clone(), f.tensor(&n).unwrap().to_f32_vec().ok()?)))
-        .collect()
+    let mut out = BTreeMap::new();
+    for n in names {
+        let t = f
+            .tensor(&n)
+            .unwrap_or_else(|e| panic!("{case}/expected.safetensors `{n}`: {e}"));
+        if !matches!(t.dtype, DType::F16 | DType::BF16 | DType::F32 | DType::F64) {
+            continue;
+        }
+        let v = t.to_f32_vec();
+        out.insert(
+            n.clone(),
+            v.unwrap_or_else(|e| panic!("{case}/expected.safetensors `{n}`: {e}")),
+        );
+    }
+    out
 }
+
+/// The bound every stage is held to: the golden ceiling is 1e-3 (README), the runtime reaches
+/// about 3e-7, and bf16 weights move the outputs by about 1e-3, so 1e-5 tells a wrong dtype path
+/// from a right one.
+const TOL: f32 = 1e-5;
 
 /// max|a-b| / max|b| (tracks, latents), or max|a-b| for visibility (README tolerances).
 fn check(name: &str, got: &[f32], want: &[f32]) -> Result<f32, String> {
@@ -70,8 +88,8 @@ fn check(name: &str, got: &[f32], want: &[f32]) -> Result<f32, String> {
     } else {
         diff / want.iter().fold(0f32, |a, b| a.max(b.abs())).max(1e-12)
     };
-    if err.is_nan() || err > 1e-3 {
-        return Err(format!("{name}: error {err:.3e} above 1e-3"));
+    if err.is_nan() || err > TOL {
+        return Err(format!("{name}: error {err:.3e} above {TOL:e}"));
     }
     Ok(err)
 }
@@ -88,9 +106,9 @@ fn load<B: Backend>(be: &B, case: &str) -> (TrackModel<B>, Config) {
     (TrackModel::from_weights(be, &w, &nc).unwrap(), cfg)
 }
 
-fn tiny_all_stages<B: Backend>(be: &B) {
-    let (model, _) = load(be, "tiny");
-    let clip = clip_from(&tc3r_io::npz::read_npz(golden("tiny").join("input.npz")).unwrap());
+fn tiny_all_stages<B: Backend>(be: &B, case: &str) {
+    let (model, _) = load(be, case);
+    let clip = clip_from(&tc3r_io::npz::read_npz(golden(case).join("input.npz")).unwrap());
     let out = track_clip(
         be,
         &model,
@@ -101,7 +119,7 @@ fn tiny_all_stages<B: Backend>(be: &B) {
         },
     )
     .unwrap();
-    let exp = expected("tiny");
+    let exp = expected(case);
     let mut got = out.stages.clone();
     got.insert("track_map".into(), (vec![], out.track_map.clone()));
     got.insert("visibility".into(), (vec![], out.visibility.clone()));
@@ -126,7 +144,7 @@ fn tiny_all_stages<B: Backend>(be: &B) {
             continue;
         };
         match check(name, g, &exp[name]) {
-            Ok(e) => println!("{:>14} {name:22} {e:.2e}", be.name()),
+            Ok(e) => println!("{:>14} {case} {name:22} {e:.2e}", be.name()),
             Err(e) => failures.push(e),
         }
     }
@@ -156,12 +174,24 @@ fn gpu() -> GpuBackend {
 
 #[test]
 fn tiny_every_stage_gpu() {
-    tiny_all_stages(&gpu());
+    tiny_all_stages(&gpu(), "tiny");
 }
 
 #[test]
 fn tiny_every_stage_cpu_reference() {
-    tiny_all_stages(&CpuBackend::new());
+    tiny_all_stages(&CpuBackend::new(), "tiny");
+}
+
+/// golden/tiny with every tensor of its model files and null context stored in bf16, as the
+/// released files are (tests/golden/tiny_bf16, made by scripts/make_bf16_golden.py).
+#[test]
+fn tiny_bf16_every_stage_gpu() {
+    tiny_all_stages(&gpu(), "tiny_bf16");
+}
+
+#[test]
+fn tiny_bf16_every_stage_cpu_reference() {
+    tiny_all_stages(&CpuBackend::new(), "tiny_bf16");
 }
 
 #[test]

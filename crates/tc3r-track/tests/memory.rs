@@ -159,6 +159,7 @@ fn small_random_model_measured_peak_within_the_plan() {
         lora_rank: 4,
         height: 64,
         width: 128,
+        dtype: tc3r_weights::DType::F32,
     };
     let (w, null) = small_model(&s, 11);
     let (dc, vc) = network_configs(w.config());

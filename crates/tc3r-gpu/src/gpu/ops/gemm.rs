@@ -128,15 +128,19 @@ impl Linear {
     }
 }
 
-/// `w + scale * bm am`.
+/// `w + scale * bm am`, for pairs stored in f32, f16 or bf16 (the released ones are bf16).
+///
+/// Run as the tiled GEMM's fastest form: `B` [N, r] widened to f32 on the device is its A
+/// operand, `A` [r, K] widened and transposed to [K, r] its B operand (`B_TRANS`, vector loads
+/// along r), `w` its residual input. Nothing is widened on the host; the f32 temporaries
+/// (`B`, `A^T` and, for f16/bf16 weights, the f32 result before it is rounded once to `w`'s
+/// dtype) live only for the merge.
 pub(crate) struct LoraMerge;
 
 impl LoraMerge {
     pub(crate) fn run(be: &GpuBackend, w: &GpuTensor, bm: &GpuTensor, am: &GpuTensor, scale: f32) -> Result<GpuTensor> {
         const OP: &str = "lora_merge";
         check_u32(OP, w)?;
-        want_f32(OP, "lora_B", bm)?;
-        want_f32(OP, "lora_A", am)?;
         let (&[n, k], &[nb, r], &[ra, ka]) = (&w.shape[..], &bm.shape[..], &am.shape[..]) else {
             return shape_err(
                 OP,
@@ -155,10 +159,20 @@ impl LoraMerge {
                 ),
             );
         }
+        let b32 = if bm.dtype == DType::F32 {
+            bm.clone()
+        } else {
+            Unpack {
+                x: bm,
+                transpose: false,
+            }
+            .record(be, OP)?
+        };
+        let at = Unpack { x: am, transpose: true }.record(be, OP)?;
         let merged = Gemm {
-            a: bm,
-            b: am,
-            b_trans: false,
+            a: &b32,
+            b: &at,
+            b_trans: true,
             bias: None,
             c: Some(w),
             alpha: scale,
@@ -168,6 +182,7 @@ impl LoraMerge {
             k: r,
         }
         .record(be, OP, &[n, k])?;
+        drop((b32, at));
         if w.dtype == DType::F32 {
             return Ok(merged);
         }
@@ -186,6 +201,42 @@ impl LoraMerge {
             &[Some(&merged), Some(&out)],
             u.bytes(),
             grid1d((n * k).div_ceil(2), WG1D),
+        )?;
+        Ok(out)
+    }
+}
+
+/// `shaders/cast.wgsl` `unpack_f32`: a 2-D f32/f16/bf16 tensor [rows, cols] widened to f32,
+/// transposed to [cols, rows] when `transpose`. Uniform: `n, rows, cols, _`.
+struct Unpack<'a> {
+    x: &'a GpuTensor,
+    transpose: bool,
+}
+
+impl Unpack<'_> {
+    fn record(&self, be: &GpuBackend, op: &'static str) -> Result<GpuTensor> {
+        let &[rows, cols] = &self.x.shape[..] else {
+            return shape_err(op, format!("{:?} must be 2-D to unpack", self.x.shape));
+        };
+        let shape = if self.transpose { [cols, rows] } else { [rows, cols] };
+        let out = be.alloc(op, &shape, DType::F32)?;
+        let kernel = be.kernel(
+            CAST,
+            "unpack_f32",
+            CAST_BINDS,
+            &[
+                ("WG", WG1D as f64),
+                ("DTYPE", dtype_code(self.x.dtype)),
+                ("TRANSPOSE", self.transpose as u32 as f64),
+            ],
+        )?;
+        let u = Uniform::new().u(rows * cols).u(rows).u(cols).u(0);
+        be.dispatch(
+            op,
+            &kernel,
+            &[Some(self.x), Some(&out)],
+            u.bytes(),
+            grid1d(rows * cols, WG1D),
         )?;
         Ok(out)
     }

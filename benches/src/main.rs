@@ -58,6 +58,79 @@ struct Args {
     /// Video lengths of the scaling run (tiny model, interleaved clips of 12 frames).
     #[arg(long, value_delimiter = ',', default_values_t = [12, 24, 36, 48])]
     lengths: Vec<usize>,
+    /// Run only the released-size case: the folder written by benches/make_released_random.py
+    /// (diffusion_pytorch_model.safetensors, model.safetensors, null_context.safetensors in the
+    /// released layout and dtype), one clip of --released-frames at --released-height x
+    /// --released-width; writes `<out>/released.json` and prints its table row.
+    #[arg(long)]
+    released: Option<PathBuf>,
+    #[arg(long, default_value_t = 12)]
+    released_frames: usize,
+    #[arg(long, default_value_t = 64)]
+    released_height: usize,
+    #[arg(long, default_value_t = 96)]
+    released_width: usize,
+}
+
+/// Peak resident set size of this process so far (Linux `VmHWM`), in bytes.
+fn peak_rss() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb = s
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim();
+    kb.parse::<u64>().ok().map(|k| k * 1024)
+}
+
+/// The whole released size, end to end: load (with the 300 rank-1024 merges), then one clip
+/// stage by stage; measured peak device memory beside the planner's, host peak RSS, finite
+/// outputs (run_case fails otherwise).
+fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> Result<()> {
+    let t = std::time::Instant::now();
+    let w = Weights::open(
+        dir.join("diffusion_pytorch_model.safetensors"),
+        dir.join("model.safetensors"),
+        None,
+    )
+    .with_context(|| format!("opening the released-layout files in {}", dir.display()))?;
+    let null = read_null_context(&dir.join("null_context.safetensors"))?;
+    let open = t.elapsed().as_secs_f64();
+    let (f, h, wd) = (args.released_frames, args.released_height, args.released_width);
+    let clip = synth::clip(f, h, wd);
+    eprintln!("released size: {f} frames at {h} x {wd} (files opened and planned in {open:.2}s)");
+    let mut r = e2e::run_case(be, "released (random weights)", &w, &null, &clip)?;
+    let rss = peak_rss();
+    r["host_peak_rss_bytes"] = json!(rss);
+    r["open_seconds"] = json!(open);
+    let s = &r["seconds"];
+    let m = &r["memory"];
+    let mibv = |v: &Value| e2e::mib(v.as_u64().unwrap_or(0));
+    let row = format!(
+        "| released (random weights, 30 layers, bf16) | {f} x {h} x {wd} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {} |",
+        s["load_merge"].as_f64().unwrap_or(0.0),
+        s["preprocess"].as_f64().unwrap_or(0.0),
+        s["encode"].as_f64().unwrap_or(0.0),
+        s["dit"].as_f64().unwrap_or(0.0),
+        s["decode"].as_f64().unwrap_or(0.0),
+        s["total"].as_f64().unwrap_or(0.0),
+        mibv(&m["peak_bytes"]),
+        mibv(&r["predicted"]["peak_bytes"]),
+        e2e::mib(rss.unwrap_or(0)),
+        if m["within_plan"].as_bool() == Some(true) { "yes" } else { "NO" },
+    );
+    println!("| case | frames x H x W | load+merge s | preprocess s | encode s | DiT s | decode s | total s | peak MiB | predicted MiB | host peak RSS MiB | within plan |");
+    println!("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |");
+    println!("{row}");
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let report = json!({"machine": machine, "released": r, "table_row": row,
+                        "command": std::env::args().collect::<Vec<_>>().join(" ")});
+    let js = serde_json::to_string_pretty(&report)?;
+    tc3r_io::atomic_write(&args.out.join("released.json"), |f| {
+        std::io::Write::write_all(f, js.as_bytes())
+    })?;
+    Ok(())
 }
 
 /// [`e2e::run_case`] twice: the first run compiles the case's shader pipelines (kept in
@@ -172,6 +245,9 @@ fn main() -> Result<()> {
 
     if args.profile {
         return profile_small(&be, &args);
+    }
+    if let Some(dir) = &args.released {
+        return released_case(&be, &args, dir, &machine);
     }
 
     eprintln!("FMA peak");

@@ -93,6 +93,15 @@ def test_imported_from_the_installed_wheel():
 # --- golden reproduction -------------------------------------------------------------------
 
 
+def test_golden_tiny_bf16():
+    """The released dtype: golden/tiny with every model tensor stored in bfloat16."""
+    tracker = trackcraft3r.load(**case_files("tiny_bf16"), device="gpu")
+    out = track_npz(tracker, "tiny_bf16")
+    want = read_safetensors(GOLDEN / "tiny_bf16" / "expected.safetensors")
+    assert rel_err(out["track_map"], want["track_map"]) <= 1e-5
+    assert abs_err(out["visibility"], want["visibility"]) <= 1e-5
+
+
 @pytest.mark.parametrize("device", ["gpu", "cpu"])
 def test_golden_tiny(device):
     tracker = trackcraft3r.load(**case_files("tiny"), device=device)
@@ -100,9 +109,9 @@ def test_golden_tiny(device):
     want = read_safetensors(GOLDEN / "tiny" / "expected.safetensors")
     assert out["track_map"].dtype == np.float32 and out["visibility"].dtype == np.float32
     assert out["track_map"].shape == (5, 64, 96, 3) and out["visibility"].shape == (5, 64, 96)
-    assert rel_err(out["track_map"], want["track_map"]) <= 1e-3
-    assert abs_err(out["visibility"], want["visibility"]) <= 1e-3
-    assert rel_err(out["recon_map"], want["recon_map"]) <= 1e-3
+    assert rel_err(out["track_map"], want["track_map"]) <= 1e-5
+    assert abs_err(out["visibility"], want["visibility"]) <= 1e-5
+    assert rel_err(out["recon_map"], want["recon_map"]) <= 1e-5
     assert out["rgb"].dtype == np.uint8 and out["rgb"].shape == (5, 64, 96, 3)
     assert out["intrinsics"].shape == (4,) and out["extrinsics_w2c"].shape == (5, 4, 4)
     assert out["runs"] == [[0, 1, 2, 3, 4]]

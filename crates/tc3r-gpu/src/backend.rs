@@ -92,6 +92,12 @@ pub trait Backend {
     fn download(&self, t: &Self::Tensor) -> Result<Vec<f32>>;
     /// Submit everything recorded so far (no wait).
     fn flush(&self) -> Result<()>;
+    /// Submit everything recorded so far and wait until the device has finished it (so host
+    /// staging memory is returned and progress reports mean work done). Default: [`Backend::flush`]
+    /// (a backend that executes ops as they are called is always idle).
+    fn sync(&self) -> Result<()> {
+        self.flush()
+    }
     /// Bytes currently allocated for tensors, and the peak since creation (or the last reset).
     fn memory(&self) -> (u64, u64);
     /// Give buffers kept for reuse back to the driver. Called between stages whose tensor

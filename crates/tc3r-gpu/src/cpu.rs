@@ -272,11 +272,33 @@ impl Backend for CpuBackend {
         }
         let (wd, bd, ad) = (w.data(), bm.data(), am.data());
         let mut out = vec![0f32; n * k];
-        for i in 0..n {
-            for j in 0..k {
-                let acc: f64 = (0..r).map(|t| bd[i * r + t] as f64 * ad[t * k + j] as f64).sum();
-                out[i * k + j] = (wd[i * k + j] as f64 + scale as f64 * acc) as f32;
-            }
+        if k > 0 {
+            // Rows in parallel, each accumulated in f64 along contiguous rows of A (the released
+            // rank-1024 merges are ~50 GFLOP per DiT block: too slow for a strided inner loop).
+            let threads = std::thread::available_parallelism()
+                .map_or(1, |t| t.get())
+                .min(n.max(1));
+            let rows_per = n.div_ceil(threads.max(1)).max(1);
+            std::thread::scope(|sc| {
+                for (chunk, rows) in out.chunks_mut(rows_per * k).enumerate() {
+                    sc.spawn(move || {
+                        let mut acc = vec![0f64; k];
+                        for (li, orow) in rows.chunks_mut(k).enumerate() {
+                            let i = chunk * rows_per + li;
+                            acc.iter_mut().for_each(|a| *a = 0.0);
+                            for t in 0..r {
+                                let b = bd[i * r + t] as f64;
+                                for (a, &x) in acc.iter_mut().zip(&ad[t * k..(t + 1) * k]) {
+                                    *a += b * x as f64;
+                                }
+                            }
+                            for (j, o) in orow.iter_mut().enumerate() {
+                                *o = (wd[i * k + j] as f64 + scale as f64 * acc[j]) as f32;
+                            }
+                        }
+                    });
+                }
+            });
         }
         // Stored in w's dtype, like the GPU backend.
         match w.dtype {
@@ -624,31 +646,43 @@ impl Backend for CpuBackend {
         let wo = (wi + pad[2] + pad[3] - kw) / stride + 1;
         let (xd, wd) = (x.data(), w.data());
         let mut out = vec![0f32; bn * o * ho * wo];
-        for bi in 0..bn {
-            for oc in 0..o {
-                for y in 0..ho {
-                    for xx in 0..wo {
-                        let mut acc = b.map_or(0.0, |b| b.data()[oc] as f64);
-                        for ic in 0..c {
-                            for ky in 0..kh {
-                                let iy = (y * stride + ky) as isize - pad[0] as isize;
-                                if iy < 0 || iy >= hi as isize {
-                                    continue;
-                                }
-                                for kx in 0..kw {
-                                    let ix = (xx * stride + kx) as isize - pad[2] as isize;
-                                    if ix < 0 || ix >= wi as isize {
-                                        continue;
+        // One output plane (image bi, channel oc) at a time per thread; every value is the
+        // same f64 sum in the same order whatever the thread count.
+        let plane = ho * wo;
+        let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
+        let planes_per = (bn * o).div_ceil(threads).max(1);
+        if plane > 0 {
+            std::thread::scope(|sc| {
+                for (chunk, outs) in out.chunks_mut(planes_per * plane).enumerate() {
+                    sc.spawn(move || {
+                        for (lp, op) in outs.chunks_mut(plane).enumerate() {
+                            let (bi, oc) = ((chunk * planes_per + lp) / o, (chunk * planes_per + lp) % o);
+                            for y in 0..ho {
+                                for xx in 0..wo {
+                                    let mut acc = b.map_or(0.0, |b| b.data()[oc] as f64);
+                                    for ic in 0..c {
+                                        for ky in 0..kh {
+                                            let iy = (y * stride + ky) as isize - pad[0] as isize;
+                                            if iy < 0 || iy >= hi as isize {
+                                                continue;
+                                            }
+                                            for kx in 0..kw {
+                                                let ix = (xx * stride + kx) as isize - pad[2] as isize;
+                                                if ix < 0 || ix >= wi as isize {
+                                                    continue;
+                                                }
+                                                acc += xd[((bi * c + ic) * hi + iy as usize) * wi + ix as usize] as f64
+                                                    * wd[((oc * c + ic) * kh + ky) * kw + kx] as f64;
+                                            }
+                                        }
                                     }
-                                    acc += xd[((bi * c + ic) * hi + iy as usize) * wi + ix as usize] as f64
-                                        * wd[((oc * c + ic) * kh + ky) * kw + kx] as f64;
+                                    op[y * wo + xx] = acc as f32;
                                 }
                             }
                         }
-                        out[((bi * o + oc) * ho + y) * wo + xx] = acc as f32;
-                    }
+                    });
                 }
-            }
+            });
         }
         Ok(self.make(&[bn, o, ho, wo], out))
     }

@@ -324,6 +324,22 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
             // stored as f16: one rounding step apart at most (2^-10 of the largest value)
             1e-3,
         ),
+        // lora merge, pairs in bf16/f16 as released (widened on the device), odd rank
+        case(
+            Op::LoraMerge { scale: 1.0 },
+            vec![winp(&[72, 40], BF16), winp(&[72, 16], BF16), winp(&[16, 40], BF16)],
+            8e-3,
+        ),
+        case(
+            Op::LoraMerge { scale: 1.0 },
+            vec![inp(&[24, 56]), winp(&[24, 5], BF16), winp(&[5, 56], F16)],
+            1e-4,
+        ),
+        case(
+            Op::LoraMerge { scale: 0.25 },
+            vec![winp(&[33, 17], F16), winp(&[33, 64], F16), winp(&[64, 17], BF16)],
+            1e-3,
+        ),
         // norms: width-1536 rows as in the DiT, odd widths
         case(
             Op::LayerNorm {

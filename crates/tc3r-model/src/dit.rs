@@ -72,6 +72,8 @@ impl<B: Backend> Linear<B> {
                 be.lora_merge(&wt, &pair.b.upload(be)?, &pair.a.upload(be)?, pair.scale)?
             }
         };
+        // The bytes are on the device now: let a memory-mapped file drop their pages.
+        src.release(&wk);
         Ok(Linear {
             w,
             b: expect(src, &format!("{key}.bias"), &[dout])?.upload_f32(be)?,
@@ -146,6 +148,19 @@ impl<B: Backend> Dit<B> {
         cfg: &DitConfig,
         timestep: f32,
         null_context: &HostTensor<'_>,
+    ) -> Result<Self> {
+        Self::load_with_progress(be, src, cfg, timestep, null_context, &|_| {})
+    }
+
+    /// [`Dit::load`], calling `progress(i)` once block i's weights are on the device, merged
+    /// (i = 1 ..= num_layers; the device is synced first, so it reports work done).
+    pub fn load_with_progress(
+        be: &B,
+        src: &dyn WeightSource,
+        cfg: &DitConfig,
+        timestep: f32,
+        null_context: &HostTensor<'_>,
+        progress: &dyn Fn(usize),
     ) -> Result<Self> {
         let d = cfg.dim;
         let hd = cfg.head_dim();
@@ -230,7 +245,8 @@ impl<B: Backend> Dit<B> {
                 ffn0: Linear::load(be, src, &p("ffn.0"), d, cfg.ffn_dim)?,
                 ffn2: Linear::load(be, src, &p("ffn.2"), cfg.ffn_dim, d)?,
             });
-            be.flush()?;
+            be.sync()?;
+            progress(i + 1);
         }
         let hm = expect(src, "head.modulation", &[1, 2, d])?
             .upload_f32(be)?

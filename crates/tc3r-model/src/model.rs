@@ -69,18 +69,43 @@ impl<B: Backend> TrackModel<B> {
         timestep: f32,
         null_context: &HostTensor<'_>,
     ) -> Result<Self> {
+        Self::load_with_progress(be, src, dit_cfg, vae_cfg, timestep, null_context, &|_, _| {})
+    }
+
+    /// [`TrackModel::load`], calling `progress(done, total)` as the parts land on the device:
+    /// the four VAE halves, then each DiT block (total = 4 + DiT layers).
+    pub fn load_with_progress(
+        be: &B,
+        src: &ModelSources<'_>,
+        dit_cfg: &DitConfig,
+        vae_cfg: &VaeConfig,
+        timestep: f32,
+        null_context: &HostTensor<'_>,
+        progress: &dyn Fn(usize, usize),
+    ) -> Result<Self> {
         if dit_cfg.in_dim != 2 * vae_cfg.z_dim || dit_cfg.out_dim != 2 * vae_cfg.z_dim {
             return Err(ModelError::Config(format!(
                 "DiT in/out channels {}/{} must be twice the VAE latent channels {}",
                 dit_cfg.in_dim, dit_cfg.out_dim, vae_cfg.z_dim
             )));
         }
+        let total = 4 + dit_cfg.num_layers;
+        let step = |done: usize| progress(done, total);
+        let rgb_encoder = Encoder::load(be, src.vae, vae_cfg)?;
+        step(1);
+        let pointmap_encoder = Encoder::load(be, src.vae_pj, vae_cfg)?;
+        step(2);
+        let delta_decoder = Decoder::load(be, src.vae, vae_cfg)?;
+        step(3);
+        let vis_decoder = Decoder::load(be, src.vae_vis, vae_cfg)?;
+        step(4);
+        let dit = Dit::load_with_progress(be, src.dit, dit_cfg, timestep, null_context, &|i| step(4 + i))?;
         let m = TrackModel {
-            rgb_encoder: Encoder::load(be, src.vae, vae_cfg)?,
-            pointmap_encoder: Encoder::load(be, src.vae_pj, vae_cfg)?,
-            delta_decoder: Decoder::load(be, src.vae, vae_cfg)?,
-            vis_decoder: Decoder::load(be, src.vae_vis, vae_cfg)?,
-            dit: Dit::load(be, src.dit, dit_cfg, timestep, null_context)?,
+            rgb_encoder,
+            pointmap_encoder,
+            delta_decoder,
+            vis_decoder,
+            dit,
             vae_cfg: vae_cfg.clone(),
         };
         be.flush()?;

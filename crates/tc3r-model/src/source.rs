@@ -93,6 +93,11 @@ pub trait WeightSource {
         let _ = key;
         Ok(None)
     }
+    /// Hint that `key` and its LoRA pair have been uploaded, so a memory-mapped source may
+    /// drop their pages (host memory then stays near what is being uploaded). Default: nothing.
+    fn release(&self, key: &str) {
+        let _ = key;
+    }
 }
 
 /// Fetch `key` and check its shape (ignoring size-1 axes is NOT done: shapes must match).
@@ -138,5 +143,8 @@ impl<S: WeightSource + ?Sized> WeightSource for Prefixed<'_, S> {
     }
     fn lora(&self, key: &str) -> Result<Option<LoraPair<'_>>> {
         self.inner.lora(&format!("{}{key}", self.prefix))
+    }
+    fn release(&self, key: &str) {
+        self.inner.release(&format!("{}{key}", self.prefix))
     }
 }

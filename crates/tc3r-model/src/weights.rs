@@ -52,6 +52,9 @@ impl WeightSource for VarBuilder<'_> {
             }),
         })
     }
+    fn release(&self, key: &str) {
+        VarBuilder::release(self, key)
+    }
 }
 
 /// The model's sizes as the networks see them.
@@ -82,6 +85,16 @@ pub fn network_configs(cfg: &tc3r_weights::ModelConfig) -> (DitConfig, VaeConfig
 impl<B: Backend> TrackModel<B> {
     /// Build the model from planned checkpoint files and the null text context [L, text_dim].
     pub fn from_weights(be: &B, w: &Weights, null_context: &HostTensor<'_>) -> Result<Self> {
+        Self::from_weights_with_progress(be, w, null_context, &|_, _| {})
+    }
+
+    /// [`TrackModel::from_weights`] with load progress (see [`TrackModel::load_with_progress`]).
+    pub fn from_weights_with_progress(
+        be: &B,
+        w: &Weights,
+        null_context: &HostTensor<'_>,
+        progress: &dyn Fn(usize, usize),
+    ) -> Result<Self> {
         let (dc, vc) = network_configs(w.config());
         let (dit, vae, pj, vis) = (
             w.dit(),
@@ -95,7 +108,7 @@ impl<B: Backend> TrackModel<B> {
             vae_pj: &pj,
             vae_vis: &vis,
         };
-        TrackModel::load(be, &src, &dc, &vc, w.config().timestep as f32, null_context)
+        TrackModel::load_with_progress(be, &src, &dc, &vc, w.config().timestep as f32, null_context, progress)
     }
 }
 

@@ -144,6 +144,12 @@ pub trait TensorSource {
     fn index(&self) -> &Index;
     /// The tensor's bytes, borrowed where possible.
     fn raw(&self, key: &str) -> Result<RawTensor<'_>>;
+    /// A hint that `key`'s bytes have been consumed (uploaded): a memory-mapped source hands
+    /// their pages back to the OS, so loading a multi-GB file keeps only what is being uploaded
+    /// resident. Reading the tensor again still works (the pages are read from the file anew).
+    fn release(&self, key: &str) {
+        let _ = key;
+    }
 }
 
 /// The bytes behind a [`TensorFile`]: a read-only map of the file, or owned bytes.
@@ -295,6 +301,23 @@ impl TensorFile {
     pub fn index(&self) -> &Index {
         &self.index
     }
+
+    /// See [`TensorSource::release`]: the whole pages inside `key`'s byte range are dropped
+    /// from the process (`MADV_DONTNEED`); pages shared with a neighbouring tensor stay.
+    pub fn release(&self, key: &str) {
+        let (Bytes::Mapped(m), Some(r)) = (&self.mmap, self.ranges.get(key)) else {
+            return;
+        };
+        const PAGE: usize = 4096;
+        let start = r.start.div_ceil(PAGE) * PAGE;
+        let end = r.end / PAGE * PAGE;
+        if end > start {
+            // SAFETY: the map is a read-only map of a file; after MADV_DONTNEED a later read
+            // faults the same bytes back in from the file, so no borrowed slice ever sees other
+            // contents. A failure only means the pages stay resident.
+            let _ = unsafe { m.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, start, end - start) };
+        }
+    }
 }
 
 impl TensorSource for TensorFile {
@@ -306,6 +329,9 @@ impl TensorSource for TensorFile {
     }
     fn raw(&self, key: &str) -> Result<RawTensor<'_>> {
         self.tensor(key)
+    }
+    fn release(&self, key: &str) {
+        TensorFile::release(self, key)
     }
 }
 

@@ -71,6 +71,13 @@ impl Weights {
         }
     }
 
+    fn source_of(&self, src: &SourceRef) -> &dyn TensorSource {
+        match src.file {
+            FileRole::Base => self.base.as_ref(),
+            FileRole::Checkpoint => self.ckpt.as_ref(),
+        }
+    }
+
     fn read(&self, src: &SourceRef) -> Result<RawTensor<'_>> {
         let s: &dyn TensorSource = match src.file {
             FileRole::Base => self.base.as_ref(),
@@ -248,6 +255,20 @@ impl<'a> VarBuilder<'a> {
                 b: self.w.read(&l.b)?,
                 scale: l.scale,
             })),
+        }
+    }
+
+    /// Hint that `name` (and its LoRA pair, if any) has been uploaded: a memory-mapped file
+    /// hands those pages back to the OS ([`TensorSource::release`]). Unknown names are ignored.
+    pub fn release(&self, name: &str) {
+        let key = self.full_key(name);
+        let Some((src, _)) = self.lookup(&key) else {
+            return;
+        };
+        self.w.source_of(src).release(&src.key);
+        if let (Scope::Dit, Some(Some(l))) = (self.scope, self.w.plan.dit.get(&key).map(|t| t.lora.as_ref())) {
+            self.w.source_of(&l.a).release(&l.a.key);
+            self.w.source_of(&l.b).release(&l.b.key);
         }
     }
 

@@ -272,7 +272,26 @@ pub(crate) fn build_tracker(m: &ModelArgs) -> Result<Tracker> {
     if let Some(c) = &m.config {
         b = b.config(c);
     }
-    b.build().context("loading the model")
+    // The released model's load is minutes of LoRA merges on a slow device: show them.
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(1);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("loading {bar:30} {pos}/{len} parts [{elapsed} < {eta}]")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    });
+    if let Some(bar) = bar.clone() {
+        b = b.load_progress(Arc::new(move |done: usize, total: usize| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        }));
+    }
+    let tracker = b.build().context("loading the model");
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    tracker
 }
 
 fn select_frames(clip: Clip, frames: Option<usize>, stride: usize) -> Result<Clip> {

@@ -93,13 +93,26 @@ fn track_reproduces_golden_tiny() {
     args.extend(["--max-memory".to_string(), "1G".to_string()]);
     let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    assert!(rel_err(&output_array(&out, "track_map"), &expected("tiny", "track_map")) <= 1e-3);
-    assert!(abs_err(&output_array(&out, "visibility"), &expected("tiny", "visibility")) <= 1e-3);
+    assert!(rel_err(&output_array(&out, "track_map"), &expected("tiny", "track_map")) <= 1e-5);
+    assert!(abs_err(&output_array(&out, "visibility"), &expected("tiny", "visibility")) <= 1e-5);
     let a = tc3r_io::npz::read_npz(&out).unwrap();
     for k in ["recon_map", "rgb", "fx_fy_cx_cy", "extrinsics_w2c", "frame_indices"] {
         assert!(a.contains_key(k), "output lacks {k}");
     }
     assert!(matches!(a["rgb"].data, ArrayData::U8(_)));
+}
+
+/// The released dtype: golden/tiny with every model tensor stored in bf16 (tests/golden/tiny_bf16).
+#[test]
+fn track_reproduces_golden_tiny_bf16() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.npz");
+    let args = case_track_args(&golden("tiny_bf16"), "input.npz", &out);
+    let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let e = rel_err(&output_array(&out, "track_map"), &expected("tiny_bf16", "track_map"));
+    let v = abs_err(&output_array(&out, "visibility"), &expected("tiny_bf16", "visibility"));
+    assert!(e <= 1e-5 && v <= 1e-5, "track_map {e:e}, visibility {v:e}");
 }
 
 #[test]

@@ -85,6 +85,7 @@ pub struct TrackerBuilder {
     null_context: Option<Source>,
     config: Option<ConfigSource>,
     device: Device,
+    load_progress: Option<ProgressFn>,
 }
 
 impl TrackerBuilder {
@@ -152,6 +153,13 @@ impl TrackerBuilder {
         self.device = d;
         self
     }
+    /// Called as the model lands on the device during [`TrackerBuilder::build`]: `(done,
+    /// total)` parts, the four VAE halves then each DiT block with its LoRA merges (the
+    /// released model: 34 parts, the merges most of the time).
+    pub fn load_progress(mut self, f: ProgressFn) -> Self {
+        self.load_progress = Some(f);
+        self
+    }
 
     /// Open and validate the weights, then upload them to the device (LoRA merged there).
     ///
@@ -180,21 +188,27 @@ impl TrackerBuilder {
         };
         let weights = Weights::from_sources(base.open()?, ckpt.open()?, cfg.as_ref())?;
         let null_context = null_context_from(nc, weights.config().dit.text_dim)?;
+        let progress = self.load_progress;
+        let report = move |done: usize, total: usize| {
+            if let Some(p) = &progress {
+                p(done, total)
+            }
+        };
         let engine = match self.device {
             Device::Cpu => {
                 let be = CpuBackend::new();
-                let m = TrackModel::from_weights(&be, &weights, &null_context)?;
+                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, &report)?;
                 Engine::Cpu(be, Box::new(m))
             }
             Device::Gpu(o) => {
                 let be = GpuBackend::new(o)?;
-                let m = TrackModel::from_weights(&be, &weights, &null_context)?;
+                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, &report)?;
                 Engine::Gpu(Box::new(be), Box::new(m))
             }
             Device::Shared(s) => {
                 let SharedDevice { device, queue, info } = *s;
                 let be = GpuBackend::from_device(device, queue, info)?;
-                let m = TrackModel::from_weights(&be, &weights, &null_context)?;
+                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, &report)?;
                 Engine::Gpu(Box::new(be), Box::new(m))
             }
         };

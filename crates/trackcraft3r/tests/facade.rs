@@ -16,8 +16,31 @@ fn clip() -> Clip {
 fn check_golden(t: &Tracks) {
     let tr = rel_err(&t.track_map, &expected("track_map"));
     let vis = abs_err(&t.visibility, &expected("visibility"));
-    assert!(tr <= 1e-3, "track_map relative error {tr:e}");
-    assert!(vis <= 1e-3, "visibility error {vis:e}");
+    assert!(tr <= 1e-5, "track_map relative error {tr:e}");
+    assert!(vis <= 1e-5, "visibility error {vis:e}");
+}
+
+/// The released dtype through the library: golden/tiny with every model tensor in bf16.
+#[test]
+fn bf16_checkpoint_matches_its_golden() {
+    let g = golden().with_file_name("tiny_bf16");
+    let tracker = Tracker::builder()
+        .base(g.join("base_dit.safetensors"))
+        .checkpoint(g.join("trackcraft3r.safetensors"))
+        .null_context(g.join("null_context.safetensors"))
+        .config(g.join("config.json"))
+        .build()
+        .unwrap();
+    let t = tracker
+        .track(&Clip::from_npz(g.join("input.npz")).unwrap(), &TrackOptions::default())
+        .unwrap();
+    let want = |n: &str| {
+        let f = trackcraft3r::internals::weights::TensorFile::open(g.join("expected.safetensors")).unwrap();
+        f.tensor(n).unwrap().to_f32_vec().unwrap()
+    };
+    let tr = rel_err(&t.track_map, &want("track_map"));
+    let vis = abs_err(&t.visibility, &want("visibility"));
+    assert!(tr <= 1e-5 && vis <= 1e-5, "track_map {tr:e}, visibility {vis:e}");
 }
 
 #[test]

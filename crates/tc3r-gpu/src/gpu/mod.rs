@@ -570,6 +570,10 @@ impl Backend for GpuBackend {
         self.ctx.take_error()
     }
 
+    fn sync(&self) -> Result<()> {
+        GpuBackend::sync(self)
+    }
+
     fn memory(&self) -> (u64, u64) {
         self.pool.memory()
     }

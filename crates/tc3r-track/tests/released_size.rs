@@ -1,0 +1,86 @@
+//! The released model's dimensions and dtype on every commit: dim 1536, 12 heads of 128, ffn
+//! 8960, text dim 4096 (512 context rows), LoRA rank 1024 on every released target, VAE dim 96,
+//! every tensor of both files bf16 as released (the LoRA pairs and the null context too), with 2
+//! of the 30 DiT layers and random weights of sane scale generated here (seeded), not committed.
+//! This runs the real binding sizes, the rank-1024 bf16 merges on the device and the bf16
+//! weight paths of every network, on lavapipe and on the CPU reference.
+
+use std::borrow::Cow;
+use std::path::Path;
+
+use tc3r_gpu::cpu::CpuBackend;
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
+use tc3r_gpu::{Backend, DType};
+use tc3r_model::model::resident_weight_bytes;
+use tc3r_model::{network_configs, HostTensor, TrackModel};
+use tc3r_track::synth::{build_model, clip, SynthConfig};
+use tc3r_track::{track_clip, RunOptions};
+use tc3r_weights::{Config, Weights};
+
+const FRAMES: usize = 2;
+const H: usize = 32;
+const W: usize = 48;
+
+fn released_2_layers() -> (Weights, HostTensor<'static>) {
+    let c = SynthConfig::released(2, H, W);
+    let m = build_model(&c, 2026);
+    let cfg = Config::from_json_str(&m.config_json, Path::new("released-size/config.json")).unwrap();
+    let w = Weights::from_sources(Box::new(m.base), Box::new(m.ckpt), Some(&cfg)).unwrap();
+    let bytes = m
+        .null_context
+        .iter()
+        .flat_map(|x| half::bf16::from_f32(*x).to_le_bytes())
+        .collect();
+    let null = HostTensor {
+        dtype: DType::BF16,
+        shape: vec![m.text_len, m.text_dim],
+        bytes: Cow::Owned(bytes),
+    };
+    (w, null)
+}
+
+fn run<B: Backend>(be: &B, w: &Weights, null: &HostTensor<'_>) -> (Vec<f32>, Vec<f32>, u64) {
+    let live0 = be.memory().0;
+    let model = TrackModel::from_weights(be, w, null).expect("the released-size bf16 model loads");
+    let resident = be.memory().0 - live0;
+    let out = track_clip(be, &model, &clip(FRAMES, H, W), &RunOptions::default()).unwrap();
+    (out.track_map, out.visibility, resident)
+}
+
+fn max_rel(a: &[f32], b: &[f32]) -> f32 {
+    let scale = b.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-12);
+    a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale
+}
+
+#[test]
+fn released_dimensions_bf16_two_layers_gpu_matches_cpu_reference() {
+    let (w, null) = released_2_layers();
+    let cfg = w.config();
+    assert_eq!(
+        (cfg.dit.dim, cfg.dit.ffn_dim, cfg.dit.text_dim, cfg.vae.dim),
+        (1536, 8960, 4096, 96)
+    );
+    let (dc, vc) = network_configs(cfg);
+
+    let gpu = GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)");
+    let (g_tracks, g_vis, g_resident) = run(&gpu, &w, &null);
+    // Weights stay bf16 on the device, merged ones included: exactly what the planner counts.
+    assert_eq!(g_resident, resident_weight_bytes(&dc, &vc, DType::BF16, null.shape[0]));
+    assert_eq!(g_tracks.len(), FRAMES * H * W * 3);
+    assert!(
+        g_tracks.iter().chain(&g_vis).all(|x| x.is_finite()),
+        "non-finite output"
+    );
+    assert!(g_vis.iter().all(|v| (0.0..=1.0).contains(v)));
+
+    let (c_tracks, c_vis, _) = run(&CpuBackend::new(), &w, &null);
+    let (et, ev) = (
+        max_rel(&g_tracks, &c_tracks),
+        g_vis.iter().zip(&c_vis).fold(0f32, |m, (a, b)| m.max((a - b).abs())),
+    );
+    println!("released size, 2 layers, bf16: tracks {et:.2e} relative, visibility {ev:.2e} absolute");
+    // Both round every merged weight once to bf16; f32 (GPU) and f64 (CPU) sums can round a
+    // rare weight to the neighbouring bf16 value (measured 1.8e-6 on lavapipe), hence 2e-5.
+    assert!(et < 2e-5, "tracks differ by {et:e}");
+    assert!(ev < 2e-5, "visibility differs by {ev:e}");
+}

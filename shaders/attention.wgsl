@@ -29,6 +29,12 @@
 
 override D4: bool = false; // d % 4 == 0
 override V4: bool = false; // dv % 4 == 0
+// Split keys (keys or values beyond one binding window): 0 all keys at once; 1 the first key
+// piece, which also stores each row's maximum and sum in `stats`; 2 a later piece, merged with
+// the earlier ones (out holds their normalized result, stats their maxima and sums) through
+// the log-sum-exp rescaling. `stats` holds two slots per (row, head), (m, l, m', l'): a piece
+// reads one and writes the other (p.slot), so no workgroup reads what another rewrites.
+override SPLIT: u32 = 0u;
 
 const BQ: u32 = 16u;
 const BKV: u32 = 64u;
@@ -41,7 +47,8 @@ struct Params {
     d: u32,
     dv: u32,
     scale: f32,
-    _p0: u32,
+    // SPLIT: the stats slot this piece writes (the other one is read).
+    slot: u32,
     _p1: u32,
 }
 
@@ -50,6 +57,7 @@ struct Params {
 @group(0) @binding(2) var<storage, read> v: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
 @group(0) @binding(4) var<uniform> p: Params;
+@group(0) @binding(5) var<storage, read_write> stats: array<vec4<f32>>;
 
 // Scores, then probabilities, of one key tile: St[(key * BQ + row) / 4][row % 4].
 var<workgroup> St: array<vec4<f32>, 256>; // BKV * BQ / 4
@@ -128,15 +136,68 @@ fn load_v4(kr: u32, c: u32) -> vec4<f32> {
     return vec4<f32>(vs(kr + min(c, dv - 1u)), vs(kr + min(c + 1u, dv - 1u)), vs(kr + min(c + 2u, dv - 1u)), vs(kr + min(c + 3u, dv - 1u)));
 }
 
-fn store(gq: u32, rowbase: u32, c: u32, o: vec4<f32>, inv: f32) {
+fn store(gq: u32, rowbase: u32, c: u32, o: vec4<f32>, inv: f32, fp: f32) {
     if (gq >= p.nq) {
         return;
     }
     for (var j = 0u; j < 4u; j++) {
         if (c + j < p.dv) {
-            out[rowbase + c + j] = o[j] * inv;
+            let i = rowbase + c + j;
+            if (SPLIT == 2u) {
+                out[i] = o[j] * inv + out[i] * fp;
+            } else {
+                out[i] = o[j] * inv;
+            }
         }
     }
+}
+
+// SPLIT: factors of this piece's output (fo) and of the earlier pieces' (fp) for rows
+// r .. r + 3 of head hi, given this piece's row maxima m and sums t; `write` stores the merged
+// maxima and sums.
+struct Merge {
+    fo: vec4<f32>,
+    fp: vec4<f32>,
+}
+
+fn merge_rows(r: u32, hi: u32, m: vec4<f32>, t: vec4<f32>, write: bool) -> Merge {
+    var fo = 1.0 / t;
+    var fp = vec4<f32>(0.0);
+    var mm = m;
+    var ll = t;
+    let ws = p.slot;
+    if (SPLIT == 2u) {
+        var pm = vec4<f32>(0.0);
+        var pl = vec4<f32>(0.0);
+        for (var j = 0u; j < 4u; j++) {
+            let s = stats[min(r + j, p.nq - 1u) * p.h + hi];
+            pm[j] = select(s.z, s.x, ws == 1u);
+            pl[j] = select(s.w, s.y, ws == 1u);
+        }
+        mm = max(pm, m);
+        let a = exp(pm - mm) * pl;
+        let b = exp(m - mm);
+        ll = a + b * t;
+        fo = b / ll;
+        fp = a / ll;
+    }
+    if (write) {
+        for (var j = 0u; j < 4u; j++) {
+            if (r + j < p.nq) {
+                let i = (r + j) * p.h + hi;
+                var s = stats[i];
+                if (ws == 0u) {
+                    s.x = mm[j];
+                    s.y = ll[j];
+                } else {
+                    s.z = mm[j];
+                    s.w = ll[j];
+                }
+                stats[i] = s;
+            }
+        }
+    }
+    return Merge(fo, fp);
 }
 
 // Invocation tid of workgroup wid; `lane` is passed on to q16.
@@ -703,152 +764,187 @@ fn attention_main(tid: u32, wid: vec3<u32>, lane: u32) {
         t2 += Pm[((g * BQ + r0) >> 2u) + 2u];
         t3 += Pm[((g * BQ + r0) >> 2u) + 3u];
     }
-    let inv0 = 1.0 / t0;
-    let inv1 = 1.0 / t1;
-    let inv2 = 1.0 / t2;
-    let inv3 = 1.0 / t3;
+    var inv0 = 1.0 / t0;
+    var inv1 = 1.0 / t1;
+    var inv2 = 1.0 / t2;
+    var inv3 = 1.0 / t3;
+    var fp0 = vec4<f32>(0.0);
+    var fp1 = vec4<f32>(0.0);
+    var fp2 = vec4<f32>(0.0);
+    var fp3 = vec4<f32>(0.0);
+    if (SPLIT != 0u) {
+        let wr = tid == 0u && wid.z == 0u;
+        let g0 = merge_rows(q0 + r0 + 0u, hi, m0, t0, wr);
+        let g1 = merge_rows(q0 + r0 + 4u, hi, m1, t1, wr);
+        let g2 = merge_rows(q0 + r0 + 8u, hi, m2, t2, wr);
+        let g3 = merge_rows(q0 + r0 + 12u, hi, m3, t3, wr);
+        inv0 = g0.fo;
+        inv1 = g1.fo;
+        inv2 = g2.fo;
+        inv3 = g3.fo;
+        fp0 = g0.fp;
+        fp1 = g1.fp;
+        fp2 = g2.fp;
+        fp3 = g3.fp;
+    }
     {
         let gq = q0 + r0 + 0u;
         let inv = inv0.x;
+        let fp = fp0.x;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o0a, inv);
-        store(gq, rowbase, cc + 4u, o0b, inv);
-        store(gq, rowbase, cc + 8u, o0c, inv);
-        store(gq, rowbase, cc + 12u, o0d, inv);
+        store(gq, rowbase, cc + 0u, o0a, inv, fp);
+        store(gq, rowbase, cc + 4u, o0b, inv, fp);
+        store(gq, rowbase, cc + 8u, o0c, inv, fp);
+        store(gq, rowbase, cc + 12u, o0d, inv, fp);
     }
     {
         let gq = q0 + r0 + 1u;
         let inv = inv0.y;
+        let fp = fp0.y;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o1a, inv);
-        store(gq, rowbase, cc + 4u, o1b, inv);
-        store(gq, rowbase, cc + 8u, o1c, inv);
-        store(gq, rowbase, cc + 12u, o1d, inv);
+        store(gq, rowbase, cc + 0u, o1a, inv, fp);
+        store(gq, rowbase, cc + 4u, o1b, inv, fp);
+        store(gq, rowbase, cc + 8u, o1c, inv, fp);
+        store(gq, rowbase, cc + 12u, o1d, inv, fp);
     }
     {
         let gq = q0 + r0 + 2u;
         let inv = inv0.z;
+        let fp = fp0.z;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o2a, inv);
-        store(gq, rowbase, cc + 4u, o2b, inv);
-        store(gq, rowbase, cc + 8u, o2c, inv);
-        store(gq, rowbase, cc + 12u, o2d, inv);
+        store(gq, rowbase, cc + 0u, o2a, inv, fp);
+        store(gq, rowbase, cc + 4u, o2b, inv, fp);
+        store(gq, rowbase, cc + 8u, o2c, inv, fp);
+        store(gq, rowbase, cc + 12u, o2d, inv, fp);
     }
     {
         let gq = q0 + r0 + 3u;
         let inv = inv0.w;
+        let fp = fp0.w;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o3a, inv);
-        store(gq, rowbase, cc + 4u, o3b, inv);
-        store(gq, rowbase, cc + 8u, o3c, inv);
-        store(gq, rowbase, cc + 12u, o3d, inv);
+        store(gq, rowbase, cc + 0u, o3a, inv, fp);
+        store(gq, rowbase, cc + 4u, o3b, inv, fp);
+        store(gq, rowbase, cc + 8u, o3c, inv, fp);
+        store(gq, rowbase, cc + 12u, o3d, inv, fp);
     }
     {
         let gq = q0 + r0 + 4u;
         let inv = inv1.x;
+        let fp = fp1.x;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o4a, inv);
-        store(gq, rowbase, cc + 4u, o4b, inv);
-        store(gq, rowbase, cc + 8u, o4c, inv);
-        store(gq, rowbase, cc + 12u, o4d, inv);
+        store(gq, rowbase, cc + 0u, o4a, inv, fp);
+        store(gq, rowbase, cc + 4u, o4b, inv, fp);
+        store(gq, rowbase, cc + 8u, o4c, inv, fp);
+        store(gq, rowbase, cc + 12u, o4d, inv, fp);
     }
     {
         let gq = q0 + r0 + 5u;
         let inv = inv1.y;
+        let fp = fp1.y;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o5a, inv);
-        store(gq, rowbase, cc + 4u, o5b, inv);
-        store(gq, rowbase, cc + 8u, o5c, inv);
-        store(gq, rowbase, cc + 12u, o5d, inv);
+        store(gq, rowbase, cc + 0u, o5a, inv, fp);
+        store(gq, rowbase, cc + 4u, o5b, inv, fp);
+        store(gq, rowbase, cc + 8u, o5c, inv, fp);
+        store(gq, rowbase, cc + 12u, o5d, inv, fp);
     }
     {
         let gq = q0 + r0 + 6u;
         let inv = inv1.z;
+        let fp = fp1.z;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o6a, inv);
-        store(gq, rowbase, cc + 4u, o6b, inv);
-        store(gq, rowbase, cc + 8u, o6c, inv);
-        store(gq, rowbase, cc + 12u, o6d, inv);
+        store(gq, rowbase, cc + 0u, o6a, inv, fp);
+        store(gq, rowbase, cc + 4u, o6b, inv, fp);
+        store(gq, rowbase, cc + 8u, o6c, inv, fp);
+        store(gq, rowbase, cc + 12u, o6d, inv, fp);
     }
     {
         let gq = q0 + r0 + 7u;
         let inv = inv1.w;
+        let fp = fp1.w;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o7a, inv);
-        store(gq, rowbase, cc + 4u, o7b, inv);
-        store(gq, rowbase, cc + 8u, o7c, inv);
-        store(gq, rowbase, cc + 12u, o7d, inv);
+        store(gq, rowbase, cc + 0u, o7a, inv, fp);
+        store(gq, rowbase, cc + 4u, o7b, inv, fp);
+        store(gq, rowbase, cc + 8u, o7c, inv, fp);
+        store(gq, rowbase, cc + 12u, o7d, inv, fp);
     }
     {
         let gq = q0 + r0 + 8u;
         let inv = inv2.x;
+        let fp = fp2.x;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o8a, inv);
-        store(gq, rowbase, cc + 4u, o8b, inv);
-        store(gq, rowbase, cc + 8u, o8c, inv);
-        store(gq, rowbase, cc + 12u, o8d, inv);
+        store(gq, rowbase, cc + 0u, o8a, inv, fp);
+        store(gq, rowbase, cc + 4u, o8b, inv, fp);
+        store(gq, rowbase, cc + 8u, o8c, inv, fp);
+        store(gq, rowbase, cc + 12u, o8d, inv, fp);
     }
     {
         let gq = q0 + r0 + 9u;
         let inv = inv2.y;
+        let fp = fp2.y;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o9a, inv);
-        store(gq, rowbase, cc + 4u, o9b, inv);
-        store(gq, rowbase, cc + 8u, o9c, inv);
-        store(gq, rowbase, cc + 12u, o9d, inv);
+        store(gq, rowbase, cc + 0u, o9a, inv, fp);
+        store(gq, rowbase, cc + 4u, o9b, inv, fp);
+        store(gq, rowbase, cc + 8u, o9c, inv, fp);
+        store(gq, rowbase, cc + 12u, o9d, inv, fp);
     }
     {
         let gq = q0 + r0 + 10u;
         let inv = inv2.z;
+        let fp = fp2.z;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o10a, inv);
-        store(gq, rowbase, cc + 4u, o10b, inv);
-        store(gq, rowbase, cc + 8u, o10c, inv);
-        store(gq, rowbase, cc + 12u, o10d, inv);
+        store(gq, rowbase, cc + 0u, o10a, inv, fp);
+        store(gq, rowbase, cc + 4u, o10b, inv, fp);
+        store(gq, rowbase, cc + 8u, o10c, inv, fp);
+        store(gq, rowbase, cc + 12u, o10d, inv, fp);
     }
     {
         let gq = q0 + r0 + 11u;
         let inv = inv2.w;
+        let fp = fp2.w;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o11a, inv);
-        store(gq, rowbase, cc + 4u, o11b, inv);
-        store(gq, rowbase, cc + 8u, o11c, inv);
-        store(gq, rowbase, cc + 12u, o11d, inv);
+        store(gq, rowbase, cc + 0u, o11a, inv, fp);
+        store(gq, rowbase, cc + 4u, o11b, inv, fp);
+        store(gq, rowbase, cc + 8u, o11c, inv, fp);
+        store(gq, rowbase, cc + 12u, o11d, inv, fp);
     }
     {
         let gq = q0 + r0 + 12u;
         let inv = inv3.x;
+        let fp = fp3.x;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o12a, inv);
-        store(gq, rowbase, cc + 4u, o12b, inv);
-        store(gq, rowbase, cc + 8u, o12c, inv);
-        store(gq, rowbase, cc + 12u, o12d, inv);
+        store(gq, rowbase, cc + 0u, o12a, inv, fp);
+        store(gq, rowbase, cc + 4u, o12b, inv, fp);
+        store(gq, rowbase, cc + 8u, o12c, inv, fp);
+        store(gq, rowbase, cc + 12u, o12d, inv, fp);
     }
     {
         let gq = q0 + r0 + 13u;
         let inv = inv3.y;
+        let fp = fp3.y;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o13a, inv);
-        store(gq, rowbase, cc + 4u, o13b, inv);
-        store(gq, rowbase, cc + 8u, o13c, inv);
-        store(gq, rowbase, cc + 12u, o13d, inv);
+        store(gq, rowbase, cc + 0u, o13a, inv, fp);
+        store(gq, rowbase, cc + 4u, o13b, inv, fp);
+        store(gq, rowbase, cc + 8u, o13c, inv, fp);
+        store(gq, rowbase, cc + 12u, o13d, inv, fp);
     }
     {
         let gq = q0 + r0 + 14u;
         let inv = inv3.z;
+        let fp = fp3.z;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o14a, inv);
-        store(gq, rowbase, cc + 4u, o14b, inv);
-        store(gq, rowbase, cc + 8u, o14c, inv);
-        store(gq, rowbase, cc + 12u, o14d, inv);
+        store(gq, rowbase, cc + 0u, o14a, inv, fp);
+        store(gq, rowbase, cc + 4u, o14b, inv, fp);
+        store(gq, rowbase, cc + 8u, o14c, inv, fp);
+        store(gq, rowbase, cc + 12u, o14d, inv, fp);
     }
     {
         let gq = q0 + r0 + 15u;
         let inv = inv3.w;
+        let fp = fp3.w;
         let rowbase = ((bi * nq + min(gq, nq - 1u)) * H + hi) * dv;
-        store(gq, rowbase, cc + 0u, o15a, inv);
-        store(gq, rowbase, cc + 4u, o15b, inv);
-        store(gq, rowbase, cc + 8u, o15c, inv);
-        store(gq, rowbase, cc + 12u, o15d, inv);
+        store(gq, rowbase, cc + 0u, o15a, inv, fp);
+        store(gq, rowbase, cc + 4u, o15b, inv, fp);
+        store(gq, rowbase, cc + 8u, o15c, inv, fp);
+        store(gq, rowbase, cc + 12u, o15d, inv, fp);
     }
 }

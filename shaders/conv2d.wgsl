@@ -34,6 +34,9 @@ override ROW3: bool = false;
 override X4: bool = false;
 // dtype of the blocked ROW3 weight wp (0 f32, 1 f16, 2 bf16).
 override WP_DTYPE: u32 = 0u;
+// Add to the output instead of storing (input-channel slabs of an operand beyond one binding
+// window, accumulated slab after slab; the bias comes with the last).
+override ACC: bool = false;
 
 const TM: u32 = 8u;
 const TN: u32 = 8u;
@@ -51,6 +54,12 @@ struct Params {
     stride: u32,
     pad_top: u32,
     pad_left: u32,
+    // Channel slabs (operands beyond one binding window): x and out hold input channels
+    // c0 .. c0 + c and output channels o0 .. o0 + o of a weight with cw input channels.
+    cw: u32,
+    c0: u32,
+    o0: u32,
+    _p0: u32,
 }
 
 @group(0) @binding(0) var<storage, read> x: array<f32>;
@@ -146,9 +155,13 @@ fn store(o: u32, bi: u32, pix: u32, ok: bool, v: f32) {
     if (ok && o < p.o) {
         var r = v;
         if (HAS_BIAS) {
-            r += bias[o];
+            r += bias[p.o0 + o];
         }
-        out[(bi * p.o + o) * p.ho * p.wo + pix] = r;
+        let i = (bi * p.o + o) * p.ho * p.wo + pix;
+        if (ACC) {
+            r += out[i];
+        }
+        out[i] = r;
     }
 }
 
@@ -168,21 +181,23 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     let M = p.o;
     let C = p.c;
     let KK = p.kh * p.kw;
-    let K = C * KK;
+    // weight rows o0 + m (cw * KK long) from column c0 * KK
+    let K = p.cw * KK;
+    let k0 = p.c0 * KK;
     let HW = p.h * p.w;
     let m0 = (wid.y * WG_Y + ly) * TM;
     let t = wid.x * WG_X + lx;
-    let wr0 = min(m0 + 0u, M - 1u) * K;
-    let wr1 = min(m0 + 1u, M - 1u) * K;
-    let wr2 = min(m0 + 2u, M - 1u) * K;
-    let wr3 = min(m0 + 3u, M - 1u) * K;
-    let wr4 = min(m0 + 4u, M - 1u) * K;
-    let wr5 = min(m0 + 5u, M - 1u) * K;
-    let wr6 = min(m0 + 6u, M - 1u) * K;
-    let wr7 = min(m0 + 7u, M - 1u) * K;
+    let wr0 = (p.o0 + min(m0 + 0u, M - 1u)) * K + k0;
+    let wr1 = (p.o0 + min(m0 + 1u, M - 1u)) * K + k0;
+    let wr2 = (p.o0 + min(m0 + 2u, M - 1u)) * K + k0;
+    let wr3 = (p.o0 + min(m0 + 3u, M - 1u)) * K + k0;
+    let wr4 = (p.o0 + min(m0 + 4u, M - 1u)) * K + k0;
+    let wr5 = (p.o0 + min(m0 + 5u, M - 1u)) * K + k0;
+    let wr6 = (p.o0 + min(m0 + 6u, M - 1u)) * K + k0;
+    let wr7 = (p.o0 + min(m0 + 7u, M - 1u)) * K + k0;
     let wrs = WRows(wr0, wr1, wr2, wr3, wr4, wr5, wr6, wr7);
     // The weight row a subgroup lane loads for the others (conv2d_subgroup.wgsl).
-    let wm = min(m0 + (lane & 7u), M - 1u) * K;
+    let wm = (p.o0 + min(m0 + (lane & 7u), M - 1u)) * K + k0;
     var c0a = vec4<f32>(0.0);
     var c0b = vec4<f32>(0.0);
     var c1a = vec4<f32>(0.0);
@@ -207,7 +222,7 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
         let bi = min(row / p.ho, p.batch - 1u);
         let oy = row % p.ho;
         let ix0 = i32(ox0) - i32(p.pad_left);
-        let tb = (wid.y * WG_Y + ly) * C * 9u;
+        let tb = (p.o0 / TM + wid.y * WG_Y + ly) * p.cw * 9u + p.c0 * 9u;
         let W = p.w;
         // X4: inputs ox0 - 1 (l), ox0 .. ox0 + 7 (two vec4 m, h), ox0 + 8 (r)
         let okm = ox0 < W;

@@ -13,13 +13,16 @@ pub enum Error {
         dtype: crate::DType,
         detail: String,
     },
-    /// A buffer would exceed the device's storage-buffer binding limit.
-    #[error("{op}: buffer of {bytes} bytes for shape {shape:?} exceeds the device's storage-buffer binding limit of {limit} bytes")]
+    /// A buffer, or the part of it one dispatch must bind, would exceed a device limit: the
+    /// largest buffer, the storage-buffer binding limit (weights and the smallest piece an op
+    /// splits an operand into must fit one binding) or 32-bit indexing (`what` says which).
+    #[error("{op}: {bytes} bytes for shape {shape:?} exceed {what} ({limit} bytes)")]
     TooLarge {
         op: &'static str,
         shape: Vec<usize>,
         bytes: u64,
         limit: u64,
+        what: &'static str,
     },
     /// No suitable adapter was found.
     #[error("no GPU adapter found{detail}")]

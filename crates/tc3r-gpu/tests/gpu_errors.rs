@@ -84,8 +84,11 @@ impl ReshapeCheck for GpuBackend {
 #[test]
 fn oversized_buffer_is_too_large() {
     let be = gpu();
-    let limit = be.max_binding_bytes();
-    println!("binding limit {limit} bytes");
+    let limit = be.max_tensor_bytes();
+    println!(
+        "largest buffer {limit} bytes, binding window {} bytes",
+        be.max_binding_bytes()
+    );
     let n = (limit / 4 + 1) as usize;
     match be.upload(&[n], &[]) {
         Err(Error::TooLarge {
@@ -108,6 +111,26 @@ fn oversized_buffer_is_too_large() {
     let w = be.upload(&[16, 1], &[1.0; 16]).unwrap();
     assert!(be.linear(&x, &w, None, Act::None).is_ok());
     assert!(be.memory().0 < limit);
+}
+
+/// A weight must fit one binding window (ops split only their activations): under a small
+/// window a linear layer whose weight exceeds it fails with a typed error naming the op and
+/// the weight's shape, while one whose activations exceed it splits and succeeds.
+#[test]
+fn weight_beyond_the_binding_window_is_too_large() {
+    let be = gpu().with_binding_limit(4096);
+    let x = be.upload(&[4, 64], &[0.5; 256]).unwrap();
+    let w = be.upload(&[32, 64], &[0.25; 2048]).unwrap();
+    match be.linear(&x, &w, None, Act::None) {
+        Err(Error::TooLarge {
+            op: "linear", shape, ..
+        }) => assert_eq!(shape, vec![32, 64]),
+        other => panic!("expected TooLarge for the weight, got {other:?}"),
+    }
+    let x = be.upload(&[200, 8], &[0.5; 1600]).unwrap();
+    let w = be.upload(&[16, 8], &[0.25; 128]).unwrap();
+    let y = be.download(&be.linear(&x, &w, None, Act::None).unwrap()).unwrap();
+    assert!(y.iter().all(|&v| v == 1.0), "split linear result");
 }
 
 /// The profiler counts every dispatch under its op and kernel, changes no result, and stops

@@ -720,3 +720,185 @@ fn blocked_conv_weight_round_trip_and_misuse() {
         .unwrap();
     assert_eq!(cpu.download(&w).unwrap(), vec![0.5; 72]);
 }
+
+/// Binding window of the split-path registry: small enough that every case's activations
+/// exceed it (its weights still fit).
+const SPLIT_WINDOW: u64 = 8192;
+
+/// Cases whose activations exceed [`SPLIT_WINDOW`], and whether the split result must equal
+/// the unsplit one bit for bit (every split that keeps each output's summation order; split
+/// keys in attention and input-channel slabs in conv2d reassociate sums).
+fn split_cases() -> Vec<(Case, bool)> {
+    use DType::{BF16, F16, F32};
+    let mut v = vec![
+        (linear(&[300], 40, 20, F32, true, Act::Gelu), true),
+        (linear(&[7, 30], 64, 24, BF16, false, Act::None), true),
+        (linear(&[130], 45, 29, F16, true, Act::Silu), true),
+        (
+            case(
+                Op::LayerNorm {
+                    weight: true,
+                    bias: true,
+                },
+                vec![inp(&[300, 37]), inp(&[37]), inp(&[37])],
+                1e-4,
+            ),
+            true,
+        ),
+        (case(Op::RmsNorm, vec![inp(&[200, 45]), inp(&[45])], 1e-4), true),
+        (
+            case(
+                Op::LayerNormModulate,
+                vec![inp(&[100, 48]), inp(&[48]), inp(&[48])],
+                1e-4,
+            ),
+            true,
+        ),
+        (
+            case(Op::Modulate, vec![inp(&[300, 37]), inp(&[37]), inp(&[37])], 1e-5),
+            true,
+        ),
+        (
+            case(
+                Op::GatedResidual,
+                vec![inp(&[300, 37]), inp(&[37]), inp(&[300, 37])],
+                1e-5,
+            ),
+            true,
+        ),
+        (case(Op::Unary(Unary::Gelu), vec![inp(&[5001])], 1e-5), true),
+        (
+            case(Op::Binary(Binary::Add), vec![inp(&[3, 2001]), inp(&[3, 2001])], 1e-6),
+            true,
+        ),
+        (rope(200, 2, 24), true),
+        // queries split; keys split (merged by log-sum-exp); batched; dv over several chunks
+        (attn(1, 100, 130, 2, 16, 16), false),
+        (attn(2, 64, 64, 1, 32, 32), false),
+        (attn(1, 40, 50, 1, 32, 200), false),
+        (attn(1, 300, 20, 1, 8, 8), true),
+        // conv2d: channel slabs (3x3 blocked per call and at upload, f16; 1x1; stride 2), image groups
+        (conv(1, 12, (12, 20), 16, 3, 1, [1, 1, 1, 1], F32, true), false),
+        (conv_prepared(1, 12, (12, 20), 16, 3, 1, [1, 1, 1, 1], F16, true), false),
+        (conv(2, 12, (12, 20), 13, 1, 1, [0; 4], F32, true), false),
+        (conv(1, 12, (12, 20), 16, 3, 2, [0, 1, 0, 1], BF16, true), false),
+        (conv(6, 4, (8, 12), 6, 3, 1, [1, 1, 1, 1], F32, true), true),
+        (
+            case(
+                Op::ChannelRmsNorm { silu: true },
+                vec![inp(&[2, 12, 12, 20]), inp(&[12])],
+                1e-5,
+            ),
+            true,
+        ),
+        (
+            case(
+                Op::ChannelRmsNorm { silu: false },
+                vec![inp(&[12, 16, 3, 5]), inp(&[16])],
+                1e-5,
+            ),
+            true,
+        ),
+        (case(Op::ChannelMean, vec![inp(&[2, 12, 240])], 1e-5), true),
+        (case(Op::ChannelMean, vec![inp(&[6, 4, 96])], 1e-5), true),
+        (case(Op::Upsample, vec![inp(&[2, 4, 12, 20])], 1e-6), true),
+        (
+            case(
+                Op::Patchify {
+                    frames: 3,
+                    h: 12,
+                    w: 20,
+                },
+                vec![inp(&[8, 3, 12, 20])],
+                1e-6,
+            ),
+            true,
+        ),
+        (
+            case(
+                Op::Unpatchify {
+                    frames: 3,
+                    hp: 6,
+                    wp: 10,
+                },
+                vec![inp(&[180, 32])],
+                1e-6,
+            ),
+            true,
+        ),
+        (
+            case(Op::Permute(vec![3, 1, 0, 2]), vec![inp(&[6, 8, 10, 12])], 1e-6),
+            true,
+        ),
+        (
+            case(
+                Op::Slice {
+                    axis: 1,
+                    start: 5,
+                    end: 60,
+                },
+                vec![inp(&[40, 100])],
+                1e-6,
+            ),
+            true,
+        ),
+        (
+            case(Op::Concat { axis: 1 }, vec![inp(&[20, 50]), inp(&[20, 70])], 1e-6),
+            true,
+        ),
+    ];
+    for (c, _) in v.iter_mut() {
+        c.label = "split".into();
+    }
+    v
+}
+
+/// The split paths: under a binding window of [`SPLIT_WINDOW`] bytes every case runs in
+/// more dispatches than without it (counted by the profiler), matches the CPU reference
+/// within its tolerance, and matches the unsplit run (bit for bit where the split keeps the
+/// summation order).
+#[test]
+fn ops_registry_split() {
+    let whole = gpu();
+    let split = gpu().with_binding_limit(SPLIT_WINDOW);
+    assert_eq!(split.max_binding_bytes(), SPLIT_WINDOW);
+    let cpu = CpuBackend::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(0x5b11_7000);
+    let mut failed = Vec::new();
+    let calls = |be: &GpuBackend, c: &Case, data: &[Vec<u8>]| {
+        be.start_profile().unwrap();
+        let r = run(be, c, data);
+        let n: u64 = be.take_profile().unwrap().iter().map(|k| k.calls).sum();
+        (r, n)
+    };
+    for (i, (c, exact)) in split_cases().iter().enumerate() {
+        let data: Vec<Vec<u8>> = c.inputs.iter().map(|inp| gen(&mut rng, inp)).collect();
+        let (u, nu) = calls(&whole, c, &data);
+        let (s, ns) = calls(&split, c, &data);
+        let r = run(&cpu, c, &data);
+        let (status, err, diff) = match (&u, &s, &r) {
+            (Ok(u), Ok(s), Ok(r)) => {
+                let e = nerr(s, r);
+                let d = nerr(s, u);
+                let ok = e <= c.tol && ns > nu && (!exact || s == u);
+                (if ok { "ok" } else { "FAIL" }, e, d)
+            }
+            _ => ("ERROR", f32::INFINITY, f32::INFINITY),
+        };
+        let shapes: Vec<String> = c.inputs.iter().map(|i| format!("{:?}", i.shape)).collect();
+        println!(
+            "[{i:3}] {:<20} {:<46} err {err:9.2e} tol {:.0e} vs unsplit {diff:9.2e}{} dispatches {nu} -> {ns}  {status}",
+            c.op.name(),
+            shapes.join(" "),
+            c.tol,
+            if *exact { " (exact)" } else { "" },
+        );
+        for e in [&u, &s, &r].into_iter().filter_map(|x| x.as_ref().err()) {
+            println!("      error: {e}");
+        }
+        if status != "ok" {
+            failed.push(i);
+        }
+    }
+    assert!(failed.is_empty(), "failing split cases: {failed:?}");
+}

@@ -8,6 +8,7 @@ mod context;
 mod ops;
 mod pipeline;
 mod pool;
+mod split;
 mod tensor;
 
 use std::collections::HashMap;
@@ -17,11 +18,13 @@ use std::time::Instant;
 pub use context::{GpuFeatures, GpuOptions, ADAPTER_ENV};
 pub use pipeline::{validate_wgsl, Bind, Shader, ALL_SHADERS};
 pub use pool::{size_class, PooledBuffer};
+pub use split::{attention_scratch_elems, channel_rms_norm_scratch_elems};
 pub use tensor::{conv2d_weight_numel, GpuTensor};
 
 use context::Context;
 use pipeline::{Kernel, PipelineCache};
 use pool::{Pool, TENSOR_USAGE};
+use split::Win;
 use wgpu::util::DeviceExt;
 
 use crate::{Act, Backend, Binary, DType, Error, Result, TensorLike, Unary};
@@ -63,6 +66,8 @@ pub struct GpuBackend {
     pending: Mutex<Pending>,
     /// Bound to unused binding slots.
     dummy: wgpu::Buffer,
+    /// Cap on the bytes one binding spans ([`GpuBackend::with_binding_limit`]).
+    binding_cap: u64,
 }
 
 fn lock_err<T>(_: T) -> Error {
@@ -100,7 +105,16 @@ impl GpuBackend {
             cache: PipelineCache::default(),
             pending: Mutex::default(),
             dummy,
+            binding_cap: u64::MAX,
         }
+    }
+
+    /// Bind at most `bytes` of a buffer per kernel binding (rounded down to the device's
+    /// storage offset alignment), below the device's own storage-buffer binding limit: ops then
+    /// split their dispatches as on a device with that limit. For tests of the split paths.
+    pub fn with_binding_limit(mut self, bytes: u64) -> Self {
+        self.binding_cap = bytes;
+        self
     }
 
     /// Start timing every dispatch: from now on each one is submitted alone and waited for, and
@@ -153,12 +167,28 @@ impl GpuBackend {
     pub fn features(&self) -> GpuFeatures {
         self.ctx.features
     }
-    /// Largest tensor buffer in bytes (the storage-buffer binding limit).
+    /// Largest tensor buffer in bytes (the device's `max_buffer_size`). Tensors may exceed the
+    /// storage-buffer binding limit ([`GpuBackend::binding_window`]): ops bind windows of them.
     pub fn max_tensor_bytes(&self) -> u64 {
-        self.ctx
+        self.ctx.limits.max_buffer_size
+    }
+    /// Alignment of a binding window's offset (`min_storage_buffer_offset_alignment`, at least 16).
+    pub(crate) fn window_align(&self) -> u64 {
+        u64::from(self.ctx.limits.min_storage_buffer_offset_alignment).max(16)
+    }
+    /// The most bytes one kernel binding spans: the device's storage-buffer binding limit (and
+    /// the cap of [`GpuBackend::with_binding_limit`]), rounded down to [`Self::window_align`].
+    /// Operands larger than this are bound in windows by ops that split their dispatch; weights
+    /// must fit one.
+    pub fn binding_window(&self) -> u64 {
+        let a = self.window_align();
+        let l = self
+            .ctx
             .limits
             .max_storage_buffer_binding_size
             .min(self.ctx.limits.max_buffer_size)
+            .min(self.binding_cap);
+        (l / a * a).max(a)
     }
     /// Reset the peak reported by [`Backend::memory`] to the current usage.
     pub fn reset_peak_memory(&self) {
@@ -188,6 +218,7 @@ impl GpuBackend {
                 shape: shape.to_vec(),
                 bytes: bytes.unwrap_or(u64::MAX),
                 limit,
+                what: "the device's largest buffer",
             }),
         }
     }
@@ -318,6 +349,21 @@ impl GpuBackend {
         uniform: &[u8],
         groups: [u32; 3],
     ) -> Result<()> {
+        let wins: Vec<Option<Win>> = buffers.iter().map(|b| b.map(Win::whole)).collect();
+        self.dispatch_win(op, kernel, &wins, uniform, groups)
+    }
+
+    /// [`GpuBackend::dispatch`] binding windows of the buffers: a whole tensor binds the whole
+    /// buffer when it fits [`GpuBackend::binding_window`] (its elements when only they fit; an
+    /// [`Error::TooLarge`] naming the op and shape when not even they do), a window its range.
+    pub(crate) fn dispatch_win(
+        &self,
+        op: &'static str,
+        kernel: &Kernel,
+        buffers: &[Option<Win>],
+        uniform: &[u8],
+        groups: [u32; 3],
+    ) -> Result<()> {
         let maxg = self.ctx.limits.max_compute_workgroups_per_dimension;
         if groups.iter().any(|&g| g > maxg) {
             return Err(Error::Invalid {
@@ -329,7 +375,7 @@ impl GpuBackend {
             return Ok(());
         }
         if op != "conv2d" {
-            if let Some(t) = buffers.iter().flatten().find(|t| t.conv3x3_blocked) {
+            if let Some(t) = buffers.iter().flatten().map(|w| w.t).find(|t| t.conv3x3_blocked) {
                 return Err(Error::Invalid {
                     op,
                     detail: format!(
@@ -349,7 +395,15 @@ impl GpuBackend {
                 usage: wgpu::BufferUsages::UNIFORM,
             }));
         }
-        let mut storage = buffers.iter();
+        let window = self.binding_window();
+        let mut bound = Vec::with_capacity(buffers.len());
+        for w in buffers {
+            bound.push(match w {
+                None => None,
+                Some(w) => Some(w.binding(op, window, self.window_align())?),
+            });
+        }
+        let mut storage = bound.iter();
         let mut entries = Vec::with_capacity(kernel.binds.len());
         for (i, b) in kernel.binds.iter().enumerate() {
             let res = match b {
@@ -357,8 +411,8 @@ impl GpuBackend {
                     Some(u) => u.as_entire_binding(),
                     None => self.dummy.as_entire_binding(),
                 },
-                Bind::Ro | Bind::Rw => match storage.next().copied().flatten() {
-                    Some(t) => t.raw().as_entire_binding(),
+                Bind::Ro | Bind::Rw => match storage.next().and_then(|b| b.clone()) {
+                    Some(b) => b,
                     None => self.dummy.as_entire_binding(),
                 },
             };
@@ -575,7 +629,7 @@ impl Backend for GpuBackend {
     }
 
     fn max_binding_bytes(&self) -> u64 {
-        self.max_tensor_bytes()
+        self.binding_window()
     }
 
     fn release_cached(&self) {

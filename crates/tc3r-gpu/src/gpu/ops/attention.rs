@@ -5,10 +5,12 @@
 
 use super::{shape_err, want_f32, Uniform};
 use crate::gpu::pipeline::{Bind, ATTENTION, ATTENTION_SUBGROUP};
+use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Result};
 
-const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
+/// q, k, v, out, uniform, the split-key statistics (the dummy when the keys are not split).
+const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform, Bind::Rw];
 /// Query rows per workgroup (`BQ` in the shader: 8 invocations of 16 rows x 8 keys / 16 columns).
 const BQ: usize = 16;
 /// Output columns per workgroup (`DVC` in the shader); larger dv runs several chunks.
@@ -52,10 +54,95 @@ impl Attention {
         } else {
             ATTENTION
         };
-        let kernel = be.kernel(shader, "attention", BINDS, &consts)?;
-        let u = Uniform::new().u(nq).u(nk).u(h).u(d).u(dv).f(scale).u(0).u(0);
-        let groups = [nq.div_ceil(BQ) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
-        be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], u.bytes(), groups)?;
+        let window = be.binding_window();
+        if [q, k, v, &out].iter().all(|t| t.byte_len() <= window) {
+            let kernel = be.kernel(shader, "attention", BINDS, &consts)?;
+            let u = Uniform::new().u(nq).u(nk).u(h).u(d).u(dv).f(scale).u(0).u(0);
+            let groups = [nq.div_ceil(BQ) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
+            be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], u.bytes(), groups)?;
+            return Ok(out);
+        }
+        // Per batch item, query pieces and, when its keys or values exceed a window, key
+        // pieces merged through each row's maximum and sum (see shaders/attention.wgsl SPLIT).
+        let align = be.window_align();
+        let (qb, kb, vb, ob, sb) = (
+            (h * d * 4) as u64,
+            (h * d * 4) as u64,
+            (h * dv * 4) as u64,
+            (h * dv * 4) as u64,
+            (h * 16) as u64,
+        );
+        let scratch = split::attention_scratch_elems(&q.shape, &k.shape, &v.shape, window);
+        let stats = if scratch > 0 {
+            Some(be.alloc(OP, &[scratch], DType::F32)?)
+        } else {
+            None
+        };
+        let qrows = if stats.is_some() {
+            vec![qb, ob, sb]
+        } else {
+            vec![qb, ob]
+        };
+        let qp = split::chunks_within(OP, &q.shape, nq, &qrows, window, align)?;
+        let kp = if stats.is_some() {
+            split::chunks_within(OP, &k.shape, nk, &[kb, vb], window, align)?
+        } else {
+            vec![(0, nk)]
+        };
+        if b > 1 {
+            split::check_batch_aligned(OP, &q.shape, nq, &qrows, align)?;
+            split::check_batch_aligned(OP, &k.shape, nk, &[kb, vb], align)?;
+        }
+        let modes: &[u32] = match (&stats, kp.len()) {
+            (None, _) => &[0],
+            (Some(_), 1) => &[1],
+            _ => &[1, 2],
+        };
+        let mut kernels = Vec::with_capacity(3);
+        for mode in 0..3u32 {
+            kernels.push(if !modes.contains(&mode) {
+                None
+            } else if mode == 0 {
+                Some(be.kernel(shader, "attention", BINDS, &consts)?)
+            } else {
+                let c = [consts[0], consts[1], ("SPLIT", mode as f64)];
+                Some(be.kernel(shader, "attention", BINDS, &c)?)
+            });
+        }
+        for bi in 0..b {
+            for &(qs, qe) in &qp {
+                let (q0, q1) = (bi * nq + qs, bi * nq + qe);
+                for (j, &(ks, ke)) in kp.iter().enumerate() {
+                    let (k0, k1) = (bi * nk + ks, bi * nk + ke);
+                    let mode = match (&stats, j) {
+                        (None, _) => 0,
+                        (Some(_), 0) => 1,
+                        _ => 2,
+                    };
+                    let Some(kernel) = &kernels[mode] else {
+                        continue;
+                    };
+                    let u = Uniform::new()
+                        .u(qe - qs)
+                        .u(ke - ks)
+                        .u(h)
+                        .u(d)
+                        .u(dv)
+                        .f(scale)
+                        .u(j % 2)
+                        .u(0);
+                    let bufs = [
+                        Some(Win::rows(q, q0, q1, qb)),
+                        Some(Win::rows(k, k0, k1, kb)),
+                        Some(Win::rows(v, k0, k1, vb)),
+                        Some(Win::rows(&out, q0, q1, ob)),
+                        stats.as_ref().map(|s| Win::rows(s, q0, q1, sb)),
+                    ];
+                    let groups = [(qe - qs).div_ceil(BQ) as u32, h as u32, dv.div_ceil(DVC) as u32];
+                    be.dispatch_win(OP, kernel, &bufs, u.bytes(), groups)?;
+                }
+            }
+        }
         Ok(out)
     }
 }

@@ -2,10 +2,13 @@
 
 use super::{grid1d, shape_err, want_f32, Uniform, WG1D};
 use crate::gpu::pipeline::{Bind, CHANNEL};
+use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Result};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
+/// channel_apply: x, gamma, out, uniform, the sums of squares.
+const APPLY_BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform, Bind::Ro];
 
 /// Op struct of the channel shader. Uniform: `b, c, p, _`.
 pub(crate) struct Channel;
@@ -34,15 +37,74 @@ impl Channel {
                 ("V4", v4 as u32 as f64),
             ],
         )?;
-        let u = Uniform::new().u(b).u(c).u(h * w).u(0);
-        let threads = if v4 { b * h * w / 4 } else { b * h * w };
-        be.dispatch(
-            OP,
-            &k,
-            &[Some(x), Some(gamma), Some(&out)],
-            u.bytes(),
-            grid1d(threads, WG1D),
+        let p = h * w;
+        let u = |b: usize, cs: usize, c0: usize| Uniform::new().u(b).u(cs).u(p).u(0).u(c).u(c0).u(0).u(0);
+        let threads = |b: usize| if v4 { b * p / 4 } else { b * p };
+        let window = be.binding_window();
+        if x.byte_len() <= window {
+            let bufs = [Some(x), Some(gamma), Some(&out)];
+            be.dispatch(OP, &k, &bufs, u(b, c, 0).bytes(), grid1d(threads(b), WG1D))?;
+            return Ok(out);
+        }
+        let align = be.window_align();
+        let img = (c * p * 4) as u64;
+        let scratch = split::channel_rms_norm_scratch_elems(&x.shape, window);
+        if scratch == 0 {
+            // Groups of whole images.
+            for (s, e) in split::chunks_within(OP, &x.shape, b, &[img], window, align)? {
+                let bufs = [
+                    Some(Win::rows(x, s, e, img)),
+                    Some(Win::whole(gamma)),
+                    Some(Win::rows(&out, s, e, img)),
+                ];
+                be.dispatch_win(OP, &k, &bufs, u(e - s, c, 0).bytes(), grid1d(threads(e - s), WG1D))?;
+            }
+            return Ok(out);
+        }
+        // Per image: the sums of squares over channel slabs, then each slab normalized.
+        let sums = be.alloc(OP, &[scratch], DType::F32)?;
+        let plane = (p * 4) as u64;
+        let slabs = split::chunks_within(OP, &x.shape, c, &[plane], window, align)?;
+        if b > 1 {
+            split::check_batch_aligned(OP, &x.shape, c, &[plane], align)?;
+        }
+        let v4c = ("V4", v4 as u32 as f64);
+        let sq = [
+            be.kernel(CHANNEL, "channel_sumsq", BINDS, &[("WG", WG1D as f64), v4c])?,
+            be.kernel(
+                CHANNEL,
+                "channel_sumsq",
+                BINDS,
+                &[("WG", WG1D as f64), v4c, ("ACC", 1.0)],
+            )?,
+        ];
+        let apply = be.kernel(
+            CHANNEL,
+            "channel_apply",
+            APPLY_BINDS,
+            &[("WG", WG1D as f64), ("SILU", silu as u32 as f64), v4c],
         )?;
+        for bi in 0..b {
+            for (j, &(c0, c1)) in slabs.iter().enumerate() {
+                let bufs = [
+                    Some(Win::rows(x, bi * c + c0, bi * c + c1, plane)),
+                    None,
+                    Some(Win::whole(&sums)),
+                ];
+                let u = u(1, c1 - c0, c0);
+                be.dispatch_win(OP, &sq[(j > 0) as usize], &bufs, u.bytes(), grid1d(threads(1), WG1D))?;
+            }
+            for &(c0, c1) in &slabs {
+                let bufs = [
+                    Some(Win::rows(x, bi * c + c0, bi * c + c1, plane)),
+                    Some(Win::whole(gamma)),
+                    Some(Win::rows(&out, bi * c + c0, bi * c + c1, plane)),
+                    Some(Win::whole(&sums)),
+                ];
+                let u = u(1, c1 - c0, c0);
+                be.dispatch_win(OP, &apply, &bufs, u.bytes(), grid1d(threads(1), WG1D))?;
+            }
+        }
         Ok(out)
     }
 
@@ -57,8 +119,51 @@ impl Channel {
         }
         let out = be.alloc(OP, &[b, p], DType::F32)?;
         let k = be.kernel(CHANNEL, "channel_mean", BINDS, &[("WG", WG1D as f64)])?;
-        let u = Uniform::new().u(b).u(c).u(p).u(0);
-        be.dispatch(OP, &k, &[Some(x), None, Some(&out)], u.bytes(), grid1d(b * p, WG1D))?;
+        let u = |b: usize, cs: usize, c0: usize| Uniform::new().u(b).u(cs).u(p).u(0).u(c).u(c0).u(0).u(0);
+        let window = be.binding_window();
+        if x.byte_len() <= window && out.byte_len() <= window {
+            be.dispatch(
+                OP,
+                &k,
+                &[Some(x), None, Some(&out)],
+                u(b, c, 0).bytes(),
+                grid1d(b * p, WG1D),
+            )?;
+            return Ok(out);
+        }
+        let align = be.window_align();
+        let (img, row) = ((c * p * 4) as u64, (p * 4) as u64);
+        if img <= window {
+            for (s, e) in split::chunks_within(OP, &x.shape, b, &[img, row], window, align)? {
+                let bufs = [Some(Win::rows(x, s, e, img)), None, Some(Win::rows(&out, s, e, row))];
+                be.dispatch_win(OP, &k, &bufs, u(e - s, c, 0).bytes(), grid1d((e - s) * p, WG1D))?;
+            }
+            return Ok(out);
+        }
+        // Per image: partial sums over channel slabs, divided at the last.
+        let slabs = split::chunks_within(OP, &x.shape, c, &[row], window, align)?;
+        if b > 1 {
+            split::check_batch_aligned(OP, &x.shape, c, &[row], align)?;
+        }
+        for bi in 0..b {
+            for (j, &(c0, c1)) in slabs.iter().enumerate() {
+                let last = j + 1 == slabs.len();
+                let mut consts = vec![("WG", WG1D as f64)];
+                if j > 0 {
+                    consts.push(("ACC", 1.0));
+                }
+                if !last {
+                    consts.push(("PARTIAL", 1.0));
+                }
+                let k = be.kernel(CHANNEL, "channel_mean", BINDS, &consts)?;
+                let bufs = [
+                    Some(Win::rows(x, bi * c + c0, bi * c + c1, row)),
+                    None,
+                    Some(Win::rows(&out, bi, bi + 1, row)),
+                ];
+                be.dispatch_win(OP, &k, &bufs, u(1, c1 - c0, c0).bytes(), grid1d(p, WG1D))?;
+            }
+        }
         Ok(out)
     }
 }

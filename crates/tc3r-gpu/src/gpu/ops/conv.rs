@@ -4,6 +4,7 @@
 
 use super::{check_u32, dtype_code, shape_err, tile_workgroup, want_f32, Uniform};
 use crate::gpu::pipeline::{Bind, CONV2D, CONV2D_SUBGROUP};
+use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Error, Result};
 
@@ -105,25 +106,117 @@ impl Conv2d {
         ];
         let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
         let kernel = be.kernel(shader, "conv2d", BINDS, &consts)?;
-        let u = Uniform::new()
-            .u(bn)
-            .u(c)
-            .u(h)
-            .u(wd)
-            .u(o)
-            .u(ho)
-            .u(wo)
-            .u(kh)
-            .u(kw)
-            .u(stride)
-            .u(pt)
-            .u(pl);
+        // A piece of `bn` images, input channels c0 .. c0 + cs, output channels o0 .. o0 + os.
+        let uni = |bn: usize, cs: usize, c0: usize, os: usize, o0: usize| {
+            Uniform::new()
+                .u(bn)
+                .u(cs)
+                .u(h)
+                .u(wd)
+                .u(os)
+                .u(ho)
+                .u(wo)
+                .u(kh)
+                .u(kw)
+                .u(stride)
+                .u(pt)
+                .u(pl)
+                .u(c)
+                .u(c0)
+                .u(o0)
+                .u(0)
+        };
+        let u = uni(bn, c, 0, o, 0);
         let tiles = if row3 {
             bn * ho * wo.div_ceil(TN)
         } else {
             (bn * ho * wo).div_ceil(TN)
         };
         let groups = [tiles.div_ceil(wg_x) as u32, o.div_ceil(wg_y * TM) as u32, 1];
+        let window = be.binding_window();
+        if x.byte_len() > window || out.byte_len() > window {
+            // A weight uploaded as given is blocked once for all pieces (see pack_w3).
+            let packed = if row3 && !w.conv3x3_blocked {
+                let n = o.div_ceil(TM) * TM * c * 9;
+                let packed = be.alloc(OP, &[n], DType::F32)?;
+                let pack = be.kernel(CONV2D, "pack_w3", BINDS, &[("W_DTYPE", dtype_code(w.dtype))])?;
+                let pack_groups = [1, c as u32, o.div_ceil(TM) as u32];
+                be.dispatch(OP, &pack, &[None, Some(w), None, Some(&packed)], u.bytes(), pack_groups)?;
+                Some(packed)
+            } else {
+                None
+            };
+            let wp = if row3 { Some(packed.as_ref().unwrap_or(w)) } else { None };
+            let wg = if row3 { None } else { Some(w) };
+            let piece = |bn: usize, os: usize, bias: bool, acc: bool| -> Result<_> {
+                let (wg_x, wg_y, subgroup) = tile_workgroup(be, os);
+                let mut consts = consts;
+                consts[0].1 = wg_x as f64;
+                consts[1].1 = wg_y as f64;
+                consts[3].1 = bias as u32 as f64;
+                let mut cv = consts.to_vec();
+                if acc {
+                    cv.push(("ACC", 1.0));
+                }
+                let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
+                let kernel = be.kernel(shader, "conv2d", BINDS, &cv)?;
+                let tiles = if row3 {
+                    bn * ho * wo.div_ceil(TN)
+                } else {
+                    (bn * ho * wo).div_ceil(TN)
+                };
+                Ok((kernel, [tiles.div_ceil(wg_x) as u32, os.div_ceil(wg_y * TM) as u32, 1]))
+            };
+            let align = be.window_align();
+            let (img_x, img_o) = ((c * h * wd * 4) as u64, (o * ho * wo * 4) as u64);
+            if img_x <= window && img_o <= window {
+                // Groups of whole images.
+                let (kernel, _) = piece(1, o, b.is_some(), false)?;
+                for (s, e) in split::chunks_within(OP, &x.shape, bn, &[img_x, img_o], window, align)? {
+                    let (_, groups) = piece(e - s, o, b.is_some(), false)?;
+                    let xw = Win::rows(x, s, e, img_x);
+                    let bufs = [
+                        Some(xw),
+                        wg.map(Win::whole),
+                        b.map(Win::whole),
+                        Some(Win::rows(&out, s, e, img_o)),
+                        Some(xw),
+                        wp.map(Win::whole),
+                    ];
+                    be.dispatch_win(OP, &kernel, &bufs, uni(e - s, c, 0, o, 0).bytes(), groups)?;
+                }
+                return Ok(out);
+            }
+            // Per image: output-channel slabs (multiples of the weight's blocks of 8), each
+            // accumulated over input-channel slabs.
+            let (plane_x, plane_o) = ((h * wd * 4) as u64, (ho * wo * 4) as u64);
+            let cs = split::chunks_within(OP, &x.shape, c, &[plane_x], window, align)?;
+            let os = split::chunks_multiple(OP, &out.shape, o, &[plane_o], window, align, TM as u64)?;
+            if bn > 1 {
+                split::check_batch_aligned(OP, &x.shape, c, &[plane_x], align)?;
+                split::check_batch_aligned(OP, &out.shape, o, &[plane_o], align)?;
+            }
+            for bi in 0..bn {
+                for &(o0, o1) in &os {
+                    for (j, &(c0, c1)) in cs.iter().enumerate() {
+                        let last = j + 1 == cs.len();
+                        let (kernel, groups) = piece(1, o1 - o0, b.is_some() && last, j > 0)?;
+                        let xw = Win::rows(x, bi * c + c0, bi * c + c1, plane_x);
+                        let bufs = [
+                            Some(xw),
+                            wg.map(Win::whole),
+                            b.map(Win::whole),
+                            Some(Win::rows(&out, bi * o + o0, bi * o + o1, plane_o)),
+                            Some(xw),
+                            wp.map(Win::whole),
+                        ];
+                        let u = uni(1, c1 - c0, c0, o1 - o0, o0);
+                        be.dispatch_win(OP, &kernel, &bufs, u.bytes(), groups)?;
+                    }
+                }
+            }
+            return Ok(out);
+        }
         if row3 && w.conv3x3_blocked {
             // Blocked once at upload (`Backend::upload_conv2d_weight`): nothing to prepare.
             let bufs = [Some(x), None, b, Some(&out), Some(x), Some(w)];

@@ -3,6 +3,7 @@
 
 use super::{grid1d, shape_err, want_f32, Uniform, WG1D};
 use crate::gpu::pipeline::{Bind, COPY};
+use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Error, Result, TensorLike};
 
@@ -40,15 +41,41 @@ impl StridedCopy<'_> {
             });
         }
         let k = be.kernel(COPY, "strided_copy", BINDS, &[("WG", WG1D as f64)])?;
-        let u = Uniform::new()
-            .u(numel)
-            .u(self.shape.len())
-            .u(self.in_off)
-            .u(self.out_off)
-            .vecs(self.shape, 2)
-            .vecs(self.in_stride, 2)
-            .vecs(self.out_stride, 2);
-        be.dispatch(op, &k, &[Some(src), Some(dst)], u.bytes(), grid1d(numel, WG1D))
+        let u = |shape: &[usize], in_off: usize, out_off: usize| {
+            Uniform::new()
+                .u(shape.iter().product())
+                .u(self.shape.len())
+                .u(in_off)
+                .u(out_off)
+                .vecs(shape, 2)
+                .vecs(self.in_stride, 2)
+                .vecs(self.out_stride, 2)
+        };
+        let window = be.binding_window();
+        if src.byte_len() <= window && dst.byte_len() <= window {
+            let u = u(self.shape, self.in_off, self.out_off);
+            return be.dispatch(op, &k, &[Some(src), Some(dst)], u.bytes(), grid1d(numel, WG1D));
+        }
+        // Boxes whose input and output spans fit a window from an aligned offset before them.
+        let align = be.window_align();
+        let max_elems = ((window - align + 4) / 4) as usize;
+        for b in split::copy_boxes(self.shape, self.in_stride, self.out_stride, max_elems) {
+            let n: usize = b.ext.iter().product();
+            if n == 0 {
+                continue;
+            }
+            let at = |off: usize, stride: &[usize]| {
+                let first = off + b.start.iter().zip(stride).map(|(i, s)| i * s).sum::<usize>();
+                let last = first + b.ext.iter().zip(stride).map(|(&e, s)| (e - 1) * s).sum::<usize>();
+                let base = (first as u64 * 4) / align * align;
+                (base, first - (base / 4) as usize, (last as u64 + 1) * 4)
+            };
+            let (ib, ioff, iend) = at(self.in_off, self.in_stride);
+            let (ob, ooff, oend) = at(self.out_off, self.out_stride);
+            let bufs = [Some(Win::bytes(src, ib, iend)), Some(Win::bytes(dst, ob, oend))];
+            be.dispatch_win(op, &k, &bufs, u(&b.ext, ioff, ooff).bytes(), grid1d(n, WG1D))?;
+        }
+        Ok(())
     }
 
     /// Copy `x` viewed with `in_shape` (same element count) permuted by `perm` into a new tensor
@@ -224,15 +251,28 @@ impl StridedCopy<'_> {
         }
         let k = be.kernel(COPY, "upsample2", BINDS, &[("WG", WG1D as f64)])?;
         // The copy kernel's uniform: numel, ndim, offsets, then shape[0] = W.
-        let u = Uniform::new()
-            .u(numel)
-            .u(2)
-            .u(0)
-            .u(0)
-            .vecs(&[w], 2)
-            .vecs(&[], 2)
-            .vecs(&[], 2);
-        be.dispatch(OP, &k, &[Some(x), Some(&out)], u.bytes(), grid1d(numel, WG1D))?;
+        let u = |numel: usize| {
+            Uniform::new()
+                .u(numel)
+                .u(2)
+                .u(0)
+                .u(0)
+                .vecs(&[w], 2)
+                .vecs(&[], 2)
+                .vecs(&[], 2)
+        };
+        // Rows of x [B C H, W] and the pairs of rows of out [B C 2H, 2W] they fill.
+        let (xb, ob) = ((w * 4) as u64, (w * 16) as u64);
+        match split::row_chunks(be, OP, &x.shape, b * c * h, &[xb, ob])? {
+            None => be.dispatch(OP, &k, &[Some(x), Some(&out)], u(numel).bytes(), grid1d(numel, WG1D))?,
+            Some(pieces) => {
+                for (s, e) in pieces {
+                    let bufs = [Some(Win::rows(x, s, e, xb)), Some(Win::rows(&out, s, e, ob))];
+                    let n = (e - s) * w;
+                    be.dispatch_win(OP, &k, &bufs, u(n).bytes(), grid1d(n, WG1D))?;
+                }
+            }
+        }
         Ok(out)
     }
 }

@@ -2,6 +2,7 @@
 
 use super::{grid1d, rows_of, shape_err, want_f32, want_vec, Uniform, WG1D};
 use crate::gpu::pipeline::{Bind, ELEMENTWISE};
+use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Binary, DType, Result, TensorLike, Unary};
 
@@ -36,6 +37,44 @@ impl Elementwise {
         )
     }
 
+    /// [`Self::launch`] of a kernel with one thread per element of `out` [rows, d], over row
+    /// pieces when an operand exceeds a binding window: the inputs marked `true` in `rowwise`
+    /// are [rows, d] like `out`, the others broadcast vectors bound whole.
+    #[allow(clippy::too_many_arguments)]
+    fn launch_rows(
+        be: &GpuBackend,
+        op: &'static str,
+        entry: &'static str,
+        code: u32,
+        inputs: [Option<&GpuTensor>; 3],
+        rowwise: [bool; 3],
+        out: &GpuTensor,
+        d: usize,
+    ) -> Result<()> {
+        let n = out.numel();
+        let rows = n / d.max(1);
+        let rb = (d * 4) as u64;
+        let Some(pieces) = split::row_chunks(be, op, &out.shape, rows, &[rb])? else {
+            return Self::launch(be, op, entry, code, inputs, out, Self::params(n, d, 0.0), n);
+        };
+        let k = be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", code as f64)])?;
+        for (s, e) in pieces {
+            let w = |i: usize| {
+                inputs[i].map(|t| {
+                    if rowwise[i] {
+                        Win::rows(t, s, e, rb)
+                    } else {
+                        Win::whole(t)
+                    }
+                })
+            };
+            let m = (e - s) * d;
+            let bufs = [w(0), w(1), w(2), Some(Win::rows(out, s, e, rb))];
+            be.dispatch_win(op, &k, &bufs, Self::params(m, d, 0.0).bytes(), grid1d(m, WG1D))?;
+        }
+        Ok(())
+    }
+
     pub(crate) fn unary(be: &GpuBackend, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
         const OP: &str = "unary";
         want_f32(OP, "x", x)?;
@@ -45,16 +84,7 @@ impl Elementwise {
             Unary::Sigmoid => 2,
         };
         let out = be.alloc(OP, &x.shape, DType::F32)?;
-        Self::launch(
-            be,
-            OP,
-            "unary",
-            code,
-            [Some(x), None, None],
-            &out,
-            Self::params(x.numel(), 1, 0.0),
-            x.numel(),
-        )?;
+        Self::launch_rows(be, OP, "unary", code, [Some(x), None, None], [true; 3], &out, 1)?;
         Ok(out)
     }
 
@@ -73,16 +103,7 @@ impl Elementwise {
             Binary::Mul => 1,
         };
         let out = be.alloc(OP, &a.shape, DType::F32)?;
-        Self::launch(
-            be,
-            OP,
-            "binary",
-            code,
-            [Some(a), Some(b), None],
-            &out,
-            Self::params(a.numel(), 1, 0.0),
-            a.numel(),
-        )?;
+        Self::launch_rows(be, OP, "binary", code, [Some(a), Some(b), None], [true; 3], &out, 1)?;
         Ok(out)
     }
 
@@ -93,15 +114,15 @@ impl Elementwise {
         want_vec(OP, "shift", shift, d, x)?;
         want_vec(OP, "scale", scale, d, x)?;
         let out = be.alloc(OP, &x.shape, DType::F32)?;
-        Self::launch(
+        Self::launch_rows(
             be,
             OP,
             "modulate",
             0,
             [Some(x), Some(shift), Some(scale)],
+            [true, false, false],
             &out,
-            Self::params(x.numel(), d, 0.0),
-            x.numel(),
+            d,
         )?;
         Ok(out)
     }
@@ -119,15 +140,15 @@ impl Elementwise {
         let (_, d) = rows_of(OP, x)?;
         want_vec(OP, "gate", gate, d, x)?;
         let out = be.alloc(OP, &x.shape, DType::F32)?;
-        Self::launch(
+        Self::launch_rows(
             be,
             OP,
             "gated_residual",
             0,
             [Some(x), Some(gate), Some(y)],
+            [true, false, true],
             &out,
-            Self::params(x.numel(), d, 0.0),
-            x.numel(),
+            d,
         )?;
         Ok(out)
     }

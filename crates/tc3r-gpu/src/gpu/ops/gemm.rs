@@ -5,6 +5,7 @@
 
 use super::{check_u32, dtype_code, grid1d, shape_err, tile_workgroup, want_f32, Uniform, WG1D};
 use crate::gpu::pipeline::{Bind, CAST, GEMM, GEMM_SUBGROUP};
+use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Act, DType, Result};
 
@@ -28,11 +29,35 @@ pub(crate) struct Gemm<'a> {
 }
 
 impl Gemm<'_> {
-    /// Record into a new [m, n] tensor of `out_shape`.
+    /// Record into a new [m, n] tensor of `out_shape`. When `a`, `c` or the output exceed a
+    /// binding window, the rows of M run in pieces (see `gpu::split`).
     pub(crate) fn record(&self, be: &GpuBackend, op: &'static str, out_shape: &[usize]) -> Result<GpuTensor> {
         let out = be.alloc(op, out_shape, DType::F32)?;
+        let mut row_bytes = vec![(self.k * self.a.dtype.size()) as u64, (self.n * 4) as u64];
+        if let Some(c) = self.c {
+            row_bytes.push((self.n * c.dtype.size()) as u64);
+        }
+        match split::row_chunks(be, op, &self.a.shape, self.m, &row_bytes)? {
+            None => {
+                let c = self.c.map(Win::whole);
+                self.launch(be, op, self.m, Win::whole(self.a), c, Win::whole(&out))?;
+            }
+            Some(pieces) => {
+                for (s, e) in pieces {
+                    let a = Win::rows(self.a, s, e, row_bytes[0]);
+                    let o = Win::rows(&out, s, e, row_bytes[1]);
+                    let c = self.c.map(|c| Win::rows(c, s, e, row_bytes[2]));
+                    self.launch(be, op, e - s, a, c, o)?;
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// One dispatch over `m` rows bound as the windows `a`, `c`, `out`.
+    fn launch(&self, be: &GpuBackend, op: &'static str, m: usize, a: Win, c: Option<Win>, out: Win) -> Result<()> {
         // 8 x 8 invocations of 8 x 8 outputs (64 x 64 per workgroup); see tile_workgroup.
-        let (wg_x, wg_y, subgroup) = tile_workgroup(be, self.m);
+        let (wg_x, wg_y, subgroup) = tile_workgroup(be, m);
         // Vector loads along K: 4 f32 or 8 packed halves per load, rows aligned to whole loads.
         let vec4 = self.b_trans && self.k.is_multiple_of(if self.b.dtype == DType::F32 { 4 } else { 8 });
         let act = match self.act {
@@ -54,7 +79,7 @@ impl Gemm<'_> {
         let shader = if subgroup { GEMM_SUBGROUP } else { GEMM };
         let kernel = be.kernel(shader, "gemm", BINDS, &consts)?;
         let u = Uniform::new()
-            .u(self.m)
+            .u(m)
             .u(self.n)
             .u(self.k)
             .u(0)
@@ -62,15 +87,20 @@ impl Gemm<'_> {
             .u(0)
             .u(0)
             .u(0);
-        let groups = [self.n.div_ceil(wg_x * TN) as u32, self.m.div_ceil(wg_y * TM) as u32, 1];
-        be.dispatch(
+        let groups = [self.n.div_ceil(wg_x * TN) as u32, m.div_ceil(wg_y * TM) as u32, 1];
+        be.dispatch_win(
             op,
             &kernel,
-            &[Some(self.a), Some(self.b), self.bias, self.c, Some(&out)],
+            &[
+                Some(a),
+                Some(Win::whole(self.b)),
+                self.bias.map(Win::whole),
+                c,
+                Some(out),
+            ],
             u.bytes(),
             groups,
-        )?;
-        Ok(out)
+        )
     }
 }
 

@@ -90,6 +90,7 @@ pub(crate) fn check_u32(op: &'static str, t: &GpuTensor) -> Result<()> {
             shape: t.shape.clone(),
             bytes: (t.numel() * t.dtype.size()) as u64,
             limit: u32::MAX as u64,
+            what: "32-bit element indexing",
         });
     }
     Ok(())

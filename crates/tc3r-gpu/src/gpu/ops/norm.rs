@@ -2,6 +2,7 @@
 
 use super::{grid_rows, rows_of, want_f32, want_vec, Uniform};
 use crate::gpu::pipeline::{Bind, NORM};
+use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Result};
 
@@ -35,16 +36,32 @@ impl Norm {
         let (rows, d) = rows_of(op, x)?;
         let out = be.alloc(op, &x.shape, DType::F32)?;
         let k = be.kernel(NORM, entry, BINDS, &[("WG", Self::wg(d) as f64), ("MODE", mode as f64)])?;
-        let u = Uniform::new()
-            .u(rows)
-            .u(d)
-            .u(a.is_some() as usize)
-            .u(b.is_some() as usize)
-            .f(eps)
-            .u(0)
-            .u(0)
-            .u(0);
-        be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], u.bytes(), grid_rows(rows))?;
+        let u = |rows: usize| {
+            Uniform::new()
+                .u(rows)
+                .u(d)
+                .u(a.is_some() as usize)
+                .u(b.is_some() as usize)
+                .f(eps)
+                .u(0)
+                .u(0)
+                .u(0)
+        };
+        let rb = (d * 4) as u64;
+        match split::row_chunks(be, op, &x.shape, rows, &[rb])? {
+            None => be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], u(rows).bytes(), grid_rows(rows))?,
+            Some(pieces) => {
+                for (s, e) in pieces {
+                    let bufs = [
+                        Some(Win::rows(x, s, e, rb)),
+                        a.map(Win::whole),
+                        b.map(Win::whole),
+                        Some(Win::rows(&out, s, e, rb)),
+                    ];
+                    be.dispatch_win(op, &k, &bufs, u(e - s).bytes(), grid_rows(e - s))?;
+                }
+            }
+        }
         Ok(out)
     }
 

@@ -2,6 +2,7 @@
 
 use super::{grid1d, shape_err, want_f32, Uniform, WG1D};
 use crate::gpu::pipeline::{Bind, ROPE};
+use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Result};
 
@@ -40,14 +41,27 @@ impl Rope3d {
         }
         let out = be.alloc(OP, &x.shape, DType::F32)?;
         let k = be.kernel(ROPE, "rope3d", BINDS, &[("WG", WG1D as f64)])?;
-        let u = Uniform::new().u(n).u(h).u(d).u(0).f(theta.log2()).u(0).u(0).u(0);
-        be.dispatch(
-            OP,
-            &k,
-            &[Some(x), Some(pos), Some(&out)],
-            u.bytes(),
-            grid1d(n * h * d / 2, WG1D),
-        )?;
+        let u = |n: usize| Uniform::new().u(n).u(h).u(d).u(0).f(theta.log2()).u(0).u(0).u(0);
+        let (xb, pb) = ((h * d * 4) as u64, 12);
+        match split::row_chunks(be, OP, &x.shape, n, &[xb, pb])? {
+            None => be.dispatch(
+                OP,
+                &k,
+                &[Some(x), Some(pos), Some(&out)],
+                u(n).bytes(),
+                grid1d(n * h * d / 2, WG1D),
+            )?,
+            Some(pieces) => {
+                for (s, e) in pieces {
+                    let bufs = [
+                        Some(Win::rows(x, s, e, xb)),
+                        Some(Win::rows(pos, s, e, pb)),
+                        Some(Win::rows(&out, s, e, xb)),
+                    ];
+                    be.dispatch_win(OP, &k, &bufs, u(e - s).bytes(), grid1d((e - s) * h * d / 2, WG1D))?;
+                }
+            }
+        }
         Ok(out)
     }
 }

@@ -151,8 +151,12 @@ fn load_x(base: u32, iy: i32, ix: i32) -> f32 {
 }
 
 // Output (channel o, flat pixel index pix of image bi), masked to the real ones.
-fn store(o: u32, bi: u32, pix: u32, ok: bool, v: f32) {
-    if (ok && o < p.o) {
+// ROW3 tiles start on the weight's blocks of 8: a slab starting at o0 inside one shifts its
+// channels by o0 % 8 (the tile channels before it are discarded).
+fn store(ot: u32, bi: u32, pix: u32, ok: bool, v: f32) {
+    let sh = select(0u, p.o0 % TM, ROW3);
+    let o = ot - sh;
+    if (ok && ot >= sh && o < p.o) {
         var r = v;
         if (HAS_BIAS) {
             r += bias[p.o0 + o];

@@ -783,6 +783,9 @@ fn split_cases() -> Vec<(Case, bool)> {
         (conv(2, 12, (12, 20), 13, 1, 1, [0; 4], F32, true), false),
         (conv(1, 12, (12, 20), 16, 3, 2, [0, 1, 0, 1], BF16, true), false),
         (conv(6, 4, (8, 12), 6, 3, 1, [1, 1, 1, 1], F32, true), true),
+        // output slabs starting inside a block of 8 of the blocked 3x3 weight (o0 = 4)
+        (conv(1, 4, (24, 20), 6, 3, 1, [1, 1, 1, 1], F32, true), true),
+        (conv_prepared(1, 4, (24, 20), 6, 3, 1, [1, 1, 1, 1], BF16, true), true),
         (
             case(
                 Op::ChannelRmsNorm { silu: true },

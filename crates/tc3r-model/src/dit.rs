@@ -436,6 +436,8 @@ pub fn plan_forward(t: &mut Tally, cfg: &DitConfig, frames: usize, lh: usize, lw
         let v = t.alloc(nd);
         t.free(y);
         let a = t.alloc(nd);
+        let qkv = [1, n, cfg.num_heads, cfg.head_dim()];
+        t.scratch(tc3r_gpu::gpu::attention_scratch_elems(&qkv, &qkv, &qkv, max_binding));
         t.free(qk[0]);
         t.free(qk[1]);
         t.free(v);

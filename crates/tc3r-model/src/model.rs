@@ -254,6 +254,13 @@ impl Tally {
         self.peak = self.peak.max(self.live);
         c
     }
+    /// An op's scratch tensor of `elems` f32 (none when 0), alive only within the op.
+    pub fn scratch(&mut self, elems: usize) {
+        if elems > 0 {
+            let s = self.alloc(elems);
+            self.free(s);
+        }
+    }
     /// Drop a tensor of `bytes` (a value [`Tally::alloc`] returned).
     pub fn free(&mut self, bytes: u64) {
         self.live = self.live.saturating_sub(bytes);
@@ -291,7 +298,8 @@ pub struct StagePeaks {
 
 /// Replay [`TrackModel::run`] on `frames` frames at model resolution `h` x `w` (the two input
 /// clips [T, 3, H, W] counted as alive and handed over), `frame_batch` frames per VAE pass (0:
-/// all), FFN chunks chosen for a device binding limit of `max_binding` bytes.
+/// all), on a device whose binding window is `max_binding` bytes (it sets the DiT's FFN chunks
+/// and the scratch tensors of the ops that split beyond it).
 pub fn plan_forward(
     dit: &DitConfig,
     vae: &VaeConfig,
@@ -307,9 +315,9 @@ pub fn plan_forward(
     let z = vae.z_dim;
     let rgb = t.alloc(frames * 3 * h * w);
     let pts = t.alloc(frames * 3 * h * w);
-    let rl = plan_vae(&mut t, vae, VaeHalf::Encoder, frames, frame_batch, h, w);
+    let rl = plan_vae(&mut t, vae, VaeHalf::Encoder, frames, frame_batch, h, w, max_binding);
     t.free(rgb);
-    let pl = plan_vae(&mut t, vae, VaeHalf::Encoder, frames, frame_batch, h, w);
+    let pl = plan_vae(&mut t, vae, VaeHalf::Encoder, frames, frame_batch, h, w, max_binding);
     t.free(pts);
     let cat = t.alloc(frames * 2 * z * lh * lw);
     t.free(rl);
@@ -325,11 +333,11 @@ pub fn plan_forward(
     let lat = t.alloc(frames * 2 * z * lh * lw);
     t.free(out);
     let zd = t.alloc(frames * z * lh * lw);
-    let _delta = plan_vae(&mut t, vae, VaeHalf::Decoder, frames, frame_batch, h, w);
+    let _delta = plan_vae(&mut t, vae, VaeHalf::Decoder, frames, frame_batch, h, w, max_binding);
     t.free(zd);
     let zv = t.alloc(frames * z * lh * lw);
     t.free(lat);
-    let vis = plan_vae(&mut t, vae, VaeHalf::Decoder, frames, frame_batch, h, w);
+    let vis = plan_vae(&mut t, vae, VaeHalf::Decoder, frames, frame_batch, h, w, max_binding);
     t.free(zv);
     let mean = t.alloc(frames * h * w);
     let _prob = t.alloc(frames * h * w);

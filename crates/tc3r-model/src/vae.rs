@@ -150,8 +150,9 @@ impl<B: Backend> Res<B> {
 
 /// [`Res::run`]'s allocations on `x` (`x_bytes`, `a` channels, consumed) for `fb` frames of `p`
 /// pixels; returns the output's bytes.
-fn plan_res(t: &mut Tally, x_bytes: u64, fb: usize, a: usize, b: usize, p: usize) -> u64 {
+fn plan_res(t: &mut Tally, x_bytes: u64, fb: usize, a: usize, b: usize, p: usize, lim: u64) -> u64 {
     let n0 = t.alloc(fb * a * p);
+    t.scratch(norm_scratch(fb, a, p, lim));
     let s = if a != b {
         let s = t.alloc(fb * b * p);
         t.free(x_bytes);
@@ -162,6 +163,7 @@ fn plan_res(t: &mut Tally, x_bytes: u64, fb: usize, a: usize, b: usize, p: usize
     let c0 = t.alloc(fb * b * p);
     t.free(n0);
     let n1 = t.alloc(fb * b * p);
+    t.scratch(norm_scratch(fb, b, p, lim));
     t.free(c0);
     let c1 = t.alloc(fb * b * p);
     t.free(n1);
@@ -212,9 +214,10 @@ impl<B: Backend> Attn<B> {
 }
 
 /// [`Attn::run`]'s allocations on `x` (`x_bytes`, consumed).
-fn plan_attn(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize) -> u64 {
+fn plan_attn(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize, lim: u64) -> u64 {
     let e = fb * c * p;
     let n = t.alloc(e);
+    t.scratch(norm_scratch(fb, c, p, lim));
     let qkv = t.alloc(3 * e);
     t.free(n);
     let mut qkv_parts = [0u64; 3];
@@ -225,6 +228,8 @@ fn plan_attn(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize) -> u64 
     }
     t.free(qkv);
     let a = t.alloc(e);
+    let q = [fb, p, 1, c];
+    t.scratch(tc3r_gpu::gpu::attention_scratch_elems(&q, &q, &q, lim));
     for q in qkv_parts {
         t.free(q);
     }
@@ -319,9 +324,9 @@ fn decoder_specs(cfg: &VaeConfig) -> Vec<Spec> {
 
 /// A layer's allocations on `x` (`x_bytes`, consumed) for `fb` frames at `h` x `w`; returns the
 /// output's bytes and size.
-fn plan_layer(t: &mut Tally, spec: Spec, x_bytes: u64, fb: usize, h: usize, w: usize) -> (u64, usize, usize) {
+fn plan_layer(t: &mut Tally, spec: Spec, x_bytes: u64, fb: usize, h: usize, w: usize, lim: u64) -> (u64, usize, usize) {
     match spec {
-        Spec::Res(a, b) => (plan_res(t, x_bytes, fb, a, b, h * w), h, w),
+        Spec::Res(a, b) => (plan_res(t, x_bytes, fb, a, b, h * w, lim), h, w),
         Spec::Down(c) => {
             let (ho, wo) = (h.saturating_sub(2) / 2 + 1, w.saturating_sub(2) / 2 + 1);
             let out = t.alloc(fb * c * ho * wo);
@@ -338,10 +343,16 @@ fn plan_layer(t: &mut Tally, spec: Spec, x_bytes: u64, fb: usize, h: usize, w: u
     }
 }
 
-fn plan_middle(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize) -> u64 {
-    let x = plan_res(t, x_bytes, fb, c, c, p);
-    let x = plan_attn(t, x, fb, c, p);
-    plan_res(t, x, fb, c, c, p)
+fn plan_middle(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize, lim: u64) -> u64 {
+    let x = plan_res(t, x_bytes, fb, c, c, p, lim);
+    let x = plan_attn(t, x, fb, c, p, lim);
+    plan_res(t, x, fb, c, c, p, lim)
+}
+
+/// The scratch of a channel RMS norm of `fb` images of `c` channels x `p` pixels under a binding
+/// window of `lim` bytes (see [`tc3r_gpu::gpu::channel_rms_norm_scratch_elems`]).
+fn norm_scratch(fb: usize, c: usize, p: usize, lim: u64) -> usize {
+    tc3r_gpu::gpu::channel_rms_norm_scratch_elems(&[fb, c, p, 1], lim)
 }
 
 struct Middle<B: Backend> {
@@ -429,6 +440,7 @@ fn plan_pass(
     fb: usize,
     h: usize,
     w: usize,
+    lim: u64,
 ) -> u64 {
     let drop_input = |t: &mut Tally| {
         if let Some(b) = owned_input {
@@ -443,12 +455,13 @@ fn plan_pass(
             drop_input(t);
             let (mut hh, mut ww) = (h, w);
             for spec in encoder_specs(cfg) {
-                (x, hh, ww) = plan_layer(t, spec, x, fb, hh, ww);
+                (x, hh, ww) = plan_layer(t, spec, x, fb, hh, ww, lim);
             }
             let top = cfg.dim * cfg.dim_mult.last().copied().unwrap_or(1);
             let p = hh * ww;
-            x = plan_middle(t, x, fb, top, p);
+            x = plan_middle(t, x, fb, top, p, lim);
             let n = t.alloc(fb * top * p);
+            t.scratch(norm_scratch(fb, top, p, lim));
             t.free(x);
             let c = t.alloc(fb * 2 * z * p);
             t.free(n);
@@ -463,13 +476,14 @@ fn plan_pass(
             drop_input(t);
             let mut x = t.alloc(fb * dims[0] * lh * lw);
             t.free(pq);
-            x = plan_middle(t, x, fb, dims[0], lh * lw);
+            x = plan_middle(t, x, fb, dims[0], lh * lw, lim);
             let (mut hh, mut ww) = (lh, lw);
             for spec in decoder_specs(cfg) {
-                (x, hh, ww) = plan_layer(t, spec, x, fb, hh, ww);
+                (x, hh, ww) = plan_layer(t, spec, x, fb, hh, ww, lim);
             }
             let last = dims.last().copied().unwrap_or(cfg.dim);
             let n = t.alloc(fb * last * hh * ww);
+            t.scratch(norm_scratch(fb, last, hh * ww, lim));
             t.free(x);
             let out = t.alloc(fb * 3 * hh * ww);
             t.free(n);
@@ -480,7 +494,9 @@ fn plan_pass(
 
 /// The allocations of [`Encoder::encode`] / [`Decoder::decode`] on `frames` frames at model
 /// resolution `h` x `w`, `frame_batch` at a time (0: all), the input being counted and kept by
-/// the caller. Returns the output's bytes (left alive).
+/// the caller, on a device whose binding window is `max_binding` bytes (ops beyond it take
+/// scratch tensors). Returns the output's bytes (left alive).
+#[allow(clippy::too_many_arguments)]
 pub fn plan_vae(
     t: &mut Tally,
     cfg: &VaeConfig,
@@ -489,9 +505,11 @@ pub fn plan_vae(
     frame_batch: usize,
     h: usize,
     w: usize,
+    max_binding: u64,
 ) -> u64 {
+    let lim = max_binding;
     if frame_batch == 0 || frame_batch >= frames {
-        return plan_pass(t, cfg, half, None, frames, h, w);
+        return plan_pass(t, cfg, half, None, frames, h, w, lim);
     }
     let f = cfg.factor();
     let per_frame_in = match half {
@@ -507,7 +525,7 @@ pub fn plan_vae(
     while s < frames {
         let e = (s + frame_batch).min(frames);
         let chunk = t.alloc((e - s) * per_frame_in);
-        outs.push(plan_pass(t, cfg, half, Some(chunk), e - s, h, w));
+        outs.push(plan_pass(t, cfg, half, Some(chunk), e - s, h, w, lim));
         s = e;
     }
     let out = t.alloc(frames * per_frame_out);
@@ -519,15 +537,15 @@ pub fn plan_vae(
 
 /// Peak bytes and the largest single tensor (unrounded bytes) of one pass of `fb` frames of
 /// either half from nothing alive (its input chunk included): the working set a frame batch
-/// adds on top of what the caller holds.
-pub fn pass_working_set(cfg: &VaeConfig, half: VaeHalf, fb: usize, h: usize, w: usize) -> (u64, u64) {
+/// adds on top of what the caller holds, on a device whose binding window is `max_binding` bytes.
+pub fn pass_working_set(cfg: &VaeConfig, half: VaeHalf, fb: usize, h: usize, w: usize, max_binding: u64) -> (u64, u64) {
     let mut t = Tally::default();
     let f = cfg.factor();
     let input = match half {
         VaeHalf::Encoder => t.alloc(fb * 3 * h * w),
         VaeHalf::Decoder => t.alloc(fb * cfg.z_dim * (h / f) * (w / f)),
     };
-    plan_pass(&mut t, cfg, half, Some(input), fb, h, w);
+    plan_pass(&mut t, cfg, half, Some(input), fb, h, w, max_binding);
     (t.peak(), t.largest())
 }
 

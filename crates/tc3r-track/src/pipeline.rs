@@ -96,7 +96,7 @@ pub fn vae_frame_batch_for(vae: &tc3r_model::VaeConfig, limit: u64, budget: u64,
     use tc3r_model::vae::{pass_working_set, VaeHalf};
     let fits = |fb: usize| {
         [VaeHalf::Encoder, VaeHalf::Decoder].into_iter().all(|half| {
-            let (peak, largest) = pass_working_set(vae, half, fb, h, w);
+            let (peak, largest) = pass_working_set(vae, half, fb, h, w, limit);
             peak <= budget && largest <= limit
         })
     };

@@ -192,3 +192,73 @@ fn diffusers_layout_gives_the_same_output() {
     check("track_map", &out.track_map, &exp["track_map"]).unwrap();
     check("visibility", &out.visibility, &exp["visibility"]).unwrap();
 }
+
+/// The golden tiny model at the default 480 x 832 (its clip resized) under a binding window of
+/// 2 MiB: its token tensors (4 frames: 12480 tokens x 48 f32 = 2.4 MB, split by rows, keys
+/// split in self-attention), FFN (chunked at the window) and VAE feature maps (8 to 32 channels
+/// of up to 480 x 832 f32 per frame, 1.6 MB a channel: channel slabs) exceed the window, so the
+/// ops split their dispatches; the result matches the unsplit run (max abs 1.6e-5 on the
+/// track map, 1.2e-6 relative on visibility). Ignored in CI: both runs take about 10 minutes
+/// on a 2-core lavapipe machine (`cargo test -p tc3r-track --test golden -- --ignored`); the
+/// split paths run in CI through `ops_registry_split` and the memory test's small window.
+#[test]
+#[ignore = "about 10 minutes on lavapipe; run with --ignored"]
+fn tiny_at_default_resolution_under_a_small_binding_window() {
+    use tc3r_track::resize::{plan, resize_depth, resize_intrinsics, resize_rgb, ResizeMode};
+    const FRAMES: usize = 4;
+    const WINDOW: u64 = 2 << 20;
+    let t0 = std::time::Instant::now();
+    let cfg = Config::from_file(golden("tiny").join("config.json")).unwrap();
+    let w = Weights::open(
+        golden("tiny").join("base_dit.safetensors"),
+        golden("tiny").join("trackcraft3r.safetensors"),
+        Some(&cfg),
+    )
+    .unwrap();
+    let nc = read_null_context(&golden("tiny").join("null_context.safetensors")).unwrap();
+    let src = clip_from(&tc3r_io::npz::read_npz(golden("tiny").join("input.npz")).unwrap());
+    let t = FRAMES.min(src.frames);
+    let (h, wd) = (480, 832);
+    let p = plan(src.height, src.width, h, wd, ResizeMode::Stretch);
+    let hw = src.height * src.width;
+    let clip = Clip {
+        rgb: resize_rgb(&src.rgb[..t * hw * 3], t, &p),
+        depth: resize_depth(&src.depth[..t * hw], t, &p),
+        intrinsics: resize_intrinsics(src.intrinsics, &p),
+        w2c: src.w2c[..t].to_vec(),
+        frames: t,
+        height: h,
+        width: wd,
+    };
+    let run = |be: &GpuBackend| {
+        let model = TrackModel::from_weights(be, &w, &nc).unwrap();
+        track_clip(be, &model, &clip, &RunOptions::default()).unwrap()
+    };
+    let whole = run(&gpu());
+    let be = gpu().with_binding_limit(WINDOW);
+    assert_eq!(be.max_binding_bytes(), WINDOW);
+    let tokens = 2 * t * (h / 16) * (wd / 16);
+    assert!(
+        (tokens * 48 * 4) as u64 > WINDOW && cfg.dit.dim == Some(48),
+        "token tensor fits the window"
+    );
+    let split = run(&be);
+    for (name, a, b) in [
+        ("track_map", &split.track_map, &whole.track_map),
+        ("visibility", &split.visibility, &whole.visibility),
+    ] {
+        assert_eq!(a.len(), b.len());
+        let (mut abs, mut scale) = (0f32, 0f32);
+        for (x, y) in a.iter().zip(b.iter()) {
+            abs = abs.max((x - y).abs());
+            scale = scale.max(y.abs());
+        }
+        let rel = abs / scale.max(1e-12);
+        println!("{name}: split vs unsplit max abs {abs:.3e}, rel to max {rel:.3e}");
+        assert!(
+            abs.is_finite() && rel <= 1e-4,
+            "{name} differs by {abs} ({rel} relative)"
+        );
+    }
+    println!("{t} frames at {h}x{wd}, both runs: {:.1} s", t0.elapsed().as_secs_f64());
+}

@@ -40,7 +40,18 @@ fn small_model(c: &SynthConfig, seed: u64) -> (Weights, HostTensor<'static>) {
 /// Load `w` on a fresh backend, run `clip` with `frame_batch` (0: planned), and compare the
 /// measured resident weights and run peak with the plan. Returns (measured, predicted) peaks.
 fn measure(name: &str, w: &Weights, null: &HostTensor<'_>, clip: &Clip, frame_batch: usize) -> (u64, u64) {
-    let be = gpu();
+    measure_on(gpu(), name, w, null, clip, frame_batch)
+}
+
+/// [`measure`] on `be` (e.g. with a small binding window).
+fn measure_on(
+    be: GpuBackend,
+    name: &str,
+    w: &Weights,
+    null: &HostTensor<'_>,
+    clip: &Clip,
+    frame_batch: usize,
+) -> (u64, u64) {
     let live0 = be.memory().0;
     let model = TrackModel::from_weights(&be, w, null).unwrap();
     let resident = be.memory().0 - live0;
@@ -141,6 +152,33 @@ fn tiny_measured_peak_within_the_plan() {
     for fb in [0, 1] {
         let (m, p) = measure(&format!("tiny, frame batch {fb}"), &w, &nc, &c, fb);
         assert_close("tiny", m, p, resident);
+    }
+}
+
+/// Under a binding window of 60 KiB (its largest weight, t_mod's [288, 48], takes 55 KB) the
+/// tiny model's token tensors (7 frames at 64 x 96: 336 tokens x 48 f32 = 64.5 KB, keys split in self-attention with a scratch of row statistics) and
+/// VAE feature maps (24 KB a channel: channel slabs, the RMS norms with a scratch of sums of
+/// squares) exceed it: the plan, told the window, still matches the measured peaks byte for byte.
+#[test]
+fn tiny_plan_exact_under_a_small_binding_window() {
+    let cfg = Config::from_file(golden("tiny").join("config.json")).unwrap();
+    let w = Weights::open(
+        golden("tiny").join("base_dit.safetensors"),
+        golden("tiny").join("trackcraft3r.safetensors"),
+        Some(&cfg),
+    )
+    .unwrap();
+    let nc = read_null_context(&golden("tiny").join("null_context.safetensors")).unwrap();
+    let (dc, vc) = network_configs(w.config());
+    let c = clip(7, 64, 96);
+    let window = 60 << 10;
+    let n = 2 * 7 * (64 / 16) * (96 / 16);
+    assert!((n * dc.dim * 4) as u64 > window);
+    let resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::F32, nc.shape[0]);
+    for fb in [0, 1] {
+        let be = gpu().with_binding_limit(window);
+        let (m, p) = measure_on(be, &format!("tiny, window 60 KiB, frame batch {fb}"), &w, &nc, &c, fb);
+        assert_close("tiny, window 60 KiB", m, p, resident);
     }
 }
 

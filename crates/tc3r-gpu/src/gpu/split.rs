@@ -179,21 +179,7 @@ pub(crate) fn chunks_within(
     window: u64,
     align: u64,
 ) -> Result<Vec<(usize, usize)>> {
-    chunks_multiple(op, shape, rows, row_bytes, window, align, 1)
-}
-
-/// [`chunks_within`] with piece starts also on multiples of `multiple` rows.
-pub(crate) fn chunks_multiple(
-    op: &'static str,
-    shape: &[usize],
-    rows: usize,
-    row_bytes: &[u64],
-    window: u64,
-    align: u64,
-    multiple: u64,
-) -> Result<Vec<(usize, usize)>> {
     let g = row_granule(row_bytes, align);
-    let g = g / gcd(g, multiple) * multiple;
     let widest = row_bytes.iter().copied().max().unwrap_or(1).max(1);
     let max_rows = (window / widest) / g * g;
     if max_rows == 0 {

@@ -148,7 +148,7 @@ impl Conv2d {
             };
             let wp = if row3 { Some(packed.as_ref().unwrap_or(w)) } else { None };
             let wg = if row3 { None } else { Some(w) };
-            let piece = |bn: usize, os: usize, bias: bool, acc: bool| -> Result<_> {
+            let piece = |bn: usize, o0: usize, os: usize, bias: bool, acc: bool| -> Result<_> {
                 let (wg_x, wg_y, subgroup) = tile_workgroup(be, os);
                 let mut consts = consts;
                 consts[0].1 = wg_x as f64;
@@ -165,15 +165,20 @@ impl Conv2d {
                 } else {
                     (bn * ho * wo).div_ceil(TN)
                 };
-                Ok((kernel, [tiles.div_ceil(wg_x) as u32, os.div_ceil(wg_y * TM) as u32, 1]))
+                // ROW3 tiles start on weight blocks of 8: the slab's offset in its first block.
+                let rows = if row3 { os + o0 % TM } else { os };
+                Ok((
+                    kernel,
+                    [tiles.div_ceil(wg_x) as u32, rows.div_ceil(wg_y * TM) as u32, 1],
+                ))
             };
             let align = be.window_align();
             let (img_x, img_o) = ((c * h * wd * 4) as u64, (o * ho * wo * 4) as u64);
             if img_x <= window && img_o <= window {
                 // Groups of whole images.
-                let (kernel, _) = piece(1, o, b.is_some(), false)?;
+                let (kernel, _) = piece(1, 0, o, b.is_some(), false)?;
                 for (s, e) in split::chunks_within(OP, &x.shape, bn, &[img_x, img_o], window, align)? {
-                    let (_, groups) = piece(e - s, o, b.is_some(), false)?;
+                    let (_, groups) = piece(e - s, 0, o, b.is_some(), false)?;
                     let xw = Win::rows(x, s, e, img_x);
                     let bufs = [
                         Some(xw),
@@ -187,11 +192,10 @@ impl Conv2d {
                 }
                 return Ok(out);
             }
-            // Per image: output-channel slabs (multiples of the weight's blocks of 8), each
-            // accumulated over input-channel slabs.
+            // Per image: output-channel slabs, each accumulated over input-channel slabs.
             let (plane_x, plane_o) = ((h * wd * 4) as u64, (ho * wo * 4) as u64);
             let cs = split::chunks_within(OP, &x.shape, c, &[plane_x], window, align)?;
-            let os = split::chunks_multiple(OP, &out.shape, o, &[plane_o], window, align, TM as u64)?;
+            let os = split::chunks_within(OP, &out.shape, o, &[plane_o], window, align)?;
             if bn > 1 {
                 split::check_batch_aligned(OP, &x.shape, c, &[plane_x], align)?;
                 split::check_batch_aligned(OP, &out.shape, o, &[plane_o], align)?;
@@ -200,7 +204,7 @@ impl Conv2d {
                 for &(o0, o1) in &os {
                     for (j, &(c0, c1)) in cs.iter().enumerate() {
                         let last = j + 1 == cs.len();
-                        let (kernel, groups) = piece(1, o1 - o0, b.is_some() && last, j > 0)?;
+                        let (kernel, groups) = piece(1, o0, o1 - o0, b.is_some() && last, j > 0)?;
                         let xw = Win::rows(x, bi * c + c0, bi * c + c1, plane_x);
                         let bufs = [
                             Some(xw),

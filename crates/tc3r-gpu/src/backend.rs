@@ -98,7 +98,10 @@ pub trait Backend {
     /// sizes differ (VAE encoders, DiT, decoders), so one stage's freed buffers do not sit
     /// beside the next stage's working set. A no-op where nothing is cached.
     fn release_cached(&self) {}
-    /// The largest tensor one op may bind, in bytes (the device's storage-buffer binding limit).
+    /// The most bytes one kernel binding spans (the device's storage-buffer binding limit, or
+    /// the wgpu backend's test cap). Larger activations are bound in windows by ops that split
+    /// their dispatches; weights must fit. The memory planner uses it to predict the split ops'
+    /// scratch tensors.
     fn max_binding_bytes(&self) -> u64 {
         u64::MAX
     }

@@ -324,6 +324,7 @@ fn decoder_specs(cfg: &VaeConfig) -> Vec<Spec> {
 
 /// A layer's allocations on `x` (`x_bytes`, consumed) for `fb` frames at `h` x `w`; returns the
 /// output's bytes and size.
+#[allow(clippy::too_many_arguments)]
 fn plan_layer(t: &mut Tally, spec: Spec, x_bytes: u64, fb: usize, h: usize, w: usize, lim: u64) -> (u64, usize, usize) {
     match spec {
         Spec::Res(a, b) => (plan_res(t, x_bytes, fb, a, b, h * w, lim), h, w),
@@ -432,6 +433,7 @@ pub enum VaeHalf {
 /// The allocations of one pass of `fb` frames at full resolution `h` x `w` (model pixels):
 /// an `owned_input` (its bytes, already counted) is dropped after the first convolution; the
 /// caller's input otherwise stays. Returns the output's bytes (left alive).
+#[allow(clippy::too_many_arguments)]
 fn plan_pass(
     t: &mut Tally,
     cfg: &VaeConfig,

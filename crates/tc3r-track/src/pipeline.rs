@@ -143,7 +143,7 @@ pub fn memory_estimate(
 }
 
 /// [`memory_estimate`] for a device whose binding limit is `max_binding` bytes (it bounds the
-/// DiT's FFN chunks). Replays the allocations of [`track_clip`] ([`tc3r_model::model::plan_forward`]).
+/// DiT's FFN chunks and sets the scratch tensors of the ops that split beyond it). Replays the allocations of [`track_clip`] ([`tc3r_model::model::plan_forward`]).
 #[allow(clippy::too_many_arguments)]
 pub fn memory_estimate_for(
     dit: &tc3r_model::DitConfig,

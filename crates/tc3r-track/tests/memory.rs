@@ -243,17 +243,22 @@ fn released_model_plan_under_4_gb_at_448() {
         );
         assert!(e.peak < 4_000_000_000, "predicted peak {} bytes, target 4 GB", e.peak);
     }
-    // The paper's other resolution, for the record (no target).
-    let fb = vae_frame_batch(u32::MAX as u64, vc.dim, 480, 832);
-    let e = memory_estimate_for(&dc, &vc, weights, t, 480, 832, fb, u32::MAX as u64);
-    println!(
-        "released, 12 x 480 x 832: DiT {:.3} GB, VAE {:.3} GB ({} frames per pass), peak {:.3} GB",
-        e.dit as f64 / 1e9,
-        e.vae as f64 / 1e9,
-        e.frame_batch,
-        e.peak as f64 / 1e9
-    );
-    assert!(e.peak > weights && e.dit > e.vae);
+    // The default resolution (no target), also under lavapipe's 128 MiB binding limit, which its
+    // token tensors (37440 x 1536 f32 = 230 MB) and full-resolution VAE maps (96 x 480 x 832
+    // f32 = 153 MB a frame) exceed: the ops split them, the plan adds their scratch.
+    for limit in [u32::MAX as u64, 128 << 20] {
+        let fb = vae_frame_batch(limit, vc.dim, 480, 832);
+        let e = memory_estimate_for(&dc, &vc, weights, t, 480, 832, fb, limit);
+        println!(
+            "released, 12 x 480 x 832, binding limit {limit}: DiT {:.3} GB, VAE {:.3} GB \
+             ({} frames per pass), peak {:.3} GB",
+            e.dit as f64 / 1e9,
+            e.vae as f64 / 1e9,
+            e.frame_batch,
+            e.peak as f64 / 1e9
+        );
+        assert!(e.peak > weights && e.dit > e.vae && e.frame_batch >= 1);
+    }
 }
 
 #[test]

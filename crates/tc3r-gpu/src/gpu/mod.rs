@@ -177,7 +177,7 @@ impl GpuBackend {
         u64::from(self.ctx.limits.min_storage_buffer_offset_alignment).max(16)
     }
     /// The most bytes one kernel binding spans: the device's storage-buffer binding limit (and
-    /// the cap of [`GpuBackend::with_binding_limit`]), rounded down to [`Self::window_align`].
+    /// the cap of [`GpuBackend::with_binding_limit`]), rounded down to the storage offset alignment.
     /// Operands larger than this are bound in windows by ops that split their dispatch; weights
     /// must fit one.
     pub fn binding_window(&self) -> u64 {

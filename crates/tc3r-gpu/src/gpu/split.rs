@@ -249,13 +249,7 @@ pub(crate) fn copy_boxes(shape: &[usize], in_stride: &[usize], out_stride: &[usi
         let mut k = 0;
         if fits(&one) {
             let (lo_in, lo_out) = (span(&one, in_stride), span(&one, out_stride));
-            let room = |lo: usize, s: usize| {
-                if s == 0 {
-                    usize::MAX
-                } else {
-                    (max_elems - lo) / s + 1
-                }
-            };
+            let room = |lo: usize, s: usize| (max_elems - lo).checked_div(s).map_or(usize::MAX, |k| k + 1);
             k = room(lo_in, in_stride[a]).min(room(lo_out, out_stride[a])).min(b.ext[a]);
         }
         let piece = k.max(1);

@@ -96,7 +96,7 @@ pub fn vae_frame_batch_for(vae: &tc3r_model::VaeConfig, limit: u64, budget: u64,
     use tc3r_model::vae::{pass_working_set, VaeHalf};
     let fits = |fb: usize| {
         [VaeHalf::Encoder, VaeHalf::Decoder].into_iter().all(|half| {
-            let (peak, largest) = pass_working_set(vae, half, fb, h, w);
+            let (peak, largest) = pass_working_set(vae, half, fb, h, w, limit);
             peak <= budget && largest <= limit
         })
     };
@@ -143,7 +143,7 @@ pub fn memory_estimate(
 }
 
 /// [`memory_estimate`] for a device whose binding limit is `max_binding` bytes (it bounds the
-/// DiT's FFN chunks). Replays the allocations of [`track_clip`] ([`tc3r_model::model::plan_forward`]).
+/// DiT's FFN chunks and sets the scratch tensors of the ops that split beyond it). Replays the allocations of [`track_clip`] ([`tc3r_model::model::plan_forward`]).
 #[allow(clippy::too_many_arguments)]
 pub fn memory_estimate_for(
     dit: &tc3r_model::DitConfig,

@@ -40,7 +40,18 @@ fn small_model(c: &SynthConfig, seed: u64) -> (Weights, HostTensor<'static>) {
 /// Load `w` on a fresh backend, run `clip` with `frame_batch` (0: planned), and compare the
 /// measured resident weights and run peak with the plan. Returns (measured, predicted) peaks.
 fn measure(name: &str, w: &Weights, null: &HostTensor<'_>, clip: &Clip, frame_batch: usize) -> (u64, u64) {
-    let be = gpu();
+    measure_on(gpu(), name, w, null, clip, frame_batch)
+}
+
+/// [`measure`] on `be` (e.g. with a small binding window).
+fn measure_on(
+    be: GpuBackend,
+    name: &str,
+    w: &Weights,
+    null: &HostTensor<'_>,
+    clip: &Clip,
+    frame_batch: usize,
+) -> (u64, u64) {
     let live0 = be.memory().0;
     let model = TrackModel::from_weights(&be, w, null).unwrap();
     let resident = be.memory().0 - live0;
@@ -144,6 +155,33 @@ fn tiny_measured_peak_within_the_plan() {
     }
 }
 
+/// Under a binding window of 60 KiB (its largest weight, t_mod's [288, 48], takes 55 KB) the
+/// tiny model's token tensors (7 frames at 64 x 96: 336 tokens x 48 f32 = 64.5 KB, keys split in self-attention with a scratch of row statistics) and
+/// VAE feature maps (24 KB a channel: channel slabs, the RMS norms with a scratch of sums of
+/// squares) exceed it: the plan, told the window, still matches the measured peaks byte for byte.
+#[test]
+fn tiny_plan_exact_under_a_small_binding_window() {
+    let cfg = Config::from_file(golden("tiny").join("config.json")).unwrap();
+    let w = Weights::open(
+        golden("tiny").join("base_dit.safetensors"),
+        golden("tiny").join("trackcraft3r.safetensors"),
+        Some(&cfg),
+    )
+    .unwrap();
+    let nc = read_null_context(&golden("tiny").join("null_context.safetensors")).unwrap();
+    let (dc, vc) = network_configs(w.config());
+    let c = clip(7, 64, 96);
+    let window = 60 << 10;
+    let n = 2 * 7 * (64 / 16) * (96 / 16);
+    assert!((n * dc.dim * 4) as u64 > window);
+    let resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::F32, nc.shape[0]);
+    for fb in [0, 1] {
+        let be = gpu().with_binding_limit(window);
+        let (m, p) = measure_on(be, &format!("tiny, window 60 KiB, frame batch {fb}"), &w, &nc, &c, fb);
+        assert_close("tiny, window 60 KiB", m, p, resident);
+    }
+}
+
 #[test]
 fn small_random_model_measured_peak_within_the_plan() {
     // ffn 2.7x dim: the FFN runs in 3 row chunks; 2 frames per VAE pass over 5 frames.
@@ -206,17 +244,22 @@ fn released_model_plan_under_4_gb_at_448() {
         );
         assert!(e.peak < 4_000_000_000, "predicted peak {} bytes, target 4 GB", e.peak);
     }
-    // The paper's other resolution, for the record (no target).
-    let fb = vae_frame_batch(u32::MAX as u64, vc.dim, 480, 832);
-    let e = memory_estimate_for(&dc, &vc, weights, t, 480, 832, fb, u32::MAX as u64);
-    println!(
-        "released, 12 x 480 x 832: DiT {:.3} GB, VAE {:.3} GB ({} frames per pass), peak {:.3} GB",
-        e.dit as f64 / 1e9,
-        e.vae as f64 / 1e9,
-        e.frame_batch,
-        e.peak as f64 / 1e9
-    );
-    assert!(e.peak > weights && e.dit > e.vae);
+    // The default resolution (no target), also under lavapipe's 128 MiB binding limit, which its
+    // token tensors (37440 x 1536 f32 = 230 MB) and full-resolution VAE maps (96 x 480 x 832
+    // f32 = 153 MB a frame) exceed: the ops split them, the plan adds their scratch.
+    for limit in [u32::MAX as u64, 128 << 20] {
+        let fb = vae_frame_batch(limit, vc.dim, 480, 832);
+        let e = memory_estimate_for(&dc, &vc, weights, t, 480, 832, fb, limit);
+        println!(
+            "released, 12 x 480 x 832, binding limit {limit}: DiT {:.3} GB, VAE {:.3} GB \
+             ({} frames per pass), peak {:.3} GB",
+            e.dit as f64 / 1e9,
+            e.vae as f64 / 1e9,
+            e.frame_batch,
+            e.peak as f64 / 1e9
+        );
+        assert!(e.peak > weights && e.dit > e.vae && e.frame_batch >= 1);
+    }
 }
 
 #[test]

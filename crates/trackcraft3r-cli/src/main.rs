@@ -58,8 +58,8 @@ enum Cmd {
         #[arg(long, value_parser = parse_size)]
         max_memory: Option<u64>,
     },
-    /// Track the embedded demo clip with the embedded trained model; write tracks.npz and
-    /// preview.gif and print the clip's metrics next to two trivial baselines.
+    /// Track the embedded demo clip with the embedded trained model; write tracks.npz,
+    /// preview.gif and the 3D viewer page viewer.html and print the clip's metrics next to two trivial baselines.
     Demo {
         /// Output folder.
         #[arg(long, default_value = "trackcraft3r-demo")]
@@ -67,6 +67,9 @@ enum Cmd {
         /// Where to run: a GPU through wgpu, or the (slow) CPU reference.
         #[arg(long, value_enum, default_value_t = DeviceArg::Gpu)]
         device: DeviceArg,
+        /// Where to write the 3D viewer page (default: OUTPUT/viewer.html).
+        #[arg(long)]
+        viewer: Option<PathBuf>,
     },
     /// Track and score every WorldTrack / TAPVid-3D clip NPZ of a folder (official protocol).
     Eval(Box<eval::EvalArgs>),
@@ -186,6 +189,13 @@ struct TrackArgs {
     /// Preview: enlargement of the frames (default: about 640 pixels across).
     #[arg(long, default_value_t = 0)]
     preview_scale: u32,
+    /// Also write an interactive 3D viewer: one self-contained HTML file (open it in a browser).
+    #[arg(long)]
+    viewer: Option<PathBuf>,
+    /// Viewer: embed every N-th frame-0 pixel in u and v (0: as many as keep the file small,
+    /// 50,000 points for 12 frames; 1: all).
+    #[arg(long, default_value_t = 0)]
+    viewer_step: usize,
     /// The convention of the input extrinsics (DA3 writes w2c, ViPE c2w).
     #[arg(long, default_value = "w2c")]
     extrinsics: String,
@@ -223,6 +233,8 @@ struct TrackArgs {
 }
 
 fn main() {
+    // Before any thread or Vulkan instance: Mesa's drivers complain without a runtime dir.
+    trackcraft3r::ensure_runtime_dir();
     let cli = Cli::parse();
     let res = match cli.cmd {
         Cmd::Track(a) => track_cmd(*a),
@@ -242,12 +254,13 @@ fn main() {
             seed,
         } => commands::metrics(&input, &output, align, seed),
         Cmd::Eval(a) => eval::run(*a),
-        Cmd::Demo { output, device } => demo::demo_cmd(
+        Cmd::Demo { output, device, viewer } => demo::demo_cmd(
             &output,
             match device {
                 DeviceArg::Cpu => Device::Cpu,
                 DeviceArg::Gpu => Device::default(),
             },
+            viewer.as_deref(),
         ),
     };
     if let Err(e) = res {
@@ -369,9 +382,12 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
         (&a.exr_dir, "--exr-dir", true),
         (&a.ply_dir, "--ply-dir", true),
         (&a.csv, "--csv", false),
+        (&a.viewer, "--viewer", false),
     ];
     if outputs.iter().all(|(p, ..)| p.is_none()) && a.preview.is_none() {
-        bail!("nothing to write: give --output tracks.npz and/or --tapip3d, --exr-dir, --ply-dir, --csv, --preview");
+        bail!(
+            "nothing to write: give --output tracks.npz and/or --tapip3d, --exr-dir, --ply-dir, --csv, --preview, --viewer"
+        );
     }
     for (p, what, folder) in outputs {
         if let Some(p) = p {
@@ -503,6 +519,15 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
         trackcraft3r::export::write_preview(p, &frames, 100).with_context(|| format!("writing {}", p.display()))?;
         written.push(p.display().to_string());
     }
+    if let Some(p) = &a.viewer {
+        let opts = trackcraft3r::viewer::ViewerOptions {
+            step: (a.viewer_step > 0).then_some(a.viewer_step),
+            title: format!("trackcraft3r: {}", input_name(&a)),
+            ..Default::default()
+        };
+        trackcraft3r::viewer::write_viewer(p, &tracks, &opts).with_context(|| format!("writing {}", p.display()))?;
+        written.push(p.display().to_string());
+    }
     let t_write = t_write.elapsed();
     if !a.quiet {
         let (dev, _, _) = tracker.device_info();
@@ -523,6 +548,15 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The input's file or folder name, for titles.
+fn input_name(a: &TrackArgs) -> String {
+    a.frames_dir
+        .as_ref()
+        .or(a.input.as_ref())
+        .and_then(|p| p.file_name())
+        .map_or_else(|| "tracks".into(), |n| n.to_string_lossy().into_owned())
 }
 
 /// The official output keys plus visibility, the cameras and the frame indices.

@@ -124,6 +124,35 @@ fn memory_budget_too_small_fails_without_output() {
 }
 
 #[test]
+fn track_writes_a_viewer_page() {
+    let dir = tempfile::tempdir().unwrap();
+    let case = golden("tiny");
+    let page = dir.path().join("tracks.html");
+    let mut args = case_track_args(&case, "input.npz", &dir.path().join("out.npz"));
+    args.extend(["--viewer", s(&page), "--viewer-step", "2"].map(String::from));
+    let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let html = std::fs::read_to_string(&page).unwrap();
+    // 5 frames of 64 x 96, every 2nd pixel: 32 x 48 points.
+    for field in [
+        "\"frames\":5",
+        "\"step\":2",
+        "\"n\":1536",
+        "\"title\":\"trackcraft3r: input.npz\"",
+    ] {
+        assert!(html.contains(field), "no {field} in the page's metadata");
+    }
+    // A page that cannot be written fails before the model is loaded.
+    let mut args = case_track_args(&case, "input.npz", &dir.path().join("out2.npz"));
+    args.extend(["--viewer", s(&dir.path().join("no/such/dir/x.html"))].map(String::from));
+    let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("--viewer") && err.contains("does not exist"), "{err}");
+    assert!(!dir.path().join("out2.npz").exists());
+}
+
+#[test]
 fn track_reproduces_golden_tiny_long_interleaved() {
     let dir = tempfile::tempdir().unwrap();
     let case = golden("tiny_long");

@@ -1,5 +1,6 @@
-//! `trackcraft3r demo`: the embedded trained model tracks the embedded clip, writes the NPZ
-//! and a well-formed GIF, and its output matches the training script's PyTorch forward
+//! `trackcraft3r demo`: the embedded trained model tracks the embedded clip, writes the NPZ,
+//! a well-formed GIF and the viewer page, prints no driver complaint on a machine without
+//! XDG_RUNTIME_DIR, and its output matches the training script's PyTorch forward
 //! (`training/model.py`, float32, stored in `assets/demo/expected.safetensors`).
 
 use std::path::{Path, PathBuf};
@@ -12,6 +13,7 @@ struct DemoRun {
     _dir: tempfile::TempDir,
     out: PathBuf,
     stdout: String,
+    stderr: String,
 }
 
 /// The demo runs once per test binary (lavapipe is slow); every test reads its outputs.
@@ -20,8 +22,10 @@ fn demo() -> &'static DemoRun {
     RUN.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("demo-out");
+        // As on a fresh machine: no runtime dir (the binary makes its own).
         let o = Command::new(env!("CARGO_BIN_EXE_trackcraft3r"))
             .args(["demo", "--output", out.to_str().unwrap()])
+            .env_remove("XDG_RUNTIME_DIR")
             .output()
             .expect("run trackcraft3r demo");
         let stderr = String::from_utf8_lossy(&o.stderr).to_string();
@@ -31,6 +35,7 @@ fn demo() -> &'static DemoRun {
             _dir: dir,
             out,
             stdout: String::from_utf8_lossy(&o.stdout).to_string(),
+            stderr,
         }
     })
 }
@@ -60,6 +65,33 @@ fn demo_writes_tracks_preview_and_metrics() {
     }
     let gif = std::fs::read(r.out.join("preview.gif")).unwrap();
     assert_eq!(gif_frames(&gif), 8);
+}
+
+#[test]
+fn demo_is_quiet_without_a_runtime_dir() {
+    // lavapipe prints "error: XDG_RUNTIME_DIR is invalid or not set in the environment."
+    // (twice) when the variable is missing.
+    let r = demo();
+    assert!(!r.stderr.contains("XDG_RUNTIME_DIR"), "{}", r.stderr);
+}
+
+#[test]
+fn demo_writes_the_viewer_page() {
+    let r = demo();
+    let page = r.out.join("viewer.html");
+    assert!(r.stdout.contains(page.to_str().unwrap()), "{}", r.stdout);
+    let html = std::fs::read_to_string(&page).unwrap();
+    assert!(html.starts_with("<!DOCTYPE html>"));
+    // The whole 64 x 96 clip fits the default budget: every pixel, all 8 frames.
+    for field in [
+        "\"frames\":8",
+        "\"height\":64",
+        "\"width\":96",
+        "\"step\":1",
+        "\"n\":6144",
+    ] {
+        assert!(html.contains(field), "no {field} in the page's metadata");
+    }
 }
 
 #[test]

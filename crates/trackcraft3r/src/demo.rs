@@ -5,8 +5,8 @@
 //! Both live in `assets/demo/`: a small TrackCraft3R (Wan-layout base DiT + LoRA checkpoint,
 //! three VAEs) trained by `training/train.py` on procedural scenes from `training/scene.py`,
 //! and one held-out clip of such a scene (8 frames, 64 x 96). [`run`] tracks the clip and
-//! scores the tracks next to two trivial baselines; [`write_outputs`] writes the tracks NPZ
-//! and an animated preview GIF; [`run_into`] does both.
+//! scores the tracks next to two trivial baselines; [`write_outputs`] writes the tracks NPZ,
+//! an animated preview GIF and the 3D viewer page; [`run_into`] does both.
 //!
 //! ```no_run
 //! # fn main() -> Result<(), trackcraft3r::Error> {
@@ -177,14 +177,35 @@ pub struct DemoFiles {
     pub tracks: PathBuf,
     /// `<output>/preview.gif` ([`preview_gif`] at [`PREVIEW_ZOOM`]).
     pub preview: PathBuf,
+    /// The 3D viewer page ([`crate::viewer::write_viewer`]): `<output>/viewer.html` unless
+    /// [`run_into_with`] was given another path.
+    pub viewer: PathBuf,
 }
 
 /// [`run`], then [`write_outputs`]; the output folder is created first, so that a bad
 /// `output` fails before any tracking.
 pub fn run_into(output: &Path, device: Device) -> Result<(DemoRun, DemoFiles), Error> {
+    run_into_with(output, device, None)
+}
+
+/// [`run_into`], writing the viewer page to `viewer` (default `<output>/viewer.html`); its
+/// folder must exist, which is checked before any tracking.
+pub fn run_into_with(output: &Path, device: Device, viewer: Option<&Path>) -> Result<(DemoRun, DemoFiles), Error> {
     create_output(output)?;
+    if let Some(v) = viewer {
+        let parent = v
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        if !parent.is_dir() || v.is_dir() {
+            return Err(Error::Input(format!(
+                "viewer page {}: give a file path in a folder that exists",
+                v.display()
+            )));
+        }
+    }
     let run = run(device)?;
-    let files = write_outputs(output, &run.tracks)?;
+    let files = write_outputs_with(output, &run.tracks, viewer)?;
     Ok((run, files))
 }
 
@@ -203,17 +224,29 @@ fn create_output(output: &Path) -> Result<(), Error> {
     })
 }
 
-/// Create the folder `output` (if needed) and write `tracks.npz` and `preview.gif` into it,
-/// each atomically (a temporary file renamed into place); other files there are left alone.
+/// Create the folder `output` (if needed) and write `tracks.npz`, `preview.gif` and
+/// `viewer.html` (the 3D viewer) into it, each atomically (a temporary file renamed into
+/// place); other files there are left alone.
 pub fn write_outputs(output: &Path, tracks: &Tracks) -> Result<DemoFiles, Error> {
+    write_outputs_with(output, tracks, None)
+}
+
+/// [`write_outputs`] with the viewer page at `viewer` instead of `<output>/viewer.html`.
+pub fn write_outputs_with(output: &Path, tracks: &Tracks, viewer: Option<&Path>) -> Result<DemoFiles, Error> {
     create_output(output)?;
     let files = DemoFiles {
         tracks: output.join("tracks.npz"),
         preview: output.join("preview.gif"),
+        viewer: viewer.map_or_else(|| output.join("viewer.html"), Path::to_path_buf),
     };
     crate::export::write_tracks_npz(&files.tracks, tracks)?;
     let bytes = preview_gif(tracks, PREVIEW_ZOOM)?;
     tc3r_io::atomic_write(&files.preview, |f| f.write_all(&bytes))?;
+    let opts = crate::viewer::ViewerOptions {
+        title: "trackcraft3r demo: the built-in model on the built-in clip".into(),
+        ..Default::default()
+    };
+    crate::viewer::write_viewer(&files.viewer, tracks, &opts)?;
     Ok(files)
 }
 

@@ -144,6 +144,20 @@
 //! [`TrackOptions`] and [`CancelToken`] are plain `Send + Sync` values. Progress callbacks
 //! run on the thread that called `track`.
 //!
+//! ## Viewing a result
+//!
+//! [`viewer::write_viewer`] writes one self-contained HTML file (no network access when it
+//! is opened) that shows the tracks in 3D: the frame-0 point cloud coloured by the video
+//! moving along its tracks with fading trails, occluded points dimmed or hidden, the cameras
+//! as frusta, with play/pause, a frame slider and orbit/zoom. `trackcraft3r track --viewer
+//! tracks.html` and `tracker.viewer(...)` in Python write the same page.
+//!
+//! ## Quiet drivers
+//!
+//! Mesa's Vulkan drivers print `error: XDG_RUNTIME_DIR is invalid or not set` on machines
+//! without a login session; call [`ensure_runtime_dir`] at the start of `main` (the
+//! command-line tool and the Python module do) to give them a private one.
+//!
 //! ## Features
 //!
 //! One optional feature, off by default:
@@ -165,10 +179,13 @@ pub mod demo;
 mod error;
 pub mod export;
 mod input;
+mod runtime_dir;
 mod tracker;
+pub mod viewer;
 
 pub use error::Error;
 pub use input::{Clip, ClipFiles, DepthConvention, Extrinsics};
+pub use runtime_dir::ensure_runtime_dir;
 pub use tracker::{
     CancelToken, Device, ProgressFn, QueryTracks, SharedDevice, TrackOptions, Tracker, TrackerBuilder, Tracks,
 };

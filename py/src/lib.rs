@@ -23,6 +23,7 @@ use trackcraft3r::internals::track::metrics as tm;
 use trackcraft3r::internals::track::resize::ResizeMode;
 use trackcraft3r::internals::track::TrackError;
 use trackcraft3r::internals::{io, weights};
+use trackcraft3r::viewer::{ViewerInput, ViewerOptions};
 use trackcraft3r::{CancelToken, Clip, Device, Error, Extrinsics, TrackOptions, Tracker};
 
 pyo3::create_exception!(
@@ -354,6 +355,23 @@ impl PyTracker {
         Ok(d)
     }
 
+    /// The 3D viewer of a result of ``track``: the same as :func:`trackcraft3r.viewer`.
+    ///
+    /// >>> out = tracker.track(rgb, depth, intrinsics, extrinsics_w2c)
+    /// >>> tracker.viewer(out, "tracks.html")  # open it in a browser
+    #[pyo3(signature = (tracks, path=None, *, step=None, max_point_frames=600_000, title=None))]
+    fn viewer(
+        &self,
+        py: Python<'_>,
+        tracks: &Bound<'_, PyAny>,
+        path: Option<PathBuf>,
+        step: Option<usize>,
+        max_point_frames: usize,
+        title: Option<String>,
+    ) -> PyResult<String> {
+        viewer(py, tracks, path, step, max_point_frames, title)
+    }
+
     /// The model and where it runs.
     ///
     /// Returns:
@@ -621,6 +639,139 @@ fn metrics<'py>(
     Ok(report.metrics)
 }
 
+/// The arrays of a result for the viewer: a path to a tracks NPZ (``trackcraft3r track
+/// --output``) or a dict like ``Tracker.track`` returns or ``read_npz`` reads.
+fn viewer_page(
+    py: Python<'_>,
+    tracks: &Bound<'_, PyAny>,
+    path: Option<PathBuf>,
+    opts: ViewerOptions,
+) -> PyResult<Option<String>> {
+    let dict;
+    let tracks = if let Ok(p) = tracks.extract::<PathBuf>() {
+        dict = read_npz(py, p)?;
+        dict.as_any()
+    } else {
+        tracks
+    };
+    let get = |key: &str| -> PyResult<Bound<'_, PyAny>> {
+        tracks.get_item(key).map_err(|_| {
+            value_err(format!(
+                "tracks has no `{key}`: pass what Tracker.track returns, a tracks NPZ path, or read_npz of one"
+            ))
+        })
+    };
+    let tm = input::<f32>(py, &get("track_map")?, "track_map", b"f", "(T, H, W, 3) float")?;
+    let Ok::<[usize; 4], _>([t, h, w, 3]) = tm.shape.as_slice().try_into() else {
+        return Err(value_err(format!(
+            "track_map has shape {}, expected (T, H, W, 3)",
+            shape_str(&tm.shape)
+        )));
+    };
+    let vis = input::<f32>(py, &get("visibility")?, "visibility", b"f", "(T, H, W) float")?;
+    if vis.shape != [t, h, w] {
+        return Err(value_err(format!(
+            "visibility has shape {}, expected ({t}, {h}, {w}) like track_map",
+            shape_str(&vis.shape)
+        )));
+    }
+    let rgb = input::<u8>(py, &get("rgb")?, "rgb", b"U", "(T, H, W, 3) uint8")?;
+    if rgb.shape != [t, h, w, 3] {
+        return Err(value_err(format!(
+            "rgb has shape {}, expected ({t}, {h}, {w}, 3) like track_map",
+            shape_str(&rgb.shape)
+        )));
+    }
+    let k = match tracks.get_item("intrinsics") {
+        Ok(k) => k,
+        Err(_) => get("fx_fy_cx_cy")?,
+    };
+    let k = input::<f64>(py, &k, "intrinsics", b"fiu", "(4,) fx fy cx cy, (3, 3) or (T, 3, 3)")?;
+    let k = intrinsics(&k, t)?;
+    let e = input::<f64>(py, &get("extrinsics_w2c")?, "extrinsics_w2c", b"fiu", "(T, 4, 4)")?;
+    if e.shape != [t, 4, 4] {
+        return Err(value_err(format!(
+            "extrinsics_w2c has shape {}, expected ({t}, 4, 4)",
+            shape_str(&e.shape)
+        )));
+    }
+    let w2c: Vec<[[f64; 4]; 4]> = e
+        .data
+        .chunks_exact(16)
+        .map(|m| std::array::from_fn(|r| std::array::from_fn(|c| m[r * 4 + c])))
+        .collect();
+    py.detach(move || {
+        let input = ViewerInput {
+            frames: t,
+            height: h,
+            width: w,
+            track_map: &tm.data,
+            visibility: &vis.data,
+            rgb: &rgb.data,
+            intrinsics: k,
+            w2c: &w2c,
+        };
+        match path {
+            Some(p) => input.write(&p, &opts).map(|_| None),
+            None => input.html(&opts).map(Some),
+        }
+    })
+    .map_err(to_py)
+}
+
+fn viewer_options(step: Option<usize>, max_point_frames: usize, title: Option<String>) -> PyResult<ViewerOptions> {
+    if step == Some(0) {
+        return Err(value_err(
+            "step must be at least 1 pixel (or None: chosen for a small file)",
+        ));
+    }
+    let d = ViewerOptions::default();
+    Ok(ViewerOptions {
+        step,
+        max_point_frames,
+        title: title.unwrap_or(d.title),
+    })
+}
+
+/// The interactive 3D viewer of a result, as ``trackcraft3r track --viewer``: one
+/// self-contained HTML file (no network access when opened) with the frame-0 point cloud
+/// coloured by the video moving along its tracks, fading trails, occluded points dimmed or
+/// hidden, the cameras as frusta, play/pause, a frame slider, orbit/zoom, point size and
+/// subsampling.
+///
+/// Args:
+///     tracks: what ``Tracker.track`` returns (a dict with ``track_map``, ``visibility``,
+///         ``rgb``, ``intrinsics``, ``extrinsics_w2c``), the path of a tracks NPZ
+///         (``trackcraft3r track --output``), or ``read_npz`` of one.
+///     path: write the page there (atomically) and return the path; without it, return the
+///         page as text.
+///     step: embed every ``step``-th frame-0 pixel in u and v (1: all); default: the smallest
+///         step whose points x frames fit ``max_point_frames``.
+///     max_point_frames: the size budget when ``step`` is None (600,000: 50,000 points for
+///         12 frames, every 3rd pixel of a 480 x 832 result).
+///     title: the page title.
+///
+/// Returns:
+///     str: the HTML page, or ``path`` as str when given.
+///
+/// Raises:
+///     FileNotFoundError: ``tracks`` is a path that does not exist.
+///     ValueError: missing arrays, shapes that do not agree, a bad ``step``.
+#[pyfunction]
+#[pyo3(signature = (tracks, path=None, *, step=None, max_point_frames=600_000, title=None))]
+fn viewer(
+    py: Python<'_>,
+    tracks: &Bound<'_, PyAny>,
+    path: Option<PathBuf>,
+    step: Option<usize>,
+    max_point_frames: usize,
+    title: Option<String>,
+) -> PyResult<String> {
+    let opts = viewer_options(step, max_point_frames, title)?;
+    let shown = path.as_ref().map(|p| p.to_string_lossy().into_owned());
+    Ok(viewer_page(py, tracks, path, opts)?.or(shown).unwrap_or_default())
+}
+
 /// Track the built-in demo clip with the built-in trained model, as ``trackcraft3r demo``.
 ///
 /// A small TrackCraft3R trained on procedural scenes and one held-out clip of such a scene
@@ -629,12 +780,14 @@ fn metrics<'py>(
 /// 0.5) next to two trivial baselines. The GIL is released while the model loads and tracks.
 ///
 /// Args:
-///     output: folder for ``tracks.npz`` (the layout of ``trackcraft3r track --output``) and
-///         ``preview.gif``; created if needed, each file written atomically.
+///     output: folder for ``tracks.npz`` (the layout of ``trackcraft3r track --output``),
+///         ``preview.gif`` and ``viewer.html`` (the 3D viewer, see :func:`viewer`); created
+///         if needed, each file written atomically.
 ///     device: ``"gpu"`` (wgpu: Vulkan, Metal, DX12) or ``"cpu"`` (the slow reference).
+///     viewer: where to write the viewer page instead of ``output/viewer.html``.
 ///
 /// Returns:
-///     dict with ``tracks`` and ``preview`` (the paths written, as str), ``metrics``
+///     dict with ``tracks``, ``preview`` and ``viewer`` (the paths written, as str), ``metrics``
 ///     (``"TrackCraft3R (shipped)"``, ``"nothing moves"`` and ``"copy recon_map[t, v, u]"``,
 ///     each a dict of ``average_jaccard``, ``average_pts_within_thresh`` and
 ///     ``occlusion_accuracy``) and ``device`` (the backend / adapter name).
@@ -643,11 +796,11 @@ fn metrics<'py>(
 ///     ValueError: a bad argument (e.g. ``output`` is a file).
 ///     TrackCraft3RError: no usable GPU, an unwritable folder, ...
 #[pyfunction]
-#[pyo3(signature = (output=PathBuf::from("trackcraft3r-demo"), device="gpu"))]
-fn demo<'py>(py: Python<'py>, output: PathBuf, device: &str) -> PyResult<Bound<'py, PyDict>> {
+#[pyo3(signature = (output=PathBuf::from("trackcraft3r-demo"), device="gpu", viewer=None))]
+fn demo<'py>(py: Python<'py>, output: PathBuf, device: &str, viewer: Option<PathBuf>) -> PyResult<Bound<'py, PyDict>> {
     let (dev, _) = parse_device(device, None)?;
     let (run, files) = py
-        .detach(move || trackcraft3r::demo::run_into(&output, dev))
+        .detach(move || trackcraft3r::demo::run_into_with(&output, dev, viewer.as_deref()))
         .map_err(to_py)?;
     let metrics = PyDict::new(py);
     for row in &run.rows {
@@ -661,6 +814,7 @@ fn demo<'py>(py: Python<'py>, output: PathBuf, device: &str) -> PyResult<Bound<'
     let d = PyDict::new(py);
     d.set_item("tracks", files.tracks.to_string_lossy())?;
     d.set_item("preview", files.preview.to_string_lossy())?;
+    d.set_item("viewer", files.viewer.to_string_lossy())?;
     d.set_item("metrics", metrics)?;
     d.set_item("device", run.device)?;
     Ok(d)
@@ -669,6 +823,9 @@ fn demo<'py>(py: Python<'py>, output: PathBuf, device: &str) -> PyResult<Bound<'
 /// Dense 3D tracking with TrackCraft3R on any Vulkan GPU (or the CPU reference).
 #[pymodule]
 fn _trackcraft3r(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // Before the first Vulkan instance: Mesa's drivers complain without a runtime dir.
+    trackcraft3r::ensure_runtime_dir();
+    m.add_function(wrap_pyfunction!(viewer, m)?)?;
     m.add_function(wrap_pyfunction!(load, m)?)?;
     m.add_function(wrap_pyfunction!(read_npz, m)?)?;
     m.add_function(wrap_pyfunction!(metrics, m)?)?;

@@ -69,6 +69,17 @@ class Tracker:
             TrackCraft3RError: the backend failed.
         """
         ...
+    def viewer(
+        self,
+        tracks: Union[Dict[str, Any], _Path],
+        path: Optional[_Path] = None,
+        *,
+        step: Optional[int] = None,
+        max_point_frames: int = 600_000,
+        title: Optional[str] = None,
+    ) -> str:
+        """The 3D viewer page of a ``track`` result: the same as :func:`trackcraft3r.viewer`."""
+        ...
     def info(self) -> Dict[str, Any]:
         """``config`` (dict), ``device`` ("gpu"/"cpu"), ``adapter`` (backend name),
         ``memory_current``/``memory_peak`` (bytes) and ``load_time_s``."""
@@ -106,14 +117,43 @@ def metrics(
     """TAPVid-3D metrics (the official sweep), the numbers of ``trackcraft3r metrics``."""
     ...
 
-def demo(output: _Path = "trackcraft3r-demo", device: Literal["gpu", "cpu"] = "gpu") -> Dict[str, Any]:
+def viewer(
+    tracks: Union[Dict[str, Any], _Path],
+    path: Optional[_Path] = None,
+    *,
+    step: Optional[int] = None,
+    max_point_frames: int = 600_000,
+    title: Optional[str] = None,
+) -> str:
+    """The interactive 3D viewer of a result, as ``trackcraft3r track --viewer``: one
+    self-contained HTML file (no network access when opened).
+
+    Args:
+        tracks: what ``Tracker.track`` returns, the path of a tracks NPZ, or ``read_npz`` of one.
+        path: write the page there and return the path; without it, return the page as text.
+        step: embed every ``step``-th frame-0 pixel in u and v (1: all); default: the
+            smallest step whose points x frames fit ``max_point_frames``.
+        title: the page title.
+
+    Raises:
+        FileNotFoundError: ``tracks`` is a path that does not exist.
+        ValueError: missing arrays, shapes that do not agree, a bad ``step``.
+    """
+    ...
+
+def demo(
+    output: _Path = "trackcraft3r-demo",
+    device: Literal["gpu", "cpu"] = "gpu",
+    viewer: Optional[_Path] = None,
+) -> Dict[str, Any]:
     """Track the built-in demo clip with the built-in trained model, as ``trackcraft3r demo``.
 
-    Writes ``tracks.npz`` and ``preview.gif`` into ``output`` (created if needed, each file
-    atomically) and scores the tracks on the clip's ground truth next to two baselines.
+    Writes ``tracks.npz``, ``preview.gif`` and ``viewer.html`` (or ``viewer``) into ``output``
+    (created if needed, each file atomically) and scores the tracks on the clip's ground
+    truth next to two baselines.
 
     Returns:
-        ``tracks`` and ``preview`` (paths, str), ``metrics``: ``{"TrackCraft3R (shipped)" |
+        ``tracks``, ``preview`` and ``viewer`` (paths, str), ``metrics``: ``{"TrackCraft3R (shipped)" |
         "nothing moves" | "copy recon_map[t, v, u]": {"average_jaccard": float,
         "average_pts_within_thresh": float, "occlusion_accuracy": float}}`` and ``device``
         (the backend / adapter name).

@@ -148,6 +148,7 @@ fn main() -> Result<()> {
     let be = GpuBackend::new(GpuOptions {
         adapter: args.adapter.clone(),
         no_optional_features: args.portable,
+        ..Default::default()
     })?;
     let info = be.adapter_info().clone();
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
@@ -192,6 +193,7 @@ fn main() -> Result<()> {
         let portable = GpuBackend::new(GpuOptions {
             adapter: args.adapter.clone(),
             no_optional_features: true,
+            ..Default::default()
         })?;
         let other = ops::op_cases(&portable, peak_f32, args.quick)?;
         for (o, p) in op_results.iter_mut().zip(&other) {

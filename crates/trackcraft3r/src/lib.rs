@@ -129,6 +129,14 @@
 //! normalization constants, long videos are merged on the host, and the model's buffers
 //! belong to a pool that reuses them for the next call.
 //!
+//! ## Many clips, many GPUs
+//!
+//! [`batch`] runs many clips through one loaded tracker, each clip's outputs committed
+//! atomically under a done marker so that an interrupted run resumes where it stopped
+//! (`trackcraft3r batch`, and per worker in the Python `trackcraft3r.ray` pipeline).
+//! [`adapters`] lists the GPU adapters and maps a scheduler's CUDA GPU id to one of them
+//! (Vulkan ignores `CUDA_VISIBLE_DEVICES`).
+//!
 //! ## Errors
 //!
 //! Every fallible function returns [`Error`]: [`Error::Input`] for inputs that make no
@@ -160,6 +168,8 @@
 
 #![warn(missing_docs)]
 
+pub mod adapters;
+pub mod batch;
 #[cfg(feature = "demo")]
 pub mod demo;
 mod error;

@@ -13,6 +13,10 @@ pub struct GpuOptions {
     /// Pick the adapter whose name contains this (case-insensitive). Overrides
     /// [`ADAPTER_ENV`]; `None` reads the environment variable, then picks the best adapter.
     pub adapter: Option<String>,
+    /// Pick the adapter at this position of [`enumerate_adapters`] (e.g. the one a cluster
+    /// scheduler assigned, see `trackcraft3r::adapters`). Overrides `adapter` and
+    /// [`ADAPTER_ENV`].
+    pub adapter_index: Option<usize>,
     /// Do not request optional features (f16, subgroups, timestamps) even when present.
     pub no_optional_features: bool,
 }
@@ -117,6 +121,20 @@ fn rank(info: &wgpu::AdapterInfo) -> u32 {
     ty * 2 + be
 }
 
+fn instance_adapters() -> Vec<wgpu::Adapter> {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+        backends: wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12,
+        ..wgpu::InstanceDescriptor::new_without_display_handle()
+    });
+    pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+}
+
+/// Every adapter the backends offer, in the order [`GpuOptions::adapter_index`] counts them
+/// (the drivers' enumeration order, which is stable on one machine).
+pub fn enumerate_adapters() -> Vec<wgpu::AdapterInfo> {
+    instance_adapters().iter().map(|a| a.get_info()).collect()
+}
+
 impl Context {
     /// Select an adapter and open a device on it.
     pub fn new(opts: &GpuOptions) -> Result<Self> {
@@ -125,15 +143,28 @@ impl Context {
             .clone()
             .or_else(|| std::env::var(ADAPTER_ENV).ok().filter(|s| !s.trim().is_empty()))
             .map(|s| s.to_lowercase());
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
-            backends: wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12,
-            ..wgpu::InstanceDescriptor::new_without_display_handle()
-        });
-        let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+        let adapters = instance_adapters();
         let found: Vec<String> = adapters.iter().map(|a| describe(&a.get_info())).collect();
+        if let Some(i) = opts.adapter_index {
+            if i >= adapters.len() {
+                return Err(Error::NoAdapter {
+                    detail: format!(
+                        " at index {i} ({} present: {})",
+                        adapters.len(),
+                        if found.is_empty() { "none".to_string() } else { found.join("; ") }
+                    ),
+                });
+            }
+        }
         let mut candidates: Vec<&wgpu::Adapter> = adapters
             .iter()
+            .enumerate()
+            .filter(|(i, _)| opts.adapter_index.is_none_or(|want| want == *i))
+            .map(|(_, a)| a)
             .filter(|a| {
+                if opts.adapter_index.is_some() {
+                    return true;
+                }
                 let info = a.get_info();
                 match &filter {
                     Some(f) => info.name.to_lowercase().contains(f.as_str()),

@@ -14,7 +14,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-pub use context::{GpuFeatures, GpuOptions, ADAPTER_ENV};
+pub use context::{enumerate_adapters, GpuFeatures, GpuOptions, ADAPTER_ENV};
 pub use pipeline::{validate_wgsl, Bind, Shader, ALL_SHADERS};
 pub use pool::{size_class, PooledBuffer};
 pub use tensor::{conv2d_weight_numel, GpuTensor};

@@ -6,6 +6,8 @@
 //! `trackcraft3r.TrackCraft3RError` (a `RuntimeError`) for everything else. The GIL is
 //! released while weights are uploaded and while a clip is tracked.
 
+mod batch;
+
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -182,8 +184,8 @@ fn warn(py: Python<'_>, msg: &str) -> PyResult<()> {
 /// Thread-safe: `track` releases the GIL while it runs; concurrent calls on one tracker run
 /// one after another.
 #[pyclass(frozen, name = "Tracker", module = "trackcraft3r")]
-struct PyTracker {
-    inner: Arc<Tracker>,
+pub(crate) struct PyTracker {
+    pub(crate) inner: Arc<Tracker>,
     device: &'static str,
 }
 
@@ -386,13 +388,27 @@ impl PyTracker {
     }
 }
 
+/// `adapter=`: a name (substring) or an index into `list_adapters()`.
+#[derive(FromPyObject)]
+enum AdapterArg {
+    Index(usize),
+    Name(String),
+}
+
 /// The device a `device="gpu"` / `"cpu"` argument names (and its canonical name).
-fn parse_device(device: &str, adapter: Option<String>) -> PyResult<(Device, &'static str)> {
+fn parse_device(device: &str, adapter: Option<AdapterArg>) -> PyResult<(Device, &'static str)> {
     match device.to_ascii_lowercase().as_str() {
         "gpu" => Ok((
-            Device::Gpu(GpuOptions {
-                adapter,
-                ..Default::default()
+            Device::Gpu(match adapter {
+                Some(AdapterArg::Index(i)) => GpuOptions {
+                    adapter_index: Some(i),
+                    ..Default::default()
+                },
+                Some(AdapterArg::Name(n)) => GpuOptions {
+                    adapter: Some(n),
+                    ..Default::default()
+                },
+                None => GpuOptions::default(),
             }),
             "gpu",
         )),
@@ -416,7 +432,9 @@ fn parse_device(device: &str, adapter: Option<String>) -> PyResult<(Device, &'st
 ///     checkpoint: the TrackCraft3R checkpoint (``model.safetensors`` with ``pipe.*`` keys).
 ///     null_context: the null text context (made once by ``trackcraft3r null-context``).
 ///     config: optional ``config.json``; without one, sizes are inferred from the tensors.
-///     adapter: pick the GPU adapter whose name contains this (also ``TRACKCRAFT3R_ADAPTER``).
+///     adapter: the GPU adapter: a name (the first whose name contains it; also
+///         ``TRACKCRAFT3R_ADAPTER``) or an index into ``list_adapters()`` (e.g. from
+///         ``adapter_for_gpu``, for the GPU a scheduler assigned).
 ///     device: ``"gpu"`` (wgpu: Vulkan, Metal, DX12) or ``"cpu"`` (the slow reference).
 ///
 /// Raises:
@@ -431,7 +449,7 @@ fn load(
     checkpoint: PathBuf,
     null_context: PathBuf,
     config: Option<PathBuf>,
-    adapter: Option<String>,
+    adapter: Option<AdapterArg>,
     device: &str,
 ) -> PyResult<PyTracker> {
     let (dev, kind) = parse_device(device, adapter)?;
@@ -673,6 +691,12 @@ fn _trackcraft3r(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read_npz, m)?)?;
     m.add_function(wrap_pyfunction!(metrics, m)?)?;
     m.add_function(wrap_pyfunction!(demo, m)?)?;
+    m.add_function(wrap_pyfunction!(batch::list_jobs, m)?)?;
+    m.add_function(wrap_pyfunction!(batch::run_job, m)?)?;
+    m.add_function(wrap_pyfunction!(batch::write_summary, m)?)?;
+    m.add_function(wrap_pyfunction!(batch::list_adapters, m)?)?;
+    m.add_function(wrap_pyfunction!(batch::adapter_for_gpu, m)?)?;
+    m.add_function(wrap_pyfunction!(batch::visible_device, m)?)?;
     m.add_class::<PyTracker>()?;
     m.add("TrackCraft3RError", m.py().get_type::<TrackCraft3RError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

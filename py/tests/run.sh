@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The Python tests: lint the bindings, build the wheel, install it into a fresh virtual
-# environment (with numpy and pytest only) and run py/tests there against the golden files.
+# environment (with numpy and pytest only) and run py/tests there against the golden files;
+# then install Ray (the trackcraft3r[ray] extra) into it and run py/tests/test_ray.py.
 #
 #   bash py/tests/run.sh            # debug wheel (the test profile: fast to build)
 #   TC3R_PY_RELEASE=1 bash py/tests/run.sh
@@ -46,15 +47,25 @@ case "${wheels[0]}" in
 esac
 "$py" -m pip install --quiet --disable-pip-version-check --no-index "${wheels[0]}"
 
-echo "--- py: pytest"
+echo "--- py: pytest (without Ray: the wheel must work without its optional extra)"
 # Run from the temp dir so that only the installed wheel can be imported.
 cd "$work"
 set +e
-TC3R_GOLDEN="$repo/tests/golden" "$py" -m pytest -p no:cacheprovider -q -rs "$repo/py/tests"
+TC3R_GOLDEN="$repo/tests/golden" "$py" -m pytest -p no:cacheprovider -q -rs "$repo/py/tests" \
+    --ignore="$repo/py/tests/test_ray.py"
 rc=$?
 set -e
 if [ "$rc" -eq 5 ]; then
     echo "pytest collected no tests" >&2
     exit 1
 fi
-exit "$rc"
+if [ "$rc" -ne 0 ]; then exit "$rc"; fi
+
+echo "--- py: Ray (the trackcraft3r[ray] extra) in the same environment, pytest test_ray.py"
+if [ "${TC3R_NO_RAY:-0}" = 1 ]; then
+    export TC3R_RAY_SKIP="TC3R_NO_RAY=1 was set"
+elif ! "$py" -m pip install --quiet --disable-pip-version-check "ray[data]>=2.40" >"$work/ray-install.log" 2>&1; then
+    export TC3R_RAY_SKIP="pip install 'ray[data]' failed: $(tail -n 3 "$work/ray-install.log" | tr '\n' ' ')"
+    echo "$TC3R_RAY_SKIP" >&2
+fi
+TC3R_GOLDEN="$repo/tests/golden" "$py" -m pytest -p no:cacheprovider -q -rs "$repo/py/tests/test_ray.py"

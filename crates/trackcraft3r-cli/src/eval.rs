@@ -22,11 +22,14 @@
 //! Outputs: `<output>/<name>.json` per clip (written atomically; its presence marks the clip
 //! done, so a rerun resumes; `--force` re-runs), `<output>/summary.txt` (a fixed-width table of
 //! AJ, APD3D and OA per clip and their means, then the failed clips with their errors) and
-//! `<output>/summary.json` (the mean of every metric key over the scored clips). A clip that
-//! cannot be scored is reported and skipped; the run fails only when no clip could be scored.
+//! `<output>/summary.json` (the mean of every metric key over the scored clips) and
+//! `<output>/failures.jsonl` (one `{"clip", "error"}` per failed clip). A clip that cannot be
+//! scored is reported and skipped. Progress, the failures file and the exit status are
+//! `batch`'s (`crate::batch`): 0 when every clip is scored, 2 when some failed, 1 when none
+//! could be scored or the run could not start.
 
 use std::collections::BTreeMap;
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -39,6 +42,7 @@ use trackcraft3r::{Clip, Extrinsics, TrackOptions, Tracker};
 use track::preprocess::{mat4, DMat4, DVec4};
 use track::resize::{ResizeMode, ResizePlan};
 
+use crate::batch::{PartialFailure, Progress};
 use crate::{AlignArg, ModelArgs};
 
 /// The headline metrics of the summary table: (key, column title).
@@ -148,31 +152,21 @@ pub(crate) fn run(a: EvalArgs) -> Result<()> {
     std::fs::create_dir_all(&a.output).with_context(|| format!("creating {}", a.output.display()))?;
     let protocol = protocol_json(&a, resize);
 
-    let bar = (!a.quiet && std::io::stderr().is_terminal()).then(|| {
-        let b = indicatif::ProgressBar::new(clips.len() as u64);
-        b.set_style(
-            indicatif::ProgressStyle::with_template("{bar:30} clips {pos}/{len} [{elapsed} < {eta}] {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        b
-    });
-    let log = |m: String| match &bar {
-        Some(b) => b.println(m),
-        None => eprintln!("{m}"),
-    };
-
+    // --quiet hides the bar only: eval prints its per-clip lines and warnings regardless.
+    let mut progress = Progress::new(clips.len(), !a.quiet, true);
     let mut tracker: Option<Tracker> = None;
     let mut outcomes: Vec<(String, Outcome)> = Vec::new();
     for (name, path) in &clips {
-        if let Some(b) = &bar {
-            b.set_message(name.clone());
-        }
+        progress.start_clip(name);
         let json_path = a.output.join(format!("{name}.json"));
+        let mut ran = true;
+        let log = |m: String| progress.log(m);
         let outcome = if name == "summary" {
             Outcome::Failed("the clip name `summary` collides with summary.json; rename the file".into())
         } else if !a.force && json_path.exists() {
             match read_clip_json(&json_path) {
                 Ok((s, old_protocol)) => {
+                    ran = false;
                     log(format!("{name}: skipping (done: {})", json_path.display()));
                     if old_protocol.as_ref() != Some(&protocol) {
                         log(format!(
@@ -193,21 +187,20 @@ pub(crate) fn run(a: EvalArgs) -> Result<()> {
         } else {
             eval_clip(&a, resize, &protocol, name, path, &json_path, &mut tracker, &log)?
         };
+        if ran {
+            progress.begin_work();
+        }
         if let Outcome::Failed(e) = &outcome {
-            log(format!("{name}: failed: {e}"));
+            progress.warn(format!("{name}: failed: {e}"));
             if a.force && json_path.exists() {
                 // A stale result from an earlier run must not stand in for this failure.
                 std::fs::remove_file(&json_path).with_context(|| format!("removing {}", json_path.display()))?;
             }
         }
         outcomes.push((name.clone(), outcome));
-        if let Some(b) = &bar {
-            b.inc(1);
-        }
+        progress.finish_clip(ran);
     }
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    progress.finish();
 
     let (table, summary) = summarize(&outcomes, &protocol);
     let txt = a.output.join("summary.txt");
@@ -215,10 +208,19 @@ pub(crate) fn run(a: EvalArgs) -> Result<()> {
     let sj = a.output.join("summary.json");
     let body = serde_json::to_string_pretty(&summary)?;
     io::atomic_write(&sj, |f| f.write_all(body.as_bytes())).with_context(|| format!("writing {}", sj.display()))?;
+    let failed: Vec<(String, String)> = outcomes
+        .iter()
+        .filter_map(|(n, o)| match o {
+            Outcome::Failed(e) => Some((n.clone(), e.clone())),
+            Outcome::Scored(_) => None,
+        })
+        .collect();
+    trackcraft3r::batch::write_failures(&a.output, &failed)
+        .with_context(|| format!("writing the failures into {}", a.output.display()))?;
     if !a.quiet {
         eprint!("{table}");
     }
-    let scored = outcomes.iter().filter(|(_, o)| matches!(o, Outcome::Scored(_))).count();
+    let scored = outcomes.len() - failed.len();
     if scored == 0 {
         bail!(
             "none of the {} clips in {} could be scored (see {})",
@@ -226,6 +228,14 @@ pub(crate) fn run(a: EvalArgs) -> Result<()> {
             a.data.display(),
             txt.display()
         );
+    }
+    if !failed.is_empty() {
+        return Err(PartialFailure {
+            failed: failed.len(),
+            total: outcomes.len(),
+            listed_in: a.output.join(trackcraft3r::batch::FAILURES_FILE),
+        }
+        .into());
     }
     Ok(())
 }

@@ -10,6 +10,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use trackcraft3r::internals::{gpu, io, model, track};
 use trackcraft3r::{Clip, Device, TrackOptions, Tracker, Tracks};
 
+mod batch;
 mod commands;
 mod demo;
 mod eval;
@@ -68,6 +69,9 @@ enum Cmd {
         #[arg(long, value_enum, default_value_t = DeviceArg::Gpu)]
         device: DeviceArg,
     },
+    /// Track many clips (a folder or a JSON Lines manifest) with the model loaded once;
+    /// resumable: finished clips are skipped, failed ones listed. Exit status 2: some failed.
+    Batch(Box<batch::BatchArgs>),
     /// Track and score every WorldTrack / TAPVid-3D clip NPZ of a folder (official protocol).
     Eval(Box<eval::EvalArgs>),
     /// Score predicted tracks against ground truth (TAPVid-3D metrics, official sweep).
@@ -242,6 +246,7 @@ fn main() {
             seed,
         } => commands::metrics(&input, &output, align, seed),
         Cmd::Eval(a) => eval::run(*a),
+        Cmd::Batch(a) => batch::run(*a),
         Cmd::Demo { output, device } => demo::demo_cmd(
             &output,
             match device {
@@ -252,7 +257,15 @@ fn main() {
     };
     if let Err(e) = res {
         eprintln!("error: {e:#}");
-        std::process::exit(1);
+        let partial = e.downcast_ref::<batch::PartialFailure>().is_some();
+        std::process::exit(if partial { batch::EXIT_PARTIAL } else { 1 });
+    }
+}
+
+impl ModelArgs {
+    /// The model files, as recorded with batch results (a rerun with another model is noticed).
+    pub(crate) fn label(&self) -> String {
+        format!("{} + {}", self.base.display(), self.checkpoint.display())
     }
 }
 
@@ -279,31 +292,10 @@ fn select_frames(clip: Clip, frames: Option<usize>, stride: usize) -> Result<Cli
     if stride == 0 {
         bail!("--stride must be at least 1");
     }
-    let mut idx: Vec<usize> = (0..clip.frames).step_by(stride).collect();
-    if let Some(n) = frames {
-        if n == 0 {
-            bail!("--frames must be at least 1");
-        }
-        idx.truncate(n);
+    if frames == Some(0) {
+        bail!("--frames must be at least 1");
     }
-    if idx.len() == clip.frames {
-        return Ok(clip);
-    }
-    // A subset of a validated clip's frames is valid: no second validation (which would
-    // report the already masked depth pixels again).
-    let hw = clip.height * clip.width;
-    let mut out = clip.clone();
-    out.rgb = idx
-        .iter()
-        .flat_map(|&f| clip.rgb[f * hw * 3..(f + 1) * hw * 3].iter().copied())
-        .collect();
-    out.depth = idx
-        .iter()
-        .flat_map(|&f| clip.depth[f * hw..(f + 1) * hw].iter().copied())
-        .collect();
-    out.w2c = idx.iter().map(|&f| clip.w2c[f]).collect();
-    out.frames = idx.len();
-    Ok(out)
+    Ok(trackcraft3r::batch::select_frames(clip, frames, stride)?)
 }
 
 /// Fail before any GPU work when an output cannot be written where it was asked for.

@@ -299,7 +299,12 @@ fn eval_scores_a_folder_resumes_and_reports_failures() {
 
     let r = eval(&data, &out, &[]);
     let err = String::from_utf8_lossy(&r.stderr).to_string();
-    assert!(r.status.success(), "eval failed: {err}");
+    // Some clips failed: exit status 2 (partial success), as for `batch`.
+    assert_eq!(r.status.code(), Some(2), "eval failed: {err}");
+    assert!(err.contains("4 of 8 clips failed"), "{err}");
+    let failures = std::fs::read_to_string(out.join("failures.jsonl")).unwrap();
+    assert_eq!(failures.lines().count(), 4, "{failures}");
+    assert!(failures.contains("\"clip\":\"d_truncated\""), "{failures}");
 
     // Per-clip JSONs of the scored clips, with the official keys and the protocol counts.
     let (want, nq) = expected_metrics(&gt, &input, "tiny/expected.safetensors", 1.0);
@@ -400,7 +405,7 @@ fn eval_scores_a_folder_resumes_and_reports_failures() {
     let before = mtime(&out.join("a_good.json"));
     let r = eval(&data, &out, &[]);
     let err = String::from_utf8_lossy(&r.stderr).to_string();
-    assert!(r.status.success(), "{err}");
+    assert_eq!(r.status.code(), Some(2), "{err}");
     assert!(err.contains("a_good: skipping (done"), "{err}");
     assert!(err.contains("b_world: skipping (done"), "{err}");
     assert!(err.contains("d_truncated: failed"), "{err}");

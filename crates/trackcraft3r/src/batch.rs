@@ -175,6 +175,21 @@ impl Job {
     }
 }
 
+impl Job {
+    /// This job as a manifest line ([`parse_manifest_line`] reads it back; paths as they
+    /// are, so absolute paths stay valid on every machine that mounts them alike).
+    pub fn to_line(&self) -> String {
+        let Value::Object(mut m) = self.to_json() else {
+            unreachable!("to_json builds an object")
+        };
+        if let Value::Object(o) = self.options.to_json() {
+            m.extend(o);
+        }
+        m.retain(|_, v| !v.is_null());
+        Value::Object(m).to_string()
+    }
+}
+
 fn default_name(input: &Path) -> Result<String, Error> {
     let stem = if input.is_dir() {
         input.file_name()
@@ -285,6 +300,20 @@ pub fn jobs_from_dir(dir: &Path) -> Result<Vec<Job>, Error> {
     Ok(jobs)
 }
 
+/// The jobs of `input`: a folder ([`jobs_from_dir`]) or a manifest file ([`read_manifest`]).
+pub fn jobs_from(input: &Path) -> Result<Vec<Job>, Error> {
+    if input.is_dir() {
+        jobs_from_dir(input)
+    } else if input.is_file() {
+        read_manifest(input)
+    } else {
+        Err(Error::Input(format!(
+            "{} does not exist (give a folder of clips or a JSON Lines manifest)",
+            input.display()
+        )))
+    }
+}
+
 /// The jobs of a JSON Lines manifest (see the module docs), in file order.
 pub fn read_manifest(path: &Path) -> Result<Vec<Job>, Error> {
     let text = std::fs::read_to_string(path)
@@ -310,7 +339,7 @@ pub fn parse_manifest_line(line: &str, base: &Path) -> Result<Job, Error> {
     let Value::Object(m) = v else {
         return Err(Error::Input("expected a JSON object per line".into()));
     };
-    const KEYS: [&str; 17] = [
+    const FILE_KEYS: [&str; 8] = [
         "name",
         "input",
         "depth",
@@ -319,49 +348,26 @@ pub fn parse_manifest_line(line: &str, base: &Path) -> Result<Job, Error> {
         "extrinsics",
         "depth_convention",
         "depth_scale",
-        "frames",
-        "stride",
-        "height",
-        "width",
-        "resize",
-        "interleave_stride",
-        "clip_frames",
-        "frame_batch",
-        "max_memory",
     ];
-    if let Some(k) = m.keys().find(|k| !KEYS.contains(&k.as_str())) {
-        return Err(Error::Input(format!("unknown key `{k}` (known: {})", KEYS.join(", "))));
+    let known = || FILE_KEYS.iter().chain(OPTION_KEYS.iter());
+    if let Some(k) = m.keys().find(|k| !known().any(|x| x == k)) {
+        let list: Vec<&str> = known().copied().collect();
+        return Err(Error::Input(format!("unknown key `{k}` (known: {})", list.join(", "))));
     }
-    let string = |k: &str| -> Result<Option<&str>, Error> {
-        match m.get(k) {
-            None | Some(Value::Null) => Ok(None),
-            Some(Value::String(s)) => Ok(Some(s.as_str())),
-            Some(other) => Err(Error::Input(format!("`{k}` must be a string, got {other}"))),
-        }
-    };
-    let count = |k: &str| -> Result<Option<usize>, Error> {
-        match m.get(k) {
-            None | Some(Value::Null) => Ok(None),
-            Some(v) => v
-                .as_u64()
-                .map(|x| Some(x as usize))
-                .ok_or_else(|| Error::Input(format!("`{k}` must be a non-negative integer, got {v}"))),
-        }
-    };
-    let path = |k: &str| -> Result<Option<PathBuf>, Error> { Ok(string(k)?.map(|s| base.join(s))) };
+    let path = |k: &str| -> Result<Option<PathBuf>, Error> { Ok(json_str(&m, k)?.map(|s| base.join(s))) };
     let input = path("input")?.ok_or_else(|| Error::Input("missing `input` (a clip NPZ or frame folder)".into()))?;
     let mut job = Job::new(&input)?;
-    if let Some(n) = string("name")? {
+    if let Some(n) = json_str(&m, "name")? {
         job.name = n.to_string();
     }
     check_name(&job.name)?;
     job.files.depth = path("depth")?;
     job.files.intrinsics = path("intrinsics")?;
     job.files.extrinsics = path("extrinsics_file")?;
-    if let Some(s) = string("extrinsics")? {
+    if let Some(s) = json_str(&m, "extrinsics")? {
         job.files.convention = s.parse()?;
     }
-    if let Some(s) = string("depth_convention")? {
+    if let Some(s) = json_str(&m, "depth_convention")? {
         job.files.depth_convention = s.parse()?;
     }
     match m.get("depth_scale") {
@@ -371,32 +377,72 @@ pub fn parse_manifest_line(line: &str, base: &Path) -> Result<Job, Error> {
             _ => return Err(Error::Input(format!("`depth_scale` must be a positive number, got {v}"))),
         },
     }
-    job.options = JobOptions {
-        frames: count("frames")?,
-        stride: count("stride")?,
-        height: count("height")?,
-        width: count("width")?,
-        resize: string("resize")?
-            .map(|s| {
-                s.parse::<ResizeMode>()
-                    .map_err(|_| Error::Input(format!("`resize` `{s}`: use stretch or pad")))
-            })
-            .transpose()?,
-        interleave_stride: count("interleave_stride")?,
-        clip_frames: count("clip_frames")?,
-        frame_batch: count("frame_batch")?,
-        max_memory: count("max_memory")?.map(|x| x as u64),
-    };
-    for (k, v) in [
-        ("frames", job.options.frames),
-        ("stride", job.options.stride),
-        ("interleave_stride", job.options.interleave_stride),
-    ] {
-        if v == Some(0) {
-            return Err(Error::Input(format!("`{k}` must be at least 1")));
-        }
-    }
+    job.options = JobOptions::from_json(&m)?;
     Ok(job)
+}
+
+fn json_str<'a>(m: &'a Map<String, Value>, k: &str) -> Result<Option<&'a str>, Error> {
+    match m.get(k) {
+        None | Some(Value::Null) => Ok(None),
+        Some(Value::String(s)) => Ok(Some(s.as_str())),
+        Some(other) => Err(Error::Input(format!("`{k}` must be a string, got {other}"))),
+    }
+}
+
+fn json_count(m: &Map<String, Value>, k: &str) -> Result<Option<usize>, Error> {
+    match m.get(k) {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => v
+            .as_u64()
+            .map(|x| Some(x as usize))
+            .ok_or_else(|| Error::Input(format!("`{k}` must be a non-negative integer, got {v}"))),
+    }
+}
+
+/// The option keys of a manifest line.
+pub const OPTION_KEYS: [&str; 9] = [
+    "frames",
+    "stride",
+    "height",
+    "width",
+    "resize",
+    "interleave_stride",
+    "clip_frames",
+    "frame_batch",
+    "max_memory",
+];
+
+impl JobOptions {
+    /// The options among a manifest line's keys ([`OPTION_KEYS`]; others are ignored here).
+    pub fn from_json(m: &Map<String, Value>) -> Result<JobOptions, Error> {
+        let count = |k: &str| json_count(m, k);
+        let o = JobOptions {
+            frames: count("frames")?,
+            stride: count("stride")?,
+            height: count("height")?,
+            width: count("width")?,
+            resize: json_str(m, "resize")?
+                .map(|s| {
+                    s.parse::<ResizeMode>()
+                        .map_err(|_| Error::Input(format!("`resize` `{s}`: use stretch or pad")))
+                })
+                .transpose()?,
+            interleave_stride: count("interleave_stride")?,
+            clip_frames: count("clip_frames")?,
+            frame_batch: count("frame_batch")?,
+            max_memory: count("max_memory")?.map(|x| x as u64),
+        };
+        for (k, v) in [
+            ("frames", o.frames),
+            ("stride", o.stride),
+            ("interleave_stride", o.interleave_stride),
+        ] {
+            if v == Some(0) {
+                return Err(Error::Input(format!("`{k}` must be at least 1")));
+            }
+        }
+        Ok(o)
+    }
 }
 
 /// The outputs written for every clip besides `tracks.npz`.
@@ -879,6 +925,9 @@ mod tests {
         assert_eq!((j.options.frames, j.options.stride), (Some(4), Some(2)));
         assert_eq!(j.options.resize, Some(ResizeMode::Pad));
         assert_eq!(j.files.convention, crate::Extrinsics::CameraToWorld);
+        let back = parse_manifest_line(&j.to_line(), Path::new("/elsewhere")).unwrap();
+        assert_eq!(back.to_line(), j.to_line());
+        assert_eq!(back.options, j.options);
         let j = parse_manifest_line(r#"{"input": "/abs/b.npz", "name": "bee"}"#, base).unwrap();
         assert_eq!((j.name.as_str(), j.input.as_path()), ("bee", Path::new("/abs/b.npz")));
         for (line, want) in [

@@ -6,12 +6,92 @@
 >>> out = tracker.track(clip["rgb"], clip["depth_map"], clip["fx_fy_cx_cy"], clip["extrinsics_w2c"])
 >>> out["track_map"].shape  # (T, H, W, 3): the frame-0 pixel (u, v) is out["track_map"][:, v, u]
 >>> trackcraft3r.demo("trackcraft3r-demo")["metrics"]  # the built-in model on the built-in clip
+>>> trackcraft3r.batch("clips/", "out/", tracker)  # many clips, resumable (trackcraft3r batch)
+
+Many clips across GPUs and machines: :mod:`trackcraft3r.ray` (``pip install 'trackcraft3r[ray]'``).
 
 Errors are Python exceptions with the runtime's message: ``FileNotFoundError`` for missing
 files, ``ValueError`` for bad input, :class:`TrackCraft3RError` (a ``RuntimeError``) for the
 rest.
 """
 
-from ._trackcraft3r import TrackCraft3RError, Tracker, __version__, demo, load, metrics, read_npz
+import json as _json
+import os as _os
+import time as _time
 
-__all__ = ["TrackCraft3RError", "Tracker", "__version__", "demo", "load", "metrics", "read_npz"]
+from . import _trackcraft3r as _ext
+from ._trackcraft3r import (
+    TrackCraft3RError,
+    Tracker,
+    __version__,
+    adapter_for_gpu,
+    demo,
+    list_adapters,
+    list_jobs,
+    load,
+    metrics,
+    read_npz,
+    visible_device,
+)
+
+__all__ = [
+    "TrackCraft3RError",
+    "Tracker",
+    "__version__",
+    "adapter_for_gpu",
+    "batch",
+    "demo",
+    "list_adapters",
+    "list_jobs",
+    "load",
+    "metrics",
+    "read_npz",
+    "run_job",
+    "visible_device",
+]
+
+
+def run_job(tracker, job, output, *, defaults=None, **exports):
+    """Track one clip and commit its outputs to ``output/<name>/`` atomically (the work
+    ``trackcraft3r batch`` does per clip; ``done.json`` is written last, so a clip folder
+    that exists is complete). A clip already done is skipped unless ``force=True``.
+
+    Args:
+        tracker: a loaded :class:`Tracker`.
+        job: a manifest line (str, e.g. from :func:`list_jobs`) or a dict with its keys
+            (``input``, ``name``, ``depth``, ``intrinsics``, ``extrinsics_file``, ``frames``,
+            ``stride``, ``resize``, ...; relative paths are relative to the working folder).
+        output: the batch's output folder (created if missing).
+        defaults: options (the manifest's option keys) for the clips that do not set them.
+        **exports: ``force``, ``preview``, ``tapip3d``, ``exr`` (bools), ``ply``
+            (``"binary"``/``"ascii"``), ``csv_grid``, ``grid`` (steps), ``model`` (a label
+            recorded with the outputs).
+
+    Returns:
+        the clip's record: ``clip``, ``status`` (``"done"``, ``"skipped"`` or ``"failed"``),
+        ``seconds``, ``frames``, ``outputs``, ``warnings``, ``error``, ``metrics``.
+        A failed clip is a record, not an exception.
+    """
+    if isinstance(job, dict):
+        job = _json.dumps(job)
+    d = None if defaults is None else _json.dumps(defaults)
+    return _json.loads(_ext.run_job(tracker, job, _os.fspath(output), defaults=d, **exports))
+
+
+def write_summary(output, records, wall_seconds):
+    """Write ``summary.json`` and ``failures.jsonl`` for the records of a run; returns the
+    summary (``clips``, ``done``, ``skipped``, ``failed``, ``seconds_per_clip``,
+    ``clips_per_second``, ``failures``, ``mean_metrics``)."""
+    texts = [_json.dumps(r) for r in records]
+    return _json.loads(_ext.write_summary(_os.fspath(output), texts, float(wall_seconds)))
+
+
+def batch(input, output, tracker, **settings):
+    """``trackcraft3r batch`` in this process: every clip of ``input`` (a folder of clips
+    or a JSON Lines manifest) through :func:`run_job` with one tracker, then the summary.
+    Returns the summary with the per-clip ``records``."""
+    t0 = _time.monotonic()
+    records = [run_job(tracker, j, output, **settings) for j in list_jobs(_os.fspath(input))]
+    summary = write_summary(output, records, _time.monotonic() - t0)
+    summary["records"] = records
+    return summary

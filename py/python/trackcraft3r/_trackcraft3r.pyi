@@ -79,10 +79,13 @@ def load(
     checkpoint: _Path,
     null_context: _Path,
     config: Optional[_Path] = None,
-    adapter: Optional[str] = None,
+    adapter: Union[str, int, None] = None,
     device: Literal["gpu", "cpu"] = "gpu",
 ) -> Tracker:
     """Load a TrackCraft3R model (base DiT, TrackCraft3R checkpoint, null context).
+
+    ``adapter``: a GPU adapter name (substring) or an index into :func:`list_adapters`
+    (e.g. from :func:`adapter_for_gpu`).
 
     Raises:
         FileNotFoundError: a file does not exist.
@@ -122,4 +125,44 @@ def demo(output: _Path = "trackcraft3r-demo", device: Literal["gpu", "cpu"] = "g
         ValueError: a bad argument (e.g. ``output`` is a file).
         TrackCraft3RError: no usable GPU, an unwritable folder, ...
     """
+    ...
+
+def list_jobs(input: _Path) -> List[str]:
+    """The jobs of a folder of clips or a JSON Lines manifest, as manifest lines (paths resolved)."""
+    ...
+
+def run_job(
+    tracker: Tracker,
+    job: str,
+    output: _Path,
+    *,
+    force: bool = False,
+    preview: bool = False,
+    tapip3d: bool = False,
+    exr: bool = False,
+    ply: Optional[Literal["binary", "ascii"]] = None,
+    csv_grid: Optional[int] = None,
+    grid: Optional[int] = None,
+    defaults: Optional[str] = None,
+    model: str = "",
+) -> str:
+    """Track one job and commit its outputs atomically; the record as JSON (see trackcraft3r.run_job)."""
+    ...
+
+def write_summary(output: _Path, records: List[str], wall_seconds: float) -> str:
+    """Write summary.json and failures.jsonl for JSON records; the summary as JSON."""
+    ...
+
+def list_adapters() -> List[Dict[str, Any]]:
+    """This machine's GPU adapters: index, name, vendor, device, device_type, backend, driver, pci_bus_id."""
+    ...
+
+def adapter_for_gpu(
+    gpu: str, nvidia_smi: Optional[str] = None, adapters: Optional[List[Dict[str, Any]]] = None
+) -> int:
+    """The adapter index a scheduler's GPU id (physical index, UUID or PCI bus id) means."""
+    ...
+
+def visible_device(ordinal: int, cuda_visible_devices: Optional[str] = None) -> str:
+    """The ordinal-th entry of CUDA_VISIBLE_DEVICES (or the ordinal itself when unset)."""
     ...

@@ -18,7 +18,11 @@ use crate::{to_py, value_err, PyTracker};
 /// resolved (so a worker anywhere that mounts them alike can run them).
 #[pyfunction]
 pub(crate) fn list_jobs(input: PathBuf) -> PyResult<Vec<String>> {
-    Ok(batch::jobs_from(&input).map_err(to_py)?.iter().map(|j| j.to_line()).collect())
+    Ok(batch::jobs_from(&input)
+        .map_err(to_py)?
+        .iter()
+        .map(|j| j.to_line())
+        .collect())
 }
 
 /// Track one job (a manifest line) with `tracker` and commit its outputs to
@@ -114,13 +118,17 @@ fn adapter_dict<'py>(py: Python<'py>, a: &Adapter) -> PyResult<Bound<'py, PyDict
 fn adapter_from_dict(i: usize, d: &Bound<'_, PyDict>) -> PyResult<Adapter> {
     let num = |k: &str, default: usize| -> PyResult<usize> {
         match d.get_item(k)? {
-            Some(v) => v.extract::<usize>().map_err(|e| value_err(format!("adapter `{k}`: {e}"))),
+            Some(v) => v
+                .extract::<usize>()
+                .map_err(|e| value_err(format!("adapter `{k}`: {e}"))),
             None => Ok(default),
         }
     };
     let text = |k: &str, default: &str| -> PyResult<String> {
         match d.get_item(k)? {
-            Some(v) => v.extract::<String>().map_err(|e| value_err(format!("adapter `{k}`: {e}"))),
+            Some(v) => v
+                .extract::<String>()
+                .map_err(|e| value_err(format!("adapter `{k}`: {e}"))),
             None => Ok(default.to_string()),
         }
     };

@@ -236,7 +236,10 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
     }
     let jobs = batch::jobs_from(&a.input).context("--input")?;
     if jobs.is_empty() {
-        bail!("no clips in {} (clip NPZs, frame folders or manifest lines)", a.input.display());
+        bail!(
+            "no clips in {} (clip NPZs, frame folders or manifest lines)",
+            a.input.display()
+        );
     }
     batch::prepare_output(&a.output)?;
     let settings = Settings {
@@ -297,11 +300,7 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
                 r.clip, r.frames, r.seconds
             )),
             Status::Skipped => progress.log(format!("{n} {}: skipping (done)", r.clip)),
-            Status::Failed => progress.warn(format!(
-                "{n} {}: failed: {}",
-                r.clip,
-                r.error.as_deref().unwrap_or("?")
-            )),
+            Status::Failed => progress.warn(format!("{n} {}: failed: {}", r.clip, r.error.as_deref().unwrap_or("?"))),
         }
         for w in &r.warnings {
             progress.log(format!("warning: {}: {w}", r.clip));
@@ -311,7 +310,9 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
     progress.finish();
 
     let summary = Summary::of(&records, t0.elapsed());
-    summary.write(&a.output).with_context(|| format!("writing the summary into {}", a.output.display()))?;
+    summary
+        .write(&a.output)
+        .with_context(|| format!("writing the summary into {}", a.output.display()))?;
     if !a.quiet {
         eprintln!(
             "{} clips: {} done, {} skipped, {} failed{} in {:.1}s -> {}",

@@ -53,10 +53,23 @@ fn batch(input: &Path, out: &Path, extra: &[&str], env: &[(&str, &str)]) -> Outp
 fn track(input: &Path, out: &Path, extra: &[&str]) {
     let mut a = vec!["track".to_string()];
     a.extend(model_args());
-    a.extend(["--input", input.to_str().unwrap(), "--output", out.to_str().unwrap(), "--quiet"].map(String::from));
+    a.extend(
+        [
+            "--input",
+            input.to_str().unwrap(),
+            "--output",
+            out.to_str().unwrap(),
+            "--quiet",
+        ]
+        .map(String::from),
+    );
     a.extend(extra.iter().map(|s| s.to_string()));
     let o = run(&a, &[]);
-    assert!(o.status.success(), "track failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "track failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 const GOOD: [&str; 7] = [
@@ -75,7 +88,9 @@ fn make_clips(dir: &Path) {
     std::fs::create_dir_all(dir).unwrap();
     let src = tc3r_io::npz::read_npz(demo_file("clip.npz")).unwrap();
     let (t, h, w) = (src["rgb"].shape[0], src["rgb"].shape[1], src["rgb"].shape[2]);
-    let ArrayData::U8(rgb) = &src["rgb"].data else { panic!("rgb is not uint8") };
+    let ArrayData::U8(rgb) = &src["rgb"].data else {
+        panic!("rgb is not uint8")
+    };
     let depth = src["depth_map"].to_f32().unwrap();
     let ext = src["extrinsics_w2c"].to_f64().unwrap();
     let k = src["fx_fy_cx_cy"].to_f64().unwrap();
@@ -87,9 +102,18 @@ fn make_clips(dir: &Path) {
             "f_first5" => (0..5).collect(),
             _ => (0..t).collect(),
         };
-        let mut r: Vec<u8> = frames.iter().flat_map(|&f| rgb[f * hw * 3..(f + 1) * hw * 3].to_vec()).collect();
-        let mut d: Vec<f32> = frames.iter().flat_map(|&f| depth[f * hw..(f + 1) * hw].to_vec()).collect();
-        let e: Vec<f64> = frames.iter().flat_map(|&f| ext[f * 16..(f + 1) * 16].to_vec()).collect();
+        let mut r: Vec<u8> = frames
+            .iter()
+            .flat_map(|&f| rgb[f * hw * 3..(f + 1) * hw * 3].to_vec())
+            .collect();
+        let mut d: Vec<f32> = frames
+            .iter()
+            .flat_map(|&f| depth[f * hw..(f + 1) * hw].to_vec())
+            .collect();
+        let e: Vec<f64> = frames
+            .iter()
+            .flat_map(|&f| ext[f * 16..(f + 1) * 16].to_vec())
+            .collect();
         match name {
             "d_brighter" => r.iter_mut().for_each(|x| *x = x.saturating_add(20)),
             "e_deeper" => d.iter_mut().for_each(|x| *x *= 1.1),
@@ -180,7 +204,10 @@ fn batch_matches_track_records_failures_and_resumes_after_a_kill() {
     assert_eq!(lines[0]["clip"], CORRUPT);
     assert!(!lines[0]["error"].as_str().unwrap().is_empty());
     let s = json(&out_a.join("summary.json"));
-    assert_eq!((s["done"].as_u64(), s["skipped"].as_u64(), s["failed"].as_u64()), (Some(7), Some(0), Some(1)));
+    assert_eq!(
+        (s["done"].as_u64(), s["skipped"].as_u64(), s["failed"].as_u64()),
+        (Some(7), Some(0), Some(1))
+    );
     assert!(s["seconds_per_clip"].as_f64().unwrap() > 0.0);
     let rec = json(&out_a.join("a_full/done.json"));
     assert_eq!(rec["status"], "done");
@@ -203,7 +230,11 @@ fn batch_matches_track_records_failures_and_resumes_after_a_kill() {
     //    temporary; the rerun does the other 4 good clips and fails the corrupt one again.
     let out_b = tmp.path().join("out_b");
     let o = batch(&data, &out_b, &[], &[("TRACKCRAFT3R_TEST_ABORT_AFTER", "3")]);
-    assert!(!o.status.success() && o.status.code() != Some(2), "not killed: {}", stderr(&o));
+    assert!(
+        !o.status.success() && o.status.code() != Some(2),
+        "not killed: {}",
+        stderr(&o)
+    );
     assert_eq!(clip_folders(&out_b, false), GOOD[..3]);
     let hidden: Vec<String> = std::fs::read_dir(&out_b)
         .unwrap()
@@ -218,18 +249,31 @@ fn batch_matches_track_records_failures_and_resumes_after_a_kill() {
         .iter()
         .map(|n| {
             let p = out_b.join(n).join("done.json");
-            (*n, (std::fs::read(&p).unwrap(), std::fs::metadata(&p).unwrap().modified().unwrap()))
+            (
+                *n,
+                (
+                    std::fs::read(&p).unwrap(),
+                    std::fs::metadata(&p).unwrap().modified().unwrap(),
+                ),
+            )
         })
         .collect();
     let o = batch(&data, &out_b, &[], &[]);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
     let s = json(&out_b.join("summary.json"));
-    assert_eq!((s["done"].as_u64(), s["skipped"].as_u64(), s["failed"].as_u64()), (Some(4), Some(3), Some(1)));
+    assert_eq!(
+        (s["done"].as_u64(), s["skipped"].as_u64(), s["failed"].as_u64()),
+        (Some(4), Some(3), Some(1))
+    );
     for (n, (bytes, mtime)) in &before {
         let p = out_b.join(n).join("done.json");
         assert_eq!(&std::fs::read(&p).unwrap(), bytes, "{n} was redone");
-        assert_eq!(&std::fs::metadata(&p).unwrap().modified().unwrap(), mtime, "{n} was rewritten");
+        assert_eq!(
+            &std::fs::metadata(&p).unwrap().modified().unwrap(),
+            mtime,
+            "{n} was rewritten"
+        );
         assert!(err.contains(&format!("{n}: skipping (done)")), "{err}");
     }
     assert_eq!(clip_folders(&out_b, true), GOOD);
@@ -278,7 +322,11 @@ fn manifest_options_force_and_bad_input() {
     let err = stderr(&o);
     assert!(o.status.success(), "{err}");
     assert!(!err.contains("skipping"), "{err}");
-    assert_ne!(json(&out.join("four/done.json"))["seconds"], first["seconds"], "not redone");
+    assert_ne!(
+        json(&out.join("four/done.json"))["seconds"],
+        first["seconds"],
+        "not redone"
+    );
     assert_eq!(json(&out.join("summary.json"))["done"], 2);
 
     // A typo in the manifest, a duplicate name and a missing input stop the batch (status 1).

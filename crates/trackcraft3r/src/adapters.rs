@@ -193,7 +193,9 @@ pub fn adapter_for_gpu(adapters: &[Adapter], gpu: &str, smi: &[CudaGpu]) -> Resu
             Err(_) => {
                 let rows: Vec<&CudaGpu> = smi.iter().filter(|g| g.uuid.starts_with(gpu)).collect();
                 if rows.len() > 1 {
-                    return Err(Error::Input(format!("GPU `{gpu}`: the UUID prefix matches several GPUs")));
+                    return Err(Error::Input(format!(
+                        "GPU `{gpu}`: the UUID prefix matches several GPUs"
+                    )));
                 }
                 rows.first().copied()
             }
@@ -266,10 +268,38 @@ mod tests {
     fn node() -> Vec<Adapter> {
         vec![
             a(0, "llvmpipe (LLVM 15)", 0x10005, "Cpu", "Vulkan", ""),
-            a(1, "NVIDIA H100 80GB HBM3", NVIDIA, "DiscreteGpu", "Vulkan", "0000:bb:00.0"),
-            a(2, "NVIDIA H100 80GB HBM3", NVIDIA, "DiscreteGpu", "Vulkan", "0000:1b:00.0"),
-            a(3, "NVIDIA H100 80GB HBM3", NVIDIA, "DiscreteGpu", "Vulkan", "0000:3b:00.0"),
-            a(4, "NVIDIA H100 80GB HBM3", NVIDIA, "DiscreteGpu", "Vulkan", "0000:9b:00.0"),
+            a(
+                1,
+                "NVIDIA H100 80GB HBM3",
+                NVIDIA,
+                "DiscreteGpu",
+                "Vulkan",
+                "0000:bb:00.0",
+            ),
+            a(
+                2,
+                "NVIDIA H100 80GB HBM3",
+                NVIDIA,
+                "DiscreteGpu",
+                "Vulkan",
+                "0000:1b:00.0",
+            ),
+            a(
+                3,
+                "NVIDIA H100 80GB HBM3",
+                NVIDIA,
+                "DiscreteGpu",
+                "Vulkan",
+                "0000:3b:00.0",
+            ),
+            a(
+                4,
+                "NVIDIA H100 80GB HBM3",
+                NVIDIA,
+                "DiscreteGpu",
+                "Vulkan",
+                "0000:9b:00.0",
+            ),
         ]
     }
 

@@ -374,7 +374,11 @@ pub fn parse_manifest_line(line: &str, base: &Path) -> Result<Job, Error> {
         None | Some(Value::Null) => {}
         Some(v) => match v.as_f64() {
             Some(x) if x.is_finite() && x > 0.0 => job.files.depth_scale = x,
-            _ => return Err(Error::Input(format!("`depth_scale` must be a positive number, got {v}"))),
+            _ => {
+                return Err(Error::Input(format!(
+                    "`depth_scale` must be a positive number, got {v}"
+                )))
+            }
         },
     }
     job.options = JobOptions::from_json(&m)?;
@@ -595,11 +599,7 @@ impl Record {
 
     /// As JSON (the `done.json` layout, plus `status` and `error`).
     pub fn to_json(&self) -> Value {
-        let metrics: Map<String, Value> = self
-            .metrics
-            .iter()
-            .map(|(k, &v)| (k.clone(), json_f64(v)))
-            .collect();
+        let metrics: Map<String, Value> = self.metrics.iter().map(|(k, &v)| (k.clone(), json_f64(v))).collect();
         json!({
             "clip": self.clip,
             "status": self.status.as_str(),
@@ -633,7 +633,10 @@ impl Record {
         Ok(Record {
             clip: s("clip").ok_or_else(|| bad("no `clip`"))?.to_string(),
             status,
-            seconds: v.get("seconds").and_then(Value::as_f64).ok_or_else(|| bad("no `seconds`"))?,
+            seconds: v
+                .get("seconds")
+                .and_then(Value::as_f64)
+                .ok_or_else(|| bad("no `seconds`"))?,
             track_seconds: v.get("track_seconds").and_then(Value::as_f64).unwrap_or(0.0),
             frames: v.get("frames").and_then(Value::as_u64).unwrap_or(0) as usize,
             outputs: strings("outputs"),
@@ -667,7 +670,10 @@ fn io_err(path: &Path, source: std::io::Error) -> Error {
 /// Create the output folder if it is missing.
 pub fn prepare_output(output: &Path) -> Result<(), Error> {
     if output.is_file() {
-        return Err(Error::Input(format!("output {} is a file; give a folder", output.display())));
+        return Err(Error::Input(format!(
+            "output {} is a file; give a folder",
+            output.display()
+        )));
     }
     std::fs::create_dir_all(output).map_err(|e| io_err(output, e))
 }
@@ -781,7 +787,9 @@ fn track_and_commit(
         Some(f) => f(&clip, &tracks)?,
         None => BTreeMap::new(),
     };
-    let abort_after = std::env::var(ABORT_AFTER_ENV).ok().and_then(|v| v.parse::<usize>().ok());
+    let abort_after = std::env::var(ABORT_AFTER_ENV)
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok());
     let mut record = Record {
         clip: job.name.clone(),
         status: Status::Done,

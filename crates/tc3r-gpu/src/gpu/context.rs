@@ -151,7 +151,11 @@ impl Context {
                     detail: format!(
                         " at index {i} ({} present: {})",
                         adapters.len(),
-                        if found.is_empty() { "none".to_string() } else { found.join("; ") }
+                        if found.is_empty() {
+                            "none".to_string()
+                        } else {
+                            found.join("; ")
+                        }
                     ),
                 });
             }

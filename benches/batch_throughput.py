@@ -83,7 +83,7 @@ def main():
         "speedup": round(single_s / batch_s, 2),
         "outputs_identical": same,
         "machine": f"{platform.processor() or platform.machine()}, {platform.node()}",
-        "command": f"python benches/batch_throughput.py --clips {a.clips}",
+        "command": f"python benches/batch_throughput.py --bin {a.bin} --clips {a.clips}",
     }
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

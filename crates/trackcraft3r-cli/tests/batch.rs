@@ -137,7 +137,7 @@ fn make_clips(dir: &Path) {
         ];
         let refs: Vec<(&str, &Array)> = arrays.iter().map(|(k, a)| (*k, a)).collect();
         tc3r_io::npz::write_npz(
-            &dir.join(format!("{name}.npz")),
+            dir.join(format!("{name}.npz")),
             &refs,
             tc3r_io::npz::NpzCompression::Stored,
         )

@@ -144,7 +144,7 @@ fn describe(adapters: &[Adapter]) -> String {
 }
 
 /// Of several adapters of one device (e.g. Vulkan and DX12), the Vulkan one.
-fn prefer_vulkan<'a>(mut found: Vec<&'a Adapter>) -> Vec<&'a Adapter> {
+fn prefer_vulkan(mut found: Vec<&Adapter>) -> Vec<&Adapter> {
     if found.iter().any(|a| a.backend == "Vulkan") {
         found.retain(|a| a.backend == "Vulkan");
     }

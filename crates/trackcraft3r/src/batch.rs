@@ -717,6 +717,9 @@ pub fn fingerprint(job: &Job, s: &Settings) -> Value {
     })
 }
 
+/// Metrics of a tracked clip (e.g. against its ground truth), for [`run_job`].
+pub type Scorer = dyn Fn(&Clip, &Tracks) -> Result<BTreeMap<String, f64>, Error>;
+
 static COMMITTED: AtomicUsize = AtomicUsize::new(0);
 
 /// Track one job and commit its outputs (see the module docs); a clip that is already done
@@ -726,12 +729,7 @@ static COMMITTED: AtomicUsize = AtomicUsize::new(0);
 ///
 /// `score`, when given, computes metrics from the clip and its tracks (e.g. against ground
 /// truth); they are stored in the record. An error from it fails the clip.
-pub fn run_job(
-    tracker: &Tracker,
-    job: &Job,
-    s: &Settings,
-    score: Option<&dyn Fn(&Clip, &Tracks) -> Result<BTreeMap<String, f64>, Error>>,
-) -> Record {
+pub fn run_job(tracker: &Tracker, job: &Job, s: &Settings, score: Option<&Scorer>) -> Record {
     let start = Instant::now();
     let settings = fingerprint(job, s);
     let dir = clip_dir(&s.output, &job.name);
@@ -764,7 +762,7 @@ fn track_and_commit(
     settings: &Value,
     dir: &Path,
     start: Instant,
-    score: Option<&dyn Fn(&Clip, &Tracks) -> Result<BTreeMap<String, f64>, Error>>,
+    score: Option<&Scorer>,
 ) -> Result<Record, Error> {
     let o = job.options.or(&s.defaults);
     let clip = job.read_clip(&o)?;

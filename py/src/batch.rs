@@ -29,7 +29,7 @@ pub(crate) fn list_jobs(input: PathBuf) -> PyResult<Vec<String>> {
 /// `output/<name>/` atomically, `done.json` last; skip it when already done unless `force`.
 /// Returns the clip's record as JSON (status "done", "skipped" or "failed" with "error").
 #[pyfunction]
-#[pyo3(signature = (tracker, job, output, *, force=false, preview=false, tapip3d=false, exr=false, ply=None, csv_grid=None, grid=None, defaults=None, model=String::new()))]
+#[pyo3(signature = (tracker, job, output, *, force=false, preview=false, tapip3d=false, exr=false, ply=None, csv_grid=None, grid=None, viewer=false, defaults=None, model=String::new()))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn run_job(
     py: Python<'_>,
@@ -43,6 +43,7 @@ pub(crate) fn run_job(
     ply: Option<&str>,
     csv_grid: Option<usize>,
     grid: Option<usize>,
+    viewer: bool,
     defaults: Option<&str>,
     model: String,
 ) -> PyResult<String> {
@@ -73,6 +74,7 @@ pub(crate) fn run_job(
             ply,
             csv_grid,
             grid,
+            viewer,
         },
         defaults,
         force,

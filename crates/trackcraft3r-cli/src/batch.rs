@@ -92,6 +92,9 @@ pub(crate) struct BatchArgs {
     /// Also write preview.gif per clip.
     #[arg(long)]
     preview: bool,
+    /// Also write viewer.html per clip (the interactive 3D viewer).
+    #[arg(long)]
+    viewer: bool,
     /// Also write tapip3d.npz per clip (grid of --grid model pixels, default W/32).
     #[arg(long)]
     tapip3d: bool,
@@ -255,6 +258,7 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
             }),
             csv_grid: a.csv_grid,
             grid: a.grid,
+            viewer: a.viewer,
         },
         defaults: JobOptions {
             frames: a.frames,

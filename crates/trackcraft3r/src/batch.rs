@@ -17,7 +17,7 @@
 //! | path | what |
 //! | --- | --- |
 //! | `<name>/tracks.npz` | the tracks, as `trackcraft3r track --output` writes them |
-//! | `<name>/preview.gif`, `tapip3d.npz`, `exr/`, `ply/`, `tracks.csv` | the exporters asked for ([`Exports`]) |
+//! | `<name>/preview.gif`, `tapip3d.npz`, `exr/`, `ply/`, `tracks.csv`, `viewer.html` | the exporters asked for ([`Exports`]) |
 //! | `<name>/done.json` | the clip's [`Record`] (written last; its presence marks the clip done) |
 //! | `summary.json` | the [`Summary`] of the last run |
 //! | `failures.jsonl` | one `{"clip", "error"}` line per failed clip of the last run |
@@ -464,6 +464,8 @@ pub struct Exports {
     pub csv_grid: Option<usize>,
     /// Grid step of `tapip3d.npz` in model pixels (default W/32).
     pub grid: Option<usize>,
+    /// `viewer.html`: the interactive 3D viewer ([`crate::viewer`], default subsampling).
+    pub viewer: bool,
 }
 
 impl Exports {
@@ -478,6 +480,7 @@ impl Exports {
             }),
             "csv_grid": self.csv_grid,
             "grid": self.grid,
+            "viewer": self.viewer,
         })
     }
 
@@ -512,6 +515,10 @@ impl Exports {
             let frames = export::render_preview(tracks, &export::PreviewOptions::default());
             export::write_preview(&dir.join("preview.gif"), &frames, 100)?;
             out.push("preview.gif".to_string());
+        }
+        if self.viewer {
+            crate::viewer::write_viewer(&dir.join("viewer.html"), tracks, &crate::viewer::ViewerOptions::default())?;
+            out.push("viewer.html".to_string());
         }
         Ok(out)
     }

@@ -67,7 +67,7 @@ def run_job(tracker, job, output, *, defaults=None, **exports):
         output: the batch's output folder (created if missing).
         defaults: options (the manifest's option keys) for the clips that do not set them.
         **exports: ``force``, ``preview``, ``tapip3d``, ``exr`` (bools), ``ply``
-            (``"binary"``/``"ascii"``), ``csv_grid``, ``grid`` (steps), ``model`` (a label
+            (``"binary"``/``"ascii"``), ``csv_grid``, ``grid`` (steps), ``viewer`` (bool: ``viewer.html``), ``model`` (a label
             recorded with the outputs).
 
     Returns:

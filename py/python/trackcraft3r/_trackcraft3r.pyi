@@ -183,6 +183,7 @@ def run_job(
     ply: Optional[Literal["binary", "ascii"]] = None,
     csv_grid: Optional[int] = None,
     grid: Optional[int] = None,
+    viewer: bool = False,
     defaults: Optional[str] = None,
     model: str = "",
 ) -> str:

@@ -21,7 +21,13 @@ pub struct DepthImage {
 pub fn read_depth_png16(path: impl AsRef<Path>, scale: f64) -> Result<DepthImage, IoError> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
-    let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
+    decode_depth_png16(&bytes, path, scale)
+}
+
+/// [`read_depth_png16`] on bytes in memory; `path` only names the file in messages.
+/// The decoder's default limits apply (at most 512 MiB decoded).
+pub fn decode_depth_png16(bytes: &[u8], path: &Path, scale: f64) -> Result<DepthImage, IoError> {
+    let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
         .map_err(|e| IoError::Image(format!("{}: decoding PNG depth: {e}", path.display())))?;
     let (width, height) = (img.width() as usize, img.height() as usize);
     let g = match img {

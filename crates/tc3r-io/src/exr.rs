@@ -1,4 +1,14 @@
 //! OpenEXR: read one float channel (depth maps) and write float32 channel sets (track maps).
+//!
+//! # Resource limits
+//! The decoder sizes its sample buffers from the header's data window before it reads a
+//! pixel, so the header is checked first, with checked arithmetic: every layer's chunk
+//! offset table (8 bytes per chunk) must lie in the file, the uncompressed pixel bytes may
+//! be at most [`MAX_EXR_COMPRESSION_RATIO`] times the file length (no EXR compression the
+//! decoder supports gets near that), and the layer may hold at most
+//! [`DEFAULT_MAX_EXR_SAMPLES`] samples (pixels times channels; a different ceiling with
+//! [`read_exr_channels_from_bytes`]). Anything else is an [`IoError::Image`] before
+//! allocating.
 
 use std::io::Cursor;
 use std::path::Path;
@@ -21,15 +31,68 @@ pub struct ExrChannel {
     pub data: Vec<f32>,
 }
 
+/// Default ceiling on the samples (pixels times channels) of one EXR layer: 2^27,
+/// 512 MiB as f32 (a 4-channel 8K image, or a 16K x 8K depth map).
+pub const DEFAULT_MAX_EXR_SAMPLES: usize = 1 << 27;
+
+/// Uncompressed pixel bytes may be at most this many times the file length. The
+/// strongest supported codec, PXR24 (24-bit floats, then zlib), reaches about 1376.
+pub const MAX_EXR_COMPRESSION_RATIO: u64 = 2048;
+
 fn exr_err(path: &Path, what: &str, e: impl std::fmt::Display) -> IoError {
     IoError::Image(format!("{}: {what} EXR: {e}", path.display()))
 }
 
+/// Check every header's declared sizes against the file length and `max_samples`
+/// (module docs: resource limits) before the decoder allocates anything.
+fn check_exr_header(bytes: &[u8], path: &Path, max_samples: usize) -> Result<(), IoError> {
+    let bad = |e: String| exr_err(path, "reading", e);
+    let meta = exr::meta::MetaData::read_from_buffered(bytes, false).map_err(|e| bad(e.to_string()))?;
+    let file_len = bytes.len() as u64;
+    let mut chunks = 0u64;
+    for h in meta.headers.iter() {
+        chunks = chunks.saturating_add(h.chunk_count as u64);
+        if chunks.saturating_mul(8) > file_len {
+            return Err(bad(format!(
+                "the header declares {chunks} chunks, whose offset table alone needs more than the {file_len}-byte file; the file is truncated or corrupt"
+            )));
+        }
+        let (w, hh) = (h.layer_size.width() as u64, h.layer_size.height() as u64);
+        let px = w.saturating_mul(hh);
+        let samples = px.saturating_mul(h.channels.list.len() as u64);
+        let sample_bytes: u64 = h
+            .channels
+            .list
+            .iter()
+            .map(|c| px.saturating_mul(c.sample_type.bytes_per_sample() as u64))
+            .fold(0, u64::saturating_add);
+        if samples > max_samples as u64 {
+            return Err(bad(format!(
+                "a {w}x{hh} layer with {} channels holds {samples} samples, more than the ceiling of {max_samples}",
+                h.channels.list.len()
+            )));
+        }
+        if !h.deep && sample_bytes > file_len.saturating_mul(MAX_EXR_COMPRESSION_RATIO) {
+            return Err(bad(format!(
+                "a {w}x{hh} layer needs {sample_bytes} bytes of pixels, which a {file_len}-byte file cannot hold; the file is truncated or corrupt"
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// Every channel of the first valid layer of an EXR file, converted to f32 (the channels
-/// are in the file's order, which EXR sorts by name).
+/// are in the file's order, which EXR sorts by name). Limits: [`DEFAULT_MAX_EXR_SAMPLES`].
 pub fn read_exr_channels(path: impl AsRef<Path>) -> Result<Vec<ExrChannel>, IoError> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
+    read_exr_channels_from_bytes(&bytes, path, DEFAULT_MAX_EXR_SAMPLES)
+}
+
+/// [`read_exr_channels`] on bytes in memory, with a ceiling of `max_samples` samples
+/// (pixels times channels); `path` only names the file in messages.
+pub fn read_exr_channels_from_bytes(bytes: &[u8], path: &Path, max_samples: usize) -> Result<Vec<ExrChannel>, IoError> {
+    check_exr_header(bytes, path, max_samples)?;
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
@@ -57,7 +120,14 @@ pub fn read_exr_channels(path: impl AsRef<Path>) -> Result<Vec<ExrChannel>, IoEr
 /// channel whose name ends in `.Z`/`.V`/`depth`, else the first channel.
 pub fn read_exr_depth(path: impl AsRef<Path>) -> Result<ExrChannel, IoError> {
     let path = path.as_ref();
-    let mut chans = read_exr_channels(path)?;
+    let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
+    read_exr_depth_from_bytes(&bytes, path, DEFAULT_MAX_EXR_SAMPLES)
+}
+
+/// [`read_exr_depth`] on bytes in memory, with a ceiling of `max_samples` samples;
+/// `path` only names the file in messages.
+pub fn read_exr_depth_from_bytes(bytes: &[u8], path: &Path, max_samples: usize) -> Result<ExrChannel, IoError> {
+    let mut chans = read_exr_channels_from_bytes(bytes, path, max_samples)?;
     if chans.is_empty() {
         return Err(exr_err(path, "reading", "the image has no channels"));
     }

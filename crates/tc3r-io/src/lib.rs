@@ -5,11 +5,13 @@
 //! - [`npz`]: NPZ read (stored and deflated entries) and atomic write.
 //! - [`image`]: decode JPEG/PNG to RGB u8, encode PNG.
 //! - [`depth`]: per-frame depth images (EXR, 16-bit PNG); [`exr`]: float EXR read/write.
+//! - [`camera`]: intrinsics JSON.
 //! - [`ply`]: colored point clouds; [`preview`]: headless drawing and animated GIFs.
 //!
 //! All fallible functions return [`IoError`], whose messages name the file,
 //! the NPZ entry, the dtype or shape at fault.
 
+pub mod camera;
 pub mod depth;
 pub mod exr;
 pub mod image;
@@ -76,6 +78,9 @@ pub enum IoError {
     MissingEntry { name: String, available: Vec<String> },
     #[error("image: {0}")]
     Image(String),
+    /// Intrinsics JSON that is not one of the accepted forms.
+    #[error("{0}")]
+    BadIntrinsics(String),
 }
 
 impl IoError {

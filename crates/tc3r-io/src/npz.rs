@@ -1,5 +1,11 @@
 //! NPZ archives (zip files of `.npy` entries): read stored and deflated
 //! entries, write atomically.
+//!
+//! Resource limits: an entry is read into memory whole, but never more than its declared
+//! uncompressed size, and memory is reserved only up to what the archive can hold (the
+//! entry's compressed bytes, times deflate's largest ratio of [`MAX_DEFLATE_RATIO`] for
+//! deflated entries); a declared size larger than that is refused before anything is
+//! allocated, and data beyond the declared size is an error.
 
 use std::collections::BTreeMap;
 use std::io::{Read, Seek, Write};
@@ -12,10 +18,16 @@ fn zip_err(e: zip::result::ZipError) -> IoError {
     IoError::Zip(e.to_string())
 }
 
+/// The largest expansion deflate can achieve (a run of zeros: 258 bytes per 2-bit code,
+/// about 1032 to 1); larger declared sizes of a deflated entry cannot be honest.
+pub const MAX_DEFLATE_RATIO: u64 = 1032;
+
 /// A lazily read NPZ archive.
 pub struct NpzReader<R: Read + Seek> {
     zip: zip::ZipArchive<R>,
     path: Option<PathBuf>,
+    /// Length of the whole archive in bytes (bounds every entry's stored size).
+    len: u64,
 }
 
 impl NpzReader<std::io::BufReader<std::fs::File>> {
@@ -23,19 +35,22 @@ impl NpzReader<std::io::BufReader<std::fs::File>> {
     pub fn open(path: impl AsRef<Path>) -> Result<Self, IoError> {
         let path = path.as_ref();
         let f = std::fs::File::open(path).map_err(|e| IoError::io(path, e))?;
-        let zip = zip::ZipArchive::new(std::io::BufReader::new(f)).map_err(|e| zip_err(e).in_file(path))?;
+        let r = NpzReader::new(std::io::BufReader::new(f)).map_err(|e| e.in_file(path))?;
         Ok(NpzReader {
-            zip,
             path: Some(path.to_path_buf()),
+            ..r
         })
     }
 }
 
 impl<R: Read + Seek> NpzReader<R> {
     /// Read an NPZ from any seekable reader (e.g. `std::io::Cursor<Vec<u8>>`).
-    pub fn new(reader: R) -> Result<Self, IoError> {
+    pub fn new(mut reader: R) -> Result<Self, IoError> {
+        let len = reader
+            .seek(std::io::SeekFrom::End(0))
+            .map_err(|e| IoError::Zip(format!("seeking: {e}")))?;
         let zip = zip::ZipArchive::new(reader).map_err(zip_err)?;
-        Ok(NpzReader { zip, path: None })
+        Ok(NpzReader { zip, path: None, len })
     }
 
     fn ctx(&self, e: IoError) -> IoError {
@@ -72,10 +87,30 @@ impl<R: Read + Seek> NpzReader<R> {
             return Err(self.ctx(e));
         };
         let res = (|| {
-            let mut f = self.zip.by_name(&entry).map_err(zip_err)?;
-            let mut buf = Vec::with_capacity(f.size().min(1 << 30) as usize);
-            f.read_to_end(&mut buf)
+            let f = self.zip.by_name(&entry).map_err(zip_err)?;
+            let declared = f.size();
+            let stored = f.compressed_size().min(self.len);
+            let most = match f.compression() {
+                zip::CompressionMethod::Stored => stored,
+                _ => stored.saturating_mul(MAX_DEFLATE_RATIO),
+            };
+            if declared > most {
+                return Err(IoError::Zip(format!(
+                    "entry declares {declared} bytes, more than its {stored} stored bytes can hold"
+                )));
+            }
+            let cap = usize::try_from(declared).map_err(|_| IoError::Zip(format!("entry of {declared} bytes")))?;
+            let mut buf = Vec::with_capacity(cap);
+            // One byte more than declared, to notice data past the declared size.
+            f.take(declared.saturating_add(1))
+                .read_to_end(&mut buf)
                 .map_err(|e| IoError::Zip(format!("reading entry: {e}")))?;
+            if buf.len() as u64 != declared {
+                return Err(IoError::Zip(format!(
+                    "entry holds {} bytes, its header declares {declared}",
+                    buf.len()
+                )));
+            }
             parse_npy(&buf)
         })();
         res.map_err(|e| self.ctx(e.in_entry(&entry)))

@@ -37,6 +37,18 @@
 //! plain tree (shared nodes are duplicated, cycles are refused with
 //! [`PickleError::Malformed`]).
 //!
+//! # Resource limits
+//! Copying shared nodes out can multiply a small pickle into a huge tree (a 1 MiB
+//! string memoized once and referenced 65,000 times). The copy is therefore metered in
+//! bytes: every value costs `size_of::<Value>()` plus its payload (string, bytes, big
+//! integer, global name), and the whole tree may cost at most
+//! [`MATERIALIZE_MIN_BYTES`] or [`MATERIALIZE_BYTES_PER_INPUT_BYTE`] times the pickle's
+//! length, whichever is larger; beyond that parsing fails with
+//! [`PickleError::Malformed`] ("memo bomb") before the memory is allocated. A pickle
+//! without shared references always fits (each value costs at most its opcode bytes
+//! times `size_of::<Value>()`). Dict keys are compared in place (never copied per
+//! dict), and nesting is limited to 512 levels.
+//!
 //! # Example: a torch `.pth` reader
 //! ```
 //! use tc3r_io::pickle::{parse, Value};
@@ -359,6 +371,11 @@ enum Node {
 /// Deepest nesting accepted when building the output tree (also catches cycles).
 const MAX_DEPTH: usize = 512;
 
+/// The output tree may always cost this many bytes (see the module docs).
+pub const MATERIALIZE_MIN_BYTES: usize = 64 << 20;
+/// ... or this many bytes per byte of pickle, if that is more.
+pub const MATERIALIZE_BYTES_PER_INPUT_BYTE: usize = 64;
+
 struct Parser<'a> {
     data: &'a [u8],
     pos: usize,
@@ -367,8 +384,12 @@ struct Parser<'a> {
     stack: Vec<usize>,
     marks: Vec<usize>,
     memo: HashMap<usize, usize>,
-    /// Per dict node: key -> position, so SETITEMS stays linear.
-    dict_index: HashMap<usize, HashMap<KeyRepr, usize>>,
+    /// Per dict node: hash of a simple key -> positions with that hash, so SETITEMS
+    /// stays linear without copying the key (a memoized 1 MiB key set in many dicts
+    /// must not cost 1 MiB per dict).
+    dict_index: HashMap<usize, HashMap<u64, Vec<usize>>>,
+    /// Hash of each simple key node, computed once.
+    key_hashes: HashMap<usize, Option<u64>>,
     /// Offset of the opcode being executed.
     op_at: usize,
 }
@@ -384,6 +405,7 @@ impl<'a> Parser<'a> {
             marks: Vec::new(),
             memo: HashMap::new(),
             dict_index: HashMap::new(),
+            key_hashes: HashMap::new(),
             op_at: 0,
         }
     }
@@ -536,19 +558,41 @@ impl<'a> Parser<'a> {
         }
         for pair in kv.chunks(2) {
             // Equal simple keys (str / int / bool / bytes / None) replace, as in Python.
-            let key = simple_key(&self.arena[pair[0]]);
-            let index = self.dict_index.entry(dict).or_default();
-            let found = key.as_ref().and_then(|k| index.get(k).copied());
-            let Node::Dict(entries) = &mut self.arena[dict] else {
+            let (k, v) = (pair[0], pair[1]);
+            let hash = match self.key_hashes.get(&k) {
+                Some(h) => *h,
+                None => {
+                    let h = key_hash(&self.arena[k]);
+                    self.key_hashes.insert(k, h);
+                    h
+                }
+            };
+            let Node::Dict(entries) = &self.arena[dict] else {
                 unreachable!("checked above")
             };
+            let index = self.dict_index.entry(dict).or_default();
+            let found = hash.and_then(|h| {
+                index.get(&h)?.iter().copied().find(|&i| {
+                    let old = entries[i].0;
+                    old == k || simple_key_eq(&self.arena[old], &self.arena[k])
+                })
+            });
             match found {
-                Some(i) => entries[i] = (pair[0], pair[1]),
+                Some(i) => {
+                    let Node::Dict(entries) = &mut self.arena[dict] else {
+                        unreachable!("checked above")
+                    };
+                    entries[i] = (k, v);
+                }
                 None => {
-                    if let Some(k) = key {
-                        index.insert(k, entries.len());
+                    let at = entries.len();
+                    if let Some(h) = hash {
+                        index.entry(h).or_default().push(at);
                     }
-                    entries.push((pair[0], pair[1]));
+                    let Node::Dict(entries) = &mut self.arena[dict] else {
+                        unreachable!("checked above")
+                    };
+                    entries.push((k, v));
                 }
             }
         }
@@ -578,7 +622,9 @@ impl<'a> Parser<'a> {
                 }
                 b'.' => {
                     let root = self.pop()?;
-                    let mut budget = 64usize.saturating_mul(self.arena.len()).saturating_add(1 << 16);
+                    let mut budget = MATERIALIZE_BYTES_PER_INPUT_BYTE
+                        .saturating_mul(self.data.len())
+                        .max(MATERIALIZE_MIN_BYTES);
                     return self.materialize(root, 0, &mut budget);
                 }
                 b'(' => self.marks.push(self.stack.len()),
@@ -787,10 +833,18 @@ impl<'a> Parser<'a> {
                 "value nested deeper than {MAX_DEPTH} levels (or self-referencing)"
             )));
         }
-        if *budget == 0 {
+        // Metered in bytes before anything is copied (module docs: resource limits).
+        let payload = match &self.arena[i] {
+            Node::BigInt(b) | Node::Bytes(b) => b.len(),
+            Node::Str(s) => s.len(),
+            Node::Global { module, name } => module.len() + name.len(),
+            _ => 0,
+        };
+        let cost = std::mem::size_of::<Value>().saturating_add(payload);
+        if *budget < cost {
             return Err(self.malformed("shared references expand to too many values (refusing a memo bomb)"));
         }
-        *budget -= 1;
+        *budget -= cost;
         let m = |j: usize, b: &mut usize| self.materialize(j, depth + 1, b);
         Ok(match &self.arena[i] {
             Node::None => Value::None,
@@ -799,10 +853,7 @@ impl<'a> Parser<'a> {
             Node::BigInt(v) => Value::BigInt(v.clone()),
             Node::Float(v) => Value::Float(*v),
             Node::Str(s) => Value::Str(s.clone()),
-            Node::Bytes(b) => {
-                *budget = budget.saturating_sub(b.len() / 1024);
-                Value::Bytes(b.clone())
-            }
+            Node::Bytes(b) => Value::Bytes(b.clone()),
             Node::Tuple(v) => Value::Tuple(v.iter().map(|&j| m(j, budget)).collect::<Result<_, _>>()?),
             Node::List(v) => Value::List(v.iter().map(|&j| m(j, budget)).collect::<Result<_, _>>()?),
             Node::Dict(v) => Value::Dict(
@@ -827,23 +878,34 @@ impl<'a> Parser<'a> {
     }
 }
 
-/// Hashable form of the dict keys that replace each other on equality.
-#[derive(Debug, Clone, PartialEq, Eq, Hash)]
-enum KeyRepr {
-    Str(String),
-    Int(i64),
-    Bytes(Vec<u8>),
-    None,
+/// Hash of a dict key that replaces equal keys (str / int / bool / bytes / None);
+/// `None` for other keys. `True`/`1` hash alike, as in Python.
+fn key_hash(n: &Node) -> Option<u64> {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    match n {
+        Node::Str(s) => (0u8, s.as_str()).hash(&mut h),
+        Node::Int(i) => (1u8, *i).hash(&mut h),
+        Node::Bool(b) => (1u8, *b as i64).hash(&mut h),
+        Node::Bytes(b) => (2u8, b.as_slice()).hash(&mut h),
+        Node::None => 3u8.hash(&mut h),
+        _ => return None,
+    }
+    Some(h.finish())
 }
 
-fn simple_key(n: &Node) -> Option<KeyRepr> {
-    match n {
-        Node::Str(s) => Some(KeyRepr::Str(s.clone())),
-        Node::Int(i) => Some(KeyRepr::Int(*i)),
-        Node::Bool(b) => Some(KeyRepr::Int(*b as i64)),
-        Node::Bytes(b) => Some(KeyRepr::Bytes(b.clone())),
-        Node::None => Some(KeyRepr::None),
+/// Python equality of two simple dict keys (see [`key_hash`]).
+fn simple_key_eq(a: &Node, b: &Node) -> bool {
+    let int = |n: &Node| match n {
+        Node::Int(i) => Some(*i),
+        Node::Bool(b) => Some(*b as i64),
         _ => None,
+    };
+    match (a, b) {
+        (Node::Str(x), Node::Str(y)) => x == y,
+        (Node::Bytes(x), Node::Bytes(y)) => x == y,
+        (Node::None, Node::None) => true,
+        _ => matches!((int(a), int(b)), (Some(x), Some(y)) if x == y),
     }
 }
 

@@ -20,11 +20,12 @@ pub struct TensorInfo {
 }
 
 impl TensorInfo {
+    /// Element count (saturating: a manifest's shape may claim anything).
     pub fn numel(&self) -> usize {
-        self.shape.iter().product()
+        self.shape.iter().fold(1usize, |a, &d| a.saturating_mul(d))
     }
     pub fn nbytes(&self) -> usize {
-        self.numel() * self.dtype.size()
+        self.numel().saturating_mul(self.dtype.size())
     }
 }
 
@@ -146,8 +147,9 @@ pub trait TensorSource {
     fn raw(&self, key: &str) -> Result<RawTensor<'_>>;
 }
 
-/// The bytes behind a [`TensorFile`]: a read-only map of the file, or owned bytes.
-enum Bytes {
+/// The bytes behind a [`TensorFile`] or [`crate::PthFile`]: a read-only map of the file,
+/// or owned bytes.
+pub(crate) enum Bytes {
     Mapped(Mmap),
     Owned(Vec<u8>),
 }

@@ -46,8 +46,9 @@ pub struct SourceRef {
 }
 
 impl SourceRef {
+    /// Element count (saturating: a shape from a manifest may claim anything).
     pub fn numel(&self) -> usize {
-        self.shape.iter().product()
+        self.shape.iter().fold(1usize, |a, &d| a.saturating_mul(d))
     }
 }
 
@@ -219,25 +220,29 @@ impl ModelPlan {
     /// (F32, F16 or BF16 storage; every tensor uses that element size).
     pub fn weight_bytes(&self, dtype_on_gpu: DType) -> WeightBytes {
         let es = dtype_on_gpu.size() as u64;
-        let dit: u64 = self.dit.values().map(|t| t.source.numel() as u64 * es).sum();
+        let dit: u64 = self
+            .dit
+            .values()
+            .map(|t| (t.source.numel() as u64).saturating_mul(es))
+            .fold(0, u64::saturating_add);
         let mut vae = 0u64;
         for v in &self.vaes {
             for t in v.tensors.values() {
                 let n = t.source.numel() as u64;
-                vae += match t.kind {
+                vae = vae.saturating_add(match t.kind {
                     VaeTensorKind::Unused => 0,
                     VaeTensorKind::CausalConv3d => {
                         let kt = t.source.shape.get(2).copied().unwrap_or(1).max(1) as u64;
-                        n / kt * es
+                        (n / kt).saturating_mul(es)
                     }
-                    _ => n * es,
-                };
+                    _ => n.saturating_mul(es),
+                });
             }
         }
         WeightBytes {
             dit,
             vae,
-            total: dit + vae,
+            total: dit.saturating_add(vae),
         }
     }
 
@@ -246,16 +251,19 @@ impl ModelPlan {
         self.dit
             .values()
             .filter_map(|t| t.lora.as_ref())
-            .map(|l| ((l.a.numel() + l.b.numel()) * l.a.dtype.size()) as u64)
-            .sum()
+            .map(|l| (l.a.numel().saturating_add(l.b.numel()) as u64).saturating_mul(l.a.dtype.size() as u64))
+            .fold(0, u64::saturating_add)
     }
 }
 
-/// The expected DiT tensors (canonical Wan keys) and their shapes.
+/// The expected DiT tensors (canonical Wan keys) and their shapes (`25 * num_layers + 15`
+/// entries: the caller bounds `num_layers`; products saturate, so an absurd config
+/// yields shapes that no file matches instead of overflowing).
 pub fn dit_expected(c: &DitConfig) -> BTreeMap<String, Vec<usize>> {
     let d = c.dim;
     let f = c.ffn_dim;
     let [pt, ph, pw] = c.patch_size;
+    let head = c.out_dim.saturating_mul(pt).saturating_mul(ph).saturating_mul(pw);
     let mut m = BTreeMap::new();
     let mut put = |k: String, s: Vec<usize>| {
         m.insert(k, s);
@@ -270,10 +278,10 @@ pub fn dit_expected(c: &DitConfig) -> BTreeMap<String, Vec<usize>> {
     put("time_embedding.0.bias".into(), vec![d]);
     put("time_embedding.2.weight".into(), vec![d, d]);
     put("time_embedding.2.bias".into(), vec![d]);
-    put("time_projection.1.weight".into(), vec![6 * d, d]);
-    put("time_projection.1.bias".into(), vec![6 * d]);
-    put("head.head.weight".into(), vec![c.out_dim * pt * ph * pw, d]);
-    put("head.head.bias".into(), vec![c.out_dim * pt * ph * pw]);
+    put("time_projection.1.weight".into(), vec![d.saturating_mul(6), d]);
+    put("time_projection.1.bias".into(), vec![d.saturating_mul(6)]);
+    put("head.head.weight".into(), vec![head, d]);
+    put("head.head.bias".into(), vec![head]);
     put("head.modulation".into(), vec![1, 2, d]);
     for i in 0..c.num_layers {
         let p = format!("blocks.{i}.");
@@ -466,13 +474,13 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         dc.dim,
         shape_any("patch_embedding.weight")
             .or_else(|| shape_any("text_embedding.0.weight"))
-            .map(|s| s[0]),
+            .and_then(|s| s.first().copied()),
     );
     let ffn_dim = need(
         &mut issues,
         "dit.ffn_dim",
         dc.ffn_dim,
-        shape_base("blocks.0.ffn.0.weight").map(|s| s[0]),
+        shape_base("blocks.0.ffn.0.weight").and_then(|s| s.first().copied()),
     );
     let inferred_layers = base_dit
         .keys()
@@ -480,6 +488,17 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         .max()
         .map(|m| m + 1);
     let num_layers = need(&mut issues, "dit.num_layers", dc.num_layers, inferred_layers);
+    // Every layer needs tensors from the inputs, so more layers than tensors cannot
+    // validate; refusing here bounds the expected-tensor map (a key `blocks.100000000000.x`
+    // or `num_layers: 1e12` must not drive an allocation loop).
+    let n_inputs = base.len().saturating_add(ckpt.len());
+    if num_layers > n_inputs {
+        issues.push(PlanIssue::Config {
+            field: "dit.num_layers".into(),
+            reason: format!("{num_layers} layers, but the two files hold only {n_inputs} tensors in all"),
+        });
+        return Err(WeightsError::Plan(issues));
+    }
     let text_dim = need(
         &mut issues,
         "dit.text_dim",
@@ -498,13 +517,24 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             .map(|s| [s[2], s[3], s[4]])
             .unwrap_or([1, 2, 2])
     });
-    let pvol = patch_size.iter().product::<usize>().max(1);
+    let pvol = match patch_size.iter().try_fold(1usize, |a, &p| a.checked_mul(p)) {
+        Some(v) => v.max(1),
+        None => {
+            issues.push(PlanIssue::Config {
+                field: "dit.patch_size".into(),
+                reason: format!("{patch_size:?}: the patch volume overflows"),
+            });
+            1
+        }
+    };
     let base_in = shape_base("patch_embedding.weight").and_then(|s| s.get(1).copied());
     let ck_in = ck_dit
         .get("patch_embedding.weight")
         .and_then(|e| e.info.shape.get(1).copied());
-    let base_out = shape_base("head.head.weight").map(|s| s[0] / pvol);
-    let ck_out = ck_dit.get("head.head.weight").map(|e| e.info.shape[0] / pvol);
+    let base_out = shape_base("head.head.weight").and_then(|s| s.first().map(|o| o / pvol));
+    let ck_out = ck_dit
+        .get("head.head.weight")
+        .and_then(|e| e.info.shape.first().map(|o| o / pvol));
     let in_dim = need(&mut issues, "dit.in_dim", ck_in.or(dc.in_dim), base_in);
     let out_dim = need(&mut issues, "dit.out_dim", ck_out.or(dc.out_dim), base_out);
     for (field, given, cands) in [
@@ -562,10 +592,13 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     let vshape = |k: &str| first_vae.and_then(|m| m.get(k)).map(|e| e.info.shape.clone());
     let vdim = vc
         .dim
-        .or_else(|| vshape("encoder.conv1.weight").map(|s| s[0]))
+        .or_else(|| vshape("encoder.conv1.weight").and_then(|s| s.first().copied()))
         .or_else(|| vshape("decoder.head.2.weight").and_then(|s| s.get(1).copied()));
     let vdim = need(&mut issues, "vae.dim", vdim, None);
-    let z_dim = vc.z_dim.or_else(|| vshape("conv2.weight").map(|s| s[0])).unwrap_or(16);
+    let z_dim = vc
+        .z_dim
+        .or_else(|| vshape("conv2.weight").and_then(|s| s.first().copied()))
+        .unwrap_or(16);
     let vae_cfg = VaeConfig {
         dim: vdim,
         z_dim,
@@ -578,6 +611,25 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         latents_mean: WAN_LATENTS_MEAN.to_vec(),
         latents_std: WAN_LATENTS_STD.to_vec(),
     };
+    // Each level holds `num_res_blocks` (+1 in the decoder) residual blocks of required
+    // tensors: more than the checkpoint's tensor count cannot validate, and would drive
+    // the expected-tensor loop of `vae_expected`.
+    let vae_blocks = vae_cfg
+        .dim_mult
+        .len()
+        .saturating_mul(vae_cfg.num_res_blocks.saturating_add(1));
+    if vae_blocks > ckpt.len() {
+        issues.push(PlanIssue::Config {
+            field: "vae.num_res_blocks".into(),
+            reason: format!(
+                "{} levels of {} residual blocks, but the checkpoint holds only {} tensors",
+                vae_cfg.dim_mult.len(),
+                vae_cfg.num_res_blocks,
+                ckpt.len()
+            ),
+        });
+        return Err(WeightsError::Plan(issues));
+    }
     if vae_cfg.z_dim != 16 {
         issues.push(PlanIssue::Config {
             field: "vae.z_dim".into(),
@@ -600,14 +652,20 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     }
 
     // LoRA config
-    let first_a_rank = ck_lora.values().find_map(|p| p.a.as_ref().map(|e| e.info.shape[0]));
+    let first_a_rank = ck_lora
+        .values()
+        .find_map(|p| p.a.as_ref().and_then(|e| e.info.shape.first().copied()));
     let lora_cfg = match (cfg.lora.as_ref(), first_a_rank) {
         (None, None) => None,
         (lc, rank_found) => {
             let rank = lc
                 .and_then(|l| l.rank)
                 .or(rank_found)
-                .or_else(|| ck_lora.values().find_map(|p| p.b.as_ref().map(|e| e.info.shape[1])));
+                .or_else(|| {
+                    ck_lora
+                        .values()
+                        .find_map(|p| p.b.as_ref().and_then(|e| e.info.shape.get(1).copied()))
+                });
             let rank = need(&mut issues, "lora.rank", rank, None);
             let alpha = lc.and_then(|l| l.alpha).unwrap_or(rank as f64);
             let targets = lc
@@ -736,8 +794,17 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
                     });
                     continue;
                 };
+                let &[out, inp] = wshape.as_slice() else {
+                    issues.push(PlanIssue::Config {
+                        field: "lora.targets".into(),
+                        reason: format!(
+                            "target module `{m}` has a weight of shape {}, not a matrix",
+                            fmt_shape(wshape)
+                        ),
+                    });
+                    continue;
+                };
                 wanted_modules.insert(m.clone());
-                let (out, inp) = (wshape[0], wshape[1]);
                 let ea = [lc.rank, inp];
                 let eb = [out, lc.rank];
                 let pair = ck_lora.get(&m);

@@ -3,18 +3,23 @@
 //! The pickle is parsed by the restricted unpickler of `tc3r_io::pickle` with only these
 //! globals allowed: `collections.OrderedDict`, `torch._utils._rebuild_tensor_v2` and
 //! `torch.{BFloat16,Half,Float}Storage`. Anything else fails, naming the global.
+//!
+//! Resource limits: sizes, offsets and strides read from the pickle are checked with
+//! checked arithmetic; a storage must fit in its zip entry, every element a view reaches
+//! must lie in its storage, and a view may not hold more elements than its storage (a
+//! stride-0 view of shape `(2, 2^32)` over one element would otherwise be copied out
+//! into 32 GiB), so reading a tensor never allocates more than the file holds.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
-use memmap2::Mmap;
 use tc3r_io::pickle::{self, PickleError, Value};
 
 use crate::dtype::DType;
 use crate::error::{fmt_shape, Result, WeightsError};
-use crate::file::{Index, TensorSource};
+use crate::file::{Bytes, Index, TensorSource};
 use crate::raw::RawTensor;
 use crate::zip::ZipIndex;
 
@@ -54,7 +59,7 @@ impl PthTensor {
 /// A memory-mapped torch `.pth` state dict of tensors.
 pub struct PthFile {
     path: PathBuf,
-    mmap: Mmap,
+    mmap: Bytes,
     index: Index,
     tensors: BTreeMap<String, PthTensor>,
 }
@@ -72,6 +77,15 @@ impl PthFile {
     pub fn open(path: impl AsRef<Path>) -> Result<PthFile> {
         let path = path.as_ref().to_path_buf();
         let mmap = crate::file::map_file(&path)?;
+        Self::parse(path, Bytes::Mapped(mmap))
+    }
+
+    /// A `.pth` held in memory; `label` names it in messages. Validated like [`PthFile::open`].
+    pub fn from_bytes(bytes: Vec<u8>, label: impl Into<PathBuf>) -> Result<PthFile> {
+        Self::parse(label.into(), Bytes::Owned(bytes))
+    }
+
+    fn parse(path: PathBuf, mmap: Bytes) -> Result<PthFile> {
         let (index, tensors) = parse_pth(&mmap, &path)?;
         Ok(PthFile {
             path,
@@ -282,15 +296,34 @@ fn rebuild_tensor(
     }
     let es = dtype.size();
     let have = entry.data.len();
-    if have < storage_numel * es {
+    if storage_numel.checked_mul(es).is_none_or(|n| n > have) {
         return Err(perr(format!(
-            "tensor `{name}`: storage `{entry_name}` holds {have} bytes, {storage_numel} {dtype} elements need {}; the file may be truncated",
-            storage_numel * es
+            "tensor `{name}`: storage `{entry_name}` holds {have} bytes, too few for {storage_numel} {dtype} elements; the file may be truncated"
         )));
     }
-    let numel: usize = shape.iter().product();
+    let too_big = || {
+        perr(format!(
+            "tensor `{name}`: size {} stride {} offset {offset} reaches past its storage of {storage_numel} elements",
+            fmt_shape(&shape),
+            fmt_shape(&stride)
+        ))
+    };
+    let numel = shape
+        .iter()
+        .try_fold(1usize, |a, &d| a.checked_mul(d))
+        .ok_or_else(too_big)?;
+    if numel > storage_numel {
+        return Err(perr(format!(
+            "tensor `{name}`: size {} holds {numel} elements, more than its storage `{entry_name}` of {storage_numel} (overlapping stride-0 views are not supported)",
+            fmt_shape(&shape)
+        )));
+    }
     if numel > 0 {
-        let last = offset + shape.iter().zip(&stride).map(|(d, s)| (d - 1) * s).sum::<usize>();
+        let last = shape
+            .iter()
+            .zip(&stride)
+            .try_fold(offset, |a, (&d, &s)| a.checked_add((d - 1).checked_mul(s)?))
+            .ok_or_else(too_big)?;
         if last >= storage_numel {
             return Err(perr(format!(
                 "tensor `{name}`: size {} stride {} offset {offset} reaches past its storage of {storage_numel} elements",

@@ -68,7 +68,7 @@ impl B {
     }
     fn attn(&mut self, p: &str, c: usize) {
         self.gamma(&format!("{p}.norm"), c, true);
-        self.conv2d(&format!("{p}.to_qkv"), 3 * c, c, 1);
+        self.conv2d(&format!("{p}.to_qkv"), c.saturating_mul(3), c, 1);
         self.conv2d(&format!("{p}.proj"), c, c, 1);
     }
     fn middle(&mut self, p: &str, c: usize) {
@@ -80,7 +80,9 @@ impl B {
 
 /// Expected tensors of one VAE, keyed without the `<prefix>model.` prefix
 /// (e.g. `encoder.conv1.weight`). Follows `Encoder3d` / `Decoder3d` of the official code
-/// (no attention inside the down/up stacks: `attn_scales = []`).
+/// (no attention inside the down/up stacks: `attn_scales = []`). The map has about
+/// `10 * dim_mult.len() * num_res_blocks` entries (the caller bounds both); products
+/// saturate, so absurd sizes give shapes no file matches.
 pub fn vae_expected(cfg: &VaeConfig) -> BTreeMap<String, VaeExpected> {
     let mut b = B(BTreeMap::new());
     let c = cfg.dim;
@@ -88,7 +90,7 @@ pub fn vae_expected(cfg: &VaeConfig) -> BTreeMap<String, VaeExpected> {
     let nm = cfg.dim_mult.len();
     // encoder
     let mut dims = vec![c];
-    dims.extend(cfg.dim_mult.iter().map(|m| c * m));
+    dims.extend(cfg.dim_mult.iter().map(|m| c.saturating_mul(*m)));
     b.causal("encoder.conv1", dims[0], 3, 3);
     let mut idx = 0;
     let mut out_dim = dims[0];
@@ -111,13 +113,13 @@ pub fn vae_expected(cfg: &VaeConfig) -> BTreeMap<String, VaeExpected> {
     }
     b.middle("encoder.middle", out_dim);
     b.gamma("encoder.head.0", out_dim, false);
-    b.causal("encoder.head.2", 2 * z, out_dim, 3);
-    b.causal("conv1", 2 * z, 2 * z, 1);
+    b.causal("encoder.head.2", z.saturating_mul(2), out_dim, 3);
+    b.causal("conv1", z.saturating_mul(2), z.saturating_mul(2), 1);
     // decoder
     b.causal("conv2", z, z, 1);
     let last = *cfg.dim_mult.last().unwrap_or(&1);
-    let mut ddims = vec![c * last];
-    ddims.extend(cfg.dim_mult.iter().rev().map(|m| c * m));
+    let mut ddims = vec![c.saturating_mul(last)];
+    ddims.extend(cfg.dim_mult.iter().rev().map(|m| c.saturating_mul(*m)));
     b.causal("decoder.conv1", ddims[0], z, 3);
     b.middle("decoder.middle", ddims[0]);
     let temperal_upsample: Vec<bool> = cfg.temperal_downsample.iter().rev().copied().collect();
@@ -138,7 +140,7 @@ pub fn vae_expected(cfg: &VaeConfig) -> BTreeMap<String, VaeExpected> {
             let p = format!("decoder.upsamples.{idx}");
             b.conv2d(&format!("{p}.resample.1"), out_dim / 2, out_dim, 3);
             if temperal_upsample.get(i).copied().unwrap_or(false) {
-                b.time_conv(&format!("{p}.time_conv"), out_dim * 2, out_dim);
+                b.time_conv(&format!("{p}.time_conv"), out_dim.saturating_mul(2), out_dim);
             }
             idx += 1;
         }

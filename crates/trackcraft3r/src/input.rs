@@ -669,53 +669,14 @@ fn depth_from_array(a: &Array, source: String) -> Result<Depth, Error> {
     })
 }
 
-fn intrinsics_from_json(path: &Path, t: usize) -> Result<Intrinsics, Error> {
-    use tc3r_weights::serde_json::Value;
+fn intrinsics_from_json(path: &Path) -> Result<Intrinsics, Error> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| Error::Input(format!("cannot read intrinsics {}: {e}", path.display())))?;
-    let bad = |m: String| Error::Input(format!("intrinsics {}: {m}", path.display()));
-    let v: Value = tc3r_weights::serde_json::from_str(&text).map_err(|e| bad(format!("not valid JSON: {e}")))?;
-    let num = |x: &Value| x.as_f64();
-    let matrix = |m: &Value| -> Option<[f64; 4]> {
-        let rows = m.as_array()?;
-        let r: Vec<Vec<f64>> = rows
-            .iter()
-            .map(|r| r.as_array().map(|r| r.iter().filter_map(num).collect()))
-            .collect::<Option<_>>()?;
-        (r.len() == 3 && r.iter().all(|r| r.len() == 3)).then(|| [r[0][0], r[1][1], r[0][2], r[1][2]])
-    };
-    let k = if let Some(k) = matrix(&v) {
-        k
-    } else if let Some(k) = ["K", "intrinsics", "camera_matrix"]
-        .iter()
-        .find_map(|key| v.get(key).and_then(matrix))
-    {
-        k
-    } else {
-        let f = |key: &str| v.get(key).and_then(num);
-        match (f("fx"), f("fy"), f("cx"), f("cy")) {
-            (Some(fx), Some(fy), Some(cx), Some(cy)) => [fx, fy, cx, cy],
-            _ => {
-                return Err(bad(
-                    "expected {\"fx\", \"fy\", \"cx\", \"cy\"} (numbers, pixels) or a 3x3 matrix (also under \"K\"), optionally with \"width\" and \"height\"".into(),
-                ))
-            }
-        }
-    };
-    let dim = |key: &str| v.get(key).and_then(Value::as_u64).map(|x| x as usize);
-    let res = match (dim("width"), dim("height")) {
-        (Some(w), Some(h)) if w > 0 && h > 0 => Some((h, w)),
-        (None, None) => None,
-        _ => {
-            return Err(bad(
-                "give both \"width\" and \"height\" (positive integers), or neither".into(),
-            ))
-        }
-    };
-    let _ = t;
+    let j = tc3r_io::camera::parse_intrinsics_json(&text)
+        .map_err(|e| Error::Input(format!("intrinsics {}: {e}", path.display())))?;
     Ok(Intrinsics {
-        k,
-        res,
+        k: j.k,
+        res: j.res,
         source: path.display().to_string(),
     })
 }
@@ -724,7 +685,7 @@ fn intrinsics_from_file(path: &Path, t: usize) -> Result<Intrinsics, Error> {
     check_exists(path, "intrinsics")?;
     let is_json = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json"));
     if is_json {
-        return intrinsics_from_json(path, t);
+        return intrinsics_from_json(path);
     }
     let a = read_array(path, &["fx_fy_cx_cy", "intrinsics", "K", "data"], "intrinsics")?;
     Ok(Intrinsics {

@@ -450,11 +450,20 @@ fn validate_options(opts: &MetricOptions) -> Result<(), MetricsError> {
 }
 
 /// TAPVid-3D median scaling over points visible in both GT and prediction.
+/// Norms are `sqrt(max(x² + y² + z², 1e-12))` with NaN kept NaN (`np.maximum`
+/// propagates it) and then skipped, as numpy's `nanmedian` does, each array separately.
+/// With no point visible in both (or no finite norm) the scale is undefined: NaN, as the
+/// reference's median of nothing, so no prediction is within any threshold
+/// (`pts_within` = 0, as in the reference); a warning says so.
 fn median_scale(input: &TrackSet<'_>, pred_visible: &[bool], suffix: &str, warnings: &mut Vec<String>) -> Sim3 {
     let norm = |a: &[f64], i: usize| {
-        (a[3 * i] * a[3 * i] + a[3 * i + 1] * a[3 * i + 1] + a[3 * i + 2] * a[3 * i + 2])
-            .max(1e-12)
-            .sqrt()
+        let sq = a[3 * i] * a[3 * i] + a[3 * i + 1] * a[3 * i + 1] + a[3 * i + 2] * a[3 * i + 2];
+        // f64::max would turn NaN into 1e-12: keep NaN so that it is skipped below.
+        if sq.is_nan() {
+            f64::NAN
+        } else {
+            sq.max(1e-12).sqrt()
+        }
     };
     let mut g = Vec::new();
     let mut p = Vec::new();
@@ -474,9 +483,9 @@ fn median_scale(input: &TrackSet<'_>, pred_visible: &[bool], suffix: &str, warni
         (Some(a), Some(b)) if b > 0.0 && (a / b).is_finite() => a / b,
         _ => {
             warnings.push(format!(
-                "median scaling{suffix}: no point visible in both GT and prediction; scale 1 used"
+                "median scaling{suffix}: no point visible in both GT and prediction; the scale is undefined (NaN), so pts_within and jaccard are 0"
             ));
-            1.0
+            f64::NAN
         }
     };
     Sim3 {

@@ -312,12 +312,6 @@ fn rebuild_tensor(
         .iter()
         .try_fold(1usize, |a, &d| a.checked_mul(d))
         .ok_or_else(too_big)?;
-    if numel > storage_numel {
-        return Err(perr(format!(
-            "tensor `{name}`: size {} holds {numel} elements, more than its storage `{entry_name}` of {storage_numel} (overlapping stride-0 views are not supported)",
-            fmt_shape(&shape)
-        )));
-    }
     if numel > 0 {
         let last = shape
             .iter()
@@ -331,6 +325,12 @@ fn rebuild_tensor(
                 fmt_shape(&stride)
             )));
         }
+    }
+    if numel > storage_numel {
+        return Err(perr(format!(
+            "tensor `{name}`: size {} holds {numel} elements, more than its storage `{entry_name}` of {storage_numel} (overlapping stride-0 views are not supported)",
+            fmt_shape(&shape)
+        )));
     }
     Ok(PthTensor {
         storage: entry.data.clone(),

@@ -1,0 +1,191 @@
+//! Regression tests for inputs found by fuzzing (issue 19): headers and configs that
+//! panicked or allocated without bound in the plan and the .pth reader are typed errors.
+
+use std::path::PathBuf;
+
+use tc3r_weights::zip::write_stored_zip;
+use tc3r_weights::{plan, Config, Index, PthFile, TensorFile, WeightsError};
+
+fn golden(rel: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/golden")).join(rel)
+}
+
+fn tiny() -> (Index, Index, Config) {
+    let base = TensorFile::open(golden("tiny/base_dit.safetensors")).unwrap().index().clone();
+    let ckpt = TensorFile::open(golden("tiny/trackcraft3r.safetensors"))
+        .unwrap()
+        .index()
+        .clone();
+    let cfg = Config::from_file(golden("tiny/config.json")).unwrap();
+    (base, ckpt, cfg)
+}
+
+fn plan_err(base: &Index, ckpt: &Index, cfg: Option<&Config>) -> String {
+    match plan(base, ckpt, cfg) {
+        Err(e @ WeightsError::Plan(_)) => e.to_string(),
+        other => panic!("expected a plan error, got {other:?}"),
+    }
+}
+
+fn set_shape(idx: &mut Index, key: &str, shape: Vec<usize>) {
+    idx.tensors.get_mut(key).unwrap_or_else(|| panic!("no {key}")).shape = shape;
+}
+
+/// Finding 1: a 0-d or 1-d tensor where a matrix is expected indexed `shape[0]`/`shape[1]`.
+#[test]
+fn low_rank_tensors_where_matrices_are_expected_are_plan_errors() {
+    let (base, ckpt, cfg) = tiny();
+    plan(&base, &ckpt, Some(&cfg)).unwrap();
+    let lora_a = ckpt.keys().find(|k| k.contains("lora_A")).unwrap().to_string();
+    let lora_b = ckpt.keys().find(|k| k.contains("lora_B")).unwrap().to_string();
+    let cases: Vec<(bool, String)> = vec![
+        (false, "pipe.dit.patch_embedding.weight".into()),
+        (false, "pipe.dit.head.head.weight".into()),
+        (true, "text_embedding.0.weight".into()),
+        (true, "time_embedding.0.weight".into()),
+        (true, "blocks.0.ffn.0.weight".into()),
+        (true, "head.head.weight".into()),
+        (true, "patch_embedding.weight".into()),
+        (false, lora_a),
+        (false, lora_b),
+        (false, "pipe.vae.model.encoder.conv1.weight".into()),
+        (false, "pipe.vae.model.conv2.weight".into()),
+    ];
+    for (in_base, key) in cases {
+        for shape in [vec![], vec![3]] {
+            let (mut b, mut c) = (base.clone(), ckpt.clone());
+            set_shape(if in_base { &mut b } else { &mut c }, &key, shape.clone());
+            // with the config, and without it (everything inferred from the shapes)
+            let e = plan_err(&b, &c, Some(&cfg));
+            assert!(e.contains(&key) || e.contains("config `dit."), "{key} {shape:?}: {e}");
+            let _ = plan_err(&b, &c, None);
+        }
+    }
+    // a config LoRA target whose weight is not a matrix
+    for target in ["norm3", "self_attn.norm_q"] {
+        let mut cfg = cfg.clone();
+        cfg.lora.as_mut().unwrap().targets = Some(vec![target.into()]);
+        let e = plan_err(&base, &ckpt, Some(&cfg));
+        assert!(e.contains("not a matrix") && e.contains(target), "{e}");
+    }
+}
+
+/// Finding 2: a layer count from a key name or the config drove an allocation loop.
+#[test]
+fn absurd_layer_and_block_counts_are_refused_before_expanding() {
+    let (base, ckpt, cfg) = tiny();
+    let mut b = base.clone();
+    let info = b.tensors["blocks.0.norm3.weight"].clone();
+    b.tensors.insert("blocks.100000000000.norm3.weight".into(), info);
+    let e = plan_err(&b, &ckpt, None);
+    assert!(e.contains("dit.num_layers") && e.contains("100000000001"), "{e}");
+    let mut c = cfg.clone();
+    c.dit.num_layers = Some(1_000_000_000_000);
+    assert!(plan_err(&base, &ckpt, Some(&c)).contains("dit.num_layers"));
+    let mut c = cfg.clone();
+    c.vae.num_res_blocks = Some(1_000_000_000_000);
+    assert!(plan_err(&base, &ckpt, Some(&c)).contains("vae.num_res_blocks"));
+    let mut c = cfg.clone();
+    c.vae.dim_mult = Some(vec![1; 100_000]);
+    c.vae.temperal_downsample = Some(vec![false; 99_999]);
+    assert!(plan_err(&base, &ckpt, Some(&c)).contains("vae.num_res_blocks"));
+    // usize::MAX + 1 wraps to 0 when added; saturating sizes never match a file
+    let mut c = cfg.clone();
+    c.lora.as_mut().unwrap().rank = Some(usize::MAX);
+    c.dit.dim = Some(usize::MAX);
+    let _ = plan_err(&base, &ckpt, Some(&c));
+    let mut c = cfg;
+    c.vae.dim = Some(usize::MAX / 2);
+    c.vae.dim_mult = Some(vec![1, 4, usize::MAX, 4]);
+    let _ = plan_err(&base, &ckpt, Some(&c));
+}
+
+/// Finding 3: the patch volume overflowed (a panic in debug builds).
+#[test]
+fn patch_size_product_overflow_is_a_config_error() {
+    let (base, ckpt, mut cfg) = tiny();
+    cfg.dit.patch_size = Some([1 << 33, 1 << 33, 4]);
+    let e = plan_err(&base, &ckpt, Some(&cfg));
+    assert!(e.contains("dit.patch_size") && e.contains("overflows"), "{e}");
+    cfg.dit.patch_size = Some([usize::MAX, 1, 1]);
+    let _ = plan_err(&base, &ckpt, Some(&cfg));
+}
+
+/// `data.pkl` of one tensor `w` over storage "0": `numel`, `size` and `stride` are pickle
+/// opcodes (e.g. `K\x06`, `K\x02K\x03\x86`).
+fn tensor_pickle(numel: &[u8], size: &[u8], stride: &[u8]) -> Vec<u8> {
+    let mut p = b"\x80\x02}q\x00X\x01\x00\x00\x00wctorch._utils\n_rebuild_tensor_v2\n((X\x07\x00\x00\x00storagectorch\nBFloat16Storage\nX\x01\x00\x00\x000X\x03\x00\x00\x00cpu".to_vec();
+    p.extend_from_slice(numel);
+    p.extend_from_slice(b"tQK\x00");
+    p.extend_from_slice(size);
+    p.extend_from_slice(stride);
+    p.extend_from_slice(b"\x89ccollections\nOrderedDict\n)RtRs.");
+    p
+}
+
+fn pth(pkl: &[u8], data: &[u8]) -> Result<PthFile, WeightsError> {
+    PthFile::from_bytes(write_stored_zip(&[("a/data.pkl", pkl), ("a/data/0", data)]), "crafted.pth")
+}
+
+/// LONG1 of an 8-byte little-endian integer (below 2^63).
+fn long1(v: u64) -> Vec<u8> {
+    let mut b = vec![0x8a, 8];
+    b.extend_from_slice(&v.to_le_bytes());
+    b
+}
+
+/// [`tensor_pickle`] with a float32 storage.
+fn f32_pickle(numel: &[u8], size: &[u8], stride: &[u8]) -> Vec<u8> {
+    let p = tensor_pickle(numel, size, stride);
+    let at = p.windows(15).position(|w| w == b"BFloat16Storage").unwrap();
+    [&p[..at], b"FloatStorage".as_slice(), &p[at + 15..]].concat()
+}
+
+/// Findings 5 and 6: `storage_numel * elem_size` overflowed (then a slice panicked), and a
+/// stride-0 view of shape (2, 2^32) over one element reserved 32 GiB.
+#[test]
+fn pth_sizes_that_overflow_or_exceed_the_storage_are_refused() {
+    // sanity: the pickle is well-formed
+    let ok = pth(&tensor_pickle(b"K\x02", b"K\x02\x85", b"K\x01\x85"), &[0, 0, 0x80, 0x3f]).unwrap();
+    assert_eq!(ok.tensor("w").unwrap().to_f32_vec().unwrap(), vec![0.0, 1.0]);
+    // 5: 2^62 f32 elements: the byte count overflows
+    let e = pth(&f32_pickle(&long1(1 << 62), b"K\x01\x85", b"K\x01\x85"), &[0, 0, 0, 0])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("crafted.pth") && e.contains("truncated"), "{e}");
+    // 6: size (2, 2^32), stride (0, 0), one stored element
+    let mut size = b"K\x02".to_vec();
+    size.extend(long1(1 << 32));
+    size.push(0x86);
+    let e = pth(&tensor_pickle(b"K\x01", &size, b"K\x00K\x00\x86"), &[0, 0])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`w`") && e.contains("more than its storage"), "{e}");
+    // sizes whose product overflows, offsets past the storage through huge strides
+    let mut size = long1(1 << 40);
+    size.extend(long1(1 << 40));
+    size.extend(long1(0)); // zero elements, but the product overflows before the zero
+    size.push(b't');
+    size.insert(0, b'(');
+    assert!(pth(&tensor_pickle(b"K\x01", &size, b"(K\x00K\x00K\x00t"), &[0, 0]).is_err());
+    let mut stride = long1(u64::MAX >> 2);
+    stride.push(0x85);
+    assert!(pth(&tensor_pickle(b"K\x02", b"K\x02\x85", &stride), &[0; 4]).is_err());
+}
+
+/// The zip crate's reader replaced the hand-written one: offsets past the end, a bad
+/// central directory and a missing data.pkl are zip errors.
+#[test]
+fn corrupt_zip_offsets_are_zip_errors() {
+    let good = write_stored_zip(&[("a/data.pkl", b"\x80\x02}."), ("a/data/0", &[1, 2])]);
+    assert!(PthFile::from_bytes(good.clone(), "z.pth").unwrap().index().is_empty());
+    let cd = good.windows(4).rposition(|w| w == b"PK\x01\x02").unwrap();
+    for (at, v) in [(cd + 42, u32::MAX), (cd + 20, u32::MAX - 8), (cd + 42, 1)] {
+        let mut b = good.clone();
+        b[at..at + 4].copy_from_slice(&v.to_le_bytes());
+        let e = PthFile::from_bytes(b, "z.pth").unwrap_err();
+        assert!(matches!(e, WeightsError::Zip { .. } | WeightsError::Pickle { .. }), "{e:?}");
+    }
+    let e = PthFile::from_bytes(write_stored_zip(&[("x", b"y")]), "z.pth").unwrap_err();
+    assert!(e.to_string().contains("no data.pkl"), "{e}");
+}

@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use trackcraft3r::internals::{gpu, io, model, track, weights};
 
-use crate::AlignArg;
+use crate::{AlignArg, VariantArg};
 
 fn mib(b: u64) -> String {
     format!("{:.1} MiB", b as f64 / (1u64 << 20) as f64)
@@ -126,7 +126,32 @@ fn print_memory_plan(mc: &weights::ModelConfig, height: usize, width: usize, fra
 }
 
 /// The TAPVid-3D metric sweep of an NPZ of predictions and ground truth, as JSON.
-pub fn metrics(input: &Path, output: &Path, align: AlignArg, seed: u64) -> Result<()> {
+pub fn metrics(
+    input: &Path,
+    output: &Path,
+    align: AlignArg,
+    seed: u64,
+    variant: VariantArg,
+    focal: Option<&str>,
+) -> Result<()> {
+    let paper_focal = match (variant, focal) {
+        (VariantArg::Official, None) => None,
+        (VariantArg::Official, Some(_)) => bail!("--focal is for --variant tapvid3d"),
+        (VariantArg::Tapvid3d, None) => bail!(
+            "--variant tapvid3d needs --focal FX,FY (pixels at a 256-pixel short side: fx * 256 / min(H, W))"
+        ),
+        (VariantArg::Tapvid3d, Some(f)) => {
+            let v: Vec<f64> = f
+                .split(',')
+                .map(|x| x.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| anyhow::anyhow!("--focal {f:?}: expected two numbers FX,FY"))?;
+            match v.as_slice() {
+                &[fx, fy] if fx > 0.0 && fy > 0.0 && fx.is_finite() && fy.is_finite() => Some((fx, fy)),
+                _ => bail!("--focal {f:?}: expected two positive numbers FX,FY"),
+            }
+        }
+    };
     let a = io::npz::read_npz(input).with_context(|| format!("reading {}", input.display()))?;
     let get = |k: &str| {
         a.get(k)
@@ -176,9 +201,12 @@ pub fn metrics(input: &Path, output: &Path, align: AlignArg, seed: u64) -> Resul
             other => other,
         },
     };
-    let opts = track::metrics::MetricOptions {
-        alignment,
-        ..Default::default()
+    let opts = match paper_focal {
+        Some((fx, fy)) => track::metrics::MetricOptions::tapvid3d_paper(fx, fy),
+        None => track::metrics::MetricOptions {
+            alignment,
+            ..Default::default()
+        },
     };
     let report = track::metrics::compute_metrics(&set, &opts)?;
     for w in &report.warnings {

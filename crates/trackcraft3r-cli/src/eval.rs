@@ -39,7 +39,7 @@ use trackcraft3r::{Clip, Extrinsics, TrackOptions, Tracker};
 use track::preprocess::{mat4, DMat4, DVec4};
 use track::resize::{ResizeMode, ResizePlan};
 
-use crate::{AlignArg, ModelArgs};
+use crate::{AlignArg, ModelArgs, VariantArg};
 
 /// The headline metrics of the summary table: (key, column title).
 const HEADLINE: [(&str, &str); 3] = [
@@ -86,6 +86,11 @@ pub(crate) struct EvalArgs {
     /// Seed of the RANSAC alignment.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// official: the released sweep; tapvid3d: the TAPVid-3D paper's protocol (median
+    /// scaling instead of --align, thresholds of 1..16 pixels at each point's depth, with
+    /// each clip's intrinsics scaled to a 256-pixel short side).
+    #[arg(long, value_enum, default_value_t = VariantArg::Official)]
+    variant: VariantArg,
     /// Frames per VAE pass (0: as many as the device allows).
     #[arg(long, default_value_t = 0)]
     frame_batch: usize,
@@ -254,7 +259,7 @@ fn list_clips(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
 
 /// The settings that make two runs comparable, as recorded in each per-clip JSON.
 fn protocol_json(a: &EvalArgs, resize: Option<ResizeMode>) -> Value {
-    json!({
+    let mut p = json!({
         "frames": a.frames,
         "stride": a.stride,
         "interleave_stride": a.interleave_stride,
@@ -262,11 +267,26 @@ fn protocol_json(a: &EvalArgs, resize: Option<ResizeMode>) -> Value {
         "height": a.height,
         "width": a.width,
         "resize": resize.map(|m| m.as_str()),
-        "align": align_name(a.align),
+        "align": match a.variant {
+            VariantArg::Official => align_name(a.align),
+            VariantArg::Tapvid3d => "median",
+        },
         "seed": a.seed,
         "base": a.model.base.display().to_string(),
         "checkpoint": a.model.checkpoint.display().to_string(),
-    })
+    });
+    // Recorded only for the paper variant, so that official runs keep matching the
+    // per-clip JSONs of earlier versions.
+    if a.variant == VariantArg::Tapvid3d {
+        p["variant"] = json!("tapvid3d");
+    }
+    p
+}
+
+/// The TAPVid-3D paper's focal lengths: the clip's, scaled to a 256-pixel short side.
+fn paper_focal(k: [f64; 4], h: usize, w: usize) -> (f64, f64) {
+    let s = 256.0 / h.min(w).max(1) as f64;
+    (k[0] * s, k[1] * s)
 }
 
 fn align_name(a: AlignArg) -> &'static str {
@@ -391,9 +411,15 @@ fn eval_clip(
         gt_visible: &prep.gt_visible,
         pred_visibility: &vis,
     };
-    let mopts = track::metrics::MetricOptions {
-        alignment: alignment(a.align, a.seed),
-        ..Default::default()
+    let mopts = match a.variant {
+        VariantArg::Official => track::metrics::MetricOptions {
+            alignment: alignment(a.align, a.seed),
+            ..Default::default()
+        },
+        VariantArg::Tapvid3d => {
+            let (fx, fy) = paper_focal(prep.clip.intrinsics, prep.clip.height, prep.clip.width);
+            track::metrics::MetricOptions::tapvid3d_paper(fx, fy)
+        }
     };
     let report = match track::metrics::compute_metrics(&set, &mopts) {
         Ok(r) => r,

@@ -83,7 +83,25 @@ enum Cmd {
         /// Seed of the RANSAC alignment.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// official: the sweep of the released evaluation; tapvid3d: the TAPVid-3D paper's
+        /// (median scaling instead of --align, depth-adaptive thresholds; needs --focal).
+        #[arg(long, value_enum, default_value_t = VariantArg::Official)]
+        variant: VariantArg,
+        /// tapvid3d: focal lengths FX,FY in pixels of the evaluation resolution (the paper
+        /// scales intrinsics to a 256-pixel short side: FX = fx * 256 / min(H, W)).
+        #[arg(long)]
+        focal: Option<String>,
     },
+}
+
+/// Which metric protocol scores the tracks.
+#[derive(Clone, Copy, ValueEnum, PartialEq, Debug)]
+pub(crate) enum VariantArg {
+    /// The released evaluation: Sim(3) alignment (see --align), thresholds 0.1 .. 1.0 m.
+    Official,
+    /// The TAPVid-3D paper: median scaling, thresholds of 1 .. 16 pixels at the depth of
+    /// each point, with intrinsics scaled to a 256-pixel short side.
+    Tapvid3d,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -240,7 +258,9 @@ fn main() {
             output,
             align,
             seed,
-        } => commands::metrics(&input, &output, align, seed),
+            variant,
+            focal,
+        } => commands::metrics(&input, &output, align, seed, variant, focal.as_deref()),
         Cmd::Eval(a) => eval::run(*a),
         Cmd::Demo { output, device } => demo::demo_cmd(
             &output,

@@ -455,3 +455,40 @@ fn eval_fails_when_no_clip_can_be_scored() {
     assert!(!r.status.success());
     assert!(String::from_utf8_lossy(&r.stderr).contains("no .npz clips"));
 }
+
+#[test]
+fn eval_variant_tapvid3d_scores_with_the_paper_protocol() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    std::fs::create_dir_all(&data).unwrap();
+    let input = tc3r_io::npz::read_npz(golden("tiny/input.npz")).unwrap();
+    let gt = synth_gt(&input, 8);
+    let (t, n) = (gt.frames, gt.uv.len());
+    write_clip(
+        &data.join("a_good.npz"),
+        &input,
+        vec![
+            ("tracks_XYZ", f64_array(vec![t, n, 3], gt.xyz.clone())),
+            (
+                "visibility",
+                Array::new(vec![t, n], ArrayData::Bool(gt.vis.clone())).unwrap(),
+            ),
+        ],
+        &[],
+    );
+    let out = dir.path().join("out");
+    let r = eval(&data, &out, &["--variant", "tapvid3d"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let j = read_json(&out.join("a_good.json"));
+    assert_eq!(j["protocol"]["variant"], "tapvid3d");
+    assert_eq!(j["protocol"]["align"], "median");
+    let m = &j["metrics"];
+    for px in ["1", "2", "4", "8", "16"] {
+        let v = m[format!("pts_within_{px}_th05")].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&v), "{px}: {v}");
+    }
+    assert!(m.get("pts_within_0.1_th05").is_none(), "{m}");
+    // thresholds grow with the pixel count
+    let w = |px: &str| m[format!("pts_within_{px}_th05")].as_f64().unwrap();
+    assert!(w("1") <= w("2") && w("2") <= w("4") && w("4") <= w("16"), "{m}");
+}

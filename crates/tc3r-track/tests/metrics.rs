@@ -349,3 +349,90 @@ fn collinear_points_warn_but_work() {
     );
     assert_eq!(rep.metrics["pts_within_0.1_th05"], 1.0);
 }
+
+/// Issue 19: `max(1e-12)` turned a NaN norm into 1e-6, so NaN predictions entered the
+/// median. They are skipped now, as numpy's `nanmedian` skips them.
+#[test]
+fn median_scale_skips_nan_norms() {
+    // two frames, one point each: gt at distance 2, prediction at distance 1 (scale 2)
+    let gt = vec![2.0, 0.0, 0.0, 0.0, 2.0, 0.0];
+    let pred = vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let vis = vec![true, true];
+    let pvis = vec![1.0, 1.0];
+    let opts = MetricOptions {
+        visibility_thresholds: vec![0.5],
+        ..MetricOptions::tapvid3d_paper(100.0, 100.0)
+    };
+    let set = TrackSet {
+        num_frames: 2,
+        num_points: 1,
+        gt_tracks: &gt,
+        pred_tracks: &pred,
+        gt_visible: &vis,
+        pred_visibility: &pvis,
+    };
+    let clean = compute_metrics(&set, &opts).unwrap();
+    assert_eq!(clean.alignments[0].scale, 2.0);
+    // add a third point-frame with a NaN prediction: the median of the finite norms stays
+    let gt3 = [gt.clone(), vec![0.0, 0.0, 2.0]].concat();
+    let pred3 = [pred.clone(), vec![f64::NAN, 0.0, 0.0]].concat();
+    let (vis3, pvis3) = (vec![true; 3], vec![1.0; 3]);
+    let set3 = TrackSet {
+        num_frames: 3,
+        num_points: 1,
+        gt_tracks: &gt3,
+        pred_tracks: &pred3,
+        gt_visible: &vis3,
+        pred_visibility: &pvis3,
+    };
+    let rep = compute_metrics(&set3, &opts).unwrap();
+    // (one NaN of three cannot tell: [1, 1, 1e-6] has median 1 too)
+    assert_eq!(rep.alignments[0].scale, 2.0, "{:?}", rep.alignments[0]);
+    let gt5 = [gt.clone(), vec![0.0, 0.0, 2.0, 2.0, 0.0, 0.0, 0.0, 2.0, 0.0]].concat();
+    let pred5 = [pred, vec![f64::NAN, 0.0, 0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, f64::NAN]].concat();
+    let (vis5, pvis5) = (vec![true; 5], vec![1.0; 5]);
+    let set5 = TrackSet {
+        num_frames: 5,
+        num_points: 1,
+        gt_tracks: &gt5,
+        pred_tracks: &pred5,
+        gt_visible: &vis5,
+        pred_visibility: &pvis5,
+    };
+    let rep = compute_metrics(&set5, &opts).unwrap();
+    // pred norms [1, 1, NaN, NaN, NaN]: median 1 (with NaN as 1e-6 it was 1e-6 -> scale 2e6)
+    assert_eq!(rep.alignments[0].scale, 2.0, "{:?}", rep.alignments[0]);
+}
+
+/// With no point visible in both GT and prediction the median scale is undefined: no
+/// point is within (pts_within = 0, as in the reference), and a warning says so.
+#[test]
+fn median_scale_without_common_points_gives_zero_within() {
+    let gt = vec![1.0, 0.0, 1.0, 1.0, 0.0, 1.0];
+    let pred = gt.clone(); // perfect predictions ...
+    let vis = vec![true, true];
+    let pvis = vec![0.0, 0.0]; // ... but predicted occluded everywhere
+    let set = TrackSet {
+        num_frames: 2,
+        num_points: 1,
+        gt_tracks: &gt,
+        pred_tracks: &pred,
+        gt_visible: &vis,
+        pred_visibility: &pvis,
+    };
+    let opts = MetricOptions {
+        visibility_thresholds: vec![0.5],
+        ..MetricOptions::tapvid3d_paper(100.0, 100.0)
+    };
+    let rep = compute_metrics(&set, &opts).unwrap();
+    assert!(rep.alignments[0].scale.is_nan());
+    for px in [1, 2, 4, 8, 16] {
+        assert_eq!(rep.metrics[&format!("pts_within_{px}_th05")], 0.0);
+        assert_eq!(rep.metrics[&format!("jaccard_{px}_th05")], 0.0);
+    }
+    assert!(
+        rep.warnings.iter().any(|w| w.contains("no point visible in both")),
+        "{:?}",
+        rep.warnings
+    );
+}

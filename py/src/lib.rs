@@ -544,11 +544,17 @@ fn read_npz<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyDict>>
 ///     align: ``"sim3"`` (closed-form Sim(3) on visible points, official), ``"ransac"``
 ///         (1000 iterations, 0.05 inlier threshold, refit on inliers) or ``"none"``.
 ///     seed: seed of the RANSAC alignment.
+///     variant: ``"official"`` (the sweep above) or ``"tapvid3d"``: the TAPVid-3D paper's
+///         protocol (median scaling instead of ``align``, thresholds of 1..16 pixels at each
+///         point's depth; keys ``pts_within_1_th05`` .. ``pts_within_16_th05``).
+///     focal: ``(fx, fy)`` for ``"tapvid3d"``, in pixels of the evaluation resolution (the
+///         paper scales intrinsics to a 256-pixel short side: ``fx * 256 / min(H, W)``).
 ///
 /// Returns:
 ///     dict of metric name (``average_jaccard_th05``, ``occlusion_accuracy_th05``, ...) to float.
 #[pyfunction]
-#[pyo3(signature = (gt_tracks, pred_tracks, gt_visible, pred_visibility, align="sim3", seed=0))]
+#[pyo3(signature = (gt_tracks, pred_tracks, gt_visible, pred_visibility, align="sim3", seed=0, variant="official", focal=None))]
+#[allow(clippy::too_many_arguments)]
 fn metrics<'py>(
     py: Python<'py>,
     gt_tracks: &Bound<'py, PyAny>,
@@ -557,7 +563,27 @@ fn metrics<'py>(
     pred_visibility: &Bound<'py, PyAny>,
     align: &str,
     seed: u64,
+    variant: &str,
+    focal: Option<(f64, f64)>,
 ) -> PyResult<BTreeMap<String, f64>> {
+    let paper_focal = match (variant.to_ascii_lowercase().as_str(), focal) {
+        ("official", None) => None,
+        ("official", Some(_)) => return Err(value_err("focal is for variant=\"tapvid3d\"".to_string())),
+        ("tapvid3d", Some((fx, fy))) if fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0 => Some((fx, fy)),
+        ("tapvid3d", Some((fx, fy))) => {
+            return Err(value_err(format!("focal ({fx}, {fy}): both must be positive")))
+        }
+        ("tapvid3d", None) => {
+            return Err(value_err(
+                "variant=\"tapvid3d\" needs focal=(fx, fy) (pixels at a 256-pixel short side)".to_string(),
+            ))
+        }
+        _ => {
+            return Err(value_err(format!(
+                "variant `{variant}`: use \"official\" or \"tapvid3d\""
+            )))
+        }
+    };
     let alignment = match align.to_ascii_lowercase().as_str() {
         "sim3" => tm::Alignment::Sim3,
         "none" => tm::Alignment::None,
@@ -608,9 +634,12 @@ fn metrics<'py>(
         gt_visible: &vis,
         pred_visibility: &q.data,
     };
-    let opts = tm::MetricOptions {
-        alignment,
-        ..Default::default()
+    let opts = match paper_focal {
+        Some((fx, fy)) => tm::MetricOptions::tapvid3d_paper(fx, fy),
+        None => tm::MetricOptions {
+            alignment,
+            ..Default::default()
+        },
     };
     let report = py
         .detach(|| tm::compute_metrics(&set, &opts))

@@ -149,6 +149,21 @@ def test_metrics_alignments_and_errors():
         trackcraft3r.metrics(args[0], args[1], m["gt_visible"][:, :5], args[3])
 
 
+def test_metrics_tapvid3d_variant():
+    m = dict(np.load(GOLDEN / "tiny" / "metric_input.npz"))
+    args = (m["gt_tracks"], m["pred_tracks"], m["gt_visible"], m["pred_visibility"])
+    p = trackcraft3r.metrics(*args, variant="tapvid3d", focal=(100.0, 100.0))
+    for px in (1, 2, 4, 8, 16):
+        assert 0.0 <= p[f"pts_within_{px}_th05"] <= 1.0
+    assert "pts_within_0.1_th05" not in p
+    with pytest.raises(ValueError, match="focal"):
+        trackcraft3r.metrics(*args, variant="tapvid3d")
+    with pytest.raises(ValueError, match="focal"):
+        trackcraft3r.metrics(*args, focal=(1.0, 1.0))
+    with pytest.raises(ValueError, match="variant"):
+        trackcraft3r.metrics(*args, variant="paper", focal=(1.0, 1.0))
+
+
 # --- NPZ reading ---------------------------------------------------------------------------
 
 

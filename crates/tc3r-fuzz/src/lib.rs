@@ -176,7 +176,7 @@ pub mod mutate {
     pub struct Rng(pub u64);
 
     impl Rng {
-        pub fn next(&mut self) -> u64 {
+        pub fn next_u64(&mut self) -> u64 {
             let mut x = self.0;
             x ^= x >> 12;
             x ^= x << 25;
@@ -188,7 +188,7 @@ pub mod mutate {
             if n == 0 {
                 0
             } else {
-                (self.next() % n as u64) as usize
+                (self.next_u64() % n as u64) as usize
             }
         }
     }
@@ -216,7 +216,7 @@ pub mod mutate {
                 1 if !v.is_empty() => v[at] = INTERESTING[rng.below(INTERESTING.len())] as u8,
                 2 => {
                     let n = 1 + rng.below(8);
-                    let b = rng.next() as u8;
+                    let b = rng.next_u64() as u8;
                     let at = at.min(v.len());
                     v.splice(at..at, std::iter::repeat_n(b, n));
                 }

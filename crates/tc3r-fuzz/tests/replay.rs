@@ -10,13 +10,18 @@ use tc3r_fuzz::mutate::{mutate, Rng};
 use tc3r_fuzz::TARGETS;
 
 fn corpus(target: &str) -> Vec<(PathBuf, Vec<u8>)> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus").join(target);
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz/corpus")
+        .join(target);
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
         .map(|e| e.unwrap().path())
         .collect();
     files.sort();
-    files.into_iter().map(|p| (p.clone(), std::fs::read(&p).unwrap())).collect()
+    files
+        .into_iter()
+        .map(|p| (p.clone(), std::fs::read(&p).unwrap()))
+        .collect()
 }
 
 fn replay(name: &str) {
@@ -53,12 +58,25 @@ fn every_target_has_a_test() {
     let names: Vec<&str> = TARGETS.iter().map(|t| t.0).collect();
     assert_eq!(
         names,
-        ["npy", "npz", "pickle", "pth", "safetensors", "plan", "exr", "png", "json"]
+        [
+            "npy",
+            "npz",
+            "pickle",
+            "pth",
+            "safetensors",
+            "plan",
+            "exr",
+            "png",
+            "json"
+        ]
     );
     // and a cargo-fuzz binary
     let toml = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/Cargo.toml")).unwrap();
     for n in names {
-        assert!(toml.contains(&format!("name = \"{n}\"")), "fuzz/Cargo.toml lacks target {n}");
+        assert!(
+            toml.contains(&format!("name = \"{n}\"")),
+            "fuzz/Cargo.toml lacks target {n}"
+        );
     }
 }
 
@@ -110,12 +128,28 @@ fn write_image_seeds() {
     std::fs::create_dir_all(&png).unwrap();
     let z: Vec<f32> = (0..12).map(|i| 1.0 + i as f32 * 0.25).collect();
     tc3r_io::exr::write_exr_f32(exr.join("z_4x3.exr"), 4, 3, &[("Z", &z)]).unwrap();
-    tc3r_io::exr::write_exr_f32(exr.join("rgb_2x2.exr"), 2, 2, &[("R", &z[..4]), ("G", &z[4..8]), ("B", &z[8..])])
-        .unwrap();
+    tc3r_io::exr::write_exr_f32(
+        exr.join("rgb_2x2.exr"),
+        2,
+        2,
+        &[("R", &z[..4]), ("G", &z[4..8]), ("B", &z[8..])],
+    )
+    .unwrap();
     tc3r_io::exr::write_exr_f32(exr.join("depth_v.exr"), 3, 1, &[("depth.V", &z[..3])]).unwrap();
     let mm: Vec<u16> = vec![0, 1000, 2500, 65535, 7, 1];
-    std::fs::write(png.join("d16_3x2.png"), tc3r_io::depth::encode_png16(3, 2, &mm).unwrap()).unwrap();
-    std::fs::write(png.join("rgb_2x1.png"), tc3r_io::image::encode_png(2, 1, 3, &[1, 2, 3, 4, 5, 6]).unwrap())
-        .unwrap();
-    std::fs::write(png.join("gray8_1x1.png"), tc3r_io::image::encode_png(1, 1, 1, &[9]).unwrap()).unwrap();
+    std::fs::write(
+        png.join("d16_3x2.png"),
+        tc3r_io::depth::encode_png16(3, 2, &mm).unwrap(),
+    )
+    .unwrap();
+    std::fs::write(
+        png.join("rgb_2x1.png"),
+        tc3r_io::image::encode_png(2, 1, 3, &[1, 2, 3, 4, 5, 6]).unwrap(),
+    )
+    .unwrap();
+    std::fs::write(
+        png.join("gray8_1x1.png"),
+        tc3r_io::image::encode_png(1, 1, 1, &[9]).unwrap(),
+    )
+    .unwrap();
 }

@@ -125,8 +125,8 @@ fn exr_data_window_beyond_the_file_or_ceiling_is_refused() {
     let d = tc3r_io::exr::read_exr_depth_from_bytes(&ok, p, 1 << 20).unwrap();
     assert_eq!((d.width, d.height), (2, 2));
     for (window, why) in [
-        ([0, 0, (1 << 29) - 1, 0], "ceiling"),     // 2^29 samples in one line
-        ([0, 0, (1 << 20) - 1, 1], "cannot hold"), // 2 Mi samples in a few hundred bytes
+        ([0, 0, (1 << 29) - 1, 0], "ceiling"),      // 2^29 samples in one line
+        ([0, 0, (1 << 20) - 1, 1], "cannot hold"),  // 2 Mi samples in a few hundred bytes
         ([0, 0, 0, (1 << 29) - 1], "offset table"), // 2^29 lines: millions of chunks
         ([-(1 << 29), -(1 << 29), (1 << 29) - 2, (1 << 29) - 2], ""), // 2^60 samples: any error
     ] {

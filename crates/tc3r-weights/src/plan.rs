@@ -658,14 +658,11 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     let lora_cfg = match (cfg.lora.as_ref(), first_a_rank) {
         (None, None) => None,
         (lc, rank_found) => {
-            let rank = lc
-                .and_then(|l| l.rank)
-                .or(rank_found)
-                .or_else(|| {
-                    ck_lora
-                        .values()
-                        .find_map(|p| p.b.as_ref().and_then(|e| e.info.shape.get(1).copied()))
-                });
+            let rank = lc.and_then(|l| l.rank).or(rank_found).or_else(|| {
+                ck_lora
+                    .values()
+                    .find_map(|p| p.b.as_ref().and_then(|e| e.info.shape.get(1).copied()))
+            });
             let rank = need(&mut issues, "lora.rank", rank, None);
             let alpha = lc.and_then(|l| l.alpha).unwrap_or(rank as f64);
             let targets = lc

@@ -11,7 +11,10 @@ fn golden(rel: &str) -> PathBuf {
 }
 
 fn tiny() -> (Index, Index, Config) {
-    let base = TensorFile::open(golden("tiny/base_dit.safetensors")).unwrap().index().clone();
+    let base = TensorFile::open(golden("tiny/base_dit.safetensors"))
+        .unwrap()
+        .index()
+        .clone();
     let ckpt = TensorFile::open(golden("tiny/trackcraft3r.safetensors"))
         .unwrap()
         .index()
@@ -124,7 +127,10 @@ fn tensor_pickle(numel: &[u8], size: &[u8], stride: &[u8]) -> Vec<u8> {
 }
 
 fn pth(pkl: &[u8], data: &[u8]) -> Result<PthFile, WeightsError> {
-    PthFile::from_bytes(write_stored_zip(&[("a/data.pkl", pkl), ("a/data/0", data)]), "crafted.pth")
+    PthFile::from_bytes(
+        write_stored_zip(&[("a/data.pkl", pkl), ("a/data/0", data)]),
+        "crafted.pth",
+    )
 }
 
 /// LONG1 of an 8-byte little-endian integer (below 2^63).
@@ -146,7 +152,11 @@ fn f32_pickle(numel: &[u8], size: &[u8], stride: &[u8]) -> Vec<u8> {
 #[test]
 fn pth_sizes_that_overflow_or_exceed_the_storage_are_refused() {
     // sanity: the pickle is well-formed
-    let ok = pth(&tensor_pickle(b"K\x02", b"K\x02\x85", b"K\x01\x85"), &[0, 0, 0x80, 0x3f]).unwrap();
+    let ok = pth(
+        &tensor_pickle(b"K\x02", b"K\x02\x85", b"K\x01\x85"),
+        &[0, 0, 0x80, 0x3f],
+    )
+    .unwrap();
     assert_eq!(ok.tensor("w").unwrap().to_f32_vec().unwrap(), vec![0.0, 1.0]);
     // 5: 2^62 f32 elements: the byte count overflows
     let e = pth(&f32_pickle(&long1(1 << 62), b"K\x01\x85", b"K\x01\x85"), &[0, 0, 0, 0])
@@ -184,7 +194,10 @@ fn corrupt_zip_offsets_are_zip_errors() {
         let mut b = good.clone();
         b[at..at + 4].copy_from_slice(&v.to_le_bytes());
         let e = PthFile::from_bytes(b, "z.pth").unwrap_err();
-        assert!(matches!(e, WeightsError::Zip { .. } | WeightsError::Pickle { .. }), "{e:?}");
+        assert!(
+            matches!(e, WeightsError::Zip { .. } | WeightsError::Pickle { .. }),
+            "{e:?}"
+        );
     }
     let e = PthFile::from_bytes(write_stored_zip(&[("x", b"y")]), "z.pth").unwrap_err();
     assert!(e.to_string().contains("no data.pkl"), "{e}");

@@ -137,9 +137,9 @@ pub fn metrics(
     let paper_focal = match (variant, focal) {
         (VariantArg::Official, None) => None,
         (VariantArg::Official, Some(_)) => bail!("--focal is for --variant tapvid3d"),
-        (VariantArg::Tapvid3d, None) => bail!(
-            "--variant tapvid3d needs --focal FX,FY (pixels at a 256-pixel short side: fx * 256 / min(H, W))"
-        ),
+        (VariantArg::Tapvid3d, None) => {
+            bail!("--variant tapvid3d needs --focal FX,FY (pixels at a 256-pixel short side: fx * 256 / min(H, W))")
+        }
         (VariantArg::Tapvid3d, Some(f)) => {
             let v: Vec<f64> = f
                 .split(',')

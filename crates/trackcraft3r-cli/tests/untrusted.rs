@@ -66,7 +66,10 @@ fn model_args(ckpt: &Path) -> Vec<String> {
 fn zero_dim_tensor_fails_inspect_and_track() {
     let dir = tempfile::tempdir().unwrap();
     let ckpt = checkpoint_with(dir.path(), |ts| {
-        let t = ts.iter_mut().find(|t| t.key == "pipe.dit.patch_embedding.weight").unwrap();
+        let t = ts
+            .iter_mut()
+            .find(|t| t.key == "pipe.dit.patch_embedding.weight")
+            .unwrap();
         t.shape = vec![];
         t.bytes = std::borrow::Cow::Owned(vec![0; 4]);
     });
@@ -230,9 +233,27 @@ fn metrics_variant_tapvid3d() {
     let dir = tempfile::tempdir().unwrap();
     let input = golden("tiny/metric_input.npz");
     let out = dir.path().join("m.json");
-    let err = fails(&["metrics", "--input", s(&input), "--output", s(&out), "--variant", "tapvid3d"]);
+    let err = fails(&[
+        "metrics",
+        "--input",
+        s(&input),
+        "--output",
+        s(&out),
+        "--variant",
+        "tapvid3d",
+    ]);
     assert!(err.contains("--focal"), "{err}");
-    let err = fails(&["metrics", "--input", s(&input), "--output", s(&out), "--variant", "tapvid3d", "--focal", "1,x"]);
+    let err = fails(&[
+        "metrics",
+        "--input",
+        s(&input),
+        "--output",
+        s(&out),
+        "--variant",
+        "tapvid3d",
+        "--focal",
+        "1,x",
+    ]);
     assert!(err.contains("FX,FY"), "{err}");
     let r = Command::new(env!("CARGO_BIN_EXE_trackcraft3r"))
         .args(["metrics", "--input", s(&input), "--output", s(&out)])

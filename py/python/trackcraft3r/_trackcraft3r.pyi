@@ -1,7 +1,7 @@
 """Type stubs of the trackcraft3r extension module."""
 
 from os import PathLike
-from typing import Any, Dict, List, Literal, Optional, Union
+from typing import Any, Dict, List, Literal, Optional, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -102,8 +102,12 @@ def metrics(
     pred_visibility: npt.ArrayLike,
     align: Literal["sim3", "ransac", "none"] = "sim3",
     seed: int = 0,
+    variant: Literal["official", "tapvid3d"] = "official",
+    focal: Optional[Tuple[float, float]] = None,
 ) -> Dict[str, float]:
-    """TAPVid-3D metrics (the official sweep), the numbers of ``trackcraft3r metrics``."""
+    """TAPVid-3D metrics (the official sweep, or ``variant="tapvid3d"``: the paper's
+    protocol with ``focal=(fx, fy)`` at a 256-pixel short side), the numbers of
+    ``trackcraft3r metrics``."""
     ...
 
 def demo(output: _Path = "trackcraft3r-demo", device: Literal["gpu", "cpu"] = "gpu") -> Dict[str, Any]:

@@ -310,7 +310,10 @@ fn manifest_options_force_and_bad_input() {
     let o = batch(&manifest, &out, &["--stride", "2", "--preview", "--viewer"], &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     let page = std::fs::read_to_string(out.join("four/viewer.html")).unwrap();
-    assert!(page.contains("<html") && page.contains("viewerState"), "viewer.html is not the viewer page");
+    assert!(
+        page.contains("<html") && page.contains("viewerState"),
+        "viewer.html is not the viewer page"
+    );
     // `four`: its own --frames 4 with the batch's --stride 2; `b_first6`: --stride 2.
     assert_eq!(json(&out.join("four/done.json"))["frames"], 4);
     assert_eq!(json(&out.join("b_first6/done.json"))["frames"], 3);

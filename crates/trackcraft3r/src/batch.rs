@@ -517,7 +517,11 @@ impl Exports {
             out.push("preview.gif".to_string());
         }
         if self.viewer {
-            crate::viewer::write_viewer(&dir.join("viewer.html"), tracks, &crate::viewer::ViewerOptions::default())?;
+            crate::viewer::write_viewer(
+                &dir.join("viewer.html"),
+                tracks,
+                &crate::viewer::ViewerOptions::default(),
+            )?;
             out.push("viewer.html".to_string());
         }
         Ok(out)

@@ -108,20 +108,23 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
     let m = &r["memory"];
     let mibv = |v: &Value| e2e::mib(v.as_u64().unwrap_or(0));
     let row = format!(
-        "| released (random weights, 30 layers, bf16) | {f} x {h} x {wd} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {} |",
+        "| released (random weights, 30 layers, bf16) | {f} x {h} x {wd} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {:.0} | {} |",
         s["load_merge"].as_f64().unwrap_or(0.0),
         s["preprocess"].as_f64().unwrap_or(0.0),
         s["encode"].as_f64().unwrap_or(0.0),
         s["dit"].as_f64().unwrap_or(0.0),
         s["decode"].as_f64().unwrap_or(0.0),
         s["total"].as_f64().unwrap_or(0.0),
-        mibv(&m["peak_bytes"]),
+        mibv(&m["run_peak_bytes"]),
         mibv(&r["predicted"]["peak_bytes"]),
+        mibv(&m["load_peak_bytes"]),
         e2e::mib(rss.unwrap_or(0)),
         if m["within_plan"].as_bool() == Some(true) { "yes" } else { "NO" },
     );
-    println!("| case | frames x H x W | load+merge s | preprocess s | encode s | DiT s | decode s | total s | peak MiB | predicted MiB | host peak RSS MiB | within plan |");
-    println!("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |");
+    println!(
+        "| case | frames x H x W | load+merge s | preprocess s | encode s | DiT s | decode s | total s | run peak MiB | predicted MiB | load peak MiB | host peak RSS MiB | within plan |"
+    );
+    println!("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |");
     println!("{row}");
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let report = json!({"machine": machine, "released": r, "table_row": row,

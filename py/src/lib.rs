@@ -606,9 +606,7 @@ fn metrics<'py>(
         ("official", None) => None,
         ("official", Some(_)) => return Err(value_err("focal is for variant=\"tapvid3d\"".to_string())),
         ("tapvid3d", Some((fx, fy))) if fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0 => Some((fx, fy)),
-        ("tapvid3d", Some((fx, fy))) => {
-            return Err(value_err(format!("focal ({fx}, {fy}): both must be positive")))
-        }
+        ("tapvid3d", Some((fx, fy))) => return Err(value_err(format!("focal ({fx}, {fy}): both must be positive"))),
         ("tapvid3d", None) => {
             return Err(value_err(
                 "variant=\"tapvid3d\" needs focal=(fx, fy) (pixels at a 256-pixel short side)".to_string(),

@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use trackcraft3r::adapters::{self, Adapter};
 use trackcraft3r::batch::{self, Exports, JobOptions, Record, Settings, Summary};
+use trackcraft3r::eval::{ScoreOptions, Variant};
 use trackcraft3r::internals::io::ply::PlyFormat;
 use trackcraft3r::internals::weights::serde_json::{self, Value};
 
@@ -29,7 +30,7 @@ pub(crate) fn list_jobs(input: PathBuf) -> PyResult<Vec<String>> {
 /// `output/<name>/` atomically, `done.json` last; skip it when already done unless `force`.
 /// Returns the clip's record as JSON (status "done", "skipped" or "failed" with "error").
 #[pyfunction]
-#[pyo3(signature = (tracker, job, output, *, force=false, preview=false, tapip3d=false, exr=false, ply=None, csv_grid=None, grid=None, viewer=false, defaults=None, model=String::new()))]
+#[pyo3(signature = (tracker, job, output, *, force=false, preview=false, tapip3d=false, exr=false, ply=None, csv_grid=None, grid=None, viewer=false, defaults=None, model=String::new(), score=None, align="sim3", seed=0))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn run_job(
     py: Python<'_>,
@@ -46,6 +47,9 @@ pub(crate) fn run_job(
     viewer: bool,
     defaults: Option<&str>,
     model: String,
+    score: Option<&str>,
+    align: &str,
+    seed: u64,
 ) -> PyResult<String> {
     let job = batch::parse_manifest_line(job, std::path::Path::new("")).map_err(to_py)?;
     let defaults = match defaults {
@@ -64,6 +68,13 @@ pub(crate) fn run_job(
     if csv_grid == Some(0) || grid == Some(0) {
         return Err(value_err("grid steps must be at least 1"));
     }
+    let score = match score {
+        None => None,
+        Some(v) => Some(ScoreOptions {
+            variant: v.parse::<Variant>().map_err(to_py)?,
+            alignment: ScoreOptions::alignment_named(align, seed).map_err(to_py)?,
+        }),
+    };
     batch::prepare_output(&output).map_err(to_py)?;
     let settings = Settings {
         output,
@@ -79,9 +90,10 @@ pub(crate) fn run_job(
         defaults,
         force,
         model,
+        score,
     };
     let tracker = tracker.inner.clone();
-    let record = py.detach(move || batch::run_job(&tracker, &job, &settings, None));
+    let record = py.detach(move || batch::run_job(&tracker, &job, &settings));
     Ok(record.to_json().to_string())
 }
 

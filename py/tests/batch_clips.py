@@ -15,6 +15,8 @@ MODEL = dict(
     null_context=str(DEMO / "null_context.safetensors"),
     config=str(DEMO / "config.json"),
 )
+GT = ["w_full", "w_first5", "w_even_frames"]
+NO_GT = "x_no_ground_truth"
 GOOD = ["a_full", "b_first6", "c_even_frames", "d_brighter", "e_deeper", "f_first5", "g_noisy"]
 CORRUPT = "h_corrupt"
 
@@ -62,3 +64,26 @@ def assert_complete(out, clean=True):
             assert (p / "tracks.npz").is_file(), f"{p.name} has no tracks.npz"
             names.append(p.name)
     return names
+
+
+def make_gt_clips(folder):
+    """Three clips with ground truth (WorldTrack layout: tracks_XYZ, visibility,
+    extrinsics_w2c_gt) made from the demo's clip_worldtrack.npz by frame subsets, plus one
+    clip without ground truth."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    src = trackcraft3r.read_npz(DEMO / "clip_worldtrack.npz")
+    t = src["rgb"].shape[0]
+    for name, frames in zip(GT, [list(range(t)), list(range(5)), list(range(0, t, 2))]):
+        arrays = {k: (v if k == "fx_fy_cx_cy" else v[frames]) for k, v in src.items()}
+        np.savez(folder / f"{name}.npz", **arrays)
+    np.savez(
+        folder / f"{NO_GT}.npz",
+        **{k: v for k, v in src.items() if k not in ("tracks_XYZ", "visibility", "extrinsics_w2c_gt")},
+    )
+    return folder
+
+
+def mean_metrics(records):
+    keys = records[0]["metrics"].keys()
+    return {k: sum(r["metrics"][k] for r in records) / len(records) for k in keys}

@@ -10,7 +10,7 @@ import pytest
 import trackcraft3r
 import trackcraft3r.ray as tray
 
-from batch_clips import CORRUPT, GOOD, MODEL, assert_complete, make_clips
+from batch_clips import CORRUPT, GOOD, GT, MODEL, NO_GT, assert_complete, make_clips, make_gt_clips, mean_metrics
 
 
 @pytest.fixture(scope="module")
@@ -84,3 +84,31 @@ def test_adapters_are_listed_and_loadable_by_index():
 def test_ray_module_imports_without_ray_and_says_how_to_install_it(tmp_path):
     with pytest.raises(ImportError, match=r"pip install 'trackcraft3r\[ray\]'"):
         tray.run(tmp_path, tmp_path / "out", **MODEL)
+
+
+def test_batch_scores_the_clips_with_ground_truth(tmp_path, tracker):
+    data = make_gt_clips(tmp_path / "clips")
+    s = trackcraft3r.batch(data, tmp_path / "out", tracker, score="official")
+    assert (s["done"], s["failed"]) == (4, 0), s
+    by = {r["clip"]: r for r in s["records"]}
+    for name in GT:
+        m = by[name]["metrics"]
+        assert 0.0 <= m["average_jaccard_th05"] <= 1.0 and "occlusion_accuracy_th05" in m, by[name]
+        done = json.loads((tmp_path / "out" / name / "done.json").read_text())
+        assert done["metrics"] == m
+    assert by[NO_GT]["metrics"] == {}
+    assert any("not scored" in w for w in by[NO_GT]["warnings"]), by[NO_GT]
+    want = mean_metrics([by[n] for n in GT])
+    assert s["mean_metrics"] == pytest.approx(want, rel=1e-12)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["mean_metrics"] == pytest.approx(want, rel=1e-12)
+    # Another protocol is another setting: the done clips are redone only with force.
+    job = trackcraft3r.list_jobs(str(data))[0]
+    r = trackcraft3r.run_job(tracker, job, tmp_path / "out", score="tapvid3d")
+    assert r["status"] == "skipped" and any("other settings" in w for w in r["warnings"]), r
+    r = trackcraft3r.run_job(tracker, job, tmp_path / "out", score="tapvid3d", force=True)
+    assert r["status"] == "done" and r["metrics"] != by[r["clip"]]["metrics"], r
+    with pytest.raises(ValueError, match="score variant"):
+        trackcraft3r.run_job(tracker, job, tmp_path / "out", score="paper")
+    with pytest.raises(ValueError, match="alignment"):
+        trackcraft3r.run_job(tracker, job, tmp_path / "out", score="official", align="umeyama")

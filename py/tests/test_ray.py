@@ -1,7 +1,8 @@
 """trackcraft3r.ray on a local Ray cluster (2 CPUs, 2 actors, the demo model on the default
 wgpu adapter: lavapipe on a machine without a GPU): the 8 test clips give outputs identical
-to the batch job's, and a worker killed mid-run leaves no partial output while a rerun
-completes the set.
+to the batch job's, a worker killed mid-run leaves no partial output while a rerun
+completes the set, and scoring clips with ground truth on the cluster gives batch's metrics
+and their mean.
 
 py/tests/run.sh installs Ray into its virtual environment for this file; where it cannot be
 installed, the tests are skipped with that reason (TC3R_RAY_SKIP)."""
@@ -22,7 +23,7 @@ ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'trac
 import trackcraft3r  # noqa: E402
 import trackcraft3r.ray as tray  # noqa: E402
 
-from batch_clips import CORRUPT, GOOD, MODEL, assert_complete, make_clips  # noqa: E402
+from batch_clips import CORRUPT, GOOD, GT, MODEL, NO_GT, assert_complete, make_clips, make_gt_clips, mean_metrics  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -43,8 +44,8 @@ def reference(tmp_path_factory):
     return root, data, out
 
 
-def run(data, out):
-    return tray.run(data, out, **MODEL, device="gpu", actors=2, gpus_per_actor=0, cpus_per_actor=1)
+def run(data, out, **kw):
+    return tray.run(data, out, **MODEL, device="gpu", actors=2, gpus_per_actor=0, cpus_per_actor=1, **kw)
 
 
 def same_outputs(out, ref):
@@ -106,3 +107,18 @@ def test_a_killed_worker_leaves_no_partial_output_and_the_rerun_completes(cluste
     assert s["done"] + s["skipped"] == 7 and s["failed"] == 1, s
     assert assert_complete(out) == GOOD
     same_outputs(out, ref)
+
+
+def test_an_eval_on_ray_gives_the_metrics_of_batch(cluster, tmp_path):
+    data = make_gt_clips(tmp_path / "clips")
+    ref = trackcraft3r.batch(data, tmp_path / "batch", trackcraft3r.load(**MODEL), score="official")
+    s = run(data, tmp_path / "ray", score="official")
+    assert (s["done"], s["failed"]) == (4, 0), s
+    by = {r["clip"]: r for r in s["records"]}
+    want = {r["clip"]: r for r in ref["records"]}
+    for name in GT:
+        assert by[name]["metrics"] == want[name]["metrics"], name
+        assert "average_jaccard_th05" in by[name]["metrics"]
+    assert by[NO_GT]["metrics"] == {}
+    assert s["mean_metrics"] == pytest.approx(mean_metrics([by[n] for n in GT]), rel=1e-12)
+    assert s["mean_metrics"] == pytest.approx(ref["mean_metrics"], rel=1e-12)

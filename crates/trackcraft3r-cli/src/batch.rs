@@ -22,7 +22,7 @@ use trackcraft3r::batch::{self, Exports, JobOptions, Record, Settings, Status, S
 use trackcraft3r::internals::io::ply::PlyFormat;
 use trackcraft3r::internals::track::resize::ResizeMode;
 
-use crate::ModelArgs;
+use crate::{AlignArg, ModelArgs, VariantArg};
 
 /// Exit status of a run in which some clips failed and the others were done.
 pub(crate) const EXIT_PARTIAL: i32 = 2;
@@ -113,6 +113,20 @@ pub(crate) struct BatchArgs {
     /// Grid step of tapip3d.npz (model pixels).
     #[arg(long)]
     grid: Option<usize>,
+    /// Score every clip NPZ that carries ground truth (tracks_XYZ, visibility: the
+    /// WorldTrack / TAPVid-3D layout) as `eval` does; the metrics go into its done.json and
+    /// their means into summary.json.
+    #[arg(long)]
+    score: bool,
+    /// With --score: official or tapvid3d (see `eval --help`).
+    #[arg(long, value_enum, default_value_t = VariantArg::Official, requires = "score")]
+    variant: VariantArg,
+    /// With --score: alignment of predictions to ground truth (official variant).
+    #[arg(long, value_enum, default_value_t = AlignArg::Sim3, requires = "score")]
+    align: AlignArg,
+    /// With --score: seed of the RANSAC alignment.
+    #[arg(long, default_value_t = 0, requires = "score")]
+    seed: u64,
     /// Redo clips that are already done.
     #[arg(long)]
     force: bool,
@@ -273,6 +287,7 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
         },
         force: a.force,
         model: a.model.label(),
+        score: a.score.then(|| crate::score_options(a.variant, a.align, a.seed)),
     };
 
     let mut progress = Progress::new(jobs.len(), !a.quiet, !a.quiet);
@@ -289,7 +304,7 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
             progress.begin_work();
         }
         let r = match &tracker {
-            Some(t) => batch::run_job(t, job, &settings, None),
+            Some(t) => batch::run_job(t, job, &settings),
             None => {
                 let mut r = batch::done_record(&a.output, &job.name).context("the done record vanished")?;
                 r.status = Status::Skipped;
@@ -300,8 +315,11 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
         let n = progress.count();
         match r.status {
             Status::Done => progress.log(format!(
-                "{n} {}: done, {} frames in {:.2}s ({rate})",
-                r.clip, r.frames, r.seconds
+                "{n} {}: done, {} frames in {:.2}s{} ({rate})",
+                r.clip,
+                r.frames,
+                r.seconds,
+                headline(&r.metrics)
             )),
             Status::Skipped => progress.log(format!("{n} {}: skipping (done)", r.clip)),
             Status::Failed => progress.warn(format!("{n} {}: failed: {}", r.clip, r.error.as_deref().unwrap_or("?"))),
@@ -331,6 +349,9 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
             summary.wall_seconds,
             a.output.join(batch::SUMMARY_FILE).display()
         );
+        if !summary.mean_metrics.is_empty() {
+            eprintln!("mean over the scored clips:{}", headline(&summary.mean_metrics));
+        }
     }
     if !summary.failed.is_empty() {
         return Err(PartialFailure {
@@ -341,4 +362,15 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
         .into());
     }
     Ok(())
+}
+
+/// `, AJ 0.7160 APD3D 0.8580 OA 0.9005` of a clip's (or the run's mean) metrics; empty
+/// when the clip was not scored.
+fn headline(m: &std::collections::BTreeMap<String, f64>) -> String {
+    crate::eval::HEADLINE
+        .iter()
+        .filter_map(|(k, title)| m.get(*k).map(|v| format!(" {title} {v:.4}")))
+        .collect::<Vec<_>>()
+        .join("")
+        .replacen(' ', ", ", 1)
 }

@@ -185,22 +185,7 @@ pub fn metrics(
         gt_visible: &v,
         pred_visibility: &q,
     };
-    let alignment = match align {
-        AlignArg::Sim3 => track::metrics::Alignment::Sim3,
-        AlignArg::None => track::metrics::Alignment::None,
-        AlignArg::Ransac => match track::metrics::Alignment::ransac() {
-            track::metrics::Alignment::Sim3Ransac {
-                iterations,
-                inlier_threshold,
-                ..
-            } => track::metrics::Alignment::Sim3Ransac {
-                iterations,
-                inlier_threshold,
-                seed,
-            },
-            other => other,
-        },
-    };
+    let alignment = align.alignment(seed);
     let opts = match paper_focal {
         Some((fx, fy)) => track::metrics::MetricOptions::tapvid3d_paper(fx, fy),
         None => track::metrics::MetricOptions {

@@ -36,17 +36,17 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use serde_json::{json, Value};
-use trackcraft3r::internals::{io, track, weights};
-use trackcraft3r::{Clip, Extrinsics, TrackOptions, Tracker};
+use trackcraft3r::eval::{self, GroundTruth};
+use trackcraft3r::internals::{io, weights};
+use trackcraft3r::{TrackOptions, Tracker};
 
-use track::preprocess::{mat4, DMat4, DVec4};
-use track::resize::{ResizeMode, ResizePlan};
+use trackcraft3r::internals::track::resize::ResizeMode;
 
 use crate::batch::{PartialFailure, Progress};
 use crate::{AlignArg, ModelArgs, VariantArg};
 
 /// The headline metrics of the summary table: (key, column title).
-const HEADLINE: [(&str, &str); 3] = [
+pub(crate) const HEADLINE: [(&str, &str); 3] = [
     ("average_jaccard_th05", "AJ"),
     ("average_pts_within_thresh_th05", "APD3D"),
     ("occlusion_accuracy_th05", "OA"),
@@ -104,22 +104,6 @@ pub(crate) struct EvalArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-}
-
-/// A clip ready to track: the selected frames, the queries in clip pixels and the ground
-/// truth in frame-0 camera coordinates.
-struct Prepared {
-    clip: Clip,
-    frame_indices: Vec<usize>,
-    source_frames: usize,
-    points: usize,
-    /// (point index, x, y): frame-0 projection of each query in clip pixels (not rounded).
-    queries: Vec<(usize, f64, f64)>,
-    /// (T', Q, 3) ground truth of the queries in GT frame-0 camera coordinates.
-    gt_tracks: Vec<f64>,
-    /// (T', Q) ground-truth visibility of the queries.
-    gt_visible: Vec<bool>,
-    warnings: Vec<String>,
 }
 
 /// The result of one clip as its JSON holds it.
@@ -277,10 +261,7 @@ fn protocol_json(a: &EvalArgs, resize: Option<ResizeMode>) -> Value {
         "height": a.height,
         "width": a.width,
         "resize": resize.map(|m| m.as_str()),
-        "align": match a.variant {
-            VariantArg::Official => align_name(a.align),
-            VariantArg::Tapvid3d => "median",
-        },
+        "align": crate::score_options(a.variant, a.align, a.seed).alignment_name(),
         "seed": a.seed,
         "base": a.model.base.display().to_string(),
         "checkpoint": a.model.checkpoint.display().to_string(),
@@ -291,40 +272,6 @@ fn protocol_json(a: &EvalArgs, resize: Option<ResizeMode>) -> Value {
         p["variant"] = json!("tapvid3d");
     }
     p
-}
-
-/// The TAPVid-3D paper's focal lengths: the clip's, scaled to a 256-pixel short side.
-fn paper_focal(k: [f64; 4], h: usize, w: usize) -> (f64, f64) {
-    let s = 256.0 / h.min(w).max(1) as f64;
-    (k[0] * s, k[1] * s)
-}
-
-fn align_name(a: AlignArg) -> &'static str {
-    match a {
-        AlignArg::Sim3 => "sim3",
-        AlignArg::Ransac => "ransac",
-        AlignArg::None => "none",
-    }
-}
-
-fn alignment(a: AlignArg, seed: u64) -> track::metrics::Alignment {
-    use track::metrics::Alignment;
-    match a {
-        AlignArg::Sim3 => Alignment::Sim3,
-        AlignArg::None => Alignment::None,
-        AlignArg::Ransac => match Alignment::ransac() {
-            Alignment::Sim3Ransac {
-                iterations,
-                inlier_threshold,
-                ..
-            } => Alignment::Sim3Ransac {
-                iterations,
-                inlier_threshold,
-                seed,
-            },
-            other => other,
-        },
-    }
 }
 
 /// A per-clip JSON of an earlier run: its headline numbers and the protocol it recorded.
@@ -368,9 +315,9 @@ fn eval_clip(
     log: &dyn Fn(String),
 ) -> Result<Outcome> {
     let start = Instant::now();
-    let prep = match prepare(path, a.frames, a.stride) {
+    let (clip, gt) = match GroundTruth::read(path, a.frames, a.stride) {
         Ok(p) => p,
-        Err(e) => return Ok(Outcome::Failed(format!("{e:#}"))),
+        Err(e) => return Ok(Outcome::Failed(e.to_string())),
     };
     if tracker.is_none() {
         *tracker = Some(crate::build_tracker(&a.model)?);
@@ -391,51 +338,30 @@ fn eval_clip(
         frame_batch: a.frame_batch,
         ..Default::default()
     };
-    let tracks = match tracker.track(&prep.clip, &opts) {
+    let tracks = match tracker.track(&clip, &opts) {
         Ok(t) => t,
         Err(e) => return Ok(Outcome::Failed(format!("tracking: {e}"))),
     };
-    let n_frames = prep.frame_indices.len();
+    let n_frames = gt.frame_indices.len();
     if tracks.frames != n_frames || tracks.height != h || tracks.width != w {
         return Ok(Outcome::Failed(format!(
             "the tracker returned {} frames of {}x{}, expected {n_frames} of {h}x{w}",
             tracks.frames, tracks.height, tracks.width
         )));
     }
-    let plan = track::resize::plan(prep.clip.height, prep.clip.width, h, w, mode);
-    let pix: Vec<(usize, usize)> = prep.queries.iter().map(|&(_, x, y)| model_pixel(x, y, &plan)).collect();
-    let q = pix.len();
-    let (mut pred, mut vis) = (Vec::with_capacity(n_frames * q * 3), Vec::with_capacity(n_frames * q));
-    for t in 0..n_frames {
-        for &(u, v) in &pix {
-            let i = (t * h + v) * w + u;
-            pred.extend(tracks.track_map[3 * i..3 * i + 3].iter().map(|&x| x as f64));
-            vis.push(tracks.visibility[i] as f64);
-        }
-    }
-    let set = track::metrics::TrackSet {
-        num_frames: n_frames,
-        num_points: q,
-        gt_tracks: &prep.gt_tracks,
-        pred_tracks: &pred,
-        gt_visible: &prep.gt_visible,
-        pred_visibility: &vis,
-    };
-    let mopts = match a.variant {
-        VariantArg::Official => track::metrics::MetricOptions {
-            alignment: alignment(a.align, a.seed),
-            ..Default::default()
-        },
-        VariantArg::Tapvid3d => {
-            let (fx, fy) = paper_focal(prep.clip.intrinsics, prep.clip.height, prep.clip.width);
-            track::metrics::MetricOptions::tapvid3d_paper(fx, fy)
-        }
-    };
-    let report = match track::metrics::compute_metrics(&set, &mopts) {
+    let report = match eval::score(
+        &gt,
+        &clip,
+        &tracks,
+        mode,
+        &crate::score_options(a.variant, a.align, a.seed),
+    ) {
         Ok(r) => r,
-        Err(e) => return Ok(Outcome::Failed(format!("metrics: {e}"))),
+        Err(e) => return Ok(Outcome::Failed(e.to_string())),
     };
-    let mut warnings = prep.warnings;
+    let q = report.queries;
+    let mut warnings = clip.warnings.clone();
+    warnings.extend(gt.warnings.iter().cloned());
     warnings.extend(report.warnings.iter().cloned());
     for wmsg in &warnings {
         log(format!("warning: {name}: {wmsg}"));
@@ -446,9 +372,9 @@ fn eval_clip(
         "clip": name,
         "file": path.display().to_string(),
         "frames": n_frames,
-        "source_frames": prep.source_frames,
-        "frame_indices": prep.frame_indices,
-        "points": prep.points,
+        "source_frames": gt.source_frames,
+        "frame_indices": gt.frame_indices,
+        "points": gt.points,
         "queries": q,
         "model_resolution": [h, w],
         "resize": mode.as_str(),
@@ -477,177 +403,6 @@ fn eval_clip(
 
 fn json_f64(v: f64) -> Value {
     serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number)
-}
-
-/// Clip pixel (x, y) (sub-pixel, inside the clip image) -> model pixel, mapped like the
-/// intrinsics (`x * content_w / in_w + left`), rounded, and kept on the resized content.
-fn model_pixel(x: f64, y: f64, p: &ResizePlan) -> (usize, usize) {
-    let map = |c: f64, content: usize, input: usize, off: usize| {
-        let m = (c * content as f64 / input as f64 + off as f64).round();
-        (m.max(off as f64) as usize).min(off + content - 1)
-    };
-    (map(x, p.content_w, p.in_w, p.left), map(y, p.content_h, p.in_h, p.top))
-}
-
-fn array<'a>(a: &'a BTreeMap<String, io::npy::Array>, k: &str) -> Result<&'a io::npy::Array> {
-    a.get(k)
-        .with_context(|| format!("missing array `{k}` (found: {:?})", a.keys().collect::<Vec<_>>()))
-}
-
-fn matrices(e: &io::npy::Array, t: usize, name: &str) -> Result<Vec<DMat4>> {
-    if e.shape != [t, 4, 4] {
-        bail!("{name} has shape {:?}, expected ({t}, 4, 4)", e.shape);
-    }
-    let v = e.to_f64()?;
-    (0..t)
-        .map(|i| {
-            let mut m = [[0.0; 4]; 4];
-            for (r, row) in m.iter_mut().enumerate() {
-                for (c, x) in row.iter_mut().enumerate() {
-                    *x = v[i * 16 + r * 4 + c];
-                }
-            }
-            let m = mat4(&m);
-            let det = m.determinant();
-            if !(det.is_finite() && det.abs() > 1e-9) {
-                bail!("{name} of frame {i} is not invertible (determinant {det})");
-            }
-            Ok(m)
-        })
-        .collect()
-}
-
-/// The official frame selection: every `stride`-th frame, the first `frames` of them.
-fn frame_indices(total: usize, frames: Option<usize>, stride: usize) -> Vec<usize> {
-    let mut idx: Vec<usize> = (0..total).step_by(stride).collect();
-    if let Some(n) = frames {
-        idx.truncate(n);
-    }
-    idx
-}
-
-fn subset_clip(c: Clip, idx: &[usize]) -> Result<Clip> {
-    if idx.len() == c.frames {
-        return Ok(c);
-    }
-    let hw = c.height * c.width;
-    let rgb = idx
-        .iter()
-        .flat_map(|&f| c.rgb[f * hw * 3..(f + 1) * hw * 3].iter().copied())
-        .collect();
-    let depth = idx
-        .iter()
-        .flat_map(|&f| c.depth[f * hw..(f + 1) * hw].iter().copied())
-        .collect();
-    let ext = idx.iter().map(|&f| c.w2c[f]).collect();
-    let mut out = Clip::new(
-        rgb,
-        [idx.len(), c.height, c.width],
-        depth,
-        c.intrinsics,
-        ext,
-        Extrinsics::WorldToCamera,
-    )?;
-    // Repairs noticed on the whole clip (masked depth, ...) still apply to the subset.
-    for w in c.warnings {
-        if !out.warnings.contains(&w) {
-            out.warnings.push(w);
-        }
-    }
-    Ok(out)
-}
-
-/// Read and check a clip NPZ, select its frames, pick the queries and express the ground
-/// truth in frame-0 camera coordinates. Everything that makes a clip unusable fails here,
-/// before any model work.
-fn prepare(path: &Path, frames: Option<usize>, stride: usize) -> Result<Prepared> {
-    let arrays = io::npz::read_npz(path)?;
-    let tracks = array(&arrays, "tracks_XYZ")?;
-    let visibility = array(&arrays, "visibility")?;
-    let clip = Clip::from_arrays(&arrays, Extrinsics::WorldToCamera).context("clip")?;
-    let (t, hgt, wid) = (clip.frames, clip.height, clip.width);
-    let [.., n, three] = tracks.shape[..] else {
-        bail!("tracks_XYZ has shape {:?}, expected ({t}, N, 3)", tracks.shape);
-    };
-    if tracks.shape.len() != 3 || tracks.shape[0] != t || three != 3 {
-        bail!(
-            "tracks_XYZ has shape {:?}, expected ({t}, N, 3) for the clip's {t} frames",
-            tracks.shape
-        );
-    }
-    if visibility.shape != [t, n] {
-        bail!(
-            "visibility has shape {:?}, expected ({t}, {n}) like tracks_XYZ",
-            visibility.shape
-        );
-    }
-    let gt_xyz = tracks.to_f64().context("tracks_XYZ")?;
-    let gt_vis = visibility.to_bool().context("visibility")?;
-    let gt_w2c = match arrays.get("extrinsics_w2c_gt") {
-        Some(e) => matrices(e, t, "extrinsics_w2c_gt")?,
-        None => matrices(array(&arrays, "extrinsics_w2c")?, t, "extrinsics_w2c")?,
-    };
-    let idx = frame_indices(t, frames, stride);
-
-    let mut warnings = Vec::new();
-    let [fx, fy, cx, cy] = clip.intrinsics;
-    let (mut visible, mut behind, mut outside) = (0usize, 0usize, 0usize);
-    let mut queries = Vec::new();
-    for p in 0..n {
-        if !gt_vis[p] {
-            continue;
-        }
-        visible += 1;
-        let [x, y, z] = [gt_xyz[3 * p], gt_xyz[3 * p + 1], gt_xyz[3 * p + 2]];
-        if !(x.is_finite() && y.is_finite() && z.is_finite() && z > 1e-9) {
-            behind += 1;
-            continue;
-        }
-        let (u, v) = (fx * x / z + cx, fy * y / z + cy);
-        let (ur, vr) = (u.round(), v.round());
-        if !(ur >= 0.0 && vr >= 0.0 && ur <= (wid - 1) as f64 && vr <= (hgt - 1) as f64) {
-            outside += 1;
-            continue;
-        }
-        queries.push((p, u, v));
-    }
-    if queries.is_empty() {
-        bail!(
-            "no visible query points: of {n} GT points {visible} are visible in frame 0, {behind} of them behind the camera or not finite, {outside} outside the {wid}x{hgt} image"
-        );
-    }
-    if behind + outside > 0 {
-        warnings.push(format!(
-            "{} of the {visible} points visible in frame 0 are not queries: {behind} behind the camera or not finite, {outside} outside the image",
-            behind + outside
-        ));
-    }
-
-    let q = queries.len();
-    let to_world0 = gt_w2c[idx[0]];
-    let mut gt_tracks = Vec::with_capacity(idx.len() * q * 3);
-    let mut gt_visible = Vec::with_capacity(idx.len() * q);
-    for &f in &idx {
-        let m = to_world0 * gt_w2c[f].inverse();
-        for &(p, _, _) in &queries {
-            let i = f * n + p;
-            let c = m * DVec4::new(gt_xyz[3 * i], gt_xyz[3 * i + 1], gt_xyz[3 * i + 2], 1.0);
-            gt_tracks.extend([c.x / c.w, c.y / c.w, c.z / c.w]);
-            gt_visible.push(gt_vis[i]);
-        }
-    }
-    let clip = subset_clip(clip, &idx)?;
-    warnings.splice(0..0, clip.warnings.iter().cloned());
-    Ok(Prepared {
-        clip,
-        frame_indices: idx,
-        source_frames: t,
-        points: n,
-        queries,
-        gt_tracks,
-        gt_visible,
-        warnings,
-    })
 }
 
 /// The summary table and JSON over the clips in `outcomes` (in order).
@@ -731,32 +486,4 @@ fn summarize(outcomes: &[(String, Outcome)], protocol: &Value) -> (String, Value
         "mean": mean.iter().map(|(k, &v)| (k.to_string(), json_f64(v))).collect::<serde_json::Map<_, _>>(),
     });
     (t, summary)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn model_pixel_follows_the_intrinsics_mapping() {
-        // Stretch 80x120 -> 64x96: x * 0.8, y * 0.8.
-        let p = track::resize::plan(80, 120, 64, 96, ResizeMode::Stretch);
-        assert_eq!(model_pixel(0.0, 0.0, &p), (0, 0));
-        assert_eq!(model_pixel(119.0, 79.0, &p), (95, 63));
-        assert_eq!(model_pixel(10.0, 20.0, &p), (8, 16));
-        // Pad 60x128 -> 64x96: scale 0.75, content 45x96 at row 9.
-        let p = track::resize::plan(60, 128, 64, 96, ResizeMode::Pad);
-        assert_eq!((p.content_h, p.top), (45, 9));
-        assert_eq!(model_pixel(0.0, 0.0, &p), (0, 9));
-        assert_eq!(model_pixel(127.0, 59.0, &p), (95, 53));
-        assert_eq!(model_pixel(64.0, 30.0, &p), (48, 32));
-    }
-
-    #[test]
-    fn frame_selection_matches_the_official_script() {
-        assert_eq!(frame_indices(10, None, 1), (0..10).collect::<Vec<_>>());
-        assert_eq!(frame_indices(10, None, 3), vec![0, 3, 6, 9]);
-        assert_eq!(frame_indices(10, Some(2), 3), vec![0, 3]);
-        assert_eq!(frame_indices(3, Some(8), 1), vec![0, 1, 2]);
-    }
 }

@@ -121,6 +121,33 @@ enum AlignArg {
     None,
 }
 
+impl VariantArg {
+    fn variant(self) -> trackcraft3r::eval::Variant {
+        match self {
+            VariantArg::Official => trackcraft3r::eval::Variant::Official,
+            VariantArg::Tapvid3d => trackcraft3r::eval::Variant::Tapvid3d,
+        }
+    }
+}
+
+impl AlignArg {
+    fn alignment(self, seed: u64) -> track::metrics::Alignment {
+        match self {
+            AlignArg::Sim3 => track::metrics::Alignment::Sim3,
+            AlignArg::None => track::metrics::Alignment::None,
+            AlignArg::Ransac => trackcraft3r::eval::ransac(seed),
+        }
+    }
+}
+
+/// The scoring of `eval` and `batch --score`.
+fn score_options(variant: VariantArg, align: AlignArg, seed: u64) -> trackcraft3r::eval::ScoreOptions {
+    trackcraft3r::eval::ScoreOptions {
+        variant: variant.variant(),
+        alignment: align.alignment(seed),
+    }
+}
+
 #[derive(Clone, Copy, ValueEnum, PartialEq)]
 enum DeviceArg {
     Gpu,

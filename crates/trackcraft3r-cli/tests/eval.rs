@@ -1,6 +1,7 @@
 //! `trackcraft3r eval` end to end on a synthetic WorldTrack-layout folder made from the golden
 //! tiny clip: per-clip JSONs with the official keys, the summary table with the failed clips,
-//! the GT camera transform, resume (a done clip is not re-run) and `--force`.
+//! the GT camera transform, resume (a done clip is not re-run) and `--force`; `batch --score`
+//! gives the same per-clip metrics and means.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -30,6 +31,11 @@ fn s(p: &Path) -> &str {
 }
 
 fn eval(data: &Path, out: &Path, extra: &[&str]) -> Output {
+    with_model("eval", &["--data", s(data), "--output", s(out)], extra)
+}
+
+/// `trackcraft3r <cmd>` with the golden tiny model on the CPU device.
+fn with_model(cmd: &str, io: &[&str], extra: &[&str]) -> Output {
     let case = golden("tiny");
     let files = [
         case.join("base_dit.safetensors"),
@@ -38,7 +44,7 @@ fn eval(data: &Path, out: &Path, extra: &[&str]) -> Output {
         case.join("config.json"),
     ];
     let mut args = vec![
-        "eval",
+        cmd,
         "--base",
         s(&files[0]),
         "--checkpoint",
@@ -49,11 +55,8 @@ fn eval(data: &Path, out: &Path, extra: &[&str]) -> Output {
         s(&files[3]),
         "--device",
         "cpu",
-        "--data",
-        s(data),
-        "--output",
-        s(out),
     ];
+    args.extend_from_slice(io);
     args.extend_from_slice(extra);
     run(&args)
 }
@@ -398,6 +401,41 @@ fn eval_scores_a_folder_resumes_and_reports_failures() {
             .sum::<f64>()
             / 4.0;
         assert!((mean[k].as_f64().unwrap() - m).abs() < 1e-12, "{k}");
+    }
+
+    // `batch --score` scores with the same machinery: the same metrics per clip, their mean
+    // in summary.json; the clip without ground truth is tracked, not scored.
+    let bout = dir.path().join("batch");
+    let r = with_model(
+        "batch",
+        &["--input", s(&data), "--output", s(&bout)],
+        &["--score", "--quiet"],
+    );
+    let berr = String::from_utf8_lossy(&r.stderr).to_string();
+    assert_eq!(r.status.code(), Some(2), "batch --score: {berr}");
+    let bfail = std::fs::read_to_string(bout.join("failures.jsonl")).unwrap();
+    assert_eq!(bfail.lines().count(), 3, "{bfail}");
+    for bad in ["d_truncated", "e_nothing_visible", "f_bad_shape"] {
+        assert!(bfail.contains(&format!("\"clip\":\"{bad}\"")), "{bad}: {bfail}");
+    }
+    let c = read_json(&bout.join("c_jpeg_no_tracks/done.json"));
+    assert_eq!(c["metrics"].as_object().unwrap().len(), 0, "{c}");
+    assert!(c["warnings"].to_string().contains("not scored"), "{c}");
+    for (name, j) in [
+        ("a_good", &ja),
+        ("b_world", &jb),
+        ("g_resized", &jg),
+        ("h_two_points", &jh),
+    ] {
+        let d = read_json(&bout.join(name).join("done.json"));
+        assert_eq!(d["status"], "done", "{d}");
+        assert_eq!(d["metrics"], j["metrics"], "{name}: batch --score differs from eval");
+    }
+    let bs = read_json(&bout.join("summary.json"));
+    let bmean = bs["mean_metrics"].as_object().unwrap();
+    assert_eq!(bmean.len(), want.len());
+    for (k, v) in mean {
+        assert!((bmean[k].as_f64().unwrap() - v.as_f64().unwrap()).abs() < 1e-12, "{k}");
     }
 
     // Rerun: the done clips are skipped (their JSONs untouched), failures are reported again.

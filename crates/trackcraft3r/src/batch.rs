@@ -12,6 +12,12 @@
 //! [`Settings::force`] redoes them. A clip that fails returns a [`Record`] with the error
 //! instead of stopping the caller; [`Summary`] aggregates the records.
 //!
+//! With [`Settings::score`], every clip NPZ that carries ground truth (`tracks_XYZ`,
+//! `visibility`: the WorldTrack / TAPVid-3D layout, see [`crate::eval`]) is scored like
+//! `trackcraft3r eval` scores it, and its [`Record::metrics`] hold the metric sweep; the
+//! [`Summary`] averages them over the clips. Clips without ground truth are tracked and not
+//! scored (the record says so in its warnings).
+//!
 //! Layout of an output folder:
 //!
 //! | path | what |
@@ -46,6 +52,7 @@ use tc3r_io::ply::PlyFormat;
 use tc3r_track::resize::ResizeMode;
 use tc3r_weights::serde_json::{self, json, Map, Value};
 
+use crate::eval::ScoreOptions;
 use crate::{export, Clip, ClipFiles, Error, TrackOptions, Tracker, Tracks};
 
 /// Name of the record a finished clip's folder holds (written last).
@@ -146,12 +153,16 @@ impl Job {
     /// Read and check the clip, then select its frames (`o`: the job's options merged with
     /// the batch's, see [`JobOptions::or`]).
     pub fn read_clip(&self, o: &JobOptions) -> Result<Clip, Error> {
-        let clip = if self.input.is_dir() {
-            Clip::from_frames_dir(&self.input, &self.files)?
+        select_frames(self.read_all_frames()?, o.frames, o.stride.unwrap_or(1))
+    }
+
+    /// Read and check the clip, every frame of it.
+    pub fn read_all_frames(&self) -> Result<Clip, Error> {
+        if self.input.is_dir() {
+            Clip::from_frames_dir(&self.input, &self.files)
         } else {
-            Clip::from_npz_with(&self.input, &self.files)?
-        };
-        select_frames(clip, o.frames, o.stride.unwrap_or(1))
+            Clip::from_npz_with(&self.input, &self.files)
+        }
     }
 
     fn to_json(&self) -> Value {
@@ -230,6 +241,16 @@ fn check_unique(jobs: &[Job]) -> Result<(), Error> {
     Ok(())
 }
 
+/// The official frame selection of a clip of `total` frames: every `stride`-th frame (at
+/// least 1), the first `frames` of them.
+pub fn frame_indices(total: usize, frames: Option<usize>, stride: usize) -> Vec<usize> {
+    let mut idx: Vec<usize> = (0..total).step_by(stride.max(1)).collect();
+    if let Some(n) = frames {
+        idx.truncate(n);
+    }
+    idx
+}
+
 /// Use only the first `frames` frames after taking every `stride`-th (the official
 /// selection, as `trackcraft3r track --frames/--stride` and `eval` do).
 pub fn select_frames(clip: Clip, frames: Option<usize>, stride: usize) -> Result<Clip, Error> {
@@ -239,10 +260,7 @@ pub fn select_frames(clip: Clip, frames: Option<usize>, stride: usize) -> Result
     if frames == Some(0) {
         return Err(Error::Input("frames must be at least 1".into()));
     }
-    let mut idx: Vec<usize> = (0..clip.frames).step_by(stride).collect();
-    if let Some(n) = frames {
-        idx.truncate(n);
-    }
+    let idx = frame_indices(clip.frames, frames, stride);
     if idx.len() == clip.frames {
         return Ok(clip);
     }
@@ -542,6 +560,8 @@ pub struct Settings {
     /// A label of the model (e.g. its file paths), recorded so that a rerun with another
     /// model is noticed.
     pub model: String,
+    /// Score the clips that carry ground truth (see the module docs).
+    pub score: Option<ScoreOptions>,
 }
 
 /// What became of a clip.
@@ -720,16 +740,26 @@ pub fn remove_stale_temporaries(output: &Path, name: &str) {
 
 /// Everything that determines a job's outputs, as recorded in its `done.json`.
 pub fn fingerprint(job: &Job, s: &Settings) -> Value {
-    json!({
+    let mut v = json!({
         "job": job.to_json(),
         "options": job.options.or(&s.defaults).to_json(),
         "exports": s.exports.to_json(),
         "model": s.model,
-    })
+    });
+    // Recorded only when scoring, so that the records of unscored runs stay comparable.
+    if let Some(o) = &s.score {
+        v["score"] = score_json(o);
+    }
+    v
 }
 
-/// Metrics of a tracked clip (e.g. against its ground truth), for [`run_job`].
-pub type Scorer = dyn Fn(&Clip, &Tracks) -> Result<BTreeMap<String, f64>, Error>;
+fn score_json(o: &ScoreOptions) -> Value {
+    let seed = match o.alignment {
+        tc3r_track::metrics::Alignment::Sim3Ransac { seed, .. } => Some(seed),
+        _ => None,
+    };
+    json!({"variant": o.variant.as_str(), "align": o.alignment_name(), "seed": seed})
+}
 
 static COMMITTED: AtomicUsize = AtomicUsize::new(0);
 
@@ -738,9 +768,9 @@ static COMMITTED: AtomicUsize = AtomicUsize::new(0);
 /// invalid, tracking or writing errors) come back as a [`Status::Failed`] record. With
 /// `force`, a failed clip's earlier outputs are removed so that they do not stand in for it.
 ///
-/// `score`, when given, computes metrics from the clip and its tracks (e.g. against ground
-/// truth); they are stored in the record. An error from it fails the clip.
-pub fn run_job(tracker: &Tracker, job: &Job, s: &Settings, score: Option<&Scorer>) -> Record {
+/// With [`Settings::score`], a clip with ground truth is scored and its metrics stored in the
+/// record; ground truth that cannot be used (mis-shaped, no visible query) fails the clip.
+pub fn run_job(tracker: &Tracker, job: &Job, s: &Settings) -> Record {
     let start = Instant::now();
     let settings = fingerprint(job, s);
     let dir = clip_dir(&s.output, &job.name);
@@ -755,7 +785,7 @@ pub fn run_job(tracker: &Tracker, job: &Job, s: &Settings, score: Option<&Scorer
         }
     }
     remove_stale_temporaries(&s.output, &job.name);
-    match track_and_commit(tracker, job, s, &settings, &dir, start, score) {
+    match track_and_commit(tracker, job, s, &settings, &dir, start) {
         Ok(r) => r,
         Err(e) => {
             if s.force && dir.exists() {
@@ -773,10 +803,18 @@ fn track_and_commit(
     settings: &Value,
     dir: &Path,
     start: Instant,
-    score: Option<&Scorer>,
 ) -> Result<Record, Error> {
     let o = job.options.or(&s.defaults);
-    let clip = job.read_clip(&o)?;
+    let all = job.read_all_frames()?;
+    let stride = o.stride.unwrap_or(1);
+    // The ground truth is checked before any model work, like the clip.
+    let gt = match &s.score {
+        Some(_) if !job.input.is_dir() => {
+            crate::eval::GroundTruth::read_if_present(&job.input, &all, o.frames, stride)?
+        }
+        _ => None,
+    };
+    let clip = select_frames(all, o.frames, stride)?;
     let mode = o.resize.unwrap_or(match tracker.config().resize_mode {
         tc3r_weights::ResizeMode::Pad => ResizeMode::Pad,
         _ => ResizeMode::Stretch,
@@ -792,10 +830,19 @@ fn track_and_commit(
         ..Default::default()
     };
     let tracks = tracker.track(&clip, &opts)?;
-    let metrics = match score {
-        Some(f) => f(&clip, &tracks)?,
-        None => BTreeMap::new(),
-    };
+    let mut warnings = clip.warnings.clone();
+    let mut metrics = BTreeMap::new();
+    if let Some(so) = &s.score {
+        match &gt {
+            Some(gt) => {
+                let sc = crate::eval::score(gt, &clip, &tracks, mode, so)?;
+                warnings.extend(gt.warnings.iter().cloned());
+                warnings.extend(sc.warnings);
+                metrics = sc.metrics;
+            }
+            None => warnings.push("not scored: no ground truth (tracks_XYZ and visibility) in the clip".into()),
+        }
+    }
     let abort_after = std::env::var(ABORT_AFTER_ENV)
         .ok()
         .and_then(|v| v.parse::<usize>().ok());
@@ -806,7 +853,7 @@ fn track_and_commit(
         track_seconds: tracks.elapsed.as_secs_f64(),
         frames: tracks.frames,
         outputs: vec![TRACKS_FILE.to_string()],
-        warnings: clip.warnings.clone(),
+        warnings,
         error: None,
         metrics,
         settings: settings.clone(),

@@ -187,6 +187,7 @@ pub mod batch;
 #[cfg(feature = "demo")]
 pub mod demo;
 mod error;
+pub mod eval;
 pub mod export;
 mod input;
 mod runtime_dir;

@@ -68,11 +68,15 @@ def run_job(tracker, job, output, *, defaults=None, **exports):
         defaults: options (the manifest's option keys) for the clips that do not set them.
         **exports: ``force``, ``preview``, ``tapip3d``, ``exr`` (bools), ``ply``
             (``"binary"``/``"ascii"``), ``csv_grid``, ``grid`` (steps), ``viewer`` (bool: ``viewer.html``), ``model`` (a label
-            recorded with the outputs).
+            recorded with the outputs); ``score`` (``"official"`` or ``"tapvid3d"``: score a
+            clip NPZ that carries ground truth, ``tracks_XYZ`` and ``visibility``, as
+            ``trackcraft3r eval`` does), with ``align`` (``"sim3"``, ``"ransac"``, ``"none"``)
+            and ``seed``.
 
     Returns:
         the clip's record: ``clip``, ``status`` (``"done"``, ``"skipped"`` or ``"failed"``),
-        ``seconds``, ``frames``, ``outputs``, ``warnings``, ``error``, ``metrics``.
+        ``seconds``, ``frames``, ``outputs``, ``warnings``, ``error``, ``metrics`` (the
+        metric sweep by key when scored, e.g. ``average_jaccard_th05``; else empty).
         A failed clip is a record, not an exception.
     """
     if isinstance(job, dict):

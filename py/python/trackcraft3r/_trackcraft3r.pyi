@@ -190,6 +190,9 @@ def run_job(
     viewer: bool = False,
     defaults: Optional[str] = None,
     model: str = "",
+    score: Optional[Literal["official", "tapvid3d"]] = None,
+    align: Literal["sim3", "ransac", "none"] = "sim3",
+    seed: int = 0,
 ) -> str:
     """Track one job and commit its outputs atomically; the record as JSON (see trackcraft3r.run_job)."""
     ...

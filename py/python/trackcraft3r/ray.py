@@ -6,8 +6,10 @@ a stateful actor class that loads the tracker once per actor (one actor per GPU 
 default, ``num_gpus=1``; CPU actors with ``gpus_per_actor=0``). Each actor reads its clip on
 its worker, tracks it and commits its outputs to the shared output folder exactly as
 ``batch`` does (:func:`trackcraft3r.run_job`: a temporary folder renamed into place,
-``done.json`` last), and returns a small record. The driver gathers the records and writes
-``summary.json`` and ``failures.jsonl``.
+``done.json`` last), and returns a small record (status, seconds, and with ``score=`` the
+metrics of a clip that carries ground truth). The driver gathers the records and writes
+``summary.json`` (with the metrics averaged over the clips: an ``eval`` run on the cluster)
+and ``failures.jsonl``.
 
 Resume and failure isolation are ``batch``'s: a clip already done is skipped, a clip that
 fails is a record with its error. A worker that dies mid-clip leaves only a hidden temporary
@@ -125,6 +127,9 @@ def run(
     ply=None,
     csv_grid=None,
     grid=None,
+    score=None,
+    align="sim3",
+    seed=0,
 ):
     """Track every clip of ``input`` on the Ray cluster (``ray.init()`` is called when Ray
     is not initialized: ``RAY_ADDRESS`` or a local cluster).
@@ -141,6 +146,9 @@ def run(
         cpus_per_actor: Ray CPUs per actor.
         defaults, force, preview, tapip3d, exr, ply, csv_grid, grid: as for
             :func:`trackcraft3r.run_job` / ``trackcraft3r batch``.
+        score, align, seed: score the clips that carry ground truth (``"official"`` or
+            ``"tapvid3d"``, as ``trackcraft3r eval`` does); each record then has its
+            ``metrics`` and the summary's ``mean_metrics`` averages them over the clips.
 
     Returns:
         the summary (``done``, ``skipped``, ``failed``, ``seconds_per_clip``, ``failures``,
@@ -169,6 +177,9 @@ def run(
         csv_grid=csv_grid,
         grid=grid,
         model=f"{model['base']} + {model['checkpoint']}",
+        score=score,
+        align=align,
+        seed=seed,
     )
     if gpus_per_actor is None:
         gpus_per_actor = 1 if device == "gpu" else 0

@@ -339,14 +339,14 @@ impl GpuBackend {
     }
 
     /// Record one dispatch. `buffers` fill the kernel's storage bindings in order (`None` binds
-    /// a dummy); `uniform` (if the kernel has a uniform binding, last) is copied into a fresh
-    /// uniform buffer kept alive until submission.
+    /// a dummy); `uniform` (if the kernel has a uniform binding) is copied into a fresh uniform
+    /// buffer kept alive until submission.
     pub(crate) fn dispatch(
         &self,
         op: &'static str,
         kernel: &Kernel,
         buffers: &[Option<&GpuTensor>],
-        uniform: &[u8],
+        uniform: &impl ops::Params,
         groups: [u32; 3],
     ) -> Result<()> {
         let wins: Vec<Option<Win>> = buffers.iter().map(|b| b.map(Win::whole)).collect();
@@ -361,7 +361,7 @@ impl GpuBackend {
         op: &'static str,
         kernel: &Kernel,
         buffers: &[Option<Win>],
-        uniform: &[u8],
+        uniform: &impl ops::Params,
         groups: [u32; 3],
     ) -> Result<()> {
         let maxg = self.ctx.limits.max_compute_workgroups_per_dimension;
@@ -387,8 +387,9 @@ impl GpuBackend {
         }
         let mut ubuf = None;
         if kernel.binds.contains(&Bind::Uniform) {
-            let mut data = uniform.to_vec();
-            data.resize(uniform.len().max(16).div_ceil(16) * 16, 0);
+            let bytes = bytemuck::bytes_of(uniform);
+            let mut data = bytes.to_vec();
+            data.resize(bytes.len().max(16).div_ceil(16) * 16, 0);
             ubuf = Some(self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(op),
                 contents: &data,

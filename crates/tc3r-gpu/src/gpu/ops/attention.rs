@@ -3,7 +3,7 @@
 //! point is `shaders/attention_subgroup.wgsl` on devices whose subgroups are exactly 8 wide (the
 //! workgroup's size), else `shaders/attention_entry.wgsl`.
 
-use super::{shape_err, want_f32, Uniform};
+use super::{shape_err, u, uniform, want_f32};
 use crate::gpu::pipeline::{Bind, ATTENTION, ATTENTION_SUBGROUP};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -16,7 +16,21 @@ const BQ: usize = 16;
 /// Output columns per workgroup (`DVC` in the shader); larger dv runs several chunks.
 const DVC: usize = 128;
 
-/// Op struct of the attention shader. Uniform: `nq, nk, h, d, dv, scale, _, _`.
+uniform!(
+    /// `Params` of `shaders/attention.wgsl`; `slot` is the stats slot a split piece writes.
+    AttentionParams {
+        nq: u32,
+        nk: u32,
+        h: u32,
+        d: u32,
+        dv: u32,
+        scale: f32,
+        slot: u32,
+        _p1: u32,
+    }
+);
+
+/// Op struct of the attention shader.
 pub(crate) struct Attention;
 
 impl Attention {
@@ -57,9 +71,18 @@ impl Attention {
         let window = be.binding_window();
         if [q, k, v, &out].iter().all(|t| t.byte_len() <= window) {
             let kernel = be.kernel(shader, "attention", BINDS, &consts)?;
-            let u = Uniform::new().u(nq).u(nk).u(h).u(d).u(dv).f(scale).u(0).u(0);
+            let params = AttentionParams {
+                nq: u(nq),
+                nk: u(nk),
+                h: u(h),
+                d: u(d),
+                dv: u(dv),
+                scale,
+                slot: 0,
+                _p1: 0,
+            };
             let groups = [nq.div_ceil(BQ) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
-            be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], u.bytes(), groups)?;
+            be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], &params, groups)?;
             return Ok(out);
         }
         // Per batch item, query pieces and, when its keys or values exceed a window, key
@@ -122,15 +145,16 @@ impl Attention {
                     let Some(kernel) = &kernels[mode] else {
                         continue;
                     };
-                    let u = Uniform::new()
-                        .u(qe - qs)
-                        .u(ke - ks)
-                        .u(h)
-                        .u(d)
-                        .u(dv)
-                        .f(scale)
-                        .u(j % 2)
-                        .u(0);
+                    let params = AttentionParams {
+                        nq: u(qe - qs),
+                        nk: u(ke - ks),
+                        h: u(h),
+                        d: u(d),
+                        dv: u(dv),
+                        scale,
+                        slot: u(j % 2),
+                        _p1: 0,
+                    };
                     let bufs = [
                         Some(Win::rows(q, q0, q1, qb)),
                         Some(Win::rows(k, k0, k1, kb)),
@@ -139,7 +163,7 @@ impl Attention {
                         stats.as_ref().map(|s| Win::rows(s, q0, q1, sb)),
                     ];
                     let groups = [(qe - qs).div_ceil(BQ) as u32, h as u32, dv.div_ceil(DVC) as u32];
-                    be.dispatch_win(OP, kernel, &bufs, u.bytes(), groups)?;
+                    be.dispatch_win(OP, kernel, &bufs, &params, groups)?;
                 }
             }
         }

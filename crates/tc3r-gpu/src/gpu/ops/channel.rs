@@ -1,6 +1,6 @@
 //! `shaders/channel.wgsl`: channel RMS norm (+ SiLU) and channel mean.
 
-use super::{grid1d, shape_err, want_f32, Uniform, WG1D};
+use super::{grid1d, shape_err, u, uniform, want_f32, WG1D};
 use crate::gpu::pipeline::{Bind, CHANNEL};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -10,7 +10,35 @@ const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 /// channel_apply: x, gamma, out, uniform, the sums of squares.
 const APPLY_BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform, Bind::Ro];
 
-/// Op struct of the channel shader. Uniform: `b, c, p, _`.
+uniform!(
+    /// `Params` of `shaders/channel.wgsl`: `b` images of `c` channels (from `c0` of `ctot`) of
+    /// `p` pixels.
+    ChannelParams {
+        b: u32,
+        c: u32,
+        p: u32,
+        _p0: u32,
+        ctot: u32,
+        c0: u32,
+        _p1: u32,
+        _p2: u32,
+    }
+);
+
+impl ChannelParams {
+    fn new(b: usize, c: usize, p: usize, ctot: usize, c0: usize) -> Self {
+        Self {
+            b: u(b),
+            c: u(c),
+            p: u(p),
+            ctot: u(ctot),
+            c0: u(c0),
+            ..bytemuck::Zeroable::zeroed()
+        }
+    }
+}
+
+/// Op struct of the channel shader.
 pub(crate) struct Channel;
 
 impl Channel {
@@ -38,12 +66,12 @@ impl Channel {
             ],
         )?;
         let p = h * w;
-        let u = |b: usize, cs: usize, c0: usize| Uniform::new().u(b).u(cs).u(p).u(0).u(c).u(c0).u(0).u(0);
+        let params = |b: usize, cs: usize, c0: usize| ChannelParams::new(b, cs, p, c, c0);
         let threads = |b: usize| if v4 { b * p / 4 } else { b * p };
         let window = be.binding_window();
         if x.byte_len() <= window {
             let bufs = [Some(x), Some(gamma), Some(&out)];
-            be.dispatch(OP, &k, &bufs, u(b, c, 0).bytes(), grid1d(threads(b), WG1D))?;
+            be.dispatch(OP, &k, &bufs, &params(b, c, 0), grid1d(threads(b), WG1D))?;
             return Ok(out);
         }
         let align = be.window_align();
@@ -57,7 +85,7 @@ impl Channel {
                     Some(Win::whole(gamma)),
                     Some(Win::rows(&out, s, e, img)),
                 ];
-                be.dispatch_win(OP, &k, &bufs, u(e - s, c, 0).bytes(), grid1d(threads(e - s), WG1D))?;
+                be.dispatch_win(OP, &k, &bufs, &params(e - s, c, 0), grid1d(threads(e - s), WG1D))?;
             }
             return Ok(out);
         }
@@ -91,8 +119,8 @@ impl Channel {
                     None,
                     Some(Win::whole(&sums)),
                 ];
-                let u = u(1, c1 - c0, c0);
-                be.dispatch_win(OP, &sq[(j > 0) as usize], &bufs, u.bytes(), grid1d(threads(1), WG1D))?;
+                let pu = params(1, c1 - c0, c0);
+                be.dispatch_win(OP, &sq[(j > 0) as usize], &bufs, &pu, grid1d(threads(1), WG1D))?;
             }
             for &(c0, c1) in &slabs {
                 let bufs = [
@@ -101,8 +129,8 @@ impl Channel {
                     Some(Win::rows(&out, bi * c + c0, bi * c + c1, plane)),
                     Some(Win::whole(&sums)),
                 ];
-                let u = u(1, c1 - c0, c0);
-                be.dispatch_win(OP, &apply, &bufs, u.bytes(), grid1d(threads(1), WG1D))?;
+                let pu = params(1, c1 - c0, c0);
+                be.dispatch_win(OP, &apply, &bufs, &pu, grid1d(threads(1), WG1D))?;
             }
         }
         Ok(out)
@@ -119,14 +147,14 @@ impl Channel {
         }
         let out = be.alloc(OP, &[b, p], DType::F32)?;
         let k = be.kernel(CHANNEL, "channel_mean", BINDS, &[("WG", WG1D as f64)])?;
-        let u = |b: usize, cs: usize, c0: usize| Uniform::new().u(b).u(cs).u(p).u(0).u(c).u(c0).u(0).u(0);
+        let params = |b: usize, cs: usize, c0: usize| ChannelParams::new(b, cs, p, c, c0);
         let window = be.binding_window();
         if x.byte_len() <= window && out.byte_len() <= window {
             be.dispatch(
                 OP,
                 &k,
                 &[Some(x), None, Some(&out)],
-                u(b, c, 0).bytes(),
+                &params(b, c, 0),
                 grid1d(b * p, WG1D),
             )?;
             return Ok(out);
@@ -136,7 +164,7 @@ impl Channel {
         if img <= window {
             for (s, e) in split::chunks_within(OP, &x.shape, b, &[img, row], window, align)? {
                 let bufs = [Some(Win::rows(x, s, e, img)), None, Some(Win::rows(&out, s, e, row))];
-                be.dispatch_win(OP, &k, &bufs, u(e - s, c, 0).bytes(), grid1d((e - s) * p, WG1D))?;
+                be.dispatch_win(OP, &k, &bufs, &params(e - s, c, 0), grid1d((e - s) * p, WG1D))?;
             }
             return Ok(out);
         }
@@ -161,7 +189,7 @@ impl Channel {
                     None,
                     Some(Win::rows(&out, bi, bi + 1, row)),
                 ];
-                be.dispatch_win(OP, &k, &bufs, u(1, c1 - c0, c0).bytes(), grid1d(p, WG1D))?;
+                be.dispatch_win(OP, &k, &bufs, &params(1, c1 - c0, c0), grid1d(p, WG1D))?;
             }
         }
         Ok(out)

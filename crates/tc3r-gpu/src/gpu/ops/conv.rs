@@ -2,7 +2,7 @@
 //! The entry point is `shaders/conv2d_subgroup.wgsl` on devices with one fixed subgroup size of
 //! at least 8, else `shaders/conv2d_entry.wgsl`.
 
-use super::{check_u32, dtype_code, shape_err, tile_workgroup, want_f32, Uniform};
+use super::{check_u32, dtype_code, shape_err, tile_workgroup, u, uniform, want_f32};
 use crate::gpu::pipeline::{Bind, CONV2D, CONV2D_SUBGROUP};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -22,8 +22,30 @@ const BINDS: &[Bind] = &[
 const TM: usize = 8;
 const TN: usize = 8;
 
-/// Op struct of the conv2d shader. Uniform: `batch, c, h, w, o, ho, wo, kh, kw, stride,
-/// pad_top, pad_left`.
+uniform!(
+    /// `Params` of `shaders/conv2d.wgsl`: `batch` images of `c` input channels (of `cw` in the
+    /// weight, from `c0`) to `o` output channels (from `o0`).
+    Conv2dParams {
+        batch: u32,
+        c: u32,
+        h: u32,
+        w: u32,
+        o: u32,
+        ho: u32,
+        wo: u32,
+        kh: u32,
+        kw: u32,
+        stride: u32,
+        pad_top: u32,
+        pad_left: u32,
+        cw: u32,
+        c0: u32,
+        o0: u32,
+        _p0: u32,
+    }
+);
+
+/// Op struct of the conv2d shader.
 pub(crate) struct Conv2d;
 
 impl Conv2d {
@@ -107,26 +129,25 @@ impl Conv2d {
         let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
         let kernel = be.kernel(shader, "conv2d", BINDS, &consts)?;
         // A piece of `bn` images, input channels c0 .. c0 + cs, output channels o0 .. o0 + os.
-        let uni = |bn: usize, cs: usize, c0: usize, os: usize, o0: usize| {
-            Uniform::new()
-                .u(bn)
-                .u(cs)
-                .u(h)
-                .u(wd)
-                .u(os)
-                .u(ho)
-                .u(wo)
-                .u(kh)
-                .u(kw)
-                .u(stride)
-                .u(pt)
-                .u(pl)
-                .u(c)
-                .u(c0)
-                .u(o0)
-                .u(0)
+        let uni = |bn: usize, cs: usize, c0: usize, os: usize, o0: usize| Conv2dParams {
+            batch: u(bn),
+            c: u(cs),
+            h: u(h),
+            w: u(wd),
+            o: u(os),
+            ho: u(ho),
+            wo: u(wo),
+            kh: u(kh),
+            kw: u(kw),
+            stride: u(stride),
+            pad_top: u(pt),
+            pad_left: u(pl),
+            cw: u(c),
+            c0: u(c0),
+            o0: u(o0),
+            _p0: 0,
         };
-        let u = uni(bn, c, 0, o, 0);
+        let params = uni(bn, c, 0, o, 0);
         let tiles = if row3 {
             bn * ho * wo.div_ceil(TN)
         } else {
@@ -141,7 +162,7 @@ impl Conv2d {
                 let packed = be.alloc(OP, &[n], DType::F32)?;
                 let pack = be.kernel(CONV2D, "pack_w3", BINDS, &[("W_DTYPE", dtype_code(w.dtype))])?;
                 let pack_groups = [1, c as u32, o.div_ceil(TM) as u32];
-                be.dispatch(OP, &pack, &[None, Some(w), None, Some(&packed)], u.bytes(), pack_groups)?;
+                be.dispatch(OP, &pack, &[None, Some(w), None, Some(&packed)], &params, pack_groups)?;
                 Some(packed)
             } else {
                 None
@@ -188,7 +209,7 @@ impl Conv2d {
                         Some(xw),
                         wp.map(Win::whole),
                     ];
-                    be.dispatch_win(OP, &kernel, &bufs, uni(e - s, c, 0, o, 0).bytes(), groups)?;
+                    be.dispatch_win(OP, &kernel, &bufs, &uni(e - s, c, 0, o, 0), groups)?;
                 }
                 return Ok(out);
             }
@@ -214,8 +235,8 @@ impl Conv2d {
                             Some(xw),
                             wp.map(Win::whole),
                         ];
-                        let u = uni(1, c1 - c0, c0, o1 - o0, o0);
-                        be.dispatch_win(OP, &kernel, &bufs, u.bytes(), groups)?;
+                        let params = uni(1, c1 - c0, c0, o1 - o0, o0);
+                        be.dispatch_win(OP, &kernel, &bufs, &params, groups)?;
                     }
                 }
             }
@@ -224,7 +245,7 @@ impl Conv2d {
         if row3 && w.conv3x3_blocked {
             // Blocked once at upload (`Backend::upload_conv2d_weight`): nothing to prepare.
             let bufs = [Some(x), None, b, Some(&out), Some(x), Some(w)];
-            be.dispatch(OP, &kernel, &bufs, u.bytes(), groups)?;
+            be.dispatch(OP, &kernel, &bufs, &params, groups)?;
         } else if row3 {
             // A weight uploaded as given: one pass blocks it into a temporary of f32 (see
             // pack_w3), alive from after `out` to the end of the call.
@@ -232,11 +253,11 @@ impl Conv2d {
             let packed = be.alloc(OP, &[n], DType::F32)?;
             let pack = be.kernel(CONV2D, "pack_w3", BINDS, &[("W_DTYPE", dtype_code(w.dtype))])?;
             let pack_groups = [1, c as u32, o.div_ceil(TM) as u32];
-            be.dispatch(OP, &pack, &[None, Some(w), None, Some(&packed)], u.bytes(), pack_groups)?;
+            be.dispatch(OP, &pack, &[None, Some(w), None, Some(&packed)], &params, pack_groups)?;
             let bufs = [Some(x), None, b, Some(&out), Some(x), Some(&packed)];
-            be.dispatch(OP, &kernel, &bufs, u.bytes(), groups)?;
+            be.dispatch(OP, &kernel, &bufs, &params, groups)?;
         } else {
-            be.dispatch(OP, &kernel, &[Some(x), Some(w), b, Some(&out)], u.bytes(), groups)?;
+            be.dispatch(OP, &kernel, &[Some(x), Some(w), b, Some(&out)], &params, groups)?;
         }
         Ok(out)
     }

@@ -1,7 +1,7 @@
 //! `shaders/copy.wgsl`: the generic strided copy behind permute, slice, concat, patchify and
 //! unpatchify, and nearest x2 upsampling.
 
-use super::{grid1d, shape_err, want_f32, Uniform, WG1D};
+use super::{grid1d, shape_err, u, uniform, vec4x2, want_f32, Vec4x2, WG1D};
 use crate::gpu::pipeline::{Bind, COPY};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -18,8 +18,20 @@ fn contiguous_strides(shape: &[usize]) -> Vec<usize> {
     s
 }
 
-/// Op struct of the copy shader. Uniform: `numel, ndim, in_off, out_off, shape[8], in_stride[8],
-/// out_stride[8]` (arrays as `vec4<u32>` pairs).
+uniform!(
+    /// `Params` of `shaders/copy.wgsl`: up to 8 axes of shape and strides.
+    CopyParams {
+        numel: u32,
+        ndim: u32,
+        in_off: u32,
+        out_off: u32,
+        shape: Vec4x2,
+        in_stride: Vec4x2,
+        out_stride: Vec4x2,
+    }
+);
+
+/// Op struct of the copy shader.
 pub(crate) struct StridedCopy<'a> {
     pub shape: &'a [usize],
     pub in_stride: &'a [usize],
@@ -41,20 +53,19 @@ impl StridedCopy<'_> {
             });
         }
         let k = be.kernel(COPY, "strided_copy", BINDS, &[("WG", WG1D as f64)])?;
-        let u = |shape: &[usize], in_off: usize, out_off: usize| {
-            Uniform::new()
-                .u(shape.iter().product())
-                .u(self.shape.len())
-                .u(in_off)
-                .u(out_off)
-                .vecs(shape, 2)
-                .vecs(self.in_stride, 2)
-                .vecs(self.out_stride, 2)
+        let params = |shape: &[usize], in_off: usize, out_off: usize| CopyParams {
+            numel: u(shape.iter().product()),
+            ndim: u(self.shape.len()),
+            in_off: u(in_off),
+            out_off: u(out_off),
+            shape: vec4x2(shape),
+            in_stride: vec4x2(self.in_stride),
+            out_stride: vec4x2(self.out_stride),
         };
         let window = be.binding_window();
         if src.byte_len() <= window && dst.byte_len() <= window {
-            let u = u(self.shape, self.in_off, self.out_off);
-            return be.dispatch(op, &k, &[Some(src), Some(dst)], u.bytes(), grid1d(numel, WG1D));
+            let whole = params(self.shape, self.in_off, self.out_off);
+            return be.dispatch(op, &k, &[Some(src), Some(dst)], &whole, grid1d(numel, WG1D));
         }
         // Boxes whose input and output spans fit a window from an aligned offset before them.
         let align = be.window_align();
@@ -73,7 +84,7 @@ impl StridedCopy<'_> {
             let (ib, ioff, iend) = at(self.in_off, self.in_stride);
             let (ob, ooff, oend) = at(self.out_off, self.out_stride);
             let bufs = [Some(Win::bytes(src, ib, iend)), Some(Win::bytes(dst, ob, oend))];
-            be.dispatch_win(op, &k, &bufs, u(&b.ext, ioff, ooff).bytes(), grid1d(n, WG1D))?;
+            be.dispatch_win(op, &k, &bufs, &params(&b.ext, ioff, ooff), grid1d(n, WG1D))?;
         }
         Ok(())
     }
@@ -251,25 +262,21 @@ impl StridedCopy<'_> {
         }
         let k = be.kernel(COPY, "upsample2", BINDS, &[("WG", WG1D as f64)])?;
         // The copy kernel's uniform: numel, ndim, offsets, then shape[0] = W.
-        let u = |numel: usize| {
-            Uniform::new()
-                .u(numel)
-                .u(2)
-                .u(0)
-                .u(0)
-                .vecs(&[w], 2)
-                .vecs(&[], 2)
-                .vecs(&[], 2)
+        let params = |numel: usize| CopyParams {
+            numel: u(numel),
+            ndim: 2,
+            shape: vec4x2(&[w]),
+            ..bytemuck::Zeroable::zeroed()
         };
         // Rows of x [B C H, W] and the pairs of rows of out [B C 2H, 2W] they fill.
         let (xb, ob) = ((w * 4) as u64, (w * 16) as u64);
         match split::row_chunks(be, OP, &x.shape, b * c * h, &[xb, ob])? {
-            None => be.dispatch(OP, &k, &[Some(x), Some(&out)], u(numel).bytes(), grid1d(numel, WG1D))?,
+            None => be.dispatch(OP, &k, &[Some(x), Some(&out)], &params(numel), grid1d(numel, WG1D))?,
             Some(pieces) => {
                 for (s, e) in pieces {
                     let bufs = [Some(Win::rows(x, s, e, xb)), Some(Win::rows(&out, s, e, ob))];
                     let n = (e - s) * w;
-                    be.dispatch_win(OP, &k, &bufs, u(n).bytes(), grid1d(n, WG1D))?;
+                    be.dispatch_win(OP, &k, &bufs, &params(n), grid1d(n, WG1D))?;
                 }
             }
         }

@@ -1,6 +1,6 @@
 //! `shaders/elementwise.wgsl`: unary, binary, modulate, gated residual, timestep embedding.
 
-use super::{grid1d, rows_of, shape_err, want_f32, want_vec, Uniform, WG1D};
+use super::{grid1d, rows_of, shape_err, u, uniform, want_f32, want_vec, WG1D};
 use crate::gpu::pipeline::{Bind, ELEMENTWISE};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -8,12 +8,32 @@ use crate::{Binary, DType, Result, TensorLike, Unary};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 
-/// Op struct of the elementwise shader. Uniform: `n, d, _, _, t, _, _, _`.
+uniform!(
+    /// `Params` of `shaders/elementwise.wgsl`: `n` outputs, broadcast rows of `d` (half the
+    /// dimension for the timestep embedding of `t`).
+    ElementwiseParams {
+        n: u32,
+        d: u32,
+        _p0: u32,
+        _p1: u32,
+        t: f32,
+        _p2: u32,
+        _p3: u32,
+        _p4: u32,
+    }
+);
+
+/// Op struct of the elementwise shader.
 pub(crate) struct Elementwise;
 
 impl Elementwise {
-    fn params(n: usize, d: usize, t: f32) -> Uniform {
-        Uniform::new().u(n).u(d).u(0).u(0).f(t).u(0).u(0).u(0)
+    fn params(n: usize, d: usize, t: f32) -> ElementwiseParams {
+        ElementwiseParams {
+            n: u(n),
+            d: u(d),
+            t,
+            ..bytemuck::Zeroable::zeroed()
+        }
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -24,7 +44,7 @@ impl Elementwise {
         code: u32,
         inputs: [Option<&GpuTensor>; 3],
         out: &GpuTensor,
-        u: Uniform,
+        params: ElementwiseParams,
         threads: usize,
     ) -> Result<()> {
         let k = be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", code as f64)])?;
@@ -32,7 +52,7 @@ impl Elementwise {
             op,
             &k,
             &[inputs[0], inputs[1], inputs[2], Some(out)],
-            u.bytes(),
+            &params,
             grid1d(threads, WG1D),
         )
     }
@@ -70,7 +90,7 @@ impl Elementwise {
             };
             let m = (e - s) * d;
             let bufs = [w(0), w(1), w(2), Some(Win::rows(out, s, e, rb))];
-            be.dispatch_win(op, &k, &bufs, Self::params(m, d, 0.0).bytes(), grid1d(m, WG1D))?;
+            be.dispatch_win(op, &k, &bufs, &Self::params(m, d, 0.0), grid1d(m, WG1D))?;
         }
         Ok(())
     }

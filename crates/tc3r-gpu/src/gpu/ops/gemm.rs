@@ -3,7 +3,7 @@
 //! through `shaders/cast.wgsl` for f16/bf16). The entry point is `shaders/gemm_subgroup.wgsl`
 //! on devices with one fixed subgroup size of at least 8, else `shaders/gemm_entry.wgsl`.
 
-use super::{check_u32, dtype_code, grid1d, shape_err, tile_workgroup, want_f32, Uniform, WG1D};
+use super::{check_u32, dtype_code, grid1d, shape_err, tile_workgroup, u, uniform, want_f32, WG1D};
 use crate::gpu::pipeline::{Bind, CAST, GEMM, GEMM_SUBGROUP};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -14,7 +14,21 @@ const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind:
 const TM: usize = 8;
 const TN: usize = 8;
 
-/// Op struct of the GEMM shader. Uniform: `m, n, k, _, alpha, _, _, _`.
+uniform!(
+    /// `Params` of `shaders/gemm.wgsl`.
+    GemmParams {
+        m: u32,
+        n: u32,
+        k: u32,
+        _p0: u32,
+        alpha: f32,
+        _p1: u32,
+        _p2: u32,
+        _p3: u32,
+    }
+);
+
+/// Op struct of the GEMM shader.
 pub(crate) struct Gemm<'a> {
     pub a: &'a GpuTensor,
     pub b: &'a GpuTensor,
@@ -78,15 +92,13 @@ impl Gemm<'_> {
         ];
         let shader = if subgroup { GEMM_SUBGROUP } else { GEMM };
         let kernel = be.kernel(shader, "gemm", BINDS, &consts)?;
-        let u = Uniform::new()
-            .u(m)
-            .u(self.n)
-            .u(self.k)
-            .u(0)
-            .f(self.alpha)
-            .u(0)
-            .u(0)
-            .u(0);
+        let params = GemmParams {
+            m: u(m),
+            n: u(self.n),
+            k: u(self.k),
+            alpha: self.alpha,
+            ..bytemuck::Zeroable::zeroed()
+        };
         let groups = [self.n.div_ceil(wg_x * TN) as u32, m.div_ceil(wg_y * TM) as u32, 1];
         be.dispatch_win(
             op,
@@ -98,7 +110,7 @@ impl Gemm<'_> {
                 c,
                 Some(out),
             ],
-            u.bytes(),
+            &params,
             groups,
         )
     }
@@ -224,12 +236,15 @@ impl LoraMerge {
             CAST_BINDS,
             &[("WG", WG1D as f64), ("DTYPE", dtype_code(w.dtype))],
         )?;
-        let u = Uniform::new().u(n * k).u(0).u(0).u(0);
+        let params = CastParams {
+            n: u(n * k),
+            ..bytemuck::Zeroable::zeroed()
+        };
         be.dispatch(
             OP,
             &kernel,
             &[Some(&merged), Some(&out)],
-            u.bytes(),
+            &params,
             grid1d((n * k).div_ceil(2), WG1D),
         )?;
         Ok(out)
@@ -237,7 +252,7 @@ impl LoraMerge {
 }
 
 /// `shaders/cast.wgsl` `unpack_f32`: a 2-D f32/f16/bf16 tensor [rows, cols] widened to f32,
-/// transposed to [cols, rows] when `transpose`. Uniform: `n, rows, cols, _`.
+/// transposed to [cols, rows] when `transpose`.
 struct Unpack<'a> {
     x: &'a GpuTensor,
     transpose: bool,
@@ -260,12 +275,17 @@ impl Unpack<'_> {
                 ("TRANSPOSE", self.transpose as u32 as f64),
             ],
         )?;
-        let u = Uniform::new().u(rows * cols).u(rows).u(cols).u(0);
+        let params = CastParams {
+            n: u(rows * cols),
+            rows: u(rows),
+            cols: u(cols),
+            _p0: 0,
+        };
         be.dispatch(
             op,
             &kernel,
             &[Some(self.x), Some(&out)],
-            u.bytes(),
+            &params,
             grid1d(rows * cols, WG1D),
         )?;
         Ok(out)
@@ -273,3 +293,13 @@ impl Unpack<'_> {
 }
 
 const CAST_BINDS: &[Bind] = &[Bind::Ro, Bind::Rw, Bind::Uniform];
+
+uniform!(
+    /// `Params` of `shaders/cast.wgsl`: the element count; for `unpack_f32` the input's shape.
+    CastParams {
+        n: u32,
+        rows: u32,
+        cols: u32,
+        _p0: u32,
+    }
+);

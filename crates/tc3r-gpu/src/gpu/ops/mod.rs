@@ -15,40 +15,79 @@ use crate::{DType, Error, Result, TensorLike};
 /// Workgroup size of the 1-D elementwise kernels.
 pub(crate) const WG1D: u32 = 256;
 
-/// Uniform block builder: 32-bit words, padded to 16 bytes on use.
-#[derive(Default)]
-pub(crate) struct Uniform(Vec<u32>);
+/// A kernel's uniform block: a `#[repr(C)]` plain-old-data struct with exactly the fields of
+/// the shader's `Params` struct, in order and of the same types (declared with [`uniform!`];
+/// the layout test in this module compares it with the struct naga reflects from the WGSL).
+pub(crate) trait Params: bytemuck::Pod {
+    /// Name, byte offset and WGSL type of each field, in order.
+    #[cfg_attr(not(test), allow(dead_code))]
+    const FIELDS: &'static [Field];
+}
 
-impl Uniform {
-    pub(crate) fn new() -> Self {
-        Self(Vec::with_capacity(16))
-    }
-    pub(crate) fn u(mut self, v: usize) -> Self {
-        self.0.push(v as u32);
-        self
-    }
-    pub(crate) fn f(mut self, v: f32) -> Self {
-        self.0.push(v.to_bits());
-        self
-    }
-    /// Pad to the next 16-byte boundary (WGSL vec4 alignment).
-    pub(crate) fn align4(mut self) -> Self {
-        while !self.0.len().is_multiple_of(4) {
-            self.0.push(0);
+/// One field of a [`Params`] struct.
+#[cfg_attr(not(test), allow(dead_code))]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Field {
+    pub name: &'static str,
+    pub offset: usize,
+    pub wgsl: &'static str,
+}
+
+/// The WGSL type of a uniform field's Rust type.
+pub(crate) trait WgslType {
+    const WGSL: &'static str;
+}
+
+impl WgslType for u32 {
+    const WGSL: &'static str = "u32";
+}
+
+impl WgslType for f32 {
+    const WGSL: &'static str = "f32";
+}
+
+/// `array<vec4<u32>, 2>`: eight u32 in two 16-byte vectors.
+pub(crate) type Vec4x2 = [[u32; 4]; 2];
+
+impl WgslType for Vec4x2 {
+    const WGSL: &'static str = "array<vec4<u32>, 2>";
+}
+
+/// Declare a kernel's uniform struct (see [`Params`]): `uniform!(Name { field: u32, ... })`.
+/// Fields the shader pads with (`_p0`, ...) are named as there; fill them with
+/// `..bytemuck::Zeroable::zeroed()`.
+macro_rules! uniform {
+    ($(#[$doc:meta])* $name:ident { $($field:ident: $ty:ty),+ $(,)? }) => {
+        $(#[$doc])*
+        #[repr(C)]
+        #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+        pub(crate) struct $name {
+            $(pub(crate) $field: $ty),+
         }
-        self
-    }
-    /// A `vec4<u32>` array of `n4` vectors from `vals` (zero-filled).
-    pub(crate) fn vecs(mut self, vals: &[usize], n4: usize) -> Self {
-        self = self.align4();
-        for i in 0..n4 * 4 {
-            self.0.push(vals.get(i).copied().unwrap_or(0) as u32);
+
+        impl $crate::gpu::ops::Params for $name {
+            const FIELDS: &'static [$crate::gpu::ops::Field] = &[$($crate::gpu::ops::Field {
+                name: stringify!($field),
+                offset: ::core::mem::offset_of!($name, $field),
+                wgsl: <$ty as $crate::gpu::ops::WgslType>::WGSL,
+            }),+];
         }
-        self
+    };
+}
+pub(crate) use uniform;
+
+/// A size or index as the kernels' u32 (the ops check their operands fit, see [`check_u32`]).
+pub(crate) fn u(v: usize) -> u32 {
+    v as u32
+}
+
+/// Up to eight values as a [`Vec4x2`] (zero-filled).
+pub(crate) fn vec4x2(vals: &[usize]) -> Vec4x2 {
+    let mut out = [[0; 4]; 2];
+    for (i, &v) in vals.iter().take(8).enumerate() {
+        out[i / 4][i % 4] = u(v);
     }
-    pub(crate) fn bytes(&self) -> &[u8] {
-        bytemuck::cast_slice(&self.0)
-    }
+    out
 }
 
 /// Workgroup shape of the register-tiled kernels (GEMM, conv2d): `(WG_X, WG_Y, subgroup)`, a
@@ -138,3 +177,6 @@ pub(crate) fn want_vec(op: &'static str, name: &str, v: &GpuTensor, d: usize, x:
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod layout_tests;

@@ -1,6 +1,6 @@
 //! `shaders/norm.wgsl`: LayerNorm, RMSNorm and fused LayerNorm + modulate, one workgroup per row.
 
-use super::{grid_rows, rows_of, want_f32, want_vec, Uniform};
+use super::{grid_rows, rows_of, u, uniform, want_f32, want_vec};
 use crate::gpu::pipeline::{Bind, NORM};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -8,7 +8,21 @@ use crate::{DType, Result};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 
-/// Op struct of the norm shader. Uniform: `rows, d, has_w, has_b, eps, _, _, _`.
+uniform!(
+    /// `Params` of `shaders/norm.wgsl`.
+    NormParams {
+        rows: u32,
+        d: u32,
+        has_w: u32,
+        has_b: u32,
+        eps: f32,
+        _p0: u32,
+        _p1: u32,
+        _p2: u32,
+    }
+);
+
+/// Op struct of the norm shader.
 pub(crate) struct Norm;
 
 impl Norm {
@@ -36,20 +50,17 @@ impl Norm {
         let (rows, d) = rows_of(op, x)?;
         let out = be.alloc(op, &x.shape, DType::F32)?;
         let k = be.kernel(NORM, entry, BINDS, &[("WG", Self::wg(d) as f64), ("MODE", mode as f64)])?;
-        let u = |rows: usize| {
-            Uniform::new()
-                .u(rows)
-                .u(d)
-                .u(a.is_some() as usize)
-                .u(b.is_some() as usize)
-                .f(eps)
-                .u(0)
-                .u(0)
-                .u(0)
+        let params = |rows: usize| NormParams {
+            rows: u(rows),
+            d: u(d),
+            has_w: a.is_some().into(),
+            has_b: b.is_some().into(),
+            eps,
+            ..bytemuck::Zeroable::zeroed()
         };
         let rb = (d * 4) as u64;
         match split::row_chunks(be, op, &x.shape, rows, &[rb])? {
-            None => be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], u(rows).bytes(), grid_rows(rows))?,
+            None => be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], &params(rows), grid_rows(rows))?,
             Some(pieces) => {
                 for (s, e) in pieces {
                     let bufs = [
@@ -58,7 +69,7 @@ impl Norm {
                         b.map(Win::whole),
                         Some(Win::rows(&out, s, e, rb)),
                     ];
-                    be.dispatch_win(op, &k, &bufs, u(e - s).bytes(), grid_rows(e - s))?;
+                    be.dispatch_win(op, &k, &bufs, &params(e - s), grid_rows(e - s))?;
                 }
             }
         }

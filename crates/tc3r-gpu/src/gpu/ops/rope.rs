@@ -1,6 +1,6 @@
 //! `shaders/rope.wgsl`: 3D rotary position embedding.
 
-use super::{grid1d, shape_err, want_f32, Uniform, WG1D};
+use super::{grid1d, shape_err, u, uniform, want_f32, WG1D};
 use crate::gpu::pipeline::{Bind, ROPE};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -8,7 +8,21 @@ use crate::{DType, Result};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 
-/// Op struct of the rope shader. Uniform: `n, h, d, _, log2(theta), _, _, _`.
+uniform!(
+    /// `Params` of `shaders/rope.wgsl`.
+    RopeParams {
+        n: u32,
+        h: u32,
+        d: u32,
+        _p0: u32,
+        log2_theta: f32,
+        _p1: u32,
+        _p2: u32,
+        _p3: u32,
+    }
+);
+
+/// Op struct of the rope shader.
 pub(crate) struct Rope3d;
 
 impl Rope3d {
@@ -41,14 +55,20 @@ impl Rope3d {
         }
         let out = be.alloc(OP, &x.shape, DType::F32)?;
         let k = be.kernel(ROPE, "rope3d", BINDS, &[("WG", WG1D as f64)])?;
-        let u = |n: usize| Uniform::new().u(n).u(h).u(d).u(0).f(theta.log2()).u(0).u(0).u(0);
+        let params = |n: usize| RopeParams {
+            n: u(n),
+            h: u(h),
+            d: u(d),
+            log2_theta: theta.log2(),
+            ..bytemuck::Zeroable::zeroed()
+        };
         let (xb, pb) = ((h * d * 4) as u64, 12);
         match split::row_chunks(be, OP, &x.shape, n, &[xb, pb])? {
             None => be.dispatch(
                 OP,
                 &k,
                 &[Some(x), Some(pos), Some(&out)],
-                u(n).bytes(),
+                &params(n),
                 grid1d(n * h * d / 2, WG1D),
             )?,
             Some(pieces) => {
@@ -58,7 +78,7 @@ impl Rope3d {
                         Some(Win::rows(pos, s, e, pb)),
                         Some(Win::rows(&out, s, e, xb)),
                     ];
-                    be.dispatch_win(OP, &k, &bufs, u(e - s).bytes(), grid1d((e - s) * h * d / 2, WG1D))?;
+                    be.dispatch_win(OP, &k, &bufs, &params(e - s), grid1d((e - s) * h * d / 2, WG1D))?;
                 }
             }
         }

@@ -29,12 +29,13 @@
 
 override D4: bool = false; // d % 4 == 0
 override V4: bool = false; // dv % 4 == 0
-// Split keys (keys or values beyond one binding window): 0 all keys at once; 1 the first key
-// piece, which also stores each row's maximum and sum in `stats`; 2 a later piece, merged with
+// Split keys (keys or values beyond one binding window): SPLIT_NONE all keys at once;
+// SPLIT_FIRST the first key piece, which also stores each row's maximum and sum in `stats`;
+// SPLIT_LATER a later piece, merged with
 // the earlier ones (out holds their normalized result, stats their maxima and sums) through
 // the log-sum-exp rescaling. `stats` holds two slots per (row, head), (m, l, m', l'): a piece
 // reads one and writes the other (p.slot), so no workgroup reads what another rewrites.
-override SPLIT: u32 = 0u;
+override SPLIT: u32 = SPLIT_NONE;
 
 const BQ: u32 = 16u;
 const BKV: u32 = 64u;
@@ -143,7 +144,7 @@ fn store(gq: u32, rowbase: u32, c: u32, o: vec4<f32>, inv: f32, fp: f32) {
     for (var j = 0u; j < 4u; j++) {
         if (c + j < p.dv) {
             let i = rowbase + c + j;
-            if (SPLIT == 2u) {
+            if (SPLIT == SPLIT_LATER) {
                 out[i] = o[j] * inv + out[i] * fp;
             } else {
                 out[i] = o[j] * inv;
@@ -166,7 +167,7 @@ fn merge_rows(r: u32, hi: u32, m: vec4<f32>, t: vec4<f32>, write: bool) -> Merge
     var mm = m;
     var ll = t;
     let ws = p.slot;
-    if (SPLIT == 2u) {
+    if (SPLIT == SPLIT_LATER) {
         var pm = vec4<f32>(0.0);
         var pl = vec4<f32>(0.0);
         for (var j = 0u; j < 4u; j++) {
@@ -772,7 +773,7 @@ fn attention_main(tid: u32, wid: vec3<u32>, lane: u32) {
     var fp1 = vec4<f32>(0.0);
     var fp2 = vec4<f32>(0.0);
     var fp3 = vec4<f32>(0.0);
-    if (SPLIT != 0u) {
+    if (SPLIT != SPLIT_NONE) {
         let wr = tid == 0u && wid.z == 0u;
         let g0 = merge_rows(q0 + r0 + 0u, hi, m0, t0, wr);
         let g1 = merge_rows(q0 + r0 + 4u, hi, m1, t1, wr);

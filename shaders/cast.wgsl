@@ -7,7 +7,7 @@
 //   ones are bf16) into the layout the tiled GEMM reads fastest.
 
 override WG: u32 = 256u;
-override DTYPE: u32 = 2u; // 0 f32 (unpack_f32 only), 1 f16, 2 bf16
+override DTYPE: u32 = DTYPE_BF16; // DTYPE_F32 (unpack_f32 only), DTYPE_F16 or DTYPE_BF16
 override TRANSPOSE: bool = false;
 
 struct Params {
@@ -31,7 +31,7 @@ fn to_bf16(v: f32) -> u32 {
 }
 
 fn to_half(v: f32) -> u32 {
-    if (DTYPE == 1u) {
+    if (DTYPE == DTYPE_F16) {
         return pack2x16float(vec2<f32>(v, 0.0)) & 0xffffu;
     }
     return to_bf16(v);
@@ -52,12 +52,12 @@ fn cast_half(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 }
 
 fn load_elem(i: u32) -> f32 {
-    if (DTYPE == 0u) {
+    if (DTYPE == DTYPE_F32) {
         return bitcast<f32>(x[i]);
     }
     let word = x[i >> 1u];
     let h = select(word & 0xffffu, word >> 16u, (i & 1u) == 1u);
-    if (DTYPE == 1u) {
+    if (DTYPE == DTYPE_F16) {
         return unpack2x16float(h).x;
     }
     return bitcast<f32>(h << 16u);

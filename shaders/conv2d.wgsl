@@ -28,12 +28,12 @@
 
 override WG_X: u32 = 8u;
 override WG_Y: u32 = 8u;
-override W_DTYPE: u32 = 0u;
+override W_DTYPE: u32 = DTYPE_F32;
 override HAS_BIAS: bool = false;
 override ROW3: bool = false;
 override X4: bool = false;
-// dtype of the blocked ROW3 weight wp (0 f32, 1 f16, 2 bf16).
-override WP_DTYPE: u32 = 0u;
+// dtype of the blocked ROW3 weight wp (DTYPE_F32, DTYPE_F16 or DTYPE_BF16).
+override WP_DTYPE: u32 = DTYPE_F32;
 // Add to the output instead of storing (input-channel slabs of an operand beyond one binding
 // window, accumulated slab after slab; the bias comes with the last).
 override ACC: bool = false;
@@ -112,15 +112,15 @@ struct Taps9 {
 
 // Tap `t` (= (ob * C + c) * 9 + k) of the blocked weights.
 fn load_tap(t: u32) -> Tap {
-    if (WP_DTYPE == 0u) {
+    if (WP_DTYPE == DTYPE_F32) {
         return Tap(bitcast<vec4<f32>>(wp[2u * t]), bitcast<vec4<f32>>(wp[2u * t + 1u]));
     }
     return unpack_tap(wp[t]);
 }
 
-// One tap of f16 / bf16 weights (WP_DTYPE 1 / 2) from its packed word quad.
+// One tap of f16 / bf16 weights (WP_DTYPE DTYPE_F16 / DTYPE_BF16) from its packed word quad.
 fn unpack_tap(q: vec4<u32>) -> Tap {
-    if (WP_DTYPE == 1u) {
+    if (WP_DTYPE == DTYPE_F16) {
         return Tap(
             vec4<f32>(unpack2x16float(q.x), unpack2x16float(q.y)),
             vec4<f32>(unpack2x16float(q.z), unpack2x16float(q.w)),
@@ -132,12 +132,12 @@ fn unpack_tap(q: vec4<u32>) -> Tap {
 }
 
 fn load_w(i: u32) -> f32 {
-    if (W_DTYPE == 0u) {
+    if (W_DTYPE == DTYPE_F32) {
         return bitcast<f32>(wt[i]);
     }
     let word = wt[i >> 1u];
     let h = select(word & 0xffffu, word >> 16u, (i & 1u) == 1u);
-    if (W_DTYPE == 1u) {
+    if (W_DTYPE == DTYPE_F16) {
         return unpack2x16float(h).x;
     }
     return bitcast<f32>(h << 16u);

@@ -9,7 +9,7 @@
 
 fn taps9(t: u32, lane: u32) -> Taps9 {
     let l = lane & 7u;
-    if (WP_DTYPE == 0u) {
+    if (WP_DTYPE == DTYPE_F32) {
         let v0 = wp[2u * t + l];
         let v1 = wp[2u * t + 8u + l];
         let v2 = wp[2u * t + 16u + (l & 1u)];

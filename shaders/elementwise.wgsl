@@ -3,8 +3,9 @@
 // y past 65535 workgroups: index = gid.x + gid.y * num_workgroups.x * WG.
 
 override WG: u32 = 256u;
-// unary: 0 GELU (tanh), 1 SiLU, 2 sigmoid. binary: 0 add, 1 mul.
-override OP: u32 = 0u;
+// unary: UNARY_GELU (tanh), UNARY_SILU, UNARY_SIGMOID; binary: BINARY_ADD, BINARY_MUL
+// (constants generated from tc3r-gpu's gpu::codes, appended to every shader).
+override OP: u32 = UNARY_GELU;
 
 struct Params {
     n: u32,      // output elements
@@ -47,9 +48,9 @@ fn unary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
     }
     let x = in0[i];
     var y: f32;
-    if (OP == 0u) {
+    if (OP == UNARY_GELU) {
         y = gelu(x);
-    } else if (OP == 1u) {
+    } else if (OP == UNARY_SILU) {
         y = x * sigmoid(x);
     } else {
         y = sigmoid(x);
@@ -63,7 +64,7 @@ fn binary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     if (i >= p.n) {
         return;
     }
-    if (OP == 0u) {
+    if (OP == BINARY_ADD) {
         out[i] = in0[i] + in1[i];
     } else {
         out[i] = in0[i] * in1[i];

@@ -23,12 +23,12 @@
 
 override WG_X: u32 = 8u;
 override WG_Y: u32 = 8u;
-override W_DTYPE: u32 = 0u; // 0 f32, 1 f16, 2 bf16
-override C_DTYPE: u32 = 0u;
+override W_DTYPE: u32 = DTYPE_F32; // DTYPE_F32, DTYPE_F16 or DTYPE_BF16
+override C_DTYPE: u32 = DTYPE_F32;
 override B_TRANS: bool = true;
 override HAS_BIAS: bool = false;
 override HAS_C: bool = false;
-override ACT: u32 = 0u; // 0 none, 1 GELU (tanh), 2 SiLU
+override ACT: u32 = ACT_NONE; // ACT_NONE, ACT_GELU (tanh) or ACT_SILU
 override VEC4: bool = false;
 
 const TM: u32 = 8u;
@@ -58,21 +58,21 @@ fn load_a(i: u32) -> f32 {
 
 fn unpack_elem(word: u32, odd: bool, dt: u32) -> f32 {
     let h = select(word & 0xffffu, word >> 16u, odd);
-    if (dt == 1u) {
+    if (dt == DTYPE_F16) {
         return unpack2x16float(h).x;
     }
     return bitcast<f32>(h << 16u);
 }
 
 fn load_b(i: u32) -> f32 {
-    if (W_DTYPE == 0u) {
+    if (W_DTYPE == DTYPE_F32) {
         return bitcast<f32>(b[i >> 2u][i & 3u]);
     }
     return unpack_elem(b[i >> 3u][(i >> 1u) & 3u], (i & 1u) == 1u, W_DTYPE);
 }
 
 fn load_c(i: u32) -> f32 {
-    if (C_DTYPE == 0u) {
+    if (C_DTYPE == DTYPE_F32) {
         return bitcast<f32>(c[i]);
     }
     return unpack_elem(c[i >> 1u], (i & 1u) == 1u, C_DTYPE);
@@ -97,7 +97,7 @@ struct Half8 {
 }
 
 fn unpack8(w: vec4<u32>) -> Half8 {
-    if (W_DTYPE == 1u) {
+    if (W_DTYPE == DTYPE_F16) {
         let e0 = unpack2x16float(w.x);
         let e1 = unpack2x16float(w.y);
         let e2 = unpack2x16float(w.z);
@@ -122,10 +122,10 @@ fn tanh_safe(x: f32) -> f32 {
 }
 
 fn activate(x: f32) -> f32 {
-    if (ACT == 1u) {
+    if (ACT == ACT_GELU) {
         return 0.5 * x * (1.0 + tanh_safe(0.7978845608028654 * (x + 0.044715 * x * x * x)));
     }
-    if (ACT == 2u) {
+    if (ACT == ACT_SILU) {
         return x / (1.0 + exp(-x));
     }
     return x;
@@ -190,7 +190,7 @@ fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     var c6b = vec4<f32>(0.0);
     var c7a = vec4<f32>(0.0);
     var c7b = vec4<f32>(0.0);
-    if (VEC4 && W_DTYPE == 0u) {
+    if (VEC4 && W_DTYPE == DTYPE_F32) {
         // 4 k per step: 8 + 8 vec4 loads, 256 FMAs.
         let K4 = K / 4u;
         let rb0 = s0 * K4;

@@ -1,10 +1,10 @@
 // Row normalizations, one workgroup per row of length d (rows spill into y past 65535).
-// layer_norm: two-pass mean / biased variance; MODE 0 = plain, 1 = affine (in1 weight and/or
-// in2 bias, flags in the uniform), 2 = modulate: y * (1 + in2) + in1 (in1 = shift, in2 = scale).
+// layer_norm: two-pass mean / biased variance; MODE NORM_PLAIN, NORM_AFFINE (in1 weight and/or
+// in2 bias, flags in the uniform) or NORM_MODULATE: y * (1 + in2) + in1 (in1 = shift, in2 = scale).
 // rms_norm: x * rsqrt(mean(x^2) + eps) * in1.
 
 override WG: u32 = 256u; // power of two
-override MODE: u32 = 0u;
+override MODE: u32 = NORM_PLAIN;
 
 struct Params {
     rows: u32,
@@ -64,14 +64,14 @@ fn layer_norm(
     let inv = inverseSqrt(reduce_sum(q, lid) / f32(d) + p.eps);
     for (var i = lid; i < d; i += WG) {
         var y = (x[base + i] - mean) * inv;
-        if (MODE == 1u) {
+        if (MODE == NORM_AFFINE) {
             if (p.has_w != 0u) {
                 y = y * in1[i];
             }
             if (p.has_b != 0u) {
                 y = y + in2[i];
             }
-        } else if (MODE == 2u) {
+        } else if (MODE == NORM_MODULATE) {
             y = y * (1.0 + in2[i]) + in1[i];
         }
         out[base + i] = y;

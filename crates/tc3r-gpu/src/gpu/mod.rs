@@ -4,6 +4,7 @@
 //! download. Tensor buffers come from a size-class pool and return to it when the last
 //! [`GpuTensor`] sharing them is dropped.
 
+mod codes;
 mod context;
 mod ops;
 mod pipeline;

@@ -10,9 +10,22 @@ use crate::{Error, Result};
 pub struct Shader {
     /// The file name, or `body.wgsl+entry.wgsl`.
     pub name: &'static str,
+    /// The text of its files, without the mode-code constants (see [`Shader::wgsl`]).
     pub source: &'static str,
     /// The files of `shaders/` it is made of, in order.
     pub parts: &'static [&'static str],
+}
+
+impl Shader {
+    /// The module compiled and validated: [`Shader::source`] completed with the `const`
+    /// declarations of the mode codes the Rust side sends (`DTYPE_F32`, `ACT_GELU`, ...; one
+    /// table, `gpu::codes`).
+    pub fn wgsl(&self) -> String {
+        let mut s = String::with_capacity(self.source.len() + 1024);
+        s.push_str(self.source);
+        s.push_str(&super::codes::wgsl_prelude());
+        s
+    }
 }
 
 macro_rules! shader {
@@ -78,17 +91,18 @@ pub enum Bind {
     Uniform,
 }
 
-/// Parse and validate a WGSL source with naga (overrides left pending).
+/// Parse and validate a shader's [`Shader::wgsl`] with naga (overrides left pending).
 pub fn validate_wgsl(shader: &Shader) -> Result<naga::Module> {
-    let module = naga::front::wgsl::parse_str(shader.source).map_err(|e| Error::Shader {
+    let source = shader.wgsl();
+    let module = naga::front::wgsl::parse_str(&source).map_err(|e| Error::Shader {
         shader: shader.name.into(),
-        detail: e.emit_to_string(shader.source),
+        detail: e.emit_to_string(&source),
     })?;
     naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
         .validate(&module)
         .map_err(|e| Error::Shader {
             shader: shader.name.into(),
-            detail: e.emit_to_string(shader.source),
+            detail: e.emit_to_string(&source),
         })?;
     Ok(module)
 }
@@ -146,7 +160,7 @@ impl PipelineCache {
                     validate_wgsl(&shader)?;
                     let m = device.create_shader_module(wgpu::ShaderModuleDescriptor {
                         label: Some(shader.name),
-                        source: wgpu::ShaderSource::Wgsl(shader.source.into()),
+                        source: wgpu::ShaderSource::Wgsl(shader.wgsl().into()),
                     });
                     mods.insert(shader.name, m.clone());
                     m

@@ -4,6 +4,7 @@
 //! workgroup's size), else `shaders/attention_entry.wgsl`.
 
 use super::{shape_err, u, uniform, want_f32};
+use crate::gpu::codes::SplitMode;
 use crate::gpu::pipeline::{Bind, ATTENTION, ATTENTION_SUBGROUP};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -116,21 +117,20 @@ impl Attention {
             split::check_batch_aligned(OP, &q.shape, nq, &qrows, align)?;
             split::check_batch_aligned(OP, &k.shape, nk, &[kb, vb], align)?;
         }
-        let modes: &[u32] = match (&stats, kp.len()) {
-            (None, _) => &[0],
-            (Some(_), 1) => &[1],
-            _ => &[1, 2],
+        let modes: &[SplitMode] = match (&stats, kp.len()) {
+            (None, _) => &[SplitMode::None],
+            (Some(_), 1) => &[SplitMode::First],
+            _ => &[SplitMode::First, SplitMode::Later],
         };
-        let mut kernels = Vec::with_capacity(3);
-        for mode in 0..3u32 {
-            kernels.push(if !modes.contains(&mode) {
-                None
-            } else if mode == 0 {
-                Some(be.kernel(shader, "attention", BINDS, &consts)?)
+        let mut kernels = Vec::with_capacity(modes.len());
+        for &mode in modes {
+            let kernel = if mode == SplitMode::None {
+                be.kernel(shader, "attention", BINDS, &consts)?
             } else {
-                let c = [consts[0], consts[1], ("SPLIT", mode as f64)];
-                Some(be.kernel(shader, "attention", BINDS, &c)?)
-            });
+                let c = [consts[0], consts[1], ("SPLIT", mode.value())];
+                be.kernel(shader, "attention", BINDS, &c)?
+            };
+            kernels.push((mode, kernel));
         }
         for bi in 0..b {
             for &(qs, qe) in &qp {
@@ -138,11 +138,11 @@ impl Attention {
                 for (j, &(ks, ke)) in kp.iter().enumerate() {
                     let (k0, k1) = (bi * nk + ks, bi * nk + ke);
                     let mode = match (&stats, j) {
-                        (None, _) => 0,
-                        (Some(_), 0) => 1,
-                        _ => 2,
+                        (None, _) => SplitMode::None,
+                        (Some(_), 0) => SplitMode::First,
+                        _ => SplitMode::Later,
                     };
-                    let Some(kernel) = &kernels[mode] else {
+                    let Some((_, kernel)) = kernels.iter().find(|(m, _)| *m == mode) else {
                         continue;
                     };
                     let params = AttentionParams {

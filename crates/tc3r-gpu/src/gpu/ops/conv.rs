@@ -124,7 +124,10 @@ impl Conv2d {
             ("ROW3", row3 as u32 as f64),
             ("X4", x4 as u32 as f64),
             // The blocked weight keeps its dtype; one blocked per call is f32.
-            ("WP_DTYPE", if w.conv3x3_blocked { dtype_code(w.dtype) } else { 0.0 }),
+            (
+                "WP_DTYPE",
+                dtype_code(if w.conv3x3_blocked { w.dtype } else { DType::F32 }),
+            ),
         ];
         let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
         let kernel = be.kernel(shader, "conv2d", BINDS, &consts)?;

@@ -1,7 +1,10 @@
 //! `shaders/elementwise.wgsl`: unary, binary, modulate, gated residual, timestep embedding.
 
+use std::sync::Arc;
+
 use super::{grid1d, rows_of, shape_err, u, uniform, want_f32, want_vec, WG1D};
-use crate::gpu::pipeline::{Bind, ELEMENTWISE};
+use crate::gpu::codes::{BinaryCode, UnaryCode};
+use crate::gpu::pipeline::{Bind, Kernel, ELEMENTWISE};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Binary, DType, Result, TensorLike, Unary};
@@ -27,6 +30,14 @@ uniform!(
 pub(crate) struct Elementwise;
 
 impl Elementwise {
+    /// The kernel of `entry`, with its `OP` code if it takes one.
+    fn kernel(be: &GpuBackend, entry: &'static str, code: Option<f64>) -> Result<Arc<Kernel>> {
+        match code {
+            Some(c) => be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", c)]),
+            None => be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64)]),
+        }
+    }
+
     fn params(n: usize, d: usize, t: f32) -> ElementwiseParams {
         ElementwiseParams {
             n: u(n),
@@ -41,13 +52,13 @@ impl Elementwise {
         be: &GpuBackend,
         op: &'static str,
         entry: &'static str,
-        code: u32,
+        code: Option<f64>,
         inputs: [Option<&GpuTensor>; 3],
         out: &GpuTensor,
         params: ElementwiseParams,
         threads: usize,
     ) -> Result<()> {
-        let k = be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", code as f64)])?;
+        let k = Self::kernel(be, entry, code)?;
         be.dispatch(
             op,
             &k,
@@ -65,7 +76,7 @@ impl Elementwise {
         be: &GpuBackend,
         op: &'static str,
         entry: &'static str,
-        code: u32,
+        code: Option<f64>,
         inputs: [Option<&GpuTensor>; 3],
         rowwise: [bool; 3],
         out: &GpuTensor,
@@ -77,7 +88,7 @@ impl Elementwise {
         let Some(pieces) = split::row_chunks(be, op, &out.shape, rows, &[rb])? else {
             return Self::launch(be, op, entry, code, inputs, out, Self::params(n, d, 0.0), n);
         };
-        let k = be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", code as f64)])?;
+        let k = Self::kernel(be, entry, code)?;
         for (s, e) in pieces {
             let w = |i: usize| {
                 inputs[i].map(|t| {
@@ -98,11 +109,7 @@ impl Elementwise {
     pub(crate) fn unary(be: &GpuBackend, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
         const OP: &str = "unary";
         want_f32(OP, "x", x)?;
-        let code = match op {
-            Unary::Gelu => 0,
-            Unary::Silu => 1,
-            Unary::Sigmoid => 2,
-        };
+        let code = Some(UnaryCode::from(op).value());
         let out = be.alloc(OP, &x.shape, DType::F32)?;
         Self::launch_rows(be, OP, "unary", code, [Some(x), None, None], [true; 3], &out, 1)?;
         Ok(out)
@@ -118,10 +125,7 @@ impl Elementwise {
                 format!("{op:?} needs identical shapes, got a {:?} and b {:?}", a.shape, b.shape),
             );
         }
-        let code = match op {
-            Binary::Add => 0,
-            Binary::Mul => 1,
-        };
+        let code = Some(BinaryCode::from(op).value());
         let out = be.alloc(OP, &a.shape, DType::F32)?;
         Self::launch_rows(be, OP, "binary", code, [Some(a), Some(b), None], [true; 3], &out, 1)?;
         Ok(out)
@@ -138,7 +142,7 @@ impl Elementwise {
             be,
             OP,
             "modulate",
-            0,
+            None,
             [Some(x), Some(shift), Some(scale)],
             [true, false, false],
             &out,
@@ -164,7 +168,7 @@ impl Elementwise {
             be,
             OP,
             "gated_residual",
-            0,
+            None,
             [Some(x), Some(gate), Some(y)],
             [true, false, true],
             &out,
@@ -183,7 +187,7 @@ impl Elementwise {
             be,
             OP,
             "timestep_embedding",
-            0,
+            None,
             [None, None, None],
             &out,
             Self::params(dim, dim / 2, t),

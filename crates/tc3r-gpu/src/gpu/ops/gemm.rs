@@ -4,6 +4,7 @@
 //! on devices with one fixed subgroup size of at least 8, else `shaders/gemm_entry.wgsl`.
 
 use super::{check_u32, dtype_code, grid1d, shape_err, tile_workgroup, u, uniform, want_f32, WG1D};
+use crate::gpu::codes::ActCode;
 use crate::gpu::pipeline::{Bind, CAST, GEMM, GEMM_SUBGROUP};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -74,20 +75,15 @@ impl Gemm<'_> {
         let (wg_x, wg_y, subgroup) = tile_workgroup(be, m);
         // Vector loads along K: 4 f32 or 8 packed halves per load, rows aligned to whole loads.
         let vec4 = self.b_trans && self.k.is_multiple_of(if self.b.dtype == DType::F32 { 4 } else { 8 });
-        let act = match self.act {
-            Act::None => 0.0,
-            Act::Gelu => 1.0,
-            Act::Silu => 2.0,
-        };
         let consts = [
             ("WG_X", wg_x as f64),
             ("WG_Y", wg_y as f64),
             ("W_DTYPE", dtype_code(self.b.dtype)),
-            ("C_DTYPE", self.c.map_or(0.0, |c| dtype_code(c.dtype))),
+            ("C_DTYPE", dtype_code(self.c.map_or(DType::F32, |c| c.dtype))),
             ("B_TRANS", self.b_trans as u32 as f64),
             ("HAS_BIAS", self.bias.is_some() as u32 as f64),
             ("HAS_C", self.c.is_some() as u32 as f64),
-            ("ACT", act),
+            ("ACT", ActCode::from(self.act).value()),
             ("VEC4", vec4 as u32 as f64),
         ];
         let shader = if subgroup { GEMM_SUBGROUP } else { GEMM };

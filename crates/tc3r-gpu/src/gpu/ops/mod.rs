@@ -9,6 +9,7 @@ pub(crate) mod gemm;
 pub(crate) mod norm;
 pub(crate) mod rope;
 
+use super::codes::DtypeCode;
 use super::{GpuBackend, GpuTensor};
 use crate::{DType, Error, Result, TensorLike};
 
@@ -146,12 +147,9 @@ pub(crate) fn want_f32(op: &'static str, name: &str, t: &GpuTensor) -> Result<()
     check_u32(op, t)
 }
 
+/// The override value of `d` (`W_DTYPE`, `C_DTYPE`, ... in the shaders).
 pub(crate) fn dtype_code(d: DType) -> f64 {
-    match d {
-        DType::F32 => 0.0,
-        DType::F16 => 1.0,
-        DType::BF16 => 2.0,
-    }
+    DtypeCode::from(d).value()
 }
 
 pub(crate) fn shape_err<T>(op: &'static str, detail: String) -> Result<T> {

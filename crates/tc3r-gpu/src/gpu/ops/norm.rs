@@ -1,6 +1,7 @@
 //! `shaders/norm.wgsl`: LayerNorm, RMSNorm and fused LayerNorm + modulate, one workgroup per row.
 
 use super::{grid_rows, rows_of, u, uniform, want_f32, want_vec};
+use crate::gpu::codes::NormMode;
 use crate::gpu::pipeline::{Bind, NORM};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -41,7 +42,7 @@ impl Norm {
         be: &GpuBackend,
         op: &'static str,
         entry: &'static str,
-        mode: u32,
+        mode: NormMode,
         x: &GpuTensor,
         a: Option<&GpuTensor>,
         b: Option<&GpuTensor>,
@@ -49,7 +50,12 @@ impl Norm {
     ) -> Result<GpuTensor> {
         let (rows, d) = rows_of(op, x)?;
         let out = be.alloc(op, &x.shape, DType::F32)?;
-        let k = be.kernel(NORM, entry, BINDS, &[("WG", Self::wg(d) as f64), ("MODE", mode as f64)])?;
+        let k = be.kernel(
+            NORM,
+            entry,
+            BINDS,
+            &[("WG", Self::wg(d) as f64), ("MODE", mode.value())],
+        )?;
         let params = |rows: usize| NormParams {
             rows: u(rows),
             d: u(d),
@@ -92,7 +98,11 @@ impl Norm {
         if let Some(b) = b {
             want_vec(OP, "bias", b, d, x)?;
         }
-        let mode = if w.is_some() || b.is_some() { 1 } else { 0 };
+        let mode = if w.is_some() || b.is_some() {
+            NormMode::Affine
+        } else {
+            NormMode::Plain
+        };
         Self::launch(be, OP, "layer_norm", mode, x, w, b, eps)
     }
 
@@ -101,7 +111,7 @@ impl Norm {
         want_f32(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;
         want_vec(OP, "weight", w, d, x)?;
-        Self::launch(be, OP, "rms_norm", 0, x, Some(w), None, eps)
+        Self::launch(be, OP, "rms_norm", NormMode::Plain, x, Some(w), None, eps)
     }
 
     pub(crate) fn layer_norm_modulate(
@@ -116,6 +126,15 @@ impl Norm {
         let (_, d) = rows_of(OP, x)?;
         want_vec(OP, "shift", shift, d, x)?;
         want_vec(OP, "scale", scale, d, x)?;
-        Self::launch(be, OP, "layer_norm", 2, x, Some(shift), Some(scale), eps)
+        Self::launch(
+            be,
+            OP,
+            "layer_norm",
+            NormMode::Modulate,
+            x,
+            Some(shift),
+            Some(scale),
+            eps,
+        )
     }
 }

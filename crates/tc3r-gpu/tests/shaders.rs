@@ -1,4 +1,4 @@
-//! Every WGSL file in `shaders/` parses and validates with naga, and is wired into the crate.
+//! Every WGSL file in the crate's `shaders/` parses and validates with naga, and is wired into the crate.
 
 use std::path::Path;
 
@@ -19,7 +19,7 @@ fn every_shader_validates() {
 
 #[test]
 fn every_file_in_shaders_dir_validates_and_is_registered() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shaders");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
     let mut files = Vec::new();
     for entry in std::fs::read_dir(&dir).expect("shaders dir") {
         let path = entry.expect("dir entry").path();

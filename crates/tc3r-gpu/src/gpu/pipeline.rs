@@ -5,7 +5,7 @@ use std::sync::{Arc, Mutex};
 
 use crate::{Error, Result};
 
-/// A WGSL shader: one file of `shaders/`, or a body file with an entry-point file appended.
+/// A WGSL shader: one file of the crate's `shaders/`, or a body file with an entry-point file appended.
 #[derive(Clone, Copy, Debug)]
 pub struct Shader {
     /// The file name, or `body.wgsl+entry.wgsl`.
@@ -32,7 +32,7 @@ macro_rules! shader {
     ($ident:ident, $file:literal) => {
         pub const $ident: Shader = Shader {
             name: $file,
-            source: include_str!(concat!("../../../../shaders/", $file)),
+            source: include_str!(concat!("../../shaders/", $file)),
             parts: &[$file],
         };
     };
@@ -40,8 +40,8 @@ macro_rules! shader {
         pub const $ident: Shader = Shader {
             name: concat!($body, "+", $entry),
             source: concat!(
-                include_str!(concat!("../../../../shaders/", $body)),
-                include_str!(concat!("../../../../shaders/", $entry))
+                include_str!(concat!("../../shaders/", $body)),
+                include_str!(concat!("../../shaders/", $entry))
             ),
             parts: &[$body, $entry],
         };

@@ -252,20 +252,8 @@ fn conv(
     case(Op::Conv2d { bias, stride, pad }, ins, 1e-4)
 }
 
-/// [`conv`] with the weight from `upload_conv2d_weight` (see [`Case::prepared`]).
-#[allow(clippy::too_many_arguments)]
-fn conv_prepared(
-    b: usize,
-    c: usize,
-    hw: (usize, usize),
-    o: usize,
-    k: usize,
-    stride: usize,
-    pad: [usize; 4],
-    dt: DType,
-    bias: bool,
-) -> Case {
-    let mut cs = conv(b, c, hw, o, k, stride, pad, dt, bias);
+/// A [`conv`] case with the weight from `upload_conv2d_weight` (see [`Case::prepared`]).
+fn prepared(mut cs: Case) -> Case {
     cs.prepared = true;
     cs.label = "prepared".into();
     cs
@@ -279,6 +267,33 @@ fn attn(b: usize, nq: usize, nk: usize, h: usize, d: usize, dv: usize) -> Case {
         vec![inp(&[b, nq, h, d]), inp(&[b, nk, h, d]), inp(&[b, nk, h, dv])],
         1e-4,
     )
+}
+
+/// LayerNorm of `x` with the optional affine vectors of its last axis.
+fn layer_norm(x: &[usize], weight: bool, bias: bool) -> Case {
+    let d = x.last().copied().unwrap_or(1);
+    let mut ins = vec![inp(x)];
+    ins.extend((0..weight as usize + bias as usize).map(|_| inp(&[d])));
+    case(Op::LayerNorm { weight, bias }, ins, 1e-4)
+}
+
+/// A unary op over values in [-8, 8] (both tails of the activations).
+fn unary(op: Unary) -> Case {
+    let x = Input {
+        shape: vec![1001],
+        dtype: DType::F32,
+        fill: Fill::Uniform(8.0),
+    };
+    case(Op::Unary(op), vec![x], 1e-5)
+}
+
+/// Channel RMS norm of `x` [B, C, H, W] with its gamma [C].
+fn channel_rms_norm(x: &[usize], silu: bool) -> Case {
+    case(Op::ChannelRmsNorm { silu }, vec![inp(x), inp(&[x[1]])], 1e-5)
+}
+
+fn slice(x: &[usize], axis: usize, start: usize, end: usize) -> Case {
+    case(Op::Slice { axis, start, end }, vec![inp(x)], 1e-6)
 }
 
 fn rope(n: usize, h: usize, d: usize) -> Case {
@@ -341,38 +356,10 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
             1e-3,
         ),
         // norms: width-1536 rows as in the DiT, odd widths
-        case(
-            Op::LayerNorm {
-                weight: true,
-                bias: true,
-            },
-            vec![inp(&[7, 1536]), inp(&[1536]), inp(&[1536])],
-            1e-4,
-        ),
-        case(
-            Op::LayerNorm {
-                weight: false,
-                bias: false,
-            },
-            vec![inp(&[7, 1536])],
-            1e-4,
-        ),
-        case(
-            Op::LayerNorm {
-                weight: true,
-                bias: false,
-            },
-            vec![inp(&[3, 37]), inp(&[37])],
-            1e-4,
-        ),
-        case(
-            Op::LayerNorm {
-                weight: false,
-                bias: true,
-            },
-            vec![inp(&[2, 2, 45]), inp(&[45])],
-            1e-4,
-        ),
+        layer_norm(&[7, 1536], true, true),
+        layer_norm(&[7, 1536], false, false),
+        layer_norm(&[3, 37], true, false),
+        layer_norm(&[2, 2, 45], false, true),
         case(Op::RmsNorm, vec![inp(&[5, 1536]), inp(&[1536])], 1e-4),
         case(Op::RmsNorm, vec![inp(&[3, 45]), inp(&[45])], 1e-4),
         case(
@@ -388,33 +375,9 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
             vec![inp(&[2, 3, 64]), inp(&[64]), inp(&[2, 3, 64])],
             1e-5,
         ),
-        case(
-            Op::Unary(Unary::Gelu),
-            vec![Input {
-                shape: vec![1001],
-                dtype: F32,
-                fill: Fill::Uniform(8.0),
-            }],
-            1e-5,
-        ),
-        case(
-            Op::Unary(Unary::Silu),
-            vec![Input {
-                shape: vec![1001],
-                dtype: F32,
-                fill: Fill::Uniform(8.0),
-            }],
-            1e-5,
-        ),
-        case(
-            Op::Unary(Unary::Sigmoid),
-            vec![Input {
-                shape: vec![1001],
-                dtype: F32,
-                fill: Fill::Uniform(8.0),
-            }],
-            1e-5,
-        ),
+        unary(Unary::Gelu),
+        unary(Unary::Silu),
+        unary(Unary::Sigmoid),
         case(Op::Binary(Binary::Add), vec![inp(&[3, 77]), inp(&[3, 77])], 1e-6),
         case(Op::Binary(Binary::Mul), vec![inp(&[3, 77]), inp(&[3, 77])], 1e-6),
         case(Op::ChannelMean, vec![inp(&[2, 5, 37])], 1e-5),
@@ -467,40 +430,24 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         // 3x3 stride 1 with aligned vec4 input rows (X4: W % 4 == 0, left padding 1), the weight
         // blocked per call and once at upload (its dtype kept, O padded to 8)
         conv(1, 8, (6, 8), 8, 3, 1, [1, 1, 1, 1], F16, true),
-        conv_prepared(1, 8, (6, 8), 8, 3, 1, [1, 1, 1, 1], F16, true),
+        prepared(conv(1, 8, (6, 8), 8, 3, 1, [1, 1, 1, 1], F16, true)),
         conv(1, 7, (5, 12), 13, 3, 1, [1, 1, 1, 1], F32, false),
-        conv_prepared(1, 7, (5, 12), 13, 3, 1, [1, 1, 1, 1], F32, false),
+        prepared(conv(1, 7, (5, 12), 13, 3, 1, [1, 1, 1, 1], F32, false)),
         conv(2, 16, (4, 16), 24, 3, 1, [1, 1, 1, 1], BF16, true),
-        conv_prepared(2, 16, (4, 16), 24, 3, 1, [1, 1, 1, 1], BF16, true),
+        prepared(conv(2, 16, (4, 16), 24, 3, 1, [1, 1, 1, 1], BF16, true)),
         // prepared weights on the other paths: no X4 (W 10, 9), odd O, bf16, stride 2 and 1x1
         // (stored as given)
-        conv_prepared(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], F16, true),
-        conv_prepared(1, 96, (6, 10), 3, 3, 1, [1, 1, 1, 1], F32, true),
-        conv_prepared(2, 5, (7, 9), 7, 3, 1, [1, 1, 1, 1], BF16, false),
-        conv_prepared(1, 96, (6, 10), 96, 3, 2, [0, 1, 0, 1], F16, true),
-        conv_prepared(1, 9, (5, 6), 11, 1, 1, [0; 4], BF16, false),
+        prepared(conv(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], F16, true)),
+        prepared(conv(1, 96, (6, 10), 3, 3, 1, [1, 1, 1, 1], F32, true)),
+        prepared(conv(2, 5, (7, 9), 7, 3, 1, [1, 1, 1, 1], BF16, false)),
+        prepared(conv(1, 96, (6, 10), 96, 3, 2, [0, 1, 0, 1], F16, true)),
+        prepared(conv(1, 9, (5, 6), 11, 1, 1, [0; 4], BF16, false)),
         // channel rms norm (+silu)
-        case(
-            Op::ChannelRmsNorm { silu: false },
-            vec![inp(&[1, 96, 6, 10]), inp(&[96])],
-            1e-5,
-        ),
-        case(
-            Op::ChannelRmsNorm { silu: true },
-            vec![inp(&[1, 384, 6, 10]), inp(&[384])],
-            1e-5,
-        ),
-        case(
-            Op::ChannelRmsNorm { silu: true },
-            vec![inp(&[2, 5, 3, 7]), inp(&[5])],
-            1e-5,
-        ),
+        channel_rms_norm(&[1, 96, 6, 10], false),
+        channel_rms_norm(&[1, 384, 6, 10], true),
+        channel_rms_norm(&[2, 5, 3, 7], true),
         // several images, pixels in whole vec4s (the V4 path), odd channels
-        case(
-            Op::ChannelRmsNorm { silu: false },
-            vec![inp(&[3, 7, 4, 6]), inp(&[7])],
-            1e-5,
-        ),
+        channel_rms_norm(&[3, 7, 4, 6], false),
         case(Op::Upsample, vec![inp(&[1, 3, 5, 7])], 1e-6),
         case(Op::Upsample, vec![inp(&[2, 4, 6, 10])], 1e-6),
         case(Op::Permute(vec![3, 1, 0, 2]), vec![inp(&[2, 3, 4, 5])], 1e-6),
@@ -510,33 +457,9 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
             1e-6,
         ),
         case(Op::Permute(vec![1, 0]), vec![inp(&[37, 45])], 1e-6),
-        case(
-            Op::Slice {
-                axis: 1,
-                start: 5,
-                end: 30,
-            },
-            vec![inp(&[4, 37])],
-            1e-6,
-        ),
-        case(
-            Op::Slice {
-                axis: 0,
-                start: 1,
-                end: 3,
-            },
-            vec![inp(&[3, 5, 7])],
-            1e-6,
-        ),
-        case(
-            Op::Slice {
-                axis: 2,
-                start: 0,
-                end: 16,
-            },
-            vec![inp(&[2, 3, 32])],
-            1e-6,
-        ),
+        slice(&[4, 37], 1, 5, 30),
+        slice(&[3, 5, 7], 0, 1, 3),
+        slice(&[2, 3, 32], 2, 0, 16),
         case(
             Op::Concat { axis: 1 },
             vec![inp(&[2, 3, 4]), inp(&[2, 5, 4]), inp(&[2, 1, 4])],
@@ -579,14 +502,7 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
     }
     for _ in 0..2 {
         let (r, d) = (rng.gen_range(1..9), rng.gen_range(1..300));
-        let mut c = case(
-            Op::LayerNorm {
-                weight: true,
-                bias: true,
-            },
-            vec![inp(&[r, d]), inp(&[d]), inp(&[d])],
-            1e-4,
-        );
+        let mut c = layer_norm(&[r, d], true, true);
         c.label = "random".into();
         v.push(c);
     }
@@ -750,17 +666,7 @@ fn split_cases() -> Vec<(Case, bool)> {
         (linear(&[300], 40, 20, F32, true, Act::Gelu), true),
         (linear(&[7, 30], 64, 24, BF16, false, Act::None), true),
         (linear(&[130], 45, 29, F16, true, Act::Silu), true),
-        (
-            case(
-                Op::LayerNorm {
-                    weight: true,
-                    bias: true,
-                },
-                vec![inp(&[300, 37]), inp(&[37]), inp(&[37])],
-                1e-4,
-            ),
-            true,
-        ),
+        (layer_norm(&[300, 37], true, true), true),
         (case(Op::RmsNorm, vec![inp(&[200, 45]), inp(&[45])], 1e-4), true),
         (
             case(
@@ -795,29 +701,18 @@ fn split_cases() -> Vec<(Case, bool)> {
         (attn(1, 300, 20, 1, 8, 8), true),
         // conv2d: channel slabs (3x3 blocked per call and at upload, f16; 1x1; stride 2), image groups
         (conv(1, 12, (12, 20), 16, 3, 1, [1, 1, 1, 1], F32, true), false),
-        (conv_prepared(1, 12, (12, 20), 16, 3, 1, [1, 1, 1, 1], F16, true), false),
+        (
+            prepared(conv(1, 12, (12, 20), 16, 3, 1, [1, 1, 1, 1], F16, true)),
+            false,
+        ),
         (conv(2, 12, (12, 20), 13, 1, 1, [0; 4], F32, true), false),
         (conv(1, 12, (12, 20), 16, 3, 2, [0, 1, 0, 1], BF16, true), false),
         (conv(6, 4, (8, 12), 6, 3, 1, [1, 1, 1, 1], F32, true), true),
         // output slabs starting inside a block of 8 of the blocked 3x3 weight (o0 = 4)
         (conv(1, 4, (24, 20), 6, 3, 1, [1, 1, 1, 1], F32, true), true),
-        (conv_prepared(1, 4, (24, 20), 6, 3, 1, [1, 1, 1, 1], BF16, true), true),
-        (
-            case(
-                Op::ChannelRmsNorm { silu: true },
-                vec![inp(&[2, 12, 12, 20]), inp(&[12])],
-                1e-5,
-            ),
-            true,
-        ),
-        (
-            case(
-                Op::ChannelRmsNorm { silu: false },
-                vec![inp(&[12, 16, 3, 5]), inp(&[16])],
-                1e-5,
-            ),
-            true,
-        ),
+        (prepared(conv(1, 4, (24, 20), 6, 3, 1, [1, 1, 1, 1], BF16, true)), true),
+        (channel_rms_norm(&[2, 12, 12, 20], true), true),
+        (channel_rms_norm(&[12, 16, 3, 5], false), true),
         (case(Op::ChannelMean, vec![inp(&[2, 12, 240])], 1e-5), true),
         (case(Op::ChannelMean, vec![inp(&[6, 4, 96])], 1e-5), true),
         (case(Op::Upsample, vec![inp(&[2, 4, 12, 20])], 1e-6), true),
@@ -849,18 +744,7 @@ fn split_cases() -> Vec<(Case, bool)> {
             case(Op::Permute(vec![3, 1, 0, 2]), vec![inp(&[6, 8, 10, 12])], 1e-6),
             true,
         ),
-        (
-            case(
-                Op::Slice {
-                    axis: 1,
-                    start: 5,
-                    end: 60,
-                },
-                vec![inp(&[40, 100])],
-                1e-6,
-            ),
-            true,
-        ),
+        (slice(&[40, 100], 1, 5, 60), true),
         (
             case(Op::Concat { axis: 1 }, vec![inp(&[20, 50]), inp(&[20, 70])], 1e-6),
             true,

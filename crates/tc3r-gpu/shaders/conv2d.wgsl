@@ -19,7 +19,8 @@
 // weight loads per 192 FMAs). Otherwise the 8 pixels are consecutive in N (any kernel,
 // stride, batch; 16 loads per 64 FMAs).
 //
-// The conv2d entry point is in one of two small files appended to this one (see pipeline.rs):
+// The tile (tile.wgsl) and the conv2d entry point, in one of two small files, are appended to
+// this one (see pipeline.rs):
 // conv2d_entry.wgsl runs anywhere; conv2d_subgroup.wgsl, for devices with subgroups of one
 // fixed size S >= 8, makes each subgroup one row of S invocations (the same 8 output channels,
 // S pixel tiles), whose lanes load one ROW3 channel's 18 weight vec4s between them (3 loads
@@ -180,6 +181,92 @@ fn pack_w3(@builtin(local_invocation_index) i: u32, @builtin(workgroup_id) wid: 
     out[(ob * p.c + ci) * 72u + i] = load_w((min(ob * 8u + r, p.o - 1u) * p.c + ci) * 9u + k);
 }
 
+// Where a ROW3 tile's 10 inputs of one row (columns ox0 - 1 .. ox0 + 8) are for X4: one scalar
+// (l), two aligned vec4s (m, h) and one scalar (r), offsets clamped into the row, and whether
+// each is inside it.
+struct Cols10 {
+    om: u32,
+    oh: u32,
+    ol: u32,
+    orr: u32,
+    okm: bool,
+    okh: bool,
+    okl: bool,
+    okr: bool,
+}
+
+// The 10 inputs of one ROW3 tile in one input row: columns ix0 .. ix0 + 9 of row iy of the
+// plane at `base` (`rb` that row's clamped offset, `ok` whether iy is inside the image).
+struct Row10 {
+    x0: f32,
+    x1: f32,
+    x2: f32,
+    x3: f32,
+    x4: f32,
+    x5: f32,
+    x6: f32,
+    x7: f32,
+    x8: f32,
+    x9: f32,
+}
+
+fn load_row10(base: u32, rb: u32, ok: bool, iy: i32, ix0: i32, c: Cols10) -> Row10 {
+    if (X4) {
+        let m = select(vec4<f32>(0.0), x4[(rb + c.om) >> 2u], ok && c.okm);
+        let h = select(vec4<f32>(0.0), x4[(rb + c.oh) >> 2u], ok && c.okh);
+        let l = select(0.0, x[rb + c.ol], ok && c.okl);
+        let r = select(0.0, x[rb + c.orr], ok && c.okr);
+        return Row10(l, m.x, m.y, m.z, m.w, h.x, h.y, h.z, h.w, r);
+    }
+    return Row10(
+        load_x(base, iy, ix0 + 0),
+        load_x(base, iy, ix0 + 1),
+        load_x(base, iy, ix0 + 2),
+        load_x(base, iy, ix0 + 3),
+        load_x(base, iy, ix0 + 4),
+        load_x(base, iy, ix0 + 5),
+        load_x(base, iy, ix0 + 6),
+        load_x(base, iy, ix0 + 7),
+        load_x(base, iy, ix0 + 8),
+        load_x(base, iy, ix0 + 9),
+    );
+}
+
+// The tile += one kernel row: its three taps (kernel columns 0, 1, 2) times the tile's 8
+// pixels' inputs shifted by the column.
+fn row3_fma(t: Tile, r: Row10, t0: Tap, t1: Tap, t2: Tap) -> Tile {
+    let xl0 = vec4<f32>(r.x0, r.x1, r.x2, r.x3);
+    let xh0 = vec4<f32>(r.x4, r.x5, r.x6, r.x7);
+    let xl1 = vec4<f32>(r.x1, r.x2, r.x3, r.x4);
+    let xh1 = vec4<f32>(r.x5, r.x6, r.x7, r.x8);
+    let xl2 = vec4<f32>(r.x2, r.x3, r.x4, r.x5);
+    let xh2 = vec4<f32>(r.x6, r.x7, r.x8, r.x9);
+    let a0 = tile_fma(t, splat8(t0.a, t0.b), xl0, xh0);
+    let a1 = tile_fma(a0, splat8(t1.a, t1.b), xl1, xh1);
+    return tile_fma(a1, splat8(t2.a, t2.b), xl2, xh2);
+}
+
+// Stores tile row m of a ROW3 tile: pixels pix .. pix + 7 of output row (bi, oy), columns
+// ox0 .. ox0 + 7, masked to the real ones (`ok`: the row is).
+fn store_row3(m: u32, bi: u32, pix: u32, ok: bool, ox0: u32, lo: vec4<f32>, hi: vec4<f32>) {
+    for (var j = 0u; j < 4u; j++) {
+        store(m, bi, pix + j, ok && ox0 + j < p.wo, lo[j]);
+        store(m, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, hi[j]);
+    }
+}
+
+// Stores tile row m of a generic tile: flat pixels n0 .. n0 + 7 of N = B * Ho * Wo.
+fn store_pixels(m: u32, n0: u32, lo: vec4<f32>, hi: vec4<f32>) {
+    let HWo = p.ho * p.wo;
+    let N = p.batch * HWo;
+    for (var j = 0u; j < 4u; j++) {
+        let ga = n0 + j;
+        let gb = n0 + 4u + j;
+        store(m, ga / HWo, ga % HWo, ga < N, lo[j]);
+        store(m, gb / HWo, gb % HWo, gb < N, hi[j]);
+    }
+}
+
 // The tile of invocation (lx, ly) of workgroup wid; `lane` is passed on to taps9.
 fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     let M = p.o;
@@ -202,22 +289,7 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     let wrs = WRows(wr0, wr1, wr2, wr3, wr4, wr5, wr6, wr7);
     // The weight row a subgroup lane loads for the others (conv2d_subgroup.wgsl).
     let wm = (p.o0 + min(m0 + (lane & 7u), M - 1u)) * K + k0;
-    var c0a = vec4<f32>(0.0);
-    var c0b = vec4<f32>(0.0);
-    var c1a = vec4<f32>(0.0);
-    var c1b = vec4<f32>(0.0);
-    var c2a = vec4<f32>(0.0);
-    var c2b = vec4<f32>(0.0);
-    var c3a = vec4<f32>(0.0);
-    var c3b = vec4<f32>(0.0);
-    var c4a = vec4<f32>(0.0);
-    var c4b = vec4<f32>(0.0);
-    var c5a = vec4<f32>(0.0);
-    var c5b = vec4<f32>(0.0);
-    var c6a = vec4<f32>(0.0);
-    var c6b = vec4<f32>(0.0);
-    var c7a = vec4<f32>(0.0);
-    var c7b = vec4<f32>(0.0);
+    var acc = Tile();
     if (ROW3) {
         // Tile t: output row `row` (over batch * Ho), columns ox0 .. ox0 + 7.
         let tpr = (p.wo + TN - 1u) / TN;
@@ -246,349 +318,26 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
         let iy2 = i32(oy + 2u) - i32(p.pad_top);
         let ok2 = iy2 >= 0 && iy2 < i32(p.h);
         let ry2 = u32(clamp(iy2, 0, i32(p.h) - 1)) * W;
-        // The three kernel rows are written out on purpose: as a `for ky` loop llvmpipe keeps the
+        let cols = Cols10(om, oh, ol, orr, okm, okh, okl, okr);
+        // The three kernel rows are three calls on purpose: as a `for ky` loop llvmpipe keeps the
         // loop, and the 3x3 convs measured 10-30% slower (tc3r-bench --ops-only --quick).
         for (var ci = 0u; ci < C; ci++) {
             let base = (bi * C + ci) * HW;
             let w9 = taps9(tb + ci * 9u, lane);
-            {
-                var x0 = 0.0;
-                var x1 = 0.0;
-                var x2 = 0.0;
-                var x3 = 0.0;
-                var x4v = 0.0;
-                var x5 = 0.0;
-                var x6 = 0.0;
-                var x7 = 0.0;
-                var x8 = 0.0;
-                var x9 = 0.0;
-                if (X4) {
-                    let rb = base + ry0;
-                    let m = select(vec4<f32>(0.0), x4[(rb + om) >> 2u], ok0 && okm);
-                    let h = select(vec4<f32>(0.0), x4[(rb + oh) >> 2u], ok0 && okh);
-                    x0 = select(0.0, x[rb + ol], ok0 && okl);
-                    x9 = select(0.0, x[rb + orr], ok0 && okr);
-                    x1 = m.x;
-                    x2 = m.y;
-                    x3 = m.z;
-                    x4v = m.w;
-                    x5 = h.x;
-                    x6 = h.y;
-                    x7 = h.z;
-                    x8 = h.w;
-                } else {
-                    x0 = load_x(base, iy0, ix0 + 0);
-                    x1 = load_x(base, iy0, ix0 + 1);
-                    x2 = load_x(base, iy0, ix0 + 2);
-                    x3 = load_x(base, iy0, ix0 + 3);
-                    x4v = load_x(base, iy0, ix0 + 4);
-                    x5 = load_x(base, iy0, ix0 + 5);
-                    x6 = load_x(base, iy0, ix0 + 6);
-                    x7 = load_x(base, iy0, ix0 + 7);
-                    x8 = load_x(base, iy0, ix0 + 8);
-                    x9 = load_x(base, iy0, ix0 + 9);
-                }
-                let t0 = w9.t0;
-                let wa0 = t0.a;
-                let wb0 = t0.b;
-                let t1 = w9.t1;
-                let wa1 = t1.a;
-                let wb1 = t1.b;
-                let t2 = w9.t2;
-                let wa2 = t2.a;
-                let wb2 = t2.b;
-                let xl0 = vec4<f32>(x0, x1, x2, x3);
-                let xh0 = vec4<f32>(x4v, x5, x6, x7);
-                let xl1 = vec4<f32>(x1, x2, x3, x4v);
-                let xh1 = vec4<f32>(x5, x6, x7, x8);
-                let xl2 = vec4<f32>(x2, x3, x4v, x5);
-                let xh2 = vec4<f32>(x6, x7, x8, x9);
-                c0a = fma(vec4<f32>(wa0.x), xl0, c0a);
-                c0b = fma(vec4<f32>(wa0.x), xh0, c0b);
-                c1a = fma(vec4<f32>(wa0.y), xl0, c1a);
-                c1b = fma(vec4<f32>(wa0.y), xh0, c1b);
-                c2a = fma(vec4<f32>(wa0.z), xl0, c2a);
-                c2b = fma(vec4<f32>(wa0.z), xh0, c2b);
-                c3a = fma(vec4<f32>(wa0.w), xl0, c3a);
-                c3b = fma(vec4<f32>(wa0.w), xh0, c3b);
-                c4a = fma(vec4<f32>(wb0.x), xl0, c4a);
-                c4b = fma(vec4<f32>(wb0.x), xh0, c4b);
-                c5a = fma(vec4<f32>(wb0.y), xl0, c5a);
-                c5b = fma(vec4<f32>(wb0.y), xh0, c5b);
-                c6a = fma(vec4<f32>(wb0.z), xl0, c6a);
-                c6b = fma(vec4<f32>(wb0.z), xh0, c6b);
-                c7a = fma(vec4<f32>(wb0.w), xl0, c7a);
-                c7b = fma(vec4<f32>(wb0.w), xh0, c7b);
-                c0a = fma(vec4<f32>(wa1.x), xl1, c0a);
-                c0b = fma(vec4<f32>(wa1.x), xh1, c0b);
-                c1a = fma(vec4<f32>(wa1.y), xl1, c1a);
-                c1b = fma(vec4<f32>(wa1.y), xh1, c1b);
-                c2a = fma(vec4<f32>(wa1.z), xl1, c2a);
-                c2b = fma(vec4<f32>(wa1.z), xh1, c2b);
-                c3a = fma(vec4<f32>(wa1.w), xl1, c3a);
-                c3b = fma(vec4<f32>(wa1.w), xh1, c3b);
-                c4a = fma(vec4<f32>(wb1.x), xl1, c4a);
-                c4b = fma(vec4<f32>(wb1.x), xh1, c4b);
-                c5a = fma(vec4<f32>(wb1.y), xl1, c5a);
-                c5b = fma(vec4<f32>(wb1.y), xh1, c5b);
-                c6a = fma(vec4<f32>(wb1.z), xl1, c6a);
-                c6b = fma(vec4<f32>(wb1.z), xh1, c6b);
-                c7a = fma(vec4<f32>(wb1.w), xl1, c7a);
-                c7b = fma(vec4<f32>(wb1.w), xh1, c7b);
-                c0a = fma(vec4<f32>(wa2.x), xl2, c0a);
-                c0b = fma(vec4<f32>(wa2.x), xh2, c0b);
-                c1a = fma(vec4<f32>(wa2.y), xl2, c1a);
-                c1b = fma(vec4<f32>(wa2.y), xh2, c1b);
-                c2a = fma(vec4<f32>(wa2.z), xl2, c2a);
-                c2b = fma(vec4<f32>(wa2.z), xh2, c2b);
-                c3a = fma(vec4<f32>(wa2.w), xl2, c3a);
-                c3b = fma(vec4<f32>(wa2.w), xh2, c3b);
-                c4a = fma(vec4<f32>(wb2.x), xl2, c4a);
-                c4b = fma(vec4<f32>(wb2.x), xh2, c4b);
-                c5a = fma(vec4<f32>(wb2.y), xl2, c5a);
-                c5b = fma(vec4<f32>(wb2.y), xh2, c5b);
-                c6a = fma(vec4<f32>(wb2.z), xl2, c6a);
-                c6b = fma(vec4<f32>(wb2.z), xh2, c6b);
-                c7a = fma(vec4<f32>(wb2.w), xl2, c7a);
-                c7b = fma(vec4<f32>(wb2.w), xh2, c7b);
-            }
-            {
-                var x0 = 0.0;
-                var x1 = 0.0;
-                var x2 = 0.0;
-                var x3 = 0.0;
-                var x4v = 0.0;
-                var x5 = 0.0;
-                var x6 = 0.0;
-                var x7 = 0.0;
-                var x8 = 0.0;
-                var x9 = 0.0;
-                if (X4) {
-                    let rb = base + ry1;
-                    let m = select(vec4<f32>(0.0), x4[(rb + om) >> 2u], ok1 && okm);
-                    let h = select(vec4<f32>(0.0), x4[(rb + oh) >> 2u], ok1 && okh);
-                    x0 = select(0.0, x[rb + ol], ok1 && okl);
-                    x9 = select(0.0, x[rb + orr], ok1 && okr);
-                    x1 = m.x;
-                    x2 = m.y;
-                    x3 = m.z;
-                    x4v = m.w;
-                    x5 = h.x;
-                    x6 = h.y;
-                    x7 = h.z;
-                    x8 = h.w;
-                } else {
-                    x0 = load_x(base, iy1, ix0 + 0);
-                    x1 = load_x(base, iy1, ix0 + 1);
-                    x2 = load_x(base, iy1, ix0 + 2);
-                    x3 = load_x(base, iy1, ix0 + 3);
-                    x4v = load_x(base, iy1, ix0 + 4);
-                    x5 = load_x(base, iy1, ix0 + 5);
-                    x6 = load_x(base, iy1, ix0 + 6);
-                    x7 = load_x(base, iy1, ix0 + 7);
-                    x8 = load_x(base, iy1, ix0 + 8);
-                    x9 = load_x(base, iy1, ix0 + 9);
-                }
-                let t0 = w9.t3;
-                let wa0 = t0.a;
-                let wb0 = t0.b;
-                let t1 = w9.t4;
-                let wa1 = t1.a;
-                let wb1 = t1.b;
-                let t2 = w9.t5;
-                let wa2 = t2.a;
-                let wb2 = t2.b;
-                let xl0 = vec4<f32>(x0, x1, x2, x3);
-                let xh0 = vec4<f32>(x4v, x5, x6, x7);
-                let xl1 = vec4<f32>(x1, x2, x3, x4v);
-                let xh1 = vec4<f32>(x5, x6, x7, x8);
-                let xl2 = vec4<f32>(x2, x3, x4v, x5);
-                let xh2 = vec4<f32>(x6, x7, x8, x9);
-                c0a = fma(vec4<f32>(wa0.x), xl0, c0a);
-                c0b = fma(vec4<f32>(wa0.x), xh0, c0b);
-                c1a = fma(vec4<f32>(wa0.y), xl0, c1a);
-                c1b = fma(vec4<f32>(wa0.y), xh0, c1b);
-                c2a = fma(vec4<f32>(wa0.z), xl0, c2a);
-                c2b = fma(vec4<f32>(wa0.z), xh0, c2b);
-                c3a = fma(vec4<f32>(wa0.w), xl0, c3a);
-                c3b = fma(vec4<f32>(wa0.w), xh0, c3b);
-                c4a = fma(vec4<f32>(wb0.x), xl0, c4a);
-                c4b = fma(vec4<f32>(wb0.x), xh0, c4b);
-                c5a = fma(vec4<f32>(wb0.y), xl0, c5a);
-                c5b = fma(vec4<f32>(wb0.y), xh0, c5b);
-                c6a = fma(vec4<f32>(wb0.z), xl0, c6a);
-                c6b = fma(vec4<f32>(wb0.z), xh0, c6b);
-                c7a = fma(vec4<f32>(wb0.w), xl0, c7a);
-                c7b = fma(vec4<f32>(wb0.w), xh0, c7b);
-                c0a = fma(vec4<f32>(wa1.x), xl1, c0a);
-                c0b = fma(vec4<f32>(wa1.x), xh1, c0b);
-                c1a = fma(vec4<f32>(wa1.y), xl1, c1a);
-                c1b = fma(vec4<f32>(wa1.y), xh1, c1b);
-                c2a = fma(vec4<f32>(wa1.z), xl1, c2a);
-                c2b = fma(vec4<f32>(wa1.z), xh1, c2b);
-                c3a = fma(vec4<f32>(wa1.w), xl1, c3a);
-                c3b = fma(vec4<f32>(wa1.w), xh1, c3b);
-                c4a = fma(vec4<f32>(wb1.x), xl1, c4a);
-                c4b = fma(vec4<f32>(wb1.x), xh1, c4b);
-                c5a = fma(vec4<f32>(wb1.y), xl1, c5a);
-                c5b = fma(vec4<f32>(wb1.y), xh1, c5b);
-                c6a = fma(vec4<f32>(wb1.z), xl1, c6a);
-                c6b = fma(vec4<f32>(wb1.z), xh1, c6b);
-                c7a = fma(vec4<f32>(wb1.w), xl1, c7a);
-                c7b = fma(vec4<f32>(wb1.w), xh1, c7b);
-                c0a = fma(vec4<f32>(wa2.x), xl2, c0a);
-                c0b = fma(vec4<f32>(wa2.x), xh2, c0b);
-                c1a = fma(vec4<f32>(wa2.y), xl2, c1a);
-                c1b = fma(vec4<f32>(wa2.y), xh2, c1b);
-                c2a = fma(vec4<f32>(wa2.z), xl2, c2a);
-                c2b = fma(vec4<f32>(wa2.z), xh2, c2b);
-                c3a = fma(vec4<f32>(wa2.w), xl2, c3a);
-                c3b = fma(vec4<f32>(wa2.w), xh2, c3b);
-                c4a = fma(vec4<f32>(wb2.x), xl2, c4a);
-                c4b = fma(vec4<f32>(wb2.x), xh2, c4b);
-                c5a = fma(vec4<f32>(wb2.y), xl2, c5a);
-                c5b = fma(vec4<f32>(wb2.y), xh2, c5b);
-                c6a = fma(vec4<f32>(wb2.z), xl2, c6a);
-                c6b = fma(vec4<f32>(wb2.z), xh2, c6b);
-                c7a = fma(vec4<f32>(wb2.w), xl2, c7a);
-                c7b = fma(vec4<f32>(wb2.w), xh2, c7b);
-            }
-            {
-                var x0 = 0.0;
-                var x1 = 0.0;
-                var x2 = 0.0;
-                var x3 = 0.0;
-                var x4v = 0.0;
-                var x5 = 0.0;
-                var x6 = 0.0;
-                var x7 = 0.0;
-                var x8 = 0.0;
-                var x9 = 0.0;
-                if (X4) {
-                    let rb = base + ry2;
-                    let m = select(vec4<f32>(0.0), x4[(rb + om) >> 2u], ok2 && okm);
-                    let h = select(vec4<f32>(0.0), x4[(rb + oh) >> 2u], ok2 && okh);
-                    x0 = select(0.0, x[rb + ol], ok2 && okl);
-                    x9 = select(0.0, x[rb + orr], ok2 && okr);
-                    x1 = m.x;
-                    x2 = m.y;
-                    x3 = m.z;
-                    x4v = m.w;
-                    x5 = h.x;
-                    x6 = h.y;
-                    x7 = h.z;
-                    x8 = h.w;
-                } else {
-                    x0 = load_x(base, iy2, ix0 + 0);
-                    x1 = load_x(base, iy2, ix0 + 1);
-                    x2 = load_x(base, iy2, ix0 + 2);
-                    x3 = load_x(base, iy2, ix0 + 3);
-                    x4v = load_x(base, iy2, ix0 + 4);
-                    x5 = load_x(base, iy2, ix0 + 5);
-                    x6 = load_x(base, iy2, ix0 + 6);
-                    x7 = load_x(base, iy2, ix0 + 7);
-                    x8 = load_x(base, iy2, ix0 + 8);
-                    x9 = load_x(base, iy2, ix0 + 9);
-                }
-                let t0 = w9.t6;
-                let wa0 = t0.a;
-                let wb0 = t0.b;
-                let t1 = w9.t7;
-                let wa1 = t1.a;
-                let wb1 = t1.b;
-                let t2 = w9.t8;
-                let wa2 = t2.a;
-                let wb2 = t2.b;
-                let xl0 = vec4<f32>(x0, x1, x2, x3);
-                let xh0 = vec4<f32>(x4v, x5, x6, x7);
-                let xl1 = vec4<f32>(x1, x2, x3, x4v);
-                let xh1 = vec4<f32>(x5, x6, x7, x8);
-                let xl2 = vec4<f32>(x2, x3, x4v, x5);
-                let xh2 = vec4<f32>(x6, x7, x8, x9);
-                c0a = fma(vec4<f32>(wa0.x), xl0, c0a);
-                c0b = fma(vec4<f32>(wa0.x), xh0, c0b);
-                c1a = fma(vec4<f32>(wa0.y), xl0, c1a);
-                c1b = fma(vec4<f32>(wa0.y), xh0, c1b);
-                c2a = fma(vec4<f32>(wa0.z), xl0, c2a);
-                c2b = fma(vec4<f32>(wa0.z), xh0, c2b);
-                c3a = fma(vec4<f32>(wa0.w), xl0, c3a);
-                c3b = fma(vec4<f32>(wa0.w), xh0, c3b);
-                c4a = fma(vec4<f32>(wb0.x), xl0, c4a);
-                c4b = fma(vec4<f32>(wb0.x), xh0, c4b);
-                c5a = fma(vec4<f32>(wb0.y), xl0, c5a);
-                c5b = fma(vec4<f32>(wb0.y), xh0, c5b);
-                c6a = fma(vec4<f32>(wb0.z), xl0, c6a);
-                c6b = fma(vec4<f32>(wb0.z), xh0, c6b);
-                c7a = fma(vec4<f32>(wb0.w), xl0, c7a);
-                c7b = fma(vec4<f32>(wb0.w), xh0, c7b);
-                c0a = fma(vec4<f32>(wa1.x), xl1, c0a);
-                c0b = fma(vec4<f32>(wa1.x), xh1, c0b);
-                c1a = fma(vec4<f32>(wa1.y), xl1, c1a);
-                c1b = fma(vec4<f32>(wa1.y), xh1, c1b);
-                c2a = fma(vec4<f32>(wa1.z), xl1, c2a);
-                c2b = fma(vec4<f32>(wa1.z), xh1, c2b);
-                c3a = fma(vec4<f32>(wa1.w), xl1, c3a);
-                c3b = fma(vec4<f32>(wa1.w), xh1, c3b);
-                c4a = fma(vec4<f32>(wb1.x), xl1, c4a);
-                c4b = fma(vec4<f32>(wb1.x), xh1, c4b);
-                c5a = fma(vec4<f32>(wb1.y), xl1, c5a);
-                c5b = fma(vec4<f32>(wb1.y), xh1, c5b);
-                c6a = fma(vec4<f32>(wb1.z), xl1, c6a);
-                c6b = fma(vec4<f32>(wb1.z), xh1, c6b);
-                c7a = fma(vec4<f32>(wb1.w), xl1, c7a);
-                c7b = fma(vec4<f32>(wb1.w), xh1, c7b);
-                c0a = fma(vec4<f32>(wa2.x), xl2, c0a);
-                c0b = fma(vec4<f32>(wa2.x), xh2, c0b);
-                c1a = fma(vec4<f32>(wa2.y), xl2, c1a);
-                c1b = fma(vec4<f32>(wa2.y), xh2, c1b);
-                c2a = fma(vec4<f32>(wa2.z), xl2, c2a);
-                c2b = fma(vec4<f32>(wa2.z), xh2, c2b);
-                c3a = fma(vec4<f32>(wa2.w), xl2, c3a);
-                c3b = fma(vec4<f32>(wa2.w), xh2, c3b);
-                c4a = fma(vec4<f32>(wb2.x), xl2, c4a);
-                c4b = fma(vec4<f32>(wb2.x), xh2, c4b);
-                c5a = fma(vec4<f32>(wb2.y), xl2, c5a);
-                c5b = fma(vec4<f32>(wb2.y), xh2, c5b);
-                c6a = fma(vec4<f32>(wb2.z), xl2, c6a);
-                c6b = fma(vec4<f32>(wb2.z), xh2, c6b);
-                c7a = fma(vec4<f32>(wb2.w), xl2, c7a);
-                c7b = fma(vec4<f32>(wb2.w), xh2, c7b);
-            }
+            acc = row3_fma(acc, load_row10(base, base + ry0, ok0, iy0, ix0, cols), w9.t0, w9.t1, w9.t2);
+            acc = row3_fma(acc, load_row10(base, base + ry1, ok1, iy1, ix0, cols), w9.t3, w9.t4, w9.t5);
+            acc = row3_fma(acc, load_row10(base, base + ry2, ok2, iy2, ix0, cols), w9.t6, w9.t7, w9.t8);
         }
         let ok = row < p.batch * p.ho;
         let pix = oy * p.wo + ox0;
-        for (var j = 0u; j < 4u; j++) {
-            store(m0 + 0u, bi, pix + j, ok && ox0 + j < p.wo, c0a[j]);
-            store(m0 + 0u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c0b[j]);
-        }
-        for (var j = 0u; j < 4u; j++) {
-            store(m0 + 1u, bi, pix + j, ok && ox0 + j < p.wo, c1a[j]);
-            store(m0 + 1u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c1b[j]);
-        }
-        for (var j = 0u; j < 4u; j++) {
-            store(m0 + 2u, bi, pix + j, ok && ox0 + j < p.wo, c2a[j]);
-            store(m0 + 2u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c2b[j]);
-        }
-        for (var j = 0u; j < 4u; j++) {
-            store(m0 + 3u, bi, pix + j, ok && ox0 + j < p.wo, c3a[j]);
-            store(m0 + 3u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c3b[j]);
-        }
-        for (var j = 0u; j < 4u; j++) {
-            store(m0 + 4u, bi, pix + j, ok && ox0 + j < p.wo, c4a[j]);
-            store(m0 + 4u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c4b[j]);
-        }
-        for (var j = 0u; j < 4u; j++) {
-            store(m0 + 5u, bi, pix + j, ok && ox0 + j < p.wo, c5a[j]);
-            store(m0 + 5u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c5b[j]);
-        }
-        for (var j = 0u; j < 4u; j++) {
-            store(m0 + 6u, bi, pix + j, ok && ox0 + j < p.wo, c6a[j]);
-            store(m0 + 6u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c6b[j]);
-        }
-        for (var j = 0u; j < 4u; j++) {
-            store(m0 + 7u, bi, pix + j, ok && ox0 + j < p.wo, c7a[j]);
-            store(m0 + 7u, bi, pix + 4u + j, ok && ox0 + 4u + j < p.wo, c7b[j]);
-        }
+        store_row3(m0 + 0u, bi, pix, ok, ox0, acc.c0a, acc.c0b);
+        store_row3(m0 + 1u, bi, pix, ok, ox0, acc.c1a, acc.c1b);
+        store_row3(m0 + 2u, bi, pix, ok, ox0, acc.c2a, acc.c2b);
+        store_row3(m0 + 3u, bi, pix, ok, ox0, acc.c3a, acc.c3b);
+        store_row3(m0 + 4u, bi, pix, ok, ox0, acc.c4a, acc.c4b);
+        store_row3(m0 + 5u, bi, pix, ok, ox0, acc.c5a, acc.c5b);
+        store_row3(m0 + 6u, bi, pix, ok, ox0, acc.c6a, acc.c6b);
+        store_row3(m0 + 7u, bi, pix, ok, ox0, acc.c7a, acc.c7b);
         return;
     }
     // Pixels n0 .. n0 + 7 of N = B * Ho * Wo (clamped for loading).
@@ -635,81 +384,18 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
                 let dy = i32(ky);
                 let dx = i32(kx);
                 let wq = w8(wrs, wm, k);
-                let a0 = vec4<f32>(wq.a.x);
-                let a1 = vec4<f32>(wq.a.y);
-                let a2 = vec4<f32>(wq.a.z);
-                let a3 = vec4<f32>(wq.a.w);
-                let a4 = vec4<f32>(wq.b.x);
-                let a5 = vec4<f32>(wq.b.y);
-                let a6 = vec4<f32>(wq.b.z);
-                let a7 = vec4<f32>(wq.b.w);
                 let xl = vec4<f32>(load_x(b0 + plane, y0 + dy, z0 + dx), load_x(b1 + plane, y1 + dy, z1 + dx), load_x(b2 + plane, y2 + dy, z2 + dx), load_x(b3 + plane, y3 + dy, z3 + dx));
                 let xh = vec4<f32>(load_x(b4 + plane, y4 + dy, z4 + dx), load_x(b5 + plane, y5 + dy, z5 + dx), load_x(b6 + plane, y6 + dy, z6 + dx), load_x(b7 + plane, y7 + dy, z7 + dx));
-                c0a = fma(a0, xl, c0a);
-                c0b = fma(a0, xh, c0b);
-                c1a = fma(a1, xl, c1a);
-                c1b = fma(a1, xh, c1b);
-                c2a = fma(a2, xl, c2a);
-                c2b = fma(a2, xh, c2b);
-                c3a = fma(a3, xl, c3a);
-                c3b = fma(a3, xh, c3b);
-                c4a = fma(a4, xl, c4a);
-                c4b = fma(a4, xh, c4b);
-                c5a = fma(a5, xl, c5a);
-                c5b = fma(a5, xh, c5b);
-                c6a = fma(a6, xl, c6a);
-                c6b = fma(a6, xh, c6b);
-                c7a = fma(a7, xl, c7a);
-                c7b = fma(a7, xh, c7b);
+                acc = tile_fma(acc, splat8(wq.a, wq.b), xl, xh);
             }
         }
     }
-    for (var j = 0u; j < 4u; j++) {
-        let ga = n0 + j;
-        let gb = n0 + 4u + j;
-        store(m0 + 0u, ga / HWo, ga % HWo, ga < N, c0a[j]);
-        store(m0 + 0u, gb / HWo, gb % HWo, gb < N, c0b[j]);
-    }
-    for (var j = 0u; j < 4u; j++) {
-        let ga = n0 + j;
-        let gb = n0 + 4u + j;
-        store(m0 + 1u, ga / HWo, ga % HWo, ga < N, c1a[j]);
-        store(m0 + 1u, gb / HWo, gb % HWo, gb < N, c1b[j]);
-    }
-    for (var j = 0u; j < 4u; j++) {
-        let ga = n0 + j;
-        let gb = n0 + 4u + j;
-        store(m0 + 2u, ga / HWo, ga % HWo, ga < N, c2a[j]);
-        store(m0 + 2u, gb / HWo, gb % HWo, gb < N, c2b[j]);
-    }
-    for (var j = 0u; j < 4u; j++) {
-        let ga = n0 + j;
-        let gb = n0 + 4u + j;
-        store(m0 + 3u, ga / HWo, ga % HWo, ga < N, c3a[j]);
-        store(m0 + 3u, gb / HWo, gb % HWo, gb < N, c3b[j]);
-    }
-    for (var j = 0u; j < 4u; j++) {
-        let ga = n0 + j;
-        let gb = n0 + 4u + j;
-        store(m0 + 4u, ga / HWo, ga % HWo, ga < N, c4a[j]);
-        store(m0 + 4u, gb / HWo, gb % HWo, gb < N, c4b[j]);
-    }
-    for (var j = 0u; j < 4u; j++) {
-        let ga = n0 + j;
-        let gb = n0 + 4u + j;
-        store(m0 + 5u, ga / HWo, ga % HWo, ga < N, c5a[j]);
-        store(m0 + 5u, gb / HWo, gb % HWo, gb < N, c5b[j]);
-    }
-    for (var j = 0u; j < 4u; j++) {
-        let ga = n0 + j;
-        let gb = n0 + 4u + j;
-        store(m0 + 6u, ga / HWo, ga % HWo, ga < N, c6a[j]);
-        store(m0 + 6u, gb / HWo, gb % HWo, gb < N, c6b[j]);
-    }
-    for (var j = 0u; j < 4u; j++) {
-        let ga = n0 + j;
-        let gb = n0 + 4u + j;
-        store(m0 + 7u, ga / HWo, ga % HWo, ga < N, c7a[j]);
-        store(m0 + 7u, gb / HWo, gb % HWo, gb < N, c7b[j]);
-    }
+    store_pixels(m0 + 0u, n0, acc.c0a, acc.c0b);
+    store_pixels(m0 + 1u, n0, acc.c1a, acc.c1b);
+    store_pixels(m0 + 2u, n0, acc.c2a, acc.c2b);
+    store_pixels(m0 + 3u, n0, acc.c3a, acc.c3b);
+    store_pixels(m0 + 4u, n0, acc.c4a, acc.c4b);
+    store_pixels(m0 + 5u, n0, acc.c5a, acc.c5b);
+    store_pixels(m0 + 6u, n0, acc.c6a, acc.c6b);
+    store_pixels(m0 + 7u, n0, acc.c7a, acc.c7b);
 }

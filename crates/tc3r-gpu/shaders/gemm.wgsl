@@ -8,14 +8,15 @@
 // storage or workgroup-memory load is a per-lane scalar loop, so the cost is the number of
 // loads per FMA, and barriers (coroutine switches) are expensive. Each invocation therefore
 // reads A and B straight from storage (no workgroup memory, no barriers; the CPU caches do
-// the tiling) into an 8 x 8 register tile written out as named variables (private arrays
-// indexed by loop variables would become per-lane memory): 16 loads per 64 FMAs in the
+// the tiling) into an 8 x 8 register tile of named vec4 fields (`Tile` in tile.wgsl; private
+// arrays indexed by loop variables would become per-lane memory): 16 loads per 64 FMAs in the
 // scalar path, 16 vec4 loads per 256 FMAs in the vector path. Rows and columns past the edge
 // are clamped into range for loading and masked at the store, so the loop has no branches.
 // VEC4 (B_TRANS, K % 4 == 0 for f32 weights, K % 8 == 0 for f16/bf16): A and B rows are read
 // as vec4 (4 f32 or 8 packed halves per load); otherwise a scalar loop handles any shape.
 //
-// This file has no entry point: one of two small files is appended to it (see pipeline.rs).
+// This file has no entry point: tile.wgsl and one of two small files are appended to it (see
+// pipeline.rs).
 // gemm_entry.wgsl runs anywhere; gemm_subgroup.wgsl, for devices with subgroups of one fixed
 // size S >= 8, makes each subgroup one row of S invocations sharing the same 8 rows of A, so
 // lanes 0..7 load one row each and broadcast it (1 A load instead of 8 per step). Both define
@@ -78,18 +79,6 @@ fn load_c(i: u32) -> f32 {
     return unpack_elem(c[i >> 1u], (i & 1u) == 1u, C_DTYPE);
 }
 
-// Eight rows of A at one vec4 position along K (see a_rows in the entry files).
-struct Rows8 {
-    r0: vec4<f32>,
-    r1: vec4<f32>,
-    r2: vec4<f32>,
-    r3: vec4<f32>,
-    r4: vec4<f32>,
-    r5: vec4<f32>,
-    r6: vec4<f32>,
-    r7: vec4<f32>,
-}
-
 // Eight consecutive weights from four packed words: elements 0..3 in lo, 4..7 in hi.
 struct Half8 {
     lo: vec4<f32>,
@@ -115,6 +104,40 @@ fn dot4(acc: vec4<f32>, av: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f3
     r = fma(vec4<f32>(av.y), vec4<f32>(b0.y, b1.y, b2.y, b3.y), r);
     r = fma(vec4<f32>(av.z), vec4<f32>(b0.z, b1.z, b2.z, b3.z), r);
     return fma(vec4<f32>(av.w), vec4<f32>(b0.w, b1.w, b2.w, b3.w), r);
+}
+
+// The tile (tile.wgsl) += the 8 rows `ar` of A times the 8 columns b0..b7 of B^T at one vec4
+// position along K.
+fn tile_dot4(
+    t: Tile,
+    ar: Rows8,
+    b0: vec4<f32>,
+    b1: vec4<f32>,
+    b2: vec4<f32>,
+    b3: vec4<f32>,
+    b4: vec4<f32>,
+    b5: vec4<f32>,
+    b6: vec4<f32>,
+    b7: vec4<f32>,
+) -> Tile {
+    return Tile(
+        dot4(t.c0a, ar.r0, b0, b1, b2, b3),
+        dot4(t.c0b, ar.r0, b4, b5, b6, b7),
+        dot4(t.c1a, ar.r1, b0, b1, b2, b3),
+        dot4(t.c1b, ar.r1, b4, b5, b6, b7),
+        dot4(t.c2a, ar.r2, b0, b1, b2, b3),
+        dot4(t.c2b, ar.r2, b4, b5, b6, b7),
+        dot4(t.c3a, ar.r3, b0, b1, b2, b3),
+        dot4(t.c3b, ar.r3, b4, b5, b6, b7),
+        dot4(t.c4a, ar.r4, b0, b1, b2, b3),
+        dot4(t.c4b, ar.r4, b4, b5, b6, b7),
+        dot4(t.c5a, ar.r5, b0, b1, b2, b3),
+        dot4(t.c5b, ar.r5, b4, b5, b6, b7),
+        dot4(t.c6a, ar.r6, b0, b1, b2, b3),
+        dot4(t.c6b, ar.r6, b4, b5, b6, b7),
+        dot4(t.c7a, ar.r7, b0, b1, b2, b3),
+        dot4(t.c7b, ar.r7, b4, b5, b6, b7),
+    );
 }
 
 fn tanh_safe(x: f32) -> f32 {
@@ -174,22 +197,7 @@ fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     let s5 = min(n0 + 5u, N - 1u);
     let s6 = min(n0 + 6u, N - 1u);
     let s7 = min(n0 + 7u, N - 1u);
-    var c0a = vec4<f32>(0.0);
-    var c0b = vec4<f32>(0.0);
-    var c1a = vec4<f32>(0.0);
-    var c1b = vec4<f32>(0.0);
-    var c2a = vec4<f32>(0.0);
-    var c2b = vec4<f32>(0.0);
-    var c3a = vec4<f32>(0.0);
-    var c3b = vec4<f32>(0.0);
-    var c4a = vec4<f32>(0.0);
-    var c4b = vec4<f32>(0.0);
-    var c5a = vec4<f32>(0.0);
-    var c5b = vec4<f32>(0.0);
-    var c6a = vec4<f32>(0.0);
-    var c6b = vec4<f32>(0.0);
-    var c7a = vec4<f32>(0.0);
-    var c7b = vec4<f32>(0.0);
+    var acc = Tile();
     if (VEC4 && W_DTYPE == DTYPE_F32) {
         // 4 k per step: 8 + 8 vec4 loads, 256 FMAs.
         let K4 = K / 4u;
@@ -203,14 +211,6 @@ fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
         let rb7 = s7 * K4;
         for (var kq = 0u; kq < K4; kq++) {
             let ar = a_rows(m0, kq, lane);
-            let a0 = ar.r0;
-            let a1 = ar.r1;
-            let a2 = ar.r2;
-            let a3 = ar.r3;
-            let a4 = ar.r4;
-            let a5 = ar.r5;
-            let a6 = ar.r6;
-            let a7 = ar.r7;
             let b0 = bitcast<vec4<f32>>(b[rb0 + kq]);
             let b1 = bitcast<vec4<f32>>(b[rb1 + kq]);
             let b2 = bitcast<vec4<f32>>(b[rb2 + kq]);
@@ -219,22 +219,7 @@ fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
             let b5 = bitcast<vec4<f32>>(b[rb5 + kq]);
             let b6 = bitcast<vec4<f32>>(b[rb6 + kq]);
             let b7 = bitcast<vec4<f32>>(b[rb7 + kq]);
-            c0a = dot4(c0a, a0, b0, b1, b2, b3);
-            c0b = dot4(c0b, a0, b4, b5, b6, b7);
-            c1a = dot4(c1a, a1, b0, b1, b2, b3);
-            c1b = dot4(c1b, a1, b4, b5, b6, b7);
-            c2a = dot4(c2a, a2, b0, b1, b2, b3);
-            c2b = dot4(c2b, a2, b4, b5, b6, b7);
-            c3a = dot4(c3a, a3, b0, b1, b2, b3);
-            c3b = dot4(c3b, a3, b4, b5, b6, b7);
-            c4a = dot4(c4a, a4, b0, b1, b2, b3);
-            c4b = dot4(c4b, a4, b4, b5, b6, b7);
-            c5a = dot4(c5a, a5, b0, b1, b2, b3);
-            c5b = dot4(c5b, a5, b4, b5, b6, b7);
-            c6a = dot4(c6a, a6, b0, b1, b2, b3);
-            c6b = dot4(c6b, a6, b4, b5, b6, b7);
-            c7a = dot4(c7a, a7, b0, b1, b2, b3);
-            c7b = dot4(c7b, a7, b4, b5, b6, b7);
+            acc = tile_dot4(acc, ar, b0, b1, b2, b3, b4, b5, b6, b7);
         }
     } else if (VEC4) {
         // 8 k per step: 16 vec4 loads of A and 8 of packed B, 512 FMAs.
@@ -257,72 +242,22 @@ fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
             let b5 = unpack8(b[rb5 + ko]);
             let b6 = unpack8(b[rb6 + ko]);
             let b7 = unpack8(b[rb7 + ko]);
-            {
-                let ar = a_rows(m0, 2u * ko, lane);
-                let a0 = ar.r0;
-                let a1 = ar.r1;
-                let a2 = ar.r2;
-                let a3 = ar.r3;
-                let a4 = ar.r4;
-                let a5 = ar.r5;
-                let a6 = ar.r6;
-                let a7 = ar.r7;
-                c0a = dot4(c0a, a0, b0.lo, b1.lo, b2.lo, b3.lo);
-                c0b = dot4(c0b, a0, b4.lo, b5.lo, b6.lo, b7.lo);
-                c1a = dot4(c1a, a1, b0.lo, b1.lo, b2.lo, b3.lo);
-                c1b = dot4(c1b, a1, b4.lo, b5.lo, b6.lo, b7.lo);
-                c2a = dot4(c2a, a2, b0.lo, b1.lo, b2.lo, b3.lo);
-                c2b = dot4(c2b, a2, b4.lo, b5.lo, b6.lo, b7.lo);
-                c3a = dot4(c3a, a3, b0.lo, b1.lo, b2.lo, b3.lo);
-                c3b = dot4(c3b, a3, b4.lo, b5.lo, b6.lo, b7.lo);
-                c4a = dot4(c4a, a4, b0.lo, b1.lo, b2.lo, b3.lo);
-                c4b = dot4(c4b, a4, b4.lo, b5.lo, b6.lo, b7.lo);
-                c5a = dot4(c5a, a5, b0.lo, b1.lo, b2.lo, b3.lo);
-                c5b = dot4(c5b, a5, b4.lo, b5.lo, b6.lo, b7.lo);
-                c6a = dot4(c6a, a6, b0.lo, b1.lo, b2.lo, b3.lo);
-                c6b = dot4(c6b, a6, b4.lo, b5.lo, b6.lo, b7.lo);
-                c7a = dot4(c7a, a7, b0.lo, b1.lo, b2.lo, b3.lo);
-                c7b = dot4(c7b, a7, b4.lo, b5.lo, b6.lo, b7.lo);
-            }
-            {
-                let ar = a_rows(m0, 2u * ko + 1u, lane);
-                let a0 = ar.r0;
-                let a1 = ar.r1;
-                let a2 = ar.r2;
-                let a3 = ar.r3;
-                let a4 = ar.r4;
-                let a5 = ar.r5;
-                let a6 = ar.r6;
-                let a7 = ar.r7;
-                c0a = dot4(c0a, a0, b0.hi, b1.hi, b2.hi, b3.hi);
-                c0b = dot4(c0b, a0, b4.hi, b5.hi, b6.hi, b7.hi);
-                c1a = dot4(c1a, a1, b0.hi, b1.hi, b2.hi, b3.hi);
-                c1b = dot4(c1b, a1, b4.hi, b5.hi, b6.hi, b7.hi);
-                c2a = dot4(c2a, a2, b0.hi, b1.hi, b2.hi, b3.hi);
-                c2b = dot4(c2b, a2, b4.hi, b5.hi, b6.hi, b7.hi);
-                c3a = dot4(c3a, a3, b0.hi, b1.hi, b2.hi, b3.hi);
-                c3b = dot4(c3b, a3, b4.hi, b5.hi, b6.hi, b7.hi);
-                c4a = dot4(c4a, a4, b0.hi, b1.hi, b2.hi, b3.hi);
-                c4b = dot4(c4b, a4, b4.hi, b5.hi, b6.hi, b7.hi);
-                c5a = dot4(c5a, a5, b0.hi, b1.hi, b2.hi, b3.hi);
-                c5b = dot4(c5b, a5, b4.hi, b5.hi, b6.hi, b7.hi);
-                c6a = dot4(c6a, a6, b0.hi, b1.hi, b2.hi, b3.hi);
-                c6b = dot4(c6b, a6, b4.hi, b5.hi, b6.hi, b7.hi);
-                c7a = dot4(c7a, a7, b0.hi, b1.hi, b2.hi, b3.hi);
-                c7b = dot4(c7b, a7, b4.hi, b5.hi, b6.hi, b7.hi);
-            }
+            acc = tile_dot4(acc, a_rows(m0, 2u * ko, lane), b0.lo, b1.lo, b2.lo, b3.lo, b4.lo, b5.lo, b6.lo, b7.lo);
+            acc = tile_dot4(acc, a_rows(m0, 2u * ko + 1u, lane), b0.hi, b1.hi, b2.hi, b3.hi, b4.hi, b5.hi, b6.hi, b7.hi);
         }
     } else {
         // Any shape and layout: one k per step, 16 scalar loads, 64 FMAs.
         for (var kk = 0u; kk < K; kk++) {
-            let a0 = vec4<f32>(load_a(r0 * K + kk));
-            let a1 = vec4<f32>(load_a(r1 * K + kk));
-            let a2 = vec4<f32>(load_a(r2 * K + kk));
-            let a3 = vec4<f32>(load_a(r3 * K + kk));
-            let a4 = vec4<f32>(load_a(r4 * K + kk));
-            let a5 = vec4<f32>(load_a(r5 * K + kk));
-            let a6 = vec4<f32>(load_a(r6 * K + kk));
-            let a7 = vec4<f32>(load_a(r7 * K + kk));
+            let ar = Rows8(
+                vec4<f32>(load_a(r0 * K + kk)),
+                vec4<f32>(load_a(r1 * K + kk)),
+                vec4<f32>(load_a(r2 * K + kk)),
+                vec4<f32>(load_a(r3 * K + kk)),
+                vec4<f32>(load_a(r4 * K + kk)),
+                vec4<f32>(load_a(r5 * K + kk)),
+                vec4<f32>(load_a(r6 * K + kk)),
+                vec4<f32>(load_a(r7 * K + kk)),
+            );
             var bl: vec4<f32>;
             var bh: vec4<f32>;
             if (B_TRANS) {
@@ -333,39 +268,24 @@ fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
                 bl = vec4<f32>(load_b(row + s0), load_b(row + s1), load_b(row + s2), load_b(row + s3));
                 bh = vec4<f32>(load_b(row + s4), load_b(row + s5), load_b(row + s6), load_b(row + s7));
             }
-            c0a = fma(a0, bl, c0a);
-            c0b = fma(a0, bh, c0b);
-            c1a = fma(a1, bl, c1a);
-            c1b = fma(a1, bh, c1b);
-            c2a = fma(a2, bl, c2a);
-            c2b = fma(a2, bh, c2b);
-            c3a = fma(a3, bl, c3a);
-            c3b = fma(a3, bh, c3b);
-            c4a = fma(a4, bl, c4a);
-            c4b = fma(a4, bh, c4b);
-            c5a = fma(a5, bl, c5a);
-            c5b = fma(a5, bh, c5b);
-            c6a = fma(a6, bl, c6a);
-            c6b = fma(a6, bh, c6b);
-            c7a = fma(a7, bl, c7a);
-            c7b = fma(a7, bh, c7b);
+            acc = tile_fma(acc, ar, bl, bh);
         }
     }
 
-    store(m0 + 0u, n0, c0a);
-    store(m0 + 0u, n0 + 4u, c0b);
-    store(m0 + 1u, n0, c1a);
-    store(m0 + 1u, n0 + 4u, c1b);
-    store(m0 + 2u, n0, c2a);
-    store(m0 + 2u, n0 + 4u, c2b);
-    store(m0 + 3u, n0, c3a);
-    store(m0 + 3u, n0 + 4u, c3b);
-    store(m0 + 4u, n0, c4a);
-    store(m0 + 4u, n0 + 4u, c4b);
-    store(m0 + 5u, n0, c5a);
-    store(m0 + 5u, n0 + 4u, c5b);
-    store(m0 + 6u, n0, c6a);
-    store(m0 + 6u, n0 + 4u, c6b);
-    store(m0 + 7u, n0, c7a);
-    store(m0 + 7u, n0 + 4u, c7b);
+    store(m0 + 0u, n0, acc.c0a);
+    store(m0 + 0u, n0 + 4u, acc.c0b);
+    store(m0 + 1u, n0, acc.c1a);
+    store(m0 + 1u, n0 + 4u, acc.c1b);
+    store(m0 + 2u, n0, acc.c2a);
+    store(m0 + 2u, n0 + 4u, acc.c2b);
+    store(m0 + 3u, n0, acc.c3a);
+    store(m0 + 3u, n0 + 4u, acc.c3b);
+    store(m0 + 4u, n0, acc.c4a);
+    store(m0 + 4u, n0 + 4u, acc.c4b);
+    store(m0 + 5u, n0, acc.c5a);
+    store(m0 + 5u, n0 + 4u, acc.c5b);
+    store(m0 + 6u, n0, acc.c6a);
+    store(m0 + 6u, n0 + 4u, acc.c6b);
+    store(m0 + 7u, n0, acc.c7a);
+    store(m0 + 7u, n0 + 4u, acc.c7b);
 }

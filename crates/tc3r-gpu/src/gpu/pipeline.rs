@@ -5,10 +5,11 @@ use std::sync::{Arc, Mutex};
 
 use crate::{Error, Result};
 
-/// A WGSL shader: one file of the crate's `shaders/`, or a body file with an entry-point file appended.
+/// A WGSL shader: one file of the crate's `shaders/`, or a body file with others appended (the
+/// shared register tile, an entry point).
 #[derive(Clone, Copy, Debug)]
 pub struct Shader {
-    /// The file name, or `body.wgsl+entry.wgsl`.
+    /// The file name, or `body.wgsl+part.wgsl+...`.
     pub name: &'static str,
     /// The text of its files, without the mode-code constants (see [`Shader::wgsl`]).
     pub source: &'static str,
@@ -36,24 +37,26 @@ macro_rules! shader {
             parts: &[$file],
         };
     };
-    ($ident:ident, $body:literal + $entry:literal) => {
+    ($ident:ident, $body:literal $(+ $part:literal)+) => {
         pub const $ident: Shader = Shader {
-            name: concat!($body, "+", $entry),
+            name: concat!($body $(, "+", $part)+),
             source: concat!(
-                include_str!(concat!("../../shaders/", $body)),
-                include_str!(concat!("../../shaders/", $entry))
+                include_str!(concat!("../../shaders/", $body))
+                $(, include_str!(concat!("../../shaders/", $part)))+
             ),
-            parts: &[$body, $entry],
+            parts: &[$body $(, $part)+],
         };
     };
 }
 
-shader!(GEMM, "gemm.wgsl" + "gemm_entry.wgsl");
+// The register-tiled kernels: a body, the 8 x 8 tile they share (`tile.wgsl`) and one of two
+// entry points.
+shader!(GEMM, "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl");
 // GEMM for devices with subgroups of one fixed size (see `shaders/gemm_subgroup.wgsl`).
-shader!(GEMM_SUBGROUP, "gemm.wgsl" + "gemm_subgroup.wgsl");
-shader!(CONV2D, "conv2d.wgsl" + "conv2d_entry.wgsl");
+shader!(GEMM_SUBGROUP, "gemm.wgsl" + "tile.wgsl" + "gemm_subgroup.wgsl");
+shader!(CONV2D, "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl");
 // conv2d for devices with subgroups of one fixed size (see `shaders/conv2d_subgroup.wgsl`).
-shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "conv2d_subgroup.wgsl");
+shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "tile.wgsl" + "conv2d_subgroup.wgsl");
 shader!(ATTENTION, "attention.wgsl" + "attention_entry.wgsl");
 // Attention for devices with subgroups of exactly 8 (see `shaders/attention_subgroup.wgsl`).
 shader!(ATTENTION_SUBGROUP, "attention.wgsl" + "attention_subgroup.wgsl");

@@ -5,42 +5,58 @@ use std::sync::{Arc, Mutex};
 
 use crate::{Error, Result};
 
-/// A WGSL shader: one file of `shaders/`, or a body file with an entry-point file appended.
+/// A WGSL shader: one file of the crate's `shaders/`, or a body file with others appended (the
+/// shared register tile, an entry point).
 #[derive(Clone, Copy, Debug)]
 pub struct Shader {
-    /// The file name, or `body.wgsl+entry.wgsl`.
+    /// The file name, or `body.wgsl+part.wgsl+...`.
     pub name: &'static str,
+    /// The text of its files, without the mode-code constants (see [`Shader::wgsl`]).
     pub source: &'static str,
     /// The files of `shaders/` it is made of, in order.
     pub parts: &'static [&'static str],
+}
+
+impl Shader {
+    /// The module compiled and validated: [`Shader::source`] completed with the `const`
+    /// declarations of the mode codes the Rust side sends (`DTYPE_F32`, `ACT_GELU`, ...; one
+    /// table, `gpu::codes`).
+    pub fn wgsl(&self) -> String {
+        let mut s = String::with_capacity(self.source.len() + 1024);
+        s.push_str(self.source);
+        s.push_str(&super::codes::wgsl_prelude());
+        s
+    }
 }
 
 macro_rules! shader {
     ($ident:ident, $file:literal) => {
         pub const $ident: Shader = Shader {
             name: $file,
-            source: include_str!(concat!("../../../../shaders/", $file)),
+            source: include_str!(concat!("../../shaders/", $file)),
             parts: &[$file],
         };
     };
-    ($ident:ident, $body:literal + $entry:literal) => {
+    ($ident:ident, $body:literal $(+ $part:literal)+) => {
         pub const $ident: Shader = Shader {
-            name: concat!($body, "+", $entry),
+            name: concat!($body $(, "+", $part)+),
             source: concat!(
-                include_str!(concat!("../../../../shaders/", $body)),
-                include_str!(concat!("../../../../shaders/", $entry))
+                include_str!(concat!("../../shaders/", $body))
+                $(, include_str!(concat!("../../shaders/", $part)))+
             ),
-            parts: &[$body, $entry],
+            parts: &[$body $(, $part)+],
         };
     };
 }
 
-shader!(GEMM, "gemm.wgsl" + "gemm_entry.wgsl");
+// The register-tiled kernels: a body, the 8 x 8 tile they share (`tile.wgsl`) and one of two
+// entry points.
+shader!(GEMM, "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl");
 // GEMM for devices with subgroups of one fixed size (see `shaders/gemm_subgroup.wgsl`).
-shader!(GEMM_SUBGROUP, "gemm.wgsl" + "gemm_subgroup.wgsl");
-shader!(CONV2D, "conv2d.wgsl" + "conv2d_entry.wgsl");
+shader!(GEMM_SUBGROUP, "gemm.wgsl" + "tile.wgsl" + "gemm_subgroup.wgsl");
+shader!(CONV2D, "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl");
 // conv2d for devices with subgroups of one fixed size (see `shaders/conv2d_subgroup.wgsl`).
-shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "conv2d_subgroup.wgsl");
+shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "tile.wgsl" + "conv2d_subgroup.wgsl");
 shader!(ATTENTION, "attention.wgsl" + "attention_entry.wgsl");
 // Attention for devices with subgroups of exactly 8 (see `shaders/attention_subgroup.wgsl`).
 shader!(ATTENTION_SUBGROUP, "attention.wgsl" + "attention_subgroup.wgsl");
@@ -78,17 +94,18 @@ pub enum Bind {
     Uniform,
 }
 
-/// Parse and validate a WGSL source with naga (overrides left pending).
+/// Parse and validate a shader's [`Shader::wgsl`] with naga (overrides left pending).
 pub fn validate_wgsl(shader: &Shader) -> Result<naga::Module> {
-    let module = naga::front::wgsl::parse_str(shader.source).map_err(|e| Error::Shader {
+    let source = shader.wgsl();
+    let module = naga::front::wgsl::parse_str(&source).map_err(|e| Error::Shader {
         shader: shader.name.into(),
-        detail: e.emit_to_string(shader.source),
+        detail: e.emit_to_string(&source),
     })?;
     naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
         .validate(&module)
         .map_err(|e| Error::Shader {
             shader: shader.name.into(),
-            detail: e.emit_to_string(shader.source),
+            detail: e.emit_to_string(&source),
         })?;
     Ok(module)
 }
@@ -146,7 +163,7 @@ impl PipelineCache {
                     validate_wgsl(&shader)?;
                     let m = device.create_shader_module(wgpu::ShaderModuleDescriptor {
                         label: Some(shader.name),
-                        source: wgpu::ShaderSource::Wgsl(shader.source.into()),
+                        source: wgpu::ShaderSource::Wgsl(shader.wgsl().into()),
                     });
                     mods.insert(shader.name, m.clone());
                     m

@@ -3,7 +3,8 @@
 //! point is `shaders/attention_subgroup.wgsl` on devices whose subgroups are exactly 8 wide (the
 //! workgroup's size), else `shaders/attention_entry.wgsl`.
 
-use super::{shape_err, want_f32, Uniform};
+use super::{shape_err, u, uniform, want_f32};
+use crate::gpu::codes::SplitMode;
 use crate::gpu::pipeline::{Bind, ATTENTION, ATTENTION_SUBGROUP};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -16,7 +17,21 @@ const BQ: usize = 16;
 /// Output columns per workgroup (`DVC` in the shader); larger dv runs several chunks.
 const DVC: usize = 128;
 
-/// Op struct of the attention shader. Uniform: `nq, nk, h, d, dv, scale, _, _`.
+uniform!(
+    /// `Params` of `shaders/attention.wgsl`; `slot` is the stats slot a split piece writes.
+    AttentionParams {
+        nq: u32,
+        nk: u32,
+        h: u32,
+        d: u32,
+        dv: u32,
+        scale: f32,
+        slot: u32,
+        _p1: u32,
+    }
+);
+
+/// Op struct of the attention shader.
 pub(crate) struct Attention;
 
 impl Attention {
@@ -57,9 +72,18 @@ impl Attention {
         let window = be.binding_window();
         if [q, k, v, &out].iter().all(|t| t.byte_len() <= window) {
             let kernel = be.kernel(shader, "attention", BINDS, &consts)?;
-            let u = Uniform::new().u(nq).u(nk).u(h).u(d).u(dv).f(scale).u(0).u(0);
+            let params = AttentionParams {
+                nq: u(nq),
+                nk: u(nk),
+                h: u(h),
+                d: u(d),
+                dv: u(dv),
+                scale,
+                slot: 0,
+                _p1: 0,
+            };
             let groups = [nq.div_ceil(BQ) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
-            be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], u.bytes(), groups)?;
+            be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], &params, groups)?;
             return Ok(out);
         }
         // Per batch item, query pieces and, when its keys or values exceed a window, key
@@ -93,21 +117,20 @@ impl Attention {
             split::check_batch_aligned(OP, &q.shape, nq, &qrows, align)?;
             split::check_batch_aligned(OP, &k.shape, nk, &[kb, vb], align)?;
         }
-        let modes: &[u32] = match (&stats, kp.len()) {
-            (None, _) => &[0],
-            (Some(_), 1) => &[1],
-            _ => &[1, 2],
+        let modes: &[SplitMode] = match (&stats, kp.len()) {
+            (None, _) => &[SplitMode::None],
+            (Some(_), 1) => &[SplitMode::First],
+            _ => &[SplitMode::First, SplitMode::Later],
         };
-        let mut kernels = Vec::with_capacity(3);
-        for mode in 0..3u32 {
-            kernels.push(if !modes.contains(&mode) {
-                None
-            } else if mode == 0 {
-                Some(be.kernel(shader, "attention", BINDS, &consts)?)
+        let mut kernels = Vec::with_capacity(modes.len());
+        for &mode in modes {
+            let kernel = if mode == SplitMode::None {
+                be.kernel(shader, "attention", BINDS, &consts)?
             } else {
-                let c = [consts[0], consts[1], ("SPLIT", mode as f64)];
-                Some(be.kernel(shader, "attention", BINDS, &c)?)
-            });
+                let c = [consts[0], consts[1], ("SPLIT", mode.value())];
+                be.kernel(shader, "attention", BINDS, &c)?
+            };
+            kernels.push((mode, kernel));
         }
         for bi in 0..b {
             for &(qs, qe) in &qp {
@@ -115,22 +138,23 @@ impl Attention {
                 for (j, &(ks, ke)) in kp.iter().enumerate() {
                     let (k0, k1) = (bi * nk + ks, bi * nk + ke);
                     let mode = match (&stats, j) {
-                        (None, _) => 0,
-                        (Some(_), 0) => 1,
-                        _ => 2,
+                        (None, _) => SplitMode::None,
+                        (Some(_), 0) => SplitMode::First,
+                        _ => SplitMode::Later,
                     };
-                    let Some(kernel) = &kernels[mode] else {
+                    let Some((_, kernel)) = kernels.iter().find(|(m, _)| *m == mode) else {
                         continue;
                     };
-                    let u = Uniform::new()
-                        .u(qe - qs)
-                        .u(ke - ks)
-                        .u(h)
-                        .u(d)
-                        .u(dv)
-                        .f(scale)
-                        .u(j % 2)
-                        .u(0);
+                    let params = AttentionParams {
+                        nq: u(qe - qs),
+                        nk: u(ke - ks),
+                        h: u(h),
+                        d: u(d),
+                        dv: u(dv),
+                        scale,
+                        slot: u(j % 2),
+                        _p1: 0,
+                    };
                     let bufs = [
                         Some(Win::rows(q, q0, q1, qb)),
                         Some(Win::rows(k, k0, k1, kb)),
@@ -139,7 +163,7 @@ impl Attention {
                         stats.as_ref().map(|s| Win::rows(s, q0, q1, sb)),
                     ];
                     let groups = [(qe - qs).div_ceil(BQ) as u32, h as u32, dv.div_ceil(DVC) as u32];
-                    be.dispatch_win(OP, kernel, &bufs, u.bytes(), groups)?;
+                    be.dispatch_win(OP, kernel, &bufs, &params, groups)?;
                 }
             }
         }

@@ -1,19 +1,50 @@
 //! `shaders/elementwise.wgsl`: unary, binary, modulate, gated residual, timestep embedding.
 
-use super::{grid1d, rows_of, shape_err, want_f32, want_vec, Uniform, WG1D};
-use crate::gpu::pipeline::{Bind, ELEMENTWISE};
+use std::sync::Arc;
+
+use super::{grid1d, rows_of, shape_err, u, uniform, want_f32, want_vec, WG1D};
+use crate::gpu::codes::{BinaryCode, UnaryCode};
+use crate::gpu::pipeline::{Bind, Kernel, ELEMENTWISE};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Binary, DType, Result, TensorLike, Unary};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 
-/// Op struct of the elementwise shader. Uniform: `n, d, _, _, t, _, _, _`.
+uniform!(
+    /// `Params` of `shaders/elementwise.wgsl`: `n` outputs, broadcast rows of `d` (half the
+    /// dimension for the timestep embedding of `t`).
+    ElementwiseParams {
+        n: u32,
+        d: u32,
+        _p0: u32,
+        _p1: u32,
+        t: f32,
+        _p2: u32,
+        _p3: u32,
+        _p4: u32,
+    }
+);
+
+/// Op struct of the elementwise shader.
 pub(crate) struct Elementwise;
 
 impl Elementwise {
-    fn params(n: usize, d: usize, t: f32) -> Uniform {
-        Uniform::new().u(n).u(d).u(0).u(0).f(t).u(0).u(0).u(0)
+    /// The kernel of `entry`, with its `OP` code if it takes one.
+    fn kernel(be: &GpuBackend, entry: &'static str, code: Option<f64>) -> Result<Arc<Kernel>> {
+        match code {
+            Some(c) => be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", c)]),
+            None => be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64)]),
+        }
+    }
+
+    fn params(n: usize, d: usize, t: f32) -> ElementwiseParams {
+        ElementwiseParams {
+            n: u(n),
+            d: u(d),
+            t,
+            ..bytemuck::Zeroable::zeroed()
+        }
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -21,18 +52,18 @@ impl Elementwise {
         be: &GpuBackend,
         op: &'static str,
         entry: &'static str,
-        code: u32,
+        code: Option<f64>,
         inputs: [Option<&GpuTensor>; 3],
         out: &GpuTensor,
-        u: Uniform,
+        params: ElementwiseParams,
         threads: usize,
     ) -> Result<()> {
-        let k = be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", code as f64)])?;
+        let k = Self::kernel(be, entry, code)?;
         be.dispatch(
             op,
             &k,
             &[inputs[0], inputs[1], inputs[2], Some(out)],
-            u.bytes(),
+            &params,
             grid1d(threads, WG1D),
         )
     }
@@ -45,7 +76,7 @@ impl Elementwise {
         be: &GpuBackend,
         op: &'static str,
         entry: &'static str,
-        code: u32,
+        code: Option<f64>,
         inputs: [Option<&GpuTensor>; 3],
         rowwise: [bool; 3],
         out: &GpuTensor,
@@ -57,7 +88,7 @@ impl Elementwise {
         let Some(pieces) = split::row_chunks(be, op, &out.shape, rows, &[rb])? else {
             return Self::launch(be, op, entry, code, inputs, out, Self::params(n, d, 0.0), n);
         };
-        let k = be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", code as f64)])?;
+        let k = Self::kernel(be, entry, code)?;
         for (s, e) in pieces {
             let w = |i: usize| {
                 inputs[i].map(|t| {
@@ -70,7 +101,7 @@ impl Elementwise {
             };
             let m = (e - s) * d;
             let bufs = [w(0), w(1), w(2), Some(Win::rows(out, s, e, rb))];
-            be.dispatch_win(op, &k, &bufs, Self::params(m, d, 0.0).bytes(), grid1d(m, WG1D))?;
+            be.dispatch_win(op, &k, &bufs, &Self::params(m, d, 0.0), grid1d(m, WG1D))?;
         }
         Ok(())
     }
@@ -78,11 +109,7 @@ impl Elementwise {
     pub(crate) fn unary(be: &GpuBackend, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
         const OP: &str = "unary";
         want_f32(OP, "x", x)?;
-        let code = match op {
-            Unary::Gelu => 0,
-            Unary::Silu => 1,
-            Unary::Sigmoid => 2,
-        };
+        let code = Some(UnaryCode::from(op).value());
         let out = be.alloc(OP, &x.shape, DType::F32)?;
         Self::launch_rows(be, OP, "unary", code, [Some(x), None, None], [true; 3], &out, 1)?;
         Ok(out)
@@ -98,10 +125,7 @@ impl Elementwise {
                 format!("{op:?} needs identical shapes, got a {:?} and b {:?}", a.shape, b.shape),
             );
         }
-        let code = match op {
-            Binary::Add => 0,
-            Binary::Mul => 1,
-        };
+        let code = Some(BinaryCode::from(op).value());
         let out = be.alloc(OP, &a.shape, DType::F32)?;
         Self::launch_rows(be, OP, "binary", code, [Some(a), Some(b), None], [true; 3], &out, 1)?;
         Ok(out)
@@ -118,7 +142,7 @@ impl Elementwise {
             be,
             OP,
             "modulate",
-            0,
+            None,
             [Some(x), Some(shift), Some(scale)],
             [true, false, false],
             &out,
@@ -144,7 +168,7 @@ impl Elementwise {
             be,
             OP,
             "gated_residual",
-            0,
+            None,
             [Some(x), Some(gate), Some(y)],
             [true, false, true],
             &out,
@@ -163,7 +187,7 @@ impl Elementwise {
             be,
             OP,
             "timestep_embedding",
-            0,
+            None,
             [None, None, None],
             &out,
             Self::params(dim, dim / 2, t),

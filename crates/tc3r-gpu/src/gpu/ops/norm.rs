@@ -1,6 +1,7 @@
 //! `shaders/norm.wgsl`: LayerNorm, RMSNorm and fused LayerNorm + modulate, one workgroup per row.
 
-use super::{grid_rows, rows_of, want_f32, want_vec, Uniform};
+use super::{grid_rows, rows_of, u, uniform, want_f32, want_vec};
+use crate::gpu::codes::NormMode;
 use crate::gpu::pipeline::{Bind, NORM};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -8,7 +9,21 @@ use crate::{DType, Result};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 
-/// Op struct of the norm shader. Uniform: `rows, d, has_w, has_b, eps, _, _, _`.
+uniform!(
+    /// `Params` of `shaders/norm.wgsl`.
+    NormParams {
+        rows: u32,
+        d: u32,
+        has_w: u32,
+        has_b: u32,
+        eps: f32,
+        _p0: u32,
+        _p1: u32,
+        _p2: u32,
+    }
+);
+
+/// Op struct of the norm shader.
 pub(crate) struct Norm;
 
 impl Norm {
@@ -27,7 +42,7 @@ impl Norm {
         be: &GpuBackend,
         op: &'static str,
         entry: &'static str,
-        mode: u32,
+        mode: NormMode,
         x: &GpuTensor,
         a: Option<&GpuTensor>,
         b: Option<&GpuTensor>,
@@ -35,21 +50,23 @@ impl Norm {
     ) -> Result<GpuTensor> {
         let (rows, d) = rows_of(op, x)?;
         let out = be.alloc(op, &x.shape, DType::F32)?;
-        let k = be.kernel(NORM, entry, BINDS, &[("WG", Self::wg(d) as f64), ("MODE", mode as f64)])?;
-        let u = |rows: usize| {
-            Uniform::new()
-                .u(rows)
-                .u(d)
-                .u(a.is_some() as usize)
-                .u(b.is_some() as usize)
-                .f(eps)
-                .u(0)
-                .u(0)
-                .u(0)
+        let k = be.kernel(
+            NORM,
+            entry,
+            BINDS,
+            &[("WG", Self::wg(d) as f64), ("MODE", mode.value())],
+        )?;
+        let params = |rows: usize| NormParams {
+            rows: u(rows),
+            d: u(d),
+            has_w: a.is_some().into(),
+            has_b: b.is_some().into(),
+            eps,
+            ..bytemuck::Zeroable::zeroed()
         };
         let rb = (d * 4) as u64;
         match split::row_chunks(be, op, &x.shape, rows, &[rb])? {
-            None => be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], u(rows).bytes(), grid_rows(rows))?,
+            None => be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], &params(rows), grid_rows(rows))?,
             Some(pieces) => {
                 for (s, e) in pieces {
                     let bufs = [
@@ -58,7 +75,7 @@ impl Norm {
                         b.map(Win::whole),
                         Some(Win::rows(&out, s, e, rb)),
                     ];
-                    be.dispatch_win(op, &k, &bufs, u(e - s).bytes(), grid_rows(e - s))?;
+                    be.dispatch_win(op, &k, &bufs, &params(e - s), grid_rows(e - s))?;
                 }
             }
         }
@@ -81,7 +98,11 @@ impl Norm {
         if let Some(b) = b {
             want_vec(OP, "bias", b, d, x)?;
         }
-        let mode = if w.is_some() || b.is_some() { 1 } else { 0 };
+        let mode = if w.is_some() || b.is_some() {
+            NormMode::Affine
+        } else {
+            NormMode::Plain
+        };
         Self::launch(be, OP, "layer_norm", mode, x, w, b, eps)
     }
 
@@ -90,7 +111,7 @@ impl Norm {
         want_f32(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;
         want_vec(OP, "weight", w, d, x)?;
-        Self::launch(be, OP, "rms_norm", 0, x, Some(w), None, eps)
+        Self::launch(be, OP, "rms_norm", NormMode::Plain, x, Some(w), None, eps)
     }
 
     pub(crate) fn layer_norm_modulate(
@@ -105,6 +126,15 @@ impl Norm {
         let (_, d) = rows_of(OP, x)?;
         want_vec(OP, "shift", shift, d, x)?;
         want_vec(OP, "scale", scale, d, x)?;
-        Self::launch(be, OP, "layer_norm", 2, x, Some(shift), Some(scale), eps)
+        Self::launch(
+            be,
+            OP,
+            "layer_norm",
+            NormMode::Modulate,
+            x,
+            Some(shift),
+            Some(scale),
+            eps,
+        )
     }
 }

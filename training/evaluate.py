@@ -9,6 +9,12 @@ on the frame-0 pixels of a 4-pixel grid, against:
   * "copy recon": recon_map[t, v, u] (frame t's back-projected depth at the same pixel), visibility 1.
 Per-clip metrics are averaged over clips.
 
+Motion on the moving points (frame-0 grid points whose true 3D displacement at frame t is over
+MOVING scene units, pooled over points and frames t >= 1 of all clips): the median ratio
+|predicted displacement| / |true displacement| and the median cosine between them, where a
+track's displacement is its position at frame t minus its position at frame 0 (a zero
+displacement has cosine 0). "Nothing moves" has ratio 0 and cosine 0 by construction.
+
     cargo build --release -p trackcraft3r-cli
     python training/evaluate.py --bin target/release/trackcraft3r --clips 50
 """
@@ -24,6 +30,17 @@ import scene
 
 ROOT = Path(__file__).resolve().parent.parent
 KEYS = ("average_jaccard_th05", "average_pts_within_thresh_th05", "occlusion_accuracy_th05")
+MOVING = 0.05  # scene units: a point moves at frame t when its true displacement is over this
+
+
+def motion_pairs(pred, gt, moving):
+    """pred, gt (T,N,3) tracks, moving (T,N) bool -> per moving (t, n): ratio |dp|/|dg|, cosine,
+    projected ratio (dp . dg / |dg|^2), with dp = pred[t] - pred[0] and dg = gt[t] - gt[0]."""
+    dp = (np.asarray(pred, np.float64) - np.asarray(pred, np.float64)[:1])[moving]
+    dg = (np.asarray(gt, np.float64) - np.asarray(gt, np.float64)[:1])[moving]
+    np_, ng = np.linalg.norm(dp, axis=-1), np.linalg.norm(dg, axis=-1)
+    dot = (dp * dg).sum(-1)
+    return np_ / ng, np.where(np_ > 0, dot / np.maximum(np_ * ng, 1e-30), 0.0), dot / ng ** 2
 
 
 def score(binary, tmp, gt, gt_vis, pred, pred_vis):
@@ -50,6 +67,7 @@ def main():
     a = ap.parse_args()
     m = Path(a.model)
     rows = {"TrackCraft3R (shipped)": [], "nothing moves": [], "copy recon_map[t, v, u]": []}
+    motion = {n: [] for n in rows}
     net = None
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -83,17 +101,27 @@ def main():
             preds = {"TrackCraft3R (shipped)": (tr["track_map"][:, v, u], tr["visibility"][:, v, u]),
                      "nothing moves": (np.broadcast_to(recon[0, v, u], gt.shape), ones),
                      "copy recon_map[t, v, u]": (recon[:, v, u], ones)}
+            moving = np.linalg.norm(gt - gt[:1], axis=-1) > MOVING
             for name, (p, pv) in preds.items():
                 rows[name].append(score(a.bin, tmp, gt, gt_vis, p, pv))
+                motion[name].append(motion_pairs(p, gt, moving))
             print(f"clip {s}: " + "  ".join(f"{n[:12]} AJ {rows[n][-1][KEYS[0]]:.3f} APD {rows[n][-1][KEYS[1]]:.3f}"
                                             for n in rows), flush=True)
     print(f"\n{a.clips} held-out clips (seeds {a.seed0}..{a.seed0 + a.clips - 1}), grid {a.grid}, mean over clips:")
-    print(f"| method | AJ (average_jaccard_th05) | APD3D (average_pts_within_thresh_th05) | OA (occlusion_accuracy_th05) |")
-    print("| --- | --- | --- | --- |")
+    print("| method | AJ (average_jaccard_th05) | APD3D (average_pts_within_thresh_th05) | OA (occlusion_accuracy_th05) "
+          f"| median ratio (moving) | median cosine (moving) |")
+    print("| --- | --- | --- | --- | --- | --- |")
     means = {}
     for name, rs in rows.items():
         means[name] = {k: float(np.mean([r[k] for r in rs])) for k in KEYS}
-        print(f"| {name} | " + " | ".join(f"{means[name][k]:.4f}" for k in KEYS) + " |")
+        ratio = np.concatenate([m[0] for m in motion[name]])
+        cos = np.concatenate([m[1] for m in motion[name]])
+        means[name]["median_ratio_moving"] = float(np.median(ratio))
+        means[name]["median_cosine_moving"] = float(np.median(cos))
+        print(f"| {name} | " + " | ".join(f"{means[name][k]:.4f}" for k in KEYS)
+              + f" | {np.median(ratio):.3f} | {np.median(cos):.3f} |")
+    print(f"moving points: {sum(len(m[0]) for m in motion['nothing moves'])} (point, frame) pairs "
+          f"with true displacement > {MOVING}")
     if a.json:
         Path(a.json).write_text(json.dumps({"mean": means, "per_clip": rows}, indent=1))
 

@@ -45,7 +45,14 @@ CONFIG = {
     "interleave_stride": 0,
 }
 DELTA_GAIN = 10.0  # the residual VAE sees 10 x the residual (it is small next to RGB)
+MOVING_N = 0.005  # a residual over this (normalized pointmap units, about 0.05 scene units) is a moving pixel
 TRAIN_SEED0 = 1_000_000  # training clips use seeds 1e6.. ; evaluation uses 0..999
+
+
+def delta_gain(model_dir):
+    """The DELTA_GAIN a saved model was trained with (train_summary.json; 10 before it was recorded)."""
+    f = Path(model_dir) / "train_summary.json"
+    return float(json.loads(f.read_text()).get("delta_gain", 10.0)) if f.exists() else 10.0
 
 
 def prepare(clip, cfg):
@@ -81,12 +88,31 @@ def batch(items, idx):
     return c(rgb), c(nrm), c(tgt), vis
 
 
-def crops(items, rng, n, ch=32, cw=32):
+def moving_mask(tgt):
+    """Residual (..., 3, H, W) -> (..., 1, H, W) 1.0 where the pixel moves (|residual| > MOVING_N)."""
+    return (tgt.norm(dim=-3, keepdim=True) > MOVING_N).float()
+
+
+def weighted_mse(pred, tgt, w):
+    """MSE with per-pixel weights w (broadcast over channels), normalized by the mean weight."""
+    return ((pred - tgt).pow(2) * w).mean() / w.mean()
+
+
+def crops(items, rng, n, ch=32, cw=32, moving_frac=0.0):
+    """Random crops; a share moving_frac of them centred on a moving pixel of a frame t >= 1
+    (a uniform crop of a clip shows a moving object in only some of them)."""
     out = {"rgb": [], "normed": [], "target": [], "vis": []}
     for _ in range(n):
         it = items[rng.integers(len(items))]
         f = rng.integers(it["rgb"].shape[0])
         y, x = rng.integers(0, scene.H - ch + 1), rng.integers(0, scene.W - cw + 1)
+        if rng.random() < moving_frac:
+            f = rng.integers(1, it["rgb"].shape[0])
+            mv = np.argwhere(np.linalg.norm(it["target"][f], axis=-1) > MOVING_N)
+            if len(mv):
+                cy, cx = mv[rng.integers(len(mv))]
+                y = int(np.clip(cy - ch // 2, 0, scene.H - ch))
+                x = int(np.clip(cx - cw // 2, 0, scene.W - cw))
         for k in out:
             out[k].append(it[k][f, y:y + ch, x:x + cw])
     rgb = torch.from_numpy(np.stack(out["rgb"])).float().permute(0, 3, 1, 2) * (2 / 255) - 1
@@ -111,9 +137,11 @@ def lr_at(lr, step, frac):
     return lr * min(1.0, (step + 1) / 20) * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
 
 
-def stage_vae(net, items, minutes, lr, n, log):
+def stage_vae(net, items, minutes, lr, n, log, moving_weight=0.0, moving_frac=0.0):
     """Autoencoders on random crops: `vae` on RGB and on residual fields (it encodes RGB and
-    decodes the residual), `vae_pj` on normalized pointmaps, `vae_vis` on visibility."""
+    decodes the residual), `vae_pj` on normalized pointmaps, `vae_vis` on visibility. The
+    residual loss weighs moving pixels (1 + moving_weight) x, and a share moving_frac of the
+    crops is centred on moving pixels: the decoder's job at inference is the moving objects."""
     params = [p for m in (net.vae, net.vae_pj, net.vae_vis) for p in m.parameters()]
     opt = torch.optim.AdamW(params, lr=lr, weight_decay=0)
     rng = np.random.default_rng(1)
@@ -121,9 +149,10 @@ def stage_vae(net, items, minutes, lr, n, log):
     while (time.time() - t0) < minutes * 60:
         for g in opt.param_groups:
             g["lr"] = lr_at(lr, step, (time.time() - t0) / (minutes * 60))
-        rgb, nrm, tgt, vis = crops(items, rng, n)
+        rgb, nrm, tgt, vis = crops(items, rng, n, moving_frac=moving_frac)
         l_rgb = F.mse_loss(net.vae.decode(net.vae.encode(rgb)), rgb)
-        l_del = F.mse_loss(net.vae.decode(net.vae.encode(tgt * DELTA_GAIN)), tgt * DELTA_GAIN)
+        l_del = weighted_mse(net.vae.decode(net.vae.encode(tgt * DELTA_GAIN)), tgt * DELTA_GAIN,
+                             1 + moving_weight * moving_mask(tgt))
         l_pj = F.mse_loss(net.vae_pj.decode(net.vae_pj.encode(nrm)), nrm)
         l_vis = F.binary_cross_entropy_with_logits(net.vae_vis.decode(net.vae_vis.encode(vis_image(vis))).mean(1), vis)
         loss = l_rgb + l_del + 10 * l_pj + 0.1 * l_vis
@@ -154,9 +183,18 @@ def cache_latents(net, items):
     return out
 
 
-def stage_dit(net, lat, params, minutes, lr, bs, log, tag):
-    """The DiT on cached latents: MSE between its track-latent half and the target latents."""
+def latent_std(lat):
+    """Per-channel std of the cached target track latents (32,): the residual half varies far
+    less than the visibility half, so an unscaled MSE spends the DiT on visibility."""
+    trk = torch.stack([t for _, t in lat])  # (N,32,T,h,w)
+    return trk.transpose(0, 1).reshape(32, -1).std(1).clamp_min(1e-4).view(1, 32, 1, 1, 1)
+
+
+def stage_dit(net, lat, params, minutes, lr, bs, log, tag, std=None):
+    """The DiT on cached latents: MSE between its track-latent half and the target latents
+    (each channel divided by std when given: then 1.0 is the predict-the-mean level)."""
     opt = torch.optim.AdamW(params, lr=lr, weight_decay=1e-4)
+    std = torch.ones(1, 32, 1, 1, 1) if std is None else std
     rng = np.random.default_rng(2)
     t0, step = time.time(), 0
     ema = None
@@ -166,7 +204,8 @@ def stage_dit(net, lat, params, minutes, lr, bs, log, tag):
         idx = rng.integers(0, len(lat), bs)
         geo = torch.stack([lat[i][0] for i in idx])
         trk = torch.stack([lat[i][1] for i in idx])
-        out = net.dit(geo, net.null_context, net.cfg["timestep"])
+        out = net.dit(geo, net.null_context, net.cfg["timestep"]) / std
+        trk = trk / std
         l_d = F.mse_loss(out[:, :16], trk[:, :16])
         l_v = F.mse_loss(out[:, 16:], trk[:, 16:])
         loss = l_d + l_v
@@ -182,31 +221,41 @@ def stage_dit(net, lat, params, minutes, lr, bs, log, tag):
     return step
 
 
-def stage_e2e(net, items, params, minutes, lr, bs, log):
+def stage_e2e(net, items, params, minutes, lr, bs, log, moving_weight=0.0, save=None, save_every=0.0):
     """End to end on whole clips with the paper's loss, through the VAEs: MSE on the residual
     (in normalized pointmap space, x DELTA_GAIN as the residual decoder sees it) + 0.1 x BCE on
-    visibility. The "zero" column is the same MSE for a zero residual (the nothing-moves answer)."""
+    visibility. The "zero" column is the same MSE for a zero residual (the nothing-moves answer).
+    moving_weight > 0 weighs moving pixels (1 + moving_weight) x in the residual MSE: under
+    uncertainty an MSE regresses to the mean, and with ~17% of pixels moving the mean is "still";
+    the weighting moves the optimum toward the moving answer. save(step) is called every
+    save_every minutes (a checkpoint to evaluate while training goes on)."""
     opt = torch.optim.AdamW(params, lr=lr, weight_decay=0)
     rng = np.random.default_rng(3)
     t0, step, ema = time.time(), 0, None
+    t_save = t0
     while (time.time() - t0) < minutes * 60:
         for g in opt.param_groups:
             g["lr"] = lr_at(lr, step, (time.time() - t0) / (minutes * 60))
         rgb, nrm, tgt, vis = batch(items, rng.integers(0, len(items), bs))
         delta, logits = net(rgb, nrm)
-        l_d = F.mse_loss(delta, tgt * DELTA_GAIN)
+        l_d = weighted_mse(delta, tgt * DELTA_GAIN, 1 + moving_weight * moving_mask(tgt))
         l_v = F.binary_cross_entropy_with_logits(logits, vis)
         loss = l_d + 0.1 * l_v
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
-        v = [l_d.item(), tgt.pow(2).mean().item() * DELTA_GAIN ** 2, l_v.item()]
+        with torch.no_grad():
+            zero = weighted_mse(torch.zeros_like(tgt), tgt * DELTA_GAIN, 1 + moving_weight * moving_mask(tgt))
+        v = [l_d.item(), zero.item(), l_v.item()]
         ema = v if ema is None else [0.95 * e + 0.05 * x for e, x in zip(ema, v)]
         if step % 25 == 0:
             log_line(log, f"e2e step {step} t={time.time() - t0:.0f}s delta={ema[0]:.5f} (zero {ema[1]:.5f}) "
                           f"vis_bce={ema[2]:.4f}")
         step += 1
+        if save is not None and save_every > 0 and (time.time() - t_save) > save_every * 60:
+            save(step)
+            t_save = time.time()
     return step
 
 
@@ -233,6 +282,22 @@ def resume(net, d):
     return rank
 
 
+def save_model(net, out, rank, summary, log_src):
+    """The released layout in out (the residual VAE was trained on DELTA_GAIN x residual: the gain
+    is folded out of its decoder head for the files and back in afterwards), summary and log."""
+    with torch.no_grad():
+        net.vae.w("decoder.head.2.weight").div_(DELTA_GAIN)
+        net.vae.w("decoder.head.2.bias").div_(DELTA_GAIN)
+    out = Path(out)
+    net.save(out, rank)
+    with torch.no_grad():
+        net.vae.w("decoder.head.2.weight").mul_(DELTA_GAIN)
+        net.vae.w("decoder.head.2.bias").mul_(DELTA_GAIN)
+    (out / "train_summary.json").write_text(json.dumps(summary))
+    if out.resolve() != Path(log_src).parent.resolve():
+        (out / "train_log.txt").write_text(Path(log_src).read_text())
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default="/tmp/tc3r_train")
@@ -246,6 +311,14 @@ def main():
     ap.add_argument("--lora-rank", type=int, default=8)
     ap.add_argument("--out", default="assets/demo")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--vae-dim", type=int, default=CONFIG["vae"]["dim"], help="VAE base width (all three)")
+    ap.add_argument("--moving-weight", type=float, default=0.0,
+                    help="moving pixels weigh 1 + this in the residual losses (VAE and end-to-end stages)")
+    ap.add_argument("--moving-crops", type=float, default=0.0,
+                    help="share of the VAE stage's crops centred on a moving pixel")
+    ap.add_argument("--latent-std", action="store_true",
+                    help="DiT stages: divide each target latent channel (and the prediction) by its std")
+    ap.add_argument("--save-every", type=float, default=0.0, help="minutes: save --out during the end-to-end stage")
     ap.add_argument("--resume", metavar="DIR", help="continue from files this script saved: only the end-to-end "
                                                        "stage runs (for --e2e-min minutes), then DIR's layout is saved to --out")
     a = ap.parse_args()
@@ -254,6 +327,9 @@ def main():
     t = time.time()
     items = dataset(a.data, a.clips, CONFIG)
     print(f"{len(items)} clips in {time.time() - t:.0f}s", flush=True)
+    if a.resume:
+        a.vae_dim = json.loads((Path(a.resume) / "config.json").read_text())["vae"]["dim"]
+    CONFIG["vae"]["dim"] = a.vae_dim
     net = M.TrackCraft3R(CONFIG)
     g = torch.Generator().manual_seed(1)
     net.null_context = torch.cat([torch.randn(1, CONFIG["dit"]["text_dim"], generator=g),
@@ -268,38 +344,43 @@ def main():
         n0, n1, n2, n_prev, nlat = (prev.get(k, 0) for k in ("vae_steps", "base_steps", "lora_steps", "e2e_steps",
                                                                "latent_clips"))
         net.dit.requires_grad_(False)
+        net.dit.lora.requires_grad_(True)  # the base stays frozen, LoRA trains on
     else:
         n_prev = 0
-        n0 = stage_vae(net, items, a.vae_min, 3e-3, 8, log)
+        n0 = stage_vae(net, items, a.vae_min, 3e-3, 8, log, a.moving_weight, a.moving_crops)
         t = time.time()
         lat = cache_latents(net, items[: a.latent_clips])
         nlat = len(lat)
         log_line(log, f"cached latents of {len(lat)} clips in {time.time() - t:.0f}s")
-        n1 = stage_dit(net, lat, list(net.dit.parameters()), a.base_min, 1e-3, 8, log, "base")
+        std = latent_std(lat) if a.latent_std else None
+        if std is not None:
+            log_line(log, f"target latent std: residual half {std[0, :16].mean():.4f}, visibility half "
+                          f"{std[0, 16:].mean():.4f} (mean over channels)")
+        n1 = stage_dit(net, lat, list(net.dit.parameters()), a.base_min, 1e-3, 8, log, "base", std)
         net.dit.requires_grad_(False)
         net.dit.add_lora(a.lora_rank)
         for p in heads:
             p.requires_grad_(True)
-        n2 = stage_dit(net, lat, list(net.dit.lora.parameters()) + heads, a.lora_min, 5e-4, 8, log, "lora")
+        n2 = stage_dit(net, lat, list(net.dit.lora.parameters()) + heads, a.lora_min, 5e-4, 8, log, "lora", std)
     for p in heads:
         p.requires_grad_(True)
     vae_params = [p for m in (net.vae, net.vae_pj, net.vae_vis) for p in m.parameters()]
+    summary = lambda n3: {"vae_steps": n0, "base_steps": n1, "lora_steps": n2, "e2e_steps": n_prev + n3,
+                          "clips": len(items), "latent_clips": nlat, "delta_gain": DELTA_GAIN,
+                          "vae_dim": a.vae_dim, "moving_weight": a.moving_weight, "moving_crops": a.moving_crops,
+                          "latent_std": a.latent_std}
+    log_path = Path(a.data) / "train_log.txt"
+
+    def save(n3):
+        save_model(net, a.out, a.lora_rank, summary(n3), log_path)
+        log_line(log, f"saved {a.out} after {n3} end-to-end steps")
+
     n3 = stage_e2e(net, items, list(net.dit.lora.parameters()) + heads + vae_params, a.e2e_min, 3e-4,
-                   a.e2e_batch, log)
-    # the residual VAE was trained on DELTA_GAIN x residual: fold the gain out of its decoder head
-    with torch.no_grad():
-        net.vae.w("decoder.head.2.weight").div_(DELTA_GAIN)
-        net.vae.w("decoder.head.2.bias").div_(DELTA_GAIN)
-    out = Path(a.out)
-    net.save(out, a.lora_rank)
-    summary = json.dumps({"vae_steps": n0, "base_steps": n1, "lora_steps": n2, "e2e_steps": n_prev + n3,
-                          "clips": len(items), "latent_clips": nlat})
+                   a.e2e_batch, log, a.moving_weight, save, a.save_every)
     log.close()
-    for d in (Path(a.data), out):
-        (d / "train_summary.json").write_text(summary)
-    if out.resolve() != Path(a.data).resolve():
-        (out / "train_log.txt").write_text((Path(a.data) / "train_log.txt").read_text())
-    print("saved", out, n0, n1, n2, n3)
+    save_model(net, a.out, a.lora_rank, summary(n3), log_path)
+    (Path(a.data) / "train_summary.json").write_text(json.dumps(summary(n3)))
+    print("saved", a.out, n0, n1, n2, n3)
 
 
 if __name__ == "__main__":

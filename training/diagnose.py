@@ -7,8 +7,9 @@ displacement| and the median cosine between them (evaluate.motion_stats), for:
 
   * vae ceiling:   the TRUE residual target encoded and decoded by the residual VAE (the best
                    any DiT could do through this decoder);
-  * latent oracle: the DiT replaced by the true track latents (geometry encoders not used):
-                   the same as the ceiling, through the model's own decode path;
+  * decoder ceiling (--fit-latent N): a latent fitted to the true residual by N Adam steps
+                   through the residual decoder alone (what the decoder can express at all, with
+                   no encoder in the way: if this is low, the decoder's width is the limit);
   * model:         the full forward (what the runtime computes);
   * latent ratio:  the least-squares slope of the DiT's residual latent (minus the latent of a
                    zero residual) onto the true one: < 1 means the DiT regresses to the mean.
@@ -37,11 +38,15 @@ def main():
     ap.add_argument("--seed0", type=int, default=0)
     ap.add_argument("--moving", type=float, default=evaluate.MOVING, help="scene units")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--fit-latent", type=int, default=0, metavar="N",
+                    help="also fit a latent to the true residual by N Adam steps through the decoder")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     net = M.load_released(a.model)
     gain = train.delta_gain(a.model)
-    acc = {k: [] for k in ("vae ceiling", "model", "copy recon")}
+    acc = {k: [] for k in ("vae ceiling", "decoder ceiling", "model", "copy recon")}
+    if not a.fit_latent:
+        del acc["decoder ceiling"]
     slopes, shares, corr = [], [], []
     for s in range(a.seed0, a.seed0 + a.clips):
         clip = scene.generate(s)
@@ -54,12 +59,27 @@ def main():
         z_true = net.vae.encode(tgt * gain)
         rec = net.vae.decode(z_true).permute(0, 2, 3, 1).double().numpy()
         track_ceiling = (rec + it["normed"][0]) * (scale + 1e-6) + mean
+        fitted = None
+        if a.fit_latent:
+            with torch.enable_grad():
+                z = z_true.clone().requires_grad_(True)
+                opt = torch.optim.Adam([z], lr=0.05)
+                for _ in range(a.fit_latent):
+                    loss = (net.vae.decode(z) - tgt).pow(2).mean()
+                    opt.zero_grad()
+                    loss.backward()
+                    opt.step()
+            fit = net.vae.decode(z.detach()).permute(0, 2, 3, 1).double().numpy()
+            fitted = (fit + it["normed"][0]) * (scale + 1e-6) + mean
         track, vis, recon = net.track(clip)
         disp = gt - gt[:1]
         moving = np.linalg.norm(disp, axis=-1) > a.moving
         moving[0] = False
         shares.append(moving[1:].mean())
-        for name, p in (("vae ceiling", track_ceiling), ("model", track), ("copy recon", recon)):
+        for name, p in (("vae ceiling", track_ceiling), ("decoder ceiling", fitted), ("model", track),
+                        ("copy recon", recon)):
+            if name not in acc:
+                continue
             acc[name].append(evaluate.motion_pairs(p.reshape(p.shape[0], -1, 3), gt.reshape(gt.shape[0], -1, 3),
                                                    moving.reshape(moving.shape[0], -1)))
         # latent space: the DiT's residual latent against the true one, both minus a zero residual's

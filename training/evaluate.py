@@ -123,7 +123,11 @@ def main():
     print(f"moving points: {sum(len(m[0]) for m in motion['nothing moves'])} (point, frame) pairs "
           f"with true displacement > {MOVING}")
     if a.json:
-        Path(a.json).write_text(json.dumps({"mean": means, "per_clip": rows}, indent=1))
+        per_clip_motion = {n: [{"median_ratio_moving": float(np.median(m[0])) if len(m[0]) else None,
+                                "median_cosine_moving": float(np.median(m[1])) if len(m[1]) else None}
+                               for m in ms] for n, ms in motion.items()}
+        Path(a.json).write_text(json.dumps({"mean": means, "per_clip": rows, "per_clip_motion": per_clip_motion},
+                                           indent=1))
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
 """Throughput of `trackcraft3r batch` (one process, the model loaded once) against one
-`trackcraft3r track` process per clip, on the demo model (assets/demo) and clips made from
+`trackcraft3r track` process per clip, on the demo model (crates/trackcraft3r/assets/demo) and clips made from
 the demo clip (small perturbations, so that every clip is tracked for real).
 
     cargo build --release -p trackcraft3r-cli
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-DEMO = REPO / "assets" / "demo"
+DEMO = REPO / "crates" / "trackcraft3r" / "assets" / "demo"
 MODEL = [
     "--base", str(DEMO / "base_dit.safetensors"),
     "--checkpoint", str(DEMO / "trackcraft3r.safetensors"),
@@ -74,7 +74,7 @@ def main():
         same = all((per / c.name).read_bytes() == (tmp / "batch" / c.stem / "tracks.npz").read_bytes() for c in clips)
     res = {
         "clips": a.clips,
-        "clip": "demo clip, 8 frames at 64x96, demo model (assets/demo)",
+        "clip": "demo clip, 8 frames at 64x96, demo model (crates/trackcraft3r/assets/demo)",
         "batch_seconds": round(batch_s, 3),
         "batch_clips_per_s": round(a.clips / batch_s, 3),
         "batch_seconds_per_clip_tracked": round(summary["seconds_per_clip"], 3),

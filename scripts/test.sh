@@ -10,6 +10,8 @@ echo "--- cargo clippy"
 cargo clippy --workspace --all-targets -- -D warnings
 echo "--- cargo test"
 cargo test --workspace
+echo "--- packaging: every published crate packages on its own"
+bash scripts/package_check.sh
 echo "--- embedding: host_device example, rustdoc -D warnings"
 cargo run -q -p trackcraft3r --example host_device
 RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r

@@ -2,7 +2,7 @@
 
 For each of N held-out generated clips (seeds 0..N-1; training used seeds 1e6..), the clip
 is written in the runtime input layout, tracked by the `trackcraft3r` binary with the
-shipped files (assets/demo), and scored by `trackcraft3r metrics` (the runtime's TAPVid-3D
+shipped files (crates/trackcraft3r/assets/demo), and scored by `trackcraft3r metrics` (the runtime's TAPVid-3D
 metrics: Sim(3) alignment, official thresholds 0.1/0.3/0.5/1.0, visibility threshold 0.5)
 on the frame-0 pixels of a 4-pixel grid, against:
   * "nothing moves": every point stays at its frame-0 position, visibility 1;
@@ -38,7 +38,7 @@ def score(binary, tmp, gt, gt_vis, pred, pred_vis):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--bin", default=str(ROOT / "target/release/trackcraft3r"))
-    ap.add_argument("--model", default=str(ROOT / "assets/demo"))
+    ap.add_argument("--model", default=str(ROOT / "crates/trackcraft3r/assets/demo"))
     ap.add_argument("--clips", type=int, default=50)
     ap.add_argument("--seed0", type=int, default=0)
     ap.add_argument("--grid", type=int, default=4)

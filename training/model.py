@@ -8,7 +8,7 @@ tensors), so saving writes files the runtime's weight plan accepts unchanged. Gr
 reach only the tensor slices the forward uses; the rest stay at their (zero) init.
 
     python training/model.py --check tests/golden/tiny     # stage errors vs the golden tensors
-    python training/model.py --write-expected assets/demo  # the demo parity test's reference
+    python training/model.py --write-expected crates/trackcraft3r/assets/demo  # the demo parity test's reference
 """
 import argparse
 import json
@@ -445,7 +445,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--check", help="a case directory with expected.safetensors (golden/tiny)")
     ap.add_argument("--write-expected", metavar="DIR",
-                    help="a model directory with clip.npz (assets/demo): write this forward's float32 "
+                    help="a model directory with clip.npz (crates/trackcraft3r/assets/demo): write this forward's float32 "
                          "track_map and visibility on the clip to DIR/expected.safetensors")
     a = ap.parse_args()
     from safetensors.numpy import load_file, save_file

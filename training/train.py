@@ -12,11 +12,11 @@ Loss (the paper's): MSE on the residual in normalized pointmap space, target
 normalized(gt_track) - normalized_0 with the clip's own mean/scale (SPEC 2), plus
 0.1 x BCE on visibility (decoder output averaged over channels, then sigmoid).
 
-The shipped assets/demo model (about 70 min single-threaded on 2 shared cores):
+The shipped crates/trackcraft3r/assets/demo model (about 70 min single-threaded on 2 shared cores):
 
     python training/train.py --clips 1500 --latent-clips 600 --vae-min 8 --base-min 12 --lora-min 2 \
         --e2e-min 20 --out /tmp/demo_v2
-    python training/train.py --clips 1500 --resume /tmp/demo_v2 --e2e-min 25 --out assets/demo
+    python training/train.py --clips 1500 --resume /tmp/demo_v2 --e2e-min 25 --out crates/trackcraft3r/assets/demo
 """
 import argparse
 import json
@@ -244,7 +244,7 @@ def main():
     ap.add_argument("--e2e-min", type=float, default=20, help="LoRA + heads + VAEs end to end on whole clips")
     ap.add_argument("--e2e-batch", type=int, default=2)
     ap.add_argument("--lora-rank", type=int, default=8)
-    ap.add_argument("--out", default="assets/demo")
+    ap.add_argument("--out", default="crates/trackcraft3r/assets/demo")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--resume", metavar="DIR", help="continue from files this script saved: only the end-to-end "
                                                        "stage runs (for --e2e-min minutes), then DIR's layout is saved to --out")

@@ -15,7 +15,8 @@ use tc3r_model::{network_configs, HostTensor, TrackModel};
 use tc3r_track::pipeline::{
     memory_estimate_for, vae_frame_batch, vae_frame_batch_for, MemoryEstimate, RunOptions, VAE_WORKING_SET_BUDGET,
 };
-use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model, Clip, PreprocessConfig};
+use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model, PreprocessConfig};
+use tc3r_track::Clip;
 use tc3r_track::{auto_stride, interleaved_runs, track_video};
 use tc3r_weights::{DType, Weights};
 

@@ -1,12 +1,12 @@
-//! Synthetic cases: the model and clip builders of `tc3r_track::synth`, plus writing a case in
+//! Synthetic cases: the model and clip builders of `tc3r_testkit`, plus writing a case in
 //! the golden layout for the PyTorch reference and reading the golden clip.
 
 use std::path::Path;
 
 use anyhow::{Context, Result};
 use tc3r_io::npy::{Array, ArrayData};
-use tc3r_track::preprocess::Clip;
-pub use tc3r_track::synth::{build_model, clip, raw, SynthConfig, SynthModel};
+pub use tc3r_testkit::{build_model, clip, raw, SynthConfig, SynthModel};
+use tc3r_track::Clip;
 use tc3r_weights::RawTensor;
 
 /// Write the case in the golden layout (for the PyTorch reference).
@@ -49,33 +49,5 @@ pub fn write_case(dir: &Path, m: &SynthModel, c: &Clip) -> Result<()> {
 
 /// The golden clip from an input NPZ (rgb uint8, depth, intrinsics, w2c).
 pub fn clip_from_npz(path: &Path) -> Result<Clip> {
-    let a = tc3r_io::npz::read_npz(path).with_context(|| format!("reading {}", path.display()))?;
-    let get = |k: &str| a.get(k).with_context(|| format!("{}: no `{k}`", path.display()));
-    let rgb = get("rgb")?;
-    let (t, h, w) = (rgb.shape[0], rgb.shape[1], rgb.shape[2]);
-    let k = get("fx_fy_cx_cy")?.to_f64()?;
-    let e = get("extrinsics_w2c")?.to_f64()?;
-    let ArrayData::U8(px) = &rgb.data else {
-        anyhow::bail!("{}: rgb must be uint8", path.display());
-    };
-    let w2c = (0..t)
-        .map(|i| {
-            let mut m = [[0.0; 4]; 4];
-            for (r, row) in m.iter_mut().enumerate() {
-                for (c, x) in row.iter_mut().enumerate() {
-                    *x = e[i * 16 + r * 4 + c];
-                }
-            }
-            m
-        })
-        .collect();
-    Ok(Clip {
-        rgb: px.clone(),
-        depth: get("depth_map")?.to_f32()?,
-        intrinsics: [k[0], k[1], k[2], k[3]],
-        w2c,
-        frames: t,
-        height: h,
-        width: w,
-    })
+    Clip::from_npz(path).with_context(|| format!("reading {}", path.display()))
 }

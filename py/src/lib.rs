@@ -57,8 +57,10 @@ fn to_py(e: Error) -> PyErr {
     }
     match e {
         Error::Input(_)
+        | Error::Clip(_)
         | Error::Model(ModelError::Input(_))
         | Error::Track(TrackError::Input(_))
+        | Error::Track(TrackError::Clip(_))
         | Error::Track(TrackError::Model(ModelError::Input(_))) => PyValueError::new_err(msg),
         Error::Cancelled => PyKeyboardInterrupt::new_err("tracking was interrupted"),
         _ => TrackCraft3RError::new_err(msg),
@@ -247,7 +249,7 @@ impl PyTracker {
         if max_memory == Some(0) {
             return Err(value_err("max_memory must be a positive number of bytes (or None)"));
         }
-        let convention: Extrinsics = extrinsics.parse().map_err(to_py)?;
+        let convention: Extrinsics = extrinsics.parse().map_err(|e| to_py(Error::from(e)))?;
         let mode: ResizeMode = resize
             .parse()
             .map_err(|_| value_err(format!("resize `{resize}`: use \"stretch\" or \"pad\"")))?;
@@ -312,7 +314,7 @@ impl PyTracker {
                 o
             })
             .collect();
-        let clip = Clip::new(rgb.data, [t, h, w], depth.data, k, mats, convention).map_err(to_py)?;
+        let clip = Clip::new(rgb.data, [t, h, w], depth.data, k, mats, convention).map_err(|e| to_py(e.into()))?;
         for msg in &clip.warnings {
             warn(py, msg)?;
         }

@@ -1,4 +1,4 @@
-"""Test clips for the batch and Ray tests: seven made from the demo clip (assets/demo) by
+"""Test clips for the batch and Ray tests: seven made from the demo clip (crates/trackcraft3r/assets/demo) by
 frame subsets and small perturbations, plus one corrupt NPZ."""
 
 from pathlib import Path
@@ -8,7 +8,7 @@ import numpy as np
 import trackcraft3r
 
 REPO = Path(__file__).resolve().parents[2]
-DEMO = REPO / "assets" / "demo"
+DEMO = REPO / "crates" / "trackcraft3r" / "assets" / "demo"
 MODEL = dict(
     base=str(DEMO / "base_dit.safetensors"),
     checkpoint=str(DEMO / "trackcraft3r.safetensors"),

@@ -4,8 +4,8 @@
 use tc3r_gpu::Backend;
 use tc3r_model::TrackModel;
 
-use crate::pipeline::{track_clip, ClipTracks, RunOptions};
-use crate::preprocess::Clip;
+use crate::clip::Clip;
+use crate::pipeline::{track_valid_clip, ClipTracks, RunOptions};
 use crate::{Result, TrackError};
 
 /// Frame lists of the `stride` interleaved clips over a video of `len` frames: clip 0 takes
@@ -72,7 +72,7 @@ pub fn track_video<B: Backend>(
         if opts.is_cancelled() {
             return Err(TrackError::Cancelled);
         }
-        let out = track_clip(be, model, &video.select(r), opts)?;
+        let out = track_valid_clip(be, model, &video.select(r), opts)?;
         for (j, &f) in r.iter().enumerate() {
             let inv = 1.0 / seen[f] as f32;
             for k in 0..hw * 3 {

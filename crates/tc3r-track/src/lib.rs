@@ -1,16 +1,17 @@
 //! Tracking around the networks: preprocessing, pointmap normalization, the long-video
 //! driver and metrics.
 
+pub mod clip;
 pub mod driver;
 pub mod metrics;
 pub mod pipeline;
 pub mod preprocess;
 pub mod resize;
-pub mod synth;
 
+pub use clip::{Clip, ClipError, ClipFiles, DepthConvention, Extrinsics};
 pub use driver::{auto_stride, interleaved_runs, track_video};
 pub use pipeline::{track_clip, ClipTracks, RunOptions};
-pub use preprocess::{Clip, Pointmap, PreprocessConfig};
+pub use preprocess::{Pointmap, PreprocessConfig};
 
 /// Errors of tracking.
 #[derive(Debug, thiserror::Error)]
@@ -21,6 +22,9 @@ pub enum TrackError {
     Backend(#[from] tc3r_gpu::Error),
     #[error("input: {0}")]
     Input(String),
+    /// A clip that fails [`Clip::validate`].
+    #[error(transparent)]
+    Clip(#[from] ClipError),
     /// The clip does not fit [`crate::pipeline::RunOptions::max_memory`] even at one frame per
     /// VAE pass.
     #[error("memory: {detail} needs a predicted peak of {} MiB, over the budget of {} MiB", needed >> 20, budget >> 20)]

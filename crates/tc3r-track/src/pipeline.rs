@@ -8,7 +8,8 @@ use std::sync::Arc;
 use tc3r_gpu::{Backend, TensorLike};
 use tc3r_model::{Trace, TrackModel};
 
-use crate::preprocess::{hwc_to_chw, pointmap, rgb_to_model, Clip, PreprocessConfig};
+use crate::clip::Clip;
+use crate::preprocess::{hwc_to_chw, pointmap_of_valid, rgb_to_model, PreprocessConfig};
 use crate::Result;
 
 /// A named host tensor (shape, values).
@@ -210,6 +211,16 @@ fn grab<B: Backend>(be: &B, stages: &mut BTreeMap<String, Stage>, name: &str, t:
 /// Track one clip at model resolution.
 pub fn track_clip<B: Backend>(be: &B, model: &TrackModel<B>, clip: &Clip, opts: &RunOptions) -> Result<ClipTracks> {
     clip.validate()?;
+    track_valid_clip(be, model, clip, opts)
+}
+
+/// [`track_clip`] of a clip that passed [`Clip::validate`].
+pub(crate) fn track_valid_clip<B: Backend>(
+    be: &B,
+    model: &TrackModel<B>,
+    clip: &Clip,
+    opts: &RunOptions,
+) -> Result<ClipTracks> {
     if opts.is_cancelled() {
         return Err(crate::TrackError::Cancelled);
     }
@@ -223,7 +234,7 @@ pub fn track_clip<B: Backend>(be: &B, model: &TrackModel<B>, clip: &Clip, opts: 
     } else {
         vae_frame_batch_for(&model.vae_cfg, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, w)
     };
-    let pm = pointmap(clip, &opts.preprocess)?;
+    let pm = pointmap_of_valid(clip, &opts.preprocess)?;
     let rgb = be.upload(&[t, 3, h, w], &rgb_to_model(&clip.rgb, t, h, w))?;
     let pts = be.upload(&[t, 3, h, w], &hwc_to_chw(&pm.normalized, t, h, w))?;
     let mut trace = Trace::default();

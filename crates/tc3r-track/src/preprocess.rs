@@ -3,64 +3,9 @@
 
 pub use glam::{DMat4, DVec4};
 
+pub use crate::clip::camera::mat4;
+use crate::clip::Clip;
 use crate::{Result, TrackError};
-
-/// A clip at model resolution: what the networks consume.
-#[derive(Clone, Debug)]
-pub struct Clip {
-    /// Frames (T, H, W, 3), uint8.
-    pub rgb: Vec<u8>,
-    /// z-depth (T, H, W), metres.
-    pub depth: Vec<f32>,
-    /// fx, fy, cx, cy for the model resolution.
-    pub intrinsics: [f64; 4],
-    /// World-to-camera extrinsics per frame, row-major 4x4, OpenCV convention.
-    pub w2c: Vec<[[f64; 4]; 4]>,
-    pub frames: usize,
-    pub height: usize,
-    pub width: usize,
-}
-
-impl Clip {
-    /// Checks that the buffers agree with the sizes.
-    pub fn validate(&self) -> Result<()> {
-        let (t, h, w) = (self.frames, self.height, self.width);
-        let bad = |m: String| Err(TrackError::Input(m));
-        if t == 0 || h == 0 || w == 0 {
-            return bad(format!("empty clip: {t} frames of {h}x{w}"));
-        }
-        if self.rgb.len() != t * h * w * 3 {
-            return bad(format!("rgb has {} values, expected {t}x{h}x{w}x3", self.rgb.len()));
-        }
-        if self.depth.len() != t * h * w {
-            return bad(format!("depth has {} values, expected {t}x{h}x{w}", self.depth.len()));
-        }
-        if self.w2c.len() != t {
-            return bad(format!("{} extrinsics for {t} frames", self.w2c.len()));
-        }
-        Ok(())
-    }
-
-    /// The clip restricted to the given frame indices (in that order).
-    pub fn select(&self, frames: &[usize]) -> Clip {
-        let (h, w) = (self.height, self.width);
-        let mut rgb = Vec::with_capacity(frames.len() * h * w * 3);
-        let mut depth = Vec::with_capacity(frames.len() * h * w);
-        for &f in frames {
-            rgb.extend_from_slice(&self.rgb[f * h * w * 3..(f + 1) * h * w * 3]);
-            depth.extend_from_slice(&self.depth[f * h * w..(f + 1) * h * w]);
-        }
-        Clip {
-            rgb,
-            depth,
-            intrinsics: self.intrinsics,
-            w2c: frames.iter().map(|&f| self.w2c[f]).collect(),
-            frames: frames.len(),
-            height: h,
-            width: w,
-        }
-    }
-}
 
 /// Preprocessing constants (the official ones by default).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -117,11 +62,6 @@ pub fn hwc_to_chw(x: &[f32], frames: usize, h: usize, w: usize) -> Vec<f32> {
     out
 }
 
-/// Row-major 4x4 to glam.
-pub fn mat4(m: &[[f64; 4]; 4]) -> DMat4 {
-    DMat4::from_cols_array_2d(m).transpose()
-}
-
 /// numpy's default percentile (linear interpolation) of `v`, which is reordered.
 pub fn percentile(v: &mut [f64], p: f64) -> f64 {
     let n = v.len();
@@ -143,21 +83,18 @@ pub fn percentile(v: &mut [f64], p: f64) -> f64 {
 /// Back-project every pixel with its depth into frame-0 camera space, clip z, normalize.
 pub fn pointmap(clip: &Clip, cfg: &PreprocessConfig) -> Result<Pointmap> {
     clip.validate()?;
+    pointmap_of_valid(clip, cfg)
+}
+
+/// [`pointmap`] of a clip that passed [`Clip::validate`] (rigid, hence invertible,
+/// extrinsics and positive focal lengths).
+pub(crate) fn pointmap_of_valid(clip: &Clip, cfg: &PreprocessConfig) -> Result<Pointmap> {
     let (t, h, w) = (clip.frames, clip.height, clip.width);
     let [fx, fy, cx, cy] = clip.intrinsics;
-    if !(fx.is_finite() && fy.is_finite() && fx != 0.0 && fy != 0.0) {
-        return Err(TrackError::Input(format!(
-            "intrinsics fx={fx}, fy={fy} must be finite and non-zero"
-        )));
-    }
     let w0 = mat4(&clip.w2c[0]);
     let mut pts = vec![0f64; t * h * w * 3];
     for j in 0..t {
-        let wj = mat4(&clip.w2c[j]);
-        if wj.determinant().abs() < 1e-12 {
-            return Err(TrackError::Input(format!("extrinsics of frame {j} are singular")));
-        }
-        let m = w0 * wj.inverse();
+        let m = w0 * mat4(&clip.w2c[j]).inverse();
         for v in 0..h {
             for u in 0..w {
                 let i = (j * h + v) * w + u;

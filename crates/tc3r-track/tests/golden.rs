@@ -8,9 +8,9 @@ use std::path::PathBuf;
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
-use tc3r_io::npy::{Array, ArrayData};
+use tc3r_io::npy::Array;
 use tc3r_model::{read_null_context, TrackModel};
-use tc3r_track::{track_clip, track_video, Clip, RunOptions};
+use tc3r_track::{track_clip, track_video, Clip, Extrinsics, RunOptions};
 use tc3r_weights::{Config, DType, TensorFile, Weights};
 
 fn golden(case: &str) -> PathBuf {
@@ -20,33 +20,7 @@ fn golden(case: &str) -> PathBuf {
 }
 
 fn clip_from(npz: &BTreeMap<String, Array>) -> Clip {
-    let rgb = &npz["rgb"];
-    let (t, h, w) = (rgb.shape[0], rgb.shape[1], rgb.shape[2]);
-    let k = npz["fx_fy_cx_cy"].to_f64().unwrap();
-    let e = npz["extrinsics_w2c"].to_f64().unwrap();
-    let w2c = (0..t)
-        .map(|i| {
-            let mut m = [[0.0; 4]; 4];
-            for (r, row) in m.iter_mut().enumerate() {
-                for (c, x) in row.iter_mut().enumerate() {
-                    *x = e[i * 16 + r * 4 + c];
-                }
-            }
-            m
-        })
-        .collect();
-    let ArrayData::U8(px) = &rgb.data else {
-        panic!("rgb must be uint8")
-    };
-    Clip {
-        rgb: px.clone(),
-        depth: npz["depth_map"].to_f32().unwrap(),
-        intrinsics: [k[0], k[1], k[2], k[3]],
-        w2c,
-        frames: t,
-        height: h,
-        width: w,
-    }
+    Clip::from_arrays(npz, Extrinsics::WorldToCamera).unwrap()
 }
 
 /// Every floating-point tensor of a case's `expected.safetensors` (integer tensors, such as
@@ -259,6 +233,7 @@ fn tiny_at_default_resolution_under_a_small_binding_window() {
         frames: t,
         height: h,
         width: wd,
+        warnings: Vec::new(),
     };
     let run = |be: &GpuBackend| {
         let model = TrackModel::from_weights(be, &w, &nc).unwrap();

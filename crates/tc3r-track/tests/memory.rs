@@ -10,11 +10,11 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_model::model::{plan_forward, resident_weight_bytes};
 use tc3r_model::{network_configs, read_null_context, HostTensor, TrackModel};
+use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::pipeline::{
     frame_batch_for_budget, memory_estimate_for, vae_frame_batch, vae_frame_batch_for, VAE_WORKING_SET_BUDGET,
 };
 use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model};
-use tc3r_track::synth::{build_model, clip, SynthConfig};
 use tc3r_track::{track_clip, Clip, RunOptions};
 use tc3r_weights::{Config, DType, Index, Weights};
 

@@ -1,15 +1,10 @@
 //! The TAPVid-3D metric sweep against the golden `metric_expected.json` files,
 //! the variants, and degenerate inputs.
 
-// Included by path so this test does not depend on `lib.rs` declaring the module.
-#[path = "../src/metrics.rs"]
-#[allow(dead_code)]
-mod metrics;
-
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use metrics::{compute_metrics, metrics_to_json, Alignment, DistanceThresholds, MetricOptions, TrackSet};
+use tc3r_track::metrics::{compute_metrics, metrics_to_json, Alignment, DistanceThresholds, MetricOptions, TrackSet};
 
 fn golden(rel: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

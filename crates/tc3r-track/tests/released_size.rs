@@ -13,7 +13,7 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::{Backend, DType};
 use tc3r_model::model::resident_weight_bytes;
 use tc3r_model::{network_configs, HostTensor, TrackModel};
-use tc3r_track::synth::{build_model, clip, SynthConfig};
+use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::{track_clip, RunOptions};
 use tc3r_weights::{Config, Weights};
 

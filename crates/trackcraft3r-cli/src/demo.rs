@@ -1,7 +1,7 @@
 //! `trackcraft3r demo`: track the shipped synthetic clip with the shipped trained model.
 //!
 //! Both are embedded in the library (`trackcraft3r::demo`, cargo feature `demo`; the files
-//! are in `assets/demo/`): a small TrackCraft3R (Wan-layout base DiT + LoRA checkpoint,
+//! are in `crates/trackcraft3r/assets/demo/`): a small TrackCraft3R (Wan-layout base DiT + LoRA checkpoint,
 //! three VAEs) trained by `training/train.py` on procedural scenes from
 //! `training/scene.py`, and one held-out clip of such a scene with its exact ground truth.
 //! The command writes the tracks NPZ, a preview GIF and the 3D viewer page and prints the clip's metrics next

@@ -1,19 +1,22 @@
-//! `trackcraft3r batch` end to end with the demo model (assets/demo) on eight clips made from
+//! `trackcraft3r batch` end to end with the demo model (crates/trackcraft3r/assets/demo) on eight clips made from
 //! the demo clip at run time (frame subsets and small perturbations) plus one corrupt file:
 //! outputs identical to single-clip `track`, the corrupt clip recorded as failed with exit
 //! status 2; a run killed (deterministically, by the test hook) while writing its fourth clip
 //! leaves no partial output, and its rerun does the missing clips without redoing any;
 //! a manifest with per-clip options and `--force`.
 
+mod common;
+use common::{run_env as run, stderr};
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use tc3r_io::npy::{Array, ArrayData};
 
 fn demo_file(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../assets/demo")
+        .join("../trackcraft3r/assets/demo")
         .join(name)
 }
 
@@ -29,17 +32,6 @@ fn model_args() -> Vec<String> {
         v.push(demo_file(f).display().to_string());
     }
     v
-}
-
-fn run(args: &[String], env: &[(&str, &str)]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_trackcraft3r"))
-        .args(args)
-        .envs(env.iter().copied())
-        .output()
-        .expect("run trackcraft3r");
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!err.contains("panicked"), "the binary panicked: {err}");
-    out
 }
 
 fn batch(input: &Path, out: &Path, extra: &[&str], env: &[(&str, &str)]) -> Output {
@@ -178,10 +170,6 @@ fn clip_folders(out: &Path, clean: bool) -> Vec<String> {
     }
     names.sort();
     names
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).to_string()
 }
 
 #[test]

@@ -1,31 +1,13 @@
 //! The binary as a user runs it: golden reproduction through `track`, `metrics` and
 //! `null-context`, and clean failures (non-zero exit, a message, no panic) on bad files.
 
+mod common;
+use common::{golden, run, s};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use tc3r_io::npy::ArrayData;
 use tc3r_weights::{write_safetensors, RawTensor, TensorFile};
-
-fn golden(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/golden")
-        .join(p)
-}
-
-fn run(args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_trackcraft3r"))
-        .args(args)
-        .output()
-        .expect("run trackcraft3r");
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!err.contains("panicked"), "the binary panicked: {err}");
-    out
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 fn track_args<'a>(case: &'a Path, base: &'a Path, ckpt: &'a Path, input: &'a Path, out: &'a Path) -> Vec<String> {
     [

@@ -1,7 +1,7 @@
 //! `trackcraft3r demo`: the embedded trained model tracks the embedded clip, writes the NPZ,
 //! a well-formed GIF and the viewer page, prints no driver complaint on a machine without
 //! XDG_RUNTIME_DIR, and its output matches the training script's PyTorch forward
-//! (`training/model.py`, float32, stored in `assets/demo/expected.safetensors`).
+//! (`training/model.py`, float32, stored in `crates/trackcraft3r/assets/demo/expected.safetensors`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -47,7 +47,7 @@ fn array(path: &Path, name: &str) -> (Vec<usize>, Vec<f32>) {
 }
 
 fn expected(name: &str) -> Vec<f32> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/demo/expected.safetensors");
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../trackcraft3r/assets/demo/expected.safetensors");
     TensorFile::open(p).unwrap().tensor(name).unwrap().to_f32_vec().unwrap()
 }
 

@@ -2,32 +2,15 @@
 //! tiny clip: per-clip JSONs with the official keys, the summary table with the failed clips,
 //! the GT camera transform, resume (a done clip is not re-run) and `--force`.
 
+mod common;
+use common::{golden, run, s};
+
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::Output;
 
 use tc3r_io::npy::{Array, ArrayData};
 use trackcraft3r::internals::track::metrics::{compute_metrics, MetricOptions, TrackSet};
-
-fn golden(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/golden")
-        .join(p)
-}
-
-fn run(args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_trackcraft3r"))
-        .args(args)
-        .output()
-        .expect("run trackcraft3r");
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!err.contains("panicked"), "the binary panicked: {err}");
-    out
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 fn eval(data: &Path, out: &Path, extra: &[&str]) -> Output {
     let case = golden("tiny");

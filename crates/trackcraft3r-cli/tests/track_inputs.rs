@@ -2,31 +2,13 @@
 //! and extrinsics files (made here from the golden tiny clip), every input check with its
 //! message (a clean failure or a warning, never a panic), and every export read back.
 
+mod common;
+use common::{golden, run, stderr};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use tc3r_io::npy::{Array, ArrayData};
 use tc3r_weights::TensorFile;
-
-fn golden(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/golden")
-        .join(p)
-}
-
-fn run(args: &[String]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_trackcraft3r"))
-        .args(args)
-        .output()
-        .expect("run trackcraft3r");
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!err.contains("panicked"), "the binary panicked: {err}");
-    out
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
 
 /// The golden tiny clip as separate files: PNG frames, depth .npy, intrinsics .json,
 /// extrinsics .npy.

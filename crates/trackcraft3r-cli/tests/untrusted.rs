@@ -1,21 +1,14 @@
 //! The binary on the files that fuzzing found (issue 19): each used to panic (exit 101) or
 //! abort on an allocation (134); each is now a clean failure, exit status 1 with a message.
 
+mod common;
+use common::{golden, s};
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use tc3r_weights::{write_safetensors, RawTensor, TensorFile};
-
-fn golden(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/golden")
-        .join(p)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 /// Runs the binary and checks that it failed cleanly: exit status 1, no panic.
 fn fails(args: &[&str]) -> String {

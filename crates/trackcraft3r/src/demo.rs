@@ -2,7 +2,7 @@
 //! exact ground truth, embedded in the library, as run by `trackcraft3r demo` and
 //! `trackcraft3r.demo()` in Python.
 //!
-//! Both live in `assets/demo/`: a small TrackCraft3R (Wan-layout base DiT + LoRA checkpoint,
+//! Both live in this crate's `assets/demo/`: a small TrackCraft3R (Wan-layout base DiT + LoRA checkpoint,
 //! three VAEs) trained by `training/train.py` on procedural scenes from `training/scene.py`,
 //! and one held-out clip of such a scene (8 frames, 64 x 96). [`run`] tracks the clip and
 //! scores the tracks next to two trivial baselines; [`write_outputs`] writes the tracks NPZ,
@@ -32,16 +32,16 @@ use tc3r_track::metrics;
 use crate::{Clip, Device, Error, Extrinsics, TrackOptions, Tracker, Tracks};
 
 /// The shipped base DiT (`assets/demo/base_dit.safetensors`).
-pub const BASE: &[u8] = include_bytes!("../../../assets/demo/base_dit.safetensors");
+pub const BASE: &[u8] = include_bytes!("../assets/demo/base_dit.safetensors");
 /// The shipped TrackCraft3R checkpoint (`assets/demo/trackcraft3r.safetensors`).
-pub const CHECKPOINT: &[u8] = include_bytes!("../../../assets/demo/trackcraft3r.safetensors");
+pub const CHECKPOINT: &[u8] = include_bytes!("../assets/demo/trackcraft3r.safetensors");
 /// The shipped null text context (`assets/demo/null_context.safetensors`).
-pub const NULL_CONTEXT: &[u8] = include_bytes!("../../../assets/demo/null_context.safetensors");
+pub const NULL_CONTEXT: &[u8] = include_bytes!("../assets/demo/null_context.safetensors");
 /// The shipped model's `config.json`.
-pub const CONFIG: &str = include_str!("../../../assets/demo/config.json");
+pub const CONFIG: &str = include_str!("../assets/demo/config.json");
 /// The shipped clip (`assets/demo/clip.npz`): `rgb`, `depth_map`, `fx_fy_cx_cy`,
 /// `extrinsics_w2c` (world-to-camera), `gt_track_map` and `gt_visibility`.
-pub const CLIP: &[u8] = include_bytes!("../../../assets/demo/clip.npz");
+pub const CLIP: &[u8] = include_bytes!("../assets/demo/clip.npz");
 
 /// Grid step (pixels) of the frame-0 query points used for the metrics.
 pub const GRID: usize = 4;

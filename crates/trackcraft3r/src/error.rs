@@ -16,6 +16,10 @@ pub enum Error {
     /// The compute backend (adapter, device, buffer limits).
     #[error(transparent)]
     Backend(#[from] tc3r_gpu::Error),
+    /// A clip that cannot be built or fails validation, naming the field and its shape
+    /// (reading errors of its files are [`Error::Io`]).
+    #[error(transparent)]
+    Clip(tc3r_track::ClipError),
     /// Invalid input, with what is wrong and how to fix it.
     #[error("{0}")]
     Input(String),
@@ -25,4 +29,13 @@ pub enum Error {
     /// An earlier call panicked while holding the tracker; build a new one.
     #[error("the tracker is unusable: an earlier track call panicked; build a new tracker")]
     Poisoned,
+}
+
+impl From<tc3r_track::ClipError> for Error {
+    fn from(e: tc3r_track::ClipError) -> Self {
+        match e {
+            tc3r_track::ClipError::Io(e) => Error::Io(e),
+            e => Error::Clip(e),
+        }
+    }
 }

@@ -49,8 +49,9 @@
 //!
 //! ## Clips and conventions
 //!
-//! A [`Clip`] is validated when it is built ([`Clip::new`], [`Clip::from_npz`],
-//! [`Clip::from_arrays`]); a clip that exists is one the tracker accepts.
+//! A [`Clip`] (defined in `tc3r-track` and re-exported here) is validated when it is built
+//! ([`Clip::new`], [`Clip::from_npz`], [`Clip::from_arrays`]), by the one check
+//! [`Clip::validate`]; a clip that exists is one the tracker accepts.
 //!
 //! - `rgb` is (T, H, W, 3) uint8, row-major; `depth` (T, H, W) is **z-depth** (distance
 //!   along the optical axis, not along the ray) in metres. NaN, infinite and non-positive
@@ -139,7 +140,9 @@
 //!
 //! ## Errors
 //!
-//! Every fallible function returns [`Error`]: [`Error::Input`] for inputs that make no
+//! Every fallible function returns [`Error`] ([`Clip`]'s constructors return a
+//! [`ClipError`], which converts into it): [`Error::Clip`] for a clip that cannot be built
+//! (naming the field or array and its shape), [`Error::Input`] for other inputs that make no
 //! sense (with what is wrong and how to fix it), [`Error::Weights`] for missing, truncated
 //! or mis-shaped files, [`Error::Backend`] for adapters, device limits and device loss,
 //! [`Error::Cancelled`] for a cancelled run. Bad input never panics.
@@ -188,14 +191,13 @@ pub mod batch;
 pub mod demo;
 mod error;
 pub mod export;
-mod input;
 mod runtime_dir;
 mod tracker;
 pub mod viewer;
 
 pub use error::Error;
-pub use input::{Clip, ClipFiles, DepthConvention, Extrinsics};
 pub use runtime_dir::ensure_runtime_dir;
+pub use tc3r_track::clip::{Clip, ClipError, ClipFiles, DepthConvention, Extrinsics};
 pub use tracker::{
     CancelToken, Device, ProgressFn, QueryTracks, SharedDevice, TrackOptions, Tracker, TrackerBuilder, Tracks,
 };

@@ -568,6 +568,7 @@ fn track_err(e: TrackError) -> Error {
     match e {
         e if e.is_cancelled() => Error::Cancelled,
         TrackError::Input(m) => Error::Input(m),
+        TrackError::Clip(e) => e.into(),
         e => Error::Track(e),
     }
 }
@@ -592,5 +593,6 @@ fn to_model_resolution(c: &Clip, h: usize, w: usize, mode: ResizeMode) -> tc3r_t
         frames: c.frames,
         height: h,
         width: w,
+        warnings: Vec::new(),
     }
 }

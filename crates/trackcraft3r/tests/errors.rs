@@ -4,7 +4,7 @@ mod common;
 
 use common::{golden, host_device, tiny};
 use trackcraft3r::internals::weights::WeightsError;
-use trackcraft3r::{Clip, Device, Error, Extrinsics, TrackOptions, Tracker};
+use trackcraft3r::{Clip, ClipError, Device, Error, Extrinsics, TrackOptions, Tracker};
 
 const I4: [[f64; 4]; 4] = [[1., 0., 0., 0.], [0., 1., 0., 0.], [0., 0., 1., 0.], [0., 0., 0., 1.]];
 const K: [f64; 4] = [40.0, 40.0, 16.0, 8.0];
@@ -30,13 +30,23 @@ fn parts() -> Parts {
 }
 
 fn build(p: Parts) -> Result<Clip, Error> {
-    Clip::new(p.rgb, p.shape, p.depth, p.k, p.ext, Extrinsics::WorldToCamera)
+    Ok(Clip::new(
+        p.rgb,
+        p.shape,
+        p.depth,
+        p.k,
+        p.ext,
+        Extrinsics::WorldToCamera,
+    )?)
 }
 
 fn input_err(r: Result<Clip, Error>, needle: &str) {
     match r {
-        Err(Error::Input(m)) => assert!(m.contains(needle), "`{m}` should mention `{needle}`"),
-        other => panic!("expected Error::Input about {needle}, got {other:?}"),
+        Err(Error::Clip(e)) => {
+            let m = e.to_string();
+            assert!(m.contains(needle), "`{m}` should mention `{needle}`")
+        }
+        other => panic!("expected Error::Clip about {needle}, got {other:?}"),
     }
 }
 
@@ -120,13 +130,19 @@ fn no_valid_depth() {
 
 #[test]
 fn unknown_extrinsics_convention() {
-    assert!(matches!("sideways".parse::<Extrinsics>(), Err(Error::Input(_))));
+    assert!(matches!(
+        "sideways".parse::<Extrinsics>(),
+        Err(ClipError::Convention { .. })
+    ));
     assert_eq!("c2w".parse::<Extrinsics>().unwrap(), Extrinsics::CameraToWorld);
 }
 
 #[test]
 fn missing_input_file() {
-    assert!(matches!(Clip::from_npz(golden().join("absent.npz")), Err(Error::Io(_))));
+    assert!(matches!(
+        Clip::from_npz(golden().join("absent.npz")),
+        Err(ClipError::Io(_))
+    ));
 }
 
 #[test]

@@ -1,12 +1,15 @@
 //! Synthetic cases for tests and benchmarks: a seeded random-weight model in the released
 //! file layout (base DiT in the Wan layout + a TrackCraft3R checkpoint with LoRA, heads and
 //! three VAEs), built in memory, and smooth synthetic clips with a moving camera.
+//!
+//! A development-only crate (`publish = false`): the dev-dependency of the tests that need
+//! these fixtures and of `benches/`; nothing published depends on it.
 
 use std::borrow::Cow;
 
 use tc3r_weights::{dit_expected, vae_expected, DType, MemorySource, RawTensor, VaeTensorKind};
 
-use crate::preprocess::Clip;
+use tc3r_track::Clip;
 
 /// Sizes of a synthetic model.
 #[derive(Clone, Debug)]
@@ -284,5 +287,6 @@ pub fn clip(frames: usize, h: usize, w: usize) -> Clip {
         frames,
         height: h,
         width: w,
+        warnings: Vec::new(),
     }
 }

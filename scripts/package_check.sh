@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Packaging check: every published crate packages on its own (its files, the demo assets it
+# embeds, its metadata). The fast form (the default, run by scripts/test.sh) lists and
+# packages each crate without building it; `--verify` runs `cargo publish --workspace
+# --dry-run` (cargo >= 1.90), which also builds every packaged crate against the others in
+# dependency order (slow: a full release-like build of the workspace).
+# The development-only crates (publish = false) are left out: cargo would package them too
+# and fail on their path-only dependencies on one another.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+dev_only=(--exclude tc3r-bench --exclude tc3r-fuzz --exclude tc3r-testkit)
+if [ "${1:-}" = "--verify" ]; then
+    cargo publish --workspace "${dev_only[@]}" --dry-run --allow-dirty
+else
+    cargo package --workspace "${dev_only[@]}" --no-verify --allow-dirty
+fi

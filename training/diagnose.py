@@ -16,7 +16,7 @@ displacement| and the median cosine between them (evaluate.motion_stats), for:
 
 and the share of moving pixels per clip (the loss weight the moving objects get).
 
-    python training/diagnose.py --model assets/demo --clips 10
+    python training/diagnose.py --model crates/trackcraft3r/assets/demo --clips 10
 """
 import argparse
 from pathlib import Path
@@ -33,7 +33,7 @@ import train
 @torch.no_grad()
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--model", default=str(Path(__file__).resolve().parent.parent / "assets/demo"))
+    ap.add_argument("--model", default=str(Path(__file__).resolve().parent.parent / "crates/trackcraft3r/assets/demo"))
     ap.add_argument("--clips", type=int, default=10)
     ap.add_argument("--seed0", type=int, default=0)
     ap.add_argument("--moving", type=float, default=evaluate.MOVING, help="scene units")

@@ -48,7 +48,7 @@ pub fn released_model_plan(manifest: &Path, t: usize, h: usize, w: usize) -> Res
     let plan = tc3r_weights::plan(&base, &ckpt, None)?;
     let (dc, vc) = network_configs(&plan.config);
     let stored = plan.weight_bytes(DType::BF16);
-    let resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::BF16, RELEASED_CONTEXT_LEN);
+    let resident = resident_weight_bytes(&dc, &vc, DType::BF16, RELEASED_CONTEXT_LEN);
     let limit = u32::MAX as u64;
     let fb = vae_frame_batch(limit, vc.dim, h, w);
     let e = memory_estimate_for(&dc, &vc, resident, t, h, w, fb, limit);
@@ -175,19 +175,13 @@ pub fn run_case(be: &GpuBackend, name: &str, w: &Weights, null: &HostTensor<'_>,
 }
 
 /// The storage dtype of the DiT's matrices (the planner assumes one dtype for all weights).
-fn weight_dtype(w: &Weights) -> tc3r_gpu::DType {
-    let dt = w
-        .plan()
+fn weight_dtype(w: &Weights) -> DType {
+    w.plan()
         .dit
         .values()
         .map(|t| t.source.dtype)
-        .find(|d| *d != DType::F32)
-        .unwrap_or(DType::F32);
-    match dt {
-        DType::F16 => tc3r_gpu::DType::F16,
-        DType::BF16 => tc3r_gpu::DType::BF16,
-        _ => tc3r_gpu::DType::F32,
-    }
+        .find(|d| matches!(d, DType::F16 | DType::BF16))
+        .unwrap_or(DType::F32)
 }
 
 pub fn mib(b: u64) -> f64 {

@@ -107,7 +107,7 @@ fn rand_vec(n: usize, seed: u64) -> Vec<f32> {
 }
 
 fn f16_bytes(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| half::f16::from_f32(*x).to_le_bytes()).collect()
+    tc3r_dtype::from_f32(DType::F16, v).expect("f16 is a float dtype")
 }
 
 fn entry(op: &str, shape: String, dtype: &str, secs: f64, flops: f64, peak: f64) -> Value {

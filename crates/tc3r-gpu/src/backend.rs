@@ -12,22 +12,33 @@
 
 use crate::Result;
 
-/// Storage type of a tensor.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum DType {
-    F32,
-    F16,
-    BF16,
+/// Element type of a tensor: the workspace's one dtype. A backend tensor holds only
+/// [`DType::F32`] (activations, and weights kept wide), [`DType::F16`] or [`DType::BF16`]
+/// (stored weights); uploads of any other dtype return [`crate::Error::DType`].
+pub use tc3r_dtype::DType;
+
+/// Refuse a dtype no backend tensor can hold (everything but F32, F16 and BF16).
+pub fn check_storable(op: &'static str, dtype: DType) -> Result<()> {
+    if matches!(dtype, DType::F32 | DType::F16 | DType::BF16) {
+        Ok(())
+    } else {
+        Err(crate::Error::DType {
+            op,
+            dtype,
+            detail: "a backend tensor holds f32, f16 or bf16 only; widen it on the host first".into(),
+        })
+    }
 }
 
-impl DType {
-    /// Bytes per element.
-    pub fn size(self) -> usize {
-        match self {
-            DType::F32 => 4,
-            DType::F16 | DType::BF16 => 2,
-        }
-    }
+/// Widen little-endian bytes of a storable `dtype` to f32 (the shared conversion of
+/// [`tc3r_dtype`]), reporting a refused dtype or length as [`crate::Error::DType`] of `op`.
+pub fn widen(op: &'static str, dtype: DType, bytes: &[u8]) -> Result<Vec<f32>> {
+    check_storable(op, dtype)?;
+    tc3r_dtype::to_f32_vec(dtype, bytes).map_err(|e| crate::Error::DType {
+        op,
+        dtype,
+        detail: e.to_string(),
+    })
 }
 
 /// Activation fused into the epilogue of [`Backend::linear`].

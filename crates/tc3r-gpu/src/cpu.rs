@@ -4,7 +4,7 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
-use crate::backend::{Act, Backend, Binary, DType, TensorLike, Unary};
+use crate::backend::{check_storable, widen, Act, Backend, Binary, DType, TensorLike, Unary};
 use crate::error::{shape_err, Error, Result};
 
 #[derive(Debug, Default)]
@@ -145,24 +145,6 @@ fn strides(shape: &[usize]) -> Vec<usize> {
     s
 }
 
-/// Decode little-endian bytes of `dtype` into f32.
-pub fn decode_bytes(dtype: DType, bytes: &[u8]) -> Vec<f32> {
-    match dtype {
-        DType::F32 => bytes
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect(),
-        DType::F16 => bytes
-            .chunks_exact(2)
-            .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
-            .collect(),
-        DType::BF16 => bytes
-            .chunks_exact(2)
-            .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
-            .collect(),
-    }
-}
-
 impl Backend for CpuBackend {
     type Tensor = CpuTensor;
 
@@ -185,6 +167,7 @@ impl Backend for CpuBackend {
     }
 
     fn upload_raw(&self, shape: &[usize], dtype: DType, bytes: &[u8]) -> Result<CpuTensor> {
+        check_storable("upload_raw", dtype)?;
         let n: usize = shape.iter().product();
         if bytes.len() != n * dtype.size() {
             return shape_err(
@@ -196,7 +179,7 @@ impl Backend for CpuBackend {
                 ),
             );
         }
-        let mut t = self.make(shape, decode_bytes(dtype, bytes));
+        let mut t = self.make(shape, widen("upload_raw", dtype, bytes)?);
         t.dtype = dtype;
         Ok(t)
     }
@@ -301,11 +284,11 @@ impl Backend for CpuBackend {
             });
         }
         // Stored in w's dtype, like the GPU backend.
-        match w.dtype {
-            DType::F32 => {}
-            DType::F16 => out.iter_mut().for_each(|x| *x = half::f16::from_f32(*x).to_f32()),
-            DType::BF16 => out.iter_mut().for_each(|x| *x = half::bf16::from_f32(*x).to_f32()),
-        }
+        tc3r_dtype::round_to(w.dtype, &mut out).map_err(|e| Error::DType {
+            op: "lora_merge",
+            dtype: w.dtype,
+            detail: e.to_string(),
+        })?;
         let mut t = self.make(&w.shape, out);
         t.dtype = w.dtype;
         Ok(t)

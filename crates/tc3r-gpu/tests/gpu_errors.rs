@@ -71,6 +71,26 @@ fn shape_mismatch_names_op_and_shapes() {
     assert!(be.upload_raw(&[2, 3], DType::BF16, &[0u8; 10]).is_err());
 }
 
+#[test]
+fn dtypes_a_backend_cannot_hold_are_typed_errors() {
+    fn refuses<B: Backend>(be: &B) {
+        for dt in [DType::I64, DType::U8, DType::Bool, DType::F64] {
+            let bytes = vec![0u8; 6 * dt.size()];
+            let e = be.upload_raw(&[2, 3], dt, &bytes).unwrap_err();
+            assert!(
+                matches!(e, Error::DType { op: "upload_raw", dtype, .. } if dtype == dt),
+                "{}: {e}",
+                be.name()
+            );
+            let w = vec![0u8; 9 * dt.size()];
+            let e = be.upload_conv2d_weight(&[1, 1, 3, 3], dt, &w, 1);
+            assert!(matches!(e, Err(Error::DType { .. })), "{}: {e:?}", be.name());
+        }
+    }
+    refuses(&CpuBackend::new());
+    refuses(&gpu());
+}
+
 trait ReshapeCheck {
     fn reshape_check(&self, t: &tc3r_gpu::gpu::GpuTensor) -> tc3r_gpu::Result<()>;
 }

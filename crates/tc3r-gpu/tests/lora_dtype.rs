@@ -6,19 +6,13 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::{Backend, DType, TensorLike};
 
 fn half_bytes(dt: DType, v: &[f32]) -> Vec<u8> {
-    match dt {
-        DType::F16 => v.iter().flat_map(|x| half::f16::from_f32(*x).to_le_bytes()).collect(),
-        DType::BF16 => v.iter().flat_map(|x| half::bf16::from_f32(*x).to_le_bytes()).collect(),
-        DType::F32 => bytemuck::cast_slice(v).to_vec(),
-    }
+    tc3r_dtype::from_f32(dt, v).unwrap()
 }
 
 fn round(dt: DType, x: f32) -> f32 {
-    match dt {
-        DType::F16 => half::f16::from_f32(x).to_f32(),
-        DType::BF16 => half::bf16::from_f32(x).to_f32(),
-        DType::F32 => x,
-    }
+    let mut v = [x];
+    tc3r_dtype::round_to(dt, &mut v).unwrap();
+    v[0]
 }
 
 fn check<B: Backend>(be: &B) {
@@ -46,7 +40,7 @@ fn check<B: Backend>(be: &B) {
                 let rel = match dt {
                     DType::BF16 => 2f32.powi(-7),
                     DType::F16 => 2f32.powi(-10),
-                    DType::F32 => 1e-6,
+                    _ => 1e-6,
                 };
                 worst = worst.max((g - want).abs() - (want.abs() * rel + 1e-5));
             }

@@ -139,17 +139,7 @@ fn case(op: Op, inputs: Vec<Input>, tol: f32) -> Case {
 }
 
 fn encode(dtype: DType, vals: &[f32]) -> Vec<u8> {
-    match dtype {
-        DType::F32 => vals.iter().flat_map(|v| v.to_le_bytes()).collect(),
-        DType::F16 => vals
-            .iter()
-            .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
-            .collect(),
-        DType::BF16 => vals
-            .iter()
-            .flat_map(|v| half::bf16::from_f32(*v).to_le_bytes())
-            .collect(),
-    }
+    tc3r_dtype::from_f32(dtype, vals).unwrap()
 }
 
 fn gen(rng: &mut ChaCha8Rng, i: &Input) -> Vec<u8> {
@@ -705,7 +695,7 @@ fn blocked_conv_weight_round_trip_and_misuse() {
         assert!(w.is_conv3x3_blocked());
         assert_eq!(
             be.download(&w).unwrap(),
-            tc3r_gpu::cpu::decode_bytes(dt, &bytes),
+            tc3r_dtype::to_f32_vec(dt, &bytes).unwrap(),
             "{dt:?}"
         );
         let x = be.upload(&[1, c, 4, 4], &vec![1.0; c * 16]).unwrap();

@@ -71,7 +71,10 @@ pub enum IoError {
     #[error("expected shape {expected}, found {found:?}")]
     UnexpectedShape { expected: String, found: Vec<usize> },
     #[error("expected {expected}, found dtype {found}")]
-    WrongDtype { expected: &'static str, found: DType },
+    WrongDtype {
+        expected: &'static str,
+        found: &'static str,
+    },
     #[error("zip archive: {0}")]
     Zip(String),
     #[error("no array `{name}` (the archive holds: {})", available.join(", "))]

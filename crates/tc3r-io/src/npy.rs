@@ -34,61 +34,8 @@ pub enum ArrayData {
     Bytes(Vec<Vec<u8>>),
 }
 
-/// Dtype tag of an [`Array`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum DType {
-    U8,
-    I8,
-    U16,
-    I16,
-    U32,
-    I32,
-    U64,
-    I64,
-    Bool,
-    F16,
-    F32,
-    F64,
-    /// Object array of `bytes` (`|O`).
-    Bytes,
-}
-
-impl DType {
-    /// numpy's descriptor string (little-endian), e.g. `"<f4"`, `"|u1"`, `"|O"`.
-    pub fn descr(self) -> &'static str {
-        match self {
-            DType::U8 => "|u1",
-            DType::I8 => "|i1",
-            DType::U16 => "<u2",
-            DType::I16 => "<i2",
-            DType::U32 => "<u4",
-            DType::I32 => "<i4",
-            DType::U64 => "<u8",
-            DType::I64 => "<i8",
-            DType::Bool => "|b1",
-            DType::F16 => "<f2",
-            DType::F32 => "<f4",
-            DType::F64 => "<f8",
-            DType::Bytes => "|O",
-        }
-    }
-    /// Bytes per element in the file (0 for object arrays).
-    pub fn size(self) -> usize {
-        match self {
-            DType::U8 | DType::I8 | DType::Bool => 1,
-            DType::U16 | DType::I16 | DType::F16 => 2,
-            DType::U32 | DType::I32 | DType::F32 => 4,
-            DType::U64 | DType::I64 | DType::F64 => 8,
-            DType::Bytes => 0,
-        }
-    }
-}
-
-impl std::fmt::Display for DType {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.descr())
-    }
-}
+/// Element type of an [`Array`]: the workspace's one dtype (object arrays have none).
+pub use tc3r_dtype::DType;
 
 /// An n-dimensional array in C order.
 #[derive(Debug, Clone, PartialEq)]
@@ -136,8 +83,9 @@ impl ArrayData {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
-    pub fn dtype(&self) -> DType {
-        match self {
+    /// The element type; `None` for an object array of `bytes`.
+    pub fn dtype(&self) -> Option<DType> {
+        Some(match self {
             ArrayData::U8(_) => DType::U8,
             ArrayData::I8(_) => DType::I8,
             ArrayData::U16(_) => DType::U16,
@@ -150,7 +98,26 @@ impl ArrayData {
             ArrayData::F16(_) => DType::F16,
             ArrayData::F32(_) => DType::F32,
             ArrayData::F64(_) => DType::F64,
-            ArrayData::Bytes(_) => DType::Bytes,
+            ArrayData::Bytes(_) => return None,
+        })
+    }
+
+    /// numpy's descriptor string of the elements (little-endian), e.g. `"<f4"`, `"|u1"`, `"|O"`.
+    pub fn descr(&self) -> &'static str {
+        match self {
+            ArrayData::U8(_) => "|u1",
+            ArrayData::I8(_) => "|i1",
+            ArrayData::U16(_) => "<u2",
+            ArrayData::I16(_) => "<i2",
+            ArrayData::U32(_) => "<u4",
+            ArrayData::I32(_) => "<i4",
+            ArrayData::U64(_) => "<u8",
+            ArrayData::I64(_) => "<i8",
+            ArrayData::Bool(_) => "|b1",
+            ArrayData::F16(_) => "<f2",
+            ArrayData::F32(_) => "<f4",
+            ArrayData::F64(_) => "<f8",
+            ArrayData::Bytes(_) => "|O",
         }
     }
 }
@@ -168,7 +135,8 @@ impl Array {
         }
         Ok(Array { shape, data })
     }
-    pub fn dtype(&self) -> DType {
+    /// The element type; `None` for an object array of `bytes`.
+    pub fn dtype(&self) -> Option<DType> {
         self.data.dtype()
     }
     /// Number of elements.
@@ -205,7 +173,7 @@ impl Array {
             ArrayData::Bytes(_) => {
                 return Err(IoError::WrongDtype {
                     expected: "a numeric dtype",
-                    found: DType::Bytes,
+                    found: self.data.descr(),
                 })
             }
         })
@@ -229,7 +197,7 @@ impl Array {
             ArrayData::Bytes(_) => {
                 return Err(IoError::WrongDtype {
                     expected: "a numeric dtype",
-                    found: DType::Bytes,
+                    found: self.data.descr(),
                 })
             }
         })
@@ -430,8 +398,8 @@ fn parse_header(text: &[u8]) -> Result<Header, IoError> {
     })
 }
 
-/// (dtype, big_endian)
-fn parse_descr(descr: &str) -> Result<(DType, bool), IoError> {
+/// (dtype, big_endian); `None` for an object array.
+fn parse_descr(descr: &str) -> Result<(Option<DType>, bool), IoError> {
     let (order, code) = match descr.as_bytes().first() {
         Some(b'<' | b'>' | b'|' | b'=') => (descr.as_bytes()[0], &descr[1..]),
         _ => (b'=', descr),
@@ -450,10 +418,10 @@ fn parse_descr(descr: &str) -> Result<(DType, bool), IoError> {
         "f2" | "e" => DType::F16,
         "f4" | "f" => DType::F32,
         "f8" | "d" => DType::F64,
-        "O" | "O8" | "O4" => DType::Bytes,
+        "O" | "O8" | "O4" => return Ok((None, big)),
         _ => return Err(IoError::UnsupportedDtype(descr.to_string())),
     };
-    Ok((dt, big))
+    Ok((Some(dt), big))
 }
 
 // ---------------------------------------------------------------- reading
@@ -486,13 +454,13 @@ pub fn parse_npy(bytes: &[u8]) -> Result<Array, IoError> {
     let body = &bytes[end..];
     let n = checked_numel(&header.shape)?;
 
-    if dtype == DType::Bytes {
+    let Some(dtype) = dtype else {
         let items = parse_object_array(body, &header.shape)?;
         return Ok(Array {
             shape: header.shape,
             data: ArrayData::Bytes(items),
         });
-    }
+    };
 
     let need = n
         .checked_mul(dtype.size())
@@ -546,7 +514,8 @@ fn decode_elems(dtype: DType, big: bool, raw: &[u8]) -> Result<ArrayData, IoErro
         DType::U64 => ArrayData::U64(chunks::<8>(raw, big).map(u64::from_le_bytes).collect()),
         DType::I64 => ArrayData::I64(chunks::<8>(raw, big).map(i64::from_le_bytes).collect()),
         DType::F64 => ArrayData::F64(chunks::<8>(raw, big).map(f64::from_le_bytes).collect()),
-        DType::Bytes => unreachable!("object arrays are handled by the caller"),
+        // parse_descr names no other dtype
+        other => return Err(IoError::UnsupportedDtype(other.to_string())),
     })
 }
 
@@ -868,8 +837,8 @@ pub fn to_npy_bytes(a: &Array) -> Result<Vec<u8>, IoError> {
             got: a.numel(),
         });
     }
-    let mut out = header_bytes(a.dtype().descr(), &a.shape);
-    out.reserve(n * a.dtype().size());
+    let mut out = header_bytes(a.data.descr(), &a.shape);
+    out.reserve(n * a.dtype().map_or(0, DType::size));
     match &a.data {
         ArrayData::U8(v) => out.extend_from_slice(v),
         ArrayData::I8(v) => out.extend(v.iter().map(|&x| x as u8)),

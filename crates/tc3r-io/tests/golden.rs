@@ -25,11 +25,11 @@ fn tiny_input_npz() {
     let m = read_npz(golden("tiny/input.npz")).unwrap();
     let rgb = &m["rgb"];
     assert_eq!(rgb.shape, vec![5, 64, 96, 3]);
-    assert_eq!(rgb.dtype(), DType::U8);
+    assert_eq!(rgb.dtype(), Some(DType::U8));
     assert_eq!(m["depth_map"].shape, vec![5, 64, 96]);
-    assert_eq!(m["depth_map"].dtype(), DType::F32);
+    assert_eq!(m["depth_map"].dtype(), Some(DType::F32));
     assert_eq!(m["fx_fy_cx_cy"].shape, vec![4]);
-    assert_eq!(m["fx_fy_cx_cy"].dtype(), DType::F64);
+    assert_eq!(m["fx_fy_cx_cy"].dtype(), Some(DType::F64));
     assert_eq!(m["extrinsics_w2c"].shape, vec![5, 4, 4]);
     let e = m["extrinsics_w2c"].to_f64().unwrap();
     // bottom row of each 4x4 is 0 0 0 1
@@ -45,8 +45,8 @@ fn metric_input_npz() {
     for case in ["tiny", "tiny_long"] {
         let m = read_npz(golden(&format!("{case}/metric_input.npz"))).unwrap();
         assert_eq!(m["gt_tracks"].shape, vec![6, 40, 3]);
-        assert_eq!(m["pred_tracks"].dtype(), DType::F64);
-        assert_eq!(m["gt_visible"].dtype(), DType::Bool);
+        assert_eq!(m["pred_tracks"].dtype(), Some(DType::F64));
+        assert_eq!(m["gt_visible"].dtype(), Some(DType::Bool));
         assert_eq!(m["gt_visible"].as_bool().unwrap().iter().filter(|&&v| v).count(), 185);
         assert_eq!(m["pred_visibility"].shape, vec![6, 40]);
         let g = m["gt_tracks"].as_f64().unwrap();
@@ -64,7 +64,7 @@ fn user_input_jpeg_bytes_decode_close_to_opencv() {
         let names = z.names();
         assert!(names.contains(&"images_jpeg_bytes".to_string()), "{names:?}");
         let jpegs = z.read("images_jpeg_bytes").unwrap();
-        assert_eq!(jpegs.dtype(), DType::Bytes);
+        assert_eq!(jpegs.dtype(), None);
         let frames = jpegs.as_bytes_list().unwrap();
         let st_bytes = std::fs::read(golden(&format!("{case}/user_input_decoded.safetensors"))).unwrap();
         let st = safetensors::SafeTensors::deserialize(&st_bytes).unwrap();
@@ -92,7 +92,7 @@ fn user_input_jpeg_bytes_decode_close_to_opencv() {
         // the other entries
         let d = z.read("depth_map").unwrap();
         assert_eq!(d.shape, vec![shape[0], h, w]);
-        assert_eq!(z.read("extrinsics_w2c").unwrap().dtype(), DType::F32);
+        assert_eq!(z.read("extrinsics_w2c").unwrap().dtype(), Some(DType::F32));
     }
 }
 

@@ -5,8 +5,8 @@
 use tc3r_gpu::gpu::size_class;
 use tc3r_gpu::{Act, Backend, Binary, DType, TensorLike};
 
-use crate::model::Tally;
 use crate::source::{expect, HostTensor, WeightSource};
+use crate::tally::Tally;
 use crate::{ModelError, Result};
 
 /// DiT sizes (the released model: dim 1536, 12 heads, ffn 8960, 30 layers, text 4096, freq 256).

@@ -5,14 +5,16 @@ pub mod dit;
 pub mod model;
 pub mod source;
 pub mod t5;
+pub mod tally;
 pub mod vae;
 pub mod weights;
 
 pub use dit::{Dit, DitConfig, DitTrace};
 pub use model::{Forward, ModelSources, Trace, TrackModel};
 pub use source::{HostTensor, LoraPair, Prefixed, WeightSource};
+pub use tally::Tally;
 pub use vae::{Decoder, Encoder, Vae, VaeConfig};
-pub use weights::{network_configs, read_null_context};
+pub use weights::{host_tensor, network_configs, read_null_context};
 
 /// Errors of model loading and running.
 #[derive(Debug, thiserror::Error)]

@@ -18,8 +18,9 @@ pub struct HostTensor<'a> {
 
 impl HostTensor<'_> {
     /// Values widened to f32.
-    pub fn to_f32(&self) -> Vec<f32> {
-        tc3r_gpu::cpu::decode_bytes(self.dtype, &self.bytes)
+    pub fn to_f32(&self) -> Result<Vec<f32>> {
+        tc3r_dtype::to_f32_vec(self.dtype, &self.bytes)
+            .map_err(|e| ModelError::Weights(format!("tensor of shape {:?}: {e}", self.shape)))
     }
 
     /// An owned f32 tensor.
@@ -38,7 +39,7 @@ impl HostTensor<'_> {
 
     /// Upload widened to f32 (for vectors used by elementwise ops).
     pub fn upload_f32<B: Backend>(&self, be: &B) -> Result<B::Tensor> {
-        Ok(be.upload(&self.shape, &self.to_f32())?)
+        Ok(be.upload(&self.shape, &self.to_f32()?)?)
     }
 
     /// For a causal 3D kernel `[O, C, kt, kh, kw]`, the last temporal slice `[O, C, kh, kw]`

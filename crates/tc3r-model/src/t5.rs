@@ -14,9 +14,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use tc3r_weights::{
-    write_safetensors_f32, DType, MemorySource, PthFile, RawTensor, TensorFile, TensorSource, WeightsError,
-};
+use tc3r_weights::{write_safetensors_f32, MemorySource, PthFile, RawTensor, TensorFile, TensorSource, WeightsError};
 
 /// Token id of EOS in the umT5 vocabulary.
 pub const EOS_ID: usize = 1;
@@ -98,20 +96,8 @@ fn need_shape<'a>(w: &'a impl T5Weights, key: &str, shape: &[usize]) -> Result<R
     Ok(t)
 }
 
-/// Decoder of one element type into f64.
-fn decoder(t: &RawTensor<'_>) -> Result<fn(&[u8]) -> f64> {
-    fn bf16(b: &[u8]) -> f64 {
-        f64::from(f32::from_bits(u32::from(u16::from_le_bytes([b[0], b[1]])) << 16))
-    }
-    fn f16(b: &[u8]) -> f64 {
-        f64::from(half_to_f32(u16::from_le_bytes([b[0], b[1]])))
-    }
-    fn f32_(b: &[u8]) -> f64 {
-        f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-    }
-    fn f64_(b: &[u8]) -> f64 {
-        f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])
-    }
+/// Check that `t` holds whole float elements for its shape.
+fn check(t: &RawTensor<'_>) -> Result<()> {
     let want = t.numel() * t.dtype.size();
     if t.bytes.len() != want {
         return Err(T5Error::Invalid(format!(
@@ -120,58 +106,25 @@ fn decoder(t: &RawTensor<'_>) -> Result<fn(&[u8]) -> f64> {
             t.bytes.len()
         )));
     }
-    Ok(match t.dtype {
-        DType::BF16 => bf16,
-        DType::F16 => f16,
-        DType::F32 => f32_,
-        DType::F64 => f64_,
-        other => {
-            return Err(T5Error::Invalid(format!(
-                "tensor `{}`: dtype {other} is not a float type",
-                t.key
-            )))
-        }
-    })
+    if !t.dtype.is_float() {
+        return Err(T5Error::Invalid(format!(
+            "tensor `{}`: dtype {} is not a float type",
+            t.key, t.dtype
+        )));
+    }
+    Ok(())
 }
 
-/// IEEE half to f32 (no dependency on `half` here).
-fn half_to_f32(h: u16) -> f32 {
-    let sign = u32::from(h >> 15) << 31;
-    let exp = u32::from((h >> 10) & 0x1f);
-    let man = u32::from(h & 0x3ff);
-    let bits = if exp == 0 {
-        if man == 0 {
-            sign
-        } else {
-            // subnormal: normalise
-            let mut e = 127 - 15 + 1;
-            let mut m = man;
-            while m & 0x400 == 0 {
-                m <<= 1;
-                e -= 1;
-            }
-            sign | (e << 23) | ((m & 0x3ff) << 13)
-        }
-    } else if exp == 31 {
-        sign | 0x7f80_0000 | (man << 13)
-    } else {
-        sign | ((exp + 127 - 15) << 23) | (man << 13)
-    };
-    f32::from_bits(bits)
-}
-
-/// Row `r` of a 2-D tensor as f64.
+/// Row `r` of a 2-D tensor widened to f64 (only that row: whole matrices are never widened).
 fn row(t: &RawTensor<'_>, r: usize) -> Result<Vec<f64>> {
-    let dec = decoder(t)?;
-    let cols = t.shape[1];
-    let es = t.dtype.size();
-    let b = &t.bytes[r * cols * es..(r + 1) * cols * es];
-    Ok(b.chunks_exact(es).map(dec).collect())
+    check(t)?;
+    let rb = t.shape[1] * t.dtype.size();
+    tc3r_dtype::to_f64_vec(t.dtype, &t.bytes[r * rb..(r + 1) * rb])
+        .map_err(|e| T5Error::Invalid(format!("tensor `{}`: {e}", t.key)))
 }
 
 /// `W x` for `W` `[out, in]`, f64 accumulation.
 fn matvec(w: &RawTensor<'_>, x: &[f64]) -> Result<Vec<f64>> {
-    let dec = decoder(w)?;
     let (out, inp) = (w.shape[0], w.shape[1]);
     if inp != x.len() {
         return Err(T5Error::Invalid(format!(
@@ -180,25 +133,14 @@ fn matvec(w: &RawTensor<'_>, x: &[f64]) -> Result<Vec<f64>> {
             x.len()
         )));
     }
-    let es = w.dtype.size();
-    let rb = inp * es;
-    Ok((0..out)
-        .map(|r| {
-            w.bytes[r * rb..(r + 1) * rb]
-                .chunks_exact(es)
-                .zip(x)
-                .map(|(b, xi)| dec(b) * xi)
-                .sum()
-        })
-        .collect())
+    (0..out)
+        .map(|r| Ok(row(w, r)?.iter().zip(x).map(|(a, xi)| a * xi).sum()))
+        .collect()
 }
 
 fn rms(x: &[f64], w: &RawTensor<'_>) -> Result<Vec<f64>> {
-    let g = {
-        let dec = decoder(w)?;
-        let es = w.dtype.size();
-        w.bytes.chunks_exact(es).map(dec).collect::<Vec<f64>>()
-    };
+    check(w)?;
+    let g = w.to_f64_vec()?;
     let ms = x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64;
     let s = 1.0 / (ms + T5_EPS).sqrt();
     Ok(x.iter().zip(&g).map(|(v, g)| v * s * g).collect())

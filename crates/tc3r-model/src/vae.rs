@@ -4,8 +4,8 @@
 use tc3r_gpu::gpu::{conv2d_weight_numel, size_class};
 use tc3r_gpu::{Backend, Binary, DType, TensorLike};
 
-use crate::model::Tally;
 use crate::source::{expect, expect_numel, HostTensor, Prefixed, WeightSource};
+use crate::tally::Tally;
 use crate::{ModelError, Result};
 
 /// The fixed Wan latent statistics.
@@ -578,8 +578,8 @@ impl<B: Backend> Encoder<B> {
         let top = c * cfg.dim_mult.last().copied().unwrap_or(1);
         let z2 = 2 * cfg.z_dim;
         // conv1 (1x1, 2z -> 2z): keep the mean half and fold (mu - mean) / std into it.
-        let w = expect(src, "conv1.weight", &[z2, z2, 1, 1, 1])?.to_f32();
-        let b = expect(src, "conv1.bias", &[z2])?.to_f32();
+        let w = expect(src, "conv1.weight", &[z2, z2, 1, 1, 1])?.to_f32()?;
+        let b = expect(src, "conv1.bias", &[z2])?.to_f32()?;
         let (mean, std) = latent_stats(cfg.z_dim)?;
         let mut qw = vec![0f32; cfg.z_dim * z2];
         let mut qb = vec![0f32; cfg.z_dim];
@@ -656,8 +656,8 @@ impl<B: Backend> Decoder<B> {
             });
         }
         // conv2 (1x1, z -> z) with z * std + mean folded in.
-        let w = expect(src, "conv2.weight", &[z, z, 1, 1, 1])?.to_f32();
-        let b = expect(src, "conv2.bias", &[z])?.to_f32();
+        let w = expect(src, "conv2.weight", &[z, z, 1, 1, 1])?.to_f32()?;
+        let b = expect(src, "conv2.bias", &[z])?.to_f32()?;
         let (mean, std) = latent_stats(z)?;
         let mut pw = vec![0f32; z * z];
         let mut pb = vec![0f32; z];

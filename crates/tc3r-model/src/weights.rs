@@ -13,25 +13,28 @@ use crate::vae::VaeConfig;
 use crate::{ModelError, Result};
 
 fn host(t: tc3r_weights::RawTensor<'_>) -> Result<HostTensor<'_>> {
-    let dtype = match t.dtype {
-        tc3r_weights::DType::F32 => DType::F32,
-        tc3r_weights::DType::F16 => DType::F16,
-        tc3r_weights::DType::BF16 => DType::BF16,
-        tc3r_weights::DType::F64 => {
-            let v = t.to_f32_vec()?;
-            return Ok(HostTensor::from_f32(t.shape, &v));
-        }
-        other => {
-            return Err(ModelError::Weights(format!(
-                "tensor `{}` has dtype {other:?}; weights must be floating point",
-                t.key
-            )))
-        }
-    };
+    match t.dtype {
+        DType::F32 | DType::F16 | DType::BF16 => Ok(HostTensor {
+            dtype: t.dtype,
+            shape: t.shape,
+            bytes: t.bytes,
+        }),
+        DType::F64 => Ok(HostTensor::from_f32(t.shape.clone(), &t.to_f32_vec()?)),
+        other => Err(ModelError::Weights(format!(
+            "tensor `{}` has dtype {other:?}; weights must be floating point",
+            t.key
+        ))),
+    }
+}
+
+/// A host copy of `t` a backend can hold: f32, f16 and bf16 as stored, f64 narrowed to f32;
+/// other dtypes are refused.
+pub fn host_tensor(t: tc3r_weights::RawTensor<'_>) -> Result<HostTensor<'static>> {
+    let t = host(t)?;
     Ok(HostTensor {
-        dtype,
+        dtype: t.dtype,
         shape: t.shape,
-        bytes: t.bytes,
+        bytes: Cow::Owned(t.bytes.into_owned()),
     })
 }
 
@@ -121,7 +124,7 @@ pub fn read_null_context(path: &std::path::Path) -> Result<HostTensor<'static>> 
             path.display()
         ))
     })?;
-    let t = host(t)?;
+    let t = host_tensor(t)?;
     if t.shape.len() != 2 {
         return Err(ModelError::WeightShape {
             key: "null_context".into(),
@@ -129,9 +132,5 @@ pub fn read_null_context(path: &std::path::Path) -> Result<HostTensor<'static>> 
             found: t.shape,
         });
     }
-    Ok(HostTensor {
-        dtype: t.dtype,
-        shape: t.shape,
-        bytes: Cow::Owned(t.bytes.into_owned()),
-    })
+    Ok(t)
 }

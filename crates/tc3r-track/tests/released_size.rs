@@ -26,11 +26,7 @@ fn released_2_layers() -> (Weights, HostTensor<'static>) {
     let m = build_model(&c, 2026);
     let cfg = Config::from_json_str(&m.config_json, Path::new("released-size/config.json")).unwrap();
     let w = Weights::from_sources(Box::new(m.base), Box::new(m.ckpt), Some(&cfg)).unwrap();
-    let bytes = m
-        .null_context
-        .iter()
-        .flat_map(|x| half::bf16::from_f32(*x).to_le_bytes())
-        .collect();
+    let bytes = tc3r_dtype::from_f32(DType::BF16, &m.null_context).unwrap();
     let null = HostTensor {
         dtype: DType::BF16,
         shape: vec![m.text_len, m.text_dim],

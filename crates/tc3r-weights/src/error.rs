@@ -3,7 +3,7 @@
 use std::fmt;
 use std::path::PathBuf;
 
-use crate::plan::PlanIssue;
+use crate::dtype::DType;
 
 /// Formats a shape as `[a, b, c]`.
 pub fn fmt_shape(shape: &[usize]) -> String {
@@ -50,6 +50,82 @@ pub enum WeightsError {
     /// Pickle content of a torch .pth file that is not a plain state dict of tensors.
     #[error("{path}: {reason}")]
     Pickle { path: PathBuf, reason: String },
+}
+
+/// One validation problem found by [`crate::plan()`], which collects all of them into
+/// [`WeightsError::Plan`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlanIssue {
+    Missing {
+        file: String,
+        key: String,
+        expected: Vec<usize>,
+    },
+    Unexpected {
+        file: String,
+        key: String,
+        found: Vec<usize>,
+    },
+    Shape {
+        file: String,
+        key: String,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
+    Dtype {
+        file: String,
+        key: String,
+        dtype: DType,
+    },
+    Duplicate {
+        file: String,
+        key: String,
+        other: String,
+        canonical: String,
+    },
+    /// A config value disagrees with the tensors, or cannot be inferred.
+    Config {
+        field: String,
+        reason: String,
+    },
+}
+
+impl fmt::Display for PlanIssue {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            PlanIssue::Missing { file, key, expected } => write!(
+                f,
+                "missing tensor `{key}` (expected shape {}) in {file}",
+                fmt_shape(expected)
+            ),
+            PlanIssue::Unexpected { file, key, found } => write!(
+                f,
+                "unexpected tensor `{key}` (shape {}) in {file}: not used by the model",
+                fmt_shape(found)
+            ),
+            PlanIssue::Shape {
+                file,
+                key,
+                expected,
+                found,
+            } => write!(
+                f,
+                "tensor `{key}` in {file}: expected shape {}, found {}",
+                fmt_shape(expected),
+                fmt_shape(found)
+            ),
+            PlanIssue::Dtype { file, key, dtype } => {
+                write!(f, "tensor `{key}` in {file}: dtype {dtype} is not a float type")
+            }
+            PlanIssue::Duplicate {
+                file,
+                key,
+                other,
+                canonical,
+            } => write!(f, "tensors `{key}` and `{other}` in {file} both map to `{canonical}`"),
+            PlanIssue::Config { field, reason } => write!(f, "config `{field}`: {reason}"),
+        }
+    }
 }
 
 struct PlanIssues<'a>(&'a [PlanIssue]);

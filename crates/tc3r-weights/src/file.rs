@@ -225,7 +225,7 @@ impl TensorFile {
         let mut index = Index::new(path.display().to_string());
         let mut ranges = BTreeMap::new();
         for (name, info) in meta.tensors() {
-            let dtype = DType::from_safetensors(info.dtype).ok_or_else(|| WeightsError::UnsupportedDtype {
+            let dtype = crate::dtype::from_safetensors(info.dtype).ok_or_else(|| WeightsError::UnsupportedDtype {
                 path: path.clone(),
                 key: name.clone(),
                 dtype: format!("{:?}", info.dtype),

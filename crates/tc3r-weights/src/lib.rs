@@ -28,13 +28,13 @@ pub mod zip;
 
 pub use config::{Config, DitConfig, LoraConfig, ModelConfig, ResizeMode, VaeConfig};
 pub use dtype::DType;
-pub use error::{Result, WeightsError};
+pub use error::{PlanIssue, Result, WeightsError};
 pub use file::{write_safetensors, write_safetensors_f32, Index, MemorySource, TensorFile, TensorInfo, TensorSource};
 pub use keys::{diffusers_to_wan, VaeRole};
 pub use loader::{Lora, VarBuilder, Weights};
 pub use plan::{
-    dit_expected, plan, DitLayout, DitTensorPlan, FileRole, IgnoredTensor, LoraPlan, ModelPlan, PlanIssue, SourceRef,
-    VaePlan, VaeTensorPlan, WeightBytes,
+    dit_expected, plan, DitLayout, DitTensorPlan, FileRole, IgnoredTensor, LoraPlan, ModelPlan, SourceRef, VaePlan,
+    VaeTensorPlan, WeightBytes,
 };
 pub use pth::{PthFile, PTH_ALLOWED_GLOBALS};
 pub use raw::{merge_lora_f32, RawTensor};

@@ -10,6 +10,7 @@ use crate::config::{
     Config, DitConfig, LoraConfig, ModelConfig, VaeConfig, DEFAULT_LORA_TARGETS, WAN_LATENTS_MEAN, WAN_LATENTS_STD,
 };
 use crate::dtype::DType;
+pub use crate::error::PlanIssue;
 use crate::error::{fmt_shape, Result, WeightsError};
 use crate::file::{Index, TensorInfo};
 use crate::keys::{
@@ -41,6 +42,7 @@ pub struct SourceRef {
     pub file: FileRole,
     /// The key as stored in that file.
     pub key: String,
+    #[serde(serialize_with = "crate::dtype::serialize")]
     pub dtype: DType,
     pub shape: Vec<usize>,
 }
@@ -102,81 +104,6 @@ pub enum DitLayout {
     Wan,
     /// `blocks.N.attn1.to_q.weight`, `condition_embedder.*`, ...
     Diffusers,
-}
-
-/// One validation problem. Planning collects all of them.
-#[derive(Debug, Clone, PartialEq)]
-pub enum PlanIssue {
-    Missing {
-        file: String,
-        key: String,
-        expected: Vec<usize>,
-    },
-    Unexpected {
-        file: String,
-        key: String,
-        found: Vec<usize>,
-    },
-    Shape {
-        file: String,
-        key: String,
-        expected: Vec<usize>,
-        found: Vec<usize>,
-    },
-    Dtype {
-        file: String,
-        key: String,
-        dtype: DType,
-    },
-    Duplicate {
-        file: String,
-        key: String,
-        other: String,
-        canonical: String,
-    },
-    /// A config value disagrees with the tensors, or cannot be inferred.
-    Config {
-        field: String,
-        reason: String,
-    },
-}
-
-impl fmt::Display for PlanIssue {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            PlanIssue::Missing { file, key, expected } => write!(
-                f,
-                "missing tensor `{key}` (expected shape {}) in {file}",
-                fmt_shape(expected)
-            ),
-            PlanIssue::Unexpected { file, key, found } => write!(
-                f,
-                "unexpected tensor `{key}` (shape {}) in {file}: not used by the model",
-                fmt_shape(found)
-            ),
-            PlanIssue::Shape {
-                file,
-                key,
-                expected,
-                found,
-            } => write!(
-                f,
-                "tensor `{key}` in {file}: expected shape {}, found {}",
-                fmt_shape(expected),
-                fmt_shape(found)
-            ),
-            PlanIssue::Dtype { file, key, dtype } => {
-                write!(f, "tensor `{key}` in {file}: dtype {dtype} is not a float type")
-            }
-            PlanIssue::Duplicate {
-                file,
-                key,
-                other,
-                canonical,
-            } => write!(f, "tensors `{key}` and `{other}` in {file} both map to `{canonical}`"),
-            PlanIssue::Config { field, reason } => write!(f, "config `{field}`: {reason}"),
-        }
-    }
 }
 
 /// Predicted GPU memory for the weights, in bytes.

@@ -34,15 +34,11 @@ impl<'a> RawTensor<'a> {
 
     /// Build an owned f32 tensor.
     pub fn from_f32(key: impl Into<String>, shape: Vec<usize>, data: &[f32]) -> RawTensor<'static> {
-        let mut bytes = Vec::with_capacity(data.len() * 4);
-        for v in data {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
         RawTensor {
             key: key.into(),
             dtype: DType::F32,
             shape,
-            bytes: Cow::Owned(bytes),
+            bytes: Cow::Owned(bytemuck::cast_slice(data).to_vec()),
         }
     }
 
@@ -63,77 +59,30 @@ impl<'a> RawTensor<'a> {
         Ok(())
     }
 
+    fn convert_err(&self, e: tc3r_dtype::DTypeError) -> WeightsError {
+        WeightsError::BadTensor {
+            key: self.key.clone(),
+            reason: e.to_string(),
+        }
+    }
+
     /// Convert the elements to f32 (from F32, F16, BF16 or F64; F64 is rounded).
     pub fn to_f32_vec(&self) -> Result<Vec<f32>> {
         self.check_len()?;
-        let b: &[u8] = &self.bytes;
-        Ok(match self.dtype {
-            DType::F32 => b
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect(),
-            DType::BF16 => b
-                .chunks_exact(2)
-                .map(|c| half::bf16::from_bits(u16::from_le_bytes([c[0], c[1]])).to_f32())
-                .collect(),
-            DType::F16 => b
-                .chunks_exact(2)
-                .map(|c| half::f16::from_bits(u16::from_le_bytes([c[0], c[1]])).to_f32())
-                .collect(),
-            DType::F64 => b
-                .chunks_exact(8)
-                .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32)
-                .collect(),
-            other => {
-                return Err(WeightsError::BadTensor {
-                    key: self.key.clone(),
-                    reason: format!("cannot convert dtype {other} to f32"),
-                })
-            }
-        })
+        tc3r_dtype::to_f32_vec(self.dtype, &self.bytes).map_err(|e| self.convert_err(e))
     }
 
     /// Convert the elements to f64 (exact for F32/F16/BF16/F64).
     pub fn to_f64_vec(&self) -> Result<Vec<f64>> {
-        if self.dtype == DType::F64 {
-            self.check_len()?;
-            return Ok(self
-                .bytes
-                .chunks_exact(8)
-                .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
-                .collect());
-        }
-        Ok(self.to_f32_vec()?.into_iter().map(f64::from).collect())
+        self.check_len()?;
+        tc3r_dtype::to_f64_vec(self.dtype, &self.bytes).map_err(|e| self.convert_err(e))
     }
 
-    /// Re-encode the elements in another float dtype (F32, F16 or BF16), rounding to nearest.
-    /// Returns the little-endian bytes.
+    /// Re-encode the elements in another float dtype (F32, F16, BF16 or F64), rounding to
+    /// nearest even. Returns the little-endian bytes.
     pub fn to_dtype_bytes(&self, dtype: DType) -> Result<Vec<u8>> {
-        if dtype == self.dtype {
-            self.check_len()?;
-            return Ok(self.bytes.to_vec());
-        }
-        let v = self.to_f32_vec()?;
-        let mut out = Vec::with_capacity(v.len() * dtype.size());
-        match dtype {
-            DType::F32 => v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            DType::F16 => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&half::f16::from_f32(*x).to_le_bytes())),
-            DType::BF16 => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&half::bf16::from_f32(*x).to_le_bytes())),
-            DType::F64 => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&f64::from(*x).to_le_bytes())),
-            other => {
-                return Err(WeightsError::BadTensor {
-                    key: self.key.clone(),
-                    reason: format!("cannot convert to dtype {other}"),
-                })
-            }
-        }
-        Ok(out)
+        self.check_len()?;
+        tc3r_dtype::convert(self.dtype, &self.bytes, dtype).map_err(|e| self.convert_err(e))
     }
 
     /// Same bytes, new shape with the same number of elements.

@@ -42,7 +42,7 @@ fn tensor_pickle(global: &[u8], size: &[u8], stride: &[u8], offset: u8) -> Vec<u
 }
 
 fn bf16_bytes(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| half::bf16::from_f32(*x).to_le_bytes()).collect()
+    tc3r_dtype::from_f32(DType::BF16, v).unwrap()
 }
 
 #[test]

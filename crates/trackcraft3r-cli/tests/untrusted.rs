@@ -185,7 +185,7 @@ fn exr_depth_with_a_huge_data_window_fails_track() {
     let (t, h, w) = (rgb.shape[0], rgb.shape[1], rgb.shape[2]);
     let px = match &rgb.data {
         tc3r_io::ArrayData::U8(v) => v.clone(),
-        other => panic!("{:?}", other.dtype()),
+        other => panic!("{}", other.descr()),
     };
     let frames = dir.path().join("frames");
     let depth = dir.path().join("depth");

@@ -1,6 +1,5 @@
 //! Loading a model and tracking clips with it.
 
-use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -236,18 +235,7 @@ fn null_context_from(src: Source, text_dim: usize) -> Result<HostTensor<'static>
             info.shape
         )));
     }
-    let t = file.raw("null_context")?;
-    let dtype = match t.dtype {
-        tc3r_weights::DType::F32 => tc3r_gpu::DType::F32,
-        tc3r_weights::DType::F16 => tc3r_gpu::DType::F16,
-        tc3r_weights::DType::BF16 => tc3r_gpu::DType::BF16,
-        _ => return Ok(HostTensor::from_f32(t.shape.clone(), &t.to_f32_vec()?)),
-    };
-    Ok(HostTensor {
-        dtype,
-        shape: t.shape,
-        bytes: Cow::Owned(t.bytes.into_owned()),
-    })
+    Ok(tc3r_model::host_tensor(file.raw("null_context")?)?)
 }
 
 enum Engine {

@@ -260,6 +260,7 @@ impl GpuBackend {
     }
 
     fn upload_bytes(&self, op: &'static str, shape: &[usize], dtype: DType, bytes: &[u8]) -> Result<GpuTensor> {
+        crate::backend::check_storable(op, dtype)?;
         let len = self.check_size(op, shape, dtype)?;
         let want = shape.iter().product::<usize>() * dtype.size();
         if bytes.len() != want {
@@ -552,6 +553,7 @@ impl Backend for GpuBackend {
         if stride != 1 {
             return self.upload_bytes(OP, shape, dtype, bytes);
         }
+        crate::backend::check_storable(OP, dtype)?;
         let es = dtype.size();
         let want = o * c * 9 * es;
         if bytes.len() != want {
@@ -584,7 +586,7 @@ impl Backend for GpuBackend {
     fn download(&self, t: &GpuTensor) -> Result<Vec<f32>> {
         let bytes = self.download_bytes(t)?;
         if t.conv3x3_blocked {
-            let stored = crate::cpu::decode_bytes(t.dtype, &bytes[..t.stored_numel() * t.dtype.size()]);
+            let stored = crate::backend::widen("download", t.dtype, &bytes[..t.stored_numel() * t.dtype.size()])?;
             let (o, c) = (t.shape[0], t.shape[1]);
             let mut out = vec![0f32; t.numel()];
             for oi in 0..o {
@@ -597,24 +599,7 @@ impl Backend for GpuBackend {
             }
             return Ok(out);
         }
-        let n = t.numel();
-        Ok(match t.dtype {
-            DType::F32 => bytes
-                .chunks_exact(4)
-                .take(n)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect(),
-            DType::F16 => bytes
-                .chunks_exact(2)
-                .take(n)
-                .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
-                .collect(),
-            DType::BF16 => bytes
-                .chunks_exact(2)
-                .take(n)
-                .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
-                .collect(),
-        })
+        crate::backend::widen("download", t.dtype, &bytes[..t.numel() * t.dtype.size()])
     }
 
     fn flush(&self) -> Result<()> {

@@ -108,10 +108,11 @@ pub(crate) fn want_f32(op: &'static str, name: &str, t: &GpuTensor) -> Result<()
 }
 
 pub(crate) fn dtype_code(d: DType) -> f64 {
+    // Uploads refuse every other dtype (`check_storable`), so a tensor here is f32, f16 or bf16.
     match d {
-        DType::F32 => 0.0,
         DType::F16 => 1.0,
         DType::BF16 => 2.0,
+        _ => 0.0,
     }
 }
 

@@ -1,0 +1,52 @@
+//! The memory planner's ledger, shared by the DiT, the VAE and the whole-model replay
+//! ([`crate::model::plan_forward`]), which each count their tensors in it.
+
+use tc3r_gpu::gpu::size_class;
+
+/// A tally of live tensor bytes for memory planning: each f32 tensor counted at its pool size
+/// class ([`size_class`]), allocated and freed in the order the code does.
+#[derive(Clone, Debug, Default)]
+pub struct Tally {
+    live: u64,
+    peak: u64,
+    largest: u64,
+}
+
+impl Tally {
+    /// Count a new f32 tensor of `elems` elements; returns its bytes (for [`Tally::free`]).
+    pub fn alloc(&mut self, elems: usize) -> u64 {
+        let raw = elems as u64 * 4;
+        self.largest = self.largest.max(raw);
+        let c = size_class(raw);
+        self.live += c;
+        self.peak = self.peak.max(self.live);
+        c
+    }
+    /// An op's scratch tensor of `elems` f32 (none when 0), alive only within the op.
+    pub fn scratch(&mut self, elems: usize) {
+        if elems > 0 {
+            let s = self.alloc(elems);
+            self.free(s);
+        }
+    }
+    /// Drop a tensor of `bytes` (a value [`Tally::alloc`] returned).
+    pub fn free(&mut self, bytes: u64) {
+        self.live = self.live.saturating_sub(bytes);
+    }
+    /// Bytes alive now.
+    pub fn live(&self) -> u64 {
+        self.live
+    }
+    /// The most bytes alive at once since the start or the last [`Tally::reset_peak`].
+    pub fn peak(&self) -> u64 {
+        self.peak
+    }
+    /// The largest single tensor counted, unrounded bytes.
+    pub fn largest(&self) -> u64 {
+        self.largest
+    }
+    /// Restart the peak at the live bytes.
+    pub fn reset_peak(&mut self) {
+        self.peak = self.live;
+    }
+}

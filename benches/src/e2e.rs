@@ -11,7 +11,7 @@ use serde_json::{json, Value};
 use tc3r_gpu::gpu::GpuBackend;
 use tc3r_gpu::Backend;
 use tc3r_model::model::resident_weight_bytes;
-use tc3r_model::{network_configs, HostTensor, TrackModel};
+use tc3r_model::{HostTensor, TrackModel};
 use tc3r_track::pipeline::{
     memory_estimate_for, vae_frame_batch, vae_frame_batch_for, MemoryEstimate, RunOptions, VAE_WORKING_SET_BUDGET,
 };
@@ -46,12 +46,12 @@ pub fn released_model_plan(manifest: &Path, t: usize, h: usize, w: usize) -> Res
     let base = Index::from_manifest_file(manifest, "diffusion_pytorch_model.safetensors", DType::BF16)?;
     let ckpt = Index::from_manifest_file(manifest, "model.safetensors", DType::BF16)?;
     let plan = tc3r_weights::plan(&base, &ckpt, None)?;
-    let (dc, vc) = network_configs(&plan.config);
+    let (dc, vc) = (&plan.config.dit, &plan.config.vae);
     let stored = plan.weight_bytes(DType::BF16);
-    let resident = resident_weight_bytes(&dc, &vc, DType::BF16, RELEASED_CONTEXT_LEN);
+    let resident = resident_weight_bytes(dc, vc, DType::BF16, RELEASED_CONTEXT_LEN);
     let limit = u32::MAX as u64;
     let fb = vae_frame_batch(limit, vc.dim, h, w);
-    let e = memory_estimate_for(&dc, &vc, resident, t, h, w, fb, limit);
+    let e = memory_estimate_for(dc, vc, resident, t, h, w, fb, limit);
     let gb = |b: u64| b as f64 / 1e9;
     let verdict = if e.peak < RELEASED_TARGET_BYTES {
         "under"
@@ -141,10 +141,10 @@ pub fn run_case(be: &GpuBackend, name: &str, w: &Weights, null: &HostTensor<'_>,
     let held_peak = be.memory_held().1 - live0;
     drop(fwd);
 
-    let (dc, vc) = network_configs(w.config());
+    let (dc, vc) = (&w.config().dit, &w.config().vae);
     let wdtype = weight_dtype(w);
-    let planned_weights = resident_weight_bytes(&dc, &vc, wdtype, null.shape[0]);
-    let predicted = memory_estimate_for(&dc, &vc, planned_weights, f, h, wd, fb, be.max_binding_bytes());
+    let planned_weights = resident_weight_bytes(dc, vc, wdtype, null.shape[0]);
+    let predicted = memory_estimate_for(dc, vc, planned_weights, f, h, wd, fb, be.max_binding_bytes());
     let within = run_peak <= predicted.peak && weights <= planned_weights;
     let total = load + pre + enc + dit + dec;
     eprintln!(

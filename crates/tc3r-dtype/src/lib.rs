@@ -126,7 +126,7 @@ fn check(dtype: DType, bytes: &[u8], direction: &'static str) -> Result<(), DTyp
     if !dtype.is_float() {
         return Err(DTypeError::NotFloat { dtype, direction });
     }
-    if bytes.len() % dtype.size() != 0 {
+    if !bytes.len().is_multiple_of(dtype.size()) {
         return Err(DTypeError::Length {
             dtype,
             len: bytes.len(),

@@ -9,43 +9,9 @@ use crate::source::{expect, HostTensor, WeightSource};
 use crate::tally::Tally;
 use crate::{ModelError, Result};
 
-/// DiT sizes (the released model: dim 1536, 12 heads, ffn 8960, 30 layers, text 4096, freq 256).
-#[derive(Clone, Debug, PartialEq)]
-pub struct DitConfig {
-    pub dim: usize,
-    pub num_heads: usize,
-    pub ffn_dim: usize,
-    pub num_layers: usize,
-    pub text_dim: usize,
-    pub freq_dim: usize,
-    /// Input channels of the patch embedding (32: RGB and pointmap latents).
-    pub in_dim: usize,
-    /// Output channels of the head (32: residual and visibility latents).
-    pub out_dim: usize,
-    pub eps: f32,
-}
-
-impl Default for DitConfig {
-    fn default() -> Self {
-        DitConfig {
-            dim: 1536,
-            num_heads: 12,
-            ffn_dim: 8960,
-            num_layers: 30,
-            text_dim: 4096,
-            freq_dim: 256,
-            in_dim: 32,
-            out_dim: 32,
-            eps: 1e-6,
-        }
-    }
-}
-
-impl DitConfig {
-    pub fn head_dim(&self) -> usize {
-        self.dim / self.num_heads
-    }
-}
+/// DiT sizes: the one definition, resolved by the planner of `tc3r-weights` from
+/// config.json and the checkpoint's shapes.
+pub use tc3r_weights::DitConfig;
 
 struct Linear<B: Backend> {
     w: B::Tensor,
@@ -163,7 +129,7 @@ impl<B: Backend> Dit<B> {
         progress: &dyn Fn(usize),
     ) -> Result<Self> {
         let d = cfg.dim;
-        let hd = cfg.head_dim();
+        let hd = cfg.head_dim;
         if cfg.num_heads == 0 || !d.is_multiple_of(cfg.num_heads) {
             return Err(ModelError::Config(format!(
                 "dim {d} is not divisible by {} heads",
@@ -224,7 +190,7 @@ impl<B: Backend> Dit<B> {
             let cv = Linear::load(be, src, &p("cross_attn.v"), d, d)?;
             let cnorm_k = vector(be, src, &p("cross_attn.norm_k.weight"), d)?;
             let kc = be
-                .rms_norm(&ck.run(be, &context, Act::None)?, &cnorm_k, cfg.eps)?
+                .rms_norm(&ck.run(be, &context, Act::None)?, &cnorm_k, cfg.eps as f32)?
                 .reshape(&[1, l, cfg.num_heads, hd])?;
             let vc = cv.run(be, &context, Act::None)?.reshape(&[1, l, cfg.num_heads, hd])?;
             blocks.push(Block {
@@ -336,7 +302,7 @@ impl<B: Backend> Dit<B> {
             }
         }
         drop(pos);
-        let eps = self.cfg.eps;
+        let eps = self.cfg.eps as f32;
         let y = be.layer_norm_modulate(&x, &self.head_shift, &self.head_scale, eps)?;
         drop(x);
         let out = self.head.run(be, &y, Act::None)?;
@@ -349,8 +315,8 @@ impl<B: Backend> Dit<B> {
     /// One block on the stream `x` [n, dim] (consumed), FFN chunks of `rows` tokens.
     fn block(&self, be: &B, b: &Block<B>, x: B::Tensor, pos: &B::Tensor, rows: usize) -> Result<B::Tensor> {
         let n = x.shape()[0];
-        let (d, heads, hd) = (self.cfg.dim, self.cfg.num_heads, self.cfg.head_dim());
-        let eps = self.cfg.eps;
+        let (d, heads, hd) = (self.cfg.dim, self.cfg.num_heads, self.cfg.head_dim);
+        let eps = self.cfg.eps as f32;
         let scale = 1.0 / (hd as f32).sqrt();
         // Self-attention: q and k go linear -> RMS norm -> RoPE, each step dropping its input.
         let y = be.layer_norm_modulate(&x, &b.modv[0], &b.modv[1], eps)?;
@@ -452,7 +418,7 @@ pub fn plan_forward(t: &mut Tally, cfg: &DitConfig, frames: usize, lh: usize, lw
         let v = t.alloc(nd);
         t.free(y);
         let a = t.alloc(nd);
-        let qkv = [1, n, cfg.num_heads, cfg.head_dim()];
+        let qkv = [1, n, cfg.num_heads, cfg.head_dim];
         t.scratch(tc3r_gpu::gpu::attention_scratch_elems(&qkv, &qkv, &qkv, max_binding));
         t.free(qk[0]);
         t.free(qk[1]);

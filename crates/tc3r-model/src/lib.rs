@@ -14,7 +14,7 @@ pub use model::{Forward, ModelSources, Trace, TrackModel};
 pub use source::{HostTensor, LoraPair, Prefixed, WeightSource};
 pub use tally::Tally;
 pub use vae::{Decoder, Encoder, Vae, VaeConfig};
-pub use weights::{host_tensor, network_configs, read_null_context};
+pub use weights::{host_tensor, read_null_context};
 
 /// Errors of model loading and running.
 #[derive(Debug, thiserror::Error)]

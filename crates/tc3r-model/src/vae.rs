@@ -9,42 +9,11 @@ use crate::tally::Tally;
 use crate::{ModelError, Result};
 
 /// The fixed Wan latent statistics.
-pub const LATENTS_MEAN: [f32; 16] = [
-    -0.7571, -0.7089, -0.9113, 0.1075, -0.1745, 0.9653, -0.1517, 1.5508, 0.4134, -0.0715, 0.5517, -0.3632, -0.1922,
-    -0.9497, 0.2503, -0.2921,
-];
-/// The fixed Wan latent standard deviations.
-pub const LATENTS_STD: [f32; 16] = [
-    2.8184, 1.4541, 2.3275, 2.6558, 1.2196, 1.7708, 2.6052, 2.0743, 3.2687, 2.1526, 2.8652, 1.5579, 1.6382, 1.1253,
-    2.8251, 1.9160,
-];
+pub use tc3r_weights::config::{WAN_LATENTS_MEAN as LATENTS_MEAN, WAN_LATENTS_STD as LATENTS_STD};
 
-/// VAE sizes (the released model: dim 96, z_dim 16, dim_mult [1, 2, 4, 4], 2 residual blocks).
-#[derive(Clone, Debug, PartialEq)]
-pub struct VaeConfig {
-    pub dim: usize,
-    pub z_dim: usize,
-    pub dim_mult: Vec<usize>,
-    pub num_res_blocks: usize,
-}
-
-impl Default for VaeConfig {
-    fn default() -> Self {
-        VaeConfig {
-            dim: 96,
-            z_dim: 16,
-            dim_mult: vec![1, 2, 4, 4],
-            num_res_blocks: 2,
-        }
-    }
-}
-
-impl VaeConfig {
-    /// Spatial down-sampling factor (8 for the released layout).
-    pub fn factor(&self) -> usize {
-        1 << (self.dim_mult.len() - 1)
-    }
-}
+/// VAE sizes: the one definition, resolved by the planner of `tc3r-weights` (the same for
+/// all three VAEs).
+pub use tc3r_weights::VaeConfig;
 
 struct Conv<B: Backend> {
     w: B::Tensor,

@@ -6,10 +6,8 @@ use std::borrow::Cow;
 use tc3r_gpu::{Backend, DType};
 use tc3r_weights::{VaeRole, VarBuilder, Weights};
 
-use crate::dit::DitConfig;
 use crate::model::{ModelSources, TrackModel};
 use crate::source::{HostTensor, LoraPair, WeightSource};
-use crate::vae::VaeConfig;
 use crate::{ModelError, Result};
 
 fn host(t: tc3r_weights::RawTensor<'_>) -> Result<HostTensor<'_>> {
@@ -60,31 +58,6 @@ impl WeightSource for VarBuilder<'_> {
     }
 }
 
-/// The model's sizes as the networks see them.
-pub fn network_configs(cfg: &tc3r_weights::ModelConfig) -> (DitConfig, VaeConfig) {
-    let d = &cfg.dit;
-    let v = &cfg.vae;
-    (
-        DitConfig {
-            dim: d.dim,
-            num_heads: d.num_heads,
-            ffn_dim: d.ffn_dim,
-            num_layers: d.num_layers,
-            text_dim: d.text_dim,
-            freq_dim: d.freq_dim,
-            in_dim: d.in_dim,
-            out_dim: d.out_dim,
-            eps: d.eps as f32,
-        },
-        VaeConfig {
-            dim: v.dim,
-            z_dim: v.z_dim,
-            dim_mult: v.dim_mult.clone(),
-            num_res_blocks: v.num_res_blocks,
-        },
-    )
-}
-
 impl<B: Backend> TrackModel<B> {
     /// Build the model from planned checkpoint files and the null text context [L, text_dim].
     pub fn from_weights(be: &B, w: &Weights, null_context: &HostTensor<'_>) -> Result<Self> {
@@ -98,7 +71,7 @@ impl<B: Backend> TrackModel<B> {
         null_context: &HostTensor<'_>,
         progress: &dyn Fn(usize, usize),
     ) -> Result<Self> {
-        let (dc, vc) = network_configs(w.config());
+        let (dc, vc) = (&w.config().dit, &w.config().vae);
         let (dit, vae, pj, vis) = (
             w.dit(),
             w.vae(VaeRole::Rgb),
@@ -111,7 +84,7 @@ impl<B: Backend> TrackModel<B> {
             vae_pj: &pj,
             vae_vis: &vis,
         };
-        TrackModel::load_with_progress(be, &src, &dc, &vc, w.config().timestep as f32, null_context, progress)
+        TrackModel::load_with_progress(be, &src, dc, vc, w.config().timestep as f32, null_context, progress)
     }
 }
 

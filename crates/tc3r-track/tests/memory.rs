@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_model::model::{plan_forward, resident_weight_bytes};
-use tc3r_model::{network_configs, read_null_context, HostTensor, TrackModel};
+use tc3r_model::{read_null_context, HostTensor, TrackModel};
 use tc3r_track::pipeline::{
     frame_batch_for_budget, memory_estimate_for, vae_frame_batch, vae_frame_batch_for, VAE_WORKING_SET_BUDGET,
 };
@@ -55,8 +55,8 @@ fn measure_on(
     let live0 = be.memory().0;
     let model = TrackModel::from_weights(&be, w, null).unwrap();
     let resident = be.memory().0 - live0;
-    let (dc, vc) = network_configs(w.config());
-    let planned_resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::F32, null.shape[0]);
+    let (dc, vc) = (&w.config().dit, &w.config().vae);
+    let planned_resident = resident_weight_bytes(dc, vc, tc3r_gpu::DType::F32, null.shape[0]);
     assert_eq!(
         resident, planned_resident,
         "{name}: the loaded model keeps {resident} bytes, planned {planned_resident}"
@@ -65,7 +65,7 @@ fn measure_on(
     let fb = if frame_batch > 0 {
         frame_batch
     } else {
-        vae_frame_batch_for(&vc, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, wd)
+        vae_frame_batch_for(vc, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, wd)
     };
     let load_peak = be.memory().1;
     be.reset_peak_memory();
@@ -83,7 +83,7 @@ fn measure_on(
         "{name}: the pool held {held} bytes, above the live peak {}",
         load_peak.max(be.memory().1)
     );
-    let plan = memory_estimate_for(&dc, &vc, resident, t, h, wd, fb, be.max_binding_bytes());
+    let plan = memory_estimate_for(dc, vc, resident, t, h, wd, fb, be.max_binding_bytes());
     println!(
         "{name}: {t} x {h} x {wd}, frame batch {}: measured peak {measured} bytes, predicted {} \
          (weights {resident}, DiT {}, VAE {})",
@@ -112,7 +112,7 @@ fn measure_on(
     let fwd = model.decode(&be, dit_out, fb, None, &never).unwrap();
     let decode = be.memory().1 - live0 - resident;
     assert!(be.download(&fwd.visibility).unwrap().iter().all(|x| x.is_finite()));
-    let stages = plan_forward(&dc, &vc, t, h, wd, fb, be.max_binding_bytes());
+    let stages = plan_forward(dc, vc, t, h, wd, fb, be.max_binding_bytes());
     for (stage, m, p) in [
         ("encode", encode, stages.encode),
         ("DiT", dit, stages.dit),
@@ -146,9 +146,9 @@ fn tiny_measured_peak_within_the_plan() {
     )
     .unwrap();
     let nc = read_null_context(&golden("tiny").join("null_context.safetensors")).unwrap();
-    let (dc, vc) = network_configs(w.config());
+    let (dc, vc) = (&w.config().dit, &w.config().vae);
     let c = clip(4, 64, 96);
-    let resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::F32, nc.shape[0]);
+    let resident = resident_weight_bytes(dc, vc, tc3r_gpu::DType::F32, nc.shape[0]);
     for fb in [0, 1] {
         let (m, p) = measure(&format!("tiny, frame batch {fb}"), &w, &nc, &c, fb);
         assert_close("tiny", m, p, resident);
@@ -169,12 +169,12 @@ fn tiny_plan_exact_under_a_small_binding_window() {
     )
     .unwrap();
     let nc = read_null_context(&golden("tiny").join("null_context.safetensors")).unwrap();
-    let (dc, vc) = network_configs(w.config());
+    let (dc, vc) = (&w.config().dit, &w.config().vae);
     let c = clip(7, 64, 96);
     let window = 60 << 10;
     let n = 2 * 7 * (64 / 16) * (96 / 16);
     assert!((n * dc.dim * 4) as u64 > window);
-    let resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::F32, nc.shape[0]);
+    let resident = resident_weight_bytes(dc, vc, tc3r_gpu::DType::F32, nc.shape[0]);
     for fb in [0, 1] {
         let be = gpu().with_binding_limit(window);
         let (m, p) = measure_on(be, &format!("tiny, window 60 KiB, frame batch {fb}"), &w, &nc, &c, fb);
@@ -200,11 +200,11 @@ fn small_random_model_measured_peak_within_the_plan() {
         dtype: tc3r_weights::DType::F32,
     };
     let (w, null) = small_model(&s, 11);
-    let (dc, vc) = network_configs(w.config());
+    let (dc, vc) = (&w.config().dit, &w.config().vae);
     let n = 2 * 5 * (64 / 16) * (128 / 16);
-    assert!(tc3r_model::dit::ffn_chunk_rows(&dc, n, u64::MAX) < n, "FFN not chunked");
+    assert!(tc3r_model::dit::ffn_chunk_rows(dc, n, u64::MAX) < n, "FFN not chunked");
     let c = clip(5, 64, 128);
-    let resident = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::F32, s.text_len);
+    let resident = resident_weight_bytes(dc, vc, tc3r_gpu::DType::F32, s.text_len);
     for fb in [2, 0] {
         let (m, p) = measure(&format!("small, frame batch {fb}"), &w, &null, &c, fb);
         assert_close("small", m, p, resident);
@@ -217,12 +217,12 @@ fn released_model_plan_under_4_gb_at_448() {
     let base = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
     let ckpt = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16).unwrap();
     let plan = tc3r_weights::plan(&base, &ckpt, None).unwrap();
-    let (dc, vc) = network_configs(&plan.config);
+    let (dc, vc) = (&plan.config.dit, &plan.config.vae);
     assert_eq!(
         (dc.dim, dc.num_heads, dc.num_layers, dc.ffn_dim, vc.dim),
         (1536, 12, 30, 8960, 96)
     );
-    let weights = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::BF16, 512);
+    let weights = resident_weight_bytes(dc, vc, tc3r_gpu::DType::BF16, 512);
     let stored = plan.weight_bytes(DType::BF16).total;
     assert!(
         weights >= stored * 9 / 10 && weights <= stored * 11 / 10,
@@ -232,7 +232,7 @@ fn released_model_plan_under_4_gb_at_448() {
     // The frame batch a device without a binding constraint gets, and lavapipe's 128 MiB.
     for limit in [u32::MAX as u64, 128 << 20] {
         let fb = vae_frame_batch(limit, vc.dim, h, w);
-        let e = memory_estimate_for(&dc, &vc, weights, t, h, w, fb, limit);
+        let e = memory_estimate_for(dc, vc, weights, t, h, w, fb, limit);
         println!(
             "released, 12 x 448 x 448, binding limit {limit}: weights {:.3} GB, DiT {:.3} GB, VAE {:.3} GB \
              ({} frames per pass), peak {:.3} GB",
@@ -249,7 +249,7 @@ fn released_model_plan_under_4_gb_at_448() {
     // f32 = 153 MB a frame) exceed: the ops split them, the plan adds their scratch.
     for limit in [u32::MAX as u64, 128 << 20] {
         let fb = vae_frame_batch(limit, vc.dim, 480, 832);
-        let e = memory_estimate_for(&dc, &vc, weights, t, 480, 832, fb, limit);
+        let e = memory_estimate_for(dc, vc, weights, t, 480, 832, fb, limit);
         println!(
             "released, 12 x 480 x 832, binding limit {limit}: DiT {:.3} GB, VAE {:.3} GB \
              ({} frames per pass), peak {:.3} GB",
@@ -268,25 +268,25 @@ fn memory_budget_picks_the_largest_frame_batch_that_fits() {
     let base = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
     let ckpt = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16).unwrap();
     let plan = tc3r_weights::plan(&base, &ckpt, None).unwrap();
-    let (dc, vc) = network_configs(&plan.config);
-    let weights = resident_weight_bytes(&dc, &vc, tc3r_gpu::DType::BF16, 512);
+    let (dc, vc) = (&plan.config.dit, &plan.config.vae);
+    let weights = resident_weight_bytes(dc, vc, tc3r_gpu::DType::BF16, 512);
     let (t, h, w, limit) = (12, 480, 832, u32::MAX as u64);
-    let one = memory_estimate_for(&dc, &vc, weights, t, h, w, 1, limit);
-    let all = memory_estimate_for(&dc, &vc, weights, t, h, w, t, limit);
+    let one = memory_estimate_for(dc, vc, weights, t, h, w, 1, limit);
+    let all = memory_estimate_for(dc, vc, weights, t, h, w, t, limit);
     // A generous budget: every frame in one pass (the binding limit permitting).
-    let e = frame_batch_for_budget(&dc, &vc, weights, t, h, w, limit, all.peak).unwrap();
+    let e = frame_batch_for_budget(dc, vc, weights, t, h, w, limit, all.peak).unwrap();
     assert_eq!((e.frame_batch, e.peak), (t, all.peak));
     // Every budget between: the largest batch that fits, and the next one would not.
     for budget in [one.peak, (one.peak + all.peak) / 2, all.peak - 1] {
-        let e = frame_batch_for_budget(&dc, &vc, weights, t, h, w, limit, budget).unwrap();
+        let e = frame_batch_for_budget(dc, vc, weights, t, h, w, limit, budget).unwrap();
         assert!(e.peak <= budget, "{budget}: {e:?}");
         if e.frame_batch < t {
-            let next = memory_estimate_for(&dc, &vc, weights, t, h, w, e.frame_batch + 1, limit);
+            let next = memory_estimate_for(dc, vc, weights, t, h, w, e.frame_batch + 1, limit);
             assert!(next.peak > budget, "{budget}: batch {} would fit", e.frame_batch + 1);
         }
     }
     // Below one frame per pass: a typed error naming what is needed.
-    match frame_batch_for_budget(&dc, &vc, weights, t, h, w, limit, one.peak - 1) {
+    match frame_batch_for_budget(dc, vc, weights, t, h, w, limit, one.peak - 1) {
         Err(tc3r_track::TrackError::Memory { needed, budget, .. }) => {
             assert_eq!((needed, budget), (one.peak, one.peak - 1))
         }

@@ -12,7 +12,7 @@ use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::{Backend, DType};
 use tc3r_model::model::resident_weight_bytes;
-use tc3r_model::{network_configs, HostTensor, TrackModel};
+use tc3r_model::{HostTensor, TrackModel};
 use tc3r_track::synth::{build_model, clip, SynthConfig};
 use tc3r_track::{track_clip, RunOptions};
 use tc3r_weights::{Config, Weights};
@@ -56,12 +56,12 @@ fn released_dimensions_bf16_two_layers_gpu_matches_cpu_reference() {
         (cfg.dit.dim, cfg.dit.ffn_dim, cfg.dit.text_dim, cfg.vae.dim),
         (1536, 8960, 4096, 96)
     );
-    let (dc, vc) = network_configs(cfg);
+    let (dc, vc) = (&cfg.dit, &cfg.vae);
 
     let gpu = GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)");
     let (g_tracks, g_vis, g_resident) = run(&gpu, &w, &null);
     // Weights stay bf16 on the device, merged ones included: exactly what the planner counts.
-    assert_eq!(g_resident, resident_weight_bytes(&dc, &vc, DType::BF16, null.shape[0]));
+    assert_eq!(g_resident, resident_weight_bytes(dc, vc, DType::BF16, null.shape[0]));
     assert_eq!(g_tracks.len(), FRAMES * H * W * 3);
     assert!(
         g_tracks.iter().chain(&g_vis).all(|x| x.is_finite()),

@@ -165,6 +165,50 @@ pub struct VaeConfig {
     pub latents_std: Vec<f32>,
 }
 
+impl Default for DitConfig {
+    /// The released model: dim 1536, 12 heads, ffn 8960, 30 layers, text 4096, freq 256,
+    /// 32 input and output channels (16 in the base model).
+    fn default() -> Self {
+        DitConfig {
+            dim: 1536,
+            num_heads: 12,
+            head_dim: 128,
+            ffn_dim: 8960,
+            num_layers: 30,
+            text_dim: 4096,
+            freq_dim: 256,
+            in_dim: 32,
+            out_dim: 32,
+            base_in_dim: 16,
+            base_out_dim: 16,
+            patch_size: [1, 2, 2],
+            eps: 1e-6,
+        }
+    }
+}
+
+impl Default for VaeConfig {
+    /// The released Wan VAE: dim 96, z_dim 16, dim_mult [1, 2, 4, 4], 2 residual blocks.
+    fn default() -> Self {
+        VaeConfig {
+            dim: 96,
+            z_dim: 16,
+            dim_mult: vec![1, 2, 4, 4],
+            num_res_blocks: 2,
+            temperal_downsample: vec![false, true, true],
+            latents_mean: WAN_LATENTS_MEAN.to_vec(),
+            latents_std: WAN_LATENTS_STD.to_vec(),
+        }
+    }
+}
+
+impl VaeConfig {
+    /// Spatial down-sampling factor (8 for the released layout).
+    pub fn factor(&self) -> usize {
+        1 << self.dim_mult.len().saturating_sub(1)
+    }
+}
+
 /// Resolved LoRA settings: `W' = W + scale * B @ A`, scale = alpha / rank.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LoraConfig {

@@ -88,12 +88,12 @@ pub fn inspect(
 /// a 512-token null context) plus the larger of the DiT and VAE stages; with a budget, the VAE
 /// frame batch that fits it.
 fn print_memory_plan(mc: &weights::ModelConfig, height: usize, width: usize, frames: usize, budget: Option<u64>) {
-    let (dc, vc) = model::network_configs(mc);
-    let resident = model::model::resident_weight_bytes(&dc, &vc, gpu::DType::BF16, 512);
+    let (dc, vc) = (&mc.dit, &mc.vae);
+    let resident = model::model::resident_weight_bytes(dc, vc, gpu::DType::BF16, 512);
     // The VAE pass size on a device whose binding limit is not the constraint.
     let limit = u32::MAX as u64;
     let e = match budget {
-        Some(b) => match track::pipeline::frame_batch_for_budget(&dc, &vc, resident, frames, height, width, limit, b) {
+        Some(b) => match track::pipeline::frame_batch_for_budget(dc, vc, resident, frames, height, width, limit, b) {
             Ok(e) => e,
             Err(err) => {
                 println!("{err}");
@@ -102,7 +102,7 @@ fn print_memory_plan(mc: &weights::ModelConfig, height: usize, width: usize, fra
         },
         None => {
             let fb = track::pipeline::vae_frame_batch(limit, vc.dim, height, width);
-            track::pipeline::memory_estimate_for(&dc, &vc, resident, frames, height, width, fb, limit)
+            track::pipeline::memory_estimate_for(dc, vc, resident, frames, height, width, fb, limit)
         }
     };
     let gb = |b: u64| format!("{:.2} GB", b as f64 / 1e9);

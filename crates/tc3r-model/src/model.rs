@@ -1,10 +1,10 @@
 //! The whole TrackCraft3R network set: two encoders, the DiT, two decoders.
 
-use tc3r_gpu::gpu::size_class;
 use tc3r_gpu::{Backend, DType, TensorLike, Unary};
 
 use crate::dit::{Dit, DitConfig, DitTrace};
 use crate::source::{HostTensor, WeightSource};
+use crate::tally::Tally;
 use crate::vae::{plan_vae, Decoder, Encoder, VaeConfig, VaeHalf};
 use crate::{ModelError, Result};
 
@@ -260,54 +260,6 @@ fn check(cancelled: &dyn Fn() -> bool) -> Result<()> {
     }
 }
 
-/// A tally of live tensor bytes for memory planning: each f32 tensor counted at its pool size
-/// class ([`size_class`]), allocated and freed in the order the code does.
-#[derive(Clone, Debug, Default)]
-pub struct Tally {
-    live: u64,
-    peak: u64,
-    largest: u64,
-}
-
-impl Tally {
-    /// Count a new f32 tensor of `elems` elements; returns its bytes (for [`Tally::free`]).
-    pub fn alloc(&mut self, elems: usize) -> u64 {
-        let raw = elems as u64 * 4;
-        self.largest = self.largest.max(raw);
-        let c = size_class(raw);
-        self.live += c;
-        self.peak = self.peak.max(self.live);
-        c
-    }
-    /// An op's scratch tensor of `elems` f32 (none when 0), alive only within the op.
-    pub fn scratch(&mut self, elems: usize) {
-        if elems > 0 {
-            let s = self.alloc(elems);
-            self.free(s);
-        }
-    }
-    /// Drop a tensor of `bytes` (a value [`Tally::alloc`] returned).
-    pub fn free(&mut self, bytes: u64) {
-        self.live = self.live.saturating_sub(bytes);
-    }
-    /// Bytes alive now.
-    pub fn live(&self) -> u64 {
-        self.live
-    }
-    /// The most bytes alive at once since the start or the last [`Tally::reset_peak`].
-    pub fn peak(&self) -> u64 {
-        self.peak
-    }
-    /// The largest single tensor counted, unrounded bytes.
-    pub fn largest(&self) -> u64 {
-        self.largest
-    }
-    /// Restart the peak at the live bytes.
-    pub fn reset_peak(&mut self) {
-        self.peak = self.live;
-    }
-}
-
 /// Peak live activation bytes of each stage of [`TrackModel::run`] (weights excluded).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct StagePeaks {
@@ -325,7 +277,7 @@ pub struct StagePeaks {
 /// clips [T, 3, H, W] counted as alive and handed over), `frame_batch` frames per VAE pass (0:
 /// all), on a device whose binding window is `max_binding` bytes (it sets the DiT's FFN chunks
 /// and the scratch tensors of the ops that split beyond it).
-pub fn plan_forward(
+pub fn plan_forward<B: Backend>(
     dit: &DitConfig,
     vae: &VaeConfig,
     frames: usize,
@@ -334,7 +286,7 @@ pub fn plan_forward(
     frame_batch: usize,
     max_binding: u64,
 ) -> StagePeaks {
-    let mut t = Tally::default();
+    let mut t = Tally::new::<B>();
     let f = vae.factor();
     let (lh, lw) = (h / f, w / f);
     let z = vae.z_dim;
@@ -376,13 +328,13 @@ pub fn plan_forward(
     }
 }
 
-/// Bytes the loaded model keeps on the device (pool size classes): the DiT and the four VAE
+/// Bytes the loaded model keeps on the device (as backend `B` counts them, [`Backend::tensor_bytes`]): the DiT and the four VAE
 /// halves with their matrices stored as `dtype` (3x3 stride-1 convolutions blocked as the wgpu
 /// backend stores them, see [`crate::vae::resident_bytes`]), and the folded constants for a null context
 /// of `context_len` tokens. The load itself briefly holds a few more (embedding MLPs, LoRA
 /// factors); see [`crate::dit::resident_bytes`].
-pub fn resident_weight_bytes(dit: &DitConfig, vae: &VaeConfig, dtype: DType, context_len: usize) -> u64 {
-    crate::dit::resident_bytes(dit, dtype, context_len)
-        + 2 * crate::vae::resident_bytes(vae, VaeHalf::Encoder, dtype)
-        + 2 * crate::vae::resident_bytes(vae, VaeHalf::Decoder, dtype)
+pub fn resident_weight_bytes<B: Backend>(dit: &DitConfig, vae: &VaeConfig, dtype: DType, context_len: usize) -> u64 {
+    crate::dit::resident_bytes::<B>(dit, dtype, context_len)
+        + 2 * crate::vae::resident_bytes::<B>(vae, VaeHalf::Encoder, dtype)
+        + 2 * crate::vae::resident_bytes::<B>(vae, VaeHalf::Decoder, dtype)
 }

@@ -1,50 +1,19 @@
 //! The Wan VAE run per frame (frames as the batch axis): every causal 3D convolution reduces
 //! to its last temporal slice, so the whole network is 2D (SPEC section 3).
 
-use tc3r_gpu::gpu::{conv2d_weight_numel, size_class};
+use tc3r_gpu::gpu::conv2d_weight_numel;
 use tc3r_gpu::{Backend, Binary, DType, TensorLike};
 
-use crate::model::Tally;
 use crate::source::{expect, expect_numel, HostTensor, Prefixed, WeightSource};
+use crate::tally::Tally;
 use crate::{ModelError, Result};
 
 /// The fixed Wan latent statistics.
-pub const LATENTS_MEAN: [f32; 16] = [
-    -0.7571, -0.7089, -0.9113, 0.1075, -0.1745, 0.9653, -0.1517, 1.5508, 0.4134, -0.0715, 0.5517, -0.3632, -0.1922,
-    -0.9497, 0.2503, -0.2921,
-];
-/// The fixed Wan latent standard deviations.
-pub const LATENTS_STD: [f32; 16] = [
-    2.8184, 1.4541, 2.3275, 2.6558, 1.2196, 1.7708, 2.6052, 2.0743, 3.2687, 2.1526, 2.8652, 1.5579, 1.6382, 1.1253,
-    2.8251, 1.9160,
-];
+pub use tc3r_weights::config::{WAN_LATENTS_MEAN as LATENTS_MEAN, WAN_LATENTS_STD as LATENTS_STD};
 
-/// VAE sizes (the released model: dim 96, z_dim 16, dim_mult [1, 2, 4, 4], 2 residual blocks).
-#[derive(Clone, Debug, PartialEq)]
-pub struct VaeConfig {
-    pub dim: usize,
-    pub z_dim: usize,
-    pub dim_mult: Vec<usize>,
-    pub num_res_blocks: usize,
-}
-
-impl Default for VaeConfig {
-    fn default() -> Self {
-        VaeConfig {
-            dim: 96,
-            z_dim: 16,
-            dim_mult: vec![1, 2, 4, 4],
-            num_res_blocks: 2,
-        }
-    }
-}
-
-impl VaeConfig {
-    /// Spatial down-sampling factor (8 for the released layout).
-    pub fn factor(&self) -> usize {
-        1 << (self.dim_mult.len() - 1)
-    }
-}
+/// VAE sizes: the one definition, resolved by the planner of `tc3r-weights` (the same for
+/// all three VAEs).
+pub use tc3r_weights::VaeConfig;
 
 struct Conv<B: Backend> {
     w: B::Tensor,
@@ -540,8 +509,15 @@ pub fn plan_vae(
 /// Peak bytes and the largest single tensor (unrounded bytes) of one pass of `fb` frames of
 /// either half from nothing alive (its input chunk included): the working set a frame batch
 /// adds on top of what the caller holds, on a device whose binding window is `max_binding` bytes.
-pub fn pass_working_set(cfg: &VaeConfig, half: VaeHalf, fb: usize, h: usize, w: usize, max_binding: u64) -> (u64, u64) {
-    let mut t = Tally::default();
+pub fn pass_working_set<B: Backend>(
+    cfg: &VaeConfig,
+    half: VaeHalf,
+    fb: usize,
+    h: usize,
+    w: usize,
+    max_binding: u64,
+) -> (u64, u64) {
+    let mut t = Tally::new::<B>();
     let f = cfg.factor();
     let input = match half {
         VaeHalf::Encoder => t.alloc(fb * 3 * h * w),
@@ -578,8 +554,8 @@ impl<B: Backend> Encoder<B> {
         let top = c * cfg.dim_mult.last().copied().unwrap_or(1);
         let z2 = 2 * cfg.z_dim;
         // conv1 (1x1, 2z -> 2z): keep the mean half and fold (mu - mean) / std into it.
-        let w = expect(src, "conv1.weight", &[z2, z2, 1, 1, 1])?.to_f32();
-        let b = expect(src, "conv1.bias", &[z2])?.to_f32();
+        let w = expect(src, "conv1.weight", &[z2, z2, 1, 1, 1])?.to_f32()?;
+        let b = expect(src, "conv1.bias", &[z2])?.to_f32()?;
         let (mean, std) = latent_stats(cfg.z_dim)?;
         let mut qw = vec![0f32; cfg.z_dim * z2];
         let mut qb = vec![0f32; cfg.z_dim];
@@ -656,8 +632,8 @@ impl<B: Backend> Decoder<B> {
             });
         }
         // conv2 (1x1, z -> z) with z * std + mean folded in.
-        let w = expect(src, "conv2.weight", &[z, z, 1, 1, 1])?.to_f32();
-        let b = expect(src, "conv2.bias", &[z])?.to_f32();
+        let w = expect(src, "conv2.weight", &[z, z, 1, 1, 1])?.to_f32()?;
+        let b = expect(src, "conv2.bias", &[z])?.to_f32()?;
         let (mean, std) = latent_stats(z)?;
         let mut pw = vec![0f32; z * z];
         let mut pb = vec![0f32; z];
@@ -702,57 +678,57 @@ impl<B: Backend> Decoder<B> {
     }
 }
 
-fn weight_class(numel: usize, dtype: DType) -> u64 {
-    size_class(((numel * dtype.size()) as u64).div_ceil(4) * 4)
+fn weight_class<B: Backend>(numel: usize, dtype: DType) -> u64 {
+    B::tensor_bytes(numel, dtype)
 }
 
 /// Bytes a loaded conv run at stride 1 keeps: its weight `[cout, cin, k, k]` in the storage
 /// dtype as the wgpu backend lays it out ([`conv2d_weight_numel`]: a 3x3 weight blocked, its
 /// `cout` padded to a multiple of 8), its bias f32.
-fn conv_bytes(cin: usize, cout: usize, k: usize, dtype: DType) -> u64 {
-    conv_bytes_at(cin, cout, k, 1, dtype)
+fn conv_bytes<B: Backend>(cin: usize, cout: usize, k: usize, dtype: DType) -> u64 {
+    conv_bytes_at::<B>(cin, cout, k, 1, dtype)
 }
 
-fn conv_bytes_at(cin: usize, cout: usize, k: usize, stride: usize, dtype: DType) -> u64 {
-    weight_class(conv2d_weight_numel(&[cout, cin, k, k], stride), dtype) + weight_class(cout, DType::F32)
+fn conv_bytes_at<B: Backend>(cin: usize, cout: usize, k: usize, stride: usize, dtype: DType) -> u64 {
+    weight_class::<B>(conv2d_weight_numel(&[cout, cin, k, k], stride), dtype) + weight_class::<B>(cout, DType::F32)
 }
 
-fn res_bytes(a: usize, b: usize, dtype: DType) -> u64 {
-    let shortcut = if a != b { conv_bytes(a, b, 1, dtype) } else { 0 };
-    weight_class(a, DType::F32)
-        + conv_bytes(a, b, 3, dtype)
-        + weight_class(b, DType::F32)
-        + conv_bytes(b, b, 3, dtype)
+fn res_bytes<B: Backend>(a: usize, b: usize, dtype: DType) -> u64 {
+    let shortcut = if a != b { conv_bytes::<B>(a, b, 1, dtype) } else { 0 };
+    weight_class::<B>(a, DType::F32)
+        + conv_bytes::<B>(a, b, 3, dtype)
+        + weight_class::<B>(b, DType::F32)
+        + conv_bytes::<B>(b, b, 3, dtype)
         + shortcut
 }
 
-fn middle_bytes(c: usize, dtype: DType) -> u64 {
-    2 * res_bytes(c, c, dtype)
-        + weight_class(c, DType::F32)
-        + conv_bytes(c, 3 * c, 1, dtype)
-        + conv_bytes(c, c, 1, dtype)
+fn middle_bytes<B: Backend>(c: usize, dtype: DType) -> u64 {
+    2 * res_bytes::<B>(c, c, dtype)
+        + weight_class::<B>(c, DType::F32)
+        + conv_bytes::<B>(c, 3 * c, 1, dtype)
+        + conv_bytes::<B>(c, c, 1, dtype)
 }
 
-/// Bytes one loaded VAE half keeps on the device (pool size classes), its weights stored as
+/// Bytes one loaded VAE half keeps on the device (as backend `B` counts them), its weights stored as
 /// `dtype` (the folded 1x1 latent convolutions are f32), the 3x3 stride-1 ones in the wgpu
 /// backend's blocked layout (output channels padded to a multiple of 8).
-pub fn resident_bytes(cfg: &VaeConfig, half: VaeHalf, dtype: DType) -> u64 {
+pub fn resident_bytes<B: Backend>(cfg: &VaeConfig, half: VaeHalf, dtype: DType) -> u64 {
     let c = cfg.dim;
     let z = cfg.z_dim;
-    let f32 = |n: usize| weight_class(n, DType::F32);
+    let f32 = |n: usize| weight_class::<B>(n, DType::F32);
     let layer = |s: Spec| match s {
-        Spec::Res(a, b) => res_bytes(a, b, dtype),
-        Spec::Down(b) => conv_bytes_at(b, b, 3, 2, dtype),
-        Spec::Up(b) => conv_bytes(b, b / 2, 3, dtype),
+        Spec::Res(a, b) => res_bytes::<B>(a, b, dtype),
+        Spec::Down(b) => conv_bytes_at::<B>(b, b, 3, 2, dtype),
+        Spec::Up(b) => conv_bytes::<B>(b, b / 2, 3, dtype),
     };
     match half {
         VaeHalf::Encoder => {
             let top = c * cfg.dim_mult.last().copied().unwrap_or(1);
-            conv_bytes(3, c, 3, dtype)
+            conv_bytes::<B>(3, c, 3, dtype)
                 + encoder_specs(cfg).into_iter().map(layer).sum::<u64>()
-                + middle_bytes(top, dtype)
+                + middle_bytes::<B>(top, dtype)
                 + f32(top)
-                + conv_bytes(top, 2 * z, 3, dtype)
+                + conv_bytes::<B>(top, 2 * z, 3, dtype)
                 + f32(z * 2 * z)
                 + f32(z)
         }
@@ -761,11 +737,11 @@ pub fn resident_bytes(cfg: &VaeConfig, half: VaeHalf, dtype: DType) -> u64 {
             let last = dims.last().copied().unwrap_or(c);
             f32(z * z)
                 + f32(z)
-                + conv_bytes(z, dims[0], 3, dtype)
-                + middle_bytes(dims[0], dtype)
+                + conv_bytes::<B>(z, dims[0], 3, dtype)
+                + middle_bytes::<B>(dims[0], dtype)
                 + decoder_specs(cfg).into_iter().map(layer).sum::<u64>()
                 + f32(last)
-                + conv_bytes(last, 3, 3, dtype)
+                + conv_bytes::<B>(last, 3, 3, dtype)
         }
     }
 }

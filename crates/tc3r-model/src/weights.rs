@@ -6,32 +6,33 @@ use std::borrow::Cow;
 use tc3r_gpu::{Backend, DType};
 use tc3r_weights::{VaeRole, VarBuilder, Weights};
 
-use crate::dit::DitConfig;
 use crate::model::{ModelSources, TrackModel};
 use crate::source::{HostTensor, LoraPair, WeightSource};
-use crate::vae::VaeConfig;
 use crate::{ModelError, Result};
 
 fn host(t: tc3r_weights::RawTensor<'_>) -> Result<HostTensor<'_>> {
-    let dtype = match t.dtype {
-        tc3r_weights::DType::F32 => DType::F32,
-        tc3r_weights::DType::F16 => DType::F16,
-        tc3r_weights::DType::BF16 => DType::BF16,
-        tc3r_weights::DType::F64 => {
-            let v = t.to_f32_vec()?;
-            return Ok(HostTensor::from_f32(t.shape, &v));
-        }
-        other => {
-            return Err(ModelError::Weights(format!(
-                "tensor `{}` has dtype {other:?}; weights must be floating point",
-                t.key
-            )))
-        }
-    };
+    match t.dtype {
+        DType::F32 | DType::F16 | DType::BF16 => Ok(HostTensor {
+            dtype: t.dtype,
+            shape: t.shape,
+            bytes: t.bytes,
+        }),
+        DType::F64 => Ok(HostTensor::from_f32(t.shape.clone(), &t.to_f32_vec()?)),
+        other => Err(ModelError::Weights(format!(
+            "tensor `{}` has dtype {other:?}; weights must be floating point",
+            t.key
+        ))),
+    }
+}
+
+/// A host copy of `t` a backend can hold: f32, f16 and bf16 as stored, f64 narrowed to f32;
+/// other dtypes are refused.
+pub fn host_tensor(t: tc3r_weights::RawTensor<'_>) -> Result<HostTensor<'static>> {
+    let t = host(t)?;
     Ok(HostTensor {
-        dtype,
+        dtype: t.dtype,
         shape: t.shape,
-        bytes: t.bytes,
+        bytes: Cow::Owned(t.bytes.into_owned()),
     })
 }
 
@@ -57,31 +58,6 @@ impl WeightSource for VarBuilder<'_> {
     }
 }
 
-/// The model's sizes as the networks see them.
-pub fn network_configs(cfg: &tc3r_weights::ModelConfig) -> (DitConfig, VaeConfig) {
-    let d = &cfg.dit;
-    let v = &cfg.vae;
-    (
-        DitConfig {
-            dim: d.dim,
-            num_heads: d.num_heads,
-            ffn_dim: d.ffn_dim,
-            num_layers: d.num_layers,
-            text_dim: d.text_dim,
-            freq_dim: d.freq_dim,
-            in_dim: d.in_dim,
-            out_dim: d.out_dim,
-            eps: d.eps as f32,
-        },
-        VaeConfig {
-            dim: v.dim,
-            z_dim: v.z_dim,
-            dim_mult: v.dim_mult.clone(),
-            num_res_blocks: v.num_res_blocks,
-        },
-    )
-}
-
 impl<B: Backend> TrackModel<B> {
     /// Build the model from planned checkpoint files and the null text context [L, text_dim].
     pub fn from_weights(be: &B, w: &Weights, null_context: &HostTensor<'_>) -> Result<Self> {
@@ -95,7 +71,7 @@ impl<B: Backend> TrackModel<B> {
         null_context: &HostTensor<'_>,
         progress: &dyn Fn(usize, usize),
     ) -> Result<Self> {
-        let (dc, vc) = network_configs(w.config());
+        let (dc, vc) = (&w.config().dit, &w.config().vae);
         let (dit, vae, pj, vis) = (
             w.dit(),
             w.vae(VaeRole::Rgb),
@@ -108,7 +84,7 @@ impl<B: Backend> TrackModel<B> {
             vae_pj: &pj,
             vae_vis: &vis,
         };
-        TrackModel::load_with_progress(be, &src, &dc, &vc, w.config().timestep as f32, null_context, progress)
+        TrackModel::load_with_progress(be, &src, dc, vc, w.config().timestep as f32, null_context, progress)
     }
 }
 
@@ -121,7 +97,7 @@ pub fn read_null_context(path: &std::path::Path) -> Result<HostTensor<'static>> 
             path.display()
         ))
     })?;
-    let t = host(t)?;
+    let t = host_tensor(t)?;
     if t.shape.len() != 2 {
         return Err(ModelError::WeightShape {
             key: "null_context".into(),
@@ -129,9 +105,5 @@ pub fn read_null_context(path: &std::path::Path) -> Result<HostTensor<'static>> 
             found: t.shape,
         });
     }
-    Ok(HostTensor {
-        dtype: t.dtype,
-        shape: t.shape,
-        bytes: Cow::Owned(t.bytes.into_owned()),
-    })
+    Ok(t)
 }

@@ -82,22 +82,28 @@ pub const MAX_FRAME_BATCH: usize = 256;
 /// Frames per VAE pass for the released VAE layout of width `vae_dim` (see
 /// [`vae_frame_batch_for`]) at model resolution `h` x `w`, with [`VAE_WORKING_SET_BUDGET`]
 /// and a binding limit of `limit` bytes.
-pub fn vae_frame_batch(limit: u64, vae_dim: usize, h: usize, w: usize) -> usize {
+pub fn vae_frame_batch<B: Backend>(limit: u64, vae_dim: usize, h: usize, w: usize) -> usize {
     let cfg = tc3r_model::VaeConfig {
         dim: vae_dim,
         ..Default::default()
     };
-    vae_frame_batch_for(&cfg, limit, VAE_WORKING_SET_BUDGET, h, w)
+    vae_frame_batch_for::<B>(&cfg, limit, VAE_WORKING_SET_BUDGET, h, w)
 }
 
 /// The largest frame batch (at least 1, at most [`MAX_FRAME_BATCH`]) whose encoder and decoder
 /// passes each stay within `budget` bytes of working set and whose largest single activation
 /// fits the binding limit `limit`.
-pub fn vae_frame_batch_for(vae: &tc3r_model::VaeConfig, limit: u64, budget: u64, h: usize, w: usize) -> usize {
+pub fn vae_frame_batch_for<B: Backend>(
+    vae: &tc3r_model::VaeConfig,
+    limit: u64,
+    budget: u64,
+    h: usize,
+    w: usize,
+) -> usize {
     use tc3r_model::vae::{pass_working_set, VaeHalf};
     let fits = |fb: usize| {
         [VaeHalf::Encoder, VaeHalf::Decoder].into_iter().all(|half| {
-            let (peak, largest) = pass_working_set(vae, half, fb, h, w, limit);
+            let (peak, largest) = pass_working_set::<B>(vae, half, fb, h, w, limit);
             peak <= budget && largest <= limit
         })
     };
@@ -131,7 +137,7 @@ pub struct MemoryEstimate {
 /// VAE pass (0: all), on a device without a binding limit below the DiT's FFN chunk budget (see
 /// [`memory_estimate_for`]). An upper bound of the measured peak (`weights` being at least the
 /// loaded model's resident bytes).
-pub fn memory_estimate(
+pub fn memory_estimate<B: Backend>(
     dit: &tc3r_model::DitConfig,
     vae: &tc3r_model::VaeConfig,
     weights: u64,
@@ -140,13 +146,13 @@ pub fn memory_estimate(
     w: usize,
     frame_batch: usize,
 ) -> MemoryEstimate {
-    memory_estimate_for(dit, vae, weights, t, h, w, frame_batch, u64::MAX)
+    memory_estimate_for::<B>(dit, vae, weights, t, h, w, frame_batch, u64::MAX)
 }
 
 /// [`memory_estimate`] for a device whose binding limit is `max_binding` bytes (it bounds the
 /// DiT's FFN chunks and sets the scratch tensors of the ops that split beyond it). Replays the allocations of [`track_clip`] ([`tc3r_model::model::plan_forward`]).
 #[allow(clippy::too_many_arguments)]
-pub fn memory_estimate_for(
+pub fn memory_estimate_for<B: Backend>(
     dit: &tc3r_model::DitConfig,
     vae: &tc3r_model::VaeConfig,
     weights: u64,
@@ -157,7 +163,7 @@ pub fn memory_estimate_for(
     max_binding: u64,
 ) -> MemoryEstimate {
     let fb = if frame_batch == 0 { t } else { frame_batch.min(t) }.max(1);
-    let p = tc3r_model::model::plan_forward(dit, vae, t, h, w, fb, max_binding);
+    let p = tc3r_model::model::plan_forward::<B>(dit, vae, t, h, w, fb, max_binding);
     let vae_act = p.encode.max(p.decode);
     MemoryEstimate {
         weights,
@@ -173,7 +179,7 @@ pub fn memory_estimate_for(
 /// clip's activations — stays within `budget`. [`crate::TrackError::Memory`] names the smallest
 /// possible peak when even one frame per pass does not fit.
 #[allow(clippy::too_many_arguments)]
-pub fn frame_batch_for_budget(
+pub fn frame_batch_for_budget<B: Backend>(
     dit: &tc3r_model::DitConfig,
     vae: &tc3r_model::VaeConfig,
     resident: u64,
@@ -183,14 +189,14 @@ pub fn frame_batch_for_budget(
     max_binding: u64,
     budget: u64,
 ) -> Result<MemoryEstimate> {
-    let top = vae_frame_batch_for(vae, max_binding, u64::MAX, h, w).min(t.max(1));
+    let top = vae_frame_batch_for::<B>(vae, max_binding, u64::MAX, h, w).min(t.max(1));
     for fb in (1..=top).rev() {
-        let e = memory_estimate_for(dit, vae, resident, t, h, w, fb, max_binding);
+        let e = memory_estimate_for::<B>(dit, vae, resident, t, h, w, fb, max_binding);
         if e.peak <= budget {
             return Ok(e);
         }
     }
-    let e = memory_estimate_for(dit, vae, resident, t, h, w, 1, max_binding);
+    let e = memory_estimate_for::<B>(dit, vae, resident, t, h, w, 1, max_binding);
     Err(crate::TrackError::Memory {
         needed: e.peak,
         budget,
@@ -230,9 +236,9 @@ pub(crate) fn track_valid_clip<B: Backend>(
     } else if opts.max_memory > 0 {
         let resident = be.memory().0;
         let (dc, vc) = (&model.dit.cfg, &model.vae_cfg);
-        frame_batch_for_budget(dc, vc, resident, t, h, w, be.max_binding_bytes(), opts.max_memory)?.frame_batch
+        frame_batch_for_budget::<B>(dc, vc, resident, t, h, w, be.max_binding_bytes(), opts.max_memory)?.frame_batch
     } else {
-        vae_frame_batch_for(&model.vae_cfg, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, w)
+        vae_frame_batch_for::<B>(&model.vae_cfg, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, w)
     };
     let pm = pointmap_of_valid(clip, &opts.preprocess)?;
     let rgb = be.upload(&[t, 3, h, w], &rgb_to_model(&clip.rgb, t, h, w))?;

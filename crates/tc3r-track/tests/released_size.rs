@@ -12,7 +12,7 @@ use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::{Backend, DType};
 use tc3r_model::model::resident_weight_bytes;
-use tc3r_model::{network_configs, HostTensor, TrackModel};
+use tc3r_model::{HostTensor, TrackModel};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::{track_clip, RunOptions};
 use tc3r_weights::{Config, Weights};
@@ -26,11 +26,7 @@ fn released_2_layers() -> (Weights, HostTensor<'static>) {
     let m = build_model(&c, 2026);
     let cfg = Config::from_json_str(&m.config_json, Path::new("released-size/config.json")).unwrap();
     let w = Weights::from_sources(Box::new(m.base), Box::new(m.ckpt), Some(&cfg)).unwrap();
-    let bytes = m
-        .null_context
-        .iter()
-        .flat_map(|x| half::bf16::from_f32(*x).to_le_bytes())
-        .collect();
+    let bytes = tc3r_dtype::from_f32(DType::BF16, &m.null_context).unwrap();
     let null = HostTensor {
         dtype: DType::BF16,
         shape: vec![m.text_len, m.text_dim],
@@ -60,12 +56,15 @@ fn released_dimensions_bf16_two_layers_gpu_matches_cpu_reference() {
         (cfg.dit.dim, cfg.dit.ffn_dim, cfg.dit.text_dim, cfg.vae.dim),
         (1536, 8960, 4096, 96)
     );
-    let (dc, vc) = network_configs(cfg);
+    let (dc, vc) = (&cfg.dit, &cfg.vae);
 
     let gpu = GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)");
     let (g_tracks, g_vis, g_resident) = run(&gpu, &w, &null);
     // Weights stay bf16 on the device, merged ones included: exactly what the planner counts.
-    assert_eq!(g_resident, resident_weight_bytes(&dc, &vc, DType::BF16, null.shape[0]));
+    assert_eq!(
+        g_resident,
+        resident_weight_bytes::<GpuBackend>(dc, vc, DType::BF16, null.shape[0])
+    );
     assert_eq!(g_tracks.len(), FRAMES * H * W * 3);
     assert!(
         g_tracks.iter().chain(&g_vis).all(|x| x.is_finite()),

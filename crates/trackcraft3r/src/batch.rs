@@ -159,9 +159,9 @@ impl Job {
     /// Read and check the clip, every frame of it.
     pub fn read_all_frames(&self) -> Result<Clip, Error> {
         if self.input.is_dir() {
-            Clip::from_frames_dir(&self.input, &self.files)
+            Ok(Clip::from_frames_dir(&self.input, &self.files)?)
         } else {
-            Clip::from_npz_with(&self.input, &self.files)
+            Ok(Clip::from_npz_with(&self.input, &self.files)?)
         }
     }
 

@@ -179,10 +179,8 @@ impl GroundTruth {
     /// Read a clip NPZ with ground truth: the clip with its frames selected, and its ground truth.
     pub fn read(path: &Path, frames: Option<usize>, stride: usize) -> Result<(Clip, GroundTruth), Error> {
         let arrays = tc3r_io::npz::read_npz(path)?;
-        let clip = Clip::from_arrays(&arrays, Extrinsics::WorldToCamera).map_err(|e| match e {
-            Error::Input(m) => Error::Input(format!("{}: clip: {m}", path.display())),
-            e => e,
-        })?;
+        let clip = Clip::from_arrays(&arrays, Extrinsics::WorldToCamera)
+            .map_err(|e| Error::Input(format!("{}: clip: {e}", path.display())))?;
         let gt = GroundTruth::from_arrays(&arrays, &clip, frames, stride)
             .map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
         Ok((select_frames(clip, frames, stride)?, gt))

@@ -86,10 +86,12 @@ codes! {
 
 impl From<DType> for DtypeCode {
     fn from(d: DType) -> Self {
+        // A device tensor is f32, f16 or bf16: uploads refuse every other dtype
+        // (`backend::check_storable`), so nothing else reaches a kernel.
         match d {
-            DType::F32 => Self::F32,
             DType::F16 => Self::F16,
             DType::BF16 => Self::BF16,
+            _ => Self::F32,
         }
     }
 }
@@ -177,8 +179,8 @@ mod tests {
 
     #[test]
     fn every_public_mode_maps_to_a_code() {
-        // Exhaustive in the public enums: a new variant without a code fails to compile
-        // (the `From` matches have no catch-all arm); here their images must be all distinct.
+        // Exhaustive in the op enums (their `From` matches have no catch-all arm); the storable
+        // dtypes are the three `check_storable` admits. Their images must be all distinct.
         let d = [DType::F32, DType::F16, DType::BF16].map(|d| DtypeCode::from(d).code());
         let a = [Act::None, Act::Gelu, Act::Silu].map(|a| ActCode::from(a).code());
         let u = [Unary::Gelu, Unary::Silu, Unary::Sigmoid].map(|u| UnaryCode::from(u).code());

@@ -16,18 +16,9 @@ use tc3r_track::pipeline::{
     memory_estimate_for, vae_frame_batch, vae_frame_batch_for, MemoryEstimate, RunOptions, VAE_WORKING_SET_BUDGET,
 };
 use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model, PreprocessConfig};
-use tc3r_track::Clip;
 use tc3r_track::{auto_stride, interleaved_runs, track_video};
+use tc3r_track::{Clip, Settings};
 use tc3r_weights::{DType, Weights};
-
-pub fn preprocess_config(w: &Weights) -> PreprocessConfig {
-    let c = w.config();
-    PreprocessConfig {
-        max_depth: c.diag_max_depth,
-        percentile_lo: c.percentile_lo,
-        percentile_hi: c.percentile_hi,
-    }
-}
 
 pub fn plan_json(e: &MemoryEstimate) -> Value {
     json!({"weights_bytes": e.weights, "dit_activation_bytes": e.dit, "vae_activation_bytes": e.vae,
@@ -110,7 +101,8 @@ pub fn run_case(be: &GpuBackend, name: &str, w: &Weights, null: &HostTensor<'_>,
     let never = || false;
 
     let t = Instant::now();
-    let pm = pointmap(clip, &preprocess_config(w))?;
+    // The bench's models all use the official preprocessing constants.
+    let pm = pointmap(clip, &PreprocessConfig::default())?;
     let rgb = be.upload(&[f, 3, h, wd], &rgb_to_model(&clip.rgb, f, h, wd))?;
     let pts = be.upload(&[f, 3, h, wd], &hwc_to_chw(&pm.normalized, f, h, wd))?;
     be.sync()?;
@@ -190,11 +182,18 @@ pub fn mib(b: u64) -> f64 {
 }
 
 /// The interleaved driver over videos of growing length on one loaded model.
-pub fn scaling(be: &GpuBackend, w: &Weights, null: &HostTensor<'_>, lens: &[usize]) -> Result<Vec<Value>> {
+/// `settings`: the model's tracking settings (its resolution and preprocessing).
+pub fn scaling(
+    be: &GpuBackend,
+    w: &Weights,
+    settings: &Settings,
+    null: &HostTensor<'_>,
+    lens: &[usize],
+) -> Result<Vec<Value>> {
     let model = TrackModel::from_weights(be, w, null)?;
-    let c = w.config();
+    let c = settings;
     let opts = RunOptions {
-        preprocess: preprocess_config(w),
+        preprocess: settings.preprocess(),
         ..Default::default()
     };
     let mut out = Vec::new();

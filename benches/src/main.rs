@@ -290,6 +290,7 @@ fn main() -> Result<()> {
     let script = root().join("benches/torch_ref.py");
     let tiny_dir = root().join("tests/golden/tiny");
     let tiny_cfg = Config::from_file(tiny_dir.join("config.json"))?;
+    let tiny_settings = tc3r_track::Settings::from_file(tiny_dir.join("config.json"))?;
     let tiny_w = Weights::open(
         tiny_dir.join("base_dit.safetensors"),
         tiny_dir.join("trackcraft3r.safetensors"),
@@ -321,7 +322,7 @@ fn main() -> Result<()> {
     drop(small_w);
 
     eprintln!("scaling (tiny model, interleaved clips of 12 frames)");
-    let scale = e2e::scaling(&be, &tiny_w, &tiny_null, &args.lengths)?;
+    let scale = e2e::scaling(&be, &tiny_w, &tiny_settings, &tiny_null, &args.lengths)?;
 
     eprintln!("memory plan of the released model");
     let manifest = root().join("tests/golden/real_checkpoint_manifest.json");

@@ -379,17 +379,24 @@ impl PyTracker {
     /// The model and where it runs.
     ///
     /// Returns:
-    ///     dict with ``config`` (the resolved model configuration as a dict), ``device``
+    ///     dict with ``config`` (the resolved model configuration as a dict), ``settings``
+    ///     (the tracking settings: resolution, resize mode, preprocessing), ``device``
     ///     (``"gpu"`` or ``"cpu"``), ``adapter`` (the backend / adapter name),
     ///     ``memory_current`` and ``memory_peak`` (tensor bytes on the device) and
     ///     ``load_time_s``.
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let json = weights::serde_json::to_string(self.inner.config())
-            .map_err(|e| TrackCraft3RError::new_err(format!("serializing the config: {e}")))?;
-        let config = py.import("json")?.call_method1("loads", (json,))?;
+        let to_dict = |v: weights::serde_json::Value| -> PyResult<Bound<'py, PyAny>> {
+            py.import("json")?.call_method1("loads", (v.to_string(),))
+        };
+        let as_value = |r: Result<weights::serde_json::Value, weights::serde_json::Error>| {
+            r.map_err(|e| TrackCraft3RError::new_err(format!("serializing the config: {e}")))
+        };
+        let config = to_dict(as_value(weights::serde_json::to_value(self.inner.config()))?)?;
+        let settings = to_dict(as_value(weights::serde_json::to_value(self.inner.settings()))?)?;
         let (name, cur, peak) = self.inner.device_info();
         let d = PyDict::new(py);
         d.set_item("config", config)?;
+        d.set_item("settings", settings)?;
         d.set_item("device", self.device)?;
         d.set_item("adapter", name)?;
         d.set_item("memory_current", cur)?;
@@ -399,11 +406,11 @@ impl PyTracker {
     }
 
     fn __repr__(&self) -> String {
-        let c = self.inner.config();
+        let (c, s) = (self.inner.config(), self.inner.settings());
         let (name, _, _) = self.inner.device_info();
         format!(
             "Tracker(dim={}, layers={}, resolution={}x{}, device={:?}, adapter={name:?})",
-            c.dit.dim, c.dit.num_layers, c.height, c.width, self.device
+            c.dit.dim, c.dit.num_layers, s.height, s.width, self.device
         )
     }
 }

@@ -117,7 +117,7 @@ def test_golden_tiny(device):
     assert out["runs"] == [[0, 1, 2, 3, 4]]
     info = tracker.info()
     assert info["device"] == device
-    assert info["config"]["dit"]["dim"] == 48 and info["config"]["height"] == 64
+    assert info["config"]["dit"]["dim"] == 48 and info["settings"]["height"] == 64
     assert info["memory_peak"] >= info["memory_current"] > 0
     assert isinstance(info["adapter"], str) and info["adapter"]
 

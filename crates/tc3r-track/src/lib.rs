@@ -7,11 +7,14 @@ pub mod metrics;
 pub mod pipeline;
 pub mod preprocess;
 pub mod resize;
+pub mod settings;
 
 pub use clip::{Clip, ClipError, ClipFiles, DepthConvention, Extrinsics};
 pub use driver::{auto_stride, interleaved_runs, track_video};
 pub use pipeline::{track_clip, ClipTracks, RunOptions};
 pub use preprocess::{Pointmap, PreprocessConfig};
+pub use resize::ResizeMode;
+pub use settings::Settings;
 
 /// Errors of tracking.
 #[derive(Debug, thiserror::Error)]

@@ -24,7 +24,8 @@ use std::fmt;
 use std::str::FromStr;
 
 /// How frames at another resolution are brought to the model resolution.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum ResizeMode {
     /// Resize to the model resolution, ignoring the aspect ratio.
     #[default]

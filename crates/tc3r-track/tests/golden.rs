@@ -126,12 +126,15 @@ fn tiny_all_stages<B: Backend>(be: &B, case: &str) {
 }
 
 fn tiny_long<B: Backend>(be: &B) {
-    let (model, cfg) = load(be, "tiny_long");
+    let (model, _) = load(be, "tiny_long");
+    // The case's config.json gives the tracking settings: stride 2 and the runs it makes.
+    let settings = tc3r_track::Settings::from_file(golden("tiny_long").join("config.json")).unwrap();
+    assert_eq!(settings.interleave_stride, 2);
     let clip = clip_from(&tc3r_io::npz::read_npz(golden("tiny_long").join("input.npz")).unwrap());
-    let runs = tc3r_track::interleaved_runs(clip.frames, 2);
+    let runs = tc3r_track::interleaved_runs(clip.frames, settings.interleave_stride);
     assert_eq!(
         Some(&runs),
-        cfg.runs.as_ref(),
+        settings.runs.as_ref(),
         "interleaved frame lists differ from the golden runs"
     );
     let out = track_video(be, &model, &clip, &runs, &RunOptions::default(), None).unwrap();

@@ -61,19 +61,10 @@ pub struct LoraConfigFile {
     pub targets: Option<Vec<String>>,
 }
 
-/// How frames at another resolution are brought to the model resolution.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ResizeMode {
-    /// Plain bilinear resize to H x W.
-    #[default]
-    Stretch,
-    /// Aspect-preserving resize centred on a black canvas.
-    Pad,
-}
-
-/// config.json as written next to the golden cases (and by the runtime). Every field has
-/// the official default when absent.
+/// The model part of config.json as written next to the golden cases (and by the runtime):
+/// network sizes, LoRA and the timestep, each with the official default when absent. The
+/// file's tracking settings (resolution, resize mode, depth clipping, long-video runs) are
+/// read by `tc3r-track`'s `Settings` from the same file; serde skips them here.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct Config {
@@ -81,17 +72,6 @@ pub struct Config {
     pub vae: VaeConfigFile,
     pub lora: Option<LoraConfigFile>,
     pub timestep: f64,
-    pub diag_max_depth: f64,
-    pub percentile_lo: f64,
-    pub percentile_hi: f64,
-    pub resize_mode: ResizeMode,
-    pub height: usize,
-    pub width: usize,
-    /// Interleave stride s for long videos; 0 = choose from the clip length.
-    pub interleave_stride: usize,
-    /// Explicit clip frame lists for long videos (golden tiny_long).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub runs: Option<Vec<Vec<usize>>>,
 }
 
 impl Default for Config {
@@ -101,14 +81,6 @@ impl Default for Config {
             vae: VaeConfigFile::default(),
             lora: None,
             timestep: OFFICIAL_TIMESTEP,
-            diag_max_depth: 80.0,
-            percentile_lo: 2.0,
-            percentile_hi: 98.0,
-            resize_mode: ResizeMode::Stretch,
-            height: 480,
-            width: 832,
-            interleave_stride: 0,
-            runs: None,
         }
     }
 }
@@ -225,13 +197,6 @@ pub struct ModelConfig {
     pub vae: VaeConfig,
     /// `None` when the checkpoint carries no LoRA (and the config asks for none).
     pub lora: Option<LoraConfig>,
+    /// The diffusion timestep the DiT is evaluated at (folded into its time embedding).
     pub timestep: f64,
-    pub diag_max_depth: f64,
-    pub percentile_lo: f64,
-    pub percentile_hi: f64,
-    pub resize_mode: ResizeMode,
-    pub height: usize,
-    pub width: usize,
-    pub interleave_stride: usize,
-    pub runs: Option<Vec<Vec<usize>>>,
 }

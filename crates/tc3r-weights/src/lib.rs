@@ -26,7 +26,7 @@ pub mod raw;
 pub mod vae_layout;
 pub mod zip;
 
-pub use config::{Config, DitConfig, LoraConfig, ModelConfig, ResizeMode, VaeConfig};
+pub use config::{Config, DitConfig, LoraConfig, ModelConfig, VaeConfig};
 pub use dtype::DType;
 pub use error::{PlanIssue, Result, WeightsError};
 pub use file::{write_safetensors, write_safetensors_f32, Index, MemorySource, TensorFile, TensorInfo, TensorSource};

@@ -609,14 +609,6 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         vae: vae_cfg.clone(),
         lora: lora_cfg.clone(),
         timestep: cfg.timestep,
-        diag_max_depth: cfg.diag_max_depth,
-        percentile_lo: cfg.percentile_lo,
-        percentile_hi: cfg.percentile_hi,
-        resize_mode: cfg.resize_mode,
-        height: cfg.height,
-        width: cfg.width,
-        interleave_stride: cfg.interleave_stride,
-        runs: cfg.runs.clone(),
     };
 
     // ---- DiT tensors

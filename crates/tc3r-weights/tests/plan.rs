@@ -112,9 +112,6 @@ fn tiny_plans_and_loads() {
 #[test]
 fn tiny_long_plans_and_loads() {
     check_tiny("tiny_long");
-    let w = load_case("tiny_long");
-    assert_eq!(w.config().interleave_stride, 2);
-    assert_eq!(w.config().runs.as_ref().unwrap().len(), 2);
 }
 
 #[test]
@@ -158,7 +155,7 @@ fn tiny_without_config_needs_heads_only() {
     assert_eq!(p.config.dit.in_dim, 32);
     assert_eq!(p.config.vae.dim, 8);
     assert_eq!(p.config.lora.as_ref().unwrap().rank, 4);
-    assert_eq!((p.config.height, p.config.width), (480, 832));
+    assert_eq!(p.config.timestep, 4.96875);
 }
 
 #[test]

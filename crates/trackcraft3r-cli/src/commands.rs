@@ -68,6 +68,14 @@ pub fn inspect(
     let w = weights::Weights::open(&b, &c, cfg.as_ref())?;
     let mc = w.config();
     println!("model config:\n{}", weights::serde_json::to_string_pretty(mc)?);
+    let settings = match config {
+        Some(p) => track::Settings::from_file(p)?,
+        None => track::Settings::default(),
+    };
+    println!(
+        "tracking settings:\n{}",
+        weights::serde_json::to_string_pretty(&settings)?
+    );
     let plan = w.plan();
     println!("LoRA merges: {}", plan.lora_count());
     for (name, dt) in [("bf16", weights::DType::BF16), ("f32", weights::DType::F32)] {

@@ -37,7 +37,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use serde_json::{json, Value};
 use trackcraft3r::eval::{self, GroundTruth};
-use trackcraft3r::internals::{io, weights};
+use trackcraft3r::internals::io;
 use trackcraft3r::{TrackOptions, Tracker};
 
 use trackcraft3r::internals::track::resize::ResizeMode;
@@ -323,12 +323,9 @@ fn eval_clip(
         *tracker = Some(crate::build_tracker(&a.model)?);
     }
     let tracker = tracker.as_ref().expect("built above");
-    let cfg = tracker.config();
-    let (h, w) = (a.height.unwrap_or(cfg.height), a.width.unwrap_or(cfg.width));
-    let mode = resize.unwrap_or(match cfg.resize_mode {
-        weights::ResizeMode::Pad => ResizeMode::Pad,
-        _ => ResizeMode::Stretch,
-    });
+    let settings = tracker.settings();
+    let (h, w) = (a.height.unwrap_or(settings.height), a.width.unwrap_or(settings.width));
+    let mode = resize.unwrap_or(settings.resize_mode);
     let opts = TrackOptions {
         height: Some(h),
         width: Some(w),

@@ -502,10 +502,7 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
     }
     let t_input = t_start.elapsed();
     let tracker = build_tracker(&a.model)?;
-    let mode = resize.unwrap_or(match tracker.config().resize_mode {
-        trackcraft3r::internals::weights::ResizeMode::Pad => track::resize::ResizeMode::Pad,
-        _ => track::resize::ResizeMode::Stretch,
-    });
+    let mode = resize.unwrap_or(tracker.settings().resize_mode);
     let bar = show.then(|| {
         let b = indicatif::ProgressBar::new(1);
         b.set_style(indicatif::ProgressStyle::with_template("{spinner} clips {pos}/{len} [{elapsed}] {msg}").unwrap());

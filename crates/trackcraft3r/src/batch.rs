@@ -815,10 +815,7 @@ fn track_and_commit(
         _ => None,
     };
     let clip = select_frames(all, o.frames, stride)?;
-    let mode = o.resize.unwrap_or(match tracker.config().resize_mode {
-        tc3r_weights::ResizeMode::Pad => ResizeMode::Pad,
-        _ => ResizeMode::Stretch,
-    });
+    let mode = o.resize.unwrap_or(tracker.settings().resize_mode);
     let opts = TrackOptions {
         height: o.height,
         width: o.width,

@@ -10,7 +10,7 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_model::{HostTensor, TrackModel};
 use tc3r_track::resize::{self, ResizeMode};
-use tc3r_track::{auto_stride, interleaved_runs, track_video, PreprocessConfig, RunOptions, TrackError};
+use tc3r_track::{auto_stride, interleaved_runs, track_video, RunOptions, Settings, TrackError};
 use tc3r_weights::{Config, ModelConfig, TensorFile, TensorSource, Weights};
 
 use crate::{Clip, Error};
@@ -83,6 +83,7 @@ pub struct TrackerBuilder {
     checkpoint: Option<Source>,
     null_context: Option<Source>,
     config: Option<ConfigSource>,
+    settings: Option<Settings>,
     device: Device,
     load_progress: Option<ProgressFn>,
 }
@@ -132,7 +133,8 @@ impl TrackerBuilder {
         self
     }
     /// An optional `config.json`; without one, sizes are inferred from the tensors and the
-    /// official inference constants are used.
+    /// official inference constants are used. The file gives both the model part
+    /// ([`Config`]) and the tracking settings ([`Settings`]).
     pub fn config(mut self, p: impl AsRef<Path>) -> Self {
         self.config = Some(ConfigSource::Path(p.as_ref().into()));
         self
@@ -142,9 +144,16 @@ impl TrackerBuilder {
         self.config = Some(ConfigSource::Json(json.into()));
         self
     }
-    /// A parsed config.
+    /// A parsed model config (network sizes, LoRA, timestep); the tracking settings stay
+    /// the official ones unless [`TrackerBuilder::settings`] gives others.
     pub fn config_value(mut self, c: Config) -> Self {
         self.config = Some(ConfigSource::Value(Box::new(c)));
+        self
+    }
+    /// Tracking settings (model resolution, resize mode, preprocessing, long-video runs),
+    /// replacing those of the config file.
+    pub fn settings(mut self, s: Settings) -> Self {
+        self.settings = Some(s);
         self
     }
     /// Where to run (default: a GPU the tracker opens through wgpu).
@@ -179,12 +188,22 @@ impl TrackerBuilder {
             .null_context
             .ok_or_else(|| missing("null context", "null_context"))?;
         let start = Instant::now();
-        let cfg = match self.config {
-            None => None,
-            Some(ConfigSource::Path(p)) => Some(Config::from_file(p)?),
-            Some(ConfigSource::Json(s)) => Some(Config::from_json_str(&s, Path::new("<config json>"))?),
-            Some(ConfigSource::Value(c)) => Some(*c),
+        let (cfg, settings) = match self.config {
+            None => (None, Settings::default()),
+            Some(ConfigSource::Path(p)) => (
+                Some(Config::from_file(&p)?),
+                Settings::from_file(&p).map_err(track_err)?,
+            ),
+            Some(ConfigSource::Json(s)) => {
+                let origin = Path::new("<config json>");
+                (
+                    Some(Config::from_json_str(&s, origin)?),
+                    Settings::from_json_str(&s, origin).map_err(track_err)?,
+                )
+            }
+            Some(ConfigSource::Value(c)) => (Some(*c), Settings::default()),
         };
+        let settings = self.settings.unwrap_or(settings);
         let weights = Weights::from_sources(base.open()?, ckpt.open()?, cfg.as_ref())?;
         let null_context = null_context_from(nc, weights.config().dit.text_dim)?;
         let progress = self.load_progress;
@@ -214,6 +233,7 @@ impl TrackerBuilder {
         Ok(Tracker {
             engine: Mutex::new(engine),
             config: weights.config().clone(),
+            settings,
             load_time: start.elapsed(),
         })
     }
@@ -284,7 +304,8 @@ pub struct TrackOptions {
     pub width: Option<usize>,
     /// How to fit the clip to the model resolution; default from the config (stretch).
     pub resize: Option<ResizeMode>,
-    /// Interleave stride for long videos (SPEC section 9); `None`: derived from `clip_frames`.
+    /// Interleave stride for long videos (SPEC section 9); `None`: the config's
+    /// `interleave_stride` when it sets one, else derived from `clip_frames`.
     pub interleave_stride: Option<usize>,
     /// Longest clip the model sees, frame 0 included (12 in training); 0 means 12.
     pub clip_frames: usize,
@@ -432,6 +453,7 @@ impl Tracks {
 pub struct Tracker {
     engine: Mutex<Engine>,
     config: ModelConfig,
+    settings: Settings,
     load_time: Duration,
 }
 
@@ -449,6 +471,12 @@ impl Tracker {
     /// The resolved model configuration.
     pub fn config(&self) -> &ModelConfig {
         &self.config
+    }
+
+    /// The tracking settings (from the config file, or the official ones): the defaults of
+    /// [`TrackOptions`]' resolution and resize mode, and the preprocessing constants.
+    pub fn settings(&self) -> &Settings {
+        &self.settings
     }
 
     /// Time taken to load and merge the weights.
@@ -482,23 +510,22 @@ impl Tracker {
     /// [`TrackOptions::progress`] and [`TrackOptions::cancel`].
     pub fn track(&self, clip: &Clip, opts: &TrackOptions) -> Result<Tracks, Error> {
         let start = Instant::now();
-        let h = opts.height.unwrap_or(self.config.height);
-        let w = opts.width.unwrap_or(self.config.width);
+        let h = opts.height.unwrap_or(self.settings.height);
+        let w = opts.width.unwrap_or(self.settings.width);
         if h == 0 || w == 0 || !h.is_multiple_of(16) || !w.is_multiple_of(16) {
             return Err(Error::Input(format!(
                 "model resolution {h}x{w}: height and width must be positive multiples of 16"
             )));
         }
-        let mode = opts.resize.unwrap_or(match self.config.resize_mode {
-            tc3r_weights::ResizeMode::Pad => ResizeMode::Pad,
-            _ => ResizeMode::Stretch,
-        });
+        let mode = opts.resize.unwrap_or(self.settings.resize_mode);
         let runs = match &opts.runs {
             Some(r) => r.clone(),
             None => {
                 let clip_frames = if opts.clip_frames == 0 { 12 } else { opts.clip_frames };
+                let from_config = (self.settings.interleave_stride > 0).then_some(self.settings.interleave_stride);
                 let s = opts
                     .interleave_stride
+                    .or(from_config)
                     .unwrap_or_else(|| auto_stride(clip.frames, clip_frames));
                 if s == 0 {
                     return Err(Error::Input("interleave stride must be at least 1".into()));
@@ -508,11 +535,7 @@ impl Tracker {
         };
         let model_clip = to_model_resolution(clip, h, w, mode);
         let ropts = RunOptions {
-            preprocess: PreprocessConfig {
-                max_depth: self.config.diag_max_depth,
-                percentile_lo: self.config.percentile_lo,
-                percentile_hi: self.config.percentile_hi,
-            },
+            preprocess: self.settings.preprocess(),
             frame_batch: opts.frame_batch,
             max_memory: opts.max_memory.unwrap_or(0),
             capture_stages: false,

@@ -81,7 +81,8 @@ class Tracker:
         """The 3D viewer page of a ``track`` result: the same as :func:`trackcraft3r.viewer`."""
         ...
     def info(self) -> Dict[str, Any]:
-        """``config`` (dict), ``device`` ("gpu"/"cpu"), ``adapter`` (backend name),
+        """``config`` (dict: the model), ``settings`` (dict: resolution, resize mode,
+        preprocessing), ``device`` ("gpu"/"cpu"), ``adapter`` (backend name),
         ``memory_current``/``memory_peak`` (bytes) and ``load_time_s``."""
         ...
 

@@ -10,8 +10,8 @@ use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
 use tc3r_gpu::gpu::GpuBackend;
 use tc3r_gpu::Backend;
-use tc3r_model::model::resident_weight_bytes;
-use tc3r_model::{HostTensor, TrackModel};
+use tc3r_model::model::{resident_weight_bytes, weight_bytes};
+use tc3r_model::{HostTensor, TrackModel, WeightsMode};
 use tc3r_track::pipeline::{
     memory_estimate_for, vae_frame_batch, vae_frame_batch_for, MemoryEstimate, RunOptions, VAE_WORKING_SET_BUDGET,
 };
@@ -44,6 +44,8 @@ pub fn released_model_plan(manifest: &Path, t: usize, h: usize, w: usize) -> Res
     let limit = u32::MAX as u64;
     let fb = vae_frame_batch::<GpuBackend>(limit, vc.dim, h, w);
     let e = memory_estimate_for::<GpuBackend>(dc, vc, resident, t, h, w, fb, limit);
+    let streamed_weights = weight_bytes::<GpuBackend>(dc, vc, DType::BF16, RELEASED_CONTEXT_LEN, WeightsMode::Streamed);
+    let st = memory_estimate_for::<GpuBackend>(dc, vc, streamed_weights, t, h, w, fb, limit);
     let gb = |b: u64| b as f64 / 1e9;
     let verdict = if e.peak < RELEASED_TARGET_BYTES {
         "under"
@@ -54,7 +56,8 @@ pub fn released_model_plan(manifest: &Path, t: usize, h: usize, w: usize) -> Res
         "Released model, {t} frames at {h} x {w} (planner, from tests/golden/real_checkpoint_manifest.json): \
          weights {:.2} GB (bf16 on the device; stored DiT {:.2} GB, VAEs {:.2} GB), DiT activations {:.2} GB, \
          VAE activations {:.2} GB ({} frame{} per pass), predicted peak {:.2} GB: {verdict} the {:.0} GB target \
-         (paper: 7.63 GB).",
+         (paper: 7.63 GB). With streamed DiT weights (`--weights streamed`): {:.2} GB resident, two block slots \
+         of {:.3} GB in the DiT stage, predicted peak {:.2} GB.",
         gb(e.weights),
         gb(stored.dit),
         gb(stored.vae),
@@ -63,12 +66,16 @@ pub fn released_model_plan(manifest: &Path, t: usize, h: usize, w: usize) -> Res
         e.frame_batch,
         if e.frame_batch == 1 { "" } else { "s" },
         gb(e.peak),
-        gb(RELEASED_TARGET_BYTES)
+        gb(RELEASED_TARGET_BYTES),
+        gb(st.weights),
+        gb(streamed_weights.streamed_block),
+        gb(st.peak)
     );
     let js = json!({"frames": t, "height": h, "width": w, "weights_dit_bytes": stored.dit,
                     "weights_vae_bytes": stored.vae, "weights_stored_bytes": stored.total,
                     "weights_f32_bytes": plan.weight_bytes(DType::F32).total,
-                    "plan": plan_json(&e), "target_peak_bytes": RELEASED_TARGET_BYTES,
+                    "plan": plan_json(&e), "streamed_plan": plan_json(&st),
+                    "streamed_block_bytes": streamed_weights.streamed_block, "target_peak_bytes": RELEASED_TARGET_BYTES,
                     "under_target": e.peak < RELEASED_TARGET_BYTES, "paper_peak_gb": 7.63, "summary": line});
     Ok((js, line))
 }
@@ -84,13 +91,22 @@ fn secs_since(t: Instant) -> f64 {
 /// stages holding and freeing exactly what `track_clip` does, so the measured peak is the
 /// pipeline's. The planner's prediction (resident weights + `memory_estimate_for`) must bound
 /// the measured peak: `memory.within_plan` says whether it did.
-pub fn run_case(be: &GpuBackend, name: &str, w: &Weights, null: &HostTensor<'_>, clip: &Clip) -> Result<Value> {
+/// `mode`: resident or streamed DiT weights.
+pub fn run_case(
+    be: &GpuBackend,
+    name: &str,
+    w: &Weights,
+    null: &HostTensor<'_>,
+    clip: &Clip,
+    mode: WeightsMode,
+) -> Result<Value> {
     be.sync()?;
     be.trim_pool();
     let live0 = be.memory().0;
     be.reset_peak_memory();
     let t = Instant::now();
-    let model = TrackModel::from_weights(be, w, null).with_context(|| format!("{name}: loading"))?;
+    let model = TrackModel::from_weights_with_progress(be, w, null, mode, &|_, _| {})
+        .with_context(|| format!("{name}: loading"))?;
     be.sync()?;
     let load = secs_since(t);
     let load_peak = be.memory().1 - live0;
@@ -136,8 +152,9 @@ pub fn run_case(be: &GpuBackend, name: &str, w: &Weights, null: &HostTensor<'_>,
 
     let (dc, vc) = (&w.config().dit, &w.config().vae);
     let wdtype = weight_dtype(w);
-    let planned_weights = resident_weight_bytes::<GpuBackend>(dc, vc, wdtype, null.shape[0]);
-    let predicted = memory_estimate_for::<GpuBackend>(dc, vc, planned_weights, f, h, wd, fb, be.max_binding_bytes());
+    let plan = weight_bytes::<GpuBackend>(dc, vc, wdtype, null.shape[0], mode);
+    let planned_weights = plan.resident;
+    let predicted = memory_estimate_for::<GpuBackend>(dc, vc, plan, f, h, wd, fb, be.max_binding_bytes());
     let within = run_peak <= predicted.peak && weights <= planned_weights;
     let total = load + pre + enc + dit + dec;
     eprintln!(
@@ -156,7 +173,7 @@ pub fn run_case(be: &GpuBackend, name: &str, w: &Weights, null: &HostTensor<'_>,
         if within { "" } else { " -- MEASURED ABOVE THE PLAN" }
     );
     Ok(json!({
-        "case": name, "frames": f, "height": h, "width": wd, "frame_batch": predicted.frame_batch,
+        "case": name, "weights_mode": mode.as_str(), "frames": f, "height": h, "width": wd, "frame_batch": predicted.frame_batch,
         "dit": {"dim": dc.dim, "heads": dc.num_heads, "layers": dc.num_layers, "ffn": dc.ffn_dim,
                 "tokens": 2 * f * (h / 16) * (wd / 16)},
         "vae_dim": vc.dim,

@@ -19,7 +19,7 @@ use clap::Parser;
 use serde_json::{json, Value};
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
-use tc3r_model::{read_null_context, HostTensor};
+use tc3r_model::{read_null_context, HostTensor, WeightsMode};
 use tc3r_weights::{Config, Weights};
 
 #[derive(Parser)]
@@ -70,6 +70,10 @@ struct Args {
     released_height: usize,
     #[arg(long, default_value_t = 96)]
     released_width: usize,
+    /// The released-size case with the DiT weights resident, streamed, or both side by side
+    /// in one run (each on a fresh model load).
+    #[arg(long, default_value = "resident", value_parser = ["resident", "streamed", "both"])]
+    released_weights: String,
 }
 
 /// Peak resident set size of this process so far (Linux `VmHWM`), in bytes.
@@ -100,15 +104,22 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
     let (f, h, wd) = (args.released_frames, args.released_height, args.released_width);
     let clip = synth::clip(f, h, wd);
     eprintln!("released size: {f} frames at {h} x {wd} (files opened and planned in {open:.2}s)");
-    let mut r = e2e::run_case(be, "released (random weights)", &w, &null, &clip)?;
-    let rss = peak_rss();
-    r["host_peak_rss_bytes"] = json!(rss);
-    r["open_seconds"] = json!(open);
-    let s = &r["seconds"];
-    let m = &r["memory"];
-    let mibv = |v: &Value| e2e::mib(v.as_u64().unwrap_or(0));
-    let row = format!(
-        "| released (random weights, 30 layers, bf16) | {f} x {h} x {wd} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {:.0} | {} |",
+    let modes: Vec<WeightsMode> = match args.released_weights.as_str() {
+        "both" => vec![WeightsMode::Resident, WeightsMode::Streamed],
+        m => vec![m.parse()?],
+    };
+    let mut results = Vec::new();
+    let mut rows = Vec::new();
+    for mode in modes {
+        let mut r = e2e::run_case(be, "released (random weights)", &w, &null, &clip, mode)?;
+        let rss = peak_rss();
+        r["host_peak_rss_bytes"] = json!(rss);
+        r["open_seconds"] = json!(open);
+        let s = &r["seconds"];
+        let m = &r["memory"];
+        let mibv = |v: &Value| e2e::mib(v.as_u64().unwrap_or(0));
+        let row = format!(
+        "| released (random weights, 30 layers, bf16), {mode} weights | {f} x {h} x {wd} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {:.0} | {} |",
         s["load_merge"].as_f64().unwrap_or(0.0),
         s["preprocess"].as_f64().unwrap_or(0.0),
         s["encode"].as_f64().unwrap_or(0.0),
@@ -121,13 +132,23 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
         e2e::mib(rss.unwrap_or(0)),
         if m["within_plan"].as_bool() == Some(true) { "yes" } else { "NO" },
     );
+        rows.push(row);
+        results.push(r);
+    }
     println!(
         "| case | frames x H x W | load+merge s | preprocess s | encode s | DiT s | decode s | total s | run peak MiB | predicted MiB | load peak MiB | host peak RSS MiB | within plan |"
     );
     println!("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |");
-    println!("{row}");
+    for row in &rows {
+        println!("{row}");
+    }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let report = json!({"machine": machine, "released": r, "table_row": row,
+    let (released, table_row) = if results.len() == 1 {
+        (results.remove(0), json!(rows.remove(0)))
+    } else {
+        (json!(results), json!(rows))
+    };
+    let report = json!({"machine": machine, "released": released, "table_row": table_row,
                         "command": std::env::args().collect::<Vec<_>>().join(" ")});
     let js = serde_json::to_string_pretty(&report)?;
     tc3r_io::atomic_write(&args.out.join("released.json"), |f| {
@@ -145,8 +166,8 @@ fn warm_case(
     null: &HostTensor<'_>,
     clip: &tc3r_track::Clip,
 ) -> Result<Value> {
-    let cold = e2e::run_case(be, name, w, null, clip)?;
-    let mut warm = e2e::run_case(be, name, w, null, clip)?;
+    let cold = e2e::run_case(be, name, w, null, clip, WeightsMode::Resident)?;
+    let mut warm = e2e::run_case(be, name, w, null, clip, WeightsMode::Resident)?;
     warm["seconds"]["first_run_total"] = cold["seconds"]["total"].clone();
     Ok(warm)
 }
@@ -169,10 +190,10 @@ fn profile_small(be: &GpuBackend, args: &Args) -> Result<()> {
     let w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&cfg))?;
     let name = "small (random weights)";
     eprintln!("{name}: a first run compiles the pipelines");
-    e2e::run_case(be, name, &w, &null, &clip)?;
+    e2e::run_case(be, name, &w, &null, &clip, WeightsMode::Resident)?;
     eprintln!("{name}: the profiled run");
     be.start_profile()?;
-    let run = e2e::run_case(be, name, &w, &null, &clip)?;
+    let run = e2e::run_case(be, name, &w, &null, &clip, WeightsMode::Resident)?;
     let times = be.take_profile()?;
     print!("{}", profile_markdown(&run, &times));
     Ok(())

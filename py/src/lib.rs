@@ -398,6 +398,7 @@ impl PyTracker {
         d.set_item("config", config)?;
         d.set_item("settings", settings)?;
         d.set_item("device", self.device)?;
+        d.set_item("weights", self.inner.weights_mode().as_str())?;
         d.set_item("adapter", name)?;
         d.set_item("memory_current", cur)?;
         d.set_item("memory_peak", peak)?;
@@ -463,13 +464,20 @@ fn parse_device(device: &str, adapter: Option<AdapterArg>) -> PyResult<(Device, 
 ///         ``TRACKCRAFT3R_ADAPTER``) or an index into ``list_adapters()`` (e.g. from
 ///         ``adapter_for_gpu``, for the GPU a scheduler assigned).
 ///     device: ``"gpu"`` (wgpu: Vulkan, Metal, DX12) or ``"cpu"`` (the slow reference).
+///     weights: ``"resident"`` (every DiT block on the device), ``"streamed"`` (blocks in
+///         host memory, uploaded one ahead as the DiT runs: at most two on the device) or
+///         ``"auto"`` (resident unless ``max_memory`` needs streamed).
+///     max_memory: peak device memory in bytes a 12-frame clip at the config's resolution
+///         must fit (decides ``weights="auto"``); a model that cannot fit raises before
+///         loading. Pass it to ``track`` too to bound each run.
 ///
 /// Raises:
 ///     FileNotFoundError: a file does not exist.
 ///     ValueError: a bad argument.
-///     TrackCraft3RError: a corrupt or mismatched checkpoint, no usable GPU, ...
+///     TrackCraft3RError: a corrupt or mismatched checkpoint, no usable GPU, a budget nothing fits, ...
 #[pyfunction]
-#[pyo3(signature = (base, checkpoint, null_context, config=None, adapter=None, device="gpu"))]
+#[pyo3(signature = (base, checkpoint, null_context, config=None, adapter=None, device="gpu", weights="auto", max_memory=None))]
+#[allow(clippy::too_many_arguments)]
 fn load(
     py: Python<'_>,
     base: PathBuf,
@@ -478,6 +486,8 @@ fn load(
     config: Option<PathBuf>,
     adapter: Option<AdapterArg>,
     device: &str,
+    weights: &str,
+    max_memory: Option<u64>,
 ) -> PyResult<PyTracker> {
     let (dev, kind) = parse_device(device, adapter)?;
     let mut b = Tracker::builder()
@@ -487,6 +497,17 @@ fn load(
         .device(dev);
     if let Some(c) = config {
         b = b.config(c);
+    }
+    if !weights.trim().eq_ignore_ascii_case("auto") {
+        let mode: trackcraft3r::WeightsMode = weights.parse().map_err(|_| {
+            value_err(format!(
+                "weights `{weights}`: use \"auto\", \"resident\" or \"streamed\""
+            ))
+        })?;
+        b = b.weights(mode);
+    }
+    if let Some(m) = max_memory {
+        b = b.memory_budget(m);
     }
     let tracker = py.detach(move || b.build()).map_err(to_py)?;
     Ok(PyTracker {

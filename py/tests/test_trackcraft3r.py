@@ -122,6 +122,19 @@ def test_golden_tiny(device):
     assert isinstance(info["adapter"], str) and info["adapter"]
 
 
+def test_streamed_weights_give_the_resident_tracks():
+    resident = track_npz(trackcraft3r.load(**case_files("tiny_bf16"), weights="resident"), "tiny_bf16")
+    tracker = trackcraft3r.load(**case_files("tiny_bf16"), weights="streamed")
+    assert tracker.info()["weights"] == "streamed"
+    streamed = track_npz(tracker, "tiny_bf16")
+    assert np.array_equal(resident["track_map"], streamed["track_map"])
+    assert np.array_equal(resident["visibility"], streamed["visibility"])
+    with pytest.raises(ValueError, match="weights"):
+        trackcraft3r.load(**case_files("tiny"), weights="sometimes")
+    with pytest.raises(trackcraft3r.TrackCraft3RError, match="over the budget"):
+        trackcraft3r.load(**case_files("tiny"), max_memory=1024)
+
+
 def test_golden_tiny_long_interleaved():
     tracker = trackcraft3r.load(**case_files("tiny_long"), device="gpu")
     out = track_npz(tracker, "tiny_long", interleave_stride=2)

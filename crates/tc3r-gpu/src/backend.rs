@@ -101,6 +101,11 @@ pub trait Backend {
     }
     /// Read back as f32 (converting f16/bf16). Flushes pending work first.
     fn download(&self, t: &Self::Tensor) -> Result<Vec<f32>>;
+    /// Read back the values as little-endian bytes of the tensor's own dtype (f16/bf16 stay
+    /// two bytes an element), so that `upload_raw(shape, dtype, bytes)` recreates the tensor
+    /// bit for bit: how streamed weights leave the device once merged. Flushes pending work
+    /// first. Not for a tensor of [`Backend::upload_conv2d_weight`] (its layout is the backend's).
+    fn download_raw(&self, t: &Self::Tensor) -> Result<Vec<u8>>;
     /// Submit everything recorded so far (no wait).
     fn flush(&self) -> Result<()>;
     /// Submit everything recorded so far and wait until the device has finished it (so host

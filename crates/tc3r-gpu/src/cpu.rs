@@ -193,6 +193,15 @@ impl Backend for CpuBackend {
         Ok(t.storage.data.clone())
     }
 
+    /// The f32 values narrowed back to the tensor's dtype: exact, as every value of an f16/bf16
+    /// tensor here was widened from (or rounded to) that dtype.
+    fn download_raw(&self, t: &CpuTensor) -> Result<Vec<u8>> {
+        tc3r_dtype::from_f32(t.dtype, &t.storage.data).map_err(|e| Error::Invalid {
+            op: "download_raw",
+            detail: e.to_string(),
+        })
+    }
+
     fn flush(&self) -> Result<()> {
         Ok(())
     }

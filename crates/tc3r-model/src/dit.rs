@@ -54,6 +54,49 @@ fn vector<B: Backend>(be: &B, src: &dyn WeightSource, key: &str, d: usize) -> Re
     expect(src, key, &[d])?.upload_f32(be)
 }
 
+/// Where the DiT blocks' weights live between uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum WeightsMode {
+    /// Every block on the device for the model's lifetime.
+    #[default]
+    Resident,
+    /// Each block's merged weights (and folded constants) in host memory, in their stored
+    /// dtype, uploaded just before the block runs and dropped after it: the next block uploads
+    /// while the current one computes, so at most two blocks are on the device at once.
+    Streamed,
+}
+
+impl WeightsMode {
+    /// `"resident"` or `"streamed"` (the command line's names).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            WeightsMode::Resident => "resident",
+            WeightsMode::Streamed => "streamed",
+        }
+    }
+}
+
+impl std::fmt::Display for WeightsMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for WeightsMode {
+    type Err = ModelError;
+
+    /// `resident` or `streamed` (ASCII case-insensitive, surrounding spaces ignored).
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "resident" => Ok(WeightsMode::Resident),
+            "streamed" => Ok(WeightsMode::Streamed),
+            _ => Err(ModelError::Config(format!(
+                "unknown weights mode {s:?} (expected \"resident\" or \"streamed\")"
+            ))),
+        }
+    }
+}
+
 struct Block<B: Backend> {
     /// shift1, scale1, gate1, shift2, scale2, gate2 (modulation + t_mod), each [D].
     modv: Vec<B::Tensor>,
@@ -75,11 +118,105 @@ struct Block<B: Backend> {
     ffn2: Linear<B>,
 }
 
+/// Tensors of one block, in [`Block::tensors`] order.
+const BLOCK_TENSORS: usize = 29;
+
+impl<B: Backend> Block<B> {
+    /// Every tensor of the block in one fixed order (the order [`Block::from_tensors`] reads).
+    fn tensors(&self) -> [&B::Tensor; BLOCK_TENSORS] {
+        let m = &self.modv;
+        [
+            &m[0],
+            &m[1],
+            &m[2],
+            &m[3],
+            &m[4],
+            &m[5],
+            &self.q.w,
+            &self.q.b,
+            &self.k.w,
+            &self.k.b,
+            &self.v.w,
+            &self.v.b,
+            &self.o.w,
+            &self.o.b,
+            &self.norm_q,
+            &self.norm_k,
+            &self.norm3_w,
+            &self.norm3_b,
+            &self.cq.w,
+            &self.cq.b,
+            &self.cnorm_q,
+            &self.co.w,
+            &self.co.b,
+            &self.ck,
+            &self.cv,
+            &self.ffn0.w,
+            &self.ffn0.b,
+            &self.ffn2.w,
+            &self.ffn2.b,
+        ]
+    }
+
+    fn from_tensors(t: [B::Tensor; BLOCK_TENSORS]) -> Block<B> {
+        let [m0, m1, m2, m3, m4, m5, qw, qb, kw, kb, vw, vb, ow, ob, norm_q, norm_k, norm3_w, norm3_b, cqw, cqb, cnorm_q, cow, cob, ck, cv, f0w, f0b, f2w, f2b] =
+            t;
+        let lin = |w, b| Linear { w, b };
+        Block {
+            modv: vec![m0, m1, m2, m3, m4, m5],
+            q: lin(qw, qb),
+            k: lin(kw, kb),
+            v: lin(vw, vb),
+            o: lin(ow, ob),
+            norm_q,
+            norm_k,
+            norm3_w,
+            norm3_b,
+            cq: lin(cqw, cqb),
+            cnorm_q,
+            co: lin(cow, cob),
+            ck,
+            cv,
+            ffn0: lin(f0w, f0b),
+            ffn2: lin(f2w, f2b),
+        }
+    }
+
+    /// The block's tensors read back to host memory in their stored dtypes.
+    fn to_host(&self, be: &B) -> Result<Vec<HostTensor<'static>>> {
+        self.tensors()
+            .iter()
+            .map(|t| {
+                Ok(HostTensor {
+                    dtype: t.dtype(),
+                    shape: t.shape().to_vec(),
+                    bytes: std::borrow::Cow::Owned(be.download_raw(t)?),
+                })
+            })
+            .collect()
+    }
+
+    /// A block uploaded from its host copy ([`Block::to_host`]), bit for bit.
+    fn upload(be: &B, host: &[HostTensor<'static>]) -> Result<Block<B>> {
+        let v = host.iter().map(|h| h.upload(be)).collect::<Result<Vec<_>>>()?;
+        let t: [B::Tensor; BLOCK_TENSORS] = v.try_into().map_err(|v: Vec<_>| {
+            ModelError::Config(format!(
+                "a streamed DiT block holds {} tensors, expected {BLOCK_TENSORS}",
+                v.len()
+            ))
+        })?;
+        Ok(Block::from_tensors(t))
+    }
+}
+
 /// The loaded DiT with its folded constants.
 pub struct Dit<B: Backend> {
     pub cfg: DitConfig,
     patch: Linear<B>,
+    /// The blocks on the device ([`WeightsMode::Resident`]; empty when streamed).
     blocks: Vec<Block<B>>,
+    /// The blocks in host memory ([`WeightsMode::Streamed`]; empty when resident).
+    host_blocks: Vec<Vec<HostTensor<'static>>>,
     head: Linear<B>,
     head_shift: B::Tensor,
     head_scale: B::Tensor,
@@ -114,17 +251,20 @@ impl<B: Backend> Dit<B> {
         timestep: f32,
         null_context: &HostTensor<'_>,
     ) -> Result<Self> {
-        Self::load_with_progress(be, src, cfg, timestep, null_context, &|_| {})
+        Self::load_with_progress(be, src, cfg, timestep, null_context, WeightsMode::Resident, &|_| {})
     }
 
-    /// [`Dit::load`], calling `progress(i)` once block i's weights are on the device, merged
-    /// (i = 1 ..= num_layers; the device is synced first, so it reports work done).
+    /// [`Dit::load`] with the blocks kept as `mode` says, calling `progress(i)` once block i's
+    /// weights are merged (i = 1 ..= num_layers; the device is synced first, so it reports
+    /// work done). Streamed blocks are built on the device one at a time (LoRA merged there),
+    /// read back to host memory and dropped, so the load holds one block at most.
     pub fn load_with_progress(
         be: &B,
         src: &dyn WeightSource,
         cfg: &DitConfig,
         timestep: f32,
         null_context: &HostTensor<'_>,
+        mode: WeightsMode,
         progress: &dyn Fn(usize),
     ) -> Result<Self> {
         let d = cfg.dim;
@@ -176,6 +316,7 @@ impl<B: Backend> Dit<B> {
         let context = tx2.run(be, &tx0.run(be, &ctx_in, Act::Gelu)?, Act::None)?;
 
         let mut blocks = Vec::with_capacity(cfg.num_layers);
+        let mut host_blocks = Vec::new();
         for i in 0..cfg.num_layers {
             let p = |s: &str| format!("blocks.{i}.{s}");
             let m = expect(src, &p("modulation"), &[1, 6, d])?
@@ -192,7 +333,7 @@ impl<B: Backend> Dit<B> {
                 .rms_norm(&ck.run(be, &context, Act::None)?, &cnorm_k, cfg.eps as f32)?
                 .reshape(&[1, l, cfg.num_heads, hd])?;
             let vc = cv.run(be, &context, Act::None)?.reshape(&[1, l, cfg.num_heads, hd])?;
-            blocks.push(Block {
+            let block = Block {
                 modv,
                 q: Linear::load(be, src, &p("self_attn.q"), d, d)?,
                 k: Linear::load(be, src, &p("self_attn.k"), d, d)?,
@@ -209,8 +350,12 @@ impl<B: Backend> Dit<B> {
                 cv: vc,
                 ffn0: Linear::load(be, src, &p("ffn.0"), d, cfg.ffn_dim)?,
                 ffn2: Linear::load(be, src, &p("ffn.2"), cfg.ffn_dim, d)?,
-            });
+            };
             be.sync()?;
+            match mode {
+                WeightsMode::Resident => blocks.push(block),
+                WeightsMode::Streamed => host_blocks.push(block.to_host(be)?),
+            }
             progress(i + 1);
         }
         let hm = expect(src, "head.modulation", &[1, 2, d])?
@@ -224,12 +369,32 @@ impl<B: Backend> Dit<B> {
             cfg: cfg.clone(),
             patch,
             blocks,
+            host_blocks,
             head,
             head_shift,
             head_scale,
             time_embedding: t_emb,
             t_mod,
             context,
+        })
+    }
+
+    /// How the blocks are kept.
+    pub fn weights_mode(&self) -> WeightsMode {
+        if self.host_blocks.is_empty() {
+            WeightsMode::Resident
+        } else {
+            WeightsMode::Streamed
+        }
+    }
+
+    /// Device bytes of one streamed block as this backend counts them (0 when resident): what
+    /// the memory planner adds per block slot ([`WeightPlan`](crate::WeightPlan)).
+    pub fn streamed_block_bytes(&self) -> u64 {
+        self.host_blocks.first().map_or(0, |b| {
+            b.iter()
+                .map(|t| B::tensor_bytes(t.shape.iter().product(), t.dtype))
+                .sum()
         })
     }
 
@@ -289,11 +454,32 @@ impl<B: Backend> Dit<B> {
         }
         let pos = be.upload(&[n, 3], &pos)?;
         let rows = ffn_chunk_rows(&self.cfg, n, be.max_binding_bytes());
-        for (i, b) in self.blocks.iter().enumerate() {
+        let layers = self.blocks.len() + self.host_blocks.len();
+        let streamed = !self.host_blocks.is_empty();
+        // Streamed: block 0 now, then block i + 1 once block i is recorded and submitted (its
+        // host copy overlaps block i on the device; the upload is queued after block i's work,
+        // and recycled buffers are written in queue order), then block i dropped.
+        let mut next = if streamed {
+            Some(Block::upload(be, &self.host_blocks[0])?)
+        } else {
+            None
+        };
+        for i in 0..layers {
             if cancelled() {
                 return Err(ModelError::Cancelled);
             }
+            let owned;
+            let b = if streamed {
+                owned = next.take().expect("block uploaded ahead");
+                &owned
+            } else {
+                &self.blocks[i]
+            };
             x = self.block(be, b, x, &pos, rows)?;
+            if streamed && i + 1 < layers {
+                be.flush()?;
+                next = Some(Block::upload(be, &self.host_blocks[i + 1])?);
+            }
             if i == 0 {
                 if let Some(tr) = trace.as_deref_mut() {
                     tr.block0_output = Some(x.clone());
@@ -389,7 +575,18 @@ pub fn ffn_chunk_rows(cfg: &DitConfig, n: usize, max_binding: u64) -> usize {
 
 /// Replay [`Dit::forward`]'s allocations on `t` for `frames` latent frames of `lh` x `lw` (the
 /// input, owned by the caller, already counted); returns the output's bytes (left alive).
-pub fn plan_forward(t: &mut Tally, cfg: &DitConfig, frames: usize, lh: usize, lw: usize, max_binding: u64) -> u64 {
+/// `streamed_block`: the bytes of one block's weights when the blocks are streamed
+/// ([`block_bytes`]; each uploaded before it runs, the next after it, then dropped), 0 when
+/// they are resident.
+pub fn plan_forward(
+    t: &mut Tally,
+    cfg: &DitConfig,
+    frames: usize,
+    lh: usize,
+    lw: usize,
+    max_binding: u64,
+    streamed_block: u64,
+) -> u64 {
     let c = cfg.in_dim;
     let n = 2 * frames * (lh / 2) * (lw / 2);
     let d = cfg.dim;
@@ -403,7 +600,9 @@ pub fn plan_forward(t: &mut Tally, cfg: &DitConfig, frames: usize, lh: usize, lw
     t.free(patches);
     let pos = t.alloc(n * 3);
     let rows = ffn_chunk_rows(cfg, n, max_binding);
-    for _ in 0..cfg.num_layers {
+    let streamed = streamed_block > 0 && cfg.num_layers > 0;
+    let mut block = if streamed { t.alloc_bytes(streamed_block) } else { 0 };
+    for i in 0..cfg.num_layers {
         // Self-attention.
         let y = t.alloc(nd);
         let mut qk = [0u64; 2];
@@ -470,6 +669,15 @@ pub fn plan_forward(t: &mut Tally, cfg: &DitConfig, frames: usize, lh: usize, lw
         x = t.alloc(nd);
         t.free(f);
         t.free(x3);
+        if streamed {
+            let next = if i + 1 < cfg.num_layers {
+                t.alloc_bytes(streamed_block)
+            } else {
+                0
+            };
+            t.free(block);
+            block = next;
+        }
     }
     t.free(pos);
     let y = t.alloc(nd);
@@ -488,16 +696,35 @@ pub fn plan_forward(t: &mut Tally, cfg: &DitConfig, frames: usize, lh: usize, lw
 /// the embedded context [context_len, dim] and each block's cross-attention keys and values)
 /// in f32. The embedding MLPs and the cross-attention k/v projections are dropped after folding.
 pub fn resident_bytes<B: Backend>(cfg: &DitConfig, dtype: DType, context_len: usize) -> u64 {
+    resident_bytes_in::<B>(cfg, dtype, context_len, WeightsMode::Resident)
+}
+
+/// [`resident_bytes`] with the blocks kept as `mode` says: streamed blocks are not resident
+/// (the forward holds up to two, [`plan_forward`] counts them).
+pub fn resident_bytes_in<B: Backend>(cfg: &DitConfig, dtype: DType, context_len: usize, mode: WeightsMode) -> u64 {
+    let cls = |n: usize, dt: DType| B::tensor_bytes(n, dt);
+    let v = |n: usize| cls(n, DType::F32);
+    let lin = |din: usize, dout: usize| cls(din * dout, dtype) + v(dout);
+    let blocks = match mode {
+        WeightsMode::Resident => cfg.num_layers as u64 * block_bytes::<B>(cfg, dtype, context_len),
+        WeightsMode::Streamed => 0,
+    };
+    lin(cfg.in_dim * 4, cfg.dim)
+        + v(cfg.dim)
+        + v(6 * cfg.dim)
+        + v(context_len * cfg.dim)
+        + blocks
+        + 2 * v(cfg.dim)
+        + lin(cfg.dim, cfg.out_dim * 4)
+}
+
+/// Bytes one loaded block takes on backend `B`: its six matrices and two FFN matrices in the
+/// storage `dtype`, its vectors, modulation and the folded cross-attention keys and values of a
+/// `context_len`-token context in f32.
+pub fn block_bytes<B: Backend>(cfg: &DitConfig, dtype: DType, context_len: usize) -> u64 {
     let cls = |n: usize, dt: DType| B::tensor_bytes(n, dt);
     let v = |n: usize| cls(n, DType::F32);
     let (d, f) = (cfg.dim, cfg.ffn_dim);
     let lin = |din: usize, dout: usize| cls(din * dout, dtype) + v(dout);
-    let block = 6 * v(d) + 6 * lin(d, d) + 5 * v(d) + 2 * v(context_len * d) + lin(d, f) + lin(f, d);
-    lin(cfg.in_dim * 4, d)
-        + v(d)
-        + v(6 * d)
-        + v(context_len * d)
-        + cfg.num_layers as u64 * block
-        + 2 * v(d)
-        + lin(d, cfg.out_dim * 4)
+    6 * v(d) + 6 * lin(d, d) + 5 * v(d) + 2 * v(context_len * d) + lin(d, f) + lin(f, d)
 }

@@ -9,8 +9,8 @@ pub mod tally;
 pub mod vae;
 pub mod weights;
 
-pub use dit::{Dit, DitConfig, DitTrace};
-pub use model::{Forward, ModelSources, Trace, TrackModel};
+pub use dit::{Dit, DitConfig, DitTrace, WeightsMode};
+pub use model::{Forward, ModelSources, Trace, TrackModel, WeightPlan};
 pub use source::{HostTensor, LoraPair, Prefixed, WeightSource};
 pub use tally::Tally;
 pub use vae::{Decoder, Encoder, Vae, VaeConfig};

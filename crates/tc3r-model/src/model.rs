@@ -2,7 +2,7 @@
 
 use tc3r_gpu::{Backend, DType, TensorLike, Unary};
 
-use crate::dit::{Dit, DitConfig, DitTrace};
+use crate::dit::{Dit, DitConfig, DitTrace, WeightsMode};
 use crate::source::{HostTensor, WeightSource};
 use crate::tally::Tally;
 use crate::vae::{plan_vae, Decoder, Encoder, VaeConfig, VaeHalf};
@@ -69,11 +69,22 @@ impl<B: Backend> TrackModel<B> {
         timestep: f32,
         null_context: &HostTensor<'_>,
     ) -> Result<Self> {
-        Self::load_with_progress(be, src, dit_cfg, vae_cfg, timestep, null_context, &|_, _| {})
+        Self::load_with_progress(
+            be,
+            src,
+            dit_cfg,
+            vae_cfg,
+            timestep,
+            null_context,
+            WeightsMode::Resident,
+            &|_, _| {},
+        )
     }
 
-    /// [`TrackModel::load`], calling `progress(done, total)` as the parts land on the device:
-    /// the four VAE halves, then each DiT block (total = 4 + DiT layers).
+    /// [`TrackModel::load`] with the DiT blocks kept as `weights` says, calling
+    /// `progress(done, total)` as the parts land on the device: the four VAE halves, then each
+    /// DiT block (total = 4 + DiT layers).
+    #[allow(clippy::too_many_arguments)]
     pub fn load_with_progress(
         be: &B,
         src: &ModelSources<'_>,
@@ -81,6 +92,7 @@ impl<B: Backend> TrackModel<B> {
         vae_cfg: &VaeConfig,
         timestep: f32,
         null_context: &HostTensor<'_>,
+        weights: WeightsMode,
         progress: &dyn Fn(usize, usize),
     ) -> Result<Self> {
         if dit_cfg.in_dim != 2 * vae_cfg.z_dim || dit_cfg.out_dim != 2 * vae_cfg.z_dim {
@@ -99,7 +111,7 @@ impl<B: Backend> TrackModel<B> {
         step(3);
         let vis_decoder = Decoder::load(be, src.vae_vis, vae_cfg)?;
         step(4);
-        let dit = Dit::load_with_progress(be, src.dit, dit_cfg, timestep, null_context, &|i| step(4 + i))?;
+        let dit = Dit::load_with_progress(be, src.dit, dit_cfg, timestep, null_context, weights, &|i| step(4 + i))?;
         let m = TrackModel {
             rgb_encoder,
             pointmap_encoder,
@@ -286,6 +298,22 @@ pub fn plan_forward<B: Backend>(
     frame_batch: usize,
     max_binding: u64,
 ) -> StagePeaks {
+    plan_forward_with::<B>(dit, vae, frames, h, w, frame_batch, max_binding, 0)
+}
+
+/// [`plan_forward`] with streamed DiT blocks of `streamed_block` bytes each
+/// ([`WeightPlan::streamed_block`]; 0: resident), counted in the DiT stage.
+#[allow(clippy::too_many_arguments)]
+pub fn plan_forward_with<B: Backend>(
+    dit: &DitConfig,
+    vae: &VaeConfig,
+    frames: usize,
+    h: usize,
+    w: usize,
+    frame_batch: usize,
+    max_binding: u64,
+    streamed_block: u64,
+) -> StagePeaks {
     let mut t = Tally::new::<B>();
     let f = vae.factor();
     let (lh, lw) = (h / f, w / f);
@@ -303,7 +331,7 @@ pub fn plan_forward<B: Backend>(
     t.free(cat);
     let encode = t.peak();
     t.reset_peak();
-    let out = crate::dit::plan_forward(&mut t, dit, frames, lh, lw, max_binding);
+    let out = crate::dit::plan_forward(&mut t, dit, frames, lh, lw, max_binding, streamed_block);
     t.free(geo);
     let dit_peak = t.peak();
     t.reset_peak();
@@ -337,4 +365,43 @@ pub fn resident_weight_bytes<B: Backend>(dit: &DitConfig, vae: &VaeConfig, dtype
     crate::dit::resident_bytes::<B>(dit, dtype, context_len)
         + 2 * crate::vae::resident_bytes::<B>(vae, VaeHalf::Encoder, dtype)
         + 2 * crate::vae::resident_bytes::<B>(vae, VaeHalf::Decoder, dtype)
+}
+
+/// The weights' device bytes as the planner counts them: what stays resident between passes,
+/// and, when the DiT blocks are streamed, the bytes of one block (the forward holds up to two).
+/// A plain `u64` converts to resident bytes without streaming.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WeightPlan {
+    /// Bytes the loaded model keeps on the device.
+    pub resident: u64,
+    /// One streamed DiT block's bytes ([`crate::dit::block_bytes`]); 0 when resident.
+    pub streamed_block: u64,
+}
+
+impl From<u64> for WeightPlan {
+    fn from(resident: u64) -> Self {
+        WeightPlan {
+            resident,
+            streamed_block: 0,
+        }
+    }
+}
+
+/// [`resident_weight_bytes`] with the DiT blocks kept as `mode` says.
+pub fn weight_bytes<B: Backend>(
+    dit: &DitConfig,
+    vae: &VaeConfig,
+    dtype: DType,
+    context_len: usize,
+    mode: WeightsMode,
+) -> WeightPlan {
+    let vaes = 2 * crate::vae::resident_bytes::<B>(vae, VaeHalf::Encoder, dtype)
+        + 2 * crate::vae::resident_bytes::<B>(vae, VaeHalf::Decoder, dtype);
+    WeightPlan {
+        resident: crate::dit::resident_bytes_in::<B>(dit, dtype, context_len, mode) + vaes,
+        streamed_block: match mode {
+            WeightsMode::Resident => 0,
+            WeightsMode::Streamed => crate::dit::block_bytes::<B>(dit, dtype, context_len),
+        },
+    }
 }

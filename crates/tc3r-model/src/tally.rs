@@ -33,6 +33,13 @@ impl Tally {
         self.peak = self.peak.max(self.live);
         c
     }
+    /// Count tensors already sized in backend bytes (e.g. a streamed DiT block's weights,
+    /// [`crate::dit::block_bytes`]); returns them (for [`Tally::free`]).
+    pub fn alloc_bytes(&mut self, bytes: u64) -> u64 {
+        self.live += bytes;
+        self.peak = self.peak.max(self.live);
+        bytes
+    }
     /// An op's scratch tensor of `elems` f32 (none when 0), alive only within the op.
     pub fn scratch(&mut self, elems: usize) {
         if elems > 0 {

@@ -6,6 +6,7 @@ use std::borrow::Cow;
 use tc3r_gpu::{Backend, DType};
 use tc3r_weights::{VaeRole, VarBuilder, Weights};
 
+use crate::dit::WeightsMode;
 use crate::model::{ModelSources, TrackModel};
 use crate::source::{HostTensor, LoraPair, WeightSource};
 use crate::{ModelError, Result};
@@ -61,14 +62,16 @@ impl WeightSource for VarBuilder<'_> {
 impl<B: Backend> TrackModel<B> {
     /// Build the model from planned checkpoint files and the null text context [L, text_dim].
     pub fn from_weights(be: &B, w: &Weights, null_context: &HostTensor<'_>) -> Result<Self> {
-        Self::from_weights_with_progress(be, w, null_context, &|_, _| {})
+        Self::from_weights_with_progress(be, w, null_context, WeightsMode::Resident, &|_, _| {})
     }
 
-    /// [`TrackModel::from_weights`] with load progress (see [`TrackModel::load_with_progress`]).
+    /// [`TrackModel::from_weights`] with the DiT blocks kept as `mode` says and load progress
+    /// (see [`TrackModel::load_with_progress`]).
     pub fn from_weights_with_progress(
         be: &B,
         w: &Weights,
         null_context: &HostTensor<'_>,
+        mode: WeightsMode,
         progress: &dyn Fn(usize, usize),
     ) -> Result<Self> {
         let (dc, vc) = (&w.config().dit, &w.config().vae);
@@ -84,7 +87,16 @@ impl<B: Backend> TrackModel<B> {
             vae_pj: &pj,
             vae_vis: &vis,
         };
-        TrackModel::load_with_progress(be, &src, dc, vc, w.config().timestep as f32, null_context, progress)
+        TrackModel::load_with_progress(
+            be,
+            &src,
+            dc,
+            vc,
+            w.config().timestep as f32,
+            null_context,
+            mode,
+            progress,
+        )
     }
 }
 

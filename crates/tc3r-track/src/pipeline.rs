@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use tc3r_gpu::{Backend, TensorLike};
-use tc3r_model::{Trace, TrackModel};
+use tc3r_model::{Trace, TrackModel, WeightPlan};
 
 use crate::clip::Clip;
 use crate::preprocess::{hwc_to_chw, pointmap_of_valid, rgb_to_model, PreprocessConfig};
@@ -118,11 +118,12 @@ pub fn vae_frame_batch_for<B: Backend>(
 /// live tensors at their pool size classes, not the pool's free buffers).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct MemoryEstimate {
-    /// The weights as given (the caller's number; [`tc3r_model::model::resident_weight_bytes`]
+    /// The resident weights as given (the caller's number; [`tc3r_model::model::weight_bytes`]
     /// gives what the loaded model keeps).
     pub weights: u64,
     /// DiT stage: its peak live activations (self-attention of a block: the residual stream,
-    /// q, k, v and the attention output, plus the held input, positions and small tensors).
+    /// q, k, v and the attention output, plus the held input, positions and small tensors),
+    /// and with streamed weights the one or two blocks on the device at that moment.
     pub dit: u64,
     /// VAE stages: the larger peak of the encoders (both input clips, then one) and the
     /// decoders (the residual output kept while the visibility decoder runs), each with one
@@ -140,7 +141,7 @@ pub struct MemoryEstimate {
 pub fn memory_estimate<B: Backend>(
     dit: &tc3r_model::DitConfig,
     vae: &tc3r_model::VaeConfig,
-    weights: u64,
+    weights: impl Into<WeightPlan>,
     t: usize,
     h: usize,
     w: usize,
@@ -155,15 +156,17 @@ pub fn memory_estimate<B: Backend>(
 pub fn memory_estimate_for<B: Backend>(
     dit: &tc3r_model::DitConfig,
     vae: &tc3r_model::VaeConfig,
-    weights: u64,
+    weights: impl Into<WeightPlan>,
     t: usize,
     h: usize,
     w: usize,
     frame_batch: usize,
     max_binding: u64,
 ) -> MemoryEstimate {
+    let wb = weights.into();
+    let weights = wb.resident;
     let fb = if frame_batch == 0 { t } else { frame_batch.min(t) }.max(1);
-    let p = tc3r_model::model::plan_forward::<B>(dit, vae, t, h, w, fb, max_binding);
+    let p = tc3r_model::model::plan_forward_with::<B>(dit, vae, t, h, w, fb, max_binding, wb.streamed_block);
     let vae_act = p.encode.max(p.decode);
     MemoryEstimate {
         weights,
@@ -182,13 +185,14 @@ pub fn memory_estimate_for<B: Backend>(
 pub fn frame_batch_for_budget<B: Backend>(
     dit: &tc3r_model::DitConfig,
     vae: &tc3r_model::VaeConfig,
-    resident: u64,
+    resident: impl Into<WeightPlan>,
     t: usize,
     h: usize,
     w: usize,
     max_binding: u64,
     budget: u64,
 ) -> Result<MemoryEstimate> {
+    let resident = resident.into();
     let top = vae_frame_batch_for::<B>(vae, max_binding, u64::MAX, h, w).min(t.max(1));
     for fb in (1..=top).rev() {
         let e = memory_estimate_for::<B>(dit, vae, resident, t, h, w, fb, max_binding);
@@ -234,9 +238,12 @@ pub(crate) fn track_valid_clip<B: Backend>(
     let batch = if opts.frame_batch > 0 {
         opts.frame_batch
     } else if opts.max_memory > 0 {
-        let resident = be.memory().0;
+        let weights = WeightPlan {
+            resident: be.memory().0,
+            streamed_block: model.dit.streamed_block_bytes(),
+        };
         let (dc, vc) = (&model.dit.cfg, &model.vae_cfg);
-        frame_batch_for_budget::<B>(dc, vc, resident, t, h, w, be.max_binding_bytes(), opts.max_memory)?.frame_batch
+        frame_batch_for_budget::<B>(dc, vc, weights, t, h, w, be.max_binding_bytes(), opts.max_memory)?.frame_batch
     } else {
         vae_frame_batch_for::<B>(&model.vae_cfg, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, w)
     };

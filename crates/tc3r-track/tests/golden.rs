@@ -9,7 +9,7 @@ use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_io::npy::Array;
-use tc3r_model::{read_null_context, TrackModel};
+use tc3r_model::{read_null_context, TrackModel, WeightsMode};
 use tc3r_track::{track_clip, track_video, Clip, Extrinsics, RunOptions};
 use tc3r_weights::{Config, DType, TensorFile, Weights};
 
@@ -69,6 +69,10 @@ fn check(name: &str, got: &[f32], want: &[f32]) -> Result<f32, String> {
 }
 
 fn load<B: Backend>(be: &B, case: &str) -> (TrackModel<B>, Config) {
+    load_as(be, case, WeightsMode::Resident)
+}
+
+fn load_as<B: Backend>(be: &B, case: &str, mode: WeightsMode) -> (TrackModel<B>, Config) {
     let cfg = Config::from_file(golden(case).join("config.json")).unwrap();
     let w = Weights::open(
         golden(case).join("base_dit.safetensors"),
@@ -77,7 +81,53 @@ fn load<B: Backend>(be: &B, case: &str) -> (TrackModel<B>, Config) {
     )
     .unwrap();
     let nc = read_null_context(&golden(case).join("null_context.safetensors")).unwrap();
-    (TrackModel::from_weights(be, &w, &nc).unwrap(), cfg)
+    let model = TrackModel::from_weights_with_progress(be, &w, &nc, mode, &|_, _| {}).unwrap();
+    assert_eq!(model.dit.weights_mode(), mode);
+    (model, cfg)
+}
+
+/// Streamed DiT blocks (uploaded one ahead, dropped after use) give the resident model's
+/// tracks bit for bit, within a clip and across the clips of a long video, and the golden
+/// stages.
+fn streamed_is_resident<B: Backend>(be: &B, case: &str) {
+    let clip = clip_from(&tc3r_io::npz::read_npz(golden(case).join("input.npz")).unwrap());
+    let runs = tc3r_track::interleaved_runs(clip.frames, 2);
+    let run = |mode| {
+        let (model, _) = load_as(be, case, mode);
+        let one = track_clip(be, &model, &clip, &RunOptions::default()).unwrap();
+        let long = track_video(be, &model, &clip, &runs, &RunOptions::default(), None).unwrap();
+        (one, long)
+    };
+    let (resident, resident_long) = run(WeightsMode::Resident);
+    let (streamed, streamed_long) = run(WeightsMode::Streamed);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for (what, r, s) in [
+        ("track_map", &resident.track_map, &streamed.track_map),
+        ("visibility", &resident.visibility, &streamed.visibility),
+        ("long track_map", &resident_long.track_map, &streamed_long.track_map),
+        ("long visibility", &resident_long.visibility, &streamed_long.visibility),
+    ] {
+        assert!(
+            bits(r) == bits(s),
+            "{} {case}: streamed {what} differs from resident",
+            be.name()
+        );
+    }
+    let exp = expected(case);
+    check("track_map", &streamed.track_map, &exp["track_map"]).unwrap();
+    check("visibility", &streamed.visibility, &exp["visibility"]).unwrap();
+}
+
+#[test]
+fn streamed_weights_match_resident_bit_for_bit_gpu() {
+    streamed_is_resident(&gpu(), "tiny");
+    streamed_is_resident(&gpu(), "tiny_bf16");
+}
+
+#[test]
+fn streamed_weights_match_resident_bit_for_bit_cpu_reference() {
+    streamed_is_resident(&CpuBackend::new(), "tiny");
+    streamed_is_resident(&CpuBackend::new(), "tiny_bf16");
 }
 
 fn tiny_all_stages<B: Backend>(be: &B, case: &str) {

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
-use tc3r_model::model::{plan_forward, resident_weight_bytes};
-use tc3r_model::{read_null_context, HostTensor, TrackModel};
+use tc3r_model::model::{plan_forward_with, resident_weight_bytes, weight_bytes};
+use tc3r_model::{read_null_context, HostTensor, TrackModel, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::pipeline::{
     frame_batch_for_budget, memory_estimate_for, vae_frame_batch, vae_frame_batch_for, VAE_WORKING_SET_BUDGET,
@@ -52,11 +52,30 @@ fn measure_on(
     clip: &Clip,
     frame_batch: usize,
 ) -> (u64, u64) {
+    measure_mode(be, name, w, null, clip, frame_batch, WeightsMode::Resident)
+}
+
+/// [`measure_on`] with the DiT blocks kept as `mode` says.
+fn measure_mode(
+    be: GpuBackend,
+    name: &str,
+    w: &Weights,
+    null: &HostTensor<'_>,
+    clip: &Clip,
+    frame_batch: usize,
+    mode: WeightsMode,
+) -> (u64, u64) {
     let live0 = be.memory().0;
-    let model = TrackModel::from_weights(&be, w, null).unwrap();
+    let model = TrackModel::from_weights_with_progress(&be, w, null, mode, &|_, _| {}).unwrap();
     let resident = be.memory().0 - live0;
     let (dc, vc) = (&w.config().dit, &w.config().vae);
-    let planned_resident = resident_weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::F32, null.shape[0]);
+    let planned = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::F32, null.shape[0], mode);
+    let planned_resident = planned.resident;
+    assert_eq!(
+        model.dit.streamed_block_bytes(),
+        planned.streamed_block,
+        "{name}: block slot bytes"
+    );
     assert_eq!(
         resident, planned_resident,
         "{name}: the loaded model keeps {resident} bytes, planned {planned_resident}"
@@ -83,7 +102,7 @@ fn measure_on(
         "{name}: the pool held {held} bytes, above the live peak {}",
         load_peak.max(be.memory().1)
     );
-    let plan = memory_estimate_for::<GpuBackend>(dc, vc, resident, t, h, wd, fb, be.max_binding_bytes());
+    let plan = memory_estimate_for::<GpuBackend>(dc, vc, planned, t, h, wd, fb, be.max_binding_bytes());
     println!(
         "{name}: {t} x {h} x {wd}, frame batch {}: measured peak {measured} bytes, predicted {} \
          (weights {resident}, DiT {}, VAE {})",
@@ -112,7 +131,7 @@ fn measure_on(
     let fwd = model.decode(&be, dit_out, fb, None, &never).unwrap();
     let decode = be.memory().1 - live0 - resident;
     assert!(be.download(&fwd.visibility).unwrap().iter().all(|x| x.is_finite()));
-    let stages = plan_forward::<GpuBackend>(dc, vc, t, h, wd, fb, be.max_binding_bytes());
+    let stages = plan_forward_with::<GpuBackend>(dc, vc, t, h, wd, fb, be.max_binding_bytes(), planned.streamed_block);
     for (stage, m, p) in [
         ("encode", encode, stages.encode),
         ("DiT", dit, stages.dit),
@@ -211,6 +230,38 @@ fn small_random_model_measured_peak_within_the_plan() {
     }
 }
 
+/// Streamed DiT weights on a 6-block model: the loaded model keeps no block (measured ==
+/// planned to the byte), the DiT stage holds one or two (within the plan, and close to it),
+/// and the peak drops below the resident model's.
+#[test]
+fn streamed_weights_measured_peak_within_the_plan() {
+    let s = SynthConfig {
+        dim: 96,
+        heads: 2,
+        ffn: 256,
+        layers: 6,
+        text_dim: 32,
+        text_len: 16,
+        freq_dim: 32,
+        vae_dim: 8,
+        lora_rank: 4,
+        height: 32,
+        width: 64,
+        dtype: tc3r_weights::DType::F32,
+    };
+    let (w, null) = small_model(&s, 5);
+    let c = clip(3, 32, 64);
+    let (resident_peak, _) = measure_mode(gpu(), "6 blocks, resident", &w, &null, &c, 0, WeightsMode::Resident);
+    let (streamed_peak, predicted) = measure_mode(gpu(), "6 blocks, streamed", &w, &null, &c, 0, WeightsMode::Streamed);
+    let (dc, vc) = (&w.config().dit, &w.config().vae);
+    let plan = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::F32, s.text_len, WeightsMode::Streamed);
+    assert_close("6 blocks, streamed", streamed_peak, predicted, plan.resident);
+    assert!(
+        streamed_peak < resident_peak,
+        "streamed peak {streamed_peak} not below resident {resident_peak}"
+    );
+}
+
 #[test]
 fn released_model_plan_under_4_gb_at_448() {
     let manifest = golden("real_checkpoint_manifest.json");
@@ -259,6 +310,49 @@ fn released_model_plan_under_4_gb_at_448() {
             e.peak as f64 / 1e9
         );
         assert!(e.peak > weights && e.dit > e.vae && e.frame_batch >= 1);
+    }
+}
+
+/// The released model with streamed DiT weights (bf16, 512-token context): the weights the
+/// loaded model keeps drop to the VAEs and the embeddings, the DiT stage adds its block slots;
+/// issue targets: under 1.5 GB at 12 x 448 x 448 and under 2 GB at 12 x 480 x 832.
+#[test]
+fn released_model_streamed_plan() {
+    let manifest = golden("real_checkpoint_manifest.json");
+    let base = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
+    let ckpt = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16).unwrap();
+    let plan = tc3r_weights::plan(&base, &ckpt, None).unwrap();
+    let (dc, vc) = (&plan.config.dit, &plan.config.vae);
+    let resident = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::BF16, 512, WeightsMode::Resident);
+    let streamed = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::BF16, 512, WeightsMode::Streamed);
+    assert_eq!(resident.streamed_block, 0);
+    assert_eq!(
+        resident.resident - streamed.resident,
+        dc.num_layers as u64 * streamed.streamed_block,
+        "streaming removes exactly the blocks from the resident bytes"
+    );
+    for (t, h, w, target) in [(12, 448, 448, 1_500_000_000u64), (12, 480, 832, 2_000_000_000)] {
+        for limit in [u32::MAX as u64, 128 << 20] {
+            let fb = vae_frame_batch::<GpuBackend>(limit, vc.dim, h, w);
+            let r = memory_estimate_for::<GpuBackend>(dc, vc, resident, t, h, w, fb, limit);
+            let e = memory_estimate_for::<GpuBackend>(dc, vc, streamed, t, h, w, fb, limit);
+            println!(
+                "released, {t} x {h} x {w}, binding limit {limit}: streamed peak {:.3} GB (weights {:.3} GB, \
+                 block {:.3} GB, DiT {:.3} GB, VAE {:.3} GB), resident peak {:.3} GB",
+                e.peak as f64 / 1e9,
+                e.weights as f64 / 1e9,
+                streamed.streamed_block as f64 / 1e9,
+                e.dit as f64 / 1e9,
+                e.vae as f64 / 1e9,
+                r.peak as f64 / 1e9
+            );
+            assert!(e.peak < r.peak);
+            assert!(
+                e.peak < target,
+                "{t} x {h} x {w}: streamed peak {} bytes, target {target}",
+                e.peak
+            );
+        }
     }
 }
 

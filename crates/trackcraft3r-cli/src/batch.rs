@@ -298,7 +298,7 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
         progress.start_clip(&job.name);
         let skip = !a.force && batch::done_record(&a.output, &job.name).is_some();
         if !skip && tracker.is_none() {
-            tracker = Some(crate::build_tracker(&a.model)?);
+            tracker = Some(crate::build_tracker(&a.model, a.max_memory)?);
         }
         if !skip {
             progress.begin_work();

@@ -20,6 +20,7 @@ pub fn inspect(
     width: usize,
     frames: usize,
     max_memory: Option<u64>,
+    weights_mode: Option<model::WeightsMode>,
 ) -> Result<()> {
     if files.is_empty() {
         bail!("give one or more .safetensors files");
@@ -87,53 +88,91 @@ pub fn inspect(
             mib(wb.vae)
         );
     }
-    print_memory_plan(mc, height, width, frames, max_memory);
-    Ok(())
+    print_memory_plan(mc, height, width, frames, max_memory, weights_mode)
 }
 
-/// The planner's predicted peak GPU memory for one clip (`track::pipeline::memory_estimate`):
-/// the weights as the loaded model keeps them (bf16 storage, LoRA merged, constants folded,
-/// a 512-token null context) plus the larger of the DiT and VAE stages; with a budget, the VAE
-/// frame batch that fits it.
-fn print_memory_plan(mc: &weights::ModelConfig, height: usize, width: usize, frames: usize, budget: Option<u64>) {
+/// The planner's predicted peak GPU memory for one clip (`track::pipeline::memory_estimate`)
+/// with the DiT weights resident and streamed: the weights as the loaded model keeps them
+/// (bf16 storage, LoRA merged, constants folded, a 512-token null context) plus the larger of
+/// the DiT and VAE stages. With a budget, the VAE frame batch that fits it and the weights
+/// mode the tracker would choose (`requested`, or resident when it fits, else streamed);
+/// an error naming the smallest possible peak when nothing fits.
+fn print_memory_plan(
+    mc: &weights::ModelConfig,
+    height: usize,
+    width: usize,
+    frames: usize,
+    budget: Option<u64>,
+    requested: Option<model::WeightsMode>,
+) -> Result<()> {
+    use model::WeightsMode;
+    type G = gpu::gpu::GpuBackend;
     let (dc, vc) = (&mc.dit, &mc.vae);
-    let resident = model::model::resident_weight_bytes::<gpu::gpu::GpuBackend>(dc, vc, gpu::DType::BF16, 512);
     // The VAE pass size on a device whose binding limit is not the constraint.
     let limit = u32::MAX as u64;
-    let e = match budget {
-        Some(b) => match track::pipeline::frame_batch_for_budget::<gpu::gpu::GpuBackend>(
-            dc, vc, resident, frames, height, width, limit, b,
-        ) {
-            Ok(e) => e,
-            Err(err) => {
-                println!("{err}");
-                return;
-            }
-        },
-        None => {
-            let fb = track::pipeline::vae_frame_batch::<gpu::gpu::GpuBackend>(limit, vc.dim, height, width);
-            track::pipeline::memory_estimate_for::<gpu::gpu::GpuBackend>(
-                dc, vc, resident, frames, height, width, fb, limit,
-            )
-        }
-    };
     let gb = |b: u64| format!("{:.2} GB", b as f64 / 1e9);
-    println!("predicted peak GPU memory for {frames} frames at {height}x{width}:");
-    println!("  weights (bf16):          {}", gb(e.weights));
+    println!("predicted peak GPU memory for {frames} frames at {height}x{width} (bf16 weights):");
+    let modes = match requested {
+        Some(m) => vec![m],
+        None => vec![WeightsMode::Resident, WeightsMode::Streamed],
+    };
+    let mut chosen = None;
+    let mut smallest: Option<(WeightsMode, track::TrackError)> = None;
+    for mode in modes {
+        let plan = model::model::weight_bytes::<G>(dc, vc, gpu::DType::BF16, 512, mode);
+        let e = match budget {
+            Some(b) => {
+                match track::pipeline::frame_batch_for_budget::<G>(dc, vc, plan, frames, height, width, limit, b) {
+                    Ok(e) => e,
+                    Err(err) => {
+                        println!("  {mode:>8} weights: {err}");
+                        smallest = Some((mode, err));
+                        continue;
+                    }
+                }
+            }
+            None => {
+                let fb = track::pipeline::vae_frame_batch::<G>(limit, vc.dim, height, width);
+                track::pipeline::memory_estimate_for::<G>(dc, vc, plan, frames, height, width, fb, limit)
+            }
+        };
+        let slots = match mode {
+            WeightsMode::Resident => String::new(),
+            WeightsMode::Streamed => format!(", DiT stage holding up to 2 blocks of {}", gb(plan.streamed_block)),
+        };
+        println!(
+            "  {mode:>8} weights: peak {} = weights {} + max(DiT {}, VAE {} at {} frame{} per pass){slots}",
+            gb(e.peak),
+            gb(e.weights),
+            gb(e.dit),
+            gb(e.vae),
+            e.frame_batch,
+            if e.frame_batch == 1 { "" } else { "s" }
+        );
+        if chosen.is_none() {
+            chosen = Some((mode, e));
+        }
+    }
     println!(
-        "  DiT activations:         {} ({} tokens: residual stream, q/k/v, attention output; FFN in token chunks)",
-        gb(e.dit),
+        "  ({} DiT tokens: residual stream, q/k/v, attention output; FFN in token chunks)",
         2 * frames * (height / 16) * (width / 16)
     );
-    println!(
-        "  VAE activations:         {} ({} frame{} per pass at full resolution)",
-        gb(e.vae),
-        e.frame_batch,
-        if e.frame_batch == 1 { "" } else { "s" }
-    );
-    match budget {
-        Some(b) => println!("  peak:                    {} (budget {})", gb(e.peak), gb(b)),
-        None => println!("  peak:                    {}", gb(e.peak)),
+    match (budget, chosen) {
+        (Some(b), Some((mode, e))) => {
+            println!(
+                "with a budget of {}: {mode} weights, {} frame{} per VAE pass, peak {}",
+                gb(b),
+                e.frame_batch,
+                if e.frame_batch == 1 { "" } else { "s" },
+                gb(e.peak)
+            );
+            Ok(())
+        }
+        (Some(_), None) => {
+            let (mode, err) = smallest.expect("a mode was tried");
+            bail!("nothing fits the budget; the smallest possible peak is with {mode} weights: {err}")
+        }
+        (None, _) => Ok(()),
     }
 }
 

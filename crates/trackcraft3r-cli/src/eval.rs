@@ -320,7 +320,7 @@ fn eval_clip(
         Err(e) => return Ok(Outcome::Failed(e.to_string())),
     };
     if tracker.is_none() {
-        *tracker = Some(crate::build_tracker(&a.model)?);
+        *tracker = Some(crate::build_tracker(&a.model, None)?);
     }
     let tracker = tracker.as_ref().expect("built above");
     let settings = tracker.settings();

@@ -55,9 +55,13 @@ enum Cmd {
         /// Frames per clip for the activation estimate.
         #[arg(long, default_value_t = 12)]
         frames: usize,
-        /// A peak GPU memory budget (e.g. 4G): print the VAE frame batch that fits it.
+        /// A peak GPU memory budget (e.g. 4G): print the weights mode and VAE frame batch
+        /// that fit it (fails, naming the smallest possible peak, when nothing does).
         #[arg(long, value_parser = parse_size)]
         max_memory: Option<u64>,
+        /// Plan only this weights mode (default auto: both, resident chosen when it fits).
+        #[arg(long, value_enum, default_value_t = WeightsArg::Auto)]
+        weights: WeightsArg,
     },
     /// Track the embedded demo clip with the embedded trained model; write tracks.npz,
     /// preview.gif and the 3D viewer page viewer.html and print the clip's metrics next to two trivial baselines.
@@ -154,6 +158,28 @@ enum DeviceArg {
     Cpu,
 }
 
+/// Where the DiT blocks' weights live (`--weights`).
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+pub(crate) enum WeightsArg {
+    /// Resident unless --max-memory needs them streamed.
+    Auto,
+    /// Every block on the device (fastest).
+    Resident,
+    /// Blocks in host memory, uploaded one ahead as the DiT runs (at most two on the device).
+    Streamed,
+}
+
+impl WeightsArg {
+    /// The mode asked for; `None` for auto.
+    pub(crate) fn mode(self) -> Option<trackcraft3r::WeightsMode> {
+        match self {
+            WeightsArg::Auto => None,
+            WeightsArg::Resident => Some(trackcraft3r::WeightsMode::Resident),
+            WeightsArg::Streamed => Some(trackcraft3r::WeightsMode::Streamed),
+        }
+    }
+}
+
 #[derive(Args)]
 pub(crate) struct ModelArgs {
     /// Base DiT: Wan2.1-T2V-1.3B/diffusion_pytorch_model.safetensors.
@@ -174,6 +200,11 @@ pub(crate) struct ModelArgs {
     /// Pick the GPU adapter whose name contains this (also TRACKCRAFT3R_ADAPTER).
     #[arg(long)]
     adapter: Option<String>,
+    /// DiT weights on the device (resident), streamed from host memory block by block
+    /// (streamed: about 1.5 GB less on the device for the released model, slower), or auto:
+    /// resident unless --max-memory needs them streamed.
+    #[arg(long, value_enum, default_value_t = WeightsArg::Auto)]
+    weights: WeightsArg,
 }
 
 #[derive(Args)]
@@ -295,7 +326,16 @@ fn main() {
             width,
             frames,
             max_memory,
-        } => commands::inspect(&files, config.as_deref(), height, width, frames, max_memory),
+            weights,
+        } => commands::inspect(
+            &files,
+            config.as_deref(),
+            height,
+            width,
+            frames,
+            max_memory,
+            weights.mode(),
+        ),
         Cmd::Metrics {
             input,
             output,
@@ -329,7 +369,9 @@ impl ModelArgs {
     }
 }
 
-pub(crate) fn build_tracker(m: &ModelArgs) -> Result<Tracker> {
+/// Load the model; `budget` (a `--max-memory`) decides `--weights auto` and is checked
+/// before any weight reaches the device.
+pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>) -> Result<Tracker> {
     let device = match m.device {
         DeviceArg::Cpu => Device::Cpu,
         DeviceArg::Gpu => Device::Gpu(gpu::gpu::GpuOptions {
@@ -344,6 +386,12 @@ pub(crate) fn build_tracker(m: &ModelArgs) -> Result<Tracker> {
         .device(device);
     if let Some(c) = &m.config {
         b = b.config(c);
+    }
+    if let Some(mode) = m.weights.mode() {
+        b = b.weights(mode);
+    }
+    if let Some(budget) = budget {
+        b = b.memory_budget(budget);
     }
     // The released model's load is minutes of LoRA merges on a slow device: show them.
     let bar = std::io::stderr().is_terminal().then(|| {
@@ -501,7 +549,7 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
         }
     }
     let t_input = t_start.elapsed();
-    let tracker = build_tracker(&a.model)?;
+    let tracker = build_tracker(&a.model, a.max_memory)?;
     let mode = resize.unwrap_or(tracker.settings().resize_mode);
     let bar = show.then(|| {
         let b = indicatif::ProgressBar::new(1);

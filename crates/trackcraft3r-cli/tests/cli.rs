@@ -97,6 +97,66 @@ fn track_reproduces_golden_tiny_bf16() {
     assert!(e <= 1e-5 && v <= 1e-5, "track_map {e:e}, visibility {v:e}");
 }
 
+/// `--weights streamed` (blocks uploaded one ahead from host memory) writes the resident
+/// run's tracks bit for bit; `inspect` shows both modes' planned peaks.
+#[test]
+fn streamed_weights_write_the_same_tracks() {
+    let dir = tempfile::tempdir().unwrap();
+    let case = golden("tiny_bf16");
+    let mut outs = Vec::new();
+    for mode in ["resident", "streamed"] {
+        let out = dir.path().join(format!("{mode}.npz"));
+        let mut args = case_track_args(&case, "input.npz", &out);
+        args.extend(["--weights".to_string(), mode.to_string()]);
+        let r = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(r.status.success(), "{mode}: {}", String::from_utf8_lossy(&r.stderr));
+        outs.push(out);
+    }
+    for name in ["track_map", "visibility"] {
+        let bits = |p: &Path| output_array(p, name).iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert!(
+            bits(&outs[0]) == bits(&outs[1]),
+            "{name} differs between resident and streamed"
+        );
+    }
+    let r = run(&[
+        "inspect",
+        s(&case.join("base_dit.safetensors")),
+        s(&case.join("trackcraft3r.safetensors")),
+        "--config",
+        s(&case.join("config.json")),
+        "--height",
+        "64",
+        "--width",
+        "96",
+    ]);
+    let text = String::from_utf8_lossy(&r.stdout);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(
+        text.contains("resident weights: peak") && text.contains("streamed weights: peak"),
+        "{text}"
+    );
+    assert!(
+        text.contains("\"resize_mode\": \"stretch\""),
+        "inspect prints the tracking settings: {text}"
+    );
+    // A budget nothing fits: inspect fails naming the smallest peak.
+    let r = run(&[
+        "inspect",
+        s(&case.join("base_dit.safetensors")),
+        s(&case.join("trackcraft3r.safetensors")),
+        "--config",
+        s(&case.join("config.json")),
+        "--max-memory",
+        "1K",
+    ]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        !r.status.success() && err.contains("smallest possible peak") && err.contains("streamed"),
+        "{err}"
+    );
+}
+
 #[test]
 fn memory_budget_too_small_fails_without_output() {
     let dir = tempfile::tempdir().unwrap();

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
-use tc3r_model::{HostTensor, TrackModel};
+use tc3r_model::{HostTensor, TrackModel, WeightsMode};
 use tc3r_track::resize::{self, ResizeMode};
 use tc3r_track::{auto_stride, interleaved_runs, track_video, RunOptions, Settings, TrackError};
 use tc3r_weights::{Config, ModelConfig, TensorFile, TensorSource, Weights};
@@ -84,6 +84,8 @@ pub struct TrackerBuilder {
     null_context: Option<Source>,
     config: Option<ConfigSource>,
     settings: Option<Settings>,
+    weights: Option<WeightsMode>,
+    memory_budget: Option<u64>,
     device: Device,
     load_progress: Option<ProgressFn>,
 }
@@ -156,6 +158,22 @@ impl TrackerBuilder {
         self.settings = Some(s);
         self
     }
+    /// Keep the DiT blocks on the device ([`WeightsMode::Resident`], fastest) or stream them
+    /// from host memory block by block ([`WeightsMode::Streamed`]: at most two blocks on the
+    /// device). Default: chosen by [`TrackerBuilder::memory_budget`] (resident without one).
+    pub fn weights(mut self, mode: WeightsMode) -> Self {
+        self.weights = Some(mode);
+        self
+    }
+    /// The peak device memory (bytes, weights included) a clip of the default length (12
+    /// frames) at the settings' resolution must fit: without [`TrackerBuilder::weights`] the
+    /// tracker streams the weights only when resident ones do not fit, and `build` fails
+    /// before loading anything, naming the smallest possible peak, when neither fits. Give
+    /// the same budget as [`TrackOptions::max_memory`] to bound each run too.
+    pub fn memory_budget(mut self, bytes: u64) -> Self {
+        self.memory_budget = Some(bytes);
+        self
+    }
     /// Where to run (default: a GPU the tracker opens through wgpu).
     pub fn device(mut self, d: Device) -> Self {
         self.device = d;
@@ -206,6 +224,13 @@ impl TrackerBuilder {
         let settings = self.settings.unwrap_or(settings);
         let weights = Weights::from_sources(base.open()?, ckpt.open()?, cfg.as_ref())?;
         let null_context = null_context_from(nc, weights.config().dit.text_dim)?;
+        let choice = WeightsChoice {
+            requested: self.weights,
+            budget: self.memory_budget,
+            settings: &settings,
+            weights: &weights,
+            context_len: null_context.shape[0],
+        };
         let progress = self.load_progress;
         let report = move |done: usize, total: usize| {
             if let Some(p) = &progress {
@@ -215,18 +240,21 @@ impl TrackerBuilder {
         let engine = match self.device {
             Device::Cpu => {
                 let be = CpuBackend::new();
-                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, &report)?;
+                let mode = choice.choose(&be)?;
+                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
                 Engine::Cpu(be, Box::new(m))
             }
             Device::Gpu(o) => {
                 let be = GpuBackend::new(o)?;
-                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, &report)?;
+                let mode = choice.choose(&be)?;
+                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
                 Engine::Gpu(Box::new(be), Box::new(m))
             }
             Device::Shared(s) => {
                 let SharedDevice { device, queue, info } = *s;
                 let be = GpuBackend::from_device(device, queue, info)?;
-                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, &report)?;
+                let mode = choice.choose(&be)?;
+                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
                 Engine::Gpu(Box::new(be), Box::new(m))
             }
         };
@@ -237,6 +265,74 @@ impl TrackerBuilder {
             load_time: start.elapsed(),
         })
     }
+}
+
+/// What decides the weights mode at build time.
+struct WeightsChoice<'a> {
+    requested: Option<WeightsMode>,
+    budget: Option<u64>,
+    settings: &'a Settings,
+    weights: &'a Weights,
+    context_len: usize,
+}
+
+/// The clip length [`TrackerBuilder::memory_budget`] is checked at (the official clip).
+const BUDGET_FRAMES: usize = 12;
+
+impl WeightsChoice<'_> {
+    /// The requested mode, or without one the first of resident and streamed whose planned
+    /// peak for a 12-frame clip at the settings' resolution fits the budget (resident without
+    /// a budget). With a budget that nothing fits: a memory error naming the smallest peak,
+    /// before any weight reaches the device.
+    fn choose<B: Backend>(&self, be: &B) -> Result<WeightsMode, Error> {
+        let Some(budget) = self.budget else {
+            return Ok(self.requested.unwrap_or_default());
+        };
+        let modes = match self.requested {
+            Some(m) => vec![m],
+            None => vec![WeightsMode::Resident, WeightsMode::Streamed],
+        };
+        let (dc, vc) = (&self.weights.config().dit, &self.weights.config().vae);
+        let dtype = stored_dtype(self.weights);
+        let (h, w) = (self.settings.height, self.settings.width);
+        let mut last = None;
+        for mode in modes {
+            let plan = tc3r_model::model::weight_bytes::<B>(dc, vc, dtype, self.context_len, mode);
+            match tc3r_track::pipeline::frame_batch_for_budget::<B>(
+                dc,
+                vc,
+                plan,
+                BUDGET_FRAMES,
+                h,
+                w,
+                be.max_binding_bytes(),
+                budget,
+            ) {
+                Ok(_) => return Ok(mode),
+                Err(e) => last = Some((mode, e)),
+            }
+        }
+        Err(match last.expect("at least one mode tried") {
+            (mode, TrackError::Memory { needed, budget, detail }) => Error::Track(TrackError::Memory {
+                needed,
+                budget,
+                detail: format!("{mode} weights, {detail}"),
+            }),
+            (_, e) => Error::Track(e),
+        })
+    }
+}
+
+/// The element type the DiT matrices are stored in on the device (the checkpoint's f16/bf16,
+/// else f32), as the memory planner counts them.
+fn stored_dtype(w: &Weights) -> tc3r_gpu::DType {
+    use tc3r_gpu::DType;
+    w.plan()
+        .dit
+        .values()
+        .map(|t| t.source.dtype)
+        .find(|d| matches!(d, DType::F16 | DType::BF16))
+        .unwrap_or(DType::F32)
 }
 
 /// Read the `null_context` tensor and check it against the model's text width.
@@ -471,6 +567,15 @@ impl Tracker {
     /// The resolved model configuration.
     pub fn config(&self) -> &ModelConfig {
         &self.config
+    }
+
+    /// Whether the DiT blocks stay on the device or stream from host memory.
+    pub fn weights_mode(&self) -> WeightsMode {
+        let e = self.engine.lock().unwrap_or_else(|p| p.into_inner());
+        match &*e {
+            Engine::Gpu(_, m) => m.dit.weights_mode(),
+            Engine::Cpu(_, m) => m.dit.weights_mode(),
+        }
     }
 
     /// The tracking settings (from the config file, or the official ones): the defaults of

@@ -268,3 +268,62 @@ fn model_checks_cancel_between_stages_and_blocks() {
     assert!(matches!(r, Err(ModelError::Cancelled)), "{:?}", r.err());
     assert_eq!(count.load(Ordering::SeqCst), 4);
 }
+
+/// `memory_budget` without a weights mode: resident weights when they fit, streamed ones
+/// when only those fit (same tracks), and a typed memory error naming the smallest peak,
+/// before anything is loaded, when neither fits.
+#[test]
+fn a_memory_budget_chooses_streamed_weights_only_when_needed() {
+    use trackcraft3r::internals::{gpu, model, track, weights};
+    use trackcraft3r::WeightsMode;
+    type G = gpu::gpu::GpuBackend;
+    let g = golden();
+    let cfg = weights::Config::from_file(g.join("config.json")).unwrap();
+    let w = weights::Weights::open(
+        g.join("base_dit.safetensors"),
+        g.join("trackcraft3r.safetensors"),
+        Some(&cfg),
+    )
+    .unwrap();
+    let text_len = model::read_null_context(&g.join("null_context.safetensors"))
+        .unwrap()
+        .shape[0];
+    let (dc, vc) = (&w.config().dit, &w.config().vae);
+    // The smallest peak of each mode: 12 frames (the check's clip length) at the config's
+    // 64 x 96, one frame per VAE pass (no tensor of this model nears a binding limit).
+    let peak = |mode| {
+        let plan = model::model::weight_bytes::<G>(dc, vc, gpu::DType::F32, text_len, mode);
+        track::pipeline::memory_estimate_for::<G>(dc, vc, plan, 12, 64, 96, 1, u64::MAX).peak
+    };
+    let (resident, streamed) = (peak(WeightsMode::Resident), peak(WeightsMode::Streamed));
+    assert!(streamed < resident, "streamed {streamed} vs resident {resident}");
+
+    let fits_resident = tiny(Device::default()).memory_budget(resident).build().unwrap();
+    assert_eq!(fits_resident.weights_mode(), WeightsMode::Resident);
+    let fits_streamed = tiny(Device::default()).memory_budget(streamed).build().unwrap();
+    assert_eq!(fits_streamed.weights_mode(), WeightsMode::Streamed);
+    let t = fits_streamed.track(&clip(), &TrackOptions::default()).unwrap();
+    check_golden(&t);
+    // Asked for explicitly, without a budget.
+    let asked = tiny(Device::default()).weights(WeightsMode::Streamed).build().unwrap();
+    assert_eq!(asked.weights_mode(), WeightsMode::Streamed);
+
+    match tiny(Device::default()).memory_budget(streamed - 1).build() {
+        Err(Error::Track(track::TrackError::Memory { needed, budget, detail })) => {
+            assert_eq!((needed, budget), (streamed, streamed - 1));
+            assert!(detail.contains("streamed weights"), "{detail}");
+        }
+        Err(e) => panic!("expected a memory error, got {e}"),
+        Ok(_) => panic!("a budget below the smallest peak was accepted"),
+    }
+    // Resident asked for explicitly under a budget only streamed fits: refused too.
+    match tiny(Device::default())
+        .weights(WeightsMode::Resident)
+        .memory_budget(streamed)
+        .build()
+    {
+        Err(Error::Track(track::TrackError::Memory { needed, .. })) => assert_eq!(needed, resident),
+        Err(e) => panic!("expected a memory error, got {e}"),
+        Ok(_) => panic!("resident weights accepted under a budget they exceed"),
+    }
+}

@@ -82,7 +82,8 @@ class Tracker:
         ...
     def info(self) -> Dict[str, Any]:
         """``config`` (dict: the model), ``settings`` (dict: resolution, resize mode,
-        preprocessing), ``device`` ("gpu"/"cpu"), ``adapter`` (backend name),
+        preprocessing), ``device`` ("gpu"/"cpu"), ``weights`` ("resident"/"streamed"),
+        ``adapter`` (backend name),
         ``memory_current``/``memory_peak`` (bytes) and ``load_time_s``."""
         ...
 
@@ -93,11 +94,16 @@ def load(
     config: Optional[_Path] = None,
     adapter: Union[str, int, None] = None,
     device: Literal["gpu", "cpu"] = "gpu",
+    weights: Literal["auto", "resident", "streamed"] = "auto",
+    max_memory: Optional[int] = None,
 ) -> Tracker:
     """Load a TrackCraft3R model (base DiT, TrackCraft3R checkpoint, null context).
 
     ``adapter``: a GPU adapter name (substring) or an index into :func:`list_adapters`
-    (e.g. from :func:`adapter_for_gpu`).
+    (e.g. from :func:`adapter_for_gpu`). ``weights``: DiT blocks on the device
+    (``"resident"``), streamed from host memory one block ahead (``"streamed"``: at most two
+    on the device), or ``"auto"``: resident unless ``max_memory`` (bytes, for a 12-frame clip
+    at the config's resolution) needs streamed; a model nothing fits raises before loading.
 
     Raises:
         FileNotFoundError: a file does not exist.

@@ -590,6 +590,18 @@ impl Backend for GpuBackend {
         Ok(t)
     }
 
+    fn download_raw(&self, t: &GpuTensor) -> Result<Vec<u8>> {
+        if t.conv3x3_blocked {
+            return Err(Error::Invalid {
+                op: "download_raw",
+                detail: format!("tensor {:?} is stored in the blocked conv2d layout", t.shape),
+            });
+        }
+        let mut bytes = self.download_bytes(t)?;
+        bytes.truncate(t.numel() * t.dtype.size());
+        Ok(bytes)
+    }
+
     fn download(&self, t: &GpuTensor) -> Result<Vec<f32>> {
         let bytes = self.download_bytes(t)?;
         if t.conv3x3_blocked {

@@ -50,7 +50,10 @@ fn expected(case: &str) -> BTreeMap<String, Vec<f32>> {
 /// from a right one.
 const TOL: f32 = 1e-5;
 
-/// max|a-b| / max|b| (tracks, latents), or max|a-b| for visibility (README tolerances).
+/// Two bounds per stage, both at [`TOL`]: the largest error against the largest value,
+/// `max|a-b| / max|b|` (for visibility, a probability, `max|a-b|`: README tolerances), and the
+/// normalized mean squared error `sum((a-b)^2) / sum(b^2) <= TOL^2`, in which every element
+/// counts, the small ones included. Returns the first; both are printed.
 fn check(name: &str, got: &[f32], want: &[f32]) -> Result<f32, String> {
     if got.len() != want.len() {
         return Err(format!("{name}: {} values, expected {}", got.len(), want.len()));
@@ -62,9 +65,23 @@ fn check(name: &str, got: &[f32], want: &[f32]) -> Result<f32, String> {
     } else {
         diff / want.iter().fold(0f32, |a, b| a.max(b.abs())).max(1e-12)
     };
-    if err.is_nan() || err > TOL {
-        return Err(format!("{name}: error {err:.3e} above {TOL:e}"));
+    let (num, den) = got.iter().zip(want).fold((0f64, 0f64), |(n, d), (&x, &y)| {
+        let e = (x - y) as f64;
+        (n + e * e, d + y as f64 * y as f64)
+    });
+    let nmse = if absolute {
+        num / got.len().max(1) as f64
+    } else {
+        num / den.max(1e-300)
+    };
+    let nmse_tol = (TOL as f64) * (TOL as f64);
+    if err.is_nan() || err > TOL || nmse.is_nan() || nmse > nmse_tol {
+        return Err(format!(
+            "{name}: error {err:.3e} (bound {TOL:e}), {} {nmse:.3e} (bound {nmse_tol:e})",
+            if absolute { "MSE" } else { "NMSE" }
+        ));
     }
+    println!("    {name}: NMSE {nmse:.2e}");
     Ok(err)
 }
 

@@ -60,6 +60,16 @@ fn rel_err(got: &[f32], want: &[f32]) -> f32 {
     got.iter().zip(want).fold(0f32, |a, (x, y)| a.max((x - y).abs())) / want.iter().fold(0f32, |a, b| a.max(b.abs()))
 }
 
+/// `sum((a-b)^2) / sum(b^2)`: every element counts, the small ones included.
+fn nmse(got: &[f32], want: &[f32]) -> f64 {
+    assert_eq!(got.len(), want.len());
+    let (n, d) = got.iter().zip(want).fold((0f64, 0f64), |(n, d), (&x, &y)| {
+        let e = (x - y) as f64;
+        (n + e * e, d + y as f64 * y as f64)
+    });
+    n / d.max(1e-300)
+}
+
 fn abs_err(got: &[f32], want: &[f32]) -> f32 {
     got.iter().zip(want).fold(0f32, |a, (x, y)| a.max((x - y).abs()))
 }
@@ -77,6 +87,10 @@ fn track_reproduces_golden_tiny() {
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(rel_err(&output_array(&out, "track_map"), &expected("tiny", "track_map")) <= 1e-5);
     assert!(abs_err(&output_array(&out, "visibility"), &expected("tiny", "visibility")) <= 1e-5);
+    for name in ["track_map", "visibility"] {
+        let e = nmse(&output_array(&out, name), &expected("tiny", name));
+        assert!(e <= 1e-10, "{name}: NMSE {e:e}");
+    }
     let a = tc3r_io::npz::read_npz(&out).unwrap();
     for k in ["recon_map", "rgb", "fx_fy_cx_cy", "extrinsics_w2c", "frame_indices"] {
         assert!(a.contains_key(k), "output lacks {k}");

@@ -6,7 +6,7 @@ mod common;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
-use common::{abs_err, expected, golden, host_device, rel_err, tiny};
+use common::{abs_err, expected, golden, host_device, nmse, rel_err, tiny};
 use trackcraft3r::{CancelToken, Clip, Device, Error, TrackOptions, Tracker, Tracks};
 
 fn clip() -> Clip {
@@ -18,6 +18,15 @@ fn check_golden(t: &Tracks) {
     let vis = abs_err(&t.visibility, &expected("visibility"));
     assert!(tr <= 1e-5, "track_map relative error {tr:e}");
     assert!(vis <= 1e-5, "visibility error {vis:e}");
+    for name in ["track_map", "visibility"] {
+        let got = if name == "track_map" {
+            &t.track_map
+        } else {
+            &t.visibility
+        };
+        let e = nmse(got, &expected(name));
+        assert!(e <= 1e-10, "{name}: NMSE {e:e}");
+    }
 }
 
 /// The released dtype through the library: golden/tiny with every model tensor in bf16.

@@ -34,6 +34,17 @@ pub fn rel_err(got: &[f32], want: &[f32]) -> f32 {
     abs_err(got, want) / scale
 }
 
+/// Normalized mean squared error `sum((a-b)^2) / sum(b^2)`: every element counts, the small
+/// ones included (the golden bound is the square of the 1e-5 relative bound).
+pub fn nmse(got: &[f32], want: &[f32]) -> f64 {
+    assert_eq!(got.len(), want.len());
+    let (n, d) = got.iter().zip(want).fold((0f64, 0f64), |(n, d), (&x, &y)| {
+        let e = (x - y) as f64;
+        (n + e * e, d + y as f64 * y as f64)
+    });
+    n / d.max(1e-300)
+}
+
 /// max|a-b|.
 pub fn abs_err(got: &[f32], want: &[f32]) -> f32 {
     assert_eq!(got.len(), want.len());

@@ -70,6 +70,11 @@ struct Args {
     released_height: usize,
     #[arg(long, default_value_t = 96)]
     released_width: usize,
+    /// Only streaming's cost: the small model with resident and with streamed DiT weights,
+    /// alternated (resident, streamed, resident, streamed) after a warm-up run, in one
+    /// process; writes `<out>/streaming.json` and `.md`.
+    #[arg(long)]
+    streaming: bool,
     /// The released-size case with the DiT weights resident, streamed, or both side by side
     /// in one run (each on a fresh model load).
     #[arg(long, default_value = "resident", value_parser = ["resident", "streamed", "both"])]
@@ -183,6 +188,69 @@ fn small_model(args: &Args) -> Result<(synth::SynthModel, tc3r_track::Clip, Conf
     Ok((small, clip, cfg))
 }
 
+/// `--streaming`: the small model's run with resident and streamed DiT weights side by side.
+fn streaming_cost(be: &GpuBackend, args: &Args, machine: &Value) -> Result<()> {
+    let (small, clip, cfg) = small_model(args)?;
+    let null = HostTensor::from_f32(vec![small.text_len, small.text_dim], &small.null_context);
+    let w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&cfg))?;
+    let name = "small (random weights)";
+    eprintln!("{name}: a first run compiles the pipelines");
+    e2e::run_case(be, name, &w, &null, &clip, WeightsMode::Resident)?;
+    let mut runs = Vec::new();
+    for mode in [
+        WeightsMode::Resident,
+        WeightsMode::Streamed,
+        WeightsMode::Resident,
+        WeightsMode::Streamed,
+    ] {
+        runs.push(e2e::run_case(be, name, &w, &null, &clip, mode)?);
+    }
+    let sum = |mode: &str, key: &str| -> f64 {
+        runs.iter()
+            .filter(|r| r["weights_mode"] == mode)
+            .map(|r| f(&r["seconds"][key]))
+            .sum::<f64>()
+            / 2.0
+    };
+    let peak = |mode: &str| {
+        runs.iter()
+            .find(|r| r["weights_mode"] == mode)
+            .map(|r| e2e::mib(r["memory"]["run_peak_bytes"].as_u64().unwrap_or(0)))
+            .unwrap_or(0.0)
+    };
+    let mut md = format!(
+        "{name}, {} x {} x {}, mean of two alternated runs each:\n\n\
+         | weights | load+merge s | DiT s | total s | run peak MiB |\n| --- | ---: | ---: | ---: | ---: |\n",
+        clip.frames, clip.height, clip.width
+    );
+    for mode in ["resident", "streamed"] {
+        md += &format!(
+            "| {mode} | {:.2} | {:.2} | {:.2} | {:.1} |\n",
+            sum(mode, "load_merge"),
+            sum(mode, "dit"),
+            sum(mode, "total"),
+            peak(mode)
+        );
+    }
+    md += &format!(
+        "\nstreamed / resident: DiT {:.3}x, whole run {:.3}x\n",
+        sum("streamed", "dit") / sum("resident", "dit"),
+        sum("streamed", "total") / sum("resident", "total")
+    );
+    print!("{md}");
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let report = json!({"machine": machine, "runs": runs, "table": md,
+                        "command": std::env::args().collect::<Vec<_>>().join(" ")});
+    let js = serde_json::to_string_pretty(&report)?;
+    tc3r_io::atomic_write(&args.out.join("streaming.json"), |f| {
+        std::io::Write::write_all(f, js.as_bytes())
+    })?;
+    tc3r_io::atomic_write(&args.out.join("streaming.md"), |f| {
+        std::io::Write::write_all(f, md.as_bytes())
+    })?;
+    Ok(())
+}
+
 /// `--profile`: the small model's per-kernel time split.
 fn profile_small(be: &GpuBackend, args: &Args) -> Result<()> {
     let (small, clip, cfg) = small_model(args)?;
@@ -273,6 +341,9 @@ fn main() -> Result<()> {
     }
     if let Some(dir) = &args.released {
         return released_case(&be, &args, dir, &machine);
+    }
+    if args.streaming {
+        return streaming_cost(&be, &args, &machine);
     }
 
     eprintln!("FMA peak");

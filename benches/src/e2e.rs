@@ -10,6 +10,7 @@ use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
 use tc3r_gpu::gpu::GpuBackend;
 use tc3r_gpu::Backend;
+use tc3r_model::checkpoint::Weights;
 use tc3r_model::model::resident_weight_bytes;
 use tc3r_model::{HostTensor, TrackModel};
 use tc3r_track::pipeline::{
@@ -18,7 +19,7 @@ use tc3r_track::pipeline::{
 use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model, PreprocessConfig};
 use tc3r_track::Clip;
 use tc3r_track::{auto_stride, interleaved_runs, track_video};
-use tc3r_weights::{DType, Weights};
+use tc3r_weights::DType;
 
 pub fn preprocess_config(w: &Weights) -> PreprocessConfig {
     let c = w.config();
@@ -46,7 +47,7 @@ pub fn released_model_plan(manifest: &Path, t: usize, h: usize, w: usize) -> Res
     use tc3r_weights::Index;
     let base = Index::from_manifest_file(manifest, "diffusion_pytorch_model.safetensors", DType::BF16)?;
     let ckpt = Index::from_manifest_file(manifest, "model.safetensors", DType::BF16)?;
-    let plan = tc3r_weights::plan(&base, &ckpt, None)?;
+    let plan = tc3r_model::checkpoint::plan(&base, &ckpt, None)?;
     let (dc, vc) = (&plan.config.dit, &plan.config.vae);
     let stored = plan.weight_bytes(DType::BF16);
     let resident = resident_weight_bytes::<GpuBackend>(dc, vc, DType::BF16, RELEASED_CONTEXT_LEN);

@@ -19,8 +19,8 @@ use clap::Parser;
 use serde_json::{json, Value};
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
+use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::{read_null_context, HostTensor};
-use tc3r_weights::{Config, Weights};
 
 #[derive(Parser)]
 #[command(about = "trackcraft3r benchmarks (ops, end to end, memory) beside the PyTorch reference")]

@@ -11,7 +11,8 @@ use std::io::Cursor;
 use std::path::Path;
 
 use tc3r_io::pickle;
-use tc3r_weights::{Config, DType, Index, PthFile, TensorFile, TensorSource};
+use tc3r_model::checkpoint::Config;
+use tc3r_weights::{DType, Index, PthFile, TensorFile, TensorSource};
 
 /// A target: its name (the corpus folder and the cargo-fuzz binary) and its body.
 pub type Target = (&'static str, fn(&[u8]));
@@ -143,7 +144,7 @@ pub fn plan(data: &[u8]) {
     ) else {
         return;
     };
-    if let Ok(p) = tc3r_weights::plan(base.index(), ckpt.index(), cfg.as_ref()) {
+    if let Ok(p) = tc3r_model::checkpoint::plan(base.index(), ckpt.index(), cfg.as_ref()) {
         let _ = p.weight_bytes(DType::F32);
         let _ = p.lora_source_bytes();
     }

@@ -4,13 +4,13 @@
 
 use tc3r_gpu::{Act, Backend, Binary, DType, TensorLike};
 
+use crate::error::{ModelError, Result};
 use crate::source::{expect, HostTensor, WeightSource};
 use crate::tally::Tally;
-use crate::{ModelError, Result};
 
-/// DiT sizes: the one definition, resolved by the planner of `tc3r-weights` from
+/// DiT sizes: the one definition, resolved by the planner of [`crate::checkpoint`] from
 /// config.json and the checkpoint's shapes.
-pub use tc3r_weights::DitConfig;
+pub use crate::checkpoint::DitConfig;
 
 struct Linear<B: Backend> {
     w: B::Tensor,

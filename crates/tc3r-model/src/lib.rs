@@ -1,7 +1,10 @@
 //! The TrackCraft3R networks on the backend trait: per-frame Wan VAE, Wan2.1 DiT with dual
-//! latents, and the T5 null context.
+//! latents, and the T5 null context; and the checkpoint that feeds them ([`checkpoint`]:
+//! key layouts, expected shapes, config.json, the validated load plan).
 
+pub mod checkpoint;
 pub mod dit;
+mod error;
 pub mod model;
 pub mod source;
 pub mod t5;
@@ -10,37 +13,9 @@ pub mod vae;
 pub mod weights;
 
 pub use dit::{Dit, DitConfig, DitTrace};
+pub use error::{ModelError, Result};
 pub use model::{Forward, ModelSources, Trace, TrackModel};
 pub use source::{HostTensor, LoraPair, Prefixed, WeightSource};
 pub use tally::Tally;
 pub use vae::{Decoder, Encoder, Vae, VaeConfig};
 pub use weights::{host_tensor, read_null_context};
-
-/// Errors of model loading and running.
-#[derive(Debug, thiserror::Error)]
-pub enum ModelError {
-    #[error(transparent)]
-    Backend(#[from] tc3r_gpu::Error),
-    #[error("weight {key}: expected shape {expected:?}, found {found:?}")]
-    WeightShape {
-        key: String,
-        expected: Vec<usize>,
-        found: Vec<usize>,
-    },
-    #[error(transparent)]
-    Files(#[from] tc3r_weights::WeightsError),
-    #[error("missing weight {key}")]
-    MissingWeight { key: String },
-    #[error("weights: {0}")]
-    Weights(String),
-    #[error("config: {0}")]
-    Config(String),
-    #[error("input: {0}")]
-    Input(String),
-    /// The caller's cancel check returned true between two stages or DiT blocks.
-    #[error("cancelled")]
-    Cancelled,
-}
-
-/// Result alias of the model crate.
-pub type Result<T, E = ModelError> = std::result::Result<T, E>;

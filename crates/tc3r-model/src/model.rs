@@ -3,10 +3,10 @@
 use tc3r_gpu::{Backend, DType, TensorLike, Unary};
 
 use crate::dit::{Dit, DitConfig, DitTrace};
+use crate::error::{ModelError, Result};
 use crate::source::{HostTensor, WeightSource};
 use crate::tally::Tally;
 use crate::vae::{plan_vae, Decoder, Encoder, VaeConfig, VaeHalf};
-use crate::{ModelError, Result};
 
 /// Where each network's weights come from (VAE sources scoped at their `model.` prefix).
 pub struct ModelSources<'a> {

@@ -1,12 +1,12 @@
 //! What the networks read their weights from: a key -> host tensor source, scoped by prefix.
-//! The checkpoint loader (`tc3r-weights`) implements it for the released files; tests may
+//! The checkpoint loader ([`crate::checkpoint`]) implements it for the released files; tests may
 //! implement it over anything.
 
 use std::borrow::Cow;
 
 use tc3r_gpu::{Backend, DType};
 
-use crate::{ModelError, Result};
+use crate::error::{ModelError, Result};
 
 /// A weight tensor in host memory (usually borrowed from a memory map).
 #[derive(Clone, Debug)]

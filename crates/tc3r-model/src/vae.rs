@@ -4,16 +4,16 @@
 use tc3r_gpu::gpu::conv2d_weight_numel;
 use tc3r_gpu::{Backend, Binary, DType, TensorLike};
 
+use crate::error::{ModelError, Result};
 use crate::source::{expect, expect_numel, HostTensor, Prefixed, WeightSource};
 use crate::tally::Tally;
-use crate::{ModelError, Result};
 
 /// The fixed Wan latent statistics.
-pub use tc3r_weights::config::{WAN_LATENTS_MEAN as LATENTS_MEAN, WAN_LATENTS_STD as LATENTS_STD};
+pub use crate::checkpoint::config::{WAN_LATENTS_MEAN as LATENTS_MEAN, WAN_LATENTS_STD as LATENTS_STD};
 
-/// VAE sizes: the one definition, resolved by the planner of `tc3r-weights` (the same for
+/// VAE sizes: the one definition, resolved by the planner of [`crate::checkpoint`] (the same for
 /// all three VAEs).
-pub use tc3r_weights::VaeConfig;
+pub use crate::checkpoint::VaeConfig;
 
 struct Conv<B: Backend> {
     w: B::Tensor,

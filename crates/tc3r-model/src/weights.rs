@@ -1,14 +1,14 @@
-//! The released files as weight sources: `tc3r-weights`' validated plan seen through the
+//! The released files as weight sources: the checkpoint's validated plan seen through the
 //! [`WeightSource`] trait, and the model built from it.
 
 use std::borrow::Cow;
 
+use crate::checkpoint::{VaeRole, VarBuilder, Weights};
 use tc3r_gpu::{Backend, DType};
-use tc3r_weights::{VaeRole, VarBuilder, Weights};
 
+use crate::error::{ModelError, Result};
 use crate::model::{ModelSources, TrackModel};
 use crate::source::{HostTensor, LoraPair, WeightSource};
-use crate::{ModelError, Result};
 
 fn host(t: tc3r_weights::RawTensor<'_>) -> Result<HostTensor<'_>> {
     match t.dtype {

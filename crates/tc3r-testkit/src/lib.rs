@@ -7,7 +7,8 @@
 
 use std::borrow::Cow;
 
-use tc3r_weights::{dit_expected, vae_expected, DType, MemorySource, RawTensor, VaeTensorKind};
+use tc3r_model::checkpoint::{dit_expected, vae_expected, VaeTensorKind};
+use tc3r_weights::{DType, MemorySource, RawTensor};
 
 use tc3r_track::Clip;
 
@@ -168,7 +169,7 @@ fn values(key: &str, shape: &[usize], rng: &mut Rng) -> Vec<f32> {
 /// Build the model's files in memory (in `c.dtype`, seeded).
 pub fn build_model(c: &SynthConfig, seed: u64) -> SynthModel {
     let mut rng = Rng::new(seed);
-    let dc = tc3r_weights::DitConfig {
+    let dc = tc3r_model::checkpoint::DitConfig {
         dim: c.dim,
         num_heads: c.heads,
         head_dim: c.dim / c.heads,
@@ -222,7 +223,7 @@ pub fn build_model(c: &SynthConfig, seed: u64) -> SynthModel {
             );
         }
     }
-    let vc = tc3r_weights::VaeConfig {
+    let vc = tc3r_model::checkpoint::VaeConfig {
         dim: c.vae_dim,
         z_dim: 16,
         dim_mult: vec![1, 2, 4, 4],

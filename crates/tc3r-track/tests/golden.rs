@@ -9,9 +9,10 @@ use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_io::npy::Array;
+use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::{read_null_context, TrackModel};
 use tc3r_track::{track_clip, track_video, Clip, Extrinsics, RunOptions};
-use tc3r_weights::{Config, DType, TensorFile, Weights};
+use tc3r_weights::{DType, TensorFile};
 
 fn golden(case: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

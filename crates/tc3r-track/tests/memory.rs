@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
+use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::model::{plan_forward, resident_weight_bytes};
 use tc3r_model::{read_null_context, HostTensor, TrackModel};
 use tc3r_testkit::{build_model, clip, SynthConfig};
@@ -16,7 +17,7 @@ use tc3r_track::pipeline::{
 };
 use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model};
 use tc3r_track::{track_clip, Clip, RunOptions};
-use tc3r_weights::{Config, DType, Index, Weights};
+use tc3r_weights::{DType, Index};
 
 fn golden(case: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -216,7 +217,7 @@ fn released_model_plan_under_4_gb_at_448() {
     let manifest = golden("real_checkpoint_manifest.json");
     let base = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
     let ckpt = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16).unwrap();
-    let plan = tc3r_weights::plan(&base, &ckpt, None).unwrap();
+    let plan = tc3r_model::checkpoint::plan(&base, &ckpt, None).unwrap();
     let (dc, vc) = (&plan.config.dit, &plan.config.vae);
     assert_eq!(
         (dc.dim, dc.num_heads, dc.num_layers, dc.ffn_dim, vc.dim),
@@ -267,7 +268,7 @@ fn memory_budget_picks_the_largest_frame_batch_that_fits() {
     let manifest = golden("real_checkpoint_manifest.json");
     let base = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
     let ckpt = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16).unwrap();
-    let plan = tc3r_weights::plan(&base, &ckpt, None).unwrap();
+    let plan = tc3r_model::checkpoint::plan(&base, &ckpt, None).unwrap();
     let (dc, vc) = (&plan.config.dit, &plan.config.vae);
     let weights = resident_weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::BF16, 512);
     let (t, h, w, limit) = (12, 480, 832, u32::MAX as u64);

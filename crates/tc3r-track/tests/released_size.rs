@@ -11,11 +11,11 @@ use std::path::Path;
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::{Backend, DType};
+use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::model::resident_weight_bytes;
 use tc3r_model::{HostTensor, TrackModel};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::{track_clip, RunOptions};
-use tc3r_weights::{Config, Weights};
 
 const FRAMES: usize = 2;
 const H: usize = 32;

@@ -24,9 +24,3 @@ pub(crate) fn from_safetensors(d: safetensors::Dtype) -> Option<DType> {
         _ => return None,
     })
 }
-
-/// Serialize a dtype as its variant name (`"BF16"`, `"Bool"`), as a derived `Serialize`
-/// would; for `#[serde(serialize_with)]` on plan fields.
-pub(crate) fn serialize<S: serde::Serializer>(d: &DType, s: S) -> Result<S::Ok, S::Error> {
-    s.serialize_str(&format!("{d:?}"))
-}

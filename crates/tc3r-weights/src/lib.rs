@@ -1,42 +1,33 @@
-//! Checkpoint files: memory-mapped safetensors, torch .pth zips, key mapping, LoRA plan and config inference.
+//! Checkpoint file formats, knowing nothing of any particular network: memory-mapped
+//! safetensors files, torch `.pth` zips (a restricted pickle reader), name -> (dtype, shape)
+//! indices (from a file or a JSON manifest), raw tensor bytes with dtype conversion, and the
+//! generic LoRA merge `W + scale * B @ A`.
 //!
-//! Typical use by the model crate:
 //! ```no_run
 //! # fn main() -> tc3r_weights::Result<()> {
-//! use tc3r_weights::{Config, Weights, VaeRole};
-//! let cfg = Config::from_file("config.json")?;
-//! let w = Weights::open("diffusion_pytorch_model.safetensors", "model.safetensors", Some(&cfg))?;
-//! let c = &w.config().dit;
-//! let blk = w.dit().pp("blocks").pp(0);
-//! let q = blk.get("self_attn.q.weight", &[c.dim, c.dim])?;     // base weight (borrowed bytes)
-//! let lora = blk.lora("self_attn.q")?;                           // Some((A, B, scale)) to merge
-//! let k = w.vae(VaeRole::Rgb).get_conv2d("encoder.conv1.weight", &[96, 3, 3, 3])?;
-//! # let _ = (q, lora, k); Ok(()) }
+//! use tc3r_weights::{TensorFile, TensorSource};
+//! let f = TensorFile::open("model.safetensors")?;
+//! for (key, info) in &f.index().tensors {
+//!     println!("{key}: {} {:?}", info.dtype, info.shape);
+//! }
+//! let t = f.raw("pipe.dit.patch_embedding.weight")?; // bytes borrowed from the map
+//! let v = t.to_f32_vec()?;
+//! # let _ = v; Ok(()) }
 //! ```
+//!
+//! What the tensors mean (key layouts, expected shapes, config.json, the load plan) is the
+//! model crate's business (`tc3r_model::checkpoint`).
 
-pub mod config;
 pub mod dtype;
 pub mod error;
 pub mod file;
-pub mod keys;
-pub mod loader;
-pub mod plan;
 pub mod pth;
 pub mod raw;
-pub mod vae_layout;
 pub mod zip;
 
-pub use config::{Config, DitConfig, LoraConfig, ModelConfig, ResizeMode, VaeConfig};
 pub use dtype::DType;
-pub use error::{PlanIssue, Result, WeightsError};
+pub use error::{fmt_shape, Result, WeightsError};
 pub use file::{write_safetensors, write_safetensors_f32, Index, MemorySource, TensorFile, TensorInfo, TensorSource};
-pub use keys::{diffusers_to_wan, VaeRole};
-pub use loader::{Lora, VarBuilder, Weights};
-pub use plan::{
-    dit_expected, plan, DitLayout, DitTensorPlan, FileRole, IgnoredTensor, LoraPlan, ModelPlan, SourceRef, VaePlan,
-    VaeTensorPlan, WeightBytes,
-};
 pub use pth::{PthFile, PTH_ALLOWED_GLOBALS};
 pub use raw::{merge_lora_f32, RawTensor};
 pub use serde_json;
-pub use vae_layout::{vae_expected, VaeTensorKind};

@@ -4,7 +4,7 @@ use std::io::Write;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use trackcraft3r::internals::{gpu, io, model, track, weights};
+use trackcraft3r::internals::{checkpoint, gpu, io, model, track, weights};
 
 use crate::{AlignArg, VariantArg};
 
@@ -64,8 +64,8 @@ pub fn inspect(
         println!("(give a base DiT and a TrackCraft3R checkpoint together to see the model plan)");
         return Ok(());
     };
-    let cfg = config.map(weights::Config::from_file).transpose()?;
-    let w = weights::Weights::open(&b, &c, cfg.as_ref())?;
+    let cfg = config.map(checkpoint::Config::from_file).transpose()?;
+    let w = checkpoint::Weights::open(&b, &c, cfg.as_ref())?;
     let mc = w.config();
     println!("model config:\n{}", weights::serde_json::to_string_pretty(mc)?);
     let plan = w.plan();
@@ -87,7 +87,7 @@ pub fn inspect(
 /// the weights as the loaded model keeps them (bf16 storage, LoRA merged, constants folded,
 /// a 512-token null context) plus the larger of the DiT and VAE stages; with a budget, the VAE
 /// frame batch that fits it.
-fn print_memory_plan(mc: &weights::ModelConfig, height: usize, width: usize, frames: usize, budget: Option<u64>) {
+fn print_memory_plan(mc: &checkpoint::ModelConfig, height: usize, width: usize, frames: usize, budget: Option<u64>) {
     let (dc, vc) = (&mc.dit, &mc.vae);
     let resident = model::model::resident_weight_bytes::<gpu::gpu::GpuBackend>(dc, vc, gpu::DType::BF16, 512);
     // The VAE pass size on a device whose binding limit is not the constraint.

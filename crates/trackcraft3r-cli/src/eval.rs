@@ -37,7 +37,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use serde_json::{json, Value};
 use trackcraft3r::eval::{self, GroundTruth};
-use trackcraft3r::internals::{io, weights};
+use trackcraft3r::internals::{checkpoint, io};
 use trackcraft3r::{TrackOptions, Tracker};
 
 use trackcraft3r::internals::track::resize::ResizeMode;
@@ -326,7 +326,7 @@ fn eval_clip(
     let cfg = tracker.config();
     let (h, w) = (a.height.unwrap_or(cfg.height), a.width.unwrap_or(cfg.width));
     let mode = resize.unwrap_or(match cfg.resize_mode {
-        weights::ResizeMode::Pad => ResizeMode::Pad,
+        checkpoint::ResizeMode::Pad => ResizeMode::Pad,
         _ => ResizeMode::Stretch,
     });
     let opts = TrackOptions {

@@ -503,7 +503,7 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
     let t_input = t_start.elapsed();
     let tracker = build_tracker(&a.model)?;
     let mode = resize.unwrap_or(match tracker.config().resize_mode {
-        trackcraft3r::internals::weights::ResizeMode::Pad => track::resize::ResizeMode::Pad,
+        trackcraft3r::internals::checkpoint::ResizeMode::Pad => track::resize::ResizeMode::Pad,
         _ => track::resize::ResizeMode::Stretch,
     });
     let bar = show.then(|| {

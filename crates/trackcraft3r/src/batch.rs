@@ -816,7 +816,7 @@ fn track_and_commit(
     };
     let clip = select_frames(all, o.frames, stride)?;
     let mode = o.resize.unwrap_or(match tracker.config().resize_mode {
-        tc3r_weights::ResizeMode::Pad => ResizeMode::Pad,
+        tc3r_model::checkpoint::ResizeMode::Pad => ResizeMode::Pad,
         _ => ResizeMode::Stretch,
     });
     let opts = TrackOptions {

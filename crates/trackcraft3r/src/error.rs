@@ -1,9 +1,12 @@
+use tc3r_model::checkpoint::CheckpointError;
+
 /// Every error of the public API.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// Checkpoint files: missing, truncated, mis-shaped or unexpected tensors.
+    /// Checkpoint files: missing, truncated, mis-shaped or unexpected tensors, a bad
+    /// config.json (file-format errors are [`CheckpointError::Files`]).
     #[error(transparent)]
-    Weights(#[from] tc3r_weights::WeightsError),
+    Weights(CheckpointError),
     /// Building or running the networks.
     #[error(transparent)]
     Model(#[from] tc3r_model::ModelError),
@@ -29,6 +32,18 @@ pub enum Error {
     /// An earlier call panicked while holding the tracker; build a new one.
     #[error("the tracker is unusable: an earlier track call panicked; build a new tracker")]
     Poisoned,
+}
+
+impl From<CheckpointError> for Error {
+    fn from(e: CheckpointError) -> Self {
+        Error::Weights(e)
+    }
+}
+
+impl From<tc3r_weights::WeightsError> for Error {
+    fn from(e: tc3r_weights::WeightsError) -> Self {
+        Error::Weights(CheckpointError::Files(e))
+    }
 }
 
 impl From<tc3r_track::ClipError> for Error {

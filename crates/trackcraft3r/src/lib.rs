@@ -204,12 +204,15 @@ pub use tracker::{
 };
 
 /// Re-exported building blocks for advanced use: the backend trait and its wgpu and CPU
-/// implementations, array and image I/O, the networks, the tracking pipeline and the
-/// weight loader. These crates follow this crate's version but their APIs are less stable.
+/// implementations, array and image I/O, the checkpoint file formats (`weights`), the
+/// networks with the checkpoint layout and its load plan (`model`, `checkpoint`), and the
+/// tracking pipeline. These crates follow this crate's version but their APIs are less stable.
 pub mod internals {
     pub use tc3r_gpu as gpu;
     pub use tc3r_io as io;
     pub use tc3r_model as model;
+    /// The TrackCraft3R checkpoint: config.json, key layouts, the validated plan, the loader.
+    pub use tc3r_model::checkpoint;
     pub use tc3r_track as track;
     pub use tc3r_weights as weights;
 }

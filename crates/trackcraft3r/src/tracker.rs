@@ -8,10 +8,11 @@ use std::time::{Duration, Instant};
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
+use tc3r_model::checkpoint::{Config, ModelConfig, Weights};
 use tc3r_model::{HostTensor, TrackModel};
 use tc3r_track::resize::{self, ResizeMode};
 use tc3r_track::{auto_stride, interleaved_runs, track_video, PreprocessConfig, RunOptions, TrackError};
-use tc3r_weights::{Config, ModelConfig, TensorFile, TensorSource, Weights};
+use tc3r_weights::{TensorFile, TensorSource};
 
 use crate::{Clip, Error};
 
@@ -490,7 +491,7 @@ impl Tracker {
             )));
         }
         let mode = opts.resize.unwrap_or(match self.config.resize_mode {
-            tc3r_weights::ResizeMode::Pad => ResizeMode::Pad,
+            tc3r_model::checkpoint::ResizeMode::Pad => ResizeMode::Pad,
             _ => ResizeMode::Stretch,
         });
         let runs = match &opts.runs {

@@ -3,6 +3,7 @@
 mod common;
 
 use common::{golden, host_device, tiny};
+use trackcraft3r::internals::checkpoint::CheckpointError;
 use trackcraft3r::internals::weights::WeightsError;
 use trackcraft3r::{Clip, ClipError, Device, Error, Extrinsics, TrackOptions, Tracker};
 
@@ -149,7 +150,7 @@ fn missing_input_file() {
 fn missing_weight_files() {
     let r = tiny(Device::Cpu).base(golden().join("absent.safetensors")).build();
     assert!(
-        matches!(r, Err(Error::Weights(WeightsError::Io { .. }))),
+        matches!(r, Err(Error::Weights(CheckpointError::Files(WeightsError::Io { .. })))),
         "{:?}",
         r.err()
     );
@@ -157,7 +158,7 @@ fn missing_weight_files() {
         .null_context(golden().join("absent.safetensors"))
         .build();
     assert!(
-        matches!(r, Err(Error::Weights(WeightsError::Io { .. }))),
+        matches!(r, Err(Error::Weights(CheckpointError::Files(WeightsError::Io { .. })))),
         "{:?}",
         r.err()
     );
@@ -191,7 +192,12 @@ fn truncated_or_garbage_weight_bytes() {
     bytes.truncate(bytes.len() / 2);
     let r = tiny(Device::Cpu).checkpoint_bytes(bytes).build();
     assert!(
-        matches!(r, Err(Error::Weights(WeightsError::InvalidSafetensors { .. }))),
+        matches!(
+            r,
+            Err(Error::Weights(CheckpointError::Files(
+                WeightsError::InvalidSafetensors { .. }
+            )))
+        ),
         "{:?}",
         r.err()
     );

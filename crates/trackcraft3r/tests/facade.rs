@@ -224,10 +224,10 @@ fn cancel_token_stops_between_clips_and_inside_the_model() {
 /// The model's cancel check runs before each encoder, each DiT block and each decoder.
 #[test]
 fn model_checks_cancel_between_stages_and_blocks() {
+    use trackcraft3r::internals::checkpoint::{Config, Weights};
     use trackcraft3r::internals::gpu::cpu::CpuBackend;
     use trackcraft3r::internals::gpu::{Backend, TensorLike};
     use trackcraft3r::internals::model::{read_null_context, ModelError, TrackModel};
-    use trackcraft3r::internals::weights::{Config, Weights};
 
     let g = golden();
     let cfg = Config::from_file(g.join("config.json")).unwrap();

@@ -6,17 +6,23 @@ use std::fmt;
 
 use serde::Serialize;
 
-use crate::config::{
+use tc3r_weights::{fmt_shape, DType, Index, TensorInfo};
+
+use super::config::{
     Config, DitConfig, LoraConfig, ModelConfig, VaeConfig, DEFAULT_LORA_TARGETS, WAN_LATENTS_MEAN, WAN_LATENTS_STD,
 };
-use crate::dtype::DType;
-pub use crate::error::PlanIssue;
-use crate::error::{fmt_shape, Result, WeightsError};
-use crate::file::{Index, TensorInfo};
-use crate::keys::{
+pub use super::error::PlanIssue;
+use super::error::{CheckpointError, Result};
+use super::keys::{
     canonical_dit_key, canonical_dit_module, diffusers_to_wan, parse_lora_key, LoraHalf, VaeRole, DIT_PREFIX,
 };
-use crate::vae_layout::{vae_expected, VaeTensorKind};
+use super::vae_layout::{vae_expected, VaeTensorKind};
+
+/// Serialize a dtype as its variant name (`"BF16"`, `"Bool"`), as a derived `Serialize`
+/// would; for `#[serde(serialize_with)]` on plan fields.
+fn serialize_dtype<S: serde::Serializer>(d: &DType, s: S) -> std::result::Result<S::Ok, S::Error> {
+    s.serialize_str(&format!("{d:?}"))
+}
 
 /// Which of the two input files a tensor comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
@@ -42,7 +48,7 @@ pub struct SourceRef {
     pub file: FileRole,
     /// The key as stored in that file.
     pub key: String,
-    #[serde(serialize_with = "crate::dtype::serialize")]
+    #[serde(serialize_with = "serialize_dtype")]
     pub dtype: DType,
     pub shape: Vec<usize>,
 }
@@ -424,7 +430,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             field: "dit.num_layers".into(),
             reason: format!("{num_layers} layers, but the two files hold only {n_inputs} tensors in all"),
         });
-        return Err(WeightsError::Plan(issues));
+        return Err(CheckpointError::Plan(issues));
     }
     let text_dim = need(
         &mut issues,
@@ -555,7 +561,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
                 ckpt.len()
             ),
         });
-        return Err(WeightsError::Plan(issues));
+        return Err(CheckpointError::Plan(issues));
     }
     if vae_cfg.z_dim != 16 {
         issues.push(PlanIssue::Config {
@@ -829,7 +835,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     }
 
     if !issues.is_empty() {
-        return Err(WeightsError::Plan(issues));
+        return Err(CheckpointError::Plan(issues));
     }
     Ok(ModelPlan {
         config: model_cfg,

@@ -3,13 +3,13 @@
 
 use std::path::Path;
 
-use crate::config::Config;
-use crate::error::{fmt_shape, Result, WeightsError};
-use crate::file::{TensorFile, TensorSource};
-use crate::keys::VaeRole;
-use crate::plan::{plan, FileRole, ModelPlan, SourceRef};
-use crate::raw::{merge_lora_f32, RawTensor};
-use crate::vae_layout::VaeTensorKind;
+use tc3r_weights::{fmt_shape, merge_lora_f32, RawTensor, TensorFile, TensorSource, WeightsError};
+
+use super::config::{Config, ModelConfig};
+use super::error::{CheckpointError, Result};
+use super::keys::VaeRole;
+use super::plan::{plan, FileRole, ModelPlan, SourceRef};
+use super::vae_layout::VaeTensorKind;
 
 /// A validated plan with its two sources (base DiT, TrackCraft3R checkpoint).
 pub struct Weights {
@@ -49,7 +49,7 @@ impl Weights {
         &self.plan
     }
 
-    pub fn config(&self) -> &crate::config::ModelConfig {
+    pub fn config(&self) -> &ModelConfig {
         &self.plan.config
     }
 
@@ -95,7 +95,8 @@ impl Weights {
                     src.dtype,
                     fmt_shape(&src.shape)
                 ),
-            });
+            }
+            .into());
         }
         Ok(t)
     }
@@ -169,8 +170,8 @@ impl<'a> VarBuilder<'a> {
         }
     }
 
-    fn not_in_plan(&self, key: &str) -> WeightsError {
-        WeightsError::NotInPlan {
+    fn not_in_plan(&self, key: &str) -> CheckpointError {
+        CheckpointError::NotInPlan {
             key: key.to_string(),
             hint: format!(" ({} weights)", self.scope_name()),
         }
@@ -201,7 +202,8 @@ impl<'a> VarBuilder<'a> {
                 key,
                 expected: shape.to_vec(),
                 found: src.shape.clone(),
-            });
+            }
+            .into());
         }
         let mut t = self.w.read(src)?;
         t.key = key;
@@ -231,11 +233,12 @@ impl<'a> VarBuilder<'a> {
                 key,
                 expected: shape.to_vec(),
                 found: src.shape.clone(),
-            });
+            }
+            .into());
         }
         let mut t = self.w.read(src)?;
         t.key = key;
-        t.causal_last_slice()
+        Ok(t.causal_last_slice()?)
     }
 
     /// The LoRA pair merged into `name` (`x.weight` or module path `x`), or `None`.
@@ -277,8 +280,8 @@ impl<'a> VarBuilder<'a> {
     pub fn get_merged_f32(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
         let w = self.get(name, shape)?;
         match self.lora(name)? {
-            None => w.to_f32_vec(),
-            Some(l) => merge_lora_f32(&w, &l.a, &l.b, l.scale),
+            None => Ok(w.to_f32_vec()?),
+            Some(l) => Ok(merge_lora_f32(&w, &l.a, &l.b, l.scale)?),
         }
     }
 }

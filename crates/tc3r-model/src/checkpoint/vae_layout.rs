@@ -2,13 +2,13 @@
 
 use std::collections::BTreeMap;
 
-use crate::config::VaeConfig;
+use super::config::VaeConfig;
 
 /// How the runtime uses a VAE tensor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub enum VaeTensorKind {
     /// Causal 3-D conv kernel `[O, C, kt, kh, kw]`: only the last temporal slice is used
-    /// for one frame ([`crate::RawTensor::causal_last_slice`]).
+    /// for one frame ([`tc3r_weights::RawTensor::causal_last_slice`]).
     CausalConv3d,
     /// Plain 2-D kernel `[O, C, kh, kw]` (`resample.1`, attention `to_qkv` / `proj`).
     Conv2d,

@@ -4,7 +4,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Result, WeightsError};
+use tc3r_weights::WeightsError;
+
+use super::error::{CheckpointError, Result};
 
 /// The official inference timestep: 1000 * sigma of the last training step (shift 5),
 /// rounded to bfloat16.
@@ -115,7 +117,7 @@ impl Default for Config {
 
 impl Config {
     pub fn from_json_str(text: &str, origin: &Path) -> Result<Config> {
-        serde_json::from_str(text).map_err(|e| WeightsError::Config {
+        serde_json::from_str(text).map_err(|e| CheckpointError::Config {
             path: origin.to_path_buf(),
             reason: e.to_string(),
         })

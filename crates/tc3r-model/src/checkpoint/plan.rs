@@ -272,17 +272,85 @@ struct LoraPair {
     b: Option<Entry>,
 }
 
+/// The checkpoint's tensors, sorted by what they are for.
+struct CheckpointParts {
+    /// DiT tensors that replace or add to the base's, by canonical Wan key.
+    dit: BTreeMap<String, Entry>,
+    /// LoRA pairs, by canonical module path.
+    lora: BTreeMap<String, LoraPair>,
+    /// Each VAE's tensors, keyed without `<prefix>model.`.
+    vae: BTreeMap<VaeRole, BTreeMap<String, Entry>>,
+    /// [`DIT_PREFIX`] when the checkpoint's DiT keys carry it, else empty.
+    dit_prefix: &'static str,
+}
+
+/// The two files' names, and what the phases of [`plan()`] collect: every problem found,
+/// and the tensors deliberately left unused.
+struct Planner {
+    bname: String,
+    cname: String,
+    issues: Vec<PlanIssue>,
+    ignored: Vec<IgnoredTensor>,
+}
+
 /// Build and validate the plan from the two indices (no weight bytes are read).
 /// `config` values take precedence; absent ones are inferred from shapes.
+///
+/// The phases: canonicalise the base DiT's keys, split the checkpoint, resolve the
+/// configuration, then plan the DiT tensors, the LoRA pairs and the three VAEs. Problems
+/// are collected across all phases and reported together; only sizes that would make the
+/// expected-tensor maps absurdly large stop early.
 pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<ModelPlan> {
     let default_cfg = Config::default();
     let cfg = config.unwrap_or(&default_cfg);
-    let mut issues: Vec<PlanIssue> = Vec::new();
-    let mut ignored: Vec<IgnoredTensor> = Vec::new();
-    let bname = base.origin.clone();
-    let cname = ckpt.origin.clone();
+    let mut p = Planner {
+        bname: base.origin.clone(),
+        cname: ckpt.origin.clone(),
+        issues: Vec::new(),
+        ignored: Vec::new(),
+    };
 
-    // ---- base DiT: canonicalise keys
+    let (base_dit, dit_layout) = canonicalise_base(&mut p, base);
+    let ck = split_checkpoint(&mut p, ckpt);
+    let Some((dit_cfg, vae_cfg, lora_cfg)) = resolve_config(&mut p, cfg, base, ckpt, &base_dit, &ck) else {
+        return Err(CheckpointError::Plan(p.issues));
+    };
+
+    let model_cfg = ModelConfig {
+        dit: dit_cfg.clone(),
+        vae: vae_cfg.clone(),
+        lora: lora_cfg.clone(),
+        timestep: cfg.timestep,
+        diag_max_depth: cfg.diag_max_depth,
+        percentile_lo: cfg.percentile_lo,
+        percentile_hi: cfg.percentile_hi,
+        resize_mode: cfg.resize_mode,
+        height: cfg.height,
+        width: cfg.width,
+        interleave_stride: cfg.interleave_stride,
+        runs: cfg.runs.clone(),
+    };
+
+    let (expected, mut dit) = plan_dit(&mut p, &dit_cfg, &base_dit, &ck);
+    plan_lora(&mut p, lora_cfg.as_ref(), &dit_cfg, &expected, &ck, &mut dit);
+    let vaes = plan_vaes(&mut p, &vae_cfg, &ck);
+
+    if !p.issues.is_empty() {
+        return Err(CheckpointError::Plan(p.issues));
+    }
+    Ok(ModelPlan {
+        config: model_cfg,
+        dit_layout,
+        ckpt_dit_prefix: ck.dit_prefix.to_string(),
+        dit,
+        vaes,
+        ignored: p.ignored,
+    })
+}
+
+/// Base DiT: canonicalise its keys (diffusers names become Wan names) and tell which
+/// layout it was in.
+fn canonicalise_base(p: &mut Planner, base: &Index) -> (BTreeMap<String, Entry>, DitLayout) {
     let mut n_diffusers = 0usize;
     let mut base_dit: BTreeMap<String, Entry> = BTreeMap::new();
     for (k, info) in &base.tensors {
@@ -294,8 +362,8 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             None => k.clone(),
         };
         if let Some(prev) = base_dit.get(&canon) {
-            issues.push(PlanIssue::Duplicate {
-                file: bname.clone(),
+            p.issues.push(PlanIssue::Duplicate {
+                file: p.bname.clone(),
                 key: k.clone(),
                 other: prev.src_key.clone(),
                 canonical: canon,
@@ -315,8 +383,12 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     } else {
         DitLayout::Wan
     };
+    (base_dit, dit_layout)
+}
 
-    // ---- checkpoint: split into DiT overrides, LoRA pairs, VAEs, unknown
+/// Checkpoint: split into DiT overrides, LoRA pairs and VAEs; unknown `pipe.*` keys are
+/// reported.
+fn split_checkpoint(p: &mut Planner, ckpt: &Index) -> CheckpointParts {
     let mut ck_dit: BTreeMap<String, Entry> = BTreeMap::new();
     let mut ck_lora: BTreeMap<String, LoraPair> = BTreeMap::new();
     let mut ck_vae: BTreeMap<VaeRole, BTreeMap<String, Entry>> = BTreeMap::new();
@@ -339,8 +411,8 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
                         },
                     );
                 }
-                None => issues.push(PlanIssue::Unexpected {
-                    file: cname.clone(),
+                None => p.issues.push(PlanIssue::Unexpected {
+                    file: p.cname.clone(),
                     key: k.clone(),
                     found: info.shape.clone(),
                 }),
@@ -351,8 +423,8 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             prefixed = true;
             r
         } else if k.starts_with("pipe.") {
-            issues.push(PlanIssue::Unexpected {
-                file: cname.clone(),
+            p.issues.push(PlanIssue::Unexpected {
+                file: p.cname.clone(),
                 key: k.clone(),
                 found: info.shape.clone(),
             });
@@ -372,8 +444,8 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
                 LoraHalf::B => &mut pair.b,
             };
             if let Some(prev) = slot {
-                issues.push(PlanIssue::Duplicate {
-                    file: cname.clone(),
+                p.issues.push(PlanIssue::Duplicate {
+                    file: p.cname.clone(),
                     key: k.clone(),
                     other: prev.src_key.clone(),
                     canonical: canon,
@@ -384,8 +456,8 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         } else {
             let canon = canonical_dit_key(dit_key);
             if let Some(prev) = ck_dit.get(&canon) {
-                issues.push(PlanIssue::Duplicate {
-                    file: cname.clone(),
+                p.issues.push(PlanIssue::Duplicate {
+                    file: p.cname.clone(),
                     key: k.clone(),
                     other: prev.src_key.clone(),
                     canonical: canon,
@@ -396,13 +468,44 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         }
     }
     let ck_prefix = if prefixed { DIT_PREFIX } else { "" };
+    CheckpointParts {
+        dit: ck_dit,
+        lora: ck_lora,
+        vae: ck_vae,
+        dit_prefix: ck_prefix,
+    }
+}
 
-    // ---- resolve the configuration
+/// Resolve the configuration: config.json values first, the rest inferred from the
+/// shapes. `None` when the sizes are too absurd to go on (the issues say why).
+fn resolve_config(
+    p: &mut Planner,
+    cfg: &Config,
+    base: &Index,
+    ckpt: &Index,
+    base_dit: &BTreeMap<String, Entry>,
+    ck: &CheckpointParts,
+) -> Option<(DitConfig, VaeConfig, Option<LoraConfig>)> {
+    let dit_cfg = resolve_dit_config(p, cfg, base, ckpt, base_dit, &ck.dit)?;
+    let vae_cfg = resolve_vae_config(p, cfg, ckpt, &ck.vae)?;
+    let lora_cfg = resolve_lora_config(p, cfg, &ck.lora);
+    Some((dit_cfg, vae_cfg, lora_cfg))
+}
+
+/// DiT sizes. `None` when the layer count exceeds what the two files could hold.
+fn resolve_dit_config(
+    p: &mut Planner,
+    cfg: &Config,
+    base: &Index,
+    ckpt: &Index,
+    base_dit: &BTreeMap<String, Entry>,
+    ck_dit: &BTreeMap<String, Entry>,
+) -> Option<DitConfig> {
     let shape_base = |k: &str| base_dit.get(k).map(|e| e.info.shape.clone());
     let shape_any = |k: &str| ck_dit.get(k).or_else(|| base_dit.get(k)).map(|e| e.info.shape.clone());
     let dc = &cfg.dit;
     let dim = need(
-        &mut issues,
+        &mut p.issues,
         "dit.dim",
         dc.dim,
         shape_any("patch_embedding.weight")
@@ -410,7 +513,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             .and_then(|s| s.first().copied()),
     );
     let ffn_dim = need(
-        &mut issues,
+        &mut p.issues,
         "dit.ffn_dim",
         dc.ffn_dim,
         shape_base("blocks.0.ffn.0.weight").and_then(|s| s.first().copied()),
@@ -420,26 +523,26 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         .filter_map(|k| k.strip_prefix("blocks.")?.split('.').next()?.parse::<usize>().ok())
         .max()
         .map(|m| m + 1);
-    let num_layers = need(&mut issues, "dit.num_layers", dc.num_layers, inferred_layers);
+    let num_layers = need(&mut p.issues, "dit.num_layers", dc.num_layers, inferred_layers);
     // Every layer needs tensors from the inputs, so more layers than tensors cannot
     // validate; refusing here bounds the expected-tensor map (a key `blocks.100000000000.x`
     // or `num_layers: 1e12` must not drive an allocation loop).
     let n_inputs = base.len().saturating_add(ckpt.len());
     if num_layers > n_inputs {
-        issues.push(PlanIssue::Config {
+        p.issues.push(PlanIssue::Config {
             field: "dit.num_layers".into(),
             reason: format!("{num_layers} layers, but the two files hold only {n_inputs} tensors in all"),
         });
-        return Err(CheckpointError::Plan(issues));
+        return None;
     }
     let text_dim = need(
-        &mut issues,
+        &mut p.issues,
         "dit.text_dim",
         dc.text_dim,
         shape_base("text_embedding.0.weight").and_then(|s| s.get(1).copied()),
     );
     let freq_dim = need(
-        &mut issues,
+        &mut p.issues,
         "dit.freq_dim",
         dc.freq_dim,
         shape_base("time_embedding.0.weight").and_then(|s| s.get(1).copied()),
@@ -453,7 +556,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     let pvol = match patch_size.iter().try_fold(1usize, |a, &p| a.checked_mul(p)) {
         Some(v) => v.max(1),
         None => {
-            issues.push(PlanIssue::Config {
+            p.issues.push(PlanIssue::Config {
                 field: "dit.patch_size".into(),
                 reason: format!("{patch_size:?}: the patch volume overflows"),
             });
@@ -468,8 +571,8 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
     let ck_out = ck_dit
         .get("head.head.weight")
         .and_then(|e| e.info.shape.first().map(|o| o / pvol));
-    let in_dim = need(&mut issues, "dit.in_dim", ck_in.or(dc.in_dim), base_in);
-    let out_dim = need(&mut issues, "dit.out_dim", ck_out.or(dc.out_dim), base_out);
+    let in_dim = need(&mut p.issues, "dit.in_dim", ck_in.or(dc.in_dim), base_in);
+    let out_dim = need(&mut p.issues, "dit.out_dim", ck_out.or(dc.out_dim), base_out);
     for (field, given, cands) in [
         ("dit.in_dim", dc.in_dim, [base_in, ck_in]),
         ("dit.out_dim", dc.out_dim, [base_out, ck_out]),
@@ -477,7 +580,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         if let Some(g) = given {
             let known: Vec<usize> = cands.iter().flatten().copied().collect();
             if !known.is_empty() && !known.contains(&g) {
-                issues.push(PlanIssue::Config {
+                p.issues.push(PlanIssue::Config {
                     field: field.into(),
                     reason: format!("config says {g}, the tensors say {known:?} (base, checkpoint)"),
                 });
@@ -488,7 +591,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         Some(h) => h,
         None if dim > 0 && dim.is_multiple_of(128) => dim / 128,
         None => {
-            issues.push(PlanIssue::Config {
+            p.issues.push(PlanIssue::Config {
                 field: "dit.num_heads".into(),
                 reason: format!(
                     "not given, and dim {dim} is not a multiple of the head dim 128; set it in config.json"
@@ -498,7 +601,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         }
     };
     if num_heads == 0 || !dim.is_multiple_of(num_heads) {
-        issues.push(PlanIssue::Config {
+        p.issues.push(PlanIssue::Config {
             field: "dit.num_heads".into(),
             reason: format!("{num_heads} heads do not divide dim {dim}"),
         });
@@ -518,7 +621,16 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         patch_size,
         eps: dc.eps.unwrap_or(1e-6),
     };
+    Some(dit_cfg)
+}
 
+/// VAE sizes. `None` when the residual blocks exceed what the checkpoint could hold.
+fn resolve_vae_config(
+    p: &mut Planner,
+    cfg: &Config,
+    ckpt: &Index,
+    ck_vae: &BTreeMap<VaeRole, BTreeMap<String, Entry>>,
+) -> Option<VaeConfig> {
     // VAE config (shared by the three VAEs); inferred from the first VAE present.
     let vc = &cfg.vae;
     let first_vae = VaeRole::ALL.iter().find_map(|r| ck_vae.get(r));
@@ -527,7 +639,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         .dim
         .or_else(|| vshape("encoder.conv1.weight").and_then(|s| s.first().copied()))
         .or_else(|| vshape("decoder.head.2.weight").and_then(|s| s.get(1).copied()));
-    let vdim = need(&mut issues, "vae.dim", vdim, None);
+    let vdim = need(&mut p.issues, "vae.dim", vdim, None);
     let z_dim = vc
         .z_dim
         .or_else(|| vshape("conv2.weight").and_then(|s| s.first().copied()))
@@ -552,7 +664,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         .len()
         .saturating_mul(vae_cfg.num_res_blocks.saturating_add(1));
     if vae_blocks > ckpt.len() {
-        issues.push(PlanIssue::Config {
+        p.issues.push(PlanIssue::Config {
             field: "vae.num_res_blocks".into(),
             reason: format!(
                 "{} levels of {} residual blocks, but the checkpoint holds only {} tensors",
@@ -561,10 +673,10 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
                 ckpt.len()
             ),
         });
-        return Err(CheckpointError::Plan(issues));
+        return None;
     }
     if vae_cfg.z_dim != 16 {
-        issues.push(PlanIssue::Config {
+        p.issues.push(PlanIssue::Config {
             field: "vae.z_dim".into(),
             reason: format!(
                 "{} latent channels; the Wan latent constants exist for 16 only",
@@ -573,7 +685,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         });
     }
     if vae_cfg.dim_mult.is_empty() || vae_cfg.temperal_downsample.len() + 1 != vae_cfg.dim_mult.len() {
-        issues.push(PlanIssue::Config {
+        p.issues.push(PlanIssue::Config {
             field: "vae.temperal_downsample".into(),
             reason: format!(
                 "{} entries for {} levels (dim_mult {:?})",
@@ -583,7 +695,11 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             ),
         });
     }
+    Some(vae_cfg)
+}
 
+/// LoRA settings; `None` when neither the config nor the checkpoint has a LoRA.
+fn resolve_lora_config(p: &mut Planner, cfg: &Config, ck_lora: &BTreeMap<String, LoraPair>) -> Option<LoraConfig> {
     // LoRA config
     let first_a_rank = ck_lora
         .values()
@@ -596,7 +712,7 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
                     .values()
                     .find_map(|p| p.b.as_ref().and_then(|e| e.info.shape.get(1).copied()))
             });
-            let rank = need(&mut issues, "lora.rank", rank, None);
+            let rank = need(&mut p.issues, "lora.rank", rank, None);
             let alpha = lc.and_then(|l| l.alpha).unwrap_or(rank as f64);
             let targets = lc
                 .and_then(|l| l.targets.clone())
@@ -609,76 +725,50 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             })
         }
     };
+    lora_cfg
+}
 
-    let model_cfg = ModelConfig {
-        dit: dit_cfg.clone(),
-        vae: vae_cfg.clone(),
-        lora: lora_cfg.clone(),
-        timestep: cfg.timestep,
-        diag_max_depth: cfg.diag_max_depth,
-        percentile_lo: cfg.percentile_lo,
-        percentile_hi: cfg.percentile_hi,
-        resize_mode: cfg.resize_mode,
-        height: cfg.height,
-        width: cfg.width,
-        interleave_stride: cfg.interleave_stride,
-        runs: cfg.runs.clone(),
-    };
-
-    // ---- DiT tensors
-    let expected = dit_expected(&dit_cfg);
+/// DiT tensors: each expected key from the checkpoint (which must provide the patch
+/// embedding and the head) or else the base. Returns the expected shapes and the plan.
+fn plan_dit(
+    p: &mut Planner,
+    dit_cfg: &DitConfig,
+    base_dit: &BTreeMap<String, Entry>,
+    ck: &CheckpointParts,
+) -> (BTreeMap<String, Vec<usize>>, BTreeMap<String, DitTensorPlan>) {
+    let (ck_dit, ck_prefix) = (&ck.dit, ck.dit_prefix);
+    let expected = dit_expected(dit_cfg);
     let mut dit: BTreeMap<String, DitTensorPlan> = BTreeMap::new();
-    let check = |issues: &mut Vec<PlanIssue>, file: &str, e: &Entry, shape: &[usize]| -> bool {
-        let mut ok = true;
-        if e.info.shape != shape {
-            issues.push(PlanIssue::Shape {
-                file: file.to_string(),
-                key: e.src_key.clone(),
-                expected: shape.to_vec(),
-                found: e.info.shape.clone(),
-            });
-            ok = false;
-        }
-        if !e.info.dtype.is_float() {
-            issues.push(PlanIssue::Dtype {
-                file: file.to_string(),
-                key: e.src_key.clone(),
-                dtype: e.info.dtype,
-            });
-            ok = false;
-        }
-        ok
-    };
     for (key, shape) in &expected {
         let required_in_ckpt = CKPT_DIT_REQUIRED.contains(&key.as_str());
         let (file, fname, entry) = if let Some(e) = ck_dit.get(key) {
             if let Some(b) = base_dit.get(key) {
-                ignored.push(IgnoredTensor {
+                p.ignored.push(IgnoredTensor {
                     file: FileRole::Base,
                     key: b.src_key.clone(),
                     shape: b.info.shape.clone(),
                     reason: "replaced by the checkpoint's tensor".into(),
                 });
             }
-            (FileRole::Checkpoint, &cname, e)
+            (FileRole::Checkpoint, &p.cname, e)
         } else if required_in_ckpt {
-            issues.push(PlanIssue::Missing {
-                file: cname.clone(),
+            p.issues.push(PlanIssue::Missing {
+                file: p.cname.clone(),
                 key: format!("{ck_prefix}{key}"),
                 expected: shape.clone(),
             });
             continue;
         } else if let Some(e) = base_dit.get(key) {
-            (FileRole::Base, &bname, e)
+            (FileRole::Base, &p.bname, e)
         } else {
-            issues.push(PlanIssue::Missing {
-                file: bname.clone(),
+            p.issues.push(PlanIssue::Missing {
+                file: p.bname.clone(),
                 key: key.clone(),
                 expected: shape.clone(),
             });
             continue;
         };
-        check(&mut issues, fname, entry, shape);
+        check(&mut p.issues, fname, entry, shape);
         dit.insert(
             key.clone(),
             DitTensorPlan {
@@ -692,40 +782,51 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             },
         );
     }
-    for (k, e) in &base_dit {
+    for (k, e) in base_dit {
         if !expected.contains_key(k) {
-            issues.push(PlanIssue::Unexpected {
-                file: bname.clone(),
+            p.issues.push(PlanIssue::Unexpected {
+                file: p.bname.clone(),
                 key: e.src_key.clone(),
                 found: e.info.shape.clone(),
             });
         }
     }
-    for (k, e) in &ck_dit {
+    for (k, e) in ck_dit {
         if !expected.contains_key(k) {
-            issues.push(PlanIssue::Unexpected {
-                file: cname.clone(),
+            p.issues.push(PlanIssue::Unexpected {
+                file: p.cname.clone(),
                 key: e.src_key.clone(),
                 found: e.info.shape.clone(),
             });
         }
     }
+    (expected, dit)
+}
 
-    // ---- LoRA pairs
+/// LoRA pairs: one for each target module of each block, attached to its weight's plan.
+fn plan_lora(
+    p: &mut Planner,
+    lora_cfg: Option<&LoraConfig>,
+    dit_cfg: &DitConfig,
+    expected: &BTreeMap<String, Vec<usize>>,
+    ck: &CheckpointParts,
+    dit: &mut BTreeMap<String, DitTensorPlan>,
+) {
+    let (ck_lora, ck_prefix) = (&ck.lora, ck.dit_prefix);
     let mut wanted_modules: BTreeSet<String> = BTreeSet::new();
     if let Some(lc) = &lora_cfg {
         for i in 0..dit_cfg.num_layers {
             for m in lora_modules(i, &lc.targets) {
                 let wkey = format!("{m}.weight");
                 let Some(wshape) = expected.get(&wkey) else {
-                    issues.push(PlanIssue::Config {
+                    p.issues.push(PlanIssue::Config {
                         field: "lora.targets".into(),
                         reason: format!("target module `{m}` has no weight `{wkey}` in the DiT"),
                     });
                     continue;
                 };
                 let &[out, inp] = wshape.as_slice() else {
-                    issues.push(PlanIssue::Config {
+                    p.issues.push(PlanIssue::Config {
                         field: "lora.targets".into(),
                         reason: format!(
                             "target module `{m}` has a weight of shape {}, not a matrix",
@@ -742,13 +843,13 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
                 let b = pair.and_then(|p| p.b.as_ref());
                 for (half, e, exp) in [("lora_A", a, &ea), ("lora_B", b, &eb)] {
                     match e {
-                        None => issues.push(PlanIssue::Missing {
-                            file: cname.clone(),
+                        None => p.issues.push(PlanIssue::Missing {
+                            file: p.cname.clone(),
                             key: format!("{ck_prefix}{m}.{half}.default.weight"),
                             expected: exp.to_vec(),
                         }),
                         Some(e) => {
-                            check(&mut issues, &cname, e, exp);
+                            check(&mut p.issues, &p.cname, e, exp);
                         }
                     }
                 }
@@ -769,20 +870,23 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
             }
         }
     }
-    for (m, p) in &ck_lora {
+    for (m, pair) in ck_lora {
         if !wanted_modules.contains(m) {
-            for e in [&p.a, &p.b].into_iter().flatten() {
-                issues.push(PlanIssue::Unexpected {
-                    file: cname.clone(),
+            for e in [&pair.a, &pair.b].into_iter().flatten() {
+                p.issues.push(PlanIssue::Unexpected {
+                    file: p.cname.clone(),
                     key: e.src_key.clone(),
                     found: e.info.shape.clone(),
                 });
             }
         }
     }
+}
 
-    // ---- VAEs
-    let vexp = vae_expected(&vae_cfg);
+/// The three VAEs, each checked against the expected Wan VAE tensors.
+fn plan_vaes(p: &mut Planner, vae_cfg: &VaeConfig, ck: &CheckpointParts) -> Vec<VaePlan> {
+    let ck_vae = &ck.vae;
+    let vexp = vae_expected(vae_cfg);
     let mut vaes = Vec::new();
     let empty = BTreeMap::new();
     for role in VaeRole::ALL {
@@ -792,15 +896,15 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         for (k, ex) in &vexp {
             match present.get(k) {
                 None if ex.optional => {}
-                None => issues.push(PlanIssue::Missing {
-                    file: cname.clone(),
+                None => p.issues.push(PlanIssue::Missing {
+                    file: p.cname.clone(),
                     key: format!("{prefix}{k}"),
                     expected: ex.shape.clone(),
                 }),
                 Some(e) => {
-                    check(&mut issues, &cname, e, &ex.shape);
+                    check(&mut p.issues, &p.cname, e, &ex.shape);
                     if ex.kind == VaeTensorKind::Unused {
-                        ignored.push(IgnoredTensor {
+                        p.ignored.push(IgnoredTensor {
                             file: FileRole::Checkpoint,
                             key: e.src_key.clone(),
                             shape: e.info.shape.clone(),
@@ -824,8 +928,8 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         }
         for (k, e) in present {
             if !vexp.contains_key(k) {
-                issues.push(PlanIssue::Unexpected {
-                    file: cname.clone(),
+                p.issues.push(PlanIssue::Unexpected {
+                    file: p.cname.clone(),
                     key: e.src_key.clone(),
                     found: e.info.shape.clone(),
                 });
@@ -833,18 +937,31 @@ pub fn plan(base: &Index, ckpt: &Index, config: Option<&Config>) -> Result<Model
         }
         vaes.push(VaePlan { role, prefix, tensors });
     }
+    vaes
+}
 
-    if !issues.is_empty() {
-        return Err(CheckpointError::Plan(issues));
+/// Check a found tensor against the expected shape and for a float dtype; problems are
+/// collected. Returns whether it passed.
+fn check(issues: &mut Vec<PlanIssue>, file: &str, e: &Entry, shape: &[usize]) -> bool {
+    let mut ok = true;
+    if e.info.shape != shape {
+        issues.push(PlanIssue::Shape {
+            file: file.to_string(),
+            key: e.src_key.clone(),
+            expected: shape.to_vec(),
+            found: e.info.shape.clone(),
+        });
+        ok = false;
     }
-    Ok(ModelPlan {
-        config: model_cfg,
-        dit_layout,
-        ckpt_dit_prefix: ck_prefix.to_string(),
-        dit,
-        vaes,
-        ignored,
-    })
+    if !e.info.dtype.is_float() {
+        issues.push(PlanIssue::Dtype {
+            file: file.to_string(),
+            key: e.src_key.clone(),
+            dtype: e.info.dtype,
+        });
+        ok = false;
+    }
+    ok
 }
 
 fn need(issues: &mut Vec<PlanIssue>, field: &str, given: Option<usize>, inferred: Option<usize>) -> usize {

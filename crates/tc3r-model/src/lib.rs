@@ -15,7 +15,7 @@ pub mod weights;
 pub use dit::{Dit, DitConfig, DitTrace};
 pub use error::{ModelError, Result};
 pub use model::{Forward, ModelSources, Trace, TrackModel};
-pub use source::{HostTensor, LoraPair, Prefixed, WeightSource};
+pub use source::{HostTensor, LoraPair, VarBuilder, WeightSource};
 pub use tally::Tally;
 pub use vae::{Decoder, Encoder, Vae, VaeConfig};
 pub use weights::{host_tensor, read_null_context};

@@ -1,10 +1,13 @@
-//! What the networks read their weights from: a key -> host tensor source, scoped by prefix.
-//! The checkpoint loader ([`crate::checkpoint`]) implements it for the released files; tests may
-//! implement it over anything.
+//! What the networks read their weights from: the one source trait, [`WeightSource`]
+//! (key -> host tensor, with the LoRA pair to merge), and the one way to scope it by a key
+//! prefix, [`VarBuilder`] (in the spirit of candle's: `vb.pp("blocks").pp(0)`, shape-checked
+//! reads). The checkpoint ([`crate::checkpoint::Weights`]) implements the trait for the
+//! released files; tests may implement it over anything.
 
 use std::borrow::Cow;
 
 use tc3r_gpu::{Backend, DType};
+use tc3r_weights::{merge_lora_f32, RawTensor};
 
 use crate::error::{ModelError, Result};
 
@@ -16,7 +19,40 @@ pub struct HostTensor<'a> {
     pub bytes: Cow<'a, [u8]>,
 }
 
-impl HostTensor<'_> {
+impl<'a> HostTensor<'a> {
+    /// A stored tensor as the backends hold it: f32, f16 and bf16 as stored (bytes still
+    /// borrowed), f64 narrowed to f32; other dtypes are refused.
+    pub fn from_raw(t: RawTensor<'a>) -> Result<HostTensor<'a>> {
+        match t.dtype {
+            DType::F32 | DType::F16 | DType::BF16 => Ok(HostTensor {
+                dtype: t.dtype,
+                shape: t.shape,
+                bytes: t.bytes,
+            }),
+            DType::F64 => Ok(HostTensor::from_f32(t.shape.clone(), &t.to_f32_vec()?)),
+            other => Err(ModelError::Weights(format!(
+                "tensor `{}` has dtype {other:?}; weights must be floating point",
+                t.key
+            ))),
+        }
+    }
+
+    /// Element count.
+    pub fn numel(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    /// The same bytes seen as a [`RawTensor`] named `key` (for the file-format helpers,
+    /// e.g. [`merge_lora_f32`]).
+    pub fn as_raw(&self, key: &str) -> RawTensor<'_> {
+        RawTensor {
+            key: key.to_string(),
+            dtype: self.dtype,
+            shape: self.shape.clone(),
+            bytes: Cow::Borrowed(&self.bytes),
+        }
+    }
+
     /// Values widened to f32.
     pub fn to_f32(&self) -> Result<Vec<f32>> {
         tc3r_dtype::to_f32_vec(self.dtype, &self.bytes)
@@ -101,7 +137,8 @@ pub trait WeightSource {
     }
 }
 
-/// Fetch `key` and check its shape (ignoring size-1 axes is NOT done: shapes must match).
+/// Fetch `key` and check its shape (size-1 axes are not ignored: shapes must match).
+/// [`VarBuilder::get`] is this under its prefix.
 pub fn expect<'a, S: WeightSource + ?Sized>(src: &'a S, key: &str, shape: &[usize]) -> Result<HostTensor<'a>> {
     let t = src.tensor(key)?;
     if t.shape != shape {
@@ -129,23 +166,122 @@ pub fn expect_numel<'a, S: WeightSource + ?Sized>(src: &'a S, key: &str, shape: 
     Ok(t)
 }
 
-/// A source seen through a key prefix.
-pub struct Prefixed<'s, S: ?Sized> {
-    pub inner: &'s S,
-    pub prefix: String,
+/// A prefix-scoped, shape-checking view of a [`WeightSource`]: `vb.pp("blocks").pp(0)`
+/// addresses `blocks.0.*`. Cheap to clone. It is itself a [`WeightSource`] (keys relative
+/// to its prefix), so a network loader takes `&dyn WeightSource` and is handed a view.
+#[derive(Clone)]
+pub struct VarBuilder<'a> {
+    src: &'a dyn WeightSource,
+    prefix: String,
 }
 
-impl<S: WeightSource + ?Sized> WeightSource for Prefixed<'_, S> {
+impl<'a> VarBuilder<'a> {
+    /// The whole of `src`, no prefix.
+    pub fn new(src: &'a dyn WeightSource) -> VarBuilder<'a> {
+        VarBuilder {
+            src,
+            prefix: String::new(),
+        }
+    }
+
+    /// Push a prefix: `vb.pp("blocks").pp(0)` addresses `blocks.0.*`.
+    pub fn pp(&self, s: impl ToString) -> VarBuilder<'a> {
+        VarBuilder {
+            src: self.src,
+            prefix: self.full_key(&s.to_string()),
+        }
+    }
+
+    /// The prefix, without the trailing dot (empty at the root).
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The key of `name` under this prefix, in the underlying source.
+    pub fn full_key(&self, name: &str) -> String {
+        if self.prefix.is_empty() {
+            name.to_string()
+        } else {
+            format!("{}.{name}", self.prefix)
+        }
+    }
+
+    /// Whether the source has `name` under this prefix.
+    pub fn contains(&self, name: &str) -> bool {
+        self.src.contains(&self.full_key(name))
+    }
+
+    /// The tensor `name`, whatever its shape.
+    pub fn get_unchecked(&self, name: &str) -> Result<HostTensor<'a>> {
+        self.src.tensor(&self.full_key(name))
+    }
+
+    /// The tensor `name`, checked against `shape`. For a weight with a LoRA pair this is
+    /// the *unmerged* base weight; see [`Self::lora`].
+    pub fn get(&self, name: &str, shape: &[usize]) -> Result<HostTensor<'a>> {
+        expect(self.src, &self.full_key(name), shape)
+    }
+
+    /// The tensor `name` with any shape of `shape`'s element count, reshaped to `shape`
+    /// (e.g. `[C, 1, 1, 1]` gammas as `[C]`).
+    pub fn get_numel(&self, name: &str, shape: &[usize]) -> Result<HostTensor<'a>> {
+        expect_numel(self.src, &self.full_key(name), shape)
+    }
+
+    /// A 2-D conv kernel `[O, C, kh, kw]` for one frame: a causal 3-D kernel
+    /// `[O, C, kt, kh, kw]` gives its last temporal slice, a 2-D kernel comes as stored.
+    pub fn get_conv2d(&self, name: &str, shape: &[usize; 4]) -> Result<HostTensor<'static>> {
+        let key = self.full_key(name);
+        let t = self.src.tensor(&key)?;
+        let s = &t.shape;
+        let found4: Vec<usize> = match s.len() {
+            5 => vec![s[0], s[1], s[3], s[4]],
+            _ => s.clone(),
+        };
+        if found4 != shape {
+            return Err(ModelError::WeightShape {
+                key,
+                expected: shape.to_vec(),
+                found: t.shape.clone(),
+            });
+        }
+        Ok(t.last_temporal_slice())
+    }
+
+    /// The LoRA pair to merge into `name`, if any.
+    pub fn lora(&self, name: &str) -> Result<Option<LoraPair<'a>>> {
+        self.src.lora(&self.full_key(name))
+    }
+
+    /// Hint that `name` (and its LoRA pair) has been uploaded; see [`WeightSource::release`].
+    pub fn release(&self, name: &str) {
+        self.src.release(&self.full_key(name))
+    }
+
+    /// The weight with its LoRA pair merged on the CPU (`W + scale * B @ A`, f64
+    /// accumulation), as f32, checked against `shape`. Fine for small models and tests; the
+    /// runtime merges on the device.
+    pub fn get_merged_f32(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
+        let key = self.full_key(name);
+        let w = self.get(name, shape)?;
+        Ok(match self.lora(name)? {
+            None => w.as_raw(&key).to_f32_vec()?,
+            Some(l) => merge_lora_f32(&w.as_raw(&key), &l.a.as_raw(&key), &l.b.as_raw(&key), l.scale)?,
+        })
+    }
+}
+
+impl WeightSource for VarBuilder<'_> {
     fn tensor(&self, key: &str) -> Result<HostTensor<'_>> {
-        self.inner.tensor(&format!("{}{key}", self.prefix))
+        self.get_unchecked(key)
     }
     fn contains(&self, key: &str) -> bool {
-        self.inner.contains(&format!("{}{key}", self.prefix))
+        VarBuilder::contains(self, key)
     }
     fn lora(&self, key: &str) -> Result<Option<LoraPair<'_>>> {
-        self.inner.lora(&format!("{}{key}", self.prefix))
+        VarBuilder::lora(self, key)
     }
     fn release(&self, key: &str) {
-        self.inner.release(&format!("{}{key}", self.prefix))
+        VarBuilder::release(self, key)
     }
 }

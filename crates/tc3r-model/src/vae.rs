@@ -5,7 +5,7 @@ use tc3r_gpu::gpu::conv2d_weight_numel;
 use tc3r_gpu::{Backend, Binary, DType, TensorLike};
 
 use crate::error::{ModelError, Result};
-use crate::source::{expect, expect_numel, HostTensor, Prefixed, WeightSource};
+use crate::source::{expect, expect_numel, HostTensor, VarBuilder, WeightSource};
 use crate::tally::Tally;
 
 /// The fixed Wan latent statistics.
@@ -531,10 +531,7 @@ impl<B: Backend> Encoder<B> {
     /// Load from a source whose keys start at `encoder.` / `conv1.` (the VAE's `model.` scope).
     pub fn load(be: &B, src: &dyn WeightSource, cfg: &VaeConfig) -> Result<Self> {
         let c = cfg.dim;
-        let e = Prefixed {
-            inner: src,
-            prefix: "encoder.".into(),
-        };
+        let e = VarBuilder::new(src).pp("encoder");
         let mut layers = Vec::new();
         for (idx, spec) in encoder_specs(cfg).into_iter().enumerate() {
             layers.push(match spec {
@@ -610,10 +607,7 @@ impl<B: Backend> Decoder<B> {
     /// Load from a source whose keys start at `decoder.` / `conv2.`.
     pub fn load(be: &B, src: &dyn WeightSource, cfg: &VaeConfig) -> Result<Self> {
         let z = cfg.z_dim;
-        let d = Prefixed {
-            inner: src,
-            prefix: "decoder.".into(),
-        };
+        let d = VarBuilder::new(src).pp("decoder");
         let dims = decoder_dims(cfg);
         let mut layers = Vec::new();
         for (idx, spec) in decoder_specs(cfg).into_iter().enumerate() {

@@ -1,61 +1,24 @@
-//! The released files as weight sources: the checkpoint's validated plan seen through the
-//! [`WeightSource`] trait, and the model built from it.
+//! The model built from the released files (the checkpoint's validated plan, a
+//! [`crate::WeightSource`]), and the null text context read from its file.
 
 use std::borrow::Cow;
 
-use crate::checkpoint::{VaeRole, VarBuilder, Weights};
-use tc3r_gpu::{Backend, DType};
+use tc3r_gpu::Backend;
 
+use crate::checkpoint::{VaeRole, Weights};
 use crate::error::{ModelError, Result};
 use crate::model::{ModelSources, TrackModel};
-use crate::source::{HostTensor, LoraPair, WeightSource};
-
-fn host(t: tc3r_weights::RawTensor<'_>) -> Result<HostTensor<'_>> {
-    match t.dtype {
-        DType::F32 | DType::F16 | DType::BF16 => Ok(HostTensor {
-            dtype: t.dtype,
-            shape: t.shape,
-            bytes: t.bytes,
-        }),
-        DType::F64 => Ok(HostTensor::from_f32(t.shape.clone(), &t.to_f32_vec()?)),
-        other => Err(ModelError::Weights(format!(
-            "tensor `{}` has dtype {other:?}; weights must be floating point",
-            t.key
-        ))),
-    }
-}
+use crate::source::HostTensor;
 
 /// A host copy of `t` a backend can hold: f32, f16 and bf16 as stored, f64 narrowed to f32;
 /// other dtypes are refused.
 pub fn host_tensor(t: tc3r_weights::RawTensor<'_>) -> Result<HostTensor<'static>> {
-    let t = host(t)?;
+    let t = HostTensor::from_raw(t)?;
     Ok(HostTensor {
         dtype: t.dtype,
         shape: t.shape,
         bytes: Cow::Owned(t.bytes.into_owned()),
     })
-}
-
-impl WeightSource for VarBuilder<'_> {
-    fn tensor(&self, key: &str) -> Result<HostTensor<'_>> {
-        host(self.get_unchecked(key)?)
-    }
-    fn contains(&self, key: &str) -> bool {
-        VarBuilder::contains(self, key)
-    }
-    fn lora(&self, key: &str) -> Result<Option<LoraPair<'_>>> {
-        Ok(match VarBuilder::lora(self, key)? {
-            None => None,
-            Some(l) => Some(LoraPair {
-                a: host(l.a)?,
-                b: host(l.b)?,
-                scale: l.scale,
-            }),
-        })
-    }
-    fn release(&self, key: &str) {
-        VarBuilder::release(self, key)
-    }
 }
 
 impl<B: Backend> TrackModel<B> {

@@ -1,15 +1,22 @@
-//! The loader the model crate uses: a validated plan plus the open files, and
-//! prefix-scoped views in the spirit of candle's `VarBuilder`.
+//! The loader the networks use: a validated plan plus the open files, seen as one
+//! [`WeightSource`] whose keys are scoped by part (`dit.<Wan key>`, `vae.<key>`,
+//! `vae_pj.<key>`, `vae_vis.<key>`), and [`Weights::dit`] / [`Weights::vae`] giving the
+//! prefix-scoped [`VarBuilder`] of each part.
 
 use std::path::Path;
 
-use tc3r_weights::{fmt_shape, merge_lora_f32, RawTensor, TensorFile, TensorSource, WeightsError};
+use tc3r_weights::{fmt_shape, RawTensor, TensorFile, TensorSource, WeightsError};
 
 use super::config::{Config, ModelConfig};
 use super::error::{CheckpointError, Result};
 use super::keys::VaeRole;
 use super::plan::{plan, FileRole, ModelPlan, SourceRef};
-use super::vae_layout::VaeTensorKind;
+use crate::error::Result as ModelResult;
+use crate::source::{HostTensor, LoraPair, VarBuilder, WeightSource};
+
+/// The scope of the DiT's tensors among the [`WeightSource`] keys of [`Weights`]
+/// (the VAEs' are [`VaeRole::name`]).
+pub const DIT_SCOPE: &str = "dit";
 
 /// A validated plan with its two sources (base DiT, TrackCraft3R checkpoint).
 pub struct Weights {
@@ -55,20 +62,12 @@ impl Weights {
 
     /// View over the DiT tensors (canonical Wan keys, e.g. `blocks.0.self_attn.q.weight`).
     pub fn dit(&self) -> VarBuilder<'_> {
-        VarBuilder {
-            w: self,
-            scope: Scope::Dit,
-            prefix: String::new(),
-        }
+        VarBuilder::new(self).pp(DIT_SCOPE)
     }
 
     /// View over one VAE (keys without prefix, e.g. `encoder.conv1.weight`).
     pub fn vae(&self, role: VaeRole) -> VarBuilder<'_> {
-        VarBuilder {
-            w: self,
-            scope: Scope::Vae(role),
-            prefix: String::new(),
-        }
+        VarBuilder::new(self).pp(role.name())
     }
 
     fn source_of(&self, src: &SourceRef) -> &dyn TensorSource {
@@ -108,180 +107,105 @@ enum Scope {
     Vae(VaeRole),
 }
 
-/// A LoRA pair for one weight: `W' = W + scale * B @ A`.
-#[derive(Debug, Clone)]
-pub struct Lora<'a> {
-    /// `[rank, in]`
-    pub a: RawTensor<'a>,
-    /// `[out, rank]`
-    pub b: RawTensor<'a>,
-    pub scale: f32,
+impl Scope {
+    /// `dit.blocks.0.x` -> (Dit, `blocks.0.x`); `vae_pj.conv2.weight` -> (Vae(Pointmap), ...).
+    fn split(key: &str) -> Option<(Scope, &str)> {
+        let (scope, rest) = key.split_once('.')?;
+        if scope == DIT_SCOPE {
+            return Some((Scope::Dit, rest));
+        }
+        let role = VaeRole::ALL.into_iter().find(|r| r.name() == scope)?;
+        Some((Scope::Vae(role), rest))
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Scope::Dit => DIT_SCOPE,
+            Scope::Vae(r) => r.name(),
+        }
+    }
 }
 
-/// Prefix-scoped view of the planned tensors. Cheap to clone.
-#[derive(Clone)]
-pub struct VarBuilder<'a> {
-    w: &'a Weights,
-    scope: Scope,
-    prefix: String,
-}
-
-impl<'a> VarBuilder<'a> {
-    /// Push a prefix: `vb.pp("blocks").pp(0)` addresses `blocks.0.*`.
-    pub fn pp(&self, s: impl ToString) -> VarBuilder<'a> {
-        let s = s.to_string();
-        let prefix = if self.prefix.is_empty() {
-            s
-        } else {
-            format!("{}.{s}", self.prefix)
-        };
-        VarBuilder {
-            w: self.w,
-            scope: self.scope,
-            prefix,
+impl Weights {
+    fn lookup(&self, scope: Scope, key: &str) -> Option<&SourceRef> {
+        match scope {
+            Scope::Dit => self.plan.dit.get(key).map(|t| &t.source),
+            Scope::Vae(r) => self.plan.vae(r).tensors.get(key).map(|t| &t.source),
         }
     }
 
-    pub fn prefix(&self) -> &str {
-        &self.prefix
+    /// The part and the key within it, or why `key` is not in the plan.
+    fn scoped<'k>(&self, key: &'k str) -> Result<(Scope, &'k str)> {
+        Scope::split(key).ok_or_else(|| CheckpointError::NotInPlan {
+            key: key.to_string(),
+            hint: format!(
+                " (keys start with one of {DIT_SCOPE}, {})",
+                VaeRole::ALL.map(|r| r.name()).join(", ")
+            ),
+        })
     }
 
-    /// The full canonical key of `name` under this prefix.
-    pub fn full_key(&self, name: &str) -> String {
-        if self.prefix.is_empty() {
-            name.to_string()
-        } else {
-            format!("{}.{name}", self.prefix)
-        }
-    }
-
-    fn scope_name(&self) -> String {
-        match self.scope {
-            Scope::Dit => "dit".into(),
-            Scope::Vae(r) => r.name().into(),
-        }
-    }
-
-    fn lookup(&self, key: &str) -> Option<(&'a SourceRef, Option<VaeTensorKind>)> {
-        let plan = &self.w.plan;
-        match self.scope {
-            Scope::Dit => plan.dit.get(key).map(|t| (&t.source, None)),
-            Scope::Vae(r) => plan.vae(r).tensors.get(key).map(|t| (&t.source, Some(t.kind))),
-        }
-    }
-
-    fn not_in_plan(&self, key: &str) -> CheckpointError {
+    fn not_in_plan(scope: Scope, key: &str) -> CheckpointError {
         CheckpointError::NotInPlan {
             key: key.to_string(),
-            hint: format!(" ({} weights)", self.scope_name()),
+            hint: format!(" ({} weights)", scope.name()),
         }
     }
 
-    /// Whether the plan has `name` under this prefix.
-    pub fn contains(&self, name: &str) -> bool {
-        self.lookup(&self.full_key(name)).is_some()
-    }
-
-    /// Stored shape of `name`, if planned.
-    pub fn shape(&self, name: &str) -> Option<&'a [usize]> {
-        self.lookup(&self.full_key(name)).map(|(s, _)| s.shape.as_slice())
-    }
-
-    /// Where `name` comes from.
-    pub fn source(&self, name: &str) -> Option<&'a SourceRef> {
-        self.lookup(&self.full_key(name)).map(|(s, _)| s)
-    }
-
-    /// The stored tensor (bytes borrowed from the map), checked against `shape`.
-    /// For DiT weights with a LoRA pair this is the *unmerged* base weight; see [`Self::lora`].
-    pub fn get(&self, name: &str, shape: &[usize]) -> Result<RawTensor<'a>> {
-        let key = self.full_key(name);
-        let (src, _) = self.lookup(&key).ok_or_else(|| self.not_in_plan(&key))?;
-        if src.shape != shape {
-            return Err(WeightsError::ShapeMismatch {
-                key,
-                expected: shape.to_vec(),
-                found: src.shape.clone(),
-            }
-            .into());
-        }
-        let mut t = self.w.read(src)?;
-        t.key = key;
+    /// The stored tensor behind `key` of `scope`, named by that key.
+    fn read_planned(&self, scope: Scope, key: &str) -> Result<RawTensor<'_>> {
+        let src = self.lookup(scope, key).ok_or_else(|| Self::not_in_plan(scope, key))?;
+        let mut t = self.read(src)?;
+        t.key = key.to_string();
         Ok(t)
     }
+}
 
-    /// The stored tensor without a shape check.
-    pub fn get_unchecked(&self, name: &str) -> Result<RawTensor<'a>> {
-        let key = self.full_key(name);
-        let (src, _) = self.lookup(&key).ok_or_else(|| self.not_in_plan(&key))?;
-        let mut t = self.w.read(src)?;
-        t.key = key;
-        Ok(t)
+impl WeightSource for Weights {
+    fn tensor(&self, key: &str) -> ModelResult<HostTensor<'_>> {
+        let (scope, key) = self.scoped(key)?;
+        HostTensor::from_raw(self.read_planned(scope, key)?)
     }
 
-    /// A 2-D conv kernel `[O, C, kh, kw]` for one frame: causal 3-D kernels give their last
-    /// temporal slice, plain 2-D kernels come as stored. `shape` is the 4-D shape expected.
-    pub fn get_conv2d(&self, name: &str, shape: &[usize; 4]) -> Result<RawTensor<'a>> {
-        let key = self.full_key(name);
-        let (src, _) = self.lookup(&key).ok_or_else(|| self.not_in_plan(&key))?;
-        let found4: Vec<usize> = match src.shape.len() {
-            5 => vec![src.shape[0], src.shape[1], src.shape[3], src.shape[4]],
-            _ => src.shape.clone(),
-        };
-        if found4 != shape {
-            return Err(WeightsError::ShapeMismatch {
-                key,
-                expected: shape.to_vec(),
-                found: src.shape.clone(),
-            }
-            .into());
-        }
-        let mut t = self.w.read(src)?;
-        t.key = key;
-        Ok(t.causal_last_slice()?)
+    fn contains(&self, key: &str) -> bool {
+        Scope::split(key).is_some_and(|(scope, key)| self.lookup(scope, key).is_some())
     }
 
-    /// The LoRA pair merged into `name` (`x.weight` or module path `x`), or `None`.
-    pub fn lora(&self, name: &str) -> Result<Option<Lora<'a>>> {
-        if self.scope != Scope::Dit {
+    /// The DiT's LoRA pair merged into `key` (`x.weight` or the module path `x`); the VAEs
+    /// have none.
+    fn lora(&self, key: &str) -> ModelResult<Option<LoraPair<'_>>> {
+        let (scope, key) = self.scoped(key)?;
+        if scope != Scope::Dit {
             return Ok(None);
         }
-        let mut key = self.full_key(name);
+        let mut key = key.to_string();
         if !key.ends_with(".weight") {
             key.push_str(".weight");
         }
-        let t = self.w.plan.dit.get(&key).ok_or_else(|| self.not_in_plan(&key))?;
+        let t = self.plan.dit.get(&key).ok_or_else(|| Self::not_in_plan(scope, &key))?;
         match &t.lora {
             None => Ok(None),
-            Some(l) => Ok(Some(Lora {
-                a: self.w.read(&l.a)?,
-                b: self.w.read(&l.b)?,
+            Some(l) => Ok(Some(LoraPair {
+                a: HostTensor::from_raw(self.read(&l.a)?)?,
+                b: HostTensor::from_raw(self.read(&l.b)?)?,
                 scale: l.scale,
             })),
         }
     }
 
-    /// Hint that `name` (and its LoRA pair, if any) has been uploaded: a memory-mapped file
-    /// hands those pages back to the OS ([`TensorSource::release`]). Unknown names are ignored.
-    pub fn release(&self, name: &str) {
-        let key = self.full_key(name);
-        let Some((src, _)) = self.lookup(&key) else {
+    /// Hint that `key` (and its LoRA pair, if any) has been uploaded: a memory-mapped file
+    /// hands those pages back to the OS ([`TensorSource::release`]). Unknown keys are ignored.
+    fn release(&self, key: &str) {
+        let Some((scope, key)) = Scope::split(key) else {
             return;
         };
-        self.w.source_of(src).release(&src.key);
-        if let (Scope::Dit, Some(Some(l))) = (self.scope, self.w.plan.dit.get(&key).map(|t| t.lora.as_ref())) {
-            self.w.source_of(&l.a).release(&l.a.key);
-            self.w.source_of(&l.b).release(&l.b.key);
-        }
-    }
-
-    /// The weight with its LoRA pair merged on the CPU (`W + scale * B @ A`, f64 accumulation),
-    /// as f32. Fine for small models and tests; the runtime should merge on the device.
-    pub fn get_merged_f32(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
-        let w = self.get(name, shape)?;
-        match self.lora(name)? {
-            None => Ok(w.to_f32_vec()?),
-            Some(l) => Ok(merge_lora_f32(&w, &l.a, &l.b, l.scale)?),
+        let Some(src) = self.lookup(scope, key) else {
+            return;
+        };
+        self.source_of(src).release(&src.key);
+        if let (Scope::Dit, Some(Some(l))) = (scope, self.plan.dit.get(key).map(|t| t.lora.as_ref())) {
+            self.source_of(&l.a).release(&l.a.key);
+            self.source_of(&l.b).release(&l.b.key);
         }
     }
 }

@@ -2,12 +2,12 @@
 //! networks. `tc3r-weights` reads the file formats; this module knows the architecture:
 //! the key layouts (original Wan, diffusers, the checkpoint's `pipe.*` prefixes), the
 //! expected tensor shapes of the DiT and the Wan VAE, the LoRA targets, config.json, and
-//! the validated load plan with its loader.
+//! the validated load plan with its loader ([`Weights`], a [`crate::WeightSource`] whose
+//! parts are scoped with [`crate::VarBuilder`]).
 //!
 //! ```no_run
 //! # fn main() -> tc3r_model::Result<()> {
 //! use tc3r_model::checkpoint::{Config, VaeRole, Weights};
-//! use tc3r_model::WeightSource;
 //! let cfg = Config::from_file("config.json")?;
 //! let w = Weights::open("diffusion_pytorch_model.safetensors", "model.safetensors", Some(&cfg))?;
 //! let c = &w.config().dit;
@@ -28,7 +28,7 @@ pub mod vae_layout;
 pub use config::{Config, DitConfig, LoraConfig, ModelConfig, ResizeMode, VaeConfig};
 pub use error::{CheckpointError, PlanIssue, Result};
 pub use keys::{diffusers_to_wan, VaeRole};
-pub use loader::{Lora, VarBuilder, Weights};
+pub use loader::{Weights, DIT_SCOPE};
 pub use plan::{
     dit_expected, plan, DitLayout, DitTensorPlan, FileRole, IgnoredTensor, LoraPlan, ModelPlan, SourceRef, VaePlan,
     VaeTensorPlan, WeightBytes,

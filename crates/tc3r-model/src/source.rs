@@ -245,7 +245,14 @@ impl<'a> VarBuilder<'a> {
                 found: t.shape.clone(),
             });
         }
-        Ok(t.last_temporal_slice())
+        // the checked slicing of the file-format crate: a kernel whose bytes do not match
+        // its shape, or with a temporal size 0, is an error, not a panic
+        let s = t.as_raw(&key).causal_last_slice()?.into_owned();
+        Ok(HostTensor {
+            dtype: s.dtype,
+            shape: s.shape,
+            bytes: s.bytes,
+        })
     }
 
     /// The LoRA pair to merge into `name`, if any.

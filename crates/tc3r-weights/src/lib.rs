@@ -10,7 +10,7 @@
 //! for (key, info) in &f.index().tensors {
 //!     println!("{key}: {} {:?}", info.dtype, info.shape);
 //! }
-//! let t = f.raw("pipe.dit.patch_embedding.weight")?; // bytes borrowed from the map
+//! let t = f.raw("encoder.conv1.weight")?; // bytes borrowed from the map
 //! let v = t.to_f32_vec()?;
 //! # let _ = v; Ok(()) }
 //! ```

@@ -4,16 +4,16 @@
 use tc3r_gpu::gpu::conv2d_weight_numel;
 use tc3r_gpu::{Backend, Binary, DType, TensorLike};
 
-use crate::source::{expect, expect_numel, HostTensor, Prefixed, WeightSource};
+use crate::error::{ModelError, Result};
+use crate::source::{expect, expect_numel, HostTensor, VarBuilder, WeightSource};
 use crate::tally::Tally;
-use crate::{ModelError, Result};
 
 /// The fixed Wan latent statistics.
-pub use tc3r_weights::config::{WAN_LATENTS_MEAN as LATENTS_MEAN, WAN_LATENTS_STD as LATENTS_STD};
+pub use crate::checkpoint::config::{WAN_LATENTS_MEAN as LATENTS_MEAN, WAN_LATENTS_STD as LATENTS_STD};
 
-/// VAE sizes: the one definition, resolved by the planner of `tc3r-weights` (the same for
+/// VAE sizes: the one definition, resolved by the planner of [`crate::checkpoint`] (the same for
 /// all three VAEs).
-pub use tc3r_weights::VaeConfig;
+pub use crate::checkpoint::VaeConfig;
 
 struct Conv<B: Backend> {
     w: B::Tensor,
@@ -531,10 +531,7 @@ impl<B: Backend> Encoder<B> {
     /// Load from a source whose keys start at `encoder.` / `conv1.` (the VAE's `model.` scope).
     pub fn load(be: &B, src: &dyn WeightSource, cfg: &VaeConfig) -> Result<Self> {
         let c = cfg.dim;
-        let e = Prefixed {
-            inner: src,
-            prefix: "encoder.".into(),
-        };
+        let e = VarBuilder::new(src).pp("encoder");
         let mut layers = Vec::new();
         for (idx, spec) in encoder_specs(cfg).into_iter().enumerate() {
             layers.push(match spec {
@@ -610,10 +607,7 @@ impl<B: Backend> Decoder<B> {
     /// Load from a source whose keys start at `decoder.` / `conv2.`.
     pub fn load(be: &B, src: &dyn WeightSource, cfg: &VaeConfig) -> Result<Self> {
         let z = cfg.z_dim;
-        let d = Prefixed {
-            inner: src,
-            prefix: "decoder.".into(),
-        };
+        let d = VarBuilder::new(src).pp("decoder");
         let dims = decoder_dims(cfg);
         let mut layers = Vec::new();
         for (idx, spec) in decoder_specs(cfg).into_iter().enumerate() {

@@ -4,7 +4,7 @@ use std::io::Write;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use trackcraft3r::internals::{gpu, io, model, track, weights};
+use trackcraft3r::internals::{checkpoint, gpu, io, model, track, weights};
 
 use crate::{AlignArg, VariantArg};
 
@@ -65,8 +65,8 @@ pub fn inspect(
         println!("(give a base DiT and a TrackCraft3R checkpoint together to see the model plan)");
         return Ok(());
     };
-    let cfg = config.map(weights::Config::from_file).transpose()?;
-    let w = weights::Weights::open(&b, &c, cfg.as_ref())?;
+    let cfg = config.map(checkpoint::Config::from_file).transpose()?;
+    let w = checkpoint::Weights::open(&b, &c, cfg.as_ref())?;
     let mc = w.config();
     println!("model config:\n{}", weights::serde_json::to_string_pretty(mc)?);
     let settings = match config {
@@ -98,7 +98,7 @@ pub fn inspect(
 /// mode the tracker would choose (`requested`, or resident when it fits, else streamed);
 /// an error naming the smallest possible peak when nothing fits.
 fn print_memory_plan(
-    mc: &weights::ModelConfig,
+    mc: &checkpoint::ModelConfig,
     height: usize,
     width: usize,
     frames: usize,

@@ -8,10 +8,11 @@ use std::time::{Duration, Instant};
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
+use tc3r_model::checkpoint::{Config, ModelConfig, Weights};
 use tc3r_model::{HostTensor, TrackModel, WeightsMode};
 use tc3r_track::resize::{self, ResizeMode};
 use tc3r_track::{auto_stride, interleaved_runs, track_video, RunOptions, Settings, TrackError};
-use tc3r_weights::{Config, ModelConfig, TensorFile, TensorSource, Weights};
+use tc3r_weights::{TensorFile, TensorSource};
 
 use crate::{Clip, Error};
 

@@ -233,10 +233,10 @@ fn cancel_token_stops_between_clips_and_inside_the_model() {
 /// The model's cancel check runs before each encoder, each DiT block and each decoder.
 #[test]
 fn model_checks_cancel_between_stages_and_blocks() {
+    use trackcraft3r::internals::checkpoint::{Config, Weights};
     use trackcraft3r::internals::gpu::cpu::CpuBackend;
     use trackcraft3r::internals::gpu::{Backend, TensorLike};
     use trackcraft3r::internals::model::{read_null_context, ModelError, TrackModel};
-    use trackcraft3r::internals::weights::{Config, Weights};
 
     let g = golden();
     let cfg = Config::from_file(g.join("config.json")).unwrap();
@@ -283,12 +283,12 @@ fn model_checks_cancel_between_stages_and_blocks() {
 /// before anything is loaded, when neither fits.
 #[test]
 fn a_memory_budget_chooses_streamed_weights_only_when_needed() {
-    use trackcraft3r::internals::{gpu, model, track, weights};
+    use trackcraft3r::internals::{checkpoint, gpu, model, track};
     use trackcraft3r::WeightsMode;
     type G = gpu::gpu::GpuBackend;
     let g = golden();
-    let cfg = weights::Config::from_file(g.join("config.json")).unwrap();
-    let w = weights::Weights::open(
+    let cfg = checkpoint::Config::from_file(g.join("config.json")).unwrap();
+    let w = checkpoint::Weights::open(
         g.join("base_dit.safetensors"),
         g.join("trackcraft3r.safetensors"),
         Some(&cfg),

@@ -1,16 +1,15 @@
 use std::path::PathBuf;
 
-use tc3r_weights::{
-    plan, Config, DType, DitLayout, FileRole, Index, RawTensor, TensorFile, VaeRole, VaeTensorKind, Weights,
-    WeightsError,
-};
+use tc3r_model::checkpoint::{plan, CheckpointError, Config, DitLayout, FileRole, VaeRole, VaeTensorKind, Weights};
+use tc3r_model::HostTensor;
+use tc3r_weights::{DType, Index, RawTensor, TensorFile};
 
 fn golden(rel: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/golden")).join(rel)
 }
 
 fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("tc3r-weights-{}-{name}", std::process::id()));
+    let d = std::env::temp_dir().join(format!("tc3r-model-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
@@ -63,7 +62,7 @@ fn check_tiny(case: &str) {
     let dit = w.dit();
     for (k, t) in &p.dit {
         let r = dit.get(k, &t.source.shape).unwrap();
-        assert_eq!(r.to_f32_vec().unwrap().len(), r.numel());
+        assert_eq!(r.to_f32().unwrap().len(), r.numel());
         if t.lora.is_some() {
             let l = dit.lora(k).unwrap().unwrap();
             assert_eq!(l.a.shape[0], 4);
@@ -76,7 +75,7 @@ fn check_tiny(case: &str) {
         for (k, t) in &w.plan().vae(role).tensors {
             let r = vb.get(k, &t.source.shape).unwrap();
             if t.kind == VaeTensorKind::CausalConv3d && r.shape.len() == 5 {
-                let s = r.causal_last_slice().unwrap();
+                let s = r.last_temporal_slice();
                 assert_eq!(s.numel() * r.shape[2], r.numel());
             }
         }
@@ -90,8 +89,8 @@ fn check_tiny(case: &str) {
         .vae(VaeRole::Rgb)
         .get("encoder.conv1.weight", &[8, 3, 3, 3, 3])
         .unwrap();
-    let fv = full.to_f32_vec().unwrap();
-    let kv = k.to_f32_vec().unwrap();
+    let fv = full.to_f32().unwrap();
+    let kv = k.to_f32().unwrap();
     // [o, c, 2, y, x] of the full kernel == [o, c, y, x] of the slice
     for o in 0..8 {
         for c in 0..3 {
@@ -118,10 +117,10 @@ fn tiny_long_plans_and_loads() {
 fn lora_merge_matches_manual() {
     let w = load_case("tiny");
     let blk = w.dit().pp("blocks").pp(1);
-    let base = blk.get("cross_attn.o.weight", &[48, 48]).unwrap().to_f32_vec().unwrap();
+    let base = blk.get("cross_attn.o.weight", &[48, 48]).unwrap().to_f32().unwrap();
     let l = blk.lora("cross_attn.o").unwrap().unwrap();
-    let a = l.a.to_f32_vec().unwrap();
-    let b = l.b.to_f32_vec().unwrap();
+    let a = l.a.to_f32().unwrap();
+    let b = l.b.to_f32().unwrap();
     let merged = blk.get_merged_f32("cross_attn.o.weight", &[48, 48]).unwrap();
     for i in 0..48 {
         for j in 0..48 {
@@ -143,7 +142,7 @@ fn tiny_without_config_needs_heads_only() {
     let msg = err.to_string();
     assert!(msg.contains("dit.num_heads"), "{msg}");
     match err {
-        WeightsError::Plan(issues) => assert_eq!(issues.len(), 1, "{msg}"),
+        CheckpointError::Plan(issues) => assert_eq!(issues.len(), 1, "{msg}"),
         other => panic!("{other}"),
     }
     // with only the head count given, everything else is inferred
@@ -180,8 +179,8 @@ fn diffusers_layout_maps_to_same_tensors() {
         "condition_embedder.time_proj.weight"
     );
     for (k, t) in &wan.plan().dit {
-        let a: RawTensor = wan.dit().get(k, &t.source.shape).unwrap();
-        let b: RawTensor = dif.dit().get(k, &t.source.shape).unwrap();
+        let a: HostTensor = wan.dit().get(k, &t.source.shape).unwrap();
+        let b: HostTensor = dif.dit().get(k, &t.source.shape).unwrap();
         assert_eq!(a.dtype, b.dtype, "{k}");
         assert_eq!(a.bytes, b.bytes, "{k}");
         assert_eq!(
@@ -332,31 +331,6 @@ fn wrong_shapes_and_extras_are_reported() {
 }
 
 #[test]
-fn truncated_file_fails_naming_it() {
-    let d = tmpdir("trunc");
-    let bytes = std::fs::read(golden("tiny/trackcraft3r.safetensors")).unwrap();
-    let p = d.join("truncated.safetensors");
-    std::fs::write(&p, &bytes[..bytes.len() - 1000]).unwrap();
-    let e = TensorFile::open(&p).unwrap_err();
-    assert!(matches!(e, WeightsError::InvalidSafetensors { .. }));
-    let msg = e.to_string();
-    assert!(
-        msg.contains("truncated.safetensors") && msg.contains("truncated"),
-        "{msg}"
-    );
-    // header cut short, and garbage
-    std::fs::write(&p, &bytes[..100]).unwrap();
-    assert!(TensorFile::open(&p)
-        .unwrap_err()
-        .to_string()
-        .contains("truncated.safetensors"));
-    std::fs::write(&p, b"not a safetensors file").unwrap();
-    assert!(TensorFile::open(&p).is_err());
-    std::fs::write(&p, b"").unwrap();
-    assert!(TensorFile::open(&p).is_err());
-}
-
-#[test]
 fn loader_errors_name_key_and_shapes() {
     let w = load_case("tiny");
     let e = w.dit().pp("blocks.0").get("self_attn.q.weight", &[48, 49]).unwrap_err();
@@ -368,27 +342,6 @@ fn loader_errors_name_key_and_shapes() {
     let e = w.dit().get("nope.weight", &[1]).unwrap_err().to_string();
     assert!(e.contains("nope.weight"), "{e}");
     assert!(w.dit().lora("time_embedding.0").unwrap().is_none());
-}
-
-#[test]
-fn manifest_index_errors() {
-    let e = Index::from_manifest_str(
-        "{\"a\": {\"x\": [1, 2]}}",
-        std::path::Path::new("m.json"),
-        "b",
-        DType::F32,
-    )
-    .unwrap_err()
-    .to_string();
-    assert!(e.contains("m.json") && e.contains("`b`"), "{e}");
-    let i = Index::from_manifest_str(
-        "{\"a\": {\"x\": {\"dtype\": \"F16\", \"shape\": [3]}}}",
-        std::path::Path::new("m.json"),
-        "a",
-        DType::F32,
-    )
-    .unwrap();
-    assert_eq!(i.get("x").unwrap().dtype, DType::F16);
 }
 
 #[test]

@@ -152,7 +152,7 @@ pub fn run_case(
     drop(fwd);
 
     let (dc, vc) = (&w.config().dit, &w.config().vae);
-    let wdtype = weight_dtype(w);
+    let wdtype = w.plan().dit_storage_dtype();
     let plan = weight_bytes::<GpuBackend>(dc, vc, wdtype, null.shape[0], mode);
     let planned_weights = plan.resident;
     let predicted = memory_estimate_for::<GpuBackend>(dc, vc, plan, f, h, wd, fb, be.max_binding_bytes());
@@ -183,16 +183,6 @@ pub fn run_case(
                    "held_peak_bytes": held_peak, "peak_bytes": run_peak.max(load_peak), "within_plan": within},
         "predicted": plan_json(&predicted),
     }))
-}
-
-/// The storage dtype of the DiT's matrices (the planner assumes one dtype for all weights).
-fn weight_dtype(w: &Weights) -> DType {
-    w.plan()
-        .dit
-        .values()
-        .map(|t| t.source.dtype)
-        .find(|d| matches!(d, DType::F16 | DType::BF16))
-        .unwrap_or(DType::F32)
 }
 
 pub fn mib(b: u64) -> f64 {

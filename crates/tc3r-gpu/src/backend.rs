@@ -126,6 +126,33 @@ pub trait Backend {
     fn tensor_bytes(numel: usize, dtype: DType) -> u64
     where
         Self: Sized;
+    /// Elements a weight `shape` uploaded with [`Backend::upload_conv2d_weight`] for `stride`
+    /// takes in this backend's layout (the memory planner's count). Default: as given.
+    fn conv2d_weight_numel(shape: &[usize], stride: usize) -> usize
+    where
+        Self: Sized,
+    {
+        let _ = stride;
+        shape.iter().product()
+    }
+    /// Elements of the scratch tensor [`Backend::attention`] allocates for these shapes when
+    /// they exceed a binding `window` of bytes (the memory planner's count). Default: none.
+    fn attention_scratch_elems(q: &[usize], k: &[usize], v: &[usize], window: u64) -> usize
+    where
+        Self: Sized,
+    {
+        let _ = (q, k, v, window);
+        0
+    }
+    /// Elements of the scratch tensor [`Backend::channel_rms_norm`] allocates for `x` beyond a
+    /// binding `window` of bytes (the memory planner's count). Default: none.
+    fn channel_rms_norm_scratch_elems(x: &[usize], window: u64) -> usize
+    where
+        Self: Sized,
+    {
+        let _ = (x, window);
+        0
+    }
     /// The most bytes one kernel binding spans (the device's storage-buffer binding limit, or
     /// the wgpu backend's test cap). Larger activations are bound in windows by ops that split
     /// their dispatches; weights must fit. The memory planner uses it to predict the split ops'

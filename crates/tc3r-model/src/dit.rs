@@ -617,7 +617,7 @@ pub fn plan_forward(
         t.free(y);
         let a = t.alloc(nd);
         let qkv = [1, n, cfg.num_heads, cfg.head_dim];
-        t.scratch(tc3r_gpu::gpu::attention_scratch_elems(&qkv, &qkv, &qkv, max_binding));
+        t.attention_scratch(&qkv, &qkv, &qkv, max_binding);
         t.free(qk[0]);
         t.free(qk[1]);
         t.free(v);

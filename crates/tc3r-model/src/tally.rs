@@ -12,6 +12,8 @@ pub struct Tally {
     peak: u64,
     largest: u64,
     bytes: fn(usize, DType) -> u64,
+    attention_scratch: fn(&[usize], &[usize], &[usize], u64) -> usize,
+    norm_scratch: fn(&[usize], u64) -> usize,
 }
 
 impl Tally {
@@ -22,6 +24,8 @@ impl Tally {
             peak: 0,
             largest: 0,
             bytes: B::tensor_bytes,
+            attention_scratch: B::attention_scratch_elems,
+            norm_scratch: B::channel_rms_norm_scratch_elems,
         }
     }
     /// Count a new f32 tensor of `elems` elements; returns its bytes (for [`Tally::free`]).
@@ -46,6 +50,18 @@ impl Tally {
             let s = self.alloc(elems);
             self.free(s);
         }
+    }
+    /// The scratch [`Backend::attention`] takes for `q`, `k`, `v` under a binding window of
+    /// `window` bytes, as the backend allocates it.
+    pub fn attention_scratch(&mut self, q: &[usize], k: &[usize], v: &[usize], window: u64) {
+        let e = (self.attention_scratch)(q, k, v, window);
+        self.scratch(e);
+    }
+    /// The scratch [`Backend::channel_rms_norm`] takes for `x` under a binding window of
+    /// `window` bytes, as the backend allocates it.
+    pub fn channel_rms_norm_scratch(&mut self, x: &[usize], window: u64) {
+        let e = (self.norm_scratch)(x, window);
+        self.scratch(e);
     }
     /// Drop a tensor of `bytes` (a value [`Tally::alloc`] returned).
     pub fn free(&mut self, bytes: u64) {

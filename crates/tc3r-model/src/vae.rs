@@ -1,7 +1,6 @@
 //! The Wan VAE run per frame (frames as the batch axis): every causal 3D convolution reduces
 //! to its last temporal slice, so the whole network is 2D (SPEC section 3).
 
-use tc3r_gpu::gpu::conv2d_weight_numel;
 use tc3r_gpu::{Backend, Binary, DType, TensorLike};
 
 use crate::error::{ModelError, Result};
@@ -121,7 +120,7 @@ impl<B: Backend> Res<B> {
 /// pixels; returns the output's bytes.
 fn plan_res(t: &mut Tally, x_bytes: u64, fb: usize, a: usize, b: usize, p: usize, lim: u64) -> u64 {
     let n0 = t.alloc(fb * a * p);
-    t.scratch(norm_scratch(fb, a, p, lim));
+    t.channel_rms_norm_scratch(&[fb, a, p, 1], lim);
     let s = if a != b {
         let s = t.alloc(fb * b * p);
         t.free(x_bytes);
@@ -132,7 +131,7 @@ fn plan_res(t: &mut Tally, x_bytes: u64, fb: usize, a: usize, b: usize, p: usize
     let c0 = t.alloc(fb * b * p);
     t.free(n0);
     let n1 = t.alloc(fb * b * p);
-    t.scratch(norm_scratch(fb, b, p, lim));
+    t.channel_rms_norm_scratch(&[fb, b, p, 1], lim);
     t.free(c0);
     let c1 = t.alloc(fb * b * p);
     t.free(n1);
@@ -186,7 +185,7 @@ impl<B: Backend> Attn<B> {
 fn plan_attn(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize, lim: u64) -> u64 {
     let e = fb * c * p;
     let n = t.alloc(e);
-    t.scratch(norm_scratch(fb, c, p, lim));
+    t.channel_rms_norm_scratch(&[fb, c, p, 1], lim);
     let qkv = t.alloc(3 * e);
     t.free(n);
     let mut qkv_parts = [0u64; 3];
@@ -198,7 +197,7 @@ fn plan_attn(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize, lim: u6
     t.free(qkv);
     let a = t.alloc(e);
     let q = [fb, p, 1, c];
-    t.scratch(tc3r_gpu::gpu::attention_scratch_elems(&q, &q, &q, lim));
+    t.attention_scratch(&q, &q, &q, lim);
     for q in qkv_parts {
         t.free(q);
     }
@@ -319,12 +318,6 @@ fn plan_middle(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize, lim: 
     plan_res(t, x, fb, c, c, p, lim)
 }
 
-/// The scratch of a channel RMS norm of `fb` images of `c` channels x `p` pixels under a binding
-/// window of `lim` bytes (see [`tc3r_gpu::gpu::channel_rms_norm_scratch_elems`]).
-fn norm_scratch(fb: usize, c: usize, p: usize, lim: u64) -> usize {
-    tc3r_gpu::gpu::channel_rms_norm_scratch_elems(&[fb, c, p, 1], lim)
-}
-
 struct Middle<B: Backend> {
     res0: Res<B>,
     attn: Attn<B>,
@@ -432,7 +425,7 @@ fn plan_pass(
             let p = hh * ww;
             x = plan_middle(t, x, fb, top, p, lim);
             let n = t.alloc(fb * top * p);
-            t.scratch(norm_scratch(fb, top, p, lim));
+            t.channel_rms_norm_scratch(&[fb, top, p, 1], lim);
             t.free(x);
             let c = t.alloc(fb * 2 * z * p);
             t.free(n);
@@ -454,7 +447,7 @@ fn plan_pass(
             }
             let last = dims.last().copied().unwrap_or(cfg.dim);
             let n = t.alloc(fb * last * hh * ww);
-            t.scratch(norm_scratch(fb, last, hh * ww, lim));
+            t.channel_rms_norm_scratch(&[fb, last, hh * ww, 1], lim);
             t.free(x);
             let out = t.alloc(fb * 3 * hh * ww);
             t.free(n);
@@ -677,14 +670,14 @@ fn weight_class<B: Backend>(numel: usize, dtype: DType) -> u64 {
 }
 
 /// Bytes a loaded conv run at stride 1 keeps: its weight `[cout, cin, k, k]` in the storage
-/// dtype as the wgpu backend lays it out ([`conv2d_weight_numel`]: a 3x3 weight blocked, its
+/// dtype as backend `B` lays it out ([`Backend::conv2d_weight_numel`]: on wgpu a 3x3 weight blocked, its
 /// `cout` padded to a multiple of 8), its bias f32.
 fn conv_bytes<B: Backend>(cin: usize, cout: usize, k: usize, dtype: DType) -> u64 {
     conv_bytes_at::<B>(cin, cout, k, 1, dtype)
 }
 
 fn conv_bytes_at<B: Backend>(cin: usize, cout: usize, k: usize, stride: usize, dtype: DType) -> u64 {
-    weight_class::<B>(conv2d_weight_numel(&[cout, cin, k, k], stride), dtype) + weight_class::<B>(cout, DType::F32)
+    weight_class::<B>(B::conv2d_weight_numel(&[cout, cin, k, k], stride), dtype) + weight_class::<B>(cout, DType::F32)
 }
 
 fn res_bytes<B: Backend>(a: usize, b: usize, dtype: DType) -> u64 {

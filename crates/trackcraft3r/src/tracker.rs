@@ -294,7 +294,7 @@ impl WeightsChoice<'_> {
             None => vec![WeightsMode::Resident, WeightsMode::Streamed],
         };
         let (dc, vc) = (&self.weights.config().dit, &self.weights.config().vae);
-        let dtype = stored_dtype(self.weights);
+        let dtype = self.weights.plan().dit_storage_dtype();
         let (h, w) = (self.settings.height, self.settings.width);
         let mut last = None;
         for mode in modes {
@@ -322,18 +322,6 @@ impl WeightsChoice<'_> {
             (_, e) => Error::Track(e),
         })
     }
-}
-
-/// The element type the DiT matrices are stored in on the device (the checkpoint's f16/bf16,
-/// else f32), as the memory planner counts them.
-fn stored_dtype(w: &Weights) -> tc3r_gpu::DType {
-    use tc3r_gpu::DType;
-    w.plan()
-        .dit
-        .values()
-        .map(|t| t.source.dtype)
-        .find(|d| matches!(d, DType::F16 | DType::BF16))
-        .unwrap_or(DType::F32)
 }
 
 /// Read the `null_context` tensor and check it against the model's text width.

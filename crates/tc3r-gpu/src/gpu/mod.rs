@@ -544,6 +544,19 @@ impl Backend for GpuBackend {
         size_class(((numel * dtype.size()) as u64).div_ceil(4) * 4)
     }
 
+    /// A 3x3 stride-1 weight is blocked, its output channels padded ([`conv2d_weight_numel`]).
+    fn conv2d_weight_numel(shape: &[usize], stride: usize) -> usize {
+        conv2d_weight_numel(shape, stride)
+    }
+
+    fn attention_scratch_elems(q: &[usize], k: &[usize], v: &[usize], window: u64) -> usize {
+        attention_scratch_elems(q, k, v, window)
+    }
+
+    fn channel_rms_norm_scratch_elems(x: &[usize], window: u64) -> usize {
+        channel_rms_norm_scratch_elems(x, window)
+    }
+
     fn upload(&self, shape: &[usize], data: &[f32]) -> Result<GpuTensor> {
         self.upload_bytes("upload", shape, DType::F32, bytemuck::cast_slice(data))
     }

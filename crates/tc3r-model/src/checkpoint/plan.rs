@@ -139,6 +139,16 @@ pub struct ModelPlan {
 }
 
 impl ModelPlan {
+    /// The element type the DiT's matrices keep on the device: the checkpoint's f16/bf16
+    /// when it stores any, else f32 (the memory planner counts every matrix in it).
+    pub fn dit_storage_dtype(&self) -> DType {
+        self.dit
+            .values()
+            .map(|t| t.source.dtype)
+            .find(|d| matches!(d, DType::F16 | DType::BF16))
+            .unwrap_or(DType::F32)
+    }
+
     pub fn vae(&self, role: VaeRole) -> &VaePlan {
         // `vaes` always holds the three roles in order.
         &self.vaes[VaeRole::ALL.iter().position(|r| *r == role).unwrap_or(0)]

@@ -6,7 +6,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::cpu::CpuBackend;
-use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
 use tc3r_gpu::{Act, Backend, Binary, DType, Unary};
 
 #[derive(Clone, Debug)]
@@ -525,6 +525,41 @@ fn ops_registry_portable() {
     registry(&gpu, |c| {
         matches!(c.op.name(), "linear" | "lora_merge" | "conv2d" | "attention")
     });
+}
+
+/// The GPU kernel family forced on this device (lavapipe in CI, whose own family is the CPU
+/// one): its GEMM (linear layers, LoRA merges) through workgroup-memory tiles, and every
+/// other op, against the CPU reference.
+#[test]
+fn ops_registry_gpu_family() {
+    let gpu = GpuBackend::new(GpuOptions {
+        kernels: KernelFamily::Gpu,
+        ..Default::default()
+    })
+    .expect("a wgpu adapter");
+    assert_eq!(gpu.kernel_family(), KernelFamily::Gpu);
+    registry(&gpu, |_| true);
+}
+
+/// The family follows the device type unless an option or TRACKCRAFT3R_KERNELS names one.
+#[test]
+fn kernel_family_by_device_type_and_option() {
+    use wgpu::DeviceType;
+    if std::env::var_os(tc3r_gpu::gpu::KERNELS_ENV).is_none() {
+        assert_eq!(KernelFamily::Auto.resolve(DeviceType::Cpu).unwrap(), KernelFamily::Cpu);
+        for t in [
+            DeviceType::DiscreteGpu,
+            DeviceType::IntegratedGpu,
+            DeviceType::VirtualGpu,
+        ] {
+            assert_eq!(KernelFamily::Auto.resolve(t).unwrap(), KernelFamily::Gpu);
+        }
+    }
+    assert_eq!(
+        KernelFamily::Cpu.resolve(DeviceType::DiscreteGpu).unwrap(),
+        KernelFamily::Cpu
+    );
+    assert_eq!(KernelFamily::Gpu.resolve(DeviceType::Cpu).unwrap(), KernelFamily::Gpu);
 }
 
 fn registry(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool) {

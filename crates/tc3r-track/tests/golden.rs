@@ -222,6 +222,21 @@ fn tiny_every_stage_gpu() {
     tiny_all_stages(&gpu(), "tiny");
 }
 
+/// The GPU kernel family (workgroup-memory GEMM tiles), forced on this device, through every
+/// golden stage, in f32 and bf16.
+#[test]
+fn tiny_every_stage_gpu_kernel_family() {
+    use tc3r_gpu::gpu::KernelFamily;
+    let be = GpuBackend::new(GpuOptions {
+        kernels: KernelFamily::Gpu,
+        ..Default::default()
+    })
+    .expect("a Vulkan adapter (lavapipe in CI)");
+    assert_eq!(be.kernel_family(), KernelFamily::Gpu);
+    tiny_all_stages(&be, "tiny");
+    tiny_all_stages(&be, "tiny_bf16");
+}
+
 #[test]
 fn tiny_every_stage_cpu_reference() {
     tiny_all_stages(&CpuBackend::new(), "tiny");

@@ -19,6 +19,56 @@ pub struct GpuOptions {
     pub adapter_index: Option<usize>,
     /// Do not request optional features (f16, subgroups, timestamps) even when present.
     pub no_optional_features: bool,
+    /// Which kernel family the ops take ([`KernelFamily::Auto`]: [`KERNELS_ENV`], else by the
+    /// adapter's device type).
+    pub kernels: KernelFamily,
+}
+
+/// Environment variable that forces a kernel family: `cpu` or `gpu` (see [`KernelFamily`]).
+pub const KERNELS_ENV: &str = "TRACKCRAFT3R_KERNELS";
+
+/// The kernels' shape, chosen per device class.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum KernelFamily {
+    /// [`KERNELS_ENV`] when set, else [`KernelFamily::Cpu`] on a CPU device (lavapipe,
+    /// llvmpipe, SwiftShader) and [`KernelFamily::Gpu`] on any other.
+    #[default]
+    Auto,
+    /// Shaped for CPU Vulkan: register tiles read straight from storage, no workgroup memory
+    /// and no barriers (the CPU caches do the tiling).
+    Cpu,
+    /// Shaped for GPUs: the GEMM tiled through workgroup memory (64 x 64 outputs per
+    /// workgroup of 256, coalesced cooperative loads). The other ops run their CPU-family
+    /// kernels on both.
+    Gpu,
+}
+
+impl KernelFamily {
+    /// The family a device of `device_type` runs: the option when it names one, else
+    /// [`KERNELS_ENV`], else by device type.
+    pub fn resolve(self, device_type: wgpu::DeviceType) -> Result<KernelFamily> {
+        match self {
+            KernelFamily::Auto => {}
+            f => return Ok(f),
+        }
+        match std::env::var(KERNELS_ENV) {
+            Ok(v) if !v.trim().is_empty() => match v.trim().to_ascii_lowercase().as_str() {
+                "cpu" => return Ok(KernelFamily::Cpu),
+                "gpu" => return Ok(KernelFamily::Gpu),
+                "auto" => {}
+                other => {
+                    return Err(Error::Device(format!(
+                        "{KERNELS_ENV}={other:?}: use \"cpu\", \"gpu\" or \"auto\""
+                    )))
+                }
+            },
+            _ => {}
+        }
+        Ok(match device_type {
+            wgpu::DeviceType::Cpu => KernelFamily::Cpu,
+            _ => KernelFamily::Gpu,
+        })
+    }
 }
 
 /// Optional features that were enabled on the device.
@@ -40,6 +90,8 @@ pub struct Context {
     pub info: wgpu::AdapterInfo,
     pub limits: wgpu::Limits,
     pub features: GpuFeatures,
+    /// The kernel family the ops take (resolved: never [`KernelFamily::Auto`]).
+    pub family: KernelFamily,
     /// First uncaptured wgpu error (validation, out of memory, device loss) since last checked.
     pub errors: Arc<Mutex<Option<String>>>,
 }
@@ -228,7 +280,8 @@ impl Context {
             trace: wgpu::Trace::Off,
         }))
         .map_err(|e| Error::Device(format!("request_device on {}: {e}", describe(&info))))?;
-        Ok(Self::wrap(device, queue, info))
+        let family = opts.kernels.resolve(info.device_type)?;
+        Ok(Self::wrap(device, queue, info, family))
     }
 
     /// Wrap a device created by the host application, checking what the kernels need.
@@ -241,10 +294,11 @@ impl Context {
                 missing.join(", ")
             )));
         }
-        Ok(Self::wrap(device, queue, info))
+        let family = KernelFamily::Auto.resolve(info.device_type)?;
+        Ok(Self::wrap(device, queue, info, family))
     }
 
-    fn wrap(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo) -> Self {
+    fn wrap(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo, family: KernelFamily) -> Self {
         let errors: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
         let sink = errors.clone();
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
@@ -278,6 +332,7 @@ impl Context {
             info,
             limits,
             features,
+            family,
             errors,
         }
     }

@@ -16,7 +16,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-pub use context::{enumerate_adapters, GpuFeatures, GpuOptions, ADAPTER_ENV};
+pub use context::{enumerate_adapters, GpuFeatures, GpuOptions, KernelFamily, ADAPTER_ENV, KERNELS_ENV};
 pub use pipeline::{validate_wgsl, Bind, Shader, ALL_SHADERS};
 pub use pool::{size_class, PooledBuffer};
 pub use split::{attention_scratch_elems, channel_rms_norm_scratch_elems};
@@ -167,6 +167,10 @@ impl GpuBackend {
     /// Optional features enabled on the device.
     pub fn features(&self) -> GpuFeatures {
         self.ctx.features
+    }
+    /// The kernel family the ops take on this device ([`KernelFamily::Cpu`] or [`KernelFamily::Gpu`]).
+    pub fn kernel_family(&self) -> KernelFamily {
+        self.ctx.family
     }
     /// Largest tensor buffer in bytes (the device's `max_buffer_size`). Tensors may exceed the
     /// storage-buffer binding limit ([`GpuBackend::binding_window`]): ops bind windows of them.

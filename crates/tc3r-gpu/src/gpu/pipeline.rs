@@ -54,6 +54,11 @@ macro_rules! shader {
 shader!(GEMM, "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl");
 // GEMM for devices with subgroups of one fixed size (see `shaders/gemm_subgroup.wgsl`).
 shader!(GEMM_SUBGROUP, "gemm.wgsl" + "tile.wgsl" + "gemm_subgroup.wgsl");
+// GEMM of the GPU kernel family: workgroup-memory tiles (see `shaders/gemm_tiled.wgsl`).
+shader!(
+    GEMM_TILED,
+    "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "gemm_tiled.wgsl"
+);
 shader!(CONV2D, "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl");
 // conv2d for devices with subgroups of one fixed size (see `shaders/conv2d_subgroup.wgsl`).
 shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "tile.wgsl" + "conv2d_subgroup.wgsl");
@@ -71,6 +76,7 @@ shader!(CAST, "cast.wgsl");
 pub const ALL_SHADERS: &[Shader] = &[
     GEMM,
     GEMM_SUBGROUP,
+    GEMM_TILED,
     CONV2D,
     CONV2D_SUBGROUP,
     ATTENTION,

@@ -1,19 +1,23 @@
 //! `shaders/gemm.wgsl`: linear layers (weights f32/f16/bf16, bias + activation epilogue) and
 //! the LoRA merge `w + scale * B A` as a GEMM with a residual input (stored in `w`'s dtype,
-//! through `shaders/cast.wgsl` for f16/bf16). The entry point is `shaders/gemm_subgroup.wgsl`
-//! on devices with one fixed subgroup size of at least 8, else `shaders/gemm_entry.wgsl`.
+//! through `shaders/cast.wgsl` for f16/bf16). The GPU kernel family runs
+//! `shaders/gemm_tiled.wgsl` (workgroup-memory tiles); the CPU family runs
+//! `shaders/gemm_subgroup.wgsl` on devices with one fixed subgroup size of at least 8, else
+//! `shaders/gemm_entry.wgsl`.
 
 use super::{check_u32, dtype_code, grid1d, shape_err, tile_workgroup, u, uniform, want_f32, WG1D};
 use crate::gpu::codes::ActCode;
-use crate::gpu::pipeline::{Bind, CAST, GEMM, GEMM_SUBGROUP};
+use crate::gpu::pipeline::{Bind, CAST, GEMM, GEMM_SUBGROUP, GEMM_TILED};
 use crate::gpu::split::{self, Win};
-use crate::gpu::{GpuBackend, GpuTensor};
+use crate::gpu::{GpuBackend, GpuTensor, KernelFamily};
 use crate::{Act, DType, Result};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 /// Outputs per invocation (`TM` x `TN` in the shader).
 const TM: usize = 8;
 const TN: usize = 8;
+/// Output tile of one workgroup of `shaders/gemm_tiled.wgsl` (`GT_BM` x `GT_BN`).
+const GT_TILE: usize = 64;
 
 uniform!(
     /// `Params` of `shaders/gemm.wgsl`.
@@ -71,23 +75,6 @@ impl Gemm<'_> {
 
     /// One dispatch over `m` rows bound as the windows `a`, `c`, `out`.
     fn launch(&self, be: &GpuBackend, op: &'static str, m: usize, a: Win, c: Option<Win>, out: Win) -> Result<()> {
-        // 8 x 8 invocations of 8 x 8 outputs (64 x 64 per workgroup); see tile_workgroup.
-        let (wg_x, wg_y, subgroup) = tile_workgroup(be, m);
-        // Vector loads along K: 4 f32 or 8 packed halves per load, rows aligned to whole loads.
-        let vec4 = self.b_trans && self.k.is_multiple_of(if self.b.dtype == DType::F32 { 4 } else { 8 });
-        let consts = [
-            ("WG_X", wg_x as f64),
-            ("WG_Y", wg_y as f64),
-            ("W_DTYPE", dtype_code(self.b.dtype)),
-            ("C_DTYPE", dtype_code(self.c.map_or(DType::F32, |c| c.dtype))),
-            ("B_TRANS", self.b_trans as u32 as f64),
-            ("HAS_BIAS", self.bias.is_some() as u32 as f64),
-            ("HAS_C", self.c.is_some() as u32 as f64),
-            ("ACT", ActCode::from(self.act).value()),
-            ("VEC4", vec4 as u32 as f64),
-        ];
-        let shader = if subgroup { GEMM_SUBGROUP } else { GEMM };
-        let kernel = be.kernel(shader, "gemm", BINDS, &consts)?;
         let params = GemmParams {
             m: u(m),
             n: u(self.n),
@@ -95,20 +82,41 @@ impl Gemm<'_> {
             alpha: self.alpha,
             ..bytemuck::Zeroable::zeroed()
         };
+        let bindings = [
+            Some(a),
+            Some(Win::whole(self.b)),
+            self.bias.map(Win::whole),
+            c,
+            Some(out),
+        ];
+        let epilogue = [
+            ("W_DTYPE", dtype_code(self.b.dtype)),
+            ("C_DTYPE", dtype_code(self.c.map_or(DType::F32, |c| c.dtype))),
+            ("B_TRANS", self.b_trans as u32 as f64),
+            ("HAS_BIAS", self.bias.is_some() as u32 as f64),
+            ("HAS_C", self.c.is_some() as u32 as f64),
+            ("ACT", ActCode::from(self.act).value()),
+        ];
+        if be.kernel_family() == KernelFamily::Gpu {
+            // 16 x 16 invocations of 4 x 4 outputs through workgroup-memory tiles.
+            let kernel = be.kernel(GEMM_TILED, "gemm_tiled", BINDS, &epilogue)?;
+            let groups = [self.n.div_ceil(GT_TILE) as u32, m.div_ceil(GT_TILE) as u32, 1];
+            return be.dispatch_win(op, &kernel, &bindings, &params, groups);
+        }
+        // 8 x 8 invocations of 8 x 8 outputs (64 x 64 per workgroup); see tile_workgroup.
+        let (wg_x, wg_y, subgroup) = tile_workgroup(be, m);
+        // Vector loads along K: 4 f32 or 8 packed halves per load, rows aligned to whole loads.
+        let vec4 = self.b_trans && self.k.is_multiple_of(if self.b.dtype == DType::F32 { 4 } else { 8 });
+        let mut consts = vec![
+            ("WG_X", wg_x as f64),
+            ("WG_Y", wg_y as f64),
+            ("VEC4", vec4 as u32 as f64),
+        ];
+        consts.extend(epilogue);
+        let shader = if subgroup { GEMM_SUBGROUP } else { GEMM };
+        let kernel = be.kernel(shader, "gemm", BINDS, &consts)?;
         let groups = [self.n.div_ceil(wg_x * TN) as u32, m.div_ceil(wg_y * TM) as u32, 1];
-        be.dispatch_win(
-            op,
-            &kernel,
-            &[
-                Some(a),
-                Some(Win::whole(self.b)),
-                self.bias.map(Win::whole),
-                c,
-                Some(out),
-            ],
-            &params,
-            groups,
-        )
+        be.dispatch_win(op, &kernel, &bindings, &params, groups)
     }
 }
 

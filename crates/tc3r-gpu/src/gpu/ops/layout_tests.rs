@@ -82,7 +82,9 @@ fn rust_side<P: Params>() -> (Vec<Member>, usize) {
 /// The uniform struct each shader is dispatched with.
 fn uniform_of(shader: &Shader) -> Option<(Vec<Member>, usize)> {
     Some(match shader.name {
-        n if n == pipeline::GEMM.name || n == pipeline::GEMM_SUBGROUP.name => rust_side::<GemmParams>(),
+        n if n == pipeline::GEMM.name || n == pipeline::GEMM_SUBGROUP.name || n == pipeline::GEMM_TILED.name => {
+            rust_side::<GemmParams>()
+        }
         n if n == pipeline::CAST.name => rust_side::<CastParams>(),
         n if n == pipeline::CONV2D.name || n == pipeline::CONV2D_SUBGROUP.name => rust_side::<Conv2dParams>(),
         n if n == pipeline::ATTENTION.name || n == pipeline::ATTENTION_SUBGROUP.name => rust_side::<AttentionParams>(),

@@ -188,11 +188,17 @@ fn small_model(args: &Args) -> Result<(synth::SynthModel, tc3r_track::Clip, Conf
     Ok((small, clip, cfg))
 }
 
-/// `--streaming`: the small model's run with resident and streamed DiT weights side by side.
-fn streaming_cost(be: &GpuBackend, args: &Args, machine: &Value) -> Result<()> {
+/// The small model planned as weights, with its null context and clip.
+fn small_weights(args: &Args) -> Result<(Weights, HostTensor<'static>, tc3r_track::Clip)> {
     let (small, clip, cfg) = small_model(args)?;
     let null = HostTensor::from_f32(vec![small.text_len, small.text_dim], &small.null_context);
     let w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&cfg))?;
+    Ok((w, null, clip))
+}
+
+/// `--streaming`: the small model's run with resident and streamed DiT weights side by side.
+fn streaming_cost(be: &GpuBackend, args: &Args, machine: &Value) -> Result<()> {
+    let (w, null, clip) = small_weights(args)?;
     let name = "small (random weights)";
     eprintln!("{name}: a first run compiles the pipelines");
     e2e::run_case(be, name, &w, &null, &clip, WeightsMode::Resident)?;
@@ -253,9 +259,7 @@ fn streaming_cost(be: &GpuBackend, args: &Args, machine: &Value) -> Result<()> {
 
 /// `--profile`: the small model's per-kernel time split.
 fn profile_small(be: &GpuBackend, args: &Args) -> Result<()> {
-    let (small, clip, cfg) = small_model(args)?;
-    let null = HostTensor::from_f32(vec![small.text_len, small.text_dim], &small.null_context);
-    let w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&cfg))?;
+    let (w, null, clip) = small_weights(args)?;
     let name = "small (random weights)";
     eprintln!("{name}: a first run compiles the pipelines");
     e2e::run_case(be, name, &w, &null, &clip, WeightsMode::Resident)?;

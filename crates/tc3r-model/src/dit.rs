@@ -694,14 +694,10 @@ pub fn plan_forward(
 /// Bytes the loaded DiT keeps on backend `B` ([`Backend::tensor_bytes`]): matrices in the storage
 /// `dtype` (LoRA merged in place), vectors and the folded constants (time embedding, t_mod,
 /// the embedded context [context_len, dim] and each block's cross-attention keys and values)
-/// in f32. The embedding MLPs and the cross-attention k/v projections are dropped after folding.
-pub fn resident_bytes<B: Backend>(cfg: &DitConfig, dtype: DType, context_len: usize) -> u64 {
-    resident_bytes_in::<B>(cfg, dtype, context_len, WeightsMode::Resident)
-}
-
-/// [`resident_bytes`] with the blocks kept as `mode` says: streamed blocks are not resident
-/// (the forward holds up to two, [`plan_forward`] counts them).
-pub fn resident_bytes_in<B: Backend>(cfg: &DitConfig, dtype: DType, context_len: usize, mode: WeightsMode) -> u64 {
+/// in f32, with the blocks kept as `mode` says (streamed blocks are not resident: the forward
+/// holds up to two, [`plan_forward`] counts them). The embedding MLPs and the cross-attention
+/// k/v projections are dropped after folding.
+pub fn resident_bytes<B: Backend>(cfg: &DitConfig, dtype: DType, context_len: usize, mode: WeightsMode) -> u64 {
     let cls = |n: usize, dt: DType| B::tensor_bytes(n, dt);
     let v = |n: usize| cls(n, DType::F32);
     let lin = |din: usize, dout: usize| cls(din * dout, dtype) + v(dout);

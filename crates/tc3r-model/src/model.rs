@@ -288,23 +288,10 @@ pub struct StagePeaks {
 /// Replay [`TrackModel::run`] on `frames` frames at model resolution `h` x `w` (the two input
 /// clips [T, 3, H, W] counted as alive and handed over), `frame_batch` frames per VAE pass (0:
 /// all), on a device whose binding window is `max_binding` bytes (it sets the DiT's FFN chunks
-/// and the scratch tensors of the ops that split beyond it).
-pub fn plan_forward<B: Backend>(
-    dit: &DitConfig,
-    vae: &VaeConfig,
-    frames: usize,
-    h: usize,
-    w: usize,
-    frame_batch: usize,
-    max_binding: u64,
-) -> StagePeaks {
-    plan_forward_with::<B>(dit, vae, frames, h, w, frame_batch, max_binding, 0)
-}
-
-/// [`plan_forward`] with streamed DiT blocks of `streamed_block` bytes each
-/// ([`WeightPlan::streamed_block`]; 0: resident), counted in the DiT stage.
+/// and the scratch tensors of the ops that split beyond it), with streamed DiT blocks of
+/// `streamed_block` bytes each ([`WeightPlan::streamed_block`]; 0: resident), counted in the DiT stage.
 #[allow(clippy::too_many_arguments)]
-pub fn plan_forward_with<B: Backend>(
+pub fn plan_forward<B: Backend>(
     dit: &DitConfig,
     vae: &VaeConfig,
     frames: usize,
@@ -356,15 +343,10 @@ pub fn plan_forward_with<B: Backend>(
     }
 }
 
-/// Bytes the loaded model keeps on the device (as backend `B` counts them, [`Backend::tensor_bytes`]): the DiT and the four VAE
-/// halves with their matrices stored as `dtype` (3x3 stride-1 convolutions blocked as the wgpu
-/// backend stores them, see [`crate::vae::resident_bytes`]), and the folded constants for a null context
-/// of `context_len` tokens. The load itself briefly holds a few more (embedding MLPs, LoRA
-/// factors); see [`crate::dit::resident_bytes`].
+/// Bytes the loaded model keeps on the device with resident weights (as backend `B` counts
+/// them, [`Backend::tensor_bytes`]): [`weight_bytes`] in [`WeightsMode::Resident`].
 pub fn resident_weight_bytes<B: Backend>(dit: &DitConfig, vae: &VaeConfig, dtype: DType, context_len: usize) -> u64 {
-    crate::dit::resident_bytes::<B>(dit, dtype, context_len)
-        + 2 * crate::vae::resident_bytes::<B>(vae, VaeHalf::Encoder, dtype)
-        + 2 * crate::vae::resident_bytes::<B>(vae, VaeHalf::Decoder, dtype)
+    weight_bytes::<B>(dit, vae, dtype, context_len, WeightsMode::Resident).resident
 }
 
 /// The weights' device bytes as the planner counts them: what stays resident between passes,
@@ -387,7 +369,12 @@ impl From<u64> for WeightPlan {
     }
 }
 
-/// [`resident_weight_bytes`] with the DiT blocks kept as `mode` says.
+/// Bytes the loaded model keeps on the device with the DiT blocks kept as `mode` says: the
+/// DiT and the four VAE halves with their matrices stored as `dtype` (3x3 stride-1
+/// convolutions in the backend's layout, see [`crate::vae::resident_bytes`]) and the folded
+/// constants for a null context of `context_len` tokens, plus one streamed block's bytes. The
+/// load itself briefly holds a few more (embedding MLPs, LoRA factors); see
+/// [`crate::dit::resident_bytes`].
 pub fn weight_bytes<B: Backend>(
     dit: &DitConfig,
     vae: &VaeConfig,
@@ -398,7 +385,7 @@ pub fn weight_bytes<B: Backend>(
     let vaes = 2 * crate::vae::resident_bytes::<B>(vae, VaeHalf::Encoder, dtype)
         + 2 * crate::vae::resident_bytes::<B>(vae, VaeHalf::Decoder, dtype);
     WeightPlan {
-        resident: crate::dit::resident_bytes_in::<B>(dit, dtype, context_len, mode) + vaes,
+        resident: crate::dit::resident_bytes::<B>(dit, dtype, context_len, mode) + vaes,
         streamed_block: match mode {
             WeightsMode::Resident => 0,
             WeightsMode::Streamed => crate::dit::block_bytes::<B>(dit, dtype, context_len),

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use tc3r_gpu::{Backend, TensorLike};
-use tc3r_model::{Trace, TrackModel, WeightPlan};
+use tc3r_model::{Trace, TrackModel, WeightPlan, WeightsMode};
 
 use crate::clip::Clip;
 use crate::preprocess::{hwc_to_chw, pointmap_of_valid, rgb_to_model, PreprocessConfig};
@@ -166,7 +166,7 @@ pub fn memory_estimate_for<B: Backend>(
     let wb = weights.into();
     let weights = wb.resident;
     let fb = if frame_batch == 0 { t } else { frame_batch.min(t) }.max(1);
-    let p = tc3r_model::model::plan_forward_with::<B>(dit, vae, t, h, w, fb, max_binding, wb.streamed_block);
+    let p = tc3r_model::model::plan_forward::<B>(dit, vae, t, h, w, fb, max_binding, wb.streamed_block);
     let vae_act = p.encode.max(p.decode);
     MemoryEstimate {
         weights,
@@ -211,6 +211,42 @@ pub fn frame_batch_for_budget<B: Backend>(
             e.vae >> 20
         ),
     })
+}
+
+/// The weights mode for a memory `budget`: the first of `modes` (e.g. resident, then
+/// streamed) whose planned peak for `t` frames at `h` x `w` fits, with its estimate at the
+/// largest VAE frame batch that fits ([`frame_batch_for_budget`]). When none fits: the memory
+/// error of the last mode (the smallest peak when the modes are in that order), its detail
+/// naming the mode.
+#[allow(clippy::too_many_arguments)]
+pub fn weights_for_budget<B: Backend>(
+    dit: &tc3r_model::DitConfig,
+    vae: &tc3r_model::VaeConfig,
+    dtype: tc3r_gpu::DType,
+    context_len: usize,
+    modes: &[WeightsMode],
+    t: usize,
+    h: usize,
+    w: usize,
+    max_binding: u64,
+    budget: u64,
+) -> Result<(WeightsMode, MemoryEstimate)> {
+    let mut last = None;
+    for &mode in modes {
+        let plan = tc3r_model::model::weight_bytes::<B>(dit, vae, dtype, context_len, mode);
+        match frame_batch_for_budget::<B>(dit, vae, plan, t, h, w, max_binding, budget) {
+            Ok(e) => return Ok((mode, e)),
+            Err(crate::TrackError::Memory { needed, budget, detail }) => {
+                last = Some(crate::TrackError::Memory {
+                    needed,
+                    budget,
+                    detail: format!("{mode} weights, {detail}"),
+                })
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Err(last.unwrap_or_else(|| crate::TrackError::Input("no weights mode to choose from".into())))
 }
 
 fn grab<B: Backend>(be: &B, stages: &mut BTreeMap<String, Stage>, name: &str, t: &B::Tensor) -> Result<()> {

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, Weights};
-use tc3r_model::model::{plan_forward_with, resident_weight_bytes, weight_bytes};
+use tc3r_model::model::{plan_forward, resident_weight_bytes, weight_bytes};
 use tc3r_model::{read_null_context, HostTensor, TrackModel, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::pipeline::{
@@ -132,7 +132,7 @@ fn measure_mode(
     let fwd = model.decode(&be, dit_out, fb, None, &never).unwrap();
     let decode = be.memory().1 - live0 - resident;
     assert!(be.download(&fwd.visibility).unwrap().iter().all(|x| x.is_finite()));
-    let stages = plan_forward_with::<GpuBackend>(dc, vc, t, h, wd, fb, be.max_binding_bytes(), planned.streamed_block);
+    let stages = plan_forward::<GpuBackend>(dc, vc, t, h, wd, fb, be.max_binding_bytes(), planned.streamed_block);
     for (stage, m, p) in [
         ("encode", encode, stages.encode),
         ("DiT", dit, stages.dit),
@@ -263,12 +263,17 @@ fn streamed_weights_measured_peak_within_the_plan() {
     );
 }
 
-#[test]
-fn released_model_plan_under_4_gb_at_448() {
+/// The load plan of the released files, from their key/shape manifest (bf16).
+fn released_plan() -> tc3r_model::checkpoint::ModelPlan {
     let manifest = golden("real_checkpoint_manifest.json");
     let base = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
     let ckpt = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16).unwrap();
-    let plan = tc3r_model::checkpoint::plan(&base, &ckpt, None).unwrap();
+    tc3r_model::checkpoint::plan(&base, &ckpt, None).unwrap()
+}
+
+#[test]
+fn released_model_plan_under_4_gb_at_448() {
+    let plan = released_plan();
     let (dc, vc) = (&plan.config.dit, &plan.config.vae);
     assert_eq!(
         (dc.dim, dc.num_heads, dc.num_layers, dc.ffn_dim, vc.dim),
@@ -319,10 +324,7 @@ fn released_model_plan_under_4_gb_at_448() {
 /// issue targets: under 1.5 GB at 12 x 448 x 448 and under 2 GB at 12 x 480 x 832.
 #[test]
 fn released_model_streamed_plan() {
-    let manifest = golden("real_checkpoint_manifest.json");
-    let base = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
-    let ckpt = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16).unwrap();
-    let plan = tc3r_model::checkpoint::plan(&base, &ckpt, None).unwrap();
+    let plan = released_plan();
     let (dc, vc) = (&plan.config.dit, &plan.config.vae);
     let resident = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::BF16, 512, WeightsMode::Resident);
     let streamed = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::BF16, 512, WeightsMode::Streamed);
@@ -359,10 +361,7 @@ fn released_model_streamed_plan() {
 
 #[test]
 fn memory_budget_picks_the_largest_frame_batch_that_fits() {
-    let manifest = golden("real_checkpoint_manifest.json");
-    let base = Index::from_manifest_file(&manifest, "diffusion_pytorch_model.safetensors", DType::BF16).unwrap();
-    let ckpt = Index::from_manifest_file(&manifest, "model.safetensors", DType::BF16).unwrap();
-    let plan = tc3r_model::checkpoint::plan(&base, &ckpt, None).unwrap();
+    let plan = released_plan();
     let (dc, vc) = (&plan.config.dit, &plan.config.vae);
     let weights = resident_weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::BF16, 512);
     let (t, h, w, limit) = (12, 480, 832, u32::MAX as u64);

@@ -9,11 +9,11 @@ use std::borrow::Cow;
 use std::path::Path;
 
 use tc3r_gpu::cpu::CpuBackend;
-use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
 use tc3r_gpu::{Backend, DType};
 use tc3r_model::checkpoint::{Config, Weights};
-use tc3r_model::model::resident_weight_bytes;
-use tc3r_model::{HostTensor, TrackModel};
+use tc3r_model::model::{resident_weight_bytes, weight_bytes};
+use tc3r_model::{HostTensor, TrackModel, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::{track_clip, RunOptions};
 
@@ -36,8 +36,13 @@ fn released_2_layers() -> (Weights, HostTensor<'static>) {
 }
 
 fn run<B: Backend>(be: &B, w: &Weights, null: &HostTensor<'_>) -> (Vec<f32>, Vec<f32>, u64) {
+    run_as(be, w, null, WeightsMode::Resident)
+}
+
+fn run_as<B: Backend>(be: &B, w: &Weights, null: &HostTensor<'_>, mode: WeightsMode) -> (Vec<f32>, Vec<f32>, u64) {
     let live0 = be.memory().0;
-    let model = TrackModel::from_weights(be, w, null).expect("the released-size bf16 model loads");
+    let model = TrackModel::from_weights_with_progress(be, w, null, mode, &|_, _| {})
+        .expect("the released-size bf16 model loads");
     let resident = be.memory().0 - live0;
     let out = track_clip(be, &model, &clip(FRAMES, H, W), &RunOptions::default()).unwrap();
     (out.track_map, out.visibility, resident)
@@ -80,6 +85,41 @@ fn released_dimensions_bf16_two_layers_gpu_matches_cpu_reference() {
     println!("released size, 2 layers, bf16: tracks {et:.2e} relative, visibility {ev:.2e} absolute");
     // Both round every merged weight once to bf16; f32 (GPU) and f64 (CPU) sums can round a
     // rare weight to the neighbouring bf16 value (measured 1.8e-6 on lavapipe), hence 2e-5.
+    assert!(et < 2e-5, "tracks differ by {et:e}");
+    assert!(ev < 2e-5, "visibility differs by {ev:e}");
+}
+
+/// The same released-size bf16 model with streamed DiT weights (bit for bit the resident
+/// tracks, the loaded model keeping exactly the planned non-block bytes) and through the GPU
+/// kernel family's workgroup-tiled GEMM, forced on this device (within the GPU/CPU bound).
+#[test]
+fn released_dimensions_bf16_streamed_and_gpu_kernel_family() {
+    let (w, null) = released_2_layers();
+    let (dc, vc) = (&w.config().dit, &w.config().vae);
+    let gpu = GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)");
+    let (r_tracks, r_vis, _) = run(&gpu, &w, &null);
+    let (s_tracks, s_vis, s_resident) = run_as(&gpu, &w, &null, WeightsMode::Streamed);
+    let planned = weight_bytes::<GpuBackend>(dc, vc, DType::BF16, null.shape[0], WeightsMode::Streamed);
+    assert_eq!(s_resident, planned.resident);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert!(
+        bits(&s_tracks) == bits(&r_tracks),
+        "streamed tracks differ from resident"
+    );
+    assert!(
+        bits(&s_vis) == bits(&r_vis),
+        "streamed visibility differs from resident"
+    );
+
+    let tiled = GpuBackend::new(GpuOptions {
+        kernels: KernelFamily::Gpu,
+        ..Default::default()
+    })
+    .expect("a Vulkan adapter");
+    let (t_tracks, t_vis, _) = run(&tiled, &w, &null);
+    let et = max_rel(&t_tracks, &r_tracks);
+    let ev = t_vis.iter().zip(&r_vis).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+    println!("released size, 2 layers, bf16, GPU kernel family vs CPU family: tracks {et:.2e}, visibility {ev:.2e}");
     assert!(et < 2e-5, "tracks differ by {et:e}");
     assert!(ev < 2e-5, "visibility differs by {ev:e}");
 }

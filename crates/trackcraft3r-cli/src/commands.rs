@@ -65,12 +65,23 @@ pub fn inspect(
         println!("(give a base DiT and a TrackCraft3R checkpoint together to see the model plan)");
         return Ok(());
     };
-    let cfg = config.map(checkpoint::Config::from_file).transpose()?;
+    // One config.json text gives the model config and the tracking settings.
+    let text = config
+        .map(|p| {
+            std::fs::read_to_string(p)
+                .with_context(|| format!("reading {}", p.display()))
+                .map(|t| (t, p))
+        })
+        .transpose()?;
+    let cfg = text
+        .as_ref()
+        .map(|(t, p)| checkpoint::Config::from_json_str(t, p))
+        .transpose()?;
     let w = checkpoint::Weights::open(&b, &c, cfg.as_ref())?;
     let mc = w.config();
     println!("model config:\n{}", weights::serde_json::to_string_pretty(mc)?);
-    let settings = match config {
-        Some(p) => track::Settings::from_file(p)?,
+    let settings = match &text {
+        Some((t, p)) => track::Settings::from_json_str(t, p)?,
         None => track::Settings::default(),
     };
     println!(
@@ -116,9 +127,7 @@ fn print_memory_plan(
         Some(m) => vec![m],
         None => vec![WeightsMode::Resident, WeightsMode::Streamed],
     };
-    let mut chosen = None;
-    let mut smallest: Option<(WeightsMode, track::TrackError)> = None;
-    for mode in modes {
+    for &mode in &modes {
         let plan = model::model::weight_bytes::<G>(dc, vc, gpu::DType::BF16, 512, mode);
         let e = match budget {
             Some(b) => {
@@ -126,7 +135,6 @@ fn print_memory_plan(
                     Ok(e) => e,
                     Err(err) => {
                         println!("  {mode:>8} weights: {err}");
-                        smallest = Some((mode, err));
                         continue;
                     }
                 }
@@ -149,16 +157,28 @@ fn print_memory_plan(
             e.frame_batch,
             if e.frame_batch == 1 { "" } else { "s" }
         );
-        if chosen.is_none() {
-            chosen = Some((mode, e));
-        }
     }
     println!(
         "  ({} DiT tokens: residual stream, q/k/v, attention output; FFN in token chunks)",
         2 * frames * (height / 16) * (width / 16)
     );
-    match (budget, chosen) {
-        (Some(b), Some((mode, e))) => {
+    let Some(b) = budget else {
+        return Ok(());
+    };
+    // The tracker's own choice (TrackerBuilder::memory_budget).
+    match track::pipeline::weights_for_budget::<G>(
+        dc,
+        vc,
+        gpu::DType::BF16,
+        512,
+        &modes,
+        frames,
+        height,
+        width,
+        limit,
+        b,
+    ) {
+        Ok((mode, e)) => {
             println!(
                 "with a budget of {}: {mode} weights, {} frame{} per VAE pass, peak {}",
                 gb(b),
@@ -168,11 +188,7 @@ fn print_memory_plan(
             );
             Ok(())
         }
-        (Some(_), None) => {
-            let (mode, err) = smallest.expect("a mode was tried");
-            bail!("nothing fits the budget; the smallest possible peak is with {mode} weights: {err}")
-        }
-        (None, _) => Ok(()),
+        Err(err) => bail!("nothing fits the budget; the smallest possible peak: {err}"),
     }
 }
 

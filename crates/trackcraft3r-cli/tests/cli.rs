@@ -133,17 +133,17 @@ fn streamed_weights_write_the_same_tracks() {
             "{name} differs between resident and streamed"
         );
     }
-    let r = run(&[
-        "inspect",
-        s(&case.join("base_dit.safetensors")),
-        s(&case.join("trackcraft3r.safetensors")),
-        "--config",
-        s(&case.join("config.json")),
-        "--height",
-        "64",
-        "--width",
-        "96",
-    ]);
+    let inspect = |extra: &[&str]| {
+        let (base, ckpt, config) = (
+            case.join("base_dit.safetensors"),
+            case.join("trackcraft3r.safetensors"),
+            case.join("config.json"),
+        );
+        let mut args = vec!["inspect", s(&base), s(&ckpt), "--config", s(&config)];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let r = inspect(&["--height", "64", "--width", "96"]);
     let text = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(
@@ -155,15 +155,7 @@ fn streamed_weights_write_the_same_tracks() {
         "inspect prints the tracking settings: {text}"
     );
     // A budget nothing fits: inspect fails naming the smallest peak.
-    let r = run(&[
-        "inspect",
-        s(&case.join("base_dit.safetensors")),
-        s(&case.join("trackcraft3r.safetensors")),
-        "--config",
-        s(&case.join("config.json")),
-        "--max-memory",
-        "1K",
-    ]);
+    let r = inspect(&["--max-memory", "1K"]);
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(
         !r.status.success() && err.contains("smallest possible peak") && err.contains("streamed"),

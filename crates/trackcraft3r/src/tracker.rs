@@ -207,19 +207,22 @@ impl TrackerBuilder {
             .null_context
             .ok_or_else(|| missing("null context", "null_context"))?;
         let start = Instant::now();
+        // One config.json text gives both parts: the model's (sizes, LoRA, timestep) and the
+        // tracking settings.
+        let both = |text: &str, origin: &Path| -> Result<_, Error> {
+            let cfg = Config::from_json_str(text, origin)?;
+            Ok((Some(cfg), Settings::from_json_str(text, origin).map_err(track_err)?))
+        };
         let (cfg, settings) = match self.config {
             None => (None, Settings::default()),
-            Some(ConfigSource::Path(p)) => (
-                Some(Config::from_file(&p)?),
-                Settings::from_file(&p).map_err(track_err)?,
-            ),
-            Some(ConfigSource::Json(s)) => {
-                let origin = Path::new("<config json>");
-                (
-                    Some(Config::from_json_str(&s, origin)?),
-                    Settings::from_json_str(&s, origin).map_err(track_err)?,
-                )
+            Some(ConfigSource::Path(p)) => {
+                let text = std::fs::read_to_string(&p).map_err(|source| tc3r_weights::WeightsError::Io {
+                    path: p.clone(),
+                    source,
+                })?;
+                both(&text, &p)?
             }
+            Some(ConfigSource::Json(s)) => both(&s, Path::new("<config json>"))?,
             Some(ConfigSource::Value(c)) => (Some(*c), Settings::default()),
         };
         let settings = self.settings.unwrap_or(settings);
@@ -295,32 +298,19 @@ impl WeightsChoice<'_> {
         };
         let (dc, vc) = (&self.weights.config().dit, &self.weights.config().vae);
         let dtype = self.weights.plan().dit_storage_dtype();
-        let (h, w) = (self.settings.height, self.settings.width);
-        let mut last = None;
-        for mode in modes {
-            let plan = tc3r_model::model::weight_bytes::<B>(dc, vc, dtype, self.context_len, mode);
-            match tc3r_track::pipeline::frame_batch_for_budget::<B>(
-                dc,
-                vc,
-                plan,
-                BUDGET_FRAMES,
-                h,
-                w,
-                be.max_binding_bytes(),
-                budget,
-            ) {
-                Ok(_) => return Ok(mode),
-                Err(e) => last = Some((mode, e)),
-            }
-        }
-        Err(match last.expect("at least one mode tried") {
-            (mode, TrackError::Memory { needed, budget, detail }) => Error::Track(TrackError::Memory {
-                needed,
-                budget,
-                detail: format!("{mode} weights, {detail}"),
-            }),
-            (_, e) => Error::Track(e),
-        })
+        let (mode, _) = tc3r_track::pipeline::weights_for_budget::<B>(
+            dc,
+            vc,
+            dtype,
+            self.context_len,
+            &modes,
+            BUDGET_FRAMES,
+            self.settings.height,
+            self.settings.width,
+            be.max_binding_bytes(),
+            budget,
+        )?;
+        Ok(mode)
     }
 }
 

@@ -528,8 +528,8 @@ fn ops_registry_portable() {
 }
 
 /// The GPU kernel family forced on this device (lavapipe in CI, whose own family is the CPU
-/// one): its GEMM (linear layers, LoRA merges) through workgroup-memory tiles, and every
-/// other op, against the CPU reference.
+/// one): its GEMM (linear layers, LoRA merges) and attention through workgroup-memory tiles,
+/// and every other op, against the CPU reference.
 #[test]
 fn ops_registry_gpu_family() {
     let gpu = GpuBackend::new(GpuOptions {
@@ -560,6 +560,48 @@ fn kernel_family_by_device_type_and_option() {
         KernelFamily::Cpu
     );
     assert_eq!(KernelFamily::Gpu.resolve(DeviceType::Cpu).unwrap(), KernelFamily::Gpu);
+}
+
+/// Each family dispatches its own kernels for the ops it owns (so a family whose kernel
+/// silently fell back to the other's would fail here, not only run slower).
+#[test]
+fn each_family_dispatches_its_kernels() {
+    for (family, gemm, attention) in [
+        (KernelFamily::Cpu, "gemm.wgsl+", "attention.wgsl+"),
+        (
+            KernelFamily::Gpu,
+            "gemm_tiled.wgsl:gemm_tiled",
+            "attention_tiled.wgsl:attention_tiled",
+        ),
+    ] {
+        let be = GpuBackend::new(GpuOptions {
+            kernels: family,
+            ..Default::default()
+        })
+        .expect("a wgpu adapter");
+        let x = be.upload(&[1, 40, 2, 32], &vec![0.5; 40 * 64]).unwrap();
+        let w = be.upload(&[16, 32], &vec![0.25; 16 * 32]).unwrap();
+        be.start_profile().unwrap();
+        let y = be
+            .linear(
+                &tc3r_gpu::TensorLike::reshape(&x, &[80, 32]).unwrap(),
+                &w,
+                None,
+                Act::None,
+            )
+            .unwrap();
+        let o = be.attention(&x, &x, &x, 0.2).unwrap();
+        // Every key equal: the output is v's row, whichever kernel ran.
+        assert!(be.download(&o).unwrap().iter().all(|&e| (e - 0.5).abs() < 1e-6));
+        assert!(be.download(&y).unwrap().iter().all(|&e| (e - 4.0).abs() < 1e-5));
+        let kernels: Vec<String> = be.take_profile().unwrap().into_iter().map(|k| k.kernel).collect();
+        for want in [gemm, attention] {
+            assert!(
+                kernels.iter().any(|k| k.contains(want)),
+                "{family:?} family: no {want} among the dispatched kernels {kernels:?}"
+            );
+        }
+    }
 }
 
 fn registry(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool) {
@@ -787,8 +829,27 @@ fn split_cases() -> Vec<(Case, bool)> {
 /// summation order).
 #[test]
 fn ops_registry_split() {
-    let whole = gpu();
-    let split = gpu().with_binding_limit(SPLIT_WINDOW);
+    split_registry(gpu);
+}
+
+/// The split paths of the GPU kernel family, forced on this device: its tiled GEMM and
+/// attention under the same windows and checks.
+#[test]
+fn ops_registry_split_gpu_family() {
+    split_registry(|| {
+        let be = GpuBackend::new(GpuOptions {
+            kernels: KernelFamily::Gpu,
+            ..Default::default()
+        })
+        .expect("a wgpu adapter");
+        assert_eq!(be.kernel_family(), KernelFamily::Gpu);
+        be
+    });
+}
+
+fn split_registry(make: impl Fn() -> GpuBackend) {
+    let whole = make();
+    let split = make().with_binding_limit(SPLIT_WINDOW);
     assert_eq!(split.max_binding_bytes(), SPLIT_WINDOW);
     let cpu = CpuBackend::new();
     let mut rng = ChaCha8Rng::seed_from_u64(0x5b11_7000);

@@ -65,6 +65,9 @@ shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "tile.wgsl" + "conv2d_subgroup.wgsl");
 shader!(ATTENTION, "attention.wgsl" + "attention_entry.wgsl");
 // Attention for devices with subgroups of exactly 8 (see `shaders/attention_subgroup.wgsl`).
 shader!(ATTENTION_SUBGROUP, "attention.wgsl" + "attention_subgroup.wgsl");
+// Attention of the GPU kernel family: workgroups of 64, tiles in workgroup memory (see
+// `shaders/attention_tiled.wgsl`).
+shader!(ATTENTION_TILED, "attention_tiled.wgsl");
 shader!(NORM, "norm.wgsl");
 shader!(ELEMENTWISE, "elementwise.wgsl");
 shader!(CHANNEL, "channel.wgsl");
@@ -81,6 +84,7 @@ pub const ALL_SHADERS: &[Shader] = &[
     CONV2D_SUBGROUP,
     ATTENTION,
     ATTENTION_SUBGROUP,
+    ATTENTION_TILED,
     NORM,
     ELEMENTWISE,
     CHANNEL,

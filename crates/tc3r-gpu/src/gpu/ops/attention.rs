@@ -1,19 +1,26 @@
-//! `shaders/attention.wgsl`: flash attention (online softmax over key tiles of 64, the score
-//! tile in workgroup memory, q/k/v read straight from storage into register blocks). The entry
-//! point is `shaders/attention_subgroup.wgsl` on devices whose subgroups are exactly 8 wide (the
-//! workgroup's size), else `shaders/attention_entry.wgsl`.
+//! Flash attention. The CPU kernel family runs `shaders/attention.wgsl` (workgroups of 8,
+//! online softmax over key tiles of 64, the score tile in workgroup memory, q/k/v read
+//! straight from storage into register blocks), whose entry point is
+//! `shaders/attention_subgroup.wgsl` on devices whose subgroups are exactly 8 wide (the
+//! workgroup's size), else `shaders/attention_entry.wgsl`. The GPU family runs
+//! `shaders/attention_tiled.wgsl` (workgroups of 64, q/k/v tiles loaded together into
+//! workgroup memory, any subgroup size). Both take the same bindings, uniform and split modes.
 
 use super::{shape_err, u, uniform, want_f32};
 use crate::gpu::codes::SplitMode;
-use crate::gpu::pipeline::{Bind, ATTENTION, ATTENTION_SUBGROUP};
+use crate::gpu::pipeline::{Bind, Shader, ATTENTION, ATTENTION_SUBGROUP, ATTENTION_TILED};
 use crate::gpu::split::{self, Win};
-use crate::gpu::{GpuBackend, GpuTensor};
+use crate::gpu::{GpuBackend, GpuTensor, KernelFamily};
 use crate::{DType, Result};
 
 /// q, k, v, out, uniform, the split-key statistics (the dummy when the keys are not split).
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform, Bind::Rw];
-/// Query rows per workgroup (`BQ` in the shader: 8 invocations of 16 rows x 8 keys / 16 columns).
+/// Query rows per workgroup of the CPU family (`BQ` in attention.wgsl: 8 invocations of 16 rows
+/// x 8 keys / 16 columns).
 const BQ: usize = 16;
+/// Query rows per workgroup of the GPU family (`BQ` in attention_tiled.wgsl: 64 invocations of
+/// 4 rows x 4 keys / 16 columns).
+const BQ_TILED: usize = 32;
 /// Output columns per workgroup (`DVC` in the shader); larger dv runs several chunks.
 const DVC: usize = 128;
 
@@ -64,14 +71,16 @@ impl Attention {
             ("D4", d.is_multiple_of(4) as u32 as f64),
             ("V4", dv.is_multiple_of(4) as u32 as f64),
         ];
-        let shader = if be.features().subgroup_size == Some(8) {
-            ATTENTION_SUBGROUP
+        let (shader, entry, bq): (Shader, &'static str, usize) = if be.kernel_family() == KernelFamily::Gpu {
+            (ATTENTION_TILED, "attention_tiled", BQ_TILED)
+        } else if be.features().subgroup_size == Some(8) {
+            (ATTENTION_SUBGROUP, "attention", BQ)
         } else {
-            ATTENTION
+            (ATTENTION, "attention", BQ)
         };
         let window = be.binding_window();
         if [q, k, v, &out].iter().all(|t| t.byte_len() <= window) {
-            let kernel = be.kernel(shader, "attention", BINDS, &consts)?;
+            let kernel = be.kernel(shader, entry, BINDS, &consts)?;
             let params = AttentionParams {
                 nq: u(nq),
                 nk: u(nk),
@@ -82,7 +91,7 @@ impl Attention {
                 slot: 0,
                 _p1: 0,
             };
-            let groups = [nq.div_ceil(BQ) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
+            let groups = [nq.div_ceil(bq) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
             be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], &params, groups)?;
             return Ok(out);
         }
@@ -125,10 +134,10 @@ impl Attention {
         let mut kernels = Vec::with_capacity(modes.len());
         for &mode in modes {
             let kernel = if mode == SplitMode::None {
-                be.kernel(shader, "attention", BINDS, &consts)?
+                be.kernel(shader, entry, BINDS, &consts)?
             } else {
                 let c = [consts[0], consts[1], ("SPLIT", mode.value())];
-                be.kernel(shader, "attention", BINDS, &c)?
+                be.kernel(shader, entry, BINDS, &c)?
             };
             kernels.push((mode, kernel));
         }
@@ -162,7 +171,7 @@ impl Attention {
                         Some(Win::rows(&out, q0, q1, ob)),
                         stats.as_ref().map(|s| Win::rows(s, q0, q1, sb)),
                     ];
-                    let groups = [(qe - qs).div_ceil(BQ) as u32, h as u32, dv.div_ceil(DVC) as u32];
+                    let groups = [(qe - qs).div_ceil(bq) as u32, h as u32, dv.div_ceil(DVC) as u32];
                     be.dispatch_win(OP, kernel, &bufs, &params, groups)?;
                 }
             }

@@ -87,7 +87,12 @@ fn uniform_of(shader: &Shader) -> Option<(Vec<Member>, usize)> {
         }
         n if n == pipeline::CAST.name => rust_side::<CastParams>(),
         n if n == pipeline::CONV2D.name || n == pipeline::CONV2D_SUBGROUP.name => rust_side::<Conv2dParams>(),
-        n if n == pipeline::ATTENTION.name || n == pipeline::ATTENTION_SUBGROUP.name => rust_side::<AttentionParams>(),
+        n if n == pipeline::ATTENTION.name
+            || n == pipeline::ATTENTION_SUBGROUP.name
+            || n == pipeline::ATTENTION_TILED.name =>
+        {
+            rust_side::<AttentionParams>()
+        }
         n if n == pipeline::NORM.name => rust_side::<NormParams>(),
         n if n == pipeline::ELEMENTWISE.name => rust_side::<ElementwiseParams>(),
         n if n == pipeline::CHANNEL.name => rust_side::<ChannelParams>(),

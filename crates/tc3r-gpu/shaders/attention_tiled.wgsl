@@ -1,0 +1,314 @@
+// Flash attention of the GPU kernel family: out = softmax(q k^T * scale) v per (batch, head),
+// never forming Nq x Nk. q [B, Nq, H, d], k [B, Nk, H, d], v [B, Nk, H, dv] -> [B, Nq, H, dv].
+//
+// For discrete and integrated GPUs (attention.wgsl, the CPU family's kernel, runs in
+// workgroups of 8: a quarter of an NVIDIA warp). A workgroup of 64 invocations, laid out as
+// 8 row groups (tr) x 8 column groups (tc), owns BQ = 32 query rows of one (b, h) and one
+// chunk of DVC = 128 output columns (workgroup_id.z; wider dv runs several chunks). It walks
+// the keys in tiles of BK = 32:
+//  1. scores S = q k^T * scale, a [32 x 32] GEMM over d in steps of BD = 16: the 64
+//     invocations load the q tile [32 rows, 16] and the k tile [32 keys, 16] into workgroup
+//     memory together (consecutive invocations read consecutive addresses of a row, as vec4
+//     when d % 4 == 0), then each multiplies its 4 rows x 4 keys out of the shared tiles
+//     (2 vec4 workgroup loads per 16 FMAs);
+//  2. online softmax: the scores go to workgroup memory (key-major, 4 rows per vec4);
+//     invocation r < 32 owns query row r's running maximum m and sum l, turns its row into
+//     P = exp(S - m) in place and publishes alpha = exp(m_old - m);
+//  3. P v: each invocation holds 4 rows x 16 output columns (columns tc*4 + 32 j, so that the
+//     8 invocations of a row group store 128 contiguous bytes), rescales them by alpha and
+//     accumulates P v over the tile in steps of VK = 8 keys whose v rows [8, 128] the 64
+//     invocations load into workgroup memory together.
+// Reductions go through workgroup memory only (no subgroup operations), so the kernel runs at
+// any subgroup size. Workgroup memory: 12.3 KiB, inside WebGPU's default 16 KiB.
+//
+// Bounds: every global index is in range. Rows past nq and keys past nk load as 0 through the
+// guards of at_q / at_k / at_v (their indices are formed only inside the guards); keys past nk
+// get P = 0 explicitly; outputs past nq or dv are not stored. Workgroup indices are below the
+// array lengths by construction (tr, tc < 8, row < 32, key < 32, column / 4 < 32).
+//
+// Split keys (SPLIT, as attention.wgsl): the piece's row maxima and sums are merged with the
+// earlier pieces' through `stats` (two slots per (row, head), one read and the other written,
+// p.slot), by the same log-sum-exp rescaling as attention.wgsl's merge_rows.
+
+override D4: bool = false; // d % 4 == 0
+override V4: bool = false; // dv % 4 == 0
+override SPLIT: u32 = SPLIT_NONE;
+
+const BQ: u32 = 32u;
+const BK: u32 = 32u;
+const BD: u32 = 16u;
+const VK: u32 = 8u;
+const DVC: u32 = 128u;
+// Below any score: the running maximum's start (finite, so exp(m_old - m) is 0, never NaN).
+const LOW: f32 = -3.0e38;
+
+struct Params {
+    nq: u32,
+    nk: u32,
+    h: u32,
+    d: u32,
+    dv: u32,
+    scale: f32,
+    // SPLIT: the stats slot this piece writes (the other one is read).
+    slot: u32,
+    _p1: u32,
+}
+
+@group(0) @binding(0) var<storage, read> q: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read> k: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> v: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+@group(0) @binding(4) var<uniform> p: Params;
+@group(0) @binding(5) var<storage, read_write> stats: array<vec4<f32>>;
+
+// [BD][BQ / 4]: at depth c, query rows 4i .. 4i + 3 of the q tile.
+var<workgroup> at_qs: array<vec4<f32>, 128>;
+// [BD][BK / 4]: at depth c, keys 4j .. 4j + 3 of the k tile.
+var<workgroup> at_ks: array<vec4<f32>, 128>;
+// [BK][BQ / 4]: the scores, then the probabilities, of key kk for rows 4i .. 4i + 3.
+var<workgroup> at_ps: array<vec4<f32>, 256>;
+// [VK][DVC / 4]: columns 4c .. 4c + 3 of v row kk of the step.
+var<workgroup> at_vs: array<vec4<f32>, 256>;
+// Per query row: alpha during the walk; at the end this piece's output factor (fo), and the
+// earlier pieces' (fp) when the keys are split.
+var<workgroup> at_fo: array<f32, 32>;
+var<workgroup> at_fp: array<f32, 32>;
+
+// Element `i` of a vec4-bound tensor.
+fn at_scalar_q(i: u32) -> f32 {
+    return q[i >> 2u][i & 3u];
+}
+
+fn at_scalar_k(i: u32) -> f32 {
+    return k[i >> 2u][i & 3u];
+}
+
+fn at_scalar_v(i: u32) -> f32 {
+    return v[i >> 2u][i & 3u];
+}
+
+// q (or k) elements c .. c + 3 of the row starting at element `base`, zero past d; when D4,
+// c is a multiple of 4 and the row a whole number of vec4s.
+fn at_row4(is_q: bool, base: u32, c: u32) -> vec4<f32> {
+    let d = p.d;
+    if (D4) {
+        if (c >= d) {
+            return vec4<f32>(0.0);
+        }
+        if (is_q) {
+            return q[(base + c) >> 2u];
+        }
+        return k[(base + c) >> 2u];
+    }
+    var r = vec4<f32>(0.0);
+    for (var j = 0u; j < 4u; j++) {
+        if (c + j < d) {
+            if (is_q) {
+                r[j] = at_scalar_q(base + c + j);
+            } else {
+                r[j] = at_scalar_k(base + c + j);
+            }
+        }
+    }
+    return r;
+}
+
+// Merge of this piece with the earlier ones for row `row` (local to the bound window) of head
+// `hi`, given the piece's maximum m and sum t: writes the factors to at_fo / at_fp[r] and,
+// when `write`, the merged maximum and sum to the slot p.slot of stats.
+fn at_merge(r: u32, row: u32, hi: u32, m: f32, t: f32, write: bool) {
+    var fo = 1.0 / t;
+    var fp = 0.0;
+    var mm = m;
+    var ll = t;
+    let ws = p.slot;
+    if (SPLIT == SPLIT_LATER) {
+        let s = stats[min(row, p.nq - 1u) * p.h + hi];
+        let pm = select(s.z, s.x, ws == 1u);
+        let pl = select(s.w, s.y, ws == 1u);
+        mm = max(pm, m);
+        let a = exp(pm - mm) * pl;
+        let b = exp(m - mm);
+        ll = a + b * t;
+        fo = b / ll;
+        fp = a / ll;
+    }
+    if (SPLIT != SPLIT_NONE && write && row < p.nq) {
+        let i = row * p.h + hi;
+        var s = stats[i];
+        if (ws == 0u) {
+            s.x = mm;
+            s.y = ll;
+        } else {
+            s.z = mm;
+            s.w = ll;
+        }
+        stats[i] = s;
+    }
+    at_fo[r] = fo;
+    at_fp[r] = fp;
+}
+
+@compute @workgroup_size(64)
+fn attention_tiled(@builtin(local_invocation_index) tid: u32, @builtin(workgroup_id) wid: vec3<u32>) {
+    let H = p.h;
+    let d = p.d;
+    let dv = p.dv;
+    let nq = p.nq;
+    let nk = p.nk;
+    let bh = wid.y;
+    let bi = bh / H;
+    let hi = bh % H;
+    let q0 = wid.x * BQ;
+    let cc = wid.z * DVC;
+    let tr = tid / 8u;
+    let tc = tid % 8u;
+
+    // Invocation r < 32: query row r's running maximum and sum.
+    var m_run = LOW;
+    var l_run = 0.0;
+    // Output block: rows tr*4 + i, columns cc + tc*4 + 32 j, at o[i * 4 + j].
+    var o: array<vec4<f32>, 16>;
+    for (var i = 0u; i < 16u; i++) {
+        o[i] = vec4<f32>(0.0);
+    }
+
+    for (var k0 = 0u; k0 < nk; k0 += BK) {
+        // 1. Scores of rows tr*4 + i and keys tc*4 + j, at s[i][j].
+        var s: array<vec4<f32>, 4>;
+        for (var i = 0u; i < 4u; i++) {
+            s[i] = vec4<f32>(0.0);
+        }
+        for (var c0 = 0u; c0 < d; c0 += BD) {
+            // 32 rows x 4 vec4 positions = 128 loads of q, as many of k: 2 each.
+            for (var e = tid; e < 128u; e += 64u) {
+                let row = e / 4u;
+                let c4 = e % 4u;
+                let c = c0 + c4 * 4u;
+                var qv = vec4<f32>(0.0);
+                if (q0 + row < nq) {
+                    qv = at_row4(true, ((bi * nq + q0 + row) * H + hi) * d, c);
+                }
+                var kv = vec4<f32>(0.0);
+                if (k0 + row < nk) {
+                    kv = at_row4(false, ((bi * nk + k0 + row) * H + hi) * d, c);
+                }
+                for (var j = 0u; j < 4u; j++) {
+                    at_qs[(c4 * 4u + j) * 8u + row / 4u][row % 4u] = qv[j];
+                    at_ks[(c4 * 4u + j) * 8u + row / 4u][row % 4u] = kv[j];
+                }
+            }
+            workgroupBarrier();
+            for (var c = 0u; c < BD; c++) {
+                let a = at_qs[c * 8u + tr];
+                let b = at_ks[c * 8u + tc];
+                s[0] = fma(vec4<f32>(a.x), b, s[0]);
+                s[1] = fma(vec4<f32>(a.y), b, s[1]);
+                s[2] = fma(vec4<f32>(a.z), b, s[2]);
+                s[3] = fma(vec4<f32>(a.w), b, s[3]);
+            }
+            workgroupBarrier();
+        }
+        // Transposed into at_ps: key tc*4 + j, rows tr*4 .. tr*4 + 3.
+        for (var j = 0u; j < 4u; j++) {
+            at_ps[(tc * 4u + j) * 8u + tr] = vec4<f32>(s[0][j], s[1][j], s[2][j], s[3][j]) * p.scale;
+        }
+        workgroupBarrier();
+
+        // 2. Online softmax, one row per invocation r < 32.
+        if (tid < BQ) {
+            let r = tid;
+            var mt = m_run;
+            for (var kk = 0u; kk < BK; kk++) {
+                if (k0 + kk < nk) {
+                    mt = max(mt, at_ps[kk * 8u + r / 4u][r % 4u]);
+                }
+            }
+            let alpha = exp(m_run - mt);
+            var sum = 0.0;
+            for (var kk = 0u; kk < BK; kk++) {
+                var pv = 0.0;
+                if (k0 + kk < nk) {
+                    pv = exp(at_ps[kk * 8u + r / 4u][r % 4u] - mt);
+                }
+                at_ps[kk * 8u + r / 4u][r % 4u] = pv;
+                sum += pv;
+            }
+            l_run = l_run * alpha + sum;
+            m_run = mt;
+            at_fo[r] = alpha;
+        }
+        workgroupBarrier();
+
+        // 3. Rescale, then accumulate P v in steps of VK keys.
+        for (var i = 0u; i < 4u; i++) {
+            let alpha = at_fo[tr * 4u + i];
+            for (var j = 0u; j < 4u; j++) {
+                o[i * 4u + j] *= alpha;
+            }
+        }
+        for (var v0 = 0u; v0 < BK; v0 += VK) {
+            // 8 keys x 32 vec4 columns = 256 loads: 4 each.
+            for (var e = tid; e < 256u; e += 64u) {
+                let kk = e / 32u;
+                let c = cc + (e % 32u) * 4u;
+                let key = k0 + v0 + kk;
+                var vv = vec4<f32>(0.0);
+                if (key < nk && c < dv) {
+                    let base = ((bi * nk + key) * H + hi) * dv;
+                    if (V4) {
+                        vv = v[(base + c) >> 2u];
+                    } else {
+                        for (var j = 0u; j < 4u; j++) {
+                            if (c + j < dv) {
+                                vv[j] = at_scalar_v(base + c + j);
+                            }
+                        }
+                    }
+                }
+                at_vs[e] = vv;
+            }
+            workgroupBarrier();
+            for (var kk = 0u; kk < VK; kk++) {
+                let pr = at_ps[(v0 + kk) * 8u + tr];
+                for (var j = 0u; j < 4u; j++) {
+                    let b = at_vs[kk * 32u + tc + 8u * j];
+                    o[j] = fma(vec4<f32>(pr.x), b, o[j]);
+                    o[4u + j] = fma(vec4<f32>(pr.y), b, o[4u + j]);
+                    o[8u + j] = fma(vec4<f32>(pr.z), b, o[8u + j]);
+                    o[12u + j] = fma(vec4<f32>(pr.w), b, o[12u + j]);
+                }
+            }
+            workgroupBarrier();
+        }
+    }
+
+    // Normalize (and merge with earlier key pieces), then store.
+    if (tid < BQ) {
+        at_merge(tid, q0 + tid, hi, m_run, l_run, wid.z == 0u);
+    }
+    workgroupBarrier();
+    for (var i = 0u; i < 4u; i++) {
+        let r = tr * 4u + i;
+        let gq = q0 + r;
+        if (gq < nq) {
+            let fo = at_fo[r];
+            let fp = at_fp[r];
+            let rowbase = ((bi * nq + gq) * H + hi) * dv;
+            for (var j = 0u; j < 4u; j++) {
+                let c = cc + tc * 4u + 32u * j;
+                let ov = o[i * 4u + j];
+                for (var t = 0u; t < 4u; t++) {
+                    if (c + t < dv) {
+                        let oi = rowbase + c + t;
+                        if (SPLIT == SPLIT_LATER) {
+                            out[oi] = ov[t] * fo + out[oi] * fp;
+                        } else {
+                            out[oi] = ov[t] * fo;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

@@ -566,13 +566,10 @@ fn kernel_family_by_device_type_and_option() {
 /// silently fell back to the other's would fail here, not only run slower).
 #[test]
 fn each_family_dispatches_its_kernels() {
-    for (family, gemm, attention) in [
-        (KernelFamily::Cpu, "gemm.wgsl+", "attention.wgsl+"),
-        (
-            KernelFamily::Gpu,
-            "gemm_tiled.wgsl:gemm_tiled",
-            "attention_tiled.wgsl:attention_tiled",
-        ),
+    // Kernel names are `shader:entry`; the families' entry points differ.
+    for (family, gemm, attention, conv) in [
+        (KernelFamily::Cpu, ":gemm", ":attention", ":conv2d"),
+        (KernelFamily::Gpu, ":gemm_tiled", ":attention_tiled", ":conv2d_tiled"),
     ] {
         let be = GpuBackend::new(GpuOptions {
             kernels: family,
@@ -591,13 +588,25 @@ fn each_family_dispatches_its_kernels() {
             )
             .unwrap();
         let o = be.attention(&x, &x, &x, 0.2).unwrap();
+        // A 1x1 conv of ones over 40 channels of 0.5 sums to 20 at every pixel.
+        let cw = be.upload(&[3, 40, 1, 1], &[1.0; 120]).unwrap();
+        let c = be
+            .conv2d(
+                &tc3r_gpu::TensorLike::reshape(&x, &[1, 40, 8, 8]).unwrap(),
+                &cw,
+                None,
+                1,
+                [0; 4],
+            )
+            .unwrap();
+        assert!(be.download(&c).unwrap().iter().all(|&e| (e - 20.0).abs() < 1e-4));
         // Every key equal: the output is v's row, whichever kernel ran.
         assert!(be.download(&o).unwrap().iter().all(|&e| (e - 0.5).abs() < 1e-6));
         assert!(be.download(&y).unwrap().iter().all(|&e| (e - 4.0).abs() < 1e-5));
         let kernels: Vec<String> = be.take_profile().unwrap().into_iter().map(|k| k.kernel).collect();
-        for want in [gemm, attention] {
+        for want in [gemm, attention, conv] {
             assert!(
-                kernels.iter().any(|k| k.contains(want)),
+                kernels.iter().any(|k| k.ends_with(want)),
                 "{family:?} family: no {want} among the dispatched kernels {kernels:?}"
             );
         }

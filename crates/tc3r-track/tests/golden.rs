@@ -222,7 +222,7 @@ fn tiny_every_stage_gpu() {
     tiny_all_stages(&gpu(), "tiny");
 }
 
-/// The GPU kernel family (workgroup-memory GEMM tiles), forced on this device, through every
+/// The GPU kernel family (GEMM, attention and convolution through workgroup-memory tiles), forced on this device, through every
 /// golden stage, in f32 and bf16.
 #[test]
 fn tiny_every_stage_gpu_kernel_family() {

@@ -91,7 +91,8 @@ fn released_dimensions_bf16_two_layers_gpu_matches_cpu_reference() {
 
 /// The same released-size bf16 model with streamed DiT weights (bit for bit the resident
 /// tracks, the loaded model keeping exactly the planned non-block bytes) and through the GPU
-/// kernel family's workgroup-tiled GEMM, forced on this device (within the GPU/CPU bound).
+/// kernel family's workgroup-tiled GEMM, attention and convolution, forced on this device
+/// (within the GPU/CPU bound).
 #[test]
 fn released_dimensions_bf16_streamed_and_gpu_kernel_family() {
     let (w, null) = released_2_layers();

@@ -62,6 +62,11 @@ shader!(
 shader!(CONV2D, "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl");
 // conv2d for devices with subgroups of one fixed size (see `shaders/conv2d_subgroup.wgsl`).
 shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "tile.wgsl" + "conv2d_subgroup.wgsl");
+// conv2d of the GPU kernel family: workgroup-memory tiles (see `shaders/conv2d_tiled.wgsl`).
+shader!(
+    CONV2D_TILED,
+    "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl" + "conv2d_tiled.wgsl"
+);
 shader!(ATTENTION, "attention.wgsl" + "attention_entry.wgsl");
 // Attention for devices with subgroups of exactly 8 (see `shaders/attention_subgroup.wgsl`).
 shader!(ATTENTION_SUBGROUP, "attention.wgsl" + "attention_subgroup.wgsl");
@@ -82,6 +87,7 @@ pub const ALL_SHADERS: &[Shader] = &[
     GEMM_TILED,
     CONV2D,
     CONV2D_SUBGROUP,
+    CONV2D_TILED,
     ATTENTION,
     ATTENTION_SUBGROUP,
     ATTENTION_TILED,

@@ -1,11 +1,12 @@
 //! `shaders/conv2d.wgsl`: 2D convolution (implicit GEMM, any kernel / stride / zero padding).
 //! The entry point is `shaders/conv2d_subgroup.wgsl` on devices with one fixed subgroup size of
-//! at least 8, else `shaders/conv2d_entry.wgsl`.
+//! at least 8, else `shaders/conv2d_entry.wgsl`. The GPU kernel family runs
+//! `shaders/conv2d_tiled.wgsl` instead: the same implicit GEMM through workgroup-memory tiles.
 
 use super::{check_u32, dtype_code, shape_err, tile_workgroup, u, uniform, want_f32};
-use crate::gpu::pipeline::{Bind, CONV2D, CONV2D_SUBGROUP};
+use crate::gpu::pipeline::{Bind, CONV2D, CONV2D_SUBGROUP, CONV2D_TILED};
 use crate::gpu::split::{self, Win};
-use crate::gpu::{GpuBackend, GpuTensor};
+use crate::gpu::{GpuBackend, GpuTensor, KernelFamily};
 use crate::{DType, Error, Result};
 
 /// x, weight, bias, out, uniform, x again (vec4 view), the blocked weight for ROW3.
@@ -21,6 +22,9 @@ const BINDS: &[Bind] = &[
 /// Output channels x pixels per invocation (`TM` x `TN` in the shader).
 const TM: usize = 8;
 const TN: usize = 8;
+/// Output channels and pixels per workgroup of the GPU family (`CT_BM`, `CT_BN` in
+/// `shaders/conv2d_tiled.wgsl`).
+const CT_TILE: usize = 64;
 
 uniform!(
     /// `Params` of `shaders/conv2d.wgsl`: `batch` images of `c` input channels (of `cw` in the
@@ -112,13 +116,12 @@ impl Conv2d {
         let ho = (hp - kh) / stride + 1;
         let wo = (wp - kw) / stride + 1;
         let out = be.alloc(OP, &[bn, o, ho, wo], DType::F32)?;
-        // 8 x 8 invocations of 8 channels x 8 pixels; see tile_workgroup.
-        let (wg_x, wg_y, subgroup) = tile_workgroup(be, o);
         // Aligned vec4 input loads: rows of whole vec4s, output column 0 reads input column -1.
         let x4 = row3 && wd.is_multiple_of(4) && pl == 1;
+        // WG_X, WG_Y: set per piece (CPU family; see tile_workgroup).
         let consts = [
-            ("WG_X", wg_x as f64),
-            ("WG_Y", wg_y as f64),
+            ("WG_X", 8.0),
+            ("WG_Y", 8.0),
             ("W_DTYPE", dtype_code(w.dtype)),
             ("HAS_BIAS", b.is_some() as u32 as f64),
             ("ROW3", row3 as u32 as f64),
@@ -129,8 +132,6 @@ impl Conv2d {
                 dtype_code(if w.conv3x3_blocked { w.dtype } else { DType::F32 }),
             ),
         ];
-        let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
-        let kernel = be.kernel(shader, "conv2d", BINDS, &consts)?;
         // A piece of `bn` images, input channels c0 .. c0 + cs, output channels o0 .. o0 + os.
         let uni = |bn: usize, cs: usize, c0: usize, os: usize, o0: usize| Conv2dParams {
             batch: u(bn),
@@ -151,12 +152,40 @@ impl Conv2d {
             _p0: 0,
         };
         let params = uni(bn, c, 0, o, 0);
-        let tiles = if row3 {
-            bn * ho * wo.div_ceil(TN)
-        } else {
-            (bn * ho * wo).div_ceil(TN)
+        // The kernel and grid of a piece of `bn` images and output channels o0 .. o0 + os,
+        // with the bias or not, storing or accumulating (ACC).
+        let piece = |bn: usize, o0: usize, os: usize, bias: bool, acc: bool| -> Result<_> {
+            let mut cv = consts.to_vec();
+            cv[3].1 = bias as u32 as f64;
+            if acc {
+                cv.push(("ACC", 1.0));
+            }
+            if be.kernel_family() == KernelFamily::Gpu {
+                // 16 x 16 invocations of 4 x 4 outputs through workgroup-memory tiles (WG_X,
+                // WG_Y and X4 are the CPU family's).
+                cv.retain(|(name, _)| !matches!(*name, "WG_X" | "WG_Y" | "X4"));
+                let kernel = be.kernel(CONV2D_TILED, "conv2d_tiled", BINDS, &cv)?;
+                let groups = [(bn * ho * wo).div_ceil(CT_TILE) as u32, os.div_ceil(CT_TILE) as u32, 1];
+                return Ok((kernel, groups));
+            }
+            let (wg_x, wg_y, subgroup) = tile_workgroup(be, os);
+            cv[0].1 = wg_x as f64;
+            cv[1].1 = wg_y as f64;
+            let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
+            let kernel = be.kernel(shader, "conv2d", BINDS, &cv)?;
+            let tiles = if row3 {
+                bn * ho * wo.div_ceil(TN)
+            } else {
+                (bn * ho * wo).div_ceil(TN)
+            };
+            // ROW3 tiles start on weight blocks of 8: the slab's offset in its first block.
+            let rows = if row3 { os + o0 % TM } else { os };
+            Ok((
+                kernel,
+                [tiles.div_ceil(wg_x) as u32, rows.div_ceil(wg_y * TM) as u32, 1],
+            ))
         };
-        let groups = [tiles.div_ceil(wg_x) as u32, o.div_ceil(wg_y * TM) as u32, 1];
+        let (kernel, groups) = piece(bn, 0, o, b.is_some(), false)?;
         let window = be.binding_window();
         if x.byte_len() > window || out.byte_len() > window {
             // A weight uploaded as given is blocked once for all pieces (see pack_w3).
@@ -172,30 +201,6 @@ impl Conv2d {
             };
             let wp = if row3 { Some(packed.as_ref().unwrap_or(w)) } else { None };
             let wg = if row3 { None } else { Some(w) };
-            let piece = |bn: usize, o0: usize, os: usize, bias: bool, acc: bool| -> Result<_> {
-                let (wg_x, wg_y, subgroup) = tile_workgroup(be, os);
-                let mut consts = consts;
-                consts[0].1 = wg_x as f64;
-                consts[1].1 = wg_y as f64;
-                consts[3].1 = bias as u32 as f64;
-                let mut cv = consts.to_vec();
-                if acc {
-                    cv.push(("ACC", 1.0));
-                }
-                let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
-                let kernel = be.kernel(shader, "conv2d", BINDS, &cv)?;
-                let tiles = if row3 {
-                    bn * ho * wo.div_ceil(TN)
-                } else {
-                    (bn * ho * wo).div_ceil(TN)
-                };
-                // ROW3 tiles start on weight blocks of 8: the slab's offset in its first block.
-                let rows = if row3 { os + o0 % TM } else { os };
-                Ok((
-                    kernel,
-                    [tiles.div_ceil(wg_x) as u32, rows.div_ceil(wg_y * TM) as u32, 1],
-                ))
-            };
             let align = be.window_align();
             let (img_x, img_o) = ((c * h * wd * 4) as u64, (o * ho * wo * 4) as u64);
             if img_x <= window && img_o <= window {

@@ -86,7 +86,9 @@ fn uniform_of(shader: &Shader) -> Option<(Vec<Member>, usize)> {
             rust_side::<GemmParams>()
         }
         n if n == pipeline::CAST.name => rust_side::<CastParams>(),
-        n if n == pipeline::CONV2D.name || n == pipeline::CONV2D_SUBGROUP.name => rust_side::<Conv2dParams>(),
+        n if n == pipeline::CONV2D.name || n == pipeline::CONV2D_SUBGROUP.name || n == pipeline::CONV2D_TILED.name => {
+            rust_side::<Conv2dParams>()
+        }
         n if n == pipeline::ATTENTION.name
             || n == pipeline::ATTENTION_SUBGROUP.name
             || n == pipeline::ATTENTION_TILED.name =>

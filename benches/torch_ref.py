@@ -4,6 +4,14 @@ trackcraft3r.safetensors, null_context.safetensors, input.npz).
 
     python3 benches/torch_ref.py --case tests/golden/tiny --json
     python3 benches/torch_ref.py --case tests/golden/tiny --check   # compare with expected.safetensors
+    python3 benches/torch_ref.py --released /tmp/released --height 448 --width 448 --dtype bf16 --json
+
+--released runs the released layout (diffusion_pytorch_model.safetensors, model.safetensors,
+null_context.safetensors, as benches/make_released_random.py writes them) with the released
+sizes and official constants on a synthetic clip (the bench's: tc3r-testkit's `clip`).
+--dtype bf16 runs weights and activations in bfloat16, as the official code does on GPUs;
+attention is torch's scaled_dot_product_attention, which takes its fastest kernel (flash
+attention on recent NVIDIA GPUs) for bf16.
 
 Adapted from the float64 reading reference (shared/reference/trackcraft3r_ref.py): same
 math, float32 tensors, on CUDA when available (--device), and sizes from config.json.
@@ -43,10 +51,39 @@ def current_rss_bytes():
 
 
 # ---------------------------------------------------------------- weights (SPEC 8)
-def load_weights(case: Path, cfg, dev):
+# The released model's sizes and the official constants (what the runtime resolves when the
+# released files come without a config.json; LoRA alpha = rank, so scale 1).
+RELEASED_CONFIG = {
+    "dit": {"num_heads": 12, "num_layers": 30, "eps": 1e-6, "freq_dim": 256},
+    "vae": {"z_dim": 16, "dim_mult": [1, 2, 4, 4], "num_res_blocks": 2},
+    "lora": None,
+    "timestep": 4.96875,
+    "diag_max_depth": 80.0,
+    "percentile_lo": 2.0,
+    "percentile_hi": 98.0,
+}
+
+
+def synthetic_clip(frames, h, w):
+    """tc3r-testkit's `clip`: RGB gradients that drift, depth 2..4 m, a camera moving sideways."""
+    fx = (np.arange(w, dtype=np.float32) / np.float32(w))[None, None, :]
+    fy = (np.arange(h, dtype=np.float32) / np.float32(h))[None, :, None]
+    ft = (np.arange(frames, dtype=np.float32) * np.float32(0.05))[:, None, None]
+    rgb = np.stack([127.5 * (1 + np.sin(6 * fx + ft + 0 * fy)),
+                    127.5 * (1 + np.cos(5 * fy - ft + 0 * fx)),
+                    127.5 * (1 + np.sin(4 * (fx + fy) + 2 * ft))], -1).astype(np.uint8)
+    depth = (3 + np.sin(3 * fx + ft) * np.cos(2 * fy)).astype(np.float32)
+    w2c = np.tile(np.eye(4), (frames, 1, 1))
+    w2c[:, 0, 3] = -0.02 * np.arange(frames)
+    w2c[:, 2, 3] = 0.01 * np.arange(frames)
+    return {"rgb": rgb, "depth_map": depth, "extrinsics_w2c": w2c,
+            "fx_fy_cx_cy": np.array([0.8 * w, 0.8 * w, w / 2, h / 2], np.float64)}
+
+
+def load_weights(base_path: Path, ckpt_path: Path, cfg, dev):
     """Base DiT overlaid with the checkpoint, LoRA merged (scale alpha / rank); VAEs by prefix."""
-    base = {k: v.to(dev, DT) for k, v in load_file(case / "base_dit.safetensors").items()}
-    ckpt = {k: v.to(dev, DT) for k, v in load_file(case / "trackcraft3r.safetensors").items()}
+    base = {k: v.to(dev, DT) for k, v in load_file(base_path).items()}
+    ckpt = {k: v.to(dev, DT) for k, v in load_file(ckpt_path).items()}
     lora = cfg.get("lora") or {}
     scale = float(lora.get("alpha", 1)) / float(lora.get("rank", 1)) if lora else 1.0
     dit = dict(base)
@@ -243,8 +280,17 @@ def sync(dev):
 
 
 # ---------------------------------------------------------------- whole pass, timed
-def track(case: Path, dev, frame_batch=0):
-    cfg = json.loads((case / "config.json").read_text())
+def track(case: Path, dev, frame_batch=0, released=None, config=None):
+    """One timed pass over a golden-layout case folder, or (`released` = (folder, frames, h, w))
+    the released layout on a synthetic clip, with the released sizes unless a `config`
+    (config.json's dict) says otherwise."""
+    if released is None:
+        cfg = json.loads((case / "config.json").read_text())
+        base_path, ckpt_path = case / "base_dit.safetensors", case / "trackcraft3r.safetensors"
+    else:
+        case, frames, height, width = released
+        cfg = config or RELEASED_CONFIG
+        base_path, ckpt_path = case / "diffusion_pytorch_model.safetensors", case / "model.safetensors"
     vc = cfg["vae"]
     n_down = len(vc["dim_mult"]) * vc["num_res_blocks"] + len(vc["dim_mult"]) - 1
     n_up = len(vc["dim_mult"]) * (vc["num_res_blocks"] + 1) + len(vc["dim_mult"]) - 1
@@ -252,13 +298,13 @@ def track(case: Path, dev, frame_batch=0):
     sec = {}
     with torch.no_grad():
         t = time.perf_counter()
-        dit, vaes = load_weights(case, cfg, dev)
+        dit, vaes = load_weights(base_path, ckpt_path, cfg, dev)
         null_context = load_file(case / "null_context.safetensors")["null_context"].to(dev, DT)
         sync(dev)
         sec["load_merge"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        inp = np.load(case / "input.npz")
+        inp = np.load(case / "input.npz") if released is None else synthetic_clip(frames, height, width)
         rgb = (torch.from_numpy(inp["rgb"]).to(DT) * (2 / 255) - 1).to(dev)
         recon, normed, mean, scale = pointmap(inp["depth_map"], inp["fx_fy_cx_cy"], inp["extrinsics_w2c"],
                                               cfg["diag_max_depth"], cfg["percentile_lo"], cfg["percentile_hi"])
@@ -295,20 +341,35 @@ def track(case: Path, dev, frame_batch=0):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--case", type=Path, required=True)
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--case", type=Path, help="a case folder in the golden layout")
+    src.add_argument("--released", type=Path, help="a folder of the released files")
+    ap.add_argument("--frames", type=int, default=12, help="--released: clip frames")
+    ap.add_argument("--height", type=int, default=480, help="--released: clip height")
+    ap.add_argument("--width", type=int, default=832, help="--released: clip width")
+    ap.add_argument("--dtype", default="f32", choices=["f32", "bf16"], help="weights and activations")
     ap.add_argument("--json", action="store_true", help="print one JSON line with times and peak memory")
     ap.add_argument("--check", action="store_true", help="compare with <case>/expected.safetensors")
     ap.add_argument("--device", default="auto", help="cpu, cuda or auto")
     ap.add_argument("--frame-batch", type=int, default=0)
     a = ap.parse_args()
+    global DT
+    DT = torch.bfloat16 if a.dtype == "bf16" else torch.float32
+    if a.check and a.released:
+        ap.error("--check needs --case (a released run has no expected outputs)")
     dev = torch.device("cuda" if a.device == "auto" and torch.cuda.is_available() else
                        ("cpu" if a.device == "auto" else a.device))
     base_rss = current_rss_bytes()
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
-    sec, stages = track(a.case, dev, a.frame_batch)
+    released = (a.released, a.frames, a.height, a.width) if a.released else None
+    sec, stages = track(a.case, dev, a.frame_batch, released)
     report = {"seconds": sec, "device": str(dev), "threads": torch.get_num_threads(),
-              "torch_version": torch.__version__, "dtype": "float32"}
+              "torch_version": torch.__version__, "dtype": str(DT).replace("torch.", "")}
+    if dev.type == "cuda":
+        report["gpu"] = torch.cuda.get_device_name(dev)
+    if released:
+        report["clip"] = {"frames": a.frames, "height": a.height, "width": a.width}
     if dev.type == "cuda":
         report["peak_bytes"] = torch.cuda.max_memory_allocated()
         report["peak_growth_bytes"] = report["peak_bytes"]

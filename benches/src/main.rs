@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Parser;
 use serde_json::{json, Value};
-use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::{read_null_context, HostTensor, WeightsMode};
@@ -44,6 +44,17 @@ struct Args {
     /// Request no optional device features (subgroups, f16, timestamps): the portable kernels.
     #[arg(long)]
     portable: bool,
+    /// Kernel family: auto (the device's: CPU family on CPU devices, GPU family elsewhere;
+    /// TRACKCRAFT3R_KERNELS overrides auto), cpu or gpu.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "cpu", "gpu"])]
+    kernels: String,
+    /// Shapes of the op-throughput section: default (the table's, sized for a CPU device) or
+    /// released (the released model's at 448 x 448, 12 frames: for GPUs). --quick overrides.
+    #[arg(long, default_value = "default", value_parser = ["default", "released"])]
+    op_sizes: String,
+    /// With --ops-only: also write the op results (and the machine, the FMA peaks) as JSON here.
+    #[arg(long)]
+    ops_json: Option<PathBuf>,
     /// Adapter name filter (else TRACKCRAFT3R_ADAPTER, else the best adapter).
     #[arg(long)]
     adapter: Option<String>,
@@ -314,9 +325,20 @@ fn cpu_model() -> String {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    let kernels = match args.kernels.as_str() {
+        "cpu" => KernelFamily::Cpu,
+        "gpu" => KernelFamily::Gpu,
+        _ => KernelFamily::Auto,
+    };
+    let op_sizes = match (args.quick, args.op_sizes.as_str()) {
+        (true, _) => ops::OpSizes::Quick,
+        (false, "released") => ops::OpSizes::Released,
+        _ => ops::OpSizes::Default,
+    };
     let be = GpuBackend::new(GpuOptions {
         adapter: args.adapter.clone(),
         no_optional_features: args.portable,
+        kernels,
         ..Default::default()
     })?;
     let info = be.adapter_info().clone();
@@ -327,9 +349,11 @@ fn main() -> Result<()> {
         "cpu": cpu_model(), "cores": cores, "shader_f16": be.features().shader_f16,
         "subgroup": be.features().subgroup, "subgroup_sizes": [info.subgroup_min_size, info.subgroup_max_size],
         "max_binding_bytes": be.max_binding_bytes(),
+        "kernel_family": format!("{:?}", be.kernel_family()),
+        "max_workgroup_storage_bytes": be.limits().max_compute_workgroup_storage_size,
     });
     eprintln!(
-        "adapter: {} ({:?}, {}), {} cores; shader f16 {}, subgroups {} (size {}..{})",
+        "adapter: {} ({:?}, {}), {} cores; shader f16 {}, subgroups {} (size {}..{}); {:?} kernel family",
         info.name,
         info.backend,
         info.driver,
@@ -337,7 +361,8 @@ fn main() -> Result<()> {
         be.features().shader_f16,
         be.features().subgroup,
         info.subgroup_min_size,
-        info.subgroup_max_size
+        info.subgroup_max_size,
+        be.kernel_family()
     );
 
     if args.profile {
@@ -360,7 +385,7 @@ fn main() -> Result<()> {
     eprintln!("  f32 {peak_f32:.2} GFLOP/s, f16 {peak_f16:?}");
 
     eprintln!("ops");
-    let mut op_results = ops::op_cases(&be, peak_f32, args.quick)?;
+    let mut op_results = ops::op_cases(&be, peak_f32, op_sizes)?;
     if be.features().subgroup_size.is_some() {
         // The same cases through the portable entry points, on a second device without
         // optional features: the subgroup kernels' gain, measured side by side.
@@ -368,9 +393,10 @@ fn main() -> Result<()> {
         let portable = GpuBackend::new(GpuOptions {
             adapter: args.adapter.clone(),
             no_optional_features: true,
+            kernels,
             ..Default::default()
         })?;
-        let other = ops::op_cases(&portable, peak_f32, args.quick)?;
+        let other = ops::op_cases(&portable, peak_f32, op_sizes)?;
         for (o, p) in op_results.iter_mut().zip(&other) {
             o["kernels"] = json!("subgroup");
             o["portable_seconds"] = p["seconds"].clone();
@@ -378,7 +404,18 @@ fn main() -> Result<()> {
         }
     }
     if args.ops_only {
-        print!("{}", ops_markdown(&op_results, peak_f32, peak_f16));
+        let md = ops_markdown(&op_results, peak_f32, peak_f16);
+        print!("{md}");
+        if let Some(path) = &args.ops_json {
+            let report = json!({
+                "machine": machine, "fma_peak_gflops": {"f32": peak_f32, "f16": peak_f16},
+                "ops": op_results, "table": md, "op_sizes": format!("{op_sizes:?}"),
+                "command": std::env::args().collect::<Vec<_>>().join(" "),
+            });
+            let js = serde_json::to_string_pretty(&report)?;
+            tc3r_io::atomic_write(path, |f| std::io::Write::write_all(f, js.as_bytes()))
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
         return Ok(());
     }
 

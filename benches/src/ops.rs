@@ -119,10 +119,31 @@ fn entry(op: &str, shape: String, dtype: &str, secs: f64, flops: f64, peak: f64)
 }
 
 /// Every op case. `peak_f32` is the measured f32 FMA peak (GFLOP/s).
-pub fn op_cases(be: &GpuBackend, peak_f32: f64, quick: bool) -> Result<Vec<Value>> {
-    let reps = if quick { 1 } else { 2 };
+/// Which shapes [`op_cases`] times.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OpSizes {
+    /// One shape per op, one repetition (a smoke run).
+    Quick,
+    /// The table's shapes: released layer widths at 256 and 1024 tokens, small maps (sized
+    /// for a CPU device).
+    Default,
+    /// The released model's own shapes at 448 x 448, 12 frames (4704 DiT tokens, 12 heads,
+    /// full-size VAE maps of one frame): what a GPU runs, too large for a CPU device's bench.
+    Released,
+}
+
+pub fn op_cases(be: &GpuBackend, peak_f32: f64, sizes: OpSizes) -> Result<Vec<Value>> {
+    let reps = match sizes {
+        OpSizes::Quick => 1,
+        OpSizes::Default => 2,
+        OpSizes::Released => 5,
+    };
     let mut out = Vec::new();
-    let tokens: &[usize] = if quick { &[256] } else { &[256, 1024] };
+    let tokens: &[usize] = match sizes {
+        OpSizes::Quick => &[256],
+        OpSizes::Default => &[256, 1024],
+        OpSizes::Released => &[4704],
+    };
     let shapes = [(1536usize, 1536usize), (8960, 1536), (1536, 8960)];
     for &m in tokens {
         for &(n, k) in &shapes {
@@ -151,8 +172,11 @@ pub fn op_cases(be: &GpuBackend, peak_f32: f64, quick: bool) -> Result<Vec<Value
             }
         }
     }
-    let lens: &[usize] = if quick { &[1024] } else { &[1024, 2048, 4096] };
-    let (heads, d) = (1usize, 128usize);
+    let (lens, heads, d): (&[usize], usize, usize) = match sizes {
+        OpSizes::Quick => (&[1024], 1, 128),
+        OpSizes::Default => (&[1024, 2048, 4096], 1, 128),
+        OpSizes::Released => (&[4704], 12, 128),
+    };
     for &n in lens {
         let q = be.upload(&[1, n, heads, d], &rand_vec(n * heads * d, 3))?;
         let k = be.upload(&[1, n, heads, d], &rand_vec(n * heads * d, 4))?;
@@ -172,10 +196,10 @@ pub fn op_cases(be: &GpuBackend, peak_f32: f64, quick: bool) -> Result<Vec<Value
         ));
         eprintln!("  {}", out.last().map(short).unwrap_or_default());
     }
-    let convs: &[(usize, usize)] = if quick {
-        &[(96, 32), (192, 16), (384, 8)]
-    } else {
-        &[(96, 64), (192, 32), (384, 16)]
+    let convs: &[(usize, usize)] = match sizes {
+        OpSizes::Quick => &[(96, 32), (192, 16), (384, 8)],
+        OpSizes::Default => &[(96, 64), (192, 32), (384, 16)],
+        OpSizes::Released => &[(96, 448), (192, 224), (384, 112)],
     };
     for &(c, s) in convs {
         let x = be.upload(&[1, c, s, s], &rand_vec(c * s * s, 6))?;

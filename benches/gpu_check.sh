@@ -6,18 +6,22 @@
 #   bash benches/gpu_check.sh run OUT_DIR      # there (needs python3 with numpy; torch for step 5)
 #
 # `build` compiles tc3r-bench and the op-registry test binary in release mode and copies them
-# into .gpu_check/bin (git-ignored; about 40 MB), so that a GPU machine without a Rust
-# toolchain runs them: carry .gpu_check with the working tree. `run` then does, in order, each
-# step under its own time limit, so a slow step costs its own result only:
-#   1. the op registry (every op case against the CPU reference) on each kernel family: the
-#      device's own (the GPU family on a GPU) and the CPU family forced, plus the split paths;
+# into .gpu_check/bin (git-ignored; about 20 MB), so that a GPU machine without a Rust
+# toolchain runs them: carry .gpu_check with the working tree. `run` then does, in order of
+# importance, each step under its own time limit, so a slow step costs its own result only and
+# the steps the budget no longer covers are skipped (and listed so):
+#   1. the op registry (every op case against the CPU reference) on the device's own family and
+#      precision (on a GPU: the GPU family, f16 where it has f16 shaders), which also runs the
+#      GPU family forced in f32 and in f16;
 #   2. the op bench at the released model's shapes (tc3r-bench --ops-only --op-sizes released)
-#      on each family, beside the device's measured FMA peak;
+#      beside the device's measured FMA peak;
 #   3. the random released-layout weights (benches/make_released_random.py, 6.4 GB, bf16);
 #   4. the released-size forward end to end (tc3r-bench --released), 12 frames at 448 x 448
-#      and 480 x 832 on the GPU family, and 448 x 448 on the CPU family;
+#      and 480 x 832, each beside
 #   5. the PyTorch reference in bf16 with its fastest attention (benches/torch_ref.py
-#      --released --dtype bf16) on the same GPU, at the same two sizes;
+#      --released --dtype bf16) on the same GPU;
+#   6. the comparisons: the CPU family's registry, the op bench in f32 and on the CPU family,
+#      the released-size forward at 448 x 448 in f32 and on the CPU family;
 # and writes OUT_DIR/gpu_check.json (every step's status, seconds and results, the machine)
 # with the step logs beside it. Environment: RELEASED (a folder of released-layout files to
 # reuse instead of step 3), GPU_CHECK_BUDGET (seconds for the whole run, default 470),
@@ -45,7 +49,7 @@ for line in sys.stdin:
     ;;
 run) ;;
 *)
-    sed -n 2,24p "$0"
+    sed -n 2,29p "$0"
     exit 2
     ;;
 esac
@@ -92,21 +96,18 @@ step() {
     return $rc
 }
 
-# 1. The registry: the device's family (auto), then the CPU family forced.
+# Most important first: a step the budget no longer covers is skipped, and says so.
+# 1. The registry on the device's own family and precision (the GPU family, f16 where the
+#    device has f16 shaders); its binary also forces the GPU family in f32 and f16.
 step registry_auto 120 "$bin/ops_registry" --test-threads 1 --nocapture
-TRACKCRAFT3R_KERNELS=cpu step registry_cpu 90 "$bin/ops_registry" --test-threads 1 --nocapture \
-    --exact ops_registry ops_registry_split ops_registry_portable
 
-# 2. The op bench at the released shapes, each family.
+# 2. The op bench at the released shapes, the device's own family and precision.
 sizes=(--op-sizes released)
 [ "$smoke" = 1 ] && sizes=(--quick)
-for fam in gpu cpu; do
-    step "ops_$fam" 60 "$bin/tc3r-bench" --ops-only "${sizes[@]}" --kernels "$fam" \
-        --ops-json "$out/ops_$fam.json"
-done
-[ "$smoke" = 1 ] && released=none
+step ops_gpu 60 "$bin/tc3r-bench" --ops-only "${sizes[@]}" --kernels gpu --ops-json "$out/ops_gpu.json"
 
 # 3. The released-layout random weights.
+[ "$smoke" = 1 ] && released=none
 released=${released:-${RELEASED:-}}
 if [ -z "$released" ]; then
     released=/tmp/tc3r-released
@@ -114,21 +115,42 @@ if [ -z "$released" ]; then
         step make_released 150 python3 benches/make_released_random.py "$released"
     fi
 fi
+have_released=0
+[ -s "$released/model.safetensors" ] && have_released=1
 
-# 4. and 5. Released size end to end, ours and PyTorch bf16, alternated per size.
-if [ -s "$released/model.safetensors" ]; then
-    for hw in 448x448 480x832; do
-        h=${hw%x*}
-        w=${hw#*x}
-        mkdir -p "$out/e2e_gpu_$hw"
-        step "e2e_gpu_$hw" 90 "$bin/tc3r-bench" --released "$released" --released-height "$h" \
-            --released-width "$w" --kernels gpu --out "$out/e2e_gpu_$hw"
-        step "torch_bf16_$hw" 90 python3 benches/torch_ref.py --released "$released" --height "$h" \
-            --width "$w" --dtype bf16 --device cuda --json
-    done
-    mkdir -p "$out/e2e_cpu_448x448"
-    step e2e_cpu_448x448 90 "$bin/tc3r-bench" --released "$released" --released-height 448 \
-        --released-width 448 --kernels cpu --out "$out/e2e_cpu_448x448"
+# e2e NAME H W BENCH-FLAGS...: the released-size forward, 12 frames.
+e2e() {
+    local name=$1 h=$2 w=$3
+    shift 3
+    mkdir -p "$out/$name"
+    step "$name" 90 "$bin/tc3r-bench" --released "$released" --released-height "$h" \
+        --released-width "$w" --out "$out/$name" "$@"
+}
+# torch NAME H W: the PyTorch bf16 reference on the same GPU.
+torch_ref() {
+    step "$1" 90 python3 benches/torch_ref.py --released "$released" --height "$2" --width "$3" \
+        --dtype bf16 --device cuda --json
+}
+
+# 4. and 5. Released size end to end, ours (GPU family, the device's precision) and PyTorch
+#    bf16, at 448 x 448, then at 480 x 832.
+if [ $have_released = 1 ]; then
+    e2e e2e_gpu_448x448 448 448 --kernels gpu
+    torch_ref torch_bf16_448x448 448 448
+    e2e e2e_gpu_480x832 480 832 --kernels gpu
+    torch_ref torch_bf16_480x832 480 832
+fi
+
+# 6. The comparisons: the CPU family's registry, the op bench in f32 and on the CPU family,
+#    the released size in f32 and on the CPU family.
+TRACKCRAFT3R_KERNELS=cpu step registry_cpu 90 "$bin/ops_registry" --test-threads 1 --nocapture \
+    --exact ops_registry ops_registry_split ops_registry_portable
+step ops_gpu_f32 60 "$bin/tc3r-bench" --ops-only "${sizes[@]}" --kernels gpu --precision f32 \
+    --ops-json "$out/ops_gpu_f32.json"
+step ops_cpu 60 "$bin/tc3r-bench" --ops-only "${sizes[@]}" --kernels cpu --ops-json "$out/ops_cpu.json"
+if [ $have_released = 1 ]; then
+    e2e e2e_gpu_f32_448x448 448 448 --kernels gpu --precision f32
+    e2e e2e_cpu_448x448 448 448 --kernels cpu
 fi
 
 # One JSON of it all.
@@ -164,7 +186,7 @@ report = {
     "steps": [json.loads(l) for l in (out / "steps.jsonl").read_text().splitlines() if l.strip()],
     "nvidia_smi": nvidia(),
     "registry": {"auto": registry(out / "registry_auto.log"), "cpu": registry(out / "registry_cpu.log")},
-    "ops": {f: load(out / f"ops_{f}.json") for f in ("gpu", "cpu")},
+    "ops": {f: load(out / f"ops_{f}.json") for f in ("gpu", "gpu_f32", "cpu")},
     "end_to_end": {d.name: load(d / "released.json") for d in sorted(out.glob("e2e_*")) if d.is_dir()},
     "torch_bf16": {p.stem: last_json_line(p) for p in sorted(out.glob("torch_bf16_*.log"))},
 }

@@ -48,6 +48,10 @@ struct Args {
     /// TRACKCRAFT3R_KERNELS overrides auto), cpu or gpu.
     #[arg(long, default_value = "auto", value_parser = ["auto", "cpu", "gpu"])]
     kernels: String,
+    /// Operand precision of the GPU family's GEMM, convolution and attention: auto (f16 on
+    /// GPUs with f16 shaders), f32 or f16.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "f32", "f16"])]
+    precision: String,
     /// Shapes of the op-throughput section: default (the table's, sized for a CPU device) or
     /// released (the released model's at 448 x 448, 12 frames: for GPUs). --quick overrides.
     #[arg(long, default_value = "default", value_parser = ["default", "released"])]
@@ -339,6 +343,7 @@ fn main() -> Result<()> {
         adapter: args.adapter.clone(),
         no_optional_features: args.portable,
         kernels,
+        precision: args.precision.parse()?,
         ..Default::default()
     })?;
     let info = be.adapter_info().clone();
@@ -350,10 +355,11 @@ fn main() -> Result<()> {
         "subgroup": be.features().subgroup, "subgroup_sizes": [info.subgroup_min_size, info.subgroup_max_size],
         "max_binding_bytes": be.max_binding_bytes(),
         "kernel_family": format!("{:?}", be.kernel_family()),
+        "precision": format!("{:?}", be.precision()),
         "max_workgroup_storage_bytes": be.limits().max_compute_workgroup_storage_size,
     });
     eprintln!(
-        "adapter: {} ({:?}, {}), {} cores; shader f16 {}, subgroups {} (size {}..{}); {:?} kernel family",
+        "adapter: {} ({:?}, {}), {} cores; shader f16 {}, subgroups {} (size {}..{}); {:?} kernel family, {:?}",
         info.name,
         info.backend,
         info.driver,
@@ -362,7 +368,8 @@ fn main() -> Result<()> {
         be.features().subgroup,
         info.subgroup_min_size,
         info.subgroup_max_size,
-        be.kernel_family()
+        be.kernel_family(),
+        be.precision()
     );
 
     if args.profile {
@@ -394,6 +401,7 @@ fn main() -> Result<()> {
             adapter: args.adapter.clone(),
             no_optional_features: true,
             kernels,
+            precision: tc3r_gpu::gpu::Precision::F32,
             ..Default::default()
         })?;
         let other = ops::op_cases(&portable, peak_f32, op_sizes)?;

@@ -18,7 +18,7 @@ use numpy::{Element, PyArrayDyn, PyUntypedArray};
 use pyo3::exceptions::{PyFileNotFoundError, PyKeyboardInterrupt, PyRuntimeError, PyUserWarning, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
-use trackcraft3r::internals::gpu::gpu::GpuOptions;
+use trackcraft3r::internals::gpu::gpu::{GpuOptions, Precision};
 use trackcraft3r::internals::io::npy::{Array, ArrayData};
 use trackcraft3r::internals::model::ModelError;
 use trackcraft3r::internals::track::metrics as tm;
@@ -381,7 +381,9 @@ impl PyTracker {
     /// Returns:
     ///     dict with ``config`` (the resolved model configuration as a dict), ``settings``
     ///     (the tracking settings: resolution, resize mode, preprocessing), ``device``
-    ///     (``"gpu"`` or ``"cpu"``), ``adapter`` (the backend / adapter name),
+    ///     (``"gpu"`` or ``"cpu"``), ``adapter`` (the backend / adapter name), on a GPU
+    ///     ``kernels`` (``"cpu"`` or ``"gpu"``: the kernel family) and ``precision``
+    ///     (``"f32"`` or ``"f16"``),
     ///     ``memory_current`` and ``memory_peak`` (tensor bytes on the device) and
     ///     ``load_time_s``.
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
@@ -400,6 +402,10 @@ impl PyTracker {
         d.set_item("device", self.device)?;
         d.set_item("weights", self.inner.weights_mode().as_str())?;
         d.set_item("adapter", name)?;
+        if let Some((family, precision)) = self.inner.kernels() {
+            d.set_item("kernels", format!("{family:?}").to_ascii_lowercase())?;
+            d.set_item("precision", format!("{precision:?}").to_ascii_lowercase())?;
+        }
         d.set_item("memory_current", cur)?;
         d.set_item("memory_peak", peak)?;
         d.set_item("load_time_s", self.inner.load_time().as_secs_f64())?;
@@ -470,13 +476,16 @@ fn parse_device(device: &str, adapter: Option<AdapterArg>) -> PyResult<(Device, 
 ///     max_memory: peak device memory in bytes a 12-frame clip at the config's resolution
 ///         must fit (decides ``weights="auto"``); a model that cannot fit raises before
 ///         loading. Pass it to ``track`` too to bound each run.
+///     precision: operands of the GPU kernels' matrix products, convolutions and attention:
+///         ``"f16"`` (about 1e-3 relative error; needs f16 shaders), ``"f32"``, or ``"auto"``
+///         (f16 on GPUs with f16 shaders, f32 on CPU devices; also ``TRACKCRAFT3R_PRECISION``).
 ///
 /// Raises:
 ///     FileNotFoundError: a file does not exist.
 ///     ValueError: a bad argument.
 ///     TrackCraft3RError: a corrupt or mismatched checkpoint, no usable GPU, a budget nothing fits, ...
 #[pyfunction]
-#[pyo3(signature = (base, checkpoint, null_context, config=None, adapter=None, device="gpu", weights="auto", max_memory=None))]
+#[pyo3(signature = (base, checkpoint, null_context, config=None, adapter=None, device="gpu", weights="auto", max_memory=None, precision="auto"))]
 #[allow(clippy::too_many_arguments)]
 fn load(
     py: Python<'_>,
@@ -488,8 +497,15 @@ fn load(
     device: &str,
     weights: &str,
     max_memory: Option<u64>,
+    precision: &str,
 ) -> PyResult<PyTracker> {
-    let (dev, kind) = parse_device(device, adapter)?;
+    let precision: Precision = precision
+        .parse()
+        .map_err(|_| value_err(format!("precision `{precision}`: use \"auto\", \"f32\" or \"f16\"")))?;
+    let (mut dev, kind) = parse_device(device, adapter)?;
+    if let Device::Gpu(o) = &mut dev {
+        o.precision = precision;
+    }
     let mut b = Tracker::builder()
         .base(base)
         .checkpoint(checkpoint)

@@ -135,6 +135,32 @@ def test_streamed_weights_give_the_resident_tracks():
         trackcraft3r.load(**case_files("tiny"), max_memory=1024)
 
 
+def test_precision_option():
+    """precision="auto" on lavapipe (a CPU device) is f32; "f16" (with the GPU kernel family,
+    forced by TRACKCRAFT3R_KERNELS) stays within the stated f16 bound of 1e-3 on the tracks;
+    f16 with the CPU family, or a made-up precision, is refused."""
+    want = read_safetensors(GOLDEN / "tiny" / "expected.safetensors")
+    info = trackcraft3r.load(**case_files("tiny")).info()
+    assert info["precision"] == "f32" and info["kernels"] == "cpu"
+    with pytest.raises(trackcraft3r.TrackCraft3RError, match="f16 precision"):
+        trackcraft3r.load(**case_files("tiny"), precision="f16")
+    with pytest.raises(ValueError, match="precision"):
+        trackcraft3r.load(**case_files("tiny"), precision="f8")
+    os.environ["TRACKCRAFT3R_KERNELS"] = "gpu"
+    try:
+        tracker = trackcraft3r.load(**case_files("tiny"), precision="f16")
+    except trackcraft3r.TrackCraft3RError as e:
+        if "SHADER_F16" not in str(e):
+            raise
+        pytest.skip("this device has no f16 shaders: f16 precision is refused (as it must be)")
+    finally:
+        del os.environ["TRACKCRAFT3R_KERNELS"]
+    assert tracker.info()["precision"] == "f16" and tracker.info()["kernels"] == "gpu"
+    out = track_npz(tracker, "tiny")
+    assert rel_err(out["track_map"], want["track_map"]) <= 1e-3
+    assert abs_err(out["visibility"], want["visibility"]) <= 1e-3
+
+
 def test_golden_tiny_long_interleaved():
     tracker = trackcraft3r.load(**case_files("tiny_long"), device="gpu")
     out = track_npz(tracker, "tiny_long", interleave_stride=2)

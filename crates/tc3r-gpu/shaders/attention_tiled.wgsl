@@ -19,7 +19,8 @@
 //     accumulates P v over the tile in steps of VK = 8 keys whose v rows [8, 128] the 64
 //     invocations load into workgroup memory together.
 // Reductions go through workgroup memory only (no subgroup operations), so the kernel runs at
-// any subgroup size. Workgroup memory: 12.3 KiB, inside WebGPU's default 16 KiB.
+// any subgroup size. Workgroup memory: 12.3 KiB (f16 variant: 7.3 KiB), inside WebGPU's
+// default 16 KiB.
 //
 // Bounds: every global index is in range. Rows past nq and keys past nk load as 0 through the
 // guards of at_q / at_k / at_v (their indices are formed only inside the guards); keys past nk
@@ -61,14 +62,20 @@ struct Params {
 @group(0) @binding(4) var<uniform> p: Params;
 @group(0) @binding(5) var<storage, read_write> stats: array<vec4<f32>>;
 
+// The q, k and v tiles' element type: f32, or f16 in the f16 variant (pipeline.rs
+// `Shader::f16`: operands rounded to f16 as they are staged; scores, softmax, P and the
+// accumulation stay f32).
+alias at_vec = vec4<f32>; // tile precision
+alias at_elem = f32; // tile precision
+
 // [BD][BQ / 4]: at depth c, query rows 4i .. 4i + 3 of the q tile.
-var<workgroup> at_qs: array<vec4<f32>, 128>;
+var<workgroup> at_qs: array<at_vec, 128>;
 // [BD][BK / 4]: at depth c, keys 4j .. 4j + 3 of the k tile.
-var<workgroup> at_ks: array<vec4<f32>, 128>;
+var<workgroup> at_ks: array<at_vec, 128>;
 // [BK][BQ / 4]: the scores, then the probabilities, of key kk for rows 4i .. 4i + 3.
 var<workgroup> at_ps: array<vec4<f32>, 256>;
 // [VK][DVC / 4]: columns 4c .. 4c + 3 of v row kk of the step.
-var<workgroup> at_vs: array<vec4<f32>, 256>;
+var<workgroup> at_vs: array<at_vec, 256>;
 // Per query row: alpha during the walk; at the end this piece's output factor (fo), and the
 // earlier pieces' (fp) when the keys are split.
 var<workgroup> at_fo: array<f32, 32>;
@@ -194,14 +201,14 @@ fn attention_tiled(@builtin(local_invocation_index) tid: u32, @builtin(workgroup
                     kv = at_row4(false, ((bi * nk + k0 + row) * H + hi) * d, c);
                 }
                 for (var j = 0u; j < 4u; j++) {
-                    at_qs[(c4 * 4u + j) * 8u + row / 4u][row % 4u] = qv[j];
-                    at_ks[(c4 * 4u + j) * 8u + row / 4u][row % 4u] = kv[j];
+                    at_qs[(c4 * 4u + j) * 8u + row / 4u][row % 4u] = at_elem(qv[j]);
+                    at_ks[(c4 * 4u + j) * 8u + row / 4u][row % 4u] = at_elem(kv[j]);
                 }
             }
             workgroupBarrier();
             for (var c = 0u; c < BD; c++) {
-                let a = at_qs[c * 8u + tr];
-                let b = at_ks[c * 8u + tc];
+                let a = vec4<f32>(at_qs[c * 8u + tr]);
+                let b = vec4<f32>(at_ks[c * 8u + tc]);
                 s[0] = fma(vec4<f32>(a.x), b, s[0]);
                 s[1] = fma(vec4<f32>(a.y), b, s[1]);
                 s[2] = fma(vec4<f32>(a.z), b, s[2]);
@@ -266,13 +273,13 @@ fn attention_tiled(@builtin(local_invocation_index) tid: u32, @builtin(workgroup
                         }
                     }
                 }
-                at_vs[e] = vv;
+                at_vs[e] = at_vec(vv);
             }
             workgroupBarrier();
             for (var kk = 0u; kk < VK; kk++) {
                 let pr = at_ps[(v0 + kk) * 8u + tr];
                 for (var j = 0u; j < 4u; j++) {
-                    let b = at_vs[kk * 32u + tc + 8u * j];
+                    let b = vec4<f32>(at_vs[kk * 32u + tc + 8u * j]);
                     o[j] = fma(vec4<f32>(pr.x), b, o[j]);
                     o[4u + j] = fma(vec4<f32>(pr.y), b, o[4u + j]);
                     o[8u + j] = fma(vec4<f32>(pr.z), b, o[8u + j]);

@@ -20,10 +20,15 @@ const GT_BM: u32 = 64u;
 const GT_BN: u32 = 64u;
 const GT_BK: u32 = 16u;
 
+// The tiles' element type: f32, or f16 in the f16 variant (pipeline.rs `Shader::f16`, the
+// f16 precision: operands rounded to f16 as they are staged, products accumulated in f32).
+alias gt_vec = vec4<f32>; // tile precision
+alias gt_elem = f32; // tile precision
+
 // [BK][BM / 4]: at k, rows 4i .. 4i + 3 of the A tile.
-var<workgroup> gt_a: array<vec4<f32>, 256>;
+var<workgroup> gt_a: array<gt_vec, 256>;
 // [BK][BN / 4]: at k, columns 4j .. 4j + 3 of the op(B) tile.
-var<workgroup> gt_b: array<vec4<f32>, 256>;
+var<workgroup> gt_b: array<gt_vec, 256>;
 
 fn gt_load_a(row: u32, k: u32) -> f32 {
     if (row >= p.m || k >= p.k) {
@@ -62,7 +67,7 @@ fn gemm_tiled(
             // A: 16 invocations read 16 consecutive k of one row.
             let ar = e / GT_BK;
             let ak = e % GT_BK;
-            gt_a[ak * 16u + ar / 4u][ar % 4u] = gt_load_a(m_base + ar, k0 + ak);
+            gt_a[ak * 16u + ar / 4u][ar % 4u] = gt_elem(gt_load_a(m_base + ar, k0 + ak));
             // op(B): along K for a transposed B ([N, K]), along N for a plain one ([K, N]).
             var bc = e % GT_BN;
             var bk = e / GT_BN;
@@ -70,12 +75,12 @@ fn gemm_tiled(
                 bc = e / GT_BK;
                 bk = e % GT_BK;
             }
-            gt_b[bk * 16u + bc / 4u][bc % 4u] = gt_load_b(n_base + bc, k0 + bk);
+            gt_b[bk * 16u + bc / 4u][bc % 4u] = gt_elem(gt_load_b(n_base + bc, k0 + bk));
         }
         workgroupBarrier();
         for (var kk = 0u; kk < GT_BK; kk++) {
-            let av = gt_a[kk * 16u + lid.y];
-            let bv = gt_b[kk * 16u + lid.x];
+            let av = vec4<f32>(gt_a[kk * 16u + lid.y]);
+            let bv = vec4<f32>(gt_b[kk * 16u + lid.x]);
             acc0 = fma(vec4<f32>(av.x), bv, acc0);
             acc1 = fma(vec4<f32>(av.y), bv, acc1);
             acc2 = fma(vec4<f32>(av.z), bv, acc2);

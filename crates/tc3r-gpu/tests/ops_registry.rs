@@ -6,7 +6,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::cpu::CpuBackend;
-use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily, Precision};
 use tc3r_gpu::{Act, Backend, Binary, DType, Unary};
 
 #[derive(Clone, Debug)]
@@ -541,6 +541,74 @@ fn ops_registry_gpu_family() {
     registry(&gpu, |_| true);
 }
 
+/// f16 precision (the GPU family's tiled GEMM, convolution and attention with f16 operands and
+/// f32 accumulation), forced on this device: every case against the CPU reference, within
+/// [`F16_TOL`] for the ops it rounds and the usual tolerance for the rest. Where the device
+/// lacks SHADER_F16, asking for f16 must fail with an error instead.
+#[test]
+fn ops_registry_f16_precision() {
+    let opts = GpuOptions {
+        kernels: KernelFamily::Gpu,
+        precision: Precision::F16,
+        ..Default::default()
+    };
+    let be = match GpuBackend::new(opts) {
+        Ok(be) => be,
+        Err(e) => {
+            let plain = gpu();
+            assert!(!plain.features().shader_f16, "f16 refused on a device that has it: {e}");
+            println!("no SHADER_F16 here, f16 refused: {e}");
+            return;
+        }
+    };
+    assert_eq!(be.precision(), Precision::F16);
+    registry_tol(&be, |_| true, |c| if f16_op(c) { c.tol.max(F16_TOL) } else { c.tol });
+}
+
+/// The split paths at f16 precision: windows change which rows and keys a dispatch sees, not
+/// the rounding.
+#[test]
+fn ops_registry_split_f16_precision() {
+    let opts = || GpuOptions {
+        kernels: KernelFamily::Gpu,
+        precision: Precision::F16,
+        ..Default::default()
+    };
+    if GpuBackend::new(opts()).is_err() {
+        return; // no SHADER_F16 (ops_registry_f16_precision checks the refusal)
+    }
+    split_registry_tol(
+        || GpuBackend::new(opts()).expect("a wgpu adapter with SHADER_F16"),
+        |c| if f16_op(c) { c.tol.max(F16_TOL) } else { c.tol },
+    );
+}
+
+/// Precision follows the family and the device unless an option or TRACKCRAFT3R_PRECISION
+/// names one; f16 where it cannot run is an error.
+#[test]
+fn precision_by_family_and_device() {
+    use wgpu::DeviceType::{Cpu, DiscreteGpu, IntegratedGpu};
+    let (gpu_f, cpu_f) = (KernelFamily::Gpu, KernelFamily::Cpu);
+    if std::env::var_os(tc3r_gpu::gpu::PRECISION_ENV).is_none() {
+        for t in [DiscreteGpu, IntegratedGpu] {
+            assert_eq!(Precision::Auto.resolve(gpu_f, t, true).unwrap(), Precision::F16);
+            assert_eq!(Precision::Auto.resolve(gpu_f, t, false).unwrap(), Precision::F32);
+            assert_eq!(Precision::Auto.resolve(cpu_f, t, true).unwrap(), Precision::F32);
+        }
+        // A CPU device's f16 is no faster: f32 there even with the GPU family forced.
+        assert_eq!(Precision::Auto.resolve(gpu_f, Cpu, true).unwrap(), Precision::F32);
+    }
+    assert_eq!(
+        Precision::F32.resolve(gpu_f, DiscreteGpu, true).unwrap(),
+        Precision::F32
+    );
+    assert_eq!(Precision::F16.resolve(gpu_f, Cpu, true).unwrap(), Precision::F16);
+    assert!(Precision::F16.resolve(gpu_f, DiscreteGpu, false).is_err());
+    assert!(Precision::F16.resolve(cpu_f, DiscreteGpu, true).is_err());
+    assert_eq!("F16".parse::<Precision>().unwrap(), Precision::F16);
+    assert!("bf16".parse::<Precision>().is_err());
+}
+
 /// The family follows the device type unless an option or TRACKCRAFT3R_KERNELS names one.
 #[test]
 fn kernel_family_by_device_type_and_option() {
@@ -566,13 +634,32 @@ fn kernel_family_by_device_type_and_option() {
 /// silently fell back to the other's would fail here, not only run slower).
 #[test]
 fn each_family_dispatches_its_kernels() {
-    // Kernel names are `shader:entry`; the families' entry points differ.
-    for (family, gemm, attention, conv) in [
-        (KernelFamily::Cpu, ":gemm", ":attention", ":conv2d"),
-        (KernelFamily::Gpu, ":gemm_tiled", ":attention_tiled", ":conv2d_tiled"),
+    // Kernel names are `shader:entry` (`shader (f16):entry` for the f16 variants); the
+    // families' entry points differ.
+    let f16 = gpu().features().shader_f16;
+    for (family, precision, gemm, attention, conv) in [
+        (KernelFamily::Cpu, Precision::F32, ":gemm", ":attention", ":conv2d"),
+        (
+            KernelFamily::Gpu,
+            Precision::F32,
+            ":gemm_tiled",
+            ":attention_tiled",
+            ":conv2d_tiled",
+        ),
+        (
+            KernelFamily::Gpu,
+            Precision::F16,
+            " (f16):gemm_tiled",
+            " (f16):attention_tiled",
+            " (f16):conv2d_tiled",
+        ),
     ] {
+        if precision == Precision::F16 && !f16 {
+            continue;
+        }
         let be = GpuBackend::new(GpuOptions {
             kernels: family,
+            precision,
             ..Default::default()
         })
         .expect("a wgpu adapter");
@@ -607,13 +694,29 @@ fn each_family_dispatches_its_kernels() {
         for want in [gemm, attention, conv] {
             assert!(
                 kernels.iter().any(|k| k.ends_with(want)),
-                "{family:?} family: no {want} among the dispatched kernels {kernels:?}"
+                "{family:?} family, {precision:?}: no {want} among the dispatched kernels {kernels:?}"
             );
         }
     }
 }
 
 fn registry(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool) {
+    registry_tol(gpu, keep, |c| c.tol);
+}
+
+/// The stated error bound of f16 precision (`Precision::F16`): the largest error, relative to
+/// the reference's largest magnitude, of a linear layer, convolution or attention whose
+/// operands are rounded to f16 and accumulated in f32 (measured at most 3.5e-4 over the
+/// registry's and the split registry's cases on lavapipe).
+const F16_TOL: f32 = 2e-3;
+
+/// The ops whose operands f16 precision rounds (the LoRA merge keeps f32).
+fn f16_op(c: &Case) -> bool {
+    matches!(c.op.name(), "linear" | "conv2d" | "attention")
+}
+
+/// The registry with each case's tolerance from `tol`.
+fn registry_tol(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool, tol: impl Fn(&Case) -> f32) {
     let seed = 0x7c3a_2025u64;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let cases = cases(&mut rng);
@@ -658,7 +761,7 @@ fn registry(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool) {
         let (status, err) = match (&g, &r) {
             (Ok(g), Ok(r)) => {
                 let e = nerr(g, r);
-                (if e <= c.tol { "ok" } else { "FAIL" }, e)
+                (if e <= tol(c) { "ok" } else { "FAIL" }, e)
             }
             _ => ("ERROR", f32::INFINITY),
         };
@@ -668,7 +771,7 @@ fn registry(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool) {
             c.label,
             c.op,
             shapes.join(" "),
-            c.tol,
+            tol(c),
             tg.as_secs_f64() * 1e3
         );
         if let Err(e) = &g {
@@ -857,6 +960,10 @@ fn ops_registry_split_gpu_family() {
 }
 
 fn split_registry(make: impl Fn() -> GpuBackend) {
+    split_registry_tol(make, |c| c.tol);
+}
+
+fn split_registry_tol(make: impl Fn() -> GpuBackend, tol: impl Fn(&Case) -> f32) {
     let whole = make();
     let split = make().with_binding_limit(SPLIT_WINDOW);
     assert_eq!(split.max_binding_bytes(), SPLIT_WINDOW);
@@ -878,7 +985,7 @@ fn split_registry(make: impl Fn() -> GpuBackend) {
             (Ok(u), Ok(s), Ok(r)) => {
                 let e = nerr(s, r);
                 let d = nerr(s, u);
-                let ok = e <= c.tol && ns > nu && (!exact || s == u);
+                let ok = e <= tol(c) && ns > nu && (!exact || s == u);
                 (if ok { "ok" } else { "FAIL" }, e, d)
             }
             _ => ("ERROR", f32::INFINITY, f32::INFINITY),
@@ -888,7 +995,7 @@ fn split_registry(make: impl Fn() -> GpuBackend) {
             "[{i:3}] {:<20} {:<46} err {err:9.2e} tol {:.0e} vs unsplit {diff:9.2e}{} dispatches {nu} -> {ns}  {status}",
             c.op.name(),
             shapes.join(" "),
-            c.tol,
+            tol(c),
             if *exact { " (exact)" } else { "" },
         );
         for e in [&u, &s, &r].into_iter().filter_map(|x| x.as_ref().err()) {

@@ -46,6 +46,7 @@ fn every_file_in_shaders_dir_validates_and_is_registered() {
                 name: lname,
                 source: leaked,
                 parts: &[],
+                f16: false,
             })
             .unwrap_or_else(|e| panic!("{e}"));
         }

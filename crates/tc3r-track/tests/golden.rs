@@ -56,6 +56,11 @@ const TOL: f32 = 1e-5;
 /// normalized mean squared error `sum((a-b)^2) / sum(b^2) <= TOL^2`, in which every element
 /// counts, the small ones included. Returns the first; both are printed.
 fn check(name: &str, got: &[f32], want: &[f32]) -> Result<f32, String> {
+    check_tol(name, got, want, TOL)
+}
+
+/// [`check`] with the bound `tol` for both measures (NMSE: `tol^2`).
+fn check_tol(name: &str, got: &[f32], want: &[f32], tol: f32) -> Result<f32, String> {
     if got.len() != want.len() {
         return Err(format!("{name}: {} values, expected {}", got.len(), want.len()));
     }
@@ -75,10 +80,10 @@ fn check(name: &str, got: &[f32], want: &[f32]) -> Result<f32, String> {
     } else {
         num / den.max(1e-300)
     };
-    let nmse_tol = (TOL as f64) * (TOL as f64);
-    if err.is_nan() || err > TOL || nmse.is_nan() || nmse > nmse_tol {
+    let nmse_tol = (tol as f64) * (tol as f64);
+    if err.is_nan() || err > tol || nmse.is_nan() || nmse > nmse_tol {
         return Err(format!(
-            "{name}: error {err:.3e} (bound {TOL:e}), {} {nmse:.3e} (bound {nmse_tol:e})",
+            "{name}: error {err:.3e} (bound {tol:e}), {} {nmse:.3e} (bound {nmse_tol:e})",
             if absolute { "MSE" } else { "NMSE" }
         ));
     }
@@ -149,6 +154,11 @@ fn streamed_weights_match_resident_bit_for_bit_cpu_reference() {
 }
 
 fn tiny_all_stages<B: Backend>(be: &B, case: &str) {
+    tiny_all_stages_tol(be, case, |_| TOL);
+}
+
+/// Every stage of `case` within `tol(stage name)`.
+fn tiny_all_stages_tol<B: Backend>(be: &B, case: &str, tol: impl Fn(&str) -> f32) {
     let (model, _) = load(be, case);
     let clip = clip_from(&tc3r_io::npz::read_npz(golden(case).join("input.npz")).unwrap());
     let out = track_clip(
@@ -185,7 +195,7 @@ fn tiny_all_stages<B: Backend>(be: &B, case: &str) {
             failures.push(format!("{name}: stage not produced"));
             continue;
         };
-        match check(name, g, &exp[name]) {
+        match check_tol(name, g, &exp[name], tol(name)) {
             Ok(e) => println!("{:>14} {case} {name:22} {e:.2e}", be.name()),
             Err(e) => failures.push(e),
         }
@@ -235,6 +245,40 @@ fn tiny_every_stage_gpu_kernel_family() {
     assert_eq!(be.kernel_family(), KernelFamily::Gpu);
     tiny_all_stages(&be, "tiny");
     tiny_all_stages(&be, "tiny_bf16");
+}
+
+/// The stated bounds of f16 precision on the golden stages (both measures, as [`check`]): the
+/// outputs (tracks, visibility) within the README's ceiling of 1e-3, the intermediate stages
+/// within 1e-2 (the decoders' 40-odd convolutions in a row compound the rounding: measured at
+/// most 4.5e-3, on delta_decoded, and 2.3e-4 / 3.2e-4 on the tracks / visibility, on lavapipe).
+fn f16_stage_tol(stage: &str) -> f32 {
+    match stage {
+        "track_map" | "visibility" | "query_tracks" => 1e-3,
+        _ => 1e-2,
+    }
+}
+
+/// f16 precision (the GPU family with f16 operands), forced on this device, through every
+/// golden stage in f32 and bf16, within [`f16_stage_tol`]; skipped, with a line saying so,
+/// where the device lacks SHADER_F16 (the registry checks that f16 is refused there).
+#[test]
+fn tiny_every_stage_f16_precision() {
+    use tc3r_gpu::gpu::{KernelFamily, Precision};
+    let Ok(be) = GpuBackend::new(GpuOptions {
+        kernels: KernelFamily::Gpu,
+        precision: Precision::F16,
+        ..Default::default()
+    }) else {
+        assert!(
+            !gpu().features().shader_f16,
+            "f16 precision refused on a device with SHADER_F16"
+        );
+        println!("no SHADER_F16 on this device: f16 precision not run");
+        return;
+    };
+    assert_eq!(be.precision(), Precision::F16);
+    tiny_all_stages_tol(&be, "tiny", f16_stage_tol);
+    tiny_all_stages_tol(&be, "tiny_bf16", f16_stage_tol);
 }
 
 #[test]

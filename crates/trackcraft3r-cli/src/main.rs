@@ -205,6 +205,18 @@ pub(crate) struct ModelArgs {
     /// resident unless --max-memory needs them streamed.
     #[arg(long, value_enum, default_value_t = WeightsArg::Auto)]
     weights: WeightsArg,
+    /// Operands of the GPU kernels' matrix products, convolutions and attention: f16 (half
+    /// the workgroup memory, about 1e-3 relative error; needs f16 shaders), f32, or auto: f16
+    /// on GPUs that have f16 shaders, f32 on CPU devices (also TRACKCRAFT3R_PRECISION).
+    #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
+    precision: PrecisionArg,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub(crate) enum PrecisionArg {
+    Auto,
+    F32,
+    F16,
 }
 
 #[derive(Args)]
@@ -376,6 +388,11 @@ pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>) -> Result<Tracke
         DeviceArg::Cpu => Device::Cpu,
         DeviceArg::Gpu => Device::Gpu(gpu::gpu::GpuOptions {
             adapter: m.adapter.clone(),
+            precision: match m.precision {
+                PrecisionArg::Auto => gpu::gpu::Precision::Auto,
+                PrecisionArg::F32 => gpu::gpu::Precision::F32,
+                PrecisionArg::F16 => gpu::gpu::Precision::F16,
+            },
             ..Default::default()
         }),
     };
@@ -633,7 +650,10 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
     }
     let t_write = t_write.elapsed();
     if !a.quiet {
-        let (dev, _, _) = tracker.device_info();
+        let (mut dev, _, _) = tracker.device_info();
+        if let Some((family, precision)) = tracker.kernels() {
+            dev = format!("{dev} ({family:?} kernels, {precision:?})");
+        }
         eprintln!(
             "tracked {} frames ({}x{} -> model {}x{}) in {} clip(s) on {dev}\n  load: input {:.2}s, model {:.2}s | preprocess+track {:.2}s | write {:.2}s | peak device memory {:.1} MiB\n  wrote {}",
             tracks.frames,

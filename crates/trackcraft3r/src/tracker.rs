@@ -577,6 +577,17 @@ impl Tracker {
         }
     }
 
+    /// The kernel family and operand precision the GPU runs (see
+    /// [`tc3r_gpu::gpu::KernelFamily`], [`tc3r_gpu::gpu::Precision`]); `None` on the CPU
+    /// reference.
+    pub fn kernels(&self) -> Option<(tc3r_gpu::gpu::KernelFamily, tc3r_gpu::gpu::Precision)> {
+        let e = self.engine.lock().unwrap_or_else(|p| p.into_inner());
+        match &*e {
+            Engine::Gpu(b, _) => Some((b.kernel_family(), b.precision())),
+            Engine::Cpu(..) => None,
+        }
+    }
+
     /// The wgpu device and queue the tracker runs on (cloned handles), so that a renderer
     /// can share a device the tracker created; `None` on the CPU reference.
     pub fn wgpu_device(&self) -> Option<(wgpu::Device, wgpu::Queue)> {

@@ -83,7 +83,8 @@ class Tracker:
     def info(self) -> Dict[str, Any]:
         """``config`` (dict: the model), ``settings`` (dict: resolution, resize mode,
         preprocessing), ``device`` ("gpu"/"cpu"), ``weights`` ("resident"/"streamed"),
-        ``adapter`` (backend name),
+        ``adapter`` (backend name), on a GPU ``kernels`` ("cpu"/"gpu": the kernel family)
+        and ``precision`` ("f32"/"f16"),
         ``memory_current``/``memory_peak`` (bytes) and ``load_time_s``."""
         ...
 
@@ -96,6 +97,7 @@ def load(
     device: Literal["gpu", "cpu"] = "gpu",
     weights: Literal["auto", "resident", "streamed"] = "auto",
     max_memory: Optional[int] = None,
+    precision: Literal["auto", "f32", "f16"] = "auto",
 ) -> Tracker:
     """Load a TrackCraft3R model (base DiT, TrackCraft3R checkpoint, null context).
 
@@ -104,6 +106,9 @@ def load(
     (``"resident"``), streamed from host memory one block ahead (``"streamed"``: at most two
     on the device), or ``"auto"``: resident unless ``max_memory`` (bytes, for a 12-frame clip
     at the config's resolution) needs streamed; a model nothing fits raises before loading.
+    ``precision``: operands of the GPU kernels' matrix products, convolutions and attention:
+    ``"f16"`` (about 1e-3 relative error; needs f16 shaders), ``"f32"``, or ``"auto"`` (f16 on
+    GPUs with f16 shaders, f32 on CPU devices).
 
     Raises:
         FileNotFoundError: a file does not exist.

@@ -22,6 +22,81 @@ pub struct GpuOptions {
     /// Which kernel family the ops take ([`KernelFamily::Auto`]: [`KERNELS_ENV`], else by the
     /// adapter's device type).
     pub kernels: KernelFamily,
+    /// The arithmetic of the GPU family's GEMM, convolution and attention
+    /// ([`Precision::Auto`]: [`PRECISION_ENV`], else f16 where the GPU family runs on a GPU
+    /// with `SHADER_F16`).
+    pub precision: Precision,
+}
+
+/// Environment variable that forces the precision: `f32`, `f16` or `auto` (see [`Precision`]).
+pub const PRECISION_ENV: &str = "TRACKCRAFT3R_PRECISION";
+
+/// Operand precision of the GPU kernel family's GEMM (linear layers), convolution and
+/// attention. Accumulation, softmax, norms, every other op and every stored tensor stay f32.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Precision {
+    /// [`PRECISION_ENV`] when set, else [`Precision::F16`] where the GPU family runs on a GPU
+    /// with `SHADER_F16`, and [`Precision::F32`] elsewhere (CPU devices, whose f16 is no
+    /// faster, even with the GPU family forced; the CPU family).
+    #[default]
+    Auto,
+    F32,
+    /// Operands rounded to f16 as they are staged in workgroup memory (half its bytes), products
+    /// accumulated in f32: a relative error of about 1e-3 on each GEMM, conv and attention
+    /// (stated and tested in the op registry and the golden stages). The LoRA merge keeps f32
+    /// operands (merged weights are rounded once, to their stored dtype).
+    F16,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "auto" => Ok(Precision::Auto),
+            "f32" => Ok(Precision::F32),
+            "f16" => Ok(Precision::F16),
+            other => Err(Error::Device(format!(
+                "precision {other:?}: use \"f32\", \"f16\" or \"auto\""
+            ))),
+        }
+    }
+}
+
+impl Precision {
+    /// The precision the ops take with `family` on a device of `device_type` with
+    /// (`shader_f16`) or without f16 shaders: the option when it names one, else
+    /// [`PRECISION_ENV`], else f16 for the GPU family on a GPU with f16 shaders and f32
+    /// otherwise. f16 asked for where it cannot run is an error, not a silent f32.
+    pub fn resolve(self, family: KernelFamily, device_type: wgpu::DeviceType, shader_f16: bool) -> Result<Precision> {
+        let asked = match self {
+            Precision::Auto => match std::env::var(PRECISION_ENV) {
+                Ok(v) if !v.trim().is_empty() => v
+                    .parse::<Precision>()
+                    .map_err(|e| Error::Device(format!("{PRECISION_ENV}: {e}")))?,
+                _ => Precision::Auto,
+            },
+            p => p,
+        };
+        match asked {
+            Precision::Auto => Ok(
+                if family == KernelFamily::Gpu && device_type != wgpu::DeviceType::Cpu && shader_f16 {
+                    Precision::F16
+                } else {
+                    Precision::F32
+                },
+            ),
+            Precision::F32 => Ok(Precision::F32),
+            Precision::F16 if !shader_f16 => Err(Error::Device(
+                "f16 precision needs the SHADER_F16 feature, which this device was created without".into(),
+            )),
+            Precision::F16 if family != KernelFamily::Gpu => Err(Error::Device(
+                "f16 precision is the GPU kernel family's (its tiled GEMM, convolution and attention); \
+                 the CPU family computes in f32: ask for the GPU family too, or for f32"
+                    .into(),
+            )),
+            Precision::F16 => Ok(Precision::F16),
+        }
+    }
 }
 
 /// Environment variable that forces a kernel family: `cpu` or `gpu` (see [`KernelFamily`]).
@@ -37,9 +112,9 @@ pub enum KernelFamily {
     /// Shaped for CPU Vulkan: register tiles read straight from storage, no workgroup memory
     /// and no barriers (the CPU caches do the tiling).
     Cpu,
-    /// Shaped for GPUs: the GEMM tiled through workgroup memory (64 x 64 outputs per
-    /// workgroup of 256, coalesced cooperative loads). The other ops run their CPU-family
-    /// kernels on both.
+    /// Shaped for GPUs: the GEMM and the convolution tiled through workgroup memory (64 x 64
+    /// outputs per workgroup of 256, coalesced cooperative loads), flash attention in
+    /// workgroups of 64. The other ops (elementwise, norms, copies) share one kernel.
     Gpu,
 }
 
@@ -92,6 +167,8 @@ pub struct Context {
     pub features: GpuFeatures,
     /// The kernel family the ops take (resolved: never [`KernelFamily::Auto`]).
     pub family: KernelFamily,
+    /// The GPU family's operand precision (resolved: never [`Precision::Auto`]).
+    pub precision: Precision,
     /// First uncaptured wgpu error (validation, out of memory, device loss) since last checked.
     pub errors: Arc<Mutex<Option<String>>>,
 }
@@ -281,7 +358,9 @@ impl Context {
         }))
         .map_err(|e| Error::Device(format!("request_device on {}: {e}", describe(&info))))?;
         let family = opts.kernels.resolve(info.device_type)?;
-        Ok(Self::wrap(device, queue, info, family))
+        let f16 = device.features().contains(wgpu::Features::SHADER_F16);
+        let precision = opts.precision.resolve(family, info.device_type, f16)?;
+        Ok(Self::wrap(device, queue, info, family, precision))
     }
 
     /// Wrap a device created by the host application, checking what the kernels need.
@@ -295,10 +374,18 @@ impl Context {
             )));
         }
         let family = KernelFamily::Auto.resolve(info.device_type)?;
-        Ok(Self::wrap(device, queue, info, family))
+        let f16 = device.features().contains(wgpu::Features::SHADER_F16);
+        let precision = Precision::Auto.resolve(family, info.device_type, f16)?;
+        Ok(Self::wrap(device, queue, info, family, precision))
     }
 
-    fn wrap(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo, family: KernelFamily) -> Self {
+    fn wrap(
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        info: wgpu::AdapterInfo,
+        family: KernelFamily,
+        precision: Precision,
+    ) -> Self {
         let errors: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
         let sink = errors.clone();
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
@@ -333,6 +420,7 @@ impl Context {
             limits,
             features,
             family,
+            precision,
             errors,
         }
     }

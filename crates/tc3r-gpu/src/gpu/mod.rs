@@ -16,7 +16,9 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-pub use context::{enumerate_adapters, GpuFeatures, GpuOptions, KernelFamily, ADAPTER_ENV, KERNELS_ENV};
+pub use context::{
+    enumerate_adapters, GpuFeatures, GpuOptions, KernelFamily, Precision, ADAPTER_ENV, KERNELS_ENV, PRECISION_ENV,
+};
 pub use pipeline::{validate_wgsl, Bind, Shader, ALL_SHADERS};
 pub use pool::{size_class, PooledBuffer};
 pub use split::{attention_scratch_elems, channel_rms_norm_scratch_elems};
@@ -171,6 +173,11 @@ impl GpuBackend {
     /// The kernel family the ops take on this device ([`KernelFamily::Cpu`] or [`KernelFamily::Gpu`]).
     pub fn kernel_family(&self) -> KernelFamily {
         self.ctx.family
+    }
+
+    /// The GPU family's operand precision on this device ([`Precision::F32`] or [`Precision::F16`]).
+    pub fn precision(&self) -> Precision {
+        self.ctx.precision
     }
     /// Largest tensor buffer in bytes (the device's `max_buffer_size`). Tensors may exceed the
     /// storage-buffer binding limit ([`GpuBackend::binding_window`]): ops bind windows of them.

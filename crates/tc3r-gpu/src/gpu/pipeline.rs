@@ -15,7 +15,16 @@ pub struct Shader {
     pub source: &'static str,
     /// The files of `shaders/` it is made of, in order.
     pub parts: &'static [&'static str],
+    /// The f16-operand variant ([`Shader::f16`]).
+    pub f16: bool,
 }
+
+/// The type aliases a GPU-family shader declares for its workgroup tiles, marked so that
+/// [`Shader::wgsl`] turns them to f16 for the f16 variant.
+const TILE_F32: [(&str, &str); 2] = [
+    ("= vec4<f32>; // tile precision", "= vec4<f16>; // tile precision"),
+    ("= f32; // tile precision", "= f16; // tile precision"),
+];
 
 impl Shader {
     /// The module compiled and validated: [`Shader::source`] completed with the `const`
@@ -23,9 +32,30 @@ impl Shader {
     /// table, `gpu::codes`).
     pub fn wgsl(&self) -> String {
         let mut s = String::with_capacity(self.source.len() + 1024);
-        s.push_str(self.source);
+        if self.f16 {
+            s.push_str("enable f16;\n");
+            let mut src = self.source.to_string();
+            for (from, to) in TILE_F32 {
+                src = src.replace(from, to);
+            }
+            s.push_str(&src);
+        } else {
+            s.push_str(self.source);
+        }
         s.push_str(&super::codes::wgsl_prelude());
         s
+    }
+
+    /// The variant whose workgroup tiles hold f16 (the aliases marked `// tile precision`):
+    /// operands rounded to f16 as they are staged, products accumulated in f32. Needs
+    /// `SHADER_F16`; only the GPU family's tiled shaders declare the aliases.
+    pub const fn f16(self) -> Shader {
+        Shader { f16: true, ..self }
+    }
+
+    /// Whether the shader has tile aliases for an f16 variant.
+    pub fn has_f16_variant(&self) -> bool {
+        TILE_F32.iter().all(|(from, _)| self.source.contains(from))
     }
 }
 
@@ -35,6 +65,7 @@ macro_rules! shader {
             name: $file,
             source: include_str!(concat!("../../shaders/", $file)),
             parts: &[$file],
+            f16: false,
         };
     };
     ($ident:ident, $body:literal $(+ $part:literal)+) => {
@@ -45,6 +76,7 @@ macro_rules! shader {
                 $(, include_str!(concat!("../../shaders/", $part)))+
             ),
             parts: &[$body $(, $part)+],
+            f16: false,
         };
     };
 }
@@ -91,6 +123,9 @@ pub const ALL_SHADERS: &[Shader] = &[
     ATTENTION,
     ATTENTION_SUBGROUP,
     ATTENTION_TILED,
+    GEMM_TILED.f16(),
+    CONV2D_TILED.f16(),
+    ATTENTION_TILED.f16(),
     NORM,
     ELEMENTWISE,
     CHANNEL,
@@ -129,6 +164,7 @@ pub fn validate_wgsl(shader: &Shader) -> Result<naga::Module> {
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
 struct Key {
     shader: &'static str,
+    f16: bool,
     entry: &'static str,
     constants: Vec<(&'static str, u64)>,
 }
@@ -148,7 +184,7 @@ fn lock_err<T>(_: T) -> Error {
 
 #[derive(Default)]
 pub(crate) struct PipelineCache {
-    modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
+    modules: Mutex<HashMap<(&'static str, bool), wgpu::ShaderModule>>,
     kernels: Mutex<HashMap<Key, Arc<Kernel>>>,
 }
 
@@ -164,6 +200,7 @@ impl PipelineCache {
     ) -> Result<Arc<Kernel>> {
         let key = Key {
             shader: shader.name,
+            f16: shader.f16,
             entry,
             constants: constants.iter().map(|(k, v)| (*k, v.to_bits())).collect(),
         };
@@ -173,7 +210,7 @@ impl PipelineCache {
         let device = &ctx.device;
         let module = {
             let mut mods = self.modules.lock().map_err(lock_err)?;
-            match mods.get(shader.name) {
+            match mods.get(&(shader.name, shader.f16)) {
                 Some(m) => m.clone(),
                 None => {
                     validate_wgsl(&shader)?;
@@ -181,7 +218,7 @@ impl PipelineCache {
                         label: Some(shader.name),
                         source: wgpu::ShaderSource::Wgsl(shader.wgsl().into()),
                     });
-                    mods.insert(shader.name, m.clone());
+                    mods.insert((shader.name, shader.f16), m.clone());
                     m
                 }
             }
@@ -232,7 +269,7 @@ impl PipelineCache {
             });
         }
         let k = Arc::new(Kernel {
-            name: format!("{}:{entry}", shader.name),
+            name: format!("{}{}:{entry}", shader.name, if shader.f16 { " (f16)" } else { "" }),
             pipeline,
             layout,
             binds: binds.to_vec(),

@@ -10,7 +10,7 @@ use super::{shape_err, u, uniform, want_f32};
 use crate::gpu::codes::SplitMode;
 use crate::gpu::pipeline::{Bind, Shader, ATTENTION, ATTENTION_SUBGROUP, ATTENTION_TILED};
 use crate::gpu::split::{self, Win};
-use crate::gpu::{GpuBackend, GpuTensor, KernelFamily};
+use crate::gpu::{GpuBackend, GpuTensor, KernelFamily, Precision};
 use crate::{DType, Result};
 
 /// q, k, v, out, uniform, the split-key statistics (the dummy when the keys are not split).
@@ -72,7 +72,12 @@ impl Attention {
             ("V4", dv.is_multiple_of(4) as u32 as f64),
         ];
         let (shader, entry, bq): (Shader, &'static str, usize) = if be.kernel_family() == KernelFamily::Gpu {
-            (ATTENTION_TILED, "attention_tiled", BQ_TILED)
+            let shader = if be.precision() == Precision::F16 {
+                ATTENTION_TILED.f16()
+            } else {
+                ATTENTION_TILED
+            };
+            (shader, "attention_tiled", BQ_TILED)
         } else if be.features().subgroup_size == Some(8) {
             (ATTENTION_SUBGROUP, "attention", BQ)
         } else {

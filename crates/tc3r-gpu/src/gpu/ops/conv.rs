@@ -6,7 +6,7 @@
 use super::{check_u32, dtype_code, shape_err, tile_workgroup, u, uniform, want_f32};
 use crate::gpu::pipeline::{Bind, CONV2D, CONV2D_SUBGROUP, CONV2D_TILED};
 use crate::gpu::split::{self, Win};
-use crate::gpu::{GpuBackend, GpuTensor, KernelFamily};
+use crate::gpu::{GpuBackend, GpuTensor, KernelFamily, Precision};
 use crate::{DType, Error, Result};
 
 /// x, weight, bias, out, uniform, x again (vec4 view), the blocked weight for ROW3.
@@ -164,7 +164,12 @@ impl Conv2d {
                 // 16 x 16 invocations of 4 x 4 outputs through workgroup-memory tiles (WG_X,
                 // WG_Y and X4 are the CPU family's).
                 cv.retain(|(name, _)| !matches!(*name, "WG_X" | "WG_Y" | "X4"));
-                let kernel = be.kernel(CONV2D_TILED, "conv2d_tiled", BINDS, &cv)?;
+                let shader = if be.precision() == Precision::F16 {
+                    CONV2D_TILED.f16()
+                } else {
+                    CONV2D_TILED
+                };
+                let kernel = be.kernel(shader, "conv2d_tiled", BINDS, &cv)?;
                 let groups = [(bn * ho * wo).div_ceil(CT_TILE) as u32, os.div_ceil(CT_TILE) as u32, 1];
                 return Ok((kernel, groups));
             }

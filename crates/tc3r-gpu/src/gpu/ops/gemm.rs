@@ -9,7 +9,7 @@ use super::{check_u32, dtype_code, grid1d, shape_err, tile_workgroup, u, uniform
 use crate::gpu::codes::ActCode;
 use crate::gpu::pipeline::{Bind, CAST, GEMM, GEMM_SUBGROUP, GEMM_TILED};
 use crate::gpu::split::{self, Win};
-use crate::gpu::{GpuBackend, GpuTensor, KernelFamily};
+use crate::gpu::{GpuBackend, GpuTensor, KernelFamily, Precision};
 use crate::{Act, DType, Result};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
@@ -45,6 +45,9 @@ pub(crate) struct Gemm<'a> {
     pub m: usize,
     pub n: usize,
     pub k: usize,
+    /// Keep f32 operands whatever the device's [`Precision`] (the LoRA merge: merged weights
+    /// are rounded once, from f32, to their stored dtype).
+    pub f32_operands: bool,
 }
 
 impl Gemm<'_> {
@@ -99,7 +102,12 @@ impl Gemm<'_> {
         ];
         if be.kernel_family() == KernelFamily::Gpu {
             // 16 x 16 invocations of 4 x 4 outputs through workgroup-memory tiles.
-            let kernel = be.kernel(GEMM_TILED, "gemm_tiled", BINDS, &epilogue)?;
+            let shader = if be.precision() == Precision::F16 && !self.f32_operands {
+                GEMM_TILED.f16()
+            } else {
+                GEMM_TILED
+            };
+            let kernel = be.kernel(shader, "gemm_tiled", BINDS, &epilogue)?;
             let groups = [self.n.div_ceil(GT_TILE) as u32, m.div_ceil(GT_TILE) as u32, 1];
             return be.dispatch_win(op, &kernel, &bindings, &params, groups);
         }
@@ -169,6 +177,7 @@ impl Linear {
             m,
             n,
             k,
+            f32_operands: false,
         }
         .record(be, OP, &out_shape)
     }
@@ -226,6 +235,7 @@ impl LoraMerge {
             m: n,
             n: k,
             k: r,
+            f32_operands: true,
         }
         .record(be, OP, &[n, k])?;
         drop((b32, at));

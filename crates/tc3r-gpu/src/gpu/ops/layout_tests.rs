@@ -142,6 +142,7 @@ fn the_reflection_sees_a_swapped_field() {
         name: "rope.wgsl (n, h swapped)",
         source: Box::leak(swapped.into_boxed_str()),
         parts: &[],
+        f16: false,
     };
     let (wm, _) = reflected(&shader).expect("rope has a uniform");
     let (rm, _) = rust_side::<RopeParams>();

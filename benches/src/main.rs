@@ -52,6 +52,10 @@ struct Args {
     /// GPUs with f16 shaders), f32 or f16.
     #[arg(long, default_value = "auto", value_parser = ["auto", "f32", "f16"])]
     precision: String,
+    /// Create the GPU family's trusted kernels with wgpu's bounds checks too (what the checks
+    /// cost: run the op bench with and without).
+    #[arg(long)]
+    checked_shaders: bool,
     /// Shapes of the op-throughput section: default (the table's, sized for a CPU device) or
     /// released (the released model's at 448 x 448, 12 frames: for GPUs). --quick overrides.
     #[arg(long, default_value = "default", value_parser = ["default", "released"])]
@@ -344,6 +348,7 @@ fn main() -> Result<()> {
         no_optional_features: args.portable,
         kernels,
         precision: args.precision.parse()?,
+        checked_shaders: args.checked_shaders,
         ..Default::default()
     })?;
     let info = be.adapter_info().clone();
@@ -356,6 +361,7 @@ fn main() -> Result<()> {
         "max_binding_bytes": be.max_binding_bytes(),
         "kernel_family": format!("{:?}", be.kernel_family()),
         "precision": format!("{:?}", be.precision()),
+        "checked_shaders": args.checked_shaders,
         "max_workgroup_storage_bytes": be.limits().max_compute_workgroup_storage_size,
     });
     eprintln!(

@@ -583,6 +583,41 @@ fn ops_registry_split_f16_precision() {
     );
 }
 
+/// The GPU family's tiled kernels are created without wgpu's bounds checks (trusted: every
+/// index is guarded or proven in range); created with them, every registry case of their ops
+/// gives the same bits, the edge shapes (odd sizes, partial tiles, split windows) included.
+#[test]
+fn trusted_kernels_equal_checked() {
+    let make = |checked_shaders| {
+        GpuBackend::new(GpuOptions {
+            kernels: KernelFamily::Gpu,
+            precision: Precision::F32,
+            checked_shaders,
+            ..Default::default()
+        })
+        .expect("a wgpu adapter")
+    };
+    let (trusted, checked) = (make(false), make(true));
+    let mut rng = ChaCha8Rng::seed_from_u64(0x7c3a_2025);
+    let mut n = 0;
+    for c in cases(&mut rng) {
+        let data: Vec<Vec<u8>> = c.inputs.iter().map(|inp| gen(&mut rng, inp)).collect();
+        if !matches!(c.op.name(), "linear" | "lora_merge" | "conv2d" | "attention") {
+            continue;
+        }
+        let (t, k) = (run(&trusted, &c, &data).unwrap(), run(&checked, &c, &data).unwrap());
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert!(
+            bits(&t) == bits(&k),
+            "{} {:?}: trusted and checked kernels differ",
+            c.op.name(),
+            c.op
+        );
+        n += 1;
+    }
+    assert!(n >= 20, "only {n} cases of the tiled ops");
+}
+
 /// Precision follows the family and the device unless an option or TRACKCRAFT3R_PRECISION
 /// names one; f16 where it cannot run is an error.
 #[test]

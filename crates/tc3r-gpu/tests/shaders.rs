@@ -47,6 +47,7 @@ fn every_file_in_shaders_dir_validates_and_is_registered() {
                 source: leaked,
                 parts: &[],
                 f16: false,
+                trusted: false,
             })
             .unwrap_or_else(|e| panic!("{e}"));
         }

@@ -26,6 +26,10 @@ pub struct GpuOptions {
     /// ([`Precision::Auto`]: [`PRECISION_ENV`], else f16 where the GPU family runs on a GPU
     /// with `SHADER_F16`).
     pub precision: Precision,
+    /// Create every shader with wgpu's bounds checks, the trusted ones too (the GPU family's
+    /// tiled kernels, which are created without them: see `Shader::trusted`): for debugging a
+    /// kernel, and for measuring what the checks cost.
+    pub checked_shaders: bool,
 }
 
 /// Environment variable that forces the precision: `f32`, `f16` or `auto` (see [`Precision`]).
@@ -169,6 +173,8 @@ pub struct Context {
     pub family: KernelFamily,
     /// The GPU family's operand precision (resolved: never [`Precision::Auto`]).
     pub precision: Precision,
+    /// [`GpuOptions::checked_shaders`].
+    pub checked_shaders: bool,
     /// First uncaptured wgpu error (validation, out of memory, device loss) since last checked.
     pub errors: Arc<Mutex<Option<String>>>,
 }
@@ -360,7 +366,9 @@ impl Context {
         let family = opts.kernels.resolve(info.device_type)?;
         let f16 = device.features().contains(wgpu::Features::SHADER_F16);
         let precision = opts.precision.resolve(family, info.device_type, f16)?;
-        Ok(Self::wrap(device, queue, info, family, precision))
+        let mut ctx = Self::wrap(device, queue, info, family, precision);
+        ctx.checked_shaders = opts.checked_shaders;
+        Ok(ctx)
     }
 
     /// Wrap a device created by the host application, checking what the kernels need.
@@ -421,6 +429,7 @@ impl Context {
             features,
             family,
             precision,
+            checked_shaders: false,
             errors,
         }
     }

@@ -17,6 +17,8 @@ pub struct Shader {
     pub parts: &'static [&'static str],
     /// The f16-operand variant ([`Shader::f16`]).
     pub f16: bool,
+    /// Created without wgpu's injected bounds checks ([`Shader::trusted`]).
+    pub trusted: bool,
 }
 
 /// The type aliases a GPU-family shader declares for its workgroup tiles, marked so that
@@ -53,6 +55,14 @@ impl Shader {
         Shader { f16: true, ..self }
     }
 
+    /// The shader created without wgpu's injected buffer bounds checks (its other runtime
+    /// checks stay on; a Vulkan driver's robust buffer access, where it has one, stays too).
+    /// Only for shaders whose every buffer and workgroup index is guarded or proven in range,
+    /// each saying why in its header ("Bounds:"); the GPU family's tiled kernels are.
+    pub const fn trusted(self) -> Shader {
+        Shader { trusted: true, ..self }
+    }
+
     /// Whether the shader has tile aliases for an f16 variant.
     pub fn has_f16_variant(&self) -> bool {
         TILE_F32.iter().all(|(from, _)| self.source.contains(from))
@@ -60,15 +70,16 @@ impl Shader {
 }
 
 macro_rules! shader {
-    ($ident:ident, $file:literal) => {
+    (@make $trusted:literal, $ident:ident, $file:literal) => {
         pub const $ident: Shader = Shader {
             name: $file,
             source: include_str!(concat!("../../shaders/", $file)),
             parts: &[$file],
             f16: false,
+            trusted: $trusted,
         };
     };
-    ($ident:ident, $body:literal $(+ $part:literal)+) => {
+    (@make $trusted:literal, $ident:ident, $body:literal $(+ $part:literal)+) => {
         pub const $ident: Shader = Shader {
             name: concat!($body $(, "+", $part)+),
             source: concat!(
@@ -77,7 +88,15 @@ macro_rules! shader {
             ),
             parts: &[$body $(, $part)+],
             f16: false,
+            trusted: $trusted,
         };
+    };
+    // A shader created without injected bounds checks (see Shader::trusted).
+    (trusted $ident:ident, $($files:tt)+) => {
+        shader!(@make true, $ident, $($files)+);
+    };
+    ($ident:ident, $($files:tt)+) => {
+        shader!(@make false, $ident, $($files)+);
     };
 }
 
@@ -88,7 +107,7 @@ shader!(GEMM, "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl");
 shader!(GEMM_SUBGROUP, "gemm.wgsl" + "tile.wgsl" + "gemm_subgroup.wgsl");
 // GEMM of the GPU kernel family: workgroup-memory tiles (see `shaders/gemm_tiled.wgsl`).
 shader!(
-    GEMM_TILED,
+    trusted GEMM_TILED,
     "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "gemm_tiled.wgsl"
 );
 shader!(CONV2D, "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl");
@@ -96,7 +115,7 @@ shader!(CONV2D, "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl");
 shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "tile.wgsl" + "conv2d_subgroup.wgsl");
 // conv2d of the GPU kernel family: workgroup-memory tiles (see `shaders/conv2d_tiled.wgsl`).
 shader!(
-    CONV2D_TILED,
+    trusted CONV2D_TILED,
     "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl" + "conv2d_tiled.wgsl"
 );
 shader!(ATTENTION, "attention.wgsl" + "attention_entry.wgsl");
@@ -104,7 +123,7 @@ shader!(ATTENTION, "attention.wgsl" + "attention_entry.wgsl");
 shader!(ATTENTION_SUBGROUP, "attention.wgsl" + "attention_subgroup.wgsl");
 // Attention of the GPU kernel family: workgroups of 64, tiles in workgroup memory (see
 // `shaders/attention_tiled.wgsl`).
-shader!(ATTENTION_TILED, "attention_tiled.wgsl");
+shader!(trusted ATTENTION_TILED, "attention_tiled.wgsl");
 shader!(NORM, "norm.wgsl");
 shader!(ELEMENTWISE, "elementwise.wgsl");
 shader!(CHANNEL, "channel.wgsl");
@@ -214,10 +233,24 @@ impl PipelineCache {
                 Some(m) => m.clone(),
                 None => {
                     validate_wgsl(&shader)?;
-                    let m = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                    let desc = wgpu::ShaderModuleDescriptor {
                         label: Some(shader.name),
                         source: wgpu::ShaderSource::Wgsl(shader.wgsl().into()),
-                    });
+                    };
+                    let m = if shader.trusted && !ctx.checked_shaders {
+                        let checks = wgpu::ShaderRuntimeChecks {
+                            bounds_checks: false,
+                            ..wgpu::ShaderRuntimeChecks::checked()
+                        };
+                        // SAFETY: `trusted` is set only on the GPU family's tiled shaders
+                        // (ALL_SHADERS below), whose every storage index is formed inside a
+                        // guard against the bound window's extent or clamped into it, and whose
+                        // workgroup indices are in range by construction: the "Bounds:" part of
+                        // each file's header. The op registry runs them on every edge shape.
+                        unsafe { device.create_shader_module_trusted(desc, checks) }
+                    } else {
+                        device.create_shader_module(desc)
+                    };
                     mods.insert((shader.name, shader.f16), m.clone());
                     m
                 }

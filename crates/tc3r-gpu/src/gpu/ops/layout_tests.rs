@@ -143,6 +143,7 @@ fn the_reflection_sees_a_swapped_field() {
         source: Box::leak(swapped.into_boxed_str()),
         parts: &[],
         f16: false,
+        trusted: false,
     };
     let (wm, _) = reflected(&shader).expect("rope has a uniform");
     let (rm, _) = rust_side::<RopeParams>();

@@ -15,6 +15,8 @@ bash scripts/package_check.sh
 echo "--- embedding: host_device example, rustdoc -D warnings"
 cargo run -q -p trackcraft3r --example host_device
 RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r
+echo "--- benches/gpu_check.sh parses (it runs on GPU machines only: GPU_CHECK_SMOKE=1 runs it here)"
+bash -n benches/gpu_check.sh
 echo "--- pytest benches/test_torch_ref.py (PyTorch reference vs golden/tiny)"
 python3 -m pytest -q benches/test_torch_ref.py
 echo "--- Python: the wheel in a fresh virtual environment, pytest py/tests"

@@ -95,3 +95,77 @@ fn gemm_tiled(
     store(m0 + 2u, n0, acc2);
     store(m0 + 3u, n0, acc3);
 }
+
+// ---- gemm_tiled128: the large-tile entry point, for GEMMs with enough output tiles to fill
+// a GPU with them (gemm.rs). A workgroup of 16 x 16 invocations computes 128 x 128 outputs,
+// 8 x 8 per invocation: rows 4 ty .. 4 ty + 3 and 64 + 4 ty .. 64 + 4 ty + 3, columns likewise
+// (so the 16 invocations of a row read 16 consecutive vec4s of the B tile). Each step of
+// GL_BK = 8 along K, the 256 invocations load the A tile [128 rows, 8 k] and the op(B) tile
+// [8 k, 128 columns] into the same workgroup arrays as gemm_tiled (256 vec4 each: 8 KiB in
+// f32), 4 elements each, then each invocation takes 4 vec4 workgroup loads per 64 FMAs
+// (gemm_tiled: 2 per 16). Every output is the same FMA chain in K order as gemm_tiled's (and
+// the CPU family's), so the tile choice does not change a bit.
+//
+// Bounds: as gemm_tiled: global indices only inside gt_load_a / gt_load_b's guards; workgroup
+// indices below 256 (kk < 8, ar / 4 < 32, lid < 16: kk * 32 + 16 + lid < 256); `store` masks.
+
+const GL_BM: u32 = 128u;
+const GL_BN: u32 = 128u;
+const GL_BK: u32 = 8u;
+
+@compute @workgroup_size(16, 16, 1)
+fn gemm_tiled128(
+    @builtin(local_invocation_id) lid: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+    @builtin(workgroup_id) wid: vec3<u32>,
+) {
+    let m_base = wid.y * GL_BM;
+    let n_base = wid.x * GL_BN;
+    // acc[i * 2 + h]: row i of the invocation's 8 (0-3: 4 ty + i, 4-7: 64 + 4 ty + i - 4),
+    // columns 4 tx .. 4 tx + 3 (h = 0) or 64 + 4 tx .. (h = 1).
+    var acc: array<vec4<f32>, 16>;
+    for (var i = 0u; i < 16u; i++) {
+        acc[i] = vec4<f32>();
+    }
+    let steps = (p.k + GL_BK - 1u) / GL_BK;
+    for (var s = 0u; s < steps; s++) {
+        let k0 = s * GL_BK;
+        for (var j = 0u; j < 4u; j++) {
+            let e = li + 256u * j;
+            // A: 8 invocations read 8 consecutive k of one row.
+            let ar = e / GL_BK;
+            let ak = e % GL_BK;
+            gt_a[ak * 32u + ar / 4u][ar % 4u] = gt_elem(gt_load_a(m_base + ar, k0 + ak));
+            // op(B): along K for a transposed B ([N, K]), along N for a plain one ([K, N]).
+            var bc = e % GL_BN;
+            var bk = e / GL_BN;
+            if (B_TRANS) {
+                bc = e / GL_BK;
+                bk = e % GL_BK;
+            }
+            gt_b[bk * 32u + bc / 4u][bc % 4u] = gt_elem(gt_load_b(n_base + bc, k0 + bk));
+        }
+        workgroupBarrier();
+        for (var kk = 0u; kk < GL_BK; kk++) {
+            let a0 = vec4<f32>(gt_a[kk * 32u + lid.y]);
+            let a1 = vec4<f32>(gt_a[kk * 32u + 16u + lid.y]);
+            let b0 = vec4<f32>(gt_b[kk * 32u + lid.x]);
+            let b1 = vec4<f32>(gt_b[kk * 32u + 16u + lid.x]);
+            for (var i = 0u; i < 4u; i++) {
+                acc[i * 2u] = fma(vec4<f32>(a0[i]), b0, acc[i * 2u]);
+                acc[i * 2u + 1u] = fma(vec4<f32>(a0[i]), b1, acc[i * 2u + 1u]);
+                acc[8u + i * 2u] = fma(vec4<f32>(a1[i]), b0, acc[8u + i * 2u]);
+                acc[8u + i * 2u + 1u] = fma(vec4<f32>(a1[i]), b1, acc[8u + i * 2u + 1u]);
+            }
+        }
+        workgroupBarrier();
+    }
+    let m0 = m_base + lid.y * 4u;
+    let n0 = n_base + lid.x * 4u;
+    for (var i = 0u; i < 4u; i++) {
+        store(m0 + i, n0, acc[i * 2u]);
+        store(m0 + i, n0 + 64u, acc[i * 2u + 1u]);
+        store(m0 + 64u + i, n0, acc[8u + i * 2u]);
+        store(m0 + 64u + i, n0 + 64u, acc[8u + i * 2u + 1u]);
+    }
+}

@@ -311,6 +311,9 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         linear(&[33], 64, 70, F16, false, Act::None),
         linear(&[33], 64, 70, BF16, true, Act::Silu),
         linear(&[3], 7, 5, F16, true, Act::None),
+        // enough 128 x 128 output tiles for the GPU family's large-tile GEMM (odd edges too)
+        linear(&[2047], 37, 2049, F32, true, Act::Gelu),
+        linear(&[2100], 24, 2050, BF16, false, Act::None),
         // lora merge, w in every dtype
         case(
             Op::LoraMerge { scale: 0.5 },
@@ -616,6 +619,41 @@ fn trusted_kernels_equal_checked() {
         n += 1;
     }
     assert!(n >= 20, "only {n} cases of the tiled ops");
+}
+
+/// The GPU family's two GEMM tilings (64 x 64, and 128 x 128 where there are enough tiles)
+/// and the CPU family's register tiles all sum each output as one FMA chain in K order: a
+/// linear layer gives the same bits on each (f32), the large tiles' edges included.
+#[test]
+fn gemm_tilings_give_the_same_bits() {
+    let make = |kernels| {
+        GpuBackend::new(GpuOptions {
+            kernels,
+            precision: Precision::F32,
+            ..Default::default()
+        })
+        .expect("a wgpu adapter")
+    };
+    let (cpu_f, gpu_f) = (make(KernelFamily::Cpu), make(KernelFamily::Gpu));
+    let mut rng = ChaCha8Rng::seed_from_u64(0x6e33);
+    for (m, k, n, large) in [(2047usize, 37usize, 2049usize, true), (300, 45, 70, false)] {
+        let c = linear(&[m], k, n, DType::F32, true, Act::Gelu);
+        let data: Vec<Vec<u8>> = c.inputs.iter().map(|inp| gen(&mut rng, inp)).collect();
+        gpu_f.start_profile().unwrap();
+        let g = run(&gpu_f, &c, &data).unwrap();
+        let kernels: Vec<String> = gpu_f.take_profile().unwrap().into_iter().map(|k| k.kernel).collect();
+        let want = if large { ":gemm_tiled128" } else { ":gemm_tiled" };
+        assert!(
+            kernels.iter().any(|k| k.ends_with(want)),
+            "{m}x{n}: no {want} in {kernels:?}"
+        );
+        let r = run(&cpu_f, &c, &data).unwrap();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert!(
+            bits(&g) == bits(&r),
+            "{m}x{k} * {k}x{n}: the GPU family's GEMM differs from the CPU family's"
+        );
+    }
 }
 
 /// Precision follows the family and the device unless an option or TRACKCRAFT3R_PRECISION

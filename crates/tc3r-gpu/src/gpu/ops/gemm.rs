@@ -18,6 +18,12 @@ const TM: usize = 8;
 const TN: usize = 8;
 /// Output tile of one workgroup of `shaders/gemm_tiled.wgsl` (`GT_BM` x `GT_BN`).
 const GT_TILE: usize = 64;
+/// Output tile of its large-tile entry point `gemm_tiled128` (`GL_BM` x `GL_BN`).
+const GL_TILE: usize = 128;
+/// The large tiles are taken when they make at least this many workgroups: about two per
+/// compute unit of a large GPU (an H100 has 132), so that fewer, larger tiles do not leave
+/// units idle (the DiT's GEMMs at 448 x 448 make 1764 and more).
+const LARGE_TILE_GROUPS: usize = 256;
 
 uniform!(
     /// `Params` of `shaders/gemm.wgsl`.
@@ -107,8 +113,16 @@ impl Gemm<'_> {
             } else {
                 GEMM_TILED
             };
-            let kernel = be.kernel(shader, "gemm_tiled", BINDS, &epilogue)?;
-            let groups = [self.n.div_ceil(GT_TILE) as u32, m.div_ceil(GT_TILE) as u32, 1];
+            // 128 x 128 tiles (8 x 8 per invocation) where there are enough of them to fill a
+            // GPU, else 64 x 64 (4 x 4); both give the same bits.
+            let large = m.div_ceil(GL_TILE) * self.n.div_ceil(GL_TILE) >= LARGE_TILE_GROUPS;
+            let (entry, tile) = if large {
+                ("gemm_tiled128", GL_TILE)
+            } else {
+                ("gemm_tiled", GT_TILE)
+            };
+            let kernel = be.kernel(shader, entry, BINDS, &epilogue)?;
+            let groups = [self.n.div_ceil(tile) as u32, m.div_ceil(tile) as u32, 1];
             return be.dispatch_win(op, &kernel, &bindings, &params, groups);
         }
         // 8 x 8 invocations of 8 x 8 outputs (64 x 64 per workgroup); see tile_workgroup.

@@ -23,14 +23,7 @@ const CT_BM: u32 = 64u;
 const CT_BN: u32 = 64u;
 const CT_BK: u32 = 16u;
 
-// The tiles' element type: f32, or f16 in the f16 variant (as gemm_tiled.wgsl's).
-alias ct_vec = vec4<f32>; // tile precision
-alias ct_elem = f32; // tile precision
-
-// [BK][BM / 4]: at k, output channels 4i .. 4i + 3 of the weight tile.
-var<workgroup> ct_a: array<ct_vec, 256>;
-// [BK][BN / 4]: at k, pixels 4j .. 4j + 3 of the input tile.
-var<workgroup> ct_b: array<ct_vec, 256>;
+// The tiles are tiled.wgsl's tl_a (weights) and tl_b (inputs).
 
 // Weight of output channel `o` (of the slab) at depth `k` (of the slab's C * kh * kw).
 fn ct_load_w(o: u32, k: u32) -> f32 {
@@ -101,10 +94,7 @@ fn conv2d_tiled(
 ) {
     let m_base = wid.y * CT_BM;
     let n_base = wid.x * CT_BN;
-    var acc0 = vec4<f32>();
-    var acc1 = vec4<f32>();
-    var acc2 = vec4<f32>();
-    var acc3 = vec4<f32>();
+    var acc = Acc4();
     let depth = p.c * p.kh * p.kw;
     let steps = (depth + CT_BK - 1u) / CT_BK;
     for (var s = 0u; s < steps; s++) {
@@ -114,27 +104,20 @@ fn conv2d_tiled(
             // Weights: 16 invocations read 16 consecutive k of one channel's row.
             let ar = e / CT_BK;
             let ak = e % CT_BK;
-            ct_a[ak * 16u + ar / 4u][ar % 4u] = ct_elem(ct_load_w(m_base + ar, k0 + ak));
+            tl_a[ak * 16u + ar / 4u][ar % 4u] = tl_elem(ct_load_w(m_base + ar, k0 + ak));
             // Inputs: 64 invocations read 64 consecutive pixels at one k.
             let bc = e % CT_BN;
             let bk = e / CT_BN;
-            ct_b[bk * 16u + bc / 4u][bc % 4u] = ct_elem(ct_load_x(n_base + bc, k0 + bk));
+            tl_b[bk * 16u + bc / 4u][bc % 4u] = tl_elem(ct_load_x(n_base + bc, k0 + bk));
         }
         workgroupBarrier();
-        for (var kk = 0u; kk < CT_BK; kk++) {
-            let av = vec4<f32>(ct_a[kk * 16u + lid.y]);
-            let bv = vec4<f32>(ct_b[kk * 16u + lid.x]);
-            acc0 = fma(vec4<f32>(av.x), bv, acc0);
-            acc1 = fma(vec4<f32>(av.y), bv, acc1);
-            acc2 = fma(vec4<f32>(av.z), bv, acc2);
-            acc3 = fma(vec4<f32>(av.w), bv, acc3);
-        }
+        acc = tl_fma16(acc, lid.y, lid.x);
         workgroupBarrier();
     }
     let m0 = m_base + lid.y * 4u;
     let n0 = n_base + lid.x * 4u;
-    ct_store(m0, n0, acc0);
-    ct_store(m0 + 1u, n0, acc1);
-    ct_store(m0 + 2u, n0, acc2);
-    ct_store(m0 + 3u, n0, acc3);
+    ct_store(m0, n0, acc.r0);
+    ct_store(m0 + 1u, n0, acc.r1);
+    ct_store(m0 + 2u, n0, acc.r2);
+    ct_store(m0 + 3u, n0, acc.r3);
 }

@@ -20,15 +20,7 @@ const GT_BM: u32 = 64u;
 const GT_BN: u32 = 64u;
 const GT_BK: u32 = 16u;
 
-// The tiles' element type: f32, or f16 in the f16 variant (pipeline.rs `Shader::f16`, the
-// f16 precision: operands rounded to f16 as they are staged, products accumulated in f32).
-alias gt_vec = vec4<f32>; // tile precision
-alias gt_elem = f32; // tile precision
-
-// [BK][BM / 4]: at k, rows 4i .. 4i + 3 of the A tile.
-var<workgroup> gt_a: array<gt_vec, 256>;
-// [BK][BN / 4]: at k, columns 4j .. 4j + 3 of the op(B) tile.
-var<workgroup> gt_b: array<gt_vec, 256>;
+// The tiles are tiled.wgsl's tl_a (A) and tl_b (op(B)).
 
 fn gt_load_a(row: u32, k: u32) -> f32 {
     if (row >= p.m || k >= p.k) {
@@ -55,10 +47,7 @@ fn gemm_tiled(
 ) {
     let m_base = wid.y * GT_BM;
     let n_base = wid.x * GT_BN;
-    var acc0 = vec4<f32>();
-    var acc1 = vec4<f32>();
-    var acc2 = vec4<f32>();
-    var acc3 = vec4<f32>();
+    var acc = Acc4();
     let steps = (p.k + GT_BK - 1u) / GT_BK;
     for (var s = 0u; s < steps; s++) {
         let k0 = s * GT_BK;
@@ -67,7 +56,7 @@ fn gemm_tiled(
             // A: 16 invocations read 16 consecutive k of one row.
             let ar = e / GT_BK;
             let ak = e % GT_BK;
-            gt_a[ak * 16u + ar / 4u][ar % 4u] = gt_elem(gt_load_a(m_base + ar, k0 + ak));
+            tl_a[ak * 16u + ar / 4u][ar % 4u] = tl_elem(gt_load_a(m_base + ar, k0 + ak));
             // op(B): along K for a transposed B ([N, K]), along N for a plain one ([K, N]).
             var bc = e % GT_BN;
             var bk = e / GT_BN;
@@ -75,25 +64,18 @@ fn gemm_tiled(
                 bc = e / GT_BK;
                 bk = e % GT_BK;
             }
-            gt_b[bk * 16u + bc / 4u][bc % 4u] = gt_elem(gt_load_b(n_base + bc, k0 + bk));
+            tl_b[bk * 16u + bc / 4u][bc % 4u] = tl_elem(gt_load_b(n_base + bc, k0 + bk));
         }
         workgroupBarrier();
-        for (var kk = 0u; kk < GT_BK; kk++) {
-            let av = vec4<f32>(gt_a[kk * 16u + lid.y]);
-            let bv = vec4<f32>(gt_b[kk * 16u + lid.x]);
-            acc0 = fma(vec4<f32>(av.x), bv, acc0);
-            acc1 = fma(vec4<f32>(av.y), bv, acc1);
-            acc2 = fma(vec4<f32>(av.z), bv, acc2);
-            acc3 = fma(vec4<f32>(av.w), bv, acc3);
-        }
+        acc = tl_fma16(acc, lid.y, lid.x);
         workgroupBarrier();
     }
     let m0 = m_base + lid.y * 4u;
     let n0 = n_base + lid.x * 4u;
-    store(m0, n0, acc0);
-    store(m0 + 1u, n0, acc1);
-    store(m0 + 2u, n0, acc2);
-    store(m0 + 3u, n0, acc3);
+    store(m0, n0, acc.r0);
+    store(m0 + 1u, n0, acc.r1);
+    store(m0 + 2u, n0, acc.r2);
+    store(m0 + 3u, n0, acc.r3);
 }
 
 // ---- gemm_tiled128: the large-tile entry point, for GEMMs with enough output tiles to fill
@@ -101,8 +83,7 @@ fn gemm_tiled(
 // 8 x 8 per invocation: rows 4 ty .. 4 ty + 3 and 64 + 4 ty .. 64 + 4 ty + 3, columns likewise
 // (so the 16 invocations of a row read 16 consecutive vec4s of the B tile). Each step of
 // GL_BK = 8 along K, the 256 invocations load the A tile [128 rows, 8 k] and the op(B) tile
-// [8 k, 128 columns] into the same workgroup arrays as gemm_tiled (256 vec4 each: 8 KiB in
-// f32), 4 elements each, then each invocation takes 4 vec4 workgroup loads per 64 FMAs
+// [8 k, 128 columns] into tiled.wgsl's tl_a and tl_b (256 vec4 each: 8 KiB in f32), 4 elements each, then each invocation takes 4 vec4 workgroup loads per 64 FMAs
 // (gemm_tiled: 2 per 16). Every output is the same FMA chain in K order as gemm_tiled's (and
 // the CPU family's), so the tile choice does not change a bit.
 //
@@ -135,7 +116,7 @@ fn gemm_tiled128(
             // A: 8 invocations read 8 consecutive k of one row.
             let ar = e / GL_BK;
             let ak = e % GL_BK;
-            gt_a[ak * 32u + ar / 4u][ar % 4u] = gt_elem(gt_load_a(m_base + ar, k0 + ak));
+            tl_a[ak * 32u + ar / 4u][ar % 4u] = tl_elem(gt_load_a(m_base + ar, k0 + ak));
             // op(B): along K for a transposed B ([N, K]), along N for a plain one ([K, N]).
             var bc = e % GL_BN;
             var bk = e / GL_BN;
@@ -143,14 +124,14 @@ fn gemm_tiled128(
                 bc = e / GL_BK;
                 bk = e % GL_BK;
             }
-            gt_b[bk * 32u + bc / 4u][bc % 4u] = gt_elem(gt_load_b(n_base + bc, k0 + bk));
+            tl_b[bk * 32u + bc / 4u][bc % 4u] = tl_elem(gt_load_b(n_base + bc, k0 + bk));
         }
         workgroupBarrier();
         for (var kk = 0u; kk < GL_BK; kk++) {
-            let a0 = vec4<f32>(gt_a[kk * 32u + lid.y]);
-            let a1 = vec4<f32>(gt_a[kk * 32u + 16u + lid.y]);
-            let b0 = vec4<f32>(gt_b[kk * 32u + lid.x]);
-            let b1 = vec4<f32>(gt_b[kk * 32u + 16u + lid.x]);
+            let a0 = vec4<f32>(tl_a[kk * 32u + lid.y]);
+            let a1 = vec4<f32>(tl_a[kk * 32u + 16u + lid.y]);
+            let b0 = vec4<f32>(tl_b[kk * 32u + lid.x]);
+            let b1 = vec4<f32>(tl_b[kk * 32u + 16u + lid.x]);
             for (var i = 0u; i < 4u; i++) {
                 acc[i * 2u] = fma(vec4<f32>(a0[i]), b0, acc[i * 2u]);
                 acc[i * 2u + 1u] = fma(vec4<f32>(a0[i]), b1, acc[i * 2u + 1u]);

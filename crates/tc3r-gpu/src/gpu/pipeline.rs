@@ -108,7 +108,7 @@ shader!(GEMM_SUBGROUP, "gemm.wgsl" + "tile.wgsl" + "gemm_subgroup.wgsl");
 // GEMM of the GPU kernel family: workgroup-memory tiles (see `shaders/gemm_tiled.wgsl`).
 shader!(
     trusted GEMM_TILED,
-    "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "gemm_tiled.wgsl"
+    "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "tiled.wgsl" + "gemm_tiled.wgsl"
 );
 shader!(CONV2D, "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl");
 // conv2d for devices with subgroups of one fixed size (see `shaders/conv2d_subgroup.wgsl`).
@@ -116,7 +116,7 @@ shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "tile.wgsl" + "conv2d_subgroup.wgsl");
 // conv2d of the GPU kernel family: workgroup-memory tiles (see `shaders/conv2d_tiled.wgsl`).
 shader!(
     trusted CONV2D_TILED,
-    "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl" + "conv2d_tiled.wgsl"
+    "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl" + "tiled.wgsl" + "conv2d_tiled.wgsl"
 );
 shader!(ATTENTION, "attention.wgsl" + "attention_entry.wgsl");
 // Attention for devices with subgroups of exactly 8 (see `shaders/attention_subgroup.wgsl`).

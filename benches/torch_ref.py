@@ -69,8 +69,9 @@ def synthetic_clip(frames, h, w):
     fx = (np.arange(w, dtype=np.float32) / np.float32(w))[None, None, :]
     fy = (np.arange(h, dtype=np.float32) / np.float32(h))[None, :, None]
     ft = (np.arange(frames, dtype=np.float32) * np.float32(0.05))[:, None, None]
-    rgb = np.stack([127.5 * (1 + np.sin(6 * fx + ft + 0 * fy)),
-                    127.5 * (1 + np.cos(5 * fy - ft + 0 * fx)),
+    full = (frames, h, w)
+    rgb = np.stack([np.broadcast_to(127.5 * (1 + np.sin(6 * fx + ft)), full),
+                    np.broadcast_to(127.5 * (1 + np.cos(5 * fy - ft)), full),
                     127.5 * (1 + np.sin(4 * (fx + fy) + 2 * ft))], -1).astype(np.uint8)
     depth = (3 + np.sin(3 * fx + ft) * np.cos(2 * fy)).astype(np.float32)
     w2c = np.tile(np.eye(4), (frames, 1, 1))

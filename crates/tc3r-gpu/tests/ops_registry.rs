@@ -506,6 +506,15 @@ fn gpu() -> GpuBackend {
     GpuBackend::new(GpuOptions::default()).expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)")
 }
 
+/// The device with a kernel family and precision forced.
+fn forced(kernels: KernelFamily, precision: Precision) -> tc3r_gpu::Result<GpuBackend> {
+    GpuBackend::new(GpuOptions {
+        kernels,
+        precision,
+        ..Default::default()
+    })
+}
+
 /// Every case on the device with its optional features (so the subgroup kernels where the
 /// adapter has a fixed subgroup size, as lavapipe's 8).
 #[test]
@@ -535,11 +544,7 @@ fn ops_registry_portable() {
 /// and every other op, against the CPU reference.
 #[test]
 fn ops_registry_gpu_family() {
-    let gpu = GpuBackend::new(GpuOptions {
-        kernels: KernelFamily::Gpu,
-        ..Default::default()
-    })
-    .expect("a wgpu adapter");
+    let gpu = forced(KernelFamily::Gpu, Precision::Auto).expect("a wgpu adapter");
     assert_eq!(gpu.kernel_family(), KernelFamily::Gpu);
     registry(&gpu, |_| true);
 }
@@ -550,12 +555,7 @@ fn ops_registry_gpu_family() {
 /// lacks SHADER_F16, asking for f16 must fail with an error instead.
 #[test]
 fn ops_registry_f16_precision() {
-    let opts = GpuOptions {
-        kernels: KernelFamily::Gpu,
-        precision: Precision::F16,
-        ..Default::default()
-    };
-    let be = match GpuBackend::new(opts) {
+    let be = match forced(KernelFamily::Gpu, Precision::F16) {
         Ok(be) => be,
         Err(e) => {
             let plain = gpu();
@@ -572,16 +572,12 @@ fn ops_registry_f16_precision() {
 /// the rounding.
 #[test]
 fn ops_registry_split_f16_precision() {
-    let opts = || GpuOptions {
-        kernels: KernelFamily::Gpu,
-        precision: Precision::F16,
-        ..Default::default()
-    };
-    if GpuBackend::new(opts()).is_err() {
+    let make = || forced(KernelFamily::Gpu, Precision::F16);
+    if make().is_err() {
         return; // no SHADER_F16 (ops_registry_f16_precision checks the refusal)
     }
     split_registry_tol(
-        || GpuBackend::new(opts()).expect("a wgpu adapter with SHADER_F16"),
+        || make().expect("a wgpu adapter with SHADER_F16"),
         |c| if f16_op(c) { c.tol.max(F16_TOL) } else { c.tol },
     );
 }
@@ -626,14 +622,7 @@ fn trusted_kernels_equal_checked() {
 /// linear layer gives the same bits on each (f32), the large tiles' edges included.
 #[test]
 fn gemm_tilings_give_the_same_bits() {
-    let make = |kernels| {
-        GpuBackend::new(GpuOptions {
-            kernels,
-            precision: Precision::F32,
-            ..Default::default()
-        })
-        .expect("a wgpu adapter")
-    };
+    let make = |kernels| forced(kernels, Precision::F32).expect("a wgpu adapter");
     let (cpu_f, gpu_f) = (make(KernelFamily::Cpu), make(KernelFamily::Gpu));
     let mut rng = ChaCha8Rng::seed_from_u64(0x6e33);
     for (m, k, n, large) in [(2047usize, 37usize, 2049usize, true), (300, 45, 70, false)] {
@@ -730,12 +719,7 @@ fn each_family_dispatches_its_kernels() {
         if precision == Precision::F16 && !f16 {
             continue;
         }
-        let be = GpuBackend::new(GpuOptions {
-            kernels: family,
-            precision,
-            ..Default::default()
-        })
-        .expect("a wgpu adapter");
+        let be = forced(family, precision).expect("a wgpu adapter");
         let x = be.upload(&[1, 40, 2, 32], &vec![0.5; 40 * 64]).unwrap();
         let w = be.upload(&[16, 32], &vec![0.25; 16 * 32]).unwrap();
         be.start_profile().unwrap();
@@ -1022,11 +1006,7 @@ fn ops_registry_split() {
 #[test]
 fn ops_registry_split_gpu_family() {
     split_registry(|| {
-        let be = GpuBackend::new(GpuOptions {
-            kernels: KernelFamily::Gpu,
-            ..Default::default()
-        })
-        .expect("a wgpu adapter");
+        let be = forced(KernelFamily::Gpu, Precision::Auto).expect("a wgpu adapter");
         assert_eq!(be.kernel_family(), KernelFamily::Gpu);
         be
     });

@@ -7,6 +7,12 @@ use tc3r_gpu::gpu::{validate_wgsl, Shader, ALL_SHADERS};
 #[test]
 fn every_shader_validates() {
     for s in ALL_SHADERS {
+        // An f16 variant of a shader without the marked tile aliases would be its f32 self.
+        assert!(
+            !s.f16 || s.has_f16_variant(),
+            "{}: f16 variant without tile aliases",
+            s.name
+        );
         let module = validate_wgsl(s).unwrap_or_else(|e| panic!("{e}"));
         assert!(!module.entry_points.is_empty(), "{} has no entry point", s.name);
         println!(

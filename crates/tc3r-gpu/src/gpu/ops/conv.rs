@@ -118,14 +118,10 @@ impl Conv2d {
         let out = be.alloc(OP, &[bn, o, ho, wo], DType::F32)?;
         // Aligned vec4 input loads: rows of whole vec4s, output column 0 reads input column -1.
         let x4 = row3 && wd.is_multiple_of(4) && pl == 1;
-        // WG_X, WG_Y: set per piece (CPU family; see tile_workgroup).
+        // Both families' constants; the bias is set per piece.
         let consts = [
-            ("WG_X", 8.0),
-            ("WG_Y", 8.0),
             ("W_DTYPE", dtype_code(w.dtype)),
-            ("HAS_BIAS", b.is_some() as u32 as f64),
             ("ROW3", row3 as u32 as f64),
-            ("X4", x4 as u32 as f64),
             // The blocked weight keeps its dtype; one blocked per call is f32.
             (
                 "WP_DTYPE",
@@ -156,14 +152,12 @@ impl Conv2d {
         // with the bias or not, storing or accumulating (ACC).
         let piece = |bn: usize, o0: usize, os: usize, bias: bool, acc: bool| -> Result<_> {
             let mut cv = consts.to_vec();
-            cv[3].1 = bias as u32 as f64;
+            cv.push(("HAS_BIAS", bias as u32 as f64));
             if acc {
                 cv.push(("ACC", 1.0));
             }
             if be.kernel_family() == KernelFamily::Gpu {
-                // 16 x 16 invocations of 4 x 4 outputs through workgroup-memory tiles (WG_X,
-                // WG_Y and X4 are the CPU family's).
-                cv.retain(|(name, _)| !matches!(*name, "WG_X" | "WG_Y" | "X4"));
+                // 16 x 16 invocations of 4 x 4 outputs through workgroup-memory tiles.
                 let shader = if be.precision() == Precision::F16 {
                     CONV2D_TILED.f16()
                 } else {
@@ -173,9 +167,9 @@ impl Conv2d {
                 let groups = [(bn * ho * wo).div_ceil(CT_TILE) as u32, os.div_ceil(CT_TILE) as u32, 1];
                 return Ok((kernel, groups));
             }
+            // 8 x 8 invocations of 8 channels x 8 pixels; see tile_workgroup.
             let (wg_x, wg_y, subgroup) = tile_workgroup(be, os);
-            cv[0].1 = wg_x as f64;
-            cv[1].1 = wg_y as f64;
+            cv.extend([("WG_X", wg_x as f64), ("WG_Y", wg_y as f64), ("X4", x4 as u32 as f64)]);
             let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
             let kernel = be.kernel(shader, "conv2d", BINDS, &cv)?;
             let tiles = if row3 {

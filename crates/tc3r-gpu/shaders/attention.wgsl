@@ -53,9 +53,9 @@ struct Params {
     _p1: u32,
 }
 
-@group(0) @binding(0) var<storage, read> q: array<vec4<f32>>;
-@group(0) @binding(1) var<storage, read> k: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> v: array<vec4<f32>>;
+@group(0) @binding(0) var<storage, read> q: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
+@group(0) @binding(1) var<storage, read> k: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
+@group(0) @binding(2) var<storage, read> v: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
 @group(0) @binding(4) var<uniform> p: Params;
 @group(0) @binding(5) var<storage, read_write> stats: array<vec4<f32>>;
@@ -109,15 +109,15 @@ struct QRows {
 }
 
 fn qs(i: u32) -> f32 {
-    return q[i >> 2u][i & 3u];
+    return q1(i);
 }
 
 fn ks(i: u32) -> f32 {
-    return k[i >> 2u][i & 3u];
+    return k1(i);
 }
 
 fn vs(i: u32) -> f32 {
-    return v[i >> 2u][i & 3u];
+    return v1(i);
 }
 
 // acc[j] += dot(av, bj) for four columns, as FMA chains over the four components.
@@ -132,7 +132,7 @@ fn dot4(acc: vec4<f32>, av: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f3
 fn load_v4(kr: u32, c: u32) -> vec4<f32> {
     let dv = p.dv;
     if (V4) {
-        return v[(kr + min(c, dv - 4u)) >> 2u];
+        return v4((kr + min(c, dv - 4u)) >> 2u);
     }
     return vec4<f32>(vs(kr + min(c, dv - 1u)), vs(kr + min(c + 1u, dv - 1u)), vs(kr + min(c + 2u, dv - 1u)), vs(kr + min(c + 3u, dv - 1u)));
 }
@@ -353,14 +353,14 @@ fn attention_main(tid: u32, wid: vec3<u32>, lane: u32) {
         var s15b = vec4<f32>(0.0);
         if (D4) {
             for (var dd = 0u; dd < d; dd += 4u) {
-                let kb0 = k[(kr0 + dd) >> 2u];
-                let kb1 = k[(kr1 + dd) >> 2u];
-                let kb2 = k[(kr2 + dd) >> 2u];
-                let kb3 = k[(kr3 + dd) >> 2u];
-                let kb4 = k[(kr4 + dd) >> 2u];
-                let kb5 = k[(kr5 + dd) >> 2u];
-                let kb6 = k[(kr6 + dd) >> 2u];
-                let kb7 = k[(kr7 + dd) >> 2u];
+                let kb0 = k4((kr0 + dd) >> 2u);
+                let kb1 = k4((kr1 + dd) >> 2u);
+                let kb2 = k4((kr2 + dd) >> 2u);
+                let kb3 = k4((kr3 + dd) >> 2u);
+                let kb4 = k4((kr4 + dd) >> 2u);
+                let kb5 = k4((kr5 + dd) >> 2u);
+                let kb6 = k4((kr6 + dd) >> 2u);
+                let kb7 = k4((kr7 + dd) >> 2u);
                 let qq = q16(qrs, qm0, qm1, dd);
                 let qa0 = qq.r0;
                 s0a = dot4(s0a, qa0, kb0, kb1, kb2, kb3);

@@ -4,8 +4,8 @@
 // lane j loads query rows j and j + 8 (qm0, qm1) and everyone takes the 16 rows by broadcast.
 
 fn q16(qr: QRows, qm0: u32, qm1: u32, dd: u32) -> Q16 {
-    let a = q[(qm0 + dd) >> 2u];
-    let b = q[(qm1 + dd) >> 2u];
+    let a = q4((qm0 + dd) >> 2u);
+    let b = q4((qm1 + dd) >> 2u);
     return Q16(
         subgroupBroadcast(a, 0u),
         subgroupBroadcast(a, 1u),

@@ -55,9 +55,9 @@ struct Params {
     _p1: u32,
 }
 
-@group(0) @binding(0) var<storage, read> q: array<vec4<f32>>;
-@group(0) @binding(1) var<storage, read> k: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> v: array<vec4<f32>>;
+@group(0) @binding(0) var<storage, read> q: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
+@group(0) @binding(1) var<storage, read> k: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
+@group(0) @binding(2) var<storage, read> v: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
 @group(0) @binding(4) var<uniform> p: Params;
 @group(0) @binding(5) var<storage, read_write> stats: array<vec4<f32>>;
@@ -83,15 +83,15 @@ var<workgroup> at_fp: array<f32, 32>;
 
 // Element `i` of a vec4-bound tensor.
 fn at_scalar_q(i: u32) -> f32 {
-    return q[i >> 2u][i & 3u];
+    return q1(i);
 }
 
 fn at_scalar_k(i: u32) -> f32 {
-    return k[i >> 2u][i & 3u];
+    return k1(i);
 }
 
 fn at_scalar_v(i: u32) -> f32 {
-    return v[i >> 2u][i & 3u];
+    return v1(i);
 }
 
 // q (or k) elements c .. c + 3 of the row starting at element `base`, zero past d; when D4,
@@ -103,9 +103,9 @@ fn at_row4(is_q: bool, base: u32, c: u32) -> vec4<f32> {
             return vec4<f32>(0.0);
         }
         if (is_q) {
-            return q[(base + c) >> 2u];
+            return q4((base + c) >> 2u);
         }
-        return k[(base + c) >> 2u];
+        return k4((base + c) >> 2u);
     }
     var r = vec4<f32>(0.0);
     for (var j = 0u; j < 4u; j++) {
@@ -264,7 +264,7 @@ fn attention_tiled(@builtin(local_invocation_index) tid: u32, @builtin(workgroup
                 if (key < nk && c < dv) {
                     let base = ((bi * nk + key) * H + hi) * dv;
                     if (V4) {
-                        vv = v[(base + c) >> 2u];
+                        vv = v4((base + c) >> 2u);
                     } else {
                         for (var j = 0u; j < 4u; j++) {
                             if (c + j < dv) {

@@ -1,8 +1,10 @@
 // GEMM with a fused epilogue:
 //   out[M, N] = act(alpha * A[M, K] * op(B) + bias[N] + C[M, N])
 // op(B) = B^T with B stored [N, K] (a linear weight) when B_TRANS, else B stored [K, N].
-// A is f32; B and C are f32, f16 or bf16 (W_DTYPE / C_DTYPE), read as packed u32 words
-// (element 2i in the low half of word i) and unpacked in-shader, so no f16 feature is needed.
+// A is f32 or f16 (A_F16: an activation stored as f16); B and C are f32, f16 or bf16
+// (W_DTYPE / C_DTYPE). Every 16-bit operand is read as packed u32 words (element 2i in the low
+// half of word i) and unpacked in-shader, so no f16 feature is needed. The output is f32, or
+// f16 (OUT_F16, N even) rounded to nearest even from the f32 epilogue and stored in pairs.
 //
 // Tuned for CPU Vulkan (llvmpipe): there every invocation is one SIMD lane and every
 // storage or workgroup-memory load is a per-lane scalar loop, so the cost is the number of
@@ -31,6 +33,8 @@ override HAS_BIAS: bool = false;
 override HAS_C: bool = false;
 override ACT: u32 = ACT_NONE; // ACT_NONE, ACT_GELU (tanh) or ACT_SILU
 override VEC4: bool = false;
+override A_F16: bool = false;
+override OUT_F16: bool = false;
 
 const TM: u32 = 8u;
 const TN: u32 = 8u;
@@ -46,15 +50,28 @@ struct Params {
     _p3: u32,
 }
 
-@group(0) @binding(0) var<storage, read> a: array<vec4<f32>>;
+@group(0) @binding(0) var<storage, read> a: array<vec4<u32>>;
 @group(0) @binding(1) var<storage, read> b: array<vec4<u32>>;
 @group(0) @binding(2) var<storage, read> bias: array<f32>;
 @group(0) @binding(3) var<storage, read> c: array<u32>;
-@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+@group(0) @binding(4) var<storage, read_write> out: array<u32>;
 @group(0) @binding(5) var<uniform> p: Params;
 
 fn load_a(i: u32) -> f32 {
-    return a[i >> 2u][i & 3u];
+    if (A_F16) {
+        return unpack2x16float(a[i >> 3u][(i >> 1u) & 3u])[i & 1u];
+    }
+    return bitcast<f32>(a[i >> 2u][i & 3u]);
+}
+
+// Elements 4j .. 4j + 3 of A (the vector path's loads; K % 4 == 0).
+fn a4(j: u32) -> vec4<f32> {
+    if (A_F16) {
+        let w = a[j >> 1u];
+        let h = select(w.xy, w.zw, (j & 1u) == 1u);
+        return vec4<f32>(unpack2x16float(h.x), unpack2x16float(h.y));
+    }
+    return bitcast<vec4<f32>>(a[j]);
 }
 
 fn unpack_elem(word: u32, odd: bool, dt: u32) -> f32 {
@@ -154,21 +171,35 @@ fn activate(x: f32) -> f32 {
     return x;
 }
 
+fn epilogue(gm: u32, gn: u32, v: f32) -> f32 {
+    var x = p.alpha * v;
+    if (HAS_BIAS) {
+        x += bias[gn];
+    }
+    if (HAS_C) {
+        x += load_c(gm * p.n + gn);
+    }
+    return activate(x);
+}
+
 fn store(gm: u32, n0: u32, v: vec4<f32>) {
     if (gm >= p.m) {
+        return;
+    }
+    if (OUT_F16) {
+        // Pairs of columns (n0 and N are even, so a pair is all in or all out).
+        for (var j = 0u; j < 4u; j += 2u) {
+            let gn = n0 + j;
+            if (gn < p.n) {
+                out[(gm * p.n + gn) >> 1u] = pack_f16x2(epilogue(gm, gn, v[j]), epilogue(gm, gn + 1u, v[j + 1u]));
+            }
+        }
         return;
     }
     for (var j = 0u; j < 4u; j++) {
         let gn = n0 + j;
         if (gn < p.n) {
-            var x = p.alpha * v[j];
-            if (HAS_BIAS) {
-                x += bias[gn];
-            }
-            if (HAS_C) {
-                x += load_c(gm * p.n + gn);
-            }
-            out[gm * p.n + gn] = activate(x);
+            out[gm * p.n + gn] = bitcast<u32>(epilogue(gm, gn, v[j]));
         }
     }
 }

@@ -7,14 +7,14 @@ fn a_rows(m0: u32, i: u32, lane: u32) -> Rows8 {
     let last = p.m - 1u;
     let k4 = p.k / 4u;
     return Rows8(
-        a[min(m0, last) * k4 + i],
-        a[min(m0 + 1u, last) * k4 + i],
-        a[min(m0 + 2u, last) * k4 + i],
-        a[min(m0 + 3u, last) * k4 + i],
-        a[min(m0 + 4u, last) * k4 + i],
-        a[min(m0 + 5u, last) * k4 + i],
-        a[min(m0 + 6u, last) * k4 + i],
-        a[min(m0 + 7u, last) * k4 + i],
+        a4(min(m0, last) * k4 + i),
+        a4(min(m0 + 1u, last) * k4 + i),
+        a4(min(m0 + 2u, last) * k4 + i),
+        a4(min(m0 + 3u, last) * k4 + i),
+        a4(min(m0 + 4u, last) * k4 + i),
+        a4(min(m0 + 5u, last) * k4 + i),
+        a4(min(m0 + 6u, last) * k4 + i),
+        a4(min(m0 + 7u, last) * k4 + i),
     );
 }
 

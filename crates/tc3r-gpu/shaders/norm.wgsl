@@ -2,9 +2,13 @@
 // layer_norm: two-pass mean / biased variance; MODE NORM_PLAIN, NORM_AFFINE (in1 weight and/or
 // in2 bias, flags in the uniform) or NORM_MODULATE: y * (1 + in2) + in1 (in1 = shift, in2 = scale).
 // rms_norm: x * rsqrt(mean(x^2) + eps) * in1.
+// Activation storage: x is f32 or f16 (X_F16), the output f32 or f16 (OUT_F16, d even: each
+// invocation then writes column pairs). Sums are f32 in the same order either way.
 
 override WG: u32 = 256u; // power of two
 override MODE: u32 = NORM_PLAIN;
+override X_F16: bool = false;
+override OUT_F16: bool = false;
 
 struct Params {
     rows: u32,
@@ -17,13 +21,20 @@ struct Params {
     _p2: u32,
 }
 
-@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(0) var<storage, read> x: array<u32>;
 @group(0) @binding(1) var<storage, read> in1: array<f32>;
 @group(0) @binding(2) var<storage, read> in2: array<f32>;
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<u32>;
 @group(0) @binding(4) var<uniform> p: Params;
 
 var<workgroup> red: array<f32, WG>;
+
+fn load_x(i: u32) -> f32 {
+    if (X_F16) {
+        return unpack2x16float(x[i >> 1u])[i & 1u];
+    }
+    return bitcast<f32>(x[i]);
+}
 
 fn reduce_sum(v: f32, lid: u32) -> f32 {
     red[lid] = v;
@@ -37,6 +48,22 @@ fn reduce_sum(v: f32, lid: u32) -> f32 {
     let r = red[0];
     workgroupBarrier();
     return r;
+}
+
+// Output column i of the row at `base`.
+fn ln_out(base: u32, i: u32, mean: f32, inv: f32) -> f32 {
+    var y = (load_x(base + i) - mean) * inv;
+    if (MODE == NORM_AFFINE) {
+        if (p.has_w != 0u) {
+            y = y * in1[i];
+        }
+        if (p.has_b != 0u) {
+            y = y + in2[i];
+        }
+    } else if (MODE == NORM_MODULATE) {
+        y = y * (1.0 + in2[i]) + in1[i];
+    }
+    return y;
 }
 
 @compute @workgroup_size(WG)
@@ -53,28 +80,23 @@ fn layer_norm(
     let base = row * d;
     var s = 0.0;
     for (var i = lid; i < d; i += WG) {
-        s += x[base + i];
+        s += load_x(base + i);
     }
     let mean = reduce_sum(s, lid) / f32(d);
     var q = 0.0;
     for (var i = lid; i < d; i += WG) {
-        let c = x[base + i] - mean;
+        let c = load_x(base + i) - mean;
         q += c * c;
     }
     let inv = inverseSqrt(reduce_sum(q, lid) / f32(d) + p.eps);
-    for (var i = lid; i < d; i += WG) {
-        var y = (x[base + i] - mean) * inv;
-        if (MODE == NORM_AFFINE) {
-            if (p.has_w != 0u) {
-                y = y * in1[i];
-            }
-            if (p.has_b != 0u) {
-                y = y + in2[i];
-            }
-        } else if (MODE == NORM_MODULATE) {
-            y = y * (1.0 + in2[i]) + in1[i];
+    if (OUT_F16) {
+        for (var i = 2u * lid; i < d; i += 2u * WG) {
+            out[(base + i) >> 1u] = pack_f16x2(ln_out(base, i, mean, inv), ln_out(base, i + 1u, mean, inv));
         }
-        out[base + i] = y;
+        return;
+    }
+    for (var i = lid; i < d; i += WG) {
+        out[base + i] = bitcast<u32>(ln_out(base, i, mean, inv));
     }
 }
 
@@ -92,11 +114,17 @@ fn rms_norm(
     let base = row * d;
     var s = 0.0;
     for (var i = lid; i < d; i += WG) {
-        let v = x[base + i];
+        let v = load_x(base + i);
         s += v * v;
     }
     let inv = inverseSqrt(reduce_sum(s, lid) / f32(d) + p.eps);
+    if (OUT_F16) {
+        for (var i = 2u * lid; i < d; i += 2u * WG) {
+            out[(base + i) >> 1u] = pack_f16x2(load_x(base + i) * inv * in1[i], load_x(base + i + 1u) * inv * in1[i + 1u]);
+        }
+        return;
+    }
     for (var i = lid; i < d; i += WG) {
-        out[base + i] = x[base + i] * inv * in1[i];
+        out[base + i] = bitcast<u32>(load_x(base + i) * inv * in1[i]);
     }
 }

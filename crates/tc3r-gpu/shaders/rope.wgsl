@@ -1,8 +1,11 @@
 // 3D rotary embedding of x [N, H, d] with positions pos [N, 3] (frame, row, column).
 // The head dim splits into parts of m0 = d - 2 (d / 3), m1 = m2 = d / 3; pair (2i, 2i+1) of a
 // part of size m rotates by pos * theta^(-2i / m). One thread per pair.
+// x and the output are f32, or both f16 (F16: one packed word per pair, rounded to nearest
+// even; the rotation is computed in f32).
 
 override WG: u32 = 256u;
+override F16: bool = false;
 
 struct Params {
     n: u32,
@@ -15,9 +18,9 @@ struct Params {
     _p3: u32,
 }
 
-@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(0) var<storage, read> x: array<u32>;
 @group(0) @binding(1) var<storage, read> pos: array<f32>;
-@group(0) @binding(2) var<storage, read_write> out: array<f32>;
+@group(0) @binding(2) var<storage, read_write> out: array<u32>;
 @group(0) @binding(3) var<uniform> p: Params;
 
 @compute @workgroup_size(WG)
@@ -48,8 +51,13 @@ fn rope3d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     let c = cos(ang);
     let s = sin(ang);
     let base = (idx / half) * p.d + 2u * pair;
-    let a = x[base];
-    let b = x[base + 1u];
-    out[base] = a * c - b * s;
-    out[base + 1u] = a * s + b * c;
+    if (F16) {
+        let ab = unpack2x16float(x[base >> 1u]);
+        out[base >> 1u] = pack_f16x2(ab.x * c - ab.y * s, ab.x * s + ab.y * c);
+        return;
+    }
+    let a = bitcast<f32>(x[base]);
+    let b = bitcast<f32>(x[base + 1u]);
+    out[base] = bitcast<u32>(a * c - b * s);
+    out[base + 1u] = bitcast<u32>(a * s + b * c);
 }

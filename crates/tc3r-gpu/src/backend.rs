@@ -5,7 +5,15 @@
 //! Conventions shared by every implementation:
 //! - tensors are dense, row-major (last axis fastest), f32 unless stated;
 //! - weights may be stored as f16 or bf16 ([`Backend::upload_raw`]); only [`Backend::linear`],
-//!   [`Backend::conv2d`] and [`Backend::lora_merge`] (its `w`) accept them, every other op takes f32;
+//!   [`Backend::conv2d`] and [`Backend::lora_merge`] (its `w`) accept them as weights;
+//! - activations may be stored as f16 (f16 stored, f32 computed: every op widens what it reads
+//!   exactly and computes in f32, and an f16 output is rounded once, to nearest even). The
+//!   DiT's token stream ops take them: [`Backend::linear_as`] (its `x`, and the output dtype
+//!   it is asked for), [`Backend::layer_norm_as`] and [`Backend::layer_norm_modulate_as`]
+//!   (input and output), [`Backend::rms_norm`] and [`Backend::rope3d`] (output = input dtype),
+//!   [`Backend::attention`] (each of q, k, v; the output is f32) and [`Backend::slice`] (an
+//!   f16 tensor whose copied runs have even lengths and starts). Every other op takes f32. An
+//!   f16 output needs an even last axis;
 //! - every op validates shapes and dtypes and returns [`crate::Error`] naming the op and shapes;
 //! - ops are recorded, not executed one by one: a GPU backend encodes dispatches until
 //!   [`Backend::flush`] or a download, so a stage is one submission.
@@ -28,6 +36,33 @@ pub fn check_storable(op: &'static str, dtype: DType) -> Result<()> {
             detail: "a backend tensor holds f32, f16 or bf16 only; widen it on the host first".into(),
         })
     }
+}
+
+/// The dtype an op may store an activation output as: f32, or f16 when the last axis of
+/// `shape` is even (f16 activations are stored in pairs, one 32-bit word each).
+pub fn check_activation_out(op: &'static str, out: DType, shape: &[usize]) -> Result<()> {
+    match out {
+        DType::F32 => Ok(()),
+        DType::F16 if shape.last().is_some_and(|d| d % 2 == 0) => Ok(()),
+        DType::F16 => Err(crate::Error::Shape {
+            op,
+            detail: format!("an f16 output {shape:?} needs an even last axis (f16 is stored in pairs)"),
+        }),
+        other => Err(crate::Error::DType {
+            op,
+            dtype: other,
+            detail: "an activation is stored as f32 or f16".into(),
+        }),
+    }
+}
+
+/// Whether an f16 tensor of `shape` can be sliced `start..end` along `axis`: f16 activations
+/// are copied in pairs, so the last axis, and a range on it, must be even.
+pub fn f16_slice_ok(shape: &[usize], axis: usize, start: usize, end: usize) -> bool {
+    let Some(last) = shape.len().checked_sub(1) else {
+        return false;
+    };
+    shape[last] % 2 == 0 && (axis != last || (start % 2 == 0 && end % 2 == 0))
 }
 
 /// Widen little-endian bytes of a storable `dtype` to f32 (the shared conversion of
@@ -137,11 +172,12 @@ pub trait Backend {
     }
     /// Elements of the scratch tensor [`Backend::attention`] allocates for these shapes when
     /// they exceed a binding `window` of bytes (the memory planner's count). Default: none.
-    fn attention_scratch_elems(q: &[usize], k: &[usize], v: &[usize], window: u64) -> usize
+    /// `kv`: the dtypes of `k` and `v` (f32, or f16 activations).
+    fn attention_scratch_elems(q: &[usize], k: &[usize], v: &[usize], kv: [DType; 2], window: u64) -> usize
     where
         Self: Sized,
     {
-        let _ = (q, k, v, window);
+        let _ = (q, k, v, kv, window);
         0
     }
     /// Elements of the scratch tensor [`Backend::channel_rms_norm`] allocates for `x` beyond a
@@ -162,8 +198,21 @@ pub trait Backend {
     }
 
     /// `y[M,N] = act(x[M,K] * w[N,K]^T + b[N])`; `w` f32/f16/bf16; `x` may have any leading dims
-    /// (flattened to M), the output keeps them with the last replaced by N.
-    fn linear(&self, x: &Self::Tensor, w: &Self::Tensor, b: Option<&Self::Tensor>, act: Act) -> Result<Self::Tensor>;
+    /// (flattened to M), the output keeps them with the last replaced by N. `x` f32 or f16; the
+    /// output f32. See [`Backend::linear_as`].
+    fn linear(&self, x: &Self::Tensor, w: &Self::Tensor, b: Option<&Self::Tensor>, act: Act) -> Result<Self::Tensor> {
+        self.linear_as(x, w, b, act, DType::F32)
+    }
+    /// [`Backend::linear`] whose output is stored as `out`: f32, or f16 (N even; the f32
+    /// result of the epilogue rounded to nearest even).
+    fn linear_as(
+        &self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        b: Option<&Self::Tensor>,
+        act: Act,
+        out: DType,
+    ) -> Result<Self::Tensor>;
     /// LoRA merge: `w[N,K] + scale * bm[N,r] * am[r,K]`, computed in f32 and returned as a new
     /// tensor of `w`'s dtype (f16/bf16 rounded to nearest even), so merged weights keep their
     /// stored size.
@@ -176,8 +225,21 @@ pub trait Backend {
         weight: Option<&Self::Tensor>,
         bias: Option<&Self::Tensor>,
         eps: f32,
+    ) -> Result<Self::Tensor> {
+        self.layer_norm_as(x, weight, bias, eps, DType::F32)
+    }
+    /// [`Backend::layer_norm`] with `x` f32 or f16 and the output stored as `out` (f32, or f16
+    /// with D even).
+    fn layer_norm_as(
+        &self,
+        x: &Self::Tensor,
+        weight: Option<&Self::Tensor>,
+        bias: Option<&Self::Tensor>,
+        eps: f32,
+        out: DType,
     ) -> Result<Self::Tensor>;
-    /// RMSNorm over the full last axis: `x * rsqrt(mean(x^2) + eps) * weight`.
+    /// RMSNorm over the full last axis: `x * rsqrt(mean(x^2) + eps) * weight`; `x` f32 or f16,
+    /// the output of `x`'s dtype.
     fn rms_norm(&self, x: &Self::Tensor, weight: &Self::Tensor, eps: f32) -> Result<Self::Tensor>;
     /// Fused `LayerNorm(x, no affine) * (1 + scale) + shift` with `shift`, `scale` of shape [D]
     /// broadcast over the rows of `x` [.., D].
@@ -187,6 +249,18 @@ pub trait Backend {
         shift: &Self::Tensor,
         scale: &Self::Tensor,
         eps: f32,
+    ) -> Result<Self::Tensor> {
+        self.layer_norm_modulate_as(x, shift, scale, eps, DType::F32)
+    }
+    /// [`Backend::layer_norm_modulate`] with `x` f32 or f16 and the output stored as `out`
+    /// (f32, or f16 with D even).
+    fn layer_norm_modulate_as(
+        &self,
+        x: &Self::Tensor,
+        shift: &Self::Tensor,
+        scale: &Self::Tensor,
+        eps: f32,
+        out: DType,
     ) -> Result<Self::Tensor>;
     /// `x * (1 + scale) + shift`, `shift`/`scale` [D] broadcast over rows of `x` [.., D].
     fn modulate(&self, x: &Self::Tensor, shift: &Self::Tensor, scale: &Self::Tensor) -> Result<Self::Tensor>;
@@ -198,14 +272,16 @@ pub trait Backend {
     /// Mean over the channel axis: `x` [B, C, P] -> [B, P].
     fn channel_mean(&self, x: &Self::Tensor) -> Result<Self::Tensor>;
 
-    /// 3D RoPE on `x` [N, H, d] (N tokens, H heads). `pos` [N, 3] f32 holds each token's
+    /// 3D RoPE on `x` [N, H, d] (N tokens, H heads; f32 or f16, the output of its dtype).
+    /// `pos` [N, 3] f32 holds each token's
     /// (frame, row, column) position. The head dim splits into consecutive parts of sizes
     /// `d - 2*(d/3)`, `d/3`, `d/3` (each must be even); within a part of size m, pair
     /// (2i, 2i+1) rotates by `pos * theta^(-2i/m)`: `(a, b) -> (a cos - b sin, a sin + b cos)`.
     fn rope3d(&self, x: &Self::Tensor, pos: &Self::Tensor, theta: f32) -> Result<Self::Tensor>;
 
     /// Attention `softmax(q k^T * scale) v` per batch and head, computed flash-style (no
-    /// Nq x Nk buffer). `q` [B, Nq, H, d], `k` [B, Nk, H, d], `v` [B, Nk, H, dv] -> [B, Nq, H, dv].
+    /// Nq x Nk buffer). `q` [B, Nq, H, d], `k` [B, Nk, H, d], `v` [B, Nk, H, dv] -> [B, Nq, H, dv]
+    /// (each input f32 or f16, the output f32).
     fn attention(&self, q: &Self::Tensor, k: &Self::Tensor, v: &Self::Tensor, scale: f32) -> Result<Self::Tensor>;
 
     /// Patchify for a Conv3d with kernel = stride = (1, 2, 2): `x` [C, F, h, w] (h, w even) ->

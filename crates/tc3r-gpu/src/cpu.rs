@@ -4,7 +4,9 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
-use crate::backend::{check_storable, widen, Act, Backend, Binary, DType, TensorLike, Unary};
+use crate::backend::{
+    check_activation_out, check_storable, f16_slice_ok, widen, Act, Backend, Binary, DType, TensorLike, Unary,
+};
 use crate::error::{shape_err, Error, Result};
 
 #[derive(Debug, Default)]
@@ -82,6 +84,22 @@ impl CpuBackend {
         Self::default()
     }
 
+    /// A result stored as `dtype`: f32 as computed, f16 rounded once to nearest even (through
+    /// the workspace's one conversion, as the GPU kernels round).
+    fn make_as(&self, op: &'static str, shape: &[usize], data: Vec<f32>, dtype: DType) -> Result<CpuTensor> {
+        check_activation_out(op, dtype, shape)?;
+        if dtype == DType::F32 {
+            return Ok(self.make(shape, data));
+        }
+        let bytes = tc3r_dtype::from_f32(dtype, &data).map_err(|e| Error::Invalid {
+            op,
+            detail: e.to_string(),
+        })?;
+        let mut t = self.make(shape, widen(op, dtype, &bytes)?);
+        t.dtype = dtype;
+        Ok(t)
+    }
+
     fn make(&self, shape: &[usize], data: Vec<f32>) -> CpuTensor {
         debug_assert_eq!(shape.iter().product::<usize>(), data.len());
         self.counter.alloc(data.len() as u64 * 4);
@@ -102,6 +120,18 @@ fn need_f32(op: &'static str, t: &CpuTensor) -> Result<()> {
             op,
             dtype: t.dtype,
             detail: format!("operand of shape {:?} must be f32", t.shape),
+        });
+    }
+    Ok(())
+}
+
+/// An activation operand: f32, or f16 (values already f16, held widened).
+fn need_act(op: &'static str, t: &CpuTensor) -> Result<()> {
+    if !matches!(t.dtype, DType::F32 | DType::F16) {
+        return Err(Error::DType {
+            op,
+            dtype: t.dtype,
+            detail: format!("operand of shape {:?} must be f32 or f16 (an activation)", t.shape),
         });
     }
     Ok(())
@@ -213,9 +243,16 @@ impl Backend for CpuBackend {
         )
     }
 
-    fn linear(&self, x: &CpuTensor, w: &CpuTensor, b: Option<&CpuTensor>, act: Act) -> Result<CpuTensor> {
+    fn linear_as(
+        &self,
+        x: &CpuTensor,
+        w: &CpuTensor,
+        b: Option<&CpuTensor>,
+        act: Act,
+        out_dtype: DType,
+    ) -> Result<CpuTensor> {
         const OP: &str = "linear";
-        need_f32(OP, x)?;
+        need_act(OP, x)?;
         need_rank(OP, "w", w, 2)?;
         let (m, k) = rows_of(OP, x)?;
         let (n, kw) = (w.shape[0], w.shape[1]);
@@ -248,7 +285,7 @@ impl Backend for CpuBackend {
         }
         let mut shape = x.shape.clone();
         *shape.last_mut().unwrap() = n;
-        Ok(self.make(&shape, out))
+        self.make_as(OP, &shape, out, out_dtype)
     }
 
     fn lora_merge(&self, w: &CpuTensor, bm: &CpuTensor, am: &CpuTensor, scale: f32) -> Result<CpuTensor> {
@@ -308,15 +345,16 @@ impl Backend for CpuBackend {
         Ok(t)
     }
 
-    fn layer_norm(
+    fn layer_norm_as(
         &self,
         x: &CpuTensor,
         weight: Option<&CpuTensor>,
         bias: Option<&CpuTensor>,
         eps: f32,
+        out_dtype: DType,
     ) -> Result<CpuTensor> {
         const OP: &str = "layer_norm";
-        need_f32(OP, x)?;
+        need_act(OP, x)?;
         let (m, d) = rows_of(OP, x)?;
         for (name, t) in [("weight", weight), ("bias", bias)] {
             if let Some(t) = t {
@@ -341,12 +379,12 @@ impl Backend for CpuBackend {
                 out[i * d + j] = y as f32;
             }
         }
-        Ok(self.make(&x.shape, out))
+        self.make_as(OP, &x.shape, out, out_dtype)
     }
 
     fn rms_norm(&self, x: &CpuTensor, weight: &CpuTensor, eps: f32) -> Result<CpuTensor> {
         const OP: &str = "rms_norm";
-        need_f32(OP, x)?;
+        need_act(OP, x)?;
         let (m, d) = rows_of(OP, x)?;
         need_f32(OP, weight)?;
         need_vec(OP, "weight", weight, d)?;
@@ -359,18 +397,28 @@ impl Backend for CpuBackend {
                 out[i * d + j] = (r[j] as f64 * inv * weight.data()[j] as f64) as f32;
             }
         }
-        Ok(self.make(&x.shape, out))
+        self.make_as(OP, &x.shape, out, x.dtype)
     }
 
-    fn layer_norm_modulate(&self, x: &CpuTensor, shift: &CpuTensor, scale: &CpuTensor, eps: f32) -> Result<CpuTensor> {
-        let y = self.layer_norm(x, None, None, eps)?;
-        self.modulate(&y, shift, scale).map_err(|e| match e {
-            Error::Shape { detail, .. } => Error::Shape {
-                op: "layer_norm_modulate",
-                detail,
-            },
+    fn layer_norm_modulate_as(
+        &self,
+        x: &CpuTensor,
+        shift: &CpuTensor,
+        scale: &CpuTensor,
+        eps: f32,
+        out_dtype: DType,
+    ) -> Result<CpuTensor> {
+        const OP: &str = "layer_norm_modulate";
+        check_activation_out(OP, out_dtype, &x.shape)?;
+        let y = self.layer_norm_as(x, None, None, eps, DType::F32)?;
+        let m = self.modulate(&y, shift, scale).map_err(|e| match e {
+            Error::Shape { detail, .. } => Error::Shape { op: OP, detail },
             e => e,
-        })
+        })?;
+        if out_dtype == DType::F32 {
+            return Ok(m);
+        }
+        self.make_as(OP, &m.shape, m.data().to_vec(), out_dtype)
     }
 
     fn modulate(&self, x: &CpuTensor, shift: &CpuTensor, scale: &CpuTensor) -> Result<CpuTensor> {
@@ -456,7 +504,7 @@ impl Backend for CpuBackend {
 
     fn rope3d(&self, x: &CpuTensor, pos: &CpuTensor, theta: f32) -> Result<CpuTensor> {
         const OP: &str = "rope3d";
-        need_f32(OP, x)?;
+        need_act(OP, x)?;
         need_rank(OP, "x", x, 3)?;
         let (n, h, d) = (x.shape[0], x.shape[1], x.shape[2]);
         if pos.shape != [n, 3] {
@@ -490,13 +538,13 @@ impl Backend for CpuBackend {
                 off += m;
             }
         }
-        Ok(self.make(&x.shape, out))
+        self.make_as(OP, &x.shape, out, x.dtype)
     }
 
     fn attention(&self, q: &CpuTensor, k: &CpuTensor, v: &CpuTensor, scale: f32) -> Result<CpuTensor> {
         const OP: &str = "attention";
         for (name, t) in [("q", q), ("k", k), ("v", v)] {
-            need_f32(OP, t)?;
+            need_act(OP, t)?;
             need_rank(OP, name, t, 4)?;
         }
         let (b, nq, h, d) = (q.shape[0], q.shape[1], q.shape[2], q.shape[3]);
@@ -754,9 +802,18 @@ impl Backend for CpuBackend {
 
     fn slice(&self, x: &CpuTensor, axis: usize, start: usize, end: usize) -> Result<CpuTensor> {
         const OP: &str = "slice";
-        need_f32(OP, x)?;
+        need_act(OP, x)?;
         if axis >= x.shape.len() || start > end || end > x.shape[axis] {
             return shape_err(OP, format!("{start}..{end} along axis {axis} of {:?}", x.shape));
+        }
+        if x.dtype == DType::F16 && !f16_slice_ok(&x.shape, axis, start, end) {
+            return shape_err(
+                OP,
+                format!(
+                    "an f16 tensor {:?} is sliced in pairs: its last axis, and a range {start}..{end} on it, must be even",
+                    x.shape
+                ),
+            );
         }
         let outer: usize = x.shape[..axis].iter().product();
         let inner: usize = x.shape[axis + 1..].iter().product();
@@ -767,7 +824,9 @@ impl Backend for CpuBackend {
         }
         let mut shape = x.shape.clone();
         shape[axis] = end - start;
-        Ok(self.make(&shape, out))
+        let mut t = self.make(&shape, out);
+        t.dtype = x.dtype;
+        Ok(t)
     }
 
     fn concat(&self, parts: &[&CpuTensor], axis: usize) -> Result<CpuTensor> {

@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily, Precision};
-use tc3r_gpu::{Act, Backend, Binary, DType, Unary};
+use tc3r_gpu::{Act, Backend, Binary, DType, TensorLike, Unary};
 
 #[derive(Clone, Debug)]
 enum Op {
@@ -126,6 +126,8 @@ struct Case {
     /// conv2d: the weight (input 1) comes from `upload_conv2d_weight` (laid out once for its
     /// stride, blocked for 3x3 stride 1 on the GPU) instead of `upload_raw`.
     prepared: bool,
+    /// The output dtype asked of linear_as, layer_norm_as and layer_norm_modulate_as.
+    out: DType,
 }
 
 fn case(op: Op, inputs: Vec<Input>, tol: f32) -> Case {
@@ -135,6 +137,38 @@ fn case(op: Op, inputs: Vec<Input>, tol: f32) -> Case {
         tol,
         label: String::new(),
         prepared: false,
+        out: DType::F32,
+    }
+}
+
+/// The stated error bound of f16 activation storage: one rounding to f16 of an output (at most
+/// 2^-10 of the largest magnitude; both backends round the same f32 value to nearest even, so
+/// they differ only where the f32 results fall on either side of a rounding boundary). An f16
+/// input alone adds nothing: both sides widen the same halves exactly.
+const F16_STORE_TOL: f32 = 2e-3;
+
+/// `c` with its activation inputs `act` stored as f16 and its output as `out` (where the op
+/// takes an output dtype; rms_norm and rope3d keep their input's).
+fn f16_act(mut c: Case, act: &[usize], out: DType) -> Case {
+    for &i in act {
+        c.inputs[i].dtype = DType::F16;
+    }
+    c.out = out;
+    let stored = out == DType::F16 || (matches!(c.op, Op::RmsNorm | Op::Rope { .. }) && act.contains(&0));
+    if stored {
+        c.tol = c.tol.max(F16_STORE_TOL);
+    }
+    c.label = format!("f16 act{}", if out == DType::F16 { "->f16" } else { "" });
+    c
+}
+
+/// The dtype the op must return for `c`.
+fn expected_out(c: &Case) -> DType {
+    match c.op {
+        Op::Linear { .. } | Op::LayerNorm { .. } | Op::LayerNormModulate => c.out,
+        Op::RmsNorm | Op::Rope { .. } | Op::Slice { .. } => c.inputs[0].dtype,
+        Op::LoraMerge { .. } => c.inputs[0].dtype,
+        _ => DType::F32,
     }
 }
 
@@ -165,15 +199,15 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
         })
         .collect::<tc3r_gpu::Result<_>>()?;
     let out = match &c.op {
-        Op::Linear { bias, act } => be.linear(&t[0], &t[1], if *bias { Some(&t[2]) } else { None }, *act)?,
+        Op::Linear { bias, act } => be.linear_as(&t[0], &t[1], if *bias { Some(&t[2]) } else { None }, *act, c.out)?,
         Op::LoraMerge { scale } => be.lora_merge(&t[0], &t[1], &t[2], *scale)?,
         Op::LayerNorm { weight, bias } => {
             let w = if *weight { Some(&t[1]) } else { None };
             let b = if *bias { Some(&t[1 + *weight as usize]) } else { None };
-            be.layer_norm(&t[0], w, b, 1e-6)?
+            be.layer_norm_as(&t[0], w, b, 1e-6, c.out)?
         }
         Op::RmsNorm => be.rms_norm(&t[0], &t[1], 1e-6)?,
-        Op::LayerNormModulate => be.layer_norm_modulate(&t[0], &t[1], &t[2], 1e-6)?,
+        Op::LayerNormModulate => be.layer_norm_modulate_as(&t[0], &t[1], &t[2], 1e-6, c.out)?,
         Op::Modulate => be.modulate(&t[0], &t[1], &t[2])?,
         Op::GatedResidual => be.gated_residual(&t[0], &t[1], &t[2])?,
         Op::Unary(u) => be.unary(&t[0], *u)?,
@@ -196,6 +230,7 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
         }
         Op::Timestep { t, dim } => be.timestep_embedding(*t, *dim)?,
     };
+    assert_eq!(out.dtype(), expected_out(c), "{} {:?}: output dtype", be.name(), c.op);
     be.download(&out)
 }
 
@@ -499,7 +534,45 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         c.label = "random".into();
         v.push(c);
     }
+    v.extend(f16_activation_cases());
     v
+}
+
+/// Activations stored as f16 (the DiT's token stream with `--activations f16`): every op that
+/// reads or writes them, on the vector and scalar load paths and odd edges.
+fn f16_activation_cases() -> Vec<Case> {
+    use DType::{BF16, F16, F32};
+    let lnm = |x: &[usize]| {
+        let d = x[x.len() - 1];
+        case(Op::LayerNormModulate, vec![inp(x), inp(&[d]), inp(&[d])], 1e-4)
+    };
+    vec![
+        // linear: f16 x (vector path K % 8, K % 4 only, scalar path), f16 out, both
+        f16_act(linear(&[37], 64, 30, F32, true, Act::None), &[0], F32),
+        f16_act(linear(&[37], 44, 30, F32, true, Act::Gelu), &[0], F16),
+        f16_act(linear(&[33], 45, 30, F16, false, Act::None), &[0], F16),
+        f16_act(linear(&[2, 9], 64, 70, BF16, true, Act::Silu), &[], F16),
+        f16_act(linear(&[65], 128, 96, BF16, true, Act::Gelu), &[0], F16),
+        f16_act(linear(&[2047], 40, 2050, F32, true, Act::None), &[0], F16),
+        // norms: f32 -> f16, f16 -> f16, f16 -> f32 (odd row counts, D below and above WG)
+        f16_act(layer_norm(&[7, 48], true, true), &[], F16),
+        f16_act(layer_norm(&[5, 1536], true, true), &[0], F16),
+        f16_act(layer_norm(&[9, 30], false, false), &[0], F32),
+        f16_act(lnm(&[11, 1536]), &[], F16),
+        f16_act(lnm(&[3, 46]), &[0], F16),
+        f16_act(case(Op::RmsNorm, vec![inp(&[13, 1536]), inp(&[1536])], 1e-4), &[0], F16),
+        f16_act(case(Op::RmsNorm, vec![inp(&[6, 34]), inp(&[34])], 1e-4), &[0], F16),
+        f16_act(rope(23, 3, 128), &[0], F16),
+        f16_act(rope(9, 2, 24), &[0], F16),
+        // attention: self (q, k, v f16), cross (q f16, k/v f32); d % 4 == 0 and not
+        f16_act(attn(1, 70, 90, 2, 128, 128), &[0, 1, 2], F32),
+        f16_act(attn(1, 37, 45, 3, 22, 22), &[0, 1, 2], F32),
+        f16_act(attn(2, 17, 9, 1, 16, 16), &[0], F32),
+        f16_act(attn(1, 20, 64, 2, 32, 40), &[1, 2], F32),
+        // slice: rows, and an even range of the (even) last axis
+        f16_act(slice(&[40, 96], 0, 7, 31), &[0], F16),
+        f16_act(slice(&[6, 5, 20], 2, 4, 18), &[0], F16),
+    ]
 }
 
 fn gpu() -> GpuBackend {
@@ -981,13 +1054,41 @@ fn split_cases() -> Vec<(Case, bool)> {
             true,
         ),
         (slice(&[40, 100], 1, 5, 60), true),
+        // activations stored as f16 under the same windows
+        (f16_act(linear(&[300], 40, 20, F32, true, Act::Gelu), &[0], F16), true),
+        (f16_act(linear(&[130], 45, 30, F16, true, Act::None), &[0], F32), true),
+        (f16_act(layer_norm(&[300, 38], true, true), &[], F16), true),
+        (
+            f16_act(case(Op::RmsNorm, vec![inp(&[200, 46]), inp(&[46])], 1e-4), &[0], F16),
+            true,
+        ),
+        (
+            f16_act(
+                case(
+                    Op::LayerNormModulate,
+                    vec![inp(&[100, 48]), inp(&[48]), inp(&[48])],
+                    1e-4,
+                ),
+                &[0],
+                F16,
+            ),
+            true,
+        ),
+        (f16_act(rope(200, 2, 24), &[0], F16), true),
+        (f16_act(attn(1, 100, 260, 2, 16, 16), &[0, 1, 2], F32), false),
+        (f16_act(attn(1, 300, 20, 1, 8, 8), &[0], F32), true),
+        (f16_act(slice(&[80, 100], 0, 5, 60), &[0], F16), true),
         (
             case(Op::Concat { axis: 1 }, vec![inp(&[20, 50]), inp(&[20, 70])], 1e-6),
             true,
         ),
     ];
     for (c, _) in v.iter_mut() {
-        c.label = "split".into();
+        c.label = if c.label.is_empty() {
+            "split".into()
+        } else {
+            format!("split {}", c.label)
+        };
     }
     v
 }

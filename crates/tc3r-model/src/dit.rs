@@ -48,6 +48,11 @@ impl<B: Backend> Linear<B> {
     fn run(&self, be: &B, x: &B::Tensor, act: Act) -> Result<B::Tensor> {
         Ok(be.linear(x, &self.w, Some(&self.b), act)?)
     }
+
+    /// [`Linear::run`] with the output stored as `out`.
+    fn run_as(&self, be: &B, x: &B::Tensor, act: Act, out: DType) -> Result<B::Tensor> {
+        Ok(be.linear_as(x, &self.w, Some(&self.b), act, out)?)
+    }
 }
 
 fn vector<B: Backend>(be: &B, src: &dyn WeightSource, key: &str, d: usize) -> Result<B::Tensor> {
@@ -92,6 +97,60 @@ impl std::str::FromStr for WeightsMode {
             "streamed" => Ok(WeightsMode::Streamed),
             _ => Err(ModelError::Config(format!(
                 "unknown weights mode {s:?} (expected \"resident\" or \"streamed\")"
+            ))),
+        }
+    }
+}
+
+/// How the DiT stores its transient token activations: the norm outputs, q, k, v and the
+/// FFN's input and hidden chunks. The residual stream, the attention and projection outputs
+/// and everything outside the blocks stay f32, and every op computes in f32 either way.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Activations {
+    /// Everything f32 (the reference's numbers, to the last bit the device gives).
+    #[default]
+    F32,
+    /// Stored as f16, rounded once per tensor to nearest even: the self-attention's peak of
+    /// five token tensors [n, dim] becomes one f32 and three f16 plus the f32 attention
+    /// output, 3.5 f32-equivalents instead of 5. Needs no f16 feature of the device (the
+    /// kernels pack and unpack the halves themselves). An f16 value overflows past 65504.
+    F16,
+}
+
+impl Activations {
+    /// `"f32"` or `"f16"` (the command line's names).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Activations::F32 => "f32",
+            Activations::F16 => "f16",
+        }
+    }
+
+    /// The dtype the stored activations have.
+    pub fn dtype(self) -> DType {
+        match self {
+            Activations::F32 => DType::F32,
+            Activations::F16 => DType::F16,
+        }
+    }
+}
+
+impl std::fmt::Display for Activations {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Activations {
+    type Err = ModelError;
+
+    /// `f32` or `f16` (ASCII case-insensitive, surrounding spaces ignored).
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "f32" => Ok(Activations::F32),
+            "f16" => Ok(Activations::F16),
+            _ => Err(ModelError::Config(format!(
+                "unknown activation storage {s:?} (expected \"f32\" or \"f16\")"
             ))),
         }
     }
@@ -220,6 +279,8 @@ pub struct Dit<B: Backend> {
     head: Linear<B>,
     head_shift: B::Tensor,
     head_scale: B::Tensor,
+    /// How the blocks store their transient activations ([`Dit::set_activations`]).
+    activations: Activations,
     /// Folded constants, kept for inspection and tests.
     pub time_embedding: B::Tensor,
     pub t_mod: B::Tensor,
@@ -373,10 +434,22 @@ impl<B: Backend> Dit<B> {
             head,
             head_shift,
             head_scale,
+            activations: Activations::F32,
             time_embedding: t_emb,
             t_mod,
             context,
         })
+    }
+
+    /// How the blocks store their transient activations (f32 unless set).
+    pub fn activations(&self) -> Activations {
+        self.activations
+    }
+
+    /// Store the blocks' transient activations as `a` from the next forward on (see
+    /// [`Activations`]; [`plan_forward`] counts them so).
+    pub fn set_activations(&mut self, a: Activations) {
+        self.activations = a;
     }
 
     /// How the blocks are kept.
@@ -503,17 +576,20 @@ impl<B: Backend> Dit<B> {
         let (d, heads, hd) = (self.cfg.dim, self.cfg.num_heads, self.cfg.head_dim);
         let eps = self.cfg.eps as f32;
         let scale = 1.0 / (hd as f32).sqrt();
+        // The transient activations' dtype (the stream x and the attention and projection
+        // outputs stay f32).
+        let st = self.activations.dtype();
         // Self-attention: q and k go linear -> RMS norm -> RoPE, each step dropping its input.
-        let y = be.layer_norm_modulate(&x, &b.modv[0], &b.modv[1], eps)?;
+        let y = be.layer_norm_modulate_as(&x, &b.modv[0], &b.modv[1], eps, st)?;
         let qk = |lin: &Linear<B>, norm: &B::Tensor| -> Result<B::Tensor> {
-            let l = lin.run(be, &y, Act::None)?;
+            let l = lin.run_as(be, &y, Act::None, st)?;
             let r = be.rms_norm(&l, norm, eps)?.reshape(&[n, heads, hd])?;
             drop(l);
             Ok(be.rope3d(&r, pos, 10000.0)?.reshape(&[1, n, heads, hd])?)
         };
         let q = qk(&b.q, &b.norm_q)?;
         let k = qk(&b.k, &b.norm_k)?;
-        let v = b.v.run(be, &y, Act::None)?.reshape(&[1, n, heads, hd])?;
+        let v = b.v.run_as(be, &y, Act::None, st)?.reshape(&[1, n, heads, hd])?;
         drop(y);
         let a = be.attention(&q, &k, &v, scale)?.reshape(&[n, d])?;
         drop((q, k, v));
@@ -522,8 +598,8 @@ impl<B: Backend> Dit<B> {
         let x2 = be.gated_residual(&x, &b.modv[2], &o)?;
         drop((x, o));
         // Cross-attention on the folded context keys and values.
-        let y = be.layer_norm(&x2, Some(&b.norm3_w), Some(&b.norm3_b), eps)?;
-        let ql = b.cq.run(be, &y, Act::None)?;
+        let y = be.layer_norm_as(&x2, Some(&b.norm3_w), Some(&b.norm3_b), eps, st)?;
+        let ql = b.cq.run_as(be, &y, Act::None, st)?;
         drop(y);
         let q = be.rms_norm(&ql, &b.cnorm_q, eps)?.reshape(&[1, n, heads, hd])?;
         drop(ql);
@@ -534,16 +610,17 @@ impl<B: Backend> Dit<B> {
         let x3 = be.binary(&x2, &c, Binary::Add)?;
         drop((x2, c));
         // FFN in row chunks.
-        let y = be.layer_norm_modulate(&x3, &b.modv[3], &b.modv[4], eps)?;
-        let f = Self::ffn(be, b, y, rows)?;
+        let y = be.layer_norm_modulate_as(&x3, &b.modv[3], &b.modv[4], eps, st)?;
+        let f = Self::ffn(be, b, y, rows, st)?;
         Ok(be.gated_residual(&x3, &b.modv[5], &f)?)
     }
 
-    /// `ffn2(gelu(ffn0(y)))` over chunks of `rows` rows of `y` (consumed), concatenated.
-    fn ffn(be: &B, b: &Block<B>, y: B::Tensor, rows: usize) -> Result<B::Tensor> {
+    /// `ffn2(gelu(ffn0(y)))` over chunks of `rows` rows of `y` (consumed), concatenated; the
+    /// hidden chunks stored as `st`, the output f32.
+    fn ffn(be: &B, b: &Block<B>, y: B::Tensor, rows: usize, st: DType) -> Result<B::Tensor> {
         let n = y.shape()[0];
         if rows >= n {
-            let hid = b.ffn0.run(be, &y, Act::Gelu)?;
+            let hid = b.ffn0.run_as(be, &y, Act::Gelu, st)?;
             drop(y);
             return b.ffn2.run(be, &hid, Act::None);
         }
@@ -552,7 +629,7 @@ impl<B: Backend> Dit<B> {
         while s < n {
             let e = (s + rows).min(n);
             let yc = be.slice(&y, 0, s, e)?;
-            let hid = b.ffn0.run(be, &yc, Act::Gelu)?;
+            let hid = b.ffn0.run_as(be, &yc, Act::Gelu, st)?;
             drop(yc);
             parts.push(b.ffn2.run(be, &hid, Act::None)?);
             s = e;
@@ -578,6 +655,8 @@ pub fn ffn_chunk_rows(cfg: &DitConfig, n: usize, max_binding: u64) -> usize {
 /// `streamed_block`: the bytes of one block's weights when the blocks are streamed
 /// ([`block_bytes`]; each uploaded before it runs, the next after it, then dropped), 0 when
 /// they are resident.
+/// `activations`: how the blocks store their transient activations ([`Activations`]).
+#[allow(clippy::too_many_arguments)]
 pub fn plan_forward(
     t: &mut Tally,
     cfg: &DitConfig,
@@ -586,7 +665,9 @@ pub fn plan_forward(
     lw: usize,
     max_binding: u64,
     streamed_block: u64,
+    activations: Activations,
 ) -> u64 {
+    let st = activations.dtype();
     let c = cfg.in_dim;
     let n = 2 * frames * (lh / 2) * (lw / 2);
     let d = cfg.dim;
@@ -604,20 +685,20 @@ pub fn plan_forward(
     let mut block = if streamed { t.alloc_bytes(streamed_block) } else { 0 };
     for i in 0..cfg.num_layers {
         // Self-attention.
-        let y = t.alloc(nd);
+        let y = t.alloc_as(nd, st);
         let mut qk = [0u64; 2];
         for q in qk.iter_mut() {
-            let l = t.alloc(nd);
-            let r = t.alloc(nd);
+            let l = t.alloc_as(nd, st);
+            let r = t.alloc_as(nd, st);
             t.free(l);
-            *q = t.alloc(nd);
+            *q = t.alloc_as(nd, st);
             t.free(r);
         }
-        let v = t.alloc(nd);
+        let v = t.alloc_as(nd, st);
         t.free(y);
         let a = t.alloc(nd);
         let qkv = [1, n, cfg.num_heads, cfg.head_dim];
-        t.attention_scratch(&qkv, &qkv, &qkv, max_binding);
+        t.attention_scratch(&qkv, &qkv, &qkv, [st, st], max_binding);
         t.free(qk[0]);
         t.free(qk[1]);
         t.free(v);
@@ -627,10 +708,10 @@ pub fn plan_forward(
         t.free(x);
         t.free(o);
         // Cross-attention.
-        let y = t.alloc(nd);
-        let ql = t.alloc(nd);
+        let y = t.alloc_as(nd, st);
+        let ql = t.alloc_as(nd, st);
         t.free(y);
-        let q = t.alloc(nd);
+        let q = t.alloc_as(nd, st);
         t.free(ql);
         let a = t.alloc(nd);
         t.free(q);
@@ -640,9 +721,9 @@ pub fn plan_forward(
         t.free(x2);
         t.free(cc);
         // FFN.
-        let y = t.alloc(nd);
+        let y = t.alloc_as(nd, st);
         let f = if rows >= n {
-            let hid = t.alloc(n * cfg.ffn_dim);
+            let hid = t.alloc_as(n * cfg.ffn_dim, st);
             t.free(y);
             let f = t.alloc(nd);
             t.free(hid);
@@ -652,8 +733,8 @@ pub fn plan_forward(
             let mut s = 0;
             while s < n {
                 let e = (s + rows).min(n);
-                let yc = t.alloc((e - s) * d);
-                let hid = t.alloc((e - s) * cfg.ffn_dim);
+                let yc = t.alloc_as((e - s) * d, st);
+                let hid = t.alloc_as((e - s) * cfg.ffn_dim, st);
                 t.free(yc);
                 parts.push(t.alloc((e - s) * d));
                 t.free(hid);

@@ -12,7 +12,7 @@ pub mod tally;
 pub mod vae;
 pub mod weights;
 
-pub use dit::{Dit, DitConfig, DitTrace, WeightsMode};
+pub use dit::{Activations, Dit, DitConfig, DitTrace, WeightsMode};
 pub use error::{ModelError, Result};
 pub use model::{Forward, ModelSources, Trace, TrackModel, WeightPlan};
 pub use source::{HostTensor, LoraPair, VarBuilder, WeightSource};

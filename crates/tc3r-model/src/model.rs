@@ -2,7 +2,7 @@
 
 use tc3r_gpu::{Backend, DType, TensorLike, Unary};
 
-use crate::dit::{Dit, DitConfig, DitTrace, WeightsMode};
+use crate::dit::{Activations, Dit, DitConfig, DitTrace, WeightsMode};
 use crate::error::{ModelError, Result};
 use crate::source::{HostTensor, WeightSource};
 use crate::tally::Tally;
@@ -289,7 +289,8 @@ pub struct StagePeaks {
 /// clips [T, 3, H, W] counted as alive and handed over), `frame_batch` frames per VAE pass (0:
 /// all), on a device whose binding window is `max_binding` bytes (it sets the DiT's FFN chunks
 /// and the scratch tensors of the ops that split beyond it), with streamed DiT blocks of
-/// `streamed_block` bytes each ([`WeightPlan::streamed_block`]; 0: resident), counted in the DiT stage.
+/// `streamed_block` bytes each ([`WeightPlan::streamed_block`]; 0: resident), counted in the DiT
+/// stage, and the DiT's transient activations stored as `activations`.
 #[allow(clippy::too_many_arguments)]
 pub fn plan_forward<B: Backend>(
     dit: &DitConfig,
@@ -300,6 +301,7 @@ pub fn plan_forward<B: Backend>(
     frame_batch: usize,
     max_binding: u64,
     streamed_block: u64,
+    activations: Activations,
 ) -> StagePeaks {
     let mut t = Tally::new::<B>();
     let f = vae.factor();
@@ -318,7 +320,7 @@ pub fn plan_forward<B: Backend>(
     t.free(cat);
     let encode = t.peak();
     t.reset_peak();
-    let out = crate::dit::plan_forward(&mut t, dit, frames, lh, lw, max_binding, streamed_block);
+    let out = crate::dit::plan_forward(&mut t, dit, frames, lh, lw, max_binding, streamed_block, activations);
     t.free(geo);
     let dit_peak = t.peak();
     t.reset_peak();
@@ -349,15 +351,19 @@ pub fn resident_weight_bytes<B: Backend>(dit: &DitConfig, vae: &VaeConfig, dtype
     weight_bytes::<B>(dit, vae, dtype, context_len, WeightsMode::Resident).resident
 }
 
-/// The weights' device bytes as the planner counts them: what stays resident between passes,
-/// and, when the DiT blocks are streamed, the bytes of one block (the forward holds up to two).
-/// A plain `u64` converts to resident bytes without streaming.
+/// How a loaded model occupies the device, as the planner counts it: the weights' bytes that
+/// stay resident between passes, when the DiT blocks are streamed the bytes of one block (the
+/// forward holds up to two), and how the DiT stores its transient activations (the one
+/// run-time choice besides the weights that changes the plan). A plain `u64` converts to
+/// resident bytes without streaming, f32 activations.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct WeightPlan {
     /// Bytes the loaded model keeps on the device.
     pub resident: u64,
     /// One streamed DiT block's bytes ([`crate::dit::block_bytes`]); 0 when resident.
     pub streamed_block: u64,
+    /// The DiT's activation storage ([`Dit::set_activations`]).
+    pub activations: Activations,
 }
 
 impl From<u64> for WeightPlan {
@@ -365,7 +371,15 @@ impl From<u64> for WeightPlan {
         WeightPlan {
             resident,
             streamed_block: 0,
+            activations: Activations::F32,
         }
+    }
+}
+
+impl WeightPlan {
+    /// The same plan with the DiT's activations stored as `a`.
+    pub fn with_activations(self, a: Activations) -> WeightPlan {
+        WeightPlan { activations: a, ..self }
     }
 }
 
@@ -390,5 +404,6 @@ pub fn weight_bytes<B: Backend>(
             WeightsMode::Resident => 0,
             WeightsMode::Streamed => crate::dit::block_bytes::<B>(dit, dtype, context_len),
         },
+        activations: Activations::F32,
     }
 }

@@ -3,7 +3,7 @@
 
 use tc3r_gpu::{Backend, DType};
 
-/// A tally of live tensor bytes for memory planning: each f32 tensor counted as the backend
+/// A tally of live tensor bytes for memory planning: each tensor counted as the backend
 /// counts it ([`Backend::tensor_bytes`]: the wgpu pool's size class, the CPU reference's raw
 /// bytes), allocated and freed in the order the code does.
 #[derive(Clone, Debug)]
@@ -12,7 +12,7 @@ pub struct Tally {
     peak: u64,
     largest: u64,
     bytes: fn(usize, DType) -> u64,
-    attention_scratch: fn(&[usize], &[usize], &[usize], u64) -> usize,
+    attention_scratch: fn(&[usize], &[usize], &[usize], [DType; 2], u64) -> usize,
     norm_scratch: fn(&[usize], u64) -> usize,
 }
 
@@ -30,9 +30,14 @@ impl Tally {
     }
     /// Count a new f32 tensor of `elems` elements; returns its bytes (for [`Tally::free`]).
     pub fn alloc(&mut self, elems: usize) -> u64 {
-        let raw = elems as u64 * 4;
+        self.alloc_as(elems, DType::F32)
+    }
+    /// Count a new tensor of `elems` elements of `dtype` (an f16 activation); returns its
+    /// bytes (for [`Tally::free`]).
+    pub fn alloc_as(&mut self, elems: usize, dtype: DType) -> u64 {
+        let raw = (elems * dtype.size()) as u64;
         self.largest = self.largest.max(raw);
-        let c = (self.bytes)(elems, DType::F32);
+        let c = (self.bytes)(elems, dtype);
         self.live += c;
         self.peak = self.peak.max(self.live);
         c
@@ -51,10 +56,10 @@ impl Tally {
             self.free(s);
         }
     }
-    /// The scratch [`Backend::attention`] takes for `q`, `k`, `v` under a binding window of
-    /// `window` bytes, as the backend allocates it.
-    pub fn attention_scratch(&mut self, q: &[usize], k: &[usize], v: &[usize], window: u64) {
-        let e = (self.attention_scratch)(q, k, v, window);
+    /// The scratch [`Backend::attention`] takes for `q`, `k`, `v` (`k` and `v` stored as `kv`)
+    /// under a binding window of `window` bytes, as the backend allocates it.
+    pub fn attention_scratch(&mut self, q: &[usize], k: &[usize], v: &[usize], kv: [DType; 2], window: u64) {
+        let e = (self.attention_scratch)(q, k, v, kv, window);
         self.scratch(e);
     }
     /// The scratch [`Backend::channel_rms_norm`] takes for `x` under a binding window of

@@ -197,7 +197,7 @@ fn plan_attn(t: &mut Tally, x_bytes: u64, fb: usize, c: usize, p: usize, lim: u6
     t.free(qkv);
     let a = t.alloc(e);
     let q = [fb, p, 1, c];
-    t.attention_scratch(&q, &q, &q, lim);
+    t.attention_scratch(&q, &q, &q, [DType::F32; 2], lim);
     for q in qkv_parts {
         t.free(q);
     }

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use tc3r_gpu::{Backend, TensorLike};
-use tc3r_model::{Trace, TrackModel, WeightPlan, WeightsMode};
+use tc3r_model::{Activations, Trace, TrackModel, WeightPlan, WeightsMode};
 
 use crate::clip::Clip;
 use crate::preprocess::{hwc_to_chw, pointmap_of_valid, rgb_to_model, PreprocessConfig};
@@ -166,7 +166,7 @@ pub fn memory_estimate_for<B: Backend>(
     let wb = weights.into();
     let weights = wb.resident;
     let fb = if frame_batch == 0 { t } else { frame_batch.min(t) }.max(1);
-    let p = tc3r_model::model::plan_forward::<B>(dit, vae, t, h, w, fb, max_binding, wb.streamed_block);
+    let p = tc3r_model::model::plan_forward::<B>(dit, vae, t, h, w, fb, max_binding, wb.streamed_block, wb.activations);
     let vae_act = p.encode.max(p.decode);
     MemoryEstimate {
         weights,
@@ -213,34 +213,47 @@ pub fn frame_batch_for_budget<B: Backend>(
     })
 }
 
-/// The weights mode for a memory `budget`: the first of `modes` (e.g. resident, then
-/// streamed) whose planned peak for `t` frames at `h` x `w` fits, with its estimate at the
-/// largest VAE frame batch that fits ([`frame_batch_for_budget`]). When none fits: the memory
-/// error of the last mode (the smallest peak when the modes are in that order), its detail
-/// naming the mode.
+/// The candidates [`weights_for_budget`] tries, in order, for a requested weights mode and
+/// activation storage (`None`: either): f32 activations before f16 (exact before rounded),
+/// resident weights before streamed (fastest first) within each, so the last candidate is
+/// the one with the smallest peak.
+pub fn budget_candidates(
+    mode: Option<WeightsMode>,
+    activations: Option<Activations>,
+) -> Vec<(WeightsMode, Activations)> {
+    let modes = mode.map_or(vec![WeightsMode::Resident, WeightsMode::Streamed], |m| vec![m]);
+    let acts = activations.map_or(vec![Activations::F32, Activations::F16], |a| vec![a]);
+    acts.iter().flat_map(|&a| modes.iter().map(move |&m| (m, a))).collect()
+}
+
+/// The weights mode and activation storage for a memory `budget`: the first of `candidates`
+/// (in [`budget_candidates`]' order) whose planned peak for `t` frames at `h` x `w` fits,
+/// with its estimate at the largest VAE frame batch that fits ([`frame_batch_for_budget`]).
+/// When none fits: the memory error of the last candidate (the smallest peak in that order),
+/// its detail naming the mode and the activations.
 #[allow(clippy::too_many_arguments)]
 pub fn weights_for_budget<B: Backend>(
     dit: &tc3r_model::DitConfig,
     vae: &tc3r_model::VaeConfig,
     dtype: tc3r_gpu::DType,
     context_len: usize,
-    modes: &[WeightsMode],
+    candidates: &[(WeightsMode, Activations)],
     t: usize,
     h: usize,
     w: usize,
     max_binding: u64,
     budget: u64,
-) -> Result<(WeightsMode, MemoryEstimate)> {
+) -> Result<(WeightsMode, Activations, MemoryEstimate)> {
     let mut last = None;
-    for &mode in modes {
-        let plan = tc3r_model::model::weight_bytes::<B>(dit, vae, dtype, context_len, mode);
+    for &(mode, act) in candidates {
+        let plan = tc3r_model::model::weight_bytes::<B>(dit, vae, dtype, context_len, mode).with_activations(act);
         match frame_batch_for_budget::<B>(dit, vae, plan, t, h, w, max_binding, budget) {
-            Ok(e) => return Ok((mode, e)),
+            Ok(e) => return Ok((mode, act, e)),
             Err(crate::TrackError::Memory { needed, budget, detail }) => {
                 last = Some(crate::TrackError::Memory {
                     needed,
                     budget,
-                    detail: format!("{mode} weights, {detail}"),
+                    detail: format!("{mode} weights, {act} activations, {detail}"),
                 })
             }
             Err(e) => return Err(e),
@@ -277,6 +290,7 @@ pub(crate) fn track_valid_clip<B: Backend>(
         let weights = WeightPlan {
             resident: be.memory().0,
             streamed_block: model.dit.streamed_block_bytes(),
+            activations: model.dit.activations(),
         };
         let (dc, vc) = (&model.dit.cfg, &model.vae_cfg);
         frame_batch_for_budget::<B>(dc, vc, weights, t, h, w, be.max_binding_bytes(), opts.max_memory)?.frame_batch

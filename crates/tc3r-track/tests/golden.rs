@@ -10,7 +10,7 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_io::npy::Array;
 use tc3r_model::checkpoint::{Config, Weights};
-use tc3r_model::{read_null_context, TrackModel, WeightsMode};
+use tc3r_model::{read_null_context, Activations, TrackModel, WeightsMode};
 use tc3r_track::{track_clip, track_video, Clip, Extrinsics, RunOptions};
 use tc3r_weights::{DType, TensorFile};
 
@@ -96,6 +96,11 @@ fn load<B: Backend>(be: &B, case: &str) -> (TrackModel<B>, Config) {
 }
 
 fn load_as<B: Backend>(be: &B, case: &str, mode: WeightsMode) -> (TrackModel<B>, Config) {
+    load_with(be, case, mode, Activations::F32)
+}
+
+/// [`load_as`] with the DiT's activations stored as `act`.
+fn load_with<B: Backend>(be: &B, case: &str, mode: WeightsMode, act: Activations) -> (TrackModel<B>, Config) {
     let cfg = Config::from_file(golden(case).join("config.json")).unwrap();
     let w = Weights::open(
         golden(case).join("base_dit.safetensors"),
@@ -104,8 +109,9 @@ fn load_as<B: Backend>(be: &B, case: &str, mode: WeightsMode) -> (TrackModel<B>,
     )
     .unwrap();
     let nc = read_null_context(&golden(case).join("null_context.safetensors")).unwrap();
-    let model = TrackModel::from_weights_with_progress(be, &w, &nc, mode, &|_, _| {}).unwrap();
+    let mut model = TrackModel::from_weights_with_progress(be, &w, &nc, mode, &|_, _| {}).unwrap();
     assert_eq!(model.dit.weights_mode(), mode);
+    model.dit.set_activations(act);
     (model, cfg)
 }
 
@@ -113,10 +119,16 @@ fn load_as<B: Backend>(be: &B, case: &str, mode: WeightsMode) -> (TrackModel<B>,
 /// tracks bit for bit, within a clip and across the clips of a long video, and the golden
 /// stages.
 fn streamed_is_resident<B: Backend>(be: &B, case: &str) {
+    streamed_is_resident_with(be, case, Activations::F32)
+}
+
+/// [`streamed_is_resident`] with the DiT's activations stored as `act` (the golden outputs then
+/// within [`f16_activation_tol`] for f16).
+fn streamed_is_resident_with<B: Backend>(be: &B, case: &str, act: Activations) {
     let clip = clip_from(&tc3r_io::npz::read_npz(golden(case).join("input.npz")).unwrap());
     let runs = tc3r_track::interleaved_runs(clip.frames, 2);
     let run = |mode| {
-        let (model, _) = load_as(be, case, mode);
+        let (model, _) = load_with(be, case, mode, act);
         let one = track_clip(be, &model, &clip, &RunOptions::default()).unwrap();
         let long = track_video(be, &model, &clip, &runs, &RunOptions::default(), None).unwrap();
         (one, long)
@@ -137,8 +149,21 @@ fn streamed_is_resident<B: Backend>(be: &B, case: &str) {
         );
     }
     let exp = expected(case);
-    check("track_map", &streamed.track_map, &exp["track_map"]).unwrap();
-    check("visibility", &streamed.visibility, &exp["visibility"]).unwrap();
+    let tol = |stage: &str| {
+        if act == Activations::F16 {
+            f16_activation_tol(stage)
+        } else {
+            TOL
+        }
+    };
+    check_tol("track_map", &streamed.track_map, &exp["track_map"], tol("track_map")).unwrap();
+    check_tol(
+        "visibility",
+        &streamed.visibility,
+        &exp["visibility"],
+        tol("visibility"),
+    )
+    .unwrap();
 }
 
 #[test]
@@ -159,7 +184,12 @@ fn tiny_all_stages<B: Backend>(be: &B, case: &str) {
 
 /// Every stage of `case` within `tol(stage name)`.
 fn tiny_all_stages_tol<B: Backend>(be: &B, case: &str, tol: impl Fn(&str) -> f32) {
-    let (model, _) = load(be, case);
+    tiny_all_stages_with(be, case, Activations::F32, tol)
+}
+
+/// [`tiny_all_stages_tol`] with the DiT's activations stored as `act`.
+fn tiny_all_stages_with<B: Backend>(be: &B, case: &str, act: Activations, tol: impl Fn(&str) -> f32) {
+    let (model, _) = load_with(be, case, WeightsMode::Resident, act);
     let clip = clip_from(&tc3r_io::npz::read_npz(golden(case).join("input.npz")).unwrap());
     let out = track_clip(
         be,
@@ -279,6 +309,45 @@ fn tiny_every_stage_f16_precision() {
     assert_eq!(be.precision(), Precision::F16);
     tiny_all_stages_tol(&be, "tiny", f16_stage_tol);
     tiny_all_stages_tol(&be, "tiny_bf16", f16_stage_tol);
+}
+
+/// The stated bounds of f16 activation storage on the golden stages (both measures, as
+/// [`check`]): the outputs within 1e-4, the intermediate stages within 2e-3. Each stored tensor
+/// is rounded once to f16 (2^-11 relative) and the residual stream stays f32, so the errors do
+/// not compound like f16 operands do: measured at most 1.7e-5 (tracks), 3.4e-5 (visibility)
+/// and 3.4e-4 (delta_decoded) on lavapipe, on both kernel families and the CPU reference.
+fn f16_activation_tol(stage: &str) -> f32 {
+    match stage {
+        "track_map" | "visibility" | "query_tracks" => 1e-4,
+        _ => 2e-3,
+    }
+}
+
+/// f16 activation storage (the DiT's norm outputs, q, k, v and FFN chunks as f16, computed in
+/// f32) through every golden stage, f32 and bf16 models, within [`f16_activation_tol`]: on this
+/// device's own kernels, on the GPU family, and on the CPU reference (which rounds the same
+/// tensors the same way).
+#[test]
+fn tiny_every_stage_f16_activations() {
+    use tc3r_gpu::gpu::KernelFamily;
+    let family = GpuBackend::new(GpuOptions {
+        kernels: KernelFamily::Gpu,
+        ..Default::default()
+    })
+    .expect("a Vulkan adapter (lavapipe in CI)");
+    for case in ["tiny", "tiny_bf16"] {
+        tiny_all_stages_with(&gpu(), case, Activations::F16, f16_activation_tol);
+        tiny_all_stages_with(&family, case, Activations::F16, f16_activation_tol);
+        tiny_all_stages_with(&CpuBackend::new(), case, Activations::F16, f16_activation_tol);
+    }
+}
+
+/// Streamed weights with f16 activations: bit for bit the resident run with f16 activations,
+/// on the device and on the CPU reference.
+#[test]
+fn streamed_weights_match_resident_bit_for_bit_f16_activations() {
+    streamed_is_resident_with(&gpu(), "tiny", Activations::F16);
+    streamed_is_resident_with(&CpuBackend::new(), "tiny_bf16", Activations::F16);
 }
 
 #[test]

@@ -10,7 +10,7 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::model::{plan_forward, resident_weight_bytes, weight_bytes};
-use tc3r_model::{read_null_context, HostTensor, TrackModel, WeightsMode};
+use tc3r_model::{read_null_context, Activations, HostTensor, TrackModel, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::pipeline::{
     frame_batch_for_budget, memory_estimate_for, vae_frame_batch, vae_frame_batch_for, VAE_WORKING_SET_BUDGET,
@@ -53,10 +53,20 @@ fn measure_on(
     clip: &Clip,
     frame_batch: usize,
 ) -> (u64, u64) {
-    measure_mode(be, name, w, null, clip, frame_batch, WeightsMode::Resident)
+    measure_mode(
+        be,
+        name,
+        w,
+        null,
+        clip,
+        frame_batch,
+        WeightsMode::Resident,
+        Activations::F32,
+    )
 }
 
-/// [`measure_on`] with the DiT blocks kept as `mode` says.
+/// [`measure_on`] with the DiT blocks kept as `mode` says and its activations stored as `act`.
+#[allow(clippy::too_many_arguments)]
 fn measure_mode(
     be: GpuBackend,
     name: &str,
@@ -65,12 +75,29 @@ fn measure_mode(
     clip: &Clip,
     frame_batch: usize,
     mode: WeightsMode,
+    act: Activations,
 ) -> (u64, u64) {
+    measure_stages(be, name, w, null, clip, frame_batch, mode, act).0
+}
+
+/// [`measure_mode`], also returning the DiT stage's measured and planned peaks.
+#[allow(clippy::too_many_arguments)]
+fn measure_stages(
+    be: GpuBackend,
+    name: &str,
+    w: &Weights,
+    null: &HostTensor<'_>,
+    clip: &Clip,
+    frame_batch: usize,
+    mode: WeightsMode,
+    act: Activations,
+) -> ((u64, u64), (u64, u64)) {
     let live0 = be.memory().0;
-    let model = TrackModel::from_weights_with_progress(&be, w, null, mode, &|_, _| {}).unwrap();
+    let mut model = TrackModel::from_weights_with_progress(&be, w, null, mode, &|_, _| {}).unwrap();
+    model.dit.set_activations(act);
     let resident = be.memory().0 - live0;
     let (dc, vc) = (&w.config().dit, &w.config().vae);
-    let planned = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::F32, null.shape[0], mode);
+    let planned = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::F32, null.shape[0], mode).with_activations(act);
     let planned_resident = planned.resident;
     assert_eq!(
         model.dit.streamed_block_bytes(),
@@ -132,7 +159,17 @@ fn measure_mode(
     let fwd = model.decode(&be, dit_out, fb, None, &never).unwrap();
     let decode = be.memory().1 - live0 - resident;
     assert!(be.download(&fwd.visibility).unwrap().iter().all(|x| x.is_finite()));
-    let stages = plan_forward::<GpuBackend>(dc, vc, t, h, wd, fb, be.max_binding_bytes(), planned.streamed_block);
+    let stages = plan_forward::<GpuBackend>(
+        dc,
+        vc,
+        t,
+        h,
+        wd,
+        fb,
+        be.max_binding_bytes(),
+        planned.streamed_block,
+        act,
+    );
     for (stage, m, p) in [
         ("encode", encode, stages.encode),
         ("DiT", dit, stages.dit),
@@ -142,7 +179,7 @@ fn measure_mode(
         assert!(m <= p, "{name}, {stage}: measured {m} bytes above the planned {p}");
         assert_close(&format!("{name}, {stage}"), m, p, 0);
     }
-    (measured, plan.peak)
+    ((measured, plan.peak), (dit, stages.dit))
 }
 
 /// The plan is also close: it over-counts the activations by at most 5 % (the planner replays
@@ -252,8 +289,27 @@ fn streamed_weights_measured_peak_within_the_plan() {
     };
     let (w, null) = small_model(&s, 5);
     let c = clip(3, 32, 64);
-    let (resident_peak, _) = measure_mode(gpu(), "6 blocks, resident", &w, &null, &c, 0, WeightsMode::Resident);
-    let (streamed_peak, predicted) = measure_mode(gpu(), "6 blocks, streamed", &w, &null, &c, 0, WeightsMode::Streamed);
+    let f32 = Activations::F32;
+    let (resident_peak, _) = measure_mode(
+        gpu(),
+        "6 blocks, resident",
+        &w,
+        &null,
+        &c,
+        0,
+        WeightsMode::Resident,
+        f32,
+    );
+    let (streamed_peak, predicted) = measure_mode(
+        gpu(),
+        "6 blocks, streamed",
+        &w,
+        &null,
+        &c,
+        0,
+        WeightsMode::Streamed,
+        f32,
+    );
     let (dc, vc) = (&w.config().dit, &w.config().vae);
     let plan = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::F32, s.text_len, WeightsMode::Streamed);
     assert_close("6 blocks, streamed", streamed_peak, predicted, plan.resident);
@@ -261,6 +317,102 @@ fn streamed_weights_measured_peak_within_the_plan() {
         streamed_peak < resident_peak,
         "streamed peak {streamed_peak} not below resident {resident_peak}"
     );
+}
+
+/// f16 activation storage on a random model whose FFN runs in chunks, resident and streamed,
+/// also under a binding window that splits the token tensors: the DiT stage's measured peak
+/// equals the plan to the byte, and it is below the f32 run's.
+#[test]
+fn f16_activations_measured_peak_equals_the_plan() {
+    let s = SynthConfig {
+        dim: 96,
+        heads: 2,
+        ffn: 256,
+        layers: 3,
+        text_dim: 32,
+        text_len: 16,
+        freq_dim: 32,
+        vae_dim: 8,
+        lora_rank: 4,
+        height: 64,
+        width: 128,
+        dtype: tc3r_weights::DType::F32,
+    };
+    let (w, null) = small_model(&s, 17);
+    let c = clip(4, 128, 320);
+    let n = 2 * 4 * (128 / 16) * (320 / 16);
+    // Above the largest weight (t_mod [576, 96] f32, 216 KiB), below an f16 token tensor.
+    let window = 224 << 10;
+    assert!((n * s.dim * 2) as u64 > window, "f16 token tensors fit the window");
+    for (label, windowed) in [("", false), (", window 224 KiB", true)] {
+        let be = || {
+            if windowed {
+                gpu().with_binding_limit(window)
+            } else {
+                gpu()
+            }
+        };
+        // Windows change the splits, not the dtypes: resident covers them.
+        let modes: &[WeightsMode] = if windowed {
+            &[WeightsMode::Resident]
+        } else {
+            &[WeightsMode::Resident, WeightsMode::Streamed]
+        };
+        for &mode in modes {
+            let name = format!("{mode}{label}");
+            let (_, (d32, p32)) =
+                measure_stages(be(), &format!("{name}, f32"), &w, &null, &c, 2, mode, Activations::F32);
+            let (_, (d16, p16)) =
+                measure_stages(be(), &format!("{name}, f16"), &w, &null, &c, 2, mode, Activations::F16);
+            println!("{name}: DiT stage f32 {d32} (plan {p32}), f16 {d16} (plan {p16})");
+            assert_eq!(d16, p16, "{name}: f16 DiT stage measured {d16}, planned {p16}");
+            assert!(d16 < d32, "{name}: f16 DiT stage {d16} not below f32 {d32}");
+        }
+    }
+}
+
+/// The released model's plan with f16 activations: below the f32 plan in every mode, and the
+/// issue's target of 1.0 GB streamed at 12 x 448 x 448.
+#[test]
+fn released_model_f16_activations_plan() {
+    let plan = released_plan();
+    let (dc, vc) = (&plan.config.dit, &plan.config.vae);
+    for (t, h, w, target) in [(12, 448, 448, Some(1_000_000_000u64)), (12, 480, 832, None)] {
+        for limit in [u32::MAX as u64, 128 << 20] {
+            let fb = vae_frame_batch::<GpuBackend>(limit, vc.dim, h, w);
+            for mode in [WeightsMode::Resident, WeightsMode::Streamed] {
+                let wp = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::BF16, 512, mode);
+                let e32 = memory_estimate_for::<GpuBackend>(dc, vc, wp, t, h, w, fb, limit);
+                let e16 = memory_estimate_for::<GpuBackend>(
+                    dc,
+                    vc,
+                    wp.with_activations(Activations::F16),
+                    t,
+                    h,
+                    w,
+                    fb,
+                    limit,
+                );
+                println!(
+                    "released, {t} x {h} x {w}, binding limit {limit}, {mode}: f16 activations peak {:.3} GB \
+                     (DiT {:.3} GB, VAE {:.3} GB), f32 {:.3} GB (DiT {:.3} GB)",
+                    e16.peak as f64 / 1e9,
+                    e16.dit as f64 / 1e9,
+                    e16.vae as f64 / 1e9,
+                    e32.peak as f64 / 1e9,
+                    e32.dit as f64 / 1e9
+                );
+                assert!(e16.dit < e32.dit && e16.peak <= e32.peak && e16.vae == e32.vae);
+                if let (Some(target), WeightsMode::Streamed) = (target, mode) {
+                    assert!(
+                        e16.peak < target,
+                        "{t} x {h} x {w}: streamed f16 peak {} bytes, target {target}",
+                        e16.peak
+                    );
+                }
+            }
+        }
+    }
 }
 
 /// The load plan of the released files, from their key/shape manifest (bf16).

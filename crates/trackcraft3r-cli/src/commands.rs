@@ -13,6 +13,7 @@ fn mib(b: u64) -> String {
 }
 
 /// What each file holds; with a base and a checkpoint, the plan, config and memory.
+#[allow(clippy::too_many_arguments)]
 pub fn inspect(
     files: &[std::path::PathBuf],
     config: Option<&Path>,
@@ -21,6 +22,7 @@ pub fn inspect(
     frames: usize,
     max_memory: Option<u64>,
     weights_mode: Option<model::WeightsMode>,
+    activations: Option<model::Activations>,
 ) -> Result<()> {
     if files.is_empty() {
         bail!("give one or more .safetensors files");
@@ -99,15 +101,17 @@ pub fn inspect(
             mib(wb.vae)
         );
     }
-    print_memory_plan(mc, height, width, frames, max_memory, weights_mode)
+    print_memory_plan(mc, height, width, frames, max_memory, weights_mode, activations)
 }
 
 /// The planner's predicted peak GPU memory for one clip (`track::pipeline::memory_estimate`)
-/// with the DiT weights resident and streamed: the weights as the loaded model keeps them
-/// (bf16 storage, LoRA merged, constants folded, a 512-token null context) plus the larger of
-/// the DiT and VAE stages. With a budget, the VAE frame batch that fits it and the weights
-/// mode the tracker would choose (`requested`, or resident when it fits, else streamed);
-/// an error naming the smallest possible peak when nothing fits.
+/// for each weights mode (resident, streamed) and DiT activation storage (f32, f16): the
+/// weights as the loaded model keeps them (bf16 storage, LoRA merged, constants folded, a
+/// 512-token null context) plus the larger of the DiT and VAE stages. With a budget, the VAE
+/// frame batch that fits it and the choice the tracker would make (`requested`, else the first
+/// of resident/f32, streamed/f32, resident/f16, streamed/f16 that fits); an error naming the
+/// smallest possible peak when nothing fits.
+#[allow(clippy::too_many_arguments)]
 fn print_memory_plan(
     mc: &checkpoint::ModelConfig,
     height: usize,
@@ -115,6 +119,7 @@ fn print_memory_plan(
     frames: usize,
     budget: Option<u64>,
     requested: Option<model::WeightsMode>,
+    activations: Option<model::Activations>,
 ) -> Result<()> {
     use model::WeightsMode;
     type G = gpu::gpu::GpuBackend;
@@ -123,18 +128,15 @@ fn print_memory_plan(
     let limit = u32::MAX as u64;
     let gb = |b: u64| format!("{:.2} GB", b as f64 / 1e9);
     println!("predicted peak GPU memory for {frames} frames at {height}x{width} (bf16 weights):");
-    let modes = match requested {
-        Some(m) => vec![m],
-        None => vec![WeightsMode::Resident, WeightsMode::Streamed],
-    };
-    for &mode in &modes {
-        let plan = model::model::weight_bytes::<G>(dc, vc, gpu::DType::BF16, 512, mode);
+    let candidates = track::pipeline::budget_candidates(requested, activations);
+    for &(mode, act) in &candidates {
+        let plan = model::model::weight_bytes::<G>(dc, vc, gpu::DType::BF16, 512, mode).with_activations(act);
         let e = match budget {
             Some(b) => {
                 match track::pipeline::frame_batch_for_budget::<G>(dc, vc, plan, frames, height, width, limit, b) {
                     Ok(e) => e,
                     Err(err) => {
-                        println!("  {mode:>8} weights: {err}");
+                        println!("  {mode:>8} weights, {act} activations: {err}");
                         continue;
                     }
                 }
@@ -149,7 +151,7 @@ fn print_memory_plan(
             WeightsMode::Streamed => format!(", DiT stage holding up to 2 blocks of {}", gb(plan.streamed_block)),
         };
         println!(
-            "  {mode:>8} weights: peak {} = weights {} + max(DiT {}, VAE {} at {} frame{} per pass){slots}",
+            "  {mode:>8} weights, {act} activations: peak {} = weights {} + max(DiT {}, VAE {} at {} frame{} per pass){slots}",
             gb(e.peak),
             gb(e.weights),
             gb(e.dit),
@@ -171,16 +173,16 @@ fn print_memory_plan(
         vc,
         gpu::DType::BF16,
         512,
-        &modes,
+        &candidates,
         frames,
         height,
         width,
         limit,
         b,
     ) {
-        Ok((mode, e)) => {
+        Ok((mode, act, e)) => {
             println!(
-                "with a budget of {}: {mode} weights, {} frame{} per VAE pass, peak {}",
+                "with a budget of {}: {mode} weights, {act} activations, {} frame{} per VAE pass, peak {}",
                 gb(b),
                 e.frame_batch,
                 if e.frame_batch == 1 { "" } else { "s" },

@@ -62,6 +62,9 @@ enum Cmd {
         /// Plan only this weights mode (default auto: both, resident chosen when it fits).
         #[arg(long, value_enum, default_value_t = WeightsArg::Auto)]
         weights: WeightsArg,
+        /// Plan only this DiT activation storage (default auto: both, f32 chosen when it fits).
+        #[arg(long, value_enum, default_value_t = ActivationsArg::Auto)]
+        activations: ActivationsArg,
     },
     /// Track the embedded demo clip with the embedded trained model; write tracks.npz,
     /// preview.gif and the 3D viewer page viewer.html and print the clip's metrics next to two trivial baselines.
@@ -180,6 +183,29 @@ impl WeightsArg {
     }
 }
 
+/// How the DiT stores its transient activations (`--activations`).
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+pub(crate) enum ActivationsArg {
+    /// f32 unless --max-memory needs f16.
+    Auto,
+    /// Every activation f32 (exact).
+    F32,
+    /// The DiT's norm outputs, q, k, v and FFN chunks stored as f16 (computed in f32): about
+    /// 30% less DiT memory, about 1e-3 relative error.
+    F16,
+}
+
+impl ActivationsArg {
+    /// The storage asked for; `None` for auto.
+    pub(crate) fn storage(self) -> Option<trackcraft3r::Activations> {
+        match self {
+            ActivationsArg::Auto => None,
+            ActivationsArg::F32 => Some(trackcraft3r::Activations::F32),
+            ActivationsArg::F16 => Some(trackcraft3r::Activations::F16),
+        }
+    }
+}
+
 #[derive(Args)]
 pub(crate) struct ModelArgs {
     /// Base DiT: Wan2.1-T2V-1.3B/diffusion_pytorch_model.safetensors.
@@ -210,6 +236,11 @@ pub(crate) struct ModelArgs {
     /// on GPUs that have f16 shaders, f32 on CPU devices (also TRACKCRAFT3R_PRECISION).
     #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
     precision: PrecisionArg,
+    /// How the DiT stores its norm outputs, q, k, v and FFN chunks: f32, f16 (computed in f32
+    /// either way; about 30% less DiT memory, about 1e-3 relative error, any device), or auto:
+    /// f32 unless --max-memory needs f16.
+    #[arg(long, value_enum, default_value_t = ActivationsArg::Auto)]
+    activations: ActivationsArg,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -339,6 +370,7 @@ fn main() {
             frames,
             max_memory,
             weights,
+            activations,
         } => commands::inspect(
             &files,
             config.as_deref(),
@@ -347,6 +379,7 @@ fn main() {
             frames,
             max_memory,
             weights.mode(),
+            activations.storage(),
         ),
         Cmd::Metrics {
             input,
@@ -406,6 +439,9 @@ pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>) -> Result<Tracke
     }
     if let Some(mode) = m.weights.mode() {
         b = b.weights(mode);
+    }
+    if let Some(a) = m.activations.storage() {
+        b = b.activations(a);
     }
     if let Some(budget) = budget {
         b = b.memory_budget(budget);
@@ -654,6 +690,7 @@ fn track_cmd(a: TrackArgs) -> Result<()> {
         if let Some((family, precision)) = tracker.kernels() {
             dev = format!("{dev} ({family:?} kernels, {precision:?})");
         }
+        dev = format!("{dev}, {} DiT activations", tracker.activations());
         eprintln!(
             "tracked {} frames ({}x{} -> model {}x{}) in {} clip(s) on {dev}\n  load: input {:.2}s, model {:.2}s | preprocess+track {:.2}s | write {:.2}s | peak device memory {:.1} MiB\n  wrote {}",
             tracks.frames,

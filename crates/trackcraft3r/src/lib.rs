@@ -198,7 +198,7 @@ pub mod viewer;
 
 pub use error::Error;
 pub use runtime_dir::ensure_runtime_dir;
-pub use tc3r_model::WeightsMode;
+pub use tc3r_model::{Activations, WeightsMode};
 pub use tc3r_track::clip::{Clip, ClipError, ClipFiles, DepthConvention, Extrinsics};
 pub use tracker::{
     CancelToken, Device, ProgressFn, QueryTracks, SharedDevice, TrackOptions, Tracker, TrackerBuilder, Tracks,

@@ -9,7 +9,7 @@ use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, ModelConfig, Weights};
-use tc3r_model::{HostTensor, TrackModel, WeightsMode};
+use tc3r_model::{Activations, HostTensor, TrackModel, WeightsMode};
 use tc3r_track::resize::{self, ResizeMode};
 use tc3r_track::{auto_stride, interleaved_runs, track_video, RunOptions, Settings, TrackError};
 use tc3r_weights::{TensorFile, TensorSource};
@@ -86,6 +86,7 @@ pub struct TrackerBuilder {
     config: Option<ConfigSource>,
     settings: Option<Settings>,
     weights: Option<WeightsMode>,
+    activations: Option<Activations>,
     memory_budget: Option<u64>,
     device: Device,
     load_progress: Option<ProgressFn>,
@@ -166,9 +167,18 @@ impl TrackerBuilder {
         self.weights = Some(mode);
         self
     }
+    /// How the DiT stores its transient activations: [`Activations::F32`] (exact) or
+    /// [`Activations::F16`] (the norm outputs, q, k, v and FFN chunks as f16, computed in f32:
+    /// about 30% less DiT memory, about 1e-3 relative error, on any device). Default: chosen by
+    /// [`TrackerBuilder::memory_budget`] (f32 without one).
+    pub fn activations(mut self, a: Activations) -> Self {
+        self.activations = Some(a);
+        self
+    }
     /// The peak device memory (bytes, weights included) a clip of the default length (12
-    /// frames) at the settings' resolution must fit: without [`TrackerBuilder::weights`] the
-    /// tracker streams the weights only when resident ones do not fit, and `build` fails
+    /// frames) at the settings' resolution must fit: without [`TrackerBuilder::weights`] and
+    /// [`TrackerBuilder::activations`] the tracker takes the first of resident/f32,
+    /// streamed/f32, resident/f16 and streamed/f16 that fits, and `build` fails
     /// before loading anything, naming the smallest possible peak, when neither fits. Give
     /// the same budget as [`TrackOptions::max_memory`] to bound each run too.
     pub fn memory_budget(mut self, bytes: u64) -> Self {
@@ -230,6 +240,7 @@ impl TrackerBuilder {
         let null_context = null_context_from(nc, weights.config().dit.text_dim)?;
         let choice = WeightsChoice {
             requested: self.weights,
+            activations: self.activations,
             budget: self.memory_budget,
             settings: &settings,
             weights: &weights,
@@ -244,21 +255,24 @@ impl TrackerBuilder {
         let engine = match self.device {
             Device::Cpu => {
                 let be = CpuBackend::new();
-                let mode = choice.choose(&be)?;
-                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
+                let (mode, act) = choice.choose(&be)?;
+                let mut m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
+                m.dit.set_activations(act);
                 Engine::Cpu(be, Box::new(m))
             }
             Device::Gpu(o) => {
                 let be = GpuBackend::new(o)?;
-                let mode = choice.choose(&be)?;
-                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
+                let (mode, act) = choice.choose(&be)?;
+                let mut m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
+                m.dit.set_activations(act);
                 Engine::Gpu(Box::new(be), Box::new(m))
             }
             Device::Shared(s) => {
                 let SharedDevice { device, queue, info } = *s;
                 let be = GpuBackend::from_device(device, queue, info)?;
-                let mode = choice.choose(&be)?;
-                let m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
+                let (mode, act) = choice.choose(&be)?;
+                let mut m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
+                m.dit.set_activations(act);
                 Engine::Gpu(Box::new(be), Box::new(m))
             }
         };
@@ -271,9 +285,10 @@ impl TrackerBuilder {
     }
 }
 
-/// What decides the weights mode at build time.
+/// What decides the weights mode and the DiT's activation storage at build time.
 struct WeightsChoice<'a> {
     requested: Option<WeightsMode>,
+    activations: Option<Activations>,
     budget: Option<u64>,
     settings: &'a Settings,
     weights: &'a Weights,
@@ -284,21 +299,20 @@ struct WeightsChoice<'a> {
 const BUDGET_FRAMES: usize = 12;
 
 impl WeightsChoice<'_> {
-    /// The requested mode, or without one the first of resident and streamed whose planned
-    /// peak for a 12-frame clip at the settings' resolution fits the budget (resident without
-    /// a budget). With a budget that nothing fits: a memory error naming the smallest peak,
-    /// before any weight reaches the device.
-    fn choose<B: Backend>(&self, be: &B) -> Result<WeightsMode, Error> {
+    /// The requested mode and activations, or for what was not requested the first candidate
+    /// ([`tc3r_track::pipeline::budget_candidates`]: resident/f32, streamed/f32,
+    /// resident/f16, streamed/f16) whose planned peak for a 12-frame clip at the settings'
+    /// resolution fits the budget (resident and f32 without a budget). With a budget that
+    /// nothing fits: a memory error naming the smallest peak, before any weight reaches the
+    /// device.
+    fn choose<B: Backend>(&self, be: &B) -> Result<(WeightsMode, Activations), Error> {
         let Some(budget) = self.budget else {
-            return Ok(self.requested.unwrap_or_default());
+            return Ok((self.requested.unwrap_or_default(), self.activations.unwrap_or_default()));
         };
-        let modes = match self.requested {
-            Some(m) => vec![m],
-            None => vec![WeightsMode::Resident, WeightsMode::Streamed],
-        };
+        let modes = tc3r_track::pipeline::budget_candidates(self.requested, self.activations);
         let (dc, vc) = (&self.weights.config().dit, &self.weights.config().vae);
         let dtype = self.weights.plan().dit_storage_dtype();
-        let (mode, _) = tc3r_track::pipeline::weights_for_budget::<B>(
+        let (mode, act, _) = tc3r_track::pipeline::weights_for_budget::<B>(
             dc,
             vc,
             dtype,
@@ -310,7 +324,7 @@ impl WeightsChoice<'_> {
             be.max_binding_bytes(),
             budget,
         )?;
-        Ok(mode)
+        Ok((mode, act))
     }
 }
 
@@ -585,6 +599,15 @@ impl Tracker {
         match &*e {
             Engine::Gpu(b, _) => Some((b.kernel_family(), b.precision())),
             Engine::Cpu(..) => None,
+        }
+    }
+
+    /// How the DiT stores its transient activations ([`TrackerBuilder::activations`]).
+    pub fn activations(&self) -> Activations {
+        let e = self.engine.lock().unwrap_or_else(|p| p.into_inner());
+        match &*e {
+            Engine::Gpu(_, m) => m.dit.activations(),
+            Engine::Cpu(_, m) => m.dit.activations(),
         }
     }
 

@@ -560,8 +560,8 @@ impl Backend for GpuBackend {
         conv2d_weight_numel(shape, stride)
     }
 
-    fn attention_scratch_elems(q: &[usize], k: &[usize], v: &[usize], window: u64) -> usize {
-        attention_scratch_elems(q, k, v, window)
+    fn attention_scratch_elems(q: &[usize], k: &[usize], v: &[usize], kv: [DType; 2], window: u64) -> usize {
+        attention_scratch_elems(q, k, v, kv, window)
     }
 
     fn channel_rms_norm_scratch_elems(x: &[usize], window: u64) -> usize {
@@ -668,30 +668,45 @@ impl Backend for GpuBackend {
         self.pool.trim();
     }
 
-    fn linear(&self, x: &GpuTensor, w: &GpuTensor, b: Option<&GpuTensor>, act: Act) -> Result<GpuTensor> {
-        ops::gemm::Linear::run(self, x, w, b, act)
+    fn linear_as(
+        &self,
+        x: &GpuTensor,
+        w: &GpuTensor,
+        b: Option<&GpuTensor>,
+        act: Act,
+        out: DType,
+    ) -> Result<GpuTensor> {
+        ops::gemm::Linear::run(self, x, w, b, act, out)
     }
 
     fn lora_merge(&self, w: &GpuTensor, bm: &GpuTensor, am: &GpuTensor, scale: f32) -> Result<GpuTensor> {
         ops::gemm::LoraMerge::run(self, w, bm, am, scale)
     }
 
-    fn layer_norm(
+    fn layer_norm_as(
         &self,
         x: &GpuTensor,
         weight: Option<&GpuTensor>,
         bias: Option<&GpuTensor>,
         eps: f32,
+        out: DType,
     ) -> Result<GpuTensor> {
-        ops::norm::Norm::layer_norm(self, x, weight, bias, eps)
+        ops::norm::Norm::layer_norm(self, x, weight, bias, eps, out)
     }
 
     fn rms_norm(&self, x: &GpuTensor, weight: &GpuTensor, eps: f32) -> Result<GpuTensor> {
         ops::norm::Norm::rms_norm(self, x, weight, eps)
     }
 
-    fn layer_norm_modulate(&self, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor, eps: f32) -> Result<GpuTensor> {
-        ops::norm::Norm::layer_norm_modulate(self, x, shift, scale, eps)
+    fn layer_norm_modulate_as(
+        &self,
+        x: &GpuTensor,
+        shift: &GpuTensor,
+        scale: &GpuTensor,
+        eps: f32,
+        out: DType,
+    ) -> Result<GpuTensor> {
+        ops::norm::Norm::layer_norm_modulate(self, x, shift, scale, eps, out)
     }
 
     fn modulate(&self, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor) -> Result<GpuTensor> {

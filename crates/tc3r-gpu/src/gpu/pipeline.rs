@@ -102,13 +102,16 @@ macro_rules! shader {
 
 // The register-tiled kernels: a body, the 8 x 8 tile they share (`tile.wgsl`) and one of two
 // entry points.
-shader!(GEMM, "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl");
+shader!(GEMM, "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "half.wgsl");
 // GEMM for devices with subgroups of one fixed size (see `shaders/gemm_subgroup.wgsl`).
-shader!(GEMM_SUBGROUP, "gemm.wgsl" + "tile.wgsl" + "gemm_subgroup.wgsl");
+shader!(
+    GEMM_SUBGROUP,
+    "gemm.wgsl" + "tile.wgsl" + "gemm_subgroup.wgsl" + "half.wgsl"
+);
 // GEMM of the GPU kernel family: workgroup-memory tiles (see `shaders/gemm_tiled.wgsl`).
 shader!(
     trusted GEMM_TILED,
-    "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "tiled.wgsl" + "gemm_tiled.wgsl"
+    "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "half.wgsl" + "tiled.wgsl" + "gemm_tiled.wgsl"
 );
 shader!(CONV2D, "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl");
 // conv2d for devices with subgroups of one fixed size (see `shaders/conv2d_subgroup.wgsl`).
@@ -118,17 +121,23 @@ shader!(
     trusted CONV2D_TILED,
     "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl" + "tiled.wgsl" + "conv2d_tiled.wgsl"
 );
-shader!(ATTENTION, "attention.wgsl" + "attention_entry.wgsl");
+shader!(
+    ATTENTION,
+    "attention.wgsl" + "attention_entry.wgsl" + "attention_load.wgsl"
+);
 // Attention for devices with subgroups of exactly 8 (see `shaders/attention_subgroup.wgsl`).
-shader!(ATTENTION_SUBGROUP, "attention.wgsl" + "attention_subgroup.wgsl");
+shader!(
+    ATTENTION_SUBGROUP,
+    "attention.wgsl" + "attention_subgroup.wgsl" + "attention_load.wgsl"
+);
 // Attention of the GPU kernel family: workgroups of 64, tiles in workgroup memory (see
 // `shaders/attention_tiled.wgsl`).
-shader!(trusted ATTENTION_TILED, "attention_tiled.wgsl");
-shader!(NORM, "norm.wgsl");
+shader!(trusted ATTENTION_TILED, "attention_tiled.wgsl" + "attention_load.wgsl");
+shader!(NORM, "norm.wgsl" + "half.wgsl");
 shader!(ELEMENTWISE, "elementwise.wgsl");
 shader!(CHANNEL, "channel.wgsl");
 shader!(COPY, "copy.wgsl");
-shader!(ROPE, "rope.wgsl");
+shader!(ROPE, "rope.wgsl" + "half.wgsl");
 shader!(CAST, "cast.wgsl");
 
 /// Every shader, for validation tests.

@@ -21,7 +21,7 @@
 //! broadcast operands are bound whole and must fit too ([`crate::Error::TooLarge`] otherwise).
 
 use super::{GpuBackend, GpuTensor};
-use crate::{Error, Result};
+use crate::{DType, Error, Result};
 
 /// A byte range of a tensor's buffer for one kernel binding.
 #[derive(Clone, Copy, Debug)]
@@ -271,16 +271,17 @@ pub(crate) fn copy_boxes(shape: &[usize], in_stride: &[usize], out_stride: &[usi
 
 /// Elements of the scratch tensor [`crate::Backend::attention`] allocates on the wgpu backend
 /// for `q` [B, Nq, H, d], `k` [B, Nk, H, d], `v` [B, Nk, H, dv] under a binding window of
-/// `window` bytes: when one batch's keys or values exceed a window the keys are split and
+/// `window` bytes, `k` and `v` stored as `kv` (f32, or f16 activations): when one batch's keys
+/// or values exceed a window the keys are split and
 /// each query row keeps its running maximum and sum twice (two slots that alternate between
 /// key pieces), `B * Nq * H * 4` f32, allocated after the output and freed before the op
 /// returns; 0 otherwise. The memory planner counts it.
-pub fn attention_scratch_elems(q: &[usize], k: &[usize], v: &[usize], window: u64) -> usize {
+pub fn attention_scratch_elems(q: &[usize], k: &[usize], v: &[usize], kv: [DType; 2], window: u64) -> usize {
     let (&[b, nq, h, _], &[_, nk, _, d], &[_, _, _, dv]) = (q, k, v) else {
         return 0;
     };
-    let kb = (nk * h * d * 4) as u64;
-    let vb = (nk * h * dv * 4) as u64;
+    let kb = (nk * h * d * kv[0].size()) as u64;
+    let vb = (nk * h * dv * kv[1].size()) as u64;
     if kb <= window && vb <= window {
         0
     } else {

@@ -4,9 +4,11 @@
 //! `shaders/attention_subgroup.wgsl` on devices whose subgroups are exactly 8 wide (the
 //! workgroup's size), else `shaders/attention_entry.wgsl`. The GPU family runs
 //! `shaders/attention_tiled.wgsl` (workgroups of 64, q/k/v tiles loaded together into
-//! workgroup memory, any subgroup size). Both take the same bindings, uniform and split modes.
+//! workgroup memory, any subgroup size). Both take the same bindings, uniform and split modes,
+//! and read each of q, k, v as f32 or as an activation stored as f16
+//! (`shaders/attention_load.wgsl`); the output is f32.
 
-use super::{shape_err, u, uniform, want_f32};
+use super::{is_f16, shape_err, u, uniform, want_act};
 use crate::gpu::codes::SplitMode;
 use crate::gpu::pipeline::{Bind, Shader, ATTENTION, ATTENTION_SUBGROUP, ATTENTION_TILED};
 use crate::gpu::split::{self, Win};
@@ -44,9 +46,9 @@ pub(crate) struct Attention;
 impl Attention {
     pub(crate) fn run(be: &GpuBackend, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32) -> Result<GpuTensor> {
         const OP: &str = "attention";
-        want_f32(OP, "q", q)?;
-        want_f32(OP, "k", k)?;
-        want_f32(OP, "v", v)?;
+        want_act(OP, "q", q)?;
+        want_act(OP, "k", k)?;
+        want_act(OP, "v", v)?;
         let (&[b, nq, h, d], &[bk, nk, hk, dk], &[bv, nv, hv, dv]) = (&q.shape[..], &k.shape[..], &v.shape[..]) else {
             return shape_err(
                 OP,
@@ -70,6 +72,9 @@ impl Attention {
         let consts = [
             ("D4", d.is_multiple_of(4) as u32 as f64),
             ("V4", dv.is_multiple_of(4) as u32 as f64),
+            ("Q_F16", is_f16(q.dtype)),
+            ("K_F16", is_f16(k.dtype)),
+            ("V_F16", is_f16(v.dtype)),
         ];
         let (shader, entry, bq): (Shader, &'static str, usize) = if be.kernel_family() == KernelFamily::Gpu {
             let shader = if be.precision() == Precision::F16 {
@@ -104,13 +109,14 @@ impl Attention {
         // pieces merged through each row's maximum and sum (see shaders/attention.wgsl SPLIT).
         let align = be.window_align();
         let (qb, kb, vb, ob, sb) = (
-            (h * d * 4) as u64,
-            (h * d * 4) as u64,
-            (h * dv * 4) as u64,
+            (h * d * q.dtype.size()) as u64,
+            (h * d * k.dtype.size()) as u64,
+            (h * dv * v.dtype.size()) as u64,
             (h * dv * 4) as u64,
             (h * 16) as u64,
         );
-        let scratch = split::attention_scratch_elems(&q.shape, &k.shape, &v.shape, window);
+        let kv = [k.dtype, v.dtype];
+        let scratch = split::attention_scratch_elems(&q.shape, &k.shape, &v.shape, kv, window);
         let stats = if scratch > 0 {
             Some(be.alloc(OP, &[scratch], DType::F32)?)
         } else {
@@ -141,7 +147,8 @@ impl Attention {
             let kernel = if mode == SplitMode::None {
                 be.kernel(shader, entry, BINDS, &consts)?
             } else {
-                let c = [consts[0], consts[1], ("SPLIT", mode.value())];
+                let mut c = consts.to_vec();
+                c.push(("SPLIT", mode.value()));
                 be.kernel(shader, entry, BINDS, &c)?
             };
             kernels.push((mode, kernel));

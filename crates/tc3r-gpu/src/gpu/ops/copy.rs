@@ -1,7 +1,7 @@
 //! `shaders/copy.wgsl`: the generic strided copy behind permute, slice, concat, patchify and
 //! unpatchify, and nearest x2 upsampling.
 
-use super::{grid1d, shape_err, u, uniform, vec4x2, want_f32, Vec4x2, WG1D};
+use super::{check_u32, grid1d, shape_err, u, uniform, vec4x2, want_f32, Vec4x2, WG1D};
 use crate::gpu::pipeline::{Bind, COPY};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
@@ -136,13 +136,16 @@ impl StridedCopy<'_> {
 
     pub(crate) fn slice(be: &GpuBackend, x: &GpuTensor, axis: usize, start: usize, end: usize) -> Result<GpuTensor> {
         const OP: &str = "slice";
-        want_f32(OP, "x", x)?;
         if axis >= x.shape.len() || start > end || end > x.shape[axis] {
             return shape_err(
                 OP,
                 format!("range {start}..{end} on axis {axis} does not fit x {:?}", x.shape),
             );
         }
+        if x.dtype == DType::F16 {
+            return Self::slice_f16(be, x, axis, start, end);
+        }
+        want_f32(OP, "x", x)?;
         let mut shape = x.shape.clone();
         shape[axis] = end - start;
         let in_stride = contiguous_strides(&x.shape);
@@ -157,6 +160,45 @@ impl StridedCopy<'_> {
         }
         .record(be, OP, x, &out)?;
         Ok(out)
+    }
+
+    /// An f16 activation sliced as words: viewed as 32-bit elements (pairs along the last
+    /// axis), which needs an even last axis and, when slicing along it, an even start and end.
+    fn slice_f16(be: &GpuBackend, x: &GpuTensor, axis: usize, start: usize, end: usize) -> Result<GpuTensor> {
+        const OP: &str = "slice";
+        check_u32(OP, x)?;
+        let last = x.shape.len() - 1;
+        if !crate::backend::f16_slice_ok(&x.shape, axis, start, end) {
+            return shape_err(
+                OP,
+                format!(
+                    "an f16 tensor {:?} is sliced in pairs: its last axis, and a range {start}..{end} on it, must be even",
+                    x.shape
+                ),
+            );
+        }
+        let mut words = x.shape.clone();
+        words[last] /= 2;
+        let (ws, we) = if axis == last {
+            (start / 2, end / 2)
+        } else {
+            (start, end)
+        };
+        let view = GpuTensor {
+            buffer: x.buffer.clone(),
+            shape: words,
+            dtype: DType::F32,
+            conv3x3_blocked: false,
+        };
+        let out = Self::slice(be, &view, axis, ws, we)?;
+        let mut shape = x.shape.clone();
+        shape[axis] = end - start;
+        Ok(GpuTensor {
+            buffer: out.buffer,
+            shape,
+            dtype: DType::F16,
+            conv3x3_blocked: false,
+        })
     }
 
     pub(crate) fn concat(be: &GpuBackend, parts: &[&GpuTensor], axis: usize) -> Result<GpuTensor> {

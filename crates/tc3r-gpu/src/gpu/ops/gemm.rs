@@ -5,7 +5,9 @@
 //! `shaders/gemm_subgroup.wgsl` on devices with one fixed subgroup size of at least 8, else
 //! `shaders/gemm_entry.wgsl`.
 
-use super::{check_u32, dtype_code, grid1d, shape_err, tile_workgroup, u, uniform, want_f32, WG1D};
+use super::{
+    check_u32, dtype_code, grid1d, is_f16, shape_err, tile_workgroup, u, uniform, want_act, want_f32, want_out, WG1D,
+};
 use crate::gpu::codes::ActCode;
 use crate::gpu::pipeline::{Bind, CAST, GEMM, GEMM_SUBGROUP, GEMM_TILED};
 use crate::gpu::split::{self, Win};
@@ -54,14 +56,20 @@ pub(crate) struct Gemm<'a> {
     /// Keep f32 operands whatever the device's [`Precision`] (the LoRA merge: merged weights
     /// are rounded once, from f32, to their stored dtype).
     pub f32_operands: bool,
+    /// The output's dtype: f32, or f16 (activation storage; `n` even).
+    pub out_dtype: DType,
 }
 
 impl Gemm<'_> {
     /// Record into a new [m, n] tensor of `out_shape`. When `a`, `c` or the output exceed a
     /// binding window, the rows of M run in pieces (see `gpu::split`).
     pub(crate) fn record(&self, be: &GpuBackend, op: &'static str, out_shape: &[usize]) -> Result<GpuTensor> {
-        let out = be.alloc(op, out_shape, DType::F32)?;
-        let mut row_bytes = vec![(self.k * self.a.dtype.size()) as u64, (self.n * 4) as u64];
+        want_out(op, self.out_dtype, out_shape)?;
+        let out = be.alloc(op, out_shape, self.out_dtype)?;
+        let mut row_bytes = vec![
+            (self.k * self.a.dtype.size()) as u64,
+            (self.n * self.out_dtype.size()) as u64,
+        ];
         if let Some(c) = self.c {
             row_bytes.push((self.n * c.dtype.size()) as u64);
         }
@@ -105,6 +113,8 @@ impl Gemm<'_> {
             ("HAS_BIAS", self.bias.is_some() as u32 as f64),
             ("HAS_C", self.c.is_some() as u32 as f64),
             ("ACT", ActCode::from(self.act).value()),
+            ("A_F16", is_f16(self.a.dtype)),
+            ("OUT_F16", is_f16(self.out_dtype)),
         ];
         if be.kernel_family() == KernelFamily::Gpu {
             // 16 x 16 invocations of 4 x 4 outputs through workgroup-memory tiles.
@@ -152,9 +162,10 @@ impl Linear {
         w: &GpuTensor,
         b: Option<&GpuTensor>,
         act: Act,
+        out: DType,
     ) -> Result<GpuTensor> {
         const OP: &str = "linear";
-        want_f32(OP, "x", x)?;
+        want_act(OP, "x", x)?;
         check_u32(OP, w)?;
         let [n, kw] = w.shape[..] else {
             return shape_err(OP, format!("weight {:?} must be [N, K]", w.shape));
@@ -192,6 +203,7 @@ impl Linear {
             n,
             k,
             f32_operands: false,
+            out_dtype: out,
         }
         .record(be, OP, &out_shape)
     }
@@ -250,6 +262,7 @@ impl LoraMerge {
             n: k,
             k: r,
             f32_operands: true,
+            out_dtype: DType::F32,
         }
         .record(be, OP, &[n, k])?;
         drop((b32, at));

@@ -147,6 +147,30 @@ pub(crate) fn want_f32(op: &'static str, name: &str, t: &GpuTensor) -> Result<()
     check_u32(op, t)
 }
 
+/// An activation operand: f32, or f16 where the op reads activations stored as f16 (the
+/// override `F16` flag of the shader is [`is_f16`]).
+pub(crate) fn want_act(op: &'static str, name: &str, t: &GpuTensor) -> Result<()> {
+    if !matches!(t.dtype, DType::F32 | DType::F16) {
+        return Err(Error::DType {
+            op,
+            dtype: t.dtype,
+            detail: format!("{name} {:?} must be f32 or f16 (an activation)", t.shape),
+        });
+    }
+    check_u32(op, t)
+}
+
+/// The output dtype of an op that can store its activation as f16 (see
+/// [`crate::backend::check_activation_out`]).
+pub(crate) fn want_out(op: &'static str, out: DType, shape: &[usize]) -> Result<()> {
+    crate::backend::check_activation_out(op, out, shape)
+}
+
+/// The value of a shader's boolean `*_F16` override for a tensor or output of dtype `d`.
+pub(crate) fn is_f16(d: DType) -> f64 {
+    (d == DType::F16) as u32 as f64
+}
+
 /// The override value of `d` (`W_DTYPE`, `C_DTYPE`, ... in the shaders).
 pub(crate) fn dtype_code(d: DType) -> f64 {
     DtypeCode::from(d).value()

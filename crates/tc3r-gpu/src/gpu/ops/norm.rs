@@ -1,6 +1,7 @@
 //! `shaders/norm.wgsl`: LayerNorm, RMSNorm and fused LayerNorm + modulate, one workgroup per row.
+//! The input and the output are each f32 or an activation stored as f16.
 
-use super::{grid_rows, rows_of, u, uniform, want_f32, want_vec};
+use super::{grid_rows, is_f16, rows_of, u, uniform, want_act, want_out, want_vec};
 use crate::gpu::codes::NormMode;
 use crate::gpu::pipeline::{Bind, NORM};
 use crate::gpu::split::{self, Win};
@@ -47,14 +48,21 @@ impl Norm {
         a: Option<&GpuTensor>,
         b: Option<&GpuTensor>,
         eps: f32,
+        out_dtype: DType,
     ) -> Result<GpuTensor> {
         let (rows, d) = rows_of(op, x)?;
-        let out = be.alloc(op, &x.shape, DType::F32)?;
+        want_out(op, out_dtype, &x.shape)?;
+        let out = be.alloc(op, &x.shape, out_dtype)?;
         let k = be.kernel(
             NORM,
             entry,
             BINDS,
-            &[("WG", Self::wg(d) as f64), ("MODE", mode.value())],
+            &[
+                ("WG", Self::wg(d) as f64),
+                ("MODE", mode.value()),
+                ("X_F16", is_f16(x.dtype)),
+                ("OUT_F16", is_f16(out_dtype)),
+            ],
         )?;
         let params = |rows: usize| NormParams {
             rows: u(rows),
@@ -64,16 +72,16 @@ impl Norm {
             eps,
             ..bytemuck::Zeroable::zeroed()
         };
-        let rb = (d * 4) as u64;
-        match split::row_chunks(be, op, &x.shape, rows, &[rb])? {
+        let (xb, ob) = ((d * x.dtype.size()) as u64, (d * out_dtype.size()) as u64);
+        match split::row_chunks(be, op, &x.shape, rows, &[xb, ob])? {
             None => be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], &params(rows), grid_rows(rows))?,
             Some(pieces) => {
                 for (s, e) in pieces {
                     let bufs = [
-                        Some(Win::rows(x, s, e, rb)),
+                        Some(Win::rows(x, s, e, xb)),
                         a.map(Win::whole),
                         b.map(Win::whole),
-                        Some(Win::rows(&out, s, e, rb)),
+                        Some(Win::rows(&out, s, e, ob)),
                     ];
                     be.dispatch_win(op, &k, &bufs, &params(e - s), grid_rows(e - s))?;
                 }
@@ -88,9 +96,10 @@ impl Norm {
         w: Option<&GpuTensor>,
         b: Option<&GpuTensor>,
         eps: f32,
+        out: DType,
     ) -> Result<GpuTensor> {
         const OP: &str = "layer_norm";
-        want_f32(OP, "x", x)?;
+        want_act(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;
         if let Some(w) = w {
             want_vec(OP, "weight", w, d, x)?;
@@ -103,15 +112,16 @@ impl Norm {
         } else {
             NormMode::Plain
         };
-        Self::launch(be, OP, "layer_norm", mode, x, w, b, eps)
+        Self::launch(be, OP, "layer_norm", mode, x, w, b, eps, out)
     }
 
+    /// RMS norm whose output has `x`'s dtype.
     pub(crate) fn rms_norm(be: &GpuBackend, x: &GpuTensor, w: &GpuTensor, eps: f32) -> Result<GpuTensor> {
         const OP: &str = "rms_norm";
-        want_f32(OP, "x", x)?;
+        want_act(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;
         want_vec(OP, "weight", w, d, x)?;
-        Self::launch(be, OP, "rms_norm", NormMode::Plain, x, Some(w), None, eps)
+        Self::launch(be, OP, "rms_norm", NormMode::Plain, x, Some(w), None, eps, x.dtype)
     }
 
     pub(crate) fn layer_norm_modulate(
@@ -120,9 +130,10 @@ impl Norm {
         shift: &GpuTensor,
         scale: &GpuTensor,
         eps: f32,
+        out: DType,
     ) -> Result<GpuTensor> {
         const OP: &str = "layer_norm_modulate";
-        want_f32(OP, "x", x)?;
+        want_act(OP, "x", x)?;
         let (_, d) = rows_of(OP, x)?;
         want_vec(OP, "shift", shift, d, x)?;
         want_vec(OP, "scale", scale, d, x)?;
@@ -135,6 +146,7 @@ impl Norm {
             Some(shift),
             Some(scale),
             eps,
+            out,
         )
     }
 }

@@ -1,10 +1,11 @@
-//! `shaders/rope.wgsl`: 3D rotary position embedding.
+//! `shaders/rope.wgsl`: 3D rotary position embedding, on f32 or on an activation stored as f16
+//! (the output has the input's dtype).
 
-use super::{grid1d, shape_err, u, uniform, want_f32, WG1D};
+use super::{grid1d, is_f16, shape_err, u, uniform, want_act, want_f32, WG1D};
 use crate::gpu::pipeline::{Bind, ROPE};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
-use crate::{DType, Result};
+use crate::Result;
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 
@@ -28,7 +29,7 @@ pub(crate) struct Rope3d;
 impl Rope3d {
     pub(crate) fn run(be: &GpuBackend, x: &GpuTensor, pos: &GpuTensor, theta: f32) -> Result<GpuTensor> {
         const OP: &str = "rope3d";
-        want_f32(OP, "x", x)?;
+        want_act(OP, "x", x)?;
         want_f32(OP, "pos", pos)?;
         let [n, h, d] = x.shape[..] else {
             return shape_err(OP, format!("x {:?} must be [N, H, d]", x.shape));
@@ -53,8 +54,8 @@ impl Rope3d {
                 detail: format!("theta {theta} must be positive"),
             });
         }
-        let out = be.alloc(OP, &x.shape, DType::F32)?;
-        let k = be.kernel(ROPE, "rope3d", BINDS, &[("WG", WG1D as f64)])?;
+        let out = be.alloc(OP, &x.shape, x.dtype)?;
+        let k = be.kernel(ROPE, "rope3d", BINDS, &[("WG", WG1D as f64), ("F16", is_f16(x.dtype))])?;
         let params = |n: usize| RopeParams {
             n: u(n),
             h: u(h),
@@ -62,7 +63,7 @@ impl Rope3d {
             log2_theta: theta.log2(),
             ..bytemuck::Zeroable::zeroed()
         };
-        let (xb, pb) = ((h * d * 4) as u64, 12);
+        let (xb, pb) = ((h * d * x.dtype.size()) as u64, 12);
         match split::row_chunks(be, OP, &x.shape, n, &[xb, pb])? {
             None => be.dispatch(
                 OP,

@@ -12,7 +12,7 @@ use tc3r_gpu::gpu::GpuBackend;
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::Weights;
 use tc3r_model::model::{resident_weight_bytes, weight_bytes};
-use tc3r_model::{HostTensor, TrackModel, WeightsMode};
+use tc3r_model::{Activations, HostTensor, TrackModel, WeightsMode};
 use tc3r_track::pipeline::{
     memory_estimate_for, vae_frame_batch, vae_frame_batch_for, MemoryEstimate, RunOptions, VAE_WORKING_SET_BUDGET,
 };
@@ -101,17 +101,67 @@ pub fn run_case(
     clip: &Clip,
     mode: WeightsMode,
 ) -> Result<Value> {
+    let mut runs = run_case_acts(be, name, w, null, clip, mode, &[Activations::F32])?;
+    Ok(runs.remove(0))
+}
+
+/// [`run_case`] on one model load, once per DiT activation storage in `acts` (side by side:
+/// the same load, the same device), one result each.
+pub fn run_case_acts(
+    be: &GpuBackend,
+    name: &str,
+    w: &Weights,
+    null: &HostTensor<'_>,
+    clip: &Clip,
+    mode: WeightsMode,
+    acts: &[Activations],
+) -> Result<Vec<Value>> {
     be.sync()?;
     be.trim_pool();
     let live0 = be.memory().0;
     be.reset_peak_memory();
     let t = Instant::now();
-    let model = TrackModel::from_weights_with_progress(be, w, null, mode, &|_, _| {})
+    let mut model = TrackModel::from_weights_with_progress(be, w, null, mode, &|_, _| {})
         .with_context(|| format!("{name}: loading"))?;
     be.sync()?;
     let load = secs_since(t);
     let load_peak = be.memory().1 - live0;
     let weights = be.memory().0 - live0;
+    let mut out = Vec::with_capacity(acts.len());
+    for &act in acts {
+        model.dit.set_activations(act);
+        out.push(run_loaded(
+            be,
+            name,
+            &model,
+            w,
+            null,
+            clip,
+            [live0, load_peak, weights],
+            load,
+        )?);
+    }
+    Ok(out)
+}
+
+/// One measured clip on a loaded `model`: `mem` = [live bytes before the load, the load's
+/// peak, the weights' bytes], `load` its seconds.
+#[allow(clippy::too_many_arguments)]
+fn run_loaded(
+    be: &GpuBackend,
+    name: &str,
+    model: &TrackModel<GpuBackend>,
+    w: &Weights,
+    null: &HostTensor<'_>,
+    clip: &Clip,
+    mem: [u64; 3],
+    load: f64,
+) -> Result<Value> {
+    let [live0, load_peak, weights] = mem;
+    let mode = model.dit.weights_mode();
+    let act = model.dit.activations();
+    be.sync()?;
+    be.trim_pool();
     be.reset_peak_memory();
     let (f, h, wd) = (clip.frames, clip.height, clip.width);
     let fb = vae_frame_batch_for::<GpuBackend>(&model.vae_cfg, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, wd);
@@ -153,13 +203,13 @@ pub fn run_case(
 
     let (dc, vc) = (&w.config().dit, &w.config().vae);
     let wdtype = w.plan().dit_storage_dtype();
-    let plan = weight_bytes::<GpuBackend>(dc, vc, wdtype, null.shape[0], mode);
+    let plan = weight_bytes::<GpuBackend>(dc, vc, wdtype, null.shape[0], mode).with_activations(act);
     let planned_weights = plan.resident;
     let predicted = memory_estimate_for::<GpuBackend>(dc, vc, plan, f, h, wd, fb, be.max_binding_bytes());
     let within = run_peak <= predicted.peak && weights <= planned_weights;
     let total = load + pre + enc + dit + dec;
     eprintln!(
-        "  {name}: load {load:.2}s, preprocess {pre:.2}s, encode {enc:.2}s, DiT {dit:.2}s, decode {dec:.2}s; \
+        "  {name}, {mode} weights, {act} activations: load {load:.2}s, preprocess {pre:.2}s, encode {enc:.2}s, DiT {dit:.2}s, decode {dec:.2}s; \
          peak {:.2} MiB (load {:.2} MiB), predicted {:.2} MiB (weights {:.2} MiB measured, {:.2} MiB planned; \
          DiT {:.2} MiB, VAE {:.2} MiB, {} frames per pass); held with the pool {:.2} MiB{}",
         mib(run_peak),
@@ -174,7 +224,7 @@ pub fn run_case(
         if within { "" } else { " -- MEASURED ABOVE THE PLAN" }
     );
     Ok(json!({
-        "case": name, "weights_mode": mode.as_str(), "frames": f, "height": h, "width": wd, "frame_batch": predicted.frame_batch,
+        "case": name, "weights_mode": mode.as_str(), "activations": act.as_str(), "frames": f, "height": h, "width": wd, "frame_batch": predicted.frame_batch,
         "dit": {"dim": dc.dim, "heads": dc.num_heads, "layers": dc.num_layers, "ffn": dc.ffn_dim,
                 "tokens": 2 * f * (h / 16) * (wd / 16)},
         "vae_dim": vc.dim,

@@ -20,7 +20,7 @@ use serde_json::{json, Value};
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, Weights};
-use tc3r_model::{read_null_context, HostTensor, WeightsMode};
+use tc3r_model::{read_null_context, Activations, HostTensor, WeightsMode};
 
 #[derive(Parser)]
 #[command(about = "trackcraft3r benchmarks (ops, end to end, memory) beside the PyTorch reference")]
@@ -94,10 +94,19 @@ struct Args {
     /// process; writes `<out>/streaming.json` and `.md`.
     #[arg(long)]
     streaming: bool,
+    /// Only f16 activation storage's cost: the small model on one load with f32 and f16 DiT
+    /// activations, alternated (f32, f16, f32, f16) after a warm-up run of each, in one
+    /// process; writes `<out>/activations.json` and `.md`.
+    #[arg(long)]
+    activations_cost: bool,
     /// The released-size case with the DiT weights resident, streamed, or both side by side
     /// in one run (each on a fresh model load).
     #[arg(long, default_value = "resident", value_parser = ["resident", "streamed", "both"])]
     released_weights: String,
+    /// The released-size case with the DiT's activations stored as f32, f16, or both side by
+    /// side (both on each model load).
+    #[arg(long, default_value = "f32", value_parser = ["f32", "f16", "both"])]
+    released_activations: String,
 }
 
 /// Peak resident set size of this process so far (Linux `VmHWM`), in bytes.
@@ -132,10 +141,29 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
         "both" => vec![WeightsMode::Resident, WeightsMode::Streamed],
         m => vec![m.parse()?],
     };
+    let acts: Vec<Activations> = match args.released_activations.as_str() {
+        "both" => vec![Activations::F32, Activations::F16],
+        a => vec![a.parse()?],
+    };
+    let mut cases = Vec::new();
+    for mode in modes {
+        cases.extend(e2e::run_case_acts(
+            be,
+            "released (random weights)",
+            &w,
+            &null,
+            &clip,
+            mode,
+            &acts,
+        )?);
+    }
     let mut results = Vec::new();
     let mut rows = Vec::new();
-    for mode in modes {
-        let mut r = e2e::run_case(be, "released (random weights)", &w, &null, &clip, mode)?;
+    for mut r in cases {
+        let (mode, act) = (
+            r["weights_mode"].as_str().unwrap_or("?").to_string(),
+            r["activations"].as_str().unwrap_or("?").to_string(),
+        );
         let rss = peak_rss();
         r["host_peak_rss_bytes"] = json!(rss);
         r["open_seconds"] = json!(open);
@@ -143,7 +171,7 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
         let m = &r["memory"];
         let mibv = |v: &Value| e2e::mib(v.as_u64().unwrap_or(0));
         let row = format!(
-        "| released (random weights, 30 layers, bf16), {mode} weights | {f} x {h} x {wd} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {:.0} | {} |",
+        "| released (random weights, 30 layers, bf16), {mode} weights, {act} activations | {f} x {h} x {wd} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {:.0} | {} |",
         s["load_merge"].as_f64().unwrap_or(0.0),
         s["preprocess"].as_f64().unwrap_or(0.0),
         s["encode"].as_f64().unwrap_or(0.0),
@@ -213,6 +241,75 @@ fn small_weights(args: &Args) -> Result<(Weights, HostTensor<'static>, tc3r_trac
     let null = HostTensor::from_f32(vec![small.text_len, small.text_dim], &small.null_context);
     let w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&cfg))?;
     Ok((w, null, clip))
+}
+
+/// `--activations-cost`: the small model's run with f32 and f16 DiT activations side by side,
+/// on one load.
+fn activations_cost(be: &GpuBackend, args: &Args, machine: &Value) -> Result<()> {
+    let (w, null, clip) = small_weights(args)?;
+    let name = "small (random weights)";
+    eprintln!("{name}: a first run of each storage compiles the pipelines");
+    let (f32a, f16a) = (Activations::F32, Activations::F16);
+    let all = e2e::run_case_acts(
+        be,
+        name,
+        &w,
+        &null,
+        &clip,
+        WeightsMode::Resident,
+        &[f32a, f16a, f32a, f16a, f32a, f16a],
+    )?;
+    let runs = &all[2..];
+    let mean = |act: &str, key: &str| -> f64 {
+        runs.iter()
+            .filter(|r| r["activations"] == act)
+            .map(|r| f(&r["seconds"][key]))
+            .sum::<f64>()
+            / 2.0
+    };
+    let peak = |act: &str| {
+        runs.iter()
+            .find(|r| r["activations"] == act)
+            .map(|r| e2e::mib(r["memory"]["run_peak_bytes"].as_u64().unwrap_or(0)))
+            .unwrap_or(0.0)
+    };
+    let dit_peak = |act: &str| {
+        runs.iter()
+            .find(|r| r["activations"] == act)
+            .map(|r| e2e::mib(r["predicted"]["dit_activation_bytes"].as_u64().unwrap_or(0)))
+            .unwrap_or(0.0)
+    };
+    let mut md = format!(
+        "{name}, {} x {} x {}, resident weights, one load, mean of two alternated runs each (after a warm-up run of each):\n\n\
+         | DiT activations | DiT s | total s | run peak MiB | planned DiT stage MiB |\n| --- | ---: | ---: | ---: | ---: |\n",
+        clip.frames, clip.height, clip.width
+    );
+    for act in ["f32", "f16"] {
+        md += &format!(
+            "| {act} | {:.2} | {:.2} | {:.1} | {:.1} |\n",
+            mean(act, "dit"),
+            mean(act, "total"),
+            peak(act),
+            dit_peak(act)
+        );
+    }
+    md += &format!(
+        "\nf16 / f32: DiT {:.3}x, whole run {:.3}x\n",
+        mean("f16", "dit") / mean("f32", "dit"),
+        mean("f16", "total") / mean("f32", "total")
+    );
+    print!("{md}");
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let report = json!({"machine": machine, "runs": runs, "table": md,
+                        "command": std::env::args().collect::<Vec<_>>().join(" ")});
+    let js = serde_json::to_string_pretty(&report)?;
+    tc3r_io::atomic_write(&args.out.join("activations.json"), |f| {
+        std::io::Write::write_all(f, js.as_bytes())
+    })?;
+    tc3r_io::atomic_write(&args.out.join("activations.md"), |f| {
+        std::io::Write::write_all(f, md.as_bytes())
+    })?;
+    Ok(())
 }
 
 /// `--streaming`: the small model's run with resident and streamed DiT weights side by side.
@@ -386,6 +483,9 @@ fn main() -> Result<()> {
     }
     if args.streaming {
         return streaming_cost(&be, &args, &machine);
+    }
+    if args.activations_cost {
+        return activations_cost(&be, &args, &machine);
     }
 
     eprintln!("FMA peak");

@@ -383,7 +383,8 @@ impl PyTracker {
     ///     (the tracking settings: resolution, resize mode, preprocessing), ``device``
     ///     (``"gpu"`` or ``"cpu"``), ``adapter`` (the backend / adapter name), on a GPU
     ///     ``kernels`` (``"cpu"`` or ``"gpu"``: the kernel family) and ``precision``
-    ///     (``"f32"`` or ``"f16"``),
+    ///     (``"f32"`` or ``"f16"``), ``weights`` (``"resident"`` or ``"streamed"``),
+    ///     ``activations`` (``"f32"`` or ``"f16"``: the DiT's activation storage),
     ///     ``memory_current`` and ``memory_peak`` (tensor bytes on the device) and
     ///     ``load_time_s``.
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
@@ -401,6 +402,7 @@ impl PyTracker {
         d.set_item("settings", settings)?;
         d.set_item("device", self.device)?;
         d.set_item("weights", self.inner.weights_mode().as_str())?;
+        d.set_item("activations", self.inner.activations().as_str())?;
         d.set_item("adapter", name)?;
         if let Some((family, precision)) = self.inner.kernels() {
             d.set_item("kernels", format!("{family:?}").to_ascii_lowercase())?;
@@ -479,13 +481,17 @@ fn parse_device(device: &str, adapter: Option<AdapterArg>) -> PyResult<(Device, 
 ///     precision: operands of the GPU kernels' matrix products, convolutions and attention:
 ///         ``"f16"`` (about 1e-3 relative error; needs f16 shaders), ``"f32"``, or ``"auto"``
 ///         (f16 on GPUs with f16 shaders, f32 on CPU devices; also ``TRACKCRAFT3R_PRECISION``).
+///     activations: how the DiT stores its norm outputs, q, k, v and FFN chunks: ``"f32"``,
+///         ``"f16"`` (computed in f32 either way: about 30% less DiT memory, about 1e-4
+///         relative error on the tracks, any device), or ``"auto"`` (f32 unless
+///         ``max_memory`` needs f16).
 ///
 /// Raises:
 ///     FileNotFoundError: a file does not exist.
 ///     ValueError: a bad argument.
 ///     TrackCraft3RError: a corrupt or mismatched checkpoint, no usable GPU, a budget nothing fits, ...
 #[pyfunction]
-#[pyo3(signature = (base, checkpoint, null_context, config=None, adapter=None, device="gpu", weights="auto", max_memory=None, precision="auto"))]
+#[pyo3(signature = (base, checkpoint, null_context, config=None, adapter=None, device="gpu", weights="auto", max_memory=None, precision="auto", activations="auto"))]
 #[allow(clippy::too_many_arguments)]
 fn load(
     py: Python<'_>,
@@ -498,6 +504,7 @@ fn load(
     weights: &str,
     max_memory: Option<u64>,
     precision: &str,
+    activations: &str,
 ) -> PyResult<PyTracker> {
     let precision: Precision = precision
         .parse()
@@ -521,6 +528,12 @@ fn load(
             ))
         })?;
         b = b.weights(mode);
+    }
+    if !activations.trim().eq_ignore_ascii_case("auto") {
+        let a: trackcraft3r::Activations = activations
+            .parse()
+            .map_err(|_| value_err(format!("activations `{activations}`: use \"auto\", \"f32\" or \"f16\"")))?;
+        b = b.activations(a);
     }
     if let Some(m) = max_memory {
         b = b.memory_budget(m);

@@ -43,7 +43,7 @@ pub fn check_storable(op: &'static str, dtype: DType) -> Result<()> {
 pub fn check_activation_out(op: &'static str, out: DType, shape: &[usize]) -> Result<()> {
     match out {
         DType::F32 => Ok(()),
-        DType::F16 if shape.last().is_some_and(|d| d % 2 == 0) => Ok(()),
+        DType::F16 if shape.last().is_some_and(|d| d.is_multiple_of(2)) => Ok(()),
         DType::F16 => Err(crate::Error::Shape {
             op,
             detail: format!("an f16 output {shape:?} needs an even last axis (f16 is stored in pairs)"),
@@ -62,7 +62,7 @@ pub fn f16_slice_ok(shape: &[usize], axis: usize, start: usize, end: usize) -> b
     let Some(last) = shape.len().checked_sub(1) else {
         return false;
     };
-    shape[last] % 2 == 0 && (axis != last || (start % 2 == 0 && end % 2 == 0))
+    shape[last].is_multiple_of(2) && (axis != last || (start.is_multiple_of(2) && end.is_multiple_of(2)))
 }
 
 /// Widen little-endian bytes of a storable `dtype` to f32 (the shared conversion of

@@ -3,6 +3,9 @@
 
 use tc3r_gpu::{Backend, DType};
 
+/// [`Backend::attention_scratch_elems`]: q, k, v shapes, the k/v dtypes, the binding window.
+type AttentionScratch = fn(&[usize], &[usize], &[usize], [DType; 2], u64) -> usize;
+
 /// A tally of live tensor bytes for memory planning: each tensor counted as the backend
 /// counts it ([`Backend::tensor_bytes`]: the wgpu pool's size class, the CPU reference's raw
 /// bytes), allocated and freed in the order the code does.
@@ -12,7 +15,7 @@ pub struct Tally {
     peak: u64,
     largest: u64,
     bytes: fn(usize, DType) -> u64,
-    attention_scratch: fn(&[usize], &[usize], &[usize], [DType; 2], u64) -> usize,
+    attention_scratch: AttentionScratch,
     norm_scratch: fn(&[usize], u64) -> usize,
 }
 

@@ -147,7 +147,14 @@ fn streamed_weights_write_the_same_tracks() {
     let text = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(
-        text.contains("resident weights: peak") && text.contains("streamed weights: peak"),
+        [
+            "resident weights, f32",
+            "streamed weights, f32",
+            "resident weights, f16",
+            "streamed weights, f16"
+        ]
+        .iter()
+        .all(|m| text.contains(&format!("{m} activations: peak"))),
         "{text}"
     );
     assert!(

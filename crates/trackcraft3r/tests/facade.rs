@@ -278,13 +278,13 @@ fn model_checks_cancel_between_stages_and_blocks() {
     assert_eq!(count.load(Ordering::SeqCst), 4);
 }
 
-/// `memory_budget` without a weights mode: resident weights when they fit, streamed ones
-/// when only those fit (same tracks), and a typed memory error naming the smallest peak,
-/// before anything is loaded, when neither fits.
+/// `memory_budget` without a weights mode or activation storage: the first of resident/f32,
+/// streamed/f32, resident/f16, streamed/f16 that fits (tracks within their bounds), and a
+/// typed memory error naming the smallest peak, before anything is loaded, when none fits.
 #[test]
 fn a_memory_budget_chooses_streamed_weights_only_when_needed() {
     use trackcraft3r::internals::{checkpoint, gpu, model, track};
-    use trackcraft3r::WeightsMode;
+    use trackcraft3r::{Activations, WeightsMode};
     type G = gpu::gpu::GpuBackend;
     let g = golden();
     let cfg = checkpoint::Config::from_file(g.join("config.json")).unwrap();
@@ -298,40 +298,68 @@ fn a_memory_budget_chooses_streamed_weights_only_when_needed() {
         .unwrap()
         .shape[0];
     let (dc, vc) = (&w.config().dit, &w.config().vae);
-    // The smallest peak of each mode: 12 frames (the check's clip length) at the config's
+    // The smallest peak of each choice: 12 frames (the check's clip length) at the config's
     // 64 x 96, one frame per VAE pass (no tensor of this model nears a binding limit).
-    let peak = |mode| {
-        let plan = model::model::weight_bytes::<G>(dc, vc, gpu::DType::F32, text_len, mode);
+    let peak = |(mode, act): (WeightsMode, Activations)| {
+        let plan = model::model::weight_bytes::<G>(dc, vc, gpu::DType::F32, text_len, mode).with_activations(act);
         track::pipeline::memory_estimate_for::<G>(dc, vc, plan, 12, 64, 96, 1, u64::MAX).peak
     };
-    let (resident, streamed) = (peak(WeightsMode::Resident), peak(WeightsMode::Streamed));
+    let candidates = track::pipeline::budget_candidates(None, None);
+    assert_eq!(candidates.len(), 4);
+    let peaks: Vec<u64> = candidates.iter().map(|&c| peak(c)).collect();
+    let (resident, streamed) = (peaks[0], peaks[1]);
     assert!(streamed < resident, "streamed {streamed} vs resident {resident}");
-
-    let fits_resident = tiny(Device::default()).memory_budget(resident).build().unwrap();
-    assert_eq!(fits_resident.weights_mode(), WeightsMode::Resident);
-    let fits_streamed = tiny(Device::default()).memory_budget(streamed).build().unwrap();
-    assert_eq!(fits_streamed.weights_mode(), WeightsMode::Streamed);
-    let t = fits_streamed.track(&clip(), &TrackOptions::default()).unwrap();
-    check_golden(&t);
+    let smallest = *peaks.iter().min().unwrap();
+    assert_eq!(
+        smallest, peaks[3],
+        "streamed weights with f16 activations have the smallest peak"
+    );
+    // f16 activations never raise a peak; here (576 DiT tokens) the VAE stage sets it, so
+    // they do not lower it either, and the budget loop below must then prefer f32.
+    assert!(peaks[2] <= resident && peaks[3] <= streamed, "{peaks:?}");
+    // Each candidate's own peak as the budget: the first candidate that fits it is chosen.
+    for &budget in &peaks {
+        let want = candidates[peaks.iter().position(|&p| p <= budget).unwrap()];
+        let t = tiny(Device::default()).memory_budget(budget).build().unwrap();
+        assert_eq!((t.weights_mode(), t.activations()), want, "budget {budget}");
+    }
+    let f16 = tiny(Device::default()).activations(Activations::F16).build().unwrap();
+    assert_eq!(
+        (f16.weights_mode(), f16.activations()),
+        (WeightsMode::Resident, Activations::F16)
+    );
+    let t = f16.track(&clip(), &TrackOptions::default()).unwrap();
+    let (tr, vis) = (
+        rel_err(&t.track_map, &expected("track_map")),
+        abs_err(&t.visibility, &expected("visibility")),
+    );
+    assert!(
+        tr <= 1e-4 && vis <= 1e-4,
+        "f16 activations: tracks {tr:e}, visibility {vis:e}"
+    );
     // Asked for explicitly, without a budget.
     let asked = tiny(Device::default()).weights(WeightsMode::Streamed).build().unwrap();
-    assert_eq!(asked.weights_mode(), WeightsMode::Streamed);
+    assert_eq!(
+        (asked.weights_mode(), asked.activations()),
+        (WeightsMode::Streamed, Activations::F32)
+    );
 
-    match tiny(Device::default()).memory_budget(streamed - 1).build() {
+    match tiny(Device::default()).memory_budget(smallest - 1).build() {
         Err(Error::Track(track::TrackError::Memory { needed, budget, detail })) => {
-            assert_eq!((needed, budget), (streamed, streamed - 1));
-            assert!(detail.contains("streamed weights"), "{detail}");
+            assert_eq!((needed, budget), (smallest, smallest - 1));
+            assert!(detail.contains("streamed weights, f16 activations"), "{detail}");
         }
         Err(e) => panic!("expected a memory error, got {e}"),
         Ok(_) => panic!("a budget below the smallest peak was accepted"),
     }
-    // Resident asked for explicitly under a budget only streamed fits: refused too.
+    // Resident asked for explicitly under a budget below its smallest peak (with f16
+    // activations): refused too, naming that peak.
     match tiny(Device::default())
         .weights(WeightsMode::Resident)
-        .memory_budget(streamed)
+        .memory_budget(peaks[2] - 1)
         .build()
     {
-        Err(Error::Track(track::TrackError::Memory { needed, .. })) => assert_eq!(needed, resident),
+        Err(Error::Track(track::TrackError::Memory { needed, .. })) => assert_eq!(needed, peaks[2]),
         Err(e) => panic!("expected a memory error, got {e}"),
         Ok(_) => panic!("resident weights accepted under a budget they exceed"),
     }

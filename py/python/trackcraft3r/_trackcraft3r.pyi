@@ -84,8 +84,8 @@ class Tracker:
         """``config`` (dict: the model), ``settings`` (dict: resolution, resize mode,
         preprocessing), ``device`` ("gpu"/"cpu"), ``weights`` ("resident"/"streamed"),
         ``adapter`` (backend name), on a GPU ``kernels`` ("cpu"/"gpu": the kernel family)
-        and ``precision`` ("f32"/"f16"),
-        ``memory_current``/``memory_peak`` (bytes) and ``load_time_s``."""
+        and ``precision`` ("f32"/"f16"), ``activations`` ("f32"/"f16": the DiT's activation
+        storage), ``memory_current``/``memory_peak`` (bytes) and ``load_time_s``."""
         ...
 
 def load(
@@ -98,6 +98,7 @@ def load(
     weights: Literal["auto", "resident", "streamed"] = "auto",
     max_memory: Optional[int] = None,
     precision: Literal["auto", "f32", "f16"] = "auto",
+    activations: Literal["auto", "f32", "f16"] = "auto",
 ) -> Tracker:
     """Load a TrackCraft3R model (base DiT, TrackCraft3R checkpoint, null context).
 
@@ -108,7 +109,10 @@ def load(
     at the config's resolution) needs streamed; a model nothing fits raises before loading.
     ``precision``: operands of the GPU kernels' matrix products, convolutions and attention:
     ``"f16"`` (about 1e-3 relative error; needs f16 shaders), ``"f32"``, or ``"auto"`` (f16 on
-    GPUs with f16 shaders, f32 on CPU devices).
+    GPUs with f16 shaders, f32 on CPU devices). ``activations``: how the DiT stores its norm
+    outputs, q, k, v and FFN chunks: ``"f16"`` (computed in f32: about 30% less DiT memory,
+    about 1e-4 relative error on the tracks, any device), ``"f32"``, or ``"auto"``: f32
+    unless ``max_memory`` needs f16.
 
     Raises:
         FileNotFoundError: a file does not exist.

@@ -481,8 +481,8 @@ fn parse_device(device: &str, adapter: Option<AdapterArg>) -> PyResult<(Device, 
 ///     precision: operands of the GPU kernels' matrix products, convolutions and attention:
 ///         ``"f16"`` (about 1e-3 relative error; needs f16 shaders), ``"f32"``, or ``"auto"``
 ///         (f16 on GPUs with f16 shaders, f32 on CPU devices; also ``TRACKCRAFT3R_PRECISION``).
-///     activations: how the DiT stores its norm outputs, q, k, v and FFN chunks: ``"f32"``,
-///         ``"f16"`` (computed in f32 either way: about 30% less DiT memory, about 1e-4
+///     activations: how the DiT blocks store their activations (all but the residual stream): ``"f32"``,
+///         ``"f16"`` (computed in f32 either way: about 40% less DiT activation memory, within 3e-4
 ///         relative error on the tracks, any device), or ``"auto"`` (f32 unless
 ///         ``max_memory`` needs f16).
 ///

@@ -56,7 +56,7 @@ struct Params {
 @group(0) @binding(0) var<storage, read> q: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
 @group(0) @binding(1) var<storage, read> k: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
 @group(0) @binding(2) var<storage, read> v: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<u32>; // f32 bits or packed f16 (attention_load.wgsl)
 @group(0) @binding(4) var<uniform> p: Params;
 @group(0) @binding(5) var<storage, read_write> stats: array<vec4<f32>>;
 
@@ -141,16 +141,7 @@ fn store(gq: u32, rowbase: u32, c: u32, o: vec4<f32>, inv: f32, fp: f32) {
     if (gq >= p.nq) {
         return;
     }
-    for (var j = 0u; j < 4u; j++) {
-        if (c + j < p.dv) {
-            let i = rowbase + c + j;
-            if (SPLIT == SPLIT_LATER) {
-                out[i] = o[j] * inv + out[i] * fp;
-            } else {
-                out[i] = o[j] * inv;
-            }
-        }
-    }
+    store_out4(rowbase, c, p.dv, o, inv, fp);
 }
 
 // SPLIT: factors of this piece's output (fo) and of the earlier pieces' (fp) for rows

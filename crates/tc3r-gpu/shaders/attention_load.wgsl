@@ -1,13 +1,16 @@
 
-// ---- attention_load.wgsl: how the attention kernels read q, k and v (appended to both
-// families' files, which bind them as array<vec4<u32>>). ----
+// ---- attention_load.wgsl: how the attention kernels read q, k and v and store the output
+// (appended to both families' files, which bind q, k, v as array<vec4<u32>> and the output
+// as array<u32>). ----
 // Each of q, k, v is f32 (one element per word) or an activation stored as f16 (Q_F16, K_F16,
 // V_F16: packed pairs, element 2i in the low half of word i), widened exactly to f32 here, so
-// every later step computes in f32 whatever the storage.
+// every later step computes in f32 whatever the storage. The output is f32, or f16 (OUT_F16,
+// dv even: stored in pairs, rounded by half.wgsl's pack_f16x2).
 
 override Q_F16: bool = false;
 override K_F16: bool = false;
 override V_F16: bool = false;
+override OUT_F16: bool = false;
 
 // Elements 4j .. 4j + 3 from the packed f16 word vector that holds them (index j / 2).
 fn unpack_h4(w: vec4<u32>, j: u32) -> vec4<f32> {
@@ -60,4 +63,36 @@ fn v1(i: u32) -> f32 {
         return unpack_h1(v[i >> 3u], i);
     }
     return bitcast<f32>(v[i >> 2u][i & 3u]);
+}
+
+// Output columns c .. c + 3 (c a multiple of 4) of the row at element `rowbase`, those below
+// dv: o * inv, plus (SPLIT_LATER) the earlier key pieces' result times fp, as
+// `o * inv + out * fp` in f32 whatever the storage.
+fn store_out4(rowbase: u32, c: u32, dv: u32, o: vec4<f32>, inv: f32, fp: f32) {
+    if (OUT_F16) {
+        for (var t = 0u; t < 4u; t += 2u) {
+            if (c + t < dv) {
+                let w = (rowbase + c + t) >> 1u;
+                var lo = o[t] * inv;
+                var hi = o[t + 1u] * inv;
+                if (SPLIT == SPLIT_LATER) {
+                    let prev = unpack2x16float(out[w]);
+                    lo = o[t] * inv + prev.x * fp;
+                    hi = o[t + 1u] * inv + prev.y * fp;
+                }
+                out[w] = pack_f16x2(lo, hi);
+            }
+        }
+        return;
+    }
+    for (var t = 0u; t < 4u; t++) {
+        if (c + t < dv) {
+            let i = rowbase + c + t;
+            if (SPLIT == SPLIT_LATER) {
+                out[i] = bitcast<u32>(o[t] * inv + bitcast<f32>(out[i]) * fp);
+            } else {
+                out[i] = bitcast<u32>(o[t] * inv);
+            }
+        }
+    }
 }

@@ -24,7 +24,9 @@
 //
 // Bounds: every global index is in range. Rows past nq and keys past nk load as 0 through the
 // guards of at_q / at_k / at_v (their indices are formed only inside the guards); keys past nk
-// get P = 0 explicitly; outputs past nq or dv are not stored. Workgroup indices are below the
+// get P = 0 explicitly; outputs past nq or dv are not stored. An f16 operand or output
+// (attention_load.wgsl) is read or written at word i / 2 (vector j / 2) of an element index
+// in range, so within its packed buffer. Workgroup indices are below the
 // array lengths by construction (tr, tc < 8, row < 32, key < 32, column / 4 < 32).
 //
 // Split keys (SPLIT, as attention.wgsl): the piece's row maxima and sums are merged with the
@@ -58,7 +60,7 @@ struct Params {
 @group(0) @binding(0) var<storage, read> q: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
 @group(0) @binding(1) var<storage, read> k: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
 @group(0) @binding(2) var<storage, read> v: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<u32>; // f32 bits or packed f16 (attention_load.wgsl)
 @group(0) @binding(4) var<uniform> p: Params;
 @group(0) @binding(5) var<storage, read_write> stats: array<vec4<f32>>;
 
@@ -303,18 +305,7 @@ fn attention_tiled(@builtin(local_invocation_index) tid: u32, @builtin(workgroup
             let fp = at_fp[r];
             let rowbase = ((bi * nq + gq) * H + hi) * dv;
             for (var j = 0u; j < 4u; j++) {
-                let c = cc + tc * 4u + 32u * j;
-                let ov = o[i * 4u + j];
-                for (var t = 0u; t < 4u; t++) {
-                    if (c + t < dv) {
-                        let oi = rowbase + c + t;
-                        if (SPLIT == SPLIT_LATER) {
-                            out[oi] = ov[t] * fo + out[oi] * fp;
-                        } else {
-                            out[oi] = ov[t] * fo;
-                        }
-                    }
-                }
+                store_out4(rowbase, cc + tc * 4u + 32u * j, dv, o[i * 4u + j], fo, fp);
             }
         }
     }

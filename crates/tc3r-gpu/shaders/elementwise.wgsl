@@ -6,6 +6,10 @@ override WG: u32 = 256u;
 // unary: UNARY_GELU (tanh), UNARY_SILU, UNARY_SIGMOID; binary: BINARY_ADD, BINARY_MUL
 // (constants generated from tc3r-gpu's gpu::codes, appended to every shader).
 override OP: u32 = UNARY_GELU;
+// Activation storage of binary's b (in1) and gated_residual's y (in2): f32, or f16 (packed
+// pairs, element 2i in the low half of word i), widened exactly; the output is f32.
+override IN1_F16: bool = false;
+override IN2_F16: bool = false;
 
 struct Params {
     n: u32,      // output elements
@@ -19,8 +23,8 @@ struct Params {
 }
 
 @group(0) @binding(0) var<storage, read> in0: array<f32>;
-@group(0) @binding(1) var<storage, read> in1: array<f32>;
-@group(0) @binding(2) var<storage, read> in2: array<f32>;
+@group(0) @binding(1) var<storage, read> in1: array<u32>; // f32 bits or packed f16
+@group(0) @binding(2) var<storage, read> in2: array<u32>; // f32 bits or packed f16
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
 @group(0) @binding(4) var<uniform> p: Params;
 
@@ -34,6 +38,20 @@ fn gelu(x: f32) -> f32 {
 
 fn sigmoid(x: f32) -> f32 {
     return 1.0 / (1.0 + exp(-x));
+}
+
+fn ld1(i: u32) -> f32 {
+    if (IN1_F16) {
+        return unpack2x16float(in1[i >> 1u])[i & 1u];
+    }
+    return bitcast<f32>(in1[i]);
+}
+
+fn ld2(i: u32) -> f32 {
+    if (IN2_F16) {
+        return unpack2x16float(in2[i >> 1u])[i & 1u];
+    }
+    return bitcast<f32>(in2[i]);
 }
 
 fn index(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
@@ -65,9 +83,9 @@ fn binary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
         return;
     }
     if (OP == BINARY_ADD) {
-        out[i] = in0[i] + in1[i];
+        out[i] = in0[i] + ld1(i);
     } else {
-        out[i] = in0[i] * in1[i];
+        out[i] = in0[i] * ld1(i);
     }
 }
 
@@ -79,7 +97,7 @@ fn modulate(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
         return;
     }
     let c = i % p.d;
-    out[i] = in0[i] * (1.0 + in2[c]) + in1[c];
+    out[i] = in0[i] * (1.0 + ld2(c)) + ld1(c);
 }
 
 // out = x + gate[c] * y; in0 = x, in1 = gate, in2 = y.
@@ -89,7 +107,7 @@ fn gated_residual(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     if (i >= p.n) {
         return;
     }
-    out[i] = in0[i] + in1[i % p.d] * in2[i];
+    out[i] = in0[i] + ld1(i % p.d) * ld2(i);
 }
 
 // out[i] = cos(t f_i), out[i + half] = sin(t f_i), f_i = 10000^(-i / half).

@@ -11,9 +11,10 @@
 //!   DiT's token stream ops take them: [`Backend::linear_as`] (its `x`, and the output dtype
 //!   it is asked for), [`Backend::layer_norm_as`] and [`Backend::layer_norm_modulate_as`]
 //!   (input and output), [`Backend::rms_norm`] and [`Backend::rope3d`] (output = input dtype),
-//!   [`Backend::attention`] (each of q, k, v; the output is f32) and [`Backend::slice`] (an
-//!   f16 tensor whose copied runs have even lengths and starts). Every other op takes f32. An
-//!   f16 output needs an even last axis;
+//!   [`Backend::attention_as`] (each of q, k, v, and the output), [`Backend::binary`] (its
+//!   `b`) and [`Backend::gated_residual`] (its `y`; both output f32), and [`Backend::slice`]
+//!   and [`Backend::concat`] (f16 tensors whose copied runs have even lengths and starts).
+//!   Every other op takes f32. An f16 output needs an even last axis;
 //! - every op validates shapes and dtypes and returns [`crate::Error`] naming the op and shapes;
 //! - ops are recorded, not executed one by one: a GPU backend encodes dispatches until
 //!   [`Backend::flush`] or a download, so a stage is one submission.
@@ -264,7 +265,8 @@ pub trait Backend {
     ) -> Result<Self::Tensor>;
     /// `x * (1 + scale) + shift`, `shift`/`scale` [D] broadcast over rows of `x` [.., D].
     fn modulate(&self, x: &Self::Tensor, shift: &Self::Tensor, scale: &Self::Tensor) -> Result<Self::Tensor>;
-    /// Gated residual `x + gate * y`, `gate` [D] broadcast over rows; `x`, `y` same shape [.., D].
+    /// Gated residual `x + gate * y`, `gate` [D] broadcast over rows; `x`, `y` same shape [.., D]
+    /// (`y` f32 or f16; the output f32).
     fn gated_residual(&self, x: &Self::Tensor, gate: &Self::Tensor, y: &Self::Tensor) -> Result<Self::Tensor>;
 
     fn unary(&self, x: &Self::Tensor, op: Unary) -> Result<Self::Tensor>;
@@ -281,8 +283,19 @@ pub trait Backend {
 
     /// Attention `softmax(q k^T * scale) v` per batch and head, computed flash-style (no
     /// Nq x Nk buffer). `q` [B, Nq, H, d], `k` [B, Nk, H, d], `v` [B, Nk, H, dv] -> [B, Nq, H, dv]
-    /// (each input f32 or f16, the output f32).
-    fn attention(&self, q: &Self::Tensor, k: &Self::Tensor, v: &Self::Tensor, scale: f32) -> Result<Self::Tensor>;
+    /// (each input f32 or f16, the output f32; see [`Backend::attention_as`]).
+    fn attention(&self, q: &Self::Tensor, k: &Self::Tensor, v: &Self::Tensor, scale: f32) -> Result<Self::Tensor> {
+        self.attention_as(q, k, v, scale, DType::F32)
+    }
+    /// [`Backend::attention`] with the output stored as `out`: f32, or f16 (dv even).
+    fn attention_as(
+        &self,
+        q: &Self::Tensor,
+        k: &Self::Tensor,
+        v: &Self::Tensor,
+        scale: f32,
+        out: DType,
+    ) -> Result<Self::Tensor>;
 
     /// Patchify for a Conv3d with kernel = stride = (1, 2, 2): `x` [C, F, h, w] (h, w even) ->
     /// [F * h/2 * w/2, C * 4], tokens ordered (frame, row, col), features ordered (c, ph, pw)

@@ -439,7 +439,7 @@ impl Backend for CpuBackend {
     fn gated_residual(&self, x: &CpuTensor, gate: &CpuTensor, y: &CpuTensor) -> Result<CpuTensor> {
         const OP: &str = "gated_residual";
         need_f32(OP, x)?;
-        need_f32(OP, y)?;
+        need_act(OP, y)?;
         let (_, d) = rows_of(OP, x)?;
         if x.shape != y.shape {
             return shape_err(OP, format!("x {:?} and y {:?} differ", x.shape, y.shape));
@@ -471,7 +471,7 @@ impl Backend for CpuBackend {
     fn binary(&self, a: &CpuTensor, b: &CpuTensor, op: Binary) -> Result<CpuTensor> {
         const OP: &str = "binary";
         need_f32(OP, a)?;
-        need_f32(OP, b)?;
+        need_act(OP, b)?;
         if a.shape != b.shape {
             return shape_err(OP, format!("{op:?} of {:?} and {:?}: shapes differ", a.shape, b.shape));
         }
@@ -541,7 +541,14 @@ impl Backend for CpuBackend {
         self.make_as(OP, &x.shape, out, x.dtype)
     }
 
-    fn attention(&self, q: &CpuTensor, k: &CpuTensor, v: &CpuTensor, scale: f32) -> Result<CpuTensor> {
+    fn attention_as(
+        &self,
+        q: &CpuTensor,
+        k: &CpuTensor,
+        v: &CpuTensor,
+        scale: f32,
+        out_dtype: DType,
+    ) -> Result<CpuTensor> {
         const OP: &str = "attention";
         for (name, t) in [("q", q), ("k", k), ("v", v)] {
             need_act(OP, t)?;
@@ -588,7 +595,7 @@ impl Backend for CpuBackend {
                 }
             }
         }
-        Ok(self.make(&[b, nq, h, dv], out))
+        self.make_as(OP, &[b, nq, h, dv], out, out_dtype)
     }
 
     fn patchify(&self, x: &CpuTensor, frames: usize, h: usize, w: usize) -> Result<CpuTensor> {
@@ -844,7 +851,17 @@ impl Backend for CpuBackend {
             return shape_err(OP, format!("shapes {shapes:?} do not agree outside axis {axis}"));
         }
         for p in parts {
-            need_f32(OP, p)?;
+            need_act(OP, p)?;
+            if p.dtype != first.dtype {
+                return Err(Error::DType {
+                    op: OP,
+                    dtype: p.dtype,
+                    detail: format!("parts of one concat share a dtype; the first is {:?}", first.dtype),
+                });
+            }
+            if p.dtype == DType::F16 && !f16_slice_ok(&p.shape, axis, 0, p.shape[axis]) {
+                return shape_err(OP, format!("f16 parts {shapes:?} are copied in pairs: their last axis, and their extents along axis {axis}, must be even"));
+            }
         }
         let outer: usize = first.shape[..axis].iter().product();
         let inner: usize = first.shape[axis + 1..].iter().product();
@@ -857,7 +874,9 @@ impl Backend for CpuBackend {
         }
         let mut shape = first.shape.clone();
         shape[axis] = parts.iter().map(|p| p.shape[axis]).sum();
-        Ok(self.make(&shape, out))
+        let mut t = self.make(&shape, out);
+        t.dtype = first.dtype;
+        Ok(t)
     }
 
     fn timestep_embedding(&self, t: f32, dim: usize) -> Result<CpuTensor> {

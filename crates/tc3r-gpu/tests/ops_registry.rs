@@ -126,7 +126,8 @@ struct Case {
     /// conv2d: the weight (input 1) comes from `upload_conv2d_weight` (laid out once for its
     /// stride, blocked for 3x3 stride 1 on the GPU) instead of `upload_raw`.
     prepared: bool,
-    /// The output dtype asked of linear_as, layer_norm_as and layer_norm_modulate_as.
+    /// The output dtype asked of linear_as, layer_norm_as, layer_norm_modulate_as and
+    /// attention_as.
     out: DType,
 }
 
@@ -154,7 +155,12 @@ fn f16_act(mut c: Case, act: &[usize], out: DType) -> Case {
         c.inputs[i].dtype = DType::F16;
     }
     c.out = out;
-    let stored = out == DType::F16 || (matches!(c.op, Op::RmsNorm | Op::Rope { .. }) && act.contains(&0));
+    // An f16 output is rounded once (copies and residual adds of f16 inputs are not).
+    let rounds = !matches!(
+        c.op,
+        Op::Slice { .. } | Op::Concat { .. } | Op::Binary(_) | Op::GatedResidual
+    );
+    let stored = rounds && (out == DType::F16 || (matches!(c.op, Op::RmsNorm | Op::Rope { .. }) && act.contains(&0)));
     if stored {
         c.tol = c.tol.max(F16_STORE_TOL);
     }
@@ -165,8 +171,8 @@ fn f16_act(mut c: Case, act: &[usize], out: DType) -> Case {
 /// The dtype the op must return for `c`.
 fn expected_out(c: &Case) -> DType {
     match c.op {
-        Op::Linear { .. } | Op::LayerNorm { .. } | Op::LayerNormModulate => c.out,
-        Op::RmsNorm | Op::Rope { .. } | Op::Slice { .. } => c.inputs[0].dtype,
+        Op::Linear { .. } | Op::LayerNorm { .. } | Op::LayerNormModulate | Op::Attention { .. } => c.out,
+        Op::RmsNorm | Op::Rope { .. } | Op::Slice { .. } | Op::Concat { .. } => c.inputs[0].dtype,
         Op::LoraMerge { .. } => c.inputs[0].dtype,
         _ => DType::F32,
     }
@@ -214,7 +220,7 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
         Op::Binary(b) => be.binary(&t[0], &t[1], *b)?,
         Op::ChannelMean => be.channel_mean(&t[0])?,
         Op::Rope { theta } => be.rope3d(&t[0], &t[1], *theta)?,
-        Op::Attention { scale } => be.attention(&t[0], &t[1], &t[2], *scale)?,
+        Op::Attention { scale } => be.attention_as(&t[0], &t[1], &t[2], *scale, c.out)?,
         Op::Patchify { frames, h, w } => be.patchify(&t[0], *frames, *h, *w)?,
         Op::Unpatchify { frames, hp, wp } => be.unpatchify(&t[0], *frames, *hp, *wp)?,
         Op::Conv2d { bias, stride, pad } => {
@@ -564,14 +570,46 @@ fn f16_activation_cases() -> Vec<Case> {
         f16_act(case(Op::RmsNorm, vec![inp(&[6, 34]), inp(&[34])], 1e-4), &[0], F16),
         f16_act(rope(23, 3, 128), &[0], F16),
         f16_act(rope(9, 2, 24), &[0], F16),
-        // attention: self (q, k, v f16), cross (q f16, k/v f32); d % 4 == 0 and not
+        // attention: self (q, k, v f16), cross (q f16, k/v f32); d % 4 == 0 and not; f16 out
         f16_act(attn(1, 70, 90, 2, 128, 128), &[0, 1, 2], F32),
         f16_act(attn(1, 37, 45, 3, 22, 22), &[0, 1, 2], F32),
         f16_act(attn(2, 17, 9, 1, 16, 16), &[0], F32),
         f16_act(attn(1, 20, 64, 2, 32, 40), &[1, 2], F32),
-        // slice: rows, and an even range of the (even) last axis
+        f16_act(attn(1, 70, 90, 2, 128, 128), &[0, 1, 2], F16),
+        f16_act(attn(1, 37, 45, 3, 22, 22), &[0], F16),
+        f16_act(attn(1, 20, 40, 1, 32, 200), &[0, 1, 2], F16),
+        // the residual adds: b / y stored as f16, the output f32
+        f16_act(
+            case(Op::Binary(Binary::Add), vec![inp(&[3, 2001]), inp(&[3, 2001])], 1e-6),
+            &[1],
+            F32,
+        ),
+        f16_act(
+            case(
+                Op::GatedResidual,
+                vec![inp(&[37, 48]), inp(&[48]), inp(&[37, 48])],
+                1e-5,
+            ),
+            &[2],
+            F32,
+        ),
+        // slice: rows, and an even range of the (even) last axis; concat likewise
         f16_act(slice(&[40, 96], 0, 7, 31), &[0], F16),
         f16_act(slice(&[6, 5, 20], 2, 4, 18), &[0], F16),
+        f16_act(
+            case(
+                Op::Concat { axis: 0 },
+                vec![inp(&[7, 48]), inp(&[9, 48]), inp(&[2, 48])],
+                1e-6,
+            ),
+            &[0, 1, 2],
+            F16,
+        ),
+        f16_act(
+            case(Op::Concat { axis: 1 }, vec![inp(&[5, 20]), inp(&[5, 6])], 1e-6),
+            &[0, 1],
+            F16,
+        ),
     ]
 }
 
@@ -1077,6 +1115,35 @@ fn split_cases() -> Vec<(Case, bool)> {
         (f16_act(rope(200, 2, 24), &[0], F16), true),
         (f16_act(attn(1, 100, 260, 2, 16, 16), &[0, 1, 2], F32), false),
         (f16_act(attn(1, 300, 20, 1, 8, 8), &[0], F32), true),
+        (f16_act(attn(1, 100, 260, 2, 16, 16), &[0, 1, 2], F16), false),
+        (
+            f16_act(
+                case(
+                    Op::GatedResidual,
+                    vec![inp(&[300, 38]), inp(&[38]), inp(&[300, 38])],
+                    1e-5,
+                ),
+                &[2],
+                F32,
+            ),
+            true,
+        ),
+        (
+            f16_act(
+                case(Op::Binary(Binary::Add), vec![inp(&[3, 2002]), inp(&[3, 2002])], 1e-6),
+                &[1],
+                F32,
+            ),
+            true,
+        ),
+        (
+            f16_act(
+                case(Op::Concat { axis: 0 }, vec![inp(&[80, 100]), inp(&[70, 100])], 1e-6),
+                &[0, 1],
+                F16,
+            ),
+            true,
+        ),
         (f16_act(slice(&[80, 100], 0, 5, 60), &[0], F16), true),
         (
             case(Op::Concat { axis: 1 }, vec![inp(&[20, 50]), inp(&[20, 70])], 1e-6),

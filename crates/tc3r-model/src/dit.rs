@@ -102,18 +102,19 @@ impl std::str::FromStr for WeightsMode {
     }
 }
 
-/// How the DiT stores its transient token activations: the norm outputs, q, k, v and the
-/// FFN's input and hidden chunks. The residual stream, the attention and projection outputs
-/// and everything outside the blocks stay f32, and every op computes in f32 either way.
+/// How the DiT stores its transient token activations: everything in the blocks but the
+/// residual stream (the norm outputs, q, k, v, the attention and projection outputs, the FFN's
+/// chunks and output). The residual stream and everything outside the blocks stay f32, and
+/// every op computes in f32 either way.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub enum Activations {
     /// Everything f32 (the reference's numbers, to the last bit the device gives).
     #[default]
     F32,
     /// Stored as f16, rounded once per tensor to nearest even: the self-attention's peak of
-    /// five token tensors [n, dim] becomes one f32 and three f16 plus the f32 attention
-    /// output, 3.5 f32-equivalents instead of 5. Needs no f16 feature of the device (the
-    /// kernels pack and unpack the halves themselves). An f16 value overflows past 65504.
+    /// five token tensors [n, dim] (the stream, q, k, v and the attention output) becomes one
+    /// f32 and four f16, 3 f32-equivalents instead of 5. Needs no f16 feature of the device
+    /// (the kernels pack and unpack the halves themselves). An f16 value overflows past 65504.
     F16,
 }
 
@@ -576,8 +577,7 @@ impl<B: Backend> Dit<B> {
         let (d, heads, hd) = (self.cfg.dim, self.cfg.num_heads, self.cfg.head_dim);
         let eps = self.cfg.eps as f32;
         let scale = 1.0 / (hd as f32).sqrt();
-        // The transient activations' dtype (the stream x and the attention and projection
-        // outputs stay f32).
+        // The transient activations' dtype (the stream x stays f32).
         let st = self.activations.dtype();
         // Self-attention: q and k go linear -> RMS norm -> RoPE, each step dropping its input.
         let y = be.layer_norm_modulate_as(&x, &b.modv[0], &b.modv[1], eps, st)?;
@@ -591,9 +591,9 @@ impl<B: Backend> Dit<B> {
         let k = qk(&b.k, &b.norm_k)?;
         let v = b.v.run_as(be, &y, Act::None, st)?.reshape(&[1, n, heads, hd])?;
         drop(y);
-        let a = be.attention(&q, &k, &v, scale)?.reshape(&[n, d])?;
+        let a = be.attention_as(&q, &k, &v, scale, st)?.reshape(&[n, d])?;
         drop((q, k, v));
-        let o = b.o.run(be, &a, Act::None)?;
+        let o = b.o.run_as(be, &a, Act::None, st)?;
         drop(a);
         let x2 = be.gated_residual(&x, &b.modv[2], &o)?;
         drop((x, o));
@@ -603,9 +603,9 @@ impl<B: Backend> Dit<B> {
         drop(y);
         let q = be.rms_norm(&ql, &b.cnorm_q, eps)?.reshape(&[1, n, heads, hd])?;
         drop(ql);
-        let a = be.attention(&q, &b.ck, &b.cv, scale)?.reshape(&[n, d])?;
+        let a = be.attention_as(&q, &b.ck, &b.cv, scale, st)?.reshape(&[n, d])?;
         drop(q);
-        let c = b.co.run(be, &a, Act::None)?;
+        let c = b.co.run_as(be, &a, Act::None, st)?;
         drop(a);
         let x3 = be.binary(&x2, &c, Binary::Add)?;
         drop((x2, c));
@@ -616,13 +616,13 @@ impl<B: Backend> Dit<B> {
     }
 
     /// `ffn2(gelu(ffn0(y)))` over chunks of `rows` rows of `y` (consumed), concatenated; the
-    /// hidden chunks stored as `st`, the output f32.
+    /// hidden chunks and the output stored as `st`.
     fn ffn(be: &B, b: &Block<B>, y: B::Tensor, rows: usize, st: DType) -> Result<B::Tensor> {
         let n = y.shape()[0];
         if rows >= n {
             let hid = b.ffn0.run_as(be, &y, Act::Gelu, st)?;
             drop(y);
-            return b.ffn2.run(be, &hid, Act::None);
+            return b.ffn2.run_as(be, &hid, Act::None, st);
         }
         let mut parts = Vec::with_capacity(n.div_ceil(rows));
         let mut s = 0;
@@ -631,7 +631,7 @@ impl<B: Backend> Dit<B> {
             let yc = be.slice(&y, 0, s, e)?;
             let hid = b.ffn0.run_as(be, &yc, Act::Gelu, st)?;
             drop(yc);
-            parts.push(b.ffn2.run(be, &hid, Act::None)?);
+            parts.push(b.ffn2.run_as(be, &hid, Act::None, st)?);
             s = e;
         }
         drop(y);
@@ -696,13 +696,13 @@ pub fn plan_forward(
         }
         let v = t.alloc_as(nd, st);
         t.free(y);
-        let a = t.alloc(nd);
+        let a = t.alloc_as(nd, st);
         let qkv = [1, n, cfg.num_heads, cfg.head_dim];
         t.attention_scratch(&qkv, &qkv, &qkv, [st, st], max_binding);
         t.free(qk[0]);
         t.free(qk[1]);
         t.free(v);
-        let o = t.alloc(nd);
+        let o = t.alloc_as(nd, st);
         t.free(a);
         let x2 = t.alloc(nd);
         t.free(x);
@@ -713,9 +713,9 @@ pub fn plan_forward(
         t.free(y);
         let q = t.alloc_as(nd, st);
         t.free(ql);
-        let a = t.alloc(nd);
+        let a = t.alloc_as(nd, st);
         t.free(q);
-        let cc = t.alloc(nd);
+        let cc = t.alloc_as(nd, st);
         t.free(a);
         let x3 = t.alloc(nd);
         t.free(x2);
@@ -725,7 +725,7 @@ pub fn plan_forward(
         let f = if rows >= n {
             let hid = t.alloc_as(n * cfg.ffn_dim, st);
             t.free(y);
-            let f = t.alloc(nd);
+            let f = t.alloc_as(nd, st);
             t.free(hid);
             f
         } else {
@@ -736,12 +736,12 @@ pub fn plan_forward(
                 let yc = t.alloc_as((e - s) * d, st);
                 let hid = t.alloc_as((e - s) * cfg.ffn_dim, st);
                 t.free(yc);
-                parts.push(t.alloc((e - s) * d));
+                parts.push(t.alloc_as((e - s) * d, st));
                 t.free(hid);
                 s = e;
             }
             t.free(y);
-            let f = t.alloc(nd);
+            let f = t.alloc_as(nd, st);
             for p in parts {
                 t.free(p);
             }

@@ -312,18 +312,19 @@ fn tiny_every_stage_f16_precision() {
 }
 
 /// The stated bounds of f16 activation storage on the golden stages (both measures, as
-/// [`check`]): the outputs within 1e-4, the intermediate stages within 2e-3. Each stored tensor
+/// [`check`]): the outputs within 3e-4, the intermediate stages within 3e-3. Each stored tensor
 /// is rounded once to f16 (2^-11 relative) and the residual stream stays f32, so the errors do
-/// not compound like f16 operands do: measured at most 1.7e-5 (tracks), 3.4e-5 (visibility)
-/// and 3.4e-4 (delta_decoded) on lavapipe, on both kernel families and the CPU reference.
+/// not compound like f16 operands do: measured at most 4.5e-5 (tracks; NMSE 1.6e-8),
+/// 9.3e-5 (visibility) and 8.8e-4 (delta_decoded) on lavapipe, on both kernel families
+/// and the CPU reference.
 fn f16_activation_tol(stage: &str) -> f32 {
     match stage {
-        "track_map" | "visibility" | "query_tracks" => 1e-4,
-        _ => 2e-3,
+        "track_map" | "visibility" | "query_tracks" => 3e-4,
+        _ => 3e-3,
     }
 }
 
-/// f16 activation storage (the DiT's norm outputs, q, k, v and FFN chunks as f16, computed in
+/// f16 activation storage (the DiT blocks' activations but the residual stream as f16, computed in
 /// f32) through every golden stage, f32 and bf16 models, within [`f16_activation_tol`]: on this
 /// device's own kernels, on the GPU family, and on the CPU reference (which rounds the same
 /// tensors the same way).

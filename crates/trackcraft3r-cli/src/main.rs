@@ -190,8 +190,8 @@ pub(crate) enum ActivationsArg {
     Auto,
     /// Every activation f32 (exact).
     F32,
-    /// The DiT's norm outputs, q, k, v and FFN chunks stored as f16 (computed in f32): about
-    /// 30% less DiT memory, about 1e-3 relative error.
+    /// Every DiT block activation but the residual stream stored as f16 (computed in f32): about
+    /// 40% less DiT activation memory, tracks within 3e-4.
     F16,
 }
 
@@ -236,8 +236,8 @@ pub(crate) struct ModelArgs {
     /// on GPUs that have f16 shaders, f32 on CPU devices (also TRACKCRAFT3R_PRECISION).
     #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
     precision: PrecisionArg,
-    /// How the DiT stores its norm outputs, q, k, v and FFN chunks: f32, f16 (computed in f32
-    /// either way; about 30% less DiT memory, about 1e-3 relative error, any device), or auto:
+    /// How the DiT blocks store their activations (all but the residual stream): f32, f16 (computed in f32
+    /// either way; about 40% less DiT activation memory, tracks within 3e-4, any device), or auto:
     /// f32 unless --max-memory needs f16.
     #[arg(long, value_enum, default_value_t = ActivationsArg::Auto)]
     activations: ActivationsArg,

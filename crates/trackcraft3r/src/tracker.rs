@@ -168,8 +168,8 @@ impl TrackerBuilder {
         self
     }
     /// How the DiT stores its transient activations: [`Activations::F32`] (exact) or
-    /// [`Activations::F16`] (the norm outputs, q, k, v and FFN chunks as f16, computed in f32:
-    /// about 30% less DiT memory, about 1e-3 relative error, on any device). Default: chosen by
+    /// [`Activations::F16`] (every block activation but the residual stream as f16, computed in f32:
+    /// about 40% less DiT activation memory, tracks within 3e-4, on any device). Default: chosen by
     /// [`TrackerBuilder::memory_budget`] (f32 without one).
     pub fn activations(mut self, a: Activations) -> Self {
         self.activations = Some(a);

@@ -334,7 +334,7 @@ fn a_memory_budget_chooses_streamed_weights_only_when_needed() {
         abs_err(&t.visibility, &expected("visibility")),
     );
     assert!(
-        tr <= 1e-4 && vis <= 1e-4,
+        tr <= 3e-4 && vis <= 3e-4,
         "f16 activations: tracks {tr:e}, visibility {vis:e}"
     );
     // Asked for explicitly, without a budget.

@@ -109,10 +109,10 @@ def load(
     at the config's resolution) needs streamed; a model nothing fits raises before loading.
     ``precision``: operands of the GPU kernels' matrix products, convolutions and attention:
     ``"f16"`` (about 1e-3 relative error; needs f16 shaders), ``"f32"``, or ``"auto"`` (f16 on
-    GPUs with f16 shaders, f32 on CPU devices). ``activations``: how the DiT stores its norm
-    outputs, q, k, v and FFN chunks: ``"f16"`` (computed in f32: about 30% less DiT memory,
-    about 1e-4 relative error on the tracks, any device), ``"f32"``, or ``"auto"``: f32
-    unless ``max_memory`` needs f16.
+    GPUs with f16 shaders, f32 on CPU devices). ``activations``: how the DiT blocks store their
+    activations (all but the residual stream): ``"f16"`` (computed in f32: about 40% less DiT
+    activation memory, tracks within 3e-4, any device), ``"f32"``, or ``"auto"``: f32 unless
+    ``max_memory`` needs f16.
 
     Raises:
         FileNotFoundError: a file does not exist.

@@ -733,8 +733,8 @@ impl Backend for GpuBackend {
         ops::rope::Rope3d::run(self, x, pos, theta)
     }
 
-    fn attention(&self, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32) -> Result<GpuTensor> {
-        ops::attention::Attention::run(self, q, k, v, scale)
+    fn attention_as(&self, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32, out: DType) -> Result<GpuTensor> {
+        ops::attention::Attention::run(self, q, k, v, scale, out)
     }
 
     fn patchify(&self, x: &GpuTensor, frames: usize, h: usize, w: usize) -> Result<GpuTensor> {

@@ -123,16 +123,16 @@ shader!(
 );
 shader!(
     ATTENTION,
-    "attention.wgsl" + "attention_entry.wgsl" + "attention_load.wgsl"
+    "attention.wgsl" + "attention_entry.wgsl" + "attention_load.wgsl" + "half.wgsl"
 );
 // Attention for devices with subgroups of exactly 8 (see `shaders/attention_subgroup.wgsl`).
 shader!(
     ATTENTION_SUBGROUP,
-    "attention.wgsl" + "attention_subgroup.wgsl" + "attention_load.wgsl"
+    "attention.wgsl" + "attention_subgroup.wgsl" + "attention_load.wgsl" + "half.wgsl"
 );
 // Attention of the GPU kernel family: workgroups of 64, tiles in workgroup memory (see
 // `shaders/attention_tiled.wgsl`).
-shader!(trusted ATTENTION_TILED, "attention_tiled.wgsl" + "attention_load.wgsl");
+shader!(trusted ATTENTION_TILED, "attention_tiled.wgsl" + "attention_load.wgsl" + "half.wgsl");
 shader!(NORM, "norm.wgsl" + "half.wgsl");
 shader!(ELEMENTWISE, "elementwise.wgsl");
 shader!(CHANNEL, "channel.wgsl");

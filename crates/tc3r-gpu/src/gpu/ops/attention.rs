@@ -6,9 +6,9 @@
 //! `shaders/attention_tiled.wgsl` (workgroups of 64, q/k/v tiles loaded together into
 //! workgroup memory, any subgroup size). Both take the same bindings, uniform and split modes,
 //! and read each of q, k, v as f32 or as an activation stored as f16
-//! (`shaders/attention_load.wgsl`); the output is f32.
+//! (`shaders/attention_load.wgsl`), and store the output as f32 or f16.
 
-use super::{is_f16, shape_err, u, uniform, want_act};
+use super::{is_f16, shape_err, u, uniform, want_act, want_out};
 use crate::gpu::codes::SplitMode;
 use crate::gpu::pipeline::{Bind, Shader, ATTENTION, ATTENTION_SUBGROUP, ATTENTION_TILED};
 use crate::gpu::split::{self, Win};
@@ -44,7 +44,14 @@ uniform!(
 pub(crate) struct Attention;
 
 impl Attention {
-    pub(crate) fn run(be: &GpuBackend, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32) -> Result<GpuTensor> {
+    pub(crate) fn run(
+        be: &GpuBackend,
+        q: &GpuTensor,
+        k: &GpuTensor,
+        v: &GpuTensor,
+        scale: f32,
+        out_dtype: DType,
+    ) -> Result<GpuTensor> {
         const OP: &str = "attention";
         want_act(OP, "q", q)?;
         want_act(OP, "k", k)?;
@@ -67,7 +74,8 @@ impl Attention {
         if nk == 0 {
             return shape_err(OP, format!("k {:?} has no keys", k.shape));
         }
-        let out = be.alloc(OP, &[b, nq, h, dv], DType::F32)?;
+        want_out(OP, out_dtype, &[b, nq, h, dv])?;
+        let out = be.alloc(OP, &[b, nq, h, dv], out_dtype)?;
         // Vector loads along d / dv where rows are whole vec4s.
         let consts = [
             ("D4", d.is_multiple_of(4) as u32 as f64),
@@ -75,6 +83,7 @@ impl Attention {
             ("Q_F16", is_f16(q.dtype)),
             ("K_F16", is_f16(k.dtype)),
             ("V_F16", is_f16(v.dtype)),
+            ("OUT_F16", is_f16(out_dtype)),
         ];
         let (shader, entry, bq): (Shader, &'static str, usize) = if be.kernel_family() == KernelFamily::Gpu {
             let shader = if be.precision() == Precision::F16 {
@@ -112,7 +121,7 @@ impl Attention {
             (h * d * q.dtype.size()) as u64,
             (h * d * k.dtype.size()) as u64,
             (h * dv * v.dtype.size()) as u64,
-            (h * dv * 4) as u64,
+            (h * dv * out_dtype.size()) as u64,
             (h * 16) as u64,
         );
         let kv = [k.dtype, v.dtype];

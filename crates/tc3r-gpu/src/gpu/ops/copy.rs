@@ -177,20 +177,12 @@ impl StridedCopy<'_> {
                 ),
             );
         }
-        let mut words = x.shape.clone();
-        words[last] /= 2;
         let (ws, we) = if axis == last {
             (start / 2, end / 2)
         } else {
             (start, end)
         };
-        let view = GpuTensor {
-            buffer: x.buffer.clone(),
-            shape: words,
-            dtype: DType::F32,
-            conv3x3_blocked: false,
-        };
-        let out = Self::slice(be, &view, axis, ws, we)?;
+        let out = Self::slice(be, &Self::word_view(x), axis, ws, we)?;
         let mut shape = x.shape.clone();
         shape[axis] = end - start;
         Ok(GpuTensor {
@@ -201,6 +193,56 @@ impl StridedCopy<'_> {
         })
     }
 
+    /// f16 activations concatenated as words (see [`Self::slice_f16`]): every part f16, with
+    /// an even last axis and, when concatenating along it, even extents.
+    fn concat_f16(be: &GpuBackend, parts: &[&GpuTensor], axis: usize) -> Result<GpuTensor> {
+        const OP: &str = "concat";
+        let shapes: Vec<&[usize]> = parts.iter().map(|p| p.shape()).collect();
+        let mut views = Vec::with_capacity(parts.len());
+        for p in parts {
+            check_u32(OP, p)?;
+            if p.dtype != DType::F16 {
+                return Err(Error::DType {
+                    op: OP,
+                    dtype: p.dtype,
+                    detail: "parts of one concat share a dtype; the first is F16".into(),
+                });
+            }
+            if axis >= p.shape.len() || !crate::backend::f16_slice_ok(&p.shape, axis, 0, p.shape[axis]) {
+                return shape_err(
+                    OP,
+                    format!("f16 parts {shapes:?} are copied in pairs: their last axis, and their extents along axis {axis}, must be even"),
+                );
+            }
+            views.push(Self::word_view(p));
+        }
+        let refs: Vec<&GpuTensor> = views.iter().collect();
+        let out = Self::concat(be, &refs, axis)?;
+        let mut shape = out.shape.clone();
+        let last = shape.len() - 1;
+        shape[last] *= 2;
+        Ok(GpuTensor {
+            buffer: out.buffer,
+            shape,
+            dtype: DType::F16,
+            conv3x3_blocked: false,
+        })
+    }
+
+    /// An f16 tensor (even last axis) viewed as 32-bit elements: pairs along the last axis.
+    fn word_view(x: &GpuTensor) -> GpuTensor {
+        let mut words = x.shape.clone();
+        if let Some(l) = words.last_mut() {
+            *l /= 2;
+        }
+        GpuTensor {
+            buffer: x.buffer.clone(),
+            shape: words,
+            dtype: DType::F32,
+            conv3x3_blocked: false,
+        }
+    }
+
     pub(crate) fn concat(be: &GpuBackend, parts: &[&GpuTensor], axis: usize) -> Result<GpuTensor> {
         const OP: &str = "concat";
         let Some(first) = parts.first() else {
@@ -209,6 +251,9 @@ impl StridedCopy<'_> {
         let shapes: Vec<&[usize]> = parts.iter().map(|p| p.shape()).collect();
         if axis >= first.shape.len() {
             return shape_err(OP, format!("axis {axis} out of range for parts {shapes:?}"));
+        }
+        if first.dtype == DType::F16 {
+            return Self::concat_f16(be, parts, axis);
         }
         for p in parts {
             want_f32(OP, "part", p)?;

@@ -1,8 +1,10 @@
 //! `shaders/elementwise.wgsl`: unary, binary, modulate, gated residual, timestep embedding.
+//! Binary's `b` and the gated residual's `y` may be activations stored as f16; every output is
+//! f32.
 
 use std::sync::Arc;
 
-use super::{grid1d, rows_of, shape_err, u, uniform, want_f32, want_vec, WG1D};
+use super::{grid1d, is_f16, rows_of, shape_err, u, uniform, want_act, want_f32, want_vec, WG1D};
 use crate::gpu::codes::{BinaryCode, UnaryCode};
 use crate::gpu::pipeline::{Bind, Kernel, ELEMENTWISE};
 use crate::gpu::split::{self, Win};
@@ -30,12 +32,25 @@ uniform!(
 pub(crate) struct Elementwise;
 
 impl Elementwise {
-    /// The kernel of `entry`, with its `OP` code if it takes one.
-    fn kernel(be: &GpuBackend, entry: &'static str, code: Option<f64>) -> Result<Arc<Kernel>> {
-        match code {
-            Some(c) => be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64), ("OP", c)]),
-            None => be.kernel(ELEMENTWISE, entry, BINDS, &[("WG", WG1D as f64)]),
+    /// The kernel of `entry`, with its `OP` code if it takes one and the f16 flag of the
+    /// input it reads as an activation (binary: `IN1_F16`, gated_residual: `IN2_F16`).
+    fn kernel(
+        be: &GpuBackend,
+        entry: &'static str,
+        code: Option<f64>,
+        inputs: [Option<&GpuTensor>; 3],
+    ) -> Result<Arc<Kernel>> {
+        let mut c = vec![("WG", WG1D as f64)];
+        if let Some(code) = code {
+            c.push(("OP", code));
         }
+        let dt = |i: usize| inputs[i].map_or(DType::F32, |t| t.dtype);
+        match entry {
+            "binary" => c.push(("IN1_F16", is_f16(dt(1)))),
+            "gated_residual" => c.push(("IN2_F16", is_f16(dt(2)))),
+            _ => {}
+        }
+        be.kernel(ELEMENTWISE, entry, BINDS, &c)
     }
 
     fn params(n: usize, d: usize, t: f32) -> ElementwiseParams {
@@ -58,7 +73,7 @@ impl Elementwise {
         params: ElementwiseParams,
         threads: usize,
     ) -> Result<()> {
-        let k = Self::kernel(be, entry, code)?;
+        let k = Self::kernel(be, entry, code, inputs)?;
         be.dispatch(
             op,
             &k,
@@ -84,23 +99,26 @@ impl Elementwise {
     ) -> Result<()> {
         let n = out.numel();
         let rows = n / d.max(1);
-        let rb = (d * 4) as u64;
-        let Some(pieces) = split::row_chunks(be, op, &out.shape, rows, &[rb])? else {
+        // Row bytes of each row-wise input (f32 or f16) and of the output.
+        let rb = |t: &GpuTensor| (d * t.dtype.size()) as u64;
+        let mut row_bytes = vec![rb(out)];
+        row_bytes.extend((0..3).filter(|&i| rowwise[i]).filter_map(|i| inputs[i].map(rb)));
+        let Some(pieces) = split::row_chunks(be, op, &out.shape, rows, &row_bytes)? else {
             return Self::launch(be, op, entry, code, inputs, out, Self::params(n, d, 0.0), n);
         };
-        let k = Self::kernel(be, entry, code)?;
+        let k = Self::kernel(be, entry, code, inputs)?;
         for (s, e) in pieces {
             let w = |i: usize| {
                 inputs[i].map(|t| {
                     if rowwise[i] {
-                        Win::rows(t, s, e, rb)
+                        Win::rows(t, s, e, rb(t))
                     } else {
                         Win::whole(t)
                     }
                 })
             };
             let m = (e - s) * d;
-            let bufs = [w(0), w(1), w(2), Some(Win::rows(out, s, e, rb))];
+            let bufs = [w(0), w(1), w(2), Some(Win::rows(out, s, e, rb(out)))];
             be.dispatch_win(op, &k, &bufs, &Self::params(m, d, 0.0), grid1d(m, WG1D))?;
         }
         Ok(())
@@ -118,7 +136,7 @@ impl Elementwise {
     pub(crate) fn binary(be: &GpuBackend, a: &GpuTensor, b: &GpuTensor, op: Binary) -> Result<GpuTensor> {
         const OP: &str = "binary";
         want_f32(OP, "a", a)?;
-        want_f32(OP, "b", b)?;
+        want_act(OP, "b", b)?;
         if a.shape != b.shape {
             return shape_err(
                 OP,
@@ -154,7 +172,7 @@ impl Elementwise {
     pub(crate) fn gated_residual(be: &GpuBackend, x: &GpuTensor, gate: &GpuTensor, y: &GpuTensor) -> Result<GpuTensor> {
         const OP: &str = "gated_residual";
         want_f32(OP, "x", x)?;
-        want_f32(OP, "y", y)?;
+        want_act(OP, "y", y)?;
         if x.shape != y.shape {
             return shape_err(
                 OP,

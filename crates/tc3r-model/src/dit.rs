@@ -477,7 +477,8 @@ impl<B: Backend> Dit<B> {
     /// and returns the track half of the output, [out_dim, T, h, w].
     ///
     /// Memory: each intermediate is dropped after its last use, so a block holds at most five
-    /// token tensors [n, dim] at once (self-attention: the stream, q, k, v and its output), and
+    /// token tensors [n, dim] at once (self-attention: the stream, q, k, v and its output; all
+    /// but the stream in f16 with [`Activations::F16`]), and
     /// the FFN runs in row chunks of [`ffn_chunk_rows`] so its hidden state [n, ffn_dim] is
     /// never whole. [`plan_forward`] replays the allocations.
     pub fn forward(&self, be: &B, geo: &B::Tensor, trace: Option<&mut DitTrace<B::Tensor>>) -> Result<B::Tensor> {

@@ -243,6 +243,23 @@ fn small_weights(args: &Args) -> Result<(Weights, HostTensor<'static>, tc3r_trac
     Ok((w, null, clip))
 }
 
+/// Print a side-by-side measurement's table and write it as `<out>/<stem>.md` and, with the
+/// machine, the runs and the command, `<out>/<stem>.json`.
+fn write_side_by_side(args: &Args, stem: &str, machine: &Value, runs: &[Value], md: &str) -> Result<()> {
+    print!("{md}");
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let report = json!({"machine": machine, "runs": runs, "table": md,
+                        "command": std::env::args().collect::<Vec<_>>().join(" ")});
+    let js = serde_json::to_string_pretty(&report)?;
+    tc3r_io::atomic_write(&args.out.join(format!("{stem}.json")), |f| {
+        std::io::Write::write_all(f, js.as_bytes())
+    })?;
+    tc3r_io::atomic_write(&args.out.join(format!("{stem}.md")), |f| {
+        std::io::Write::write_all(f, md.as_bytes())
+    })?;
+    Ok(())
+}
+
 /// `--activations-cost`: the small model's run with f32 and f16 DiT activations side by side,
 /// on one load.
 fn activations_cost(be: &GpuBackend, args: &Args, machine: &Value) -> Result<()> {
@@ -298,18 +315,7 @@ fn activations_cost(be: &GpuBackend, args: &Args, machine: &Value) -> Result<()>
         mean("f16", "dit") / mean("f32", "dit"),
         mean("f16", "total") / mean("f32", "total")
     );
-    print!("{md}");
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let report = json!({"machine": machine, "runs": runs, "table": md,
-                        "command": std::env::args().collect::<Vec<_>>().join(" ")});
-    let js = serde_json::to_string_pretty(&report)?;
-    tc3r_io::atomic_write(&args.out.join("activations.json"), |f| {
-        std::io::Write::write_all(f, js.as_bytes())
-    })?;
-    tc3r_io::atomic_write(&args.out.join("activations.md"), |f| {
-        std::io::Write::write_all(f, md.as_bytes())
-    })?;
-    Ok(())
+    write_side_by_side(args, "activations", machine, runs, &md)
 }
 
 /// `--streaming`: the small model's run with resident and streamed DiT weights side by side.
@@ -359,18 +365,7 @@ fn streaming_cost(be: &GpuBackend, args: &Args, machine: &Value) -> Result<()> {
         sum("streamed", "dit") / sum("resident", "dit"),
         sum("streamed", "total") / sum("resident", "total")
     );
-    print!("{md}");
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let report = json!({"machine": machine, "runs": runs, "table": md,
-                        "command": std::env::args().collect::<Vec<_>>().join(" ")});
-    let js = serde_json::to_string_pretty(&report)?;
-    tc3r_io::atomic_write(&args.out.join("streaming.json"), |f| {
-        std::io::Write::write_all(f, js.as_bytes())
-    })?;
-    tc3r_io::atomic_write(&args.out.join("streaming.md"), |f| {
-        std::io::Write::write_all(f, md.as_bytes())
-    })?;
-    Ok(())
+    write_side_by_side(args, "streaming", machine, &runs, &md)
 }
 
 /// `--profile`: the small model's per-kernel time split.

@@ -70,6 +70,13 @@ for name, sd in [("contig.pth", {"w": t}), ("strided.pth", OrderedDict(w=t.t(), 
     b = io.BytesIO()
     torch.save(sd, b)
     put("pth", name, b.getvalue())
+# the legacy (pre-zip) format, and a one-tensor OrderedDict (a single SETITEM)
+b = io.BytesIO()
+torch.save(OrderedDict(w=t.t(), h=torch.ones(3, dtype=torch.float16)), b, _use_new_zipfile_serialization=False)
+put("pth", "legacy.pth", b.getvalue())
+b = io.BytesIO()
+torch.save(OrderedDict(w=t), b)
+put("pth", "one_entry.pth", b.getvalue())
 
 # safetensors
 put("safetensors", "null_context.safetensors", rd(os.path.join(G, "tiny", "null_context.safetensors")))

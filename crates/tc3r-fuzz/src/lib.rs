@@ -10,8 +10,8 @@
 use std::io::Cursor;
 use std::path::Path;
 
-use tc3r_io::pickle;
 use tc3r_model::checkpoint::Config;
+use tc3r_pickle as pickle;
 use tc3r_weights::{DType, Index, PthFile, TensorFile, TensorSource};
 
 /// A target: its name (the corpus folder and the cargo-fuzz binary) and its body.

@@ -1,6 +1,5 @@
 //! Array and media I/O: NPY/NPZ (with a restricted unpickler for object arrays), images, EXR, PLY, previews.
 //!
-//! - [`pickle`]: a restricted unpickler producing a [`pickle::Value`] tree; it never executes code.
 //! - [`npy`]: NPY read/write ([`npy::Array`], [`npy::ArrayData`]), object arrays of bytes.
 //! - [`npz`]: NPZ read (stored and deflated entries) and atomic write.
 //! - [`image`]: decode JPEG/PNG to RGB u8, encode PNG.
@@ -17,7 +16,6 @@ pub mod exr;
 pub mod image;
 pub mod npy;
 pub mod npz;
-pub mod pickle;
 pub mod ply;
 pub mod preview;
 
@@ -25,7 +23,6 @@ use std::path::{Path, PathBuf};
 
 pub use npy::{read_npy, write_npy, Array, ArrayData, DType};
 pub use npz::{read_npz, write_npz, NpzCompression, NpzReader};
-pub use pickle::{PickleError, Value};
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]
@@ -61,7 +58,7 @@ pub enum IoError {
     #[error("object array: {0}")]
     BadObjectArray(String),
     #[error("object array pickle refused: {0}")]
-    Pickle(#[from] PickleError),
+    Pickle(#[from] tc3r_pickle::PickleError),
     #[error("shape {shape:?} holds {expected} elements but the data has {got}")]
     ShapeMismatch {
         shape: Vec<usize>,

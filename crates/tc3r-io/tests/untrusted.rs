@@ -4,7 +4,7 @@
 use std::io::{Cursor, Write};
 use std::path::Path;
 
-use tc3r_io::{IoError, NpzReader, PickleError};
+use tc3r_io::{IoError, NpzReader};
 
 /// A pickle that memoizes a `len`-byte string once and lists it `refs` times.
 fn memo_bomb(len: usize, refs: usize) -> Vec<u8> {
@@ -17,18 +17,6 @@ fn memo_bomb(len: usize, refs: usize) -> Vec<u8> {
     }
     p.extend_from_slice(b"l.");
     p
-}
-
-/// Finding 4: a str copy cost one budget unit whatever its length (1 MiB x 65,000 = 64 GB).
-#[test]
-fn pickle_memo_bomb_of_long_strings_is_refused() {
-    let p = memo_bomb(1 << 20, 65_000);
-    let e = tc3r_io::pickle::parse(&p, &[]).unwrap_err();
-    assert!(matches!(e, PickleError::Malformed { .. }), "{e}");
-    assert!(e.to_string().contains("memo bomb"), "{e}");
-    // the same sharing at a small size is fine
-    let v = tc3r_io::pickle::parse(&memo_bomb(16, 100), &[]).unwrap();
-    assert_eq!(v.as_seq().unwrap().len(), 100);
 }
 
 /// Finding 4 through the NPZ reader: a 1.4 KB deflated object array.
@@ -50,29 +38,6 @@ fn npz_object_array_memo_bomb_is_refused() {
     assert!(bytes.len() < 8 << 10, "{} bytes", bytes.len());
     let e = NpzReader::new(Cursor::new(bytes)).unwrap().read("jpegs").unwrap_err();
     assert!(e.to_string().contains("memo bomb"), "{e}");
-}
-
-/// Finding 4's cousin: a memoized long key set in many dicts must not be copied per dict.
-#[test]
-fn pickle_long_key_in_many_dicts_is_not_copied() {
-    let mut p = b"\x80\x02X".to_vec();
-    p.extend_from_slice(&((1u32 << 20).to_le_bytes()));
-    p.extend(std::iter::repeat_n(b'k', 1 << 20));
-    p.extend_from_slice(b"q\x000(");
-    for _ in 0..20_000 {
-        p.extend_from_slice(b"}h\x00Ns"); // {key: None}
-    }
-    p.extend_from_slice(b"l.");
-    // 20,000 dicts sharing one 1 MiB key: parsing is cheap, copying out is a memo bomb
-    let e = tc3r_io::pickle::parse(&p, &[]).unwrap_err();
-    assert!(e.to_string().contains("memo bomb"), "{e}");
-    // equal keys still replace, across distinct nodes and memo references
-    let p = b"\x80\x02}(X\x01\x00\x00\x00aK\x01X\x01\x00\x00\x00aK\x02K\x01K\x03\x88K\x04u.";
-    let v = tc3r_io::pickle::parse(p, &[]).unwrap();
-    let d = v.as_dict().unwrap();
-    assert_eq!(d.len(), 2, "{v}");
-    assert_eq!(d[0].1.as_int(), Some(2));
-    assert_eq!(d[1].1.as_int(), Some(4), "True == 1 replaces: {v}");
 }
 
 /// Patch the 32-bit sizes of a stored zip's first entry (local header and central directory).

@@ -1,6 +1,6 @@
 //! Torch `.pth` (zip + pickle) state dicts: memory-mapped, tensors read in place.
 //!
-//! The pickle is parsed by the restricted unpickler of `tc3r_io::pickle` with only these
+//! The pickle is parsed by the restricted unpickler of `tc3r_pickle` with only these
 //! globals allowed: `collections.OrderedDict`, `torch._utils._rebuild_tensor_v2` and
 //! `torch.{BFloat16,Half,Float}Storage`. Anything else fails, naming the global.
 //!
@@ -15,7 +15,7 @@ use std::collections::BTreeMap;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
-use tc3r_io::pickle::{self, PickleError, Value};
+use tc3r_pickle::{self as pickle, PickleError, Value};
 
 use crate::dtype::DType;
 use crate::error::{fmt_shape, Result, WeightsError};
@@ -159,16 +159,84 @@ impl TensorSource for PthFile {
 
 type Parsed = (Index, BTreeMap<String, PthTensor>);
 
+/// The first bytes of a legacy (pre-zip) `torch.save` file: `PROTO 2`, then the magic
+/// number 0x1950a86a20f9469cfc6c as a 10-byte `LONG1`.
+const LEGACY_MAGIC: &[u8] = b"\x80\x02\x8a\x0a\x6c\xfc\x9c\x46\xf9\x20\x6a\xa8\x50\x19";
+/// The protocol version of the legacy format.
+const LEGACY_PROTOCOL: i64 = 1001;
+
 fn parse_pth(b: &[u8], path: &Path) -> Result<Parsed> {
+    if b.starts_with(LEGACY_MAGIC) {
+        parse_legacy(b, path)
+    } else {
+        parse_zip(b, path)
+    }
+}
+
+fn pickle_err(path: &Path) -> impl Fn(String) -> WeightsError + '_ {
+    move |reason| WeightsError::Pickle {
+        path: path.to_path_buf(),
+        reason,
+    }
+}
+
+/// The pickle `what` at the start of `bytes`, parsed with the torch allow list: its value
+/// and its length.
+fn parse_state_pickle(bytes: &[u8], what: &str, path: &Path) -> Result<(Value, usize)> {
+    let perr = pickle_err(path);
+    pickle::parse_prefix(bytes, PTH_ALLOWED_GLOBALS).map_err(|e| match e {
+        PickleError::ForbiddenGlobal { module, name, .. } => perr(format!(
+            "{what} references the global `{module}.{name}`, which a plain tensor state dict does not need; refusing to load it"
+        )),
+        other => perr(format!("{what}: {other}")),
+    })
+}
+
+/// Index the tensors of a state-dict pickle `root`; `storage(tensor, key)` gives the byte
+/// range of a storage in the file.
+fn index_state_dict(
+    root: &Value,
+    what: &str,
+    path: &Path,
+    storage: &dyn Fn(&str, &str) -> Result<Range<usize>>,
+) -> Result<Parsed> {
+    let perr = pickle_err(path);
+    let items = state_dict_items(root).ok_or_else(|| {
+        perr(format!(
+            "{what} is not a dict of tensors (top level is a {})",
+            root.kind()
+        ))
+    })?;
+    let mut index = Index::new(path.display().to_string());
+    let mut tensors = BTreeMap::new();
+    for (k, v) in items {
+        let name = k
+            .as_str()
+            .ok_or_else(|| perr(format!("state-dict key {k} is not a string")))?
+            .to_string();
+        let t = rebuild_tensor(v, &name, storage, &perr)?;
+        index.insert(name.clone(), t.dtype, t.shape.clone());
+        tensors.insert(name, t);
+    }
+    Ok((index, tensors))
+}
+
+/// The zip format of `torch.save` (PyTorch 1.6 and later): `<archive>/data.pkl` and one
+/// stored entry `<archive>/data/<key>` per storage.
+fn parse_zip(b: &[u8], path: &Path) -> Result<Parsed> {
     let zerr = |reason: String| WeightsError::Zip {
         path: path.to_path_buf(),
         reason,
     };
-    let perr = |reason: String| WeightsError::Pickle {
-        path: path.to_path_buf(),
-        reason,
-    };
-    let zip = ZipIndex::parse(b).map_err(zerr)?;
+    let zip = ZipIndex::parse(b).map_err(|reason| {
+        if b.starts_with(b"\x80") {
+            zerr(format!(
+                "{reason}; it is a pickle, but neither torch.save format: load it in Python and save the state dict again with torch.save(state_dict, path)"
+            ))
+        } else {
+            zerr(reason)
+        }
+    })?;
     let pkl = zip
         .entries
         .values()
@@ -191,30 +259,116 @@ fn parse_pth(b: &[u8], path: &Path) -> Result<Parsed> {
             )));
         }
     }
-    let root = pickle::parse(&b[pkl.data.clone()], PTH_ALLOWED_GLOBALS).map_err(|e| match e {
-        PickleError::ForbiddenGlobal { module, name, .. } => perr(format!(
-            "data.pkl references the global `{module}.{name}`, which a plain tensor state dict does not need; refusing to load it"
-        )),
-        other => perr(format!("data.pkl: {other}")),
-    })?;
-    let items = state_dict_items(&root).ok_or_else(|| {
-        perr(format!(
-            "data.pkl is not a dict of tensors (top level is a {})",
-            root.kind()
-        ))
-    })?;
-    let mut index = Index::new(path.display().to_string());
-    let mut tensors = BTreeMap::new();
-    for (k, v) in items {
-        let name = k
-            .as_str()
-            .ok_or_else(|| perr(format!("state-dict key {k} is not a string")))?
-            .to_string();
-        let t = rebuild_tensor(v, &name, &archive, &zip, &perr)?;
-        index.insert(name.clone(), t.dtype, t.shape.clone());
-        tensors.insert(name, t);
+    let (root, _) = parse_state_pickle(&b[pkl.data.clone()], "data.pkl", path)?;
+    let perr = pickle_err(path);
+    let storage = |name: &str, key: &str| -> Result<Range<usize>> {
+        let entry_name = format!("{archive}data/{key}");
+        let entry = zip
+            .entries
+            .get(&entry_name)
+            .ok_or_else(|| perr(format!("tensor `{name}`: storage entry `{entry_name}` is missing")))?;
+        if entry.method != 0 {
+            return Err(perr(format!(
+                "tensor `{name}`: storage entry `{entry_name}` is compressed (method {})",
+                entry.method
+            )));
+        }
+        Ok(entry.data.clone())
+    };
+    index_state_dict(&root, "data.pkl", path, &storage)
+}
+
+/// The legacy format of `torch.save` (before PyTorch 1.6, or
+/// `_use_new_zipfile_serialization=False`): five pickles in a row (magic number, protocol
+/// version, system info, the state dict, the list of storage keys), then each storage in
+/// that list's order as a little-endian i64 element count followed by its bytes.
+fn parse_legacy(b: &[u8], path: &Path) -> Result<Parsed> {
+    let perr = pickle_err(path);
+    let mut at = 0usize;
+    let mut next = |what: &str| -> Result<Value> {
+        let (v, n) = parse_state_pickle(&b[at..], what, path)?;
+        at += n;
+        Ok(v)
+    };
+    next("the magic number")?;
+    let version = next("the protocol version")?;
+    if version.as_int() != Some(LEGACY_PROTOCOL) {
+        return Err(perr(format!(
+            "legacy torch.save protocol version {version} is not supported (only {LEGACY_PROTOCOL})"
+        )));
     }
-    Ok((index, tensors))
+    let info = next("the system info")?;
+    if info.get("little_endian").and_then(Value::as_bool) != Some(true) {
+        return Err(perr(
+            "the file was written on a big-endian machine (little-endian only)".into(),
+        ));
+    }
+    let root = next("the state dict")?;
+    let keys = next("the storage key list")?;
+    let keys = keys
+        .as_seq()
+        .ok_or_else(|| perr(format!("the storage key list is a {}, not a list", keys.kind())))?;
+    // Each storage's element size, from the tensors that use it.
+    let mut sizes: BTreeMap<&str, usize> = BTreeMap::new();
+    for (_, v) in state_dict_items(&root).unwrap_or(&[]) {
+        if let Some((key, dtype)) = storage_of(v) {
+            sizes.insert(key, dtype.size());
+        }
+    }
+    let mut ranges: BTreeMap<String, Range<usize>> = BTreeMap::new();
+    for k in keys {
+        let key = k
+            .as_str()
+            .ok_or_else(|| perr(format!("storage key {k} is not a string")))?;
+        let es = *sizes
+            .get(key)
+            .ok_or_else(|| perr(format!("storage `{key}` is listed but no tensor uses it")))?;
+        let truncated = || {
+            perr(format!(
+                "storage `{key}` reaches past the end of the file; the file may be truncated"
+            ))
+        };
+        let start = at.checked_add(8).filter(|&s| s <= b.len()).ok_or_else(truncated)?;
+        let numel = u64::from_le_bytes(b[at..start].try_into().expect("8 bytes"));
+        let end = usize::try_from(numel)
+            .ok()
+            .and_then(|n| n.checked_mul(es))
+            .and_then(|len| start.checked_add(len))
+            .filter(|&e| e <= b.len())
+            .ok_or_else(truncated)?;
+        if ranges.insert(key.to_string(), start..end).is_some() {
+            return Err(perr(format!("storage `{key}` is listed twice")));
+        }
+        at = end;
+    }
+    let storage = |name: &str, key: &str| -> Result<Range<usize>> {
+        ranges.get(key).cloned().ok_or_else(|| {
+            perr(format!(
+                "tensor `{name}`: storage `{key}` is not in the file's storage list"
+            ))
+        })
+    };
+    index_state_dict(&root, "the state dict", path, &storage)
+}
+
+/// The storage key and dtype a `_rebuild_tensor_v2` value refers to (to size the legacy
+/// format's storages; [`rebuild_tensor`] validates the whole call).
+fn storage_of(v: &Value) -> Option<(&str, DType)> {
+    let Value::Reduce { args, .. } = v else { return None };
+    let Value::PersId(pid) = args.as_seq()?.first()? else {
+        return None;
+    };
+    let pid = pid.as_seq()?;
+    Some((pid.get(2)?.as_str()?, storage_dtype(pid.get(1)?)?))
+}
+
+fn storage_dtype(v: &Value) -> Option<DType> {
+    match v.as_global()? {
+        ("torch", "BFloat16Storage") => Some(DType::BF16),
+        ("torch", "HalfStorage") => Some(DType::F16),
+        ("torch", "FloatStorage") => Some(DType::F32),
+        _ => None,
+    }
 }
 
 /// The (key, value) pairs of a dict, an `OrderedDict(...)` reduce, or either with a BUILD state.
@@ -241,8 +395,7 @@ fn to_usizes(v: &Value) -> Option<Vec<usize>> {
 fn rebuild_tensor(
     v: &Value,
     name: &str,
-    archive: &str,
-    zip: &ZipIndex,
+    storage: &dyn Fn(&str, &str) -> Result<Range<usize>>,
     perr: &dyn Fn(String) -> WeightsError,
 ) -> Result<PthTensor> {
     let bad = |what: &str| perr(format!("tensor `{name}`: {what} (found {v})"));
@@ -263,12 +416,10 @@ fn rebuild_tensor(
     if pid.len() < 5 || pid[0].as_str() != Some("storage") {
         return Err(bad("persistent id is not ('storage', type, key, location, numel)"));
     }
-    let dtype = match pid[1].as_global() {
-        Some(("torch", "BFloat16Storage")) => DType::BF16,
-        Some(("torch", "HalfStorage")) => DType::F16,
-        Some(("torch", "FloatStorage")) => DType::F32,
-        _ => return Err(bad("unsupported storage type")),
-    };
+    let dtype = storage_dtype(&pid[1]).ok_or_else(|| bad("unsupported storage type"))?;
+    if pid.get(5).is_some_and(|m| *m != Value::None) {
+        return Err(bad("a storage view (legacy view metadata) is not supported"));
+    }
     let key = pid[2].as_str().ok_or_else(|| bad("storage key is not a string"))?;
     let storage_numel = pid[4]
         .as_int()
@@ -283,22 +434,12 @@ fn rebuild_tensor(
     if stride.len() != shape.len() {
         return Err(bad("size and stride differ in length"));
     }
-    let entry_name = format!("{archive}data/{key}");
-    let entry = zip
-        .entries
-        .get(&entry_name)
-        .ok_or_else(|| perr(format!("tensor `{name}`: storage entry `{entry_name}` is missing")))?;
-    if entry.method != 0 {
-        return Err(perr(format!(
-            "tensor `{name}`: storage entry `{entry_name}` is compressed (method {})",
-            entry.method
-        )));
-    }
+    let range = storage(name, key)?;
     let es = dtype.size();
-    let have = entry.data.len();
+    let have = range.len();
     if storage_numel.checked_mul(es).is_none_or(|n| n > have) {
         return Err(perr(format!(
-            "tensor `{name}`: storage `{entry_name}` holds {have} bytes, too few for {storage_numel} {dtype} elements; the file may be truncated"
+            "tensor `{name}`: storage `{key}` holds {have} bytes, too few for {storage_numel} {dtype} elements; the file may be truncated"
         )));
     }
     let too_big = || {
@@ -328,12 +469,12 @@ fn rebuild_tensor(
     }
     if numel > storage_numel {
         return Err(perr(format!(
-            "tensor `{name}`: size {} holds {numel} elements, more than its storage `{entry_name}` of {storage_numel} (overlapping stride-0 views are not supported)",
+            "tensor `{name}`: size {} holds {numel} elements, more than its storage `{key}` of {storage_numel} (overlapping stride-0 views are not supported)",
             fmt_shape(&shape)
         )));
     }
     Ok(PthTensor {
-        storage: entry.data.clone(),
+        storage: range,
         dtype,
         shape,
         offset,

@@ -122,7 +122,6 @@ fn unknown_global_is_refused() {
 }
 
 #[test]
-#[ignore = "tc3r_io::pickle refuses SETITEM(S) on a collections.OrderedDict() reduce (reported to its owner)"]
 fn ordered_dict_top_level() {
     // torch.save(model.state_dict()) pickles an OrderedDict: GLOBAL, EMPTY_TUPLE, REDUCE, SETITEMS
     let data = bf16_bytes(&[1.0, 2.0]);
@@ -223,5 +222,48 @@ fn zip64_archive_reads_the_same() {
     assert_eq!(a.index().tensors, b.index().tensors);
     for k in a.names() {
         assert_eq!(a.tensor(k).unwrap().bytes, b.tensor(k).unwrap().bytes, "{k}");
+    }
+}
+
+fn data(rel: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data")).join(rel)
+}
+
+/// `torch.save` of a one-tensor OrderedDict (one SETITEM), as torch writes it.
+#[test]
+fn one_entry_ordered_dict_from_torch_save() {
+    let f = PthFile::open(data("one_entry.pth")).unwrap();
+    assert_eq!(f.index().len(), 1);
+    assert_eq!(f.tensor("w").unwrap().to_f32_vec().unwrap(), vec![1.0, 2.0]);
+}
+
+/// The legacy (pre-zip) `torch.save` format: five pickles, then the storages.
+#[test]
+fn legacy_format_loads() {
+    let f = PthFile::open(data("legacy.pth")).unwrap();
+    assert_eq!(f.names().collect::<Vec<_>>(), vec!["h", "v", "w"]);
+    let w = f.tensor("w").unwrap();
+    assert_eq!((w.dtype, w.shape.clone()), (DType::BF16, vec![2]));
+    assert!(matches!(w.bytes, std::borrow::Cow::Borrowed(_)), "read in place");
+    assert_eq!(w.to_f32_vec().unwrap(), vec![1.0, 2.0]);
+    // arange(6).reshape(2, 3).t(): a non-contiguous view, copied out row-major
+    let v = f.tensor("v").unwrap();
+    assert_eq!((v.dtype, v.shape.clone()), (DType::F32, vec![3, 2]));
+    assert_eq!(v.to_f32_vec().unwrap(), vec![0.0, 3.0, 1.0, 4.0, 2.0, 5.0]);
+    let h = f.tensor("h").unwrap();
+    assert_eq!(h.dtype, DType::F16);
+    assert_eq!(h.to_f32_vec().unwrap(), vec![0.5, -1.0, 3.0, 4.0]);
+}
+
+/// A legacy file cut anywhere is a typed error naming the file, never a panic.
+#[test]
+fn legacy_format_truncated_is_an_error() {
+    let bytes = std::fs::read(data("legacy.pth")).unwrap();
+    for cut in [20, 100, 300, bytes.len() - 30, bytes.len() - 1] {
+        let p = tmp(&format!("legacy_cut_{cut}.pth"));
+        std::fs::write(&p, &bytes[..cut]).unwrap();
+        let e = PthFile::open(&p).unwrap_err();
+        assert!(matches!(e, WeightsError::Pickle { .. }), "cut {cut}: {e}");
+        assert!(e.to_string().contains(&format!("legacy_cut_{cut}.pth")), "{e}");
     }
 }

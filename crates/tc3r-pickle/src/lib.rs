@@ -51,7 +51,7 @@
 //!
 //! # Example: a torch `.pth` reader
 //! ```
-//! use tc3r_io::pickle::{parse, Value};
+//! use tc3r_pickle::{parse, Value};
 //! // ("a", 1) pickled with protocol 2
 //! let bytes = b"\x80\x02X\x01\x00\x00\x00aK\x01\x86q\x00.";
 //! let v = parse(bytes, &[]).unwrap();
@@ -270,6 +270,13 @@ pub enum PickleError {
 ///
 /// Bytes after `STOP` are ignored (like Python's `pickle.load`).
 pub fn parse(bytes: &[u8], allowed_globals: &[(&str, &str)]) -> Result<Value, PickleError> {
+    Ok(parse_prefix(bytes, allowed_globals)?.0)
+}
+
+/// [`parse`] for a pickle followed by other data (several pickles in a row, as the legacy
+/// `torch.save` format writes them): the value and the number of bytes up to and including
+/// its `STOP`.
+pub fn parse_prefix(bytes: &[u8], allowed_globals: &[(&str, &str)]) -> Result<(Value, usize), PickleError> {
     Parser::new(bytes, allowed_globals).run()
 }
 
@@ -599,7 +606,7 @@ impl<'a> Parser<'a> {
         Ok(())
     }
 
-    fn run(mut self) -> Result<Value, PickleError> {
+    fn run(mut self) -> Result<(Value, usize), PickleError> {
         loop {
             self.op_at = self.pos;
             let op = self.u8("expected an opcode (no STOP)")?;
@@ -622,10 +629,11 @@ impl<'a> Parser<'a> {
                 }
                 b'.' => {
                     let root = self.pop()?;
+                    // metered by the pickle's own length (not by data that follows it)
                     let mut budget = MATERIALIZE_BYTES_PER_INPUT_BYTE
-                        .saturating_mul(self.data.len())
+                        .saturating_mul(self.pos)
                         .max(MATERIALIZE_MIN_BYTES);
-                    return self.materialize(root, 0, &mut budget);
+                    return Ok((self.materialize(root, 0, &mut budget)?, self.pos));
                 }
                 b'(' => self.marks.push(self.stack.len()),
                 b'0' => {

@@ -12,7 +12,7 @@ use tc3r_gpu::gpu::GpuBackend;
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::Weights;
 use tc3r_model::model::{resident_weight_bytes, weight_bytes};
-use tc3r_model::{Activations, HostTensor, TrackModel, WeightsMode};
+use tc3r_model::{Activations, LoadOptions, TrackModel, WeightsMode};
 use tc3r_track::pipeline::{
     memory_estimate_for, vae_frame_batch, vae_frame_batch_for, MemoryEstimate, RunOptions, VAE_WORKING_SET_BUDGET,
 };
@@ -20,6 +20,7 @@ use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model, PreprocessConfi
 use tc3r_track::{auto_stride, interleaved_runs, track_video};
 use tc3r_track::{Clip, Settings};
 use tc3r_weights::DType;
+use tc3r_weights::RawTensor;
 
 pub fn plan_json(e: &MemoryEstimate) -> Value {
     json!({"weights_bytes": e.weights, "dit_activation_bytes": e.dit, "vae_activation_bytes": e.vae,
@@ -97,7 +98,7 @@ pub fn run_case(
     be: &GpuBackend,
     name: &str,
     w: &Weights,
-    null: &HostTensor<'_>,
+    null: &RawTensor<'_>,
     clip: &Clip,
     mode: WeightsMode,
 ) -> Result<Value> {
@@ -111,7 +112,7 @@ pub fn run_case_acts(
     be: &GpuBackend,
     name: &str,
     w: &Weights,
-    null: &HostTensor<'_>,
+    null: &RawTensor<'_>,
     clip: &Clip,
     mode: WeightsMode,
     acts: &[Activations],
@@ -121,8 +122,9 @@ pub fn run_case_acts(
     let live0 = be.memory().0;
     be.reset_peak_memory();
     let t = Instant::now();
-    let mut model = TrackModel::from_weights_with_progress(be, w, null, mode, &|_, _| {})
-        .with_context(|| format!("{name}: loading"))?;
+    let mut model = TrackModel::from_weights_with(be, w, &LoadOptions::new(null, mode), &|_, _| {})
+        .with_context(|| format!("{name}: loading"))?
+        .0;
     be.sync()?;
     let load = secs_since(t);
     let load_peak = be.memory().1 - live0;
@@ -152,7 +154,7 @@ fn run_loaded(
     name: &str,
     model: &TrackModel<GpuBackend>,
     w: &Weights,
-    null: &HostTensor<'_>,
+    null: &RawTensor<'_>,
     clip: &Clip,
     mem: [u64; 3],
     load: f64,
@@ -245,7 +247,7 @@ pub fn scaling(
     be: &GpuBackend,
     w: &Weights,
     settings: &Settings,
-    null: &HostTensor<'_>,
+    null: &RawTensor<'_>,
     lens: &[usize],
 ) -> Result<Vec<Value>> {
     let model = TrackModel::from_weights(be, w, null)?;

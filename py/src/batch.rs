@@ -7,11 +7,11 @@ use std::path::PathBuf;
 
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use serde_json::Value;
 use trackcraft3r::adapters::{self, Adapter};
 use trackcraft3r::batch::{self, Exports, JobOptions, Record, Settings, Summary};
 use trackcraft3r::eval::{ScoreOptions, Variant};
 use trackcraft3r::internals::io::ply::PlyFormat;
-use trackcraft3r::internals::weights::serde_json::{self, Value};
 
 use crate::{to_py, value_err, PyTracker};
 

@@ -19,12 +19,12 @@ use pyo3::exceptions::{PyFileNotFoundError, PyKeyboardInterrupt, PyRuntimeError,
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
 use trackcraft3r::internals::gpu::gpu::{GpuOptions, Precision};
+use trackcraft3r::internals::io;
 use trackcraft3r::internals::io::npy::{Array, ArrayData};
 use trackcraft3r::internals::model::ModelError;
 use trackcraft3r::internals::track::metrics as tm;
 use trackcraft3r::internals::track::resize::ResizeMode;
 use trackcraft3r::internals::track::TrackError;
-use trackcraft3r::internals::{io, weights};
 use trackcraft3r::viewer::{ViewerInput, ViewerOptions};
 use trackcraft3r::{CancelToken, Clip, Device, Error, Extrinsics, TrackOptions, Tracker};
 
@@ -388,14 +388,14 @@ impl PyTracker {
     ///     ``memory_current`` and ``memory_peak`` (tensor bytes on the device) and
     ///     ``load_time_s``.
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let to_dict = |v: weights::serde_json::Value| -> PyResult<Bound<'py, PyAny>> {
+        let to_dict = |v: serde_json::Value| -> PyResult<Bound<'py, PyAny>> {
             py.import("json")?.call_method1("loads", (v.to_string(),))
         };
-        let as_value = |r: Result<weights::serde_json::Value, weights::serde_json::Error>| {
+        let as_value = |r: Result<serde_json::Value, serde_json::Error>| {
             r.map_err(|e| TrackCraft3RError::new_err(format!("serializing the config: {e}")))
         };
-        let config = to_dict(as_value(weights::serde_json::to_value(self.inner.config()))?)?;
-        let settings = to_dict(as_value(weights::serde_json::to_value(self.inner.settings()))?)?;
+        let config = to_dict(as_value(serde_json::to_value(self.inner.config()))?)?;
+        let settings = to_dict(as_value(serde_json::to_value(self.inner.settings()))?)?;
         let (name, cur, peak) = self.inner.device_info();
         let d = PyDict::new(py);
         d.set_item("config", config)?;

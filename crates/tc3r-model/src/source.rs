@@ -1,120 +1,49 @@
 //! What the networks read their weights from: the one source trait, [`WeightSource`]
-//! (key -> host tensor, with the LoRA pair to merge), and the one way to scope it by a key
+//! (key -> host tensor, a [`RawTensor`], with the LoRA pair to merge), and the one way to scope it by a key
 //! prefix, [`VarBuilder`] (in the spirit of candle's: `vb.pp("blocks").pp(0)`, shape-checked
 //! reads). The checkpoint ([`crate::checkpoint::Weights`]) implements the trait for the
 //! released files; tests may implement it over anything.
-
-use std::borrow::Cow;
 
 use tc3r_gpu::{Backend, DType};
 use tc3r_weights::{merge_lora_f32, RawTensor};
 
 use crate::error::{ModelError, Result};
 
-/// A weight tensor in host memory (usually borrowed from a memory map).
-#[derive(Clone, Debug)]
-pub struct HostTensor<'a> {
-    pub dtype: DType,
-    pub shape: Vec<usize>,
-    pub bytes: Cow<'a, [u8]>,
+/// A stored tensor as a backend can hold it: f32, f16 and bf16 as stored (bytes still
+/// borrowed), f64 narrowed to f32; other dtypes are refused, naming the key.
+pub fn storable(t: RawTensor<'_>) -> Result<RawTensor<'_>> {
+    match t.dtype {
+        DType::F32 | DType::F16 | DType::BF16 => Ok(t),
+        DType::F64 => Ok(RawTensor::from_f32(t.key.clone(), t.shape.clone(), &t.to_f32_vec()?)),
+        other => Err(ModelError::Weights(format!(
+            "tensor `{}` has dtype {other:?}; weights must be floating point",
+            t.key
+        ))),
+    }
 }
 
-impl<'a> HostTensor<'a> {
-    /// A stored tensor as the backends hold it: f32, f16 and bf16 as stored (bytes still
-    /// borrowed), f64 narrowed to f32; other dtypes are refused.
-    pub fn from_raw(t: RawTensor<'a>) -> Result<HostTensor<'a>> {
-        match t.dtype {
-            DType::F32 | DType::F16 | DType::BF16 => Ok(HostTensor {
-                dtype: t.dtype,
-                shape: t.shape,
-                bytes: t.bytes,
-            }),
-            DType::F64 => Ok(HostTensor::from_f32(t.shape.clone(), &t.to_f32_vec()?)),
-            other => Err(ModelError::Weights(format!(
-                "tensor `{}` has dtype {other:?}; weights must be floating point",
-                t.key
-            ))),
-        }
-    }
+/// Uploading a host tensor ([`RawTensor`], the workspace's one host tensor) to a backend.
+pub trait Upload {
+    /// Upload as stored (f16/bf16 stay two bytes an element).
+    fn upload<B: Backend>(&self, be: &B) -> Result<B::Tensor>;
+    /// Upload widened to f32 (for vectors used by elementwise ops).
+    fn upload_f32<B: Backend>(&self, be: &B) -> Result<B::Tensor>;
+}
 
-    /// Element count.
-    pub fn numel(&self) -> usize {
-        self.shape.iter().product()
-    }
-
-    /// The same bytes seen as a [`RawTensor`] named `key` (for the file-format helpers,
-    /// e.g. [`merge_lora_f32`]).
-    pub fn as_raw(&self, key: &str) -> RawTensor<'_> {
-        RawTensor {
-            key: key.to_string(),
-            dtype: self.dtype,
-            shape: self.shape.clone(),
-            bytes: Cow::Borrowed(&self.bytes),
-        }
-    }
-
-    /// Values widened to f32.
-    pub fn to_f32(&self) -> Result<Vec<f32>> {
-        tc3r_dtype::to_f32_vec(self.dtype, &self.bytes)
-            .map_err(|e| ModelError::Weights(format!("tensor of shape {:?}: {e}", self.shape)))
-    }
-
-    /// An owned f32 tensor.
-    pub fn from_f32(shape: Vec<usize>, data: &[f32]) -> HostTensor<'static> {
-        HostTensor {
-            dtype: DType::F32,
-            shape,
-            bytes: Cow::Owned(bytemuck::cast_slice(data).to_vec()),
-        }
-    }
-
-    /// Upload as is (keeping f16/bf16 storage).
-    pub fn upload<B: Backend>(&self, be: &B) -> Result<B::Tensor> {
+impl Upload for RawTensor<'_> {
+    fn upload<B: Backend>(&self, be: &B) -> Result<B::Tensor> {
         Ok(be.upload_raw(&self.shape, self.dtype, &self.bytes)?)
     }
-
-    /// Upload widened to f32 (for vectors used by elementwise ops).
-    pub fn upload_f32<B: Backend>(&self, be: &B) -> Result<B::Tensor> {
-        Ok(be.upload(&self.shape, &self.to_f32()?)?)
-    }
-
-    /// For a causal 3D kernel `[O, C, kt, kh, kw]`, the last temporal slice `[O, C, kh, kw]`
-    /// (what a single frame with zero causal padding sees). 4D kernels pass through.
-    pub fn last_temporal_slice(&self) -> HostTensor<'static> {
-        if self.shape.len() != 5 {
-            return HostTensor {
-                dtype: self.dtype,
-                shape: self.shape.clone(),
-                bytes: Cow::Owned(self.bytes.to_vec()),
-            };
-        }
-        let (o, c, kt, kh, kw) = (
-            self.shape[0],
-            self.shape[1],
-            self.shape[2],
-            self.shape[3],
-            self.shape[4],
-        );
-        let es = self.dtype.size();
-        let plane = kh * kw * es;
-        let mut out = Vec::with_capacity(o * c * plane);
-        for oc in 0..o * c {
-            let start = (oc * kt + kt - 1) * plane;
-            out.extend_from_slice(&self.bytes[start..start + plane]);
-        }
-        HostTensor {
-            dtype: self.dtype,
-            shape: vec![o, c, kh, kw],
-            bytes: Cow::Owned(out),
-        }
+    fn upload_f32<B: Backend>(&self, be: &B) -> Result<B::Tensor> {
+        Ok(be.upload(&self.shape, &self.to_f32_vec()?)?)
     }
 }
 
 /// A LoRA pair for one linear weight: `W + scale * B A`.
 #[derive(Clone, Debug)]
 pub struct LoraPair<'a> {
-    pub a: HostTensor<'a>,
-    pub b: HostTensor<'a>,
+    pub a: RawTensor<'a>,
+    pub b: RawTensor<'a>,
     pub scale: f32,
 }
 
@@ -122,7 +51,7 @@ pub struct LoraPair<'a> {
 /// `encoder.conv1.weight`-style keys for a VAE).
 pub trait WeightSource {
     /// The tensor under `key`; must exist.
-    fn tensor(&self, key: &str) -> Result<HostTensor<'_>>;
+    fn tensor(&self, key: &str) -> Result<RawTensor<'_>>;
     /// Whether `key` exists.
     fn contains(&self, key: &str) -> bool;
     /// The LoRA pair to merge into `key`, if any.
@@ -139,7 +68,7 @@ pub trait WeightSource {
 
 /// Fetch `key` and check its shape (size-1 axes are not ignored: shapes must match).
 /// [`VarBuilder::get`] is this under its prefix.
-pub fn expect<'a, S: WeightSource + ?Sized>(src: &'a S, key: &str, shape: &[usize]) -> Result<HostTensor<'a>> {
+pub fn expect<'a, S: WeightSource + ?Sized>(src: &'a S, key: &str, shape: &[usize]) -> Result<RawTensor<'a>> {
     let t = src.tensor(key)?;
     if t.shape != shape {
         return Err(ModelError::WeightShape {
@@ -152,7 +81,7 @@ pub fn expect<'a, S: WeightSource + ?Sized>(src: &'a S, key: &str, shape: &[usiz
 }
 
 /// Fetch `key`, accepting any shape with the expected element count (e.g. `[C,1,1,1]` gammas as `[C]`).
-pub fn expect_numel<'a, S: WeightSource + ?Sized>(src: &'a S, key: &str, shape: &[usize]) -> Result<HostTensor<'a>> {
+pub fn expect_numel<'a, S: WeightSource + ?Sized>(src: &'a S, key: &str, shape: &[usize]) -> Result<RawTensor<'a>> {
     let mut t = src.tensor(key)?;
     let want: usize = shape.iter().product();
     if t.shape.iter().product::<usize>() != want {
@@ -212,25 +141,25 @@ impl<'a> VarBuilder<'a> {
     }
 
     /// The tensor `name`, whatever its shape.
-    pub fn get_unchecked(&self, name: &str) -> Result<HostTensor<'a>> {
+    pub fn get_unchecked(&self, name: &str) -> Result<RawTensor<'a>> {
         self.src.tensor(&self.full_key(name))
     }
 
     /// The tensor `name`, checked against `shape`. For a weight with a LoRA pair this is
     /// the *unmerged* base weight; see [`Self::lora`].
-    pub fn get(&self, name: &str, shape: &[usize]) -> Result<HostTensor<'a>> {
+    pub fn get(&self, name: &str, shape: &[usize]) -> Result<RawTensor<'a>> {
         expect(self.src, &self.full_key(name), shape)
     }
 
     /// The tensor `name` with any shape of `shape`'s element count, reshaped to `shape`
     /// (e.g. `[C, 1, 1, 1]` gammas as `[C]`).
-    pub fn get_numel(&self, name: &str, shape: &[usize]) -> Result<HostTensor<'a>> {
+    pub fn get_numel(&self, name: &str, shape: &[usize]) -> Result<RawTensor<'a>> {
         expect_numel(self.src, &self.full_key(name), shape)
     }
 
     /// A 2-D conv kernel `[O, C, kh, kw]` for one frame: a causal 3-D kernel
     /// `[O, C, kt, kh, kw]` gives its last temporal slice, a 2-D kernel comes as stored.
-    pub fn get_conv2d(&self, name: &str, shape: &[usize; 4]) -> Result<HostTensor<'static>> {
+    pub fn get_conv2d(&self, name: &str, shape: &[usize; 4]) -> Result<RawTensor<'static>> {
         let key = self.full_key(name);
         let t = self.src.tensor(&key)?;
         let s = &t.shape;
@@ -247,12 +176,7 @@ impl<'a> VarBuilder<'a> {
         }
         // the checked slicing of the file-format crate: a kernel whose bytes do not match
         // its shape, or with a temporal size 0, is an error, not a panic
-        let s = t.as_raw(&key).causal_last_slice()?.into_owned();
-        Ok(HostTensor {
-            dtype: s.dtype,
-            shape: s.shape,
-            bytes: s.bytes,
-        })
+        Ok(t.causal_last_slice()?.into_owned())
     }
 
     /// The LoRA pair to merge into `name`, if any.
@@ -269,17 +193,16 @@ impl<'a> VarBuilder<'a> {
     /// accumulation), as f32, checked against `shape`. Fine for small models and tests; the
     /// runtime merges on the device.
     pub fn get_merged_f32(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
-        let key = self.full_key(name);
         let w = self.get(name, shape)?;
         Ok(match self.lora(name)? {
-            None => w.as_raw(&key).to_f32_vec()?,
-            Some(l) => merge_lora_f32(&w.as_raw(&key), &l.a.as_raw(&key), &l.b.as_raw(&key), l.scale)?,
+            None => w.to_f32_vec()?,
+            Some(l) => merge_lora_f32(&w, &l.a, &l.b, l.scale)?,
         })
     }
 }
 
 impl WeightSource for VarBuilder<'_> {
-    fn tensor(&self, key: &str) -> Result<HostTensor<'_>> {
+    fn tensor(&self, key: &str) -> Result<RawTensor<'_>> {
         self.get_unchecked(key)
     }
     fn contains(&self, key: &str) -> bool {

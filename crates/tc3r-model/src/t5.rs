@@ -1,4 +1,4 @@
-//! The null text context: the umT5 encoder run on the empty prompt (SPEC section 8).
+//! The null text context: the umT5 encoder run on the empty prompt (docs/model.md §8).
 //!
 //! The empty prompt is the single EOS token (id 1) followed by padding. The official
 //! pipeline keeps only the first row of the encoder output and zeroes the rest, so only

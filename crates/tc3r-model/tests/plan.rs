@@ -1,7 +1,6 @@
 use std::path::PathBuf;
 
 use tc3r_model::checkpoint::{plan, CheckpointError, Config, DitLayout, FileRole, VaeRole, VaeTensorKind, Weights};
-use tc3r_model::HostTensor;
 use tc3r_weights::{DType, Index, RawTensor, TensorFile};
 
 fn golden(rel: &str) -> PathBuf {
@@ -62,7 +61,7 @@ fn check_tiny(case: &str) {
     let dit = w.dit();
     for (k, t) in &p.dit {
         let r = dit.get(k, &t.source.shape).unwrap();
-        assert_eq!(r.to_f32().unwrap().len(), r.numel());
+        assert_eq!(r.to_f32_vec().unwrap().len(), r.numel());
         if t.lora.is_some() {
             let l = dit.lora(k).unwrap().unwrap();
             assert_eq!(l.a.shape[0], 4);
@@ -75,7 +74,7 @@ fn check_tiny(case: &str) {
         for (k, t) in &w.plan().vae(role).tensors {
             let r = vb.get(k, &t.source.shape).unwrap();
             if t.kind == VaeTensorKind::CausalConv3d && r.shape.len() == 5 {
-                let s = r.last_temporal_slice();
+                let s = r.causal_last_slice().unwrap();
                 assert_eq!(s.numel() * r.shape[2], r.numel());
             }
         }
@@ -89,8 +88,8 @@ fn check_tiny(case: &str) {
         .vae(VaeRole::Rgb)
         .get("encoder.conv1.weight", &[8, 3, 3, 3, 3])
         .unwrap();
-    let fv = full.to_f32().unwrap();
-    let kv = k.to_f32().unwrap();
+    let fv = full.to_f32_vec().unwrap();
+    let kv = k.to_f32_vec().unwrap();
     // [o, c, 2, y, x] of the full kernel == [o, c, y, x] of the slice
     for o in 0..8 {
         for c in 0..3 {
@@ -117,10 +116,10 @@ fn tiny_long_plans_and_loads() {
 fn lora_merge_matches_manual() {
     let w = load_case("tiny");
     let blk = w.dit().pp("blocks").pp(1);
-    let base = blk.get("cross_attn.o.weight", &[48, 48]).unwrap().to_f32().unwrap();
+    let base = blk.get("cross_attn.o.weight", &[48, 48]).unwrap().to_f32_vec().unwrap();
     let l = blk.lora("cross_attn.o").unwrap().unwrap();
-    let a = l.a.to_f32().unwrap();
-    let b = l.b.to_f32().unwrap();
+    let a = l.a.to_f32_vec().unwrap();
+    let b = l.b.to_f32_vec().unwrap();
     let merged = blk.get_merged_f32("cross_attn.o.weight", &[48, 48]).unwrap();
     for i in 0..48 {
         for j in 0..48 {
@@ -179,8 +178,8 @@ fn diffusers_layout_maps_to_same_tensors() {
         "condition_embedder.time_proj.weight"
     );
     for (k, t) in &wan.plan().dit {
-        let a: HostTensor = wan.dit().get(k, &t.source.shape).unwrap();
-        let b: HostTensor = dif.dit().get(k, &t.source.shape).unwrap();
+        let a: RawTensor = wan.dit().get(k, &t.source.shape).unwrap();
+        let b: RawTensor = dif.dit().get(k, &t.source.shape).unwrap();
         assert_eq!(a.dtype, b.dtype, "{k}");
         assert_eq!(a.bytes, b.bytes, "{k}");
         assert_eq!(

@@ -2,7 +2,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use tc3r_model::t5::{null_context, null_context_from_pth, write_null_context, T5Error, T5Weights};
-use tc3r_weights::{serde_json, PthFile, TensorFile};
+use tc3r_weights::{PthFile, TensorFile};
 
 fn golden(rel: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/golden")).join(rel)

@@ -71,7 +71,7 @@ impl SynthConfig {
 
     /// `config.json` in the golden layout.
     pub fn config_json(&self) -> String {
-        tc3r_weights::serde_json::json!({
+        serde_json::json!({
             "dit": {"dim": self.dim, "num_heads": self.heads, "ffn_dim": self.ffn, "num_layers": self.layers,
                     "text_dim": self.text_dim, "freq_dim": self.freq_dim, "in_dim": 16, "out_dim": 16,
                     "patch_size": [1, 2, 2], "eps": 1e-6},

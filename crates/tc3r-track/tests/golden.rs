@@ -10,7 +10,7 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_io::npy::Array;
 use tc3r_model::checkpoint::{Config, Weights};
-use tc3r_model::{read_null_context, Activations, TrackModel, WeightsMode};
+use tc3r_model::{read_null_context, Activations, LoadOptions, TrackModel, WeightsMode};
 use tc3r_track::{track_clip, track_video, Clip, Extrinsics, RunOptions};
 use tc3r_weights::{DType, TensorFile};
 
@@ -109,7 +109,9 @@ fn load_with<B: Backend>(be: &B, case: &str, mode: WeightsMode, act: Activations
     )
     .unwrap();
     let nc = read_null_context(&golden(case).join("null_context.safetensors")).unwrap();
-    let mut model = TrackModel::from_weights_with_progress(be, &w, &nc, mode, &|_, _| {}).unwrap();
+    let mut model = TrackModel::from_weights_with(be, &w, &LoadOptions::new(&nc, mode), &|_, _| {})
+        .unwrap()
+        .0;
     assert_eq!(model.dit.weights_mode(), mode);
     model.dit.set_activations(act);
     (model, cfg)
@@ -278,7 +280,7 @@ fn tiny_every_stage_gpu_kernel_family() {
 }
 
 /// The stated bounds of f16 precision on the golden stages (both measures, as [`check`]): the
-/// outputs (tracks, visibility) within the README's ceiling of 1e-3, the intermediate stages
+/// outputs (tracks, visibility) within 1e-3 (the golden README's f32 ceiling, f16's stated bound), the intermediate stages
 /// within 1e-2 (the decoders' 40-odd convolutions in a row compound the rounding: measured at
 /// most 4.5e-3, on delta_decoded, and 2.3e-4 / 3.2e-4 on the tracks / visibility, on lavapipe).
 fn f16_stage_tol(stage: &str) -> f32 {

@@ -10,14 +10,14 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::model::{plan_forward, resident_weight_bytes, weight_bytes};
-use tc3r_model::{read_null_context, Activations, HostTensor, TrackModel, WeightsMode};
+use tc3r_model::{read_null_context, Activations, LoadOptions, TrackModel, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::pipeline::{
     frame_batch_for_budget, memory_estimate_for, vae_frame_batch, vae_frame_batch_for, VAE_WORKING_SET_BUDGET,
 };
 use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model};
 use tc3r_track::{track_clip, Clip, RunOptions};
-use tc3r_weights::{DType, Index};
+use tc3r_weights::{DType, Index, RawTensor};
 
 fn golden(case: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -31,16 +31,19 @@ fn gpu() -> GpuBackend {
 
 /// A random-weight model in the released layout (base DiT + checkpoint with LoRA and three
 /// VAEs) as loaded weights and its null context.
-fn small_model(c: &SynthConfig, seed: u64) -> (Weights, HostTensor<'static>) {
+fn small_model(c: &SynthConfig, seed: u64) -> (Weights, RawTensor<'static>) {
     let m = build_model(c, seed);
     let cfg = Config::from_json_str(&m.config_json, Path::new("memory-test/config.json")).unwrap();
     let w = Weights::from_sources(Box::new(m.base), Box::new(m.ckpt), Some(&cfg)).unwrap();
-    (w, HostTensor::from_f32(vec![m.text_len, m.text_dim], &m.null_context))
+    (
+        w,
+        RawTensor::from_f32("null_context", vec![m.text_len, m.text_dim], &m.null_context),
+    )
 }
 
 /// Load `w` on a fresh backend, run `clip` with `frame_batch` (0: planned), and compare the
 /// measured resident weights and run peak with the plan. Returns (measured, predicted) peaks.
-fn measure(name: &str, w: &Weights, null: &HostTensor<'_>, clip: &Clip, frame_batch: usize) -> (u64, u64) {
+fn measure(name: &str, w: &Weights, null: &RawTensor<'_>, clip: &Clip, frame_batch: usize) -> (u64, u64) {
     measure_on(gpu(), name, w, null, clip, frame_batch)
 }
 
@@ -49,7 +52,7 @@ fn measure_on(
     be: GpuBackend,
     name: &str,
     w: &Weights,
-    null: &HostTensor<'_>,
+    null: &RawTensor<'_>,
     clip: &Clip,
     frame_batch: usize,
 ) -> (u64, u64) {
@@ -71,7 +74,7 @@ fn measure_mode(
     be: GpuBackend,
     name: &str,
     w: &Weights,
-    null: &HostTensor<'_>,
+    null: &RawTensor<'_>,
     clip: &Clip,
     frame_batch: usize,
     mode: WeightsMode,
@@ -86,14 +89,16 @@ fn measure_stages(
     be: GpuBackend,
     name: &str,
     w: &Weights,
-    null: &HostTensor<'_>,
+    null: &RawTensor<'_>,
     clip: &Clip,
     frame_batch: usize,
     mode: WeightsMode,
     act: Activations,
 ) -> ((u64, u64), (u64, u64)) {
     let live0 = be.memory().0;
-    let mut model = TrackModel::from_weights_with_progress(&be, w, null, mode, &|_, _| {}).unwrap();
+    let mut model = TrackModel::from_weights_with(&be, w, &LoadOptions::new(null, mode), &|_, _| {})
+        .unwrap()
+        .0;
     model.dit.set_activations(act);
     let resident = be.memory().0 - live0;
     let (dc, vc) = (&w.config().dit, &w.config().vae);

@@ -13,21 +13,23 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
 use tc3r_gpu::{Backend, DType};
 use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::model::{resident_weight_bytes, weight_bytes};
-use tc3r_model::{HostTensor, TrackModel, WeightsMode};
+use tc3r_model::{LoadOptions, TrackModel, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::{track_clip, RunOptions};
+use tc3r_weights::RawTensor;
 
 const FRAMES: usize = 2;
 const H: usize = 32;
 const W: usize = 48;
 
-fn released_2_layers() -> (Weights, HostTensor<'static>) {
+fn released_2_layers() -> (Weights, RawTensor<'static>) {
     let c = SynthConfig::released(2, H, W);
     let m = build_model(&c, 2026);
     let cfg = Config::from_json_str(&m.config_json, Path::new("released-size/config.json")).unwrap();
     let w = Weights::from_sources(Box::new(m.base), Box::new(m.ckpt), Some(&cfg)).unwrap();
     let bytes = tc3r_dtype::from_f32(DType::BF16, &m.null_context).unwrap();
-    let null = HostTensor {
+    let null = RawTensor {
+        key: "null_context".into(),
         dtype: DType::BF16,
         shape: vec![m.text_len, m.text_dim],
         bytes: Cow::Owned(bytes),
@@ -35,14 +37,15 @@ fn released_2_layers() -> (Weights, HostTensor<'static>) {
     (w, null)
 }
 
-fn run<B: Backend>(be: &B, w: &Weights, null: &HostTensor<'_>) -> (Vec<f32>, Vec<f32>, u64) {
+fn run<B: Backend>(be: &B, w: &Weights, null: &RawTensor<'_>) -> (Vec<f32>, Vec<f32>, u64) {
     run_as(be, w, null, WeightsMode::Resident)
 }
 
-fn run_as<B: Backend>(be: &B, w: &Weights, null: &HostTensor<'_>, mode: WeightsMode) -> (Vec<f32>, Vec<f32>, u64) {
+fn run_as<B: Backend>(be: &B, w: &Weights, null: &RawTensor<'_>, mode: WeightsMode) -> (Vec<f32>, Vec<f32>, u64) {
     let live0 = be.memory().0;
-    let model = TrackModel::from_weights_with_progress(be, w, null, mode, &|_, _| {})
-        .expect("the released-size bf16 model loads");
+    let model = TrackModel::from_weights_with(be, w, &LoadOptions::new(null, mode), &|_, _| {})
+        .expect("the released-size bf16 model loads")
+        .0;
     let resident = be.memory().0 - live0;
     let out = track_clip(be, &model, &clip(FRAMES, H, W), &RunOptions::default()).unwrap();
     (out.track_map, out.visibility, resident)

@@ -382,48 +382,6 @@ impl TensorSource for MemorySource {
     }
 }
 
-/// Write f32 tensors as a safetensors file (row-major, little-endian).
-pub fn write_safetensors_f32(path: &Path, tensors: &[(&str, &[usize], &[f32])]) -> Result<()> {
-    let owned: Vec<RawTensor<'static>> = tensors
-        .iter()
-        .map(|(k, s, d)| RawTensor::from_f32(*k, s.to_vec(), d))
-        .collect();
-    write_safetensors(path, &owned)
-}
-
-/// Write tensors (any of the supported dtypes) as a safetensors file.
-pub fn write_safetensors(path: &Path, tensors: &[RawTensor<'_>]) -> Result<()> {
-    use std::io::Write;
-    let mut header = serde_json::Map::new();
-    let mut offset = 0usize;
-    let mut sorted: Vec<&RawTensor<'_>> = tensors.iter().collect();
-    sorted.sort_by(|a, b| a.key.cmp(&b.key));
-    for t in &sorted {
-        let n = t.bytes.len();
-        header.insert(
-            t.key.clone(),
-            serde_json::json!({"dtype": t.dtype.name(), "shape": t.shape, "data_offsets": [offset, offset + n]}),
-        );
-        offset += n;
-    }
-    let mut h = serde_json::Value::Object(header).to_string().into_bytes();
-    while !h.len().is_multiple_of(8) {
-        h.push(b' ');
-    }
-    let io = |source| WeightsError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut f = std::io::BufWriter::new(File::create(path).map_err(io)?);
-    f.write_all(&(h.len() as u64).to_le_bytes()).map_err(io)?;
-    f.write_all(&h).map_err(io)?;
-    for t in &sorted {
-        f.write_all(&t.bytes).map_err(io)?;
-    }
-    f.flush().map_err(io)?;
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

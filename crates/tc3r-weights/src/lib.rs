@@ -21,13 +21,18 @@
 pub mod dtype;
 pub mod error;
 pub mod file;
+pub mod fingerprint;
 pub mod pth;
 pub mod raw;
+pub mod write;
 pub mod zip;
 
 pub use dtype::DType;
 pub use error::{fmt_shape, Result, WeightsError};
-pub use file::{write_safetensors, write_safetensors_f32, Index, MemorySource, TensorFile, TensorInfo, TensorSource};
+pub use file::{Index, MemorySource, TensorFile, TensorInfo, TensorSource};
+pub use fingerprint::{fingerprint, sha256_hex};
 pub use pth::{PthFile, PTH_ALLOWED_GLOBALS};
 pub use raw::{merge_lora_f32, RawTensor};
-pub use serde_json;
+pub use write::{
+    verify_crc32, write_safetensors, write_safetensors_f32, write_safetensors_streamed, TensorSpec, CRC32_PREFIX,
+};

@@ -81,15 +81,12 @@ pub fn inspect(
         .transpose()?;
     let w = checkpoint::Weights::open(&b, &c, cfg.as_ref())?;
     let mc = w.config();
-    println!("model config:\n{}", weights::serde_json::to_string_pretty(mc)?);
+    println!("model config:\n{}", serde_json::to_string_pretty(mc)?);
     let settings = match &text {
         Some((t, p)) => track::Settings::from_json_str(t, p)?,
         None => track::Settings::default(),
     };
-    println!(
-        "tracking settings:\n{}",
-        weights::serde_json::to_string_pretty(&settings)?
-    );
+    println!("tracking settings:\n{}", serde_json::to_string_pretty(&settings)?);
     let plan = w.plan();
     println!("LoRA merges: {}", plan.lora_count());
     for (name, dt) in [("bf16", weights::DType::BF16), ("f32", weights::DType::F32)] {

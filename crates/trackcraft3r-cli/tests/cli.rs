@@ -257,11 +257,9 @@ fn metrics_case(case: &str) {
     ]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let got: std::collections::BTreeMap<String, f64> =
-        tc3r_weights::serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
-    let want: std::collections::BTreeMap<String, f64> = tc3r_weights::serde_json::from_str(
-        &std::fs::read_to_string(golden(case).join("metric_expected.json")).unwrap(),
-    )
-    .unwrap();
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let want: std::collections::BTreeMap<String, f64> =
+        serde_json::from_str(&std::fs::read_to_string(golden(case).join("metric_expected.json")).unwrap()).unwrap();
     assert_eq!(got.keys().collect::<Vec<_>>(), want.keys().collect::<Vec<_>>());
     for (k, v) in &want {
         assert!((got[k] - v).abs() <= 1e-6, "{k}: {} vs {v}", got[k]);

@@ -48,9 +48,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
+use serde_json::{json, Map, Value};
 use tc3r_io::ply::PlyFormat;
 use tc3r_track::resize::ResizeMode;
-use tc3r_weights::serde_json::{self, json, Map, Value};
 
 use crate::eval::ScoreOptions;
 use crate::{export, Clip, ClipFiles, Error, TrackOptions, Tracker, Tracks};
@@ -862,7 +862,7 @@ fn track_and_commit(
         }
         record.outputs.extend(s.exports.write(tmp, &clip, &tracks, mode)?);
         record.seconds = start.elapsed().as_secs_f64();
-        let body = tc3r_weights::serde_json::to_string_pretty(&record.to_json())
+        let body = serde_json::to_string_pretty(&record.to_json())
             .map_err(|e| Error::Input(format!("serializing the record: {e}")))?;
         tc3r_io::atomic_write(&tmp.join(DONE_FILE), |f| std::io::Write::write_all(f, body.as_bytes()))?;
         Ok(())

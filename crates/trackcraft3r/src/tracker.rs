@@ -9,10 +9,10 @@ use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, ModelConfig, Weights};
-use tc3r_model::{Activations, HostTensor, TrackModel, WeightsMode};
+use tc3r_model::{Activations, LoadOptions, TrackModel, WeightsMode};
 use tc3r_track::resize::{self, ResizeMode};
 use tc3r_track::{auto_stride, interleaved_runs, track_video, RunOptions, Settings, TrackError};
-use tc3r_weights::{TensorFile, TensorSource};
+use tc3r_weights::{RawTensor, TensorFile, TensorSource};
 
 use crate::{Clip, Error};
 
@@ -256,14 +256,16 @@ impl TrackerBuilder {
             Device::Cpu => {
                 let be = CpuBackend::new();
                 let (mode, act) = choice.choose(&be)?;
-                let mut m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
+                let (mut m, _) =
+                    TrackModel::from_weights_with(&be, &weights, &LoadOptions::new(&null_context, mode), &report)?;
                 m.dit.set_activations(act);
                 Engine::Cpu(be, Box::new(m))
             }
             Device::Gpu(o) => {
                 let be = GpuBackend::new(o)?;
                 let (mode, act) = choice.choose(&be)?;
-                let mut m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
+                let (mut m, _) =
+                    TrackModel::from_weights_with(&be, &weights, &LoadOptions::new(&null_context, mode), &report)?;
                 m.dit.set_activations(act);
                 Engine::Gpu(Box::new(be), Box::new(m))
             }
@@ -271,7 +273,8 @@ impl TrackerBuilder {
                 let SharedDevice { device, queue, info } = *s;
                 let be = GpuBackend::from_device(device, queue, info)?;
                 let (mode, act) = choice.choose(&be)?;
-                let mut m = TrackModel::from_weights_with_progress(&be, &weights, &null_context, mode, &report)?;
+                let (mut m, _) =
+                    TrackModel::from_weights_with(&be, &weights, &LoadOptions::new(&null_context, mode), &report)?;
                 m.dit.set_activations(act);
                 Engine::Gpu(Box::new(be), Box::new(m))
             }
@@ -329,7 +332,7 @@ impl WeightsChoice<'_> {
 }
 
 /// Read the `null_context` tensor and check it against the model's text width.
-fn null_context_from(src: Source, text_dim: usize) -> Result<HostTensor<'static>, Error> {
+fn null_context_from(src: Source, text_dim: usize) -> Result<RawTensor<'static>, Error> {
     let file = src.open()?;
     let label = file.path().display().to_string();
     let Some(info) = file.index().get("null_context") else {
@@ -393,7 +396,7 @@ pub struct TrackOptions {
     pub width: Option<usize>,
     /// How to fit the clip to the model resolution; default from the config (stretch).
     pub resize: Option<ResizeMode>,
-    /// Interleave stride for long videos (SPEC section 9); `None`: the config's
+    /// Interleave stride for long videos (docs/model.md §9); `None`: the config's
     /// `interleave_stride` when it sets one, else derived from `clip_frames`.
     pub interleave_stride: Option<usize>,
     /// Longest clip the model sees, frame 0 included (12 in training); 0 means 12.

@@ -5,7 +5,6 @@
 use std::io::Read;
 use std::time::Duration;
 
-use trackcraft3r::internals::weights::serde_json;
 use trackcraft3r::viewer::{auto_step, viewer_html, vis_of_byte, ViewerOptions, VIS_INVALID};
 use trackcraft3r::Tracks;
 

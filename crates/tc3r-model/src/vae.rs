@@ -1,10 +1,12 @@
 //! The Wan VAE run per frame (frames as the batch axis): every causal 3D convolution reduces
-//! to its last temporal slice, so the whole network is 2D (SPEC section 3).
+//! to its last temporal slice, so the whole network is 2D (docs/model.md §3).
 
 use tc3r_gpu::{Backend, Binary, DType, TensorLike};
 
 use crate::error::{ModelError, Result};
-use crate::source::{expect, expect_numel, HostTensor, VarBuilder, WeightSource};
+use tc3r_weights::RawTensor;
+
+use crate::source::{expect, expect_numel, Upload, VarBuilder, WeightSource};
 use crate::tally::Tally;
 
 /// The fixed Wan latent statistics.
@@ -19,24 +21,56 @@ struct Conv<B: Backend> {
     b: B::Tensor,
 }
 
+/// What a stored convolution is: `cin` -> `cout` channels, a `k` x `k` kernel run at one
+/// `stride` (the backend may lay the weight out for it), and whether it is stored as a causal
+/// 3D kernel (of which the last temporal slice is used) or as a 2D one.
+#[derive(Clone, Copy)]
+struct ConvShape {
+    cin: usize,
+    cout: usize,
+    k: usize,
+    stride: usize,
+    causal: bool,
+}
+
+impl ConvShape {
+    /// A causal 3D kernel run at stride 1.
+    fn causal(cin: usize, cout: usize, k: usize) -> Self {
+        ConvShape {
+            cin,
+            cout,
+            k,
+            stride: 1,
+            causal: true,
+        }
+    }
+
+    /// A plain 2D kernel.
+    fn plain(cin: usize, cout: usize, k: usize, stride: usize) -> Self {
+        ConvShape {
+            cin,
+            cout,
+            k,
+            stride,
+            causal: false,
+        }
+    }
+}
+
 impl<B: Backend> Conv<B> {
-    /// `stride`: the one stride the layer runs at (the backend may lay the weight out for it).
-    #[allow(clippy::too_many_arguments)]
-    fn load(
-        be: &B,
-        src: &dyn WeightSource,
-        key: &str,
-        cin: usize,
-        cout: usize,
-        k: usize,
-        stride: usize,
-        causal: bool,
-    ) -> Result<Self> {
+    fn load(be: &B, src: &dyn WeightSource, key: &str, shape: ConvShape) -> Result<Self> {
+        let ConvShape {
+            cin,
+            cout,
+            k,
+            stride,
+            causal,
+        } = shape;
         let w = src.tensor(&format!("{key}.weight"))?;
         let w = if causal {
             let kt = if k == 1 { 1 } else { 3 };
             check(&format!("{key}.weight"), &w, &[cout, cin, kt, k, k])?;
-            w.last_temporal_slice()
+            w.causal_last_slice()?
         } else {
             check(&format!("{key}.weight"), &w, &[cout, cin, k, k])?;
             w
@@ -45,7 +79,7 @@ impl<B: Backend> Conv<B> {
         Self::from_host(be, &w, &b, stride)
     }
 
-    fn from_host(be: &B, w: &HostTensor<'_>, b: &HostTensor<'_>, stride: usize) -> Result<Self> {
+    fn from_host(be: &B, w: &RawTensor<'_>, b: &RawTensor<'_>, stride: usize) -> Result<Self> {
         Ok(Conv {
             w: be.upload_conv2d_weight(&w.shape, w.dtype, &w.bytes, stride)?,
             b: b.upload_f32(be)?,
@@ -57,7 +91,7 @@ impl<B: Backend> Conv<B> {
     }
 }
 
-fn check(key: &str, t: &HostTensor<'_>, shape: &[usize]) -> Result<()> {
+fn check(key: &str, t: &RawTensor<'_>, shape: &[usize]) -> Result<()> {
     if t.shape != shape {
         return Err(ModelError::WeightShape {
             key: key.to_string(),
@@ -82,15 +116,20 @@ struct Res<B: Backend> {
 impl<B: Backend> Res<B> {
     fn load(be: &B, src: &dyn WeightSource, key: &str, a: usize, b: usize) -> Result<Self> {
         let shortcut = if a != b {
-            Some(Conv::load(be, src, &format!("{key}.shortcut"), a, b, 1, 1, true)?)
+            Some(Conv::load(
+                be,
+                src,
+                &format!("{key}.shortcut"),
+                ConvShape::causal(a, b, 1),
+            )?)
         } else {
             None
         };
         Ok(Res {
             norm0: expect_numel(src, &format!("{key}.residual.0.gamma"), &[a])?.upload_f32(be)?,
-            conv0: Conv::load(be, src, &format!("{key}.residual.2"), a, b, 3, 1, true)?,
+            conv0: Conv::load(be, src, &format!("{key}.residual.2"), ConvShape::causal(a, b, 3))?,
             norm1: expect_numel(src, &format!("{key}.residual.3.gamma"), &[b])?.upload_f32(be)?,
-            conv1: Conv::load(be, src, &format!("{key}.residual.6"), b, b, 3, 1, true)?,
+            conv1: Conv::load(be, src, &format!("{key}.residual.6"), ConvShape::causal(b, b, 3))?,
             shortcut,
         })
     }
@@ -152,8 +191,8 @@ impl<B: Backend> Attn<B> {
     fn load(be: &B, src: &dyn WeightSource, key: &str, c: usize) -> Result<Self> {
         Ok(Attn {
             norm: expect_numel(src, &format!("{key}.norm.gamma"), &[c])?.upload_f32(be)?,
-            qkv: Conv::load(be, src, &format!("{key}.to_qkv"), c, 3 * c, 1, 1, false)?,
-            proj: Conv::load(be, src, &format!("{key}.proj"), c, c, 1, 1, false)?,
+            qkv: Conv::load(be, src, &format!("{key}.to_qkv"), ConvShape::plain(c, 3 * c, 1, 1))?,
+            proj: Conv::load(be, src, &format!("{key}.proj"), ConvShape::plain(c, c, 1, 1))?,
             c,
         })
     }
@@ -292,7 +331,6 @@ fn decoder_specs(cfg: &VaeConfig) -> Vec<Spec> {
 
 /// A layer's allocations on `x` (`x_bytes`, consumed) for `fb` frames at `h` x `w`; returns the
 /// output's bytes and size.
-#[allow(clippy::too_many_arguments)]
 fn plan_layer(t: &mut Tally, spec: Spec, x_bytes: u64, fb: usize, h: usize, w: usize, lim: u64) -> (u64, usize, usize) {
     match spec {
         Spec::Res(a, b) => (plan_res(t, x_bytes, fb, a, b, h * w, lim), h, w),
@@ -533,19 +571,15 @@ impl<B: Backend> Encoder<B> {
                     be,
                     &e,
                     &format!("downsamples.{idx}.resample.1"),
-                    b,
-                    b,
-                    3,
-                    2,
-                    false,
+                    ConvShape::plain(b, b, 3, 2),
                 )?),
             });
         }
         let top = c * cfg.dim_mult.last().copied().unwrap_or(1);
         let z2 = 2 * cfg.z_dim;
         // conv1 (1x1, 2z -> 2z): keep the mean half and fold (mu - mean) / std into it.
-        let w = expect(src, "conv1.weight", &[z2, z2, 1, 1, 1])?.to_f32()?;
-        let b = expect(src, "conv1.bias", &[z2])?.to_f32()?;
+        let w = expect(src, "conv1.weight", &[z2, z2, 1, 1, 1])?.to_f32_vec()?;
+        let b = expect(src, "conv1.bias", &[z2])?.to_f32_vec()?;
         let (mean, std) = latent_stats(cfg.z_dim)?;
         let mut qw = vec![0f32; cfg.z_dim * z2];
         let mut qb = vec![0f32; cfg.z_dim];
@@ -556,15 +590,15 @@ impl<B: Backend> Encoder<B> {
             qb[o] = (b[o] - mean[o]) / std[o];
         }
         Ok(Encoder {
-            conv_in: Conv::load(be, &e, "conv1", 3, c, 3, 1, true)?,
+            conv_in: Conv::load(be, &e, "conv1", ConvShape::causal(3, c, 3))?,
             layers,
             middle: Middle::load(be, &e, "middle", top)?,
             head_norm: expect_numel(&e, "head.0.gamma", &[top])?.upload_f32(be)?,
-            head_conv: Conv::load(be, &e, "head.2", top, z2, 3, 1, true)?,
+            head_conv: Conv::load(be, &e, "head.2", ConvShape::causal(top, z2, 3))?,
             quant: Conv::from_host(
                 be,
-                &HostTensor::from_f32(vec![cfg.z_dim, z2, 1, 1], &qw),
-                &HostTensor::from_f32(vec![cfg.z_dim], &qb),
+                &RawTensor::from_f32("quant_conv.weight", vec![cfg.z_dim, z2, 1, 1], &qw),
+                &RawTensor::from_f32("quant_conv.bias", vec![cfg.z_dim], &qb),
                 1,
             )?,
         })
@@ -610,17 +644,13 @@ impl<B: Backend> Decoder<B> {
                     be,
                     &d,
                     &format!("upsamples.{idx}.resample.1"),
-                    b,
-                    b / 2,
-                    3,
-                    1,
-                    false,
+                    ConvShape::plain(b, b / 2, 3, 1),
                 )?),
             });
         }
         // conv2 (1x1, z -> z) with z * std + mean folded in.
-        let w = expect(src, "conv2.weight", &[z, z, 1, 1, 1])?.to_f32()?;
-        let b = expect(src, "conv2.bias", &[z])?.to_f32()?;
+        let w = expect(src, "conv2.weight", &[z, z, 1, 1, 1])?.to_f32_vec()?;
+        let b = expect(src, "conv2.bias", &[z])?.to_f32_vec()?;
         let (mean, std) = latent_stats(z)?;
         let mut pw = vec![0f32; z * z];
         let mut pb = vec![0f32; z];
@@ -636,15 +666,15 @@ impl<B: Backend> Decoder<B> {
         Ok(Decoder {
             post_quant: Conv::from_host(
                 be,
-                &HostTensor::from_f32(vec![z, z, 1, 1], &pw),
-                &HostTensor::from_f32(vec![z], &pb),
+                &RawTensor::from_f32("post_quant_conv.weight", vec![z, z, 1, 1], &pw),
+                &RawTensor::from_f32("post_quant_conv.bias", vec![z], &pb),
                 1,
             )?,
-            conv_in: Conv::load(be, &d, "conv1", z, dims[0], 3, 1, true)?,
+            conv_in: Conv::load(be, &d, "conv1", ConvShape::causal(z, dims[0], 3))?,
             middle: Middle::load(be, &d, "middle", dims[0])?,
             layers,
             head_norm: expect_numel(&d, "head.0.gamma", &[last])?.upload_f32(be)?,
-            head_conv: Conv::load(be, &d, "head.2", last, 3, 3, 1, true)?,
+            head_conv: Conv::load(be, &d, "head.2", ConvShape::causal(last, 3, 3))?,
         })
     }
 

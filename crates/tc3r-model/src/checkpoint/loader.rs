@@ -12,7 +12,7 @@ use super::error::{CheckpointError, Result};
 use super::keys::VaeRole;
 use super::plan::{plan, FileRole, ModelPlan, SourceRef};
 use crate::error::Result as ModelResult;
-use crate::source::{HostTensor, LoraPair, VarBuilder, WeightSource};
+use crate::source::{storable, LoraPair, VarBuilder, WeightSource};
 
 /// The scope of the DiT's tensors among the [`WeightSource`] keys of [`Weights`]
 /// (the VAEs' are [`VaeRole::name`]).
@@ -54,6 +54,11 @@ impl Weights {
 
     pub fn plan(&self) -> &ModelPlan {
         &self.plan
+    }
+
+    /// The two sources: the base DiT and the TrackCraft3R checkpoint.
+    pub fn sources(&self) -> (&dyn TensorSource, &dyn TensorSource) {
+        (self.base.as_ref(), self.ckpt.as_ref())
     }
 
     pub fn config(&self) -> &ModelConfig {
@@ -162,9 +167,9 @@ impl Weights {
 }
 
 impl WeightSource for Weights {
-    fn tensor(&self, key: &str) -> ModelResult<HostTensor<'_>> {
+    fn tensor(&self, key: &str) -> ModelResult<RawTensor<'_>> {
         let (scope, key) = self.scoped(key)?;
-        HostTensor::from_raw(self.read_planned(scope, key)?)
+        storable(self.read_planned(scope, key)?)
     }
 
     fn contains(&self, key: &str) -> bool {
@@ -186,8 +191,8 @@ impl WeightSource for Weights {
         match &t.lora {
             None => Ok(None),
             Some(l) => Ok(Some(LoraPair {
-                a: HostTensor::from_raw(self.read(&l.a)?)?,
-                b: HostTensor::from_raw(self.read(&l.b)?)?,
+                a: storable(self.read(&l.a)?)?,
+                b: storable(self.read(&l.b)?)?,
                 scale: l.scale,
             })),
         }

@@ -20,7 +20,8 @@ use serde_json::{json, Value};
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, Weights};
-use tc3r_model::{read_null_context, Activations, HostTensor, WeightsMode};
+use tc3r_model::{read_null_context, Activations, WeightsMode};
+use tc3r_weights::RawTensor;
 
 #[derive(Parser)]
 #[command(about = "trackcraft3r benchmarks (ops, end to end, memory) beside the PyTorch reference")]
@@ -38,6 +39,14 @@ struct Args {
     /// (every dispatch timed alone), and print where its time goes (writes no results files).
     #[arg(long)]
     profile: bool,
+    /// Only the LoRA merges of one released DiT layer (the ten rank-1024 bf16 merges, random
+    /// values), once to compile and once under the per-kernel profiler, beside a plain linear
+    /// layer of the same FLOPs: where a cold start's merge time goes.
+    #[arg(long)]
+    merges: bool,
+    /// LoRA rank of --merges (the released checkpoint's is 1024).
+    #[arg(long, default_value_t = 1024)]
+    merge_rank: usize,
     /// Do not run the PyTorch reference.
     #[arg(long)]
     no_torch: bool,
@@ -211,13 +220,7 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
 
 /// [`e2e::run_case`] twice: the first run compiles the case's shader pipelines (kept in
 /// `seconds.first_run_total`), the second is the measurement.
-fn warm_case(
-    be: &GpuBackend,
-    name: &str,
-    w: &Weights,
-    null: &HostTensor<'_>,
-    clip: &tc3r_track::Clip,
-) -> Result<Value> {
+fn warm_case(be: &GpuBackend, name: &str, w: &Weights, null: &RawTensor<'_>, clip: &tc3r_track::Clip) -> Result<Value> {
     let cold = e2e::run_case(be, name, w, null, clip, WeightsMode::Resident)?;
     let mut warm = e2e::run_case(be, name, w, null, clip, WeightsMode::Resident)?;
     warm["seconds"]["first_run_total"] = cold["seconds"]["total"].clone();
@@ -236,9 +239,13 @@ fn small_model(args: &Args) -> Result<(synth::SynthModel, tc3r_track::Clip, Conf
 }
 
 /// The small model planned as weights, with its null context and clip.
-fn small_weights(args: &Args) -> Result<(Weights, HostTensor<'static>, tc3r_track::Clip)> {
+fn small_weights(args: &Args) -> Result<(Weights, RawTensor<'static>, tc3r_track::Clip)> {
     let (small, clip, cfg) = small_model(args)?;
-    let null = HostTensor::from_f32(vec![small.text_len, small.text_dim], &small.null_context);
+    let null = RawTensor::from_f32(
+        "null_context",
+        vec![small.text_len, small.text_dim],
+        &small.null_context,
+    );
     let w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&cfg))?;
     Ok((w, null, clip))
 }
@@ -254,8 +261,9 @@ fn write_side_by_side(args: &Args, stem: &str, machine: &Value, runs: &[Value], 
     tc3r_io::atomic_write(&args.out.join(format!("{stem}.json")), |f| {
         std::io::Write::write_all(f, js.as_bytes())
     })?;
+    let page = format!("{}\n{md}", machine_line(machine));
     tc3r_io::atomic_write(&args.out.join(format!("{stem}.md")), |f| {
-        std::io::Write::write_all(f, md.as_bytes())
+        std::io::Write::write_all(f, page.as_bytes())
     })?;
     Ok(())
 }
@@ -473,6 +481,9 @@ fn main() -> Result<()> {
     if args.profile {
         return profile_small(&be, &args);
     }
+    if args.merges {
+        return ops::merge_profile(&be, args.merge_rank);
+    }
     if let Some(dir) = &args.released {
         return released_case(&be, &args, dir, &machine);
     }
@@ -552,7 +563,11 @@ fn main() -> Result<()> {
     if !args.no_torch {
         synth::write_case(&small_dir, &small, &small_clip)?;
     }
-    let null = HostTensor::from_f32(vec![small.text_len, small.text_dim], &small.null_context);
+    let null = RawTensor::from_f32(
+        "null_context",
+        vec![small.text_len, small.text_dim],
+        &small.null_context,
+    );
     let small_w = Weights::from_sources(Box::new(small.base), Box::new(small.ckpt), Some(&small_cfg))?;
     let mut sres = warm_case(&be, "small (random weights)", &small_w, &null, &small_clip)?;
     if !args.no_torch {
@@ -648,11 +663,9 @@ fn ops_markdown(ops: &[Value], peak_f32: f64, peak_f16: Option<f64>) -> String {
     s
 }
 
-fn markdown(r: &Value) -> String {
-    let mut s = String::new();
-    let m = &r["machine"];
-    let _ = writeln!(
-        s,
+/// The line every result file starts with: the device and host the numbers come from.
+fn machine_line(m: &Value) -> String {
+    format!(
         "Machine: {} ({}, {}, driver {} {}), CPU {} x {} cores; shader f16: {}; subgroups: {} (size {}).\n",
         m["adapter"].as_str().unwrap_or(""),
         m["backend"].as_str().unwrap_or(""),
@@ -664,7 +677,12 @@ fn markdown(r: &Value) -> String {
         m["shader_f16"],
         m["subgroup"],
         m["subgroup_sizes"][0]
-    );
+    )
+}
+
+fn markdown(r: &Value) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "{}", machine_line(&r["machine"]));
     let pk = &r["fma_peak_gflops"];
     let f16 = if pk["f16"].is_null() {
         "n/a (no SHADER_F16)".to_string()

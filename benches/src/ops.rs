@@ -240,3 +240,85 @@ pub fn short(v: &Value) -> String {
         100.0 * v["fraction_of_peak"].as_f64().unwrap_or(0.0)
     )
 }
+
+/// `--merges`: the ten LoRA merges of one released DiT layer (`w + B A`, all bf16 as released,
+/// rank `rank`), once to compile the kernels and once under the per-kernel profiler (every
+/// dispatch waited for alone), beside a plain bf16-weight linear layer of the same FLOPs
+/// (M = the rank's worth of rows): where a cold start's merge time goes.
+pub fn merge_profile(be: &GpuBackend, rank: usize) -> Result<()> {
+    let (d, f) = (1536usize, 8960usize);
+    // (name, out, in): q, k, v, o of self- and cross-attention, then ffn.0 and ffn.2
+    let mut shapes: Vec<(String, usize, usize)> = Vec::new();
+    for attn in ["self_attn", "cross_attn"] {
+        for m in ["q", "k", "v", "o"] {
+            shapes.push((format!("{attn}.{m}"), d, d));
+        }
+    }
+    shapes.push(("ffn.0".into(), f, d));
+    shapes.push(("ffn.2".into(), d, f));
+    let bf16 = |v: &[f32]| tc3r_dtype::from_f32(DType::BF16, v).expect("bf16 is a float dtype");
+    let mut uploaded = Vec::new();
+    for (i, (name, n, k)) in shapes.iter().enumerate() {
+        let seed = 10 * i as u64;
+        let w = be.upload_raw(&[*n, *k], DType::BF16, &bf16(&rand_vec(n * k, seed)))?;
+        let b = be.upload_raw(&[*n, rank], DType::BF16, &bf16(&rand_vec(n * rank, seed + 1)))?;
+        let a = be.upload_raw(&[rank, *k], DType::BF16, &bf16(&rand_vec(rank * k, seed + 2)))?;
+        uploaded.push((name.clone(), *n, *k, w, b, a));
+    }
+    let flops: f64 = shapes.iter().map(|(_, n, k)| 2.0 * (*n * *k * rank) as f64).sum();
+    let merge_all = || -> Result<()> {
+        for (_, _, _, w, b, a) in &uploaded {
+            let merged = be.lora_merge(w, b, a, 1.0)?;
+            drop(merged);
+        }
+        be.sync()?;
+        Ok(())
+    };
+    eprintln!("merges: a first run compiles the kernels");
+    let t0 = Instant::now();
+    merge_all()?;
+    let first = t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
+    merge_all()?;
+    let plain = t0.elapsed().as_secs_f64();
+    eprintln!("merges: the profiled run");
+    be.start_profile()?;
+    merge_all()?;
+    let times = be.take_profile()?;
+    // the same FLOPs as linear layers: x [rank, in] times each w^T
+    let linear_all = || -> Result<()> {
+        for (_, _, k, w, _, _) in &uploaded {
+            let x = be.upload(&[rank, *k], &rand_vec(rank * k, 99))?;
+            let y = be.linear(&x, w, None, Act::None)?;
+            drop((x, y));
+        }
+        be.sync()?;
+        Ok(())
+    };
+    linear_all()?;
+    let t0 = Instant::now();
+    linear_all()?;
+    let linear = t0.elapsed().as_secs_f64();
+    let total: f64 = times.iter().map(|k| k.seconds).sum();
+    println!(
+        "One released DiT layer's ten LoRA merges (rank {rank}, bf16): {:.1} GFLOP; first run {first:.2} s, \
+         second {plain:.2} s ({:.2} GFLOP/s); the same FLOPs as bf16-weight linear layers {linear:.2} s \
+         ({:.2} GFLOP/s).\n",
+        flops / 1e9,
+        flops / plain / 1e9,
+        flops / linear / 1e9
+    );
+    println!("Profiled (every dispatch waited for alone): {total:.2} s in kernels\n");
+    println!("| op | kernel | calls | seconds | % of kernel time |\n| --- | --- | ---: | ---: | ---: |");
+    for k in &times {
+        println!(
+            "| {} | {} | {} | {:.3} | {:.1} |",
+            k.op,
+            k.kernel,
+            k.calls,
+            k.seconds,
+            100.0 * k.seconds / total.max(1e-12)
+        );
+    }
+    Ok(())
+}

@@ -5,6 +5,7 @@
 pub mod checkpoint;
 pub mod dit;
 mod error;
+pub mod merge_cache;
 pub mod model;
 pub mod source;
 pub mod t5;
@@ -14,8 +15,9 @@ pub mod weights;
 
 pub use dit::{Activations, Dit, DitConfig, DitTrace, WeightsMode};
 pub use error::{ModelError, Result};
-pub use model::{Forward, ModelSources, Trace, TrackModel, WeightPlan};
-pub use source::{HostTensor, LoraPair, VarBuilder, WeightSource};
+pub use merge_cache::{default_cache_dir, CacheOutcome, MergeCache};
+pub use model::{Forward, LoadOptions, ModelSources, Trace, TrackModel, WeightPlan};
+pub use source::{storable, LoraPair, Upload, VarBuilder, WeightSource};
 pub use tally::Tally;
 pub use vae::{Decoder, Encoder, Vae, VaeConfig};
-pub use weights::{host_tensor, read_null_context};
+pub use weights::{host_tensor, merge_cache_for, read_null_context};

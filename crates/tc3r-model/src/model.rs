@@ -4,9 +4,11 @@ use tc3r_gpu::{Backend, DType, TensorLike, Unary};
 
 use crate::dit::{Activations, Dit, DitConfig, DitTrace, WeightsMode};
 use crate::error::{ModelError, Result};
-use crate::source::{HostTensor, WeightSource};
+use crate::merge_cache::{CacheOutcome, MergeCache};
+use crate::source::WeightSource;
 use crate::tally::Tally;
 use crate::vae::{plan_vae, Decoder, Encoder, VaeConfig, VaeHalf};
+use tc3r_weights::RawTensor;
 
 /// Where each network's weights come from (VAE sources scoped at their `model.` prefix).
 pub struct ModelSources<'a> {
@@ -60,6 +62,28 @@ pub struct Forward<T> {
     pub visibility: T,
 }
 
+/// How [`TrackModel::load_with`] loads the networks: the null text context the DiT folds in,
+/// where its blocks live, and the merged-weights cache to use.
+#[derive(Clone, Debug)]
+pub struct LoadOptions<'a> {
+    /// The null text context [L, text_dim] (folded into the DiT's constants).
+    pub null_context: &'a RawTensor<'a>,
+    pub weights: WeightsMode,
+    /// The merged-weights cache ([`crate::merge_cache`]): `None` merges every LoRA pair.
+    pub cache: Option<MergeCache>,
+}
+
+impl<'a> LoadOptions<'a> {
+    /// `null_context`, the blocks kept as `weights` says, no cache.
+    pub fn new(null_context: &'a RawTensor<'a>, weights: WeightsMode) -> Self {
+        LoadOptions {
+            null_context,
+            weights,
+            cache: None,
+        }
+    }
+}
+
 impl<B: Backend> TrackModel<B> {
     pub fn load(
         be: &B,
@@ -67,34 +91,26 @@ impl<B: Backend> TrackModel<B> {
         dit_cfg: &DitConfig,
         vae_cfg: &VaeConfig,
         timestep: f32,
-        null_context: &HostTensor<'_>,
+        null_context: &RawTensor<'_>,
     ) -> Result<Self> {
-        Self::load_with_progress(
-            be,
-            src,
-            dit_cfg,
-            vae_cfg,
-            timestep,
-            null_context,
-            WeightsMode::Resident,
-            &|_, _| {},
-        )
+        let opts = LoadOptions::new(null_context, WeightsMode::Resident);
+        Ok(Self::load_with(be, src, dit_cfg, vae_cfg, timestep, &opts, &|_, _| {})?.0)
     }
 
-    /// [`TrackModel::load`] with the DiT blocks kept as `weights` says, calling
-    /// `progress(done, total)` as the parts land on the device: the four VAE halves, then each
-    /// DiT block (total = 4 + DiT layers).
-    #[allow(clippy::too_many_arguments)]
-    pub fn load_with_progress(
+    /// Load as `opts` says (the DiT folded for `timestep`), calling `progress(done, total)` as the parts land on the device:
+    /// the four VAE halves, then each DiT block (total = 4 + DiT layers; a DiT from the cache
+    /// lands whole). Returns the model and what happened to the cache: a valid cache file
+    /// gives the DiT without a merge; otherwise the weights are merged and, with a cache
+    /// asked for, the file is written (a failure to write is reported, not an error).
+    pub fn load_with(
         be: &B,
         src: &ModelSources<'_>,
         dit_cfg: &DitConfig,
         vae_cfg: &VaeConfig,
         timestep: f32,
-        null_context: &HostTensor<'_>,
-        weights: WeightsMode,
+        opts: &LoadOptions<'_>,
         progress: &dyn Fn(usize, usize),
-    ) -> Result<Self> {
+    ) -> Result<(Self, CacheOutcome)> {
         if dit_cfg.in_dim != 2 * vae_cfg.z_dim || dit_cfg.out_dim != 2 * vae_cfg.z_dim {
             return Err(ModelError::Config(format!(
                 "DiT in/out channels {}/{} must be twice the VAE latent channels {}",
@@ -111,7 +127,7 @@ impl<B: Backend> TrackModel<B> {
         step(3);
         let vis_decoder = Decoder::load(be, src.vae_vis, vae_cfg)?;
         step(4);
-        let dit = Dit::load_with_progress(be, src.dit, dit_cfg, timestep, null_context, weights, &|i| step(4 + i))?;
+        let (dit, outcome) = Self::load_dit(be, src.dit, dit_cfg, timestep, opts, &|i| step(4 + i))?;
         let m = TrackModel {
             rgb_encoder,
             pointmap_encoder,
@@ -121,7 +137,46 @@ impl<B: Backend> TrackModel<B> {
             vae_cfg: vae_cfg.clone(),
         };
         be.flush()?;
-        Ok(m)
+        Ok((m, outcome))
+    }
+
+    /// The DiT from the cache when it is valid, else merged from `src` (and cached).
+    fn load_dit(
+        be: &B,
+        src: &dyn WeightSource,
+        cfg: &DitConfig,
+        timestep: f32,
+        opts: &LoadOptions<'_>,
+        progress: &dyn Fn(usize),
+    ) -> Result<(Dit<B>, CacheOutcome)> {
+        let merge = || Dit::load_with_progress(be, src, cfg, timestep, opts.null_context, opts.weights, progress);
+        let Some(cache) = &opts.cache else {
+            return Ok((merge()?, CacheOutcome::Disabled));
+        };
+        let stale = if cache.path.exists() {
+            match Dit::load_cache(be, cfg, cache, opts.weights) {
+                Ok(dit) => {
+                    progress(cfg.num_layers);
+                    return Ok((dit, CacheOutcome::Hit(cache.path.clone())));
+                }
+                Err(e) => Some(e.to_string()),
+            }
+        } else {
+            None
+        };
+        let dit = merge()?;
+        let outcome = match (dit.write_cache(be, cache), stale) {
+            (Err(e), _) => CacheOutcome::WriteFailed {
+                path: cache.path.clone(),
+                reason: e.to_string(),
+            },
+            (Ok(()), None) => CacheOutcome::Written(cache.path.clone()),
+            (Ok(()), Some(reason)) => CacheOutcome::Rebuilt {
+                path: cache.path.clone(),
+                reason,
+            },
+        };
+        Ok((dit, outcome))
     }
 
     /// Run the networks on `rgb` and `pointmap`, both [T, 3, H, W] (model range / normalized).

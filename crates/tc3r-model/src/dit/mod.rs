@@ -1,11 +1,15 @@
 //! The Wan2.1 DiT as TrackCraft3R runs it: one regression step at a fixed timestep, a null
 //! text context, dual latents (geometry then track frames) and temporal RoPE alignment
-//! (SPEC sections 4-6). Everything that does not depend on the clip is folded at load.
+//! (docs/model.md §4-§6). Everything that does not depend on the clip is folded at load.
+
+mod cache;
 
 use tc3r_gpu::{Act, Backend, Binary, DType, TensorLike};
 
 use crate::error::{ModelError, Result};
-use crate::source::{expect, HostTensor, WeightSource};
+use tc3r_weights::RawTensor;
+
+use crate::source::{expect, Upload, WeightSource};
 use crate::tally::Tally;
 
 /// DiT sizes: the one definition, resolved by the planner of [`crate::checkpoint`] from
@@ -243,11 +247,12 @@ impl<B: Backend> Block<B> {
     }
 
     /// The block's tensors read back to host memory in their stored dtypes.
-    fn to_host(&self, be: &B) -> Result<Vec<HostTensor<'static>>> {
+    fn to_host(&self, be: &B) -> Result<Vec<RawTensor<'static>>> {
         self.tensors()
             .iter()
             .map(|t| {
-                Ok(HostTensor {
+                Ok(RawTensor {
+                    key: "streamed DiT block".into(),
                     dtype: t.dtype(),
                     shape: t.shape().to_vec(),
                     bytes: std::borrow::Cow::Owned(be.download_raw(t)?),
@@ -257,7 +262,7 @@ impl<B: Backend> Block<B> {
     }
 
     /// A block uploaded from its host copy ([`Block::to_host`]), bit for bit.
-    fn upload(be: &B, host: &[HostTensor<'static>]) -> Result<Block<B>> {
+    fn upload(be: &B, host: &[RawTensor<'static>]) -> Result<Block<B>> {
         let v = host.iter().map(|h| h.upload(be)).collect::<Result<Vec<_>>>()?;
         let t: [B::Tensor; BLOCK_TENSORS] = v.try_into().map_err(|v: Vec<_>| {
             ModelError::Config(format!(
@@ -276,7 +281,7 @@ pub struct Dit<B: Backend> {
     /// The blocks on the device ([`WeightsMode::Resident`]; empty when streamed).
     blocks: Vec<Block<B>>,
     /// The blocks in host memory ([`WeightsMode::Streamed`]; empty when resident).
-    host_blocks: Vec<Vec<HostTensor<'static>>>,
+    host_blocks: Vec<Vec<RawTensor<'static>>>,
     head: Linear<B>,
     head_shift: B::Tensor,
     head_scale: B::Tensor,
@@ -311,7 +316,7 @@ impl<B: Backend> Dit<B> {
         src: &dyn WeightSource,
         cfg: &DitConfig,
         timestep: f32,
-        null_context: &HostTensor<'_>,
+        null_context: &RawTensor<'_>,
     ) -> Result<Self> {
         Self::load_with_progress(be, src, cfg, timestep, null_context, WeightsMode::Resident, &|_| {})
     }
@@ -325,7 +330,7 @@ impl<B: Backend> Dit<B> {
         src: &dyn WeightSource,
         cfg: &DitConfig,
         timestep: f32,
-        null_context: &HostTensor<'_>,
+        null_context: &RawTensor<'_>,
         mode: WeightsMode,
         progress: &dyn Fn(usize),
     ) -> Result<Self> {
@@ -351,10 +356,7 @@ impl<B: Backend> Dit<B> {
         }
         let l = null_context.shape[0];
         let pw = expect(src, "patch_embedding.weight", &[d, cfg.in_dim, 1, 2, 2])?;
-        let pw = HostTensor {
-            shape: vec![d, cfg.in_dim * 4],
-            ..pw
-        };
+        let pw = pw.reshape(vec![d, cfg.in_dim * 4])?;
         let patch = Linear {
             w: pw.upload(be)?,
             b: vector(be, src, "patch_embedding.bias", d)?,

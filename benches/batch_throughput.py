@@ -89,6 +89,7 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     (out / "batch_throughput.json").write_text(json.dumps(res, indent=2) + "\n")
     md = (
+        f"Machine: {res['machine']}.\n\n"
         f"| clips | batch (s) | batch clips/s | one process per clip (s) | clips/s | speedup |\n"
         f"| ---: | ---: | ---: | ---: | ---: | ---: |\n"
         f"| {a.clips} | {batch_s:.2f} | {a.clips / batch_s:.2f} | {single_s:.2f} | {a.clips / single_s:.2f} | {single_s / batch_s:.2f}x |\n"

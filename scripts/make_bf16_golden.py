@@ -4,8 +4,8 @@ The released checkpoints store every tensor in bfloat16 (LoRA pairs included), w
 official golden cases are float32. This converts tiny's base DiT, TrackCraft3R checkpoint
 and null context to bfloat16 (round to nearest even, torch's conversion) and computes every
 stage with the reference forward pass (tests/golden/reference/trackcraft3r_ref.py, an
-unchanged copy of the shared SPEC program) on those same bf16 weights. The reference merges
-LoRA in float64 and rounds each merged weight once to its base weight's stored dtype (SPEC 8),
+unchanged copy of the official golden reference program, docs/model.md as code) on those same bf16 weights. The reference merges
+LoRA in float64 and rounds each merged weight once to its base weight's stored dtype (docs/model.md §8),
 as the runtime does.
 
     python scripts/make_bf16_golden.py            # writes tests/golden/tiny_bf16/

@@ -1,4 +1,4 @@
-//! The long-video driver (SPEC section 9): interleaved clips that all start with frame 0,
+//! The long-video driver (docs/model.md §9): interleaved clips that all start with frame 0,
 //! run one after another on the same model, merged by averaging frames seen more than once.
 
 use tc3r_gpu::Backend;

@@ -1,5 +1,5 @@
 //! One clip through the model: preprocessing, the networks, and the track map in frame-0
-//! camera space (SPEC sections 1-7).
+//! camera space (docs/model.md §1-§7).
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -1,5 +1,5 @@
 //! Clip preprocessing on the host: RGB to model range and the reconstruction pointmap with
-//! its percentile-inlier normalization (SPEC sections 1-2). Computed in f64.
+//! its percentile-inlier normalization (docs/model.md §1-§2). Computed in f64.
 
 pub use glam::{DMat4, DVec4};
 

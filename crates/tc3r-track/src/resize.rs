@@ -1,5 +1,5 @@
 //! The official preprocessing resize: frames, depth and intrinsics at another resolution
-//! brought to the model resolution (SPEC section 1).
+//! brought to the model resolution (docs/model.md §1).
 //!
 //! The official code resizes with Pillow, and this module reproduces it bit for bit
 //! (checked against `golden/tiny/resize_*`):
@@ -18,7 +18,7 @@
 //!   `floor((out - content) / 2)` on a black canvas whose depth is 0.
 //! - Intrinsics: `fx, cx` times `content_w / in_w`, `fy, cy` times `content_h / in_h`,
 //!   then `cx += left`, `cy += top`. No half-pixel correction (pixel centres are integer
-//!   coordinates, SPEC section 2).
+//!   coordinates, docs/model.md §2).
 
 use std::fmt;
 use std::str::FromStr;

@@ -1,23 +1,43 @@
 #!/usr/bin/env bash
-# The test command (README): formatting, lints, then every Rust test on the Vulkan device.
+# The test command (README): formatting, lints, then every Rust test on the Vulkan device,
+# the packaging check, the embedding example, rustdoc, and the Python tests. Each step prints
+# its duration, and a table of all of them closes the run (also when a step fails).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
 
-echo "--- cargo fmt --check"
-cargo fmt --all -- --check
-echo "--- cargo clippy"
-cargo clippy --workspace --all-targets -- -D warnings
-echo "--- cargo test"
-cargo test --workspace
-echo "--- packaging: every published crate packages on its own"
-bash scripts/package_check.sh
-echo "--- embedding: host_device example, rustdoc -D warnings"
-cargo run -q -p trackcraft3r --example host_device
-RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r
-echo "--- benches/gpu_check.sh parses (it runs on GPU machines only: GPU_CHECK_SMOKE=1 runs it here)"
-bash -n benches/gpu_check.sh
-echo "--- pytest benches/test_torch_ref.py (PyTorch reference vs golden/tiny)"
-python3 -m pytest -q benches/test_torch_ref.py
-echo "--- Python: the wheel in a fresh virtual environment, pytest py/tests"
-bash py/tests/run.sh
+durations=()
+run_start=$SECONDS
+summary() {
+    local rc=$?
+    echo "--- step durations"
+    for line in "${durations[@]}"; do echo "    $line"; done
+    echo "    total: $((SECONDS - run_start)) s (exit $rc)"
+}
+trap summary EXIT
+
+# step NAME COMMAND...: run one step, print and record how long it took.
+step() {
+    local name="$1"
+    shift
+    echo "--- $name"
+    local t0=$SECONDS
+    "$@"
+    local dt=$((SECONDS - t0))
+    durations+=("$(printf '%5d s  %s' "$dt" "$name")")
+    echo "    ($name: $dt s)"
+}
+
+step "cargo fmt --check" cargo fmt --all -- --check
+step "cargo clippy" cargo clippy --workspace --all-targets -- -D warnings
+# One build serves the tests, the examples and the wheel: `cargo test --workspace` builds every
+# example too (target/debug/examples/), and py/ is a workspace member, so its dependencies are
+# the ones just built.
+step "cargo test" cargo test --workspace
+step "packaging: every published crate packages on its own" bash scripts/package_check.sh
+step "embedding: the host_device example" target/debug/examples/host_device
+step "rustdoc -D warnings" env RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r
+step "benches/gpu_check.sh parses (it runs on GPU machines only)" bash -n benches/gpu_check.sh
+step "pytest benches/test_torch_ref.py (PyTorch reference vs golden/tiny)" \
+    python3 -m pytest -q benches/test_torch_ref.py
+step "Python: the wheel in a fresh virtual environment, pytest py/tests" bash py/tests/run.sh

@@ -11,13 +11,10 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 repo="$(pwd)"
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
-# Build into the workspace's target folder: the dependencies the wheel shares with the
-# workspace (wgpu, naga, ...) are then compiled once, not twice.
+# Build into the workspace's target folder (py/ is a workspace member, formatted and linted with
+# the rest by scripts/test.sh): the dependencies the wheel shares with the workspace (wgpu,
+# naga, ...) are then compiled once, not twice.
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$repo/target}"
-
-echo "--- py: cargo fmt --check / clippy"
-cargo fmt --manifest-path py/Cargo.toml -- --check
-cargo clippy --manifest-path py/Cargo.toml --all-targets -- -D warnings
 
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT

@@ -25,7 +25,7 @@ use std::str::FromStr;
 
 /// How frames at another resolution are brought to the model resolution.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(into = "&'static str", try_from = "String")]
 pub enum ResizeMode {
     /// Resize to the model resolution, ignoring the aspect ratio.
     #[default]
@@ -44,6 +44,21 @@ impl ResizeMode {
     }
 }
 
+// As JSON, the name [`ResizeMode::as_str`] gives and [`str::parse`] reads: one spelling and one
+// error for the command line, config.json and the batch manifest.
+impl From<ResizeMode> for &'static str {
+    fn from(m: ResizeMode) -> &'static str {
+        m.as_str()
+    }
+}
+
+impl TryFrom<String> for ResizeMode {
+    type Error = ParseResizeModeError;
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        s.parse()
+    }
+}
+
 impl fmt::Display for ResizeMode {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.as_str())
@@ -59,7 +74,7 @@ pub struct ParseResizeModeError(
 
 impl fmt::Display for ParseResizeModeError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "unknown resize mode {:?} (expected \"stretch\" or \"pad\")", self.0)
+        write!(f, "resize mode {:?}: use stretch or pad", self.0)
     }
 }
 

@@ -11,7 +11,8 @@ use super::{Clip, ClipError, Extrinsics};
 type Error = ClipError;
 
 /// What the depth values measure.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(into = "&'static str", try_from = "String")]
 pub enum DepthConvention {
     /// Distance along the optical axis (z-depth; what the model expects, DA3 and ViPE write).
     #[default]
@@ -19,6 +20,31 @@ pub enum DepthConvention {
     /// Distance from the camera centre along each pixel's ray; converted to z with the
     /// intrinsics: `z = d / sqrt(((u-cx)/fx)^2 + ((v-cy)/fy)^2 + 1)`.
     Euclidean,
+}
+
+impl DepthConvention {
+    /// `"z"` or `"euclidean"` (what [`str::parse`] reads, among other spellings).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DepthConvention::Z => "z",
+            DepthConvention::Euclidean => "euclidean",
+        }
+    }
+}
+
+// As JSON, the name [`DepthConvention::as_str`] gives and [`str::parse`] reads: one spelling and one
+// error for the command line, config.json and the batch manifest.
+impl From<DepthConvention> for &'static str {
+    fn from(m: DepthConvention) -> &'static str {
+        m.as_str()
+    }
+}
+
+impl TryFrom<String> for DepthConvention {
+    type Error = Error;
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        s.parse()
+    }
 }
 
 impl std::str::FromStr for DepthConvention {
@@ -38,24 +64,60 @@ impl std::str::FromStr for DepthConvention {
 
 /// Where a clip's depth and cameras come from when they are not in an NPZ, and how to read
 /// them (see [`Clip::from_frames_dir`], [`Clip::from_npz_with`]).
-#[derive(Clone, Debug)]
+///
+/// As JSON (a batch manifest line's file keys) it reads and writes `depth`, `intrinsics`,
+/// `extrinsics_file` (the [`ClipFiles::extrinsics`] path), `extrinsics` (the
+/// [`ClipFiles::convention`]: `w2c`/`c2w`), `depth_convention` (`z`/`euclidean`) and
+/// `depth_scale` (a positive number); missing keys take the defaults.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ClipFiles {
     /// Depth: `.npy`/`.npz` (T, H, W), or a folder of per-frame `.exr` (channel `Z`, else
     /// `Y`, else the first) or 16-bit `.png` (times [`ClipFiles::depth_scale`]), sorted by name.
+    #[serde(serialize_with = "serialize_opt_path")]
     pub depth: Option<PathBuf>,
     /// Intrinsics: `.npy`/`.npz` (4,) fx fy cx cy, (T, 4), (3, 3) or (T, 3, 3); or `.json`
     /// `{"fx", "fy", "cx", "cy"}` or a 3x3 list (also under `"K"`), optionally with the
     /// `"width"`/`"height"` they refer to (then scaled to the images).
+    #[serde(serialize_with = "serialize_opt_path")]
     pub intrinsics: Option<PathBuf>,
     /// Extrinsics: `.npy`/`.npz` (T, 4, 4) or (T, 3, 4), in [`ClipFiles::convention`].
     /// Without them the camera is taken as static (identity), with a warning.
+    #[serde(rename = "extrinsics_file", serialize_with = "serialize_opt_path")]
     pub extrinsics: Option<PathBuf>,
     /// Which way the extrinsics map (DA3: w2c, ViPE: c2w).
+    #[serde(rename = "extrinsics")]
     pub convention: Extrinsics,
     /// z-depth or distance along the ray.
     pub depth_convention: DepthConvention,
     /// Metres per unit of 16-bit PNG depth (default 0.001: millimetres).
+    #[serde(deserialize_with = "positive_scale")]
     pub depth_scale: f64,
+}
+
+/// A path as JSON text, lossily where it is not UTF-8 (as `Path::display` shows it), so
+/// that serializing never fails.
+pub fn serialize_path<S: serde::Serializer>(p: &Path, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(&p.to_string_lossy())
+}
+
+fn serialize_opt_path<S: serde::Serializer>(p: &Option<PathBuf>, s: S) -> Result<S::Ok, S::Error> {
+    match p {
+        Some(p) => s.serialize_some(&p.to_string_lossy()),
+        None => s.serialize_none(),
+    }
+}
+
+/// A depth scale must be a positive, finite number of metres per unit.
+fn positive_scale<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let x = <f64 as serde::Deserialize>::deserialize(d)?;
+    if x.is_finite() && x > 0.0 {
+        Ok(x)
+    } else {
+        Err(serde::de::Error::custom(format!(
+            "must be a positive number of metres per unit, got {x}"
+        )))
+    }
 }
 
 impl Default for ClipFiles {

@@ -69,6 +69,9 @@ pub enum ClipError {
     /// do about it.
     #[error("{0}")]
     Files(String),
+    /// A frame selection ([`Clip::select_frames`]) with a zero count or step.
+    #[error("{what} must be at least 1")]
+    Selection { what: &'static str },
     /// An error inside the clip file `path`.
     #[error("{}: {source}", .path.display())]
     InFile {
@@ -109,14 +112,61 @@ impl ClipError {
     }
 }
 
+/// The official frame selection of a clip of `total` frames: every `stride`-th frame (at
+/// least 1), the first `frames` of them.
+pub fn frame_indices(total: usize, frames: Option<usize>, stride: usize) -> Vec<usize> {
+    let mut idx: Vec<usize> = (0..total).step_by(stride.max(1)).collect();
+    if let Some(n) = frames {
+        idx.truncate(n);
+    }
+    idx
+}
+
+/// A frame selection must take at least one frame, with a step of at least 1.
+pub fn check_selection(frames: Option<usize>, stride: usize) -> Result<(), ClipError> {
+    if stride == 0 {
+        return Err(ClipError::Selection { what: "stride" });
+    }
+    if frames == Some(0) {
+        return Err(ClipError::Selection { what: "frames" });
+    }
+    Ok(())
+}
+
 /// Which way the given extrinsics map.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(into = "&'static str", try_from = "String")]
 pub enum Extrinsics {
     /// World to camera (what DA3 writes and the model expects).
     #[default]
     WorldToCamera,
     /// Camera to world (what ViPE writes); inverted on construction.
     CameraToWorld,
+}
+
+impl Extrinsics {
+    /// `"w2c"` or `"c2w"` (what [`str::parse`] reads, among longer spellings).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Extrinsics::WorldToCamera => "w2c",
+            Extrinsics::CameraToWorld => "c2w",
+        }
+    }
+}
+
+// As JSON, the name [`Extrinsics::as_str`] gives and [`str::parse`] reads: one spelling and one
+// error for the command line, config.json and the batch manifest.
+impl From<Extrinsics> for &'static str {
+    fn from(m: Extrinsics) -> &'static str {
+        m.as_str()
+    }
+}
+
+impl TryFrom<String> for Extrinsics {
+    type Error = ClipError;
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        s.parse()
+    }
 }
 
 impl std::str::FromStr for Extrinsics {
@@ -266,6 +316,19 @@ impl Clip {
             }
         }
         Ok(())
+    }
+
+    /// The official frame selection (as `trackcraft3r track --frames/--stride`, `eval` and the
+    /// batch manifest do it): every `stride`-th frame, the first `frames` of them
+    /// ([`frame_indices`]). A subset of a valid clip's frames is valid, so the clip is not
+    /// validated again (which would report its already masked depth pixels twice).
+    pub fn select_frames(self, frames: Option<usize>, stride: usize) -> Result<Clip, ClipError> {
+        check_selection(frames, stride)?;
+        let idx = frame_indices(self.frames, frames, stride);
+        if idx.len() == self.frames {
+            return Ok(self);
+        }
+        Ok(self.select(&idx))
     }
 
     /// The clip restricted to the given frame indices (in that order), which must be below

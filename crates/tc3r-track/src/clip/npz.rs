@@ -89,72 +89,71 @@ fn frames_from_jpegs(j: &Array) -> Result<Frames, Error> {
             "images_jpeg_bytes must be an object array of JPEG bytes".into(),
         ));
     };
+    let (rgb, [t, h, w, _]) = decode_jpeg_frames(imgs)?;
+    Ok((rgb, t, h, w))
+}
+
+/// Decode the frames of an `images_jpeg_bytes` object array (JPEG or PNG bytes, one per
+/// frame) into (T, H, W, 3) uint8, with that shape. Every frame must have frame 0's size;
+/// errors name the frame.
+pub fn decode_jpeg_frames(items: &[Vec<u8>]) -> Result<(Vec<u8>, [usize; 4]), Error> {
     let mut out = Vec::new();
     let (mut h, mut w) = (0, 0);
-    for (i, b) in imgs.iter().enumerate() {
-        let img = tc3r_io::image::decode_rgb8(b)?;
+    for (i, b) in items.iter().enumerate() {
+        let img = tc3r_io::image::decode_rgb8(b).map_err(|e| match e {
+            tc3r_io::IoError::Image(m) => tc3r_io::IoError::Image(format!("images_jpeg_bytes frame {i}: {m}")),
+            e => e,
+        })?;
+        let (ih, iw) = (img.height as usize, img.width as usize);
         if i == 0 {
-            (h, w) = (img.height as usize, img.width as usize);
-        } else if (img.height as usize, img.width as usize) != (h, w) {
+            (h, w) = (ih, iw);
+        } else if (ih, iw) != (h, w) {
             return Err(Error::Files(format!(
-                "frame {i} is {}x{}, frame 0 is {w}x{h}",
-                img.width, img.height
+                "images_jpeg_bytes frame {i} is {iw}x{ih}, frame 0 is {w}x{h}"
             )));
         }
         out.extend_from_slice(&img.data);
     }
-    Ok((out, imgs.len(), h, w))
+    Ok((out, [items.len(), h, w, 3]))
 }
 
-pub(crate) fn intrinsics_from(k: &Array, t: usize) -> Result<[f64; 4], Error> {
+/// fx, fy, cx, cy from an intrinsics array of a clip of `t` frames: (4,) fx fy cx cy, (T, 4),
+/// (3, 3) or (T, 3, 3); per-frame intrinsics must all be the same.
+pub fn intrinsics_from(k: &Array, t: usize) -> Result<[f64; 4], Error> {
     let v = k.to_f64()?;
     let one = |m: &[f64]| [m[0], m[4], m[2], m[5]];
-    let res = match k.shape.as_slice() {
-        [4] => [v[0], v[1], v[2], v[3]],
-        [3, 3] => one(&v),
-        [n, 4] if *n == t => {
-            let first = [v[0], v[1], v[2], v[3]];
-            if let Some(f) = (1..t).find(|f| {
-                v[f * 4..f * 4 + 4]
-                    .iter()
-                    .zip(first)
-                    .any(|(a, b)| (a - b).abs() > 1e-6 * b.abs().max(1.0))
-            }) {
+    let per_frame = |width: usize, pick: &dyn Fn(&[f64]) -> [f64; 4]| -> Result<[f64; 4], Error> {
+        let first = pick(&v[..width]);
+        for f in 1..t {
+            let kf = pick(&v[f * width..(f + 1) * width]);
+            if kf
+                .iter()
+                .zip(first)
+                .any(|(a, b)| (a - b).abs() > 1e-6 * b.abs().max(1.0))
+            {
                 return Err(Error::Files(format!(
-                    "intrinsics change at frame {f} ({:?} vs {first:?}); per-frame intrinsics that vary are not supported",
-                    &v[f * 4..f * 4 + 4]
+                    "intrinsics change at frame {f} ({kf:?} vs {first:?}); per-frame intrinsics that vary are not supported"
                 )));
             }
-            first
         }
-        [n, 3, 3] if *n == t => {
-            let first = one(&v[..9]);
-            for f in 1..t {
-                let kf = one(&v[f * 9..f * 9 + 9]);
-                if kf
-                    .iter()
-                    .zip(first)
-                    .any(|(a, b)| (a - b).abs() > 1e-6 * b.abs().max(1.0))
-                {
-                    return Err(Error::Files(format!(
-                        "intrinsics change at frame {f} ({kf:?} vs {first:?}); per-frame intrinsics that vary are not supported"
-                    )));
-                }
-            }
-            first
-        }
-        s => {
-            return Err(shape(
-                "intrinsics",
-                s,
-                format!("(4,) fx fy cx cy, ({t},4), (3,3) or ({t},3,3)"),
-            ))
-        }
+        Ok(first)
     };
-    Ok(res)
+    match k.shape.as_slice() {
+        [4] => Ok([v[0], v[1], v[2], v[3]]),
+        [3, 3] => Ok(one(&v)),
+        [n, 4] if *n == t && t > 0 => per_frame(4, &|m| [m[0], m[1], m[2], m[3]]),
+        [n, 3, 3] if *n == t && t > 0 => per_frame(9, &one),
+        s => Err(shape(
+            "intrinsics",
+            s,
+            format!("(4,) fx fy cx cy, ({t},4), (3,3) or ({t},3,3)"),
+        )),
+    }
 }
 
-pub(crate) fn matrices(e: &Array, t: usize) -> Result<Vec<[[f64; 4]; 4]>, Error> {
+/// One world-to-camera (or camera-to-world, as given) matrix per frame from an extrinsics
+/// array of a clip of `t` frames: (T, 4, 4), or (T, 3, 4) `[R | t]` rows.
+pub fn matrices(e: &Array, t: usize) -> Result<Vec<[[f64; 4]; 4]>, Error> {
     // (T, 3, 4) [R | t] rows (what DA3 writes) get the [0, 0, 0, 1] row appended.
     let rows = match e.shape.as_slice() {
         [n, 4, 4] if *n == t => 4,

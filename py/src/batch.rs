@@ -8,12 +8,12 @@ use std::path::PathBuf;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use trackcraft3r::adapters::{self, Adapter};
-use trackcraft3r::batch::{self, Exports, JobOptions, Record, Settings, Summary};
+use trackcraft3r::batch::{self, Batch, Exports, JobOptions, Record, Summary};
 use trackcraft3r::eval::{ScoreOptions, Variant};
 use trackcraft3r::internals::io::ply::PlyFormat;
-use trackcraft3r::internals::weights::serde_json::{self, Value};
 
-use crate::{to_py, value_err, PyTracker};
+use crate::tracker::PyTracker;
+use crate::{to_py, value_err};
 
 /// The jobs of a folder of clips or a JSON Lines manifest, as manifest lines with the paths
 /// resolved (so a worker anywhere that mounts them alike can run them).
@@ -54,10 +54,7 @@ pub(crate) fn run_job(
     let job = batch::parse_manifest_line(job, std::path::Path::new("")).map_err(to_py)?;
     let defaults = match defaults {
         None => JobOptions::default(),
-        Some(s) => match serde_json::from_str::<Value>(s) {
-            Ok(Value::Object(m)) => JobOptions::from_json(&m).map_err(to_py)?,
-            _ => return Err(value_err("defaults must be a JSON object of job options")),
-        },
+        Some(s) => JobOptions::from_json_str(s).map_err(to_py)?,
     };
     let ply = match ply {
         None => None,
@@ -76,7 +73,7 @@ pub(crate) fn run_job(
         }),
     };
     batch::prepare_output(&output).map_err(to_py)?;
-    let settings = Settings {
+    let plan = Batch {
         output,
         exports: Exports {
             preview,
@@ -93,7 +90,7 @@ pub(crate) fn run_job(
         score,
     };
     let tracker = tracker.inner.clone();
-    let record = py.detach(move || batch::run_job(&tracker, &job, &settings));
+    let record = py.detach(move || batch::run_job(&tracker, &job, &plan));
     Ok(record.to_json().to_string())
 }
 
@@ -103,10 +100,7 @@ pub(crate) fn run_job(
 pub(crate) fn write_summary(output: PathBuf, records: Vec<String>, wall_seconds: f64) -> PyResult<String> {
     let recs = records
         .iter()
-        .map(|r| {
-            let v: Value = serde_json::from_str(r).map_err(|e| value_err(format!("a record is not JSON: {e}")))?;
-            Record::from_json(&v).map_err(to_py)
-        })
+        .map(|r| Record::from_json_str(r).map_err(to_py))
         .collect::<PyResult<Vec<_>>>()?;
     if !(wall_seconds.is_finite() && wall_seconds >= 0.0) {
         return Err(value_err("wall_seconds must be a non-negative number"));

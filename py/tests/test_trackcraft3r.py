@@ -280,6 +280,24 @@ def test_conversions_give_the_same_tracks(cpu_tracker, cpu_baseline, tiny_inputs
     assert abs_err(out["visibility"], cpu_baseline["visibility"].astype(np.float64)) <= 1e-5
 
 
+def test_per_frame_intrinsics_and_3x4_extrinsics_are_read_like_clip_files(cpu_tracker, cpu_baseline, tiny_inputs):
+    # The wheel reads camera arrays with the crate's readers, so it takes what an NPZ or the
+    # CLI's --intrinsics / --extrinsics-file take: (T, 4) intrinsics, (T, 3, 4) [R | t].
+    i = tiny_inputs
+    t = i["rgb"].shape[0]
+    k_t4 = np.tile(i["fx_fy_cx_cy"], (t, 1))
+    assert k_t4.shape == (t, 4)
+    out = cpu_tracker.track(i["rgb"], i["depth_map"], k_t4, i["extrinsics_w2c"][:, :3, :])
+    np.testing.assert_array_equal(out["track_map"], cpu_baseline["track_map"])
+    np.testing.assert_array_equal(out["visibility"], cpu_baseline["visibility"])
+    varying = k_t4.copy()
+    varying[2, 0] *= 1.5
+    with pytest.raises(ValueError, match="intrinsics change at frame 2"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], varying, i["extrinsics_w2c"])
+    with pytest.raises(ValueError, match=r"intrinsics have shape \(4, 4\)"):
+        cpu_tracker.track(i["rgb"], i["depth_map"], k_t4[:4], i["extrinsics_w2c"])
+
+
 # --- bad input: Python exceptions with useful messages --------------------------------------
 
 

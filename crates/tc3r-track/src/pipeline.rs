@@ -226,24 +226,43 @@ pub fn budget_candidates(
     acts.iter().flat_map(|&a| modes.iter().map(move |&m| (m, a))).collect()
 }
 
+/// The model and clip a memory plan is for: the network configs, the clip's frames at model
+/// resolution, and the device's binding limit.
+#[derive(Clone, Copy, Debug)]
+pub struct PlanInput<'a> {
+    pub dit: &'a tc3r_model::DitConfig,
+    pub vae: &'a tc3r_model::VaeConfig,
+    /// Frames of the clip.
+    pub frames: usize,
+    /// Model height in pixels.
+    pub height: usize,
+    /// Model width in pixels.
+    pub width: usize,
+    /// The device's binding limit in bytes.
+    pub max_binding: u64,
+}
+
 /// The weights mode and activation storage for a memory `budget`: the first of `candidates`
-/// (in [`budget_candidates`]' order) whose planned peak for `t` frames at `h` x `w` fits,
-/// with its estimate at the largest VAE frame batch that fits ([`frame_batch_for_budget`]).
-/// When none fits: the memory error of the last candidate (the smallest peak in that order),
-/// its detail naming the mode and the activations.
-#[allow(clippy::too_many_arguments)]
+/// (in [`budget_candidates`]' order) whose planned peak for the clip of `input` fits, with
+/// its estimate at the largest VAE frame batch that fits ([`frame_batch_for_budget`]); the
+/// weights are the model's as `dtype` with a null context of `context_len` tokens. When none
+/// fits: the memory error of the last candidate (the smallest peak in that order), its detail
+/// naming the mode and the activations.
 pub fn weights_for_budget<B: Backend>(
-    dit: &tc3r_model::DitConfig,
-    vae: &tc3r_model::VaeConfig,
+    input: &PlanInput<'_>,
     dtype: tc3r_gpu::DType,
     context_len: usize,
     candidates: &[(WeightsMode, Activations)],
-    t: usize,
-    h: usize,
-    w: usize,
-    max_binding: u64,
     budget: u64,
 ) -> Result<(WeightsMode, Activations, MemoryEstimate)> {
+    let &PlanInput {
+        dit,
+        vae,
+        frames: t,
+        height: h,
+        width: w,
+        max_binding,
+    } = input;
     let mut last = None;
     for &(mode, act) in candidates {
         let plan = tc3r_model::model::weight_bytes::<B>(dit, vae, dtype, context_len, mode).with_activations(act);

@@ -60,13 +60,11 @@ fn measure_on(
         null,
         clip,
         frame_batch,
-        WeightsMode::Resident,
-        Activations::F32,
+        (WeightsMode::Resident, Activations::F32),
     )
 }
 
 /// [`measure_on`] with the DiT blocks kept as `mode` says and its activations stored as `act`.
-#[allow(clippy::too_many_arguments)]
 fn measure_mode(
     be: GpuBackend,
     name: &str,
@@ -74,14 +72,12 @@ fn measure_mode(
     null: &HostTensor<'_>,
     clip: &Clip,
     frame_batch: usize,
-    mode: WeightsMode,
-    act: Activations,
+    (mode, act): (WeightsMode, Activations),
 ) -> (u64, u64) {
-    measure_stages(be, name, w, null, clip, frame_batch, mode, act).0
+    measure_stages(be, name, w, null, clip, frame_batch, (mode, act)).0
 }
 
 /// [`measure_mode`], also returning the DiT stage's measured and planned peaks.
-#[allow(clippy::too_many_arguments)]
 fn measure_stages(
     be: GpuBackend,
     name: &str,
@@ -89,8 +85,7 @@ fn measure_stages(
     null: &HostTensor<'_>,
     clip: &Clip,
     frame_batch: usize,
-    mode: WeightsMode,
-    act: Activations,
+    (mode, act): (WeightsMode, Activations),
 ) -> ((u64, u64), (u64, u64)) {
     let live0 = be.memory().0;
     let mut model = TrackModel::from_weights_with_progress(&be, w, null, mode, &|_, _| {}).unwrap();
@@ -297,8 +292,7 @@ fn streamed_weights_measured_peak_within_the_plan() {
         &null,
         &c,
         0,
-        WeightsMode::Resident,
-        f32,
+        (WeightsMode::Resident, f32),
     );
     let (streamed_peak, predicted) = measure_mode(
         gpu(),
@@ -307,8 +301,7 @@ fn streamed_weights_measured_peak_within_the_plan() {
         &null,
         &c,
         0,
-        WeightsMode::Streamed,
-        f32,
+        (WeightsMode::Streamed, f32),
     );
     let (dc, vc) = (&w.config().dit, &w.config().vae);
     let plan = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::F32, s.text_len, WeightsMode::Streamed);
@@ -360,10 +353,24 @@ fn f16_activations_measured_peak_equals_the_plan() {
         };
         for &mode in modes {
             let name = format!("{mode}{label}");
-            let (_, (d32, p32)) =
-                measure_stages(be(), &format!("{name}, f32"), &w, &null, &c, 2, mode, Activations::F32);
-            let (_, (d16, p16)) =
-                measure_stages(be(), &format!("{name}, f16"), &w, &null, &c, 2, mode, Activations::F16);
+            let (_, (d32, p32)) = measure_stages(
+                be(),
+                &format!("{name}, f32"),
+                &w,
+                &null,
+                &c,
+                2,
+                (mode, Activations::F32),
+            );
+            let (_, (d16, p16)) = measure_stages(
+                be(),
+                &format!("{name}, f16"),
+                &w,
+                &null,
+                &c,
+                2,
+                (mode, Activations::F16),
+            );
             println!("{name}: DiT stage f32 {d32} (plan {p32}), f16 {d16} (plan {p16})");
             assert_eq!(d16, p16, "{name}: f16 DiT stage measured {d16}, planned {p16}");
             assert!(d16 < d32, "{name}: f16 DiT stage {d16} not below f32 {d32}");

@@ -1,5 +1,4 @@
-//! `trackcraft3r batch`: many clips through one loaded model, resumable, and the progress and
-//! exit-status machinery `eval` shares.
+//! `trackcraft3r batch`: many clips through one loaded model, resumable.
 //!
 //! The per-clip work is the library's [`trackcraft3r::batch::run_job`] (the same call the
 //! Python `trackcraft3r.ray` workers make): read the clip, track it, write `tracks.npz` and
@@ -9,45 +8,19 @@
 //! batch; `summary.json` has the totals (done, skipped, failed, seconds per clip).
 //!
 //! Exit status: 0 when every clip is done (now or by an earlier run), 2 when some clips
-//! failed ([`PartialFailure`]), 1 for an error that stopped the batch (bad arguments, no
-//! clips, a model that does not load, an output folder that cannot be written).
+//! failed ([`crate::report::PartialFailure`]), 1 for an error that stopped the batch (bad
+//! arguments, no clips, a model that does not load, an output folder that cannot be written).
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use trackcraft3r::batch::{self, Exports, JobOptions, Record, Settings, Status, Summary};
+use trackcraft3r::batch::{self, Batch, Exports, Record, Status, Summary};
 use trackcraft3r::internals::io::ply::PlyFormat;
-use trackcraft3r::internals::track::resize::ResizeMode;
 
-use crate::{AlignArg, ModelArgs, VariantArg};
-
-/// Exit status of a run in which some clips failed and the others were done.
-pub(crate) const EXIT_PARTIAL: i32 = 2;
-
-/// Some clips failed (their errors are in the failures file); the rest were done.
-#[derive(Debug)]
-pub(crate) struct PartialFailure {
-    pub failed: usize,
-    pub total: usize,
-    pub listed_in: PathBuf,
-}
-
-impl std::fmt::Display for PartialFailure {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{} of {} clips failed (listed in {})",
-            self.failed,
-            self.total,
-            self.listed_in.display()
-        )
-    }
-}
-
-impl std::error::Error for PartialFailure {}
+use crate::args::{score_options, AlignArg, ClipArgs, ModelArgs, VariantArg};
+use crate::report::{headline, PartialFailure, Progress};
 
 #[derive(Args)]
 pub(crate) struct BatchArgs {
@@ -62,33 +35,9 @@ pub(crate) struct BatchArgs {
     /// failures.jsonl. Created if missing.
     #[arg(long)]
     output: PathBuf,
-    /// Use only N frames of each clip (after --stride), unless its manifest line says.
-    #[arg(long)]
-    frames: Option<usize>,
-    /// Take every S-th frame, unless the clip's manifest line says.
-    #[arg(long)]
-    stride: Option<usize>,
-    /// Model height (multiple of 16; default from the config).
-    #[arg(long)]
-    height: Option<usize>,
-    /// Model width (multiple of 16; default from the config).
-    #[arg(long)]
-    width: Option<usize>,
-    /// stretch or pad (default from the config).
-    #[arg(long)]
-    resize: Option<String>,
-    /// Long videos: the interleave stride.
-    #[arg(long)]
-    interleave_stride: Option<usize>,
-    /// Long videos: the longest clip, frame 0 included (default 12).
-    #[arg(long)]
-    clip_frames: Option<usize>,
-    /// Frames per VAE pass (0: automatic).
-    #[arg(long)]
-    frame_batch: Option<usize>,
-    /// Peak GPU memory budget per clip (e.g. 4G).
-    #[arg(long, value_parser = crate::parse_size)]
-    max_memory: Option<u64>,
+    // The per-clip options: defaults of the clips whose manifest line does not set them.
+    #[command(flatten)]
+    clip: ClipArgs,
     /// Also write preview.gif per clip.
     #[arg(long)]
     preview: bool,
@@ -135,118 +84,10 @@ pub(crate) struct BatchArgs {
     quiet: bool,
 }
 
-/// Progress over a list of clips: a bar on a terminal, one line per clip otherwise; both
-/// with the rate of the clips processed in this run (skipped ones excluded) and an ETA.
-pub(crate) struct Progress {
-    bar: Option<indicatif::ProgressBar>,
-    quiet: bool,
-    total: usize,
-    finished: usize,
-    processed: usize,
-    started: Option<Instant>,
-}
-
-impl Progress {
-    /// `bar`: show a bar when stderr is a terminal; `lines`: print per-clip lines.
-    pub(crate) fn new(total: usize, bar: bool, lines: bool) -> Progress {
-        let bar = (bar && std::io::stderr().is_terminal()).then(|| {
-            let b = indicatif::ProgressBar::new(total as u64);
-            b.set_style(
-                indicatif::ProgressStyle::with_template("{bar:30} clips {pos}/{len} [{elapsed}] {msg}")
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-            );
-            b
-        });
-        Progress {
-            bar,
-            quiet: !lines,
-            total,
-            finished: 0,
-            processed: 0,
-            started: None,
-        }
-    }
-
-    /// Print a line (above the bar, if any).
-    pub(crate) fn log(&self, m: String) {
-        match &self.bar {
-            Some(b) => b.println(m),
-            None if !self.quiet => eprintln!("{m}"),
-            None => {}
-        }
-    }
-
-    /// A warning or error: printed even with --quiet.
-    pub(crate) fn warn(&self, m: String) {
-        match &self.bar {
-            Some(b) => b.println(m),
-            None => eprintln!("{m}"),
-        }
-    }
-
-    /// A clip starts (skipped clips too: call [`Progress::finish_clip`] for each).
-    pub(crate) fn start_clip(&mut self, name: &str) {
-        if let Some(b) = &self.bar {
-            b.set_message(name.to_string());
-        }
-    }
-
-    /// Mark the clip just started as finished; `ran` says whether it was processed in this
-    /// run (done or failed) rather than skipped. Returns the rate/ETA text.
-    pub(crate) fn finish_clip(&mut self, ran: bool) -> String {
-        self.finished += 1;
-        if ran {
-            self.processed += 1;
-        }
-        if let Some(b) = &self.bar {
-            b.inc(1);
-        }
-        let text = match self.started {
-            Some(t0) if self.processed > 0 => {
-                let secs = t0.elapsed().as_secs_f64();
-                let rate = self.processed as f64 / secs.max(1e-9);
-                let left = self.total - self.finished;
-                format!("{rate:.2} clips/s, ETA {:.0}s", left as f64 / rate)
-            }
-            _ => String::new(),
-        };
-        if let Some(b) = &self.bar {
-            b.set_message(text.clone());
-        }
-        text
-    }
-
-    /// The clock for the rate starts when the first clip is actually processed.
-    pub(crate) fn begin_work(&mut self) {
-        self.started.get_or_insert_with(Instant::now);
-    }
-
-    pub(crate) fn finish(self) {
-        if let Some(b) = self.bar {
-            b.finish_and_clear();
-        }
-    }
-
-    pub(crate) fn count(&self) -> String {
-        format!("[{}/{}]", self.finished, self.total)
-    }
-}
-
 pub(crate) fn run(a: BatchArgs) -> Result<()> {
     let t0 = Instant::now();
-    let resize = a
-        .resize
-        .as_deref()
-        .map(str::parse::<ResizeMode>)
-        .transpose()
-        .map_err(|e| anyhow::anyhow!("--resize: {e}"))?;
-    for (v, what) in [
-        (a.frames, "--frames"),
-        (a.stride, "--stride"),
-        (a.interleave_stride, "--interleave-stride"),
-        (a.csv_grid, "--csv-grid"),
-        (a.grid, "--grid"),
-    ] {
+    let defaults = a.clip.options()?;
+    for (v, what) in [(a.csv_grid, "--csv-grid"), (a.grid, "--grid")] {
         if v == Some(0) {
             bail!("{what} must be at least 1");
         }
@@ -259,7 +100,7 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
         );
     }
     batch::prepare_output(&a.output)?;
-    let settings = Settings {
+    let plan = Batch {
         output: a.output.clone(),
         exports: Exports {
             preview: a.preview,
@@ -274,20 +115,10 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
             grid: a.grid,
             viewer: a.viewer,
         },
-        defaults: JobOptions {
-            frames: a.frames,
-            stride: a.stride,
-            height: a.height,
-            width: a.width,
-            resize,
-            interleave_stride: a.interleave_stride,
-            clip_frames: a.clip_frames,
-            frame_batch: a.frame_batch,
-            max_memory: a.max_memory,
-        },
+        defaults,
         force: a.force,
         model: a.model.label(),
-        score: a.score.then(|| crate::score_options(a.variant, a.align, a.seed)),
+        score: a.score.then(|| score_options(a.variant, a.align, a.seed)),
     };
 
     let mut progress = Progress::new(jobs.len(), !a.quiet, !a.quiet);
@@ -298,13 +129,13 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
         progress.start_clip(&job.name);
         let skip = !a.force && batch::done_record(&a.output, &job.name).is_some();
         if !skip && tracker.is_none() {
-            tracker = Some(crate::build_tracker(&a.model, a.max_memory)?);
+            tracker = Some(crate::args::build_tracker(&a.model, plan.defaults.max_memory)?);
         }
         if !skip {
             progress.begin_work();
         }
         let r = match &tracker {
-            Some(t) => batch::run_job(t, job, &settings),
+            Some(t) => batch::run_job(t, job, &plan),
             None => {
                 let mut r = batch::done_record(&a.output, &job.name).context("the done record vanished")?;
                 r.status = Status::Skipped;
@@ -362,15 +193,4 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
         .into());
     }
     Ok(())
-}
-
-/// `, AJ 0.7160 APD3D 0.8580 OA 0.9005` of a clip's (or the run's mean) metrics; empty
-/// when the clip was not scored.
-fn headline(m: &std::collections::BTreeMap<String, f64>) -> String {
-    crate::eval::HEADLINE
-        .iter()
-        .filter_map(|(k, title)| m.get(*k).map(|v| format!(" {title} {v:.4}")))
-        .collect::<Vec<_>>()
-        .join("")
-        .replacen(' ', ", ", 1)
 }

@@ -1,29 +1,61 @@
-//! The non-tracking subcommands: inspect and metrics.
+//! The non-tracking subcommands: inspect, metrics and null-context.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use clap::Args;
 use trackcraft3r::internals::{checkpoint, gpu, io, model, track, weights};
 
-use crate::{AlignArg, VariantArg};
+use crate::args::{parse_size, MemoryModes, ScoreArgs, VariantArg};
+
+// The arguments of `trackcraft3r inspect` (its help is the subcommand's).
+#[derive(Args)]
+pub(crate) struct InspectArgs {
+    /// safetensors checkpoints (a base DiT and/or a TrackCraft3R checkpoint)
+    files: Vec<PathBuf>,
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Model resolution for the activation estimate.
+    #[arg(long, default_value_t = 480)]
+    height: usize,
+    #[arg(long, default_value_t = 832)]
+    width: usize,
+    /// Frames per clip for the activation estimate.
+    #[arg(long, default_value_t = 12)]
+    frames: usize,
+    /// A peak GPU memory budget (e.g. 4G): print the weights mode and VAE frame batch
+    /// that fit it (fails, naming the smallest possible peak, when nothing does).
+    #[arg(long, value_parser = parse_size)]
+    max_memory: Option<u64>,
+    // The modes to plan (auto: both).
+    #[command(flatten)]
+    modes: MemoryModes,
+}
+
+// The arguments of `trackcraft3r metrics`.
+#[derive(Args)]
+pub(crate) struct MetricsArgs {
+    /// NPZ with gt_tracks, pred_tracks (T,N,3), gt_visible (T,N), pred_visibility (T,N).
+    #[arg(long)]
+    input: PathBuf,
+    #[arg(long)]
+    output: PathBuf,
+    #[command(flatten)]
+    score: ScoreArgs,
+    /// tapvid3d: focal lengths FX,FY in pixels of the evaluation resolution (the paper
+    /// scales intrinsics to a 256-pixel short side: FX = fx * 256 / min(H, W)).
+    #[arg(long)]
+    focal: Option<String>,
+}
 
 fn mib(b: u64) -> String {
     format!("{:.1} MiB", b as f64 / (1u64 << 20) as f64)
 }
 
 /// What each file holds; with a base and a checkpoint, the plan, config and memory.
-#[allow(clippy::too_many_arguments)]
-pub fn inspect(
-    files: &[std::path::PathBuf],
-    config: Option<&Path>,
-    height: usize,
-    width: usize,
-    frames: usize,
-    max_memory: Option<u64>,
-    weights_mode: Option<model::WeightsMode>,
-    activations: Option<model::Activations>,
-) -> Result<()> {
+pub fn inspect(a: &InspectArgs) -> Result<()> {
+    let (files, config) = (&a.files, a.config.as_deref());
     if files.is_empty() {
         bail!("give one or more .safetensors files");
     }
@@ -81,15 +113,12 @@ pub fn inspect(
         .transpose()?;
     let w = checkpoint::Weights::open(&b, &c, cfg.as_ref())?;
     let mc = w.config();
-    println!("model config:\n{}", weights::serde_json::to_string_pretty(mc)?);
+    println!("model config:\n{}", serde_json::to_string_pretty(mc)?);
     let settings = match &text {
         Some((t, p)) => track::Settings::from_json_str(t, p)?,
         None => track::Settings::default(),
     };
-    println!(
-        "tracking settings:\n{}",
-        weights::serde_json::to_string_pretty(&settings)?
-    );
+    println!("tracking settings:\n{}", serde_json::to_string_pretty(&settings)?);
     let plan = w.plan();
     println!("LoRA merges: {}", plan.lora_count());
     for (name, dt) in [("bf16", weights::DType::BF16), ("f32", weights::DType::F32)] {
@@ -101,7 +130,7 @@ pub fn inspect(
             mib(wb.vae)
         );
     }
-    print_memory_plan(mc, height, width, frames, max_memory, weights_mode, activations)
+    print_memory_plan(mc, a)
 }
 
 /// The planner's predicted peak GPU memory for one clip (`track::pipeline::memory_estimate`)
@@ -111,17 +140,10 @@ pub fn inspect(
 /// frame batch that fits it and the choice the tracker would make (`requested`, else the first
 /// of resident/f32, streamed/f32, resident/f16, streamed/f16 that fits); an error naming the
 /// smallest possible peak when nothing fits.
-#[allow(clippy::too_many_arguments)]
-fn print_memory_plan(
-    mc: &checkpoint::ModelConfig,
-    height: usize,
-    width: usize,
-    frames: usize,
-    budget: Option<u64>,
-    requested: Option<model::WeightsMode>,
-    activations: Option<model::Activations>,
-) -> Result<()> {
+fn print_memory_plan(mc: &checkpoint::ModelConfig, a: &InspectArgs) -> Result<()> {
     use model::WeightsMode;
+    let (height, width, frames, budget) = (a.height, a.width, a.frames, a.max_memory);
+    let (requested, activations) = (a.modes.weights.mode(), a.modes.activations.storage());
     type G = gpu::gpu::GpuBackend;
     let (dc, vc) = (&mc.dit, &mc.vae);
     // The VAE pass size on a device whose binding limit is not the constraint.
@@ -168,18 +190,15 @@ fn print_memory_plan(
         return Ok(());
     };
     // The tracker's own choice (TrackerBuilder::memory_budget).
-    match track::pipeline::weights_for_budget::<G>(
-        dc,
-        vc,
-        gpu::DType::BF16,
-        512,
-        &candidates,
+    let input = track::pipeline::PlanInput {
+        dit: dc,
+        vae: vc,
         frames,
         height,
         width,
-        limit,
-        b,
-    ) {
+        max_binding: limit,
+    };
+    match track::pipeline::weights_for_budget::<G>(&input, gpu::DType::BF16, 512, &candidates, b) {
         Ok((mode, act, e)) => {
             println!(
                 "with a budget of {}: {mode} weights, {act} activations, {} frame{} per VAE pass, peak {}",
@@ -195,15 +214,9 @@ fn print_memory_plan(
 }
 
 /// The TAPVid-3D metric sweep of an NPZ of predictions and ground truth, as JSON.
-pub fn metrics(
-    input: &Path,
-    output: &Path,
-    align: AlignArg,
-    seed: u64,
-    variant: VariantArg,
-    focal: Option<&str>,
-) -> Result<()> {
-    let paper_focal = match (variant, focal) {
+pub fn metrics(m: &MetricsArgs) -> Result<()> {
+    let (input, output) = (m.input.as_path(), m.output.as_path());
+    let paper_focal = match (m.score.variant, m.focal.as_deref()) {
         (VariantArg::Official, None) => None,
         (VariantArg::Official, Some(_)) => bail!("--focal is for --variant tapvid3d"),
         (VariantArg::Tapvid3d, None) => {
@@ -254,7 +267,7 @@ pub fn metrics(
         gt_visible: &v,
         pred_visibility: &q,
     };
-    let alignment = align.alignment(seed);
+    let alignment = m.score.options().alignment;
     let opts = match paper_focal {
         Some((fx, fy)) => track::metrics::MetricOptions::tapvid3d_paper(fx, fy),
         None => track::metrics::MetricOptions {
@@ -269,15 +282,27 @@ pub fn metrics(
     let json = track::metrics::metrics_to_json(&report.metrics);
     io::atomic_write(output, |f| f.write_all(json.as_bytes()))
         .with_context(|| format!("writing {}", output.display()))?;
-    for k in [
-        "average_jaccard_th05",
-        "average_pts_within_thresh_th05",
-        "occlusion_accuracy_th05",
-    ] {
+    for (k, _) in crate::report::HEADLINE {
         if let Some(v) = report.metrics.get(k) {
             eprintln!("{k}: {v:.4}");
         }
     }
     eprintln!("wrote {} metrics -> {}", report.metrics.len(), output.display());
+    Ok(())
+}
+
+pub fn null_context(t5: &Path, output: &Path, text_len: usize) -> Result<()> {
+    if text_len == 0 {
+        bail!("--text-len must be at least 1");
+    }
+    let (data, shape) = model::t5::null_context_from_pth(t5, text_len)
+        .with_context(|| format!("running the umT5 encoder from {}", t5.display()))?;
+    model::t5::write_null_context(output, &data, shape).with_context(|| format!("writing {}", output.display()))?;
+    eprintln!(
+        "wrote null_context [{}, {}] -> {}",
+        shape[0],
+        shape[1],
+        output.display()
+    );
     Ok(())
 }

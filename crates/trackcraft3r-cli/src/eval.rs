@@ -25,7 +25,7 @@
 //! `<output>/summary.json` (the mean of every metric key over the scored clips) and
 //! `<output>/failures.jsonl` (one `{"clip", "error"}` per failed clip). A clip that cannot be
 //! scored is reported and skipped. Progress, the failures file and the exit status are
-//! `batch`'s (`crate::batch`): 0 when every clip is scored, 2 when some failed, 1 when none
+//! `batch`'s (`crate::report`): 0 when every clip is scored, 2 when some failed, 1 when none
 //! could be scored or the run could not start.
 
 use std::collections::BTreeMap;
@@ -36,21 +36,13 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use serde_json::{json, Value};
+use trackcraft3r::batch::{JobOptions, DEFAULT_CLIP_FRAMES};
 use trackcraft3r::eval::{self, GroundTruth};
 use trackcraft3r::internals::io;
-use trackcraft3r::{TrackOptions, Tracker};
+use trackcraft3r::Tracker;
 
-use trackcraft3r::internals::track::resize::ResizeMode;
-
-use crate::batch::{PartialFailure, Progress};
-use crate::{AlignArg, ModelArgs, VariantArg};
-
-/// The headline metrics of the summary table: (key, column title).
-pub(crate) const HEADLINE: [(&str, &str); 3] = [
-    ("average_jaccard_th05", "AJ"),
-    ("average_pts_within_thresh_th05", "APD3D"),
-    ("occlusion_accuracy_th05", "OA"),
-];
+use crate::args::{build_tracker, ClipArgs, ModelArgs, ScoreArgs, VariantArg};
+use crate::report::{PartialFailure, Progress, HEADLINE};
 
 #[derive(Args)]
 pub(crate) struct EvalArgs {
@@ -63,41 +55,11 @@ pub(crate) struct EvalArgs {
     /// Folder for the per-clip JSONs, summary.txt and summary.json (created if missing).
     #[arg(long)]
     output: PathBuf,
-    /// Use only N frames of each clip (after --stride), like the official script (default: all).
-    #[arg(long)]
-    frames: Option<usize>,
-    /// Take every S-th frame.
-    #[arg(long, default_value_t = 1)]
-    stride: usize,
-    /// Long videos: the interleave stride (clip o takes 0, o, o+s, ...).
-    #[arg(long)]
-    interleave_stride: Option<usize>,
-    /// Long videos: the longest clip, frame 0 included (sets the stride automatically).
-    #[arg(long, default_value_t = 12)]
-    clip_frames: usize,
-    /// Model height (multiple of 16; default from the config, else 480).
-    #[arg(long)]
-    height: Option<usize>,
-    /// Model width (multiple of 16; default from the config, else 832).
-    #[arg(long)]
-    width: Option<usize>,
-    /// stretch (plain resize) or pad (aspect-preserving on a black canvas); default from the config.
-    #[arg(long)]
-    resize: Option<String>,
-    /// Alignment of predictions to ground truth before scoring.
-    #[arg(long, value_enum, default_value_t = AlignArg::Sim3)]
-    align: AlignArg,
-    /// Seed of the RANSAC alignment.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// official: the released sweep; tapvid3d: the TAPVid-3D paper's protocol (median
-    /// scaling instead of --align, thresholds of 1..16 pixels at each point's depth, with
-    /// each clip's intrinsics scaled to a 256-pixel short side).
-    #[arg(long, value_enum, default_value_t = VariantArg::Official)]
-    variant: VariantArg,
-    /// Frames per VAE pass (0: as many as the device allows).
-    #[arg(long, default_value_t = 0)]
-    frame_batch: usize,
+    // The per-clip options, the same for every clip.
+    #[command(flatten)]
+    clip: ClipArgs,
+    #[command(flatten)]
+    score: ScoreArgs,
     /// Re-run clips whose per-clip JSON already exists.
     #[arg(long)]
     force: bool,
@@ -119,31 +81,21 @@ enum Outcome {
 }
 
 pub(crate) fn run(a: EvalArgs) -> Result<()> {
-    let resize = a
-        .resize
-        .as_deref()
-        .map(str::parse::<ResizeMode>)
-        .transpose()
-        .map_err(|e| anyhow::anyhow!("--resize: {e}"))?;
-    if a.stride == 0 {
-        bail!("--stride must be at least 1");
-    }
-    if a.frames == Some(0) {
-        bail!("--frames must be at least 1");
-    }
-    if a.interleave_stride == Some(0) {
-        bail!("--interleave-stride must be at least 1");
-    }
+    let options = a.clip.options()?;
     let clips = list_clips(&a.data)?;
     if clips.is_empty() {
         bail!("no .npz clips in {}", a.data.display());
     }
     std::fs::create_dir_all(&a.output).with_context(|| format!("creating {}", a.output.display()))?;
-    let protocol = protocol_json(&a, resize);
+    let mut run = Evaluation {
+        protocol: protocol_json(&a, &options),
+        a: &a,
+        options,
+        tracker: None,
+    };
 
     // --quiet hides the bar only: eval prints its per-clip lines and warnings regardless.
     let mut progress = Progress::new(clips.len(), !a.quiet, true);
-    let mut tracker: Option<Tracker> = None;
     let mut outcomes: Vec<(String, Outcome)> = Vec::new();
     for (name, path) in &clips {
         progress.start_clip(name);
@@ -157,7 +109,7 @@ pub(crate) fn run(a: EvalArgs) -> Result<()> {
                 Ok((s, old_protocol)) => {
                     ran = false;
                     log(format!("{name}: skipping (done: {})", json_path.display()));
-                    if old_protocol.as_ref() != Some(&protocol) {
+                    if old_protocol.as_ref() != Some(&run.protocol) {
                         log(format!(
                             "warning: {name}: {} was computed with other evaluation settings; pass --force to re-run",
                             json_path.display()
@@ -170,11 +122,11 @@ pub(crate) fn run(a: EvalArgs) -> Result<()> {
                         "{name}: {} is unreadable ({e:#}); re-running",
                         json_path.display()
                     ));
-                    eval_clip(&a, resize, &protocol, name, path, &json_path, &mut tracker, &log)?
+                    run.clip(name, path, &json_path, &log)?
                 }
             }
         } else {
-            eval_clip(&a, resize, &protocol, name, path, &json_path, &mut tracker, &log)?
+            run.clip(name, path, &json_path, &log)?
         };
         if ran {
             progress.begin_work();
@@ -191,7 +143,7 @@ pub(crate) fn run(a: EvalArgs) -> Result<()> {
     }
     progress.finish();
 
-    let (table, summary) = summarize(&outcomes, &protocol);
+    let (table, summary) = summarize(&outcomes, &run.protocol);
     let txt = a.output.join("summary.txt");
     io::atomic_write(&txt, |f| f.write_all(table.as_bytes())).with_context(|| format!("writing {}", txt.display()))?;
     let sj = a.output.join("summary.json");
@@ -252,23 +204,23 @@ fn list_clips(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
 }
 
 /// The settings that make two runs comparable, as recorded in each per-clip JSON.
-fn protocol_json(a: &EvalArgs, resize: Option<ResizeMode>) -> Value {
+fn protocol_json(a: &EvalArgs, o: &JobOptions) -> Value {
     let mut p = json!({
-        "frames": a.frames,
-        "stride": a.stride,
-        "interleave_stride": a.interleave_stride,
-        "clip_frames": a.clip_frames,
-        "height": a.height,
-        "width": a.width,
-        "resize": resize.map(|m| m.as_str()),
-        "align": crate::score_options(a.variant, a.align, a.seed).alignment_name(),
-        "seed": a.seed,
+        "frames": o.frames,
+        "stride": o.stride_or_one(),
+        "interleave_stride": o.interleave_stride,
+        "clip_frames": o.clip_frames.unwrap_or(DEFAULT_CLIP_FRAMES),
+        "height": o.height,
+        "width": o.width,
+        "resize": o.resize.map(|m| m.as_str()),
+        "align": a.score.options().alignment_name(),
+        "seed": a.score.seed,
         "base": a.model.base.display().to_string(),
         "checkpoint": a.model.checkpoint.display().to_string(),
     });
     // Recorded only for the paper variant, so that official runs keep matching the
     // per-clip JSONs of earlier versions.
-    if a.variant == VariantArg::Tapvid3d {
+    if a.score.variant == VariantArg::Tapvid3d {
         p["variant"] = json!("tapvid3d");
     }
     p
@@ -301,101 +253,88 @@ fn read_clip_json(p: &Path) -> Result<(Scored, Option<Value>)> {
     ))
 }
 
-/// Track and score one clip. Clip problems become [`Outcome::Failed`]; only a model that
-/// cannot be loaded or a result that cannot be written stops the run.
-#[allow(clippy::too_many_arguments)]
-fn eval_clip(
-    a: &EvalArgs,
-    resize: Option<ResizeMode>,
-    protocol: &Value,
-    name: &str,
-    path: &Path,
-    json_path: &Path,
-    tracker: &mut Option<Tracker>,
-    log: &dyn Fn(String),
-) -> Result<Outcome> {
-    let start = Instant::now();
-    let (clip, gt) = match GroundTruth::read(path, a.frames, a.stride) {
-        Ok(p) => p,
-        Err(e) => return Ok(Outcome::Failed(e.to_string())),
-    };
-    if tracker.is_none() {
-        *tracker = Some(crate::build_tracker(&a.model, None)?);
+/// One evaluation run: its arguments, options and protocol, and the model once a clip needs it.
+struct Evaluation<'a> {
+    a: &'a EvalArgs,
+    options: JobOptions,
+    /// The settings that make two runs comparable ([`protocol_json`]).
+    protocol: Value,
+    tracker: Option<Tracker>,
+}
+
+impl Evaluation<'_> {
+    /// Track and score one clip. Clip problems become [`Outcome::Failed`]; only a model that
+    /// cannot be loaded or a result that cannot be written stops the run.
+    fn clip(&mut self, name: &str, path: &Path, json_path: &Path, log: &dyn Fn(String)) -> Result<Outcome> {
+        let (a, o) = (self.a, &self.options);
+        let start = Instant::now();
+        let (clip, gt) = match GroundTruth::read(path, o.frames, o.stride_or_one()) {
+            Ok(p) => p,
+            Err(e) => return Ok(Outcome::Failed(e.to_string())),
+        };
+        if self.tracker.is_none() {
+            self.tracker = Some(build_tracker(&a.model, o.max_memory)?);
+        }
+        let tracker = self.tracker.as_ref().expect("built above");
+        let settings = tracker.settings();
+        let (h, w) = (o.height.unwrap_or(settings.height), o.width.unwrap_or(settings.width));
+        let mode = o.resize_mode(settings);
+        let tracks = match tracker.track(&clip, &o.track_options()) {
+            Ok(t) => t,
+            Err(e) => return Ok(Outcome::Failed(format!("tracking: {e}"))),
+        };
+        let n_frames = gt.frame_indices.len();
+        if tracks.frames != n_frames || tracks.height != h || tracks.width != w {
+            return Ok(Outcome::Failed(format!(
+                "the tracker returned {} frames of {}x{}, expected {n_frames} of {h}x{w}",
+                tracks.frames, tracks.height, tracks.width
+            )));
+        }
+        let report = match eval::score(&gt, &clip, &tracks, mode, &a.score.options()) {
+            Ok(r) => r,
+            Err(e) => return Ok(Outcome::Failed(e.to_string())),
+        };
+        let q = report.queries;
+        let mut warnings = clip.warnings.clone();
+        warnings.extend(gt.warnings.iter().cloned());
+        warnings.extend(report.warnings.iter().cloned());
+        for wmsg in &warnings {
+            log(format!("warning: {name}: {wmsg}"));
+        }
+        let metrics: serde_json::Map<String, Value> =
+            report.metrics.iter().map(|(k, &v)| (k.clone(), json_f64(v))).collect();
+        let doc = json!({
+            "clip": name,
+            "file": path.display().to_string(),
+            "frames": n_frames,
+            "source_frames": gt.source_frames,
+            "frame_indices": gt.frame_indices,
+            "points": gt.points,
+            "queries": q,
+            "model_resolution": [h, w],
+            "resize": mode.as_str(),
+            "runs": tracks.runs.len(),
+            "track_time_s": tracks.elapsed.as_secs_f64(),
+            "time_s": start.elapsed().as_secs_f64(),
+            "protocol": self.protocol,
+            "warnings": warnings,
+            "metrics": metrics,
+        });
+        let body = serde_json::to_string_pretty(&doc)?;
+        io::atomic_write(json_path, |f| f.write_all(body.as_bytes()))
+            .with_context(|| format!("writing {}", json_path.display()))?;
+        let aj = report.metrics.get(HEADLINE[0].0).copied().unwrap_or(f64::NAN);
+        log(format!(
+            "{name}: {n_frames} frames, {q} queries, AJ {aj:.4} in {:.1}s -> {}",
+            start.elapsed().as_secs_f64(),
+            json_path.display()
+        ));
+        Ok(Outcome::Scored(Scored {
+            frames: n_frames,
+            queries: q,
+            metrics: report.metrics,
+        }))
     }
-    let tracker = tracker.as_ref().expect("built above");
-    let settings = tracker.settings();
-    let (h, w) = (a.height.unwrap_or(settings.height), a.width.unwrap_or(settings.width));
-    let mode = resize.unwrap_or(settings.resize_mode);
-    let opts = TrackOptions {
-        height: Some(h),
-        width: Some(w),
-        resize: Some(mode),
-        interleave_stride: a.interleave_stride,
-        clip_frames: a.clip_frames,
-        frame_batch: a.frame_batch,
-        ..Default::default()
-    };
-    let tracks = match tracker.track(&clip, &opts) {
-        Ok(t) => t,
-        Err(e) => return Ok(Outcome::Failed(format!("tracking: {e}"))),
-    };
-    let n_frames = gt.frame_indices.len();
-    if tracks.frames != n_frames || tracks.height != h || tracks.width != w {
-        return Ok(Outcome::Failed(format!(
-            "the tracker returned {} frames of {}x{}, expected {n_frames} of {h}x{w}",
-            tracks.frames, tracks.height, tracks.width
-        )));
-    }
-    let report = match eval::score(
-        &gt,
-        &clip,
-        &tracks,
-        mode,
-        &crate::score_options(a.variant, a.align, a.seed),
-    ) {
-        Ok(r) => r,
-        Err(e) => return Ok(Outcome::Failed(e.to_string())),
-    };
-    let q = report.queries;
-    let mut warnings = clip.warnings.clone();
-    warnings.extend(gt.warnings.iter().cloned());
-    warnings.extend(report.warnings.iter().cloned());
-    for wmsg in &warnings {
-        log(format!("warning: {name}: {wmsg}"));
-    }
-    let metrics: serde_json::Map<String, Value> =
-        report.metrics.iter().map(|(k, &v)| (k.clone(), json_f64(v))).collect();
-    let doc = json!({
-        "clip": name,
-        "file": path.display().to_string(),
-        "frames": n_frames,
-        "source_frames": gt.source_frames,
-        "frame_indices": gt.frame_indices,
-        "points": gt.points,
-        "queries": q,
-        "model_resolution": [h, w],
-        "resize": mode.as_str(),
-        "runs": tracks.runs.len(),
-        "track_time_s": tracks.elapsed.as_secs_f64(),
-        "time_s": start.elapsed().as_secs_f64(),
-        "protocol": protocol,
-        "warnings": warnings,
-        "metrics": metrics,
-    });
-    let body = serde_json::to_string_pretty(&doc)?;
-    io::atomic_write(json_path, |f| f.write_all(body.as_bytes()))
-        .with_context(|| format!("writing {}", json_path.display()))?;
-    let aj = report.metrics.get(HEADLINE[0].0).copied().unwrap_or(f64::NAN);
-    log(format!(
-        "{name}: {n_frames} frames, {q} queries, AJ {aj:.4} in {:.1}s -> {}",
-        start.elapsed().as_secs_f64(),
-        json_path.display()
-    ));
-    Ok(Outcome::Scored(Scored {
-        frames: n_frames,
-        queries: q,
-        metrics: report.metrics,
-    }))
 }
 
 fn json_f64(v: f64) -> Value {

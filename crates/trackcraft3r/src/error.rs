@@ -23,6 +23,10 @@ pub enum Error {
     /// (reading errors of its files are [`Error::Io`]).
     #[error(transparent)]
     Clip(tc3r_track::ClipError),
+    /// A batch manifest line (or JSON object of job options) that cannot be read, naming the
+    /// line and the key.
+    #[error(transparent)]
+    Manifest(#[from] crate::batch::ManifestError),
     /// Invalid input, with what is wrong and how to fix it.
     #[error("{0}")]
     Input(String),

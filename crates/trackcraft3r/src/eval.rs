@@ -16,11 +16,11 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use tc3r_io::npy::Array;
+use tc3r_track::clip::{check_selection, frame_indices};
 use tc3r_track::metrics::{compute_metrics, Alignment, MetricOptions, TrackSet};
 use tc3r_track::preprocess::{mat4, DMat4, DVec4};
 use tc3r_track::resize::{self, ResizeMode, ResizePlan};
 
-use crate::batch::{frame_indices, select_frames};
 use crate::{Clip, Error, Extrinsics, Tracks};
 
 /// Which protocol to score with.
@@ -183,7 +183,7 @@ impl GroundTruth {
             .map_err(|e| Error::Input(format!("{}: clip: {e}", path.display())))?;
         let gt = GroundTruth::from_arrays(&arrays, &clip, frames, stride)
             .map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
-        Ok((select_frames(clip, frames, stride)?, gt))
+        Ok((clip.select_frames(frames, stride)?, gt))
     }
 
     /// The ground truth in the NPZ at `path` for `clip` (all its frames, read from that NPZ
@@ -212,12 +212,7 @@ impl GroundTruth {
         frames: Option<usize>,
         stride: usize,
     ) -> Result<GroundTruth, Error> {
-        if stride == 0 {
-            return Err(Error::Input("stride must be at least 1".into()));
-        }
-        if frames == Some(0) {
-            return Err(Error::Input("frames must be at least 1".into()));
-        }
+        check_selection(frames, stride)?;
         let tracks = array(arrays, "tracks_XYZ")?;
         let visibility = array(arrays, "visibility")?;
         let (t, hgt, wid) = (clip.frames, clip.height, clip.width);

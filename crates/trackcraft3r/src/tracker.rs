@@ -312,18 +312,16 @@ impl WeightsChoice<'_> {
         let modes = tc3r_track::pipeline::budget_candidates(self.requested, self.activations);
         let (dc, vc) = (&self.weights.config().dit, &self.weights.config().vae);
         let dtype = self.weights.plan().dit_storage_dtype();
-        let (mode, act, _) = tc3r_track::pipeline::weights_for_budget::<B>(
-            dc,
-            vc,
-            dtype,
-            self.context_len,
-            &modes,
-            BUDGET_FRAMES,
-            self.settings.height,
-            self.settings.width,
-            be.max_binding_bytes(),
-            budget,
-        )?;
+        let input = tc3r_track::pipeline::PlanInput {
+            dit: dc,
+            vae: vc,
+            frames: BUDGET_FRAMES,
+            height: self.settings.height,
+            width: self.settings.width,
+            max_binding: be.max_binding_bytes(),
+        };
+        let (mode, act, _) =
+            tc3r_track::pipeline::weights_for_budget::<B>(&input, dtype, self.context_len, &modes, budget)?;
         Ok((mode, act))
     }
 }

@@ -326,7 +326,7 @@ impl ViewerInput<'_> {
                 r.to_vec()
             })
             .collect();
-        let meta = tc3r_weights::serde_json::json!({
+        let meta = serde_json::json!({
             "version": 1,
             "title": opts.title,
             "frames": t,

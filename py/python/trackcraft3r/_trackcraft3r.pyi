@@ -42,8 +42,8 @@ class Tracker:
             rgb: (T, H, W, 3) uint8 frames.
             depth: (T, H, W) z-depth in metres (float32, or float64/float16, converted);
                 NaN, inf and non-positive pixels are masked.
-            intrinsics: fx, fy, cx, cy at the frames' resolution, as (4,), (3, 3) or (T, 3, 3).
-            extrinsics_w2c: (T, 4, 4) rigid camera matrices, world-to-camera unless
+            intrinsics: fx, fy, cx, cy at the frames' resolution, as (4,), (T, 4), (3, 3) or (T, 3, 3).
+            extrinsics_w2c: (T, 4, 4) (or (T, 3, 4)) rigid camera matrices, world-to-camera unless
                 ``extrinsics="c2w"``.
             interleave_stride: long videos: the interleave stride (clip o takes 0, o, o+s, ...);
                 default derived from ``clip_frames``.

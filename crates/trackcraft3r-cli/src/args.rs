@@ -1,0 +1,366 @@
+//! The arguments several subcommands share: the model files and modes ([`ModelArgs`]), the
+//! per-clip options ([`ClipArgs`]) and the scoring protocol, and loading the model.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use trackcraft3r::batch::JobOptions;
+use trackcraft3r::internals::gpu;
+use trackcraft3r::internals::track::{self, resize::ResizeMode};
+use trackcraft3r::{Device, Tracker};
+
+/// Which metric protocol scores the tracks.
+#[derive(Clone, Copy, ValueEnum, PartialEq, Debug)]
+pub(crate) enum VariantArg {
+    /// The released evaluation: Sim(3) alignment (see --align), thresholds 0.1 .. 1.0 m.
+    Official,
+    /// The TAPVid-3D paper: median scaling, thresholds of 1 .. 16 pixels at the depth of
+    /// each point, with intrinsics scaled to a 256-pixel short side.
+    Tapvid3d,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(crate) enum AlignArg {
+    /// Closed-form Sim(3) on the visible points (official).
+    Sim3,
+    /// RANSAC Sim(3), 1000 iterations, 0.05 inlier threshold, refit on inliers.
+    Ransac,
+    /// No alignment.
+    None,
+}
+
+impl VariantArg {
+    pub(crate) fn variant(self) -> trackcraft3r::eval::Variant {
+        match self {
+            VariantArg::Official => trackcraft3r::eval::Variant::Official,
+            VariantArg::Tapvid3d => trackcraft3r::eval::Variant::Tapvid3d,
+        }
+    }
+}
+
+impl AlignArg {
+    pub(crate) fn alignment(self, seed: u64) -> track::metrics::Alignment {
+        match self {
+            AlignArg::Sim3 => track::metrics::Alignment::Sim3,
+            AlignArg::None => track::metrics::Alignment::None,
+            AlignArg::Ransac => trackcraft3r::eval::ransac(seed),
+        }
+    }
+}
+
+/// The scoring of `eval` and `batch --score`.
+pub(crate) fn score_options(variant: VariantArg, align: AlignArg, seed: u64) -> trackcraft3r::eval::ScoreOptions {
+    trackcraft3r::eval::ScoreOptions {
+        variant: variant.variant(),
+        alignment: align.alignment(seed),
+    }
+}
+
+/// How `eval` and `metrics` score: the protocol, and the alignment of the official one.
+#[derive(Args, Clone, Copy)]
+pub(crate) struct ScoreArgs {
+    /// Alignment of predictions to ground truth before scoring.
+    #[arg(long, value_enum, default_value_t = AlignArg::Sim3)]
+    pub(crate) align: AlignArg,
+    /// Seed of the RANSAC alignment.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// official: the released sweep; tapvid3d: the TAPVid-3D paper's protocol (median
+    /// scaling instead of --align, thresholds of 1..16 pixels at each point's depth, with
+    /// the intrinsics scaled to a 256-pixel short side; `metrics` needs --focal for it).
+    #[arg(long, value_enum, default_value_t = VariantArg::Official)]
+    pub(crate) variant: VariantArg,
+}
+
+impl ScoreArgs {
+    /// The scoring these flags ask for.
+    pub(crate) fn options(&self) -> trackcraft3r::eval::ScoreOptions {
+        score_options(self.variant, self.align, self.seed)
+    }
+}
+
+/// Where to run (`--device`).
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+pub(crate) enum DeviceArg {
+    Gpu,
+    Cpu,
+}
+
+/// Where the DiT blocks' weights live (`--weights`).
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+pub(crate) enum WeightsArg {
+    /// Resident unless --max-memory needs them streamed.
+    Auto,
+    /// Every block on the device (fastest).
+    Resident,
+    /// Blocks in host memory, uploaded one ahead as the DiT runs (at most two on the device).
+    Streamed,
+}
+
+impl WeightsArg {
+    /// The mode asked for; `None` for auto.
+    pub(crate) fn mode(self) -> Option<trackcraft3r::WeightsMode> {
+        match self {
+            WeightsArg::Auto => None,
+            WeightsArg::Resident => Some(trackcraft3r::WeightsMode::Resident),
+            WeightsArg::Streamed => Some(trackcraft3r::WeightsMode::Streamed),
+        }
+    }
+}
+
+/// How the DiT stores its transient activations (`--activations`).
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+pub(crate) enum ActivationsArg {
+    /// f32 unless --max-memory needs f16.
+    Auto,
+    /// Every activation f32 (exact).
+    F32,
+    /// Every DiT block activation but the residual stream stored as f16 (computed in f32): about
+    /// 40% less DiT activation memory, tracks within 3e-4.
+    F16,
+}
+
+impl ActivationsArg {
+    /// The storage asked for; `None` for auto.
+    pub(crate) fn storage(self) -> Option<trackcraft3r::Activations> {
+        match self {
+            ActivationsArg::Auto => None,
+            ActivationsArg::F32 => Some(trackcraft3r::Activations::F32),
+            ActivationsArg::F16 => Some(trackcraft3r::Activations::F16),
+        }
+    }
+}
+
+#[derive(Args)]
+pub(crate) struct ModelArgs {
+    /// Base DiT: Wan2.1-T2V-1.3B/diffusion_pytorch_model.safetensors.
+    #[arg(long)]
+    pub(crate) base: PathBuf,
+    /// TrackCraft3R checkpoint: trackcraft3r/model.safetensors.
+    #[arg(long)]
+    pub(crate) checkpoint: PathBuf,
+    /// Null text context (see `trackcraft3r null-context`).
+    #[arg(long)]
+    pub(crate) null_context: PathBuf,
+    /// Optional config.json (sizes are otherwise inferred from the tensors).
+    #[arg(long)]
+    pub(crate) config: Option<PathBuf>,
+    /// Where to run: a GPU through wgpu, or the (slow) CPU reference.
+    #[arg(long, value_enum, default_value_t = DeviceArg::Gpu)]
+    pub(crate) device: DeviceArg,
+    /// Pick the GPU adapter whose name contains this (also TRACKCRAFT3R_ADAPTER).
+    #[arg(long)]
+    pub(crate) adapter: Option<String>,
+    #[command(flatten)]
+    pub(crate) modes: MemoryModes,
+    /// Operands of the GPU kernels' matrix products, convolutions and attention: f16 (half
+    /// the workgroup memory, about 1e-3 relative error; needs f16 shaders), f32, or auto: f16
+    /// on GPUs that have f16 shaders, f32 on CPU devices (also TRACKCRAFT3R_PRECISION).
+    #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
+    pub(crate) precision: PrecisionArg,
+}
+
+/// How the model is held in memory: where the DiT weights live and how the DiT stores its
+/// activations (`track`, `batch`, `eval` and `inspect`). Each `auto` is decided by
+/// `--max-memory`.
+#[derive(Args, Clone, Copy)]
+pub(crate) struct MemoryModes {
+    /// DiT weights on the device (resident), streamed from host memory block by block
+    /// (streamed: about 1.5 GB less on the device for the released model, slower), or auto:
+    /// resident unless --max-memory needs them streamed (inspect: plan both).
+    #[arg(long, value_enum, default_value_t = WeightsArg::Auto)]
+    pub(crate) weights: WeightsArg,
+    /// How the DiT blocks store their activations (all but the residual stream): f32, f16 (computed in f32
+    /// either way; about 40% less DiT activation memory, tracks within 3e-4, any device), or auto:
+    /// f32 unless --max-memory needs f16 (inspect: plan both).
+    #[arg(long, value_enum, default_value_t = ActivationsArg::Auto)]
+    pub(crate) activations: ActivationsArg,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub(crate) enum PrecisionArg {
+    Auto,
+    F32,
+    F16,
+}
+
+/// The per-clip options of `track`, `batch` and `eval`: which frames, the model resolution,
+/// how long videos are split and the memory budget. In `batch` each is the default of the
+/// clips whose manifest line does not set it.
+#[derive(Args, Clone, Debug, Default)]
+pub(crate) struct ClipArgs {
+    /// Use only N frames of each clip (after --stride), like the official script (default: all).
+    #[arg(long)]
+    pub(crate) frames: Option<usize>,
+    /// Take every S-th input frame (default 1: every frame).
+    #[arg(long)]
+    pub(crate) stride: Option<usize>,
+    /// Model height (multiple of 16; default from the config, else 480).
+    #[arg(long)]
+    pub(crate) height: Option<usize>,
+    /// Model width (multiple of 16; default from the config, else 832).
+    #[arg(long)]
+    pub(crate) width: Option<usize>,
+    /// stretch (plain resize) or pad (aspect-preserving on a black canvas); default from the config.
+    #[arg(long)]
+    pub(crate) resize: Option<String>,
+    /// Long videos: the interleave stride (clip o takes 0, o, o+s, ...).
+    #[arg(long)]
+    pub(crate) interleave_stride: Option<usize>,
+    /// Long videos: the longest clip, frame 0 included (default 12; sets the stride automatically).
+    #[arg(long)]
+    pub(crate) clip_frames: Option<usize>,
+    /// Frames per VAE pass (default 0: planned from --max-memory, else as many as the device allows).
+    #[arg(long)]
+    pub(crate) frame_batch: Option<usize>,
+    /// Peak GPU memory budget, weights included (e.g. 4G, 3.5GB, 512M, or bytes): decides the
+    /// auto weights and activation modes; the VAE runs in the largest frame batch that fits;
+    /// a clip that cannot fit fails before any GPU work.
+    #[arg(long, value_parser = parse_size)]
+    pub(crate) max_memory: Option<u64>,
+}
+
+impl ClipArgs {
+    /// The options these flags give, checked (flags named in the errors).
+    pub(crate) fn options(&self) -> Result<JobOptions> {
+        for (v, flag) in [
+            (self.frames, "--frames"),
+            (self.stride, "--stride"),
+            (self.interleave_stride, "--interleave-stride"),
+        ] {
+            if v == Some(0) {
+                bail!("{flag} must be at least 1");
+            }
+        }
+        let resize = self
+            .resize
+            .as_deref()
+            .map(str::parse::<ResizeMode>)
+            .transpose()
+            .map_err(|e| anyhow::anyhow!("--resize: {e}"))?;
+        Ok(JobOptions {
+            frames: self.frames,
+            stride: self.stride,
+            height: self.height,
+            width: self.width,
+            resize,
+            interleave_stride: self.interleave_stride,
+            clip_frames: self.clip_frames,
+            frame_batch: self.frame_batch,
+            max_memory: self.max_memory,
+        })
+    }
+}
+
+impl ModelArgs {
+    /// The model files, as recorded with batch results (a rerun with another model is noticed).
+    pub(crate) fn label(&self) -> String {
+        format!("{} + {}", self.base.display(), self.checkpoint.display())
+    }
+}
+
+/// Load the model; `budget` (a `--max-memory`) decides `--weights auto` and is checked
+/// before any weight reaches the device.
+pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>) -> Result<Tracker> {
+    let device = match m.device {
+        DeviceArg::Cpu => Device::Cpu,
+        DeviceArg::Gpu => Device::Gpu(gpu::gpu::GpuOptions {
+            adapter: m.adapter.clone(),
+            precision: match m.precision {
+                PrecisionArg::Auto => gpu::gpu::Precision::Auto,
+                PrecisionArg::F32 => gpu::gpu::Precision::F32,
+                PrecisionArg::F16 => gpu::gpu::Precision::F16,
+            },
+            ..Default::default()
+        }),
+    };
+    let mut b = Tracker::builder()
+        .base(&m.base)
+        .checkpoint(&m.checkpoint)
+        .null_context(&m.null_context)
+        .device(device);
+    if let Some(c) = &m.config {
+        b = b.config(c);
+    }
+    if let Some(mode) = m.modes.weights.mode() {
+        b = b.weights(mode);
+    }
+    if let Some(a) = m.modes.activations.storage() {
+        b = b.activations(a);
+    }
+    if let Some(budget) = budget {
+        b = b.memory_budget(budget);
+    }
+    // The released model's load is minutes of LoRA merges on a slow device: show them.
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(1);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("loading {bar:30} {pos}/{len} parts [{elapsed} < {eta}]")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    });
+    if let Some(bar) = bar.clone() {
+        b = b.load_progress(Arc::new(move |done: usize, total: usize| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        }));
+    }
+    let tracker = b.build().context("loading the model");
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    tracker
+}
+
+/// A byte count: a number with an optional K/M/G/T suffix (powers of 1000, or of 1024 with
+/// `Ki`/`Mi`/`Gi`/`Ti`), an optional trailing `B`.
+pub(crate) fn parse_size(s: &str) -> Result<u64, String> {
+    let t = s.trim();
+    let t = t.strip_suffix(['B', 'b']).unwrap_or(t);
+    let (num, mult) = match t.char_indices().find(|(_, c)| c.is_ascii_alphabetic()) {
+        None => (t, 1f64),
+        Some((i, _)) => {
+            let unit = t[i..].to_ascii_lowercase();
+            let m = match unit.as_str() {
+                "k" => 1e3,
+                "m" => 1e6,
+                "g" => 1e9,
+                "t" => 1e12,
+                "ki" => 1024f64,
+                "mi" => 1024f64.powi(2),
+                "gi" => 1024f64.powi(3),
+                "ti" => 1024f64.powi(4),
+                _ => return Err(format!("`{s}`: unknown unit (use K, M, G, T, or Ki, Mi, Gi, Ti)")),
+            };
+            (&t[..i], m)
+        }
+    };
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a size (e.g. 4G, 3.5GB, 512M, 1000000)"))?;
+    if !v.is_finite() || v <= 0.0 {
+        return Err(format!("`{s}`: the size must be positive"));
+    }
+    Ok((v * mult).round() as u64)
+}
+
+#[cfg(test)]
+mod size_tests {
+    use super::parse_size;
+
+    #[test]
+    fn sizes() {
+        assert_eq!(parse_size("4G"), Ok(4_000_000_000));
+        assert_eq!(parse_size("3.5GB"), Ok(3_500_000_000));
+        assert_eq!(parse_size("512Mi"), Ok(512 << 20));
+        assert_eq!(parse_size("1000"), Ok(1000));
+        assert!(parse_size("4X").is_err());
+        assert!(parse_size("-1G").is_err());
+        assert!(parse_size("G").is_err());
+    }
+}

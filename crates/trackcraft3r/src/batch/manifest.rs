@@ -16,7 +16,7 @@ use crate::Error;
 pub enum ManifestError {
     /// The text is not JSON.
     #[error("not JSON: {0}")]
-    NotJson(#[source] serde_json::Error),
+    NotJson(serde_json::Error),
     /// The JSON is not an object.
     #[error("expected a JSON object (one per line)")]
     NotObject,
@@ -41,20 +41,20 @@ pub enum ManifestError {
     },
     /// Values that are each valid but not together.
     #[error("{0}")]
-    Invalid(#[source] serde_json::Error),
+    Invalid(serde_json::Error),
     /// A line that reads but does not make a job (e.g. its name).
     #[error(transparent)]
     Job(Box<Error>),
-    /// An error of line `line` (1-based) of the manifest `path`.
-    #[error("{} line {line}: {source}", .path.display())]
+    /// An error of line `line` (1-based) of the manifest `path` (the message says all; no
+    /// separate source, so that a printed error chain does not repeat it).
+    #[error("{} line {line}: {error}", .path.display())]
     Line {
         /// The manifest.
         path: PathBuf,
         /// The line number, from 1.
         line: usize,
         /// What is wrong with the line.
-        #[source]
-        source: Box<ManifestError>,
+        error: Box<ManifestError>,
     },
 }
 
@@ -73,7 +73,7 @@ pub fn read_manifest(path: &Path) -> Result<Vec<Job>, Error> {
         let job = parse_line(l, base).map_err(|e| ManifestError::Line {
             path: path.to_path_buf(),
             line: i + 1,
-            source: Box::new(e),
+            error: Box::new(e),
         })?;
         jobs.push(job);
     }

@@ -3,8 +3,8 @@
 The released checkpoints store every tensor in bfloat16 (LoRA pairs included), while the
 official golden cases are float32. This converts tiny's base DiT, TrackCraft3R checkpoint
 and null context to bfloat16 (round to nearest even, torch's conversion) and computes every
-stage with the reference forward pass (tests/golden/reference/trackcraft3r_ref.py, an
-unchanged copy of the shared SPEC program) on those same bf16 weights. The reference merges
+stage with the reference forward pass (tests/golden/reference/trackcraft3r_ref.py, the
+shared SPEC program, float64) on those same bf16 weights. The reference merges
 LoRA in float64 and rounds each merged weight once to its base weight's stored dtype (SPEC 8),
 as the runtime does.
 

@@ -1,11 +1,14 @@
 """TrackCraft3R as a trainable PyTorch module, in the released tensor layout.
 
-The forward pass is SPEC.md / shared/reference/trackcraft3r_ref.py (per-frame Wan VAEs whose
-causal 3D kernels contribute through their last temporal slice, dual latents, the Wan DiT
-with temporally aligned 3D RoPE, one regression step at t = 4.96875). Parameters are kept
-under their checkpoint names with their full released shapes (5D kernels, time_conv
-tensors), so saving writes files the runtime's weight plan accepts unchanged. Gradients
-reach only the tensor slices the forward uses; the rest stay at their (zero) init.
+The forward pass is the project's one PyTorch forward, SPEC.md's reference program
+(tests/golden/reference/trackcraft3r_ref.py: per-frame Wan VAEs whose causal 3D kernels
+contribute through their last temporal slice, dual latents, the Wan DiT with temporally
+aligned 3D RoPE, one regression step at t = 4.96875), imported and run on this module's
+parameters in float32, batches of clips in front. Parameters are kept under their checkpoint
+names with their full released shapes (5D kernels, time_conv tensors), so saving writes files
+the runtime's weight plan accepts unchanged; the DiT's LoRA pairs stay unmerged (W + B A is
+formed in each forward). Gradients reach only the tensor slices the forward uses; the rest
+stay at their (zero) init.
 
     python training/model.py --check tests/golden/tiny     # stage errors vs the golden tensors
     python training/model.py --write-expected crates/trackcraft3r/assets/demo  # the demo parity test's reference
@@ -13,18 +16,17 @@ reach only the tensor slices the forward uses; the rest stay at their (zero) ini
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
-LATENT_MEAN = [-0.7571, -0.7089, -0.9113, 0.1075, -0.1745, 0.9653, -0.1517, 1.5508,
-               0.4134, -0.0715, 0.5517, -0.3632, -0.1922, -0.9497, 0.2503, -0.2921]
-LATENT_STD = [2.8184, 1.4541, 2.3275, 2.6558, 1.2196, 1.7708, 2.6052, 2.0743,
-              3.2687, 2.1526, 2.8652, 1.5579, 1.6382, 1.1253, 2.8251, 1.9160]
-VAES = (("vae", "pipe.vae.model."), ("vae_pj", "pipe.vae_pj.model."), ("vae_vis", "pipe.vae_vis.model."))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests/golden/reference"))
+import trackcraft3r_ref as ref  # noqa: E402
+
+VAES = ref.VAE_PREFIXES
 LORA_TARGETS = ("self_attn.q", "self_attn.k", "self_attn.v", "self_attn.o",
                 "cross_attn.q", "cross_attn.k", "cross_attn.v", "cross_attn.o", "ffn.0", "ffn.2")
 
@@ -130,11 +132,10 @@ def dit_layout(cfg, in_dim, out_dim):
 
 
 # ------------------------------------------------------------------ VAE
-def rms(x, g):
-    return F.normalize(x, dim=1, eps=1e-12) * math.sqrt(x.shape[1]) * g.reshape(1, -1, 1, 1)
-
-
 class VAE(nn.Module):
+    """A Wan VAE's parameters under their checkpoint names (dots as "__"); the forward is
+    the reference's, on these parameters."""
+
     def __init__(self, c, z=16):
         super().__init__()
         self.layout = vae_layout(c, z)
@@ -148,88 +149,25 @@ class VAE(nn.Module):
                 fan_in = w[0].numel()
                 w.normal_(0, 1.0 / math.sqrt(fan_in))
             self.p[k.replace(".", "__")] = nn.Parameter(t)
-        self.register_buffer("lmean", torch.tensor(LATENT_MEAN).view(1, -1, 1, 1), persistent=False)
-        self.register_buffer("lstd", torch.tensor(LATENT_STD).view(1, -1, 1, 1), persistent=False)
 
     def w(self, k):
         return self.p[k.replace(".", "__")]
 
-    def has(self, k):
-        return k.replace(".", "__") in self.p
-
-    def conv(self, x, k, stride=1, pad=1):
-        wt = self.w(k + ".weight")
-        wt = wt[:, :, -1] if wt.dim() == 5 else wt
-        return F.conv2d(x, wt, self.w(k + ".bias"), stride=stride, padding=pad)
-
-    def res(self, x, k):
-        h = self.conv(F.silu(rms(x, self.w(k + ".residual.0.gamma"))), k + ".residual.2")
-        h = self.conv(F.silu(rms(h, self.w(k + ".residual.3.gamma"))), k + ".residual.6")
-        return h + (self.conv(x, k + ".shortcut", pad=0) if self.has(k + ".shortcut.weight") else x)
-
-    def attn(self, x, k):
-        b, c, h, w = x.shape
-        qkv = F.conv2d(rms(x, self.w(k + ".norm.gamma")), self.w(k + ".to_qkv.weight"), self.w(k + ".to_qkv.bias"))
-        q, kk, v = [t.reshape(b, c, h * w).transpose(1, 2) for t in qkv.chunk(3, 1)]
-        a = F.scaled_dot_product_attention(q, kk, v)
-        a = a.transpose(1, 2).reshape(b, c, h, w)
-        return F.conv2d(a, self.w(k + ".proj.weight"), self.w(k + ".proj.bias")) + x
-
-    def blocks(self, x, prefix, n):
-        for i in range(n):
-            k = f"{prefix}.{i}"
-            if self.has(k + ".residual.0.gamma"):
-                x = self.res(x, k)
-            elif prefix.startswith("encoder"):
-                x = self.conv(F.pad(x, (0, 1, 0, 1)), k + ".resample.1", stride=2, pad=0)
-            else:
-                x = self.conv(F.interpolate(x, scale_factor=2, mode="nearest"), k + ".resample.1")
-        return x
-
-    def middle(self, x, k):
-        return self.res(self.attn(self.res(x, k + ".0"), k + ".1"), k + ".2")
+    def weights(self):
+        """name -> parameter, the mapping the reference's VAE reads."""
+        return {k: self.w(k) for k in self.layout}
 
     def encode(self, x):
-        x = self.blocks(self.conv(x, "encoder.conv1"), "encoder.downsamples", 11)
-        x = self.middle(x, "encoder.middle")
-        x = self.conv(F.silu(rms(x, self.w("encoder.head.0.gamma"))), "encoder.head.2")
-        mu = self.conv(x, "conv1", pad=0)[:, :16]
-        return (mu - self.lmean) / self.lstd
+        return ref.VAE(self.weights()).encode(x)
 
     def decode(self, z):
-        x = self.conv(z * self.lstd + self.lmean, "conv2", pad=0)
-        x = self.middle(self.conv(x, "decoder.conv1"), "decoder.middle")
-        x = self.blocks(x, "decoder.upsamples", 15)
-        return self.conv(F.silu(rms(x, self.w("decoder.head.0.gamma"))), "decoder.head.2")
+        return ref.VAE(self.weights()).decode(z)
 
     def state(self):
         return {k: self.w(k).detach().clone() for k in self.layout}
 
 
 # ------------------------------------------------------------------ DiT
-def layer_norm(x, w=None, b=None):
-    return F.layer_norm(x, x.shape[-1:], w, b, eps=1e-6)
-
-
-def rms_norm(x, w):
-    return x * torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + 1e-6) * w
-
-
-def gelu(x):
-    return F.gelu(x, approximate="tanh")
-
-
-def rope_angles(frame, row, col, d):
-    parts = [(d - 2 * (d // 3), frame), (d // 3, row), (d // 3, col)]
-    return torch.cat([torch.outer(pos.double(), 10000.0 ** (-torch.arange(0, m, 2)[: m // 2].double() / m))
-                      for m, pos in parts], 1).float()
-
-
-def rope(x, cos, sin):  # x (B, heads, N, d)
-    a, b = x[..., 0::2], x[..., 1::2]
-    return torch.stack([a * cos - b * sin, a * sin + b * cos], -1).flatten(-2)
-
-
 class DiT(nn.Module):
     """The Wan DiT; LoRA (alpha = rank) on the targets when lora_rank > 0."""
 
@@ -263,88 +201,26 @@ class DiT(nn.Module):
                     torch.randn(rank, i, generator=g) / math.sqrt(i))
                 self.lora[(m + ".lora_B").replace(".", "__")] = nn.Parameter(torch.zeros(o, rank))
 
-    def lin(self, x, p):
-        wt = self.w(p + ".weight")
-        a = self.lora.get((p + ".lora_A").replace(".", "__")) if len(self.lora) else None
-        if a is not None:
-            wt = wt + self.lora[(p + ".lora_B").replace(".", "__")] @ a
-        return x @ wt.T + self.w(p + ".bias")
-
-    def constants(self, null_context, timestep):
-        half = self.cfg["freq_dim"] // 2
-        f = 10000.0 ** (-torch.arange(half, dtype=torch.float64) / half)
-        s = torch.cat([torch.cos(timestep * f), torch.sin(timestep * f)]).float()
-        t_emb = self.lin(F.silu(self.lin(s, "time_embedding.0")), "time_embedding.2")
-        t_mod = self.lin(F.silu(t_emb), "time_projection.1").reshape(6, -1)
-        ctx = self.lin(gelu(self.lin(null_context, "text_embedding.0")), "text_embedding.2")
-        return t_emb, t_mod, ctx
-
-    def block(self, i, x, t_mod, ctx, cos, sin):
-        p = f"blocks.{i}."
-        B, N, D = x.shape
-        H = self.cfg["num_heads"]
-        heads = lambda y: y.reshape(y.shape[0], y.shape[1], H, -1).transpose(1, 2)
-        s1, c1, g1, s2, c2, g2 = self.w(p + "modulation")[0] + t_mod
-        y = layer_norm(x) * (1 + c1) + s1
-        q = heads(rms_norm(self.lin(y, p + "self_attn.q"), self.w(p + "self_attn.norm_q.weight")))
-        k = heads(rms_norm(self.lin(y, p + "self_attn.k"), self.w(p + "self_attn.norm_k.weight")))
-        v = heads(self.lin(y, p + "self_attn.v"))
-        a = F.scaled_dot_product_attention(rope(q, cos, sin), rope(k, cos, sin), v)
-        x = x + g1 * self.lin(a.transpose(1, 2).reshape(B, N, D), p + "self_attn.o")
-        y = layer_norm(x, self.w(p + "norm3.weight"), self.w(p + "norm3.bias"))
-        c = ctx.unsqueeze(0).expand(B, -1, -1)
-        q = heads(rms_norm(self.lin(y, p + "cross_attn.q"), self.w(p + "cross_attn.norm_q.weight")))
-        k = heads(rms_norm(self.lin(c, p + "cross_attn.k"), self.w(p + "cross_attn.norm_k.weight")))
-        v = heads(self.lin(c, p + "cross_attn.v"))
-        a = F.scaled_dot_product_attention(q, k, v)
-        x = x + self.lin(a.transpose(1, 2).reshape(B, N, D), p + "cross_attn.o")
-        y = layer_norm(x) * (1 + c2) + s2
-        return x + g2 * self.lin(gelu(self.lin(y, p + "ffn.0")), p + "ffn.2")
+    def weights(self):
+        """name -> tensor, the mapping the reference's DiT reads: the parameters, with
+        W + B A (alpha = rank) for each LoRA target, formed here so gradients reach A and B."""
+        w = {k: self.w(k) for k in self.layout}
+        for k, a in self.lora.items():
+            if k.endswith("__lora_A"):
+                m = k[: -len("__lora_A")].replace("__", ".") + ".weight"
+                w[m] = w[m] + self.lora[k[: -len("A")] + "B"] @ a
+        return w
 
     def forward(self, geo, null_context, timestep):
         """geo: (B, 32, T, h, w) geometry latents -> track-latent half (B, 32, T, h, w)."""
-        B, C2, T, h, wd = geo.shape
-        t_emb, t_mod, ctx = self.constants(null_context, timestep)
-        x5 = torch.cat([geo, geo[:, :, :1].expand(-1, -1, T, -1, -1)], 2)
-        hp, wp = h // 2, wd // 2
-        patches = x5.reshape(B, C2, 2 * T, hp, 2, wp, 2).permute(0, 2, 3, 5, 1, 4, 6).reshape(B, 2 * T * hp * wp, -1)
-        pe = self.w("patch_embedding.weight")[:, :, 0].reshape(self.layout["patch_embedding.weight"][0], -1)
-        x = patches @ pe.T + self.w("patch_embedding.bias")
-        per = hp * wp
-        frame = torch.arange(2 * T).repeat_interleave(per) % T
-        row = torch.arange(hp).repeat_interleave(wp).repeat(2 * T)
-        col = torch.arange(wp).repeat(2 * T * hp)
-        ang = rope_angles(frame, row, col, self.cfg["dim"] // self.cfg["num_heads"])
-        cos, sin = torch.cos(ang), torch.sin(ang)
-        for i in range(self.cfg["num_layers"]):
-            x = self.block(i, x, t_mod, ctx, cos, sin)
-        shift, scale = self.w("head.modulation")[0] + t_emb
-        out = self.lin(layer_norm(x) * (1 + scale) + shift, "head.head")
-        out = out.reshape(B, 2 * T, hp, wp, 2, 2, -1).permute(0, 6, 1, 2, 4, 3, 5).reshape(B, -1, 2 * T, h, wd)
-        return out[:, :, T:]
+        return ref.dit_forward(self.weights(), self.cfg, geo, null_context, timestep)
 
 
 # ------------------------------------------------------------------ pointmap (SPEC 2)
 def pointmap(depth, fx_fy_cx_cy, w2c, max_depth=80.0, lo=2.0, hi=98.0):
-    """numpy float64: recon (T,H,W,3), normalized, mean (3,), scale."""
-    depth = np.asarray(depth, np.float64)
-    fx, fy, cx, cy = [float(v) for v in fx_fy_cx_cy]
-    T, H, W = depth.shape
-    v, u = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
-    pts = []
-    for j in range(T):
-        z = depth[j]
-        p = np.stack([(u - cx) / fx * z, (v - cy) / fy * z, z, np.ones_like(z)], -1)
-        m = np.asarray(w2c[0], np.float64) @ np.linalg.inv(np.asarray(w2c[j], np.float64))
-        pts.append((p.reshape(-1, 4) @ m.T)[:, :3].reshape(H, W, 3))
-    pts = np.stack(pts)
-    pts[..., 2] = pts[..., 2].clip(1e-6, max_depth)
-    z = pts[..., 2].reshape(-1)
-    zlo, zhi = np.percentile(z, lo), np.percentile(z, hi)
-    inl = (pts[..., 2] >= zlo) & (pts[..., 2] <= zhi)
-    mean = pts[inl].mean(0)
-    scale = np.linalg.norm(pts[inl] - mean, axis=-1).max()
-    return pts, (pts - mean) / (scale + 1e-6), mean, scale
+    """numpy float64: recon (T,H,W,3), normalized, mean (3,), scale (the reference's pointmap)."""
+    recon, normed, mean, scale = ref.pointmap(depth, fx_fy_cx_cy, w2c, max_depth, lo, hi)
+    return recon.numpy(), normed.numpy(), mean.numpy(), float(scale)
 
 
 # ------------------------------------------------------------------ whole model
@@ -359,28 +235,20 @@ class TrackCraft3R(nn.Module):
 
     def forward(self, rgb, normed):
         """rgb (B,T,3,H,W) in [-1,1], normed (B,T,3,H,W) -> delta (B,T,3,H,W), vis logits (B,T,H,W)."""
-        B, T = rgb.shape[:2]
-        flat = lambda x: x.reshape(B * T, *x.shape[2:])
-        lat = torch.cat([self.vae.encode(flat(rgb)), self.vae_pj.encode(flat(normed))], 1)  # (BT,32,h,w)
-        h, w = lat.shape[-2:]
-        geo = lat.reshape(B, T, 32, h, w).permute(0, 2, 1, 3, 4)
-        out = self.dit(geo, self.null_context, self.cfg["timestep"]).permute(0, 2, 1, 3, 4).reshape(B * T, 32, h, w)
-        delta = self.vae.decode(out[:, :16])
-        vis = self.vae_vis.decode(out[:, 16:]).mean(1)
-        return delta.reshape(B, T, 3, *delta.shape[-2:]), vis.reshape(B, T, *vis.shape[-2:])
+        vaes = {name: getattr(self, name).weights() for name, _ in VAES}
+        delta, vis = ref.forward(self.dit.weights(), vaes, self.cfg, rgb, normed, self.null_context)
+        return delta, vis.mean(2)
 
     def track(self, clip):
         """Full runtime-equivalent pass on one clip dict (numpy) -> track_map, visibility, recon."""
         cfg = self.cfg
-        recon, normed, mean, scale = pointmap(clip["depth_map"], clip["fx_fy_cx_cy"], clip["extrinsics_w2c"],
-                                              cfg["diag_max_depth"], cfg["percentile_lo"], cfg["percentile_hi"])
+        recon, normed, mean, scale = ref.pointmap(clip["depth_map"], clip["fx_fy_cx_cy"], clip["extrinsics_w2c"],
+                                                  cfg["diag_max_depth"], cfg["percentile_lo"], cfg["percentile_hi"])
         rgb = torch.from_numpy(clip["rgb"]).float() * (2 / 255) - 1
-        nt = torch.from_numpy(normed).float()
         with torch.no_grad():
-            delta, vis = self(rgb.permute(0, 3, 1, 2)[None], nt.permute(0, 3, 1, 2)[None])
-        delta = delta[0].permute(0, 2, 3, 1).double().numpy()
-        track = (delta + normed[0]) * (scale + 1e-6) + mean
-        return track.astype(np.float32), torch.sigmoid(vis[0]).numpy(), recon.astype(np.float32)
+            delta, vis = self(rgb.permute(0, 3, 1, 2)[None], normed.float().permute(0, 3, 1, 2)[None])
+        track = ref.track_map(delta[0], normed[0], mean, scale).numpy()
+        return track.astype(np.float32), torch.sigmoid(vis[0]).numpy(), recon.numpy().astype(np.float32)
 
     # ---------------------------------------------------------- files in the released layout
     def save(self, out_dir, lora_rank):

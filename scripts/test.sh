@@ -17,7 +17,7 @@ cargo run -q -p trackcraft3r --example host_device
 RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r
 echo "--- benches/gpu_check.sh parses (it runs on GPU machines only: GPU_CHECK_SMOKE=1 runs it here)"
 bash -n benches/gpu_check.sh
-echo "--- pytest benches/test_torch_ref.py (PyTorch reference vs golden/tiny)"
-python3 -m pytest -q benches/test_torch_ref.py
+echo "--- pytest: the PyTorch forward (tests/golden/reference) and its users, the bench and the training"
+python3 -m pytest -q tests/golden/reference/test_trackcraft3r_ref.py benches/test_torch_ref.py training/test_train.py
 echo "--- Python: the wheel in a fresh virtual environment, pytest py/tests"
 bash py/tests/run.sh

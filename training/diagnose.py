@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import data
 import evaluate
 import model as M
 import scene
@@ -50,7 +51,7 @@ def main():
     slopes, shares, corr = [], [], []
     for s in range(a.seed0, a.seed0 + a.clips):
         clip = scene.generate(s)
-        it = train.prepare(clip, net.cfg)
+        it = data.prepare(clip, net.cfg)
         _, _, mean, scale = M.pointmap(clip["depth_map"], clip["fx_fy_cx_cy"], clip["extrinsics_w2c"],
                                        net.cfg["diag_max_depth"], net.cfg["percentile_lo"], net.cfg["percentile_hi"])
         gt = clip["gt_track_map"].astype(np.float64)
@@ -61,15 +62,7 @@ def main():
         track_ceiling = (rec + it["normed"][0]) * (scale + 1e-6) + mean
         fitted = None
         if a.fit_latent:
-            with torch.enable_grad():
-                z = z_true.clone().requires_grad_(True)
-                opt = torch.optim.Adam([z], lr=0.05)
-                for _ in range(a.fit_latent):
-                    loss = (net.vae.decode(z) - tgt).pow(2).mean()
-                    opt.zero_grad()
-                    loss.backward()
-                    opt.step()
-            fit = net.vae.decode(z.detach()).permute(0, 2, 3, 1).double().numpy()
+            fit = evaluate.fit_residual_latent(net, tgt, a.fit_latent, gain).permute(0, 2, 3, 1).double().numpy()
             fitted = (fit + it["normed"][0]) * (scale + 1e-6) + mean
         track, vis, recon = net.track(clip)
         disp = gt - gt[:1]

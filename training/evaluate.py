@@ -43,6 +43,92 @@ def motion_pairs(pred, gt, moving):
     return np_ / ng, np.where(np_ > 0, dot / np.maximum(np_ * ng, 1e-30), 0.0), dot / ng ** 2
 
 
+def grid_points(clip, grid):
+    """Frame-0 pixels (v, u) on a `grid`-pixel grid that are visible at frame 0."""
+    H, W = clip["gt_visibility"].shape[1:]
+    v, u = np.meshgrid(np.arange(0, H, grid), np.arange(0, W, grid), indexing="ij")
+    v, u = v.reshape(-1), u.reshape(-1)
+    keep = clip["gt_visibility"][0, v, u]
+    return v[keep], u[keep]
+
+
+def fit_residual_latent(net, tgt, steps, gain_in, gain_out=1.0, lr=0.05):
+    """A latent fitted to the residual tgt (T,3,H,W) by `steps` Adam steps through the residual
+    decoder alone, starting from its encoding; returns the decoded fit (T,3,H,W), residual units.
+    The residual VAE encodes gain_in x the residual and decodes gain_out x it."""
+    import torch
+    with torch.no_grad():
+        z0 = net.vae.encode(tgt * gain_in)
+    z = z0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([z], lr=lr)
+    with torch.enable_grad():
+        for _ in range(steps):
+            loss = (net.vae.decode(z) / gain_out - tgt).pow(2).mean()
+            z.grad, = torch.autograd.grad(loss, [z])  # the model's own gradients stay untouched
+            opt.step()
+    with torch.no_grad():
+        return net.vae.decode(z.detach()) / gain_out
+
+
+def proxy_metrics(net, seeds, gain_in, gain_out=1.0, grid=4, fit_steps=0, fit_clips=None):
+    """Held-out proxy metrics through the PyTorch forward, no binary (the training log and its
+    baseline). net: model.TrackCraft3R whose residual VAE encodes gain_in x and decodes
+    gain_out x the residual (a training model: both DELTA_GAIN; released files: gain_out 1).
+    Pooled over the clips of `seeds`:
+      ratio, cosine: median ratio and cosine of the displacement on the moving points of the
+        frame-0 grid (as main() measures: true displacement over MOVING at frame t);
+      static_drift: mean |predicted displacement| (scene units) of the grid points that do not
+        move, frames t >= 1 where they are visible;
+      vis_acc: share of grid (point, frame) pairs whose visibility at 0.5 is right;
+      vae_ratio, vae_cosine: the same motion medians over all moving pixels for the TRUE residual
+        encoded and decoded by the residual VAE (its ceiling);
+      fit_ratio, fit_cosine (fit_steps > 0): for a latent fitted to the true residual through
+        the decoder alone (fit_residual_latent), on the first fit_clips clips (all when None):
+        the decoder's own ceiling."""
+    import torch
+
+    import data
+    import model as M
+    dev = net.null_context.device
+    acc = {k: [] for k in ("model", "vae", "fit")}
+    drift, vis_ok = [], []
+    for n, s in enumerate(seeds):
+        clip = scene.generate(s)
+        gt = clip["gt_track_map"].astype(np.float64)
+        track, vis, _ = net.track(clip, gain=gain_out)
+        v, u = grid_points(clip, grid)
+        g, p = gt[:, v, u], track[:, v, u].astype(np.float64)
+        disp = np.linalg.norm(g - g[:1], axis=-1)
+        moving = disp > MOVING
+        acc["model"].append(motion_pairs(p, g, moving))
+        static = (~moving) & clip["gt_visibility"][:, v, u]
+        static[0] = False
+        drift.append(np.linalg.norm(p - p[:1], axis=-1)[static])
+        vis_ok.append(((vis[:, v, u] > 0.5) == clip["gt_visibility"][:, v, u]).reshape(-1))
+        it = data.prepare(clip, net.cfg)
+        _, _, mean, scale = M.pointmap(clip["depth_map"], clip["fx_fy_cx_cy"], clip["extrinsics_w2c"],
+                                       net.cfg["diag_max_depth"], net.cfg["percentile_lo"], net.cfg["percentile_hi"])
+        tgt = torch.from_numpy(it["target"]).permute(0, 3, 1, 2).contiguous().to(dev)
+        moving_px = np.linalg.norm(gt - gt[:1], axis=-1) > MOVING
+        flat = lambda x: x.reshape(x.shape[0], -1, 3)
+        with torch.no_grad():
+            rec = net.vae.decode(net.vae.encode(tgt * gain_in)) / gain_out
+        recs = [("vae", rec)]
+        if fit_steps > 0 and (fit_clips is None or n < fit_clips):
+            recs.append(("fit", fit_residual_latent(net, tgt, fit_steps, gain_in, gain_out)))
+        for name, r in recs:
+            tr = (r.permute(0, 2, 3, 1).double().cpu().numpy() + it["normed"][0]) * (scale + 1e-6) + mean
+            acc[name].append(motion_pairs(flat(tr), flat(gt), moving_px.reshape(moving_px.shape[0], -1)))
+    out = {}
+    for name, key in (("model", ""), ("vae", "vae_"), ("fit", "fit_")):
+        if acc[name]:
+            out[key + "ratio"] = float(np.median(np.concatenate([m[0] for m in acc[name]])))
+            out[key + "cosine"] = float(np.median(np.concatenate([m[1] for m in acc[name]])))
+    out["static_drift"] = float(np.concatenate(drift).mean())
+    out["vis_acc"] = float(np.concatenate(vis_ok).mean())
+    return out
+
+
 def score(binary, tmp, gt, gt_vis, pred, pred_vis):
     f = tmp / "metric_input.npz"
     np.savez(f, gt_tracks=gt.astype(np.float64), pred_tracks=pred.astype(np.float64),
@@ -89,11 +175,7 @@ def main():
                                 "--config", str(m / "config.json"), "--device", a.device,
                                 "--input", str(inp), "--output", str(out), "--quiet"], check=True)
             tr = np.load(out)
-            T, H, W = tr["visibility"].shape
-            v, u = np.meshgrid(np.arange(0, H, a.grid), np.arange(0, W, a.grid), indexing="ij")
-            v, u = v.reshape(-1), u.reshape(-1)
-            keep = clip["gt_visibility"][0, v, u]
-            v, u = v[keep], u[keep]
+            v, u = grid_points(clip, a.grid)
             gt = clip["gt_track_map"][:, v, u]
             gt_vis = clip["gt_visibility"][:, v, u]
             ones = np.ones(gt_vis.shape)

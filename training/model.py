@@ -239,16 +239,19 @@ class TrackCraft3R(nn.Module):
         delta, vis = ref.forward(self.dit.weights(), vaes, self.cfg, rgb, normed, self.null_context)
         return delta, vis.mean(2)
 
-    def track(self, clip):
-        """Full runtime-equivalent pass on one clip dict (numpy) -> track_map, visibility, recon."""
+    def track(self, clip, gain=1.0):
+        """Full runtime-equivalent pass on one clip dict (numpy) -> track_map, visibility, recon.
+        gain: what the residual decoder's output is divided by (1 for released files; a
+        training model's decoder still carries the residual gain)."""
         cfg = self.cfg
+        dev = self.null_context.device
         recon, normed, mean, scale = ref.pointmap(clip["depth_map"], clip["fx_fy_cx_cy"], clip["extrinsics_w2c"],
                                                   cfg["diag_max_depth"], cfg["percentile_lo"], cfg["percentile_hi"])
         rgb = torch.from_numpy(clip["rgb"]).float() * (2 / 255) - 1
         with torch.no_grad():
-            delta, vis = self(rgb.permute(0, 3, 1, 2)[None], normed.float().permute(0, 3, 1, 2)[None])
-        track = ref.track_map(delta[0], normed[0], mean, scale).numpy()
-        return track.astype(np.float32), torch.sigmoid(vis[0]).numpy(), recon.numpy().astype(np.float32)
+            delta, vis = self(rgb.permute(0, 3, 1, 2)[None].to(dev), normed.float().permute(0, 3, 1, 2)[None].to(dev))
+        track = ref.track_map(delta[0] / gain, normed[0], mean, scale).numpy()
+        return track.astype(np.float32), torch.sigmoid(vis[0]).cpu().numpy(), recon.numpy().astype(np.float32)
 
     # ---------------------------------------------------------- files in the released layout
     def save(self, out_dir, lora_rank):
@@ -280,7 +283,10 @@ class TrackCraft3R(nn.Module):
                   str(out / "null_context.safetensors"))
         cfg = dict(self.cfg)
         cfg["dit"] = dict(cfg["dit"], in_dim=16, out_dim=16, patch_size=[1, 2, 2], eps=1e-6)
-        cfg["lora"] = {"rank": lora_rank, "alpha": lora_rank, "targets": ["q", "k", "v", "o", "ffn.0", "ffn.2"]}
+        if len(d.lora):
+            cfg["lora"] = {"rank": lora_rank, "alpha": lora_rank, "targets": ["q", "k", "v", "o", "ffn.0", "ffn.2"]}
+        else:  # before the LoRA stage: the checkpoint holds no pairs, and the config asks for none
+            cfg.pop("lora", None)
         (out / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")
 
 

@@ -75,6 +75,8 @@ def test_state_is_compact_and_the_log_has_no_repeated_steps(runs):
     assert evals and all(np.isfinite(r["ratio"]) and np.isfinite(r["static_drift"]) for r in evals)
     assert any("fit_ratio" in r for r in evals)
     assert not list(split.glob(".*tmp"))
+    st = train.main(["--run", str(split), "--status"])
+    assert st["stage"] == "done" and st["last_eval"]["event"] == "eval"
 
 
 def test_a_run_cannot_be_started_twice(runs):

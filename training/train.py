@@ -36,6 +36,7 @@ stopped (training/test_train.py); the state moves between CPU and CUDA (--device
     nice -n 19 python training/train.py --run training/runs/wide8          # continue where it stopped
     python training/train.py --run training/runs/wide8 --device cuda        # the same, on a GPU
     python training/train.py --run training/runs/wide8 --export DIR         # released layout, for evaluate.py
+    python training/train.py --run training/runs/wide8 --status             # stage, step, last metrics, steps/s
 """
 import argparse
 import datetime
@@ -533,6 +534,25 @@ def write_baseline(run):
                              **{k: round(v, 4) for k, v in m.items()}}, indent=1) + "\n")
 
 
+def status(folder):
+    """The saved state's stage and step, the latest eval record and the recent steps/s."""
+    from safetensors import safe_open
+    with safe_open(str(Path(folder) / "state.safetensors"), "pt") as h:
+        meta = json.loads(h.metadata()["run"])
+    recs = [json.loads(ln) for ln in (Path(folder) / "log.jsonl").read_text().splitlines() if ln.strip()]
+    rates = [r["steps_per_s"] for r in recs if r.get("event") == "train" and r.get("stage") == meta["stage"]][-20:]
+    ev = [r for r in recs if r.get("event") == "eval"]
+    out = {"stage": meta["stage"], "step": meta["step"], "of": meta["recipe"].get(meta["stage"] + "_steps"),
+           "steps_done": meta["steps_done"], "saved": meta["saved"], "device": meta["device"],
+           "steps_per_s": round(float(np.median(rates)), 4) if rates else None,
+           "last_eval": ev[-1] if ev else None}
+    base = Path(folder) / "baseline.json"
+    if base.exists():
+        out["baseline"] = json.loads(base.read_text())
+    print(json.dumps(out, indent=1))
+    return out
+
+
 def recipe_from(a):
     return {"vae_dim": a.vae_dim, "clips": a.clips, "latent_clips": a.latent_clips, "data": a.data,
             "vae_steps": a.vae_steps, "base_steps": a.base_steps, "lora_steps": a.lora_steps, "e2e_steps": a.e2e_steps,
@@ -551,6 +571,7 @@ def main(argv=None):
     ap.add_argument("--init", metavar="DIR", help="with --new: start from files in the released layout (assets/demo) "
                                                   "and train only the end-to-end stage")
     ap.add_argument("--export", metavar="DIR", help="write the state's model in the released layout to DIR and exit")
+    ap.add_argument("--status", action="store_true", help="print the saved state's stage, step, last metrics and exit")
     ap.add_argument("--device", default="cpu", help="cpu or cuda (the state moves between them)")
     ap.add_argument("--threads", type=int, default=1, help="CPU threads (results on the CPU depend on it)")
     ap.add_argument("--save-min", type=float, default=5.0, help="save the state every this many minutes")
@@ -589,6 +610,10 @@ def main(argv=None):
     dev = torch.device(a.device)
     folder = Path(a.run)
     exists = (folder / "state.safetensors").exists()
+    if a.status:
+        if not exists:
+            ap.error(f"{folder} holds no state.safetensors")
+        return status(folder)
     if a.new:
         if exists:
             ap.error(f"{folder} already holds a run: continue it without --new, or pick another folder")

@@ -38,6 +38,6 @@ step "packaging: every published crate packages on its own" bash scripts/package
 step "embedding: the host_device example" target/debug/examples/host_device
 step "rustdoc -D warnings" env RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r
 step "benches/gpu_check.sh parses (it runs on GPU machines only)" bash -n benches/gpu_check.sh
-step "pytest benches/test_torch_ref.py (PyTorch reference vs golden/tiny)" \
-    python3 -m pytest -q benches/test_torch_ref.py
+step "pytest: the PyTorch forward (tests/golden/reference) and its users, the bench and the training" \
+    python3 -m pytest -q tests/golden/reference/test_trackcraft3r_ref.py benches/test_torch_ref.py training/test_train.py
 step "Python: the wheel in a fresh virtual environment, pytest py/tests" bash py/tests/run.sh

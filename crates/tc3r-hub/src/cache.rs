@@ -35,6 +35,35 @@ pub fn env_cache_dir(var: impl Fn(&str) -> Option<PathBuf>) -> PathBuf {
     hf_home(&var).join("hub")
 }
 
+/// Where libraries keep what they derive from Hub files (huggingface_hub's
+/// `cached_assets_path`): `HF_ASSETS_CACHE`, else `HUGGINGFACE_ASSETS_CACHE`, else
+/// `HF_HOME/assets`, then `{library}/{namespace}`. A fit for caches such as merged weights:
+/// `assets_dir("trackcraft3r", "merged")`.
+pub fn assets_dir(library: &str, namespace: &str) -> PathBuf {
+    env_assets_dir(|k| std::env::var_os(k).filter(|v| !v.is_empty()).map(PathBuf::from))
+        .join(library)
+        .join(namespace)
+}
+
+/// The assets root of [`assets_dir`] over any environment.
+pub fn env_assets_dir(var: impl Fn(&str) -> Option<PathBuf>) -> PathBuf {
+    if let Some(p) = var("HF_ASSETS_CACHE").or_else(|| var("HUGGINGFACE_ASSETS_CACHE")) {
+        return expand_home(p, &var);
+    }
+    hf_home(&var).join("assets")
+}
+
+/// The content id of a file in a Hugging Face cache: the sha256 that names its blob, when
+/// `path` (a snapshot link or the blob itself) resolves to `.../blobs/{64 hex digits}`.
+/// Downloads here are verified against that name, so it identifies the content without
+/// reading it (`None` for any other file, or a git-sha1-named small file).
+pub fn blob_sha256(path: &Path) -> Option<String> {
+    let real = fs::canonicalize(path).ok()?;
+    let name = real.file_name()?.to_str()?;
+    let in_blobs = real.parent()?.file_name()? == "blobs";
+    (in_blobs && name.len() == 64 && name.bytes().all(|c| c.is_ascii_hexdigit())).then(|| name.to_ascii_lowercase())
+}
+
 /// `HF_HOME`, else `XDG_CACHE_HOME/huggingface`, else `~/.cache/huggingface`.
 pub(crate) fn hf_home(var: &impl Fn(&str) -> Option<PathBuf>) -> PathBuf {
     if let Some(p) = var("HF_HOME") {
@@ -314,6 +343,15 @@ mod tests {
         assert_eq!(c.find(&r, "refs/pr/3", "a/b.json"), Some(p));
         assert_eq!(fs::read(c.find(&r, commit, "a/b.json").unwrap()).unwrap(), b"{}");
         assert!(c.find(&r, commit, "../x").is_none());
+        assert_eq!(
+            blob_sha256(&c.find(&r, commit, "a/b.json").unwrap()),
+            None,
+            "git-sha1 blob"
+        );
+        let sha = "a948904f2f0f479b8f8197694b30184b0d2ed1c1cd2a1ec0fb85d299a192a447";
+        fs::write(c.blob_path(&r, sha), b"w").unwrap();
+        let w = c.link(&r, commit, "w.safetensors", sha).unwrap();
+        assert_eq!(blob_sha256(&w).as_deref(), Some(sha));
         fs::write(c.repo_dir(&r).join("refs/main"), b"not a commit").unwrap();
         assert_eq!(c.commit_of(&r, "main"), None);
     }

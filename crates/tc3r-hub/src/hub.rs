@@ -675,7 +675,16 @@ impl Hub {
                     });
                 }
             }
-            416 if meta.size.is_none_or(|s| s != *have) => {
+            416 => {
+                // Nothing past byte `have`: complete if that is the file's size.
+                let total = h
+                    .iter()
+                    .find(|(n, _)| n.eq_ignore_ascii_case("content-range"))
+                    .and_then(|(_, v)| proto::parse_content_range(v).ok())
+                    .and_then(|cr| cr.total);
+                if meta.size.or(total) == Some(*have) {
+                    return Ok(());
+                }
                 restart(f, sha, have, progress)?;
                 return Err(HubError::Incomplete {
                     url,
@@ -683,7 +692,6 @@ impl Hub {
                     expected: meta.size,
                 });
             }
-            416 => return Ok(()),
             _ => return Err(self.status_error(&url, status, &h, repo, &meta.commit, Some(file))),
         }
         f.seek(SeekFrom::End(0)).map_err(io("seek", inc))?;

@@ -51,7 +51,7 @@ pub mod progress;
 pub mod proto;
 pub mod reference;
 
-pub use cache::{default_cache_dir, Cache};
+pub use cache::{assets_dir, blob_sha256, default_cache_dir, Cache};
 pub use error::{HubError, ProtoError, RefError, Result};
 pub use hub::{Hub, Snapshot, DEFAULT_ENDPOINT};
 pub use listing::{tensor_dtypes, CachedFile, TensorDtypes};

@@ -4,6 +4,8 @@
 # packages each crate without building it; `--verify` runs `cargo publish --workspace
 # --dry-run` (cargo >= 1.90), which also builds every packaged crate against the others in
 # dependency order (slow: a full release-like build of the workspace).
+# Publish order (each after what it depends on): tc3r-dtype, tc3r-io, tc3r-gpu, tc3r-weights,
+# tc3r-hub, tc3r-model, tc3r-track, trackcraft3r, trackcraft3r-cli.
 # The development-only crates (publish = false) are left out: cargo would package them too
 # and fail on their path-only dependencies on one another.
 set -euo pipefail

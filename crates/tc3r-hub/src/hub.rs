@@ -527,22 +527,29 @@ impl Hub {
         url: &str,
         progress: &mut dyn Progress,
     ) -> Result<()> {
-        let inc = self.cache.incomplete_path(repo, &meta.etag);
+        let job = Job {
+            repo,
+            file,
+            meta,
+            url,
+            inc: self.cache.incomplete_path(repo, &meta.etag),
+        };
         let blob = self.cache.blob_path(repo, &meta.etag);
         let mut fresh = false;
         loop {
-            let (f, sha, len, resumed) = self.transfer(repo, file, meta, url, &inc, progress)?;
-            match verify(&inc, meta.checksum, sha, len) {
+            let (part, resumed) = self.transfer(&job, progress)?;
+            let sha: [u8; 32] = part.sha.finalize().into();
+            match verify(&job.inc, meta.checksum, sha, part.have) {
                 Ok(()) => {
-                    f.sync_all().map_err(io("sync", &inc))?;
-                    drop(f);
-                    fs::rename(&inc, &blob).map_err(io("rename into place", &blob))?;
+                    part.f.sync_all().map_err(io("sync", &job.inc))?;
+                    drop(part.f);
+                    fs::rename(&job.inc, &blob).map_err(io("rename into place", &blob))?;
                     progress.finish(file);
                     return Ok(());
                 }
                 Err(actual) => {
-                    drop(f);
-                    fs::remove_file(&inc).map_err(io("remove", &inc))?;
+                    drop(part.f);
+                    fs::remove_file(&job.inc).map_err(io("remove", &job.inc))?;
                     if resumed && !fresh {
                         fresh = true;
                         progress.note(&format!(
@@ -562,49 +569,48 @@ impl Hub {
         }
     }
 
-    /// Brings `inc` to the full file: hashes what it holds, then appends ranges until the
-    /// announced size (or the end of an unsized body), resuming after transient failures
-    /// up to the retry limit. Returns the open file, the content sha256, its length and
-    /// whether the transfer resumed an earlier partial file.
-    fn transfer(
-        &self,
-        repo: &RepoId,
-        file: &str,
-        meta: &FileMetadata,
-        url: &str,
-        inc: &Path,
-        progress: &mut dyn Progress,
-    ) -> Result<(File, [u8; 32], u64, bool)> {
-        let mut f = OpenOptions::new()
+    /// Brings the partial file to the full file: hashes what it holds, then appends ranges
+    /// until the announced size (or the end of an unsized body), resuming after transient
+    /// failures up to the retry limit. Returns it and whether it resumed an earlier one.
+    fn transfer(&self, job: &Job<'_>, progress: &mut dyn Progress) -> Result<(Partial, bool)> {
+        let inc = &job.inc;
+        let f = OpenOptions::new()
             .create(true)
             .truncate(false)
             .read(true)
             .write(true)
             .open(inc)
             .map_err(io("open", inc))?;
-        let mut have = f.metadata().map_err(io("stat", inc))?.len();
-        if meta.size.is_some_and(|s| have > s) {
-            f.set_len(0).map_err(io("truncate", inc))?;
-            have = 0;
+        let have = f.metadata().map_err(io("stat", inc))?.len();
+        let mut part = Partial {
+            f,
+            sha: Sha256::new(),
+            have,
+        };
+        if job.meta.size.is_some_and(|s| have > s) {
+            part.f.set_len(0).map_err(io("truncate", inc))?;
+            part.have = 0;
         }
-        let mut sha = Sha256::new();
-        if have > 0 {
-            hash_prefix(&mut f, have, &mut sha).map_err(io("read", inc))?;
+        if part.have > 0 {
+            hash_prefix(&mut part.f, part.have, &mut part.sha).map_err(io("read", inc))?;
         }
-        let resumed = have > 0;
-        progress.start(file, meta.size, have);
+        let resumed = part.have > 0;
+        progress.start(job.file, job.meta.size, part.have);
         let mut failures = 0u32;
         loop {
-            if meta.size == Some(have) {
+            if job.meta.size == Some(part.have) {
                 break;
             }
-            let before = have;
-            match self.fetch_range(repo, file, meta, url, inc, &mut f, &mut sha, &mut have, progress) {
+            let before = part.have;
+            match self.fetch_range(job, &mut part, progress) {
                 Ok(()) => break,
                 Err(e) if e.is_transient() && failures < self.retries => {
-                    failures = if have > before { 0 } else { failures + 1 };
+                    failures = if part.have > before { 0 } else { failures + 1 };
                     progress.note(&format!(
-                        "{repo}/{file}: {e}; resuming at byte {have} (try {} of {})",
+                        "{}/{}: {e}; resuming at byte {} (try {} of {})",
+                        job.repo,
+                        job.file,
+                        part.have,
                         failures + 1,
                         self.retries + 1
                     ));
@@ -613,88 +619,60 @@ impl Hub {
                 Err(e) => return Err(e),
             }
         }
-        if let Some(s) = meta.size {
-            if have != s {
-                return Err(HubError::SizeMismatch {
-                    repo: repo.to_string(),
-                    file: file.to_string(),
-                    expected: s,
-                    got: have,
-                });
-            }
+        match job.meta.size {
+            Some(s) if part.have != s => Err(job.size_mismatch(part.have)),
+            _ => Ok((part, resumed)),
         }
-        Ok((f, sha.finalize().into(), have, resumed))
     }
 
-    /// One GET from byte `*have` on, appended to `f`. A server that ignores the range
-    /// (200) restarts the file; a wrong `Content-Range` start too.
-    #[allow(clippy::too_many_arguments)]
-    fn fetch_range(
-        &self,
-        repo: &RepoId,
-        file: &str,
-        meta: &FileMetadata,
-        url: &str,
-        inc: &Path,
-        f: &mut File,
-        sha: &mut Sha256,
-        have: &mut u64,
-        progress: &mut dyn Progress,
-    ) -> Result<()> {
-        let range = [("Range", format!("bytes={}-", *have))];
-        let extra: &[(&str, String)] = if *have > 0 { &range } else { &[] };
-        let (resp, url) = self.get_following(url, extra)?;
+    /// One GET from byte `part.have` on, appended to the partial file. A server that
+    /// ignores the range (200) restarts the file; a wrong `Content-Range` start too.
+    fn fetch_range(&self, job: &Job<'_>, part: &mut Partial, progress: &mut dyn Progress) -> Result<()> {
+        let inc = &job.inc;
+        let size = job.meta.size;
+        let range = [("Range", format!("bytes={}-", part.have))];
+        let extra: &[(&str, String)] = if part.have > 0 { &range } else { &[] };
+        let (resp, url) = self.get_following(job.url, extra)?;
         let status = resp.status().as_u16();
         let h = headers(&resp);
-        let restart = |f: &mut File, sha: &mut Sha256, have: &mut u64, progress: &mut dyn Progress| -> Result<()> {
-            f.set_len(0).map_err(io("truncate", inc))?;
-            f.seek(SeekFrom::Start(0)).map_err(io("seek", inc))?;
-            *sha = Sha256::new();
-            *have = 0;
-            progress.restart();
-            Ok(())
+        let content_range = || {
+            h.iter()
+                .find(|(n, _)| n.eq_ignore_ascii_case("content-range"))
+                .map(|(_, v)| proto::parse_content_range(v))
+        };
+        let incomplete = |url: String| HubError::Incomplete {
+            url,
+            got: 0,
+            expected: size,
         };
         match status {
-            200 => {
-                if *have > 0 {
-                    restart(f, sha, have, progress)?;
-                }
-            }
+            200 if part.have > 0 => part.restart(inc, progress)?,
+            200 => {}
             206 => {
-                let cr = h
-                    .iter()
-                    .find(|(n, _)| n.eq_ignore_ascii_case("content-range"))
-                    .ok_or_else(|| bad(&url, ProtoError::MissingHeader("Content-Range")))?;
-                let cr = proto::parse_content_range(&cr.1).map_err(|source| bad(&url, source))?;
-                if cr.range.map(|r| r.0) != Some(*have) {
-                    restart(f, sha, have, progress)?;
-                    return Err(HubError::Incomplete {
-                        url,
-                        got: 0,
-                        expected: meta.size,
-                    });
+                let cr = content_range()
+                    .ok_or(ProtoError::MissingHeader("Content-Range"))
+                    .and_then(|r| r)
+                    .map_err(|source| bad(&url, source))?;
+                if cr.range.map(|r| r.0) != Some(part.have) {
+                    part.restart(inc, progress)?;
+                    return Err(incomplete(url));
                 }
             }
             416 => {
                 // Nothing past byte `have`: complete if that is the file's size.
-                let total = h
-                    .iter()
-                    .find(|(n, _)| n.eq_ignore_ascii_case("content-range"))
-                    .and_then(|(_, v)| proto::parse_content_range(v).ok())
-                    .and_then(|cr| cr.total);
-                if meta.size.or(total) == Some(*have) {
+                let total = content_range().and_then(|r| r.ok()).and_then(|cr| cr.total);
+                if size.or(total) == Some(part.have) {
                     return Ok(());
                 }
-                restart(f, sha, have, progress)?;
-                return Err(HubError::Incomplete {
-                    url,
-                    got: 0,
-                    expected: meta.size,
-                });
+                part.restart(inc, progress)?;
+                return Err(incomplete(url));
             }
-            _ => return Err(self.status_error(&url, status, &h, repo, &meta.commit, Some(file))),
+            _ => {
+                let e = self.status_error(&url, status, &h, job.repo, &job.meta.commit, Some(job.file));
+                return Err(e);
+            }
         }
-        f.seek(SeekFrom::End(0)).map_err(io("seek", inc))?;
+        part.f.seek(SeekFrom::End(0)).map_err(io("seek", inc))?;
         let mut body = resp.into_body().into_reader();
         let mut buf = vec![0u8; CHUNK];
         loop {
@@ -704,29 +682,64 @@ impl Hub {
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
                 Err(e) => return Err(transport(&url, ureq::Error::Io(e))),
             };
-            let next = *have + n as u64;
-            if meta.size.is_some_and(|s| next > s) {
-                restart(f, sha, have, progress)?;
-                return Err(HubError::SizeMismatch {
-                    repo: repo.to_string(),
-                    file: file.to_string(),
-                    expected: meta.size.unwrap_or(0),
-                    got: next,
-                });
+            let next = part.have + n as u64;
+            if size.is_some_and(|s| next > s) {
+                part.restart(inc, progress)?;
+                return Err(job.size_mismatch(next));
             }
-            f.write_all(&buf[..n]).map_err(io("write", inc))?;
-            sha.update(&buf[..n]);
-            *have = next;
+            part.f.write_all(&buf[..n]).map_err(io("write", inc))?;
+            part.sha.update(&buf[..n]);
+            part.have = next;
             progress.advance(n as u64);
         }
-        match meta.size {
-            Some(s) if *have < s => Err(HubError::Incomplete {
+        match size {
+            Some(s) if part.have < s => Err(HubError::Incomplete {
                 url,
-                got: *have,
+                got: part.have,
                 expected: Some(s),
             }),
             _ => Ok(()),
         }
+    }
+}
+
+/// One blob being fetched: what, from where, into which partial file.
+struct Job<'a> {
+    repo: &'a RepoId,
+    file: &'a str,
+    meta: &'a FileMetadata,
+    url: &'a str,
+    /// `blobs/{etag}.incomplete`.
+    inc: PathBuf,
+}
+
+impl Job<'_> {
+    fn size_mismatch(&self, got: u64) -> HubError {
+        HubError::SizeMismatch {
+            repo: self.repo.to_string(),
+            file: self.file.to_string(),
+            expected: self.meta.size.unwrap_or(0),
+            got,
+        }
+    }
+}
+
+/// The partial file, the sha256 of what it holds and its length.
+struct Partial {
+    f: File,
+    sha: Sha256,
+    have: u64,
+}
+
+impl Partial {
+    /// Back to an empty file (the server ignored the range, or what it holds is bad).
+    fn restart(&mut self, inc: &Path, progress: &mut dyn Progress) -> Result<()> {
+        self.f.set_len(0).map_err(io("truncate", inc))?;
+        self.f.seek(SeekFrom::Start(0)).map_err(io("seek", inc))?;
+        self.sha = Sha256::new();
+        self.have = 0;
+        progress.restart();
+        Ok(())
     }
 }
 

@@ -110,3 +110,20 @@ put("json", "manifest.json", json.dumps({"notes": "x", "model.safetensors": {
 put("json", "intr_fx.json", b'{"fx": 500.0, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480}')
 put("json", "intr_k.json", b'{"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]]}')
 put("json", "intr_matrix.json", b'[[1.5e2, 0, 3], [0, 1, 2], [0, 0, 1]]')
+
+# hub: resolve answers' headers (LFS redirect, small file, error), a revision listing, a ref,
+# and lines of Content-Range values, redirect targets and references
+COMMIT = "c0ffee0000000000000000000000000000c0ffee"
+SHA = "a948904f2f0f479b8f8197694b30184b0d2ed1c1cd2a1ec0fb85d299a192a447"
+put("hub", "head_lfs.txt", (f"X-Repo-Commit: {COMMIT}\r\nX-Linked-Etag: \"{SHA}\"\r\nX-Linked-Size: 5000\r\n"
+                            f"ETag: W/\"3f68cd45302c7b4b532d933e71d9e6e54b1c7d5e\"\r\n"
+                            "Location: https://cdn-lfs.example/repos/ab/cd?X-Amz-Signature=1\r\n").encode())
+put("hub", "head_small.txt", (f"x-repo-commit: {COMMIT}\r\netag: \"3f68cd45302c7b4b532d933e71d9e6e54b1c7d5e\"\r\n"
+                              "content-length: 12\r\n").encode())
+put("hub", "head_error.txt", f"X-Error-Code: EntryNotFound\r\nX-Error-Message: Entry not found\r\nX-Repo-Commit: {COMMIT}\r\n".encode())
+put("hub", "listing.json", json.dumps({"id": "org/name", "sha": COMMIT, "siblings": [
+    {"rfilename": "config.json"}, {"rfilename": "sub/model.safetensors", "size": 5000,
+                                   "lfs": {"sha256": SHA, "size": 5000, "pointerSize": 134}}]}).encode())
+put("hub", "ref", (COMMIT + "\n").encode())
+put("hub", "lines.txt", b"bytes 0-99/100\nbytes */100\nbytes 5-9/*\n/org/name/resolve/main/x\n//cdn/x\n"
+    b"https://[::1]:8080/p?q\nrelative/path\norg/name@refs/pr/1:sub/f.bin\nWan-AI/Wan2.1-T2V-1.3B\n")

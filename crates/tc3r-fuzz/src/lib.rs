@@ -28,6 +28,7 @@ pub const TARGETS: &[Target] = &[
     ("exr", exr),
     ("png", png),
     ("json", json),
+    ("hub", hub),
 ];
 
 /// Depth/EXR ceiling used under fuzzing: 4 Mi samples (16 MiB as f32).
@@ -167,6 +168,38 @@ pub fn json(data: &[u8]) {
     let _ = Config::from_json_str(text, Path::new("config.json"));
     let _ = Index::from_manifest_str(text, Path::new("manifest.json"), "model", DType::BF16);
     let _ = tc3r_io::camera::parse_intrinsics_json(text);
+}
+
+/// The Hub protocol (`tc3r_hub::proto`): the input as response headers (`Name: value`
+/// lines), as a repository listing JSON and as a ref file; each of its lines as a
+/// `Content-Range`, an etag, a redirect target, a URL and a Hub reference.
+pub fn hub(data: &[u8]) {
+    use tc3r_hub::proto;
+    let _ = proto::parse_listing(data);
+    let _ = proto::parse_ref(data);
+    let text = String::from_utf8_lossy(data);
+    let headers: Vec<(String, String)> = text
+        .lines()
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+        .collect();
+    for redirect in [false, true] {
+        let _ = proto::parse_file_metadata(&headers, redirect);
+    }
+    let _ = proto::error_code(&headers);
+    for line in text.lines().take(256) {
+        let _ = proto::parse_content_range(line);
+        let _ = proto::Checksum::from_etag(proto::normalize_etag(line));
+        if let Ok(u) = proto::join_location("https://huggingface.co/o/n/resolve/main/f.bin?x=1", line) {
+            let _ = proto::origin(&u);
+        }
+        let _ = proto::join_location(line, "/a/b");
+        let _ = proto::origin(line);
+        let _ = proto::encode_path(line, true);
+        if let Ok(r) = tc3r_hub::HubRef::parse(line) {
+            let _ = r.repo.folder_name();
+        }
+    }
 }
 
 /// Deterministic mutations for the replay test: a small xorshift generator drives the

@@ -14,6 +14,7 @@ mod batch;
 mod commands;
 mod demo;
 mod eval;
+mod hub;
 
 #[derive(Parser)]
 #[command(
@@ -106,6 +107,10 @@ enum Cmd {
         #[arg(long)]
         focal: Option<String>,
     },
+    /// List the model files in the Hugging Face cache: repo, revision, file, size, dtype.
+    Models(hub::ModelsArgs),
+    /// Download a Hub repository (or the files matching --include) into the Hugging Face cache.
+    Download(hub::DownloadArgs),
 }
 
 /// Which metric protocol scores the tracks.
@@ -391,6 +396,8 @@ fn main() {
         } => commands::metrics(&input, &output, align, seed, variant, focal.as_deref()),
         Cmd::Eval(a) => eval::run(*a),
         Cmd::Batch(a) => batch::run(*a),
+        Cmd::Models(a) => hub::models(a),
+        Cmd::Download(a) => hub::download(a),
         Cmd::Demo { output, device, viewer } => demo::demo_cmd(
             &output,
             match device {

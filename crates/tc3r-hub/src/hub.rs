@@ -312,7 +312,7 @@ impl Hub {
             let mut names = crate::cache::files_under(&dir, false);
             names.retain(|n| wanted(n));
             if names.is_empty() {
-                return Err(self.offline_error(repo, revision, format!("no file matching {include:?}"), include_hint));
+                return Err(self.offline_error(repo, revision, format!("a file matching {include:?}"), include_hint));
             }
             let commit = self.cache.commit_of(repo, revision).unwrap_or_default();
             let files = names

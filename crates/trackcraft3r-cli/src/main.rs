@@ -12,6 +12,7 @@ mod batch;
 mod commands;
 mod demo;
 mod eval;
+mod hub;
 mod report;
 mod track;
 
@@ -63,6 +64,10 @@ enum Cmd {
     Eval(Box<eval::EvalArgs>),
     /// Score predicted tracks against ground truth (TAPVid-3D metrics, official sweep).
     Metrics(commands::MetricsArgs),
+    /// List the model files in the Hugging Face cache: repo, revision, file, size, dtype.
+    Models(hub::ModelsArgs),
+    /// Download a Hub repository (or the files matching --include) into the Hugging Face cache.
+    Download(hub::DownloadArgs),
 }
 
 fn main() {
@@ -76,6 +81,8 @@ fn main() {
         Cmd::Metrics(a) => commands::metrics(&a),
         Cmd::Eval(a) => eval::run(*a),
         Cmd::Batch(a) => batch::run(*a),
+        Cmd::Models(a) => hub::models(a),
+        Cmd::Download(a) => hub::download(a),
         Cmd::Demo { output, device, viewer } => demo::demo_cmd(
             &output,
             match device {

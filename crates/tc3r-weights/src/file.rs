@@ -137,6 +137,27 @@ impl Index {
     }
 }
 
+/// Open a weight file of either format by its content: a torch `.pth` (a zip archive, or the
+/// legacy pickle format) as a [`crate::PthFile`], anything else as a safetensors
+/// [`TensorFile`]. Both memory-map the file and read no tensor bytes.
+pub fn open_tensors(path: impl AsRef<Path>) -> Result<Box<dyn TensorSource + Send + Sync>> {
+    use std::io::Read;
+    let path = path.as_ref();
+    let mut head = [0u8; 4];
+    let n = File::open(path)
+        .and_then(|mut f| f.read(&mut head))
+        .map_err(|source| WeightsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    let head = &head[..n];
+    Ok(if head == b"PK\x03\x04" || head.starts_with(b"\x80\x02\x8a") {
+        Box::new(crate::PthFile::open(path)?)
+    } else {
+        Box::new(TensorFile::open(path)?)
+    })
+}
+
 /// Something that holds named tensors (a safetensors file, a torch .pth, an in-memory map).
 pub trait TensorSource {
     /// The file behind it (for messages).

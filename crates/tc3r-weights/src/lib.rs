@@ -29,7 +29,7 @@ pub mod zip;
 
 pub use dtype::DType;
 pub use error::{fmt_shape, Result, WeightsError};
-pub use file::{Index, MemorySource, TensorFile, TensorInfo, TensorSource};
+pub use file::{open_tensors, Index, MemorySource, TensorFile, TensorInfo, TensorSource};
 pub use fingerprint::{fingerprint, sha256_hex};
 pub use pth::{PthFile, PTH_ALLOWED_GLOBALS};
 pub use raw::{merge_lora_f32, RawTensor};

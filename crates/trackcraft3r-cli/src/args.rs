@@ -136,15 +136,33 @@ impl ActivationsArg {
 
 #[derive(Args)]
 pub(crate) struct ModelArgs {
-    /// Base DiT: Wan2.1-T2V-1.3B/diffusion_pytorch_model.safetensors.
+    /// Base DiT: a file, a folder holding diffusion_pytorch_model.safetensors, or a Hub
+    /// reference org/name[@revision][:file] (default: Wan-AI/Wan2.1-T2V-1.3B, or --model-dir).
     #[arg(long)]
-    pub(crate) base: PathBuf,
-    /// TrackCraft3R checkpoint: trackcraft3r/model.safetensors.
+    pub(crate) base: Option<String>,
+    /// TrackCraft3R checkpoint: a file, folder or Hub reference (default:
+    /// trackcraft3r/checkpoint:model.safetensors, or --model-dir).
     #[arg(long)]
-    pub(crate) checkpoint: PathBuf,
-    /// Null text context (see `trackcraft3r null-context`).
+    pub(crate) checkpoint: Option<String>,
+    /// Null text context (see `trackcraft3r null-context`); default: computed once from the
+    /// T5 encoder (--t5) and cached.
     #[arg(long)]
-    pub(crate) null_context: PathBuf,
+    pub(crate) null_context: Option<String>,
+    /// The umT5 encoder for the null context when none is given (default: --model-dir's, else
+    /// Wan-AI/Wan2.1-T2V-1.3B:models_t5_umt5-xxl-enc-bf16.pth); needed once, then cached.
+    #[arg(long)]
+    pub(crate) t5: Option<String>,
+    /// One folder holding the released files under their names (base DiT, checkpoint, null
+    /// context or T5); without it, and without --base/--checkpoint, the official Hub repositories.
+    #[arg(long)]
+    pub(crate) model_dir: Option<PathBuf>,
+    /// Find Hub files in the Hugging Face cache only, never download (also HF_HUB_OFFLINE=1).
+    #[arg(long)]
+    pub(crate) offline: bool,
+    /// Merge the LoRA weights on every load, without reading or writing the merged-weights
+    /// cache (TRACKCRAFT3R_CACHE, else ~/.cache/trackcraft3r).
+    #[arg(long)]
+    pub(crate) no_cache: bool,
     /// Optional config.json (sizes are otherwise inferred from the tensors).
     #[arg(long)]
     pub(crate) config: Option<PathBuf>,
@@ -256,9 +274,22 @@ impl ClipArgs {
 }
 
 impl ModelArgs {
+    /// The base DiT and checkpoint as given, else from --model-dir, else the official ones.
+    pub(crate) fn files(&self) -> (String, String) {
+        let defaults = match &self.model_dir {
+            Some(d) => trackcraft3r::models::ModelFiles::in_dir(d),
+            None => trackcraft3r::models::ModelFiles::official(),
+        };
+        (
+            self.base.clone().unwrap_or(defaults.base),
+            self.checkpoint.clone().unwrap_or(defaults.checkpoint),
+        )
+    }
+
     /// The model files, as recorded with batch results (a rerun with another model is noticed).
     pub(crate) fn label(&self) -> String {
-        format!("{} + {}", self.base.display(), self.checkpoint.display())
+        let (base, checkpoint) = self.files();
+        format!("{base} + {checkpoint}")
     }
 }
 
@@ -277,11 +308,30 @@ pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>) -> Result<Tracke
             ..Default::default()
         }),
     };
-    let mut b = Tracker::builder()
-        .base(&m.base)
-        .checkpoint(&m.checkpoint)
-        .null_context(&m.null_context)
-        .device(device);
+    let mut b = match &m.model_dir {
+        Some(d) => Tracker::builder().model_dir(d),
+        None => Tracker::builder().official(),
+    }
+    .device(device)
+    .offline(m.offline);
+    if let Some(p) = &m.base {
+        b = b.base(p);
+    }
+    if let Some(p) = &m.checkpoint {
+        b = b.checkpoint(p);
+    }
+    if let Some(p) = &m.null_context {
+        b = b.null_context(p);
+    }
+    if let Some(p) = &m.t5 {
+        b = b.t5(p.clone());
+    }
+    if m.no_cache {
+        b = b.merge_cache_dir(None);
+    }
+    if std::io::stderr().is_terminal() {
+        b = b.download_progress(Box::new(tc3r_hub::IndicatifProgress::new()));
+    }
     if let Some(c) = &m.config {
         b = b.config(c);
     }
@@ -312,6 +362,11 @@ pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>) -> Result<Tracke
     let tracker = b.build().context("loading the model");
     if let Some(bar) = bar {
         bar.finish_and_clear();
+    }
+    if let Ok(t) = &tracker {
+        if !matches!(t.merge_cache(), trackcraft3r::CacheOutcome::Disabled) {
+            eprintln!("{}", t.merge_cache());
+        }
     }
     tracker
 }

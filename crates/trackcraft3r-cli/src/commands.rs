@@ -1,6 +1,6 @@
 //! The non-tracking subcommands: inspect, metrics and null-context.
 
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
@@ -57,12 +57,12 @@ fn mib(b: u64) -> String {
 pub fn inspect(a: &InspectArgs) -> Result<()> {
     let (files, config) = (&a.files, a.config.as_deref());
     if files.is_empty() {
-        bail!("give one or more .safetensors files");
+        bail!("give one or more .safetensors or .pth files");
     }
     let mut base = None;
     let mut ckpt = None;
     for f in files {
-        let tf = weights::TensorFile::open(f)?;
+        let tf = weights::open_tensors(f)?;
         let idx = tf.index();
         let mut by_dtype = std::collections::BTreeMap::<String, (usize, u64)>::new();
         for k in idx.keys() {
@@ -72,8 +72,11 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
             e.1 += i.nbytes() as u64;
         }
         let is_ckpt = idx.keys().any(|k| k.starts_with("pipe."));
+        let is_t5 = idx.get("token_embedding.weight").is_some();
         let role = if is_ckpt {
             "TrackCraft3R checkpoint (pipe.* keys)"
+        } else if is_t5 {
+            "umT5 encoder (the null context comes from it: `trackcraft3r null-context`)"
         } else {
             "base DiT"
         };
@@ -91,7 +94,7 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
         );
         if is_ckpt {
             ckpt = Some(f.clone());
-        } else {
+        } else if !is_t5 {
             base = Some(f.clone());
         }
     }
@@ -291,10 +294,18 @@ pub fn metrics(m: &MetricsArgs) -> Result<()> {
     Ok(())
 }
 
-pub fn null_context(t5: &Path, output: &Path, text_len: usize) -> Result<()> {
+pub fn null_context(t5: &str, offline: bool, output: &Path, text_len: usize) -> Result<()> {
     if text_len == 0 {
         bail!("--text-len must be at least 1");
     }
+    let progress: Box<dyn tc3r_hub::Progress + Send> = if std::io::stderr().is_terminal() {
+        Box::new(tc3r_hub::IndicatifProgress::new())
+    } else {
+        Box::new(tc3r_hub::NoProgress)
+    };
+    let t5 = &trackcraft3r::models::Resolver::from_env(offline, progress)?
+        .resolve(t5, trackcraft3r::models::T5_FILE)
+        .with_context(|| format!("finding the T5 encoder {t5}"))?;
     let (data, shape) = model::t5::null_context_from_pth(t5, text_len)
         .with_context(|| format!("running the umT5 encoder from {}", t5.display()))?;
     model::t5::write_null_context(output, &data, shape).with_context(|| format!("writing {}", output.display()))?;

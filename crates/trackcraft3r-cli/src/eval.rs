@@ -215,8 +215,8 @@ fn protocol_json(a: &EvalArgs, o: &JobOptions) -> Value {
         "resize": o.resize.map(|m| m.as_str()),
         "align": a.score.options().alignment_name(),
         "seed": a.score.seed,
-        "base": a.model.base.display().to_string(),
-        "checkpoint": a.model.checkpoint.display().to_string(),
+        "base": a.model.files().0,
+        "checkpoint": a.model.files().1,
     });
     // Recorded only for the paper variant, so that official runs keep matching the
     // per-clip JSONs of earlier versions.

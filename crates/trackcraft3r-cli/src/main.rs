@@ -33,9 +33,13 @@ enum Cmd {
     Track(Box<track::TrackArgs>),
     /// Make the null text context from the released umT5 encoder (.pth), once.
     NullContext {
-        /// models_t5_umt5-xxl-enc-bf16.pth
+        /// The umT5 encoder: models_t5_umt5-xxl-enc-bf16.pth, a folder holding it, or a Hub
+        /// reference (default: Wan-AI/Wan2.1-T2V-1.3B's).
+        #[arg(long, default_value = "Wan-AI/Wan2.1-T2V-1.3B:models_t5_umt5-xxl-enc-bf16.pth")]
+        t5: String,
+        /// Find a Hub file in the Hugging Face cache only, never download.
         #[arg(long)]
-        t5: PathBuf,
+        offline: bool,
         #[arg(long)]
         output: PathBuf,
         /// Rows of the context (the official text length is 512).
@@ -76,7 +80,12 @@ fn main() {
     let cli = Cli::parse();
     let res = match cli.cmd {
         Cmd::Track(a) => track::run(*a),
-        Cmd::NullContext { t5, output, text_len } => commands::null_context(&t5, &output, text_len),
+        Cmd::NullContext {
+            t5,
+            offline,
+            output,
+            text_len,
+        } => commands::null_context(&t5, offline, &output, text_len),
         Cmd::Inspect(a) => commands::inspect(&a),
         Cmd::Metrics(a) => commands::metrics(&a),
         Cmd::Eval(a) => eval::run(*a),

@@ -27,6 +27,15 @@ pub enum Error {
     /// line and the key.
     #[error(transparent)]
     Manifest(#[from] crate::batch::ManifestError),
+    /// Finding or downloading a model file (the Hub cache, the network, offline mode).
+    #[error(transparent)]
+    Hub(#[from] tc3r_hub::HubError),
+    /// A weight argument that is neither an existing path nor a Hub reference.
+    #[error(transparent)]
+    Reference(#[from] tc3r_hub::RefError),
+    /// Computing the null context from the T5 encoder.
+    #[error(transparent)]
+    T5(#[from] tc3r_model::t5::T5Error),
     /// Invalid input, with what is wrong and how to fix it.
     #[error("{0}")]
     Input(String),

@@ -192,13 +192,14 @@ pub mod demo;
 mod error;
 pub mod eval;
 pub mod export;
+pub mod models;
 mod runtime_dir;
 mod tracker;
 pub mod viewer;
 
 pub use error::Error;
 pub use runtime_dir::ensure_runtime_dir;
-pub use tc3r_model::{Activations, WeightsMode};
+pub use tc3r_model::{Activations, CacheOutcome, WeightsMode};
 pub use tc3r_track::clip::{Clip, ClipError, ClipFiles, DepthConvention, Extrinsics};
 pub use tracker::{
     CancelToken, Device, ProgressFn, QueryTracks, SharedDevice, TrackOptions, Tracker, TrackerBuilder, Tracks,
@@ -210,6 +211,7 @@ pub use tracker::{
 /// tracking pipeline. These crates follow this crate's version but their APIs are less stable.
 pub mod internals {
     pub use tc3r_gpu as gpu;
+    pub use tc3r_hub as hub;
     pub use tc3r_io as io;
     pub use tc3r_model as model;
     /// The TrackCraft3R checkpoint: config.json, key layouts, the validated plan, the loader.

@@ -8,12 +8,14 @@ use std::time::{Duration, Instant};
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
+use tc3r_hub::ModelRef;
 use tc3r_model::checkpoint::{Config, ModelConfig, Weights};
-use tc3r_model::{Activations, LoadOptions, TrackModel, WeightsMode};
+use tc3r_model::{merge_cache_for, Activations, CacheOutcome, LoadOptions, TrackModel, WeightsMode};
 use tc3r_track::resize::{self, ResizeMode};
 use tc3r_track::{auto_stride, interleaved_runs, track_video, RunOptions, Settings, TrackError};
 use tc3r_weights::{RawTensor, TensorFile, TensorSource};
 
+use crate::models::{ModelFiles, Resolver};
 use crate::{Clip, Error};
 
 /// Where the networks run.
@@ -61,6 +63,18 @@ enum Source {
 }
 
 impl Source {
+    /// A path that names a folder or a Hub reference, as the local file it means.
+    fn resolved(self, resolver: &mut Resolver, default_file: &str) -> Result<Source, Error> {
+        match self {
+            Source::Path(p) if p.is_file() => Ok(Source::Path(p)),
+            // A missing local file stays a path: opening it reports the file.
+            Source::Path(p) if p.is_dir() || !p.exists() && looks_like_hub_ref(&p) => {
+                Ok(Source::Path(resolver.resolve(&p.to_string_lossy(), default_file)?))
+            }
+            other => Ok(other),
+        }
+    }
+
     fn open(self) -> Result<Box<dyn TensorSource + Send + Sync>, Error> {
         Ok(match self {
             Source::Path(p) => Box::new(TensorFile::open(p)?),
@@ -68,6 +82,11 @@ impl Source {
             Source::Tensors(t) => t,
         })
     }
+}
+
+/// Whether a path that does not exist is a Hub reference (`org/name[@revision][:file]`).
+fn looks_like_hub_ref(p: &Path) -> bool {
+    matches!(ModelRef::parse(&p.to_string_lossy()), Ok(ModelRef::Hub(_)))
 }
 
 enum ConfigSource {
@@ -90,11 +109,23 @@ pub struct TrackerBuilder {
     memory_budget: Option<u64>,
     device: Device,
     load_progress: Option<ProgressFn>,
+    /// The T5 file a missing null context is computed from (and cached).
+    t5: Option<String>,
+    /// Where unset weight sources come from ([`TrackerBuilder::model_dir`],
+    /// [`TrackerBuilder::official`]).
+    defaults: Option<ModelFiles>,
+    offline: bool,
+    download_progress: Option<Box<dyn tc3r_hub::Progress + Send>>,
+    /// `None`: the default cache folder; `Some(None)`: no merged-weights cache.
+    merge_cache: Option<Option<PathBuf>>,
 }
 
 impl TrackerBuilder {
     /// The base DiT file (`diffusion_pytorch_model.safetensors`, Wan or diffusers layout).
-    /// Memory-mapped; only the tensors the model uses are read.
+    /// Memory-mapped; only the tensors the model uses are read. Like every weight argument it
+    /// may also be a folder holding the file under its released name, or a Hub reference
+    /// `org/name[@revision][:file]` found in the Hugging Face cache or downloaded into it
+    /// ([`crate::models`]).
     pub fn base(mut self, p: impl AsRef<Path>) -> Self {
         self.base = Some(Source::Path(p.as_ref().into()));
         self
@@ -198,25 +229,57 @@ impl TrackerBuilder {
         self
     }
 
+    /// The T5 encoder file (`models_t5_umt5-xxl-enc-bf16.pth`, a path, folder or Hub
+    /// reference) to compute the null context from when none is given: computed once and kept
+    /// in trackcraft3r's cache folder, so later loads need neither the file nor the encoder.
+    pub fn t5(mut self, reference: impl Into<String>) -> Self {
+        self.t5 = Some(reference.into());
+        self
+    }
+
+    /// Take every weight source not set otherwise from one folder holding the released files
+    /// under their names ([`ModelFiles::in_dir`]: the base DiT, the checkpoint, and the null
+    /// context or the T5 file to compute it from).
+    pub fn model_dir(mut self, dir: impl AsRef<Path>) -> Self {
+        self.defaults = Some(ModelFiles::in_dir(dir.as_ref()));
+        self
+    }
+
+    /// Take every weight source not set otherwise from the official Hub repositories
+    /// ([`ModelFiles::official`]): found in the Hugging Face cache, downloaded when missing.
+    pub fn official(mut self) -> Self {
+        self.defaults = Some(ModelFiles::official());
+        self
+    }
+
+    /// Resolve Hub references from the cache only (also `HF_HUB_OFFLINE=1`): a missing file is
+    /// an error naming the download command, not a download.
+    pub fn offline(mut self, offline: bool) -> Self {
+        self.offline = offline;
+        self
+    }
+
+    /// Report downloads (files, bytes, resumes) to `progress`.
+    pub fn download_progress(mut self, progress: Box<dyn tc3r_hub::Progress + Send>) -> Self {
+        self.download_progress = Some(progress);
+        self
+    }
+
+    /// Keep the merged DiT weights in `dir` (default: [`tc3r_model::default_cache_dir`]), or
+    /// with `None` merge the LoRA pairs on every load and write nothing.
+    pub fn merge_cache_dir(mut self, dir: Option<PathBuf>) -> Self {
+        self.merge_cache = Some(dir);
+        self
+    }
+
     /// Open and validate the weights, then upload them to the device (LoRA merged there).
     ///
     /// Errors: [`Error::Input`] when a source is missing or the null context does not fit
     /// the model, [`Error::Weights`] for unreadable, truncated or mis-shaped files,
     /// [`Error::Backend`] when no adapter is found or a shared device lacks limits.
-    pub fn build(self) -> Result<Tracker, Error> {
-        let missing = |what: &str, method: &str| {
-            Error::Input(format!(
-                "no {what} given: call TrackerBuilder::{method} (a path) or {method}_bytes"
-            ))
-        };
-        let base = self.base.ok_or_else(|| missing("base DiT", "base"))?;
-        let ckpt = self
-            .checkpoint
-            .ok_or_else(|| missing("TrackCraft3R checkpoint", "checkpoint"))?;
-        let nc = self
-            .null_context
-            .ok_or_else(|| missing("null context", "null_context"))?;
+    pub fn build(mut self) -> Result<Tracker, Error> {
         let start = Instant::now();
+        let (base, ckpt, nc) = self.resolve_sources()?;
         // One config.json text gives both parts: the model's (sizes, LoRA, timestep) and the
         // tracking settings.
         let both = |text: &str, origin: &Path| -> Result<_, Error> {
@@ -252,31 +315,33 @@ impl TrackerBuilder {
                 p(done, total)
             }
         };
-        let engine = match self.device {
+        let cache_dir = match self.merge_cache.take() {
+            None => tc3r_model::default_cache_dir(),
+            Some(choice) => choice,
+        };
+        let load = Load {
+            weights: &weights,
+            null_context: &null_context,
+            choice,
+            cache_dir: cache_dir.as_deref(),
+            progress: &report,
+        };
+        let (engine, merge_cache) = match self.device {
             Device::Cpu => {
                 let be = CpuBackend::new();
-                let (mode, act) = choice.choose(&be)?;
-                let (mut m, _) =
-                    TrackModel::from_weights_with(&be, &weights, &LoadOptions::new(&null_context, mode), &report)?;
-                m.dit.set_activations(act);
-                Engine::Cpu(be, Box::new(m))
+                let (m, outcome) = load.run(&be)?;
+                (Engine::Cpu(be, Box::new(m)), outcome)
             }
             Device::Gpu(o) => {
                 let be = GpuBackend::new(o)?;
-                let (mode, act) = choice.choose(&be)?;
-                let (mut m, _) =
-                    TrackModel::from_weights_with(&be, &weights, &LoadOptions::new(&null_context, mode), &report)?;
-                m.dit.set_activations(act);
-                Engine::Gpu(Box::new(be), Box::new(m))
+                let (m, outcome) = load.run(&be)?;
+                (Engine::Gpu(Box::new(be), Box::new(m)), outcome)
             }
             Device::Shared(s) => {
                 let SharedDevice { device, queue, info } = *s;
                 let be = GpuBackend::from_device(device, queue, info)?;
-                let (mode, act) = choice.choose(&be)?;
-                let (mut m, _) =
-                    TrackModel::from_weights_with(&be, &weights, &LoadOptions::new(&null_context, mode), &report)?;
-                m.dit.set_activations(act);
-                Engine::Gpu(Box::new(be), Box::new(m))
+                let (m, outcome) = load.run(&be)?;
+                (Engine::Gpu(Box::new(be), Box::new(m)), outcome)
             }
         };
         Ok(Tracker {
@@ -284,7 +349,83 @@ impl TrackerBuilder {
             config: weights.config().clone(),
             settings,
             load_time: start.elapsed(),
+            merge_cache,
         })
+    }
+
+    /// The three weight sources, each as given or from the defaults
+    /// ([`TrackerBuilder::model_dir`], [`TrackerBuilder::official`]); paths that name folders
+    /// or Hub references resolved to local files (downloading what the cache lacks, unless
+    /// offline); a missing null context computed from the T5 file (once: it is cached).
+    fn resolve_sources(&mut self) -> Result<(Source, Source, Source), Error> {
+        let missing = |what: &str, method: &str| {
+            Error::Input(format!(
+                "no {what} given: call TrackerBuilder::{method} (a path, folder or Hub reference) or \
+                 {method}_bytes, or take the whole set from TrackerBuilder::model_dir or ::official"
+            ))
+        };
+        let defaults = self.defaults.take();
+        let default = |pick: fn(&ModelFiles) -> String| defaults.as_ref().map(|d| Source::Path(pick(d).into()));
+        let base = self
+            .base
+            .take()
+            .or_else(|| default(|d| d.base.clone()))
+            .ok_or_else(|| missing("base DiT", "base"))?;
+        let ckpt = self
+            .checkpoint
+            .take()
+            .or_else(|| default(|d| d.checkpoint.clone()))
+            .ok_or_else(|| missing("TrackCraft3R checkpoint", "checkpoint"))?;
+        let progress = self
+            .download_progress
+            .take()
+            .unwrap_or_else(|| Box::new(tc3r_hub::NoProgress));
+        let mut resolver = Resolver::from_env(self.offline, progress)?;
+        let base = base.resolved(&mut resolver, crate::models::BASE_FILE)?;
+        let ckpt = ckpt.resolved(&mut resolver, crate::models::CHECKPOINT_FILE)?;
+        let nc = match self.null_context.take() {
+            Some(nc) => nc.resolved(&mut resolver, crate::models::NULL_CONTEXT_FILE)?,
+            None => {
+                let mut files = defaults.clone().unwrap_or_else(ModelFiles::official);
+                if let Some(t5) = self.t5.take() {
+                    files.t5 = t5;
+                    files.null_context = None;
+                } else if defaults.is_none() {
+                    return Err(missing("null context", "null_context"));
+                }
+                let cache = tc3r_model::default_cache_dir();
+                Source::Path(resolver.null_context(&files, cache.as_deref())?)
+            }
+        };
+        Ok((base, ckpt, nc))
+    }
+}
+
+/// One model load on a backend: the weights mode chosen, the model loaded through the
+/// merged-weights cache (when there is a cache folder).
+struct Load<'a> {
+    weights: &'a Weights,
+    null_context: &'a RawTensor<'a>,
+    choice: WeightsChoice<'a>,
+    cache_dir: Option<&'a Path>,
+    progress: &'a dyn Fn(usize, usize),
+}
+
+impl Load<'_> {
+    fn run<B: Backend>(&self, be: &B) -> Result<(TrackModel<B>, CacheOutcome), Error> {
+        let (mode, act) = self.choice.choose(be)?;
+        let cache = self
+            .cache_dir
+            .map(|dir| merge_cache_for(dir, self.weights, self.null_context, &be.name()))
+            .transpose()?;
+        let opts = LoadOptions {
+            null_context: self.null_context,
+            weights: mode,
+            cache,
+        };
+        let (mut m, outcome) = TrackModel::from_weights_with(be, self.weights, &opts, self.progress)?;
+        m.dit.set_activations(act);
+        Ok((m, outcome))
     }
 }
 
@@ -545,6 +686,7 @@ pub struct Tracker {
     config: ModelConfig,
     settings: Settings,
     load_time: Duration,
+    merge_cache: CacheOutcome,
 }
 
 impl Tracker {
@@ -581,6 +723,12 @@ impl Tracker {
     /// Time taken to load and merge the weights.
     pub fn load_time(&self) -> Duration {
         self.load_time
+    }
+
+    /// What the load did with the merged-weights cache: merged and wrote it, loaded from it
+    /// (no merge), rebuilt a stale file, or was told to do without.
+    pub fn merge_cache(&self) -> &CacheOutcome {
+        &self.merge_cache
     }
 
     /// Backend name and current / peak tensor memory in bytes.

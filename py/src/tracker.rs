@@ -9,7 +9,7 @@ use trackcraft3r::batch::JobOptions;
 use trackcraft3r::internals::gpu::gpu::{GpuOptions, Precision};
 use trackcraft3r::internals::track::resize::{ParseResizeModeError, ResizeMode};
 use trackcraft3r::{
-    Activations, CancelToken, Clip, Device, Error, Extrinsics, TrackOptions, Tracker, Tracks, WeightsMode,
+    Activations, CacheOutcome, CancelToken, Clip, Device, Error, Extrinsics, TrackOptions, Tracker, Tracks, WeightsMode,
 };
 
 use crate::convert::{self, input, numpy_array, shape_str};
@@ -174,6 +174,14 @@ impl PyTracker {
         d.set_item("memory_current", cur)?;
         d.set_item("memory_peak", peak)?;
         d.set_item("load_time_s", self.inner.load_time().as_secs_f64())?;
+        let cache = match self.inner.merge_cache() {
+            CacheOutcome::Disabled => "off",
+            CacheOutcome::Hit(_) => "hit",
+            CacheOutcome::Written(_) => "written",
+            CacheOutcome::Rebuilt { .. } => "rebuilt",
+            CacheOutcome::WriteFailed { .. } => "write_failed",
+        };
+        d.set_item("merge_cache", cache)?;
         Ok(d)
     }
 
@@ -301,13 +309,31 @@ fn auto_or<T: std::str::FromStr>(what: &str, value: &str, choices: &str) -> PyRe
         .map_err(|_| value_err(format!("{what} `{value}`: use \"auto\", {choices}")))
 }
 
+/// `merge_cache=`: `True` (the default folder), `False` (none) or a folder.
+#[derive(FromPyObject)]
+pub(crate) enum MergeCacheArg {
+    Flag(bool),
+    Dir(PathBuf),
+}
+
 /// Load a TrackCraft3R model.
 ///
 /// Args:
 ///     base: the base DiT, ``Wan2.1-T2V-1.3B/diffusion_pytorch_model.safetensors`` (Wan or
-///         diffusers key layout).
+///         diffusers key layout). Every weight argument is a path, a folder holding the file
+///         under its released name, or a Hugging Face Hub reference ``org/name[@revision][:file]``
+///         found in the Hugging Face cache (where ``huggingface_hub`` keeps it) or downloaded
+///         into it. Left out: from ``model_dir``, else the official repositories.
 ///     checkpoint: the TrackCraft3R checkpoint (``model.safetensors`` with ``pipe.*`` keys).
-///     null_context: the null text context (made once by ``trackcraft3r null-context``).
+///     null_context: the null text context (``trackcraft3r null-context``); left out, it is
+///         computed once from ``t5`` and cached, so later loads need neither.
+///     t5: the umT5 encoder the null context is computed from (default: the official
+///         ``Wan-AI/Wan2.1-T2V-1.3B:models_t5_umt5-xxl-enc-bf16.pth``).
+///     model_dir: one folder holding the released files under their names.
+///     offline: find Hub files in the cache only, never download (also ``HF_HUB_OFFLINE=1``).
+///     merge_cache: keep the LoRA-merged DiT weights (``True``: in ``TRACKCRAFT3R_CACHE``, else
+///         ``~/.cache/trackcraft3r``; a path: there; ``False``: merge on every load), so a
+///         second load skips the merges.
 ///     config: optional ``config.json``; without one, sizes are inferred from the tensors.
 ///     adapter: the GPU adapter: a name (the first whose name contains it; also
 ///         ``TRACKCRAFT3R_ADAPTER``) or an index into ``list_adapters()`` (e.g. from
@@ -332,13 +358,13 @@ fn auto_or<T: std::str::FromStr>(what: &str, value: &str, choices: &str) -> PyRe
 ///     ValueError: a bad argument.
 ///     TrackCraft3RError: a corrupt or mismatched checkpoint, no usable GPU, a budget nothing fits, ...
 #[pyfunction]
-#[pyo3(signature = (base, checkpoint, null_context, config=None, adapter=None, device="gpu", weights="auto", max_memory=None, precision="auto", activations="auto"))]
+#[pyo3(signature = (base=None, checkpoint=None, null_context=None, config=None, adapter=None, device="gpu", weights="auto", max_memory=None, precision="auto", activations="auto", *, t5=None, model_dir=None, offline=false, merge_cache=MergeCacheArg::Flag(true)))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn load(
     py: Python<'_>,
-    base: PathBuf,
-    checkpoint: PathBuf,
-    null_context: PathBuf,
+    base: Option<PathBuf>,
+    checkpoint: Option<PathBuf>,
+    null_context: Option<PathBuf>,
     config: Option<PathBuf>,
     adapter: Option<AdapterArg>,
     device: &str,
@@ -346,6 +372,10 @@ pub(crate) fn load(
     max_memory: Option<u64>,
     precision: &str,
     activations: &str,
+    t5: Option<String>,
+    model_dir: Option<PathBuf>,
+    offline: bool,
+    merge_cache: MergeCacheArg,
 ) -> PyResult<PyTracker> {
     let precision: Precision = precision
         .parse()
@@ -354,11 +384,28 @@ pub(crate) fn load(
     if let Device::Gpu(o) = &mut dev {
         o.precision = precision;
     }
-    let mut b = Tracker::builder()
-        .base(base)
-        .checkpoint(checkpoint)
-        .null_context(null_context)
-        .device(dev);
+    let mut b = Tracker::builder().device(dev).offline(offline);
+    b = match model_dir {
+        Some(d) => b.model_dir(d),
+        None => b.official(),
+    };
+    if let Some(p) = base {
+        b = b.base(p);
+    }
+    if let Some(p) = checkpoint {
+        b = b.checkpoint(p);
+    }
+    if let Some(p) = null_context {
+        b = b.null_context(p);
+    }
+    if let Some(t) = t5 {
+        b = b.t5(t);
+    }
+    match merge_cache {
+        MergeCacheArg::Flag(true) => {}
+        MergeCacheArg::Flag(false) => b = b.merge_cache_dir(None),
+        MergeCacheArg::Dir(d) => b = b.merge_cache_dir(Some(d)),
+    }
     if let Some(c) = config {
         b = b.config(c);
     }

@@ -368,6 +368,30 @@ def test_masked_depth_warns(cpu_tracker, cpu_baseline, tiny_inputs):
     assert any("NaN" in w for w in out["warnings"])
 
 
+def test_model_folder_and_merged_weights_cache(tmp_path, cpu_baseline, tiny_inputs):
+    """One folder of files under their released names; the second load takes the merged
+    weights from the cache and tracks bit for bit as the first."""
+    files = case_files("tiny")
+    d = tmp_path / "weights"
+    d.mkdir()
+    shutil.copy(files["base"], d / "diffusion_pytorch_model.safetensors")
+    shutil.copy(files["checkpoint"], d / "model.safetensors")
+    shutil.copy(files["null_context"], d / "null_context.safetensors")
+    i = tiny_inputs
+    runs = []
+    for want in ["written", "hit"]:
+        t = trackcraft3r.load(model_dir=d, config=files["config"], device="cpu", merge_cache=tmp_path / "cache")
+        assert t.info()["merge_cache"] == want
+        runs.append(t.track(i["rgb"], i["depth_map"], i["fx_fy_cx_cy"], i["extrinsics_w2c"]))
+    off = trackcraft3r.load(**files, device="cpu", merge_cache=False)
+    assert off.info()["merge_cache"] == "off"
+    for out in runs:
+        np.testing.assert_array_equal(out["track_map"], cpu_baseline["track_map"])
+        np.testing.assert_array_equal(out["visibility"], cpu_baseline["visibility"])
+    with pytest.raises(TypeError, match="merge_cache"):
+        trackcraft3r.load(**files, device="cpu", merge_cache=3)
+
+
 def test_missing_files(tmp_path):
     files = case_files("tiny")
     for key in ["base", "checkpoint", "null_context", "config"]:

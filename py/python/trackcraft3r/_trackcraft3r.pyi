@@ -89,9 +89,9 @@ class Tracker:
         ...
 
 def load(
-    base: _Path,
-    checkpoint: _Path,
-    null_context: _Path,
+    base: Optional[_Path] = None,
+    checkpoint: Optional[_Path] = None,
+    null_context: Optional[_Path] = None,
     config: Optional[_Path] = None,
     adapter: Union[str, int, None] = None,
     device: Literal["gpu", "cpu"] = "gpu",
@@ -99,8 +99,19 @@ def load(
     max_memory: Optional[int] = None,
     precision: Literal["auto", "f32", "f16"] = "auto",
     activations: Literal["auto", "f32", "f16"] = "auto",
+    *,
+    t5: Optional[str] = None,
+    model_dir: Optional[_Path] = None,
+    offline: bool = False,
+    merge_cache: Union[bool, _Path] = True,
 ) -> Tracker:
     """Load a TrackCraft3R model (base DiT, TrackCraft3R checkpoint, null context).
+
+    Each weight argument is a path, a folder, or a Hub reference ``org/name[@rev][:file]``
+    found in the Hugging Face cache or downloaded into it (not with ``offline``); left out,
+    it comes from ``model_dir`` or the official repositories. Without ``null_context`` it is
+    computed once from ``t5`` and cached. ``merge_cache``: keep the LoRA-merged weights
+    (default folder, a folder, or ``False``) so later loads skip the merges.
 
     ``adapter``: a GPU adapter name (substring) or an index into :func:`list_adapters`
     (e.g. from :func:`adapter_for_gpu`). ``weights``: DiT blocks on the device

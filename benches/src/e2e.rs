@@ -14,7 +14,8 @@ use tc3r_model::checkpoint::Weights;
 use tc3r_model::model::{resident_weight_bytes, weight_bytes};
 use tc3r_model::{Activations, LoadOptions, TrackModel, WeightsMode};
 use tc3r_track::pipeline::{
-    memory_estimate_for, vae_frame_batch, vae_frame_batch_for, MemoryEstimate, RunOptions, VAE_WORKING_SET_BUDGET,
+    memory_estimate_for, vae_frame_batch, vae_frame_batch_for, MemoryEstimate, PlanInput, RunOptions,
+    VAE_WORKING_SET_BUDGET,
 };
 use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model, PreprocessConfig};
 use tc3r_track::{auto_stride, interleaved_runs, track_video};
@@ -45,9 +46,9 @@ pub fn released_model_plan(manifest: &Path, t: usize, h: usize, w: usize) -> Res
     let resident = resident_weight_bytes::<GpuBackend>(dc, vc, DType::BF16, RELEASED_CONTEXT_LEN);
     let limit = u32::MAX as u64;
     let fb = vae_frame_batch::<GpuBackend>(limit, vc.dim, h, w);
-    let e = memory_estimate_for::<GpuBackend>(dc, vc, resident, t, h, w, fb, limit);
+    let e = memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), resident, fb);
     let streamed_weights = weight_bytes::<GpuBackend>(dc, vc, DType::BF16, RELEASED_CONTEXT_LEN, WeightsMode::Streamed);
-    let st = memory_estimate_for::<GpuBackend>(dc, vc, streamed_weights, t, h, w, fb, limit);
+    let st = memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), streamed_weights, fb);
     let gb = |b: u64| b as f64 / 1e9;
     let verdict = if e.peak < RELEASED_TARGET_BYTES {
         "under"
@@ -207,7 +208,8 @@ fn run_loaded(
     let wdtype = w.plan().dit_storage_dtype();
     let plan = weight_bytes::<GpuBackend>(dc, vc, wdtype, null.shape[0], mode).with_activations(act);
     let planned_weights = plan.resident;
-    let predicted = memory_estimate_for::<GpuBackend>(dc, vc, plan, f, h, wd, fb, be.max_binding_bytes());
+    let predicted =
+        memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, f, h, wd, be.max_binding_bytes()), plan, fb);
     let within = run_peak <= predicted.peak && weights <= planned_weights;
     let total = load + pre + enc + dit + dec;
     eprintln!(

@@ -18,6 +18,6 @@ pub use error::{ModelError, Result};
 pub use merge_cache::{default_cache_dir, CacheOutcome, MergeCache};
 pub use model::{Forward, LoadOptions, ModelSources, Trace, TrackModel, WeightPlan};
 pub use source::{storable, LoraPair, Upload, VarBuilder, WeightSource};
-pub use tally::Tally;
+pub use tally::{RunShape, Tally};
 pub use vae::{Decoder, Encoder, Vae, VaeConfig};
 pub use weights::{host_tensor, merge_cache_for, read_null_context};

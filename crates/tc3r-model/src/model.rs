@@ -6,6 +6,7 @@ use crate::dit::{Activations, Dit, DitConfig, DitTrace, WeightsMode};
 use crate::error::{ModelError, Result};
 use crate::merge_cache::{CacheOutcome, MergeCache};
 use crate::source::WeightSource;
+pub use crate::tally::RunShape;
 use crate::tally::Tally;
 use crate::vae::{plan_vae, Decoder, Encoder, VaeConfig, VaeHalf};
 use tc3r_weights::RawTensor;
@@ -340,33 +341,33 @@ pub struct StagePeaks {
     pub largest: u64,
 }
 
-/// Replay [`TrackModel::run`] on `frames` frames at model resolution `h` x `w` (the two input
-/// clips [T, 3, H, W] counted as alive and handed over), `frame_batch` frames per VAE pass (0:
-/// all), on a device whose binding window is `max_binding` bytes (it sets the DiT's FFN chunks
-/// and the scratch tensors of the ops that split beyond it), with streamed DiT blocks of
-/// `streamed_block` bytes each ([`WeightPlan::streamed_block`]; 0: resident), counted in the DiT
-/// stage, and the DiT's transient activations stored as `activations`.
-#[allow(clippy::too_many_arguments)]
+/// Replay [`TrackModel::run`] on a clip of `shape` (the two input clips [T, 3, H, W] counted as
+/// alive and handed over), `frame_batch` frames per VAE pass (0: all), with the DiT blocks and
+/// activations of `blocks` ([`WeightPlan::streamed_block`] bytes per streamed block, counted in
+/// the DiT stage, 0: resident; [`WeightPlan::activations`]); `blocks.resident` is not counted
+/// (stage peaks exclude the weights).
 pub fn plan_forward<B: Backend>(
     dit: &DitConfig,
     vae: &VaeConfig,
-    frames: usize,
-    h: usize,
-    w: usize,
+    shape: &RunShape,
     frame_batch: usize,
-    max_binding: u64,
-    streamed_block: u64,
-    activations: Activations,
+    blocks: &WeightPlan,
 ) -> StagePeaks {
     let mut t = Tally::new::<B>();
+    let &RunShape {
+        frames,
+        height: h,
+        width: w,
+        ..
+    } = shape;
     let f = vae.factor();
     let (lh, lw) = (h / f, w / f);
     let z = vae.z_dim;
     let rgb = t.alloc(frames * 3 * h * w);
     let pts = t.alloc(frames * 3 * h * w);
-    let rl = plan_vae(&mut t, vae, VaeHalf::Encoder, frames, frame_batch, h, w, max_binding);
+    let rl = plan_vae(&mut t, vae, VaeHalf::Encoder, shape, frame_batch);
     t.free(rgb);
-    let pl = plan_vae(&mut t, vae, VaeHalf::Encoder, frames, frame_batch, h, w, max_binding);
+    let pl = plan_vae(&mut t, vae, VaeHalf::Encoder, shape, frame_batch);
     t.free(pts);
     let cat = t.alloc(frames * 2 * z * lh * lw);
     t.free(rl);
@@ -375,18 +376,18 @@ pub fn plan_forward<B: Backend>(
     t.free(cat);
     let encode = t.peak();
     t.reset_peak();
-    let out = crate::dit::plan_forward(&mut t, dit, frames, lh, lw, max_binding, streamed_block, activations);
+    let out = crate::dit::plan_forward(&mut t, dit, frames, lh, lw, shape.max_binding, blocks);
     t.free(geo);
     let dit_peak = t.peak();
     t.reset_peak();
     let lat = t.alloc(frames * 2 * z * lh * lw);
     t.free(out);
     let zd = t.alloc(frames * z * lh * lw);
-    let _delta = plan_vae(&mut t, vae, VaeHalf::Decoder, frames, frame_batch, h, w, max_binding);
+    let _delta = plan_vae(&mut t, vae, VaeHalf::Decoder, shape, frame_batch);
     t.free(zd);
     let zv = t.alloc(frames * z * lh * lw);
     t.free(lat);
-    let vis = plan_vae(&mut t, vae, VaeHalf::Decoder, frames, frame_batch, h, w, max_binding);
+    let vis = plan_vae(&mut t, vae, VaeHalf::Decoder, shape, frame_batch);
     t.free(zv);
     let mean = t.alloc(frames * h * w);
     let _prob = t.alloc(frames * h * w);

@@ -92,3 +92,25 @@ impl Tally {
         self.peak = self.live;
     }
 }
+
+/// What the memory planner replays a run on: a clip of `frames` frames at model resolution
+/// `height` x `width` (pixels), on a device whose binding window is `max_binding` bytes (it
+/// sets the DiT's FFN chunks and the scratch tensors of the ops that split beyond it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RunShape {
+    /// Frames of the clip.
+    pub frames: usize,
+    /// Model height in pixels.
+    pub height: usize,
+    /// Model width in pixels.
+    pub width: usize,
+    /// The device's binding limit in bytes ([`tc3r_gpu::Backend::max_binding_bytes`]).
+    pub max_binding: u64,
+}
+
+impl RunShape {
+    /// The same shape with `frames` frames (one VAE pass of a frame batch).
+    pub fn with_frames(self, frames: usize) -> RunShape {
+        RunShape { frames, ..self }
+    }
+}

@@ -7,7 +7,7 @@ use crate::error::{ModelError, Result};
 use tc3r_weights::RawTensor;
 
 use crate::source::{expect, expect_numel, Upload, VarBuilder, WeightSource};
-use crate::tally::Tally;
+use crate::tally::{RunShape, Tally};
 
 /// The fixed Wan latent statistics.
 pub use crate::checkpoint::config::{WAN_LATENTS_MEAN as LATENTS_MEAN, WAN_LATENTS_STD as LATENTS_STD};
@@ -430,20 +430,16 @@ pub enum VaeHalf {
     Decoder,
 }
 
-/// The allocations of one pass of `fb` frames at full resolution `h` x `w` (model pixels):
+/// The allocations of one pass of `pass.frames` frames at full resolution (model pixels):
 /// an `owned_input` (its bytes, already counted) is dropped after the first convolution; the
 /// caller's input otherwise stays. Returns the output's bytes (left alive).
-#[allow(clippy::too_many_arguments)]
-fn plan_pass(
-    t: &mut Tally,
-    cfg: &VaeConfig,
-    half: VaeHalf,
-    owned_input: Option<u64>,
-    fb: usize,
-    h: usize,
-    w: usize,
-    lim: u64,
-) -> u64 {
+fn plan_pass(t: &mut Tally, cfg: &VaeConfig, half: VaeHalf, owned_input: Option<u64>, pass: &RunShape) -> u64 {
+    let &RunShape {
+        frames: fb,
+        height: h,
+        width: w,
+        max_binding: lim,
+    } = pass;
     let drop_input = |t: &mut Tally| {
         if let Some(b) = owned_input {
             t.free(b)
@@ -494,24 +490,18 @@ fn plan_pass(
     }
 }
 
-/// The allocations of [`Encoder::encode`] / [`Decoder::decode`] on `frames` frames at model
-/// resolution `h` x `w`, `frame_batch` at a time (0: all), the input being counted and kept by
-/// the caller, on a device whose binding window is `max_binding` bytes (ops beyond it take
-/// scratch tensors). Returns the output's bytes (left alive).
-#[allow(clippy::too_many_arguments)]
-pub fn plan_vae(
-    t: &mut Tally,
-    cfg: &VaeConfig,
-    half: VaeHalf,
-    frames: usize,
-    frame_batch: usize,
-    h: usize,
-    w: usize,
-    max_binding: u64,
-) -> u64 {
-    let lim = max_binding;
+/// The allocations of [`Encoder::encode`] / [`Decoder::decode`] on a clip of `shape`,
+/// `frame_batch` frames at a time (0: all), the input being counted and kept by the caller (ops
+/// beyond the binding window take scratch tensors). Returns the output's bytes (left alive).
+pub fn plan_vae(t: &mut Tally, cfg: &VaeConfig, half: VaeHalf, shape: &RunShape, frame_batch: usize) -> u64 {
+    let &RunShape {
+        frames,
+        height: h,
+        width: w,
+        ..
+    } = shape;
     if frame_batch == 0 || frame_batch >= frames {
-        return plan_pass(t, cfg, half, None, frames, h, w, lim);
+        return plan_pass(t, cfg, half, None, shape);
     }
     let f = cfg.factor();
     let per_frame_in = match half {
@@ -527,7 +517,7 @@ pub fn plan_vae(
     while s < frames {
         let e = (s + frame_batch).min(frames);
         let chunk = t.alloc((e - s) * per_frame_in);
-        outs.push(plan_pass(t, cfg, half, Some(chunk), e - s, h, w, lim));
+        outs.push(plan_pass(t, cfg, half, Some(chunk), &shape.with_frames(e - s)));
         s = e;
     }
     let out = t.alloc(frames * per_frame_out);
@@ -554,7 +544,13 @@ pub fn pass_working_set<B: Backend>(
         VaeHalf::Encoder => t.alloc(fb * 3 * h * w),
         VaeHalf::Decoder => t.alloc(fb * cfg.z_dim * (h / f) * (w / f)),
     };
-    plan_pass(&mut t, cfg, half, Some(input), fb, h, w, max_binding);
+    let pass = RunShape {
+        frames: fb,
+        height: h,
+        width: w,
+        max_binding,
+    };
+    plan_pass(&mut t, cfg, half, Some(input), &pass);
     (t.peak(), t.largest())
 }
 

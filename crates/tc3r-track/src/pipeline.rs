@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use tc3r_gpu::{Backend, TensorLike};
-use tc3r_model::{Activations, Trace, TrackModel, WeightPlan, WeightsMode};
+use tc3r_model::{Activations, RunShape, Trace, TrackModel, WeightPlan, WeightsMode};
 
 use crate::clip::Clip;
 use crate::preprocess::{hwc_to_chw, pointmap_of_valid, rgb_to_model, PreprocessConfig};
@@ -147,26 +147,29 @@ pub fn memory_estimate<B: Backend>(
     w: usize,
     frame_batch: usize,
 ) -> MemoryEstimate {
-    memory_estimate_for::<B>(dit, vae, weights, t, h, w, frame_batch, u64::MAX)
+    let shape = RunShape {
+        frames: t,
+        height: h,
+        width: w,
+        max_binding: u64::MAX,
+    };
+    memory_estimate_for::<B>(&PlanInput { dit, vae, shape }, weights, frame_batch)
 }
 
-/// [`memory_estimate`] for a device whose binding limit is `max_binding` bytes (it bounds the
-/// DiT's FFN chunks and sets the scratch tensors of the ops that split beyond it). Replays the allocations of [`track_clip`] ([`tc3r_model::model::plan_forward`]).
-#[allow(clippy::too_many_arguments)]
+/// [`memory_estimate`] for the model and clip of `input` on a device whose binding limit is
+/// `input.shape.max_binding` bytes (it bounds the DiT's FFN chunks and sets the scratch tensors
+/// of the ops that split beyond it), `frame_batch` frames per VAE pass (0: all). Replays the
+/// allocations of [`track_clip`] ([`tc3r_model::model::plan_forward`]).
 pub fn memory_estimate_for<B: Backend>(
-    dit: &tc3r_model::DitConfig,
-    vae: &tc3r_model::VaeConfig,
+    input: &PlanInput<'_>,
     weights: impl Into<WeightPlan>,
-    t: usize,
-    h: usize,
-    w: usize,
     frame_batch: usize,
-    max_binding: u64,
 ) -> MemoryEstimate {
     let wb = weights.into();
     let weights = wb.resident;
+    let t = input.shape.frames;
     let fb = if frame_batch == 0 { t } else { frame_batch.min(t) }.max(1);
-    let p = tc3r_model::model::plan_forward::<B>(dit, vae, t, h, w, fb, max_binding, wb.streamed_block, wb.activations);
+    let p = tc3r_model::model::plan_forward::<B>(input.dit, input.vae, &input.shape, fb, &wb);
     let vae_act = p.encode.max(p.decode);
     MemoryEstimate {
         weights,
@@ -177,30 +180,31 @@ pub fn memory_estimate_for<B: Backend>(
     }
 }
 
-/// The memory plan with the largest VAE frame batch (at most `t`, and within the binding limit
-/// `max_binding`) whose predicted peak — `resident` bytes already on the device plus the
-/// clip's activations — stays within `budget`. [`crate::TrackError::Memory`] names the smallest
-/// possible peak when even one frame per pass does not fit.
-#[allow(clippy::too_many_arguments)]
+/// The memory plan for the model and clip of `input` with the largest VAE frame batch (at most
+/// the clip's frames, and within the binding limit) whose predicted peak — `resident` bytes
+/// already on the device plus the clip's activations — stays within `budget`.
+/// [`crate::TrackError::Memory`] names the smallest possible peak when even one frame per pass
+/// does not fit.
 pub fn frame_batch_for_budget<B: Backend>(
-    dit: &tc3r_model::DitConfig,
-    vae: &tc3r_model::VaeConfig,
+    input: &PlanInput<'_>,
     resident: impl Into<WeightPlan>,
-    t: usize,
-    h: usize,
-    w: usize,
-    max_binding: u64,
     budget: u64,
 ) -> Result<MemoryEstimate> {
     let resident = resident.into();
-    let top = vae_frame_batch_for::<B>(vae, max_binding, u64::MAX, h, w).min(t.max(1));
+    let RunShape {
+        frames: t,
+        height: h,
+        width: w,
+        max_binding,
+    } = input.shape;
+    let top = vae_frame_batch_for::<B>(input.vae, max_binding, u64::MAX, h, w).min(t.max(1));
     for fb in (1..=top).rev() {
-        let e = memory_estimate_for::<B>(dit, vae, resident, t, h, w, fb, max_binding);
+        let e = memory_estimate_for::<B>(input, resident, fb);
         if e.peak <= budget {
             return Ok(e);
         }
     }
-    let e = memory_estimate_for::<B>(dit, vae, resident, t, h, w, 1, max_binding);
+    let e = memory_estimate_for::<B>(input, resident, 1);
     Err(crate::TrackError::Memory {
         needed: e.peak,
         budget,
@@ -226,20 +230,35 @@ pub fn budget_candidates(
     acts.iter().flat_map(|&a| modes.iter().map(move |&m| (m, a))).collect()
 }
 
-/// The model and clip a memory plan is for: the network configs, the clip's frames at model
-/// resolution, and the device's binding limit.
+/// The model and clip a memory plan is for: the network configs, and the clip's frames at
+/// model resolution on the device's binding limit.
 #[derive(Clone, Copy, Debug)]
 pub struct PlanInput<'a> {
     pub dit: &'a tc3r_model::DitConfig,
     pub vae: &'a tc3r_model::VaeConfig,
-    /// Frames of the clip.
-    pub frames: usize,
-    /// Model height in pixels.
-    pub height: usize,
-    /// Model width in pixels.
-    pub width: usize,
-    /// The device's binding limit in bytes.
-    pub max_binding: u64,
+    /// The clip at model resolution and the device's binding limit.
+    pub shape: RunShape,
+}
+
+impl<'a> PlanInput<'a> {
+    /// The plan input of `frames` frames at `height` x `width` model pixels on a device whose
+    /// binding limit is `max_binding` bytes.
+    pub fn new(
+        dit: &'a tc3r_model::DitConfig,
+        vae: &'a tc3r_model::VaeConfig,
+        frames: usize,
+        height: usize,
+        width: usize,
+        max_binding: u64,
+    ) -> PlanInput<'a> {
+        let shape = RunShape {
+            frames,
+            height,
+            width,
+            max_binding,
+        };
+        PlanInput { dit, vae, shape }
+    }
 }
 
 /// The weights mode and activation storage for a memory `budget`: the first of `candidates`
@@ -255,18 +274,11 @@ pub fn weights_for_budget<B: Backend>(
     candidates: &[(WeightsMode, Activations)],
     budget: u64,
 ) -> Result<(WeightsMode, Activations, MemoryEstimate)> {
-    let &PlanInput {
-        dit,
-        vae,
-        frames: t,
-        height: h,
-        width: w,
-        max_binding,
-    } = input;
     let mut last = None;
     for &(mode, act) in candidates {
-        let plan = tc3r_model::model::weight_bytes::<B>(dit, vae, dtype, context_len, mode).with_activations(act);
-        match frame_batch_for_budget::<B>(dit, vae, plan, t, h, w, max_binding, budget) {
+        let plan =
+            tc3r_model::model::weight_bytes::<B>(input.dit, input.vae, dtype, context_len, mode).with_activations(act);
+        match frame_batch_for_budget::<B>(input, plan, budget) {
             Ok(e) => return Ok((mode, act, e)),
             Err(crate::TrackError::Memory { needed, budget, detail }) => {
                 last = Some(crate::TrackError::Memory {
@@ -312,7 +324,22 @@ pub(crate) fn track_valid_clip<B: Backend>(
             activations: model.dit.activations(),
         };
         let (dc, vc) = (&model.dit.cfg, &model.vae_cfg);
-        frame_batch_for_budget::<B>(dc, vc, weights, t, h, w, be.max_binding_bytes(), opts.max_memory)?.frame_batch
+        let shape = RunShape {
+            frames: t,
+            height: h,
+            width: w,
+            max_binding: be.max_binding_bytes(),
+        };
+        frame_batch_for_budget::<B>(
+            &PlanInput {
+                dit: dc,
+                vae: vc,
+                shape,
+            },
+            weights,
+            opts.max_memory,
+        )?
+        .frame_batch
     } else {
         vae_frame_batch_for::<B>(&model.vae_cfg, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, w)
     };

@@ -13,7 +13,8 @@ use tc3r_model::model::{plan_forward, resident_weight_bytes, weight_bytes};
 use tc3r_model::{read_null_context, Activations, LoadOptions, TrackModel, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::pipeline::{
-    frame_batch_for_budget, memory_estimate_for, vae_frame_batch, vae_frame_batch_for, VAE_WORKING_SET_BUDGET,
+    frame_batch_for_budget, memory_estimate_for, vae_frame_batch, vae_frame_batch_for, PlanInput,
+    VAE_WORKING_SET_BUDGET,
 };
 use tc3r_track::preprocess::{hwc_to_chw, pointmap, rgb_to_model};
 use tc3r_track::{track_clip, Clip, RunOptions};
@@ -130,7 +131,8 @@ fn measure_stages(
         "{name}: the pool held {held} bytes, above the live peak {}",
         load_peak.max(be.memory().1)
     );
-    let plan = memory_estimate_for::<GpuBackend>(dc, vc, planned, t, h, wd, fb, be.max_binding_bytes());
+    let plan =
+        memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, h, wd, be.max_binding_bytes()), planned, fb);
     println!(
         "{name}: {t} x {h} x {wd}, frame batch {}: measured peak {measured} bytes, predicted {} \
          (weights {resident}, DiT {}, VAE {})",
@@ -159,17 +161,8 @@ fn measure_stages(
     let fwd = model.decode(&be, dit_out, fb, None, &never).unwrap();
     let decode = be.memory().1 - live0 - resident;
     assert!(be.download(&fwd.visibility).unwrap().iter().all(|x| x.is_finite()));
-    let stages = plan_forward::<GpuBackend>(
-        dc,
-        vc,
-        t,
-        h,
-        wd,
-        fb,
-        be.max_binding_bytes(),
-        planned.streamed_block,
-        act,
-    );
+    let shape = PlanInput::new(dc, vc, t, h, wd, be.max_binding_bytes()).shape;
+    let stages = plan_forward::<GpuBackend>(dc, vc, &shape, fb, &planned.with_activations(act));
     for (stage, m, p) in [
         ("encode", encode, stages.encode),
         ("DiT", dit, stages.dit),
@@ -394,16 +387,11 @@ fn released_model_f16_activations_plan() {
             let fb = vae_frame_batch::<GpuBackend>(limit, vc.dim, h, w);
             for mode in [WeightsMode::Resident, WeightsMode::Streamed] {
                 let wp = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::BF16, 512, mode);
-                let e32 = memory_estimate_for::<GpuBackend>(dc, vc, wp, t, h, w, fb, limit);
+                let e32 = memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), wp, fb);
                 let e16 = memory_estimate_for::<GpuBackend>(
-                    dc,
-                    vc,
+                    &PlanInput::new(dc, vc, t, h, w, limit),
                     wp.with_activations(Activations::F16),
-                    t,
-                    h,
-                    w,
                     fb,
-                    limit,
                 );
                 println!(
                     "released, {t} x {h} x {w}, binding limit {limit}, {mode}: f16 activations peak {:.3} GB \
@@ -453,7 +441,7 @@ fn released_model_plan_under_4_gb_at_448() {
     // The frame batch a device without a binding constraint gets, and lavapipe's 128 MiB.
     for limit in [u32::MAX as u64, 128 << 20] {
         let fb = vae_frame_batch::<GpuBackend>(limit, vc.dim, h, w);
-        let e = memory_estimate_for::<GpuBackend>(dc, vc, weights, t, h, w, fb, limit);
+        let e = memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), weights, fb);
         println!(
             "released, 12 x 448 x 448, binding limit {limit}: weights {:.3} GB, DiT {:.3} GB, VAE {:.3} GB \
              ({} frames per pass), peak {:.3} GB",
@@ -470,7 +458,7 @@ fn released_model_plan_under_4_gb_at_448() {
     // f32 = 153 MB a frame) exceed: the ops split them, the plan adds their scratch.
     for limit in [u32::MAX as u64, 128 << 20] {
         let fb = vae_frame_batch::<GpuBackend>(limit, vc.dim, 480, 832);
-        let e = memory_estimate_for::<GpuBackend>(dc, vc, weights, t, 480, 832, fb, limit);
+        let e = memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, 480, 832, limit), weights, fb);
         println!(
             "released, 12 x 480 x 832, binding limit {limit}: DiT {:.3} GB, VAE {:.3} GB \
              ({} frames per pass), peak {:.3} GB",
@@ -501,8 +489,8 @@ fn released_model_streamed_plan() {
     for (t, h, w, target) in [(12, 448, 448, 1_500_000_000u64), (12, 480, 832, 2_000_000_000)] {
         for limit in [u32::MAX as u64, 128 << 20] {
             let fb = vae_frame_batch::<GpuBackend>(limit, vc.dim, h, w);
-            let r = memory_estimate_for::<GpuBackend>(dc, vc, resident, t, h, w, fb, limit);
-            let e = memory_estimate_for::<GpuBackend>(dc, vc, streamed, t, h, w, fb, limit);
+            let r = memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), resident, fb);
+            let e = memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), streamed, fb);
             println!(
                 "released, {t} x {h} x {w}, binding limit {limit}: streamed peak {:.3} GB (weights {:.3} GB, \
                  block {:.3} GB, DiT {:.3} GB, VAE {:.3} GB), resident peak {:.3} GB",
@@ -529,22 +517,23 @@ fn memory_budget_picks_the_largest_frame_batch_that_fits() {
     let (dc, vc) = (&plan.config.dit, &plan.config.vae);
     let weights = resident_weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::BF16, 512);
     let (t, h, w, limit) = (12, 480, 832, u32::MAX as u64);
-    let one = memory_estimate_for::<GpuBackend>(dc, vc, weights, t, h, w, 1, limit);
-    let all = memory_estimate_for::<GpuBackend>(dc, vc, weights, t, h, w, t, limit);
+    let one = memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), weights, 1);
+    let all = memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), weights, t);
     // A generous budget: every frame in one pass (the binding limit permitting).
-    let e = frame_batch_for_budget::<GpuBackend>(dc, vc, weights, t, h, w, limit, all.peak).unwrap();
+    let e = frame_batch_for_budget::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), weights, all.peak).unwrap();
     assert_eq!((e.frame_batch, e.peak), (t, all.peak));
     // Every budget between: the largest batch that fits, and the next one would not.
     for budget in [one.peak, (one.peak + all.peak) / 2, all.peak - 1] {
-        let e = frame_batch_for_budget::<GpuBackend>(dc, vc, weights, t, h, w, limit, budget).unwrap();
+        let e = frame_batch_for_budget::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), weights, budget).unwrap();
         assert!(e.peak <= budget, "{budget}: {e:?}");
         if e.frame_batch < t {
-            let next = memory_estimate_for::<GpuBackend>(dc, vc, weights, t, h, w, e.frame_batch + 1, limit);
+            let next =
+                memory_estimate_for::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), weights, e.frame_batch + 1);
             assert!(next.peak > budget, "{budget}: batch {} would fit", e.frame_batch + 1);
         }
     }
     // Below one frame per pass: a typed error naming what is needed.
-    match frame_batch_for_budget::<GpuBackend>(dc, vc, weights, t, h, w, limit, one.peak - 1) {
+    match frame_batch_for_budget::<GpuBackend>(&PlanInput::new(dc, vc, t, h, w, limit), weights, one.peak - 1) {
         Err(tc3r_track::TrackError::Memory { needed, budget, .. }) => {
             assert_eq!((needed, budget), (one.peak, one.peak - 1))
         }

@@ -154,21 +154,30 @@ fn print_memory_plan(mc: &checkpoint::ModelConfig, a: &InspectArgs) -> Result<()
     let gb = |b: u64| format!("{:.2} GB", b as f64 / 1e9);
     println!("predicted peak GPU memory for {frames} frames at {height}x{width} (bf16 weights):");
     let candidates = track::pipeline::budget_candidates(requested, activations);
+    // The model and clip of every plan below (the tracker's own choice too).
+    let input = track::pipeline::PlanInput {
+        dit: dc,
+        vae: vc,
+        shape: model::RunShape {
+            frames,
+            height,
+            width,
+            max_binding: limit,
+        },
+    };
     for &(mode, act) in &candidates {
         let plan = model::model::weight_bytes::<G>(dc, vc, gpu::DType::BF16, 512, mode).with_activations(act);
         let e = match budget {
-            Some(b) => {
-                match track::pipeline::frame_batch_for_budget::<G>(dc, vc, plan, frames, height, width, limit, b) {
-                    Ok(e) => e,
-                    Err(err) => {
-                        println!("  {mode:>8} weights, {act} activations: {err}");
-                        continue;
-                    }
+            Some(b) => match track::pipeline::frame_batch_for_budget::<G>(&input, plan, b) {
+                Ok(e) => e,
+                Err(err) => {
+                    println!("  {mode:>8} weights, {act} activations: {err}");
+                    continue;
                 }
-            }
+            },
             None => {
                 let fb = track::pipeline::vae_frame_batch::<G>(limit, vc.dim, height, width);
-                track::pipeline::memory_estimate_for::<G>(dc, vc, plan, frames, height, width, fb, limit)
+                track::pipeline::memory_estimate_for::<G>(&input, plan, fb)
             }
         };
         let slots = match mode {
@@ -193,14 +202,6 @@ fn print_memory_plan(mc: &checkpoint::ModelConfig, a: &InspectArgs) -> Result<()
         return Ok(());
     };
     // The tracker's own choice (TrackerBuilder::memory_budget).
-    let input = track::pipeline::PlanInput {
-        dit: dc,
-        vae: vc,
-        frames,
-        height,
-        width,
-        max_binding: limit,
-    };
     match track::pipeline::weights_for_budget::<G>(&input, gpu::DType::BF16, 512, &candidates, b) {
         Ok((mode, act, e)) => {
             println!(

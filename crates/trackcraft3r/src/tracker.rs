@@ -459,10 +459,12 @@ impl WeightsChoice<'_> {
         let input = tc3r_track::pipeline::PlanInput {
             dit: dc,
             vae: vc,
-            frames: BUDGET_FRAMES,
-            height: self.settings.height,
-            width: self.settings.width,
-            max_binding: be.max_binding_bytes(),
+            shape: tc3r_model::RunShape {
+                frames: BUDGET_FRAMES,
+                height: self.settings.height,
+                width: self.settings.width,
+                max_binding: be.max_binding_bytes(),
+            },
         };
         let (mode, act, _) =
             tc3r_track::pipeline::weights_for_budget::<B>(&input, dtype, self.context_len, &modes, budget)?;

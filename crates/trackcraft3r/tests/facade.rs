@@ -302,7 +302,12 @@ fn a_memory_budget_chooses_streamed_weights_only_when_needed() {
     // 64 x 96, one frame per VAE pass (no tensor of this model nears a binding limit).
     let peak = |(mode, act): (WeightsMode, Activations)| {
         let plan = model::model::weight_bytes::<G>(dc, vc, gpu::DType::F32, text_len, mode).with_activations(act);
-        track::pipeline::memory_estimate_for::<G>(dc, vc, plan, 12, 64, 96, 1, u64::MAX).peak
+        track::pipeline::memory_estimate_for::<G>(
+            &track::pipeline::PlanInput::new(dc, vc, 12, 64, 96, u64::MAX),
+            plan,
+            1,
+        )
+        .peak
     };
     let candidates = track::pipeline::budget_candidates(None, None);
     assert_eq!(candidates.len(), 4);

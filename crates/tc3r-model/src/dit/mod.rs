@@ -655,11 +655,10 @@ pub fn ffn_chunk_rows(cfg: &DitConfig, n: usize, max_binding: u64) -> usize {
 
 /// Replay [`Dit::forward`]'s allocations on `t` for `frames` latent frames of `lh` x `lw` (the
 /// input, owned by the caller, already counted); returns the output's bytes (left alive).
-/// `streamed_block`: the bytes of one block's weights when the blocks are streamed
+/// `blocks.streamed_block`: the bytes of one block's weights when the blocks are streamed
 /// ([`block_bytes`]; each uploaded before it runs, the next after it, then dropped), 0 when
-/// they are resident.
-/// `activations`: how the blocks store their transient activations ([`Activations`]).
-#[allow(clippy::too_many_arguments)]
+/// they are resident; `blocks.activations`: how the blocks store their transient activations
+/// ([`Activations`]).
 pub fn plan_forward(
     t: &mut Tally,
     cfg: &DitConfig,
@@ -667,9 +666,9 @@ pub fn plan_forward(
     lh: usize,
     lw: usize,
     max_binding: u64,
-    streamed_block: u64,
-    activations: Activations,
+    blocks: &crate::WeightPlan,
 ) -> u64 {
+    let (streamed_block, activations) = (blocks.streamed_block, blocks.activations);
     let st = activations.dtype();
     let c = cfg.in_dim;
     let n = 2 * frames * (lh / 2) * (lw / 2);

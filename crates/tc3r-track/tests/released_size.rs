@@ -51,13 +51,23 @@ fn run_as<B: Backend>(be: &B, w: &Weights, null: &RawTensor<'_>, mode: WeightsMo
     (out.track_map, out.visibility, resident)
 }
 
+fn max_abs(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()))
+}
+
 fn max_rel(a: &[f32], b: &[f32]) -> f32 {
     let scale = b.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-12);
     a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale
 }
 
+/// One released-size bf16 model, loaded four times (the merges are most of this test's time,
+/// so each way of running it is loaded once): on lavapipe with resident weights (exactly the
+/// planned bytes) against the CPU reference; with streamed DiT weights (bit for bit the resident
+/// tracks, the loaded model keeping exactly the planned non-block bytes); and through the GPU
+/// kernel family's workgroup-tiled GEMM, attention and convolution, forced on this device
+/// (within the GPU/CPU bound).
 #[test]
-fn released_dimensions_bf16_two_layers_gpu_matches_cpu_reference() {
+fn released_dimensions_bf16_two_layers() {
     let (w, null) = released_2_layers();
     let cfg = w.config();
     assert_eq!(
@@ -81,39 +91,26 @@ fn released_dimensions_bf16_two_layers_gpu_matches_cpu_reference() {
     assert!(g_vis.iter().all(|v| (0.0..=1.0).contains(v)));
 
     let (c_tracks, c_vis, _) = run(&CpuBackend::new(), &w, &null);
-    let (et, ev) = (
-        max_rel(&g_tracks, &c_tracks),
-        g_vis.iter().zip(&c_vis).fold(0f32, |m, (a, b)| m.max((a - b).abs())),
-    );
+    let (et, ev) = (max_rel(&g_tracks, &c_tracks), max_abs(&g_vis, &c_vis));
     println!("released size, 2 layers, bf16: tracks {et:.2e} relative, visibility {ev:.2e} absolute");
     // Both round every merged weight once to bf16; f32 (GPU) and f64 (CPU) sums can round a
     // rare weight to the neighbouring bf16 value (measured 1.8e-6 on lavapipe), hence 2e-5.
     assert!(et < 2e-5, "tracks differ by {et:e}");
     assert!(ev < 2e-5, "visibility differs by {ev:e}");
-}
 
-/// The same released-size bf16 model with streamed DiT weights (bit for bit the resident
-/// tracks, the loaded model keeping exactly the planned non-block bytes) and through the GPU
-/// kernel family's workgroup-tiled GEMM, attention and convolution, forced on this device
-/// (within the GPU/CPU bound).
-#[test]
-fn released_dimensions_bf16_streamed_and_gpu_kernel_family() {
-    let (w, null) = released_2_layers();
-    let (dc, vc) = (&w.config().dit, &w.config().vae);
-    let gpu = GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)");
-    let (r_tracks, r_vis, _) = run(&gpu, &w, &null);
     let (s_tracks, s_vis, s_resident) = run_as(&gpu, &w, &null, WeightsMode::Streamed);
     let planned = weight_bytes::<GpuBackend>(dc, vc, DType::BF16, null.shape[0], WeightsMode::Streamed);
     assert_eq!(s_resident, planned.resident);
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert!(
-        bits(&s_tracks) == bits(&r_tracks),
+        bits(&s_tracks) == bits(&g_tracks),
         "streamed tracks differ from resident"
     );
     assert!(
-        bits(&s_vis) == bits(&r_vis),
+        bits(&s_vis) == bits(&g_vis),
         "streamed visibility differs from resident"
     );
+    drop(gpu);
 
     let tiled = GpuBackend::new(GpuOptions {
         kernels: KernelFamily::Gpu,
@@ -121,8 +118,7 @@ fn released_dimensions_bf16_streamed_and_gpu_kernel_family() {
     })
     .expect("a Vulkan adapter");
     let (t_tracks, t_vis, _) = run(&tiled, &w, &null);
-    let et = max_rel(&t_tracks, &r_tracks);
-    let ev = t_vis.iter().zip(&r_vis).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+    let (et, ev) = (max_rel(&t_tracks, &g_tracks), max_abs(&t_vis, &g_vis));
     println!("released size, 2 layers, bf16, GPU kernel family vs CPU family: tracks {et:.2e}, visibility {ev:.2e}");
     assert!(et < 2e-5, "tracks differ by {et:e}");
     assert!(ev < 2e-5, "visibility differs by {ev:e}");

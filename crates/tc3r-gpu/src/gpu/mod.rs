@@ -1,4 +1,4 @@
-//! wgpu backend: every op of [`crate::Backend`] as a WGSL compute kernel (`shaders/`).
+//! wgpu backend: every op of [`crate::Backend`] as a WGSL compute kernel (`tc3r-shaders`).
 //!
 //! Ops are recorded into one pending command encoder and submitted by [`Backend::flush`] or a
 //! download. Tensor buffers come from a size-class pool and return to it when the last
@@ -19,13 +19,13 @@ use std::time::Instant;
 pub use context::{
     enumerate_adapters, GpuFeatures, GpuOptions, KernelFamily, Precision, ADAPTER_ENV, KERNELS_ENV, PRECISION_ENV,
 };
-pub use pipeline::{validate_wgsl, Bind, Shader, ALL_SHADERS};
+pub use pipeline::{validate_wgsl, Bind};
 pub use pool::{size_class, PooledBuffer};
 pub use split::{attention_scratch_elems, channel_rms_norm_scratch_elems};
 pub use tensor::{conv2d_weight_numel, GpuTensor};
 
 use context::Context;
-use pipeline::{Kernel, PipelineCache};
+use pipeline::{Kernel, PipelineCache, Shader};
 use pool::{Pool, TENSOR_USAGE};
 use split::Win;
 use wgpu::util::DeviceExt;

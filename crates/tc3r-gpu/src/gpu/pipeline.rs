@@ -1,166 +1,12 @@
-//! Shader sources and the compute-pipeline cache keyed by (shader, entry point, overrides).
+//! The compute-pipeline cache keyed by (shader, entry point, overrides); the shaders and how
+//! their modules are assembled are `tc3r-shaders`.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
+pub use tc3r_shaders::Shader;
+
 use crate::{Error, Result};
-
-/// A WGSL shader: one file of the crate's `shaders/`, or a body file with others appended (the
-/// shared register tile, an entry point).
-#[derive(Clone, Copy, Debug)]
-pub struct Shader {
-    /// The file name, or `body.wgsl+part.wgsl+...`.
-    pub name: &'static str,
-    /// The text of its files, without the mode-code constants (see [`Shader::wgsl`]).
-    pub source: &'static str,
-    /// The files of `shaders/` it is made of, in order.
-    pub parts: &'static [&'static str],
-    /// The f16-operand variant ([`Shader::f16`]).
-    pub f16: bool,
-    /// Created without wgpu's injected bounds checks ([`Shader::trusted`]).
-    pub trusted: bool,
-}
-
-/// The type aliases a GPU-family shader declares for its workgroup tiles, marked so that
-/// [`Shader::wgsl`] turns them to f16 for the f16 variant.
-const TILE_F32: [(&str, &str); 2] = [
-    ("= vec4<f32>; // tile precision", "= vec4<f16>; // tile precision"),
-    ("= f32; // tile precision", "= f16; // tile precision"),
-];
-
-impl Shader {
-    /// The module compiled and validated: [`Shader::source`] completed with the `const`
-    /// declarations of the mode codes the Rust side sends (`DTYPE_F32`, `ACT_GELU`, ...; one
-    /// table, `gpu::codes`).
-    pub fn wgsl(&self) -> String {
-        let mut s = String::with_capacity(self.source.len() + 1024);
-        if self.f16 {
-            s.push_str("enable f16;\n");
-            let mut src = self.source.to_string();
-            for (from, to) in TILE_F32 {
-                src = src.replace(from, to);
-            }
-            s.push_str(&src);
-        } else {
-            s.push_str(self.source);
-        }
-        s.push_str(&super::codes::wgsl_prelude());
-        s
-    }
-
-    /// The variant whose workgroup tiles hold f16 (the aliases marked `// tile precision`):
-    /// operands rounded to f16 as they are staged, products accumulated in f32. Needs
-    /// `SHADER_F16`; only the GPU family's tiled shaders declare the aliases.
-    pub const fn f16(self) -> Shader {
-        Shader { f16: true, ..self }
-    }
-
-    /// The shader created without wgpu's injected buffer bounds checks (its other runtime
-    /// checks stay on; a Vulkan driver's robust buffer access, where it has one, stays too).
-    /// Only for shaders whose every buffer and workgroup index is guarded or proven in range,
-    /// each saying why in its header ("Bounds:"); the GPU family's tiled kernels are.
-    pub const fn trusted(self) -> Shader {
-        Shader { trusted: true, ..self }
-    }
-
-    /// Whether the shader has tile aliases for an f16 variant.
-    pub fn has_f16_variant(&self) -> bool {
-        TILE_F32.iter().all(|(from, _)| self.source.contains(from))
-    }
-}
-
-macro_rules! shader {
-    (@make $trusted:literal, $ident:ident, $file:literal) => {
-        pub const $ident: Shader = Shader {
-            name: $file,
-            source: include_str!(concat!("../../shaders/", $file)),
-            parts: &[$file],
-            f16: false,
-            trusted: $trusted,
-        };
-    };
-    (@make $trusted:literal, $ident:ident, $body:literal $(+ $part:literal)+) => {
-        pub const $ident: Shader = Shader {
-            name: concat!($body $(, "+", $part)+),
-            source: concat!(
-                include_str!(concat!("../../shaders/", $body))
-                $(, include_str!(concat!("../../shaders/", $part)))+
-            ),
-            parts: &[$body $(, $part)+],
-            f16: false,
-            trusted: $trusted,
-        };
-    };
-    // A shader created without injected bounds checks (see Shader::trusted).
-    (trusted $ident:ident, $($files:tt)+) => {
-        shader!(@make true, $ident, $($files)+);
-    };
-    ($ident:ident, $($files:tt)+) => {
-        shader!(@make false, $ident, $($files)+);
-    };
-}
-
-// The register-tiled kernels: a body, the 8 x 8 tile they share (`tile.wgsl`) and one of two
-// entry points.
-shader!(GEMM, "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "half.wgsl");
-// GEMM for devices with subgroups of one fixed size (see `shaders/gemm_subgroup.wgsl`).
-shader!(
-    GEMM_SUBGROUP,
-    "gemm.wgsl" + "tile.wgsl" + "gemm_subgroup.wgsl" + "half.wgsl"
-);
-// GEMM of the GPU kernel family: workgroup-memory tiles (see `shaders/gemm_tiled.wgsl`).
-shader!(
-    trusted GEMM_TILED,
-    "gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "half.wgsl" + "tiled.wgsl" + "gemm_tiled.wgsl"
-);
-shader!(CONV2D, "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl");
-// conv2d for devices with subgroups of one fixed size (see `shaders/conv2d_subgroup.wgsl`).
-shader!(CONV2D_SUBGROUP, "conv2d.wgsl" + "tile.wgsl" + "conv2d_subgroup.wgsl");
-// conv2d of the GPU kernel family: workgroup-memory tiles (see `shaders/conv2d_tiled.wgsl`).
-shader!(
-    trusted CONV2D_TILED,
-    "conv2d.wgsl" + "tile.wgsl" + "conv2d_entry.wgsl" + "tiled.wgsl" + "conv2d_tiled.wgsl"
-);
-shader!(
-    ATTENTION,
-    "attention.wgsl" + "attention_entry.wgsl" + "attention_load.wgsl" + "half.wgsl"
-);
-// Attention for devices with subgroups of exactly 8 (see `shaders/attention_subgroup.wgsl`).
-shader!(
-    ATTENTION_SUBGROUP,
-    "attention.wgsl" + "attention_subgroup.wgsl" + "attention_load.wgsl" + "half.wgsl"
-);
-// Attention of the GPU kernel family: workgroups of 64, tiles in workgroup memory (see
-// `shaders/attention_tiled.wgsl`).
-shader!(trusted ATTENTION_TILED, "attention_tiled.wgsl" + "attention_load.wgsl" + "half.wgsl");
-shader!(NORM, "norm.wgsl" + "half.wgsl");
-shader!(ELEMENTWISE, "elementwise.wgsl");
-shader!(CHANNEL, "channel.wgsl");
-shader!(COPY, "copy.wgsl");
-shader!(ROPE, "rope.wgsl" + "half.wgsl");
-shader!(CAST, "cast.wgsl");
-
-/// Every shader, for validation tests.
-pub const ALL_SHADERS: &[Shader] = &[
-    GEMM,
-    GEMM_SUBGROUP,
-    GEMM_TILED,
-    CONV2D,
-    CONV2D_SUBGROUP,
-    CONV2D_TILED,
-    ATTENTION,
-    ATTENTION_SUBGROUP,
-    ATTENTION_TILED,
-    GEMM_TILED.f16(),
-    CONV2D_TILED.f16(),
-    ATTENTION_TILED.f16(),
-    NORM,
-    ELEMENTWISE,
-    CHANNEL,
-    COPY,
-    ROPE,
-    CAST,
-];
 
 /// Kind of each binding of a kernel's single bind group, in binding order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -173,20 +19,13 @@ pub enum Bind {
     Uniform,
 }
 
-/// Parse and validate a shader's [`Shader::wgsl`] with naga (overrides left pending).
+/// Parse and validate a shader's [`Shader::wgsl`] with naga (overrides left pending), its
+/// failure as [`Error::Shader`].
 pub fn validate_wgsl(shader: &Shader) -> Result<naga::Module> {
-    let source = shader.wgsl();
-    let module = naga::front::wgsl::parse_str(&source).map_err(|e| Error::Shader {
-        shader: shader.name.into(),
-        detail: e.emit_to_string(&source),
-    })?;
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
-        .validate(&module)
-        .map_err(|e| Error::Shader {
-            shader: shader.name.into(),
-            detail: e.emit_to_string(&source),
-        })?;
-    Ok(module)
+    tc3r_shaders::validate_wgsl(shader).map_err(|e| Error::Shader {
+        shader: e.shader,
+        detail: e.detail,
+    })
 }
 
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
@@ -228,7 +67,7 @@ impl PipelineCache {
     ) -> Result<Arc<Kernel>> {
         let key = Key {
             shader: shader.name,
-            f16: shader.f16,
+            f16: shader.is_f16(),
             entry,
             constants: constants.iter().map(|(k, v)| (*k, v.to_bits())).collect(),
         };
@@ -238,7 +77,7 @@ impl PipelineCache {
         let device = &ctx.device;
         let module = {
             let mut mods = self.modules.lock().map_err(lock_err)?;
-            match mods.get(&(shader.name, shader.f16)) {
+            match mods.get(&(shader.name, shader.is_f16())) {
                 Some(m) => m.clone(),
                 None => {
                     validate_wgsl(&shader)?;
@@ -252,7 +91,7 @@ impl PipelineCache {
                             ..wgpu::ShaderRuntimeChecks::checked()
                         };
                         // SAFETY: `trusted` is set only on the GPU family's tiled shaders
-                        // (ALL_SHADERS below), whose every storage index is formed inside a
+                        // (tc3r-shaders' table), whose every storage index is formed inside a
                         // guard against the bound window's extent or clamped into it, and whose
                         // workgroup indices are in range by construction: the "Bounds:" part of
                         // each file's header. The op registry runs them on every edge shape.
@@ -260,7 +99,7 @@ impl PipelineCache {
                     } else {
                         device.create_shader_module(desc)
                     };
-                    mods.insert((shader.name, shader.f16), m.clone());
+                    mods.insert((shader.name, shader.is_f16()), m.clone());
                     m
                 }
             }
@@ -311,7 +150,7 @@ impl PipelineCache {
             });
         }
         let k = Arc::new(Kernel {
-            name: format!("{}{}:{entry}", shader.name, if shader.f16 { " (f16)" } else { "" }),
+            name: format!("{}{}:{entry}", shader.name, if shader.is_f16() { " (f16)" } else { "" }),
             pipeline,
             layout,
             binds: binds.to_vec(),

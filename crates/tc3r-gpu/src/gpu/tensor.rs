@@ -22,8 +22,9 @@ pub struct GpuTensor {
     pub(crate) conv3x3_blocked: bool,
 }
 
-/// Output channels per block of the blocked 3x3 conv weight layout.
-pub(crate) const CONV_BLOCK: usize = 8;
+/// Output channels per block of the blocked 3x3 conv weight layout: the rows of the conv
+/// kernel's register tile.
+pub(crate) const CONV_BLOCK: usize = tc3r_shaders::tiles::tile::TM as usize;
 
 /// Elements a conv2d weight `[O, C, kh, kw]` uploaded with
 /// [`crate::Backend::upload_conv2d_weight`] for `stride` occupies on the wgpu backend: a 3x3

@@ -10,21 +10,20 @@
 
 use super::{is_f16, shape_err, u, uniform, want_act, want_out};
 use crate::gpu::codes::SplitMode;
-use crate::gpu::pipeline::{Bind, Shader, ATTENTION, ATTENTION_SUBGROUP, ATTENTION_TILED};
+use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor, KernelFamily, Precision};
 use crate::{DType, Result};
+use tc3r_shaders::{tiles, Shader, ATTENTION, ATTENTION_SUBGROUP, ATTENTION_TILED};
 
 /// q, k, v, out, uniform, the split-key statistics (the dummy when the keys are not split).
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform, Bind::Rw];
-/// Query rows per workgroup of the CPU family (`BQ` in attention.wgsl: 8 invocations of 16 rows
-/// x 8 keys / 16 columns).
-const BQ: usize = 16;
-/// Query rows per workgroup of the GPU family (`BQ` in attention_tiled.wgsl: 64 invocations of
-/// 4 rows x 4 keys / 16 columns).
-const BQ_TILED: usize = 32;
-/// Output columns per workgroup (`DVC` in the shader); larger dv runs several chunks.
-const DVC: usize = 128;
+/// Query rows per workgroup of the CPU family (8 invocations of 16 rows x 8 keys / 16 columns)
+/// and of the GPU family (64 invocations of 4 rows x 4 keys / 16 columns), and output columns
+/// per workgroup (larger dv runs several chunks): the kernels' own constants.
+const BQ: usize = tiles::attention::BQ as usize;
+const BQ_TILED: usize = tiles::attention_tiled::BQ as usize;
+const DVC: usize = tiles::attention::DVC as usize;
 
 uniform!(
     /// `Params` of `shaders/attention.wgsl`; `slot` is the stats slot a split piece writes.
@@ -115,7 +114,7 @@ impl Attention {
             return Ok(out);
         }
         // Per batch item, query pieces and, when its keys or values exceed a window, key
-        // pieces merged through each row's maximum and sum (see shaders/attention.wgsl SPLIT).
+        // pieces merged through each row's maximum and sum (see SPLIT in attention_io.wgsl).
         let align = be.window_align();
         let (qb, kb, vb, ob, sb) = (
             (h * d * q.dtype.size()) as u64,

@@ -1,10 +1,11 @@
 //! `shaders/channel.wgsl`: channel RMS norm (+ SiLU) and channel mean.
 
 use super::{grid1d, shape_err, u, uniform, want_f32, WG1D};
-use crate::gpu::pipeline::{Bind, CHANNEL};
+use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Result};
+use tc3r_shaders::CHANNEL;
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 /// channel_apply: x, gamma, out, uniform, the sums of squares.

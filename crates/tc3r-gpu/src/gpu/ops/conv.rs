@@ -4,10 +4,11 @@
 //! `shaders/conv2d_tiled.wgsl` instead: the same implicit GEMM through workgroup-memory tiles.
 
 use super::{check_u32, dtype_code, shape_err, tile_workgroup, u, uniform, want_f32};
-use crate::gpu::pipeline::{Bind, CONV2D, CONV2D_SUBGROUP, CONV2D_TILED};
+use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor, KernelFamily, Precision};
 use crate::{DType, Error, Result};
+use tc3r_shaders::{tiles, CONV2D, CONV2D_SUBGROUP, CONV2D_TILED};
 
 /// x, weight, bias, out, uniform, x again (vec4 view), the blocked weight for ROW3.
 const BINDS: &[Bind] = &[
@@ -19,12 +20,13 @@ const BINDS: &[Bind] = &[
     Bind::Ro,
     Bind::Ro,
 ];
-/// Output channels x pixels per invocation (`TM` x `TN` in the shader).
-const TM: usize = 8;
-const TN: usize = 8;
-/// Output channels and pixels per workgroup of the GPU family (`CT_BM`, `CT_BN` in
-/// `shaders/conv2d_tiled.wgsl`).
-const CT_TILE: usize = 64;
+/// Output channels x pixels per invocation (the register tile, `TM` x `TN`).
+const TM: usize = tiles::tile::TM as usize;
+const TN: usize = tiles::tile::TN as usize;
+/// Output channels and pixels per workgroup of the GPU family (`CT_BM` x `CT_BN` of
+/// `conv2d_tiled.wgsl`, square).
+const CT_TILE: usize = tiles::conv2d_tiled::CT_BM as usize;
+const _: () = assert!(tiles::conv2d_tiled::CT_BM == tiles::conv2d_tiled::CT_BN);
 
 uniform!(
     /// `Params` of `shaders/conv2d.wgsl`: `batch` images of `c` input channels (of `cw` in the

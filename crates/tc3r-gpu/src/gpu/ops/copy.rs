@@ -2,10 +2,11 @@
 //! unpatchify, and nearest x2 upsampling.
 
 use super::{check_u32, grid1d, shape_err, u, uniform, vec4x2, want_f32, Vec4x2, WG1D};
-use crate::gpu::pipeline::{Bind, COPY};
+use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Error, Result, TensorLike};
+use tc3r_shaders::COPY;
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Rw, Bind::Uniform];
 const MAX_AXES: usize = 8;

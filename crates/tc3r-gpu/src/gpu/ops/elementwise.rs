@@ -6,10 +6,11 @@ use std::sync::Arc;
 
 use super::{grid1d, is_f16, rows_of, shape_err, u, uniform, want_act, want_f32, want_vec, WG1D};
 use crate::gpu::codes::{BinaryCode, UnaryCode};
-use crate::gpu::pipeline::{Bind, Kernel, ELEMENTWISE};
+use crate::gpu::pipeline::{Bind, Kernel};
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Binary, DType, Result, TensorLike, Unary};
+use tc3r_shaders::ELEMENTWISE;
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 

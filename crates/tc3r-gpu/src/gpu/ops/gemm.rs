@@ -9,19 +9,22 @@ use super::{
     check_u32, dtype_code, grid1d, is_f16, shape_err, tile_workgroup, u, uniform, want_act, want_f32, want_out, WG1D,
 };
 use crate::gpu::codes::ActCode;
-use crate::gpu::pipeline::{Bind, CAST, GEMM, GEMM_SUBGROUP, GEMM_TILED};
+use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor, KernelFamily, Precision};
 use crate::{Act, DType, Result};
+use tc3r_shaders::{tiles, CAST, GEMM, GEMM_SUBGROUP, GEMM_TILED};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
-/// Outputs per invocation (`TM` x `TN` in the shader).
-const TM: usize = 8;
-const TN: usize = 8;
-/// Output tile of one workgroup of `shaders/gemm_tiled.wgsl` (`GT_BM` x `GT_BN`).
-const GT_TILE: usize = 64;
-/// Output tile of its large-tile entry point `gemm_tiled128` (`GL_BM` x `GL_BN`).
-const GL_TILE: usize = 128;
+/// Outputs per invocation of the CPU family (the register tile, `TM` x `TN`).
+const TM: usize = tiles::tile::TM as usize;
+const TN: usize = tiles::tile::TN as usize;
+/// Output tile of one workgroup of `gemm_tiled.wgsl` (`GT_BM` x `GT_BN`, square).
+const GT_TILE: usize = tiles::gemm_tiled::GT_BM as usize;
+/// Output tile of its large-tile entry point `gemm_tiled128` (`GL_BM` x `GL_BN`, square).
+const GL_TILE: usize = tiles::gemm_tiled::GL_BM as usize;
+const _: () = assert!(tiles::gemm_tiled::GT_BM == tiles::gemm_tiled::GT_BN);
+const _: () = assert!(tiles::gemm_tiled::GL_BM == tiles::gemm_tiled::GL_BN);
 /// The large tiles are taken when they make at least this many workgroups: about two per
 /// compute unit of a large GPU (an H100 has 132), so that fewer, larger tiles do not leave
 /// units idle (the DiT's GEMMs at 448 x 448 make 1764 and more).

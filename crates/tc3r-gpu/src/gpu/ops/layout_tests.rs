@@ -12,7 +12,8 @@ use super::gemm::{CastParams, GemmParams};
 use super::norm::NormParams;
 use super::rope::RopeParams;
 use super::{Field, Params};
-use crate::gpu::pipeline::{self, validate_wgsl, Shader, ALL_SHADERS};
+use crate::gpu::pipeline::validate_wgsl;
+use tc3r_shaders::{self as pipeline, Shader, ALL_SHADERS};
 
 /// A field as the WGSL declares it.
 #[derive(Debug, PartialEq, Eq)]
@@ -138,13 +139,7 @@ fn the_reflection_sees_a_swapped_field() {
         pipeline::ROPE.source,
         "rope.wgsl's Params no longer starts n, h"
     );
-    let shader = Shader {
-        name: "rope.wgsl (n, h swapped)",
-        source: Box::leak(swapped.into_boxed_str()),
-        parts: &[],
-        f16: false,
-        trusted: false,
-    };
+    let shader = Shader::new("rope.wgsl (n, h swapped)", Box::leak(swapped.into_boxed_str()), &[]);
     let (wm, _) = reflected(&shader).expect("rope has a uniform");
     let (rm, _) = rust_side::<RopeParams>();
     assert_ne!(rm, wm);

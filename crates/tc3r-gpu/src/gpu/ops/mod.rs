@@ -9,7 +9,7 @@ pub(crate) mod gemm;
 pub(crate) mod norm;
 pub(crate) mod rope;
 
-use super::codes::DtypeCode;
+use super::codes;
 use super::{GpuBackend, GpuTensor};
 use crate::{DType, Error, Result, TensorLike};
 
@@ -173,7 +173,7 @@ pub(crate) fn is_f16(d: DType) -> f64 {
 
 /// The override value of `d` (`W_DTYPE`, `C_DTYPE`, ... in the shaders).
 pub(crate) fn dtype_code(d: DType) -> f64 {
-    DtypeCode::from(d).value()
+    codes::dtype_code(d).value()
 }
 
 pub(crate) fn shape_err<T>(op: &'static str, detail: String) -> Result<T> {

@@ -3,10 +3,11 @@
 
 use super::{grid_rows, is_f16, rows_of, u, uniform, want_act, want_out, want_vec};
 use crate::gpu::codes::NormMode;
-use crate::gpu::pipeline::{Bind, NORM};
+use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{DType, Result};
+use tc3r_shaders::NORM;
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 

@@ -2,10 +2,11 @@
 //! (the output has the input's dtype).
 
 use super::{grid1d, is_f16, shape_err, u, uniform, want_act, want_f32, WG1D};
-use crate::gpu::pipeline::{Bind, ROPE};
+use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::Result;
+use tc3r_shaders::ROPE;
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 

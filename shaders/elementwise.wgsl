@@ -4,7 +4,7 @@
 
 override WG: u32 = 256u;
 // unary: UNARY_GELU (tanh), UNARY_SILU, UNARY_SIGMOID; binary: BINARY_ADD, BINARY_MUL
-// (constants generated from tc3r-gpu's gpu::codes, appended to every shader).
+// (constants of tc3r-shaders' codes, declared by the prelude).
 override OP: u32 = UNARY_GELU;
 // Activation storage of binary's b (in1) and gated_residual's y (in2): f32, or f16 (packed
 // pairs, element 2i in the low half of word i), widened exactly; the output is f32.

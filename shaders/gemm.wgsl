@@ -36,8 +36,7 @@ override VEC4: bool = false;
 override A_F16: bool = false;
 override OUT_F16: bool = false;
 
-const TM: u32 = 8u;
-const TN: u32 = 8u;
+// TM x TN (8 x 8): the register tile of tile.wgsl, declared by the prelude.
 
 struct Params {
     m: u32,
@@ -113,48 +112,6 @@ fn unpack8(w: vec4<u32>) -> Half8 {
     let lo = bitcast<vec4<f32>>(w << vec4<u32>(16u));
     let hi = bitcast<vec4<f32>>(w & vec4<u32>(0xffff0000u));
     return Half8(vec4<f32>(lo.x, hi.x, lo.y, hi.y), vec4<f32>(lo.z, hi.z, lo.w, hi.w));
-}
-
-// acc[j] += dot(av, bj) for four columns, as FMA chains over the four k.
-fn dot4(acc: vec4<f32>, av: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>, b3: vec4<f32>) -> vec4<f32> {
-    var r = fma(vec4<f32>(av.x), vec4<f32>(b0.x, b1.x, b2.x, b3.x), acc);
-    r = fma(vec4<f32>(av.y), vec4<f32>(b0.y, b1.y, b2.y, b3.y), r);
-    r = fma(vec4<f32>(av.z), vec4<f32>(b0.z, b1.z, b2.z, b3.z), r);
-    return fma(vec4<f32>(av.w), vec4<f32>(b0.w, b1.w, b2.w, b3.w), r);
-}
-
-// The tile (tile.wgsl) += the 8 rows `ar` of A times the 8 columns b0..b7 of B^T at one vec4
-// position along K.
-fn tile_dot4(
-    t: Tile,
-    ar: Rows8,
-    b0: vec4<f32>,
-    b1: vec4<f32>,
-    b2: vec4<f32>,
-    b3: vec4<f32>,
-    b4: vec4<f32>,
-    b5: vec4<f32>,
-    b6: vec4<f32>,
-    b7: vec4<f32>,
-) -> Tile {
-    return Tile(
-        dot4(t.c0a, ar.r0, b0, b1, b2, b3),
-        dot4(t.c0b, ar.r0, b4, b5, b6, b7),
-        dot4(t.c1a, ar.r1, b0, b1, b2, b3),
-        dot4(t.c1b, ar.r1, b4, b5, b6, b7),
-        dot4(t.c2a, ar.r2, b0, b1, b2, b3),
-        dot4(t.c2b, ar.r2, b4, b5, b6, b7),
-        dot4(t.c3a, ar.r3, b0, b1, b2, b3),
-        dot4(t.c3b, ar.r3, b4, b5, b6, b7),
-        dot4(t.c4a, ar.r4, b0, b1, b2, b3),
-        dot4(t.c4b, ar.r4, b4, b5, b6, b7),
-        dot4(t.c5a, ar.r5, b0, b1, b2, b3),
-        dot4(t.c5b, ar.r5, b4, b5, b6, b7),
-        dot4(t.c6a, ar.r6, b0, b1, b2, b3),
-        dot4(t.c6b, ar.r6, b4, b5, b6, b7),
-        dot4(t.c7a, ar.r7, b0, b1, b2, b3),
-        dot4(t.c7b, ar.r7, b4, b5, b6, b7),
-    );
 }
 
 fn tanh_safe(x: f32) -> f32 {

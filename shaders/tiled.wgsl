@@ -2,15 +2,13 @@
 // ---- tiled.wgsl: the workgroup tiles the GPU family's GEMM (gemm_tiled.wgsl) and
 // convolution (conv2d_tiled.wgsl) share, appended before either. ----
 // Two tiles of 256 vec4 (8 KiB in f32): [16 k][16] vec4 for the 64 x 64 tiles (at k, rows or
-// columns 4i .. 4i + 3), [8 k][32] for gemm_tiled128. Their element type is f32, or f16 in
-// the f16 variant (pipeline.rs `Shader::f16`, the f16 precision: operands rounded to f16 as
-// they are staged, products accumulated in f32).
+// columns 4i .. 4i + 3), [8 k][32] for gemm_tiled128. Their element type is `stage_vec` /
+// `stage_elem`, which the prelude declares (tc3r-shaders `Shader::prelude`): f32, or f16 in the
+// f16 variant (`Shader::f16`, the f16 precision: operands rounded to f16 as they are staged,
+// products accumulated in f32).
 
-alias tl_vec = vec4<f32>; // tile precision
-alias tl_elem = f32; // tile precision
-
-var<workgroup> tl_a: array<tl_vec, 256>;
-var<workgroup> tl_b: array<tl_vec, 256>;
+var<workgroup> tl_a: array<stage_vec, 256>;
+var<workgroup> tl_b: array<stage_vec, 256>;
 
 // Four output rows (4 ly .. 4 ly + 3) at four columns (4 lx .. 4 lx + 3).
 struct Acc4 {

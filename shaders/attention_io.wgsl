@@ -1,16 +1,49 @@
 
-// ---- attention_load.wgsl: how the attention kernels read q, k and v and store the output
-// (appended to both families' files, which bind q, k, v as array<vec4<u32>> and the output
-// as array<u32>). ----
+// ---- attention_io.wgsl: what both attention kernels (attention.wgsl, the CPU family's, and
+// attention_tiled.wgsl, the GPU family's) bind, take and read, appended to each: the
+// bindings, the Params uniform, the overrides, and how q, k, v are read and the output
+// stored. ----
+// q [B, Nq, H, d], k [B, Nk, H, d], v [B, Nk, H, dv] -> out [B, Nq, H, dv]; workgroup_id.z
+// walks the output columns in chunks of DVC (declared by the prelude, tc3r-shaders
+// `tiles::attention`).
 // Each of q, k, v is f32 (one element per word) or an activation stored as f16 (Q_F16, K_F16,
 // V_F16: packed pairs, element 2i in the low half of word i), widened exactly to f32 here, so
 // every later step computes in f32 whatever the storage. The output is f32, or f16 (OUT_F16,
 // dv even: stored in pairs, rounded by half.wgsl's pack_f16x2).
 
+override D4: bool = false; // d % 4 == 0
+override V4: bool = false; // dv % 4 == 0
+// Split keys (keys or values beyond one binding window): SPLIT_NONE all keys at once;
+// SPLIT_FIRST the first key piece, which also stores each row's maximum and sum in `stats`;
+// SPLIT_LATER a later piece, merged with the earlier ones (out holds their normalized result,
+// stats their maxima and sums) through the log-sum-exp rescaling. `stats` holds two slots per
+// (row, head), (m, l, m', l'): a piece reads one and writes the other (p.slot), so no
+// workgroup reads what another rewrites.
+override SPLIT: u32 = SPLIT_NONE;
+// Activation storage of q, k, v and the output (see above).
 override Q_F16: bool = false;
 override K_F16: bool = false;
 override V_F16: bool = false;
 override OUT_F16: bool = false;
+
+struct Params {
+    nq: u32,
+    nk: u32,
+    h: u32,
+    d: u32,
+    dv: u32,
+    scale: f32,
+    // SPLIT: the stats slot this piece writes (the other one is read).
+    slot: u32,
+    _p1: u32,
+}
+
+@group(0) @binding(0) var<storage, read> q: array<vec4<u32>>; // f32 or packed f16
+@group(0) @binding(1) var<storage, read> k: array<vec4<u32>>; // f32 or packed f16
+@group(0) @binding(2) var<storage, read> v: array<vec4<u32>>; // f32 or packed f16
+@group(0) @binding(3) var<storage, read_write> out: array<u32>; // f32 bits or packed f16
+@group(0) @binding(4) var<uniform> p: Params;
+@group(0) @binding(5) var<storage, read_write> stats: array<vec4<f32>>;
 
 // Elements 4j .. 4j + 3 from the packed f16 word vector that holds them (index j / 2).
 fn unpack_h4(w: vec4<u32>, j: u32) -> vec4<f32> {

@@ -16,9 +16,9 @@
 // indices are below 256 by construction (kk < 16, lid < 16, e / 16 < 64, e % 64 < 64), and
 // `store` masks rows and columns past the edge.
 
-const GT_BM: u32 = 64u;
-const GT_BN: u32 = 64u;
-const GT_BK: u32 = 16u;
+// GT_BM x GT_BN outputs, GT_BK per step (tc3r-shaders `tiles::gemm_tiled`, declared by the
+// prelude): 16 x 16 invocations of 4 x 4 outputs over [16][16] tiles (tl_fma16).
+const_assert GT_BM == 16u * 4u && GT_BN == 16u * 4u && GT_BK == 16u;
 
 // The tiles are tiled.wgsl's tl_a (A) and tl_b (op(B)).
 
@@ -56,7 +56,7 @@ fn gemm_tiled(
             // A: 16 invocations read 16 consecutive k of one row.
             let ar = e / GT_BK;
             let ak = e % GT_BK;
-            tl_a[ak * 16u + ar / 4u][ar % 4u] = tl_elem(gt_load_a(m_base + ar, k0 + ak));
+            tl_a[ak * 16u + ar / 4u][ar % 4u] = stage_elem(gt_load_a(m_base + ar, k0 + ak));
             // op(B): along K for a transposed B ([N, K]), along N for a plain one ([K, N]).
             var bc = e % GT_BN;
             var bk = e / GT_BN;
@@ -64,7 +64,7 @@ fn gemm_tiled(
                 bc = e / GT_BK;
                 bk = e % GT_BK;
             }
-            tl_b[bk * 16u + bc / 4u][bc % 4u] = tl_elem(gt_load_b(n_base + bc, k0 + bk));
+            tl_b[bk * 16u + bc / 4u][bc % 4u] = stage_elem(gt_load_b(n_base + bc, k0 + bk));
         }
         workgroupBarrier();
         acc = tl_fma16(acc, lid.y, lid.x);
@@ -90,9 +90,8 @@ fn gemm_tiled(
 // Bounds: as gemm_tiled: global indices only inside gt_load_a / gt_load_b's guards; workgroup
 // indices below 256 (kk < 8, ar / 4 < 32, lid < 16: kk * 32 + 16 + lid < 256); `store` masks.
 
-const GL_BM: u32 = 128u;
-const GL_BN: u32 = 128u;
-const GL_BK: u32 = 8u;
+// 16 x 16 invocations of 8 x 8 outputs; the [8][32] tiles fill tiled.wgsl's 256 vec4.
+const_assert GL_BM == 16u * 8u && GL_BN == 16u * 8u && GL_BK * GL_BM / 4u == 256u;
 
 @compute @workgroup_size(16, 16, 1)
 fn gemm_tiled128(
@@ -116,7 +115,7 @@ fn gemm_tiled128(
             // A: 8 invocations read 8 consecutive k of one row.
             let ar = e / GL_BK;
             let ak = e % GL_BK;
-            tl_a[ak * 32u + ar / 4u][ar % 4u] = tl_elem(gt_load_a(m_base + ar, k0 + ak));
+            tl_a[ak * 32u + ar / 4u][ar % 4u] = stage_elem(gt_load_a(m_base + ar, k0 + ak));
             // op(B): along K for a transposed B ([N, K]), along N for a plain one ([K, N]).
             var bc = e % GL_BN;
             var bk = e / GL_BN;
@@ -124,7 +123,7 @@ fn gemm_tiled128(
                 bc = e / GL_BK;
                 bk = e % GL_BK;
             }
-            tl_b[bk * 32u + bc / 4u][bc % 4u] = tl_elem(gt_load_b(n_base + bc, k0 + bk));
+            tl_b[bk * 32u + bc / 4u][bc % 4u] = stage_elem(gt_load_b(n_base + bc, k0 + bk));
         }
         workgroupBarrier();
         for (var kk = 0u; kk < GL_BK; kk++) {

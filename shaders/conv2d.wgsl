@@ -39,8 +39,7 @@ override WP_DTYPE: u32 = DTYPE_F32;
 // window, accumulated slab after slab; the bias comes with the last).
 override ACC: bool = false;
 
-const TM: u32 = 8u;
-const TN: u32 = 8u;
+// TM x TN (8 x 8): the register tile of tile.wgsl, declared by the prelude.
 
 struct Params {
     batch: u32,

@@ -29,72 +29,34 @@
 // in range, so within its packed buffer. Workgroup indices are below the
 // array lengths by construction (tr, tc < 8, row < 32, key < 32, column / 4 < 32).
 //
-// Split keys (SPLIT, as attention.wgsl): the piece's row maxima and sums are merged with the
+// Split keys (SPLIT, attention_io.wgsl): the piece's row maxima and sums are merged with the
 // earlier pieces' through `stats` (two slots per (row, head), one read and the other written,
 // p.slot), by the same log-sum-exp rescaling as attention.wgsl's merge_rows.
 
-override D4: bool = false; // d % 4 == 0
-override V4: bool = false; // dv % 4 == 0
-override SPLIT: u32 = SPLIT_NONE;
-
-const BQ: u32 = 32u;
-const BK: u32 = 32u;
-const BD: u32 = 16u;
-const VK: u32 = 8u;
-const DVC: u32 = 128u;
+// The bindings, Params, overrides (D4, V4, SPLIT, the f16 flags) and loaders are
+// attention_io.wgsl's, shared with attention.wgsl. BQ, BK, BD, VK (tc3r-shaders
+// `tiles::attention_tiled`) and DVC are declared by the prelude; the layout fixes them:
+// 8 row groups of 4 rows, 8 column groups of 4 keys and 4 x 4 columns, 16-deep q/k tiles.
+const_assert BQ == 8u * 4u && BK == 8u * 4u && DVC == 8u * 4u * 4u && BD == 16u && VK == 8u;
 // Below any score: the running maximum's start (finite, so exp(m_old - m) is 0, never NaN).
 const LOW: f32 = -3.0e38;
 
-struct Params {
-    nq: u32,
-    nk: u32,
-    h: u32,
-    d: u32,
-    dv: u32,
-    scale: f32,
-    // SPLIT: the stats slot this piece writes (the other one is read).
-    slot: u32,
-    _p1: u32,
-}
-
-@group(0) @binding(0) var<storage, read> q: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
-@group(0) @binding(1) var<storage, read> k: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
-@group(0) @binding(2) var<storage, read> v: array<vec4<u32>>; // f32 or packed f16 (attention_load.wgsl)
-@group(0) @binding(3) var<storage, read_write> out: array<u32>; // f32 bits or packed f16 (attention_load.wgsl)
-@group(0) @binding(4) var<uniform> p: Params;
-@group(0) @binding(5) var<storage, read_write> stats: array<vec4<f32>>;
-
-// The q, k and v tiles' element type: f32, or f16 in the f16 variant (pipeline.rs
-// `Shader::f16`: operands rounded to f16 as they are staged; scores, softmax, P and the
-// accumulation stay f32).
-alias at_vec = vec4<f32>; // tile precision
-alias at_elem = f32; // tile precision
+// The q, k and v tiles hold `stage_vec`, declared by the prelude (tc3r-shaders
+// `Shader::prelude`): f32, or f16 in the f16 variant (`Shader::f16`: operands rounded to f16 as
+// they are staged; scores, softmax, P and the accumulation stay f32).
 
 // [BD][BQ / 4]: at depth c, query rows 4i .. 4i + 3 of the q tile.
-var<workgroup> at_qs: array<at_vec, 128>;
+var<workgroup> at_qs: array<stage_vec, BD * BQ / 4u>;
 // [BD][BK / 4]: at depth c, keys 4j .. 4j + 3 of the k tile.
-var<workgroup> at_ks: array<at_vec, 128>;
+var<workgroup> at_ks: array<stage_vec, BD * BK / 4u>;
 // [BK][BQ / 4]: the scores, then the probabilities, of key kk for rows 4i .. 4i + 3.
-var<workgroup> at_ps: array<vec4<f32>, 256>;
+var<workgroup> at_ps: array<vec4<f32>, BK * BQ / 4u>;
 // [VK][DVC / 4]: columns 4c .. 4c + 3 of v row kk of the step.
-var<workgroup> at_vs: array<at_vec, 256>;
+var<workgroup> at_vs: array<stage_vec, VK * DVC / 4u>;
 // Per query row: alpha during the walk; at the end this piece's output factor (fo), and the
 // earlier pieces' (fp) when the keys are split.
-var<workgroup> at_fo: array<f32, 32>;
-var<workgroup> at_fp: array<f32, 32>;
-
-// Element `i` of a vec4-bound tensor.
-fn at_scalar_q(i: u32) -> f32 {
-    return q1(i);
-}
-
-fn at_scalar_k(i: u32) -> f32 {
-    return k1(i);
-}
-
-fn at_scalar_v(i: u32) -> f32 {
-    return v1(i);
-}
+var<workgroup> at_fo: array<f32, BQ>;
+var<workgroup> at_fp: array<f32, BQ>;
 
 // q (or k) elements c .. c + 3 of the row starting at element `base`, zero past d; when D4,
 // c is a multiple of 4 and the row a whole number of vec4s.
@@ -113,9 +75,9 @@ fn at_row4(is_q: bool, base: u32, c: u32) -> vec4<f32> {
     for (var j = 0u; j < 4u; j++) {
         if (c + j < d) {
             if (is_q) {
-                r[j] = at_scalar_q(base + c + j);
+                r[j] = q1(base + c + j);
             } else {
-                r[j] = at_scalar_k(base + c + j);
+                r[j] = k1(base + c + j);
             }
         }
     }
@@ -203,8 +165,8 @@ fn attention_tiled(@builtin(local_invocation_index) tid: u32, @builtin(workgroup
                     kv = at_row4(false, ((bi * nk + k0 + row) * H + hi) * d, c);
                 }
                 for (var j = 0u; j < 4u; j++) {
-                    at_qs[(c4 * 4u + j) * 8u + row / 4u][row % 4u] = at_elem(qv[j]);
-                    at_ks[(c4 * 4u + j) * 8u + row / 4u][row % 4u] = at_elem(kv[j]);
+                    at_qs[(c4 * 4u + j) * 8u + row / 4u][row % 4u] = stage_elem(qv[j]);
+                    at_ks[(c4 * 4u + j) * 8u + row / 4u][row % 4u] = stage_elem(kv[j]);
                 }
             }
             workgroupBarrier();
@@ -270,12 +232,12 @@ fn attention_tiled(@builtin(local_invocation_index) tid: u32, @builtin(workgroup
                     } else {
                         for (var j = 0u; j < 4u; j++) {
                             if (c + j < dv) {
-                                vv[j] = at_scalar_v(base + c + j);
+                                vv[j] = v1(base + c + j);
                             }
                         }
                     }
                 }
-                at_vs[e] = at_vec(vv);
+                at_vs[e] = stage_vec(vv);
             }
             workgroupBarrier();
             for (var kk = 0u; kk < VK; kk++) {

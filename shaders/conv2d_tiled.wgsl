@@ -19,9 +19,9 @@
 // workgroup indices are below 256 by construction (k < 16, lid < 16, e / 16 < 64, e % 64 < 64);
 // ct_store masks channels and pixels past the edge.
 
-const CT_BM: u32 = 64u;
-const CT_BN: u32 = 64u;
-const CT_BK: u32 = 16u;
+// CT_BM channels x CT_BN pixels, CT_BK per step (tc3r-shaders `tiles::conv2d_tiled`, declared
+// by the prelude): 16 x 16 invocations of 4 x 4 outputs over [16][16] tiles (tl_fma16).
+const_assert CT_BM == 16u * 4u && CT_BN == 16u * 4u && CT_BK == 16u;
 
 // The tiles are tiled.wgsl's tl_a (weights) and tl_b (inputs).
 
@@ -104,11 +104,11 @@ fn conv2d_tiled(
             // Weights: 16 invocations read 16 consecutive k of one channel's row.
             let ar = e / CT_BK;
             let ak = e % CT_BK;
-            tl_a[ak * 16u + ar / 4u][ar % 4u] = tl_elem(ct_load_w(m_base + ar, k0 + ak));
+            tl_a[ak * 16u + ar / 4u][ar % 4u] = stage_elem(ct_load_w(m_base + ar, k0 + ak));
             // Inputs: 64 invocations read 64 consecutive pixels at one k.
             let bc = e % CT_BN;
             let bk = e / CT_BN;
-            tl_b[bk * 16u + bc / 4u][bc % 4u] = tl_elem(ct_load_x(n_base + bc, k0 + bk));
+            tl_b[bk * 16u + bc / 4u][bc % 4u] = stage_elem(ct_load_x(n_base + bc, k0 + bk));
         }
         workgroupBarrier();
         acc = tl_fma16(acc, lid.y, lid.x);

@@ -1,8 +1,6 @@
 // Generic strided copy of up to 8 axes (32-bit elements): for every index (i_0, .., i_{n-1})
 // of the copy shape, dst[out_off + sum i_a * out_stride_a] = src[in_off + sum i_a * in_stride_a].
 // Permute, slice, concat, patchify and unpatchify are all this.
-// upsample2: nearest x2 upsampling, one invocation per input value writing its 2 x 2 block
-// (the generic copy's per-element axis loop made it the VAE decoder's slowest memory op).
 
 override WG: u32 = 256u;
 
@@ -39,23 +37,4 @@ fn strided_copy(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
         di += ia * p.out_stride[v][c];
     }
     dst[di] = src[si];
-}
-
-// x [R, W] -> out [2R, 2W] with out[2r + dy, 2c + dx] = x[r, c]: R = B * C * H rows of an
-// NCHW tensor. p.numel = R * W input values, p.shape[0].x = W.
-@compute @workgroup_size(WG)
-fn upsample2(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let idx = gid.x + gid.y * nwg.x * WG;
-    if (idx >= p.numel) {
-        return;
-    }
-    let w = p.shape[0].x;
-    let c = idx % w;
-    let r = idx / w;
-    let v = src[idx];
-    let o = 4u * r * w + 2u * c;
-    dst[o] = v;
-    dst[o + 1u] = v;
-    dst[o + 2u * w] = v;
-    dst[o + 2u * w + 1u] = v;
 }

@@ -1,6 +1,6 @@
-// Elementwise kernels: unary activations, binary ops, row-broadcast modulate / gated residual,
-// and the sinusoidal timestep embedding. One thread per output element; the grid spills into
-// y past 65535 workgroups: index = gid.x + gid.y * num_workgroups.x * WG.
+// Elementwise kernels: unary activations, binary ops, row-broadcast modulate / gated residual.
+// One thread per output element; the grid spills into y past 65535 workgroups:
+// index = gid.x + gid.y * num_workgroups.x * WG.
 
 override WG: u32 = 256u;
 // unary: UNARY_GELU (tanh), UNARY_SILU, UNARY_SIGMOID; binary: BINARY_ADD, BINARY_MUL
@@ -12,14 +12,10 @@ override IN1_F16: bool = false;
 override IN2_F16: bool = false;
 
 struct Params {
-    n: u32,      // output elements
-    d: u32,      // broadcast row length (modulate, gated_residual) / half dim (timestep)
+    n: u32, // output elements
+    d: u32, // broadcast row length (modulate, gated_residual)
     _p0: u32,
     _p1: u32,
-    t: f32,      // timestep
-    _p2: u32,
-    _p3: u32,
-    _p4: u32,
 }
 
 @group(0) @binding(0) var<storage, read> in0: array<f32>;
@@ -108,17 +104,4 @@ fn gated_residual(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
         return;
     }
     out[i] = in0[i] + ld1(i % p.d) * ld2(i);
-}
-
-// out[i] = cos(t f_i), out[i + half] = sin(t f_i), f_i = 10000^(-i / half).
-@compute @workgroup_size(WG)
-fn timestep_embedding(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = index(gid, nwg);
-    if (i >= p.d) {
-        return;
-    }
-    let f = exp(-log(10000.0) * f32(i) / f32(p.d));
-    let a = p.t * f;
-    out[i] = cos(a);
-    out[i + p.d] = sin(a);
 }

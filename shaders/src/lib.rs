@@ -202,8 +202,10 @@ pub const ATTENTION_TILED: Shader = shader!("attention_tiled.wgsl" + "attention_
     .trusted();
 pub const NORM: Shader = shader!("norm.wgsl" + "half.wgsl");
 pub const ELEMENTWISE: Shader = shader!("elementwise.wgsl");
+pub const EMBEDDING: Shader = shader!("embedding.wgsl");
 pub const CHANNEL: Shader = shader!("channel.wgsl");
 pub const COPY: Shader = shader!("copy.wgsl");
+pub const UPSAMPLE: Shader = shader!("upsample.wgsl");
 pub const ROPE: Shader = shader!("rope.wgsl" + "half.wgsl");
 pub const CAST: Shader = shader!("cast.wgsl");
 
@@ -223,8 +225,10 @@ pub const ALL_SHADERS: &[Shader] = &[
     ATTENTION_TILED.f16(),
     NORM,
     ELEMENTWISE,
+    EMBEDDING,
     CHANNEL,
     COPY,
+    UPSAMPLE,
     ROPE,
     CAST,
 ];

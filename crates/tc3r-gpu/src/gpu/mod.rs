@@ -1,4 +1,5 @@
-//! wgpu backend: every op of [`crate::Backend`] as a WGSL compute kernel (`tc3r-shaders`).
+//! wgpu backend: every op of [`crate::Backend`] as WGSL compute kernels (`tc3r-shaders`), one
+//! module of [`ops`] per op family; the trait impl here only delegates to them.
 //!
 //! Ops are recorded into one pending command encoder and submitted by [`Backend::flush`] or a
 //! download. Tensor buffers come from a size-class pool and return to it when the last
@@ -577,41 +578,7 @@ impl Backend for GpuBackend {
     }
 
     fn upload_conv2d_weight(&self, shape: &[usize], dtype: DType, bytes: &[u8], stride: usize) -> Result<GpuTensor> {
-        const OP: &str = "upload_conv2d_weight";
-        let &[o, c, 3, 3] = shape else {
-            return self.upload_bytes(OP, shape, dtype, bytes);
-        };
-        if stride != 1 {
-            return self.upload_bytes(OP, shape, dtype, bytes);
-        }
-        crate::backend::check_storable(OP, dtype)?;
-        let es = dtype.size();
-        let want = o * c * 9 * es;
-        if bytes.len() != want {
-            return Err(Error::Invalid {
-                op: OP,
-                detail: format!(
-                    "{} bytes given for shape {shape:?} of {dtype:?} ({want} bytes expected)",
-                    bytes.len()
-                ),
-            });
-        }
-        let n = conv2d_weight_numel(shape, 1);
-        let mut packed = vec![0u8; n * es];
-        for oi in 0..o {
-            let (ob, r) = (oi / tensor::CONV_BLOCK, oi % tensor::CONV_BLOCK);
-            for ci in 0..c {
-                for k in 0..9 {
-                    let src = ((oi * c + ci) * 9 + k) * es;
-                    let dst = (((ob * c + ci) * 9 + k) * tensor::CONV_BLOCK + r) * es;
-                    packed[dst..dst + es].copy_from_slice(&bytes[src..src + es]);
-                }
-            }
-        }
-        let mut t = self.upload_bytes(OP, &[n], dtype, &packed)?;
-        t.shape = shape.to_vec();
-        t.conv3x3_blocked = true;
-        Ok(t)
+        ops::conv2d::upload_weight(self, shape, dtype, bytes, stride)
     }
 
     fn download_raw(&self, t: &GpuTensor) -> Result<Vec<u8>> {
@@ -628,21 +595,11 @@ impl Backend for GpuBackend {
 
     fn download(&self, t: &GpuTensor) -> Result<Vec<f32>> {
         let bytes = self.download_bytes(t)?;
+        let stored = crate::backend::widen("download", t.dtype, &bytes[..t.stored_numel() * t.dtype.size()])?;
         if t.conv3x3_blocked {
-            let stored = crate::backend::widen("download", t.dtype, &bytes[..t.stored_numel() * t.dtype.size()])?;
-            let (o, c) = (t.shape[0], t.shape[1]);
-            let mut out = vec![0f32; t.numel()];
-            for oi in 0..o {
-                let (ob, r) = (oi / tensor::CONV_BLOCK, oi % tensor::CONV_BLOCK);
-                for ci in 0..c {
-                    for k in 0..9 {
-                        out[(oi * c + ci) * 9 + k] = stored[((ob * c + ci) * 9 + k) * tensor::CONV_BLOCK + r];
-                    }
-                }
-            }
-            return Ok(out);
+            return Ok(ops::conv2d::unblock_weight(&t.shape, &stored));
         }
-        crate::backend::widen("download", t.dtype, &bytes[..t.numel() * t.dtype.size()])
+        Ok(stored)
     }
 
     fn flush(&self) -> Result<()> {
@@ -676,11 +633,11 @@ impl Backend for GpuBackend {
         act: Act,
         out: DType,
     ) -> Result<GpuTensor> {
-        ops::gemm::Linear::run(self, x, w, b, act, out)
+        ops::gemm::linear(self, x, w, b, act, out)
     }
 
     fn lora_merge(&self, w: &GpuTensor, bm: &GpuTensor, am: &GpuTensor, scale: f32) -> Result<GpuTensor> {
-        ops::gemm::LoraMerge::run(self, w, bm, am, scale)
+        ops::gemm::lora_merge(self, w, bm, am, scale)
     }
 
     fn layer_norm_as(
@@ -691,11 +648,11 @@ impl Backend for GpuBackend {
         eps: f32,
         out: DType,
     ) -> Result<GpuTensor> {
-        ops::norm::Norm::layer_norm(self, x, weight, bias, eps, out)
+        ops::norm::layer_norm(self, x, weight, bias, eps, out)
     }
 
     fn rms_norm(&self, x: &GpuTensor, weight: &GpuTensor, eps: f32) -> Result<GpuTensor> {
-        ops::norm::Norm::rms_norm(self, x, weight, eps)
+        ops::norm::rms_norm(self, x, weight, eps)
     }
 
     fn layer_norm_modulate_as(
@@ -706,43 +663,43 @@ impl Backend for GpuBackend {
         eps: f32,
         out: DType,
     ) -> Result<GpuTensor> {
-        ops::norm::Norm::layer_norm_modulate(self, x, shift, scale, eps, out)
+        ops::norm::layer_norm_modulate(self, x, shift, scale, eps, out)
     }
 
     fn modulate(&self, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor) -> Result<GpuTensor> {
-        ops::elementwise::Elementwise::modulate(self, x, shift, scale)
+        ops::elementwise::modulate(self, x, shift, scale)
     }
 
     fn gated_residual(&self, x: &GpuTensor, gate: &GpuTensor, y: &GpuTensor) -> Result<GpuTensor> {
-        ops::elementwise::Elementwise::gated_residual(self, x, gate, y)
+        ops::elementwise::gated_residual(self, x, gate, y)
     }
 
     fn unary(&self, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
-        ops::elementwise::Elementwise::unary(self, x, op)
+        ops::elementwise::unary(self, x, op)
     }
 
     fn binary(&self, a: &GpuTensor, b: &GpuTensor, op: Binary) -> Result<GpuTensor> {
-        ops::elementwise::Elementwise::binary(self, a, b, op)
+        ops::elementwise::binary(self, a, b, op)
     }
 
     fn channel_mean(&self, x: &GpuTensor) -> Result<GpuTensor> {
-        ops::channel::Channel::mean(self, x)
+        ops::channel::channel_mean(self, x)
     }
 
     fn rope3d(&self, x: &GpuTensor, pos: &GpuTensor, theta: f32) -> Result<GpuTensor> {
-        ops::rope::Rope3d::run(self, x, pos, theta)
+        ops::rope::rope3d(self, x, pos, theta)
     }
 
     fn attention_as(&self, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32, out: DType) -> Result<GpuTensor> {
-        ops::attention::Attention::run(self, q, k, v, scale, out)
+        ops::attention::attention(self, q, k, v, scale, out)
     }
 
     fn patchify(&self, x: &GpuTensor, frames: usize, h: usize, w: usize) -> Result<GpuTensor> {
-        ops::copy::StridedCopy::patchify(self, x, frames, h, w)
+        ops::patch::patchify(self, x, frames, h, w)
     }
 
     fn unpatchify(&self, x: &GpuTensor, frames: usize, hp: usize, wp: usize) -> Result<GpuTensor> {
-        ops::copy::StridedCopy::unpatchify(self, x, frames, hp, wp)
+        ops::patch::unpatchify(self, x, frames, hp, wp)
     }
 
     fn conv2d(
@@ -753,31 +710,31 @@ impl Backend for GpuBackend {
         stride: usize,
         pad: [usize; 4],
     ) -> Result<GpuTensor> {
-        ops::conv::Conv2d::run(self, x, w, b, stride, pad)
+        ops::conv2d::conv2d(self, x, w, b, stride, pad)
     }
 
     fn channel_rms_norm(&self, x: &GpuTensor, gamma: &GpuTensor, silu: bool) -> Result<GpuTensor> {
-        ops::channel::Channel::rms_norm(self, x, gamma, silu)
+        ops::channel::channel_rms_norm(self, x, gamma, silu)
     }
 
     fn upsample_nearest2(&self, x: &GpuTensor) -> Result<GpuTensor> {
-        ops::copy::StridedCopy::upsample_nearest2(self, x)
+        ops::upsample::upsample_nearest2(self, x)
     }
 
     fn permute(&self, x: &GpuTensor, perm: &[usize]) -> Result<GpuTensor> {
-        ops::copy::StridedCopy::permute(self, x, perm)
+        ops::copy::permute(self, x, perm)
     }
 
     fn slice(&self, x: &GpuTensor, axis: usize, start: usize, end: usize) -> Result<GpuTensor> {
-        ops::copy::StridedCopy::slice(self, x, axis, start, end)
+        ops::copy::slice(self, x, axis, start, end)
     }
 
     fn concat(&self, parts: &[&GpuTensor], axis: usize) -> Result<GpuTensor> {
-        ops::copy::StridedCopy::concat(self, parts, axis)
+        ops::copy::concat(self, parts, axis)
     }
 
     fn timestep_embedding(&self, t: f32, dim: usize) -> Result<GpuTensor> {
-        ops::elementwise::Elementwise::timestep_embedding(self, t, dim)
+        ops::embedding::timestep_embedding(self, t, dim)
     }
 }
 

@@ -1,5 +1,5 @@
-//! `shaders/copy.wgsl`: the generic strided copy behind permute, slice, concat, patchify and
-//! unpatchify, and nearest x2 upsampling.
+//! `copy.wgsl`: the generic strided copy, and the layout ops that are one: permute, slice and
+//! concat (patchify and unpatchify, `super::patch`, are permuted copies too).
 
 use super::{check_u32, grid1d, shape_err, u, uniform, vec4x2, want_f32, Vec4x2, WG1D};
 use crate::gpu::pipeline::Bind;
@@ -11,7 +11,8 @@ use tc3r_shaders::COPY;
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Rw, Bind::Uniform];
 const MAX_AXES: usize = 8;
 
-fn contiguous_strides(shape: &[usize]) -> Vec<usize> {
+/// Row-major strides of `shape`.
+pub(crate) fn contiguous_strides(shape: &[usize]) -> Vec<usize> {
     let mut s = vec![1; shape.len()];
     for i in (0..shape.len().saturating_sub(1)).rev() {
         s[i] = s[i + 1] * shape[i + 1];
@@ -20,7 +21,7 @@ fn contiguous_strides(shape: &[usize]) -> Vec<usize> {
 }
 
 uniform!(
-    /// `Params` of `shaders/copy.wgsl`: up to 8 axes of shape and strides.
+    /// `Params` of `copy.wgsl`: up to 8 axes of shape and strides.
     CopyParams {
         numel: u32,
         ndim: u32,
@@ -32,7 +33,8 @@ uniform!(
     }
 );
 
-/// Op struct of the copy shader.
+/// One strided copy of `copy.wgsl`: `shape` elements from `src` at `in_off` with `in_stride`
+/// to `dst` at `out_off` with `out_stride`.
 pub(crate) struct StridedCopy<'a> {
     pub shape: &'a [usize],
     pub in_stride: &'a [usize],
@@ -92,7 +94,7 @@ impl StridedCopy<'_> {
 
     /// Copy `x` viewed with `in_shape` (same element count) permuted by `perm` into a new tensor
     /// of shape `out_shape`.
-    fn permuted(
+    pub(crate) fn permuted(
         be: &GpuBackend,
         op: &'static str,
         x: &GpuTensor,
@@ -115,259 +117,176 @@ impl StridedCopy<'_> {
         .record(be, op, x, &out)?;
         Ok(out)
     }
+}
 
-    pub(crate) fn permute(be: &GpuBackend, x: &GpuTensor, perm: &[usize]) -> Result<GpuTensor> {
-        const OP: &str = "permute";
-        want_f32(OP, "x", x)?;
-        let n = x.shape.len();
-        let mut seen = vec![false; n];
-        let ok = perm.len() == n && n <= 6 && perm.iter().all(|&p| p < n && !std::mem::replace(&mut seen[p], true));
-        if !ok {
-            return shape_err(
-                OP,
-                format!(
-                    "perm {perm:?} is not a permutation of the {n} axes of x {:?} (at most 6)",
-                    x.shape
-                ),
-            );
-        }
-        let out_shape: Vec<usize> = perm.iter().map(|&p| x.shape[p]).collect();
-        Self::permuted(be, OP, x, &x.shape, &contiguous_strides(&x.shape), perm, &out_shape)
+pub(crate) fn permute(be: &GpuBackend, x: &GpuTensor, perm: &[usize]) -> Result<GpuTensor> {
+    const OP: &str = "permute";
+    want_f32(OP, "x", x)?;
+    let n = x.shape.len();
+    let mut seen = vec![false; n];
+    let ok = perm.len() == n && n <= 6 && perm.iter().all(|&p| p < n && !std::mem::replace(&mut seen[p], true));
+    if !ok {
+        return shape_err(
+            OP,
+            format!(
+                "perm {perm:?} is not a permutation of the {n} axes of x {:?} (at most 6)",
+                x.shape
+            ),
+        );
     }
+    let out_shape: Vec<usize> = perm.iter().map(|&p| x.shape[p]).collect();
+    StridedCopy::permuted(be, OP, x, &x.shape, &contiguous_strides(&x.shape), perm, &out_shape)
+}
 
-    pub(crate) fn slice(be: &GpuBackend, x: &GpuTensor, axis: usize, start: usize, end: usize) -> Result<GpuTensor> {
-        const OP: &str = "slice";
-        if axis >= x.shape.len() || start > end || end > x.shape[axis] {
+pub(crate) fn slice(be: &GpuBackend, x: &GpuTensor, axis: usize, start: usize, end: usize) -> Result<GpuTensor> {
+    const OP: &str = "slice";
+    if axis >= x.shape.len() || start > end || end > x.shape[axis] {
+        return shape_err(
+            OP,
+            format!("range {start}..{end} on axis {axis} does not fit x {:?}", x.shape),
+        );
+    }
+    if x.dtype == DType::F16 {
+        return slice_f16(be, x, axis, start, end);
+    }
+    want_f32(OP, "x", x)?;
+    let mut shape = x.shape.clone();
+    shape[axis] = end - start;
+    let in_stride = contiguous_strides(&x.shape);
+    let out = be.alloc(OP, &shape, DType::F32)?;
+    let out_stride = contiguous_strides(&shape);
+    StridedCopy {
+        shape: &shape,
+        in_stride: &in_stride,
+        in_off: start * in_stride[axis],
+        out_stride: &out_stride,
+        out_off: 0,
+    }
+    .record(be, OP, x, &out)?;
+    Ok(out)
+}
+
+/// An f16 activation sliced as words: viewed as 32-bit elements (pairs along the last
+/// axis), which needs an even last axis and, when slicing along it, an even start and end.
+fn slice_f16(be: &GpuBackend, x: &GpuTensor, axis: usize, start: usize, end: usize) -> Result<GpuTensor> {
+    const OP: &str = "slice";
+    check_u32(OP, x)?;
+    let last = x.shape.len() - 1;
+    if !crate::backend::f16_slice_ok(&x.shape, axis, start, end) {
+        return shape_err(
+            OP,
+            format!(
+                "an f16 tensor {:?} is sliced in pairs: its last axis, and a range {start}..{end} on it, must be even",
+                x.shape
+            ),
+        );
+    }
+    let (ws, we) = if axis == last {
+        (start / 2, end / 2)
+    } else {
+        (start, end)
+    };
+    let out = slice(be, &word_view(x), axis, ws, we)?;
+    let mut shape = x.shape.clone();
+    shape[axis] = end - start;
+    Ok(GpuTensor {
+        buffer: out.buffer,
+        shape,
+        dtype: DType::F16,
+        conv3x3_blocked: false,
+    })
+}
+
+/// f16 activations concatenated as words (see [`slice_f16`]): every part f16, with
+/// an even last axis and, when concatenating along it, even extents.
+fn concat_f16(be: &GpuBackend, parts: &[&GpuTensor], axis: usize) -> Result<GpuTensor> {
+    const OP: &str = "concat";
+    let shapes: Vec<&[usize]> = parts.iter().map(|p| p.shape()).collect();
+    let mut views = Vec::with_capacity(parts.len());
+    for p in parts {
+        check_u32(OP, p)?;
+        if p.dtype != DType::F16 {
+            return Err(Error::DType {
+                op: OP,
+                dtype: p.dtype,
+                detail: "parts of one concat share a dtype; the first is F16".into(),
+            });
+        }
+        if axis >= p.shape.len() || !crate::backend::f16_slice_ok(&p.shape, axis, 0, p.shape[axis]) {
             return shape_err(
                 OP,
-                format!("range {start}..{end} on axis {axis} does not fit x {:?}", x.shape),
+                format!("f16 parts {shapes:?} are copied in pairs: their last axis, and their extents along axis {axis}, must be even"),
             );
         }
-        if x.dtype == DType::F16 {
-            return Self::slice_f16(be, x, axis, start, end);
+        views.push(word_view(p));
+    }
+    let refs: Vec<&GpuTensor> = views.iter().collect();
+    let out = concat(be, &refs, axis)?;
+    let mut shape = out.shape.clone();
+    let last = shape.len() - 1;
+    shape[last] *= 2;
+    Ok(GpuTensor {
+        buffer: out.buffer,
+        shape,
+        dtype: DType::F16,
+        conv3x3_blocked: false,
+    })
+}
+
+/// An f16 tensor (even last axis) viewed as 32-bit elements: pairs along the last axis.
+fn word_view(x: &GpuTensor) -> GpuTensor {
+    let mut words = x.shape.clone();
+    if let Some(l) = words.last_mut() {
+        *l /= 2;
+    }
+    GpuTensor {
+        buffer: x.buffer.clone(),
+        shape: words,
+        dtype: DType::F32,
+        conv3x3_blocked: false,
+    }
+}
+
+pub(crate) fn concat(be: &GpuBackend, parts: &[&GpuTensor], axis: usize) -> Result<GpuTensor> {
+    const OP: &str = "concat";
+    let Some(first) = parts.first() else {
+        return shape_err(OP, "no parts given".into());
+    };
+    let shapes: Vec<&[usize]> = parts.iter().map(|p| p.shape()).collect();
+    if axis >= first.shape.len() {
+        return shape_err(OP, format!("axis {axis} out of range for parts {shapes:?}"));
+    }
+    if first.dtype == DType::F16 {
+        return concat_f16(be, parts, axis);
+    }
+    for p in parts {
+        want_f32(OP, "part", p)?;
+        let agree = p.shape.len() == first.shape.len()
+            && p.shape
+                .iter()
+                .zip(&first.shape)
+                .enumerate()
+                .all(|(i, (a, b))| i == axis || a == b);
+        if !agree {
+            return shape_err(OP, format!("parts {shapes:?} disagree off axis {axis}"));
         }
-        want_f32(OP, "x", x)?;
-        let mut shape = x.shape.clone();
-        shape[axis] = end - start;
-        let in_stride = contiguous_strides(&x.shape);
-        let out = be.alloc(OP, &shape, DType::F32)?;
-        let out_stride = contiguous_strides(&shape);
+    }
+    let mut shape = first.shape.clone();
+    shape[axis] = parts.iter().map(|p| p.shape[axis]).sum();
+    let out = be.alloc(OP, &shape, DType::F32)?;
+    let out_stride = contiguous_strides(&shape);
+    let mut at = 0;
+    for p in parts {
+        let in_stride = contiguous_strides(&p.shape);
         StridedCopy {
-            shape: &shape,
+            shape: &p.shape,
             in_stride: &in_stride,
-            in_off: start * in_stride[axis],
+            in_off: 0,
             out_stride: &out_stride,
-            out_off: 0,
+            out_off: at * out_stride[axis],
         }
-        .record(be, OP, x, &out)?;
-        Ok(out)
+        .record(be, OP, p, &out)?;
+        at += p.shape[axis];
     }
-
-    /// An f16 activation sliced as words: viewed as 32-bit elements (pairs along the last
-    /// axis), which needs an even last axis and, when slicing along it, an even start and end.
-    fn slice_f16(be: &GpuBackend, x: &GpuTensor, axis: usize, start: usize, end: usize) -> Result<GpuTensor> {
-        const OP: &str = "slice";
-        check_u32(OP, x)?;
-        let last = x.shape.len() - 1;
-        if !crate::backend::f16_slice_ok(&x.shape, axis, start, end) {
-            return shape_err(
-                OP,
-                format!(
-                    "an f16 tensor {:?} is sliced in pairs: its last axis, and a range {start}..{end} on it, must be even",
-                    x.shape
-                ),
-            );
-        }
-        let (ws, we) = if axis == last {
-            (start / 2, end / 2)
-        } else {
-            (start, end)
-        };
-        let out = Self::slice(be, &Self::word_view(x), axis, ws, we)?;
-        let mut shape = x.shape.clone();
-        shape[axis] = end - start;
-        Ok(GpuTensor {
-            buffer: out.buffer,
-            shape,
-            dtype: DType::F16,
-            conv3x3_blocked: false,
-        })
-    }
-
-    /// f16 activations concatenated as words (see [`Self::slice_f16`]): every part f16, with
-    /// an even last axis and, when concatenating along it, even extents.
-    fn concat_f16(be: &GpuBackend, parts: &[&GpuTensor], axis: usize) -> Result<GpuTensor> {
-        const OP: &str = "concat";
-        let shapes: Vec<&[usize]> = parts.iter().map(|p| p.shape()).collect();
-        let mut views = Vec::with_capacity(parts.len());
-        for p in parts {
-            check_u32(OP, p)?;
-            if p.dtype != DType::F16 {
-                return Err(Error::DType {
-                    op: OP,
-                    dtype: p.dtype,
-                    detail: "parts of one concat share a dtype; the first is F16".into(),
-                });
-            }
-            if axis >= p.shape.len() || !crate::backend::f16_slice_ok(&p.shape, axis, 0, p.shape[axis]) {
-                return shape_err(
-                    OP,
-                    format!("f16 parts {shapes:?} are copied in pairs: their last axis, and their extents along axis {axis}, must be even"),
-                );
-            }
-            views.push(Self::word_view(p));
-        }
-        let refs: Vec<&GpuTensor> = views.iter().collect();
-        let out = Self::concat(be, &refs, axis)?;
-        let mut shape = out.shape.clone();
-        let last = shape.len() - 1;
-        shape[last] *= 2;
-        Ok(GpuTensor {
-            buffer: out.buffer,
-            shape,
-            dtype: DType::F16,
-            conv3x3_blocked: false,
-        })
-    }
-
-    /// An f16 tensor (even last axis) viewed as 32-bit elements: pairs along the last axis.
-    fn word_view(x: &GpuTensor) -> GpuTensor {
-        let mut words = x.shape.clone();
-        if let Some(l) = words.last_mut() {
-            *l /= 2;
-        }
-        GpuTensor {
-            buffer: x.buffer.clone(),
-            shape: words,
-            dtype: DType::F32,
-            conv3x3_blocked: false,
-        }
-    }
-
-    pub(crate) fn concat(be: &GpuBackend, parts: &[&GpuTensor], axis: usize) -> Result<GpuTensor> {
-        const OP: &str = "concat";
-        let Some(first) = parts.first() else {
-            return shape_err(OP, "no parts given".into());
-        };
-        let shapes: Vec<&[usize]> = parts.iter().map(|p| p.shape()).collect();
-        if axis >= first.shape.len() {
-            return shape_err(OP, format!("axis {axis} out of range for parts {shapes:?}"));
-        }
-        if first.dtype == DType::F16 {
-            return Self::concat_f16(be, parts, axis);
-        }
-        for p in parts {
-            want_f32(OP, "part", p)?;
-            let agree = p.shape.len() == first.shape.len()
-                && p.shape
-                    .iter()
-                    .zip(&first.shape)
-                    .enumerate()
-                    .all(|(i, (a, b))| i == axis || a == b);
-            if !agree {
-                return shape_err(OP, format!("parts {shapes:?} disagree off axis {axis}"));
-            }
-        }
-        let mut shape = first.shape.clone();
-        shape[axis] = parts.iter().map(|p| p.shape[axis]).sum();
-        let out = be.alloc(OP, &shape, DType::F32)?;
-        let out_stride = contiguous_strides(&shape);
-        let mut at = 0;
-        for p in parts {
-            let in_stride = contiguous_strides(&p.shape);
-            StridedCopy {
-                shape: &p.shape,
-                in_stride: &in_stride,
-                in_off: 0,
-                out_stride: &out_stride,
-                out_off: at * out_stride[axis],
-            }
-            .record(be, OP, p, &out)?;
-            at += p.shape[axis];
-        }
-        Ok(out)
-    }
-
-    pub(crate) fn patchify(be: &GpuBackend, x: &GpuTensor, frames: usize, h: usize, w: usize) -> Result<GpuTensor> {
-        const OP: &str = "patchify";
-        want_f32(OP, "x", x)?;
-        let [c, f, hh, ww] = x.shape[..] else {
-            return shape_err(OP, format!("x {:?} must be [C, F, h, w]", x.shape));
-        };
-        if f != frames || hh != h || ww != w || !h.is_multiple_of(2) || !w.is_multiple_of(2) {
-            return shape_err(
-                OP,
-                format!("x {:?} must be [C, {frames}, {h}, {w}] with h and w even", x.shape),
-            );
-        }
-        let (hp, wp) = (h / 2, w / 2);
-        // view [C, F, hp, 2, wp, 2] -> [F, hp, wp, C, 2, 2]
-        let view = [c, f, hp, 2, wp, 2];
-        Self::permuted(
-            be,
-            OP,
-            x,
-            &view,
-            &contiguous_strides(&view),
-            &[1, 2, 4, 0, 3, 5],
-            &[f * hp * wp, c * 4],
-        )
-    }
-
-    pub(crate) fn unpatchify(be: &GpuBackend, x: &GpuTensor, frames: usize, hp: usize, wp: usize) -> Result<GpuTensor> {
-        const OP: &str = "unpatchify";
-        want_f32(OP, "x", x)?;
-        let [n, feat] = x.shape[..] else {
-            return shape_err(OP, format!("x {:?} must be [F * hp * wp, 4 C]", x.shape));
-        };
-        if n != frames * hp * wp || feat % 4 != 0 {
-            return shape_err(OP, format!("x {:?} must be [{frames} * {hp} * {wp}, 4 C]", x.shape));
-        }
-        let c = feat / 4;
-        // view [F, hp, wp, 2, 2, C] -> [C, F, hp, ph, wp, pw]
-        let view = [frames, hp, wp, 2, 2, c];
-        Self::permuted(
-            be,
-            OP,
-            x,
-            &view,
-            &contiguous_strides(&view),
-            &[5, 0, 1, 3, 2, 4],
-            &[c, frames, 2 * hp, 2 * wp],
-        )
-    }
-
-    pub(crate) fn upsample_nearest2(be: &GpuBackend, x: &GpuTensor) -> Result<GpuTensor> {
-        const OP: &str = "upsample_nearest2";
-        want_f32(OP, "x", x)?;
-        let [b, c, h, w] = x.shape[..] else {
-            return shape_err(OP, format!("x {:?} must be [B, C, H, W]", x.shape));
-        };
-        let out = be.alloc(OP, &[b, c, 2 * h, 2 * w], DType::F32)?;
-        let numel = b * c * h * w;
-        if numel == 0 {
-            return Ok(out);
-        }
-        let k = be.kernel(COPY, "upsample2", BINDS, &[("WG", WG1D as f64)])?;
-        // The copy kernel's uniform: numel, ndim, offsets, then shape[0] = W.
-        let params = |numel: usize| CopyParams {
-            numel: u(numel),
-            ndim: 2,
-            shape: vec4x2(&[w]),
-            ..bytemuck::Zeroable::zeroed()
-        };
-        // Rows of x [B C H, W] and the pairs of rows of out [B C 2H, 2W] they fill.
-        let (xb, ob) = ((w * 4) as u64, (w * 16) as u64);
-        match split::row_chunks(be, OP, &x.shape, b * c * h, &[xb, ob])? {
-            None => be.dispatch(OP, &k, &[Some(x), Some(&out)], &params(numel), grid1d(numel, WG1D))?,
-            Some(pieces) => {
-                for (s, e) in pieces {
-                    let bufs = [Some(Win::rows(x, s, e, xb)), Some(Win::rows(&out, s, e, ob))];
-                    let n = (e - s) * w;
-                    be.dispatch_win(OP, &k, &bufs, &params(n), grid1d(n, WG1D))?;
-                }
-            }
-        }
-        Ok(out)
-    }
+    Ok(out)
 }

@@ -1,12 +1,10 @@
-//! `shaders/elementwise.wgsl`: unary, binary, modulate, gated residual, timestep embedding.
+//! `elementwise.wgsl`: unary, binary, modulate, gated residual.
 //! Binary's `b` and the gated residual's `y` may be activations stored as f16; every output is
 //! f32.
 
-use std::sync::Arc;
-
 use super::{grid1d, is_f16, rows_of, shape_err, u, uniform, want_act, want_f32, want_vec, WG1D};
 use crate::gpu::codes::{BinaryCode, UnaryCode};
-use crate::gpu::pipeline::{Bind, Kernel};
+use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor};
 use crate::{Binary, DType, Result, TensorLike, Unary};
@@ -15,103 +13,74 @@ use tc3r_shaders::ELEMENTWISE;
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 
 uniform!(
-    /// `Params` of `shaders/elementwise.wgsl`: `n` outputs, broadcast rows of `d` (half the
-    /// dimension for the timestep embedding of `t`).
+    /// `Params` of `elementwise.wgsl`: `n` outputs, broadcast rows of `d`.
     ElementwiseParams {
         n: u32,
         d: u32,
         _p0: u32,
         _p1: u32,
-        t: f32,
-        _p2: u32,
-        _p3: u32,
-        _p4: u32,
     }
 );
 
-/// Op struct of the elementwise shader.
-pub(crate) struct Elementwise;
+impl ElementwiseParams {
+    fn new(n: usize, d: usize) -> Self {
+        Self {
+            n: u(n),
+            d: u(d),
+            ..bytemuck::Zeroable::zeroed()
+        }
+    }
+}
 
-impl Elementwise {
-    /// The kernel of `entry`, with its `OP` code if it takes one and the f16 flag of the
-    /// input it reads as an activation (binary: `IN1_F16`, gated_residual: `IN2_F16`).
-    fn kernel(
-        be: &GpuBackend,
-        entry: &'static str,
-        code: Option<f64>,
-        inputs: [Option<&GpuTensor>; 3],
-    ) -> Result<Arc<Kernel>> {
+/// One call of an elementwise entry point: one thread per element of the output [rows, d].
+struct Elementwise<'a> {
+    op: &'static str,
+    entry: &'static str,
+    /// Its `OP` code, if it takes one.
+    code: Option<f64>,
+    inputs: [Option<&'a GpuTensor>; 3],
+    /// The inputs that are [rows, d] like the output; the others are broadcast vectors [d],
+    /// bound whole.
+    rowwise: [bool; 3],
+    /// The broadcast row length (1 where nothing broadcasts).
+    d: usize,
+}
+
+impl Elementwise<'_> {
+    /// Record into `out`, over row pieces when an operand exceeds a binding window.
+    fn record(&self, be: &GpuBackend, out: &GpuTensor) -> Result<()> {
+        let (op, d) = (self.op, self.d);
         let mut c = vec![("WG", WG1D as f64)];
-        if let Some(code) = code {
+        if let Some(code) = self.code {
             c.push(("OP", code));
         }
-        let dt = |i: usize| inputs[i].map_or(DType::F32, |t| t.dtype);
-        match entry {
+        // The f16 flag of the input the entry point reads as an activation.
+        let dt = |i: usize| self.inputs[i].map_or(DType::F32, |t| t.dtype);
+        match self.entry {
             "binary" => c.push(("IN1_F16", is_f16(dt(1)))),
             "gated_residual" => c.push(("IN2_F16", is_f16(dt(2)))),
             _ => {}
         }
-        be.kernel(ELEMENTWISE, entry, BINDS, &c)
-    }
-
-    fn params(n: usize, d: usize, t: f32) -> ElementwiseParams {
-        ElementwiseParams {
-            n: u(n),
-            d: u(d),
-            t,
-            ..bytemuck::Zeroable::zeroed()
-        }
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn launch(
-        be: &GpuBackend,
-        op: &'static str,
-        entry: &'static str,
-        code: Option<f64>,
-        inputs: [Option<&GpuTensor>; 3],
-        out: &GpuTensor,
-        params: ElementwiseParams,
-        threads: usize,
-    ) -> Result<()> {
-        let k = Self::kernel(be, entry, code, inputs)?;
-        be.dispatch(
-            op,
-            &k,
-            &[inputs[0], inputs[1], inputs[2], Some(out)],
-            &params,
-            grid1d(threads, WG1D),
-        )
-    }
-
-    /// [`Self::launch`] of a kernel with one thread per element of `out` [rows, d], over row
-    /// pieces when an operand exceeds a binding window: the inputs marked `true` in `rowwise`
-    /// are [rows, d] like `out`, the others broadcast vectors bound whole.
-    #[allow(clippy::too_many_arguments)]
-    fn launch_rows(
-        be: &GpuBackend,
-        op: &'static str,
-        entry: &'static str,
-        code: Option<f64>,
-        inputs: [Option<&GpuTensor>; 3],
-        rowwise: [bool; 3],
-        out: &GpuTensor,
-        d: usize,
-    ) -> Result<()> {
+        let k = be.kernel(ELEMENTWISE, self.entry, BINDS, &c)?;
         let n = out.numel();
         let rows = n / d.max(1);
         // Row bytes of each row-wise input (f32 or f16) and of the output.
         let rb = |t: &GpuTensor| (d * t.dtype.size()) as u64;
         let mut row_bytes = vec![rb(out)];
-        row_bytes.extend((0..3).filter(|&i| rowwise[i]).filter_map(|i| inputs[i].map(rb)));
+        row_bytes.extend(
+            (0..3)
+                .filter(|&i| self.rowwise[i])
+                .filter_map(|i| self.inputs[i].map(rb)),
+        );
         let Some(pieces) = split::row_chunks(be, op, &out.shape, rows, &row_bytes)? else {
-            return Self::launch(be, op, entry, code, inputs, out, Self::params(n, d, 0.0), n);
+            let [a, b, c] = self.inputs;
+            let bufs = [a, b, c, Some(out)];
+            return be.dispatch(op, &k, &bufs, &ElementwiseParams::new(n, d), grid1d(n, WG1D));
         };
-        let k = Self::kernel(be, entry, code, inputs)?;
         for (s, e) in pieces {
             let w = |i: usize| {
-                inputs[i].map(|t| {
-                    if rowwise[i] {
+                self.inputs[i].map(|t| {
+                    if self.rowwise[i] {
                         Win::rows(t, s, e, rb(t))
                     } else {
                         Win::whole(t)
@@ -120,98 +89,91 @@ impl Elementwise {
             };
             let m = (e - s) * d;
             let bufs = [w(0), w(1), w(2), Some(Win::rows(out, s, e, rb(out)))];
-            be.dispatch_win(op, &k, &bufs, &Self::params(m, d, 0.0), grid1d(m, WG1D))?;
+            be.dispatch_win(op, &k, &bufs, &ElementwiseParams::new(m, d), grid1d(m, WG1D))?;
         }
         Ok(())
     }
+}
 
-    pub(crate) fn unary(be: &GpuBackend, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
-        const OP: &str = "unary";
-        want_f32(OP, "x", x)?;
-        let code = Some(UnaryCode::from(op).value());
-        let out = be.alloc(OP, &x.shape, DType::F32)?;
-        Self::launch_rows(be, OP, "unary", code, [Some(x), None, None], [true; 3], &out, 1)?;
-        Ok(out)
+pub(crate) fn unary(be: &GpuBackend, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
+    const OP: &str = "unary";
+    want_f32(OP, "x", x)?;
+    let out = be.alloc(OP, &x.shape, DType::F32)?;
+    Elementwise {
+        op: OP,
+        entry: "unary",
+        code: Some(UnaryCode::from(op).value()),
+        inputs: [Some(x), None, None],
+        rowwise: [true; 3],
+        d: 1,
     }
+    .record(be, &out)?;
+    Ok(out)
+}
 
-    pub(crate) fn binary(be: &GpuBackend, a: &GpuTensor, b: &GpuTensor, op: Binary) -> Result<GpuTensor> {
-        const OP: &str = "binary";
-        want_f32(OP, "a", a)?;
-        want_act(OP, "b", b)?;
-        if a.shape != b.shape {
-            return shape_err(
-                OP,
-                format!("{op:?} needs identical shapes, got a {:?} and b {:?}", a.shape, b.shape),
-            );
-        }
-        let code = Some(BinaryCode::from(op).value());
-        let out = be.alloc(OP, &a.shape, DType::F32)?;
-        Self::launch_rows(be, OP, "binary", code, [Some(a), Some(b), None], [true; 3], &out, 1)?;
-        Ok(out)
-    }
-
-    pub(crate) fn modulate(be: &GpuBackend, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor) -> Result<GpuTensor> {
-        const OP: &str = "modulate";
-        want_f32(OP, "x", x)?;
-        let (_, d) = rows_of(OP, x)?;
-        want_vec(OP, "shift", shift, d, x)?;
-        want_vec(OP, "scale", scale, d, x)?;
-        let out = be.alloc(OP, &x.shape, DType::F32)?;
-        Self::launch_rows(
-            be,
+pub(crate) fn binary(be: &GpuBackend, a: &GpuTensor, b: &GpuTensor, op: Binary) -> Result<GpuTensor> {
+    const OP: &str = "binary";
+    want_f32(OP, "a", a)?;
+    want_act(OP, "b", b)?;
+    if a.shape != b.shape {
+        return shape_err(
             OP,
-            "modulate",
-            None,
-            [Some(x), Some(shift), Some(scale)],
-            [true, false, false],
-            &out,
-            d,
-        )?;
-        Ok(out)
+            format!("{op:?} needs identical shapes, got a {:?} and b {:?}", a.shape, b.shape),
+        );
     }
+    let out = be.alloc(OP, &a.shape, DType::F32)?;
+    Elementwise {
+        op: OP,
+        entry: "binary",
+        code: Some(BinaryCode::from(op).value()),
+        inputs: [Some(a), Some(b), None],
+        rowwise: [true; 3],
+        d: 1,
+    }
+    .record(be, &out)?;
+    Ok(out)
+}
 
-    pub(crate) fn gated_residual(be: &GpuBackend, x: &GpuTensor, gate: &GpuTensor, y: &GpuTensor) -> Result<GpuTensor> {
-        const OP: &str = "gated_residual";
-        want_f32(OP, "x", x)?;
-        want_act(OP, "y", y)?;
-        if x.shape != y.shape {
-            return shape_err(
-                OP,
-                format!("x {:?} and y {:?} must have the same shape", x.shape, y.shape),
-            );
-        }
-        let (_, d) = rows_of(OP, x)?;
-        want_vec(OP, "gate", gate, d, x)?;
-        let out = be.alloc(OP, &x.shape, DType::F32)?;
-        Self::launch_rows(
-            be,
-            OP,
-            "gated_residual",
-            None,
-            [Some(x), Some(gate), Some(y)],
-            [true, false, true],
-            &out,
-            d,
-        )?;
-        Ok(out)
+pub(crate) fn modulate(be: &GpuBackend, x: &GpuTensor, shift: &GpuTensor, scale: &GpuTensor) -> Result<GpuTensor> {
+    const OP: &str = "modulate";
+    want_f32(OP, "x", x)?;
+    let (_, d) = rows_of(OP, x)?;
+    want_vec(OP, "shift", shift, d, x)?;
+    want_vec(OP, "scale", scale, d, x)?;
+    let out = be.alloc(OP, &x.shape, DType::F32)?;
+    Elementwise {
+        op: OP,
+        entry: "modulate",
+        code: None,
+        inputs: [Some(x), Some(shift), Some(scale)],
+        rowwise: [true, false, false],
+        d,
     }
+    .record(be, &out)?;
+    Ok(out)
+}
 
-    pub(crate) fn timestep_embedding(be: &GpuBackend, t: f32, dim: usize) -> Result<GpuTensor> {
-        const OP: &str = "timestep_embedding";
-        if dim == 0 || !dim.is_multiple_of(2) {
-            return shape_err(OP, format!("dim {dim} must be even and positive"));
-        }
-        let out = be.alloc(OP, &[dim], DType::F32)?;
-        Self::launch(
-            be,
+pub(crate) fn gated_residual(be: &GpuBackend, x: &GpuTensor, gate: &GpuTensor, y: &GpuTensor) -> Result<GpuTensor> {
+    const OP: &str = "gated_residual";
+    want_f32(OP, "x", x)?;
+    want_act(OP, "y", y)?;
+    if x.shape != y.shape {
+        return shape_err(
             OP,
-            "timestep_embedding",
-            None,
-            [None, None, None],
-            &out,
-            Self::params(dim, dim / 2, t),
-            dim / 2,
-        )?;
-        Ok(out)
+            format!("x {:?} and y {:?} must have the same shape", x.shape, y.shape),
+        );
     }
+    let (_, d) = rows_of(OP, x)?;
+    want_vec(OP, "gate", gate, d, x)?;
+    let out = be.alloc(OP, &x.shape, DType::F32)?;
+    Elementwise {
+        op: OP,
+        entry: "gated_residual",
+        code: None,
+        inputs: [Some(x), Some(gate), Some(y)],
+        rowwise: [true, false, true],
+        d,
+    }
+    .record(be, &out)?;
+    Ok(out)
 }

@@ -1,19 +1,16 @@
-//! `shaders/gemm.wgsl`: linear layers (weights f32/f16/bf16, bias + activation epilogue) and
-//! the LoRA merge `w + scale * B A` as a GEMM with a residual input (stored in `w`'s dtype,
-//! through `shaders/cast.wgsl` for f16/bf16). The GPU kernel family runs
-//! `shaders/gemm_tiled.wgsl` (workgroup-memory tiles); the CPU family runs
-//! `shaders/gemm_subgroup.wgsl` on devices with one fixed subgroup size of at least 8, else
-//! `shaders/gemm_entry.wgsl`.
+//! `gemm.wgsl`: linear layers (weights f32/f16/bf16, bias + activation epilogue) and the LoRA
+//! merge `w + scale * B A` as a GEMM with a residual input (its f16/bf16 pairs widened and
+//! its result stored in `w`'s dtype by [`super::cast`]). The GPU kernel family runs
+//! `gemm_tiled.wgsl` (workgroup-memory tiles); the CPU family runs `gemm_subgroup.wgsl` on
+//! devices with one fixed subgroup size of at least 8, else `gemm_entry.wgsl`.
 
-use super::{
-    check_u32, dtype_code, grid1d, is_f16, shape_err, tile_workgroup, u, uniform, want_act, want_f32, want_out, WG1D,
-};
+use super::{cast, check_u32, dtype_code, is_f16, shape_err, tile_workgroup, u, uniform, want_act, want_f32, want_out};
 use crate::gpu::codes::ActCode;
 use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor, KernelFamily, Precision};
 use crate::{Act, DType, Result};
-use tc3r_shaders::{tiles, CAST, GEMM, GEMM_SUBGROUP, GEMM_TILED};
+use tc3r_shaders::{tiles, GEMM, GEMM_SUBGROUP, GEMM_TILED};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 /// Outputs per invocation of the CPU family (the register tile, `TM` x `TN`).
@@ -156,60 +153,56 @@ impl Gemm<'_> {
 }
 
 /// `y = act(x w^T + b)`.
-pub(crate) struct Linear;
-
-impl Linear {
-    pub(crate) fn run(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        w: &GpuTensor,
-        b: Option<&GpuTensor>,
-        act: Act,
-        out: DType,
-    ) -> Result<GpuTensor> {
-        const OP: &str = "linear";
-        want_act(OP, "x", x)?;
-        check_u32(OP, w)?;
-        let [n, kw] = w.shape[..] else {
-            return shape_err(OP, format!("weight {:?} must be [N, K]", w.shape));
-        };
-        let Some(&k) = x.shape.last() else {
-            return shape_err(OP, format!("x {:?} needs at least one axis", x.shape));
-        };
-        if k != kw {
-            return shape_err(
-                OP,
-                format!("x {:?} has K = {k} but weight {:?} has K = {kw}", x.shape, w.shape),
-            );
-        }
-        if let Some(b) = b {
-            want_f32(OP, "bias", b)?;
-            if b.shape != [n] {
-                return shape_err(OP, format!("bias {:?} must be [{n}] for weight {:?}", b.shape, w.shape));
-            }
-        }
-        let m = match x.shape.iter().product::<usize>().checked_div(k) {
-            Some(m) => m,
-            None => x.shape[..x.shape.len() - 1].iter().product(),
-        };
-        let mut out_shape = x.shape.clone();
-        *out_shape.last_mut().unwrap_or(&mut 0) = n;
-        Gemm {
-            a: x,
-            b: w,
-            b_trans: true,
-            bias: b,
-            c: None,
-            alpha: 1.0,
-            act,
-            m,
-            n,
-            k,
-            f32_operands: false,
-            out_dtype: out,
-        }
-        .record(be, OP, &out_shape)
+pub(crate) fn linear(
+    be: &GpuBackend,
+    x: &GpuTensor,
+    w: &GpuTensor,
+    b: Option<&GpuTensor>,
+    act: Act,
+    out: DType,
+) -> Result<GpuTensor> {
+    const OP: &str = "linear";
+    want_act(OP, "x", x)?;
+    check_u32(OP, w)?;
+    let [n, kw] = w.shape[..] else {
+        return shape_err(OP, format!("weight {:?} must be [N, K]", w.shape));
+    };
+    let Some(&k) = x.shape.last() else {
+        return shape_err(OP, format!("x {:?} needs at least one axis", x.shape));
+    };
+    if k != kw {
+        return shape_err(
+            OP,
+            format!("x {:?} has K = {k} but weight {:?} has K = {kw}", x.shape, w.shape),
+        );
     }
+    if let Some(b) = b {
+        want_f32(OP, "bias", b)?;
+        if b.shape != [n] {
+            return shape_err(OP, format!("bias {:?} must be [{n}] for weight {:?}", b.shape, w.shape));
+        }
+    }
+    let m = match x.shape.iter().product::<usize>().checked_div(k) {
+        Some(m) => m,
+        None => x.shape[..x.shape.len() - 1].iter().product(),
+    };
+    let mut out_shape = x.shape.clone();
+    *out_shape.last_mut().unwrap_or(&mut 0) = n;
+    Gemm {
+        a: x,
+        b: w,
+        b_trans: true,
+        bias: b,
+        c: None,
+        alpha: 1.0,
+        act,
+        m,
+        n,
+        k,
+        f32_operands: false,
+        out_dtype: out,
+    }
+    .record(be, OP, &out_shape)
 }
 
 /// `w + scale * bm am`, for pairs stored in f32, f16 or bf16 (the released ones are bf16).
@@ -219,131 +212,58 @@ impl Linear {
 /// along r), `w` its residual input. Nothing is widened on the host; the f32 temporaries
 /// (`B`, `A^T` and, for f16/bf16 weights, the f32 result before it is rounded once to `w`'s
 /// dtype) live only for the merge.
-pub(crate) struct LoraMerge;
-
-impl LoraMerge {
-    pub(crate) fn run(be: &GpuBackend, w: &GpuTensor, bm: &GpuTensor, am: &GpuTensor, scale: f32) -> Result<GpuTensor> {
-        const OP: &str = "lora_merge";
-        check_u32(OP, w)?;
-        let (&[n, k], &[nb, r], &[ra, ka]) = (&w.shape[..], &bm.shape[..], &am.shape[..]) else {
-            return shape_err(
-                OP,
-                format!(
-                    "w {:?}, B {:?}, A {:?} must be [N, K], [N, r], [r, K]",
-                    w.shape, bm.shape, am.shape
-                ),
-            );
-        };
-        if nb != n || ra != r || ka != k {
-            return shape_err(
-                OP,
-                format!(
-                    "w {:?}, B {:?}, A {:?} must be [N, K], [N, r], [r, K]",
-                    w.shape, bm.shape, am.shape
-                ),
-            );
-        }
-        let b32 = if bm.dtype == DType::F32 {
-            bm.clone()
-        } else {
-            Unpack {
-                x: bm,
-                transpose: false,
-            }
-            .record(be, OP)?
-        };
-        let at = Unpack { x: am, transpose: true }.record(be, OP)?;
-        let merged = Gemm {
-            a: &b32,
-            b: &at,
-            b_trans: true,
-            bias: None,
-            c: Some(w),
-            alpha: scale,
-            act: Act::None,
-            m: n,
-            n: k,
-            k: r,
-            f32_operands: true,
-            out_dtype: DType::F32,
-        }
-        .record(be, OP, &[n, k])?;
-        drop((b32, at));
-        if w.dtype == DType::F32 {
-            return Ok(merged);
-        }
-        // Merged in f32, stored in the base weight's dtype (rounded to nearest even).
-        let out = be.alloc(OP, &[n, k], w.dtype)?;
-        let kernel = be.kernel(
-            CAST,
-            "cast_half",
-            CAST_BINDS,
-            &[("WG", WG1D as f64), ("DTYPE", dtype_code(w.dtype))],
-        )?;
-        let params = CastParams {
-            n: u(n * k),
-            ..bytemuck::Zeroable::zeroed()
-        };
-        be.dispatch(
+pub(crate) fn lora_merge(
+    be: &GpuBackend,
+    w: &GpuTensor,
+    bm: &GpuTensor,
+    am: &GpuTensor,
+    scale: f32,
+) -> Result<GpuTensor> {
+    const OP: &str = "lora_merge";
+    check_u32(OP, w)?;
+    let (&[n, k], &[nb, r], &[ra, ka]) = (&w.shape[..], &bm.shape[..], &am.shape[..]) else {
+        return shape_err(
             OP,
-            &kernel,
-            &[Some(&merged), Some(&out)],
-            &params,
-            grid1d((n * k).div_ceil(2), WG1D),
-        )?;
-        Ok(out)
+            format!(
+                "w {:?}, B {:?}, A {:?} must be [N, K], [N, r], [r, K]",
+                w.shape, bm.shape, am.shape
+            ),
+        );
+    };
+    if nb != n || ra != r || ka != k {
+        return shape_err(
+            OP,
+            format!(
+                "w {:?}, B {:?}, A {:?} must be [N, K], [N, r], [r, K]",
+                w.shape, bm.shape, am.shape
+            ),
+        );
     }
-}
-
-/// `shaders/cast.wgsl` `unpack_f32`: a 2-D f32/f16/bf16 tensor [rows, cols] widened to f32,
-/// transposed to [cols, rows] when `transpose`.
-struct Unpack<'a> {
-    x: &'a GpuTensor,
-    transpose: bool,
-}
-
-impl Unpack<'_> {
-    fn record(&self, be: &GpuBackend, op: &'static str) -> Result<GpuTensor> {
-        let &[rows, cols] = &self.x.shape[..] else {
-            return shape_err(op, format!("{:?} must be 2-D to unpack", self.x.shape));
-        };
-        let shape = if self.transpose { [cols, rows] } else { [rows, cols] };
-        let out = be.alloc(op, &shape, DType::F32)?;
-        let kernel = be.kernel(
-            CAST,
-            "unpack_f32",
-            CAST_BINDS,
-            &[
-                ("WG", WG1D as f64),
-                ("DTYPE", dtype_code(self.x.dtype)),
-                ("TRANSPOSE", self.transpose as u32 as f64),
-            ],
-        )?;
-        let params = CastParams {
-            n: u(rows * cols),
-            rows: u(rows),
-            cols: u(cols),
-            _p0: 0,
-        };
-        be.dispatch(
-            op,
-            &kernel,
-            &[Some(self.x), Some(&out)],
-            &params,
-            grid1d(rows * cols, WG1D),
-        )?;
-        Ok(out)
+    let b32 = if bm.dtype == DType::F32 {
+        bm.clone()
+    } else {
+        cast::unpack_f32(be, OP, bm, false)?
+    };
+    let at = cast::unpack_f32(be, OP, am, true)?;
+    let merged = Gemm {
+        a: &b32,
+        b: &at,
+        b_trans: true,
+        bias: None,
+        c: Some(w),
+        alpha: scale,
+        act: Act::None,
+        m: n,
+        n: k,
+        k: r,
+        f32_operands: true,
+        out_dtype: DType::F32,
     }
-}
-
-const CAST_BINDS: &[Bind] = &[Bind::Ro, Bind::Rw, Bind::Uniform];
-
-uniform!(
-    /// `Params` of `shaders/cast.wgsl`: the element count; for `unpack_f32` the input's shape.
-    CastParams {
-        n: u32,
-        rows: u32,
-        cols: u32,
-        _p0: u32,
+    .record(be, OP, &[n, k])?;
+    drop((b32, at));
+    if w.dtype == DType::F32 {
+        return Ok(merged);
     }
-);
+    // Merged in f32, stored in the base weight's dtype (rounded to nearest even).
+    cast::to_half(be, OP, &merged, w.dtype)
+}

@@ -4,13 +4,16 @@
 //! wrong numbers.
 
 use super::attention::AttentionParams;
+use super::cast::CastParams;
 use super::channel::ChannelParams;
-use super::conv::Conv2dParams;
+use super::conv2d::Conv2dParams;
 use super::copy::CopyParams;
 use super::elementwise::ElementwiseParams;
-use super::gemm::{CastParams, GemmParams};
+use super::embedding::EmbeddingParams;
+use super::gemm::GemmParams;
 use super::norm::NormParams;
 use super::rope::RopeParams;
+use super::upsample::UpsampleParams;
 use super::{Field, Params};
 use crate::gpu::pipeline::validate_wgsl;
 use tc3r_shaders::{self as pipeline, Shader, ALL_SHADERS};
@@ -98,6 +101,8 @@ fn uniform_of(shader: &Shader) -> Option<(Vec<Member>, usize)> {
         }
         n if n == pipeline::NORM.name => rust_side::<NormParams>(),
         n if n == pipeline::ELEMENTWISE.name => rust_side::<ElementwiseParams>(),
+        n if n == pipeline::EMBEDDING.name => rust_side::<EmbeddingParams>(),
+        n if n == pipeline::UPSAMPLE.name => rust_side::<UpsampleParams>(),
         n if n == pipeline::CHANNEL.name => rust_side::<ChannelParams>(),
         n if n == pipeline::COPY.name => rust_side::<CopyParams>(),
         n if n == pipeline::ROPE.name => rust_side::<RopeParams>(),

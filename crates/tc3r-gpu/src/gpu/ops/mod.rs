@@ -1,13 +1,18 @@
-//! One op struct per shader: uniform layout, shape checks and dispatch math.
+//! One module per op family (named as its shader, `tc3r-shaders/<family>.wgsl`, and its CPU
+//! reference, `cpu/<family>.rs`): its uniform layout, shape checks and dispatch math.
 
 pub(crate) mod attention;
+pub(crate) mod cast;
 pub(crate) mod channel;
-pub(crate) mod conv;
+pub(crate) mod conv2d;
 pub(crate) mod copy;
 pub(crate) mod elementwise;
+pub(crate) mod embedding;
 pub(crate) mod gemm;
 pub(crate) mod norm;
+pub(crate) mod patch;
 pub(crate) mod rope;
+pub(crate) mod upsample;
 
 use super::codes;
 use super::{GpuBackend, GpuTensor};

@@ -1,4 +1,4 @@
-//! `shaders/norm.wgsl`: LayerNorm, RMSNorm and fused LayerNorm + modulate, one workgroup per row.
+//! `norm.wgsl`: LayerNorm, RMSNorm and fused LayerNorm + modulate, one workgroup per row.
 //! The input and the output are each f32 or an activation stored as f16.
 
 use super::{grid_rows, is_f16, rows_of, u, uniform, want_act, want_out, want_vec};
@@ -12,7 +12,7 @@ use tc3r_shaders::NORM;
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
 
 uniform!(
-    /// `Params` of `shaders/norm.wgsl`.
+    /// `Params` of `norm.wgsl`.
     NormParams {
         rows: u32,
         d: u32,
@@ -25,10 +25,21 @@ uniform!(
     }
 );
 
-/// Op struct of the norm shader.
-pub(crate) struct Norm;
+/// One call of a norm entry point: `x` [rows, d] normalized per row, with the optional
+/// vectors [d] `in1` and `in2` (weight and bias, or shift and scale: see `norm.wgsl`).
+struct Norm<'a> {
+    op: &'static str,
+    entry: &'static str,
+    mode: NormMode,
+    x: &'a GpuTensor,
+    in1: Option<&'a GpuTensor>,
+    in2: Option<&'a GpuTensor>,
+    eps: f32,
+    out: DType,
+}
 
-impl Norm {
+impl Norm<'_> {
+    /// Invocations per row: more for wider rows.
     fn wg(d: usize) -> u32 {
         if d >= 1024 {
             256
@@ -39,30 +50,22 @@ impl Norm {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn launch(
-        be: &GpuBackend,
-        op: &'static str,
-        entry: &'static str,
-        mode: NormMode,
-        x: &GpuTensor,
-        a: Option<&GpuTensor>,
-        b: Option<&GpuTensor>,
-        eps: f32,
-        out_dtype: DType,
-    ) -> Result<GpuTensor> {
+    /// Record into a new tensor of `x`'s shape, over row pieces when `x` or the output
+    /// exceeds a binding window.
+    fn record(&self, be: &GpuBackend) -> Result<GpuTensor> {
+        let (op, x, a, b) = (self.op, self.x, self.in1, self.in2);
         let (rows, d) = rows_of(op, x)?;
-        want_out(op, out_dtype, &x.shape)?;
-        let out = be.alloc(op, &x.shape, out_dtype)?;
+        want_out(op, self.out, &x.shape)?;
+        let out = be.alloc(op, &x.shape, self.out)?;
         let k = be.kernel(
             NORM,
-            entry,
+            self.entry,
             BINDS,
             &[
                 ("WG", Self::wg(d) as f64),
-                ("MODE", mode.value()),
+                ("MODE", self.mode.value()),
                 ("X_F16", is_f16(x.dtype)),
-                ("OUT_F16", is_f16(out_dtype)),
+                ("OUT_F16", is_f16(self.out)),
             ],
         )?;
         let params = |rows: usize| NormParams {
@@ -70,10 +73,10 @@ impl Norm {
             d: u(d),
             has_w: a.is_some().into(),
             has_b: b.is_some().into(),
-            eps,
+            eps: self.eps,
             ..bytemuck::Zeroable::zeroed()
         };
-        let (xb, ob) = ((d * x.dtype.size()) as u64, (d * out_dtype.size()) as u64);
+        let (xb, ob) = ((d * x.dtype.size()) as u64, (d * self.out.size()) as u64);
         match split::row_chunks(be, op, &x.shape, rows, &[xb, ob])? {
             None => be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], &params(rows), grid_rows(rows))?,
             Some(pieces) => {
@@ -90,64 +93,84 @@ impl Norm {
         }
         Ok(out)
     }
+}
 
-    pub(crate) fn layer_norm(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        w: Option<&GpuTensor>,
-        b: Option<&GpuTensor>,
-        eps: f32,
-        out: DType,
-    ) -> Result<GpuTensor> {
-        const OP: &str = "layer_norm";
-        want_act(OP, "x", x)?;
-        let (_, d) = rows_of(OP, x)?;
-        if let Some(w) = w {
-            want_vec(OP, "weight", w, d, x)?;
-        }
-        if let Some(b) = b {
-            want_vec(OP, "bias", b, d, x)?;
-        }
-        let mode = if w.is_some() || b.is_some() {
-            NormMode::Affine
-        } else {
-            NormMode::Plain
-        };
-        Self::launch(be, OP, "layer_norm", mode, x, w, b, eps, out)
-    }
-
-    /// RMS norm whose output has `x`'s dtype.
-    pub(crate) fn rms_norm(be: &GpuBackend, x: &GpuTensor, w: &GpuTensor, eps: f32) -> Result<GpuTensor> {
-        const OP: &str = "rms_norm";
-        want_act(OP, "x", x)?;
-        let (_, d) = rows_of(OP, x)?;
+pub(crate) fn layer_norm(
+    be: &GpuBackend,
+    x: &GpuTensor,
+    w: Option<&GpuTensor>,
+    b: Option<&GpuTensor>,
+    eps: f32,
+    out: DType,
+) -> Result<GpuTensor> {
+    const OP: &str = "layer_norm";
+    want_act(OP, "x", x)?;
+    let (_, d) = rows_of(OP, x)?;
+    if let Some(w) = w {
         want_vec(OP, "weight", w, d, x)?;
-        Self::launch(be, OP, "rms_norm", NormMode::Plain, x, Some(w), None, eps, x.dtype)
     }
+    if let Some(b) = b {
+        want_vec(OP, "bias", b, d, x)?;
+    }
+    let mode = if w.is_some() || b.is_some() {
+        NormMode::Affine
+    } else {
+        NormMode::Plain
+    };
+    Norm {
+        op: OP,
+        entry: "layer_norm",
+        mode,
+        x,
+        in1: w,
+        in2: b,
+        eps,
+        out,
+    }
+    .record(be)
+}
 
-    pub(crate) fn layer_norm_modulate(
-        be: &GpuBackend,
-        x: &GpuTensor,
-        shift: &GpuTensor,
-        scale: &GpuTensor,
-        eps: f32,
-        out: DType,
-    ) -> Result<GpuTensor> {
-        const OP: &str = "layer_norm_modulate";
-        want_act(OP, "x", x)?;
-        let (_, d) = rows_of(OP, x)?;
-        want_vec(OP, "shift", shift, d, x)?;
-        want_vec(OP, "scale", scale, d, x)?;
-        Self::launch(
-            be,
-            OP,
-            "layer_norm",
-            NormMode::Modulate,
-            x,
-            Some(shift),
-            Some(scale),
-            eps,
-            out,
-        )
+/// RMS norm whose output has `x`'s dtype.
+pub(crate) fn rms_norm(be: &GpuBackend, x: &GpuTensor, w: &GpuTensor, eps: f32) -> Result<GpuTensor> {
+    const OP: &str = "rms_norm";
+    want_act(OP, "x", x)?;
+    let (_, d) = rows_of(OP, x)?;
+    want_vec(OP, "weight", w, d, x)?;
+    Norm {
+        op: OP,
+        entry: "rms_norm",
+        mode: NormMode::Plain,
+        x,
+        in1: Some(w),
+        in2: None,
+        eps,
+        out: x.dtype,
     }
+    .record(be)
+}
+
+pub(crate) fn layer_norm_modulate(
+    be: &GpuBackend,
+    x: &GpuTensor,
+    shift: &GpuTensor,
+    scale: &GpuTensor,
+    eps: f32,
+    out: DType,
+) -> Result<GpuTensor> {
+    const OP: &str = "layer_norm_modulate";
+    want_act(OP, "x", x)?;
+    let (_, d) = rows_of(OP, x)?;
+    want_vec(OP, "shift", shift, d, x)?;
+    want_vec(OP, "scale", scale, d, x)?;
+    Norm {
+        op: OP,
+        entry: "layer_norm",
+        mode: NormMode::Modulate,
+        x,
+        in1: Some(shift),
+        in2: Some(scale),
+        eps,
+        out,
+    }
+    .record(be)
 }

@@ -24,66 +24,61 @@ uniform!(
     }
 );
 
-/// Op struct of the rope shader.
-pub(crate) struct Rope3d;
-
-impl Rope3d {
-    pub(crate) fn run(be: &GpuBackend, x: &GpuTensor, pos: &GpuTensor, theta: f32) -> Result<GpuTensor> {
-        const OP: &str = "rope3d";
-        want_act(OP, "x", x)?;
-        want_f32(OP, "pos", pos)?;
-        let [n, h, d] = x.shape[..] else {
-            return shape_err(OP, format!("x {:?} must be [N, H, d]", x.shape));
-        };
-        if pos.shape != [n, 3] {
-            return shape_err(OP, format!("pos {:?} must be [{n}, 3] for x {:?}", pos.shape, x.shape));
-        }
-        let m1 = d / 3;
-        let m0 = d - 2 * m1;
-        if m0 % 2 != 0 || m1 % 2 != 0 {
-            return shape_err(
-                OP,
-                format!(
-                    "head dim {d} of x {:?} splits into parts {m0}, {m1}, {m1}: each must be even",
-                    x.shape
-                ),
-            );
-        }
-        if theta.is_nan() || theta <= 0.0 {
-            return Err(crate::Error::Invalid {
-                op: OP,
-                detail: format!("theta {theta} must be positive"),
-            });
-        }
-        let out = be.alloc(OP, &x.shape, x.dtype)?;
-        let k = be.kernel(ROPE, "rope3d", BINDS, &[("WG", WG1D as f64), ("F16", is_f16(x.dtype))])?;
-        let params = |n: usize| RopeParams {
-            n: u(n),
-            h: u(h),
-            d: u(d),
-            log2_theta: theta.log2(),
-            ..bytemuck::Zeroable::zeroed()
-        };
-        let (xb, pb) = ((h * d * x.dtype.size()) as u64, 12);
-        match split::row_chunks(be, OP, &x.shape, n, &[xb, pb])? {
-            None => be.dispatch(
-                OP,
-                &k,
-                &[Some(x), Some(pos), Some(&out)],
-                &params(n),
-                grid1d(n * h * d / 2, WG1D),
-            )?,
-            Some(pieces) => {
-                for (s, e) in pieces {
-                    let bufs = [
-                        Some(Win::rows(x, s, e, xb)),
-                        Some(Win::rows(pos, s, e, pb)),
-                        Some(Win::rows(&out, s, e, xb)),
-                    ];
-                    be.dispatch_win(OP, &k, &bufs, &params(e - s), grid1d((e - s) * h * d / 2, WG1D))?;
-                }
+pub(crate) fn rope3d(be: &GpuBackend, x: &GpuTensor, pos: &GpuTensor, theta: f32) -> Result<GpuTensor> {
+    const OP: &str = "rope3d";
+    want_act(OP, "x", x)?;
+    want_f32(OP, "pos", pos)?;
+    let [n, h, d] = x.shape[..] else {
+        return shape_err(OP, format!("x {:?} must be [N, H, d]", x.shape));
+    };
+    if pos.shape != [n, 3] {
+        return shape_err(OP, format!("pos {:?} must be [{n}, 3] for x {:?}", pos.shape, x.shape));
+    }
+    let m1 = d / 3;
+    let m0 = d - 2 * m1;
+    if m0 % 2 != 0 || m1 % 2 != 0 {
+        return shape_err(
+            OP,
+            format!(
+                "head dim {d} of x {:?} splits into parts {m0}, {m1}, {m1}: each must be even",
+                x.shape
+            ),
+        );
+    }
+    if theta.is_nan() || theta <= 0.0 {
+        return Err(crate::Error::Invalid {
+            op: OP,
+            detail: format!("theta {theta} must be positive"),
+        });
+    }
+    let out = be.alloc(OP, &x.shape, x.dtype)?;
+    let k = be.kernel(ROPE, "rope3d", BINDS, &[("WG", WG1D as f64), ("F16", is_f16(x.dtype))])?;
+    let params = |n: usize| RopeParams {
+        n: u(n),
+        h: u(h),
+        d: u(d),
+        log2_theta: theta.log2(),
+        ..bytemuck::Zeroable::zeroed()
+    };
+    let (xb, pb) = ((h * d * x.dtype.size()) as u64, 12);
+    match split::row_chunks(be, OP, &x.shape, n, &[xb, pb])? {
+        None => be.dispatch(
+            OP,
+            &k,
+            &[Some(x), Some(pos), Some(&out)],
+            &params(n),
+            grid1d(n * h * d / 2, WG1D),
+        )?,
+        Some(pieces) => {
+            for (s, e) in pieces {
+                let bufs = [
+                    Some(Win::rows(x, s, e, xb)),
+                    Some(Win::rows(pos, s, e, pb)),
+                    Some(Win::rows(&out, s, e, xb)),
+                ];
+                be.dispatch_win(OP, &k, &bufs, &params(e - s), grid1d((e - s) * h * d / 2, WG1D))?;
             }
         }
-        Ok(out)
     }
+    Ok(out)
 }

@@ -2,12 +2,33 @@
 //! [`Backend`] trait runs on the wgpu backend and on the CPU reference with the same seeded
 //! random inputs; the normalized error `max|a - b| / max(max|b|, 1e-6)` must stay within a
 //! per-op tolerance.
+//!
+//! The cases of each op family are in the module named as the family's kernels and CPU
+//! reference (`gemm.rs` beside `src/gpu/ops/gemm.rs`, `src/cpu/gemm.rs` and tc3r-shaders'
+//! `gemm.wgsl`); this file is the harness, the configurations it runs them on, and the check
+//! that every op of the trait has a case.
+
+mod attention;
+mod channel;
+mod conv2d;
+mod copy;
+mod elementwise;
+mod embedding;
+mod gemm;
+mod norm;
+mod patch;
+mod rope;
+mod upsample;
+
+use std::collections::BTreeSet;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily, Precision};
 use tc3r_gpu::{Act, Backend, Binary, DType, TensorLike, Unary};
+
+use gemm::linear;
 
 #[derive(Clone, Debug)]
 enum Op {
@@ -60,32 +81,126 @@ impl Op {
             Op::Timestep { .. } => "timestep_embedding",
         }
     }
+
+    /// Whether the op takes an output dtype (`*_as`; the plain method is `*_as` with f32).
+    fn has_out_dtype(&self) -> bool {
+        matches!(
+            self,
+            Op::Linear { .. } | Op::LayerNorm { .. } | Op::LayerNormModulate | Op::Attention { .. }
+        )
+    }
 }
 
-/// Every trait op; the test fails if one has no case.
-const ALL_OPS: &[&str] = &[
-    "linear",
-    "lora_merge",
-    "layer_norm",
-    "rms_norm",
-    "layer_norm_modulate",
-    "modulate",
-    "gated_residual",
-    "unary",
-    "binary",
-    "channel_mean",
-    "rope3d",
-    "attention",
-    "patchify",
-    "unpatchify",
-    "conv2d",
-    "channel_rms_norm",
-    "upsample_nearest2",
-    "permute",
-    "slice",
-    "concat",
-    "timestep_embedding",
+/// A family of ops and its cases: those of the registry (`cases`, drawing any random shapes
+/// from the generator it is given) and those of the split paths (`split`: each with whether
+/// the split result must equal the unsplit one bit for bit).
+struct Family {
+    name: &'static str,
+    cases: fn(&mut ChaCha8Rng) -> Vec<Case>,
+    split: fn() -> Vec<(Case, bool)>,
+}
+
+/// Every family, in the order the registry runs them.
+const FAMILIES: &[Family] = &[
+    Family {
+        name: "gemm",
+        cases: gemm::cases,
+        split: gemm::split_cases,
+    },
+    Family {
+        name: "norm",
+        cases: norm::cases,
+        split: norm::split_cases,
+    },
+    Family {
+        name: "elementwise",
+        cases: elementwise::cases,
+        split: elementwise::split_cases,
+    },
+    Family {
+        name: "channel",
+        cases: channel::cases,
+        split: channel::split_cases,
+    },
+    Family {
+        name: "rope",
+        cases: rope::cases,
+        split: rope::split_cases,
+    },
+    Family {
+        name: "attention",
+        cases: attention::cases,
+        split: attention::split_cases,
+    },
+    Family {
+        name: "patch",
+        cases: patch::cases,
+        split: patch::split_cases,
+    },
+    Family {
+        name: "conv2d",
+        cases: conv2d::cases,
+        split: conv2d::split_cases,
+    },
+    Family {
+        name: "upsample",
+        cases: upsample::cases,
+        split: upsample::split_cases,
+    },
+    Family {
+        name: "copy",
+        cases: copy::cases,
+        split: copy::split_cases,
+    },
+    Family {
+        name: "embedding",
+        cases: embedding::cases,
+        split: embedding::split_cases,
+    },
 ];
+
+/// The generator of a family's shapes and inputs: its own stream per family (from `seed` and
+/// the family's name), so that a case added to one family changes no other family's inputs.
+fn family_rng(seed: u64, family: &str) -> ChaCha8Rng {
+    let h = family.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+    });
+    ChaCha8Rng::seed_from_u64(seed ^ h)
+}
+
+/// Every registry case with its inputs, family by family: each family's cases, then their
+/// inputs, drawn from its generator (so a case's data does not depend on which cases a test
+/// keeps).
+fn registry_cases(seed: u64) -> Vec<(Case, Vec<Vec<u8>>)> {
+    let mut all = Vec::new();
+    for f in FAMILIES {
+        let mut rng = family_rng(seed, f.name);
+        let cases = (f.cases)(&mut rng);
+        for c in cases {
+            let data = c.inputs.iter().map(|i| gen(&mut rng, i)).collect();
+            all.push((c, data));
+        }
+    }
+    all
+}
+
+/// Every split-path case with its inputs and whether it must be exact, as [`registry_cases`].
+fn split_registry_cases(seed: u64) -> Vec<(Case, bool, Vec<Vec<u8>>)> {
+    let mut all = Vec::new();
+    for f in FAMILIES {
+        let mut rng = family_rng(seed, f.name);
+        for (mut c, exact) in (f.split)() {
+            c.label = if c.label.is_empty() {
+                "split".into()
+            } else {
+                format!("split {}", c.label)
+            };
+            let data = c.inputs.iter().map(|i| gen(&mut rng, i)).collect();
+            all.push((c, exact, data));
+        }
+    }
+    all
+}
 
 #[derive(Clone, Debug)]
 enum Fill {
@@ -110,6 +225,7 @@ fn inp(shape: &[usize]) -> Input {
     }
 }
 
+/// A weight of `dtype`, uniform in [-0.5, 0.5].
 fn winp(shape: &[usize], dtype: DType) -> Input {
     Input {
         shape: shape.to_vec(),
@@ -127,8 +243,24 @@ struct Case {
     /// stride, blocked for 3x3 stride 1 on the GPU) instead of `upload_raw`.
     prepared: bool,
     /// The output dtype asked of linear_as, layer_norm_as, layer_norm_modulate_as and
-    /// attention_as.
+    /// attention_as (f32: the plain linear, layer_norm, ... are called instead).
     out: DType,
+}
+
+impl Case {
+    /// The `Backend` method [`run`] calls for this case.
+    fn method(&self) -> &'static str {
+        if self.op.has_out_dtype() && self.out != DType::F32 {
+            match self.op {
+                Op::Linear { .. } => "linear_as",
+                Op::LayerNorm { .. } => "layer_norm_as",
+                Op::LayerNormModulate => "layer_norm_modulate_as",
+                _ => "attention_as",
+            }
+        } else {
+            self.op.name()
+        }
+    }
 }
 
 fn case(op: Op, inputs: Vec<Input>, tol: f32) -> Case {
@@ -140,6 +272,12 @@ fn case(op: Op, inputs: Vec<Input>, tol: f32) -> Case {
         prepared: false,
         out: DType::F32,
     }
+}
+
+/// `c` labelled as drawn from the seeded generator.
+fn random(mut c: Case) -> Case {
+    c.label = "random".into();
+    c
 }
 
 /// The stated error bound of f16 activation storage: one rounding to f16 of an output (at most
@@ -204,15 +342,29 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
             _ => be.upload_raw(&i.shape, i.dtype, d),
         })
         .collect::<tc3r_gpu::Result<_>>()?;
+    // The plain method where the output is f32, the `*_as` one otherwise (see Case::method).
+    let plain = c.out == DType::F32;
     let out = match &c.op {
-        Op::Linear { bias, act } => be.linear_as(&t[0], &t[1], if *bias { Some(&t[2]) } else { None }, *act, c.out)?,
+        Op::Linear { bias, act } => {
+            let b = if *bias { Some(&t[2]) } else { None };
+            if plain {
+                be.linear(&t[0], &t[1], b, *act)?
+            } else {
+                be.linear_as(&t[0], &t[1], b, *act, c.out)?
+            }
+        }
         Op::LoraMerge { scale } => be.lora_merge(&t[0], &t[1], &t[2], *scale)?,
         Op::LayerNorm { weight, bias } => {
             let w = if *weight { Some(&t[1]) } else { None };
             let b = if *bias { Some(&t[1 + *weight as usize]) } else { None };
-            be.layer_norm_as(&t[0], w, b, 1e-6, c.out)?
+            if plain {
+                be.layer_norm(&t[0], w, b, 1e-6)?
+            } else {
+                be.layer_norm_as(&t[0], w, b, 1e-6, c.out)?
+            }
         }
         Op::RmsNorm => be.rms_norm(&t[0], &t[1], 1e-6)?,
+        Op::LayerNormModulate if plain => be.layer_norm_modulate(&t[0], &t[1], &t[2], 1e-6)?,
         Op::LayerNormModulate => be.layer_norm_modulate_as(&t[0], &t[1], &t[2], 1e-6, c.out)?,
         Op::Modulate => be.modulate(&t[0], &t[1], &t[2])?,
         Op::GatedResidual => be.gated_residual(&t[0], &t[1], &t[2])?,
@@ -220,6 +372,7 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
         Op::Binary(b) => be.binary(&t[0], &t[1], *b)?,
         Op::ChannelMean => be.channel_mean(&t[0])?,
         Op::Rope { theta } => be.rope3d(&t[0], &t[1], *theta)?,
+        Op::Attention { scale } if plain => be.attention(&t[0], &t[1], &t[2], *scale)?,
         Op::Attention { scale } => be.attention_as(&t[0], &t[1], &t[2], *scale, c.out)?,
         Op::Patchify { frames, h, w } => be.patchify(&t[0], *frames, *h, *w)?,
         Op::Unpatchify { frames, hp, wp } => be.unpatchify(&t[0], *frames, *hp, *wp)?,
@@ -254,363 +407,68 @@ fn nerr(a: &[f32], b: &[f32]) -> f32 {
     d / m.max(1e-6)
 }
 
-fn linear(m: &[usize], k: usize, n: usize, dt: DType, bias: bool, act: Act) -> Case {
-    let mut xs = m.to_vec();
-    xs.push(k);
-    let mut ins = vec![inp(&xs), winp(&[n, k], dt)];
-    if bias {
-        ins.push(inp(&[n]));
+/// The `Backend` methods that are not ops, so have no registry case: the backend's name,
+/// transfers, submission, and the memory accounting the planner reads.
+const NOT_OPS: &[&str] = &[
+    "name",
+    "upload",
+    "upload_raw",
+    "upload_conv2d_weight",
+    "download",
+    "download_raw",
+    "flush",
+    "sync",
+    "memory",
+    "release_cached",
+    "tensor_bytes",
+    "conv2d_weight_numel",
+    "attention_scratch_elems",
+    "channel_rms_norm_scratch_elems",
+    "max_binding_bytes",
+];
+
+/// The methods declared in `pub trait Backend { .. }` of `src/backend.rs`.
+fn backend_methods() -> BTreeSet<String> {
+    let src = include_str!("../../src/backend.rs");
+    let start = src
+        .find("\npub trait Backend {")
+        .expect("src/backend.rs declares pub trait Backend");
+    let body = &src[start..];
+    let end = body.find("\n}\n").expect("the end of the Backend trait");
+    body[..end]
+        .lines()
+        .filter_map(|l| l.trim_start().strip_prefix("fn "))
+        .map(|l| l.split(['(', '<']).next().unwrap_or("").trim().to_string())
+        .collect()
+}
+
+/// Every op of the `Backend` trait (every method but [`NOT_OPS`]) is called by a registry
+/// case, and every case calls a method of the trait.
+#[test]
+fn every_backend_op_has_a_registry_case() {
+    let methods = backend_methods();
+    assert!(
+        methods.len() > NOT_OPS.len(),
+        "too few Backend methods found: {methods:?}"
+    );
+    for n in NOT_OPS {
+        assert!(methods.contains(*n), "NOT_OPS names {n}, which is not a Backend method");
     }
-    case(Op::Linear { bias, act }, ins, 1e-4)
-}
-
-#[allow(clippy::too_many_arguments)]
-fn conv(
-    b: usize,
-    c: usize,
-    hw: (usize, usize),
-    o: usize,
-    k: usize,
-    stride: usize,
-    pad: [usize; 4],
-    dt: DType,
-    bias: bool,
-) -> Case {
-    let mut ins = vec![inp(&[b, c, hw.0, hw.1]), winp(&[o, c, k, k], dt)];
-    if bias {
-        ins.push(inp(&[o]));
-    }
-    case(Op::Conv2d { bias, stride, pad }, ins, 1e-4)
-}
-
-/// A [`conv`] case with the weight from `upload_conv2d_weight` (see [`Case::prepared`]).
-fn prepared(mut cs: Case) -> Case {
-    cs.prepared = true;
-    cs.label = "prepared".into();
-    cs
-}
-
-fn attn(b: usize, nq: usize, nk: usize, h: usize, d: usize, dv: usize) -> Case {
-    case(
-        Op::Attention {
-            scale: 1.0 / (d as f32).sqrt(),
-        },
-        vec![inp(&[b, nq, h, d]), inp(&[b, nk, h, d]), inp(&[b, nk, h, dv])],
-        1e-4,
-    )
-}
-
-/// LayerNorm of `x` with the optional affine vectors of its last axis.
-fn layer_norm(x: &[usize], weight: bool, bias: bool) -> Case {
-    let d = x.last().copied().unwrap_or(1);
-    let mut ins = vec![inp(x)];
-    ins.extend((0..weight as usize + bias as usize).map(|_| inp(&[d])));
-    case(Op::LayerNorm { weight, bias }, ins, 1e-4)
-}
-
-/// A unary op over values in [-8, 8] (both tails of the activations).
-fn unary(op: Unary) -> Case {
-    let x = Input {
-        shape: vec![1001],
-        dtype: DType::F32,
-        fill: Fill::Uniform(8.0),
-    };
-    case(Op::Unary(op), vec![x], 1e-5)
-}
-
-/// Channel RMS norm of `x` [B, C, H, W] with its gamma [C].
-fn channel_rms_norm(x: &[usize], silu: bool) -> Case {
-    case(Op::ChannelRmsNorm { silu }, vec![inp(x), inp(&[x[1]])], 1e-5)
-}
-
-fn slice(x: &[usize], axis: usize, start: usize, end: usize) -> Case {
-    case(Op::Slice { axis, start, end }, vec![inp(x)], 1e-6)
-}
-
-fn rope(n: usize, h: usize, d: usize) -> Case {
-    let pos = Input {
-        shape: vec![n, 3],
-        dtype: DType::F32,
-        fill: Fill::Int(24),
-    };
-    case(Op::Rope { theta: 10000.0 }, vec![inp(&[n, h, d]), pos], 1e-4)
-}
-
-fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
-    use DType::{BF16, F16, F32};
-    let mut v = vec![
-        // linear: odd sizes, aligned sizes, activations, weight dtypes, leading dims, model shapes
-        linear(&[37], 45, 29, F32, true, Act::None),
-        linear(&[37], 45, 29, F32, false, Act::Gelu),
-        linear(&[37], 45, 29, F32, true, Act::Silu),
-        linear(&[64], 128, 96, F32, true, Act::None),
-        linear(&[2, 5], 48, 40, F32, true, Act::Gelu),
-        linear(&[1], 256, 1536, F32, true, Act::Silu),
-        linear(&[24], 1536, 256, F32, true, Act::None),
-        linear(&[37], 45, 29, F16, true, Act::None),
-        linear(&[37], 45, 29, BF16, true, Act::Gelu),
-        linear(&[33], 64, 70, F16, false, Act::None),
-        linear(&[33], 64, 70, BF16, true, Act::Silu),
-        linear(&[3], 7, 5, F16, true, Act::None),
-        // enough 128 x 128 output tiles for the GPU family's large-tile GEMM (odd edges too)
-        linear(&[2047], 37, 2049, F32, true, Act::Gelu),
-        linear(&[2100], 24, 2050, BF16, false, Act::None),
-        // lora merge, w in every dtype
-        case(
-            Op::LoraMerge { scale: 0.5 },
-            vec![inp(&[29, 45]), inp(&[29, 4]), inp(&[4, 45])],
-            1e-4,
-        ),
-        case(
-            Op::LoraMerge { scale: 1.0 },
-            vec![winp(&[64, 96], BF16), inp(&[64, 8]), inp(&[8, 96])],
-            // stored as bf16: one rounding step apart at most (2^-7 of the largest value)
-            8e-3,
-        ),
-        case(
-            Op::LoraMerge { scale: 2.0 },
-            vec![winp(&[40, 33], F16), inp(&[40, 3]), inp(&[3, 33])],
-            // stored as f16: one rounding step apart at most (2^-10 of the largest value)
-            1e-3,
-        ),
-        // lora merge, pairs in bf16/f16 as released (widened on the device), odd rank
-        case(
-            Op::LoraMerge { scale: 1.0 },
-            vec![winp(&[72, 40], BF16), winp(&[72, 16], BF16), winp(&[16, 40], BF16)],
-            8e-3,
-        ),
-        case(
-            Op::LoraMerge { scale: 1.0 },
-            vec![inp(&[24, 56]), winp(&[24, 5], BF16), winp(&[5, 56], F16)],
-            1e-4,
-        ),
-        case(
-            Op::LoraMerge { scale: 0.25 },
-            vec![winp(&[33, 17], F16), winp(&[33, 64], F16), winp(&[64, 17], BF16)],
-            1e-3,
-        ),
-        // norms: width-1536 rows as in the DiT, odd widths
-        layer_norm(&[7, 1536], true, true),
-        layer_norm(&[7, 1536], false, false),
-        layer_norm(&[3, 37], true, false),
-        layer_norm(&[2, 2, 45], false, true),
-        case(Op::RmsNorm, vec![inp(&[5, 1536]), inp(&[1536])], 1e-4),
-        case(Op::RmsNorm, vec![inp(&[3, 45]), inp(&[45])], 1e-4),
-        case(
-            Op::LayerNormModulate,
-            vec![inp(&[6, 1536]), inp(&[1536]), inp(&[1536])],
-            1e-4,
-        ),
-        case(Op::LayerNormModulate, vec![inp(&[4, 37]), inp(&[37]), inp(&[37])], 1e-4),
-        case(Op::Modulate, vec![inp(&[5, 37]), inp(&[37]), inp(&[37])], 1e-5),
-        case(Op::GatedResidual, vec![inp(&[5, 37]), inp(&[37]), inp(&[5, 37])], 1e-5),
-        case(
-            Op::GatedResidual,
-            vec![inp(&[2, 3, 64]), inp(&[64]), inp(&[2, 3, 64])],
-            1e-5,
-        ),
-        unary(Unary::Gelu),
-        unary(Unary::Silu),
-        unary(Unary::Sigmoid),
-        case(Op::Binary(Binary::Add), vec![inp(&[3, 77]), inp(&[3, 77])], 1e-6),
-        case(Op::Binary(Binary::Mul), vec![inp(&[3, 77]), inp(&[3, 77])], 1e-6),
-        case(Op::ChannelMean, vec![inp(&[2, 5, 37])], 1e-5),
-        case(Op::ChannelMean, vec![inp(&[1, 3, 60])], 1e-5),
-        // rope: head dim 128 (44/42/42), 48, 24
-        rope(12, 2, 128),
-        rope(7, 3, 48),
-        rope(5, 1, 24),
-        // attention: odd token counts, head dim 128, VAE mid-block (d = channels = 384 over 6x10)
-        attn(1, 37, 29, 2, 64, 64),
-        attn(2, 50, 70, 2, 128, 128),
-        attn(1, 60, 60, 1, 384, 384),
-        attn(1, 20, 33, 3, 45, 48),
-        attn(1, 17, 5, 1, 32, 200),
-        // patchify / unpatchify
-        case(Op::Patchify { frames: 3, h: 6, w: 10 }, vec![inp(&[4, 3, 6, 10])], 1e-6),
-        case(Op::Patchify { frames: 1, h: 2, w: 4 }, vec![inp(&[32, 1, 2, 4])], 1e-6),
-        case(
-            Op::Unpatchify {
-                frames: 3,
-                hp: 3,
-                wp: 5,
-            },
-            vec![inp(&[45, 20])],
-            1e-6,
-        ),
-        case(
-            Op::Unpatchify {
-                frames: 2,
-                hp: 1,
-                wp: 2,
-            },
-            vec![inp(&[4, 128])],
-            1e-6,
-        ),
-        // conv2d: VAE shapes at 6x10, 1x1, stride-2 downsample with [0,1,0,1], odd channels, dtypes
-        conv(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], F32, true),
-        conv(1, 192, (6, 10), 192, 3, 1, [1, 1, 1, 1], F32, true),
-        conv(1, 384, (6, 10), 384, 3, 1, [1, 1, 1, 1], F32, true),
-        conv(1, 96, (6, 10), 192, 1, 1, [0; 4], F32, true),
-        conv(1, 32, (6, 10), 32, 1, 1, [0; 4], F32, true),
-        conv(1, 96, (6, 10), 96, 3, 2, [0, 1, 0, 1], F32, true),
-        conv(1, 3, (6, 10), 96, 3, 1, [1, 1, 1, 1], F32, true),
-        conv(1, 96, (6, 10), 3, 3, 1, [1, 1, 1, 1], F32, true),
-        conv(2, 5, (7, 9), 7, 3, 1, [1, 1, 1, 1], F32, false),
-        conv(1, 5, (7, 9), 7, 3, 2, [0, 1, 0, 1], F32, false),
-        conv(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], F16, true),
-        conv(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], BF16, true),
-        conv(1, 9, (5, 6), 11, 1, 1, [0; 4], BF16, false),
-        // 3x3 stride 1 with aligned vec4 input rows (X4: W % 4 == 0, left padding 1), the weight
-        // blocked per call and once at upload (its dtype kept, O padded to 8)
-        conv(1, 8, (6, 8), 8, 3, 1, [1, 1, 1, 1], F16, true),
-        prepared(conv(1, 8, (6, 8), 8, 3, 1, [1, 1, 1, 1], F16, true)),
-        conv(1, 7, (5, 12), 13, 3, 1, [1, 1, 1, 1], F32, false),
-        prepared(conv(1, 7, (5, 12), 13, 3, 1, [1, 1, 1, 1], F32, false)),
-        conv(2, 16, (4, 16), 24, 3, 1, [1, 1, 1, 1], BF16, true),
-        prepared(conv(2, 16, (4, 16), 24, 3, 1, [1, 1, 1, 1], BF16, true)),
-        // prepared weights on the other paths: no X4 (W 10, 9), odd O, bf16, stride 2 and 1x1
-        // (stored as given)
-        prepared(conv(1, 96, (6, 10), 96, 3, 1, [1, 1, 1, 1], F16, true)),
-        prepared(conv(1, 96, (6, 10), 3, 3, 1, [1, 1, 1, 1], F32, true)),
-        prepared(conv(2, 5, (7, 9), 7, 3, 1, [1, 1, 1, 1], BF16, false)),
-        prepared(conv(1, 96, (6, 10), 96, 3, 2, [0, 1, 0, 1], F16, true)),
-        prepared(conv(1, 9, (5, 6), 11, 1, 1, [0; 4], BF16, false)),
-        // channel rms norm (+silu)
-        channel_rms_norm(&[1, 96, 6, 10], false),
-        channel_rms_norm(&[1, 384, 6, 10], true),
-        channel_rms_norm(&[2, 5, 3, 7], true),
-        // several images, pixels in whole vec4s (the V4 path), odd channels
-        channel_rms_norm(&[3, 7, 4, 6], false),
-        case(Op::Upsample, vec![inp(&[1, 3, 5, 7])], 1e-6),
-        case(Op::Upsample, vec![inp(&[2, 4, 6, 10])], 1e-6),
-        case(Op::Permute(vec![3, 1, 0, 2]), vec![inp(&[2, 3, 4, 5])], 1e-6),
-        case(
-            Op::Permute(vec![5, 4, 3, 2, 1, 0]),
-            vec![inp(&[2, 3, 2, 2, 3, 2])],
-            1e-6,
-        ),
-        case(Op::Permute(vec![1, 0]), vec![inp(&[37, 45])], 1e-6),
-        slice(&[4, 37], 1, 5, 30),
-        slice(&[3, 5, 7], 0, 1, 3),
-        slice(&[2, 3, 32], 2, 0, 16),
-        case(
-            Op::Concat { axis: 1 },
-            vec![inp(&[2, 3, 4]), inp(&[2, 5, 4]), inp(&[2, 1, 4])],
-            1e-6,
-        ),
-        case(Op::Concat { axis: 0 }, vec![inp(&[3, 7]), inp(&[2, 7])], 1e-6),
-        case(Op::Concat { axis: 2 }, vec![inp(&[2, 3, 4]), inp(&[2, 3, 5])], 1e-6),
-        case(Op::Timestep { t: 4.96875, dim: 256 }, vec![], 1e-5),
-        case(Op::Timestep { t: 50.0, dim: 32 }, vec![], 1e-4),
-    ];
-    // a few random shapes per run, from the seeded generator
-    for _ in 0..3 {
-        let (m, k, n) = (rng.gen_range(1..80), rng.gen_range(1..90), rng.gen_range(1..80));
-        let dt = [F32, F16, BF16][rng.gen_range(0..3)];
-        let mut c = linear(&[m], k, n, dt, rng.gen_bool(0.5), Act::None);
-        c.label = "random".into();
-        v.push(c);
-    }
-    for _ in 0..2 {
-        let (cin, o) = (rng.gen_range(1..20), rng.gen_range(1..24));
-        let (h, w) = (rng.gen_range(3..12), rng.gen_range(3..12));
-        let (k, stride) = [(1, 1), (3, 1), (3, 2)][rng.gen_range(0..3)];
-        let pad = if k == 1 {
-            [0; 4]
-        } else if stride == 2 {
-            [0, 1, 0, 1]
-        } else {
-            [1; 4]
-        };
-        let mut c = conv(1, cin, (h, w), o, k, stride, pad, F32, true);
-        c.label = "random".into();
-        v.push(c);
-    }
-    for _ in 0..2 {
-        let (nq, nk, h) = (rng.gen_range(1..70), rng.gen_range(1..70), rng.gen_range(1..3));
-        let d = rng.gen_range(1..140);
-        let mut c = attn(1, nq, nk, h, d, d);
-        c.label = "random".into();
-        v.push(c);
-    }
-    for _ in 0..2 {
-        let (r, d) = (rng.gen_range(1..9), rng.gen_range(1..300));
-        let mut c = layer_norm(&[r, d], true, true);
-        c.label = "random".into();
-        v.push(c);
-    }
-    v.extend(f16_activation_cases());
-    v
-}
-
-/// Activations stored as f16 (the DiT's token stream with `--activations f16`): every op that
-/// reads or writes them, on the vector and scalar load paths and odd edges.
-fn f16_activation_cases() -> Vec<Case> {
-    use DType::{BF16, F16, F32};
-    let lnm = |x: &[usize]| {
-        let d = x[x.len() - 1];
-        case(Op::LayerNormModulate, vec![inp(x), inp(&[d]), inp(&[d])], 1e-4)
-    };
-    vec![
-        // linear: f16 x (vector path K % 8, K % 4 only, scalar path), f16 out, both
-        f16_act(linear(&[37], 64, 30, F32, true, Act::None), &[0], F32),
-        f16_act(linear(&[37], 44, 30, F32, true, Act::Gelu), &[0], F16),
-        f16_act(linear(&[33], 45, 30, F16, false, Act::None), &[0], F16),
-        f16_act(linear(&[2, 9], 64, 70, BF16, true, Act::Silu), &[], F16),
-        f16_act(linear(&[65], 128, 96, BF16, true, Act::Gelu), &[0], F16),
-        f16_act(linear(&[2047], 40, 2050, F32, true, Act::None), &[0], F16),
-        // norms: f32 -> f16, f16 -> f16, f16 -> f32 (odd row counts, D below and above WG)
-        f16_act(layer_norm(&[7, 48], true, true), &[], F16),
-        f16_act(layer_norm(&[5, 1536], true, true), &[0], F16),
-        f16_act(layer_norm(&[9, 30], false, false), &[0], F32),
-        f16_act(lnm(&[11, 1536]), &[], F16),
-        f16_act(lnm(&[3, 46]), &[0], F16),
-        f16_act(case(Op::RmsNorm, vec![inp(&[13, 1536]), inp(&[1536])], 1e-4), &[0], F16),
-        f16_act(case(Op::RmsNorm, vec![inp(&[6, 34]), inp(&[34])], 1e-4), &[0], F16),
-        f16_act(rope(23, 3, 128), &[0], F16),
-        f16_act(rope(9, 2, 24), &[0], F16),
-        // attention: self (q, k, v f16), cross (q f16, k/v f32); d % 4 == 0 and not; f16 out
-        f16_act(attn(1, 70, 90, 2, 128, 128), &[0, 1, 2], F32),
-        f16_act(attn(1, 37, 45, 3, 22, 22), &[0, 1, 2], F32),
-        f16_act(attn(2, 17, 9, 1, 16, 16), &[0], F32),
-        f16_act(attn(1, 20, 64, 2, 32, 40), &[1, 2], F32),
-        f16_act(attn(1, 70, 90, 2, 128, 128), &[0, 1, 2], F16),
-        f16_act(attn(1, 37, 45, 3, 22, 22), &[0], F16),
-        f16_act(attn(1, 20, 40, 1, 32, 200), &[0, 1, 2], F16),
-        // the residual adds: b / y stored as f16, the output f32
-        f16_act(
-            case(Op::Binary(Binary::Add), vec![inp(&[3, 2001]), inp(&[3, 2001])], 1e-6),
-            &[1],
-            F32,
-        ),
-        f16_act(
-            case(
-                Op::GatedResidual,
-                vec![inp(&[37, 48]), inp(&[48]), inp(&[37, 48])],
-                1e-5,
-            ),
-            &[2],
-            F32,
-        ),
-        // slice: rows, and an even range of the (even) last axis; concat likewise
-        f16_act(slice(&[40, 96], 0, 7, 31), &[0], F16),
-        f16_act(slice(&[6, 5, 20], 2, 4, 18), &[0], F16),
-        f16_act(
-            case(
-                Op::Concat { axis: 0 },
-                vec![inp(&[7, 48]), inp(&[9, 48]), inp(&[2, 48])],
-                1e-6,
-            ),
-            &[0, 1, 2],
-            F16,
-        ),
-        f16_act(
-            case(Op::Concat { axis: 1 }, vec![inp(&[5, 20]), inp(&[5, 6])], 1e-6),
-            &[0, 1],
-            F16,
-        ),
-    ]
+    let ops: BTreeSet<String> = methods
+        .iter()
+        .filter(|m| !NOT_OPS.contains(&m.as_str()))
+        .cloned()
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let covered: BTreeSet<String> = FAMILIES
+        .iter()
+        .flat_map(|f| (f.cases)(&mut rng))
+        .map(|c| c.method().to_string())
+        .collect();
+    let missing: Vec<&String> = ops.difference(&covered).collect();
+    assert!(missing.is_empty(), "Backend ops without a registry case: {missing:?}");
+    let unknown: Vec<&String> = covered.difference(&ops).collect();
+    assert!(unknown.is_empty(), "registry cases of no Backend op: {unknown:?}");
 }
 
 fn gpu() -> GpuBackend {
@@ -708,10 +566,8 @@ fn trusted_kernels_equal_checked() {
         .expect("a wgpu adapter")
     };
     let (trusted, checked) = (make(false), make(true));
-    let mut rng = ChaCha8Rng::seed_from_u64(0x7c3a_2025);
     let mut n = 0;
-    for c in cases(&mut rng) {
-        let data: Vec<Vec<u8>> = c.inputs.iter().map(|inp| gen(&mut rng, inp)).collect();
+    for (c, data) in registry_cases(SEED) {
         if !matches!(c.op.name(), "linear" | "lora_merge" | "conv2d" | "attention") {
             continue;
         }
@@ -885,25 +741,15 @@ fn f16_op(c: &Case) -> bool {
 
 /// The registry with each case's tolerance from `tol`.
 fn registry_tol(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool, tol: impl Fn(&Case) -> f32) {
-    let seed = 0x7c3a_2025u64;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let cases = cases(&mut rng);
-    for name in ALL_OPS {
-        assert!(
-            cases.iter().any(|c| c.op.name() == *name),
-            "op {name} has no registry case"
-        );
-    }
+    let cases = registry_cases(SEED);
     let cpu = CpuBackend::new();
     println!(
-        "registry: {} cases on {} vs cpu (seed {seed:#x})",
+        "registry: {} cases on {} vs cpu (seed {SEED:#x})",
         cases.len(),
         gpu.name()
     );
     let mut failed = Vec::new();
-    for (i, c) in cases.iter().enumerate() {
-        // Inputs are drawn for every case, so a case's data does not depend on the filter.
-        let data: Vec<Vec<u8>> = c.inputs.iter().map(|inp| gen(&mut rng, inp)).collect();
+    for (i, (c, data)) in cases.iter().enumerate() {
         if !keep(c) {
             continue;
         }
@@ -923,9 +769,9 @@ fn registry_tol(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool, tol: impl Fn(&Ca
             })
             .collect();
         let t0 = std::time::Instant::now();
-        let g = run(gpu, c, &data);
+        let g = run(gpu, c, data);
         let tg = t0.elapsed();
-        let r = run(&cpu, c, &data);
+        let r = run(&cpu, c, data);
         let (status, err) = match (&g, &r) {
             (Ok(g), Ok(r)) => {
                 let e = nerr(g, r);
@@ -1001,164 +847,13 @@ fn blocked_conv_weight_round_trip_and_misuse() {
 }
 
 /// Binding window of the split-path registry: small enough that every case's activations
-/// exceed it (its weights still fit).
+/// exceed it (its weights still fit). Each family's split cases are in its module
+/// (`split_cases`: cases whose activations exceed this window).
 const SPLIT_WINDOW: u64 = 8192;
 
-/// Cases whose activations exceed [`SPLIT_WINDOW`], and whether the split result must equal
-/// the unsplit one bit for bit (every split that keeps each output's summation order; split
-/// keys in attention and input-channel slabs in conv2d reassociate sums).
-fn split_cases() -> Vec<(Case, bool)> {
-    use DType::{BF16, F16, F32};
-    let mut v = vec![
-        (linear(&[300], 40, 20, F32, true, Act::Gelu), true),
-        (linear(&[7, 30], 64, 24, BF16, false, Act::None), true),
-        (linear(&[130], 45, 29, F16, true, Act::Silu), true),
-        (layer_norm(&[300, 37], true, true), true),
-        (case(Op::RmsNorm, vec![inp(&[200, 45]), inp(&[45])], 1e-4), true),
-        (
-            case(
-                Op::LayerNormModulate,
-                vec![inp(&[100, 48]), inp(&[48]), inp(&[48])],
-                1e-4,
-            ),
-            true,
-        ),
-        (
-            case(Op::Modulate, vec![inp(&[300, 37]), inp(&[37]), inp(&[37])], 1e-5),
-            true,
-        ),
-        (
-            case(
-                Op::GatedResidual,
-                vec![inp(&[300, 37]), inp(&[37]), inp(&[300, 37])],
-                1e-5,
-            ),
-            true,
-        ),
-        (case(Op::Unary(Unary::Gelu), vec![inp(&[5001])], 1e-5), true),
-        (
-            case(Op::Binary(Binary::Add), vec![inp(&[3, 2001]), inp(&[3, 2001])], 1e-6),
-            true,
-        ),
-        (rope(200, 2, 24), true),
-        // queries split; keys split (merged by log-sum-exp); batched; dv over several chunks
-        (attn(1, 100, 130, 2, 16, 16), false),
-        (attn(2, 64, 64, 1, 32, 32), false),
-        (attn(1, 40, 50, 1, 32, 200), false),
-        (attn(1, 300, 20, 1, 8, 8), true),
-        // conv2d: channel slabs (3x3 blocked per call and at upload, f16; 1x1; stride 2), image groups
-        (conv(1, 12, (12, 20), 16, 3, 1, [1, 1, 1, 1], F32, true), false),
-        (
-            prepared(conv(1, 12, (12, 20), 16, 3, 1, [1, 1, 1, 1], F16, true)),
-            false,
-        ),
-        (conv(2, 12, (12, 20), 13, 1, 1, [0; 4], F32, true), false),
-        (conv(1, 12, (12, 20), 16, 3, 2, [0, 1, 0, 1], BF16, true), false),
-        (conv(6, 4, (8, 12), 6, 3, 1, [1, 1, 1, 1], F32, true), true),
-        // output slabs starting inside a block of 8 of the blocked 3x3 weight (o0 = 4)
-        (conv(1, 4, (24, 20), 6, 3, 1, [1, 1, 1, 1], F32, true), true),
-        (prepared(conv(1, 4, (24, 20), 6, 3, 1, [1, 1, 1, 1], BF16, true)), true),
-        (channel_rms_norm(&[2, 12, 12, 20], true), true),
-        (channel_rms_norm(&[12, 16, 3, 5], false), true),
-        (case(Op::ChannelMean, vec![inp(&[2, 12, 240])], 1e-5), true),
-        (case(Op::ChannelMean, vec![inp(&[6, 4, 96])], 1e-5), true),
-        (case(Op::Upsample, vec![inp(&[2, 4, 12, 20])], 1e-6), true),
-        (
-            case(
-                Op::Patchify {
-                    frames: 3,
-                    h: 12,
-                    w: 20,
-                },
-                vec![inp(&[8, 3, 12, 20])],
-                1e-6,
-            ),
-            true,
-        ),
-        (
-            case(
-                Op::Unpatchify {
-                    frames: 3,
-                    hp: 6,
-                    wp: 10,
-                },
-                vec![inp(&[180, 32])],
-                1e-6,
-            ),
-            true,
-        ),
-        (
-            case(Op::Permute(vec![3, 1, 0, 2]), vec![inp(&[6, 8, 10, 12])], 1e-6),
-            true,
-        ),
-        (slice(&[40, 100], 1, 5, 60), true),
-        // activations stored as f16 under the same windows
-        (f16_act(linear(&[300], 40, 20, F32, true, Act::Gelu), &[0], F16), true),
-        (f16_act(linear(&[130], 45, 30, F16, true, Act::None), &[0], F32), true),
-        (f16_act(layer_norm(&[300, 38], true, true), &[], F16), true),
-        (
-            f16_act(case(Op::RmsNorm, vec![inp(&[200, 46]), inp(&[46])], 1e-4), &[0], F16),
-            true,
-        ),
-        (
-            f16_act(
-                case(
-                    Op::LayerNormModulate,
-                    vec![inp(&[100, 48]), inp(&[48]), inp(&[48])],
-                    1e-4,
-                ),
-                &[0],
-                F16,
-            ),
-            true,
-        ),
-        (f16_act(rope(200, 2, 24), &[0], F16), true),
-        (f16_act(attn(1, 100, 260, 2, 16, 16), &[0, 1, 2], F32), false),
-        (f16_act(attn(1, 300, 20, 1, 8, 8), &[0], F32), true),
-        (f16_act(attn(1, 100, 260, 2, 16, 16), &[0, 1, 2], F16), false),
-        (
-            f16_act(
-                case(
-                    Op::GatedResidual,
-                    vec![inp(&[300, 38]), inp(&[38]), inp(&[300, 38])],
-                    1e-5,
-                ),
-                &[2],
-                F32,
-            ),
-            true,
-        ),
-        (
-            f16_act(
-                case(Op::Binary(Binary::Add), vec![inp(&[3, 2002]), inp(&[3, 2002])], 1e-6),
-                &[1],
-                F32,
-            ),
-            true,
-        ),
-        (
-            f16_act(
-                case(Op::Concat { axis: 0 }, vec![inp(&[80, 100]), inp(&[70, 100])], 1e-6),
-                &[0, 1],
-                F16,
-            ),
-            true,
-        ),
-        (f16_act(slice(&[80, 100], 0, 5, 60), &[0], F16), true),
-        (
-            case(Op::Concat { axis: 1 }, vec![inp(&[20, 50]), inp(&[20, 70])], 1e-6),
-            true,
-        ),
-    ];
-    for (c, _) in v.iter_mut() {
-        c.label = if c.label.is_empty() {
-            "split".into()
-        } else {
-            format!("split {}", c.label)
-        };
-    }
-    v
-}
+/// The seeds of the registry's and the split registry's inputs.
+const SEED: u64 = 0x7c3a_2025;
+const SPLIT_SEED: u64 = 0x5b11_7000;
 
 /// The split paths: under a binding window of [`SPLIT_WINDOW`] bytes every case runs in
 /// more dispatches than without it (counted by the profiler), matches the CPU reference
@@ -1189,7 +884,6 @@ fn split_registry_tol(make: impl Fn() -> GpuBackend, tol: impl Fn(&Case) -> f32)
     let split = make().with_binding_limit(SPLIT_WINDOW);
     assert_eq!(split.max_binding_bytes(), SPLIT_WINDOW);
     let cpu = CpuBackend::new();
-    let mut rng = ChaCha8Rng::seed_from_u64(0x5b11_7000);
     let mut failed = Vec::new();
     let calls = |be: &GpuBackend, c: &Case, data: &[Vec<u8>]| {
         be.start_profile().unwrap();
@@ -1197,11 +891,10 @@ fn split_registry_tol(make: impl Fn() -> GpuBackend, tol: impl Fn(&Case) -> f32)
         let n: u64 = be.take_profile().unwrap().iter().map(|k| k.calls).sum();
         (r, n)
     };
-    for (i, (c, exact)) in split_cases().iter().enumerate() {
-        let data: Vec<Vec<u8>> = c.inputs.iter().map(|inp| gen(&mut rng, inp)).collect();
-        let (u, nu) = calls(&whole, c, &data);
-        let (s, ns) = calls(&split, c, &data);
-        let r = run(&cpu, c, &data);
+    for (i, (c, exact, data)) in split_registry_cases(SPLIT_SEED).iter().enumerate() {
+        let (u, nu) = calls(&whole, c, data);
+        let (s, ns) = calls(&split, c, data);
+        let r = run(&cpu, c, data);
         let (status, err, diff) = match (&u, &s, &r) {
             (Ok(u), Ok(s), Ok(r)) => {
                 let e = nerr(s, r);

@@ -1,0 +1,34 @@
+//! Registry cases of the rope family: `rope3d`.
+
+use rand_chacha::ChaCha8Rng;
+use tc3r_gpu::DType;
+
+use super::{case, f16_act, inp, Case, Fill, Input, Op};
+
+/// RoPE of `x` [n, h, d] at integer positions below 24.
+fn rope(n: usize, h: usize, d: usize) -> Case {
+    let pos = Input {
+        shape: vec![n, 3],
+        dtype: DType::F32,
+        fill: Fill::Int(24),
+    };
+    case(Op::Rope { theta: 10000.0 }, vec![inp(&[n, h, d]), pos], 1e-4)
+}
+
+pub(crate) fn cases(_: &mut ChaCha8Rng) -> Vec<Case> {
+    vec![
+        // head dim 128 (44/42/42), 48, 24
+        rope(12, 2, 128),
+        rope(7, 3, 48),
+        rope(5, 1, 24),
+        f16_act(rope(23, 3, 128), &[0], DType::F16),
+        f16_act(rope(9, 2, 24), &[0], DType::F16),
+    ]
+}
+
+pub(crate) fn split_cases() -> Vec<(Case, bool)> {
+    vec![
+        (rope(200, 2, 24), true),
+        (f16_act(rope(200, 2, 24), &[0], DType::F16), true),
+    ]
+}

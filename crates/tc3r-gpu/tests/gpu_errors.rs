@@ -238,20 +238,27 @@ fn attention_4096_tokens_head_dim_128() {
     let tg = t0.elapsed();
     let (_, peak) = be.memory();
 
+    // The reference on 64 of the query rows (row 65 i, so every position in a block of 64, the
+    // first and the last row among them), over all the keys: a row's output depends only on
+    // that row and every key, so these check the same sums as all 4096 at 1/64 of the
+    // reference's cost.
+    let rows: Vec<usize> = (0..64).map(|i| 65 * i).collect();
+    let pick = |x: &[f32]| -> Vec<f32> { rows.iter().flat_map(|&r| x[r * d..(r + 1) * d].to_vec()).collect() };
     let cpu = CpuBackend::new();
     let t1 = std::time::Instant::now();
     let (qc, kc, vc) = (
-        cpu.upload(&shape, &q).unwrap(),
+        cpu.upload(&[1, rows.len(), 1, d], &pick(&q)).unwrap(),
         cpu.upload(&shape, &k).unwrap(),
         cpu.upload(&shape, &v).unwrap(),
     );
     let r = cpu.download(&cpu.attention(&qc, &kc, &vc, scale).unwrap()).unwrap();
     let tc = t1.elapsed();
 
+    let g = pick(&g);
     let maxb = r.iter().fold(0.0f32, |m, x| m.max(x.abs()));
     let err = g.iter().zip(&r).fold(0.0f32, |m, (a, b)| m.max((a - b).abs())) / maxb.max(1e-6);
     let scores = (n * n * 4) as u64;
-    println!("attention N={n} d={d}: err {err:.2e}, gpu {tg:?}, cpu {tc:?}, gpu peak {peak} bytes (an N x N buffer is {scores})");
+    println!("attention N={n} d={d}: err {err:.2e} on {} rows, gpu {tg:?}, cpu {tc:?} (those rows), gpu peak {peak} bytes (an N x N buffer is {scores})", rows.len());
     assert!(err < 1e-4, "normalized error {err}");
     // q, k, v and the output (2 MiB each) and nothing of the N x N scores
     assert!(

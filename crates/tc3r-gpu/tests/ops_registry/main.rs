@@ -21,6 +21,7 @@ mod rope;
 mod upsample;
 
 use std::collections::BTreeSet;
+use std::sync::OnceLock;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -393,6 +394,38 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
     be.download(&out)
 }
 
+/// A case's result on the CPU reference (its error as text).
+type Reference = Result<Vec<f32>, String>;
+
+/// The CPU reference of every registry case ([`registry_cases`] of [`SEED`]), computed once per
+/// test binary and shared by the tests that compare a device configuration with it: the same
+/// cases and inputs each time, and the reference is deterministic.
+fn registry_references() -> &'static [Reference] {
+    static REFS: OnceLock<Vec<Reference>> = OnceLock::new();
+    REFS.get_or_init(|| {
+        let cpu = CpuBackend::new();
+        let cases = registry_cases(SEED);
+        cases
+            .iter()
+            .map(|(c, d)| run(&cpu, c, d).map_err(|e| e.to_string()))
+            .collect()
+    })
+}
+
+/// The CPU reference of every split-path case ([`split_registry_cases`] of [`SPLIT_SEED`]),
+/// as [`registry_references`].
+fn split_references() -> &'static [Reference] {
+    static REFS: OnceLock<Vec<Reference>> = OnceLock::new();
+    REFS.get_or_init(|| {
+        let cpu = CpuBackend::new();
+        let cases = split_registry_cases(SPLIT_SEED);
+        cases
+            .iter()
+            .map(|(c, _, d)| run(&cpu, c, d).map_err(|e| e.to_string()))
+            .collect()
+    })
+}
+
 fn nerr(a: &[f32], b: &[f32]) -> f32 {
     if a.len() != b.len() {
         return f32::INFINITY;
@@ -742,7 +775,7 @@ fn f16_op(c: &Case) -> bool {
 /// The registry with each case's tolerance from `tol`.
 fn registry_tol(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool, tol: impl Fn(&Case) -> f32) {
     let cases = registry_cases(SEED);
-    let cpu = CpuBackend::new();
+    let refs = registry_references();
     println!(
         "registry: {} cases on {} vs cpu (seed {SEED:#x})",
         cases.len(),
@@ -771,8 +804,8 @@ fn registry_tol(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool, tol: impl Fn(&Ca
         let t0 = std::time::Instant::now();
         let g = run(gpu, c, data);
         let tg = t0.elapsed();
-        let r = run(&cpu, c, data);
-        let (status, err) = match (&g, &r) {
+        let r = &refs[i];
+        let (status, err) = match (&g, r) {
             (Ok(g), Ok(r)) => {
                 let e = nerr(g, r);
                 (if e <= tol(c) { "ok" } else { "FAIL" }, e)
@@ -791,7 +824,7 @@ fn registry_tol(gpu: &GpuBackend, keep: impl Fn(&Case) -> bool, tol: impl Fn(&Ca
         if let Err(e) = &g {
             println!("      gpu error: {e}");
         }
-        if let Err(e) = &r {
+        if let Err(e) = r {
             println!("      cpu error: {e}");
         }
         if status != "ok" {
@@ -883,19 +916,19 @@ fn split_registry_tol(make: impl Fn() -> GpuBackend, tol: impl Fn(&Case) -> f32)
     let whole = make();
     let split = make().with_binding_limit(SPLIT_WINDOW);
     assert_eq!(split.max_binding_bytes(), SPLIT_WINDOW);
-    let cpu = CpuBackend::new();
+    let refs = split_references();
     let mut failed = Vec::new();
     let calls = |be: &GpuBackend, c: &Case, data: &[Vec<u8>]| {
         be.start_profile().unwrap();
-        let r = run(be, c, data);
+        let r = run(be, c, data).map_err(|e| e.to_string());
         let n: u64 = be.take_profile().unwrap().iter().map(|k| k.calls).sum();
         (r, n)
     };
     for (i, (c, exact, data)) in split_registry_cases(SPLIT_SEED).iter().enumerate() {
         let (u, nu) = calls(&whole, c, data);
         let (s, ns) = calls(&split, c, data);
-        let r = run(&cpu, c, data);
-        let (status, err, diff) = match (&u, &s, &r) {
+        let r = &refs[i];
+        let (status, err, diff) = match (&u, &s, r) {
             (Ok(u), Ok(s), Ok(r)) => {
                 let e = nerr(s, r);
                 let d = nerr(s, u);
@@ -912,7 +945,7 @@ fn split_registry_tol(make: impl Fn() -> GpuBackend, tol: impl Fn(&Case) -> f32)
             tol(c),
             if *exact { " (exact)" } else { "" },
         );
-        for e in [&u, &s, &r].into_iter().filter_map(|x| x.as_ref().err()) {
+        for e in [&u, &s, r].into_iter().filter_map(|x| x.as_ref().err()) {
             println!("      error: {e}");
         }
         if status != "ok" {

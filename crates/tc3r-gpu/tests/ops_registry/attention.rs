@@ -4,7 +4,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::DType;
 
-use super::{case, f16_act, inp, random, Case, Op};
+use super::harness::{case, f16_act, inp, random, Case, Op};
 
 /// Attention of q [b, nq, h, d] over k [b, nk, h, d], v [b, nk, h, dv], scaled by 1 / sqrt(d).
 pub(crate) fn attn(b: usize, nq: usize, nk: usize, h: usize, d: usize, dv: usize) -> Case {

@@ -2,7 +2,7 @@
 
 use rand_chacha::ChaCha8Rng;
 
-use super::{case, inp, Case, Op};
+use super::harness::{case, inp, Case, Op};
 
 /// Channel RMS norm of `x` [B, C, H, W] with its gamma [C].
 fn channel_rms_norm(x: &[usize], silu: bool) -> Case {

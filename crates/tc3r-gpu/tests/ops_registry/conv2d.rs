@@ -5,7 +5,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::DType;
 
-use super::{case, inp, random, winp, Case, Op};
+use super::harness::{case, inp, random, winp, Case, Op};
 
 /// A convolution of `x` [B, C, H, W] by `o` output channels of a k x k kernel of `dt` (the
 /// weight [o, C, k, k]), with a bias [o] or not.

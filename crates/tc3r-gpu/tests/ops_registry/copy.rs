@@ -3,7 +3,7 @@
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::DType;
 
-use super::{case, f16_act, inp, Case, Op};
+use super::harness::{case, f16_act, inp, Case, Op};
 
 fn slice(x: &[usize], axis: usize, start: usize, end: usize) -> Case {
     case(Op::Slice { axis, start, end }, vec![inp(x)], 1e-6)

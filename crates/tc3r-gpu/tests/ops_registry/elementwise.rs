@@ -3,7 +3,7 @@
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::{Binary, DType, Unary};
 
-use super::{case, f16_act, inp, Case, Fill, Input, Op};
+use super::harness::{case, f16_act, inp, Case, Fill, Input, Op};
 
 /// A unary op over values in [-8, 8] (both tails of the activations).
 fn unary(op: Unary) -> Case {

@@ -2,7 +2,7 @@
 
 use rand_chacha::ChaCha8Rng;
 
-use super::{case, Case, Op};
+use super::harness::{case, Case, Op};
 
 pub(crate) fn cases(_: &mut ChaCha8Rng) -> Vec<Case> {
     vec![

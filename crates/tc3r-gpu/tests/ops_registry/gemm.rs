@@ -4,7 +4,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::{Act, DType};
 
-use super::{case, f16_act, inp, random, winp, Case, Op};
+use super::harness::{case, f16_act, inp, random, winp, Case, Op};
 
 /// `x` [m.., k] times a weight [n, k] of `dt`, with a bias [n] or not.
 pub(crate) fn linear(m: &[usize], k: usize, n: usize, dt: DType, bias: bool, act: Act) -> Case {

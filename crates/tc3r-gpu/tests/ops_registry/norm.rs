@@ -5,7 +5,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::DType;
 
-use super::{case, f16_act, inp, random, Case, Op};
+use super::harness::{case, f16_act, inp, random, Case, Op};
 
 /// LayerNorm of `x` with the optional affine vectors of its last axis.
 fn layer_norm(x: &[usize], weight: bool, bias: bool) -> Case {

@@ -2,7 +2,7 @@
 
 use rand_chacha::ChaCha8Rng;
 
-use super::{case, inp, Case, Op};
+use super::harness::{case, inp, Case, Op};
 
 fn patchify(c: usize, frames: usize, h: usize, w: usize) -> Case {
     case(Op::Patchify { frames, h, w }, vec![inp(&[c, frames, h, w])], 1e-6)

@@ -3,7 +3,7 @@
 use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::DType;
 
-use super::{case, f16_act, inp, Case, Fill, Input, Op};
+use super::harness::{case, f16_act, inp, Case, Fill, Input, Op};
 
 /// RoPE of `x` [n, h, d] at integer positions below 24.
 fn rope(n: usize, h: usize, d: usize) -> Case {

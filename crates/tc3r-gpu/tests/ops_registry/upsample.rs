@@ -2,7 +2,7 @@
 
 use rand_chacha::ChaCha8Rng;
 
-use super::{case, inp, Case, Op};
+use super::harness::{case, inp, Case, Op};
 
 pub(crate) fn cases(_: &mut ChaCha8Rng) -> Vec<Case> {
     vec![

@@ -6,7 +6,8 @@
 //! `shaders/attention_tiled.wgsl` (workgroups of 64, q/k/v tiles loaded together into
 //! workgroup memory, any subgroup size). Both take the same bindings, uniform and split modes,
 //! and read each of q, k, v as f32 or as an activation stored as f16
-//! (`shaders/attention_load.wgsl`), and store the output as f32 or f16.
+//! (`shaders/attention_io.wgsl`, which also holds their bindings and uniform), and store the
+//! output as f32 or f16.
 
 use super::{is_f16, shape_err, u, uniform, want_act, want_out};
 use crate::gpu::codes::SplitMode;
@@ -26,7 +27,7 @@ const BQ_TILED: usize = tiles::attention_tiled::BQ as usize;
 const DVC: usize = tiles::attention::DVC as usize;
 
 uniform!(
-    /// `Params` of `shaders/attention.wgsl`; `slot` is the stats slot a split piece writes.
+    /// `Params` of `shaders/attention_io.wgsl`; `slot` is the stats slot a split piece writes.
     AttentionParams {
         nq: u32,
         nk: u32,

@@ -1,5 +1,5 @@
-//! One module per op family (named as its shader, `tc3r-shaders/<family>.wgsl`, and its CPU
-//! reference, `cpu/<family>.rs`): its uniform layout, shape checks and dispatch math.
+//! One module per op family, named as its shader (`shaders/<family>.wgsl` of tc3r-shaders) and
+//! its CPU reference (`cpu/<family>.rs`): its uniform layout, shape checks and dispatch math.
 
 pub(crate) mod attention;
 pub(crate) mod cast;

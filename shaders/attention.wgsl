@@ -46,25 +46,19 @@ var<workgroup> Pm: array<vec4<f32>, 8u * BQ / 4u>;
 // Element offsets of rows r .. r + 7 of a [B, n, H, dim] tensor at batch bi and head hi, each
 // row clamped to the last: ((bi * n + min(r + j, n - 1)) * H + hi) * dim.
 fn offs8(bi: u32, n: u32, r: u32, hi: u32, dim: u32) -> Offs8 {
-    let last = vec4<u32>(n - 1u);
-    let lo = min(vec4<u32>(r) + vec4<u32>(0u, 1u, 2u, 3u), last);
-    let hi4 = min(vec4<u32>(r) + vec4<u32>(4u, 5u, 6u, 7u), last);
+    let rows = clamp8(r, n);
     let base = vec4<u32>(bi * n);
-    return Offs8(((base + lo) * p.h + hi) * dim, ((base + hi4) * p.h + hi) * dim);
+    return Offs8(((base + rows.lo) * p.h + hi) * dim, ((base + rows.hi) * p.h + hi) * dim);
 }
 
-// The 8 keys at offsets `o` at one vec4 position dd along d (D4).
-fn k_rows(o: Offs8, dd: u32) -> Rows8 {
-    return Rows8(
-        k4((o.lo.x + dd) >> 2u),
-        k4((o.lo.y + dd) >> 2u),
-        k4((o.lo.z + dd) >> 2u),
-        k4((o.lo.w + dd) >> 2u),
-        k4((o.hi.x + dd) >> 2u),
-        k4((o.hi.y + dd) >> 2u),
-        k4((o.hi.z + dd) >> 2u),
-        k4((o.hi.w + dd) >> 2u),
-    );
+// The 8 rows of q (is_q) or k at offsets `o`, at one vec4 position dd along d (D4).
+fn rows8(is_q: bool, o: Offs8, dd: u32) -> Rows8 {
+    let i = (o.lo + vec4<u32>(dd)) >> vec4<u32>(2u);
+    let j = (o.hi + vec4<u32>(dd)) >> vec4<u32>(2u);
+    if (is_q) {
+        return Rows8(q4(i.x), q4(i.y), q4(i.z), q4(i.w), q4(j.x), q4(j.y), q4(j.z), q4(j.w));
+    }
+    return Rows8(k4(i.x), k4(i.y), k4(i.z), k4(i.w), k4(j.x), k4(j.y), k4(j.z), k4(j.w));
 }
 
 // The 8 query rows at offsets `o` at depth dd, each splatted (the scalar path).
@@ -227,51 +221,19 @@ fn store_rows8(r: u32, bi: u32, hi: u32, cc: u32, l: Tile, rt: Tile, inv: Vec8, 
 }
 
 // SPLIT: factors of this piece's output (fo) and of the earlier pieces' (fp) for rows
-// r .. r + 3 of head hi, given this piece's row maxima m and sums t; `write` stores the merged
-// maxima and sums.
+// r .. r + 3 of head hi, given this piece's row maxima m and sums t (attention_io.wgsl's
+// merge_row); `write` stores the merged maxima and sums.
 struct Merge {
     fo: vec4<f32>,
     fp: vec4<f32>,
 }
 
 fn merge_rows(r: u32, hi: u32, m: vec4<f32>, t: vec4<f32>, write: bool) -> Merge {
-    var fo = 1.0 / t;
-    var fp = vec4<f32>(0.0);
-    var mm = m;
-    var ll = t;
-    let ws = p.slot;
-    if (SPLIT == SPLIT_LATER) {
-        var pm = vec4<f32>(0.0);
-        var pl = vec4<f32>(0.0);
-        for (var j = 0u; j < 4u; j++) {
-            let s = stats[min(r + j, p.nq - 1u) * p.h + hi];
-            pm[j] = select(s.z, s.x, ws == 1u);
-            pl[j] = select(s.w, s.y, ws == 1u);
-        }
-        mm = max(pm, m);
-        let a = exp(pm - mm) * pl;
-        let b = exp(m - mm);
-        ll = a + b * t;
-        fo = b / ll;
-        fp = a / ll;
-    }
-    if (write) {
-        for (var j = 0u; j < 4u; j++) {
-            if (r + j < p.nq) {
-                let i = (r + j) * p.h + hi;
-                var s = stats[i];
-                if (ws == 0u) {
-                    s.x = mm[j];
-                    s.y = ll[j];
-                } else {
-                    s.z = mm[j];
-                    s.w = ll[j];
-                }
-                stats[i] = s;
-            }
-        }
-    }
-    return Merge(fo, fp);
+    let a = merge_row(r, hi, m.x, t.x, write);
+    let b = merge_row(r + 1u, hi, m.y, t.y, write);
+    let c = merge_row(r + 2u, hi, m.z, t.z, write);
+    let d = merge_row(r + 3u, hi, m.w, t.w, write);
+    return Merge(vec4<f32>(a.x, b.x, c.x, d.x), vec4<f32>(a.y, b.y, c.y, d.y));
 }
 
 // Invocation tid of workgroup wid; `lane` is passed on to q_rows.
@@ -312,9 +274,9 @@ fn attention_main(tid: u32, wid: vec3<u32>, lane: u32) {
         var sb = Tile();
         if (D4) {
             for (var dd = 0u; dd < d; dd += 4u) {
-                let kb = k_rows(ko, dd);
-                sa = tile_dot4(sa, q_rows(qoa, qm0, dd), kb.r0, kb.r1, kb.r2, kb.r3, kb.r4, kb.r5, kb.r6, kb.r7);
-                sb = tile_dot4(sb, q_rows(qob, qm1, dd), kb.r0, kb.r1, kb.r2, kb.r3, kb.r4, kb.r5, kb.r6, kb.r7);
+                let kb = rows8(false, ko, dd);
+                sa = tile_dot4(sa, q_rows(qoa, qm0, dd), kb);
+                sb = tile_dot4(sb, q_rows(qob, qm1, dd), kb);
             }
         } else {
             for (var dd = 0u; dd < d; dd++) {

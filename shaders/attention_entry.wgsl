@@ -4,16 +4,7 @@
 
 // The 8 query rows at offsets `o` at one vec4 position dd along d.
 fn q_rows(o: Offs8, qm: u32, dd: u32) -> Rows8 {
-    return Rows8(
-        q4((o.lo.x + dd) >> 2u),
-        q4((o.lo.y + dd) >> 2u),
-        q4((o.lo.z + dd) >> 2u),
-        q4((o.lo.w + dd) >> 2u),
-        q4((o.hi.x + dd) >> 2u),
-        q4((o.hi.y + dd) >> 2u),
-        q4((o.hi.z + dd) >> 2u),
-        q4((o.hi.w + dd) >> 2u),
-    );
+    return rows8(true, o, dd);
 }
 
 @compute @workgroup_size(8)

@@ -98,6 +98,43 @@ fn v1(i: u32) -> f32 {
     return bitcast<f32>(v[i >> 2u][i & 3u]);
 }
 
+// SPLIT: the merge of this piece with the earlier ones for row `row` (of the bound window) of
+// head hi, given the piece's maximum m and sum t: (x) the factor of this piece's output and
+// (y) of the earlier pieces' result (1 / t and 0 for SPLIT_FIRST, and without SPLIT), by
+// log-sum-exp rescaling against the other slot of `stats`; `write` stores the merged maximum
+// and sum in slot p.slot.
+fn merge_row(row: u32, hi: u32, m: f32, t: f32, write: bool) -> vec2<f32> {
+    var fo = 1.0 / t;
+    var fp = 0.0;
+    var mm = m;
+    var ll = t;
+    let ws = p.slot;
+    if (SPLIT == SPLIT_LATER) {
+        let s = stats[min(row, p.nq - 1u) * p.h + hi];
+        let pm = select(s.z, s.x, ws == 1u);
+        let pl = select(s.w, s.y, ws == 1u);
+        mm = max(pm, m);
+        let a = exp(pm - mm) * pl;
+        let b = exp(m - mm);
+        ll = a + b * t;
+        fo = b / ll;
+        fp = a / ll;
+    }
+    if (SPLIT != SPLIT_NONE && write && row < p.nq) {
+        let i = row * p.h + hi;
+        var s = stats[i];
+        if (ws == 0u) {
+            s.x = mm;
+            s.y = ll;
+        } else {
+            s.z = mm;
+            s.w = ll;
+        }
+        stats[i] = s;
+    }
+    return vec2<f32>(fo, fp);
+}
+
 // Output columns c .. c + 3 (c a multiple of 4) of the row at element `rowbase`, those below
 // dv: o * inv, plus (SPLIT_LATER) the earlier key pieces' result times fp, as
 // `o * inv + out * fp` in f32 whatever the storage.

@@ -6,17 +6,7 @@
 
 // The 8 query rows of a tile at one vec4 position dd along d: this lane's row qm, broadcast.
 fn q_rows(o: Offs8, qm: u32, dd: u32) -> Rows8 {
-    let v = q4((qm + dd) >> 2u);
-    return Rows8(
-        subgroupBroadcast(v, 0u),
-        subgroupBroadcast(v, 1u),
-        subgroupBroadcast(v, 2u),
-        subgroupBroadcast(v, 3u),
-        subgroupBroadcast(v, 4u),
-        subgroupBroadcast(v, 5u),
-        subgroupBroadcast(v, 6u),
-        subgroupBroadcast(v, 7u),
-    );
+    return broadcast8(q4((qm + dd) >> 2u));
 }
 
 @compute @workgroup_size(8)

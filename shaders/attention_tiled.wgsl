@@ -31,7 +31,7 @@
 //
 // Split keys (SPLIT, attention_io.wgsl): the piece's row maxima and sums are merged with the
 // earlier pieces' through `stats` (two slots per (row, head), one read and the other written,
-// p.slot), by the same log-sum-exp rescaling as attention.wgsl's merge_rows.
+// p.slot), by attention_io.wgsl's merge_row, as attention.wgsl.
 
 // The bindings, Params, overrides (D4, V4, SPLIT, the f16 flags) and loaders are
 // attention_io.wgsl's, shared with attention.wgsl. BQ, BK, BD, VK (tc3r-shaders
@@ -82,42 +82,6 @@ fn at_row4(is_q: bool, base: u32, c: u32) -> vec4<f32> {
         }
     }
     return r;
-}
-
-// Merge of this piece with the earlier ones for row `row` (local to the bound window) of head
-// `hi`, given the piece's maximum m and sum t: writes the factors to at_fo / at_fp[r] and,
-// when `write`, the merged maximum and sum to the slot p.slot of stats.
-fn at_merge(r: u32, row: u32, hi: u32, m: f32, t: f32, write: bool) {
-    var fo = 1.0 / t;
-    var fp = 0.0;
-    var mm = m;
-    var ll = t;
-    let ws = p.slot;
-    if (SPLIT == SPLIT_LATER) {
-        let s = stats[min(row, p.nq - 1u) * p.h + hi];
-        let pm = select(s.z, s.x, ws == 1u);
-        let pl = select(s.w, s.y, ws == 1u);
-        mm = max(pm, m);
-        let a = exp(pm - mm) * pl;
-        let b = exp(m - mm);
-        ll = a + b * t;
-        fo = b / ll;
-        fp = a / ll;
-    }
-    if (SPLIT != SPLIT_NONE && write && row < p.nq) {
-        let i = row * p.h + hi;
-        var s = stats[i];
-        if (ws == 0u) {
-            s.x = mm;
-            s.y = ll;
-        } else {
-            s.z = mm;
-            s.w = ll;
-        }
-        stats[i] = s;
-    }
-    at_fo[r] = fo;
-    at_fp[r] = fp;
 }
 
 @compute @workgroup_size(64)
@@ -256,7 +220,9 @@ fn attention_tiled(@builtin(local_invocation_index) tid: u32, @builtin(workgroup
 
     // Normalize (and merge with earlier key pieces), then store.
     if (tid < BQ) {
-        at_merge(tid, q0 + tid, hi, m_run, l_run, wid.z == 0u);
+        let f = merge_row(q0 + tid, hi, m_run, l_run, wid.z == 0u);
+        at_fo[tid] = f.x;
+        at_fp[tid] = f.y;
     }
     workgroupBarrier();
     for (var i = 0u; i < 4u; i++) {

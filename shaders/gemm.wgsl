@@ -95,6 +95,42 @@ fn load_c(i: u32) -> f32 {
     return unpack_elem(c[i >> 1u], (i & 1u) == 1u, C_DTYPE);
 }
 
+// The 8 rows of a transposed f32 B at offsets `rb` (in vec4), at vec4 position kq along K.
+fn b_rows(rb: Offs8, kq: u32) -> Rows8 {
+    return Rows8(
+        bitcast<vec4<f32>>(b[rb.lo.x + kq]),
+        bitcast<vec4<f32>>(b[rb.lo.y + kq]),
+        bitcast<vec4<f32>>(b[rb.lo.z + kq]),
+        bitcast<vec4<f32>>(b[rb.lo.w + kq]),
+        bitcast<vec4<f32>>(b[rb.hi.x + kq]),
+        bitcast<vec4<f32>>(b[rb.hi.y + kq]),
+        bitcast<vec4<f32>>(b[rb.hi.z + kq]),
+        bitcast<vec4<f32>>(b[rb.hi.w + kq]),
+    );
+}
+
+// The 8 rows of a transposed f16 / bf16 B at offsets `rb` (in word quads), 8 k from position
+// ko: k 0..3 of each row in lo, 4..7 in hi.
+struct BHalves {
+    lo: Rows8,
+    hi: Rows8,
+}
+
+fn b_halves(rb: Offs8, ko: u32) -> BHalves {
+    let b0 = unpack8(b[rb.lo.x + ko]);
+    let b1 = unpack8(b[rb.lo.y + ko]);
+    let b2 = unpack8(b[rb.lo.z + ko]);
+    let b3 = unpack8(b[rb.lo.w + ko]);
+    let b4 = unpack8(b[rb.hi.x + ko]);
+    let b5 = unpack8(b[rb.hi.y + ko]);
+    let b6 = unpack8(b[rb.hi.z + ko]);
+    let b7 = unpack8(b[rb.hi.w + ko]);
+    return BHalves(
+        Rows8(b0.lo, b1.lo, b2.lo, b3.lo, b4.lo, b5.lo, b6.lo, b7.lo),
+        Rows8(b0.hi, b1.hi, b2.hi, b3.hi, b4.hi, b5.hi, b6.hi, b7.hi),
+    );
+}
+
 // Eight consecutive weights from four packed words: elements 0..3 in lo, 4..7 in hi.
 struct Half8 {
     lo: vec4<f32>,
@@ -169,93 +205,43 @@ fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     // This invocation's rows m0 .. m0 + 7 and columns n0 .. n0 + 7 (clamped for loading).
     let m0 = (wid.y * WG_Y + ly) * TM;
     let n0 = (wid.x * WG_X + lx) * TN;
-    let r0 = min(m0 + 0u, M - 1u);
-    let r1 = min(m0 + 1u, M - 1u);
-    let r2 = min(m0 + 2u, M - 1u);
-    let r3 = min(m0 + 3u, M - 1u);
-    let r4 = min(m0 + 4u, M - 1u);
-    let r5 = min(m0 + 5u, M - 1u);
-    let r6 = min(m0 + 6u, M - 1u);
-    let r7 = min(m0 + 7u, M - 1u);
-    let s0 = min(n0 + 0u, N - 1u);
-    let s1 = min(n0 + 1u, N - 1u);
-    let s2 = min(n0 + 2u, N - 1u);
-    let s3 = min(n0 + 3u, N - 1u);
-    let s4 = min(n0 + 4u, N - 1u);
-    let s5 = min(n0 + 5u, N - 1u);
-    let s6 = min(n0 + 6u, N - 1u);
-    let s7 = min(n0 + 7u, N - 1u);
+    let rows = clamp8(m0, M);
+    let cols = clamp8(n0, N);
     var acc = Tile();
     if (VEC4 && W_DTYPE == DTYPE_F32) {
         // 4 k per step: 8 + 8 vec4 loads, 256 FMAs.
         let K4 = K / 4u;
-        let rb0 = s0 * K4;
-        let rb1 = s1 * K4;
-        let rb2 = s2 * K4;
-        let rb3 = s3 * K4;
-        let rb4 = s4 * K4;
-        let rb5 = s5 * K4;
-        let rb6 = s6 * K4;
-        let rb7 = s7 * K4;
+        let rb = offs_mul(cols, K4);
         for (var kq = 0u; kq < K4; kq++) {
-            let ar = a_rows(m0, kq, lane);
-            let b0 = bitcast<vec4<f32>>(b[rb0 + kq]);
-            let b1 = bitcast<vec4<f32>>(b[rb1 + kq]);
-            let b2 = bitcast<vec4<f32>>(b[rb2 + kq]);
-            let b3 = bitcast<vec4<f32>>(b[rb3 + kq]);
-            let b4 = bitcast<vec4<f32>>(b[rb4 + kq]);
-            let b5 = bitcast<vec4<f32>>(b[rb5 + kq]);
-            let b6 = bitcast<vec4<f32>>(b[rb6 + kq]);
-            let b7 = bitcast<vec4<f32>>(b[rb7 + kq]);
-            acc = tile_dot4(acc, ar, b0, b1, b2, b3, b4, b5, b6, b7);
+            acc = tile_dot4(acc, a_rows(m0, kq, lane), b_rows(rb, kq));
         }
     } else if (VEC4) {
         // 8 k per step: 16 vec4 loads of A and 8 of packed B, 512 FMAs.
-        let K4 = K / 4u;
         let K8 = K / 8u;
-        let rb0 = s0 * K8;
-        let rb1 = s1 * K8;
-        let rb2 = s2 * K8;
-        let rb3 = s3 * K8;
-        let rb4 = s4 * K8;
-        let rb5 = s5 * K8;
-        let rb6 = s6 * K8;
-        let rb7 = s7 * K8;
+        let rb = offs_mul(cols, K8);
         for (var ko = 0u; ko < K8; ko++) {
-            let b0 = unpack8(b[rb0 + ko]);
-            let b1 = unpack8(b[rb1 + ko]);
-            let b2 = unpack8(b[rb2 + ko]);
-            let b3 = unpack8(b[rb3 + ko]);
-            let b4 = unpack8(b[rb4 + ko]);
-            let b5 = unpack8(b[rb5 + ko]);
-            let b6 = unpack8(b[rb6 + ko]);
-            let b7 = unpack8(b[rb7 + ko]);
-            acc = tile_dot4(acc, a_rows(m0, 2u * ko, lane), b0.lo, b1.lo, b2.lo, b3.lo, b4.lo, b5.lo, b6.lo, b7.lo);
-            acc = tile_dot4(acc, a_rows(m0, 2u * ko + 1u, lane), b0.hi, b1.hi, b2.hi, b3.hi, b4.hi, b5.hi, b6.hi, b7.hi);
+            let bh = b_halves(rb, ko);
+            acc = tile_dot4(acc, a_rows(m0, 2u * ko, lane), bh.lo);
+            acc = tile_dot4(acc, a_rows(m0, 2u * ko + 1u, lane), bh.hi);
         }
     } else {
         // Any shape and layout: one k per step, 16 scalar loads, 64 FMAs.
+        let ra = offs_mul(rows, K);
+        // B at k: a transposed B's rows (offsets cols * K) at k, or a plain B's row k at cols.
+        var bo = cols;
+        var bs = N;
+        if (B_TRANS) {
+            bo = offs_mul(cols, K);
+            bs = 1u;
+        }
         for (var kk = 0u; kk < K; kk++) {
-            let ar = Rows8(
-                vec4<f32>(load_a(r0 * K + kk)),
-                vec4<f32>(load_a(r1 * K + kk)),
-                vec4<f32>(load_a(r2 * K + kk)),
-                vec4<f32>(load_a(r3 * K + kk)),
-                vec4<f32>(load_a(r4 * K + kk)),
-                vec4<f32>(load_a(r5 * K + kk)),
-                vec4<f32>(load_a(r6 * K + kk)),
-                vec4<f32>(load_a(r7 * K + kk)),
+            let ar = splat8(
+                vec4<f32>(load_a(ra.lo.x + kk), load_a(ra.lo.y + kk), load_a(ra.lo.z + kk), load_a(ra.lo.w + kk)),
+                vec4<f32>(load_a(ra.hi.x + kk), load_a(ra.hi.y + kk), load_a(ra.hi.z + kk), load_a(ra.hi.w + kk)),
             );
-            var bl: vec4<f32>;
-            var bh: vec4<f32>;
-            if (B_TRANS) {
-                bl = vec4<f32>(load_b(s0 * K + kk), load_b(s1 * K + kk), load_b(s2 * K + kk), load_b(s3 * K + kk));
-                bh = vec4<f32>(load_b(s4 * K + kk), load_b(s5 * K + kk), load_b(s6 * K + kk), load_b(s7 * K + kk));
-            } else {
-                let row = kk * N;
-                bl = vec4<f32>(load_b(row + s0), load_b(row + s1), load_b(row + s2), load_b(row + s3));
-                bh = vec4<f32>(load_b(row + s4), load_b(row + s5), load_b(row + s6), load_b(row + s7));
-            }
+            let bk = kk * bs;
+            let bl = vec4<f32>(load_b(bo.lo.x + bk), load_b(bo.lo.y + bk), load_b(bo.lo.z + bk), load_b(bo.lo.w + bk));
+            let bh = vec4<f32>(load_b(bo.hi.x + bk), load_b(bo.hi.y + bk), load_b(bo.hi.z + bk), load_b(bo.hi.w + bk));
             acc = tile_fma(acc, ar, bl, bh);
         }
     }

@@ -4,17 +4,16 @@
 // its own 8 rows of A.
 
 fn a_rows(m0: u32, i: u32, lane: u32) -> Rows8 {
-    let last = p.m - 1u;
-    let k4 = p.k / 4u;
+    let o = offs_mul(clamp8(m0, p.m), p.k / 4u);
     return Rows8(
-        a4(min(m0, last) * k4 + i),
-        a4(min(m0 + 1u, last) * k4 + i),
-        a4(min(m0 + 2u, last) * k4 + i),
-        a4(min(m0 + 3u, last) * k4 + i),
-        a4(min(m0 + 4u, last) * k4 + i),
-        a4(min(m0 + 5u, last) * k4 + i),
-        a4(min(m0 + 6u, last) * k4 + i),
-        a4(min(m0 + 7u, last) * k4 + i),
+        a4(o.lo.x + i),
+        a4(o.lo.y + i),
+        a4(o.lo.z + i),
+        a4(o.lo.w + i),
+        a4(o.hi.x + i),
+        a4(o.hi.y + i),
+        a4(o.hi.z + i),
+        a4(o.hi.w + i),
     );
 }
 

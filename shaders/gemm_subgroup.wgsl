@@ -6,17 +6,7 @@
 // everyone takes the 8 rows by broadcast: one storage load per lane where there were eight.
 
 fn a_rows(m0: u32, i: u32, lane: u32) -> Rows8 {
-    let v = a4(min(m0 + (lane & 7u), p.m - 1u) * (p.k / 4u) + i);
-    return Rows8(
-        subgroupBroadcast(v, 0u),
-        subgroupBroadcast(v, 1u),
-        subgroupBroadcast(v, 2u),
-        subgroupBroadcast(v, 3u),
-        subgroupBroadcast(v, 4u),
-        subgroupBroadcast(v, 5u),
-        subgroupBroadcast(v, 6u),
-        subgroupBroadcast(v, 7u),
-    );
+    return broadcast8(a4(min(m0 + (lane & 7u), p.m - 1u) * (p.k / 4u) + i));
 }
 
 @compute @workgroup_size(WG_X * WG_Y)

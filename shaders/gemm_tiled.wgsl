@@ -39,6 +39,28 @@ fn gt_load_b(col: u32, k: u32) -> f32 {
     return load_b(k * p.n + col);
 }
 
+// One step of the 256 invocations (local index li): the A tile [bn rows, bk k] and the op(B)
+// tile [bk k, bn columns] from k0 into tl_a / tl_b ([bk][bn / 4] vec4 each, bk * bn = 1024;
+// both tilings are square, GT_BM == GT_BN and GL_BM == GL_BN), 4 elements each. A: bk invocations read bk consecutive k of one row; op(B): along K for a
+// transposed B ([N, K]), along N for a plain one ([K, N]). Both tilings stage through this
+// (GT: bk 16, bn 64; GL: bk 8, bn 128), so their tiles hold the same values.
+fn gt_stage(li: u32, m_base: u32, n_base: u32, k0: u32, bk: u32, bn: u32) {
+    let w4 = bn / 4u;
+    for (var j = 0u; j < 4u; j++) {
+        let e = li + 256u * j;
+        let ar = e / bk;
+        let ak = e % bk;
+        tl_a[ak * w4 + ar / 4u][ar % 4u] = stage_elem(gt_load_a(m_base + ar, k0 + ak));
+        var bc = e % bn;
+        var kb = e / bn;
+        if (B_TRANS) {
+            bc = e / bk;
+            kb = e % bk;
+        }
+        tl_b[kb * w4 + bc / 4u][bc % 4u] = stage_elem(gt_load_b(n_base + bc, k0 + kb));
+    }
+}
+
 @compute @workgroup_size(16, 16, 1)
 fn gemm_tiled(
     @builtin(local_invocation_id) lid: vec3<u32>,
@@ -51,21 +73,7 @@ fn gemm_tiled(
     let steps = (p.k + GT_BK - 1u) / GT_BK;
     for (var s = 0u; s < steps; s++) {
         let k0 = s * GT_BK;
-        for (var j = 0u; j < 4u; j++) {
-            let e = li + 256u * j;
-            // A: 16 invocations read 16 consecutive k of one row.
-            let ar = e / GT_BK;
-            let ak = e % GT_BK;
-            tl_a[ak * 16u + ar / 4u][ar % 4u] = stage_elem(gt_load_a(m_base + ar, k0 + ak));
-            // op(B): along K for a transposed B ([N, K]), along N for a plain one ([K, N]).
-            var bc = e % GT_BN;
-            var bk = e / GT_BN;
-            if (B_TRANS) {
-                bc = e / GT_BK;
-                bk = e % GT_BK;
-            }
-            tl_b[bk * 16u + bc / 4u][bc % 4u] = stage_elem(gt_load_b(n_base + bc, k0 + bk));
-        }
+        gt_stage(li, m_base, n_base, k0, GT_BK, GT_BN);
         workgroupBarrier();
         acc = tl_fma16(acc, lid.y, lid.x);
         workgroupBarrier();
@@ -110,21 +118,7 @@ fn gemm_tiled128(
     let steps = (p.k + GL_BK - 1u) / GL_BK;
     for (var s = 0u; s < steps; s++) {
         let k0 = s * GL_BK;
-        for (var j = 0u; j < 4u; j++) {
-            let e = li + 256u * j;
-            // A: 8 invocations read 8 consecutive k of one row.
-            let ar = e / GL_BK;
-            let ak = e % GL_BK;
-            tl_a[ak * 32u + ar / 4u][ar % 4u] = stage_elem(gt_load_a(m_base + ar, k0 + ak));
-            // op(B): along K for a transposed B ([N, K]), along N for a plain one ([K, N]).
-            var bc = e % GL_BN;
-            var bk = e / GL_BN;
-            if (B_TRANS) {
-                bc = e / GL_BK;
-                bk = e % GL_BK;
-            }
-            tl_b[bk * 32u + bc / 4u][bc % 4u] = stage_elem(gt_load_b(n_base + bc, k0 + bk));
-        }
+        gt_stage(li, m_base, n_base, k0, GL_BK, GL_BN);
         workgroupBarrier();
         for (var kk = 0u; kk < GL_BK; kk++) {
             let a0 = vec4<f32>(tl_a[kk * 32u + lid.y]);

@@ -89,6 +89,19 @@ struct Offs8 {
     hi: vec4<u32>,
 }
 
+// Indices first .. first + 7, each clamped to count - 1 (a tile's rows or columns; those past
+// the edge load the last one's values and are masked at the store).
+fn clamp8(first: u32, count: u32) -> Offs8 {
+    let last = vec4<u32>(count - 1u);
+    let f = vec4<u32>(first);
+    return Offs8(min(f + vec4<u32>(0u, 1u, 2u, 3u), last), min(f + vec4<u32>(4u, 5u, 6u, 7u), last));
+}
+
+// The offsets times `s` (indices to the element offsets of rows of length s).
+fn offs_mul(o: Offs8, s: u32) -> Offs8 {
+    return Offs8(o.lo * s, o.hi * s);
+}
+
 // Row j of the tile times s's value j.
 fn tile_scale(t: Tile, s: Vec8) -> Tile {
     return Tile(
@@ -119,36 +132,25 @@ fn dot4(acc: vec4<f32>, av: vec4<f32>, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f3
     return fma(vec4<f32>(av.w), vec4<f32>(b0.w, b1.w, b2.w, b3.w), r);
 }
 
-// The tile += the 8 rows `ar` of A times the 8 columns b0..b7 of B^T at one vec4 position
-// along K (GEMM: rows of A and of a transposed B; attention: query rows and keys along d).
-fn tile_dot4(
-    t: Tile,
-    ar: Rows8,
-    b0: vec4<f32>,
-    b1: vec4<f32>,
-    b2: vec4<f32>,
-    b3: vec4<f32>,
-    b4: vec4<f32>,
-    b5: vec4<f32>,
-    b6: vec4<f32>,
-    b7: vec4<f32>,
-) -> Tile {
+// The tile += the 8 rows `ar` of A times the 8 columns `br` of B^T at one vec4 position along
+// K (GEMM: rows of A and of a transposed B; attention: query rows and keys along d).
+fn tile_dot4(t: Tile, ar: Rows8, br: Rows8) -> Tile {
     return Tile(
-        dot4(t.c0a, ar.r0, b0, b1, b2, b3),
-        dot4(t.c0b, ar.r0, b4, b5, b6, b7),
-        dot4(t.c1a, ar.r1, b0, b1, b2, b3),
-        dot4(t.c1b, ar.r1, b4, b5, b6, b7),
-        dot4(t.c2a, ar.r2, b0, b1, b2, b3),
-        dot4(t.c2b, ar.r2, b4, b5, b6, b7),
-        dot4(t.c3a, ar.r3, b0, b1, b2, b3),
-        dot4(t.c3b, ar.r3, b4, b5, b6, b7),
-        dot4(t.c4a, ar.r4, b0, b1, b2, b3),
-        dot4(t.c4b, ar.r4, b4, b5, b6, b7),
-        dot4(t.c5a, ar.r5, b0, b1, b2, b3),
-        dot4(t.c5b, ar.r5, b4, b5, b6, b7),
-        dot4(t.c6a, ar.r6, b0, b1, b2, b3),
-        dot4(t.c6b, ar.r6, b4, b5, b6, b7),
-        dot4(t.c7a, ar.r7, b0, b1, b2, b3),
-        dot4(t.c7b, ar.r7, b4, b5, b6, b7),
+        dot4(t.c0a, ar.r0, br.r0, br.r1, br.r2, br.r3),
+        dot4(t.c0b, ar.r0, br.r4, br.r5, br.r6, br.r7),
+        dot4(t.c1a, ar.r1, br.r0, br.r1, br.r2, br.r3),
+        dot4(t.c1b, ar.r1, br.r4, br.r5, br.r6, br.r7),
+        dot4(t.c2a, ar.r2, br.r0, br.r1, br.r2, br.r3),
+        dot4(t.c2b, ar.r2, br.r4, br.r5, br.r6, br.r7),
+        dot4(t.c3a, ar.r3, br.r0, br.r1, br.r2, br.r3),
+        dot4(t.c3b, ar.r3, br.r4, br.r5, br.r6, br.r7),
+        dot4(t.c4a, ar.r4, br.r0, br.r1, br.r2, br.r3),
+        dot4(t.c4b, ar.r4, br.r4, br.r5, br.r6, br.r7),
+        dot4(t.c5a, ar.r5, br.r0, br.r1, br.r2, br.r3),
+        dot4(t.c5b, ar.r5, br.r4, br.r5, br.r6, br.r7),
+        dot4(t.c6a, ar.r6, br.r0, br.r1, br.r2, br.r3),
+        dot4(t.c6b, ar.r6, br.r4, br.r5, br.r6, br.r7),
+        dot4(t.c7a, ar.r7, br.r0, br.r1, br.r2, br.r3),
+        dot4(t.c7b, ar.r7, br.r4, br.r5, br.r6, br.r7),
     );
 }

@@ -171,7 +171,8 @@ const ATTENTION_TILED_TILES: &[(&str, u32)] = tiles!(attention::{DVC}, attention
 pub const GEMM: Shader = shader!("gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "half.wgsl").with_tiles(GEMM_TILES);
 /// GEMM for devices with subgroups of one fixed size (see `gemm_subgroup.wgsl`).
 pub const GEMM_SUBGROUP: Shader =
-    shader!("gemm.wgsl" + "tile.wgsl" + "gemm_subgroup.wgsl" + "half.wgsl").with_tiles(GEMM_TILES);
+    shader!("gemm.wgsl" + "tile.wgsl" + "gemm_subgroup.wgsl" + "tile_subgroup.wgsl" + "half.wgsl")
+        .with_tiles(GEMM_TILES);
 /// GEMM of the GPU kernel family: workgroup-memory tiles (see `gemm_tiled.wgsl`).
 pub const GEMM_TILED: Shader =
     shader!("gemm.wgsl" + "tile.wgsl" + "gemm_entry.wgsl" + "half.wgsl" + "tiled.wgsl" + "gemm_tiled.wgsl")
@@ -191,9 +192,15 @@ pub const ATTENTION: Shader =
     shader!("attention.wgsl" + "tile.wgsl" + "attention_entry.wgsl" + "attention_io.wgsl" + "half.wgsl")
         .with_tiles(ATTENTION_TILES);
 /// Attention for devices with subgroups of exactly 8 (see `attention_subgroup.wgsl`).
-pub const ATTENTION_SUBGROUP: Shader =
-    shader!("attention.wgsl" + "tile.wgsl" + "attention_subgroup.wgsl" + "attention_io.wgsl" + "half.wgsl")
-        .with_tiles(ATTENTION_TILES);
+pub const ATTENTION_SUBGROUP: Shader = shader!(
+    "attention.wgsl"
+        + "tile.wgsl"
+        + "attention_subgroup.wgsl"
+        + "tile_subgroup.wgsl"
+        + "attention_io.wgsl"
+        + "half.wgsl"
+)
+.with_tiles(ATTENTION_TILES);
 /// Attention of the GPU kernel family: workgroups of 64, tiles in workgroup memory (see
 /// `attention_tiled.wgsl`).
 pub const ATTENTION_TILED: Shader = shader!("attention_tiled.wgsl" + "attention_io.wgsl" + "half.wgsl")

@@ -1,5 +1,6 @@
-//! The mode-code table: each code once, distinct within its family, declared in every shader
-//! module, and compared by name (never by number) in the `.wgsl` files.
+//! The generated prelude: the mode-code table (each code once, distinct within its family,
+//! declared in every shader module, compared by name, never by number, in the `.wgsl` files),
+//! the tile sizes, and the staged operand type of the f16 variants.
 
 use tc3r_shaders::codes::{families, CODE_OVERRIDES, WGSL_CODES};
 use tc3r_shaders::{validate_wgsl, ALL_SHADERS};
@@ -66,5 +67,55 @@ fn shaders_compare_codes_by_name_not_number() {
                 }
             }
         }
+    }
+}
+
+/// Each shader's tile sizes are declared by its prelude with the values of `tiles`, and used:
+/// a size in the table that the files never name is a stale entry.
+#[test]
+fn every_tile_size_is_declared_and_used() {
+    for s in ALL_SHADERS {
+        let module = validate_wgsl(s).unwrap_or_else(|e| panic!("{e}"));
+        for &(name, v) in s.tiles {
+            assert_eq!(declared(&module, name), Some(v), "{}: const {name}", s.name);
+            let used = s
+                .source
+                .split(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+                .any(|w| w == name);
+            assert!(
+                used,
+                "{}: tile size {name} is declared but no file of it uses it",
+                s.name
+            );
+        }
+    }
+}
+
+/// A variant's prelude differs from its f32 self only in the staged type, and the f16 one
+/// enables f16.
+#[test]
+fn the_f16_variant_is_the_f32_one_with_f16_staging() {
+    for s in ALL_SHADERS.iter().filter(|s| s.is_f16()) {
+        let f32_self = ALL_SHADERS
+            .iter()
+            .find(|o| o.name == s.name && !o.is_f16())
+            .unwrap_or_else(|| panic!("{}: an f16 variant without its f32 shader in the table", s.name));
+        let (a, b) = (f32_self.wgsl(), s.wgsl());
+        assert!(
+            b.starts_with("enable f16;\n") && !a.contains("enable f16"),
+            "{}",
+            s.name
+        );
+        let b = b.trim_start_matches("enable f16;\n");
+        let differ: Vec<(&str, &str)> = a.lines().zip(b.lines()).filter(|(x, y)| x != y).collect();
+        assert_eq!(
+            differ,
+            [
+                ("alias stage_vec = vec4<f32>;", "alias stage_vec = vec4<f16>;"),
+                ("alias stage_elem = f32;", "alias stage_elem = f16;")
+            ],
+            "{}",
+            s.name
+        );
     }
 }

@@ -4,15 +4,19 @@
 //! wrong numbers.
 
 use super::attention::AttentionParams;
+use super::cast::CastParams;
 use super::channel::ChannelParams;
-use super::conv::Conv2dParams;
+use super::conv2d::Conv2dParams;
 use super::copy::CopyParams;
 use super::elementwise::ElementwiseParams;
-use super::gemm::{CastParams, GemmParams};
+use super::embedding::EmbeddingParams;
+use super::gemm::GemmParams;
 use super::norm::NormParams;
 use super::rope::RopeParams;
+use super::upsample::UpsampleParams;
 use super::{Field, Params};
-use crate::gpu::pipeline::{self, validate_wgsl, Shader, ALL_SHADERS};
+use crate::gpu::pipeline::validate_wgsl;
+use tc3r_shaders::{self as pipeline, Shader, ALL_SHADERS};
 
 /// A field as the WGSL declares it.
 #[derive(Debug, PartialEq, Eq)]
@@ -97,6 +101,8 @@ fn uniform_of(shader: &Shader) -> Option<(Vec<Member>, usize)> {
         }
         n if n == pipeline::NORM.name => rust_side::<NormParams>(),
         n if n == pipeline::ELEMENTWISE.name => rust_side::<ElementwiseParams>(),
+        n if n == pipeline::EMBEDDING.name => rust_side::<EmbeddingParams>(),
+        n if n == pipeline::UPSAMPLE.name => rust_side::<UpsampleParams>(),
         n if n == pipeline::CHANNEL.name => rust_side::<ChannelParams>(),
         n if n == pipeline::COPY.name => rust_side::<CopyParams>(),
         n if n == pipeline::ROPE.name => rust_side::<RopeParams>(),
@@ -138,13 +144,7 @@ fn the_reflection_sees_a_swapped_field() {
         pipeline::ROPE.source,
         "rope.wgsl's Params no longer starts n, h"
     );
-    let shader = Shader {
-        name: "rope.wgsl (n, h swapped)",
-        source: Box::leak(swapped.into_boxed_str()),
-        parts: &[],
-        f16: false,
-        trusted: false,
-    };
+    let shader = Shader::new("rope.wgsl (n, h swapped)", Box::leak(swapped.into_boxed_str()), &[]);
     let (wm, _) = reflected(&shader).expect("rope has a uniform");
     let (rm, _) = rust_side::<RopeParams>();
     assert_ne!(rm, wm);

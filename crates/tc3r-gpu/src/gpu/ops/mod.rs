@@ -1,15 +1,20 @@
-//! One op struct per shader: uniform layout, shape checks and dispatch math.
+//! One module per op family, named as its shader (`shaders/<family>.wgsl` of tc3r-shaders) and
+//! its CPU reference (`cpu/<family>.rs`): its uniform layout, shape checks and dispatch math.
 
 pub(crate) mod attention;
+pub(crate) mod cast;
 pub(crate) mod channel;
-pub(crate) mod conv;
+pub(crate) mod conv2d;
 pub(crate) mod copy;
 pub(crate) mod elementwise;
+pub(crate) mod embedding;
 pub(crate) mod gemm;
 pub(crate) mod norm;
+pub(crate) mod patch;
 pub(crate) mod rope;
+pub(crate) mod upsample;
 
-use super::codes::DtypeCode;
+use super::codes;
 use super::{GpuBackend, GpuTensor};
 use crate::{DType, Error, Result, TensorLike};
 
@@ -173,7 +178,7 @@ pub(crate) fn is_f16(d: DType) -> f64 {
 
 /// The override value of `d` (`W_DTYPE`, `C_DTYPE`, ... in the shaders).
 pub(crate) fn dtype_code(d: DType) -> f64 {
-    DtypeCode::from(d).value()
+    codes::dtype_code(d).value()
 }
 
 pub(crate) fn shape_err<T>(op: &'static str, detail: String) -> Result<T> {

@@ -2,6 +2,8 @@
 //! driver and metrics.
 
 pub mod clip;
+pub mod cv_resize;
+pub mod da3_input;
 pub mod driver;
 pub mod metrics;
 pub mod pipeline;

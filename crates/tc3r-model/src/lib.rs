@@ -3,6 +3,7 @@
 //! key layouts, expected shapes, config.json, the validated load plan).
 
 pub mod checkpoint;
+pub mod da3;
 pub mod dit;
 mod error;
 pub mod model;
@@ -12,6 +13,7 @@ pub mod tally;
 pub mod vae;
 pub mod weights;
 
+pub use da3::{Da3Config, Da3Error, Da3Input, Da3Output};
 pub use dit::{Activations, Dit, DitConfig, DitTrace, WeightsMode};
 pub use error::{ModelError, Result};
 pub use model::{Forward, ModelSources, Trace, TrackModel, WeightPlan};

@@ -3,7 +3,8 @@
 // y past 65535 workgroups: index = gid.x + gid.y * num_workgroups.x * WG.
 
 override WG: u32 = 256u;
-// unary: UNARY_GELU (tanh), UNARY_SILU, UNARY_SIGMOID; binary: BINARY_ADD, BINARY_MUL
+// unary: UNARY_GELU (tanh), UNARY_SILU, UNARY_SIGMOID, UNARY_GELU_ERF (exact), UNARY_RELU,
+// UNARY_EXP, UNARY_EXP_PLUS1; binary: BINARY_ADD, BINARY_MUL
 // (constants generated from tc3r-gpu's gpu::codes, appended to every shader).
 override OP: u32 = UNARY_GELU;
 // Activation storage of binary's b (in1) and gated_residual's y (in2): f32, or f16 (packed
@@ -40,6 +41,22 @@ fn sigmoid(x: f32) -> f32 {
     return 1.0 / (1.0 + exp(-x));
 }
 
+// erfc(z) with a fractional error below 1.2e-7 everywhere (the Chebyshev fit of Numerical
+// Recipes' erfcc), so that GELU keeps its relative precision in the negative tail too.
+fn erfc(z: f32) -> f32 {
+    let a = abs(z);
+    let t = 1.0 / (1.0 + 0.5 * a);
+    let poly = -1.26551223 + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (-0.18628806
+        + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277))))))));
+    let r = t * exp(-a * a + poly);
+    return select(2.0 - r, r, z >= 0.0);
+}
+
+// Exact GELU, 0.5 x (1 + erf(x / sqrt 2)) = 0.5 x erfc(-x / sqrt 2).
+fn gelu_erf(x: f32) -> f32 {
+    return 0.5 * x * erfc(-0.7071067811865476 * x);
+}
+
 fn ld1(i: u32) -> f32 {
     if (IN1_F16) {
         return unpack2x16float(in1[i >> 1u])[i & 1u];
@@ -70,8 +87,16 @@ fn unary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
         y = gelu(x);
     } else if (OP == UNARY_SILU) {
         y = x * sigmoid(x);
-    } else {
+    } else if (OP == UNARY_SIGMOID) {
         y = sigmoid(x);
+    } else if (OP == UNARY_GELU_ERF) {
+        y = gelu_erf(x);
+    } else if (OP == UNARY_RELU) {
+        y = max(x, 0.0);
+    } else if (OP == UNARY_EXP) {
+        y = exp(x);
+    } else {
+        y = exp(x) + 1.0;
     }
     out[i] = y;
 }

@@ -1,4 +1,4 @@
-// 3D rotary embedding of x [N, H, d] with positions pos [N, 3] (frame, row, column).
+// rope3d: 3D rotary embedding of x [N, H, d] with positions pos [N, 3] (frame, row, column).
 // The head dim splits into parts of m0 = d - 2 (d / 3), m1 = m2 = d / 3; pair (2i, 2i+1) of a
 // part of size m rotates by pos * theta^(-2i / m). One thread per pair.
 // x and the output are f32, or both f16 (F16: one packed word per pair, rounded to nearest
@@ -60,4 +60,33 @@ fn rope3d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     let b = bitcast<f32>(x[base + 1u]);
     out[base] = bitcast<u32>(a * c - b * s);
     out[base + 1u] = bitcast<u32>(a * s + b * c);
+}
+
+// rope2d: 2D rotary embedding (rotate-half form) of x [N, H, d] (f32) with positions pos [N, 2]
+// (row, column). Half 0 of the head dim turns with the row, half 1 with the column; within a
+// half of m = d / 2, element j < m / 2 pairs with j + m / 2 and both turn by
+// pos * theta^(-2j / m). One thread per pair (d / 2 per head); the F16 override is unused.
+@compute @workgroup_size(WG)
+fn rope2d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let idx = gid.x + gid.y * nwg.x * WG;
+    let pairs = p.d / 2u;
+    if (idx >= p.n * p.h * pairs) {
+        return;
+    }
+    let m = p.d / 2u;
+    let q = m / 2u;
+    let pair = idx % pairs;
+    let token = idx / (pairs * p.h);
+    let part = pair / q;
+    let j = pair % q;
+    let freq = exp2(-f32(2u * j) / f32(m) * p.log2_theta);
+    let ang = pos[token * 2u + part] * freq;
+    let c = cos(ang);
+    let s = sin(ang);
+    let i0 = (idx / pairs) * p.d + part * m + j;
+    let i1 = i0 + q;
+    let a = bitcast<f32>(x[i0]);
+    let b = bitcast<f32>(x[i1]);
+    out[i0] = bitcast<u32>(a * c - b * s);
+    out[i1] = bitcast<u32>(b * c + a * s);
 }

@@ -94,6 +94,14 @@ pub enum Unary {
     /// `x * sigmoid(x)`.
     Silu,
     Sigmoid,
+    /// GELU, exact: `0.5 x (1 + erf(x / sqrt(2)))` (PyTorch's `nn.GELU()` default).
+    GeluErf,
+    /// `max(x, 0)`.
+    Relu,
+    /// `exp(x)`.
+    Exp,
+    /// `exp(x) + 1` (DA3's confidence activation).
+    ExpPlus1,
 }
 
 /// Elementwise binary ops over two tensors of identical shape.
@@ -280,6 +288,12 @@ pub trait Backend {
     /// `d - 2*(d/3)`, `d/3`, `d/3` (each must be even); within a part of size m, pair
     /// (2i, 2i+1) rotates by `pos * theta^(-2i/m)`: `(a, b) -> (a cos - b sin, a sin + b cos)`.
     fn rope3d(&self, x: &Self::Tensor, pos: &Self::Tensor, theta: f32) -> Result<Self::Tensor>;
+    /// 2D RoPE on `x` [N, H, d] (N tokens, H heads; f32; d a multiple of 4), rotate-half form
+    /// (DA3 / VGGT). `pos` [N, 2] f32 holds each token's (row, column) position. The first half
+    /// of the head dim rotates with the row, the second half with the column; within a half of
+    /// size `m = d / 2`, element `j < m/2` pairs with `j + m/2` and both turn by the angle
+    /// `pos * theta^(-2j/m)`: `(a, b) -> (a cos - b sin, b cos + a sin)`.
+    fn rope2d(&self, x: &Self::Tensor, pos: &Self::Tensor, theta: f32) -> Result<Self::Tensor>;
 
     /// Attention `softmax(q k^T * scale) v` per batch and head, computed flash-style (no
     /// Nq x Nk buffer). `q` [B, Nq, H, d], `k` [B, Nk, H, d], `v` [B, Nk, H, dv] -> [B, Nq, H, dv]
@@ -321,6 +335,12 @@ pub trait Backend {
     fn channel_rms_norm(&self, x: &Self::Tensor, gamma: &Self::Tensor, silu: bool) -> Result<Self::Tensor>;
     /// Nearest-neighbour x2 upsampling of `x` [B, C, H, W] -> [B, C, 2H, 2W].
     fn upsample_nearest2(&self, x: &Self::Tensor) -> Result<Self::Tensor>;
+    /// Bilinear resize with aligned corners (`F.interpolate(mode="bilinear",
+    /// align_corners=True)`) of `x` [B, C, H, W] (f32) to [B, C, h, w], any sizes >= 1: output
+    /// row `y` samples `src = y * ((H - 1) / (h - 1))` (0 when h = 1; the step and the product in
+    /// f32, as PyTorch forms them) between rows `floor(src)` and `min(floor(src) + 1, H - 1)` with
+    /// weights `1 - f`, `f` (likewise columns); the row blend of the two column blends.
+    fn resize_bilinear(&self, x: &Self::Tensor, h: usize, w: usize) -> Result<Self::Tensor>;
 
     /// Axis permutation (up to 6 axes): output axis i is input axis `perm[i]`.
     fn permute(&self, x: &Self::Tensor, perm: &[usize]) -> Result<Self::Tensor>;

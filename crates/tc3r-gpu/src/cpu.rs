@@ -463,6 +463,10 @@ impl Backend for CpuBackend {
                 Unary::Gelu => gelu_tanh(v),
                 Unary::Silu => silu(v),
                 Unary::Sigmoid => 1.0 / (1.0 + (-v).exp()),
+                Unary::GeluErf => 0.5 * v * (1.0 + libm::erf(v / std::f64::consts::SQRT_2)),
+                Unary::Relu => v.max(0.0),
+                Unary::Exp => v.exp(),
+                Unary::ExpPlus1 => v.exp() + 1.0,
             }) as f32
         };
         Ok(self.make(&x.shape, x.data().iter().map(|&v| f(v)).collect()))
@@ -539,6 +543,54 @@ impl Backend for CpuBackend {
             }
         }
         self.make_as(OP, &x.shape, out, x.dtype)
+    }
+
+    fn rope2d(&self, x: &CpuTensor, pos: &CpuTensor, theta: f32) -> Result<CpuTensor> {
+        const OP: &str = "rope2d";
+        need_f32(OP, x)?;
+        need_f32(OP, pos)?;
+        need_rank(OP, "x", x, 3)?;
+        let (n, h, d) = (x.shape[0], x.shape[1], x.shape[2]);
+        if pos.shape != [n, 2] {
+            return shape_err(
+                OP,
+                format!("pos must be [{n}, 2] for x {:?}, got {:?}", x.shape, pos.shape),
+            );
+        }
+        if d % 4 != 0 {
+            return shape_err(
+                OP,
+                format!(
+                    "head dim {d} of x {:?} must be a multiple of 4 (two halves of pairs)",
+                    x.shape
+                ),
+            );
+        }
+        if theta.is_nan() || theta <= 0.0 {
+            return Err(Error::Invalid {
+                op: OP,
+                detail: format!("theta {theta} must be positive"),
+            });
+        }
+        let m = d / 2;
+        let mut out = x.data().to_vec();
+        for t in 0..n {
+            for part in 0..2 {
+                let p = pos.data()[t * 2 + part] as f64;
+                for j in 0..m / 2 {
+                    let ang = p * (theta as f64).powf(-((2 * j) as f64) / m as f64);
+                    let (s, c) = ang.sin_cos();
+                    for hh in 0..h {
+                        let i0 = (t * h + hh) * d + part * m + j;
+                        let i1 = i0 + m / 2;
+                        let (a, b) = (x.data()[i0] as f64, x.data()[i1] as f64);
+                        out[i0] = (a * c - b * s) as f32;
+                        out[i1] = (b * c + a * s) as f32;
+                    }
+                }
+            }
+        }
+        Ok(self.make(&x.shape, out))
     }
 
     fn attention_as(
@@ -777,6 +829,46 @@ impl Backend for CpuBackend {
             }
         }
         Ok(self.make(&[x.shape[0], x.shape[1], 2 * h, 2 * w], out))
+    }
+
+    fn resize_bilinear(&self, x: &CpuTensor, h: usize, w: usize) -> Result<CpuTensor> {
+        const OP: &str = "resize_bilinear";
+        need_f32(OP, x)?;
+        need_rank(OP, "x", x, 4)?;
+        let (b, c, hi, wi) = (x.shape[0], x.shape[1], x.shape[2], x.shape[3]);
+        if h == 0 || w == 0 || hi == 0 || wi == 0 {
+            return shape_err(OP, format!("x {:?} to {h} x {w}: sizes must be positive", x.shape));
+        }
+        // (lower tap, upper tap, weight of the upper) per output index, corners aligned; the
+        // source coordinate in f32 as PyTorch forms it (the blend in f64)
+        let taps = |n_in: usize, n_out: usize| -> Vec<(usize, usize, f64)> {
+            let step = if n_out > 1 {
+                (n_in - 1) as f32 / (n_out - 1) as f32
+            } else {
+                0.0
+            };
+            (0..n_out)
+                .map(|o| {
+                    let src = step * o as f32;
+                    let i0 = (src.floor() as usize).min(n_in - 1);
+                    (i0, (i0 + 1).min(n_in - 1), (src - i0 as f32).clamp(0.0, 1.0) as f64)
+                })
+                .collect()
+        };
+        let (ty, tx) = (taps(hi, h), taps(wi, w));
+        let mut out = vec![0f32; b * c * h * w];
+        for (plane, o) in out.chunks_mut(h * w).enumerate() {
+            let src = &x.data()[plane * hi * wi..(plane + 1) * hi * wi];
+            for (y, &(y0, y1, fy)) in ty.iter().enumerate() {
+                for (xx, &(x0, x1, fx)) in tx.iter().enumerate() {
+                    let at = |r: usize, col: usize| src[r * wi + col] as f64;
+                    let top = (1.0 - fx) * at(y0, x0) + fx * at(y0, x1);
+                    let bot = (1.0 - fx) * at(y1, x0) + fx * at(y1, x1);
+                    o[y * w + xx] = ((1.0 - fy) * top + fy * bot) as f32;
+                }
+            }
+        }
+        Ok(self.make(&[b, c, h, w], out))
     }
 
     fn permute(&self, x: &CpuTensor, perm: &[usize]) -> Result<CpuTensor> {

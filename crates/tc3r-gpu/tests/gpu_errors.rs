@@ -294,3 +294,55 @@ fn from_device_checks_limits_and_shares_the_device() {
     let y = be.binary(&x, &x, tc3r_gpu::Binary::Mul).unwrap();
     assert_eq!(be.download(&y).unwrap(), vec![1.0, 4.0, 9.0, 16.0]);
 }
+
+/// rope2d and resize_bilinear refuse what does not fit them with errors naming the op, on the
+/// wgpu backend and the CPU reference alike.
+#[test]
+fn rope2d_and_resize_refuse_bad_operands() {
+    fn check<B: Backend>(be: &B) {
+        let x = be.upload(&[3, 2, 8], &[0.0; 48]).unwrap();
+        let pos = be.upload(&[3, 2], &[0.0; 6]).unwrap();
+        assert!(be.rope2d(&x, &pos, 100.0).is_ok());
+        let bad_pos = be.upload(&[3, 3], &[0.0; 9]).unwrap();
+        let e = be.rope2d(&x, &bad_pos, 100.0).unwrap_err();
+        assert!(matches!(e, Error::Shape { op: "rope2d", .. }), "{e}");
+        assert!(e.to_string().contains("[3, 3]"), "{e}");
+        let x6 = be.upload(&[3, 1, 6], &[0.0; 18]).unwrap();
+        let e = be.rope2d(&x6, &pos, 100.0).unwrap_err();
+        assert!(matches!(e, Error::Shape { op: "rope2d", .. }), "{e}");
+        let e = be.rope2d(&x, &pos, 0.0).unwrap_err();
+        assert!(matches!(e, Error::Invalid { op: "rope2d", .. }), "{e}");
+        let h = be.upload_raw(&[3, 2, 8], DType::F16, &[0u8; 96]).unwrap();
+        assert!(matches!(
+            be.rope2d(&h, &pos, 100.0),
+            Err(Error::DType { op: "rope2d", .. })
+        ));
+
+        let img = be.upload(&[1, 2, 3, 4], &[0.0; 24]).unwrap();
+        assert_eq!(be.resize_bilinear(&img, 5, 7).unwrap().shape(), [1, 2, 5, 7]);
+        let e = be.resize_bilinear(&img, 0, 7).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                Error::Shape {
+                    op: "resize_bilinear",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let e = be.resize_bilinear(&x, 4, 4).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                Error::Shape {
+                    op: "resize_bilinear",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
+    check(&gpu());
+    check(&CpuBackend::new());
+}

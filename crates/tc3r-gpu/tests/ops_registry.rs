@@ -22,12 +22,14 @@ enum Op {
     Binary(Binary),
     ChannelMean,
     Rope { theta: f32 },
+    Rope2d { theta: f32 },
     Attention { scale: f32 },
     Patchify { frames: usize, h: usize, w: usize },
     Unpatchify { frames: usize, hp: usize, wp: usize },
     Conv2d { bias: bool, stride: usize, pad: [usize; 4] },
     ChannelRmsNorm { silu: bool },
     Upsample,
+    ResizeBilinear { h: usize, w: usize },
     Permute(Vec<usize>),
     Slice { axis: usize, start: usize, end: usize },
     Concat { axis: usize },
@@ -48,12 +50,14 @@ impl Op {
             Op::Binary(_) => "binary",
             Op::ChannelMean => "channel_mean",
             Op::Rope { .. } => "rope3d",
+            Op::Rope2d { .. } => "rope2d",
             Op::Attention { .. } => "attention",
             Op::Patchify { .. } => "patchify",
             Op::Unpatchify { .. } => "unpatchify",
             Op::Conv2d { .. } => "conv2d",
             Op::ChannelRmsNorm { .. } => "channel_rms_norm",
             Op::Upsample => "upsample_nearest2",
+            Op::ResizeBilinear { .. } => "resize_bilinear",
             Op::Permute(_) => "permute",
             Op::Slice { .. } => "slice",
             Op::Concat { .. } => "concat",
@@ -75,12 +79,14 @@ const ALL_OPS: &[&str] = &[
     "binary",
     "channel_mean",
     "rope3d",
+    "rope2d",
     "attention",
     "patchify",
     "unpatchify",
     "conv2d",
     "channel_rms_norm",
     "upsample_nearest2",
+    "resize_bilinear",
     "permute",
     "slice",
     "concat",
@@ -220,6 +226,7 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
         Op::Binary(b) => be.binary(&t[0], &t[1], *b)?,
         Op::ChannelMean => be.channel_mean(&t[0])?,
         Op::Rope { theta } => be.rope3d(&t[0], &t[1], *theta)?,
+        Op::Rope2d { theta } => be.rope2d(&t[0], &t[1], *theta)?,
         Op::Attention { scale } => be.attention_as(&t[0], &t[1], &t[2], *scale, c.out)?,
         Op::Patchify { frames, h, w } => be.patchify(&t[0], *frames, *h, *w)?,
         Op::Unpatchify { frames, hp, wp } => be.unpatchify(&t[0], *frames, *hp, *wp)?,
@@ -228,6 +235,7 @@ fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::Result<Vec<f
         }
         Op::ChannelRmsNorm { silu } => be.channel_rms_norm(&t[0], &t[1], *silu)?,
         Op::Upsample => be.upsample_nearest2(&t[0])?,
+        Op::ResizeBilinear { h, w } => be.resize_bilinear(&t[0], *h, *w)?,
         Op::Permute(p) => be.permute(&t[0], p)?,
         Op::Slice { axis, start, end } => be.slice(&t[0], *axis, *start, *end)?,
         Op::Concat { axis } => {
@@ -336,6 +344,21 @@ fn rope(n: usize, h: usize, d: usize) -> Case {
     case(Op::Rope { theta: 10000.0 }, vec![inp(&[n, h, d]), pos], 1e-4)
 }
 
+/// 2D RoPE of `n` tokens (positions 0..40, DA3's patch grid at 518) with frequency 100.
+fn rope2d(n: usize, h: usize, d: usize) -> Case {
+    let pos = Input {
+        shape: vec![n, 2],
+        dtype: DType::F32,
+        fill: Fill::Int(40),
+    };
+    case(Op::Rope2d { theta: 100.0 }, vec![inp(&[n, h, d]), pos], 1e-5)
+}
+
+/// Bilinear resize with aligned corners of `x` [B, C, H, W] to `h x w`.
+fn resize(x: &[usize], h: usize, w: usize) -> Case {
+    case(Op::ResizeBilinear { h, w }, vec![inp(x)], 1e-6)
+}
+
 fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
     use DType::{BF16, F16, F32};
     let mut v = vec![
@@ -412,6 +435,10 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         unary(Unary::Gelu),
         unary(Unary::Silu),
         unary(Unary::Sigmoid),
+        unary(Unary::GeluErf),
+        unary(Unary::Relu),
+        unary(Unary::Exp),
+        unary(Unary::ExpPlus1),
         case(Op::Binary(Binary::Add), vec![inp(&[3, 77]), inp(&[3, 77])], 1e-6),
         case(Op::Binary(Binary::Mul), vec![inp(&[3, 77]), inp(&[3, 77])], 1e-6),
         case(Op::ChannelMean, vec![inp(&[2, 5, 37])], 1e-5),
@@ -420,6 +447,17 @@ fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         rope(12, 2, 128),
         rope(7, 3, 48),
         rope(5, 1, 24),
+        // rope2d: DA3's head dim 64 (two halves of 16 pairs), the small goldens' 12, and 4
+        rope2d(25, 16, 64),
+        rope2d(7, 2, 12),
+        rope2d(3, 1, 4),
+        // bilinear, corners aligned: DPT's x2 fusion steps, to the image size, down, 1-pixel sides
+        resize(&[1, 8, 2, 3], 4, 6),
+        resize(&[1, 5, 4, 6], 8, 12),
+        resize(&[2, 3, 32, 48], 56, 84),
+        resize(&[1, 4, 9, 7], 5, 3),
+        resize(&[1, 2, 1, 5], 3, 1),
+        resize(&[1, 3, 6, 1], 1, 4),
         // attention: odd token counts, head dim 128, VAE mid-block (d = channels = 384 over 6x10)
         attn(1, 37, 29, 2, 64, 64),
         attn(2, 50, 70, 2, 128, 128),
@@ -1041,6 +1079,8 @@ fn split_cases() -> Vec<(Case, bool)> {
             true,
         ),
         (rope(200, 2, 24), true),
+        (rope2d(300, 2, 12), true),
+        (resize(&[20, 2, 8, 8], 16, 16), true),
         // queries split; keys split (merged by log-sum-exp); batched; dv over several chunks
         (attn(1, 100, 130, 2, 16, 16), false),
         (attn(2, 64, 64, 1, 32, 32), false),

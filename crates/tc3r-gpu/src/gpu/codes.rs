@@ -62,6 +62,10 @@ codes! {
         Gelu = 0 => "UNARY_GELU",
         Silu = 1 => "UNARY_SILU",
         Sigmoid = 2 => "UNARY_SIGMOID",
+        GeluErf = 3 => "UNARY_GELU_ERF",
+        Relu = 4 => "UNARY_RELU",
+        Exp = 5 => "UNARY_EXP",
+        ExpPlus1 = 6 => "UNARY_EXP_PLUS1",
     }
     /// Elementwise `binary` entry point op (`OP` in elementwise.wgsl).
     enum BinaryCode {
@@ -112,6 +116,10 @@ impl From<Unary> for UnaryCode {
             Unary::Gelu => Self::Gelu,
             Unary::Silu => Self::Silu,
             Unary::Sigmoid => Self::Sigmoid,
+            Unary::GeluErf => Self::GeluErf,
+            Unary::Relu => Self::Relu,
+            Unary::Exp => Self::Exp,
+            Unary::ExpPlus1 => Self::ExpPlus1,
         }
     }
 }
@@ -183,7 +191,16 @@ mod tests {
         // dtypes are the three `check_storable` admits. Their images must be all distinct.
         let d = [DType::F32, DType::F16, DType::BF16].map(|d| DtypeCode::from(d).code());
         let a = [Act::None, Act::Gelu, Act::Silu].map(|a| ActCode::from(a).code());
-        let u = [Unary::Gelu, Unary::Silu, Unary::Sigmoid].map(|u| UnaryCode::from(u).code());
+        let u = [
+            Unary::Gelu,
+            Unary::Silu,
+            Unary::Sigmoid,
+            Unary::GeluErf,
+            Unary::Relu,
+            Unary::Exp,
+            Unary::ExpPlus1,
+        ]
+        .map(|u| UnaryCode::from(u).code());
         let b = [Binary::Add, Binary::Mul].map(|b| BinaryCode::from(b).code());
         for v in [&d[..], &a, &u, &b] {
             let mut s = v.to_vec();

@@ -733,6 +733,10 @@ impl Backend for GpuBackend {
         ops::rope::Rope3d::run(self, x, pos, theta)
     }
 
+    fn rope2d(&self, x: &GpuTensor, pos: &GpuTensor, theta: f32) -> Result<GpuTensor> {
+        ops::rope::Rope2d::run(self, x, pos, theta)
+    }
+
     fn attention_as(&self, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32, out: DType) -> Result<GpuTensor> {
         ops::attention::Attention::run(self, q, k, v, scale, out)
     }
@@ -762,6 +766,10 @@ impl Backend for GpuBackend {
 
     fn upsample_nearest2(&self, x: &GpuTensor) -> Result<GpuTensor> {
         ops::copy::StridedCopy::upsample_nearest2(self, x)
+    }
+
+    fn resize_bilinear(&self, x: &GpuTensor, h: usize, w: usize) -> Result<GpuTensor> {
+        ops::resize::Resize::bilinear(self, x, h, w)
     }
 
     fn permute(&self, x: &GpuTensor, perm: &[usize]) -> Result<GpuTensor> {

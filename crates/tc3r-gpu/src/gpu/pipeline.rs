@@ -139,6 +139,7 @@ shader!(CHANNEL, "channel.wgsl");
 shader!(COPY, "copy.wgsl");
 shader!(ROPE, "rope.wgsl" + "half.wgsl");
 shader!(CAST, "cast.wgsl");
+shader!(RESIZE, "resize.wgsl");
 
 /// Every shader, for validation tests.
 pub const ALL_SHADERS: &[Shader] = &[
@@ -160,6 +161,7 @@ pub const ALL_SHADERS: &[Shader] = &[
     COPY,
     ROPE,
     CAST,
+    RESIZE,
 ];
 
 /// Kind of each binding of a kernel's single bind group, in binding order.

@@ -10,6 +10,7 @@ use super::copy::CopyParams;
 use super::elementwise::ElementwiseParams;
 use super::gemm::{CastParams, GemmParams};
 use super::norm::NormParams;
+use super::resize::ResizeParams;
 use super::rope::RopeParams;
 use super::{Field, Params};
 use crate::gpu::pipeline::{self, validate_wgsl, Shader, ALL_SHADERS};
@@ -100,6 +101,7 @@ fn uniform_of(shader: &Shader) -> Option<(Vec<Member>, usize)> {
         n if n == pipeline::CHANNEL.name => rust_side::<ChannelParams>(),
         n if n == pipeline::COPY.name => rust_side::<CopyParams>(),
         n if n == pipeline::ROPE.name => rust_side::<RopeParams>(),
+        n if n == pipeline::RESIZE.name => rust_side::<ResizeParams>(),
         _ => return None,
     })
 }

@@ -7,6 +7,7 @@ pub(crate) mod copy;
 pub(crate) mod elementwise;
 pub(crate) mod gemm;
 pub(crate) mod norm;
+pub(crate) mod resize;
 pub(crate) mod rope;
 
 use super::codes::DtypeCode;

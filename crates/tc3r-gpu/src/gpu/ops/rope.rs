@@ -1,5 +1,6 @@
-//! `shaders/rope.wgsl`: 3D rotary position embedding, on f32 or on an activation stored as f16
-//! (the output has the input's dtype).
+//! `shaders/rope.wgsl`: rotary position embeddings. 3D (`rope3d`, the DiT's) on f32 or on an
+//! activation stored as f16 (the output has the input's dtype); 2D rotate-half (`rope2d`, DA3's)
+//! on f32.
 
 use super::{grid1d, is_f16, shape_err, u, uniform, want_act, want_f32, WG1D};
 use crate::gpu::pipeline::{Bind, ROPE};
@@ -64,6 +65,68 @@ impl Rope3d {
             ..bytemuck::Zeroable::zeroed()
         };
         let (xb, pb) = ((h * d * x.dtype.size()) as u64, 12);
+        match split::row_chunks(be, OP, &x.shape, n, &[xb, pb])? {
+            None => be.dispatch(
+                OP,
+                &k,
+                &[Some(x), Some(pos), Some(&out)],
+                &params(n),
+                grid1d(n * h * d / 2, WG1D),
+            )?,
+            Some(pieces) => {
+                for (s, e) in pieces {
+                    let bufs = [
+                        Some(Win::rows(x, s, e, xb)),
+                        Some(Win::rows(pos, s, e, pb)),
+                        Some(Win::rows(&out, s, e, xb)),
+                    ];
+                    be.dispatch_win(OP, &k, &bufs, &params(e - s), grid1d((e - s) * h * d / 2, WG1D))?;
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Op struct of the rope shader's 2D entry point.
+pub(crate) struct Rope2d;
+
+impl Rope2d {
+    pub(crate) fn run(be: &GpuBackend, x: &GpuTensor, pos: &GpuTensor, theta: f32) -> Result<GpuTensor> {
+        const OP: &str = "rope2d";
+        want_f32(OP, "x", x)?;
+        want_f32(OP, "pos", pos)?;
+        let [n, h, d] = x.shape[..] else {
+            return shape_err(OP, format!("x {:?} must be [N, H, d]", x.shape));
+        };
+        if pos.shape != [n, 2] {
+            return shape_err(OP, format!("pos {:?} must be [{n}, 2] for x {:?}", pos.shape, x.shape));
+        }
+        if !d.is_multiple_of(4) {
+            return shape_err(
+                OP,
+                format!(
+                    "head dim {d} of x {:?} must be a multiple of 4 (two halves of pairs)",
+                    x.shape
+                ),
+            );
+        }
+        if theta.is_nan() || theta <= 0.0 {
+            return Err(crate::Error::Invalid {
+                op: OP,
+                detail: format!("theta {theta} must be positive"),
+            });
+        }
+        let out = be.alloc(OP, &x.shape, x.dtype)?;
+        let k = be.kernel(ROPE, "rope2d", BINDS, &[("WG", WG1D as f64)])?;
+        let params = |n: usize| RopeParams {
+            n: u(n),
+            h: u(h),
+            d: u(d),
+            log2_theta: theta.log2(),
+            ..bytemuck::Zeroable::zeroed()
+        };
+        let (xb, pb) = ((h * d * 4) as u64, 8);
         match split::row_chunks(be, OP, &x.shape, n, &[xb, pb])? {
             None => be.dispatch(
                 OP,

@@ -65,7 +65,7 @@ fn rope3d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 // rope2d: 2D rotary embedding (rotate-half form) of x [N, H, d] (f32) with positions pos [N, 2]
 // (row, column). Half 0 of the head dim turns with the row, half 1 with the column; within a
 // half of m = d / 2, element j < m / 2 pairs with j + m / 2 and both turn by
-// pos * theta^(-2j / m). One thread per pair (d / 2 per head); the F16 override is unused.
+// pos * theta^(-2j / m). One thread per pair (d / 2 per head); x is f32 (F16 false).
 @compute @workgroup_size(WG)
 fn rope2d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let idx = gid.x + gid.y * nwg.x * WG;

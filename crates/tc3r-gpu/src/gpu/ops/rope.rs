@@ -24,6 +24,56 @@ uniform!(
     }
 );
 
+/// Check `theta`, then dispatch `entry` of the rope shader over `x` [N, H, d] and `pos`
+/// [N, p] (one thread per rotated pair, `d / 2` per head), over row pieces when an operand
+/// exceeds a binding window.
+fn dispatch(
+    be: &GpuBackend,
+    op: &'static str,
+    entry: &'static str,
+    x: &GpuTensor,
+    pos: &GpuTensor,
+    theta: f32,
+) -> Result<GpuTensor> {
+    let (n, h, d) = (x.shape[0], x.shape[1], x.shape[2]);
+    if theta.is_nan() || theta <= 0.0 {
+        return Err(crate::Error::Invalid {
+            op,
+            detail: format!("theta {theta} must be positive"),
+        });
+    }
+    let out = be.alloc(op, &x.shape, x.dtype)?;
+    let k = be.kernel(ROPE, entry, BINDS, &[("WG", WG1D as f64), ("F16", is_f16(x.dtype))])?;
+    let params = |n: usize| RopeParams {
+        n: u(n),
+        h: u(h),
+        d: u(d),
+        log2_theta: theta.log2(),
+        ..bytemuck::Zeroable::zeroed()
+    };
+    let (xb, pb) = ((h * d * x.dtype.size()) as u64, (pos.shape[1] * 4) as u64);
+    match split::row_chunks(be, op, &x.shape, n, &[xb, pb])? {
+        None => be.dispatch(
+            op,
+            &k,
+            &[Some(x), Some(pos), Some(&out)],
+            &params(n),
+            grid1d(n * h * d / 2, WG1D),
+        )?,
+        Some(pieces) => {
+            for (s, e) in pieces {
+                let bufs = [
+                    Some(Win::rows(x, s, e, xb)),
+                    Some(Win::rows(pos, s, e, pb)),
+                    Some(Win::rows(&out, s, e, xb)),
+                ];
+                be.dispatch_win(op, &k, &bufs, &params(e - s), grid1d((e - s) * h * d / 2, WG1D))?;
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Op struct of the rope shader.
 pub(crate) struct Rope3d;
 
@@ -32,7 +82,7 @@ impl Rope3d {
         const OP: &str = "rope3d";
         want_act(OP, "x", x)?;
         want_f32(OP, "pos", pos)?;
-        let [n, h, d] = x.shape[..] else {
+        let [n, _, d] = x.shape[..] else {
             return shape_err(OP, format!("x {:?} must be [N, H, d]", x.shape));
         };
         if pos.shape != [n, 3] {
@@ -49,42 +99,7 @@ impl Rope3d {
                 ),
             );
         }
-        if theta.is_nan() || theta <= 0.0 {
-            return Err(crate::Error::Invalid {
-                op: OP,
-                detail: format!("theta {theta} must be positive"),
-            });
-        }
-        let out = be.alloc(OP, &x.shape, x.dtype)?;
-        let k = be.kernel(ROPE, "rope3d", BINDS, &[("WG", WG1D as f64), ("F16", is_f16(x.dtype))])?;
-        let params = |n: usize| RopeParams {
-            n: u(n),
-            h: u(h),
-            d: u(d),
-            log2_theta: theta.log2(),
-            ..bytemuck::Zeroable::zeroed()
-        };
-        let (xb, pb) = ((h * d * x.dtype.size()) as u64, 12);
-        match split::row_chunks(be, OP, &x.shape, n, &[xb, pb])? {
-            None => be.dispatch(
-                OP,
-                &k,
-                &[Some(x), Some(pos), Some(&out)],
-                &params(n),
-                grid1d(n * h * d / 2, WG1D),
-            )?,
-            Some(pieces) => {
-                for (s, e) in pieces {
-                    let bufs = [
-                        Some(Win::rows(x, s, e, xb)),
-                        Some(Win::rows(pos, s, e, pb)),
-                        Some(Win::rows(&out, s, e, xb)),
-                    ];
-                    be.dispatch_win(OP, &k, &bufs, &params(e - s), grid1d((e - s) * h * d / 2, WG1D))?;
-                }
-            }
-        }
-        Ok(out)
+        dispatch(be, OP, "rope3d", x, pos, theta)
     }
 }
 
@@ -96,7 +111,7 @@ impl Rope2d {
         const OP: &str = "rope2d";
         want_f32(OP, "x", x)?;
         want_f32(OP, "pos", pos)?;
-        let [n, h, d] = x.shape[..] else {
+        let [n, _, d] = x.shape[..] else {
             return shape_err(OP, format!("x {:?} must be [N, H, d]", x.shape));
         };
         if pos.shape != [n, 2] {
@@ -111,41 +126,6 @@ impl Rope2d {
                 ),
             );
         }
-        if theta.is_nan() || theta <= 0.0 {
-            return Err(crate::Error::Invalid {
-                op: OP,
-                detail: format!("theta {theta} must be positive"),
-            });
-        }
-        let out = be.alloc(OP, &x.shape, x.dtype)?;
-        let k = be.kernel(ROPE, "rope2d", BINDS, &[("WG", WG1D as f64)])?;
-        let params = |n: usize| RopeParams {
-            n: u(n),
-            h: u(h),
-            d: u(d),
-            log2_theta: theta.log2(),
-            ..bytemuck::Zeroable::zeroed()
-        };
-        let (xb, pb) = ((h * d * 4) as u64, 8);
-        match split::row_chunks(be, OP, &x.shape, n, &[xb, pb])? {
-            None => be.dispatch(
-                OP,
-                &k,
-                &[Some(x), Some(pos), Some(&out)],
-                &params(n),
-                grid1d(n * h * d / 2, WG1D),
-            )?,
-            Some(pieces) => {
-                for (s, e) in pieces {
-                    let bufs = [
-                        Some(Win::rows(x, s, e, xb)),
-                        Some(Win::rows(pos, s, e, pb)),
-                        Some(Win::rows(&out, s, e, xb)),
-                    ];
-                    be.dispatch_win(OP, &k, &bufs, &params(e - s), grid1d((e - s) * h * d / 2, WG1D))?;
-                }
-            }
-        }
-        Ok(out)
+        dispatch(be, OP, "rope2d", x, pos, theta)
     }
 }

@@ -13,7 +13,7 @@ pub mod tally;
 pub mod vae;
 pub mod weights;
 
-pub use da3::{Da3Config, Da3Error, Da3Input, Da3Output};
+pub use da3::{Da3, Da3Config, Da3Error, Da3Input, Da3Output};
 pub use dit::{Activations, Dit, DitConfig, DitTrace, WeightsMode};
 pub use error::{ModelError, Result};
 pub use model::{Forward, ModelSources, Trace, TrackModel, WeightPlan};

@@ -6,14 +6,35 @@
 //!   against it (typed issues naming file and key);
 //! - [`host`]: the host-side math (position-grid resample, UV embedding, reference view,
 //!   cameras, quantiles, the nested alignment);
+//! - [`Da3`]: the model, `Da3::forward(&backend, &views) -> Da3Output`.
+//!
+//! ```no_run
+//! # fn main() -> tc3r_model::da3::Result<()> {
+//! use tc3r_gpu::cpu::CpuBackend;
+//! use tc3r_model::da3::{Da3, Da3Input};
+//! let be = CpuBackend::new();
+//! let model = Da3::open(&be, std::path::Path::new("DA3-SMALL"))?;
+//! let (h, w) = (280, 504);
+//! let pixels = vec![0f32; 2 * 3 * h * w]; // two normalized views [S, 3, H, W]
+//! let out = model.forward(&be, &Da3Input::new(h, w, pixels)?)?;
+//! println!("depth of view 0 at the centre: {}", out.depth[(h / 2) * w + w / 2]);
+//! # Ok(()) }
+//! ```
 
+mod backbone;
 pub mod config;
 mod error;
+mod head;
 pub mod host;
 mod io;
+mod model;
+mod params;
 pub mod tensors;
+mod trace;
 
 pub use config::{Da3Arch, Da3Config, Family};
 pub use error::{Da3Error, Result};
 pub use host::{Camera, NestedAlignment, RefViewStrategy};
 pub use io::{Da3Input, Da3Options, Da3Output, Stages};
+pub use model::Da3;
+pub use params::FileSource;

@@ -349,6 +349,63 @@ fn edited(case: &str, edit: impl Fn(&str, RawTensor<'_>) -> Option<RawTensor<'st
     m
 }
 
+/// The golden model's weights rounded to f16, stored as `store` (f16, or widened back to f32).
+fn rounded_to_f16(case: &str, store: DType) -> MemorySource {
+    edited(case, |_, t| {
+        let h = t.to_dtype_bytes(DType::F16).unwrap();
+        let bytes = match store {
+            DType::F16 => h,
+            other => tc3r_dtype::convert(DType::F16, &h, other).unwrap(),
+        };
+        Some(RawTensor {
+            key: t.key.clone(),
+            dtype: store,
+            shape: t.shape.clone(),
+            bytes: std::borrow::Cow::Owned(bytes),
+        })
+    })
+}
+
+/// An f16 file runs as its weights widened to f32, bit for bit (the backends widen f16 weights
+/// exactly inside the GEMMs and convolutions), on both backends and every family.
+fn f16_file<B: Backend>(be: &B) {
+    for (case, _) in CASES {
+        let exp = read(case, "expected.safetensors");
+        let cfg = Da3Config::from_file(dir(case).join("config.json")).unwrap();
+        let x = input(case, &exp);
+        let run = |store| {
+            let m = Da3::from_tensor_source(be, &cfg, &rounded_to_f16(case, store)).unwrap();
+            m.forward(be, &x).unwrap()
+        };
+        let (half, wide) = (run(DType::F16), run(DType::F32));
+        for key in [
+            "out.depth",
+            "out.depth_conf",
+            "out.sky",
+            "out.extrinsics",
+            "out.intrinsics",
+        ] {
+            if let (Some(h), Some(w)) = (produced(&half, key), produced(&wide, key)) {
+                assert!(
+                    h == w,
+                    "{} {case} {key}: the f16 file differs from its widened weights",
+                    be.name()
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn f16_file_gpu() {
+    f16_file(&gpu());
+}
+
+#[test]
+fn f16_file_cpu_reference() {
+    f16_file(&CpuBackend::new());
+}
+
 #[test]
 fn bad_files_and_input_get_typed_errors() {
     let be = CpuBackend::new();

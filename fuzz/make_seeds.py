@@ -110,3 +110,13 @@ put("json", "manifest.json", json.dumps({"notes": "x", "model.safetensors": {
 put("json", "intr_fx.json", b'{"fx": 500.0, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480}')
 put("json", "intr_k.json", b'{"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]]}')
 put("json", "intr_matrix.json", b'[[1.5e2, 0, 3], [0, 1, 2], [0, 0, 1]]')
+
+# da3: config.json \0 model header (the harness adds zeroed data): the golden models with
+# their explicit arch, a preset name over a small model's header, and a config alone
+D3 = os.path.join(G, "da3")
+for case in ("anyview", "mono", "nested"):
+    put("da3", case + ".bin", rd(os.path.join(D3, case, "config.json")) + b"\0"
+        + header(os.path.join(D3, case, "model.safetensors")))
+put("da3", "preset_small_header.bin", b'{"model_name": "da3-small"}\0' + header(os.path.join(D3, "mono", "model.safetensors")))
+put("da3", "unknown_model.bin", b'{"model_name": "da3-medium"}\0{}')
+put("json", "da3_config.json", rd(os.path.join(D3, "nested", "config.json")))

@@ -12,6 +12,7 @@ use std::path::Path;
 
 use tc3r_io::pickle;
 use tc3r_model::checkpoint::Config;
+use tc3r_model::da3::{tensors, Da3Config};
 use tc3r_weights::{DType, Index, PthFile, TensorFile, TensorSource};
 
 /// A target: its name (the corpus folder and the cargo-fuzz binary) and its body.
@@ -28,6 +29,7 @@ pub const TARGETS: &[Target] = &[
     ("exr", exr),
     ("png", png),
     ("json", json),
+    ("da3", da3),
 ];
 
 /// Depth/EXR ceiling used under fuzzing: 4 Mi samples (16 MiB as f32).
@@ -150,6 +152,26 @@ pub fn plan(data: &[u8]) {
     }
 }
 
+/// DA3's config.json and a model file's header: the config resolved (preset or explicit
+/// arch) and the file's tensors checked against it. Input: `config.json \0 header JSON`.
+pub fn da3(data: &[u8]) {
+    let mut parts = data.splitn(2, |&b| b == 0);
+    let (Some(cfg), Some(header)) = (parts.next(), parts.next()) else {
+        return;
+    };
+    let Ok(text) = std::str::from_utf8(cfg) else { return };
+    let Ok(cfg) = Da3Config::from_json(text, Path::new("config.json")) else {
+        return;
+    };
+    let _ = tensors::num_params(&cfg.arch);
+    let Some(file) = safetensors_from_header(header) else {
+        return;
+    };
+    if let Ok(f) = TensorFile::from_bytes(file, "model.safetensors") {
+        let _ = tensors::check_index(&cfg.arch, f.index(), "model.safetensors");
+    }
+}
+
 /// EXR depth maps.
 pub fn exr(data: &[u8]) {
     let _ = tc3r_io::exr::read_exr_depth_from_bytes(data, Path::new("fuzz.exr"), FUZZ_MAX_EXR_SAMPLES);
@@ -161,10 +183,11 @@ pub fn png(data: &[u8]) {
     let _ = tc3r_io::image::decode_rgb8(data);
 }
 
-/// config.json, the tensor manifest and intrinsics JSON.
+/// config.json (TrackCraft3R's and DA3's), the tensor manifest and intrinsics JSON.
 pub fn json(data: &[u8]) {
     let Ok(text) = std::str::from_utf8(data) else { return };
     let _ = Config::from_json_str(text, Path::new("config.json"));
+    let _ = Da3Config::from_json(text, Path::new("config.json"));
     let _ = Index::from_manifest_str(text, Path::new("manifest.json"), "model", DType::BF16);
     let _ = tc3r_io::camera::parse_intrinsics_json(text);
 }

@@ -67,7 +67,8 @@ fn every_target_has_a_test() {
             "plan",
             "exr",
             "png",
-            "json"
+            "json",
+            "da3"
         ]
     );
     // and a cargo-fuzz binary
@@ -115,6 +116,10 @@ fn replay_png() {
 #[test]
 fn replay_json() {
     replay("json");
+}
+#[test]
+fn replay_da3() {
+    replay("da3");
 }
 
 /// Writes the EXR and PNG seeds (run once by hand: `-- --ignored write_image_seeds`).

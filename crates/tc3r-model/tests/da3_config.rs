@@ -187,6 +187,13 @@ fn bad_configs_get_typed_errors() {
     small["head"]["dim_in"] = 384.into();
     let text = serde_json::json!({"model_name": "da3-small", "arch": small}).to_string();
     assert!(matches!(Da3Config::from_json(&text, p), Err(Da3Error::Config { key, .. }) if key == "arch.head.dim_in"));
+    // sizes beyond any model are refused before any shape arithmetic
+    let mut small = manifest("da3-small")["arch"].clone();
+    small["backbone"]["embed_dim"] = (1u64 << 40).into();
+    let text = serde_json::json!({"model_name": "da3-small", "arch": small}).to_string();
+    assert!(
+        matches!(Da3Config::from_json(&text, p), Err(Da3Error::Config { key, .. }) if key == "arch.backbone.embed_dim")
+    );
     // extra keys in config.json are ignored, as the package ignores them
     let cfg = Da3Config::from_json(r#"{"model_name": "da3-large", "license": "cc-by-nc"}"#, p).unwrap();
     assert_eq!(cfg.family(), Family::AnyView);

@@ -439,12 +439,61 @@ impl Da3Config {
     }
 }
 
+/// The largest width (channels, embedding, hidden) a config may name: 16 x DA3-GIANT's.
+const MAX_WIDTH: usize = 1 << 16;
+/// The most blocks a ViT or trunk may have.
+const MAX_DEPTH: usize = 1024;
+/// The largest position-embedding grid side.
+const MAX_GRID: usize = 1024;
+
 /// The architecture rules of one branch (`at`: its key path in the config).
 fn check_branch(b: &BranchArch, at: &str, family: Family, err: &dyn Fn(&str, String) -> Da3Error) -> Result<()> {
     let bb = &b.backbone;
     let h = &b.head;
     let key = |k: &str| format!("{at}.{k}");
     let need = |ok: bool, k: &str, reason: String| if ok { Ok(()) } else { Err(err(&key(k), reason)) };
+    // Sizes first, so that the shape arithmetic below and in `tensors` cannot overflow
+    // whatever a config.json claims.
+    let mut sizes: Vec<(&str, usize, usize)> = vec![
+        ("backbone.embed_dim", bb.embed_dim, MAX_WIDTH),
+        ("backbone.num_heads", bb.num_heads, MAX_WIDTH),
+        ("backbone.head_dim", bb.head_dim, MAX_WIDTH),
+        ("backbone.ffn_hidden", bb.ffn_hidden, MAX_WIDTH),
+        ("backbone.depth", bb.depth, MAX_DEPTH),
+        ("backbone.pos_embed_grid", bb.pos_embed_grid, MAX_GRID),
+        ("head.dim_in", h.dim_in, MAX_WIDTH),
+        ("head.features", h.features, MAX_WIDTH),
+        ("head.head_features_2", h.head_features_2, MAX_WIDTH),
+        ("head.output_dim", h.output_dim, MAX_WIDTH),
+        ("head.aux_output_dim", h.aux_output_dim.unwrap_or(0), MAX_WIDTH),
+    ];
+    sizes.extend(h.out_channels.iter().map(|&c| ("head.out_channels", c, MAX_WIDTH)));
+    if let Some(c) = &b.cam_dec {
+        sizes.push(("cam_dec.dim_in", c.dim_in, MAX_WIDTH));
+    }
+    if let Some(c) = &b.cam_enc {
+        sizes.extend([
+            ("cam_enc.dim_out", c.dim_out, MAX_WIDTH),
+            ("cam_enc.dim_in", c.dim_in, MAX_WIDTH),
+            ("cam_enc.trunk_depth", c.trunk_depth, MAX_DEPTH),
+        ]);
+    }
+    if let Some(g) = &b.gs_head {
+        sizes.extend([
+            ("gs_head.dim_in", g.dim_in, MAX_WIDTH),
+            ("gs_head.features", g.features, MAX_WIDTH),
+            ("gs_head.output_dim", g.output_dim, MAX_WIDTH),
+        ]);
+        sizes.extend(g.out_channels.iter().map(|&c| ("gs_head.out_channels", c, MAX_WIDTH)));
+        need(
+            g.out_channels.len() == 4,
+            "gs_head.out_channels",
+            format!("{:?}: four widths", g.out_channels),
+        )?;
+    }
+    for (k, v, max) in sizes {
+        need(v <= max, k, format!("{v} is beyond this runtime's limit of {max}"))?;
+    }
     need(
         bb.embed_dim > 0 && bb.num_heads > 0 && bb.head_dim * bb.num_heads == bb.embed_dim,
         "backbone.head_dim",

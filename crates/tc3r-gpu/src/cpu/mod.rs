@@ -18,6 +18,7 @@ mod embedding;
 mod gemm;
 mod norm;
 mod patch;
+mod resize;
 mod rope;
 mod upsample;
 
@@ -320,6 +321,10 @@ impl Backend for CpuBackend {
         rope::rope3d(self, x, pos, theta)
     }
 
+    fn rope2d(&self, x: &CpuTensor, pos: &CpuTensor, theta: f32) -> Result<CpuTensor> {
+        rope::rope2d(self, x, pos, theta)
+    }
+
     fn attention_as(
         &self,
         q: &CpuTensor,
@@ -356,6 +361,10 @@ impl Backend for CpuBackend {
 
     fn upsample_nearest2(&self, x: &CpuTensor) -> Result<CpuTensor> {
         upsample::upsample_nearest2(self, x)
+    }
+
+    fn resize_bilinear(&self, x: &CpuTensor, h: usize, w: usize) -> Result<CpuTensor> {
+        resize::resize_bilinear(self, x, h, w)
     }
 
     fn permute(&self, x: &CpuTensor, perm: &[usize]) -> Result<CpuTensor> {

@@ -18,6 +18,7 @@ mod gemm;
 mod harness;
 mod norm;
 mod patch;
+mod resize;
 mod rope;
 mod upsample;
 

@@ -134,3 +134,13 @@ put("hub", "listing.json", json.dumps({"id": "org/name", "sha": COMMIT, "sibling
 put("hub", "ref", (COMMIT + "\n").encode())
 put("hub", "lines.txt", b"bytes 0-99/100\nbytes */100\nbytes 5-9/*\n/org/name/resolve/main/x\n//cdn/x\n"
     b"https://[::1]:8080/p?q\nrelative/path\norg/name@refs/pr/1:sub/f.bin\nWan-AI/Wan2.1-T2V-1.3B\n")
+
+# da3: config.json \0 model header (the harness adds zeroed data): the golden models with
+# their explicit arch, a preset name over a small model's header, and a config alone
+D3 = os.path.join(G, "da3")
+for case in ("anyview", "mono", "nested"):
+    put("da3", case + ".bin", rd(os.path.join(D3, case, "config.json")) + b"\0"
+        + header(os.path.join(D3, case, "model.safetensors")))
+put("da3", "preset_small_header.bin", b'{"model_name": "da3-small"}\0' + header(os.path.join(D3, "mono", "model.safetensors")))
+put("da3", "unknown_model.bin", b'{"model_name": "da3-medium"}\0{}')
+put("json", "da3_config.json", rd(os.path.join(D3, "nested", "config.json")))

@@ -64,6 +64,10 @@ codes! {
         Gelu = 0 => "UNARY_GELU",
         Silu = 1 => "UNARY_SILU",
         Sigmoid = 2 => "UNARY_SIGMOID",
+        GeluErf = 3 => "UNARY_GELU_ERF",
+        Relu = 4 => "UNARY_RELU",
+        Exp = 5 => "UNARY_EXP",
+        ExpPlus1 = 6 => "UNARY_EXP_PLUS1",
     }
     /// Elementwise `binary` entry point op (`OP` in elementwise.wgsl).
     enum BinaryCode {

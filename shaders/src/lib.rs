@@ -215,6 +215,7 @@ pub const COPY: Shader = shader!("copy.wgsl");
 pub const UPSAMPLE: Shader = shader!("upsample.wgsl");
 pub const ROPE: Shader = shader!("rope.wgsl" + "half.wgsl");
 pub const CAST: Shader = shader!("cast.wgsl");
+pub const RESIZE: Shader = shader!("resize.wgsl");
 
 /// Every shader and variant, for validation tests.
 pub const ALL_SHADERS: &[Shader] = &[
@@ -238,6 +239,7 @@ pub const ALL_SHADERS: &[Shader] = &[
     UPSAMPLE,
     ROPE,
     CAST,
+    RESIZE,
 ];
 
 /// Parse and validate a shader's [`Shader::wgsl`] with naga (overrides left pending).

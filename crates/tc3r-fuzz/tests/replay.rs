@@ -68,7 +68,8 @@ fn every_target_has_a_test() {
             "exr",
             "png",
             "json",
-            "hub"
+            "hub",
+            "da3"
         ]
     );
     // and a cargo-fuzz binary
@@ -120,6 +121,10 @@ fn replay_json() {
 #[test]
 fn replay_hub() {
     replay("hub");
+}
+#[test]
+fn replay_da3() {
+    replay("da3");
 }
 
 /// Writes the EXR and PNG seeds (run once by hand: `-- --ignored write_image_seeds`).

@@ -46,6 +46,10 @@ pub(super) fn unary(be: &CpuBackend, x: &CpuTensor, op: Unary) -> Result<CpuTens
             Unary::Gelu => gelu_tanh(v),
             Unary::Silu => silu(v),
             Unary::Sigmoid => 1.0 / (1.0 + (-v).exp()),
+            Unary::GeluErf => 0.5 * v * (1.0 + libm::erf(v / std::f64::consts::SQRT_2)),
+            Unary::Relu => v.max(0.0),
+            Unary::Exp => v.exp(),
+            Unary::ExpPlus1 => v.exp() + 1.0,
         }) as f32
     };
     Ok(be.make(&x.shape, x.data().iter().map(|&v| f(v)).collect()))

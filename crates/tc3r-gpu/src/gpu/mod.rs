@@ -690,6 +690,10 @@ impl Backend for GpuBackend {
         ops::rope::rope3d(self, x, pos, theta)
     }
 
+    fn rope2d(&self, x: &GpuTensor, pos: &GpuTensor, theta: f32) -> Result<GpuTensor> {
+        ops::rope::rope2d(self, x, pos, theta)
+    }
+
     fn attention_as(&self, q: &GpuTensor, k: &GpuTensor, v: &GpuTensor, scale: f32, out: DType) -> Result<GpuTensor> {
         ops::attention::attention(self, q, k, v, scale, out)
     }
@@ -719,6 +723,10 @@ impl Backend for GpuBackend {
 
     fn upsample_nearest2(&self, x: &GpuTensor) -> Result<GpuTensor> {
         ops::upsample::upsample_nearest2(self, x)
+    }
+
+    fn resize_bilinear(&self, x: &GpuTensor, h: usize, w: usize) -> Result<GpuTensor> {
+        ops::resize::resize_bilinear(self, x, h, w)
     }
 
     fn permute(&self, x: &GpuTensor, perm: &[usize]) -> Result<GpuTensor> {

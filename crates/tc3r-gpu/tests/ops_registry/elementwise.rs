@@ -39,6 +39,10 @@ pub(crate) fn cases(_: &mut ChaCha8Rng) -> Vec<Case> {
         unary(Unary::Gelu),
         unary(Unary::Silu),
         unary(Unary::Sigmoid),
+        unary(Unary::GeluErf),
+        unary(Unary::Relu),
+        unary(Unary::Exp),
+        unary(Unary::ExpPlus1),
         binary(Binary::Add, &[3, 77]),
         binary(Binary::Mul, &[3, 77]),
         // the residual adds: b / y stored as f16, the output f32

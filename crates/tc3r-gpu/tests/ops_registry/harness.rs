@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::{Act, Backend, Binary, DType, TensorLike, Unary};
 
-use super::{attention, channel, conv2d, copy, elementwise, embedding, gemm, norm, patch, rope, upsample};
+use super::{attention, channel, conv2d, copy, elementwise, embedding, gemm, norm, patch, resize, rope, upsample};
 use super::{SEED, SPLIT_SEED};
 
 #[derive(Clone, Debug)]
@@ -24,12 +24,14 @@ pub(crate) enum Op {
     Binary(Binary),
     ChannelMean,
     Rope { theta: f32 },
+    Rope2d { theta: f32 },
     Attention { scale: f32 },
     Patchify { frames: usize, h: usize, w: usize },
     Unpatchify { frames: usize, hp: usize, wp: usize },
     Conv2d { bias: bool, stride: usize, pad: [usize; 4] },
     ChannelRmsNorm { silu: bool },
     Upsample,
+    ResizeBilinear { h: usize, w: usize },
     Permute(Vec<usize>),
     Slice { axis: usize, start: usize, end: usize },
     Concat { axis: usize },
@@ -50,12 +52,14 @@ impl Op {
             Op::Binary(_) => "binary",
             Op::ChannelMean => "channel_mean",
             Op::Rope { .. } => "rope3d",
+            Op::Rope2d { .. } => "rope2d",
             Op::Attention { .. } => "attention",
             Op::Patchify { .. } => "patchify",
             Op::Unpatchify { .. } => "unpatchify",
             Op::Conv2d { .. } => "conv2d",
             Op::ChannelRmsNorm { .. } => "channel_rms_norm",
             Op::Upsample => "upsample_nearest2",
+            Op::ResizeBilinear { .. } => "resize_bilinear",
             Op::Permute(_) => "permute",
             Op::Slice { .. } => "slice",
             Op::Concat { .. } => "concat",
@@ -127,6 +131,11 @@ pub(crate) const FAMILIES: &[Family] = &[
         name: "upsample",
         cases: upsample::cases,
         split: upsample::split_cases,
+    },
+    Family {
+        name: "resize",
+        cases: resize::cases,
+        split: resize::split_cases,
     },
     Family {
         name: "copy",
@@ -353,6 +362,7 @@ pub(crate) fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::R
         Op::Binary(b) => be.binary(&t[0], &t[1], *b)?,
         Op::ChannelMean => be.channel_mean(&t[0])?,
         Op::Rope { theta } => be.rope3d(&t[0], &t[1], *theta)?,
+        Op::Rope2d { theta } => be.rope2d(&t[0], &t[1], *theta)?,
         Op::Attention { scale } if plain => be.attention(&t[0], &t[1], &t[2], *scale)?,
         Op::Attention { scale } => be.attention_as(&t[0], &t[1], &t[2], *scale, c.out)?,
         Op::Patchify { frames, h, w } => be.patchify(&t[0], *frames, *h, *w)?,
@@ -362,6 +372,7 @@ pub(crate) fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::R
         }
         Op::ChannelRmsNorm { silu } => be.channel_rms_norm(&t[0], &t[1], *silu)?,
         Op::Upsample => be.upsample_nearest2(&t[0])?,
+        Op::ResizeBilinear { h, w } => be.resize_bilinear(&t[0], *h, *w)?,
         Op::Permute(p) => be.permute(&t[0], p)?,
         Op::Slice { axis, start, end } => be.slice(&t[0], *axis, *start, *end)?,
         Op::Concat { axis } => {

@@ -12,6 +12,7 @@ use super::elementwise::ElementwiseParams;
 use super::embedding::EmbeddingParams;
 use super::gemm::GemmParams;
 use super::norm::NormParams;
+use super::resize::ResizeParams;
 use super::rope::RopeParams;
 use super::upsample::UpsampleParams;
 use super::{Field, Params};
@@ -106,6 +107,7 @@ fn uniform_of(shader: &Shader) -> Option<(Vec<Member>, usize)> {
         n if n == pipeline::CHANNEL.name => rust_side::<ChannelParams>(),
         n if n == pipeline::COPY.name => rust_side::<CopyParams>(),
         n if n == pipeline::ROPE.name => rust_side::<RopeParams>(),
+        n if n == pipeline::RESIZE.name => rust_side::<ResizeParams>(),
         _ => return None,
     })
 }

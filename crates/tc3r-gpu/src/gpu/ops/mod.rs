@@ -11,6 +11,7 @@ pub(crate) mod embedding;
 pub(crate) mod gemm;
 pub(crate) mod norm;
 pub(crate) mod patch;
+pub(crate) mod resize;
 pub(crate) mod rope;
 pub(crate) mod upsample;
 

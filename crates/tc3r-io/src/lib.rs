@@ -1,4 +1,4 @@
-//! Array and media I/O: NPY/NPZ (with a restricted unpickler for object arrays), images, EXR, PLY, previews.
+//! Array and media I/O: NPY/NPZ (with a restricted unpickler for object arrays), images, videos, EXR, PLY, previews.
 //!
 //! - [`npy`]: NPY read/write ([`npy::Array`], [`npy::ArrayData`]), object arrays of bytes.
 //! - [`npz`]: NPZ read (stored and deflated entries) and atomic write.
@@ -6,6 +6,7 @@
 //! - [`depth`]: per-frame depth images (EXR, 16-bit PNG); [`exr`]: float EXR read/write.
 //! - [`camera`]: intrinsics JSON.
 //! - [`ply`]: colored point clouds; [`preview`]: headless drawing and animated GIFs.
+//! - [`video`]: video files to RGB frames (H.264 in MP4 natively, anything else through ffmpeg).
 //!
 //! All fallible functions return [`IoError`], whose messages name the file,
 //! the NPZ entry, the dtype or shape at fault.
@@ -18,6 +19,7 @@ pub mod npy;
 pub mod npz;
 pub mod ply;
 pub mod preview;
+pub mod video;
 
 use std::path::{Path, PathBuf};
 
@@ -81,6 +83,9 @@ pub enum IoError {
     /// Intrinsics JSON that is not one of the accepted forms.
     #[error("{0}")]
     BadIntrinsics(String),
+    /// A video file that cannot be read (the error names the file).
+    #[error(transparent)]
+    Video(#[from] video::VideoError),
 }
 
 impl IoError {
@@ -93,7 +98,7 @@ impl IoError {
     /// Attach the file name, unless the error already names a file.
     pub(crate) fn in_file(self, path: &Path) -> IoError {
         match self {
-            e @ (IoError::Io { .. } | IoError::InFile { .. }) => e,
+            e @ (IoError::Io { .. } | IoError::InFile { .. } | IoError::Video(_)) => e,
             e => IoError::InFile {
                 path: path.to_path_buf(),
                 source: Box::new(e),

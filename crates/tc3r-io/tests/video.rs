@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use tc3r_io::video::{open_video, read_video, write_h264_mp4, Decoder, VideoError, VideoOptions};
+use tc3r_io::video::{open_video, read_video, write_h264_mp4, Colour, Decoder, VideoError, VideoOptions};
 
 fn data(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -229,6 +229,19 @@ fn agrees_with_ffmpeg() {
     assert_agrees_with_ffmpeg(&p);
     assert_agrees_with_ffmpeg(&data("bframes.mp4"));
     assert_agrees_with_ffmpeg(&data("rotated90.mp4"));
+    assert_agrees_with_ffmpeg(&data("bt709.mp4"));
+}
+
+#[test]
+fn the_streams_colour_matrix_is_used() {
+    let info = |n: &str| open_video(data(n), &VideoOptions::default()).unwrap().info().colour;
+    assert_eq!(info("bt709.mp4"), Some(Colour::Bt709));
+    assert_eq!(info("bframes.mp4"), Some(Colour::Bt601));
+    // The same quadrants as rotated90.mp4's: BT.709 decoding keeps red red (BT.601 on
+    // BT.709 data would shift it by tens of code values).
+    let (v, _) = read_video(data("bt709.mp4"), &VideoOptions::default()).unwrap();
+    let red = &v[(2 * 64 + 2) * 3..(2 * 64 + 2) * 3 + 3];
+    assert!(red[0].abs_diff(220) < 12 && red[1] < 45 && red[2] < 45, "{red:?}");
 }
 
 #[test]

@@ -15,11 +15,12 @@
 //!
 //! Frames come in **display order** (presentation timestamps: B-frames are reordered) with
 //! the container's **rotation** applied (the track header matrix's 90/180/270 degrees; other
-//! matrices are ignored), as 8-bit RGB ([`crate::image::RgbImage`]). Colour: BT.601 limited
-//! range with each 2x2 block sharing its chroma sample, in the integer arithmetic of ffmpeg's
-//! default `rgb24` conversion on x86, so the frames equal `ffmpeg -pix_fmt rgb24`'s there (a
-//! colour matrix or full range that the stream signals, e.g. BT.709 in HD phone video, is not
-//! read yet: ffmpeg honours it, so such frames differ from its by a few code values).
+//! matrices are ignored), as 8-bit RGB ([`crate::image::RgbImage`]). Colour: limited range,
+//! BT.709 where the stream's SPS signals it (HD phone and camera video) and BT.601 otherwise,
+//! each 2x2 block sharing its chroma sample, in the integer arithmetic of ffmpeg's default
+//! `rgb24` conversion on x86, so the frames equal `ffmpeg -pix_fmt rgb24`'s there. Not read:
+//! a full-range flag (`yuvj420p`: such frames come out with limited-range levels, a few code
+//! values from ffmpeg's) and matrices other than BT.601/BT.709 (taken as BT.601).
 //!
 //! **Which frames** ([`VideoOptions`], see [`select_frames`]): optionally resample to a
 //! target `fps` first (target times `t0 + k / fps` up to the last frame's time, each taking
@@ -151,6 +152,15 @@ pub enum Decoder {
     Ffmpeg,
 }
 
+/// The YUV to RGB matrix used (limited range either way).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Colour {
+    /// BT.601: what the stream signals, or what unsignalled video is taken as.
+    Bt601,
+    /// BT.709: the stream's SPS says so (HD phone and camera video).
+    Bt709,
+}
+
 /// What a video holds and what a [`VideoReader`] will give.
 #[derive(Clone, Debug, PartialEq)]
 pub struct VideoInfo {
@@ -162,6 +172,8 @@ pub struct VideoInfo {
     pub height: u32,
     /// Clockwise degrees applied (0, 90, 180, 270); by ffmpeg on its path.
     pub rotation: u32,
+    /// The colour matrix of the native decoder's conversion (`None`: ffmpeg converts).
+    pub colour: Option<Colour>,
     /// Frames in the file.
     pub frames: usize,
     /// Mean frame rate from the presentation timestamps (0 for a single frame).
@@ -311,6 +323,7 @@ pub fn open_video(path: impl AsRef<Path>, opts: &VideoOptions) -> Result<VideoRe
         match native::probe(std::io::BufReader::new(file), len, path)? {
             native::Probe::H264(dec) => {
                 let (pts, width, height, rotation) = (dec.times(), dec.width(), dec.height(), dec.rotation());
+                let colour = Some(dec.colour());
                 let indices = select_frames(&pts, opts, path)?;
                 let info = VideoInfo {
                     codec: "h264".into(),
@@ -318,6 +331,7 @@ pub fn open_video(path: impl AsRef<Path>, opts: &VideoOptions) -> Result<VideoRe
                     width,
                     height,
                     rotation,
+                    colour,
                     frames: pts.len(),
                     fps: mean_fps(&pts),
                     times: indices.iter().map(|&i| pts[i]).collect(),
@@ -343,6 +357,7 @@ pub fn open_video(path: impl AsRef<Path>, opts: &VideoOptions) -> Result<VideoRe
         width: probe.width,
         height: probe.height,
         rotation: probe.rotation,
+        colour: None,
         frames: probe.times.len(),
         fps: mean_fps(&probe.times),
         times: indices.iter().map(|&i| probe.times[i]).collect(),
@@ -465,11 +480,16 @@ pub(crate) fn i420_to_rgb(
     w: usize,
     h: usize,
     rotation: u32,
+    colour: Colour,
 ) -> RgbImage {
     let (ow, oh) = if rotation % 180 == 90 { (h, w) } else { (w, h) };
     let mut out = vec![0u8; ow * oh * 3];
-    // The coefficients 1.164, 1.596, -0.391, -0.813, 2.018 as 13-bit fixed point, applied to
-    // values scaled by 8 and floored (`pmulhw`).
+    // The coefficients (BT.601: 1.164, 1.596, -0.391, -0.813, 2.018) as 13-bit fixed point,
+    // applied to values scaled by 8 and floored (`pmulhw`).
+    let [v2r, u2g, v2g, u2b] = match colour {
+        Colour::Bt601 => [13075, -3209, -6660, 16525],
+        Colour::Bt709 => [14686, -1747, -4366, 17305],
+    };
     let mul = |x: i32, k: i32| (x * 8 * k) >> 16;
     let clamp = |x: i32| x.clamp(0, 255) as u8;
     for r in 0..h {
@@ -478,9 +498,9 @@ pub(crate) fn i420_to_rgb(
             let yy = mul(yr[c] as i32 - 16, 9539);
             let (cb, cr) = (ur[c / 2] as i32 - 128, vr[c / 2] as i32 - 128);
             let px = [
-                clamp(yy + mul(cr, 13075)),
-                clamp(yy + mul(cb, -3209) + mul(cr, -6660)),
-                clamp(yy + mul(cb, 16525)),
+                clamp(yy + mul(cr, v2r)),
+                clamp(yy + mul(cb, u2g) + mul(cr, v2g)),
+                clamp(yy + mul(cb, u2b)),
             ];
             let (orow, ocol) = match rotation {
                 90 => (c, h - 1 - r),
@@ -546,7 +566,7 @@ mod tests {
         // A 4x2 luma ramp with neutral chroma: rotated, the first pixel moves as a clockwise turn does.
         let y = [16u8, 50, 90, 130, 170, 200, 220, 235];
         let (u, v) = ([128u8; 2], [128u8; 2]);
-        let img = |r| i420_to_rgb((&y, &u, &v), (4, 2, 2), 4, 2, r);
+        let img = |r| i420_to_rgb((&y, &u, &v), (4, 2, 2), 4, 2, r, Colour::Bt601);
         let px = |im: &RgbImage, row: usize, col: usize| im.data[(row * im.width as usize + col) * 3];
         let i0 = img(0);
         assert_eq!((i0.width, i0.height, px(&i0, 0, 0), px(&i0, 1, 3)), (4, 2, 0, 255));

@@ -9,7 +9,7 @@ use openh264::decoder::{DecoderConfig, Flush};
 use openh264::formats::YUVSource;
 use openh264::OpenH264API;
 
-use super::{i420_to_rgb, VideoError, MAX_PIXELS};
+use super::{i420_to_rgb, Colour, VideoError, MAX_PIXELS};
 use crate::image::RgbImage;
 
 /// Something to read an MP4 from: a file, or bytes in memory.
@@ -57,6 +57,7 @@ pub(crate) struct Mp4Decoder {
     width: u32,
     height: u32,
     rotation: u32,
+    colour: Colour,
     buf: Vec<u8>,
 }
 
@@ -152,6 +153,131 @@ fn fourcc_name(c: &[u8; 4]) -> String {
         b"ap4h" | b"apch" | b"apcn" | b"apcs" | b"apco" => format!("prores ({name})"),
         _ => format!("'{name}'"),
     }
+}
+
+/// Bits of an H.264 NAL unit's payload (emulation prevention bytes removed); every read
+/// is checked (`None` past the end).
+struct Bits {
+    b: Vec<u8>,
+    pos: usize,
+}
+
+impl Bits {
+    fn new(nal: &[u8]) -> Bits {
+        let mut b = Vec::with_capacity(nal.len());
+        let mut zeros = 0;
+        for &x in nal {
+            if zeros >= 2 && x == 3 {
+                zeros = 0;
+                continue;
+            }
+            zeros = if x == 0 { zeros + 1 } else { 0 };
+            b.push(x);
+        }
+        Bits { b, pos: 0 }
+    }
+    fn bit(&mut self) -> Option<u32> {
+        let byte = *self.b.get(self.pos / 8)?;
+        let v = (byte >> (7 - self.pos % 8)) & 1;
+        self.pos += 1;
+        Some(v as u32)
+    }
+    fn bits(&mut self, n: u32) -> Option<u32> {
+        (0..n).try_fold(0u32, |a, _| Some((a << 1) | self.bit()?))
+    }
+    /// Exp-Golomb, at most 31 leading zeros.
+    fn ue(&mut self) -> Option<u32> {
+        let mut zeros = 0;
+        while self.bit()? == 0 {
+            zeros += 1;
+            if zeros > 31 {
+                return None;
+            }
+        }
+        Some(((1u64 << zeros) - 1 + self.bits(zeros)? as u64).min(u32::MAX as u64) as u32)
+    }
+    fn se(&mut self) -> Option<i64> {
+        let k = self.ue()? as i64;
+        Some(if k % 2 == 1 { (k + 1) / 2 } else { -(k / 2) })
+    }
+}
+
+/// The `matrix_coefficients` of an SPS's VUI (`None`: not signalled or unreadable).
+fn sps_matrix(sps: &[u8]) -> Option<u8> {
+    let mut r = Bits::new(sps.get(1..)?);
+    let profile = r.bits(8)?;
+    r.bits(16)?; // constraint flags, level
+    r.ue()?; // sps id
+    if [100, 110, 122, 244, 44, 83, 86, 118, 128, 138, 139, 134, 135].contains(&profile) {
+        let chroma = r.ue()?;
+        if chroma == 3 {
+            r.bit()?;
+        }
+        r.ue()?;
+        r.ue()?;
+        r.bit()?;
+        if r.bit()? == 1 {
+            for i in 0..if chroma == 3 { 12 } else { 8 } {
+                if r.bit()? == 1 {
+                    let (mut last, mut next) = (8i64, 8i64);
+                    for _ in 0..if i < 6 { 16 } else { 64 } {
+                        if next != 0 {
+                            next = (last + r.se()? + 256).rem_euclid(256);
+                        }
+                        if next != 0 {
+                            last = next;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    r.ue()?; // log2_max_frame_num
+    match r.ue()? {
+        0 => {
+            r.ue()?;
+        }
+        1 => {
+            r.bit()?;
+            r.se()?;
+            r.se()?;
+            for _ in 0..r.ue()?.min(256) {
+                r.se()?;
+            }
+        }
+        _ => {}
+    }
+    r.ue()?; // max_num_ref_frames
+    r.bit()?;
+    r.ue()?;
+    r.ue()?;
+    if r.bit()? == 0 {
+        r.bit()?;
+    }
+    r.bit()?;
+    if r.bit()? == 1 {
+        for _ in 0..4 {
+            r.ue()?;
+        }
+    }
+    if r.bit()? == 0 {
+        return None; // no VUI
+    }
+    if r.bit()? == 1 && r.bits(8)? == 255 {
+        r.bits(32)?;
+    }
+    if r.bit()? == 1 {
+        r.bit()?;
+    }
+    if r.bit()? == 0 {
+        return None; // no video signal type
+    }
+    r.bits(4)?; // video_format, full range
+    if r.bit()? == 0 {
+        return None;
+    }
+    r.bits(16)?; // primaries, transfer
+    Some(r.bits(8)? as u8)
 }
 
 /// Parse an ISO media file and set up the decoder when its video is H.264.
@@ -285,6 +411,16 @@ struct Track<'a> {
     samples: Vec<Sample>,
 }
 
+/// The YUV to RGB matrix of a stream: BT.709 where its SPS says so (matrix_coefficients 1),
+/// else BT.601 (what unsignalled video is taken as).
+fn colour_of(parameter_sets: &[&[u8]]) -> Colour {
+    let sps = parameter_sets.iter().find(|n| n.first().is_some_and(|b| b & 0x1f == 7));
+    match sps.and_then(|s| sps_matrix(s)) {
+        Some(1) => Colour::Bt709,
+        _ => Colour::Bt601,
+    }
+}
+
 /// The samples of `trak` in decode order: offsets from the chunk table, sizes, and
 /// presentation times, every sum checked and every sample inside the file.
 fn sample_table(tb: &Tables<'_>, len: u64, path: &Path) -> Result<Vec<Sample>, VideoError> {
@@ -407,6 +543,7 @@ impl Mp4Decoder {
             display_of[i] = d;
         }
         let rotation = rotation_of(track.matrix);
+        let colour = colour_of(&track.parameter_sets);
         let (width, height) = if rotation % 180 == 90 { (h, w) } else { (w, h) };
         Ok(Mp4Decoder {
             path: path.to_path_buf(),
@@ -425,6 +562,7 @@ impl Mp4Decoder {
             width: width as u32,
             height: height as u32,
             rotation,
+            colour,
             buf: Vec::new(),
         })
     }
@@ -444,6 +582,9 @@ impl Mp4Decoder {
     }
     pub(crate) fn rotation(&self) -> u32 {
         self.rotation
+    }
+    pub(crate) fn colour(&self) -> Colour {
+        self.colour
     }
 
     fn decode_err(&self, sample: usize, detail: impl std::fmt::Display) -> VideoError {
@@ -517,7 +658,7 @@ impl Mp4Decoder {
             self.load_sample(k)?;
             self.fed += 1;
             self.pending.insert(self.display_of[k]);
-            let (rotation, path) = (self.rotation, self.path.clone());
+            let (rotation, colour, path) = (self.rotation, self.colour, self.path.clone());
             let out = self.decoder.decode(&self.buf).map_err(|e| VideoError::Decode {
                 path: path.clone(),
                 sample: k,
@@ -526,7 +667,7 @@ impl Mp4Decoder {
             let Some(pic) = out else { continue };
             let d = self.pending.pop_first().expect("a sample was fed");
             if d == want {
-                return convert(&pic, rotation, &path);
+                return convert(&pic, rotation, colour, &path);
             }
             if d > want {
                 return Err(self.missing(want));
@@ -537,7 +678,7 @@ impl Mp4Decoder {
     /// Drain the decoder's reordering buffer at the end of the stream.
     fn flush(&mut self, want: usize) -> Result<(), VideoError> {
         self.flushed_all = true;
-        let (rotation, path) = (self.rotation, self.path.clone());
+        let (rotation, colour, path) = (self.rotation, self.colour, self.path.clone());
         let last = self.samples.len().saturating_sub(1);
         let pics = self.decoder.flush_remaining().map_err(|e| VideoError::Decode {
             path: path.clone(),
@@ -547,7 +688,7 @@ impl Mp4Decoder {
         for pic in pics {
             let Some(d) = self.pending.pop_first() else { break };
             if d >= want {
-                self.flushed.push_back((d, convert(&pic, rotation, &path)?));
+                self.flushed.push_back((d, convert(&pic, rotation, colour, &path)?));
             }
         }
         Ok(())
@@ -574,7 +715,12 @@ fn new_decoder(path: &Path) -> Result<openh264::decoder::Decoder, VideoError> {
     })
 }
 
-fn convert(pic: &openh264::decoder::DecodedYUV<'_>, rotation: u32, path: &Path) -> Result<RgbImage, VideoError> {
+fn convert(
+    pic: &openh264::decoder::DecodedYUV<'_>,
+    rotation: u32,
+    colour: Colour,
+    path: &Path,
+) -> Result<RgbImage, VideoError> {
     let (w, h) = pic.dimensions();
     let (sy, su, sv) = pic.strides();
     let (y, u, v) = (pic.y(), pic.u(), pic.v());
@@ -596,7 +742,7 @@ fn convert(pic: &openh264::decoder::DecodedYUV<'_>, rotation: u32, path: &Path) 
             detail: "the decoder returned planes that do not match the picture size".into(),
         });
     }
-    Ok(i420_to_rgb((y, u, v), (sy, su, sv), w, h, rotation))
+    Ok(i420_to_rgb((y, u, v), (sy, su, sv), w, h, rotation, colour))
 }
 
 /// Decode every frame `opts` selects from MP4 bytes in memory, natively (H.264 only):

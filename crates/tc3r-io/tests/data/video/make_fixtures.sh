@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Regenerates the small video fixtures of tests/video.rs with ffmpeg (libx264, libx265,
-# libvpx-vp9, aac). The frames are synthetic, written by the Python below: frame i of
+# libvpx-vp9, aac); bt709.mp4 signals the BT.709 matrix in its SPS. The frames are
+# synthetic, written by the Python below: frame i of
 # `quadrants` has red, green, blue and white quadrants (so a rotation is visible), frame i
 # of `ramp` is a gradient whose brightness grows with i (so the order is visible).
 set -euo pipefail
@@ -40,6 +41,7 @@ b[m:m + 36] = struct.pack(">9i", 0, 1 << 16, 0, -(1 << 16), 0, 0, height << 16, 
 open(path, "wb").write(bytes(b))
 PY
 frames ramp 64 48 16 | $ff $raw -s 64x48 -i - -c:v libx264 -pix_fmt yuv420p -profile:v high -bf 3 -g 16 -x264-params b-pyramid=normal bframes.mp4
+frames quadrants 64 48 4 | $ff $raw -s 64x48 -i - -c:v libx264 -pix_fmt yuv420p -colorspace bt709 -color_primaries bt709 -color_trc bt709 bt709.mp4
 frames ramp 64 48 4 | $ff $raw -s 64x48 -i - -c:v libx265 -pix_fmt yuv420p -tag:v hvc1 -x265-params log-level=error hevc.mp4
 frames ramp 64 48 4 | $ff $raw -s 64x48 -i - -c:v libvpx-vp9 -pix_fmt yuv420p vp9.webm
 $ff -f lavfi -i "sine=frequency=440:duration=0.1" -c:a aac audio_only.m4a

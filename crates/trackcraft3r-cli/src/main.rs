@@ -12,6 +12,7 @@ mod batch;
 mod commands;
 mod demo;
 mod eval;
+mod frames;
 mod hub;
 mod report;
 mod track;
@@ -68,6 +69,9 @@ enum Cmd {
     Models(hub::ModelsArgs),
     /// Download a Hub repository (or the files matching --include) into the Hugging Face cache.
     Download(hub::DownloadArgs),
+    /// Write a video's frames (H.264 MP4 natively, other codecs through ffmpeg) as a folder
+    /// of PNGs, in display order with the rotation applied: --start, --max-frames, --stride, --fps.
+    Frames(Box<frames::FramesArgs>),
 }
 
 fn main() {
@@ -83,6 +87,7 @@ fn main() {
         Cmd::Batch(a) => batch::run(*a),
         Cmd::Models(a) => hub::models(a),
         Cmd::Download(a) => hub::download(a),
+        Cmd::Frames(a) => frames::run(*a),
         Cmd::Demo { output, device, viewer } => demo::demo_cmd(
             &output,
             match device {

@@ -1,5 +1,5 @@
-//! `trackcraft3r track`: one clip (an NPZ, or a folder of frames with depth and camera
-//! files) through the model, written as the tracks NPZ and any of the exporters.
+//! `trackcraft3r track`: one clip (an NPZ, or a folder of frames or a video with depth and
+//! camera files) through the model, written as the tracks NPZ and any of the exporters.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -20,7 +20,9 @@ pub(crate) struct TrackArgs {
     #[command(flatten)]
     model: ModelArgs,
     /// Input: an NPZ (`rgb` (T,H,W,3) uint8 or `images_jpeg_bytes`, plus `depth_map`,
-    /// `fx_fy_cx_cy`, `extrinsics_w2c`) or a folder of frames (like --frames-dir).
+    /// `fx_fy_cx_cy`, `extrinsics_w2c`), a folder of frames (like --frames-dir), or a video
+    /// (.mp4, .mov, .mkv, .webm, ...: every frame, in display order) with --depth and --intrinsics
+    /// for its frames.
     #[arg(long)]
     input: Option<PathBuf>,
     /// A folder of PNG/JPEG frames, sorted by name (numbers compared as numbers).
@@ -138,6 +140,9 @@ fn load_clip(a: &TrackArgs) -> Result<Clip> {
     }
     Ok(if dir {
         Clip::from_frames_dir(path, &files).with_context(|| format!("input frames {}", path.display()))?
+    } else if io::video::is_video_path(path) {
+        let video = io::video::VideoOptions::default();
+        Clip::from_video(path, &video, &files).with_context(|| format!("input video {}", path.display()))?
     } else {
         Clip::from_npz_with(path, &files).with_context(|| format!("input {}", path.display()))?
     })

@@ -666,3 +666,49 @@ fn preview_frames_show_trails_over_the_video() {
     let (fmt, _) = tc3r_io::ply::read_ply(u.p("ply").join("frame_00000.ply")).unwrap();
     assert_eq!(fmt, tc3r_io::ply::PlyFormat::Ascii);
 }
+
+#[test]
+fn video_input_equals_its_frames_folder() {
+    // The golden clip's frames as an H.264 MP4: `track --input clip.mp4` must give exactly
+    // what `frames` + `track --frames-dir` give on the same depth and cameras.
+    let u = UserFiles::new();
+    let a = tc3r_io::npz::read_npz(golden("tiny/input.npz")).unwrap();
+    let ArrayData::U8(px) = &a["rgb"].data else {
+        panic!("rgb is not u8")
+    };
+    let video = u.p("clip.mp4");
+    tc3r_io::video::write_h264_mp4(&video, px, [u.t, u.h, u.w, 3], 10.0).unwrap();
+    let r = run(&[
+        "frames",
+        "--input",
+        &s(&video),
+        "--output",
+        &s(&u.p("decoded")),
+        "--quiet",
+    ]);
+    assert!(r.status.success(), "{}", stderr(&r));
+
+    let mut from_video = u.args("depth.npy", "intrinsics.json", "extrinsics.npy", true);
+    let i = from_video.iter().position(|x| x == "--frames-dir").unwrap();
+    from_video[i] = "--input".into();
+    from_video[i + 1] = s(&video);
+    from_video.extend(["--output".into(), s(&u.p("video.npz")), "--quiet".into()]);
+    let r = run(&from_video);
+    assert!(r.status.success(), "{}", stderr(&r));
+
+    let mut from_dir = u.args("depth.npy", "intrinsics.json", "extrinsics.npy", true);
+    let i = from_dir.iter().position(|x| x == "--frames-dir").unwrap();
+    from_dir[i + 1] = s(&u.p("decoded"));
+    from_dir.extend(["--output".into(), s(&u.p("dir.npz")), "--quiet".into()]);
+    let r = run(&from_dir);
+    assert!(r.status.success(), "{}", stderr(&r));
+
+    let (v, d) = (
+        tc3r_io::npz::read_npz(u.p("video.npz")).unwrap(),
+        tc3r_io::npz::read_npz(u.p("dir.npz")).unwrap(),
+    );
+    assert_eq!(v.keys().collect::<Vec<_>>(), d.keys().collect::<Vec<_>>());
+    for (k, x) in &v {
+        assert!(x == &d[k], "{k} differs between the video and its frames");
+    }
+}

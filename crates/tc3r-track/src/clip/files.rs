@@ -508,8 +508,23 @@ impl Clip {
     /// when the aspect ratios agree within 1%, else refused; intrinsics that state their
     /// resolution are scaled. Everything is validated as in [`Clip::new`].
     pub fn from_frames_dir(dir: impl AsRef<Path>, files: &ClipFiles) -> Result<Clip, Error> {
-        let dir = dir.as_ref();
-        let rgb = frames_from_dir(dir)?;
+        Self::from_frames_with(frames_from_dir(dir.as_ref())?, files)
+    }
+
+    /// A clip from a video file: the frames `video` selects (see [`tc3r_io::video`]: H.264
+    /// in MP4 natively, other codecs through ffmpeg; display order, rotation applied), with
+    /// depth, intrinsics and extrinsics from files as in [`Clip::from_frames_dir`], one per
+    /// selected frame.
+    pub fn from_video(
+        path: impl AsRef<Path>,
+        video: &tc3r_io::video::VideoOptions,
+        files: &ClipFiles,
+    ) -> Result<Clip, Error> {
+        let (rgb, [t, h, w, _]) = tc3r_io::video::read_video(path, video).map_err(tc3r_io::IoError::from)?;
+        Self::from_frames_with((rgb, t, h, w), files)
+    }
+
+    fn from_frames_with(rgb: Frames, files: &ClipFiles) -> Result<Clip, Error> {
         let t = rgb.1;
         let depth = files
             .depth

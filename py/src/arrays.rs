@@ -78,3 +78,41 @@ pub(crate) fn read_npz<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'p
     }
     Ok(d)
 }
+
+/// Read a video's frames as a (T, H, W, 3) uint8 array, in display order with the file's
+/// rotation applied: H.264 in MP4/MOV natively, any other codec or container through
+/// ``ffmpeg`` on PATH.
+///
+/// ``fps`` resamples first (each target time takes the frame nearest in presentation time),
+/// then ``start`` frames are skipped, every ``stride``-th kept, at most ``max_frames``.
+/// Only the frames kept are held in memory.
+///
+/// Raises:
+///     FileNotFoundError: the file does not exist.
+///     ValueError: a selection that selects nothing (``stride`` 0, ``start`` past the end, ...).
+///     TrackCraft3RError: a truncated or corrupt file, no video track, or a codec that needs
+///         ffmpeg when it is not installed (the message names the file, the codec and the fix).
+#[pyfunction]
+#[pyo3(signature = (path, start=0, max_frames=None, stride=1, fps=None))]
+pub(crate) fn read_video<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    start: usize,
+    max_frames: Option<usize>,
+    stride: usize,
+    fps: Option<f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    use trackcraft3r::internals::io::video::{self, VideoError};
+    let opts = video::VideoOptions {
+        start,
+        max_frames,
+        stride,
+        fps,
+        ffmpeg: None,
+    };
+    let (rgb, shape) = py.detach(|| video::read_video(&path, &opts)).map_err(|e| match e {
+        VideoError::Selection { .. } => value_err(e.to_string()),
+        e => io_to_py(io::IoError::from(e)),
+    })?;
+    numpy_array(py, &shape, rgb)
+}

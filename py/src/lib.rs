@@ -87,6 +87,7 @@ fn _trackcraft3r(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(viewer::viewer, m)?)?;
     m.add_function(wrap_pyfunction!(tracker::load, m)?)?;
     m.add_function(wrap_pyfunction!(arrays::read_npz, m)?)?;
+    m.add_function(wrap_pyfunction!(arrays::read_video, m)?)?;
     m.add_function(wrap_pyfunction!(metrics::metrics, m)?)?;
     m.add_function(wrap_pyfunction!(tracker::demo, m)?)?;
     m.add_function(wrap_pyfunction!(batch::list_jobs, m)?)?;

@@ -260,6 +260,35 @@ def test_read_npz_errors(tmp_path):
         trackcraft3r.read_npz(bad)
 
 
+VIDEOS = REPO / "crates" / "tc3r-io" / "tests" / "data" / "video"
+
+
+def test_read_video_display_order_and_selection():
+    v = trackcraft3r.read_video(VIDEOS / "bframes.mp4")
+    assert v.dtype == np.uint8 and v.shape == (16, 48, 64, 3)
+    # The fixture's frames brighten with their index: B-frames come out in display order.
+    means = v.reshape(16, -1).mean(axis=1)
+    assert np.all(np.diff(means) > 5), means
+    sel = trackcraft3r.read_video(VIDEOS / "bframes.mp4", start=1, stride=3, max_frames=4)
+    np.testing.assert_array_equal(sel, v[1:11:3])
+    # 10 fps resampled to 5: every other frame.
+    np.testing.assert_array_equal(trackcraft3r.read_video(VIDEOS / "bframes.mp4", fps=5), v[::2])
+    assert trackcraft3r.read_video(VIDEOS / "rotated90.mp4").shape == (4, 48, 32, 3)
+
+
+def test_read_video_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.mp4"):
+        trackcraft3r.read_video(tmp_path / "nope.mp4")
+    with pytest.raises(ValueError, match="stride"):
+        trackcraft3r.read_video(VIDEOS / "bframes.mp4", stride=0)
+    with pytest.raises(trackcraft3r.TrackCraft3RError, match="no video track"):
+        trackcraft3r.read_video(VIDEOS / "audio_only.m4a")
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes((VIDEOS / "bframes.mp4").read_bytes()[:1500])
+    with pytest.raises(trackcraft3r.TrackCraft3RError, match="cut.mp4"):
+        trackcraft3r.read_video(cut)
+
+
 # --- input conversions ---------------------------------------------------------------------
 
 

@@ -3,6 +3,7 @@
 >>> import trackcraft3r
 >>> tracker = trackcraft3r.load("base.safetensors", "model.safetensors", "null_context.safetensors")
 >>> clip = trackcraft3r.read_npz("clip.npz")
+>>> frames = trackcraft3r.read_video("clip.mp4", fps=10)  # (T, H, W, 3) uint8, display order
 >>> out = tracker.track(clip["rgb"], clip["depth_map"], clip["fx_fy_cx_cy"], clip["extrinsics_w2c"])
 >>> out["track_map"].shape  # (T, H, W, 3): the frame-0 pixel (u, v) is out["track_map"][:, v, u]
 >>> tracker.viewer(out, "tracks.html")  # an interactive 3D viewer: open it in a browser
@@ -32,6 +33,7 @@ from ._trackcraft3r import (
     load,
     metrics,
     read_npz,
+    read_video,
     viewer,
     visible_device,
 )
@@ -48,6 +50,7 @@ __all__ = [
     "load",
     "metrics",
     "read_npz",
+    "read_video",
     "run_job",
     "viewer",
     "visible_device",

@@ -125,6 +125,25 @@ def read_npz(path: _Path) -> Dict[str, np.ndarray]:
     """Read an NPZ file; ``images_jpeg_bytes`` frames are decoded into ``rgb`` (T, H, W, 3) uint8."""
     ...
 
+def read_video(
+    path: _Path,
+    start: int = 0,
+    max_frames: Optional[int] = None,
+    stride: int = 1,
+    fps: Optional[float] = None,
+) -> np.ndarray:
+    """A video's frames as (T, H, W, 3) uint8, display order, rotation applied: H.264
+    MP4/MOV natively, other codecs through ffmpeg on PATH. ``fps`` resamples first (nearest
+    presentation time), then ``start``, ``stride`` and ``max_frames`` select.
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: a selection that selects nothing.
+        TrackCraft3RError: a truncated or corrupt file, no video track, or a codec that
+            needs ffmpeg when it is not installed.
+    """
+    ...
+
 def metrics(
     gt_tracks: npt.ArrayLike,
     pred_tracks: npt.ArrayLike,

@@ -134,3 +134,9 @@ put("hub", "listing.json", json.dumps({"id": "org/name", "sha": COMMIT, "sibling
 put("hub", "ref", (COMMIT + "\n").encode())
 put("hub", "lines.txt", b"bytes 0-99/100\nbytes */100\nbytes 5-9/*\n/org/name/resolve/main/x\n//cdn/x\n"
     b"https://[::1]:8080/p?q\nrelative/path\norg/name@refs/pr/1:sub/f.bin\nWan-AI/Wan2.1-T2V-1.3B\n")
+
+# mp4: the video fixtures of crates/tc3r-io/tests/data/video (made by its make_fixtures.sh):
+# H.264 with B-frames, a rotated H.264 file, HEVC, and an audio-only MP4.
+for name in ["bframes.mp4", "rotated90.mp4", "hevc.mp4", "audio_only.m4a"]:
+    with open(os.path.join(ROOT, "crates", "tc3r-io", "tests", "data", "video", name), "rb") as f:
+        put("mp4", name, f.read())

@@ -6,7 +6,7 @@ set -u
 cd "$(dirname "$0")"
 secs=${1:-600}
 shift || true
-targets=${*:-plan pth exr pickle npz npy safetensors png json hub}
+targets=${*:-plan pth exr pickle npz npy safetensors png json hub mp4}
 bin=target/x86_64-unknown-linux-gnu/release
 mkdir -p work artifacts
 for t in $targets; do

@@ -29,6 +29,7 @@ pub const TARGETS: &[Target] = &[
     ("png", png),
     ("json", json),
     ("hub", hub),
+    ("mp4", mp4),
 ];
 
 /// Depth/EXR ceiling used under fuzzing: 4 Mi samples (16 MiB as f32).
@@ -160,6 +161,16 @@ pub fn exr(data: &[u8]) {
 pub fn png(data: &[u8]) {
     let _ = tc3r_io::depth::decode_depth_png16(data, Path::new("fuzz.png"), 0.001);
     let _ = tc3r_io::image::decode_rgb8(data);
+}
+
+/// MP4: the box parser (the `mp4` crate), the sample table and the H.264 decoder entry
+/// (openh264), on at most 4 frames.
+pub fn mp4(data: &[u8]) {
+    let o = tc3r_io::video::VideoOptions {
+        max_frames: Some(4),
+        ..Default::default()
+    };
+    let _ = tc3r_io::video::read_mp4_bytes(data.to_vec(), &o, Path::new("fuzz.mp4"));
 }
 
 /// config.json, the tensor manifest and intrinsics JSON.

@@ -68,7 +68,8 @@ fn every_target_has_a_test() {
             "exr",
             "png",
             "json",
-            "hub"
+            "hub",
+            "mp4"
         ]
     );
     // and a cargo-fuzz binary
@@ -157,4 +158,8 @@ fn write_image_seeds() {
         tc3r_io::image::encode_png(1, 1, 1, &[9]).unwrap(),
     )
     .unwrap();
+}
+#[test]
+fn replay_mp4() {
+    replay("mp4");
 }

@@ -10,6 +10,7 @@
 mod e2e;
 mod ops;
 mod synth;
+mod video;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -108,6 +109,10 @@ struct Args {
     /// process; writes `<out>/activations.json` and `.md`.
     #[arg(long)]
     activations_cost: bool,
+    /// Only video decoding: frames/s of the native H.264 decoder at 480p and 1080p beside
+    /// ffmpeg's on the same files (needs ffmpeg on PATH; no GPU); writes `<out>/video.json` and `.md`.
+    #[arg(long)]
+    video: bool,
     /// The released-size case with the DiT weights resident, streamed, or both side by side
     /// in one run (each on a fresh model load).
     #[arg(long, default_value = "resident", value_parser = ["resident", "streamed", "both"])]
@@ -433,6 +438,10 @@ fn cpu_model() -> String {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    if args.video {
+        let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        return video::run(&args.out, &json!({"cpu": cpu_model(), "cores": cores}), args.quick);
+    }
     let kernels = match args.kernels.as_str() {
         "cpu" => KernelFamily::Cpu,
         "gpu" => KernelFamily::Gpu,

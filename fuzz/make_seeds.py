@@ -144,3 +144,9 @@ for case in ("anyview", "mono", "nested"):
 put("da3", "preset_small_header.bin", b'{"model_name": "da3-small"}\0' + header(os.path.join(D3, "mono", "model.safetensors")))
 put("da3", "unknown_model.bin", b'{"model_name": "da3-medium"}\0{}')
 put("json", "da3_config.json", rd(os.path.join(D3, "nested", "config.json")))
+
+# mp4: the video fixtures of crates/tc3r-io/tests/data/video (made by its make_fixtures.sh):
+# H.264 with B-frames, a rotated H.264 file, HEVC, and an audio-only MP4.
+for name in ["bframes.mp4", "rotated90.mp4", "hevc.mp4", "audio_only.m4a"]:
+    with open(os.path.join(ROOT, "crates", "tc3r-io", "tests", "data", "video", name), "rb") as f:
+        put("mp4", name, f.read())

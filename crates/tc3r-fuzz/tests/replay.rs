@@ -69,7 +69,8 @@ fn every_target_has_a_test() {
             "png",
             "json",
             "hub",
-            "da3"
+            "da3",
+            "mp4"
         ]
     );
     // and a cargo-fuzz binary
@@ -162,4 +163,8 @@ fn write_image_seeds() {
         tc3r_io::image::encode_png(1, 1, 1, &[9]).unwrap(),
     )
     .unwrap();
+}
+#[test]
+fn replay_mp4() {
+    replay("mp4");
 }

@@ -149,7 +149,7 @@ fn check_exists(p: &Path, what: &str) -> Result<(), Error> {
 }
 
 /// Read a frame folder: PNG/JPEG files sorted by name, all the same size.
-fn frames_from_dir(dir: &Path) -> Result<Frames, Error> {
+pub(crate) fn frames_from_dir(dir: &Path) -> Result<Frames, Error> {
     check_exists(dir, "frame folder")?;
     let files = list_files(dir, &IMAGE_EXTS)?;
     if files.is_empty() {

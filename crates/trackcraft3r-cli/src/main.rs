@@ -14,6 +14,7 @@ mod batch;
 mod commands;
 mod demo;
 mod eval;
+mod geometry;
 
 #[derive(Parser)]
 #[command(
@@ -84,6 +85,9 @@ enum Cmd {
     Batch(Box<batch::BatchArgs>),
     /// Track and score every WorldTrack / TAPVid-3D clip NPZ of a folder (official protocol).
     Eval(Box<eval::EvalArgs>),
+    /// Depth and cameras of a video's frames with Depth Anything 3 (depth.npy, extrinsics.npy,
+    /// intrinsics.npy, conf.npy as the official preprocess_da3.py writes them).
+    Geometry(Box<geometry::GeometryArgs>),
     /// Score predicted tracks against ground truth (TAPVid-3D metrics, official sweep).
     Metrics {
         /// NPZ with gt_tracks, pred_tracks (T,N,3), gt_visible (T,N), pred_visibility (T,N).
@@ -390,6 +394,7 @@ fn main() {
             focal,
         } => commands::metrics(&input, &output, align, seed, variant, focal.as_deref()),
         Cmd::Eval(a) => eval::run(*a),
+        Cmd::Geometry(a) => geometry::run(*a),
         Cmd::Batch(a) => batch::run(*a),
         Cmd::Demo { output, device, viewer } => demo::demo_cmd(
             &output,

@@ -192,6 +192,7 @@ pub mod demo;
 mod error;
 pub mod eval;
 pub mod export;
+pub mod geometry;
 mod runtime_dir;
 mod tracker;
 pub mod viewer;

@@ -1,0 +1,118 @@
+//! `trackcraft3r geometry` as a user runs it: the golden DA3 model (random weights, the Hub's
+//! folder layout) on its frames gives the official `preprocess_da3.py` arrays; the folder is
+//! written atomically and `track`'s loaders read it; bad input fails with a message.
+
+mod common;
+use common::{golden, run, s, stderr};
+
+use std::path::Path;
+
+use tc3r_weights::TensorFile;
+use trackcraft3r::{Clip, ClipFiles};
+
+fn official(name: &str) -> (Vec<usize>, Vec<f32>) {
+    let f = TensorFile::open(golden("da3/anyview/expected.safetensors")).unwrap();
+    let t = f.tensor(&format!("official.{name}")).unwrap();
+    (t.shape.clone(), t.to_f32_vec().unwrap())
+}
+
+fn npy(p: &Path) -> (Vec<usize>, Vec<f32>) {
+    let a = tc3r_io::read_npy(p).unwrap();
+    assert_eq!(a.dtype(), Some(tc3r_io::DType::F32), "{} is f32", p.display());
+    (a.shape.clone(), a.to_f32().unwrap())
+}
+
+fn geometry_args(model: &Path, input: &Path, out: &Path) -> Vec<String> {
+    [
+        "geometry",
+        "--da3",
+        s(model),
+        "--input",
+        s(input),
+        "--output",
+        s(out),
+        "--process-res",
+        "84",
+        "--device",
+        "cpu",
+        "--quiet",
+    ]
+    .iter()
+    .map(|x| x.to_string())
+    .collect()
+}
+
+#[test]
+fn writes_the_official_arrays() {
+    let case = golden("da3/anyview");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("geo");
+    let o = run(&geometry_args(&case, &case.join("frames"), &out));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("geometry: da3-small")
+            && stdout.contains("4 views")
+            && stdout.contains("63x41 (processed 84x56)"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("peak device memory"), "{stdout}");
+    for name in ["depth", "extrinsics", "intrinsics"] {
+        let (shape, got) = npy(&out.join(format!("{name}.npy")));
+        let (want_shape, want) = official(name);
+        assert_eq!(shape, want_shape, "{name}.npy shape");
+        let d = got.iter().zip(&want).fold(0f32, |a, (x, y)| a.max((x - y).abs()));
+        let err = d / want.iter().fold(0f32, |a, b| a.max(b.abs()));
+        assert!(err <= 1e-5, "{name}.npy: error {err:e}");
+    }
+    let (shape, conf) = npy(&out.join("conf.npy"));
+    assert_eq!(shape, vec![4, 41, 63]);
+    assert!(conf.iter().all(|&c| c >= 1.0), "DA3's confidence is exp + 1");
+    // Nothing but the output folder beside it (the temporary folder was renamed).
+    let entries: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(entries, vec![std::ffi::OsString::from("geo")]);
+    // `track`'s loaders read the depth and extrinsics as they are; its intrinsics loader
+    // refuses per-frame intrinsics that vary (DA3's do; build_user_npz.py keeps frame 0's),
+    // and says so.
+    let files = ClipFiles {
+        depth: Some(out.join("depth.npy")),
+        intrinsics: Some(out.join("intrinsics.npy")),
+        extrinsics: Some(out.join("extrinsics.npy")),
+        ..Default::default()
+    };
+    let err = Clip::from_frames_dir(case.join("frames"), &files).unwrap_err();
+    assert!(err.to_string().contains("intrinsics change at frame 1"), "{err}");
+    // A second run replaces the folder.
+    let o = run(&geometry_args(&case, &case.join("frames"), &out));
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn bad_input_fails_with_a_message() {
+    let tmp = tempfile::tempdir().unwrap();
+    let case = golden("da3/anyview");
+    // A folder without model.safetensors.
+    let model = tmp.path().join("model");
+    std::fs::create_dir(&model).unwrap();
+    std::fs::copy(case.join("config.json"), model.join("config.json")).unwrap();
+    let out = tmp.path().join("geo");
+    let o = run(&geometry_args(&model, &case.join("frames"), &out));
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("model.safetensors is missing"), "{}", stderr(&o));
+    assert!(!out.exists(), "nothing written on failure");
+    // A model without cameras.
+    let mono = golden("da3/mono");
+    let o = run(&geometry_args(&mono, &mono.join("frames"), &out));
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("predicts no cameras"), "{}", stderr(&o));
+    assert!(!out.exists(), "nothing written on failure");
+    // No frames.
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let o = run(&geometry_args(&case, &empty, &out));
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("no PNG or JPEG frames"), "{}", stderr(&o));
+}

@@ -1,0 +1,376 @@
+//! Depth and cameras from the frames themselves: Depth Anything 3 on the same runtime as the
+//! tracker (docs/da3.md), giving what TrackCraft3R's official `scripts/preprocess_da3.py`
+//! writes and the clip its `scripts/build_user_npz.py` builds from it.
+//!
+//! ```
+//! use trackcraft3r::geometry::Geometry;
+//! use trackcraft3r::Device;
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden/da3/anyview");
+//! // A folder as the Hub publishes a DA3 model: config.json + model.safetensors.
+//! let geometry = Geometry::builder().da3(&dir).device(Device::Cpu).process_res(84).build()?;
+//! let (rgb, frames, height, width) = trackcraft3r::geometry::read_frames(&dir.join("frames"))?;
+//! let out = geometry.estimate(&rgb, frames, height, width)?;
+//! assert_eq!((out.frames, out.height, out.width), (4, 41, 63)); // the original resolution
+//! assert_eq!(out.depth.len(), 4 * 41 * 63);
+//! let clip = out.to_clip(rgb)?; // as build_user_npz.py: frame 0 is the world
+//! assert_eq!(clip.frames, 4);
+//! # Ok(()) }
+//! ```
+//!
+//! [`Geometry::estimate`] runs all frames as one any-view forward (as the official script
+//! does: one set of views, one reference view, cameras in one world), so memory grows with the
+//! number of frames.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use tc3r_gpu::cpu::CpuBackend;
+use tc3r_gpu::gpu::GpuBackend;
+use tc3r_gpu::Backend;
+use tc3r_model::da3::{Da3, Da3Config, Da3Error, Da3Input, Da3Output};
+use tc3r_track::da3_geometry::{self, Da3Geometry};
+use tc3r_track::da3_input::{CubicFlavor, DEFAULT_PROCESS_RES};
+
+use crate::{Clip, ClipError, Device, SharedDevice};
+
+pub use tc3r_track::da3_geometry::GeometryError as PrepareError;
+
+/// Errors of loading DA3 and estimating geometry; each names the file, key or frame.
+#[derive(Debug, thiserror::Error)]
+pub enum GeometryError {
+    /// [`GeometryBuilder::build`] without [`GeometryBuilder::da3`].
+    #[error("no DA3 model folder given (GeometryBuilder::da3): a folder with config.json + model.safetensors")]
+    NoModel,
+    /// The model folder lacks a file of the Hub's layout.
+    #[error("{}: not a DA3 model folder: {} is missing (expected config.json + model.safetensors, as the Hub publishes them)", .dir.display(), .missing.display())]
+    MissingFile {
+        /// The folder given.
+        dir: PathBuf,
+        /// The file that is not there.
+        missing: PathBuf,
+    },
+    /// `process_res` 0.
+    #[error("process_res must be positive (DA3's default is 504)")]
+    ProcessRes,
+    /// config.json, the tensor check, the network input or the forward pass.
+    #[error(transparent)]
+    Da3(#[from] Da3Error),
+    /// Frames through the input processor, or the prediction into the official arrays.
+    #[error(transparent)]
+    Prepare(#[from] PrepareError),
+    /// Reading frames, or building the tracker's clip from the geometry.
+    #[error(transparent)]
+    Clip(#[from] ClipError),
+    /// The compute backend (adapter, device, limits).
+    #[error(transparent)]
+    Backend(#[from] tc3r_gpu::Error),
+    /// An earlier call panicked while holding the model.
+    #[error("the geometry model is unusable: an earlier estimate panicked; build a new one")]
+    Poisoned,
+}
+
+/// Builder of a [`Geometry`]: the DA3 folder, the device, the processing resolution.
+pub struct GeometryBuilder {
+    dir: Option<PathBuf>,
+    device: Device,
+    process_res: usize,
+    cubic: CubicFlavor,
+}
+
+impl Default for GeometryBuilder {
+    fn default() -> Self {
+        GeometryBuilder {
+            dir: None,
+            device: Device::default(),
+            process_res: DEFAULT_PROCESS_RES,
+            cubic: CubicFlavor::OpenCv,
+        }
+    }
+}
+
+impl GeometryBuilder {
+    /// The DA3 model folder: `config.json` (`{"model_name": "da3-large"}` etc., any released
+    /// preset, the nested DA3NESTED-GIANT-LARGE included) + `model.safetensors` (f32, bf16 or
+    /// f16), as the Hub publishes them.
+    pub fn da3(mut self, dir: impl AsRef<Path>) -> Self {
+        self.dir = Some(dir.as_ref().into());
+        self
+    }
+    /// Where to run (default: a GPU through wgpu; [`Device::Cpu`] is the naive reference).
+    pub fn device(mut self, d: Device) -> Self {
+        self.device = d;
+        self
+    }
+    /// The processing resolution (the longest side DA3 sees; default 504, as
+    /// `preprocess_da3.py`'s `--process_res`).
+    pub fn process_res(mut self, n: usize) -> Self {
+        self.process_res = n;
+        self
+    }
+    /// Reproduce OpenCV's `INTER_CUBIC` through Intel IPP (the x86-64 wheels' default, a close
+    /// model) instead of OpenCV's own code (bit-exact; ARM and Apple builds). Only frames that
+    /// DA3 enlarges are affected.
+    pub fn ipp_cubic(mut self, ipp: bool) -> Self {
+        self.cubic = if ipp { CubicFlavor::Ipp } else { CubicFlavor::OpenCv };
+        self
+    }
+
+    /// Check the folder and the tensors against the preset, upload the weights.
+    pub fn build(self) -> Result<Geometry, GeometryError> {
+        let dir = self.dir.ok_or(GeometryError::NoModel)?;
+        if self.process_res == 0 {
+            return Err(GeometryError::ProcessRes);
+        }
+        for f in ["config.json", "model.safetensors"] {
+            if !dir.join(f).is_file() {
+                return Err(GeometryError::MissingFile {
+                    dir: dir.clone(),
+                    missing: dir.join(f),
+                });
+            }
+        }
+        let start = Instant::now();
+        let engine = match self.device {
+            Device::Cpu => {
+                let be = CpuBackend::new();
+                let m = Da3::open(&be, &dir)?;
+                Engine::Cpu(be, Box::new(m))
+            }
+            Device::Gpu(o) => {
+                let be = GpuBackend::new(o)?;
+                let m = Da3::open(&be, &dir)?;
+                Engine::Gpu(Box::new(be), Box::new(m))
+            }
+            Device::Shared(s) => {
+                let SharedDevice { device, queue, info } = *s;
+                let be = GpuBackend::from_device(device, queue, info)?;
+                let m = Da3::open(&be, &dir)?;
+                Engine::Gpu(Box::new(be), Box::new(m))
+            }
+        };
+        let config = match &engine {
+            Engine::Gpu(_, m) => m.config().clone(),
+            Engine::Cpu(_, m) => m.config().clone(),
+        };
+        Ok(Geometry {
+            engine: Mutex::new(engine),
+            config,
+            dir,
+            process_res: self.process_res,
+            cubic: self.cubic,
+            load_time: start.elapsed(),
+        })
+    }
+}
+
+enum Engine {
+    Gpu(Box<GpuBackend>, Box<Da3<GpuBackend>>),
+    Cpu(CpuBackend, Box<Da3<CpuBackend>>),
+}
+
+impl Engine {
+    fn forward(&self, input: &Da3Input) -> Result<(Da3Output, u64), Da3Error> {
+        Ok(match self {
+            Engine::Gpu(be, m) => (m.forward(&**be, input)?, be.memory().1),
+            Engine::Cpu(be, m) => (m.forward(be, input)?, be.memory().1),
+        })
+    }
+    fn device_name(&self) -> String {
+        match self {
+            Engine::Gpu(be, _) => be.name(),
+            Engine::Cpu(be, _) => be.name(),
+        }
+    }
+}
+
+/// A loaded DA3 model: frames in, depth and cameras at the frames' resolution out.
+pub struct Geometry {
+    engine: Mutex<Engine>,
+    config: Da3Config,
+    dir: PathBuf,
+    process_res: usize,
+    cubic: CubicFlavor,
+    load_time: Duration,
+}
+
+/// Depth, cameras and confidence at the original resolution, as `preprocess_da3.py` writes
+/// them (`depth.npy`, `extrinsics.npy`, `intrinsics.npy`; plus `conf.npy`).
+#[derive(Clone, Debug)]
+pub struct GeometryOutput {
+    /// Frames T.
+    pub frames: usize,
+    /// The frames' height H.
+    pub height: usize,
+    /// The frames' width W.
+    pub width: usize,
+    /// The size DA3 ran at (H', W'; multiples of 14).
+    pub process_size: (usize, usize),
+    /// (T, H, W) z-depth, resized from the processing size as `scipy.ndimage.zoom(order=1)`
+    /// does. The nested model's is metric; the any-view models' has an arbitrary scale.
+    pub depth: Vec<f32>,
+    /// (T, 4, 4) world-to-camera extrinsics (OpenCV axes), not normalized to frame 0.
+    pub extrinsics_w2c: Vec<[[f32; 4]; 4]>,
+    /// (T, 3, 3) intrinsics at (H, W).
+    pub intrinsics: Vec<[[f32; 3]; 3]>,
+    /// (T, H, W) DA3's depth confidence (any-view and nested models), resized like the depth.
+    pub confidence: Option<Vec<f32>>,
+    /// The chosen reference view (3 or more frames).
+    pub ref_view: Option<usize>,
+    /// Wall time of [`Geometry::estimate`].
+    pub elapsed: Duration,
+    /// Peak device memory of the backend so far (weights included), bytes.
+    pub peak_memory: u64,
+}
+
+impl GeometryOutput {
+    fn from_parts(g: Da3Geometry, ref_view: Option<usize>, elapsed: Duration, peak_memory: u64) -> Self {
+        GeometryOutput {
+            frames: g.frames,
+            height: g.height,
+            width: g.width,
+            process_size: g.process_size,
+            depth: g.depth,
+            extrinsics_w2c: g.extrinsics_w2c,
+            intrinsics: g.intrinsics,
+            confidence: g.confidence,
+            ref_view,
+            elapsed,
+            peak_memory,
+        }
+    }
+
+    fn as_geometry(&self) -> Da3Geometry {
+        Da3Geometry {
+            frames: self.frames,
+            height: self.height,
+            width: self.width,
+            process_size: self.process_size,
+            depth: self.depth.clone(),
+            confidence: self.confidence.clone(),
+            extrinsics_w2c: self.extrinsics_w2c.clone(),
+            intrinsics: self.intrinsics.clone(),
+        }
+    }
+
+    /// The tracker's clip of these frames (T, H, W, 3 at the geometry's resolution), as the
+    /// official `build_user_npz.py` builds its NPZ: `fx_fy_cx_cy` from frame 0's intrinsics,
+    /// the extrinsics normalized to frame 0 (`w2c_t · w2c_0⁻¹`, stored as f32), the z-depth as
+    /// is. The frames stay exact (the script stores them as JPEG, quality 95).
+    pub fn to_clip(&self, rgb: Vec<u8>) -> Result<Clip, ClipError> {
+        da3_geometry::user_clip(rgb, &self.as_geometry())
+    }
+
+    /// The arrays by file name, as `preprocess_da3.py` names them (all f32): `depth.npy`
+    /// (T, H, W), `extrinsics.npy` (T, 4, 4), `intrinsics.npy` (T, 3, 3), and `conf.npy`
+    /// (T, H, W) when the model gives a confidence.
+    pub fn arrays(&self) -> Vec<(&'static str, tc3r_io::Array)> {
+        use tc3r_io::npy::{Array, ArrayData};
+        let (t, h, w) = (self.frames, self.height, self.width);
+        let arr =
+            |shape: Vec<usize>, v: Vec<f32>| Array::new(shape, ArrayData::F32(v)).expect("sizes match by construction");
+        let mut out = vec![
+            ("depth.npy", arr(vec![t, h, w], self.depth.clone())),
+            (
+                "extrinsics.npy",
+                arr(
+                    vec![t, 4, 4],
+                    self.extrinsics_w2c.iter().flatten().flatten().copied().collect(),
+                ),
+            ),
+            (
+                "intrinsics.npy",
+                arr(
+                    vec![t, 3, 3],
+                    self.intrinsics.iter().flatten().flatten().copied().collect(),
+                ),
+            ),
+        ];
+        if let Some(c) = &self.confidence {
+            out.push(("conf.npy", arr(vec![t, h, w], c.clone())));
+        }
+        out
+    }
+
+    /// Write [`GeometryOutput::arrays`] into the folder `dir`, atomically: filled under a
+    /// temporary name next to it and renamed into place (an existing folder is replaced).
+    /// Returns the files written.
+    pub fn save(&self, dir: &Path) -> Result<Vec<PathBuf>, crate::Error> {
+        let arrays = self.arrays();
+        crate::export::write_dir_atomic(dir, |tmp| {
+            for (name, a) in &arrays {
+                tc3r_io::write_npy(tmp.join(name), a)?;
+            }
+            Ok(())
+        })?;
+        Ok(arrays.iter().map(|(n, _)| dir.join(n)).collect())
+    }
+}
+
+impl Geometry {
+    /// Start building (see [`GeometryBuilder`]).
+    pub fn builder() -> GeometryBuilder {
+        GeometryBuilder::default()
+    }
+
+    /// The preset named by `config.json` (`da3-large`, `da3nested-giant-large`, ...).
+    pub fn model_name(&self) -> &str {
+        &self.config.model_name
+    }
+
+    /// The model folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The processing resolution.
+    pub fn process_res(&self) -> usize {
+        self.process_res
+    }
+
+    /// How long [`GeometryBuilder::build`] took.
+    pub fn load_time(&self) -> Duration {
+        self.load_time
+    }
+
+    /// The device the model runs on, in words.
+    pub fn device_name(&self) -> String {
+        self.engine
+            .lock()
+            .map(|e| e.device_name())
+            .unwrap_or_else(|_| "poisoned".into())
+    }
+
+    /// The size DA3 processes frames of `height x width` at.
+    pub fn process_size(&self, height: usize, width: usize) -> Result<(usize, usize), GeometryError> {
+        let p = tc3r_track::da3_input::plan(height, width, self.process_res, Default::default())
+            .map_err(|source| PrepareError::Frame { frame: 0, source })?;
+        Ok((p.h, p.w))
+    }
+
+    /// Depth, cameras and confidence of `frames` frames (T, H, W, 3) RGB uint8, all as one
+    /// any-view forward, at the frames' resolution (see [`GeometryOutput`]). Fails, naming the
+    /// model, for DA3MONO / DA3METRIC, which predict no cameras.
+    pub fn estimate(
+        &self,
+        rgb: &[u8],
+        frames: usize,
+        height: usize,
+        width: usize,
+    ) -> Result<GeometryOutput, GeometryError> {
+        let start = Instant::now();
+        let input = da3_geometry::prepare_views(rgb, frames, height, width, self.process_res, self.cubic)?;
+        let engine = self.engine.lock().map_err(|_| GeometryError::Poisoned)?;
+        let (out, peak) = engine.forward(&input)?;
+        drop(engine);
+        let g = da3_geometry::official_outputs(&out, self.model_name(), height, width)?;
+        Ok(GeometryOutput::from_parts(g, out.ref_view, start.elapsed(), peak))
+    }
+}
+
+/// The frames of a folder of PNG/JPEG images (sorted by name, numbers compared as numbers)
+/// or of a clip NPZ (`rgb` or `images_jpeg_bytes`): (rgb, T, H, W).
+pub fn read_frames(path: &Path) -> Result<(Vec<u8>, usize, usize, usize), ClipError> {
+    da3_geometry::read_frames(path)
+}

@@ -13,6 +13,7 @@ mod commands;
 mod demo;
 mod eval;
 mod frames;
+mod geometry;
 mod hub;
 mod report;
 mod track;
@@ -67,6 +68,9 @@ enum Cmd {
     Batch(Box<batch::BatchArgs>),
     /// Track and score every WorldTrack / TAPVid-3D clip NPZ of a folder (official protocol).
     Eval(Box<eval::EvalArgs>),
+    /// Depth and cameras of a video's frames with Depth Anything 3 (depth.npy, extrinsics.npy,
+    /// intrinsics.npy, conf.npy as the official preprocess_da3.py writes them).
+    Geometry(Box<geometry::GeometryArgs>),
     /// Score predicted tracks against ground truth (TAPVid-3D metrics, official sweep).
     Metrics(commands::MetricsArgs),
     /// List the model files in the Hugging Face cache: repo, revision, file, size, dtype.
@@ -93,6 +97,7 @@ fn main() {
         Cmd::Inspect(a) => commands::inspect(&a),
         Cmd::Metrics(a) => commands::metrics(&a),
         Cmd::Eval(a) => eval::run(*a),
+        Cmd::Geometry(a) => geometry::run(*a),
         Cmd::Batch(a) => batch::run(*a),
         Cmd::Models(a) => hub::models(a),
         Cmd::Download(a) => hub::download(a),

@@ -192,6 +192,7 @@ pub mod demo;
 mod error;
 pub mod eval;
 pub mod export;
+pub mod geometry;
 pub mod models;
 mod runtime_dir;
 mod tracker;

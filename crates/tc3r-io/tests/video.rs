@@ -237,11 +237,8 @@ fn the_streams_colour_matrix_is_used() {
     let info = |n: &str| open_video(data(n), &VideoOptions::default()).unwrap().info().colour;
     assert_eq!(info("bt709.mp4"), Some(Colour::Bt709));
     assert_eq!(info("bframes.mp4"), Some(Colour::Bt601));
-    // The same quadrants as rotated90.mp4's: BT.709 decoding keeps red red (BT.601 on
-    // BT.709 data would shift it by tens of code values).
-    let (v, _) = read_video(data("bt709.mp4"), &VideoOptions::default()).unwrap();
-    let red = &v[(2 * 64 + 2) * 3..(2 * 64 + 2) * 3 + 3];
-    assert!(red[0].abs_diff(220) < 12 && red[1] < 45 && red[2] < 45, "{red:?}");
+    // The values themselves: agrees_with_ffmpeg compares bt709.mp4 with ffmpeg, which reads
+    // the same SPS field.
 }
 
 #[test]

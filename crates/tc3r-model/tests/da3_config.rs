@@ -10,7 +10,7 @@ use tc3r_model::checkpoint::PlanIssue;
 use tc3r_model::da3::config::{family_of, preset, Da3Arch, Family, PRESETS};
 use tc3r_model::da3::tensors::{check_index, expected, num_params};
 use tc3r_model::da3::{Da3Config, Da3Error, Da3Input};
-use tc3r_weights::{serde_json, DType, Index, TensorFile};
+use tc3r_weights::{DType, Index, TensorFile};
 
 fn golden(rel: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/golden/da3")).join(rel)

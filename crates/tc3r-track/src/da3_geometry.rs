@@ -360,9 +360,9 @@ mod tests {
             [0.0, 0.0, 0.0, 1.0],
         ];
         let n = normalize_to_frame0(&[a, b]);
-        for r in 0..4 {
-            for c in 0..4 {
-                assert_eq!(n[0][r][c], if r == c { 1.0 } else { 0.0 });
+        for (r, row) in n[0].iter().enumerate() {
+            for (c, &x) in row.iter().enumerate() {
+                assert_eq!(x, if r == c { 1.0 } else { 0.0 });
             }
         }
         // b · a⁻¹ maps a's camera centre's world point to b's camera frame: check one entry.

@@ -162,6 +162,7 @@ fn user_clip_as_build_user_npz_makes_it() {
     }
     // Relative poses are kept: w2c_t = normalized_t · w2c_0.
     let e0 = g.extrinsics_w2c[0];
+    #[allow(clippy::needless_range_loop)] // r, c index three matrices alike
     for f in 1..t {
         for r in 0..3 {
             for c in 0..4 {

@@ -128,7 +128,7 @@ fn ffprobe(path: &Path, program: &Path, codec_hint: &str) -> Result<ProbeInfo, V
         codec,
         width: width as u32,
         height: height as u32,
-        rotation: if rotation % 90 == 0 { rotation } else { 0 },
+        rotation: if rotation.is_multiple_of(90) { rotation } else { 0 },
         times,
     })
 }

@@ -17,7 +17,7 @@ use super::host;
 use super::params::{permute_host, Conv, Linear, Norm};
 use super::trace::Tracer;
 use crate::error::Result;
-use crate::source::{HostTensor, VarBuilder};
+use crate::source::VarBuilder;
 
 /// `x + conv2(relu(conv1(relu(x))))`.
 struct Rcu<B: Backend> {
@@ -103,12 +103,20 @@ struct ConvT<B: Backend> {
 impl<B: Backend> ConvT<B> {
     fn load(be: &B, vb: &VarBuilder<'_>, name: &str, cin: usize, cout: usize, k: usize) -> Result<Self> {
         let w = vb.get(&format!("{name}.weight"), &[cin, cout, k, k])?;
-        let b = vb.get(&format!("{name}.bias"), &[cout])?.to_f32()?;
+        let b = vb.get(&format!("{name}.bias"), &[cout])?.to_f32_vec()?;
         // W[c, o, i, j] -> W'[(o, i, j), c]
         let mut wt = permute_host(&w, &[1, 2, 3, 0]);
         wt.shape = vec![cout * k * k, cin];
         let bt: Vec<f32> = b.iter().flat_map(|&v| std::iter::repeat_n(v, k * k)).collect();
-        let lin = Linear::from_host(be, &wt, Some(&HostTensor::from_f32(vec![cout * k * k], &bt)))?;
+        let lin = Linear::from_host(
+            be,
+            &wt,
+            Some(&tc3r_weights::RawTensor::from_f32(
+                format!("{name}.bias"),
+                vec![cout * k * k],
+                &bt,
+            )),
+        )?;
         vb.release(&format!("{name}.weight"));
         Ok(ConvT { lin, cout, k })
     }

@@ -36,7 +36,7 @@ impl<B: Backend> CameraDec<B> {
         }
         let b: Vec<f32> = b
             .iter()
-            .map(|t| t.to_f32())
+            .map(|t| t.to_f32_vec().map_err(Into::into))
             .collect::<crate::Result<Vec<_>>>()?
             .concat();
         Ok(CameraDec {
@@ -45,7 +45,7 @@ impl<B: Backend> CameraDec<B> {
             out: Linear::from_host(
                 be,
                 &stack_rows(&w),
-                Some(&crate::source::HostTensor::from_f32(vec![9], &b)),
+                Some(&tc3r_weights::RawTensor::from_f32("cam_dec.bias", vec![9], &b)),
             )?,
         })
     }

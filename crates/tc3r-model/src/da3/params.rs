@@ -8,17 +8,17 @@
 use std::borrow::Cow;
 
 use tc3r_gpu::{Act, Backend};
-use tc3r_weights::TensorSource;
+use tc3r_weights::{RawTensor, TensorSource};
 
 use crate::error::Result;
-use crate::source::{HostTensor, LoraPair, VarBuilder, WeightSource};
+use crate::source::{storable, LoraPair, Upload, VarBuilder, WeightSource};
 
 /// A [`WeightSource`] over a tensor file (or any [`TensorSource`]), keys as stored.
 pub struct FileSource<'a>(pub &'a dyn TensorSource);
 
 impl WeightSource for FileSource<'_> {
-    fn tensor(&self, key: &str) -> Result<HostTensor<'_>> {
-        HostTensor::from_raw(self.0.raw(key)?)
+    fn tensor(&self, key: &str) -> Result<RawTensor<'_>> {
+        storable(self.0.raw(key)?)
     }
     fn contains(&self, key: &str) -> bool {
         self.0.index().get(key).is_some()
@@ -33,11 +33,12 @@ impl WeightSource for FileSource<'_> {
 
 /// Rows `start..end` of a row-major matrix `[R, ...]` (any dtype), e.g. the q, k or v third of
 /// a fused qkv weight.
-pub fn rows(t: &HostTensor<'_>, start: usize, end: usize) -> HostTensor<'static> {
+pub fn rows(t: &RawTensor<'_>, start: usize, end: usize) -> RawTensor<'static> {
     let row: usize = t.shape[1..].iter().product::<usize>() * t.dtype.size();
     let mut shape = t.shape.clone();
     shape[0] = end - start;
-    HostTensor {
+    RawTensor {
+        key: t.key.clone(),
         dtype: t.dtype,
         shape,
         bytes: Cow::Owned(t.bytes[start * row..end * row].to_vec()),
@@ -46,10 +47,11 @@ pub fn rows(t: &HostTensor<'_>, start: usize, end: usize) -> HostTensor<'static>
 
 /// Rows of several matrices stacked (`[R1 + R2 + .., K]`): CameraDec's three output layers as
 /// one linear.
-pub fn stack_rows(parts: &[HostTensor<'_>]) -> HostTensor<'static> {
+pub fn stack_rows(parts: &[RawTensor<'_>]) -> RawTensor<'static> {
     let mut shape = parts[0].shape.clone();
     shape[0] = parts.iter().map(|p| p.shape[0]).sum();
-    HostTensor {
+    RawTensor {
+        key: parts[0].key.clone(),
         dtype: parts[0].dtype,
         shape,
         bytes: Cow::Owned(parts.iter().flat_map(|p| p.bytes.iter().copied()).collect()),
@@ -57,7 +59,7 @@ pub fn stack_rows(parts: &[HostTensor<'_>]) -> HostTensor<'static> {
 }
 
 /// Elements of `t` permuted as `perm` (output axis i = input axis `perm[i]`), any dtype.
-pub fn permute_host(t: &HostTensor<'_>, perm: &[usize]) -> HostTensor<'static> {
+pub fn permute_host(t: &RawTensor<'_>, perm: &[usize]) -> RawTensor<'static> {
     let es = t.dtype.size();
     let shape: Vec<usize> = perm.iter().map(|&p| t.shape[p]).collect();
     let mut in_strides = vec![1usize; t.shape.len()];
@@ -78,7 +80,8 @@ pub fn permute_host(t: &HostTensor<'_>, perm: &[usize]) -> HostTensor<'static> {
             idx[ax] = 0;
         }
     }
-    HostTensor {
+    RawTensor {
+        key: t.key.clone(),
         dtype: t.dtype,
         shape,
         bytes: Cow::Owned(out),
@@ -95,7 +98,7 @@ pub fn vector<B: Backend>(be: &B, vb: &VarBuilder<'_>, name: &str, n: usize) -> 
 
 /// A vector parameter as host f32 values.
 pub fn host_f32(vb: &VarBuilder<'_>, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
-    vb.get(name, shape)?.to_f32()
+    Ok(vb.get(name, shape)?.to_f32_vec()?)
 }
 
 /// `y = x W^T + b`.
@@ -116,7 +119,7 @@ impl<B: Backend> Linear<B> {
     }
 
     /// A linear from host tensors (weights as stored, the bias widened).
-    pub fn from_host(be: &B, w: &HostTensor<'_>, b: Option<&HostTensor<'_>>) -> Result<Self> {
+    pub fn from_host(be: &B, w: &RawTensor<'_>, b: Option<&RawTensor<'_>>) -> Result<Self> {
         Ok(Linear {
             w: w.upload(be)?,
             b: b.map(|b| b.upload_f32(be)).transpose()?,

@@ -16,6 +16,45 @@ use crate::image::RgbImage;
 pub(crate) trait ReadSeek: Read + Seek + Send {}
 impl<T: Read + Seek + Send> ReadSeek for T {}
 
+/// Backward seeks allowed while the `mp4` crate parses the boxes. A well-formed file needs a
+/// handful; the crate loops forever on a child box of size 0 (it "skips" the box by seeking
+/// back to its start and reads the same header again), one backward seek per turn, so the
+/// budget turns that loop into an error.
+const PARSE_BACKWARD_SEEKS: u32 = 4096;
+
+/// The reader the box parser gets: [`PARSE_BACKWARD_SEEKS`] backward seeks, then an error.
+struct BoundedSeeks<'a> {
+    inner: &'a mut dyn ReadSeek,
+    backward_left: u32,
+}
+
+impl Read for BoundedSeeks<'_> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        self.inner.read(buf)
+    }
+}
+
+impl Seek for BoundedSeeks<'_> {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        let here = self.inner.stream_position()?;
+        let target = match pos {
+            SeekFrom::Start(x) => Some(x),
+            SeekFrom::Current(d) => here.checked_add_signed(d),
+            SeekFrom::End(_) => None,
+        };
+        if target.is_some_and(|t| t < here) {
+            if self.backward_left == 0 {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::InvalidData,
+                    "the boxes do not advance (a box of size 0 inside another)",
+                ));
+            }
+            self.backward_left -= 1;
+        }
+        self.inner.seek(pos)
+    }
+}
+
 /// What an ISO media file holds.
 pub(crate) enum Probe {
     /// H.264 that this module decodes.
@@ -286,7 +325,11 @@ pub(crate) fn probe<R: Read + Seek + Send + 'static>(reader: R, len: u64, path: 
     reader.seek(SeekFrom::Start(0)).map_err(|e| VideoError::io(path, e))?;
     // The mp4 crate has unwraps on some malformed inputs: a panic there is a corrupt file.
     let parsed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        mp4::Mp4Reader::read_header(&mut reader, len).map(|r| (r.moov, !r.moofs.is_empty()))
+        let bounded = BoundedSeeks {
+            inner: &mut *reader,
+            backward_left: PARSE_BACKWARD_SEEKS,
+        };
+        mp4::Mp4Reader::read_header(bounded, len).map(|r| (r.moov, !r.moofs.is_empty()))
     }));
     let (moov, fragmented) = match parsed {
         Ok(Ok(m)) => m,

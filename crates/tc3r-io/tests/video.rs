@@ -416,3 +416,24 @@ fn selection_errors_name_the_file() {
         assert!(matches!(e, VideoError::Selection { .. }), "{e}");
     }
 }
+
+/// A child box of size 0 inside `moov`: the `mp4` crate, left alone, seeks back to the box and
+/// reads it again forever. It is a corrupt container, named, and the call returns.
+#[test]
+fn a_box_of_size_zero_is_a_corrupt_file_not_a_hang() {
+    let mut f = Vec::new();
+    for (size, name) in [(20u32, b"ftyp"), (16, b"moov")] {
+        f.extend_from_slice(&size.to_be_bytes());
+        f.extend_from_slice(name);
+        if name == b"ftyp" {
+            f.extend_from_slice(b"isom\0\0\0\0isom");
+        }
+    }
+    f.extend_from_slice(&0u32.to_be_bytes());
+    f.extend_from_slice(b"free");
+    let e = tc3r_io::video::read_mp4_bytes(f, &VideoOptions::default(), Path::new("zero-box.mp4"))
+        .err()
+        .expect("a corrupt file");
+    assert!(matches!(e, VideoError::Container { .. }), "{e:?}");
+    assert!(e.to_string().contains("zero-box.mp4"), "{e}");
+}

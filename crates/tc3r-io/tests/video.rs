@@ -432,8 +432,7 @@ fn a_box_of_size_zero_is_a_corrupt_file_not_a_hang() {
     f.extend_from_slice(&0u32.to_be_bytes());
     f.extend_from_slice(b"free");
     let e = tc3r_io::video::read_mp4_bytes(f, &VideoOptions::default(), Path::new("zero-box.mp4"))
-        .err()
-        .expect("a corrupt file");
+        .expect_err("a corrupt file");
     assert!(matches!(e, VideoError::Container { .. }), "{e:?}");
     assert!(e.to_string().contains("zero-box.mp4"), "{e}");
 }

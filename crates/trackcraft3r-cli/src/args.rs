@@ -295,7 +295,8 @@ impl ModelArgs {
 
 /// Load the model; `budget` (a `--max-memory`) decides `--weights auto` and is checked
 /// before any weight reaches the device.
-pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>) -> Result<Tracker> {
+/// The tracker of `m`; unless `quiet`, a line on stderr says what the merged-weights cache did.
+pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>, quiet: bool) -> Result<Tracker> {
     let device = match m.device {
         DeviceArg::Cpu => Device::Cpu,
         DeviceArg::Gpu => Device::Gpu(gpu::gpu::GpuOptions {
@@ -363,7 +364,7 @@ pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>) -> Result<Tracke
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }
-    if let Ok(t) = &tracker {
+    if let (Ok(t), false) = (&tracker, quiet) {
         if !matches!(t.merge_cache(), trackcraft3r::CacheOutcome::Disabled) {
             eprintln!("{}", t.merge_cache());
         }

@@ -129,7 +129,7 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
         progress.start_clip(&job.name);
         let skip = !a.force && batch::done_record(&a.output, &job.name).is_some();
         if !skip && tracker.is_none() {
-            tracker = Some(crate::args::build_tracker(&a.model, plan.defaults.max_memory)?);
+            tracker = Some(crate::args::build_tracker(&a.model, plan.defaults.max_memory, a.quiet)?);
         }
         if !skip {
             progress.begin_work();

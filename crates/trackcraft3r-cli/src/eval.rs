@@ -273,7 +273,7 @@ impl Evaluation<'_> {
             Err(e) => return Ok(Outcome::Failed(e.to_string())),
         };
         if self.tracker.is_none() {
-            self.tracker = Some(build_tracker(&a.model, o.max_memory)?);
+            self.tracker = Some(build_tracker(&a.model, o.max_memory, a.quiet)?);
         }
         let tracker = self.tracker.as_ref().expect("built above");
         let settings = tracker.settings();

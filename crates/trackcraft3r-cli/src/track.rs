@@ -166,7 +166,7 @@ pub(crate) fn run(a: TrackArgs) -> Result<()> {
         }
     }
     let t_input = t_start.elapsed();
-    let tracker = build_tracker(&a.model, o.max_memory)?;
+    let tracker = build_tracker(&a.model, o.max_memory, a.quiet)?;
     let mode = o.resize_mode(tracker.settings());
     let bar = (!a.quiet && std::io::stderr().is_terminal()).then(|| {
         let b = indicatif::ProgressBar::new(1);

@@ -37,7 +37,7 @@
 //! ```
 //!
 //! A line is a [`Job`] as JSON: `input` (required), `name` (default: the input's file or
-//! folder name), the file keys of [`ClipFiles`] (`depth`, `intrinsics`, `extrinsics_file`,
+//! folder name), the file keys of [`ClipFiles`](tc3r_track::ClipFiles) (`depth`, `intrinsics`, `extrinsics_file`,
 //! `extrinsics` (`w2c`/`c2w`), `depth_convention`, `depth_scale`) and the option keys of
 //! [`JobOptions`] (`frames`, `stride`: the frame selection, like `track`; `height`, `width`,
 //! `resize`, `interleave_stride`, `clip_frames`, `frame_batch`, `max_memory` in bytes). A key

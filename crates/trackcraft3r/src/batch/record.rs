@@ -32,7 +32,7 @@ impl Status {
     }
 }
 
-/// The outcome of one clip: what [`run_job`] returns and `done.json` holds.
+/// The outcome of one clip: what [`run_job`](super::run_job) returns and `done.json` holds.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Record {
     /// The job's name.

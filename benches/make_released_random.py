@@ -5,11 +5,17 @@ as listed in tests/golden/real_checkpoint_manifest.json (about 6.4 GB for the tw
 1/sqrt(fan_in), LoRA B ten times smaller, norms and gammas 1, biases small), so a forward pass
 stays finite. For the bench's released-size case (`tc3r-bench --released DIR`); not for tests.
 
-    python benches/make_released_random.py /tmp/released          # ~6.4 GB, a minute or two
+    python benches/make_released_random.py /tmp/released              # ~6.4 GB, a minute or two
+    python benches/make_released_random.py /tmp/released2 --layers 2  # the first 2 DiT blocks only
+
+With `--layers N` only the DiT blocks 0..N-1 are written (both files), at released dimensions:
+the loader infers the layer count from the keys, so a load's per-block cost can be measured
+without writing (or merging) all 30.
 """
+import argparse
 import json
+import re
 import struct
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -65,10 +71,30 @@ def write_safetensors(path: Path, tensors: dict, rng):
     print(f"{path}: {len(tensors)} tensors, {offset / 1e9:.2f} GB")
 
 
+def keep_layers(tensors: dict, layers) -> dict:
+    """The tensors of DiT blocks below `layers` (all of them when None), everything else whole."""
+    if layers is None:
+        return tensors
+    block = re.compile(r"(?:^|\.)blocks\.(\d+)\.")
+    out = {}
+    for k, v in tensors.items():
+        hit = block.search(k)
+        if hit is None or int(hit.group(1)) < layers:
+            out[k] = v
+    return out
+
+
 def main():
-    out = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/released")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("out", nargs="?", default="/tmp/released")
+    ap.add_argument("--layers", type=int, default=None, help="write only DiT blocks 0..N-1")
+    args = ap.parse_args()
+    if args.layers is not None and not 1 <= args.layers <= 30:
+        ap.error("--layers must be 1..30 (the released DiT has 30 blocks)")
+    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    m = json.loads(MANIFEST.read_text())
+    m = {name: keep_layers(t, args.layers) if isinstance(t, dict) else t
+         for name, t in json.loads(MANIFEST.read_text()).items()}
     rng = np.random.default_rng(2026)
     write_safetensors(out / "diffusion_pytorch_model.safetensors",
                       m["wan2.1_t2v_1.3b/diffusion_pytorch_model.safetensors"], rng)

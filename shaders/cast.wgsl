@@ -5,6 +5,9 @@
 // - unpack_f32: f32, f16 or bf16 [rows, cols] -> f32, transposed to [cols, rows] when
 //   TRANSPOSE, one thread per output element. Widens LoRA pairs on the device (the released
 //   ones are bf16) into the layout the tiled GEMM reads fastest.
+// - transpose_half: packed halves [rows, cols] -> packed halves [cols, rows], the bits
+//   unchanged, one thread per output word. The LoRA merge's `A` [r, K] becomes the GEMM's
+//   transposed half operand [K, r] without being widened (half the bytes read per FMA).
 
 override WG: u32 = 256u;
 override DTYPE: u32 = DTYPE_BF16; // DTYPE_F32 (unpack_f32 only), DTYPE_F16 or DTYPE_BF16
@@ -12,7 +15,7 @@ override TRANSPOSE: bool = false;
 
 struct Params {
     n: u32, // elements
-    rows: u32, // unpack_f32: input [rows, cols]
+    rows: u32, // unpack_f32, transpose_half: input [rows, cols]
     cols: u32,
     _p0: u32,
 }
@@ -77,4 +80,29 @@ fn unpack_f32(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
         src = r * p.cols + c;
     }
     out[o] = bitcast<u32>(load_elem(src)); // f32 bits
+}
+
+// Half e of the packed tensor x, as the low 16 bits.
+fn half_bits(e: u32) -> u32 {
+    let word = x[e >> 1u];
+    return select(word & 0xffffu, word >> 16u, (e & 1u) == 1u);
+}
+
+// Output element e of [cols, rows] (e < n) is input element (e % rows, e / rows).
+fn transposed_src(e: u32) -> u32 {
+    return (e % p.rows) * p.cols + e / p.rows;
+}
+
+@compute @workgroup_size(WG)
+fn transpose_half(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * WG;
+    let e = 2u * i;
+    if (e >= p.n) {
+        return;
+    }
+    var hi = 0u;
+    if (e + 1u < p.n) {
+        hi = half_bits(transposed_src(e + 1u));
+    }
+    out[i] = half_bits(transposed_src(e)) | (hi << 16u);
 }

@@ -7,6 +7,7 @@
 //! cargo run --release -p tc3r-bench -- --out benches/results
 //! ```
 
+mod cold;
 mod e2e;
 mod ops;
 mod synth;
@@ -38,8 +39,16 @@ struct Args {
     ops_only: bool,
     /// Run only the small model, once to compile and once under the per-kernel profiler
     /// (every dispatch timed alone), and print where its time goes (writes no results files).
+    /// With --cold-start: also a third start, without the cache, under the profiler.
     #[arg(long)]
     profile: bool,
+    /// Only the cold start of the released-layout files in this folder (written by
+    /// benches/make_released_random.py; `--layers N` there for fewer DiT blocks): the first
+    /// start (merges, writes the merged-weights cache) and the second (reads it), timed by
+    /// part, beside the merges' FLOPs as plain linear layers; writes
+    /// `<out>/cold_start_<blocks>.json` and prints its table row.
+    #[arg(long)]
+    cold_start: Option<PathBuf>,
     /// Only the LoRA merges of one released DiT layer (the ten rank-1024 bf16 merges, random
     /// values), once to compile and once under the per-kernel profiler, beside a plain linear
     /// layer of the same FLOPs: where a cold start's merge time goes.
@@ -487,6 +496,9 @@ fn main() -> Result<()> {
         be.precision()
     );
 
+    if let Some(dir) = &args.cold_start {
+        return cold::cold_start(&be, dir, &args.out, &machine, args.profile);
+    }
     if args.profile {
         return profile_small(&be, &args);
     }

@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
-use tc3r_gpu::gpu::GpuBackend;
+use tc3r_gpu::gpu::{GpuBackend, GpuTensor};
 use tc3r_gpu::{Act, Backend, DType};
 use wgpu::util::DeviceExt;
 
@@ -101,7 +101,7 @@ pub fn time_op(be: &GpuBackend, reps: usize, mut f: impl FnMut() -> Result<()>) 
     Ok(best)
 }
 
-fn rand_vec(n: usize, seed: u64) -> Vec<f32> {
+pub fn rand_vec(n: usize, seed: u64) -> Vec<f32> {
     let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     (0..n).map(|_| r.gen_range(-1.0f32..1.0)).collect()
 }
@@ -241,14 +241,10 @@ pub fn short(v: &Value) -> String {
     )
 }
 
-/// `--merges`: the ten LoRA merges of one released DiT layer (`w + B A`, all bf16 as released,
-/// rank `rank`), once to compile the kernels and once under the per-kernel profiler (every
-/// dispatch waited for alone), beside a plain bf16-weight linear layer of the same FLOPs
-/// (M = the rank's worth of rows): where a cold start's merge time goes.
-pub fn merge_profile(be: &GpuBackend, rank: usize) -> Result<()> {
-    let (d, f) = (1536usize, 8960usize);
-    // (name, out, in): q, k, v, o of self- and cross-attention, then ffn.0 and ffn.2
-    let mut shapes: Vec<(String, usize, usize)> = Vec::new();
+/// The ten LoRA-merged linears of one DiT block of width `d` and FFN width `f`, as
+/// (name, out, in): q, k, v, o of self- and cross-attention, then ffn.0 and ffn.2.
+pub fn dit_layer_lora_shapes(d: usize, f: usize) -> Vec<(String, usize, usize)> {
+    let mut shapes = Vec::new();
     for attn in ["self_attn", "cross_attn"] {
         for m in ["q", "k", "v", "o"] {
             shapes.push((format!("{attn}.{m}"), d, d));
@@ -256,6 +252,34 @@ pub fn merge_profile(be: &GpuBackend, rank: usize) -> Result<()> {
     }
     shapes.push(("ffn.0".into(), f, d));
     shapes.push(("ffn.2".into(), d, f));
+    shapes
+}
+
+/// Seconds of the merges' FLOPs as plain linear layers: `x` [rank, in] times each weight's
+/// transpose, once to compile and once timed (synced): the GEMM speed a merge is held to.
+pub fn linear_same_flops(be: &GpuBackend, weights: &[&GpuTensor], rank: usize) -> Result<f64> {
+    let linear_all = || -> Result<()> {
+        for w in weights {
+            let k = w.shape[1];
+            let x = be.upload(&[rank, k], &rand_vec(rank * k, 99))?;
+            let y = be.linear(&x, w, None, Act::None)?;
+            drop((x, y));
+        }
+        be.sync()?;
+        Ok(())
+    };
+    linear_all()?;
+    let t0 = Instant::now();
+    linear_all()?;
+    Ok(t0.elapsed().as_secs_f64())
+}
+
+/// `--merges`: the ten LoRA merges of one released DiT layer (`w + B A`, all bf16 as released,
+/// rank `rank`), once to compile the kernels and once under the per-kernel profiler (every
+/// dispatch waited for alone), beside a plain bf16-weight linear layer of the same FLOPs
+/// (M = the rank's worth of rows): where a cold start's merge time goes.
+pub fn merge_profile(be: &GpuBackend, rank: usize) -> Result<()> {
+    let shapes = dit_layer_lora_shapes(1536, 8960);
     let bf16 = |v: &[f32]| tc3r_dtype::from_f32(DType::BF16, v).expect("bf16 is a float dtype");
     let mut uploaded = Vec::new();
     for (i, (name, n, k)) in shapes.iter().enumerate() {
@@ -285,20 +309,8 @@ pub fn merge_profile(be: &GpuBackend, rank: usize) -> Result<()> {
     be.start_profile()?;
     merge_all()?;
     let times = be.take_profile()?;
-    // the same FLOPs as linear layers: x [rank, in] times each w^T
-    let linear_all = || -> Result<()> {
-        for (_, _, k, w, _, _) in &uploaded {
-            let x = be.upload(&[rank, *k], &rand_vec(rank * k, 99))?;
-            let y = be.linear(&x, w, None, Act::None)?;
-            drop((x, y));
-        }
-        be.sync()?;
-        Ok(())
-    };
-    linear_all()?;
-    let t0 = Instant::now();
-    linear_all()?;
-    let linear = t0.elapsed().as_secs_f64();
+    let weights: Vec<&GpuTensor> = uploaded.iter().map(|u| &u.3).collect();
+    let linear = linear_same_flops(be, &weights, rank)?;
     let total: f64 = times.iter().map(|k| k.seconds).sum();
     println!(
         "One released DiT layer's ten LoRA merges (rank {rank}, bf16): {:.1} GFLOP; first run {first:.2} s, \

@@ -63,3 +63,57 @@ fn lora_merge_keeps_the_weight_dtype_gpu() {
     let be = GpuBackend::new(GpuOptions::default()).expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)");
     check(&be);
 }
+
+/// Pairs stored as f16/bf16 (as released) merge to the same bits as the same values stored as
+/// f32: the halves are widened exactly, and the GEMM sums in the same order whatever the
+/// operands' storage (vector path: rank % 8 == 0; scalar path: any rank).
+fn half_pairs_merge_like_their_f32_values<B: Backend>(be: &B) {
+    for (n, k, r) in [(40, 24, 16), (37, 29, 5)] {
+        let w: Vec<f32> = (0..n * k).map(|i| ((i * 7919) % 113) as f32 / 37.0 - 1.5).collect();
+        let bm: Vec<f32> = (0..n * r).map(|i| ((i * 31) % 17) as f32 / 17.0 - 0.5).collect();
+        let am: Vec<f32> = (0..r * k).map(|i| ((i * 13) % 11) as f32 / 11.0 - 0.5).collect();
+        for dt in [DType::F16, DType::BF16] {
+            let (bh, ah) = (half_bytes(dt, &bm), half_bytes(dt, &am));
+            // the f32 values the halves hold
+            let widen = |bytes: &[u8]| tc3r_dtype::to_f32_vec(dt, bytes).unwrap();
+            let wt = be
+                .upload_raw(&[n, k], DType::BF16, &half_bytes(DType::BF16, &w))
+                .unwrap();
+            let half = be
+                .lora_merge(
+                    &wt,
+                    &be.upload_raw(&[n, r], dt, &bh).unwrap(),
+                    &be.upload_raw(&[r, k], dt, &ah).unwrap(),
+                    0.5,
+                )
+                .unwrap();
+            let full = be
+                .lora_merge(
+                    &wt,
+                    &be.upload(&[n, r], &widen(&bh)).unwrap(),
+                    &be.upload(&[r, k], &widen(&ah)).unwrap(),
+                    0.5,
+                )
+                .unwrap();
+            let (h, f) = (be.download(&half).unwrap(), be.download(&full).unwrap());
+            let differ = h.iter().zip(&f).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+            assert_eq!(
+                differ,
+                0,
+                "{} {dt:?} pairs, rank {r}: {differ} merged values differ from the f32 pairs'",
+                be.name()
+            );
+        }
+    }
+}
+
+#[test]
+fn half_pairs_merge_like_their_f32_values_cpu() {
+    half_pairs_merge_like_their_f32_values(&CpuBackend::new());
+}
+
+#[test]
+fn half_pairs_merge_like_their_f32_values_gpu() {
+    let be = GpuBackend::new(GpuOptions::default()).expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)");
+    half_pairs_merge_like_their_f32_values(&be);
+}

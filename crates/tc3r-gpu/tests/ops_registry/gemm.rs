@@ -70,6 +70,12 @@ pub(crate) fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
             vec![winp(&[33, 17], F16), winp(&[33, 64], F16), winp(&[64, 17], BF16)],
             1e-3,
         ),
+        // A with an odd element count (its transposed half copy ends in a half-used word)
+        case(
+            Op::LoraMerge { scale: 1.5 },
+            vec![inp(&[40, 33]), inp(&[40, 3]), winp(&[3, 33], BF16)],
+            1e-4,
+        ),
     ];
     // a few random shapes per run, from the seeded generator
     for _ in 0..3 {

@@ -1,11 +1,11 @@
 //! `cast.wgsl`: conversions between f32 and packed halves on the device, for the LoRA merge
-//! ([`super::gemm::LoraMerge`]): its f16/bf16 pairs widened (and transposed) to f32, and its
+//! ([`super::gemm::LoraMerge`]): its `B` widened to f32 and its `A` transposed (f16/bf16 kept as they are), and its
 //! f32 result stored in the base weight's dtype. No `Backend` op of its own.
 
 use super::{dtype_code, grid1d, shape_err, u, uniform, WG1D};
 use crate::gpu::pipeline::Bind;
 use crate::gpu::{GpuBackend, GpuTensor};
-use crate::{DType, Result};
+use crate::{DType, Error, Result};
 use tc3r_shaders::CAST;
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Rw, Bind::Uniform];
@@ -45,6 +45,38 @@ pub(crate) fn unpack_f32(be: &GpuBackend, op: &'static str, x: &GpuTensor, trans
         _p0: 0,
     };
     be.dispatch(op, &kernel, &[Some(x), Some(&out)], &params, grid1d(rows * cols, WG1D))?;
+    Ok(out)
+}
+
+/// `transpose_half`: a 2-D f16/bf16 tensor `x` [rows, cols] transposed to [cols, rows] in its
+/// own dtype (the bits unchanged).
+pub(crate) fn transpose_half(be: &GpuBackend, op: &'static str, x: &GpuTensor) -> Result<GpuTensor> {
+    let &[rows, cols] = &x.shape[..] else {
+        return shape_err(op, format!("{:?} must be 2-D to transpose", x.shape));
+    };
+    if !matches!(x.dtype, DType::F16 | DType::BF16) {
+        return Err(Error::DType {
+            op,
+            dtype: x.dtype,
+            detail: format!("{:?} to transpose as packed halves must be f16 or bf16", x.shape),
+        });
+    }
+    let n = rows * cols;
+    let out = be.alloc(op, &[cols, rows], x.dtype)?;
+    let kernel = be.kernel(CAST, "transpose_half", BINDS, &[("WG", WG1D as f64)])?;
+    let params = CastParams {
+        n: u(n),
+        rows: u(rows),
+        cols: u(cols),
+        _p0: 0,
+    };
+    be.dispatch(
+        op,
+        &kernel,
+        &[Some(x), Some(&out)],
+        &params,
+        grid1d(n.div_ceil(2), WG1D),
+    )?;
     Ok(out)
 }
 

@@ -207,11 +207,12 @@ pub(crate) fn linear(
 
 /// `w + scale * bm am`, for pairs stored in f32, f16 or bf16 (the released ones are bf16).
 ///
-/// Run as the tiled GEMM's fastest form: `B` [N, r] widened to f32 on the device is its A
-/// operand, `A` [r, K] widened and transposed to [K, r] its B operand (`B_TRANS`, vector loads
-/// along r), `w` its residual input. Nothing is widened on the host; the f32 temporaries
-/// (`B`, `A^T` and, for f16/bf16 weights, the f32 result before it is rounded once to `w`'s
-/// dtype) live only for the merge.
+/// Run as the GEMM's fastest form, a linear layer's: `B` [N, r] widened to f32 on the device
+/// is its A operand, `A` [r, K] transposed to [K, r] in its own dtype its B operand
+/// (`B_TRANS`, vector loads along r, halves widened exactly in the shader), `w` its residual
+/// input. Nothing is widened on the host; the temporaries (`B` in f32, `A^T` and, for
+/// f16/bf16 weights, the f32 result before it is rounded once to `w`'s dtype) live only for
+/// the merge.
 pub(crate) fn lora_merge(
     be: &GpuBackend,
     w: &GpuTensor,
@@ -244,7 +245,13 @@ pub(crate) fn lora_merge(
     } else {
         cast::unpack_f32(be, OP, bm, false)?
     };
-    let at = cast::unpack_f32(be, OP, am, true)?;
+    // A^T in A's own dtype: a half operand is read as packed words and widened in the GEMM
+    // (exactly, so the bits are those of an f32 A^T), at half the bytes per FMA.
+    let at = if am.dtype == DType::F32 {
+        cast::unpack_f32(be, OP, am, true)?
+    } else {
+        cast::transpose_half(be, OP, am)?
+    };
     let merged = Gemm {
         a: &b32,
         b: &at,

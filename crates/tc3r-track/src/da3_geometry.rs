@@ -270,9 +270,22 @@ pub fn official_outputs(
 }
 
 /// The frames of `path`: a folder of PNG/JPEG images (sorted by name, numbers compared as
-/// numbers; `preprocess_da3.py` sorts by plain name, the same order for zero-padded names), or
-/// a clip NPZ (`rgb` (T, H, W, 3) uint8 or `images_jpeg_bytes`). Returns (rgb, T, H, W).
+/// numbers; `preprocess_da3.py` sorts by plain name, the same order for zero-padded names), a
+/// video (every frame, in display order), or a clip NPZ (`rgb` (T, H, W, 3) uint8 or
+/// `images_jpeg_bytes`). Returns (rgb, T, H, W).
 pub fn read_frames(path: &std::path::Path) -> Result<(Vec<u8>, usize, usize, usize), ClipError> {
+    read_frames_with(path, &tc3r_io::video::VideoOptions::default())
+}
+
+/// [`read_frames`], a video's frames chosen by `video` (start, stride, count, frame rate).
+pub fn read_frames_with(
+    path: &std::path::Path,
+    video: &tc3r_io::video::VideoOptions,
+) -> Result<(Vec<u8>, usize, usize, usize), ClipError> {
+    if tc3r_io::video::is_video_path(path) && path.is_file() {
+        let (rgb, [t, h, w, _]) = tc3r_io::video::read_video(path, video).map_err(tc3r_io::IoError::from)?;
+        return Ok((rgb, t, h, w));
+    }
     if path.is_dir() {
         crate::clip::files::frames_from_dir(path)
     } else {

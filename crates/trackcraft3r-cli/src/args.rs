@@ -8,7 +8,9 @@ use std::sync::Arc;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use trackcraft3r::batch::JobOptions;
+use trackcraft3r::geometry::{Geometry, GeometryOutput};
 use trackcraft3r::internals::gpu;
+use trackcraft3r::internals::io::video::VideoOptions;
 use trackcraft3r::internals::track::{self, resize::ResizeMode};
 use trackcraft3r::{Device, Tracker};
 
@@ -286,6 +288,17 @@ impl ModelArgs {
         )
     }
 
+    /// The DA3 model: `--da3` as given, else --model-dir's da3/ folder, else the official one.
+    pub(crate) fn da3(&self, given: Option<&str>) -> String {
+        given.map_or_else(
+            || match &self.model_dir {
+                Some(d) => trackcraft3r::models::ModelFiles::in_dir(d).da3,
+                None => trackcraft3r::models::DA3_REPO.to_string(),
+            },
+            str::to_string,
+        )
+    }
+
     /// The model files, as recorded with batch results (a rerun with another model is noticed).
     pub(crate) fn label(&self) -> String {
         let (base, checkpoint) = self.files();
@@ -293,22 +306,114 @@ impl ModelArgs {
     }
 }
 
-/// Load the model; `budget` (a `--max-memory`) decides `--weights auto` and is checked
-/// before any weight reaches the device.
-/// The tracker of `m`; unless `quiet`, a line on stderr says what the merged-weights cache did.
-pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>, quiet: bool) -> Result<Tracker> {
-    let device = match m.device {
+/// The Depth Anything 3 model that gives depth and cameras to frames without them
+/// (`geometry`, and `track` on a video or frame folder given no depth).
+#[derive(Args, Clone, Debug)]
+pub(crate) struct Da3Args {
+    /// DA3 model: a folder holding config.json + model.safetensors as the Hub publishes them,
+    /// or a Hub reference org/name[@revision] (found in the Hugging Face cache, downloaded when
+    /// missing). Default: --model-dir's da3/ folder, else depth-anything/DA3NESTED-GIANT-LARGE
+    /// (the official preprocessing's).
+    #[arg(long)]
+    pub(crate) da3: Option<String>,
+    /// The longest side DA3 processes (multiples of 14 after rounding; the official default).
+    #[arg(long, default_value_t = 504)]
+    pub(crate) process_res: usize,
+    /// Enlarge small frames with a model of the x86-64 OpenCV wheels' IPP cubic (what the
+    /// official script gets there) instead of OpenCV's own, bit-exact cubic.
+    #[arg(long)]
+    pub(crate) ipp_cubic: bool,
+}
+
+/// Which frames of a video are read (`geometry`, `track`): the official scripts read every one.
+#[derive(Args, Clone, Debug, Default)]
+pub(crate) struct VideoArgs {
+    /// Videos: skip this many frames first (of the --fps sequence when given).
+    #[arg(long, default_value_t = 0)]
+    pub(crate) start: usize,
+    /// Videos: resample to this frame rate first (each target time takes the nearest frame).
+    #[arg(long)]
+    pub(crate) fps: Option<f64>,
+    /// The ffmpeg program for codecs other than H.264 in MP4 (default: ffmpeg on PATH).
+    #[arg(long)]
+    pub(crate) ffmpeg: Option<PathBuf>,
+}
+
+impl VideoArgs {
+    /// The decoder's selection: these flags, then every `stride`-th frame, at most `frames`.
+    pub(crate) fn options(&self, frames: Option<usize>, stride: Option<usize>) -> Result<VideoOptions> {
+        if let Some(f) = self.fps {
+            if !(f.is_finite() && f > 0.0) {
+                bail!("--fps must be a positive frame rate");
+            }
+        }
+        Ok(VideoOptions {
+            start: self.start,
+            max_frames: frames,
+            stride: stride.unwrap_or(1),
+            fps: self.fps,
+            ffmpeg: self.ffmpeg.clone(),
+        })
+    }
+}
+
+/// The device `--device` and `--adapter` (and `--precision`) ask for.
+pub(crate) fn device_of(device: DeviceArg, adapter: Option<String>, precision: PrecisionArg) -> Device {
+    match device {
         DeviceArg::Cpu => Device::Cpu,
         DeviceArg::Gpu => Device::Gpu(gpu::gpu::GpuOptions {
-            adapter: m.adapter.clone(),
-            precision: match m.precision {
+            adapter,
+            precision: match precision {
                 PrecisionArg::Auto => gpu::gpu::Precision::Auto,
                 PrecisionArg::F32 => gpu::gpu::Precision::F32,
                 PrecisionArg::F16 => gpu::gpu::Precision::F16,
             },
             ..Default::default()
         }),
-    };
+    }
+}
+
+/// Load DA3 as `d` says (`reference`: the model, already defaulted), unless `quiet` with a
+/// line on stderr, and estimate the depth and cameras of the frames.
+pub(crate) fn estimate_geometry(
+    d: &Da3Args,
+    reference: &str,
+    device: Device,
+    offline: bool,
+    frames: (&[u8], usize, usize, usize),
+    quiet: bool,
+) -> Result<(Geometry, GeometryOutput)> {
+    let (rgb, t, h, w) = frames;
+    let mut b = Geometry::builder()
+        .da3(reference)
+        .device(device)
+        .process_res(d.process_res)
+        .ipp_cubic(d.ipp_cubic)
+        .offline(offline);
+    if std::io::stderr().is_terminal() {
+        b = b.download_progress(Box::new(tc3r_hub::IndicatifProgress::new()));
+    }
+    let model = b.build().with_context(|| format!("loading DA3 from {reference}"))?;
+    let (ph, pw) = model.process_size(h, w)?;
+    if !quiet {
+        eprintln!(
+            "depth and cameras: DA3 {} on {t} frames at {pw}x{ph} ({}), loaded in {:.2}s",
+            model.model_name(),
+            model.device_name(),
+            model.load_time().as_secs_f64()
+        );
+    }
+    let out = model
+        .estimate(rgb, t, h, w)
+        .context("estimating depth and cameras with DA3")?;
+    Ok((model, out))
+}
+
+/// Load the model; `budget` (a `--max-memory`) decides `--weights auto` and is checked
+/// before any weight reaches the device.
+/// The tracker of `m`; unless `quiet`, a line on stderr says what the merged-weights cache did.
+pub(crate) fn build_tracker(m: &ModelArgs, budget: Option<u64>, quiet: bool) -> Result<Tracker> {
+    let device = device_of(m.device, m.adapter.clone(), m.precision);
     let mut b = match &m.model_dir {
         Some(d) => Tracker::builder().model_dir(d),
         None => Tracker::builder().official(),

@@ -1,51 +1,89 @@
 //! `trackcraft3r geometry`: depth and cameras of a video's frames with Depth Anything 3 on the
 //! same runtime, written as TrackCraft3R's official `scripts/preprocess_da3.py` writes them
 //! (`depth.npy`, `extrinsics.npy`, `intrinsics.npy`, plus `conf.npy`), ready for `track`
-//! (`--depth`, `--extrinsics-file`, `--intrinsics`) and for the official `build_user_npz.py`.
+//! (`--depth`, `--extrinsics-file`, `--intrinsics`) and for the official `build_user_npz.py`,
+//! or (`--clip-npz`) the tracker's input NPZ that script builds from them.
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
-use trackcraft3r::geometry::{self, Geometry};
-use trackcraft3r::internals::gpu;
-use trackcraft3r::Device;
+use trackcraft3r::geometry;
+use trackcraft3r::internals::io;
 
-use crate::DeviceArg;
+use crate::args::{device_of, estimate_geometry, Da3Args, DeviceArg, PrecisionArg, VideoArgs};
 
 #[derive(Args)]
 pub(crate) struct GeometryArgs {
-    /// DA3 model folder: config.json + model.safetensors as the Hub publishes them (any
-    /// released preset with cameras; DA3NESTED-GIANT-LARGE is TrackCraft3R's default).
-    #[arg(long)]
-    da3: PathBuf,
-    /// Frames: a folder of PNG/JPEG images (sorted by name, numbers compared as numbers), or
-    /// a clip NPZ (`rgb` (T,H,W,3) uint8 or `images_jpeg_bytes`).
+    #[command(flatten)]
+    da3: Da3Args,
+    /// Frames: a video (H.264 MP4 natively, other formats through ffmpeg), a folder of PNG/JPEG
+    /// images (sorted by name, numbers compared as numbers), or a clip NPZ (`rgb` (T,H,W,3)
+    /// uint8 or `images_jpeg_bytes`).
     #[arg(long)]
     input: PathBuf,
     /// Output folder (created or replaced atomically): depth.npy (T,H,W) z-depth,
     /// extrinsics.npy (T,4,4) world-to-camera, intrinsics.npy (T,3,3), conf.npy (T,H,W), all
     /// f32 at the frames' resolution.
     #[arg(long)]
-    output: PathBuf,
-    /// The longest side DA3 processes (multiples of 14 after rounding; the official default).
-    #[arg(long, default_value_t = 504)]
-    process_res: usize,
+    output: Option<PathBuf>,
+    /// Also (or instead) write the tracker's input NPZ as the official build_user_npz.py
+    /// builds it from these arrays (rgb, depth_map, fx_fy_cx_cy of frame 0, extrinsics_w2c
+    /// normalized to frame 0), for `track --input`.
+    #[arg(long)]
+    clip_npz: Option<PathBuf>,
+    /// Use at most N frames (after --stride; default: all).
+    #[arg(long)]
+    max_frames: Option<usize>,
+    /// Take every S-th frame (default 1: every frame).
+    #[arg(long)]
+    stride: Option<usize>,
+    #[command(flatten)]
+    video: VideoArgs,
+    /// Find a Hub model in the Hugging Face cache only, never download (also HF_HUB_OFFLINE=1).
+    #[arg(long)]
+    offline: bool,
     /// Where to run: a GPU through wgpu, or the (slow) CPU reference.
     #[arg(long, value_enum, default_value_t = DeviceArg::Gpu)]
     device: DeviceArg,
     /// Pick the GPU adapter whose name contains this (also TRACKCRAFT3R_ADAPTER).
     #[arg(long)]
     adapter: Option<String>,
-    /// Enlarge small frames with a model of the x86-64 OpenCV wheels' IPP cubic (what the
-    /// official script gets there) instead of OpenCV's own, bit-exact cubic.
-    #[arg(long)]
-    ipp_cubic: bool,
     /// No progress messages.
     #[arg(long)]
     quiet: bool,
+}
+
+/// The frames of `input` as `track` and `geometry` choose them: a video's through the
+/// decoder's selection, a folder's or NPZ's every `stride`-th up to `frames`.
+pub(crate) fn read_selected_frames(
+    input: &Path,
+    video: &VideoArgs,
+    frames: Option<usize>,
+    stride: Option<usize>,
+) -> Result<(Vec<u8>, usize, usize, usize)> {
+    for (v, flag) in [(frames, "--frames / --max-frames"), (stride, "--stride")] {
+        if v == Some(0) {
+            bail!("{flag} must be at least 1");
+        }
+    }
+    let ctx = || format!("reading the frames of {}", input.display());
+    if io::video::is_video_path(input) && input.is_file() {
+        return geometry::read_frames_with(input, &video.options(frames, stride)?).with_context(ctx);
+    }
+    let (rgb, t, h, w) = geometry::read_frames(input).with_context(ctx)?;
+    let idx = trackcraft3r::internals::track::clip::frame_indices(t, frames, stride.unwrap_or(1));
+    if idx.len() == t {
+        return Ok((rgb, t, h, w));
+    }
+    let n = h * w * 3;
+    let kept = idx
+        .iter()
+        .flat_map(|&f| rgb[f * n..(f + 1) * n].iter().copied())
+        .collect();
+    Ok((kept, idx.len(), h, w))
 }
 
 /// A spinner on stderr when it is a terminal.
@@ -63,6 +101,12 @@ fn spinner(show: bool) -> Option<indicatif::ProgressBar> {
 
 pub(crate) fn run(a: GeometryArgs) -> Result<()> {
     let start = Instant::now();
+    if a.output.is_none() && a.clip_npz.is_none() {
+        bail!("nothing to write: give --output DIR (the official arrays) and/or --clip-npz FILE (the tracker's input)");
+    }
+    if let Some(p) = &a.clip_npz {
+        crate::track::check_output(p, "--clip-npz", false)?;
+    }
     let bar = spinner(!a.quiet && std::io::stderr().is_terminal());
     let step = |m: &str| {
         if let Some(b) = &bar {
@@ -70,50 +114,43 @@ pub(crate) fn run(a: GeometryArgs) -> Result<()> {
         }
     };
     step("reading frames");
-    let (rgb, t, h, w) =
-        geometry::read_frames(&a.input).with_context(|| format!("reading the frames of {}", a.input.display()))?;
-    step("loading DA3");
-    let device = match a.device {
-        DeviceArg::Cpu => Device::Cpu,
-        DeviceArg::Gpu => Device::Gpu(gpu::gpu::GpuOptions {
-            adapter: a.adapter.clone(),
-            ..Default::default()
-        }),
-    };
-    let model = Geometry::builder()
-        .da3(&a.da3)
-        .device(device)
-        .process_res(a.process_res)
-        .ipp_cubic(a.ipp_cubic)
-        .build()
-        .with_context(|| format!("loading DA3 from {}", a.da3.display()))?;
-    let (ph, pw) = model.process_size(h, w)?;
-    step(&format!(
-        "DA3 {} on {t} views at {ph}x{pw} ({})",
-        model.model_name(),
-        model.device_name()
-    ));
-    let out = model.estimate(&rgb, t, h, w).context("estimating depth and cameras")?;
+    let (rgb, t, h, w) = read_selected_frames(&a.input, &a.video, a.max_frames, a.stride)?;
+    step("loading DA3 and estimating depth and cameras");
+    let device = device_of(a.device, a.adapter.clone(), PrecisionArg::Auto);
+    let reference = a
+        .da3
+        .da3
+        .clone()
+        .unwrap_or_else(|| trackcraft3r::models::DA3_REPO.to_string());
+    let (model, out) = estimate_geometry(&a.da3, &reference, device, a.offline, (&rgb, t, h, w), true)?;
+    let (ph, pw) = out.process_size;
     step("writing");
-    let files = out
-        .save(&a.output)
-        .with_context(|| format!("writing {}", a.output.display()))?;
+    let mut names: Vec<String> = Vec::new();
+    if let Some(dir) = &a.output {
+        let files = out.save(dir).with_context(|| format!("writing {}", dir.display()))?;
+        names.extend(files.iter().map(|f| f.display().to_string()));
+    }
+    if let Some(p) = &a.clip_npz {
+        let clip = out
+            .to_clip(rgb)
+            .context("building the tracker's clip from the geometry")?;
+        trackcraft3r::export::write_clip_npz(p, &clip).with_context(|| format!("writing {}", p.display()))?;
+        names.push(p.display().to_string());
+    }
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    println!(
-        "geometry: {} on {}, {t} views, {w}x{h} (processed {pw}x{ph}), load {:.2}s, estimate {:.2}s, total {:.2}s, peak device memory {:.1} MiB",
-        model.model_name(),
-        model.device_name(),
-        model.load_time().as_secs_f64(),
-        out.elapsed.as_secs_f64(),
-        start.elapsed().as_secs_f64(),
-        out.peak_memory as f64 / (1u64 << 20) as f64,
-    );
-    let names: Vec<String> = files
-        .iter()
-        .filter_map(|f| f.file_name().map(|n| n.to_string_lossy().into_owned()))
-        .collect();
-    println!("  wrote {} into {}", names.join(", "), a.output.display());
+    if !a.quiet {
+        println!(
+            "geometry: {} on {}, {t} views, {w}x{h} (processed {pw}x{ph}), load {:.2}s, estimate {:.2}s, total {:.2}s, peak device memory {:.1} MiB",
+            model.model_name(),
+            model.device_name(),
+            model.load_time().as_secs_f64(),
+            out.elapsed.as_secs_f64(),
+            start.elapsed().as_secs_f64(),
+            out.peak_memory as f64 / (1u64 << 20) as f64,
+        );
+        println!("  wrote {}", names.join(", "));
+    }
     Ok(())
 }

@@ -1,5 +1,7 @@
-//! `trackcraft3r track`: one clip (an NPZ, or a folder of frames or a video with depth and
-//! camera files) through the model, written as the tracks NPZ and any of the exporters.
+//! `trackcraft3r track`: one clip through the model, written as the tracks NPZ and any of the
+//! exporters. The clip is an NPZ, or a video or folder of frames with depth and camera files,
+//! or without them: then Depth Anything 3 on the same runtime gives them, as the official
+//! `preprocess_da3.py` + `build_user_npz.py` do (one process, decode to tracks).
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -12,17 +14,18 @@ use trackcraft3r::internals::io;
 use trackcraft3r::internals::track::resize::ResizeMode;
 use trackcraft3r::{Clip, TrackOptions, Tracker, Tracks};
 
-use crate::args::{build_tracker, ClipArgs, ModelArgs};
+use crate::args::{build_tracker, device_of, estimate_geometry, ClipArgs, Da3Args, ModelArgs, VideoArgs};
 
 /// The arguments of `trackcraft3r track`.
 #[derive(Args)]
 pub(crate) struct TrackArgs {
     #[command(flatten)]
     model: ModelArgs,
-    /// Input: an NPZ (`rgb` (T,H,W,3) uint8 or `images_jpeg_bytes`, plus `depth_map`,
-    /// `fx_fy_cx_cy`, `extrinsics_w2c`), a folder of frames (like --frames-dir), or a video
-    /// (.mp4, .mov, .mkv, .webm, ...: every frame, in display order) with --depth and --intrinsics
-    /// for its frames.
+    /// Input: a video (.mp4, .mov, .mkv, .webm, ...: every frame, in display order; see
+    /// --start, --fps), a folder of frames (like --frames-dir), or an NPZ (`rgb` (T,H,W,3)
+    /// uint8 or `images_jpeg_bytes`, plus `depth_map`, `fx_fy_cx_cy`, `extrinsics_w2c`). A
+    /// video or folder given no --depth/--intrinsics/--extrinsics-file gets its depth and
+    /// cameras from DA3 (--da3), built into the clip as the official build_user_npz.py does.
     #[arg(long)]
     input: Option<PathBuf>,
     /// A folder of PNG/JPEG frames, sorted by name (numbers compared as numbers).
@@ -90,6 +93,14 @@ pub(crate) struct TrackArgs {
     #[arg(long, default_value = "w2c")]
     extrinsics: String,
     #[command(flatten)]
+    da3: Da3Args,
+    /// Also keep DA3's outputs (depth.npy, extrinsics.npy, intrinsics.npy, conf.npy, as
+    /// `geometry --output` writes them) in this folder, created or replaced atomically.
+    #[arg(long)]
+    save_geometry: Option<PathBuf>,
+    #[command(flatten)]
+    video: VideoArgs,
+    #[command(flatten)]
     clip: ClipArgs,
     /// No progress bar, warnings or summary.
     #[arg(long)]
@@ -97,7 +108,7 @@ pub(crate) struct TrackArgs {
 }
 
 /// Fail before any GPU work when an output cannot be written where it was asked for.
-fn check_output(p: &Path, what: &str, folder: bool) -> Result<()> {
+pub(crate) fn check_output(p: &Path, what: &str, folder: bool) -> Result<()> {
     let parent = match p.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -116,6 +127,56 @@ fn check_output(p: &Path, what: &str, folder: bool) -> Result<()> {
         bail!("{what} {} is a folder; give a file path", p.display());
     }
     Ok(())
+}
+
+/// Whether the input gets its depth and cameras from DA3: a video or frame folder given none
+/// of --depth, --intrinsics, --extrinsics-file. Giving --da3 or --save-geometry with such
+/// files, or with an NPZ, is refused.
+fn wants_geometry(a: &TrackArgs) -> Result<bool> {
+    let given = a.depth.is_some() || a.intrinsics.is_some() || a.extrinsics_file.is_some();
+    let frames = a.frames_dir.is_some()
+        || a.input
+            .as_deref()
+            .is_some_and(|p| p.is_dir() || io::video::is_video_path(p));
+    let asked = a.da3.da3.is_some() || a.save_geometry.is_some();
+    if asked && given {
+        bail!(
+            "--da3/--save-geometry estimate depth and cameras with DA3; drop them, or drop --depth/--intrinsics/--extrinsics-file"
+        );
+    }
+    if asked && !frames {
+        bail!(
+            "--da3/--save-geometry need a video or a frame folder as input (an NPZ carries its own depth and cameras)"
+        );
+    }
+    Ok(frames && !given)
+}
+
+/// The clip of a video or frame folder with DA3's depth and cameras (the frames chosen by
+/// --start/--fps/--stride/--frames before DA3 sees them); DA3 leaves the device before the
+/// tracker loads.
+fn geometry_clip(a: &TrackArgs) -> Result<Clip> {
+    let Some(input) = a.frames_dir.as_ref().or(a.input.as_ref()) else {
+        bail!("no input: give --input clip.mp4 or --frames-dir DIR");
+    };
+    if !input.exists() {
+        bail!("input {} does not exist", input.display());
+    }
+    let frames = crate::geometry::read_selected_frames(input, &a.video, a.clip.frames, a.clip.stride)?;
+    let m = &a.model;
+    let device = device_of(m.device, m.adapter.clone(), m.precision);
+    let reference = m.da3(a.da3.da3.as_deref());
+    let (rgb, t, h, w) = frames;
+    let (model, geometry) = estimate_geometry(&a.da3, &reference, device, m.offline, (&rgb, t, h, w), a.quiet)?;
+    drop(model);
+    if let Some(dir) = &a.save_geometry {
+        geometry
+            .save(dir)
+            .with_context(|| format!("writing {}", dir.display()))?;
+    }
+    geometry
+        .to_clip(rgb)
+        .context("building the tracker's clip from DA3's geometry")
 }
 
 fn load_clip(a: &TrackArgs) -> Result<Clip> {
@@ -141,7 +202,7 @@ fn load_clip(a: &TrackArgs) -> Result<Clip> {
     Ok(if dir {
         Clip::from_frames_dir(path, &files).with_context(|| format!("input frames {}", path.display()))?
     } else if io::video::is_video_path(path) {
-        let video = io::video::VideoOptions::default();
+        let video = a.video.options(None, None)?;
         Clip::from_video(path, &video, &files).with_context(|| format!("input video {}", path.display()))?
     } else {
         Clip::from_npz_with(path, &files).with_context(|| format!("input {}", path.display()))?
@@ -158,7 +219,12 @@ pub(crate) fn run(a: TrackArgs) -> Result<()> {
         .as_deref()
         .map(trackcraft3r::export::read_queries)
         .transpose()?;
-    let clip = o.select_frames(load_clip(&a)?)?;
+    let clip = if wants_geometry(&a)? {
+        // the frames were chosen before DA3 saw them
+        geometry_clip(&a)?
+    } else {
+        o.select_frames(load_clip(&a)?)?
+    };
     let query_uv = query_pixels(&a, queries, &clip)?;
     if !a.quiet {
         for w in &clip.warnings {
@@ -223,6 +289,9 @@ fn check_outputs(a: &TrackArgs) -> Result<()> {
     if let Some(p) = &a.preview {
         let gif = p.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif"));
         check_output(p, "--preview", !gif)?;
+    }
+    if let Some(p) = &a.save_geometry {
+        check_output(p, "--save-geometry", true)?;
     }
     if a.csv.is_some() && a.queries.is_none() && a.grid.is_none() {
         bail!("--csv needs query points: --queries FILE (one `u v` per line) or --grid STEP");

@@ -712,3 +712,148 @@ fn video_input_equals_its_frames_folder() {
         assert!(x == &d[k], "{k} differs between the video and its frames");
     }
 }
+
+/// `track`'s model arguments for the golden tiny model, on the CPU reference.
+fn tiny_model_args() -> Vec<String> {
+    let case = golden("tiny");
+    let mut v = vec!["track".to_string()];
+    for (flag, file) in [
+        ("--base", "base_dit.safetensors"),
+        ("--checkpoint", "trackcraft3r.safetensors"),
+        ("--null-context", "null_context.safetensors"),
+        ("--config", "config.json"),
+    ] {
+        v.extend([flag.to_string(), s(&case.join(file))]);
+    }
+    v.extend(["--device".into(), "cpu".into()]);
+    v
+}
+
+#[test]
+fn a_video_without_depth_gets_da3_and_equals_the_three_step_path() {
+    // One command (decode -> DA3 -> build_user_npz -> track) against the official path's
+    // three steps (`frames`, `geometry --clip-npz`, `track --input user.npz`): the same bits,
+    // the golden DA3 model (random weights, the Hub's folder layout) giving the geometry.
+    let u = UserFiles::new();
+    let a = tc3r_io::npz::read_npz(golden("tiny/input.npz")).unwrap();
+    let ArrayData::U8(px) = &a["rgb"].data else {
+        panic!("rgb is not u8")
+    };
+    let video = u.p("clip.mp4");
+    tc3r_io::video::write_h264_mp4(&video, px, [u.t, u.h, u.w, 3], 10.0).unwrap();
+    let da3 = golden("da3/anyview");
+    let da3_flags = |v: &mut Vec<String>| {
+        v.extend(["--da3".into(), s(&da3), "--process-res".into(), "84".into()]);
+    };
+
+    let mut one = tiny_model_args();
+    one.extend(["--input".into(), s(&video), "--output".into(), s(&u.p("one.npz"))]);
+    one.extend(["--save-geometry".into(), s(&u.p("geo1")), "--quiet".into()]);
+    da3_flags(&mut one);
+    let r = run(&one);
+    assert!(r.status.success(), "{}", stderr(&r));
+    assert!(stderr(&r).is_empty(), "--quiet printed: {}", stderr(&r));
+
+    let r = run(&[
+        "frames",
+        "--input",
+        &s(&video),
+        "--output",
+        &s(&u.p("decoded")),
+        "--quiet",
+    ]);
+    assert!(r.status.success(), "{}", stderr(&r));
+    let mut geo = vec!["geometry".to_string(), "--input".into(), s(&u.p("decoded"))];
+    geo.extend([
+        "--output".into(),
+        s(&u.p("geo3")),
+        "--clip-npz".into(),
+        s(&u.p("user.npz")),
+    ]);
+    geo.extend(["--device".into(), "cpu".into(), "--quiet".into()]);
+    da3_flags(&mut geo);
+    let r = run(&geo);
+    assert!(r.status.success(), "{}", stderr(&r));
+    let mut three = tiny_model_args();
+    three.extend([
+        "--input".into(),
+        s(&u.p("user.npz")),
+        "--output".into(),
+        s(&u.p("three.npz")),
+        "--quiet".into(),
+    ]);
+    let r = run(&three);
+    assert!(r.status.success(), "{}", stderr(&r));
+
+    let (x, y) = (
+        tc3r_io::npz::read_npz(u.p("one.npz")).unwrap(),
+        tc3r_io::npz::read_npz(u.p("three.npz")).unwrap(),
+    );
+    assert_eq!(x.keys().collect::<Vec<_>>(), y.keys().collect::<Vec<_>>());
+    for (k, v) in &x {
+        assert!(v == &y[k], "{k} differs between the one command and the three steps");
+    }
+    assert_eq!(x["track_map"].shape[0], u.t);
+    for f in ["depth.npy", "extrinsics.npy", "intrinsics.npy", "conf.npy"] {
+        let (g1, g3) = (
+            tc3r_io::read_npy(u.p("geo1").join(f)).unwrap(),
+            tc3r_io::read_npy(u.p("geo3").join(f)).unwrap(),
+        );
+        assert!(g1 == g3, "--save-geometry's {f} differs from `geometry --output`'s");
+    }
+    // The clip the tracker saw is the user NPZ: frame 0's camera is the world.
+    let user = tc3r_io::npz::read_npz(u.p("user.npz")).unwrap();
+    let e = user["extrinsics_w2c"].to_f64().unwrap();
+    for (i, v) in e[..16].iter().enumerate() {
+        let id = if i % 5 == 0 { 1.0 } else { 0.0 };
+        assert!(
+            (v - id).abs() < 1e-6,
+            "frame 0's w2c is not the identity: {:?}",
+            &e[..16]
+        );
+    }
+
+    // Frames chosen before DA3 sees them: --stride 2 --frames 2 takes frames 0 and 2.
+    let mut strided = tiny_model_args();
+    strided.extend(["--input".into(), s(&video), "--output".into(), s(&u.p("strided.npz"))]);
+    strided.extend([
+        "--stride".into(),
+        "2".into(),
+        "--frames".into(),
+        "2".into(),
+        "--quiet".into(),
+    ]);
+    da3_flags(&mut strided);
+    let r = run(&strided);
+    assert!(r.status.success(), "{}", stderr(&r));
+    let st = tc3r_io::npz::read_npz(u.p("strided.npz")).unwrap();
+    assert_eq!(st["track_map"].shape[0], 2);
+}
+
+#[test]
+fn da3_flags_with_given_geometry_or_an_npz_are_refused() {
+    let u = UserFiles::new();
+    let da3 = golden("da3/anyview");
+    // depth and cameras given: --da3 would be ignored, so it is refused
+    let mut a = u.default_args("out.npz");
+    a.extend(["--da3".into(), s(&da3)]);
+    let r = run(&a);
+    assert!(!r.status.success());
+    assert!(stderr(&r).contains("--da3/--save-geometry"), "{}", stderr(&r));
+    // an NPZ carries its own geometry
+    let mut b = tiny_model_args();
+    b.extend([
+        "--input".into(),
+        s(&golden("tiny/input.npz")),
+        "--output".into(),
+        s(&u.p("o.npz")),
+    ]);
+    b.extend(["--save-geometry".into(), s(&u.p("geo"))]);
+    let r = run(&b);
+    assert!(!r.status.success());
+    assert!(stderr(&r).contains("need a video or a frame folder"), "{}", stderr(&r));
+    assert!(
+        !u.p("o.npz").exists() && !u.p("geo").exists(),
+        "nothing is written on refusal"
+    );
+}

@@ -497,6 +497,16 @@ pub fn write_tracks_npz(path: &Path, t: &Tracks) -> Result<(), Error> {
     Ok(())
 }
 
+/// Write a clip as the input NPZ of TrackCraft3R's official `scripts/build_user_npz.py`
+/// ([`Clip::to_arrays`]: `rgb`, `depth_map`, `fx_fy_cx_cy`, `extrinsics_w2c`; atomically,
+/// uncompressed), which `trackcraft3r track --input` and the official inference read.
+pub fn write_clip_npz(path: &Path, clip: &Clip) -> Result<(), Error> {
+    let arrays = clip.to_arrays();
+    let named: Vec<(&str, &Array)> = arrays.iter().map(|(n, a)| (*n, a)).collect();
+    tc3r_io::npz::write_npz(path, &named, tc3r_io::npz::NpzCompression::Stored)?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

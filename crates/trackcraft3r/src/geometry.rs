@@ -40,9 +40,10 @@ pub use tc3r_track::da3_geometry::GeometryError as PrepareError;
 /// Errors of loading DA3 and estimating geometry; each names the file, key or frame.
 #[derive(Debug, thiserror::Error)]
 pub enum GeometryError {
-    /// [`GeometryBuilder::build`] without [`GeometryBuilder::da3`].
-    #[error("no DA3 model folder given (GeometryBuilder::da3): a folder with config.json + model.safetensors")]
-    NoModel,
+    /// Finding the DA3 model (a Hub reference through the Hugging Face cache, a download,
+    /// offline mode).
+    #[error("finding the DA3 model: {0}")]
+    Model(#[source] Box<crate::Error>),
     /// The model folder lacks a file of the Hub's layout.
     #[error("{}: not a DA3 model folder: {} is missing (expected config.json + model.safetensors, as the Hub publishes them)", .dir.display(), .missing.display())]
     MissingFile {
@@ -71,31 +72,48 @@ pub enum GeometryError {
     Poisoned,
 }
 
-/// Builder of a [`Geometry`]: the DA3 folder, the device, the processing resolution.
+/// Builder of a [`Geometry`]: the DA3 model, the device, the processing resolution.
 pub struct GeometryBuilder {
-    dir: Option<PathBuf>,
+    reference: Option<PathBuf>,
     device: Device,
     process_res: usize,
     cubic: CubicFlavor,
+    offline: bool,
+    download_progress: Option<Box<dyn tc3r_hub::Progress + Send>>,
 }
 
 impl Default for GeometryBuilder {
     fn default() -> Self {
         GeometryBuilder {
-            dir: None,
+            reference: None,
             device: Device::default(),
             process_res: DEFAULT_PROCESS_RES,
             cubic: CubicFlavor::OpenCv,
+            offline: false,
+            download_progress: None,
         }
     }
 }
 
 impl GeometryBuilder {
-    /// The DA3 model folder: `config.json` (`{"model_name": "da3-large"}` etc., any released
-    /// preset, the nested DA3NESTED-GIANT-LARGE included) + `model.safetensors` (f32, bf16 or
-    /// f16), as the Hub publishes them.
-    pub fn da3(mut self, dir: impl AsRef<Path>) -> Self {
-        self.dir = Some(dir.as_ref().into());
+    /// The DA3 model: a folder holding `config.json` (`{"model_name": "da3-large"}` etc., any
+    /// released preset, the nested DA3NESTED-GIANT-LARGE included) + `model.safetensors` (f32,
+    /// bf16 or f16) as the Hub publishes them, or a Hub reference `org/name[@revision]` found
+    /// in the Hugging Face cache or downloaded into it ([`crate::models`]). Default: the
+    /// official preprocessing's [`crate::models::DA3_REPO`].
+    pub fn da3(mut self, reference: impl AsRef<Path>) -> Self {
+        self.reference = Some(reference.as_ref().into());
+        self
+    }
+    /// Find a Hub model in the cache only (also `HF_HUB_OFFLINE=1`): a missing file is an
+    /// error naming the download command, not a download.
+    pub fn offline(mut self, offline: bool) -> Self {
+        self.offline = offline;
+        self
+    }
+    /// Report downloads to `progress`.
+    pub fn download_progress(mut self, progress: Box<dyn tc3r_hub::Progress + Send>) -> Self {
+        self.download_progress = Some(progress);
         self
     }
     /// Where to run (default: a GPU through wgpu; [`Device::Cpu`] is the naive reference).
@@ -117,12 +135,23 @@ impl GeometryBuilder {
         self
     }
 
-    /// Check the folder and the tensors against the preset, upload the weights.
-    pub fn build(self) -> Result<Geometry, GeometryError> {
-        let dir = self.dir.ok_or(GeometryError::NoModel)?;
+    /// Find the model, check the folder and the tensors against the preset, upload the weights.
+    pub fn build(mut self) -> Result<Geometry, GeometryError> {
         if self.process_res == 0 {
             return Err(GeometryError::ProcessRes);
         }
+        let reference = self.reference.take().map_or_else(
+            || crate::models::DA3_REPO.to_string(),
+            |p| p.to_string_lossy().into_owned(),
+        );
+        let progress = self
+            .download_progress
+            .take()
+            .unwrap_or_else(|| Box::new(tc3r_hub::NoProgress));
+        let model = |e: crate::Error| GeometryError::Model(Box::new(e));
+        let dir = crate::models::Resolver::from_env(self.offline, progress)
+            .and_then(|mut r| r.da3_dir(&reference))
+            .map_err(model)?;
         for f in ["config.json", "model.safetensors"] {
             if !dir.join(f).is_file() {
                 return Err(GeometryError::MissingFile {
@@ -369,8 +398,17 @@ impl Geometry {
     }
 }
 
-/// The frames of a folder of PNG/JPEG images (sorted by name, numbers compared as numbers)
-/// or of a clip NPZ (`rgb` or `images_jpeg_bytes`): (rgb, T, H, W).
+/// The frames of a folder of PNG/JPEG images (sorted by name, numbers compared as numbers),
+/// a video (every frame, in display order) or a clip NPZ (`rgb` or `images_jpeg_bytes`):
+/// (rgb, T, H, W).
 pub fn read_frames(path: &Path) -> Result<(Vec<u8>, usize, usize, usize), ClipError> {
     da3_geometry::read_frames(path)
+}
+
+/// [`read_frames`], a video's frames chosen by `video` (start, stride, count, frame rate).
+pub fn read_frames_with(
+    path: &Path,
+    video: &tc3r_io::video::VideoOptions,
+) -> Result<(Vec<u8>, usize, usize, usize), ClipError> {
+    da3_geometry::read_frames_with(path, video)
 }

@@ -27,6 +27,13 @@ pub const CHECKPOINT_REPO: &str = "trackcraft3r/checkpoint";
 pub const CHECKPOINT_FILE: &str = "model.safetensors";
 /// The umT5 encoder the null context comes from (in the base model's repository).
 pub const T5_FILE: &str = "models_t5_umt5-xxl-enc-bf16.pth";
+/// The Depth Anything 3 model of TrackCraft3R's official preprocessing (`preprocess_da3.py`).
+pub const DA3_REPO: &str = "depth-anything/DA3NESTED-GIANT-LARGE";
+/// The files of a DA3 model folder, as the Hub publishes them.
+pub const DA3_FILES: [&str; 2] = ["config.json", "model.safetensors"];
+/// The DA3 folder's name inside a `--model-dir` (its `model.safetensors` would clash with the
+/// checkpoint's).
+pub const DA3_DIR: &str = "da3";
 /// A null-context file's name in a model folder.
 pub const NULL_CONTEXT_FILE: &str = "null_context.safetensors";
 /// Rows of the null context (the T5 text length the DiT was trained with).
@@ -43,6 +50,9 @@ pub struct ModelFiles {
     pub null_context: Option<String>,
     /// The umT5 encoder the null context is computed from.
     pub t5: String,
+    /// The Depth Anything 3 model (a folder of [`DA3_FILES`], or a Hub repository) that gives
+    /// depth and cameras to inputs without them.
+    pub da3: String,
 }
 
 impl ModelFiles {
@@ -54,12 +64,14 @@ impl ModelFiles {
             checkpoint: format!("{CHECKPOINT_REPO}:{CHECKPOINT_FILE}"),
             null_context: None,
             t5: format!("{BASE_REPO}:{T5_FILE}"),
+            da3: DA3_REPO.to_string(),
         }
     }
 
     /// Every file in one folder under its released name (`diffusion_pytorch_model.safetensors`,
     /// `model.safetensors`, and `null_context.safetensors` or `models_t5_umt5-xxl-enc-bf16.pth`);
-    /// the null context falls back to the official T5 file when the folder has neither.
+    /// the null context falls back to the official T5 file when the folder has neither. DA3 is
+    /// the subfolder [`DA3_DIR`] when it holds a `config.json`, else the official [`DA3_REPO`].
     pub fn in_dir(dir: &Path) -> ModelFiles {
         let file = |name: &str| dir.join(name).to_string_lossy().into_owned();
         let t5 = dir.join(T5_FILE);
@@ -71,6 +83,11 @@ impl ModelFiles {
                 file(T5_FILE)
             } else {
                 format!("{BASE_REPO}:{T5_FILE}")
+            },
+            da3: if dir.join(DA3_DIR).join(DA3_FILES[0]).is_file() {
+                file(DA3_DIR)
+            } else {
+                DA3_REPO.to_string()
             },
         }
     }
@@ -104,6 +121,39 @@ impl Resolver {
     pub fn resolve(&mut self, reference: &str, default_file: &str) -> Result<PathBuf, Error> {
         let r = ModelRef::parse(reference)?;
         Ok(self.hub.resolve(&r, Some(default_file), self.progress.as_mut())?)
+    }
+
+    /// The DA3 model folder `reference` names: a folder as is (a file: the folder holding it),
+    /// or a Hub repository whose [`DA3_FILES`] are found in the cache or downloaded (both land
+    /// in one snapshot folder, which is returned).
+    pub fn da3_dir(&mut self, reference: &str) -> Result<PathBuf, Error> {
+        match ModelRef::parse(reference)? {
+            ModelRef::Path(p) if p.is_file() => Ok(p.parent().map_or_else(|| PathBuf::from("."), Path::to_path_buf)),
+            ModelRef::Path(p) => Ok(p),
+            ModelRef::Hub(h) => {
+                let mut dir: Option<PathBuf> = None;
+                for f in DA3_FILES {
+                    let r = ModelRef::Hub(HubRef {
+                        file: Some(f.to_string()),
+                        ..h.clone()
+                    });
+                    let path = self.hub.resolve(&r, None, self.progress.as_mut())?;
+                    let parent = path.parent().map(Path::to_path_buf);
+                    match (&dir, parent) {
+                        (None, p) => dir = p,
+                        (Some(d), Some(p)) if *d == p => {}
+                        (Some(d), p) => {
+                            return Err(Error::Input(format!(
+                                "{reference}: {f} resolved to {}, not beside the other DA3 files in {}",
+                                p.unwrap_or_default().display(),
+                                d.display()
+                            )))
+                        }
+                    }
+                }
+                dir.ok_or_else(|| Error::Input(format!("{reference}: no DA3 folder")))
+            }
+        }
     }
 
     /// The null context of `files`: its file when one is given, else the cached product of
@@ -188,11 +238,45 @@ mod tests {
         let f = ModelFiles::in_dir(&d);
         assert!(f.base.ends_with(BASE_FILE) && f.null_context.is_none());
         assert_eq!(f.t5, o.t5, "no T5 in the folder: the official one");
+        assert_eq!(
+            (o.da3.as_str(), f.da3.as_str()),
+            (DA3_REPO, DA3_REPO),
+            "no da3/ in the folder"
+        );
+        std::fs::create_dir_all(d.join(DA3_DIR)).unwrap();
+        std::fs::write(d.join(DA3_DIR).join("config.json"), b"{}").unwrap();
+        assert_eq!(PathBuf::from(ModelFiles::in_dir(&d).da3), d.join(DA3_DIR));
         std::fs::write(d.join(NULL_CONTEXT_FILE), b"x").unwrap();
         assert!(ModelFiles::in_dir(&d)
             .null_context
             .unwrap()
             .ends_with(NULL_CONTEXT_FILE));
+    }
+
+    #[test]
+    fn da3_folders_from_paths_and_the_hub_cache() {
+        let root = std::env::temp_dir().join(format!("tc3r-da3-cache-{}", std::process::id()));
+        let snap = root.join("models--depth-anything--DA3-TEST/snapshots/abc123");
+        std::fs::create_dir_all(&snap).unwrap();
+        std::fs::create_dir_all(root.join("models--depth-anything--DA3-TEST/refs")).unwrap();
+        std::fs::write(root.join("models--depth-anything--DA3-TEST/refs/main"), "abc123").unwrap();
+        for f in DA3_FILES {
+            std::fs::write(snap.join(f), b"{}").unwrap();
+        }
+        let hub = Hub::new(tc3r_hub::Cache::new(&root)).offline(true);
+        let mut r = Resolver::new(hub, Box::new(tc3r_hub::NoProgress));
+        // a Hub repository: the snapshot folder holding both files, found offline
+        assert_eq!(r.da3_dir("depth-anything/DA3-TEST").unwrap(), snap);
+        // a folder as is; a file: its folder
+        assert_eq!(r.da3_dir(snap.to_str().unwrap()).unwrap(), snap);
+        assert_eq!(
+            r.da3_dir(snap.join("model.safetensors").to_str().unwrap()).unwrap(),
+            snap
+        );
+        // a repository the cache lacks, offline: an error naming it, not a download
+        let e = r.da3_dir("depth-anything/DA3-MISSING").unwrap_err().to_string();
+        assert!(e.contains("DA3-MISSING"), "{e}");
+        let _ = std::fs::remove_dir_all(&root);
     }
 
     #[test]

@@ -46,6 +46,37 @@ impl Clip {
     }
 }
 
+impl Clip {
+    /// The clip as the arrays of the input NPZ that TrackCraft3R's official
+    /// `scripts/build_user_npz.py` writes, by name: `rgb` (T, H, W, 3) uint8 (the script stores
+    /// JPEG bytes instead), `depth_map` (T, H, W), `fx_fy_cx_cy` (4,) and `extrinsics_w2c`
+    /// (T, 4, 4), all f32 as the script stores them. [`Clip::from_arrays`] reads them back;
+    /// for a clip whose cameras are f32 values (DA3's) the round trip is exact.
+    pub fn to_arrays(&self) -> Vec<(&'static str, Array)> {
+        let (t, h, w) = (self.frames, self.height, self.width);
+        let f32s =
+            |v: Vec<f32>, shape: Vec<usize>| Array::new(shape, ArrayData::F32(v)).expect("sizes match by construction");
+        vec![
+            (
+                "rgb",
+                Array::new(vec![t, h, w, 3], ArrayData::U8(self.rgb.clone())).expect("sizes match by construction"),
+            ),
+            ("depth_map", f32s(self.depth.clone(), vec![t, h, w])),
+            (
+                "fx_fy_cx_cy",
+                f32s(self.intrinsics.iter().map(|&v| v as f32).collect(), vec![4]),
+            ),
+            (
+                "extrinsics_w2c",
+                f32s(
+                    self.w2c.iter().flatten().flatten().map(|&v| v as f32).collect(),
+                    vec![t, 4, 4],
+                ),
+            ),
+        ]
+    }
+}
+
 fn shape(name: &str, shape: &[usize], expected: impl Into<String>) -> Error {
     Error::Shape {
         name: name.into(),

@@ -12,6 +12,7 @@ use trackcraft3r::batch::{self, Batch, Exports, JobOptions, Record, Summary};
 use trackcraft3r::eval::{ScoreOptions, Variant};
 use trackcraft3r::internals::io::ply::PlyFormat;
 
+use crate::geometry::PyGeometry;
 use crate::tracker::PyTracker;
 use crate::{to_py, value_err};
 
@@ -28,9 +29,11 @@ pub(crate) fn list_jobs(input: PathBuf) -> PyResult<Vec<String>> {
 
 /// Track one job (a manifest line) with `tracker` and commit its outputs to
 /// `output/<name>/` atomically, `done.json` last; skip it when already done unless `force`.
+/// A video or frame folder without depth and cameras gets them from `geometry` (a
+/// `load_geometry()` model; without one such a clip fails, saying so).
 /// Returns the clip's record as JSON (status "done", "skipped" or "failed" with "error").
 #[pyfunction]
-#[pyo3(signature = (tracker, job, output, *, force=false, preview=false, tapip3d=false, exr=false, ply=None, csv_grid=None, grid=None, viewer=false, defaults=None, model=String::new(), score=None, align="sim3", seed=0))]
+#[pyo3(signature = (tracker, job, output, *, force=false, preview=false, tapip3d=false, exr=false, ply=None, csv_grid=None, grid=None, viewer=false, defaults=None, model=String::new(), score=None, align="sim3", seed=0, geometry=None))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn run_job(
     py: Python<'_>,
@@ -50,6 +53,7 @@ pub(crate) fn run_job(
     score: Option<&str>,
     align: &str,
     seed: u64,
+    geometry: Option<&PyGeometry>,
 ) -> PyResult<String> {
     let job = batch::parse_manifest_line(job, std::path::Path::new("")).map_err(to_py)?;
     let defaults = match defaults {
@@ -88,6 +92,7 @@ pub(crate) fn run_job(
         force,
         model,
         score,
+        geometry: geometry.map(|g| g.inner.clone()),
     };
     let tracker = tracker.inner.clone();
     let record = py.detach(move || batch::run_job(&tracker, &job, &plan));

@@ -9,6 +9,7 @@
 mod arrays;
 mod batch;
 mod convert;
+mod geometry;
 mod metrics;
 mod tracker;
 mod viewer;
@@ -86,6 +87,7 @@ fn _trackcraft3r(m: &Bound<'_, PyModule>) -> PyResult<()> {
     trackcraft3r::ensure_runtime_dir();
     m.add_function(wrap_pyfunction!(viewer::viewer, m)?)?;
     m.add_function(wrap_pyfunction!(tracker::load, m)?)?;
+    m.add_function(wrap_pyfunction!(geometry::load_geometry, m)?)?;
     m.add_function(wrap_pyfunction!(arrays::read_npz, m)?)?;
     m.add_function(wrap_pyfunction!(arrays::read_video, m)?)?;
     m.add_function(wrap_pyfunction!(metrics::metrics, m)?)?;
@@ -97,6 +99,7 @@ fn _trackcraft3r(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(batch::adapter_for_gpu, m)?)?;
     m.add_function(wrap_pyfunction!(batch::visible_device, m)?)?;
     m.add_class::<tracker::PyTracker>()?;
+    m.add_class::<geometry::PyGeometry>()?;
     m.add("TrackCraft3RError", m.py().get_type::<TrackCraft3RError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

@@ -13,7 +13,10 @@ use trackcraft3r::{
 };
 
 use crate::convert::{self, input, numpy_array, shape_str};
+use crate::geometry::{geometry_dict, geometry_err, read_selected, PyGeometry};
 use crate::{to_py, value_err, warn, TrackCraft3RError};
+use trackcraft3r::geometry::{Geometry, GeometryError};
+use trackcraft3r::internals::io::video::VideoOptions;
 
 /// A loaded TrackCraft3R model. Create one with `trackcraft3r.load`.
 ///
@@ -90,9 +93,6 @@ impl PyTracker {
             return Err(value_err("interleave_stride must be at least 1"));
         }
         let clip = clip_of(py, rgb, depth, intrinsics, extrinsics_w2c, convention)?;
-        for msg in &clip.warnings {
-            warn(py, msg)?;
-        }
         let options = JobOptions {
             height,
             width,
@@ -103,23 +103,96 @@ impl PyTracker {
             max_memory,
             ..Default::default()
         };
-        let interrupted = CancelToken::new();
-        let flag = interrupted.clone();
-        let opts = TrackOptions {
-            // Between clips: look for Ctrl-C (the GIL is released meanwhile) and stop if set.
-            progress: Some(Arc::new(move |_, _| {
-                if Python::attach(|py| py.check_signals()).is_err() {
-                    flag.cancel();
-                }
-            })),
-            cancel: Some(interrupted),
-            ..options.track_options()
+        self.track_clip(py, clip, options)
+    }
+
+    /// Track a video (or a folder of frames, or a clip NPZ's frames) from the file alone: its
+    /// depth and cameras come from Depth Anything 3, built into the clip as the official
+    /// ``build_user_npz.py`` does (frame 0's intrinsics, extrinsics normalized to frame 0),
+    /// as ``trackcraft3r track --input clip.mp4`` does.
+    ///
+    /// Args:
+    ///     path: a video (H.264 MP4 natively, other formats through ffmpeg), a folder of
+    ///         PNG/JPEG frames, or an NPZ with ``rgb`` / ``images_jpeg_bytes``.
+    ///     geometry: a model from :func:`load_geometry`; default: ``load_geometry()`` (the
+    ///         official DA3 model from the Hugging Face cache) on this tracker's device kind.
+    ///     start, fps, stride, max_frames: which frames, chosen before DA3 sees them (as
+    ///         :func:`read_video`; ``fps`` for videos only).
+    ///     interleave_stride, resize, height, width, clip_frames, frame_batch, max_memory: as
+    ///         :meth:`track`.
+    ///
+    /// Returns:
+    ///     the dict of :meth:`track`, plus ``geometry``: DA3's arrays (see
+    ///     :meth:`Geometry.estimate`) at the frames' resolution.
+    ///
+    /// Raises:
+    ///     FileNotFoundError: the file does not exist.
+    ///     ValueError: a bad argument or a selection that selects nothing.
+    ///     TrackCraft3RError: an unreadable file, the backend failed.
+    #[pyo3(signature = (path, geometry=None, *, start=0, max_frames=None, stride=1, fps=None, interleave_stride=None, resize="stretch", height=None, width=None, clip_frames=12, frame_batch=0, max_memory=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn track_video<'py>(
+        &self,
+        py: Python<'py>,
+        path: PathBuf,
+        geometry: Option<&Bound<'py, PyGeometry>>,
+        start: usize,
+        max_frames: Option<usize>,
+        stride: usize,
+        fps: Option<f64>,
+        interleave_stride: Option<usize>,
+        resize: &str,
+        height: Option<usize>,
+        width: Option<usize>,
+        clip_frames: usize,
+        frame_batch: usize,
+        max_memory: Option<u64>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let mode: ResizeMode = resize
+            .parse()
+            .map_err(|e: ParseResizeModeError| value_err(e.to_string()))?;
+        if interleave_stride == Some(0) {
+            return Err(value_err("interleave_stride must be at least 1"));
+        }
+        if max_memory == Some(0) {
+            return Err(value_err("max_memory must be a positive number of bytes (or None)"));
+        }
+        let select = VideoOptions {
+            start,
+            max_frames,
+            stride,
+            fps,
+            ffmpeg: None,
         };
-        let tracker = self.inner.clone();
-        let (tr, warnings) = py
-            .detach(move || tracker.track(&clip, &opts).map(|tr| (tr, clip.warnings)))
-            .map_err(to_py)?;
-        tracks_dict(py, tr, warnings)
+        let (rgb, t, h, w) = read_selected(py, path, select)?;
+        let model = match geometry {
+            Some(g) => g.get().inner.clone(),
+            None => {
+                let (dev, _) = parse_device(self.device, None)?;
+                let b = Geometry::builder().device(dev);
+                Arc::new(py.detach(move || b.build()).map_err(geometry_err)?)
+            }
+        };
+        let (out, clip) = py
+            .detach(move || -> Result<_, GeometryError> {
+                let out = model.estimate(&rgb, t, h, w)?;
+                let clip = out.to_clip(rgb)?;
+                Ok((out, clip))
+            })
+            .map_err(geometry_err)?;
+        let options = JobOptions {
+            height,
+            width,
+            resize: Some(mode),
+            interleave_stride,
+            clip_frames: Some(clip_frames),
+            frame_batch: Some(frame_batch),
+            max_memory,
+            ..Default::default()
+        };
+        let d = self.track_clip(py, clip, options)?;
+        d.set_item("geometry", geometry_dict(py, &out)?)?;
+        Ok(d)
     }
 
     /// The 3D viewer of a result of ``track``: the same as :func:`trackcraft3r.viewer`.
@@ -192,6 +265,33 @@ impl PyTracker {
             "Tracker(dim={}, layers={}, resolution={}x{}, device={:?}, adapter={name:?})",
             c.dit.dim, c.dit.num_layers, s.height, s.width, self.device
         )
+    }
+}
+
+impl PyTracker {
+    /// Track `clip` with `options` (the GIL released; Ctrl-C checked between clips), the
+    /// clip's warnings raised as Python warnings first.
+    fn track_clip<'py>(&self, py: Python<'py>, clip: Clip, options: JobOptions) -> PyResult<Bound<'py, PyDict>> {
+        for msg in &clip.warnings {
+            warn(py, msg)?;
+        }
+        let interrupted = CancelToken::new();
+        let flag = interrupted.clone();
+        let opts = TrackOptions {
+            // Between clips: look for Ctrl-C (the GIL is released meanwhile) and stop if set.
+            progress: Some(Arc::new(move |_, _| {
+                if Python::attach(|py| py.check_signals()).is_err() {
+                    flag.cancel();
+                }
+            })),
+            cancel: Some(interrupted),
+            ..options.track_options()
+        };
+        let tracker = self.inner.clone();
+        let (tr, warnings) = py
+            .detach(move || tracker.track(&clip, &opts).map(|tr| (tr, clip.warnings)))
+            .map_err(to_py)?;
+        tracks_dict(py, tr, warnings)
     }
 }
 
@@ -270,7 +370,7 @@ pub(crate) enum AdapterArg {
 }
 
 /// The device a `device="gpu"` / `"cpu"` argument names (and its canonical name).
-fn parse_device(device: &str, adapter: Option<AdapterArg>) -> PyResult<(Device, &'static str)> {
+pub(crate) fn parse_device(device: &str, adapter: Option<AdapterArg>) -> PyResult<(Device, &'static str)> {
     match device.to_ascii_lowercase().as_str() {
         "gpu" => Ok((
             Device::Gpu(match adapter {

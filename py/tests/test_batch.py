@@ -5,6 +5,7 @@ Ray module's behaviour where Ray is not installed."""
 import importlib.util
 import json
 
+import numpy as np
 import pytest
 
 import trackcraft3r
@@ -112,3 +113,20 @@ def test_batch_scores_the_clips_with_ground_truth(tmp_path, tracker):
         trackcraft3r.run_job(tracker, job, tmp_path / "out", score="paper")
     with pytest.raises(ValueError, match="alignment"):
         trackcraft3r.run_job(tracker, job, tmp_path / "out", score="official", align="umeyama")
+
+
+def test_run_job_gives_frame_folders_without_depth_da3_geometry(tmp_path, tracker):
+    # The golden DA3 model's frames (a folder of PNGs, no depth or cameras): with a geometry
+    # model the clip is done as track_video does it; without one it fails, saying so.
+    from pathlib import Path
+
+    golden = Path(__file__).resolve().parents[2] / "tests" / "golden"
+    frames = golden / "da3" / "anyview" / "frames"
+    geo = trackcraft3r.load_geometry(golden / "da3" / "anyview", device="cpu", process_res=84)
+    r = trackcraft3r.run_job(tracker, {"input": str(frames), "name": "views"}, tmp_path / "out", geometry=geo)
+    assert r["status"] == "done", r
+    got = np.load(tmp_path / "out" / "views" / "tracks.npz")
+    want = tracker.track_video(frames, geo)
+    assert np.array_equal(got["track_map"], want["track_map"])
+    r = trackcraft3r.run_job(tracker, {"input": str(frames), "name": "bare"}, tmp_path / "out")
+    assert r["status"] == "failed" and "no DA3 model" in r["error"], r

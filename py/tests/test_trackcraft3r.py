@@ -330,6 +330,34 @@ def test_per_frame_intrinsics_and_3x4_extrinsics_are_read_like_clip_files(cpu_tr
 # --- bad input: Python exceptions with useful messages --------------------------------------
 
 
+def test_track_video_gets_da3_geometry_as_build_user_npz(cpu_tracker, tiny_inputs):
+    # The golden DA3 model (random weights, the Hub's folder layout) on the tiny clip's frames:
+    # track_video equals estimate + the build_user_npz construction + track.
+    geo = trackcraft3r.load_geometry(GOLDEN / "da3" / "anyview", device="cpu", process_res=84)
+    assert geo.info()["model"] == "da3-small" and "Geometry(" in repr(geo)
+    rgb = tiny_inputs["rgb"]
+    g = geo.estimate(rgb)
+    t, h, w = rgb.shape[:3]
+    assert g["depth"].shape == (t, h, w) and g["depth"].dtype == np.float32
+    assert g["extrinsics_w2c"].shape == (t, 4, 4) and g["intrinsics"].shape == (t, 3, 3)
+    out = cpu_tracker.track_video(GOLDEN / "tiny" / "input.npz", geo)
+    assert np.array_equal(out["geometry"]["depth"], g["depth"])
+    k = g["intrinsics"][0]
+    w2c = g["extrinsics_w2c"].astype(np.float64)
+    norm = (w2c @ np.linalg.inv(w2c[0])).astype(np.float32)
+    want = cpu_tracker.track(rgb, g["depth"], [k[0, 0], k[1, 1], k[0, 2], k[1, 2]], norm)
+    assert out["track_map"].shape == want["track_map"].shape
+    assert abs_err(out["track_map"], want["track_map"].astype(np.float64)) < 1e-4
+    assert abs_err(out["visibility"], want["visibility"].astype(np.float64)) < 1e-4
+    # frames chosen before DA3 sees them
+    two = cpu_tracker.track_video(GOLDEN / "tiny" / "input.npz", geo, stride=2, max_frames=2)
+    assert two["track_map"].shape[0] == 2 and two["geometry"]["depth"].shape[0] == 2
+    with pytest.raises(ValueError, match="frame rate"):
+        cpu_tracker.track_video(GOLDEN / "tiny" / "input.npz", geo, fps=5.0)
+    with pytest.raises(FileNotFoundError):
+        trackcraft3r.load_geometry(GOLDEN / "tiny", device="cpu")
+
+
 def test_wrong_dtype(cpu_tracker, tiny_inputs):
     i = tiny_inputs
     with pytest.raises(ValueError, match=r"rgb has dtype .*uint8"):

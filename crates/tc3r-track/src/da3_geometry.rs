@@ -277,15 +277,49 @@ pub fn read_frames(path: &std::path::Path) -> Result<(Vec<u8>, usize, usize, usi
     read_frames_with(path, &tc3r_io::video::VideoOptions::default())
 }
 
-/// [`read_frames`], a video's frames chosen by `video` (start, stride, count, frame rate).
+/// [`read_frames`], the frames chosen by `select`: a video's by its decoder (frame rate,
+/// start, stride, count: [`tc3r_io::video::VideoOptions`]), a folder's or NPZ's the same way
+/// but for the frame rate, which only a video has (asking for one is an error).
 pub fn read_frames_with(
     path: &std::path::Path,
-    video: &tc3r_io::video::VideoOptions,
+    select: &tc3r_io::video::VideoOptions,
 ) -> Result<(Vec<u8>, usize, usize, usize), ClipError> {
     if tc3r_io::video::is_video_path(path) && path.is_file() {
-        let (rgb, [t, h, w, _]) = tc3r_io::video::read_video(path, video).map_err(tc3r_io::IoError::from)?;
+        let (rgb, [t, h, w, _]) = tc3r_io::video::read_video(path, select).map_err(tc3r_io::IoError::from)?;
         return Ok((rgb, t, h, w));
     }
+    if select.fps.is_some() {
+        return Err(ClipError::Files(format!(
+            "{}: a frame rate selects frames of a video; a folder or NPZ has none",
+            path.display()
+        )));
+    }
+    crate::clip::check_selection(select.max_frames, select.stride)?;
+    let (rgb, t, h, w) = read_all_frames(path)?;
+    let idx: Vec<usize> = (select.start..t)
+        .step_by(select.stride.max(1))
+        .take(select.max_frames.unwrap_or(usize::MAX))
+        .collect();
+    if idx.is_empty() {
+        return Err(ClipError::Files(format!(
+            "{}: the selection (start {}, stride {}) leaves none of its {t} frames",
+            path.display(),
+            select.start,
+            select.stride
+        )));
+    }
+    if idx.len() == t {
+        return Ok((rgb, t, h, w));
+    }
+    let n = h * w * 3;
+    let kept = idx
+        .iter()
+        .flat_map(|&f| rgb[f * n..(f + 1) * n].iter().copied())
+        .collect();
+    Ok((kept, idx.len(), h, w))
+}
+
+fn read_all_frames(path: &std::path::Path) -> Result<(Vec<u8>, usize, usize, usize), ClipError> {
     if path.is_dir() {
         crate::clip::files::frames_from_dir(path)
     } else {

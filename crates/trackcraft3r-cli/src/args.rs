@@ -328,7 +328,7 @@ pub(crate) struct Da3Args {
 /// Which frames of a video are read (`geometry`, `track`): the official scripts read every one.
 #[derive(Args, Clone, Debug, Default)]
 pub(crate) struct VideoArgs {
-    /// Videos: skip this many frames first (of the --fps sequence when given).
+    /// Skip this many frames first (of a video's --fps sequence when given).
     #[arg(long, default_value_t = 0)]
     pub(crate) start: usize,
     /// Videos: resample to this frame rate first (each target time takes the nearest frame).

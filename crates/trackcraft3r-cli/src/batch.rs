@@ -19,16 +19,16 @@ use clap::Args;
 use trackcraft3r::batch::{self, Batch, Exports, Record, Status, Summary};
 use trackcraft3r::internals::io::ply::PlyFormat;
 
-use crate::args::{score_options, AlignArg, ClipArgs, ModelArgs, VariantArg};
+use crate::args::{device_of, score_options, AlignArg, ClipArgs, Da3Args, ModelArgs, VariantArg};
 use crate::report::{headline, PartialFailure, Progress};
 
 #[derive(Args)]
 pub(crate) struct BatchArgs {
     #[command(flatten)]
     model: ModelArgs,
-    /// A folder of clip NPZs and/or frame folders (each with depth.npy, intrinsics.json,
-    /// extrinsics.npy inside), or a JSON Lines manifest (one clip per line with its files and
-    /// options; see docs/ray.md).
+    /// A folder of clip NPZs, videos and/or frame folders (each with depth.npy,
+    /// intrinsics.json, extrinsics.npy inside, or without: then DA3 gives them), or a JSON
+    /// Lines manifest (one clip per line with its files and options; see docs/ray.md).
     #[arg(long)]
     input: PathBuf,
     /// Output folder: <name>/tracks.npz (+ exporters, done.json) per clip, summary.json,
@@ -38,6 +38,10 @@ pub(crate) struct BatchArgs {
     // The per-clip options: defaults of the clips whose manifest line does not set them.
     #[command(flatten)]
     clip: ClipArgs,
+    /// The DA3 model of the clips without depth and cameras (loaded once, when one needs it,
+    /// and kept beside the tracker).
+    #[command(flatten)]
+    da3: Da3Args,
     /// Also write preview.gif per clip.
     #[arg(long)]
     preview: bool,
@@ -100,6 +104,31 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
         );
     }
     batch::prepare_output(&a.output)?;
+    let pending = |j: &batch::Job| a.force || batch::done_record(&a.output, &j.name).is_none();
+    let geometry = if jobs.iter().any(|j| pending(j) && j.needs_geometry()) {
+        let m = &a.model;
+        let reference = m.da3(a.da3.da3.as_deref());
+        let mut b = trackcraft3r::geometry::Geometry::builder()
+            .da3(&reference)
+            .device(device_of(m.device, m.adapter.clone(), m.precision))
+            .process_res(a.da3.process_res)
+            .ipp_cubic(a.da3.ipp_cubic)
+            .offline(m.offline);
+        if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+            b = b.download_progress(Box::new(tc3r_hub::IndicatifProgress::new()));
+        }
+        let g = b.build().with_context(|| format!("loading DA3 from {reference}"))?;
+        if !a.quiet {
+            eprintln!(
+                "depth and cameras of the clips without them: DA3 {} ({})",
+                g.model_name(),
+                g.device_name()
+            );
+        }
+        Some(std::sync::Arc::new(g))
+    } else {
+        None
+    };
     let plan = Batch {
         output: a.output.clone(),
         exports: Exports {
@@ -119,6 +148,7 @@ pub(crate) fn run(a: BatchArgs) -> Result<()> {
         force: a.force,
         model: a.model.label(),
         score: a.score.then(|| score_options(a.variant, a.align, a.seed)),
+        geometry,
     };
 
     let mut progress = Progress::new(jobs.len(), !a.quiet, !a.quiet);

@@ -11,7 +11,6 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use trackcraft3r::geometry;
-use trackcraft3r::internals::io;
 
 use crate::args::{device_of, estimate_geometry, Da3Args, DeviceArg, PrecisionArg, VideoArgs};
 
@@ -56,8 +55,9 @@ pub(crate) struct GeometryArgs {
     quiet: bool,
 }
 
-/// The frames of `input` as `track` and `geometry` choose them: a video's through the
-/// decoder's selection, a folder's or NPZ's every `stride`-th up to `frames`.
+/// The frames of `input` as `track` and `geometry` choose them (see
+/// [`geometry::read_frames_with`]): --start and --fps, then every `stride`-th frame, at most
+/// `frames`.
 pub(crate) fn read_selected_frames(
     input: &Path,
     video: &VideoArgs,
@@ -69,21 +69,8 @@ pub(crate) fn read_selected_frames(
             bail!("{flag} must be at least 1");
         }
     }
-    let ctx = || format!("reading the frames of {}", input.display());
-    if io::video::is_video_path(input) && input.is_file() {
-        return geometry::read_frames_with(input, &video.options(frames, stride)?).with_context(ctx);
-    }
-    let (rgb, t, h, w) = geometry::read_frames(input).with_context(ctx)?;
-    let idx = trackcraft3r::internals::track::clip::frame_indices(t, frames, stride.unwrap_or(1));
-    if idx.len() == t {
-        return Ok((rgb, t, h, w));
-    }
-    let n = h * w * 3;
-    let kept = idx
-        .iter()
-        .flat_map(|&f| rgb[f * n..(f + 1) * n].iter().copied())
-        .collect();
-    Ok((kept, idx.len(), h, w))
+    geometry::read_frames_with(input, &video.options(frames, stride)?)
+        .with_context(|| format!("reading the frames of {}", input.display()))
 }
 
 /// A spinner on stderr when it is a terminal.

@@ -339,3 +339,47 @@ fn manifest_options_force_and_bad_input() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("does not exist"));
 }
+
+#[test]
+fn videos_without_depth_get_da3_once_and_equal_track() {
+    // A folder with a video (no depth files): batch loads the DA3 model once and gives the
+    // clip what `track --input clip.mp4 --da3` gives; without a DA3 model that loads, the
+    // batch stops before any clip with the loader's error.
+    let tmp = tempfile::tempdir().unwrap();
+    let clips = tmp.path().join("clips");
+    std::fs::create_dir_all(&clips).unwrap();
+    let src = tc3r_io::npz::read_npz(demo_file("clip.npz")).unwrap();
+    let rgb = &src["rgb"];
+    let ArrayData::U8(px) = &rgb.data else {
+        panic!("rgb is not u8")
+    };
+    let s = &rgb.shape;
+    let video = clips.join("walk.mp4");
+    tc3r_io::video::write_h264_mp4(&video, px, [s[0], s[1], s[2], 3], 10.0).unwrap();
+    let da3 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden/da3/anyview");
+    let da3 = da3.to_str().unwrap();
+    let geo = ["--da3", da3, "--process-res", "84", "--device", "cpu"];
+    let out = tmp.path().join("out");
+    let mut extra = geo.to_vec();
+    extra.push("--quiet");
+    let o = batch(&clips, &out, &extra, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let single = tmp.path().join("single.npz");
+    track(&video, &single, &geo);
+    let (b, t) = (
+        tc3r_io::npz::read_npz(out.join("walk").join("tracks.npz")).unwrap(),
+        tc3r_io::npz::read_npz(&single).unwrap(),
+    );
+    for (k, v) in &t {
+        assert!(v == &b[k], "{k} differs between batch and track");
+    }
+    // A DA3 folder that is not one: refused up front, naming the missing file.
+    let o = batch(
+        &clips,
+        &tmp.path().join("out2"),
+        &["--da3", tmp.path().to_str().unwrap(), "--device", "cpu", "--quiet"],
+        &[],
+    );
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("config.json"), "{}", stderr(&o));
+}

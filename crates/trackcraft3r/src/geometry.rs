@@ -337,6 +337,16 @@ impl GeometryOutput {
     }
 }
 
+impl std::fmt::Debug for Geometry {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Geometry")
+            .field("model", &self.config.model_name)
+            .field("dir", &self.dir)
+            .field("process_res", &self.process_res)
+            .finish_non_exhaustive()
+    }
+}
+
 impl Geometry {
     /// Start building (see [`GeometryBuilder`]).
     pub fn builder() -> GeometryBuilder {
@@ -405,10 +415,12 @@ pub fn read_frames(path: &Path) -> Result<(Vec<u8>, usize, usize, usize), ClipEr
     da3_geometry::read_frames(path)
 }
 
-/// [`read_frames`], a video's frames chosen by `video` (start, stride, count, frame rate).
+/// [`read_frames`], the frames chosen by `select`: a video's by its decoder (frame rate,
+/// start, stride, count), a folder's or NPZ's by start, stride and count (a frame rate is an
+/// error there: only a video has one).
 pub fn read_frames_with(
     path: &Path,
-    video: &tc3r_io::video::VideoOptions,
+    select: &tc3r_io::video::VideoOptions,
 ) -> Result<(Vec<u8>, usize, usize, usize), ClipError> {
-    da3_geometry::read_frames_with(path, video)
+    da3_geometry::read_frames_with(path, select)
 }

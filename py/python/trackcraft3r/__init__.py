@@ -4,6 +4,7 @@
 >>> tracker = trackcraft3r.load("base.safetensors", "model.safetensors", "null_context.safetensors")
 >>> clip = trackcraft3r.read_npz("clip.npz")
 >>> frames = trackcraft3r.read_video("clip.mp4", fps=10)  # (T, H, W, 3) uint8, display order
+>>> out = tracker.track_video("clip.mp4")  # depth and cameras from DA3 (trackcraft3r.load_geometry)
 >>> out = tracker.track(clip["rgb"], clip["depth_map"], clip["fx_fy_cx_cy"], clip["extrinsics_w2c"])
 >>> out["track_map"].shape  # (T, H, W, 3): the frame-0 pixel (u, v) is out["track_map"][:, v, u]
 >>> tracker.viewer(out, "tracks.html")  # an interactive 3D viewer: open it in a browser
@@ -23,6 +24,7 @@ import time as _time
 
 from . import _trackcraft3r as _ext
 from ._trackcraft3r import (
+    Geometry,
     TrackCraft3RError,
     Tracker,
     __version__,
@@ -31,6 +33,7 @@ from ._trackcraft3r import (
     list_adapters,
     list_jobs,
     load,
+    load_geometry,
     metrics,
     read_npz,
     read_video,
@@ -39,6 +42,7 @@ from ._trackcraft3r import (
 )
 
 __all__ = [
+    "Geometry",
     "TrackCraft3RError",
     "Tracker",
     "__version__",
@@ -48,6 +52,7 @@ __all__ = [
     "list_adapters",
     "list_jobs",
     "load",
+    "load_geometry",
     "metrics",
     "read_npz",
     "read_video",
@@ -74,7 +79,8 @@ def run_job(tracker, job, output, *, defaults=None, **exports):
             recorded with the outputs); ``score`` (``"official"`` or ``"tapvid3d"``: score a
             clip NPZ that carries ground truth, ``tracks_XYZ`` and ``visibility``, as
             ``trackcraft3r eval`` does), with ``align`` (``"sim3"``, ``"ransac"``, ``"none"``)
-            and ``seed``.
+            and ``seed``; ``geometry`` (a :func:`load_geometry` model: the depth and cameras
+            of a video or frame folder that comes without them).
 
     Returns:
         the clip's record: ``clip``, ``status`` (``"done"``, ``"skipped"`` or ``"failed"``),

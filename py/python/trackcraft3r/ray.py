@@ -79,10 +79,14 @@ class TrackActor:
     an operator can see who does what and which process to look at.
     """
 
-    def __init__(self, model, output, settings, device="gpu", adapter=None):
+    def __init__(self, model, output, settings, device="gpu", adapter=None, geometry=None):
         if device == "gpu" and adapter is None:
             adapter = assigned_adapter()
         self.tracker = trackcraft3r.load(**model, device=device, adapter=adapter)
+        # DA3 for the clips without depth and cameras, on the same actor and device.
+        self.geometry = None
+        if geometry is not None:
+            self.geometry = trackcraft3r.load_geometry(**geometry, device=device, adapter=adapter)
         self.output = output
         self.settings = settings
         workers = os.path.join(output, WORKERS_DIR)
@@ -101,7 +105,7 @@ class TrackActor:
         for job in batch["job"]:
             job = str(job)
             self._heartbeat(json.loads(job).get("name"))
-            r = trackcraft3r.run_job(self.tracker, job, self.output, **self.settings)
+            r = trackcraft3r.run_job(self.tracker, job, self.output, geometry=self.geometry, **self.settings)
             records.append(json.dumps(r))
         self._heartbeat(None)
         return {"record": np.array(records, dtype=object)}
@@ -130,6 +134,8 @@ def run(
     score=None,
     align="sim3",
     seed=0,
+    da3=None,
+    process_res=504,
 ):
     """Track every clip of ``input`` on the Ray cluster (``ray.init()`` is called when Ray
     is not initialized: ``RAY_ADDRESS`` or a local cluster).
@@ -149,6 +155,9 @@ def run(
         score, align, seed: score the clips that carry ground truth (``"official"`` or
             ``"tapvid3d"``, as ``trackcraft3r eval`` does); each record then has its
             ``metrics`` and the summary's ``mean_metrics`` averages them over the clips.
+        da3, process_res: the Depth Anything 3 model (a folder or Hub reference, see
+            :func:`trackcraft3r.load_geometry`) each actor loads beside its tracker for the
+            videos and frame folders without depth and cameras; None: such clips fail.
 
     Returns:
         the summary (``done``, ``skipped``, ``failed``, ``seconds_per_clip``, ``failures``,
@@ -189,7 +198,13 @@ def run(
         batch_size=1,
         batch_format="numpy",
         compute=ray.data.ActorPoolStrategy(size=actors),
-        fn_constructor_kwargs=dict(model=model, output=output, settings=settings, device=device),
+        fn_constructor_kwargs=dict(
+            model=model,
+            output=output,
+            settings=settings,
+            device=device,
+            geometry=None if da3 is None else {"da3": os.fspath(da3), "process_res": process_res},
+        ),
         num_gpus=gpus_per_actor,
         num_cpus=cpus_per_actor,
     )

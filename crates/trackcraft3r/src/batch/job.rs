@@ -161,10 +161,11 @@ pub struct Job {
     /// or folder name).
     #[serde(default)]
     pub name: String,
-    /// An NPZ clip or a folder of frames.
+    /// An NPZ clip, a folder of frames or a video.
     #[serde(serialize_with = "tc3r_track::clip::files::serialize_path")]
     pub input: PathBuf,
-    /// Depth and camera files (replacing an NPZ's arrays; needed for a frame folder).
+    /// Depth and camera files (replacing an NPZ's arrays). A frame folder or video without
+    /// any gets its depth and cameras from DA3 ([`super::Batch::geometry`]).
     #[serde(flatten)]
     pub files: ClipFiles,
     /// Frame selection and tracking options of this clip.
@@ -191,10 +192,21 @@ impl Job {
         o.select_frames(self.read_all_frames()?)
     }
 
+    /// Whether the clip gets its depth and cameras from DA3: a frame folder or video with none
+    /// of the depth, intrinsics and extrinsics files.
+    pub fn needs_geometry(&self) -> bool {
+        let f = &self.files;
+        let frames = self.input.is_dir() || tc3r_io::video::is_video_path(&self.input);
+        frames && f.depth.is_none() && f.intrinsics.is_none() && f.extrinsics.is_none()
+    }
+
     /// Read and check the clip, every frame of it.
     pub fn read_all_frames(&self) -> Result<Clip, Error> {
         if self.input.is_dir() {
             Ok(Clip::from_frames_dir(&self.input, &self.files)?)
+        } else if tc3r_io::video::is_video_path(&self.input) {
+            let all = tc3r_io::video::VideoOptions::default();
+            Ok(Clip::from_video(&self.input, &all, &self.files)?)
         } else {
             Ok(Clip::from_npz_with(&self.input, &self.files)?)
         }
@@ -260,10 +272,10 @@ pub(super) fn check_unique(jobs: &[Job]) -> Result<(), Error> {
     Ok(())
 }
 
-/// The jobs of a folder, by name: every `*.npz` file, and every sub-folder of frames (its
-/// depth, intrinsics and extrinsics taken from files inside it named `depth.npy`/`.npz` or a
-/// `depth/` folder, `intrinsics.json`/`.npy`/`.npz`, `extrinsics.npy`/`.npz`). Hidden
-/// entries are ignored.
+/// The jobs of a folder, by name: every `*.npz` file and every video (depth and cameras from
+/// DA3), and every sub-folder of frames (its depth, intrinsics and extrinsics taken from
+/// files inside it named `depth.npy`/`.npz` or a `depth/` folder, `intrinsics.json`/`.npy`/
+/// `.npz`, `extrinsics.npy`/`.npz`; without any, from DA3). Hidden entries are ignored.
 pub fn jobs_from_dir(dir: &Path) -> Result<Vec<Job>, Error> {
     let rd = std::fs::read_dir(dir).map_err(|e| Error::Input(format!("cannot list {}: {e}", dir.display())))?;
     let mut jobs = Vec::new();
@@ -281,7 +293,7 @@ pub fn jobs_from_dir(dir: &Path) -> Result<Vec<Job>, Error> {
             .extension()
             .and_then(|x| x.to_str())
             .is_some_and(|x| x.eq_ignore_ascii_case("npz"));
-        if p.is_file() && is_npz {
+        if p.is_file() && (is_npz || tc3r_io::video::is_video_path(&p)) {
             jobs.push(Job::new(&p)?);
         } else if p.is_dir() {
             let mut job = Job::new(&p)?;

@@ -52,7 +52,7 @@ use std::time::Instant;
 use serde_json::{json, Value};
 
 use crate::eval::ScoreOptions;
-use crate::{export, Error, Tracker};
+use crate::{export, Clip, Error, Tracker};
 
 mod exports;
 mod job;
@@ -94,6 +94,10 @@ pub struct Batch {
     pub model: String,
     /// Score the clips that carry ground truth (see the module docs).
     pub score: Option<ScoreOptions>,
+    /// Depth Anything 3 for the clips without depth and cameras ([`Job::needs_geometry`]):
+    /// their frames are chosen first, then DA3 runs on them and the clip is built as the
+    /// official `build_user_npz.py` does. `None`: such clips fail, saying what is missing.
+    pub geometry: Option<std::sync::Arc<crate::geometry::Geometry>>,
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> Error {
@@ -200,6 +204,26 @@ pub fn run_job(tracker: &Tracker, job: &Job, s: &Batch) -> Record {
     }
 }
 
+/// The clip of a job without depth and cameras: its frames chosen by `o`, DA3's geometry.
+fn geometry_clip(job: &Job, o: &JobOptions, s: &Batch) -> Result<Clip, Error> {
+    let Some(geometry) = &s.geometry else {
+        return Err(Error::Input(format!(
+            "{} has no depth and cameras (depth, intrinsics, extrinsics files) and the batch has no DA3 model to estimate them (batch --da3)",
+            job.input.display()
+        )));
+    };
+    let select = tc3r_io::video::VideoOptions {
+        max_frames: o.frames,
+        stride: o.stride_or_one(),
+        ..Default::default()
+    };
+    let (rgb, t, h, w) = crate::geometry::read_frames_with(&job.input, &select)?;
+    let out = geometry
+        .estimate(&rgb, t, h, w)
+        .map_err(|e| Error::Input(format!("{}: DA3: {e}", job.input.display())))?;
+    Ok(out.to_clip(rgb)?)
+}
+
 fn track_and_commit(
     tracker: &Tracker,
     job: &Job,
@@ -209,15 +233,19 @@ fn track_and_commit(
     start: Instant,
 ) -> Result<Record, Error> {
     let o = job.options.or(&s.defaults);
-    let all = job.read_all_frames()?;
-    // The ground truth is checked before any model work, like the clip.
-    let gt = match &s.score {
-        Some(_) if !job.input.is_dir() => {
-            crate::eval::GroundTruth::read_if_present(&job.input, &all, o.frames, o.stride_or_one())?
-        }
-        _ => None,
+    let (clip, gt) = if job.needs_geometry() {
+        (geometry_clip(job, &o, s)?, None)
+    } else {
+        let all = job.read_all_frames()?;
+        // The ground truth is checked before any model work, like the clip.
+        let gt = match &s.score {
+            Some(_) if !job.input.is_dir() && !tc3r_io::video::is_video_path(&job.input) => {
+                crate::eval::GroundTruth::read_if_present(&job.input, &all, o.frames, o.stride_or_one())?
+            }
+            _ => None,
+        };
+        (o.select_frames(all)?, gt)
     };
-    let clip = o.select_frames(all)?;
     let mode = o.resize_mode(tracker.settings());
     let tracks = tracker.track(&clip, &o.track_options())?;
     let mut warnings = clip.warnings.clone();

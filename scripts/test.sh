@@ -30,10 +30,20 @@ step() {
 
 step "cargo fmt --check" cargo fmt --all -- --check
 step "cargo clippy" cargo clippy --workspace --all-targets -- -D warnings
-# One build serves the tests, the examples and the wheel: `cargo test --workspace` builds every
-# example too (target/debug/examples/), and py/ is a workspace member, so its dependencies are
-# the ones just built.
-step "cargo test" cargo test --workspace
+# One build serves the tests, the examples and the wheel (py/ is a workspace member, so its
+# dependencies are the ones built here). With cargo-nextest (on CI machines) every test of every
+# binary runs in one pool of processes, one per core: most tests keep a core busy (the CPU
+# reference) while lavapipe would use both, so the pool keeps both cores working, where
+# `cargo test` runs the binaries one after another. Doc tests and the examples then build on
+# the same artifacts.
+if cargo nextest --version >/dev/null 2>&1; then
+    step "cargo nextest run (every test binary)" cargo nextest run --workspace --profile ci
+    step "cargo test --doc" cargo test --workspace --doc
+    step "examples build" cargo build --workspace --examples
+else
+    # `cargo test --workspace` builds every example too (target/debug/examples/).
+    step "cargo test" cargo test --workspace
+fi
 step "packaging: every published crate packages on its own" bash scripts/package_check.sh
 step "embedding: the host_device example" target/debug/examples/host_device
 step "rustdoc -D warnings" env RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r

@@ -19,12 +19,14 @@ use tc3r_model::{merge_cache_for, read_null_context, CacheOutcome, LoadOptions, 
 
 use crate::ops;
 
-/// One start: seconds to the end of the VAEs and of the DiT, the total, and its cache outcome.
+/// One start: seconds to the end of the VAEs and of the DiT, the total, its cache outcome
+/// and the host's peak resident set during it (bytes; `None` where it cannot be reset).
 struct Start {
     vae: f64,
     dit: f64,
     total: f64,
     outcome: CacheOutcome,
+    peak_rss: Option<u64>,
 }
 
 fn start(be: &GpuBackend, w: &Weights, null: &tc3r_weights::RawTensor<'_>, cache_dir: &Path) -> Result<Start> {
@@ -33,6 +35,7 @@ fn start(be: &GpuBackend, w: &Weights, null: &tc3r_weights::RawTensor<'_>, cache
         cache: Some(cache),
         ..LoadOptions::new(null, WeightsMode::Resident)
     };
+    let rss_reset = crate::reset_peak_rss();
     let t = Instant::now();
     // (done, seconds since the start) of each part as it lands
     let marks = Mutex::new(Vec::new());
@@ -43,6 +46,7 @@ fn start(be: &GpuBackend, w: &Weights, null: &tc3r_weights::RawTensor<'_>, cache
     })?;
     be.sync()?;
     let total = t.elapsed().as_secs_f64();
+    let peak_rss = if rss_reset { crate::peak_rss() } else { None };
     drop(model);
     be.sync()?;
     be.trim_pool();
@@ -55,6 +59,7 @@ fn start(be: &GpuBackend, w: &Weights, null: &tc3r_weights::RawTensor<'_>, cache
         dit,
         total,
         outcome,
+        peak_rss,
     })
 }
 
@@ -152,17 +157,20 @@ pub fn cold_start(be: &GpuBackend, dir: &Path, out: &Path, machine: &Value, prof
     let per_block = first.dit / layers as f64;
     let merge_gflops = flops_per_layer / per_block / 1e9;
     let gemm_gflops = flops_per_layer / gemm_layer / 1e9;
+    let mib = |b: Option<u64>| b.map_or_else(|| "?".to_string(), |b| format!("{:.0}", b as f64 / (1u64 << 20) as f64));
     let row = format!(
-        "| {layers} | {open:.2} | {:.1} | {:.1} | {per_block:.2} | {merge_gflops:.2} | {gemm_layer:.2} | {gemm_gflops:.2} | {:.2} | {:.1} | {:.1} | {:.0} |",
+        "| {layers} | {open:.2} | {:.1} | {:.1} | {per_block:.2} | {merge_gflops:.2} | {gemm_layer:.2} | {gemm_gflops:.2} | {:.2} | {:.1} | {} | {:.1} | {} | {:.0} |",
         first.vae,
         first.dit,
         merge_gflops / gemm_gflops,
         first.total,
+        mib(first.peak_rss),
         second.total,
+        mib(second.peak_rss),
         cache_bytes as f64 / (1u64 << 20) as f64,
     );
-    let header = "| DiT blocks | open s | first start: VAEs s | DiT (merge + cache write) s | s per block | merge GFLOP/s | same FLOPs as linear s | GEMM GFLOP/s | merge / GEMM speed | first start s | second start (cache) s | cache MiB |\n\
-                  | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |";
+    let header = "| DiT blocks | open s | first start: VAEs s | DiT (merge + cache write) s | s per block | merge GFLOP/s | same FLOPs as linear s | GEMM GFLOP/s | merge / GEMM speed | first start s | its host peak RSS MiB | second start (cache) s | its host peak RSS MiB | cache MiB |\n\
+                  | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |";
     println!("{header}\n{row}");
     let report = json!({
         "machine": machine,
@@ -172,9 +180,9 @@ pub fn cold_start(be: &GpuBackend, dir: &Path, out: &Path, machine: &Value, prof
         "merge_gflop_per_block": flops_per_layer / 1e9,
         "open_seconds": open,
         "first_start": {"vae_seconds": first.vae, "dit_seconds": first.dit, "total_seconds": first.total,
-                        "outcome": first.outcome.to_string()},
+                        "outcome": first.outcome.to_string(), "host_peak_rss_bytes": first.peak_rss},
         "second_start": {"vae_seconds": second.vae, "dit_seconds": second.dit, "total_seconds": second.total,
-                         "outcome": second.outcome.to_string()},
+                         "outcome": second.outcome.to_string(), "host_peak_rss_bytes": second.peak_rss},
         "seconds_per_block": per_block,
         "merge_gflops": merge_gflops,
         "gemm_same_flops_seconds": gemm_layer,

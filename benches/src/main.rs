@@ -133,7 +133,7 @@ struct Args {
 }
 
 /// Peak resident set size of this process so far (Linux `VmHWM`), in bytes.
-fn peak_rss() -> Option<u64> {
+pub(crate) fn peak_rss() -> Option<u64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
     let kb = s
         .lines()
@@ -142,6 +142,12 @@ fn peak_rss() -> Option<u64> {
         .trim_end_matches("kB")
         .trim();
     kb.parse::<u64>().ok().map(|k| k * 1024)
+}
+
+/// Reset the peak resident set size to the current one (Linux `clear_refs` 5), so that
+/// [`peak_rss`] reports the peak of what follows; false where the kernel refuses.
+pub(crate) fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
 }
 
 /// The whole released size, end to end: load (with the 300 rank-1024 merges), then one clip

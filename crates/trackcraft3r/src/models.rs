@@ -256,10 +256,11 @@ mod tests {
     #[test]
     fn da3_folders_from_paths_and_the_hub_cache() {
         let root = std::env::temp_dir().join(format!("tc3r-da3-cache-{}", std::process::id()));
-        let snap = root.join("models--depth-anything--DA3-TEST/snapshots/abc123");
+        let commit = "0123456789abcdef0123456789abcdef01234567";
+        let snap = root.join("models--depth-anything--DA3-TEST/snapshots").join(commit);
         std::fs::create_dir_all(&snap).unwrap();
         std::fs::create_dir_all(root.join("models--depth-anything--DA3-TEST/refs")).unwrap();
-        std::fs::write(root.join("models--depth-anything--DA3-TEST/refs/main"), "abc123").unwrap();
+        std::fs::write(root.join("models--depth-anything--DA3-TEST/refs/main"), commit).unwrap();
         for f in DA3_FILES {
             std::fs::write(snap.join(f), b"{}").unwrap();
         }

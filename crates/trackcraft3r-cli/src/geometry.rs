@@ -50,7 +50,7 @@ pub(crate) struct GeometryArgs {
     /// Pick the GPU adapter whose name contains this (also TRACKCRAFT3R_ADAPTER).
     #[arg(long)]
     adapter: Option<String>,
-    /// No progress messages.
+    /// No progress messages (the summary on stdout stays).
     #[arg(long)]
     quiet: bool,
 }
@@ -127,17 +127,15 @@ pub(crate) fn run(a: GeometryArgs) -> Result<()> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    if !a.quiet {
-        println!(
-            "geometry: {} on {}, {t} views, {w}x{h} (processed {pw}x{ph}), load {:.2}s, estimate {:.2}s, total {:.2}s, peak device memory {:.1} MiB",
-            model.model_name(),
-            model.device_name(),
-            model.load_time().as_secs_f64(),
-            out.elapsed.as_secs_f64(),
-            start.elapsed().as_secs_f64(),
-            out.peak_memory as f64 / (1u64 << 20) as f64,
-        );
-        println!("  wrote {}", names.join(", "));
-    }
+    println!(
+        "geometry: {} on {}, {t} views, {w}x{h} (processed {pw}x{ph}), load {:.2}s, estimate {:.2}s, total {:.2}s, peak device memory {:.1} MiB",
+        model.model_name(),
+        model.device_name(),
+        model.load_time().as_secs_f64(),
+        out.elapsed.as_secs_f64(),
+        start.elapsed().as_secs_f64(),
+        out.peak_memory as f64 / (1u64 << 20) as f64,
+    );
+    println!("  wrote {}", names.join(", "));
     Ok(())
 }

@@ -15,7 +15,7 @@ use serde_json::{json, Value};
 use tc3r_gpu::gpu::GpuBackend;
 use tc3r_gpu::{Backend, DType};
 use tc3r_model::checkpoint::Weights;
-use tc3r_model::{merge_cache_for, read_null_context, CacheOutcome, LoadOptions, TrackModel, WeightsMode};
+use tc3r_model::{merge_cache_for, CacheOutcome, LoadOptions, TrackModel, WeightsMode};
 
 use crate::ops;
 
@@ -64,15 +64,7 @@ fn start(be: &GpuBackend, w: &Weights, null: &tc3r_weights::RawTensor<'_>, cache
 }
 
 pub fn cold_start(be: &GpuBackend, dir: &Path, out: &Path, machine: &Value, profile: bool) -> Result<()> {
-    let t = Instant::now();
-    let w = Weights::open(
-        dir.join("diffusion_pytorch_model.safetensors"),
-        dir.join("model.safetensors"),
-        None,
-    )
-    .with_context(|| format!("opening the released-layout files in {}", dir.display()))?;
-    let null = read_null_context(&dir.join("null_context.safetensors"))?;
-    let open = t.elapsed().as_secs_f64();
+    let (w, null, open) = crate::open_released(dir)?;
     let cfg = w.config().clone();
     let (layers, d, f) = (cfg.dit.num_layers, cfg.dit.dim, cfg.dit.ffn_dim);
     let Some(lora) = cfg.lora.clone() else {

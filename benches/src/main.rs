@@ -150,10 +150,9 @@ pub(crate) fn reset_peak_rss() -> bool {
     std::fs::write("/proc/self/clear_refs", "5").is_ok()
 }
 
-/// The whole released size, end to end: load (with the 300 rank-1024 merges), then one clip
-/// stage by stage; measured peak device memory beside the planner's, host peak RSS, finite
-/// outputs (run_case fails otherwise).
-fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> Result<()> {
+/// The released-layout files of `dir` (benches/make_released_random.py) opened and planned,
+/// with the null context and the seconds it took.
+pub(crate) fn open_released(dir: &Path) -> Result<(Weights, RawTensor<'static>, f64)> {
     let t = std::time::Instant::now();
     let w = Weights::open(
         dir.join("diffusion_pytorch_model.safetensors"),
@@ -162,7 +161,14 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
     )
     .with_context(|| format!("opening the released-layout files in {}", dir.display()))?;
     let null = read_null_context(&dir.join("null_context.safetensors"))?;
-    let open = t.elapsed().as_secs_f64();
+    Ok((w, null, t.elapsed().as_secs_f64()))
+}
+
+/// The whole released size, end to end: load (with the 300 rank-1024 merges), then one clip
+/// stage by stage; measured peak device memory beside the planner's, host peak RSS, finite
+/// outputs (run_case fails otherwise).
+fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> Result<()> {
+    let (w, null, open) = open_released(dir)?;
     let (f, h, wd) = (args.released_frames, args.released_height, args.released_width);
     let clip = synth::clip(f, h, wd);
     eprintln!("released size: {f} frames at {h} x {wd} (files opened and planned in {open:.2}s)");

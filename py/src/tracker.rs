@@ -93,16 +93,13 @@ impl PyTracker {
             return Err(value_err("interleave_stride must be at least 1"));
         }
         let clip = clip_of(py, rgb, depth, intrinsics, extrinsics_w2c, convention)?;
-        let options = JobOptions {
-            height,
-            width,
-            resize: Some(mode),
-            interleave_stride,
-            clip_frames: Some(clip_frames),
-            frame_batch: Some(frame_batch),
+        let options = job_options(
+            mode,
+            [height, width, interleave_stride],
+            clip_frames,
+            frame_batch,
             max_memory,
-            ..Default::default()
-        };
+        );
         self.track_clip(py, clip, options)
     }
 
@@ -180,16 +177,13 @@ impl PyTracker {
                 Ok((out, clip))
             })
             .map_err(geometry_err)?;
-        let options = JobOptions {
-            height,
-            width,
-            resize: Some(mode),
-            interleave_stride,
-            clip_frames: Some(clip_frames),
-            frame_batch: Some(frame_batch),
+        let options = job_options(
+            mode,
+            [height, width, interleave_stride],
+            clip_frames,
+            frame_batch,
             max_memory,
-            ..Default::default()
-        };
+        );
         let d = self.track_clip(py, clip, options)?;
         d.set_item("geometry", geometry_dict(py, &out)?)?;
         Ok(d)
@@ -292,6 +286,28 @@ impl PyTracker {
             .detach(move || tracker.track(&clip, &opts).map(|tr| (tr, clip.warnings)))
             .map_err(to_py)?;
         tracks_dict(py, tr, warnings)
+    }
+}
+
+/// The tracking options of `track`'s and `track_video`'s keywords (`sizes`: height, width,
+/// interleave stride).
+fn job_options(
+    mode: ResizeMode,
+    sizes: [Option<usize>; 3],
+    clip_frames: usize,
+    frame_batch: usize,
+    max_memory: Option<u64>,
+) -> JobOptions {
+    let [height, width, interleave_stride] = sizes;
+    JobOptions {
+        height,
+        width,
+        resize: Some(mode),
+        interleave_stride,
+        clip_frames: Some(clip_frames),
+        frame_batch: Some(frame_batch),
+        max_memory,
+        ..Default::default()
     }
 }
 

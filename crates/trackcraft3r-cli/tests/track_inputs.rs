@@ -61,6 +61,16 @@ impl UserFiles {
     fn p(&self, name: &str) -> PathBuf {
         self.dir.path().join(name)
     }
+    /// The golden clip's frames as an H.264 MP4 named `name` (10 frames per second).
+    fn video(&self, name: &str) -> PathBuf {
+        let a = tc3r_io::npz::read_npz(golden("tiny/input.npz")).unwrap();
+        let ArrayData::U8(px) = &a["rgb"].data else {
+            panic!("rgb is not u8")
+        };
+        let video = self.p(name);
+        tc3r_io::video::write_h264_mp4(&video, px, [self.t, self.h, self.w, 3], 10.0).unwrap();
+        video
+    }
     fn write_depth(&self, name: &str, d: &[f32], shape: [usize; 3]) {
         tc3r_io::write_npy(
             self.p(name),
@@ -672,12 +682,7 @@ fn video_input_equals_its_frames_folder() {
     // The golden clip's frames as an H.264 MP4: `track --input clip.mp4` must give exactly
     // what `frames` + `track --frames-dir` give on the same depth and cameras.
     let u = UserFiles::new();
-    let a = tc3r_io::npz::read_npz(golden("tiny/input.npz")).unwrap();
-    let ArrayData::U8(px) = &a["rgb"].data else {
-        panic!("rgb is not u8")
-    };
-    let video = u.p("clip.mp4");
-    tc3r_io::video::write_h264_mp4(&video, px, [u.t, u.h, u.w, 3], 10.0).unwrap();
+    let video = u.video("clip.mp4");
     let r = run(&[
         "frames",
         "--input",
@@ -735,12 +740,7 @@ fn a_video_without_depth_gets_da3_and_equals_the_three_step_path() {
     // three steps (`frames`, `geometry --clip-npz`, `track --input user.npz`): the same bits,
     // the golden DA3 model (random weights, the Hub's folder layout) giving the geometry.
     let u = UserFiles::new();
-    let a = tc3r_io::npz::read_npz(golden("tiny/input.npz")).unwrap();
-    let ArrayData::U8(px) = &a["rgb"].data else {
-        panic!("rgb is not u8")
-    };
-    let video = u.p("clip.mp4");
-    tc3r_io::video::write_h264_mp4(&video, px, [u.t, u.h, u.w, 3], 10.0).unwrap();
+    let video = u.video("clip.mp4");
     let da3 = golden("da3/anyview");
     let da3_flags = |v: &mut Vec<String>| {
         v.extend(["--da3".into(), s(&da3), "--process-res".into(), "84".into()]);

@@ -30,7 +30,7 @@ struct Start {
 }
 
 fn start(be: &GpuBackend, w: &Weights, null: &tc3r_weights::RawTensor<'_>, cache_dir: &Path) -> Result<Start> {
-    let cache = merge_cache_for(cache_dir, w, null, &be.name())?;
+    let cache = merge_cache_for(cache_dir, w, null, &be.identity())?;
     let opts = LoadOptions {
         cache: Some(cache),
         ..LoadOptions::new(null, WeightsMode::Resident)

@@ -130,6 +130,14 @@ pub trait Backend {
     /// Human-readable backend / adapter name.
     fn name(&self) -> String;
 
+    /// What decides this backend's results, for the keys of caches that hold them (the
+    /// merged-weights cache): two backends with the same identity compute the same bits. The
+    /// name, unless the backend has settings that change its arithmetic (the GPU backend's
+    /// driver, kernel family and precision).
+    fn identity(&self) -> String {
+        self.name()
+    }
+
     /// Upload f32 data.
     fn upload(&self, shape: &[usize], data: &[f32]) -> Result<Self::Tensor>;
     /// Upload raw little-endian bytes of `dtype` (weights: f32, f16 or bf16).

@@ -52,9 +52,10 @@ impl<B: Backend> TrackModel<B> {
     }
 }
 
-/// The merged-weights cache of `w` with `null_context` on the backend named `backend`
-/// ([`Backend::name`]), in `dir`: keyed by both files' fingerprints, the model configuration,
-/// the null context's bytes and the backend.
+/// The merged-weights cache of `w` with `null_context` on the backend whose identity is `backend`
+/// ([`Backend::identity`]: on the GPU, the adapter, driver, kernel family and precision), in
+/// `dir`: keyed by both files' fingerprints, the model configuration, the null context's bytes
+/// and the backend.
 pub fn merge_cache_for(dir: &Path, w: &Weights, null_context: &RawTensor<'_>, backend: &str) -> Result<MergeCache> {
     let (base, ckpt) = w.sources();
     let config = serde_json::to_string(w.config()).map_err(|e| ModelError::Config(e.to_string()))?;

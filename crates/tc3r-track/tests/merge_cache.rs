@@ -74,7 +74,7 @@ fn same_bits(a: &[f32], b: &[f32]) -> bool {
 fn cached_equals_uncached<B: Backend>(be: &B, name: &str) {
     let (w, null) = model(5);
     let dir = tmp_dir(name);
-    let cache = merge_cache_for(&dir, &w, &null, &be.name()).unwrap();
+    let cache = merge_cache_for(&dir, &w, &null, &be.identity()).unwrap();
     for mode in [WeightsMode::Resident, WeightsMode::Streamed] {
         let _ = std::fs::remove_file(&cache.path);
         let (t0, v0, o0) = run(be, &w, &null, mode, None);
@@ -109,15 +109,46 @@ fn cached_load_tracks_bit_for_bit_cpu_reference() {
     cached_equals_uncached(&CpuBackend::new(), "cpu");
 }
 
+/// The two GPU kernel families order their sums differently, so a merge on one may round a
+/// weight to the neighbouring value of the other: each family has its own cache, and a cache
+/// written on one family is not read by the other.
+#[test]
+fn each_kernel_family_has_its_own_cache() {
+    use tc3r_gpu::gpu::KernelFamily;
+    let on = |kernels| {
+        GpuBackend::new(GpuOptions {
+            kernels,
+            ..Default::default()
+        })
+        .expect("a Vulkan adapter (lavapipe in CI)")
+    };
+    let (cpu_family, gpu_family) = (on(KernelFamily::Cpu), on(KernelFamily::Gpu));
+    assert_eq!(cpu_family.name(), gpu_family.name(), "one adapter");
+    assert_ne!(cpu_family.identity(), gpu_family.identity());
+    let dir = tmp_dir("families");
+    let (w, null) = model(5);
+    let a = merge_cache_for(&dir, &w, &null, &cpu_family.identity()).unwrap();
+    let b = merge_cache_for(&dir, &w, &null, &gpu_family.identity()).unwrap();
+    assert_ne!(a.path, b.path);
+    let (_, _, written) = run(&cpu_family, &w, &null, WeightsMode::Resident, Some(a.clone()));
+    assert_eq!(written, CacheOutcome::Written(a.path.clone()));
+    let (_, _, other) = run(&gpu_family, &w, &null, WeightsMode::Resident, Some(b.clone()));
+    assert_eq!(
+        other,
+        CacheOutcome::Written(b.path.clone()),
+        "the other family's cache was used"
+    );
+}
+
 #[test]
 fn cache_of_other_inputs_is_not_used() {
     let be = CpuBackend::new();
     let dir = tmp_dir("other");
     let (w, null) = model(5);
     let (w2, null2) = model(6);
-    let a = merge_cache_for(&dir, &w, &null, &be.name()).unwrap();
-    let b = merge_cache_for(&dir, &w2, &null2, &be.name()).unwrap();
-    let c = merge_cache_for(&dir, &w, &null2, &be.name()).unwrap();
+    let a = merge_cache_for(&dir, &w, &null, &be.identity()).unwrap();
+    let b = merge_cache_for(&dir, &w2, &null2, &be.identity()).unwrap();
+    let c = merge_cache_for(&dir, &w, &null2, &be.identity()).unwrap();
     let d = merge_cache_for(&dir, &w, &null, "another backend").unwrap();
     for other in [&b, &c, &d] {
         assert_ne!(a.key, other.key);
@@ -125,7 +156,7 @@ fn cache_of_other_inputs_is_not_used() {
     }
     assert_eq!(
         a,
-        merge_cache_for(&dir, &w, &null, &be.name()).unwrap(),
+        merge_cache_for(&dir, &w, &null, &be.identity()).unwrap(),
         "the key is stable"
     );
     // other weights' cache file put where this one's belongs: detected, rebuilt, right answer
@@ -148,7 +179,7 @@ fn truncated_or_corrupt_cache_is_rebuilt() {
     let be = CpuBackend::new();
     let dir = tmp_dir("corrupt");
     let (w, null) = model(7);
-    let cache = merge_cache_for(&dir, &w, &null, &be.name()).unwrap();
+    let cache = merge_cache_for(&dir, &w, &null, &be.identity()).unwrap();
     let (t0, v0, o0) = run(&be, &w, &null, WeightsMode::Resident, Some(cache.clone()));
     assert_eq!(o0, CacheOutcome::Written(cache.path.clone()));
     let good = std::fs::read(&cache.path).unwrap();
@@ -178,7 +209,7 @@ fn unwritable_cache_folder_still_loads() {
     let file = dir.join("not-a-folder");
     std::fs::write(&file, b"x").unwrap();
     let (w, null) = model(8);
-    let cache = merge_cache_for(&file, &w, &null, &be.name()).unwrap();
+    let cache = merge_cache_for(&file, &w, &null, &be.identity()).unwrap();
     let (t0, v0, _) = run(&be, &w, &null, WeightsMode::Resident, None);
     let (t1, v1, o) = run(&be, &w, &null, WeightsMode::Resident, Some(cache));
     assert!(matches!(o, CacheOutcome::WriteFailed { .. }), "{o:?}");

@@ -416,7 +416,7 @@ impl Load<'_> {
         let (mode, act) = self.choice.choose(be)?;
         let cache = self
             .cache_dir
-            .map(|dir| merge_cache_for(dir, self.weights, self.null_context, &be.name()))
+            .map(|dir| merge_cache_for(dir, self.weights, self.null_context, &be.identity()))
             .transpose()?;
         let opts = LoadOptions {
             null_context: self.null_context,

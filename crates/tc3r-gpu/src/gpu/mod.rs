@@ -551,6 +551,21 @@ impl Backend for GpuBackend {
         format!("wgpu {} ({:?})", self.ctx.info.name, self.ctx.info.backend)
     }
 
+    /// The adapter, its driver and the kernel family and precision: the two families order
+    /// their sums differently (a merged weight can round to the neighbouring value), and a
+    /// driver update can change the generated code.
+    fn identity(&self) -> String {
+        let info = &self.ctx.info;
+        format!(
+            "{}, driver {} {}, {:?} kernels, {:?} precision",
+            self.name(),
+            info.driver,
+            info.driver_info,
+            self.ctx.family,
+            self.ctx.precision
+        )
+    }
+
     /// The pool's size class of the 4-byte-aligned buffer ([`size_class`]).
     fn tensor_bytes(numel: usize, dtype: DType) -> u64 {
         size_class(((numel * dtype.size()) as u64).div_ceil(4) * 4)

@@ -323,7 +323,7 @@ fn f16_activations_measured_peak_equals_the_plan() {
         text_dim: 32,
         text_len: 16,
         freq_dim: 32,
-        vae_dim: 8,
+        vae_dim: 4,
         lora_rank: 4,
         height: 64,
         width: 128,
@@ -332,7 +332,9 @@ fn f16_activations_measured_peak_equals_the_plan() {
     let (w, null) = small_model(&s, 17);
     let c = clip(4, 128, 320);
     let n = 2 * 4 * (128 / 16) * (320 / 16);
-    // Above the largest weight (t_mod [576, 96] f32, 216 KiB), below an f16 token tensor.
+    // Above the largest weight (t_mod [576, 96] f32, 216 KiB) and the smallest piece a
+    // convolution splits its input into (one channel plane, 160 KiB), below an f16 token tensor.
+    // The VAE is as narrow as it goes (width 4): its convolutions are most of this test's time.
     let window = 224 << 10;
     assert!((n * s.dim * 2) as u64 > window, "f16 token tensors fit the window");
     for (label, windowed) in [("", false), (", window 224 KiB", true)] {

@@ -3,7 +3,8 @@
 //! every tensor of both files bf16 as released (the LoRA pairs and the null context too), with 2
 //! of the 30 DiT layers and random weights of sane scale generated here (seeded), not committed.
 //! This runs the real binding sizes, the rank-1024 bf16 merges on the device and the bf16
-//! weight paths of every network, on lavapipe and on the CPU reference.
+//! weight paths of every network, on lavapipe and on the CPU reference, and the merged-weights
+//! cache of a released-size model.
 
 use std::borrow::Cow;
 use std::path::Path;
@@ -13,7 +14,7 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
 use tc3r_gpu::{Backend, DType};
 use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::model::{resident_weight_bytes, weight_bytes};
-use tc3r_model::{LoadOptions, TrackModel, WeightsMode};
+use tc3r_model::{merge_cache_for, CacheOutcome, LoadOptions, MergeCache, TrackModel, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_track::{track_clip, RunOptions};
 use tc3r_weights::RawTensor;
@@ -37,18 +38,25 @@ fn released_2_layers() -> (Weights, RawTensor<'static>) {
     (w, null)
 }
 
-fn run<B: Backend>(be: &B, w: &Weights, null: &RawTensor<'_>) -> (Vec<f32>, Vec<f32>, u64) {
-    run_as(be, w, null, WeightsMode::Resident)
-}
-
-fn run_as<B: Backend>(be: &B, w: &Weights, null: &RawTensor<'_>, mode: WeightsMode) -> (Vec<f32>, Vec<f32>, u64) {
+/// Load `w` on `be` (merged, or from `cache` when it holds this model), track the clip: tracks,
+/// visibility, the bytes the loaded model keeps on the device, and what became of the cache.
+fn run<B: Backend>(
+    be: &B,
+    w: &Weights,
+    null: &RawTensor<'_>,
+    mode: WeightsMode,
+    cache: Option<MergeCache>,
+) -> (Vec<f32>, Vec<f32>, u64, CacheOutcome) {
     let live0 = be.memory().0;
-    let model = TrackModel::from_weights_with(be, w, &LoadOptions::new(null, mode), &|_, _| {})
-        .expect("the released-size bf16 model loads")
-        .0;
+    let opts = LoadOptions {
+        cache,
+        ..LoadOptions::new(null, mode)
+    };
+    let (model, outcome) =
+        TrackModel::from_weights_with(be, w, &opts, &|_, _| {}).expect("the released-size bf16 model loads");
     let resident = be.memory().0 - live0;
     let out = track_clip(be, &model, &clip(FRAMES, H, W), &RunOptions::default()).unwrap();
-    (out.track_map, out.visibility, resident)
+    (out.track_map, out.visibility, resident, outcome)
 }
 
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {
@@ -60,12 +68,15 @@ fn max_rel(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale
 }
 
-/// One released-size bf16 model, loaded four times (the merges are most of this test's time,
-/// so each way of running it is loaded once): on lavapipe with resident weights (exactly the
-/// planned bytes) against the CPU reference; with streamed DiT weights (bit for bit the resident
-/// tracks, the loaded model keeping exactly the planned non-block bytes); and through the GPU
-/// kernel family's workgroup-tiled GEMM, attention and convolution, forced on this device
-/// (within the GPU/CPU bound).
+/// One released-size bf16 model, loaded four times. On lavapipe with resident weights (exactly
+/// the planned bytes), writing the merged-weights cache, against the CPU reference (its own
+/// merges). Then from that cache, which skips the merges (most of this test's time): with
+/// streamed DiT weights, bit for bit the resident tracks (a cached load is an uncached one), the
+/// loaded model keeping exactly the planned non-block bytes; and through the GPU kernel family's
+/// workgroup-tiled GEMM, attention and convolution, forced on this device (within the GPU/CPU
+/// bound). The GPU family's own merges are the ops registry's `lora_merge` cases (odd sizes,
+/// every dtype); at rank 1024 they take minutes on lavapipe, and only change which of two
+/// neighbouring bf16 values a rare weight rounds to.
 #[test]
 fn released_dimensions_bf16_two_layers() {
     let (w, null) = released_2_layers();
@@ -75,9 +86,13 @@ fn released_dimensions_bf16_two_layers() {
         (1536, 8960, 4096, 96)
     );
     let (dc, vc) = (&cfg.dit, &cfg.vae);
+    let dir = std::env::temp_dir().join(format!("tc3r-released-size-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
 
     let gpu = GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)");
-    let (g_tracks, g_vis, g_resident) = run(&gpu, &w, &null);
+    let cache = merge_cache_for(&dir, &w, &null, &gpu.identity()).unwrap();
+    let (g_tracks, g_vis, g_resident, outcome) = run(&gpu, &w, &null, WeightsMode::Resident, Some(cache.clone()));
+    assert_eq!(outcome, CacheOutcome::Written(cache.path.clone()));
     // Weights stay bf16 on the device, merged ones included: exactly what the planner counts.
     assert_eq!(
         g_resident,
@@ -90,7 +105,7 @@ fn released_dimensions_bf16_two_layers() {
     );
     assert!(g_vis.iter().all(|v| (0.0..=1.0).contains(v)));
 
-    let (c_tracks, c_vis, _) = run(&CpuBackend::new(), &w, &null);
+    let (c_tracks, c_vis, _, _) = run(&CpuBackend::new(), &w, &null, WeightsMode::Resident, None);
     let (et, ev) = (max_rel(&g_tracks, &c_tracks), max_abs(&g_vis, &c_vis));
     println!("released size, 2 layers, bf16: tracks {et:.2e} relative, visibility {ev:.2e} absolute");
     // Both round every merged weight once to bf16; f32 (GPU) and f64 (CPU) sums can round a
@@ -98,17 +113,18 @@ fn released_dimensions_bf16_two_layers() {
     assert!(et < 2e-5, "tracks differ by {et:e}");
     assert!(ev < 2e-5, "visibility differs by {ev:e}");
 
-    let (s_tracks, s_vis, s_resident) = run_as(&gpu, &w, &null, WeightsMode::Streamed);
+    let (s_tracks, s_vis, s_resident, outcome) = run(&gpu, &w, &null, WeightsMode::Streamed, Some(cache.clone()));
+    assert_eq!(outcome, CacheOutcome::Hit(cache.path.clone()));
     let planned = weight_bytes::<GpuBackend>(dc, vc, DType::BF16, null.shape[0], WeightsMode::Streamed);
     assert_eq!(s_resident, planned.resident);
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert!(
         bits(&s_tracks) == bits(&g_tracks),
-        "streamed tracks differ from resident"
+        "streamed tracks from the cache differ from the resident uncached ones"
     );
     assert!(
         bits(&s_vis) == bits(&g_vis),
-        "streamed visibility differs from resident"
+        "streamed visibility from the cache differs from the resident uncached one"
     );
     drop(gpu);
 
@@ -117,9 +133,13 @@ fn released_dimensions_bf16_two_layers() {
         ..Default::default()
     })
     .expect("a Vulkan adapter");
-    let (t_tracks, t_vis, _) = run(&tiled, &w, &null);
+    // The first load's cache, read on purpose by the other family (a user's cache is keyed by
+    // the family: see Backend::identity).
+    let (t_tracks, t_vis, _, outcome) = run(&tiled, &w, &null, WeightsMode::Resident, Some(cache.clone()));
+    assert_eq!(outcome, CacheOutcome::Hit(cache.path.clone()));
     let (et, ev) = (max_rel(&t_tracks, &g_tracks), max_abs(&t_vis, &g_vis));
     println!("released size, 2 layers, bf16, GPU kernel family vs CPU family: tracks {et:.2e}, visibility {ev:.2e}");
     assert!(et < 2e-5, "tracks differ by {et:e}");
     assert!(ev < 2e-5, "visibility differs by {ev:e}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

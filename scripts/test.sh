@@ -29,7 +29,21 @@ step() {
 }
 
 step "cargo fmt --check" cargo fmt --all -- --check
-step "cargo clippy" cargo clippy --workspace --all-targets -- -D warnings
+# The lints are checked inside the build of the tests, not in a compile of their own:
+# clippy-driver is the compiler of the workspace's own crates (as under `cargo clippy`, which
+# stops at `cargo check`), so one compile gives the lints and the test binaries. A separate
+# `cargo clippy --workspace --all-targets` compiled everything a second time: 398 s of a
+# 50-minute clean-clone run. CLIPPY_ARGS is how cargo-clippy hands `-D warnings` to the driver;
+# the exported variables reach every later build of this script (the binaries and examples, the
+# doc tests, rustdoc's check of the workspace, the wheel), so all targets are linted, as with
+# `--all-targets`, and they share one set of artifacts.
+driver="$(rustup which clippy-driver 2>/dev/null || command -v clippy-driver || true)"
+if [ -z "$driver" ]; then
+    echo "clippy-driver not found: install clippy (rustup component add clippy)" >&2
+    exit 1
+fi
+export RUSTC_WORKSPACE_WRAPPER="$driver"
+export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
 # One build serves the tests, the examples and the wheel (py/ is a workspace member, so its
 # dependencies are the ones built here). With cargo-nextest (on CI machines) every test of every
 # binary runs in one pool of processes, one per core: most tests keep a core busy (the CPU
@@ -37,13 +51,15 @@ step "cargo clippy" cargo clippy --workspace --all-targets -- -D warnings
 # `cargo test` runs the binaries one after another. Doc tests and the examples then build on
 # the same artifacts.
 if cargo nextest --version >/dev/null 2>&1; then
-    step "cargo nextest run (every test binary)" cargo nextest run --workspace --profile ci
+    step "cargo nextest run (every test binary; clippy -D warnings in the same build)" \
+        cargo nextest run --workspace --profile ci
     step "cargo test --doc" cargo test --workspace --doc
-    step "examples build" cargo build --workspace --examples
 else
-    # `cargo test --workspace` builds every example too (target/debug/examples/).
-    step "cargo test" cargo test --workspace
+    step "cargo test (clippy -D warnings in the same build)" cargo test --workspace
 fi
+# The targets the test build leaves out (tc3r-bench's binary outside its test harness), built
+# and linted; the rest are fresh.
+step "binaries and examples build (linted)" cargo build --workspace --bins --examples
 step "packaging: every published crate packages on its own" bash scripts/package_check.sh
 step "embedding: the host_device example" target/debug/examples/host_device
 step "rustdoc -D warnings" env RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The Python tests: lint the bindings, build the wheel, install it into a fresh virtual
 # environment (with numpy and pytest only) and run py/tests there against the golden files;
-# then install Ray (the trackcraft3r[ray] extra) into it and run py/tests/test_ray.py.
+# beside them, py/tests/test_ray.py in a second environment with Ray (the trackcraft3r[ray]
+# extra) installed too.
 #
 #   bash py/tests/run.sh            # debug wheel (the test profile: fast to build)
 #   TC3R_PY_RELEASE=1 bash py/tests/run.sh
@@ -17,15 +18,35 @@ export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$repo/target}"
 
 work="$(mktemp -d)"
-trap 'rm -rf "$work"' EXIT
+ray_pid=""
+cleanup() {
+    if [ -n "$ray_pid" ]; then kill "$ray_pid" 2>/dev/null || true; fi
+    rm -rf "$work"
+}
+trap cleanup EXIT
+pip_q=(--quiet --disable-pip-version-check)
 
-echo "--- py: fresh virtual environment"
+# Two environments: one with numpy and pytest only (the wheel must work without its optional
+# extra), one with Ray besides (the trackcraft3r[ray] extra). Ray's install goes on in the
+# background while the wheel builds, and its tests run beside the others: both mostly wait
+# (on the package index, on Ray's processes starting), so the step takes the longer of the
+# two instead of their sum.
+echo "--- py: fresh virtual environments (Ray installs in the background)"
 python3 -m venv "$work/venv"
 py="$work/venv/bin/python"
-"$py" -m pip install --quiet --disable-pip-version-check numpy pytest
+"$py" -m pip install "${pip_q[@]}" numpy pytest
+ray_env="$work/venv-ray"
+if [ "${TC3R_NO_RAY:-0}" = 1 ]; then
+    export TC3R_RAY_SKIP="TC3R_NO_RAY=1 was set"
+else
+    python3 -m venv "$ray_env"
+    ("$ray_env/bin/python" -m pip install "${pip_q[@]}" numpy pytest "ray[data]>=2.40" \
+        >"$work/ray-install.log" 2>&1; echo $? >"$work/ray-install.rc") &
+    ray_install=$!
+fi
 maturin_bin="$(command -v maturin || true)"
 if [ -z "$maturin_bin" ]; then
-    "$py" -m pip install --quiet --disable-pip-version-check "maturin>=1.5,<2"
+    "$py" -m pip install "${pip_q[@]}" "maturin>=1.5,<2"
     maturin_bin="$work/venv/bin/maturin"
 fi
 
@@ -42,27 +63,40 @@ case "${wheels[0]}" in
     *-cp39-abi3-*) ;;
     *) echo "not an abi3 (cp39) wheel: ${wheels[0]}" >&2; exit 1 ;;
 esac
-"$py" -m pip install --quiet --disable-pip-version-check --no-index "${wheels[0]}"
+"$py" -m pip install "${pip_q[@]}" --no-index "${wheels[0]}"
 
-echo "--- py: pytest (without Ray: the wheel must work without its optional extra)"
 # Run from the temp dir so that only the installed wheel can be imported.
 cd "$work"
+if [ -z "${TC3R_RAY_SKIP:-}" ]; then
+    wait "$ray_install" || true
+    if [ "$(cat "$work/ray-install.rc")" != 0 ]; then
+        export TC3R_RAY_SKIP="pip install 'ray[data]' failed: $(tail -n 3 "$work/ray-install.log" | tr '\n' ' ')"
+        echo "$TC3R_RAY_SKIP" >&2
+    else
+        "$ray_env/bin/python" -m pip install "${pip_q[@]}" --no-index "${wheels[0]}"
+    fi
+fi
+ray_py="$py"
+if [ -z "${TC3R_RAY_SKIP:-}" ]; then ray_py="$ray_env/bin/python"; fi
+echo "--- py: pytest test_ray.py (the trackcraft3r[ray] extra) in the background, output below when it ends"
+(TC3R_GOLDEN="$repo/tests/golden" "$ray_py" -m pytest -p no:cacheprovider -q -rs "$repo/py/tests/test_ray.py" \
+    >"$work/ray-tests.log" 2>&1; echo $? >"$work/ray-tests.rc") &
+ray_pid=$!
+
+echo "--- py: pytest (without Ray: the wheel must work without its optional extra)"
 set +e
 TC3R_GOLDEN="$repo/tests/golden" "$py" -m pytest -p no:cacheprovider -q -rs "$repo/py/tests" \
     --ignore="$repo/py/tests/test_ray.py"
 rc=$?
 set -e
+wait "$ray_pid" || true
+ray_pid=""
+echo "--- py: pytest test_ray.py (ran beside the tests above)"
+cat "$work/ray-tests.log"
+ray_rc="$(cat "$work/ray-tests.rc")"
 if [ "$rc" -eq 5 ]; then
     echo "pytest collected no tests" >&2
     exit 1
 fi
 if [ "$rc" -ne 0 ]; then exit "$rc"; fi
-
-echo "--- py: Ray (the trackcraft3r[ray] extra) in the same environment, pytest test_ray.py"
-if [ "${TC3R_NO_RAY:-0}" = 1 ]; then
-    export TC3R_RAY_SKIP="TC3R_NO_RAY=1 was set"
-elif ! "$py" -m pip install --quiet --disable-pip-version-check "ray[data]>=2.40" >"$work/ray-install.log" 2>&1; then
-    export TC3R_RAY_SKIP="pip install 'ray[data]' failed: $(tail -n 3 "$work/ray-install.log" | tr '\n' ' ')"
-    echo "$TC3R_RAY_SKIP" >&2
-fi
-TC3R_GOLDEN="$repo/tests/golden" "$py" -m pytest -p no:cacheprovider -q -rs "$repo/py/tests/test_ray.py"
+exit "$ray_rc"

@@ -6,7 +6,8 @@
 //!
 //! A cache file is valid for one [`MergeCache::key`]: a SHA-256 over the identities of
 //! everything the merged tensors depend on (the two weight files' fingerprints, the model
-//! configuration, the null context's bytes, the backend, [`CACHE_FORMAT`] and this crate's
+//! configuration, the null context's bytes, the backend's identity (on the GPU: adapter, driver,
+//! kernel family and precision), [`CACHE_FORMAT`] and this crate's
 //! version). The key is stored in the file's metadata and every tensor's CRC-32 beside it; a
 //! file with another key, a checksum that does not match, a missing or mis-shaped tensor, or a
 //! truncated file is refused ([`CacheOutcome::Rebuilt`] says why) and written anew.

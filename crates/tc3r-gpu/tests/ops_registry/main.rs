@@ -39,6 +39,7 @@ use harness::{
 /// transfers, submission, and the memory accounting the planner reads.
 const NOT_OPS: &[&str] = &[
     "name",
+    "identity",
     "upload",
     "upload_raw",
     "upload_conv2d_weight",

@@ -35,8 +35,8 @@ use harness::{
     encode, gen, nerr, registry_cases, registry_references, run, split_references, split_registry_cases, Case, FAMILIES,
 };
 
-/// The `Backend` methods that are not ops, so have no registry case: the backend's name,
-/// transfers, submission, and the memory accounting the planner reads.
+/// The `Backend` methods that are not ops, so have no registry case: the backend's name and
+/// identity, transfers, submission, and the memory accounting the planner reads.
 const NOT_OPS: &[&str] = &[
     "name",
     "identity",

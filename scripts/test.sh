@@ -62,7 +62,10 @@ fi
 step "binaries and examples build (linted)" cargo build --workspace --bins --examples
 step "packaging: every published crate packages on its own" bash scripts/package_check.sh
 step "embedding: the host_device example" target/debug/examples/host_device
-step "rustdoc -D warnings" env RUSTDOCFLAGS="-D warnings" cargo doc -q --no-deps -p trackcraft3r
+# rustdoc checks the workspace's crates again (metadata only): without clippy-driver, whose
+# lints the test build has already run on them (164 s with it, 91 s without).
+step "rustdoc -D warnings" env -u RUSTC_WORKSPACE_WRAPPER -u CLIPPY_ARGS RUSTDOCFLAGS="-D warnings" \
+    cargo doc -q --no-deps -p trackcraft3r
 step "benches/gpu_check.sh parses (it runs on GPU machines only)" bash -n benches/gpu_check.sh
 step "pytest: the PyTorch forward (tests/golden/reference) and its users, the bench and the training" \
     python3 -m pytest -q tests/golden/reference/test_trackcraft3r_ref.py benches/test_torch_ref.py training/test_train.py

@@ -192,6 +192,8 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
             &acts,
         )?);
     }
+    // The layers the files hold (make_released_random.py --layers N writes fewer than 30).
+    let layers = w.config().dit.num_layers;
     let mut results = Vec::new();
     let mut rows = Vec::new();
     for mut r in cases {
@@ -206,7 +208,7 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
         let m = &r["memory"];
         let mibv = |v: &Value| e2e::mib(v.as_u64().unwrap_or(0));
         let row = format!(
-        "| released (random weights, 30 layers, bf16), {mode} weights, {act} activations | {f} x {h} x {wd} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {:.0} | {} |",
+        "| released (random weights, {layers} of 30 layers, bf16), {mode} weights, {act} activations | {f} x {h} x {wd} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {:.0} | {:.0} | {} |",
         s["load_merge"].as_f64().unwrap_or(0.0),
         s["preprocess"].as_f64().unwrap_or(0.0),
         s["encode"].as_f64().unwrap_or(0.0),

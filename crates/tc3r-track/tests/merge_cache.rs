@@ -4,15 +4,16 @@
 //! from other inputs is never used; a truncated or corrupt cache file is rebuilt; an
 //! unwritable cache folder only costs the cache.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, Weights};
-use tc3r_model::{merge_cache_for, CacheOutcome, LoadOptions, MergeCache, TrackModel, WeightsMode};
+use tc3r_model::{merge_cache_for, CacheOutcome, MergeCache, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
-use tc3r_track::{track_clip, RunOptions};
 use tc3r_weights::{DType, RawTensor};
 
 fn synth() -> SynthConfig {
@@ -57,14 +58,8 @@ fn run<B: Backend>(
     mode: WeightsMode,
     cache: Option<MergeCache>,
 ) -> (Vec<f32>, Vec<f32>, CacheOutcome) {
-    let opts = LoadOptions {
-        null_context: null,
-        weights: mode,
-        cache,
-    };
-    let (m, outcome) = TrackModel::from_weights_with(be, w, &opts, &|_, _| {}).unwrap();
-    let out = track_clip(be, &m, &clip(3, 32, 48), &RunOptions::default()).unwrap();
-    (out.track_map, out.visibility, outcome)
+    let (tracks, vis, _, outcome) = common::load_and_track(be, w, null, mode, cache, &clip(3, 32, 48));
+    (tracks, vis, outcome)
 }
 
 fn same_bits(a: &[f32], b: &[f32]) -> bool {

@@ -6,6 +6,8 @@
 //! weight paths of every network, on lavapipe and on the CPU reference, and the merged-weights
 //! cache of a released-size model.
 
+mod common;
+
 use std::borrow::Cow;
 use std::path::Path;
 
@@ -14,9 +16,8 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
 use tc3r_gpu::{Backend, DType};
 use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::model::{resident_weight_bytes, weight_bytes};
-use tc3r_model::{merge_cache_for, CacheOutcome, LoadOptions, MergeCache, TrackModel, WeightsMode};
+use tc3r_model::{merge_cache_for, CacheOutcome, MergeCache, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
-use tc3r_track::{track_clip, RunOptions};
 use tc3r_weights::RawTensor;
 
 const FRAMES: usize = 2;
@@ -38,8 +39,7 @@ fn released_2_layers() -> (Weights, RawTensor<'static>) {
     (w, null)
 }
 
-/// Load `w` on `be` (merged, or from `cache` when it holds this model), track the clip: tracks,
-/// visibility, the bytes the loaded model keeps on the device, and what became of the cache.
+/// [`common::load_and_track`] on the released-size test clip.
 fn run<B: Backend>(
     be: &B,
     w: &Weights,
@@ -47,16 +47,7 @@ fn run<B: Backend>(
     mode: WeightsMode,
     cache: Option<MergeCache>,
 ) -> (Vec<f32>, Vec<f32>, u64, CacheOutcome) {
-    let live0 = be.memory().0;
-    let opts = LoadOptions {
-        cache,
-        ..LoadOptions::new(null, mode)
-    };
-    let (model, outcome) =
-        TrackModel::from_weights_with(be, w, &opts, &|_, _| {}).expect("the released-size bf16 model loads");
-    let resident = be.memory().0 - live0;
-    let out = track_clip(be, &model, &clip(FRAMES, H, W), &RunOptions::default()).unwrap();
-    (out.track_map, out.visibility, resident, outcome)
+    common::load_and_track(be, w, null, mode, cache, &clip(FRAMES, H, W))
 }
 
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {

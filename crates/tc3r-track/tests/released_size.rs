@@ -8,6 +8,8 @@
 
 mod common;
 
+use common::load_and_track;
+
 use std::borrow::Cow;
 use std::path::Path;
 
@@ -16,7 +18,7 @@ use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
 use tc3r_gpu::{Backend, DType};
 use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::model::{resident_weight_bytes, weight_bytes};
-use tc3r_model::{merge_cache_for, CacheOutcome, MergeCache, WeightsMode};
+use tc3r_model::{merge_cache_for, CacheOutcome, WeightsMode};
 use tc3r_testkit::{build_model, clip, SynthConfig};
 use tc3r_weights::RawTensor;
 
@@ -37,17 +39,6 @@ fn released_2_layers() -> (Weights, RawTensor<'static>) {
         bytes: Cow::Owned(bytes),
     };
     (w, null)
-}
-
-/// [`common::load_and_track`] on the released-size test clip.
-fn run<B: Backend>(
-    be: &B,
-    w: &Weights,
-    null: &RawTensor<'_>,
-    mode: WeightsMode,
-    cache: Option<MergeCache>,
-) -> (Vec<f32>, Vec<f32>, u64, CacheOutcome) {
-    common::load_and_track(be, w, null, mode, cache, &clip(FRAMES, H, W))
 }
 
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {
@@ -80,9 +71,11 @@ fn released_dimensions_bf16_two_layers() {
     let dir = std::env::temp_dir().join(format!("tc3r-released-size-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
 
+    let c = clip(FRAMES, H, W);
     let gpu = GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)");
     let cache = merge_cache_for(&dir, &w, &null, &gpu.identity()).unwrap();
-    let (g_tracks, g_vis, g_resident, outcome) = run(&gpu, &w, &null, WeightsMode::Resident, Some(cache.clone()));
+    let (g_tracks, g_vis, g_resident, outcome) =
+        load_and_track(&gpu, &w, &null, WeightsMode::Resident, Some(cache.clone()), &c);
     assert_eq!(outcome, CacheOutcome::Written(cache.path.clone()));
     // Weights stay bf16 on the device, merged ones included: exactly what the planner counts.
     assert_eq!(
@@ -96,7 +89,7 @@ fn released_dimensions_bf16_two_layers() {
     );
     assert!(g_vis.iter().all(|v| (0.0..=1.0).contains(v)));
 
-    let (c_tracks, c_vis, _, _) = run(&CpuBackend::new(), &w, &null, WeightsMode::Resident, None);
+    let (c_tracks, c_vis, _, _) = load_and_track(&CpuBackend::new(), &w, &null, WeightsMode::Resident, None, &c);
     let (et, ev) = (max_rel(&g_tracks, &c_tracks), max_abs(&g_vis, &c_vis));
     println!("released size, 2 layers, bf16: tracks {et:.2e} relative, visibility {ev:.2e} absolute");
     // Both round every merged weight once to bf16; f32 (GPU) and f64 (CPU) sums can round a
@@ -104,7 +97,8 @@ fn released_dimensions_bf16_two_layers() {
     assert!(et < 2e-5, "tracks differ by {et:e}");
     assert!(ev < 2e-5, "visibility differs by {ev:e}");
 
-    let (s_tracks, s_vis, s_resident, outcome) = run(&gpu, &w, &null, WeightsMode::Streamed, Some(cache.clone()));
+    let (s_tracks, s_vis, s_resident, outcome) =
+        load_and_track(&gpu, &w, &null, WeightsMode::Streamed, Some(cache.clone()), &c);
     assert_eq!(outcome, CacheOutcome::Hit(cache.path.clone()));
     let planned = weight_bytes::<GpuBackend>(dc, vc, DType::BF16, null.shape[0], WeightsMode::Streamed);
     assert_eq!(s_resident, planned.resident);
@@ -126,7 +120,8 @@ fn released_dimensions_bf16_two_layers() {
     .expect("a Vulkan adapter");
     // The first load's cache, read on purpose by the other family (a user's cache is keyed by
     // the family: see Backend::identity).
-    let (t_tracks, t_vis, _, outcome) = run(&tiled, &w, &null, WeightsMode::Resident, Some(cache.clone()));
+    let (t_tracks, t_vis, _, outcome) =
+        load_and_track(&tiled, &w, &null, WeightsMode::Resident, Some(cache.clone()), &c);
     assert_eq!(outcome, CacheOutcome::Hit(cache.path.clone()));
     let (et, ev) = (max_rel(&t_tracks, &g_tracks), max_abs(&t_vis, &g_vis));
     println!("released size, 2 layers, bf16, GPU kernel family vs CPU family: tracks {et:.2e}, visibility {ev:.2e}");

@@ -55,7 +55,6 @@ pub use cache::{assets_dir, blob_sha256, default_cache_dir, Cache};
 pub use error::{HubError, ProtoError, RefError, Result};
 pub use hub::{Hub, Snapshot, DEFAULT_ENDPOINT};
 pub use listing::{tensor_dtypes, CachedFile, TensorDtypes};
-#[cfg(feature = "indicatif")]
 pub use progress::IndicatifProgress;
 pub use progress::{NoProgress, Progress};
 pub use reference::{HubRef, ModelRef, RepoId, DEFAULT_REVISION};

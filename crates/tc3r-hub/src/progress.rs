@@ -1,6 +1,5 @@
 //! Progress of downloads: a hook the caller implements ([`Progress`]), nothing
-//! ([`NoProgress`]), or with feature `indicatif` a bar per file with rate and ETA
-//! ([`IndicatifProgress`]).
+//! ([`NoProgress`]), or a bar per file with rate and ETA ([`IndicatifProgress`]).
 
 /// Told what a download is doing. Every method has an empty default.
 pub trait Progress {
@@ -41,10 +40,8 @@ impl<P: Progress + ?Sized> Progress for &mut P {
     }
 }
 
-#[cfg(feature = "indicatif")]
 pub use bar::IndicatifProgress;
 
-#[cfg(feature = "indicatif")]
 mod bar {
     use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 

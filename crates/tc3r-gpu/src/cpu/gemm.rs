@@ -27,23 +27,8 @@ pub(super) fn linear(
         need_f32(OP, b)?;
         need_vec(OP, "bias", b, n)?;
     }
-    let (xd, wd) = (x.data(), w.data());
     let mut out = vec![0f32; m * n];
-    for i in 0..m {
-        let xr = &xd[i * k..(i + 1) * k];
-        for j in 0..n {
-            let wr = &wd[j * k..(j + 1) * k];
-            let mut acc: f64 = xr.iter().zip(wr).map(|(&a, &b)| a as f64 * b as f64).sum();
-            if let Some(b) = b {
-                acc += b.data()[j] as f64;
-            }
-            out[i * n + j] = match act {
-                Act::None => acc,
-                Act::Gelu => gelu_tanh(acc),
-                Act::Silu => silu(acc),
-            } as f32;
-        }
-    }
+    linear_rows(x.data(), w.data(), b.map(|b| b.data()), act, (m, k, n), &mut out);
     let mut shape = x.shape.clone();
     *shape.last_mut().unwrap() = n;
     be.make_as(OP, &shape, out, out_dtype)
@@ -74,30 +59,19 @@ pub(super) fn lora_merge(
     let (wd, bd, ad) = (w.data(), bm.data(), am.data());
     let mut out = vec![0f32; n * k];
     if k > 0 {
-        // Rows in parallel, each accumulated in f64 along contiguous rows of A (the released
-        // rank-1024 merges are ~50 GFLOP per DiT block: too slow for a strided inner loop).
+        // Rows in parallel. Each thread takes its rows MERGE_ROWS at a time and the columns
+        // MERGE_COLS at a time, so one panel of A (rank x MERGE_COLS) is read once per block
+        // of rows, not once per row: the released rank-1024 merges are ~50 GFLOP per DiT
+        // block, and streaming all of A for every row made them memory-bound. Every value
+        // still sums its rank terms in f64 from t = 0 up, so the bits do not depend on the
+        // blocking (`lora_merge_rows`, the per-row loop, is the oracle of a unit test).
         let threads = std::thread::available_parallelism()
             .map_or(1, |t| t.get())
             .min(n.max(1));
         let rows_per = n.div_ceil(threads.max(1)).max(1);
         std::thread::scope(|sc| {
             for (chunk, rows) in out.chunks_mut(rows_per * k).enumerate() {
-                sc.spawn(move || {
-                    let mut acc = vec![0f64; k];
-                    for (li, orow) in rows.chunks_mut(k).enumerate() {
-                        let i = chunk * rows_per + li;
-                        acc.iter_mut().for_each(|a| *a = 0.0);
-                        for t in 0..r {
-                            let b = bd[i * r + t] as f64;
-                            for (a, &x) in acc.iter_mut().zip(&ad[t * k..(t + 1) * k]) {
-                                *a += b * x as f64;
-                            }
-                        }
-                        for (j, o) in orow.iter_mut().enumerate() {
-                            *o = (wd[i * k + j] as f64 + scale as f64 * acc[j]) as f32;
-                        }
-                    }
-                });
+                sc.spawn(move || merge_block(wd, bd, ad, scale, (r, k), chunk * rows_per, rows));
             }
         });
     }
@@ -110,4 +84,198 @@ pub(super) fn lora_merge(
     let mut t = be.make(&w.shape, out);
     t.dtype = w.dtype;
     Ok(t)
+}
+
+/// Output columns computed side by side in `linear_rows`.
+const LINEAR_COLS: usize = 8;
+
+/// `out` (m x n) = act(x W^T + bias), each value one f64 sum over k in order, started from the
+/// value an empty f64 `sum()` gives (so equal, bit for bit, to `iter().map(..).sum()`, the
+/// oracle of a unit test). LINEAR_COLS values at a time: their sums are independent chains,
+/// where one dot product at a time waits on each add.
+fn linear_rows(
+    xd: &[f32],
+    wd: &[f32],
+    bias: Option<&[f32]>,
+    act: Act,
+    (m, k, n): (usize, usize, usize),
+    out: &mut [f32],
+) {
+    let zero: f64 = std::iter::empty::<f64>().sum();
+    for i in 0..m {
+        let (xr, orow) = (&xd[i * k..(i + 1) * k], &mut out[i * n..(i + 1) * n]);
+        for j0 in (0..n).step_by(LINEAR_COLS) {
+            let cols = LINEAR_COLS.min(n - j0);
+            let mut acc = [zero; LINEAR_COLS];
+            if cols == LINEAR_COLS {
+                let wr: [&[f32]; LINEAR_COLS] = std::array::from_fn(|c| &wd[(j0 + c) * k..(j0 + c + 1) * k]);
+                for (p, &xv) in xr.iter().enumerate() {
+                    let xv = xv as f64;
+                    for (a, w) in acc.iter_mut().zip(&wr) {
+                        *a += xv * w[p] as f64;
+                    }
+                }
+            } else {
+                for (c, a) in acc.iter_mut().enumerate().take(cols) {
+                    let wr = &wd[(j0 + c) * k..(j0 + c + 1) * k];
+                    *a = xr.iter().zip(wr).map(|(&x, &w)| x as f64 * w as f64).sum();
+                }
+            }
+            for (c, &a) in acc.iter().enumerate().take(cols) {
+                let mut v = a;
+                if let Some(b) = bias {
+                    v += b[j0 + c] as f64;
+                }
+                orow[j0 + c] = match act {
+                    Act::None => v,
+                    Act::Gelu => gelu_tanh(v),
+                    Act::Silu => silu(v),
+                } as f32;
+            }
+        }
+    }
+}
+
+const MERGE_ROWS: usize = 8;
+const MERGE_COLS: usize = 256;
+
+/// `out` = rows `i0..` of `W + scale * B A` (`B` is n x r, `A` is r x k), in f64 per value.
+fn merge_block(wd: &[f32], bd: &[f32], ad: &[f32], scale: f32, (r, k): (usize, usize), i0: usize, out: &mut [f32]) {
+    let rows = out.len() / k;
+    let mut acc = vec![0f64; MERGE_ROWS * MERGE_COLS];
+    for j0 in (0..k).step_by(MERGE_COLS) {
+        let cols = MERGE_COLS.min(k - j0);
+        for ib in (0..rows).step_by(MERGE_ROWS) {
+            let nr = MERGE_ROWS.min(rows - ib);
+            acc.iter_mut().for_each(|a| *a = 0.0);
+            for t in 0..r {
+                let a_row = &ad[t * k + j0..t * k + j0 + cols];
+                for (ii, acc_row) in acc.chunks_mut(MERGE_COLS).take(nr).enumerate() {
+                    let b = bd[(i0 + ib + ii) * r + t] as f64;
+                    for (a, &x) in acc_row.iter_mut().zip(a_row) {
+                        *a += b * x as f64;
+                    }
+                }
+            }
+            for (ii, acc_row) in acc.chunks(MERGE_COLS).take(nr).enumerate() {
+                let i = i0 + ib + ii;
+                let (w_row, o_row) = (
+                    &wd[i * k + j0..i * k + j0 + cols],
+                    &mut out[(ib + ii) * k + j0..(ib + ii) * k + j0 + cols],
+                );
+                for ((o, &w), &a) in o_row.iter_mut().zip(w_row).zip(acc_row) {
+                    *o = (w as f64 + scale as f64 * a) as f32;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The per-row loop the blocked merge replaced: one f64 accumulator row, rank terms in order.
+    fn lora_merge_rows(wd: &[f32], bd: &[f32], ad: &[f32], scale: f32, (n, r, k): (usize, usize, usize)) -> Vec<f32> {
+        let mut out = vec![0f32; n * k];
+        let mut acc = vec![0f64; k];
+        for (i, orow) in out.chunks_mut(k).enumerate() {
+            acc.iter_mut().for_each(|a| *a = 0.0);
+            for t in 0..r {
+                let b = bd[i * r + t] as f64;
+                for (a, &x) in acc.iter_mut().zip(&ad[t * k..(t + 1) * k]) {
+                    *a += b * x as f64;
+                }
+            }
+            for (j, o) in orow.iter_mut().enumerate() {
+                *o = (wd[i * k + j] as f64 + scale as f64 * acc[j]) as f32;
+            }
+        }
+        out
+    }
+
+    /// The one-dot-product-at-a-time loop that `linear_rows` replaced.
+    fn linear_dots(
+        xd: &[f32],
+        wd: &[f32],
+        bias: Option<&[f32]>,
+        act: Act,
+        (m, k, n): (usize, usize, usize),
+    ) -> Vec<f32> {
+        let mut out = vec![0f32; m * n];
+        for i in 0..m {
+            let xr = &xd[i * k..(i + 1) * k];
+            for j in 0..n {
+                let wr = &wd[j * k..(j + 1) * k];
+                let mut acc: f64 = xr.iter().zip(wr).map(|(&a, &b)| a as f64 * b as f64).sum();
+                if let Some(b) = bias {
+                    acc += b[j] as f64;
+                }
+                out[i * n + j] = match act {
+                    Act::None => acc,
+                    Act::Gelu => gelu_tanh(acc),
+                    Act::Silu => silu(acc),
+                } as f32;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn side_by_side_linear_equals_one_dot_at_a_time_bit_for_bit() {
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for &(m, k, n) in &[(1, 1, 1), (3, 7, 8), (2, 33, 17), (5, 64, 23), (2, 0, 9), (4, 5, 0)] {
+            let (xd, wd, bd) = (values(m * k, 4), values(n * k, 5), values(n, 6));
+            // Signed zeros: a row of -0.0 products sums to the empty sum's zero.
+            let mut xz = xd.clone();
+            xz.iter_mut().take(k).for_each(|v| *v = -0.0);
+            for x in [&xd, &xz] {
+                for (bias, act) in [
+                    (None, Act::None),
+                    (Some(&bd[..]), Act::Gelu),
+                    (Some(&bd[..]), Act::Silu),
+                ] {
+                    let want = linear_dots(x, &wd, bias, act, (m, k, n));
+                    let mut got = vec![0f32; m * n];
+                    linear_rows(x, &wd, bias, act, (m, k, n), &mut got);
+                    assert!(bits(&got) == bits(&want), "m {m} k {k} n {n} {act:?}");
+                }
+            }
+        }
+    }
+
+    fn values(len: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..len)
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 3.0
+            })
+            .collect()
+    }
+
+    #[test]
+    fn blocked_merge_equals_the_per_row_sums_bit_for_bit() {
+        // Sizes around and across the row and column blocks (and a zero rank).
+        for &(n, r, k) in &[
+            (1, 1, 1),
+            (7, 3, 255),
+            (9, 5, 257),
+            (17, 33, 513),
+            (8, 0, 256),
+            (3, 64, 1000),
+        ] {
+            let (wd, bd, ad) = (values(n * k, 1), values(n * r, 2), values(r * k, 3));
+            let want = lora_merge_rows(&wd, &bd, &ad, 0.75, (n, r, k));
+            for i0_rows in [n, 1] {
+                // Whole and one-row chunks, as the threads split them.
+                let mut got = vec![0f32; n * k];
+                for (c, rows) in got.chunks_mut(i0_rows * k).enumerate() {
+                    merge_block(&wd, &bd, &ad, 0.75, (r, k), c * i0_rows, rows);
+                }
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert!(bits(&got) == bits(&want), "n {n} r {r} k {k} chunk {i0_rows}");
+            }
+        }
+    }
 }

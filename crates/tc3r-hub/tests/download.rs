@@ -2,7 +2,7 @@
 //! huggingface_hub writes it, resume after a cut connection, refusal of a bad checksum
 //! with nothing left under the final name, errors of the Hub, offline mode, `--include`.
 
-mod common;
+use crate::common;
 
 use std::fs;
 use std::path::{Path, PathBuf};

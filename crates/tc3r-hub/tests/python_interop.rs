@@ -7,7 +7,7 @@
 //! Needs `python3` with `huggingface_hub`; without it the test says so and passes, unless
 //! `TC3R_REQUIRE_HF_HUB=1` (CI sets it, and installs the package).
 
-mod common;
+use crate::common;
 
 use std::fs;
 use std::path::Path;

@@ -291,3 +291,44 @@ pub fn clip(frames: usize, h: usize, w: usize) -> Clip {
         warnings: Vec::new(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    /// The workspace's crates build each one integration-test binary from `tests/main.rs`
+    /// (`autotests = false`), so cargo no longer finds a new `tests/*.rs` on its own: each must
+    /// be a `mod` of that file, or its tests would silently never run.
+    #[test]
+    fn every_integration_test_file_is_a_module_of_tests_main() {
+        let crates = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+        let mut checked = 0;
+        for krate in std::fs::read_dir(crates).unwrap() {
+            let tests = krate.unwrap().path().join("tests");
+            let Ok(main) = std::fs::read_to_string(tests.join("main.rs")) else {
+                continue;
+            };
+            for file in std::fs::read_dir(&tests).unwrap() {
+                let path = file.unwrap().path();
+                let Some(stem) = path.file_stem().and_then(|s| s.to_str()) else {
+                    continue;
+                };
+                let is_module = path.extension().is_some_and(|e| e == "rs") || path.join("mod.rs").is_file();
+                if is_module && stem != "main" {
+                    assert!(
+                        main.lines().any(|l| l.trim() == format!("mod {stem};")),
+                        "{} is not declared in {}: add `mod {stem};`",
+                        path.display(),
+                        tests.join("main.rs").display()
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert!(
+            checked >= 30,
+            "found only {checked} integration test modules under {}",
+            crates.display()
+        );
+    }
+}

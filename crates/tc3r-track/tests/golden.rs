@@ -405,7 +405,7 @@ fn diffusers_layout_gives_the_same_output() {
 /// of up to 480 x 832 f32 per frame, 1.6 MB a channel: channel slabs) exceed the window, so the
 /// ops split their dispatches; the result matches the unsplit run (max abs 1.6e-5 on the
 /// track map, 1.2e-6 relative on visibility). Ignored in CI: both runs take about 10 minutes
-/// on a 2-core lavapipe machine (`cargo test -p tc3r-track --test golden -- --ignored`); the
+/// on a 2-core lavapipe machine (`cargo test -p tc3r-track --test integration -- --ignored golden::`); the
 /// split paths run in CI through `ops_registry_split` and the memory test's small window.
 #[test]
 #[ignore = "about 10 minutes on lavapipe; run with --ignored"]

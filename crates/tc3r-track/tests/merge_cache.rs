@@ -4,7 +4,7 @@
 //! from other inputs is never used; a truncated or corrupt cache file is rebuilt; an
 //! unwritable cache folder only costs the cache.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

@@ -6,7 +6,7 @@
 //! weight paths of every network, on lavapipe and on the CPU reference, and the merged-weights
 //! cache of a released-size model.
 
-mod common;
+use crate::common;
 
 use common::load_and_track;
 

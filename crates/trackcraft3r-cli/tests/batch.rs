@@ -5,7 +5,7 @@
 //! leaves no partial output, and its rerun does the missing clips without redoing any;
 //! a manifest with per-clip options and `--force`.
 
-mod common;
+use crate::common;
 use common::{run_env as run, stderr};
 
 use std::collections::BTreeMap;

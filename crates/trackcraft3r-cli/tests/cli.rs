@@ -1,7 +1,7 @@
 //! The binary as a user runs it: golden reproduction through `track`, `metrics` and
 //! `null-context`, and clean failures (non-zero exit, a message, no panic) on bad files.
 
-mod common;
+use crate::common;
 use common::{golden, run, s};
 
 use std::path::{Path, PathBuf};

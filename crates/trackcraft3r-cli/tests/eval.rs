@@ -3,7 +3,7 @@
 //! the GT camera transform, resume (a done clip is not re-run) and `--force`; `batch --score`
 //! gives the same per-clip metrics and means.
 
-mod common;
+use crate::common;
 use common::{golden, run, s};
 
 use std::collections::BTreeMap;

@@ -2,7 +2,7 @@
 //! folder layout) on its frames gives the official `preprocess_da3.py` arrays; the folder is
 //! written atomically and `track`'s loaders read it; bad input fails with a message.
 
-mod common;
+use crate::common;
 use common::{golden, run, s, stderr};
 
 use std::path::Path;

@@ -2,7 +2,7 @@
 //! and extrinsics files (made here from the golden tiny clip), every input check with its
 //! message (a clean failure or a warning, never a panic), and every export read back.
 
-mod common;
+use crate::common;
 use common::{golden, run, stderr};
 
 use std::path::{Path, PathBuf};

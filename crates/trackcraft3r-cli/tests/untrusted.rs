@@ -1,7 +1,7 @@
 //! The binary on the files that fuzzing found (issue 19): each used to panic (exit 101) or
 //! abort on an allocation (134); each is now a clean failure, exit status 1 with a message.
 
-mod common;
+use crate::common;
 use common::{golden, s};
 
 use std::io::Write;

@@ -1,6 +1,6 @@
 //! Every bad input to the public API returns a typed error and never panics.
 
-mod common;
+use crate::common;
 
 use common::{golden, host_device, tiny};
 use trackcraft3r::internals::checkpoint::CheckpointError;

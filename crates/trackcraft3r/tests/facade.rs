@@ -1,7 +1,7 @@
 //! The embedding API end to end on the golden tiny case: a host-owned device, in-memory
 //! weights, sparse queries, projection, cancellation and concurrent calls.
 
-mod common;
+use crate::common;
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};

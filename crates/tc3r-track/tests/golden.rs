@@ -338,10 +338,13 @@ fn tiny_every_stage_f16_activations() {
         ..Default::default()
     })
     .expect("a Vulkan adapter (lavapipe in CI)");
+    // One backend of each kind for both cases: each compiles its pipelines once (on lavapipe,
+    // creating them was 40% of this test's time).
+    let (device, cpu) = (gpu(), CpuBackend::new());
     for case in ["tiny", "tiny_bf16"] {
-        tiny_all_stages_with(&gpu(), case, Activations::F16, f16_activation_tol);
+        tiny_all_stages_with(&device, case, Activations::F16, f16_activation_tol);
         tiny_all_stages_with(&family, case, Activations::F16, f16_activation_tol);
-        tiny_all_stages_with(&CpuBackend::new(), case, Activations::F16, f16_activation_tol);
+        tiny_all_stages_with(&cpu, case, Activations::F16, f16_activation_tol);
     }
 }
 

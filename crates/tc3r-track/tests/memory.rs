@@ -310,9 +310,51 @@ fn streamed_weights_measured_peak_within_the_plan() {
     );
 }
 
+/// The DiT stage alone, on `be` with the blocks kept as `mode` says: the model loaded once, the
+/// clip encoded once, then the DiT run with its activations stored as each of `acts`. Returns
+/// (measured, planned) peak bytes of the stage for each, as [`measure_stages`] counts them.
+fn dit_stage_peaks(
+    be: &GpuBackend,
+    w: &Weights,
+    null: &RawTensor<'_>,
+    clip: &Clip,
+    frame_batch: usize,
+    mode: WeightsMode,
+    acts: [Activations; 2],
+) -> [(u64, u64); 2] {
+    let live0 = be.memory().0;
+    let mut model = TrackModel::from_weights_with(be, w, &LoadOptions::new(null, mode), &|_, _| {})
+        .unwrap()
+        .0;
+    let resident = be.memory().0 - live0;
+    let (dc, vc) = (&w.config().dit, &w.config().vae);
+    let planned = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::F32, null.shape[0], mode);
+    assert_eq!(resident, planned.resident, "{mode}: loaded model bytes");
+    let (t, h, wd) = (clip.frames, clip.height, clip.width);
+    let pm = pointmap(clip, &RunOptions::default().preprocess).unwrap();
+    let rgb = be.upload(&[t, 3, h, wd], &rgb_to_model(&clip.rgb, t, h, wd)).unwrap();
+    let pts = be
+        .upload(&[t, 3, h, wd], &hwc_to_chw(&pm.normalized, t, h, wd))
+        .unwrap();
+    let geo = model.encode(be, rgb, pts, frame_batch, None, &|| false).unwrap();
+    let shape = PlanInput::new(dc, vc, t, h, wd, be.max_binding_bytes()).shape;
+    acts.map(|act| {
+        model.dit.set_activations(act);
+        be.reset_peak_memory();
+        let out = model.dit.forward(be, &geo, None).unwrap();
+        let measured = be.memory().1 - live0 - resident;
+        drop(out);
+        let stages = plan_forward::<GpuBackend>(dc, vc, &shape, frame_batch, &planned.with_activations(act));
+        (measured, stages.dit)
+    })
+}
+
 /// f16 activation storage on a random model whose FFN runs in chunks, resident and streamed,
 /// also under a binding window that splits the token tensors: the DiT stage's measured peak
-/// equals the plan to the byte, and it is below the f32 run's.
+/// equals the plan to the byte, and it is below the f32 run's. The whole clip and each stage
+/// are measured against the plan once (resident, f16); the other runs measure the DiT stage
+/// alone, f16 then f32 on one loaded model and one encode (the VAE passes are most of the time
+/// of a whole run, and they do not depend on the DiT's activation storage).
 #[test]
 fn f16_activations_measured_peak_equals_the_plan() {
     let s = SynthConfig {
@@ -337,44 +379,35 @@ fn f16_activations_measured_peak_equals_the_plan() {
     // The VAE is as narrow as it goes (width 4): its convolutions are most of this test's time.
     let window = 224 << 10;
     assert!((n * s.dim * 2) as u64 > window, "f16 token tensors fit the window");
-    for (label, windowed) in [("", false), (", window 224 KiB", true)] {
-        let be = || {
-            if windowed {
-                gpu().with_binding_limit(window)
-            } else {
-                gpu()
-            }
-        };
-        // Windows change the splits, not the dtypes: resident covers them.
-        let modes: &[WeightsMode] = if windowed {
-            &[WeightsMode::Resident]
-        } else {
-            &[WeightsMode::Resident, WeightsMode::Streamed]
-        };
-        for &mode in modes {
-            let name = format!("{mode}{label}");
-            let (_, (d32, p32)) = measure_stages(
-                be(),
-                &format!("{name}, f32"),
-                &w,
-                &null,
-                &c,
-                2,
-                (mode, Activations::F32),
-            );
-            let (_, (d16, p16)) = measure_stages(
-                be(),
-                &format!("{name}, f16"),
-                &w,
-                &null,
-                &c,
-                2,
-                (mode, Activations::F16),
-            );
-            println!("{name}: DiT stage f32 {d32} (plan {p32}), f16 {d16} (plan {p16})");
-            assert_eq!(d16, p16, "{name}: f16 DiT stage measured {d16}, planned {p16}");
-            assert!(d16 < d32, "{name}: f16 DiT stage {d16} not below f32 {d32}");
-        }
+    let (_, (d16, p16)) = measure_stages(
+        gpu(),
+        "resident, f16",
+        &w,
+        &null,
+        &c,
+        2,
+        (WeightsMode::Resident, Activations::F16),
+    );
+    assert_eq!(d16, p16, "resident, f16: DiT stage measured {d16}, planned {p16}");
+    // Windows change the splits, not the dtypes: resident covers them. One backend per window
+    // (creating lavapipe's pipelines is a large part of a short run); each model is dropped, and
+    // the device is back at its baseline, before the next one loads.
+    let (whole, windowed) = (gpu(), gpu().with_binding_limit(window));
+    for (name, mode, be) in [
+        ("resident", WeightsMode::Resident, &whole),
+        ("streamed", WeightsMode::Streamed, &whole),
+        ("resident, window 224 KiB", WeightsMode::Resident, &windowed),
+    ] {
+        let [(d16, p16), (d32, p32)] =
+            dit_stage_peaks(be, &w, &null, &c, 2, mode, [Activations::F16, Activations::F32]);
+        println!("{name}: DiT stage f32 {d32} (plan {p32}), f16 {d16} (plan {p16})");
+        assert_eq!(d16, p16, "{name}: f16 DiT stage measured {d16}, planned {p16}");
+        assert!(
+            d32 <= p32,
+            "{name}: f32 DiT stage measured {d32}, above the planned {p32}"
+        );
+        assert_close(&format!("{name}, f32 DiT stage"), d32, p32, 0);
+        assert!(d16 < d32, "{name}: f16 DiT stage {d16} not below f32 {d32}");
     }
 }
 

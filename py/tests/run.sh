@@ -79,13 +79,13 @@ fi
 ray_py="$py"
 if [ -z "${TC3R_RAY_SKIP:-}" ]; then ray_py="$ray_env/bin/python"; fi
 echo "--- py: pytest test_ray.py (the trackcraft3r[ray] extra) in the background, output below when it ends"
-(TC3R_GOLDEN="$repo/tests/golden" "$ray_py" -m pytest -p no:cacheprovider -q -rs "$repo/py/tests/test_ray.py" \
+(TC3R_GOLDEN="$repo/tests/golden" "$ray_py" -m pytest -p no:cacheprovider -q -rs --durations=5 "$repo/py/tests/test_ray.py" \
     >"$work/ray-tests.log" 2>&1; echo $? >"$work/ray-tests.rc") &
 ray_pid=$!
 
 echo "--- py: pytest (without Ray: the wheel must work without its optional extra)"
 set +e
-TC3R_GOLDEN="$repo/tests/golden" "$py" -m pytest -p no:cacheprovider -q -rs "$repo/py/tests" \
+TC3R_GOLDEN="$repo/tests/golden" "$py" -m pytest -p no:cacheprovider -q -rs --durations=10 "$repo/py/tests" \
     --ignore="$repo/py/tests/test_ray.py"
 rc=$?
 set -e

@@ -394,12 +394,18 @@ pub(crate) type Reference = Result<Vec<f32>, String>;
 pub(crate) fn registry_references() -> &'static [Reference] {
     static REFS: OnceLock<Vec<Reference>> = OnceLock::new();
     REFS.get_or_init(|| {
-        let cpu = CpuBackend::new();
+        let (cpu, t0) = (CpuBackend::new(), std::time::Instant::now());
         let cases = registry_cases(SEED);
-        cases
+        let refs: Vec<Reference> = cases
             .iter()
             .map(|(c, d)| run(&cpu, c, d).map_err(|e| e.to_string()))
-            .collect()
+            .collect();
+        println!(
+            "registry: CPU references of {} cases in {:.1} s",
+            refs.len(),
+            t0.elapsed().as_secs_f64()
+        );
+        refs
     })
 }
 
@@ -408,12 +414,18 @@ pub(crate) fn registry_references() -> &'static [Reference] {
 pub(crate) fn split_references() -> &'static [Reference] {
     static REFS: OnceLock<Vec<Reference>> = OnceLock::new();
     REFS.get_or_init(|| {
-        let cpu = CpuBackend::new();
+        let (cpu, t0) = (CpuBackend::new(), std::time::Instant::now());
         let cases = split_registry_cases(SPLIT_SEED);
-        cases
+        let refs: Vec<Reference> = cases
             .iter()
             .map(|(c, _, d)| run(&cpu, c, d).map_err(|e| e.to_string()))
-            .collect()
+            .collect();
+        println!(
+            "split registry: CPU references of {} cases in {:.1} s",
+            refs.len(),
+            t0.elapsed().as_secs_f64()
+        );
+        refs
     })
 }
 

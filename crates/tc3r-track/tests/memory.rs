@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions, GpuTensor};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::model::{plan_forward, resident_weight_bytes, weight_bytes};
@@ -144,14 +144,9 @@ fn measure_stages(
         plan.peak
     );
     // Stage by stage (encoders, DiT, decoders), each against its planned peak.
-    let pm = pointmap(clip, &opts.preprocess).unwrap();
     let never = || false;
     be.reset_peak_memory();
-    let rgb = be.upload(&[t, 3, h, wd], &rgb_to_model(&clip.rgb, t, h, wd)).unwrap();
-    let pts = be
-        .upload(&[t, 3, h, wd], &hwc_to_chw(&pm.normalized, t, h, wd))
-        .unwrap();
-    let geo = model.encode(&be, rgb, pts, fb, None, &never).unwrap();
+    let geo = encode_clip(&be, &model, clip, fb);
     let encode = be.memory().1 - live0 - resident;
     be.reset_peak_memory();
     let dit_out = model.dit.forward(&be, &geo, None).unwrap();
@@ -310,6 +305,18 @@ fn streamed_weights_measured_peak_within_the_plan() {
     );
 }
 
+/// The clip's frames and pointmap uploaded and through the encoders, `frame_batch` frames per
+/// VAE pass: the DiT's input, as `track_clip` makes it.
+fn encode_clip(be: &GpuBackend, model: &TrackModel<GpuBackend>, clip: &Clip, frame_batch: usize) -> GpuTensor {
+    let (t, h, wd) = (clip.frames, clip.height, clip.width);
+    let pm = pointmap(clip, &RunOptions::default().preprocess).unwrap();
+    let rgb = be.upload(&[t, 3, h, wd], &rgb_to_model(&clip.rgb, t, h, wd)).unwrap();
+    let pts = be
+        .upload(&[t, 3, h, wd], &hwc_to_chw(&pm.normalized, t, h, wd))
+        .unwrap();
+    model.encode(be, rgb, pts, frame_batch, None, &|| false).unwrap()
+}
+
 /// The DiT stage alone, on `be` with the blocks kept as `mode` says: the model loaded once, the
 /// clip encoded once, then the DiT run with its activations stored as each of `acts`. Returns
 /// (measured, planned) peak bytes of the stage for each, as [`measure_stages`] counts them.
@@ -331,12 +338,7 @@ fn dit_stage_peaks(
     let planned = weight_bytes::<GpuBackend>(dc, vc, tc3r_gpu::DType::F32, null.shape[0], mode);
     assert_eq!(resident, planned.resident, "{mode}: loaded model bytes");
     let (t, h, wd) = (clip.frames, clip.height, clip.width);
-    let pm = pointmap(clip, &RunOptions::default().preprocess).unwrap();
-    let rgb = be.upload(&[t, 3, h, wd], &rgb_to_model(&clip.rgb, t, h, wd)).unwrap();
-    let pts = be
-        .upload(&[t, 3, h, wd], &hwc_to_chw(&pm.normalized, t, h, wd))
-        .unwrap();
-    let geo = model.encode(be, rgb, pts, frame_batch, None, &|| false).unwrap();
+    let geo = encode_clip(be, &model, clip, frame_batch);
     let shape = PlanInput::new(dc, vc, t, h, wd, be.max_binding_bytes()).shape;
     acts.map(|act| {
         model.dit.set_activations(act);
@@ -376,7 +378,7 @@ fn f16_activations_measured_peak_equals_the_plan() {
     let n = 2 * 4 * (128 / 16) * (320 / 16);
     // Above the largest weight (t_mod [576, 96] f32, 216 KiB) and the smallest piece a
     // convolution splits its input into (one channel plane, 160 KiB), below an f16 token tensor.
-    // The VAE is as narrow as it goes (width 4): its convolutions are most of this test's time.
+    // The VAE is as narrow as it goes (width 4), to keep the whole run short.
     let window = 224 << 10;
     assert!((n * s.dim * 2) as u64 > window, "f16 token tensors fit the window");
     let (_, (d16, p16)) = measure_stages(

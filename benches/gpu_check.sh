@@ -19,7 +19,8 @@
 #   4. the released-size forward end to end (tc3r-bench --released), 12 frames at 448 x 448
 #      and 480 x 832, each beside
 #   5. the PyTorch reference in bf16 with its fastest attention (benches/torch_ref.py
-#      --released --dtype bf16) on the same GPU;
+#      --released --dtype bf16) on the same GPU; then the cold start (tc3r-bench --cold-start:
+#      the first start's 300 merges and cache write, the second start from the cache);
 #   6. the comparisons: the CPU family's registry, the op bench in f32 and on the CPU family,
 #      the released-size forward at 448 x 448 in f32 and on the CPU family;
 # and writes OUT_DIR/gpu_check.json (every step's status, seconds and results, the machine)
@@ -139,6 +140,10 @@ if [ $have_released = 1 ]; then
     torch_ref torch_bf16_448x448 448 448
     e2e e2e_gpu_480x832 480 832 --kernels gpu
     torch_ref torch_bf16_480x832 480 832
+    # 5b. The cold start: the first start (300 merges on the device, the cache written) and
+    #     the second (from the cache), the device's own family and precision.
+    mkdir -p "$out/cold_start"
+    step cold_start 120 "$bin/tc3r-bench" --cold-start "$released" --kernels gpu --out "$out/cold_start"
 fi
 
 # 6. The comparisons: the CPU family's registry, the op bench in f32 and on the CPU family,
@@ -188,6 +193,7 @@ report = {
     "registry": {"auto": registry(out / "registry_auto.log"), "cpu": registry(out / "registry_cpu.log")},
     "ops": {f: load(out / f"ops_{f}.json") for f in ("gpu", "gpu_f32", "cpu")},
     "end_to_end": {d.name: load(d / "released.json") for d in sorted(out.glob("e2e_*")) if d.is_dir()},
+    "cold_start": {p.stem: load(p) for p in sorted((out / "cold_start").glob("cold_start_*.json"))},
     "torch_bf16": {p.stem: last_json_line(p) for p in sorted(out.glob("torch_bf16_*.log"))},
 }
 (out / "gpu_check.json").write_text(json.dumps(report, indent=1))

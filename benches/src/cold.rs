@@ -4,7 +4,9 @@
 //! every LoRA pair and writes the cache, the second reads the cache and merges nothing. Each
 //! start is timed by part (the four VAE halves, the DiT blocks, the cache file); the merges'
 //! FLOPs are set beside the same FLOPs run as plain bf16-weight linear layers on the same
-//! device in the same process, the GEMM speed a merge should reach.
+//! device in the same process, the GEMM speed a merge should reach. With `--compare-merges`
+//! a third start, without the cache, runs on a second backend that merges in the other place
+//! (on the device where the first merges on the host, or the reverse), in the same process.
 
 use std::path::Path;
 use std::sync::Mutex;
@@ -63,7 +65,27 @@ fn start(be: &GpuBackend, w: &Weights, null: &tc3r_weights::RawTensor<'_>, cache
     })
 }
 
-pub fn cold_start(be: &GpuBackend, dir: &Path, out: &Path, machine: &Value, profile: bool) -> Result<()> {
+/// A start without the cache, timed whole.
+fn uncached_start(be: &GpuBackend, w: &Weights, null: &tc3r_weights::RawTensor<'_>) -> Result<f64> {
+    let t = Instant::now();
+    let opts = LoadOptions::new(null, WeightsMode::Resident);
+    let (model, _) = TrackModel::from_weights_with(be, w, &opts, &|_, _| {})?;
+    be.sync()?;
+    let total = t.elapsed().as_secs_f64();
+    drop(model);
+    be.sync()?;
+    be.trim_pool();
+    Ok(total)
+}
+
+pub fn cold_start(
+    be: &GpuBackend,
+    other: Option<&GpuBackend>,
+    dir: &Path,
+    out: &Path,
+    machine: &Value,
+    profile: bool,
+) -> Result<()> {
     let (w, null, open) = crate::open_released(dir)?;
     let cfg = w.config().clone();
     let (layers, d, f) = (cfg.dit.num_layers, cfg.dit.dim, cfg.dit.ffn_dim);
@@ -101,6 +123,17 @@ pub fn cold_start(be: &GpuBackend, dir: &Path, out: &Path, machine: &Value, prof
     })();
     let _ = std::fs::remove_dir_all(&cache_dir);
     let (first, second, cache_bytes) = result?;
+    let compared = match other {
+        Some(o) => {
+            eprintln!(
+                "cold start: a start without the cache, {:?} merges (the first start's: {:?})",
+                o.merge_place(),
+                be.merge_place()
+            );
+            Some((o.merge_place(), uncached_start(o, &w, &null)?))
+        }
+        None => None,
+    };
 
     // The same FLOPs as one block's linear layers (bf16 weights, M = rank), same device.
     let bf16 = |n: usize, seed: u64| {
@@ -164,6 +197,15 @@ pub fn cold_start(be: &GpuBackend, dir: &Path, out: &Path, machine: &Value, prof
     let header = "| DiT blocks | open s | first start: VAEs s | DiT (merge + cache write) s | s per block | merge GFLOP/s | same FLOPs as linear s | GEMM GFLOP/s | merge / GEMM speed | first start s | its host peak RSS MiB | second start (cache) s | its host peak RSS MiB | cache MiB |\n\
                   | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |";
     println!("{header}\n{row}");
+    println!("\nFirst start's merges: {:?}.", be.merge_place());
+    if let Some((place, secs)) = compared {
+        println!(
+            "Side by side, a start without the cache with {place:?} merges: {secs:.1} s (the first start above, \
+             which also wrote the cache: {:.1} s; ratio {:.2}).",
+            first.total,
+            secs / first.total.max(1e-9)
+        );
+    }
     let report = json!({
         "machine": machine,
         "dir": dir.display().to_string(),
@@ -180,6 +222,8 @@ pub fn cold_start(be: &GpuBackend, dir: &Path, out: &Path, machine: &Value, prof
         "gemm_same_flops_seconds": gemm_layer,
         "gemm_gflops": gemm_gflops,
         "cache_bytes": cache_bytes,
+        "merges": format!("{:?}", be.merge_place()),
+        "compared_uncached_start": compared.map(|(p, s)| json!({"merges": format!("{p:?}"), "total_seconds": s})),
         "profiled_kernels": kernels,
         "table": format!("{header}\n{row}"),
         "command": std::env::args().collect::<Vec<_>>().join(" "),

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Parser;
 use serde_json::{json, Value};
-use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily};
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily, MergePlace};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::{read_null_context, Activations, WeightsMode};
@@ -75,6 +75,14 @@ struct Args {
     /// cost: run the op bench with and without).
     #[arg(long)]
     checked_shaders: bool,
+    /// Where the load's LoRA merges run: auto (on the host when the device is a CPU one),
+    /// device or host.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "device", "host"])]
+    merge: String,
+    /// With --cold-start: also a start without the cache on a second backend that merges in
+    /// the other place (device against host), side by side in the same run.
+    #[arg(long)]
+    compare_merges: bool,
     /// Shapes of the op-throughput section: default (the table's, sized for a CPU device) or
     /// released (the released model's at 448 x 448, 12 frames: for GPUs). --quick overrides.
     #[arg(long, default_value = "default", value_parser = ["default", "released"])]
@@ -481,6 +489,7 @@ fn main() -> Result<()> {
         kernels,
         precision: args.precision.parse()?,
         checked_shaders: args.checked_shaders,
+        merge: args.merge.parse()?,
         ..Default::default()
     })?;
     let info = be.adapter_info().clone();
@@ -493,6 +502,7 @@ fn main() -> Result<()> {
         "max_binding_bytes": be.max_binding_bytes(),
         "kernel_family": format!("{:?}", be.kernel_family()),
         "precision": format!("{:?}", be.precision()),
+        "merges": format!("{:?}", be.merge_place()),
         "checked_shaders": args.checked_shaders,
         "max_workgroup_storage_bytes": be.limits().max_compute_workgroup_storage_size,
     });
@@ -511,7 +521,24 @@ fn main() -> Result<()> {
     );
 
     if let Some(dir) = &args.cold_start {
-        return cold::cold_start(&be, dir, &args.out, &machine, args.profile);
+        let other = if args.compare_merges {
+            let place = match be.merge_place() {
+                MergePlace::Host => MergePlace::Device,
+                _ => MergePlace::Host,
+            };
+            Some(GpuBackend::new(GpuOptions {
+                adapter: args.adapter.clone(),
+                no_optional_features: args.portable,
+                kernels,
+                precision: args.precision.parse()?,
+                checked_shaders: args.checked_shaders,
+                merge: place,
+                ..Default::default()
+            })?)
+        } else {
+            None
+        };
+        return cold::cold_start(&be, other.as_ref(), dir, &args.out, &machine, args.profile);
     }
     if args.profile {
         return profile_small(&be, &args);

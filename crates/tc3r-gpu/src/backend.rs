@@ -77,6 +77,15 @@ pub fn widen(op: &'static str, dtype: DType, bytes: &[u8]) -> Result<Vec<f32>> {
     })
 }
 
+/// A tensor's stored form as [`Backend::upload_raw`] takes it, borrowed: its shape, element
+/// type and little-endian row-major bytes.
+#[derive(Clone, Copy, Debug)]
+pub struct Stored<'a> {
+    pub shape: &'a [usize],
+    pub dtype: DType,
+    pub bytes: &'a [u8],
+}
+
 /// Activation fused into the epilogue of [`Backend::linear`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Act {
@@ -234,6 +243,16 @@ pub trait Backend {
     /// tensor of `w`'s dtype (f16/bf16 rounded to nearest even), so merged weights keep their
     /// stored size.
     fn lora_merge(&self, w: &Self::Tensor, bm: &Self::Tensor, am: &Self::Tensor, scale: f32) -> Result<Self::Tensor>;
+    /// [`Backend::lora_merge`] of operands still in host memory, as stored, giving the merged
+    /// weight on the device. The default uploads the three and merges there; the GPU backend
+    /// on a device that is the host's own CPU (lavapipe) merges with the host's SIMD GEMM and
+    /// uploads only the result (`gpu::MergePlace`).
+    fn lora_merge_host(&self, w: Stored<'_>, bm: Stored<'_>, am: Stored<'_>, scale: f32) -> Result<Self::Tensor> {
+        let w = self.upload_raw(w.shape, w.dtype, w.bytes)?;
+        let bm = self.upload_raw(bm.shape, bm.dtype, bm.bytes)?;
+        let am = self.upload_raw(am.shape, am.dtype, am.bytes)?;
+        self.lora_merge(&w, &bm, &am, scale)
+    }
 
     /// LayerNorm over the last axis (biased variance), optional affine `weight`, `bias` ([D]).
     fn layer_norm(

@@ -6,5 +6,5 @@ pub mod cpu;
 mod error;
 pub mod gpu;
 
-pub use backend::{Act, Backend, Binary, DType, TensorLike, Unary};
+pub use backend::{Act, Backend, Binary, DType, Stored, TensorLike, Unary};
 pub use error::{Error, Result};

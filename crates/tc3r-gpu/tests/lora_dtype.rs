@@ -2,8 +2,8 @@
 //! of the f32 merge rounded once to that dtype.
 
 use tc3r_gpu::cpu::CpuBackend;
-use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
-use tc3r_gpu::{Backend, DType, TensorLike};
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions, MergePlace};
+use tc3r_gpu::{Backend, DType, Stored, TensorLike};
 
 fn half_bytes(dt: DType, v: &[f32]) -> Vec<u8> {
     tc3r_dtype::from_f32(dt, v).unwrap()
@@ -16,6 +16,13 @@ fn round(dt: DType, x: f32) -> f32 {
 }
 
 fn check<B: Backend>(be: &B) {
+    check_with(be, false);
+}
+
+/// Every weight dtype merged within one rounding step of the exact merge, by
+/// [`Backend::lora_merge`] on uploaded operands or (`from_host`) by
+/// [`Backend::lora_merge_host`] on the stored bytes.
+fn check_with<B: Backend>(be: &B, from_host: bool) {
     let (n, k, r) = (37, 29, 5); // odd element count: the last packed word is half used
     let w: Vec<f32> = (0..n * k).map(|i| ((i * 7919) % 113) as f32 / 37.0 - 1.5).collect();
     let bm: Vec<f32> = (0..n * r).map(|i| ((i * 31) % 17) as f32 / 17.0 - 0.5).collect();
@@ -23,8 +30,21 @@ fn check<B: Backend>(be: &B) {
     let b = be.upload(&[n, r], &bm).unwrap();
     let a = be.upload(&[r, k], &am).unwrap();
     for dt in [DType::F32, DType::F16, DType::BF16] {
-        let wt = be.upload_raw(&[n, k], dt, &half_bytes(dt, &w)).unwrap();
-        let m = be.lora_merge(&wt, &b, &a, 0.75).unwrap();
+        let wb = half_bytes(dt, &w);
+        let m = if from_host {
+            let (bb, ab) = (half_bytes(DType::F32, &bm), half_bytes(DType::F32, &am));
+            let st = |shape: &'static [usize], dtype, bytes| Stored { shape, dtype, bytes };
+            be.lora_merge_host(
+                st(&[37, 29], dt, &wb),
+                st(&[37, 5], DType::F32, &bb),
+                st(&[5, 29], DType::F32, &ab),
+                0.75,
+            )
+            .unwrap()
+        } else {
+            let wt = be.upload_raw(&[n, k], dt, &wb).unwrap();
+            be.lora_merge(&wt, &b, &a, 0.75).unwrap()
+        };
         assert_eq!(m.dtype(), dt, "{}: merged dtype", be.name());
         assert_eq!(m.shape(), &[n, k]);
         let got = be.download(&m).unwrap();
@@ -62,6 +82,42 @@ fn lora_merge_keeps_the_weight_dtype_cpu() {
 fn lora_merge_keeps_the_weight_dtype_gpu() {
     let be = GpuBackend::new(GpuOptions::default()).expect("a wgpu adapter (set TRACKCRAFT3R_ADAPTER to pick one)");
     check(&be);
+}
+
+/// The merge from host bytes, in both places a GPU backend can run it (on lavapipe the host's
+/// SGEMM is the default; the device's GEMM when asked), and on the CPU reference (its default:
+/// upload, then its own merge), holds the same bound; a malformed operand is a typed error.
+#[test]
+fn lora_merge_from_host_bytes_in_each_place() {
+    check_with(&CpuBackend::new(), true);
+    for merge in [MergePlace::Host, MergePlace::Device] {
+        let be = GpuBackend::new(GpuOptions {
+            merge,
+            ..Default::default()
+        })
+        .expect("a wgpu adapter");
+        assert_eq!(be.merge_place(), merge);
+        check_with(&be, true);
+        let w = half_bytes(DType::F32, &[0.0; 6]);
+        let st = |shape: &'static [usize], bytes| Stored {
+            shape,
+            dtype: DType::F32,
+            bytes,
+        };
+        // A of the wrong rank, then a weight shorter than its shape
+        let err = be
+            .lora_merge_host(st(&[2, 3], &w), st(&[2, 1], &w[..8]), st(&[2, 3], &w), 1.0)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("lora_merge") || err.contains("shape"), "{merge:?}: {err}");
+        if merge == MergePlace::Host {
+            let err = be
+                .lora_merge_host(st(&[2, 3], &w[..20]), st(&[2, 1], &w[..8]), st(&[1, 3], &w[..12]), 1.0)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("holds 20 bytes, not 24"), "{err}");
+        }
+    }
 }
 
 /// Pairs stored as f16/bf16 (as released) merge to the same bits as the same values stored as

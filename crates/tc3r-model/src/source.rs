@@ -28,6 +28,8 @@ pub trait Upload {
     fn upload<B: Backend>(&self, be: &B) -> Result<B::Tensor>;
     /// Upload widened to f32 (for vectors used by elementwise ops).
     fn upload_f32<B: Backend>(&self, be: &B) -> Result<B::Tensor>;
+    /// The stored form, borrowed, as the backend's host-operand ops take it.
+    fn stored(&self) -> tc3r_gpu::Stored<'_>;
 }
 
 impl Upload for RawTensor<'_> {
@@ -36,6 +38,13 @@ impl Upload for RawTensor<'_> {
     }
     fn upload_f32<B: Backend>(&self, be: &B) -> Result<B::Tensor> {
         Ok(be.upload(&self.shape, &self.to_f32_vec()?)?)
+    }
+    fn stored(&self) -> tc3r_gpu::Stored<'_> {
+        tc3r_gpu::Stored {
+            shape: &self.shape,
+            dtype: self.dtype,
+            bytes: &self.bytes,
+        }
     }
 }
 

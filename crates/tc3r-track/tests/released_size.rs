@@ -51,8 +51,8 @@ fn max_rel(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// One released-size bf16 model, loaded four times. On lavapipe with resident weights (exactly
-/// the planned bytes), writing the merged-weights cache, against the CPU reference (its own
-/// merges). Then from that cache, which skips the merges (most of this test's time): with
+/// the planned bytes; its merges on the host's SGEMM, lavapipe's default), writing the
+/// merged-weights cache, against the CPU reference (its own merges). Then from that cache, which skips the merges (most of this test's time): with
 /// streamed DiT weights, bit for bit the resident tracks (a cached load is an uncached one), the
 /// loaded model keeping exactly the planned non-block bytes; and through the GPU kernel family's
 /// workgroup-tiled GEMM, attention and convolution, forced on this device (within the GPU/CPU

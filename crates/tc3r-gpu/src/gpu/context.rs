@@ -30,6 +30,65 @@ pub struct GpuOptions {
     /// tiled kernels, which are created without them: see `Shader::trusted`): for debugging a
     /// kernel, and for measuring what the checks cost.
     pub checked_shaders: bool,
+    /// Where the load's LoRA merges run ([`MergePlace::Auto`]: [`MERGE_ENV`], else on the host
+    /// when the device is the host's CPU).
+    pub merge: MergePlace,
+}
+
+/// Environment variable that says where LoRA merges run: `device`, `host` or `auto` (see
+/// [`MergePlace`]).
+pub const MERGE_ENV: &str = "TRACKCRAFT3R_MERGE";
+
+/// Where [`crate::Backend::lora_merge_host`] merges a LoRA pair into its weight when the
+/// operands are still in host memory (the model's load).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum MergePlace {
+    /// [`MERGE_ENV`] when set, else [`MergePlace::Host`] on a CPU device (lavapipe, llvmpipe,
+    /// SwiftShader: the same cores, where a native SIMD GEMM runs 2-3x faster than the JIT-ed
+    /// shader) and [`MergePlace::Device`] on any other.
+    #[default]
+    Auto,
+    /// Upload the weight and the pair, merge with the device's GEMM (`lora_merge`).
+    Device,
+    /// Merge in f32 on the host (`matrixmultiply`'s threaded SGEMM, the same formula
+    /// `w + scale * B A` in another summation order), round once to the weight's dtype, upload
+    /// the result.
+    Host,
+}
+
+impl std::str::FromStr for MergePlace {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "auto" => Ok(MergePlace::Auto),
+            "device" => Ok(MergePlace::Device),
+            "host" => Ok(MergePlace::Host),
+            other => Err(Error::Device(format!(
+                "merge place {other:?}: use \"device\", \"host\" or \"auto\""
+            ))),
+        }
+    }
+}
+
+impl MergePlace {
+    /// The place merges take on a device of `device_type`: the option when it names one, else
+    /// [`MERGE_ENV`], else by device type.
+    pub fn resolve(self, device_type: wgpu::DeviceType) -> Result<MergePlace> {
+        let asked = match self {
+            MergePlace::Auto => match std::env::var(MERGE_ENV) {
+                Ok(v) if !v.trim().is_empty() => v
+                    .parse::<MergePlace>()
+                    .map_err(|e| Error::Device(format!("{MERGE_ENV}: {e}")))?,
+                _ => MergePlace::Auto,
+            },
+            p => p,
+        };
+        Ok(match asked {
+            MergePlace::Auto if device_type == wgpu::DeviceType::Cpu => MergePlace::Host,
+            MergePlace::Auto => MergePlace::Device,
+            p => p,
+        })
+    }
 }
 
 /// Environment variable that forces the precision: `f32`, `f16` or `auto` (see [`Precision`]).
@@ -175,6 +234,8 @@ pub struct Context {
     pub precision: Precision,
     /// [`GpuOptions::checked_shaders`].
     pub checked_shaders: bool,
+    /// Where the load's LoRA merges run (resolved: never [`MergePlace::Auto`]).
+    pub merge: MergePlace,
     /// First uncaptured wgpu error (validation, out of memory, device loss) since last checked.
     pub errors: Arc<Mutex<Option<String>>>,
 }
@@ -366,7 +427,8 @@ impl Context {
         let family = opts.kernels.resolve(info.device_type)?;
         let f16 = device.features().contains(wgpu::Features::SHADER_F16);
         let precision = opts.precision.resolve(family, info.device_type, f16)?;
-        let mut ctx = Self::wrap(device, queue, info, family, precision);
+        let merge = opts.merge.resolve(info.device_type)?;
+        let mut ctx = Self::wrap(device, queue, info, family, precision, merge);
         ctx.checked_shaders = opts.checked_shaders;
         Ok(ctx)
     }
@@ -384,7 +446,8 @@ impl Context {
         let family = KernelFamily::Auto.resolve(info.device_type)?;
         let f16 = device.features().contains(wgpu::Features::SHADER_F16);
         let precision = Precision::Auto.resolve(family, info.device_type, f16)?;
-        Ok(Self::wrap(device, queue, info, family, precision))
+        let merge = MergePlace::Auto.resolve(info.device_type)?;
+        Ok(Self::wrap(device, queue, info, family, precision, merge))
     }
 
     fn wrap(
@@ -393,6 +456,7 @@ impl Context {
         info: wgpu::AdapterInfo,
         family: KernelFamily,
         precision: Precision,
+        merge: MergePlace,
     ) -> Self {
         let errors: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
         let sink = errors.clone();
@@ -430,6 +494,7 @@ impl Context {
             family,
             precision,
             checked_shaders: false,
+            merge,
             errors,
         }
     }
@@ -444,6 +509,41 @@ impl Context {
         match e {
             Some(msg) => Err(Error::Device(msg)),
             None => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn merge_place_parses_and_resolves_by_device_type() {
+        assert_eq!(" Host ".parse::<MergePlace>().unwrap(), MergePlace::Host);
+        assert_eq!("device".parse::<MergePlace>().unwrap(), MergePlace::Device);
+        assert!("gpu"
+            .parse::<MergePlace>()
+            .unwrap_err()
+            .to_string()
+            .contains("\"device\", \"host\""));
+        // a named place is kept whatever the device
+        for t in [wgpu::DeviceType::Cpu, wgpu::DeviceType::DiscreteGpu] {
+            assert_eq!(MergePlace::Device.resolve(t).unwrap(), MergePlace::Device);
+            assert_eq!(MergePlace::Host.resolve(t).unwrap(), MergePlace::Host);
+        }
+        if std::env::var(MERGE_ENV).is_err() {
+            assert_eq!(
+                MergePlace::Auto.resolve(wgpu::DeviceType::Cpu).unwrap(),
+                MergePlace::Host
+            );
+            assert_eq!(
+                MergePlace::Auto.resolve(wgpu::DeviceType::DiscreteGpu).unwrap(),
+                MergePlace::Device
+            );
+            assert_eq!(
+                MergePlace::Auto.resolve(wgpu::DeviceType::IntegratedGpu).unwrap(),
+                MergePlace::Device
+            );
         }
     }
 }

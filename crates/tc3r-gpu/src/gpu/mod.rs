@@ -18,7 +18,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 pub use context::{
-    enumerate_adapters, GpuFeatures, GpuOptions, KernelFamily, Precision, ADAPTER_ENV, KERNELS_ENV, PRECISION_ENV,
+    enumerate_adapters, GpuFeatures, GpuOptions, KernelFamily, MergePlace, Precision, ADAPTER_ENV, KERNELS_ENV,
+    MERGE_ENV, PRECISION_ENV,
 };
 pub use pipeline::{validate_wgsl, Bind};
 pub use pool::{size_class, PooledBuffer};
@@ -31,7 +32,7 @@ use pool::{Pool, TENSOR_USAGE};
 use split::Win;
 use wgpu::util::DeviceExt;
 
-use crate::{Act, Backend, Binary, DType, Error, Result, TensorLike, Unary};
+use crate::{Act, Backend, Binary, DType, Error, Result, Stored, TensorLike, Unary};
 
 /// Dispatches recorded before an automatic submit (bounds the per-dispatch uniforms alive).
 const MAX_PENDING_DISPATCHES: usize = 2048;
@@ -174,6 +175,12 @@ impl GpuBackend {
     /// The kernel family the ops take on this device ([`KernelFamily::Cpu`] or [`KernelFamily::Gpu`]).
     pub fn kernel_family(&self) -> KernelFamily {
         self.ctx.family
+    }
+
+    /// Where this backend merges LoRA pairs handed over from the host
+    /// ([`Backend::lora_merge_host`]): [`MergePlace::Host`] or [`MergePlace::Device`].
+    pub fn merge_place(&self) -> MergePlace {
+        self.ctx.merge
     }
 
     /// The GPU family's operand precision on this device ([`Precision::F32`] or [`Precision::F16`]).
@@ -557,12 +564,13 @@ impl Backend for GpuBackend {
     fn identity(&self) -> String {
         let info = &self.ctx.info;
         format!(
-            "{}, driver {} {}, {:?} kernels, {:?} precision",
+            "{}, driver {} {}, {:?} kernels, {:?} precision, {:?} merges",
             self.name(),
             info.driver,
             info.driver_info,
             self.ctx.family,
-            self.ctx.precision
+            self.ctx.precision,
+            self.ctx.merge
         )
     }
 
@@ -653,6 +661,18 @@ impl Backend for GpuBackend {
 
     fn lora_merge(&self, w: &GpuTensor, bm: &GpuTensor, am: &GpuTensor, scale: f32) -> Result<GpuTensor> {
         ops::gemm::lora_merge(self, w, bm, am, scale)
+    }
+
+    fn lora_merge_host(&self, w: Stored<'_>, bm: Stored<'_>, am: Stored<'_>, scale: f32) -> Result<GpuTensor> {
+        if self.ctx.merge != MergePlace::Host {
+            let w = self.upload_raw(w.shape, w.dtype, w.bytes)?;
+            let bm = self.upload_raw(bm.shape, bm.dtype, bm.bytes)?;
+            let am = self.upload_raw(am.shape, am.dtype, am.bytes)?;
+            return ops::gemm::lora_merge(self, &w, &bm, &am, scale);
+        }
+        let (shape, dtype) = (w.shape, w.dtype);
+        let merged = ops::gemm::lora_merge_on_host(w, bm, am, scale)?;
+        self.upload_raw(shape, dtype, &merged)
     }
 
     fn layer_norm_as(

@@ -1,4 +1,5 @@
-//! Registry cases of the GEMM family: `linear` (`linear_as`) and `lora_merge`.
+//! Registry cases of the GEMM family: `linear` (`linear_as`), `lora_merge` and
+//! `lora_merge_host`.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -75,6 +76,23 @@ pub(crate) fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
             Op::LoraMerge { scale: 1.5 },
             vec![inp(&[40, 33]), inp(&[40, 3]), winp(&[3, 33], BF16)],
             1e-4,
+        ),
+        // the same merge from host bytes: f32, and bf16 as released (a weight rounded to bf16
+        // may land one step from the reference's: 2^-7 of the largest value)
+        case(
+            Op::LoraMergeHost { scale: 0.5 },
+            vec![inp(&[29, 45]), inp(&[29, 4]), inp(&[4, 45])],
+            1e-4,
+        ),
+        case(
+            Op::LoraMergeHost { scale: 1.0 },
+            vec![winp(&[72, 40], BF16), winp(&[72, 16], BF16), winp(&[16, 40], BF16)],
+            8e-3,
+        ),
+        case(
+            Op::LoraMergeHost { scale: 0.25 },
+            vec![winp(&[33, 17], F16), winp(&[33, 64], F16), winp(&[64, 17], BF16)],
+            1e-3,
         ),
     ];
     // a few random shapes per run, from the seeded generator

@@ -13,9 +13,22 @@ use super::{SEED, SPLIT_SEED};
 
 #[derive(Clone, Debug)]
 pub(crate) enum Op {
-    Linear { bias: bool, act: Act },
-    LoraMerge { scale: f32 },
-    LayerNorm { weight: bool, bias: bool },
+    Linear {
+        bias: bool,
+        act: Act,
+    },
+    LoraMerge {
+        scale: f32,
+    },
+    /// `lora_merge_host`: the operands handed over as stored bytes (on lavapipe, merged on the
+    /// host; elsewhere uploaded and merged on the device).
+    LoraMergeHost {
+        scale: f32,
+    },
+    LayerNorm {
+        weight: bool,
+        bias: bool,
+    },
     RmsNorm,
     LayerNormModulate,
     Modulate,
@@ -23,19 +36,51 @@ pub(crate) enum Op {
     Unary(Unary),
     Binary(Binary),
     ChannelMean,
-    Rope { theta: f32 },
-    Rope2d { theta: f32 },
-    Attention { scale: f32 },
-    Patchify { frames: usize, h: usize, w: usize },
-    Unpatchify { frames: usize, hp: usize, wp: usize },
-    Conv2d { bias: bool, stride: usize, pad: [usize; 4] },
-    ChannelRmsNorm { silu: bool },
+    Rope {
+        theta: f32,
+    },
+    Rope2d {
+        theta: f32,
+    },
+    Attention {
+        scale: f32,
+    },
+    Patchify {
+        frames: usize,
+        h: usize,
+        w: usize,
+    },
+    Unpatchify {
+        frames: usize,
+        hp: usize,
+        wp: usize,
+    },
+    Conv2d {
+        bias: bool,
+        stride: usize,
+        pad: [usize; 4],
+    },
+    ChannelRmsNorm {
+        silu: bool,
+    },
     Upsample,
-    ResizeBilinear { h: usize, w: usize },
+    ResizeBilinear {
+        h: usize,
+        w: usize,
+    },
     Permute(Vec<usize>),
-    Slice { axis: usize, start: usize, end: usize },
-    Concat { axis: usize },
-    Timestep { t: f32, dim: usize },
+    Slice {
+        axis: usize,
+        start: usize,
+        end: usize,
+    },
+    Concat {
+        axis: usize,
+    },
+    Timestep {
+        t: f32,
+        dim: usize,
+    },
 }
 
 impl Op {
@@ -43,6 +88,7 @@ impl Op {
         match self {
             Op::Linear { .. } => "linear",
             Op::LoraMerge { .. } => "lora_merge",
+            Op::LoraMergeHost { .. } => "lora_merge_host",
             Op::LayerNorm { .. } => "layer_norm",
             Op::RmsNorm => "rms_norm",
             Op::LayerNormModulate => "layer_norm_modulate",
@@ -301,7 +347,7 @@ pub(crate) fn expected_out(c: &Case) -> DType {
     match c.op {
         Op::Linear { .. } | Op::LayerNorm { .. } | Op::LayerNormModulate | Op::Attention { .. } => c.out,
         Op::RmsNorm | Op::Rope { .. } | Op::Slice { .. } | Op::Concat { .. } => c.inputs[0].dtype,
-        Op::LoraMerge { .. } => c.inputs[0].dtype,
+        Op::LoraMerge { .. } | Op::LoraMergeHost { .. } => c.inputs[0].dtype,
         _ => DType::F32,
     }
 }
@@ -344,6 +390,14 @@ pub(crate) fn run<B: Backend>(be: &B, c: &Case, data: &[Vec<u8>]) -> tc3r_gpu::R
             }
         }
         Op::LoraMerge { scale } => be.lora_merge(&t[0], &t[1], &t[2], *scale)?,
+        Op::LoraMergeHost { scale } => {
+            let stored = |k: usize| tc3r_gpu::Stored {
+                shape: &c.inputs[k].shape,
+                dtype: c.inputs[k].dtype,
+                bytes: &data[k],
+            };
+            be.lora_merge_host(stored(0), stored(1), stored(2), *scale)?
+        }
         Op::LayerNorm { weight, bias } => {
             let w = if *weight { Some(&t[1]) } else { None };
             let b = if *bias { Some(&t[1 + *weight as usize]) } else { None };

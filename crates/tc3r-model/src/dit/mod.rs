@@ -37,8 +37,7 @@ impl<B: Backend> Linear<B> {
                         found: [pair.a.shape.clone(), pair.b.shape.clone()].concat(),
                     });
                 }
-                let wt = w.upload(be)?;
-                be.lora_merge(&wt, &pair.b.upload(be)?, &pair.a.upload(be)?, pair.scale)?
+                be.lora_merge_host(w.stored(), pair.b.stored(), pair.a.stored(), pair.scale)?
             }
         };
         // The bytes are on the device now: let a memory-mapped file drop their pages.

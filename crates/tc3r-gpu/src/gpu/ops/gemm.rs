@@ -5,11 +5,12 @@
 //! devices with one fixed subgroup size of at least 8, else `gemm_entry.wgsl`.
 
 use super::{cast, check_u32, dtype_code, is_f16, shape_err, tile_workgroup, u, uniform, want_act, want_f32, want_out};
+use crate::backend::widen;
 use crate::gpu::codes::ActCode;
 use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
 use crate::gpu::{GpuBackend, GpuTensor, KernelFamily, Precision};
-use crate::{Act, DType, Result};
+use crate::{Act, DType, Result, Stored};
 use tc3r_shaders::{tiles, GEMM, GEMM_SUBGROUP, GEMM_TILED};
 
 const BINDS: &[Bind] = &[Bind::Ro, Bind::Ro, Bind::Ro, Bind::Ro, Bind::Rw, Bind::Uniform];
@@ -273,4 +274,76 @@ pub(crate) fn lora_merge(
     }
     // Merged in f32, stored in the base weight's dtype (rounded to nearest even).
     cast::to_half(be, OP, &merged, w.dtype)
+}
+
+/// [`lora_merge`] on the host, for a device that is the host's own CPU
+/// ([`crate::gpu::MergePlace::Host`]): the same formula, `w + scale * B A` with every operand
+/// widened exactly to f32 and products summed in f32, through `matrixmultiply`'s threaded
+/// SGEMM (runtime-detected AVX2/FMA or AVX-512 kernels), then rounded once to `w`'s dtype
+/// (nearest even). Only the summation order differs from the shader's. Returns the merged
+/// weight's stored bytes.
+pub(crate) fn lora_merge_on_host(w: Stored<'_>, bm: Stored<'_>, am: Stored<'_>, scale: f32) -> Result<Vec<u8>> {
+    const OP: &str = "lora_merge";
+    let bad = || {
+        shape_err(
+            OP,
+            format!(
+                "w {:?}, B {:?}, A {:?} must be [N, K], [N, r], [r, K]",
+                w.shape, bm.shape, am.shape
+            ),
+        )
+    };
+    let (&[n, k], &[nb, r], &[ra, ka]) = (w.shape, bm.shape, am.shape) else {
+        return bad();
+    };
+    if nb != n || ra != r || ka != k {
+        return bad();
+    }
+    for (name, t) in [("w", &w), ("B", &bm), ("A", &am)] {
+        let want = t.shape.iter().try_fold(t.dtype.size(), |acc, &d| acc.checked_mul(d));
+        if want != Some(t.bytes.len()) {
+            return shape_err(
+                OP,
+                format!(
+                    "{name} {:?} {:?} holds {} bytes, not {}",
+                    t.shape,
+                    t.dtype,
+                    t.bytes.len(),
+                    want.map_or("an addressable count".to_string(), |b| b.to_string())
+                ),
+            );
+        }
+    }
+    let b = widen(OP, bm.dtype, bm.bytes)?;
+    let a = widen(OP, am.dtype, am.bytes)?;
+    let mut c = widen(OP, w.dtype, w.bytes)?;
+    if n > 0 && k > 0 {
+        let (rs_b, rs_a, rs_c) = (r as isize, k as isize, k as isize);
+        // SAFETY: b is [n, r], a is [r, k] and c is [n, k], all row-major and exactly that
+        // long (checked above), so every (row stride, 1) access sgemm makes is in bounds; c
+        // does not alias a or b.
+        unsafe {
+            matrixmultiply::sgemm(
+                n,
+                r,
+                k,
+                scale,
+                b.as_ptr(),
+                rs_b,
+                1,
+                a.as_ptr(),
+                rs_a,
+                1,
+                1.0,
+                c.as_mut_ptr(),
+                rs_c,
+                1,
+            );
+        }
+    }
+    tc3r_dtype::from_f32(w.dtype, &c).map_err(|e| crate::Error::DType {
+        op: OP,
+        dtype: w.dtype,
+        detail: e.to_string(),
+    })
 }

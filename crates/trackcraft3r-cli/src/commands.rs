@@ -12,7 +12,8 @@ use crate::args::{parse_size, MemoryModes, ScoreArgs, VariantArg};
 // The arguments of `trackcraft3r inspect` (its help is the subcommand's).
 #[derive(Args)]
 pub(crate) struct InspectArgs {
-    /// safetensors checkpoints (a base DiT and/or a TrackCraft3R checkpoint)
+    /// Weight files: a base DiT and/or a TrackCraft3R checkpoint (.safetensors or .pth), a T5
+    /// file, or a DA3 model (its folder, or its model.safetensors with config.json beside it)
     files: Vec<PathBuf>,
     #[arg(long)]
     config: Option<PathBuf>,
@@ -61,7 +62,13 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
     }
     let mut base = None;
     let mut ckpt = None;
+    let mut da3 = 0;
     for f in files {
+        if let Some(model) = da3_model_file(f)? {
+            inspect_da3(&model)?;
+            da3 += 1;
+            continue;
+        }
         let tf = weights::open_tensors(f)?;
         let idx = tf.index();
         let mut by_dtype = std::collections::BTreeMap::<String, (usize, u64)>::new();
@@ -99,7 +106,9 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
         }
     }
     let (Some(b), Some(c)) = (base, ckpt) else {
-        println!("(give a base DiT and a TrackCraft3R checkpoint together to see the model plan)");
+        if da3 < files.len() {
+            println!("(give a base DiT and a TrackCraft3R checkpoint together to see the model plan)");
+        }
         return Ok(());
     };
     // One config.json text gives the model config and the tracking settings.
@@ -134,6 +143,95 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
         );
     }
     print_memory_plan(mc, a)
+}
+
+/// The DA3 `model.safetensors` that `path` names: the file in a DA3 model folder (one with
+/// config.json and model.safetensors, as the Hub publishes it), or a `.safetensors` whose
+/// tensors are DA3's (`model.backbone.*`, or `model.da3.*` for the nested model). `None` for
+/// anything else (a DiT, a checkpoint, a T5 file), which `inspect` reads as before.
+fn da3_model_file(path: &Path) -> Result<Option<PathBuf>> {
+    if path.is_dir() {
+        let (config, file) = model::da3::config::model_files(path);
+        if config.is_file() && file.is_file() {
+            return Ok(Some(file));
+        }
+        bail!(
+            "{}: a folder is inspected as a DA3 model, which needs config.json and model.safetensors in it",
+            path.display()
+        );
+    }
+    let tf = weights::open_tensors(path)?;
+    let idx = tf.index();
+    let da3 = idx
+        .keys()
+        .any(|k| k.starts_with("model.backbone.") || k.starts_with("model.da3.backbone."));
+    Ok(da3.then(|| path.to_path_buf()))
+}
+
+/// `inspect` of a DA3 model: its preset (config.json beside the file), the architecture of
+/// each branch, the file's tensors checked against the preset (every difference named), the
+/// parameter count and the bytes by dtype (what the weights take on the device as stored).
+fn inspect_da3(file: &Path) -> Result<()> {
+    let dir = file.parent().unwrap_or(Path::new("."));
+    let (config, _) = model::da3::config::model_files(dir);
+    let tf = weights::open_tensors(file)?;
+    let idx = tf.index();
+    let mut by_dtype = std::collections::BTreeMap::<String, (usize, u64)>::new();
+    for k in idx.keys() {
+        let i = idx.get(k).expect("listed key");
+        let e = by_dtype.entry(format!("{:?}", i.dtype)).or_default();
+        e.0 += 1;
+        e.1 += i.nbytes() as u64;
+    }
+    println!("{}: {} tensors, Depth Anything 3", file.display(), idx.len());
+    for (dt, (n, b)) in &by_dtype {
+        println!("  {dt:>5}: {n:5} tensors, {}", mib(*b));
+    }
+    if !config.is_file() {
+        bail!(
+            "{}: no config.json beside the DA3 weights (the Hub's folder has one: {{\"model_name\": \"da3-...\"}})",
+            dir.display()
+        );
+    }
+    let cfg = model::da3::Da3Config::from_file(&config)?;
+    println!(
+        "  preset {} ({:?}), from {}",
+        cfg.model_name,
+        cfg.family(),
+        config.display()
+    );
+    for (prefix, b) in model::da3::tensors::branch_prefixes(&cfg.arch) {
+        let bb = &b.backbone;
+        println!(
+            "  {prefix}: ViT {} blocks x {} dims ({} heads of {}), {:?} FFN {} wide, patch {}, \
+             {}, out layers {:?}; {:?} head, {} features{}{}",
+            bb.depth,
+            bb.embed_dim,
+            bb.num_heads,
+            bb.head_dim,
+            bb.ffn,
+            bb.ffn_hidden,
+            bb.patch_size,
+            bb.alt_start()
+                .map_or("views attended one at a time".to_string(), |s| format!(
+                    "cross-view attention alternating from block {s}"
+                )),
+            bb.out_layers,
+            b.head.kind,
+            b.head.features,
+            if b.cam_dec.is_some() { ", camera decoder" } else { "" },
+            if b.head.sky() { ", sky output" } else { "" },
+        );
+    }
+    let name = file.display().to_string();
+    match model::da3::tensors::check_index(&cfg.arch, idx, &name) {
+        Ok(()) => println!(
+            "  every tensor present with its configured shape: {:.1} M parameters",
+            model::da3::tensors::num_params(&cfg.arch) as f64 / 1e6
+        ),
+        Err(e) => bail!("{e}"),
+    }
+    Ok(())
 }
 
 /// The planner's predicted peak GPU memory for one clip (`track::pipeline::memory_estimate`)

@@ -116,3 +116,51 @@ fn bad_input_fails_with_a_message() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("no PNG or JPEG frames"), "{}", stderr(&o));
 }
+
+/// `inspect` on DA3 models as the Hub lays them out: a folder, and a model.safetensors with its
+/// config.json beside it, print the preset, each branch's architecture and the parameter
+/// count; a file of another preset than its config names fails, naming the differing tensors.
+#[test]
+fn inspect_reads_da3_models() {
+    let any = golden("da3/anyview");
+    let r = run(&["inspect", s(&any)]);
+    let out = String::from_utf8_lossy(&r.stdout).into_owned();
+    assert!(r.status.success(), "{}{out}", stderr(&r));
+    assert!(out.contains("Depth Anything 3"), "{out}");
+    assert!(out.contains("preset da3-small (AnyView)"), "{out}");
+    assert!(out.contains("camera decoder"), "{out}");
+    assert!(out.contains("every tensor present with its configured shape"), "{out}");
+
+    let nested = golden("da3/nested/model.safetensors");
+    let r = run(&["inspect", s(&nested)]);
+    let out = String::from_utf8_lossy(&r.stdout).into_owned();
+    assert!(r.status.success(), "{}{out}", stderr(&r));
+    assert!(out.contains("(Nested)"), "{out}");
+    assert!(out.contains("model.da3:") && out.contains("model.da3_metric:"), "{out}");
+    assert!(out.contains("sky output"), "{out}");
+    assert!(out.contains("views attended one at a time"), "the metric branch: {out}");
+    assert!(!out.contains("model plan"), "no DiT hint for DA3 files alone: {out}");
+
+    // the any-view weights under the nested model's config.json
+    let dir = std::env::temp_dir().join(format!("tc3r-inspect-da3-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(golden("da3/nested/config.json"), dir.join("config.json")).unwrap();
+    std::fs::copy(any.join("model.safetensors"), dir.join("model.safetensors")).unwrap();
+    let r = run(&["inspect", s(&dir)]);
+    let err = stderr(&r);
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(!r.status.success(), "a file of another preset is refused");
+    assert!(
+        err.contains("model.da3.backbone"),
+        "the missing tensors are named: {err}"
+    );
+
+    // a folder that is not a DA3 model
+    let r = run(&["inspect", s(&golden("tiny"))]);
+    assert!(!r.status.success());
+    assert!(
+        stderr(&r).contains("config.json and model.safetensors"),
+        "{}",
+        stderr(&r)
+    );
+}

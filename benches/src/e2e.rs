@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
-use tc3r_gpu::gpu::GpuBackend;
+use tc3r_gpu::gpu::{GpuBackend, Work};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::Weights;
 use tc3r_model::model::{resident_weight_bytes, weight_bytes};
@@ -122,12 +122,14 @@ pub fn run_case_acts(
     be.trim_pool();
     let live0 = be.memory().0;
     be.reset_peak_memory();
+    let w0 = be.work()?;
     let t = Instant::now();
     let mut model = TrackModel::from_weights_with(be, w, &LoadOptions::new(null, mode), &|_, _| {})
         .with_context(|| format!("{name}: loading"))?
         .0;
     be.sync()?;
     let load = secs_since(t);
+    let load_work = be.work()?.since(w0);
     let load_peak = be.memory().1 - live0;
     let weights = be.memory().0 - live0;
     let mut out = Vec::with_capacity(acts.len());
@@ -141,14 +143,51 @@ pub fn run_case_acts(
             null,
             clip,
             [live0, load_peak, weights],
-            load,
+            (load, load_work),
         )?);
     }
     Ok(out)
 }
 
+/// One stage's work ([`Work`], counted from the dispatched shapes) and seconds as JSON.
+fn stage_work(work: Work, seconds: f64) -> Value {
+    json!({"dispatches": work.dispatches, "gflop": work.flops as f64 / 1e9, "gbytes_bound": work.bytes as f64 / 1e9,
+           "seconds": seconds, "gflops": work.flops as f64 / 1e9 / seconds.max(1e-12)})
+}
+
+/// The stages of a run, in order, with the names its JSON uses.
+pub const STAGES: [(&str, &str); 5] = [
+    ("load_merge", "load + merge"),
+    ("preprocess", "preprocess"),
+    ("encode", "encode"),
+    ("dit", "DiT"),
+    ("decode", "decode"),
+];
+
+/// A run's per-stage work as a markdown table: GFLOP, seconds, achieved GFLOP/s and its share
+/// of the device's measured f32 FMA peak (`peak`, GFLOP/s), GB bound, dispatches.
+pub fn stage_table(run: &Value, peak: f64) -> String {
+    let mut s = format!(
+        "| stage | GFLOP | seconds | GFLOP/s | % of f32 FMA peak ({peak:.1} GFLOP/s) | GB bound | dispatches |\n\
+         | --- | ---: | ---: | ---: | ---: | ---: | ---: |\n"
+    );
+    for (key, label) in STAGES {
+        let st = &run["work"][key];
+        let g = st["gflops"].as_f64().unwrap_or(0.0);
+        s += &format!(
+            "| {label} | {:.2} | {:.2} | {g:.2} | {:.1} | {:.2} | {} |\n",
+            st["gflop"].as_f64().unwrap_or(0.0),
+            st["seconds"].as_f64().unwrap_or(0.0),
+            100.0 * g / peak.max(1e-12),
+            st["gbytes_bound"].as_f64().unwrap_or(0.0),
+            st["dispatches"].as_u64().unwrap_or(0),
+        );
+    }
+    s
+}
+
 /// One measured clip on a loaded `model`: `mem` = [live bytes before the load, the load's
-/// peak, the weights' bytes], `load` its seconds.
+/// peak, the weights' bytes], `load` its seconds and work.
 #[allow(clippy::too_many_arguments)]
 fn run_loaded(
     be: &GpuBackend,
@@ -158,7 +197,7 @@ fn run_loaded(
     null: &RawTensor<'_>,
     clip: &Clip,
     mem: [u64; 3],
-    load: f64,
+    (load, load_work): (f64, Work),
 ) -> Result<Value> {
     let [live0, load_peak, weights] = mem;
     let mode = model.dit.weights_mode();
@@ -170,6 +209,15 @@ fn run_loaded(
     let fb = vae_frame_batch_for::<GpuBackend>(&model.vae_cfg, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, wd);
     let never = || false;
 
+    let mut works = vec![stage_work(load_work, load)];
+    let mut mark = be.work()?;
+    let mut stage = |secs: f64| -> Result<()> {
+        let now = be.work()?;
+        works.push(stage_work(now.since(mark), secs));
+        mark = now;
+        Ok(())
+    };
+
     let t = Instant::now();
     // The bench's models all use the official preprocessing constants.
     let pm = pointmap(clip, &PreprocessConfig::default())?;
@@ -177,12 +225,14 @@ fn run_loaded(
     let pts = be.upload(&[f, 3, h, wd], &hwc_to_chw(&pm.normalized, f, h, wd))?;
     be.sync()?;
     let pre = secs_since(t);
+    stage(pre)?;
 
     let t = Instant::now();
     let geo = model.encode(be, rgb, pts, fb, None, &never)?;
     be.sync()?;
     be.release_cached();
     let enc = secs_since(t);
+    stage(enc)?;
 
     let t = Instant::now();
     let out = model.dit.forward(be, &geo, None)?;
@@ -190,12 +240,14 @@ fn run_loaded(
     be.sync()?;
     be.release_cached();
     let dit = secs_since(t);
+    stage(dit)?;
 
     let t = Instant::now();
     let fwd = model.decode(be, out, fb, None, &never)?;
     let dv = be.download(&fwd.delta)?;
     let pv = be.download(&fwd.visibility)?;
     let dec = secs_since(t);
+    stage(dec)?;
     if dv.iter().chain(&pv).any(|x| !x.is_finite()) {
         bail!("{name}: non-finite outputs");
     }
@@ -233,6 +285,7 @@ fn run_loaded(
                 "tokens": 2 * f * (h / 16) * (wd / 16)},
         "vae_dim": vc.dim,
         "seconds": {"load_merge": load, "preprocess": pre, "encode": enc, "dit": dit, "decode": dec, "total": total},
+        "work": STAGES.iter().map(|(k, _)| k.to_string()).zip(works).collect::<serde_json::Map<String, Value>>(),
         "memory": {"weights_bytes": weights, "load_peak_bytes": load_peak, "run_peak_bytes": run_peak,
                    "held_peak_bytes": held_peak, "peak_bytes": run_peak.max(load_peak), "within_plan": within},
         "predicted": plan_json(&predicted),

@@ -37,8 +37,9 @@ struct Args {
     /// Run only the op-throughput section and print its table (writes no results files).
     #[arg(long)]
     ops_only: bool,
-    /// Run only the small model, once to compile and once under the per-kernel profiler
-    /// (every dispatch timed alone), and print where its time goes (writes no results files).
+    /// Run only the small model (with --released DIR: the released-dimension one), once to
+    /// compile and once under the per-kernel profiler (every dispatch timed alone), and print
+    /// where its time goes, per kernel and per stage, with GFLOP/s (writes no results files).
     /// With --cold-start: also a third start, without the cache, under the profiler.
     #[arg(long)]
     profile: bool,
@@ -177,6 +178,8 @@ pub(crate) fn open_released(dir: &Path) -> Result<(Weights, RawTensor<'static>, 
 /// outputs (run_case fails otherwise).
 fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> Result<()> {
     let (w, null, open) = open_released(dir)?;
+    let peak = ops::fma_peak(be, "f32", true)?;
+    eprintln!("FMA peak (f32): {peak:.1} GFLOP/s");
     let (f, h, wd) = (args.released_frames, args.released_height, args.released_width);
     let clip = synth::clip(f, h, wd);
     eprintln!("released size: {f} frames at {h} x {wd} (files opened and planned in {open:.2}s)");
@@ -230,6 +233,8 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
         if m["within_plan"].as_bool() == Some(true) { "yes" } else { "NO" },
     );
         rows.push(row);
+        r["fma_peak_gflops_f32"] = json!(peak);
+        r["stage_table"] = json!(e2e::stage_table(&r, peak));
         results.push(r);
     }
     println!(
@@ -238,6 +243,14 @@ fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> R
     println!("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |");
     for row in &rows {
         println!("{row}");
+    }
+    for r in &results {
+        println!(
+            "\nWork per stage ({} weights, {} activations; FLOPs and bytes counted from the dispatched shapes):\n\n{}",
+            r["weights_mode"].as_str().unwrap_or("?"),
+            r["activations"].as_str().unwrap_or("?"),
+            r["stage_table"].as_str().unwrap_or("")
+        );
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let (released, table_row) = if results.len() == 1 {
@@ -412,21 +425,44 @@ fn streaming_cost(be: &GpuBackend, args: &Args, machine: &Value) -> Result<()> {
     write_side_by_side(args, "streaming", machine, &runs, &md)
 }
 
-/// `--profile`: the small model's per-kernel time split.
+/// `--profile`: the small model's per-kernel time split, or with `--released DIR` the
+/// released-dimension model's (its clip size from `--released-frames/-height/-width`).
 fn profile_small(be: &GpuBackend, args: &Args) -> Result<()> {
-    let (w, null, clip) = small_weights(args)?;
-    let name = "small (random weights)";
+    let (w, null, clip, name) = match &args.released {
+        Some(dir) => {
+            let (w, null, _) = open_released(dir)?;
+            let clip = synth::clip(args.released_frames, args.released_height, args.released_width);
+            let layers = w.config().dit.num_layers;
+            (
+                w,
+                null,
+                clip,
+                format!("released (random weights, {layers} of 30 layers, bf16)"),
+            )
+        }
+        None => {
+            let (w, null, clip) = small_weights(args)?;
+            (w, null, clip, "small (random weights)".to_string())
+        }
+    };
+    let name = name.as_str();
     eprintln!("{name}: a first run compiles the pipelines");
     e2e::run_case(be, name, &w, &null, &clip, WeightsMode::Resident)?;
     eprintln!("{name}: the profiled run");
     be.start_profile()?;
     let run = e2e::run_case(be, name, &w, &null, &clip, WeightsMode::Resident)?;
     let times = be.take_profile()?;
-    print!("{}", profile_markdown(&run, &times));
+    let peak = ops::fma_peak(be, "f32", true)?;
+    print!("{}", profile_markdown(&run, &times, peak));
+    println!(
+        "\nWork per stage of the profiled run (each dispatch waited for alone, so the seconds are the kernels' plus \
+         the waits):\n\n{}",
+        e2e::stage_table(&run, peak)
+    );
     Ok(())
 }
 
-fn profile_markdown(run: &Value, times: &[tc3r_gpu::gpu::KernelTime]) -> String {
+fn profile_markdown(run: &Value, times: &[tc3r_gpu::gpu::KernelTime], peak: f64) -> String {
     let total: f64 = times.iter().map(|k| k.seconds).sum();
     let mut s = format!(
         "{}, {} x {} x {}: {:.2} s in kernels, {:.2} s for the profiled run (every dispatch waited for alone)\n\n",
@@ -437,15 +473,31 @@ fn profile_markdown(run: &Value, times: &[tc3r_gpu::gpu::KernelTime]) -> String 
         total,
         f(&run["seconds"]["total"])
     );
-    s += "| op | kernel | calls | seconds | % of kernel time |\n| --- | --- | ---: | ---: | ---: |\n";
+    s += &format!(
+        "| op | kernel | calls | seconds | % of kernel time | GFLOP | GFLOP/s | % of f32 FMA peak ({peak:.1}) | GB bound | GB/s |\n\
+         | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
+    );
     for k in times {
+        let (gflop, gb) = (k.flops as f64 / 1e9, k.bytes as f64 / 1e9);
+        let secs = k.seconds.max(1e-12);
         s += &format!(
-            "| {} | {} | {} | {:.3} | {:.1} |\n",
+            "| {} | {} | {} | {:.3} | {:.1} | {gflop:.2} | {} | {} | {gb:.3} | {:.2} |\n",
             k.op,
             k.kernel,
             k.calls,
             k.seconds,
-            100.0 * k.seconds / total.max(1e-12)
+            100.0 * k.seconds / total.max(1e-12),
+            if k.flops > 0 {
+                format!("{:.2}", gflop / secs)
+            } else {
+                "-".into()
+            },
+            if k.flops > 0 {
+                format!("{:.1}", 100.0 * gflop / secs / peak.max(1e-12))
+            } else {
+                "-".into()
+            },
+            gb / secs
         );
     }
     s
@@ -793,6 +845,17 @@ fn markdown(r: &Value) -> String {
             } else {
                 format!("{:.2}", f(&sec["total"]) / f(tt))
             },
+        );
+    }
+    for c in r["end_to_end"].as_array().into_iter().flatten() {
+        let _ = writeln!(
+            s,
+            "\nWork per stage, {} ({} x {} x {}; FLOPs and bytes counted from the dispatched shapes):\n\n{}",
+            c["case"].as_str().unwrap_or(""),
+            c["frames"],
+            c["height"],
+            c["width"],
+            e2e::stage_table(c, f(&pk["f32"]))
         );
     }
     let _ = writeln!(s, "\nTorch stages (seconds): ");

@@ -46,6 +46,38 @@ struct Pending {
     /// Per-kernel times while profiling ([`GpuBackend::start_profile`]); kept here so that a
     /// dispatch learns whether to time itself under the lock it already takes.
     profile: Option<ProfileMap>,
+    /// Everything dispatched since the backend was made ([`GpuBackend::work`]).
+    work: Work,
+}
+
+/// The work of dispatches, counted from the shapes each op dispatches with: the count, the
+/// FLOPs of their matrix products (2 per multiply-add of the GEMMs, convolutions and the two
+/// products of attention; the other ops, elementwise, norms, copies, count none) and the bytes
+/// they bind (each distinct buffer or window once: what a dispatch reads or writes at least
+/// once, so a lower bound of its memory traffic). A LoRA merge run on the host for a CPU
+/// device ([`MergePlace::Host`]) adds its FLOPs and bytes but no dispatch.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Work {
+    pub dispatches: u64,
+    pub flops: u64,
+    pub bytes: u64,
+}
+
+impl Work {
+    /// What was dispatched between `earlier` (a previous [`GpuBackend::work`]) and `self`.
+    pub fn since(self, earlier: Work) -> Work {
+        Work {
+            dispatches: self.dispatches.saturating_sub(earlier.dispatches),
+            flops: self.flops.saturating_sub(earlier.flops),
+            bytes: self.bytes.saturating_sub(earlier.bytes),
+        }
+    }
+
+    fn add(&mut self, flops: u64, bytes: u64) {
+        self.dispatches += 1;
+        self.flops = self.flops.saturating_add(flops);
+        self.bytes = self.bytes.saturating_add(bytes);
+    }
 }
 
 /// Time spent in one kernel while profiling ([`GpuBackend::start_profile`]).
@@ -58,10 +90,13 @@ pub struct KernelTime {
     pub calls: u64,
     /// Wall time from submit to completion, summed over the calls.
     pub seconds: f64,
+    /// FLOPs and bytes bound of the calls, as [`Work`] counts them.
+    pub flops: u64,
+    pub bytes: u64,
 }
 
-/// Calls and seconds per (op, kernel) while profiling.
-type ProfileMap = HashMap<(&'static str, String), (u64, f64)>;
+/// Calls, seconds, FLOPs and bytes per (op, kernel) while profiling.
+type ProfileMap = HashMap<(&'static str, String), (u64, f64, u64, u64)>;
 
 /// The wgpu implementation of [`Backend`].
 pub struct GpuBackend {
@@ -145,15 +180,23 @@ impl GpuBackend {
             .unwrap_or_default();
         let mut v: Vec<KernelTime> = map
             .into_iter()
-            .map(|((op, kernel), (calls, seconds))| KernelTime {
+            .map(|((op, kernel), (calls, seconds, flops, bytes))| KernelTime {
                 op,
                 kernel,
                 calls,
                 seconds,
+                flops,
+                bytes,
             })
             .collect();
         v.sort_by(|a, b| b.seconds.total_cmp(&a.seconds).then_with(|| a.kernel.cmp(&b.kernel)));
         Ok(v)
+    }
+
+    /// Everything dispatched since this backend was made (subtract an earlier value with
+    /// [`Work::since`] for one stage).
+    pub fn work(&self) -> Result<Work> {
+        Ok(self.pending.lock().map_err(lock_err)?.work)
     }
 
     pub fn device(&self) -> &wgpu::Device {
@@ -385,6 +428,20 @@ impl GpuBackend {
         uniform: &impl ops::Params,
         groups: [u32; 3],
     ) -> Result<()> {
+        self.dispatch_flops(op, kernel, buffers, uniform, groups, 0)
+    }
+
+    /// [`GpuBackend::dispatch_win`] of a kernel that does `flops` of matrix-product work
+    /// (counted in [`Work`]; the GEMM, convolution and attention kernels).
+    pub(crate) fn dispatch_flops(
+        &self,
+        op: &'static str,
+        kernel: &Kernel,
+        buffers: &[Option<Win>],
+        uniform: &impl ops::Params,
+        groups: [u32; 3],
+        flops: u64,
+    ) -> Result<()> {
         let maxg = self.ctx.limits.max_compute_workgroups_per_dimension;
         if groups.iter().any(|&g| g > maxg) {
             return Err(Error::Invalid {
@@ -416,6 +473,16 @@ impl GpuBackend {
                 contents: &data,
                 usage: wgpu::BufferUsages::UNIFORM,
             }));
+        }
+        // Bytes bound: each distinct buffer window once (a kernel may bind one twice).
+        let mut seen: Vec<(*const wgpu::Buffer, u64)> = Vec::with_capacity(buffers.len());
+        let mut bytes = 0u64;
+        for w in buffers.iter().flatten() {
+            let key = (w.t.raw() as *const wgpu::Buffer, w.offset);
+            if !seen.contains(&key) {
+                seen.push(key);
+                bytes += if w.offset == u64::MAX { w.t.byte_len() } else { w.size };
+            }
         }
         let window = self.binding_window();
         let mut bound = Vec::with_capacity(buffers.len());
@@ -464,6 +531,7 @@ impl GpuBackend {
                 p.uniforms.push(u);
             }
             p.dispatches += 1;
+            p.work.add(flops, bytes);
             (p.dispatches >= MAX_PENDING_DISPATCHES, p.profile.is_some())
         };
         self.ctx.take_error().map_err(|e| match e {
@@ -475,9 +543,11 @@ impl GpuBackend {
             self.sync()?;
             let dt = t0.elapsed().as_secs_f64();
             if let Some(map) = self.pending.lock().map_err(lock_err)?.profile.as_mut() {
-                let e = map.entry((op, kernel.name.clone())).or_insert((0, 0.0));
+                let e = map.entry((op, kernel.name.clone())).or_insert((0, 0.0, 0, 0));
                 e.0 += 1;
                 e.1 += dt;
+                e.2 = e.2.saturating_add(flops);
+                e.3 = e.3.saturating_add(bytes);
             }
         } else if submit {
             self.flush()?;
@@ -671,7 +741,21 @@ impl Backend for GpuBackend {
             return ops::gemm::lora_merge(self, &w, &bm, &am, scale);
         }
         let (shape, dtype) = (w.shape, w.dtype);
+        let flops = 2 * bm
+            .shape
+            .iter()
+            .chain(am.shape.last())
+            .map(|&d| d as u64)
+            .product::<u64>();
+        let bytes = (w.bytes.len() + bm.bytes.len() + am.bytes.len()) as u64;
         let merged = ops::gemm::lora_merge_on_host(w, bm, am, scale)?;
+        {
+            // Counted as work done for the device, though no dispatch ran it (the lock is
+            // released before the upload, which takes it too).
+            let mut p = self.pending.lock().map_err(lock_err)?;
+            p.work.flops = p.work.flops.saturating_add(flops);
+            p.work.bytes = p.work.bytes.saturating_add(bytes + merged.len() as u64);
+        }
         self.upload_raw(shape, dtype, &merged)
     }
 
@@ -784,5 +868,92 @@ impl Backend for GpuBackend {
 impl Drop for GpuBackend {
     fn drop(&mut self) {
         let _ = self.sync();
+    }
+}
+
+#[cfg(test)]
+mod work_tests {
+    use super::*;
+
+    fn zeros(be: &GpuBackend, shape: &[usize]) -> GpuTensor {
+        be.upload(shape, &vec![0.25; shape.iter().product()]).unwrap()
+    }
+
+    /// The counted FLOPs are the matrix products' from the shapes, whatever the kernel family
+    /// or how a call is split into dispatches; elementwise ops add dispatches and bytes only;
+    /// a host merge adds FLOPs and no dispatch.
+    #[test]
+    fn work_counts_the_dispatched_shapes() {
+        for (kernels, cap) in [
+            (KernelFamily::Cpu, None),
+            (KernelFamily::Gpu, None),
+            (KernelFamily::Cpu, Some(6144)),
+        ] {
+            let mut be = GpuBackend::new(GpuOptions {
+                kernels,
+                ..Default::default()
+            })
+            .expect("a wgpu adapter");
+            if let Some(c) = cap {
+                be = be.with_binding_limit(c);
+            }
+            let (x, w, b) = (zeros(&be, &[37, 45]), zeros(&be, &[29, 45]), zeros(&be, &[29]));
+            let w0 = be.work().unwrap();
+            let y = be.linear(&x, &w, Some(&b), Act::None).unwrap();
+            let lin = be.work().unwrap().since(w0);
+            assert_eq!(lin.flops, 2 * 37 * 29 * 45, "{kernels:?} {cap:?}");
+            // split by rows under the small binding limit: several dispatches, the same FLOPs
+            assert!(
+                if cap.is_some() {
+                    lin.dispatches > 1
+                } else {
+                    lin.dispatches >= 1
+                },
+                "{lin:?}"
+            );
+            assert!(lin.bytes >= ((37 + 29) * 45 + 29 + 37 * 29) as u64 * 4, "{lin:?}");
+
+            let w1 = be.work().unwrap();
+            drop(be.binary(&y, &y, Binary::Add).unwrap());
+            let add = be.work().unwrap().since(w1);
+            assert_eq!(add.flops, 0);
+            assert!(add.dispatches >= 1 && add.bytes >= 2 * 37 * 29 * 4, "{add:?}");
+
+            // conv2d 3x3, stride 1, pad 1: 2 * B * O * Ho * Wo * C * 9
+            let (img, k) = (zeros(&be, &[2, 3, 10, 12]), zeros(&be, &[5, 3, 3, 3]));
+            let w2 = be.work().unwrap();
+            drop(be.conv2d(&img, &k, None, 1, [1, 1, 1, 1]).unwrap());
+            assert_eq!(be.work().unwrap().since(w2).flops, 2 * 2 * 5 * 10 * 12 * 3 * 9);
+
+            // attention: 2 * B * H * Nq * Nk * (d + dv)
+            let (q, kk, v) = (
+                zeros(&be, &[2, 7, 3, 8]),
+                zeros(&be, &[2, 11, 3, 8]),
+                zeros(&be, &[2, 11, 3, 8]),
+            );
+            let w3 = be.work().unwrap();
+            drop(be.attention(&q, &kk, &v, 0.5).unwrap());
+            assert_eq!(be.work().unwrap().since(w3).flops, 2 * 2 * 3 * 7 * 11 * 16);
+        }
+        let be = GpuBackend::new(GpuOptions {
+            merge: MergePlace::Host,
+            ..Default::default()
+        })
+        .expect("a wgpu adapter");
+        let f = tc3r_dtype::from_f32(DType::F32, &[0.5; 6 * 4]).unwrap();
+        let st = |shape: &'static [usize], n: usize| Stored {
+            shape,
+            dtype: DType::F32,
+            bytes: &f[..n * 4],
+        };
+        // twice: the second result lands in the first's recycled buffer, whose upload goes
+        // through the pending encoder (the counter's lock must be released by then)
+        for _ in 0..2 {
+            let w0 = be.work().unwrap();
+            let merged = be.lora_merge_host(st(&[3, 4], 12), st(&[3, 2], 6), st(&[2, 4], 8), 1.0);
+            drop(merged.unwrap());
+            let m = be.work().unwrap().since(w0);
+            assert_eq!((m.flops, m.dispatches), (2 * 3 * 2 * 4, 0), "{m:?}");
+        }
     }
 }

@@ -40,6 +40,14 @@ uniform!(
     }
 );
 
+impl AttentionParams {
+    /// Matrix-product FLOPs of one dispatch per batch item ([`crate::gpu::Work`]): `q k^T`
+    /// and `p v`, 2 per multiply-add.
+    pub(crate) fn flops(&self) -> u64 {
+        2 * self.h as u64 * self.nq as u64 * self.nk as u64 * (self.d as u64 + self.dv as u64)
+    }
+}
+
 pub(crate) fn attention(
     be: &GpuBackend,
     q: &GpuTensor,
@@ -107,7 +115,8 @@ pub(crate) fn attention(
             _p1: 0,
         };
         let groups = [nq.div_ceil(bq) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
-        be.dispatch(OP, &kernel, &[Some(q), Some(k), Some(v), Some(&out)], &params, groups)?;
+        let bufs = [q, k, v, &out].map(|t| Some(Win::whole(t)));
+        be.dispatch_flops(OP, &kernel, &bufs, &params, groups, b as u64 * params.flops())?;
         return Ok(out);
     }
     // Per batch item, query pieces and, when its keys or values exceed a window, key
@@ -189,7 +198,7 @@ pub(crate) fn attention(
                     stats.as_ref().map(|s| Win::rows(s, q0, q1, sb)),
                 ];
                 let groups = [(qe - qs).div_ceil(bq) as u32, h as u32, dv.div_ceil(DVC) as u32];
-                be.dispatch_win(OP, kernel, &bufs, &params, groups)?;
+                be.dispatch_flops(OP, kernel, &bufs, &params, groups, params.flops())?;
             }
         }
     }

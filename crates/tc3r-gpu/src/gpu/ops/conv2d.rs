@@ -53,6 +53,16 @@ uniform!(
     }
 );
 
+impl Conv2dParams {
+    /// Matrix-product FLOPs of one dispatch ([`crate::gpu::Work`]): 2 per multiply-add of
+    /// every output over its `c` input channels and the kernel window.
+    pub(crate) fn flops(&self) -> u64 {
+        [self.batch, self.o, self.ho, self.wo, self.c, self.kh, self.kw]
+            .iter()
+            .fold(2u64, |acc, &v| acc.saturating_mul(v as u64))
+    }
+}
+
 pub(crate) fn conv2d(
     be: &GpuBackend,
     x: &GpuTensor,
@@ -216,7 +226,8 @@ pub(crate) fn conv2d(
                     Some(xw),
                     wp.map(Win::whole),
                 ];
-                be.dispatch_win(OP, &kernel, &bufs, &uni(e - s, c, 0, o, 0), groups)?;
+                let params = uni(e - s, c, 0, o, 0);
+                be.dispatch_flops(OP, &kernel, &bufs, &params, groups, params.flops())?;
             }
             return Ok(out);
         }
@@ -243,7 +254,7 @@ pub(crate) fn conv2d(
                         wp.map(Win::whole),
                     ];
                     let params = uni(1, c1 - c0, c0, o1 - o0, o0);
-                    be.dispatch_win(OP, &kernel, &bufs, &params, groups)?;
+                    be.dispatch_flops(OP, &kernel, &bufs, &params, groups, params.flops())?;
                 }
             }
         }
@@ -251,8 +262,8 @@ pub(crate) fn conv2d(
     }
     if row3 && w.conv3x3_blocked {
         // Blocked once at upload (`Backend::upload_conv2d_weight`): nothing to prepare.
-        let bufs = [Some(x), None, b, Some(&out), Some(x), Some(w)];
-        be.dispatch(OP, &kernel, &bufs, &params, groups)?;
+        let bufs = [Some(x), None, b, Some(&out), Some(x), Some(w)].map(|t| t.map(Win::whole));
+        be.dispatch_flops(OP, &kernel, &bufs, &params, groups, params.flops())?;
     } else if row3 {
         // A weight uploaded as given: one pass blocks it into a temporary of f32 (see
         // pack_w3), alive from after `out` to the end of the call.
@@ -261,10 +272,11 @@ pub(crate) fn conv2d(
         let pack = be.kernel(CONV2D, "pack_w3", BINDS, &[("W_DTYPE", dtype_code(w.dtype))])?;
         let pack_groups = [1, c as u32, o.div_ceil(TM) as u32];
         be.dispatch(OP, &pack, &[None, Some(w), None, Some(&packed)], &params, pack_groups)?;
-        let bufs = [Some(x), None, b, Some(&out), Some(x), Some(&packed)];
-        be.dispatch(OP, &kernel, &bufs, &params, groups)?;
+        let bufs = [Some(x), None, b, Some(&out), Some(x), Some(&packed)].map(|t| t.map(Win::whole));
+        be.dispatch_flops(OP, &kernel, &bufs, &params, groups, params.flops())?;
     } else {
-        be.dispatch(OP, &kernel, &[Some(x), Some(w), b, Some(&out)], &params, groups)?;
+        let bufs = [Some(x), Some(w), b, Some(&out)].map(|t| t.map(Win::whole));
+        be.dispatch_flops(OP, &kernel, &bufs, &params, groups, params.flops())?;
     }
     Ok(out)
 }

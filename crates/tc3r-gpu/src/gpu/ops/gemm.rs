@@ -42,6 +42,13 @@ uniform!(
     }
 );
 
+impl GemmParams {
+    /// Matrix-product FLOPs of one dispatch ([`crate::gpu::Work`]): 2 per multiply-add.
+    pub(crate) fn flops(&self) -> u64 {
+        2 * self.m as u64 * self.n as u64 * self.k as u64
+    }
+}
+
 /// Op struct of the GEMM shader.
 pub(crate) struct Gemm<'a> {
     pub a: &'a GpuTensor,
@@ -134,7 +141,7 @@ impl Gemm<'_> {
             };
             let kernel = be.kernel(shader, entry, BINDS, &epilogue)?;
             let groups = [self.n.div_ceil(tile) as u32, m.div_ceil(tile) as u32, 1];
-            return be.dispatch_win(op, &kernel, &bindings, &params, groups);
+            return be.dispatch_flops(op, &kernel, &bindings, &params, groups, params.flops());
         }
         // 8 x 8 invocations of 8 x 8 outputs (64 x 64 per workgroup); see tile_workgroup.
         let (wg_x, wg_y, subgroup) = tile_workgroup(be, m);
@@ -149,7 +156,7 @@ impl Gemm<'_> {
         let shader = if subgroup { GEMM_SUBGROUP } else { GEMM };
         let kernel = be.kernel(shader, "gemm", BINDS, &consts)?;
         let groups = [self.n.div_ceil(wg_x * TN) as u32, m.div_ceil(wg_y * TM) as u32, 1];
-        be.dispatch_win(op, &kernel, &bindings, &params, groups)
+        be.dispatch_flops(op, &kernel, &bindings, &params, groups, params.flops())
     }
 }
 

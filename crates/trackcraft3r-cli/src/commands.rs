@@ -71,13 +71,6 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
         }
         let tf = weights::open_tensors(f)?;
         let idx = tf.index();
-        let mut by_dtype = std::collections::BTreeMap::<String, (usize, u64)>::new();
-        for k in idx.keys() {
-            let i = idx.get(k).expect("listed key");
-            let e = by_dtype.entry(format!("{:?}", i.dtype)).or_default();
-            e.0 += 1;
-            e.1 += i.nbytes() as u64;
-        }
         let is_ckpt = idx.keys().any(|k| k.starts_with("pipe."));
         let is_t5 = idx.get("token_embedding.weight").is_some();
         let role = if is_ckpt {
@@ -88,9 +81,7 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
             "base DiT"
         };
         println!("{}: {} tensors, {role}", f.display(), idx.len());
-        for (dt, (n, b)) in &by_dtype {
-            println!("  {dt:>5}: {n:5} tensors, {}", mib(*b));
-        }
+        print_dtypes(idx);
         let prefixes: std::collections::BTreeSet<&str> = idx
             .keys()
             .map(|k| k.split('.').take(if is_ckpt { 2 } else { 1 }).last().unwrap_or(""))
@@ -145,6 +136,20 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
     print_memory_plan(mc, a)
 }
 
+/// A file's tensors by dtype: how many, and their bytes as stored.
+fn print_dtypes(idx: &weights::Index) {
+    let mut by_dtype = std::collections::BTreeMap::<String, (usize, u64)>::new();
+    for k in idx.keys() {
+        let i = idx.get(k).expect("listed key");
+        let e = by_dtype.entry(format!("{:?}", i.dtype)).or_default();
+        e.0 += 1;
+        e.1 += i.nbytes() as u64;
+    }
+    for (dt, (n, b)) in &by_dtype {
+        println!("  {dt:>5}: {n:5} tensors, {}", mib(*b));
+    }
+}
+
 /// The DA3 `model.safetensors` that `path` names: the file in a DA3 model folder (one with
 /// config.json and model.safetensors, as the Hub publishes it), or a `.safetensors` whose
 /// tensors are DA3's (`model.backbone.*`, or `model.da3.*` for the nested model). `None` for
@@ -176,17 +181,8 @@ fn inspect_da3(file: &Path) -> Result<()> {
     let (config, _) = model::da3::config::model_files(dir);
     let tf = weights::open_tensors(file)?;
     let idx = tf.index();
-    let mut by_dtype = std::collections::BTreeMap::<String, (usize, u64)>::new();
-    for k in idx.keys() {
-        let i = idx.get(k).expect("listed key");
-        let e = by_dtype.entry(format!("{:?}", i.dtype)).or_default();
-        e.0 += 1;
-        e.1 += i.nbytes() as u64;
-    }
     println!("{}: {} tensors, Depth Anything 3", file.display(), idx.len());
-    for (dt, (n, b)) in &by_dtype {
-        println!("  {dt:>5}: {n:5} tensors, {}", mib(*b));
-    }
+    print_dtypes(idx);
     if !config.is_file() {
         bail!(
             "{}: no config.json beside the DA3 weights (the Hub's folder has one: {{\"model_name\": \"da3-...\"}})",

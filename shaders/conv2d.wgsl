@@ -16,7 +16,9 @@
 // as f32 by `pack_w3`, so the 8 channels' weights of one tap are two vec4 loads (f32) or one
 // (f16 / bf16, unpacked in-shader); with X4 (W % 4 == 0, left padding 1) the 10 inputs
 // are two aligned vec4 loads plus two scalars (per channel and kernel row: 4 input + 6
-// weight loads per 192 FMAs). Otherwise the 8 pixels are consecutive in N (any kernel,
+// weight loads per 192 FMAs). PIX8 (1x1 kernel, stride 1, no padding, Ho * Wo % 8 == 0):
+// the 8 pixels are consecutive in one image, two aligned vec4 loads per input channel (plus the
+// 8 channels' weights) per 64 FMAs. Otherwise the 8 pixels are consecutive in N (any kernel,
 // stride, batch; 16 loads per 64 FMAs).
 //
 // The tile (tile.wgsl) and the conv2d entry point, in one of two small files, are appended to
@@ -33,6 +35,8 @@ override W_DTYPE: u32 = DTYPE_F32;
 override HAS_BIAS: bool = false;
 override ROW3: bool = false;
 override X4: bool = false;
+// 1x1, stride 1, no padding, Ho * Wo a multiple of 8 (see above).
+override PIX8: bool = false;
 // dtype of the blocked ROW3 weight wp (DTYPE_F32, DTYPE_F16 or DTYPE_BF16).
 override WP_DTYPE: u32 = DTYPE_F32;
 // Add to the output instead of storing (input-channel slabs of an operand beyond one binding
@@ -343,6 +347,26 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     let HWo = p.ho * p.wo;
     let N = p.batch * HWo;
     let n0 = t * TN;
+    if (PIX8) {
+        // One image's pixels pix .. pix + 7 (HWo % 8 == 0, so never across images), the input
+        // at the same pixels (1x1, stride 1, no padding: HW == HWo): two aligned vec4 per channel.
+        let g = min(n0, N - TN);
+        let xb = (g / HWo) * C * HW + g % HWo;
+        for (var ci = 0u; ci < C; ci++) {
+            let wq = w8(wrs, wm, ci);
+            let i = (xb + ci * HW) >> 2u;
+            acc = tile_fma(acc, splat8(wq.a, wq.b), x4[i], x4[i + 1u]);
+        }
+        store_pixels(m0 + 0u, n0, acc.c0a, acc.c0b);
+        store_pixels(m0 + 1u, n0, acc.c1a, acc.c1b);
+        store_pixels(m0 + 2u, n0, acc.c2a, acc.c2b);
+        store_pixels(m0 + 3u, n0, acc.c3a, acc.c3b);
+        store_pixels(m0 + 4u, n0, acc.c4a, acc.c4b);
+        store_pixels(m0 + 5u, n0, acc.c5a, acc.c5b);
+        store_pixels(m0 + 6u, n0, acc.c6a, acc.c6b);
+        store_pixels(m0 + 7u, n0, acc.c7a, acc.c7b);
+        return;
+    }
     let g0 = min(n0 + 0u, N - 1u);
     let b0 = (g0 / HWo) * C * HW;
     let y0 = i32(((g0 % HWo) / p.wo) * p.stride) - i32(p.pad_top);

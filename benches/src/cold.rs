@@ -157,7 +157,7 @@ pub fn cold_start(
         drop(TrackModel::from_weights_with(be, &w, &opts, &|_, _| {})?);
         be.sync()?;
         let wall = t.elapsed().as_secs_f64();
-        let times = be.take_profile()?;
+        let times = tc3r_gpu::gpu::KernelTime::per_kernel(&be.take_profile()?);
         let total: f64 = times.iter().map(|k| k.seconds).sum();
         println!(
             "Profiled start without the cache: {wall:.1} s, of which {total:.1} s in kernels ({:.0}%); the rest is \

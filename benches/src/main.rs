@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Parser;
 use serde_json::{json, Value};
-use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily, MergePlace};
+use tc3r_gpu::gpu::{GpuBackend, GpuOptions, KernelFamily, KernelTime, MergePlace};
 use tc3r_gpu::Backend;
 use tc3r_model::checkpoint::{Config, Weights};
 use tc3r_model::{read_null_context, Activations, WeightsMode};
@@ -178,7 +178,8 @@ pub(crate) fn open_released(dir: &Path) -> Result<(Weights, RawTensor<'static>, 
 /// outputs (run_case fails otherwise).
 fn released_case(be: &GpuBackend, args: &Args, dir: &Path, machine: &Value) -> Result<()> {
     let (w, null, open) = open_released(dir)?;
-    let peak = ops::fma_peak(be, "f32", true)?;
+    // The full probe: the quick one (0.2 s dispatches) has read a quarter of it on lavapipe.
+    let peak = ops::fma_peak(be, "f32", false)?;
     eprintln!("FMA peak (f32): {peak:.1} GFLOP/s");
     let (f, h, wd) = (args.released_frames, args.released_height, args.released_width);
     let clip = synth::clip(f, h, wd);
@@ -452,7 +453,9 @@ fn profile_small(be: &GpuBackend, args: &Args) -> Result<()> {
     be.start_profile()?;
     let run = e2e::run_case(be, name, &w, &null, &clip, WeightsMode::Resident)?;
     let times = be.take_profile()?;
-    let peak = ops::fma_peak(be, "f32", true)?;
+    let peak = ops::fma_peak(be, "f32", false)?;
+    let quick = ops::fma_peak(be, "f32", true)?;
+    println!("FMA peak (f32, benches/shaders/peak_fma.wgsl): {peak:.1} GFLOP/s (the quick probe: {quick:.1})\n");
     print!("{}", profile_markdown(&run, &times, peak));
     println!(
         "\nWork per stage of the profiled run (each dispatch waited for alone, so the seconds are the kernels' plus \
@@ -462,7 +465,8 @@ fn profile_small(be: &GpuBackend, args: &Args) -> Result<()> {
     Ok(())
 }
 
-fn profile_markdown(run: &Value, times: &[tc3r_gpu::gpu::KernelTime], peak: f64) -> String {
+fn profile_markdown(run: &Value, detailed: &[KernelTime], peak: f64) -> String {
+    let times = KernelTime::per_kernel(detailed);
     let total: f64 = times.iter().map(|k| k.seconds).sum();
     let mut s = format!(
         "{}, {} x {} x {}: {:.2} s in kernels, {:.2} s for the profiled run (every dispatch waited for alone)\n\n",
@@ -477,13 +481,12 @@ fn profile_markdown(run: &Value, times: &[tc3r_gpu::gpu::KernelTime], peak: f64)
         "| op | kernel | calls | seconds | % of kernel time | GFLOP | GFLOP/s | % of f32 FMA peak ({peak:.1}) | GB bound | GB/s |\n\
          | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
     );
-    for k in times {
+    let row = |k: &KernelTime, name: String| {
         let (gflop, gb) = (k.flops as f64 / 1e9, k.bytes as f64 / 1e9);
         let secs = k.seconds.max(1e-12);
-        s += &format!(
-            "| {} | {} | {} | {:.3} | {:.1} | {gflop:.2} | {} | {} | {gb:.3} | {:.2} |\n",
+        format!(
+            "| {} | {name} | {} | {:.3} | {:.1} | {gflop:.2} | {} | {} | {gb:.3} | {:.2} |\n",
             k.op,
-            k.kernel,
             k.calls,
             k.seconds,
             100.0 * k.seconds / total.max(1e-12),
@@ -498,7 +501,21 @@ fn profile_markdown(run: &Value, times: &[tc3r_gpu::gpu::KernelTime], peak: f64)
                 "-".into()
             },
             gb / secs
-        );
+        )
+    };
+    for k in &times {
+        s += &row(k, k.kernel.clone());
+    }
+    // The same time by dispatch shape: which shapes of a kernel are slow.
+    const SHAPES: usize = 25;
+    s += &format!(
+        "\nThe {SHAPES} longest (kernel, constants, shape) entries of {}:\n\n\
+         | op | kernel, constants, parameters | calls | seconds | % of kernel time | GFLOP | GFLOP/s | % of f32 FMA peak ({peak:.1}) | GB bound | GB/s |\n\
+         | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n",
+        detailed.len()
+    );
+    for k in detailed.iter().take(SHAPES) {
+        s += &row(k, format!("{} ({})", k.kernel, k.detail));
     }
     s
 }

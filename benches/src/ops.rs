@@ -308,7 +308,7 @@ pub fn merge_profile(be: &GpuBackend, rank: usize) -> Result<()> {
     eprintln!("merges: the profiled run");
     be.start_profile()?;
     merge_all()?;
-    let times = be.take_profile()?;
+    let times = tc3r_gpu::gpu::KernelTime::per_kernel(&be.take_profile()?);
     let weights: Vec<&GpuTensor> = uploaded.iter().map(|u| &u.3).collect();
     let linear = linear_same_flops(be, &weights, rank)?;
     let total: f64 = times.iter().map(|k| k.seconds).sum();

@@ -170,8 +170,15 @@ fn profile_counts_dispatches_per_kernel() {
     let _y2 = be.linear(&x, &w, None, Act::None).unwrap();
     let _a = be.attention(&q, &q, &q, 0.35).unwrap();
     let profiled = be.download(&y1).unwrap();
-    let times = be.take_profile().unwrap();
-    println!("{times:#?}");
+    let detailed = be.take_profile().unwrap();
+    println!("{detailed:#?}");
+    // The two linear calls differ in their activation constant: one entry each in the
+    // detailed profile, one summed entry per kernel.
+    let linears: Vec<_> = detailed.iter().filter(|k| k.op == "linear").collect();
+    assert_eq!(linears.len(), 2, "{linears:?}");
+    assert!(linears.iter().all(|k| k.detail.contains("k=48")), "the shape in the detail: {linears:?}");
+    assert_ne!(linears[0].detail, linears[1].detail);
+    let times = tc3r_gpu::gpu::KernelTime::per_kernel(&detailed);
     assert_eq!(plain, profiled, "profiling changed a result");
     let linear = times.iter().find(|k| k.op == "linear").expect("a linear entry");
     assert_eq!(linear.calls, 2);

@@ -87,6 +87,10 @@ pub struct KernelTime {
     pub op: &'static str,
     /// `shader.wgsl:entry`.
     pub kernel: String,
+    /// What this entry's calls shared besides the kernel: its override constants (`ROW3=1`, ...)
+    /// and its uniform parameters (the shape, `c=96 h=128 ...`). One entry per distinct detail;
+    /// add up the entries of a kernel for its total.
+    pub detail: String,
     pub calls: u64,
     /// Wall time from submit to completion, summed over the calls.
     pub seconds: f64,
@@ -95,8 +99,31 @@ pub struct KernelTime {
     pub bytes: u64,
 }
 
-/// Calls, seconds, FLOPs and bytes per (op, kernel) while profiling.
-type ProfileMap = HashMap<(&'static str, String), (u64, f64, u64, u64)>;
+impl KernelTime {
+    /// `times` summed per (op, kernel) over their details (each `detail` empty), longest first.
+    pub fn per_kernel(times: &[KernelTime]) -> Vec<KernelTime> {
+        let mut out: Vec<KernelTime> = Vec::new();
+        for t in times {
+            match out.iter_mut().find(|k| k.op == t.op && k.kernel == t.kernel) {
+                Some(k) => {
+                    k.calls += t.calls;
+                    k.seconds += t.seconds;
+                    k.flops = k.flops.saturating_add(t.flops);
+                    k.bytes = k.bytes.saturating_add(t.bytes);
+                }
+                None => out.push(KernelTime {
+                    detail: String::new(),
+                    ..t.clone()
+                }),
+            }
+        }
+        out.sort_by(|a, b| b.seconds.total_cmp(&a.seconds).then_with(|| a.kernel.cmp(&b.kernel)));
+        out
+    }
+}
+
+/// Calls, seconds, FLOPs and bytes per (op, kernel, detail) while profiling.
+type ProfileMap = HashMap<(&'static str, String, String), (u64, f64, u64, u64)>;
 
 /// The wgpu implementation of [`Backend`].
 pub struct GpuBackend {
@@ -180,16 +207,22 @@ impl GpuBackend {
             .unwrap_or_default();
         let mut v: Vec<KernelTime> = map
             .into_iter()
-            .map(|((op, kernel), (calls, seconds, flops, bytes))| KernelTime {
+            .map(|((op, kernel, detail), (calls, seconds, flops, bytes))| KernelTime {
                 op,
                 kernel,
+                detail,
                 calls,
                 seconds,
                 flops,
                 bytes,
             })
             .collect();
-        v.sort_by(|a, b| b.seconds.total_cmp(&a.seconds).then_with(|| a.kernel.cmp(&b.kernel)));
+        v.sort_by(|a, b| {
+            b.seconds
+                .total_cmp(&a.seconds)
+                .then_with(|| a.kernel.cmp(&b.kernel))
+                .then_with(|| a.detail.cmp(&b.detail))
+        });
         Ok(v)
     }
 
@@ -542,8 +575,13 @@ impl GpuBackend {
             let t0 = Instant::now();
             self.sync()?;
             let dt = t0.elapsed().as_secs_f64();
+            let detail = match (kernel.constants.is_empty(), uniform.describe()) {
+                (true, d) => d,
+                (false, d) if d.is_empty() => kernel.constants.clone(),
+                (false, d) => format!("{} | {d}", kernel.constants),
+            };
             if let Some(map) = self.pending.lock().map_err(lock_err)?.profile.as_mut() {
-                let e = map.entry((op, kernel.name.clone())).or_insert((0, 0.0, 0, 0));
+                let e = map.entry((op, kernel.name.clone(), detail)).or_insert((0, 0.0, 0, 0));
                 e.0 += 1;
                 e.1 += dt;
                 e.2 = e.2.saturating_add(flops);

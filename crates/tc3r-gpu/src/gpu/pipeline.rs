@@ -40,6 +40,8 @@ struct Key {
 pub struct Kernel {
     /// `shader.wgsl:entry`, for the profiler and error messages.
     pub name: String,
+    /// The override constants it was made with, `NAME=value` (the profiler's detail).
+    pub constants: String,
     pub pipeline: wgpu::ComputePipeline,
     pub layout: wgpu::BindGroupLayout,
     pub binds: Vec<Bind>,
@@ -74,6 +76,12 @@ impl PipelineCache {
         if let Some(k) = self.kernels.lock().map_err(lock_err)?.get(&key) {
             return Ok(k.clone());
         }
+        let label = constants
+            .iter()
+            .filter(|(k, _)| !k.starts_with("WG_"))
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect::<Vec<_>>()
+            .join(" ");
         let device = &ctx.device;
         let module = {
             let mut mods = self.modules.lock().map_err(lock_err)?;
@@ -151,6 +159,7 @@ impl PipelineCache {
         }
         let k = Arc::new(Kernel {
             name: format!("{}{}:{entry}", shader.name, if shader.is_f16() { " (f16)" } else { "" }),
+            constants: label,
             pipeline,
             layout,
             binds: binds.to_vec(),

@@ -58,6 +58,11 @@ pub(crate) fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         prepared(conv([2, 5, 7, 9], (7, 3), 1, same, BF16, false)),
         prepared(conv([1, 96, 6, 10], (96, 3), 2, down, F16, true)),
         prepared(conv([1, 9, 5, 6], (11, 1), 1, [0; 4], BF16, false)),
+        // 1x1 on 8-pixel vec4 pairs (PIX8: Ho * Wo % 8 == 0): batches, odd O, every dtype
+        conv([2, 24, 4, 6], (40, 1), 1, [0; 4], BF16, true),
+        conv([3, 16, 2, 4], (8, 1), 1, [0; 4], F16, false),
+        conv([1, 96, 8, 12], (1152, 1), 1, [0; 4], F32, true),
+        prepared(conv([2, 5, 4, 4], (3, 1), 1, [0; 4], F32, true)),
     ];
     for _ in 0..2 {
         let (cin, o) = (rng.gen_range(1..20), rng.gen_range(1..24));
@@ -83,6 +88,7 @@ pub(crate) fn split_cases() -> Vec<(Case, bool)> {
         (conv([1, 12, 12, 20], (16, 3), 1, same, F32, true), false),
         (prepared(conv([1, 12, 12, 20], (16, 3), 1, same, F16, true)), false),
         (conv([2, 12, 12, 20], (13, 1), 1, [0; 4], F32, true), false),
+        (conv([3, 12, 8, 8], (20, 1), 1, [0; 4], BF16, false), true),
         (conv([1, 12, 12, 20], (16, 3), 2, [0, 1, 0, 1], BF16, true), false),
         (conv([6, 4, 8, 12], (6, 3), 1, same, F32, true), true),
         // output slabs starting inside a block of 8 of the blocked 3x3 weight (o0 = 4)

@@ -128,6 +128,8 @@ pub(crate) fn conv2d(
     let out = be.alloc(OP, &[bn, o, ho, wo], DType::F32)?;
     // Aligned vec4 input loads: rows of whole vec4s, output column 0 reads input column -1.
     let x4 = row3 && wd.is_multiple_of(4) && pl == 1;
+    // 1x1 on whole vec4 pairs: 8 pixels of one image per tile, read as two aligned vec4s.
+    let pix8 = kh == 1 && kw == 1 && stride == 1 && pad == [0; 4] && (ho * wo).is_multiple_of(8);
     // Both families' constants; the bias is set per piece.
     let consts = [
         ("W_DTYPE", dtype_code(w.dtype)),
@@ -180,6 +182,9 @@ pub(crate) fn conv2d(
         // 8 x 8 invocations of 8 channels x 8 pixels; see tile_workgroup.
         let (wg_x, wg_y, subgroup) = tile_workgroup(be, os);
         cv.extend([("WG_X", wg_x as f64), ("WG_Y", wg_y as f64), ("X4", x4 as u32 as f64)]);
+        if pix8 {
+            cv.push(("PIX8", 1.0));
+        }
         let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
         let kernel = be.kernel(shader, "conv2d", BINDS, &cv)?;
         let tiles = if row3 {
@@ -275,7 +280,8 @@ pub(crate) fn conv2d(
         let bufs = [Some(x), None, b, Some(&out), Some(x), Some(&packed)].map(|t| t.map(Win::whole));
         be.dispatch_flops(OP, &kernel, &bufs, &params, groups, params.flops())?;
     } else {
-        let bufs = [Some(x), Some(w), b, Some(&out)].map(|t| t.map(Win::whole));
+        // x again as the vec4 view (PIX8 reads it; the other kernels leave it unread).
+        let bufs = [Some(x), Some(w), b, Some(&out), Some(x)].map(|t| t.map(Win::whole));
         be.dispatch_flops(OP, &kernel, &bufs, &params, groups, params.flops())?;
     }
     Ok(out)

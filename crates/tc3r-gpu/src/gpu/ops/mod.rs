@@ -27,12 +27,31 @@ pub(crate) const WG1D: u32 = 256;
 /// the layout test in this module compares it with the struct naga reflects from the WGSL).
 pub(crate) trait Params: bytemuck::Pod {
     /// Name, byte offset and WGSL type of each field, in order.
-    #[cfg_attr(not(test), allow(dead_code))]
     const FIELDS: &'static [Field];
+
+    /// The scalar fields as `name=value` (padding and vector fields left out): what the
+    /// profiler records of a dispatch's shape ([`crate::gpu::KernelTime::detail`]).
+    fn describe(&self) -> String {
+        let bytes = bytemuck::bytes_of(self);
+        let word = |o: usize| {
+            bytes
+                .get(o..o + 4)
+                .map(|b| [b[0], b[1], b[2], b[3]])
+                .unwrap_or_default()
+        };
+        let mut parts = Vec::new();
+        for f in Self::FIELDS.iter().filter(|f| !f.name.starts_with('_')) {
+            match f.wgsl {
+                "u32" => parts.push(format!("{}={}", f.name, u32::from_le_bytes(word(f.offset)))),
+                "f32" => parts.push(format!("{}={}", f.name, f32::from_le_bytes(word(f.offset)))),
+                _ => {}
+            }
+        }
+        parts.join(" ")
+    }
 }
 
 /// One field of a [`Params`] struct.
-#[cfg_attr(not(test), allow(dead_code))]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct Field {
     pub name: &'static str,
@@ -98,10 +117,9 @@ pub(crate) fn vec4x2(vals: &[usize]) -> Vec4x2 {
 }
 
 /// Workgroup shape of the register-tiled kernels (GEMM, conv2d): `(WG_X, WG_Y, subgroup)`, a
-/// grid of tiles of 8 rows each. Normally 8 x 8 tiles, fewer tile rows when there are few
-/// `rows` (so that clamped, discarded rows stay few). With subgroups of one fixed size S >= 8
-/// (that fits a workgroup), a row of tiles is one subgroup (WG_X = S) for the `*_subgroup.wgsl`
-/// entry point, whose lanes share that row's operands.
+/// grid of tiles of 8 rows each. With subgroups of one fixed size S >= 8 (that fits a
+/// workgroup), a row of tiles is one subgroup (WG_X = S) for the `*_subgroup.wgsl` entry point,
+/// whose lanes share that row's operands. See [`tile_rows`] for WG_Y.
 pub(crate) fn tile_workgroup(be: &GpuBackend, rows: usize) -> (usize, usize, bool) {
     let max_inv = be.limits().max_compute_invocations_per_workgroup as usize;
     let subgroup = be
@@ -110,8 +128,20 @@ pub(crate) fn tile_workgroup(be: &GpuBackend, rows: usize) -> (usize, usize, boo
         .map(|s| s as usize)
         .filter(|&s| s >= 8 && s <= max_inv);
     let wg_x = subgroup.unwrap_or(8);
-    let wg_y = rows.div_ceil(8).next_power_of_two().min(8).min(max_inv / wg_x);
-    (wg_x, wg_y, subgroup.is_some())
+    (wg_x, tile_rows(rows, max_inv / wg_x), subgroup.is_some())
+}
+
+/// Tile rows per workgroup (WG_Y) for `rows` output rows (blocks of 8): at most 8 (and `cap`),
+/// at least 4 (or the blocks, where fewer) so that workgroups stay large, and of those the one
+/// that computes the fewest blocks past the last (clamped copies that are discarded), the
+/// largest on a tie. 96 rows are 12 blocks: 6 per workgroup computes none, where 8 computed 16
+/// (a quarter of the work thrown away: the VAE's 96-channel convolutions, 96-token GEMMs).
+pub(crate) fn tile_rows(rows: usize, cap: usize) -> usize {
+    let blocks = rows.div_ceil(8).max(1);
+    let cap = cap.clamp(1, 8);
+    (blocks.min(4).min(cap)..=cap)
+        .min_by_key(|&wy| (blocks.div_ceil(wy) * wy - blocks, std::cmp::Reverse(wy)))
+        .unwrap_or(1)
 }
 
 /// Workgroup grid covering `n` threads in workgroups of `wg`, spilling into y past 65535.
@@ -208,3 +238,35 @@ pub(crate) fn want_vec(op: &'static str, name: &str, v: &GpuTensor, d: usize, x:
 
 #[cfg(test)]
 mod layout_tests;
+
+#[cfg(test)]
+mod tile_rows_tests {
+    use super::tile_rows;
+
+    #[test]
+    fn tile_rows_wastes_no_block_where_a_divisor_fits() {
+        // (rows, cap) -> WG_Y: 8 where the blocks allow it, a divisor of the blocks otherwise.
+        for (rows, cap, want) in [
+            (512, 8, 8),
+            (96, 8, 6),
+            (192, 8, 8),
+            (384, 8, 8),
+            (32, 8, 4),
+            (24, 8, 3),
+            (3, 8, 1),
+            (1152, 8, 8),
+            (104, 8, 7),
+            (96, 4, 4),
+            (96, 0, 1),
+        ] {
+            assert_eq!(tile_rows(rows, cap), want, "rows {rows}, cap {cap}");
+        }
+        // Never more computed blocks than the old power-of-two choice.
+        for rows in 1usize..2000 {
+            let blocks = rows.div_ceil(8);
+            let wy = tile_rows(rows, 8);
+            let old = blocks.next_power_of_two().min(8);
+            assert!(blocks.div_ceil(wy) * wy <= blocks.div_ceil(old) * old, "rows {rows}");
+        }
+    }
+}

@@ -176,7 +176,10 @@ fn profile_counts_dispatches_per_kernel() {
     // detailed profile, one summed entry per kernel.
     let linears: Vec<_> = detailed.iter().filter(|k| k.op == "linear").collect();
     assert_eq!(linears.len(), 2, "{linears:?}");
-    assert!(linears.iter().all(|k| k.detail.contains("k=48")), "the shape in the detail: {linears:?}");
+    assert!(
+        linears.iter().all(|k| k.detail.contains("k=48")),
+        "the shape in the detail: {linears:?}"
+    );
     assert_ne!(linears[0].detail, linears[1].detail);
     let times = tc3r_gpu::gpu::KernelTime::per_kernel(&detailed);
     assert_eq!(plain, profiled, "profiling changed a result");

@@ -16,7 +16,11 @@
 // as f32 by `pack_w3`, so the 8 channels' weights of one tap are two vec4 loads (f32) or one
 // (f16 / bf16, unpacked in-shader); with X4 (W % 4 == 0, left padding 1) the 10 inputs
 // are two aligned vec4 loads plus two scalars (per channel and kernel row: 4 input + 6
-// weight loads per 192 FMAs). PIX8 (1x1 kernel, stride 1, no padding, Ho * Wo % 8 == 0):
+// weight loads per 192 FMAs). S2 (3x3 kernel, stride 2, the weight blocked at upload): the
+// same output-row tiles, whose 8 pixels read 17 inputs per channel and kernel row (columns
+// 2 ox0 - pl .. 2 ox0 - pl + 16), shared by the three kernel columns; with X4 (W % 4 == 0,
+// left padding 0) four aligned vec4 loads and one scalar (per channel and kernel row: 5 input
+// + 6 weight loads per 192 FMAs). PIX8 (1x1 kernel, stride 1, no padding, Ho * Wo % 8 == 0):
 // the 8 pixels are consecutive in one image, two aligned vec4 loads per input channel (plus the
 // 8 channels' weights) per 64 FMAs. Otherwise the 8 pixels are consecutive in N (any kernel,
 // stride, batch; 16 loads per 64 FMAs).
@@ -34,10 +38,14 @@ override WG_Y: u32 = 8u;
 override W_DTYPE: u32 = DTYPE_F32;
 override HAS_BIAS: bool = false;
 override ROW3: bool = false;
+// 3x3, stride 2, blocked weights (see above).
+override S2: bool = false;
+// Aligned vec4 input rows: ROW3 with W % 4 == 0 and left padding 1, S2 with W % 4 == 0 and
+// left padding 0.
 override X4: bool = false;
 // 1x1, stride 1, no padding, Ho * Wo a multiple of 8 (see above).
 override PIX8: bool = false;
-// dtype of the blocked ROW3 weight wp (DTYPE_F32, DTYPE_F16 or DTYPE_BF16).
+// dtype of the blocked weight wp of ROW3 and S2 (DTYPE_F32, DTYPE_F16 or DTYPE_BF16).
 override WP_DTYPE: u32 = DTYPE_F32;
 // Add to the output instead of storing (input-channel slabs of an operand beyond one binding
 // window, accumulated slab after slab; the bias comes with the last).
@@ -73,7 +81,7 @@ struct Params {
 @group(0) @binding(4) var<uniform> p: Params;
 // The same buffer as x, for aligned vec4 loads (X4).
 @group(0) @binding(5) var<storage, read> x4: array<vec4<f32>>;
-// ROW3: the blocked weights (f32 as bits, or f16 / bf16 pairs).
+// ROW3 and S2: the blocked weights (f32 as bits, or f16 / bf16 pairs).
 @group(0) @binding(6) var<storage, read> wp: array<vec4<u32>>;
 
 // The 8 output channels' weights of one tap (channels 0-3 in a, 4-7 in b).
@@ -155,10 +163,10 @@ fn load_x(base: u32, iy: i32, ix: i32) -> f32 {
 }
 
 // Output (channel o, flat pixel index pix of image bi), masked to the real ones.
-// ROW3 tiles start on the weight's blocks of 8: a slab starting at o0 inside one shifts its
-// channels by o0 % 8 (the tile channels before it are discarded).
+// ROW3 and S2 tiles start on the weight's blocks of 8: a slab starting at o0 inside one shifts
+// its channels by o0 % 8 (the tile channels before it are discarded).
 fn store(ot: u32, bi: u32, pix: u32, ok: bool, v: f32) {
-    let sh = select(0u, p.o0 % TM, ROW3);
+    let sh = select(0u, p.o0 % TM, ROW3 || S2);
     let o = ot - sh;
     if (ok && ot >= sh && o < p.o) {
         var r = v;
@@ -249,6 +257,73 @@ fn row3_fma(t: Tile, r: Row10, t0: Tap, t1: Tap, t2: Tap) -> Tile {
     return tile_fma(a1, splat8(t2.a, t2.b), xl2, xh2);
 }
 
+// The 17 inputs of one S2 tile in one input row: columns ix0 .. ix0 + 16 of row iy of the
+// plane at `base` (output columns ox0 .. ox0 + 7 at stride 2; ix0 = 2 ox0 - pl).
+struct Row17 {
+    x0: f32,
+    x1: f32,
+    x2: f32,
+    x3: f32,
+    x4: f32,
+    x5: f32,
+    x6: f32,
+    x7: f32,
+    x8: f32,
+    x9: f32,
+    x10: f32,
+    x11: f32,
+    x12: f32,
+    x13: f32,
+    x14: f32,
+    x15: f32,
+    x16: f32,
+}
+
+// With X4 (left padding 0, so ix0 = 2 ox0 is a multiple of 16): four aligned vec4s and one
+// scalar of the row at clamped offset `rb` (`ok`: the row is inside the image), each masked
+// to the columns inside it; else 17 scalar loads.
+fn load_row17(base: u32, rb: u32, ok: bool, iy: i32, ix0: i32) -> Row17 {
+    if (X4) {
+        let W = p.w;
+        let c = u32(ix0);
+        let v0 = select(vec4<f32>(0.0), x4[(rb + min(c, W - 4u)) >> 2u], ok && c < W);
+        let v1 = select(vec4<f32>(0.0), x4[(rb + min(c + 4u, W - 4u)) >> 2u], ok && c + 4u < W);
+        let v2 = select(vec4<f32>(0.0), x4[(rb + min(c + 8u, W - 4u)) >> 2u], ok && c + 8u < W);
+        let v3 = select(vec4<f32>(0.0), x4[(rb + min(c + 12u, W - 4u)) >> 2u], ok && c + 12u < W);
+        let e = select(0.0, x[rb + min(c + 16u, W - 1u)], ok && c + 16u < W);
+        return Row17(
+            v0.x, v0.y, v0.z, v0.w, v1.x, v1.y, v1.z, v1.w,
+            v2.x, v2.y, v2.z, v2.w, v3.x, v3.y, v3.z, v3.w, e,
+        );
+    }
+    return Row17(
+        load_x(base, iy, ix0 + 0),
+        load_x(base, iy, ix0 + 1),
+        load_x(base, iy, ix0 + 2),
+        load_x(base, iy, ix0 + 3),
+        load_x(base, iy, ix0 + 4),
+        load_x(base, iy, ix0 + 5),
+        load_x(base, iy, ix0 + 6),
+        load_x(base, iy, ix0 + 7),
+        load_x(base, iy, ix0 + 8),
+        load_x(base, iy, ix0 + 9),
+        load_x(base, iy, ix0 + 10),
+        load_x(base, iy, ix0 + 11),
+        load_x(base, iy, ix0 + 12),
+        load_x(base, iy, ix0 + 13),
+        load_x(base, iy, ix0 + 14),
+        load_x(base, iy, ix0 + 15),
+        load_x(base, iy, ix0 + 16),
+    );
+}
+
+// The S2 tile += one kernel row: kernel column kx takes the inputs 2j + kx of the 8 pixels j.
+fn row3s2_fma(t: Tile, r: Row17, t0: Tap, t1: Tap, t2: Tap) -> Tile {
+    let a0 = tile_fma(t, splat8(t0.a, t0.b), vec4<f32>(r.x0, r.x2, r.x4, r.x6), vec4<f32>(r.x8, r.x10, r.x12, r.x14));
+    let a1 = tile_fma(a0, splat8(t1.a, t1.b), vec4<f32>(r.x1, r.x3, r.x5, r.x7), vec4<f32>(r.x9, r.x11, r.x13, r.x15));
+    return tile_fma(a1, splat8(t2.a, t2.b), vec4<f32>(r.x2, r.x4, r.x6, r.x8), vec4<f32>(r.x10, r.x12, r.x14, r.x16));
+}
+
 // Stores tile row m of a ROW3 tile: pixels pix .. pix + 7 of output row (bi, oy), columns
 // ox0 .. ox0 + 7, masked to the real ones (`ok`: the row is).
 fn store_row3(m: u32, bi: u32, pix: u32, ok: bool, ox0: u32, lo: vec4<f32>, hi: vec4<f32>) {
@@ -293,6 +368,44 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     // The weight row a subgroup lane loads for the others (conv2d_subgroup.wgsl).
     let wm = (p.o0 + min(m0 + (lane & 7u), M - 1u)) * K + k0;
     var acc = Tile();
+    if (S2) {
+        // Tile t: output row `row` (over batch * Ho), columns ox0 .. ox0 + 7, reading input rows
+        // 2 oy - pt + ky and columns 2 ox0 - pl .. + 16.
+        let tpr = (p.wo + TN - 1u) / TN;
+        let row = t / tpr;
+        let ox0 = (t % tpr) * TN;
+        let bi = min(row / p.ho, p.batch - 1u);
+        let oy = row % p.ho;
+        let ix0 = i32(2u * ox0) - i32(p.pad_left);
+        let tb = (p.o0 / TM + wid.y * WG_Y + ly) * p.cw * 9u + p.c0 * 9u;
+        let iy0 = i32(2u * oy) - i32(p.pad_top);
+        let ok0 = iy0 >= 0 && iy0 < i32(p.h);
+        let ry0 = u32(clamp(iy0, 0, i32(p.h) - 1)) * p.w;
+        let iy1 = iy0 + 1;
+        let ok1 = iy1 >= 0 && iy1 < i32(p.h);
+        let ry1 = u32(clamp(iy1, 0, i32(p.h) - 1)) * p.w;
+        let iy2 = iy0 + 2;
+        let ok2 = iy2 >= 0 && iy2 < i32(p.h);
+        let ry2 = u32(clamp(iy2, 0, i32(p.h) - 1)) * p.w;
+        for (var ci = 0u; ci < C; ci++) {
+            let base = (bi * C + ci) * HW;
+            let w9 = taps9(tb + ci * 9u, lane);
+            acc = row3s2_fma(acc, load_row17(base, base + ry0, ok0, iy0, ix0), w9.t0, w9.t1, w9.t2);
+            acc = row3s2_fma(acc, load_row17(base, base + ry1, ok1, iy1, ix0), w9.t3, w9.t4, w9.t5);
+            acc = row3s2_fma(acc, load_row17(base, base + ry2, ok2, iy2, ix0), w9.t6, w9.t7, w9.t8);
+        }
+        let ok = row < p.batch * p.ho;
+        let pix = oy * p.wo + ox0;
+        store_row3(m0 + 0u, bi, pix, ok, ox0, acc.c0a, acc.c0b);
+        store_row3(m0 + 1u, bi, pix, ok, ox0, acc.c1a, acc.c1b);
+        store_row3(m0 + 2u, bi, pix, ok, ox0, acc.c2a, acc.c2b);
+        store_row3(m0 + 3u, bi, pix, ok, ox0, acc.c3a, acc.c3b);
+        store_row3(m0 + 4u, bi, pix, ok, ox0, acc.c4a, acc.c4b);
+        store_row3(m0 + 5u, bi, pix, ok, ox0, acc.c5a, acc.c5b);
+        store_row3(m0 + 6u, bi, pix, ok, ox0, acc.c6a, acc.c6b);
+        store_row3(m0 + 7u, bi, pix, ok, ox0, acc.c7a, acc.c7b);
+        return;
+    }
     if (ROW3) {
         // Tile t: output row `row` (over batch * Ho), columns ox0 .. ox0 + 7.
         let tpr = (p.wo + TN - 1u) / TN;

@@ -9,8 +9,9 @@
 // pixels of one input row; each element's image, row and column are computed from its pixel
 // and k, zero outside the image) into workgroup memory together, then each multiplies its
 // 4 x 4 outputs out of the shared tiles (2 vec4 workgroup loads per 16 FMAs).
-// Weights come as given (W_DTYPE, `wt`) or, for 3x3 stride 1 (ROW3), in the blocked layout
-// of conv2d.wgsl (`wp`, WP_DTYPE: uploaded blocked or blocked per call by pack_w3), read
+// Weights come as given (W_DTYPE, `wt`) or, for 3x3 stride 1 (ROW3) and stride 2 (S2), in the
+// blocked layout of conv2d.wgsl (`wp`, WP_DTYPE: uploaded blocked or blocked per call by
+// pack_w3), read
 // element by element here. Channel slabs (c0, cw, o0) and ACC are conv2d.wgsl's.
 //
 // Bounds: every global index is in range. Channels past p.o, k past C * kh * kw and pixels past
@@ -32,7 +33,7 @@ fn ct_load_w(o: u32, k: u32) -> f32 {
         return 0.0;
     }
     let og = p.o0 + o;
-    if (ROW3) {
+    if (ROW3 || S2) {
         // wp[((ob * cw + c) * 9 + tap) * 8 + r] for channel og = 8 ob + r.
         let e = (((og / TM) * p.cw + p.c0 + k / 9u) * 9u + k % 9u) * TM + og % TM;
         if (WP_DTYPE == DTYPE_F32) {

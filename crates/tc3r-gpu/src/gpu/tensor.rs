@@ -28,11 +28,11 @@ pub(crate) const CONV_BLOCK: usize = tc3r_shaders::tiles::tile::TM as usize;
 
 /// Elements a conv2d weight `[O, C, kh, kw]` uploaded with
 /// [`crate::Backend::upload_conv2d_weight`] for `stride` occupies on the wgpu backend: a 3x3
-/// stride-1 weight is stored blocked, `wp[((ob * C + c) * 9 + k) * 8 + r] = w[8 ob + r, c, k]`,
+/// weight for stride 1 or 2 is stored blocked, `wp[((ob * C + c) * 9 + k) * 8 + r] = w[8 ob + r, c, k]`,
 /// its O padded to a multiple of 8 (zeros); any other weight is stored as given.
 pub fn conv2d_weight_numel(shape: &[usize], stride: usize) -> usize {
     match *shape {
-        [o, c, 3, 3] if stride == 1 => o.div_ceil(CONV_BLOCK) * CONV_BLOCK * c * 9,
+        [o, c, 3, 3] if stride == 1 || stride == 2 => o.div_ceil(CONV_BLOCK) * CONV_BLOCK * c * 9,
         _ => shape.iter().product(),
     }
 }

@@ -58,6 +58,13 @@ pub(crate) fn cases(rng: &mut ChaCha8Rng) -> Vec<Case> {
         prepared(conv([2, 5, 7, 9], (7, 3), 1, same, BF16, false)),
         prepared(conv([1, 96, 6, 10], (96, 3), 2, down, F16, true)),
         prepared(conv([1, 9, 5, 6], (11, 1), 1, [0; 4], BF16, false)),
+        // 3x3 stride 2 on blocked weights (S2): aligned rows (X4: W % 4 == 0, left padding 0),
+        // odd sizes, odd O, left padding 1, batches
+        prepared(conv([2, 16, 8, 16], (24, 3), 2, down, BF16, true)),
+        prepared(conv([1, 7, 9, 12], (13, 3), 2, down, F32, false)),
+        prepared(conv([1, 8, 6, 8], (8, 3), 2, same, F32, true)),
+        prepared(conv([3, 5, 11, 7], (9, 3), 2, down, F16, true)),
+        prepared(conv([1, 32, 8, 40], (16, 3), 2, down, F32, true)),
         // 1x1 on 8-pixel vec4 pairs (PIX8: Ho * Wo % 8 == 0): batches, odd O, every dtype
         conv([2, 24, 4, 6], (40, 1), 1, [0; 4], BF16, true),
         conv([3, 16, 2, 4], (8, 1), 1, [0; 4], F16, false),
@@ -90,6 +97,8 @@ pub(crate) fn split_cases() -> Vec<(Case, bool)> {
         (conv([2, 12, 12, 20], (13, 1), 1, [0; 4], F32, true), false),
         (conv([3, 12, 8, 8], (20, 1), 1, [0; 4], BF16, false), true),
         (conv([1, 12, 12, 20], (16, 3), 2, [0, 1, 0, 1], BF16, true), false),
+        (prepared(conv([1, 12, 12, 20], (16, 3), 2, [0, 1, 0, 1], BF16, true)), false),
+        (prepared(conv([1, 4, 48, 40], (6, 3), 2, [0, 1, 0, 1], F32, true)), false),
         (conv([6, 4, 8, 12], (6, 3), 1, same, F32, true), true),
         // output slabs starting inside a block of 8 of the blocked 3x3 weight (o0 = 4)
         (conv([1, 4, 24, 20], (6, 3), 1, same, F32, true), true),

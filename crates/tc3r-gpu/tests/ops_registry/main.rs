@@ -446,9 +446,12 @@ fn blocked_conv_weight_round_trip_and_misuse() {
             tc3r_dtype::to_f32_vec(dt, &bytes).unwrap(),
             "{dt:?}"
         );
+        // Blocked for 3x3 at stride 1 or 2: the same layout serves both, any other stride is
+        // refused.
         let x = be.upload(&[1, c, 4, 4], &vec![1.0; c * 16]).unwrap();
+        assert!(be.conv2d(&x, &w, None, 2, [0, 1, 0, 1]).is_ok());
         assert!(matches!(
-            be.conv2d(&x, &w, None, 2, [0, 1, 0, 1]),
+            be.conv2d(&x, &w, None, 3, [0, 1, 0, 1]),
             Err(tc3r_gpu::Error::Invalid { op: "conv2d", .. })
         ));
         assert!(matches!(
@@ -463,9 +466,13 @@ fn blocked_conv_weight_round_trip_and_misuse() {
             Err(tc3r_gpu::Error::Invalid { .. })
         ));
     }
-    // Other strides and kernels are stored as given.
+    // Stride 2 is blocked too; other strides and kernels are stored as given.
     let w = be
         .upload_conv2d_weight(&[4, 2, 3, 3], DType::F32, &encode(DType::F32, &[0.5; 72]), 2)
+        .unwrap();
+    assert!(w.is_conv3x3_blocked());
+    let w = be
+        .upload_conv2d_weight(&[4, 2, 3, 3], DType::F32, &encode(DType::F32, &[0.5; 72]), 3)
         .unwrap();
     assert!(!w.is_conv3x3_blocked());
     let cpu = CpuBackend::new();

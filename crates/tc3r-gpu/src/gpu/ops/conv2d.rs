@@ -12,7 +12,7 @@ use crate::gpu::{GpuBackend, GpuTensor, KernelFamily, Precision};
 use crate::{DType, Error, Result};
 use tc3r_shaders::{tiles, CONV2D, CONV2D_SUBGROUP, CONV2D_TILED};
 
-/// x, weight, bias, out, uniform, x again (vec4 view), the blocked weight for ROW3.
+/// x, weight, bias, out, uniform, x again (vec4 view), the blocked weight for ROW3 and S2.
 const BINDS: &[Bind] = &[
     Bind::Ro,
     Bind::Ro,
@@ -114,11 +114,15 @@ pub(crate) fn conv2d(
     }
     // 3x3 stride 1: tiles of 8 consecutive pixels of one output row (shared input loads).
     let row3 = kh == 3 && kw == 3 && stride == 1;
-    if w.conv3x3_blocked && !row3 {
+    // 3x3 stride 2 with the weight blocked at upload: the same row tiles at stride 2.
+    let s2 = kh == 3 && kw == 3 && stride == 2 && w.conv3x3_blocked;
+    // The kernel reads the blocked layout (`wp`): given blocked, or blocked per call (ROW3).
+    let blocked = row3 || s2;
+    if w.conv3x3_blocked && !blocked {
         return Err(Error::Invalid {
             op: OP,
             detail: format!(
-                "weight {:?} was uploaded blocked for 3x3 stride 1, not stride {stride}",
+                "weight {:?} was uploaded blocked for a 3x3 kernel at stride 1 or 2, not stride {stride}",
                 w.shape
             ),
         });
@@ -127,13 +131,15 @@ pub(crate) fn conv2d(
     let wo = (wp - kw) / stride + 1;
     let out = be.alloc(OP, &[bn, o, ho, wo], DType::F32)?;
     // Aligned vec4 input loads: rows of whole vec4s, output column 0 reads input column -1.
-    let x4 = row3 && wd.is_multiple_of(4) && pl == 1;
+    // S2: output column 0 reads input column 0.
+    let x4 = wd.is_multiple_of(4) && ((row3 && pl == 1) || (s2 && pl == 0));
     // 1x1 on whole vec4 pairs: 8 pixels of one image per tile, read as two aligned vec4s.
     let pix8 = kh == 1 && kw == 1 && stride == 1 && pad == [0; 4] && (ho * wo).is_multiple_of(8);
     // Both families' constants; the bias is set per piece.
     let consts = [
         ("W_DTYPE", dtype_code(w.dtype)),
         ("ROW3", row3 as u32 as f64),
+        ("S2", s2 as u32 as f64),
         // The blocked weight keeps its dtype; one blocked per call is f32.
         (
             "WP_DTYPE",
@@ -187,13 +193,13 @@ pub(crate) fn conv2d(
         }
         let shader = if subgroup { CONV2D_SUBGROUP } else { CONV2D };
         let kernel = be.kernel(shader, "conv2d", BINDS, &cv)?;
-        let tiles = if row3 {
+        let tiles = if blocked {
             bn * ho * wo.div_ceil(TN)
         } else {
             (bn * ho * wo).div_ceil(TN)
         };
-        // ROW3 tiles start on weight blocks of 8: the slab's offset in its first block.
-        let rows = if row3 { os + o0 % TM } else { os };
+        // ROW3 and S2 tiles start on weight blocks of 8: the slab's offset in its first block.
+        let rows = if blocked { os + o0 % TM } else { os };
         Ok((
             kernel,
             [tiles.div_ceil(wg_x) as u32, rows.div_ceil(wg_y * TM) as u32, 1],
@@ -213,8 +219,8 @@ pub(crate) fn conv2d(
         } else {
             None
         };
-        let wp = if row3 { Some(packed.as_ref().unwrap_or(w)) } else { None };
-        let wg = if row3 { None } else { Some(w) };
+        let wp = if blocked { Some(packed.as_ref().unwrap_or(w)) } else { None };
+        let wg = if blocked { None } else { Some(w) };
         let align = be.window_align();
         let (img_x, img_o) = ((c * h * wd * 4) as u64, (o * ho * wo * 4) as u64);
         if img_x <= window && img_o <= window {
@@ -265,7 +271,7 @@ pub(crate) fn conv2d(
         }
         return Ok(out);
     }
-    if row3 && w.conv3x3_blocked {
+    if blocked && w.conv3x3_blocked {
         // Blocked once at upload (`Backend::upload_conv2d_weight`): nothing to prepare.
         let bufs = [Some(x), None, b, Some(&out), Some(x), Some(w)].map(|t| t.map(Win::whole));
         be.dispatch_flops(OP, &kernel, &bufs, &params, groups, params.flops())?;
@@ -295,8 +301,8 @@ fn blocked_index(oi: usize, ci: usize, k: usize, c: usize) -> usize {
     ((ob * c + ci) * 9 + k) * CONV_BLOCK + r
 }
 
-/// [`crate::Backend::upload_conv2d_weight`]: a 3x3 weight for stride 1 stored blocked (its
-/// dtype kept, O padded with zeros), any other as given.
+/// [`crate::Backend::upload_conv2d_weight`]: a 3x3 weight for stride 1 or 2 stored blocked
+/// (its dtype kept, O padded with zeros), any other as given.
 pub(crate) fn upload_weight(
     be: &GpuBackend,
     shape: &[usize],
@@ -308,7 +314,7 @@ pub(crate) fn upload_weight(
     let &[o, c, 3, 3] = shape else {
         return be.upload_bytes(OP, shape, dtype, bytes);
     };
-    if stride != 1 {
+    if stride != 1 && stride != 2 {
         return be.upload_bytes(OP, shape, dtype, bytes);
     }
     crate::backend::check_storable(OP, dtype)?;
@@ -323,7 +329,7 @@ pub(crate) fn upload_weight(
             ),
         });
     }
-    let n = conv2d_weight_numel(shape, 1);
+    let n = conv2d_weight_numel(shape, stride);
     let mut packed = vec![0u8; n * es];
     for oi in 0..o {
         for ci in 0..c {

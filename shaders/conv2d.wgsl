@@ -345,6 +345,31 @@ fn store_pixels(m: u32, n0: u32, lo: vec4<f32>, hi: vec4<f32>) {
     }
 }
 
+// Stores a ROW3 / S2 tile: its 8 channels m0 .. m0 + 7 at pixels pix .. pix + 7 of output row
+// (bi, oy), columns ox0 .. ox0 + 7.
+fn store_tile_row3(acc: Tile, m0: u32, bi: u32, pix: u32, ok: bool, ox0: u32) {
+    store_row3(m0 + 0u, bi, pix, ok, ox0, acc.c0a, acc.c0b);
+    store_row3(m0 + 1u, bi, pix, ok, ox0, acc.c1a, acc.c1b);
+    store_row3(m0 + 2u, bi, pix, ok, ox0, acc.c2a, acc.c2b);
+    store_row3(m0 + 3u, bi, pix, ok, ox0, acc.c3a, acc.c3b);
+    store_row3(m0 + 4u, bi, pix, ok, ox0, acc.c4a, acc.c4b);
+    store_row3(m0 + 5u, bi, pix, ok, ox0, acc.c5a, acc.c5b);
+    store_row3(m0 + 6u, bi, pix, ok, ox0, acc.c6a, acc.c6b);
+    store_row3(m0 + 7u, bi, pix, ok, ox0, acc.c7a, acc.c7b);
+}
+
+// Stores a generic / PIX8 tile: its 8 channels m0 .. m0 + 7 at flat pixels n0 .. n0 + 7.
+fn store_tile_pixels(acc: Tile, m0: u32, n0: u32) {
+    store_pixels(m0 + 0u, n0, acc.c0a, acc.c0b);
+    store_pixels(m0 + 1u, n0, acc.c1a, acc.c1b);
+    store_pixels(m0 + 2u, n0, acc.c2a, acc.c2b);
+    store_pixels(m0 + 3u, n0, acc.c3a, acc.c3b);
+    store_pixels(m0 + 4u, n0, acc.c4a, acc.c4b);
+    store_pixels(m0 + 5u, n0, acc.c5a, acc.c5b);
+    store_pixels(m0 + 6u, n0, acc.c6a, acc.c6b);
+    store_pixels(m0 + 7u, n0, acc.c7a, acc.c7b);
+}
+
 // The tile of invocation (lx, ly) of workgroup wid; `lane` is passed on to taps9.
 fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     let M = p.o;
@@ -396,14 +421,7 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
         }
         let ok = row < p.batch * p.ho;
         let pix = oy * p.wo + ox0;
-        store_row3(m0 + 0u, bi, pix, ok, ox0, acc.c0a, acc.c0b);
-        store_row3(m0 + 1u, bi, pix, ok, ox0, acc.c1a, acc.c1b);
-        store_row3(m0 + 2u, bi, pix, ok, ox0, acc.c2a, acc.c2b);
-        store_row3(m0 + 3u, bi, pix, ok, ox0, acc.c3a, acc.c3b);
-        store_row3(m0 + 4u, bi, pix, ok, ox0, acc.c4a, acc.c4b);
-        store_row3(m0 + 5u, bi, pix, ok, ox0, acc.c5a, acc.c5b);
-        store_row3(m0 + 6u, bi, pix, ok, ox0, acc.c6a, acc.c6b);
-        store_row3(m0 + 7u, bi, pix, ok, ox0, acc.c7a, acc.c7b);
+        store_tile_row3(acc, m0, bi, pix, ok, ox0);
         return;
     }
     if (ROW3) {
@@ -446,14 +464,7 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
         }
         let ok = row < p.batch * p.ho;
         let pix = oy * p.wo + ox0;
-        store_row3(m0 + 0u, bi, pix, ok, ox0, acc.c0a, acc.c0b);
-        store_row3(m0 + 1u, bi, pix, ok, ox0, acc.c1a, acc.c1b);
-        store_row3(m0 + 2u, bi, pix, ok, ox0, acc.c2a, acc.c2b);
-        store_row3(m0 + 3u, bi, pix, ok, ox0, acc.c3a, acc.c3b);
-        store_row3(m0 + 4u, bi, pix, ok, ox0, acc.c4a, acc.c4b);
-        store_row3(m0 + 5u, bi, pix, ok, ox0, acc.c5a, acc.c5b);
-        store_row3(m0 + 6u, bi, pix, ok, ox0, acc.c6a, acc.c6b);
-        store_row3(m0 + 7u, bi, pix, ok, ox0, acc.c7a, acc.c7b);
+        store_tile_row3(acc, m0, bi, pix, ok, ox0);
         return;
     }
     // Pixels n0 .. n0 + 7 of N = B * Ho * Wo (clamped for loading).
@@ -470,14 +481,7 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
             let i = (xb + ci * HW) >> 2u;
             acc = tile_fma(acc, splat8(wq.a, wq.b), x4[i], x4[i + 1u]);
         }
-        store_pixels(m0 + 0u, n0, acc.c0a, acc.c0b);
-        store_pixels(m0 + 1u, n0, acc.c1a, acc.c1b);
-        store_pixels(m0 + 2u, n0, acc.c2a, acc.c2b);
-        store_pixels(m0 + 3u, n0, acc.c3a, acc.c3b);
-        store_pixels(m0 + 4u, n0, acc.c4a, acc.c4b);
-        store_pixels(m0 + 5u, n0, acc.c5a, acc.c5b);
-        store_pixels(m0 + 6u, n0, acc.c6a, acc.c6b);
-        store_pixels(m0 + 7u, n0, acc.c7a, acc.c7b);
+        store_tile_pixels(acc, m0, n0);
         return;
     }
     let g0 = min(n0 + 0u, N - 1u);
@@ -526,12 +530,5 @@ fn conv2d_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
             }
         }
     }
-    store_pixels(m0 + 0u, n0, acc.c0a, acc.c0b);
-    store_pixels(m0 + 1u, n0, acc.c1a, acc.c1b);
-    store_pixels(m0 + 2u, n0, acc.c2a, acc.c2b);
-    store_pixels(m0 + 3u, n0, acc.c3a, acc.c3b);
-    store_pixels(m0 + 4u, n0, acc.c4a, acc.c4b);
-    store_pixels(m0 + 5u, n0, acc.c5a, acc.c5b);
-    store_pixels(m0 + 6u, n0, acc.c6a, acc.c6b);
-    store_pixels(m0 + 7u, n0, acc.c7a, acc.c7b);
+    store_tile_pixels(acc, m0, n0);
 }

@@ -97,8 +97,14 @@ pub(crate) fn split_cases() -> Vec<(Case, bool)> {
         (conv([2, 12, 12, 20], (13, 1), 1, [0; 4], F32, true), false),
         (conv([3, 12, 8, 8], (20, 1), 1, [0; 4], BF16, false), true),
         (conv([1, 12, 12, 20], (16, 3), 2, [0, 1, 0, 1], BF16, true), false),
-        (prepared(conv([1, 12, 12, 20], (16, 3), 2, [0, 1, 0, 1], BF16, true)), false),
-        (prepared(conv([1, 4, 48, 40], (6, 3), 2, [0, 1, 0, 1], F32, true)), false),
+        (
+            prepared(conv([1, 12, 12, 20], (16, 3), 2, [0, 1, 0, 1], BF16, true)),
+            false,
+        ),
+        (
+            prepared(conv([1, 4, 48, 40], (6, 3), 2, [0, 1, 0, 1], F32, true)),
+            false,
+        ),
         (conv([6, 4, 8, 12], (6, 3), 1, same, F32, true), true),
         // output slabs starting inside a block of 8 of the blocked 3x3 weight (o0 = 4)
         (conv([1, 4, 24, 20], (6, 3), 1, same, F32, true), true),

@@ -219,7 +219,11 @@ pub(crate) fn conv2d(
         } else {
             None
         };
-        let wp = if blocked { Some(packed.as_ref().unwrap_or(w)) } else { None };
+        let wp = if blocked {
+            Some(packed.as_ref().unwrap_or(w))
+        } else {
+            None
+        };
         let wg = if blocked { None } else { Some(w) };
         let align = be.window_align();
         let (img_x, img_o) = ((c * h * wd * 4) as u64, (o * ho * wo * 4) as u64);

@@ -59,12 +59,11 @@ pub(super) fn lora_merge(
     let (wd, bd, ad) = (w.data(), bm.data(), am.data());
     let mut out = vec![0f32; n * k];
     if k > 0 {
-        // Rows in parallel. Each thread takes its rows MERGE_ROWS at a time and the columns
-        // MERGE_COLS at a time, so one panel of A (rank x MERGE_COLS) is read once per block
-        // of rows, not once per row: the released rank-1024 merges are ~50 GFLOP per DiT
-        // block, and streaming all of A for every row made them memory-bound. Every value
-        // still sums its rank terms in f64 from t = 0 up, so the bits do not depend on the
-        // blocking (`lora_merge_rows`, the per-row loop, is the oracle of a unit test).
+        // Rows in parallel, each thread in register tiles (`merge_block`): the released
+        // rank-1024 merges are ~50 GFLOP per DiT block, most of the CPU reference's time on a
+        // released-size model. Every value still sums its rank terms in f64 from t = 0 up, so
+        // the bits depend neither on the threads nor on the tiles (`lora_merge_rows`, the
+        // per-row loop, is the oracle of a unit test).
         let threads = std::thread::available_parallelism()
             .map_or(1, |t| t.get())
             .min(n.max(1));
@@ -136,39 +135,89 @@ fn linear_rows(
     }
 }
 
-const MERGE_ROWS: usize = 8;
+/// Rows of `B` (output rows) in one register tile of the merge.
+const MERGE_MR: usize = 4;
+/// Output columns in one register tile: with the rows, 64 f64 sums that stay in registers
+/// (eight AVX-512 or sixteen AVX registers) across the whole rank, where a tile in memory made
+/// every multiply-add a load and a store.
+const MERGE_NR: usize = 16;
+/// Columns of `A` widened to f64 and packed at a time: one panel of rank x MERGE_COLS, read
+/// once per four rows.
 const MERGE_COLS: usize = 256;
 
 /// `out` = rows `i0..` of `W + scale * B A` (`B` is n x r, `A` is r x k), in f64 per value.
-fn merge_block(wd: &[f32], bd: &[f32], ad: &[f32], scale: f32, (r, k): (usize, usize), i0: usize, out: &mut [f32]) {
+///
+/// Every value is one f64 sum of its rank terms from t = 0 up, started from 0.0, then
+/// `W + scale * sum` rounded to f32: the order of the per-row loop (`lora_merge_rows`, the oracle
+/// of a unit test), whatever the tiling. Compiled for AVX-512, AVX2 and the baseline, chosen at
+/// run time: wider registers, the same operations (Rust never fuses a multiply and an add).
+#[multiversion::multiversion(targets("x86_64+avx512f+avx2+avx", "x86_64+avx2+avx", "x86_64+avx"))]
+fn merge_block(wd: &[f32], bd: &[f32], ad: &[f32], scale: f32, rk: (usize, usize), i0: usize, out: &mut [f32]) {
+    let (r, k) = rk;
+    if k == 0 {
+        return;
+    }
     let rows = out.len() / k;
-    let mut acc = vec![0f64; MERGE_ROWS * MERGE_COLS];
+    // Panel of A: strips of MERGE_NR columns, each r x MERGE_NR, zero past column k.
+    let mut pa = vec![0f64; r * MERGE_COLS];
+    // Block of B: r x MERGE_MR, zero past the last row.
+    let mut pb = vec![0f64; r * MERGE_MR];
     for j0 in (0..k).step_by(MERGE_COLS) {
         let cols = MERGE_COLS.min(k - j0);
-        for ib in (0..rows).step_by(MERGE_ROWS) {
-            let nr = MERGE_ROWS.min(rows - ib);
-            acc.iter_mut().for_each(|a| *a = 0.0);
+        let strips = cols.div_ceil(MERGE_NR);
+        for s in 0..strips {
             for t in 0..r {
-                let a_row = &ad[t * k + j0..t * k + j0 + cols];
-                for (ii, acc_row) in acc.chunks_mut(MERGE_COLS).take(nr).enumerate() {
-                    let b = bd[(i0 + ib + ii) * r + t] as f64;
-                    for (a, &x) in acc_row.iter_mut().zip(a_row) {
-                        *a += b * x as f64;
-                    }
+                let dst = &mut pa[(s * r + t) * MERGE_NR..(s * r + t + 1) * MERGE_NR];
+                for (jj, d) in dst.iter_mut().enumerate() {
+                    let j = j0 + s * MERGE_NR + jj;
+                    *d = if j < j0 + cols { ad[t * k + j] as f64 } else { 0.0 };
                 }
             }
-            for (ii, acc_row) in acc.chunks(MERGE_COLS).take(nr).enumerate() {
-                let i = i0 + ib + ii;
-                let (w_row, o_row) = (
-                    &wd[i * k + j0..i * k + j0 + cols],
-                    &mut out[(ib + ii) * k + j0..(ib + ii) * k + j0 + cols],
-                );
-                for ((o, &w), &a) in o_row.iter_mut().zip(w_row).zip(acc_row) {
-                    *o = (w as f64 + scale as f64 * a) as f32;
+        }
+        for ib in (0..rows).step_by(MERGE_MR) {
+            let nr = MERGE_MR.min(rows - ib);
+            for t in 0..r {
+                let dst = &mut pb[t * MERGE_MR..(t + 1) * MERGE_MR];
+                for (ii, d) in dst.iter_mut().enumerate() {
+                    *d = if ii < nr {
+                        bd[(i0 + ib + ii) * r + t] as f64
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            for s in 0..strips {
+                let acc = merge_tile(&pa[s * r * MERGE_NR..(s + 1) * r * MERGE_NR], &pb);
+                let c0 = j0 + s * MERGE_NR;
+                let nc = MERGE_NR.min(j0 + cols - c0);
+                for (ii, acc_row) in acc.iter().enumerate().take(nr) {
+                    let i = i0 + ib + ii;
+                    let (w_row, o_row) = (
+                        &wd[i * k + c0..i * k + c0 + nc],
+                        &mut out[(ib + ii) * k + c0..(ib + ii) * k + c0 + nc],
+                    );
+                    for ((o, &w), &a) in o_row.iter_mut().zip(w_row).zip(acc_row) {
+                        *o = (w as f64 + scale as f64 * a) as f32;
+                    }
                 }
             }
         }
     }
+}
+
+/// One MERGE_MR x MERGE_NR tile of `B A`: `strip` is A's r x MERGE_NR columns, `pb` B's
+/// r x MERGE_MR rows, both packed t-major. Inlined into each of `merge_block`'s versions.
+#[inline(always)]
+fn merge_tile(strip: &[f64], pb: &[f64]) -> [[f64; MERGE_NR]; MERGE_MR] {
+    let mut c = [[0f64; MERGE_NR]; MERGE_MR];
+    for (a, b) in strip.chunks_exact(MERGE_NR).zip(pb.chunks_exact(MERGE_MR)) {
+        for (ci, &bv) in c.iter_mut().zip(b) {
+            for (cv, &av) in ci.iter_mut().zip(a) {
+                *cv += bv * av;
+            }
+        }
+    }
+    c
 }
 
 #[cfg(test)]
@@ -264,6 +313,8 @@ mod tests {
             (17, 33, 513),
             (8, 0, 256),
             (3, 64, 1000),
+            (5, 17, 16),
+            (4, 2, 271),
         ] {
             let (wd, bd, ad) = (values(n * k, 1), values(n * r, 2), values(r * k, 3));
             let want = lora_merge_rows(&wd, &bd, &ad, 0.75, (n, r, k));

@@ -26,9 +26,11 @@ pub struct GpuOptions {
     /// ([`Precision::Auto`]: [`PRECISION_ENV`], else f16 where the GPU family runs on a GPU
     /// with `SHADER_F16`).
     pub precision: Precision,
-    /// Create every shader with wgpu's bounds checks, the trusted ones too (the GPU family's
-    /// tiled kernels, which are created without them: see `Shader::trusted`): for debugging a
-    /// kernel, and for measuring what the checks cost.
+    /// Create every shader with all of wgpu's runtime checks: bounds checks on the trusted ones
+    /// too (the GPU family's tiled kernels, which are created without them: see
+    /// `Shader::trusted`), and loop bounding on all (left out otherwise: every loop of the
+    /// shaders ends by construction). For debugging a kernel, and for measuring what the checks
+    /// cost.
     pub checked_shaders: bool,
     /// Where the load's LoRA merges run ([`MergePlace::Auto`]: [`MERGE_ENV`], else on the host
     /// when the device is the host's CPU).

@@ -93,20 +93,30 @@ impl PipelineCache {
                         label: Some(shader.name),
                         source: wgpu::ShaderSource::Wgsl(shader.wgsl().into()),
                     };
-                    let m = if shader.trusted && !ctx.checked_shaders {
-                        let checks = wgpu::ShaderRuntimeChecks {
-                            bounds_checks: false,
-                            ..wgpu::ShaderRuntimeChecks::checked()
-                        };
-                        // SAFETY: `trusted` is set only on the GPU family's tiled shaders
-                        // (tc3r-shaders' table), whose every storage index is formed inside a
-                        // guard against the bound window's extent or clamped into it, and whose
-                        // workgroup indices are in range by construction: the "Bounds:" part of
-                        // each file's header. The op registry runs them on every edge shape.
-                        unsafe { device.create_shader_module_trusted(desc, checks) }
+                    let checks = if ctx.checked_shaders {
+                        wgpu::ShaderRuntimeChecks::checked()
                     } else {
-                        device.create_shader_module(desc)
+                        wgpu::ShaderRuntimeChecks {
+                            bounds_checks: !shader.trusted,
+                            force_loop_bounding: false,
+                            ..wgpu::ShaderRuntimeChecks::checked()
+                        }
                     };
+                    // SAFETY: two of wgpu's runtime checks are left out.
+                    // - Bounds checks, on the `trusted` shaders only: the GPU family's tiled
+                    //   shaders (tc3r-shaders' table), whose every storage index is formed inside
+                    //   a guard against the bound window's extent or clamped into it, and whose
+                    //   workgroup indices are in range by construction: the "Bounds:" part of
+                    //   each file's header. The op registry runs them on every edge shape.
+                    // - Loop bounding (a counter added to every loop so that one that never ends
+                    //   cannot hang the device), on every shader: each loop of tc3r-shaders
+                    //   counts up from 0 or a lane index by at most 2 x 256 to a bound that is a
+                    //   constant or a tensor extent, counts down to 0, or halves to 0. Extents
+                    //   are below 2^31 (a binding holds at most 4 GiB, of elements of 2 or more
+                    //   bytes), so no counter wraps and every loop ends. Without the counters
+                    //   lavapipe creates the op registry's pipelines in 34% less time and
+                    //   compiles them in 23% less (docs/development.md, "CI time").
+                    let m = unsafe { device.create_shader_module_trusted(desc, checks) };
                     mods.insert((shader.name, shader.is_f16()), m.clone());
                     m
                 }

@@ -2,8 +2,21 @@
 # The test command (README): formatting, lints, then every Rust test on the Vulkan device,
 # the packaging check, the embedding example, rustdoc, and the Python tests. Each step prints
 # its duration, and a table of all of them closes the run (also when a step fails).
+#
+#   bash scripts/test.sh          # every check
+#   bash scripts/test.sh --build  # only the builds the checks use (.ci/run runs this first, while
+#                                 # it installs packages, then the whole script, whose builds are
+#                                 # then fresh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+mode="${1:-all}"
+case "$mode" in
+    all | --build) ;;
+    *)
+        echo "usage: bash scripts/test.sh [--build]" >&2
+        exit 2
+        ;;
+esac
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
 
 durations=()
@@ -28,7 +41,7 @@ step() {
     echo "    ($name: $dt s)"
 }
 
-step "cargo fmt --check" cargo fmt --all -- --check
+if [ "$mode" = all ]; then step "cargo fmt --check" cargo fmt --all -- --check; fi
 # The lints are checked inside the build of the tests, not in a compile of their own:
 # clippy-driver is the compiler of the workspace's own crates (as under `cargo clippy`, which
 # stops at `cargo check`), so one compile gives the lints and the test binaries. A separate
@@ -50,16 +63,25 @@ export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
 # reference) while lavapipe would use both, so the pool keeps both cores working, where
 # `cargo test` runs the binaries one after another. Doc tests and the examples then build on
 # the same artifacts.
-if cargo nextest --version >/dev/null 2>&1; then
-    step "cargo nextest run (every test binary; clippy -D warnings in the same build)" \
-        cargo nextest run --workspace --profile ci
-    step "cargo test --doc" cargo test --workspace --doc
+nextest=0
+if cargo nextest --version >/dev/null 2>&1; then nextest=1; fi
+if [ "$nextest" = 1 ]; then
+    step "build: every test binary (clippy -D warnings in the same build)" \
+        cargo nextest run --workspace --profile ci --no-run
 else
-    step "cargo test (clippy -D warnings in the same build)" cargo test --workspace
+    step "build: every test binary (clippy -D warnings in the same build)" cargo test --workspace --no-run
 fi
 # The targets the test build leaves out (tc3r-bench's binary outside its test harness), built
-# and linted; the rest are fresh.
-step "binaries and examples build (linted)" cargo build --workspace --bins --examples
+# and linted.
+step "build: binaries and examples (linted)" cargo build --workspace --bins --examples
+if [ "$mode" = --build ]; then exit 0; fi
+
+if [ "$nextest" = 1 ]; then
+    step "cargo nextest run (every test binary)" cargo nextest run --workspace --profile ci
+    step "cargo test --doc" cargo test --workspace --doc
+else
+    step "cargo test" cargo test --workspace
+fi
 step "packaging: every published crate packages on its own" bash scripts/package_check.sh
 step "embedding: the host_device example" target/debug/examples/host_device
 # rustdoc checks the workspace's crates again (metadata only): without clippy-driver, whose

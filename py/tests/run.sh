@@ -35,9 +35,19 @@ echo "--- py: fresh virtual environments (Ray installs in the background)"
 python3 -m venv "$work/venv"
 py="$work/venv/bin/python"
 "$py" -m pip install "${pip_q[@]}" numpy pytest
-ray_env="$work/venv-ray"
+# TC3R_RAY_ENV names a Ray environment made beforehand (.ci/run makes it while the tests build);
+# the wheel is installed into it here.
+ray_env="${TC3R_RAY_ENV:-$work/venv-ray}"
 if [ "${TC3R_NO_RAY:-0}" = 1 ]; then
     export TC3R_RAY_SKIP="TC3R_NO_RAY=1 was set"
+elif [ -n "${TC3R_RAY_ENV:-}" ]; then
+    if ! "$ray_env/bin/python" -c 'import ray, numpy, pytest' 2>"$work/ray-install.log"; then
+        echo "TC3R_RAY_ENV=$ray_env has no working ray, numpy and pytest:" >&2
+        cat "$work/ray-install.log" >&2
+        exit 1
+    fi
+    echo 0 >"$work/ray-install.rc"
+    ray_install=""
 else
     python3 -m venv "$ray_env"
     ("$ray_env/bin/python" -m pip install "${pip_q[@]}" numpy pytest "ray[data]>=2.40" \
@@ -68,12 +78,12 @@ esac
 # Run from the temp dir so that only the installed wheel can be imported.
 cd "$work"
 if [ -z "${TC3R_RAY_SKIP:-}" ]; then
-    wait "$ray_install" || true
+    if [ -n "$ray_install" ]; then wait "$ray_install" || true; fi
     if [ "$(cat "$work/ray-install.rc")" != 0 ]; then
         export TC3R_RAY_SKIP="pip install 'ray[data]' failed: $(tail -n 3 "$work/ray-install.log" | tr '\n' ' ')"
         echo "$TC3R_RAY_SKIP" >&2
     else
-        "$ray_env/bin/python" -m pip install "${pip_q[@]}" --no-index "${wheels[0]}"
+        "$ray_env/bin/python" -m pip install "${pip_q[@]}" --no-index --force-reinstall --no-deps "${wheels[0]}"
     fi
 fi
 ray_py="$py"

@@ -51,6 +51,11 @@ fn lock_err<T>(_: T) -> Error {
     Error::Device("pipeline cache poisoned".into())
 }
 
+/// Set (to anything) to print each pipeline's creation time to stderr: on lavapipe the LLVM
+/// compile of a new variant is most of a GPU test's time that is not arithmetic
+/// (docs/development.md, "CI time").
+pub(crate) const PIPELINE_LOG_ENV: &str = "TC3R_LOG_PIPELINES";
+
 #[derive(Default)]
 pub(crate) struct PipelineCache {
     modules: Mutex<HashMap<(&'static str, bool), wgpu::ShaderModule>>,
@@ -140,6 +145,7 @@ impl PipelineCache {
                 count: None,
             })
             .collect();
+        let t0 = std::time::Instant::now();
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some(entry),
@@ -166,6 +172,14 @@ impl PipelineCache {
                 shader: format!("{}:{entry} {constants:?}", shader.name),
                 detail: e.to_string(),
             });
+        }
+        if std::env::var_os(PIPELINE_LOG_ENV).is_some() {
+            eprintln!(
+                "tc3r-gpu pipeline: {:.3} s {}{}:{entry} [{label}]",
+                t0.elapsed().as_secs_f64(),
+                shader.name,
+                if shader.is_f16() { " (f16)" } else { "" },
+            );
         }
         let k = Arc::new(Kernel {
             name: format!("{}{}:{entry}", shader.name, if shader.is_f16() { " (f16)" } else { "" }),

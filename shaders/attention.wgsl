@@ -208,16 +208,17 @@ fn store_row(gq: u32, bi: u32, hi: u32, cc: u32, a: vec4<f32>, b: vec4<f32>, c: 
     store_out4(rowbase, cc + 12u, dv, d, inv, fp);
 }
 
-// Output rows r .. r + 7 from their column tiles l (cc .. cc + 7) and r (cc + 8 .. cc + 15).
+// Output rows r .. r + 7 from their column tiles l (cc .. cc + 7) and r (cc + 8 .. cc + 15), those
+// below nq, in a loop (tile_row): one copy of store_row, where eight unrolled copies (each
+// four guarded stores of four columns) were about 40% of each variant's LLVM compile time
+// on llvmpipe.
 fn store_rows8(r: u32, bi: u32, hi: u32, cc: u32, l: Tile, rt: Tile, inv: Vec8, fp: Vec8) {
-    store_row(r + 0u, bi, hi, cc, l.c0a, l.c0b, rt.c0a, rt.c0b, inv.lo.x, fp.lo.x);
-    store_row(r + 1u, bi, hi, cc, l.c1a, l.c1b, rt.c1a, rt.c1b, inv.lo.y, fp.lo.y);
-    store_row(r + 2u, bi, hi, cc, l.c2a, l.c2b, rt.c2a, rt.c2b, inv.lo.z, fp.lo.z);
-    store_row(r + 3u, bi, hi, cc, l.c3a, l.c3b, rt.c3a, rt.c3b, inv.lo.w, fp.lo.w);
-    store_row(r + 4u, bi, hi, cc, l.c4a, l.c4b, rt.c4a, rt.c4b, inv.hi.x, fp.hi.x);
-    store_row(r + 5u, bi, hi, cc, l.c5a, l.c5b, rt.c5a, rt.c5b, inv.hi.y, fp.hi.y);
-    store_row(r + 6u, bi, hi, cc, l.c6a, l.c6b, rt.c6a, rt.c6b, inv.hi.z, fp.hi.z);
-    store_row(r + 7u, bi, hi, cc, l.c7a, l.c7b, rt.c7a, rt.c7b, inv.hi.w, fp.hi.w);
+    let rows_in = select(0u, min(8u, p.nq - r), r < p.nq);
+    for (var j = 0u; j < rows_in; j++) {
+        let a = tile_row(l, j);
+        let b = tile_row(rt, j);
+        store_row(r + j, bi, hi, cc, a.lo, a.hi, b.lo, b.hi, vec8_at(inv, j), vec8_at(fp, j));
+    }
 }
 
 // SPLIT: factors of this piece's output (fo) and of the earlier pieces' (fp) for rows

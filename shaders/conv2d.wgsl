@@ -162,11 +162,25 @@ fn load_x(base: u32, iy: i32, ix: i32) -> f32 {
     return select(0.0, v, ok);
 }
 
+// The tile channels a ROW3 / S2 slab discards (see store).
+fn chan_shift() -> u32 {
+    return select(0u, p.o0 % TM, ROW3 || S2);
+}
+
+// How many of tile channels m0 .. m0 + 7 can be stored (the rest are past O), as a loop bound
+// that is not a constant: the tile stores loop over rows (tile_row) with one copy of the
+// store's epilogue, where eight unrolled copies were most of each variant's LLVM compile time
+// on llvmpipe.
+fn tile_rows_in(m0: u32) -> u32 {
+    let end = p.o + chan_shift();
+    return select(0u, min(TM, end - m0), m0 < end);
+}
+
 // Output (channel o, flat pixel index pix of image bi), masked to the real ones.
 // ROW3 and S2 tiles start on the weight's blocks of 8: a slab starting at o0 inside one shifts
 // its channels by o0 % 8 (the tile channels before it are discarded).
 fn store(ot: u32, bi: u32, pix: u32, ok: bool, v: f32) {
-    let sh = select(0u, p.o0 % TM, ROW3 || S2);
+    let sh = chan_shift();
     let o = ot - sh;
     if (ok && ot >= sh && o < p.o) {
         var r = v;
@@ -348,26 +362,18 @@ fn store_pixels(m: u32, n0: u32, lo: vec4<f32>, hi: vec4<f32>) {
 // Stores a ROW3 / S2 tile: its 8 channels m0 .. m0 + 7 at pixels pix .. pix + 7 of output row
 // (bi, oy), columns ox0 .. ox0 + 7.
 fn store_tile_row3(acc: Tile, m0: u32, bi: u32, pix: u32, ok: bool, ox0: u32) {
-    store_row3(m0 + 0u, bi, pix, ok, ox0, acc.c0a, acc.c0b);
-    store_row3(m0 + 1u, bi, pix, ok, ox0, acc.c1a, acc.c1b);
-    store_row3(m0 + 2u, bi, pix, ok, ox0, acc.c2a, acc.c2b);
-    store_row3(m0 + 3u, bi, pix, ok, ox0, acc.c3a, acc.c3b);
-    store_row3(m0 + 4u, bi, pix, ok, ox0, acc.c4a, acc.c4b);
-    store_row3(m0 + 5u, bi, pix, ok, ox0, acc.c5a, acc.c5b);
-    store_row3(m0 + 6u, bi, pix, ok, ox0, acc.c6a, acc.c6b);
-    store_row3(m0 + 7u, bi, pix, ok, ox0, acc.c7a, acc.c7b);
+    for (var j = 0u; j < tile_rows_in(m0); j++) {
+        let r = tile_row(acc, j);
+        store_row3(m0 + j, bi, pix, ok, ox0, r.lo, r.hi);
+    }
 }
 
 // Stores a generic / PIX8 tile: its 8 channels m0 .. m0 + 7 at flat pixels n0 .. n0 + 7.
 fn store_tile_pixels(acc: Tile, m0: u32, n0: u32) {
-    store_pixels(m0 + 0u, n0, acc.c0a, acc.c0b);
-    store_pixels(m0 + 1u, n0, acc.c1a, acc.c1b);
-    store_pixels(m0 + 2u, n0, acc.c2a, acc.c2b);
-    store_pixels(m0 + 3u, n0, acc.c3a, acc.c3b);
-    store_pixels(m0 + 4u, n0, acc.c4a, acc.c4b);
-    store_pixels(m0 + 5u, n0, acc.c5a, acc.c5b);
-    store_pixels(m0 + 6u, n0, acc.c6a, acc.c6b);
-    store_pixels(m0 + 7u, n0, acc.c7a, acc.c7b);
+    for (var j = 0u; j < tile_rows_in(m0); j++) {
+        let r = tile_row(acc, j);
+        store_pixels(m0 + j, n0, r.lo, r.hi);
+    }
 }
 
 // The tile of invocation (lx, ly) of workgroup wid; `lane` is passed on to taps9.

@@ -246,20 +246,11 @@ fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
         }
     }
 
-    store(m0 + 0u, n0, acc.c0a);
-    store(m0 + 0u, n0 + 4u, acc.c0b);
-    store(m0 + 1u, n0, acc.c1a);
-    store(m0 + 1u, n0 + 4u, acc.c1b);
-    store(m0 + 2u, n0, acc.c2a);
-    store(m0 + 2u, n0 + 4u, acc.c2b);
-    store(m0 + 3u, n0, acc.c3a);
-    store(m0 + 3u, n0 + 4u, acc.c3b);
-    store(m0 + 4u, n0, acc.c4a);
-    store(m0 + 4u, n0 + 4u, acc.c4b);
-    store(m0 + 5u, n0, acc.c5a);
-    store(m0 + 5u, n0 + 4u, acc.c5b);
-    store(m0 + 6u, n0, acc.c6a);
-    store(m0 + 6u, n0 + 4u, acc.c6b);
-    store(m0 + 7u, n0, acc.c7a);
-    store(m0 + 7u, n0 + 4u, acc.c7b);
+    // The rows below M, in a loop (tile_row): one copy of the epilogue, not eight.
+    let rows_in = select(0u, min(TM, M - m0), m0 < M);
+    for (var j = 0u; j < rows_in; j++) {
+        let r = tile_row(acc, j);
+        store(m0 + j, n0, r.lo);
+        store(m0 + j, n0 + 4u, r.hi);
+    }
 }

@@ -154,3 +154,23 @@ fn tile_dot4(t: Tile, ar: Rows8, br: Rows8) -> Tile {
         dot4(t.c7b, ar.r7, br.r4, br.r5, br.r6, br.r7),
     );
 }
+
+// Row j (0..7) of the tile: columns 0..3 in lo, 4..7 in hi. For stores in a loop over the rows
+// whose trip count is not a constant (the rows below the tensor's edge), so the compiler keeps
+// one copy of a store's epilogue instead of unrolling eight: on llvmpipe, the unrolled
+// epilogues of GEMM's 64 outputs were most of each variant's LLVM compile time.
+fn tile_row(t: Tile, j: u32) -> Vec8 {
+    var r = Vec8(t.c0a, t.c0b);
+    r = Vec8(select(r.lo, t.c1a, j == 1u), select(r.hi, t.c1b, j == 1u));
+    r = Vec8(select(r.lo, t.c2a, j == 2u), select(r.hi, t.c2b, j == 2u));
+    r = Vec8(select(r.lo, t.c3a, j == 3u), select(r.hi, t.c3b, j == 3u));
+    r = Vec8(select(r.lo, t.c4a, j == 4u), select(r.hi, t.c4b, j == 4u));
+    r = Vec8(select(r.lo, t.c5a, j == 5u), select(r.hi, t.c5b, j == 5u));
+    r = Vec8(select(r.lo, t.c6a, j == 6u), select(r.hi, t.c6b, j == 6u));
+    return Vec8(select(r.lo, t.c7a, j == 7u), select(r.hi, t.c7b, j == 7u));
+}
+
+// Value j (0..7) of v (with tile_row, in a loop over a tile's rows).
+fn vec8_at(v: Vec8, j: u32) -> f32 {
+    return select(v.lo[j & 3u], v.hi[j & 3u], j >= 4u);
+}

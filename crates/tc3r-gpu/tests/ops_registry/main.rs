@@ -32,7 +32,8 @@ use tc3r_gpu::{Act, Backend, DType, Unary};
 
 use gemm::linear;
 use harness::{
-    encode, gen, nerr, registry_cases, registry_references, run, split_references, split_registry_cases, Case, FAMILIES,
+    encode, gen, nerr, registry_cases, registry_references, run, split_references, split_registry_cases, Case, Op,
+    FAMILIES,
 };
 
 /// The `Backend` methods that are not ops, so have no registry case: the backend's name and
@@ -123,7 +124,13 @@ fn ops_registry() {
 }
 
 /// The kernels that have a subgroup variant, again with no optional features: the portable
-/// entry points, which are what a device without subgroups runs.
+/// entry points, which are what a device without subgroups runs. The two entry files of a
+/// kernel differ only in how one operand is loaded (`gemm_entry.wgsl` / `gemm_subgroup.wgsl`,
+/// and the same for conv2d and attention), so this runs the first case of each way of loading
+/// it ([`portable_key`]); the other variants of those kernels (the other operands' dtypes, bias,
+/// activation, output dtype, split keys) are code the entries share, which `ops_registry` runs
+/// on every case. On lavapipe each new variant is seconds of LLVM compile on a fresh machine:
+/// all 79 cases compiled 58 of them.
 #[test]
 fn ops_registry_portable() {
     let gpu = GpuBackend::new(GpuOptions {
@@ -132,9 +139,60 @@ fn ops_registry_portable() {
     })
     .expect("a wgpu adapter");
     assert_eq!(gpu.features().subgroup_size, None);
-    registry(&gpu, |c| {
-        matches!(c.op.name(), "linear" | "lora_merge" | "conv2d" | "attention")
-    });
+    let seen = std::cell::RefCell::new(BTreeSet::new());
+    registry(&gpu, |c| portable_key(c).is_some_and(|k| seen.borrow_mut().insert(k)));
+    let keys = seen.into_inner();
+    println!("portable entries: {} ways of loading, {keys:?}", keys.len());
+    for op in ["linear", "lora_merge", "conv2d", "attention"] {
+        assert!(keys.iter().any(|k| k.starts_with(op)), "no portable case of {op}");
+    }
+}
+
+/// What a case's kernel loads through its entry file's function, for the kernels that have a
+/// portable and a subgroup entry (None for the other ops): GEMM's rows of A (`a_rows`: the
+/// linear layer's input and the LoRA merge's factors) by dtype, vec4 loads (K % 4) and a ragged
+/// last tile of rows (M % 8); conv2d's weights (`taps9` for a prepared 3x3 weight, `w8`
+/// otherwise) by dtype, layout and stride; attention's query rows (`q_rows`) by dtype, vec4
+/// loads (d % 4) and a ragged last tile (Nq % 16).
+fn portable_key(c: &Case) -> Option<String> {
+    let dims = |i: usize| &c.inputs[i].shape;
+    let dt = |i: usize| c.inputs[i].dtype;
+    match c.op.name() {
+        "linear" => {
+            let x = dims(0);
+            let (k, m) = (x[x.len() - 1], x[..x.len() - 1].iter().product::<usize>());
+            Some(format!("linear a {:?} k4 {} m8 {}", dt(0), k % 4 == 0, m % 8 == 0))
+        }
+        "lora_merge" => Some(format!(
+            "lora_merge {:?} {:?} rank4 {} rows8 {}",
+            dt(1),
+            dt(2),
+            dims(1)[1] % 4 == 0,
+            dims(1)[0] % 8 == 0
+        )),
+        "conv2d" => {
+            let stride = match c.op {
+                Op::Conv2d { stride, .. } => stride,
+                _ => unreachable!("a conv2d case of another op"),
+            };
+            Some(format!(
+                "conv2d w {:?} prepared {} kernel {:?} stride {stride}",
+                dt(1),
+                c.prepared,
+                &dims(1)[2..]
+            ))
+        }
+        "attention" => {
+            let q = dims(0);
+            Some(format!(
+                "attention q {:?} d4 {} nq16 {}",
+                dt(0),
+                q[3] % 4 == 0,
+                q[1] % 16 == 0
+            ))
+        }
+        _ => None,
+    }
 }
 
 /// The GPU kernel family forced on this device (lavapipe in CI, whose own family is the CPU

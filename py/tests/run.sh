@@ -32,9 +32,20 @@ pip_q=(--quiet --disable-pip-version-check)
 # (on the package index, on Ray's processes starting), so the step takes the longer of the
 # two instead of their sum.
 echo "--- py: fresh virtual environments (Ray installs in the background)"
-python3 -m venv "$work/venv"
-py="$work/venv/bin/python"
-"$py" -m pip install "${pip_q[@]}" numpy pytest
+# TC3R_PY_ENV names an environment with numpy and pytest made beforehand (.ci/run makes it while
+# the tests build); the wheel is installed into it here.
+if [ -n "${TC3R_PY_ENV:-}" ]; then
+    py="$TC3R_PY_ENV/bin/python"
+    if ! "$py" -c 'import numpy, pytest' 2>"$work/py-env.log"; then
+        echo "TC3R_PY_ENV=$TC3R_PY_ENV has no working numpy and pytest:" >&2
+        cat "$work/py-env.log" >&2
+        exit 1
+    fi
+else
+    python3 -m venv "$work/venv"
+    py="$work/venv/bin/python"
+    "$py" -m pip install "${pip_q[@]}" numpy pytest
+fi
 # TC3R_RAY_ENV names a Ray environment made beforehand (.ci/run makes it while the tests build);
 # the wheel is installed into it here.
 ray_env="${TC3R_RAY_ENV:-$work/venv-ray}"
@@ -57,7 +68,7 @@ fi
 maturin_bin="$(command -v maturin || true)"
 if [ -z "$maturin_bin" ]; then
     "$py" -m pip install "${pip_q[@]}" "maturin>=1.5,<2"
-    maturin_bin="$work/venv/bin/maturin"
+    maturin_bin="$(dirname "$py")/maturin"
 fi
 
 echo "--- py: maturin build"
@@ -73,7 +84,12 @@ case "${wheels[0]}" in
     *-cp39-abi3-*) ;;
     *) echo "not an abi3 (cp39) wheel: ${wheels[0]}" >&2; exit 1 ;;
 esac
-"$py" -m pip install "${pip_q[@]}" --no-index "${wheels[0]}"
+if [ -n "${TC3R_PY_ENV:-}" ]; then
+    # An environment made beforehand may hold an earlier build of the wheel.
+    "$py" -m pip install "${pip_q[@]}" --no-index --force-reinstall --no-deps "${wheels[0]}"
+else
+    "$py" -m pip install "${pip_q[@]}" --no-index "${wheels[0]}"
+fi
 
 # Run from the temp dir so that only the installed wheel can be imported.
 cd "$work"
@@ -90,7 +106,7 @@ ray_py="$py"
 if [ -z "${TC3R_RAY_SKIP:-}" ]; then ray_py="$ray_env/bin/python"; fi
 echo "--- py: pytest test_ray.py (the trackcraft3r[ray] extra) in the background, output below when it ends"
 (TC3R_GOLDEN="$repo/tests/golden" "$ray_py" -m pytest -p no:cacheprovider -q -rs --durations=5 "$repo/py/tests/test_ray.py" \
-    >"$work/ray-tests.log" 2>&1; echo $? >"$work/ray-tests.rc") &
+    >"$work/ray-tests.log" 2>&1 && echo 0 >"$work/ray-tests.rc" || echo $? >"$work/ray-tests.rc") &
 ray_pid=$!
 
 echo "--- py: pytest (without Ray: the wheel must work without its optional extra)"
@@ -104,6 +120,8 @@ ray_pid=""
 echo "--- py: pytest test_ray.py (ran beside the tests above)"
 cat "$work/ray-tests.log"
 ray_rc="$(cat "$work/ray-tests.rc")"
+# Skipped as a whole module (TC3R_RAY_SKIP), pytest exits 5 (no tests collected): as asked.
+if [ -n "${TC3R_RAY_SKIP:-}" ] && [ "$ray_rc" = 5 ]; then ray_rc=0; fi
 if [ "$rc" -eq 5 ]; then
     echo "pytest collected no tests" >&2
     exit 1

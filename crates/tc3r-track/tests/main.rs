@@ -4,6 +4,7 @@
 mod common;
 mod da3_geometry;
 mod da3_golden;
+mod da3_memory;
 mod da3_preprocess;
 mod golden;
 mod memory;

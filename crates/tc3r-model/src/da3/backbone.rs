@@ -121,19 +121,31 @@ impl<B: Backend> Block<B> {
         let q = qk(&self.q, self.qk_norm.as_ref().map(|p| &p.0))?;
         let k = qk(&self.k, self.qk_norm.as_ref().map(|p| &p.1))?;
         let v = self.v.run(be, &h, Act::None)?.reshape(&[b, n, heads, hd])?;
+        drop(h);
+        // Each intermediate is dropped as soon as it is consumed (the planner, plan.rs,
+        // replays exactly this order).
         let a = be.attention(&q, &k, &v, 1.0 / (hd as f32).sqrt())?;
+        drop((q, k, v));
         let y = self.proj.run(be, &a.reshape(&[b, n, d])?, Act::None)?;
+        drop(a);
         let x = be.gated_residual(x, &self.ls1, &y)?;
+        drop(y);
         let h2 = self.norm2.run(be, &x)?;
         let f = match &self.ffn {
             FfnW::Mlp { fc1, fc2 } => {
-                let t = be.unary(&fc1.run(be, &h2, Act::None)?, Unary::GeluErf)?;
-                fc2.run(be, &t, Act::None)?
+                let t = fc1.run(be, &h2, Act::None)?;
+                drop(h2);
+                let g = be.unary(&t, Unary::GeluErf)?;
+                drop(t);
+                fc2.run(be, &g, Act::None)?
             }
             FfnW::SwiGlu { w1, w2, w3 } => {
                 let a = w1.run(be, &h2, Act::Silu)?;
                 let g = w2.run(be, &h2, Act::None)?;
-                w3.run(be, &be.binary(&a, &g, Binary::Mul)?, Act::None)?
+                drop(h2);
+                let m = be.binary(&a, &g, Binary::Mul)?;
+                drop((a, g));
+                w3.run(be, &m, Act::None)?
             }
         };
         Ok(be.gated_residual(&x, &self.ls2, &f)?)
@@ -174,6 +186,16 @@ pub(crate) fn gather_views<B: Backend>(be: &B, x: &B::Tensor, order: &[usize]) -
     if order.iter().enumerate().all(|(p, &v)| p == v) {
         return Ok(x.clone());
     }
+    let parts = view_runs(order)
+        .iter()
+        .map(|&(s, e)| be.slice(x, 0, s, e))
+        .collect::<tc3r_gpu::Result<Vec<_>>>()?;
+    Ok(be.concat(&parts.iter().collect::<Vec<_>>(), 0)?)
+}
+
+/// The runs of consecutive views of `order`, `(first, end)` each: the slices
+/// [`gather_views`] takes.
+pub(crate) fn view_runs(order: &[usize]) -> Vec<(usize, usize)> {
     let mut runs: Vec<(usize, usize)> = Vec::new();
     for &v in order {
         match runs.last_mut() {
@@ -181,15 +203,11 @@ pub(crate) fn gather_views<B: Backend>(be: &B, x: &B::Tensor, order: &[usize]) -
             _ => runs.push((v, v + 1)),
         }
     }
-    let parts = runs
-        .iter()
-        .map(|&(s, e)| be.slice(x, 0, s, e))
-        .collect::<tc3r_gpu::Result<Vec<_>>>()?;
-    Ok(be.concat(&parts.iter().collect::<Vec<_>>(), 0)?)
+    runs
 }
 
 /// The inverse of a view order: `inv[v]` = the position holding view v.
-fn inverse(order: &[usize]) -> Vec<usize> {
+pub(crate) fn inverse(order: &[usize]) -> Vec<usize> {
     let mut inv = vec![0; order.len()];
     for (p, &v) in order.iter().enumerate() {
         inv[v] = p;
@@ -238,18 +256,25 @@ impl<B: Backend> Backbone<B> {
         let (np, n) = (ph * pw, ph * pw + 1);
 
         // patch tokens [S, P, D]
-        let pt = self.patch.run(be, x)?;
-        let pt = be.permute(&pt, &[0, 2, 3, 1])?.reshape(&[s, np, d])?;
+        let pt = be
+            .permute(&self.patch.run(be, x)?, &[0, 2, 3, 1])?
+            .reshape(&[s, np, d])?;
         tr.put(be, "backbone.patch_embed", &pt)?;
         // + position embedding; the cls row is cls + its position
         let pos = host::interpolate_pos_embed(&self.pos_embed, a.pos_embed_grid, d, ph, pw, a.interpolate_offset);
         tr.host("backbone.pos_embed", &[1, n, d], &pos);
         let grid: Vec<f32> = (0..s).flat_map(|_| pos[d..].iter().copied()).collect();
-        let pt = be.binary(&pt, &be.upload(&[s, np, d], &grid)?, Binary::Add)?;
+        let pt = {
+            let g = be.upload(&[s, np, d], &grid)?;
+            let sum = be.binary(&pt, &g, Binary::Add)?;
+            drop((pt, g));
+            sum
+        };
         let cls: Vec<f32> = (0..s)
             .flat_map(|_| self.cls.iter().zip(&pos[..d]).map(|(c, p)| c + p))
             .collect();
         let mut x = be.concat(&[&be.upload(&[s, 1, d], &cls)?, &pt], 1)?;
+        drop(pt);
         tr.put(be, "backbone.tokens", &x)?;
 
         let rope_freq = a.rope_freq.unwrap_or(0.0) as f32;
@@ -292,6 +317,7 @@ impl<B: Backend> Backbone<B> {
                         .collect();
                     let rest = be.slice(&x, 1, 1, n)?;
                     x = be.concat(&[&be.upload(&[s, 1, d], &cam)?, &rest], 1)?;
+                    drop(rest);
                     local = x.clone();
                 }
             }
@@ -305,21 +331,20 @@ impl<B: Backend> Backbone<B> {
             tr.put(be, &format!("backbone.block{i}"), &x)?;
             if a.out_layers.contains(&i) {
                 let normed = self.norm.run(be, &be.slice(&x, 1, 1, n)?)?;
-                let (tokens, cam) = if a.cat_token {
+                let (mut tokens, mut cam) = if a.cat_token {
                     let lt = be.slice(&local, 1, 1, n)?;
                     let tokens = be.concat(&[&lt, &normed], 2)?;
+                    drop((lt, normed));
                     let cam = be.concat(&[&be.slice(&local, 1, 0, 1)?, &be.slice(&x, 1, 0, 1)?], 2)?;
                     (tokens, cam.reshape(&[s, 2 * d])?)
                 } else {
                     (normed, be.slice(&x, 1, 0, 1)?.reshape(&[s, d])?)
                 };
-                let (tokens, cam) = match &order {
-                    Some(o) => {
-                        let inv = inverse(o);
-                        (gather_views(be, &tokens, &inv)?, gather_views(be, &cam, &inv)?)
-                    }
-                    None => (tokens, cam),
-                };
+                if let Some(o) = &order {
+                    let inv = inverse(o);
+                    tokens = gather_views(be, &tokens, &inv)?;
+                    cam = gather_views(be, &cam, &inv)?;
+                }
                 tr.put(be, &format!("backbone.layer{i}.tokens"), &tokens)?;
                 tr.put(be, &format!("backbone.layer{i}.cam"), &cam)?;
                 layers.push(Layer { tokens, cam });

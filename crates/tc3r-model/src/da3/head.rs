@@ -35,8 +35,9 @@ impl<B: Backend> Rcu<B> {
 
     fn run(&self, be: &B, x: &B::Tensor) -> Result<B::Tensor> {
         let t = self.conv1.run(be, &be.unary(x, Unary::Relu)?)?;
-        let t = self.conv2.run(be, &be.unary(&t, Unary::Relu)?)?;
-        Ok(be.binary(&t, x, Binary::Add)?)
+        let t2 = self.conv2.run(be, &be.unary(&t, Unary::Relu)?)?;
+        drop(t);
+        Ok(be.binary(&t2, x, Binary::Add)?)
     }
 }
 
@@ -65,9 +66,11 @@ impl<B: Backend> Fusion<B> {
             (Some(b), Some(r)) => be.binary(a, &r.run(be, b)?, Binary::Add)?,
             _ => a.clone(),
         };
-        let y = self.rcu2.run(be, &y)?;
-        let y = be.resize_bilinear(&y, size[0], size[1])?;
-        self.out_conv.run(be, &y)
+        let r = self.rcu2.run(be, &y)?;
+        drop(y);
+        let up = be.resize_bilinear(&r, size[0], size[1])?;
+        drop(r);
+        self.out_conv.run(be, &up)
     }
 }
 
@@ -84,9 +87,9 @@ impl<B: Backend> Chain<B> {
     fn run(&self, be: &B, l: &[B::Tensor; 4]) -> Result<B::Tensor> {
         let hw = |t: &B::Tensor| [t.shape()[2], t.shape()[3]];
         let [r1, r2, r3, r4] = &self.0;
-        let out = r4.run(be, &l[3], None, hw(&l[2]))?;
-        let out = r3.run(be, &out, Some(&l[2]), hw(&l[1]))?;
-        let out = r2.run(be, &out, Some(&l[1]), hw(&l[0]))?;
+        let mut out = r4.run(be, &l[3], None, hw(&l[2]))?;
+        out = r3.run(be, &out, Some(&l[2]), hw(&l[1]))?;
+        out = r2.run(be, &out, Some(&l[1]), hw(&l[0]))?;
         let [h1, w1] = hw(&l[0]);
         r1.run(be, &out, Some(&l[0]), [2 * h1, 2 * w1])
     }
@@ -126,8 +129,7 @@ impl<B: Backend> ConvT<B> {
         let (h, w) = (x.shape()[1], x.shape()[2]);
         let (o, k) = (self.cout, self.k);
         let y = self.lin.run(be, x, Act::None)?.reshape(&[1, h, w, o, k, k])?;
-        let y = be.permute(&y, &[0, 3, 1, 4, 2, 5])?;
-        Ok(y.reshape(&[1, o, h * k, w * k])?)
+        Ok(be.permute(&y, &[0, 3, 1, 4, 2, 5])?.reshape(&[1, o, h * k, w * k])?)
     }
 }
 
@@ -295,13 +297,14 @@ impl<B: Backend> Head<B> {
         Ok(t)
     }
 
-    /// The head on one view: `tokens` the four exported layers of it, each [1, P, C], for an
+    /// The head on one view: `tokens` the four exported layers of it, each [1, P, C] (dropped
+    /// once projected), for an
     /// `img = [H, W]` image. `rays`: also run the ray branch (DualDPT). `uv`: the pass's
     /// UV embeddings (one image size per pass).
     pub fn forward(
         &self,
         be: &B,
-        tokens: &[B::Tensor],
+        tokens: Vec<B::Tensor>,
         img: [usize; 2],
         rays: bool,
         uv: &mut UvCache<B::Tensor>,
@@ -312,13 +315,18 @@ impl<B: Backend> Head<B> {
         let (ph, pw) = (img[0] / ps, img[1] / ps);
         let f = a.features;
         let mut levels = Vec::with_capacity(4);
-        for (k, t) in tokens.iter().enumerate() {
+        for (k, t) in tokens.into_iter().enumerate() {
             let t = match &self.norm {
-                Some(n) => n.run(be, t)?,
-                None => t.clone(),
+                Some(n) => {
+                    let u = n.run(be, &t)?;
+                    drop(t);
+                    u
+                }
+                None => t,
             };
             let oc = a.out_channels[k];
             let mut y = self.projects[k].run(be, &t, Act::None)?;
+            drop(t);
             if a.pos_embed {
                 y = be.binary(&y, &Self::uv(be, uv, oc, ph, pw, img, true)?, Binary::Add)?;
             }
@@ -328,6 +336,7 @@ impl<B: Backend> Head<B> {
                 Resize::Identity => be.permute(&y, &[0, 3, 1, 2])?,
                 Resize::Down(conv) => conv.run(be, &be.permute(&y, &[0, 3, 1, 2])?)?,
             };
+            drop(y);
             tr.put_view(be, &format!("head.resize{k}"), &z)?;
             levels.push(self.layer_rn[k].run(be, &z)?);
         }
@@ -337,6 +346,7 @@ impl<B: Backend> Head<B> {
 
         let fused = self.output_conv1.run(be, &self.main.run(be, &levels)?)?;
         let mut feat = be.resize_bilinear(&fused, img[0], img[1])?;
+        drop(fused);
         if a.pos_embed {
             feat = be.binary(
                 &feat,
@@ -344,10 +354,12 @@ impl<B: Backend> Head<B> {
                 Binary::Add,
             )?;
         }
-        let logits = self
-            .output_conv2
-            .1
-            .run(be, &be.unary(&self.output_conv2.0.run(be, &feat)?, Unary::Relu)?)?;
+        let logits = {
+            let c0 = self.output_conv2.0.run(be, &feat)?;
+            let r0 = be.unary(&c0, Unary::Relu)?;
+            drop(c0);
+            self.output_conv2.1.run(be, &r0)?
+        };
         let plane = [1, img[0], img[1]];
         let mut out = HeadOut {
             depth: Vec::new(),
@@ -370,6 +382,7 @@ impl<B: Backend> Head<B> {
                 }
             }
         }
+        drop((feat, logits));
         tr.host_view("head.depth", &plane, &out.depth);
         if let Some(c) = &out.conf {
             tr.host_view("head.depth_conf", &plane, c);
@@ -387,9 +400,16 @@ impl<B: Backend> Head<B> {
                 y = be.binary(&y, &Self::uv(be, uv, f / 2, h8, w8, img, false)?, Binary::Add)?;
             }
             // LayerNorm over the channels per pixel, then ReLU and the 1x1 conv, channels last
-            let y = be.permute(&aux.conv2.run(be, &y)?, &[0, 2, 3, 1])?;
-            let y = be.unary(&aux.norm.run(be, &y)?, Unary::Relu)?;
-            let y = aux.out.run(be, &y, Act::None)?;
+            let c2 = aux.conv2.run(be, &y)?;
+            drop(y);
+            let p = be.permute(&c2, &[0, 2, 3, 1])?;
+            drop(c2);
+            let nrm = aux.norm.run(be, &p)?;
+            drop(p);
+            let r = be.unary(&nrm, Unary::Relu)?;
+            drop(nrm);
+            let y = aux.out.run(be, &r, Act::None)?;
+            drop(r);
             let ray = be.download(&be.slice(&y, 3, 0, 6)?)?;
             let conf = be.download(&be.unary(&be.slice(&y, 3, 6, 7)?, Unary::ExpPlus1)?)?;
             tr.host_view("head.ray", &[1, h8, w8, 6], &ray);

@@ -6,6 +6,7 @@
 //!   against it (typed issues naming file and key);
 //! - [`host`]: the host-side math (position-grid resample, UV embedding, reference view,
 //!   cameras, quantiles, the nested alignment);
+//! - [`plan`]: the memory plan (weights and the forward's peak) before anything is loaded;
 //! - [`Da3`]: the model, `Da3::forward(&backend, &views) -> Da3Output`.
 //!
 //! ```no_run
@@ -29,6 +30,7 @@ pub mod host;
 mod io;
 mod model;
 mod params;
+pub mod plan;
 pub mod tensors;
 mod trace;
 
@@ -38,3 +40,4 @@ pub use host::{Camera, NestedAlignment, RefViewStrategy};
 pub use io::{Da3Input, Da3Options, Da3Output, Stages};
 pub use model::Da3;
 pub use params::FileSource;
+pub use plan::{Da3Plan, PassShape};

@@ -52,8 +52,8 @@ impl<B: Backend> CameraDec<B> {
 
     /// Pose encodings `[S, 9]` of the camera tokens `cam` [S, C].
     fn run(&self, be: &B, cam: &B::Tensor) -> Result<Vec<[f32; 9]>> {
-        let h = be.unary(&self.l1.run(be, cam, Act::None)?, Unary::Relu)?;
-        let h = be.unary(&self.l2.run(be, &h, Act::None)?, Unary::Relu)?;
+        let mut h = be.unary(&self.l1.run(be, cam, Act::None)?, Unary::Relu)?;
+        h = be.unary(&self.l2.run(be, &h, Act::None)?, Unary::Relu)?;
         let p = be.download(&self.out.run(be, &h, Act::None)?)?;
         Ok(p.chunks_exact(9)
             .map(|c| {
@@ -118,7 +118,7 @@ impl<B: Backend> Branch<B> {
                 .iter()
                 .map(|l| be.slice(&l.tokens, 0, v, v + 1))
                 .collect::<tc3r_gpu::Result<Vec<_>>>()?;
-            let o = self.head.forward(be, &tokens, [h, w], opts.rays, &mut uv, tr)?;
+            let o = self.head.forward(be, tokens, [h, w], opts.rays, &mut uv, tr)?;
             depth.extend_from_slice(&o.depth);
             if let Some(c) = o.conf {
                 conf.get_or_insert_with(Vec::new).extend_from_slice(&c);

@@ -3,6 +3,7 @@
 
 pub mod clip;
 pub mod cv_resize;
+pub mod da3_chunks;
 pub mod da3_geometry;
 pub mod da3_input;
 pub mod driver;

@@ -2,6 +2,7 @@
 //! one compile and one link against the workspace and its dependencies instead of one per file.
 
 mod common;
+mod da3_chunks;
 mod da3_geometry;
 mod da3_golden;
 mod da3_memory;

@@ -27,7 +27,9 @@ pub(crate) fn geometry_err(e: GeometryError) -> PyErr {
     match e {
         GeometryError::Model(inner) => to_py(*inner),
         GeometryError::Clip(c) => to_py(c.into()),
-        e @ (GeometryError::ProcessRes | GeometryError::Prepare(_)) => value_err(e.to_string()),
+        e @ (GeometryError::ProcessRes | GeometryError::Prepare(_) | GeometryError::Chunks(_)) => {
+            value_err(e.to_string())
+        }
         e @ GeometryError::MissingFile { .. } => pyo3::exceptions::PyFileNotFoundError::new_err(e.to_string()),
         e => TrackCraft3RError::new_err(e.to_string()),
     }
@@ -50,6 +52,9 @@ pub(crate) fn geometry_dict<'py>(py: Python<'py>, g: &GeometryOutput) -> PyResul
     d.set_item("ref_view", g.ref_view)?;
     d.set_item("elapsed_s", g.elapsed.as_secs_f64())?;
     d.set_item("peak_memory", g.peak_memory)?;
+    d.set_item("planned_peak", g.passes.plan.peak())?;
+    let chunks: Vec<(usize, usize)> = g.passes.chunks.iter().map(|r| (r.start, r.end)).collect();
+    d.set_item("chunks", chunks)?;
     Ok(d)
 }
 
@@ -65,7 +70,10 @@ impl PyGeometry {
     ///     dict with ``depth`` (T, H, W) float32 z-depth, ``extrinsics_w2c`` (T, 4, 4)
     ///     float32 world-to-camera (not normalized to frame 0), ``intrinsics`` (T, 3, 3)
     ///     float32, ``confidence`` (T, H, W) float32 or None, ``process_size`` (H', W'),
-    ///     ``ref_view``, ``elapsed_s``, ``peak_memory`` (bytes).
+    ///     ``ref_view``, ``elapsed_s``, ``peak_memory`` (bytes, measured), ``planned_peak``
+    ///     (bytes, the plan of the largest pass), ``chunks`` (the frame windows ``(start,
+    ///     end)`` run as passes: one unless the frames did not fit ``max_memory`` or
+    ///     ``chunk_views`` asked for chunks).
     ///
     /// Raises:
     ///     ValueError: frames of the wrong dtype or shape, or a model that predicts no cameras
@@ -137,13 +145,18 @@ pub(crate) fn read_selected(
 ///     process_res: the longest side DA3 processes (default 504, the official one).
 ///     offline: find Hub files in the cache only, never download (also ``HF_HUB_OFFLINE=1``).
 ///     ipp_cubic: enlarge small frames as the x86-64 OpenCV wheels' IPP cubic does.
+///     max_memory: a device-memory budget in bytes, weights included: checked before the
+///         weights load; frames whose single pass would exceed it run as overlapping chunks of
+///         the most that fit, aligned into one world by a Sim(3) on the overlap.
+///     chunk_views: run more frames than this as chunks of this many (at least 2).
+///     chunk_overlap: frames shared by consecutive chunks (default a quarter, at least 1).
 ///
 /// Raises:
 ///     FileNotFoundError: the model folder lacks a file.
 ///     ValueError: a bad argument.
 ///     TrackCraft3RError: no usable GPU, a corrupt model file, ...
 #[pyfunction]
-#[pyo3(signature = (da3=None, device="gpu", adapter=None, process_res=504, *, offline=false, ipp_cubic=false))]
+#[pyo3(signature = (da3=None, device="gpu", adapter=None, process_res=504, *, offline=false, ipp_cubic=false, max_memory=None, chunk_views=None, chunk_overlap=None))]
 pub(crate) fn load_geometry(
     py: Python<'_>,
     da3: Option<PathBuf>,
@@ -152,6 +165,9 @@ pub(crate) fn load_geometry(
     process_res: usize,
     offline: bool,
     ipp_cubic: bool,
+    max_memory: Option<u64>,
+    chunk_views: Option<usize>,
+    chunk_overlap: Option<usize>,
 ) -> PyResult<PyGeometry> {
     let (dev, _) = parse_device(device, adapter)?;
     let mut b = Geometry::builder()
@@ -161,6 +177,14 @@ pub(crate) fn load_geometry(
         .ipp_cubic(ipp_cubic);
     if let Some(d) = da3 {
         b = b.da3(d);
+    }
+    if let Some(m) = max_memory {
+        b = b.memory_budget(m);
+    }
+    match (chunk_views, chunk_overlap) {
+        (Some(v), o) => b = b.chunk_views(v, o),
+        (None, Some(_)) => return Err(value_err("chunk_overlap needs chunk_views")),
+        (None, None) => {}
     }
     let g = py.detach(move || b.build()).map_err(geometry_err)?;
     Ok(PyGeometry { inner: Arc::new(g) })

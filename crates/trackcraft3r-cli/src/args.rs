@@ -323,6 +323,14 @@ pub(crate) struct Da3Args {
     /// official script gets there) instead of OpenCV's own, bit-exact cubic.
     #[arg(long)]
     pub(crate) ipp_cubic: bool,
+    /// Long videos: run DA3 on chunks of this many frames (at least 2), each aligned to the
+    /// frames before it by a Sim(3) on the overlap (default: all frames in one pass, or the
+    /// most that fit --max-memory).
+    #[arg(long)]
+    pub(crate) chunk_views: Option<usize>,
+    /// Frames shared by consecutive chunks (default: a quarter of --chunk-views, at least 1).
+    #[arg(long, requires = "chunk_views")]
+    pub(crate) chunk_overlap: Option<usize>,
 }
 
 /// Which frames of a video are read (`geometry`, `track`): the official scripts read every one.
@@ -381,6 +389,7 @@ pub(crate) fn estimate_geometry(
     device: Device,
     offline: bool,
     frames: (&[u8], usize, usize, usize),
+    budget: Option<u64>,
     quiet: bool,
 ) -> Result<(Geometry, GeometryOutput)> {
     let (rgb, t, h, w) = frames;
@@ -390,17 +399,34 @@ pub(crate) fn estimate_geometry(
         .process_res(d.process_res)
         .ipp_cubic(d.ipp_cubic)
         .offline(offline);
+    if let Some(bytes) = budget {
+        b = b.memory_budget(bytes);
+    }
+    if let Some(v) = d.chunk_views {
+        b = b.chunk_views(v, d.chunk_overlap);
+    }
     if std::io::stderr().is_terminal() {
         b = b.download_progress(Box::new(tc3r_hub::IndicatifProgress::new()));
     }
     let model = b.build().with_context(|| format!("loading DA3 from {reference}"))?;
     let (ph, pw) = model.process_size(h, w)?;
+    let passes = model.passes(t, h, w)?;
     if !quiet {
+        let how = match passes.chunks.as_slice() {
+            [_] => "one pass".to_string(),
+            c => format!(
+                "{} chunks of {} frames overlapping by {}",
+                c.len(),
+                c[0].len(),
+                c[0].end - c[1].start
+            ),
+        };
         eprintln!(
-            "depth and cameras: DA3 {} on {t} frames at {pw}x{ph} ({}), loaded in {:.2}s",
+            "depth and cameras: DA3 {} on {t} frames at {pw}x{ph} ({}), loaded in {:.2}s; {how}, planned peak {:.1} MiB",
             model.model_name(),
             model.device_name(),
-            model.load_time().as_secs_f64()
+            model.load_time().as_secs_f64(),
+            passes.plan.peak() as f64 / (1u64 << 20) as f64
         );
     }
     let out = model

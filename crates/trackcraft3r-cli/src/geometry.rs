@@ -53,6 +53,10 @@ pub(crate) struct GeometryArgs {
     /// No progress messages (the summary on stdout stays).
     #[arg(long)]
     quiet: bool,
+    /// Peak device memory budget, weights included (e.g. 4G, 512M, or bytes): frames that do
+    /// not fit one pass run as aligned chunks of the most that fit (planned before any GPU work).
+    #[arg(long, value_parser = crate::args::parse_size)]
+    max_memory: Option<u64>,
 }
 
 /// The frames of `input` as `track` and `geometry` choose them (see
@@ -109,7 +113,15 @@ pub(crate) fn run(a: GeometryArgs) -> Result<()> {
         .da3
         .clone()
         .unwrap_or_else(|| trackcraft3r::models::DA3_REPO.to_string());
-    let (model, out) = estimate_geometry(&a.da3, &reference, device, a.offline, (&rgb, t, h, w), true)?;
+    let (model, out) = estimate_geometry(
+        &a.da3,
+        &reference,
+        device,
+        a.offline,
+        (&rgb, t, h, w),
+        a.max_memory,
+        true,
+    )?;
     let (ph, pw) = out.process_size;
     step("writing");
     let mut names: Vec<String> = Vec::new();
@@ -127,14 +139,20 @@ pub(crate) fn run(a: GeometryArgs) -> Result<()> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
+    let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+    let passes = match out.passes.chunks.len() {
+        1 => String::new(),
+        n => format!(" in {n} chunks of {}", out.passes.chunks[0].len()),
+    };
     println!(
-        "geometry: {} on {}, {t} views, {w}x{h} (processed {pw}x{ph}), load {:.2}s, estimate {:.2}s, total {:.2}s, peak device memory {:.1} MiB",
+        "geometry: {} on {}, {t} views{passes}, {w}x{h} (processed {pw}x{ph}), load {:.2}s, estimate {:.2}s, total {:.2}s, peak device memory {:.1} MiB (planned {:.1} MiB)",
         model.model_name(),
         model.device_name(),
         model.load_time().as_secs_f64(),
         out.elapsed.as_secs_f64(),
         start.elapsed().as_secs_f64(),
-        out.peak_memory as f64 / (1u64 << 20) as f64,
+        mib(out.peak_memory),
+        mib(out.passes.plan.peak()),
     );
     println!("  wrote {}", names.join(", "));
     Ok(())

@@ -167,7 +167,15 @@ fn geometry_clip(a: &TrackArgs) -> Result<Clip> {
     let device = device_of(m.device, m.adapter.clone(), m.precision);
     let reference = m.da3(a.da3.da3.as_deref());
     let (rgb, t, h, w) = frames;
-    let (model, geometry) = estimate_geometry(&a.da3, &reference, device, m.offline, (&rgb, t, h, w), a.quiet)?;
+    let (model, geometry) = estimate_geometry(
+        &a.da3,
+        &reference,
+        device,
+        m.offline,
+        (&rgb, t, h, w),
+        a.clip.max_memory,
+        a.quiet,
+    )?;
     drop(model);
     if let Some(dir) = &a.save_geometry {
         geometry

@@ -56,7 +56,10 @@ fn writes_the_official_arrays() {
             && stdout.contains("63x41 (processed 84x56)"),
         "{stdout}"
     );
-    assert!(stdout.contains("peak device memory"), "{stdout}");
+    assert!(
+        stdout.contains("peak device memory") && stdout.contains("(planned "),
+        "{stdout}"
+    );
     for name in ["depth", "extrinsics", "intrinsics"] {
         let (shape, got) = npy(&out.join(format!("{name}.npy")));
         let (want_shape, want) = official(name);
@@ -85,9 +88,15 @@ fn writes_the_official_arrays() {
     };
     let err = Clip::from_frames_dir(case.join("frames"), &files).unwrap_err();
     assert!(err.to_string().contains("intrinsics change at frame 1"), "{err}");
-    // A second run replaces the folder.
-    let o = run(&geometry_args(&case, &case.join("frames"), &out));
+    // A second run replaces the folder; this one in two chunks of 3 frames aligned by a Sim(3).
+    let mut args = geometry_args(&case, &case.join("frames"), &out);
+    args.extend(["--chunk-views", "3", "--chunk-overlap", "1"].map(String::from));
+    let o = run(&args);
     assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("4 views in 2 chunks of 3"), "{stdout}");
+    let (shape, _) = npy(&out.join("extrinsics.npy"));
+    assert_eq!(shape, vec![4, 4, 4]);
 }
 
 #[test]
@@ -109,6 +118,20 @@ fn bad_input_fails_with_a_message() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("predicts no cameras"), "{}", stderr(&o));
     assert!(!out.exists(), "nothing written on failure");
+    // Chunks that cannot progress, and a budget below the weights.
+    let case_frames = case.join("frames");
+    for (extra, msg) in [
+        (&["--chunk-views", "1"][..], "at least 2 views"),
+        (&["--chunk-views", "3", "--chunk-overlap", "3"][..], "at least 2 views"),
+        (&["--max-memory", "1K"][..], "below the"),
+    ] {
+        let mut args = geometry_args(&case, &case_frames, &out);
+        args.extend(extra.iter().map(|x| x.to_string()));
+        let o = run(&args);
+        assert!(!o.status.success(), "{extra:?}");
+        assert!(stderr(&o).contains(msg), "{extra:?}: {}", stderr(&o));
+        assert!(!out.exists(), "nothing written on failure");
+    }
     // No frames.
     let empty = tmp.path().join("empty");
     std::fs::create_dir(&empty).unwrap();

@@ -20,7 +20,12 @@
 //!
 //! [`Geometry::estimate`] runs all frames as one any-view forward (as the official script
 //! does: one set of views, one reference view, cameras in one world), so memory grows with the
-//! number of frames.
+//! number of frames. With a memory budget ([`GeometryBuilder::memory_budget`]) the planner
+//! ([`tc3r_model::da3::plan`], exact to the byte on the wgpu backend) decides whether all frames
+//! fit one pass; when they do not, the frames run as overlapping chunks of the most views that
+//! fit, each aligned to the frames before it by a Sim(3) fitted on the overlap
+//! ([`tc3r_track::da3_chunks`]). [`GeometryBuilder::chunk_views`] asks for chunks of a given
+//! size.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -29,9 +34,12 @@ use std::time::{Duration, Instant};
 use tc3r_gpu::cpu::CpuBackend;
 use tc3r_gpu::gpu::GpuBackend;
 use tc3r_gpu::Backend;
+use tc3r_model::da3::plan::{self as da3_plan, Da3Plan, PassShape};
 use tc3r_model::da3::{Da3, Da3Config, Da3Error, Da3Input, Da3Output};
+use tc3r_track::da3_chunks::{self, ChunkError};
 use tc3r_track::da3_geometry::{self, Da3Geometry};
 use tc3r_track::da3_input::{CubicFlavor, DEFAULT_PROCESS_RES};
+use tc3r_weights::{Index, TensorFile};
 
 use crate::{Clip, ClipError, Device, SharedDevice};
 
@@ -67,6 +75,21 @@ pub enum GeometryError {
     /// The compute backend (adapter, device, limits).
     #[error(transparent)]
     Backend(#[from] tc3r_gpu::Error),
+    /// Chunks that cannot be made or aligned.
+    #[error(transparent)]
+    Chunks(#[from] ChunkError),
+    /// The memory budget is below what the weights or the smallest pass need.
+    #[error("DA3 {model}: a memory budget of {budget} bytes is below the {needed} bytes {what} needs (planned)")]
+    Budget {
+        /// The preset.
+        model: String,
+        /// The budget given.
+        budget: u64,
+        /// The planned bytes of the smallest use.
+        needed: u64,
+        /// What needs them (the weights, a pass of 2 views at a size).
+        what: String,
+    },
     /// An earlier call panicked while holding the model.
     #[error("the geometry model is unusable: an earlier estimate panicked; build a new one")]
     Poisoned,
@@ -80,6 +103,8 @@ pub struct GeometryBuilder {
     cubic: CubicFlavor,
     offline: bool,
     download_progress: Option<Box<dyn tc3r_hub::Progress + Send>>,
+    budget: Option<u64>,
+    chunk: Option<(usize, Option<usize>)>,
 }
 
 impl Default for GeometryBuilder {
@@ -91,6 +116,8 @@ impl Default for GeometryBuilder {
             cubic: CubicFlavor::OpenCv,
             offline: false,
             download_progress: None,
+            budget: None,
+            chunk: None,
         }
     }
 }
@@ -135,6 +162,21 @@ impl GeometryBuilder {
         self
     }
 
+    /// A device-memory budget in bytes (weights included): the weights are checked against it
+    /// before they are uploaded, and [`Geometry::estimate`] runs the frames as one pass when its
+    /// planned peak fits, else as overlapping chunks of the most views that fit (an error
+    /// naming the smallest pass when not even two views fit).
+    pub fn memory_budget(mut self, bytes: u64) -> Self {
+        self.budget = Some(bytes);
+        self
+    }
+    /// Run videos of more than `views` frames as chunks of `views` (at least 2) overlapping by
+    /// `overlap` frames (default: a quarter of the chunk, at least 1), whatever the budget.
+    pub fn chunk_views(mut self, views: usize, overlap: Option<usize>) -> Self {
+        self.chunk = Some((views, overlap));
+        self
+    }
+
     /// Find the model, check the folder and the tensors against the preset, upload the weights.
     pub fn build(mut self) -> Result<Geometry, GeometryError> {
         if self.process_res == 0 {
@@ -160,35 +202,56 @@ impl GeometryBuilder {
                 });
             }
         }
+        if let Some((views, overlap)) = self.chunk {
+            let o = overlap.unwrap_or_else(|| da3_chunks::default_overlap(views));
+            da3_chunks::chunk_ranges(views + 1, views, o)?;
+        }
         let start = Instant::now();
+        let (cfg_path, weights) = tc3r_model::da3::config::model_files(&dir);
+        let config = Da3Config::from_file(&cfg_path)?;
+        let file = TensorFile::open(&weights).map_err(Da3Error::from)?;
+        let index = file.index().clone();
+        let check_weights = |planned: u64| match self.budget {
+            Some(b) if planned > b => Err(GeometryError::Budget {
+                model: config.model_name.clone(),
+                budget: b,
+                needed: planned,
+                what: "its weights".into(),
+            }),
+            _ => Ok(()),
+        };
+        let dtype_of = |k: &str| index.get(k).map_or(tc3r_weights::DType::F32, |t| t.dtype);
         let engine = match self.device {
             Device::Cpu => {
+                check_weights(da3_plan::weight_bytes::<CpuBackend>(&config.arch, &dtype_of))?;
                 let be = CpuBackend::new();
-                let m = Da3::open(&be, &dir)?;
+                let m = Da3::from_tensor_source(&be, &config, &file)?;
                 Engine::Cpu(be, Box::new(m))
             }
             Device::Gpu(o) => {
+                check_weights(da3_plan::weight_bytes::<GpuBackend>(&config.arch, &dtype_of))?;
                 let be = GpuBackend::new(o)?;
-                let m = Da3::open(&be, &dir)?;
+                let m = Da3::from_tensor_source(&be, &config, &file)?;
                 Engine::Gpu(Box::new(be), Box::new(m))
             }
             Device::Shared(s) => {
+                check_weights(da3_plan::weight_bytes::<GpuBackend>(&config.arch, &dtype_of))?;
                 let SharedDevice { device, queue, info } = *s;
                 let be = GpuBackend::from_device(device, queue, info)?;
-                let m = Da3::open(&be, &dir)?;
+                let m = Da3::from_tensor_source(&be, &config, &file)?;
                 Engine::Gpu(Box::new(be), Box::new(m))
             }
         };
-        let config = match &engine {
-            Engine::Gpu(_, m) => m.config().clone(),
-            Engine::Cpu(_, m) => m.config().clone(),
-        };
+        drop(file);
         Ok(Geometry {
             engine: Mutex::new(engine),
             config,
+            index,
             dir,
             process_res: self.process_res,
             cubic: self.cubic,
+            budget: self.budget,
+            chunk: self.chunk,
             load_time: start.elapsed(),
         })
     }
@@ -212,16 +275,45 @@ impl Engine {
             Engine::Cpu(be, _) => be.name(),
         }
     }
+    /// The plan of one pass of `views` views of `h x w` on this engine's backend.
+    fn plan(&self, cfg: &Da3Config, index: &Index, views: usize, (h, w): (usize, usize)) -> Da3Plan {
+        let dtype_of = |k: &str| index.get(k).map_or(tc3r_weights::DType::F32, |t| t.dtype);
+        let pass = |max_binding| PassShape {
+            views,
+            height: h,
+            width: w,
+            rays: false,
+            ref_view: None,
+            max_binding,
+        };
+        match self {
+            Engine::Gpu(be, _) => da3_plan::plan::<GpuBackend>(&cfg.arch, &dtype_of, &pass(be.max_binding_bytes())),
+            Engine::Cpu(be, _) => da3_plan::plan::<CpuBackend>(&cfg.arch, &dtype_of, &pass(be.max_binding_bytes())),
+        }
+    }
 }
 
 /// A loaded DA3 model: frames in, depth and cameras at the frames' resolution out.
 pub struct Geometry {
     engine: Mutex<Engine>,
     config: Da3Config,
+    /// The weights file's tensor index (dtypes for the plan).
+    index: Index,
     dir: PathBuf,
     process_res: usize,
     cubic: CubicFlavor,
+    budget: Option<u64>,
+    chunk: Option<(usize, Option<usize>)>,
     load_time: Duration,
+}
+
+/// How [`Geometry::estimate`] runs `frames` frames: one pass, or chunks.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct PassPlan {
+    /// The frame windows, each one forward pass (one window: all frames at once).
+    pub chunks: Vec<std::ops::Range<usize>>,
+    /// The plan of the largest pass (weights and its activations), bytes.
+    pub plan: Da3Plan,
 }
 
 /// Depth, cameras and confidence at the original resolution, as `preprocess_da3.py` writes
@@ -251,10 +343,20 @@ pub struct GeometryOutput {
     pub elapsed: Duration,
     /// Peak device memory of the backend so far (weights included), bytes.
     pub peak_memory: u64,
+    /// The frame windows run as passes (one: all frames at once) and the largest pass's plan
+    /// (its [`Da3Plan::peak`] is what [`GeometryOutput::peak_memory`] measured, on the wgpu
+    /// backend).
+    pub passes: PassPlan,
 }
 
 impl GeometryOutput {
-    fn from_parts(g: Da3Geometry, ref_view: Option<usize>, elapsed: Duration, peak_memory: u64) -> Self {
+    fn from_parts(
+        g: Da3Geometry,
+        ref_view: Option<usize>,
+        elapsed: Duration,
+        peak_memory: u64,
+        passes: PassPlan,
+    ) -> Self {
         GeometryOutput {
             frames: g.frames,
             height: g.height,
@@ -267,6 +369,7 @@ impl GeometryOutput {
             ref_view,
             elapsed,
             peak_memory,
+            passes,
         }
     }
 
@@ -388,9 +491,72 @@ impl Geometry {
         Ok((p.h, p.w))
     }
 
-    /// Depth, cameras and confidence of `frames` frames (T, H, W, 3) RGB uint8, all as one
-    /// any-view forward, at the frames' resolution (see [`GeometryOutput`]). Fails, naming the
-    /// model, for DA3MONO / DA3METRIC, which predict no cameras.
+    /// The memory plan of one pass over `views` frames of `height x width` (at their
+    /// processing size): the weights and the pass's peak above them.
+    pub fn plan(&self, views: usize, height: usize, width: usize) -> Result<Da3Plan, GeometryError> {
+        let size = self.process_size(height, width)?;
+        let engine = self.engine.lock().map_err(|_| GeometryError::Poisoned)?;
+        Ok(engine.plan(&self.config, &self.index, views, size))
+    }
+
+    /// How [`Geometry::estimate`] runs `frames` frames of `height x width`: all at once, unless
+    /// chunks were asked for ([`GeometryBuilder::chunk_views`]) or the planned peak exceeds the
+    /// budget; then chunks of the most views whose plan fits it.
+    pub fn passes(&self, frames: usize, height: usize, width: usize) -> Result<PassPlan, GeometryError> {
+        if frames == 0 {
+            return Err(PrepareError::NoFrames.into());
+        }
+        let size = self.process_size(height, width)?;
+        let engine = self.engine.lock().map_err(|_| GeometryError::Poisoned)?;
+        let plan = |v: usize| engine.plan(&self.config, &self.index, v, size);
+        let (views, overlap) = match (self.chunk, self.budget) {
+            (Some((v, o)), _) => (v, o),
+            (None, None) => (frames, None),
+            (None, Some(b)) => {
+                let all = plan(frames);
+                if all.peak() <= b {
+                    (frames, None)
+                } else {
+                    let two = plan(2.min(frames));
+                    if two.peak() > b {
+                        return Err(GeometryError::Budget {
+                            model: self.config.model_name.clone(),
+                            budget: b,
+                            needed: two.peak(),
+                            what: format!("a pass of {} views at {}x{}", 2.min(frames), size.1, size.0),
+                        });
+                    }
+                    // the plan grows with the views: the largest that fits, by bisection
+                    let (mut lo, mut hi) = (2, frames);
+                    while hi - lo > 1 {
+                        let mid = (lo + hi) / 2;
+                        if plan(mid).peak() <= b {
+                            lo = mid;
+                        } else {
+                            hi = mid;
+                        }
+                    }
+                    (lo, None)
+                }
+            }
+        };
+        let chunks = if views >= frames {
+            std::iter::once(0..frames).collect()
+        } else {
+            let o = overlap.unwrap_or_else(|| da3_chunks::default_overlap(views));
+            da3_chunks::chunk_ranges(frames, views, o)?
+        };
+        let largest = chunks.iter().map(|r| r.len()).max().unwrap_or(frames);
+        Ok(PassPlan {
+            plan: plan(largest),
+            chunks,
+        })
+    }
+
+    /// Depth, cameras and confidence of `frames` frames (T, H, W, 3) RGB uint8 at the frames'
+    /// resolution (see [`GeometryOutput`]): one any-view forward over all frames, or chunks of
+    /// them aligned into one world ([`Geometry::passes`]). Fails, naming the model, for
+    /// DA3MONO / DA3METRIC, which predict no cameras.
     pub fn estimate(
         &self,
         rgb: &[u8],
@@ -399,12 +565,53 @@ impl Geometry {
         width: usize,
     ) -> Result<GeometryOutput, GeometryError> {
         let start = Instant::now();
-        let input = da3_geometry::prepare_views(rgb, frames, height, width, self.process_res, self.cubic)?;
+        let passes = self.passes(frames, height, width)?;
+        let per = 3 * height * width;
+        if rgb.len() != frames * per {
+            return Err(PrepareError::Shape {
+                name: "rgb",
+                len: rgb.len(),
+                expected: frames * per,
+                shape: vec![frames, height, width, 3],
+            }
+            .into());
+        }
         let engine = self.engine.lock().map_err(|_| GeometryError::Poisoned)?;
-        let (out, peak) = engine.forward(&input)?;
+        let mut parts = Vec::with_capacity(passes.chunks.len());
+        let mut peak = 0;
+        for r in &passes.chunks {
+            let input = da3_geometry::prepare_views(
+                &rgb[r.start * per..r.end * per],
+                r.len(),
+                height,
+                width,
+                self.process_res,
+                self.cubic,
+            )?;
+            let (out, p) = engine.forward(&input)?;
+            peak = peak.max(p);
+            parts.push((r.clone(), out));
+        }
         drop(engine);
+        let out = if parts.len() == 1 {
+            parts.pop().map(|(_, o)| o).expect("one pass")
+        } else {
+            if parts.iter().any(|(_, o)| o.cameras.is_none()) {
+                return Err(PrepareError::NoCameras {
+                    model: self.model_name().into(),
+                }
+                .into());
+            }
+            da3_chunks::merge(parts, frames)?.0
+        };
         let g = da3_geometry::official_outputs(&out, self.model_name(), height, width)?;
-        Ok(GeometryOutput::from_parts(g, out.ref_view, start.elapsed(), peak))
+        Ok(GeometryOutput::from_parts(
+            g,
+            out.ref_view,
+            start.elapsed(),
+            peak,
+            passes,
+        ))
     }
 }
 

@@ -4,4 +4,5 @@
 mod common;
 mod errors;
 mod facade;
+mod geometry;
 mod viewer;

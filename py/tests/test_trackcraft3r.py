@@ -340,6 +340,15 @@ def test_track_video_gets_da3_geometry_as_build_user_npz(cpu_tracker, tiny_input
     t, h, w = rgb.shape[:3]
     assert g["depth"].shape == (t, h, w) and g["depth"].dtype == np.float32
     assert g["extrinsics_w2c"].shape == (t, 4, 4) and g["intrinsics"].shape == (t, 3, 3)
+    assert g["chunks"] == [(0, t)] and g["planned_peak"] > 0
+    # chunks of 2 frames overlapping by 1, aligned into frame 0's world
+    chunked = trackcraft3r.load_geometry(GOLDEN / "da3" / "anyview", device="cpu", process_res=84, chunk_views=2)
+    c = chunked.estimate(rgb)
+    assert c["chunks"] == [(i, i + 2) for i in range(t - 1)]
+    assert np.array_equal(c["depth"][:2], chunked.estimate(rgb[:2])["depth"])
+    assert np.isfinite(c["extrinsics_w2c"]).all()
+    with pytest.raises(ValueError, match="chunk_overlap needs chunk_views"):
+        trackcraft3r.load_geometry(GOLDEN / "da3" / "anyview", device="cpu", chunk_overlap=1)
     out = cpu_tracker.track_video(GOLDEN / "tiny" / "input.npz", geo)
     assert np.array_equal(out["geometry"]["depth"], g["depth"])
     k = g["intrinsics"][0]

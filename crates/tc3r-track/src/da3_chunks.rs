@@ -2,7 +2,7 @@
 //! each chunk run as its own any-view forward and brought into the first chunk's world by the
 //! similarity (scale, rotation, translation: Sim(3)) that best maps its overlap frames' 3D
 //! points onto the same pixels' points already placed (the approach DA3's maintainers
-//! recommend for long sequences). docs/da3.md section 11 has the details.
+//! recommend for long sequences). docs/da3.md section 14 has the details.
 //!
 //! - [`chunk_ranges`]: the frame windows (the last one ends at the last frame);
 //! - [`fit_sim3`]: the weighted least-squares similarity between two point sets (Horn's
@@ -64,6 +64,28 @@ pub fn chunk_ranges(frames: usize, views: usize, overlap: usize) -> Result<Vec<R
         s += step;
     }
     Ok(out)
+}
+
+/// The most views, `2..=frames`, whose planned peak `peak(views)` fits `budget` (the plan
+/// grows with the views: found by bisection); `frames` when all fit one pass; `None` when not
+/// even `min(2, frames)` views fit.
+pub fn views_within(frames: usize, budget: u64, peak: impl Fn(usize) -> u64) -> Option<usize> {
+    if frames == 0 || peak(frames) <= budget {
+        return Some(frames);
+    }
+    if peak(2.min(frames)) > budget {
+        return None;
+    }
+    let (mut lo, mut hi) = (2, frames);
+    while hi - lo > 1 {
+        let mid = (lo + hi) / 2;
+        if peak(mid) <= budget {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some(lo)
 }
 
 /// A similarity `x -> scale * rotation * x + translation`.

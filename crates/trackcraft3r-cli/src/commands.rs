@@ -65,7 +65,7 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
     let mut da3 = 0;
     for f in files {
         if let Some(model) = da3_model_file(f)? {
-            inspect_da3(&model)?;
+            inspect_da3(&model, a)?;
             da3 += 1;
             continue;
         }
@@ -175,8 +175,10 @@ fn da3_model_file(path: &Path) -> Result<Option<PathBuf>> {
 
 /// `inspect` of a DA3 model: its preset (config.json beside the file), the architecture of
 /// each branch, the file's tensors checked against the preset (every difference named), the
-/// parameter count and the bytes by dtype (what the weights take on the device as stored).
-fn inspect_da3(file: &Path) -> Result<()> {
+/// parameter count and the bytes by dtype (what the weights take on the device as stored); then
+/// the planned device memory of `--frames` views of `--height` x `--width` frames (at DA3's
+/// processing size for the default 504) and, with `--max-memory`, how they would run.
+fn inspect_da3(file: &Path, a: &InspectArgs) -> Result<()> {
     let dir = file.parent().unwrap_or(Path::new("."));
     let (config, _) = model::da3::config::model_files(dir);
     let tf = weights::open_tensors(file)?;
@@ -226,6 +228,61 @@ fn inspect_da3(file: &Path) -> Result<()> {
             model::da3::tensors::num_params(&cfg.arch) as f64 / 1e6
         ),
         Err(e) => bail!("{e}"),
+    }
+    print_da3_plan(&cfg, idx, a)
+}
+
+/// `inspect`'s DA3 memory lines (see [`inspect_da3`]), from the planner that
+/// `geometry --max-memory` uses.
+fn print_da3_plan(cfg: &model::da3::Da3Config, idx: &weights::Index, a: &InspectArgs) -> Result<()> {
+    use model::da3::plan::{plan, PassShape};
+    type G = gpu::gpu::GpuBackend;
+    let res = track::da3_input::DEFAULT_PROCESS_RES;
+    let p = track::da3_input::plan(a.height, a.width, res, Default::default())
+        .map_err(|e| anyhow::anyhow!("{}x{} frames: {e}", a.width, a.height))?;
+    let dtype_of = |k: &str| idx.get(k).map_or(weights::DType::F32, |t| t.dtype);
+    // A device whose binding limit is not the constraint (as the DiT's plan below).
+    let pass = |views| PassShape {
+        views,
+        height: p.h,
+        width: p.w,
+        rays: false,
+        ref_view: None,
+        max_binding: u32::MAX as u64,
+    };
+    let one = plan::<G>(&cfg.arch, &dtype_of, &pass(a.frames));
+    println!(
+        "  planned GPU memory for {} views of {}x{} (processed at {}x{}, process_res {res}): peak {} = weights {} + pass {}",
+        a.frames,
+        a.width,
+        a.height,
+        p.w,
+        p.h,
+        mib(one.peak()),
+        mib(one.weights),
+        mib(one.activations)
+    );
+    let Some(b) = a.max_memory else {
+        return Ok(());
+    };
+    let peak = |v| plan::<G>(&cfg.arch, &dtype_of, &pass(v)).peak();
+    match track::da3_chunks::views_within(a.frames, b, peak) {
+        Some(v) if v >= a.frames => println!("  with a budget of {}: one pass, peak {}", mib(b), mib(one.peak())),
+        Some(v) => {
+            let o = track::da3_chunks::default_overlap(v);
+            let chunks = track::da3_chunks::chunk_ranges(a.frames, v, o)?;
+            println!(
+                "  with a budget of {}: {} chunks of {v} views overlapping by {o} (aligned by Sim(3)), peak {}",
+                mib(b),
+                chunks.len(),
+                mib(peak(v))
+            );
+        }
+        None => bail!(
+            "a budget of {} is below DA3's smallest pass (2 views): {}",
+            mib(b),
+            mib(peak(2.min(a.frames)))
+        ),
     }
     Ok(())
 }

@@ -153,6 +153,21 @@ fn inspect_reads_da3_models() {
     assert!(out.contains("preset da3-small (AnyView)"), "{out}");
     assert!(out.contains("camera decoder"), "{out}");
     assert!(out.contains("every tensor present with its configured shape"), "{out}");
+    assert!(
+        out.contains("planned GPU memory for 12 views of 832x480 (processed at 504x294, process_res 504)"),
+        "{out}"
+    );
+    // a budget between the plans of 2 and 12 views: chunks
+    let r = run(&["inspect", s(&any), "--frames", "12", "--max-memory", "60M"]);
+    let out = String::from_utf8_lossy(&r.stdout).into_owned();
+    assert!(r.status.success(), "{}{out}", stderr(&r));
+    assert!(
+        out.contains("with a budget of 57.2 MiB: ") && out.contains("views overlapping by"),
+        "{out}"
+    );
+    let r = run(&["inspect", s(&any), "--max-memory", "1M"]);
+    assert!(!r.status.success());
+    assert!(stderr(&r).contains("below DA3's smallest pass"), "{}", stderr(&r));
 
     let nested = golden("da3/nested/model.safetensors");
     let r = run(&["inspect", s(&nested)]);

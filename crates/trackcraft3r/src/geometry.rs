@@ -512,33 +512,17 @@ impl Geometry {
         let (views, overlap) = match (self.chunk, self.budget) {
             (Some((v, o)), _) => (v, o),
             (None, None) => (frames, None),
-            (None, Some(b)) => {
-                let all = plan(frames);
-                if all.peak() <= b {
-                    (frames, None)
-                } else {
-                    let two = plan(2.min(frames));
-                    if two.peak() > b {
-                        return Err(GeometryError::Budget {
-                            model: self.config.model_name.clone(),
-                            budget: b,
-                            needed: two.peak(),
-                            what: format!("a pass of {} views at {}x{}", 2.min(frames), size.1, size.0),
-                        });
-                    }
-                    // the plan grows with the views: the largest that fits, by bisection
-                    let (mut lo, mut hi) = (2, frames);
-                    while hi - lo > 1 {
-                        let mid = (lo + hi) / 2;
-                        if plan(mid).peak() <= b {
-                            lo = mid;
-                        } else {
-                            hi = mid;
-                        }
-                    }
-                    (lo, None)
+            (None, Some(b)) => match da3_chunks::views_within(frames, b, |v| plan(v).peak()) {
+                Some(v) => (v, None),
+                None => {
+                    return Err(GeometryError::Budget {
+                        model: self.config.model_name.clone(),
+                        budget: b,
+                        needed: plan(2.min(frames)).peak(),
+                        what: format!("a pass of {} views at {}x{}", 2.min(frames), size.1, size.0),
+                    })
                 }
-            }
+            },
         };
         let chunks = if views >= frames {
             std::iter::once(0..frames).collect()

@@ -23,6 +23,7 @@ durations=()
 run_start=$SECONDS
 summary() {
     local rc=$?
+    if [ -n "${bg_pid:-}" ]; then kill "$bg_pid" 2>/dev/null || true; fi
     echo "--- step durations"
     for line in "${durations[@]}"; do echo "    $line"; done
     echo "    total: $((SECONDS - run_start)) s (exit $rc)"
@@ -39,6 +40,35 @@ step() {
     local dt=$((SECONDS - t0))
     durations+=("$(printf '%5d s  %s' "$dt" "$name")")
     echo "    ($name: $dt s)"
+}
+
+# bg_start NAME COMMAND...: start a step in the background, its output kept until bg_wait
+# prints it; for a step that leaves the cores idle for the ones after it to use.
+bg_start() {
+    bg_name="$1"
+    shift
+    bg_log="$(mktemp)"
+    echo "--- $bg_name (in the background)"
+    (
+        t0=$SECONDS
+        "$@" && rc=0 || rc=$?
+        echo "$((SECONDS - t0))" >"$bg_log.dt"
+        exit "$rc"
+    ) >"$bg_log" 2>&1 &
+    bg_pid=$!
+}
+# bg_wait: wait for the background step, print its output and duration; fail with it.
+bg_wait() {
+    local rc=0
+    wait "$bg_pid" || rc=$?
+    echo "--- $bg_name (ran in the background)"
+    cat "$bg_log"
+    local dt
+    dt="$(cat "$bg_log.dt" 2>/dev/null || echo '?')"
+    durations+=("$(printf '%5s s  %s (beside the steps before it)' "$dt" "$bg_name")")
+    echo "    ($bg_name: $dt s, exit $rc)"
+    rm -f "$bg_log" "$bg_log.dt"
+    if [ "$rc" -ne 0 ]; then exit "$rc"; fi
 }
 
 if [ "$mode" = all ]; then step "cargo fmt --check" cargo fmt --all -- --check; fi
@@ -78,6 +108,12 @@ if [ "$mode" = --build ]; then exit 0; fi
 
 if [ "$nextest" = 1 ]; then
     step "cargo nextest run (every test binary)" cargo nextest run --workspace --profile ci
+fi
+# The PyTorch tests need no build; the steps up to the wheel are mostly one compile or link
+# at a time (about 45 % of two cores idle), so they run beside them.
+bg_start "pytest: the PyTorch forward (tests/golden/reference) and its users, the bench and the training" \
+    python3 -m pytest -q tests/golden/reference/test_trackcraft3r_ref.py benches/test_torch_ref.py training/test_train.py
+if [ "$nextest" = 1 ]; then
     step "cargo test --doc" cargo test --workspace --doc
 else
     step "cargo test" cargo test --workspace
@@ -89,6 +125,5 @@ step "embedding: the host_device example" target/debug/examples/host_device
 step "rustdoc -D warnings" env -u RUSTC_WORKSPACE_WRAPPER -u CLIPPY_ARGS RUSTDOCFLAGS="-D warnings" \
     cargo doc -q --no-deps -p trackcraft3r
 step "benches/gpu_check.sh parses (it runs on GPU machines only)" bash -n benches/gpu_check.sh
-step "pytest: the PyTorch forward (tests/golden/reference) and its users, the bench and the training" \
-    python3 -m pytest -q tests/golden/reference/test_trackcraft3r_ref.py benches/test_torch_ref.py training/test_train.py
+bg_wait
 step "Python: the wheel in a fresh virtual environment, pytest py/tests" bash py/tests/run.sh

@@ -432,6 +432,14 @@ pub(crate) fn estimate_geometry(
     let out = model
         .estimate(rgb, t, h, w)
         .context("estimating depth and cameras with DA3")?;
+    if !quiet {
+        eprintln!(
+            "depth and cameras: {:.2}s, peak device memory {:.1} MiB (planned {:.1} MiB)",
+            out.elapsed.as_secs_f64(),
+            out.peak_memory as f64 / (1u64 << 20) as f64,
+            out.passes.plan.peak() as f64 / (1u64 << 20) as f64
+        );
+    }
     Ok((model, out))
 }
 

@@ -25,6 +25,9 @@ pub(crate) struct InspectArgs {
     /// Frames per clip for the activation estimate.
     #[arg(long, default_value_t = 12)]
     frames: usize,
+    /// DA3 models: the longest side DA3 processes the --height x --width frames at.
+    #[arg(long, default_value_t = 504)]
+    process_res: usize,
     /// A peak GPU memory budget (e.g. 4G): print the weights mode and VAE frame batch
     /// that fit it (fails, naming the smallest possible peak, when nothing does).
     #[arg(long, value_parser = parse_size)]
@@ -63,9 +66,10 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
     let mut base = None;
     let mut ckpt = None;
     let mut da3 = 0;
+    let mut da3_plan = None;
     for f in files {
         if let Some(model) = da3_model_file(f)? {
-            inspect_da3(&model, a)?;
+            da3_plan = Some(inspect_da3(&model, a)?);
             da3 += 1;
             continue;
         }
@@ -133,7 +137,17 @@ pub fn inspect(a: &InspectArgs) -> Result<()> {
             mib(wb.vae)
         );
     }
-    print_memory_plan(mc, a)
+    let tracker_peak = print_memory_plan(mc, a)?;
+    if let (Some((name, da3_peak)), Some(tp)) = (da3_plan, tracker_peak) {
+        println!(
+            "one command (track --input VIDEO: DA3 {name}, then the tracker; DA3 leaves the device before the DiT loads): \
+             peak {} = max(DA3 {}, tracker {})",
+            mib(da3_peak.max(tp)),
+            mib(da3_peak),
+            mib(tp)
+        );
+    }
+    Ok(())
 }
 
 /// A file's tensors by dtype: how many, and their bytes as stored.
@@ -178,7 +192,7 @@ fn da3_model_file(path: &Path) -> Result<Option<PathBuf>> {
 /// parameter count and the bytes by dtype (what the weights take on the device as stored); then
 /// the planned device memory of `--frames` views of `--height` x `--width` frames (at DA3's
 /// processing size for the default 504) and, with `--max-memory`, how they would run.
-fn inspect_da3(file: &Path, a: &InspectArgs) -> Result<()> {
+fn inspect_da3(file: &Path, a: &InspectArgs) -> Result<(String, u64)> {
     let dir = file.parent().unwrap_or(Path::new("."));
     let (config, _) = model::da3::config::model_files(dir);
     let tf = weights::open_tensors(file)?;
@@ -229,15 +243,17 @@ fn inspect_da3(file: &Path, a: &InspectArgs) -> Result<()> {
         ),
         Err(e) => bail!("{e}"),
     }
-    print_da3_plan(&cfg, idx, a)
+    let peak = print_da3_plan(&cfg, idx, a)?;
+    Ok((cfg.model_name.clone(), peak))
 }
 
 /// `inspect`'s DA3 memory lines (see [`inspect_da3`]), from the planner that
 /// `geometry --max-memory` uses.
-fn print_da3_plan(cfg: &model::da3::Da3Config, idx: &weights::Index, a: &InspectArgs) -> Result<()> {
+/// Returns the planned peak of DA3's stage (its chunks' under `--max-memory`).
+fn print_da3_plan(cfg: &model::da3::Da3Config, idx: &weights::Index, a: &InspectArgs) -> Result<u64> {
     use model::da3::plan::{plan, PassShape};
     type G = gpu::gpu::GpuBackend;
-    let res = track::da3_input::DEFAULT_PROCESS_RES;
+    let res = a.process_res;
     let p = track::da3_input::plan(a.height, a.width, res, Default::default())
         .map_err(|e| anyhow::anyhow!("{}x{} frames: {e}", a.width, a.height))?;
     let dtype_of = |k: &str| idx.get(k).map_or(weights::DType::F32, |t| t.dtype);
@@ -263,11 +279,14 @@ fn print_da3_plan(cfg: &model::da3::Da3Config, idx: &weights::Index, a: &Inspect
         mib(one.activations)
     );
     let Some(b) = a.max_memory else {
-        return Ok(());
+        return Ok(one.peak());
     };
     let peak = |v| plan::<G>(&cfg.arch, &dtype_of, &pass(v)).peak();
     match track::da3_chunks::views_within(a.frames, b, peak) {
-        Some(v) if v >= a.frames => println!("  with a budget of {}: one pass, peak {}", mib(b), mib(one.peak())),
+        Some(v) if v >= a.frames => {
+            println!("  with a budget of {}: one pass, peak {}", mib(b), mib(one.peak()));
+            Ok(one.peak())
+        }
         Some(v) => {
             let o = track::da3_chunks::default_overlap(v);
             let chunks = track::da3_chunks::chunk_ranges(a.frames, v, o)?;
@@ -277,6 +296,7 @@ fn print_da3_plan(cfg: &model::da3::Da3Config, idx: &weights::Index, a: &Inspect
                 chunks.len(),
                 mib(peak(v))
             );
+            Ok(peak(v))
         }
         None => bail!(
             "a budget of {} is below DA3's smallest pass (2 views): {}",
@@ -284,7 +304,6 @@ fn print_da3_plan(cfg: &model::da3::Da3Config, idx: &weights::Index, a: &Inspect
             mib(peak(2.min(a.frames)))
         ),
     }
-    Ok(())
 }
 
 /// The planner's predicted peak GPU memory for one clip (`track::pipeline::memory_estimate`)
@@ -293,8 +312,9 @@ fn print_da3_plan(cfg: &model::da3::Da3Config, idx: &weights::Index, a: &Inspect
 /// 512-token null context) plus the larger of the DiT and VAE stages. With a budget, the VAE
 /// frame batch that fits it and the choice the tracker would make (`requested`, else the first
 /// of resident/f32, streamed/f32, resident/f16, streamed/f16 that fits); an error naming the
-/// smallest possible peak when nothing fits.
-fn print_memory_plan(mc: &checkpoint::ModelConfig, a: &InspectArgs) -> Result<()> {
+/// smallest possible peak when nothing fits. Returns the planned peak of the tracker's choice
+/// (the budget's, else the first candidate: what `track` runs).
+fn print_memory_plan(mc: &checkpoint::ModelConfig, a: &InspectArgs) -> Result<Option<u64>> {
     use model::WeightsMode;
     let (height, width, frames, budget) = (a.height, a.width, a.frames, a.max_memory);
     let (requested, activations) = (a.modes.weights.mode(), a.modes.activations.storage());
@@ -305,6 +325,7 @@ fn print_memory_plan(mc: &checkpoint::ModelConfig, a: &InspectArgs) -> Result<()
     let gb = |b: u64| format!("{:.2} GB", b as f64 / 1e9);
     println!("predicted peak GPU memory for {frames} frames at {height}x{width} (bf16 weights):");
     let candidates = track::pipeline::budget_candidates(requested, activations);
+    let mut first = None;
     // The model and clip of every plan below (the tracker's own choice too).
     let input = track::pipeline::PlanInput {
         dit: dc,
@@ -331,6 +352,7 @@ fn print_memory_plan(mc: &checkpoint::ModelConfig, a: &InspectArgs) -> Result<()
                 track::pipeline::memory_estimate_for::<G>(&input, plan, fb)
             }
         };
+        first = first.or(Some(e.peak));
         let slots = match mode {
             WeightsMode::Resident => String::new(),
             WeightsMode::Streamed => format!(", DiT stage holding up to 2 blocks of {}", gb(plan.streamed_block)),
@@ -350,7 +372,7 @@ fn print_memory_plan(mc: &checkpoint::ModelConfig, a: &InspectArgs) -> Result<()
         2 * frames * (height / 16) * (width / 16)
     );
     let Some(b) = budget else {
-        return Ok(());
+        return Ok(first);
     };
     // The tracker's own choice (TrackerBuilder::memory_budget).
     match track::pipeline::weights_for_budget::<G>(&input, gpu::DType::BF16, 512, &candidates, b) {
@@ -362,7 +384,7 @@ fn print_memory_plan(mc: &checkpoint::ModelConfig, a: &InspectArgs) -> Result<()
                 if e.frame_batch == 1 { "" } else { "s" },
                 gb(e.peak)
             );
-            Ok(())
+            Ok(Some(e.peak))
         }
         Err(err) => bail!("nothing fits the budget; the smallest possible peak: {err}"),
     }

@@ -165,6 +165,23 @@ fn inspect_reads_da3_models() {
         out.contains("with a budget of 57.2 MiB: ") && out.contains("views overlapping by"),
         "{out}"
     );
+    // with the tracker's files: the one command's combined plan
+    let r = run(&[
+        "inspect",
+        s(&any),
+        s(&golden("tiny/base_dit.safetensors")),
+        s(&golden("tiny/trackcraft3r.safetensors")),
+        "--config",
+        s(&golden("tiny/config.json")),
+        "--frames",
+        "4",
+    ]);
+    let out = String::from_utf8_lossy(&r.stdout).into_owned();
+    assert!(r.status.success(), "{}{out}", stderr(&r));
+    assert!(
+        out.contains("one command (track --input VIDEO: DA3 da3-small, then the tracker"),
+        "{out}"
+    );
     let r = run(&["inspect", s(&any), "--max-memory", "1M"]);
     assert!(!r.status.success());
     assert!(stderr(&r).contains("below DA3's smallest pass"), "{}", stderr(&r));

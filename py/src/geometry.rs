@@ -150,13 +150,17 @@ pub(crate) fn read_selected(
 ///         the most that fit, aligned into one world by a Sim(3) on the overlap.
 ///     chunk_views: run more frames than this as chunks of this many (at least 2).
 ///     chunk_overlap: frames shared by consecutive chunks (default a quarter, at least 1).
+///     weights: ``"resident"`` (the backbone blocks on the device), ``"streamed"`` (in host
+///         memory, uploaded one ahead as the backbone runs) or ``"auto"`` (resident unless
+///         ``max_memory`` needs them streamed).
 ///
 /// Raises:
 ///     FileNotFoundError: the model folder lacks a file.
 ///     ValueError: a bad argument.
 ///     TrackCraft3RError: no usable GPU, a corrupt model file, ...
 #[pyfunction]
-#[pyo3(signature = (da3=None, device="gpu", adapter=None, process_res=504, *, offline=false, ipp_cubic=false, max_memory=None, chunk_views=None, chunk_overlap=None))]
+#[pyo3(signature = (da3=None, device="gpu", adapter=None, process_res=504, *, offline=false, ipp_cubic=false, max_memory=None, chunk_views=None, chunk_overlap=None, weights="auto"))]
+#[allow(clippy::too_many_arguments)] // the Python signature's keyword arguments
 pub(crate) fn load_geometry(
     py: Python<'_>,
     da3: Option<PathBuf>,
@@ -168,6 +172,7 @@ pub(crate) fn load_geometry(
     max_memory: Option<u64>,
     chunk_views: Option<usize>,
     chunk_overlap: Option<usize>,
+    weights: &str,
 ) -> PyResult<PyGeometry> {
     let (dev, _) = parse_device(device, adapter)?;
     let mut b = Geometry::builder()
@@ -180,6 +185,12 @@ pub(crate) fn load_geometry(
     }
     if let Some(m) = max_memory {
         b = b.memory_budget(m);
+    }
+    if weights != "auto" {
+        let m: trackcraft3r::WeightsMode = weights
+            .parse()
+            .map_err(|e| value_err(format!("weights: {e} (or \"auto\")")))?;
+        b = b.weights(m);
     }
     match (chunk_views, chunk_overlap) {
         (Some(v), o) => b = b.chunk_views(v, o),

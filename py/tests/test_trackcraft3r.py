@@ -347,6 +347,10 @@ def test_track_video_gets_da3_geometry_as_build_user_npz(cpu_tracker, tiny_input
     assert c["chunks"] == [(i, i + 2) for i in range(t - 1)]
     assert np.array_equal(c["depth"][:2], chunked.estimate(rgb[:2])["depth"])
     assert np.isfinite(c["extrinsics_w2c"]).all()
+    streamed = trackcraft3r.load_geometry(GOLDEN / "da3" / "anyview", device="cpu", process_res=84, weights="streamed")
+    assert np.array_equal(streamed.estimate(rgb)["depth"], g["depth"])
+    with pytest.raises(ValueError, match="weights"):
+        trackcraft3r.load_geometry(GOLDEN / "da3" / "anyview", device="cpu", weights="sometimes")
     with pytest.raises(ValueError, match="chunk_overlap needs chunk_views"):
         trackcraft3r.load_geometry(GOLDEN / "da3" / "anyview", device="cpu", chunk_overlap=1)
     out = cpu_tracker.track_video(GOLDEN / "tiny" / "input.npz", geo)

@@ -10,10 +10,10 @@ use std::path::PathBuf;
 use tc3r_gpu::gpu::{GpuBackend, GpuOptions};
 use tc3r_gpu::Backend;
 use tc3r_model::da3::config::preset;
-use tc3r_model::da3::plan::{plan, plan_forward, weight_bytes, PassShape};
+use tc3r_model::da3::plan::{block_bytes, plan, plan_forward, weight_bytes, PassShape};
 use tc3r_model::da3::tensors::expected;
 use tc3r_model::da3::{Da3, Da3Arch, Da3Config, Da3Input, Da3Options};
-use tc3r_model::Tally;
+use tc3r_model::{Tally, WeightsMode};
 use tc3r_weights::{DType, MemorySource, RawTensor, TensorFile, TensorSource};
 
 fn dir(case: &str) -> PathBuf {
@@ -35,9 +35,10 @@ fn pixels(views: usize, h: usize, w: usize, seed: u32) -> Vec<f32> {
         .collect()
 }
 
-/// Load the network of `cfg` from `file` on a fresh backend, check its resident bytes against
-/// the plan, run `views` views of `h x w` and check the measured peak against the plan for the
-/// chosen reference view, and the view-agnostic plan against it. Returns (weights, peak).
+/// Load the network of `cfg` from `file` on a fresh backend with its blocks kept as `mode`
+/// says, check its resident bytes against the plan, run `views` views of `h x w` and check the
+/// measured peak against the plan for the chosen reference view, and the view-agnostic plan
+/// against it. Returns (weights, peak, depth).
 fn measure_source(
     name: &str,
     cfg: &Da3Config,
@@ -45,13 +46,14 @@ fn measure_source(
     views: usize,
     (h, w): (usize, usize),
     rays: bool,
-) -> (u64, u64) {
+    mode: WeightsMode,
+) -> (u64, u64, Vec<f32>) {
     let be = GpuBackend::new(GpuOptions::default()).expect("a Vulkan adapter (lavapipe in CI)");
     let index = file.index().clone();
     let dtype_of = |k: &str| index.get(k).map_or(DType::F32, |t| t.dtype);
-    let model = Da3::from_tensor_source(&be, cfg, file).unwrap();
+    let model = Da3::from_tensor_source_with(&be, cfg, file, mode).unwrap();
     let resident = be.memory().0;
-    let planned_weights = weight_bytes::<GpuBackend>(&cfg.arch, &dtype_of);
+    let planned_weights = weight_bytes::<GpuBackend>(&cfg.arch, &dtype_of, mode);
     assert_eq!(
         resident, planned_weights,
         "{name}: the loaded model keeps {resident} bytes, planned {planned_weights}"
@@ -75,9 +77,13 @@ fn measure_source(
         max_binding: be.max_binding_bytes(),
     };
     let mut t = Tally::new::<GpuBackend>();
-    let planned = plan_forward(&mut t, &cfg.arch, &pass);
+    let streamed = match mode {
+        WeightsMode::Resident => Vec::new(),
+        WeightsMode::Streamed => block_bytes::<GpuBackend>(&cfg.arch, &dtype_of),
+    };
+    let planned = plan_forward(&mut t, &cfg.arch, &pass, &streamed);
     println!(
-        "{name}: {views} x {h} x {w}, rays {rays}, reference view {:?}: weights {resident} B, \
+        "{name}: {views} x {h} x {w}, rays {rays}, {mode} blocks, reference view {:?}: weights {resident} B, \
          pass peak measured {measured} B, planned {planned} B",
         out.ref_view
     );
@@ -85,36 +91,52 @@ fn measure_source(
         measured, planned,
         "{name}: measured pass peak {measured} B, planned {planned} B"
     );
-    let any = plan::<GpuBackend>(&cfg.arch, &dtype_of, &PassShape { ref_view: None, ..pass });
+    let any = plan::<GpuBackend>(&cfg.arch, &dtype_of, &PassShape { ref_view: None, ..pass }, mode);
     assert!(
         any.activations >= planned && any.weights == resident,
         "{name}: the plan for any reference view ({} B) is below the chosen one's ({planned} B)",
         any.activations
     );
-    (resident, measured)
+    (resident, measured, out.depth)
 }
 
 /// [`measure_source`] on a golden case's files.
-fn measure(case: &str, model_file: &str, views: usize, h: usize, w: usize, rays: bool) -> (u64, u64) {
+fn measure(
+    case: &str,
+    model_file: &str,
+    views: usize,
+    h: usize,
+    w: usize,
+    rays: bool,
+    mode: WeightsMode,
+) -> (u64, u64, Vec<f32>) {
     let cfg = Da3Config::from_file(dir(case).join("config.json")).unwrap();
     let file = TensorFile::open(dir(case).join(model_file)).unwrap();
-    measure_source(&format!("{case}/{model_file}"), &cfg, &file, views, (h, w), rays)
+    measure_source(&format!("{case}/{model_file}"), &cfg, &file, views, (h, w), rays, mode)
 }
+
+const RESIDENT: WeightsMode = WeightsMode::Resident;
+const STREAMED: WeightsMode = WeightsMode::Streamed;
 
 #[test]
 fn anyview_plan_is_the_measured_peak() {
     // 3 x 5 patches: the stride-2 level rounds up; four views: the reference view reorders.
-    let (w32, p_norays) = measure("anyview", "model.safetensors", 4, 42, 70, false);
-    let (_, p_rays) = measure("anyview", "model.safetensors", 4, 42, 70, true);
+    let (w32, p_norays, depth) = measure("anyview", "model.safetensors", 4, 42, 70, false, RESIDENT);
+    let (_, p_rays, _) = measure("anyview", "model.safetensors", 4, 42, 70, true, RESIDENT);
     assert!(p_rays > p_norays, "the ray branch adds maps: {p_rays} <= {p_norays}");
-    let (w16, _) = measure("anyview", "model_bf16.safetensors", 4, 42, 70, false);
+    let (w16, _, _) = measure("anyview", "model_bf16.safetensors", 4, 42, 70, false, RESIDENT);
     assert!(w16 < w32, "bf16 weights keep two bytes: {w16} >= {w32}");
+    // streamed blocks: fewer resident bytes, the same depth bit for bit
+    let (ws, _, depth_s) = measure("anyview", "model.safetensors", 4, 42, 70, false, STREAMED);
+    assert!(ws < w32, "streamed blocks are not resident: {ws} >= {w32}");
+    assert_eq!(depth_s, depth, "streamed blocks give the resident model's depth");
 }
 
 #[test]
 fn mono_and_nested_plans_are_the_measured_peak() {
-    measure("mono", "model.safetensors", 2, 28, 42, false);
-    measure("nested", "model.safetensors", 3, 42, 56, false);
+    measure("mono", "model.safetensors", 2, 28, 42, false, RESIDENT);
+    measure("nested", "model.safetensors", 3, 42, 56, false, RESIDENT);
+    measure("nested", "model.safetensors", 3, 42, 56, false, STREAMED);
 }
 
 /// DA3-LARGE's dimensions (dim 1024, 16 heads, FFN 4096, exported layers of 2048, head
@@ -169,10 +191,16 @@ fn da3_large_dimensions_plan_is_the_measured_peak() {
             bytes: std::borrow::Cow::Owned(bytes),
         });
     }
-    let (weights, peak) = measure_source("da3-large, 4 blocks, bf16", &cfg, &src, 3, (56, 84), false);
+    let (weights, peak, depth) = measure_source("da3-large, 4 blocks, bf16", &cfg, &src, 3, (56, 84), false, RESIDENT);
     assert!(
         weights > 100 << 20,
         "{weights} bytes of bf16 weights at DA3-LARGE's widths"
     );
     assert!(peak > 0);
+    let (ws, ps, depth_s) = measure_source("da3-large, 4 blocks, bf16", &cfg, &src, 3, (56, 84), false, STREAMED);
+    assert!(
+        ws + ps < weights + peak,
+        "streamed peak {ws} + {ps} not below resident {weights} + {peak}"
+    );
+    assert_eq!(depth_s, depth, "streamed blocks give the resident model's depth");
 }

@@ -91,8 +91,9 @@ pub(crate) enum DeviceArg {
     Cpu,
 }
 
-/// Where the DiT blocks' weights live (`--weights`).
-#[derive(Clone, Copy, ValueEnum, PartialEq)]
+/// Where the DiT blocks' weights live (`--weights`), and DA3's backbone blocks'
+/// (`--da3-weights`).
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq)]
 pub(crate) enum WeightsArg {
     /// Resident unless --max-memory needs them streamed.
     Auto,
@@ -331,6 +332,10 @@ pub(crate) struct Da3Args {
     /// Frames shared by consecutive chunks (default: a quarter of --chunk-views, at least 1).
     #[arg(long, requires = "chunk_views")]
     pub(crate) chunk_overlap: Option<usize>,
+    /// DA3's backbone blocks on the device (resident) or in host memory, uploaded one ahead as
+    /// the backbone runs (streamed); auto: resident unless --max-memory needs them streamed.
+    #[arg(long, value_enum, default_value_t = WeightsArg::Auto)]
+    pub(crate) da3_weights: WeightsArg,
 }
 
 /// Which frames of a video are read (`geometry`, `track`): the official scripts read every one.
@@ -405,6 +410,9 @@ pub(crate) fn estimate_geometry(
     if let Some(v) = d.chunk_views {
         b = b.chunk_views(v, d.chunk_overlap);
     }
+    if let Some(m) = d.da3_weights.mode() {
+        b = b.weights(m);
+    }
     if std::io::stderr().is_terminal() {
         b = b.download_progress(Box::new(tc3r_hub::IndicatifProgress::new()));
     }
@@ -422,9 +430,10 @@ pub(crate) fn estimate_geometry(
             ),
         };
         eprintln!(
-            "depth and cameras: DA3 {} on {t} frames at {pw}x{ph} ({}), loaded in {:.2}s; {how}, planned peak {:.1} MiB",
+            "depth and cameras: DA3 {} on {t} frames at {pw}x{ph} ({}, {} blocks), loaded in {:.2}s; {how}, planned peak {:.1} MiB",
             model.model_name(),
             model.device_name(),
+            model.weights_mode(),
             model.load_time().as_secs_f64(),
             passes.plan.peak() as f64 / (1u64 << 20) as f64
         );

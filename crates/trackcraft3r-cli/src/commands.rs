@@ -251,7 +251,8 @@ fn inspect_da3(file: &Path, a: &InspectArgs) -> Result<(String, u64)> {
 /// `geometry --max-memory` uses.
 /// Returns the planned peak of DA3's stage (its chunks' under `--max-memory`).
 fn print_da3_plan(cfg: &model::da3::Da3Config, idx: &weights::Index, a: &InspectArgs) -> Result<u64> {
-    use model::da3::plan::{plan, PassShape};
+    use model::da3::plan::{mode_for_budget, plan, PassShape};
+    use model::WeightsMode;
     type G = gpu::gpu::GpuBackend;
     let res = a.process_res;
     let p = track::da3_input::plan(a.height, a.width, res, Default::default())
@@ -266,32 +267,43 @@ fn print_da3_plan(cfg: &model::da3::Da3Config, idx: &weights::Index, a: &Inspect
         ref_view: None,
         max_binding: u32::MAX as u64,
     };
-    let one = plan::<G>(&cfg.arch, &dtype_of, &pass(a.frames));
     println!(
-        "  planned GPU memory for {} views of {}x{} (processed at {}x{}, process_res {res}): peak {} = weights {} + pass {}",
-        a.frames,
-        a.width,
-        a.height,
-        p.w,
-        p.h,
-        mib(one.peak()),
-        mib(one.weights),
-        mib(one.activations)
+        "  planned GPU memory for {} views of {}x{} (processed at {}x{}, process_res {res}):",
+        a.frames, a.width, a.height, p.w, p.h,
     );
+    for mode in [WeightsMode::Resident, WeightsMode::Streamed] {
+        let e = plan::<G>(&cfg.arch, &dtype_of, &pass(a.frames), mode);
+        println!(
+            "    {mode:>8} blocks: peak {} = weights {} + pass {}",
+            mib(e.peak()),
+            mib(e.weights),
+            mib(e.activations)
+        );
+    }
     let Some(b) = a.max_memory else {
-        return Ok(one.peak());
+        return Ok(plan::<G>(&cfg.arch, &dtype_of, &pass(a.frames), WeightsMode::Resident).peak());
     };
-    let peak = |v| plan::<G>(&cfg.arch, &dtype_of, &pass(v)).peak();
+    // as `geometry --max-memory` chooses: the blocks' mode first (from a 2-view pass at the
+    // largest processing size), then the chunks
+    let sq = track::da3_input::plan(res, res, res, Default::default())
+        .map_err(|e| anyhow::anyhow!("process_res {res}: {e}"))?;
+    let mode = mode_for_budget::<G>(&cfg.arch, &dtype_of, b, (sq.h, sq.w), u32::MAX as u64);
+    let one = plan::<G>(&cfg.arch, &dtype_of, &pass(a.frames), mode);
+    let peak = |v| plan::<G>(&cfg.arch, &dtype_of, &pass(v), mode).peak();
     match track::da3_chunks::views_within(a.frames, b, peak) {
         Some(v) if v >= a.frames => {
-            println!("  with a budget of {}: one pass, peak {}", mib(b), mib(one.peak()));
+            println!(
+                "  with a budget of {}: {mode} blocks, one pass, peak {}",
+                mib(b),
+                mib(one.peak())
+            );
             Ok(one.peak())
         }
         Some(v) => {
             let o = track::da3_chunks::default_overlap(v);
             let chunks = track::da3_chunks::chunk_ranges(a.frames, v, o)?;
             println!(
-                "  with a budget of {}: {} chunks of {v} views overlapping by {o} (aligned by Sim(3)), peak {}",
+                "  with a budget of {}: {mode} blocks, {} chunks of {v} views overlapping by {o} (aligned by Sim(3)), peak {}",
                 mib(b),
                 chunks.len(),
                 mib(peak(v))

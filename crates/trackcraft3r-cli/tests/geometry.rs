@@ -154,7 +154,8 @@ fn inspect_reads_da3_models() {
     assert!(out.contains("camera decoder"), "{out}");
     assert!(out.contains("every tensor present with its configured shape"), "{out}");
     assert!(
-        out.contains("planned GPU memory for 12 views of 832x480 (processed at 504x294, process_res 504)"),
+        out.contains("planned GPU memory for 12 views of 832x480 (processed at 504x294, process_res 504)")
+            && out.contains("streamed blocks: peak"),
         "{out}"
     );
     // a budget between the plans of 2 and 12 views: chunks

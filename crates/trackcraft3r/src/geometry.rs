@@ -36,6 +36,7 @@ use tc3r_gpu::gpu::GpuBackend;
 use tc3r_gpu::Backend;
 use tc3r_model::da3::plan::{self as da3_plan, Da3Plan, PassShape};
 use tc3r_model::da3::{Da3, Da3Config, Da3Error, Da3Input, Da3Output};
+use tc3r_model::WeightsMode;
 use tc3r_track::da3_chunks::{self, ChunkError};
 use tc3r_track::da3_geometry::{self, Da3Geometry};
 use tc3r_track::da3_input::{CubicFlavor, DEFAULT_PROCESS_RES};
@@ -105,6 +106,7 @@ pub struct GeometryBuilder {
     download_progress: Option<Box<dyn tc3r_hub::Progress + Send>>,
     budget: Option<u64>,
     chunk: Option<(usize, Option<usize>)>,
+    weights: Option<WeightsMode>,
 }
 
 impl Default for GeometryBuilder {
@@ -118,6 +120,7 @@ impl Default for GeometryBuilder {
             download_progress: None,
             budget: None,
             chunk: None,
+            weights: None,
         }
     }
 }
@@ -170,6 +173,15 @@ impl GeometryBuilder {
         self.budget = Some(bytes);
         self
     }
+    /// Keep the backbone blocks on the device ([`WeightsMode::Resident`]) or in host memory,
+    /// each uploaded when it runs and dropped after ([`WeightsMode::Streamed`]: the device holds
+    /// at most two blocks). Default: resident, unless a budget is set and the resident weights
+    /// leave less than a 2-view pass at the largest processing size (a square of
+    /// `process_res`); then streamed.
+    pub fn weights(mut self, mode: WeightsMode) -> Self {
+        self.weights = Some(mode);
+        self
+    }
     /// Run videos of more than `views` frames as chunks of `views` (at least 2) overlapping by
     /// `overlap` frames (default: a quarter of the chunk, at least 1), whatever the budget.
     pub fn chunk_views(mut self, views: usize, overlap: Option<usize>) -> Self {
@@ -211,35 +223,32 @@ impl GeometryBuilder {
         let config = Da3Config::from_file(&cfg_path)?;
         let file = TensorFile::open(&weights).map_err(Da3Error::from)?;
         let index = file.index().clone();
-        let check_weights = |planned: u64| match self.budget {
-            Some(b) if planned > b => Err(GeometryError::Budget {
-                model: config.model_name.clone(),
-                budget: b,
-                needed: planned,
-                what: "its weights".into(),
-            }),
-            _ => Ok(()),
+        let choice = ModeChoice {
+            config: &config,
+            index: &index,
+            budget: self.budget,
+            explicit: self.weights,
+            process_res: self.process_res,
         };
-        let dtype_of = |k: &str| index.get(k).map_or(tc3r_weights::DType::F32, |t| t.dtype);
-        let engine = match self.device {
+        let (engine, mode) = match self.device {
             Device::Cpu => {
-                check_weights(da3_plan::weight_bytes::<CpuBackend>(&config.arch, &dtype_of))?;
                 let be = CpuBackend::new();
-                let m = Da3::from_tensor_source(&be, &config, &file)?;
-                Engine::Cpu(be, Box::new(m))
+                let mode = choice.mode(&be)?;
+                let m = Da3::from_tensor_source_with(&be, &config, &file, mode)?;
+                (Engine::Cpu(be, Box::new(m)), mode)
             }
             Device::Gpu(o) => {
-                check_weights(da3_plan::weight_bytes::<GpuBackend>(&config.arch, &dtype_of))?;
                 let be = GpuBackend::new(o)?;
-                let m = Da3::from_tensor_source(&be, &config, &file)?;
-                Engine::Gpu(Box::new(be), Box::new(m))
+                let mode = choice.mode(&be)?;
+                let m = Da3::from_tensor_source_with(&be, &config, &file, mode)?;
+                (Engine::Gpu(Box::new(be), Box::new(m)), mode)
             }
             Device::Shared(s) => {
-                check_weights(da3_plan::weight_bytes::<GpuBackend>(&config.arch, &dtype_of))?;
                 let SharedDevice { device, queue, info } = *s;
                 let be = GpuBackend::from_device(device, queue, info)?;
-                let m = Da3::from_tensor_source(&be, &config, &file)?;
-                Engine::Gpu(Box::new(be), Box::new(m))
+                let mode = choice.mode(&be)?;
+                let m = Da3::from_tensor_source_with(&be, &config, &file, mode)?;
+                (Engine::Gpu(Box::new(be), Box::new(m)), mode)
             }
         };
         drop(file);
@@ -252,8 +261,48 @@ impl GeometryBuilder {
             cubic: self.cubic,
             budget: self.budget,
             chunk: self.chunk,
+            mode,
             load_time: start.elapsed(),
         })
+    }
+}
+
+/// How the blocks are kept ([`GeometryBuilder::weights`]), checked against the budget before
+/// any weight uploads.
+struct ModeChoice<'a> {
+    config: &'a Da3Config,
+    index: &'a Index,
+    budget: Option<u64>,
+    explicit: Option<WeightsMode>,
+    process_res: usize,
+}
+
+impl ModeChoice<'_> {
+    fn mode<B: Backend>(&self, be: &B) -> Result<WeightsMode, GeometryError> {
+        let dtype_of = |k: &str| self.index.get(k).map_or(tc3r_weights::DType::F32, |t| t.dtype);
+        let arch = &self.config.arch;
+        let mode = match (self.explicit, self.budget) {
+            (Some(m), _) => m,
+            (None, None) => WeightsMode::Resident,
+            (None, Some(b)) => {
+                let side = self.process_res;
+                let p = tc3r_track::da3_input::plan(side, side, side, Default::default())
+                    .map_err(|source| PrepareError::Frame { frame: 0, source })?;
+                da3_plan::mode_for_budget::<B>(arch, &dtype_of, b, (p.h, p.w), be.max_binding_bytes())
+            }
+        };
+        if let Some(b) = self.budget {
+            let needed = da3_plan::weight_bytes::<B>(arch, &dtype_of, mode);
+            if needed > b {
+                return Err(GeometryError::Budget {
+                    model: self.config.model_name.clone(),
+                    budget: b,
+                    needed,
+                    what: format!("its weights ({mode} blocks)"),
+                });
+            }
+        }
+        Ok(mode)
     }
 }
 
@@ -276,7 +325,7 @@ impl Engine {
         }
     }
     /// The plan of one pass of `views` views of `h x w` on this engine's backend.
-    fn plan(&self, cfg: &Da3Config, index: &Index, views: usize, (h, w): (usize, usize)) -> Da3Plan {
+    fn plan(&self, cfg: &Da3Config, index: &Index, mode: WeightsMode, views: usize, (h, w): (usize, usize)) -> Da3Plan {
         let dtype_of = |k: &str| index.get(k).map_or(tc3r_weights::DType::F32, |t| t.dtype);
         let pass = |max_binding| PassShape {
             views,
@@ -287,8 +336,12 @@ impl Engine {
             max_binding,
         };
         match self {
-            Engine::Gpu(be, _) => da3_plan::plan::<GpuBackend>(&cfg.arch, &dtype_of, &pass(be.max_binding_bytes())),
-            Engine::Cpu(be, _) => da3_plan::plan::<CpuBackend>(&cfg.arch, &dtype_of, &pass(be.max_binding_bytes())),
+            Engine::Gpu(be, _) => {
+                da3_plan::plan::<GpuBackend>(&cfg.arch, &dtype_of, &pass(be.max_binding_bytes()), mode)
+            }
+            Engine::Cpu(be, _) => {
+                da3_plan::plan::<CpuBackend>(&cfg.arch, &dtype_of, &pass(be.max_binding_bytes()), mode)
+            }
         }
     }
 }
@@ -304,6 +357,7 @@ pub struct Geometry {
     cubic: CubicFlavor,
     budget: Option<u64>,
     chunk: Option<(usize, Option<usize>)>,
+    mode: WeightsMode,
     load_time: Duration,
 }
 
@@ -471,6 +525,11 @@ impl Geometry {
         self.process_res
     }
 
+    /// How the backbone blocks are kept ([`GeometryBuilder::weights`]).
+    pub fn weights_mode(&self) -> WeightsMode {
+        self.mode
+    }
+
     /// How long [`GeometryBuilder::build`] took.
     pub fn load_time(&self) -> Duration {
         self.load_time
@@ -496,7 +555,7 @@ impl Geometry {
     pub fn plan(&self, views: usize, height: usize, width: usize) -> Result<Da3Plan, GeometryError> {
         let size = self.process_size(height, width)?;
         let engine = self.engine.lock().map_err(|_| GeometryError::Poisoned)?;
-        Ok(engine.plan(&self.config, &self.index, views, size))
+        Ok(engine.plan(&self.config, &self.index, self.mode, views, size))
     }
 
     /// How [`Geometry::estimate`] runs `frames` frames of `height x width`: all at once, unless
@@ -508,7 +567,7 @@ impl Geometry {
         }
         let size = self.process_size(height, width)?;
         let engine = self.engine.lock().map_err(|_| GeometryError::Poisoned)?;
-        let plan = |v: usize| engine.plan(&self.config, &self.index, v, size);
+        let plan = |v: usize| engine.plan(&self.config, &self.index, self.mode, v, size);
         let (views, overlap) = match (self.chunk, self.budget) {
             (Some((v, o)), _) => (v, o),
             (None, None) => (frames, None),

@@ -7,19 +7,27 @@
 use std::path::PathBuf;
 
 use trackcraft3r::geometry::{read_frames, Geometry, GeometryError};
-use trackcraft3r::Device;
+use trackcraft3r::{Device, WeightsMode};
 
 fn case() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden/da3/anyview")
 }
 
+/// The model with resident blocks (the budget then chooses only the chunks).
 fn build(budget: Option<u64>) -> Result<Geometry, GeometryError> {
+    build_with(budget, Some(WeightsMode::Resident))
+}
+
+fn build_with(budget: Option<u64>, mode: Option<WeightsMode>) -> Result<Geometry, GeometryError> {
     let mut b = Geometry::builder()
         .da3(case())
         .device(Device::Gpu(Default::default()))
         .process_res(84);
     if let Some(m) = budget {
         b = b.memory_budget(m);
+    }
+    if let Some(m) = mode {
+        b = b.weights(m);
     }
     b.build()
 }
@@ -71,6 +79,28 @@ fn budget_chooses_one_pass_or_aligned_chunks() {
     assert_eq!(out.extrinsics_w2c[..3], first3.extrinsics_w2c[..]);
     assert!(out.depth.iter().all(|d| d.is_finite() && *d > 0.0));
     assert!(out.extrinsics_w2c[3].iter().flatten().all(|v| v.is_finite()));
+    drop(tight);
+
+    // streamed backbone blocks: the same depth, within their own plan
+    let streamed = build_with(None, Some(WeightsMode::Streamed)).unwrap();
+    assert_eq!(streamed.weights_mode(), WeightsMode::Streamed);
+    let s4 = streamed.plan(4, h, w).unwrap();
+    assert!(s4.weights < p4.weights, "streamed blocks are not resident");
+    let so = streamed.estimate(&rgb, t, h, w).unwrap();
+    assert_eq!(
+        so.depth, whole.depth,
+        "streamed blocks give the resident depth bit for bit"
+    );
+    assert!(so.peak_memory <= s4.peak(), "{} > plan {}", so.peak_memory, s4.peak());
+    drop(streamed);
+    // a budget below a resident 2-view pass at the largest processing size (84 x 84) picks them
+    let square = build(None).unwrap().plan(2, 84, 84).unwrap();
+    let auto = build_with(Some(square.peak() - 1), None).unwrap();
+    assert_eq!(auto.weights_mode(), WeightsMode::Streamed);
+    assert_eq!(
+        build_with(Some(square.peak()), None).unwrap().weights_mode(),
+        WeightsMode::Resident
+    );
 }
 
 #[test]

@@ -6,12 +6,16 @@
 
 use tc3r_gpu::{Act, Backend, Binary, TensorLike, Unary};
 
+use tc3r_weights::{MemorySource, RawTensor};
+
 use super::config::{BackboneArch, Ffn};
 use super::host::{self, RefViewStrategy};
-use super::params::{host_f32, rows, vector, Conv, Linear, Norm};
+use super::params::{host_f32, rows, vector, Conv, FileSource, Linear, Norm};
+use super::tensors::block_tensors;
 use super::trace::Tracer;
 use crate::error::Result;
 use crate::source::VarBuilder;
+use crate::WeightsMode;
 
 enum FfnW<B: Backend> {
     Mlp {
@@ -152,6 +156,40 @@ impl<B: Backend> Block<B> {
     }
 }
 
+/// A streamed block ([`WeightsMode::Streamed`]): its file tensors in host memory, as the
+/// source gave them, uploaded through [`Block::load`] (the resident path, bit for bit) when it
+/// runs.
+struct HostBlock {
+    src: MemorySource,
+    /// The block's key prefix in the file (`model.backbone.pretrained.blocks.3`).
+    prefix: String,
+}
+
+impl HostBlock {
+    fn copy(vb: &VarBuilder<'_>, a: &BackboneArch, i: usize) -> Result<Self> {
+        let mut src = MemorySource::new(vb.prefix());
+        for (name, shape) in block_tensors(a, i) {
+            let t = vb.get(&name, &shape)?;
+            src.insert(RawTensor {
+                key: vb.full_key(&name),
+                dtype: t.dtype,
+                shape: t.shape.clone(),
+                bytes: std::borrow::Cow::Owned(t.bytes.into_owned()),
+            });
+            vb.release(&name);
+        }
+        Ok(HostBlock {
+            src,
+            prefix: vb.prefix().to_string(),
+        })
+    }
+
+    fn upload<B: Backend>(&self, be: &B, a: &BackboneArch, i: usize) -> Result<Block<B>> {
+        let fs = FileSource(&self.src);
+        Block::load(be, &VarBuilder::new(&fs).pp(&self.prefix), a, i)
+    }
+}
+
 /// One exported layer (original view order): the head's tokens and the camera token.
 pub(crate) struct Layer<T> {
     /// [S, P, C]: with `cat_token` the local half raw and the global half through the final
@@ -177,7 +215,10 @@ pub(crate) struct Backbone<B: Backend> {
     pos_embed: Vec<f32>,
     camera_token: Option<Vec<f32>>,
     norm: Norm<B>,
+    /// The blocks on the device ([`WeightsMode::Resident`]; empty when streamed).
     blocks: Vec<Block<B>>,
+    /// The blocks in host memory ([`WeightsMode::Streamed`]; empty when resident).
+    host_blocks: Vec<HostBlock>,
 }
 
 /// `x` [S, ..] with its views in `order` (position p holds view `order[p]`), by slices of
@@ -216,15 +257,20 @@ pub(crate) fn inverse(order: &[usize]) -> Vec<usize> {
 }
 
 impl<B: Backend> Backbone<B> {
-    /// From `vb` scoped at `backbone.pretrained`.
-    pub fn load(be: &B, vb: &VarBuilder<'_>, arch: &BackboneArch) -> Result<Self> {
+    /// From `vb` scoped at `backbone.pretrained`; the blocks on the device or, streamed, in
+    /// host memory.
+    pub fn load(be: &B, vb: &VarBuilder<'_>, arch: &BackboneArch, mode: WeightsMode) -> Result<Self> {
         let d = arch.embed_dim;
         let g = arch.pos_embed_grid;
         let p = arch.patch_size;
         let patch = Conv::load(be, vb, "patch_embed.proj", d, 3, p, p, 0, true)?;
-        let mut blocks = Vec::with_capacity(arch.depth);
+        let (mut blocks, mut host_blocks) = (Vec::new(), Vec::new());
         for i in 0..arch.depth {
-            blocks.push(Block::load(be, &vb.pp("blocks").pp(i), arch, i)?);
+            let bvb = vb.pp("blocks").pp(i);
+            match mode {
+                WeightsMode::Resident => blocks.push(Block::load(be, &bvb, arch, i)?),
+                WeightsMode::Streamed => host_blocks.push(HostBlock::copy(&bvb, arch, i)?),
+            }
         }
         Ok(Backbone {
             patch,
@@ -237,6 +283,7 @@ impl<B: Backend> Backbone<B> {
             },
             norm: Norm::load(be, vb, "norm", d, arch.final_norm_eps)?,
             blocks,
+            host_blocks,
             arch: arch.clone(),
         })
     }
@@ -292,7 +339,21 @@ impl<B: Backend> Backbone<B> {
         let mut local = x.clone();
         let mut order: Option<Vec<usize>> = None;
         let mut layers = Vec::with_capacity(4);
-        for (i, blk) in self.blocks.iter().enumerate() {
+        // Streamed: block 0 now, then block i + 1 once block i's work is submitted, then
+        // block i dropped (as the DiT streams its blocks).
+        let streamed = !self.host_blocks.is_empty();
+        let mut next = match self.host_blocks.first() {
+            Some(h) => Some(h.upload(be, a, 0)?),
+            None => None,
+        };
+        for i in 0..a.depth {
+            let owned;
+            let blk = if streamed {
+                owned = next.take().expect("block uploaded ahead");
+                &owned
+            } else {
+                &self.blocks[i]
+            };
             if let Some(alt) = a.alt_start() {
                 if i + 1 == alt && s >= 3 {
                     // the reference view from the cls tokens of this block's input
@@ -348,6 +409,10 @@ impl<B: Backend> Backbone<B> {
                 tr.put(be, &format!("backbone.layer{i}.tokens"), &tokens)?;
                 tr.put(be, &format!("backbone.layer{i}.cam"), &cam)?;
                 layers.push(Layer { tokens, cam });
+            }
+            if streamed && i + 1 < a.depth {
+                be.flush()?;
+                next = Some(self.host_blocks[i + 1].upload(be, a, i + 1)?);
             }
         }
         let ref_view = order.as_ref().map(|o| o[0]);

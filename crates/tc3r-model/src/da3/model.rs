@@ -17,6 +17,7 @@ use super::params::{stack_rows, FileSource, Linear};
 use super::tensors;
 use super::trace::Tracer;
 use crate::source::{VarBuilder, WeightSource};
+use crate::WeightsMode;
 
 /// CameraDec: `relu(L2(relu(L1(cam))))`, then `fc_t`, `fc_qvec`, `fc_fov` stacked as one
 /// linear to the 9 pose values (ReLU on the two fields of view on the host).
@@ -85,9 +86,9 @@ struct BranchOut {
 }
 
 impl<B: Backend> Branch<B> {
-    fn load(be: &B, vb: &VarBuilder<'_>, arch: &config::BranchArch) -> Result<Self> {
+    fn load(be: &B, vb: &VarBuilder<'_>, arch: &config::BranchArch, mode: WeightsMode) -> Result<Self> {
         Ok(Branch {
-            backbone: Backbone::load(be, &vb.pp("backbone.pretrained"), &arch.backbone)?,
+            backbone: Backbone::load(be, &vb.pp("backbone.pretrained"), &arch.backbone, mode)?,
             head: Head::load(be, &vb.pp("head"), &arch.head)?,
             cam_dec: match &arch.cam_dec {
                 Some(c) => Some(CameraDec::load(be, &vb.pp("cam_dec"), c.dim_in)?),
@@ -178,20 +179,37 @@ impl<B: Backend> Da3<B> {
 
     /// [`Da3::load`] from a tensor file (or any [`TensorSource`]), its index checked first.
     pub fn from_tensor_source(be: &B, cfg: &Da3Config, file: &dyn TensorSource) -> Result<Self> {
+        Self::from_tensor_source_with(be, cfg, file, WeightsMode::Resident)
+    }
+
+    /// [`Da3::from_tensor_source`] with the backbone blocks kept as `mode` says: on the device,
+    /// or (streamed) in host memory, each uploaded when it runs and dropped after
+    /// ([`super::plan`] counts both).
+    pub fn from_tensor_source_with(
+        be: &B,
+        cfg: &Da3Config,
+        file: &dyn TensorSource,
+        mode: WeightsMode,
+    ) -> Result<Self> {
         tensors::check_index(&cfg.arch, file.index(), &file.path().display().to_string())?;
-        Self::load(be, cfg, &FileSource(file))
+        Self::load_with(be, cfg, &FileSource(file), mode)
     }
 
     /// Build from a weight source with the file's keys (`model.*`). Every tensor read is
     /// shape-checked ([`crate::ModelError::WeightShape`] / missing-tensor errors name the key);
     /// [`Da3::from_tensor_source`] checks the whole file first.
     pub fn load(be: &B, cfg: &Da3Config, src: &dyn WeightSource) -> Result<Self> {
+        Self::load_with(be, cfg, src, WeightsMode::Resident)
+    }
+
+    /// [`Da3::load`] with the backbone blocks kept as `mode` says.
+    pub fn load_with(be: &B, cfg: &Da3Config, src: &dyn WeightSource, mode: WeightsMode) -> Result<Self> {
         let root = VarBuilder::new(src);
         let (main, metric) = match &cfg.arch {
-            Da3Arch::Single(b) => (Branch::load(be, &root.pp("model"), b)?, None),
+            Da3Arch::Single(b) => (Branch::load(be, &root.pp("model"), b, mode)?, None),
             Da3Arch::Nested { anyview, metric } => (
-                Branch::load(be, &root.pp("model.da3"), anyview)?,
-                Some(Branch::load(be, &root.pp("model.da3_metric"), metric)?),
+                Branch::load(be, &root.pp("model.da3"), anyview, mode)?,
+                Some(Branch::load(be, &root.pp("model.da3_metric"), metric, mode)?),
             ),
         };
         Ok(Da3 {

@@ -8,6 +8,10 @@
 //! wgpu backend's measured resident bytes and peak equal them (tests/memory.rs in tc3r-track):
 //! any change to the forward's allocations or drops must be made here too.
 //!
+//! Streamed blocks ([`WeightsMode::Streamed`]) leave the backbone blocks out of the resident
+//! weights; the pass holds block `i` from the end of block `i - 1` (where it is uploaded, beside
+//! block `i - 1`) to the end of its own iteration.
+//!
 //! The only data-dependent allocation is the reordering around the reference view (a
 //! permutation of the views, free when the chosen view is view 0); unless the view is given,
 //! the plan takes the largest over every choice.
@@ -20,6 +24,7 @@ use super::backbone::{inverse, view_runs};
 use super::config::{BackboneArch, BranchArch, Da3Arch, Ffn, HeadArch, HeadKind, HeadNorm};
 use super::host::reference_order;
 use crate::tally::Tally;
+use crate::WeightsMode;
 
 /// What a DA3 forward needs: its resident weights and the peak of the pass above them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -57,17 +62,51 @@ pub struct PassShape {
     pub max_binding: u64,
 }
 
-/// The full plan of `arch` for `pass` on backend `B`, with the weights' dtypes from
-/// `dtype_of(key)` (the file's dtype of each tensor key, `model.*`).
-pub fn plan<B: Backend>(arch: &Da3Arch, dtype_of: &dyn Fn(&str) -> DType, pass: &PassShape) -> Da3Plan {
+/// The full plan of `arch` for `pass` on backend `B` with the blocks kept as `mode` says, with
+/// the weights' dtypes from `dtype_of(key)` (the file's dtype of each tensor key, `model.*`).
+pub fn plan<B: Backend>(
+    arch: &Da3Arch,
+    dtype_of: &dyn Fn(&str) -> DType,
+    pass: &PassShape,
+    mode: WeightsMode,
+) -> Da3Plan {
     let mut t = Tally::new::<B>();
-    plan_forward(&mut t, arch, pass);
+    let streamed = match mode {
+        WeightsMode::Resident => Vec::new(),
+        WeightsMode::Streamed => block_bytes::<B>(arch, dtype_of),
+    };
+    plan_forward(&mut t, arch, pass, &streamed);
     Da3Plan {
-        weights: weight_bytes::<B>(arch, dtype_of),
+        weights: weight_bytes::<B>(arch, dtype_of, mode),
         activations: t.peak(),
         views: pass.views,
         height: pass.height,
         width: pass.width,
+    }
+}
+
+/// The blocks' mode a `budget` calls for: resident unless the resident weights and a 2-view
+/// pass of `h x w` (the largest processing size: `process_res` square) exceed it, then
+/// streamed.
+pub fn mode_for_budget<B: Backend>(
+    arch: &Da3Arch,
+    dtype_of: &dyn Fn(&str) -> DType,
+    budget: u64,
+    (h, w): (usize, usize),
+    max_binding: u64,
+) -> WeightsMode {
+    let pass = PassShape {
+        views: 2,
+        height: h,
+        width: w,
+        rays: false,
+        ref_view: None,
+        max_binding,
+    };
+    if plan::<B>(arch, dtype_of, &pass, WeightsMode::Resident).peak() <= budget {
+        WeightsMode::Resident
+    } else {
+        WeightsMode::Streamed
     }
 }
 
@@ -115,11 +154,21 @@ impl<B: Backend> Weights<'_, B> {
         }
     }
 
-    fn backbone(&mut self, p: &str, a: &BackboneArch) {
-        let (d, ps, h) = (a.embed_dim, a.patch_size, a.ffn_hidden);
+    fn backbone(&mut self, p: &str, a: &BackboneArch, blocks: bool) {
+        let (d, ps) = (a.embed_dim, a.patch_size);
         self.conv(&format!("{p}.patch_embed.proj"), d, 3, ps, ps, true);
-        for i in 0..a.depth {
-            let b = format!("{p}.blocks.{i}");
+        if blocks {
+            for i in 0..a.depth {
+                self.block(&format!("{p}.blocks.{i}"), a, i);
+            }
+        }
+        self.norm(d);
+    }
+
+    /// Backbone block `i`, its keys under `b`.
+    fn block(&mut self, b: &str, a: &BackboneArch, i: usize) {
+        let (d, h) = (a.embed_dim, a.ffn_hidden);
+        {
             self.norm(d);
             self.norm(d);
             for _ in 0..3 {
@@ -144,7 +193,6 @@ impl<B: Backend> Weights<'_, B> {
                 }
             }
         }
-        self.norm(d);
     }
 
     fn chain(&mut self, p: &str, f: usize, suffix: &str) {
@@ -204,8 +252,8 @@ impl<B: Backend> Weights<'_, B> {
         }
     }
 
-    fn branch(&mut self, p: &str, a: &BranchArch) {
-        self.backbone(&format!("{p}.backbone.pretrained"), &a.backbone);
+    fn branch(&mut self, p: &str, a: &BranchArch, blocks: bool) {
+        self.backbone(&format!("{p}.backbone.pretrained"), &a.backbone, blocks);
         self.head(&format!("{p}.head"), &a.head);
         if let Some(cd) = &a.cam_dec {
             let c = cd.dim_in;
@@ -218,22 +266,41 @@ impl<B: Backend> Weights<'_, B> {
     }
 }
 
-/// The bytes backend `B` holds for the weights of `arch` once loaded, with each tensor's file
-/// dtype from `dtype_of(key)`.
-pub fn weight_bytes<B: Backend>(arch: &Da3Arch, dtype_of: &dyn Fn(&str) -> DType) -> u64 {
+/// The bytes backend `B` holds for the weights of `arch` once loaded with the blocks kept as
+/// `mode` says (streamed: the backbone blocks are not resident), with each tensor's file dtype
+/// from `dtype_of(key)`.
+pub fn weight_bytes<B: Backend>(arch: &Da3Arch, dtype_of: &dyn Fn(&str) -> DType, mode: WeightsMode) -> u64 {
     let mut w = Weights::<B> {
         dtype_of,
         bytes: 0,
         _b: std::marker::PhantomData,
     };
-    match arch {
-        Da3Arch::Single(b) => w.branch("model", b),
-        Da3Arch::Nested { anyview, metric } => {
-            w.branch("model.da3", anyview);
-            w.branch("model.da3_metric", metric);
-        }
+    let blocks = mode == WeightsMode::Resident;
+    for (prefix, b) in super::tensors::branch_prefixes(arch) {
+        w.branch(prefix, b, blocks);
     }
     w.bytes
+}
+
+/// The device bytes of each backbone block's weights, per branch in file order (what a
+/// streamed block holds while it is on the device).
+pub fn block_bytes<B: Backend>(arch: &Da3Arch, dtype_of: &dyn Fn(&str) -> DType) -> Vec<Vec<u64>> {
+    super::tensors::branch_prefixes(arch)
+        .into_iter()
+        .map(|(prefix, b)| {
+            (0..b.backbone.depth)
+                .map(|i| {
+                    let mut w = Weights::<B> {
+                        dtype_of,
+                        bytes: 0,
+                        _b: std::marker::PhantomData,
+                    };
+                    w.block(&format!("{prefix}.backbone.pretrained.blocks.{i}"), &b.backbone, i);
+                    w.bytes
+                })
+                .collect()
+        })
+        .collect()
 }
 
 /// Shared tensors (a handle cloned) over a [`Tally`]: a buffer is counted once and freed
@@ -250,6 +317,12 @@ impl Live<'_> {
     /// A new f32 tensor of `elems`.
     fn alloc(&mut self, elems: usize) -> Id {
         let b = self.t.alloc(elems);
+        self.bufs.push((b, 1));
+        Id(self.bufs.len() - 1)
+    }
+    /// Tensors already sized in backend bytes (a streamed block's weights).
+    fn alloc_bytes(&mut self, bytes: u64) -> Id {
+        let b = self.t.alloc_bytes(bytes);
         self.bufs.push((b, 1));
         Id(self.bufs.len() - 1)
     }
@@ -350,7 +423,14 @@ fn block(l: &mut Live<'_>, a: &BackboneArch, i: usize, b: usize, n: usize, windo
 }
 
 /// The backbone on `S` views of `ph x pw` patches; returns each exported layer's (tokens, cam).
-fn backbone(l: &mut Live<'_>, a: &BackboneArch, s: usize, ph: usize, pw: usize, pass: &PassShape) -> Vec<(Id, Id)> {
+/// `blocks`: each block's bytes when they are streamed.
+fn backbone(
+    l: &mut Live<'_>,
+    a: &BackboneArch,
+    (s, ph, pw): (usize, usize, usize),
+    pass: &PassShape,
+    blocks: Option<&[u64]>,
+) -> Vec<(Id, Id)> {
     let d = a.embed_dim;
     let (np, n) = (ph * pw, ph * pw + 1);
     let conv = l.alloc(s * d * np);
@@ -372,6 +452,10 @@ fn backbone(l: &mut Live<'_>, a: &BackboneArch, s: usize, ph: usize, pw: usize, 
     let mut local = l.share(x);
     let mut order: Option<Vec<usize>> = None;
     let mut layers = Vec::new();
+    let mut cur = match blocks {
+        Some(b) if a.depth > 0 => Some(l.alloc_bytes(b[0])),
+        _ => None,
+    };
     for i in 0..a.depth {
         if let Some(alt) = a.alt_start() {
             if i + 1 == alt && s >= 3 {
@@ -438,6 +522,11 @@ fn backbone(l: &mut Live<'_>, a: &BackboneArch, s: usize, ph: usize, pw: usize, 
                 cam = nc;
             }
             layers.push((tokens, cam));
+        }
+        if let (Some(b), Some(c)) = (blocks, cur) {
+            let next = (i + 1 < a.depth).then(|| l.alloc_bytes(b[i + 1]));
+            l.release(c);
+            cur = next;
         }
     }
     for p in pos {
@@ -636,12 +725,13 @@ fn head(l: &mut Live<'_>, a: &HeadArch, tokens: Vec<Id>, img: (usize, usize), ra
     }
 }
 
-/// One branch on the views (the input counted by the caller).
-fn branch(l: &mut Live<'_>, a: &BranchArch, pass: &PassShape, rays: bool) {
+/// One branch on the views (the input counted by the caller); `blocks`: each backbone block's
+/// bytes when they are streamed.
+fn branch(l: &mut Live<'_>, a: &BranchArch, pass: &PassShape, rays: bool, blocks: Option<&[u64]>) {
     let s = pass.views;
     let ps = a.backbone.patch_size;
     let (ph, pw) = (pass.height / ps, pass.width / ps);
-    let layers = backbone(l, &a.backbone, s, ph, pw, pass);
+    let layers = backbone(l, &a.backbone, (s, ph, pw), pass, blocks);
     let mut cache = Uv::new();
     let p = ph * pw;
     let c = a.backbone.out_dim();
@@ -671,8 +761,9 @@ fn branch(l: &mut Live<'_>, a: &BranchArch, pass: &PassShape, rays: bool) {
 }
 
 /// Replay [`super::Da3::forward_with`] on `t` (the input upload included); returns the peak.
-/// Without a known reference view, the largest over every choice.
-pub fn plan_forward(t: &mut Tally, arch: &Da3Arch, pass: &PassShape) -> u64 {
+/// Without a known reference view, the largest over every choice. `streamed`: each branch's
+/// block bytes ([`block_bytes`]) when the blocks are streamed, empty when resident.
+pub fn plan_forward(t: &mut Tally, arch: &Da3Arch, pass: &PassShape, streamed: &[Vec<u64>]) -> u64 {
     let alt = match arch {
         Da3Arch::Single(b) => b.backbone.alt_start().is_some(),
         Da3Arch::Nested { anyview, metric } => {
@@ -691,6 +782,7 @@ pub fn plan_forward(t: &mut Tally, arch: &Da3Arch, pass: &PassShape) -> u64 {
                     ref_view: Some(b),
                     ..*pass
                 },
+                streamed,
             );
             if c.peak() > best.peak() {
                 best = c;
@@ -699,18 +791,19 @@ pub fn plan_forward(t: &mut Tally, arch: &Da3Arch, pass: &PassShape) -> u64 {
         *t = best;
         return t.peak();
     }
-    replay(t, arch, pass);
+    replay(t, arch, pass, streamed);
     t.peak()
 }
 
-fn replay(t: &mut Tally, arch: &Da3Arch, pass: &PassShape) {
+fn replay(t: &mut Tally, arch: &Da3Arch, pass: &PassShape, streamed: &[Vec<u64>]) {
     let mut l = Live { t, bufs: Vec::new() };
     let x = l.alloc(pass.views * 3 * pass.height * pass.width);
+    let blocks = |k: usize| streamed.get(k).map(Vec::as_slice);
     match arch {
-        Da3Arch::Single(b) => branch(&mut l, b, pass, pass.rays),
+        Da3Arch::Single(b) => branch(&mut l, b, pass, pass.rays, blocks(0)),
         Da3Arch::Nested { anyview, metric } => {
-            branch(&mut l, anyview, pass, pass.rays);
-            branch(&mut l, metric, pass, false);
+            branch(&mut l, anyview, pass, pass.rays, blocks(0));
+            branch(&mut l, metric, pass, false, blocks(1));
         }
     }
     l.release(x);

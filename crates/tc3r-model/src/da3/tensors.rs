@@ -184,6 +184,23 @@ fn branch(p: &mut Put<'_>, b: &BranchArch) {
     }
 }
 
+/// The tensors of backbone block `i` of `bb`, named within the block (`norm1.weight`, ...).
+pub(crate) fn block_tensors(bb: &super::config::BackboneArch, i: usize) -> Expected {
+    let mut map = Expected::new();
+    let qk = bb.qknorm_start().is_some_and(|s| i >= s).then_some(bb.head_dim);
+    block(
+        &mut Put {
+            map: &mut map,
+            prefix: String::new(),
+        },
+        bb.embed_dim,
+        bb.ffn,
+        bb.ffn_hidden,
+        qk,
+    );
+    map
+}
+
 /// Key prefix of each branch in the file: `model.` for a single network, `model.da3.` and
 /// `model.da3_metric.` for the nested pair.
 pub fn branch_prefixes(arch: &Da3Arch) -> Vec<(&'static str, &BranchArch)> {

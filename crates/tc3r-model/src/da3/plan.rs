@@ -168,29 +168,27 @@ impl<B: Backend> Weights<'_, B> {
     /// Backbone block `i`, its keys under `b`.
     fn block(&mut self, b: &str, a: &BackboneArch, i: usize) {
         let (d, h) = (a.embed_dim, a.ffn_hidden);
-        {
-            self.norm(d);
-            self.norm(d);
-            for _ in 0..3 {
-                self.linear(&format!("{b}.attn.qkv"), d, d);
+        self.norm(d);
+        self.norm(d);
+        for _ in 0..3 {
+            self.linear(&format!("{b}.attn.qkv"), d, d);
+        }
+        if a.qknorm_start().is_some_and(|s| i >= s) {
+            self.norm(a.head_dim);
+            self.norm(a.head_dim);
+        }
+        self.linear(&format!("{b}.attn.proj"), d, d);
+        self.vector(d);
+        self.vector(d);
+        match a.ffn {
+            Ffn::MlpGelu => {
+                self.linear(&format!("{b}.mlp.fc1"), h, d);
+                self.linear(&format!("{b}.mlp.fc2"), d, h);
             }
-            if a.qknorm_start().is_some_and(|s| i >= s) {
-                self.norm(a.head_dim);
-                self.norm(a.head_dim);
-            }
-            self.linear(&format!("{b}.attn.proj"), d, d);
-            self.vector(d);
-            self.vector(d);
-            match a.ffn {
-                Ffn::MlpGelu => {
-                    self.linear(&format!("{b}.mlp.fc1"), h, d);
-                    self.linear(&format!("{b}.mlp.fc2"), d, h);
-                }
-                Ffn::SwiGlu => {
-                    self.linear(&format!("{b}.mlp.w12"), h, d);
-                    self.linear(&format!("{b}.mlp.w12"), h, d);
-                    self.linear(&format!("{b}.mlp.w3"), d, h);
-                }
+            Ffn::SwiGlu => {
+                self.linear(&format!("{b}.mlp.w12"), h, d);
+                self.linear(&format!("{b}.mlp.w12"), h, d);
+                self.linear(&format!("{b}.mlp.w3"), d, h);
             }
         }
     }

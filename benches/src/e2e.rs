@@ -4,6 +4,7 @@
 
 use std::path::Path;
 use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -122,6 +123,7 @@ pub fn run_case_acts(
     be.trim_pool();
     let live0 = be.memory().0;
     be.reset_peak_memory();
+    let before = probe(be)?;
     let w0 = be.work()?;
     let t = Instant::now();
     let mut model = TrackModel::from_weights_with(be, w, &LoadOptions::new(null, mode), &|_, _| {})
@@ -130,6 +132,7 @@ pub fn run_case_acts(
     be.sync()?;
     let load = secs_since(t);
     let load_work = be.work()?.since(w0);
+    let load_probe = (before, probe(be)?);
     let load_peak = be.memory().1 - live0;
     let weights = be.memory().0 - live0;
     let mut out = Vec::with_capacity(acts.len());
@@ -143,7 +146,7 @@ pub fn run_case_acts(
             null,
             clip,
             [live0, load_peak, weights],
-            (load, load_work),
+            (load, load_work, load_probe),
         )?);
     }
     Ok(out)
@@ -153,6 +156,25 @@ pub fn run_case_acts(
 fn stage_work(work: Work, seconds: f64) -> Value {
     json!({"dispatches": work.dispatches, "gflop": work.flops as f64 / 1e9, "gbytes_bound": work.bytes as f64 / 1e9,
            "seconds": seconds, "gflops": work.flops as f64 / 1e9 / seconds.max(1e-12)})
+}
+
+static PROBE_STAGES: AtomicBool = AtomicBool::new(false);
+
+/// Measure the device's f32 FMA peak (the full probe) right before and right after every stage
+/// of the following runs, so each stage's share of the peak is taken against readings from its
+/// own minutes: on a shared machine the probe moves by 2-3x over an hour. The readings go into
+/// each stage's `work` JSON as `peak_before` / `peak_after`; the probes' own time is outside
+/// every stage's clock.
+pub fn probe_stages(on: bool) {
+    PROBE_STAGES.store(on, Ordering::Relaxed);
+}
+
+fn probe(be: &GpuBackend) -> Result<Option<f64>> {
+    if !PROBE_STAGES.load(Ordering::Relaxed) {
+        return Ok(None);
+    }
+    be.sync()?;
+    crate::ops::fma_peak(be, "f32", false).map(Some)
 }
 
 /// The stages of a run, in order, with the names its JSON uses.
@@ -166,19 +188,36 @@ pub const STAGES: [(&str, &str); 5] = [
 
 /// A run's per-stage work as a markdown table: GFLOP, seconds, achieved GFLOP/s and its share
 /// of the device's measured f32 FMA peak (`peak`, GFLOP/s), GB bound, dispatches.
+/// With probes beside the stages ([`probe_stages`]), two more columns: the readings right
+/// before and after the stage, and its share of the larger of the two (the stricter measure).
 pub fn stage_table(run: &Value, peak: f64) -> String {
-    let mut s = format!(
-        "| stage | GFLOP | seconds | GFLOP/s | % of f32 FMA peak ({peak:.1} GFLOP/s) | GB bound | dispatches |\n\
-         | --- | ---: | ---: | ---: | ---: | ---: | ---: |\n"
-    );
+    let probed = STAGES
+        .iter()
+        .all(|(k, _)| run["work"][k]["peak_before"].is_f64() && run["work"][k]["peak_after"].is_f64());
+    let mut s = format!("| stage | GFLOP | seconds | GFLOP/s | % of f32 FMA peak ({peak:.1} GFLOP/s) |");
+    if probed {
+        s += " peak before / after, GFLOP/s | % of the larger |";
+    }
+    s += " GB bound | dispatches |\n| --- | ---: | ---: | ---: | ---: |";
+    if probed {
+        s += " ---: | ---: |";
+    }
+    s += " ---: | ---: |\n";
     for (key, label) in STAGES {
         let st = &run["work"][key];
         let g = st["gflops"].as_f64().unwrap_or(0.0);
         s += &format!(
-            "| {label} | {:.2} | {:.2} | {g:.2} | {:.1} | {:.2} | {} |\n",
+            "| {label} | {:.2} | {:.2} | {g:.2} | {:.1} |",
             st["gflop"].as_f64().unwrap_or(0.0),
             st["seconds"].as_f64().unwrap_or(0.0),
             100.0 * g / peak.max(1e-12),
+        );
+        if probed {
+            let (b, a) = (st["peak_before"].as_f64().unwrap_or(0.0), st["peak_after"].as_f64().unwrap_or(0.0));
+            s += &format!(" {b:.1} / {a:.1} | {:.1} |", 100.0 * g / b.max(a).max(1e-12));
+        }
+        s += &format!(
+            " {:.2} | {} |\n",
             st["gbytes_bound"].as_f64().unwrap_or(0.0),
             st["dispatches"].as_u64().unwrap_or(0),
         );
@@ -197,7 +236,7 @@ fn run_loaded(
     null: &RawTensor<'_>,
     clip: &Clip,
     mem: [u64; 3],
-    (load, load_work): (f64, Work),
+    (load, load_work, load_probe): (f64, Work, (Option<f64>, Option<f64>)),
 ) -> Result<Value> {
     let [live0, load_peak, weights] = mem;
     let mode = model.dit.weights_mode();
@@ -209,12 +248,22 @@ fn run_loaded(
     let fb = vae_frame_batch_for::<GpuBackend>(&model.vae_cfg, be.max_binding_bytes(), VAE_WORKING_SET_BUDGET, h, wd);
     let never = || false;
 
-    let mut works = vec![stage_work(load_work, load)];
+    let with_probes = |mut v: Value, (b, a): (Option<f64>, Option<f64>)| {
+        if let (Some(b), Some(a)) = (b, a) {
+            v["peak_before"] = json!(b);
+            v["peak_after"] = json!(a);
+        }
+        v
+    };
+    let mut works = vec![with_probes(stage_work(load_work, load), load_probe)];
+    let mut before = probe(be)?;
     let mut mark = be.work()?;
     let mut stage = |secs: f64| -> Result<()> {
         let now = be.work()?;
-        works.push(stage_work(now.since(mark), secs));
-        mark = now;
+        let after = probe(be)?;
+        works.push(with_probes(stage_work(now.since(mark), secs), (before, after)));
+        before = after;
+        mark = be.work()?;
         Ok(())
     };
 

@@ -37,6 +37,15 @@ struct Args {
     /// Run only the op-throughput section and print its table (writes no results files).
     #[arg(long)]
     ops_only: bool,
+    /// Only the FMA probe: the full (0.5 s dispatches) and quick (0.2 s) readings, three of each,
+    /// alternated, to see how far this device's peak moves between readings
+    #[arg(long)]
+    probe: bool,
+    /// Read the FMA probe right before and after every end-to-end stage, and give each stage's
+    /// share of the larger reading beside the share of the run's one probe (this machine's peak
+    /// moves by 2-3x within an hour)
+    #[arg(long)]
+    probe_stages: bool,
     /// Run only the small model (with --released DIR: the released-dimension one), once to
     /// compile and once under the per-kernel profiler (every dispatch timed alone), and print
     /// where its time goes, per kernel and per stage, with GFLOP/s (writes no results files).
@@ -608,6 +617,15 @@ fn main() -> Result<()> {
             None
         };
         return cold::cold_start(&be, other.as_ref(), dir, &args.out, &machine, args.profile);
+    }
+    e2e::probe_stages(args.probe_stages);
+    if args.probe {
+        for i in 0..3 {
+            let full = ops::fma_peak(&be, "f32", false)?;
+            let quick = ops::fma_peak(&be, "f32", true)?;
+            println!("reading {}: full {full:.1} GFLOP/s, quick {quick:.1} GFLOP/s", i + 1);
+        }
+        return Ok(());
     }
     if args.profile {
         return profile_small(&be, &args);

@@ -23,6 +23,12 @@
 // size S >= 8, makes each subgroup one row of S invocations sharing the same 8 rows of A, so
 // lanes 0..7 load one row each and broadcast it (1 A load instead of 8 per step). Both define
 // `a_rows`, the 8 A vec4s at one K position, and call `gemm_main`.
+// TALL (the subgroup entry's vector path): each invocation's tile is 16 rows x 4 columns
+// instead of 8 x 8, the same 64 accumulators in the same `Tile` (row j in cja, row j + 8 in
+// cjb). Its 16 rows are two broadcasts of 8, shared by the subgroup, and its 4 columns are
+// the lane's own loads: 4 B vec4 loads per step where the 8 x 8 tile made 8. Per-lane loads
+// are what llvmpipe pays for (a scalar loop over the lanes per load), so B's loads per FMA
+// halve. Every output is the same FMA chain in K order, so the bits are the 8 x 8 tile's.
 
 override WG_X: u32 = 8u;
 override WG_Y: u32 = 8u;
@@ -35,6 +41,7 @@ override ACT: u32 = ACT_NONE; // ACT_NONE, ACT_GELU (tanh) or ACT_SILU
 override VEC4: bool = false;
 override A_F16: bool = false;
 override OUT_F16: bool = false;
+override TALL: bool = false;
 
 // TM x TN (8 x 8): the register tile of tile.wgsl, declared by the prelude.
 
@@ -150,6 +157,29 @@ fn unpack8(w: vec4<u32>) -> Half8 {
     return Half8(vec4<f32>(lo.x, hi.x, lo.y, hi.y), vec4<f32>(lo.z, hi.z, lo.w, hi.w));
 }
 
+// TALL's step: rows 0..7 (`lo`, in cja) and 8..15 (`hi`, in cjb) times the 4 columns b0..b3
+// at one vec4 position along K.
+fn tile_dot4_tall(t: Tile, lo: Rows8, hi: Rows8, b0: vec4<f32>, b1: vec4<f32>, b2: vec4<f32>, b3: vec4<f32>) -> Tile {
+    return Tile(
+        dot4(t.c0a, lo.r0, b0, b1, b2, b3),
+        dot4(t.c0b, hi.r0, b0, b1, b2, b3),
+        dot4(t.c1a, lo.r1, b0, b1, b2, b3),
+        dot4(t.c1b, hi.r1, b0, b1, b2, b3),
+        dot4(t.c2a, lo.r2, b0, b1, b2, b3),
+        dot4(t.c2b, hi.r2, b0, b1, b2, b3),
+        dot4(t.c3a, lo.r3, b0, b1, b2, b3),
+        dot4(t.c3b, hi.r3, b0, b1, b2, b3),
+        dot4(t.c4a, lo.r4, b0, b1, b2, b3),
+        dot4(t.c4b, hi.r4, b0, b1, b2, b3),
+        dot4(t.c5a, lo.r5, b0, b1, b2, b3),
+        dot4(t.c5b, hi.r5, b0, b1, b2, b3),
+        dot4(t.c6a, lo.r6, b0, b1, b2, b3),
+        dot4(t.c6b, hi.r6, b0, b1, b2, b3),
+        dot4(t.c7a, lo.r7, b0, b1, b2, b3),
+        dot4(t.c7b, hi.r7, b0, b1, b2, b3),
+    );
+}
+
 fn tanh_safe(x: f32) -> f32 {
     return tanh(clamp(x, -15.0, 15.0));
 }
@@ -202,13 +232,37 @@ fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     let M = p.m;
     let N = p.n;
     let K = p.k;
-    // This invocation's rows m0 .. m0 + 7 and columns n0 .. n0 + 7 (clamped for loading).
-    let m0 = (wid.y * WG_Y + ly) * TM;
-    let n0 = (wid.x * WG_X + lx) * TN;
+    // This invocation's rows m0 .. m0 + 7 and columns n0 .. n0 + 7 (TALL: rows m0 .. m0 + 15,
+    // columns n0 .. n0 + 3), clamped for loading.
+    let m0 = (wid.y * WG_Y + ly) * select(TM, 2u * TM, TALL);
+    let n0 = (wid.x * WG_X + lx) * select(TN, TN / 2u, TALL);
     let rows = clamp8(m0, M);
     let cols = clamp8(n0, N);
     var acc = Tile();
-    if (VEC4 && W_DTYPE == DTYPE_F32) {
+    if (TALL && W_DTYPE == DTYPE_F32) {
+        // 4 k per step: 2 + 4 vec4 loads, 256 FMAs.
+        let K4 = K / 4u;
+        let rb = cols.lo * K4;
+        for (var kq = 0u; kq < K4; kq++) {
+            let b0 = bitcast<vec4<f32>>(b[rb.x + kq]);
+            let b1 = bitcast<vec4<f32>>(b[rb.y + kq]);
+            let b2 = bitcast<vec4<f32>>(b[rb.z + kq]);
+            let b3 = bitcast<vec4<f32>>(b[rb.w + kq]);
+            acc = tile_dot4_tall(acc, a_rows(m0, kq, lane), a_rows(m0 + TM, kq, lane), b0, b1, b2, b3);
+        }
+    } else if (TALL) {
+        // 8 k per step: 4 vec4 loads of A and 4 of packed B, 512 FMAs.
+        let K8 = K / 8u;
+        let rb = cols.lo * K8;
+        for (var ko = 0u; ko < K8; ko++) {
+            let h0 = unpack8(b[rb.x + ko]);
+            let h1 = unpack8(b[rb.y + ko]);
+            let h2 = unpack8(b[rb.z + ko]);
+            let h3 = unpack8(b[rb.w + ko]);
+            acc = tile_dot4_tall(acc, a_rows(m0, 2u * ko, lane), a_rows(m0 + TM, 2u * ko, lane), h0.lo, h1.lo, h2.lo, h3.lo);
+            acc = tile_dot4_tall(acc, a_rows(m0, 2u * ko + 1u, lane), a_rows(m0 + TM, 2u * ko + 1u, lane), h0.hi, h1.hi, h2.hi, h3.hi);
+        }
+    } else if (VEC4 && W_DTYPE == DTYPE_F32) {
         // 4 k per step: 8 + 8 vec4 loads, 256 FMAs.
         let K4 = K / 4u;
         let rb = offs_mul(cols, K4);
@@ -247,6 +301,14 @@ fn gemm_main(lx: u32, ly: u32, wid: vec3<u32>, lane: u32) {
     }
 
     // The rows below M, in a loop (tile_row): one copy of the epilogue, not eight.
+    if (TALL) {
+        let rows_in = select(0u, min(2u * TM, M - m0), m0 < M);
+        for (var j = 0u; j < rows_in; j++) {
+            let r = tile_row(acc, j & 7u);
+            store(m0 + j, n0, select(r.lo, r.hi, j >= TM));
+        }
+        return;
+    }
     let rows_in = select(0u, min(TM, M - m0), m0 < M);
     for (var j = 0u; j < rows_in; j++) {
         let r = tile_row(acc, j);

@@ -213,7 +213,10 @@ pub fn stage_table(run: &Value, peak: f64) -> String {
             100.0 * g / peak.max(1e-12),
         );
         if probed {
-            let (b, a) = (st["peak_before"].as_f64().unwrap_or(0.0), st["peak_after"].as_f64().unwrap_or(0.0));
+            let (b, a) = (
+                st["peak_before"].as_f64().unwrap_or(0.0),
+                st["peak_after"].as_f64().unwrap_or(0.0),
+            );
             s += &format!(" {b:.1} / {a:.1} | {:.1} |", 100.0 * g / b.max(a).max(1e-12));
         }
         s += &format!(

@@ -273,14 +273,23 @@ fn trusted_kernels_equal_checked() {
 
 /// The GPU family's two GEMM tilings (64 x 64, and 128 x 128 where there are enough tiles)
 /// and the CPU family's register tiles all sum each output as one FMA chain in K order: a
-/// linear layer gives the same bits on each (f32), the large tiles' edges included.
+/// linear layer gives the same bits on each (f32 math, f32 or bf16 weights), the large tiles'
+/// edges included. K a multiple of 8 takes the CPU family's vector path (16 x 4 tiles with
+/// subgroups), ragged rows and columns included; other K its scalar path.
 #[test]
 fn gemm_tilings_give_the_same_bits() {
     let make = |kernels| forced(kernels, Precision::F32).expect("a wgpu adapter");
     let (cpu_f, gpu_f) = (make(KernelFamily::Cpu), make(KernelFamily::Gpu));
     let mut rng = ChaCha8Rng::seed_from_u64(0x6e33);
-    for (m, k, n, large) in [(2047usize, 37usize, 2049usize, true), (300, 45, 70, false)] {
-        let c = linear(&[m], k, n, DType::F32, true, Act::Gelu);
+    for (m, k, n, large, wdt) in [
+        (2047usize, 37usize, 2049usize, true, DType::F32),
+        (300, 45, 70, false, DType::F32),
+        (2047, 64, 2049, true, DType::F32),
+        (301, 64, 70, false, DType::F32),
+        (45, 72, 131, false, DType::BF16),
+        (301, 64, 70, false, DType::F16),
+    ] {
+        let c = linear(&[m], k, n, wdt, true, Act::Gelu);
         let data: Vec<Vec<u8>> = c.inputs.iter().map(|inp| gen(&mut rng, inp)).collect();
         gpu_f.start_profile().unwrap();
         let g = run(&gpu_f, &c, &data).unwrap();
@@ -290,11 +299,23 @@ fn gemm_tilings_give_the_same_bits() {
             kernels.iter().any(|k| k.ends_with(want)),
             "{m}x{n}: no {want} in {kernels:?}"
         );
+        cpu_f.start_profile().unwrap();
         let r = run(&cpu_f, &c, &data).unwrap();
+        let tall = cpu_f
+            .take_profile()
+            .unwrap()
+            .iter()
+            .any(|t| t.detail.contains("TALL=1"));
+        let vector = k % if wdt == DType::F32 { 4 } else { 8 } == 0;
+        assert_eq!(
+            tall,
+            vector && cpu_f.features().subgroup_size.is_some(),
+            "{m}x{k} * {k}x{n}: the CPU family's 16 x 4 tiles"
+        );
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert!(
             bits(&g) == bits(&r),
-            "{m}x{k} * {k}x{n}: the GPU family's GEMM differs from the CPU family's"
+            "{m}x{k} * {k}x{n} ({wdt:?} weights): the GPU family's GEMM differs from the CPU family's"
         );
     }
 }

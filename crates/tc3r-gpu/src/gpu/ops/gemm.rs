@@ -143,19 +143,25 @@ impl Gemm<'_> {
             let groups = [self.n.div_ceil(tile) as u32, m.div_ceil(tile) as u32, 1];
             return be.dispatch_flops(op, &kernel, &bindings, &params, groups, params.flops());
         }
-        // 8 x 8 invocations of 8 x 8 outputs (64 x 64 per workgroup); see tile_workgroup.
-        let (wg_x, wg_y, subgroup) = tile_workgroup(be, m);
+        // WG_X x WG_Y invocations of 8 x 8 outputs; see tile_workgroup.
+        let (wg_x, _, subgroup) = tile_workgroup(be, m);
         // Vector loads along K: 4 f32 or 8 packed halves per load, rows aligned to whole loads.
         let vec4 = self.b_trans && self.k.is_multiple_of(if self.b.dtype == DType::F32 { 4 } else { 8 });
+        // With subgroups, the vector path's tiles are 16 x 4 (TALL in gemm.wgsl: half the
+        // per-lane B loads per FMA, the same bits); WG_Y counts 16-row tiles then.
+        let tall = subgroup && vec4;
+        let (tm, tn) = if tall { (2 * TM, TN / 2) } else { (TM, TN) };
+        let wg_y = tile_workgroup(be, m.div_ceil(tm / TM)).1;
         let mut consts = vec![
             ("WG_X", wg_x as f64),
             ("WG_Y", wg_y as f64),
             ("VEC4", vec4 as u32 as f64),
+            ("TALL", tall as u32 as f64),
         ];
         consts.extend(epilogue);
         let shader = if subgroup { GEMM_SUBGROUP } else { GEMM };
         let kernel = be.kernel(shader, "gemm", BINDS, &consts)?;
-        let groups = [self.n.div_ceil(wg_x * TN) as u32, m.div_ceil(wg_y * TM) as u32, 1];
+        let groups = [self.n.div_ceil(wg_x * tn) as u32, m.div_ceil(wg_y * tm) as u32, 1];
         be.dispatch_flops(op, &kernel, &bindings, &params, groups, params.flops())
     }
 }

@@ -34,6 +34,11 @@
 // BQ, BKV, DVC (tc3r-shaders `tiles::attention`) and TM x TN are declared by the prelude; the
 // layout fixes them: 8 invocations, each two tiles of rows, a tile of keys and two of columns.
 const_assert BQ == 2u * TM && BKV == 8u * TN && DVC == 8u * 2u * TN;
+// NARROW (dv <= DVC / 2, e.g. DA3's heads of 64): a workgroup's chunk is DVC / 2 = 64 output
+// columns, each invocation's block 16 rows x 8 columns (two register tiles), so no half of the
+// P v products is computed for columns past dv. The same sums in the same order: the same bits.
+override NARROW: bool = false;
+
 // A masked score: below any real one, and exp(-1e30 - m) is 0.
 const MASKED: f32 = -1.0e30;
 
@@ -204,8 +209,10 @@ fn store_row(gq: u32, bi: u32, hi: u32, cc: u32, a: vec4<f32>, b: vec4<f32>, c: 
     let rowbase = ((bi * p.nq + gq) * p.h + hi) * dv;
     store_out4(rowbase, cc + 0u, dv, a, inv, fp);
     store_out4(rowbase, cc + 4u, dv, b, inv, fp);
-    store_out4(rowbase, cc + 8u, dv, c, inv, fp);
-    store_out4(rowbase, cc + 12u, dv, d, inv, fp);
+    if (!NARROW) {
+        store_out4(rowbase, cc + 8u, dv, c, inv, fp);
+        store_out4(rowbase, cc + 12u, dv, d, inv, fp);
+    }
 }
 
 // Output rows r .. r + 7 from their column tiles l (cc .. cc + 7) and r (cc + 8 .. cc + 15), those
@@ -248,11 +255,12 @@ fn attention_main(tid: u32, wid: vec3<u32>, lane: u32) {
     let bh = wid.y;
     let bi = bh / H;
     let hi = bh % H;
-    let c0 = wid.z * DVC;
+    let c0 = wid.z * select(DVC, DVC / 2u, NARROW);
     // rows r0 .. r0 + 15; score keys kq0 .. kq0 + 7 of the tile; output columns cc .. cc + 15
+    // (NARROW: cc .. cc + 7)
     let r0 = (tid / 8u) * 16u;
     let kq0 = (tid % 8u) * 8u;
-    let cc = c0 + (tid % 8u) * 16u;
+    let cc = c0 + (tid % 8u) * select(16u, 8u, NARROW);
     // The query rows of the two tiles (a: rows 0..7, b: 8..15), and the one a subgroup lane
     // loads for the others (attention_subgroup.wgsl).
     let qoa = offs8(bi, nq, q0 + r0, hi, d);
@@ -324,12 +332,14 @@ fn attention_main(tid: u32, wid: vec3<u32>, lane: u32) {
             let vr = ((bi * nk + j0 + jj) * H + hi) * dv;
             let va = load_v4(vr, cc + 0u);
             let vb = load_v4(vr, cc + 4u);
-            let vc = load_v4(vr, cc + 8u);
-            let vd = load_v4(vr, cc + 12u);
             oal = tile_fma(oal, pa, va, vb);
-            oar = tile_fma(oar, pa, vc, vd);
             obl = tile_fma(obl, pb, va, vb);
-            obr = tile_fma(obr, pb, vc, vd);
+            if (!NARROW) {
+                let vc = load_v4(vr, cc + 8u);
+                let vd = load_v4(vr, cc + 12u);
+                oar = tile_fma(oar, pa, vc, vd);
+                obr = tile_fma(obr, pb, vc, vd);
+            }
         }
     }
     // row sums: add up the 8 partial sums of each row

@@ -177,7 +177,13 @@ pub fn op_cases(be: &GpuBackend, peak_f32: f64, sizes: OpSizes) -> Result<Vec<Va
         OpSizes::Default => (&[1024, 2048, 4096], 1, 128),
         OpSizes::Released => (&[4704], 12, 128),
     };
-    for &n in lens {
+    // DA3's heads: 64 wide (DA3-LARGE has 16 of them), at about one 504 x 336 view's tokens.
+    let da3 = [(864usize, 2usize, 64usize)];
+    let cases = lens
+        .iter()
+        .map(|&n| (n, heads, d))
+        .chain(da3.into_iter().filter(|_| sizes != OpSizes::Released));
+    for (n, heads, d) in cases {
         let q = be.upload(&[1, n, heads, d], &rand_vec(n * heads * d, 3))?;
         let k = be.upload(&[1, n, heads, d], &rand_vec(n * heads * d, 4))?;
         let v = be.upload(&[1, n, heads, d], &rand_vec(n * heads * d, 5))?;
@@ -188,7 +194,7 @@ pub fn op_cases(be: &GpuBackend, peak_f32: f64, sizes: OpSizes) -> Result<Vec<Va
         })?;
         out.push(entry(
             "attention",
-            format!("{n} tokens, {heads} head, d {d}"),
+            format!("{n} tokens, {heads} head{}, d {d}", if heads == 1 { "" } else { "s" }),
             "f32",
             secs,
             4.0 * (n * n * d * heads) as f64,

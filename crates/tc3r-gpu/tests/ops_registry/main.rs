@@ -320,6 +320,49 @@ fn gemm_tilings_give_the_same_bits() {
     }
 }
 
+/// The CPU family's attention narrows its output chunk to 64 columns where dv fits (NARROW in
+/// attention.wgsl, DA3's heads of 64). An output column depends on its own column of v only, so
+/// the first 64 columns over v with 64 columns (narrow chunks) must be the bits of the same
+/// columns over v widened to 72 (the 128-column chunk), across query and key tile edges.
+#[test]
+fn attention_narrow_chunks_give_the_same_bits() {
+    let be = forced(KernelFamily::Cpu, Precision::F32).expect("a wgpu adapter");
+    let mut rng = ChaCha8Rng::seed_from_u64(0x64);
+    let mut r = |n: usize| -> Vec<f32> { (0..n).map(|_| rand::Rng::gen_range(&mut rng, -1.0f32..1.0)).collect() };
+    for (nq, nk, h, d) in [(37usize, 29usize, 2usize, 64usize), (70, 130, 1, 45)] {
+        let (q, k) = (r(nq * h * d), r(nk * h * d));
+        let wide = r(nk * h * 72);
+        let narrow: Vec<f32> = wide.chunks(72).flat_map(|row| row[..64].to_vec()).collect();
+        let qt = be.upload(&[1, nq, h, d], &q).unwrap();
+        let kt = be.upload(&[1, nk, h, d], &k).unwrap();
+        let vn = be.upload(&[1, nk, h, 64], &narrow).unwrap();
+        let vw = be.upload(&[1, nk, h, 72], &wide).unwrap();
+        be.start_profile().unwrap();
+        let on = be.download(&be.attention(&qt, &kt, &vn, 0.125).unwrap()).unwrap();
+        let prof = be.take_profile().unwrap();
+        assert!(
+            prof.iter().any(|t| t.detail.contains("NARROW=1")),
+            "no narrow chunks in {prof:?}"
+        );
+        be.start_profile().unwrap();
+        let ow = be.download(&be.attention(&qt, &kt, &vw, 0.125).unwrap()).unwrap();
+        let prof = be.take_profile().unwrap();
+        assert!(
+            !prof.iter().any(|t| t.detail.contains("NARROW=1")),
+            "narrow chunks for dv 72 in {prof:?}"
+        );
+        let ow64: Vec<u32> = ow
+            .chunks(72)
+            .flat_map(|row| row[..64].iter().map(|x| x.to_bits()))
+            .collect();
+        let on: Vec<u32> = on.iter().map(|x| x.to_bits()).collect();
+        assert!(
+            on == ow64,
+            "nq {nq}, nk {nk}, h {h}, d {d}: narrow chunks differ from the wide ones"
+        );
+    }
+}
+
 /// Precision follows the family and the device unless an option or TRACKCRAFT3R_PRECISION
 /// names one; f16 where it cannot run is an error.
 #[test]

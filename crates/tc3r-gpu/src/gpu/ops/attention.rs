@@ -81,7 +81,7 @@ pub(crate) fn attention(
     want_out(OP, out_dtype, &[b, nq, h, dv])?;
     let out = be.alloc(OP, &[b, nq, h, dv], out_dtype)?;
     // Vector loads along d / dv where rows are whole vec4s.
-    let consts = [
+    let mut consts = vec![
         ("D4", d.is_multiple_of(4) as u32 as f64),
         ("V4", dv.is_multiple_of(4) as u32 as f64),
         ("Q_F16", is_f16(q.dtype)),
@@ -89,6 +89,13 @@ pub(crate) fn attention(
         ("V_F16", is_f16(v.dtype)),
         ("OUT_F16", is_f16(out_dtype)),
     ];
+    // Output columns per workgroup (the grid's z): the CPU family's kernel narrows its chunk to
+    // DVC / 2 where dv fits in it (NARROW in attention.wgsl: no products past dv).
+    let mut chunk = DVC;
+    if be.kernel_family() != KernelFamily::Gpu && dv <= DVC / 2 {
+        consts.push(("NARROW", 1.0));
+        chunk = DVC / 2;
+    }
     let (shader, entry, bq): (Shader, &'static str, usize) = if be.kernel_family() == KernelFamily::Gpu {
         let shader = if be.precision() == Precision::F16 {
             ATTENTION_TILED.f16()
@@ -114,7 +121,7 @@ pub(crate) fn attention(
             slot: 0,
             _p1: 0,
         };
-        let groups = [nq.div_ceil(bq) as u32, (b * h) as u32, dv.div_ceil(DVC) as u32];
+        let groups = [nq.div_ceil(bq) as u32, (b * h) as u32, dv.div_ceil(chunk) as u32];
         let bufs = [q, k, v, &out].map(|t| Some(Win::whole(t)));
         be.dispatch_flops(OP, &kernel, &bufs, &params, groups, b as u64 * params.flops())?;
         return Ok(out);
@@ -197,7 +204,7 @@ pub(crate) fn attention(
                     Some(Win::rows(&out, q0, q1, ob)),
                     stats.as_ref().map(|s| Win::rows(s, q0, q1, sb)),
                 ];
-                let groups = [(qe - qs).div_ceil(bq) as u32, h as u32, dv.div_ceil(DVC) as u32];
+                let groups = [(qe - qs).div_ceil(bq) as u32, h as u32, dv.div_ceil(chunk) as u32];
                 be.dispatch_flops(OP, kernel, &bufs, &params, groups, params.flops())?;
             }
         }

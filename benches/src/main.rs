@@ -8,6 +8,7 @@
 //! ```
 
 mod cold;
+mod da3;
 mod e2e;
 mod ops;
 mod synth;
@@ -120,6 +121,20 @@ struct Args {
     /// --released-width; writes `<out>/released.json` and prints its table row.
     #[arg(long)]
     released: Option<PathBuf>,
+    /// Run only DA3's forward from this model folder (config.json + model.safetensors, as the
+    /// Hub has them or as the package's save_pretrained writes them) on random frames: seconds,
+    /// GFLOP/s beside the FMA probe read right before and after, peak memory; with --profile,
+    /// per kernel too. Writes `<out>/da3.json`
+    #[arg(long)]
+    da3: Option<PathBuf>,
+    /// Views of each --da3 forward (one forward per value)
+    #[arg(long, num_args = 1.., default_value = "1")]
+    da3_views: Vec<usize>,
+    /// Frame size of --da3 (multiples of 14, as DA3's input processor makes them)
+    #[arg(long, default_value_t = 336)]
+    da3_height: usize,
+    #[arg(long, default_value_t = 504)]
+    da3_width: usize,
     #[arg(long, default_value_t = 12)]
     released_frames: usize,
     #[arg(long, default_value_t = 64)]
@@ -474,7 +489,7 @@ fn profile_small(be: &GpuBackend, args: &Args) -> Result<()> {
     Ok(())
 }
 
-fn profile_markdown(run: &Value, detailed: &[KernelTime], peak: f64) -> String {
+pub(crate) fn profile_markdown(run: &Value, detailed: &[KernelTime], peak: f64) -> String {
     let times = KernelTime::per_kernel(detailed);
     let total: f64 = times.iter().map(|k| k.seconds).sum();
     let mut s = format!(
@@ -626,6 +641,10 @@ fn main() -> Result<()> {
             println!("reading {}: full {full:.1} GFLOP/s, quick {quick:.1} GFLOP/s", i + 1);
         }
         return Ok(());
+    }
+    if let Some(dir) = &args.da3 {
+        let (v, h, w) = (&args.da3_views, args.da3_height, args.da3_width);
+        return da3::run(&be, dir, v, h, w, &args.out, &machine, args.profile);
     }
     if args.profile {
         return profile_small(&be, &args);

@@ -85,7 +85,7 @@ pub fn run(
         }
     }
     let table = format!(
-        "| model | views | H x W | first forward s | forward s | GFLOP | GFLOP/s | probe before / after, GFLOP/s | % of the larger | GB bound | dispatches | peak MiB |\n\
+        "| model | views | H x W | first forward s | forward s | GFLOP | GFLOP/s | probe before / after, GFLOP/s | % of the larger | GB bound | dispatches | pass peak MiB (beside the weights) |\n\
          | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n{}\n",
         rows.join("\n")
     );

@@ -1,4 +1,8 @@
-// Row normalizations, one workgroup per row of length d (rows spill into y past 65535).
+// Row normalizations, one workgroup per row of length d (rows spill into y past 65535), or
+// (the `*_rows` entry points, the CPU kernel family's) one invocation per row: on llvmpipe a
+// workgroup barrier is a coroutine switch, and the workgroup reduction made 2 log2(WG) + 4 of
+// them per row (DA3's QK-norm: 13,840 rows of 64), where a row per invocation sums its row in
+// order with none. The rows grid is 1-D (index = gid.x + gid.y * num_workgroups.x * WG).
 // layer_norm: two-pass mean / biased variance; MODE NORM_PLAIN, NORM_AFFINE (in1 weight and/or
 // in2 bias, flags in the uniform) or NORM_MODULATE: y * (1 + in2) + in1 (in1 = shift, in2 = scale).
 // rms_norm: x * rsqrt(mean(x^2) + eps) * in1.
@@ -125,6 +129,66 @@ fn rms_norm(
         return;
     }
     for (var i = lid; i < d; i += WG) {
+        out[base + i] = bitcast<u32>(load_x(base + i) * inv * in1[i]);
+    }
+}
+
+// The row of invocation gid of a 1-D grid (the `*_rows` entry points).
+fn grid_row(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return gid.x + gid.y * nwg.x * WG;
+}
+
+@compute @workgroup_size(WG)
+fn layer_norm_rows(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let row = grid_row(gid, nwg);
+    if (row >= p.rows) {
+        return;
+    }
+    let d = p.d;
+    let base = row * d;
+    var s = 0.0;
+    for (var i = 0u; i < d; i++) {
+        s += load_x(base + i);
+    }
+    let mean = s / f32(d);
+    var q = 0.0;
+    for (var i = 0u; i < d; i++) {
+        let c = load_x(base + i) - mean;
+        q += c * c;
+    }
+    let inv = inverseSqrt(q / f32(d) + p.eps);
+    if (OUT_F16) {
+        for (var i = 0u; i < d; i += 2u) {
+            out[(base + i) >> 1u] = pack_f16x2(ln_out(base, i, mean, inv), ln_out(base, i + 1u, mean, inv));
+        }
+        return;
+    }
+    for (var i = 0u; i < d; i++) {
+        out[base + i] = bitcast<u32>(ln_out(base, i, mean, inv));
+    }
+}
+
+@compute @workgroup_size(WG)
+fn rms_norm_rows(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let row = grid_row(gid, nwg);
+    if (row >= p.rows) {
+        return;
+    }
+    let d = p.d;
+    let base = row * d;
+    var s = 0.0;
+    for (var i = 0u; i < d; i++) {
+        let v = load_x(base + i);
+        s += v * v;
+    }
+    let inv = inverseSqrt(s / f32(d) + p.eps);
+    if (OUT_F16) {
+        for (var i = 0u; i < d; i += 2u) {
+            out[(base + i) >> 1u] = pack_f16x2(load_x(base + i) * inv * in1[i], load_x(base + i + 1u) * inv * in1[i + 1u]);
+        }
+        return;
+    }
+    for (var i = 0u; i < d; i++) {
         out[base + i] = bitcast<u32>(load_x(base + i) * inv * in1[i]);
     }
 }

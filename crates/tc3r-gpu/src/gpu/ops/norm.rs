@@ -1,11 +1,12 @@
-//! `norm.wgsl`: LayerNorm, RMSNorm and fused LayerNorm + modulate, one workgroup per row.
+//! `norm.wgsl`: LayerNorm, RMSNorm and fused LayerNorm + modulate, one workgroup per row (the
+//! GPU kernel family) or one invocation per row (the CPU family: no barriers, see the shader).
 //! The input and the output are each f32 or an activation stored as f16.
 
-use super::{grid_rows, is_f16, rows_of, u, uniform, want_act, want_out, want_vec};
+use super::{grid1d, grid_rows, is_f16, rows_of, u, uniform, want_act, want_out, want_vec};
 use crate::gpu::codes::NormMode;
 use crate::gpu::pipeline::Bind;
 use crate::gpu::split::{self, Win};
-use crate::gpu::{GpuBackend, GpuTensor};
+use crate::gpu::{GpuBackend, GpuTensor, KernelFamily};
 use crate::{DType, Result};
 use tc3r_shaders::NORM;
 
@@ -57,12 +58,26 @@ impl Norm<'_> {
         let (rows, d) = rows_of(op, x)?;
         want_out(op, self.out, &x.shape)?;
         let out = be.alloc(op, &x.shape, self.out)?;
+        // The CPU family: a row per invocation (`*_rows`), 64 invocations per workgroup.
+        let by_rows = be.kernel_family() == KernelFamily::Cpu;
+        let (entry, wg) = match (by_rows, self.entry) {
+            (true, "layer_norm") => ("layer_norm_rows", 64),
+            (true, "rms_norm") => ("rms_norm_rows", 64),
+            _ => (self.entry, Self::wg(d)),
+        };
+        let grid = |rows: usize| {
+            if entry == self.entry {
+                grid_rows(rows)
+            } else {
+                grid1d(rows, wg)
+            }
+        };
         let k = be.kernel(
             NORM,
-            self.entry,
+            entry,
             BINDS,
             &[
-                ("WG", Self::wg(d) as f64),
+                ("WG", wg as f64),
                 ("MODE", self.mode.value()),
                 ("X_F16", is_f16(x.dtype)),
                 ("OUT_F16", is_f16(self.out)),
@@ -78,7 +93,7 @@ impl Norm<'_> {
         };
         let (xb, ob) = ((d * x.dtype.size()) as u64, (d * self.out.size()) as u64);
         match split::row_chunks(be, op, &x.shape, rows, &[xb, ob])? {
-            None => be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], &params(rows), grid_rows(rows))?,
+            None => be.dispatch(op, &k, &[Some(x), a, b, Some(&out)], &params(rows), grid(rows))?,
             Some(pieces) => {
                 for (s, e) in pieces {
                     let bufs = [
@@ -87,7 +102,7 @@ impl Norm<'_> {
                         b.map(Win::whole),
                         Some(Win::rows(&out, s, e, ob)),
                     ];
-                    be.dispatch_win(op, &k, &bufs, &params(e - s), grid_rows(e - s))?;
+                    be.dispatch_win(op, &k, &bufs, &params(e - s), grid(e - s))?;
                 }
             }
         }
